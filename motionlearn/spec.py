@@ -1,0 +1,303 @@
+"""The one experiment spec model: typed, validated, immutable, JSON in and out.
+
+The API, the CLI and the worker all parse experiments with these classes, so a
+spec that validates here runs the same everywhere. Every default follows
+``shared/spec/MODEL.md``; defaults marked [assumption] there are documented in
+``docs/spec.md`` and can be overridden like any other field.
+
+Field paths (``robot.joints``, ``haea.population``...) are the keys of
+``--set key=value`` on the CLI and of a sweep.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+MAX_JOINTS = 8
+MAX_BITS = 16
+
+
+class Frozen(BaseModel):
+    """Immutable, strict about unknown fields: a typo is an error, never ignored."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class Plant(Frozen):
+    """Second-order motor plant ``num / (s^2 + a1 s + a0)`` in normalized units."""
+
+    num: PositiveFloat = 4.0
+    a1: PositiveFloat = 12.0
+    a0: PositiveFloat = 4.0
+
+
+class RobotSpec(Frozen):
+    joints: int = Field(3, ge=1, le=MAX_JOINTS, description="number of revolute joints (and links)")
+    link_lengths: tuple[PositiveFloat, ...] | None = Field(
+        None, description="link lengths in mu; default 80 for every link"
+    )
+    joint_limit: float = Field(120.0, gt=0, le=180, description="gamma_m, degrees, per joint")
+    vision: PositiveFloat | None = Field(None, description="V_m in mu; default the arm's reach")
+    plant: Plant = Field(default_factory=Plant, description="plant of every motor")
+    plants: tuple[Plant, ...] | None = Field(None, description="one plant per joint (overrides plant)")
+
+    @model_validator(mode="after")
+    def _check_lengths(self) -> RobotSpec:
+        if self.link_lengths is not None and len(self.link_lengths) != self.joints:
+            raise ValueError(
+                f"robot.link_lengths has {len(self.link_lengths)} entries; it must have robot.joints = {self.joints}"
+            )
+        if self.plants is not None and len(self.plants) != self.joints:
+            raise ValueError(f"robot.plants has {len(self.plants)} entries; it must have robot.joints = {self.joints}")
+        if self.vision is not None and self.vision < sum(self.lengths) - 1e-9:
+            raise ValueError(f"robot.vision = {self.vision} must be at least the arm's reach {sum(self.lengths)}")
+        return self
+
+    @property
+    def lengths(self) -> tuple[float, ...]:
+        return self.link_lengths if self.link_lengths is not None else (80.0,) * self.joints
+
+    @property
+    def reach(self) -> float:
+        return float(sum(self.lengths))
+
+    @property
+    def vision_distance(self) -> float:
+        return self.vision if self.vision is not None else self.reach
+
+    @property
+    def joint_plants(self) -> tuple[Plant, ...]:
+        return self.plants if self.plants is not None else (self.plant,) * self.joints
+
+
+class ControllerSpec(Frozen):
+    """Zero-order Sugeno fuzzy position controller with incremental output."""
+
+    gain: PositiveFloat = 0.175
+    and_op: Literal["min", "prod"] = "min"
+    accumulation: Literal["max", "sum"] = "max"
+
+
+class SimSpec(Frozen):
+    t: PositiveFloat = Field(4.0, le=600, description="simulated seconds per movement")
+    dt: PositiveFloat = Field(0.01, le=1.0, description="RK4 step and controller period")
+
+    @model_validator(mode="after")
+    def _check_steps(self) -> SimSpec:
+        steps = self.t / self.dt
+        if abs(steps - round(steps)) > 1e-6:
+            raise ValueError(f"sim.t / sim.dt = {steps} must be a whole number of steps")
+        if round(steps) > 100_000:
+            raise ValueError(f"sim.t / sim.dt = {round(steps)} steps exceeds the limit 100000")
+        return self
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.t / self.dt))
+
+
+class SensorSpec(Frozen):
+    """[assumption] exact sensors by default; Gaussian noise is an extension."""
+
+    noise_r: float = Field(0.0, ge=0, description="std of noise on r, mu")
+    noise_phi: float = Field(0.0, ge=0, description="std of noise on phi, degrees")
+
+
+class TargetSpec(Frozen):
+    sampler: Literal["workspace", "joint-space"] = Field(
+        "workspace", description="[assumption] area-uniform over the reachable workspace, or FK of uniform joint angles"
+    )
+    tolerance: PositiveFloat = Field(1.0, description="workspace sampler: accept if some pose reaches within this, mu")
+    count: int = Field(
+        1, ge=1, le=10_000, description="HAEA protocols: fixed random targets shared by every run (drawn from the experiment seed)"
+    )
+
+
+class FitnessSpec(Frozen):
+    alpha: float = Field(0.9, gt=0, lt=1, description="weight of distance against movement")
+
+
+class HaeaSpec(Frozen):
+    population: int = Field(12, ge=2, le=10_000)
+    generations: int = Field(20, ge=1, le=100_000)
+    bits: int = Field(5, ge=1, le=MAX_BITS, description="bits per joint")
+    f_min: float | None = Field(-0.08, description="stop once best fitness > f_min; null: run all generations")
+    mutation: Literal["per-bit", "single-bit"] = "per-bit"
+    rate_update: Literal["multiplicative", "additive"] = Field(
+        "multiplicative", description="rate *= 1 +- delta (default) or the library's r += (1-r)U / r -= rU"
+    )
+    evaluation: Literal["table", "simulate"] = Field(
+        "table",
+        description="'table': tabulated exact response of each joint to its 2^B commands (identical numbers); "
+        "'simulate': simulate every candidate",
+    )
+
+
+class NetworkSpec(Frozen):
+    hidden: tuple[Annotated[int, Field(ge=1, le=256)], Annotated[int, Field(ge=1, le=256)]] = (8, 8)
+    sigma: PositiveFloat = 0.5
+    structure: Literal["independent", "dependent"] = "independent"
+    dependent_inputs: Literal["haea", "network"] = Field(
+        "haea", description="[assumption] upstream inputs in training: HAEA commands, or upstream networks' outputs"
+    )
+    init_range: PositiveFloat = Field(0.5, description="[assumption] initial weights U(-x, x)")
+    learning_rate: PositiveFloat = 0.02
+    momentum: float = Field(0.0, ge=0, lt=1, description="[assumption] 0 (plain BP); the library's default was 0.25")
+    update_order: Literal["textbook", "library"] = Field(
+        "textbook", description="'library': output layer updated before hidden deltas are computed"
+    )
+    error_limit: PositiveFloat = Field(1e-4, description="e_NN")
+    max_iterations: int = Field(25_000, ge=1, le=10_000_000, description="I_NN epochs")
+    error_measure: Literal["during-epoch", "after-epoch"] = Field(
+        "during-epoch",
+        description="[assumption] epoch error = mean of each pattern's error as it is presented (before its update), "
+        "or one extra forward pass after the epoch",
+    )
+    trainer: Literal["faithful", "torch-batch"] = Field(
+        "faithful", description="'faithful': compiled online BP; 'torch-batch': full-batch torch option"
+    )
+
+
+class TrainingSpec(Frozen):
+    size: int = Field(80, ge=1, le=100_000, description="TS_size: new targets tried")
+    queue_factor: float = Field(1.25, ge=0, le=100, description="TS_RQ = queue_factor * TS_size")
+    test_targets: int = Field(200, ge=1, le=1_000_000)
+
+
+class SeededSpec(Frozen):
+    """The improved loop (MODEL.md section 4)."""
+
+    D: int = Field(4, ge=1, description="G_p = G / D generations for a seeded search")
+    beta: float = Field(0.1, ge=0, description="[assumption] threshold step factor")
+    threshold_init: tuple[float, float] = Field((10.0, 100.0), description="T_H ~ U(lo, hi) mu")
+    seeding: Literal["one-plus-mutants", "all-copies"] = Field(
+        "one-plus-mutants",
+        description="[assumption] one individual encodes the networks' commands, the rest are bit-mutants of it",
+    )
+
+
+class RunConfig(Frozen):
+    """Everything one run needs, apart from its seed."""
+
+    robot: RobotSpec = Field(default_factory=RobotSpec)
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    sim: SimSpec = Field(default_factory=SimSpec)
+    sensors: SensorSpec = Field(default_factory=SensorSpec)
+    targets: TargetSpec = Field(default_factory=TargetSpec)
+    fitness: FitnessSpec = Field(default_factory=FitnessSpec)
+    haea: HaeaSpec = Field(default_factory=HaeaSpec)
+    network: NetworkSpec = Field(default_factory=NetworkSpec)
+    training: TrainingSpec = Field(default_factory=TrainingSpec)
+    seeded: SeededSpec = Field(default_factory=SeededSpec)
+
+
+class ExperimentSpec(Frozen):
+    """What a researcher submits: a protocol, overrides of its config, a sweep, runs and a seed."""
+
+    protocol: str = Field(description="a protocol name (GET /protocols)")
+    runs: int = Field(30, ge=1, le=1000)
+    seed: int = Field(0, ge=0, lt=2**63)
+    set: dict[str, Any] = Field(
+        default_factory=dict, description="field path -> value, applied to every cell (like --set)"
+    )
+    sweep: dict[str, list[Any]] = Field(
+        default_factory=dict, description="field path -> values: a grid of cells replacing the protocol's own"
+    )
+    name: str | None = Field(None, max_length=200)
+
+    @field_validator("protocol")
+    @classmethod
+    def _known_protocol(cls, v: str) -> str:
+        from motionlearn.protocols import PROTOCOLS
+
+        if v not in PROTOCOLS:
+            raise ValueError(f"unknown protocol {v!r}; known: {', '.join(sorted(PROTOCOLS))}")
+        return v
+
+    @field_validator("sweep")
+    @classmethod
+    def _nonempty_axes(cls, v: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for key, values in v.items():
+            if not values:
+                raise ValueError(f"sweep[{key!r}] has no values")
+        return v
+
+    def to_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+
+
+# ---------------------------------------------------------------- field paths
+
+
+class SpecError(ValueError):
+    """A spec problem, with the dotted path of the field at fault."""
+
+    def __init__(self, path: str, message: str):
+        super().__init__(f"{path}: {message}")
+        self.path = path
+        self.message = message
+
+
+def _as_dict(model: BaseModel) -> dict[str, Any]:
+    return model.model_dump(mode="json")
+
+
+def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
+    """Return ``config`` with dotted-path overrides applied and re-validated.
+
+    Raises SpecError naming the path for an unknown field or a value out of range.
+    """
+    if not overrides:
+        return config
+    data = _as_dict(config)
+    for path, value in overrides.items():
+        node = data
+        parts = path.split(".")
+        for i, part in enumerate(parts):
+            if not isinstance(node, dict) or part not in node:
+                raise SpecError(path, f"unknown field {'.'.join(parts[: i + 1])!r}")
+            if i == len(parts) - 1:
+                node[part] = value
+            else:
+                if node[part] is None:
+                    raise SpecError(path, f"{'.'.join(parts[: i + 1])} is not a group of fields")
+                node = node[part]
+    from pydantic import ValidationError
+
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"] if not isinstance(p, int) or True)
+        raise SpecError(loc or "config", err["msg"]) from None
+
+
+def get_path(config: BaseModel, path: str) -> Any:
+    node: Any = config
+    for part in path.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def parse_set_value(raw: str) -> Any:
+    """``--set key=value`` values are JSON where they parse (numbers, lists, null), else strings."""
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
+
+
+def parse_set_args(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise SpecError(item, "expected key=value")
+        key, raw = item.split("=", 1)
+        out[key.strip()] = parse_set_value(raw.strip())
+    return out
