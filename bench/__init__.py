@@ -1,0 +1,1 @@
+"""Benchmarks (not tests): ``python -m bench.<name>``; each module exposes ``main() -> dict``."""

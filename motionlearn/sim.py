@@ -1,0 +1,255 @@
+"""Closed-loop joint simulation: fuzzy controller + RK4 motor, batched over candidates.
+
+Semantics (MODEL.md section 1): every evaluation starts at rest at home
+(y = 0, y' = 0, u_(-1) = 0). At each step k = 0..S-1 the controller measures
+y_k, v_k = (y_k - y_(k-1)) / dt (0 at k = 0) and e_k = ref - y_k, sets
+u_k = u_(k-1) + gain * fuzzy(e_k, v_k), and u_k is held over the RK4 step
+from t_k to t_(k+1). The result of a movement is y_S at t = S * dt.
+
+Joints do not interact, so every array is shaped ``[..., joints]`` and every
+operation is elementwise: a candidate's result never depends on the batch it
+is simulated in (bit for bit), which is what makes ``ResponseTable`` exact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from motionlearn.fuzzy import rule_base
+from motionlearn.motor import Rk4Map
+from motionlearn.spec import ControllerSpec, Plant, RunConfig, SimSpec
+
+
+def decode_codes(codes: np.ndarray, bits: int, joint_limit: float) -> np.ndarray:
+    """Joint value v in [0, 2^B - 1] -> command in degrees, -gamma + v * 2 gamma / (2^B - 1).
+
+    The one decoding used by the genome, the simulator and the table, so all agree bit for bit.
+    """
+    step = 2.0 * joint_limit / (2**bits - 1)
+    return -joint_limit + np.asarray(codes, dtype=np.float64) * step
+
+
+class Simulator:
+    """Batched closed-loop simulator of N independent joints, each with its own plant."""
+
+    def __init__(
+        self,
+        plants: Plant | Sequence[Plant],
+        controller: ControllerSpec | None = None,
+        sim: SimSpec | None = None,
+        joint_limit: float = 120.0,
+    ):
+        self.plants: tuple[Plant, ...] = (plants,) if isinstance(plants, Plant) else tuple(plants)
+        self.controller = controller if controller is not None else ControllerSpec()
+        self.sim = sim if sim is not None else SimSpec()
+        self.joint_limit = float(joint_limit)
+        self.joints = len(self.plants)
+        self.dt = float(self.sim.dt)
+        self.steps = self.sim.steps
+        self._map = Rk4Map.build(self.plants, self.dt)
+        self._infer = rule_base(self.controller.and_op, self.controller.accumulation)
+
+    @classmethod
+    def from_config(cls, cfg: RunConfig) -> Simulator:
+        return cls(cfg.robot.joint_plants, cfg.controller, cfg.sim, cfg.robot.joint_limit)
+
+    @property
+    def key(self) -> tuple:
+        """Everything a final position depends on (for caches)."""
+        return (self.plants, self.controller, self.sim, self.joint_limit)
+
+    def _check(self, ref: np.ndarray) -> np.ndarray:
+        ref = np.asarray(ref, dtype=np.float64)
+        if ref.shape[-1:] != (self.joints,):
+            raise ValueError(f"references must end in {self.joints} joints, got shape {ref.shape}")
+        return ref
+
+    def _run(self, ref: np.ndarray, record: bool):
+        """The closed loop; one Python loop over time steps, everything else is array arithmetic."""
+        gain, dt, infer, step = self.controller.gain, self.dt, self._infer, self._map.step
+        y = np.zeros(ref.shape)
+        yd = np.zeros(ref.shape)
+        y_prev = y  # so that v_0 = (0 - 0) / dt = 0
+        u = np.zeros(ref.shape)
+        ys = us = None
+        if record:
+            ys = np.empty((self.steps + 1,) + ref.shape)
+            us = np.empty((self.steps + 1,) + ref.shape)
+        for k in range(self.steps):
+            u = u + gain * infer(ref - y, (y - y_prev) / dt)
+            if record:
+                ys[k], us[k] = y, u
+            y_prev = y
+            y, yd = step(y, yd, u)
+        if record:
+            # The sample at t_S: the final position and the output the controller would
+            # compute from it (so u[k] is always "the output computed at t_k").
+            ys[self.steps] = y
+            us[self.steps] = u + gain * infer(ref - y, (y - y_prev) / dt)
+        return y, ys, us
+
+    def final_positions(self, ref: np.ndarray) -> np.ndarray:
+        """Normalized final positions y(t) for normalized commands ref = q_cmd / gamma, [..., N]."""
+        return self._run(self._check(ref), record=False)[0]
+
+    def final_angles(self, q_cmd_deg: np.ndarray) -> np.ndarray:
+        """Achieved joint angles in degrees for commanded angles in degrees, [..., N]."""
+        q = np.asarray(q_cmd_deg, dtype=np.float64)
+        return self.final_positions(q / self.joint_limit) * self.joint_limit
+
+    def trajectories(self, ref: np.ndarray) -> dict[str, np.ndarray]:
+        """Time series for plots: t [S+1], y and u [S+1, ..., N] (normalized units)."""
+        ref = self._check(ref)
+        _, ys, us = self._run(ref, record=True)
+        return {"t": np.arange(self.steps + 1) * self.dt, "y": ys, "u": us}
+
+
+# ------------------------------------------------------------ scalar reference
+
+
+def _fuzzy_scalar(e: float, v: float, and_op: str, accumulation: str) -> float:
+    """The rule base written out for two floats (independent of the array code)."""
+    mu_e_pos = min(max((e + 1.0) / 2.0, 0.0), 1.0)
+    mu_v_pos = min(max((v + 1.0) / 2.0, 0.0), 1.0)
+    mu_e_neg, mu_v_neg = 1.0 - mu_e_pos, 1.0 - mu_v_pos
+    conj = min if and_op == "min" else (lambda a, b: a * b)
+    rules = [  # (firing strength, singleton)
+        (conj(mu_e_neg, mu_v_neg), 0.0),
+        (conj(mu_e_neg, mu_v_pos), -1.0),
+        (conj(mu_e_pos, mu_v_neg), 1.0),
+        (conj(mu_e_pos, mu_v_pos), 0.0),
+    ]
+    acc: dict[float, float] = {}
+    for strength, singleton in rules:
+        if singleton in acc:
+            acc[singleton] = max(acc[singleton], strength) if accumulation == "max" else acc[singleton] + strength
+        else:
+            acc[singleton] = strength
+    total = sum(acc.values())
+    return sum(x * w for x, w in acc.items()) / total if total > 0 else 0.0
+
+
+def simulate_reference(
+    ref_list: Sequence[float],
+    plants: Plant | Sequence[Plant],
+    controller: ControllerSpec | None = None,
+    sim: SimSpec | None = None,
+    trajectory: bool = False,
+):
+    """One candidate, pure Python floats, classic RK4 stages: the straightforward loop.
+
+    Returns the final normalized position of each joint (list), or with
+    ``trajectory=True`` the list of each joint's positions y_0..y_S.
+    """
+    controller = controller if controller is not None else ControllerSpec()
+    sim = sim if sim is not None else SimSpec()
+    plants = [plants] * len(ref_list) if isinstance(plants, Plant) else list(plants)
+    dt, steps, gain = float(sim.dt), sim.steps, controller.gain
+    results = []
+    for ref, plant in zip(ref_list, plants):
+        num, a1, a0 = plant.num, plant.a1, plant.a0
+
+        def f(y, yd, u):
+            return yd, num * u - a1 * yd - a0 * y
+
+        y = yd = u = 0.0
+        y_prev = 0.0
+        path = [y]
+        for _ in range(steps):
+            v = (y - y_prev) / dt
+            u = u + gain * _fuzzy_scalar(ref - y, v, controller.and_op, controller.accumulation)
+            y_prev = y
+            k1 = f(y, yd, u)
+            k2 = f(y + dt / 2 * k1[0], yd + dt / 2 * k1[1], u)
+            k3 = f(y + dt / 2 * k2[0], yd + dt / 2 * k2[1], u)
+            k4 = f(y + dt * k3[0], yd + dt * k3[1], u)
+            y, yd = (
+                y + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
+                yd + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]),
+            )
+            path.append(y)
+        results.append(path if trajectory else y)
+    return results
+
+
+# ------------------------------------------------------------ exact tabulation
+
+_TABLE_CACHE: dict[tuple, ResponseTable] = {}
+_TABLE_CACHE_LIMIT = 64
+
+
+@dataclass(frozen=True, eq=False)
+class ResponseTable:
+    """Each joint's final normalized position for each of its 2^B command codes.
+
+    Valid because a joint starts at rest and is not coupled to the others, so its
+    final position depends only on its own command; the rows are computed by the
+    same batched simulator (elementwise), so a lookup equals simulating, bit for bit.
+    """
+
+    bits: int
+    joint_limit: float
+    positions: np.ndarray  # [joints, 2^B], read-only
+
+    @classmethod
+    def build(cls, sim: Simulator, bits: int) -> ResponseTable:
+        key = sim.key + (int(bits),)
+        table = _TABLE_CACHE.get(key)
+        if table is None:
+            table = cls._compute(sim, int(bits))
+            if len(_TABLE_CACHE) >= _TABLE_CACHE_LIMIT:
+                _TABLE_CACHE.pop(next(iter(_TABLE_CACHE)))  # oldest first
+            _TABLE_CACHE[key] = table
+        return table
+
+    @classmethod
+    def _compute(cls, sim: Simulator, bits: int) -> ResponseTable:
+        if not 1 <= bits <= 24:
+            raise ValueError(f"bits must be in 1..24, got {bits}")
+        # Simulate each distinct plant once: joints sharing a plant share a row.
+        distinct = list(dict.fromkeys(sim.plants))
+        row_of_joint = [distinct.index(p) for p in sim.plants]
+        per_plant = Simulator(distinct, sim.controller, sim.sim, sim.joint_limit)
+        commands = decode_codes(np.arange(2**bits), bits, sim.joint_limit)
+        # The same arithmetic as Simulator.final_angles: ref = command / gamma.
+        ref = np.repeat((commands / sim.joint_limit)[:, None], len(distinct), axis=1)
+        finals = per_plant.final_positions(ref)  # [2^B, distinct]
+        positions = np.ascontiguousarray(finals[:, row_of_joint].T)
+        positions.setflags(write=False)
+        return cls(bits, sim.joint_limit, positions)
+
+    @property
+    def joints(self) -> int:
+        return self.positions.shape[0]
+
+    def final_positions(self, codes: np.ndarray) -> np.ndarray:
+        """Normalized final positions for integer codes [..., N]."""
+        codes = np.asarray(codes)
+        if codes.shape[-1:] != (self.joints,):
+            raise ValueError(f"codes must end in {self.joints} joints, got shape {codes.shape}")
+        return self.positions[np.arange(self.joints), codes]
+
+    def final_angles(self, codes: np.ndarray) -> np.ndarray:
+        """Achieved angles in degrees, equal to Simulator.final_angles(decode_codes(codes))."""
+        return self.final_positions(codes) * self.joint_limit
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, ref: float, band: float = 0.02) -> float:
+    """First time after which |y - ref| stays within band * |ref| (nan if it never settles)."""
+    outside = np.flatnonzero(np.abs(np.asarray(y) - ref) > band * abs(ref))
+    if outside.size == 0:
+        return float(t[0])
+    if outside[-1] == len(t) - 1:
+        return math.nan
+    return float(t[outside[-1] + 1])
+
+
+def overshoot(y: np.ndarray, ref: float) -> float:
+    """Largest excursion beyond the reference, as a fraction of |ref| (0 if none)."""
+    y = np.asarray(y)
+    beyond = (y - ref) * np.sign(ref)
+    return float(max(beyond.max(), 0.0) / abs(ref))
