@@ -1,0 +1,234 @@
+"""The store's contract: what the API and the worker may ask of persistence.
+
+One implementation (``sqlalchemy_store.SqlAlchemyStore``, SQLite) backs it; the
+interface exists so that the API and the worker are written against meaning,
+not tables (MLflow's ``abstract_store`` is the model).
+
+Statuses: queued -> running -> succeeded | failed | cancelled; a run that fails
+an attempt returns to queued (with a back-off ``not_before``) until its attempt
+cap. Terminal states are never left.
+
+Leases and fencing: ``claim_run`` starts attempt n of a run (``attempt`` only
+ever grows: it is the fencing token) and leases it to ``owner``. Every write of
+the worker (heartbeat, save_checkpoint, complete_run, fail_run, release_run) is
+accepted only while the run is still ``running`` under that same (owner,
+attempt); otherwise heartbeat returns False and the others raise StaleLease.
+
+Cancelling an experiment is immediate: its queued *and* running runs become
+``cancelled`` at once (running ones keep ``cancel_requested=True`` as the record
+that a worker was on them). The worker learns it from ``heartbeat`` returning
+False or from ``cancelled_run_ids``, stops the task and writes nothing more
+(a late write is refused as stale).
+
+Experiment status: queued until a run is claimed, then running; once every run
+is terminal, succeeded (all succeeded) or failed (any failed); cancelled by
+``cancel_experiment``. ``version`` bumps with every change of the experiment's
+status, counts or summed progress.
+
+Times are timezone-aware UTC datetimes.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Any
+
+from motionlearn.protocols.base import RunResult
+from motionlearn.spec import ExperimentSpec
+
+QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED = "queued", "running", "succeeded", "failed", "cancelled"
+STATUSES = (QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED)
+TERMINAL = frozenset({SUCCEEDED, FAILED, CANCELLED})
+
+
+@dataclass(frozen=True)
+class ExperimentInfo:
+    id: str
+    spec: ExperimentSpec
+    status: str
+    created_at: datetime
+    updated_at: datetime
+    finished_at: datetime | None
+    runs_total: int
+    runs_done: int            # runs in a terminal state
+    runs_succeeded: int
+    runs_failed: int
+    runs_running: int
+    progress: dict[str, Any]  # e.g. {"targets_done": 12, "targets_total": 80} summed over running runs
+    version: int              # bumps on every change visible in GET /experiments/{id} (ETag, long-poll)
+    idempotency_key: str | None = None
+    error: str | None = None  # failed: how many runs failed and the first one's error
+    runs_queued: int = 0      # waiting (including runs backing off before a retry)
+    runs_cancelled: int = 0
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    id: str
+    experiment_id: str
+    cell_index: int
+    run_index: int
+    status: str
+    attempt: int
+    max_attempts: int
+    owner: str | None
+    lease_expires_at: datetime | None
+    started_at: datetime | None
+    finished_at: datetime | None
+    progress: dict[str, Any]
+    error: str | None         # the last attempt's error (kept on a requeued run too)
+    wall_seconds: float | None
+    cancel_requested: bool = False  # cancelled while a worker was running it
+    not_before: datetime | None = None  # queued: not claimed before this (retry back-off)
+
+
+@dataclass(frozen=True)
+class ClaimedRun:
+    """A lease on one attempt of one run. Writes are accepted only with a matching (owner, attempt)."""
+
+    run_id: str
+    experiment_id: str
+    spec: ExperimentSpec
+    cell_index: int
+    run_index: int
+    owner: str
+    attempt: int
+    lease_expires_at: datetime
+    checkpoint: bytes | None = None
+
+
+@dataclass(frozen=True)
+class StoredResult:
+    run: RunInfo
+    result: RunResult
+    artifact_digests: dict[str, str] = field(default_factory=dict)   # name -> sha256 hex
+    artifact_formats: dict[str, str] = field(default_factory=dict)   # name -> format tag
+
+
+class StaleLease(Exception):
+    """The caller no longer holds the lease for that attempt: its write was refused."""
+
+
+class NotFound(KeyError):
+    """No experiment, run or artifact of that id/name; the message names it."""
+
+    def __str__(self) -> str:  # KeyError would print the message quoted
+        return str(self.args[0]) if self.args else "not found"
+
+
+ARTIFACT_FORMATS = {".png": "png", ".json": "json", ".csv": "csv", ".npy": "npy", ".npz": "npz", ".pt": "torch-state-dict"}
+
+
+def default_artifact_format(name: str) -> str:
+    """The format tag of an artifact when complete_run is not told: ``weights`` is a torch state_dict."""
+    if name == "weights":
+        return "torch-state-dict"
+    for suffix, tag in ARTIFACT_FORMATS.items():
+        if name.endswith(suffix):
+            return tag
+    return "bytes"
+
+
+class AbstractStore(abc.ABC):
+    # ---- experiments
+    @abc.abstractmethod
+    def create_experiment(self, spec: ExperimentSpec, cells: int, *, idempotency_key: str | None = None,
+                          max_attempts: int = 3) -> tuple[ExperimentInfo, bool]:
+        """Create the experiment and its cells x runs rows atomically; returns (info, created).
+
+        With an idempotency key already used, returns the existing experiment and False
+        (a different spec or cell count under the same key raises ValueError, as do cells < 1
+        and max_attempts < 1)."""
+
+    @abc.abstractmethod
+    def get_experiment(self, experiment_id: str) -> ExperimentInfo:
+        """Raises NotFound."""
+
+    @abc.abstractmethod
+    def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list[ExperimentInfo], int]:
+        """A page of experiments (newest first) and the total count (with the filter). Unknown status: ValueError."""
+
+    @abc.abstractmethod
+    def cancel_experiment(self, experiment_id: str) -> ExperimentInfo:
+        """Queued and running runs become cancelled at once (running ones with cancel_requested; their
+        worker's next heartbeat returns False). An experiment already terminal is returned unchanged."""
+
+    @abc.abstractmethod
+    def wait_for_change(self, experiment_id: str, version: int, timeout: float) -> ExperimentInfo:
+        """Block until the experiment's version differs from ``version`` or timeout; returns the latest."""
+
+    # ---- runs
+    @abc.abstractmethod
+    def list_runs(self, experiment_id: str) -> list[RunInfo]:
+        """The experiment's runs by (cell_index, run_index); NotFound for an unknown experiment."""
+
+    @abc.abstractmethod
+    def get_run(self, run_id: str) -> RunInfo:
+        """Raises NotFound."""
+
+    @abc.abstractmethod
+    def get_result(self, run_id: str) -> StoredResult | None:
+        """The run's result with its artifacts, None until it succeeded; NotFound for an unknown run."""
+
+    @abc.abstractmethod
+    def get_artifact(self, run_id: str, name: str) -> tuple[bytes, str, str]:
+        """(data, sha256 hex, format tag); NotFound naming the run or the artifact."""
+
+    @abc.abstractmethod
+    def experiment_results(self, experiment_id: str, *, with_artifacts: bool = False) -> dict[tuple[int, int], RunResult]:
+        """Results of the succeeded runs keyed by (cell_index, run_index).
+
+        Artifacts (weights...) are left out unless asked for: summaries do not need the bytes."""
+
+    # ---- queue
+    @abc.abstractmethod
+    def claim_run(self, owner: str, lease_seconds: float) -> ClaimedRun | None:
+        """Atomically lease the oldest runnable queued run (not_before passed), or None.
+
+        Expired leases are requeued first (as requeue_expired), so a dead worker's run is found
+        by the next claim. The claim carries the checkpoint saved by an earlier attempt, if any."""
+
+    @abc.abstractmethod
+    def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
+        """Extend the lease (and record progress). False if the lease was lost or the run was cancelled: stop it."""
+
+    @abc.abstractmethod
+    def save_checkpoint(self, claim: ClaimedRun, data: bytes) -> None:
+        """Store the run's resumable state; raises StaleLease if the lease is not held."""
+
+    @abc.abstractmethod
+    def complete_run(self, claim: ClaimedRun, result: RunResult, wall_seconds: float, *,
+                     formats: Mapping[str, str] | None = None) -> None:
+        """Write the result (metrics, histories, records, artifacts) and mark succeeded, in one transaction.
+
+        ``formats``: artifact name -> format tag (default ``default_artifact_format``). Calling it
+        again with the same claim after it succeeded is a no-op (one result row per run, ever);
+        any other claim not holding the lease raises StaleLease."""
+
+    @abc.abstractmethod
+    def fail_run(self, claim: ClaimedRun, error: str, *, retry_delay: float = 0.0) -> str:
+        """Record a failed attempt: requeue (after retry_delay) below the attempt cap, else failed.
+
+        Returns the new status (queued or failed); raises StaleLease if the lease is not held."""
+
+    @abc.abstractmethod
+    def requeue_expired(self) -> int:
+        """Return runs whose lease expired (a dead worker) to the queue; counts as a used attempt
+        (at the cap the run fails). Returns how many runs it moved."""
+
+    @abc.abstractmethod
+    def cancelled_run_ids(self, run_ids: list[str]) -> set[str]:
+        """Which of these runs belong to cancelled experiments (the worker cancels their tasks)."""
+
+    def release_run(self, claim: ClaimedRun) -> str:
+        """Hand a run back to the queue at once without using up an attempt (a worker stopping).
+
+        ``attempt`` stays (it is the fencing token); the run gets one more allowed attempt
+        instead. Raises StaleLease. This default uses an attempt, like ``fail_run``."""
+        return self.fail_run(claim, "released by the worker", retry_delay=0.0)
+
+    def close(self) -> None:
+        """Release connections (the store is unusable afterwards)."""

@@ -1,0 +1,494 @@
+"""The store on one SQLite file: every AbstractStore method is one transaction.
+
+Writes run in ``write_session()`` (``BEGIN IMMEDIATE``: the file's single write
+lock is taken before the first read, so each read-modify-write below, a claim
+or a fenced update, is atomic across threads and processes). Reads run in
+``read_session()`` (a deferred BEGIN: a consistent WAL snapshot that neither
+blocks nor waits for writers).
+
+Specs are stored as ``ExperimentSpec.model_dump(mode="json")`` and read back with
+``model_construct``: the spec was validated when it was created, its fields are
+plain JSON values, and re-validating would import and consult the protocol
+registry (``protocol`` must be a registered name), so an experiment of a
+protocol renamed or not loaded in this process (the API, a test) would become
+unreadable. The store never needs protocol code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+import time
+from collections import Counter, defaultdict
+from collections.abc import Iterable, Mapping
+from datetime import datetime, timedelta, timezone
+from typing import Any
+
+from sqlalchemy import func, insert, select, update
+from sqlalchemy.orm import Session
+
+from motionlearn.protocols.base import RunResult
+from motionlearn.spec import ExperimentSpec
+from services.store.abstract_store import (
+    CANCELLED,
+    FAILED,
+    QUEUED,
+    RUNNING,
+    STATUSES,
+    SUCCEEDED,
+    TERMINAL,
+    AbstractStore,
+    ClaimedRun,
+    ExperimentInfo,
+    NotFound,
+    RunInfo,
+    StaleLease,
+    StoredResult,
+    default_artifact_format,
+)
+from services.store.db import Database
+from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
+
+MAX_ERROR_CHARS = 20_000
+"""Error texts are cut to their tail beyond this (the traceback's end is the useful part)."""
+_IN_CHUNK = 500  # ids per IN (...) list
+
+
+def _now() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+def _error(text: str) -> str:
+    return text if len(text) <= MAX_ERROR_CHARS else "...\n" + text[-MAX_ERROR_CHARS:]
+
+
+def _spec(data: dict[str, Any]) -> ExperimentSpec:
+    return ExperimentSpec.model_construct(**data)
+
+
+def _add_progress(total: dict[str, Any], progress: Mapping[str, Any]) -> None:
+    """Sum the numbers of running runs' progress, key by key (flags and texts are not summed)."""
+    for key, value in progress.items():
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            total[key] = total.get(key, 0) + value
+
+
+def _run_info(run: Run) -> RunInfo:
+    return RunInfo(
+        id=run.id,
+        experiment_id=run.experiment_id,
+        cell_index=run.cell_index,
+        run_index=run.run_index,
+        status=run.status,
+        attempt=run.attempt,
+        max_attempts=run.max_attempts,
+        owner=run.owner,
+        lease_expires_at=run.lease_expires_at,
+        started_at=run.started_at,
+        finished_at=run.finished_at,
+        progress=dict(run.progress or {}),
+        error=run.error,
+        wall_seconds=run.wall_seconds,
+        cancel_requested=run.cancel_requested,
+        not_before=run.not_before if run.status == QUEUED else None,
+    )
+
+
+def _held(claim: ClaimedRun) -> tuple[Any, ...]:
+    """The fence: the run is still running this very attempt for this owner."""
+    return (Run.id == claim.run_id, Run.status == RUNNING, Run.owner == claim.owner, Run.attempt == claim.attempt)
+
+
+def _stale(claim: ClaimedRun) -> StaleLease:
+    return StaleLease(f"run {claim.run_id}: attempt {claim.attempt} of {claim.owner} no longer holds the lease")
+
+
+_NO_SYNC = {"synchronize_session": False}  # bulk UPDATEs; sessions are short and hold no objects to refresh
+
+
+class SqlAlchemyStore(AbstractStore):
+    """``SqlAlchemyStore("sqlite:///data/motionlearn.sqlite")``; checks the schema revision unless check=False."""
+
+    def __init__(self, db_url: str, *, check: bool = True, poll_seconds: float = 0.05) -> None:
+        self.db = Database(db_url)
+        self.poll_seconds = poll_seconds
+        if check:
+            from services.store.migrate import check_schema
+
+            try:
+                check_schema(self.db.engine)
+            except Exception:
+                self.db.dispose()
+                raise
+
+    def close(self) -> None:
+        self.db.dispose()
+
+    # ------------------------------------------------------------ experiments
+
+    def create_experiment(self, spec: ExperimentSpec, cells: int, *, idempotency_key: str | None = None,
+                          max_attempts: int = 3) -> tuple[ExperimentInfo, bool]:
+        if cells < 1:
+            raise ValueError(f"an experiment needs at least one cell, got {cells}")
+        if max_attempts < 1:
+            raise ValueError(f"max_attempts must be at least 1, got {max_attempts}")
+        data = spec.model_dump(mode="json")
+        now = _now()
+        with self.db.write_session() as s:
+            if idempotency_key is not None:
+                existing = s.scalars(select(Experiment).where(Experiment.idempotency_key == idempotency_key)).first()
+                if existing is not None:
+                    if existing.spec != data or existing.cells != cells:
+                        raise ValueError(
+                            f"Idempotency-Key {idempotency_key!r} was already used for experiment {existing.id} "
+                            "with a different spec; use a new key for a new experiment"
+                        )
+                    return self._infos(s, [existing])[0], False
+            experiment = Experiment(
+                id=secrets.token_hex(6), name=spec.name, protocol=spec.protocol, spec=data, cells=cells,
+                idempotency_key=idempotency_key, status=QUEUED, version=1, error=None,
+                created_at=now, updated_at=now, finished_at=None,
+            )
+            s.add(experiment)
+            s.flush()
+            s.execute(insert(Run), [
+                {
+                    "id": f"{experiment.id}-c{cell}-r{run}", "experiment_id": experiment.id,
+                    "cell_index": cell, "run_index": run, "status": QUEUED, "attempt": 0,
+                    "max_attempts": max_attempts, "not_before": now, "cancel_requested": False,
+                    "progress": {}, "created_at": now,
+                }
+                for cell in range(cells)
+                for run in range(spec.runs)
+            ])
+            return self._infos(s, [experiment])[0], True
+
+    def get_experiment(self, experiment_id: str) -> ExperimentInfo:
+        with self.db.read_session() as s:
+            return self._infos(s, [self._experiment(s, experiment_id)])[0]
+
+    def list_experiments(self, *, status: str | None = None, limit: int = 50,
+                         offset: int = 0) -> tuple[list[ExperimentInfo], int]:
+        if status is not None and status not in STATUSES:
+            raise ValueError(f"unknown status {status!r}; one of {', '.join(STATUSES)}")
+        where = [] if status is None else [Experiment.status == status]
+        with self.db.read_session() as s:
+            total = s.scalar(select(func.count()).select_from(Experiment).where(*where)) or 0
+            rows = s.scalars(
+                select(Experiment).where(*where)
+                .order_by(Experiment.created_at.desc(), Experiment.id.desc())
+                .limit(max(0, limit)).offset(max(0, offset))
+            ).all()
+            return self._infos(s, list(rows)), total
+
+    def cancel_experiment(self, experiment_id: str) -> ExperimentInfo:
+        now = _now()
+        with self.db.write_session() as s:
+            experiment = self._experiment(s, experiment_id)
+            if experiment.status in TERMINAL:
+                return self._infos(s, [experiment])[0]
+            of_experiment = Run.experiment_id == experiment_id
+            s.execute(update(Run).where(of_experiment, Run.status == QUEUED)
+                      .values(status=CANCELLED, finished_at=now).execution_options(**_NO_SYNC))
+            # Running runs end now too: their worker's fenced writes are refused from here on.
+            s.execute(update(Run).where(of_experiment, Run.status == RUNNING)
+                      .values(status=CANCELLED, cancel_requested=True, finished_at=now, lease_expires_at=None)
+                      .execution_options(**_NO_SYNC))
+            self._bump(s, experiment_id, now, status=CANCELLED, finished_at=now)
+            return self._infos(s, [self._experiment(s, experiment_id)])[0]
+
+    def wait_for_change(self, experiment_id: str, version: int, timeout: float) -> ExperimentInfo:
+        deadline = time.monotonic() + max(0.0, timeout)
+        while True:
+            with self.db.read_session() as s:
+                current = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
+            if current is None:
+                raise NotFound(f"experiment {experiment_id} not found")
+            remaining = deadline - time.monotonic()
+            if current != version or remaining <= 0:
+                return self.get_experiment(experiment_id)
+            time.sleep(min(self.poll_seconds, remaining))
+
+    # ------------------------------------------------------------ runs
+
+    def list_runs(self, experiment_id: str) -> list[RunInfo]:
+        with self.db.read_session() as s:
+            self._experiment(s, experiment_id)
+            runs = s.scalars(select(Run).where(Run.experiment_id == experiment_id)
+                             .order_by(Run.cell_index, Run.run_index)).all()
+            return [_run_info(run) for run in runs]
+
+    def get_run(self, run_id: str) -> RunInfo:
+        with self.db.read_session() as s:
+            return _run_info(self._run(s, run_id))
+
+    def get_result(self, run_id: str) -> StoredResult | None:
+        with self.db.read_session() as s:
+            run = self._run(s, run_id)
+            row = s.scalars(select(RunResultRow).where(RunResultRow.run_id == run_id)).first()
+            if row is None:
+                return None
+            artifacts = s.execute(select(Artifact.name, Artifact.data, Artifact.sha256, Artifact.format)
+                                  .where(Artifact.run_id == run_id).order_by(Artifact.name)).all()
+            return StoredResult(
+                run=_run_info(run),
+                result=RunResult.from_json(_result_json(row), {a.name: a.data for a in artifacts}),
+                artifact_digests={a.name: a.sha256 for a in artifacts},
+                artifact_formats={a.name: a.format for a in artifacts},
+            )
+
+    def get_artifact(self, run_id: str, name: str) -> tuple[bytes, str, str]:
+        with self.db.read_session() as s:
+            row = s.execute(select(Artifact.data, Artifact.sha256, Artifact.format)
+                            .where(Artifact.run_id == run_id, Artifact.name == name)).first()
+            if row is None:
+                self._run(s, run_id)
+                raise NotFound(f"run {run_id} has no artifact {name!r}")
+            return row.data, row.sha256, row.format
+
+    def experiment_results(self, experiment_id: str, *,
+                           with_artifacts: bool = False) -> dict[tuple[int, int], RunResult]:
+        with self.db.read_session() as s:
+            self._experiment(s, experiment_id)
+            rows = s.execute(
+                select(Run.id, Run.cell_index, Run.run_index, RunResultRow)
+                .join(RunResultRow, RunResultRow.run_id == Run.id)
+                .where(Run.experiment_id == experiment_id, Run.status == SUCCEEDED)
+                .order_by(Run.cell_index, Run.run_index)
+            ).all()
+            blobs: dict[str, dict[str, bytes]] = defaultdict(dict)
+            if with_artifacts and rows:
+                for run_id, name, data in s.execute(
+                    select(Artifact.run_id, Artifact.name, Artifact.data)
+                    .join(Run, Run.id == Artifact.run_id).where(Run.experiment_id == experiment_id)
+                ):
+                    blobs[run_id][name] = data
+            return {
+                (row.cell_index, row.run_index): RunResult.from_json(_result_json(row.RunResultRow), blobs.get(row.id))
+                for row in rows
+            }
+
+    # ------------------------------------------------------------ queue
+
+    def claim_run(self, owner: str, lease_seconds: float) -> ClaimedRun | None:
+        now = _now()
+        with self.db.write_session() as s:
+            self._requeue_expired(s, now)
+            oldest = (
+                select(Run.id).where(Run.status == QUEUED, Run.not_before <= now)
+                .order_by(Run.created_at, Run.experiment_id, Run.cell_index, Run.run_index)
+                .limit(1).scalar_subquery()
+            )
+            lease_expires_at = now + timedelta(seconds=lease_seconds)
+            row = s.execute(
+                update(Run).where(Run.id == oldest)
+                .values(status=RUNNING, attempt=Run.attempt + 1, owner=owner, lease_expires_at=lease_expires_at,
+                        started_at=now, progress={})
+                .returning(Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
+                .execution_options(**_NO_SYNC)
+            ).first()
+            if row is None:
+                return None
+            spec_data, status = s.execute(
+                select(Experiment.spec, Experiment.status).where(Experiment.id == row.experiment_id)
+            ).one()
+            self._bump(s, row.experiment_id, now, **({"status": RUNNING} if status == QUEUED else {}))
+            return ClaimedRun(
+                run_id=row.id, experiment_id=row.experiment_id, spec=_spec(spec_data),
+                cell_index=row.cell_index, run_index=row.run_index, owner=owner, attempt=row.attempt,
+                lease_expires_at=lease_expires_at, checkpoint=row.checkpoint,
+            )
+
+    def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
+        now = _now()
+        with self.db.write_session() as s:
+            current = s.scalar(select(Run.progress).where(*_held(claim)))
+            if current is None:
+                return False
+            values: dict[str, Any] = {"lease_expires_at": now + timedelta(seconds=lease_seconds)}
+            changed = progress is not None and dict(progress) != current
+            if changed:
+                values["progress"] = dict(progress)  # type: ignore[arg-type]
+            s.execute(update(Run).where(*_held(claim)).values(**values).execution_options(**_NO_SYNC))
+            if changed:
+                self._bump(s, claim.experiment_id, now)
+            return True
+
+    def save_checkpoint(self, claim: ClaimedRun, data: bytes) -> None:
+        with self.db.write_session() as s:
+            done = s.execute(update(Run).where(*_held(claim))
+                             .values(checkpoint=bytes(data), checkpoint_attempt=claim.attempt)
+                             .execution_options(**_NO_SYNC))
+            if done.rowcount != 1:
+                raise _stale(claim)
+
+    def complete_run(self, claim: ClaimedRun, result: RunResult, wall_seconds: float, *,
+                     formats: Mapping[str, str] | None = None) -> None:
+        now = _now()
+        formats = formats or {}
+        with self.db.write_session() as s:
+            done = s.execute(
+                update(Run).where(*_held(claim))
+                .values(status=SUCCEEDED, finished_at=now, wall_seconds=float(wall_seconds), lease_expires_at=None,
+                        error=None, checkpoint=None, checkpoint_attempt=None)  # the result supersedes the checkpoint
+                .execution_options(**_NO_SYNC)
+            )
+            if done.rowcount != 1:
+                again = s.execute(select(Run.status, Run.owner, Run.attempt).where(Run.id == claim.run_id)).first()
+                if again is not None and tuple(again) == (SUCCEEDED, claim.owner, claim.attempt):
+                    return  # this attempt's result is already stored: a retried call changes nothing
+                raise _stale(claim)
+            s.add(RunResultRow(run_id=claim.run_id, created_at=now, **result.to_json()))
+            s.add_all(
+                Artifact(run_id=claim.run_id, name=name, data=bytes(data), sha256=hashlib.sha256(data).hexdigest(),
+                         size=len(data), format=formats.get(name) or default_artifact_format(name), created_at=now)
+                for name, data in result.artifacts.items()
+            )
+            s.flush()
+            self._settle(s, [claim.experiment_id], now)
+
+    def fail_run(self, claim: ClaimedRun, error: str, *, retry_delay: float = 0.0) -> str:
+        now = _now()
+        with self.db.write_session() as s:
+            run = s.execute(select(Run.attempt, Run.max_attempts).where(*_held(claim))).first()
+            if run is None:
+                raise _stale(claim)
+            if run.attempt < run.max_attempts:
+                status = QUEUED
+                values: dict[str, Any] = self._requeued(now + timedelta(seconds=max(0.0, retry_delay)))
+            else:
+                status = FAILED
+                values = {"status": FAILED, "finished_at": now, "lease_expires_at": None}
+            s.execute(update(Run).where(*_held(claim)).values(error=_error(error), **values)
+                      .execution_options(**_NO_SYNC))
+            self._settle(s, [claim.experiment_id], now)
+            return status
+
+    def release_run(self, claim: ClaimedRun) -> str:
+        now = _now()
+        with self.db.write_session() as s:
+            done = s.execute(update(Run).where(*_held(claim))
+                             .values(max_attempts=Run.max_attempts + 1, **self._requeued(now))
+                             .execution_options(**_NO_SYNC))
+            if done.rowcount != 1:
+                raise _stale(claim)
+            self._settle(s, [claim.experiment_id], now)
+            return QUEUED
+
+    def requeue_expired(self) -> int:
+        with self.db.write_session() as s:
+            return self._requeue_expired(s, _now())
+
+    def cancelled_run_ids(self, run_ids: list[str]) -> set[str]:
+        out: set[str] = set()
+        with self.db.read_session() as s:
+            for chunk in _chunks(list(dict.fromkeys(run_ids)), _IN_CHUNK):
+                out.update(s.scalars(
+                    select(Run.id).join(Experiment, Experiment.id == Run.experiment_id)
+                    .where(Run.id.in_(chunk), (Experiment.status == CANCELLED) | (Run.status == CANCELLED))
+                ))
+        return out
+
+    # ------------------------------------------------------------ helpers (inside one session)
+
+    @staticmethod
+    def _experiment(s: Session, experiment_id: str) -> Experiment:
+        experiment = s.scalars(select(Experiment).where(Experiment.id == experiment_id)
+                               .execution_options(populate_existing=True)).first()
+        if experiment is None:
+            raise NotFound(f"experiment {experiment_id} not found")
+        return experiment
+
+    @staticmethod
+    def _run(s: Session, run_id: str) -> Run:
+        run = s.get(Run, run_id)
+        if run is None:
+            raise NotFound(f"run {run_id} not found")
+        return run
+
+    @staticmethod
+    def _requeued(not_before: datetime) -> dict[str, Any]:
+        return {"status": QUEUED, "not_before": not_before, "owner": None, "lease_expires_at": None, "progress": {}}
+
+    def _requeue_expired(self, s: Session, now: datetime) -> int:
+        expired = s.execute(
+            select(Run.id, Run.experiment_id, Run.attempt, Run.max_attempts, Run.owner)
+            .where(Run.status == RUNNING, Run.lease_expires_at < now)
+        ).all()
+        for run in expired:
+            why = f"the lease of {run.owner} expired on attempt {run.attempt} of {run.max_attempts} (worker lost)"
+            values = (self._requeued(now) if run.attempt < run.max_attempts
+                      else {"status": FAILED, "finished_at": now, "lease_expires_at": None})
+            s.execute(update(Run).where(Run.id == run.id, Run.status == RUNNING).values(error=why, **values)
+                      .execution_options(**_NO_SYNC))
+        self._settle(s, {run.experiment_id for run in expired}, now)
+        return len(expired)
+
+    def _bump(self, s: Session, experiment_id: str, now: datetime, **values: Any) -> None:
+        """A visible change: version + 1. A status change never leaves a terminal state."""
+        stmt = update(Experiment).where(Experiment.id == experiment_id)
+        if "status" in values:
+            current = s.scalar(select(Experiment.status).where(Experiment.id == experiment_id))
+            if current in TERMINAL:
+                values = {}
+        s.execute(stmt.values(version=Experiment.version + 1, updated_at=now, **values).execution_options(**_NO_SYNC))
+
+    def _settle(self, s: Session, experiment_ids: Iterable[str], now: datetime) -> None:
+        """After runs changed: bump each experiment, and finish it once all its runs are terminal."""
+        for experiment_id in experiment_ids:
+            counts = Counter(dict(s.execute(
+                select(Run.status, func.count()).where(Run.experiment_id == experiment_id).group_by(Run.status)
+            ).all()))
+            values: dict[str, Any] = {}
+            if counts and all(status in TERMINAL for status in counts):
+                total = sum(counts.values())
+                if counts[FAILED]:
+                    first = s.execute(
+                        select(Run.id, Run.error).where(Run.experiment_id == experiment_id, Run.status == FAILED)
+                        .order_by(Run.cell_index, Run.run_index).limit(1)
+                    ).one()
+                    summary = (first.error or "").strip().splitlines()
+                    values = {"status": FAILED, "finished_at": now,
+                              "error": f"{counts[FAILED]} of {total} runs failed; first, {first.id}: "
+                                       f"{summary[0] if summary else 'no error text'}"}
+                elif counts[CANCELLED]:
+                    values = {"status": CANCELLED, "finished_at": now}
+                else:
+                    values = {"status": SUCCEEDED, "finished_at": now}
+            self._bump(s, experiment_id, now, **values)
+
+    def _infos(self, s: Session, experiments: list[Experiment]) -> list[ExperimentInfo]:
+        ids = [e.id for e in experiments]
+        counts: dict[str, Counter[str]] = defaultdict(Counter)
+        progress: dict[str, dict[str, Any]] = defaultdict(dict)
+        for chunk in _chunks(ids, _IN_CHUNK):
+            for experiment_id, status, n in s.execute(
+                select(Run.experiment_id, Run.status, func.count())
+                .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id, Run.status)
+            ):
+                counts[experiment_id][status] = n
+            for experiment_id, run_progress in s.execute(
+                select(Run.experiment_id, Run.progress).where(Run.experiment_id.in_(chunk), Run.status == RUNNING)
+            ):
+                _add_progress(progress[experiment_id], run_progress or {})
+        out = []
+        for e in experiments:
+            c = counts[e.id]
+            out.append(ExperimentInfo(
+                id=e.id, spec=_spec(e.spec), status=e.status, created_at=e.created_at, updated_at=e.updated_at,
+                finished_at=e.finished_at, runs_total=sum(c.values()),
+                runs_done=c[SUCCEEDED] + c[FAILED] + c[CANCELLED], runs_succeeded=c[SUCCEEDED],
+                runs_failed=c[FAILED], runs_running=c[RUNNING], progress=progress[e.id], version=e.version,
+                idempotency_key=e.idempotency_key, error=e.error, runs_queued=c[QUEUED],
+                runs_cancelled=c[CANCELLED],
+            ))
+        return out
+
+
+def _result_json(row: RunResultRow) -> dict[str, Any]:
+    return {"metrics": row.metrics, "groups": row.groups, "histories": row.histories, "records": row.records}
+
+
+def _chunks(items: list[str], size: int) -> Iterable[list[str]]:
+    for start in range(0, len(items), size):
+        yield items[start:start + size]

@@ -1,0 +1,298 @@
+"""SqlAlchemyStore on a real SQLite file: experiments, results, cancel, terminal states, versions, backup."""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+import threading
+import time
+from datetime import timezone
+
+import pytest
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+
+from motionlearn.protocols import PROTOCOLS
+from motionlearn.protocols.base import RunResult
+from motionlearn.spec import ExperimentSpec
+from services.store import migrate
+from services.store.abstract_store import (
+    CANCELLED,
+    FAILED,
+    QUEUED,
+    RUNNING,
+    SUCCEEDED,
+    NotFound,
+    StaleLease,
+)
+from services.store.dbmodels import RunResultRow
+from services.store.sqlalchemy_store import SqlAlchemyStore
+
+PROTOCOL = "store-test"
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    # The store needs no protocol code; the spec model only checks that the name is registered.
+    monkeypatch.setitem(PROTOCOLS, PROTOCOL, object())
+    url = f"sqlite:///{tmp_path / 'db' / 'store.sqlite'}"
+    migrate.upgrade(url)
+    s = SqlAlchemyStore(url)
+    yield s
+    s.close()
+
+
+def spec(runs: int = 2, **kw) -> ExperimentSpec:
+    return ExperimentSpec(protocol=PROTOCOL, runs=runs, **kw)
+
+
+def result(x: float = 1.0, **artifacts: bytes) -> RunResult:
+    return RunResult(metrics={"x": x}, groups=[{"key": {"target": 0}, "metrics": {"x": x}}],
+                     histories={"fitness": [0.1, 0.2]}, records={"targets": [{"i": 0}]}, artifacts=artifacts)
+
+
+# ---------------------------------------------------------------- experiments
+
+
+def test_create_makes_cells_times_runs_rows(store):
+    info, created = store.create_experiment(spec(runs=3, name="demo"), cells=2)
+    assert created and info.status == QUEUED and info.version == 1
+    assert (info.runs_total, info.runs_queued, info.runs_done) == (6, 6, 0)
+    assert info.spec == spec(runs=3, name="demo")
+    assert info.created_at.tzinfo is timezone.utc
+    runs = store.list_runs(info.id)
+    assert [(r.cell_index, r.run_index) for r in runs] == [(c, r) for c in range(2) for r in range(3)]
+    assert all(r.status == QUEUED and r.attempt == 0 and r.max_attempts == 3 for r in runs)
+    assert store.get_run(runs[0].id) == runs[0]
+
+
+def test_idempotency_key(store):
+    first, created = store.create_experiment(spec(), 2, idempotency_key="abc")
+    again, created_again = store.create_experiment(spec(), 2, idempotency_key="abc")
+    assert created and not created_again and again.id == first.id
+    with pytest.raises(ValueError, match="already used for experiment .* different spec"):
+        store.create_experiment(spec(runs=5), 2, idempotency_key="abc")
+    with pytest.raises(ValueError):
+        store.create_experiment(spec(), 3, idempotency_key="abc")
+    assert store.list_experiments()[1] == 1
+    other, created_other = store.create_experiment(spec(), 2, idempotency_key="other")
+    assert created_other and other.id != first.id
+
+
+def test_invalid_create_arguments(store):
+    with pytest.raises(ValueError):
+        store.create_experiment(spec(), 0)
+    with pytest.raises(ValueError):
+        store.create_experiment(spec(), 1, max_attempts=0)
+
+
+def test_not_found(store):
+    for call in (lambda: store.get_experiment("nope"), lambda: store.get_run("nope"),
+                 lambda: store.list_runs("nope"), lambda: store.cancel_experiment("nope"),
+                 lambda: store.get_result("nope"), lambda: store.wait_for_change("nope", 1, 0.0),
+                 lambda: store.experiment_results("nope")):
+        with pytest.raises(NotFound, match="nope"):
+            call()
+
+
+def test_list_pagination_and_filter(store):
+    ids = [store.create_experiment(spec(runs=1), 1)[0].id for _ in range(5)]
+    page, total = store.list_experiments(limit=2)
+    assert total == 5 and [e.id for e in page] == ids[::-1][:2]  # newest first
+    page, _ = store.list_experiments(limit=2, offset=4)
+    assert [e.id for e in page] == [ids[0]]
+    store.cancel_experiment(ids[1])
+    page, total = store.list_experiments(status=CANCELLED)
+    assert total == 1 and page[0].id == ids[1]
+    assert store.list_experiments(status=QUEUED)[1] == 4
+    with pytest.raises(ValueError):
+        store.list_experiments(status="bogus")
+
+
+def test_progress_summed_over_running_runs_and_version(store):
+    info, _ = store.create_experiment(spec(runs=3), 1)
+    a, b = store.claim_run("w", 30), store.claim_run("w", 30)
+    running = store.get_experiment(info.id)
+    assert running.status == RUNNING and running.runs_running == 2 and running.version > info.version
+    assert store.heartbeat(a, 30, {"targets_done": 3, "targets_total": 80, "phase": "train"})
+    v1 = store.get_experiment(info.id).version
+    assert store.heartbeat(b, 30, {"targets_done": 5, "targets_total": 80})
+    got = store.get_experiment(info.id)
+    assert got.progress == {"targets_done": 8, "targets_total": 160} and got.version == v1 + 1
+    assert store.heartbeat(b, 30, {"targets_done": 5, "targets_total": 80})  # same progress: no new version
+    assert store.heartbeat(b, 30)
+    assert store.get_experiment(info.id).version == got.version
+    store.complete_run(a, result(), 1.0)
+    done = store.get_experiment(info.id)
+    assert done.progress == {"targets_done": 5, "targets_total": 80} and done.runs_succeeded == 1
+    assert done.version > got.version
+
+
+def test_wait_for_change(store):
+    info, _ = store.create_experiment(spec(runs=1), 1)
+    t0 = time.monotonic()
+    same = store.wait_for_change(info.id, info.version, 0.2)
+    assert same.version == info.version and 0.15 < time.monotonic() - t0 < 2
+    threading.Timer(0.2, lambda: store.claim_run("w", 30)).start()
+    t0 = time.monotonic()
+    changed = store.wait_for_change(info.id, info.version, 10)
+    assert changed.version > info.version and changed.status == RUNNING and time.monotonic() - t0 < 2
+    assert store.wait_for_change(info.id, 999, 10).version == changed.version  # differs already: at once
+
+
+# ---------------------------------------------------------------- results
+
+
+def test_complete_writes_result_and_artifacts(store):
+    info, _ = store.create_experiment(spec(runs=1), 2)
+    first = store.claim_run("w", 30)
+    store.save_checkpoint(first, b"state")
+    store.complete_run(first, result(2.0, weights=b"\x00\x01", **{"fig.png": b"png"}), 1.25,
+                       formats={"fig.png": "image/png"})
+    stored = store.get_result(first.run_id)
+    assert stored.result.metrics == {"x": 2.0} and stored.result.histories == {"fitness": [0.1, 0.2]}
+    assert stored.result.groups[0]["key"] == {"target": 0} and stored.result.records["targets"] == [{"i": 0}]
+    assert stored.result.artifacts == {"weights": b"\x00\x01", "fig.png": b"png"}
+    assert stored.artifact_formats == {"weights": "torch-state-dict", "fig.png": "image/png"}
+    data, sha, fmt = store.get_artifact(first.run_id, "weights")
+    assert data == b"\x00\x01" and fmt == "torch-state-dict"
+    assert sha == hashlib.sha256(b"\x00\x01").hexdigest() == stored.artifact_digests["weights"]
+    with pytest.raises(NotFound, match="no artifact 'nope'"):
+        store.get_artifact(first.run_id, "nope")
+    run = stored.run
+    assert run.status == SUCCEEDED and run.wall_seconds == 1.25 and run.finished_at.tzinfo is timezone.utc
+    second = store.claim_run("w", 30)
+    assert store.get_result(second.run_id) is None
+    store.complete_run(second, result(4.0), 1.0)
+    results = store.experiment_results(info.id)
+    assert {k: r.metrics["x"] for k, r in results.items()} == {(0, 0): 2.0, (1, 0): 4.0}
+    assert results[(0, 0)].artifacts == {}
+    assert store.experiment_results(info.id, with_artifacts=True)[(0, 0)].artifacts["weights"] == b"\x00\x01"
+    assert store.get_experiment(info.id).status == SUCCEEDED
+
+
+def test_exactly_one_result_row(store):
+    store.create_experiment(spec(runs=1), 1)
+    claim = store.claim_run("w", 30)
+    store.complete_run(claim, result(1.0, weights=b"w"), 1.0)
+    store.complete_run(claim, result(9.0, weights=b"other"), 2.0)  # a retried call: no-op
+    assert store.get_result(claim.run_id).result.metrics == {"x": 1.0}
+    with store.db.read_session() as s:
+        assert s.scalar(select(func.count()).select_from(RunResultRow)) == 1
+    with pytest.raises(IntegrityError), store.db.write_session() as s:  # the schema itself forbids a second row
+        s.add(RunResultRow(run_id=claim.run_id, metrics={}, groups=[], histories={}, records={},
+                           created_at=store.get_run(claim.run_id).finished_at))
+
+
+def test_numpy_values_are_stored_as_json(store):
+    np = pytest.importorskip("numpy")
+    store.create_experiment(spec(runs=1), 1)
+    claim = store.claim_run("w", 30)
+    assert store.heartbeat(claim, 30, {"done": np.int64(3)})
+    store.complete_run(claim, RunResult(metrics={"x": np.float64(0.5)}, histories={"h": np.arange(3)}), 1.0)
+    stored = store.get_result(claim.run_id).result
+    assert stored.metrics == {"x": 0.5} and stored.histories == {"h": [0, 1, 2]}
+
+
+# ---------------------------------------------------------------- cancel and terminal states
+
+
+def test_cancel_queued_runs(store):
+    info, _ = store.create_experiment(spec(runs=3), 1)
+    cancelled = store.cancel_experiment(info.id)
+    assert cancelled.status == CANCELLED and cancelled.runs_cancelled == 3 and cancelled.finished_at is not None
+    assert cancelled.version > info.version
+    assert store.claim_run("w", 30) is None
+    assert store.cancel_experiment(info.id).version == cancelled.version  # again: nothing changes
+
+
+def test_cancel_running_runs(store):
+    info, _ = store.create_experiment(spec(runs=2), 1)
+    claim = store.claim_run("w", 30)
+    cancelled = store.cancel_experiment(info.id)
+    assert cancelled.status == CANCELLED and cancelled.runs_running == 0 and cancelled.runs_cancelled == 2
+    run = store.get_run(claim.run_id)
+    assert run.status == CANCELLED and run.cancel_requested and run.lease_expires_at is None
+    assert store.cancelled_run_ids([claim.run_id, "unknown"]) == {claim.run_id}
+    assert store.heartbeat(claim, 30) is False  # the worker stops the task
+    for late in (lambda: store.complete_run(claim, result(), 1.0), lambda: store.fail_run(claim, "x"),
+                 lambda: store.save_checkpoint(claim, b"c"), lambda: store.release_run(claim)):
+        with pytest.raises(StaleLease):
+            late()
+    assert store.get_run(claim.run_id).status == CANCELLED
+    assert store.get_experiment(info.id).status == CANCELLED
+
+
+def test_terminal_states_are_never_left(store):
+    info, _ = store.create_experiment(spec(runs=3), 1, max_attempts=1)
+    ok, bad, gone = store.claim_run("w", 30), store.claim_run("w", 30), store.claim_run("w", 0.05)
+    store.complete_run(ok, result(), 1.0)
+    assert store.fail_run(bad, "boom") == FAILED
+    time.sleep(0.1)
+    assert store.requeue_expired() == 1  # gone's lease expired at the cap: failed
+    statuses = {r.id: r.status for r in store.list_runs(info.id)}
+    assert statuses == {ok.run_id: SUCCEEDED, bad.run_id: FAILED, gone.run_id: FAILED}
+    exp = store.get_experiment(info.id)
+    assert exp.status == FAILED and exp.error.startswith("2 of 3 runs failed; first, ")
+    for claim in (ok, bad, gone):  # every write of any earlier claim is refused
+        assert store.heartbeat(claim, 30) is False
+        for late in (lambda: store.fail_run(claim, "again"), lambda: store.save_checkpoint(claim, b"c"),
+                     lambda: store.release_run(claim)):
+            with pytest.raises(StaleLease):
+                late()
+    for claim in (bad, gone):
+        with pytest.raises(StaleLease):
+            store.complete_run(claim, result(), 1.0)
+    assert store.claim_run("w", 30) is None
+    assert store.requeue_expired() == 0
+    assert store.cancel_experiment(info.id).status == FAILED  # a finished experiment stays as it is
+    assert {r.id: r.status for r in store.list_runs(info.id)} == statuses
+    assert store.get_experiment(info.id).version == exp.version
+
+
+# ---------------------------------------------------------------- the file
+
+
+def test_pragmas_and_begin_immediate(store):
+    with store.db.engine.connect() as conn:
+        pragmas = {p: conn.exec_driver_sql(f"PRAGMA {p}").scalar()
+                   for p in ("journal_mode", "foreign_keys", "synchronous", "busy_timeout")}
+    assert pragmas == {"journal_mode": "wal", "foreign_keys": 1, "synchronous": 1, "busy_timeout": 30000}
+    path = migrate.sqlite_path(store.db.url)
+
+    def can_write_now() -> bool:
+        other = sqlite3.connect(path, timeout=0, isolation_level=None)
+        try:
+            other.execute("BEGIN IMMEDIATE")
+            other.execute("ROLLBACK")
+            return True
+        except sqlite3.OperationalError as exc:
+            assert "locked" in str(exc)
+            return False
+        finally:
+            other.close()
+
+    with store.db.write_session() as s:
+        s.execute(select(func.count()).select_from(RunResultRow))  # a read: the write lock is held already
+        assert not can_write_now()
+    with store.db.read_session() as s:
+        s.execute(select(func.count()).select_from(RunResultRow))
+        assert can_write_now()  # readers never block writers (WAL)
+    assert can_write_now()
+
+
+def test_backup_is_a_readable_copy(store, tmp_path):
+    info, _ = store.create_experiment(spec(runs=2), 2)
+    store.complete_run(store.claim_run("w", 30), result(3.0, weights=b"w"), 1.0)
+    copy = migrate.backup(store.db.url, tmp_path / "backups" / "copy.sqlite")
+    url = f"sqlite:///{copy}"
+    assert migrate.check_schema(url) == migrate.head_revision()
+    other = SqlAlchemyStore(url)
+    try:
+        assert other.get_experiment(info.id).runs_succeeded == 1
+        assert [r.status for r in other.list_runs(info.id)] == [r.status for r in store.list_runs(info.id)]
+        assert other.get_artifact(f"{info.id}-c0-r0", "weights")[0] == b"w"
+    finally:
+        other.close()
+    with sqlite3.connect(copy) as raw:
+        assert raw.execute("PRAGMA integrity_check").fetchone() == ("ok",)
