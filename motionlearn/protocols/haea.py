@@ -1,0 +1,129 @@
+"""HAEA protocols: convergence on one target, the population x bits grid, and 2/3/4-DOF robots."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from motionlearn.fitness import ReachProblem
+from motionlearn.haea import HaeaResult, run_haea
+from motionlearn.plotting import figure, save
+from motionlearn.protocols.base import Protocol, RunContext, RunResult
+from motionlearn.protocols.level0 import fixed_targets
+
+SEARCH_METRICS = ("best_fitness", "distance", "generations")
+
+
+def solve_target(ctx: RunContext, target: np.ndarray, rng: np.random.Generator) -> tuple[HaeaResult, dict[str, float]]:
+    """One HAEA search for one target; returns the result and its table metrics."""
+    problem = ReachProblem(ctx.config, target)
+    result = run_haea(problem, ctx.config.haea, rng)
+    details = problem.details(result.best_genome[None, :])
+    return result, {
+        "best_fitness": float(result.best_fitness),
+        "distance": float(np.asarray(details["d_T"])[0]),
+        "generations": float(result.generations),
+    }
+
+
+def run_per_target(ctx: RunContext) -> RunResult:
+    """HAEA on each of the protocol's fixed targets, in order, from this run's random stream."""
+    rng = ctx.rng()
+    targets = fixed_targets(ctx)
+    groups, histories = [], {}
+    for i, target in enumerate(targets):
+        result, metrics = solve_target(ctx, target, rng)
+        groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)}, "metrics": metrics})
+        histories[f"best[{i}]"] = result.history["best"]
+        ctx.report(i + 1, len(targets), targets_done=i + 1, targets_total=len(targets))
+    means = {m: float(np.mean([g["metrics"][m] for g in groups])) for m in SEARCH_METRICS}
+    return RunResult(metrics=means, groups=groups, histories=histories)
+
+
+def run_convergence(ctx: RunContext) -> RunResult:
+    rng = ctx.rng()
+    target = fixed_targets(ctx)[0]
+    result, metrics = solve_target(ctx, target, rng)
+    metrics["final_mean"] = float(result.history["mean"][-1])
+    return RunResult(
+        metrics=metrics,
+        histories={k: list(map(float, result.history[k])) for k in ("best", "mean", "var")},
+    )
+
+
+def figures_convergence(summary, results, cells, out_dir) -> list[str]:
+    paths = []
+    for cell in cells:
+        runs = [res for (c, _), res in sorted(results.items()) if c == cell.index]
+        if not runs:
+            continue
+        mean = np.array([r.histories["mean"] for r in runs])  # [runs, generations+1]
+        var = np.array([r.histories["var"] for r in runs])
+        best = np.array([r.histories["best"] for r in runs])
+        gens = np.arange(mean.shape[1])
+        m, sd = mean.mean(axis=0), np.sqrt(var.mean(axis=0))
+        fig, ax = figure()
+        ax.plot(gens, m, c="C0", label="population mean fitness (mean over runs)")
+        ax.fill_between(gens, m - sd, m + sd, color="C0", alpha=0.25, label="+- sqrt(mean population variance)")
+        ax.plot(gens, best.mean(axis=0), c="C3", lw=1, label="best fitness (mean over runs)")
+        ax.set_xlabel("generation")
+        ax.set_ylabel("fitness")
+        ax.set_title(f"HAEA convergence, {len(runs)} runs ({cell.label})", fontsize=9)
+        ax.legend(fontsize=8)
+        paths.append(save(fig, out_dir, f"haea_convergence_cell{cell.index}"))
+    return paths
+
+
+def figures_per_target(summary, results, cells, out_dir) -> list[str]:
+    paths = []
+    for cell in cells:
+        rows = [r for r in summary["rows"] if r["cell"] == cell.index and r["group"] is not None]
+        if not rows:
+            continue
+        fig, axes = figure(max(6.0, 0.25 * len(rows) + 3), 6.0)
+        fig.clf()
+        for k, metric in enumerate(SEARCH_METRICS):
+            ax = fig.add_subplot(3, 1, k + 1)
+            means = [r["metrics"][metric]["mean"] for r in rows]
+            stds = [r["metrics"][metric]["std"] for r in rows]
+            ax.bar(range(len(rows)), means, yerr=stds, capsize=2, color=f"C{k}")
+            ax.set_ylabel(metric, fontsize=8)
+            ax.set_xticks(range(len(rows)))
+            ax.set_xticklabels([str(r["group"]["target"]) for r in rows], fontsize=6)
+        ax.set_xlabel("target")
+        fig.suptitle(f"Per target, mean +- std over runs ({cell.label})", fontsize=9)
+        paths.append(save(fig, out_dir, f"per_target_cell{cell.index}"))
+    return paths
+
+
+HAEA_CONVERGENCE = Protocol(
+    name="haea-convergence",
+    description="Population mean and variance of fitness per generation on one random target (3 DOF, P 20, G 100, B 8).",
+    run=run_convergence,
+    metrics=("best_fitness", "distance", "final_mean"),
+    defaults={"robot.joints": 3, "haea.population": 20, "haea.generations": 100, "haea.bits": 8, "haea.f_min": None},
+    figures=figures_convergence,
+)
+
+HAEA_GRID = Protocol(
+    name="haea-grid",
+    description="Best fitness, distance and generations over population {5,10,15} x bits {8,5} on 2 random targets (3 DOF).",
+    run=run_per_target,
+    metrics=SEARCH_METRICS,
+    defaults={"robot.joints": 3, "haea.generations": 20, "haea.f_min": -0.08, "targets.count": 2},
+    cells=tuple({"haea.population": p, "haea.bits": b} for p in (5, 10, 15) for b in (8, 5)),
+    figures=figures_per_target,
+    group_label="target",
+)
+
+HAEA_ROBOTS = Protocol(
+    name="haea-robots",
+    description="HAEA on 30 random targets for 2, 3 and 4 DOF (G 20, P 12, B 5, f_min -0.08).",
+    run=run_per_target,
+    metrics=SEARCH_METRICS,
+    defaults={"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08, "targets.count": 30},
+    cells=tuple({"robot.joints": n} for n in (2, 3, 4)),
+    figures=figures_per_target,
+    group_label="target",
+)
+
+HAEA_PROTOCOLS = (HAEA_CONVERGENCE, HAEA_GRID, HAEA_ROBOTS)

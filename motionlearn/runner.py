@@ -1,0 +1,89 @@
+"""Run a whole experiment on this machine: every (cell, run) across a process pool.
+
+The service runs the same ``execute_run`` on Ray; this is the local path of
+``motionlearn run``. Results depend only on the spec, never on the pool size.
+"""
+
+from __future__ import annotations
+
+import functools
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Callable
+
+from motionlearn.protocols.base import Cell, ProgressFn, RunResult, execute_run, plan, summarize
+from motionlearn.spec import ExperimentSpec
+
+
+@dataclass
+class ExperimentOutcome:
+    spec: ExperimentSpec
+    cells: list[Cell]
+    results: dict[tuple[int, int], RunResult]
+    summary: dict
+    wall_seconds: float
+
+
+@functools.lru_cache(maxsize=8)
+def _plan_cached(spec_json: str) -> tuple[ExperimentSpec, list[Cell]]:
+    spec = ExperimentSpec.model_validate_json(spec_json)
+    return spec, plan(spec)
+
+
+def _run_task(spec_json: str, cell_index: int, run_index: int) -> tuple[int, int, RunResult, float]:
+    spec, cells = _plan_cached(spec_json)
+    start = time.perf_counter()
+    result = execute_run(spec, cell_index, run_index, cells=cells)
+    return cell_index, run_index, result, time.perf_counter() - start
+
+
+def _init_worker() -> None:
+    # One process per core: keep each single-threaded so processes do not oversubscribe the cores.
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+def run_experiment(
+    spec: ExperimentSpec,
+    *,
+    workers: int | None = None,
+    on_run_done: Callable[[int, int], None] | None = None,
+    progress: ProgressFn | None = None,
+) -> ExperimentOutcome:
+    """Execute every run of ``spec`` and summarize. ``workers=1`` runs in this process (with in-run progress)."""
+    start = time.perf_counter()
+    cells = plan(spec)
+    tasks = [(c.index, r) for c in cells for r in range(spec.runs)]
+    workers = min(workers or default_workers(), len(tasks))
+    results: dict[tuple[int, int], RunResult] = {}
+    done = 0
+    if workers <= 1:
+        for cell_index, run_index in tasks:
+            results[(cell_index, run_index)] = execute_run(spec, cell_index, run_index, cells=cells, progress=progress)
+            done += 1
+            if on_run_done:
+                on_run_done(done, len(tasks))
+    else:
+        spec_json = spec.model_dump_json()
+        ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch/numba threads exist
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
+            futures = [pool.submit(_run_task, spec_json, c, r) for c, r in tasks]
+            for fut in as_completed(futures):
+                cell_index, run_index, result, _ = fut.result()
+                results[(cell_index, run_index)] = result
+                done += 1
+                if on_run_done:
+                    on_run_done(done, len(tasks))
+    summary = summarize(spec, results, cells)
+    return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)
