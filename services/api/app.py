@@ -1,0 +1,133 @@
+"""The FastAPI application: ``create_app(settings=None, store=None)``.
+
+Without a store, the app opens one from ``settings.db_url`` at start-up (lifespan), after
+checking that the database schema is the one this code expects: start-up fails with
+``SchemaMismatch`` otherwise (``motionlearn db upgrade`` for an older database).
+
+Every error is JSON ``{"detail": ...}``; a 422 lists each problem with its ``loc``
+and dotted ``field`` path, and its ``msg`` states the limit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+import anyio
+from fastapi import FastAPI, Request, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.datastructures import Headers
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from services.api.routes import dashboard, experiments, health, protocols, runs, trajectories
+from services.settings import Settings
+from services.store.abstract_store import AbstractStore, NotFound
+
+MAX_BODY_BYTES = 1 << 20
+MAX_CONCURRENT_WAITS = 64
+"""Long-polls blocked at once (each holds a thread); further ones queue for a thread."""
+
+
+def open_store(settings: Settings) -> AbstractStore:
+    """The SQLAlchemy store on ``settings.db_url`` once the database is at the code's schema revision
+    (``services.store.migrate.SchemaMismatch`` otherwise, saying what to do; also for a missing file)."""
+    from services.store.migrate import check_schema
+    from services.store.sqlalchemy_store import SqlAlchemyStore
+
+    check_schema(settings.db_url)
+    return SqlAlchemyStore(settings.db_url, check=False)
+
+
+def _field(loc: tuple[Any, ...] | list[Any]) -> str:
+    parts = [str(p) for p in loc]
+    if parts and parts[0] in ("body", "query", "path", "header"):
+        parts = parts[1:]
+    return ".".join(parts)
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    detail = []
+    for err in exc.errors():
+        item = {"loc": list(err.get("loc", ())), "field": _field(err.get("loc", ())), "msg": err.get("msg", ""),
+                "type": err.get("type", "")}
+        if "ctx" in err:
+            item["ctx"] = {k: v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+                           for k, v in err["ctx"].items()}
+        detail.append(item)
+    return JSONResponse(jsonable_encoder({"detail": detail}), status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+
+async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
+    return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_404_NOT_FOUND)
+
+
+async def _server_error(request: Request, exc: Exception) -> JSONResponse:
+    """JSON like every other error; Starlette re-raises the exception afterwards, so the server logs it."""
+    return JSONResponse({"detail": "internal server error"}, status_code=status.HTTP_500_INTERNAL_SERVER_ERROR)
+
+
+class _BodyLimit:
+    """Request bodies over ``limit`` bytes get a JSON 413 (FastAPI's own max_body_size answers a declared
+    Content-Length in plain text)."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        too_large = f"the request body exceeds the limit of {self.limit} bytes"
+        length = Headers(scope=scope).get("content-length", "")
+        if length.isdigit() and int(length) > self.limit:
+            await JSONResponse({"detail": too_large}, status_code=413)(scope, receive, send)
+            return
+        received = 0
+
+        async def limited_receive() -> Message:  # a body without a length (chunked) is counted as it comes
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.limit:
+                    raise HTTPException(413, too_large)  # inside the app: answered by its exception handler
+            return message
+
+        await self.app(scope, limited_receive, send)
+
+
+def create_app(settings: Settings | None = None, store: AbstractStore | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        own = store is None
+        app.state.store = await run_in_threadpool(open_store, settings) if own else store
+        app.state.wait_limiter = anyio.CapacityLimiter(MAX_CONCURRENT_WAITS)
+        try:
+            yield
+        finally:
+            opened, app.state.store = app.state.store, None
+            if own:
+                await run_in_threadpool(opened.close)
+
+    app = FastAPI(
+        title="motionlearn",
+        summary="Experiments in which simulated planar robot arms learn to reach targets",
+        version="0.1.0",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.store = store
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(NotFound, _not_found)
+    app.add_exception_handler(Exception, _server_error)
+    app.add_middleware(_BodyLimit, limit=MAX_BODY_BYTES)
+    for module in (experiments, runs, trajectories, protocols, health, dashboard):
+        app.include_router(module.router)
+    return app

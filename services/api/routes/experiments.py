@@ -1,0 +1,239 @@
+"""Experiments: submit, list, status (ETag + long-poll), results, runs, cancel."""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import Annotated, Any, Literal
+
+import anyio.to_thread
+from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
+
+from motionlearn.protocols.base import Cell, plan, summarize
+from motionlearn.spec import ExperimentSpec, SpecError
+from motionlearn.tables import summary_csv
+from services.api.deps import SettingsDep, StoreDep, etag_tokens, require_read, require_write
+from services.api.schemas import (
+    ErrorOut,
+    ExperimentCreated,
+    ExperimentList,
+    ExperimentOut,
+    ExperimentResults,
+    RunOut,
+    Status,
+    experiment_out,
+    finite,
+    run_fields,
+)
+from services.store.abstract_store import CANCELLED, TERMINAL, AbstractStore, ExperimentInfo
+
+MAX_CELLS = 10_000
+"""Cells one experiment may expand into (a sweep's grid is checked before it is expanded)."""
+MAX_RUNS = 100_000
+"""cells x runs of one experiment."""
+MAX_WAIT_SECONDS = 60.0
+
+NOT_FOUND = {404: {"model": ErrorOut, "description": "unknown experiment"}}
+
+router = APIRouter(prefix="/experiments", tags=["experiments"])
+
+
+def experiment_url(request: Request, experiment_id: str) -> str:
+    return str(request.url_for("get_experiment", experiment_id=experiment_id))
+
+
+def _out(request: Request, info: ExperimentInfo) -> ExperimentOut:
+    return experiment_out(info, experiment_url(request, info.id))
+
+
+# ------------------------------------------------------------------ validation
+
+
+def _spec_error(loc: tuple[Any, ...], message: str, type_: str = "spec_error") -> RequestValidationError:
+    return RequestValidationError([{"loc": ("body", *loc), "msg": message, "type": type_}])
+
+
+def validated_plan(spec: ExperimentSpec) -> list[Cell]:
+    """plan(spec) with its SpecError turned into a 422 naming the field; sizes bounded before any expansion."""
+    if spec.sweep:
+        grid = math.prod(len(values) for values in spec.sweep.values())
+        if grid > MAX_CELLS:
+            raise _spec_error(("sweep",), f"the sweep's grid has {grid} cells, more than the limit {MAX_CELLS}",
+                              "too_large")
+    try:
+        cells = plan(spec)
+    except SpecError as exc:
+        head, _, rest = exc.path.partition(".")
+        loc = (head, rest) if head in ("set", "sweep") and rest else (exc.path,)
+        raise _spec_error(loc, f"{exc.path}: {exc.message}") from None
+    if len(cells) * spec.runs > MAX_RUNS:
+        raise _spec_error(("runs",), f"{len(cells)} cells x {spec.runs} runs = {len(cells) * spec.runs} runs, "
+                                     f"more than the limit {MAX_RUNS}", "too_large")
+    return cells
+
+
+# ------------------------------------------------------------------ ETags
+
+
+def etag_for(version: int) -> str:
+    return f'"v{version}"'
+
+
+def etag_versions(if_none_match: str | None) -> set[int] | None:
+    """Versions named by an If-None-Match header; None for '*' (matches any)."""
+    tokens = etag_tokens(if_none_match)
+    if tokens is None:
+        return None
+    return {int(t[1:]) for t in tokens if t.startswith("v") and t[1:].isdigit()}
+
+
+# ------------------------------------------------------------------ endpoints
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=ExperimentCreated,
+    dependencies=[Depends(require_write)],
+    responses={
+        200: {"model": ExperimentCreated, "description": "an earlier request with this Idempotency-Key: same experiment"},
+        409: {"model": ErrorOut, "description": "Idempotency-Key already used with a different spec"},
+        422: {"description": "invalid spec: each error's loc / field names the field and msg its limit"},
+    },
+    summary="Submit an experiment",
+)
+def create_experiment(
+    spec: ExperimentSpec,
+    request: Request,
+    response: Response,
+    store: StoreDep,
+    settings: SettingsDep,
+    idempotency_key: Annotated[str | None, Header(max_length=200, description="retries with the same key return "
+                                                  "the same experiment")] = None,
+) -> ExperimentCreated:
+    """Validate the spec (including every cell's config), then queue its cells x runs. Nothing is written for a
+    rejected spec. Returns 202 with a Location header; 200 for a retry carrying an Idempotency-Key already used."""
+    cells = validated_plan(spec)
+    try:
+        info, created = store.create_experiment(
+            spec, len(cells), idempotency_key=idempotency_key or None, max_attempts=settings.max_attempts
+        )
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    url = experiment_url(request, info.id)
+    response.status_code = status.HTTP_202_ACCEPTED if created else status.HTTP_200_OK
+    response.headers["Location"] = url
+    return ExperimentCreated(id=info.id, url=url, status=info.status)
+
+
+@router.get("", response_model=ExperimentList, dependencies=[Depends(require_read)], summary="List experiments")
+def list_experiments(
+    request: Request,
+    store: StoreDep,
+    status_: Annotated[Status | None, Query(alias="status")] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> ExperimentList:
+    """Newest first, one page at a time."""
+    items, total = store.list_experiments(status=status_, limit=limit, offset=offset)
+    return ExperimentList(items=[_out(request, i) for i in items], total=total, limit=limit, offset=offset)
+
+
+@router.get(
+    "/{experiment_id}",
+    response_model=ExperimentOut,
+    dependencies=[Depends(require_read)],
+    responses={**NOT_FOUND, 304: {"description": "If-None-Match names the current version"}},
+    summary="Status and progress (ETag, long-poll)",
+)
+async def get_experiment(
+    experiment_id: str,
+    request: Request,
+    response: Response,
+    store: StoreDep,
+    wait: Annotated[float | None, Query(ge=0, le=MAX_WAIT_SECONDS, description="long-poll: wait up to this many "
+                                        "seconds for a version other than If-None-Match's (or the current)")] = None,
+    if_none_match: Annotated[str | None, Header()] = None,
+) -> Any:
+    info = await run_in_threadpool(store.get_experiment, experiment_id)
+    known = etag_versions(if_none_match)
+    if wait and info.status not in TERMINAL:  # a terminal experiment changes no more
+        base = info.version if not known or info.version in known else None
+        if base is not None:
+            info = await anyio.to_thread.run_sync(
+                partial(store.wait_for_change, experiment_id, base, wait), limiter=request.app.state.wait_limiter
+            )
+    headers = {"ETag": etag_for(info.version), "Cache-Control": "no-cache"}
+    if if_none_match is not None and (known is None or info.version in known):
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
+    response.headers.update(headers)
+    return _out(request, info)
+
+
+def summary_of(store: AbstractStore, experiment_id: str) -> tuple[ExperimentInfo, dict[str, Any]]:
+    """The experiment and summarize() of its succeeded runs (non-finite numbers kept, as in a local run)."""
+    info = store.get_experiment(experiment_id)
+    try:
+        cells = plan(info.spec)
+    except (SpecError, KeyError) as exc:  # the protocol changed or is not loaded here
+        raise HTTPException(status.HTTP_409_CONFLICT, f"the experiment no longer plans: {exc}") from None
+    return info, summarize(info.spec, store.experiment_results(experiment_id), cells)
+
+
+CSV_HEADER = "cell,label,group,metric,mean,std,n,values"
+
+
+@router.get(
+    "/{experiment_id}/results",
+    response_model=ExperimentResults,
+    dependencies=[Depends(require_read)],
+    responses={**NOT_FOUND, 200: {"content": {"text/csv": {"example": CSV_HEADER + "\n"}}}},
+    summary="Summary: mean ± std of each metric per cell (and group) over the succeeded runs",
+)
+def get_results(
+    experiment_id: str,
+    store: StoreDep,
+    fmt: Annotated[Literal["json", "csv"], Query(alias="format")] = "json",
+) -> Any:
+    info, summary = summary_of(store, experiment_id)
+    if fmt == "csv":  # CSV keeps inf and nan; JSON has no such numbers: null
+        return Response(
+            summary_csv(summary),
+            media_type="text/csv; charset=utf-8",
+            headers={"Content-Disposition": f'inline; filename="{experiment_id}-results.csv"'},
+        )
+    return finite({"experiment_id": info.id, "status": info.status, "complete": info.status in TERMINAL, **summary})
+
+
+@router.get(
+    "/{experiment_id}/runs",
+    response_model=list[RunOut],
+    dependencies=[Depends(require_read)],
+    responses=NOT_FOUND,
+    summary="The experiment's runs",
+)
+def list_runs(
+    experiment_id: str, request: Request, store: StoreDep, status_: Annotated[Status | None, Query(alias="status")] = None
+) -> list[RunOut]:
+    store.get_experiment(experiment_id)  # 404 for an unknown id
+    return [
+        RunOut(**run_fields(run, str(request.url_for("get_run", run_id=run.id))))
+        for run in store.list_runs(experiment_id)
+        if status_ is None or run.status == status_
+    ]
+
+
+@router.post(
+    "/{experiment_id}/cancel",
+    response_model=ExperimentOut,
+    dependencies=[Depends(require_write)],
+    responses={**NOT_FOUND, 409: {"model": ErrorOut, "description": "the experiment already finished"}},
+    summary="Cancel: queued and running runs become cancelled at once (workers stop theirs)",
+)
+def cancel_experiment(experiment_id: str, request: Request, store: StoreDep) -> ExperimentOut:
+    info = store.get_experiment(experiment_id)
+    if info.status in TERMINAL and info.status != CANCELLED:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"experiment {experiment_id} already {info.status}")
+    return _out(request, store.cancel_experiment(experiment_id))

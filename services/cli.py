@@ -1,0 +1,509 @@
+"""The service commands of ``motionlearn``: run the service, and talk to it over HTTP.
+
+``register(app)`` adds them to the ``motionlearn`` Typer app:
+
+- ``serve``: the embedded default: upgrade the database, start a local Ray and the queue
+  worker (in a thread) and the API (uvicorn), all in this process;
+- ``api`` / ``worker``: one of the two, for deployments (the database must be upgraded:
+  ``db upgrade``); ``db upgrade`` / ``db backup PATH``;
+- ``submit``, ``status``, ``list``, ``results``, ``weights``, ``cancel``: clients of the API at
+  ``--server`` (or ``MOTIONLEARN_URL``, default http://127.0.0.1:8000).
+
+Heavy modules (fastapi, uvicorn, ray, sqlalchemy, httpx, pydantic) are imported inside the
+commands, so ``motionlearn --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Iterator, Optional
+
+import typer
+
+if TYPE_CHECKING:
+    from rich.table import Table
+
+    from services.client import Client
+    from services.settings import Settings
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+TERMINAL = ("succeeded", "failed", "cancelled")
+FOLLOW_WAIT_SECONDS = 30.0
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+ServerOpt = Annotated[str, typer.Option("--server", envvar="MOTIONLEARN_URL", help="URL of the motionlearn API")]
+TokenOpt = Annotated[
+    Optional[str],
+    typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", help="bearer token, if the server requires one",
+                 show_default=False),
+]
+DataDirOpt = Annotated[
+    Optional[Path],
+    typer.Option("--data-dir", help="folder of the SQLite file (default: MOTIONLEARN_DATA_DIR or ./data)",
+                 show_default=False),
+]
+DatabaseUrlOpt = Annotated[
+    Optional[str],
+    typer.Option("--database-url", help="sqlite:///path/file.sqlite (overrides --data-dir)", show_default=False),
+]
+HostOpt = Annotated[Optional[str], typer.Option("--host", help="address to bind (default: 127.0.0.1)",
+                                                show_default=False)]
+PortOpt = Annotated[Optional[int], typer.Option("--port", help="port (default: 8000)", show_default=False)]
+
+
+def _fail(message: str, code: int = 1) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _err():
+    from rich.console import Console
+
+    return Console(stderr=True, soft_wrap=True)
+
+
+def _settings(**overrides: Any) -> Settings:
+    """Settings from the environment (MOTIONLEARN_*), with the options that were given on top."""
+    from pydantic import ValidationError
+
+    from services.settings import Settings
+
+    try:
+        return Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as exc:
+        _fail(str(exc), 2)
+
+
+def _logging(level: str) -> None:
+    """Our loggers at ``level``; other libraries' (alembic...) at warnings only."""
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("motionlearn").setLevel(level.upper())
+
+
+# ------------------------------------------------------------------ running the service
+
+
+def _open_store(settings: Settings, *, upgrade: bool):
+    """The store on settings.db_url: migrated first (``serve``), or only checked to be current (``api``, ``worker``)."""
+    from services.api.app import open_store
+    from services.store import migrate
+
+    try:
+        if upgrade:
+            migrate.upgrade(settings.db_url)
+        return open_store(settings)
+    except migrate.SchemaMismatch as exc:
+        _fail(str(exc))
+
+
+def _announce(settings: Settings, worker: str) -> None:
+    err = _err()
+    url = f"http://{settings.host}:{settings.port}"
+    err.print(f"motionlearn API listening on [bold]{url}[/] (docs: {url}/docs)")
+    if settings.host in LOOPBACK:
+        err.print("  binds 127.0.0.1 by default: only this machine can connect (--host 0.0.0.0 to expose it)")
+    elif not settings.api_token:
+        err.print("  [yellow]warning[/]: exposed beyond this machine without MOTIONLEARN_API_TOKEN: anyone who can "
+                  "reach it can submit and cancel experiments")
+    err.print(f"  database: {settings.db_url}")
+    err.print(f"  worker: {worker}")
+
+
+def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
+    """Serve until Ctrl-C or SIGTERM, then return (so that the caller's clean-up runs; exit status 0)."""
+    import signal
+
+    import uvicorn
+
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
+                            timeout_graceful_shutdown=5)
+    # uvicorn shuts down on SIGINT/SIGTERM, then raises the signal again; SIGTERM's default action would end
+    # the process there, skipping the worker's stop: make both an exception
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        uvicorn.Server(config).run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def serve(
+    host: HostOpt = None,
+    port: PortOpt = None,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+    worker: Annotated[bool, typer.Option("--worker/--no-worker", "--workers/--no-workers",
+                                         help="run the queue worker and a local Ray in this process")] = True,
+    num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the local Ray (default: all)",
+                                                    show_default=False)] = None,
+    log_level: Annotated[str, typer.Option("--log-level")] = "info",
+) -> None:
+    """Run the whole service in this process: database upgrade, local Ray + queue worker, and the API."""
+    settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url, ray_num_cpus=num_cpus)
+    _logging(log_level)
+    store = _open_store(settings, upgrade=True)
+    stop = thread = None
+    started_ray = False
+    if worker:
+        import ray
+
+        from services.worker.queue_worker import QueueWorker
+
+        started_ray = not ray.is_initialized()
+        thread, stop = QueueWorker(store, settings).start_in_thread()  # connects Ray here, in the main thread
+        where = settings.ray_address or f"local Ray, {int(ray.cluster_resources().get('CPU', 0))} CPUs"
+    else:
+        where = "none in this process (--no-worker): run `motionlearn worker` against the same database"
+    from services.api.app import create_app
+
+    _announce(settings, where)
+    try:
+        _run_uvicorn(create_app(settings, store), settings, log_level)
+    finally:
+        if stop is not None:
+            _err().print("stopping the worker (runs in flight go back to the queue)")
+            stop.set()
+            thread.join(timeout=60)
+        if started_ray:
+            import ray
+
+            ray.shutdown()
+        store.close()
+
+
+def api(
+    host: HostOpt = None,
+    port: PortOpt = None,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+    log_level: Annotated[str, typer.Option("--log-level")] = "info",
+) -> None:
+    """Run the API only (the database must be at the current schema: `motionlearn db upgrade`)."""
+    settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url)
+    _logging(log_level)
+    store = _open_store(settings, upgrade=False)
+    from services.api.app import create_app
+
+    _announce(settings, "not in this process: run `motionlearn worker` against the same database")
+    try:
+        _run_uvicorn(create_app(settings, store), settings, log_level)
+    finally:
+        store.close()
+
+
+def worker(
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+    ray_address: Annotated[Optional[str], typer.Option("--ray-address", help="join this Ray cluster "
+                           "(default: RAY_ADDRESS, else a local Ray)", show_default=False)] = None,
+    num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of a local Ray (default: all)",
+                                                    show_default=False)] = None,
+    log_level: Annotated[str, typer.Option("--log-level")] = "info",
+) -> None:
+    """Run the queue worker only: lease queued runs and execute them on Ray until Ctrl-C / SIGTERM."""
+    import signal
+
+    from services.worker.queue_worker import QueueWorker
+
+    settings = _settings(data_dir=data_dir, database_url=database_url, ray_address=ray_address,
+                         ray_num_cpus=num_cpus)
+    _logging(log_level)
+    store = _open_store(settings, upgrade=False)
+    queue_worker = QueueWorker(store, settings)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        _err().print("stopping: runs in flight go back to the queue")
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+    _err().print(f"motionlearn worker {queue_worker.owner} on {settings.db_url}")
+    try:
+        queue_worker.run_forever(stop)
+    finally:
+        store.close()
+    _err().print(f"worker stopped ({queue_worker.completed} runs completed)")
+
+
+def db_upgrade(data_dir: DataDirOpt = None, database_url: DatabaseUrlOpt = None) -> None:
+    """Create the database (and its folder) if needed and migrate it to the current schema."""
+    from services.store import migrate
+
+    settings = _settings(data_dir=data_dir, database_url=database_url)
+    try:
+        revision = migrate.upgrade(settings.db_url)
+    except migrate.SchemaMismatch as exc:
+        _fail(str(exc))
+    typer.echo(f"database {settings.db_url} at revision {revision}")
+
+
+def db_backup(
+    path: Annotated[Path, typer.Argument(help="the copy to write")],
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """Write a consistent copy of the live database (the service may keep running)."""
+    from services.store import migrate
+
+    settings = _settings(data_dir=data_dir, database_url=database_url)
+    try:
+        written = migrate.backup(settings.db_url, path)
+    except FileNotFoundError as exc:
+        _fail(str(exc))
+    typer.echo(f"backup written to {written}")
+
+
+# ------------------------------------------------------------------ clients of the API
+
+
+@contextmanager
+def _client(server: str, token: str | None) -> Iterator[Client]:
+    """A Client; API errors and unreachable servers end the command with a message (exit 2 for a 422, else 1)."""
+    import httpx
+
+    from services.client import ApiError, Client, format_detail
+
+    client = Client(server, token)
+    try:
+        yield client
+    except ApiError as exc:
+        _fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
+    except httpx.TransportError as exc:
+        _fail(f"cannot reach the motionlearn API at {client.url} ({exc.__class__.__name__}: {exc}); "
+              "is `motionlearn serve` running? (--server / MOTIONLEARN_URL)")
+    finally:
+        client.close()
+
+
+def render_summary_table(summary: dict[str, Any]) -> Table:
+    """The results table: one row per cell (and group), one column per metric as mean ± std."""
+    from motionlearn.tables import summary_table
+
+    return summary_table(summary)
+
+
+def _spec_document(spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str],
+                   name: str | None) -> dict[str, Any]:
+    """The POST /experiments body: a spec file or a protocol name, with the options on top (the server validates)."""
+    from motionlearn.spec import SpecError, parse_set_args
+
+    path = Path(spec_or_protocol)
+    if spec_or_protocol.endswith(".json") or path.is_file():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            _fail(f"cannot read the spec {path}: {exc}", 2)
+        if not isinstance(data, dict):
+            _fail(f"{path} must hold a JSON object (an experiment spec)", 2)
+    else:
+        data = {"protocol": spec_or_protocol}
+    try:
+        overrides = parse_set_args(sets)
+    except SpecError as exc:
+        _fail(f"--set {exc.path}: {exc.message}", 2)
+    if overrides:
+        data["set"] = {**data.get("set", {}), **overrides}
+    for key, value in (("runs", runs), ("seed", seed), ("name", name)):
+        if value is not None:
+            data[key] = value
+    return data
+
+
+def _progress_text(info: dict[str, Any]) -> str:
+    p = info["progress"]
+    text = (f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs "
+            f"({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)")
+    running = p.get("running") or {}
+    if running:
+        text += " · " + " ".join(f"{k} {v}" for k, v in running.items())
+    return text
+
+
+def follow(client: Client, experiment_id: str) -> dict[str, Any]:
+    """Show the experiment's progress until it is finished (long-polls with its ETag); returns its last state."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    err = _err()
+    info, etag = client.experiment(experiment_id)
+    last = None
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, disable=not err.is_terminal) as bar:
+        task = bar.add_task("", total=info["progress"]["runs_total"])
+        while True:
+            text = _progress_text(info)
+            bar.update(task, description=text, completed=info["progress"]["runs_done"])
+            if not err.is_terminal and text != last:  # logs and pipes: one line per change
+                err.print(text, highlight=False)
+            last = text
+            if info["status"] in TERMINAL:
+                return info
+            body, etag = client.experiment(experiment_id, wait=FOLLOW_WAIT_SECONDS, etag=etag)
+            info = body if body is not None else info
+
+
+def submit(
+    spec: Annotated[str, typer.Argument(help="a spec .json file, or a protocol name (GET /protocols)")],
+    runs: Annotated[Optional[int], typer.Option("--runs", "-n", help="repetitions per cell", show_default=False)] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", "-s", help="experiment seed", show_default=False)] = None,
+    set_: Annotated[list[str], typer.Option("--set", help="override a field: key=value (repeatable)")] = [],
+    name: Annotated[Optional[str], typer.Option("--name", help="a name for the experiment", show_default=False)] = None,
+    follow_: Annotated[bool, typer.Option("--follow", "-f", help="show progress until it finishes, then the "
+                                          "results; exit 1 if it failed or was cancelled")] = False,
+    idempotency_key: Annotated[Optional[str], typer.Option("--idempotency-key", help="resubmitting with the same "
+                               "key returns the same experiment (default: a fresh one)", show_default=False)] = None,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """Submit an experiment to the service and print its id."""
+    document = _spec_document(spec, runs, seed, set_, name)
+    with _client(server, token) as client:
+        created = client.submit(document, idempotency_key=idempotency_key)
+        typer.echo(created["id"])
+        if not follow_:
+            _err().print(f"{created['status']}: follow it with `motionlearn status {created['id']}`", highlight=False)
+            return
+        try:
+            info = follow(client, created["id"])
+        except KeyboardInterrupt:
+            _err().print(f"stopped following; the experiment goes on (`motionlearn status {created['id']}`)")
+            raise typer.Exit(130) from None
+        _print_results(client, created["id"])
+    if info["status"] != "succeeded":
+        _fail(f"experiment {created['id']} {info['status']}" + (f": {info['error']}" if info.get("error") else ""))
+
+
+def _print_results(client: Client, experiment_id: str) -> None:
+    from rich.console import Console
+
+    summary = client.results(experiment_id)
+    if summary["rows"]:
+        Console().print(render_summary_table(summary))
+    if not summary["complete"]:
+        _err().print(f"{summary['status']}: the table covers the runs that succeeded so far")
+
+
+def _when(value: str | None) -> str:
+    return value.replace("T", " ")[:19] if value else "-"
+
+
+def status(
+    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """Status and progress of an experiment."""
+    from rich.console import Console
+    from rich.table import Table
+
+    with _client(server, token) as client:
+        info, _ = client.experiment(experiment_id)
+    if as_json:
+        typer.echo(json.dumps(info, indent=1))
+        return
+    grid = Table.grid(padding=(0, 2))
+    spec = info["spec"]
+    for key, value in (
+        ("id", info["id"]),
+        ("name", info["name"] or "-"),
+        ("protocol", f"{info['protocol']} ({spec['runs']} runs per cell, seed {spec['seed']})"),
+        ("status", _progress_text(info)),
+        ("created", _when(info["created_at"])),
+        ("finished", _when(info["finished_at"])),
+    ):
+        grid.add_row(f"[bold]{key}[/]", str(value))
+    if info.get("error"):
+        grid.add_row("[bold]error[/]", info["error"])
+    Console().print(grid)
+
+
+def list_(
+    status_: Annotated[Optional[str], typer.Option("--status", help="queued, running, succeeded, failed or cancelled",
+                                                   show_default=False)] = None,
+    limit: Annotated[int, typer.Option("--limit")] = 20,
+    offset: Annotated[int, typer.Option("--offset")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """List experiments, newest first."""
+    from rich.console import Console
+    from rich.table import Table
+
+    with _client(server, token) as client:
+        page = client.experiments(status=status_, limit=limit, offset=offset)
+    if as_json:
+        typer.echo(json.dumps(page, indent=1))
+        return
+    shown = f"{offset + 1}-{offset + len(page['items'])}" if page["items"] else "none"
+    table = Table(title=f"experiments ({shown} of {page['total']})")
+    for column in ("id", "name", "protocol", "status", "runs", "created"):
+        table.add_column(column, no_wrap=column == "id")
+    for item in page["items"]:
+        p = item["progress"]
+        table.add_row(item["id"], item["name"] or "", item["protocol"], item["status"],
+                      f"{p['runs_done']}/{p['runs_total']}", _when(item["created_at"]))
+    Console().print(table)
+
+
+def results(
+    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    format_: Annotated[str, typer.Option("--format", help="table, json or csv")] = "table",
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """The experiment's summary: mean ± std of each metric per cell (and group) over its runs."""
+    if format_ not in ("table", "json", "csv"):
+        _fail(f"--format must be table, json or csv, not {format_!r}", 2)
+    with _client(server, token) as client:
+        if format_ == "csv":
+            typer.echo(client.results_csv(experiment_id), nl=False)
+        elif format_ == "json":
+            typer.echo(json.dumps(client.results(experiment_id), indent=1))
+        else:
+            _print_results(client, experiment_id)
+
+
+def weights(
+    run_id: Annotated[str, typer.Argument(help="run id (see GET /experiments/{id}/runs)")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="file to write")],
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """Download a run's trained networks (state_dict bytes), verifying their sha256."""
+    with _client(server, token) as client:
+        try:
+            digest = client.download_weights(run_id, out)
+        except ValueError as exc:
+            _fail(str(exc))
+    typer.echo(f"{out}: {out.stat().st_size} bytes, sha256 {digest} (verified)")
+
+
+def cancel(
+    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """Cancel an experiment: its queued and running runs become cancelled at once (workers stop theirs)."""
+    with _client(server, token) as client:
+        info = client.cancel(experiment_id)
+    p = info["progress"]
+    typer.echo(f"{experiment_id}: {info['status']} ({p['runs_cancelled']} runs cancelled, "
+               f"{p['runs_succeeded']} had succeeded)")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the service commands to the ``motionlearn`` app."""
+    for name, fn in (("serve", serve), ("api", api), ("worker", worker), ("submit", submit), ("status", status),
+                     ("list", list_), ("results", results), ("weights", weights), ("cancel", cancel)):
+        app.command(name)(fn)
+    db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)
+    db.command("upgrade")(db_upgrade)
+    db.command("backup")(db_backup)
+    app.add_typer(db, name="db")

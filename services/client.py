@@ -1,0 +1,157 @@
+"""A small httpx client of the motionlearn API (used by the CLI's service commands)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import uuid
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+URL_ENV = "MOTIONLEARN_URL"
+TOKEN_ENV = "MOTIONLEARN_API_TOKEN"
+
+
+class ApiError(Exception):
+    """A non-2xx answer: its status code and the JSON ``detail``."""
+
+    def __init__(self, status_code: int, detail: Any):
+        self.status_code = status_code
+        self.detail = detail
+        super().__init__(f"HTTP {status_code}: {format_detail(detail)}")
+
+
+def format_detail(detail: Any) -> str:
+    """One line per problem; a 422's errors as ``field: message``."""
+    if isinstance(detail, list):
+        lines = []
+        for err in detail:
+            if isinstance(err, dict):
+                field = err.get("field") or ".".join(str(p) for p in err.get("loc", ()))
+                msg = str(err.get("msg", ""))
+                lines.append(msg if msg.startswith(f"{field}:") or not field else f"{field}: {msg}")
+            else:
+                lines.append(str(err))
+        return "\n".join(lines)
+    return str(detail)
+
+
+class Client:
+    """``Client(url, token)``: each method is one request; errors raise ApiError (or httpx.TransportError)."""
+
+    def __init__(self, url: str | None = None, token: str | None = None, timeout: float = 30.0,
+                 transport: httpx.BaseTransport | None = None):
+        self.url = (url or os.environ.get(URL_ENV) or DEFAULT_URL).rstrip("/")
+        token = token if token is not None else os.environ.get(TOKEN_ENV)
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self.http = httpx.Client(
+            base_url=self.url,
+            headers=headers,
+            timeout=timeout,
+            # retries of failed connections only; a submit is safe to retry thanks to its Idempotency-Key
+            transport=transport or httpx.HTTPTransport(retries=2),
+        )
+
+    def close(self) -> None:
+        self.http.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- plumbing
+
+    def _check(self, response: httpx.Response) -> httpx.Response:
+        if response.status_code >= 400:
+            try:
+                detail = response.json().get("detail", response.text)
+            except ValueError:
+                detail = response.text or response.reason_phrase
+            raise ApiError(response.status_code, detail)
+        return response
+
+    def _get(self, path: str, **kwargs: Any) -> Any:
+        return self._check(self.http.get(path, **kwargs)).json()
+
+    # ---------------------------------------------------------------- endpoints
+
+    def submit(self, spec: dict[str, Any], idempotency_key: str | None = None) -> dict[str, Any]:
+        """POST /experiments; the same key (a fresh one by default) makes retries return the same experiment."""
+        key = idempotency_key or uuid.uuid4().hex
+        return self._check(self.http.post("/experiments", json=spec, headers={"Idempotency-Key": key})).json()
+
+    def experiment(self, experiment_id: str, *, wait: float | None = None, etag: str | None = None
+                   ) -> tuple[dict[str, Any] | None, str | None]:
+        """GET /experiments/{id}: (body, ETag); body None when ``etag`` is still current (304).
+
+        With ``wait``, the server holds the request until the experiment changes or ``wait`` seconds pass.
+        """
+        params = {"wait": wait} if wait else None
+        headers = {"If-None-Match": etag} if etag else None
+        kwargs: dict[str, Any] = {"params": params, "headers": headers}
+        if wait:  # the server may hold the answer for ``wait`` seconds
+            kwargs["timeout"] = httpx.Timeout((self.http.timeout.read or 30.0) + wait)
+        response = self._check(self.http.get(f"/experiments/{experiment_id}", **kwargs))
+        if response.status_code == 304:
+            return None, response.headers.get("ETag", etag)
+        return response.json(), response.headers.get("ETag")
+
+    def experiments(self, status: str | None = None, limit: int = 50, offset: int = 0) -> dict[str, Any]:
+        params: dict[str, Any] = {"limit": limit, "offset": offset}
+        if status:
+            params["status"] = status
+        return self._get("/experiments", params=params)
+
+    def results(self, experiment_id: str) -> dict[str, Any]:
+        return self._get(f"/experiments/{experiment_id}/results")
+
+    def results_csv(self, experiment_id: str) -> str:
+        return self._check(self.http.get(f"/experiments/{experiment_id}/results", params={"format": "csv"})).text
+
+    def runs(self, experiment_id: str) -> list[dict[str, Any]]:
+        return self._get(f"/experiments/{experiment_id}/runs")
+
+    def run(self, run_id: str) -> dict[str, Any]:
+        return self._get(f"/runs/{run_id}")
+
+    def cancel(self, experiment_id: str) -> dict[str, Any]:
+        return self._check(self.http.post(f"/experiments/{experiment_id}/cancel")).json()
+
+    def protocols(self) -> dict[str, Any]:
+        return self._get("/protocols")
+
+    def health(self) -> dict[str, Any]:
+        response = self.http.get("/healthz")
+        if response.status_code == 503:
+            return response.json()
+        return self._check(response).json()
+
+    def download_weights(self, run_id: str, out: Path) -> str:
+        """Stream GET /runs/{id}/weights into ``out``; verify the sha256 the server states; return it.
+
+        The file appears only once complete and verified (written beside it, then renamed).
+        """
+        out = Path(out)
+        partial = out.with_name(out.name + ".part")
+        digest = hashlib.sha256()
+        with self.http.stream("GET", f"/runs/{run_id}/weights") as response:
+            if response.status_code >= 400:
+                response.read()
+                self._check(response)
+            expected = response.headers.get("X-Content-SHA256") or response.headers.get("ETag", "").strip('"')
+            with partial.open("wb") as fh:
+                for chunk in response.iter_bytes():
+                    digest.update(chunk)
+                    fh.write(chunk)
+        actual = digest.hexdigest()
+        if not expected or actual != expected.lower():
+            partial.unlink(missing_ok=True)
+            raise ValueError(f"sha256 mismatch for run {run_id}: the server states {expected or 'nothing'}, "
+                             f"the download is {actual}")
+        partial.replace(out)
+        return actual
