@@ -17,29 +17,16 @@ app = typer.Typer(
 )
 
 
-def build_spec(protocol: str, runs: Optional[int], seed: Optional[int], sets: list[str], name: str | None = None,
-               base: dict | None = None):
-    """The ExperimentSpec for a protocol name (or a loaded JSON spec) plus CLI overrides; exits 2 naming the field."""
+def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional[int] = None,
+               sets: list[str] = (), name: str | None = None):
+    """The validated ExperimentSpec for a protocol name or spec file plus CLI options; exits 2 naming the field."""
     from pydantic import ValidationError
 
     from motionlearn.protocols.base import plan
-    from motionlearn.spec import ExperimentSpec, SpecError, parse_set_args
+    from motionlearn.spec import ExperimentSpec, SpecError, spec_document
 
-    data = dict(base or {"protocol": protocol})
     try:
-        overrides = parse_set_args(sets)
-    except SpecError as exc:
-        _fail(f"--set {exc.path}: {exc.message}")
-    if overrides:
-        data["set"] = {**data.get("set", {}), **overrides}
-    if runs is not None:
-        data["runs"] = runs
-    if seed is not None:
-        data["seed"] = seed
-    if name is not None:
-        data["name"] = name
-    try:
-        spec = ExperimentSpec.model_validate(data)
+        spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name))
         plan(spec)  # validates every cell before any work starts
     except ValidationError as exc:
         err = exc.errors()[0]
@@ -71,10 +58,7 @@ def run(
     from motionlearn.runner import run_experiment
     from motionlearn.tables import console, summary_table
 
-    base = None
-    if protocol.endswith(".json"):
-        base = json.loads(Path(protocol).read_text())
-    spec = build_spec(protocol, runs, seed, set_, base=base)
+    spec = build_spec(protocol, runs, seed, set_)
     err = Console(stderr=True)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:

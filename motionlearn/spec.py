@@ -301,3 +301,39 @@ def parse_set_args(items: list[str]) -> dict[str, Any]:
         key, raw = item.split("=", 1)
         out[key.strip()] = parse_set_value(raw.strip())
     return out
+
+
+def spec_document(
+    spec_or_protocol: str,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    sets: list[str] | tuple[str, ...] = (),
+    name: str | None = None,
+) -> dict[str, Any]:
+    """The JSON body of an experiment from CLI pieces: a protocol name or a spec .json file, options on top.
+
+    Not validated yet (the caller validates, or the server does); raises SpecError for an unreadable file or --set.
+    """
+    from pathlib import Path
+
+    path = Path(spec_or_protocol)
+    if spec_or_protocol.endswith(".json") or path.is_file():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise SpecError(str(path), f"cannot read the spec: {exc}") from None
+        if not isinstance(data, dict):
+            raise SpecError(str(path), "must hold a JSON object (an experiment spec)")
+    else:
+        data = {"protocol": spec_or_protocol}
+    try:
+        overrides = parse_set_args(list(sets))
+    except SpecError as exc:
+        raise SpecError(f"--set {exc.path}", exc.message) from None
+    if overrides:
+        data["set"] = {**data.get("set", {}), **overrides}
+    for key, value in (("runs", runs), ("seed", seed), ("name", name)):
+        if value is not None:
+            data[key] = value
+    return data

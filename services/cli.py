@@ -281,38 +281,15 @@ def _client(server: str, token: str | None) -> Iterator[Client]:
         client.close()
 
 
-def render_summary_table(summary: dict[str, Any]) -> Table:
-    """The results table: one row per cell (and group), one column per metric as mean ± std."""
-    from motionlearn.tables import summary_table
-
-    return summary_table(summary)
-
-
 def _spec_document(spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str],
                    name: str | None) -> dict[str, Any]:
-    """The POST /experiments body: a spec file or a protocol name, with the options on top (the server validates)."""
-    from motionlearn.spec import SpecError, parse_set_args
+    """The POST /experiments body (the server validates it)."""
+    from motionlearn.spec import SpecError, spec_document
 
-    path = Path(spec_or_protocol)
-    if spec_or_protocol.endswith(".json") or path.is_file():
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            _fail(f"cannot read the spec {path}: {exc}", 2)
-        if not isinstance(data, dict):
-            _fail(f"{path} must hold a JSON object (an experiment spec)", 2)
-    else:
-        data = {"protocol": spec_or_protocol}
     try:
-        overrides = parse_set_args(sets)
+        return spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name)
     except SpecError as exc:
-        _fail(f"--set {exc.path}: {exc.message}", 2)
-    if overrides:
-        data["set"] = {**data.get("set", {}), **overrides}
-    for key, value in (("runs", runs), ("seed", seed), ("name", name)):
-        if value is not None:
-            data[key] = value
-    return data
+        _fail(str(exc), 2)
 
 
 def _progress_text(info: dict[str, Any]) -> str:
@@ -379,11 +356,11 @@ def submit(
 
 
 def _print_results(client: Client, experiment_id: str) -> None:
-    from rich.console import Console
+    from motionlearn.tables import console, summary_table
 
     summary = client.results(experiment_id)
     if summary["rows"]:
-        Console().print(render_summary_table(summary))
+        console().print(summary_table(summary))
     if not summary["complete"]:
         _err().print(f"{summary['status']}: the table covers the runs that succeeded so far")
 
