@@ -209,6 +209,7 @@ def worker(
     import signal
 
     from services.worker.queue_worker import QueueWorker
+    from services.worker.ray_runner import connect
 
     settings = _settings(data_dir=data_dir, database_url=database_url, ray_address=ray_address,
                          ray_num_cpus=num_cpus)
@@ -216,6 +217,7 @@ def worker(
     store = _open_store(settings, upgrade=False)
     queue_worker = QueueWorker(store, settings)
     stop = threading.Event()
+    connect(settings)  # before our handlers: ray.init installs a SIGTERM handler of its own
 
     def _on_signal(signum: int, _frame: Any) -> None:
         _err().print("stopping: runs in flight go back to the queue")

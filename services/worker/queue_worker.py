@@ -1,0 +1,494 @@
+"""The queue worker: leases runs from the store and executes each as one Ray task.
+
+Loop (one process, one thread; the store is the only shared state):
+
+1. ``requeue_expired()`` (at most once a second): runs of dead workers go back to the queue.
+2. While fewer runs are in flight than the cluster has CPUs, ``claim_run(owner, lease)``
+   and submit the run as one ``run_task`` (``num_cpus=1, max_retries=0``).
+3. ``ray.wait`` (short timeout) collects finished tasks; results are written by the
+   worker, never by the task: ``complete_run`` on success, ``fail_run`` with the
+   error text and a back-off of ``retry_backoff_seconds * 2**(attempt-1)`` on an
+   exception (the store requeues below the attempt cap, else the run fails). Every
+   write is fenced by the lease: a ``StaleLease`` drops the run.
+4. The progress board is drained: the latest progress of each run is sent with its
+   next heartbeat, checkpoints are stored with ``save_checkpoint``.
+5. Heartbeats: every ``heartbeat_seconds`` per in-flight run (sooner, at most every
+   ``progress_seconds``, when it has new progress). ``heartbeat`` returning False
+   (lease lost, experiment cancelled), or the run showing up in
+   ``cancelled_run_ids`` (checked every ``poll_seconds``), cancels the task with
+   ``ray.cancel(force=True)`` and drops it without another write.
+
+Stop (``stop_event``, SIGTERM/SIGINT under ``main``): claiming stops; in-flight
+runs get ``stop_grace_seconds`` (default 0) to finish; results already finished
+are still written; the rest are cancelled, their latest checkpoint is stored, and
+each run is handed back to the queue at once with ``store.release_run(claim)``
+(no attempt used; the next claim gets the checkpoint and resumes) instead of
+waiting ``lease_seconds`` for the lease to expire (which would use an attempt).
+A worker killed without a graceful stop leaves its leases to expire:
+``requeue_expired`` (here and in every claim) returns those runs to the queue.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from typing import Any
+
+import ray
+
+from services.store.abstract_store import QUEUED, RUNNING, AbstractStore, ClaimedRun, StaleLease
+from services.worker import ray_runner
+
+log = logging.getLogger("motionlearn.worker")
+
+MAX_CONSECUTIVE_ERRORS = 20
+STORE_RETRY_PAUSES = (0.2, 1.0, 3.0)
+"""Pauses between attempts to store a finished run's result when the database errs transiently."""
+
+
+def _transient(exc: BaseException) -> bool:
+    """A database error worth retrying (locked, disk I/O, connection lost), not a bad result."""
+    try:
+        from sqlalchemy.exc import DBAPIError, OperationalError
+    except ImportError:   # pragma: no cover
+        return False
+    return isinstance(exc, OperationalError) or (isinstance(exc, DBAPIError) and exc.connection_invalidated)
+
+
+@dataclass
+class _InFlight:
+    claim: ClaimedRun
+    ref: Any
+    key: tuple[str, int]
+    submitted: float
+    last_heartbeat: float
+    progress: dict[str, Any] | None = None
+    progress_dirty: bool = False
+
+
+def default_owner() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+
+
+class QueueWorker:
+    """Executes queued runs on Ray. ``store``: an AbstractStore; ``settings``: services.settings.Settings."""
+
+    def __init__(
+        self,
+        store: AbstractStore,
+        settings: Any,
+        *,
+        owner: str | None = None,
+        progress_seconds: float | None = None,
+        wait_seconds: float = 0.1,
+        stop_grace_seconds: float = 0.0,
+        extra_protocols: tuple[str, ...] | None = None,
+    ) -> None:
+        self.store = store
+        self.settings = settings
+        self.owner = owner or default_owner()
+        self.lease_seconds = float(settings.lease_seconds)
+        self.heartbeat_seconds = float(settings.heartbeat_seconds)
+        self.progress_seconds = float(progress_seconds if progress_seconds is not None
+                                      else min(1.0, self.heartbeat_seconds))
+        self.poll_seconds = float(settings.poll_seconds)
+        self.backoff_seconds = float(settings.retry_backoff_seconds)
+        self.wait_seconds = wait_seconds
+        self.stop_grace_seconds = stop_grace_seconds
+        self.extra_protocols = (ray_runner.extra_protocol_modules() if extra_protocols is None
+                                else tuple(extra_protocols))
+        ray_runner.load_extra_protocols(self.extra_protocols)  # the driver parses specs of these protocols too
+        self._inflight: dict[Any, _InFlight] = {}   # ObjectRef -> run
+        self._by_key: dict[tuple[str, int], _InFlight] = {}
+        self._board: Any = None
+        self._board_ref: Any = None
+        self._capacity = 0
+        self._capacity_at = -float("inf")
+        self._next_claim = 0.0
+        self._next_requeue = 0.0
+        self._next_cancel_check = 0.0
+        self._next_drain = 0.0
+        self._queue_seen_empty = False
+        self._errors = 0
+        self.completed = 0
+        self.failed_attempts = 0
+        if self.lease_seconds <= self.heartbeat_seconds:
+            log.warning("lease_seconds (%s) should be well above heartbeat_seconds (%s)",
+                        self.lease_seconds, self.heartbeat_seconds)
+
+    # ------------------------------------------------------------ public API
+
+    @property
+    def in_flight(self) -> int:
+        """Runs submitted and not yet finished, cancelled or released."""
+        return len(self._inflight)
+
+    def run_forever(self, stop_event: threading.Event | None = None) -> None:
+        """Process the queue until ``stop_event`` is set, then stop gracefully."""
+        stop_event = stop_event or threading.Event()
+        self._start()
+        log.info("worker %s processing the queue (%d CPUs)", self.owner, self._capacity)
+        try:
+            while not stop_event.is_set():
+                self._guarded_step(stop_event)
+        finally:
+            self._stop()
+
+    def run_until_idle(self, timeout: float | None = None, stop_event: threading.Event | None = None) -> bool:
+        """Process until nothing is queued (or waiting to retry) and nothing is in flight.
+
+        Returns True when idle, False on timeout or stop (in-flight runs are then stopped
+        as on a graceful stop).
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        self._start()
+        try:
+            while True:
+                if stop_event is not None and stop_event.is_set():
+                    return False
+                if deadline is not None and time.monotonic() >= deadline:
+                    return False
+                self._guarded_step(stop_event)
+                if not self._inflight and self._queue_seen_empty and self._queue_empty():
+                    return True
+        finally:
+            self._stop()
+
+    def start_in_thread(self, name: str = "motionlearn-worker") -> tuple[threading.Thread, threading.Event]:
+        """Run ``run_forever`` in a daemon thread (for ``motionlearn serve``); set the event to stop, then join.
+
+        Ray is connected here, in the calling thread, so that ``ray.init`` runs in the main thread.
+        """
+        ray_runner.connect(self.settings)
+        stop_event = threading.Event()
+        thread = threading.Thread(target=self.run_forever, args=(stop_event,), name=name, daemon=True)
+        thread.start()
+        return thread, stop_event
+
+    # ------------------------------------------------------------ loop
+
+    def _start(self) -> None:
+        if not ray.is_initialized():
+            self._board = None   # a board of an earlier Ray session is gone with it
+        ray_runner.connect(self.settings)
+        if self._board is None:
+            self._set_board(self._new_board())
+        self._refresh_capacity(force=True)
+
+    def _set_board(self, board: Any) -> None:
+        self._board = board
+        # Tasks get the handle through one stored object: an actor handle passed inline is
+        # re-registered by every task (~10 ms a run here), a stored one costs nothing.
+        self._board_ref = ray.put(board)
+
+    @staticmethod
+    def _new_board() -> Any:
+        """A progress board, waited for: runs are claimed only once their progress can be followed."""
+        board = ray_runner.ProgressBoard.remote()
+        try:
+            ray.get(board.drain.remote(), timeout=60)
+        except Exception:
+            log.exception("the progress board did not start; progress may show late")
+        return board
+
+    def _refresh_capacity(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._capacity_at > 10.0:
+            capacity = ray_runner.cluster_cpus()
+            if capacity != self._capacity:
+                if capacity <= 0:
+                    log.warning("the Ray cluster has no CPUs; nothing will be claimed")
+                elif not force:
+                    log.info("cluster CPUs changed: %d -> %d", self._capacity, capacity)
+            self._capacity, self._capacity_at = capacity, now
+
+    def _guarded_step(self, stop_event: threading.Event | None) -> None:
+        """One loop step; an unexpected error is logged and retried with back-off, and raised
+        after ``MAX_CONSECUTIVE_ERRORS`` in a row (the process supervisor restarts the worker)."""
+        try:
+            self._step(claiming=True, stop_event=stop_event)
+            self._errors = 0
+        except Exception:
+            self._errors += 1
+            if self._errors >= MAX_CONSECUTIVE_ERRORS:
+                raise
+            pause = min(30.0, self.poll_seconds * 2 ** self._errors)
+            log.exception("worker loop error %d in a row; retrying in %.1f s", self._errors, pause)
+            if stop_event is not None:
+                stop_event.wait(pause)
+            else:
+                time.sleep(pause)
+
+    def _step(self, *, claiming: bool, stop_event: threading.Event | None) -> None:
+        now = time.monotonic()
+        if claiming and now >= self._next_requeue:
+            self._next_requeue = now + max(self.poll_seconds, 1.0)
+            try:
+                n = self.store.requeue_expired()
+                if n:
+                    log.info("requeued %d run(s) with expired leases", n)
+            except Exception:
+                log.exception("requeue_expired failed")
+        submitted = self._claim_more() if claiming else 0
+        if self._inflight:
+            self._collect(self.wait_seconds if not submitted else 0.0)
+            self._service()
+        elif not submitted:
+            pause = max(0.0, min(self.poll_seconds, self._next_claim - time.monotonic()))
+            if pause:
+                if stop_event is not None:
+                    stop_event.wait(pause)
+                else:
+                    time.sleep(pause)
+
+    def _claim_more(self) -> int:
+        now = time.monotonic()
+        if now < self._next_claim:
+            return 0
+        self._refresh_capacity()
+        submitted = 0
+        while len(self._inflight) < self._capacity:
+            try:
+                claim = self.store.claim_run(self.owner, self.lease_seconds)
+            except Exception:
+                log.exception("claim_run failed")
+                claim = None
+            if claim is None:
+                self._next_claim = time.monotonic() + self.poll_seconds
+                self._queue_seen_empty = True
+                break
+            self._queue_seen_empty = False
+            self._submit(claim)
+            submitted += 1
+        return submitted
+
+    def _submit(self, claim: ClaimedRun) -> None:
+        key = (claim.run_id, claim.attempt)
+        ref = ray_runner.run_task.remote(
+            claim.spec, claim.cell_index, claim.run_index, claim.checkpoint,
+            self._board_ref, key, self.extra_protocols,
+        )
+        now = time.monotonic()
+        run = _InFlight(claim=claim, ref=ref, key=key, submitted=now, last_heartbeat=now)
+        self._inflight[ref] = run
+        self._by_key[key] = run
+        log.debug("submitted run %s attempt %d (cell %d, run %d)", claim.run_id, claim.attempt,
+                  claim.cell_index, claim.run_index)
+
+    def _collect(self, timeout: float) -> None:
+        refs = list(self._inflight)
+        ready, rest = ray.wait(refs, num_returns=1, timeout=timeout)
+        if ready and rest:
+            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+            ready += more
+        for ref in ready:
+            self._finish(self._drop(ref))
+
+    def _drop(self, ref: Any) -> _InFlight:
+        run = self._inflight.pop(ref)
+        self._by_key.pop(run.key, None)
+        return run
+
+    def _finish(self, run: _InFlight) -> None:
+        claim = run.claim
+        try:
+            status, payload, wall = ray.get(run.ref)
+        except ray.exceptions.RayError as exc:   # the worker process died, out of memory, ...
+            status, payload, wall = "error", ray_runner.error_text(exc), time.monotonic() - run.submitted
+        if status == "ok":
+            for retry in range(len(STORE_RETRY_PAUSES) + 1):
+                try:
+                    self.store.complete_run(claim, payload, wall)
+                    self.completed += 1
+                    log.debug("run %s succeeded in %.3f s", claim.run_id, wall)
+                    return
+                except StaleLease:
+                    log.warning("run %s attempt %d: lease lost, result dropped", claim.run_id, claim.attempt)
+                    return
+                except Exception as exc:
+                    if _transient(exc) and retry < len(STORE_RETRY_PAUSES):
+                        log.warning("run %s: storing the result failed (%s); retrying", claim.run_id, exc)
+                        time.sleep(STORE_RETRY_PAUSES[retry])
+                        continue
+                    log.exception("run %s: storing the result failed", claim.run_id)
+                    status, payload = "error", "could not store the result: " + ray_runner.error_text(exc)
+                    break
+        self._fail(claim, payload)
+
+    def _fail(self, claim: ClaimedRun, text: str) -> None:
+        delay = self.backoff_seconds * 2 ** max(0, claim.attempt - 1)
+        self.failed_attempts += 1
+        try:
+            new_status = self.store.fail_run(claim, text, retry_delay=delay)
+            log.warning("run %s attempt %d failed (%s): %s", claim.run_id, claim.attempt, new_status,
+                        text.splitlines()[0] if text else "")
+        except StaleLease:
+            log.warning("run %s attempt %d: lease lost, failure dropped", claim.run_id, claim.attempt)
+        except Exception:
+            log.exception("run %s: fail_run failed", claim.run_id)
+
+    def _abandon(self, run: _InFlight, why: str) -> None:
+        """Stop a task whose run the store no longer lets us hold; no further writes."""
+        if run.ref in self._inflight:
+            self._drop(run.ref)
+        ray.cancel(run.ref, force=True)
+        log.info("run %s attempt %d stopped: %s", run.claim.run_id, run.claim.attempt, why)
+
+    # ------------------------------------------------------------ progress, checkpoints, heartbeats
+
+    def _service(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_drain:
+            self._next_drain = now + min(0.2, self.progress_seconds)
+            self._drain_board()
+        if now >= self._next_cancel_check and self._inflight:
+            self._next_cancel_check = now + self.poll_seconds
+            try:
+                cancelled = self.store.cancelled_run_ids([r.claim.run_id for r in self._inflight.values()])
+            except Exception:
+                log.exception("cancelled_run_ids failed")
+                cancelled = set()
+            for run in [r for r in self._inflight.values() if r.claim.run_id in cancelled]:
+                self._abandon(run, "experiment cancelled")
+        self._heartbeats(time.monotonic())
+
+    def _drain_board(self) -> None:
+        try:
+            progress, checkpoints = ray.get(self._board.drain.remote(), timeout=10)
+        except Exception:
+            log.exception("progress board lost; starting a new one (progress of running runs is lost)")
+            self._set_board(self._new_board())
+            return
+        for key, message in progress.items():
+            run = self._by_key.get(key)
+            if run is not None:
+                run.progress, run.progress_dirty = message, True
+        for key, data in checkpoints.items():
+            run = self._by_key.get(key)
+            if run is None:
+                continue
+            try:
+                self.store.save_checkpoint(run.claim, data)
+            except StaleLease:
+                self._abandon(run, "lease lost")
+            except Exception:
+                log.exception("run %s: save_checkpoint failed", run.claim.run_id)
+
+    def _heartbeats(self, now: float) -> None:
+        for run in list(self._inflight.values()):
+            age = now - run.last_heartbeat
+            if not (age >= self.heartbeat_seconds or (run.progress_dirty and age >= self.progress_seconds)):
+                continue
+            progress = run.progress if run.progress_dirty else None
+            run.last_heartbeat = now
+            try:
+                alive = self.store.heartbeat(run.claim, self.lease_seconds, progress=progress)
+            except Exception:
+                log.exception("run %s: heartbeat failed", run.claim.run_id)
+                continue
+            run.progress_dirty = False
+            if not alive:
+                self._abandon(run, "lease lost or experiment cancelled")
+
+    # ------------------------------------------------------------ idle and stop
+
+    def _queue_empty(self) -> bool:
+        """No experiment has queued (or backing-off) or running runs."""
+        try:
+            for status in (QUEUED, RUNNING):
+                _, total = self.store.list_experiments(status=status, limit=1)
+                if total:
+                    return False
+        except Exception:
+            log.exception("list_experiments failed")
+            return False
+        return True
+
+    def _stop(self) -> None:
+        try:
+            self._hand_back()
+        except Exception:
+            log.exception("stopping in-flight runs failed; their leases will expire")
+            self._inflight.clear()
+            self._by_key.clear()
+
+    def _hand_back(self) -> None:
+        if not self._inflight:
+            return
+        deadline = time.monotonic() + self.stop_grace_seconds
+        while self._inflight and time.monotonic() < deadline:
+            self._step(claiming=False, stop_event=None)
+        if self._inflight:
+            self._collect(0.0)   # results that are already there are kept
+            self._drain_board()  # the latest checkpoints are stored: the next attempt resumes from them
+        for run in list(self._inflight.values()):
+            self._drop(run.ref)
+            ray.cancel(run.ref, force=True)
+            claim = run.claim
+            try:
+                self.store.release_run(claim)
+                log.info("run %s attempt %d handed back to the queue (worker stopping)", claim.run_id, claim.attempt)
+            except StaleLease:
+                pass
+            except Exception:
+                log.exception("run %s: handing back failed; its lease will expire", claim.run_id)
+
+
+# ------------------------------------------------------------------ entry point
+
+
+def _redacted(url: str) -> str:
+    try:
+        from sqlalchemy.engine import make_url
+
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:
+        return "<database url>"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m services.worker``: settings from the environment (``MOTIONLEARN_*``, ``RAY_ADDRESS``),
+    migrate the database (or, with ``--no-upgrade``, only check its revision), then process the
+    queue until SIGTERM/SIGINT (graceful stop: in-flight runs are handed back to the queue)."""
+    import argparse
+    import signal
+
+    from services.settings import get_settings
+    from services.store.migrate import check_schema, upgrade
+    from services.store.sqlalchemy_store import SqlAlchemyStore
+
+    parser = argparse.ArgumentParser(prog="python -m services.worker", description=main.__doc__)
+    parser.add_argument("--no-upgrade", action="store_true", help="only check the schema revision (no migration)")
+    parser.add_argument("--owner", default=None, help="lease owner name (default host:pid:random)")
+    parser.add_argument("--stop-grace", type=float, default=0.0,
+                        help="seconds in-flight runs may finish after SIGTERM before they are handed back")
+    parser.add_argument("--log-level", default=os.environ.get("MOTIONLEARN_LOG_LEVEL", "INFO"))
+    args = parser.parse_args(argv)
+
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    settings = get_settings()
+    log.info("database %s", _redacted(settings.db_url))
+    revision = check_schema(settings.db_url) if args.no_upgrade else upgrade(settings.db_url)
+    log.info("schema at revision %s", revision)
+    store = SqlAlchemyStore(settings.db_url)
+    worker = QueueWorker(store, settings, owner=args.owner, stop_grace_seconds=args.stop_grace)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    ray_runner.connect(settings)   # before installing handlers: ray.init installs its own
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    try:
+        worker.run_forever(stop)
+    finally:
+        store.close()
+    log.info("worker %s stopped (%d runs completed)", worker.owner, worker.completed)
+    return 0

@@ -1,0 +1,268 @@
+"""The Ray side of the queue worker: connecting, the run task, and the progress board.
+
+A run executes as ONE Ray task (``run_task``) that is pure computation: it calls
+``motionlearn.protocols.base.execute_run`` and returns the ``RunResult`` to the
+queue worker, which alone talks to the database.
+
+Progress and checkpoints leave a running task through a small actor, the
+*progress board* (``ProgressBoard``): the task calls ``board.report.remote(...)``
+and ``board.checkpoint.remote(...)`` fire-and-forget (progress throttled to a
+few calls a second inside the task), the board keeps only the latest of each per
+run attempt, and the queue worker drains it each loop and writes it to the store
+(``heartbeat(progress=...)``, ``save_checkpoint``), fenced by the run's lease.
+
+Plugin protocols: ``MOTIONLEARN_EXTRA_PROTOCOLS`` lists importable modules
+(comma separated) that register protocols into ``motionlearn.protocols.PROTOCOLS``
+when imported. The queue worker imports them at start-up and passes the list to
+every task, which imports them in its Ray worker process before executing (Ray
+workers are separate processes, possibly on other machines, so the driver's
+registrations do not reach them by themselves). The modules must be importable
+on every Ray node.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import math
+import os
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+import ray
+
+log = logging.getLogger("motionlearn.worker")
+
+EXTRA_PROTOCOLS_ENV = "MOTIONLEARN_EXTRA_PROTOCOLS"
+PROGRESS_INTERVAL = 0.25
+"""Seconds between two progress messages a task sends (the latest one wins)."""
+ERROR_TAIL_CHARS = 4000
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+"""The folder holding ``motionlearn/`` and ``services/`` (put on local Ray workers' PYTHONPATH)."""
+
+
+# ------------------------------------------------------------------ connecting
+
+
+def connect(settings: Any) -> bool:
+    """Connect this process to Ray unless it already is; returns True if this call did ``ray.init``.
+
+    ``settings.ray_address`` (``RAY_ADDRESS``) joins an existing cluster; without
+    it a fresh local cluster is started on ``settings.ray_num_cpus`` or all cores.
+    """
+    if ray.is_initialized():
+        return False
+    address = getattr(settings, "ray_address", None)
+    if address:
+        log.info("joining the Ray cluster at %s", address)
+        ray.init(address=address)
+        return True
+    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    num_cpus = getattr(settings, "ray_num_cpus", None) or os.cpu_count() or 1
+    log.info("starting a local Ray cluster with %d CPUs", num_cpus)
+    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, runtime_env=local_runtime_env())
+    return True
+
+
+def local_runtime_env() -> dict[str, Any]:
+    """Job runtime_env of a local cluster: the project on the workers' PYTHONPATH (works uninstalled, too)."""
+    paths = [str(PROJECT_ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    return {"env_vars": {"PYTHONPATH": os.pathsep.join(dict.fromkeys(paths))}}
+
+
+def cluster_cpus() -> int:
+    """Whole CPUs of the cluster (the number of runs the worker keeps in flight)."""
+    return int(ray.cluster_resources().get("CPU", 0))
+
+
+# ------------------------------------------------------------------ plugin protocols
+
+
+def extra_protocol_modules(value: str | None = None) -> tuple[str, ...]:
+    """Module names listed in ``MOTIONLEARN_EXTRA_PROTOCOLS`` (or ``value``), comma or semicolon separated."""
+    raw = os.environ.get(EXTRA_PROTOCOLS_ENV, "") if value is None else value
+    return tuple(name.strip() for name in raw.replace(";", ",").split(",") if name.strip())
+
+
+def load_extra_protocols(modules: tuple[str, ...] | list[str]) -> None:
+    """Import plugin modules that register protocols; a module already imported is not imported again."""
+    for name in modules:
+        if name not in sys.modules:
+            importlib.import_module(name)
+
+
+# ------------------------------------------------------------------ the progress board
+
+
+@ray.remote(num_cpus=0, max_concurrency=1)
+class ProgressBoard:
+    """Latest progress and latest checkpoint per run attempt, drained by the queue worker.
+
+    Keys are ``(run_id, attempt)``, so a late message of an earlier attempt is
+    never taken for the current one.
+    """
+
+    def __init__(self) -> None:
+        self._progress: dict[tuple[str, int], dict[str, Any]] = {}
+        self._checkpoints: dict[tuple[str, int], bytes] = {}
+
+    def report(self, key: tuple[str, int], progress: dict[str, Any]) -> None:
+        self._progress[key] = progress
+
+    def checkpoint(self, key: tuple[str, int], data: bytes) -> None:
+        self._checkpoints[key] = data
+
+    def drain(self) -> tuple[dict[tuple[str, int], dict[str, Any]], dict[tuple[str, int], bytes]]:
+        progress, checkpoints = self._progress, self._checkpoints
+        self._progress, self._checkpoints = {}, {}
+        return progress, checkpoints
+
+
+def _plain(value: Any) -> Any:
+    """JSON-safe progress values (numpy scalars -> Python numbers; non-finite floats -> None)."""
+    if isinstance(value, bool) or value is None or isinstance(value, (int, str)):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if hasattr(value, "item") and callable(value.item):
+        try:
+            return _plain(value.item())
+        except (TypeError, ValueError):
+            pass
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    return str(value)
+
+
+class _Reporter:
+    """The ``progress`` callback of a run inside its task: throttled, fire-and-forget, trailing edge kept."""
+
+    def __init__(self, board: Any, key: tuple[str, int], interval: float) -> None:
+        self.board = board
+        self.key = key
+        self.interval = interval
+        self._last = -math.inf
+        self._pending: dict[str, Any] | None = None
+        self._timer: threading.Timer | None = None
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def __call__(self, done: int, total: int, info: dict[str, Any]) -> None:
+        message = {"done": _plain(done), "total": _plain(total), **{str(k): _plain(v) for k, v in info.items()}}
+        now = time.monotonic()
+        with self._lock:
+            if self._closed:
+                return
+            wait = self._last + self.interval - now
+            if wait <= 0:
+                self._last = now
+                self._pending = None
+            else:
+                self._pending = message
+                if self._timer is None:   # send the latest one when the interval is over
+                    self._timer = threading.Timer(wait, self._flush)
+                    self._timer.daemon = True
+                    self._timer.start()
+                return
+        self._send(message)
+
+    def _flush(self) -> None:
+        with self._lock:
+            message, self._pending, self._timer = self._pending, None, None
+            if message is None or self._closed:
+                return
+            self._last = time.monotonic()
+        self._send(message)
+
+    def _send(self, message: dict[str, Any]) -> None:
+        try:
+            self.board.report.remote(self.key, message)
+        except Exception:  # a lost board must not fail the run
+            pass
+
+    def save_checkpoint(self, data: bytes) -> None:
+        try:
+            self.board.checkpoint.remote(self.key, bytes(data))
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+
+
+# ------------------------------------------------------------------ the run task
+
+_PLANS: dict[str, list[Any]] = {}
+
+
+def _cells(spec: Any) -> list[Any]:
+    """``plan(spec)``, cached per spec in this Ray worker process (runs of one experiment share it)."""
+    from motionlearn.protocols.base import plan
+
+    key = spec.to_json()
+    cells = _PLANS.get(key)
+    if cells is None:
+        if len(_PLANS) >= 32:
+            _PLANS.clear()
+        cells = _PLANS[key] = plan(spec)
+    return cells
+
+
+def error_text(exc: BaseException) -> str:
+    """One summary line, then the tail of the traceback."""
+    summary = f"{type(exc).__name__}: {exc}".strip()
+    tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    if len(tb) > ERROR_TAIL_CHARS:
+        tb = "...\n" + tb[-ERROR_TAIL_CHARS:]
+    return f"{summary[:1000]}\n{tb}"
+
+
+def execute_task(
+    spec: Any,
+    cell_index: int,
+    run_index: int,
+    checkpoint: bytes | None,
+    board: Any,
+    key: tuple[str, int],
+    extra_modules: tuple[str, ...] = (),
+    progress_interval: float = PROGRESS_INTERVAL,
+) -> tuple[str, Any, float]:
+    """The body of ``run_task``: ``("ok", RunResult, wall_seconds)`` or ``("error", text, wall_seconds)``."""
+    t0 = time.perf_counter()
+    reporter = _Reporter(board, key, progress_interval) if board is not None else None
+    try:
+        load_extra_protocols(extra_modules or extra_protocol_modules())
+        from motionlearn.protocols.base import execute_run
+
+        cells = _cells(spec)
+        t0 = time.perf_counter()   # wall_seconds: the run itself, not this process's first imports
+        result = execute_run(
+            spec,
+            cell_index,
+            run_index,
+            progress=reporter,
+            checkpoint=checkpoint,
+            save_checkpoint=reporter.save_checkpoint if reporter is not None else None,
+            cells=cells,
+        )
+        return "ok", result, time.perf_counter() - t0
+    except Exception as exc:
+        return "error", error_text(exc), time.perf_counter() - t0
+    finally:
+        if reporter is not None:
+            reporter.close()
+
+
+run_task = ray.remote(num_cpus=1, max_retries=0)(execute_task)
+"""One run as one Ray task. Never retried by Ray: retries are the queue's (attempts, back-off)."""

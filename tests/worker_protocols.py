@@ -1,0 +1,74 @@
+"""Test-only protocols for tests/test_worker.py, registered on import.
+
+Ray workers are separate processes: the queue worker makes them import this
+module through the plugin hook ``MOTIONLEARN_EXTRA_PROTOCOLS=tests.worker_protocols``.
+
+- ``_test-compute``: quick, random (run seed and a shared stream), fills every RunResult part.
+- ``_test-poison``: run 0 of every cell always raises; the others are ``_test-compute``.
+- ``_test-sleep``: ``sim.steps`` steps of ``sim.dt`` seconds, progress and a checkpoint after each
+  step, resumes from a checkpoint; touches ``$MOTIONLEARN_TEST_TOUCH_DIR/<seed>-<cell>-<run>``
+  (the step number) so that a test can see whether the task still runs.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from motionlearn.protocols import register
+from motionlearn.protocols.base import Protocol, RunContext, RunResult
+
+TOUCH_DIR_ENV = "MOTIONLEARN_TEST_TOUCH_DIR"
+
+
+def _compute(ctx: RunContext) -> RunResult:
+    rng = ctx.rng()
+    x = rng.standard_normal(6) * ctx.config.controller.gain
+    shared = ctx.shared_rng("targets").uniform(size=3)
+    return RunResult(
+        metrics={"mean": float(x.mean()), "first": float(x[0]), "gain": ctx.config.controller.gain},
+        groups=[{"key": {"target": i}, "metrics": {"mean": float(v)}} for i, v in enumerate(shared + x[:3])],
+        histories={"x": [float(v) for v in x], "third": [1 / 3, 2 / 3]},
+        records={"rows": [{"i": i, "v": float(v), "tag": f"r{i}"} for i, v in enumerate(x)]},
+        artifacts={"blob": x.tobytes()},
+    )
+
+
+def _poison_inner(ctx: RunContext) -> None:
+    raise RuntimeError(f"poison run cell={ctx.cell_index} run={ctx.run_index}")
+
+
+def _poison(ctx: RunContext) -> RunResult:
+    if ctx.run_index == 0:
+        _poison_inner(ctx)
+    return _compute(ctx)
+
+
+def _sleep(ctx: RunContext) -> RunResult:
+    steps, dt = ctx.config.sim.steps, ctx.config.sim.dt
+    start = int(ctx.checkpoint.decode()) if ctx.checkpoint else 0
+    touch_dir = os.environ.get(TOUCH_DIR_ENV)
+    touch = Path(touch_dir) / f"{ctx.experiment_seed}-{ctx.cell_index}-{ctx.run_index}" if touch_dir else None
+    for i in range(start, steps):
+        time.sleep(dt)
+        ctx.report(i + 1, steps, phase="sleeping")
+        if ctx.save_checkpoint is not None:
+            ctx.save_checkpoint(str(i + 1).encode())
+        if touch is not None:
+            touch.write_text(str(i + 1))
+    return RunResult(metrics={"resumed_from": float(start), "steps": float(steps - start)})
+
+
+COMPUTE = register(Protocol(
+    name="_test-compute", description="test: quick random numbers", run=_compute,
+    metrics=("mean", "first", "gain"), cells=({"controller.gain": 0.1}, {"controller.gain": 0.2}),
+    group_label="target",
+))
+POISON = register(Protocol(
+    name="_test-poison", description="test: run 0 raises", run=_poison, metrics=("mean", "first", "gain"),
+))
+SLEEP = register(Protocol(
+    name="_test-sleep", description="test: sleeps, reports progress, checkpoints", run=_sleep,
+    metrics=("resumed_from", "steps"), defaults={"sim.t": 1.0, "sim.dt": 0.1},
+))
