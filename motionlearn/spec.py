@@ -102,13 +102,6 @@ class SimSpec(Frozen):
         return int(round(self.t / self.dt))
 
 
-class SensorSpec(Frozen):
-    """[assumption] exact sensors by default; Gaussian noise is an extension."""
-
-    noise_r: float = Field(0.0, ge=0, description="std of noise on r, mu")
-    noise_phi: float = Field(0.0, ge=0, description="std of noise on phi, degrees")
-
-
 class TargetSpec(Frozen):
     sampler: Literal["workspace", "joint-space"] = Field(
         "workspace", description="[assumption] area-uniform over the reachable workspace, or FK of uniform joint angles"
@@ -188,7 +181,6 @@ class RunConfig(Frozen):
     robot: RobotSpec = Field(default_factory=RobotSpec)
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     sim: SimSpec = Field(default_factory=SimSpec)
-    sensors: SensorSpec = Field(default_factory=SensorSpec)
     targets: TargetSpec = Field(default_factory=TargetSpec)
     fitness: FitnessSpec = Field(default_factory=FitnessSpec)
     haea: HaeaSpec = Field(default_factory=HaeaSpec)
