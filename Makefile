@@ -16,13 +16,21 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(STAMP)
 
+# The dashboard tests drive Debian's Chromium (never a downloaded browser).
+$(VENV)/.browser:
+	@if command -v chromium >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	else echo "note: no chromium and no root apt-get: the browser tests will be skipped"; fi
+	@mkdir -p $(VENV) && touch $@
+
 .PHONY: setup demo test bench
 setup: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/motionlearn demo
 
-test: $(STAMP)
+test: $(STAMP) $(VENV)/.browser
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

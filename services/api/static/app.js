@@ -1,0 +1,104 @@
+// The dashboard's entry: a hash router over four pages, the settings (API token), the health line.
+//   #/                      experiments (list, filter, live progress, cancel)
+//   #/new[?from=<id>]       new experiment (form from the JSON Schema)
+//   #/experiments/<id>      one experiment (results, figures, runs, downloads)
+//   #/runs/<id>/arm         the arm window of one run
+
+import { api, getToken, onUnauthorized, setToken } from "./api.js";
+import { clear, flash, h } from "./dom.js";
+
+const routes = [
+  [/^\/?$/, () => import("./pages/experiments.js"), "experiments"],
+  [/^\/new$/, () => import("./pages/new.js"), "new"],
+  [/^\/experiments\/([^/]+)$/, () => import("./pages/experiment.js"), "experiments"],
+  [/^\/runs\/([^/]+)(?:\/arm)?$/, () => import("./pages/arm.js"), "experiments"],
+];
+
+const main = document.getElementById("main");
+let cleanup = null;
+let generation = 0;
+
+function parseHash() {
+  const raw = decodeURIComponent(location.hash.replace(/^#/, "")) || "/";
+  const [path, qs = ""] = raw.split("?");
+  return { path, query: new URLSearchParams(qs) };
+}
+
+async function route() {
+  const { path, query } = parseHash();
+  const mine = ++generation;
+  if (cleanup) {
+    try {
+      cleanup();
+    } catch (exc) {
+      console.warn(exc);
+    }
+    cleanup = null;
+  }
+  const match = routes.find(([re]) => re.test(path));
+  for (const a of document.querySelectorAll("nav a[data-nav]")) {
+    if (match && a.dataset.nav === match[2]) a.setAttribute("aria-current", "page");
+    else a.removeAttribute("aria-current");
+  }
+  clear(main);
+  if (!match) {
+    main.append(h("h1", { text: "Not found" }), h("p", null, "No page at ", h("code", { text: path }), ". ",
+      h("a", { href: "#/", text: "Back to the experiments" })));
+    return;
+  }
+  const [re, load] = match;
+  const params = re.exec(path).slice(1);
+  try {
+    const page = await load();
+    if (mine !== generation) return;
+    cleanup = (await page.mount(main, { params, query })) || null;
+    if (mine !== generation && cleanup) cleanup();
+  } catch (exc) {
+    if (mine !== generation) return;
+    console.warn(exc);
+    main.append(h("div.error-box", { role: "alert" }, h("strong", { text: "This page could not be shown: " }),
+      exc.message || String(exc)));
+  }
+}
+
+// ---------------------------------------------------------------- settings: the API token
+
+const settings = document.getElementById("settings");
+const tokenInput = document.getElementById("token-input");
+tokenInput.value = getToken();
+document.getElementById("token-form").addEventListener("submit", (ev) => {
+  ev.preventDefault();
+  setToken(tokenInput.value.trim());
+  settings.open = false;
+  flash(tokenInput.value.trim() ? "Token saved." : "Token cleared.", "info");
+  route();
+});
+onUnauthorized(() => {
+  settings.open = true;
+  tokenInput.focus();
+  flash("The server requires an API token: enter it under Settings.");
+});
+
+// ---------------------------------------------------------------- health line
+
+const healthEl = document.getElementById("health");
+async function health() {
+  try {
+    const hz = await api.health();
+    const q = hz.queue || {};
+    healthEl.textContent = hz.status === "ok"
+      ? `● ok · ${q.running ?? 0} running · ${q.queued ?? 0} queued`
+      : "● unavailable";
+    healthEl.className = `health health-${hz.status === "ok" ? "ok" : "bad"}`;
+  } catch (exc) {
+    healthEl.textContent = exc.status === 503 ? "● database unavailable" : "● server unreachable";
+    healthEl.className = "health health-bad";
+  }
+}
+health();
+setInterval(() => {
+  if (!document.hidden) health();
+}, 5000);
+
+window.addEventListener("hashchange", route);
+route();

@@ -1,0 +1,286 @@
+// Figures drawn on <canvas>: lines, bands, scatter, histograms, with axes and nice ticks.
+// plot(canvas, {title, xlabel, ylabel, series, xlim, ylim, cursor}) draws at the canvas's CSS size
+// times devicePixelRatio. Series: {type: "line"|"band"|"scatter"|"bars"|"vline"|"hline", x, y, y2,
+// color, width, dash, alpha, radius, label}.
+
+export const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+  "#7f7f7f", "#bcbd22"];
+
+export function color(i) {
+  return PALETTE[((i % PALETTE.length) + PALETTE.length) % PALETTE.length];
+}
+
+/** Size the canvas's backing store to its CSS box (HiDPI); returns [ctx, width, height] in CSS pixels. */
+export function prepare(canvas, cssHeight) {
+  const dpr = window.devicePixelRatio || 1;
+  const width = Math.max(120, Math.round(canvas.clientWidth || canvas.parentElement?.clientWidth || 480));
+  const height = Math.round(cssHeight ?? (canvas.clientHeight || width * 0.6));
+  if (canvas.width !== Math.round(width * dpr) || canvas.height !== Math.round(height * dpr)) {
+    canvas.width = Math.round(width * dpr);
+    canvas.height = Math.round(height * dpr);
+  }
+  canvas.style.height = `${height}px`;
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  return [ctx, width, height];
+}
+
+export function niceTicks(lo, hi, count = 5) {
+  if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [];
+  if (hi === lo) {
+    const pad = Math.abs(lo) > 0 ? Math.abs(lo) * 0.1 : 1;
+    lo -= pad;
+    hi += pad;
+  }
+  const raw = (hi - lo) / Math.max(1, count);
+  const mag = 10 ** Math.floor(Math.log10(raw));
+  const step = [1, 2, 2.5, 5, 10].map((m) => m * mag).find((s) => s >= raw) || 10 * mag;
+  const ticks = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) ticks.push(Math.abs(v) < step * 1e-9 ? 0 : v);
+  return ticks;
+}
+
+function tickLabel(v) {
+  const a = Math.abs(v);
+  if (a !== 0 && (a >= 1e5 || a < 1e-3)) return v.toExponential(1);
+  return String(Number(v.toPrecision(4)));
+}
+
+function extent(series, key) {
+  let lo = Infinity;
+  let hi = -Infinity;
+  for (const s of series) {
+    if (s.type === (key === "x" ? "hline" : "vline")) continue;
+    const arrays = key === "x" ? [s.x] : [s.y, s.y2];
+    if (s.type === "vline" && key === "x") arrays.splice(0, 1, [s.value]);
+    if (s.type === "hline" && key === "y") arrays.splice(0, 2, [s.value]);
+    for (const arr of arrays) {
+      if (!arr) continue;
+      for (const v of arr) {
+        if (v === null || v === undefined || !Number.isFinite(v)) continue;
+        if (v < lo) lo = v;
+        if (v > hi) hi = v;
+      }
+    }
+    if (s.type === "bars" && key === "y") lo = Math.min(lo, 0);
+  }
+  return [lo, hi];
+}
+
+/** Draw a figure; returns the transform {sx, sy, box} (for cursors and hit tests). */
+export function plot(canvas, fig) {
+  const [ctx, W, H] = prepare(canvas, fig.height);
+  const css = getComputedStyle(canvas);
+  const fg = css.getPropertyValue("--fg").trim() || "#222";
+  const muted = css.getPropertyValue("--muted").trim() || "#777";
+  const grid = css.getPropertyValue("--grid").trim() || "#e5e5e5";
+  const bg = css.getPropertyValue("--plot-bg").trim() || "#fff";
+  ctx.clearRect(0, 0, W, H);
+  ctx.fillStyle = bg;
+  ctx.fillRect(0, 0, W, H);
+  const series = fig.series || [];
+  let [x0, x1] = fig.xlim || extent(series, "x");
+  let [y0, y1] = fig.ylim || extent(series, "y");
+  if (!Number.isFinite(x0)) [x0, x1] = [0, 1];
+  if (!Number.isFinite(y0)) [y0, y1] = [0, 1];
+  if (x0 === x1) [x0, x1] = [x0 - 1, x1 + 1];
+  if (y0 === y1) {
+    const pad = Math.abs(y0) > 0 ? Math.abs(y0) * 0.1 : 1;
+    [y0, y1] = [y0 - pad, y1 + pad];
+  }
+  if (!fig.ylim) {
+    const pad = (y1 - y0) * 0.05;
+    y0 -= pad;
+    y1 += pad;
+  }
+  const box = { left: 58, right: W - 14, top: fig.title ? 26 : 12, bottom: H - 40 };
+  const sx = (x) => box.left + ((x - x0) / (x1 - x0)) * (box.right - box.left);
+  const sy = (y) => box.bottom - ((y - y0) / (y1 - y0)) * (box.bottom - box.top);
+
+  // grid and ticks
+  ctx.font = "11px system-ui, sans-serif";
+  ctx.lineWidth = 1;
+  ctx.strokeStyle = grid;
+  ctx.fillStyle = muted;
+  ctx.textAlign = "center";
+  ctx.textBaseline = "top";
+  for (const t of niceTicks(x0, x1, Math.max(2, Math.floor((box.right - box.left) / 80)))) {
+    const px = Math.round(sx(t)) + 0.5;
+    ctx.beginPath();
+    ctx.moveTo(px, box.top);
+    ctx.lineTo(px, box.bottom);
+    ctx.stroke();
+    ctx.fillText(tickLabel(t), px, box.bottom + 4);
+  }
+  ctx.textAlign = "right";
+  ctx.textBaseline = "middle";
+  for (const t of niceTicks(y0, y1, Math.max(2, Math.floor((box.bottom - box.top) / 40)))) {
+    const py = Math.round(sy(t)) + 0.5;
+    ctx.beginPath();
+    ctx.moveTo(box.left, py);
+    ctx.lineTo(box.right, py);
+    ctx.stroke();
+    ctx.fillText(tickLabel(t), box.left - 5, py);
+  }
+  ctx.strokeStyle = muted;
+  ctx.strokeRect(box.left + 0.5, box.top + 0.5, box.right - box.left, box.bottom - box.top);
+
+  // labels
+  ctx.fillStyle = fg;
+  ctx.textAlign = "center";
+  ctx.textBaseline = "bottom";
+  if (fig.xlabel) ctx.fillText(fig.xlabel, (box.left + box.right) / 2, H - 4);
+  if (fig.title) {
+    ctx.font = "600 12px system-ui, sans-serif";
+    ctx.textBaseline = "top";
+    ctx.fillText(fig.title, (box.left + box.right) / 2, 6);
+    ctx.font = "11px system-ui, sans-serif";
+  }
+  if (fig.ylabel) {
+    ctx.save();
+    ctx.translate(12, (box.top + box.bottom) / 2);
+    ctx.rotate(-Math.PI / 2);
+    ctx.textBaseline = "middle";
+    ctx.fillText(fig.ylabel, 0, 0);
+    ctx.restore();
+  }
+
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(box.left, box.top, box.right - box.left, box.bottom - box.top);
+  ctx.clip();
+  for (const s of series) drawSeries(ctx, s, sx, sy, box, [y0, y1]);
+  if (fig.cursor !== undefined && fig.cursor !== null) {
+    ctx.strokeStyle = fg;
+    ctx.setLineDash([]);
+    ctx.lineWidth = 1;
+    ctx.beginPath();
+    ctx.moveTo(sx(fig.cursor), box.top);
+    ctx.lineTo(sx(fig.cursor), box.bottom);
+    ctx.stroke();
+  }
+  ctx.restore();
+  return { sx, sy, box, xlim: [x0, x1], ylim: [y0, y1] };
+}
+
+function drawSeries(ctx, s, sx, sy, box, ylim) {
+  const col = s.color || "#1f77b4";
+  ctx.globalAlpha = s.alpha ?? 1;
+  ctx.setLineDash(s.dash || []);
+  ctx.lineWidth = s.width ?? 1.5;
+  ctx.strokeStyle = col;
+  ctx.fillStyle = col;
+  if (s.type === "band") {
+    ctx.globalAlpha = s.alpha ?? 0.2;
+    ctx.beginPath();
+    let started = false;
+    for (let i = 0; i < s.x.length; i++) {
+      if (!Number.isFinite(s.y[i])) continue;
+      if (!started) ctx.moveTo(sx(s.x[i]), sy(s.y[i]));
+      else ctx.lineTo(sx(s.x[i]), sy(s.y[i]));
+      started = true;
+    }
+    for (let i = s.x.length - 1; i >= 0; i--) if (Number.isFinite(s.y2[i])) ctx.lineTo(sx(s.x[i]), sy(s.y2[i]));
+    ctx.closePath();
+    ctx.fill();
+  } else if (s.type === "line") {
+    ctx.beginPath();
+    let pen = false;
+    const n = s.upto !== undefined ? Math.min(s.upto, s.x.length) : s.x.length;
+    for (let i = 0; i < n; i++) {
+      const y = s.y[i];
+      if (y === null || y === undefined || !Number.isFinite(y)) {
+        pen = false;
+        continue;
+      }
+      if (!pen) ctx.moveTo(sx(s.x[i]), sy(y));
+      else ctx.lineTo(sx(s.x[i]), sy(y));
+      pen = true;
+    }
+    ctx.stroke();
+  } else if (s.type === "scatter") {
+    const r = s.radius ?? 2.5;
+    for (let i = 0; i < s.x.length; i++) {
+      if (!Number.isFinite(s.x[i]) || !Number.isFinite(s.y[i])) continue;
+      ctx.beginPath();
+      ctx.arc(sx(s.x[i]), sy(s.y[i]), r, 0, 2 * Math.PI);
+      ctx.fill();
+    }
+  } else if (s.type === "bars") {
+    // x: bin left edges (+ one right edge at the end), y: heights
+    for (let i = 0; i < s.y.length; i++) {
+      const left = sx(s.x[i]);
+      const right = sx(s.x[i + 1]);
+      const top = sy(s.y[i]);
+      ctx.fillRect(left + 0.5, top, Math.max(1, right - left - 1), sy(Math.max(ylim[0], 0)) - top);
+    }
+  } else if (s.type === "vline") {
+    ctx.beginPath();
+    ctx.moveTo(sx(s.value), box.top);
+    ctx.lineTo(sx(s.value), box.bottom);
+    ctx.stroke();
+  } else if (s.type === "hline") {
+    ctx.beginPath();
+    ctx.moveTo(box.left, sy(s.value));
+    ctx.lineTo(box.right, sy(s.value));
+    ctx.stroke();
+  }
+  ctx.globalAlpha = 1;
+  ctx.setLineDash([]);
+}
+
+/** Histogram bins of finite values: {edges, counts}. */
+export function histogram(values, bins) {
+  const v = values.filter((x) => Number.isFinite(x));
+  if (!v.length) return { edges: [0, 1], counts: [0] };
+  let lo = Math.min(...v);
+  let hi = Math.max(...v);
+  if (lo === hi) {
+    lo -= 0.5;
+    hi += 0.5;
+  }
+  const n = bins || Math.min(40, Math.max(5, Math.ceil(Math.sqrt(v.length))));
+  const width = (hi - lo) / n;
+  const counts = new Array(n).fill(0);
+  for (const x of v) counts[Math.min(n - 1, Math.floor((x - lo) / width))] += 1;
+  const edges = Array.from({ length: n + 1 }, (_, i) => lo + i * width);
+  return { edges, counts };
+}
+
+export function median(values) {
+  const v = values.filter((x) => Number.isFinite(x)).sort((a, b) => a - b);
+  if (!v.length) return NaN;
+  const m = v.length >> 1;
+  return v.length % 2 ? v[m] : (v[m - 1] + v[m]) / 2;
+}
+
+export function mean(values) {
+  const v = values.filter((x) => Number.isFinite(x));
+  return v.length ? v.reduce((a, b) => a + b, 0) / v.length : NaN;
+}
+
+export function std(values) {
+  const v = values.filter((x) => Number.isFinite(x));
+  if (v.length < 2) return 0;
+  const m = mean(v);
+  return Math.sqrt(v.reduce((a, b) => a + (b - m) ** 2, 0) / (v.length - 1));
+}
+
+/** Pad series to a common length by carrying the last value forward (a search that stopped early). */
+export function padCarry(arrays) {
+  const n = Math.max(0, ...arrays.map((a) => a.length));
+  return arrays.map((a) => (a.length ? Array.from({ length: n }, (_, i) => a[Math.min(i, a.length - 1)]) : []));
+}
+
+/** Column-wise mean and std of equal-length arrays. */
+export function columnStats(arrays) {
+  const n = arrays.length ? arrays[0].length : 0;
+  const m = [];
+  const s = [];
+  for (let i = 0; i < n; i++) {
+    const col = arrays.map((a) => a[i]);
+    m.push(mean(col));
+    s.push(std(col));
+  }
+  return { mean: m, std: s };
+}

@@ -1,0 +1,419 @@
+// One experiment: status and live progress (long-poll with ETag), the source-style results table
+// (mean ± std per cell and group), figures from the runs' histories and records, the runs, downloads.
+
+import { api, download, waitExperiment } from "../api.js";
+import { color, columnStats, histogram, mean, median, padCarry, plot } from "../charts.js";
+import { TERMINAL, badge, clear, duration, flash, h, meanStd, num, pool, saveFile, short, when } from "../dom.js";
+import { runningText } from "./experiments.js";
+
+const MAX_DETAILS = 40; // runs of the selected cell loaded for the figures
+const MAX_TARGET_CURVES = 8;
+
+// ---------------------------------------------------------------- figures
+
+/** The figures the runs' data allows: [{id, title, caption, legend, draw(canvas)}]. */
+export function figuresFor(runs) {
+  const out = [];
+  const ok = runs.filter(Boolean);
+  if (!ok.length) return out;
+  const hist = (key) => ok.map((r) => r.histories?.[key]).filter((a) => Array.isArray(a) && a.length);
+
+  // HAEA convergence: population mean fitness per generation with the variance band, best
+  const means = hist("mean");
+  const vars = hist("var");
+  if (means.length && vars.length === means.length) {
+    const m = columnStats(padCarry(means)).mean;
+    const v = columnStats(padCarry(vars)).mean;
+    const b = columnStats(padCarry(hist("best"))).mean;
+    const x = m.map((_, i) => i);
+    const sd = v.map((a) => Math.sqrt(Math.max(0, a)));
+    out.push({
+      id: "fig-convergence",
+      title: "Fitness per generation",
+      caption: `Population mean fitness (mean over ${means.length} runs) with ± √(mean population variance), and the best fitness.`,
+      legend: [{ label: "population mean", color: color(0) }, { label: "± sd band", color: color(0), band: true },
+        { label: "best", color: color(1) }],
+      draw: (c) => plot(c, {
+        xlabel: "generation", ylabel: "fitness", series: [
+          { type: "band", x, y: m.map((a, i) => a - sd[i]), y2: m.map((a, i) => a + sd[i]), color: color(0) },
+          { type: "line", x, y: m, color: color(0), width: 2 },
+          b.length ? { type: "line", x: b.map((_, i) => i), y: b, color: color(1), width: 1.5 } : null,
+        ].filter(Boolean),
+      }),
+    });
+  }
+
+  // HAEA per target: best fitness per generation, mean ± std over runs, one curve per target
+  const targetKeys = Object.keys(ok[0].histories || {}).filter((k) => /^best\[\d+\]$/.test(k))
+    .sort((a, b) => Number(a.slice(5, -1)) - Number(b.slice(5, -1)));
+  if (targetKeys.length) {
+    const shown = targetKeys.slice(0, MAX_TARGET_CURVES);
+    const series = [];
+    shown.forEach((key, i) => {
+      const st = columnStats(padCarry(hist(key)));
+      const x = st.mean.map((_, g) => g);
+      series.push({ type: "band", x, y: st.mean.map((a, g) => a - st.std[g]), y2: st.mean.map((a, g) => a + st.std[g]),
+        color: color(i), alpha: 0.12 });
+      series.push({ type: "line", x, y: st.mean, color: color(i), width: 1.8 });
+    });
+    out.push({
+      id: "fig-best-per-target",
+      title: "Best fitness per generation",
+      caption: `Mean ± std over ${ok.length} runs, per target${targetKeys.length > shown.length ? ` (first ${shown.length} of ${targetKeys.length})` : ""}; a search that met f_min keeps its last value.`,
+      legend: shown.map((k, i) => ({ label: `target ${k.slice(5, -1)}`, color: color(i) })),
+      draw: (c) => plot(c, { xlabel: "generation", ylabel: "best fitness", series }),
+    });
+  }
+
+  // nn-seeded: threshold after each target, per run and mean
+  const thresholds = hist("threshold");
+  if (thresholds.length) {
+    const st = columnStats(padCarry(thresholds));
+    const series = thresholds.map((t) => ({ type: "line", x: t.map((_, i) => i + 1), y: t, color: "#9a9a9a", width: 0.8, alpha: 0.7 }));
+    series.push({ type: "line", x: st.mean.map((_, i) => i + 1), y: st.mean, color: color(1), width: 2 });
+    out.push({
+      id: "fig-threshold",
+      title: "Nearby threshold T_H",
+      caption: `Threshold after each processed target, ${thresholds.length} run(s) and their mean.`,
+      legend: [{ label: "one run", color: "#9a9a9a" }, { label: "mean", color: color(1) }],
+      draw: (c) => plot(c, { xlabel: "target processed", ylabel: "T_H (mu)", series }),
+    });
+  }
+
+  // nn: training-set size after each target
+  const sizes = hist("ts_size");
+  if (sizes.length) {
+    out.push({
+      id: "fig-ts-size",
+      title: "Training-set size",
+      caption: "Samples in the training set after each processed target (rejected samples are queued or dropped).",
+      legend: sizes.slice(0, 10).map((_, i) => ({ label: `run ${ok[i].run_index}`, color: color(i) })),
+      draw: (c) => plot(c, { xlabel: "target processed", ylabel: "TS size", series: sizes.map((s, i) => ({
+        type: "line", x: s.map((_, k) => k + 1), y: s, color: color(i), width: 1.2 })) }),
+    });
+  }
+
+  // nn: distance distribution of the test targets
+  const dT = ok.flatMap((r) => (r.records?.tested || []).map((t) => t.d_T)).filter(Number.isFinite);
+  if (dT.length) {
+    const { edges, counts } = histogram(dT);
+    const med = median(dT);
+    out.push({
+      id: "fig-distance",
+      title: "Distance to the test targets",
+      caption: `Networks only: d_T on ${dT.length} test targets of ${ok.length} run(s); median ${num(med)} mu.`,
+      legend: [{ label: "test targets", color: color(0) }, { label: `median ${num(med)} mu`, color: color(1) }],
+      draw: (c) => plot(c, { xlabel: "d_T (mu)", ylabel: "test targets", series: [
+        { type: "bars", x: edges, y: counts, color: color(0), alpha: 0.8 },
+        { type: "vline", value: med, color: color(1), width: 2 }] }),
+    });
+  }
+
+  // pareto-front: normalized distance against normalized movement over the exhaustive grid
+  const pointsRun = ok.find((r) => Array.isArray(r.records?.points) && r.records.points.length);
+  if (pointsRun) {
+    const pts = pointsRun.records.points;
+    const front = pts.filter((p) => p.pareto).sort((a, b) => a.T_n - b.T_n);
+    const rest = pts.filter((p) => !p.pareto);
+    const target = pointsRun.histories?.target;
+    out.push({
+      id: "fig-pareto",
+      title: "Pareto front",
+      caption: `Exhaustive grid of ${pts.length} commands${target ? `, target (${num(target[0])}, ${num(target[1])})` : ""}: ${front.length} non-dominated points.`,
+      legend: [{ label: "grid point", color: "#9a9a9a" }, { label: "Pareto front", color: color(1) }],
+      draw: (c) => plot(c, { xlabel: "normalized movement T_n", ylabel: "normalized distance d_n", series: [
+        { type: "scatter", x: rest.map((p) => p.T_n), y: rest.map((p) => p.d_n), color: "#9a9a9a", radius: 2 },
+        { type: "line", x: front.map((p) => p.T_n), y: front.map((p) => p.d_n), color: color(1), width: 1.5 },
+        { type: "scatter", x: front.map((p) => p.T_n), y: front.map((p) => p.d_n), color: color(1), radius: 3.5 }] }),
+    });
+  }
+
+  // step-response: normalized position against time for each reference
+  const stepRun = ok.find((r) => Array.isArray(r.histories?.t) && Object.keys(r.histories).some((k) => k.startsWith("y[")));
+  if (stepRun) {
+    const t = stepRun.histories.t;
+    const keys = Object.keys(stepRun.histories).filter((k) => k.startsWith("y["));
+    out.push({
+      id: "fig-step",
+      title: "Step responses",
+      caption: `The fuzzy-controlled motor's normalized position for ${keys.length} references (dashed), from rest.`,
+      legend: keys.map((k, i) => ({ label: `ref ${k.slice(2, -1)}`, color: color(i) })),
+      draw: (c) => plot(c, { xlabel: "time (s)", ylabel: "normalized position y", series: keys.flatMap((k, i) => [
+        { type: "hline", value: Number(k.slice(2, -1)), color: color(i), dash: [4, 4], width: 0.8, alpha: 0.6 },
+        { type: "line", x: t, y: stepRun.histories[k], color: color(i), width: 1.6 }]) }),
+    });
+  }
+  return out;
+}
+
+function figureElement(fig) {
+  const canvas = h("canvas.chart", { id: fig.id, role: "img", "aria-label": `${fig.title}. ${fig.caption}` });
+  const el = h("figure.figure", null,
+    h("h3", { text: fig.title }), canvas,
+    h("ul.legend", { "aria-label": `${fig.title}: legend` }, fig.legend.map((l) =>
+      h("li", null, h(`span.swatch${l.band ? ".band" : ""}`, { style: `--c:${l.color}` }), l.label))),
+    h("figcaption", { text: fig.caption }));
+  return { el, canvas, draw: () => fig.draw(canvas) };
+}
+
+// ---------------------------------------------------------------- the page
+
+export async function mount(root, { params: [id] }) {
+  let stopped = false;
+  const ctrl = new AbortController();
+  let exp = await api.experiment(id);
+  let results = null;
+  let runs = [];
+  const details = new Map();
+  let cell = null;
+  let drawn = [];
+
+  const titleEl = h("h1");
+  const statusEl = h("div.status-line", { role: "status", "aria-live": "polite" });
+  const cancelButton = h("button.danger#cancel", { type: "button", text: "Cancel experiment" });
+  const actions = h("div.actions", null,
+    cancelButton,
+    h("a.button", { href: `#/new?from=${encodeURIComponent(id)}`, text: "New from this spec" }),
+    h("button#dl-results-json", { type: "button", text: "Results JSON",
+      on: { click: () => download(`experiments/${encodeURIComponent(id)}/results`, `${id}-results.json`).catch((e) => flash(e.message)) } }),
+    h("button#dl-results-csv", { type: "button", text: "Results CSV",
+      on: { click: () => download(`experiments/${encodeURIComponent(id)}/results?format=csv`, `${id}-results.csv`).catch((e) => flash(e.message)) } }),
+    h("button", { type: "button", text: "Spec JSON",
+      on: { click: () => saveFile(`${id}-spec.json`, `${JSON.stringify(exp.spec, null, 2)}\n`) } }));
+  const specEl = h("pre.spec-preview");
+  const summaryEl = h("div.table-wrap#summary");
+  const cellSelect = h("select#cell-select");
+  const cellField = h("div.toolbar", { hidden: true }, h("label", { for: "cell-select", text: "Cell" }), cellSelect);
+  const figuresEl = h("div.figures#figures", { "aria-live": "off" });
+  const figuresNote = h("p.muted#figures-note");
+  const runsEl = h("div.table-wrap#runs");
+  const errorEl = h("div.error-box", { role: "alert", hidden: true });
+
+  clear(root).append(
+    h("p.crumbs", null, h("a", { href: "#/", text: "Experiments" }), " / ", h("code", { text: id })),
+    h("div.page-head", null, titleEl, actions),
+    statusEl, errorEl,
+    h("details.spec", null, h("summary", { text: "Spec" }), specEl),
+    h("section", { "aria-labelledby": "results-title" }, h("h2#results-title", { text: "Results" }),
+      h("p.hint", { text: "Mean ± standard deviation over the succeeded runs (n in the tooltip), per cell and group." }),
+      summaryEl),
+    h("section", { "aria-labelledby": "figures-title" }, h("h2#figures-title", { text: "Figures" }), cellField, figuresNote, figuresEl),
+    h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runsEl));
+
+  cancelButton.addEventListener("click", async () => {
+    if (!confirm(`Cancel experiment ${exp.name || id}?`)) return;
+    cancelButton.disabled = true;
+    try {
+      exp = await api.cancel(id);
+      renderHead();
+      refresh();
+    } catch (exc) {
+      flash(`Cancel failed: ${exc.message}`);
+      cancelButton.disabled = false;
+    }
+  });
+  cellSelect.addEventListener("change", () => {
+    cell = Number(cellSelect.value);
+    renderRuns();
+    loadFigures();
+  });
+
+  function renderHead() {
+    titleEl.textContent = exp.name ? `${exp.name}` : `${exp.protocol} experiment`;
+    const p = exp.progress;
+    const pct = Math.round(100 * (p.fraction || 0));
+    const inner = runningText(p.running);
+    clear(statusEl).append(badge(exp.status), " ",
+      h("progress#exp-progress", { max: 100, value: pct, "aria-label": `${pct}% of runs done` }), " ",
+      h("span#exp-progress-text", { text: `${p.runs_done}/${p.runs_total} runs done · ${p.runs_succeeded} succeeded` +
+        (p.runs_failed ? ` · ${p.runs_failed} failed` : "") + (p.runs_running ? ` · ${p.runs_running} running` : "") +
+        (p.runs_queued ? ` · ${p.runs_queued} queued` : "") + (p.runs_cancelled ? ` · ${p.runs_cancelled} cancelled` : "") +
+        (inner ? ` · ${inner}` : "") }),
+      h("span.muted", { text: ` · protocol ${exp.protocol} · seed ${exp.spec.seed} · created ${when(exp.created_at)}` +
+        (exp.finished_at ? ` · finished ${when(exp.finished_at)}` : "") }));
+    cancelButton.hidden = TERMINAL.has(exp.status);
+    specEl.textContent = JSON.stringify(exp.spec, null, 2);
+    errorEl.hidden = !exp.error;
+    errorEl.textContent = exp.error ? `Error: ${exp.error}` : "";
+  }
+
+  function cellLabels() {
+    const labels = new Map();
+    for (const row of results?.rows || []) if (!labels.has(row.cell)) labels.set(row.cell, row.label);
+    for (const r of runs) if (!labels.has(r.cell_index)) labels.set(r.cell_index, `cell ${r.cell_index}`);
+    return labels;
+  }
+
+  function renderSummary() {
+    if (!results) return;
+    const rows = results.rows || [];
+    const metrics = results.metrics || [];
+    const multiCell = new Set(rows.map((r) => r.cell)).size > 1;
+    const groupKeys = [];
+    for (const r of rows) for (const k of Object.keys(r.group || {})) if (!groupKeys.includes(k)) groupKeys.push(k);
+    const head = [multiCell ? "Cell" : null, ...groupKeys, "Runs", ...metrics].filter(Boolean);
+    const numeric = new Set([...groupKeys, "Runs", ...metrics]);
+    const table = h("table.data.results#results-table", null,
+      h("caption", { text: `${results.protocol}: ${results.complete ? "all runs finished" : "partial, runs still going"} (${results.runs} runs per cell, seed ${results.seed})` }),
+      h("thead", null, h("tr", null, head.map((t) => h(numeric.has(t) ? "th.num" : "th", { scope: "col", text: t })))),
+      h("tbody", null, rows.map((r) => h("tr", null,
+        multiCell ? h("th", { scope: "row", text: r.label }) : null,
+        groupKeys.map((k) => h("td.num", { text: r.group && k in r.group ? short(r.group[k]) : "" })),
+        h("td.num", { text: String(r.runs) }),
+        metrics.map((m) => {
+          const st = r.metrics[m];
+          return h("td.num", { text: st ? meanStd(st) : "—", title: st ? `n = ${st.n}` : "no value" });
+        })))));
+    clear(summaryEl).append(rows.length ? table : h("p.muted", { text: "No results yet." }));
+  }
+
+  function renderCellSelect() {
+    const labels = cellLabels();
+    const cells = [...labels.keys()].sort((a, b) => a - b);
+    if (cell === null || !labels.has(cell)) cell = cells[0] ?? 0;
+    cellField.hidden = cells.length <= 1;
+    const current = [...cellSelect.options].map((o) => o.value).join();
+    if (current !== cells.join()) {
+      clear(cellSelect).append(...cells.map((c) => h("option", { value: String(c), text: `${c}: ${labels.get(c)}` })));
+    }
+    cellSelect.value = String(cell);
+  }
+
+  function renderRuns() {
+    const mine = runs.filter((r) => r.cell_index === cell);
+    const metrics = results?.metrics || [];
+    const table = h("table.data#runs-table", null,
+      h("caption", { text: `Runs of cell ${cell}${cellLabels().get(cell) ? ` (${cellLabels().get(cell)})` : ""}` }),
+      h("thead", null, h("tr", null, ["Run", "Status", "Attempt", "Wall time", ...metrics, "Actions"].map((t) =>
+        h("th", { scope: "col", text: t })))),
+      h("tbody", null, mine.map((r) => {
+        const d = details.get(r.id);
+        const acts = h("td.actions");
+        if (r.status === "succeeded") {
+          acts.append(h("a.button", { href: `#/runs/${encodeURIComponent(r.id)}/arm`, text: "Arm window",
+            "aria-label": `Arm window of run ${r.run_index}` }));
+        }
+        if (d?.artifacts?.weights) {
+          acts.append(h("button", { type: "button", text: "Weights", "aria-label": `Download the weights of run ${r.run_index}`,
+            on: { click: () => download(`runs/${encodeURIComponent(r.id)}/weights`, `${r.id}-weights.pt`).catch((e) => flash(e.message)) } }));
+        }
+        acts.append(h("button", { type: "button", text: "JSON", "aria-label": `Download run ${r.run_index} as JSON`,
+          on: { click: () => download(`runs/${encodeURIComponent(r.id)}`, `${r.id}.json`).catch((e) => flash(e.message)) } }));
+        const progress = r.status === "running" ? runningText(r.progress) : "";
+        return h("tr", { dataset: { run: r.id } },
+          h("th", { scope: "row", text: String(r.run_index) }),
+          h("td", null, badge(r.status), progress ? h("span.muted", { text: ` ${progress}` }) : null,
+            r.error ? h("details.run-error", null, h("summary", { text: "error" }), h("pre", { text: r.error })) : null),
+          h("td.num", { text: `${r.attempt}/${r.max_attempts}` }),
+          h("td.num", { text: duration(r.wall_seconds) }),
+          metrics.map((m) => h("td.num", { text: d ? num(d.metrics?.[m]) : "" })),
+          acts);
+      })));
+    clear(runsEl).append(mine.length ? table : h("p.muted", { text: "No runs." }));
+  }
+
+  let drawnKey = null;
+  let figuresBusy = false;
+  let figuresAgain = false;
+  async function loadFigures() {
+    if (figuresBusy) {
+      figuresAgain = true;
+      return;
+    }
+    figuresBusy = true;
+    try {
+      do {
+        figuresAgain = false;
+        const wanted = runs.filter((r) => r.cell_index === cell && r.status === "succeeded").slice(0, MAX_DETAILS);
+        const missing = wanted.filter((r) => !details.has(r.id));
+        if (missing.length) {
+          figuresNote.textContent = `Loading ${missing.length} run(s)…`;
+          await pool(missing, 4, async (r) => {
+            try {
+              details.set(r.id, await api.run(r.id, ctrl.signal));
+            } catch (exc) {
+              if (exc.name !== "AbortError") console.warn(`run ${r.id}: ${exc.message}`);
+            }
+          });
+          if (stopped) return;
+          renderRuns();
+        }
+        const loaded = wanted.map((r) => details.get(r.id)).filter(Boolean);
+        const key = `${cell}:${loaded.map((d) => d.id).join(",")}`;
+        if (key === drawnKey) continue; // the same runs: the figures stand
+        drawnKey = key;
+        const figs = figuresFor(loaded);
+        figuresNote.textContent = loaded.length
+          ? `From ${loaded.length} succeeded run(s) of cell ${cell}${wanted.length === MAX_DETAILS ? ` (the first ${MAX_DETAILS})` : ""}.`
+          : "Figures appear when runs have succeeded.";
+        clear(figuresEl);
+        drawn = figs.map(figureElement);
+        for (const f of drawn) figuresEl.append(f.el);
+        for (const f of drawn) f.draw();
+        if (!figs.length && loaded.length) figuresNote.textContent += " This protocol's runs have no series to draw.";
+      } while (figuresAgain && !stopped);
+    } finally {
+      figuresBusy = false;
+    }
+  }
+
+  let lastRefresh = 0;
+  let refreshTimer = null;
+  async function refresh() {
+    clearTimeout(refreshTimer);
+    refreshTimer = null;
+    lastRefresh = Date.now();
+    try {
+      const [res, list] = await Promise.all([api.results(id), api.runs(id)]);
+      if (stopped) return;
+      results = res;
+      runs = list;
+      renderSummary();
+      renderCellSelect();
+      renderRuns();
+      loadFigures();
+    } catch (exc) {
+      if (!stopped) flash(`Could not load the results: ${exc.message}`);
+    }
+  }
+  function scheduleRefresh() {
+    if (refreshTimer) return;
+    refreshTimer = setTimeout(refresh, Math.max(0, 1500 - (Date.now() - lastRefresh)));
+  }
+
+  async function follow() {
+    while (!stopped && !TERMINAL.has(exp.status)) {
+      try {
+        const next = await waitExperiment(id, exp.version, document.hidden ? 5 : 20, ctrl.signal);
+        if (stopped) return;
+        if (next) {
+          exp = next;
+          renderHead();
+          scheduleRefresh();
+        }
+      } catch (exc) {
+        if (exc.name === "AbortError" || stopped) return;
+        await new Promise((r) => setTimeout(r, 2000));
+      }
+    }
+    if (!stopped) scheduleRefresh();
+  }
+
+  const onResize = () => {
+    clearTimeout(onResize.timer);
+    onResize.timer = setTimeout(() => drawn.forEach((f) => f.draw()), 150);
+  };
+  window.addEventListener("resize", onResize);
+
+  renderHead();
+  await refresh();
+  follow();
+  return () => {
+    stopped = true;
+    ctrl.abort();
+    clearTimeout(refreshTimer);
+    window.removeEventListener("resize", onResize);
+  };
+}
+
+export { mean };
