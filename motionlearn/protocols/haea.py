@@ -13,40 +13,50 @@ from motionlearn.protocols.level0 import fixed_targets
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
 
 
-def solve_target(ctx: RunContext, target: np.ndarray, rng: np.random.Generator) -> tuple[HaeaResult, dict[str, float]]:
-    """One HAEA search for one target; returns the result and its table metrics."""
+def solve_target(ctx: RunContext, target: np.ndarray, rng: np.random.Generator) -> tuple[HaeaResult, dict[str, float], dict]:
+    """One HAEA search for one target: the result, its table metrics, and its answer as a record row."""
     problem = ReachProblem(ctx.config, target)
     result = run_haea(problem, ctx.config.haea, rng)
     details = problem.details(result.best_genome[None, :])
-    return result, {
+    metrics = {
         "best_fitness": float(result.best_fitness),
         "distance": float(np.asarray(details["d_T"])[0]),
         "generations": float(result.generations),
     }
+    answer = {  # the run's own answer, so that a viewer can replay it exactly
+        "x": float(target[0]),
+        "y": float(target[1]),
+        "genome": "".join(map(str, result.best_genome.tolist())),
+        "commands_deg": [float(c) for c in np.asarray(details["commands"])[0]],
+        **metrics,
+    }
+    return result, metrics, answer
 
 
 def run_per_target(ctx: RunContext) -> RunResult:
     """HAEA on each of the protocol's fixed targets, in order, from this run's random stream."""
     rng = ctx.rng()
     targets = fixed_targets(ctx)
-    groups, histories = [], {}
+    groups, histories, answers = [], {}, []
     for i, target in enumerate(targets):
-        result, metrics = solve_target(ctx, target, rng)
+        result, metrics, answer = solve_target(ctx, target, rng)
+        answers.append({"target": i, **answer})
         groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)}, "metrics": metrics})
         histories[f"best[{i}]"] = result.history["best"]
         ctx.report(i + 1, len(targets), targets_done=i + 1, targets_total=len(targets))
     means = {m: float(np.mean([g["metrics"][m] for g in groups])) for m in SEARCH_METRICS}
-    return RunResult(metrics=means, groups=groups, histories=histories)
+    return RunResult(metrics=means, groups=groups, histories=histories, records={"best": answers})
 
 
 def run_convergence(ctx: RunContext) -> RunResult:
     rng = ctx.rng()
     target = fixed_targets(ctx)[0]
-    result, metrics = solve_target(ctx, target, rng)
+    result, metrics, answer = solve_target(ctx, target, rng)
     metrics["final_mean"] = float(result.history["mean"][-1])
     return RunResult(
         metrics=metrics,
         histories={k: list(map(float, result.history[k])) for k in ("best", "mean", "var")},
+        records={"best": [{"target": 0, **answer}]},
     )
 
 
