@@ -114,7 +114,7 @@ class Protocol:
     cells: tuple[dict[str, Any], ...] = ({},)
     """The protocol's own variations (field path -> value), one cell each."""
     figures: Callable[..., list[str]] | None = None
-    """figures(summary, results, out_dir) -> written PNG paths."""
+    """figures(summary, results, cells, out_dir) -> written PNG paths."""
     group_label: str | None = None
     """Name of the per-group key (e.g. "target") when runs report groups."""
     deterministic: bool = False

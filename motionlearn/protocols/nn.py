@@ -1,0 +1,223 @@
+"""The four network protocols of MODEL.md section 5: nn-capacity, nn-independent,
+nn-dependent and nn-seeded. A run is one training process (``motionlearn.training``)
+followed by the test on fresh targets; HAEA parameters are haea-robots' (G 20,
+P 12, B 5, f_min -0.08, alpha 0.9), networks as section 3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from motionlearn.plotting import figure, save
+from motionlearn.protocols.base import Protocol, RunContext, RunResult
+
+__all__ = ["NN_CAPACITY", "NN_INDEPENDENT", "NN_DEPENDENT", "NN_SEEDED", "NN_PROTOCOLS"]
+
+HAEA_AS_ROBOTS = {"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08, "fitness.alpha": 0.9}
+ROBOT_CELLS = (
+    {"robot.joints": 2, "network.hidden": [6, 6], "training.size": 60},
+    {"robot.joints": 3, "network.hidden": [8, 8], "training.size": 80},
+    {"robot.joints": 4, "network.hidden": [10, 10], "training.size": 100},
+)
+ARM_SAMPLE = 8  # test targets drawn in the arm figure
+
+
+# ------------------------------------------------------------------ runs
+
+
+def _run(ctx: RunContext, seeded: bool) -> RunResult:
+    from motionlearn.training import run_training  # lazy: training imports protocols.base
+
+    return run_training(
+        ctx.config,
+        ctx.rng(),
+        seeded=seeded,
+        progress=ctx.report,
+        checkpoint=ctx.checkpoint,
+        save_checkpoint=ctx.save_checkpoint,
+    )
+
+
+def run_plain(ctx: RunContext) -> RunResult:
+    """Section 3: HAEA from random populations, the re-training queue, then the test."""
+    return _run(ctx, seeded=False)
+
+
+def run_seeded(ctx: RunContext) -> RunResult:
+    """Section 4: the networks seed HAEA for targets near a trained one (threshold T_H)."""
+    return _run(ctx, seeded=True)
+
+
+# ------------------------------------------------------------------ figures
+
+
+def _cell_runs(results, cell_index: int) -> list[tuple[int, RunResult]]:
+    return [(r, res) for (c, r), res in sorted(results.items()) if c == cell_index]
+
+
+def _figure_metrics(summary, cells, out_dir, name: str) -> str | None:
+    metrics = summary.get("metrics", [])
+    rows = [r for r in summary.get("rows", []) if r.get("metrics")]
+    if not rows or not metrics:
+        return None
+    fig, _ = figure(max(5.0, 1.2 * len(rows) + 2.5), 2.2 * len(metrics))
+    fig.clf()
+    for k, metric in enumerate(metrics):
+        ax = fig.add_subplot(len(metrics), 1, k + 1)
+        means = [r["metrics"].get(metric, {}).get("mean", np.nan) for r in rows]
+        stds = [r["metrics"].get(metric, {}).get("std", 0.0) for r in rows]
+        ax.bar(range(len(rows)), means, yerr=stds, capsize=3, color=f"C{k}")
+        ax.set_ylabel(metric, fontsize=8)
+        ax.set_xticks(range(len(rows)))
+        ax.set_xticklabels([r["label"] for r in rows], fontsize=7)
+    fig.suptitle(f"{summary.get('protocol', '')}: mean +- std over runs", fontsize=9)
+    return save(fig, out_dir, f"{name}_metrics")
+
+
+def _figure_threshold(results, cells, out_dir, name: str) -> str | None:
+    series = [(cell, _cell_runs(results, cell.index)) for cell in cells]
+    series = [(cell, runs) for cell, runs in series if any("threshold" in res.histories for _, res in runs)]
+    if not series:
+        return None
+    fig, _ = figure(6.4, 2.6 * len(series))
+    fig.clf()
+    for k, (cell, runs) in enumerate(series):
+        ax = fig.add_subplot(len(series), 1, k + 1)
+        curves = [np.asarray(res.histories["threshold"], dtype=float) for _, res in runs if res.histories.get("threshold")]
+        for curve in curves:
+            ax.plot(np.arange(1, curve.size + 1), curve, c="0.6", lw=0.6, alpha=0.6)
+        if curves:
+            n = min(c.size for c in curves)
+            ax.plot(np.arange(1, n + 1), np.mean([c[:n] for c in curves], axis=0), c="C3", lw=1.5, label=f"mean of {len(curves)} runs")
+            ax.legend(fontsize=7)
+        ax.set_ylabel("T_H (mu)", fontsize=8)
+        ax.set_title(cell.label, fontsize=8)
+    ax.set_xlabel("target processed")
+    fig.suptitle("Nearby threshold after each target", fontsize=9)
+    return save(fig, out_dir, f"{name}_threshold")
+
+
+def _figure_distance_hist(cell, runs, out_dir, name: str) -> str | None:
+    d = np.array([row["d_T"] for _, res in runs for row in res.records.get("tested", [])], dtype=float)
+    if d.size == 0:
+        return None
+    fig, ax = figure()
+    ax.hist(d, bins=min(40, max(5, d.size // 10)), color="C0", alpha=0.8)
+    med = float(np.median(d))
+    ax.axvline(med, c="C3", lw=1.2, label=f"median of all {d.size} test targets: {med:.2f} mu")
+    ax.set_xlabel("distance to target on test targets, d_T (mu)")
+    ax.set_ylabel("test targets")
+    ax.set_title(f"Networks only, {len(runs)} run(s), {d.size} test targets ({cell.label})", fontsize=9)
+    ax.legend(fontsize=8)
+    return save(fig, out_dir, f"{name}_distance_cell{cell.index}")
+
+
+def _arm_poses(cell, res: RunResult, sample: np.ndarray):
+    """Achieved poses of the trained networks on ``sample`` targets (weights artifact if present)."""
+    from motionlearn.arm import Arm
+    from motionlearn.sim import Simulator
+    from motionlearn.training import _network_commands, load_weights
+
+    cfg = cell.config
+    arm = Arm.from_spec(cfg.robot)
+    if "weights" in res.artifacts:
+        state = load_weights(res.artifacts["weights"], cfg)
+        commands = _network_commands(state, arm, sample)
+    else:  # results loaded without artifacts: the recorded test commands
+        tested = res.records.get("tested", [])
+        by_xy = {(round(r["x"], 9), round(r["y"], 9)): r["commands"] for r in tested}
+        commands = np.array([by_xy[(round(float(x), 9), round(float(y), 9))] for x, y in sample])
+    achieved = Simulator.from_config(cfg).final_angles(commands)
+    return arm, arm.joint_positions(achieved)
+
+
+def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
+    from matplotlib.patches import Circle
+
+    if not runs:
+        return None
+    run_index, res = runs[0]
+    tested = res.records.get("tested", [])
+    if not tested:
+        return None
+    targets = np.array([[r["x"], r["y"]] for r in tested], dtype=float)
+    pick = np.linspace(0, len(targets) - 1, min(ARM_SAMPLE, len(targets))).round().astype(int)
+    sample = targets[pick]
+    arm, poses = _arm_poses(cell, res, sample)
+    fig, ax = figure(5.5, 5.5)
+    reach = arm.reach
+    ax.add_patch(Circle((0, 0), reach, fill=False, ls=":", ec="0.6"))
+    for k, (pose, target) in enumerate(zip(poses, sample)):
+        color = f"C{k % 10}"
+        ax.plot(pose[:, 0], pose[:, 1], "-o", c=color, lw=1.5, ms=3)
+        ax.plot(target[0], target[1], "x", c=color, ms=8, mew=2)
+        ax.plot([pose[-1, 0], target[0]], [pose[-1, 1], target[1]], ":", c=color, lw=0.8)
+    ax.plot(0, 0, "ks", ms=6)
+    ax.set_aspect("equal")
+    ax.set_xlim(-1.08 * reach, 1.08 * reach)
+    ax.set_ylim(-1.08 * reach, 1.08 * reach)
+    ax.set_xlabel("x (mu)")
+    ax.set_ylabel("y (mu)")
+    ax.set_title(f"Trained networks reaching test targets (x), run {run_index}\n{cell.label}", fontsize=9)
+    return save(fig, out_dir, f"{name}_arm_cell{cell.index}")
+
+
+def _figures(name: str, threshold: bool):
+    def figures(summary, results, cells, out_dir) -> list[str]:
+        """Metrics per cell, threshold histories (nn-seeded), test-distance histograms, trained-arm images."""
+        paths = [_figure_metrics(summary, cells, out_dir, name)]
+        if threshold:
+            paths.append(_figure_threshold(results, cells, out_dir, name))
+        for cell in cells:
+            runs = _cell_runs(results, cell.index)
+            paths.append(_figure_distance_hist(cell, runs, out_dir, name))
+            paths.append(_figure_arm(cell, runs, out_dir, name))
+        return [p for p in paths if p]
+
+    figures.__name__ = f"figures_{name.replace('-', '_')}"
+    return figures
+
+
+# ------------------------------------------------------------------ protocols
+
+NN_CAPACITY = Protocol(
+    name="nn-capacity",
+    description="Training-set size reached (TS_Total) by 3-DOF networks with hidden layers [4,4] to [10,10], 100 training targets.",
+    run=run_plain,
+    metrics=("TS_Total", "DT_m", "f_m"),
+    defaults={**HAEA_AS_ROBOTS, "robot.joints": 3, "training.size": 100, "network.structure": "independent"},
+    cells=tuple({"network.hidden": [h, h]} for h in (4, 6, 8, 10)),
+    figures=_figures("nn-capacity", threshold=False),
+)
+
+NN_INDEPENDENT = Protocol(
+    name="nn-independent",
+    description="Independent per-joint networks for 2/3/4 DOF (hidden [6,6]/[8,8]/[10,10], TS 60/80/100), 200 test targets.",
+    run=run_plain,
+    metrics=("DT_m", "f_m", "TS_Total"),
+    defaults={**HAEA_AS_ROBOTS, "network.structure": "independent"},
+    cells=ROBOT_CELLS,
+    figures=_figures("nn-independent", threshold=False),
+)
+
+NN_DEPENDENT = Protocol(
+    name="nn-dependent",
+    description="Dependent structure (joint k's net also gets joints 1..k-1's commands) for 2/3/4 DOF, 200 test targets.",
+    run=run_plain,
+    metrics=("DT_m", "f_m", "TS_Total"),
+    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
+    cells=ROBOT_CELLS,
+    figures=_figures("nn-dependent", threshold=False),
+)
+
+NN_SEEDED = Protocol(
+    name="nn-seeded",
+    description="Improved loop: the dependent networks seed HAEA (G/D generations, D 4) for targets within the threshold T_H.",
+    run=run_seeded,
+    metrics=("generations_mean", "DT_m", "f_m", "TS_Total"),
+    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    cells=ROBOT_CELLS,
+    figures=_figures("nn-seeded", threshold=True),
+)
+
+NN_PROTOCOLS = (NN_CAPACITY, NN_INDEPENDENT, NN_DEPENDENT, NN_SEEDED)
