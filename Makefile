@@ -28,7 +28,7 @@ $(VENV)/.browser:
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/motionlearn demo
+	$(BIN)/motionlearn demo --data-dir data
 
 test: $(STAMP) $(VENV)/.browser
 	$(BIN)/python -m pytest -q

@@ -308,18 +308,22 @@ def follow(client: Client, experiment_id: str) -> dict[str, Any]:
     """Show the experiment's progress until it is finished (long-polls with its ETag); returns its last state."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    import time
+
     err = _err()
     info, etag = client.experiment(experiment_id)
-    last = None
+    last, last_runs, last_time = None, None, 0.0
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, disable=not err.is_terminal) as bar:
         task = bar.add_task("", total=info["progress"]["runs_total"])
         while True:
             text = _progress_text(info)
             bar.update(task, description=text, completed=info["progress"]["runs_done"])
-            if not err.is_terminal and text != last:  # logs and pipes: one line per change
+            runs = (info["status"], info["progress"]["runs_done"])
+            # logs and pipes: a line when a run finishes, else at most one every 10 s
+            if not err.is_terminal and text != last and (runs != last_runs or time.monotonic() - last_time > 10):
                 err.print(text, highlight=False)
-            last = text
+                last, last_runs, last_time = text, runs, time.monotonic()
             if info["status"] in TERMINAL:
                 return info
             body, etag = client.experiment(experiment_id, wait=FOLLOW_WAIT_SECONDS, etag=etag)
@@ -477,11 +481,104 @@ def cancel(
                f"{p['runs_succeeded']} had succeeded)")
 
 
+# ------------------------------------------------------------------ the quickstart's main job
+
+DEMO_SPEC: dict[str, Any] = {
+    "protocol": "nn-seeded",
+    "name": "demo: 2-DOF arm learning to reach, networks seeding HAEA",
+    "runs": 4,
+    "seed": 0,
+    "set": {"robot.joints": 2},
+}
+"""The main job of the quickstart: the source's improved loop on the 2-DOF robot, at source parameters."""
+
+
+def _free_port(host: str) -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
+
+
+def demo(
+    data_dir: DataDirOpt = None,
+    port: PortOpt = None,
+    keep: Annotated[bool, typer.Option("--keep/--no-keep", help="keep the service running afterwards "
+                                       "(dashboard at its URL) until Ctrl-C")] = False,
+    runs: Annotated[Optional[int], typer.Option("--runs", "-n", help="repetitions (default 4)",
+                                                show_default=False)] = None,
+    set_: Annotated[list[str], typer.Option("--set", help="override a field of the demo: key=value")] = [],
+) -> None:
+    """Start the embedded service, submit the demo experiment, follow it and print its table.
+
+    Re-running reuses the finished experiment (same idempotency key) instead of computing it again.
+    """
+    import hashlib
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    settings = _settings(data_dir=data_dir)
+    chosen = port or _free_port(settings.host)
+    url = f"http://{settings.host}:{chosen}"
+    cmd = [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(chosen), "--data-dir",
+           str(settings.data_dir), "--log-level", "warning"]
+    _err().print(f"starting the embedded service: {' '.join(cmd[2:])}")
+    server = subprocess.Popen(cmd)
+    from motionlearn.spec import SpecError, parse_set_args
+
+    try:
+        overrides = parse_set_args(set_)
+    except SpecError as exc:
+        _fail(f"--set {exc.path}: {exc.message}", 2)
+    document = {**DEMO_SPEC, "set": {**DEMO_SPEC["set"], **overrides}, **({"runs": runs} if runs else {})}
+    key = "demo-" + hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:16]
+    try:
+        deadline = time.monotonic() + 120
+        with _client(url, settings.api_token) as client:
+            while True:
+                if server.poll() is not None:
+                    _fail(f"the service exited with status {server.returncode} before it was ready")
+                try:
+                    client.health()
+                    break
+                except httpx.TransportError:  # not listening yet
+                    if time.monotonic() > deadline:
+                        _fail(f"the service did not answer on {url} within 120 s")
+                    time.sleep(0.5)
+            created = client.submit(document, idempotency_key=key)
+            _err().print(f"experiment {created['id']}: {document['name']} ({document['runs']} runs); "
+                         f"dashboard: {url}/ui#/experiments/{created['id']}", highlight=False)
+            info = follow(client, created["id"])
+            _print_results(client, created["id"])
+            if keep:
+                _err().print(f"the service keeps running on {url} (Ctrl-C to stop)")
+                server.wait()
+        if info["status"] != "succeeded":
+            _fail(f"experiment {created['id']} {info['status']}")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if server.poll() is None:
+            server.send_signal(signal.SIGINT)
+            try:
+                server.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                server.kill()
+
+
 def register(app: typer.Typer) -> None:
     """Add the service commands to the ``motionlearn`` app."""
-    for name, fn in (("serve", serve), ("api", api), ("worker", worker), ("submit", submit), ("status", status),
+    for name, fn in (("demo", demo), ("serve", serve), ("api", api), ("worker", worker), ("submit", submit), ("status", status),
                      ("list", list_), ("results", results), ("weights", weights), ("cancel", cancel)):
         app.command(name)(fn)
+    from services.reproduce import reproduce  # the whole source study in one command
+
+    app.command("reproduce")(reproduce)
     db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)
     db.command("upgrade")(db_upgrade)
     db.command("backup")(db_backup)

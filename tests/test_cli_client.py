@@ -285,3 +285,18 @@ def test_serve_end_to_end_equals_a_local_run(tmp_path):
             output, _ = server.communicate()
     assert server.returncode == 0, output
     assert f"listening on http://127.0.0.1:{port}" in output and "binds 127.0.0.1 by default" in output
+
+
+@pytest.mark.slow
+def test_demo_runs_the_main_job_end_to_end(tmp_path):
+    """The quickstart's main job, reduced: starts the embedded service, follows, prints the table, stops it."""
+    env = {**os.environ, "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+    cmd = [sys.executable, "-m", "motionlearn.cli", "demo", "--data-dir", str(tmp_path / "data"), "--runs", "1",
+           "--set", "training.size=3", "--set", "network.max_iterations=50", "--set", "training.test_targets=5"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "nn-seeded: mean ± std over 1 runs" in proc.stdout
+    assert "TS_Total" in proc.stdout and "succeeded: 1/1 runs" in proc.stderr
+    # a second demo reuses the finished experiment (idempotency key), computing nothing new
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 0 and again.stdout == proc.stdout
