@@ -1,0 +1,551 @@
+"""The reproduction report: ``REPORT.md`` (tables, figures, specs, wall times, assumptions) and ``results.json``.
+
+``motionlearn reproduce`` (services/reproduce.py) runs every protocol of MODEL.md
+section 5, rebuilds each run's ``RunResult`` from the service, and hands one
+``ExperimentEntry`` per protocol to ``write_report``. Everything here is the
+science side: it draws the protocols' own ``figures`` functions unchanged,
+summarizes with ``protocols.base.summarize`` and never imports the web, the
+database or Ray (package versions are read from their metadata).
+
+Layout of the output folder::
+
+    REPORT.md            the report (Markdown, figures linked relatively)
+    results.json         every table's numbers, for machines to compare
+    figures/<protocol>/  the PNG figures of each protocol
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from motionlearn.protocols.base import Cell, RunResult, plan, stat, summarize
+from motionlearn.spec import ExperimentSpec, get_path
+from motionlearn.tables import _group_text, fmt
+
+REPORT_FORMAT = "motionlearn.reproduce/1"
+PACKAGES = ("numpy", "numba", "torch", "ray", "fastapi", "sqlalchemy", "pydantic", "matplotlib", "motionlearn")
+
+LEVEL0 = ("step-response", "pareto-front")
+HAEA = ("haea-convergence", "haea-grid", "haea-robots")
+NN = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
+DEPENDENT = ("nn-dependent", "nn-seeded")
+SEARCHING = (*HAEA, *NN)
+REACHING = ("pareto-front", *SEARCHING)
+EVERY = (*LEVEL0, *SEARCHING)
+
+
+@dataclass(frozen=True)
+class Assumption:
+    """A documented assumption (MODEL.md [assumption], or a choice docs/spec.md records) that can change a figure."""
+
+    name: str
+    choice: str
+    where: str
+    """Where it is documented (MODEL.md section, docs/spec.md)."""
+    affects: tuple[str, ...]
+    """Protocols whose tables or figures it can change."""
+    figures: str
+    """What in those protocols it changes."""
+    field: str | None = None
+    """The RunConfig field that overrides it (None: not a field)."""
+
+
+ASSUMPTIONS: tuple[Assumption, ...] = (
+    # ---- the [assumption]s of MODEL.md (docs/spec.md, "Fields")
+    Assumption("Fuzzy sets: shapes and ranges", "two complementary shoulders (N, P) over [-1, 1] per input",
+               "MODEL.md §1 (fuzzy controller)", EVERY,
+               "every simulated movement: the step-response curves and table, hence every distance and fitness"),
+    Assumption("Exact sensors", "r, phi and d_T are exact (the noisy extension is not built)", "MODEL.md §1 (sensors)",
+               REACHING, "every distance/fitness table and figure; the networks' inputs"),
+    Assumption("Target sampler", "area-uniform over the reachable workspace (rejection within 1 mu)",
+               "MODEL.md §1 (targets); docs/spec.md (workspace sampler)", REACHING,
+               "which targets are drawn: the Pareto-front target, the HAEA protocols' fixed targets, the nn "
+               "training and test targets (DT_m, f_m, TS_Total, distance histograms, arm figures)",
+               "targets.sampler"),
+    Assumption("Initial weights", "U(-0.5, 0.5)", "MODEL.md §3", NN,
+               "TS_Total, DT_m, f_m; distance histograms and arm figures", "network.init_range"),
+    Assumption("Plain back-propagation", "momentum 0 (the source library's default was 0.25)", "MODEL.md §3", NN,
+               "when the networks reach e_NN: TS_Total, DT_m, f_m and every nn figure", "network.momentum"),
+    Assumption("Epoch error", "mean of each pattern's error as it is presented, before its update",
+               "docs/spec.md (network.error_measure)", NN,
+               "when training stops (e_NN): TS_Total, epochs, DT_m, f_m", "network.error_measure"),
+    Assumption("Update order", "textbook (hidden deltas before the output layer's update; the library's order is "
+               "an option)", "MODEL.md §3", NN, "the trained weights: every nn table and figure", "network.update_order"),
+    Assumption("Dependent inputs in training", "joint k's upstream inputs are the HAEA solution's commands",
+               "MODEL.md §3 (dependent structure)", DEPENDENT,
+               "DT_m, f_m, TS_Total of the dependent networks; their figures", "network.dependent_inputs"),
+    Assumption("Seeding HAEA from the networks", "one individual encodes the networks' commands, the rest are its "
+               "bit-mutants", "MODEL.md §4", ("nn-seeded",),
+               "generations_mean, the threshold history, DT_m, f_m", "seeded.seeding"),
+    Assumption("Threshold step beta", "0.1", "MODEL.md §4", ("nn-seeded",),
+               "the threshold-history figure, generations_mean", "seeded.beta"),
+    # ---- choices where MODEL.md is silent (docs/spec.md, "Assumptions where MODEL.md is silent"; training.py)
+    Assumption("Fixed targets shared by every run", "the protocols' random targets are drawn once from the experiment "
+               "seed; runs repeat the search, not the draw", "docs/spec.md (protocols)", ("pareto-front", *HAEA),
+               "the std over runs is the search's alone; the per-target tables and bars"),
+    Assumption("Common random numbers across cells", "a run's stream depends on (seed, run index) only, so cells "
+               "share it (nn cells with the same robot share training and test targets)",
+               "docs/spec.md (protocols); docs/architecture.md", ("haea-grid", "haea-robots", *NN),
+               "differences between rows of a table are less noisy than with independent draws"),
+    Assumption("Step-response references and settling", "references ±0.25, ±0.5, ±0.75, ±1 on both plants; a "
+               "response outside the 2 % band at t counts settled = 0 with settling time t",
+               "docs/spec.md (protocols)", ("step-response",), "the step-response table and figure"),
+    Assumption("Controller timing", "u_k from y_k and v_k = (y_k - y_(k-1))/dt, held over the RK4 step; the "
+               "movement's result is y at t", "docs/spec.md (level 0)", EVERY,
+               "the step-response curves; every final joint angle"),
+    Assumption("HAEA draws and ties", "roulette, tournament of 4 with replacement (may draw itself), ties go to the "
+               "offspring, rates floored at 1e-12, strict best > f_min checked after every generation",
+               "docs/spec.md (HAEA)", SEARCHING,
+               "best fitness, distance and generations; the convergence curves"),
+    Assumption("Training process details", "TS_RQ = floor(5/4 TS_size), FIFO re-training queue, retraining from the "
+               "current weights (no roll-back), test commands clipped to the joint range, DT_m and f_m as medians",
+               "motionlearn/training.py (module notes)", NN, "TS_Total, DT_m, f_m and every nn figure"),
+    Assumption("Encoding the networks' commands", "nearest code, clipped to the range, ties to the even code; "
+               "G_p = max(1, G // D)", "docs/spec.md (level 0); motionlearn/training.py", ("nn-seeded",),
+               "generations_mean, the threshold history"),
+    Assumption("Reported spread", "sample standard deviation (ddof 1) over runs", "docs/spec.md (protocols)", EVERY,
+               "every ± in every table and error bar"),
+)
+
+
+# ------------------------------------------------------------------ what a protocol's experiment gave
+
+
+@dataclass
+class ExperimentEntry:
+    """One protocol's experiment: its spec, where it ran, its runs' results and its figures."""
+
+    protocol: str
+    spec: dict[str, Any]
+    """The experiment spec as JSON (protocol, runs, seed, set...), exactly as submitted."""
+    cells: list[Cell]
+    results: dict[tuple[int, int], RunResult]
+    summary: dict[str, Any]
+    experiment_id: str | None = None
+    status: str = "succeeded"
+    created_at: str | None = None
+    finished_at: str | None = None
+    wall_seconds: float | None = None
+    """finished_at - created_at (the API's timestamps)."""
+    run_seconds: dict[tuple[int, int], float] = field(default_factory=dict)
+    """Each succeeded run's own wall time (in its task)."""
+    reused: bool = False
+    """The experiment existed already (same idempotency key): nothing was recomputed."""
+    error: str | None = None
+    figures: list[str] = field(default_factory=list)
+    """Written PNGs, relative to the report's folder."""
+    figure_error: str | None = None
+
+
+def make_entry(spec: ExperimentSpec | dict[str, Any], results: dict[tuple[int, int], RunResult],
+               **fields: Any) -> ExperimentEntry:
+    """An entry with its cells and the source-style summary computed here from the results."""
+    spec = spec if isinstance(spec, ExperimentSpec) else ExperimentSpec.model_validate(spec)
+    cells = plan(spec)
+    return ExperimentEntry(protocol=spec.protocol, spec=spec.model_dump(mode="json"), cells=cells, results=results,
+                           summary=summarize(spec, results, cells), **fields)
+
+
+def render_figures(entry: ExperimentEntry, out_dir: Path) -> list[str]:
+    """The protocol's own figures, in ``out_dir/figures/<protocol>/``; paths relative to ``out_dir``.
+
+    A figures function that fails does not lose the report: its error is recorded in the entry.
+    """
+    from motionlearn.protocols import PROTOCOLS
+
+    protocol = PROTOCOLS[entry.protocol]
+    entry.figures = []
+    if protocol.figures is None or not entry.results:
+        return entry.figures
+    folder = Path(out_dir) / "figures" / entry.protocol
+    try:
+        paths = protocol.figures(entry.summary, entry.results, entry.cells, folder)
+    except Exception as exc:  # noqa: BLE001 - a report without one figure beats no report
+        entry.figure_error = f"{type(exc).__name__}: {exc}"
+        paths = []
+    entry.figures = [os.path.relpath(p, out_dir) for p in paths]
+    return entry.figures
+
+
+# ------------------------------------------------------------------ environment
+
+
+def _version(package: str) -> str | None:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        pass
+    if package == "motionlearn":  # a source checkout that is not pip-installed: its pyproject's version
+        try:
+            import tomllib
+
+            data = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+            return f"{data['project']['version']} (source checkout)"
+        except (OSError, ValueError, KeyError):
+            return None
+    return None
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _memory_gib() -> float | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                return round(int(line.split()[1]) / 2**20, 1)
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _git(repo: Path, *args: str) -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def environment(repo: Path | None = None) -> dict[str, Any]:
+    """Software versions, the git commit (if the code is a checkout) and the machine."""
+    repo = repo or Path(__file__).resolve().parents[1]
+    commit = _git(repo, "rev-parse", "HEAD")
+    dirty = None
+    if commit is not None:
+        status = _git(repo, "status", "--porcelain", "--untracked-files=no")
+        dirty = bool(status) if status is not None else None
+    return {
+        "python": platform.python_version(),
+        "implementation": platform.python_implementation(),
+        "packages": {name: _version(name) for name in PACKAGES},
+        "git_commit": commit,
+        "git_dirty": dirty,
+        "os": f"{platform.system()} {platform.release()}",
+        "cpu_model": _cpu_model(),
+        "cores": os.cpu_count(),
+        "memory_gib": _memory_gib(),
+        "executable": sys.executable,
+    }
+
+
+# ------------------------------------------------------------------ results.json
+
+
+def _finite(value: Any) -> Any:
+    """Strict JSON: non-finite floats become null, recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def run_seconds_by_cell(entry: ExperimentEntry) -> list[dict[str, Any]]:
+    """Per cell: mean, std and values of the runs' own wall times (seconds)."""
+    out = []
+    for cell in entry.cells:
+        values = [entry.run_seconds[(cell.index, r)] for r in range(entry.spec["runs"])
+                  if (cell.index, r) in entry.run_seconds]
+        out.append({"cell": cell.index, "label": cell.label, **stat(values)})
+    return out
+
+
+def protocol_document(entry: ExperimentEntry) -> dict[str, Any]:
+    summary = entry.summary
+    return {
+        "experiment_id": entry.experiment_id,
+        "status": entry.status,
+        "error": entry.error,
+        "reused": entry.reused,
+        "spec": entry.spec,
+        "seed": entry.spec.get("seed"),
+        "runs": entry.spec.get("runs"),
+        "runs_succeeded": len(entry.results),
+        "cells": [{"index": c.index, "label": c.label, "params": c.overrides} for c in entry.cells],
+        "created_at": entry.created_at,
+        "finished_at": entry.finished_at,
+        "wall_seconds": entry.wall_seconds,
+        "run_seconds_total": sum(entry.run_seconds.values()) if entry.run_seconds else None,
+        "run_seconds": run_seconds_by_cell(entry),
+        "metrics": summary["metrics"],
+        "rows": [
+            {"cell": row["cell"], "label": row["label"], "params": row["params"], "group": row["group"],
+             "runs": row["runs"], "metrics": row["metrics"]}
+            for row in summary["rows"]
+        ],
+        "figures": entry.figures,
+        "figure_error": entry.figure_error,
+    }
+
+
+def results_document(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str, Any]) -> dict[str, Any]:
+    """Every table's numbers: per protocol and row, the parameters and per metric mean, std, n and per-run values."""
+    return _finite({
+        "format": REPORT_FORMAT,
+        "generated_at": meta.get("generated_at"),
+        "invocation": {k: v for k, v in meta.items() if k != "generated_at"},
+        "environment": env,
+        "protocols": {e.protocol: protocol_document(e) for e in entries},
+        "assumptions": [
+            {"name": a.name, "choice": a.choice, "field": a.field, "where": a.where, "affects": list(a.affects),
+             "figures": a.figures, "values": _assumption_values(a, entries)}
+            for a in ASSUMPTIONS
+        ],
+    })
+
+
+# ------------------------------------------------------------------ REPORT.md
+
+
+def _md(text: Any) -> str:
+    """A Markdown table cell."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _seconds(value: float | None) -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    if value < 10:
+        return f"{value:.2f} s"
+    if value < 120:
+        return f"{value:.1f} s"
+    if value < 7200:
+        return f"{value / 60:.1f} min"
+    return f"{value / 3600:.2f} h"
+
+
+def _mean_std(s: dict[str, Any]) -> str:
+    if s.get("n", 0) == 0:
+        return "-"
+    return f"{fmt(s['mean'])} ± {fmt(s['std'])}" if s["n"] > 1 else fmt(s["mean"])
+
+
+def markdown_table(summary: dict[str, Any], group_label: str | None = None) -> str:
+    """The source-style table: one row per cell (and group), mean ± std over runs per metric."""
+    rows = summary["rows"]
+    if not rows:
+        return "_no succeeded runs_\n"
+    has_groups = any(r["group"] for r in rows)
+    head = ["cell", "parameters"]
+    if has_groups:
+        head.append(group_label or next(iter(rows[0]["group"] or {"group": 0})))
+    head += ["runs", *summary["metrics"]]
+    lines = ["| " + " | ".join(_md(h) for h in head) + " |",
+             "|" + "|".join("---:" if i not in (1,) else "---" for i in range(len(head))) + "|"]
+    for row in rows:
+        cells = [str(row["cell"]), row["label"]]
+        if has_groups:
+            cells.append(_group_text(row["group"]))
+        cells.append(str(row["runs"]))
+        cells += [_mean_std(row["metrics"][m]) if m in row["metrics"] else "-" for m in summary["metrics"]]
+        lines.append("| " + " | ".join(_md(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _anchor(name: str) -> str:
+    return name.lower().replace(" ", "-")
+
+
+def _assumption_values(a: Assumption, entries: list[ExperimentEntry]) -> list[Any]:
+    """The values of the assumption's field in the affected protocols' cells of this reproduction."""
+    if a.field is None:
+        return []
+    seen: list[Any] = []
+    for e in entries:
+        if e.protocol not in a.affects:
+            continue
+        for cell in e.cells:
+            value = get_path(cell.config, a.field)
+            value = list(value) if isinstance(value, tuple) else value
+            if value not in seen:
+                seen.append(value)
+    return seen
+
+
+def _assumptions_section(entries: list[ExperimentEntry], overrides: dict[str, Any]) -> list[str]:
+    present = [e.protocol for e in entries]
+    out = [
+        "## Assumptions that can change a figure",
+        "",
+        "MODEL.md leaves these open (its **[assumption]** marks) or says nothing; docs/spec.md documents each "
+        "choice. Where a field is named, `--set field=value` overrides it; _value here_ is what this "
+        "reproduction used (protocols not run here are shown in parentheses).",
+        "",
+        "| assumption | choice | field (value here) | affects | what it can change | documented in |",
+        "|---|---|---|---|---|---|",
+    ]
+    for a in ASSUMPTIONS:
+        if set(a.affects) == set(EVERY):
+            affects = "every protocol"
+        else:
+            affects = ", ".join(p if p in present else f"({p})" for p in a.affects)
+        if a.field is None:
+            where = "not a field"
+        else:
+            values = _assumption_values(a, entries)
+            shown = ", ".join(json.dumps(v) for v in values) or "-"
+            where = f"`{a.field}` = {shown}" + (" (**overridden by --set**)" if a.field in overrides else "")
+        out.append("| " + " | ".join(_md(x) for x in (a.name, a.choice, where, affects, a.figures, a.where)) + " |")
+    out.append("")
+    return out
+
+
+def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str, Any]) -> str:
+    from motionlearn.protocols import PROTOCOLS
+
+    overrides = meta.get("set") or {}
+    lines = [
+        "# Reproduction of the source study (MODEL.md section 5)",
+        "",
+        f"Generated {meta.get('generated_at', '-')} by `{meta.get('command', 'motionlearn reproduce')}`.",
+        "",
+        f"- service: {meta.get('service', '-')}",
+        f"- runs per protocol: {meta.get('runs')} (deterministic protocols: 1), experiment seed {meta.get('seed')}",
+    ]
+    if overrides:
+        lines.append("- **overrides applied to every protocol (not the source's parameters):** "
+                     + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in overrides.items()))
+    else:
+        lines.append("- parameters: the source's (no overrides)")
+    if meta.get("wall_seconds") is not None:
+        lines.append(f"- this invocation: {_seconds(meta['wall_seconds'])} to run (or find again) and fetch "
+                     "the experiments")
+    pk = env.get("packages", {})
+    commit = env.get("git_commit")
+    lines += [
+        "",
+        "## Software and machine",
+        "",
+        "| item | value |",
+        "|---|---|",
+        f"| python | {env.get('python')} ({env.get('implementation')}) |",
+        *(f"| {name} | {pk.get(name) or 'not installed'} |" for name in PACKAGES),
+        f"| git commit | {commit + (' (with uncommitted changes)' if env.get('git_dirty') else '') if commit else 'not a git checkout'} |",
+        f"| OS | {_md(env.get('os'))} |",
+        f"| CPU | {_md(env.get('cpu_model'))}, {env.get('cores')} cores |",
+        f"| memory | {env.get('memory_gib')} GiB |",
+        "",
+        "## Summary",
+        "",
+        "| protocol | experiment | status | cells | runs per cell | wall time (created → finished) | "
+        "sum of run times | reused |",
+        "|---|---|---|---:|---:|---:|---:|---|",
+    ]
+    for e in entries:
+        lines.append("| " + " | ".join(_md(x) for x in (
+            f"[{e.protocol}](#{_anchor(e.protocol)})", f"`{e.experiment_id}`" if e.experiment_id else "-", e.status,
+            len(e.cells), e.spec.get("runs"), _seconds(e.wall_seconds),
+            _seconds(sum(e.run_seconds.values()) if e.run_seconds else None), "yes" if e.reused else "no")) + " |")
+    total_wall = sum(e.wall_seconds for e in entries if e.wall_seconds is not None)
+    total_runs = sum(sum(e.run_seconds.values()) for e in entries)
+    lines += ["", f"Total: {_seconds(total_wall)} of experiment wall time, {_seconds(total_runs)} of run time "
+              f"(summed over runs) on {env.get('cores')} cores. An experiment's wall time runs from its "
+              "submission to its last run's end (the API's created_at and finished_at), so it includes any "
+              "interruption of an experiment that was resumed; the run times are each run's own time in its "
+              "task.", ""]
+
+    for e in entries:
+        protocol = PROTOCOLS.get(e.protocol)
+        runs = e.spec.get("runs")
+        lines += [f"## {e.protocol}", ""]
+        if protocol is not None:
+            lines += [protocol.description, ""]
+        if e.status != "succeeded":
+            lines += [f"> **{e.status}**" + (f": {e.error}" if e.error else "")
+                      + f" — the table covers the {len(e.results)} runs that succeeded.", ""]
+        lines += [f"Mean ± std over {runs} run(s) per cell (seed {e.spec.get('seed')}):", "",
+                  markdown_table(e.summary, protocol.group_label if protocol else None)]
+        if e.figures:
+            lines += ["Figures:", ""]
+            lines += [f"![{e.protocol}: {Path(p).stem}]({Path(p).as_posix()})" for p in e.figures]
+            lines.append("")
+        if e.figure_error:
+            lines += [f"_figures failed: {_md(e.figure_error)}_", ""]
+        per_cell = run_seconds_by_cell(e)
+        lines += [
+            f"Experiment `{e.experiment_id}`: {e.status}, created {e.created_at or '-'}, finished "
+            f"{e.finished_at or '-'}, wall time {_seconds(e.wall_seconds)}"
+            + (" (reused: computed by an earlier invocation)" if e.reused else "") + ".",
+            "",
+            "Run time per cell (each run's own wall time in its task): "
+            + "; ".join(f"{c['label']}: {_seconds(c['mean'])} ± {_seconds(c['std'])}" if c["n"] > 1
+                        else f"{c['label']}: {_seconds(c['mean'])}" for c in per_cell if c["n"]) + ".",
+            "",
+            "Spec (the exact experiment submitted, seed included):",
+            "",
+            "```json",
+            json.dumps(e.spec, indent=1, sort_keys=True),
+            "```",
+            "",
+        ]
+    lines += _assumptions_section(entries, overrides)
+    lines += ["The numbers of every table (per-run values included) are in [results.json](results.json).", ""]
+    return "\n".join(lines)
+
+
+def _fingerprint(doc: dict[str, Any]) -> tuple[Any, ...]:
+    return (doc.get("experiment_id"), doc.get("status"), doc.get("runs_succeeded"), json.dumps(doc.get("spec"),
+            sort_keys=True))
+
+
+def reusable_figures(entry: ExperimentEntry, out_dir: Path) -> list[str] | None:
+    """The figures an earlier report in ``out_dir`` drew from this very experiment (same id, status, succeeded
+    runs and spec; every file still there), or None. A finished experiment's results do not change."""
+    if entry.experiment_id is None or entry.status not in ("succeeded", "failed", "cancelled"):
+        return None
+    try:
+        previous = json.loads((Path(out_dir) / "results.json").read_text())["protocols"][entry.protocol]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if previous.get("figure_error") or _fingerprint(previous) != _fingerprint(protocol_document(entry)):
+        return None
+    paths = previous.get("figures") or []
+    if not paths or not all((Path(out_dir) / p).is_file() for p in paths):
+        return None
+    return list(paths)
+
+
+def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, Any],
+                 env: dict[str, Any] | None = None, *, figures: bool = True, reuse: bool = True
+                 ) -> tuple[Path, Path]:
+    """Draw the figures, then write ``REPORT.md`` and ``results.json`` in ``out_dir``; returns their paths.
+
+    ``reuse``: keep the figures an earlier report drew from the same finished experiment instead of drawing
+    them again. ``figures=False`` keeps the entries' own figure lists.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env = env or environment()
+    meta = {"generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), **meta}
+    if figures:
+        for entry in entries:
+            kept = reusable_figures(entry, out_dir) if reuse else None
+            if kept is not None:
+                entry.figures = kept
+            else:
+                render_figures(entry, out_dir)
+    report = out_dir / "REPORT.md"
+    data = out_dir / "results.json"
+    data.write_text(json.dumps(results_document(entries, env, meta), indent=1, allow_nan=False))
+    report.write_text(markdown(entries, env, meta))
+    return report, data

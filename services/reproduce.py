@@ -1,0 +1,477 @@
+"""``motionlearn reproduce``: the whole source study (MODEL.md section 5) in one command.
+
+Every protocol of ``motionlearn.protocols.PROTOCOLS`` (the table's order) runs at the
+source's parameters (``--set`` overrides apply to every protocol, for reduced runs)
+with ``--runs`` repetitions, or 1 for the deterministic ones (step-response,
+pareto-front), through the service at ``--server``, or else through an embedded one
+(``motionlearn serve`` in a subprocess on a free loopback port, its SQLite file in
+``OUT/data``, its log in ``OUT/serve.log``).
+
+The experiments run one after the other (so that each one's wall time, from the API's
+``created_at`` to its ``finished_at``, is its own); one Rich progress bar counts the
+runs done over all of them and shows the current protocol and its in-run progress.
+
+Resumable: each experiment is submitted with the idempotency key
+``reproduce-<sha256 of its canonical spec JSON>``, so running the same command again
+(same ``--out`` for the embedded service, or the same ``--server``) gets the same
+experiments back: finished ones are not recomputed, interrupted ones continue
+(an embedded service stopped by Ctrl-C hands its runs in flight back to the queue,
+with their checkpoints). ``--retry-failed`` resubmits an experiment that failed or
+was cancelled under the next key of a chain (``...-retry1``, ``...-retry2``), and
+walks the same chain again on later invocations.
+
+Then every run's result is fetched (``GET /runs/{id}``, plus each artifact, e.g. the
+nn runs' weights, verified by sha256), rebuilt as ``RunResult`` objects, and
+``motionlearn.report`` writes ``OUT/REPORT.md``, ``OUT/results.json`` and the
+protocols' own figures in ``OUT/figures/<protocol>/``.
+
+Heavy modules are imported inside the functions: ``motionlearn --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from datetime import datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
+
+import typer
+
+if TYPE_CHECKING:
+    from motionlearn.protocols.base import RunResult
+    from motionlearn.report import ExperimentEntry
+    from motionlearn.spec import ExperimentSpec
+    from services.client import Client
+
+TERMINAL = ("succeeded", "failed", "cancelled")
+KEY_PREFIX = "reproduce-"
+WAIT_SECONDS = 20.0
+"""Long-poll of GET /experiments/{id}?wait=: the bar's in-run progress updates at least this often."""
+LOG_EVERY_SECONDS = 60.0
+"""Without a terminal (logs, pipes): at most one progress line this often, when a run has finished."""
+START_TIMEOUT = 180.0
+"""Seconds the embedded service may take to answer /healthz (Ray's start included)."""
+DEFAULT_OUT = Path("reproduction")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class ReproduceError(RuntimeError):
+    """A problem that ends the command with a message (not a traceback)."""
+
+
+# ------------------------------------------------------------------ the study
+
+
+def split_extra(extra: list[str] | None) -> tuple[list[str], list[str]]:
+    """Positional words after ``--protocols p1`` / ``--set a=1``: ``key=value`` ones are overrides, others names."""
+    names, sets = [], []
+    for word in extra or []:
+        (sets if "=" in word else names).append(word)
+    return names, sets
+
+
+def selected_protocols(names: list[str]) -> list[str]:
+    """Protocol names in the table's order (``PROTOCOLS``' order); all of them when none is named."""
+    from motionlearn.protocols import PROTOCOLS
+
+    wanted = [n.strip() for name in names for n in name.split(",") if n.strip()]
+    unknown = [n for n in wanted if n not in PROTOCOLS]
+    if unknown:
+        raise ReproduceError(f"unknown protocol(s) {', '.join(unknown)}; known: {', '.join(PROTOCOLS)}")
+    return [name for name in PROTOCOLS if not wanted or name in wanted]
+
+
+def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str, Any]) -> list[ExperimentSpec]:
+    """One validated spec per protocol (every cell planned here, so a bad --set fails before anything runs)."""
+    from pydantic import ValidationError
+
+    from motionlearn.protocols import PROTOCOLS
+    from motionlearn.protocols.base import plan
+    from motionlearn.spec import ExperimentSpec, SpecError
+
+    specs = []
+    for name in protocols:
+        document = {"protocol": name, "runs": 1 if PROTOCOLS[name].deterministic else runs, "seed": seed,
+                    "set": dict(overrides), "name": f"reproduce: {name}"}
+        try:
+            spec = ExperimentSpec.model_validate(document)
+            plan(spec)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            raise ReproduceError(f"{name}: {'.'.join(map(str, err['loc'])) or 'spec'}: {err['msg']}") from None
+        except SpecError as exc:
+            raise ReproduceError(f"{name}: {exc}") from None
+        specs.append(spec)
+    return specs
+
+
+def idempotency_key(spec: ExperimentSpec, retry: int = 0) -> str:
+    """``reproduce-<sha256 of the canonical spec JSON>`` (``-retryN`` for the N-th resubmission)."""
+    digest = hashlib.sha256(spec.to_json().encode()).hexdigest()
+    return KEY_PREFIX + digest + (f"-retry{retry}" if retry else "")
+
+
+def planned_runs(spec: ExperimentSpec) -> int:
+    from motionlearn.protocols.base import plan
+
+    return len(plan(spec)) * spec.runs
+
+
+# ------------------------------------------------------------------ the service
+
+
+def _free_port(host: str) -> int:
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
+
+
+def _tail(path: Path, lines: int = 30) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+@contextmanager
+def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None,
+                     say: Callable[[str], None] = lambda _: None) -> Iterator[str]:
+    """``motionlearn serve`` in a subprocess on a free loopback port (data in ``data_dir``); yields its URL.
+
+    Its own session, so that a Ctrl-C here reaches it once, from us: it stops gracefully and hands its
+    runs in flight back to the queue (resumed by the next invocation).
+    """
+    import httpx
+
+    host = "127.0.0.1"
+    port = _free_port(host)
+    url = f"http://{host}:{port}"
+    cmd = [sys.executable, "-m", "motionlearn.cli", "serve", "--host", host, "--port", str(port),
+           "--data-dir", str(data_dir), "--log-level", "warning"]
+    if num_cpus:
+        cmd += ["--num-cpus", str(num_cpus)]
+    env = {k: v for k, v in os.environ.items() if k not in ("MOTIONLEARN_DATABASE_URL", "MOTIONLEARN_DATA_DIR")}
+    env.setdefault("RAY_AUTH_MODE", "disabled")
+    env.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(ROOT), env.get("PYTHONPATH"))))
+    data_dir.mkdir(parents=True, exist_ok=True)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    say(f"starting the embedded service on {url} (data: {data_dir}, log: {log_path})")
+    with log_path.open("a") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=str(ROOT),
+                                start_new_session=True)
+    try:
+        deadline = time.monotonic() + START_TIMEOUT
+        while True:
+            if proc.poll() is not None:
+                raise ReproduceError(f"the embedded service exited with status {proc.returncode}:\n{_tail(log_path)}")
+            try:
+                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                raise ReproduceError(f"the embedded service did not answer within {START_TIMEOUT:.0f} s:\n"
+                                     f"{_tail(log_path)}")
+            time.sleep(0.3)
+        yield url
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=90)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def submit(client: Client, spec: ExperimentSpec, key: str) -> tuple[dict[str, Any], bool]:
+    """POST /experiments with the key: (the experiment's body, True if this request created it)."""
+    response = client._check(client.http.post("/experiments", json=spec.model_dump(mode="json"),
+                                              headers={"Idempotency-Key": key}))
+    return response.json(), response.status_code == 202
+
+
+def submit_study_experiment(client: Client, spec: ExperimentSpec, retry_failed: bool
+                            ) -> tuple[dict[str, Any], bool]:
+    """The study's experiment for ``spec``: the existing one (same key) or a new one; (GET body, reused)."""
+    retry = 0
+    while True:
+        created, fresh = submit(client, spec, idempotency_key(spec, retry))
+        info, _ = client.experiment(created["id"])
+        if retry_failed and info["status"] in ("failed", "cancelled"):
+            retry += 1
+            continue
+        return info, not fresh
+
+
+def wall_seconds(info: dict[str, Any]) -> float | None:
+    """finished_at - created_at of an experiment (the API's timestamps), None while it runs."""
+    if not info.get("finished_at"):
+        return None
+    created = datetime.fromisoformat(str(info["created_at"]).replace("Z", "+00:00"))
+    finished = datetime.fromisoformat(str(info["finished_at"]).replace("Z", "+00:00"))
+    return (finished - created).total_seconds()
+
+
+def _nan(value: Any) -> Any:
+    """JSON's null back to NaN in numbers (the API maps NaN/inf to null)."""
+    return float("nan") if value is None else value
+
+
+def rebuild_result(detail: dict[str, Any], artifacts: dict[str, bytes]) -> RunResult:
+    """A RunResult from GET /runs/{id} and its downloaded artifacts: what the run returned (NaN for null)."""
+    from motionlearn.protocols.base import RunResult
+
+    data = {
+        "metrics": {k: _nan(v) for k, v in (detail.get("metrics") or {}).items()},
+        "groups": [{**g, "metrics": {k: _nan(v) for k, v in g.get("metrics", {}).items()}}
+                   for g in detail.get("groups") or []],
+        "histories": {k: [_nan(v) for v in vs] for k, vs in (detail.get("histories") or {}).items()},
+        "records": detail.get("records") or {},
+    }
+    return RunResult.from_json(data, artifacts)
+
+
+def download_artifact(client: Client, run_id: str, name: str, meta: dict[str, Any]) -> bytes:
+    response = client._check(client.http.get(meta["url"]))
+    data = response.content
+    digest = hashlib.sha256(data).hexdigest()
+    if meta.get("sha256") and digest != meta["sha256"]:
+        raise ReproduceError(f"run {run_id}: artifact {name} has sha256 {digest}, the server states {meta['sha256']}")
+    return data
+
+
+def fetch_entry(client: Client, spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> ExperimentEntry:
+    """Every succeeded run of the experiment as a RunResult (artifacts included), summarized here."""
+    from motionlearn.report import make_entry
+
+    results: dict[tuple[int, int], RunResult] = {}
+    seconds: dict[tuple[int, int], float] = {}
+    for run in client.runs(info["id"]):
+        if run["status"] != "succeeded":
+            continue
+        detail = client.run(run["id"])
+        artifacts = {name: download_artifact(client, run["id"], name, meta)
+                     for name, meta in (detail.get("artifacts") or {}).items()}
+        key = (int(run["cell_index"]), int(run["run_index"]))
+        results[key] = rebuild_result(detail, artifacts)
+        if run.get("wall_seconds") is not None:
+            seconds[key] = float(run["wall_seconds"])
+    return make_entry(spec, results, experiment_id=info["id"], status=info["status"],
+                      created_at=info.get("created_at"), finished_at=info.get("finished_at"),
+                      wall_seconds=wall_seconds(info), run_seconds=seconds, reused=reused, error=info.get("error"))
+
+
+# ------------------------------------------------------------------ running the study
+
+
+def _running_text(info: dict[str, Any]) -> str:
+    p = info["progress"]
+    running = p.get("running") or {}
+    text = f"{p['runs_done']}/{p['runs_total']} runs"
+    if p.get("runs_running"):
+        text += f", {p['runs_running']} running"
+        if running.get("total"):
+            text += f" (in-run {running.get('done', 0)}/{running['total']})"
+    return text
+
+
+def _fraction_running(info: dict[str, Any]) -> float:
+    """Runs of the experiment done, counting the running ones by their in-run progress."""
+    p = info["progress"]
+    running = p.get("running") or {}
+    share = 0.0
+    if p.get("runs_running") and running.get("total"):
+        share = p["runs_running"] * min(1.0, float(running.get("done", 0)) / float(running["total"]))
+    return p["runs_done"] + share
+
+
+def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool = False,
+              console: Any = None, out: Callable[[str], None] = print) -> list[tuple[ExperimentSpec, dict, bool]]:
+    """Submit (or find again) and follow each experiment in turn; returns (spec, final GET body, reused)."""
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn,
+                               TimeElapsedColumn)
+
+    totals = [planned_runs(s) for s in specs]
+    finished: list[tuple[ExperimentSpec, dict, bool]] = []
+    done_before = 0.0
+    interactive = console is not None and console.is_terminal
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TaskProgressColumn(),
+                  TimeElapsedColumn(), console=console, disable=not interactive, transient=False) as bar:
+        task = bar.add_task("reproduce", total=sum(totals))
+        for i, (spec, total) in enumerate(zip(specs, totals)):
+            head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
+            info, reused = submit_study_experiment(client, spec, retry_failed)
+            etag = None
+            if not interactive:
+                out(f"{head}: experiment {info['id']} ({'reused, ' if reused else ''}{info['status']}, "
+                    f"{total} runs)")
+            last_done, last_line = info["progress"]["runs_done"], time.monotonic()
+            while True:
+                bar.update(task, completed=done_before + _fraction_running(info),
+                           description=f"{head} · {_running_text(info)}")
+                if info["status"] in TERMINAL:
+                    break
+                if not interactive and info["progress"]["runs_done"] != last_done \
+                        and time.monotonic() - last_line >= LOG_EVERY_SECONDS:  # logs: a line now and then
+                    out(f"{head}: {_running_text(info)}")
+                    last_done, last_line = info["progress"]["runs_done"], time.monotonic()
+                body, etag = client.experiment(info["id"], wait=WAIT_SECONDS, etag=etag)
+                info = body if body is not None else info
+            done_before += info["progress"]["runs_total"]
+            bar.update(task, completed=done_before)
+            wall = wall_seconds(info)
+            line = (f"{head}: {info['status']}, {info['progress']['runs_succeeded']}/{info['progress']['runs_total']} "
+                    f"runs succeeded, wall {wall:.1f} s" if wall is not None else f"{head}: {info['status']}")
+            if info.get("error"):
+                line += f" ({info['error']})"
+            if interactive:
+                bar.console.print(line, highlight=False)
+            else:
+                out(line)
+            finished.append((spec, info, reused))
+    return finished
+
+
+def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], server: str | None, out: Path,
+                 retry_failed: bool, all_protocols: bool) -> str:
+    words = ["motionlearn", "reproduce", "--runs", str(runs), "--seed", str(seed)]
+    if not all_protocols:
+        words += ["--protocols", *protocols]
+    if sets:
+        words += ["--set", *sets]
+    if server:
+        words += ["--server", server]
+    words += ["--out", str(out)]
+    if retry_failed:
+        words.append("--retry-failed")
+    return shlex.join(words)
+
+
+def reproduce(
+    extra: Annotated[Optional[list[str]], typer.Argument(
+        help="more protocol names and key=value overrides: `--protocols a b --set x=1 y=2` works without "
+             "repeating the option", show_default=False)] = None,
+    runs: Annotated[int, typer.Option("--runs", "-n", min=1, help="repetitions per cell of the random protocols "
+                                      "(deterministic ones run once)")] = 30,
+    protocols: Annotated[list[str], typer.Option("--protocols", "-p", help="only these protocols (names, "
+                                                 "repeatable or comma-separated; default: all, in MODEL.md's "
+                                                 "order)", show_default=False)] = [],
+    server: Annotated[Optional[str], typer.Option("--server", help="URL of a motionlearn API to run on "
+                                                  "(default: start an embedded service with its data in OUT/data)",
+                                                  show_default=False)] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="folder of REPORT.md, results.json, figures/ "
+                                      "(and data/ of the embedded service)")] = DEFAULT_OUT,
+    set_: Annotated[list[str], typer.Option("--set", help="override a field in every protocol: key=value "
+                                            "(e.g. network.max_iterations=50 for a reduced run)")] = [],
+    seed: Annotated[int, typer.Option("--seed", "-s", min=0, help="experiment seed of every protocol")] = 0,
+    num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the embedded service's local Ray "
+                                                    "(default: all)", show_default=False)] = None,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="resubmit experiments that failed or were "
+                                               "cancelled (otherwise they are reported as they are)")] = False,
+    redraw: Annotated[bool, typer.Option("--redraw", help="draw every figure again (by default figures an earlier "
+                                         "report drew from the same finished experiment are kept)")] = False,
+    token: Annotated[Optional[str], typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", show_default=False,
+                                                 help="bearer token, if the server requires one")] = None,
+) -> None:
+    """Run the whole source study (every protocol of MODEL.md section 5) and write OUT/REPORT.md.
+
+    Re-running the same command reuses the experiments already finished or running instead of computing them again.
+    """
+    import httpx
+    from rich.console import Console
+
+    from motionlearn.report import environment, write_report
+    from motionlearn.spec import SpecError, parse_set_args
+    from services.client import ApiError, Client, format_detail
+
+    err = Console(stderr=True, soft_wrap=True)
+
+    def say(text: str) -> None:
+        err.print(text, highlight=False)
+
+    def fail(message: str, code: int = 1) -> None:
+        typer.echo(f"error: {message}", err=True)
+        raise typer.Exit(code)
+
+    started = time.monotonic()
+    more_names, more_sets = split_extra(extra)
+    sets = [*set_, *more_sets]
+    try:
+        names = selected_protocols([*protocols, *more_names])
+        overrides = parse_set_args(sets)
+        specs = study_specs(names, runs, seed, overrides)
+    except SpecError as exc:
+        fail(f"--set {exc.path}: {exc.message}", 2)
+    except ReproduceError as exc:
+        fail(str(exc), 2)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    total = sum(planned_runs(s) for s in specs)
+    say(f"reproducing {len(specs)} protocol(s), {total} runs: {', '.join(s.protocol for s in specs)}"
+        + (f"; overrides {overrides}" if overrides else "; the source's parameters"))
+
+    @contextmanager
+    def service() -> Iterator[str]:
+        if server:
+            yield server
+        else:
+            with embedded_service(out / "data", out / "serve.log", num_cpus, say) as url:
+                yield url
+
+    entries = []
+    failed = False
+    # SIGTERM / SIGHUP end the command like Ctrl-C, so the embedded service is still stopped gracefully
+    previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        with service() as url, Client(url, token, timeout=60.0) as client:
+            client.health()
+            finished = run_study(client, specs, retry_failed=retry_failed, console=err, out=say)
+            with err.status("fetching the runs' results (and artifacts)", spinner="dots"):
+                for spec, info, reused in finished:
+                    entries.append(fetch_entry(client, spec, info, reused))
+                    failed = failed or info["status"] != "succeeded"
+    except KeyboardInterrupt:
+        say("interrupted: the experiments already submitted are kept; run the same command again to resume")
+        raise typer.Exit(130) from None
+    except ApiError as exc:
+        fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
+    except httpx.TransportError as exc:
+        fail(f"cannot reach the motionlearn API at {server or 'the embedded service'} ({exc.__class__.__name__}: "
+             f"{exc})")
+    except ReproduceError as exc:
+        fail(str(exc))
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    meta = {
+        "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
+                                all_protocols=not protocols and not more_names),
+        "service": server or f"embedded (motionlearn serve, data in {out / 'data'})",
+        "runs": runs,
+        "seed": seed,
+        "set": overrides,
+        "protocols": [s.protocol for s in specs],
+        "experiment_ids": {e.protocol: e.experiment_id for e in entries},
+        "wall_seconds": time.monotonic() - started,
+    }
+    with err.status("drawing the figures and writing the report", spinner="dots"):
+        report, data = write_report(entries, out, meta, environment(ROOT), reuse=not redraw)
+    for entry in entries:
+        typer.echo(f"{entry.protocol}\t{entry.experiment_id}\t{entry.status}\t"
+                   f"{'reused' if entry.reused else 'computed'}\t"
+                   f"{entry.wall_seconds if entry.wall_seconds is not None else float('nan'):.1f} s")
+    say(f"report: {report} ({sum(len(e.figures) for e in entries)} figures), numbers: {data}; "
+        f"{time.monotonic() - started:.1f} s")
+    if failed:
+        fail("some experiments did not succeed (see the report)")

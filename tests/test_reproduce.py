@@ -1,0 +1,193 @@
+"""``motionlearn reproduce``: the whole source study in one command (services/reproduce.py, motionlearn/report.py).
+
+The smoke test runs every protocol at reduced sizes (2 runs, few targets, iterations and generations)
+through one real embedded service (``motionlearn serve`` in a subprocess: uvicorn, the queue worker, a
+local Ray, SQLite in a temporary folder), checks REPORT.md, its PNGs and results.json, then runs the same
+command again: the experiments are reused (no new ids, nothing recomputed) and it finishes fast.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import httpx
+import pytest
+from typer.testing import CliRunner
+
+from motionlearn.cli import app
+from motionlearn.protocols import PROTOCOLS
+from motionlearn.protocols.base import RunResult
+from motionlearn.report import ASSUMPTIONS, make_entry, markdown_table, results_document, write_report
+from motionlearn.spec import ExperimentSpec, parse_set_args
+from services import reproduce as rep
+
+ROOT = Path(__file__).resolve().parents[1]
+TOKEN = "reproduce-token"
+SMOKE = ["network.max_iterations=50", "training.size=4", "training.test_targets=10", "targets.count=3",
+         "haea.generations=5"]
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(app, ["reproduce", *args], env={"COLUMNS": "200"})
+
+
+# ------------------------------------------------------------------ without a service
+
+
+def test_idempotency_key_is_the_canonical_spec_hash():
+    a = ExperimentSpec(protocol="haea-grid", runs=2, seed=1, set={"haea.generations": 5, "targets.count": 3})
+    b = ExperimentSpec(protocol="haea-grid", runs=2, seed=1, set={"targets.count": 3, "haea.generations": 5})
+    c = ExperimentSpec(protocol="haea-grid", runs=3, seed=1, set={"targets.count": 3, "haea.generations": 5})
+    assert rep.idempotency_key(a) == rep.idempotency_key(b) != rep.idempotency_key(c)
+    assert re.fullmatch(r"reproduce-[0-9a-f]{64}", rep.idempotency_key(a))
+    assert rep.idempotency_key(a, 2).endswith("-retry2")
+
+
+def test_protocols_in_model_order_deterministic_ones_once():
+    assert rep.selected_protocols([]) == list(PROTOCOLS)
+    assert rep.selected_protocols(["nn-seeded,step-response"]) == ["step-response", "nn-seeded"]
+    with pytest.raises(rep.ReproduceError, match="unknown protocol"):
+        rep.selected_protocols(["no-such"])
+    specs = rep.study_specs(list(PROTOCOLS), 7, 3, {"haea.generations": 5})
+    assert [s.protocol for s in specs] == list(PROTOCOLS)
+    assert {s.protocol: s.runs for s in specs} == {n: 1 if p.deterministic else 7 for n, p in PROTOCOLS.items()}
+    assert all(s.seed == 3 and s.set == {"haea.generations": 5} for s in specs)
+    assert rep.split_extra(["pareto-front", "a.b=1", "x"]) == (["pareto-front", "x"], ["a.b=1"])
+
+
+def test_bad_override_fails_before_anything_starts(tmp_path):
+    result = invoke("--set", "robot.joints=99", "--out", str(tmp_path / "o"), "--server", "http://127.0.0.1:9")
+    assert result.exit_code == 2, result.output
+    assert "robot.joints" in result.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_report_json_is_strict_and_tables_markdown(tmp_path):
+    spec = ExperimentSpec(protocol="haea-convergence", runs=2, seed=0)
+    results = {(0, r): RunResult(metrics={"best_fitness": -0.1 * (r + 1), "distance": math.nan, "final_mean": -0.3})
+               for r in range(2)}
+    entry = make_entry(spec, results, experiment_id="e1", wall_seconds=1.5, run_seconds={(0, 0): 0.5, (0, 1): 0.7})
+    table = markdown_table(entry.summary)
+    assert table.splitlines()[0].startswith("| cell | parameters | runs | best_fitness")
+    assert "-0.1500 ± 0.0707" in table
+    doc = results_document([entry], {"cores": 2}, {"runs": 2})
+    text = json.dumps(doc, allow_nan=False)  # NaN became null
+    row = json.loads(text)["protocols"]["haea-convergence"]["rows"][0]
+    assert row["metrics"]["best_fitness"]["values"] == [-0.1, -0.2]
+    assert row["metrics"].get("distance", {"mean": None})["mean"] is None
+    assert len(doc["assumptions"]) == len(ASSUMPTIONS)
+    report, _ = write_report([entry], tmp_path, {"runs": 2, "seed": 0}, {"cores": 2, "packages": {}}, figures=False)
+    assert "## haea-convergence" in report.read_text()
+
+
+# ------------------------------------------------------------------ through a real service
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("reproduce-serve")
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
+    env.update(PYTHONPATH=str(ROOT), RAY_AUTH_MODE="disabled", RAY_USAGE_STATS_ENABLED="0",
+               MOTIONLEARN_API_TOKEN=TOKEN, MOTIONLEARN_HEARTBEAT_SECONDS="0.5", MOTIONLEARN_POLL_SECONDS="0.1")
+    log_path = folder / "serve.log"
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(port), "--data-dir",
+             str(folder / "data"), "--num-cpus", "2", "--log-level", "warning"],
+            cwd=folder, env=env, stdout=log, stderr=subprocess.STDOUT,
+        )
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert proc.poll() is None, log_path.read_text()
+            assert time.monotonic() < deadline, "serve did not come up:\n" + log_path.read_text()
+            time.sleep(0.2)
+        with httpx.Client(base_url=url, timeout=60, headers={"Authorization": f"Bearer {TOKEN}"}) as http:
+            yield SimpleNamespace(url=url, http=http, log=log_path)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def test_whole_study_then_resume(service, tmp_path):
+    out = tmp_path / "study"
+    args = ["--runs", "2", "--server", service.url, "--token", TOKEN, "--out", str(out), "--set", *SMOKE]
+
+    # an earlier, interrupted invocation had already submitted haea-robots: it is found again, not recomputed
+    early_spec = rep.study_specs(["haea-robots"], 2, 0, parse_set_args(SMOKE))[0]
+    early = service.http.post("/experiments", json=early_spec.model_dump(mode="json"),
+                              headers={"Idempotency-Key": rep.idempotency_key(early_spec)})
+    assert early.status_code == 202, early.text
+    early_id = early.json()["id"]
+
+    first = invoke(*args)
+    assert first.exit_code == 0, first.output + service.log.read_text()[-3000:]
+
+    report = (out / "REPORT.md").read_text()
+    for name in PROTOCOLS:
+        assert f"## {name}" in report
+    for heading in ("## Software and machine", "## Summary", "## Assumptions that can change a figure"):
+        assert heading in report
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", report)
+    assert len(images) >= len(PROTOCOLS)
+    for rel in images:
+        path = out / rel
+        assert path.is_file(), rel
+        assert path.read_bytes()[:8] == PNG, rel
+
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["protocols"]) == set(PROTOCOLS)
+    assert doc["environment"]["cores"] == os.cpu_count()
+    for name, protocol in PROTOCOLS.items():
+        entry = doc["protocols"][name]
+        assert entry["status"] == "succeeded", (name, entry["error"])
+        assert entry["runs"] == (1 if protocol.deterministic else 2)
+        assert entry["spec"]["seed"] == 0 and entry["spec"]["set"]["training.size"] == 4
+        assert entry["wall_seconds"] is not None and entry["wall_seconds"] > 0
+        assert entry["figures"], name
+        assert entry["rows"] and all(set(row["metrics"]) <= set(entry["metrics"]) for row in entry["rows"])
+        for row in entry["rows"]:
+            for stat in row["metrics"].values():
+                assert set(stat) >= {"mean", "std", "n", "values"}
+                assert len(stat["values"]) == row["runs"]
+    assert doc["protocols"]["haea-robots"]["experiment_id"] == early_id
+    assert doc["protocols"]["haea-robots"]["reused"] is True
+    ids = {name: entry["experiment_id"] for name, entry in doc["protocols"].items()}
+    total = service.http.get("/experiments", params={"limit": 1}).json()["total"]
+
+    start = time.monotonic()
+    second = invoke(*args)
+    elapsed = time.monotonic() - start
+    assert second.exit_code == 0, second.output
+    again = json.loads((out / "results.json").read_text())
+    assert {name: entry["experiment_id"] for name, entry in again["protocols"].items()} == ids
+    assert all(entry["reused"] for entry in again["protocols"].values())
+    assert service.http.get("/experiments", params={"limit": 1}).json()["total"] == total
+    assert again["protocols"]["nn-seeded"]["rows"] == doc["protocols"]["nn-seeded"]["rows"]
+    assert elapsed < 20, f"the resumed invocation took {elapsed:.1f} s"
