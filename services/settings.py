@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -15,7 +15,8 @@ class Settings(BaseSettings):
     database_url: str | None = Field(None, description="overrides data_dir: sqlite:///path/to/file.sqlite")
     host: str = "127.0.0.1"
     port: int = 8000
-    api_token: str | None = Field(None, description="when set, write endpoints require 'Authorization: Bearer <token>'")
+    api_token: str | None = Field(None, repr=False,  # never in a repr or a log line
+                                  description="when set, write endpoints require 'Authorization: Bearer <token>'")
     protect_reads: bool = False
 
     # queue
@@ -25,9 +26,29 @@ class Settings(BaseSettings):
     retry_backoff_seconds: float = 2.0
     poll_seconds: float = 0.5
 
+    # protective limits of one submitted experiment (services/limits.py; 0 switches a check off, but the body's)
+    max_body_bytes: int = Field(1 << 20, gt=0, description="request body size (413 above)")
+    max_cells: int = Field(10_000, description="cells of one experiment")
+    max_runs_per_experiment: int = Field(20_000, description="cells x runs of one experiment")
+    max_joints: int = Field(8, description="robot.joints of any cell")
+    max_population: int = Field(2_000, description="haea.population of any cell")
+    max_generations: int = Field(20_000, description="haea.generations of any cell")
+    max_test_targets: int = Field(20_000, description="training.test_targets of any cell")
+    max_total_evaluations: float = Field(1e12, description="worst-case HAEA evaluations + network pattern updates "
+                                                            "of one experiment (motionlearn.budget)")
+    max_estimated_hours: float = Field(200.0, description="worst-case CPU hours of one experiment")
+    max_run_hours: float = Field(24.0, description="worst-case CPU hours of one run")
+    max_result_rows: int = Field(250_000, description="rows one run's result may store")
+
     # Ray
     ray_address: str | None = Field(None, validation_alias="RAY_ADDRESS")
     ray_num_cpus: int | None = None
+
+    @field_validator("api_token")
+    @classmethod
+    def _empty_token_is_no_token(cls, v: str | None) -> str | None:
+        # MOTIONLEARN_API_TOKEN= (empty) must not look like a configured token that matches an empty header
+        return v or None
 
     @property
     def db_url(self) -> str:

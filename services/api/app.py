@@ -18,8 +18,9 @@ import anyio
 from fastapi import FastAPI, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -64,6 +65,18 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
 
 async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_404_NOT_FOUND)
+
+
+BODY_PARSE_ERROR = "There was an error parsing the body"  # FastAPI's bare 400 for a body it cannot decode
+
+
+async def _http_error(request: Request, exc: HTTPException) -> Response:
+    """HTTP errors as FastAPI answers them, except a body that cannot even be decoded (not UTF-8): a 422 like
+    every other invalid body (the documented answer), not an undocumented 400 (found by tests/reliability)."""
+    if exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
+        return JSONResponse({"detail": [{"loc": ["body"], "field": "", "msg": "the body is not UTF-8 JSON",
+                                         "type": "json_invalid"}]}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
+    return await http_exception_handler(request, exc)
 
 
 async def _server_error(request: Request, exc: Exception) -> JSONResponse:
@@ -125,9 +138,10 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
     app.state.settings = settings
     app.state.store = store
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(NotFound, _not_found)
     app.add_exception_handler(Exception, _server_error)
-    app.add_middleware(_BodyLimit, limit=MAX_BODY_BYTES)
+    app.add_middleware(_BodyLimit, limit=getattr(settings, "max_body_bytes", MAX_BODY_BYTES))
     for module in (experiments, runs, trajectories, protocols, health, dashboard):
         app.include_router(module.router)
     return app

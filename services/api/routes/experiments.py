@@ -34,6 +34,8 @@ MAX_CELLS = 10_000
 MAX_RUNS = 100_000
 """cells x runs of one experiment."""
 MAX_WAIT_SECONDS = 60.0
+MAX_OFFSET = 1_000_000_000
+"""Largest page offset (a bigger integer overflowed SQLite's INTEGER: a 500, found by tests/reliability)."""
 
 NOT_FOUND = {404: {"model": ErrorOut, "description": "unknown experiment"}}
 
@@ -71,6 +73,20 @@ def validated_plan(spec: ExperimentSpec) -> list[Cell]:
     if len(cells) * spec.runs > MAX_RUNS:
         raise _spec_error(("runs",), f"{len(cells)} cells x {spec.runs} runs = {len(cells) * spec.runs} runs, "
                                      f"more than the limit {MAX_RUNS}", "too_large")
+    return cells
+
+
+def checked_plan(spec: ExperimentSpec, settings: Any) -> list[Cell]:
+    """validated_plan(spec), then the service's protective limits (services/limits.py: sizes and the worst-case
+    cost estimate of motionlearn.budget), each broken limit a 422 item naming it, before anything is written."""
+    from services.limits import LimitExceeded, check, check_grid
+
+    try:
+        check_grid(spec, settings)  # a sweep's grid, before it is expanded
+        cells = validated_plan(spec)
+        check(spec, cells, settings)
+    except LimitExceeded as exc:
+        raise RequestValidationError([problem.error() for problem in exc.problems]) from None
     return cells
 
 
@@ -115,7 +131,7 @@ def create_experiment(
 ) -> ExperimentCreated:
     """Validate the spec (including every cell's config), then queue its cells x runs. Nothing is written for a
     rejected spec. Returns 202 with a Location header; 200 for a retry carrying an Idempotency-Key already used."""
-    cells = validated_plan(spec)
+    cells = checked_plan(spec, settings)
     try:
         info, created = store.create_experiment(
             spec, len(cells), idempotency_key=idempotency_key or None, max_attempts=settings.max_attempts
@@ -134,7 +150,7 @@ def list_experiments(
     store: StoreDep,
     status_: Annotated[Status | None, Query(alias="status")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> ExperimentList:
     """Newest first, one page at a time."""
     items, total = store.list_experiments(status=status_, limit=limit, offset=offset)
