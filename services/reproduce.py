@@ -86,7 +86,10 @@ def selected_protocols(names: list[str]) -> list[str]:
     unknown = [n for n in wanted if n not in PROTOCOLS]
     if unknown:
         raise ReproduceError(f"unknown protocol(s) {', '.join(unknown)}; known: {', '.join(PROTOCOLS)}")
-    return [name for name in PROTOCOLS if not wanted or name in wanted]
+    # names starting with "_" are plug-in test protocols, not part of the source's study
+    if wanted:
+        return [name for name in PROTOCOLS if name in wanted]
+    return [name for name in PROTOCOLS if not name.startswith("_")]
 
 
 def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str, Any]) -> list[ExperimentSpec]:

@@ -138,7 +138,9 @@ def backup(db_url: str, path: str | Path) -> Path:
     try:
         destination = sqlite3.connect(target)
         try:
-            source.backup(destination, pages=1024)  # in steps: writers are not blocked for the whole copy
+            # One step: SQLite restarts a stepwise copy whenever another connection writes, so on a busy
+            # database steps of 1024 pages took 10-30 s for 40 MB; a single step took 0.37 s.
+            source.backup(destination, pages=-1)
         finally:
             destination.close()
     finally:
