@@ -213,10 +213,11 @@ def test_retries_stop_at_the_cap(store):
 def test_retry_delay_and_a_poison_run_does_not_block_the_others(store):
     info, _ = store.create_experiment(spec(runs=4), 1, max_attempts=3)
     poison = store.claim_run("w", 30)
-    assert store.fail_run(poison, "crash", retry_delay=0.3) == QUEUED
+    # a back-off long enough that the other three runs are surely claimed first, even on a loaded machine
+    assert store.fail_run(poison, "crash", retry_delay=3.0) == QUEUED
     assert store.get_run(poison.run_id).not_before is not None
     order = []
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         claim = store.claim_run("w", 30)
         if claim is None:

@@ -24,12 +24,18 @@ import pytest
 from typer.testing import CliRunner
 
 from motionlearn.cli import app
-from motionlearn.protocols import PROTOCOLS
+from motionlearn.protocols import PROTOCOLS as _ALL_PROTOCOLS
+
 from motionlearn.protocols.base import RunResult
 from motionlearn.report import ASSUMPTIONS, make_entry, markdown_table, results_document, write_report
 from motionlearn.spec import ExperimentSpec, parse_set_args
 from services import reproduce as rep
 
+# The source's study (MODEL.md section 5), in its table's order. Other modules of the suite register
+# "_test-*" plug-in protocols in the same process; they are not part of the study.
+SOURCE_STUDY = ["step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
+                "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded"]
+PROTOCOLS = {name: _ALL_PROTOCOLS[name] for name in SOURCE_STUDY}
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "reproduce-token"
 SMOKE = ["network.max_iterations=50", "training.size=4", "training.test_targets=10", "targets.count=3",
