@@ -1,11 +1,24 @@
-"""Pattern updates per second: the compiled faithful trainer against the numpy per-pattern loop.
+"""Pattern updates per second of the faithful trainer: its kernels and precision options, against
+the numpy per-pattern loop; and a replay of real training calls.
 
 Run: ``python -m bench.trainer`` (``--quick`` for a shorter run). ``main()`` returns the figures.
+``python -m bench.trainer --replay DUMP.npz ... [--precision P] [--stride K] [--kernel scalar]``
+replays the train calls logged by ``bench.profile_study --dump`` (the real calls of a run at
+source parameters, each from its logged starting state) and reports the CPU time per update and
+how the results compare with the logged ones (bit for bit for float64). ``--engine R`` replays
+them through a ``backprop.TrainingEngine`` as R concurrent runs (each copy phase-shifted).
 
 One "pattern update" = one joint's net: forward pass, error, back-propagation
 and weight update on one pattern (3 joints x n patterns per epoch). Times are
 CPU seconds of this single-threaded process (``time.process_time``), best of
 several repeats, so other load on the machine inflates them less.
+
+Kernels (``backprop.faithful_kernel``, same numbers bit for bit): "scalar", the
+one-joint-at-a-time loop kernel (the faithful trainer before the SIMD work);
+"simd", the default: joints' nets in the lanes of 256-bit vectors while two or
+more train, then the single-net kernel vectorized over hidden units. Precision
+options (``NetworkSpec.precision``, not defaults): float64-fma, float32,
+float32-fma.
 
 Flop count of one update (textbook order, no momentum; exp counted apart),
 n inputs, hidden [h1, h2], as ``backprop`` computes it::
@@ -16,11 +29,16 @@ n inputs, hidden [h1, h2], as ``backprop`` computes it::
     plus h1 + h2 exponentials (33 flops each as implemented: range reduction and a degree-13 polynomial)
 
 [10, 10] with 2 inputs: 304 + 572 = 876 flops and 20 exponentials (1536 flops with them).
+The SIMD single-net kernel also updates a transposed copy of W2 (2 h1 h2 more
+flops, not counted: the rate below counts the rule's work). Peak: a float64
+matmul (fused multiply-adds); the faithful float64 rule cannot fuse, so its
+ceiling is half of that.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -34,6 +52,13 @@ from motionlearn.spec import NetworkSpec
 EXP_FLOPS = 33
 JOINTS = 3
 PATTERNS = 40  # a mid-size training set (sets grow from 1 to ~80 targets)
+VARIANTS = (  # (label, faithful_kernel, precision)
+    ("scalar", "scalar", "float64"),
+    ("simd", "simd", "float64"),
+    ("f64-fma", "simd", "float64-fma"),
+    ("float32", "simd", "float32"),
+    ("f32-fma", "simd", "float32-fma"),
+)
 
 
 def update_flops(n_in: int, h1: int, h2: int) -> int:
@@ -41,6 +66,11 @@ def update_flops(n_in: int, h1: int, h2: int) -> int:
     forward = 2 * n_in * h1 + 2 * h1 + 2 * h1 * h2 + 2 * h2 + 2 * h2 + 4
     backward = 1 + 6 * h2 + 1 + h2 * (4 * h1 + 2) + h1 * (2 * n_in + 5)
     return forward + backward
+
+
+def with_precision(spec: NetworkSpec, precision: str) -> NetworkSpec:
+    """The spec with ``precision`` (a NetworkSpec field, or set on the copy before the field exists)."""
+    return spec if precision == "float64" else spec.model_copy(update={"precision": precision})
 
 
 def _best_cpu_time(fn, repeats: int) -> float:
@@ -74,47 +104,63 @@ def matmul_peak_gflops(n: int = 2000, repeats: int = 5) -> float:
     return float(out.stdout.strip())
 
 
-def _data(seed: int = 0):
+def _data(seed: int = 0, joints: int = JOINTS):
     rng = np.random.default_rng(seed)
     inputs = np.column_stack([rng.uniform(0.2, 1.0, PATTERNS), rng.uniform(-1.0, 1.0, PATTERNS)])
-    targets = rng.uniform(-0.8, 0.8, (PATTERNS, JOINTS))  # hard to fit: no joint stops early
+    targets = rng.uniform(-0.8, 0.8, (PATTERNS, joints))  # hard to fit: no joint stops early
     return inputs, targets
 
 
-def bench_hidden(hidden: tuple[int, int], epochs: int, reference_epochs: int, repeats: int) -> dict:
+def _train_with(kernel: str, state, inputs, targets, spec, upstream=None) -> bp.TrainReport:
+    saved = bp.faithful_kernel
+    bp.faithful_kernel = kernel
+    try:
+        return bp.train(state, inputs, upstream, targets, spec)
+    finally:
+        bp.faithful_kernel = saved
+
+
+def bench_hidden(hidden: tuple[int, int], epochs: int, reference_epochs: int, repeats: int, joints: int = JOINTS,
+                 with_reference: bool = True) -> dict:  # fmt: skip
     # an unreachable limit, so every joint runs exactly `epochs` epochs
     spec = NetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
-    inputs, targets = _data()
-    start = bp.NetworkState.init(np.random.default_rng(1), JOINTS, spec)
-    bp.train(start.copy(), inputs[:2], None, targets[:2], spec.model_copy(update={"max_iterations": 1}))  # compile
-
-    compiled_s = _best_cpu_time(lambda: bp.train(start.copy(), inputs, None, targets, spec), repeats)
-    compiled_updates = JOINTS * PATTERNS * epochs
-
-    short = spec.model_copy(update={"max_iterations": reference_epochs})
-    fast, slow = start.copy(), start.copy()
-    bp.train(fast, inputs, None, targets, short)
-    t0 = time.process_time()
-    bp.train_reference(slow, inputs, None, targets, short)
-    reference_s = time.process_time() - t0
-    reference_updates = JOINTS * PATTERNS * reference_epochs
-
-    compiled_rate = compiled_updates / compiled_s
-    reference_rate = reference_updates / reference_s
+    inputs, targets = _data(joints=joints)
+    start = bp.NetworkState.init(np.random.default_rng(1), joints, spec)
+    updates = joints * PATTERNS * epochs
     flops = update_flops(2, *hidden)
     exps = hidden[0] + hidden[1]
-    return {
-        "hidden": list(hidden),
-        "compiled_updates_per_s": compiled_rate,
-        "compiled_ns_per_update": 1e9 / compiled_rate,
-        "reference_updates_per_s": reference_rate,
-        "speedup": compiled_rate / reference_rate,
-        "max_abs_weight_diff": float(np.abs(fast.params - slow.params).max()),
-        "flops_per_update": flops,
-        "exps_per_update": exps,
-        "gflops": compiled_rate * flops / 1e9,
-        "gflops_with_exp": compiled_rate * (flops + EXP_FLOPS * exps) / 1e9,
-    }
+    row = {"hidden": list(hidden), "joints": joints, "flops_per_update": flops, "exps_per_update": exps, "variants": {}}
+    finals = {}
+    for label, kernel, precision in VARIANTS:
+        vspec = with_precision(spec, precision)
+        _train_with(kernel, start.copy(), inputs[:2], targets[:2], vspec.model_copy(update={"max_iterations": 1}))
+        seconds = _best_cpu_time(lambda: _train_with(kernel, start.copy(), inputs, targets, vspec), repeats)
+        final = start.copy()
+        _train_with(kernel, final, inputs, targets, vspec)
+        finals[label] = final.params
+        rate = updates / seconds
+        row["variants"][label] = {
+            "updates_per_s": rate,
+            "ns_per_update": 1e9 / rate,
+            "gflops": rate * flops / 1e9,
+            "gflops_with_exp": rate * (flops + EXP_FLOPS * exps) / 1e9,
+            "max_abs_weight_diff_vs_float64": float(np.abs(final.params - finals.get("simd", final.params)).max()),
+        }
+    base = row["variants"]["scalar"]["updates_per_s"]
+    for v in row["variants"].values():
+        v["speedup_vs_scalar"] = v["updates_per_s"] / base
+    row["simd_equals_scalar_bitwise"] = bool(np.array_equal(finals["simd"], finals["scalar"]))
+    if with_reference:
+        short = spec.model_copy(update={"max_iterations": reference_epochs})
+        fast, slow = start.copy(), start.copy()
+        bp.train(fast, inputs, None, targets, short)
+        t0 = time.process_time()
+        bp.train_reference(slow, inputs, None, targets, short)
+        reference_rate = joints * PATTERNS * reference_epochs / (time.process_time() - t0)
+        row["reference_updates_per_s"] = reference_rate
+        row["speedup_vs_numpy"] = row["variants"]["simd"]["updates_per_s"] / reference_rate
+        row["max_abs_weight_diff"] = float(np.abs(fast.params - slow.params).max())
+    return row
 
 
 def call_overhead_us(calls: int) -> float:
@@ -134,46 +180,221 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
     reference_epochs = 2 if quick else 5
     repeats = 3 if quick else 7
     rows = [bench_hidden(h, epochs, reference_epochs, repeats) for h in ((6, 6), (8, 8), (10, 10))]
+    single = [bench_hidden(h, epochs, 0, repeats, joints=1, with_reference=False) for h in ((6, 6), (8, 8), (10, 10))]
     peak = matmul_peak_gflops(1000 if quick else 2000)
-    for row in rows:
-        row["fraction_of_matmul_peak"] = row["gflops"] / peak
+    for row in rows + single:
+        for v in row["variants"].values():
+            v["fraction_of_matmul_peak"] = v["gflops"] / peak
+            v["fraction_of_peak_with_exp"] = v["gflops_with_exp"] / peak
     figures = {
         "joints": JOINTS,
         "patterns": PATTERNS,
         "epochs": epochs,
         "matmul_peak_gflops_1thread": peak,
         "rows": rows,
-        "call_overhead_us": call_overhead_us(2000 if quick else 20000),
+        "single_joint_rows": single,
+        "call_overhead_us": call_overhead_us(500 if quick else 5000),
         "load_average_1min": os.getloadavg()[0],
-        "goal_speedup_50x_met": all(r["speedup"] >= 50 for r in rows),
+        "goal_speedup_50x_met": all(r["speedup_vs_numpy"] >= 50 for r in rows),
         "weights_equal": all(r["max_abs_weight_diff"] <= 1e-9 for r in rows),
+        "simd_equals_scalar_bitwise": all(r["simd_equals_scalar_bitwise"] for r in rows + single),
     }
     if verbose:
-        print(f"Faithful trainer, {JOINTS} joints x {PATTERNS} patterns, online BP (CPU time, best of {repeats})")
-        print(
-            f"{'hidden':<9}{'compiled/s':>13}{'ns/update':>11}{'numpy loop/s':>14}{'speedup':>9}"
-            f"{'flops':>7}{'GFLOP/s':>9}{'+exp':>7}{'of peak':>9}{'max |dw|':>10}"
-        )
+        print(f"Faithful trainer, {PATTERNS} patterns, online BP, CPU time, best of {repeats}; "
+              f"ns per pattern update (speedup vs scalar) GFLOP/s (with exp) share of matmul peak")  # fmt: skip
+        for title, group in ((f"{JOINTS} joints in one call", rows), ("1 joint (the single-net kernel)", single)):
+            print(f"{title}:")
+            print(f"{'hidden':<9}" + "".join(f"{label:>27}" for label, _, _ in VARIANTS))
+            for r in group:
+                cells = []
+                for label, _, _ in VARIANTS:
+                    v = r["variants"][label]
+                    cells.append(f"{v['ns_per_update']:5.0f} ({v['speedup_vs_scalar']:3.1f}x) {v['gflops']:4.1f} "
+                                 f"({v['gflops_with_exp']:4.1f}) {v['fraction_of_peak_with_exp']:4.0%}")  # fmt: skip
+                print(f"{str(r['hidden']):<9}" + "".join(f"{c:>27}" for c in cells))
         for r in rows:
-            print(
-                f"{str(r['hidden']):<9}{r['compiled_updates_per_s']:>13,.0f}{r['compiled_ns_per_update']:>11.0f}"
-                f"{r['reference_updates_per_s']:>14,.0f}{r['speedup']:>8,.0f}x{r['flops_per_update']:>7}"
-                f"{r['gflops']:>9.2f}{r['gflops_with_exp']:>7.2f}{r['fraction_of_matmul_peak']:>9.1%}"
-                f"{r['max_abs_weight_diff']:>10.1e}"
-            )
-        print(f"single-thread float64 matmul (numpy/OpenBLAS): {peak:.1f} GFLOP/s")
+            print(f"{str(r['hidden'])}: numpy loop {r['reference_updates_per_s']:,.0f} updates/s, "
+                  f"simd {r['speedup_vs_numpy']:,.0f}x that; max |dw| vs numpy {r['max_abs_weight_diff']:.1e}; "
+                  f"float32 max |dw| vs float64 {r['variants']['float32']['max_abs_weight_diff_vs_float64']:.1e}")  # fmt: skip
+        print(f"single-thread float64 matmul (numpy/OpenBLAS): {peak:.1f} GFLOP/s (without FMA: {peak / 2:.1f})")
         print(f"fixed cost of a train() call (1 pattern, 1 epoch, 3 joints): {figures['call_overhead_us']:.1f} us")
         print(f"load average (1 min) during the run: {figures['load_average_1min']:.2f} on {os.cpu_count()} cores")
         print(
-            f"goals: speedup >= 50x: {figures['goal_speedup_50x_met']}; "
-            f"weights equal to 1e-9: {figures['weights_equal']}"
+            f"goals: speedup >= 50x: {figures['goal_speedup_50x_met']}; weights equal to 1e-9: "
+            f"{figures['weights_equal']}; simd = scalar bit for bit: {figures['simd_equals_scalar_bitwise']}"
         )
-    if not figures["weights_equal"]:
+    if not (figures["weights_equal"] and figures["simd_equals_scalar_bitwise"]):
         raise SystemExit("bench.trainer: the compiled trainer disagrees with the reference")
     return figures
+
+
+# ------------------------------------------------------------------ replay
+
+
+def load_dump(path) -> tuple[dict, NetworkSpec, int, list[dict]]:
+    """A ``bench.profile_study --dump`` file: header, network spec, joints, the calls in order."""
+    z = np.load(path, allow_pickle=False)
+    header = json.loads(z["header"].tobytes().decode())
+    spec = NetworkSpec(**header["network"])
+    joints = int(header["joints"])
+    ns = z["n"]
+    size = z["params_before"].size // max(len(ns), 1)
+    calls, row = [], 0
+    for i, n in enumerate(ns):
+        n = int(n)
+        p, s, j = slice(i * size, (i + 1) * size), slice(row, row + n), slice(i * joints, (i + 1) * joints)
+        calls.append({
+            "n": n,
+            "params_before": z["params_before"][p], "velocity_before": z["velocity_before"][p],
+            "params_after": z["params_after"][p], "velocity_after": z["velocity_after"][p],
+            "inputs": z["inputs"].reshape(-1, 2)[s], "upstream": z["upstream"].reshape(-1, joints)[s],
+            "targets": z["targets"].reshape(-1, joints)[s],
+            "epochs": z["epochs"][j], "error": z["error"][j], "converged": z["converged"][j],
+        })  # fmt: skip
+        row += n
+    return header, spec, joints, calls
+
+
+def _warm_up(spec: NetworkSpec, joints: int, kernel: str, engine: bool = False) -> None:
+    """Compile (or load) the kernels outside the timed part: one epoch on two patterns."""
+    short = spec.model_copy(update={"max_iterations": 1})
+    inputs = np.zeros((2, 2))
+    if engine:
+        state, targets = bp.NetworkState.zeros(joints, spec), np.zeros((2, joints))
+        bp.TrainingEngine(short, joints).train_many([(state, inputs, targets, targets)])
+        return
+    for j in {joints, 1}:  # the lockstep and the single-net kernels
+        state, targets = bp.NetworkState.zeros(j, spec), np.zeros((2, j))
+        _train_with(kernel, state, inputs, targets, short, targets)
+
+
+def replay(path, precision: str = "float64", kernel: str = "simd", stride: int = 1, verbose: bool = True) -> dict:
+    """Every ``stride``-th logged call, from its logged starting state: CPU time per update, agreement."""
+    header, spec, joints, calls = load_dump(path)
+    vspec = with_precision(spec, precision)
+    _warm_up(vspec, joints, kernel)
+    state = bp.NetworkState.zeros(joints, spec)
+    cpu, updates, logged_updates = 0.0, 0, 0
+    bitwise = same_epochs = same_outcome = 0
+    max_dw, epoch_ratio = 0.0, []
+    chosen = calls[::stride]
+    for c in chosen:
+        state.params[:] = c["params_before"]
+        state.velocity[:] = c["velocity_before"]
+        t0 = time.process_time()
+        r = _train_with(kernel, state, c["inputs"], c["targets"], vspec, c["upstream"])
+        cpu += time.process_time() - t0
+        updates += int(r.epochs.sum()) * c["n"]
+        logged_updates += int(c["epochs"].sum()) * c["n"]
+        bitwise += bool(
+            np.array_equal(state.params, c["params_after"]) and np.array_equal(state.velocity, c["velocity_after"])
+            and np.array_equal(r.epochs, c["epochs"]) and np.array_equal(r.error, c["error"])
+        )  # fmt: skip
+        same_epochs += bool(np.array_equal(r.epochs, c["epochs"]))
+        same_outcome += bool(r.all_converged == bool(np.all(c["converged"])))
+        max_dw = max(max_dw, float(np.abs(state.params - c["params_after"]).max()))
+        epoch_ratio.append(float(r.epochs.sum() / max(c["epochs"].sum(), 1)))
+    out = {
+        "dump": str(path),
+        "protocol": header["protocol"],
+        "joints": joints,
+        "hidden": list(spec.hidden),
+        "precision": precision,
+        "kernel": kernel,
+        "calls": len(chosen),
+        "updates": updates,
+        "cpu_s": cpu,
+        "ns_per_update": 1e9 * cpu / max(updates, 1),
+        "calls_bitwise_equal": bitwise,
+        "calls_same_epochs": same_epochs,
+        "calls_same_outcome": same_outcome,
+        "max_abs_weight_diff": max_dw,
+        "updates_vs_logged": updates / max(logged_updates, 1),
+        "load_average_1min": os.getloadavg()[0],
+    }
+    if verbose:
+        print(
+            f"{header['protocol']} {joints} DOF {spec.hidden} {precision}/{kernel}: {len(chosen)} calls, "
+            f"{updates:,} updates, {cpu:.1f} s CPU, {out['ns_per_update']:.0f} ns/update; bit for bit "
+            f"{bitwise}/{len(chosen)}, same epochs {same_epochs}, same outcome {same_outcome}, "
+            f"max |dw| {max_dw:.1e}, updates x{out['updates_vs_logged']:.3f} the logged; load {out['load_average_1min']:.1f}",
+            flush=True,
+        )
+    return out
+
+
+def replay_engine(path, runs: int, precision: str = "float64", stride: int = 1, verbose: bool = True) -> dict:
+    """``runs`` copies of a logged run through one TrainingEngine, each copy starting at another call
+    (phase-shifted, wrapping around), each submitting its next call when the previous completes, as
+    concurrent runs of one cell would. CPU time per update; calls equal to the logged ones."""
+    header, spec, joints, calls = load_dump(path)
+    calls = calls[::stride]
+    vspec = with_precision(spec, precision)
+    _warm_up(vspec, joints, "simd", engine=True)
+    engine = bp.TrainingEngine(vspec, joints)
+    order = [[(start * len(calls) // runs + i) % len(calls) for i in range(len(calls))] for start in range(runs)]
+    position = [0] * runs
+    states = [bp.NetworkState.zeros(joints, spec) for _ in range(runs)]
+    owner, pending = {}, {}
+    updates = bitwise = same_outcome = 0
+    max_dw = 0.0
+
+    def submit(r):
+        c = calls[order[r][position[r]]]
+        states[r].params[:] = c["params_before"]
+        states[r].velocity[:] = c["velocity_before"]
+        ticket = engine.submit(states[r], c["inputs"], c["upstream"], c["targets"])
+        owner[ticket], pending[ticket] = r, c
+
+    t0 = time.process_time()
+    for r in range(runs):
+        submit(r)
+    while pending:
+        for ticket, report in engine.advance():
+            r, c = owner.pop(ticket), pending.pop(ticket)
+            updates += int(report.epochs.sum()) * c["n"]
+            bitwise += bool(np.array_equal(states[r].params, c["params_after"]) and np.array_equal(report.epochs, c["epochs"]))
+            same_outcome += bool(report.all_converged == bool(np.all(c["converged"])))
+            max_dw = max(max_dw, float(np.abs(states[r].params - c["params_after"]).max()))
+            position[r] += 1
+            if position[r] < len(calls):
+                submit(r)
+    cpu = time.process_time() - t0
+    total = runs * len(calls)
+    out = {
+        "dump": str(path), "protocol": header["protocol"], "joints": joints, "hidden": list(spec.hidden),
+        "precision": precision, "kernel": "engine", "runs": runs, "calls": total, "updates": updates, "cpu_s": cpu,
+        "ns_per_update": 1e9 * cpu / max(updates, 1), "calls_bitwise_equal": bitwise, "calls_same_outcome": same_outcome,
+        "max_abs_weight_diff": max_dw, "load_average_1min": os.getloadavg()[0],
+    }  # fmt: skip
+    if verbose:
+        print(
+            f"{header['protocol']} {joints} DOF {spec.hidden} {precision}/engine x{runs} runs: {total} calls, "
+            f"{updates:,} updates, {cpu:.1f} s CPU, {out['ns_per_update']:.0f} ns/update; bit for bit {bitwise}/{total}, "
+            f"same outcome {same_outcome}, max |dw| {max_dw:.1e}; load {out['load_average_1min']:.1f}",
+            flush=True,
+        )
+    return out
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer epochs and repeats")
-    main(quick=parser.parse_args().quick)
+    parser.add_argument("--replay", nargs="+", default=None, metavar="DUMP", help="replay logged train calls")
+    parser.add_argument("--precision", nargs="+", default=["float64"], choices=bp.PRECISIONS)
+    parser.add_argument("--kernel", default="simd", choices=bp.FAITHFUL_KERNELS)
+    parser.add_argument("--stride", type=int, default=1, help="replay every k-th call")
+    parser.add_argument("--engine", type=int, default=0, metavar="R",
+                        help="replay through a TrainingEngine as R concurrent, phase-shifted runs")
+    parser.add_argument("--json", default=None, help="write the replay rows to this file")
+    args = parser.parse_args()
+    if args.replay:
+        if args.engine:
+            rows = [replay_engine(p, args.engine, prec, args.stride) for p in args.replay for prec in args.precision]
+        else:
+            rows = [replay(p, prec, args.kernel, args.stride) for p in args.replay for prec in args.precision]
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(rows, fh, indent=1)
+    else:
+        main(quick=args.quick)

@@ -58,17 +58,34 @@ and the reference):
   The kernel's exp is a polynomial within 1 ulp of libm (see
   ``_exp_nonpositive``), so kernel and reference agree to ~1e-15 per step,
   not bit for bit.
+
+Compiled kernels (docs/benchmarks.md has the measurements). The faithful
+float64 rule runs on explicit-SIMD kernels by default (``faithful_kernel =
+"simd"``): the joints of a call in the lanes of 256-bit vectors while two or
+more of them train, then each remaining joint alone on a kernel vectorized
+over its hidden units. Both do the scalar kernel's operations in its order
+(no fused multiply-adds), so they give its numbers bit for bit; the scalar
+kernel (``_train_kernel``) stays for chaining (``dependent_inputs="network"``),
+``predict`` and comparison (``faithful_kernel = "scalar"``). Named, non-default
+options change the rounding: ``NetworkSpec.precision``
+"float32", "float64-fma", "float32-fma" (``PRECISIONS``). ``TrainingEngine``
+trains the joints of many independent calls (several runs) in the lanes of
+one kernel, refilling lanes as jobs stop: each call's result equals
+``train``'s, bit for bit.
 """
 
 from __future__ import annotations
 
 import math
+import operator
+import platform
 from dataclasses import dataclass, field
 
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
-from numba.extending import intrinsic
+from numba.core import cgutils
+from numba.extending import intrinsic, models, overload, register_model
 
 from motionlearn.spec import NetworkSpec
 
@@ -80,6 +97,8 @@ __all__ = [
     "predict",
     "predict_reference",
     "reference_step",
+    "TrainingEngine",
+    "PRECISIONS",
 ]
 
 
@@ -416,6 +435,1211 @@ def _train_kernel(P, V, offsets, in_features, h1, h2, inputs, U, targets, lr, mo
             outputs[:, k] = out
 
 
+# ------------------------------------------------------- explicit SIMD layer
+#
+# numba has no vector types of its own; SimdVector is one (an LLVM
+# <W x double|float> value) with the few intrinsics the kernels below need.
+# Every operation is one IEEE operation per lane (no fast-math, no FMA
+# contraction), so a lane computes exactly what the scalar code computes.
+# Loads and stores carry scoped-noalias metadata by "role" (each role is a
+# distinct array in a kernel), so LLVM keeps values in registers across
+# stores to other arrays.
+
+
+class SimdVector(types.Type):
+    def __init__(self, dtype, width):
+        self.dtype = dtype
+        self.width = width
+        super().__init__(name=f"SimdVector({dtype} x {width})")
+
+
+@register_model(SimdVector)
+class _SimdVectorModel(models.PrimitiveModel):
+    def __init__(self, dmm, fe_type):
+        elt = ir.DoubleType() if fe_type.dtype == types.float64 else ir.FloatType()
+        super().__init__(dmm, fe_type, ir.VectorType(elt, fe_type.width))
+
+
+_ROLES = 12  # alias roles in use: see the kernels
+
+
+def _alias_scope(builder, instr, role) -> None:
+    mod = builder.module
+    domain = mod.add_metadata([ir.MetaDataString(mod, "motionlearn.backprop.simd")])
+    scopes = [mod.add_metadata([ir.MetaDataString(mod, f"motionlearn.backprop.simd.{k}"), domain]) for k in range(_ROLES)]
+    instr.set_metadata("alias.scope", mod.add_metadata([scopes[role]]))
+    instr.set_metadata("noalias", mod.add_metadata([s for k, s in enumerate(scopes) if k != role]))
+
+
+def _literal(t):
+    return t.literal_value if isinstance(t, types.IntegerLiteral) else None
+
+
+def _vec_pointer(context, builder, aryty, ary, idx, vt):
+    data = context.make_array(aryty)(context, builder, ary).data
+    return builder.bitcast(builder.gep(data, [idx]), context.get_value_type(vt).as_pointer())
+
+
+@intrinsic(prefer_literal=True)
+def _vload(typingctx, arr, idx, width, role):
+    """arr[idx : idx + width] as a vector (role: the array's alias role, a literal)."""
+    w, r = _literal(width), _literal(role)
+    if w is None or r is None or not isinstance(arr, types.Array):
+        return None
+    vt = SimdVector(arr.dtype, w)
+
+    def codegen(context, builder, signature, args):
+        ld = builder.load(_vec_pointer(context, builder, arr, args[0], args[1], vt), align=arr.dtype.bitwidth // 8)
+        _alias_scope(builder, ld, r)
+        return ld
+
+    return vt(arr, idx, width, role), codegen
+
+
+@intrinsic(prefer_literal=True)
+def _vstore(typingctx, arr, idx, v, role):
+    r = _literal(role)
+    if r is None or not isinstance(v, SimdVector) or not isinstance(arr, types.Array) or arr.dtype != v.dtype:
+        return None
+
+    def codegen(context, builder, signature, args):
+        st = builder.store(args[2], _vec_pointer(context, builder, arr, args[0], args[1], v), align=v.dtype.bitwidth // 8)
+        _alias_scope(builder, st, r)
+        return context.get_dummy_value()
+
+    return types.void(arr, idx, v, role), codegen
+
+
+@intrinsic(prefer_literal=True)
+def _vsplat(typingctx, x, like, width):
+    """A vector of `width` copies of x, converted to the dtype of the array `like`."""
+    w = _literal(width)
+    if w is None or not isinstance(like, types.Array):
+        return None
+    vt = SimdVector(like.dtype, w)
+
+    def codegen(context, builder, signature, args):
+        val = context.cast(builder, args[0], signature.args[0], like.dtype)
+        vec = builder.insert_element(ir.Constant(context.get_value_type(vt), ir.Undefined), val, ir.IntType(32)(0))
+        return builder.shuffle_vector(vec, vec, ir.Constant(ir.VectorType(ir.IntType(32), w), [0] * w))
+
+    return vt(x, like, width), codegen
+
+
+@intrinsic
+def _vlane(typingctx, v, i):
+    """Lane i of a vector, a scalar."""
+    if not isinstance(v, SimdVector):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.extract_element(args[0], context.cast(builder, args[1], signature.args[1], types.int32))
+
+    return v.dtype(v, i), codegen
+
+
+def _vector_binop(llvm_name):
+    def typer(typingctx, a, b):
+        if not (isinstance(a, SimdVector) and a == b):
+            return None
+
+        def codegen(context, builder, signature, args):
+            return getattr(builder, llvm_name)(args[0], args[1])
+
+        return a(a, b), codegen
+
+    return intrinsic(typer)
+
+
+_vadd, _vsub, _vmul, _vdiv = (_vector_binop(name) for name in ("fadd", "fsub", "fmul", "fdiv"))
+
+
+@intrinsic
+def _vfma(typingctx, a, b, c):
+    """a * b + c rounded once (llvm.fma): only in the "-fma" precision options."""
+    if not (isinstance(a, SimdVector) and a == b == c):
+        return None
+
+    def codegen(context, builder, signature, args):
+        vt = args[0].type
+        name = f"llvm.fma.v{a.width}f{a.dtype.bitwidth}"
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt, vt, vt]), name)
+        return builder.call(fn, list(args))
+
+    return a(a, b, c), codegen
+
+
+@intrinsic
+def _vneg(typingctx, a):
+    if not isinstance(a, SimdVector):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.fneg(args[0])
+
+    return a(a), codegen
+
+
+def _overload_vector_op(op, fn):
+    @overload(op, inline="always")
+    def _impl(a, b):
+        if isinstance(a, SimdVector) and isinstance(b, SimdVector):
+            return lambda a, b: fn(a, b)
+
+
+for _op, _fn in ((operator.add, _vadd), (operator.sub, _vsub), (operator.mul, _vmul), (operator.truediv, _vdiv)):
+    _overload_vector_op(_op, _fn)
+
+
+@overload(operator.neg, inline="always")
+def _overload_vector_neg(a):
+    if isinstance(a, SimdVector):
+        return lambda a: _vneg(a)
+
+
+# exp(x), x <= 0, per lane. float64: the very operations of _exp_nonpositive
+# (so lanes are bitwise equal to it). float32 (the "float32" precision
+# option): the same scheme with float32 constants, a degree-7 Taylor
+# polynomial (truncation < 6e-9 relative) and 0 below -87 (2^n stays normal).
+_EXP_SCHEMES = {
+    types.float64: dict(
+        tiny=-708.0, log2e=_LOG2E, hi=_LN2_HI, lo=_LN2_LO, bias=1023, shift=52, bits=64,
+        coefs=[1.0 / math.factorial(k) for k in range(13, -1, -1)],
+    ),
+    types.float32: dict(
+        tiny=-87.0, log2e=float(np.float32(_LOG2E)), hi=0.693359375, lo=-2.12194440e-4, bias=127, shift=23, bits=32,
+        coefs=[float(np.float32(1.0 / math.factorial(k))) for k in range(7, -1, -1)],
+    ),
+}
+
+
+def _vexp_codegen(x, fused: bool):
+    scheme = _EXP_SCHEMES[x.dtype]
+
+    def codegen(context, builder, signature, args):
+        w = x.width
+        elt = ir.DoubleType() if x.dtype == types.float64 else ir.FloatType()
+        vt = ir.VectorType(elt, w)
+        it = ir.VectorType(ir.IntType(scheme["bits"]), w)
+
+        def c(value):
+            return ir.Constant(vt, [value] * w)
+
+        v = args[0]
+        tiny = builder.fcmp_ordered("<", v, c(scheme["tiny"]))
+        v = builder.select(tiny, c(scheme["tiny"]), v)
+        floor = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(vt, [vt]), f"llvm.floor.v{w}f{scheme['bits']}"
+        )
+        fma = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(vt, [vt, vt, vt]), f"llvm.fma.v{w}f{scheme['bits']}"
+        )
+
+        def mul_add(a, b, addend):  # a * b + addend: two roundings, or one when fused
+            return builder.call(fma, [a, b, addend]) if fused else builder.fadd(builder.fmul(a, b), addend)
+
+        n_float = builder.call(floor, [mul_add(v, c(scheme["log2e"]), c(0.5))])
+        n_int = builder.fptosi(n_float, it)  # the scalar code goes through an integer too: exact here
+        n_float = builder.sitofp(n_int, vt)
+        if fused:
+            r = mul_add(builder.fneg(n_float), c(scheme["lo"]), mul_add(builder.fneg(n_float), c(scheme["hi"]), v))
+        else:
+            r = builder.fsub(builder.fsub(v, builder.fmul(n_float, c(scheme["hi"]))), builder.fmul(n_float, c(scheme["lo"])))
+        p = c(scheme["coefs"][0])
+        for coef in scheme["coefs"][1:]:
+            p = mul_add(p, r, c(coef))
+        bits = builder.shl(builder.add(n_int, ir.Constant(it, [scheme["bias"]] * w)), ir.Constant(it, [scheme["shift"]] * w))
+        result = builder.fmul(p, builder.bitcast(bits, vt))
+        return builder.select(tiny, c(0.0), result)
+
+    return codegen
+
+
+@intrinsic
+def _vexp_nonpositive(typingctx, x):
+    if not (isinstance(x, SimdVector) and x.dtype in _EXP_SCHEMES):
+        return None
+    return x(x), _vexp_codegen(x, fused=False)
+
+
+@intrinsic
+def _vexp_nonpositive_fused(typingctx, x):
+    """The same scheme with every multiply-add fused (the "-fma" options)."""
+    if not (isinstance(x, SimdVector) and x.dtype in _EXP_SCHEMES):
+        return None
+    return x(x), _vexp_codegen(x, fused=True)
+
+
+@njit(cache=True)
+def simd_exp_nonpositive(x):
+    """The SIMD kernels' exponential on an array (tests): float64 lanes are _exp_nonpositive's bits."""
+    out = np.empty_like(x)
+    n = x.shape[0] // 8 * 8
+    for i in range(0, n, 8):
+        _vstore(out, i, _vexp_nonpositive(_vload(x, i, 8, 0)), 1)
+    for i in range(n, x.shape[0]):
+        tail = np.zeros(8, x.dtype)
+        tail[0] = x[i]
+        out[i] = _vlane(_vexp_nonpositive(_vload(tail, 0, 8, 0)), 0)
+    return out
+
+
+# ------------------------------------------------- the SIMD faithful kernels
+#
+# Two kernels, both the per-pattern rule of _passes operation for operation:
+#
+# "lockstep": the nets of several joints (of one call) in the lanes of a
+#   vector, one lane per joint, all on the same pattern at the same time.
+#   Layout: parameter q of lane l at PL[q * W + l] (joint layout, W1 padded to
+#   NIN = the group's widest input with zero columns: zero inputs add exact
+#   zeros at the end of the sums and never move the padding weights). Joints
+#   stop on their own: a finished lane's parameters are copied out at that
+#   epoch boundary, the lane keeps computing, unused. With one lane left the
+#   kernel returns and the "single" kernel finishes that joint.
+# "single": one net, vectorized over hidden units (lanes padded with zero
+#   units whose activation is masked to 0). Layout: W1 transposed, W2 both
+#   row-major (backward sums, j in order) and transposed (forward sums, i in
+#   order): both copies get the same dw = (lr delta_2[j]) z1[i].
+#
+# Sums keep their order (bias, then inputs in index order) and no operation is
+# fused, so float64 results are the scalar kernel's, bit for bit (sign of an
+# exact zero aside). Hidden sizes in _SPECIALIZED are compile-time constants
+# (loops unroll, offsets fold); other sizes use a generic build.
+
+_SPECIALIZED = {(4, 4), (6, 6), (8, 8), (10, 10)}
+_F64_LANES, _F32_LANES = 4, 8  # 256-bit vectors (AVX2; 512-bit measured slower here)
+_LOCK_ROLES = dict(P=0, V=1, X=2, T=3, A1=4, Z1=5, ACC=6, A2=7, Z2=8, D2=9)
+
+
+@njit(cache=True)
+def _lane_in(PL, VL, W, lane, P, V, o, n_in, NIN, h1, h2):
+    """Joint at P[o:] (n_in inputs) into lane `lane` of the padded interleaved layout."""
+    src, dst = o, 0
+    for i in range(h1):
+        for c in range(NIN):
+            if c < n_in:
+                PL[dst * W + lane] = P[src]
+                VL[dst * W + lane] = V[src]
+                src += 1
+            dst += 1
+    for q in range(h1 + h2 * h1 + h2 + h2 + 1):
+        PL[(dst + q) * W + lane] = P[src + q]
+        VL[(dst + q) * W + lane] = V[src + q]
+
+
+@njit(cache=True)
+def _lane_out(PL, VL, W, lane, P, V, o, n_in, NIN, h1, h2):
+    src, dst = 0, o
+    for i in range(h1):
+        for c in range(NIN):
+            if c < n_in:
+                P[dst] = PL[src * W + lane]
+                V[dst] = VL[src * W + lane]
+                dst += 1
+            src += 1
+    for q in range(h1 + h2 * h1 + h2 + h2 + 1):
+        P[dst + q] = PL[(src + q) * W + lane]
+        V[dst + q] = VL[(src + q) * W + lane]
+
+
+_X86 = platform.machine().lower() in ("x86_64", "amd64")
+
+
+@intrinsic
+def _mxcsr_swap(typingctx, new_bits, set_bits):
+    """x86 MXCSR: when set_bits, OR new_bits in; returns the previous value (restore it with _mxcsr_load)."""
+    sig = types.int32(types.int32, types.boolean)
+
+    def codegen(context, builder, signature, args):
+        i32, i8p = ir.IntType(32), ir.IntType(8).as_pointer()
+        slot = cgutils.alloca_once(builder, i32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p])
+        store = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse.stmxcsr")
+        load = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse.ldmxcsr")
+        builder.call(store, [builder.bitcast(slot, i8p)])
+        old = builder.load(slot)
+        with builder.if_then(args[1]):
+            builder.store(builder.or_(old, args[0]), slot)
+            builder.call(load, [builder.bitcast(slot, i8p)])
+        return old
+
+    return sig, codegen
+
+
+@intrinsic
+def _mxcsr_load(typingctx, value):
+    sig = types.void(types.int32)
+
+    def codegen(context, builder, signature, args):
+        i8p = ir.IntType(8).as_pointer()
+        slot = cgutils.alloca_once_value(builder, args[0])
+        load = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p]), "llvm.x86.sse.ldmxcsr")
+        builder.call(load, [builder.bitcast(slot, i8p)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+_FTZ_DAZ = np.int32(0x8040)  # flush-to-zero | denormals-are-zero
+"""float32 kernels run with subnormals flushed to zero (x86): saturated Gaussian units otherwise
+make subnormal float32 products whose microcode assists cost ~2x the whole update. float64
+kernels leave the floating-point environment alone (their numbers stay the scalar kernel's)."""
+
+
+@njit(cache=True, inline="always")
+def _madd(a, b, c, fused):
+    """a * b + c: c + a * b (two roundings, as the scalar kernel), or fused (one rounding)."""
+    if fused:
+        return _vfma(a, b, c)
+    return c + a * b
+
+
+@njit(cache=True, inline="always")
+def _vexp(x, fused):
+    if fused:
+        return _vexp_nonpositive_fused(x)
+    return _vexp_nonpositive(x)
+
+
+def _make_lockstep(W: int, DT, FUSED: bool, H1: int, H2: int):
+    """The lockstep kernel for W lanes of dtype DT (FUSED: multiply-adds fused); H1 = H2 = 0: sizes at run time."""
+    FTZ = DT == np.float32 and _X86
+
+    @njit(cache=True, nogil=True)
+    def lockstep(PL, VL, XL, TL, n, NIN, h1_rt, h2_rt, lr, mom, use_mom, library, after_epoch, error_limit,
+                 max_epochs, inv_s2, lanes, P, V, lane_offset, lane_inputs, epochs_out, error_out, converged_out):  # fmt: skip
+        """Epochs over the set until every lane stopped, or one is left (returned as a bit mask)."""
+        h1 = H1 if H1 > 0 else h1_rt
+        h2 = H2 if H2 > 0 else h2_rt
+        A1 = np.zeros(h1 * W, PL.dtype)
+        Z1 = np.zeros(h1 * W, PL.dtype)
+        ACC = np.zeros(h1 * W, PL.dtype)
+        A2 = np.zeros(h2 * W, PL.dtype)
+        Z2 = np.zeros(h2 * W, PL.dtype)
+        D2 = np.zeros(h2 * W, PL.dtype)
+        mxcsr = _mxcsr_swap(_FTZ_DAZ, FTZ)
+        vlr = _vsplat(lr, PL, W)
+        vmom = _vsplat(mom, PL, W)
+        vinv = _vsplat(inv_s2, PL, W)
+        vnh = _vsplat(-0.5 * inv_s2, PL, W)
+        vhalf = _vsplat(0.5, PL, W)
+        vzero = _vsplat(0.0, PL, W)
+        vn = _vsplat(n, PL, W)
+        ob1 = h1 * NIN  # W1 starts at 0
+        ow2 = ob1 + h1
+        ob2 = ow2 + h2 * h1
+        ow3 = ob2 + h2
+        ob3 = ow3 + h2
+        active = (1 << lanes) - 1
+        left = lanes
+        epochs = 0
+        kind = _UPDATE
+        while True:
+            total = vzero
+            for p in range(n):
+                xb = p * NIN * W
+                for i in range(h1):
+                    s = _vload(PL, (ob1 + i) * W, W, 0)
+                    row = i * NIN * W
+                    for c in range(NIN):
+                        s = _madd(_vload(PL, row + c * W, W, 0), _vload(XL, xb + c * W, W, 2), s, FUSED)
+                    _vstore(A1, i * W, s, 4)
+                for i in range(h1):  # apart from the sums: independent exps overlap
+                    s = _vload(A1, i * W, W, 4)
+                    _vstore(Z1, i * W, _vexp(s * s * vnh, FUSED), 5)
+                for j in range(h2):
+                    s = _vload(PL, (ob2 + j) * W, W, 0)
+                    row = (ow2 + j * h1) * W
+                    for i in range(h1):
+                        s = _madd(_vload(PL, row + i * W, W, 0), _vload(Z1, i * W, W, 5), s, FUSED)
+                    _vstore(A2, j * W, s, 7)
+                for j in range(h2):
+                    s = _vload(A2, j * W, W, 7)
+                    _vstore(Z2, j * W, _vexp(s * s * vnh, FUSED), 8)
+                y = _vload(PL, ob3 * W, W, 0)
+                for j in range(h2):
+                    y = y + _vload(PL, (ow3 + j) * W, W, 0) * _vload(Z2, j * W, W, 8)
+                d = _vload(TL, p * W, W, 3) - y
+                total = total + vhalf * d * d
+                if kind != _UPDATE:
+                    continue
+                g = vlr * d
+                for j in range(h2):
+                    k = (ow3 + j) * W
+                    w = _vload(PL, k, W, 0)
+                    z2 = _vload(Z2, j * W, W, 8)
+                    dw = g * z2
+                    if use_mom:
+                        dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                        _vstore(VL, k, dw, 1)
+                    wn = w + dw
+                    _vstore(PL, k, wn, 0)
+                    if library:
+                        w = wn
+                    _vstore(D2, j * W, (-_vload(A2, j * W, W, 7) * vinv * z2) * w * d, 9)
+                k = ob3 * W
+                dw = g
+                if use_mom:
+                    dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                    _vstore(VL, k, dw, 1)
+                _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+                for i in range(h1):
+                    _vstore(ACC, i * W, vzero, 6)
+                for j in range(h2):
+                    dj = _vload(D2, j * W, W, 9)
+                    gj = vlr * dj
+                    row = (ow2 + j * h1) * W
+                    for i in range(h1):
+                        k = row + i * W
+                        w = _vload(PL, k, W, 0)
+                        z1 = _vload(Z1, i * W, W, 5)
+                        dw = gj * z1
+                        if use_mom:
+                            dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                            _vstore(VL, k, dw, 1)
+                        wn = (w + dw) if use_mom else _madd(gj, z1, w, FUSED)
+                        _vstore(PL, k, wn, 0)
+                        if library:
+                            w = wn
+                        _vstore(ACC, i * W, _madd(w, dj, _vload(ACC, i * W, W, 6), FUSED), 6)
+                    k = (ob2 + j) * W
+                    dw = gj
+                    if use_mom:
+                        dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                        _vstore(VL, k, dw, 1)
+                    _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+                for i in range(h1):
+                    gi = vlr * ((-_vload(A1, i * W, W, 4) * vinv * _vload(Z1, i * W, W, 5)) * _vload(ACC, i * W, W, 6))
+                    row = i * NIN * W
+                    for c in range(NIN):
+                        k = row + c * W
+                        dw = gi * _vload(XL, xb + c * W, W, 2)
+                        if use_mom:
+                            dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                            _vstore(VL, k, dw, 1)
+                        _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+                    k = (ob1 + i) * W
+                    dw = gi
+                    if use_mom:
+                        dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                        _vstore(VL, k, dw, 1)
+                    _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+            if kind == _UPDATE:
+                epochs += 1
+                if after_epoch:
+                    kind = _EVALUATE
+                    continue
+            err = total / vn
+            for lane in range(lanes):
+                if active & (1 << lane):
+                    e = _vlane(err, lane)
+                    converged = e < error_limit
+                    if converged or epochs >= max_epochs:
+                        epochs_out[lane] = epochs
+                        error_out[lane] = e
+                        converged_out[lane] = converged
+                        _lane_out(PL, VL, W, lane, P, V, lane_offset[lane], lane_inputs[lane], NIN, h1, h2)
+                        active &= ~(1 << lane)
+                        left -= 1
+            if left == 0:
+                if FTZ:
+                    _mxcsr_load(mxcsr)
+                return 0
+            if left == 1:
+                for lane in range(lanes):
+                    if active & (1 << lane):
+                        epochs_out[lane] = epochs
+                        _lane_out(PL, VL, W, lane, P, V, lane_offset[lane], lane_inputs[lane], NIN, h1, h2)
+                if FTZ:
+                    _mxcsr_load(mxcsr)
+                return active
+            kind = _UPDATE
+
+    return lockstep
+
+
+@njit(cache=True)
+def _single_in(P, V, o, Q, R, n_in, h1, h2, HP1, HP2):
+    """Joint at P[o:] into the single kernel's layout (module comment): W1T | b1 | W2 | W2T | b2 | W3 | b3."""
+    ow1, ob1 = o, o + h1 * n_in
+    ow2 = ob1 + h1
+    ob2 = ow2 + h2 * h1
+    ow3 = ob2 + h2
+    ob3 = ow3 + h2
+    qb1 = n_in * HP1
+    qw2 = qb1 + HP1
+    qw2t = qw2 + h2 * HP1
+    qb2 = qw2t + h1 * HP2
+    qw3 = qb2 + HP2
+    qb3 = qw3 + HP2
+    for A, B in ((P, Q), (V, R)):
+        B[:] = 0.0
+        for i in range(h1):
+            for c in range(n_in):
+                B[c * HP1 + i] = A[ow1 + i * n_in + c]
+            B[qb1 + i] = A[ob1 + i]
+        for j in range(h2):
+            for i in range(h1):
+                B[qw2 + j * HP1 + i] = A[ow2 + j * h1 + i]
+                B[qw2t + i * HP2 + j] = A[ow2 + j * h1 + i]
+            B[qb2 + j] = A[ob2 + j]
+            B[qw3 + j] = A[ow3 + j]
+        B[qb3] = A[ob3]
+
+
+@njit(cache=True)
+def _single_out(P, V, o, Q, R, n_in, h1, h2, HP1, HP2):
+    ow1, ob1 = o, o + h1 * n_in
+    ow2 = ob1 + h1
+    ob2 = ow2 + h2 * h1
+    ow3 = ob2 + h2
+    ob3 = ow3 + h2
+    qb1 = n_in * HP1
+    qw2 = qb1 + HP1
+    qw2t = qw2 + h2 * HP1
+    qb2 = qw2t + h1 * HP2
+    qw3 = qb2 + HP2
+    qb3 = qw3 + HP2
+    for A, B in ((P, Q), (V, R)):
+        for i in range(h1):
+            for c in range(n_in):
+                A[ow1 + i * n_in + c] = B[c * HP1 + i]
+            A[ob1 + i] = B[qb1 + i]
+        for j in range(h2):
+            for i in range(h1):
+                A[ow2 + j * h1 + i] = B[qw2 + j * HP1 + i]
+            A[ob2 + j] = B[qb2 + j]
+            A[ow3 + j] = B[qw3 + j]
+        A[ob3] = B[qb3]
+
+
+def _single_size(n_in: int, HP1: int, HP2: int, h1: int, h2: int, L: int) -> int:
+    return n_in * HP1 + HP1 + h2 * HP1 + h1 * HP2 + HP2 + HP2 + L
+
+
+def _make_single(L: int, DT, FUSED: bool, H1: int, H2: int):
+    """The single-net kernel, L lanes of dtype DT per vector (FUSED as lockstep); H1 = H2 = 0: sizes at run time."""
+    FTZ = DT == np.float32 and _X86
+    HALF, ZERO = DT(0.5), DT(0.0)
+
+    @njit(cache=True, nogil=True)
+    def single(Q, R, X, t, h1_rt, h2_rt, lr, mom, use_mom, library, after_epoch, error_limit, max_epochs, inv_s2,
+               M1, M2, S):  # fmt: skip
+        """_passes on one joint in the single layout. S: scratch of 4 HP1 + 4 HP2; M1, M2: 1/0 unit masks."""
+        h1 = H1 if H1 > 0 else h1_rt
+        h2 = H2 if H2 > 0 else h2_rt
+        HP1 = (h1 + L - 1) // L * L
+        HP2 = (h2 + L - 1) // L * L
+        n = X.shape[0]
+        n_in = X.shape[1]
+        qb1 = n_in * HP1
+        qw2 = qb1 + HP1
+        qw2t = qw2 + h2 * HP1
+        qb2 = qw2t + h1 * HP2
+        qw3 = qb2 + HP2
+        qb3 = qw3 + HP2
+        sz1, sacc, sa2 = HP1, 2 * HP1, 4 * HP1  # scratch: a1 | z1 | acc | - | a2 | z2 | d2 | lr d2
+        sz2 = sa2 + HP2
+        sd2 = sz2 + HP2
+        sg2 = sd2 + HP2
+        mxcsr = _mxcsr_swap(_FTZ_DAZ, FTZ)
+        vnh = _vsplat(-0.5 * inv_s2, Q, L)
+        vinv = _vsplat(inv_s2, Q, L)
+        vlr = _vsplat(lr, Q, L)
+        vmom = _vsplat(mom, Q, L)
+        vzero = _vsplat(0.0, Q, L)
+        epochs = 0
+        err = ZERO
+        converged = n == 0
+        kind = _UPDATE if (n > 0 and max_epochs > 0) else _DONE
+        while kind != _DONE:
+            total = ZERO
+            for p in range(n):
+                for u in range(0, HP1, L):
+                    s = _vload(Q, qb1 + u, L, 0)
+                    for c in range(n_in):
+                        s = _madd(_vload(Q, c * HP1 + u, L, 0), _vsplat(X[p, c], Q, L), s, FUSED)
+                    _vstore(S, u, s, 4)
+                for u in range(0, HP1, L):
+                    s = _vload(S, u, L, 4)
+                    _vstore(S, sz1 + u, _vexp(s * s * vnh, FUSED) * _vload(M1, u, L, 2), 4)
+                for v in range(0, HP2, L):
+                    s = _vload(Q, qb2 + v, L, 0)
+                    for i in range(h1):
+                        s = _madd(_vload(Q, qw2t + i * HP2 + v, L, 0), _vsplat(S[sz1 + i], Q, L), s, FUSED)
+                    _vstore(S, sa2 + v, s, 4)
+                for v in range(0, HP2, L):
+                    s = _vload(S, sa2 + v, L, 4)
+                    _vstore(S, sz2 + v, _vexp(s * s * vnh, FUSED) * _vload(M2, v, L, 2), 4)
+                y = Q[qb3]
+                for j in range(h2):
+                    y += Q[qw3 + j] * S[sz2 + j]
+                d_out = t[p] - y
+                total += HALF * d_out * d_out
+                if kind != _UPDATE:
+                    continue
+                g = lr * d_out
+                vg = _vsplat(g, Q, L)
+                vd = _vsplat(d_out, Q, L)
+                for v in range(0, HP2, L):
+                    k = qw3 + v
+                    w = _vload(Q, k, L, 0)
+                    z2 = _vload(S, sz2 + v, L, 4)
+                    dw = vg * z2
+                    if use_mom:
+                        dw = _madd(vmom, _vload(R, k, L, 1), dw, FUSED)
+                        _vstore(R, k, dw, 1)
+                    wn = w + dw
+                    _vstore(Q, k, wn, 0)
+                    if library:
+                        w = wn
+                    d2 = (-_vload(S, sa2 + v, L, 4) * vinv * z2) * w * vd
+                    _vstore(S, sd2 + v, d2, 4)
+                    _vstore(S, sg2 + v, vlr * d2, 4)
+                dwv = vg  # b3, in lane 0 of its vector slot (the other lanes are unused)
+                if use_mom:
+                    dwv = _madd(vmom, _vload(R, qb3, L, 1), dwv, FUSED)
+                    _vstore(R, qb3, dwv, 1)
+                _vstore(Q, qb3, _vload(Q, qb3, L, 0) + dwv, 0)
+                for u in range(0, HP1, L):
+                    _vstore(S, sacc + u, vzero, 4)
+                for j in range(h2):  # W2 row by row (j in order), with the delta_1 sums
+                    dj = _vsplat(S[sd2 + j], Q, L)
+                    gj = _vsplat(S[sg2 + j], Q, L)
+                    for u in range(0, HP1, L):
+                        k = qw2 + j * HP1 + u
+                        w = _vload(Q, k, L, 0)
+                        z1 = _vload(S, sz1 + u, L, 4)
+                        dw = gj * z1
+                        if use_mom:
+                            dw = _madd(vmom, _vload(R, k, L, 1), dw, FUSED)
+                            _vstore(R, k, dw, 1)
+                        wn = (w + dw) if use_mom else _madd(gj, z1, w, FUSED)
+                        _vstore(Q, k, wn, 0)
+                        if library:
+                            w = wn
+                        _vstore(S, sacc + u, _madd(w, dj, _vload(S, sacc + u, L, 4), FUSED), 4)
+                for i in range(h1):  # the transposed copy gets the same dw
+                    zi = _vsplat(S[sz1 + i], Q, L)
+                    for v in range(0, HP2, L):
+                        k = qw2t + i * HP2 + v
+                        g2 = _vload(S, sg2 + v, L, 4)
+                        dw = g2 * zi
+                        if use_mom:
+                            dw = _madd(vmom, _vload(R, k, L, 1), dw, FUSED)
+                            _vstore(R, k, dw, 1)
+                        w = _vload(Q, k, L, 0)
+                        _vstore(Q, k, (w + dw) if use_mom else _madd(g2, zi, w, FUSED), 0)
+                for v in range(0, HP2, L):
+                    k = qb2 + v
+                    dw = _vload(S, sg2 + v, L, 4)
+                    if use_mom:
+                        dw = _madd(vmom, _vload(R, k, L, 1), dw, FUSED)
+                        _vstore(R, k, dw, 1)
+                    _vstore(Q, k, _vload(Q, k, L, 0) + dw, 0)
+                for u in range(0, HP1, L):
+                    gi = vlr * ((-_vload(S, u, L, 4) * vinv * _vload(S, sz1 + u, L, 4)) * _vload(S, sacc + u, L, 4))
+                    for c in range(n_in):
+                        k = c * HP1 + u
+                        dw = gi * _vsplat(X[p, c], Q, L)
+                        if use_mom:
+                            dw = _madd(vmom, _vload(R, k, L, 1), dw, FUSED)
+                            _vstore(R, k, dw, 1)
+                        _vstore(Q, k, _vload(Q, k, L, 0) + dw, 0)
+                    k = qb1 + u
+                    dw = gi
+                    if use_mom:
+                        dw = _madd(vmom, _vload(R, k, L, 1), dw, FUSED)
+                        _vstore(R, k, dw, 1)
+                    _vstore(Q, k, _vload(Q, k, L, 0) + dw, 0)
+            if kind == _UPDATE:
+                epochs += 1
+                if after_epoch:
+                    kind = _EVALUATE
+                    continue
+            err = total / DT(n)
+            converged = err < error_limit
+            if converged or epochs >= max_epochs:
+                kind = _DONE
+            else:
+                kind = _UPDATE
+        if FTZ:
+            _mxcsr_load(mxcsr)
+        return epochs, err, converged
+
+    return single
+
+
+_KERNELS: dict = {}
+
+
+def _kernel(kind: str, dtype, fused: bool, hidden: tuple[int, int]):
+    lanes = _F64_LANES if dtype == np.float64 else _F32_LANES
+    key = (kind, np.dtype(dtype).name, bool(fused), hidden if tuple(hidden) in _SPECIALIZED else (0, 0))
+    fn = _KERNELS.get(key)
+    if fn is None:
+        make = {"lockstep": _make_lockstep, "single": _make_single, "engine": _make_engine}[kind]
+        fn = _KERNELS[key] = make(lanes, np.dtype(dtype).type, bool(fused), *key[3])
+    return fn
+
+
+def _aligned(size: int, dtype, align: int = 64) -> np.ndarray:
+    """Zeros starting on a cache line (vector loads then never split a line)."""
+    itemsize = np.dtype(dtype).itemsize
+    buf = np.zeros(size + align // itemsize, dtype)
+    start = (-buf.ctypes.data % align) // itemsize
+    return buf[start : start + size]
+
+
+PRECISIONS = ("float64", "float32", "float64-fma", "float32-fma")
+"""Arithmetic of the faithful trainer (``NetworkSpec.precision``, default "float64"):
+"float64" is the reference rule (the default, the same numbers as ``train_reference`` to ~1e-15
+per step); the others are named, non-default options that change the rounding: float32
+storage and arithmetic, and/or fused multiply-adds. docs/benchmarks.md measures their drift."""
+
+
+def _precision(spec: NetworkSpec) -> tuple[type, bool]:
+    """(dtype, fused) of the spec's precision."""
+    precision = spec.precision
+    if precision not in PRECISIONS:  # a spec built with model_copy skips validation
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    return (np.float32 if precision.startswith("float32") else np.float64), precision.endswith("-fma")
+
+
+def _train_single_joint(state, k, X, t, dtype, fused, args, report) -> None:
+    """Joint k alone (from its current weights) with the single kernel; continues report.epochs[k]."""
+    lr, mom, library, after_epoch, error_limit, max_epochs, inv_s2 = args
+    h1, h2 = state.hidden
+    L = _F64_LANES if dtype == np.float64 else _F32_LANES
+    HP1, HP2 = -(-h1 // L) * L, -(-h2 // L) * L
+    n_in = X.shape[1]
+    size = _single_size(n_in, HP1, HP2, h1, h2, L)
+    Q, R = _aligned(size, dtype), _aligned(size, dtype)
+    S = _aligned(4 * HP1 + 4 * HP2, dtype)
+    M1, M2 = _aligned(HP1, dtype), _aligned(HP2, dtype)
+    M1[:h1] = 1.0
+    M2[:h2] = 1.0
+    o = int(state.offsets[k])
+    _single_in(state.params, state.velocity, o, Q, R, n_in, h1, h2, HP1, HP2)
+    epochs, err, converged = _kernel("single", dtype, fused, (h1, h2))(
+        Q, R, np.ascontiguousarray(X, dtype), np.ascontiguousarray(t, dtype), h1, h2, dtype(lr), dtype(mom),
+        mom != 0.0, library, after_epoch, error_limit, max_epochs - int(report.epochs[k]), dtype(inv_s2), M1, M2, S,
+    )  # fmt: skip
+    _single_out(state.params, state.velocity, o, Q, R, n_in, h1, h2, HP1, HP2)
+    report.epochs[k] += epochs
+    report.error[k] = err
+    report.converged[k] = converged
+
+
+def _train_simd(state: NetworkState, inputs, U, targets, spec: NetworkSpec, chain: bool, dtype, fused: bool) -> TrainReport:
+    """The faithful rule on the SIMD kernels: joints in lockstep while two or more train, then one by one."""
+    n, joints = inputs.shape[0], state.joints
+    report = _new_report(joints)
+    if n == 0:
+        report.converged[:] = True
+        return report
+    h1, h2 = state.hidden
+    args = (
+        float(spec.learning_rate), float(spec.momentum), spec.update_order == "library",
+        spec.error_measure == "after-epoch", float(spec.error_limit), int(spec.max_iterations),
+        1.0 / (float(state.sigma) * float(state.sigma)),
+    )  # fmt: skip
+    lr, mom, library, after_epoch, error_limit, max_epochs, inv_s2 = args
+
+    def x_of(k):
+        return np.hstack([inputs, U[:, : int(state.in_features[k]) - 2]])
+
+    if chain:  # joint k needs the trained outputs of joints < k: one at a time
+        for k in range(joints):
+            _train_single_joint(state, k, x_of(k), targets[:, k], dtype, fused, args, report)
+            if k + 1 < joints:
+                U[:, k] = predict(state, inputs, U)[:, k]  # float64 forward pass of the trained weights
+        return report
+    W = _F64_LANES if dtype == np.float64 else _F32_LANES
+    alone = list(range(joints)) if joints == 1 else []
+    for first in range(0, joints, W) if joints > 1 else ():
+        group = list(range(first, min(joints, first + W)))
+        if len(group) == 1:
+            alone += group
+            continue
+        n_ins = state.in_features[group].astype(np.int64)
+        NIN = int(n_ins.max())
+        PL = _aligned(joint_size(NIN, h1, h2) * W, dtype)
+        VL = _aligned(PL.size, dtype)
+        XL = _aligned(n * NIN * W, dtype)
+        TL = _aligned(n * W, dtype)
+        XL3, TL2 = XL.reshape(n, NIN, W), TL.reshape(n, W)
+        for lane, k in enumerate(group):
+            _lane_in(PL, VL, W, lane, state.params, state.velocity, int(state.offsets[k]), int(n_ins[lane]), NIN, h1, h2)
+            XL3[:, : n_ins[lane], lane] = x_of(k)
+            TL2[:, lane] = targets[:, k]
+        epochs, error = np.zeros(W, np.int64), np.zeros(W)
+        converged = np.zeros(W, np.bool_)
+        left = _kernel("lockstep", dtype, fused, (h1, h2))(
+            PL, VL, XL, TL, n, NIN, h1, h2, dtype(lr), dtype(mom), mom != 0.0, library, after_epoch, error_limit,
+            max_epochs, dtype(inv_s2), len(group), state.params, state.velocity, state.offsets[group].astype(np.int64),
+            n_ins, epochs, error, converged,
+        )  # fmt: skip
+        for lane, k in enumerate(group):
+            report.epochs[k], report.error[k], report.converged[k] = epochs[lane], error[lane], converged[lane]
+            if left & (1 << lane):
+                alone.append(k)
+    for k in alone:
+        _train_single_joint(state, k, x_of(k), targets[:, k], dtype, fused, args, report)
+    return report
+
+
+# ------------------------------------------- many trainings in lockstep (option)
+#
+# TrainingEngine trains the nets of many independent train() calls (other runs,
+# other cells with the same architecture) in the lanes of one kernel: a lane
+# holds one joint of one call (a "job"), with its own set, pattern counter,
+# epoch counter and stop; when a job stops its lane takes the next queued job.
+# So the lanes stay full whatever the joints of one call do. Each job's
+# arithmetic is the lockstep kernel's lane arithmetic, so (float64) every
+# call's result is the one train() gives, bit for bit. Supported: the
+# "during-epoch" error and HAEA upstream inputs (no chaining); other calls are
+# trained by train() when they are submitted.
+
+
+def _make_engine(W: int, DT, FUSED: bool, H1: int, H2: int):
+    """The job-lanes kernel for W lanes of dtype DT; H1 = H2 = 0: hidden sizes at run time."""
+    FTZ = DT == np.float32 and _X86
+
+    @njit(cache=True, nogil=True)
+    def engine(PL, VL, JP, JV, XJ, TJ, job_row, job_n, queue, head, NIN, h1_rt, h2_rt, lr, mom, use_mom, library,
+               error_limit, max_epochs, inv_s2, lane_job, lane_p, lane_epochs, TOT, XL, TL,
+               job_epochs, job_error, job_converged, finished):  # fmt: skip
+        """Run until at least one job stops (then refill lanes and return) or no lane has a job.
+
+        Returns (new head of the queue, number of jobs stopped, written to finished[:count]).
+        """
+        h1 = H1 if H1 > 0 else h1_rt
+        h2 = H2 if H2 > 0 else h2_rt
+        S = h1 * NIN + h1 + h2 * h1 + h2 + h2 + 1
+        A1 = np.zeros(h1 * W, PL.dtype)
+        Z1 = np.zeros(h1 * W, PL.dtype)
+        ACC = np.zeros(h1 * W, PL.dtype)
+        A2 = np.zeros(h2 * W, PL.dtype)
+        Z2 = np.zeros(h2 * W, PL.dtype)
+        D2 = np.zeros(h2 * W, PL.dtype)
+        vlr = _vsplat(lr, PL, W)
+        vmom = _vsplat(mom, PL, W)
+        vinv = _vsplat(inv_s2, PL, W)
+        vnh = _vsplat(-0.5 * inv_s2, PL, W)
+        vhalf = _vsplat(0.5, PL, W)
+        vzero = _vsplat(0.0, PL, W)
+        ob1 = h1 * NIN
+        ow2 = ob1 + h1
+        ob2 = ow2 + h2 * h1
+        ow3 = ob2 + h2
+        ob3 = ow3 + h2
+        count = 0
+        mxcsr = _mxcsr_swap(_FTZ_DAZ, FTZ)
+        while True:
+            active = 0
+            for lane in range(W):  # fill free lanes from the queue
+                if lane_job[lane] < 0 and head < queue.shape[0]:
+                    job = queue[head]
+                    head += 1
+                    for q in range(S):
+                        PL[q * W + lane] = JP[job * S + q]
+                        VL[q * W + lane] = JV[job * S + q]
+                    lane_job[lane] = job
+                    lane_p[lane] = 0
+                    lane_epochs[lane] = 0
+                    TOT[lane] = 0.0
+                if lane_job[lane] >= 0:
+                    active += 1
+            if active == 0 or count > 0:
+                if FTZ:
+                    _mxcsr_load(mxcsr)
+                return head, count
+            # run until a job stops
+            while count == 0:
+                for lane in range(W):  # this step's pattern of every lane
+                    job = lane_job[lane]
+                    if job >= 0:
+                        row = job_row[job] + lane_p[lane]
+                        for c in range(NIN):
+                            XL[c * W + lane] = XJ[row * NIN + c]
+                        TL[lane] = TJ[row]
+                    else:
+                        for c in range(NIN):
+                            XL[c * W + lane] = 0.0
+                        TL[lane] = 0.0
+                for i in range(h1):
+                    s = _vload(PL, (ob1 + i) * W, W, 0)
+                    row = i * NIN * W
+                    for c in range(NIN):
+                        s = _madd(_vload(PL, row + c * W, W, 0), _vload(XL, c * W, W, 2), s, FUSED)
+                    _vstore(A1, i * W, s, 4)
+                for i in range(h1):
+                    s = _vload(A1, i * W, W, 4)
+                    _vstore(Z1, i * W, _vexp(s * s * vnh, FUSED), 5)
+                for j in range(h2):
+                    s = _vload(PL, (ob2 + j) * W, W, 0)
+                    row = (ow2 + j * h1) * W
+                    for i in range(h1):
+                        s = _madd(_vload(PL, row + i * W, W, 0), _vload(Z1, i * W, W, 5), s, FUSED)
+                    _vstore(A2, j * W, s, 7)
+                for j in range(h2):
+                    s = _vload(A2, j * W, W, 7)
+                    _vstore(Z2, j * W, _vexp(s * s * vnh, FUSED), 8)
+                y = _vload(PL, ob3 * W, W, 0)
+                for j in range(h2):  # not fused, like the other kernels
+                    y = y + _vload(PL, (ow3 + j) * W, W, 0) * _vload(Z2, j * W, W, 8)
+                d = _vload(TL, 0, W, 3) - y
+                _vstore(TOT, 0, _vload(TOT, 0, W, 10) + vhalf * d * d, 10)
+                g = vlr * d
+                for j in range(h2):
+                    k = (ow3 + j) * W
+                    w = _vload(PL, k, W, 0)
+                    z2 = _vload(Z2, j * W, W, 8)
+                    dw = g * z2
+                    if use_mom:
+                        dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                        _vstore(VL, k, dw, 1)
+                    wn = w + dw
+                    _vstore(PL, k, wn, 0)
+                    if library:
+                        w = wn
+                    _vstore(D2, j * W, (-_vload(A2, j * W, W, 7) * vinv * z2) * w * d, 9)
+                k = ob3 * W
+                dw = g
+                if use_mom:
+                    dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                    _vstore(VL, k, dw, 1)
+                _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+                for i in range(h1):
+                    _vstore(ACC, i * W, vzero, 6)
+                for j in range(h2):
+                    dj = _vload(D2, j * W, W, 9)
+                    gj = vlr * dj
+                    row = (ow2 + j * h1) * W
+                    for i in range(h1):
+                        k = row + i * W
+                        w = _vload(PL, k, W, 0)
+                        z1 = _vload(Z1, i * W, W, 5)
+                        dw = gj * z1
+                        if use_mom:
+                            dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                            _vstore(VL, k, dw, 1)
+                        wn = (w + dw) if use_mom else _madd(gj, z1, w, FUSED)
+                        _vstore(PL, k, wn, 0)
+                        if library:
+                            w = wn
+                        _vstore(ACC, i * W, _madd(w, dj, _vload(ACC, i * W, W, 6), FUSED), 6)
+                    k = (ob2 + j) * W
+                    dw = gj
+                    if use_mom:
+                        dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                        _vstore(VL, k, dw, 1)
+                    _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+                for i in range(h1):
+                    gi = vlr * ((-_vload(A1, i * W, W, 4) * vinv * _vload(Z1, i * W, W, 5)) * _vload(ACC, i * W, W, 6))
+                    row = i * NIN * W
+                    for c in range(NIN):
+                        k = row + c * W
+                        dw = gi * _vload(XL, c * W, W, 2)
+                        if use_mom:
+                            dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                            _vstore(VL, k, dw, 1)
+                        _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+                    k = (ob1 + i) * W
+                    dw = gi
+                    if use_mom:
+                        dw = _madd(vmom, _vload(VL, k, W, 1), dw, FUSED)
+                        _vstore(VL, k, dw, 1)
+                    _vstore(PL, k, _vload(PL, k, W, 0) + dw, 0)
+                for lane in range(W):  # epoch ends and stops, lane by lane
+                    job = lane_job[lane]
+                    if job < 0:
+                        continue
+                    lane_p[lane] += 1
+                    if lane_p[lane] < job_n[job]:
+                        continue
+                    lane_epochs[lane] += 1
+                    e = TOT[lane] / DT(job_n[job])
+                    converged = e < error_limit
+                    if converged or lane_epochs[lane] >= max_epochs:
+                        for q in range(S):
+                            JP[job * S + q] = PL[q * W + lane]
+                            JV[job * S + q] = VL[q * W + lane]
+                        job_epochs[job] = lane_epochs[lane]
+                        job_error[job] = e
+                        job_converged[job] = converged
+                        finished[count] = job
+                        count += 1
+                        lane_job[lane] = -1
+                    else:
+                        lane_p[lane] = 0
+                        TOT[lane] = 0.0
+
+    return engine
+
+
+class TrainingEngine:
+    """Trains the networks of many independent ``train`` calls together, lanes refilled as jobs stop.
+
+    For one architecture (``spec``'s hidden sizes and structure, ``joints``) and one
+    training rule (``spec``; its ``precision`` too). Use ``train_many`` for a batch, or
+    ``submit`` + ``advance`` to keep feeding calls as earlier ones finish (e.g. the
+    next call of each of several runs). Results equal ``train``'s (float64: bit for bit).
+    """
+
+    def __init__(self, spec: NetworkSpec, joints: int):
+        self.spec = spec
+        self.joints = int(joints)
+        self.dtype, self.fused = _precision(spec)
+        self.W = _F64_LANES if self.dtype == np.float64 else _F32_LANES
+        self.hidden = tuple(int(h) for h in spec.hidden)
+        self.in_features = joint_inputs(self.joints, spec.structure)
+        self.NIN = int(self.in_features.max())
+        self.S = joint_size(self.NIN, *self.hidden)
+        self.supported = spec.error_measure == "during-epoch" and not (
+            spec.structure == "dependent" and spec.dependent_inputs == "network"
+        )
+        W, S = self.W, self.S
+        self.PL, self.VL = _aligned(S * W, self.dtype), _aligned(S * W, self.dtype)
+        self.XL, self.TL, self.TOT = _aligned(self.NIN * W, self.dtype), _aligned(W, self.dtype), _aligned(W, self.dtype)
+        self.lane_job = np.full(W, -1, np.int64)
+        self.lane_p = np.zeros(W, np.int64)
+        self.lane_epochs = np.zeros(W, np.int64)
+        self._reset_jobs()
+        self._calls: dict[int, dict] = {}
+        self._next_ticket = 0
+        self._done: list[tuple[int, TrainReport]] = []
+
+    def _reset_jobs(self) -> None:
+        self.JP = np.zeros(0, self.dtype)
+        self.JV = np.zeros(0, self.dtype)
+        self.XJ = np.zeros(0, self.dtype)
+        self.TJ = np.zeros(0, self.dtype)
+        self.job_row = np.zeros(0, np.int64)
+        self.job_n = np.zeros(0, np.int64)
+        self.job_epochs = np.zeros(0, np.int64)
+        self.job_error = np.zeros(0)
+        self.job_converged = np.zeros(0, np.bool_)
+        self.job_call: list[tuple[int, int]] = []  # (ticket, joint)
+        self.queue = np.zeros(0, np.int64)
+        self.head = 0
+
+    def _compact(self) -> None:
+        """Drop the tables' rows of stopped jobs (keeps queued jobs and those in lanes), renumbering jobs."""
+        in_lanes = [int(j) for j in self.lane_job if j >= 0]
+        live = np.array(sorted(in_lanes + [int(j) for j in self.queue[self.head :]]), dtype=np.int64)
+        new_id = np.full(self.job_n.size, -1, np.int64)
+        new_id[live] = np.arange(live.size)
+        S, NIN = self.S, self.NIN
+        self.JP = self.JP.reshape(-1, S)[live].reshape(-1)
+        self.JV = self.JV.reshape(-1, S)[live].reshape(-1)
+        rows = np.concatenate([np.arange(r, r + n) for r, n in zip(self.job_row[live], self.job_n[live])] or [np.zeros(0, np.int64)])
+        self.XJ = self.XJ.reshape(-1, NIN)[rows].reshape(-1)
+        self.TJ = self.TJ[rows]
+        self.job_n = self.job_n[live]
+        self.job_row = np.concatenate([[0], np.cumsum(self.job_n)[:-1]]).astype(np.int64) if live.size else self.job_n.copy()
+        self.job_epochs = self.job_epochs[live]
+        self.job_error = self.job_error[live]
+        self.job_converged = self.job_converged[live]
+        self.job_call = [self.job_call[j] for j in live]
+        self.queue = new_id[self.queue[self.head :]]
+        self.head = 0
+        for lane in range(self.W):
+            if self.lane_job[lane] >= 0:
+                self.lane_job[lane] = new_id[self.lane_job[lane]]
+
+    @property
+    def busy(self) -> bool:
+        return bool(self._calls)
+
+    def submit(self, state: NetworkState, inputs, upstream, targets) -> int:
+        """Queue one train() call (its state is updated in place when it completes); returns its ticket."""
+        spec = self.spec
+        state.check(spec)
+        if state.joints != self.joints:
+            raise ValueError(f"engine is for {self.joints} joints, state has {state.joints}")
+        inputs = np.ascontiguousarray(inputs, dtype=np.float64)
+        n = inputs.shape[0]
+        inputs = _as_matrix(inputs, n, 2, "inputs")
+        targets = _as_matrix(targets, n, self.joints, "targets")
+        ticket = self._next_ticket
+        self._next_ticket += 1
+        if not self.supported or n == 0:
+            self._done.append((ticket, train(state, inputs, upstream, targets, spec)))
+            return ticket
+        U = _upstream_work(state, n, upstream, False)
+        if not self._calls:  # nothing in flight: start the job tables afresh
+            self._reset_jobs()
+        elif self.job_n.size > 64 + 2 * (self.queue.size - self.head + self.W):
+            self._compact()
+        first = self.job_n.size
+        h1, h2 = self.hidden
+        NIN, S = self.NIN, self.S
+        jp, jv = np.zeros((self.joints, S), self.dtype), np.zeros((self.joints, S), self.dtype)
+        xj = np.zeros((self.joints, n, NIN), self.dtype)
+        for k in range(self.joints):
+            n_in = int(self.in_features[k])
+            _lane_in(jp[k], jv[k], 1, 0, state.params, state.velocity, int(state.offsets[k]), n_in, NIN, h1, h2)
+            xj[k, :, :n_in] = np.hstack([inputs, U[:, : n_in - 2]])
+        rows = self.XJ.size // NIN
+        self.JP = np.concatenate([self.JP, jp.reshape(-1)])
+        self.JV = np.concatenate([self.JV, jv.reshape(-1)])
+        self.XJ = np.concatenate([self.XJ, xj.reshape(-1)])
+        self.TJ = np.concatenate([self.TJ, np.ascontiguousarray(targets.T, dtype=self.dtype).reshape(-1)])
+        self.job_row = np.concatenate([self.job_row, rows + n * np.arange(self.joints, dtype=np.int64)])
+        self.job_n = np.concatenate([self.job_n, np.full(self.joints, n, np.int64)])
+        self.job_epochs = np.concatenate([self.job_epochs, np.zeros(self.joints, np.int64)])
+        self.job_error = np.concatenate([self.job_error, np.zeros(self.joints)])
+        self.job_converged = np.concatenate([self.job_converged, np.zeros(self.joints, np.bool_)])
+        self.job_call += [(ticket, k) for k in range(self.joints)]
+        self.queue = np.concatenate([self.queue, first + np.arange(self.joints, dtype=np.int64)])
+        self._calls[ticket] = {"state": state, "left": self.joints, "report": _new_report(self.joints)}
+        return ticket
+
+    def advance(self) -> list[tuple[int, TrainReport]]:
+        """Train until at least one submitted call completes; its (ticket, report) pairs, states updated."""
+        done, self._done = self._done, []
+        if done or not self._calls:
+            return done
+        spec, (h1, h2), dt = self.spec, self.hidden, self.dtype
+        kernel = _kernel("engine", dt, self.fused, self.hidden)
+        finished = np.zeros(self.W, np.int64)
+        while not done:
+            self.head, count = kernel(
+                self.PL, self.VL, self.JP, self.JV, self.XJ, self.TJ, self.job_row, self.job_n, self.queue,
+                self.head, self.NIN, h1, h2, dt(spec.learning_rate), dt(spec.momentum), spec.momentum != 0.0,
+                spec.update_order == "library", float(spec.error_limit), int(spec.max_iterations),
+                dt(1.0 / (float(spec.sigma) * float(spec.sigma))), self.lane_job, self.lane_p, self.lane_epochs,
+                self.TOT, self.XL, self.TL, self.job_epochs, self.job_error, self.job_converged, finished,
+            )  # fmt: skip
+            for job in finished[:count]:
+                ticket, k = self.job_call[job]
+                call = self._calls[ticket]
+                state, report = call["state"], call["report"]
+                S = self.S
+                _lane_out(self.JP[job * S : (job + 1) * S], self.JV[job * S : (job + 1) * S], 1, 0, state.params,
+                          state.velocity, int(state.offsets[k]), int(self.in_features[k]), self.NIN, h1, h2)  # fmt: skip
+                report.epochs[k] = self.job_epochs[job]
+                report.error[k] = self.job_error[job]
+                report.converged[k] = self.job_converged[job]
+                call["left"] -= 1
+                if call["left"] == 0:
+                    del self._calls[ticket]
+                    done.append((ticket, report))
+            if count == 0 and not done:  # pragma: no cover - an invariant (jobs queued but none ran)
+                raise RuntimeError("TrainingEngine: no job progressed")
+        return done
+
+    def train_many(self, items) -> list[TrainReport]:
+        """[(state, inputs, upstream, targets), ...] -> their reports, as train() on each (states updated)."""
+        tickets = [self.submit(*item) for item in items]
+        reports: dict[int, TrainReport] = {}
+        while len(reports) < len(tickets):
+            reports.update(self.advance())
+        return [reports[t] for t in tickets]
+
+
 # ---------------------------------------------------------------- public API
 
 
@@ -436,6 +1660,12 @@ def _upstream_work(state: NetworkState, n: int, upstream, chain: bool) -> np.nda
 
 
 _NO_OUTPUTS = np.zeros((0, 0))
+
+FAITHFUL_KERNELS = ("simd", "scalar")
+faithful_kernel = "simd"
+"""Which compiled kernel runs the faithful float64 rule: "simd" (joints in lockstep, then the
+single-net SIMD kernel) or "scalar" (``_train_kernel``, always used for chaining and predict).
+Both give the same numbers bit for bit; the switch exists for benchmarks and tests."""
 
 
 def _new_report(joints: int) -> TrainReport:
@@ -462,6 +1692,9 @@ def train(state: NetworkState, inputs, upstream, targets, spec: NetworkSpec) -> 
     U = _upstream_work(state, n, upstream, chain)
     if spec.trainer == "torch-batch":
         return _train_torch_batch(state, inputs, U, targets, spec, chain)
+    dtype, fused = _precision(spec)
+    if dtype != np.float64 or fused or (faithful_kernel == "simd" and not chain):
+        return _train_simd(state, inputs, U, targets, spec, chain, dtype, fused)
     report = _new_report(state.joints)
     _train_kernel(
         state.params, state.velocity, state.offsets, state.in_features, state.hidden[0], state.hidden[1],

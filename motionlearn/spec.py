@@ -155,6 +155,11 @@ class NetworkSpec(Frozen):
     trainer: Literal["faithful", "torch-batch"] = Field(
         "faithful", description="'faithful': compiled online BP; 'torch-batch': full-batch torch option"
     )
+    precision: Literal["float64", "float32", "float64-fma", "float32-fma"] = Field(
+        "float64",
+        description="arithmetic of the faithful trainer: 'float64' is the reference rule; 'float32' (storage and "
+        "arithmetic) and '-fma' (fused multiply-adds) are faster options that change the rounding",
+    )
 
 
 class TrainingSpec(Frozen):
