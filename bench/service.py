@@ -37,11 +37,7 @@ import json
 import os
 import random
 import shutil
-import signal
-import socket
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 import uuid
@@ -54,8 +50,8 @@ import httpx
 from motionlearn.runner import run_experiment
 from motionlearn.spec import ExperimentSpec
 from services.api.schemas import finite
+from services.serve_process import serve_process
 
-ROOT = Path(__file__).resolve().parents[1]
 TERMINAL = ("succeeded", "failed", "cancelled")
 SET = {"haea.evaluation": "simulate"}
 PROTOCOL = "haea-convergence"
@@ -66,12 +62,6 @@ def spec_document(runs: int, seed: int = 1) -> dict[str, Any]:
     return {"protocol": PROTOCOL, "runs": runs, "seed": seed, "set": dict(SET)}
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _load() -> float:
     return round(os.getloadavg()[0], 2)
 
@@ -80,36 +70,10 @@ def _load() -> float:
 def served(num_cpus: int) -> Iterator[tuple[str, int]]:
     """``motionlearn serve --num-cpus N`` in a subprocess on a free loopback port; yields (URL, pid)."""
     folder = Path(tempfile.mkdtemp(prefix="bench-service-"))
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
-    env.update(PYTHONPATH=str(ROOT), RAY_AUTH_MODE="disabled", RAY_USAGE_STATS_ENABLED="0")
-    log = (folder / "serve.log").open("w")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(port), "--data-dir", str(folder / "data"),
-         "--num-cpus", str(num_cpus), "--log-level", "warning"],
-        cwd=folder, env=env, stdout=log, stderr=subprocess.STDOUT,
-    )
     try:
-        deadline = time.monotonic() + 180
-        while True:
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("motionlearn serve did not come up:\n" + (folder / "serve.log").read_text())
-            time.sleep(0.2)
-        yield url, proc.pid
+        with serve_process(folder, num_cpus=num_cpus, start_timeout=180) as server:
+            yield server.url, server.process.pid
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
         shutil.rmtree(folder, ignore_errors=True)
 
 

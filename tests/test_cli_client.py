@@ -9,8 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -28,6 +26,7 @@ from services.client import ApiError, Client
 from services.settings import Settings
 from services.store import migrate
 from test_api import CELLS, METRICS, PROTOCOL, complete_all, live_server, migrated_db  # noqa: F401 (fixture)
+from services.serve_process import serve_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -226,12 +225,6 @@ def test_api_command_refuses_an_old_database(tmp_path):
 # ------------------------------------------------------------------ end to end: `motionlearn serve`
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.mark.slow
 def test_serve_end_to_end_equals_a_local_run(tmp_path):
     """`motionlearn serve` (upgrade + local Ray with 2 CPUs + queue worker + API) runs a submitted experiment;
@@ -239,28 +232,9 @@ def test_serve_end_to_end_equals_a_local_run(tmp_path):
     from motionlearn.runner import run_experiment
     from motionlearn.spec import ExperimentSpec
 
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0",
-           "MOTIONLEARN_HEARTBEAT_SECONDS": "0.5", "MOTIONLEARN_POLL_SECONDS": "0.1"}
-    env.pop("MOTIONLEARN_URL", None)
-    server = subprocess.Popen(
-        [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(port), "--data-dir", str(tmp_path / "data"),
-         "--num-cpus", "2", "--log-level", "warning"],
-        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    try:
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert server.poll() is None, server.stdout.read()
-            assert time.monotonic() < deadline, "serve did not come up"
-            time.sleep(0.2)
-
+    env = {"MOTIONLEARN_HEARTBEAT_SECONDS": "0.5", "MOTIONLEARN_POLL_SECONDS": "0.1"}
+    with serve_process(tmp_path, env=env, start_timeout=90) as server:
+        url = server.url
         args = ["submit", "step-response", "--runs", "1", "--seed", "3", "--follow", "--server", url]
         result = CliRunner().invoke(APP, args, env={"COLUMNS": "200"})
         assert result.exit_code == 0, result.output
@@ -276,15 +250,9 @@ def test_serve_end_to_end_equals_a_local_run(tmp_path):
             for metric, stat in theirs["metrics"].items():
                 assert mine["metrics"][metric]["values"] == finite(stat["values"])  # JSON: inf and nan are null
         assert Client(url).health()["workers"] == 0  # nothing left running
-    finally:
-        server.send_signal(signal.SIGINT)
-        try:
-            output, _ = server.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            output, _ = server.communicate()
-    assert server.returncode == 0, output
-    assert f"listening on http://127.0.0.1:{port}" in output and "binds 127.0.0.1 by default" in output
+    output = server.log_text()
+    assert server.process.returncode == 0, output
+    assert f"listening on {server.url}" in output and "binds 127.0.0.1 by default" in output
 
 
 @pytest.mark.slow

@@ -12,13 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -30,8 +24,8 @@ from motionlearn.runner import run_experiment
 from motionlearn.spec import ExperimentSpec
 from motionlearn.tables import summary_csv
 from services.api.schemas import finite
+from services.serve_process import serve_process
 
-ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "e2e-token"
 TERMINAL = ("succeeded", "failed", "cancelled")
 NN_SMALL = {"robot.joints": 2, "training.size": 4, "network.max_iterations": 200, "training.test_targets": 10}
@@ -44,49 +38,14 @@ CASES = {
 }
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
     folder = tmp_path_factory.mktemp("e2e-serve")
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
-    env.update(PYTHONPATH=str(ROOT), RAY_AUTH_MODE="disabled", RAY_USAGE_STATS_ENABLED="0",
-               MOTIONLEARN_API_TOKEN=TOKEN, MOTIONLEARN_HEARTBEAT_SECONDS="0.5", MOTIONLEARN_POLL_SECONDS="0.1")
-    log_path = folder / "serve.log"
-    log = log_path.open("w")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(port), "--data-dir", str(folder / "data"),
-         "--num-cpus", "2", "--log-level", "warning"],
-        cwd=folder, env=env, stdout=log, stderr=subprocess.STDOUT,
-    )
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None, log_path.read_text()
-            assert time.monotonic() < deadline, "serve did not come up:\n" + log_path.read_text()
-            time.sleep(0.2)
-        with httpx.Client(base_url=url, timeout=60, headers={"Authorization": f"Bearer {TOKEN}"}) as http:
-            yield SimpleNamespace(url=url, http=http, log=log_path, data=folder / "data")
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
-    assert proc.returncode == 0, log_path.read_text()[-4000:]
+    env = {"MOTIONLEARN_HEARTBEAT_SECONDS": "0.5", "MOTIONLEARN_POLL_SECONDS": "0.1"}
+    with serve_process(folder, token=TOKEN, env=env) as server:
+        with httpx.Client(base_url=server.url, timeout=60, headers={"Authorization": f"Bearer {TOKEN}"}) as http:
+            yield SimpleNamespace(url=server.url, http=http, log=server.log, data=server.data)
+    assert server.process.returncode == 0, server.log_text()[-4000:]
 
 
 def submit(service, spec: dict[str, Any], key: str) -> str:

@@ -12,11 +12,7 @@ import json
 import math
 import os
 import re
-import socket
-import subprocess
-import sys
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import httpx
@@ -30,13 +26,13 @@ from motionlearn.protocols.base import RunResult
 from motionlearn.report import ASSUMPTIONS, make_entry, markdown_table, results_document, write_report
 from motionlearn.spec import ExperimentSpec, parse_set_args
 from services import reproduce as rep
+from services.serve_process import serve_process
 
 # The source's study (MODEL.md section 5), in its table's order. Other modules of the suite register
 # "_test-*" plug-in protocols in the same process; they are not part of the study.
 SOURCE_STUDY = ["step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded"]
 PROTOCOLS = {name: _ALL_PROTOCOLS[name] for name in SOURCE_STUDY}
-ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "reproduce-token"
 SMOKE = ["network.max_iterations=50", "training.size=4", "training.test_targets=10", "targets.count=3",
          "haea.generations=5"]
@@ -99,46 +95,13 @@ def test_report_json_is_strict_and_tables_markdown(tmp_path):
 # ------------------------------------------------------------------ through a real service
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
     folder = tmp_path_factory.mktemp("reproduce-serve")
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
-    env.update(PYTHONPATH=str(ROOT), RAY_AUTH_MODE="disabled", RAY_USAGE_STATS_ENABLED="0",
-               MOTIONLEARN_API_TOKEN=TOKEN, MOTIONLEARN_HEARTBEAT_SECONDS="0.5", MOTIONLEARN_POLL_SECONDS="0.1")
-    log_path = folder / "serve.log"
-    with log_path.open("w") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(port), "--data-dir",
-             str(folder / "data"), "--num-cpus", "2", "--log-level", "warning"],
-            cwd=folder, env=env, stdout=log, stderr=subprocess.STDOUT,
-        )
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None, log_path.read_text()
-            assert time.monotonic() < deadline, "serve did not come up:\n" + log_path.read_text()
-            time.sleep(0.2)
-        with httpx.Client(base_url=url, timeout=60, headers={"Authorization": f"Bearer {TOKEN}"}) as http:
-            yield SimpleNamespace(url=url, http=http, log=log_path)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    env = {"MOTIONLEARN_HEARTBEAT_SECONDS": "0.5", "MOTIONLEARN_POLL_SECONDS": "0.1"}
+    with serve_process(folder, token=TOKEN, env=env) as server:
+        with httpx.Client(base_url=server.url, timeout=60, headers={"Authorization": f"Bearer {TOKEN}"}) as http:
+            yield SimpleNamespace(url=server.url, http=http, log=server.log)
 
 
 def test_whole_study_then_resume(service, tmp_path):
