@@ -16,10 +16,6 @@ import json
 import os
 import re
 import shutil
-import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -29,6 +25,7 @@ import pytest
 
 from services.settings import Settings
 from test_api import live_server, migrated_db  # noqa: F401 (fixture)
+from services.serve_process import serve_process
 
 ROOT = Path(__file__).resolve().parents[1]
 STATIC = ROOT / "services" / "api" / "static"
@@ -116,51 +113,14 @@ needs_chromium = pytest.mark.skipif(
 )
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """`motionlearn serve` in a subprocess: API + queue worker + local Ray (2 CPUs), SQLite in tmp_path."""
     folder = tmp_path_factory.mktemp("dashboard-serve")
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0",
-           "MOTIONLEARN_HEARTBEAT_SECONDS": "0.5", "MOTIONLEARN_POLL_SECONDS": "0.1"}
-    for name in ("MOTIONLEARN_URL", "MOTIONLEARN_API_TOKEN", "MOTIONLEARN_DATABASE_URL", "MOTIONLEARN_PROTECT_READS",
-                 "RAY_ADDRESS"):
-        env.pop(name, None)
-    log_path = folder / "serve.log"
-    log = log_path.open("w")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(port), "--data-dir", str(folder / "data"),
-         "--num-cpus", "2", "--log-level", "warning"],
-        cwd=folder, env=env, stdout=log, stderr=subprocess.STDOUT,
-    )
-    try:
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None, log_path.read_text()
-            assert time.monotonic() < deadline, "serve did not come up:\n" + log_path.read_text()
-            time.sleep(0.2)
-        with httpx.Client(base_url=url, timeout=30) as http:
-            yield SimpleNamespace(url=url, http=http, log=log_path)
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
+    env = {"MOTIONLEARN_HEARTBEAT_SECONDS": "0.5", "MOTIONLEARN_POLL_SECONDS": "0.1"}
+    with serve_process(folder, env=env, start_timeout=90) as server:
+        with httpx.Client(base_url=server.url, timeout=30) as http:
+            yield SimpleNamespace(url=server.url, http=http, log=server.log)
 
 
 @pytest.fixture(scope="module")
@@ -327,11 +287,11 @@ def test_submit_follow_results_and_arm_window(served, page):
     page.wait_for_selector(f"tr[data-id='{experiment_id}'][data-status='succeeded']")
     assert "12/12 runs" in page.inner_text(f"tr[data-id='{experiment_id}']")
 
-    # the arm window of a HAEA run: the protocol's targets, solved by HAEA with the run's parameters
+    # the arm window of a HAEA run: the protocol's targets, reached with the run's own answers (records.best)
     page.go_back()
     page.click("#runs-table tbody tr >> text=Arm window")
     page.wait_for_selector("#arm-canvas")
-    page.wait_for_function("document.querySelector('#log').innerText.includes('commands from haea')")
+    page.wait_for_function("""document.querySelector('#log').innerText.includes("commands from the run's HAEA answer")""")
     assert page.get_attribute("#play", "aria-pressed") == "true"
     assert changes_over_time(page, "#arm-canvas") > 100, "the arm does not move"
     assert changes_over_time(page, "#motors-canvas") > 20, "the motors' graph does not follow"
@@ -346,6 +306,7 @@ def test_submit_follow_results_and_arm_window(served, page):
     box = page.locator("#arm-canvas").bounding_box()
     page.mouse.click(box["x"] + box["width"] * 0.7, box["y"] + box["height"] * 0.35)
     page.wait_for_function("document.querySelectorAll('#log .log-head').length >= 2")
+    assert "commands from a fresh HAEA search" in page.inner_text("#log")  # not one of the run's targets
     assert page.get_attribute("#play", "aria-pressed") == "true"
     assert changes_over_time(page, "#arm-canvas") > 100
     # typed commands out of range: the API's 422 at the field
@@ -356,7 +317,7 @@ def test_submit_follow_results_and_arm_window(served, page):
     assert page.get_attribute("#cmd-1", "aria-invalid") == "true"
     page.fill("#cmd-1", "45")
     page.click("#run-commands")
-    page.wait_for_function("document.querySelector('#log').innerText.includes('commands from commands')")
+    page.wait_for_function("document.querySelector('#log').innerText.includes('commands from given commands')")
     assert not page.evaluate(UNLABELED)
     time.sleep(1.2)
     screenshot(page, "dashboard-arm-window-haea")
@@ -388,7 +349,7 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
     page.click("#runs-table >> text=Arm window")
     page.wait_for_selector("#arm-canvas")
     assert page.input_value("#solver") == "networks"
-    page.wait_for_function("document.querySelector('#log').innerText.includes('commands from networks')")
+    page.wait_for_function("document.querySelector('#log').innerText.includes('commands from the networks')")
     assert changes_over_time(page, "#arm-canvas") > 100
     run = served.http.get(f"/experiments/{experiment_id}/runs").json()[0]
     detail = served.http.get(f"/runs/{run['id']}").json()

@@ -16,7 +16,7 @@ import pytest
 from motionlearn.arm import Arm
 from motionlearn.fitness import ReachProblem, fitness_terms
 from motionlearn.haea import run_haea
-from motionlearn.protocols.base import RunResult, plan
+from motionlearn.protocols.base import RunResult, execute_run, plan
 from motionlearn.sim import Simulator
 from motionlearn.spec import ExperimentSpec
 from services.settings import Settings
@@ -25,6 +25,7 @@ from services.store.sqlalchemy_store import SqlAlchemyStore
 from test_api import live_server
 
 HAEA_SPEC = {"protocol": "haea-grid", "runs": 1, "seed": 3}  # 3 DOF, 6 cells
+SOLVED_SPEC = {"protocol": "haea-robots", "runs": 1, "seed": 9, "set": {"targets.count": 4}}  # 2, 3, 4 DOF
 NN_SPEC = {"protocol": "nn-independent", "runs": 1, "seed": 5,
            "set": {"robot.joints": 2, "training.size": 3, "training.test_targets": 4}}
 
@@ -68,8 +69,22 @@ def env(tmp_path_factory, template_db):
     nn_info, _ = store.create_experiment(nn_spec, 1)
     nn_runs = _complete(store, lambda c: RunResult(metrics={"DT_m": 1.0}, artifacts={"weights": weights}))
 
+    # a real HAEA run (the protocol's own result, with its records.best answers)
+    solved_spec = ExperimentSpec.model_validate(SOLVED_SPEC)
+    store.create_experiment(solved_spec, len(plan(solved_spec)))
+    solved = {}
+
+    def real_result(claim):
+        solved[claim.run_id] = execute_run(solved_spec, claim.cell_index, claim.run_index)
+        return solved[claim.run_id]
+
+    solved_runs = _complete(store, real_result)
+
     with live_server(settings, store) as server:
         yield {
+            "solved_run": solved_runs[0],  # cell 0: 2 DOF
+            "solved_result": solved[solved_runs[0]],
+            "solved_cfg": plan(solved_spec)[0].config,
             "client": server.http,
             "haea_run": haea_runs[0],
             "haea_cfg": plan(haea_spec)[0].config,
@@ -272,6 +287,28 @@ def test_404_for_an_unknown_run(env):
     for res in (post(env, "no-such-run", {"commands": [0, 0, 0]}),
                 env["client"].get("/runs/no-such-run/trajectory?commands=0,0,0")):
         assert res.status_code == 404 and "no-such-run" in json.dumps(res.json())
+
+
+def test_a_haea_run_replays_its_own_answers(env):
+    """A target the run solved is reached with the run's recorded commands (records.best), not a new search."""
+    answers = env["solved_result"].records["best"]
+    assert len(answers) >= 2
+    cfg = env["solved_cfg"]
+    for answer in answers:
+        body = post(env, env["solved_run"], {"target": [answer["x"], answer["y"]]}).json()
+        assert body["source"] == "record" and body["commands_deg"] == answer["commands_deg"]
+        assert body["haea"]["generations"] == answer["generations"] and body["haea"]["seed"] is None
+        assert body["haea"]["best_fitness"] == answer["best_fitness"]
+        assert body["haea"]["reached_f_min"] == (answer["best_fitness"] > cfg.haea.f_min)
+        assert abs(body["d_T"] - answer["distance"]) < 1e-9  # the full simulation ends where the run's table said
+    first = [answers[0]["x"], answers[0]["y"]]
+    assert post(env, env["solved_run"], {"target": first, "solver": "record"}).json()["source"] == "record"
+    # elsewhere, or when asked: a fresh search with the run's parameters
+    fresh = post(env, env["solved_run"], {"target": first, "solver": "haea"}).json()
+    assert fresh["source"] == "haea" and fresh["haea"]["seed"] == 0
+    assert post(env, env["solved_run"], {"target": [10.0, 10.0]}).json()["source"] == "haea"
+    res = post(env, env["solved_run"], {"target": [10.0, 10.0], "solver": "record"})
+    assert res.status_code == 409 and "recorded no answer" in res.json()["detail"]
 
 
 def test_409_networks_for_a_run_without_them(env):

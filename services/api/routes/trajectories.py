@@ -9,8 +9,10 @@ commands come from
   optional ``"target"`` that the final pose is measured against (``d_T``, fitness);
 - ``{"target": [x, y]}``: the run's trained networks (its ``weights`` artifact: nn-* protocols),
   chained in joint order, scaled by gamma_m and clipped to +-gamma_m, as the run's test did; or, for a
-  run without networks (or with ``"solver": "haea"``), one HAEA search with the run's parameters
-  (``ReachProblem`` + ``run_haea``, from ``seed``: the same request gives the same answer);
+  run without networks, the run's own answer when the target is one it solved (HAEA protocols record
+  each target's best commands in ``records.best``: ``"solver": "record"``), else (or with
+  ``"solver": "haea"``) one fresh HAEA search with the run's parameters (``ReachProblem`` +
+  ``run_haea``, from ``seed``: the same request gives the same answer);
 - ``{"random": true}``: a target from the run's target sampler (``seed`` or a fresh one), then as above;
 - nothing (``{}``): all commands 0 (the arm stays home), which tells the arm's geometry.
 
@@ -65,9 +67,10 @@ class TrajectoryRequest(BaseModel):
         None, description="one command per joint in degrees, each within +-joint_limit"
     )
     random: bool = Field(False, description="a target from the run's target sampler")
-    solver: Literal["auto", "networks", "haea"] = Field(
-        "auto", description="for a target: 'networks' (the run's weights), 'haea' (one search), 'auto': networks if "
-        "the run has them, else HAEA"
+    solver: Literal["auto", "networks", "record", "haea"] = Field(
+        "auto", description="for a target: 'networks' (the run's weights), 'record' (the run's own HAEA answer for "
+        "that target, records.best), 'haea' (one fresh search), 'auto': networks if the run has them, else its "
+        "record of that target, else a fresh search"
     )
     seed: int | None = Field(None, ge=0, le=MAX_SEED, description="HAEA's and the random target's seed (default 0 for "
                              "HAEA; a fresh one for a random target)")
@@ -78,14 +81,14 @@ class HaeaOut(BaseModel):
     generations: int
     best_fitness: float | None
     reached_f_min: bool
-    seed: int
+    seed: int | None = Field(description="the fresh search's seed; null for the run's recorded answer")
 
 
 class TrajectoryOut(BaseModel):
     run_id: str
     experiment_id: str
     cell_index: int
-    source: Literal["commands", "networks", "haea", "home"] = Field(description="where the commands came from")
+    source: Literal["commands", "networks", "record", "haea", "home"] = Field(description="where the commands came from")
     joints: int
     link_lengths: list[float]
     reach: float = Field(description="the arm's reach, sum of the link lengths (mu)")
@@ -158,6 +161,19 @@ def _networks(store: AbstractStore, run_id: str, cfg: RunConfig):
     return state
 
 
+RECORD_MATCH_MU = 1e-6  # a target is "the run's" when within this of a recorded one (JSON round trips are exact)
+
+
+def _recorded_answer(store: AbstractStore, run_id: str, target: np.ndarray) -> dict[str, Any] | None:
+    """The run's own HAEA answer (an entry of ``records.best``) for ``target``, or None."""
+    stored = store.get_result(run_id)
+    answers = (stored.result.records or {}).get("best") if stored is not None else None
+    for answer in answers or ():
+        if math.hypot(answer["x"] - target[0], answer["y"] - target[1]) <= RECORD_MATCH_MU:
+            return answer
+    return None
+
+
 def _settling(t: np.ndarray, y: np.ndarray, ref: float) -> float | None:
     """First time after which |y - ref| <= 2 % |ref| until the end (0 reference: 2 % of the full range)."""
     band = SETTLING_BAND * (abs(ref) if ref != 0 else 1.0)
@@ -219,7 +235,20 @@ def trajectory(store: AbstractStore, run_id: str, req: TrajectoryRequest, where:
             if req.solver == "networks" and state is None:
                 raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} has no trained networks (no weights "
                                     f"artifact; status {run.status}): give commands, or solver 'haea'")
-            if state is not None:
+            answer = None
+            if state is None and req.solver in ("auto", "record"):
+                answer = _recorded_answer(store, run_id, target)
+                if answer is None and req.solver == "record":
+                    raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} recorded no answer for target "
+                                        f"{list(map(float, target))} (records.best; status {run.status}): give one of "
+                                        "its targets, commands, or solver 'haea'")
+            if answer is not None:
+                commands = np.asarray(answer["commands_deg"], dtype=np.float64)
+                source = "record"
+                best, f_min = float(answer["best_fitness"]), cfg.haea.f_min
+                haea_out = HaeaOut(generations=int(answer["generations"]), best_fitness=finite(best),
+                                   reached_f_min=f_min is not None and best > f_min, seed=None)  # HAEA's stop rule
+            elif state is not None:
                 from motionlearn.training import _network_commands
 
                 commands = _network_commands(state, arm, target[None, :])[0]
@@ -290,7 +319,8 @@ def trajectory(store: AbstractStore, run_id: str, req: TrajectoryRequest, where:
 
 RESPONSES = {
     404: {"model": ErrorOut, "description": "unknown run"},
-    409: {"model": ErrorOut, "description": "solver 'networks' for a run without trained networks"},
+    409: {"model": ErrorOut, "description": "solver 'networks' for a run without trained networks, or 'record' for a "
+                                            "target the run did not solve"},
     422: {"description": "invalid input: each error's field names it (commands, commands.<i>, target...)"},
 }
 
@@ -322,7 +352,7 @@ def get_trajectory(
     target: Annotated[str | None, Query(description="x,y in mu")] = None,
     commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint")] = None,
     random: bool = False,
-    solver: Literal["auto", "networks", "haea"] = "auto",
+    solver: Literal["auto", "networks", "record", "haea"] = "auto",
     seed: Annotated[int | None, Query(ge=0, le=MAX_SEED)] = None,
     frames: Annotated[int, Query(ge=2, le=MAX_FRAMES)] = DEFAULT_FRAMES,
 ) -> Any:

@@ -17,9 +17,17 @@ function lastOf(a) {
 }
 
 /** The run's own targets, in order: test targets (nn), the protocol's fixed targets (HAEA), pareto's target. */
+const SOURCE_TEXT = { record: "the run's HAEA answer", networks: "the networks", haea: "a fresh HAEA search", commands: "given commands", home: "home" };
+const sourceText = (source) => SOURCE_TEXT[source] ?? source;
+
 export function runTargets(run) {
   const tested = run.records?.tested;
   if (Array.isArray(tested) && tested.length) return { kind: "test targets", list: tested.map((t) => [t.x, t.y]) };
+  // HAEA protocols record each target's answer with its exact coordinates (the groups' keys are rounded)
+  const answers = run.records?.best;
+  if (Array.isArray(answers) && answers.length) {
+    return { kind: answers.length > 1 ? "the protocol's targets" : "the protocol's target", list: answers.map((a) => [a.x, a.y]) };
+  }
   const groups = (run.groups || []).filter((g) => Number.isFinite(g.key?.x) && Number.isFinite(g.key?.y));
   if (groups.length) return { kind: "the protocol's targets", list: groups.map((g) => [g.key.x, g.key.y]) };
   const target = run.histories?.target;
@@ -35,6 +43,7 @@ export async function mount(root, { params: [runId] }) {
   const N = geometry.joints;
   const limit = geometry.joint_limit;
   const hasNetworks = Boolean(run.artifacts?.weights);
+  const hasAnswers = Array.isArray(run.records?.best) && run.records.best.length > 0;
   const trained = Array.isArray(run.records?.trained) ? run.records.trained : [];
   const threshold = run.metrics?.threshold_final ?? lastOf(run.histories?.threshold);
   const targets = runTargets(run);
@@ -73,7 +82,8 @@ export async function mount(root, { params: [runId] }) {
 
   const solverSelect = h("select#solver", null,
     hasNetworks ? h("option", { value: "networks", text: "the run's trained networks" }) : null,
-    h("option", { value: "haea", text: "a HAEA search (the run's parameters)" }));
+    hasAnswers ? h("option", { value: "auto", text: "the run's own HAEA answers (a fresh search elsewhere)" }) : null,
+    h("option", { value: "haea", text: "a fresh HAEA search (the run's parameters)" }));
   const xInput = h("input#target-x", { type: "number", step: "any", inputmode: "decimal", "aria-describedby": "target-error" });
   const yInput = h("input#target-y", { type: "number", step: "any", inputmode: "decimal", "aria-describedby": "target-error" });
   const targetError = h("p.field-error#target-error", { hidden: true });
@@ -346,7 +356,7 @@ export async function mount(root, { params: [runId] }) {
     ctx.fillText(`t = ${time.toFixed(2)} s`, 10, 10);
     ctx.font = "11px system-ui, sans-serif";
     ctx.fillStyle = muted;
-    ctx.fillText(`${traj.source}${traj.d_T !== null && traj.d_T !== undefined && time >= traj.duration - 1e-9 ? ` · d_T = ${fixed(traj.d_T, 2)} mu` : ""}`, 10, 28);
+    ctx.fillText(`${sourceText(traj.source)}${traj.d_T !== null && traj.d_T !== undefined && time >= traj.duration - 1e-9 ? ` · d_T = ${fixed(traj.d_T, 2)} mu` : ""}`, 10, 28);
   }
 
   function drawMotors() {
@@ -381,7 +391,7 @@ export async function mount(root, { params: [runId] }) {
     const ev = [];
     if (traj.source === "home") return ev;
     const where = traj.target ? `target (${fixed(traj.target[0])}, ${fixed(traj.target[1])})` : "no target";
-    ev.push({ t: 0, kind: "head", text: `▶ ${where}: commands from ${traj.source}${traj.haea ? ` (HAEA: ${traj.haea.generations} generations, best fitness ${num(traj.haea.best_fitness)})` : ""}` });
+    ev.push({ t: 0, kind: "head", text: `▶ ${where}: commands from ${sourceText(traj.source)}${traj.haea ? ` (HAEA: ${traj.haea.generations} generations, best fitness ${num(traj.haea.best_fitness)})` : ""}` });
     traj.commands_deg.forEach((c, k) => ev.push({ t: 0, text: `t = 0.00 s  joint ${k + 1} ← command ${deg(c)} (reference ${traj.reference[k] >= 0 ? "+" : ""}${traj.reference[k].toFixed(4)})` }));
     for (let s = LOG_EVERY; s < traj.duration - 1e-9; s += LOG_EVERY) {
       const i = frameIndex(s);
@@ -412,7 +422,7 @@ export async function mount(root, { params: [runId] }) {
   // ---------------------------------------------------------------- readout
   function renderInfo() {
     const rows = [
-      ["Commands from", traj.source],
+      ["Commands from", sourceText(traj.source)],
       ["Commands", vec(traj.commands_deg)],
       ["Target", traj.target ? `(${fixed(traj.target[0])}, ${fixed(traj.target[1])}) mu` : "—"],
       ["Final end point", `(${fixed(traj.end_point[0])}, ${fixed(traj.end_point[1])}) mu`],
