@@ -128,6 +128,36 @@ def test_progress_summed_over_running_runs_and_version(store):
     assert done.version > got.version
 
 
+def test_get_experiment_cache_follows_changes_made_by_another_store(store):
+    """The API's store caches an experiment's info by version; a worker in another process (another
+    store on the same file) changes it: the next read sees the change, never a stale count."""
+    worker = SqlAlchemyStore(store.db.url)
+    try:
+        info, _ = store.create_experiment(spec(runs=2), 1)
+        first = store.get_experiment(info.id)
+        assert store.get_experiment(info.id) is first  # unchanged: the cached object
+        claim = worker.claim_run("w", 30)
+        running = store.get_experiment(info.id)
+        assert running is not first and running.runs_running == 1 and running.version > first.version
+        assert worker.heartbeat(claim, 30, {"targets_done": 2, "targets_total": 9})
+        assert store.get_experiment(info.id).progress == {"targets_done": 2, "targets_total": 9}
+        worker.complete_run(claim, result(), 1.0)
+        done = store.get_experiment(info.id)
+        assert done.runs_succeeded == 1 and done.runs_running == 0 and done.progress == {}
+        worker.cancel_experiment(info.id)
+        assert store.get_experiment(info.id).status == CANCELLED
+        # every read equals an uncached one
+        fresh = SqlAlchemyStore(store.db.url)
+        try:
+            assert fresh.get_experiment(info.id) == store.get_experiment(info.id)
+        finally:
+            fresh.close()
+        with pytest.raises(NotFound, match="nope"):
+            store.get_experiment("nope")
+    finally:
+        worker.close()
+
+
 def test_wait_for_change(store):
     info, _ = store.create_experiment(spec(runs=1), 1)
     t0 = time.monotonic()

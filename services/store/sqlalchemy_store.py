@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+import threading
 import time
-from collections import Counter, defaultdict
+from collections import Counter, OrderedDict, defaultdict
 from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -109,9 +110,15 @@ _NO_SYNC = {"synchronize_session": False}  # bulk UPDATEs; sessions are short an
 class SqlAlchemyStore(AbstractStore):
     """``SqlAlchemyStore("sqlite:///data/motionlearn.sqlite")``; checks the schema revision unless check=False."""
 
+    INFO_CACHE_SIZE = 256  # experiments whose last ExperimentInfo is kept for get_experiment
+
     def __init__(self, db_url: str, *, check: bool = True, poll_seconds: float = 0.05) -> None:
         self.db = Database(db_url)
         self.poll_seconds = poll_seconds
+        # Polling clients GET the same experiment over and over; every visible change bumps its
+        # version (_bump), so an info built at version v is valid while the row still says v.
+        self._info_cache: OrderedDict[str, ExperimentInfo] = OrderedDict()
+        self._info_lock = threading.Lock()
         if check:
             from services.store.migrate import check_schema
 
@@ -164,8 +171,22 @@ class SqlAlchemyStore(AbstractStore):
             return self._infos(s, [experiment])[0], True
 
     def get_experiment(self, experiment_id: str) -> ExperimentInfo:
-        with self.db.read_session() as s:
-            return self._infos(s, [self._experiment(s, experiment_id)])[0]
+        with self.db.read_session() as s:  # one snapshot: the version and the info agree
+            version = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
+            if version is None:
+                raise NotFound(f"experiment {experiment_id} not found")
+            with self._info_lock:
+                cached = self._info_cache.get(experiment_id)
+                if cached is not None and cached.version == version:
+                    self._info_cache.move_to_end(experiment_id)
+                    return cached
+            info = self._infos(s, [self._experiment(s, experiment_id)])[0]
+        with self._info_lock:
+            self._info_cache[experiment_id] = info
+            self._info_cache.move_to_end(experiment_id)
+            while len(self._info_cache) > self.INFO_CACHE_SIZE:
+                self._info_cache.popitem(last=False)
+        return info
 
     def list_experiments(self, *, status: str | None = None, limit: int = 50,
                          offset: int = 0) -> tuple[list[ExperimentInfo], int]:
