@@ -14,7 +14,7 @@ from motionlearn.protocols.base import RunResult
 from motionlearn.spec import ExperimentSpec
 from services.store import migrate
 from services.store.abstract_store import FAILED, QUEUED, RUNNING, SUCCEEDED, StaleLease
-from services.store.sqlalchemy_store import SqlAlchemyStore
+from services.store.sqlalchemy_store import PROGRESS_NOTE, SqlAlchemyStore
 
 PROTOCOL = "store-test"
 
@@ -235,6 +235,31 @@ def test_retry_delay_and_a_poison_run_does_not_block_the_others(store):
     exp = store.get_experiment(info.id)
     assert (exp.status, exp.runs_succeeded, exp.runs_failed) == (FAILED, 3, 1)
     assert store.get_run(poison.run_id).attempt == 3
+
+
+def test_an_attempt_that_checkpointed_is_not_counted(store):
+    """A long run that keeps getting further (a checkpoint each attempt) is not failed by crashes,
+    by lease loss or by an error; an attempt that saved nothing new still counts."""
+    store.create_experiment(spec(runs=1), 1, max_attempts=2)
+    for attempt in range(1, 6):  # five losses, each after progress: more than max_attempts
+        claim = store.claim_run(f"worker-{attempt}", 0.05 if attempt % 2 else 30)
+        assert claim.attempt == attempt and claim.checkpoint == (None if attempt == 1 else f"step {attempt - 1}".encode())
+        store.save_checkpoint(claim, f"step {attempt}".encode())
+        if attempt % 2:
+            time.sleep(0.1)  # the lease expires: found by the next claim
+        else:
+            assert store.fail_run(claim, "worker crashed") == QUEUED
+            assert store.get_run(claim.run_id).error.endswith(PROGRESS_NOTE)
+    claim = store.claim_run("worker-6", 30)
+    run = store.get_run(claim.run_id)
+    assert run.attempt == 6 and run.max_attempts == 2 + 5  # every lost attempt was refunded
+    assert "expired on attempt 5" in run.error and run.error.endswith(PROGRESS_NOTE)
+    # from here it fails at the same point every time, saving nothing new: attempts count again
+    assert store.fail_run(claim, "same error") == QUEUED  # attempt 6 of 7
+    claim = store.claim_run("worker-7", 30)
+    assert claim.attempt == 7 and claim.checkpoint == b"step 5"
+    assert store.fail_run(claim, "same error") == FAILED
+    assert store.get_run(claim.run_id).status == FAILED and store.claim_run("w", 30) is None
 
 
 def test_release_run_hands_back_without_using_an_attempt(store):

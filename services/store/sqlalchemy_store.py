@@ -371,12 +371,17 @@ class SqlAlchemyStore(AbstractStore):
     def fail_run(self, claim: ClaimedRun, error: str, *, retry_delay: float = 0.0) -> str:
         now = _now()
         with self.db.write_session() as s:
-            run = s.execute(select(Run.attempt, Run.max_attempts).where(*_held(claim))).first()
+            run = s.execute(select(Run.attempt, Run.max_attempts, Run.checkpoint_attempt).where(*_held(claim))).first()
             if run is None:
                 raise _stale(claim)
-            if run.attempt < run.max_attempts:
+            if _made_progress(run):
                 status = QUEUED
-                values: dict[str, Any] = self._requeued(now + timedelta(seconds=max(0.0, retry_delay)))
+                values: dict[str, Any] = {**self._requeued(now + timedelta(seconds=max(0.0, retry_delay))),
+                                          "max_attempts": Run.max_attempts + 1}
+                error = f"{error}\n{PROGRESS_NOTE}"
+            elif run.attempt < run.max_attempts:
+                status = QUEUED
+                values = self._requeued(now + timedelta(seconds=max(0.0, retry_delay)))
             else:
                 status = FAILED
                 values = {"status": FAILED, "finished_at": now, "lease_expires_at": None}
@@ -433,13 +438,17 @@ class SqlAlchemyStore(AbstractStore):
 
     def _requeue_expired(self, s: Session, now: datetime) -> int:
         expired = s.execute(
-            select(Run.id, Run.experiment_id, Run.attempt, Run.max_attempts, Run.owner)
+            select(Run.id, Run.experiment_id, Run.attempt, Run.max_attempts, Run.owner, Run.checkpoint_attempt)
             .where(Run.status == RUNNING, Run.lease_expires_at < now)
         ).all()
         for run in expired:
             why = f"the lease of {run.owner} expired on attempt {run.attempt} of {run.max_attempts} (worker lost)"
-            values = (self._requeued(now) if run.attempt < run.max_attempts
-                      else {"status": FAILED, "finished_at": now, "lease_expires_at": None})
+            if _made_progress(run):
+                why, values = f"{why}; {PROGRESS_NOTE}", {**self._requeued(now), "max_attempts": Run.max_attempts + 1}
+            elif run.attempt < run.max_attempts:
+                values = self._requeued(now)
+            else:
+                values = {"status": FAILED, "finished_at": now, "lease_expires_at": None}
             s.execute(update(Run).where(Run.id == run.id, Run.status == RUNNING).values(error=why, **values)
                       .execution_options(**_NO_SYNC))
         self._settle(s, {run.experiment_id for run in expired}, now)
@@ -504,6 +513,16 @@ class SqlAlchemyStore(AbstractStore):
                 runs_cancelled=c[CANCELLED],
             ))
         return out
+
+
+PROGRESS_NOTE = "it had saved a checkpoint, so this attempt is not counted"
+
+
+def _made_progress(run: Any) -> bool:
+    """The attempt stored a checkpoint: it got further than where it started (a resumed attempt only
+    saves after finishing one more step), so losing it does not use up an attempt. A run that fails
+    at the same step every time saves nothing new and still runs out of attempts."""
+    return run.checkpoint_attempt is not None and run.checkpoint_attempt == run.attempt
 
 
 def _result_json(row: RunResultRow) -> dict[str, Any]:
