@@ -170,6 +170,43 @@ def test_wait_for_change(store):
     assert store.wait_for_change(info.id, 999, 10).version == changed.version  # differs already: at once
 
 
+def test_many_long_polls_share_one_reader(store):
+    """30 waiters on two experiments cost about one version query per tick, not one each; a change
+    wakes exactly the waiters of that experiment; a change made by another store is seen too."""
+    from sqlalchemy import event
+
+    a, _ = store.create_experiment(spec(runs=1), 1)
+    b, _ = store.create_experiment(spec(runs=1), 1)
+    statements = []
+    event.listen(store.db.engine, "before_cursor_execute", lambda *args: statements.append(args[2]))
+    results: dict[int, tuple[str, int, float]] = {}
+
+    def waiter(i: int, info) -> None:
+        t0 = time.monotonic()
+        got = store.wait_for_change(info.id, info.version, 3.0)
+        results[i] = (got.id, got.version, time.monotonic() - t0)
+
+    threads = [threading.Thread(target=waiter, args=(i, a if i < 20 else b)) for i in range(30)]
+    for t in threads:
+        t.start()
+    time.sleep(1.0)
+    queries_in_one_second = sum("experiments.version" in q for q in statements)
+    worker = SqlAlchemyStore(store.db.url)
+    try:
+        worker.claim_run("w", 30)  # the oldest queued run: experiment a's
+    finally:
+        worker.close()
+    for t in threads:
+        t.join()
+    # the old way was 30 waiters x 20 polls a second = 600 version reads; the shared reader does ~20
+    ticks = 1.0 / store.poll_seconds
+    assert 30 <= len(statements) and queries_in_one_second <= 30 + 2 * ticks, queries_in_one_second
+    woken = [results[i] for i in range(20)]
+    assert all(v > a.version and dt < 2.5 for _, v, dt in woken), woken
+    idle = [results[i] for i in range(20, 30)]
+    assert all(v == b.version and 2.9 < dt < 4.5 for _, v, dt in idle), idle  # timed out, unchanged
+
+
 # ---------------------------------------------------------------- results
 
 

@@ -17,6 +17,7 @@ unreadable. The store never needs protocol code.
 from __future__ import annotations
 
 import hashlib
+import logging
 import secrets
 import threading
 import time
@@ -50,6 +51,7 @@ from services.store.abstract_store import (
 from services.store.db import Database
 from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
 
+log = logging.getLogger(__name__)
 MAX_ERROR_CHARS = 20_000
 """Error texts are cut to their tail beyond this (the traceback's end is the useful part)."""
 _IN_CHUNK = 500  # ids per IN (...) list
@@ -119,6 +121,7 @@ class SqlAlchemyStore(AbstractStore):
         # version (_bump), so an info built at version v is valid while the row still says v.
         self._info_cache: OrderedDict[str, ExperimentInfo] = OrderedDict()
         self._info_lock = threading.Lock()
+        self._watch: _VersionWatch | None = None  # started by the first long-poll
         if check:
             from services.store.migrate import check_schema
 
@@ -129,6 +132,8 @@ class SqlAlchemyStore(AbstractStore):
                 raise
 
     def close(self) -> None:
+        if self._watch is not None:
+            self._watch.close()
         self.db.dispose()
 
     # ------------------------------------------------------------ experiments
@@ -219,16 +224,18 @@ class SqlAlchemyStore(AbstractStore):
             return self._infos(s, [self._experiment(s, experiment_id)])[0]
 
     def wait_for_change(self, experiment_id: str, version: int, timeout: float) -> ExperimentInfo:
-        deadline = time.monotonic() + max(0.0, timeout)
-        while True:
-            with self.db.read_session() as s:
-                current = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
-            if current is None:
+        with self.db.read_session() as s:
+            current = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
+        if current is None:
+            raise NotFound(f"experiment {experiment_id} not found")
+        if current == version and timeout > 0:
+            if self._watch is None:
+                with self._info_lock:
+                    if self._watch is None:
+                        self._watch = _VersionWatch(self.db, self.poll_seconds)
+            if self._watch.wait(experiment_id, version, timeout) is None:
                 raise NotFound(f"experiment {experiment_id} not found")
-            remaining = deadline - time.monotonic()
-            if current != version or remaining <= 0:
-                return self.get_experiment(experiment_id)
-            time.sleep(min(self.poll_seconds, remaining))
+        return self.get_experiment(experiment_id)
 
     # ------------------------------------------------------------ runs
 
@@ -513,6 +520,73 @@ class SqlAlchemyStore(AbstractStore):
                 runs_cancelled=c[CANCELLED],
             ))
         return out
+
+
+class _VersionWatch:
+    """Long-polls share one reader: a thread reads the versions of every experiment someone waits
+    on, once per ``poll_seconds``, and wakes the waiters of those whose version moved. N waiters
+    cost one query per tick instead of N (each used to poll the database on its own)."""
+
+    def __init__(self, db: Database, poll_seconds: float) -> None:
+        self._db = db
+        self._poll = poll_seconds
+        self._lock = threading.Lock()
+        self._waiters: Counter[str] = Counter()
+        self._changed: dict[str, threading.Condition] = {}
+        self._seen: dict[str, int | None] = {}  # the last tick's version (None: the experiment is gone)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="experiment-version-watch", daemon=True)
+        self._thread.start()
+
+    def wait(self, experiment_id: str, version: int, timeout: float) -> int | None:
+        """Until a tick reads a version other than ``version`` (returned; None: gone) or the timeout."""
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            self._waiters[experiment_id] += 1
+            changed = self._changed.setdefault(experiment_id, threading.Condition(self._lock))
+            try:
+                while True:
+                    # Only trust a tick that woke us: an entry read before our caller's own read may be older.
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0 or not changed.wait(remaining):
+                        return version
+                    seen = self._seen.get(experiment_id, version)
+                    if seen != version:
+                        return seen
+            finally:
+                self._waiters[experiment_id] -= 1
+                if not self._waiters[experiment_id]:
+                    del self._waiters[experiment_id], self._changed[experiment_id]
+                    self._seen.pop(experiment_id, None)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._poll):
+            with self._lock:
+                ids = list(self._waiters)
+            if not ids:
+                continue
+            try:
+                versions: dict[str, int | None] = dict.fromkeys(ids)
+                with self._db.read_session() as s:
+                    for chunk in _chunks(ids, _IN_CHUNK):
+                        rows = s.execute(select(Experiment.id, Experiment.version).where(Experiment.id.in_(chunk)))
+                        versions.update((experiment_id, current) for experiment_id, current in rows)
+            except Exception:  # a busy or closing database: the next tick tries again
+                log.warning("experiment version watch: read failed", exc_info=True)
+                continue
+            with self._lock:
+                for experiment_id, current in versions.items():
+                    changed = self._changed.get(experiment_id)
+                    if changed is None:
+                        continue
+                    first = experiment_id not in self._seen
+                    if first or self._seen[experiment_id] != current:
+                        self._seen[experiment_id] = current
+                        changed.notify_all()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
 
 
 PROGRESS_NOTE = "it had saved a checkpoint, so this attempt is not counted"
