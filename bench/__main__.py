@@ -98,10 +98,16 @@ def _haea_ratios(f: dict) -> list[Ratio]:
 def _trainer_ratios(f: dict) -> list[Ratio]:
     out = []
     for row in f["rows"]:
-        h = row["hidden"]
-        out.append((f"trainer: compiled / numpy per-pattern loop, hidden {h}", row["speedup"], "x faster"))
-        out.append((f"trainer: compiled GFLOP/s / 1-thread matmul peak, hidden {h}", row["fraction_of_matmul_peak"],
-                    "of peak"))
+        h, simd = row["hidden"], row["variants"]["simd"]
+        out.append((f"trainer: compiled (simd) / numpy per-pattern loop, hidden {h}", row["speedup_vs_numpy"],
+                    "x faster"))
+        out.append((f"trainer: simd / scalar kernel, {f['joints']} joints, hidden {h}", simd["speedup_vs_scalar"],
+                    "x faster"))
+        out.append((f"trainer: simd GFLOP/s (exp counted) / 1-thread matmul peak, hidden {h}",
+                    simd["fraction_of_peak_with_exp"], "of peak"))
+        for option in ("float32", "f32-fma"):
+            out.append((f"trainer: {option} option / simd float64, hidden {h}",
+                        simd["ns_per_update"] / row["variants"][option]["ns_per_update"], "x faster"))
     return out
 
 
