@@ -50,6 +50,8 @@ def run(
     as_json: bool = typer.Option(False, "--json", help="print the results document as JSON"),
     out: Optional[Path] = typer.Option(None, "--out", help="write results.json and PNG figures into this folder"),
     workers: Optional[int] = typer.Option(None, "--workers", "-w", help="processes (default: one per core)"),
+    batch: int = typer.Option(1, "--batch", "-b", min=0, help="runs of a cell trained together in one process "
+                              "(same results, fuller SIMD lanes); 0: runs / workers"),
 ) -> None:
     """Run a protocol on this machine and print its mean ± std table."""
     from rich.console import Console
@@ -70,7 +72,7 @@ def run(
         def on_progress(done: int, total: int, info: dict) -> None:
             bar.update(task, description=f"{spec.protocol}: target {done}/{total} " + " ".join(f"{k}={v}" for k, v in info.items()))
 
-        outcome = run_experiment(spec, workers=workers, on_run_done=on_run_done, progress=on_progress)
+        outcome = run_experiment(spec, workers=workers, on_run_done=on_run_done, progress=on_progress, batch=batch)
     document = results_document(outcome)
     if out is not None:
         write_outputs(outcome, document, out)

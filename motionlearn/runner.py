@@ -40,6 +40,13 @@ def _run_task(spec_json: str, cell_index: int, run_index: int) -> tuple[int, int
     return cell_index, run_index, result, time.perf_counter() - start
 
 
+def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...]) -> tuple[int, dict[int, RunResult]]:
+    from motionlearn.batched import execute_runs
+
+    spec, cells = _plan_cached(spec_json)
+    return cell_index, execute_runs(spec, cell_index, run_indices, cells=cells)
+
+
 def _init_worker() -> None:
     # One process per core: keep each single-threaded so processes do not oversubscribe the cores.
     try:
@@ -60,12 +67,24 @@ def run_experiment(
     workers: int | None = None,
     on_run_done: Callable[[int, int], None] | None = None,
     progress: ProgressFn | None = None,
+    batch: int = 1,
 ) -> ExperimentOutcome:
-    """Execute every run of ``spec`` and summarize. ``workers=1`` runs in this process (with in-run progress)."""
+    """Execute every run of ``spec`` and summarize. ``workers=1`` runs in this process (with in-run progress).
+
+    ``batch`` > 1: each task carries up to that many runs of one cell, trained together in one
+    process (``motionlearn.batched``: the same results, the networks' SIMD lanes kept full);
+    0 picks ceil(runs / workers), so that each process gets one batch per cell.
+    """
     start = time.perf_counter()
     cells = plan(spec)
     tasks = [(c.index, r) for c in cells for r in range(spec.runs)]
     workers = min(workers or default_workers(), len(tasks))
+    if batch < 0:
+        raise ValueError(f"batch must be 0 (auto) or a positive number of runs, got {batch}")
+    if batch == 0:
+        batch = -(-spec.runs // max(1, workers))
+    if batch > 1:
+        return _run_batched(spec, cells, workers, batch, on_run_done, start)
     results: dict[tuple[int, int], RunResult] = {}
     done = 0
     if workers <= 1:
@@ -85,5 +104,32 @@ def run_experiment(
                 done += 1
                 if on_run_done:
                     on_run_done(done, len(tasks))
+    summary = summarize(spec, results, cells)
+    return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)
+
+
+def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: int,
+                 on_run_done: Callable[[int, int], None] | None, start: float) -> ExperimentOutcome:
+    chunks = [(c.index, tuple(range(first, min(spec.runs, first + batch))))
+              for c in cells for first in range(0, spec.runs, batch)]
+    total = len(cells) * spec.runs
+    results: dict[tuple[int, int], RunResult] = {}
+    spec_json = spec.model_dump_json()
+    workers = min(workers, len(chunks))
+    if workers <= 1:
+        outputs = (_run_batch_task(spec_json, c, runs) for c, runs in chunks)
+        for cell_index, by_run in outputs:
+            results.update({(cell_index, r): res for r, res in by_run.items()})
+            if on_run_done:
+                on_run_done(len(results), total)
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
+            futures = [pool.submit(_run_batch_task, spec_json, c, runs) for c, runs in chunks]
+            for fut in as_completed(futures):
+                cell_index, by_run = fut.result()
+                results.update({(cell_index, r): res for r, res in by_run.items()})
+                if on_run_done:
+                    on_run_done(len(results), total)
     summary = summarize(spec, results, cells)
     return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)

@@ -288,6 +288,7 @@ class TrainingProcess:
         self.arm = Arm.from_spec(self.cfg.robot)
         self.sim = Simulator.from_config(self.cfg)
         self.ts_rq = queue_limit(self.cfg.training)
+        self.train_fn: Callable[..., backprop.TrainReport] | None = None  # None: backprop.train
 
     # ---------------------------------------------------------------- progress
 
@@ -354,7 +355,8 @@ class TrainingProcess:
         return info
 
     def _train(self) -> backprop.TrainReport:
-        report = backprop.train(self.state, self.set_inputs, self.set_commands, self.set_commands, self.cfg.network)
+        train = self.train_fn or backprop.train
+        report = train(self.state, self.set_inputs, self.set_commands, self.set_commands, self.cfg.network)
         self.counters.epochs_total += int(np.sum(report.epochs))
         return report
 
@@ -552,13 +554,15 @@ def run_training(
     checkpoint: bytes | None = None,
     save_checkpoint: Callable[[bytes], None] | None = None,
     checkpoint_every: int = 1,
+    train_fn: Callable[..., backprop.TrainReport] | None = None,
 ) -> RunResult:
     """One run of the training process (section 3), or of the improved loop (section 4) when ``seeded``.
 
     ``progress(done=, total=, queue=, ts=)`` is called after every target
     (``RunContext.report`` fits). With ``save_checkpoint`` the whole state is
     saved after every ``checkpoint_every`` processed targets; ``checkpoint``
-    (bytes from an earlier attempt) resumes it, ignoring ``rng``.
+    (bytes from an earlier attempt) resumes it, ignoring ``rng``. ``train_fn``
+    replaces ``backprop.train`` (same signature and results: ``batched.SharedTrainer``).
     """
     if checkpoint_every < 1:
         raise ValueError("checkpoint_every must be at least 1")
@@ -566,6 +570,7 @@ def run_training(
         proc = TrainingProcess.from_bytes(cfg, checkpoint, seeded=seeded)
     else:
         proc = TrainingProcess.start(cfg, rng, seeded=seeded)
+    proc.train_fn = train_fn
     while not proc.done:
         proc.step()
         if progress is not None:

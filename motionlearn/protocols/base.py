@@ -87,6 +87,8 @@ class RunContext:
     checkpoint: bytes | None = None
     """A state saved by an earlier attempt of this run (resume), or None."""
     save_checkpoint: Callable[[bytes], None] | None = None
+    train_fn: Callable[..., Any] | None = None
+    """Replaces ``backprop.train`` for this run (same results; ``batched`` shares one engine)."""
 
     def rng(self) -> np.random.Generator:
         return np.random.Generator(np.random.PCG64(run_seed_sequence(self.experiment_seed, self.run_index)))
@@ -231,6 +233,7 @@ def execute_run(
     checkpoint: bytes | None = None,
     save_checkpoint: Callable[[bytes], None] | None = None,
     cells: list[Cell] | None = None,
+    train_fn: Callable[..., Any] | None = None,
 ) -> RunResult:
     """Run one repetition of one cell. Pure computation: no database, no network."""
     from motionlearn.protocols import PROTOCOLS
@@ -247,6 +250,7 @@ def execute_run(
         progress=progress,
         checkpoint=checkpoint,
         save_checkpoint=save_checkpoint,
+        train_fn=train_fn,
     )
     return protocol.run(ctx)
 

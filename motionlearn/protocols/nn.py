@@ -35,6 +35,7 @@ def _run(ctx: RunContext, seeded: bool) -> RunResult:
         progress=ctx.report,
         checkpoint=ctx.checkpoint,
         save_checkpoint=ctx.save_checkpoint,
+        train_fn=ctx.train_fn,
     )
 
 

@@ -1,0 +1,133 @@
+"""Several runs of one cell in one process, their networks trained in one kernel's lanes.
+
+Training is 93-99 % of an nn run (``bench.profile_study``), and inside one run the joints'
+networks stop at different times: a joint that cannot learn a sample trains alone for up to
+I_NN epochs while the others wait, so the SIMD lanes are 35 % used in the 3-DOF dependent and
+seeded runs. Here R runs of a cell go side by side, each in a thread, and every ``train`` call
+they make goes to one ``backprop.TrainingEngine``, which keeps its lanes full with the joints of
+other runs' calls. The engine gives each call exactly what ``backprop.train`` gives (float64: bit
+for bit, tested), so every run's result is the one ``execute_run`` gives alone: this changes the
+speed, never a number, and a run's seed still comes from the experiment seed and its index.
+
+Scheduling: the engine is advanced only while every live run is blocked in a ``train`` call
+(the rest of a run, HAEA and the simulator, is 1-7 % of it), so the engine is never touched by
+two threads and its lanes hold every run's joints. Runs of protocols that never train just run
+in their threads. Threads share one core: use one process per core (``runner``).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Sequence
+
+from motionlearn import backprop
+from motionlearn.backprop import NetworkState, TrainReport
+from motionlearn.protocols.base import Cell, RunResult, execute_run, plan
+from motionlearn.spec import ExperimentSpec, NetworkSpec
+
+
+class SharedTrainer:
+    """``train`` for many threads at once (``backprop.train``'s signature and results)."""
+
+    def __init__(self, spec: NetworkSpec, joints: int) -> None:
+        self.engine = backprop.TrainingEngine(spec, joints)
+        self._cv = threading.Condition()
+        self._live = 0  # runs that have not finished
+        self._unserved = 0  # runs blocked in train() whose call is not done yet
+        self._reports: dict[int, TrainReport] = {}
+        self._error: BaseException | None = None
+        self.calls = 0
+
+    def train(self, state: NetworkState, inputs, upstream, targets, spec: NetworkSpec) -> TrainReport:
+        if spec != self.engine.spec or state.joints != self.engine.joints:  # not this cell's rule: train alone
+            return backprop.train(state, inputs, upstream, targets, spec)
+        with self._cv:
+            if self._error is not None:
+                raise RuntimeError("the shared trainer failed") from self._error
+            ticket = self.engine.submit(state, inputs, upstream, targets)
+            self.calls += self.engine.supported
+            self._unserved += 1
+            self._cv.notify_all()
+            while ticket not in self._reports:
+                if self._error is not None:
+                    raise RuntimeError("the shared trainer failed") from self._error
+                self._cv.wait()
+            return self._reports.pop(ticket)
+
+    def join(self) -> None:
+        with self._cv:
+            self._live += 1
+
+    def leave(self) -> None:
+        with self._cv:
+            self._live -= 1
+            self._cv.notify_all()
+
+    def drive(self) -> None:
+        """Advance the engine whenever every live run waits on it; returns when no run is live."""
+        with self._cv:
+            while True:
+                while self._live and self._unserved < self._live:
+                    self._cv.wait()
+                if not self._live:
+                    return
+                try:
+                    done = self.engine.advance()
+                except BaseException as exc:  # wake every run with the error rather than hang them
+                    self._error = exc
+                    self._cv.notify_all()
+                    raise
+                for ticket, report in done:
+                    self._reports[ticket] = report
+                self._unserved -= len(done)
+                self._cv.notify_all()
+
+
+def execute_runs(
+    spec: ExperimentSpec,
+    cell_index: int,
+    run_indices: Sequence[int],
+    *,
+    cells: list[Cell] | None = None,
+    on_run_done: Callable[[int, RunResult], None] | None = None,
+    stats: dict[str, int] | None = None,
+) -> dict[int, RunResult]:
+    """``{run_index: execute_run(spec, cell_index, run_index)}``, the runs trained together.
+
+    An exception in any run is raised here once every other run has finished. ``stats`` (if given)
+    receives ``engine_calls``: the train calls that went through the shared engine.
+    """
+    cells = cells if cells is not None else plan(spec)
+    cfg = cells[cell_index].config
+    shared = SharedTrainer(cfg.network, cfg.robot.joints)
+    results: dict[int, RunResult] = {}
+    errors: list[BaseException] = []
+
+    def one(run_index: int) -> None:
+        try:
+            result = execute_run(spec, cell_index, run_index, cells=cells, train_fn=shared.train)
+            results[run_index] = result
+            if on_run_done is not None:
+                on_run_done(run_index, result)
+        except BaseException as exc:  # reported after the others finish
+            errors.append(exc)
+        finally:
+            shared.leave()
+
+    threads = []
+    for run_index in run_indices:
+        shared.join()
+        threads.append(threading.Thread(target=one, args=(run_index,), name=f"run-{cell_index}-{run_index}",
+                                        daemon=True))
+    for thread in threads:
+        thread.start()
+    try:
+        shared.drive()
+    finally:
+        for thread in threads:
+            thread.join()
+    if stats is not None:
+        stats["engine_calls"] = shared.calls
+    if errors:
+        raise errors[0]
+    return {r: results[r] for r in run_indices}

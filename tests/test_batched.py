@@ -1,0 +1,83 @@
+"""Runs of a cell trained together (motionlearn.batched) give exactly the runs executed alone."""
+
+from __future__ import annotations
+
+import pytest
+
+from motionlearn.batched import execute_runs
+from motionlearn.protocols.base import execute_run, plan
+from motionlearn.spec import ExperimentSpec
+
+SMALL = {"robot.joints": 3, "training.size": 6, "network.max_iterations": 1500, "training.test_targets": 10,
+         "network.hidden": [4, 4]}
+
+
+def _same(a, b) -> None:
+    assert a.metrics == b.metrics
+    assert a.histories == b.histories
+    assert a.records == b.records
+    assert a.groups == b.groups
+    assert a.artifacts.keys() == b.artifacts.keys()
+    for name in a.artifacts:
+        assert a.artifacts[name] == b.artifacts[name], name  # weights: byte for byte
+
+
+@pytest.mark.parametrize("protocol, extra, engine", [
+    ("nn-independent", {}, True),
+    ("nn-dependent", {}, True),
+    ("nn-seeded", {}, True),
+    ("nn-independent", {"network.momentum": 0.25, "network.update_order": "library"}, True),
+    ("nn-independent", {"network.precision": "float32"}, True),
+    ("nn-dependent", {"network.dependent_inputs": "network"}, False),  # chaining: trained call by call
+    ("nn-independent", {"network.error_measure": "after-epoch"}, False),  # not an engine case either
+])
+def test_batched_runs_equal_runs_alone(protocol, extra, engine):
+    spec = ExperimentSpec.model_validate({"protocol": protocol, "runs": 4, "seed": 11, "set": {**SMALL, **extra}})
+    cells = plan(spec)
+    stats = {}
+    batched = execute_runs(spec, 0, range(4), cells=cells, stats=stats)
+    assert (stats["engine_calls"] > 0) == engine
+    assert sorted(batched) == [0, 1, 2, 3]
+    for r in range(4):
+        _same(batched[r], execute_run(spec, 0, r, cells=cells))
+    # the runs did train, and differently from each other
+    assert len({batched[r].artifacts["weights"] for r in range(4)}) == 4
+    assert all(batched[r].metrics["epochs_total"] > 0 for r in range(4))
+
+
+def test_a_protocol_without_training_runs_too():
+    spec = ExperimentSpec.model_validate({"protocol": "haea-robots", "runs": 3, "seed": 2, "set": {"targets.count": 3}})
+    cells = plan(spec)
+    batched = execute_runs(spec, 1, [0, 2], cells=cells)
+    for r in (0, 2):
+        _same(batched[r], execute_run(spec, 1, r, cells=cells))
+
+
+def test_an_error_in_one_run_is_raised_after_the_others_finish():
+    spec = ExperimentSpec.model_validate({"protocol": "nn-independent", "runs": 3, "seed": 1, "set": SMALL})
+    finished = []
+
+    def on_run_done(run_index, result):
+        if run_index == 1:
+            raise ValueError("run 1 broke")
+        finished.append(run_index)
+
+    with pytest.raises(ValueError, match="run 1 broke"):
+        execute_runs(spec, 0, range(3), on_run_done=on_run_done)
+    assert sorted(finished) == [0, 2]
+
+
+@pytest.mark.parametrize("workers, batch", [(1, 3), (2, 0)])
+def test_run_experiment_batched_equals_unbatched(workers, batch):
+    from motionlearn.runner import run_experiment
+
+    spec = ExperimentSpec.model_validate({"protocol": "nn-capacity", "runs": 3, "seed": 5,
+                                          "set": {k: v for k, v in SMALL.items() if k != "network.hidden"}})
+    plain = run_experiment(spec, workers=1)
+    done = []
+    together = run_experiment(spec, workers=workers, batch=batch, on_run_done=lambda d, t: done.append((d, t)))
+    assert together.summary == plain.summary
+    assert sorted(together.results) == sorted(plain.results) and len(plain.results) == 4 * 3  # 4 cells x 3 runs
+    for key in plain.results:
+        _same(together.results[key], plain.results[key])
+    assert done[-1] == (12, 12)
