@@ -81,3 +81,20 @@ def test_run_experiment_batched_equals_unbatched(workers, batch):
     for key in plain.results:
         _same(together.results[key], plain.results[key])
     assert done[-1] == (12, 12)
+
+
+def test_cli_run_batch_prints_the_same_results():
+    import json
+
+    from typer.testing import CliRunner
+
+    from motionlearn.cli import app
+
+    args = ["run", "nn-independent", "--runs", "2", "--workers", "1", "--json",
+            *[f"--set={k}={json.dumps(v) if isinstance(v, list) else v}" for k, v in SMALL.items()]]
+    plain = CliRunner().invoke(app, args)
+    together = CliRunner().invoke(app, [*args, "--batch", "0"])
+    assert plain.exit_code == 0 and together.exit_code == 0, plain.output + together.output
+    assert json.loads(together.stdout)["summary"] == json.loads(plain.stdout)["summary"]
+    bad = CliRunner().invoke(app, [*args, "--batch", "-1"])
+    assert bad.exit_code == 2 and "--batch" in bad.output
