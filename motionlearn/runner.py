@@ -10,9 +10,9 @@ import functools
 import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 from motionlearn.protocols.base import Cell, ProgressFn, RunResult, execute_run, plan, summarize
 from motionlearn.spec import ExperimentSpec
@@ -40,11 +40,14 @@ def _run_task(spec_json: str, cell_index: int, run_index: int) -> tuple[int, int
     return cell_index, run_index, result, time.perf_counter() - start
 
 
-def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...]) -> tuple[int, dict[int, RunResult]]:
+def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...],
+                    finished: Any = None) -> tuple[int, dict[int, RunResult]]:
+    """``finished``: a queue that gets ``(cell_index, run_index)`` as each run ends (progress)."""
     from motionlearn.batched import execute_runs
 
     spec, cells = _plan_cached(spec_json)
-    return cell_index, execute_runs(spec, cell_index, run_indices, cells=cells)
+    on_run_done = None if finished is None else (lambda run_index, _result: finished.put((cell_index, run_index)))
+    return cell_index, execute_runs(spec, cell_index, run_indices, cells=cells, on_run_done=on_run_done)
 
 
 def _init_worker() -> None:
@@ -117,19 +120,34 @@ def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: i
     spec_json = spec.model_dump_json()
     workers = min(workers, len(chunks))
     if workers <= 1:
-        outputs = (_run_batch_task(spec_json, c, runs) for c, runs in chunks)
-        for cell_index, by_run in outputs:
+        ended = []
+
+        class _Finished:  # the queue's put() in this process: report each run as it ends
+            @staticmethod
+            def put(item: tuple[int, int]) -> None:
+                ended.append(item)
+                if on_run_done:
+                    on_run_done(len(ended), total)
+
+        for c, runs in chunks:
+            cell_index, by_run = _run_batch_task(spec_json, c, runs, _Finished)
             results.update({(cell_index, r): res for r, res in by_run.items()})
-            if on_run_done:
-                on_run_done(len(results), total)
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
-            futures = [pool.submit(_run_batch_task, spec_json, c, runs) for c, runs in chunks]
-            for fut in as_completed(futures):
-                cell_index, by_run = fut.result()
-                results.update({(cell_index, r): res for r, res in by_run.items()})
-                if on_run_done:
-                    on_run_done(len(results), total)
+        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                                           initializer=_init_worker) as pool:
+            finished = manager.Queue()  # runs end one by one inside a batch: the bar follows them
+            pending = {pool.submit(_run_batch_task, spec_json, c, runs, finished) for c, runs in chunks}
+            ended = 0
+            while pending:
+                done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                while not finished.empty():
+                    finished.get()
+                    ended += 1
+                    if on_run_done:
+                        on_run_done(ended, total)
+                for fut in done:
+                    cell_index, by_run = fut.result()
+                    results.update({(cell_index, r): res for r, res in by_run.items()})
     summary = summarize(spec, results, cells)
     return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)

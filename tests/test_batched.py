@@ -80,7 +80,7 @@ def test_run_experiment_batched_equals_unbatched(workers, batch):
     assert sorted(together.results) == sorted(plain.results) and len(plain.results) == 4 * 3  # 4 cells x 3 runs
     for key in plain.results:
         _same(together.results[key], plain.results[key])
-    assert done[-1] == (12, 12)
+    assert done == [(i, 12) for i in range(1, 13)]  # run by run, not batch by batch
 
 
 def test_cli_run_batch_prints_the_same_results():
