@@ -101,7 +101,7 @@ class Probe:
         probe = self
 
         def wrapper(state, inputs, upstream, targets, spec):
-            if precision != "float64":  # a NetworkSpec field once the lead adds it; set on a copy until then
+            if precision != "float64":  # the option, on a copy of the run's spec
                 spec = spec.model_copy(update={"precision": precision})
             before = (state.params.copy(), state.velocity.copy()) if probe.dump else None
             w0, c0 = time.perf_counter(), time.process_time()
