@@ -483,8 +483,9 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
             lines += [f"_figures failed: {_md(e.figure_error)}_", ""]
         per_cell = run_seconds_by_cell(e)
         lines += [
-            f"Experiment `{e.experiment_id}`: {e.status}, created {e.created_at or '-'}, finished "
-            f"{e.finished_at or '-'}, wall time {_seconds(e.wall_seconds)}"
+            (f"Experiment `{e.experiment_id}`: {e.status}, created {e.created_at or '-'}, finished "
+             f"{e.finished_at or '-'}, wall time {_seconds(e.wall_seconds)}" if e.experiment_id is not None
+             else f"Run on this machine's process pool (not stored): {e.status}, wall time {_seconds(e.wall_seconds)}")
             + (" (reused: computed by an earlier invocation)" if e.reused else "") + ".",
             "",
             "Run time per cell (each run's own wall time in its task): "

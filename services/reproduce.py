@@ -345,8 +345,33 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
     return finished
 
 
+def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: int,
+                      out: Callable[[str], None] = print) -> list[ExperimentEntry]:
+    """Each experiment on this machine's process pool (``runner.run_experiment``), in turn."""
+    from motionlearn.report import make_entry
+    from motionlearn.runner import run_experiment
+
+    entries = []
+    for i, spec in enumerate(specs):
+        head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
+        out(f"{head}: {planned_runs(spec)} runs on this machine" + (f", batches of {batch or 'runs / processes'}"
+                                                                     if batch != 1 else ""))
+        last = [time.monotonic()]
+
+        def on_run_done(done: int, total: int, head: str = head) -> None:
+            if done == total or time.monotonic() - last[0] >= LOG_EVERY_SECONDS:
+                last[0] = time.monotonic()
+                out(f"{head}: {done}/{total} runs done")
+
+        outcome = run_experiment(spec, workers=workers, batch=batch, on_run_done=on_run_done)
+        out(f"{head}: succeeded, {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
+        entries.append(make_entry(spec, outcome.results, experiment_id=None, status="succeeded",
+                                  wall_seconds=outcome.wall_seconds, reused=False))
+    return entries
+
+
 def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], server: str | None, out: Path,
-                 retry_failed: bool, all_protocols: bool) -> str:
+                 retry_failed: bool, all_protocols: bool, local: bool = False, batch: int = 1) -> str:
     words = ["motionlearn", "reproduce", "--runs", str(runs), "--seed", str(seed)]
     if not all_protocols:
         words += ["--protocols", *protocols]
@@ -357,6 +382,10 @@ def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], se
     words += ["--out", str(out)]
     if retry_failed:
         words.append("--retry-failed")
+    if local:
+        words.append("--local")
+    if batch != 1:
+        words += ["--batch", str(batch)]
     return shlex.join(words)
 
 
@@ -385,6 +414,10 @@ def reproduce(
                                          "report drew from the same finished experiment are kept)")] = False,
     token: Annotated[Optional[str], typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", show_default=False,
                                                  help="bearer token, if the server requires one")] = None,
+    local: Annotated[bool, typer.Option("--local", help="run on this machine's process pool instead of a service "
+                                        "(motionlearn run's runner; nothing stored, so not resumable)")] = False,
+    batch: Annotated[int, typer.Option("--batch", min=0, help="with --local: runs of a cell trained together in "
+                                       "one process (same results; 0: runs / processes)")] = 1,
 ) -> None:
     """Run the whole source study (every protocol of MODEL.md section 5) and write OUT/REPORT.md.
 
@@ -417,6 +450,10 @@ def reproduce(
         fail(f"--set {exc.path}: {exc.message}", 2)
     except ReproduceError as exc:
         fail(str(exc), 2)
+    if local and server:
+        fail("--local runs on this machine: give it without --server", 2)
+    if batch != 1 and not local:
+        fail("--batch needs --local (the service's worker runs one run per Ray task)", 2)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     total = sum(planned_runs(s) for s in specs)
@@ -436,14 +473,20 @@ def reproduce(
     # SIGTERM / SIGHUP end the command like Ctrl-C, so the embedded service is still stopped gracefully
     previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        with service() as url, Client(url, token, timeout=60.0) as client:
-            client.health()
-            finished = run_study(client, specs, retry_failed=retry_failed, console=err, out=say)
-            with err.status("fetching the runs' results (and artifacts)", spinner="dots"):
-                for spec, info, reused in finished:
-                    entries.append(fetch_entry(client, spec, info, reused))
-                    failed = failed or info["status"] != "succeeded"
+        if local:
+            entries = run_study_locally(specs, num_cpus, batch, say)
+        else:
+            with service() as url, Client(url, token, timeout=60.0) as client:
+                client.health()
+                finished = run_study(client, specs, retry_failed=retry_failed, console=err, out=say)
+                with err.status("fetching the runs' results (and artifacts)", spinner="dots"):
+                    for spec, info, reused in finished:
+                        entries.append(fetch_entry(client, spec, info, reused))
+                        failed = failed or info["status"] != "succeeded"
     except KeyboardInterrupt:
+        if local:
+            say("interrupted: a --local study keeps nothing; without --local the service keeps finished experiments")
+            raise typer.Exit(130) from None
         say("interrupted: the experiments already submitted are kept; run the same command again to resume")
         raise typer.Exit(130) from None
     except ApiError as exc:
@@ -459,8 +502,10 @@ def reproduce(
 
     meta = {
         "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
-                                all_protocols=not protocols and not more_names),
-        "service": server or f"embedded (motionlearn serve, data in {out / 'data'})",
+                                all_protocols=not protocols and not more_names, local=local, batch=batch),
+        "service": ("none: this machine's process pool (--local"
+                    + (f", --batch {batch})" if batch != 1 else ")") if local
+                    else server or f"embedded (motionlearn serve, data in {out / 'data'})"),
         "runs": runs,
         "seed": seed,
         "set": overrides,
@@ -471,7 +516,7 @@ def reproduce(
     with err.status("drawing the figures and writing the report", spinner="dots"):
         report, data = write_report(entries, out, meta, environment(ROOT), reuse=not redraw)
     for entry in entries:
-        typer.echo(f"{entry.protocol}\t{entry.experiment_id}\t{entry.status}\t"
+        typer.echo(f"{entry.protocol}\t{entry.experiment_id or 'local'}\t{entry.status}\t"
                    f"{'reused' if entry.reused else 'computed'}\t"
                    f"{entry.wall_seconds if entry.wall_seconds is not None else float('nan'):.1f} s")
     say(f"report: {report} ({sum(len(e.figures) for e in entries)} figures), numbers: {data}; "

@@ -160,3 +160,32 @@ def test_whole_study_then_resume(service, tmp_path):
     assert service.http.get("/experiments", params={"limit": 1}).json()["total"] == total
     assert again["protocols"]["nn-seeded"]["rows"] == doc["protocols"]["nn-seeded"]["rows"]
     assert elapsed < 20, f"the resumed invocation took {elapsed:.1f} s"
+
+
+def test_local_study_with_batches_equals_the_library(tmp_path):
+    """--local --batch: protocols on this machine's pool, runs of a cell trained together; the report's
+    numbers are run_experiment's, run by run (the service's equal those too: the test above)."""
+    from motionlearn.runner import run_experiment
+
+    out = tmp_path / "local"
+    names = ["haea-convergence", "nn-dependent", "nn-seeded"]
+    result = invoke("--runs", "2", "--local", "--batch", "0", "--out", str(out), "--protocols", *names,
+                    "--set", *SMOKE)
+    assert result.exit_code == 0, result.output
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["protocols"]) == set(names)
+    assert doc["invocation"]["command"].endswith("--local --batch 0")
+    for spec in rep.study_specs(names, 2, 0, parse_set_args(SMOKE)):
+        expected = run_experiment(spec, workers=1).summary["rows"]
+        rows = doc["protocols"][spec.protocol]["rows"]
+        assert len(rows) == len(expected) > 0
+        for got, want in zip(rows, expected):
+            assert {m: st["values"] for m, st in got["metrics"].items()} == {
+                m: [None if v is None or not math.isfinite(v) else v for v in st["values"]]
+                for m, st in want["metrics"].items()}
+    report = (out / "REPORT.md").read_text()
+    assert "## nn-seeded" in report and "Run on this machine's process pool" in report and "`None`" not in report
+    bad = invoke("--local", "--server", "http://127.0.0.1:9", "--out", str(out))
+    assert bad.exit_code == 2 and "--local" in bad.output
+    bad = invoke("--batch", "2", "--out", str(out))
+    assert bad.exit_code == 2 and "--batch needs --local" in bad.output
