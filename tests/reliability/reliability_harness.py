@@ -65,6 +65,21 @@ def wait_until(predicate: Callable[[], Any], timeout: float, interval: float = 0
         time.sleep(interval)
 
 
+def write_locked(db_path: Path) -> bool:
+    """Some connection holds the database's write lock right now (a zero-timeout BEGIN IMMEDIATE fails)."""
+    conn = sqlite3.connect(db_path, timeout=0, isolation_level=None)
+    try:
+        conn.execute("BEGIN IMMEDIATE")
+        conn.execute("ROLLBACK")
+        return False
+    except sqlite3.OperationalError as exc:
+        if "locked" in str(exc) or "busy" in str(exc):
+            return True
+        raise
+    finally:
+        conn.close()
+
+
 def base_env(**extra: str) -> dict[str, str]:
     """The environment of a service process: ours without MOTIONLEARN_*/RAY_ADDRESS, the project importable."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
@@ -115,6 +130,20 @@ class Proc:
 
     def thaw(self) -> None:
         os.kill(self.pid, signal.SIGCONT)
+
+    def freeze_between_writes(self, db_path: Path, tries: int = 500) -> int:
+        """SIGSTOP at a moment this process holds no SQLite write lock; the number of tries it took.
+
+        A process stopped inside a write transaction keeps the database's write lock until it runs
+        again or dies, so every other writer (the rescuing worker's claim too) waits for it: a hung
+        worker that is hung *between* writes is the case the lease covers (docs/reliability.md)."""
+        for attempt in range(1, tries + 1):
+            self.freeze()
+            if not write_locked(db_path):
+                return attempt
+            self.thaw()
+            time.sleep(0.01)
+        raise AssertionError(f"{self.name} held the write lock at each of {tries} freezes")
 
     def stop(self, timeout: float = 20.0) -> int | None:
         """SIGTERM, wait, then SIGKILL; finally the process group it led (its children), by its id."""

@@ -34,7 +34,7 @@ def test_a_hung_worker_loses_its_lease_and_its_late_writes_are_fenced(make_servi
     (run,) = store.list_runs(experiment_id)
     rh.wait_until(lambda: (store.get_run(run.id).progress or {}).get("done", 0) >= 3, 60, what="progress")
 
-    hung.freeze()                                    # no more heartbeats from here on
+    freezes = hung.freeze_between_writes(service.db_path)   # no more heartbeats from here on
     frozen_at = time.time()
     lease_end = store.get_run(run.id).lease_expires_at.timestamp()
     assert 0 < lease_end - frozen_at <= lease + 0.1  # the lease runs out lease_seconds after the last heartbeat
@@ -63,6 +63,7 @@ def test_a_hung_worker_loses_its_lease_and_its_late_writes_are_fenced(make_servi
     rh.record("hung_worker", lease_seconds=lease, seconds_frozen_until_taken_over=round(taken_at - frozen_at, 2),
               seconds_after_lease_end=round(taken_at - lease_end, 2),
               seconds_after_rescuer_ready=round(taken_at - max(lease_end, ready_at), 2), late_writes_refused=len(late),
+              freezes_until_no_write_lock=freezes,
               result_rows=1, resumed_from=result.metrics["resumed_from"])
 
 
