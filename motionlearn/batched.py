@@ -18,11 +18,11 @@ in their threads. Threads share one core: use one process per core (``runner``).
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 from motionlearn import backprop
 from motionlearn.backprop import NetworkState, TrainReport
-from motionlearn.protocols.base import Cell, RunResult, execute_run, plan
+from motionlearn.protocols.base import Cell, ProgressFn, RunResult, execute_run, plan
 from motionlearn.spec import ExperimentSpec, NetworkSpec
 
 
@@ -91,26 +91,37 @@ def execute_runs(
     cells: list[Cell] | None = None,
     on_run_done: Callable[[int, RunResult], None] | None = None,
     stats: dict[str, int] | None = None,
+    progress: Mapping[int, ProgressFn] | None = None,
+    checkpoints: Mapping[int, bytes | None] | None = None,
+    save_checkpoint: Mapping[int, Callable[[bytes], None]] | None = None,
+    errors: dict[int, BaseException] | None = None,
 ) -> dict[int, RunResult]:
     """``{run_index: execute_run(spec, cell_index, run_index)}``, the runs trained together.
 
-    An exception in any run is raised here once every other run has finished. ``stats`` (if given)
-    receives ``engine_calls``: the train calls that went through the shared engine.
+    ``progress``, ``checkpoints``, ``save_checkpoint``: per run index, what ``execute_run`` takes
+    for one run (a run resumed from a checkpoint trains beside fresh ones). An exception in a run
+    is raised here once every other run has finished; with ``errors`` given it is put there
+    instead (run index -> exception) and the other runs' results are returned. ``stats`` (if
+    given) receives ``engine_calls``: the train calls that went through the shared engine.
     """
     cells = cells if cells is not None else plan(spec)
     cfg = cells[cell_index].config
     shared = SharedTrainer(cfg.network, cfg.robot.joints)
     results: dict[int, RunResult] = {}
-    errors: list[BaseException] = []
+    failed: dict[int, BaseException] = {}
+    progress, checkpoints, save_checkpoint = progress or {}, checkpoints or {}, save_checkpoint or {}
 
     def one(run_index: int) -> None:
         try:
-            result = execute_run(spec, cell_index, run_index, cells=cells, train_fn=shared.train)
+            result = execute_run(spec, cell_index, run_index, cells=cells, train_fn=shared.train,
+                                 progress=progress.get(run_index), checkpoint=checkpoints.get(run_index),
+                                 save_checkpoint=save_checkpoint.get(run_index))
             results[run_index] = result
             if on_run_done is not None:
                 on_run_done(run_index, result)
         except BaseException as exc:  # reported after the others finish
-            errors.append(exc)
+            results.pop(run_index, None)
+            failed[run_index] = exc
         finally:
             shared.leave()
 
@@ -128,6 +139,8 @@ def execute_runs(
             thread.join()
     if stats is not None:
         stats["engine_calls"] = shared.calls
-    if errors:
-        raise errors[0]
-    return {r: results[r] for r in run_indices}
+    if errors is not None:
+        errors.update(failed)
+    elif failed:
+        raise failed[min(failed)]
+    return {r: results[r] for r in run_indices if r in results}

@@ -132,6 +132,12 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
         signal.signal(signal.SIGTERM, previous)
 
 
+BatchRunsOpt = Annotated[Optional[int], typer.Option(
+    "--batch-runs", min=0, show_default=False,
+    help="runs of one cell a Ray task trains together (the same results; default MOTIONLEARN_BATCH_RUNS, "
+         "else 1: a task per run; 0: runs / cluster CPUs)")]
+
+
 def serve(
     host: HostOpt = None,
     port: PortOpt = None,
@@ -141,10 +147,12 @@ def serve(
                                          help="run the queue worker and a local Ray in this process")] = True,
     num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the local Ray (default: all)",
                                                     show_default=False)] = None,
+    batch_runs: BatchRunsOpt = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "info",
 ) -> None:
     """Run the whole service in this process: database upgrade, local Ray + queue worker, and the API."""
-    settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url, ray_num_cpus=num_cpus)
+    settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url, ray_num_cpus=num_cpus,
+                         batch_runs=batch_runs)
     _logging(log_level)
     store = _open_store(settings, upgrade=True)
     stop = thread = None
@@ -203,6 +211,7 @@ def worker(
                            "(default: RAY_ADDRESS, else a local Ray)", show_default=False)] = None,
     num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of a local Ray (default: all)",
                                                     show_default=False)] = None,
+    batch_runs: BatchRunsOpt = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "info",
 ) -> None:
     """Run the queue worker only: lease queued runs and execute them on Ray until Ctrl-C / SIGTERM."""
@@ -212,7 +221,7 @@ def worker(
     from services.worker.ray_runner import connect
 
     settings = _settings(data_dir=data_dir, database_url=database_url, ray_address=ray_address,
-                         ray_num_cpus=num_cpus)
+                         ray_num_cpus=num_cpus, batch_runs=batch_runs)
     _logging(log_level)
     store = _open_store(settings, upgrade=False)
     queue_worker = QueueWorker(store, settings)

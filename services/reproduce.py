@@ -146,7 +146,7 @@ def _tail(path: Path, lines: int = 30) -> str:
 
 @contextmanager
 def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None,
-                     say: Callable[[str], None] = lambda _: None) -> Iterator[str]:
+                     say: Callable[[str], None] = lambda _: None, batch_runs: int = 1) -> Iterator[str]:
     """``motionlearn serve`` in a subprocess on a free loopback port (data in ``data_dir``); yields its URL.
 
     Its own session, so that a Ctrl-C here reaches it once, from us: it stops gracefully and hands its
@@ -161,6 +161,7 @@ def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None
            "--data-dir", str(data_dir), "--log-level", "warning"]
     if num_cpus:
         cmd += ["--num-cpus", str(num_cpus)]
+    cmd += ["--batch-runs", str(batch_runs)]
     env = {k: v for k, v in os.environ.items() if k not in ("MOTIONLEARN_DATABASE_URL", "MOTIONLEARN_DATA_DIR")}
     env.setdefault("RAY_AUTH_MODE", "disabled")
     env.setdefault("RAY_USAGE_STATS_ENABLED", "0")
@@ -416,8 +417,9 @@ def reproduce(
                                                  help="bearer token, if the server requires one")] = None,
     local: Annotated[bool, typer.Option("--local", help="run on this machine's process pool instead of a service "
                                         "(motionlearn run's runner; nothing stored, so not resumable)")] = False,
-    batch: Annotated[int, typer.Option("--batch", min=0, help="with --local: runs of a cell trained together in "
-                                       "one process (same results; 0: runs / processes)")] = 1,
+    batch: Annotated[int, typer.Option("--batch", min=0, help="runs of a cell trained together in one process "
+                                       "(same results; 0: runs / processes): --local's pool, or the embedded "
+                                       "service's worker (its --batch-runs); a --server's worker has its own")] = 1,
 ) -> None:
     """Run the whole source study (every protocol of MODEL.md section 5) and write OUT/REPORT.md.
 
@@ -452,8 +454,9 @@ def reproduce(
         fail(str(exc), 2)
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
-    if batch != 1 and not local:
-        fail("--batch needs --local (the service's worker runs one run per Ray task)", 2)
+    if batch != 1 and server:
+        fail("--batch applies to --local and to the embedded service; a --server's worker batches as its "
+             "MOTIONLEARN_BATCH_RUNS says", 2)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     total = sum(planned_runs(s) for s in specs)
@@ -465,7 +468,7 @@ def reproduce(
         if server:
             yield server
         else:
-            with embedded_service(out / "data", out / "serve.log", num_cpus, say) as url:
+            with embedded_service(out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
                 yield url
 
     entries = []
@@ -505,7 +508,8 @@ def reproduce(
                                 all_protocols=not protocols and not more_names, local=local, batch=batch),
         "service": ("none: this machine's process pool (--local"
                     + (f", --batch {batch})" if batch != 1 else ")") if local
-                    else server or f"embedded (motionlearn serve, data in {out / 'data'})"),
+                    else server or f"embedded (motionlearn serve, data in {out / 'data'}"
+                    + (f", --batch-runs {batch})" if batch != 1 else ")")),
         "runs": runs,
         "seed": seed,
         "set": overrides,

@@ -25,6 +25,9 @@ class Settings(BaseSettings):
     max_attempts: int = 3
     retry_backoff_seconds: float = 2.0
     poll_seconds: float = 0.5
+    batch_runs: int = Field(1, ge=0, description="runs of one cell a Ray task trains together (motionlearn.batched: "
+                                                 "the same results, fuller SIMD lanes); 1: a task per run; "
+                                                 "0: ceil(runs / cluster CPUs)")
 
     # protective limits of one submitted experiment (services/limits.py; 0 switches a check off, but the body's)
     max_body_bytes: int = Field(1 << 20, gt=0, description="request body size (413 above)")

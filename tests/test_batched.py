@@ -67,6 +67,45 @@ def test_an_error_in_one_run_is_raised_after_the_others_finish():
     assert sorted(finished) == [0, 2]
 
 
+def test_errors_dict_keeps_the_other_runs_results():
+    spec = ExperimentSpec.model_validate({"protocol": "nn-independent", "runs": 3, "seed": 1, "set": SMALL})
+
+    def on_run_done(run_index, result):
+        if run_index == 1:
+            raise ValueError("run 1 broke")
+
+    errors = {}
+    results = execute_runs(spec, 0, range(3), on_run_done=on_run_done, errors=errors)
+    assert sorted(results) == [0, 2] and list(errors) == [1]
+    assert isinstance(errors[1], ValueError)
+    for r in (0, 2):
+        _same(results[r], execute_run(spec, 0, r))
+
+
+def test_each_run_resumes_from_its_own_checkpoint_beside_fresh_ones():
+    """Per-run progress, checkpoints and saves: run 1 resumes mid-way, runs 0 and 2 start fresh, and
+    all three end as the uninterrupted runs alone."""
+    spec = ExperimentSpec.model_validate({"protocol": "nn-seeded", "runs": 3, "seed": 4, "set": SMALL})
+    cells = plan(spec)
+    saved = []
+    alone = {r: execute_run(spec, 0, r, cells=cells, save_checkpoint=saved.append if r == 1 else None)
+             for r in range(3)}
+    assert len(saved) >= 3
+    progress = {r: [] for r in range(3)}
+    saves = {r: [] for r in range(3)}
+    results = execute_runs(
+        spec, 0, range(3), cells=cells, checkpoints={1: saved[len(saved) // 2]},
+        progress={r: (lambda d, t, info, r=r: progress[r].append(d)) for r in range(3)},
+        save_checkpoint={r: saves[r].append for r in range(3)},
+    )
+    for r in range(3):
+        _same(results[r], alone[r])
+        assert progress[r] and saves[r]
+    assert len(saves[1]) < len(saved)                      # run 1 went on from the middle
+    assert saves[1][-1] == saved[-1]                       # ...to the same last state
+    assert progress[1][0] > progress[0][0]
+
+
 @pytest.mark.parametrize("workers, batch", [(1, 3), (2, 0)])
 def test_run_experiment_batched_equals_unbatched(workers, batch):
     from motionlearn.runner import run_experiment

@@ -39,23 +39,26 @@ def spec(runs: int) -> ExperimentSpec:
     return ExperimentSpec(protocol=PROTOCOL, runs=runs)
 
 
-def drain(store: SqlAlchemyStore, owner: str, start: threading.Event | None = None) -> list[tuple[str, int]]:
-    """Claim and complete runs until the queue is empty; the (run_id, attempt) pairs claimed."""
+def drain(store: SqlAlchemyStore, owner: str, start: threading.Event | None = None,
+          batch: int = 1) -> list[tuple[str, int]]:
+    """Claim (``batch`` at a time) and complete runs until the queue is empty; the (run_id, attempt) pairs."""
     if start is not None:
         start.wait()
     got = []
-    while (claim := store.claim_run(owner, 30)) is not None:
-        got.append((claim.run_id, claim.attempt))
-        store.complete_run(claim, RunResult(metrics={"x": 1.0}), 0.0)
+    while claims := store.claim_runs(owner, 30, batch):
+        assert len({(c.experiment_id, c.cell_index) for c in claims}) == 1   # a batch: one cell
+        for claim in claims:
+            got.append((claim.run_id, claim.attempt))
+            store.complete_run(claim, RunResult(metrics={"x": 1.0}), 0.0)
     return got
 
 
-def _drain_in_process(url: str, owner: str, barrier, out) -> None:
+def _drain_in_process(url: str, owner: str, barrier, out, batch: int = 1) -> None:
     """A separate process with its own engine (spawned: nothing inherited from the parent's pool)."""
     store = SqlAlchemyStore(url)
     try:
         barrier.wait(timeout=60)
-        out.put((owner, drain(store, owner)))
+        out.put((owner, drain(store, owner, batch=batch)))
     finally:
         store.close()
 
@@ -77,16 +80,43 @@ def test_claim_order_and_lease(store):
     assert store.claim_run("w", 30) is None
 
 
-def test_concurrent_claimers_threads_and_processes(url, store):
+def test_claim_runs_takes_a_batch_of_one_cell(store):
+    first, _ = store.create_experiment(spec(runs=3), 2)
+    later, _ = store.create_experiment(spec(runs=2), 1)
+
+    def where(claims):
+        return [(c.experiment_id, c.cell_index, c.run_index) for c in claims]
+
+    with pytest.raises(ValueError, match="limit"):
+        store.claim_runs("w", 30, 0)
+    a = store.claim_runs("w", 30, 2)
+    assert where(a) == [(first.id, 0, 0), (first.id, 0, 1)]
+    assert a[0].lease_expires_at == a[1].lease_expires_at and a[0].spec == a[1].spec == spec(runs=3)
+    assert all(store.get_run(c.run_id).status == RUNNING and store.get_run(c.run_id).owner == "w" for c in a)
+    assert where(store.claim_runs("w", 30, 5)) == [(first.id, 0, 2)]         # never past the cell
+    # a run backing off is not a batch-mate; filters pick the experiment and cell of the first one too
+    b = store.claim_runs("w", 30, 1, experiment_id=first.id, cell_index=1)
+    assert where(b) == [(first.id, 1, 0)]
+    assert store.fail_run(b[0], "crash", retry_delay=30.0) == QUEUED
+    assert store.claim_runs("w", 30, 5, experiment_id=later.id, cell_index=1) == []
+    assert where(store.claim_runs("w", 30, 5, experiment_id=first.id)) == [(first.id, 1, 1), (first.id, 1, 2)]
+    c = store.claim_runs("w", 30, 5)
+    assert where(c) == [(later.id, 0, 0), (later.id, 0, 1)] and all(x.attempt == 1 for x in c)
+    assert store.claim_runs("w", 30, 5) == []   # only the backing-off run is left
+    assert store.get_experiment(first.id).status == RUNNING
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_concurrent_claimers_threads_and_processes(url, store, batch):
     info, _ = store.create_experiment(spec(runs=50), 4)  # 200 runs
     ctx = multiprocessing.get_context("spawn")
     barrier, out = ctx.Barrier(3), ctx.Queue()
-    procs = [ctx.Process(target=_drain_in_process, args=(url, f"proc{i}", barrier, out)) for i in range(2)]
+    procs = [ctx.Process(target=_drain_in_process, args=(url, f"proc{i}", barrier, out, batch)) for i in range(2)]
     for p in procs:
         p.start()
     start = threading.Event()
     results: dict[str, list[tuple[str, int]]] = {}
-    threads = [threading.Thread(target=lambda o=f"thread{i}": results.__setitem__(o, drain(store, o, start)))
+    threads = [threading.Thread(target=lambda o=f"thread{i}": results.__setitem__(o, drain(store, o, start, batch)))
                for i in range(8)]
     for t in threads:
         t.start()

@@ -257,6 +257,134 @@ def test_graceful_stop_hands_the_run_back_and_the_next_attempt_resumes(worker, s
     assert metrics["resumed_from"] + metrics["steps"] == 60
 
 
+# ------------------------------------------------------------------ batches: several runs of a cell in one task
+
+SMALL_NN = {"robot.joints": 2, "training.size": 4, "network.max_iterations": 400, "training.test_targets": 5,
+            "network.hidden": [4, 4]}
+
+
+@pytest.fixture(scope="module")
+def batch_settings(tmp_path_factory):
+    return make_settings(tmp_path_factory.mktemp("batchdb"), lease_seconds=2.0, batch_runs=0)
+
+
+@pytest.fixture(scope="module")
+def batch_store(batch_settings):
+    from services.store.migrate import upgrade
+    from services.store.sqlalchemy_store import SqlAlchemyStore
+
+    upgrade(batch_settings.db_url)
+    store = SqlAlchemyStore(batch_settings.db_url)
+    yield store
+    store.close()
+
+
+@pytest.mark.parametrize("batch_runs", [0, 3])
+def test_batched_tasks_store_what_each_run_gives_alone(ray_cluster, batch_settings, batch_store, batch_runs):
+    settings = batch_settings.model_copy(update={"batch_runs": batch_runs})
+    worker = QueueWorker(batch_store, settings)
+    nn_spec, nn_info = submit(batch_store, settings, protocol="nn-seeded", runs=3, seed=21, set=SMALL_NN)
+    poison_spec, poison_info = submit(batch_store, settings, protocol="_test-poison", runs=5, seed=22)
+    assert worker.run_until_idle(timeout=600)   # the first batch tasks compile the engine's kernels
+    assert worker.in_flight == 0
+    # 10 run attempts (3 nn, 5 poison, 2 retries of poison run 0). Tasks: 0 gives ceil(runs / 2 CPUs) runs
+    # each (nn [0 1] [2], poison [0 1 2] [3 4]), 3 gives 3 each (nn [0 1 2]); a retry goes alone, or with
+    # batch-mates still queued when it is back
+    assert worker.tasks_submitted <= {0: 2 + 2 + 2, 3: 1 + 2 + 2}[batch_runs]
+    for spec, info in ((nn_spec, nn_info), (poison_spec, poison_info)):
+        for run in batch_store.list_runs(info.id):
+            if spec.protocol == "_test-poison" and run.run_index == 0:   # fails alone, the others succeed
+                assert run.status == FAILED and run.attempt == settings.max_attempts
+                assert "RuntimeError: poison run cell=0 run=0" in run.error
+                continue
+            assert run.status == SUCCEEDED and run.attempt == 1, run
+            direct = execute_run(spec, run.cell_index, run.run_index)
+            assert canonical(batch_store.get_result(run.id).result.to_json()) == canonical(direct.to_json())
+            for name, data in direct.artifacts.items():
+                assert batch_store.get_artifact(run.id, name)[0] == data   # the weights, byte for byte
+    assert batch_store.get_experiment(nn_info.id).status == SUCCEEDED
+
+
+def _sql(settings, query, *params):
+    import sqlite3
+
+    conn = sqlite3.connect(settings.db_url.removeprefix("sqlite:///"), timeout=30)
+    try:
+        with conn:
+            return conn.execute(query, params).fetchall()
+    finally:
+        conn.close()
+
+
+def test_a_run_that_loses_its_lease_leaves_its_batch_mates_running(ray_cluster, batch_settings, batch_store):
+    worker = QueueWorker(batch_store, batch_settings.model_copy(update={"batch_runs": 2}))
+    spec, info = submit(batch_store, batch_settings, protocol="_test-sleep", runs=2, seed=31,
+                        set={"sim.t": 3.0, "sim.dt": 0.05})
+    thread, stop = worker.start_in_thread()
+    try:
+        runs = wait_until(lambda: (rs := batch_store.list_runs(info.id)) and all(
+            (r.progress or {}).get("done", 0) >= 5 for r in rs) and rs, 90, what="both runs of the batch going")
+        assert worker.tasks_submitted == 1 and worker.in_flight == 2
+        lost, mate = runs[1], runs[0]
+        _sql(batch_settings, "UPDATE runs SET owner = 'someone-else' WHERE id = ?", lost.id)   # its lease is gone
+        wait_until(lambda: worker.in_flight == 1, 10, what="the worker to let the lost run go")
+        done = wait_until(lambda: (r := batch_store.get_run(mate.id)).status == SUCCEEDED and r, 30,
+                          what="the batch-mate to finish in the same task")
+        assert done.attempt == 1 and batch_store.get_result(mate.id).result.metrics == {"resumed_from": 0.0,
+                                                                                        "steps": 60.0}
+        # nothing more is written for the lost attempt; its lease (2 s) runs out and the worker takes the
+        # run again (attempt 2), resuming from the checkpoint attempt 1 had stored
+        again = wait_until(lambda: (r := batch_store.get_run(lost.id)).status == SUCCEEDED and r, 60,
+                           what="the lost run to be requeued and finished")
+    finally:
+        stop.set()
+        thread.join(10)
+    assert not thread.is_alive()
+    assert again.attempt == 2 and again.owner == worker.owner
+    metrics = batch_store.get_result(lost.id).result.metrics
+    assert metrics["resumed_from"] >= 5 and metrics["resumed_from"] + metrics["steps"] == 60
+    assert _sql(batch_settings, "SELECT count(*) FROM run_results WHERE run_id IN (?, ?)", lost.id, mate.id) == [(2,)]
+
+
+def test_cancel_and_graceful_stop_end_a_batch_task(ray_cluster, batch_settings, batch_store, touch_dir):
+    worker = QueueWorker(batch_store, batch_settings)   # batch_runs 0: 3 runs / 2 CPUs -> tasks of 2 and 1
+    spec, info = submit(batch_store, batch_settings, protocol="_test-sleep", runs=3, seed=78,
+                        set={"sim.t": 30.0, "sim.dt": 0.1})
+    thread, stop = worker.start_in_thread()
+    try:
+        wait_until(lambda: sum(bool(r.progress) for r in batch_store.list_runs(info.id)) == 3, 90,
+                   what="three runs in flight in two tasks")
+        assert worker.tasks_submitted == 2 and worker.in_flight == 3
+        batch_store.cancel_experiment(info.id)
+        wait_until(lambda: worker.in_flight == 0, 10, what="the worker to drop the cancelled runs")
+        touched = sorted(touch_dir.glob("78-*"))
+        assert len(touched) == 3
+
+        def stopped_changing():
+            before = {p.name: p.read_text() for p in touched}
+            time.sleep(0.6)
+            return before if {p.name: p.read_text() for p in touched} == before else None
+
+        steps = wait_until(stopped_changing, 5, interval=0, what="the cancelled tasks to stop")
+        assert all(int(v or 0) < 300 for v in steps.values()), steps
+        assert all(r.status == CANCELLED for r in batch_store.list_runs(info.id))
+
+        spec, info = submit(batch_store, batch_settings, protocol="_test-sleep", runs=2, seed=79,
+                            set={"sim.t": 3.0, "sim.dt": 0.05})
+        wait_until(lambda: all((r.progress or {}).get("done", 0) >= 10 for r in batch_store.list_runs(info.id)),
+                   60, what="a batch of two past step 10")
+    finally:
+        stop.set()
+        thread.join(10)
+    assert not thread.is_alive() and worker.in_flight == 0
+    assert all(r.status == QUEUED for r in batch_store.list_runs(info.id))   # both handed back at once
+    assert worker.run_until_idle(timeout=90)
+    for run in batch_store.list_runs(info.id):
+        metrics = batch_store.get_result(run.id).result.metrics
+        assert run.attempt == 2 and metrics["resumed_from"] >= 10, (run, metrics)   # each from its own checkpoint
+        assert metrics["resumed_from"] + metrics["steps"] == 60
+
+
 def test_actor_pool_problem_gives_the_same_haea_search(ray_cluster):
     import numpy as np
 

@@ -192,6 +192,13 @@ class AbstractStore(abc.ABC):
         by the next claim. The claim carries the checkpoint saved by an earlier attempt, if any."""
 
     @abc.abstractmethod
+    def claim_runs(self, owner: str, lease_seconds: float, limit: int, *, experiment_id: str | None = None,
+                   cell_index: int | None = None) -> list[ClaimedRun]:
+        """``claim_run``, then up to ``limit - 1`` more runnable queued runs of the same experiment and
+        cell (lowest run index first), in one transaction: a batch one task trains together.
+        ``experiment_id`` and ``cell_index`` restrict the first one too (more runs for a batch)."""
+
+    @abc.abstractmethod
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
         """Extend the lease (and record progress). False if the lease was lost or the run was cancelled: stop it."""
 

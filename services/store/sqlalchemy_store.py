@@ -299,33 +299,48 @@ class SqlAlchemyStore(AbstractStore):
     # ------------------------------------------------------------ queue
 
     def claim_run(self, owner: str, lease_seconds: float) -> ClaimedRun | None:
+        claims = self.claim_runs(owner, lease_seconds, 1)
+        return claims[0] if claims else None
+
+    def claim_runs(self, owner: str, lease_seconds: float, limit: int, *, experiment_id: str | None = None,
+                   cell_index: int | None = None) -> list[ClaimedRun]:
+        if limit < 1:
+            raise ValueError(f"limit must be at least 1, got {limit}")
         now = _now()
         with self.db.write_session() as s:
             self._requeue_expired(s, now)
+            runnable = (Run.status == QUEUED, Run.not_before <= now)
+            only = ([Run.experiment_id == experiment_id] if experiment_id is not None else []) + (
+                [Run.cell_index == cell_index] if cell_index is not None else [])
             oldest = (
-                select(Run.id).where(Run.status == QUEUED, Run.not_before <= now)
+                select(Run.id).where(*runnable, *only)
                 .order_by(Run.created_at, Run.experiment_id, Run.cell_index, Run.run_index)
                 .limit(1).scalar_subquery()
             )
             lease_expires_at = now + timedelta(seconds=lease_seconds)
-            row = s.execute(
-                update(Run).where(Run.id == oldest)
-                .values(status=RUNNING, attempt=Run.attempt + 1, owner=owner, lease_expires_at=lease_expires_at,
-                        started_at=now, progress={})
-                .returning(Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
-                .execution_options(**_NO_SYNC)
-            ).first()
-            if row is None:
-                return None
+            claimed = dict(status=RUNNING, attempt=Run.attempt + 1, owner=owner, lease_expires_at=lease_expires_at,
+                           started_at=now, progress={})
+            columns = (Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
+            head = s.execute(update(Run).where(Run.id == oldest).values(**claimed).returning(*columns)
+                             .execution_options(**_NO_SYNC)).first()
+            if head is None:
+                return []
+            rows = [head]
+            if limit > 1:
+                mates = (select(Run.id).where(*runnable, Run.experiment_id == head.experiment_id,
+                                              Run.cell_index == head.cell_index)
+                         .order_by(Run.run_index).limit(limit - 1))
+                rows += s.execute(update(Run).where(Run.id.in_(mates)).values(**claimed).returning(*columns)
+                                  .execution_options(**_NO_SYNC)).all()
             spec_data, status = s.execute(
-                select(Experiment.spec, Experiment.status).where(Experiment.id == row.experiment_id)
+                select(Experiment.spec, Experiment.status).where(Experiment.id == head.experiment_id)
             ).one()
-            self._bump(s, row.experiment_id, now, **({"status": RUNNING} if status == QUEUED else {}))
-            return ClaimedRun(
-                run_id=row.id, experiment_id=row.experiment_id, spec=_spec(spec_data),
-                cell_index=row.cell_index, run_index=row.run_index, owner=owner, attempt=row.attempt,
-                lease_expires_at=lease_expires_at, checkpoint=row.checkpoint,
-            )
+            self._bump(s, head.experiment_id, now, **({"status": RUNNING} if status == QUEUED else {}))
+            spec = _spec(spec_data)
+            return [ClaimedRun(run_id=row.id, experiment_id=row.experiment_id, spec=spec, cell_index=row.cell_index,
+                               run_index=row.run_index, owner=owner, attempt=row.attempt,
+                               lease_expires_at=lease_expires_at, checkpoint=row.checkpoint)
+                    for row in sorted(rows, key=lambda r: r.run_index)]
 
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
         now = _now()

@@ -3,8 +3,15 @@
 Loop (one process, one thread; the store is the only shared state):
 
 1. ``requeue_expired()`` (at most once a second): runs of dead workers go back to the queue.
-2. While fewer runs are in flight than the cluster has CPUs, ``claim_run(owner, lease)``
-   and submit the run as one ``run_task`` (``num_cpus=1, max_retries=0``).
+2. While fewer tasks are in flight than the cluster has CPUs, claim runs and submit
+   them as one task (``num_cpus=1, max_retries=0``): one run as a ``run_task``, or, with
+   ``batch_runs`` (setting ``MOTIONLEARN_BATCH_RUNS``) above 1, up to that many queued
+   runs of one cell as a ``batch_task`` that trains their networks together
+   (``motionlearn.batched``: each run's result is the one it gets alone); 0 sizes the
+   batch as ceil(runs / cluster CPUs). Every run of a batch keeps its own lease,
+   heartbeats, progress, checkpoints and result; a batch's results arrive when its
+   last run ends. A run whose lease is lost leaves its batch-mates running (its
+   result is dropped); the task is stopped once none of its runs is held.
 3. ``ray.wait`` (short timeout) collects finished tasks; results are written by the
    worker, never by the task: ``complete_run`` on success, ``fail_run`` with the
    error text and a back-off of ``retry_backoff_seconds * 2**(attempt-1)`` on an
@@ -62,6 +69,8 @@ def _transient(exc: BaseException) -> bool:
 
 @dataclass
 class _InFlight:
+    """One run attempt being executed; ``ref`` is its task's (shared by the runs of a batch)."""
+
     claim: ClaimedRun
     ref: Any
     key: tuple[str, int]
@@ -103,8 +112,11 @@ class QueueWorker:
         self.extra_protocols = (ray_runner.extra_protocol_modules() if extra_protocols is None
                                 else tuple(extra_protocols))
         ray_runner.load_extra_protocols(self.extra_protocols)  # the driver parses specs of these protocols too
-        self._inflight: dict[Any, _InFlight] = {}   # ObjectRef -> run
-        self._by_key: dict[tuple[str, int], _InFlight] = {}
+        self.batch_runs = int(getattr(settings, "batch_runs", 1))
+        if self.batch_runs < 0:
+            raise ValueError(f"batch_runs must be 0 (auto) or a positive number of runs, got {self.batch_runs}")
+        self._tasks: dict[Any, list[_InFlight]] = {}       # ObjectRef -> the runs of that task still held
+        self._by_key: dict[tuple[str, int], _InFlight] = {}  # every run held, by (run id, attempt)
         self._board: Any = None
         self._board_ref: Any = None
         self._capacity = 0
@@ -117,6 +129,7 @@ class QueueWorker:
         self._errors = 0
         self.completed = 0
         self.failed_attempts = 0
+        self.tasks_submitted = 0
         if self.lease_seconds <= self.heartbeat_seconds:
             log.warning("lease_seconds (%s) should be well above heartbeat_seconds (%s)",
                         self.lease_seconds, self.heartbeat_seconds)
@@ -126,7 +139,7 @@ class QueueWorker:
     @property
     def in_flight(self) -> int:
         """Runs submitted and not yet finished, cancelled or released."""
-        return len(self._inflight)
+        return len(self._by_key)
 
     def run_forever(self, stop_event: threading.Event | None = None) -> None:
         """Process the queue until ``stop_event`` is set, then stop gracefully."""
@@ -154,7 +167,7 @@ class QueueWorker:
                 if deadline is not None and time.monotonic() >= deadline:
                     return False
                 self._guarded_step(stop_event)
-                if not self._inflight and self._queue_seen_empty and self._queue_empty():
+                if not self._tasks and self._queue_seen_empty and self._queue_empty():
                     return True
         finally:
             self._stop()
@@ -235,7 +248,7 @@ class QueueWorker:
             except Exception:
                 log.exception("requeue_expired failed")
         submitted = self._claim_more() if claiming else 0
-        if self._inflight:
+        if self._tasks:
             self._collect(self.wait_seconds if not submitted else 0.0)
             self._service()
         elif not submitted:
@@ -252,54 +265,93 @@ class QueueWorker:
             return 0
         self._refresh_capacity()
         submitted = 0
-        while len(self._inflight) < self._capacity:
+        while len(self._tasks) < self._capacity:
             try:
-                claim = self.store.claim_run(self.owner, self.lease_seconds)
+                claims = self._claim_batch()
             except Exception:
                 log.exception("claim_run failed")
-                claim = None
-            if claim is None:
+                claims = []
+            if not claims:
                 self._next_claim = time.monotonic() + self.poll_seconds
                 self._queue_seen_empty = True
                 break
             self._queue_seen_empty = False
-            self._submit(claim)
+            self._submit(claims)
             submitted += 1
         return submitted
 
-    def _submit(self, claim: ClaimedRun) -> None:
-        key = (claim.run_id, claim.attempt)
-        ref = ray_runner.run_task.remote(
-            claim.spec, claim.cell_index, claim.run_index, claim.checkpoint,
-            self._board_ref, key, self.extra_protocols,
-        )
+    def _claim_batch(self) -> list[ClaimedRun]:
+        """The runs of the next task: one, or up to ``batch_runs`` of one cell (0: runs / CPUs)."""
+        if self.batch_runs >= 1:
+            return self.store.claim_runs(self.owner, self.lease_seconds, self.batch_runs)
+        claims = self.store.claim_runs(self.owner, self.lease_seconds, 1)
+        if claims:
+            head = claims[0]
+            size = -(-head.spec.runs // max(1, self._capacity))
+            if size > 1:
+                try:
+                    claims += self.store.claim_runs(self.owner, self.lease_seconds, size - 1,
+                                                    experiment_id=head.experiment_id, cell_index=head.cell_index)
+                except Exception:   # the head alone is still a task
+                    log.exception("claiming batch-mates of run %s failed", head.run_id)
+        return claims
+
+    def _submit(self, claims: list[ClaimedRun]) -> None:
+        head = claims[0]
+        keys = [(c.run_id, c.attempt) for c in claims]
+        if len(claims) == 1:
+            ref = ray_runner.run_task.remote(
+                head.spec, head.cell_index, head.run_index, head.checkpoint,
+                self._board_ref, keys[0], self.extra_protocols,
+            )
+        else:
+            ref = ray_runner.batch_task.remote(
+                head.spec, head.cell_index, [(c.run_index, c.checkpoint, k) for c, k in zip(claims, keys)],
+                self._board_ref, self.extra_protocols,
+            )
         now = time.monotonic()
-        run = _InFlight(claim=claim, ref=ref, key=key, submitted=now, last_heartbeat=now)
-        self._inflight[ref] = run
-        self._by_key[key] = run
-        log.debug("submitted run %s attempt %d (cell %d, run %d)", claim.run_id, claim.attempt,
-                  claim.cell_index, claim.run_index)
+        runs = [_InFlight(claim=c, ref=ref, key=k, submitted=now, last_heartbeat=now) for c, k in zip(claims, keys)]
+        self._tasks[ref] = runs
+        self._by_key.update((run.key, run) for run in runs)
+        self.tasks_submitted += 1
+        log.debug("submitted cell %d runs %s of experiment %s", head.cell_index,
+                  [c.run_index for c in claims], head.experiment_id)
 
     def _collect(self, timeout: float) -> None:
-        refs = list(self._inflight)
+        refs = list(self._tasks)
         ready, rest = ray.wait(refs, num_returns=1, timeout=timeout)
         if ready and rest:
             more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
             ready += more
         for ref in ready:
-            self._finish(self._drop(ref))
+            runs = self._tasks.pop(ref)
+            for run in runs:
+                self._by_key.pop(run.key, None)
+            try:
+                value = ray.get(ref)
+            except ray.exceptions.RayError as exc:   # the worker process died, out of memory, ...
+                text = ray_runner.error_text(exc)
+                outcomes = {run.key: ("error", text, time.monotonic() - run.submitted) for run in runs}
+            else:
+                outcomes = ({key: (status, payload, wall) for key, status, payload, wall in value}
+                            if isinstance(value, list) else {runs[0].key: value})
+            for run in runs:   # runs abandoned meanwhile are no longer in the list: nothing is written for them
+                self._finish(run, *outcomes[run.key])
 
-    def _drop(self, ref: Any) -> _InFlight:
-        run = self._inflight.pop(ref)
+    def _drop(self, run: _InFlight) -> None:
+        """Stop holding ``run``; its task is cancelled once it holds no run."""
         self._by_key.pop(run.key, None)
-        return run
+        runs = self._tasks.get(run.ref)
+        if runs is None:
+            return
+        if run in runs:
+            runs.remove(run)
+        if not runs:
+            del self._tasks[run.ref]
+            ray.cancel(run.ref, force=True)
 
-    def _finish(self, run: _InFlight) -> None:
+    def _finish(self, run: _InFlight, status: str, payload: Any, wall: float) -> None:
         claim = run.claim
-        try:
-            status, payload, wall = ray.get(run.ref)
-        except ray.exceptions.RayError as exc:   # the worker process died, out of memory, ...
-            status, payload, wall = "error", ray_runner.error_text(exc), time.monotonic() - run.submitted
         if status == "ok":
             for retry in range(len(STORE_RETRY_PAUSES) + 1):
                 try:
@@ -333,10 +385,8 @@ class QueueWorker:
             log.exception("run %s: fail_run failed", claim.run_id)
 
     def _abandon(self, run: _InFlight, why: str) -> None:
-        """Stop a task whose run the store no longer lets us hold; no further writes."""
-        if run.ref in self._inflight:
-            self._drop(run.ref)
-        ray.cancel(run.ref, force=True)
+        """Stop a run the store no longer lets us hold (its task, once no run of it is held); no further writes."""
+        self._drop(run)
         log.info("run %s attempt %d stopped: %s", run.claim.run_id, run.claim.attempt, why)
 
     # ------------------------------------------------------------ progress, checkpoints, heartbeats
@@ -346,14 +396,14 @@ class QueueWorker:
         if now >= self._next_drain:
             self._next_drain = now + min(0.2, self.progress_seconds)
             self._drain_board()
-        if now >= self._next_cancel_check and self._inflight:
+        if now >= self._next_cancel_check and self._by_key:
             self._next_cancel_check = now + self.poll_seconds
             try:
-                cancelled = self.store.cancelled_run_ids([r.claim.run_id for r in self._inflight.values()])
+                cancelled = self.store.cancelled_run_ids([r.claim.run_id for r in self._by_key.values()])
             except Exception:
                 log.exception("cancelled_run_ids failed")
                 cancelled = set()
-            for run in [r for r in self._inflight.values() if r.claim.run_id in cancelled]:
+            for run in [r for r in self._by_key.values() if r.claim.run_id in cancelled]:
                 self._abandon(run, "experiment cancelled")
         self._heartbeats(time.monotonic())
 
@@ -380,7 +430,7 @@ class QueueWorker:
                 log.exception("run %s: save_checkpoint failed", run.claim.run_id)
 
     def _heartbeats(self, now: float) -> None:
-        for run in list(self._inflight.values()):
+        for run in list(self._by_key.values()):
             age = now - run.last_heartbeat
             if not (age >= self.heartbeat_seconds or (run.progress_dirty and age >= self.progress_seconds)):
                 continue
@@ -414,21 +464,20 @@ class QueueWorker:
             self._hand_back()
         except Exception:
             log.exception("stopping in-flight runs failed; their leases will expire")
-            self._inflight.clear()
+            self._tasks.clear()
             self._by_key.clear()
 
     def _hand_back(self) -> None:
-        if not self._inflight:
+        if not self._tasks:
             return
         deadline = time.monotonic() + self.stop_grace_seconds
-        while self._inflight and time.monotonic() < deadline:
+        while self._tasks and time.monotonic() < deadline:
             self._step(claiming=False, stop_event=None)
-        if self._inflight:
+        if self._tasks:
             self._collect(0.0)   # results that are already there are kept
             self._drain_board()  # the latest checkpoints are stored: the next attempt resumes from them
-        for run in list(self._inflight.values()):
-            self._drop(run.ref)
-            ray.cancel(run.ref, force=True)
+        for run in list(self._by_key.values()):
+            self._drop(run)
             claim = run.claim
             try:
                 self.store.release_run(claim)

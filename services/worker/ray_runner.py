@@ -266,3 +266,57 @@ def execute_task(
 
 run_task = ray.remote(num_cpus=1, max_retries=0)(execute_task)
 """One run as one Ray task. Never retried by Ray: retries are the queue's (attempts, back-off)."""
+
+
+def execute_batch_task(
+    spec: Any,
+    cell_index: int,
+    items: list[tuple[int, bytes | None, tuple[str, int]]],
+    board: Any,
+    extra_modules: tuple[str, ...] = (),
+    progress_interval: float = PROGRESS_INTERVAL,
+) -> list[tuple[tuple[str, int], str, Any, float]]:
+    """Several runs of one cell in one task, trained together (``motionlearn.batched.execute_runs``:
+    each run's result is the one ``execute_task`` gives it alone).
+
+    ``items``: (run index, checkpoint, board key) per run. Returns, per run, ``(key, "ok", RunResult,
+    wall)`` or ``(key, "error", text, wall)``: a run that raises fails alone; wall is the time from
+    the start of the batch to that run's end.
+    """
+    t0 = time.perf_counter()
+    reporters = {run: _Reporter(board, key, progress_interval) if board is not None else None
+                 for run, _, key in items}
+    keys = {run: key for run, _, key in items}
+    ended: dict[int, float] = {}
+    try:
+        load_extra_protocols(extra_modules or extra_protocol_modules())
+        from motionlearn.batched import execute_runs
+
+        cells = _cells(spec)
+        t0 = time.perf_counter()
+        errors: dict[int, BaseException] = {}
+
+        def on_run_done(run: int, _result: Any) -> None:
+            ended[run] = time.perf_counter() - t0
+
+        results = execute_runs(
+            spec, cell_index, [run for run, _, _ in items], cells=cells, on_run_done=on_run_done, errors=errors,
+            progress={run: rep for run, rep in reporters.items() if rep is not None},
+            checkpoints={run: checkpoint for run, checkpoint, _ in items},
+            save_checkpoint={run: rep.save_checkpoint for run, rep in reporters.items() if rep is not None},
+        )
+    except Exception as exc:   # the batch itself failed (a plugin import, the shared engine): every run
+        text, wall = error_text(exc), time.perf_counter() - t0
+        return [(key, "error", text, wall) for key in keys.values()]
+    finally:
+        for rep in reporters.values():
+            if rep is not None:
+                rep.close()
+    wall = time.perf_counter() - t0
+    return [(keys[run], "ok", results[run], ended.get(run, wall)) if run in results
+            else (keys[run], "error", error_text(errors[run]), wall)
+            for run, _, _ in items]
+
+
+batch_task = ray.remote(num_cpus=1, max_retries=0)(execute_batch_task)
+"""Several runs of one cell as one Ray task (one CPU: their networks share one kernel's lanes)."""
