@@ -6,6 +6,8 @@ Runs, in this order, each present module's ``main()`` (each prints its own figur
 - ``haea``: HAEA's bookkeeping per generation, batched against the per-individual reference loop;
 - ``trainer``: pattern updates per second, the compiled faithful trainer against the numpy loop;
 - ``service``: the service against the library, 1 against 2 Ray CPUs, status polling under load;
+- ``service_batch``: the service's worker with a Ray task per run against runs of a cell trained together
+  (3-DOF nn-dependent; ``--quick``: 6 runs at reduced sizes);
 - ``nn_runs``: one run of nn-independent and nn-seeded on the 2-DOF robot at reduced sizes (a small
   selection: ``python -m bench.nn_runs`` measures any protocol and robot at source parameters).
 
@@ -61,6 +63,15 @@ def _run_service(module: Any, quick: bool) -> dict:
     else:
         figures = module.main()
     print(module.table(figures))
+    return figures
+
+
+def _run_service_batch(module: Any, quick: bool) -> dict:
+    sets = {"training.size": 20, "network.max_iterations": 5000, "training.test_targets": 50} if quick else {}
+    figures = module.main(runs=6 if quick else 30, sets=sets)
+    print(module.table(figures))
+    if not figures["identical_summaries"]:
+        raise RuntimeError("the batched worker's summary differs from the one-run-a-task worker's")
     return figures
 
 
@@ -122,6 +133,11 @@ def _service_ratios(f: dict) -> list[Ratio]:
     ]
 
 
+def _service_batch_ratios(f: dict) -> list[Ratio]:
+    return [("service_batch: a Ray task per run / runs of a cell in one task (same numbers)", f["speedup"],
+             "x faster")]
+
+
 def _nn_ratios(f: dict) -> list[Ratio]:
     out = []
     for key, row in f.items():
@@ -143,6 +159,7 @@ BENCHES: dict[str, tuple[Callable[[Any, bool], dict], Callable[[dict], list[Rati
     "haea": (_run_haea, _haea_ratios),
     "trainer": (_run_trainer, _trainer_ratios),
     "service": (_run_service, _service_ratios),
+    "service_batch": (_run_service_batch, _service_batch_ratios),
     "nn_runs": (_run_nn_runs, _nn_ratios),
 }
 

@@ -89,9 +89,10 @@ def test_claim_runs_takes_a_batch_of_one_cell(store):
 
     with pytest.raises(ValueError, match="limit"):
         store.claim_runs("w", 30, 0)
-    a = store.claim_runs("w", 30, 2)
+    a = store.claim_runs("w", 30, 9, split=2)   # ceil(3 runs / 2) = 2 a batch
     assert where(a) == [(first.id, 0, 0), (first.id, 0, 1)]
     assert a[0].lease_expires_at == a[1].lease_expires_at and a[0].spec == a[1].spec == spec(runs=3)
+    assert store.get_run(a[0].run_id).started_at == store.get_run(a[1].run_id).started_at
     assert all(store.get_run(c.run_id).status == RUNNING and store.get_run(c.run_id).owner == "w" for c in a)
     assert where(store.claim_runs("w", 30, 5)) == [(first.id, 0, 2)]         # never past the cell
     # a run backing off is not a batch-mate; filters pick the experiment and cell of the first one too
@@ -100,7 +101,11 @@ def test_claim_runs_takes_a_batch_of_one_cell(store):
     assert store.fail_run(b[0], "crash", retry_delay=30.0) == QUEUED
     assert store.claim_runs("w", 30, 5, experiment_id=later.id, cell_index=1) == []
     assert where(store.claim_runs("w", 30, 5, experiment_id=first.id)) == [(first.id, 1, 1), (first.id, 1, 2)]
-    c = store.claim_runs("w", 30, 5)
+    with pytest.raises(ValueError, match="split"):
+        store.claim_runs("w", 30, 5, split=0)
+    c = store.claim_runs("w", 30, 5, split=2)   # ceil(2 runs / 2) = 1 a batch
+    assert where(c) == [(later.id, 0, 0)]
+    c += store.claim_runs("w", 30, 5)
     assert where(c) == [(later.id, 0, 0), (later.id, 0, 1)] and all(x.attempt == 1 for x in c)
     assert store.claim_runs("w", 30, 5) == []   # only the backing-off run is left
     assert store.get_experiment(first.id).status == RUNNING

@@ -187,5 +187,36 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
     assert "## nn-seeded" in report and "Run on this machine's process pool" in report and "`None`" not in report
     bad = invoke("--local", "--server", "http://127.0.0.1:9", "--out", str(out))
     assert bad.exit_code == 2 and "--local" in bad.output
-    bad = invoke("--batch", "2", "--out", str(out))
-    assert bad.exit_code == 2 and "--batch needs --local" in bad.output
+    bad = invoke("--batch", "2", "--server", "http://127.0.0.1:9", "--out", str(out))
+    assert bad.exit_code == 2 and "--server" in bad.output and "MOTIONLEARN_BATCH_RUNS" in bad.output
+
+
+def test_embedded_service_with_batches_equals_the_library(tmp_path):
+    """reproduce --batch without --server: the embedded service's worker trains runs of a cell in one
+    Ray task (serve --batch-runs); every run's numbers are still run_experiment's."""
+    from motionlearn.runner import run_experiment
+
+    out = tmp_path / "embedded"
+    names = ["nn-dependent"]
+    result = invoke("--runs", "3", "--batch", "0", "--out", str(out), "--protocols", *names, "--set", *SMOKE)
+    assert result.exit_code == 0, result.output + (out / "serve.log").read_text()[-3000:]
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["invocation"]["command"].endswith("--batch 0")
+    assert "--batch-runs 0" in doc["invocation"]["service"]
+    import sqlite3
+
+    conn = sqlite3.connect(out / "data" / "motionlearn.sqlite")
+    try:   # a batch is leased in one transaction: its runs share started_at (3 runs / 2 CPUs: runs 0 and 1)
+        starts = conn.execute("SELECT cell_index, count(DISTINCT started_at), max(attempt) FROM runs "
+                              "GROUP BY cell_index ORDER BY cell_index").fetchall()
+    finally:
+        conn.close()
+    assert starts == [(0, 2, 1), (1, 2, 1), (2, 2, 1)]
+    (spec,) = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
+    expected = run_experiment(spec, workers=1).summary["rows"]
+    rows = doc["protocols"]["nn-dependent"]["rows"]
+    assert len(rows) == len(expected) == 3   # 2, 3 and 4 DOF
+    for got, want in zip(rows, expected):
+        assert {m: st["values"] for m, st in got["metrics"].items()} == {
+            m: [None if v is None or not math.isfinite(v) else v for v in st["values"]]
+            for m, st in want["metrics"].items()}

@@ -193,10 +193,11 @@ class AbstractStore(abc.ABC):
 
     @abc.abstractmethod
     def claim_runs(self, owner: str, lease_seconds: float, limit: int, *, experiment_id: str | None = None,
-                   cell_index: int | None = None) -> list[ClaimedRun]:
+                   cell_index: int | None = None, split: int | None = None) -> list[ClaimedRun]:
         """``claim_run``, then up to ``limit - 1`` more runnable queued runs of the same experiment and
         cell (lowest run index first), in one transaction: a batch one task trains together.
-        ``experiment_id`` and ``cell_index`` restrict the first one too (more runs for a batch)."""
+        ``split``: the batch is at most ceil(runs / split) runs (the experiment's runs shared by that
+        many CPUs). ``experiment_id`` and ``cell_index`` restrict the first run too."""
 
     @abc.abstractmethod
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:

@@ -303,9 +303,11 @@ class SqlAlchemyStore(AbstractStore):
         return claims[0] if claims else None
 
     def claim_runs(self, owner: str, lease_seconds: float, limit: int, *, experiment_id: str | None = None,
-                   cell_index: int | None = None) -> list[ClaimedRun]:
+                   cell_index: int | None = None, split: int | None = None) -> list[ClaimedRun]:
         if limit < 1:
             raise ValueError(f"limit must be at least 1, got {limit}")
+        if split is not None and split < 1:
+            raise ValueError(f"split must be at least 1, got {split}")
         now = _now()
         with self.db.write_session() as s:
             self._requeue_expired(s, now)
@@ -325,6 +327,12 @@ class SqlAlchemyStore(AbstractStore):
                              .execution_options(**_NO_SYNC)).first()
             if head is None:
                 return []
+            spec_data, status = s.execute(
+                select(Experiment.spec, Experiment.status).where(Experiment.id == head.experiment_id)
+            ).one()
+            spec = _spec(spec_data)
+            if split is not None:
+                limit = min(limit, -(-spec.runs // split))
             rows = [head]
             if limit > 1:
                 mates = (select(Run.id).where(*runnable, Run.experiment_id == head.experiment_id,
@@ -332,11 +340,7 @@ class SqlAlchemyStore(AbstractStore):
                          .order_by(Run.run_index).limit(limit - 1))
                 rows += s.execute(update(Run).where(Run.id.in_(mates)).values(**claimed).returning(*columns)
                                   .execution_options(**_NO_SYNC)).all()
-            spec_data, status = s.execute(
-                select(Experiment.spec, Experiment.status).where(Experiment.id == head.experiment_id)
-            ).one()
             self._bump(s, head.experiment_id, now, **({"status": RUNNING} if status == QUEUED else {}))
-            spec = _spec(spec_data)
             return [ClaimedRun(run_id=row.id, experiment_id=row.experiment_id, spec=spec, cell_index=row.cell_index,
                                run_index=row.run_index, owner=owner, attempt=row.attempt,
                                lease_expires_at=lease_expires_at, checkpoint=row.checkpoint)

@@ -56,6 +56,8 @@ log = logging.getLogger("motionlearn.worker")
 MAX_CONSECUTIVE_ERRORS = 20
 STORE_RETRY_PAUSES = (0.2, 1.0, 3.0)
 """Pauses between attempts to store a finished run's result when the database errs transiently."""
+MAX_AUTO_BATCH = 64
+"""The most runs ``batch_runs=0`` puts in one task (lanes are full long before; a lost task loses less)."""
 
 
 def _transient(exc: BaseException) -> bool:
@@ -284,17 +286,7 @@ class QueueWorker:
         """The runs of the next task: one, or up to ``batch_runs`` of one cell (0: runs / CPUs)."""
         if self.batch_runs >= 1:
             return self.store.claim_runs(self.owner, self.lease_seconds, self.batch_runs)
-        claims = self.store.claim_runs(self.owner, self.lease_seconds, 1)
-        if claims:
-            head = claims[0]
-            size = -(-head.spec.runs // max(1, self._capacity))
-            if size > 1:
-                try:
-                    claims += self.store.claim_runs(self.owner, self.lease_seconds, size - 1,
-                                                    experiment_id=head.experiment_id, cell_index=head.cell_index)
-                except Exception:   # the head alone is still a task
-                    log.exception("claiming batch-mates of run %s failed", head.run_id)
-        return claims
+        return self.store.claim_runs(self.owner, self.lease_seconds, MAX_AUTO_BATCH, split=max(1, self._capacity))
 
     def _submit(self, claims: list[ClaimedRun]) -> None:
         head = claims[0]
