@@ -100,7 +100,8 @@ def run_experiment(
         spec_json = spec.model_dump_json()
         ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch/numba threads exist
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
-            futures = [pool.submit(_run_task, spec_json, c, r) for c, r in tasks]
+            futures = [pool.submit(_run_task, spec_json, c, r)
+                       for c, r in _longest_first(spec, cells, tasks, lambda task: 1)]
             for fut in as_completed(futures):
                 cell_index, run_index, result, _ = fut.result()
                 results[(cell_index, run_index)] = result
@@ -111,10 +112,23 @@ def run_experiment(
     return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)
 
 
+def _longest_first(spec: ExperimentSpec, cells: list[Cell], items: list, size: Callable[[Any], int]) -> list:
+    """``items`` (cell index first) ordered by their worst-case cost (``budget``), longest first: the
+    pool's last tasks are then short ones, so that its processes end together instead of one core
+    idling through a long cell's tail (LPT scheduling). Results do not depend on the order."""
+    from motionlearn.budget import cell_estimate
+    from motionlearn.protocols import PROTOCOLS
+
+    protocol = PROTOCOLS[spec.protocol]
+    cost = {c.index: cell_estimate(protocol, c).seconds for c in cells}
+    return sorted(items, key=lambda item: cost[item[0]] * size(item), reverse=True)
+
+
 def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: int,
                  on_run_done: Callable[[int, int], None] | None, start: float) -> ExperimentOutcome:
     chunks = [(c.index, tuple(range(first, min(spec.runs, first + batch))))
               for c in cells for first in range(0, spec.runs, batch)]
+    chunks = _longest_first(spec, cells, chunks, lambda chunk: len(chunk[1]))
     total = len(cells) * spec.runs
     results: dict[tuple[int, int], RunResult] = {}
     spec_json = spec.model_dump_json()

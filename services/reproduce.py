@@ -301,12 +301,18 @@ def _fraction_running(info: dict[str, Any]) -> float:
 
 def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool = False,
               console: Any = None, out: Callable[[str], None] = print) -> list[tuple[ExperimentSpec, dict, bool]]:
-    """Submit (or find again) and follow each experiment in turn; returns (spec, final GET body, reused)."""
+    """Submit (or find again) and follow each experiment in turn; returns (spec, final GET body, reused).
+
+    The next experiment is submitted as soon as every run of the current one has been claimed (none
+    queued), not when it ends: the cores its last runs leave free take the next one's runs instead of
+    idling until the slowest run ends. So the walls of neighbouring experiments overlap a little.
+    """
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn,
                                TimeElapsedColumn)
 
     totals = [planned_runs(s) for s in specs]
     finished: list[tuple[ExperimentSpec, dict, bool]] = []
+    ahead: dict[int, tuple[dict, bool]] = {}   # experiments submitted before their turn
     done_before = 0.0
     interactive = console is not None and console.is_terminal
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TaskProgressColumn(),
@@ -314,7 +320,7 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
         task = bar.add_task("reproduce", total=sum(totals))
         for i, (spec, total) in enumerate(zip(specs, totals)):
             head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
-            info, reused = submit_study_experiment(client, spec, retry_failed)
+            info, reused = ahead.pop(i) if i in ahead else submit_study_experiment(client, spec, retry_failed)
             etag = None
             if not interactive:
                 out(f"{head}: experiment {info['id']} ({'reused, ' if reused else ''}{info['status']}, "
@@ -325,6 +331,8 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
                            description=f"{head} · {_running_text(info)}")
                 if info["status"] in TERMINAL:
                     break
+                if i + 1 < len(specs) and i + 1 not in ahead and info["progress"]["runs_queued"] == 0:
+                    ahead[i + 1] = submit_study_experiment(client, specs[i + 1], retry_failed)
                 if not interactive and info["progress"]["runs_done"] != last_done \
                         and time.monotonic() - last_line >= LOG_EVERY_SECONDS:  # logs: a line now and then
                     out(f"{head}: {_running_text(info)}")

@@ -27,6 +27,7 @@ from services.store.abstract_store import (
 )
 from services.store.dbmodels import RunResultRow
 from services.store.sqlalchemy_store import SqlAlchemyStore
+from tests.reliability.reliability_harness import write_locked
 
 PROTOCOL = "store-test"
 
@@ -328,16 +329,7 @@ def test_pragmas_and_begin_immediate(store):
     path = migrate.sqlite_path(store.db.url)
 
     def can_write_now() -> bool:
-        other = sqlite3.connect(path, timeout=0, isolation_level=None)
-        try:
-            other.execute("BEGIN IMMEDIATE")
-            other.execute("ROLLBACK")
-            return True
-        except sqlite3.OperationalError as exc:
-            assert "locked" in str(exc)
-            return False
-        finally:
-            other.close()
+        return not write_locked(path)
 
     with store.db.write_session() as s:
         s.execute(select(func.count()).select_from(RunResultRow))  # a read: the write lock is held already

@@ -68,8 +68,8 @@ def settings(tmp_path_factory):
     return make_settings(tmp_path_factory.mktemp("db"))
 
 
-@pytest.fixture(scope="module")
-def store(settings):
+def _migrated_store(settings):
+    """A store on a freshly migrated SQLite file, closed after the module."""
     from services.store.migrate import upgrade
     from services.store.sqlalchemy_store import SqlAlchemyStore
 
@@ -77,6 +77,11 @@ def store(settings):
     store = SqlAlchemyStore(settings.db_url)
     yield store
     store.close()
+
+
+@pytest.fixture(scope="module")
+def store(settings):
+    yield from _migrated_store(settings)
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +107,17 @@ def wait_until(predicate, timeout, interval=0.05, what="condition"):
             return value
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _settled(touched: list[Path]) -> dict[str, str] | None:
+    """The touch files' contents if none changed in 0.6 s (a live ``_test-sleep`` task rewrites its own
+    every ``sim.dt``), else None."""
+    def snapshot():
+        return {p.name: p.read_text() for p in touched}
+
+    before = snapshot()
+    time.sleep(0.6)
+    return before if snapshot() == before else None
 
 
 def canonical(data) -> str:
@@ -212,15 +228,7 @@ def test_cancel_stops_running_tasks(worker, settings, store, touch_dir):
         touched = sorted(touch_dir.glob("77-*"))
         assert len(touched) == 2
 
-        def snapshot():
-            return {p.name: p.read_text() for p in touched}
-
-        def stopped_changing():   # a live task rewrites its file every 0.1 s
-            before = snapshot()
-            time.sleep(0.6)
-            return before if snapshot() == before else None
-
-        steps = wait_until(stopped_changing, 5, interval=0, what="the killed tasks' files to stop changing")
+        steps = wait_until(lambda: _settled(touched), 5, interval=0, what="the killed tasks' files to stop changing")
         assert all(int(v or 0) < 300 for v in steps.values()), steps   # none ran to its end
         assert time.monotonic() - t0 < 8
         runs = store.list_runs(info.id)
@@ -270,13 +278,7 @@ def batch_settings(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def batch_store(batch_settings):
-    from services.store.migrate import upgrade
-    from services.store.sqlalchemy_store import SqlAlchemyStore
-
-    upgrade(batch_settings.db_url)
-    store = SqlAlchemyStore(batch_settings.db_url)
-    yield store
-    store.close()
+    yield from _migrated_store(batch_settings)
 
 
 @pytest.mark.parametrize("batch_runs", [0, 3])
@@ -359,13 +361,7 @@ def test_cancel_and_graceful_stop_end_a_batch_task(ray_cluster, batch_settings, 
         wait_until(lambda: worker.in_flight == 0, 10, what="the worker to drop the cancelled runs")
         touched = sorted(touch_dir.glob("78-*"))
         assert len(touched) == 3
-
-        def stopped_changing():
-            before = {p.name: p.read_text() for p in touched}
-            time.sleep(0.6)
-            return before if {p.name: p.read_text() for p in touched} == before else None
-
-        steps = wait_until(stopped_changing, 5, interval=0, what="the cancelled tasks to stop")
+        steps = wait_until(lambda: _settled(touched), 5, interval=0, what="the cancelled tasks to stop")
         assert all(int(v or 0) < 300 for v in steps.values()), steps
         assert all(r.status == CANCELLED for r in batch_store.list_runs(info.id))
 
