@@ -458,11 +458,16 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
             _seconds(sum(e.run_seconds.values()) if e.run_seconds else None), "yes" if e.reused else "no")) + " |")
     total_wall = sum(e.wall_seconds for e in entries if e.wall_seconds is not None)
     total_runs = sum(sum(e.run_seconds.values()) for e in entries)
-    lines += ["", f"Total: {_seconds(total_wall)} of experiment wall time, {_seconds(total_runs)} of run time "
-              f"(summed over runs) on {env.get('cores')} cores. An experiment's wall time runs from its "
-              "submission to its last run's end (the API's created_at and finished_at), so it includes any "
-              "interruption of an experiment that was resumed; the run times are each run's own time in its "
-              "task.", ""]
+    if any(e.run_seconds for e in entries):
+        lines += ["", f"Total: {_seconds(total_wall)} of experiment wall time, {_seconds(total_runs)} of run time "
+                  f"(summed over runs) on {env.get('cores')} cores. An experiment's wall time runs from its "
+                  "submission to its last run's end (the API's created_at and finished_at), so it includes any "
+                  "interruption of an experiment that was resumed; the run times are each run's own time in its "
+                  "task (in a task that trains a batch of runs together, from the batch's start to the run's end: "
+                  "its batch-mates share the core).", ""]
+    else:
+        lines += ["", f"Total: {_seconds(total_wall)} of experiment wall time on {env.get('cores')} cores "
+                  "(this machine's process pool records each experiment's wall time, not each run's).", ""]
 
     for e in entries:
         protocol = PROTOCOLS.get(e.protocol)
@@ -488,9 +493,10 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
              else f"Run on this machine's process pool (not stored): {e.status}, wall time {_seconds(e.wall_seconds)}")
             + (" (reused: computed by an earlier invocation)" if e.reused else "") + ".",
             "",
-            "Run time per cell (each run's own wall time in its task): "
-            + "; ".join(f"{c['label']}: {_seconds(c['mean'])} ± {_seconds(c['std'])}" if c["n"] > 1
-                        else f"{c['label']}: {_seconds(c['mean'])}" for c in per_cell if c["n"]) + ".",
+            ("Run time per cell (each run's own wall time in its task): "
+             + "; ".join(f"{c['label']}: {_seconds(c['mean'])} ± {_seconds(c['std'])}" if c["n"] > 1
+                         else f"{c['label']}: {_seconds(c['mean'])}" for c in per_cell if c["n"]) + "."
+             if any(c["n"] for c in per_cell) else "Run times: not recorded (this machine's process pool)."),
             "",
             "Spec (the exact experiment submitted, seed included):",
             "",
