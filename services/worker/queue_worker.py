@@ -336,8 +336,7 @@ class QueueWorker:
         runs = self._tasks.get(run.ref)
         if runs is None:
             return
-        if run in runs:
-            runs.remove(run)
+        runs[:] = [other for other in runs if other is not run]   # identity: a dataclass compares by fields
         if not runs:
             del self._tasks[run.ref]
             ray.cancel(run.ref, force=True)
