@@ -284,8 +284,7 @@ def execute_batch_task(
     the start of the batch to that run's end.
     """
     t0 = time.perf_counter()
-    reporters = {run: _Reporter(board, key, progress_interval) if board is not None else None
-                 for run, _, key in items}
+    reporters = {} if board is None else {run: _Reporter(board, key, progress_interval) for run, _, key in items}
     keys = {run: key for run, _, key in items}
     ended: dict[int, float] = {}
     try:
@@ -301,17 +300,16 @@ def execute_batch_task(
 
         results = execute_runs(
             spec, cell_index, [run for run, _, _ in items], cells=cells, on_run_done=on_run_done, errors=errors,
-            progress={run: rep for run, rep in reporters.items() if rep is not None},
+            progress=reporters,
             checkpoints={run: checkpoint for run, checkpoint, _ in items},
-            save_checkpoint={run: rep.save_checkpoint for run, rep in reporters.items() if rep is not None},
+            save_checkpoint={run: rep.save_checkpoint for run, rep in reporters.items()},
         )
     except Exception as exc:   # the batch itself failed (a plugin import, the shared engine): every run
         text, wall = error_text(exc), time.perf_counter() - t0
         return [(key, "error", text, wall) for key in keys.values()]
     finally:
         for rep in reporters.values():
-            if rep is not None:
-                rep.close()
+            rep.close()
     wall = time.perf_counter() - t0
     return [(keys[run], "ok", results[run], ended.get(run, wall)) if run in results
             else (keys[run], "error", error_text(errors[run]), wall)
