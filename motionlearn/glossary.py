@@ -50,9 +50,9 @@ class Metric:
 
     @property
     def axis_label(self) -> str:
-        """``median distance to target DT_m (mu)``: words, the code name, the unit."""
-        unit = f" ({self.unit})" if self.unit else ""
-        return f"{self.label} {self.name}{unit}"
+        """``median distance to target DT_m (mu)``: words, the code name, the unit (``no unit`` if none)."""
+        words = self.label if self.label == self.name.replace("_", " ") else f"{self.label} {self.name}"
+        return f"{words} ({self.unit or 'no unit'})"
 
     def to_json(self) -> dict:
         return asdict(self)

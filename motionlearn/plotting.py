@@ -34,14 +34,14 @@ def _pyplot():
 
 
 def figure(width: float = 6.4, height: float = 4.0):
-    fig, ax = _pyplot().subplots(figsize=(max(MIN_WIDTH_IN, width), height), dpi=DPI)
+    fig, ax = _pyplot().subplots(figsize=(max(MIN_WIDTH_IN, width), height), dpi=DPI, layout="constrained")
     return fig, ax
 
 
 def subplots(rows: int, cols: int, width: float, height: float, **kw):
     """A grid of axes (always a 2-D array), at the figures' size and resolution."""
     fig, axes = _pyplot().subplots(rows, cols, figsize=(max(MIN_WIDTH_IN, width), height), dpi=DPI,
-                                   squeeze=False, **kw)
+                                   squeeze=False, layout="constrained", **kw)
     return fig, axes
 
 
@@ -78,7 +78,8 @@ def _coef(value: float) -> str:
 
 def plant_text(plant) -> str:
     """``4/(s²+12s+4)``: a motor plant ``num / (s^2 + a1 s + a0)`` as its transfer function."""
-    num, a1, a0 = float(plant.num), float(plant.a1), float(plant.a0)
+    get = plant.get if isinstance(plant, dict) else lambda k: getattr(plant, k)
+    num, a1, a0 = float(get("num")), float(get("a1")), float(get("a0"))
     parts = [f"s{_SUPERSCRIPT_2}"]
     if a1:
         parts.append(f"{'+' if a1 > 0 else '-'}{_coef(abs(a1))}s")
@@ -111,7 +112,8 @@ def legend_below(fig, ax, ncol: int = 3) -> None:
 # ------------------------------------------------------------------ shapes
 
 
-def mean_band(ax, curves: Sequence[Sequence[float]], color: str = "C0", label: str = "mean over runs") -> int:
+def mean_band(ax, curves: Sequence[Sequence[float]], color: str = "C0", label: str = "mean over runs",
+              band_label: str | None = None) -> int:
     """Mean of curves of possibly different lengths (up to the shortest) with a ±1 std band; returns n."""
     arrays = [np.asarray(c, dtype=float) for c in curves if len(c)]
     if not arrays:
@@ -121,7 +123,7 @@ def mean_band(ax, curves: Sequence[Sequence[float]], color: str = "C0", label: s
     x = np.arange(1, n + 1)
     m, sd = stack.mean(axis=0), stack.std(axis=0)
     ax.plot(x, m, c=color, lw=1.6, label=f"{label} ({len(arrays)} runs)")
-    ax.fill_between(x, m - sd, m + sd, color=color, alpha=0.22, lw=0, label="± 1 std over runs")
+    ax.fill_between(x, m - sd, m + sd, color=color, alpha=0.22, lw=0, label=band_label)
     return n
 
 

@@ -31,7 +31,7 @@ def test_axis_label_and_json():
 def test_unknown_metric_is_marked_undocumented():
     m = glossary.lookup("plugin_score")
     assert m.description.startswith("undocumented")
-    assert m.axis_label == "plugin score plugin_score"
+    assert m.axis_label == "plugin score (no unit)"
     assert glossary.legend_lines(["TS_Total"]) == [
         "TS_Total [samples]: samples finally in the training set (accepted targets) (higher is better)"
     ]

@@ -6,7 +6,8 @@ import numpy as np
 
 from motionlearn.fitness import ReachProblem
 from motionlearn.haea import HaeaResult, run_haea
-from motionlearn.plotting import figure, save
+from motionlearn.figures import grid_panels, per_target_panels, robot_summary
+from motionlearn.plotting import figure, legend_outside, save
 from motionlearn.protocols.base import Protocol, RunContext, RunResult
 from motionlearn.protocols.level0 import fixed_targets
 
@@ -61,6 +62,7 @@ def run_convergence(ctx: RunContext) -> RunResult:
 
 
 def figures_convergence(summary, results, cells, out_dir) -> list[str]:
+    """Population mean fitness per generation (mean over runs) with its spread, and the best."""
     paths = []
     for cell in cells:
         runs = [res for (c, _), res in sorted(results.items()) if c == cell.index]
@@ -71,38 +73,29 @@ def figures_convergence(summary, results, cells, out_dir) -> list[str]:
         best = np.array([r.histories["best"] for r in runs])
         gens = np.arange(mean.shape[1])
         m, sd = mean.mean(axis=0), np.sqrt(var.mean(axis=0))
-        fig, ax = figure()
-        ax.plot(gens, m, c="C0", label="population mean fitness (mean over runs)")
-        ax.fill_between(gens, m - sd, m + sd, color="C0", alpha=0.25, label="+- sqrt(mean population variance)")
-        ax.plot(gens, best.mean(axis=0), c="C3", lw=1, label="best fitness (mean over runs)")
+        fig, ax = figure(7.6, 4.0)
+        ax.plot(gens, m, c="C0", label="population mean fitness\n(mean over runs)")
+        ax.fill_between(gens, m - sd, m + sd, color="C0", alpha=0.25, label="± sqrt of the mean\npopulation variance")
+        ax.plot(gens, best.mean(axis=0), c="C3", lw=1, label="best fitness\n(mean over runs)")
         ax.set_xlabel("generation")
-        ax.set_ylabel("fitness")
-        ax.set_title(f"HAEA convergence, {len(runs)} runs ({cell.label})", fontsize=9)
-        ax.legend(fontsize=8)
+        ax.set_ylabel("fitness -(alpha d_n + (1 - alpha) T_n) (no unit)")
+        hc = cell.config.haea
+        ax.set_title(f"HAEA convergence on one target: {cell.config.robot.joints} DOF, population {hc.population}, "
+                     f"{hc.bits} bits a joint, {len(runs)} runs", fontsize=9)
+        legend_outside(ax)
         paths.append(save(fig, out_dir, f"haea_convergence_cell{cell.index}"))
     return paths
 
 
-def figures_per_target(summary, results, cells, out_dir) -> list[str]:
-    paths = []
-    for cell in cells:
-        rows = [r for r in summary["rows"] if r["cell"] == cell.index and r["group"] is not None]
-        if not rows:
-            continue
-        fig, axes = figure(max(6.0, 0.25 * len(rows) + 3), 6.0)
-        fig.clf()
-        for k, metric in enumerate(SEARCH_METRICS):
-            ax = fig.add_subplot(3, 1, k + 1)
-            means = [r["metrics"][metric]["mean"] for r in rows]
-            stds = [r["metrics"][metric]["std"] for r in rows]
-            ax.bar(range(len(rows)), means, yerr=stds, capsize=2, color=f"C{k}")
-            ax.set_ylabel(metric, fontsize=8)
-            ax.set_xticks(range(len(rows)))
-            ax.set_xticklabels([str(r["group"]["target"]) for r in rows], fontsize=6)
-        ax.set_xlabel("target")
-        fig.suptitle(f"Per target, mean +- std over runs ({cell.label})", fontsize=9)
-        paths.append(save(fig, out_dir, f"per_target_cell{cell.index}"))
-    return paths
+def figures_grid(summary, results, cells, out_dir) -> list[str]:
+    """The population x bits overview of haea-grid (a row of panels per bits value)."""
+    return [p for p in [grid_panels(summary, out_dir, "haea_grid")] if p]
+
+
+def figures_robots(summary, results, cells, out_dir) -> list[str]:
+    """haea-robots: per target and robot, and the per-robot summary over targets."""
+    paths = [per_target_panels(summary, out_dir, "haea_robots"), robot_summary(summary, out_dir, "haea_robots")]
+    return [p for p in paths if p]
 
 
 HAEA_CONVERGENCE = Protocol(
@@ -121,7 +114,7 @@ HAEA_GRID = Protocol(
     metrics=SEARCH_METRICS,
     defaults={"robot.joints": 3, "haea.generations": 20, "haea.f_min": -0.08, "targets.count": 2},
     cells=tuple({"haea.population": p, "haea.bits": b} for p in (5, 10, 15) for b in (8, 5)),
-    figures=figures_per_target,
+    figures=figures_grid,
     group_label="target",
 )
 
@@ -132,7 +125,7 @@ HAEA_ROBOTS = Protocol(
     metrics=SEARCH_METRICS,
     defaults={"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08, "targets.count": 30},
     cells=tuple({"robot.joints": n} for n in (2, 3, 4)),
-    figures=figures_per_target,
+    figures=figures_robots,
     group_label="target",
 )
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from motionlearn.arm import Arm
 from motionlearn.fitness import ReachProblem
-from motionlearn.plotting import figure, save
+from motionlearn.plotting import figure, legend_outside, plant_text, save, subplots
 from motionlearn.protocols.base import Protocol, RunContext, RunResult
 from motionlearn.spec import RunConfig, SpecError
 from motionlearn.sim import Simulator
@@ -63,23 +63,23 @@ def run_step_response(ctx: RunContext) -> RunResult:
 
 
 def figures_step_response(summary, results, cells, out_dir) -> list[str]:
-    paths = []
-    for cell in cells:
-        res = results.get((cell.index, 0))
-        if res is None:
-            continue
-        fig, ax = figure()
+    """One panel per plant: the responses to each reference, divided by nothing (the source's figure)."""
+    drawn = [(cell, results[(cell.index, 0)]) for cell in cells if (cell.index, 0) in results]
+    if not drawn:
+        return []
+    fig, axes = subplots(1, len(drawn), 4.2 * len(drawn) + 1.6, 3.6, sharey=True)
+    for ax, (cell, res) in zip(axes[0], drawn):
         t = res.histories["t"]
         for key, ys in res.histories.items():
             if key.startswith("y["):
-                ax.plot(t, ys, label=f"ref {key[2:-1]}")
-        ax.axvline(4.0, color="0.8", lw=0.5)
+                ax.plot(t, ys, lw=1.2, label=f"reference {float(key[2:-1]):+g}")
+        ax.axhline(0.0, color="0.85", lw=0.5)
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("normalized position y")
-        ax.set_title(f"Fuzzy-controlled motor step responses ({cell.label})", fontsize=9)
-        ax.legend(fontsize=7, ncol=2)
-        paths.append(save(fig, out_dir, f"step_response_cell{cell.index}"))
-    return paths
+        ax.set_title(f"plant {plant_text(cell.config.robot.plant)}, gain {cell.config.controller.gain:g}", fontsize=9)
+    axes[0][0].set_ylabel(f"normalized joint position y (1 = {drawn[0][0].config.robot.joint_limit:g} deg)")
+    legend_outside(axes[0][-1])
+    fig.suptitle("Step responses of one fuzzy-controlled motor", fontsize=10)
+    return [save(fig, out_dir, "step_response")]
 
 
 # ------------------------------------------------------------- pareto front
@@ -156,14 +156,17 @@ def figures_pareto_front(summary, results, cells, out_dir) -> list[str]:
         d_n = np.array([p["d_n"] for p in pts])
         t_n = np.array([p["T_n"] for p in pts])
         on = np.array([p["pareto"] for p in pts])
-        fig, ax = figure(5.5, 4.5)
-        ax.scatter(t_n[~on], d_n[~on], s=6, c="0.6", label="grid point")
+        fig, ax = figure(6.4, 4.6)
+        ax.scatter(t_n[~on], d_n[~on], s=6, c="0.6", label="genome of the grid")
         order = np.argsort(t_n[on])
         ax.plot(t_n[on][order], d_n[on][order], "o-", c="C3", ms=4, label="Pareto front")
-        ax.set_xlabel("normalized movement T_n")
-        ax.set_ylabel("normalized distance d_n")
-        ax.set_title(f"Exhaustive grid of {len(pts)} commands, target {res.histories['target']}", fontsize=9)
-        ax.legend()
+        ax.set_xlabel("normalized movement T_n = T_m / T_mmax (no unit)")
+        ax.set_ylabel("normalized distance d_n = d_T / V_m (no unit)")
+        bits = cell.config.haea.bits
+        x, y = res.histories["target"]
+        ax.set_title(f"Distance against movement: all {len(pts)} genomes of {bits} bits a joint, "
+                     f"{cell.config.robot.joints} DOF, target ({x:.1f}, {y:.1f}) mu", fontsize=9)
+        legend_outside(ax)
         paths.append(save(fig, out_dir, f"pareto_front_cell{cell.index}"))
     return paths
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from motionlearn.plotting import figure, save
+from motionlearn.figures import cell_name, history_bands, metric_bars
+from motionlearn.plotting import figure, legend_outside, save
 from motionlearn.protocols.base import Protocol, RunContext, RunResult
 
 __all__ = ["NN_CAPACITY", "NN_INDEPENDENT", "NN_DEPENDENT", "NN_SEEDED", "NN_PROTOCOLS"]
@@ -56,46 +57,10 @@ def _cell_runs(results, cell_index: int) -> list[tuple[int, RunResult]]:
     return [(r, res) for (c, r), res in sorted(results.items()) if c == cell_index]
 
 
-def _figure_metrics(summary, cells, out_dir, name: str) -> str | None:
-    metrics = summary.get("metrics", [])
-    rows = [r for r in summary.get("rows", []) if r.get("metrics")]
-    if not rows or not metrics:
-        return None
-    fig, _ = figure(max(5.0, 1.2 * len(rows) + 2.5), 2.2 * len(metrics))
-    fig.clf()
-    for k, metric in enumerate(metrics):
-        ax = fig.add_subplot(len(metrics), 1, k + 1)
-        means = [r["metrics"].get(metric, {}).get("mean", np.nan) for r in rows]
-        stds = [r["metrics"].get(metric, {}).get("std", 0.0) for r in rows]
-        ax.bar(range(len(rows)), means, yerr=stds, capsize=3, color=f"C{k}")
-        ax.set_ylabel(metric, fontsize=8)
-        ax.set_xticks(range(len(rows)))
-        ax.set_xticklabels([r["label"] for r in rows], fontsize=7)
-    fig.suptitle(f"{summary.get('protocol', '')}: mean +- std over runs", fontsize=9)
-    return save(fig, out_dir, f"{name}_metrics")
-
-
 def _figure_threshold(results, cells, out_dir, name: str) -> str | None:
-    series = [(cell, _cell_runs(results, cell.index)) for cell in cells]
-    series = [(cell, runs) for cell, runs in series if any("threshold" in res.histories for _, res in runs)]
-    if not series:
-        return None
-    fig, _ = figure(6.4, 2.6 * len(series))
-    fig.clf()
-    for k, (cell, runs) in enumerate(series):
-        ax = fig.add_subplot(len(series), 1, k + 1)
-        curves = [np.asarray(res.histories["threshold"], dtype=float) for _, res in runs if res.histories.get("threshold")]
-        for curve in curves:
-            ax.plot(np.arange(1, curve.size + 1), curve, c="0.6", lw=0.6, alpha=0.6)
-        if curves:
-            n = min(c.size for c in curves)
-            ax.plot(np.arange(1, n + 1), np.mean([c[:n] for c in curves], axis=0), c="C3", lw=1.5, label=f"mean of {len(curves)} runs")
-            ax.legend(fontsize=7)
-        ax.set_ylabel("T_H (mu)", fontsize=8)
-        ax.set_title(cell.label, fontsize=8)
-    ax.set_xlabel("target processed")
-    fig.suptitle("Nearby threshold after each target", fontsize=9)
-    return save(fig, out_dir, f"{name}_threshold")
+    return history_bands(cells, lambda c: _cell_runs(results, c), "threshold", out_dir, name,
+                         ylabel="nearby threshold T_H (mu)", xlabel="targets processed",
+                         title="Nearby threshold after each target: mean over runs, band ± 1 std")
 
 
 def _figure_distance_hist(cell, runs, out_dir, name: str) -> str | None:
@@ -103,13 +68,13 @@ def _figure_distance_hist(cell, runs, out_dir, name: str) -> str | None:
     if d.size == 0:
         return None
     fig, ax = figure()
-    ax.hist(d, bins=min(40, max(5, d.size // 10)), color="C0", alpha=0.8)
+    ax.hist(d, bins=min(40, max(5, d.size // 10)), color="C0", alpha=0.8, label="test targets")
     med = float(np.median(d))
-    ax.axvline(med, c="C3", lw=1.2, label=f"median of all {d.size} test targets: {med:.2f} mu")
-    ax.set_xlabel("distance to target on test targets, d_T (mu)")
-    ax.set_ylabel("test targets")
-    ax.set_title(f"Networks only, {len(runs)} run(s), {d.size} test targets ({cell.label})", fontsize=9)
-    ax.legend(fontsize=8)
+    ax.axvline(med, c="C3", lw=1.2, label=f"median of all {d.size}:\n{med:.2f} mu")
+    ax.set_xlabel("distance from the end point to the test target, d_T (mu)")
+    ax.set_ylabel("test targets (count)")
+    ax.set_title(f"Networks alone on test targets, {len(runs)} run(s): {cell_name(cell.overrides)}", fontsize=9)
+    legend_outside(ax)
     return save(fig, out_dir, f"{name}_distance_cell{cell.index}")
 
 
@@ -145,7 +110,7 @@ def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
     pick = np.linspace(0, len(targets) - 1, min(ARM_SAMPLE, len(targets))).round().astype(int)
     sample = targets[pick]
     arm, poses = _arm_poses(cell, res, sample)
-    fig, ax = figure(5.5, 5.5)
+    fig, ax = figure(7.0, 6.6)
     reach = arm.reach
     ax.add_patch(Circle((0, 0), reach, fill=False, ls=":", ec="0.6"))
     for k, (pose, target) in enumerate(zip(poses, sample)):
@@ -159,14 +124,14 @@ def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
     ax.set_ylim(-1.08 * reach, 1.08 * reach)
     ax.set_xlabel("x (mu)")
     ax.set_ylabel("y (mu)")
-    ax.set_title(f"Trained networks reaching test targets (x), run {run_index}\n{cell.label}", fontsize=9)
+    ax.set_title(f"Trained networks reaching test targets (x), run {run_index}\n{cell_name(cell.overrides)}", fontsize=9)
     return save(fig, out_dir, f"{name}_arm_cell{cell.index}")
 
 
 def _figures(name: str, threshold: bool):
     def figures(summary, results, cells, out_dir) -> list[str]:
         """Metrics per cell, threshold histories (nn-seeded), test-distance histograms, trained-arm images."""
-        paths = [_figure_metrics(summary, cells, out_dir, name)]
+        paths = [metric_bars(summary, out_dir, name, what="per robot")]
         if threshold:
             paths.append(_figure_threshold(results, cells, out_dir, name))
         for cell in cells:
