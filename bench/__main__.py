@@ -190,8 +190,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                         help=f"only these benches ({', '.join(BENCHES)})")
     parser.add_argument("--json", metavar="PATH", help="also write every bench's figures and the ratios as JSON")
     args = parser.parse_args(argv)
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
     figures: dict[str, Any] = {}
     ratios: list[Ratio] = []

@@ -201,8 +201,6 @@ def polling(url: str, server_pid: int, http: httpx.Client, runs: int, pollers: i
 
 def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_seconds: float = 10.0,
          repeats: int = 1, cpus: int | None = None) -> dict[str, Any]:
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     cpus = cpus or os.cpu_count() or 2
     document = spec_document(runs)
     spec = ExperimentSpec(**document)

@@ -94,8 +94,6 @@ def _cli() -> None:
     parser.add_argument("--set", nargs="*", default=[], help="key=value overrides of the experiment")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     start = time.monotonic()
     figures = main(args.runs, parse_set_args(args.set))
     print(json.dumps(figures, indent=2) if args.json else table(figures))

@@ -87,6 +87,13 @@ def _logging(level: str) -> None:
 # ------------------------------------------------------------------ running the service
 
 
+def _ray_environment(settings: Settings) -> None:
+    """Ray's environment for a local cluster or the one ``--ray-address`` names, before Ray is imported."""
+    from services.worker import ray_env
+
+    ray_env.prepare(settings.ray_address or "")
+
+
 def _open_store(settings: Settings, *, upgrade: bool):
     """The store on settings.db_url: migrated first (``serve``), or only checked to be current (``api``, ``worker``)."""
     from services.api.app import open_store
@@ -158,13 +165,20 @@ def serve(
     stop = thread = None
     started_ray = False
     if worker:
+        _ray_environment(settings)
         import ray
 
         from services.worker.queue_worker import QueueWorker
+        from services.worker.ray_runner import RayConnectError
 
         started_ray = not ray.is_initialized()
-        thread, stop = QueueWorker(store, settings).start_in_thread()  # connects Ray here, in the main thread
+        try:
+            thread, stop = QueueWorker(store, settings).start_in_thread()  # connects Ray here, in the main thread
+        except RayConnectError as exc:
+            store.close()
+            _fail(str(exc))
         where = settings.ray_address or f"local Ray, {int(ray.cluster_resources().get('CPU', 0))} CPUs"
+        where += "" if settings.ray_address else " (its ports on 127.0.0.1 only)"
     else:
         where = "none in this process (--no-worker): run `motionlearn worker` against the same database"
     from services.api.app import create_app
@@ -217,16 +231,21 @@ def worker(
     """Run the queue worker only: lease queued runs and execute them on Ray until Ctrl-C / SIGTERM."""
     import signal
 
-    from services.worker.queue_worker import QueueWorker
-    from services.worker.ray_runner import connect
-
     settings = _settings(data_dir=data_dir, database_url=database_url, ray_address=ray_address,
                          ray_num_cpus=num_cpus, batch_runs=batch_runs)
+    _ray_environment(settings)
+    from services.worker.queue_worker import QueueWorker
+    from services.worker.ray_runner import RayConnectError, connect
+
     _logging(log_level)
     store = _open_store(settings, upgrade=False)
     queue_worker = QueueWorker(store, settings)
     stop = threading.Event()
-    connect(settings)  # before our handlers: ray.init installs a SIGTERM handler of its own
+    try:
+        connect(settings)  # before our handlers: ray.init installs a SIGTERM handler of its own
+    except RayConnectError as exc:
+        store.close()
+        _fail(str(exc))
 
     def _on_signal(signum: int, _frame: Any) -> None:
         _err().print("stopping: runs in flight go back to the queue")

@@ -163,8 +163,6 @@ def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None
         cmd += ["--num-cpus", str(num_cpus)]
     cmd += ["--batch-runs", str(batch_runs)]
     env = {k: v for k, v in os.environ.items() if k not in ("MOTIONLEARN_DATABASE_URL", "MOTIONLEARN_DATA_DIR")}
-    env.setdefault("RAY_AUTH_MODE", "disabled")
-    env.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(ROOT), env.get("PYTHONPATH"))))
     data_dir.mkdir(parents=True, exist_ok=True)
     log_path.parent.mkdir(parents=True, exist_ok=True)

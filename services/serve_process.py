@@ -2,8 +2,8 @@
 
 The real thing (uvicorn + queue worker + a local Ray), not an in-process app: the
 point of its users is the HTTP path and the process boundary. The child gets a
-clean environment (no inherited ``MOTIONLEARN_*`` or ``RAY_ADDRESS``, Ray's token
-auth and usage stats off) plus whatever ``env`` adds, and logs to
+clean environment (no inherited ``MOTIONLEARN_*`` or ``RAY_ADDRESS``: a local Ray, whose
+environment the child arranges itself) plus whatever ``env`` adds, and logs to
 ``folder/serve.log``. On exit it is stopped with SIGINT (a graceful stop, as
 Ctrl-C), killed if it does not stop within ``stop_timeout``.
 """
@@ -54,7 +54,7 @@ def serve_process(folder: Path, *, num_cpus: int = 2, token: str | None = None, 
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     child_env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
-    child_env.update(PYTHONPATH=str(ROOT), RAY_AUTH_MODE="disabled", RAY_USAGE_STATS_ENABLED="0")
+    child_env.update(PYTHONPATH=str(ROOT))   # Ray's environment: the child arranges it (services/worker/ray_env.py)
     if token is not None:
         child_env["MOTIONLEARN_API_TOKEN"] = token
     child_env.update(env or {})

@@ -258,7 +258,7 @@ def test_serve_end_to_end_equals_a_local_run(tmp_path):
 @pytest.mark.slow
 def test_demo_runs_the_main_job_end_to_end(tmp_path):
     """The quickstart's main job, reduced: starts the embedded service, follows, prints the table, stops it."""
-    env = {**os.environ, "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}   # the product arranges Ray's
     cmd = [sys.executable, "-m", "motionlearn.cli", "demo", "--data-dir", str(tmp_path / "data"), "--runs", "1",
            "--set", "training.size=3", "--set", "network.max_iterations=50", "--set", "training.test_targets=5"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)

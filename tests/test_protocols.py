@@ -15,7 +15,7 @@ from motionlearn.runner import run_experiment
 from motionlearn.spec import ExperimentSpec
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+ENV = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}   # the product arranges Ray's
 
 
 def cli(*args, check=True):

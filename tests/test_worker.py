@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import services.worker  # noqa: E402,F401  (arranges Ray's environment: before Ray is imported)
+
 ray = pytest.importorskip("ray")
 
 import tests.worker_protocols as wp  # noqa: E402  (registers the _test-* protocols here)

@@ -3,11 +3,23 @@
 ``QueueWorker(store, settings)`` (``run_forever``, ``run_until_idle``, ``start_in_thread``)
 and ``main`` (``python -m services.worker``). Imported lazily so that importing
 ``services.worker`` does not import Ray.
+
+Importing the package arranges Ray's environment first (``ray_env.prepare``: the variables Ray
+reads when it is imported, for a local cluster or the one ``RAY_ADDRESS`` names), so that every
+module of the package imports Ray after it. Code that imports ``ray`` itself must import
+``services.worker`` before.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+from services.worker import ray_env
+
+try:
+    ray_env.prepare()
+except ray_env.RayEnvironmentError:
+    pass   # ray was imported first: ray_runner.connect() raises it again, where it matters
 
 __all__ = ["QueueWorker", "main"]
 

@@ -523,7 +523,12 @@ def main(argv: list[str] | None = None) -> int:
         log.info("signal %d: stopping", signum)
         stop.set()
 
-    ray_runner.connect(settings)   # before installing handlers: ray.init installs its own
+    try:
+        ray_runner.connect(settings)   # before installing handlers: ray.init installs its own
+    except ray_runner.RayConnectError as exc:
+        log.error("%s", exc)
+        store.close()
+        return 1
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
     try:

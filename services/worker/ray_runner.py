@@ -35,6 +35,8 @@ from typing import Any
 
 import ray
 
+from services.worker import ray_env
+
 log = logging.getLogger("motionlearn.worker")
 
 EXTRA_PROTOCOLS_ENV = "MOTIONLEARN_EXTRA_PROTOCOLS"
@@ -51,22 +53,34 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 def connect(settings: Any) -> bool:
     """Connect this process to Ray unless it already is; returns True if this call did ``ray.init``.
 
-    ``settings.ray_address`` (``RAY_ADDRESS``) joins an existing cluster; without
-    it a fresh local cluster is started on ``settings.ray_num_cpus`` or all cores.
+    ``settings.ray_address`` (``RAY_ADDRESS``) joins an existing cluster, with Ray's token
+    authentication as the cluster has it; without it a fresh local cluster is started on
+    ``settings.ray_num_cpus`` or all cores, on 127.0.0.1 (services/worker/ray_env.py arranged the
+    environment of both before Ray was imported). A cluster that refuses us for want of a token
+    raises :class:`RayConnectError` with a message saying how to give it.
     """
     if ray.is_initialized():
         return False
     address = getattr(settings, "ray_address", None)
+    ray_env.prepare(address or "")   # checks that Ray was imported with the environment this case needs
     if address:
-        log.info("joining the Ray cluster at %s", address)
-        ray.init(address=address)
+        log.info("joining the Ray cluster at %s (Ray auth mode: %s)", address, ray_env.auth_mode())
+        try:
+            ray.init(address=address)
+        except ray.exceptions.AuthenticationError as exc:
+            source = ray_env.token_source()
+            detail = f"{'no token found' if source is None else 'token from ' + source}; Ray said: " \
+                     f"{str(exc).split('. ')[0]}"
+            raise RayConnectError(ray_env.TOKEN_HELP.format(address=address, detail=detail)) from None
         return True
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     num_cpus = getattr(settings, "ray_num_cpus", None) or os.cpu_count() or 1
     log.info("starting a local Ray cluster with %d CPUs", num_cpus)
     ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, runtime_env=local_runtime_env())
     return True
+
+
+class RayConnectError(RuntimeError):
+    """The Ray cluster could not be joined (a message for the user, no traceback needed)."""
 
 
 def local_runtime_env() -> dict[str, Any]:
