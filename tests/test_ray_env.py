@@ -63,8 +63,6 @@ def test_a_cluster_keeps_token_authentication_and_the_users_choice_wins():
     remote = python(PROBE, no_ray_env(RAY_ADDRESS="10.1.2.3:6379"))
     assert remote == {"env": {"RAY_AUTH_MODE": None, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": None,
                               "RAY_USAGE_STATS_ENABLED": "0"}, "mode": "token"}
-    loopback = python(PROBE, no_ray_env(RAY_ADDRESS="127.0.0.1:6379"))   # Ray must not swap 127.0.0.1 for the NIC
-    assert loopback["env"]["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] == "0" and loopback["mode"] == "token"
     chosen = python(PROBE, no_ray_env(RAY_AUTH_MODE="token", RAY_USAGE_STATS_ENABLED="1"))
     assert chosen["env"]["RAY_AUTH_MODE"] == "token" and chosen["env"]["RAY_USAGE_STATS_ENABLED"] == "1"
     assert chosen["mode"] == "token"
@@ -212,7 +210,9 @@ def test_worker_joins_a_token_cluster_with_its_token_and_says_why_without(tmp_pa
         logs = {name: tmp_path / f"{name}.log" for name in ("worker", "api")}
         commands = {"worker": [*CLI, "worker", "--data-dir", str(data), "--ray-address", address],
                     "api": [*CLI, "api", "--data-dir", str(data), "--port", str(port)]}
-        envs = {"worker": no_ray_env(HOME=str(home), RAY_AUTH_TOKEN_PATH=str(token_file)), "api": no_ray_env()}
+        # the head's node address is 127.0.0.1: without the second variable Ray would look for it on the NIC
+        envs = {"worker": no_ray_env(HOME=str(home), RAY_AUTH_TOKEN_PATH=str(token_file),
+                                     RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"), "api": no_ray_env()}
         for name, argv in commands.items():
             with logs[name].open("w") as out:
                 procs.append(subprocess.Popen(argv, env=envs[name], cwd=tmp_path, stdout=out,

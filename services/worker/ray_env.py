@@ -18,9 +18,11 @@ Two cases, by the Ray address (``RAY_ADDRESS``, or ``--ray-address``):
   (on by default): the token reaches the queue worker as Ray reads it, from ``RAY_AUTH_TOKEN``, or the
   file ``RAY_AUTH_TOKEN_PATH`` names, or ``~/.ray/auth_token`` (``ray get-auth-token`` on the head
   prints it; docs/deploy.md). A cluster started with ``RAY_AUTH_MODE=disabled`` needs the same
-  setting here. Only ``RAY_USAGE_STATS_ENABLED=0`` is set, and, for a cluster on 127.0.0.1
-  (``RAY_ADDRESS=127.0.0.1:PORT``), ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` too: Ray would otherwise
-  replace 127.0.0.1 by the host's interface address, where a head bound to the loopback is not.
+  setting here. Only ``RAY_USAGE_STATS_ENABLED=0`` is set. (A head whose node address is 127.0.0.1,
+  like the local cluster's, is joined with ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` as well: without it
+  Ray replaces 127.0.0.1 in the address by the host's interface address. A head started by
+  ``ray start`` without ``--node-ip-address`` is on that interface address, and this variable must
+  then stay unset.)
 
 A variable already in the environment is never overridden: the user's explicit choice wins.
 """
@@ -50,23 +52,9 @@ class RayEnvironmentError(RuntimeError):
     """Ray was imported before :func:`prepare` could arrange its environment."""
 
 
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
-"""Hosts Ray itself would replace by the machine's interface address (and miss a head bound to 127.0.0.1)."""
-
-
-def on_loopback(address: str) -> bool:
-    """``address`` names a cluster on this machine's 127.0.0.1 (``127.0.0.1:6379``, ``localhost:6379``)."""
-    host = address.split("://", 1)[-1].rsplit(":", 1)[0].strip("[]")
-    return host in LOOPBACK_HOSTS
-
-
 def wanted(address: str | None) -> dict[str, str]:
-    """The variables for ``address``: a local cluster's, or a cluster's (on 127.0.0.1: its node address too)."""
-    if not address:
-        return dict(LOCAL_ENV)
-    if on_loopback(address):
-        return {**CLUSTER_ENV, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
-    return dict(CLUSTER_ENV)
+    """The variables for ``address``: a local cluster's, or a cluster's."""
+    return dict(CLUSTER_ENV if address else LOCAL_ENV)
 
 
 def prepare(address: str | None = None) -> dict[str, str]:
