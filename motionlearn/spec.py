@@ -12,18 +12,37 @@ Field paths (``robot.joints``, ``haea.population``...) are the keys of
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any, Literal
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+
+from motionlearn.text import NO_CONTROL_PATTERN, control_error
 
 MAX_JOINTS = 8
 MAX_BITS = 16
 
 
-class Frozen(BaseModel):
-    """Immutable, strict about unknown fields: a typo is an error, never ignored."""
+def _is_tuple(annotation: Any) -> bool:
+    """The annotation is a tuple type (``tuple[...]``, possibly in ``X | None``)."""
+    if get_origin(annotation) is tuple or annotation is tuple:
+        return True
+    return get_origin(annotation) in (Union, UnionType) and any(_is_tuple(a) for a in get_args(annotation))
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+
+class Frozen(BaseModel):
+    """Immutable, strict about unknown fields (a typo is an error, never ignored) and about types: an integer
+    is an integer (``true``, ``2.0`` or ``"2"`` is refused), a number is no boolean, a boolean no 0/1."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _arrays_as_tuples(cls, value: Any, info: ValidationInfo) -> Any:
+        # JSON has arrays only: strict validation takes a tuple field's list as the tuple it denotes
+        if isinstance(value, list) and _is_tuple(cls.model_fields[info.field_name].annotation):
+            return tuple(value)
+        return value
 
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -206,7 +225,16 @@ class ExperimentSpec(Frozen):
     sweep: dict[str, list[Any]] = Field(
         default_factory=dict, description="field path -> values: a grid of cells replacing the protocol's own"
     )
-    name: str | None = Field(None, max_length=200)
+    name: str | None = Field(None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
+                             description="free text; control characters (C0, C1, bidi overrides) are refused")
+
+    @field_validator("name")
+    @classmethod
+    def _no_control_characters(cls, v: str | None) -> str | None:
+        problem = None if v is None else control_error(v)
+        if problem:
+            raise ValueError(problem)
+        return v
 
     @field_validator("protocol")
     @classmethod

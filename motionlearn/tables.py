@@ -47,8 +47,12 @@ def console(stderr: bool = False):
 def summary_table(summary: dict[str, Any], title: str | None = None):
     """A Rich table: one row per cell (and group), one column per metric as mean ± std."""
     from rich.table import Table
+    from rich.text import Text
 
-    table = Table(title=title or f"{summary['protocol']}: mean ± std over {summary['runs']} runs (seed {summary['seed']})")
+    from motionlearn.text import printable
+
+    table = Table(title=Text(printable(
+        title or f"{summary['protocol']}: mean ± std over {summary['runs']} runs (seed {summary['seed']})")))
     has_groups = any(r["group"] for r in summary["rows"])
     table.add_column("cell", justify="right")
     table.add_column("parameters")
@@ -63,7 +67,7 @@ def summary_table(summary: dict[str, Any], title: str | None = None):
             cells.append(_group_text(row["group"]))
         cells.append(str(row["runs"]))
         cells += [mean_std(row["metrics"][m]) if m in row["metrics"] else "-" for m in summary["metrics"]]
-        table.add_row(*cells)
+        table.add_row(*(Text(printable(c)) for c in cells))   # plain text: no markup, no control character
     return table
 
 

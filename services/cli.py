@@ -56,8 +56,19 @@ PortOpt = Annotated[Optional[int], typer.Option("--port", help="port (default: 8
 
 
 def _fail(message: str, code: int = 1) -> None:
-    typer.echo(f"error: {message}", err=True)
+    from motionlearn.text import printable
+
+    typer.echo(f"error: {printable(message, lines=True)}", err=True)
     raise typer.Exit(code)
+
+
+def _text(value: Any, *, lines: bool = False):
+    """Stored text (names, errors, ids from the server) as a Rich Text: no markup, no control character."""
+    from rich.text import Text
+
+    from motionlearn.text import printable
+
+    return Text(printable("" if value is None else value, lines=lines))
 
 
 def _err():
@@ -346,11 +357,11 @@ def follow(client: Client, experiment_id: str) -> dict[str, Any]:
         task = bar.add_task("", total=info["progress"]["runs_total"])
         while True:
             text = _progress_text(info)
-            bar.update(task, description=text, completed=info["progress"]["runs_done"])
+            bar.update(task, description=_text(text), completed=info["progress"]["runs_done"])
             runs = (info["status"], info["progress"]["runs_done"])
             # logs and pipes: a line when a run finishes, else at most one every 10 s
             if not err.is_terminal and text != last and (runs != last_runs or time.monotonic() - last_time > 10):
-                err.print(text, highlight=False)
+                err.print(_text(text), highlight=False)
                 last, last_runs, last_time = text, runs, time.monotonic()
             if info["status"] in TERMINAL:
                 return info
@@ -375,9 +386,10 @@ def submit(
     document = _spec_document(spec, runs, seed, set_, name)
     with _client(server, token) as client:
         created = client.submit(document, idempotency_key=idempotency_key)
-        typer.echo(created["id"])
+        typer.echo(_text(created["id"]).plain)
         if not follow_:
-            _err().print(f"{created['status']}: follow it with `motionlearn status {created['id']}`", highlight=False)
+            _err().print(_text(f"{created['status']}: follow it with `motionlearn status {created['id']}`"),
+                         highlight=False)
             return
         try:
             info = follow(client, created["id"])
@@ -396,7 +408,7 @@ def _print_results(client: Client, experiment_id: str) -> None:
     if summary["rows"]:
         console().print(summary_table(summary))
     if not summary["complete"]:
-        _err().print(f"{summary['status']}: the table covers the runs that succeeded so far")
+        _err().print(_text(f"{summary['status']}: the table covers the runs that succeeded so far"))
 
 
 def _when(value: str | None) -> str:
@@ -428,9 +440,9 @@ def status(
         ("created", _when(info["created_at"])),
         ("finished", _when(info["finished_at"])),
     ):
-        grid.add_row(f"[bold]{key}[/]", str(value))
+        grid.add_row(f"[bold]{key}[/]", _text(value))
     if info.get("error"):
-        grid.add_row("[bold]error[/]", info["error"])
+        grid.add_row("[bold]error[/]", _text(info["error"], lines=True))
     Console().print(grid)
 
 
@@ -458,8 +470,8 @@ def list_(
         table.add_column(column, no_wrap=column == "id")
     for item in page["items"]:
         p = item["progress"]
-        table.add_row(item["id"], item["name"] or "", item["protocol"], item["status"],
-                      f"{p['runs_done']}/{p['runs_total']}", _when(item["created_at"]))
+        table.add_row(*(_text(v) for v in (item["id"], item["name"] or "", item["protocol"], item["status"],
+                                           f"{p['runs_done']}/{p['runs_total']}", _when(item["created_at"]))))
     Console().print(table)
 
 
@@ -474,7 +486,10 @@ def results(
         _fail(f"--format must be table, json or csv, not {format_!r}", 2)
     with _client(server, token) as client:
         if format_ == "csv":
-            typer.echo(client.results_csv(experiment_id), nl=False)
+            from motionlearn.text import printable   # CSV lines end in \r\n; anything else is escaped
+
+            typer.echo("\r\n".join(printable(line) for line in client.results_csv(experiment_id).split("\r\n")),
+                       nl=False)
         elif format_ == "json":
             typer.echo(json.dumps(client.results(experiment_id), indent=1))
         else:
@@ -505,8 +520,8 @@ def cancel(
     with _client(server, token) as client:
         info = client.cancel(experiment_id)
     p = info["progress"]
-    typer.echo(f"{experiment_id}: {info['status']} ({p['runs_cancelled']} runs cancelled, "
-               f"{p['runs_succeeded']} had succeeded)")
+    typer.echo(_text(f"{experiment_id}: {info['status']} ({p['runs_cancelled']} runs cancelled, "
+                     f"{p['runs_succeeded']} had succeeded)").plain)
 
 
 # ------------------------------------------------------------------ the quickstart's main job

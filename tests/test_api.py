@@ -190,15 +190,18 @@ def test_idempotency_key_returns_the_same_experiment(api):
 # ------------------------------------------------------------------ reading
 
 
+E404, R404 = "0123456789ab", "0123456789ab-c0-r0"   # well-formed ids of nothing (tests/test_free_text.py: others)
+
+
 @pytest.mark.parametrize("method, path", [
-    ("GET", "/experiments/nope"), ("GET", "/experiments/nope/results"), ("GET", "/experiments/nope/runs"),
-    ("POST", "/experiments/nope/cancel"), ("GET", "/runs/nope"), ("GET", "/runs/nope/weights"),
+    ("GET", f"/experiments/{E404}"), ("GET", f"/experiments/{E404}/results"), ("GET", f"/experiments/{E404}/runs"),
+    ("POST", f"/experiments/{E404}/cancel"), ("GET", f"/runs/{R404}"), ("GET", f"/runs/{R404}/weights"),
     ("GET", "/protocols/nope"),
 ])
 def test_unknown_ids_are_404_json(empty_api, method, path):
     response = empty_api.http.request(method, path)
     assert response.status_code == 404
-    assert "nope" in response.json()["detail"]
+    assert path.split("/")[2] in response.json()["detail"]
 
 
 def test_etag_and_if_none_match(api):

@@ -99,8 +99,8 @@ def test_invalid_submissions_name_the_field(api):
 
 
 def test_unknown_id_and_unreachable_server(api):
-    missing = cli(api, "status", "nope")
-    assert missing.exit_code == 1 and "experiment nope not found" in missing.stderr
+    missing = cli(api, "status", "0123456789ab")
+    assert missing.exit_code == 1 and "experiment 0123456789ab not found" in missing.stderr
     down = CliRunner().invoke(APP, ["list", "--server", "http://127.0.0.1:9"])
     assert down.exit_code == 1 and "cannot reach the motionlearn API at http://127.0.0.1:9" in down.stderr
 

@@ -284,9 +284,10 @@ def test_a_search_too_large_for_one_request_is_refused(env, monkeypatch):
 
 
 def test_404_for_an_unknown_run(env):
-    for res in (post(env, "no-such-run", {"commands": [0, 0, 0]}),
-                env["client"].get("/runs/no-such-run/trajectory?commands=0,0,0")):
-        assert res.status_code == 404 and "no-such-run" in json.dumps(res.json())
+    unknown = "0123456789ab-c0-r0"   # well formed (an id of another form is a 404 that does not echo it)
+    for res in (post(env, unknown, {"commands": [0, 0, 0]}),
+                env["client"].get(f"/runs/{unknown}/trajectory?commands=0,0,0")):
+        assert res.status_code == 404 and unknown in json.dumps(res.json())
 
 
 def test_a_haea_run_replays_its_own_answers(env):

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import re
 import secrets
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
+
+from fastapi import Depends, HTTPException, Path, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from services.settings import Settings
@@ -66,3 +68,43 @@ def etag_tokens(if_none_match: str | None) -> set[str] | None:
         if token:
             tokens.add(token.removeprefix("W/").strip('"'))
     return tokens
+
+
+# ------------------------------------------------------------------ ids in paths
+
+EXPERIMENT_ID_PATTERN = r"^[0-9a-f]{12}$"
+RUN_ID_PATTERN = r"^[0-9a-f]{12}-c[0-9]{1,9}-r[0-9]{1,9}$"
+ARTIFACT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$"
+"""The forms of the ids the store makes (``secrets.token_hex(6)``; ``{experiment}-c{cell}-r{run}``) and of
+artifact names. A path segment of another form names nothing: a 404 that does not repeat it (a 5,000-character
+"id" is not echoed back), where the form is documented as the parameter's pattern."""
+
+
+def _checked(value: str, pattern: str, what: str, form: str) -> str:
+    if re.fullmatch(pattern, value) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no such {what}: {form}")
+    return value
+
+
+def experiment_id_path(experiment_id: Annotated[str, Path(
+        description="12 hexadecimal digits (POST /experiments gives it)",
+        json_schema_extra={"pattern": EXPERIMENT_ID_PATTERN})]) -> str:
+    return _checked(experiment_id, EXPERIMENT_ID_PATTERN, "experiment", "an experiment id is 12 hexadecimal digits")
+
+
+def run_id_path(run_id: Annotated[str, Path(
+        description="<experiment id>-c<cell>-r<run> (GET /experiments/{id}/runs lists them)",
+        json_schema_extra={"pattern": RUN_ID_PATTERN})]) -> str:
+    return _checked(run_id, RUN_ID_PATTERN, "run", "a run id is <experiment id>-c<cell>-r<run>")
+
+
+def artifact_name_path(name: Annotated[str, Path(
+        description="an artifact's name (GET /runs/{id} lists them)",
+        json_schema_extra={"pattern": ARTIFACT_NAME_PATTERN})]) -> str:
+    return _checked(name, ARTIFACT_NAME_PATTERN, "artifact", "an artifact name is at most 200 letters, digits, "
+                    "'.', '_' or '-'")
+
+
+ExperimentId = Annotated[str, Depends(experiment_id_path)]
+RunId = Annotated[str, Depends(run_id_path)]
+ArtifactName = Annotated[str, Depends(artifact_name_path)]

@@ -10,6 +10,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field
 
 from motionlearn.spec import ExperimentSpec
+from motionlearn.text import control_error, printable
 from services.store.abstract_store import STATUSES, ExperimentInfo, RunInfo, StoredResult
 
 Status = Literal[STATUSES]  # type: ignore[valid-type]
@@ -71,12 +72,20 @@ class ExperimentList(BaseModel):
     offset: int
 
 
+def _clean_spec(spec: ExperimentSpec) -> ExperimentSpec:
+    """The spec with a name stored before control characters were refused shown escaped (the row is untouched)."""
+    if spec.name is None or control_error(spec.name) is None:
+        return spec
+    return spec.model_copy(update={"name": printable(spec.name)})
+
+
 def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
     total = info.runs_total
+    spec = _clean_spec(info.spec)
     return ExperimentOut(
         id=info.id,
         url=url,
-        name=info.spec.name,
+        name=spec.name,
         protocol=info.spec.protocol,
         status=info.status,
         progress=Progress(
@@ -90,7 +99,7 @@ def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
             fraction=info.runs_done / total if total else 1.0,
             running=finite(dict(info.progress or {})),
         ),
-        spec=info.spec,
+        spec=spec,
         created_at=info.created_at,
         updated_at=info.updated_at,
         finished_at=info.finished_at,

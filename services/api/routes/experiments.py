@@ -14,7 +14,7 @@ from fastapi.exceptions import RequestValidationError
 from motionlearn.protocols.base import Cell, plan, summarize
 from motionlearn.spec import ExperimentSpec, SpecError
 from motionlearn.tables import summary_csv
-from services.api.deps import SettingsDep, StoreDep, etag_tokens, require_read, require_write
+from services.api.deps import ExperimentId, SettingsDep, StoreDep, etag_tokens, require_read, require_write
 from services.api.schemas import (
     ErrorOut,
     ExperimentCreated,
@@ -165,7 +165,7 @@ def list_experiments(
     summary="Status and progress (ETag, long-poll)",
 )
 async def get_experiment(
-    experiment_id: str,
+    experiment_id: ExperimentId,
     request: Request,
     response: Response,
     store: StoreDep,
@@ -209,7 +209,7 @@ CSV_HEADER = "cell,label,group,metric,mean,std,n,values"
     summary="Summary: mean ± std of each metric per cell (and group) over the succeeded runs",
 )
 def get_results(
-    experiment_id: str,
+    experiment_id: ExperimentId,
     store: StoreDep,
     fmt: Annotated[Literal["json", "csv"], Query(alias="format")] = "json",
 ) -> Any:
@@ -231,7 +231,7 @@ def get_results(
     summary="The experiment's runs",
 )
 def list_runs(
-    experiment_id: str, request: Request, store: StoreDep, status_: Annotated[Status | None, Query(alias="status")] = None
+    experiment_id: ExperimentId, request: Request, store: StoreDep, status_: Annotated[Status | None, Query(alias="status")] = None
 ) -> list[RunOut]:
     store.get_experiment(experiment_id)  # 404 for an unknown id
     return [
@@ -248,7 +248,7 @@ def list_runs(
     responses={**NOT_FOUND, 409: {"model": ErrorOut, "description": "the experiment already finished"}},
     summary="Cancel: queued and running runs become cancelled at once (workers stop theirs)",
 )
-def cancel_experiment(experiment_id: str, request: Request, store: StoreDep) -> ExperimentOut:
+def cancel_experiment(experiment_id: ExperimentId, request: Request, store: StoreDep) -> ExperimentOut:
     info = store.get_experiment(experiment_id)
     if info.status in TERMINAL and info.status != CANCELLED:
         raise HTTPException(status.HTTP_409_CONFLICT, f"experiment {experiment_id} already {info.status}")

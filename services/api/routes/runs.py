@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, Request, Response, status
 
-from services.api.deps import StoreDep, etag_tokens, require_read
+from services.api.deps import ArtifactName, RunId, StoreDep, etag_tokens, require_read
 from services.api.schemas import ErrorOut, RunDetail, run_detail
 
 router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[Depends(require_read)])
@@ -21,7 +21,7 @@ NO_ARTIFACT = {404: {"model": ErrorOut, "description": "unknown run, or the run 
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses={404: {"model": ErrorOut}}, summary="One run")
-def get_run(run_id: str, request: Request, store: StoreDep) -> RunDetail:
+def get_run(run_id: RunId, request: Request, store: StoreDep) -> RunDetail:
     run = store.get_run(run_id)
     return run_detail(
         run,
@@ -44,12 +44,12 @@ def _artifact(store, run_id: str, name: str, if_none_match: str | None) -> Respo
 
 @router.get("/{run_id}/weights", response_class=Response, responses={200: BINARY, **NO_ARTIFACT},
             summary="Download the run's networks (state_dict bytes)")
-def get_weights(run_id: str, store: StoreDep, if_none_match: Annotated[str | None, Header()] = None) -> Response:
+def get_weights(run_id: RunId, store: StoreDep, if_none_match: Annotated[str | None, Header()] = None) -> Response:
     return _artifact(store, run_id, "weights", if_none_match)
 
 
 @router.get("/{run_id}/artifacts/{name}", response_class=Response, responses={200: BINARY, **NO_ARTIFACT},
             summary="Download any artifact of the run")
-def get_artifact(run_id: str, name: str, store: StoreDep,
+def get_artifact(run_id: RunId, name: ArtifactName, store: StoreDep,
                  if_none_match: Annotated[str | None, Header()] = None) -> Response:
     return _artifact(store, run_id, name, if_none_match)

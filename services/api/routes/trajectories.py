@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from motionlearn.protocols.base import plan
 from motionlearn.spec import RunConfig, SpecError
-from services.api.deps import StoreDep, require_read
+from services.api.deps import RunId, StoreDep, require_read
 from services.api.schemas import ErrorOut, finite
 from services.store.abstract_store import AbstractStore, NotFound
 
@@ -53,28 +53,32 @@ _NETWORKS_CACHE_SIZE = 16
 # ------------------------------------------------------------------ models
 
 
+Number = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+"""A finite JSON number (an integer too; never a boolean or a string)."""
+
+
 class TrajectoryRequest(BaseModel):
     """``commands`` (optionally with a ``target`` to measure against), or a ``target``, or ``random``;
     none of them: the arm stays home."""
 
     model_config = ConfigDict(extra="forbid")
 
-    target: tuple[Annotated[float, Field(allow_inf_nan=False)], Annotated[float, Field(allow_inf_nan=False)]] | None = (
+    target: tuple[Number, Number] | None = (
         Field(None, description="[x, y] in mu, within the vision distance V_m; without commands, the commands come "
               "from the networks or HAEA; with commands, d_T and fitness are measured against it")
     )
-    commands: list[Annotated[float, Field(allow_inf_nan=False)]] | None = Field(
+    commands: list[Number] | None = Field(
         None, description="one command per joint in degrees, each within +-joint_limit"
     )
-    random: bool = Field(False, description="a target from the run's target sampler")
+    random: bool = Field(False, strict=True, description="a target from the run's target sampler")
     solver: Literal["auto", "networks", "record", "haea"] = Field(
         "auto", description="for a target: 'networks' (the run's weights), 'record' (the run's own HAEA answer for "
         "that target, records.best), 'haea' (one fresh search), 'auto': networks if the run has them, else its "
         "record of that target, else a fresh search"
     )
-    seed: int | None = Field(None, ge=0, le=MAX_SEED, description="HAEA's and the random target's seed (default 0 for "
+    seed: int | None = Field(None, ge=0, le=MAX_SEED, strict=True, description="HAEA's and the random target's seed (default 0 for "
                              "HAEA; a fresh one for a random target)")
-    frames: int = Field(DEFAULT_FRAMES, ge=2, le=MAX_FRAMES, description="at most this many samples are returned")
+    frames: int = Field(DEFAULT_FRAMES, ge=2, le=MAX_FRAMES, strict=True, description="at most this many samples are returned")
 
 
 class HaeaOut(BaseModel):
@@ -327,7 +331,7 @@ RESPONSES = {
 
 @router.post("/{run_id}/trajectory", response_model=TrajectoryOut, responses=RESPONSES,
              summary="Simulate one movement of the run's arm (commands, or a target via its networks / HAEA)")
-def post_trajectory(run_id: str, store: StoreDep, body: TrajectoryRequest | None = None) -> Any:
+def post_trajectory(run_id: RunId, store: StoreDep, body: TrajectoryRequest | None = None) -> Any:
     return trajectory(store, run_id, body or TrajectoryRequest())
 
 
@@ -347,7 +351,7 @@ def _floats(raw: str | None, name: str) -> list[float] | None:
 @router.get("/{run_id}/trajectory", response_model=TrajectoryOut, responses=RESPONSES,
             summary="The same as POST, with target=x,y or commands=a,b,c in the query")
 def get_trajectory(
-    run_id: str,
+    run_id: RunId,
     store: StoreDep,
     target: Annotated[str | None, Query(description="x,y in mu")] = None,
     commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint")] = None,

@@ -1,0 +1,45 @@
+"""Free text (names) that reaches terminals: what is refused on the way in, and neutralised on the way out.
+
+A name with control characters could rewrite a terminal: ESC / CSI sequences recolour or move the
+cursor, OSC sequences set the window title or links, NUL and BEL misbehave, and the bidirectional
+overrides (U+202A..U+202E, U+2066..U+2069) reorder what is shown, so that one user's experiment name
+spoofs another's output. Refused on input: C0 (U+0000..U+001F), DEL and C1 (U+007F..U+009F), the
+bidi embeddings, overrides and isolates, and the line / paragraph separators U+2028 / U+2029.
+"""
+
+from __future__ import annotations
+
+import re
+
+CONTROL_CLASS = r"\u0000-\u001f\u007f-\u009f\u2028\u2029\u202a-\u202e\u2066-\u2069"
+"""The refused characters as the inside of a regular-expression character class (escapes, not the characters)."""
+
+CONTROL_RE = re.compile(f"[{CONTROL_CLASS}]")
+NO_CONTROL_PATTERN = f"^[^{CONTROL_CLASS}]*$"
+"""A JSON Schema ``pattern`` that free-text fields carry (Python and ECMA regular expressions alike)."""
+
+
+def control_error(value: str) -> str | None:
+    """None for acceptable text; else a message naming the first refused character and where it is."""
+    match = CONTROL_RE.search(value)
+    if match is None:
+        return None
+    return (f"control character U+{ord(match.group()):04X} at position {match.start()} is not allowed "
+            "(C0/C1 controls, DEL and bidirectional overrides are refused)")
+
+
+def _escape(match: re.Match) -> str:
+    code = ord(match.group())
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+
+
+def printable(value: object, *, lines: bool = False) -> str:
+    """``value`` as text safe for a terminal: each refused character shown as ``\\xNN`` / ``\\uNNNN``
+    (with ``lines``, newlines and tabs are kept: multi-line text such as an error's traceback)."""
+    text = str(value)
+    if CONTROL_RE.search(text) is None:
+        return text
+    if lines:
+        return "\n".join("\t".join(CONTROL_RE.sub(_escape, part) for part in line.split("\t"))
+                         for line in text.split("\n"))
+    return CONTROL_RE.sub(_escape, text)
