@@ -18,14 +18,14 @@ ARG TORCH_VERSION=2.13.0
 ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 RUN pip install --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"
 
-# The package (its dependencies from PyPI; torch is already satisfied). Only what the build needs
+# The package with the service extra (its dependencies from PyPI; torch is already satisfied). Only what the build needs
 # is copied, so that editing tests or docs does not invalidate this layer.
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY motionlearn ./motionlearn
 COPY services ./services
 COPY migrations ./migrations
-RUN pip install . \
+RUN pip install '.[service]' \
     && cd / && rm -rf /src \
     && motionlearn --help > /dev/null
 

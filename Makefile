@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	# torch pinned here: pip takes the CPU build that lies on this machine's disk;
 	# a loose requirement could pull a multi-GB CUDA build.
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q -e '.[service,test]'
 	touch $(STAMP)
 
 # The dashboard tests drive Debian's Chromium (never a downloaded browser).

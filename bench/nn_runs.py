@@ -21,7 +21,7 @@ import time
 from contextlib import contextmanager
 
 from motionlearn import backprop, training
-from motionlearn.protocols.base import execute_run, plan
+from motionlearn.experiment import execute_run, plan
 from motionlearn.spec import ExperimentSpec, parse_set_args
 
 NN_NAMES = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")

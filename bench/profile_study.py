@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from motionlearn import backprop, training
-from motionlearn.protocols.base import execute_run, plan
+from motionlearn.experiment import execute_run, plan
 from motionlearn.sim import ResponseTable, Simulator
 from motionlearn.spec import ExperimentSpec, parse_set_args
 

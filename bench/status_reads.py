@@ -12,7 +12,7 @@ import tempfile
 import threading
 import time
 
-from motionlearn.protocols.base import plan
+from motionlearn.experiment import plan
 from motionlearn.spec import ExperimentSpec
 from services.settings import Settings
 from services.store import migrate

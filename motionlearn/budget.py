@@ -36,7 +36,9 @@ Cost model (CPU seconds, one core, single-threaded numpy/numba)::
     per target searched:  PROBLEM_SETUP
     per run:              RUN_OVERHEAD
 
-The constants below were measured with ``python -m motionlearn.budget
+Each protocol declares its cost model in its own file (``Protocol.cost``: a
+function of a cell's config returning ``motionlearn.costs.Work``); this module
+adds them up over cells and runs. The constants (``motionlearn/costs.py``) were measured with ``python -m motionlearn.budget
 --calibrate`` (the minimum of several repeats, on the loaded 2-core machine the
 project runs on; docs/reliability.md has the figures). The estimate is an upper
 bound of the *work*; the seconds are that work at measured speeds, so a real
@@ -50,28 +52,36 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from motionlearn.spec import ExperimentSpec, RunConfig
+import numpy as np
 
-# Measured constants (seconds); see the module doc and docs/reliability.md.
-HAEA_GENERATION = 2.5e-4
-"""Fixed cost of one population evaluation + operators, table mode (numpy call overheads)."""
-HAEA_EVALUATION = 1.3e-6
-"""Marginal cost of one genome in a batched table-mode generation."""
-SIM_STEP = 2.0e-5
-"""Fixed cost of one RK4 + fuzzy step of a batched simulator call."""
-SIM_ELEMENT = 8.0e-8
-"""Marginal cost of one joint-movement in one step of a batched simulator call."""
-PATTERN_UPDATE = 1.3e-7
-"""Fixed cost of one pattern presented to one joint's network (faithful compiled trainer)."""
-PATTERN_PARAMETER = 1.45e-9
-"""Marginal cost per network parameter of one pattern update."""
-PROBLEM_SETUP = 6.0e-5
-"""Building one ReachProblem (simulator maps, the response table from the process cache): once per target."""
-RUN_OVERHEAD = 0.01
-"""Planning, target sampling, result assembly of one run."""
+from motionlearn import costs
+from motionlearn.costs import (  # noqa: F401 (the measured constants and helpers, also read from here)
+    COST_CONSTANTS,
+    HAEA_EVALUATION,
+    HAEA_GENERATION,
+    PATTERN_PARAMETER,
+    PATTERN_UPDATE,
+    PROBLEM_SETUP,
+    RUN_OVERHEAD,
+    SIM_ELEMENT,
+    SIM_STEP,
+    Work,
+    haea_search_work,
+    network_parameters,
+    pattern_seconds,
+    sim_seconds,
+)
+from motionlearn.experiment import execute_run, plan
+from motionlearn.fitness import ReachProblem
+from motionlearn.haea import run_haea
+from motionlearn.protocols.base import Protocol
+from motionlearn.protocols.registry import get_protocol, load_plugins
+from motionlearn.results import Cell
+from motionlearn.sim import Simulator
+from motionlearn.spec import ExperimentSpec, RunConfig, apply_overrides, spec_document
 
-COST_CONSTANTS = ("HAEA_GENERATION", "HAEA_EVALUATION", "SIM_STEP", "SIM_ELEMENT", "PATTERN_UPDATE",
-                  "PATTERN_PARAMETER", "PROBLEM_SETUP", "RUN_OVERHEAD")
+NO_COST_MODEL = "none"
+"""``CellEstimate.model`` of a protocol that declares no cost model (the service refuses it)."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +97,7 @@ class CellEstimate:
     """Rows a run's result holds at most (records, groups, history values): the size of what is stored."""
     seconds: float
     model: str
-    """Which cost model applied ("haea-per-target", "training", ... or "unknown")."""
+    """Which cost model applied (the protocol's: "per_target", "training", ...; "none" without one)."""
 
 
 @dataclass(frozen=True)
@@ -125,159 +135,32 @@ class Estimate:
         return data
 
 
-# ------------------------------------------------------------------ counting
+# ------------------------------------------------------------------ adding up the protocols' cost models
 
 
-def haea_search_work(population: int, generations: int) -> tuple[int, int]:
-    """(evaluations, population evaluations) of one HAEA search at most."""
-    return population * (1 + 2 * generations), generations + 1
+def model_name(protocol: Protocol) -> str:
+    """The name of the protocol's cost model (its function's, without ``cost_``), or ``NO_COST_MODEL``."""
+    if protocol.cost is None:
+        return NO_COST_MODEL
+    return getattr(protocol.cost, "__name__", type(protocol.cost).__name__).removeprefix("cost_")
 
 
-def sim_seconds(steps: int, width: int) -> float:
-    return steps * (SIM_STEP + width * SIM_ELEMENT)
+def cell_estimate(protocol: Protocol, cell: Cell) -> CellEstimate:
+    """Worst case of one run of ``cell`` of ``protocol``, from the protocol's own cost model (``Protocol.cost``).
 
-
-def network_parameters(cfg: RunConfig) -> list[int]:
-    """Parameters of each joint's network (the dependent structure feeds joint k k more inputs)."""
-    h1, h2 = cfg.network.hidden
-    joints = cfg.robot.joints
-    dependent = cfg.network.structure == "dependent"
-    return [h1 * (2 + (k if dependent else 0)) + h1 + h2 * h1 + h2 + h2 + 1 for k in range(joints)]
-
-
-def pattern_seconds(params: int) -> float:
-    return PATTERN_UPDATE + params * PATTERN_PARAMETER
-
-
-def _distinct_plants(cfg: RunConfig) -> int:
-    return len(set(cfg.robot.joint_plants))
-
-
-def _table_work(cfg: RunConfig) -> tuple[int, float]:
-    """Simulated steps and seconds of building the exact response table (once per run)."""
-    if cfg.haea.evaluation != "table":
-        return 0, 0.0
-    steps, width = cfg.sim.steps, (2 ** cfg.haea.bits) * _distinct_plants(cfg)
-    return steps * width, sim_seconds(steps, width)
-
-
-def _search_seconds(cfg: RunConfig, population: int, generations: int) -> tuple[int, int, float]:
-    """(evaluations, simulated steps, seconds) of one search in cfg's evaluation mode."""
-    evaluations, calls = haea_search_work(population, generations)
-    seconds = calls * HAEA_GENERATION + evaluations * HAEA_EVALUATION
-    steps = 0
-    if cfg.haea.evaluation == "simulate":
-        width = 2 * population * cfg.robot.joints  # at most P + #crossovers genomes per call
-        steps = calls * cfg.sim.steps * width
-        seconds += calls * sim_seconds(cfg.sim.steps, width)
-    return evaluations, steps, seconds
-
-
-def _per_target(cfg: RunConfig, searches: int) -> tuple[int, int, int, float]:
-    table_steps, table_seconds = _table_work(cfg)
-    ev, st, sec = _search_seconds(cfg, cfg.haea.population, cfg.haea.generations)
-    rows = searches * (1 + cfg.haea.generations + 1)  # a group per target + its best-fitness history
-    seconds = table_seconds + (sec + PROBLEM_SETUP) * searches
-    return ev * searches, table_steps + st * searches, rows, seconds
-
-
-def _convergence(cfg: RunConfig) -> tuple[int, int, int, float]:
-    ev, steps, rows, seconds = _per_target(cfg, 1)
-    return ev, steps, 3 * (cfg.haea.generations + 1), seconds
-
-
-def _pareto(cfg: RunConfig) -> tuple[int, int, int, float]:
-    points = 2 ** (cfg.robot.joints * cfg.haea.bits)
-    table_steps, table_seconds = _table_work(cfg)
-    seconds = table_seconds + HAEA_GENERATION + points * HAEA_EVALUATION * 4  # details() + records: ~4 x a lookup
-    if cfg.haea.evaluation == "simulate":
-        table_steps += cfg.sim.steps * points * cfg.robot.joints
-        seconds += sim_seconds(cfg.sim.steps, points * cfg.robot.joints)
-    return points, table_steps, points, seconds
-
-
-def _step_response(cfg: RunConfig) -> tuple[int, int, int, float]:
-    refs = 8
-    steps = cfg.sim.steps
-    return 0, steps * refs * cfg.robot.joints, refs * (steps + 1) * 2, sim_seconds(steps, refs * cfg.robot.joints)
-
-
-def _training(cfg: RunConfig, seeded: bool) -> tuple[int, int, int, int, float]:
-    """(evaluations, pattern updates, simulated steps, result rows, seconds) of one training run."""
-    size = cfg.training.size
-    queue = int(math.floor(cfg.training.queue_factor * size + 1e-9))
-    targets = size + queue
-    joints, epochs = cfg.robot.joints, cfg.network.max_iterations
-
-    # sum over t = 1..T of min(t, S) + min(t - 1, S): the train call, and the retrain after a failure
-    def capped_sum(last: int) -> int:  # sum_{t=1..last} min(t, S)
-        if last <= size:
-            return last * (last + 1) // 2
-        return size * (size + 1) // 2 + (last - size) * size
-
-    patterns = capped_sum(targets) + capped_sum(targets - 1)
-    params = network_parameters(cfg)
-    updates = epochs * patterns * joints
-    seconds = epochs * patterns * sum(pattern_seconds(p) for p in params)
-
-    ev, steps, sec = _search_seconds(cfg, cfg.haea.population, cfg.haea.generations)
-    evaluations, sim_steps, search_seconds = ev * targets, steps * targets, sec * targets
-    if seeded:
-        g_p = max(1, cfg.haea.generations // max(1, cfg.seeded.D))
-        ev2, steps2, sec2 = _search_seconds(cfg, cfg.haea.population, g_p)
-        evaluations += ev2 * targets
-        sim_steps += steps2 * targets
-        search_seconds += sec2 * targets
-    table_steps, table_seconds = _table_work(cfg)
-    test_width = cfg.training.test_targets * joints
-    test_steps = cfg.sim.steps * test_width
-    seconds += search_seconds + table_seconds + sim_seconds(cfg.sim.steps, test_width)
-    seconds += targets * PROBLEM_SETUP  # a ReachProblem (simulator, table from the cache) per target
-    rows = targets * (4 + 2 * joints) + cfg.training.test_targets * (4 + joints)
-    return evaluations, updates, sim_steps + table_steps + test_steps, rows, seconds
-
-
-def _model_of(protocol: Any) -> str:
-    """Which counting applies to a protocol, from its run function (plugins: "unknown")."""
-    run = getattr(protocol, "run", None)
-    module, name = getattr(run, "__module__", ""), getattr(run, "__name__", "")
-    if module == "motionlearn.protocols.haea":
-        return {"run_per_target": "haea-per-target", "run_convergence": "haea-convergence"}.get(name, "unknown")
-    if module == "motionlearn.protocols.level0":
-        return {"run_pareto_front": "pareto-front", "run_step_response": "step-response"}.get(name, "unknown")
-    if module == "motionlearn.protocols.nn":
-        return {"run_plain": "training", "run_seeded": "training-seeded"}.get(name, "unknown")
-    return "unknown"
-
-
-def cell_estimate(protocol: Any, cell: Any) -> CellEstimate:
-    """Worst case of one run of ``cell`` (a ``protocols.base.Cell``) of ``protocol``."""
-    cfg: RunConfig = cell.config
-    model = _model_of(protocol)
-    updates = 0
-    if model == "haea-per-target":
-        evaluations, steps, rows, seconds = _per_target(cfg, cfg.targets.count)
-    elif model == "haea-convergence":
-        evaluations, steps, rows, seconds = _convergence(cfg)
-    elif model == "pareto-front":
-        evaluations, steps, rows, seconds = _pareto(cfg)
-    elif model == "step-response":
-        evaluations, steps, rows, seconds = _step_response(cfg)
-    elif model in ("training", "training-seeded"):
-        evaluations, updates, steps, rows, seconds = _training(cfg, seeded=model == "training-seeded")
-    else:  # a plugin protocol: nothing is known of its cost
-        evaluations, steps, rows, seconds = 0, 0, 0, 0.0
-    return CellEstimate(cell=cell.index, label=cell.label, evaluations=int(evaluations),
-                        pattern_updates_worst=int(updates), simulated_steps=int(steps), result_rows=int(rows),
-                        seconds=float(seconds + RUN_OVERHEAD), model=model)
+    A protocol without one counts as no work here (0 s plus the run overhead): local runs may use it, and
+    the service refuses it before reading this (``services/limits.py``).
+    """
+    work = protocol.cost(cell.config) if protocol.cost is not None else Work()
+    return CellEstimate(cell=cell.index, label=cell.label, evaluations=int(work.evaluations),
+                        pattern_updates_worst=int(work.pattern_updates), simulated_steps=int(work.simulated_steps),
+                        result_rows=int(work.result_rows), seconds=float(work.seconds + RUN_OVERHEAD),
+                        model=model_name(protocol))
 
 
 def estimate(spec: ExperimentSpec, cells: list[Any] | None = None) -> Estimate:
     """The worst-case work and CPU seconds of every run of ``spec`` (``cells``: ``plan(spec)`` if known)."""
-    from motionlearn.protocols import PROTOCOLS
-    from motionlearn.protocols.base import plan
-
-    protocol = PROTOCOLS[spec.protocol]
+    protocol = get_protocol(spec.protocol)
     cells = cells if cells is not None else plan(spec)
     per_cell = [cell_estimate(protocol, cell) for cell in cells]
     runs = spec.runs
@@ -325,13 +208,7 @@ def _fit(xs: list[float], ys: list[float]) -> tuple[float, float]:
 
 def calibrate(repeats: int = 5) -> dict[str, float]:
     """Measure the cost constants on this machine (single thread); returns name -> seconds."""
-    import numpy as np
-
-    from motionlearn import backprop
-    from motionlearn.fitness import ReachProblem
-    from motionlearn.haea import run_haea
-    from motionlearn.sim import Simulator
-    from motionlearn.spec import apply_overrides
+    from motionlearn import backprop  # start-up time: numba's compiled trainer, for the calibration alone
 
     out: dict[str, float] = {}
     # HAEA in table mode: time = calls * HAEA_GENERATION + evaluations * HAEA_EVALUATION
@@ -382,8 +259,6 @@ def calibrate(repeats: int = 5) -> dict[str, float]:
     out["PROBLEM_SETUP"] = _best(lambda: [ReachProblem(cfg, [100.0, 60.0]) for _ in range(20)], repeats) / 20
 
     # a run doing almost nothing: planning, sampling, result assembly
-    from motionlearn.protocols.base import execute_run
-
     tiny = ExperimentSpec(protocol="haea-robots", runs=1, set={"robot.joints": 2, "targets.count": 1,
                                                                "haea.population": 2, "haea.generations": 1})
     execute_run(tiny, 0, 0)
@@ -392,7 +267,7 @@ def calibrate(repeats: int = 5) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
+    import argparse  # start-up time: the command line of `python -m motionlearn.budget` only
     import json
 
     parser = argparse.ArgumentParser(prog="python -m motionlearn.budget", description=__doc__.splitlines()[0])
@@ -406,10 +281,9 @@ def main(argv: list[str] | None = None) -> None:
         measured = calibrate(args.repeats)
         for name in COST_CONSTANTS:
             if name in measured:
-                print(f"{name:18s} measured {measured[name]:.3e}   in use {globals()[name]:.3e}")
+                print(f"{name:18s} measured {measured[name]:.3e}   in use {getattr(costs, name):.3e}")
     if args.spec:
-        from motionlearn.spec import spec_document
-
+        load_plugins()  # MOTIONLEARN_EXTRA_PROTOCOLS
         spec = ExperimentSpec.model_validate(spec_document(args.spec, runs=args.runs, sets=args.sets))
         est = estimate(spec)
         print(json.dumps(est.to_json(), indent=1))

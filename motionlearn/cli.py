@@ -1,4 +1,15 @@
-"""The ``motionlearn`` command: local protocol runs, plus the service's commands (services/cli.py)."""
+"""The science's own commands: run a protocol on this machine, list the protocols, print the spec schema.
+
+``python -m motionlearn`` (or ``python -m motionlearn.cli``) is this app alone; the
+installed ``motionlearn`` command (``services.cli:main``) adds the service's
+commands (serve, submit, reproduce...) to the same ones (``register``). Nothing here
+imports the service. Plug-in protocols listed in ``MOTIONLEARN_EXTRA_PROTOCOLS`` are
+loaded before a command runs.
+
+One flag vocabulary across commands: ``--num-cpus`` (processes or CPUs used at once),
+``--batch-runs`` (runs of a cell trained together); the older ``--workers`` / ``-w``
+and ``--batch`` / ``-b`` still work, hidden, with a deprecation note.
+"""
 
 from __future__ import annotations
 
@@ -8,23 +19,40 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from pydantic import ValidationError
 
-app = typer.Typer(
-    help="Simulated planar robot arms learning to reach targets: run protocols locally or as a service.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+from motionlearn.experiment import plan
+from motionlearn.protocols.registry import PROTOCOLS, get_protocol, load_plugins
+from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, spec_document
+
+HELP = "Simulated planar robot arms learning to reach targets: run protocols locally or as a service."
+
+
+def _load_plugins() -> None:
+    load_plugins()  # MOTIONLEARN_EXTRA_PROTOCOLS, before any command
+
+
+def make_app(help: str = HELP) -> typer.Typer:
+    return typer.Typer(help=help, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                       callback=_load_plugins)
+
+
+def deprecated(old: str, new: str) -> None:
+    """The note printed when an old spelling of a flag is used."""
+    typer.echo(f"note: {old} is deprecated; use {new}", err=True)
+
+
+def renamed(value, old_value, old: str, new: str):
+    """``value`` of the flag ``new``, or the value given with its deprecated spelling ``old`` (with a note)."""
+    if old_value is None:
+        return value
+    deprecated(old, new)
+    return old_value
 
 
 def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional[int] = None,
                sets: list[str] = (), name: str | None = None):
     """The validated ExperimentSpec for a protocol name or spec file plus CLI options; exits 2 naming the field."""
-    from pydantic import ValidationError
-
-    from motionlearn.protocols.base import plan
-    from motionlearn.spec import ExperimentSpec, SpecError, spec_document
-
     try:
         spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name))
         plan(spec)  # validates every cell before any work starts
@@ -41,7 +69,6 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-@app.command()
 def run(
     protocol: str = typer.Argument(..., help="protocol name (see `motionlearn protocols`) or a spec .json file"),
     runs: Optional[int] = typer.Option(None, "--runs", "-n", help="repetitions per cell (default 30)"),
@@ -49,17 +76,23 @@ def run(
     set_: list[str] = typer.Option([], "--set", help="override a field: key=value (e.g. haea.population=10)"),
     as_json: bool = typer.Option(False, "--json", help="print the results document as JSON"),
     out: Optional[Path] = typer.Option(None, "--out", help="write results.json and PNG figures into this folder"),
-    workers: Optional[int] = typer.Option(None, "--workers", "-w", help="processes (default: one per core)"),
-    batch: int = typer.Option(1, "--batch", "-b", min=0, help="runs of a cell trained together in one process "
-                              "(same results, fuller SIMD lanes); 0: runs / workers"),
+    num_cpus: Optional[int] = typer.Option(None, "--num-cpus", min=1, help="processes (default: one per core)",
+                                           show_default=False),
+    batch_runs: int = typer.Option(1, "--batch-runs", min=0, help="runs of a cell trained together in one process "
+                                   "(same results, fuller SIMD lanes); 0: runs / processes"),
+    workers: Optional[int] = typer.Option(None, "--workers", "-w", min=1, hidden=True),
+    batch: Optional[int] = typer.Option(None, "--batch", "-b", min=0, hidden=True),
 ) -> None:
     """Run a protocol on this machine and print its mean ± std table."""
+    # start-up time: rich's widgets, the process pool and the trainer only once a run is asked for
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from motionlearn.runner import run_experiment
     from motionlearn.tables import console, summary_table
 
+    num_cpus = renamed(num_cpus, workers, "--workers", "--num-cpus")
+    batch_runs = renamed(batch_runs, batch, "--batch", "--batch-runs")
     spec = build_spec(protocol, runs, seed, set_)
     err = Console(stderr=True)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -72,7 +105,8 @@ def run(
         def on_progress(done: int, total: int, info: dict) -> None:
             bar.update(task, description=f"{spec.protocol}: target {done}/{total} " + " ".join(f"{k}={v}" for k, v in info.items()))
 
-        outcome = run_experiment(spec, workers=workers, on_run_done=on_run_done, progress=on_progress, batch=batch)
+        outcome = run_experiment(spec, workers=num_cpus, on_run_done=on_run_done, progress=on_progress,
+                                 batch=batch_runs)
     document = results_document(outcome)
     if out is not None:
         write_outputs(outcome, document, out)
@@ -95,23 +129,18 @@ def results_document(outcome) -> dict:
 
 
 def write_outputs(outcome, document: dict, out: Path) -> list[str]:
-    from motionlearn.protocols import PROTOCOLS
-
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(document, indent=1))
-    protocol = PROTOCOLS[outcome.spec.protocol]
+    protocol = get_protocol(outcome.spec.protocol)
     if protocol.figures is None:
         return []
     return protocol.figures(outcome.summary, outcome.results, outcome.cells, out)
 
 
-@app.command()
 def protocols() -> None:
     """List the protocols with their cells and metrics."""
-    from rich.console import Console
+    from rich.console import Console  # start-up time: rich only when a table is printed
     from rich.table import Table
-
-    from motionlearn.protocols import PROTOCOLS
 
     table = Table(title="protocols (MODEL.md section 5)")
     for col in ("name", "description", "cells", "metrics"):
@@ -121,25 +150,20 @@ def protocols() -> None:
     Console().print(table)
 
 
-@app.command()
 def schema(config: bool = typer.Option(False, "--config", help="the RunConfig schema instead of the ExperimentSpec")) -> None:
     """Print the JSON Schema of an experiment spec."""
-    from motionlearn.spec import ExperimentSpec, RunConfig
-
     typer.echo(json.dumps((RunConfig if config else ExperimentSpec).model_json_schema(), indent=1))
 
 
-def _register_service_commands() -> None:
-    try:
-        from services.cli import register
-    except ModuleNotFoundError as exc:  # the service package is optional for the science
-        if exc.name not in ("services", "services.cli"):
-            raise
-        return
-    register(app)
+def register(app: typer.Typer) -> None:
+    """Add the local commands to a Typer app (this module's own, or the service's ``motionlearn``)."""
+    app.command("run")(run)
+    app.command("protocols")(protocols)
+    app.command("schema")(schema)
 
 
-_register_service_commands()
+app = make_app()
+register(app)
 
 
 def main() -> None:

@@ -25,10 +25,10 @@ MIN_WIDTH_IN = 5.6
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # start-up time: matplotlib only when a figure is drawn
 
     matplotlib.use("Agg")  # no display on servers and CI
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     return plt
 

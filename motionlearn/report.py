@@ -26,22 +26,49 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
-from motionlearn.protocols.base import Cell, RunResult, plan, stat, summarize
+from motionlearn.experiment import plan, stat, summarize
+from motionlearn.protocols.base import Protocol
+from motionlearn.protocols.registry import PROTOCOLS, get_protocol
+from motionlearn.results import Cell, RunResult
 from motionlearn.spec import ExperimentSpec, get_path
 from motionlearn.tables import _group_text, fmt
 
 REPORT_FORMAT = "motionlearn.reproduce/1"
 PACKAGES = ("numpy", "numba", "torch", "ray", "fastapi", "sqlalchemy", "pydantic", "matplotlib", "motionlearn")
 
-LEVEL0 = ("step-response", "pareto-front")
-HAEA = ("haea-convergence", "haea-grid", "haea-robots")
-NN = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
-DEPENDENT = ("nn-dependent", "nn-seeded")
-SEARCHING = (*HAEA, *NN)
-REACHING = ("pareto-front", *SEARCHING)
-EVERY = (*LEVEL0, *SEARCHING)
+# Which protocols an assumption can change, read from their declarations (``Protocol.family`` and
+# ``Protocol.traits``, in each protocol's file): a new protocol of a family is covered without an edit here.
+Selector = Callable[[Protocol], bool]
+
+
+def family(*names: str) -> Selector:
+    return lambda p: p.family in names
+
+
+def trait(name: str) -> Selector:
+    return lambda p: name in p.traits
+
+
+def named(*names: str) -> Selector:
+    return lambda p: p.name in names
+
+
+def _dependent(p: Protocol) -> bool:
+    return p.family == "nn" and p.base_config().network.structure == "dependent"
+
+
+EVERY = family("level0", "haea", "nn")
+"""Every protocol of the study (the plug-ins of family 'other' are not)."""
+
+
+def _varied_randomly(p: Protocol) -> bool:
+    """Several cells of a random protocol of the study: they share each run's stream (common random numbers)."""
+    return EVERY(p) and len(p.cells) > 1 and not p.deterministic
+NN = family("nn")
+REACHING = trait("reaching")
+SEARCHING = trait("searching")
 
 
 @dataclass(frozen=True)
@@ -52,12 +79,17 @@ class Assumption:
     choice: str
     where: str
     """Where it is documented (MODEL.md section, docs/spec.md)."""
-    affects: tuple[str, ...]
-    """Protocols whose tables or figures it can change."""
+    applies: Selector
+    """Which protocols' tables or figures it can change (from their declarations)."""
     figures: str
     """What in those protocols it changes."""
     field: str | None = None
     """The RunConfig field that overrides it (None: not a field)."""
+
+    @property
+    def affects(self) -> tuple[str, ...]:
+        """The registered protocols it can change, in the registry's order."""
+        return tuple(name for name, p in PROTOCOLS.items() if self.applies(p))
 
 
 ASSUMPTIONS: tuple[Assumption, ...] = (
@@ -82,24 +114,24 @@ ASSUMPTIONS: tuple[Assumption, ...] = (
     Assumption("Update order", "textbook (hidden deltas before the output layer's update; the library's order is "
                "an option)", "MODEL.md §3", NN, "the trained weights: every nn table and figure", "network.update_order"),
     Assumption("Dependent inputs in training", "joint k's upstream inputs are the HAEA solution's commands",
-               "MODEL.md §3 (dependent structure)", DEPENDENT,
+               "MODEL.md §3 (dependent structure)", _dependent,
                "DT_m, f_m, TS_Total of the dependent networks; their figures", "network.dependent_inputs"),
     Assumption("Seeding HAEA from the networks", "one individual encodes the networks' commands, the rest are its "
-               "bit-mutants", "MODEL.md §4", ("nn-seeded",),
+               "bit-mutants", "MODEL.md §4", trait("seeded"),
                "generations_mean, the threshold history, DT_m, f_m", "seeded.seeding"),
-    Assumption("Threshold step beta", "0.1", "MODEL.md §4", ("nn-seeded",),
+    Assumption("Threshold step beta", "0.1", "MODEL.md §4", trait("seeded"),
                "the threshold-history figure, generations_mean", "seeded.beta"),
     # ---- choices where MODEL.md is silent (docs/spec.md, "Assumptions where MODEL.md is silent"; training.py)
     Assumption("Fixed targets shared by every run", "the protocols' random targets are drawn once from the experiment "
-               "seed; runs repeat the search, not the draw", "docs/spec.md (protocols)", ("pareto-front", *HAEA),
+               "seed; runs repeat the search, not the draw", "docs/spec.md (protocols)", trait("fixed-targets"),
                "the std over runs is the search's alone; the per-target tables and bars"),
     Assumption("Common random numbers across cells", "a run's stream depends on (seed, run index) only, so cells "
                "share it (nn cells with the same robot share training and test targets)",
-               "docs/spec.md (protocols); docs/architecture.md", ("haea-grid", "haea-robots", *NN),
+               "docs/spec.md (protocols); docs/architecture.md", _varied_randomly,
                "differences between rows of a table are less noisy than with independent draws"),
     Assumption("Step-response references and settling", "references ±0.25, ±0.5, ±0.75, ±1 on both plants; a "
                "response outside the 2 % band at t counts settled = 0 with settling time t",
-               "docs/spec.md (protocols)", ("step-response",), "the step-response table and figure"),
+               "docs/spec.md (protocols)", named("step-response"), "the step-response table and figure"),
     Assumption("Controller timing", "u_k from y_k and v_k = (y_k - y_(k-1))/dt, held over the RK4 step; the "
                "movement's result is y at t", "docs/spec.md (level 0)", EVERY,
                "the step-response curves; every final joint angle"),
@@ -111,7 +143,7 @@ ASSUMPTIONS: tuple[Assumption, ...] = (
                "current weights (no roll-back), test commands clipped to the joint range, DT_m and f_m as medians",
                "motionlearn/training.py (module notes)", NN, "TS_Total, DT_m, f_m and every nn figure"),
     Assumption("Encoding the networks' commands", "nearest code, clipped to the range, ties to the even code; "
-               "G_p = max(1, G // D)", "docs/spec.md (level 0); motionlearn/training.py", ("nn-seeded",),
+               "G_p = max(1, G // D)", "docs/spec.md (level 0); motionlearn/training.py", trait("seeded"),
                "generations_mean, the threshold history"),
     Assumption("Reported spread", "sample standard deviation (ddof 1) over runs", "docs/spec.md (protocols)", EVERY,
                "every ± in every table and error bar"),
@@ -161,9 +193,7 @@ def render_figures(entry: ExperimentEntry, out_dir: Path) -> list[str]:
 
     A figures function that fails does not lose the report: its error is recorded in the entry.
     """
-    from motionlearn.protocols import PROTOCOLS
-
-    protocol = PROTOCOLS[entry.protocol]
+    protocol = get_protocol(entry.protocol)
     entry.figures = []
     if protocol.figures is None or not entry.results:
         return entry.figures
@@ -395,7 +425,7 @@ def _assumptions_section(entries: list[ExperimentEntry], overrides: dict[str, An
         "|---|---|---|---|---|---|",
     ]
     for a in ASSUMPTIONS:
-        if set(a.affects) == set(EVERY):
+        if set(a.affects) == {name for name, p in PROTOCOLS.items() if EVERY(p)}:
             affects = "every protocol"
         else:
             affects = ", ".join(p if p in present else f"({p})" for p in a.affects)
@@ -411,8 +441,6 @@ def _assumptions_section(entries: list[ExperimentEntry], overrides: dict[str, An
 
 
 def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str, Any]) -> str:
-    from motionlearn.protocols import PROTOCOLS
-
     overrides = meta.get("set") or {}
     lines = [
         "# Reproduction of the source study (MODEL.md section 5)",

@@ -14,7 +14,10 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_complete
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from motionlearn.protocols.base import Cell, ProgressFn, RunResult, execute_run, plan, summarize
+from motionlearn.budget import cell_estimate
+from motionlearn.experiment import execute_run, plan, summarize
+from motionlearn.protocols.registry import get_protocol, load_plugins
+from motionlearn.results import Cell, ProgressFn, RunResult
 from motionlearn.spec import ExperimentSpec
 
 
@@ -43,7 +46,7 @@ def _run_task(spec_json: str, cell_index: int, run_index: int) -> tuple[int, int
 def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...],
                     finished: Any = None) -> tuple[int, dict[int, RunResult]]:
     """``finished``: a queue that gets ``(cell_index, run_index)`` as each run ends (progress)."""
-    from motionlearn.batched import execute_runs
+    from motionlearn.batched import execute_runs  # start-up time: the batched engine loads numba's kernels
 
     spec, cells = _plan_cached(spec_json)
     on_run_done = None if finished is None else (lambda run_index, _result: finished.put((cell_index, run_index)))
@@ -51,9 +54,10 @@ def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...
 
 
 def _init_worker() -> None:
+    load_plugins()  # a spawned process registers the plug-in protocols of MOTIONLEARN_EXTRA_PROTOCOLS again
     # One process per core: keep each single-threaded so processes do not oversubscribe the cores.
     try:
-        import torch
+        import torch  # start-up time: torch only in the pool's processes
 
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
@@ -116,10 +120,7 @@ def _longest_first(spec: ExperimentSpec, cells: list[Cell], items: list, size: C
     """``items`` (cell index first) ordered by their worst-case cost (``budget``), longest first: the
     pool's last tasks are then short ones, so that its processes end together instead of one core
     idling through a long cell's tail (LPT scheduling). Results do not depend on the order."""
-    from motionlearn.budget import cell_estimate
-    from motionlearn.protocols import PROTOCOLS
-
-    protocol = PROTOCOLS[spec.protocol]
+    protocol = get_protocol(spec.protocol)
     cost = {c.index: cell_estimate(protocol, c).seconds for c in cells}
     return sorted(items, key=lambda item: cost[item[0]] * size(item), reverse=True)
 

@@ -12,10 +12,11 @@ Field paths (``robot.joints``, ``haea.population``...) are the keys of
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from types import UnionType
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from motionlearn.text import NO_CONTROL_PATTERN, control_error
 
@@ -216,7 +217,7 @@ class RunConfig(Frozen):
 class ExperimentSpec(Frozen):
     """What a researcher submits: a protocol, overrides of its config, a sweep, runs and a seed."""
 
-    protocol: str = Field(description="a protocol name (GET /protocols)")
+    protocol: str = Field(description="a protocol name (GET /protocols); checked when the experiment is planned")
     runs: int = Field(30, ge=1, le=1000)
     seed: int = Field(0, ge=0, lt=2**63)
     set: dict[str, Any] = Field(
@@ -234,15 +235,6 @@ class ExperimentSpec(Frozen):
         problem = None if v is None else control_error(v)
         if problem:
             raise ValueError(problem)
-        return v
-
-    @field_validator("protocol")
-    @classmethod
-    def _known_protocol(cls, v: str) -> str:
-        from motionlearn.protocols import PROTOCOLS
-
-        if v not in PROTOCOLS:
-            raise ValueError(f"unknown protocol {v!r}; known: {', '.join(sorted(PROTOCOLS))}")
         return v
 
     @field_validator("sweep")
@@ -293,8 +285,6 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
                 if node[part] is None:
                     raise SpecError(path, f"{'.'.join(parts[: i + 1])} is not a group of fields")
                 node = node[part]
-    from pydantic import ValidationError
-
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
@@ -340,8 +330,6 @@ def spec_document(
 
     Not validated yet (the caller validates, or the server does); raises SpecError for an unreadable file or --set.
     """
-    from pathlib import Path
-
     path = Path(spec_or_protocol)
     if spec_or_protocol.endswith(".json") or path.is_file():
         try:

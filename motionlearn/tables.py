@@ -38,7 +38,7 @@ def _group_text(group: dict[str, Any] | None) -> str:
 
 def console(stderr: bool = False):
     """A Rich console that does not squeeze tables into 80 columns when output is piped."""
-    from rich.console import Console
+    from rich.console import Console  # start-up time: the API uses this module's CSV, never rich
 
     probe = Console(stderr=stderr)
     return probe if probe.is_terminal else Console(stderr=stderr, width=200)
@@ -46,7 +46,7 @@ def console(stderr: bool = False):
 
 def summary_table(summary: dict[str, Any], title: str | None = None):
     """A Rich table: one row per cell (and group), one column per metric as mean ± std."""
-    from rich.table import Table
+    from rich.table import Table  # start-up time, as above
     from rich.text import Text
 
     from motionlearn.text import printable

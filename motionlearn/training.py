@@ -96,9 +96,12 @@ import numpy as np
 from motionlearn import backprop
 from motionlearn.arm import Arm
 from motionlearn.backprop import NetworkState
+from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_commands
 from motionlearn.haea import run_haea
-from motionlearn.protocols.base import RunResult
+from motionlearn.results import RunResult
+from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
+from motionlearn.targets import sample_targets
 
 __all__ = [
     "TrainingProcess",
@@ -160,18 +163,18 @@ def _f(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _network_commands(state: NetworkState, arm: Arm, points: np.ndarray) -> np.ndarray:
+def network_commands(state: NetworkState, arm: Arm, points: np.ndarray) -> np.ndarray:
     """The networks' commands in degrees, chained, clipped to the joint range, [n, N]."""
     inputs = arm.network_inputs(np.asarray(points, dtype=np.float64).reshape(-1, 2))
     normalized = backprop.predict(state, inputs)
     return np.clip(normalized * arm.joint_limit, -arm.joint_limit, arm.joint_limit)
 
 
+_network_commands = network_commands  # the earlier private name
+
+
 def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarray, *, arm=None, sim=None) -> dict:
     """Run the networks only on the targets; simulate; per-target d_T and fitness, and the medians."""
-    from motionlearn.fitness import fitness_terms
-    from motionlearn.sim import Simulator
-
     arm = arm if arm is not None else Arm.from_spec(cfg.robot)
     sim = sim if sim is not None else Simulator.from_config(cfg)
     targets_xy = np.asarray(targets_xy, dtype=np.float64).reshape(-1, 2)
@@ -195,7 +198,7 @@ def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarra
 
 def weights_bytes(state: NetworkState) -> bytes:
     """The torch state_dict bytes of the ``ArmNetworks`` holding ``state``'s weights."""
-    from motionlearn import networks
+    from motionlearn import networks  # start-up time: torch only when weights are written or read
 
     nets = networks.ArmNetworks.from_state(state)
     return networks.state_dict_bytes(nets)
@@ -203,7 +206,7 @@ def weights_bytes(state: NetworkState) -> bytes:
 
 def load_weights(data: bytes, cfg: RunConfig) -> NetworkState:
     """A ``NetworkState`` (zero momentum) from the ``weights`` artifact of a run of ``cfg``."""
-    from motionlearn import networks
+    from motionlearn import networks  # start-up time, as above
 
     nets = networks.load_state_dict_bytes(data, cfg.robot.joints, cfg.network)
     state = NetworkState.zeros(cfg.robot.joints, cfg.network)
@@ -251,8 +254,6 @@ class TrainingProcess:
 
     @classmethod
     def start(cls, cfg: RunConfig, rng: np.random.Generator, *, seeded: bool = False) -> TrainingProcess:
-        from motionlearn.targets import sample_targets
-
         arm = Arm.from_spec(cfg.robot)
         children = rng.spawn(len(STREAMS))
         streams = dict(zip(STREAMS, children))
@@ -283,8 +284,6 @@ class TrainingProcess:
         return proc
 
     def _init_runtime(self) -> None:
-        from motionlearn.sim import Simulator
-
         self.arm = Arm.from_spec(self.cfg.robot)
         self.sim = Simulator.from_config(self.cfg)
         self.ts_rq = queue_limit(self.cfg.training)
@@ -330,7 +329,6 @@ class TrainingProcess:
         info["d_NT"] = d_nt
         beta = float(cfg.seeded.beta)
         if d_nt is not None and d_nt < self.threshold:
-            from motionlearn.fitness import genomes_from_commands
 
             info["seeded"] = True
             commands = np.nan_to_num(_network_commands(self.state, self.arm, target[None, :]), nan=0.0)
@@ -364,8 +362,6 @@ class TrainingProcess:
         """Process one target (MODEL.md section 3 steps 2-5, with section 4 when seeded); returns its record."""
         if self.done:
             raise RuntimeError("the training process is finished")
-        from motionlearn.fitness import ReachProblem
-
         cfg = self.cfg
         target, source = self._next_target()
         problem = ReachProblem(cfg, target)

@@ -1,6 +1,7 @@
-"""The service commands of ``motionlearn``: run the service, and talk to it over HTTP.
+"""The ``motionlearn`` command: the science's local commands plus the service's (its console entry point).
 
-``register(app)`` adds them to the ``motionlearn`` Typer app:
+``main`` (``motionlearn``, ``python -m services.cli``) is ``motionlearn.cli``'s local commands
+(run, protocols, schema) and, added by ``register(app)``, the service's:
 
 - ``serve``: the embedded default: upgrade the database, start a local Ray and the queue
   worker (in a thread) and the API (uvicorn), all in this process;
@@ -9,8 +10,8 @@
 - ``submit``, ``status``, ``list``, ``results``, ``weights``, ``cancel``: clients of the API at
   ``--server`` (or ``MOTIONLEARN_URL``, default http://127.0.0.1:8000).
 
-Heavy modules (fastapi, uvicorn, ray, sqlalchemy, httpx, pydantic) are imported inside the
-commands, so ``motionlearn --help`` stays fast.
+Heavy modules (fastapi, uvicorn, ray, sqlalchemy, httpx) are imported inside the commands, so
+``motionlearn --help`` stays fast: those function-level imports are for start-up time only.
 """
 
 from __future__ import annotations
@@ -23,14 +24,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Iterator, Optional
 
 import typer
+from pydantic import ValidationError
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from motionlearn import cli as local_cli
+from motionlearn.spec import SpecError, parse_set_args, spec_document
+from motionlearn.tables import console, summary_table
+from services.reproduce import reproduce
+from services.settings import DEFAULT_URL, Settings
 
 if TYPE_CHECKING:
-    from rich.table import Table
-
     from services.client import Client
-    from services.settings import Settings
 
-DEFAULT_URL = "http://127.0.0.1:8000"
 TERMINAL = ("succeeded", "failed", "cancelled")
 FOLLOW_WAIT_SECONDS = 30.0
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -72,17 +79,11 @@ def _text(value: Any, *, lines: bool = False):
 
 
 def _err():
-    from rich.console import Console
-
     return Console(stderr=True, soft_wrap=True)
 
 
 def _settings(**overrides: Any) -> Settings:
     """Settings from the environment (MOTIONLEARN_*), with the options that were given on top."""
-    from pydantic import ValidationError
-
-    from services.settings import Settings
-
     try:
         return Settings(**{k: v for k, v in overrides.items() if v is not None})
     except ValidationError as exc:
@@ -107,14 +108,11 @@ def _ray_environment(settings: Settings) -> None:
 
 def _open_store(settings: Settings, *, upgrade: bool):
     """The store on settings.db_url: migrated first (``serve``), or only checked to be current (``api``, ``worker``)."""
-    from services.api.app import open_store
-    from services.store import migrate
+    from services.store import UnknownStore, migrate, open_store  # start-up time: SQLAlchemy and Alembic
 
     try:
-        if upgrade:
-            migrate.upgrade(settings.db_url)
-        return open_store(settings)
-    except migrate.SchemaMismatch as exc:
+        return open_store(settings.db_url, upgrade=upgrade)
+    except (migrate.SchemaMismatch, UnknownStore) as exc:
         _fail(str(exc))
 
 
@@ -135,7 +133,7 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
     """Serve until Ctrl-C or SIGTERM, then return (so that the caller's clean-up runs; exit status 0)."""
     import signal
 
-    import uvicorn
+    import uvicorn  # start-up time: the server only when one is run
 
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
                             timeout_graceful_shutdown=5)
@@ -161,14 +159,16 @@ def serve(
     port: PortOpt = None,
     data_dir: DataDirOpt = None,
     database_url: DatabaseUrlOpt = None,
-    worker: Annotated[bool, typer.Option("--worker/--no-worker", "--workers/--no-workers",
+    worker: Annotated[bool, typer.Option("--worker/--no-worker",
                                          help="run the queue worker and a local Ray in this process")] = True,
     num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the local Ray (default: all)",
                                                     show_default=False)] = None,
     batch_runs: BatchRunsOpt = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "info",
+    workers_old: Annotated[Optional[bool], typer.Option("--workers/--no-workers", hidden=True)] = None,
 ) -> None:
     """Run the whole service in this process: database upgrade, local Ray + queue worker, and the API."""
+    worker = local_cli.renamed(worker, workers_old, "--workers/--no-workers", "--worker/--no-worker")
     settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url, ray_num_cpus=num_cpus,
                          batch_runs=batch_runs)
     _logging(log_level)
@@ -177,7 +177,7 @@ def serve(
     started_ray = False
     if worker:
         _ray_environment(settings)
-        import ray
+        import ray  # start-up time: Ray and the worker only when they run here
 
         from services.worker.queue_worker import QueueWorker
         from services.worker.ray_runner import RayConnectError
@@ -192,7 +192,7 @@ def serve(
         where += "" if settings.ray_address else " (its ports on 127.0.0.1 only)"
     else:
         where = "none in this process (--no-worker): run `motionlearn worker` against the same database"
-    from services.api.app import create_app
+    from services.api.app import create_app  # start-up time: FastAPI only when the API runs
 
     _announce(settings, where)
     try:
@@ -203,7 +203,7 @@ def serve(
             stop.set()
             thread.join(timeout=60)
         if started_ray:
-            import ray
+            import ray  # loaded above already
 
             ray.shutdown()
         store.close()
@@ -220,7 +220,7 @@ def api(
     settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url)
     _logging(log_level)
     store = _open_store(settings, upgrade=False)
-    from services.api.app import create_app
+    from services.api.app import create_app  # start-up time, as in serve
 
     _announce(settings, "not in this process: run `motionlearn worker` against the same database")
     try:
@@ -245,6 +245,7 @@ def worker(
     settings = _settings(data_dir=data_dir, database_url=database_url, ray_address=ray_address,
                          ray_num_cpus=num_cpus, batch_runs=batch_runs)
     _ray_environment(settings)
+    # start-up time: Ray only when the worker runs (and after its environment is arranged)
     from services.worker.queue_worker import QueueWorker
     from services.worker.ray_runner import RayConnectError, connect
 
@@ -274,7 +275,7 @@ def worker(
 
 def db_upgrade(data_dir: DataDirOpt = None, database_url: DatabaseUrlOpt = None) -> None:
     """Create the database (and its folder) if needed and migrate it to the current schema."""
-    from services.store import migrate
+    from services.store import migrate  # start-up time: SQLAlchemy and Alembic
 
     settings = _settings(data_dir=data_dir, database_url=database_url)
     try:
@@ -290,7 +291,7 @@ def db_backup(
     database_url: DatabaseUrlOpt = None,
 ) -> None:
     """Write a consistent copy of the live database (the service may keep running)."""
-    from services.store import migrate
+    from services.store import migrate  # start-up time: SQLAlchemy and Alembic
 
     settings = _settings(data_dir=data_dir, database_url=database_url)
     try:
@@ -306,6 +307,7 @@ def db_backup(
 @contextmanager
 def _client(server: str, token: str | None) -> Iterator[Client]:
     """A Client; API errors and unreachable servers end the command with a message (exit 2 for a 422, else 1)."""
+    # start-up time: httpx only for the client commands
     import httpx
 
     from services.client import ApiError, Client, format_detail
@@ -325,8 +327,6 @@ def _client(server: str, token: str | None) -> Iterator[Client]:
 def _spec_document(spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str],
                    name: str | None) -> dict[str, Any]:
     """The POST /experiments body (the server validates it)."""
-    from motionlearn.spec import SpecError, spec_document
-
     try:
         return spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name)
     except SpecError as exc:
@@ -345,8 +345,6 @@ def _progress_text(info: dict[str, Any]) -> str:
 
 def follow(client: Client, experiment_id: str) -> dict[str, Any]:
     """Show the experiment's progress until it is finished (long-polls with its ETag); returns its last state."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     import time
 
     err = _err()
@@ -402,8 +400,6 @@ def submit(
 
 
 def _print_results(client: Client, experiment_id: str) -> None:
-    from motionlearn.tables import console, summary_table
-
     summary = client.results(experiment_id)
     if summary["rows"]:
         console().print(summary_table(summary))
@@ -422,9 +418,6 @@ def status(
     token: TokenOpt = None,
 ) -> None:
     """Status and progress of an experiment."""
-    from rich.console import Console
-    from rich.table import Table
-
     with _client(server, token) as client:
         info, _ = client.experiment(experiment_id)
     if as_json:
@@ -456,9 +449,6 @@ def list_(
     token: TokenOpt = None,
 ) -> None:
     """List experiments, newest first."""
-    from rich.console import Console
-    from rich.table import Table
-
     with _client(server, token) as client:
         page = client.experiments(status=status_, limit=limit, offset=offset)
     if as_json:
@@ -536,14 +526,6 @@ DEMO_SPEC: dict[str, Any] = {
 """The main job of the quickstart: the source's improved loop on the 2-DOF robot, at source parameters."""
 
 
-def _free_port(host: str) -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return sock.getsockname()[1]
-
-
 def demo(
     data_dir: DataDirOpt = None,
     port: PortOpt = None,
@@ -558,71 +540,57 @@ def demo(
     Re-running reuses the finished experiment (same idempotency key) instead of computing it again.
     """
     import hashlib
-    import signal
-    import subprocess
-    import sys
-    import time
 
-    import httpx
+    from services.serve_process import ServeError, serve_process  # start-up time: httpx
 
     settings = _settings(data_dir=data_dir)
-    chosen = port or _free_port(settings.host)
-    url = f"http://{settings.host}:{chosen}"
-    cmd = [sys.executable, "-m", "motionlearn.cli", "serve", "--port", str(chosen), "--data-dir",
-           str(settings.data_dir), "--log-level", "warning"]
-    _err().print(f"starting the embedded service: {' '.join(cmd[2:])}")
-    server = subprocess.Popen(cmd)
-    from motionlearn.spec import SpecError, parse_set_args
-
     try:
         overrides = parse_set_args(set_)
     except SpecError as exc:
         _fail(f"--set {exc.path}: {exc.message}", 2)
     document = {**DEMO_SPEC, "set": {**DEMO_SPEC["set"], **overrides}, **({"runs": runs} if runs else {})}
     key = "demo-" + hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:16]
+    _err().print(f"starting the embedded service (data in {settings.data_dir})", highlight=False)
     try:
-        deadline = time.monotonic() + 120
-        with _client(url, settings.api_token) as client:
-            while True:
-                if server.poll() is not None:
-                    _fail(f"the service exited with status {server.returncode} before it was ready")
-                try:
-                    client.health()
-                    break
-                except httpx.TransportError:  # not listening yet
-                    if time.monotonic() > deadline:
-                        _fail(f"the service did not answer on {url} within 120 s")
-                    time.sleep(0.5)
+        with serve_process(Path.cwd(), data_dir=settings.data_dir, log=None, port=port, num_cpus=None, inherit_env=True,
+                           stop_timeout=60) as server, _client(server.url, settings.api_token) as client:
             created = client.submit(document, idempotency_key=key)
             _err().print(f"experiment {created['id']}: {document['name']} ({document['runs']} runs); "
-                         f"dashboard: {url}/ui#/experiments/{created['id']}", highlight=False)
+                         f"dashboard: {server.url}/ui#/experiments/{created['id']}", highlight=False)
             info = follow(client, created["id"])
             _print_results(client, created["id"])
             if keep:
-                _err().print(f"the service keeps running on {url} (Ctrl-C to stop)")
-                server.wait()
+                _err().print(f"the service keeps running on {server.url} (Ctrl-C to stop)")
+                server.process.wait()
         if info["status"] != "succeeded":
             _fail(f"experiment {created['id']} {info['status']}")
+    except ServeError as exc:
+        _fail(str(exc))
     except KeyboardInterrupt:
         pass
-    finally:
-        if server.poll() is None:
-            server.send_signal(signal.SIGINT)
-            try:
-                server.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                server.kill()
 
 
 def register(app: typer.Typer) -> None:
-    """Add the service commands to the ``motionlearn`` app."""
+    """Add the service commands to a Typer app (``main``'s, which holds the local ones too)."""
     for name, fn in (("demo", demo), ("serve", serve), ("api", api), ("worker", worker), ("submit", submit), ("status", status),
                      ("list", list_), ("results", results), ("weights", weights), ("cancel", cancel)):
         app.command(name)(fn)
-    from services.reproduce import reproduce  # the whole source study in one command
-
     app.command("reproduce")(reproduce)
     db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)
     db.command("upgrade")(db_upgrade)
     db.command("backup")(db_backup)
     app.add_typer(db, name="db")
+
+
+app = local_cli.make_app()
+local_cli.register(app)
+register(app)
+
+
+def main() -> None:
+    """The ``motionlearn`` console entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

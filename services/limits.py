@@ -1,6 +1,9 @@
 """The service's protective limits: what one submitted experiment may ask of the machine.
 
-A spec that validates may still be absurd for a shared service (a sweep of
+First, the protocol must declare a cost model (``Protocol.cost``, in its own file):
+without one the service could neither estimate nor limit its runs, so it refuses
+the experiment (a 422 on ``protocol``, type ``no_cost_model``). A spec that
+validates may still be absurd for a shared service (a sweep of
 millions of cells, 10^7 epochs per network call, a run that would take days).
 ``check(spec, cells, settings)`` runs before anything is written, after the spec
 and every cell's config validated, and raises ``LimitExceeded`` listing every
@@ -38,9 +41,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from motionlearn.budget import Estimate, estimate, human_seconds
+from motionlearn.protocols.registry import get_protocol
 from motionlearn.spec import ExperimentSpec, get_path
 
 LIMIT_TYPE = "limit_exceeded"
+NO_COST_MODEL_TYPE = "no_cost_model"
 
 
 @dataclass(frozen=True)
@@ -52,9 +57,12 @@ class Problem:
     limit: str
     limit_value: float
     value: float
+    type: str = LIMIT_TYPE
 
     def error(self) -> dict[str, Any]:
         """A pydantic-style error item (the API's 422 shape)."""
+        if self.type != LIMIT_TYPE:
+            return {"loc": ("body", *self.loc), "msg": self.msg, "type": self.type}
         return {"loc": ("body", *self.loc), "msg": self.msg, "type": LIMIT_TYPE,
                 "ctx": {"limit": self.limit, "limit_value": self.limit_value, "value": self.value,
                         "setting": env_name(self.limit)}}
@@ -109,8 +117,18 @@ CONFIG_LIMITS = (
 )
 
 
+def check_cost_model(spec: ExperimentSpec) -> None:
+    """The protocol declares a cost model, or the service refuses it (whatever the limits say)."""
+    if get_protocol(spec.protocol).cost is None:
+        raise LimitExceeded([Problem(("protocol",), f"protocol {spec.protocol!r} declares no cost model "
+                                     "(Protocol.cost), so the service can neither estimate nor limit its runs; "
+                                     "declare one in the protocol's file (docs/architecture.md, \"Adding a "
+                                     "protocol\")", "cost_model", 0, 0, type=NO_COST_MODEL_TYPE)])
+
+
 def check(spec: ExperimentSpec, cells: list[Any], settings: Any) -> Estimate:
     """Every limit against the planned cells; returns the worst-case estimate, raises LimitExceeded."""
+    check_cost_model(spec)
     problems: list[Problem] = []
     try:
         check_grid(spec, settings)

@@ -25,18 +25,14 @@ nn runs' weights, verified by sha256), rebuilt as ``RunResult`` objects, and
 ``motionlearn.report`` writes ``OUT/REPORT.md``, ``OUT/results.json`` and the
 protocols' own figures in ``OUT/figures/<protocol>/``.
 
-Heavy modules are imported inside the functions: ``motionlearn --help`` stays fast.
+httpx (the client) is imported inside the functions: ``motionlearn --help`` stays fast.
 """
 
 from __future__ import annotations
 
 import hashlib
-import os
 import shlex
 import signal
-import socket
-import subprocess
-import sys
 import time
 from contextlib import contextmanager
 from datetime import datetime
@@ -44,11 +40,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 
 import typer
+from pydantic import ValidationError
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+
+from motionlearn.cli import renamed
+from motionlearn.experiment import plan
+from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.report import ExperimentEntry, environment, make_entry, write_report
+from motionlearn.results import RunResult
+from motionlearn.runner import run_experiment
+from motionlearn.spec import ExperimentSpec, SpecError, parse_set_args
 
 if TYPE_CHECKING:
-    from motionlearn.protocols.base import RunResult
-    from motionlearn.report import ExperimentEntry
-    from motionlearn.spec import ExperimentSpec
     from services.client import Client
 
 TERMINAL = ("succeeded", "failed", "cancelled")
@@ -80,8 +84,6 @@ def split_extra(extra: list[str] | None) -> tuple[list[str], list[str]]:
 
 def selected_protocols(names: list[str]) -> list[str]:
     """Protocol names in the table's order (``PROTOCOLS``' order); all of them when none is named."""
-    from motionlearn.protocols import PROTOCOLS
-
     wanted = [n.strip() for name in names for n in name.split(",") if n.strip()]
     unknown = [n for n in wanted if n not in PROTOCOLS]
     if unknown:
@@ -94,12 +96,6 @@ def selected_protocols(names: list[str]) -> list[str]:
 
 def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str, Any]) -> list[ExperimentSpec]:
     """One validated spec per protocol (every cell planned here, so a bad --set fails before anything runs)."""
-    from pydantic import ValidationError
-
-    from motionlearn.protocols import PROTOCOLS
-    from motionlearn.protocols.base import plan
-    from motionlearn.spec import ExperimentSpec, SpecError
-
     specs = []
     for name in protocols:
         document = {"protocol": name, "runs": 1 if PROTOCOLS[name].deterministic else runs, "seed": seed,
@@ -123,25 +119,10 @@ def idempotency_key(spec: ExperimentSpec, retry: int = 0) -> str:
 
 
 def planned_runs(spec: ExperimentSpec) -> int:
-    from motionlearn.protocols.base import plan
-
     return len(plan(spec)) * spec.runs
 
 
 # ------------------------------------------------------------------ the service
-
-
-def _free_port(host: str) -> int:
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return sock.getsockname()[1]
-
-
-def _tail(path: Path, lines: int = 30) -> str:
-    try:
-        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
-    except OSError:
-        return ""
 
 
 @contextmanager
@@ -149,50 +130,19 @@ def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None
                      say: Callable[[str], None] = lambda _: None, batch_runs: int = 1) -> Iterator[str]:
     """``motionlearn serve`` in a subprocess on a free loopback port (data in ``data_dir``); yields its URL.
 
-    Its own session, so that a Ctrl-C here reaches it once, from us: it stops gracefully and hands its
-    runs in flight back to the queue (resumed by the next invocation).
+    ``services.serve_process`` with this shell's environment (limits, plug-ins...), in its own session, so
+    that a Ctrl-C here reaches it once, from us: it stops gracefully and hands its runs in flight back to
+    the queue (resumed by the next invocation).
     """
-    import httpx
+    from services.serve_process import ServeError, serve_process  # start-up time: httpx
 
-    host = "127.0.0.1"
-    port = _free_port(host)
-    url = f"http://{host}:{port}"
-    cmd = [sys.executable, "-m", "motionlearn.cli", "serve", "--host", host, "--port", str(port),
-           "--data-dir", str(data_dir), "--log-level", "warning"]
-    if num_cpus:
-        cmd += ["--num-cpus", str(num_cpus)]
-    cmd += ["--batch-runs", str(batch_runs)]
-    env = {k: v for k, v in os.environ.items() if k not in ("MOTIONLEARN_DATABASE_URL", "MOTIONLEARN_DATA_DIR")}
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(ROOT), env.get("PYTHONPATH"))))
-    data_dir.mkdir(parents=True, exist_ok=True)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    say(f"starting the embedded service on {url} (data: {data_dir}, log: {log_path})")
-    with log_path.open("a") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=str(ROOT),
-                                start_new_session=True)
     try:
-        deadline = time.monotonic() + START_TIMEOUT
-        while True:
-            if proc.poll() is not None:
-                raise ReproduceError(f"the embedded service exited with status {proc.returncode}:\n{_tail(log_path)}")
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                raise ReproduceError(f"the embedded service did not answer within {START_TIMEOUT:.0f} s:\n"
-                                     f"{_tail(log_path)}")
-            time.sleep(0.3)
-        yield url
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=90)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        with serve_process(data_dir.parent, data_dir=data_dir, log=log_path, num_cpus=num_cpus,
+                           batch_runs=batch_runs, inherit_env=True, new_session=True,
+                           start_timeout=START_TIMEOUT, stop_timeout=90, say=say) as served:
+            yield served.url
+    except ServeError as exc:
+        raise ReproduceError(f"the embedded service failed: {exc}") from None
 
 
 def submit(client: Client, spec: ExperimentSpec, key: str) -> tuple[dict[str, Any], bool]:
@@ -231,8 +181,6 @@ def _nan(value: Any) -> Any:
 
 def rebuild_result(detail: dict[str, Any], artifacts: dict[str, bytes]) -> RunResult:
     """A RunResult from GET /runs/{id} and its downloaded artifacts: what the run returned (NaN for null)."""
-    from motionlearn.protocols.base import RunResult
-
     data = {
         "metrics": {k: _nan(v) for k, v in (detail.get("metrics") or {}).items()},
         "groups": [{**g, "metrics": {k: _nan(v) for k, v in g.get("metrics", {}).items()}}
@@ -254,8 +202,6 @@ def download_artifact(client: Client, run_id: str, name: str, meta: dict[str, An
 
 def fetch_entry(client: Client, spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> ExperimentEntry:
     """Every succeeded run of the experiment as a RunResult (artifacts included), summarized here."""
-    from motionlearn.report import make_entry
-
     results: dict[tuple[int, int], RunResult] = {}
     seconds: dict[tuple[int, int], float] = {}
     for run in client.runs(info["id"]):
@@ -305,9 +251,6 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
     queued), not when it ends: the cores its last runs leave free take the next one's runs instead of
     idling until the slowest run ends. So the walls of neighbouring experiments overlap a little.
     """
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn,
-                               TimeElapsedColumn)
-
     totals = [planned_runs(s) for s in specs]
     finished: list[tuple[ExperimentSpec, dict, bool]] = []
     ahead: dict[int, tuple[dict, bool]] = {}   # experiments submitted before their turn
@@ -355,9 +298,6 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
 def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: int,
                       out: Callable[[str], None] = print) -> list[ExperimentEntry]:
     """Each experiment on this machine's process pool (``runner.run_experiment``), in turn."""
-    from motionlearn.report import make_entry
-    from motionlearn.runner import run_experiment
-
     entries = []
     for i, spec in enumerate(specs):
         head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
@@ -392,7 +332,7 @@ def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], se
     if local:
         words.append("--local")
     if batch != 1:
-        words += ["--batch", str(batch)]
+        words += ["--batch-runs", str(batch)]
     return shlex.join(words)
 
 
@@ -423,22 +363,21 @@ def reproduce(
                                                  help="bearer token, if the server requires one")] = None,
     local: Annotated[bool, typer.Option("--local", help="run on this machine's process pool instead of a service "
                                         "(motionlearn run's runner; nothing stored, so not resumable)")] = False,
-    batch: Annotated[int, typer.Option("--batch", min=0, help="runs of a cell trained together in one process "
-                                       "(same results; 0: runs / processes): --local's pool, or the embedded "
-                                       "service's worker (its --batch-runs); a --server's worker has its own")] = 1,
+    batch_runs: Annotated[int, typer.Option("--batch-runs", min=0, help="runs of a cell trained together in one "
+                                            "process (same results; 0: runs / processes): --local's pool, or the "
+                                            "embedded service's worker; a --server's worker has its own")] = 1,
+    batch: Annotated[Optional[int], typer.Option("--batch", min=0, hidden=True)] = None,
 ) -> None:
     """Run the whole source study (every protocol of MODEL.md section 5) and write OUT/REPORT.md.
 
     Re-running the same command reuses the experiments already finished or running instead of computing them again.
     """
-    import httpx
-    from rich.console import Console
+    import httpx  # start-up time: the HTTP client only when the study runs
 
-    from motionlearn.report import environment, write_report
-    from motionlearn.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
     err = Console(stderr=True, soft_wrap=True)
+    batch = renamed(batch_runs, batch, "--batch", "--batch-runs")
 
     def say(text: str) -> None:
         err.print(text, highlight=False)
@@ -461,7 +400,7 @@ def reproduce(
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
     if batch != 1 and server:
-        fail("--batch applies to --local and to the embedded service; a --server's worker batches as its "
+        fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
              "MOTIONLEARN_BATCH_RUNS says", 2)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -513,7 +452,7 @@ def reproduce(
         "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
                                 all_protocols=not protocols and not more_names, local=local, batch=batch),
         "service": ("none: this machine's process pool (--local"
-                    + (f", --batch {batch})" if batch != 1 else ")") if local
+                    + (f", --batch-runs {batch})" if batch != 1 else ")") if local
                     else server or f"embedded (motionlearn serve, data in {out / 'data'}"
                     + (f", --batch-runs {batch})" if batch != 1 else ")")),
         "runs": runs,

@@ -1,4 +1,11 @@
-"""Service settings, from environment variables prefixed MOTIONLEARN_ (pydantic-settings)."""
+"""Every setting of the service: its limits and its environment variables, in one place (pydantic-settings).
+
+A field ``name`` is read from ``MOTIONLEARN_<NAME>`` (``ray_address`` from
+``RAY_ADDRESS``); the commands' options override them (services/cli.py). The
+protective limits are checked by services/limits.py; docs/deploy.md and
+docs/reliability.md describe them. The clients' ``MOTIONLEARN_URL`` and
+``MOTIONLEARN_API_TOKEN`` are the ``url`` and ``api_token`` fields.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +13,10 @@ from pathlib import Path
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from motionlearn.plugins import plugin_modules
+
+DEFAULT_URL = "http://127.0.0.1:8000"
 
 
 class Settings(BaseSettings):
@@ -18,6 +29,9 @@ class Settings(BaseSettings):
     api_token: str | None = Field(None, repr=False,  # never in a repr or a log line
                                   description="when set, write endpoints require 'Authorization: Bearer <token>'")
     protect_reads: bool = False
+    url: str = Field(DEFAULT_URL, description="the API the client commands talk to (submit, status, ...)")
+    extra_protocols: str = Field("", description="plug-in protocol modules, comma separated, imported by the API, "
+                                 "the queue worker and every Ray task (motionlearn.protocols.registry)")
 
     # queue
     lease_seconds: float = 30.0
@@ -42,6 +56,8 @@ class Settings(BaseSettings):
     max_estimated_hours: float = Field(200.0, description="worst-case CPU hours of one experiment")
     max_run_hours: float = Field(24.0, description="worst-case CPU hours of one run")
     max_result_rows: int = Field(250_000, description="rows one run's result may store")
+    max_search_evaluations: int = Field(5_000_000, description="HAEA evaluations (population x (generations + 1)) "
+                                        "of one interactive search (POST /runs/{id}/trajectory)")
 
     # Ray
     ray_address: str | None = Field(None, validation_alias="RAY_ADDRESS")
@@ -52,6 +68,11 @@ class Settings(BaseSettings):
     def _empty_token_is_no_token(cls, v: str | None) -> str | None:
         # MOTIONLEARN_API_TOKEN= (empty) must not look like a configured token that matches an empty header
         return v or None
+
+    @property
+    def protocol_modules(self) -> tuple[str, ...]:
+        """The plug-in modules of ``extra_protocols``, parsed as the science parses them."""
+        return plugin_modules(self.extra_protocols)
 
     @property
     def db_url(self) -> str:

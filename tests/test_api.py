@@ -13,20 +13,16 @@ import hashlib
 import io
 import json
 import shutil
-import socket
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
-from pathlib import Path
 from types import SimpleNamespace
 
 import httpx
 import pytest
-import uvicorn
 
-from motionlearn.protocols import PROTOCOLS
-from motionlearn.protocols.base import RunResult
+from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.results import RunResult
 from services.api.app import create_app
 from services.settings import Settings
 from services.store import migrate
@@ -36,40 +32,6 @@ CELLS = len(PROTOCOLS[PROTOCOL].cells)
 METRICS = PROTOCOLS[PROTOCOL].metrics
 
 
-@contextmanager
-def live_server(settings: Settings, store=None) -> Iterator[SimpleNamespace]:
-    """create_app(settings, store) served by uvicorn in a thread on a free 127.0.0.1 port."""
-    app = create_app(settings, store)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=2))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 15
-    while not server.started:
-        if not thread.is_alive() or time.monotonic() > deadline:
-            raise RuntimeError("uvicorn did not start")
-        time.sleep(0.01)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        with httpx.Client(base_url=url, timeout=30) as http:
-            yield SimpleNamespace(url=url, http=http, app=app, store=app.state.store, settings=settings)
-    finally:
-        server.should_exit = True
-        thread.join(15)
-        sock.close()
-
-
-@pytest.fixture(scope="session")
-def migrated_db(tmp_path_factory) -> Path:
-    """One migrated SQLite file; each test gets a copy (migrating is the slow part)."""
-    path = tmp_path_factory.mktemp("template") / "motionlearn.sqlite"
-    migrate.upgrade(f"sqlite:///{path}")
-    return path
-
-
 @pytest.fixture
 def settings(tmp_path, migrated_db) -> Settings:
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
@@ -77,14 +39,14 @@ def settings(tmp_path, migrated_db) -> Settings:
 
 
 @pytest.fixture
-def api(settings) -> Iterator[SimpleNamespace]:
+def api(settings, live_server) -> Iterator[SimpleNamespace]:
     """The app building its own store from settings.db_url (lifespan)."""
     with live_server(settings) as server:
         yield server
 
 
 @pytest.fixture(scope="module")
-def empty_api(tmp_path_factory, migrated_db) -> Iterator[SimpleNamespace]:
+def empty_api(tmp_path_factory, migrated_db, live_server) -> Iterator[SimpleNamespace]:
     """One server for the tests that write nothing (rejected requests, reads of unknown ids, protocols)."""
     folder = tmp_path_factory.mktemp("empty")
     shutil.copy(migrated_db, folder / "motionlearn.sqlite")
@@ -407,7 +369,7 @@ def test_start_up_refuses_an_unmigrated_database(tmp_path):
         asyncio.run(start())
 
 
-def test_write_endpoints_need_the_token_when_set(tmp_path, migrated_db):
+def test_write_endpoints_need_the_token_when_set(tmp_path, migrated_db, live_server):
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
     with live_server(Settings(data_dir=tmp_path, api_token="s3cret")) as api:
         refused = submit(api)

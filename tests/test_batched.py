@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from motionlearn.batched import execute_runs
-from motionlearn.protocols.base import execute_run, plan
+from motionlearn.experiment import execute_run, plan
 from motionlearn.spec import ExperimentSpec
 
 SMALL = {"robot.joints": 3, "training.size": 6, "network.max_iterations": 1500, "training.test_targets": 10,

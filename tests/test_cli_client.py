@@ -1,4 +1,4 @@
-"""The CLI's service commands and services.client against a real uvicorn server (see test_api.live_server).
+"""The CLI's service commands and services.client against a real uvicorn server (tests/conftest.py: live_server).
 
 Runs are completed (or cancelled) by the test through the store, as a worker would; the last test
 runs the real ``motionlearn serve`` (API + queue worker + local Ray, 2 CPUs) in a subprocess.
@@ -25,7 +25,7 @@ from services.cli import register
 from services.client import ApiError, Client
 from services.settings import Settings
 from services.store import migrate
-from test_api import CELLS, METRICS, PROTOCOL, complete_all, live_server, migrated_db  # noqa: F401 (fixture)
+from test_api import CELLS, METRICS, PROTOCOL, complete_all
 from services.serve_process import serve_process
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +41,7 @@ APP = make_app()
 
 
 @pytest.fixture
-def api(tmp_path, migrated_db):
+def api(tmp_path, migrated_db, live_server):
     import shutil
 
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
@@ -259,7 +259,7 @@ def test_serve_end_to_end_equals_a_local_run(tmp_path):
 def test_demo_runs_the_main_job_end_to_end(tmp_path):
     """The quickstart's main job, reduced: starts the embedded service, follows, prints the table, stops it."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}   # the product arranges Ray's
-    cmd = [sys.executable, "-m", "motionlearn.cli", "demo", "--data-dir", str(tmp_path / "data"), "--runs", "1",
+    cmd = [sys.executable, "-m", "services.cli", "demo", "--data-dir", str(tmp_path / "data"), "--runs", "1",
            "--set", "training.size=3", "--set", "network.max_iterations=50", "--set", "training.test_targets=5"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

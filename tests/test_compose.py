@@ -336,7 +336,7 @@ def test_settings_take_the_compose_environment(monkeypatch):
 @functools.lru_cache(maxsize=None)
 def help_text(program: str, *subcommand: str) -> str:
     if program == "motionlearn":
-        argv = [sys.executable, "-m", "motionlearn.cli", *subcommand, "--help"]
+        argv = [sys.executable, "-m", "services.cli", *subcommand, "--help"]
     elif program == "ray":
         argv = [str(BIN / "ray"), *subcommand, "--help"]
     else:
@@ -428,7 +428,8 @@ def test_dockerfile_base_torch_cpu_then_the_package():
     torch_run = runs[torch_step].replace('"', "")
     assert "--index-url https://download.pytorch.org/whl/cpu" in torch_run
     assert f"torch=={makefile_torch_pin()}" in torch_run.split(), "the same torch pin as the Makefile"
-    package_step = next(i for i, r in enumerate(runs) if re.search(r"pip install \.(\s|$)", r))
+    package_step = next(i for i, r in enumerate(runs) if re.search(r"""pip install ['"]?\.(\[service\])?['"]?(\s|$)""", r))
+    assert "[service]" in runs[package_step], "the image runs the service: the package's service extra"
     assert package_step > torch_step, "torch from the CPU index first, so that `pip install .` keeps it"
 
 
@@ -635,7 +636,7 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
     shims = tmp_path / "bin"
     shims.mkdir()
     shim = shims / "motionlearn"   # the image's console script; here the package is not installed
-    shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m motionlearn.cli "$@"\n')
+    shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m services.cli "$@"\n')
     shim.chmod(0o755)
     base_env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
     base_env.update(PATH=f"{shims}{os.pathsep}{BIN}{os.pathsep}{os.environ.get('PATH', '')}",

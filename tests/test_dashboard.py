@@ -24,7 +24,6 @@ import httpx
 import pytest
 
 from services.settings import Settings
-from test_api import live_server, migrated_db  # noqa: F401 (fixture)
 from services.serve_process import serve_process
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +40,7 @@ EXPECTED_CONSOLE = re.compile(r"Failed to load resource: the server responded wi
 
 
 @pytest.fixture(scope="module")
-def app_server(tmp_path_factory, migrated_db):  # noqa: F811 (fixture)
+def app_server(tmp_path_factory, migrated_db, live_server):
     folder = tmp_path_factory.mktemp("dashboard-static")
     shutil.copy(migrated_db, folder / "motionlearn.sqlite")
     with live_server(Settings(data_dir=folder)) as server:
@@ -327,7 +326,7 @@ def test_submit_follow_results_and_arm_window(served, page):
 
 @needs_chromium
 def test_nn_run_arm_window_uses_the_networks(served, page):
-    from motionlearn.protocols import PROTOCOLS
+    from motionlearn.protocols.registry import PROTOCOLS
 
     if "nn-seeded" not in PROTOCOLS:
         pytest.skip("nn protocols are not registered")

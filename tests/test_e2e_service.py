@@ -19,7 +19,7 @@ from typing import Any
 import httpx
 import pytest
 
-from motionlearn.protocols import PROTOCOLS
+from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.runner import run_experiment
 from motionlearn.spec import ExperimentSpec
 from motionlearn.tables import summary_csv

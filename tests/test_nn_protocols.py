@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from motionlearn.protocols import PROTOCOLS
-from motionlearn.protocols.base import RunResult, execute_run, plan, summarize
+from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.experiment import execute_run, plan, summarize
+from motionlearn.results import RunResult
 from motionlearn.protocols.nn import NN_CAPACITY, NN_DEPENDENT, NN_INDEPENDENT, NN_PROTOCOLS, NN_SEEDED
 from motionlearn.spec import ExperimentSpec
 

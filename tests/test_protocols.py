@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from motionlearn.protocols.base import execute_run, plan, run_seed_sequence
+from motionlearn.experiment import execute_run, plan
+from motionlearn.seeding import run_seed_sequence
 from motionlearn.protocols.level0 import all_genomes, pareto_mask
 from motionlearn.runner import run_experiment
 from motionlearn.spec import ExperimentSpec

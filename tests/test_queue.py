@@ -9,8 +9,7 @@ from collections import Counter
 
 import pytest
 
-from motionlearn.protocols import PROTOCOLS
-from motionlearn.protocols.base import RunResult
+from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec
 from services.store import migrate
 from services.store.abstract_store import FAILED, QUEUED, RUNNING, SUCCEEDED, StaleLease
@@ -20,9 +19,8 @@ PROTOCOL = "store-test"
 
 
 @pytest.fixture
-def url(tmp_path, monkeypatch):
-    # The store needs no protocol code; the spec model only checks that the name is registered.
-    monkeypatch.setitem(PROTOCOLS, PROTOCOL, object())
+def url(tmp_path):
+    # The store needs no protocol code: a spec names its protocol, plan() alone looks it up.
     db_url = f"sqlite:///{tmp_path / 'queue.sqlite'}"
     migrate.upgrade(db_url)
     return db_url

@@ -19,10 +19,10 @@ import httpx
 import pytest
 from typer.testing import CliRunner
 
-from motionlearn.cli import app
+from services.cli import app
 from motionlearn.protocols import PROTOCOLS as _ALL_PROTOCOLS
 
-from motionlearn.protocols.base import RunResult
+from motionlearn.results import RunResult
 from motionlearn.report import ASSUMPTIONS, make_entry, markdown_table, results_document, write_report
 from motionlearn.spec import ExperimentSpec, parse_set_args
 from services import reproduce as rep
@@ -201,7 +201,7 @@ def test_embedded_service_with_batches_equals_the_library(tmp_path):
     result = invoke("--runs", "3", "--batch", "0", "--out", str(out), "--protocols", *names, "--set", *SMOKE)
     assert result.exit_code == 0, result.output + (out / "serve.log").read_text()[-3000:]
     doc = json.loads((out / "results.json").read_text())
-    assert doc["invocation"]["command"].endswith("--batch 0")
+    assert doc["invocation"]["command"].endswith("--batch-runs 0")  # the canonical spelling of --batch
     assert "--batch-runs 0" in doc["invocation"]["service"]
     import sqlite3
 

@@ -5,8 +5,8 @@ import json
 import pytest
 from pydantic import ValidationError
 
-from motionlearn.protocols.base import cell_overrides, plan
-from motionlearn.protocols import PROTOCOLS
+from motionlearn.experiment import cell_overrides, plan
+from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, parse_set_args
 
 
@@ -66,8 +66,10 @@ def test_bad_values_name_field_and_limit(path, value, needle):
 
 
 def test_unknown_protocol_and_field():
-    with pytest.raises(ValidationError, match="unknown protocol"):
-        ExperimentSpec(protocol="nope")
+    # the protocol is looked up where the plan is made (parsing a spec loads no protocol code)
+    with pytest.raises(SpecError, match="unknown protocol") as info:
+        plan(ExperimentSpec(protocol="nope"))
+    assert info.value.path == "protocol"
     with pytest.raises(ValidationError, match="Extra inputs"):
         ExperimentSpec.model_validate({"protocol": "haea-grid", "bogus": 1})
 

@@ -12,8 +12,7 @@ import pytest
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
-from motionlearn.protocols import PROTOCOLS
-from motionlearn.protocols.base import RunResult
+from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec
 from services.store import migrate
 from services.store.abstract_store import (
@@ -33,9 +32,8 @@ PROTOCOL = "store-test"
 
 
 @pytest.fixture
-def store(tmp_path, monkeypatch):
-    # The store needs no protocol code; the spec model only checks that the name is registered.
-    monkeypatch.setitem(PROTOCOLS, PROTOCOL, object())
+def store(tmp_path):
+    # The store needs no protocol code: a spec names its protocol, plan() alone looks it up.
     url = f"sqlite:///{tmp_path / 'db' / 'store.sqlite'}"
     migrate.upgrade(url)
     s = SqlAlchemyStore(url)

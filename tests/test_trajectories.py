@@ -1,6 +1,6 @@
 """POST/GET /runs/{id}/trajectory: one movement of a run's arm simulated with the real level-0 model.
 
-A real SQLite store (migrated file in tmp_path) behind the real app on uvicorn (test_api.live_server); runs are completed through the
+A real SQLite store (migrated file in tmp_path) behind the real app on uvicorn (tests/conftest.py: live_server); runs are completed through the
 store's queue calls (as a worker would), an nn run with the weights of a known NetworkState. Every
 answer is compared with calling the science directly: Simulator, Arm, run_haea, the networks.
 """
@@ -16,25 +16,17 @@ import pytest
 from motionlearn.arm import Arm
 from motionlearn.fitness import ReachProblem, fitness_terms
 from motionlearn.haea import run_haea
-from motionlearn.protocols.base import RunResult, execute_run, plan
+from motionlearn.experiment import execute_run, plan
+from motionlearn.results import RunResult
 from motionlearn.sim import Simulator
 from motionlearn.spec import ExperimentSpec
 from services.settings import Settings
-from services.store import migrate
 from services.store.sqlalchemy_store import SqlAlchemyStore
-from test_api import live_server
 
 HAEA_SPEC = {"protocol": "haea-grid", "runs": 1, "seed": 3}  # 3 DOF, 6 cells
 SOLVED_SPEC = {"protocol": "haea-robots", "runs": 1, "seed": 9, "set": {"targets.count": 4}}  # 2, 3, 4 DOF
 NN_SPEC = {"protocol": "nn-independent", "runs": 1, "seed": 5,
            "set": {"robot.joints": 2, "training.size": 3, "training.test_targets": 4}}
-
-
-@pytest.fixture(scope="module")
-def template_db(tmp_path_factory):
-    path = tmp_path_factory.mktemp("traj-template") / "motionlearn.sqlite"
-    migrate.upgrade(f"sqlite:///{path}")
-    return path
 
 
 def _complete(store, result_for) -> list[str]:
@@ -46,10 +38,10 @@ def _complete(store, result_for) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory, template_db):
+def env(tmp_path_factory, migrated_db, live_server):
     """The app on a store holding a finished haea-grid experiment and a finished nn-independent run."""
     folder = tmp_path_factory.mktemp("traj")
-    shutil.copy(template_db, folder / "motionlearn.sqlite")
+    shutil.copy(migrated_db, folder / "motionlearn.sqlite")
     settings = Settings(data_dir=folder)
     store = SqlAlchemyStore(settings.db_url)
 
@@ -93,6 +85,7 @@ def env(tmp_path_factory, template_db):
             "nn_run": nn_runs[0],
             "nn_cfg": nn_cfg,
             "nn_state": state,
+            "settings": settings,
         }
     store.close()
 
@@ -277,7 +270,7 @@ def test_get_422_names_the_field(env, query, field):
 def test_a_search_too_large_for_one_request_is_refused(env, monkeypatch):
     from services.api.routes import trajectories
 
-    monkeypatch.setattr(trajectories, "MAX_SEARCH_EVALUATIONS", 100)
+    monkeypatch.setattr(env["settings"], "max_search_evaluations", 100)  # the limit is a Settings field
     res = post(env, env["haea_run"], {"target": [100.0, 0.0]})
     assert res.status_code == 422 and res.json()["detail"][0]["field"] == "solver"
     assert post(env, env["haea_run"], {"commands": [0.0, 0.0, 0.0]}).status_code == 200

@@ -23,7 +23,7 @@ import services.worker  # noqa: E402,F401  (arranges Ray's environment: before R
 ray = pytest.importorskip("ray")
 
 import tests.worker_protocols as wp  # noqa: E402  (registers the _test-* protocols here)
-from motionlearn.protocols.base import execute_run, plan  # noqa: E402
+from motionlearn.experiment import execute_run, plan  # noqa: E402
 from motionlearn.spec import ExperimentSpec  # noqa: E402
 from services.settings import Settings  # noqa: E402
 from services.store.abstract_store import CANCELLED, FAILED, QUEUED, SUCCEEDED  # noqa: E402
@@ -133,7 +133,7 @@ def test_task_imports_the_project_and_plugins(ray_cluster):
     @ray.remote(num_cpus=1)
     def probe():
         import motionlearn
-        from motionlearn.protocols import PROTOCOLS
+        from motionlearn.protocols.registry import PROTOCOLS
 
         return motionlearn.__file__, "_test-sleep" in PROTOCOLS
 
@@ -148,7 +148,7 @@ def test_task_imports_the_project_and_plugins(ray_cluster):
     dict(protocol="haea-convergence", runs=3, seed=4, set={"haea.generations": 5}),
 ], ids=lambda f: f["protocol"])
 def test_experiment_succeeds_with_results_equal_to_direct_execution(worker, settings, store, fields):
-    from motionlearn.protocols import PROTOCOLS
+    from motionlearn.protocols.registry import PROTOCOLS
 
     if fields["protocol"] not in PROTOCOLS:
         pytest.skip(f"protocol {fields['protocol']} not written yet")

@@ -1,13 +1,17 @@
-"""Test-only protocols for tests/test_worker.py, registered on import.
+"""Test-only protocols for tests/test_worker.py, registered on import: the example of a plug-in.
 
-Ray workers are separate processes: the queue worker makes them import this
-module through the plugin hook ``MOTIONLEARN_EXTRA_PROTOCOLS=tests.worker_protocols``.
+A protocol is one declaration in one file: its run function, cells, metrics, cost model
+(``cost``: the worst-case ``Work`` of one run, which the service estimates and limits;
+without one the service refuses the protocol) and report family. Ray workers are
+separate processes: the queue worker makes them import this module through the plugin
+hook ``MOTIONLEARN_EXTRA_PROTOCOLS=tests.worker_protocols`` (``Settings.extra_protocols``).
 
 - ``_test-compute``: quick, random (run seed and a shared stream), fills every RunResult part.
 - ``_test-poison``: run 0 of every cell always raises; the others are ``_test-compute``.
 - ``_test-sleep``: ``sim.steps`` steps of ``sim.dt`` seconds, progress and a checkpoint after each
   step, resumes from a checkpoint; touches ``$MOTIONLEARN_TEST_TOUCH_DIR/<seed>-<cell>-<run>``
   (the step number) so that a test can see whether the task still runs.
+- ``_test-uncosted``: ``_test-compute`` without a cost model (the service refuses it; local runs work).
 """
 
 from __future__ import annotations
@@ -16,8 +20,11 @@ import os
 import time
 from pathlib import Path
 
+from motionlearn.costs import Work
 from motionlearn.protocols import register
-from motionlearn.protocols.base import Protocol, RunContext, RunResult
+from motionlearn.protocols.base import Protocol, RunContext
+from motionlearn.spec import RunConfig
+from motionlearn.results import RunResult
 
 TOUCH_DIR_ENV = "MOTIONLEARN_TEST_TOUCH_DIR"
 
@@ -60,15 +67,30 @@ def _sleep(ctx: RunContext) -> RunResult:
     return RunResult(metrics={"resumed_from": float(start), "steps": float(steps - start)})
 
 
+def cost_compute(cfg: RunConfig) -> Work:
+    """Six numbers: 3 metrics, 3 groups, 8 history values, 6 records; about nothing of a core."""
+    return Work(result_rows=3 + 3 + 8 + 6, seconds=1e-3)
+
+
+def cost_sleep(cfg: RunConfig) -> Work:
+    """``sim.steps`` sleeps of ``sim.dt``: the run's wall time is its cost (it sleeps on a core's slot)."""
+    return Work(result_rows=2, seconds=cfg.sim.steps * cfg.sim.dt)
+
+
 COMPUTE = register(Protocol(
     name="_test-compute", description="test: quick random numbers", run=_compute,
     metrics=("mean", "first", "gain"), cells=({"controller.gain": 0.1}, {"controller.gain": 0.2}),
-    group_label="target",
+    group_label="target", cost=cost_compute,
 ))
 POISON = register(Protocol(
     name="_test-poison", description="test: run 0 raises", run=_poison, metrics=("mean", "first", "gain"),
+    cost=cost_compute,
 ))
 SLEEP = register(Protocol(
     name="_test-sleep", description="test: sleeps, reports progress, checkpoints", run=_sleep,
-    metrics=("resumed_from", "steps"), defaults={"sim.t": 1.0, "sim.dt": 0.1},
+    metrics=("resumed_from", "steps"), defaults={"sim.t": 1.0, "sim.dt": 0.1}, cost=cost_sleep,
+))
+UNCOSTED = register(Protocol(
+    name="_test-uncosted", description="test: _test-compute without a cost model", run=_compute,
+    metrics=("mean", "first", "gain"),
 ))

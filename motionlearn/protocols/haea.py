@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from motionlearn import costs
+from motionlearn.costs import Work
 from motionlearn.fitness import ReachProblem
 from motionlearn.haea import HaeaResult, run_haea
 from motionlearn.figures import grid_panels, per_target_panels, robot_summary
 from motionlearn.plotting import figure, legend_outside, save
-from motionlearn.protocols.base import Protocol, RunContext, RunResult
+from motionlearn.protocols.base import Protocol, RunContext
+from motionlearn.results import RunResult
 from motionlearn.protocols.level0 import fixed_targets
+from motionlearn.spec import RunConfig
 
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
 
@@ -98,6 +102,33 @@ def figures_robots(summary, results, cells, out_dir) -> list[str]:
     return [p for p in paths if p]
 
 
+# ------------------------------------------------------------------ cost models (motionlearn.costs)
+
+
+def _searches(cfg: RunConfig, searches: int) -> tuple[int, int, int, float]:
+    """(evaluations, simulated steps, result rows, seconds) of ``searches`` HAEA searches of one run."""
+    table_steps, table_seconds = costs.table_work(cfg)
+    ev, st, sec = costs.search_seconds(cfg, cfg.haea.population, cfg.haea.generations)
+    rows = searches * (1 + cfg.haea.generations + 1)  # a group per target + its best-fitness history
+    seconds = table_seconds + (sec + costs.PROBLEM_SETUP) * searches
+    return ev * searches, table_steps + st * searches, rows, seconds
+
+
+def cost_per_target(cfg: RunConfig) -> Work:
+    """One full search (no early stop) per fixed target."""
+    evaluations, steps, rows, seconds = _searches(cfg, cfg.targets.count)
+    return Work(evaluations=evaluations, simulated_steps=steps, result_rows=rows, seconds=seconds)
+
+
+def cost_convergence(cfg: RunConfig) -> Work:
+    """One full search; three series of G + 1 values."""
+    evaluations, steps, _rows, seconds = _searches(cfg, 1)
+    return Work(evaluations=evaluations, simulated_steps=steps, result_rows=3 * (cfg.haea.generations + 1),
+                seconds=seconds)
+
+
+HAEA_TRAITS = frozenset({"reaching", "searching", "fixed-targets"})
+
 HAEA_CONVERGENCE = Protocol(
     name="haea-convergence",
     description="Population mean and variance of fitness per generation on one random target (3 DOF, P 20, G 100, B 8).",
@@ -105,6 +136,9 @@ HAEA_CONVERGENCE = Protocol(
     metrics=("best_fitness", "distance", "final_mean"),
     defaults={"robot.joints": 3, "haea.population": 20, "haea.generations": 100, "haea.bits": 8, "haea.f_min": None},
     figures=figures_convergence,
+    cost=cost_convergence,
+    family="haea",
+    traits=HAEA_TRAITS,
 )
 
 HAEA_GRID = Protocol(
@@ -116,6 +150,9 @@ HAEA_GRID = Protocol(
     cells=tuple({"haea.population": p, "haea.bits": b} for p in (5, 10, 15) for b in (8, 5)),
     figures=figures_grid,
     group_label="target",
+    cost=cost_per_target,
+    family="haea",
+    traits=HAEA_TRAITS,
 )
 
 HAEA_ROBOTS = Protocol(
@@ -127,6 +164,9 @@ HAEA_ROBOTS = Protocol(
     cells=tuple({"robot.joints": n} for n in (2, 3, 4)),
     figures=figures_robots,
     group_label="target",
+    cost=cost_per_target,
+    family="haea",
+    traits=HAEA_TRAITS,
 )
 
 HAEA_PROTOCOLS = (HAEA_CONVERGENCE, HAEA_GRID, HAEA_ROBOTS)

@@ -6,10 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+from motionlearn import costs
 from motionlearn.arm import Arm
+from motionlearn.costs import Work
 from motionlearn.fitness import ReachProblem
 from motionlearn.plotting import figure, legend_outside, plant_text, save, subplots
-from motionlearn.protocols.base import Protocol, RunContext, RunResult
+from motionlearn.protocols.base import Protocol, RunContext
+from motionlearn.results import RunResult
 from motionlearn.spec import RunConfig, SpecError
 from motionlearn.sim import Simulator
 from motionlearn.targets import sample_targets
@@ -171,6 +174,28 @@ def figures_pareto_front(summary, results, cells, out_dir) -> list[str]:
     return paths
 
 
+# ------------------------------------------------------------- cost models (motionlearn.costs)
+
+
+def cost_step_response(cfg: RunConfig) -> Work:
+    """Eight references simulated together, one batched call; a group and two series per reference."""
+    refs = 8
+    steps = cfg.sim.steps
+    return Work(simulated_steps=steps * refs * cfg.robot.joints, result_rows=refs * (steps + 1) * 2,
+                seconds=costs.sim_seconds(steps, refs * cfg.robot.joints))
+
+
+def cost_pareto_front(cfg: RunConfig) -> Work:
+    """Every point of the exhaustive 2^(N B) grid, looked up (or simulated), and one record per point."""
+    points = 2 ** (cfg.robot.joints * cfg.haea.bits)
+    table_steps, table_seconds = costs.table_work(cfg)
+    seconds = table_seconds + costs.HAEA_GENERATION + points * costs.HAEA_EVALUATION * 4  # details() + records
+    if cfg.haea.evaluation == "simulate":
+        table_steps += cfg.sim.steps * points * cfg.robot.joints
+        seconds += costs.sim_seconds(cfg.sim.steps, points * cfg.robot.joints)
+    return Work(evaluations=points, simulated_steps=table_steps, result_rows=points, seconds=seconds)
+
+
 STEP_RESPONSE = Protocol(
     name="step-response",
     description="One fuzzy-controlled motor's response to references in [-1, 1], gain 0.175: the source's plant 4/(s^2+5s+4) and the experiments' 4/(s^2+12s+4).",
@@ -182,6 +207,8 @@ STEP_RESPONSE = Protocol(
     figures=figures_step_response,
     group_label="reference",
     deterministic=True,
+    cost=cost_step_response,
+    family="level0",
 )
 
 PARETO_FRONT = Protocol(
@@ -193,6 +220,9 @@ PARETO_FRONT = Protocol(
     figures=figures_pareto_front,
     deterministic=True,
     check=check_exhaustive,
+    cost=cost_pareto_front,
+    family="level0",
+    traits=frozenset({"reaching", "fixed-targets"}),
 )
 
 LEVEL0_PROTOCOLS = (STEP_RESPONSE, PARETO_FRONT)

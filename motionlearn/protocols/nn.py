@@ -6,11 +6,19 @@ P 12, B 5, f_min -0.08, alpha 0.9), networks as section 3.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from motionlearn import costs
+from motionlearn.arm import Arm
+from motionlearn.costs import Work
 from motionlearn.figures import cell_name, history_bands, metric_bars
 from motionlearn.plotting import figure, legend_outside, save
-from motionlearn.protocols.base import Protocol, RunContext, RunResult
+from motionlearn.protocols.base import Protocol, RunContext
+from motionlearn.results import RunResult
+from motionlearn.sim import Simulator
+from motionlearn.spec import RunConfig
 
 __all__ = ["NN_CAPACITY", "NN_INDEPENDENT", "NN_DEPENDENT", "NN_SEEDED", "NN_PROTOCOLS"]
 
@@ -27,7 +35,7 @@ ARM_SAMPLE = 8  # test targets drawn in the arm figure
 
 
 def _run(ctx: RunContext, seeded: bool) -> RunResult:
-    from motionlearn.training import run_training  # lazy: training imports protocols.base
+    from motionlearn.training import run_training  # start-up time: training loads numba's kernels and torch
 
     return run_training(
         ctx.config,
@@ -80,15 +88,13 @@ def _figure_distance_hist(cell, runs, out_dir, name: str) -> str | None:
 
 def _arm_poses(cell, res: RunResult, sample: np.ndarray):
     """Achieved poses of the trained networks on ``sample`` targets (weights artifact if present)."""
-    from motionlearn.arm import Arm
-    from motionlearn.sim import Simulator
-    from motionlearn.training import _network_commands, load_weights
+    from motionlearn.training import load_weights, network_commands  # start-up time: numba and torch
 
     cfg = cell.config
     arm = Arm.from_spec(cfg.robot)
     if "weights" in res.artifacts:
         state = load_weights(res.artifacts["weights"], cfg)
-        commands = _network_commands(state, arm, sample)
+        commands = network_commands(state, arm, sample)
     else:  # results loaded without artifacts: the recorded test commands
         tested = res.records.get("tested", [])
         by_xy = {(round(r["x"], 9), round(r["y"], 9)): r["commands"] for r in tested}
@@ -98,7 +104,7 @@ def _arm_poses(cell, res: RunResult, sample: np.ndarray):
 
 
 def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle  # start-up time: matplotlib only when a figure is drawn
 
     if not runs:
         return None
@@ -144,6 +150,62 @@ def _figures(name: str, threshold: bool):
     return figures
 
 
+# ------------------------------------------------------------------ cost models (motionlearn.costs)
+
+
+def _training_work(cfg: RunConfig, seeded: bool) -> Work:
+    """One training run at most: every target of TS_size + TS_RQ searched (and, seeded, searched again with
+    G_p generations), every train call using its whole epoch budget, then the test's simulation.
+
+    Target t costs at most ``I_NN * N * (min(t, S) + min(t - 1, S))`` pattern updates: the train call on
+    the set (never more than TS_size samples), and the retrain after a failure on one sample fewer.
+    """
+    size = cfg.training.size
+    queue = int(math.floor(cfg.training.queue_factor * size + 1e-9))
+    targets = size + queue
+    joints, epochs = cfg.robot.joints, cfg.network.max_iterations
+
+    # sum over t = 1..T of min(t, S) + min(t - 1, S): the train call, and the retrain after a failure
+    def capped_sum(last: int) -> int:  # sum_{t=1..last} min(t, S)
+        if last <= size:
+            return last * (last + 1) // 2
+        return size * (size + 1) // 2 + (last - size) * size
+
+    patterns = capped_sum(targets) + capped_sum(targets - 1)
+    params = costs.network_parameters(cfg)
+    updates = epochs * patterns * joints
+    seconds = epochs * patterns * sum(costs.pattern_seconds(p) for p in params)
+
+    ev, steps, sec = costs.search_seconds(cfg, cfg.haea.population, cfg.haea.generations)
+    evaluations, sim_steps, search_seconds = ev * targets, steps * targets, sec * targets
+    if seeded:
+        g_p = max(1, cfg.haea.generations // max(1, cfg.seeded.D))
+        ev2, steps2, sec2 = costs.search_seconds(cfg, cfg.haea.population, g_p)
+        evaluations += ev2 * targets
+        sim_steps += steps2 * targets
+        search_seconds += sec2 * targets
+    table_steps, table_seconds = costs.table_work(cfg)
+    test_width = cfg.training.test_targets * joints
+    test_steps = cfg.sim.steps * test_width
+    seconds += search_seconds + table_seconds + costs.sim_seconds(cfg.sim.steps, test_width)
+    seconds += targets * costs.PROBLEM_SETUP  # a ReachProblem (simulator, table from the cache) per target
+    rows = targets * (4 + 2 * joints) + cfg.training.test_targets * (4 + joints)
+    return Work(evaluations=evaluations, pattern_updates=updates, simulated_steps=sim_steps + table_steps + test_steps,
+                result_rows=rows, seconds=seconds)
+
+
+def cost_training(cfg: RunConfig) -> Work:
+    """Section 3's training process, worst case."""
+    return _training_work(cfg, seeded=False)
+
+
+def cost_seeded_training(cfg: RunConfig) -> Work:
+    """Section 4's improved loop, worst case: a seeded search of G_p generations on top of each full one."""
+    return _training_work(cfg, seeded=True)
+
+
+NN_TRAITS = frozenset({"reaching", "searching"})
+
 # ------------------------------------------------------------------ protocols
 
 NN_CAPACITY = Protocol(
@@ -154,6 +216,9 @@ NN_CAPACITY = Protocol(
     defaults={**HAEA_AS_ROBOTS, "robot.joints": 3, "training.size": 100, "network.structure": "independent"},
     cells=tuple({"network.hidden": [h, h]} for h in (4, 6, 8, 10)),
     figures=_figures("nn-capacity", threshold=False),
+    cost=cost_training,
+    family="nn",
+    traits=NN_TRAITS,
 )
 
 NN_INDEPENDENT = Protocol(
@@ -164,6 +229,9 @@ NN_INDEPENDENT = Protocol(
     defaults={**HAEA_AS_ROBOTS, "network.structure": "independent"},
     cells=ROBOT_CELLS,
     figures=_figures("nn-independent", threshold=False),
+    cost=cost_training,
+    family="nn",
+    traits=NN_TRAITS,
 )
 
 NN_DEPENDENT = Protocol(
@@ -174,6 +242,9 @@ NN_DEPENDENT = Protocol(
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
     cells=ROBOT_CELLS,
     figures=_figures("nn-dependent", threshold=False),
+    cost=cost_training,
+    family="nn",
+    traits=NN_TRAITS,
 )
 
 NN_SEEDED = Protocol(
@@ -184,6 +255,9 @@ NN_SEEDED = Protocol(
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     cells=ROBOT_CELLS,
     figures=_figures("nn-seeded", threshold=True),
+    cost=cost_seeded_training,
+    family="nn",
+    traits=NN_TRAITS | {"seeded"},
 )
 
 NN_PROTOCOLS = (NN_CAPACITY, NN_INDEPENDENT, NN_DEPENDENT, NN_SEEDED)

@@ -25,8 +25,10 @@ from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from motionlearn.plugins import load_plugins
 from services.api.routes import dashboard, experiments, health, protocols, runs, trajectories
 from services.settings import Settings
+from services.store import open_store as open_store_at
 from services.store.abstract_store import AbstractStore, NotFound
 
 MAX_BODY_BYTES = 1 << 20
@@ -35,13 +37,9 @@ MAX_CONCURRENT_WAITS = 64
 
 
 def open_store(settings: Settings) -> AbstractStore:
-    """The SQLAlchemy store on ``settings.db_url`` once the database is at the code's schema revision
-    (``services.store.migrate.SchemaMismatch`` otherwise, saying what to do; also for a missing file)."""
-    from services.store.migrate import check_schema
-    from services.store.sqlalchemy_store import SqlAlchemyStore
-
-    check_schema(settings.db_url)
-    return SqlAlchemyStore(settings.db_url, check=False)
+    """The store on ``settings.db_url`` (``services.store.open_store``) once the database is at the code's schema
+    revision (``services.store.migrate.SchemaMismatch`` otherwise, saying what to do; also for a missing file)."""
+    return open_store_at(settings.db_url)
 
 
 def _field(loc: tuple[Any, ...] | list[Any]) -> str:
@@ -116,6 +114,7 @@ class _BodyLimit:
 
 def create_app(settings: Settings | None = None, store: AbstractStore | None = None) -> FastAPI:
     settings = settings or Settings()
+    load_plugins(settings.protocol_modules)  # plug-in protocols (MOTIONLEARN_EXTRA_PROTOCOLS) validate here too
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

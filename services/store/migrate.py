@@ -25,6 +25,7 @@ from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, text
 
 import migrations
+from services.settings import get_settings
 from services.store.db import make_engine, sqlite_path, writer
 
 MIGRATIONS_DIR = Path(migrations.__file__).resolve().parent
@@ -149,8 +150,6 @@ def backup(db_url: str, path: str | Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from services.settings import get_settings
-
     parser = argparse.ArgumentParser(prog="python -m services.store.migrate", description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=["upgrade", "current", "check", "backup"])
     parser.add_argument("path", nargs="?", help="backup: the copy to write")

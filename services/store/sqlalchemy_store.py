@@ -29,7 +29,7 @@ from typing import Any
 from sqlalchemy import func, insert, select, update
 from sqlalchemy.orm import Session
 
-from motionlearn.protocols.base import RunResult
+from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec
 from services.store.abstract_store import (
     CANCELLED,
@@ -49,6 +49,7 @@ from services.store.abstract_store import (
     default_artifact_format,
 )
 from services.store.db import Database
+from services.store.migrate import check_schema
 from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
 
 log = logging.getLogger(__name__)
@@ -123,8 +124,6 @@ class SqlAlchemyStore(AbstractStore):
         self._info_lock = threading.Lock()
         self._watch: _VersionWatch | None = None  # started by the first long-poll
         if check:
-            from services.store.migrate import check_schema
-
             try:
                 check_schema(self.db.engine)
             except Exception:

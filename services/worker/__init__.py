@@ -1,7 +1,7 @@
 """The queue worker: leases runs from the store and executes each as one Ray task.
 
-``QueueWorker(store, settings)`` (``run_forever``, ``run_until_idle``, ``start_in_thread``)
-and ``main`` (``python -m services.worker``). Imported lazily so that importing
+``QueueWorker(store, settings)`` (``run_forever``, ``run_until_idle``, ``start_in_thread``);
+``motionlearn worker`` (services/cli.py) runs one. Imported lazily so that importing
 ``services.worker`` does not import Ray.
 
 Importing the package arranges Ray's environment first (``ray_env.prepare``: the variables Ray
@@ -21,12 +21,12 @@ try:
 except ray_env.RayEnvironmentError:
     pass   # ray was imported first: ray_runner.connect() raises it again, where it matters
 
-__all__ = ["QueueWorker", "main"]
+__all__ = ["QueueWorker"]
 
 
 def __getattr__(name: str) -> Any:
     if name in __all__:
-        from services.worker import queue_worker
+        from services.worker import queue_worker  # start-up time: Ray only when the worker is used
 
         return getattr(queue_worker, name)
     raise AttributeError(f"module 'services.worker' has no attribute {name!r}")

@@ -25,7 +25,7 @@ Loop (one process, one thread; the store is the only shared state):
    ``cancelled_run_ids`` (checked every ``poll_seconds``), cancels the task with
    ``ray.cancel(force=True)`` and drops it without another write.
 
-Stop (``stop_event``, SIGTERM/SIGINT under ``main``): claiming stops; in-flight
+Stop (``stop_event``, SIGTERM/SIGINT under ``motionlearn worker``): claiming stops; in-flight
 runs get ``stop_grace_seconds`` (default 0) to finish; results already finished
 are still written; the rest are cancelled, their latest checkpoint is stored, and
 each run is handed back to the queue at once with ``store.release_run(claim)``
@@ -47,7 +47,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import ray
+from sqlalchemy.exc import DBAPIError, OperationalError
 
+from motionlearn.plugins import load_plugins, plugin_modules
 from services.store.abstract_store import QUEUED, RUNNING, AbstractStore, ClaimedRun, StaleLease
 from services.worker import ray_runner
 
@@ -62,10 +64,6 @@ MAX_AUTO_BATCH = 64
 
 def _transient(exc: BaseException) -> bool:
     """A database error worth retrying (locked, disk I/O, connection lost), not a bad result."""
-    try:
-        from sqlalchemy.exc import DBAPIError, OperationalError
-    except ImportError:   # pragma: no cover
-        return False
     return isinstance(exc, OperationalError) or (isinstance(exc, DBAPIError) and exc.connection_invalidated)
 
 
@@ -111,9 +109,10 @@ class QueueWorker:
         self.backoff_seconds = float(settings.retry_backoff_seconds)
         self.wait_seconds = wait_seconds
         self.stop_grace_seconds = stop_grace_seconds
-        self.extra_protocols = (ray_runner.extra_protocol_modules() if extra_protocols is None
-                                else tuple(extra_protocols))
-        ray_runner.load_extra_protocols(self.extra_protocols)  # the driver parses specs of these protocols too
+        if extra_protocols is None:  # Settings.extra_protocols, else the environment (same parser)
+            extra_protocols = tuple(getattr(settings, "protocol_modules", ())) or plugin_modules()
+        self.extra_protocols = tuple(extra_protocols)
+        load_plugins(self.extra_protocols)  # the driver parses specs of these protocols too
         self.batch_runs = int(getattr(settings, "batch_runs", 1))
         if self.batch_runs < 0:
             raise ValueError(f"batch_runs must be 0 (auto) or a positive number of runs, got {self.batch_runs}")
@@ -477,63 +476,3 @@ class QueueWorker:
                 pass
             except Exception:
                 log.exception("run %s: handing back failed; its lease will expire", claim.run_id)
-
-
-# ------------------------------------------------------------------ entry point
-
-
-def _redacted(url: str) -> str:
-    try:
-        from sqlalchemy.engine import make_url
-
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:
-        return "<database url>"
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m services.worker``: settings from the environment (``MOTIONLEARN_*``, ``RAY_ADDRESS``),
-    migrate the database (or, with ``--no-upgrade``, only check its revision), then process the
-    queue until SIGTERM/SIGINT (graceful stop: in-flight runs are handed back to the queue)."""
-    import argparse
-    import signal
-
-    from services.settings import get_settings
-    from services.store.migrate import check_schema, upgrade
-    from services.store.sqlalchemy_store import SqlAlchemyStore
-
-    parser = argparse.ArgumentParser(prog="python -m services.worker", description=main.__doc__)
-    parser.add_argument("--no-upgrade", action="store_true", help="only check the schema revision (no migration)")
-    parser.add_argument("--owner", default=None, help="lease owner name (default host:pid:random)")
-    parser.add_argument("--stop-grace", type=float, default=0.0,
-                        help="seconds in-flight runs may finish after SIGTERM before they are handed back")
-    parser.add_argument("--log-level", default=os.environ.get("MOTIONLEARN_LOG_LEVEL", "INFO"))
-    args = parser.parse_args(argv)
-
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    settings = get_settings()
-    log.info("database %s", _redacted(settings.db_url))
-    revision = check_schema(settings.db_url) if args.no_upgrade else upgrade(settings.db_url)
-    log.info("schema at revision %s", revision)
-    store = SqlAlchemyStore(settings.db_url)
-    worker = QueueWorker(store, settings, owner=args.owner, stop_grace_seconds=args.stop_grace)
-    stop = threading.Event()
-
-    def _on_signal(signum: int, _frame: Any) -> None:
-        log.info("signal %d: stopping", signum)
-        stop.set()
-
-    try:
-        ray_runner.connect(settings)   # before installing handlers: ray.init installs its own
-    except ray_runner.RayConnectError as exc:
-        log.error("%s", exc)
-        store.close()
-        return 1
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
-    try:
-        worker.run_forever(stop)
-    finally:
-        store.close()
-    log.info("worker %s stopped (%d runs completed)", worker.owner, worker.completed)
-    return 0

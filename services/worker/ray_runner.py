@@ -11,22 +11,19 @@ few calls a second inside the task), the board keeps only the latest of each per
 run attempt, and the queue worker drains it each loop and writes it to the store
 (``heartbeat(progress=...)``, ``save_checkpoint``), fenced by the run's lease.
 
-Plugin protocols: ``MOTIONLEARN_EXTRA_PROTOCOLS`` lists importable modules
-(comma separated) that register protocols into ``motionlearn.protocols.PROTOCOLS``
-when imported. The queue worker imports them at start-up and passes the list to
-every task, which imports them in its Ray worker process before executing (Ray
-workers are separate processes, possibly on other machines, so the driver's
-registrations do not reach them by themselves). The modules must be importable
-on every Ray node.
+Plugin protocols: ``MOTIONLEARN_EXTRA_PROTOCOLS`` (``Settings.extra_protocols``) lists
+importable modules that register protocols (``motionlearn.plugins``). The queue worker
+imports them at start-up and passes the list to every task, which imports them in its
+Ray worker process before executing (Ray workers are separate processes, possibly on
+other machines, so the driver's registrations do not reach them by themselves). The
+modules must be importable on every Ray node.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 import os
-import sys
 import threading
 import time
 import traceback
@@ -36,10 +33,12 @@ from typing import Any
 import ray
 
 from services.worker import ray_env
+from motionlearn.experiment import execute_run, plan
+from motionlearn.plugins import PLUGINS_ENV, load_plugins
 
 log = logging.getLogger("motionlearn.worker")
 
-EXTRA_PROTOCOLS_ENV = "MOTIONLEARN_EXTRA_PROTOCOLS"
+EXTRA_PROTOCOLS_ENV = PLUGINS_ENV
 PROGRESS_INTERVAL = 0.25
 """Seconds between two progress messages a task sends (the latest one wins)."""
 ERROR_TAIL_CHARS = 4000
@@ -92,22 +91,6 @@ def local_runtime_env() -> dict[str, Any]:
 def cluster_cpus() -> int:
     """Whole CPUs of the cluster (the number of runs the worker keeps in flight)."""
     return int(ray.cluster_resources().get("CPU", 0))
-
-
-# ------------------------------------------------------------------ plugin protocols
-
-
-def extra_protocol_modules(value: str | None = None) -> tuple[str, ...]:
-    """Module names listed in ``MOTIONLEARN_EXTRA_PROTOCOLS`` (or ``value``), comma or semicolon separated."""
-    raw = os.environ.get(EXTRA_PROTOCOLS_ENV, "") if value is None else value
-    return tuple(name.strip() for name in raw.replace(";", ",").split(",") if name.strip())
-
-
-def load_extra_protocols(modules: tuple[str, ...] | list[str]) -> None:
-    """Import plugin modules that register protocols; a module already imported is not imported again."""
-    for name in modules:
-        if name not in sys.modules:
-            importlib.import_module(name)
 
 
 # ------------------------------------------------------------------ the progress board
@@ -222,8 +205,6 @@ _PLANS: dict[str, list[Any]] = {}
 
 def _cells(spec: Any) -> list[Any]:
     """``plan(spec)``, cached per spec in this Ray worker process (runs of one experiment share it)."""
-    from motionlearn.protocols.base import plan
-
     key = spec.to_json()
     cells = _PLANS.get(key)
     if cells is None:
@@ -256,9 +237,7 @@ def execute_task(
     t0 = time.perf_counter()
     reporter = _Reporter(board, key, progress_interval) if board is not None else None
     try:
-        load_extra_protocols(extra_modules or extra_protocol_modules())
-        from motionlearn.protocols.base import execute_run
-
+        load_plugins(extra_modules or None)  # this Ray worker process registers the plug-ins too (None: env)
         cells = _cells(spec)
         t0 = time.perf_counter()   # wall_seconds: the run itself, not this process's first imports
         result = execute_run(
@@ -302,8 +281,8 @@ def execute_batch_task(
     keys = {run: key for run, _, key in items}
     ended: dict[int, float] = {}
     try:
-        load_extra_protocols(extra_modules or extra_protocol_modules())
-        from motionlearn.batched import execute_runs
+        load_plugins(extra_modules or None)  # as in execute_task
+        from motionlearn.batched import execute_runs  # Ray task body: the batched engine only where it runs
 
         cells = _cells(spec)
         t0 = time.perf_counter()

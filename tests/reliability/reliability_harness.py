@@ -28,7 +28,7 @@ import httpx
 
 REPO = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
-CLI = [PYTHON, "-m", "motionlearn.cli"]
+CLI = [PYTHON, "-m", "services.cli"]
 LOOPBACK = "127.0.0.1"
 
 RAY_ENV = {
@@ -360,7 +360,7 @@ def fingerprint(result: Any) -> tuple[str, dict[str, str]]:
 
 def reference_results(spec_body: dict[str, Any]) -> dict[tuple[int, int], tuple[str, dict[str, str]]]:
     """Every run of the spec executed directly in this process, uninterrupted: the figures to match."""
-    from motionlearn.protocols.base import execute_run, plan
+    from motionlearn.experiment import execute_run, plan
     from motionlearn.spec import ExperimentSpec
 
     spec = ExperimentSpec.model_validate(spec_body)

@@ -66,7 +66,7 @@ def _leaf_paths() -> list[str]:
 
 def spec_bodies():
     """Experiment specs near the valid ones: real protocols and field paths, mutated values and shapes."""
-    from motionlearn.protocols import PROTOCOLS
+    from motionlearn.protocols.registry import PROTOCOLS
 
     paths = _leaf_paths() + ["robot", "haea.popsize", "robot.joints.x", "", "set"]
     value = st.one_of(

@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 
 import reliability_harness as rh
 from motionlearn import budget
-from motionlearn.protocols import PROTOCOLS
-from motionlearn.protocols.base import execute_run, plan
+from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.experiment import execute_run, plan
 from motionlearn.spec import ExperimentSpec
 
 LOWERED = {"max_joints": 4, "max_runs_per_experiment": 500, "max_cells": 50, "max_body_bytes": 20_000}

@@ -24,7 +24,7 @@ SPEC = {"protocol": "nn-independent", "runs": 1, "seed": 5,
 
 def _processed(checkpoint: bytes) -> int:
     """Targets processed in a stored training checkpoint."""
-    from motionlearn.protocols.base import plan
+    from motionlearn.experiment import plan
     from motionlearn.spec import ExperimentSpec
     from motionlearn.training import TrainingProcess
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from functools import partial
 from typing import Annotated, Any, Literal
 
@@ -11,7 +10,8 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, R
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
-from motionlearn.protocols.base import Cell, plan, summarize
+from motionlearn.experiment import plan, summarize
+from motionlearn.results import Cell
 from motionlearn.spec import ExperimentSpec, SpecError
 from motionlearn.tables import summary_csv
 from services.api.deps import ExperimentId, SettingsDep, StoreDep, etag_tokens, require_read, require_write
@@ -27,12 +27,9 @@ from services.api.schemas import (
     finite,
     run_fields,
 )
+from services.limits import LimitExceeded, check, check_grid
 from services.store.abstract_store import CANCELLED, TERMINAL, AbstractStore, ExperimentInfo
 
-MAX_CELLS = 10_000
-"""Cells one experiment may expand into (a sweep's grid is checked before it is expanded)."""
-MAX_RUNS = 100_000
-"""cells x runs of one experiment."""
 MAX_WAIT_SECONDS = 60.0
 MAX_OFFSET = 1_000_000_000
 """Largest page offset (a bigger integer overflowed SQLite's INTEGER: a 500, found by tests/reliability)."""
@@ -58,29 +55,19 @@ def _spec_error(loc: tuple[Any, ...], message: str, type_: str = "spec_error") -
 
 
 def validated_plan(spec: ExperimentSpec) -> list[Cell]:
-    """plan(spec) with its SpecError turned into a 422 naming the field; sizes bounded before any expansion."""
-    if spec.sweep:
-        grid = math.prod(len(values) for values in spec.sweep.values())
-        if grid > MAX_CELLS:
-            raise _spec_error(("sweep",), f"the sweep's grid has {grid} cells, more than the limit {MAX_CELLS}",
-                              "too_large")
+    """plan(spec) with its SpecError (an unknown protocol, a bad field) turned into a 422 naming the field."""
     try:
-        cells = plan(spec)
+        return plan(spec)
     except SpecError as exc:
         head, _, rest = exc.path.partition(".")
         loc = (head, rest) if head in ("set", "sweep") and rest else (exc.path,)
         raise _spec_error(loc, f"{exc.path}: {exc.message}") from None
-    if len(cells) * spec.runs > MAX_RUNS:
-        raise _spec_error(("runs",), f"{len(cells)} cells x {spec.runs} runs = {len(cells) * spec.runs} runs, "
-                                     f"more than the limit {MAX_RUNS}", "too_large")
-    return cells
 
 
 def checked_plan(spec: ExperimentSpec, settings: Any) -> list[Cell]:
-    """validated_plan(spec), then the service's protective limits (services/limits.py: sizes and the worst-case
-    cost estimate of motionlearn.budget), each broken limit a 422 item naming it, before anything is written."""
-    from services.limits import LimitExceeded, check, check_grid
-
+    """validated_plan(spec), then the service's protective limits (services/limits.py, every one a Settings field:
+    sizes, a cost model, the worst-case cost estimate of motionlearn.budget), each broken limit a 422 item
+    naming it, before anything is written."""
     try:
         check_grid(spec, settings)  # a sweep's grid, before it is expanded
         cells = validated_plan(spec)

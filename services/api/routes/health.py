@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
 
-from motionlearn.protocols import PROTOCOLS
+from motionlearn.protocols.registry import PROTOCOLS
 from services.api.deps import SettingsDep, StoreDep
 from services.api.schemas import DatabaseHealth, Health
+from services.store import migrate
 from services.store.abstract_store import QUEUED, RUNNING, AbstractStore
 
 router = APIRouter(tags=["health"])
@@ -36,8 +37,6 @@ def queue_counts(store: AbstractStore) -> tuple[dict[str, int], int]:
 
 @router.get("/healthz", response_model=Health, responses={503: {"model": Health}}, summary="Liveness and readiness")
 def healthz(response: Response, settings: SettingsDep, store: StoreDep) -> Health:
-    from services.store import migrate
-
     try:
         revision = migrate.check_schema(settings.db_url)
         counts, workers = queue_counts(store)

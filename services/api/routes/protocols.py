@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException, status
 
-from motionlearn.protocols import PROTOCOLS
+from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.protocols.base import Protocol
 from motionlearn.spec import ExperimentSpec, RunConfig
 from services.api.deps import require_read

@@ -1,24 +1,12 @@
-"""A run's arm, replayed: the level-0 simulation of one movement, for the dashboard's arm window.
+"""A run's arm, replayed, for the dashboard's arm window: a thin route over ``motionlearn.replay``.
 
 ``POST /runs/{id}/trajectory`` (or ``GET /runs/{id}/trajectory?target=x,y`` / ``?commands=a,b,c``)
-simulates one movement of the arm of the run's cell with the real model (``Simulator`` of the run's
-``RunConfig``: plants, fuzzy controller, RK4, ``sim.t``/``sim.dt``), from rest at home. The
-commands come from
-
-- ``{"commands": [deg, ...]}``: given (any run: HAEA protocols, the best genome, a hand-made pose), with an
-  optional ``"target"`` that the final pose is measured against (``d_T``, fitness);
-- ``{"target": [x, y]}``: the run's trained networks (its ``weights`` artifact: nn-* protocols),
-  chained in joint order, scaled by gamma_m and clipped to +-gamma_m, as the run's test did; or, for a
-  run without networks, the run's own answer when the target is one it solved (HAEA protocols record
-  each target's best commands in ``records.best``: ``"solver": "record"``), else (or with
-  ``"solver": "haea"``) one fresh HAEA search with the run's parameters (``ReachProblem`` +
-  ``run_haea``, from ``seed``: the same request gives the same answer);
-- ``{"random": true}``: a target from the run's target sampler (``seed`` or a fresh one), then as above;
-- nothing (``{}``): all commands 0 (the arm stays home), which tells the arm's geometry.
-
-The answer holds every step, or at most ``frames`` of them evenly spaced (always the first and the
-last): time, the normalized reference and motor positions, the joint angles, the joint positions
-for drawing, and the end point, ``d_T`` and fitness of the final pose (the last simulated step).
+simulates one movement of the arm of the run's cell with the real model. ``motionlearn/replay.py``
+says where the commands come from (given commands, the run's networks, its recorded HAEA answer, a
+fresh HAEA search, a random target, or home) and what the answer holds. This route reads the run's
+config, ``weights`` artifact (cached by sha256) and ``records.best`` from the store, bounds the
+interactive search by ``Settings.max_search_evaluations``, and maps ``ReplayError`` to a 422 naming
+the field or a 409 when the run lacks what the request needs.
 """
 
 from __future__ import annotations
@@ -28,14 +16,15 @@ import threading
 from collections import OrderedDict
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field
 
-from motionlearn.protocols.base import plan
+from motionlearn.experiment import plan
+from motionlearn.replay import ReplayError, replay
 from motionlearn.spec import RunConfig, SpecError
-from services.api.deps import RunId, StoreDep, require_read
+from motionlearn.training import load_weights
+from services.api.deps import RunId, SettingsDep, StoreDep, require_read
 from services.api.schemas import ErrorOut, finite
 from services.store.abstract_store import AbstractStore, NotFound
 
@@ -44,10 +33,9 @@ router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[Depends(require_
 DEFAULT_FRAMES = 200
 MAX_FRAMES = 2000
 MAX_SEED = 2**63 - 1
-SETTLING_BAND = 0.02
-MAX_SEARCH_EVALUATIONS = 5_000_000
-"""An interactive HAEA search evaluates at most population x (generations + 1) genomes (one request)."""
 _NETWORKS_CACHE_SIZE = 16
+DEFAULT_SEARCH_LIMIT = 5_000_000
+"""Without settings (a direct call): the default of Settings.max_search_evaluations."""
 
 
 # ------------------------------------------------------------------ models
@@ -155,8 +143,6 @@ def _networks(store: AbstractStore, run_id: str, cfg: RunConfig):
         if key in _networks_cache:
             _networks_cache.move_to_end(key)
             return _networks_cache[key]
-    from motionlearn.training import load_weights
-
     state = load_weights(data, cfg)
     with _networks_lock:
         _networks_cache[key] = state
@@ -165,158 +151,26 @@ def _networks(store: AbstractStore, run_id: str, cfg: RunConfig):
     return state
 
 
-RECORD_MATCH_MU = 1e-6  # a target is "the run's" when within this of a recorded one (JSON round trips are exact)
-
-
-def _recorded_answer(store: AbstractStore, run_id: str, target: np.ndarray) -> dict[str, Any] | None:
-    """The run's own HAEA answer (an entry of ``records.best``) for ``target``, or None."""
+def _recorded(store: AbstractStore, run_id: str) -> list[dict[str, Any]]:
+    """The run's own HAEA answers (``records.best``), or none."""
     stored = store.get_result(run_id)
-    answers = (stored.result.records or {}).get("best") if stored is not None else None
-    for answer in answers or ():
-        if math.hypot(answer["x"] - target[0], answer["y"] - target[1]) <= RECORD_MATCH_MU:
-            return answer
-    return None
+    return (stored.result.records or {}).get("best") or [] if stored is not None else []
 
 
-def _settling(t: np.ndarray, y: np.ndarray, ref: float) -> float | None:
-    """First time after which |y - ref| <= 2 % |ref| until the end (0 reference: 2 % of the full range)."""
-    band = SETTLING_BAND * (abs(ref) if ref != 0 else 1.0)
-    outside = np.flatnonzero(np.abs(y - ref) > band)
-    if outside.size == 0:
-        return float(t[0])
-    if outside[-1] == len(t) - 1:
-        return None
-    return float(t[outside[-1] + 1])
-
-
-def sample_indices(samples: int, frames: int) -> np.ndarray:
-    """At most ``frames`` indices of ``samples`` evenly spaced, first and last included, increasing."""
-    if samples <= frames:
-        return np.arange(samples)
-    return np.unique(np.linspace(0, samples - 1, frames).round().astype(np.int64))
-
-
-def trajectory(store: AbstractStore, run_id: str, req: TrajectoryRequest, where: str = "body") -> dict[str, Any]:
-    from motionlearn.arm import Arm
-    from motionlearn.fitness import fitness_terms
-    from motionlearn.sim import Simulator
-
-    if req.random and (req.target is not None or req.commands is not None):
-        other = "target" if req.target is not None else "commands"
-        raise _invalid(("random",), f"random draws the target: give it without {other}", where=where)
+def trajectory(store: AbstractStore, run_id: str, req: TrajectoryRequest, where: str = "body",
+               max_search_evaluations: int | None = None) -> dict[str, Any]:
     run, cfg = run_config(store, run_id)
-    arm = Arm.from_spec(cfg.robot)
-    limit = arm.joint_limit
-    target = None if req.target is None else np.asarray(req.target, dtype=np.float64)
-    haea_out = None
-    if target is not None:
-        distance = float(np.hypot(target[0], target[1]))
-        if distance > arm.vision + 1e-9:
-            raise _invalid(("target",), f"target {list(map(float, target))} is {distance:.4g} mu from the base, "
-                                        f"beyond the vision distance V_m = {arm.vision:g}", where=where)
-
-    if req.commands is not None:
-        if len(req.commands) != arm.joints:
-            raise _invalid(("commands",), f"commands has {len(req.commands)} values; the run's arm has "
-                                          f"robot.joints = {arm.joints}", where=where)
-        for i, c in enumerate(req.commands):
-            if abs(c) > limit:
-                raise _invalid(("commands", i), f"commands[{i}] = {c} is outside the joint range +-{limit:g} degrees",
-                               where=where)
-        commands = np.asarray(req.commands, dtype=np.float64)
-        source = "commands"
-    else:
-        if req.random:
-            from motionlearn.targets import sample_targets
-
-            seed = req.seed if req.seed is not None else int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
-            target = sample_targets(np.random.default_rng(seed), 1, arm, cfg.targets)[0]
-        if target is None:
-            commands = np.zeros(arm.joints)
-            source = "home"
-        else:
-            state = _networks(store, run_id, cfg) if req.solver in ("auto", "networks") else None
-            if req.solver == "networks" and state is None:
-                raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} has no trained networks (no weights "
-                                    f"artifact; status {run.status}): give commands, or solver 'haea'")
-            answer = None
-            if state is None and req.solver in ("auto", "record"):
-                answer = _recorded_answer(store, run_id, target)
-                if answer is None and req.solver == "record":
-                    raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} recorded no answer for target "
-                                        f"{list(map(float, target))} (records.best; status {run.status}): give one of "
-                                        "its targets, commands, or solver 'haea'")
-            if answer is not None:
-                commands = np.asarray(answer["commands_deg"], dtype=np.float64)
-                source = "record"
-                best, f_min = float(answer["best_fitness"]), cfg.haea.f_min
-                haea_out = HaeaOut(generations=int(answer["generations"]), best_fitness=finite(best),
-                                   reached_f_min=f_min is not None and best > f_min, seed=None)  # HAEA's stop rule
-            elif state is not None:
-                from motionlearn.training import _network_commands
-
-                commands = _network_commands(state, arm, target[None, :])[0]
-                source = "networks"
-            else:
-                from motionlearn.fitness import ReachProblem
-                from motionlearn.haea import run_haea
-
-                size = cfg.haea.population * (cfg.haea.generations + 1)
-                if size > MAX_SEARCH_EVALUATIONS:
-                    raise _invalid(("solver",), f"the run's HAEA (haea.population x generations = {size} evaluations) "
-                                                f"exceeds {MAX_SEARCH_EVALUATIONS} for one request: give commands",
-                                   "too_large", where=where)
-                seed = req.seed if req.seed is not None else 0
-                problem = ReachProblem(cfg, target)
-                result = run_haea(problem, cfg.haea, np.random.default_rng(seed))
-                details = problem.details(np.asarray(result.best_genome, dtype=np.uint8)[None, :])
-                commands = np.asarray(details["commands"], dtype=np.float64).reshape(-1)
-                source = "haea"
-                haea_out = HaeaOut(generations=int(result.generations), best_fitness=finite(float(result.best_fitness)),
-                                   reached_f_min=bool(result.reached_f_min), seed=int(seed))
-
-    sim = Simulator.from_config(cfg)
-    ref = commands / limit
-    traj = sim.trajectories(ref)
-    t, y, u = np.asarray(traj["t"]), np.asarray(traj["y"]), np.asarray(traj["u"])
-    pick = sample_indices(len(t), req.frames)
-    angles = y * limit
-    positions = arm.joint_positions(angles[pick])
-    final = angles[-1]
-    end = arm.forward(final)
-    d_T = fit = None
-    if target is not None:
-        terms = fitness_terms(commands, final, target, arm, cfg.fitness.alpha)
-        d_T, fit = float(terms["d_T"]), float(terms["fitness"])
-    return finite({
-        "run_id": run.id,
-        "experiment_id": run.experiment_id,
-        "cell_index": run.cell_index,
-        "source": source,
-        "joints": arm.joints,
-        "link_lengths": list(arm.lengths),
-        "reach": arm.reach,
-        "vision": arm.vision,
-        "joint_limit": limit,
-        "dt": sim.dt,
-        "duration": float(cfg.sim.t),
-        "steps": sim.steps,
-        "step_index": pick.tolist(),
-        "t": t[pick].tolist(),
-        "commands_deg": commands.tolist(),
-        "reference": ref.tolist(),
-        "y": y[pick].tolist(),
-        "u": u[pick].tolist(),
-        "angles_deg": angles[pick].tolist(),
-        "joint_positions": positions.tolist(),
-        "end_point": end.tolist(),
-        "final_angles_deg": final.tolist(),
-        "settling_time": [_settling(t, y[:, k], float(ref[k])) for k in range(arm.joints)],
-        "target": None if target is None else target.tolist(),
-        "d_T": d_T,
-        "fitness": fit,
-        "haea": haea_out.model_dump() if haea_out else None,
-    })
+    limit = max_search_evaluations if max_search_evaluations is not None else DEFAULT_SEARCH_LIMIT
+    try:
+        body = replay(cfg, commands=req.commands, target=req.target, random=req.random, solver=req.solver,
+                      seed=req.seed, frames=req.frames, networks=lambda: _networks(store, run_id, cfg),
+                      recorded=lambda: _recorded(store, run_id), max_search_evaluations=limit,
+                      who=f"run {run_id} (status {run.status})")
+    except ReplayError as exc:
+        if exc.conflict:
+            raise HTTPException(status.HTTP_409_CONFLICT, exc.message) from None
+        raise _invalid(exc.loc, exc.message, exc.kind, where=where) from None
+    return finite({"run_id": run.id, "experiment_id": run.experiment_id, "cell_index": run.cell_index, **body})
 
 
 # ------------------------------------------------------------------ endpoints
@@ -331,8 +185,9 @@ RESPONSES = {
 
 @router.post("/{run_id}/trajectory", response_model=TrajectoryOut, responses=RESPONSES,
              summary="Simulate one movement of the run's arm (commands, or a target via its networks / HAEA)")
-def post_trajectory(run_id: RunId, store: StoreDep, body: TrajectoryRequest | None = None) -> Any:
-    return trajectory(store, run_id, body or TrajectoryRequest())
+def post_trajectory(run_id: RunId, store: StoreDep, settings: SettingsDep, body: TrajectoryRequest | None = None
+                    ) -> Any:
+    return trajectory(store, run_id, body or TrajectoryRequest(), max_search_evaluations=settings.max_search_evaluations)
 
 
 def _floats(raw: str | None, name: str) -> list[float] | None:
@@ -353,6 +208,7 @@ def _floats(raw: str | None, name: str) -> list[float] | None:
 def get_trajectory(
     run_id: RunId,
     store: StoreDep,
+    settings: SettingsDep,
     target: Annotated[str | None, Query(description="x,y in mu")] = None,
     commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint")] = None,
     random: bool = False,
@@ -365,4 +221,4 @@ def get_trajectory(
         raise _invalid(("target",), f"target must be x,y (2 numbers), got {len(xy)}", where="query")
     req = TrajectoryRequest(target=tuple(xy) if xy else None, commands=_floats(commands, "commands"), random=random,
                             solver=solver, seed=seed, frames=frames)
-    return trajectory(store, run_id, req, where="query")
+    return trajectory(store, run_id, req, where="query", max_search_evaluations=settings.max_search_evaluations)

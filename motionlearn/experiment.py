@@ -1,0 +1,163 @@
+"""How an experiment expands into cells and runs, runs one of them, and is summarized.
+
+An experiment = protocol + overrides (``set``) + optional sweep + runs + seed.
+``plan(spec)`` looks the protocol up (an unknown name is a ``SpecError`` on the
+field ``protocol``, raised here and not by the spec model, so that parsing a spec
+loads no protocol code) and expands it into *cells* (one config each: the
+protocol's own variations, or the sweep's grid); every cell is repeated ``runs``
+times. ``execute_run`` is the single entry point that the local CLI, the process
+pool and the Ray worker all call, so a run gives the same numbers wherever it
+executes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any, Callable
+
+import numpy as np
+
+from motionlearn.protocols.base import Protocol, RunContext
+from motionlearn.protocols.registry import get_protocol
+from motionlearn.results import Cell, ProgressFn, RunResult
+from motionlearn.spec import ExperimentSpec, SpecError, apply_overrides, get_path
+
+
+def _dedupe(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for cell in cells:
+        if cell not in out:
+            out.append(cell)
+    return out
+
+
+def cell_overrides(protocol: Protocol, spec: ExperimentSpec) -> list[dict[str, Any]]:
+    """The cells' varying fields: the sweep's grid, or the protocol's cells narrowed by ``set``.
+
+    A ``set`` on a field the protocol varies selects the cells with that value
+    (``--set robot.joints=2`` runs the 2-DOF cell with its linked parameters); a
+    value no cell has replaces that field in every cell.
+    """
+    if spec.sweep:
+        keys = list(spec.sweep)
+        return [dict(zip(keys, combo)) for combo in itertools.product(*(spec.sweep[k] for k in keys))]
+    cells = [dict(c) for c in protocol.cells]
+    for path, value in spec.set.items():
+        if path not in protocol.axes:
+            continue
+        matching = [c for c in cells if _same(c.get(path), value)]
+        if matching:
+            cells = matching
+        else:
+            cells = _dedupe([{**c, path: value} for c in cells])
+    return cells
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return list(a) == list(b)
+    return a == b
+
+
+def plan(spec: ExperimentSpec) -> list[Cell]:
+    """Expand a spec into validated cells; raises SpecError naming the field before any work starts."""
+    protocol = get_protocol(spec.protocol)
+    base = protocol.base_config()
+    cells = []
+    for index, overrides in enumerate(cell_overrides(protocol, spec)):
+        merged = {**overrides, **{k: v for k, v in spec.set.items() if k not in overrides}}
+        try:
+            config = apply_overrides(base, merged)
+        except SpecError as exc:
+            prefix = "sweep" if spec.sweep and exc.path.split(".")[0] in {k.split(".")[0] for k in spec.sweep} else "set"
+            raise SpecError(f"{prefix}.{exc.path}", exc.message) from None
+        if protocol.check is not None:
+            protocol.check(config)  # its SpecError names the config field
+        shown = {k: _jsonable(get_path(config, k)) for k in overrides}
+        cells.append(Cell(index=index, overrides=shown, config=config))
+    return cells
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "model_dump"):
+        return value.model_dump(mode="json")
+    return value
+
+
+def execute_run(
+    spec: ExperimentSpec,
+    cell_index: int,
+    run_index: int,
+    *,
+    progress: ProgressFn | None = None,
+    checkpoint: bytes | None = None,
+    save_checkpoint: Callable[[bytes], None] | None = None,
+    cells: list[Cell] | None = None,
+    train_fn: Callable[..., Any] | None = None,
+) -> RunResult:
+    """Run one repetition of one cell. Pure computation: no database, no network."""
+    protocol = get_protocol(spec.protocol)
+    cells = cells if cells is not None else plan(spec)
+    cell = cells[cell_index]
+    ctx = RunContext(
+        config=cell.config,
+        cell=cell.overrides,
+        cell_index=cell_index,
+        run_index=run_index,
+        experiment_seed=spec.seed,
+        progress=progress,
+        checkpoint=checkpoint,
+        save_checkpoint=save_checkpoint,
+        train_fn=train_fn,
+    )
+    return protocol.run(ctx)
+
+
+# ------------------------------------------------------------------ summaries
+
+
+def stat(values: list[float]) -> dict[str, Any]:
+    """mean and sample standard deviation (ddof=1; 0 for a single run) of finite values."""
+    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    n = int(arr.size)
+    mean = float(arr.mean()) if n else float("nan")
+    std = float(arr.std(ddof=1)) if n > 1 else 0.0
+    return {"mean": mean, "std": std, "n": n, "values": [float(v) for v in values]}
+
+
+def summarize(spec: ExperimentSpec, results: dict[tuple[int, int], RunResult], cells: list[Cell] | None = None) -> dict:
+    """The source-style summary: per cell (and per group, e.g. target), mean +- std of each metric over runs."""
+    protocol = get_protocol(spec.protocol)
+    cells = cells if cells is not None else plan(spec)
+    rows = []
+    for cell in cells:
+        runs = [results[(cell.index, r)] for r in range(spec.runs) if (cell.index, r) in results]
+        row_base = {"cell": cell.index, "label": cell.label, "params": cell.overrides, "runs": len(runs)}
+        if any(res.groups for res in runs):
+            keys: list[dict[str, Any]] = []
+            for res in runs:
+                for g in res.groups:
+                    if g["key"] not in keys:
+                        keys.append(g["key"])
+            for key in keys:
+                per_metric: dict[str, list[float]] = {m: [] for m in protocol.metrics}
+                for res in runs:
+                    for g in res.groups:
+                        if g["key"] == key:
+                            for m in protocol.metrics:
+                                if m in g["metrics"]:
+                                    per_metric[m].append(g["metrics"][m])
+                rows.append({**row_base, "group": key, "metrics": {m: stat(v) for m, v in per_metric.items() if v}})
+        else:
+            per_metric = {m: [res.metrics[m] for res in runs if m in res.metrics] for m in protocol.metrics}
+            rows.append({**row_base, "group": None, "metrics": {m: stat(v) for m, v in per_metric.items() if v}})
+    return {
+        "protocol": spec.protocol,
+        "runs": spec.runs,
+        "seed": spec.seed,
+        "metrics": list(protocol.metrics),
+        "rows": rows,
+    }
