@@ -101,7 +101,7 @@ def _logging(level: str) -> None:
 
 def _ray_environment(settings: Settings) -> None:
     """Ray's environment for a local cluster or the one ``--ray-address`` names, before Ray is imported."""
-    from services.worker import ray_env
+    from services.worker import ray_env  # start-up time: the worker package only for the Ray commands
 
     ray_env.prepare(settings.ray_address or "")
 

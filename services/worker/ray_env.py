@@ -89,7 +89,7 @@ def prepare(address: str | None = None) -> dict[str, str]:
 
 def auth_mode() -> str:
     """Ray's authentication mode as this process has it now (``disabled`` or ``token``); imports Ray."""
-    from ray._raylet import AuthenticationMode, get_authentication_mode
+    from ray._raylet import AuthenticationMode, get_authentication_mode  # imports Ray: only once it is arranged
 
     return "token" if get_authentication_mode() == AuthenticationMode.TOKEN else "disabled"
 
