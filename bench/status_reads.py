@@ -15,8 +15,7 @@ import time
 from motionlearn.experiment import plan
 from motionlearn.spec import ExperimentSpec
 from services.settings import Settings
-from services.store import migrate
-from services.store.sqlalchemy_store import SqlAlchemyStore
+from services.store import open_store
 
 
 def main() -> dict:
@@ -25,8 +24,7 @@ def main() -> dict:
     from services.api.app import create_app
 
     settings = Settings(data_dir=tempfile.mkdtemp(prefix="bench-status-"))
-    migrate.upgrade(settings.db_url)
-    store = SqlAlchemyStore(settings.db_url, poll_seconds=0.05)
+    store = open_store(settings.db_url, upgrade=True, poll_seconds=0.05)
     spec = ExperimentSpec(protocol="haea-grid", runs=30, seed=0)
     info, _ = store.create_experiment(spec, len(plan(spec)))
     figures: dict = {}

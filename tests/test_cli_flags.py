@@ -1,0 +1,40 @@
+"""One flag vocabulary: --num-cpus and --batch-runs everywhere; the old spellings still work, hidden,
+with a deprecation note, and give the same results."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from motionlearn.cli import app as local_app
+from services.cli import app as full_app
+
+ARGS = ["run", "step-response", "--runs", "1", "--json"]
+
+
+def _run(*flags: str):
+    result = CliRunner().invoke(local_app, [*ARGS, *flags])
+    assert result.exit_code == 0, result.output
+    document = json.loads(result.stdout)
+    document.pop("wall_seconds")
+    return document, result.stderr
+
+
+def test_old_spellings_work_with_a_note_and_the_same_results():
+    new, quiet = _run("--num-cpus", "1", "--batch-runs", "1")
+    assert "deprecated" not in quiet
+    old, noted = _run("--workers", "1", "--batch", "1")
+    assert old == new
+    assert "--workers is deprecated; use --num-cpus" in noted and "--batch is deprecated; use --batch-runs" in noted
+    short, _ = _run("-w", "1", "-b", "1")
+    assert short == new
+
+
+def test_help_shows_one_name_per_idea():
+    runner = CliRunner()
+    for app, command in ((local_app, ["run"]), (full_app, ["serve"]), (full_app, ["worker"]),
+                         (full_app, ["reproduce"])):
+        text = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"}).stdout
+        assert "--num-cpus" in text and "--batch-runs" in text, command
+        assert "--workers" not in text and "--batch " not in text and "--batch\n" not in text, command
