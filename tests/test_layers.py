@@ -267,6 +267,17 @@ def test_function_level_imports_say_why():
                          "reason (a comment on the line, or the line above the group):\n" + "\n".join(missing))
 
 
+def test_the_spec_and_the_store_load_no_protocol():
+    """Parsing a spec or opening the store needs RunResult, not the protocols (nor plug-ins)."""
+    code = ("import json, sys\nimport motionlearn.spec, motionlearn.results, services.store, services.settings\n"
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('motionlearn.protocols', 'tests')))))\n")
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(Path.home()),
+           "MOTIONLEARN_EXTRA_PROTOCOLS": "tests.worker_protocols"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == []
+
+
 # ------------------------------------------------------------------ the checker itself
 
 
