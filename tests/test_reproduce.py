@@ -174,7 +174,7 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
     assert result.exit_code == 0, result.output
     doc = json.loads((out / "results.json").read_text())
     assert set(doc["protocols"]) == set(names)
-    assert doc["invocation"]["command"].endswith("--local --batch 0")
+    assert doc["invocation"]["command"].endswith("--local --batch-runs 0")  # the canonical spelling of --batch
     for spec in rep.study_specs(names, 2, 0, parse_set_args(SMOKE)):
         expected = run_experiment(spec, workers=1).summary["rows"]
         rows = doc["protocols"][spec.protocol]["rows"]
