@@ -1,17 +1,19 @@
 """The protocols by name: the built-in ones (MODEL.md section 5) and plug-ins.
 
 A plug-in is an importable module that calls ``register(Protocol(...))`` when
-imported (``tests/worker_protocols.py`` is the example). Plug-ins are loaded
-explicitly with ``load_plugins(modules)`` (``motionlearn.plugins``): the local CLI
-loads the modules listed in the environment variable ``MOTIONLEARN_EXTRA_PROTOCOLS``;
-the service reads the same variable through its ``Settings.extra_protocols`` and loads
-them in the API, the queue worker and every Ray task.
+imported (``tests/worker_protocols.py`` is the example). The modules listed in the
+environment variable ``MOTIONLEARN_EXTRA_PROTOCOLS`` are imported when the registry is
+first read (not when it is imported); ``load_plugins(modules)`` (``motionlearn.plugins``)
+imports others, as the service does with its ``Settings.extra_protocols`` in the API,
+the queue worker and every Ray task.
 
 Nothing below the registry imports it (the protocol modules import only
 ``protocols.base``), so there is no import cycle through it.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator, MutableMapping
 
 from motionlearn.plugins import PLUGINS_ENV, load_plugins, plugin_modules  # noqa: F401 (re-exported)
 from motionlearn.protocols.base import Protocol
@@ -20,7 +22,47 @@ from motionlearn.protocols.level0 import LEVEL0_PROTOCOLS
 from motionlearn.protocols.nn import NN_PROTOCOLS
 from motionlearn.spec import SpecError
 
-PROTOCOLS: dict[str, Protocol] = {}
+class Registry(MutableMapping):
+    """Protocols by name. Reading it first imports the plug-ins ``MOTIONLEARN_EXTRA_PROTOCOLS`` lists and this
+    process has not imported yet (any process that reads the registry sees them: a Ray task, a pool's process),
+    so that importing the registry never imports a plug-in that imports the registry back."""
+
+    def __init__(self) -> None:
+        self._protocols: dict[str, Protocol] = {}
+        self._loading = False
+
+    def _plugins(self) -> None:
+        if not self._loading:
+            self._loading = True
+            try:
+                load_plugins()
+            finally:
+                self._loading = False
+
+    def __getitem__(self, name: str) -> Protocol:
+        self._plugins()
+        return self._protocols[name]
+
+    def __setitem__(self, name: str, protocol: Protocol) -> None:
+        self._protocols[name] = protocol
+
+    def __delitem__(self, name: str) -> None:
+        del self._protocols[name]
+
+    def __iter__(self) -> Iterator[str]:
+        self._plugins()
+        return iter(list(self._protocols))
+
+    def __len__(self) -> int:
+        self._plugins()
+        return len(self._protocols)
+
+    def __contains__(self, name: object) -> bool:
+        self._plugins()
+        return name in self._protocols
+
+
+PROTOCOLS = Registry()
 """Every registered protocol by name, built-ins first in MODEL.md's order."""
 
 
