@@ -24,7 +24,7 @@ import pytest
 from services.serve_process import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "motionlearn.cli"]
+CLI = [sys.executable, "-m", "services.cli"]
 SMALL = {"protocol": "haea-grid", "runs": 1, "seed": 3, "set": {"haea.generations": 3}}
 
 
