@@ -28,10 +28,12 @@ from pydantic import ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from rich.text import Text
 
 from motionlearn import cli as local_cli
 from motionlearn.spec import SpecError, parse_set_args, spec_document
 from motionlearn.tables import console, summary_table
+from motionlearn.text import printable
 from services.reproduce import reproduce
 from services.settings import DEFAULT_URL, Settings
 
@@ -63,18 +65,12 @@ PortOpt = Annotated[Optional[int], typer.Option("--port", help="port (default: 8
 
 
 def _fail(message: str, code: int = 1) -> None:
-    from motionlearn.text import printable
-
     typer.echo(f"error: {printable(message, lines=True)}", err=True)
     raise typer.Exit(code)
 
 
 def _text(value: Any, *, lines: bool = False):
     """Stored text (names, errors, ids from the server) as a Rich Text: no markup, no control character."""
-    from rich.text import Text
-
-    from motionlearn.text import printable
-
     return Text(printable("" if value is None else value, lines=lines))
 
 
@@ -476,8 +472,7 @@ def results(
         _fail(f"--format must be table, json or csv, not {format_!r}", 2)
     with _client(server, token) as client:
         if format_ == "csv":
-            from motionlearn.text import printable   # CSV lines end in \r\n; anything else is escaped
-
+            # CSV lines end in \r\n; anything else is escaped
             typer.echo("\r\n".join(printable(line) for line in client.results_csv(experiment_id).split("\r\n")),
                        nl=False)
         elif format_ == "json":

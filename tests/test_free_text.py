@@ -1,6 +1,6 @@
 """Free text and strict types at the API's door, and stored text on the way to a terminal.
 
-Against a real uvicorn server and SQLite file (test_api.live_server): names with control characters
+Against a real uvicorn server and SQLite file (tests/conftest.py: live_server): names with control characters
 are a 422 naming the field, with nothing stored; booleans are not integers (``runs: true``); ids of the
 wrong form are a 404 that does not echo them; and the CLI's ``list``/``status`` never print a control
 character, even for a name stored before the rule (put in the database directly).
@@ -20,7 +20,7 @@ from motionlearn.spec import ExperimentSpec
 from motionlearn.text import CONTROL_RE, control_error, printable
 from services.cli import register
 from services.settings import Settings
-from test_api import PROTOCOL, live_server, migrated_db, spec  # noqa: F401 (fixture)
+from test_api import PROTOCOL, spec
 
 HOSTILE = {
     "CSI colour": "build \x1b[31mFAILED\x1b[0m",
@@ -43,7 +43,7 @@ register(APP)
 
 
 @pytest.fixture
-def api(tmp_path, migrated_db):
+def api(tmp_path, migrated_db, live_server):
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
     with live_server(Settings(data_dir=tmp_path)) as server:
         yield server
