@@ -20,21 +20,58 @@ from typing import Optional
 
 import typer
 from pydantic import ValidationError
+from typer.core import TyperOption
 
-from motionlearn.experiment import plan
+from motionlearn.experiment import plan, plan_warnings
+from motionlearn.glossary import describe, legend_lines
 from motionlearn.protocols.registry import PROTOCOLS, get_protocol, load_plugins
 from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, spec_document
+from motionlearn.speckeys import key_lines
+from motionlearn.text import printable
 
 HELP = "Simulated planar robot arms learning to reach targets: run protocols locally or as a service."
 
 
-def _load_plugins() -> None:
+def _show_flags_as_flags() -> None:
+    """Typer 0.29 prints ``<bool>`` beside every flag (``--json <bool>``), as if it took a value: show none."""
+    if getattr(TyperOption.display_type_rich, "_flags_plain", False):
+        return
+    original = TyperOption.display_type_rich
+
+    def display_type_rich(self, ctx):
+        return None if self.is_flag else original(self, ctx)
+
+    display_type_rich._flags_plain = True
+    TyperOption.display_type_rich = display_type_rich
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as package_version
+
+    try:
+        return package_version("motionlearn")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown"
+
+
+def _on_version(value: bool) -> None:
+    if value:
+        typer.echo(f"motionlearn {version()}")
+        raise typer.Exit()
+
+
+def _callback(
+    show_version: bool = typer.Option(False, "--version", is_eager=True, callback=_on_version,
+                                      help="print the version and exit"),
+) -> None:
     load_plugins()  # MOTIONLEARN_EXTRA_PROTOCOLS, before any command
 
 
 def make_app(help: str = HELP) -> typer.Typer:
+    _show_flags_as_flags()
     return typer.Typer(help=help, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
-                       callback=_load_plugins)
+                       callback=_callback)
 
 
 def deprecated(old: str, new: str) -> None:
@@ -51,10 +88,11 @@ def renamed(value, old_value, old: str, new: str):
 
 
 def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional[int] = None,
-               sets: list[str] = (), name: str | None = None):
+               sets: list[str] = (), name: str | None = None, sweeps: list[str] = ()):
     """The validated ExperimentSpec for a protocol name or spec file plus CLI options; exits 2 naming the field."""
     try:
-        spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name))
+        spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets,
+                                                           name=name, sweeps=sweeps))
         plan(spec)  # validates every cell before any work starts
     except ValidationError as exc:
         err = exc.errors()[0]
@@ -62,6 +100,21 @@ def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional
     except SpecError as exc:
         _fail(str(exc))
     return spec
+
+
+def confirm_plan(spec, yes: bool) -> None:
+    """Print ``plan_warnings`` before any work; on a terminal, ask to go on unless ``--yes``."""
+    notes = plan_warnings(spec)
+    for note in notes:
+        typer.echo(f"warning: {printable(note)}", err=True)
+    if notes and not yes and sys.stdin.isatty() and sys.stderr.isatty():
+        if not typer.confirm("go on?", default=False, err=True):
+            raise typer.Exit(1)
+
+
+def metric_legend(metrics) -> str:
+    """The glossary lines of a table's metrics, for under it."""
+    return "\n".join("  " + line for line in legend_lines(metrics))
 
 
 def _fail(message: str) -> None:
@@ -74,6 +127,9 @@ def run(
     runs: Optional[int] = typer.Option(None, "--runs", "-n", help="repetitions per cell (default 30)"),
     seed: Optional[int] = typer.Option(None, "--seed", "-s", help="experiment seed (default 0)"),
     set_: list[str] = typer.Option([], "--set", help="override a field: key=value (e.g. haea.population=10)"),
+    sweep: list[str] = typer.Option([], "--sweep", help="vary a field over values, one cell each: key=v1,v2,... "
+                                    "(repeatable: the grid of all combinations)"),
+    yes: bool = typer.Option(False, "--yes", "-y", help="go on without asking when the plan has warnings"),
     as_json: bool = typer.Option(False, "--json", help="print the results document as JSON"),
     out: Optional[Path] = typer.Option(None, "--out", help="write results.json and PNG figures into this folder"),
     num_cpus: Optional[int] = typer.Option(None, "--num-cpus", min=1, help="processes (default: one per core)",
@@ -93,7 +149,8 @@ def run(
 
     num_cpus = renamed(num_cpus, workers, "--workers", "--num-cpus")
     batch_runs = renamed(batch_runs, batch, "--batch", "--batch-runs")
-    spec = build_spec(protocol, runs, seed, set_)
+    spec = build_spec(protocol, runs, seed, set_, sweeps=sweep)
+    confirm_plan(spec, yes)
     err = Console(stderr=True)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:
@@ -114,6 +171,7 @@ def run(
         typer.echo(json.dumps(document, indent=1))
     else:
         console().print(summary_table(outcome.summary))
+        console().print(metric_legend(outcome.summary["metrics"]), markup=False, highlight=False)
         err.print(f"{len(outcome.results)} runs in {outcome.wall_seconds:.1f} s")
         if out is not None:
             err.print(f"results and figures in {out}")
@@ -137,21 +195,43 @@ def write_outputs(outcome, document: dict, out: Path) -> list[str]:
     return protocol.figures(outcome.summary, outcome.results, outcome.cells, out)
 
 
-def protocols() -> None:
-    """List the protocols with their cells and metrics."""
+def protocol_document(p) -> dict:
+    """A protocol as JSON: what ``protocols --json`` and ``GET /protocols/{name}`` say of it."""
+    return {"name": p.name, "description": p.description, "cells": list(p.cells), "axes": list(p.axes),
+            "metrics": describe(p.metrics), "deterministic": p.deterministic, "family": p.family}
+
+
+def protocols(as_json: bool = typer.Option(False, "--json", help="print the protocols as JSON, metrics defined")) -> None:
+    """List the protocols with their cells and metrics (each metric's meaning and unit below the table)."""
+    if as_json:
+        typer.echo(json.dumps([protocol_document(p) for p in PROTOCOLS.values()], indent=1))
+        return
     from rich.console import Console  # start-up time: rich only when a table is printed
     from rich.table import Table
 
     table = Table(title="protocols (MODEL.md section 5)")
     for col in ("name", "description", "cells", "metrics"):
         table.add_column(col)
+    metrics: dict[str, None] = {}
     for p in PROTOCOLS.values():
         table.add_row(p.name, p.description, str(len(p.cells)), ", ".join(p.metrics))
-    Console().print(table)
+        metrics.update(dict.fromkeys(p.metrics))
+    out = Console()
+    out.print(table)
+    out.print("metrics (unit; which way is better):", markup=False, highlight=False)
+    out.print(metric_legend(metrics), markup=False, highlight=False)
+    out.print("mu: the source's measure unit of length (its simulator's pixel; a link is 80 mu)",
+              markup=False, highlight=False)
 
 
-def schema(config: bool = typer.Option(False, "--config", help="the RunConfig schema instead of the ExperimentSpec")) -> None:
-    """Print the JSON Schema of an experiment spec."""
+def schema(
+    config: bool = typer.Option(False, "--config", help="the JSON Schema of the run config (every field, nested)"),
+    keys: bool = typer.Option(False, "--keys", help="one line per --set key: type, default, limits"),
+) -> None:
+    """Print the JSON Schema of an experiment spec, of the run config (--config), or the --set keys (--keys)."""
+    if keys:
+        typer.echo("\n".join(key_lines()))
+        return
     typer.echo(json.dumps((RunConfig if config else ExperimentSpec).model_json_schema(), indent=1))
 
 

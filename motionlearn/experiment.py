@@ -54,6 +54,32 @@ def cell_overrides(protocol: Protocol, spec: ExperimentSpec) -> list[dict[str, A
     return cells
 
 
+def plan_warnings(spec: ExperimentSpec, cells: list[Cell] | None = None) -> list[str]:
+    """What a user should hear before any work: overrides that change nothing, or multiply the work.
+
+    - a ``set`` on a key no run of the protocol reads (``Protocol.ignores``): it changes no number;
+    - a ``set`` on a key the protocol varies whose value no cell has: the value replaces that key in
+      every cell, so the plan keeps all of the protocol's cells (e.g. three 5-joint cells of an nn
+      protocol, with their three hidden sizes) rather than selecting one.
+    """
+    protocol = get_protocol(spec.protocol)
+    cells = cells if cells is not None else plan(spec)
+    notes = []
+    for path in spec.set:
+        if not protocol.reads(path):
+            notes.append(f"--set {path}: {spec.protocol} never reads it, so it changes no number")
+    if not spec.sweep:
+        for path, value in spec.set.items():
+            if path in protocol.axes and not any(_same(c.get(path), value) for c in protocol.cells):
+                own = ", ".join(sorted({str(_jsonable(c.get(path))) for c in protocol.cells}))
+                linked = [k for k in protocol.axes if k != path]
+                also = f" (each with its own {', '.join(linked)})" if linked else ""
+                notes.append(f"--set {path}={_jsonable(value)}: no cell of {spec.protocol} has that value ({own}); "
+                             f"it is applied to all {len(cells)} cells{also}, {len(cells)}x the work of one. "
+                             f"Set the linked keys too, or use --sweep, to run one cell")
+    return notes
+
+
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return list(a) == list(b)

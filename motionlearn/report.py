@@ -28,6 +28,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
+from motionlearn.glossary import legend_lines
 from motionlearn.experiment import plan, stat, summarize
 from motionlearn.protocols.base import Protocol
 from motionlearn.protocols.registry import PROTOCOLS, get_protocol
@@ -389,7 +390,8 @@ def markdown_table(summary: dict[str, Any], group_label: str | None = None) -> s
         cells.append(str(row["runs"]))
         cells += [_mean_std(row["metrics"][m]) if m in row["metrics"] else "-" for m in summary["metrics"]]
         lines.append("| " + " | ".join(_md(c) for c in cells) + " |")
-    return "\n".join(lines) + "\n"
+    legend = ["", *(f"- {_md(line)}" for line in legend_lines(summary["metrics"]))]
+    return "\n".join(lines + legend) + "\n"
 
 
 def _anchor(name: str) -> str:

@@ -18,7 +18,7 @@ from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
-from motionlearn.text import NO_CONTROL_PATTERN, control_error
+from motionlearn.text import NO_CONTROL_PATTERN, control_error, did_you_mean
 
 MAX_JOINTS = 8
 MAX_BITS = 16
@@ -265,6 +265,17 @@ def _as_dict(model: BaseModel) -> dict[str, Any]:
     return model.model_dump(mode="json")
 
 
+def _leaf_paths(data: dict[str, Any], prefix: str = "") -> list[str]:
+    """Every dotted key of a dumped config (what ``--set`` accepts), groups expanded."""
+    out: list[str] = []
+    for key, value in data.items():
+        if isinstance(value, dict) and value and key not in ("plant",):
+            out.extend(_leaf_paths(value, f"{prefix}{key}."))
+        else:
+            out.append(f"{prefix}{key}")
+    return out
+
+
 def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
     """Return ``config`` with dotted-path overrides applied and re-validated.
 
@@ -278,7 +289,8 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         parts = path.split(".")
         for i, part in enumerate(parts):
             if not isinstance(node, dict) or part not in node:
-                raise SpecError(path, f"unknown field {'.'.join(parts[: i + 1])!r}")
+                hint = did_you_mean(path, _leaf_paths(data), "`motionlearn schema --keys`")
+                raise SpecError(path, f"unknown field {'.'.join(parts[: i + 1])!r}{hint}")
             if i == len(parts) - 1:
                 node[part] = value
             else:
@@ -289,8 +301,12 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"] if not isinstance(p, int) or True)
-        raise SpecError(loc or "config", err["msg"]) from None
+        loc = [str(p) for p in err["loc"]]
+        if err["type"] == "missing" and loc and loc[-1].isdigit():  # a tuple given too few items
+            field = ".".join(loc[:-1])
+            given = overrides.get(field, err.get("input"))
+            raise SpecError(field, f"item {int(loc[-1]) + 1} is missing (too few items); got {json.dumps(given)}") from None
+        raise SpecError(".".join(loc) or "config", err["msg"]) from None
 
 
 def get_path(config: BaseModel, path: str) -> Any:
@@ -318,6 +334,24 @@ def parse_set_args(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def parse_sweep_args(items: list[str]) -> dict[str, list[Any]]:
+    """``--sweep key=v1,v2,...``: the values as a JSON list where they parse (``[6,6],[8,8]``, ``2,3``),
+    else split on commas, each value as in ``--set``."""
+    out: dict[str, list[Any]] = {}
+    for item in items:
+        if "=" not in item:
+            raise SpecError(f"--sweep {item}", "expected key=v1,v2,...")
+        key, raw = (part.strip() for part in item.split("=", 1))
+        try:
+            values = json.loads(f"[{raw}]")
+        except json.JSONDecodeError:
+            values = [parse_set_value(v.strip()) for v in raw.split(",")]
+        if not raw or not values:
+            raise SpecError(f"--sweep {key}", "needs at least one value")
+        out[key] = values
+    return out
+
+
 def spec_document(
     spec_or_protocol: str,
     *,
@@ -325,6 +359,7 @@ def spec_document(
     seed: int | None = None,
     sets: list[str] | tuple[str, ...] = (),
     name: str | None = None,
+    sweeps: list[str] | tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """The JSON body of an experiment from CLI pieces: a protocol name or a spec .json file, options on top.
 
@@ -346,6 +381,9 @@ def spec_document(
         raise SpecError(f"--set {exc.path}", exc.message) from None
     if overrides:
         data["set"] = {**data.get("set", {}), **overrides}
+    axes = parse_sweep_args(list(sweeps))
+    if axes:
+        data["sweep"] = {**data.get("sweep", {}), **axes}
     for key, value in (("runs", runs), ("seed", seed), ("name", name)):
         if value is not None:
             data[key] = value

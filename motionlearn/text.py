@@ -9,7 +9,9 @@ bidi embeddings, overrides and isolates, and the line / paragraph separators U+2
 
 from __future__ import annotations
 
+import difflib
 import re
+from typing import Iterable
 
 CONTROL_CLASS = r"\u0000-\u001f\u007f-\u009f\u2028\u2029\u202a-\u202e\u2066-\u2069"
 """The refused characters as the inside of a regular-expression character class (escapes, not the characters)."""
@@ -43,3 +45,22 @@ def printable(value: object, *, lines: bool = False) -> str:
         return "\n".join("\t".join(CONTROL_RE.sub(_escape, part) for part in line.split("\t"))
                          for line in text.split("\n"))
     return CONTROL_RE.sub(_escape, text)
+
+
+def suggest(word: str, choices: Iterable[str], *, n: int = 1) -> list[str]:
+    """Close matches of a mistyped word among the valid ones, best first (difflib)."""
+    choices = list(choices)
+    found = difflib.get_close_matches(word, choices, n=n, cutoff=0.6)
+    if not found:  # a prefix or a last segment typed alone: robot.joint, joints
+        tail = word.rsplit(".", 1)[-1]
+        found = [c for c in choices if c.rsplit(".", 1)[-1].startswith(tail) or c.startswith(word)][:n]
+    return found
+
+
+def did_you_mean(word: str, choices: Iterable[str], listing: str) -> str:
+    """``; did you mean 'robot.joints'? (motionlearn schema --keys lists them)`` or just the listing hint."""
+    found = suggest(word, choices)
+    hint = f" ({listing} lists them)"
+    if not found:
+        return hint
+    return "; did you mean " + " or ".join(repr(f) for f in found) + "?" + hint

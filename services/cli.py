@@ -31,7 +31,8 @@ from rich.table import Table
 from rich.text import Text
 
 from motionlearn import cli as local_cli
-from motionlearn.spec import SpecError, parse_set_args, spec_document
+from motionlearn.experiment import plan
+from motionlearn.spec import ExperimentSpec, SpecError, parse_set_args, spec_document
 from motionlearn.tables import console, summary_table
 from motionlearn.text import printable
 from services.reproduce import reproduce
@@ -321,12 +322,24 @@ def _client(server: str, token: str | None) -> Iterator[Client]:
 
 
 def _spec_document(spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str],
-                   name: str | None) -> dict[str, Any]:
+                   name: str | None, sweeps: list[str] = ()) -> dict[str, Any]:
     """The POST /experiments body (the server validates it)."""
     try:
-        return spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name)
+        return spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name, sweeps=sweeps)
     except SpecError as exc:
         _fail(str(exc), 2)
+
+
+def _warn_before_submit(document: dict[str, Any], yes: bool) -> None:
+    """The local plan's warnings (``motionlearn.experiment.plan_warnings``) before the server does any work.
+
+    A spec this process cannot plan (a plug-in only the server has) is left to the server to judge."""
+    try:
+        spec = ExperimentSpec.model_validate(document)
+        plan(spec)
+    except (ValueError, SpecError):
+        return
+    local_cli.confirm_plan(spec, yes)
 
 
 def _progress_text(info: dict[str, Any]) -> str:
@@ -368,6 +381,9 @@ def submit(
     runs: Annotated[Optional[int], typer.Option("--runs", "-n", help="repetitions per cell", show_default=False)] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", "-s", help="experiment seed", show_default=False)] = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a field: key=value (repeatable)")] = [],
+    sweep: Annotated[list[str], typer.Option("--sweep", help="vary a field over values, one cell each: "
+                                             "key=v1,v2,... (repeatable: the grid of all combinations)")] = [],
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="submit without asking when the plan has warnings")] = False,
     name: Annotated[Optional[str], typer.Option("--name", help="a name for the experiment", show_default=False)] = None,
     follow_: Annotated[bool, typer.Option("--follow", "-f", help="show progress until it finishes, then the "
                                           "results; exit 1 if it failed or was cancelled")] = False,
@@ -377,7 +393,8 @@ def submit(
     token: TokenOpt = None,
 ) -> None:
     """Submit an experiment to the service and print its id."""
-    document = _spec_document(spec, runs, seed, set_, name)
+    document = _spec_document(spec, runs, seed, set_, name, sweep)
+    _warn_before_submit(document, yes)
     with _client(server, token) as client:
         created = client.submit(document, idempotency_key=idempotency_key)
         typer.echo(_text(created["id"]).plain)

@@ -83,6 +83,10 @@ class Protocol:
     'searching' (runs search with HAEA), 'fixed-targets' (targets drawn once from the experiment seed),
     'seeded' (the networks seed HAEA)."""
 
+    ignores: tuple[str, ...] = ()
+    """Config keys (or group prefixes, e.g. ``"network"``) no run of this protocol reads: a ``--set`` on one
+    changes nothing, and the CLI says so before any work starts."""
+
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
             raise ValueError(f"protocol {self.name!r}: family {self.family!r} is not one of {', '.join(FAMILIES)}")
@@ -94,6 +98,10 @@ class Protocol:
             for key in cell:
                 seen[key] = None
         return tuple(seen)
+
+    def reads(self, path: str) -> bool:
+        """Whether a run of this protocol reads the config key ``path`` (False: setting it changes nothing)."""
+        return not any(path == p or path.startswith(p + ".") for p in self.ignores)
 
     def base_config(self) -> RunConfig:
         return apply_overrides(RunConfig(), self.defaults)

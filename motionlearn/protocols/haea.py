@@ -15,6 +15,8 @@ from motionlearn.results import RunResult
 from motionlearn.protocols.level0 import fixed_targets
 from motionlearn.spec import RunConfig
 
+NOT_READ = ("network", "training", "seeded")
+"""Config groups no HAEA protocol run reads (the networks' and the training process's)."""
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
 
 
@@ -136,6 +138,7 @@ HAEA_CONVERGENCE = Protocol(
     metrics=("best_fitness", "distance", "final_mean"),
     defaults={"robot.joints": 3, "haea.population": 20, "haea.generations": 100, "haea.bits": 8, "haea.f_min": None},
     figures=figures_convergence,
+    ignores=NOT_READ,
     cost=cost_convergence,
     family="haea",
     traits=HAEA_TRAITS,
@@ -150,6 +153,7 @@ HAEA_GRID = Protocol(
     cells=tuple({"haea.population": p, "haea.bits": b} for p in (5, 10, 15) for b in (8, 5)),
     figures=figures_grid,
     group_label="target",
+    ignores=NOT_READ,
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,
@@ -164,6 +168,7 @@ HAEA_ROBOTS = Protocol(
     cells=tuple({"robot.joints": n} for n in (2, 3, 4)),
     figures=figures_robots,
     group_label="target",
+    ignores=NOT_READ,
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,

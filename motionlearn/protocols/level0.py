@@ -207,6 +207,7 @@ STEP_RESPONSE = Protocol(
     figures=figures_step_response,
     group_label="reference",
     deterministic=True,
+    ignores=("network", "training", "seeded", "haea", "fitness", "targets"),
     cost=cost_step_response,
     family="level0",
 )
@@ -220,6 +221,8 @@ PARETO_FRONT = Protocol(
     figures=figures_pareto_front,
     deterministic=True,
     check=check_exhaustive,
+    ignores=("network", "training", "seeded", "targets", "haea.population", "haea.generations", "haea.f_min",
+             "haea.mutation", "haea.rate_update"),
     cost=cost_pareto_front,
     family="level0",
     traits=frozenset({"reaching", "fixed-targets"}),

@@ -21,6 +21,7 @@ from motionlearn.protocols.haea import HAEA_PROTOCOLS
 from motionlearn.protocols.level0 import LEVEL0_PROTOCOLS
 from motionlearn.protocols.nn import NN_PROTOCOLS
 from motionlearn.spec import SpecError
+from motionlearn.text import did_you_mean
 
 class Registry(MutableMapping):
     """Protocols by name. Reading it first imports the plug-ins ``MOTIONLEARN_EXTRA_PROTOCOLS`` lists and this
@@ -76,7 +77,8 @@ def get_protocol(name: str) -> Protocol:
     try:
         return PROTOCOLS[name]
     except KeyError:
-        raise SpecError("protocol", f"unknown protocol {name!r}; known: {', '.join(sorted(PROTOCOLS))}") from None
+        hint = did_you_mean(str(name), list(PROTOCOLS), "`motionlearn protocols`")
+        raise SpecError("protocol", f"unknown protocol {name!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}") from None
 
 
 for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS):

@@ -202,10 +202,22 @@ class ExperimentResults(BaseModel):
 # ------------------------------------------------------------------ protocols
 
 
+class MetricOut(BaseModel):
+    """A metric's definition (``motionlearn.glossary``): what it measures, its unit, which way is better."""
+
+    name: str
+    label: str
+    description: str
+    unit: str = Field(description="mu (the source's length unit), deg, s, %, generations, samples, targets, "
+                                  "epochs, points, or '' for none")
+    better: Literal["higher", "lower"] | None = None
+
+
 class ProtocolOut(BaseModel):
     name: str
     description: str
     metrics: list[str]
+    metric_definitions: list[MetricOut] = Field(default_factory=list, description="each of `metrics` defined")
     defaults: dict[str, Any] = Field(description="overrides of RunConfig() that make the protocol's parameters")
     cells: list[dict[str, Any]] = Field(description="the protocol's own variations, one cell each")
     axes: list[str]

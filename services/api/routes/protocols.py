@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException, status
 
+from motionlearn.glossary import describe
 from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.protocols.base import Protocol
 from motionlearn.spec import ExperimentSpec, RunConfig
 from services.api.deps import require_read
-from services.api.schemas import ErrorOut, ProtocolList, ProtocolOut, Schemas, finite
+from services.api.schemas import ErrorOut, MetricOut, ProtocolList, ProtocolOut, Schemas, finite
 
 router = APIRouter(prefix="/protocols", tags=["protocols"], dependencies=[Depends(require_read)])
 
@@ -18,6 +19,7 @@ def protocol_out(protocol: Protocol) -> ProtocolOut:
         name=protocol.name,
         description=protocol.description,
         metrics=list(protocol.metrics),
+        metric_definitions=[MetricOut(**m) for m in describe(protocol.metrics)],
         defaults=finite(dict(protocol.defaults)),
         cells=[finite(dict(cell)) for cell in protocol.cells],
         axes=list(protocol.axes),
