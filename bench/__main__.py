@@ -109,7 +109,7 @@ def _haea_ratios(f: dict) -> list[Ratio]:
 def _trainer_ratios(f: dict) -> list[Ratio]:
     out = []
     for row in f["rows"]:
-        h, simd = row["hidden"], row["variants"]["simd"]
+        h, simd = row["hidden"], row["variants"]["lanes"]
         out.append((f"trainer: compiled (simd) / numpy per-pattern loop, hidden {h}", row["speedup_vs_numpy"],
                     "x faster"))
         out.append((f"trainer: simd / scalar kernel, {f['joints']} joints, hidden {h}", simd["speedup_vs_scalar"],

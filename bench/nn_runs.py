@@ -8,7 +8,7 @@ One run = ``execute_run`` of the protocol's cell for that robot (nn-capacity: it
 Source parameters take minutes per run at 3-4 DOF (I_NN = 25000 epochs for
 every failing sample); ``--set`` reduces them (e.g. ``training.size=10``,
 ``network.max_iterations=2000``). The table splits the wall time into HAEA
-(search, fitness included), network training (``backprop.train``) and the
+(search, fitness included), network training (``nn.train``) and the
 final test; ``main()`` returns the rows as a dict keyed "protocol/cell label".
 """
 
@@ -20,7 +20,7 @@ import sys
 import time
 from contextlib import contextmanager
 
-from motionlearn import backprop, training
+from motionlearn import nn, training
 from motionlearn.experiment import execute_run, plan
 from motionlearn.spec import ExperimentSpec, parse_set_args
 
@@ -48,14 +48,14 @@ class _Timers:
 @contextmanager
 def _instrumented(timers: _Timers):
     """Time the three parts by wrapping the functions the training process calls."""
-    saved = (training.run_haea, backprop.train, training.evaluate_networks)
+    saved = (training.run_haea, nn.train, training.evaluate_networks)
     training.run_haea = timers.wrap("haea", saved[0])
-    backprop.train = timers.wrap("train", saved[1])
+    nn.train = timers.wrap("train", saved[1])
     training.evaluate_networks = timers.wrap("test", saved[2])
     try:
         yield
     finally:
-        training.run_haea, backprop.train, training.evaluate_networks = saved
+        training.run_haea, nn.train, training.evaluate_networks = saved
 
 
 def _cells(name: str, joints: list[int], overrides: dict, seed: int):

@@ -10,10 +10,10 @@ functions the training process calls:
 - simulation: ``Simulator._run`` (the batched closed loop: response table build,
   test) and ``ResponseTable.final_positions`` (the lookups HAEA's fitness does);
 - HAEA bookkeeping: ``run_haea`` minus the simulation inside it;
-- network training: ``backprop.train``;
+- network training: ``nn.train``;
 - other: the rest of the run (fitness terms outside HAEA, set handling, records...).
 
-Work counted per ``backprop.train`` call (each call is logged): epochs per joint,
+Work counted per ``nn.train`` call (each call is logged): epochs per joint,
 pattern updates (= epochs x set size, summed over joints), whether the call was
 the one with the new sample ("add", failing when some joint ends at I_NN above
 e_NN) or the retraining after a removal ("retrain"). Reported: joint-epochs and
@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from motionlearn import backprop, training
+from motionlearn import nn, training
 from motionlearn.experiment import execute_run, plan
 from motionlearn.sim import ResponseTable, Simulator
 from motionlearn.spec import ExperimentSpec, parse_set_args
@@ -97,7 +97,7 @@ class Probe:
 
         return wrapper
 
-    def train(self, fn, precision: str = "float64"):
+    def train(self, fn, precision: str = "float64", kernel: str = "auto"):
         probe = self
 
         def wrapper(state, inputs, upstream, targets, spec):
@@ -105,7 +105,7 @@ class Probe:
                 spec = spec.model_copy(update={"precision": precision})
             before = (state.params.copy(), state.velocity.copy()) if probe.dump else None
             w0, c0 = time.perf_counter(), time.process_time()
-            report = fn(state, inputs, upstream, targets, spec)
+            report = fn(state, inputs, upstream, targets, spec, kernel=kernel)
             w, c = time.perf_counter() - w0, time.process_time() - c0
             probe.clocks["train"].add(w, c)
             n = int(np.asarray(inputs).shape[0])
@@ -140,18 +140,16 @@ class Probe:
 
 
 @contextmanager
-def instrumented(probe: Probe, kernel: str = "simd", precision: str = "float64"):
+def instrumented(probe: Probe, kernel: str = "auto", precision: str = "float64"):
     saved = {
         "run_haea": training.run_haea,
-        "train": backprop.train,
+        "train": nn.train,
         "sim_run": Simulator._run,
         "table": ResponseTable.final_positions,
         "step": training.TrainingProcess.step,
-        "kernel": backprop.faithful_kernel,
     }
-    backprop.faithful_kernel = kernel
     training.run_haea = probe.timed("haea", saved["run_haea"])
-    backprop.train = probe.train(saved["train"], precision)
+    nn.train = probe.train(saved["train"], precision, kernel)
     Simulator._run = probe.timed("sim", saved["sim_run"])
     ResponseTable.final_positions = probe.timed("sim", saved["table"])
     training.TrainingProcess.step = probe.step(saved["step"])
@@ -159,11 +157,10 @@ def instrumented(probe: Probe, kernel: str = "simd", precision: str = "float64")
         yield
     finally:
         training.run_haea = saved["run_haea"]
-        backprop.train = saved["train"]
+        nn.train = saved["train"]
         Simulator._run = saved["sim_run"]
         ResponseTable.final_positions = saved["table"]
         training.TrainingProcess.step = saved["step"]
-        backprop.faithful_kernel = saved["kernel"]
 
 
 def work_figures(calls: list[dict], joints: int) -> dict:
@@ -210,7 +207,7 @@ def _spec_cells(protocol: str, joints: int, overrides: dict, seed: int):
 
 
 def profile_run(protocol: str, joints: int, overrides: dict, seed: int, run: int, dump: Path | None = None,
-                cell_index: int = 0, kernel: str = "simd", precision: str = "float64") -> dict:  # fmt: skip
+                cell_index: int = 0, kernel: str = "auto", precision: str = "float64") -> dict:  # fmt: skip
     spec, cells = _spec_cells(protocol, joints, overrides, seed)
     cell = cells[cell_index]
     probe = Probe(dump=dump is not None)
@@ -266,7 +263,7 @@ def profile_run(protocol: str, joints: int, overrides: dict, seed: int, run: int
 
 
 def cprofile_run(protocol: str, joints: int, overrides: dict, seed: int, run: int, top: int = 25,
-                 cell_index: int = 0, kernel: str = "simd", precision: str = "float64") -> str:  # fmt: skip
+                 cell_index: int = 0, kernel: str = "auto", precision: str = "float64") -> str:  # fmt: skip
     spec, cells = _spec_cells(protocol, joints, overrides, seed)
     prof = cProfile.Profile(time.process_time)
     with instrumented(Probe(), kernel, precision):
@@ -307,9 +304,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--run", type=int, default=0)
-    parser.add_argument("--kernel", default="simd", choices=backprop.FAITHFUL_KERNELS,
+    parser.add_argument("--kernel", default="auto", choices=nn.KERNELS,
                         help="faithful float64 kernel (same numbers; scalar = before the SIMD work)")
-    parser.add_argument("--precision", default="float64", choices=backprop.PRECISIONS)
+    parser.add_argument("--precision", default="float64", choices=nn.PRECISIONS)
     parser.add_argument("--cprofile", action="store_true", help="also run each under cProfile, print the top functions")
     parser.add_argument("--cprofile-only", action="store_true", help="only the cProfile run (no timed run)")
     parser.add_argument("--dump", type=Path, default=None, help="save every run's train-call log in this directory")

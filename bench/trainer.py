@@ -6,22 +6,21 @@ Run: ``python -m bench.trainer`` (``--quick`` for a shorter run). ``main()`` ret
 replays the train calls logged by ``bench.profile_study --dump`` (the real calls of a run at
 source parameters, each from its logged starting state) and reports the CPU time per update and
 how the results compare with the logged ones (bit for bit for float64). ``--engine R`` replays
-them through a ``backprop.TrainingEngine`` as R concurrent runs (each copy phase-shifted).
+them through a ``nn.TrainingEngine`` as R concurrent runs (each copy phase-shifted).
 
 One "pattern update" = one joint's net: forward pass, error, back-propagation
 and weight update on one pattern (3 joints x n patterns per epoch). Times are
 CPU seconds of this single-threaded process (``time.process_time``), best of
 several repeats, so other load on the machine inflates them less.
 
-Kernels (``backprop.faithful_kernel``, same numbers bit for bit): "scalar", the
-one-joint-at-a-time loop kernel (the faithful trainer before the SIMD work);
-"simd", the default: joints' nets in the lanes of 256-bit vectors while two or
-more train, then the single-net kernel vectorized over hidden units. Precision
-options (``NetworkSpec.precision``, not defaults): float64-fma, float32,
+Kernels (the ``kernel`` argument of ``nn.train``, same numbers bit for bit): "scalar", the
+one-lane kernel (one joint at a time); "lanes" ("auto": the x86 path here, 4 float64 lanes),
+a call's joints in the lanes of a vector; "generic" (the path of non-x86 CPUs, 2 lanes).
+Precision options (``NetworkSpec.precision``, not defaults): float64-fma, float32,
 float32-fma.
 
 Flop count of one update (textbook order, no momentum; exp counted apart),
-n inputs, hidden [h1, h2], as ``backprop`` computes it::
+n inputs, hidden [h1, h2], as ``nn.kernels.rule`` computes it::
 
     forward   2 n h1 + 2 h1 (exp argument) + 2 h1 h2 + 2 h2 + 2 h2 (output) + 4 (error)
     backward  1 + 6 h2 + 1 (output layer, delta_2) + h2 (4 h1 + 2) (hidden 2, fused delta_1 sums)
@@ -29,8 +28,7 @@ n inputs, hidden [h1, h2], as ``backprop`` computes it::
     plus h1 + h2 exponentials (33 flops each as implemented: range reduction and a degree-13 polynomial)
 
 [10, 10] with 2 inputs: 304 + 572 = 876 flops and 20 exponentials (1536 flops with them).
-The SIMD single-net kernel also updates a transposed copy of W2 (2 h1 h2 more
-flops, not counted: the rate below counts the rule's work). Peak: a float64
+Peak: a float64
 matmul (fused multiply-adds); the faithful float64 rule cannot fuse, so its
 ceiling is half of that.
 """
@@ -46,18 +44,19 @@ import time
 
 import numpy as np
 
-from motionlearn import backprop as bp
+from motionlearn import nn as bp
 from motionlearn.spec import NetworkSpec
 
 EXP_FLOPS = 33
 JOINTS = 3
 PATTERNS = 40  # a mid-size training set (sets grow from 1 to ~80 targets)
-VARIANTS = (  # (label, faithful_kernel, precision)
+VARIANTS = (  # (label, kernel, precision)
     ("scalar", "scalar", "float64"),
-    ("simd", "simd", "float64"),
-    ("f64-fma", "simd", "float64-fma"),
-    ("float32", "simd", "float32"),
-    ("f32-fma", "simd", "float32-fma"),
+    ("lanes", "auto", "float64"),
+    ("generic", "generic", "float64"),
+    ("f64-fma", "auto", "float64-fma"),
+    ("float32", "auto", "float32"),
+    ("f32-fma", "auto", "float32-fma"),
 )
 
 
@@ -112,12 +111,7 @@ def _data(seed: int = 0, joints: int = JOINTS):
 
 
 def _train_with(kernel: str, state, inputs, targets, spec, upstream=None) -> bp.TrainReport:
-    saved = bp.faithful_kernel
-    bp.faithful_kernel = kernel
-    try:
-        return bp.train(state, inputs, upstream, targets, spec)
-    finally:
-        bp.faithful_kernel = saved
+    return bp.train(state, inputs, upstream, targets, spec, kernel=kernel)
 
 
 def bench_hidden(hidden: tuple[int, int], epochs: int, reference_epochs: int, repeats: int, joints: int = JOINTS,
@@ -144,12 +138,14 @@ def bench_hidden(hidden: tuple[int, int], epochs: int, reference_epochs: int, re
             "ns_per_update": 1e9 / rate,
             "gflops": rate * flops / 1e9,
             "gflops_with_exp": rate * (flops + EXP_FLOPS * exps) / 1e9,
-            "max_abs_weight_diff_vs_float64": float(np.abs(final.params - finals.get("simd", final.params)).max()),
+            "max_abs_weight_diff_vs_float64": float(np.abs(final.params - finals.get("lanes", final.params)).max()),
         }
     base = row["variants"]["scalar"]["updates_per_s"]
     for v in row["variants"].values():
         v["speedup_vs_scalar"] = v["updates_per_s"] / base
-    row["simd_equals_scalar_bitwise"] = bool(np.array_equal(finals["simd"], finals["scalar"]))
+    row["simd_equals_scalar_bitwise"] = bool(
+        np.array_equal(finals["lanes"], finals["scalar"]) and np.array_equal(finals["generic"], finals["scalar"])
+    )
     if with_reference:
         short = spec.model_copy(update={"max_iterations": reference_epochs})
         fast, slow = start.copy(), start.copy()
@@ -158,9 +154,45 @@ def bench_hidden(hidden: tuple[int, int], epochs: int, reference_epochs: int, re
         bp.train_reference(slow, inputs, None, targets, short)
         reference_rate = joints * PATTERNS * reference_epochs / (time.process_time() - t0)
         row["reference_updates_per_s"] = reference_rate
-        row["speedup_vs_numpy"] = row["variants"]["simd"]["updates_per_s"] / reference_rate
+        row["speedup_vs_numpy"] = row["variants"]["lanes"]["updates_per_s"] / reference_rate
         row["max_abs_weight_diff"] = float(np.abs(fast.params - slow.params).max())
     return row
+
+
+def full_lanes(hidden: tuple[int, int], epochs: int, repeats: int, lanes: int = 4) -> dict:
+    """Every lane busy: ``lanes`` calls of 3 independent joints, through the lane kernel (a
+    TrainingEngine) and through the plain-numba lane-loop kernel (``bench.plain_lanes``), against
+    the scalar kernel's numbers. ns per update, and whether both equal the scalar kernel bit for bit."""
+    from bench.plain_lanes import train_plain
+
+    spec = NetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
+    sets = [_data(seed=s) for s in range(lanes)]
+
+    def states():
+        return [bp.NetworkState.init(np.random.default_rng(10 + s), JOINTS, spec) for s in range(lanes)]
+
+    def engine(sts, sp=spec):
+        bp.TrainingEngine(sp, JOINTS, lanes=lanes).train_many([(st, i, t, t) for st, (i, t) in zip(sts, sets)])
+
+    def plain(sts, ep=epochs):
+        for k in range(JOINTS):
+            train_plain(sts, k, [i for i, _ in sets], [t for _, t in sets], spec, ep, lanes)
+
+    engine(states(), spec.model_copy(update={"max_iterations": 1}))
+    plain(states(), 1)
+    updates = lanes * JOINTS * PATTERNS * epochs
+    out = {"hidden": list(hidden), "lanes": lanes}
+    for label, fn in (("lanes", engine), ("plain", plain)):
+        out[f"{label}_ns_per_update"] = 1e9 * _best_cpu_time(lambda f=fn: f(states()), repeats) / updates
+    ref, a, b = states(), states(), states()
+    for st, (i, t) in zip(ref, sets):
+        bp.train(st, i, None, t, spec, kernel="scalar")
+    engine(a)
+    plain(b)
+    out["lanes_equal_scalar"] = all(np.array_equal(x.params, y.params) for x, y in zip(a, ref))
+    out["plain_equal_scalar"] = all(np.array_equal(x.params, y.params) for x, y in zip(b, ref))
+    out["plain_vs_lanes"] = out["plain_ns_per_update"] / out["lanes_ns_per_update"]
+    return out
 
 
 def call_overhead_us(calls: int) -> float:
@@ -181,7 +213,11 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
     repeats = 3 if quick else 7
     rows = [bench_hidden(h, epochs, reference_epochs, repeats) for h in ((6, 6), (8, 8), (10, 10))]
     single = [bench_hidden(h, epochs, 0, repeats, joints=1, with_reference=False) for h in ((6, 6), (8, 8), (10, 10))]
+    full = [full_lanes(h, epochs, repeats) for h in ((6, 6), (8, 8), (10, 10))]
     peak = matmul_peak_gflops(1000 if quick else 2000)
+    for row in full:
+        exps = EXP_FLOPS * sum(row["hidden"])
+        row["lanes_fraction_of_peak_with_exp"] = (update_flops(2, *row["hidden"]) + exps) / row["lanes_ns_per_update"] / peak
     for row in rows + single:
         for v in row["variants"].values():
             v["fraction_of_matmul_peak"] = v["gflops"] / peak
@@ -193,16 +229,18 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
         "matmul_peak_gflops_1thread": peak,
         "rows": rows,
         "single_joint_rows": single,
+        "full_lane_rows": full,
         "call_overhead_us": call_overhead_us(500 if quick else 5000),
         "load_average_1min": os.getloadavg()[0],
         "goal_speedup_50x_met": all(r["speedup_vs_numpy"] >= 50 for r in rows),
         "weights_equal": all(r["max_abs_weight_diff"] <= 1e-9 for r in rows),
-        "simd_equals_scalar_bitwise": all(r["simd_equals_scalar_bitwise"] for r in rows + single),
+        "simd_equals_scalar_bitwise": all(r["simd_equals_scalar_bitwise"] for r in rows + single)
+        and all(r["lanes_equal_scalar"] and r["plain_equal_scalar"] for r in full),
     }
     if verbose:
         print(f"Faithful trainer, {PATTERNS} patterns, online BP, CPU time, best of {repeats}; "
               f"ns per pattern update (speedup vs scalar) GFLOP/s (with exp) share of matmul peak")  # fmt: skip
-        for title, group in ((f"{JOINTS} joints in one call", rows), ("1 joint (the single-net kernel)", single)):
+        for title, group in ((f"{JOINTS} joints in one call", rows), ("1 joint (the scalar kernel on every path)", single)):
             print(f"{title}:")
             print(f"{'hidden':<9}" + "".join(f"{label:>27}" for label, _, _ in VARIANTS))
             for r in group:
@@ -214,14 +252,19 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
                 print(f"{str(r['hidden']):<9}" + "".join(f"{c:>27}" for c in cells))
         for r in rows:
             print(f"{str(r['hidden'])}: numpy loop {r['reference_updates_per_s']:,.0f} updates/s, "
-                  f"simd {r['speedup_vs_numpy']:,.0f}x that; max |dw| vs numpy {r['max_abs_weight_diff']:.1e}; "
+                  f"lanes {r['speedup_vs_numpy']:,.0f}x that; max |dw| vs numpy {r['max_abs_weight_diff']:.1e}; "
                   f"float32 max |dw| vs float64 {r['variants']['float32']['max_abs_weight_diff_vs_float64']:.1e}")  # fmt: skip
+        print("every lane busy (4 calls x 3 joints): lane kernel against the plain-numba lane-loop kernel")
+        for r in full:
+            print(f"{str(r['hidden']):<9} lanes {r['lanes_ns_per_update']:5.1f} ns ({r['lanes_fraction_of_peak_with_exp']:4.0%} "
+                  f"of peak with exp)  plain {r['plain_ns_per_update']:5.1f} ns  plain/lanes {r['plain_vs_lanes']:.2f}x  "
+                  f"= scalar bit for bit: lanes {r['lanes_equal_scalar']}, plain {r['plain_equal_scalar']}")  # fmt: skip
         print(f"single-thread float64 matmul (numpy/OpenBLAS): {peak:.1f} GFLOP/s (without FMA: {peak / 2:.1f})")
         print(f"fixed cost of a train() call (1 pattern, 1 epoch, 3 joints): {figures['call_overhead_us']:.1f} us")
         print(f"load average (1 min) during the run: {figures['load_average_1min']:.2f} on {os.cpu_count()} cores")
         print(
             f"goals: speedup >= 50x: {figures['goal_speedup_50x_met']}; weights equal to 1e-9: "
-            f"{figures['weights_equal']}; simd = scalar bit for bit: {figures['simd_equals_scalar_bitwise']}"
+            f"{figures['weights_equal']}; lanes and generic = scalar bit for bit: {figures['simd_equals_scalar_bitwise']}"
         )
     if not (figures["weights_equal"] and figures["simd_equals_scalar_bitwise"]):
         raise SystemExit("bench.trainer: the compiled trainer disagrees with the reference")
@@ -255,7 +298,7 @@ def load_dump(path) -> tuple[dict, NetworkSpec, int, list[dict]]:
     return header, spec, joints, calls
 
 
-def _warm_up(spec: NetworkSpec, joints: int, kernel: str, engine: bool = False) -> None:
+def _warm_up(spec: NetworkSpec, joints: int, kernel: str, engine: bool = False) -> None:  # noqa: D401
     """Compile (or load) the kernels outside the timed part: one epoch on two patterns."""
     short = spec.model_copy(update={"max_iterations": 1})
     inputs = np.zeros((2, 2))
@@ -263,12 +306,12 @@ def _warm_up(spec: NetworkSpec, joints: int, kernel: str, engine: bool = False) 
         state, targets = bp.NetworkState.zeros(joints, spec), np.zeros((2, joints))
         bp.TrainingEngine(short, joints).train_many([(state, inputs, targets, targets)])
         return
-    for j in {joints, 1}:  # the lockstep and the single-net kernels
+    for j in {joints, 1}:  # the lane and the scalar kernels
         state, targets = bp.NetworkState.zeros(j, spec), np.zeros((2, j))
         _train_with(kernel, state, inputs, targets, short, targets)
 
 
-def replay(path, precision: str = "float64", kernel: str = "simd", stride: int = 1, verbose: bool = True) -> dict:
+def replay(path, precision: str = "float64", kernel: str = "auto", stride: int = 1, verbose: bool = True) -> dict:
     """Every ``stride``-th logged call, from its logged starting state: CPU time per update, agreement."""
     header, spec, joints, calls = load_dump(path)
     vspec = with_precision(spec, precision)
@@ -330,7 +373,7 @@ def replay_engine(path, runs: int, precision: str = "float64", stride: int = 1, 
     header, spec, joints, calls = load_dump(path)
     calls = calls[::stride]
     vspec = with_precision(spec, precision)
-    _warm_up(vspec, joints, "simd", engine=True)
+    _warm_up(vspec, joints, "auto", engine=True)
     engine = bp.TrainingEngine(vspec, joints)
     order = [[(start * len(calls) // runs + i) % len(calls) for i in range(len(calls))] for start in range(runs)]
     position = [0] * runs
@@ -382,7 +425,7 @@ if __name__ == "__main__":
     parser.add_argument("--quick", action="store_true", help="fewer epochs and repeats")
     parser.add_argument("--replay", nargs="+", default=None, metavar="DUMP", help="replay logged train calls")
     parser.add_argument("--precision", nargs="+", default=["float64"], choices=bp.PRECISIONS)
-    parser.add_argument("--kernel", default="simd", choices=bp.FAITHFUL_KERNELS)
+    parser.add_argument("--kernel", default="auto", choices=bp.KERNELS)
     parser.add_argument("--stride", type=int, default=1, help="replay every k-th call")
     parser.add_argument("--engine", type=int, default=0, metavar="R",
                         help="replay through a TrainingEngine as R concurrent, phase-shifted runs")

@@ -4,8 +4,8 @@ Training is 93-99 % of an nn run (``bench.profile_study``), and inside one run t
 networks stop at different times: a joint that cannot learn a sample trains alone for up to
 I_NN epochs while the others wait, so the SIMD lanes are 35 % used in the 3-DOF dependent and
 seeded runs. Here R runs of a cell go side by side, each in a thread, and every ``train`` call
-they make goes to one ``backprop.TrainingEngine``, which keeps its lanes full with the joints of
-other runs' calls. The engine gives each call exactly what ``backprop.train`` gives (float64: bit
+they make goes to one ``nn.TrainingEngine``, which keeps its lanes full with the joints of
+other runs' calls. The engine gives each call exactly what ``nn.train`` gives (float64: bit
 for bit, tested), so every run's result is the one ``execute_run`` gives alone: this changes the
 speed, never a number, and a run's seed still comes from the experiment seed and its index.
 
@@ -20,17 +20,18 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Mapping, Sequence
 
-from motionlearn import backprop
-from motionlearn.backprop import NetworkState, TrainReport
-from motionlearn.protocols.base import Cell, ProgressFn, RunResult, execute_run, plan
+from motionlearn import nn
+from motionlearn.nn import NetworkState, TrainReport
+from motionlearn.experiment import execute_run, plan
+from motionlearn.results import Cell, ProgressFn, RunResult
 from motionlearn.spec import ExperimentSpec, NetworkSpec
 
 
 class SharedTrainer:
-    """``train`` for many threads at once (``backprop.train``'s signature and results)."""
+    """``train`` for many threads at once (``nn.train``'s signature and results)."""
 
     def __init__(self, spec: NetworkSpec, joints: int) -> None:
-        self.engine = backprop.TrainingEngine(spec, joints)
+        self.engine = nn.TrainingEngine(spec, joints)
         self._cv = threading.Condition()
         self._live = 0  # runs that have not finished
         self._unserved = 0  # runs blocked in train() whose call is not done yet
@@ -40,7 +41,7 @@ class SharedTrainer:
 
     def train(self, state: NetworkState, inputs, upstream, targets, spec: NetworkSpec) -> TrainReport:
         if spec != self.engine.spec or state.joints != self.engine.joints:  # not this cell's rule: train alone
-            return backprop.train(state, inputs, upstream, targets, spec)
+            return nn.train(state, inputs, upstream, targets, spec)
         with self._cv:
             if self._error is not None:
                 raise RuntimeError("the shared trainer failed") from self._error

@@ -208,7 +208,7 @@ def _fit(xs: list[float], ys: list[float]) -> tuple[float, float]:
 
 def calibrate(repeats: int = 5) -> dict[str, float]:
     """Measure the cost constants on this machine (single thread); returns name -> seconds."""
-    from motionlearn import backprop  # start-up time: numba's compiled trainer, for the calibration alone
+    from motionlearn import nn  # start-up time: numba's compiled trainer, for the calibration alone
 
     out: dict[str, float] = {}
     # HAEA in table mode: time = calls * HAEA_GENERATION + evaluations * HAEA_EVALUATION
@@ -242,11 +242,11 @@ def calibrate(repeats: int = 5) -> dict[str, float]:
     for hidden in ((4, 4), (10, 10), (24, 24), (48, 48)):
         cfg = apply_overrides(RunConfig(), {"network.hidden": list(hidden), "network.max_iterations": 300,
                                             "network.error_limit": 1e-300})
-        state = backprop.NetworkState.init(rng, cfg.robot.joints, cfg.network)
+        state = nn.NetworkState.init(rng, cfg.robot.joints, cfg.network)
         inputs = rng.uniform(-1, 1, (20, 2))
         targets = rng.uniform(-1, 1, (20, cfg.robot.joints))
-        backprop.train(state.copy(), inputs, targets, targets, cfg.network)  # compile / load the cache
-        seconds = _best(lambda: backprop.train(state.copy(), inputs, targets, targets, cfg.network), repeats)
+        nn.train(state.copy(), inputs, targets, targets, cfg.network)  # compile / load the cache
+        seconds = _best(lambda: nn.train(state.copy(), inputs, targets, targets, cfg.network), repeats)
         updates = cfg.network.max_iterations * 20 * cfg.robot.joints
         params.append(network_parameters(cfg)[0])
         per_pattern.append(seconds / updates)

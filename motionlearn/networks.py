@@ -1,8 +1,8 @@
 """The per-joint networks as torch modules (MODEL.md section 3): what users load and run.
 
-Training does not go through these modules (see ``motionlearn.backprop``);
+Training does not go through these modules (see ``motionlearn.nn``);
 they hold the same parameters, in float64 by default, and convert exactly to
-and from the flat arrays of ``backprop.NetworkState``. Their ``state_dict()``
+and from the flat arrays of ``nn.NetworkState``. Their ``state_dict()``
 is what the service stores::
 
     nets.{k}.hidden1.weight  [h1, n_in_k]   nets.{k}.hidden1.bias  [h1]
@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn.utils import skip_init
 
-from motionlearn.backprop import NetworkState, joint_inputs
+from motionlearn.nn.state import NetworkState, joint_inputs
 from motionlearn.spec import NetworkSpec
 
 __all__ = [

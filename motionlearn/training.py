@@ -49,7 +49,7 @@ Choices where MODEL.md is silent, each an **[assumption]**:
   the new sample and the retraining after a removal) joint k's upstream
   inputs are the outputs of the nets of joints 0..k-1 on the set's inputs,
   computed inside that same call right after net k-1 has finished training in
-  it (``backprop.train`` trains the nets in joint order and chains).
+  it (``nn.train`` trains the nets in joint order and chains).
 - Testing: the networks run chained (dependent structure), their normalized
   outputs are scaled by gamma_m and clipped to [-gamma_m, gamma_m] (a linear
   output neuron can leave the range; the motors' command range is the joint
@@ -93,9 +93,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from motionlearn import backprop
+from motionlearn import nn
 from motionlearn.arm import Arm
-from motionlearn.backprop import NetworkState
+from motionlearn.nn import NetworkState
 from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_commands
 from motionlearn.haea import run_haea
 from motionlearn.results import RunResult
@@ -166,7 +166,7 @@ def _f(x) -> float | None:
 def network_commands(state: NetworkState, arm: Arm, points: np.ndarray) -> np.ndarray:
     """The networks' commands in degrees, chained, clipped to the joint range, [n, N]."""
     inputs = arm.network_inputs(np.asarray(points, dtype=np.float64).reshape(-1, 2))
-    normalized = backprop.predict(state, inputs)
+    normalized = nn.predict(state, inputs)
     return np.clip(normalized * arm.joint_limit, -arm.joint_limit, arm.joint_limit)
 
 
@@ -287,7 +287,7 @@ class TrainingProcess:
         self.arm = Arm.from_spec(self.cfg.robot)
         self.sim = Simulator.from_config(self.cfg)
         self.ts_rq = queue_limit(self.cfg.training)
-        self.train_fn: Callable[..., backprop.TrainReport] | None = None  # None: backprop.train
+        self.train_fn: Callable[..., nn.TrainReport] | None = None  # None: nn.train
 
     # ---------------------------------------------------------------- progress
 
@@ -352,8 +352,8 @@ class TrainingProcess:
         info.update(result=res, generations=generations, evaluations=evaluations)
         return info
 
-    def _train(self) -> backprop.TrainReport:
-        train = self.train_fn or backprop.train
+    def _train(self) -> nn.TrainReport:
+        train = self.train_fn or nn.train
         report = train(self.state, self.set_inputs, self.set_commands, self.set_commands, self.cfg.network)
         self.counters.epochs_total += int(np.sum(report.epochs))
         return report
@@ -550,7 +550,7 @@ def run_training(
     checkpoint: bytes | None = None,
     save_checkpoint: Callable[[bytes], None] | None = None,
     checkpoint_every: int = 1,
-    train_fn: Callable[..., backprop.TrainReport] | None = None,
+    train_fn: Callable[..., nn.TrainReport] | None = None,
 ) -> RunResult:
     """One run of the training process (section 3), or of the improved loop (section 4) when ``seeded``.
 
@@ -558,7 +558,7 @@ def run_training(
     (``RunContext.report`` fits). With ``save_checkpoint`` the whole state is
     saved after every ``checkpoint_every`` processed targets; ``checkpoint``
     (bytes from an earlier attempt) resumes it, ignoring ``rng``. ``train_fn``
-    replaces ``backprop.train`` (same signature and results: ``batched.SharedTrainer``).
+    replaces ``nn.train`` (same signature and results: ``batched.SharedTrainer``).
     """
     if checkpoint_every < 1:
         raise ValueError("checkpoint_every must be at least 1")

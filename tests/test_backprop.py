@@ -1,11 +1,11 @@
-"""The faithful trainer (motionlearn.backprop): compiled kernel = numpy reference = the stated rule."""
+"""The faithful trainer (motionlearn.nn): compiled kernel = numpy reference = the stated rule."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from motionlearn import backprop as bp
+from motionlearn import nn as bp
 from motionlearn.spec import NetworkSpec
 
 JOINTS = 3
@@ -67,7 +67,7 @@ def test_kernel_exponential_within_one_ulp_of_libm():
 
 
 def _loss(layers, x, target, sigma):
-    return 0.5 * (target - bp._forward_reference(layers, x, sigma)[4]) ** 2
+    return 0.5 * (target - bp.forward_reference(layers, x, sigma)[4]) ** 2
 
 
 def _fd_gradient(layers, x, target, sigma, h=1e-6):

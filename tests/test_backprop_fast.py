@@ -1,14 +1,17 @@
-"""The SIMD kernels of the faithful trainer: float64 = the scalar kernel bit for bit; the
-precision options (float32, fused multiply-adds) within stated tolerances of float64."""
+"""The lane kernels of the faithful trainer, on the x86 path and the forced generic path:
+float64 = the scalar kernel bit for bit; the precision options (float32, fused multiply-adds)
+within stated tolerances of float64."""
 
 from __future__ import annotations
 
+import inspect
+import platform
 import typing
 
 import numpy as np
 import pytest
 
-from motionlearn import backprop as bp
+from motionlearn import nn as bp
 from motionlearn.spec import NetworkSpec
 
 from test_backprop import fresh, smooth_set
@@ -26,12 +29,12 @@ def _targets(n: int, joints: int, seed: int = 2):
 
 
 def _train(kernel: str, state, inputs, upstream, targets, spec):
-    saved = bp.faithful_kernel
-    bp.faithful_kernel = kernel
-    try:
-        return bp.train(state, inputs, upstream, targets, spec)
-    finally:
-        bp.faithful_kernel = saved
+    return bp.train(state, inputs, upstream, targets, spec, kernel=kernel)
+
+
+# "auto" is the x86 path on x86 (4 lanes) and the generic one elsewhere; "generic" forces the
+# target-independent kernels (2 lanes, no x86 code) on any CPU
+LANE_PATHS = ["auto", "generic"]
 
 
 # ------------------------------------------------ float64: bit for bit
@@ -45,18 +48,19 @@ SIMD_CONFIGS = [
 ]
 
 
+@pytest.mark.parametrize("path", LANE_PATHS)
 @pytest.mark.parametrize("joints", [1, 2, 3, 5])
 @pytest.mark.parametrize("config", SIMD_CONFIGS, ids=lambda c: "-".join(map(str, c.values())))
-def test_simd_kernels_equal_the_scalar_kernel_bit_for_bit(config, joints):
-    """Lockstep lanes (joints stopping at different epochs, 5 joints = a group of 4 and one alone),
-    the single-net kernel, the hand-off between them, two calls in a row."""
+def test_simd_kernels_equal_the_scalar_kernel_bit_for_bit(config, joints, path):
+    """Joints in lanes (stopping at different epochs, lanes refilled with the waiting joints when
+    there are more joints than lanes), one joint alone, two calls in a row."""
     spec = NetworkSpec(max_iterations=30, error_limit=2e-3, learning_rate=0.1, **config)
     inputs, targets = _targets(8, joints)
     upstream = np.random.default_rng(9).uniform(-1, 1, targets.shape)
     simd, scalar = fresh(spec, joints=joints, seed=11), fresh(spec, joints=joints, seed=11)
     stops = set()
     for call in range(2):
-        got = _train("simd", simd, inputs, upstream, targets, spec)
+        got = _train(path, simd, inputs, upstream, targets, spec)
         want = _train("scalar", scalar, inputs, upstream, targets, spec)
         for name in ("epochs", "error", "converged"):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
@@ -68,25 +72,30 @@ def test_simd_kernels_equal_the_scalar_kernel_bit_for_bit(config, joints):
         assert len(stops) > 1  # joints stopped at different epochs: lanes left the lockstep
 
 
-def test_simd_kernel_on_a_longer_training_and_an_empty_set():
+@pytest.mark.parametrize("path", LANE_PATHS)
+def test_simd_kernel_on_a_longer_training_and_an_empty_set(path):
     spec = NetworkSpec(hidden=(8, 8), max_iterations=3000)  # faithful defaults otherwise
     inputs, targets = _targets(20, 4, seed=5)
     simd, scalar = fresh(spec, joints=4), fresh(spec, joints=4)
-    got = _train("simd", simd, inputs, None, targets, spec)
+    got = _train(path, simd, inputs, None, targets, spec)
     want = _train("scalar", scalar, inputs, None, targets, spec)
     np.testing.assert_array_equal(got.epochs, want.epochs)
     np.testing.assert_array_equal(simd.params, scalar.params)
     assert got.converged.any() and len(set(got.epochs.tolist())) > 1
-    empty = _train("simd", simd, np.zeros((0, 2)), None, np.zeros((0, 4)), spec)
+    empty = _train(path, simd, np.zeros((0, 2)), None, np.zeros((0, 4)), spec)
     assert (empty.epochs == 0).all() and empty.converged.all()
     np.testing.assert_array_equal(simd.params, scalar.params)
 
 
-def test_default_is_the_simd_float64_kernel():
-    assert bp.faithful_kernel == "simd"
+def test_default_is_this_cpus_lane_path_in_float64():
+    assert inspect.signature(bp.train).parameters["kernel"].default == "auto"
+    assert bp.kernel_path("auto").name == ("x86" if platform.machine().lower() in ("x86_64", "amd64") else "generic")
+    assert bp.kernel_path("generic").lanes(np.float64) == 2 and bp.kernel_path("scalar").lanes(np.float32) == 1
+    with pytest.raises(ValueError, match="kernel"):
+        bp.kernel_path("simd")
     assert NetworkSpec().precision == "float64"
     assert typing.get_args(NetworkSpec.model_fields["precision"].annotation) == bp.PRECISIONS
-    assert bp._precision(NetworkSpec()) == (np.float64, False)
+    assert bp.precision_of(NetworkSpec()) == (np.float64, False)
     spec = NetworkSpec(hidden=(4, 4))
     inputs, targets = _targets(3, 3)
     with pytest.raises(ValueError, match="precision"):
@@ -96,9 +105,9 @@ def test_default_is_the_simd_float64_kernel():
 def test_simd_exponential():
     rng = np.random.default_rng(0)
     x = -np.concatenate([np.linspace(0, 50, 4001), rng.exponential(5.0, 4000), [0.0, 700.0, 708.5, 800.0, np.inf]])
-    assert np.array_equal(bp.simd_exp_nonpositive(x), bp.exp_nonpositive(x))  # float64: the scalar kernel's bits
+    assert np.array_equal(bp.vector_exp_nonpositive(x), bp.exp_nonpositive(x))  # float64: the scalar kernel's bits
     x32 = x.astype(np.float32)
-    got = bp.simd_exp_nonpositive(x32)
+    got = bp.vector_exp_nonpositive(x32)
     want = np.exp(x32.astype(np.float64)).astype(np.float32)
     ok = want > np.finfo(np.float32).tiny  # above -87 (and normal): within 2 float32 ulp
     assert np.all(np.abs(got[ok] - want[ok]) <= 2 * np.spacing(want[ok]))
@@ -178,15 +187,19 @@ ENGINE_CONFIGS = [
 ]
 
 
+@pytest.mark.parametrize("path", LANE_PATHS)
 @pytest.mark.parametrize("config", ENGINE_CONFIGS, ids=lambda c: "-".join(map(str, c.values())))
-def test_engine_equals_train_call_by_call(config):
-    """More jobs than lanes (lanes refilled as jobs stop), each call = train() on it, bit for bit."""
+def test_engine_equals_train_call_by_call(config, path):
+    """More jobs than lanes (lanes refilled as jobs stop), each call = train() on it, bit for bit
+    (float64: = the scalar kernel; the float32 options: = train() on the same path)."""
+    config = dict(config)
     precision = config.pop("precision", "float64")
     spec = with_precision(NetworkSpec(max_iterations=150, error_limit=2e-3, learning_rate=0.1, **config), precision)
     mine, theirs = _calls(spec, 9), _calls(spec, 9)
-    reports = bp.TrainingEngine(spec, 3).train_many(mine)
+    reports = bp.TrainingEngine(spec, 3, kernel=path).train_many(mine)
+    ref_kernel = "scalar" if precision == "float64" else path
     for (state, *_), (ref, inputs, upstream, targets), got in zip(mine, theirs, reports):
-        want = bp.train(ref, inputs, upstream, targets, spec)
+        want = bp.train(ref, inputs, upstream, targets, spec, kernel=ref_kernel)
         for name in ("epochs", "error", "converged"):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
         np.testing.assert_array_equal(state.params, ref.params)

@@ -32,19 +32,13 @@ SERVICE_ONLY = ("fastapi", "starlette", "uvicorn", "sqlalchemy", "alembic", "ray
 """Top-level packages the science must never load: the web, the database, Ray, the service's settings and code."""
 
 ALLOWED_EDGES: dict[tuple[str, str], str] = {
-    ("motionlearn.backprop", "motionlearn.networks"):
-        "TODO(kern, issue 12): backprop.py's torch option imports networks, which imports backprop; "
-        "kern's split of backprop into a package removes it",
     ("motionlearn.protocols.base", "motionlearn.experiment"):
         "TODO(kern, issue 12): the alias of plan/execute_run in protocols.base (its __getattr__) is kept while "
         "motionlearn/batched.py imports them from there; delete both once it imports motionlearn.experiment",
 }
 """Import edges left out of the cycle check for now, each with its reason and who removes it."""
 
-UNEXPLAINED_LAZY_IMPORTS_ALLOWED = {
-    "motionlearn/backprop.py": "TODO(kern, issue 12): the split of backprop.py reorganizes its imports",
-    "motionlearn/batched.py": "TODO(kern, issue 12): owned by the backprop split",
-}
+UNEXPLAINED_LAZY_IMPORTS_ALLOWED: dict[str, str] = {}
 
 
 # ------------------------------------------------------------------ the graph

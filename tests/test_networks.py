@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from motionlearn import backprop as bp
+from motionlearn import nn as bp
 from motionlearn import networks as nw
 from motionlearn.spec import NetworkSpec
 

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from motionlearn import backprop, training
+from motionlearn import nn, training
 from motionlearn.arm import Arm
 from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig, TrainingSpec, apply_overrides
@@ -92,7 +92,7 @@ def test_no_queue_with_zero_factor():
 
 def test_failed_sample_removed_from_every_set_and_retrained(monkeypatch):
     """Fail exactly the 3rd sample: the sets after it equal the sets before it; it is queued."""
-    real = backprop.train
+    real = nn.train
     calls = []
 
     def fake(state, inputs, upstream, targets, spec):
@@ -104,7 +104,7 @@ def test_failed_sample_removed_from_every_set_and_retrained(monkeypatch):
 
     cfg = config(network__max_iterations=20000, network__error_limit=0.05)  # everything else converges
     proc = TrainingProcess.start(cfg, rng(3))
-    monkeypatch.setattr(backprop, "train", fake)
+    monkeypatch.setattr(nn, "train", fake)
     proc.step(), proc.step()
     before = (proc.set_xy.copy(), proc.set_inputs.copy(), proc.set_commands.copy())
     assert proc.ts_total == 2
@@ -152,7 +152,7 @@ def test_testing_uses_median_and_clipped_network_commands():
     arm, sim = Arm.from_spec(cfg.robot), Simulator.from_config(cfg)
     xy = np.array([[t["x"], t["y"]] for t in tested])
     state = load_weights(res.artifacts["weights"], cfg)
-    cmd = np.clip(backprop.predict(state, arm.network_inputs(xy)) * 120.0, -120.0, 120.0)
+    cmd = np.clip(nn.predict(state, arm.network_inputs(xy)) * 120.0, -120.0, 120.0)
     np.testing.assert_allclose(cmd, [t["commands"] for t in tested], rtol=0, atol=1e-9)
     np.testing.assert_allclose(arm.distance(sim.final_angles(cmd), xy), d, rtol=0, atol=1e-9)
     assert np.abs(cmd).max() <= 120.0
@@ -168,14 +168,14 @@ def test_testing_uses_median_and_clipped_network_commands():
 
 
 def test_dependent_upstream_inputs_are_haea_commands(monkeypatch):
-    real = backprop.train
+    real = nn.train
     seen = []
 
     def spy(state, inputs, upstream, targets, spec):
         seen.append((np.array(inputs), np.array(upstream), np.array(targets), spec.dependent_inputs))
         return real(state, inputs, upstream, targets, spec)
 
-    monkeypatch.setattr(backprop, "train", spy)
+    monkeypatch.setattr(nn, "train", spy)
     cfg = config(robot__joints=3, network__structure="dependent", training__size=4)
     proc = TrainingProcess.start(cfg, rng(6))
     assert list(proc.state.in_features) == [2, 3, 4]

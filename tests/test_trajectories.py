@@ -49,7 +49,7 @@ def env(tmp_path_factory, migrated_db, live_server):
     haea_info, _ = store.create_experiment(haea_spec, len(plan(haea_spec)))
     haea_runs = _complete(store, lambda c: RunResult(metrics={"best_fitness": -0.1}))
 
-    from motionlearn.backprop import NetworkState
+    from motionlearn.nn import NetworkState
     from motionlearn.training import weights_bytes
 
     nn_spec = ExperimentSpec.model_validate(NN_SPEC)

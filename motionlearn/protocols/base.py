@@ -41,7 +41,7 @@ class RunContext:
     """A state saved by an earlier attempt of this run (resume), or None."""
     save_checkpoint: Callable[[bytes], None] | None = None
     train_fn: Callable[..., Any] | None = None
-    """Replaces ``backprop.train`` for this run (same results; ``batched`` shares one engine)."""
+    """Replaces ``nn.train`` for this run (same results; ``batched`` shares one engine)."""
 
     def rng(self) -> np.random.Generator:
         return np.random.Generator(np.random.PCG64(run_seed_sequence(self.experiment_seed, self.run_index)))

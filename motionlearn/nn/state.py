@@ -1,0 +1,143 @@
+"""The networks' parameters as flat float64 arrays, and a training call's report.
+
+Parameter layout (``NetworkState.params``), joint after joint, each joint::
+
+    W1 [h1, n_in]  row-major (torch nn.Linear layout: [out, in])
+    b1 [h1]
+    W2 [h2, h1]
+    b2 [h2]
+    W3 [1, h2]     the linear output neuron
+    b3 [1]
+
+with ``n_in = 2`` (independent) or ``2 + k`` for joint k (dependent: inputs
+``r/V_m, phi/180, u_0 .. u_(k-1)``). No padding: ``offsets[k]`` is where joint
+k starts. Initialization draws the whole flat vector with one
+``rng.uniform(-init_range, init_range, size)`` call, i.e. in exactly this
+layout order (joint 0's W1 row by row, b1, W2, b2, W3, b3, then joint 1 ...).
+``velocity`` has the same layout and holds the previous weight change of the
+momentum rule; it is only maintained when ``momentum > 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from motionlearn.spec import NetworkSpec
+
+
+def joint_inputs(joints: int, structure: str) -> np.ndarray:
+    """Input width of every joint's network: 2, or 2 + k in the dependent structure."""
+    if structure == "dependent":
+        return 2 + np.arange(joints, dtype=np.int64)
+    return np.full(joints, 2, dtype=np.int64)
+
+
+def joint_size(n_in: int, h1: int, h2: int) -> int:
+    """Parameters of one joint's net: W1, b1, W2, b2, W3, b3."""
+    return h1 * n_in + h1 + h2 * h1 + h2 + h2 + 1
+
+
+@dataclass(eq=False)
+class NetworkState:
+    """Every joint's parameters and momentum buffers as flat float64 arrays (layout: module doc)."""
+
+    joints: int
+    hidden: tuple[int, int]
+    sigma: float
+    structure: str
+    params: np.ndarray
+    velocity: np.ndarray
+    in_features: np.ndarray = field(init=False)
+    offsets: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        h1, h2 = self.hidden
+        self.hidden = (int(h1), int(h2))
+        self.in_features = joint_inputs(self.joints, self.structure)
+        sizes = [joint_size(int(n), h1, h2) for n in self.in_features]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        total = int(self.offsets[-1])
+        for name in ("params", "velocity"):
+            arr = getattr(self, name)
+            if arr.shape != (total,) or arr.dtype != np.float64 or not arr.flags.c_contiguous:
+                raise ValueError(f"{name} must be a contiguous float64 vector of {total} values, got {arr.shape}")
+
+    @classmethod
+    def zeros(cls, joints: int, spec: NetworkSpec) -> NetworkState:
+        total = sum(joint_size(int(n), *spec.hidden) for n in joint_inputs(joints, spec.structure))
+        return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total))
+
+    @classmethod
+    def init(cls, rng: np.random.Generator, joints: int, spec: NetworkSpec) -> NetworkState:
+        """U(-init_range, init_range) weights, drawn in layout order in one call; zero velocity."""
+        state = cls.zeros(joints, spec)
+        state.params[:] = rng.uniform(-spec.init_range, spec.init_range, state.params.size)
+        return state
+
+    def copy(self) -> NetworkState:
+        return NetworkState(
+            self.joints, self.hidden, self.sigma, self.structure, self.params.copy(), self.velocity.copy()
+        )
+
+    def layers(self, k: int, which: str = "params") -> tuple[np.ndarray, ...]:
+        """Views (W1, b1, W2, b2, W3, b3) of joint k's parameters (or velocity), shaped like torch's."""
+        flat = getattr(self, which)[self.offsets[k] : self.offsets[k + 1]]
+        n_in, (h1, h2) = int(self.in_features[k]), self.hidden
+        shapes = [(h1, n_in), (h1,), (h2, h1), (h2,), (1, h2), (1,)]
+        out, pos = [], 0
+        for shape in shapes:
+            size = int(np.prod(shape))
+            out.append(flat[pos : pos + size].reshape(shape))
+            pos += size
+        return tuple(out)
+
+    def check(self, spec: NetworkSpec) -> None:
+        """The architecture in ``spec`` must be this state's (training options may differ)."""
+        if (tuple(spec.hidden), spec.structure) != (self.hidden, self.structure):
+            raise ValueError(
+                f"state is hidden {self.hidden}, {self.structure}; "
+                f"spec asks hidden {tuple(spec.hidden)}, {spec.structure}"
+            )
+        if spec.sigma != self.sigma:
+            raise ValueError(f"state has sigma {self.sigma}, spec {spec.sigma}")
+
+
+@dataclass
+class TrainReport:
+    """Per joint: epochs used in this call, final epoch error, whether it fell below e_NN."""
+
+    epochs: np.ndarray  # int64[joints]
+    error: np.ndarray  # float64[joints]
+    converged: np.ndarray  # bool[joints]
+
+    @property
+    def all_converged(self) -> bool:
+        return bool(self.converged.all())
+
+
+def new_report(joints: int) -> TrainReport:
+    return TrainReport(np.zeros(joints, np.int64), np.zeros(joints), np.zeros(joints, np.bool_))
+
+
+def as_matrix(a, n: int, cols: int, name: str) -> np.ndarray:
+    """``a`` as a contiguous float64 [n, cols] array, or a ValueError naming it."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if a.shape != (n, cols):
+        raise ValueError(f"{name} must have shape ({n}, {cols}), got {a.shape}")
+    return a
+
+
+def upstream_work(state: NetworkState, n: int, upstream, chain: bool) -> np.ndarray:
+    """A private copy of the upstream commands (the kernel writes it when chaining)."""
+    if state.structure != "dependent" or chain or upstream is None:
+        if state.structure == "dependent" and not chain and upstream is None:
+            raise ValueError("the dependent structure trains on upstream commands: pass upstream")
+        return np.zeros((n, state.joints))
+    return as_matrix(upstream, n, state.joints, "upstream").copy()
+
+
+def joint_x(inputs: np.ndarray, U: np.ndarray, n_in: int) -> np.ndarray:
+    """Joint inputs ``inputs | U[:, :n_in - 2]`` (the first n_in - 2 upstream commands)."""
+    return np.hstack([inputs, U[:, : n_in - 2]])
