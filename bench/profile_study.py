@@ -22,7 +22,9 @@ pattern updates per run, the fraction of them in failing "add" calls and in
 utilization a joints-in-lockstep trainer would have: updates / (joints x the
 largest joint's updates, per call).
 
-``--kernel scalar`` times the float64 kernel from before the SIMD work (same numbers);
+``--kernel scalar`` times the scalar kernel (the reference the others equal: same numbers);
+``--batch R`` instead trains runs 0..R-1 of each cell together (``motionlearn.batched``, one
+engine) and reports the engine's lane use and CPU per pattern update in those real runs;
 ``--precision`` runs an option. ``--cprofile`` also runs each run under cProfile and prints the top functions
 by own time (cProfile inflates many-call Python code such as HAEA's; the shares
 above come from the timers, measured in a separate run). ``--dump DIR`` saves
@@ -296,6 +298,37 @@ def _print(row: dict) -> None:
     )
 
 
+def batch_run(protocol: str, joints: int, overrides: dict, seed: int, runs: int, cell_index: int = 0,
+              precision: str = "float64") -> dict:
+    """Runs 0 .. runs-1 of the cell trained together (``motionlearn.batched``, one engine): CPU and
+    wall time, the engine's lane use and CPU per update (training is 93-99 % of an nn run, so
+    CPU / updates is an upper bound of the kernel's cost per update), the runs' main metrics."""
+    from motionlearn.batched import execute_runs
+
+    extra = {} if precision == "float64" else {"network.precision": precision}
+    spec, cells = _spec_cells(protocol, joints, {**overrides, **extra}, seed)
+    spec = spec.model_copy(update={"runs": runs})
+    stats: dict = {}
+    w0, c0 = time.perf_counter(), time.process_time()
+    results = execute_runs(spec, cell_index, range(runs), cells=cells, stats=stats)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    cell = cells[cell_index]
+    row = {
+        "protocol": protocol, "cell": cell.label, "joints": cell.config.robot.joints,
+        "hidden": list(cell.config.network.hidden), "precision": precision, "runs": runs, "wall_s": wall, "cpu_s": cpu,
+        **stats, "lane_use": stats["engine_updates"] / max(stats["engine_steps"] * stats["engine_lanes"], 1),
+        "cpu_ns_per_update": 1e9 * cpu / max(stats["engine_updates"], 1),
+        "DT_m": [results[r].metrics["DT_m"] for r in sorted(results)],
+        "TS_Total": [results[r].metrics["TS_Total"] for r in sorted(results)],
+        "load_average_1min": os.getloadavg()[0],
+    }  # fmt: skip
+    print(f"{protocol:<15}{row['joints']:>2} DOF {str(row['hidden']):<9} {runs} runs together: wall {wall:7.1f} s  "
+          f"cpu {cpu:7.1f} s | {stats['engine_updates']:,} updates in {stats['engine_lanes']} lanes, lane use "
+          f"{row['lane_use']:.1%}, {row['cpu_ns_per_update']:.0f} ns CPU per update; load {row['load_average_1min']:.1f}",
+          flush=True)  # fmt: skip
+    return row
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(prog="python -m bench.profile_study", description=__doc__.split("\n\n")[0])
     parser.add_argument("--joints", type=int, nargs="+", default=[2, 3])
@@ -305,12 +338,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--run", type=int, default=0)
     parser.add_argument("--kernel", default="auto", choices=nn.KERNELS,
-                        help="faithful float64 kernel (same numbers; scalar = before the SIMD work)")
+                        help="compiled path (same float64 numbers; scalar: one lane)")
     parser.add_argument("--precision", default="float64", choices=nn.PRECISIONS)
     parser.add_argument("--cprofile", action="store_true", help="also run each under cProfile, print the top functions")
     parser.add_argument("--cprofile-only", action="store_true", help="only the cProfile run (no timed run)")
     parser.add_argument("--dump", type=Path, default=None, help="save every run's train-call log in this directory")
     parser.add_argument("--json", type=Path, default=None, help="write the rows to this JSON file")
+    parser.add_argument("--batch", type=int, default=0, metavar="R",
+                        help="instead: runs 0..R-1 of each cell trained together (one engine): lane use, ns/update")
     args = parser.parse_args(argv)
     overrides = parse_set_args(args.overrides)
     rows = []
@@ -319,12 +354,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
             (j, 0) for j in args.joints
         ]
         for joints, cell_index in todo:
-            if not args.cprofile_only:
+            if args.batch:
+                rows.append(batch_run(name, joints, overrides, args.seed, args.batch, cell_index, args.precision))
+            elif not args.cprofile_only:
                 row = profile_run(name, joints, overrides, args.seed, args.run, args.dump, cell_index, args.kernel,
                                   args.precision)  # fmt: skip
                 rows.append(row)
                 _print(row)
-            if args.cprofile or args.cprofile_only:
+            if (args.cprofile or args.cprofile_only) and not args.batch:
                 print(cprofile_run(name, joints, overrides, args.seed, args.run, cell_index=cell_index,
                                    kernel=args.kernel, precision=args.precision), flush=True)  # fmt: skip
             if args.json:

@@ -213,7 +213,7 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
     repeats = 3 if quick else 7
     rows = [bench_hidden(h, epochs, reference_epochs, repeats) for h in ((6, 6), (8, 8), (10, 10))]
     single = [bench_hidden(h, epochs, 0, repeats, joints=1, with_reference=False) for h in ((6, 6), (8, 8), (10, 10))]
-    full = [full_lanes(h, epochs, repeats) for h in ((6, 6), (8, 8), (10, 10))]
+    full = [full_lanes(h, epochs, repeats) for h in (((8, 8),) if quick else ((6, 6), (8, 8), (10, 10)))]
     peak = matmul_peak_gflops(1000 if quick else 2000)
     for row in full:
         exps = EXP_FLOPS * sum(row["hidden"])

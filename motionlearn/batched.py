@@ -103,7 +103,9 @@ def execute_runs(
     for one run (a run resumed from a checkpoint trains beside fresh ones). An exception in a run
     is raised here once every other run has finished; with ``errors`` given it is put there
     instead (run index -> exception) and the other runs' results are returned. ``stats`` (if
-    given) receives ``engine_calls``: the train calls that went through the shared engine.
+    given) receives ``engine_calls``: the train calls that went through the shared engine, and
+    its ``engine_lanes``, ``engine_steps`` (kernel steps) and ``engine_updates`` (pattern updates:
+    lane use = updates / (steps x lanes)).
     """
     cells = cells if cells is not None else plan(spec)
     cfg = cells[cell_index].config
@@ -140,6 +142,8 @@ def execute_runs(
             thread.join()
     if stats is not None:
         stats["engine_calls"] = shared.calls
+        stats["engine_lanes"] = shared.engine.W
+        stats["engine_steps"], stats["engine_updates"] = (int(v) for v in shared.engine.steps)
     if errors is not None:
         errors.update(failed)
     elif failed:

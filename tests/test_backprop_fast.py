@@ -196,7 +196,11 @@ def test_engine_equals_train_call_by_call(config, path):
     precision = config.pop("precision", "float64")
     spec = with_precision(NetworkSpec(max_iterations=150, error_limit=2e-3, learning_rate=0.1, **config), precision)
     mine, theirs = _calls(spec, 9), _calls(spec, 9)
-    reports = bp.TrainingEngine(spec, 3, kernel=path).train_many(mine)
+    engine = bp.TrainingEngine(spec, 3, kernel=path)
+    reports = engine.train_many(mine)
+    if engine.supported:  # every pattern update of every job is one used lane of one kernel step
+        assert engine.steps[1] == sum(int(r.epochs.sum()) * len(i) for r, (_, i, _, _) in zip(reports, theirs))
+        assert 0 < engine.lane_use <= 1
     ref_kernel = "scalar" if precision == "float64" else path
     for (state, *_), (ref, inputs, upstream, targets), got in zip(mine, theirs, reports):
         want = bp.train(ref, inputs, upstream, targets, spec, kernel=ref_kernel)

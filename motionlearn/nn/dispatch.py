@@ -114,7 +114,7 @@ def _train_lanes(state, inputs, U, targets, spec, args, dtype, fused, W, flush) 
         np.full(joints, n, np.int64), np.arange(joints, dtype=np.int64), 0, NIN, h1, h2, lr, mom,
         spec.update_order == "library", float(spec.error_limit), int(spec.max_iterations), inv_s2,
         np.full(W, -1, np.int64), np.zeros(W, np.int64), np.zeros(W, np.int64), TOT, XL, TL,
-        report.epochs, report.error, report.converged, np.zeros(joints, np.int64), True,
+        report.epochs, report.error, report.converged, np.zeros(joints, np.int64), True, np.zeros(2, np.int64),
     )  # fmt: skip
     for k in range(joints):
         unpack_joint(state, k, JP[k], JV[k], NIN)

@@ -36,7 +36,7 @@ class TrainingEngine:
         self.kernel = kernel
         self.path = kernel_path(kernel)
         self.dtype, self.fused = precision_of(spec)
-        self.W = int(lanes) if lanes else self.path.lanes(self.dtype)
+        self.W = int(lanes) if lanes else self.path.engine_lanes(self.dtype)
         self.flush = self.path.flush(self.dtype)
         self.hidden = tuple(int(h) for h in spec.hidden)
         self.in_features = joint_inputs(self.joints, spec.structure)
@@ -55,6 +55,12 @@ class TrainingEngine:
         self._calls: dict[int, dict] = {}
         self._next_ticket = 0
         self._done: list[tuple[int, TrainReport]] = []
+        self.steps = np.zeros(2, np.int64)  # kernel steps, lanes used in them (``lane_use``)
+
+    @property
+    def lane_use(self) -> float:
+        """Share of the lanes that held a job, over every kernel step so far (1.0: always full)."""
+        return float(self.steps[1] / (self.steps[0] * self.W)) if self.steps[0] else float("nan")
 
     def _reset_jobs(self) -> None:
         self.JP = np.zeros(0, self.dtype)
@@ -152,6 +158,7 @@ class TrainingEngine:
                 spec.update_order == "library", float(spec.error_limit), int(spec.max_iterations),
                 dt(1.0 / (float(spec.sigma) * float(spec.sigma))), self.lane_job, self.lane_p, self.lane_epochs,
                 self.TOT, self.XL, self.TL, self.job_epochs, self.job_error, self.job_converged, finished, False,
+                self.steps,
             )  # fmt: skip
             for job in finished[:count]:
                 ticket, k = self.job_call[job]

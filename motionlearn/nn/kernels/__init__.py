@@ -43,18 +43,25 @@ class KernelPath:
     name: str
     lanes64: int
     lanes32: int
+    engine64: int  # float64 lanes of TrainingEngine, which has many jobs to fill them with
 
     def lanes(self, dtype) -> int:
+        """Lanes for one call's joints (3 joints: 4 lanes leave one idle, 8 would leave five)."""
         return self.lanes64 if np.dtype(dtype) == np.float64 else self.lanes32
+
+    def engine_lanes(self, dtype) -> int:
+        """Lanes for TrainingEngine (docs/benchmarks.md: 8 x float64 steps 1.14x faster per
+        update than 4 on the x86 path with every lane busy; 12 slower, 16 no faster)."""
+        return self.engine64 if np.dtype(dtype) == np.float64 else self.lanes32
 
     def flush(self, dtype) -> bool:
         return flushes(dtype, self.name)
 
 
 _PATHS = {
-    "x86": KernelPath("x86", 4, 8),  # 256-bit (512-bit vectors measured slower where AVX-512 exists)
-    "generic": KernelPath("generic", 2, 4),
-    "scalar": KernelPath("scalar", 1, 1),
+    "x86": KernelPath("x86", 4, 8, 8),  # 256-bit registers (engine: two per operation)
+    "generic": KernelPath("generic", 2, 4, 2),
+    "scalar": KernelPath("scalar", 1, 1, 1),
 }
 
 

@@ -121,9 +121,10 @@ def make_lanes(W: int, DT, FUSED: bool, H1: int, H2: int, FLUSH: bool, NINC: int
     @njit(cache=True, nogil=True)
     def lanes(PL, VL, JP, JV, XJ, TJ, job_row, job_n, queue, head, NIN_rt, h1_rt, h2_rt, lr, mom, library,
               error_limit, max_epochs, inv_s2, lane_job, lane_p, lane_epochs, TOT, XL, TL,
-              job_epochs, job_error, job_converged, finished, drain):  # fmt: skip
+              job_epochs, job_error, job_converged, finished, drain, steps):  # fmt: skip
         """Train the lanes' jobs, refilling lanes from ``queue[head:]``, until a job stops (then
-        refill and return) or, with ``drain``, until no job is left.
+        refill and return) or, with ``drain``, until no job is left. ``steps[0]`` counts the
+        kernel's pattern steps, ``steps[1]`` the lanes a job used in them (lane use = [1] / ([0] W)).
 
         Job j: its padded parameters and velocity at JP/JV[j * S : (j + 1) * S] (S = the joint
         size for NIN inputs), its set at rows job_row[j] ... of XJ ([row, NIN]) and TJ. Returns
@@ -159,9 +160,11 @@ def make_lanes(W: int, DT, FUSED: bool, H1: int, H2: int, FLUSH: bool, NINC: int
                 return head, count
             stopped = count
             while count == stopped:  # run until a job stops
+                steps[0] += 1
                 for lane in range(W):  # this step's pattern of every lane
                     job = lane_job[lane]
                     if job >= 0:
+                        steps[1] += 1
                         row = job_row[job] + lane_p[lane]
                         for c in range(NIN):
                             XL[c * W + lane] = XJ[row * NIN + c]
