@@ -363,9 +363,11 @@ def reproduce(
                                                  help="bearer token, if the server requires one")] = None,
     local: Annotated[bool, typer.Option("--local", help="run on this machine's process pool instead of a service "
                                         "(motionlearn run's runner; nothing stored, so not resumable)")] = False,
-    batch_runs: Annotated[int, typer.Option("--batch-runs", min=0, help="runs of a cell trained together in one "
-                                            "process (same results; 0: runs / processes): --local's pool, or the "
-                                            "embedded service's worker; a --server's worker has its own")] = 1,
+    batch_runs: Annotated[Optional[int], typer.Option("--batch-runs", min=0, show_default=False,
+                                                      help="runs of a cell trained together in one process (same "
+                                                      "results; 0, the default: runs / processes; 1: one run a "
+                                                      "process): --local's pool, or the embedded service's worker; "
+                                                      "a --server's worker has its own")] = None,
     batch: Annotated[Optional[int], typer.Option("--batch", min=0, hidden=True)] = None,
 ) -> None:
     """Run the whole source study (every protocol of MODEL.md section 5) and write OUT/REPORT.md.
@@ -399,9 +401,11 @@ def reproduce(
         fail(str(exc), 2)
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
-    if batch != 1 and server:
+    if batch is not None and server:
         fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
              "MOTIONLEARN_BATCH_RUNS says", 2)
+    if batch is None:  # batches by default (the networks' lanes full, docs/benchmarks.md); a server batches as it says
+        batch = 1 if server else 0
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     total = sum(planned_runs(s) for s in specs)
