@@ -19,14 +19,10 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from pydantic import ValidationError
 from typer.core import TyperOption
 
-from motionlearn.experiment import plan, plan_warnings
 from motionlearn.glossary import describe, legend_lines
-from motionlearn.protocols.registry import PROTOCOLS, get_protocol, load_plugins
-from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, spec_document
-from motionlearn.speckeys import key_lines
+from motionlearn.plugins import load_plugins
 from motionlearn.text import printable
 
 HELP = "Simulated planar robot arms learning to reach targets: run protocols locally or as a service."
@@ -90,6 +86,12 @@ def renamed(value, old_value, old: str, new: str):
 def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional[int] = None,
                sets: list[str] = (), name: str | None = None, sweeps: list[str] = ()):
     """The validated ExperimentSpec for a protocol name or spec file plus CLI options; exits 2 naming the field."""
+    # start-up time (here and in the commands below): `motionlearn --help` loads neither pydantic nor the protocols
+    from pydantic import ValidationError
+
+    from motionlearn.experiment import plan
+    from motionlearn.spec import ExperimentSpec, SpecError, spec_document
+
     try:
         spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets,
                                                            name=name, sweeps=sweeps))
@@ -104,6 +106,8 @@ def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional
 
 def confirm_plan(spec, yes: bool) -> None:
     """Print ``plan_warnings`` before any work; on a terminal, ask to go on unless ``--yes``."""
+    from motionlearn.experiment import plan_warnings  # start-up time, as in build_spec
+
     notes = plan_warnings(spec)
     for note in notes:
         typer.echo(f"warning: {printable(note)}", err=True)
@@ -187,6 +191,8 @@ def results_document(outcome) -> dict:
 
 
 def write_outputs(outcome, document: dict, out: Path) -> list[str]:
+    from motionlearn.protocols.registry import get_protocol  # start-up time, as in build_spec
+
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(document, indent=1))
     protocol = get_protocol(outcome.spec.protocol)
@@ -203,6 +209,8 @@ def protocol_document(p) -> dict:
 
 def protocols(as_json: bool = typer.Option(False, "--json", help="print the protocols as JSON, metrics defined")) -> None:
     """List the protocols with their cells and metrics (each metric's meaning and unit below the table)."""
+    from motionlearn.protocols.registry import PROTOCOLS  # start-up time, as in build_spec
+
     if as_json:
         typer.echo(json.dumps([protocol_document(p) for p in PROTOCOLS.values()], indent=1))
         return
@@ -229,6 +237,10 @@ def schema(
     keys: bool = typer.Option(False, "--keys", help="one line per --set key: type, default, limits"),
 ) -> None:
     """Print the JSON Schema of an experiment spec, of the run config (--config), or the --set keys (--keys)."""
+    # start-up time, as in build_spec
+    from motionlearn.spec import ExperimentSpec, RunConfig
+    from motionlearn.speckeys import key_lines
+
     if keys:
         typer.echo("\n".join(key_lines()))
         return

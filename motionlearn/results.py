@@ -1,15 +1,16 @@
 """What a run returns and what an experiment is made of: ``RunResult``, ``Cell``, the progress callback.
 
-Plain data, importing nothing of the protocols: the store, the API, the report and
-the protocols all share these types without loading one another.
+Plain data, importing nothing (not even the spec model): the store, the API, the
+report and the protocols all share these types without loading one another.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
-from motionlearn.spec import RunConfig
+if TYPE_CHECKING:
+    from motionlearn.spec import RunConfig
 
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
 """progress(done, total, info): called by long runs (targets trained, queue length...)."""

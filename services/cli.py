@@ -24,22 +24,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Iterator, Optional
 
 import typer
-from pydantic import ValidationError
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
-from rich.text import Text
 
 from motionlearn import cli as local_cli
-from motionlearn.experiment import plan
-from motionlearn.spec import ExperimentSpec, SpecError, parse_set_args, spec_document
 from motionlearn.tables import console, summary_table
 from motionlearn.text import printable
 from services.reproduce import reproduce
-from services.settings import DEFAULT_URL, Settings
 
 if TYPE_CHECKING:
     from services.client import Client
+    from services.settings import Settings
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+"""= services.settings.DEFAULT_URL (not imported: `motionlearn --help` loads no pydantic; a test compares)."""
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 FOLLOW_WAIT_SECONDS = 30.0
@@ -72,15 +68,23 @@ def _fail(message: str, code: int = 1) -> None:
 
 def _text(value: Any, *, lines: bool = False):
     """Stored text (names, errors, ids from the server) as a Rich Text: no markup, no control character."""
+    from rich.text import Text  # start-up time: rich once something is printed
+
     return Text(printable("" if value is None else value, lines=lines))
 
 
 def _err():
+    from rich.console import Console  # start-up time, as in _text
+
     return Console(stderr=True, soft_wrap=True)
 
 
 def _settings(**overrides: Any) -> Settings:
     """Settings from the environment (MOTIONLEARN_*), with the options that were given on top."""
+    from pydantic import ValidationError  # start-up time: pydantic only once a command runs
+
+    from services.settings import Settings
+
     try:
         return Settings(**{k: v for k, v in overrides.items() if v is not None})
     except ValidationError as exc:
@@ -324,6 +328,8 @@ def _client(server: str, token: str | None) -> Iterator[Client]:
 def _spec_document(spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str],
                    name: str | None, sweeps: list[str] = ()) -> dict[str, Any]:
     """The POST /experiments body (the server validates it)."""
+    from motionlearn.spec import SpecError, spec_document  # start-up time, as in _settings
+
     try:
         return spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name, sweeps=sweeps)
     except SpecError as exc:
@@ -334,6 +340,10 @@ def _warn_before_submit(document: dict[str, Any], yes: bool) -> None:
     """The local plan's warnings (``motionlearn.experiment.plan_warnings``) before the server does any work.
 
     A spec this process cannot plan (a plug-in only the server has) is left to the server to judge."""
+    # start-up time, as in _settings
+    from motionlearn.experiment import plan
+    from motionlearn.spec import ExperimentSpec, SpecError
+
     try:
         spec = ExperimentSpec.model_validate(document)
         plan(spec)
@@ -359,6 +369,8 @@ def follow(client: Client, experiment_id: str) -> dict[str, Any]:
     err = _err()
     info, etag = client.experiment(experiment_id)
     last, last_runs, last_time = None, None, 0.0
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # as in _text
+
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, disable=not err.is_terminal) as bar:
         task = bar.add_task("", total=info["progress"]["runs_total"])
@@ -436,6 +448,9 @@ def status(
     if as_json:
         typer.echo(json.dumps(info, indent=1))
         return
+    from rich.console import Console  # start-up time, as in _text
+    from rich.table import Table
+
     grid = Table.grid(padding=(0, 2))
     spec = info["spec"]
     for key, value in (
@@ -468,6 +483,9 @@ def list_(
         typer.echo(json.dumps(page, indent=1))
         return
     shown = f"{offset + 1}-{offset + len(page['items'])}" if page["items"] else "none"
+    from rich.console import Console  # start-up time, as in _text
+    from rich.table import Table
+
     table = Table(title=f"experiments ({shown} of {page['total']})")
     for column in ("id", "name", "protocol", "status", "runs", "created"):
         table.add_column(column, no_wrap=column == "id")
@@ -553,7 +571,8 @@ def demo(
     """
     import hashlib
 
-    from services.serve_process import ServeError, serve_process  # start-up time: httpx
+    from motionlearn.spec import SpecError, parse_set_args  # start-up time: pydantic, httpx
+    from services.serve_process import ServeError, serve_process
 
     settings = _settings(data_dir=data_dir)
     try:

@@ -40,19 +40,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 
 import typer
-from pydantic import ValidationError
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
 from motionlearn.cli import renamed
-from motionlearn.experiment import plan
-from motionlearn.protocols.registry import PROTOCOLS
-from motionlearn.report import ExperimentEntry, environment, make_entry, write_report
 from motionlearn.results import RunResult
-from motionlearn.runner import run_experiment
-from motionlearn.spec import ExperimentSpec, SpecError, parse_set_args
 
 if TYPE_CHECKING:
+    from motionlearn.report import ExperimentEntry
+    from motionlearn.spec import ExperimentSpec
     from services.client import Client
 
 TERMINAL = ("succeeded", "failed", "cancelled")
@@ -84,6 +78,8 @@ def split_extra(extra: list[str] | None) -> tuple[list[str], list[str]]:
 
 def selected_protocols(names: list[str]) -> list[str]:
     """Protocol names in the table's order (``PROTOCOLS``' order); all of them when none is named."""
+    from motionlearn.protocols.registry import PROTOCOLS  # start-up time: the protocols once the study runs
+
     wanted = [n.strip() for name in names for n in name.split(",") if n.strip()]
     unknown = [n for n in wanted if n not in PROTOCOLS]
     if unknown:
@@ -96,6 +92,13 @@ def selected_protocols(names: list[str]) -> list[str]:
 
 def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str, Any]) -> list[ExperimentSpec]:
     """One validated spec per protocol (every cell planned here, so a bad --set fails before anything runs)."""
+    # start-up time: pydantic and the protocols once the study runs
+    from pydantic import ValidationError
+
+    from motionlearn.experiment import plan
+    from motionlearn.protocols.registry import PROTOCOLS
+    from motionlearn.spec import ExperimentSpec, SpecError
+
     specs = []
     for name in protocols:
         document = {"protocol": name, "runs": 1 if PROTOCOLS[name].deterministic else runs, "seed": seed,
@@ -119,6 +122,8 @@ def idempotency_key(spec: ExperimentSpec, retry: int = 0) -> str:
 
 
 def planned_runs(spec: ExperimentSpec) -> int:
+    from motionlearn.experiment import plan  # start-up time, as above
+
     return len(plan(spec)) * spec.runs
 
 
@@ -202,6 +207,8 @@ def download_artifact(client: Client, run_id: str, name: str, meta: dict[str, An
 
 def fetch_entry(client: Client, spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> ExperimentEntry:
     """Every succeeded run of the experiment as a RunResult (artifacts included), summarized here."""
+    from motionlearn.report import make_entry  # start-up time: the report once the study runs
+
     results: dict[tuple[int, int], RunResult] = {}
     seconds: dict[tuple[int, int], float] = {}
     for run in client.runs(info["id"]):
@@ -251,6 +258,10 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
     queued), not when it ends: the cores its last runs leave free take the next one's runs instead of
     idling until the slowest run ends. So the walls of neighbouring experiments overlap a little.
     """
+    # start-up time: rich's progress bar once the study runs
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn,
+                               TimeElapsedColumn)
+
     totals = [planned_runs(s) for s in specs]
     finished: list[tuple[ExperimentSpec, dict, bool]] = []
     ahead: dict[int, tuple[dict, bool]] = {}   # experiments submitted before their turn
@@ -298,6 +309,10 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
 def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: int,
                       out: Callable[[str], None] = print) -> list[ExperimentEntry]:
     """Each experiment on this machine's process pool (``runner.run_experiment``), in turn."""
+    # start-up time: the pool and the report once the study runs
+    from motionlearn.report import make_entry
+    from motionlearn.runner import run_experiment
+
     entries = []
     for i, spec in enumerate(specs):
         head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
@@ -374,8 +389,12 @@ def reproduce(
 
     Re-running the same command reuses the experiments already finished or running instead of computing them again.
     """
-    import httpx  # start-up time: the HTTP client only when the study runs
+    # start-up time: the HTTP client, the report, rich and pydantic only when the study runs
+    import httpx
+    from rich.console import Console
 
+    from motionlearn.report import environment, write_report
+    from motionlearn.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
     err = Console(stderr=True, soft_wrap=True)

@@ -38,3 +38,27 @@ def test_help_shows_one_name_per_idea():
         text = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"}).stdout
         assert "--num-cpus" in text and "--batch-runs" in text, command
         assert "--workers" not in text and "--batch " not in text and "--batch\n" not in text, command
+
+
+def test_the_command_starts_without_pydantic_the_protocols_or_the_service_libraries():
+    """`motionlearn --help` stays fast: its modules defer the heavy ones to the commands that need them."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = ("import json, sys\nimport services.cli, motionlearn.cli\n"
+            "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules} & {'pydantic', 'numpy', 'torch', "
+            "'numba', 'ray', 'fastapi', 'sqlalchemy', 'httpx', 'uvicorn'}"
+            " | {m for m in sys.modules if m.startswith('motionlearn.protocols')})))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=120,
+                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "HOME": str(Path.home())})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_clients_default_url_is_the_settings_one():
+    from services.cli import DEFAULT_URL
+    from services.settings import DEFAULT_URL as SETTINGS_URL, Settings
+
+    assert DEFAULT_URL == SETTINGS_URL == Settings.model_fields["url"].default

@@ -268,8 +268,6 @@ def test_get_422_names_the_field(env, query, field):
 
 
 def test_a_search_too_large_for_one_request_is_refused(env, monkeypatch):
-    from services.api.routes import trajectories
-
     monkeypatch.setattr(env["settings"], "max_search_evaluations", 100)  # the limit is a Settings field
     res = post(env, env["haea_run"], {"target": [100.0, 0.0]})
     assert res.status_code == 422 and res.json()["detail"][0]["field"] == "solver"
