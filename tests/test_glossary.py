@@ -7,7 +7,10 @@ from motionlearn.protocols import PROTOCOLS
 
 
 def test_every_protocol_metric_is_defined():
-    missing = {name: [m for m in p.metrics if m not in glossary.GLOSSARY] for name, p in PROTOCOLS.items()}
+    # the study's protocols: plug-ins (family "other", e.g. tests/worker_protocols.py, registered when another
+    # test file imports them) bring their own metrics
+    missing = {name: [m for m in p.metrics if m not in glossary.GLOSSARY] for name, p in PROTOCOLS.items()
+               if p.family != "other"}
     assert not {k: v for k, v in missing.items() if v}, missing
 
 
