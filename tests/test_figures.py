@@ -16,7 +16,7 @@ from motionlearn import glossary
 from motionlearn.figures import cell_name
 from motionlearn.plotting import plant_text
 from motionlearn.protocols import PROTOCOLS
-from motionlearn.protocols.base import execute_run, plan, summarize
+from motionlearn.experiment import execute_run, plan, summarize
 from motionlearn.spec import ExperimentSpec, Plant
 
 TINY = {

@@ -31,11 +31,7 @@ SERVICE_ONLY = ("fastapi", "starlette", "uvicorn", "sqlalchemy", "alembic", "ray
                 "services")
 """Top-level packages the science must never load: the web, the database, Ray, the service's settings and code."""
 
-ALLOWED_EDGES: dict[tuple[str, str], str] = {
-    ("motionlearn.protocols.base", "motionlearn.experiment"):
-        "TODO(kern, issue 12): the alias of plan/execute_run in protocols.base (its __getattr__) is kept while "
-        "motionlearn/batched.py imports them from there; delete both once it imports motionlearn.experiment",
-}
+ALLOWED_EDGES: dict[tuple[str, str], str] = {}
 """Import edges left out of the cycle check for now, each with its reason and who removes it."""
 
 UNEXPLAINED_LAZY_IMPORTS_ALLOWED: dict[str, str] = {}

@@ -105,19 +105,3 @@ class Protocol:
 
     def base_config(self) -> RunConfig:
         return apply_overrides(RunConfig(), self.defaults)
-
-
-_MOVED = {"plan", "execute_run", "summarize", "stat", "cell_overrides"}
-
-
-def __getattr__(name: str) -> Any:
-    """``plan``, ``execute_run``... moved to ``motionlearn.experiment``; this alias keeps old imports working.
-
-    TODO(kern, issue 12): motionlearn/batched.py still imports plan and execute_run from here; once it imports
-    motionlearn.experiment, delete this function and its allowance in tests/test_layers.py.
-    """
-    if name in _MOVED:
-        from motionlearn import experiment  # an alias only: the old import path of these functions
-
-        return getattr(experiment, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,7 +1,7 @@
 """The Ray side of the queue worker: connecting, the run task, and the progress board.
 
 A run executes as ONE Ray task (``run_task``) that is pure computation: it calls
-``motionlearn.protocols.base.execute_run`` and returns the ``RunResult`` to the
+``motionlearn.experiment.execute_run`` and returns the ``RunResult`` to the
 queue worker, which alone talks to the database.
 
 Progress and checkpoints leave a running task through a small actor, the
