@@ -50,8 +50,9 @@ class KernelPath:
         return self.lanes64 if np.dtype(dtype) == np.float64 else self.lanes32
 
     def engine_lanes(self, dtype) -> int:
-        """Lanes for TrainingEngine (docs/benchmarks.md: 8 x float64 steps 1.14x faster per
-        update than 4 on the x86 path with every lane busy; 12 slower, 16 no faster)."""
+        """Lanes for TrainingEngine. docs/benchmarks.md: on the x86 path 8 float64 lanes step
+        1.14x faster per update than 4 with every lane busy (12 slower, 16 no faster), but a
+        real 4-run batch was no faster on 8 (lanes half empty), so the engine keeps 4."""
         return self.engine64 if np.dtype(dtype) == np.float64 else self.lanes32
 
     def flush(self, dtype) -> bool:
@@ -59,7 +60,7 @@ class KernelPath:
 
 
 _PATHS = {
-    "x86": KernelPath("x86", 4, 8, 8),  # 256-bit registers (engine: two per operation)
+    "x86": KernelPath("x86", 4, 8, 4),  # 256-bit registers
     "generic": KernelPath("generic", 2, 4, 2),
     "scalar": KernelPath("scalar", 1, 1, 1),
 }
