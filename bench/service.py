@@ -109,7 +109,7 @@ def timed_experiment(http: httpx.Client, document: dict[str, Any]) -> tuple[floa
 
 def run_seconds(http: httpx.Client, experiment_id: str) -> float:
     """Mean wall time of one run inside its Ray task."""
-    runs = http.get(f"/experiments/{experiment_id}/runs").json()
+    runs = http.get(f"/experiments/{experiment_id}/runs").json()["items"]
     return statistics.fmean(r["wall_seconds"] for r in runs)
 
 

@@ -12,37 +12,64 @@ Field paths (``robot.joints``, ``haea.population``...) are the keys of
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from types import UnionType
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from motionlearn.text import NO_CONTROL_PATTERN, control_error, did_you_mean
 
 MAX_JOINTS = 8
 MAX_BITS = 16
+MAX_SEED = 2**53 - 1
+"""Seeds are I-JSON integers (RFC 7493): a double holds them exactly, so no client rounds a seed."""
 
 
-def _is_tuple(annotation: Any) -> bool:
-    """The annotation is a tuple type (``tuple[...]``, possibly in ``X | None``)."""
-    if get_origin(annotation) is tuple or annotation is tuple:
-        return True
-    return get_origin(annotation) in (Union, UnionType) and any(_is_tuple(a) for a in get_args(annotation))
+def scalar_problem(annotation: Any, value: Any) -> tuple[str, str] | None:
+    """(error type, message) when ``value`` is a JSON boolean or string where ``annotation`` wants a number, or
+    something else where it wants a boolean (recursing into tuples, lists and ``X | None``); else None. An
+    integral float (``2.0``) stays an integer, as in JSON Schema; pydantic does the rest of the checking."""
+    origin, args = get_origin(annotation), get_args(annotation)
+    if origin is Annotated:
+        return scalar_problem(args[0], value)
+    if origin in (Union, UnionType):
+        if value is None and type(None) in args:
+            return None
+        problems = [scalar_problem(a, value) for a in args if a is not type(None)]
+        return problems[0] if problems and all(problems) else None
+    if origin in (tuple, list) and isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            if origin is list or (len(args) == 2 and args[1] is Ellipsis):
+                element = args[0] if args else None
+            else:
+                element = args[i] if i < len(args) else None
+            problem = None if element is None else scalar_problem(element, item)
+            if problem:
+                return problem
+        return None
+    if annotation is bool and not isinstance(value, bool):
+        return "bool_type", "Input should be a valid boolean (true or false)"
+    if annotation in (int, float) and isinstance(value, (bool, str)):
+        kind, what = ("int_type", "integer") if annotation is int else ("float_type", "number")
+        return kind, f"Input should be a valid {what}, not a {'boolean' if isinstance(value, bool) else 'string'}"
+    return None
 
 
 class Frozen(BaseModel):
-    """Immutable, strict about unknown fields (a typo is an error, never ignored) and about types: an integer
-    is an integer (``true``, ``2.0`` or ``"2"`` is refused), a number is no boolean, a boolean no 0/1."""
+    """Immutable, strict about unknown fields (a typo is an error, never ignored) and about JSON types: a boolean
+    or a string is no number (``"runs": true`` and ``"runs": "2"`` are refused), a number no boolean."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
     @field_validator("*", mode="before")
     @classmethod
-    def _arrays_as_tuples(cls, value: Any, info: ValidationInfo) -> Any:
-        # JSON has arrays only: strict validation takes a tuple field's list as the tuple it denotes
-        if isinstance(value, list) and _is_tuple(cls.model_fields[info.field_name].annotation):
-            return tuple(value)
+    def _json_types(cls, value: Any, info: ValidationInfo) -> Any:
+        problem = scalar_problem(cls.model_fields[info.field_name].annotation, value)
+        if problem:
+            raise PydanticCustomError(*problem)
         return value
 
 
@@ -111,6 +138,8 @@ class SimSpec(Frozen):
     @model_validator(mode="after")
     def _check_steps(self) -> SimSpec:
         steps = self.t / self.dt
+        if not math.isfinite(steps):   # a dt of 5e-324: no number of steps (round() would raise)
+            raise ValueError(f"sim.t / sim.dt = {steps} steps exceeds the limit 100000")
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(f"sim.t / sim.dt = {steps} must be a whole number of steps")
         if round(steps) > 100_000:
@@ -219,7 +248,7 @@ class ExperimentSpec(Frozen):
 
     protocol: str = Field(description="a protocol name (GET /protocols); checked when the experiment is planned")
     runs: int = Field(30, ge=1, le=1000)
-    seed: int = Field(0, ge=0, lt=2**63)
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="0 ... 2^53 - 1: an integer every JSON reader reads exactly")
     set: dict[str, Any] = Field(
         default_factory=dict, description="field path -> value, applied to every cell (like --set)"
     )

@@ -137,7 +137,7 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
     import uvicorn  # start-up time: the server only when one is run
 
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
-                            timeout_graceful_shutdown=5)
+                            timeout_graceful_shutdown=5, timeout_keep_alive=settings.keep_alive_seconds)
     # uvicorn shuts down on SIGINT/SIGTERM, then raises the signal again; SIGTERM's default action would end
     # the process there, skipping the worker's stop: make both an exception
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
@@ -496,6 +496,40 @@ def list_(
     Console().print(table)
 
 
+def runs_(
+    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    status_: Annotated[Optional[str], typer.Option("--status", help="only runs of this status", show_default=False)] = None,
+    cell: Annotated[Optional[int], typer.Option("--cell", min=0, help="only this cell's runs", show_default=False)] = None,
+    limit: Annotated[int, typer.Option("--limit", min=1, max=1000, help="runs per page")] = 50,
+    cursor: Annotated[Optional[str], typer.Option("--cursor", help="the page after this cursor (printed under "
+                                                  "the previous page)", show_default=False)] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the page's JSON document")] = False,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """An experiment's runs, a page at a time (cell, run, status, attempt, owner, wall time)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    with _client(server, token) as client:
+        page = client.runs_page(experiment_id, status=status_, cell=cell, limit=limit, cursor=cursor)
+    if as_json:
+        typer.echo(json.dumps(page, indent=1))
+        return
+    table = Table(title=_text(f"runs of {experiment_id}" + (f" after {cursor}" if cursor else "")))
+    for column in ("id", "cell", "run", "status", "attempt", "owner", "seconds"):
+        table.add_column(column, no_wrap=column == "id", justify="right" if column in ("cell", "run", "attempt",
+                                                                                         "seconds") else "left")
+    for run in page["items"]:
+        seconds = "-" if run["wall_seconds"] is None else f"{run['wall_seconds']:.1f}"
+        table.add_row(*(_text(v) for v in (run["id"], run["cell_index"], run["run_index"], run["status"],
+                                           f"{run['attempt']}/{run['max_attempts']}", run["owner"] or "-", seconds)))
+    Console().print(table)
+    if page["next_cursor"]:
+        _err().print(_text(f"more: motionlearn runs {experiment_id} --cursor {page['next_cursor']}"
+                           + (f" --limit {limit}" if limit != 50 else "")), highlight=False)
+
+
 def results(
     experiment_id: Annotated[str, typer.Argument(help="experiment id")],
     format_: Annotated[str, typer.Option("--format", help="table, json or csv")] = "table",
@@ -604,7 +638,7 @@ def demo(
 def register(app: typer.Typer) -> None:
     """Add the service commands to a Typer app (``main``'s, which holds the local ones too)."""
     for name, fn in (("demo", demo), ("serve", serve), ("api", api), ("worker", worker), ("submit", submit), ("status", status),
-                     ("list", list_), ("results", results), ("weights", weights), ("cancel", cancel)):
+                     ("list", list_), ("runs", runs_), ("results", results), ("weights", weights), ("cancel", cancel)):
         app.command(name)(fn)
     app.command("reproduce")(reproduce)
     db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)

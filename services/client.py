@@ -13,6 +13,8 @@ import httpx
 DEFAULT_URL = "http://127.0.0.1:8000"
 URL_ENV = "MOTIONLEARN_URL"
 TOKEN_ENV = "MOTIONLEARN_API_TOKEN"
+KEEPALIVE_SECONDS = 10.0
+"""How long the client keeps an idle connection: less than the server's keep-alive (Settings.keep_alive_seconds)."""
 
 
 class ApiError(Exception):
@@ -51,9 +53,24 @@ class Client:
             base_url=self.url,
             headers=headers,
             timeout=timeout,
-            # retries of failed connections only; a submit is safe to retry thanks to its Idempotency-Key
+            # an idle connection is dropped well before the server's keep-alive (30 s) would close it
+            limits=httpx.Limits(keepalive_expiry=KEEPALIVE_SECONDS),
+            # retries of failed connections; a kept-alive connection the server closed meanwhile: _send
             transport=transport or httpx.HTTPTransport(retries=2),
         )
+        self.http.send = self._send_retrying(self.http.send)  # type: ignore[method-assign]
+
+    @staticmethod
+    def _send_retrying(send):
+        """httpx's send, once more on a fresh connection when a kept-alive one turned out closed (the server's
+        keep-alive ended as the request left: RemoteProtocolError / ReadError before any answer). Every request
+        of this client is safe to repeat: reads, a submit with its Idempotency-Key, a cancel."""
+        def retrying(request: httpx.Request, **kwargs: Any) -> httpx.Response:
+            try:
+                return send(request, **kwargs)
+            except (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError):
+                return send(request, **kwargs)
+        return retrying
 
     def close(self) -> None:
         self.http.close()
@@ -111,10 +128,23 @@ class Client:
         return self._get(f"/experiments/{experiment_id}/results")
 
     def results_csv(self, experiment_id: str) -> str:
-        return self._check(self.http.get(f"/experiments/{experiment_id}/results", params={"format": "csv"})).text
+        return self._check(self.http.get(f"/experiments/{experiment_id}/results.csv")).text
 
-    def runs(self, experiment_id: str) -> list[dict[str, Any]]:
-        return self._get(f"/experiments/{experiment_id}/runs")
+    def runs_page(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,
+                  limit: int | None = None, cursor: str | None = None) -> dict[str, Any]:
+        """One page of GET /experiments/{id}/runs: ``{"items", "limit", "next", "next_cursor"}``."""
+        params = {k: v for k, v in (("status", status), ("cell", cell), ("limit", limit), ("cursor", cursor))
+                  if v is not None}
+        return self._get(f"/experiments/{experiment_id}/runs", params=params)
+
+    def runs(self, experiment_id: str, *, status: str | None = None, cell: int | None = None) -> list[dict[str, Any]]:
+        """Every run (following the pages' ``next`` links)."""
+        page = self.runs_page(experiment_id, status=status, cell=cell, limit=1000)
+        items = list(page["items"])
+        while page["next"]:
+            page = self._get(page["next"])
+            items += page["items"]
+        return items
 
     def run(self, run_id: str) -> dict[str, Any]:
         return self._get(f"/runs/{run_id}")

@@ -59,6 +59,15 @@ class Settings(BaseSettings):
     max_search_evaluations: int = Field(5_000_000, description="HAEA evaluations (population x (generations + 1)) "
                                         "of one interactive search (POST /runs/{id}/trajectory)")
 
+    # API (issue 14)
+    max_wait_seconds: float = Field(60.0, gt=0, le=60, description="longest long-poll of GET /experiments/{id}?wait= "
+                                                                   "(the OpenAPI document states it)")
+
+    keep_alive_seconds: float = Field(30.0, gt=0, description="an idle HTTP connection stays open this long (longer "
+                                                               "than the CLI client keeps one: 10 s)")
+    worker_nice: int = Field(10, ge=0, le=19, description="OS priority offset (nice) of the local Ray's worker "
+                                                        "processes: training yields the cores to the API; 0: off")
+
     # Ray
     ray_address: str | None = Field(None, validation_alias="RAY_ADDRESS")
     ray_num_cpus: int | None = None

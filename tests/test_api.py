@@ -229,7 +229,7 @@ def test_cancel_a_queued_experiment(api):
     body = response.json()
     assert body["status"] == "cancelled" and body["finished_at"] is not None
     assert body["progress"]["runs_cancelled"] == body["progress"]["runs_done"] == CELLS * 2
-    runs = api.http.get(f"/experiments/{experiment_id}/runs").json()
+    runs = api.http.get(f"/experiments/{experiment_id}/runs").json()["items"]
     assert len(runs) == CELLS * 2 and {r["status"] for r in runs} == {"cancelled"}
     assert api.store.claim_run("w", 30) is None  # nothing left to run
     assert api.http.post(f"/experiments/{experiment_id}/cancel").status_code == 200  # idempotent
@@ -287,7 +287,7 @@ def test_results_json_and_csv(api):
 
 def test_runs_and_weights(api):
     experiment_id = submit(api, spec(runs=1)).json()["id"]
-    runs = api.http.get(f"/experiments/{experiment_id}/runs").json()
+    runs = api.http.get(f"/experiments/{experiment_id}/runs").json()["items"]
     assert [(r["cell_index"], r["run_index"]) for r in runs] == [(c, 0) for c in range(CELLS)]
     first = runs[0]["id"]
     assert api.http.get(f"/runs/{first}").json()["status"] == "queued"
@@ -311,7 +311,7 @@ def test_runs_and_weights(api):
     assert api.http.get(f"/runs/{first}/weights", headers={"If-None-Match": f'"{digest}"'}).status_code == 304
     assert api.http.get(f"/runs/{first}/artifacts/other").status_code == 404
 
-    only_cancelled = api.http.get(f"/experiments/{experiment_id}/runs", params={"status": "cancelled"}).json()
+    only_cancelled = api.http.get(f"/experiments/{experiment_id}/runs", params={"status": "cancelled"}).json()["items"]
     assert only_cancelled == []
 
 

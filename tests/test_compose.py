@@ -724,7 +724,7 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
                     break
             assert info["status"] == "succeeded", json.dumps(info)[:2000] + "\n" + log_of("worker")
             served = http.get(f"/experiments/{experiment_id}/results").json()
-            owners = {r["owner"] for r in http.get(f"/experiments/{experiment_id}/runs").json()}
+            owners = {r["owner"] for r in http.get(f"/experiments/{experiment_id}/runs").json()["items"]}
         local_summary = run_experiment(ExperimentSpec(**spec), workers=1).summary
         expected = json.loads(json.dumps(finite(local_summary)))
         assert {k: v for k, v in served.items() if k not in ("experiment_id", "status", "complete")} == expected

@@ -350,7 +350,7 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
     assert page.input_value("#solver") == "networks"
     page.wait_for_function("document.querySelector('#log').innerText.includes('commands from the networks')")
     assert changes_over_time(page, "#arm-canvas") > 100
-    run = served.http.get(f"/experiments/{experiment_id}/runs").json()[0]
+    run = served.http.get(f"/experiments/{experiment_id}/runs").json()["items"][0]
     detail = served.http.get(f"/runs/{run['id']}").json()
     first = detail["records"]["tested"][0]
     # the window's movement is the endpoint's, which is the run's test of the networks

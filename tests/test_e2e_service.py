@@ -111,7 +111,7 @@ def test_served_results_equal_a_local_run(service, case):
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
     assert csv.text == summary_csv(local.summary)   # CSV keeps inf and nan
 
-    runs = service.http.get(f"/experiments/{experiment_id}/runs").json()
+    runs = service.http.get(f"/experiments/{experiment_id}/runs").json()["items"]
     assert sorted((r["cell_index"], r["run_index"]) for r in runs) == sorted(local.results)
     assert all(r["status"] == "succeeded" and r["attempt"] == 1 for r in runs)
     for run in runs:

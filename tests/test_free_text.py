@@ -84,9 +84,9 @@ def test_ordinary_names_are_kept_as_given(api):
 
 
 @pytest.mark.parametrize("body, field", [
-    ({"runs": True}, "runs"), ({"runs": 2.0}, "runs"), ({"runs": "2"}, "runs"), ({"seed": False}, "seed"),
+    ({"runs": True}, "runs"), ({"runs": 2.5}, "runs"), ({"runs": "2"}, "runs"), ({"seed": False}, "seed"),
     ({"seed": "7"}, "seed"), ({"set": {"robot.joints": True}}, "set.robot.joints"),
-    ({"set": {"haea.generations": 10.0}}, "set.haea.generations"), ({"set": {"sim.t": True}}, "set.sim.t"),
+    ({"set": {"haea.generations": "10"}}, "set.haea.generations"), ({"set": {"sim.t": True}}, "set.sim.t"),
     ({"set": {"network.hidden": [4, True]}}, "set.network.hidden"),
     ({"sweep": {"haea.bits": [4, False]}}, "sweep.haea.bits"), ({"name": 5}, "name"),
 ])
@@ -109,7 +109,7 @@ def test_integers_still_count_as_numbers(api):
 
 def test_trajectory_bodies_are_strict_too(api):
     run_id = "0" * 12 + "-c0-r0"   # well formed, unknown: the body is checked first
-    for body, field in (({"random": 1}, "random"), ({"frames": 10.0}, "frames"), ({"seed": True}, "seed"),
+    for body, field in (({"random": 1}, "random"), ({"frames": "10"}, "frames"), ({"seed": True}, "seed"),
                         ({"commands": [True, 1.0]}, "commands.0"), ({"target": ["1", 2]}, "target.0")):
         response = api.http.post(f"/runs/{run_id}/trajectory", json=body)
         assert response.status_code == 422, (body, response.text)

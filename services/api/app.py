@@ -26,6 +26,7 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from motionlearn.plugins import load_plugins
+from services.api import openapi
 from services.api.routes import dashboard, experiments, health, protocols, runs, trajectories
 from services.settings import Settings
 from services.store import open_store as open_store_at
@@ -74,7 +75,31 @@ async def _http_error(request: Request, exc: HTTPException) -> Response:
     if exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
         return JSONResponse({"detail": [{"loc": ["body"], "field": "", "msg": "the body is not UTF-8 JSON",
                                          "type": "json_invalid"}]}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
+    if exc.status_code == 405:
+        return _method_not_allowed(request)
     return await http_exception_handler(request, exc)
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """The methods of every route of this path (Starlette's 405 names those of the first route only: GET and
+    POST /runs/{id}/trajectory are two routes)."""
+    table = getattr(request.app.state, "route_methods", None)
+    if table is None:
+        table = request.app.state.route_methods = [(route.path_regex, route.methods)
+                                                   for route in openapi.api_routes(request.app)]
+    path = request.scope.get("path", "")
+    methods = {m for regex, route_methods in table if regex.match(path) for m in route_methods}
+    return sorted(methods - {"HEAD"})
+
+
+def _method_not_allowed(request: Request) -> Response:
+    """OPTIONS: 204 with ``Allow``; any other method a route of the path lacks: 405 with ``Allow``."""
+    allowed = allowed_methods(request)
+    allow = ", ".join([*allowed, "OPTIONS"])
+    if request.method == "OPTIONS":
+        return Response(status_code=status.HTTP_204_NO_CONTENT, headers={"Allow": allow})
+    return JSONResponse({"detail": f"method {request.method} is not allowed here; allowed: {allow}"},
+                        status_code=status.HTTP_405_METHOD_NOT_ALLOWED, headers={"Allow": allow})
 
 
 async def _server_error(request: Request, exc: Exception) -> JSONResponse:
@@ -133,7 +158,10 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
         summary="Experiments in which simulated planar robot arms learn to reach targets",
         version="0.1.0",
         lifespan=lifespan,
+        separate_input_output_schemas=False,   # one ExperimentSpec, not -Input and -Output
+        generate_unique_id_function=lambda route: route.name,   # operation ids: create_experiment, get_run...
     )
+    openapi.install(app, settings)
     app.state.settings = settings
     app.state.store = store
     app.add_exception_handler(RequestValidationError, _validation_error)

@@ -7,8 +7,7 @@ import secrets
 from typing import Annotated
 
 
-from fastapi import Depends, HTTPException, Path, Request, status
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi import Depends, Header, HTTPException, Path, Request, status
 
 from services.settings import Settings
 from services.store.abstract_store import AbstractStore
@@ -28,13 +27,16 @@ def get_store(request: Request) -> AbstractStore:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[AbstractStore, Depends(get_store)]
 
-_bearer = HTTPBearer(auto_error=False, description="required when MOTIONLEARN_API_TOKEN is set")
+def bearer_token(authorization: Annotated[str | None, Header(include_in_schema=False)] = None) -> str:
+    """The token of an ``Authorization: Bearer <token>`` header ('' without one). Not in OpenAPI as a header:
+    services/api/openapi.py states the security of each operation from the settings."""
+    scheme, _, token = (authorization or "").strip().partition(" ")
+    return token.strip() if scheme.lower() == "bearer" else ""
 
 
-def _check_token(settings: Settings, credentials: HTTPAuthorizationCredentials | None) -> None:
+def _check_token(settings: Settings, given: str) -> None:
     if not settings.api_token:
         return
-    given = credentials.credentials if credentials is not None else ""
     if not secrets.compare_digest(given.encode(), settings.api_token.encode()):
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -43,19 +45,15 @@ def _check_token(settings: Settings, credentials: HTTPAuthorizationCredentials |
         )
 
 
-def require_write(
-    settings: SettingsDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
-) -> None:
+def require_write(settings: SettingsDep, token: Annotated[str, Depends(bearer_token)]) -> None:
     """Write endpoints need the token when one is configured."""
-    _check_token(settings, credentials)
+    _check_token(settings, token)
 
 
-def require_read(
-    settings: SettingsDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
-) -> None:
+def require_read(settings: SettingsDep, token: Annotated[str, Depends(bearer_token)]) -> None:
     """Read endpoints need it too only with MOTIONLEARN_PROTECT_READS=true."""
     if settings.protect_reads:
-        _check_token(settings, credentials)
+        _check_token(settings, token)
 
 
 def etag_tokens(if_none_match: str | None) -> set[str] | None:

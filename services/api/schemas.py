@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from enum import StrEnum
 from datetime import datetime
 from typing import Any, Literal
 
@@ -13,7 +14,17 @@ from motionlearn.spec import ExperimentSpec
 from motionlearn.text import control_error, printable
 from services.store.abstract_store import STATUSES, ExperimentInfo, RunInfo, StoredResult
 
-Status = Literal[STATUSES]  # type: ignore[valid-type]
+class Status(StrEnum):
+    """The one status of experiments and runs (the store's STATUSES)."""
+
+    queued = "queued"
+    running = "running"
+    succeeded = "succeeded"
+    failed = "failed"
+    cancelled = "cancelled"
+
+
+assert tuple(Status) == STATUSES, "Status must list the store's statuses"
 
 
 def finite(value: Any) -> Any:
@@ -129,6 +140,16 @@ class RunOut(BaseModel):
     wall_seconds: float | None
     cancel_requested: bool = Field(False, description="cancelled while a worker was running it")
     not_before: datetime | None = Field(None, description="queued: not claimed before this (retry back-off)")
+
+
+class RunList(BaseModel):
+    """One page of an experiment's runs, in (cell_index, run_index) order."""
+
+    items: list[RunOut]
+    limit: int
+    next: str | None = Field(description="the URL of the next page (the same filters); null on the last page")
+    next_cursor: str | None = Field(description="the cursor of the next page (c<cell>-r<run> of this page's last "
+                                                "run); null on the last page")
 
 
 class ArtifactOut(BaseModel):
@@ -254,4 +275,6 @@ class Health(BaseModel):
 
 
 class ErrorOut(BaseModel):
-    detail: Any
+    """Every error but a 422: what went wrong, in a sentence."""
+
+    detail: str

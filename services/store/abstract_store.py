@@ -162,8 +162,10 @@ class AbstractStore(abc.ABC):
 
     # ---- runs
     @abc.abstractmethod
-    def list_runs(self, experiment_id: str) -> list[RunInfo]:
-        """The experiment's runs by (cell_index, run_index); NotFound for an unknown experiment."""
+    def list_runs(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,
+                  after: tuple[int, int] | None = None, limit: int | None = None) -> list[RunInfo]:
+        """The experiment's runs by (cell_index, run_index); NotFound for an unknown experiment. Optionally only
+        those of ``status`` / ``cell``, after the run ``after`` = (cell_index, run_index), at most ``limit``."""
 
     @abc.abstractmethod
     def get_run(self, run_id: str) -> RunInfo:

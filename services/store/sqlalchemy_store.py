@@ -26,7 +26,7 @@ from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
-from sqlalchemy import func, insert, select, update
+from sqlalchemy import and_, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from motionlearn.results import RunResult
@@ -238,12 +238,22 @@ class SqlAlchemyStore(AbstractStore):
 
     # ------------------------------------------------------------ runs
 
-    def list_runs(self, experiment_id: str) -> list[RunInfo]:
+    def list_runs(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,
+                  after: tuple[int, int] | None = None, limit: int | None = None) -> list[RunInfo]:
         with self.db.read_session() as s:
             self._experiment(s, experiment_id)
-            runs = s.scalars(select(Run).where(Run.experiment_id == experiment_id)
-                             .order_by(Run.cell_index, Run.run_index)).all()
-            return [_run_info(run) for run in runs]
+            query = select(Run).where(Run.experiment_id == experiment_id)
+            if status is not None:
+                query = query.where(Run.status == str(status))
+            if cell is not None:
+                query = query.where(Run.cell_index == cell)
+            if after is not None:   # keyset pagination on the (cell_index, run_index) order
+                query = query.where(or_(Run.cell_index > after[0],
+                                        and_(Run.cell_index == after[0], Run.run_index > after[1])))
+            query = query.order_by(Run.cell_index, Run.run_index)
+            if limit is not None:
+                query = query.limit(limit)
+            return [_run_info(run) for run in s.scalars(query).all()]
 
     def get_run(self, run_id: str) -> RunInfo:
         with self.db.read_session() as s:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from functools import partial
 from typing import Annotated, Any, Literal
 
@@ -21,6 +22,7 @@ from services.api.schemas import (
     ExperimentList,
     ExperimentOut,
     ExperimentResults,
+    RunList,
     RunOut,
     Status,
     experiment_out,
@@ -156,10 +158,16 @@ async def get_experiment(
     request: Request,
     response: Response,
     store: StoreDep,
+    settings: SettingsDep,
     wait: Annotated[float | None, Query(ge=0, le=MAX_WAIT_SECONDS, description="long-poll: wait up to this many "
                                         "seconds for a version other than If-None-Match's (or the current)")] = None,
     if_none_match: Annotated[str | None, Header()] = None,
 ) -> Any:
+    if wait and wait > settings.max_wait_seconds:
+        raise RequestValidationError([{"loc": ("query", "wait"), "type": "less_than_equal",
+                                       "msg": f"wait must be at most {settings.max_wait_seconds:g} seconds "
+                                              "(setting max_wait_seconds, MOTIONLEARN_MAX_WAIT_SECONDS)",
+                                       "ctx": {"le": settings.max_wait_seconds}}])
     info = await run_in_threadpool(store.get_experiment, experiment_id)
     known = etag_versions(if_none_match)
     if wait and info.status not in TERMINAL:  # a terminal experiment changes no more
@@ -171,8 +179,28 @@ async def get_experiment(
     headers = {"ETag": etag_for(info.version), "Cache-Control": "no-cache"}
     if if_none_match is not None and (known is None or info.version in known):
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
-    response.headers.update(headers)
-    return _out(request, info)
+    return Response(_body(request, info), media_type="application/json", headers=headers)
+
+
+BODY_CACHE_SIZE = 512
+"""Serialized experiments kept in memory, by (id, version, base URL): a poll of an unchanged experiment costs
+one indexed version read (the store caches the rest) and no serialization."""
+
+
+def _body(request: Request, info: ExperimentInfo) -> bytes:
+    """The JSON of GET /experiments/{id} for this version (called on the event loop only: no lock needed)."""
+    cache = getattr(request.app.state, "experiment_bodies", None)
+    if cache is None:
+        cache = request.app.state.experiment_bodies = OrderedDict()
+    key = (info.id, info.version, str(request.base_url))
+    body = cache.get(key)
+    if body is None:
+        body = cache[key] = _out(request, info).model_dump_json().encode()
+        while len(cache) > BODY_CACHE_SIZE:
+            cache.popitem(last=False)
+    else:
+        cache.move_to_end(key)
+    return body
 
 
 def summary_of(store: AbstractStore, experiment_id: str) -> tuple[ExperimentInfo, dict[str, Any]]:
@@ -186,46 +214,87 @@ def summary_of(store: AbstractStore, experiment_id: str) -> tuple[ExperimentInfo
 
 
 CSV_HEADER = "cell,label,group,metric,mean,std,n,values"
+NO_LONGER_PLANS = {409: {"model": ErrorOut, "description": "the experiment's protocol is not known to this server "
+                                                          "any more (a plugin not loaded)"}}
+
+
+def _csv(experiment_id: str, summary: dict[str, Any]) -> Response:
+    return Response(   # CSV keeps inf and nan; JSON has no such numbers: null
+        summary_csv(summary),
+        media_type="text/csv; charset=utf-8",
+        headers={"Content-Disposition": f'inline; filename="{experiment_id}-results.csv"'},
+    )
 
 
 @router.get(
     "/{experiment_id}/results",
     response_model=ExperimentResults,
     dependencies=[Depends(require_read)],
-    responses={**NOT_FOUND, 200: {"content": {"text/csv": {"example": CSV_HEADER + "\n"}}}},
+    responses={**NOT_FOUND, **NO_LONGER_PLANS},
     summary="Summary: mean ± std of each metric per cell (and group) over the succeeded runs",
 )
 def get_results(
     experiment_id: ExperimentId,
     store: StoreDep,
-    fmt: Annotated[Literal["json", "csv"], Query(alias="format")] = "json",
+    fmt: Annotated[Literal["json", "csv"], Query(alias="format", include_in_schema=False)] = "json",
 ) -> Any:
+    """JSON. (``?format=csv`` is kept for older clients and is the same as GET …/results.csv.)"""
     info, summary = summary_of(store, experiment_id)
-    if fmt == "csv":  # CSV keeps inf and nan; JSON has no such numbers: null
-        return Response(
-            summary_csv(summary),
-            media_type="text/csv; charset=utf-8",
-            headers={"Content-Disposition": f'inline; filename="{experiment_id}-results.csv"'},
-        )
+    if fmt == "csv":
+        return _csv(experiment_id, summary)
     return finite({"experiment_id": info.id, "status": info.status, "complete": info.status in TERMINAL, **summary})
 
 
 @router.get(
+    "/{experiment_id}/results.csv",
+    response_class=Response,
+    dependencies=[Depends(require_read)],
+    responses={200: {"description": "one line per cell (and group) and metric: " + CSV_HEADER,
+                     "content": {"text/csv": {"schema": {"type": "string"}, "example": CSV_HEADER + "\n"}}},
+               **NOT_FOUND, **NO_LONGER_PLANS},
+    summary="The same summary as CSV (inf and nan kept)",
+)
+def get_results_csv(experiment_id: ExperimentId, store: StoreDep) -> Response:
+    _, summary = summary_of(store, experiment_id)
+    return _csv(experiment_id, summary)
+
+
+RUNS_PAGE = 100
+MAX_RUNS_PAGE = 1000
+CURSOR_PATTERN = r"^c[0-9]{1,9}-r[0-9]{1,9}$"
+
+
+@router.get(
     "/{experiment_id}/runs",
-    response_model=list[RunOut],
+    response_model=RunList,
     dependencies=[Depends(require_read)],
     responses=NOT_FOUND,
-    summary="The experiment's runs",
+    summary="The experiment's runs, a page at a time",
 )
 def list_runs(
-    experiment_id: ExperimentId, request: Request, store: StoreDep, status_: Annotated[Status | None, Query(alias="status")] = None
-) -> list[RunOut]:
-    store.get_experiment(experiment_id)  # 404 for an unknown id
-    return [
-        RunOut(**run_fields(run, str(request.url_for("get_run", run_id=run.id))))
-        for run in store.list_runs(experiment_id)
-        if status_ is None or run.status == status_
-    ]
+    experiment_id: ExperimentId,
+    request: Request,
+    store: StoreDep,
+    status_: Annotated[Status | None, Query(alias="status")] = None,
+    cell: Annotated[int | None, Query(ge=0, le=MAX_CELLS, description="only this cell's runs")] = None,
+    limit: Annotated[int, Query(ge=1, le=MAX_RUNS_PAGE, description="runs per page")] = RUNS_PAGE,
+    cursor: Annotated[str | None, Query(pattern=CURSOR_PATTERN, description="next_cursor of the previous page: "
+                                        "the runs after that one")] = None,
+) -> RunList:
+    """In (cell_index, run_index) order; ``next`` is the URL of the following page (keyset pagination: a page is
+    the same whatever ran or finished meanwhile)."""
+    after = None
+    if cursor:
+        c, r = cursor[1:].split("-r")
+        after = (int(c), int(r))
+    runs = store.list_runs(experiment_id, status=status_, cell=cell, after=after, limit=limit + 1)  # 404 if unknown
+    page, more = runs[:limit], len(runs) > limit
+    next_cursor = f"c{page[-1].cell_index}-r{page[-1].run_index}" if more else None
+    next_url = str(request.url.include_query_params(cursor=next_cursor, limit=limit)) if more else None
+    return RunList(
+        items=[RunOut(**run_fields(run, str(request.url_for("get_run", run_id=run.id)))) for run in page],
+        limit=limit, next=next_url, next_cursor=next_cursor,
+    )
 
 
 @router.post(

@@ -18,11 +18,12 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, status
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic_core import PydanticCustomError
 
 from motionlearn.experiment import plan
 from motionlearn.replay import ReplayError, replay
-from motionlearn.spec import RunConfig, SpecError
+from motionlearn.spec import MAX_SEED, RunConfig, SpecError, scalar_problem
 from motionlearn.training import load_weights
 from services.api.deps import RunId, SettingsDep, StoreDep, require_read
 from services.api.schemas import ErrorOut, finite
@@ -32,7 +33,10 @@ router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[Depends(require_
 
 DEFAULT_FRAMES = 200
 MAX_FRAMES = 2000
-MAX_SEED = 2**63 - 1
+SEED_BOUND = MAX_SEED + 1
+"""Seeds are below this: 0 ... 2^53 - 1, as an experiment's (motionlearn.spec.MAX_SEED)."""
+NUMBER_RE = r"\s*[-+]?(?:[0-9]{1,20}(?:\.[0-9]{0,20})?|\.[0-9]{1,20})(?:[eE][-+]?[0-9]{1,2})?\s*"
+"""One finite decimal number of a query list (bounded digits and exponent: never rounds to infinity)."""
 _NETWORKS_CACHE_SIZE = 16
 DEFAULT_SEARCH_LIMIT = 5_000_000
 """Without settings (a direct call): the default of Settings.max_search_evaluations."""
@@ -41,8 +45,19 @@ DEFAULT_SEARCH_LIMIT = 5_000_000
 # ------------------------------------------------------------------ models
 
 
-Number = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+def _json(annotation: Any) -> BeforeValidator:
+    """JSON's types as they are: a boolean or a string is no number (motionlearn.spec.scalar_problem)."""
+    def check(value: Any) -> Any:
+        problem = scalar_problem(annotation, value)
+        if problem:
+            raise PydanticCustomError(*problem)
+        return value
+    return BeforeValidator(check)
+
+
+Number = Annotated[float, Field(allow_inf_nan=False), _json(float)]
 """A finite JSON number (an integer too; never a boolean or a string)."""
+Integer = Annotated[int, _json(int)]
 
 
 class TrajectoryRequest(BaseModel):
@@ -64,9 +79,9 @@ class TrajectoryRequest(BaseModel):
         "that target, records.best), 'haea' (one fresh search), 'auto': networks if the run has them, else its "
         "record of that target, else a fresh search"
     )
-    seed: int | None = Field(None, ge=0, le=MAX_SEED, strict=True, description="HAEA's and the random target's seed (default 0 for "
+    seed: Integer | None = Field(None, ge=0, lt=SEED_BOUND, description="HAEA's and the random target's seed (default 0 for "
                              "HAEA; a fresh one for a random target)")
-    frames: int = Field(DEFAULT_FRAMES, ge=2, le=MAX_FRAMES, strict=True, description="at most this many samples are returned")
+    frames: Integer = Field(DEFAULT_FRAMES, ge=2, le=MAX_FRAMES, description="at most this many samples are returned")
 
 
 class HaeaOut(BaseModel):
@@ -209,11 +224,12 @@ def get_trajectory(
     run_id: RunId,
     store: StoreDep,
     settings: SettingsDep,
-    target: Annotated[str | None, Query(description="x,y in mu")] = None,
-    commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint")] = None,
+    target: Annotated[str | None, Query(description="x,y in mu", pattern=f"^{NUMBER_RE},{NUMBER_RE}$")] = None,
+    commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint",
+                                          pattern=f"^{NUMBER_RE}(?:,{NUMBER_RE}){{0,15}}$")] = None,
     random: bool = False,
     solver: Literal["auto", "networks", "record", "haea"] = "auto",
-    seed: Annotated[int | None, Query(ge=0, le=MAX_SEED)] = None,
+    seed: Annotated[int | None, Query(ge=0, lt=SEED_BOUND)] = None,
     frames: Annotated[int, Query(ge=2, le=MAX_FRAMES)] = DEFAULT_FRAMES,
 ) -> Any:
     xy = _floats(target, "target")

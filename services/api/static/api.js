@@ -106,7 +106,8 @@ export const api = {
     request("experiments", { method: "POST", body: spec, headers: key ? { "Idempotency-Key": key } : {} }),
   cancel: (id) => request(`experiments/${encodeURIComponent(id)}/cancel`, { method: "POST" }),
   results: (id) => request(`experiments/${encodeURIComponent(id)}/results`),
-  runs: (id) => request(`experiments/${encodeURIComponent(id)}/runs`),
+  // one page: {items, limit, next, next_cursor}; query: {cell, status, limit, cursor}
+  runs: (id, query) => request(`experiments/${encodeURIComponent(id)}/runs`, { query }),
   run: (id, signal) => request(`runs/${encodeURIComponent(id)}`, { signal }),
   trajectory: (id, body, signal) =>
     request(`runs/${encodeURIComponent(id)}/trajectory`, { method: "POST", body, signal }),

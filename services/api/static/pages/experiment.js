@@ -7,6 +7,7 @@ import { TERMINAL, badge, clear, duration, flash, h, meanStd, num, pool, saveFil
 import { runningText } from "./experiments.js";
 
 const MAX_DETAILS = 40; // runs of the selected cell loaded for the figures
+const RUNS_PAGE = 50; // runs of a cell per page of the runs table (GET /experiments/{id}/runs?cell=&limit=&cursor=)
 const MAX_TARGET_CURVES = 8;
 
 // ---------------------------------------------------------------- figures
@@ -163,7 +164,10 @@ export async function mount(root, { params: [id] }) {
   const ctrl = new AbortController();
   let exp = await api.experiment(id);
   let results = null;
-  let runs = [];
+  let runs = []; // the current page of the selected cell's runs
+  let pageCursor = null; // cursor of the current page (null: the first)
+  let pageStack = []; // cursors of the pages before it
+  let nextCursor = null;
   const details = new Map();
   let cell = null;
   let drawn = [];
@@ -177,7 +181,7 @@ export async function mount(root, { params: [id] }) {
     h("button#dl-results-json", { type: "button", text: "Results JSON",
       on: { click: () => download(`experiments/${encodeURIComponent(id)}/results`, `${id}-results.json`).catch((e) => flash(e.message)) } }),
     h("button#dl-results-csv", { type: "button", text: "Results CSV",
-      on: { click: () => download(`experiments/${encodeURIComponent(id)}/results?format=csv`, `${id}-results.csv`).catch((e) => flash(e.message)) } }),
+      on: { click: () => download(`experiments/${encodeURIComponent(id)}/results.csv`, `${id}-results.csv`).catch((e) => flash(e.message)) } }),
     h("button", { type: "button", text: "Spec JSON",
       on: { click: () => saveFile(`${id}-spec.json`, `${JSON.stringify(exp.spec, null, 2)}\n`) } }));
   const specEl = h("pre.spec-preview");
@@ -187,6 +191,10 @@ export async function mount(root, { params: [id] }) {
   const figuresEl = h("div.figures#figures", { "aria-live": "off" });
   const figuresNote = h("p.muted#figures-note");
   const runsEl = h("div.table-wrap#runs");
+  const prevButton = h("button#runs-prev", { type: "button", text: "Previous runs", hidden: true });
+  const nextButton = h("button#runs-next", { type: "button", text: "Next runs", hidden: true });
+  const pageText = h("span.muted#runs-page");
+  const pager = h("div.toolbar#runs-pager", null, prevButton, nextButton, pageText);
   const errorEl = h("div.error-box", { role: "alert", hidden: true });
 
   clear(root).append(
@@ -198,7 +206,7 @@ export async function mount(root, { params: [id] }) {
       h("p.hint", { text: "Mean ± standard deviation over the succeeded runs (n in the tooltip), per cell and group." }),
       summaryEl),
     h("section", { "aria-labelledby": "figures-title" }, h("h2#figures-title", { text: "Figures" }), cellField, figuresNote, figuresEl),
-    h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runsEl));
+    h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runsEl, pager));
 
   cancelButton.addEventListener("click", async () => {
     if (!confirm(`Cancel experiment ${exp.name || id}?`)) return;
@@ -214,8 +222,20 @@ export async function mount(root, { params: [id] }) {
   });
   cellSelect.addEventListener("change", () => {
     cell = Number(cellSelect.value);
-    renderRuns();
-    loadFigures();
+    pageCursor = null;
+    pageStack = [];
+    refresh();
+  });
+  nextButton.addEventListener("click", () => {
+    if (!nextCursor) return;
+    pageStack.push(pageCursor);
+    pageCursor = nextCursor;
+    refresh();
+  });
+  prevButton.addEventListener("click", () => {
+    if (!pageStack.length) return;
+    pageCursor = pageStack.pop();
+    refresh();
   });
 
   function renderHead() {
@@ -240,6 +260,8 @@ export async function mount(root, { params: [id] }) {
   function cellLabels() {
     const labels = new Map();
     for (const row of results?.rows || []) if (!labels.has(row.cell)) labels.set(row.cell, row.label);
+    const cells = Math.round((exp.progress?.runs_total || 0) / (exp.spec?.runs || 1));
+    for (let c = 0; c < cells; c++) if (!labels.has(c)) labels.set(c, `cell ${c}`);
     for (const r of runs) if (!labels.has(r.cell_index)) labels.set(r.cell_index, `cell ${r.cell_index}`);
     return labels;
   }
@@ -310,6 +332,11 @@ export async function mount(root, { params: [id] }) {
           acts);
       })));
     clear(runsEl).append(mine.length ? table : h("p.muted", { text: "No runs." }));
+    prevButton.hidden = !pageStack.length;
+    nextButton.hidden = !nextCursor;
+    const first = pageStack.length * RUNS_PAGE;
+    pageText.textContent = mine.length && (pageStack.length || nextCursor)
+      ? ` runs ${first + 1}–${first + mine.length} of cell ${cell}` : "";
   }
 
   let drawnKey = null;
@@ -364,10 +391,13 @@ export async function mount(root, { params: [id] }) {
     refreshTimer = null;
     lastRefresh = Date.now();
     try {
-      const [res, list] = await Promise.all([api.results(id), api.runs(id)]);
+      if (cell === null) renderCellSelect(); // the first cell, before its runs are asked for
+      const [res, page] = await Promise.all([api.results(id),
+        api.runs(id, { cell, limit: RUNS_PAGE, cursor: pageCursor })]);
       if (stopped) return;
       results = res;
-      runs = list;
+      runs = page.items;
+      nextCursor = page.next_cursor;
       renderSummary();
       renderCellSelect();
       renderRuns();
