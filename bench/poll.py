@@ -1,13 +1,13 @@
 """Status reads while training saturates the machine: p50 / p99 of GET /experiments/{id} at 50, 200 and 400
 pollers (1 Hz each) while two 3-DOF runs train, for ``motionlearn serve`` and for ``motionlearn api`` +
-``motionlearn worker``, with the training processes at the default lower priority (worker_nice 10) and,
+``motionlearn worker``, with the training processes at the default lower priority (worker_nice 15: Ray's worker_niceness) and,
 for the priority's effect, at the API's own (MOTIONLEARN_WORKER_NICE=0).
 
 Run: ``.venv/bin/python -m bench.poll [--seconds 10] [--pollers 50 200 400] [--only serve ...] [--json]``.
 Not a test. The pollers are bench.service's (one keep-alive httpx.AsyncClient each, all in this process'
 event loop, staggered starts); they poll the training experiment itself, whose version changes with its
-runs' progress. The training: ``nn-dependent`` with ``robot.joints=3``, 2 runs (one per core; a run takes
-minutes), started before the first poll and cancelled after the last. The load average of the minute
+runs' progress. The training: ``nn-dependent`` with ``robot.joints=3``, 8 runs on 2 Ray CPUs (two train at any
+time), started before the first poll and cancelled after the last; each level records how many ran. The load average of the minute
 before each poll level is recorded: on a shared machine it says what else competed for the cores.
 """
 
@@ -33,12 +33,12 @@ import httpx
 from bench.service import _load, _poll, submit
 from services.serve_process import ROOT, free_port
 
-TRAINING = {"protocol": "nn-dependent", "runs": 2, "seed": 3, "set": {"robot.joints": 3}}
+TRAINING = {"protocol": "nn-dependent", "runs": 8, "seed": 3, "set": {"robot.joints": 3}}
 GOAL_P99_MS = 20.0
 SETUPS = {
-    "serve": ("serve", 10),
+    "serve": ("serve", 15),
     "serve-nice0": ("serve", 0),
-    "api+worker": ("split", 10),
+    "api+worker": ("split", 15),
     "api+worker-nice0": ("split", 0),
 }
 """name -> (processes, nice value of the training processes)."""
@@ -69,7 +69,7 @@ def _wait_health(url: str, procs: list[subprocess.Popen], timeout: float = 240) 
 @contextmanager
 def service(kind: str, nice: int, folder: Path) -> Iterator[tuple[str, int, list[subprocess.Popen]]]:
     """(URL, pid of the process that serves HTTP, every process) of ``serve`` or ``api`` + ``worker``."""
-    cli = [sys.executable, "-m", "motionlearn.cli"]
+    cli = [sys.executable, "-m", "services.cli"]
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     data = folder / "data"
@@ -124,7 +124,8 @@ def measure(name: str, pollers: list[int], seconds: float) -> dict[str, Any]:
                 load = _load()
                 figures = asyncio.run(_poll(url, server_pid, experiment_id, n, 1.0, seconds))
                 progress = http.get(f"/experiments/{experiment_id}").json()["progress"]
-                figures.update(loadavg_1min=load, runs_running=progress["runs_running"])
+                figures.update(loadavg_1min=load, runs_running=progress["runs_running"],
+                               runs_done=progress["runs_done"], runs_failed=progress["runs_failed"])
                 levels[str(n)] = figures
             http.post(f"/experiments/{experiment_id}/cancel")
         return {"setup": name, "processes": kind, "worker_nice": nice, "levels": levels}
@@ -134,12 +135,12 @@ def measure(name: str, pollers: list[int], seconds: float) -> dict[str, Any]:
 
 def table(results: list[dict[str, Any]]) -> str:
     lines = [f"{'setup':18} {'pollers':>7} {'req/s':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'errors':>6} "
-             f"{'srv ms/req':>10} {'load':>5} {'training':>8}"]
+             f"{'srv ms/req':>10} {'load':>5} {'training':>8} {'done':>4} {'fail':>4}"]
     for result in results:
         for n, f in result["levels"].items():
             lines.append(f"{result['setup']:18} {n:>7} {f['requests_per_second']:7.1f} {f['p50_ms']:8.1f} "
                          f"{f['p99_ms']:8.1f} {f['max_ms']:8.1f} {f['errors']:6d} {f['server_cpu_ms_per_request']:10.2f} "
-                         f"{f['loadavg_1min']:5.1f} {f['runs_running']:8d}")
+                         f"{f['loadavg_1min']:5.1f} {f['runs_running']:8d} {f['runs_done']:4d} {f['runs_failed']:4d}")
     return "\n".join(lines)
 
 

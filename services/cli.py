@@ -508,9 +508,6 @@ def runs_(
     token: TokenOpt = None,
 ) -> None:
     """An experiment's runs, a page at a time (cell, run, status, attempt, owner, wall time)."""
-    from rich.console import Console
-    from rich.table import Table
-
     with _client(server, token) as client:
         page = client.runs_page(experiment_id, status=status_, cell=cell, limit=limit, cursor=cursor)
     if as_json:

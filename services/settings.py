@@ -65,8 +65,10 @@ class Settings(BaseSettings):
 
     keep_alive_seconds: float = Field(30.0, gt=0, description="an idle HTTP connection stays open this long (longer "
                                                                "than the CLI client keeps one: 10 s)")
-    worker_nice: int = Field(10, ge=0, le=19, description="OS priority offset (nice) of the local Ray's worker "
-                                                        "processes: training yields the cores to the API; 0: off")
+    worker_nice: int = Field(15, ge=0, le=19, description="how much nicer than the service the local Ray starts its "
+                                                        "worker processes (Ray's worker_niceness; 15 is Ray's own "
+                                                        "default): training yields the cores to the API; 0: the "
+                                                        "same priority")
 
     # Ray
     ray_address: str | None = Field(None, validation_alias="RAY_ADDRESS")

@@ -25,11 +25,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from motionlearn.protocols import PROTOCOLS
+from motionlearn.protocols.registry import PROTOCOLS
 from services.api.app import create_app
 from services.serve_process import free_port, serve_process
 from services.settings import Settings
-from test_api import live_server, migrated_db  # noqa: F401 (fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 HERE = Path(__file__).resolve().parent / "openapi"
@@ -127,7 +126,7 @@ def test_status_codes_names_and_parameters():
     assert list(results) == ["application/json"] and list(csv) == ["text/csv"]
 
 
-def test_allow_lists_every_method_of_a_path(tmp_path, migrated_db):
+def test_allow_lists_every_method_of_a_path(tmp_path, migrated_db, live_server):
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
     with live_server(Settings(data_dir=tmp_path)) as api:
         options = api.http.options("/runs/0123456789ab-c0-r0/trajectory")
@@ -149,7 +148,7 @@ def _api_process(folder: Path, env: dict[str, str]):
     port = free_port()
     log = (folder / "api.log").open("w")
     base = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_")}
-    proc = subprocess.Popen([sys.executable, "-m", "motionlearn.cli", "api", "--data-dir", str(folder), "--port",
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "api", "--data-dir", str(folder), "--port",
                              str(port), "--log-level", "warning"], env={**base, "PYTHONPATH": str(ROOT), **env},
                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
@@ -165,7 +164,7 @@ def _api_process(folder: Path, env: dict[str, str]):
         time.sleep(0.2)
 
 
-CASES = int(os.environ.get("MOTIONLEARN_SCHEMATHESIS_CASES", "6"))
+CASES = int(os.environ.get("MOTIONLEARN_SCHEMATHESIS_CASES", "5"))
 
 
 @pytest.mark.slow

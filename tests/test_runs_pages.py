@@ -13,13 +13,13 @@ from typer.testing import CliRunner
 from services.cli import register
 from services.client import Client
 from services.settings import Settings
-from test_api import CELLS, live_server, migrated_db, spec  # noqa: F401 (fixture)
+from test_api import CELLS, spec
 
 RUNS = 3   # haea-grid: 6 cells x 3 runs = 18 runs
 
 
 @pytest.fixture
-def api(tmp_path, migrated_db):
+def api(tmp_path, migrated_db, live_server):
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
     with live_server(Settings(data_dir=tmp_path)) as server:
         created = server.http.post("/experiments", json=spec(runs=RUNS))

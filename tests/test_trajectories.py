@@ -259,7 +259,7 @@ def test_422_for_non_finite_numbers(env, raw, field):
 
 
 @pytest.mark.parametrize("query, field", [("target=a,b", "target"), ("target=1,2,3", "target"),
-                                          ("target=nan,1", "target.0"), ("commands=1,inf,2", "commands.1"),
+                                          ("target=nan,1", "target"), ("commands=1,inf,2", "commands"),   # not of the documented pattern
                                           ("commands=1,2", "commands"), ("frames=0", "frames")])
 def test_get_422_names_the_field(env, query, field):
     res = env["client"].get(f"/runs/{env['haea_run']}/trajectory?{query}")

@@ -143,16 +143,15 @@ def test_task_imports_the_project_and_plugins(ray_cluster):
 
 
 def test_training_processes_run_below_the_api_priority(ray_cluster):
-    """The local cluster's worker processes start at nice >= Settings().worker_nice (10), this process' own
-    priority unchanged: training yields the cores to the API (docs/benchmarks.md, the poll benchmark)."""
+    """The local cluster's worker processes run Settings().worker_nice (15) nicer than this process (clamped at
+    19, Linux's lowest priority): training yields the cores to the API (docs/benchmarks.md, bench.poll)."""
     @ray.remote(num_cpus=1)
     def nice_value():
         return os.nice(0)
 
     values = set(ray.get([nice_value.remote() for _ in range(4)]))
-    mine = os.nice(0)
-    assert all(v >= max(mine, Settings().worker_nice) for v in values), (values, mine)
-    assert Settings().worker_nice == 10
+    assert values == {min(19, os.nice(0) + Settings().worker_nice)}, (values, os.nice(0))
+    assert Settings().worker_nice == 15
 
 
 @pytest.mark.parametrize("fields", [

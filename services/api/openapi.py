@@ -26,11 +26,14 @@ import copy
 import json
 from typing import Any
 
-from fastapi import FastAPI
-from fastapi.openapi.utils import get_openapi
+from fastapi import FastAPI, routing
+from fastapi.openapi.utils import _get_api_route_for_openapi, get_openapi
 from fastapi.routing import APIRoute
 
+from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.spec import RunConfig
 from services.api import deps
+from services.limits import CONFIG_LIMITS
 
 BEARER = "bearer"
 METHODS = ("get", "put", "post", "delete", "patch", "options", "head", "trace")
@@ -95,9 +98,6 @@ INLINE_NAMES = {
 
 def api_routes(app: FastAPI) -> list[APIRoute]:
     """The app's operations as FastAPI routes them (prefixes and routers' dependencies included)."""
-    from fastapi import routing
-    from fastapi.openapi.utils import _get_api_route_for_openapi
-
     routes = (_get_api_route_for_openapi(ctx) for ctx in routing.iter_route_contexts(app.routes))
     return [route for route in routes if route is not None]
 
@@ -178,8 +178,6 @@ def _hoist(components: dict[str, Any]) -> None:
 def _leaf_schemas(components: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Every settable RunConfig path (``robot.joints``…) with the JSON Schema of its value; the models it refers
     to are added to ``components``."""
-    from motionlearn.spec import RunConfig
-
     schema = RunConfig.model_json_schema(ref_template="#/components/schemas/{model}")
     defs = schema.pop("$defs", {})
     out: dict[str, dict[str, Any]] = {}
@@ -209,8 +207,6 @@ def _leaf_schemas(components: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 def _service_limits(leaves: dict[str, dict[str, Any]], settings: Any) -> None:
     """The service's own bounds (MOTIONLEARN_MAX_JOINTS…) where they are tighter than the spec's."""
-    from services.limits import CONFIG_LIMITS
-
     for setting, path in CONFIG_LIMITS:
         limit = getattr(settings, setting, None)
         if path in leaves and limit and limit > 0:
@@ -235,8 +231,6 @@ def _spec_fields(components: dict[str, Any], settings: Any) -> None:
 
 
 def build(app: FastAPI, settings: Any) -> dict[str, Any]:
-    from motionlearn.protocols import PROTOCOLS
-
     doc = get_openapi(title=app.title, version=app.version, summary=app.summary, description=app.description,
                       routes=app.routes, separate_input_output_schemas=False)
     doc = copy.deepcopy(doc)

@@ -110,18 +110,3 @@ TOKEN_HELP = ("the Ray cluster at {address} requires Ray's token authentication 
               "~/.ray/auth_token (`ray get-auth-token` on the head prints it); a cluster started with "
               "RAY_AUTH_MODE=disabled needs RAY_AUTH_MODE=disabled here too (docs/deploy.md)")
 
-
-NICE_ENV = "MOTIONLEARN_WORKER_NICE"
-
-
-def lower_priority() -> None:
-    """Ray's ``worker_process_setup_hook`` of the local cluster: raise this worker process's nice value to
-    ``MOTIONLEARN_WORKER_NICE`` (set by ray_runner.local_runtime_env), so that training runs at a lower OS
-    priority than the API and its status reads stay fast while every core trains."""
-    try:
-        target = int(os.environ.get(NICE_ENV, "0"))
-    except ValueError:
-        return
-    current = os.nice(0)
-    if target > current:
-        os.nice(target - current)

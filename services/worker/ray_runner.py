@@ -76,7 +76,9 @@ def connect(settings: Any) -> bool:
     log.info("starting a local Ray cluster with %d CPUs", num_cpus)
     nice = int(getattr(settings, "worker_nice", 0) or 0)
     log.info("Ray worker processes at nice +%d", nice)
-    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, runtime_env=local_runtime_env(nice))
+    # Ray's raylet starts each worker process that much nicer than itself (its worker_niceness)
+    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, runtime_env=local_runtime_env(),
+             _system_config={"worker_niceness": nice})
     return True
 
 
@@ -84,15 +86,10 @@ class RayConnectError(RuntimeError):
     """The Ray cluster could not be joined (a message for the user, no traceback needed)."""
 
 
-def local_runtime_env(nice: int = 0) -> dict[str, Any]:
-    """Job runtime_env of a local cluster: the project on the workers' PYTHONPATH (works uninstalled, too), and
-    with ``nice`` > 0 every worker process lowered to that OS priority when it starts (ray_env.lower_priority)."""
+def local_runtime_env() -> dict[str, Any]:
+    """Job runtime_env of a local cluster: the project on the workers' PYTHONPATH (works uninstalled, too)."""
     paths = [str(PROJECT_ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
-    env: dict[str, Any] = {"env_vars": {"PYTHONPATH": os.pathsep.join(dict.fromkeys(paths))}}
-    if nice > 0:
-        env["env_vars"][ray_env.NICE_ENV] = str(nice)
-        env["worker_process_setup_hook"] = "services.worker.ray_env.lower_priority"
-    return env
+    return {"env_vars": {"PYTHONPATH": os.pathsep.join(dict.fromkeys(paths))}}
 
 
 def cluster_cpus() -> int:

@@ -276,7 +276,7 @@ def list_runs(
     request: Request,
     store: StoreDep,
     status_: Annotated[Status | None, Query(alias="status")] = None,
-    cell: Annotated[int | None, Query(ge=0, le=MAX_CELLS, description="only this cell's runs")] = None,
+    cell: Annotated[int | None, Query(ge=0, le=MAX_OFFSET, description="only this cell's runs")] = None,
     limit: Annotated[int, Query(ge=1, le=MAX_RUNS_PAGE, description="runs per page")] = RUNS_PAGE,
     cursor: Annotated[str | None, Query(pattern=CURSOR_PATTERN, description="next_cursor of the previous page: "
                                         "the runs after that one")] = None,
