@@ -21,13 +21,19 @@ $(VENV)/.browser:
 	else echo "note: no chromium and no root apt-get: the browser tests will be skipped"; fi
 	@mkdir -p $(VENV) && touch $@
 
+# The OpenAPI client generator of tests/test_openapi.py, in a venv of its own: it pins typer<0.28.
+GEN := $(VENV)/gen/bin/openapi-python-client
+$(GEN):
+	$(PY) -m venv $(VENV)/gen
+	$(VENV)/gen/bin/pip install -q 'openapi-python-client>=0.21,<0.30'
+
 .PHONY: setup demo test bench
-setup: $(STAMP)
+setup: $(STAMP) $(GEN)
 
 demo: $(STAMP)
 	$(BIN)/motionlearn demo --data-dir data
 
-test: $(STAMP) $(VENV)/.browser
+test: $(STAMP) $(VENV)/.browser $(GEN)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -513,6 +513,9 @@ def runs_(
     if as_json:
         typer.echo(json.dumps(page, indent=1))
         return
+    from rich.console import Console  # start-up time, as in _text
+    from rich.table import Table
+
     table = Table(title=_text(f"runs of {experiment_id}" + (f" after {cursor}" if cursor else "")))
     for column in ("id", "cell", "run", "status", "attempt", "owner", "seconds"):
         table.add_column(column, no_wrap=column == "id", justify="right" if column in ("cell", "run", "attempt",

@@ -197,14 +197,20 @@ def test_schemathesis_finds_no_failure(tmp_path, secured):
 # ------------------------------------------------------------------ a generated client
 
 
+GENERATOR = os.environ.get("MOTIONLEARN_OPENAPI_GENERATOR") or str(ROOT / ".venv/gen/bin/openapi-python-client")
+"""openapi-python-client lives in a venv of its own (the Makefile's .venv/gen: it pins typer<0.28)."""
+
+
 @pytest.mark.slow
 def test_a_generated_client_submits_polls_and_reads_results(tmp_path):
     """openapi-python-client on the live document; submit -> poll -> results (JSON and CSV) through its code."""
+    if not Path(GENERATOR).exists():
+        pytest.skip(f"no {GENERATOR}: `make setup` installs openapi-python-client there")
     with serve_process(tmp_path / "serve", num_cpus=1) as served:
         (tmp_path / "openapi.json").write_text(httpx.get(f"{served.url}/openapi.json").text)
         (tmp_path / "config.yaml").write_text("package_name_override: mlclient\npost_hooks: []\n")
         generated = subprocess.run(
-            [str(BIN / "openapi-python-client"), "generate", "--path", "openapi.json", "--config", "config.yaml",
+            [GENERATOR, "generate", "--path", "openapi.json", "--config", "config.yaml",
              "--meta", "none", "--output-path", "mlclient"], cwd=tmp_path, capture_output=True, text=True,
             timeout=300)
         assert generated.returncode == 0, generated.stdout + generated.stderr
