@@ -161,6 +161,8 @@ def summarize(spec: ExperimentSpec, results: dict[tuple[int, int], RunResult], c
     rows = []
     for cell in cells:
         runs = [results[(cell.index, r)] for r in range(spec.runs) if (cell.index, r) in results]
+        if protocol.complete is not None:
+            runs = [protocol.complete(cell.config, res) for res in runs]
         row_base = {"cell": cell.index, "label": cell.label, "params": cell.overrides, "runs": len(runs)}
         if any(res.groups for res in runs):
             keys: list[dict[str, Any]] = []

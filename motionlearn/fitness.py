@@ -4,7 +4,8 @@ Genome: uint8 array of 0/1 bits, B bits per joint, joints concatenated, most
 significant bit first, plain binary. Joint value v in [0, 2^B - 1] decodes to
 -gamma + v * 2 gamma / (2^B - 1) degrees.
 
-Fitness: T_m = sum |commanded angles|, T_mmax = N gamma, T_n = T_m / T_mmax;
+Fitness: T_m = sum |commanded angles|, T_mmax = N gamma (``fitness.t_mmax = "joint-limit"``, the default
+[assumption]) or N 2 gamma (``"full-range"``: a motor's full range of movement), T_n = T_m / T_mmax;
 d_T = distance from the achieved end point to the target, d_n = d_T / V_m;
 fitness = -(alpha d_n + (1 - alpha) T_n).
 """
@@ -61,13 +62,32 @@ def genomes_from_commands(commands_deg: np.ndarray, bits: int, joint_limit: floa
     return genomes_from_codes(codes_from_commands(commands_deg, bits, joint_limit), bits)
 
 
+T_MMAX_READINGS = ("joint-limit", "full-range")
+
+
+def movement_max(arm: Arm, reading: str = "joint-limit") -> float:
+    """T_mmax in degrees: the sum over motors of their "maximum movement angle" (MODEL.md section 2).
+
+    "joint-limit" (default [assumption]): gamma_m per motor; "full-range": the motor's whole range, 2 gamma_m.
+    """
+    if reading == "joint-limit":
+        return arm.joints * arm.joint_limit
+    if reading == "full-range":
+        return arm.joints * (2.0 * arm.joint_limit)
+    raise ValueError(f"fitness.t_mmax must be one of {T_MMAX_READINGS}, got {reading!r}")
+
+
 def fitness_terms(
-    commands_deg: np.ndarray, achieved_deg: np.ndarray, target_xy: np.ndarray, arm: Arm, alpha: float
+    commands_deg: np.ndarray, achieved_deg: np.ndarray, target_xy: np.ndarray, arm: Arm, alpha: float,
+    *, t_mmax: float | None = None,
 ) -> dict[str, np.ndarray]:
-    """Fitness and its parts; commands and achieved angles [..., N], target [2] or [..., 2]."""
+    """Fitness and its parts; commands and achieved angles [..., N], target [2] or [..., 2].
+
+    ``t_mmax``: T_mmax in degrees (``movement_max(arm, cfg.fitness.t_mmax)``); None: the default reading.
+    """
     commands = np.asarray(commands_deg, dtype=np.float64)
     movement = np.abs(commands).sum(axis=-1)  # T_m
-    movement_n = movement / (arm.joints * arm.joint_limit)  # T_n
+    movement_n = movement / (movement_max(arm) if t_mmax is None else t_mmax)  # T_n
     end = arm.forward(achieved_deg)
     target = np.asarray(target_xy, dtype=np.float64)
     distance = np.hypot(end[..., 0] - target[..., 0], end[..., 1] - target[..., 1])  # d_T
@@ -92,6 +112,7 @@ class ReachProblem:
         self.bits = cfg.haea.bits
         self.genome_length = self.joints * self.bits
         self.alpha = cfg.fitness.alpha
+        self.t_mmax = movement_max(self.arm, cfg.fitness.t_mmax)
         self.evaluation = evaluation if evaluation is not None else cfg.haea.evaluation
         if self.evaluation not in EVALUATIONS:
             raise ValueError(f"evaluation must be one of {EVALUATIONS}, got {self.evaluation!r}")
@@ -115,7 +136,7 @@ class ReachProblem:
         else:
             achieved = self.simulator.final_angles(commands)
         self.evaluations += int(np.prod(g.shape[:-1], dtype=np.int64))
-        terms = fitness_terms(commands, achieved, self.target, self.arm, self.alpha)
+        terms = fitness_terms(commands, achieved, self.target, self.arm, self.alpha, t_mmax=self.t_mmax)
         terms.update(codes=codes, commands=commands, achieved=achieved)
         return terms
 
@@ -163,6 +184,7 @@ class ReachProblem:
                 x += length * math.cos(math.radians(heading))
                 y += length * math.sin(math.radians(heading))
             d = math.hypot(x - self.target[0], y - self.target[1])
-            t_n = sum(abs(c) for c in commands) / (self.joints * limit)
+            per_motor = limit if self.cfg.fitness.t_mmax == "joint-limit" else 2.0 * limit
+            t_n = sum(abs(c) for c in commands) / (self.joints * per_motor)
             out.append(-(self.alpha * d / self.arm.vision + (1.0 - self.alpha) * t_n))
         return np.array(out).reshape(g.shape[:-1])

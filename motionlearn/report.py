@@ -105,6 +105,14 @@ ASSUMPTIONS: tuple[Assumption, ...] = (
                "which targets are drawn: the Pareto-front target, the HAEA protocols' fixed targets, the nn "
                "training and test targets (DT_m, f_m, TS_Total, distance histograms, arm figures)",
                "targets.sampler"),
+    Assumption("Vision distance V_m", "each arm's own reach (the other reading: 240 mu for every arm of 3 DOF or "
+               "fewer); never below the reach", "MODEL.md §1 (sensors); docs/spec.md", REACHING,
+               "d_n in every fitness (best fitness, f_m, which targets meet f_min) and the networks' input r / V_m",
+               "robot.vision"),
+    Assumption("A motor's angle in T_mmax", "the joint limit, 120 (the other reading: the full range, 240, which "
+               "halves T_n)", "MODEL.md §2 (fitness); docs/spec.md", REACHING,
+               "T_n in every fitness: which targets can meet f_min at all (f_min_feasible), generations, the "
+               "poses chosen", "fitness.t_mmax"),
     Assumption("Initial weights", "U(-0.5, 0.5)", "MODEL.md §3", NN,
                "TS_Total, DT_m, f_m; distance histograms and arm figures", "network.init_range"),
     Assumption("Plain back-propagation", "momentum 0 (the source library's default was 0.25)", "MODEL.md §3", NN,

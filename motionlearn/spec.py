@@ -90,7 +90,11 @@ class RobotSpec(Frozen):
         None, description="link lengths in mu; default 80 for every link"
     )
     joint_limit: float = Field(120.0, gt=0, le=180, description="gamma_m, degrees, per joint")
-    vision: PositiveFloat | None = Field(None, description="V_m in mu; default the arm's reach")
+    vision: PositiveFloat | None = Field(
+        None,
+        description="[assumption] V_m in mu, at least the arm's reach; null (default): each arm's own reach; "
+        "the other reading of the source is 240 for every arm of 3 DOF or fewer",
+    )
     plant: Plant = Field(default_factory=Plant, description="plant of every motor")
     plants: tuple[Plant, ...] | None = Field(None, description="one plant per joint (overrides plant)")
 
@@ -103,7 +107,8 @@ class RobotSpec(Frozen):
         if self.plants is not None and len(self.plants) != self.joints:
             raise ValueError(f"robot.plants has {len(self.plants)} entries; it must have robot.joints = {self.joints}")
         if self.vision is not None and self.vision < sum(self.lengths) - 1e-9:
-            raise ValueError(f"robot.vision = {self.vision} must be at least the arm's reach {sum(self.lengths)}")
+            raise ValueError(f"robot.vision: V_m = {self.vision:g} is below the arm's reach {sum(self.lengths):g} "
+                             f"({self.joints} links); it must be at least the reach (MODEL.md section 1)")
         return self
 
     @property
@@ -163,6 +168,11 @@ class TargetSpec(Frozen):
 
 class FitnessSpec(Frozen):
     alpha: float = Field(0.9, gt=0, lt=1, description="weight of distance against movement")
+    t_mmax: Literal["joint-limit", "full-range"] = Field(
+        "joint-limit",
+        description="[assumption] a motor's maximum movement angle in T_mmax: the joint limit gamma_m (120), or "
+        "its full range of movement 2 gamma_m (240), which halves T_n; the joint range itself stays +-gamma_m",
+    )
 
 
 class HaeaSpec(Frozen):
@@ -335,7 +345,12 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
             field = ".".join(loc[:-1])
             given = overrides.get(field, err.get("input"))
             raise SpecError(field, f"item {int(loc[-1]) + 1} is missing (too few items); got {json.dumps(given)}") from None
-        raise SpecError(".".join(loc) or "config", err["msg"]) from None
+        path = ".".join(loc) or "config"
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        head, sep, rest = msg.partition(": ")
+        if sep and head.startswith(f"{path}.") and " " not in head:  # a model check naming its field
+            path, msg = head, rest
+        raise SpecError(path, msg) from None
 
 
 def get_path(config: BaseModel, path: str) -> Any:

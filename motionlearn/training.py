@@ -95,8 +95,9 @@ import numpy as np
 
 from motionlearn import nn
 from motionlearn.arm import Arm
+from motionlearn.diagnostics import seeded_generations, training_diagnostics
+from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_commands, movement_max
 from motionlearn.nn import NetworkState
-from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_commands
 from motionlearn.haea import run_haea
 from motionlearn.results import RunResult
 from motionlearn.sim import Simulator
@@ -125,11 +126,6 @@ STREAMS = ("init", "targets", "test", "search")
 def queue_limit(training) -> int:
     """TS_RQ = floor(queue_factor * TS_size) [assumption: floor]."""
     return int(math.floor(training.queue_factor * training.size + 1e-9))
-
-
-def seeded_generations(haea, seeded) -> int:
-    """G_p = max(1, G // D) [assumption: floor, at least one generation]."""
-    return max(1, int(haea.generations) // int(seeded.D))
 
 
 def seed_population(genome: np.ndarray, population: int, rng: np.random.Generator, seeding: str) -> np.ndarray:
@@ -180,7 +176,8 @@ def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarra
     targets_xy = np.asarray(targets_xy, dtype=np.float64).reshape(-1, 2)
     commands = _network_commands(state, arm, targets_xy)
     achieved = np.asarray(sim.final_angles(commands), dtype=np.float64)
-    terms = fitness_terms(commands, achieved, targets_xy, arm, cfg.fitness.alpha)
+    terms = fitness_terms(commands, achieved, targets_xy, arm, cfg.fitness.alpha,
+                          t_mmax=movement_max(arm, cfg.fitness.t_mmax))
     d_T = np.asarray(terms["d_T"], dtype=np.float64)
     fit = np.asarray(terms["fitness"], dtype=np.float64)
     return {
@@ -435,6 +432,7 @@ class TrainingProcess:
         c = self.counters
         if c.accepted != self.ts_total:  # pragma: no cover - an invariant
             raise AssertionError(f"accepted {c.accepted} != TS_Total {self.ts_total}")
+        diagnostics = training_diagnostics(self.cfg, self.trained_records, seeded=self.seeded)
         metrics: dict[str, Any] = {
             "DT_m": tested["DT_m"],
             "f_m": tested["f_m"],
@@ -451,6 +449,9 @@ class TrainingProcess:
             metrics["seeded_success"] = c.seeded_success / c.seeded_count if c.seeded_count else float("nan")
             metrics["threshold_initial"] = float(self.threshold_initial)
             metrics["threshold_final"] = float(self.threshold)
+        # the diagnostics come from the records alone (diagnostics.py, which the report also uses on stored
+        # results); where they restate a counter above, both are the same ratio of the same integers
+        metrics.update({k: v for k, v in diagnostics.items() if k not in metrics})
         tested_records = [
             {
                 "x": float(t[0]),

@@ -43,8 +43,11 @@ def test_source_parameters():
             (2, (6, 6), 60), (3, (8, 8), 80), (4, (10, 10), 100),
         ]  # fmt: skip
         assert {c.network.structure for c in cells} == {structure}
-    assert NN_SEEDED.metrics == ("generations_mean", "DT_m", "f_m", "TS_Total")
-    assert NN_CAPACITY.metrics[0] == "TS_Total" and NN_INDEPENDENT.metrics == ("DT_m", "f_m", "TS_Total")
+    assert NN_SEEDED.metrics == ("generations_seeded", "generations_mean", "seeded_fraction", "seeded_success",
+                                 "restart_share", "DT_m", "f_m", "TS_Total", "neighbour_jump_deg", "grid_gap",
+                                 "f_min_feasible")  # MODEL.md section 4's figures and diagnostics (issue 11)
+    assert NN_CAPACITY.metrics[0] == "TS_Total" and NN_INDEPENDENT.metrics == ("DT_m", "f_m", "TS_Total",
+                                                                                         "neighbour_jump_deg")
     assert NN_SEEDED.base_config().seeded.D == 4
 
 

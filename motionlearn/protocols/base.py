@@ -86,6 +86,10 @@ class Protocol:
     ignores: tuple[str, ...] = ()
     """Config keys (or group prefixes, e.g. ``"network"``) no run of this protocol reads: a ``--set`` on one
     changes nothing, and the CLI says so before any work starts."""
+    complete: Callable[[RunConfig, RunResult], RunResult] | None = None
+    """complete(config, result): the result with the metrics derivable from its records that it lacks filled in
+    (``motionlearn.diagnostics``), so that results stored before a metric existed still show it; summarize
+    calls it."""
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:

@@ -6,6 +6,7 @@ import numpy as np
 
 from motionlearn import costs
 from motionlearn.costs import Work
+from motionlearn.diagnostics import GRID_METRICS, complete_search
 from motionlearn.fitness import ReachProblem
 from motionlearn.haea import HaeaResult, run_haea
 from motionlearn.figures import grid_panels, per_target_panels, robot_summary
@@ -18,6 +19,8 @@ from motionlearn.spec import RunConfig
 NOT_READ = ("network", "training", "seeded")
 """Config groups no HAEA protocol run reads (the networks' and the training process's)."""
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
+"""What a search reports; the tables add the grid optimum, HAEA's gap to it and f_min_feasible (derived from
+the answers by ``diagnostics.complete_search`` when the grid is within ``diagnostics.GRID_LIMIT``)."""
 
 
 def solve_target(ctx: RunContext, target: np.ndarray, rng: np.random.Generator) -> tuple[HaeaResult, dict[str, float], dict]:
@@ -142,13 +145,14 @@ HAEA_CONVERGENCE = Protocol(
     cost=cost_convergence,
     family="haea",
     traits=HAEA_TRAITS,
+    complete=complete_search,
 )
 
 HAEA_GRID = Protocol(
     name="haea-grid",
     description="Best fitness, distance and generations over population {5,10,15} x bits {8,5} on 2 random targets (3 DOF).",
     run=run_per_target,
-    metrics=SEARCH_METRICS,
+    metrics=(*SEARCH_METRICS, *GRID_METRICS),
     defaults={"robot.joints": 3, "haea.generations": 20, "haea.f_min": -0.08, "targets.count": 2},
     cells=tuple({"haea.population": p, "haea.bits": b} for p in (5, 10, 15) for b in (8, 5)),
     figures=figures_grid,
@@ -157,13 +161,14 @@ HAEA_GRID = Protocol(
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,
+    complete=complete_search,
 )
 
 HAEA_ROBOTS = Protocol(
     name="haea-robots",
     description="HAEA on 30 random targets for 2, 3 and 4 DOF (G 20, P 12, B 5, f_min -0.08).",
     run=run_per_target,
-    metrics=SEARCH_METRICS,
+    metrics=(*SEARCH_METRICS, *GRID_METRICS),
     defaults={"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08, "targets.count": 30},
     cells=tuple({"robot.joints": n} for n in (2, 3, 4)),
     figures=figures_robots,
@@ -172,6 +177,7 @@ HAEA_ROBOTS = Protocol(
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,
+    complete=complete_search,
 )
 
 HAEA_PROTOCOLS = (HAEA_CONVERGENCE, HAEA_GRID, HAEA_ROBOTS)

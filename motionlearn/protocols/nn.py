@@ -13,6 +13,7 @@ import numpy as np
 from motionlearn import costs
 from motionlearn.arm import Arm
 from motionlearn.costs import Work
+from motionlearn.diagnostics import GRID_METRICS, NEIGHBOUR_METRIC, SEEDED_METRICS, complete_training
 from motionlearn.figures import cell_name, history_bands, metric_bars
 from motionlearn.plotting import figure, legend_outside, save
 from motionlearn.protocols.base import Protocol, RunContext
@@ -220,13 +221,14 @@ NN_CAPACITY = Protocol(
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
+    complete=complete_training(seeded=False),
 )
 
 NN_INDEPENDENT = Protocol(
     name="nn-independent",
     description="Independent per-joint networks for 2/3/4 DOF (hidden [6,6]/[8,8]/[10,10], TS 60/80/100), 200 test targets.",
     run=run_plain,
-    metrics=("DT_m", "f_m", "TS_Total"),
+    metrics=("DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC),
     defaults={**HAEA_AS_ROBOTS, "network.structure": "independent"},
     cells=ROBOT_CELLS,
     figures=_figures("nn-independent", threshold=False),
@@ -234,13 +236,14 @@ NN_INDEPENDENT = Protocol(
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
+    complete=complete_training(seeded=False),
 )
 
 NN_DEPENDENT = Protocol(
     name="nn-dependent",
     description="Dependent structure (joint k's net also gets joints 1..k-1's commands) for 2/3/4 DOF, 200 test targets.",
     run=run_plain,
-    metrics=("DT_m", "f_m", "TS_Total"),
+    metrics=("DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC),
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
     cells=ROBOT_CELLS,
     figures=_figures("nn-dependent", threshold=False),
@@ -248,13 +251,15 @@ NN_DEPENDENT = Protocol(
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
+    complete=complete_training(seeded=False),
 )
 
 NN_SEEDED = Protocol(
     name="nn-seeded",
     description="Improved loop: the dependent networks seed HAEA (G/D generations, D 4) for targets within the threshold T_H.",
     run=run_seeded,
-    metrics=("generations_mean", "DT_m", "f_m", "TS_Total"),
+    metrics=(*SEEDED_METRICS, "DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC,
+             *(m for m in GRID_METRICS if m != "grid_best_fitness")),
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     cells=ROBOT_CELLS,
     figures=_figures("nn-seeded", threshold=True),
@@ -262,6 +267,7 @@ NN_SEEDED = Protocol(
     cost=cost_seeded_training,
     family="nn",
     traits=NN_TRAITS | {"seeded"},
+    complete=complete_training(seeded=True),
 )
 
 NN_PROTOCOLS = (NN_CAPACITY, NN_INDEPENDENT, NN_DEPENDENT, NN_SEEDED)
