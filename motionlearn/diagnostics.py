@@ -270,3 +270,45 @@ def complete_search(cfg: RunConfig, result):
     means = {name: float(np.mean([m[name] for m in per_target.values()]))
              for name in GRID_METRICS if per_target and all(name in m for m in per_target.values())}
     return dataclasses.replace(result, groups=groups, metrics={**means, **result.metrics})
+
+
+# ------------------------------------------------------------------ a measurement for docs/spec.md
+
+
+def feasibility(joints: int, targets: int, seed: int = 0, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Share of random targets (the configured sampler) for which some genome beats f_min, per T_mmax reading
+    and V_m reading (reach, and 240 where the arm's reach is at most 240)."""
+    from motionlearn.arm import Arm
+    from motionlearn.spec import apply_overrides
+    from motionlearn.targets import sample_targets
+
+    base = apply_overrides(RunConfig(), {"robot.joints": joints, **(overrides or {})})
+    points = sample_targets(np.random.default_rng(seed), targets, Arm.from_spec(base.robot), base.targets)
+    out: dict[str, Any] = {"joints": joints, "targets": targets, "seed": seed, "f_min": base.haea.f_min,
+                           "bits": base.haea.bits, "shares": {}}
+    visions: list[float | None] = [None] + ([240.0] if base.robot.reach < 240.0 else [])
+    for t_mmax in ("joint-limit", "full-range"):
+        for vision in visions:
+            cfg = apply_overrides(base, {"fitness.t_mmax": t_mmax, "robot.vision": vision})
+            best = np.array([grid_optimum(cfg, p)[0] for p in points])
+            key = f"t_mmax={t_mmax} V_m={'reach' if vision is None else f'{vision:g}'}"
+            out["shares"][key] = float(np.mean(best > cfg.haea.f_min))
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description="f_min_feasible of random targets under the V_m and T_mmax "
+                                     "readings (exhaustive genome grid)")
+    parser.add_argument("--joints", type=int, nargs="+", default=[2, 3])
+    parser.add_argument("--targets", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    for joints in args.joints:
+        print(json.dumps(feasibility(joints, args.targets, args.seed)))
+
+
+if __name__ == "__main__":
+    main()

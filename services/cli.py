@@ -641,6 +641,9 @@ def register(app: typer.Typer) -> None:
                      ("list", list_), ("runs", runs_), ("results", results), ("weights", weights), ("cancel", cancel)):
         app.command(name)(fn)
     app.command("reproduce")(reproduce)
+    from services.ablate import ablate  # MODEL.md section 6's ablations as experiments
+
+    app.command("ablate")(ablate)
     db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)
     db.command("upgrade")(db_upgrade)
     db.command("backup")(db_backup)
