@@ -50,7 +50,7 @@ NN = ("nn-independent", "nn-dependent", "nn-seeded")
 PROTOCOLS_SUPPORTED = ("haea-robots", *NN)
 """Protocols whose cells are robots (``robot.joints``): the ones an ablation's cell is picked from."""
 NN_METRICS = ("DT_m", "f_m", "TS_Total", "generations_mean", "neighbour_jump_deg", "grid_gap", "f_min_feasible")
-HAEA_METRICS = ("best_fitness", "distance", "generations", "grid_best", "grid_gap", "f_min_feasible")
+HAEA_METRICS = ("best_fitness", "distance", "generations", "grid_best_fitness", "grid_gap", "f_min_feasible")
 
 
 @dataclass(frozen=True)
@@ -264,7 +264,7 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                 except SpecError as exc:
                     raise AblateError(f"--set {exc.path}", exc.message) from None
                 effective = meta.effective if meta is not None and meta.effective else (lambda c: get_path(c, path))
-                default = _jsonable(get_path(base_cell.config, path))
+                default = _jsonable(effective(base_cell.config))  # V_m: the reach, not null
                 run_values = []
                 for value in values:
                     try:

@@ -38,8 +38,9 @@ Definitions (MODEL.md section 4; the choices where it is silent are marked):
 
 from __future__ import annotations
 
+import collections
 import dataclasses
-import functools
+import hashlib
 import math
 from typing import Any, Iterable
 
@@ -172,17 +173,27 @@ def grid_optimum(cfg: RunConfig, target_xy) -> tuple[float, np.ndarray]:
     return best, genomes_from_codes(codes, bits)[0]
 
 
-@functools.lru_cache(maxsize=65536)
-def _grid_best_cached(config_json: str, x: float, y: float) -> float:
-    return grid_optimum(RunConfig.model_validate_json(config_json), (x, y))[0]
+_GRID_CACHE: collections.OrderedDict[tuple[str, float, float], float] = collections.OrderedDict()
+_GRID_CACHE_LIMIT = 65536  # entries (about 100 bytes each)
 
 
-def grid_best(cfg: RunConfig, target_xy, *, config_json: str | None = None) -> float | None:
+def config_digest(cfg: RunConfig) -> str:
+    return hashlib.sha256(cfg.model_dump_json().encode()).hexdigest()
+
+
+def grid_best(cfg: RunConfig, target_xy, *, digest: str | None = None) -> float | None:
     """The grid optimum's fitness for one target (cached per config and target), None over GRID_LIMIT."""
     if grid_size(cfg) > GRID_LIMIT:
         return None
     x, y = (float(v) for v in np.asarray(target_xy, dtype=np.float64).reshape(2))
-    return _grid_best_cached(config_json or cfg.model_dump_json(), x, y)
+    key = (digest or config_digest(cfg), x, y)
+    best = _GRID_CACHE.get(key)
+    if best is None:
+        best = grid_optimum(cfg, (x, y))[0]
+        if len(_GRID_CACHE) >= _GRID_CACHE_LIMIT:
+            _GRID_CACHE.popitem(last=False)
+        _GRID_CACHE[key] = best
+    return best
 
 
 def _feasible(best: float, f_min: float | None) -> float | None:
@@ -200,10 +211,10 @@ def training_diagnostics(cfg: RunConfig, trained: list[dict[str, Any]], *, seede
         out.update(seeded_diagnostics(trained, seeded_generations(cfg.haea, cfg.seeded)))
     out[NEIGHBOUR_METRIC] = neighbour_jump_deg(trained)
     if grid and trained and grid_size(cfg) <= GRID_LIMIT:
-        config_json = cfg.model_dump_json()
+        digest = config_digest(cfg)
         gaps, feasible = [], {}
         for r in trained:
-            best = grid_best(cfg, (r["x"], r["y"]), config_json=config_json)
+            best = grid_best(cfg, (r["x"], r["y"]), digest=digest)
             if r.get("haea_fitness") is not None:
                 gaps.append(best - float(r["haea_fitness"]))
             feasible[(float(r["x"]), float(r["y"]))] = _feasible(best, cfg.haea.f_min)
@@ -220,10 +231,10 @@ def search_diagnostics(cfg: RunConfig, answers: Iterable[dict[str, Any]]) -> dic
     """
     if grid_size(cfg) > GRID_LIMIT:
         return {}
-    config_json = cfg.model_dump_json()
+    digest = config_digest(cfg)
     out: dict[int, dict[str, float]] = {}
     for a in answers:
-        best = grid_best(cfg, (a["x"], a["y"]), config_json=config_json)
+        best = grid_best(cfg, (a["x"], a["y"]), digest=digest)
         metrics = {"grid_best_fitness": best, "grid_gap": best - float(a["best_fitness"])}
         feasible = _feasible(best, cfg.haea.f_min)
         if feasible is not None:
@@ -239,17 +250,22 @@ def _missing(metrics: dict[str, Any], names: Iterable[str]) -> bool:
     return any(name not in metrics for name in names)
 
 
-def complete_training(seeded: bool):
-    """A ``Protocol.complete`` for the nn protocols: the training diagnostics a stored result lacks."""
+def complete_training(seeded: bool, shown: Iterable[str]):
+    """A ``Protocol.complete`` for the nn protocols: the training diagnostics among ``shown`` (the protocol's
+    table) that a stored result lacks. The grid figures (a few ms a 3-DOF target) only where shown."""
+    shown = tuple(shown)
+    grid_shown = any(m in shown for m in GRID_METRICS)
 
     def complete(cfg: RunConfig, result):
-        wanted = [*(SEEDED_METRICS if seeded else ()), NEIGHBOUR_METRIC]
-        if grid_size(cfg) <= GRID_LIMIT:
-            wanted += ["grid_gap", *(("f_min_feasible",) if cfg.haea.f_min is not None else ())]
+        wanted = [m for m in (*(SEEDED_METRICS if seeded else ()), NEIGHBOUR_METRIC) if m in shown]
+        if grid_shown and grid_size(cfg) <= GRID_LIMIT:
+            wanted += [m for m in ("grid_gap", "f_min_feasible") if m in shown
+                       and (m != "f_min_feasible" or cfg.haea.f_min is not None)]
         trained = result.records.get("trained")
         if trained is None or not _missing(result.metrics, wanted):
             return result
-        derived = training_diagnostics(cfg, trained, seeded=seeded, grid="grid_gap" not in result.metrics)
+        derived = training_diagnostics(cfg, trained, seeded=seeded,
+                                       grid=grid_shown and _missing(result.metrics, ("grid_gap",)))
         return dataclasses.replace(result, metrics={**derived, **result.metrics})
 
     complete.__name__ = f"complete_training_{'seeded' if seeded else 'plain'}"

@@ -44,6 +44,7 @@ def test_default_plan_covers_section_6_on_paired_cells():
     assert ("haea.mutation", "haea-robots 3 DOF") in by and ("fitness.t_mmax", "haea-robots 2 DOF") in by
     # V_m = 240 is the 3-DOF arm's reach, the default: skipped there, and said so
     assert ("robot.vision", "nn-seeded 2 DOF") in by and ("robot.vision", "nn-seeded 3 DOF") not in by
+    assert by[("robot.vision", "nn-seeded 2 DOF")].default == 160.0  # the reach the default (null) means
     assert any(s["field"] == "robot.vision" and s["joints"] == 3 and "same as the default" in s["reason"]
                for s in plan.skipped)
     for a in plan.ablations:  # the protocol's own cell for the robot, and the baseline it is paired with

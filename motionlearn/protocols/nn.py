@@ -29,6 +29,11 @@ ROBOT_CELLS = (
     {"robot.joints": 3, "network.hidden": [8, 8], "training.size": 80},
     {"robot.joints": 4, "network.hidden": [10, 10], "training.size": 100},
 )
+CAPACITY_METRICS = ("TS_Total", "DT_m", "f_m")
+PLAIN_METRICS = ("DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC)
+SEEDED_LOOP_METRICS = (*SEEDED_METRICS, "DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC,
+                       *(m for m in GRID_METRICS if m != "grid_best_fitness"))
+"""Table columns; every nn run also stores the other diagnostics (grid_gap, f_min_feasible...) in its metrics."""
 ARM_SAMPLE = 8  # test targets drawn in the arm figure
 
 
@@ -213,7 +218,7 @@ NN_CAPACITY = Protocol(
     name="nn-capacity",
     description="Training-set size reached (TS_Total) by 3-DOF networks with hidden layers [4,4] to [10,10], 100 training targets.",
     run=run_plain,
-    metrics=("TS_Total", "DT_m", "f_m"),
+    metrics=CAPACITY_METRICS,
     defaults={**HAEA_AS_ROBOTS, "robot.joints": 3, "training.size": 100, "network.structure": "independent"},
     cells=tuple({"network.hidden": [h, h]} for h in (4, 6, 8, 10)),
     figures=_figures("nn-capacity", threshold=False),
@@ -221,14 +226,14 @@ NN_CAPACITY = Protocol(
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
-    complete=complete_training(seeded=False),
+    complete=complete_training(seeded=False, shown=CAPACITY_METRICS),
 )
 
 NN_INDEPENDENT = Protocol(
     name="nn-independent",
     description="Independent per-joint networks for 2/3/4 DOF (hidden [6,6]/[8,8]/[10,10], TS 60/80/100), 200 test targets.",
     run=run_plain,
-    metrics=("DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC),
+    metrics=PLAIN_METRICS,
     defaults={**HAEA_AS_ROBOTS, "network.structure": "independent"},
     cells=ROBOT_CELLS,
     figures=_figures("nn-independent", threshold=False),
@@ -236,14 +241,14 @@ NN_INDEPENDENT = Protocol(
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
-    complete=complete_training(seeded=False),
+    complete=complete_training(seeded=False, shown=PLAIN_METRICS),
 )
 
 NN_DEPENDENT = Protocol(
     name="nn-dependent",
     description="Dependent structure (joint k's net also gets joints 1..k-1's commands) for 2/3/4 DOF, 200 test targets.",
     run=run_plain,
-    metrics=("DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC),
+    metrics=PLAIN_METRICS,
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
     cells=ROBOT_CELLS,
     figures=_figures("nn-dependent", threshold=False),
@@ -251,15 +256,14 @@ NN_DEPENDENT = Protocol(
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
-    complete=complete_training(seeded=False),
+    complete=complete_training(seeded=False, shown=PLAIN_METRICS),
 )
 
 NN_SEEDED = Protocol(
     name="nn-seeded",
     description="Improved loop: the dependent networks seed HAEA (G/D generations, D 4) for targets within the threshold T_H.",
     run=run_seeded,
-    metrics=(*SEEDED_METRICS, "DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC,
-             *(m for m in GRID_METRICS if m != "grid_best_fitness")),
+    metrics=SEEDED_LOOP_METRICS,
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     cells=ROBOT_CELLS,
     figures=_figures("nn-seeded", threshold=True),
@@ -267,7 +271,7 @@ NN_SEEDED = Protocol(
     cost=cost_seeded_training,
     family="nn",
     traits=NN_TRAITS | {"seeded"},
-    complete=complete_training(seeded=True),
+    complete=complete_training(seeded=True, shown=SEEDED_LOOP_METRICS),
 )
 
 NN_PROTOCOLS = (NN_CAPACITY, NN_INDEPENDENT, NN_DEPENDENT, NN_SEEDED)
