@@ -35,7 +35,11 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, get_path, parse_set_value
+from motionlearn.budget import estimate
+from motionlearn.experiment import plan as plan_cells
+from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, get_path, parse_set_value
+from motionlearn.tables import fmt
 
 __all__ = ["FIELDS", "AblateError", "Ablation", "Plan", "make_plan", "cost", "plan_text", "paired_stats", "analyse",
            "document", "markdown", "parse_fields",
@@ -203,10 +207,6 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
 
     Raises AblateError naming the option or field at fault.
     """
-    from motionlearn.protocols import PROTOCOLS
-    from motionlearn.protocols.base import plan as plan_cells
-    from motionlearn.spec import apply_overrides
-
     sets = dict(sets or {})
     if runs < 2:
         raise AblateError("--runs", f"{runs} runs: a paired comparison needs at least 2")
@@ -306,8 +306,6 @@ def _spec(protocol: str, runs: int, seed: int, sets: dict[str, Any], sweep: dict
 
 
 def metrics_of(protocol: str) -> tuple[str, ...]:
-    from motionlearn.protocols import PROTOCOLS
-
     if protocol == "haea-robots":
         return HAEA_METRICS
     own = PROTOCOLS[protocol].metrics
@@ -319,9 +317,6 @@ def metrics_of(protocol: str) -> tuple[str, ...]:
 
 def cost(plan: Plan, cpus: int = 1) -> dict[str, Any]:
     """The plan's worst-case cost (``motionlearn.budget``): per experiment and in total."""
-    from motionlearn.budget import estimate
-    from motionlearn.protocols.base import plan as plan_cells
-
     rows = []
     for spec in plan.experiments:
         est = estimate(spec, plan_cells(spec))
@@ -356,7 +351,7 @@ def paired_stats(default: list[float | None], alternative: list[float | None]) -
     out["diff"] = mean
     if n < 2:
         return out
-    from scipy import stats
+    from scipy import stats  # start-up time: scipy loads only when statistics are computed
 
     sd = float(diff.std(ddof=1))
     half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
@@ -379,9 +374,6 @@ def _values(results: dict[tuple[int, int], Any], cell_index: int, runs: int, met
 
 def _completed(spec: ExperimentSpec, results: dict[tuple[int, int], Any]) -> dict[tuple[int, int], Any]:
     """Each run's result with the metrics derivable from its records filled in (``Protocol.complete``)."""
-    from motionlearn.protocols import PROTOCOLS
-    from motionlearn.protocols.base import plan as plan_cells
-
     complete = PROTOCOLS[spec.protocol].complete
     if complete is None:
         return dict(results)
@@ -434,8 +426,6 @@ def document(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) ->
 
 
 def _fmt(x: float | None) -> str:
-    from motionlearn.tables import fmt
-
     return "-" if x is None else fmt(x)
 
 

@@ -46,7 +46,11 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from motionlearn.spec import RunConfig
+from motionlearn.arm import Arm
+from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_codes, movement_max
+from motionlearn.sim import decode_codes
+from motionlearn.spec import RunConfig, apply_overrides
+from motionlearn.targets import sample_targets
 
 __all__ = [
     "GRID_LIMIT",
@@ -145,9 +149,6 @@ def grid_optimum(cfg: RunConfig, target_xy) -> tuple[float, np.ndarray]:
     value equals the best ``ReachProblem.evaluate`` gives over all genomes). Raises ValueError over
     ``GRID_LIMIT``.
     """
-    from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_codes, movement_max
-    from motionlearn.sim import decode_codes
-
     size = grid_size(cfg)
     if size > GRID_LIMIT:
         raise ValueError(f"the genome grid has 2^({cfg.robot.joints} x {cfg.haea.bits}) = {size} genomes, more "
@@ -294,10 +295,6 @@ def complete_search(cfg: RunConfig, result):
 def feasibility(joints: int, targets: int, seed: int = 0, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Share of random targets (the configured sampler) for which some genome beats f_min, per T_mmax reading
     and V_m reading (reach, and 240 where the arm's reach is at most 240)."""
-    from motionlearn.arm import Arm
-    from motionlearn.spec import apply_overrides
-    from motionlearn.targets import sample_targets
-
     base = apply_overrides(RunConfig(), {"robot.joints": joints, **(overrides or {})})
     points = sample_targets(np.random.default_rng(seed), targets, Arm.from_spec(base.robot), base.targets)
     out: dict[str, Any] = {"joints": joints, "targets": targets, "seed": seed, "f_min": base.haea.f_min,

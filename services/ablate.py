@@ -26,9 +26,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 
 import typer
+from rich.console import Console
+
+from motionlearn import ablate as ab
+from motionlearn.ablate import Plan
+from motionlearn.experiment import plan as plan_cells
+from motionlearn.runner import run_experiment
+from motionlearn.spec import SpecError, parse_set_args
+from services.limits import LimitExceeded, check
+from services.reproduce import ReproduceError, embedded_service, rebuild_result, run_study, wall_seconds
+from services.settings import get_settings
 
 if TYPE_CHECKING:
-    from motionlearn.ablate import Plan
     from services.client import Client
 
 DEFAULT_OUT = Path("ablation")
@@ -36,8 +45,6 @@ DEFAULT_OUT = Path("ablation")
 
 def _fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int], Any]:
     """Every succeeded run's result (no artifacts: an ablation needs the numbers alone)."""
-    from services.reproduce import rebuild_result
-
     results = {}
     for run in client.runs(info["id"]):
         if run["status"] == "succeeded":
@@ -47,10 +54,7 @@ def _fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int]
 
 def check_limits(plan: Plan) -> None:
     """Every experiment against the service's limits; raises typer.Exit(2) with the submission's message."""
-    from motionlearn.protocols.base import plan as plan_cells
-    from services.client import format_detail
-    from services.limits import LimitExceeded, check
-    from services.settings import get_settings
+    from services.client import format_detail  # start-up time: the HTTP client (httpx) only when it is used
 
     settings = get_settings()
     for spec in plan.experiments:
@@ -64,8 +68,6 @@ def check_limits(plan: Plan) -> None:
 def run_through_service(client: Client, plan: Plan, retry_failed: bool, console: Any,
                         say: Callable[[str], None]) -> tuple[dict[str, dict], dict[str, Any]]:
     """Submit (or find again) and follow every experiment; (results by spec JSON, facts for the report)."""
-    from services.reproduce import run_study, wall_seconds
-
     finished = run_study(client, plan.experiments, retry_failed=retry_failed, console=console, out=say)
     results, ids, reused, seconds, failed = {}, {}, 0, 0.0, []
     for spec, info, was_reused in finished:
@@ -80,8 +82,6 @@ def run_through_service(client: Client, plan: Plan, retry_failed: bool, console:
 
 def run_locally(plan: Plan, workers: int | None, batch: int, say: Callable[[str], None]
                 ) -> tuple[dict[str, dict], dict[str, Any]]:
-    from motionlearn.runner import run_experiment
-
     results, seconds = {}, 0.0
     for i, spec in enumerate(plan.experiments):
         outcome = run_experiment(spec, workers=workers, batch=batch)
@@ -139,13 +139,8 @@ def ablate(
 ) -> None:
     """Ablate MODEL.md section 6's assumptions: default against each alternative on paired runs; write
     OUT/ABLATIONS.md and OUT/ablations.json. Rerunning the same command reuses the finished experiments."""
-    import httpx
-    from rich.console import Console
-
-    from motionlearn import ablate as ab
-    from motionlearn.spec import SpecError, parse_set_args
+    import httpx  # start-up time: the HTTP client only when the ablation runs
     from services.client import ApiError, Client, format_detail
-    from services.reproduce import ReproduceError, embedded_service
 
     err = Console(stderr=True, soft_wrap=True)
 

@@ -28,6 +28,7 @@ import typer
 from motionlearn import cli as local_cli
 from motionlearn.tables import console, summary_table
 from motionlearn.text import printable
+from services.ablate import ablate
 from services.reproduce import reproduce
 
 if TYPE_CHECKING:
@@ -641,9 +642,7 @@ def register(app: typer.Typer) -> None:
                      ("list", list_), ("runs", runs_), ("results", results), ("weights", weights), ("cancel", cancel)):
         app.command(name)(fn)
     app.command("reproduce")(reproduce)
-    from services.ablate import ablate  # MODEL.md section 6's ablations as experiments
-
-    app.command("ablate")(ablate)
+    app.command("ablate")(ablate)  # MODEL.md section 6's ablations as experiments
     db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)
     db.command("upgrade")(db_upgrade)
     db.command("backup")(db_backup)

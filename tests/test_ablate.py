@@ -14,9 +14,9 @@ import pytest
 from typer.testing import CliRunner
 
 from motionlearn import ablate as ab
-from motionlearn.cli import app
-from motionlearn.protocols.base import plan as plan_cells
-from motionlearn.protocols.base import run_seed_sequence
+from services.cli import app
+from motionlearn.experiment import plan as plan_cells
+from motionlearn.seeding import run_seed_sequence
 
 TINY = ["training.size=5", "network.max_iterations=150", "network.learning_rate=0.05", "network.error_limit=0.02",
         "training.test_targets=10", "targets.count=3", "haea.generations=5", "network.hidden=[3,3]"]

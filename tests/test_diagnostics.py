@@ -20,7 +20,7 @@ from motionlearn.diagnostics import (
 )
 from motionlearn.fitness import ReachProblem
 from motionlearn.protocols import PROTOCOLS
-from motionlearn.protocols.base import summarize
+from motionlearn.experiment import summarize
 from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides
 from motionlearn.training import TrainingProcess, run_training
 

@@ -68,7 +68,10 @@ def test_the_report_families_come_from_the_declarations():
     every, searching = (*level0, *haea, *nn), (*haea, *nn)
     expected = {
         "Fuzzy sets: shapes and ranges": every, "Exact sensors": ("pareto-front", *searching),
-        "Target sampler": ("pareto-front", *searching), "Initial weights": nn, "Plain back-propagation": nn,
+        "Target sampler": ("pareto-front", *searching),
+        "Vision distance V_m": ("pareto-front", *searching),  # issue 11: the two readings as fields
+        "A motor's angle in T_mmax": ("pareto-front", *searching),
+        "Initial weights": nn, "Plain back-propagation": nn,
         "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", "nn-seeded"),
         "Seeding HAEA from the networks": ("nn-seeded",), "Threshold step beta": ("nn-seeded",),
         "Fixed targets shared by every run": ("pareto-front", *haea),
