@@ -129,8 +129,9 @@ def ablate(
                                         "(same numbers; not resumable)")] = False,
     num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the embedded service's Ray, or "
                                                     "--local's processes (default: all)", show_default=False)] = None,
-    batch: Annotated[int, typer.Option("--batch", min=0, help="runs of a cell trained together in one process "
-                                       "(same results; 0: runs / processes): --local or the embedded service")] = 1,
+    batch: Annotated[int, typer.Option("--batch-runs", min=0, help="runs of a cell trained together in one "
+                                       "process (same results; 0: runs / processes): --local's pool or the embedded "
+                                       "service's worker; a --server's worker has its own")] = 1,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="resubmit experiments that failed or were "
                                                "cancelled")] = False,
     plan_only: Annotated[bool, typer.Option("--plan", help="print the plan and its cost, run nothing")] = False,
@@ -155,7 +156,7 @@ def ablate(
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
     if batch != 1 and server:
-        fail("--batch applies to --local and to the embedded service; a --server's worker batches as its "
+        fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
              "MOTIONLEARN_BATCH_RUNS says", 2)
     try:
         sets = parse_set_args(set_)
@@ -207,7 +208,7 @@ def ablate(
     entries = ab.analyse(plan, results)
     invocation = command_line({"--runs": runs, "--fields": fields, "--protocols": protocols, "--joints": joints,
                                "--set": set_, "--seed": seed, "--out": str(out), "--server": server,
-                               "--local": local, "--num-cpus": num_cpus, "--batch": batch if batch != 1 else None})
+                               "--local": local, "--num-cpus": num_cpus, "--batch-runs": batch if batch != 1 else None})
     meta = {
         "generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "command": invocation,
