@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from motionlearn.arm import Arm
-from motionlearn.fitness import ReachProblem, fitness_terms
+from motionlearn.fitness import ReachProblem, fitness_terms, movement_max
 from motionlearn.haea import run_haea
 from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
@@ -174,7 +174,7 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
     end = arm.forward(final)
     d_T = fit = None
     if goal is not None:
-        terms = fitness_terms(moves, final, goal, arm, cfg.fitness.alpha)
+        terms = fitness_terms(moves, final, goal, arm, cfg.fitness.alpha, t_mmax=movement_max(arm, cfg.fitness.t_mmax))
         d_T, fit = float(terms["d_T"]), float(terms["fitness"])
     return {
         "source": source,
