@@ -26,18 +26,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 
 import typer
-from rich.console import Console
 
-from motionlearn import ablate as ab
-from motionlearn.ablate import Plan
-from motionlearn.experiment import plan as plan_cells
-from motionlearn.runner import run_experiment
-from motionlearn.spec import SpecError, parse_set_args
-from services.limits import LimitExceeded, check
 from services.reproduce import ReproduceError, embedded_service, rebuild_result, run_study, wall_seconds
-from services.settings import get_settings
 
 if TYPE_CHECKING:
+    from motionlearn.ablate import Plan
     from services.client import Client
 
 DEFAULT_OUT = Path("ablation")
@@ -54,7 +47,11 @@ def _fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int]
 
 def check_limits(plan: Plan) -> None:
     """Every experiment against the service's limits; raises typer.Exit(2) with the submission's message."""
-    from services.client import format_detail  # start-up time: the HTTP client (httpx) only when it is used
+    # start-up time (`motionlearn --help` loads none of these): the plan, the limits and the HTTP client
+    from motionlearn.experiment import plan as plan_cells
+    from services.client import format_detail
+    from services.limits import LimitExceeded, check
+    from services.settings import get_settings
 
     settings = get_settings()
     for spec in plan.experiments:
@@ -82,6 +79,8 @@ def run_through_service(client: Client, plan: Plan, retry_failed: bool, console:
 
 def run_locally(plan: Plan, workers: int | None, batch: int, say: Callable[[str], None]
                 ) -> tuple[dict[str, dict], dict[str, Any]]:
+    from motionlearn.runner import run_experiment  # start-up time: the process pool once it runs
+
     results, seconds = {}, 0.0
     for i, spec in enumerate(plan.experiments):
         outcome = run_experiment(spec, workers=workers, batch=batch)
@@ -140,7 +139,12 @@ def ablate(
 ) -> None:
     """Ablate MODEL.md section 6's assumptions: default against each alternative on paired runs; write
     OUT/ABLATIONS.md and OUT/ablations.json. Rerunning the same command reuses the finished experiments."""
-    import httpx  # start-up time: the HTTP client only when the ablation runs
+    # start-up time: the science, Rich and the HTTP client only when the command runs
+    import httpx
+    from rich.console import Console
+
+    from motionlearn import ablate as ab
+    from motionlearn.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
     err = Console(stderr=True, soft_wrap=True)
