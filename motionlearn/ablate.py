@@ -339,8 +339,12 @@ def paired_stats(default: list[float | None], alternative: list[float | None]) -
     d = np.array([p[0] for p in pairs], dtype=float)
     a = np.array([p[1] for p in pairs], dtype=float)
 
+    def spread(x: np.ndarray) -> float:
+        """Sample std; exactly 0 for equal values (numpy's mean can leave a 1e-17 residue)."""
+        return 0.0 if np.ptp(x) == 0 else float(x.std(ddof=1))
+
     def side(x: np.ndarray) -> dict[str, float | None]:
-        return {"mean": float(x.mean()) if n else None, "std": float(x.std(ddof=1)) if n > 1 else None}
+        return {"mean": float(x.mean()) if n else None, "std": spread(x) if n > 1 else None}
 
     out: dict[str, Any] = {"default": side(d), "alternative": side(a), "diff": None, "ci95": None, "p": None,
                            "n": n, "effect": None}
@@ -353,7 +357,7 @@ def paired_stats(default: list[float | None], alternative: list[float | None]) -
         return out
     from scipy import stats  # start-up time: scipy loads only when statistics are computed
 
-    sd = float(diff.std(ddof=1))
+    sd = spread(diff)
     half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
     out["ci95"] = [mean - half, mean + half]
     if np.all(diff == 0):
@@ -482,7 +486,9 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) ->
         "Wilcoxon signed-rank test; d_z = mean difference / std of the differences (rows sorted by |d_z|, "
         "strongest first). Means are ± the sample std over runs. n is shown where fewer runs than planned "
         "gave the metric on both sides. The fitness figures of `robot.vision` and `fitness.t_mmax` are on "
-        "different scales by construction (they change the fitness itself): compare their distances.",
+        "different scales by construction (they change the fitness itself): compare their distances. "
+        "An infinite d_z is a difference equal in every pair: a property of the cell's targets (e.g. the grid "
+        "optimum of haea-robots' fixed targets), not of the search, for which the test says little.",
         "",
         "| field | value (default) | cell | metric | default mean | alternative mean | difference [95 % interval] "
         "| p | d_z |",

@@ -142,6 +142,9 @@ def test_paired_stats_against_exact_enumeration():
 
 
 def test_paired_stats_edge_cases():
+    constant = ab.paired_stats([-0.0523] * 10, [-0.0451] * 10)  # a property of the targets: equal every run
+    assert constant["default"]["std"] == 0.0 and constant["effect"] == math.inf
+    assert constant["ci95"] == [constant["diff"], constant["diff"]] and constant["p"] == pytest.approx(2 / 2**10)
     same = ab.paired_stats([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
     assert same["p"] == 1.0 and same["ci95"] == [0.0, 0.0] and same["diff"] == 0.0
     dropped = ab.paired_stats([1.0, None, float("nan"), 2.0], [2.0, 5.0, 1.0, 4.0])
