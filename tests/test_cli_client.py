@@ -124,11 +124,13 @@ def test_results_formats(api):
 def _in_background(api, action) -> threading.Thread:
     """Once the CLI has submitted, act on the experiment as a worker would."""
 
+    before = {info.id for info in api.store.list_experiments(limit=1000)[0]}  # act on the CLI's new one only
+
     def run() -> None:
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             items, _ = api.store.list_experiments(limit=1)
-            if items:
+            if items and items[0].id not in before:
                 time.sleep(0.3)  # let the CLI start following
                 action(items[0].id)
                 return
