@@ -130,16 +130,17 @@ def grid_panels(summary: dict, out_dir, name: str, row_key: str = "haea.bits", x
     return save(fig, out_dir, f"{name}_overview")
 
 
+def _group_rows(summary: dict) -> tuple[list[dict], list[str], list[int]]:
+    """The per-group rows (targets) of a summary that have metrics, its metrics, and its cells in order."""
+    rows = [r for r in summary.get("rows", []) if r.get("metrics") and r.get("group") is not None]
+    return rows, list(summary.get("metrics", [])), list(dict.fromkeys(r["cell"] for r in rows))
+
+
 def per_target_panels(summary: dict, out_dir, name: str, group_label: str = "target") -> str | None:
     """Per target (x) and cell (one series each), mean ± std over runs; a panel per metric."""
-    rows = [r for r in summary.get("rows", []) if r.get("metrics") and r.get("group") is not None]
-    metrics = list(summary.get("metrics", []))
+    rows, metrics, cells = _group_rows(summary)
     if not rows or not metrics:
         return None
-    cells: list[int] = []
-    for r in rows:
-        if r["cell"] not in cells:
-            cells.append(r["cell"])
     n_targets = max(int(r["group"][group_label]) for r in rows) + 1
     fig, axes = subplots(len(metrics), 1, max(7.0, 0.22 * n_targets + 3.0), 2.3 * len(metrics) + 0.8, sharex=True)
     width = 0.8 / max(1, len(cells))
@@ -160,14 +161,9 @@ def per_target_panels(summary: dict, out_dir, name: str, group_label: str = "tar
 
 def robot_summary(summary: dict, out_dir, name: str) -> str | None:
     """Per cell (robot): the mean over targets of each metric, with the spread over targets as a strip."""
-    rows = [r for r in summary.get("rows", []) if r.get("metrics") and r.get("group") is not None]
-    metrics = list(summary.get("metrics", []))
+    rows, metrics, cells = _group_rows(summary)
     if not rows or not metrics:
         return None
-    cells: list[int] = []
-    for r in rows:
-        if r["cell"] not in cells:
-            cells.append(r["cell"])
     fig, axes = subplots(1, len(metrics), 3.2 * len(metrics) + 0.6, 3.2)
     rng = np.random.default_rng(0)  # jitter of the strip only
     for j, metric in enumerate(metrics):
