@@ -120,6 +120,11 @@ def test_status_codes_names_and_parameters():
             for option in inner:
                 option = option.get("items", option) if option.get("type") == "array" else option
                 assert not (option.get("type") == "object" and "$ref" not in option), (name, prop)
+    # bounds are JSON Schema's keywords: pydantic's own (ge, lt, ...) in a schema are bounds no client sees
+    pydantic_words = {"ge", "gt", "le", "lt", "min_length", "max_length", "multiple_of", "allow_inf_nan"}
+    leaked = [(p, sorted(pydantic_words & set(n))) for p, n in walk(doc)
+              if "type" in n and pydantic_words & set(n)]
+    assert not leaked, leaked
     # CSV is an operation of its own, JSON the other's only content
     results = doc["paths"]["/experiments/{experiment_id}/results"]["get"]["responses"]["200"]["content"]
     csv = doc["paths"]["/experiments/{experiment_id}/results.csv"]["get"]["responses"]["200"]["content"]

@@ -79,8 +79,10 @@ class TrajectoryRequest(BaseModel):
         "that target, records.best), 'haea' (one fresh search), 'auto': networks if the run has them, else its "
         "record of that target, else a fresh search"
     )
-    seed: Integer | None = Field(None, ge=0, lt=SEED_BOUND, description="HAEA's and the random target's seed (default 0 for "
-                             "HAEA; a fresh one for a random target)")
+    # The bounds sit inside the annotation: on the optional field itself pydantic would write its own
+    # keywords ("ge", "lt") into the OpenAPI document, which no client reads as JSON Schema bounds.
+    seed: Annotated[int, Field(ge=0, lt=SEED_BOUND), _json(int)] | None = Field(
+        None, description="HAEA's and the random target's seed (default 0 for HAEA; a fresh one for a random target)")
     frames: Integer = Field(DEFAULT_FRAMES, ge=2, le=MAX_FRAMES, description="at most this many samples are returned")
 
 
