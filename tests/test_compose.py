@@ -638,7 +638,12 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
     shim = shims / "motionlearn"   # the image's console script; here the package is not installed
     shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m services.cli "$@"\n')
     shim.chmod(0o755)
-    base_env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
+    # A container starts with none of this process's MOTIONLEARN_* or RAY_* variables: importing
+    # services.worker here (other tests do) sets Ray's local-cluster variables in os.environ, and
+    # RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 makes `ray start --address` refuse to join ("Multi-node Ray
+    # clusters are not supported"). Only what compose.yaml and the Dockerfile set reaches the services.
+    base_env = {k: v for k, v in os.environ.items() if not k.startswith(("MOTIONLEARN_", "RAY_"))}
+    base_env.update({k: v for k, v in dockerfile_env().items() if k.startswith("RAY_")})
     base_env.update(PATH=f"{shims}{os.pathsep}{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
                     PYTHONPATH=str(ROOT))   # Ray workers import motionlearn from the tree (the image installs it)
 
