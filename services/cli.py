@@ -131,6 +131,33 @@ def _announce(settings: Settings, worker: str) -> None:
     err.print(f"  worker: {worker}")
 
 
+def _check_port(settings: Settings) -> None:
+    """Refuse a port another program listens on, before the database or Ray start (uvicorn's own bind
+    would fail only after them, with a bare ``[Errno 98]``). The probe binds as uvicorn does
+    (SO_REUSEADDR), so a port in TIME_WAIT after an earlier server passes as it would for uvicorn."""
+    import errno
+    import socket
+
+    host, port = settings.host, settings.port
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        _fail(f"--host {host}: not an address of this machine ({exc.strerror})", 2)
+    family, kind, proto, _, address = infos[0]
+    with socket.socket(family, kind, proto) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind(address)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                _fail(f"port {port} on {host} is already in use by another program (another motionlearn "
+                      f"serve?): stop it, or choose a free port with --port")
+            if exc.errno == errno.EACCES:
+                _fail(f"port {port} on {host}: permission denied (ports below 1024 need privileges): "
+                      f"choose one above 1023 with --port")
+            _fail(f"cannot listen on {host}:{port}: {exc.strerror}")
+
+
 def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
     """Serve until Ctrl-C or SIGTERM, then return (so that the caller's clean-up runs; exit status 0)."""
     import signal
@@ -173,9 +200,10 @@ def serve(
     worker = local_cli.renamed(worker, workers_old, "--workers/--no-workers", "--worker/--no-worker")
     settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url, ray_num_cpus=num_cpus,
                          batch_runs=batch_runs)
+    _check_port(settings)
     _logging(log_level)
     store = _open_store(settings, upgrade=True)
-    stop = thread = None
+    stop = thread = queue_worker = None
     started_ray = False
     if worker:
         _ray_environment(settings)
@@ -186,7 +214,8 @@ def serve(
 
         started_ray = not ray.is_initialized()
         try:
-            thread, stop = QueueWorker(store, settings).start_in_thread()  # connects Ray here, in the main thread
+            queue_worker = QueueWorker(store, settings)
+            thread, stop = queue_worker.start_in_thread()  # connects Ray here, in the main thread
         except RayConnectError as exc:
             store.close()
             _fail(str(exc))
@@ -201,7 +230,9 @@ def serve(
         _run_uvicorn(create_app(settings, store), settings, log_level)
     finally:
         if stop is not None:
-            _err().print("stopping the worker (runs in flight go back to the queue)")
+            busy = queue_worker.in_flight
+            _err().print(f"stopping the worker: {busy} run{'s' if busy != 1 else ''} in flight go back to the queue"
+                         if busy else "stopping the worker (no run in flight)")
             stop.set()
             thread.join(timeout=60)
         if started_ray:
@@ -220,6 +251,7 @@ def api(
 ) -> None:
     """Run the API only (the database must be at the current schema: `motionlearn db upgrade`)."""
     settings = _settings(host=host, port=port, data_dir=data_dir, database_url=database_url)
+    _check_port(settings)
     _logging(log_level)
     store = _open_store(settings, upgrade=False)
     from services.api.app import create_app  # start-up time, as in serve
@@ -357,10 +389,25 @@ def _progress_text(info: dict[str, Any]) -> str:
     p = info["progress"]
     text = (f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs "
             f"({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)")
-    running = p.get("running") or {}
-    if running:
-        text += " · " + " ".join(f"{k} {v}" for k, v in running.items())
+    words = running_words(p.get("running") or {})
+    if words:
+        text += " · in the running runs: " + words
     return text
+
+
+RUNNING_WORDS = {"ts": "training set", "queue": "retraining queue"}
+"""The running runs' progress keys (summed over runs, motionlearn.training's ``progress``) in words."""
+
+
+def running_words(running: dict[str, Any]) -> str:
+    """``targets 6/120, training set 6, retraining queue 0`` from ``{done, total, ts, queue}``."""
+    parts, rest = [], dict(running)
+    done, total = rest.pop("targets_done", rest.pop("done", None)), rest.pop("targets_total", rest.pop("total", None))
+    if done is not None and total:
+        parts.append(f"targets {done}/{total}")
+    parts += [f"{words} {rest.pop(k)}" for k, words in RUNNING_WORDS.items() if k in rest]   # a fixed order
+    parts += [f"{str(k).replace('_', ' ')} {v}" for k, v in rest.items()]
+    return ", ".join(parts)
 
 
 def follow(client: Client, experiment_id: str) -> dict[str, Any]:
@@ -429,6 +476,7 @@ def _print_results(client: Client, experiment_id: str) -> None:
     summary = client.results(experiment_id)
     if summary["rows"]:
         console().print(summary_table(summary))
+        console().print(local_cli.metric_legend(summary["metrics"]), markup=False, highlight=False)
     if not summary["complete"]:
         _err().print(_text(f"{summary['status']}: the table covers the runs that succeeded so far"))
 
@@ -594,8 +642,9 @@ DEMO_SPEC: dict[str, Any] = {
 def demo(
     data_dir: DataDirOpt = None,
     port: PortOpt = None,
-    keep: Annotated[bool, typer.Option("--keep/--no-keep", help="keep the service running afterwards "
-                                       "(dashboard at its URL) until Ctrl-C")] = False,
+    keep: Annotated[Optional[bool], typer.Option("--keep/--no-keep", show_default=False,
+                                                 help="keep the service running afterwards (dashboard at its URL) "
+                                                      "until Ctrl-C (default: when run from a terminal)")] = None,
     runs: Annotated[Optional[int], typer.Option("--runs", "-n", help="repetitions (default 4)",
                                                 show_default=False)] = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a field of the demo: key=value")] = [],
@@ -605,35 +654,57 @@ def demo(
     Re-running reuses the finished experiment (same idempotency key) instead of computing it again.
     """
     import hashlib
+    import sys
+    import time
 
     from motionlearn.spec import SpecError, parse_set_args  # start-up time: pydantic, httpx
     from services.serve_process import ServeError, serve_process
 
     settings = _settings(data_dir=data_dir)
+    if keep is None:
+        keep = sys.stdin.isatty() and sys.stderr.isatty()
     try:
         overrides = parse_set_args(set_)
     except SpecError as exc:
         _fail(f"--set {exc.path}: {exc.message}", 2)
     document = {**DEMO_SPEC, "set": {**DEMO_SPEC["set"], **overrides}, **({"runs": runs} if runs else {})}
     key = "demo-" + hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:16]
-    _err().print(f"starting the embedded service (data in {settings.data_dir})", highlight=False)
+    err = _err()
+    err.print(f"starting the embedded service (data in {settings.data_dir})", highlight=False)
+    started = time.monotonic()
+    info = created = None
     try:
         with serve_process(Path.cwd(), data_dir=settings.data_dir, log=None, port=port, num_cpus=None, inherit_env=True,
                            stop_timeout=60) as server, _client(server.url, settings.api_token) as client:
             created = client.submit(document, idempotency_key=key)
-            _err().print(f"experiment {created['id']}: {document['name']} ({document['runs']} runs); "
-                         f"dashboard: {server.url}/ui#/experiments/{created['id']}", highlight=False)
+            link = f"{server.url}/ui#/experiments/{created['id']}"
+            err.print(f"experiment {created['id']}: {document['name']} ({document['runs']} runs); "
+                      f"dashboard: {link}", highlight=False)
             info = follow(client, created["id"])
             _print_results(client, created["id"])
             if keep:
-                _err().print(f"the service keeps running on {server.url} (Ctrl-C to stop)")
-                server.process.wait()
-        if info["status"] != "succeeded":
-            _fail(f"experiment {created['id']} {info['status']}")
+                err.print(f"the dashboard stays up at {link}: press Ctrl-C to stop the service", highlight=False)
+                try:
+                    server.process.wait()
+                except KeyboardInterrupt:
+                    err.print("Ctrl-C: stopping the service")
     except ServeError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
-        pass
+        _fail("interrupted: the service stopped; run the same command again to go on where it stopped", 130)
+    if not keep:
+        err.print(f"to see it again in the dashboard: motionlearn serve --data-dir {printable(str(settings.data_dir))}, "
+                  f"then open http://127.0.0.1:8000/ui#/experiments/{created['id']}", highlight=False, markup=False)
+    p = info["progress"]
+    summary = f"experiment {created['id']} {info['status']}: {p['runs_succeeded']}/{p['runs_total']} runs succeeded"
+    if info["status"] != "succeeded":
+        _fail(summary)
+    err.print(f"[green]demo finished[/]: {summary} ({_elapsed(time.monotonic() - started)})", highlight=False)
+
+
+def _elapsed(seconds: float) -> str:
+    minutes, rest = divmod(int(round(seconds)), 60)
+    return f"{minutes} min {rest} s" if minutes else f"{rest} s"
 
 
 def register(app: typer.Typer) -> None:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import signal
 import subprocess
 import sys
 import threading
@@ -267,6 +269,27 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "nn-seeded: mean ± std over 1 runs" in proc.stdout
     assert "TS_Total" in proc.stdout and "succeeded: 1/1 runs" in proc.stderr
-    # a second demo reuses the finished experiment (idempotency key), computing nothing new
-    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
-    assert again.returncode == 0 and again.stdout == proc.stdout
+    assert "DT_m [mu]: median over the test targets" in proc.stdout   # the glossary under the table
+    # not from a terminal: the service stops, the way back is printed, and the last line says it went well
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert lines[-1].startswith("demo finished: experiment ") and "succeeded: 1/1 runs succeeded" in lines[-1]
+    assert f"to see it again in the dashboard: motionlearn serve --data-dir {tmp_path / 'data'}" in proc.stderr
+    assert "stopping the worker (no run in flight)" in proc.stderr and "go back to the queue" not in proc.stderr
+    # --keep (the default from a terminal): the dashboard stays up until Ctrl-C; a second demo reuses the
+    # finished experiment (idempotency key), computing nothing new
+    keep = subprocess.Popen([*cmd, "--keep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        said = []
+        for line in keep.stderr:
+            said.append(line)
+            if "press Ctrl-C" in line:
+                break
+        link = re.search(r"(http://127\.0\.0\.1:\d+)/ui#/experiments/([0-9a-f]+)", said[-1])
+        assert link, "".join(said)
+        assert httpx.get(f"{link[1]}/experiments/{link[2]}", timeout=30).json()["status"] == "succeeded"
+        keep.send_signal(signal.SIGINT)
+        out, rest = keep.communicate(timeout=120)
+    finally:
+        keep.kill()
+    assert keep.returncode == 0, "".join(said) + rest
+    assert out == proc.stdout and rest.strip().splitlines()[-1].startswith("demo finished: ")

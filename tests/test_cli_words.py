@@ -128,3 +128,33 @@ def test_api_serves_metric_definitions(live_server, migrated_db, tmp_path):
     seeded = next(p for p in body["protocols"] if p["name"] == "nn-seeded")
     assert [m["name"] for m in seeded["metric_definitions"]] == seeded["metrics"]
     assert seeded["metric_definitions"][seeded["metrics"].index("DT_m")]["unit"] == "mu"
+
+
+def test_progress_captions_in_words():
+    from services.cli import _progress_text, running_words
+
+    assert running_words({"done": 6, "total": 120, "queue": 0, "ts": 6}) == \
+        "targets 6/120, training set 6, retraining queue 0"
+    assert running_words({"targets_done": 3, "targets_total": 10}) == "targets 3/10"
+    assert running_words({}) == ""
+    info = {"status": "running", "progress": {"runs_done": 1, "runs_total": 4, "runs_succeeded": 1, "runs_failed": 0,
+                                              "runs_running": 2, "running": {"done": 6, "total": 120, "ts": 6}}}
+    assert _progress_text(info) == ("running: 1/4 runs (1 succeeded, 0 failed, 2 running) · in the running runs: "
+                                    "targets 6/120, training set 6")
+
+
+@pytest.mark.parametrize("command", ["serve", "api"])
+def test_a_busy_port_is_refused_before_any_work(tmp_path, command):
+    """Another program listens on the port: a clear error naming it, and nothing started (no database
+    file: the check comes before the store, and so before Ray)."""
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = cli(command, "--port", str(port), "--data-dir", str(tmp_path / "data"), module="services.cli")
+    assert proc.returncode == 1, proc.stderr
+    assert f"port {port} on 127.0.0.1 is already in use" in proc.stderr and "--port" in proc.stderr
+    assert "Errno" not in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "data" / "motionlearn.sqlite").exists()

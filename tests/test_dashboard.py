@@ -272,6 +272,19 @@ def test_submit_follow_results_and_arm_window(served, page):
     page.wait_for_function("document.querySelectorAll('#results-table tbody tr').length === 12")
     first_row = page.inner_text("#results-table tbody tr")
     assert "population=5 bits=8" in first_row and " ± " in first_row
+    # every metric column says what it is, from the glossary (GET /protocols/{name}): tooltip, unit, legend
+    from motionlearn.glossary import lookup
+    page.wait_for_selector("#metric-legend dt")
+    headers = page.eval_on_selector_all("#results-table th[data-metric]",
+                                        "els => els.map(e => [e.dataset.metric, e.textContent, e.title])")
+    legend = page.inner_text("#metric-legend")
+    assert headers
+    for name, text, title in headers:
+        entry = lookup(name)
+        assert entry.description in title and entry.label in title, (name, title)
+        assert text == (f"{name} ({entry.unit})" if entry.unit else name), text
+        assert name in legend and entry.description in legend
+    assert "distance (mu)" in [t for _, t, _ in headers] and "not micro" in legend
     page.wait_for_selector("#fig-best-per-target")
     assert ink(page, "#fig-best-per-target") > 0.02
     assert page.locator("#runs-table tbody tr").count() == 2

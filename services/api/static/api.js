@@ -99,6 +99,7 @@ export async function request(path, { method = "GET", body, headers = {}, signal
 
 export const api = {
   protocols: () => request("protocols"),
+  protocol: (name) => request(`protocols/${encodeURIComponent(name)}`),
   health: () => request("healthz"),
   experiments: (query) => request("experiments", { query }),
   experiment: (id) => request(`experiments/${encodeURIComponent(id)}`),

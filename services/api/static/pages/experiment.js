@@ -157,6 +157,35 @@ function figureElement(fig) {
   return { el, canvas, draw: () => fig.draw(canvas) };
 }
 
+// ---------------------------------------------------------------- metric words
+
+const UNIT_WORDS = { mu: "mu", deg: "degrees", s: "seconds", "%": "percent" };
+
+/** "DT_m (mu)": a column header with its unit; defs: Map name -> {label, description, unit, better}. */
+export function metricHeader(name, defs) {
+  const d = defs.get(name);
+  return d && d.unit ? `${name} (${d.unit})` : name;
+}
+
+/** The header's tooltip: what the metric measures, its unit and which way is better (GET /protocols/{name}). */
+export function metricTip(name, defs) {
+  const d = defs.get(name);
+  if (!d) return `${name}: no definition in the glossary`;
+  const unit = d.unit ? `, in ${UNIT_WORDS[d.unit] || d.unit}` : ", no unit";
+  const better = d.better ? `; ${d.better} is better` : "";
+  return `${d.label}: ${d.description}${unit}${better}`;
+}
+
+/** A legend of the metrics shown: one dt/dd per metric, and what mu is when a metric is in mu. */
+export function metricLegend(metrics, defs, id) {
+  if (!metrics.length || !defs.size) return null;
+  const items = metrics.map((m) => [h("dt", null, h("code", { text: m })), h("dd", { text: metricTip(m, defs) })]);
+  const mu = metrics.some((m) => defs.get(m)?.unit === "mu");
+  return h(`details.metric-legend#${id}`, { open: true }, h("summary", { text: "What the columns mean" }),
+    h("dl", null, items),
+    mu ? h("p.hint", { text: "mu: the source's measure unit of length (a pixel of its simulator; each link is 80 mu long), not micro." }) : null);
+}
+
 // ---------------------------------------------------------------- the page
 
 export async function mount(root, { params: [id] }) {
@@ -171,6 +200,7 @@ export async function mount(root, { params: [id] }) {
   const details = new Map();
   let cell = null;
   let drawn = [];
+  let defs = new Map(); // the protocol's metric definitions (glossary), for headers, tooltips and the legend
 
   const titleEl = h("h1");
   const statusEl = h("div.status-line", { role: "status", "aria-live": "polite" });
@@ -277,7 +307,9 @@ export async function mount(root, { params: [id] }) {
     const numeric = new Set([...groupKeys, "Runs", ...metrics]);
     const table = h("table.data.results#results-table", null,
       h("caption", { text: `${results.protocol}: ${results.complete ? "all runs finished" : "partial, runs still going"} (${results.runs} runs per cell, seed ${results.seed})` }),
-      h("thead", null, h("tr", null, head.map((t) => h(numeric.has(t) ? "th.num" : "th", { scope: "col", text: t })))),
+      h("thead", null, h("tr", null, head.map((t) => h(numeric.has(t) ? "th.num" : "th", metrics.includes(t)
+        ? { scope: "col", text: metricHeader(t, defs), title: metricTip(t, defs), dataset: { metric: t } }
+        : { scope: "col", text: t })))),
       h("tbody", null, rows.map((r) => h("tr", null,
         multiCell ? h("th", { scope: "row", text: r.label }) : null,
         groupKeys.map((k) => h("td.num", { text: r.group && k in r.group ? short(r.group[k]) : "" })),
@@ -286,7 +318,8 @@ export async function mount(root, { params: [id] }) {
           const st = r.metrics[m];
           return h("td.num", { text: st ? meanStd(st) : "—", title: st ? `n = ${st.n}` : "no value" });
         })))));
-    clear(summaryEl).append(rows.length ? table : h("p.muted", { text: "No results yet." }));
+    clear(summaryEl).append(rows.length ? table : h("p.muted", { text: "No results yet." }),
+      rows.length ? metricLegend(metrics, defs, "metric-legend") : null);
   }
 
   function renderCellSelect() {
@@ -307,7 +340,8 @@ export async function mount(root, { params: [id] }) {
     const table = h("table.data#runs-table", null,
       h("caption", { text: `Runs of cell ${cell}${cellLabels().get(cell) ? ` (${cellLabels().get(cell)})` : ""}` }),
       h("thead", null, h("tr", null, ["Run", "Status", "Attempt", "Wall time", ...metrics, "Actions"].map((t) =>
-        h("th", { scope: "col", text: t })))),
+        h("th", metrics.includes(t) ? { scope: "col", text: metricHeader(t, defs), title: metricTip(t, defs) }
+          : { scope: "col", text: t })))),
       h("tbody", null, mine.map((r) => {
         const d = details.get(r.id);
         const acts = h("td.actions");
@@ -436,7 +470,14 @@ export async function mount(root, { params: [id] }) {
   window.addEventListener("resize", onResize);
 
   renderHead();
-  await refresh();
+  const definitions = api.protocol(exp.protocol).then((p) => {
+    defs = new Map((p.metric_definitions || []).map((d) => [d.name, d]));
+  }).catch(() => {}); // a protocol the server no longer knows: the tables keep their bare names
+  await Promise.all([refresh(), definitions]);
+  if (defs.size && !stopped) {
+    renderSummary();
+    renderRuns();
+  }
   follow();
   return () => {
     stopped = true;
