@@ -247,11 +247,39 @@ def schema(
     typer.echo(json.dumps((RunConfig if config else ExperimentSpec).model_json_schema(), indent=1))
 
 
+def figures(
+    report: Path = typer.Argument(..., help="a report's folder (REPORT.md, results.json), e.g. reports/2026-12-19-faithful"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder for figures/<protocol>/ (default: the "
+                                       "report's own, same file names)", show_default=False),
+    protocol: list[str] = typer.Option([], "--protocol", "-p", help="only these protocols (repeatable)"),
+) -> None:
+    """Draw a report's figures again from its results.json (the ones its tables suffice for).
+
+    Figures of the runs' histories and records (thresholds, convergence, step responses, distance
+    histograms, arms) need the runs: `motionlearn reproduce --out DIR --redraw` with the report's data.
+    """
+    from motionlearn.report import redraw_figures  # start-up time: matplotlib only when figures are drawn
+
+    if not (report / "results.json").is_file():
+        _fail(f"{printable(str(report))}: no results.json there (a folder `motionlearn reproduce --out` wrote)")
+    try:
+        done = redraw_figures(report, out, protocol or None)
+    except ValueError as exc:
+        _fail(printable(str(exc)))
+    if protocol and not done:
+        _fail(f"--protocol {printable(', '.join(protocol))}: not in {printable(str(report / 'results.json'))}")
+    for name, info in done.items():
+        drawn = info["drawn"]
+        typer.echo(f"{name}: " + (f"{len(drawn)} figure(s): {', '.join(drawn)}" if drawn
+                                  else f"nothing drawn ({info['skipped']})"))
+
+
 def register(app: typer.Typer) -> None:
     """Add the local commands to a Typer app (this module's own, or the service's ``motionlearn``)."""
     app.command("run")(run)
     app.command("protocols")(protocols)
     app.command("schema")(schema)
+    app.command("figures")(figures)
 
 
 app = make_app()

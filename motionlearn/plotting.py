@@ -148,6 +148,7 @@ def metric_stats(rows: Iterable[dict], metric: str) -> tuple[list[float], list[f
     means, stds = [], []
     for r in rows:
         stat = r["metrics"].get(metric) or {}
-        means.append(float(stat.get("mean", np.nan)))
-        stds.append(float(stat.get("std", 0.0) or 0.0))
+        mean = stat.get("mean")  # None where results.json wrote a NaN (JSON has none)
+        means.append(np.nan if mean is None else float(mean))
+        stds.append(float(stat.get("std") or 0.0))
     return means, stds

@@ -570,6 +570,42 @@ def reusable_figures(entry: ExperimentEntry, out_dir: Path) -> list[str] | None:
     return list(paths)
 
 
+def redraw_figures(report_dir: Path, out_dir: Path | None = None,
+                   protocols: list[str] | None = None) -> dict[str, dict[str, Any]]:
+    """Draw again, from a report's ``results.json`` alone, the figures its tables suffice for.
+
+    The per-cell and per-target tables (mean, std and every run's value) are in results.json, so the
+    summary figures (metric bars, the haea-grid overview, per-target and per-robot panels) are drawn
+    with today's figure code; the figures of the runs' histories and records (convergence, thresholds,
+    step responses, distance histograms, trained arms) need the runs themselves: ``motionlearn reproduce
+    --redraw`` with the service's data. Files go to ``out_dir/figures/<protocol>/`` (default: the
+    report's own folder, same names: REPORT.md's links stay valid). Returns per protocol the files
+    drawn (relative to ``out_dir``) and, when none could be, why.
+    """
+    report_dir = Path(report_dir)
+    out_dir = Path(out_dir) if out_dir is not None else report_dir
+    document = json.loads((report_dir / "results.json").read_text())
+    if document.get("format") != REPORT_FORMAT:
+        raise ValueError(f"{report_dir / 'results.json'}: format {document.get('format')!r}, not {REPORT_FORMAT}")
+    done: dict[str, dict[str, Any]] = {}
+    for name, doc in document["protocols"].items():
+        if protocols and name not in protocols:
+            continue
+        protocol = PROTOCOLS.get(name)
+        if protocol is None or protocol.figures is None or not doc.get("rows"):
+            why = "not a protocol here" if protocol is None else "no figures" if protocol.figures is None else "no rows"
+            done[name] = {"drawn": [], "skipped": why}
+            continue
+        spec = ExperimentSpec.model_validate(doc["spec"])
+        summary = {"protocol": name, "runs": doc.get("runs"), "seed": doc.get("seed"), "metrics": doc["metrics"],
+                   "rows": doc["rows"]}
+        folder = out_dir / "figures" / name
+        paths = [p for p in protocol.figures(summary, {}, plan(spec), folder) if p]
+        done[name] = {"drawn": [os.path.relpath(p, out_dir) for p in paths],
+                      "skipped": None if paths else "its figures all need the runs' histories"}
+    return done
+
+
 def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, Any],
                  env: dict[str, Any] | None = None, *, figures: bool = True, reuse: bool = True
                  ) -> tuple[Path, Path]:

@@ -282,7 +282,7 @@ def test_submit_follow_results_and_arm_window(served, page):
     for name, text, title in headers:
         entry = lookup(name)
         assert entry.description in title and entry.label in title, (name, title)
-        assert text == (f"{name} ({entry.unit})" if entry.unit else name), text
+        assert text == (f"{name} ({entry.unit})" if entry.unit in ("mu", "deg", "s", "%") else name), text
         assert name in legend and entry.description in legend
     assert "distance (mu)" in [t for _, t, _ in headers] and "not micro" in legend
     page.wait_for_selector("#fig-best-per-target")

@@ -48,7 +48,8 @@ def _png_text(path: str) -> tuple[int, int, dict[str, str]]:
 
 
 @pytest.fixture(scope="module")
-def drawn(tmp_path_factory):
+def computed():
+    """name -> (spec, cells, results) of a tiny experiment per protocol."""
     out = {}
     for name in SOURCE_PROTOCOLS:
         protocol = PROTOCOLS[name]
@@ -59,8 +60,16 @@ def drawn(tmp_path_factory):
         if name.startswith("nn-"):
             cells = cells[:2]  # two robots are enough to draw grouped figures
         results = {(c.index, r): execute_run(spec, c.index, r, cells=cells) for c in cells for r in range(runs)}
+        out[name] = (spec, cells, results)
+    return out
+
+
+@pytest.fixture(scope="module")
+def drawn(computed, tmp_path_factory):
+    out = {}
+    for name, (spec, cells, results) in computed.items():
         summary = summarize(spec, results, cells)
-        out[name] = protocol.figures(summary, results, cells, tmp_path_factory.mktemp(name))
+        out[name] = PROTOCOLS[name].figures(summary, results, cells, tmp_path_factory.mktemp(name))
     return out
 
 
@@ -104,3 +113,36 @@ def test_words_for_plants_and_cells():
     assert cell_name({"robot.joints": 2, "network.hidden": [6, 6], "training.size": 60}) == "2 DOF, hidden [6,6], TS 60"
     assert cell_name({"haea.population": 5, "haea.bits": 8}) == "P 5, B 8"
     assert cell_name({}) == "default"
+
+
+def test_a_reports_figures_are_drawn_again_from_its_results_json(computed, tmp_path):
+    """`motionlearn figures DIR`: the summary figures of a written report, from results.json alone, are the
+    report's own (same files, same labels); history figures are left to the runs (reproduce --redraw)."""
+    import subprocess
+    import sys
+
+    from motionlearn.report import make_entry, redraw_figures, write_report
+
+    entries = [make_entry(spec, results) for spec, _, results in computed.values()]
+    write_report(entries, tmp_path / "report", {"runs": 2, "seed": 0}, {"cores": 2, "packages": {}})
+    first = {e.protocol: set(e.figures) for e in entries}
+    again = redraw_figures(tmp_path / "report", tmp_path / "again")
+    assert set(again) == set(first)
+    for name, info in again.items():
+        assert set(info["drawn"]) <= first[name], (name, info["drawn"], first[name])
+        for rel in info["drawn"]:
+            old, new = _png_text(str(tmp_path / "report" / rel)), _png_text(str(tmp_path / "again" / rel))
+            assert old == new, rel   # size, title and every axis's words
+    names = {n: sorted(p.rsplit("/", 1)[-1] for p in info["drawn"]) for n, info in again.items()}
+    assert names["haea-grid"] == ["haea_grid_overview.png"]
+    assert names["haea-robots"] == ["haea_robots_per_target.png", "haea_robots_summary.png"]
+    assert names["nn-seeded"] == ["nn-seeded_metrics.png"] and again["step-response"]["drawn"] == []
+    assert "histories" in again["step-response"]["skipped"]
+    # the command, and its error for a folder that is no report
+    cli = [sys.executable, "-m", "motionlearn.cli", "figures"]
+    done = subprocess.run([*cli, str(tmp_path / "report"), "--out", str(tmp_path / "cli"), "-p", "haea-grid"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.startswith("haea-grid: 1 figure(s): figures/haea-grid/"), done.stderr
+    assert (tmp_path / "cli" / "figures" / "haea-grid" / "haea_grid_overview.png").is_file()
+    missing = subprocess.run([*cli, str(tmp_path / "nothing")], capture_output=True, text=True, timeout=300)
+    assert missing.returncode == 2 and "no results.json there" in missing.stderr

@@ -161,10 +161,12 @@ function figureElement(fig) {
 
 const UNIT_WORDS = { mu: "mu", deg: "degrees", s: "seconds", "%": "percent" };
 
+const HEADER_UNITS = new Set(["mu", "deg", "s", "%"]); // counts (generations, samples...) say so in the tooltip
+
 /** "DT_m (mu)": a column header with its unit; defs: Map name -> {label, description, unit, better}. */
 export function metricHeader(name, defs) {
   const d = defs.get(name);
-  return d && d.unit ? `${name} (${d.unit})` : name;
+  return d && HEADER_UNITS.has(d.unit) ? `${name} (${d.unit})` : name;
 }
 
 /** The header's tooltip: what the metric measures, its unit and which way is better (GET /protocols/{name}). */
