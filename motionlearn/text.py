@@ -20,10 +20,16 @@ CONTROL_RE = re.compile(f"[{CONTROL_CLASS}]")
 NO_CONTROL_PATTERN = f"^[^{CONTROL_CLASS}]*$"
 """A JSON Schema ``pattern`` that free-text fields carry (Python and ECMA regular expressions alike)."""
 
+LINES_CONTROL_CLASS = r"\u0000-\u0008\u000b-\u001f\u007f-\u009f\u2028\u2029\u202a-\u202e\u2066-\u2069"
+"""CONTROL_CLASS without tab and newline: what multi-line text (an experiment's notes) refuses."""
+LINES_CONTROL_RE = re.compile(f"[{LINES_CONTROL_CLASS}]")
+NO_CONTROL_LINES_PATTERN = f"^[^{LINES_CONTROL_CLASS}]*$"
 
-def control_error(value: str) -> str | None:
-    """None for acceptable text; else a message naming the first refused character and where it is."""
-    match = CONTROL_RE.search(value)
+
+def control_error(value: str, *, lines: bool = False) -> str | None:
+    """None for acceptable text; else a message naming the first refused character and where it is
+    (with ``lines``, tabs and newlines are accepted: multi-line text)."""
+    match = (LINES_CONTROL_RE if lines else CONTROL_RE).search(value)
     if match is None:
         return None
     return (f"control character U+{ord(match.group()):04X} at position {match.start()} is not allowed "

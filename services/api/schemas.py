@@ -5,14 +5,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from enum import StrEnum
-from datetime import datetime
-from typing import Any, Literal
+from datetime import datetime, timedelta
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
 
 from motionlearn.spec import ExperimentSpec
-from motionlearn.text import control_error, printable
-from services.store.abstract_store import STATUSES, ExperimentInfo, RunInfo, StoredResult
+from motionlearn.text import NO_CONTROL_LINES_PATTERN, NO_CONTROL_PATTERN, control_error, printable
+from services.store.abstract_store import STATUSES, TERMINAL, ExperimentInfo, RunInfo, StoredResult
 
 class Status(StrEnum):
     """The one status of experiments and runs (the store's STATUSES)."""
@@ -59,6 +59,12 @@ class Progress(BaseModel):
     running: dict[str, Any] = Field(
         default_factory=dict, description="progress within running runs, e.g. targets_done / targets_total"
     )
+    work_fraction: float = Field(0.0, description="the share of the work done, counting the targets done within "
+                                 "running runs: (runs_done + each running run's targets_done / targets_total) / "
+                                 "runs_total (a cancelled run counts as done: see runs_cancelled)")
+    started_at: datetime | None = Field(None, description="when the first of its runs was claimed")
+    eta: datetime | None = Field(None, description="estimated finish, at the pace so far: started_at + (updated_at - "
+                                 "started_at) / work_fraction; null before any work is done or once finished")
 
 
 class ExperimentOut(BaseModel):
@@ -74,6 +80,8 @@ class ExperimentOut(BaseModel):
     finished_at: datetime | None
     version: int = Field(description="bumps on every change; the ETag")
     error: str | None = None
+    tags: list[str] = Field(default_factory=list, description="short labels (PATCH to edit)")
+    notes: str | None = Field(None, description="free text, edited after submission (PATCH)")
 
 
 class ExperimentList(BaseModel):
@@ -83,6 +91,107 @@ class ExperimentList(BaseModel):
     offset: int
 
 
+TAG_PATTERN = r"^[A-Za-z0-9_.:/+-]{1,40}$"
+MAX_TAGS = 20
+MAX_NOTES = 5000
+
+
+class ExperimentPatch(BaseModel):
+    """The fields to change (a field left out stays as it is; null clears a name or the notes)."""
+
+    model_config = {"extra": "forbid"}
+
+    name: str | None = Field(None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
+                             description="free text; control characters (C0, C1, bidi overrides) are refused")
+    tags: list[Annotated[str, Field(pattern=TAG_PATTERN)]] | None = Field(
+        None, max_length=MAX_TAGS, description=f"replaces the tags: at most {MAX_TAGS} labels of 1-40 letters, "
+        "digits and _ . : / + - (duplicates dropped, order kept); [] or null removes them all")
+    notes: str | None = Field(None, max_length=MAX_NOTES, json_schema_extra={"pattern": NO_CONTROL_LINES_PATTERN},
+                              description=f"free text up to {MAX_NOTES} characters; newlines and tabs allowed, "
+                              "other control characters refused")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        problem = None if v is None else control_error(v)
+        if problem:
+            raise ValueError(problem)
+        return v
+
+    @field_validator("notes")
+    @classmethod
+    def _notes(cls, v: str | None) -> str | None:
+        problem = None if v is None else control_error(v, lines=True)
+        if problem:
+            raise ValueError(problem)
+        return v
+
+    @field_validator("tags")
+    @classmethod
+    def _tags(cls, v: list[str] | None) -> list[str] | None:
+        return None if v is None else list(dict.fromkeys(v))
+
+
+class EstimateCell(BaseModel):
+    index: int
+    label: str
+    params: dict[str, Any] = Field(description="the fields the cell sets (the protocol's own variation or the sweep)")
+    run_seconds: float | None = Field(description="worst-case CPU seconds of one of its runs")
+
+
+class EstimateProblem(BaseModel):
+    loc: list[str | int] = Field(description="where in the body (as the 422 of POST /experiments says)")
+    msg: str
+    type: str
+    ctx: dict[str, Any] | None = Field(None, description="the limit as data: limit, limit_value, value, setting")
+
+
+class Estimate(BaseModel):
+    """What a spec would plan and cost, without storing anything (POST /experiments/estimate)."""
+
+    protocol: str
+    cells: list[EstimateCell]
+    runs: int = Field(description="cells x runs: the queue rows the experiment would create")
+    evaluations: int = Field(description="HAEA fitness evaluations, worst case")
+    pattern_updates_worst: int = Field(description="network pattern updates, worst case")
+    cpu_seconds: float = Field(description="CPU seconds of every run together, worst case at the measured speeds")
+    run_seconds_max: float = Field(description="the longest single run, worst case")
+    within_limits: bool = Field(description="whether the server would accept it (else `problems` says why)")
+    problems: list[EstimateProblem] = Field(default_factory=list, description="each broken limit, as the 422 of "
+                                            "POST /experiments would name it")
+
+
+class CompareExperiment(BaseModel):
+    id: str
+    url: str
+    name: str | None
+    protocol: str
+    status: Status
+    tags: list[str]
+    spec: ExperimentSpec
+
+
+class CompareValue(BaseModel):
+    mean: float | None = Field(description="mean over the succeeded runs (null: no finite value)")
+    std: float | None = Field(description="sample standard deviation (ddof=1; 0 for one run)")
+    n: int = Field(description="number of finite values")
+
+
+class CompareRow(BaseModel):
+    label: str | None = Field(description="the cell's own variation (what aligns the rows)")
+    group: dict[str, Any] | None = Field(None, description="the group within the cell (e.g. {'target': 3}), or null")
+    metric: str
+    values: list[CompareValue | None] = Field(description="per experiment (in ids order); null where it has no "
+                                              "such row or metric")
+    difference: list[float | None] = Field(description="per experiment: its mean minus the first experiment's")
+
+
+class Comparison(BaseModel):
+    experiments: list[CompareExperiment]
+    differences: list[str] = Field(description="dotted spec fields whose values differ between the experiments")
+    rows: list[CompareRow]
+
+
 def _clean_spec(spec: ExperimentSpec) -> ExperimentSpec:
     """The spec with a name stored before control characters were refused shown escaped (the row is untouched)."""
     if spec.name is None or control_error(spec.name) is None:
@@ -90,13 +199,25 @@ def _clean_spec(spec: ExperimentSpec) -> ExperimentSpec:
     return spec.model_copy(update={"name": printable(spec.name)})
 
 
+def _eta(info: ExperimentInfo, work: float) -> datetime | None:
+    """The finish at the pace so far, as of the version's updated_at (so a version's body never goes stale)."""
+    if info.status in TERMINAL or info.started_at is None or not 0 < work < 1:
+        return None
+    elapsed = (info.updated_at - info.started_at).total_seconds()
+    if elapsed <= 0:
+        return None
+    return info.started_at + timedelta(seconds=elapsed / work)
+
+
 def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
     total = info.runs_total
     spec = _clean_spec(info.spec)
+    name = info.name if info.name is None or control_error(info.name) is None else printable(info.name)
+    work = min(1.0, (info.runs_done + info.running_fraction) / total) if total else 1.0
     return ExperimentOut(
         id=info.id,
         url=url,
-        name=spec.name,
+        name=name,
         protocol=info.spec.protocol,
         status=info.status,
         progress=Progress(
@@ -109,6 +230,9 @@ def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
             runs_cancelled=info.runs_cancelled,
             fraction=info.runs_done / total if total else 1.0,
             running=finite(dict(info.progress or {})),
+            work_fraction=work,
+            started_at=info.started_at,
+            eta=_eta(info, work),
         ),
         spec=spec,
         created_at=info.created_at,
@@ -116,6 +240,8 @@ def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
         finished_at=info.finished_at,
         version=info.version,
         error=info.error,
+        tags=list(info.tags),
+        notes=info.notes,
     )
 
 

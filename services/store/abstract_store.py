@@ -63,6 +63,19 @@ class ExperimentInfo:
     error: str | None = None  # failed: how many runs failed and the first one's error
     runs_queued: int = 0      # waiting (including runs backing off before a retry)
     runs_cancelled: int = 0
+    name: str | None = None   # the current name (spec.name as submitted, unless edited)
+    tags: tuple[str, ...] = ()
+    notes: str | None = None
+    started_at: datetime | None = None  # the first claim of any of its runs
+    running_fraction: float = 0.0
+    """Sum over running runs of the share of their own work done (targets_done / targets_total where the
+    protocol reports it): runs_done + running_fraction runs' worth of work is behind the experiment."""
+
+
+SORT_KEYS = ("created", "name", "protocol", "status")
+"""``list_experiments(sort=...)``: by creation time, name, protocol or status (ties: newest first)."""
+UNCHANGED: Any = object()
+"""``update_experiment``'s default for a field it leaves as it is."""
 
 
 @dataclass(frozen=True)
@@ -148,8 +161,18 @@ class AbstractStore(abc.ABC):
         """Raises NotFound."""
 
     @abc.abstractmethod
-    def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list[ExperimentInfo], int]:
-        """A page of experiments (newest first) and the total count (with the filter). Unknown status: ValueError."""
+    def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
+                         protocol: str | None = None, tag: str | None = None, query: str | None = None,
+                         sort: str = "created", descending: bool = True) -> tuple[list[ExperimentInfo], int]:
+        """A page of experiments and the total count with the filters: ``status``, ``protocol``, ``tag`` (one of
+        its tags, exactly), ``query`` (a case-insensitive substring of its name, notes or id). Sorted by
+        ``sort`` (one of SORT_KEYS; ties newest first). Unknown status or sort key: ValueError."""
+
+    @abc.abstractmethod
+    def update_experiment(self, experiment_id: str, *, name: str | None = UNCHANGED, tags: list[str] = UNCHANGED,
+                          notes: str | None = UNCHANGED) -> ExperimentInfo:
+        """Edit what describes an experiment (never its spec or its runs): the fields given change, the version
+        bumps if anything did. NotFound for an unknown id. Values are the caller's to validate."""
 
     @abc.abstractmethod
     def cancel_experiment(self, experiment_id: str) -> ExperimentInfo:

@@ -25,6 +25,7 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -70,6 +71,7 @@ class Experiment(Base):
         CheckConstraint(_STATUS_CHECK, name="status"),
         Index(None, "status", "created_at"),
         Index(None, "created_at"),
+        Index(None, "protocol", "created_at"),
     )
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
@@ -86,6 +88,9 @@ class Experiment(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    tags: Mapped[list[str]] = mapped_column(JSON, server_default=text("'[]'"))
+    """Short labels, edited after submission (PATCH /experiments/{id}); ``[]`` by default."""
+    notes: Mapped[str | None] = mapped_column(Text)
 
 
 class Run(Base):

@@ -26,7 +26,7 @@ from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
-from sqlalchemy import and_, func, insert, or_, select, update
+from sqlalchemy import and_, exists, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
 from motionlearn.results import RunResult
@@ -36,9 +36,11 @@ from services.store.abstract_store import (
     FAILED,
     QUEUED,
     RUNNING,
+    SORT_KEYS,
     STATUSES,
     SUCCEEDED,
     TERMINAL,
+    UNCHANGED,
     AbstractStore,
     ClaimedRun,
     ExperimentInfo,
@@ -75,6 +77,16 @@ def _add_progress(total: dict[str, Any], progress: Mapping[str, Any]) -> None:
     for key, value in progress.items():
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             total[key] = total.get(key, 0) + value
+
+
+def _run_fraction(progress: Mapping[str, Any]) -> float:
+    """The share of one running run's work done, from its progress (targets where the protocol reports them,
+    else its own done / total), in [0, 1]."""
+    for done, total in (("targets_done", "targets_total"), ("done", "total")):
+        d, t = progress.get(done), progress.get(total)
+        if isinstance(d, (int, float)) and isinstance(t, (int, float)) and t > 0:
+            return min(1.0, max(0.0, float(d) / float(t)))
+    return 0.0
 
 
 def _run_info(run: Run) -> RunInfo:
@@ -158,7 +170,7 @@ class SqlAlchemyStore(AbstractStore):
             experiment = Experiment(
                 id=secrets.token_hex(6), name=spec.name, protocol=spec.protocol, spec=data, cells=cells,
                 idempotency_key=idempotency_key, status=QUEUED, version=1, error=None,
-                created_at=now, updated_at=now, finished_at=None,
+                created_at=now, updated_at=now, finished_at=None, tags=[], notes=None,
             )
             s.add(experiment)
             s.flush()
@@ -192,19 +204,51 @@ class SqlAlchemyStore(AbstractStore):
                 self._info_cache.popitem(last=False)
         return info
 
-    def list_experiments(self, *, status: str | None = None, limit: int = 50,
-                         offset: int = 0) -> tuple[list[ExperimentInfo], int]:
+    def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
+                         protocol: str | None = None, tag: str | None = None, query: str | None = None,
+                         sort: str = "created", descending: bool = True) -> tuple[list[ExperimentInfo], int]:
         if status is not None and status not in STATUSES:
             raise ValueError(f"unknown status {status!r}; one of {', '.join(STATUSES)}")
-        where = [] if status is None else [Experiment.status == status]
+        if sort not in SORT_KEYS:
+            raise ValueError(f"unknown sort key {sort!r}; one of {', '.join(SORT_KEYS)}")
+        where: list[Any] = [] if status is None else [Experiment.status == status]
+        if protocol is not None:
+            where.append(Experiment.protocol == protocol)
+        if tag is not None:
+            labels = func.json_each(Experiment.tags).table_valued("value")
+            where.append(exists(select(literal(1)).select_from(labels).where(labels.c.value == tag)))
+        if query:
+            pattern = "%" + query.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+            where.append(or_(Experiment.name.ilike(pattern, escape="\\"), Experiment.notes.ilike(pattern, escape="\\"),
+                             Experiment.id.ilike(pattern, escape="\\")))
+        column = {"created": Experiment.created_at, "name": func.lower(func.coalesce(Experiment.name, "")),
+                  "protocol": Experiment.protocol, "status": Experiment.status}[sort]
+        order = [column.desc() if descending else column.asc()]
+        if sort != "created":
+            order.append(Experiment.created_at.desc())
         with self.db.read_session() as s:
             total = s.scalar(select(func.count()).select_from(Experiment).where(*where)) or 0
             rows = s.scalars(
                 select(Experiment).where(*where)
-                .order_by(Experiment.created_at.desc(), Experiment.id.desc())
+                .order_by(*order, Experiment.id.desc())
                 .limit(max(0, limit)).offset(max(0, offset))
             ).all()
             return self._infos(s, list(rows)), total
+
+    def update_experiment(self, experiment_id: str, *, name: str | None = UNCHANGED, tags: list[str] = UNCHANGED,
+                          notes: str | None = UNCHANGED) -> ExperimentInfo:
+        with self.db.write_session() as s:
+            experiment = self._experiment(s, experiment_id)
+            changes = {key: value for key, value in (("name", name), ("tags", None if tags is UNCHANGED else
+                                                                       list(tags)), ("notes", notes))
+                       if value is not UNCHANGED and not (key == "tags" and tags is UNCHANGED)
+                       and getattr(experiment, key) != value}
+            if changes:
+                s.execute(update(Experiment).where(Experiment.id == experiment_id)
+                          .values(**changes, version=Experiment.version + 1, updated_at=_now())
+                          .execution_options(**_NO_SYNC))
+                s.expire(experiment)
+            return self._infos(s, [self._experiment(s, experiment_id)])[0]
 
     def cancel_experiment(self, experiment_id: str) -> ExperimentInfo:
         now = _now()
@@ -526,6 +570,8 @@ class SqlAlchemyStore(AbstractStore):
         ids = [e.id for e in experiments]
         counts: dict[str, Counter[str]] = defaultdict(Counter)
         progress: dict[str, dict[str, Any]] = defaultdict(dict)
+        fraction: dict[str, float] = defaultdict(float)
+        started: dict[str, datetime] = {}
         for chunk in _chunks(ids, _IN_CHUNK):
             for experiment_id, status, n in s.execute(
                 select(Run.experiment_id, Run.status, func.count())
@@ -536,6 +582,14 @@ class SqlAlchemyStore(AbstractStore):
                 select(Run.experiment_id, Run.progress).where(Run.experiment_id.in_(chunk), Run.status == RUNNING)
             ):
                 _add_progress(progress[experiment_id], run_progress or {})
+                fraction[experiment_id] += _run_fraction(run_progress or {})
+            for experiment_id, first in s.execute(
+                select(Run.experiment_id, func.min(Run.started_at))
+                .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id)
+            ):
+                if first is not None:  # min() over the column reads back naive (no TypeDecorator on an aggregate)
+                    started[experiment_id] = (first if isinstance(first, datetime) else
+                                              datetime.fromisoformat(str(first))).replace(tzinfo=timezone.utc)
         out = []
         for e in experiments:
             c = counts[e.id]
@@ -545,7 +599,8 @@ class SqlAlchemyStore(AbstractStore):
                 runs_done=c[SUCCEEDED] + c[FAILED] + c[CANCELLED], runs_succeeded=c[SUCCEEDED],
                 runs_failed=c[FAILED], runs_running=c[RUNNING], progress=progress[e.id], version=e.version,
                 idempotency_key=e.idempotency_key, error=e.error, runs_queued=c[QUEUED],
-                runs_cancelled=c[CANCELLED],
+                runs_cancelled=c[CANCELLED], name=e.name, tags=tuple(e.tags or ()), notes=e.notes,
+                started_at=started.get(e.id), running_fraction=fraction[e.id],
             ))
         return out
 

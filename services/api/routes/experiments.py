@@ -1,4 +1,5 @@
-"""Experiments: submit, list, status (ETag + long-poll), results, runs, cancel."""
+"""Experiments: submit (or estimate), list (filter, search, sort), edit, status (ETag + long-poll), results,
+runs, cancel."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, R
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
+from motionlearn.budget import estimate
 from motionlearn.experiment import plan, summarize
 from motionlearn.results import Cell
 from motionlearn.spec import ExperimentSpec, SpecError
@@ -18,9 +20,11 @@ from motionlearn.tables import summary_csv
 from services.api.deps import ExperimentId, SettingsDep, StoreDep, etag_tokens, require_read, require_write
 from services.api.schemas import (
     ErrorOut,
+    Estimate,
     ExperimentCreated,
     ExperimentList,
     ExperimentOut,
+    ExperimentPatch,
     ExperimentResults,
     RunList,
     RunOut,
@@ -30,7 +34,7 @@ from services.api.schemas import (
     run_fields,
 )
 from services.limits import LimitExceeded, check, check_grid
-from services.store.abstract_store import CANCELLED, TERMINAL, AbstractStore, ExperimentInfo
+from services.store.abstract_store import CANCELLED, SORT_KEYS, TERMINAL, UNCHANGED, AbstractStore, ExperimentInfo
 
 MAX_WAIT_SECONDS = 60.0
 MAX_OFFSET = 1_000_000_000
@@ -133,17 +137,82 @@ def create_experiment(
     return ExperimentCreated(id=info.id, url=url, status=info.status)
 
 
+@router.post(
+    "/estimate",
+    response_model=Estimate,
+    dependencies=[Depends(require_read)],
+    responses={422: {"description": "invalid spec: each error's loc / field names the field"}},
+    summary="Plan and cost of a spec, without storing anything (a dry run of POST /experiments)",
+)
+def estimate_experiment(spec: ExperimentSpec, settings: SettingsDep) -> Estimate:
+    """The cells the spec plans, its runs and its worst-case cost from the protocols' cost models, and whether the
+    server's limits would accept it. Nothing is written; an invalid spec is the same 422 as POST /experiments."""
+    cells = validated_plan(spec)
+    problems: list[dict[str, Any]] = []
+    try:
+        check(spec, cells, settings)
+    except LimitExceeded as exc:
+        problems = [problem.error() for problem in exc.problems]
+    est = estimate(spec, cells)  # a protocol without a cost model counts 0 s here (its problem above says so)
+    per_cell = {c.cell: c.seconds for c in est.cells}
+    return Estimate(
+        protocol=spec.protocol,
+        cells=[{"index": c.index, "label": c.label, "params": c.overrides, "run_seconds": per_cell.get(c.index)}
+               for c in cells],
+        runs=est.runs,
+        evaluations=est.evaluations,
+        pattern_updates_worst=est.pattern_updates_worst,
+        cpu_seconds=est.seconds_estimate,
+        run_seconds_max=est.run_seconds_max,
+        within_limits=not problems,
+        problems=[{**p, "loc": list(p["loc"])} for p in problems],
+    )
+
+
+SortKey = Literal["created", "name", "protocol", "status"]
+assert SortKey.__args__ == SORT_KEYS, "the API's sort keys are the store's"  # type: ignore[attr-defined]
+
+
 @router.get("", response_model=ExperimentList, dependencies=[Depends(require_read)], summary="List experiments")
 def list_experiments(
     request: Request,
     store: StoreDep,
     status_: Annotated[Status | None, Query(alias="status")] = None,
+    protocol: Annotated[str | None, Query(max_length=100, description="only this protocol's")] = None,
+    tag: Annotated[str | None, Query(max_length=40, description="only those with this tag")] = None,
+    q: Annotated[str | None, Query(max_length=200, description="a word of the name, the notes or the id "
+                                    "(case-insensitive substring)")] = None,
+    sort: Annotated[SortKey, Query(description="created (default), name, protocol or status")] = "created",
+    order: Annotated[Literal["asc", "desc"], Query(description="desc (default: newest first) or asc")] = "desc",
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> ExperimentList:
-    """Newest first, one page at a time."""
-    items, total = store.list_experiments(status=status_, limit=limit, offset=offset)
+    """One page at a time, filtered and sorted (ties: newest first); ``total`` counts every match."""
+    items, total = store.list_experiments(status=status_, limit=limit, offset=offset, protocol=protocol or None,
+                                          tag=tag or None, query=q or None, sort=sort,
+                                          descending=order == "desc")
     return ExperimentList(items=[_out(request, i) for i in items], total=total, limit=limit, offset=offset)
+
+
+@router.patch(
+    "/{experiment_id}",
+    response_model=ExperimentOut,
+    dependencies=[Depends(require_write)],
+    responses={**NOT_FOUND, 422: {"description": "a field over its limit or with control characters: loc names it"}},
+    summary="Edit the name, tags or notes (never the spec or the runs)",
+)
+def update_experiment(experiment_id: ExperimentId, patch: ExperimentPatch, request: Request,
+                      store: StoreDep) -> ExperimentOut:
+    """Only the fields present in the body change; ``null`` clears the name or the notes, ``[]`` the tags.
+    The version (ETag) bumps when something changed."""
+    given = patch.model_fields_set
+    info = store.update_experiment(
+        experiment_id,
+        name=patch.name if "name" in given else UNCHANGED,
+        tags=(patch.tags or []) if "tags" in given else UNCHANGED,
+        notes=(patch.notes or None) if "notes" in given else UNCHANGED,
+    )
+    return _out(request, info)
 
 
 @router.get(

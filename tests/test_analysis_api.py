@@ -1,0 +1,253 @@
+"""Finding, tagging, comparing and estimating experiments: the API through a real uvicorn server and SQLite file.
+
+Runs are completed through the store's queue calls with known numbers (tests/test_api.py's fake_result:
+metric m of target t in cell c, run r = 10 c + t + r / 10 + index of m), so the aligned comparison and its
+differences are checked against values written by hand, not against the code that computes them.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sqlite3
+from datetime import timedelta
+
+import pytest
+
+from motionlearn.budget import estimate
+from motionlearn.experiment import plan
+from motionlearn.spec import ExperimentSpec
+from services.api.schemas import experiment_out
+from services.settings import Settings
+from services.store import migrate
+from services.store.abstract_store import ExperimentInfo
+from tests.test_api import METRICS, PROTOCOL, complete_all, spec, submit
+
+
+@pytest.fixture
+def api(tmp_path, migrated_db, live_server):
+    shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
+    with live_server(Settings(data_dir=tmp_path, poll_seconds=0.05)) as server:
+        yield server
+
+
+def _ids(page: dict) -> list[str]:
+    return [item["id"] for item in page["items"]]
+
+
+def test_filter_search_and_sort(api):
+    a = submit(api, spec(name="Sweep of the population")).json()["id"]
+    b = submit(api, spec(name="rerun 50%_done", protocol="haea-convergence")).json()["id"]
+    c = submit(api, spec(name="alpha")).json()["id"]
+    api.http.patch(f"/experiments/{a}", json={"notes": "the week's SWEEP, seed 7\nsecond line"})
+    api.http.patch(f"/experiments/{c}", json={"tags": ["week-51", "baseline"]})
+    api.http.patch(f"/experiments/{b}", json={"tags": ["week-51"]})
+    get = lambda **params: api.http.get("/experiments", params=params).json()  # noqa: E731
+    assert _ids(get(protocol=PROTOCOL)) == [c, a]
+    assert get(protocol="haea-convergence")["total"] == 1
+    assert _ids(get(q="sweep")) == [a]                      # case-insensitive, over name and notes
+    assert _ids(get(q="second line")) == [a]                # notes
+    assert _ids(get(q="50%_")) == [b] and get(q="%")["total"] == 1   # % and _ are literal, not LIKE's
+    assert _ids(get(q=b[:6])) == [b]                        # the id
+    assert _ids(get(tag="week-51")) == [c, b] and _ids(get(tag="baseline")) == [c]
+    assert get(tag="week")["total"] == 0                    # a tag matches whole, never a prefix
+    assert _ids(get(tag="week-51", protocol=PROTOCOL)) == [c]
+    assert [i["name"] for i in get(sort="name", order="asc")["items"]] == ["alpha", "rerun 50%_done",
+                                                                           "Sweep of the population"]
+    assert _ids(get(sort="created", order="asc")) == [a, b, c]
+    assert [i["protocol"] for i in get(sort="protocol")["items"]] == [PROTOCOL, PROTOCOL, "haea-convergence"]
+    page = get(sort="name", order="asc", limit=1, offset=1)
+    assert page["total"] == 3 and _ids(page) == [b]
+    for params, field in (({"sort": "size"}, "sort"), ({"order": "up"}, "order"), ({"q": "x" * 201}, "q")):
+        r = api.http.get("/experiments", params=params)
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", field], r.text
+
+
+def test_patch_edits_name_tags_and_notes_only(api):
+    created = submit(api, spec(name="first")).json()
+    url = f"/experiments/{created['id']}"
+    before = api.http.get(url)
+    r = api.http.patch(url, json={"name": "renamed", "tags": ["b", "a", "b"], "notes": "line 1\n\tline 2"})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert (body["name"], body["tags"], body["notes"]) == ("renamed", ["b", "a"], "line 1\n\tline 2")
+    assert body["spec"] == before.json()["spec"]            # the spec is what was submitted, always
+    assert body["version"] == before.json()["version"] + 1
+    assert api.http.get(url, headers={"If-None-Match": before.headers["ETag"]}).status_code == 200
+    same = api.http.patch(url, json={"tags": ["b", "a"]}).json()
+    assert same["version"] == body["version"]               # nothing changed: no new version
+    cleared = api.http.patch(url, json={"notes": None, "tags": []}).json()
+    assert (cleared["name"], cleared["tags"], cleared["notes"]) == ("renamed", [], None)
+    assert api.http.get("/experiments", params={"q": "renamed"}).json()["total"] == 1
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"name": "x" * 201}, "name"),
+    ({"name": "red \x1b[31m"}, "name"),
+    ({"notes": "bell \x07"}, "notes"),
+    ({"notes": "cr \r over"}, "notes"),
+    ({"notes": "n" * 5001}, "notes"),
+    ({"tags": ["with space"]}, "tags"),
+    ({"tags": ["x" * 41]}, "tags"),
+    ({"tags": [f"t{i}" for i in range(21)]}, "tags"),
+    ({"tags": "one"}, "tags"),
+    ({"spec": {}}, "spec"),
+])
+def test_patch_refuses_bad_fields_naming_them_and_keeps_the_row(api, body, field):
+    created = submit(api, spec(name="kept")).json()
+    r = api.http.patch(f"/experiments/{created['id']}", json=body)
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"][:2] == ["body", field], r.text
+    after = api.http.get(f"/experiments/{created['id']}").json()
+    assert (after["name"], after["tags"], after["notes"], after["version"]) == ("kept", [], None, 1)
+
+
+def test_patch_unknown_experiment_is_404(api):
+    assert api.http.patch("/experiments/0123456789ab", json={"name": "x"}).status_code == 404
+
+
+def test_compare_aligns_cells_and_differences_of_means(api):
+    a = submit(api, spec(name="seed 7")).json()["id"]
+    complete_all(api.store)
+    b = submit(api, {**spec(name="seed 8", runs=3), "seed": 8}).json()["id"]
+    complete_all(api.store)
+    r = api.http.get("/compare", params={"ids": f"{a},{b}"})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert [e["id"] for e in body["experiments"]] == [a, b]
+    assert body["differences"] == ["name", "runs", "seed"]
+    cells = plan(ExperimentSpec.model_validate(spec()))
+    rows = {(row["label"], row["group"]["target"], row["metric"]): row for row in body["rows"]}
+    assert len(rows) == len(cells) * 2 * len(METRICS)
+    for cell in cells:
+        for target in range(2):
+            for i, metric in enumerate(METRICS):
+                row = rows[(cell.label, target, metric)]
+                base = 10.0 * cell.index + target + i
+                mean_a = base + (0 + 1) / 2 / 10          # runs 0, 1
+                mean_b = base + (0 + 1 + 2) / 3 / 10      # runs 0, 1, 2
+                assert row["values"][0]["mean"] == pytest.approx(mean_a) and row["values"][0]["n"] == 2
+                assert row["values"][1]["mean"] == pytest.approx(mean_b) and row["values"][1]["n"] == 3
+                assert row["values"][1]["std"] == pytest.approx(0.1)
+                assert row["difference"][0] == 0 and row["difference"][1] == pytest.approx(mean_b - mean_a)
+
+
+def test_compare_of_other_protocols_keeps_each_ones_rows(api):
+    a = submit(api, spec()).json()["id"]
+    b = submit(api, spec(protocol="haea-convergence")).json()["id"]
+    body = api.http.get("/compare", params={"ids": f"{a},{b}"}).json()
+    assert "protocol" in body["differences"]
+    assert body["rows"] == []                                # nothing finished: no rows, no error
+
+
+@pytest.mark.parametrize("ids, status", [
+    ("0123456789ab", 422), ("0123456789ab,0123456789ab", 422), ("abc,def", 422), ("", 422),
+    (",".join(f"{i:012x}" for i in range(11)), 422),
+])
+def test_compare_refuses_bad_id_lists(api, ids, status):
+    r = api.http.get("/compare", params={"ids": ids})
+    assert r.status_code == status, r.text
+    assert r.json()["detail"][0]["loc"] == ["query", "ids"]
+
+
+def test_compare_names_an_unknown_experiment(api):
+    a = submit(api, spec()).json()["id"]
+    r = api.http.get("/compare", params={"ids": f"{a},0123456789ab"})
+    assert r.status_code == 404 and "0123456789ab" in r.text
+
+
+def test_estimate_plans_and_costs_without_storing(tmp_path, migrated_db, live_server):
+    shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
+    with live_server(Settings(data_dir=tmp_path, max_runs_per_experiment=30)) as api:
+        _estimate(api)
+
+
+def _estimate(api):
+    body = {**spec(), "runs": 4}
+    r = api.http.post("/experiments/estimate", json=body)
+    assert r.status_code == 200, r.text
+    est = r.json()
+    expected = estimate(ExperimentSpec.model_validate(body))
+    assert est["runs"] == expected.runs == len(plan(ExperimentSpec.model_validate(body))) * 4
+    assert est["cpu_seconds"] == pytest.approx(expected.seconds_estimate)
+    assert [c["label"] for c in est["cells"]] == [c.label for c in expected.cells]
+    assert est["within_limits"] is True and est["problems"] == []
+    assert api.http.get("/experiments").json()["total"] == 0   # nothing stored
+    too_many = api.http.post("/experiments/estimate", json={**spec(), "runs": 6}).json()  # 36 runs > 30
+    assert too_many["within_limits"] is False and too_many["runs"] == 6 * len(expected.cells)
+    assert too_many["problems"][0]["loc"] == ["body", "runs"]
+    assert too_many["problems"][0]["ctx"]["setting"] == "MOTIONLEARN_MAX_RUNS_PER_EXPERIMENT"
+    refused = submit(api, {**spec(), "runs": 6})            # the same problems POST /experiments names
+    assert refused.status_code == 422
+    assert [p["msg"] for p in too_many["problems"]] == [p["msg"] for p in refused.json()["detail"]]
+    bad = api.http.post("/experiments/estimate", json={**spec(), "set": {"robot.joint": 2}})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][:2] == ["body", "set"]
+
+
+def _info(**fields) -> ExperimentInfo:
+    base = submit_time = fields.pop("base")
+    return ExperimentInfo(id="0123456789ab", spec=ExperimentSpec.model_construct(protocol=PROTOCOL, runs=4, seed=0),
+                          created_at=submit_time, updated_at=base + timedelta(seconds=fields.pop("elapsed")),
+                          finished_at=None, progress={}, version=3, started_at=base, **fields)
+
+
+def test_work_fraction_counts_targets_and_the_eta_follows_the_pace(tmp_path):
+    from datetime import datetime, timezone
+
+    t0 = datetime(2026, 12, 1, tzinfo=timezone.utc)
+    # 4 runs: 1 done, 2 running at 1/2 and 1/4 of their targets: 1.75 runs of 4 in 70 s -> 160 s in all.
+    info = _info(base=t0, elapsed=70, status="running", runs_total=4, runs_done=1, runs_succeeded=1, runs_failed=0,
+                 runs_running=2, running_fraction=0.75, runs_queued=1)
+    out = experiment_out(info, "http://x")
+    assert out.progress.work_fraction == pytest.approx(1.75 / 4) and out.progress.fraction == 0.25
+    assert out.progress.eta == t0 + timedelta(seconds=160)
+    done = experiment_out(_info(base=t0, elapsed=70, status="cancelled", runs_total=4, runs_done=4, runs_succeeded=0,
+                                runs_failed=0, runs_running=0, runs_cancelled=4), "http://x")
+    assert done.progress.eta is None
+
+
+def test_the_store_sums_running_runs_target_shares(tmp_path):
+    from services.store.sqlalchemy_store import SqlAlchemyStore
+
+    url = f"sqlite:///{tmp_path / 'db.sqlite'}"
+    migrate.upgrade(url)
+    store = SqlAlchemyStore(url)
+    try:
+        info, _ = store.create_experiment(ExperimentSpec.model_validate(spec(runs=3)), 1)
+        first, second = store.claim_run("w", 30), store.claim_run("w", 30)
+        store.heartbeat(first, 30, {"done": 1, "total": 9, "targets_done": 3, "targets_total": 12})
+        store.heartbeat(second, 30, {"done": 2, "total": 8})   # no targets: the protocol's own count
+        got = store.get_experiment(info.id)
+        assert got.running_fraction == pytest.approx(3 / 12 + 2 / 8)
+        assert got.started_at is not None and got.started_at.tzinfo is not None
+        assert got.started_at <= got.updated_at
+    finally:
+        store.close()
+
+
+def test_migration_0002_keeps_existing_experiments(tmp_path):
+    """A database at 0001 with an experiment: upgraded, the experiment reads back with no tags and no notes."""
+    from alembic import command
+
+    from services.store.sqlalchemy_store import SqlAlchemyStore
+
+    path = tmp_path / "old.sqlite"
+    url = f"sqlite:///{path}"
+    with migrate.migration_connection(url) as conn:
+        cfg = migrate.alembic_config(url)
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "0001")
+    with sqlite3.connect(path) as raw:
+        raw.execute("INSERT INTO experiments (id, name, protocol, spec, cells, status, version, created_at, "
+                    "updated_at) VALUES ('0123456789ab', 'old one', 'haea-grid', "
+                    "'{\"protocol\": \"haea-grid\", \"runs\": 1, \"seed\": 0, \"set\": {}, \"sweep\": {}, "
+                    "\"name\": \"old one\"}', 1, 'queued', 1, '2026-12-01 00:00:00', '2026-12-01 00:00:00')")
+    assert migrate.upgrade(url) == migrate.head_revision()
+    store = SqlAlchemyStore(url)
+    try:
+        old = store.get_experiment("0123456789ab")
+        assert (old.name, old.tags, old.notes) == ("old one", (), None)
+        assert store.list_experiments(tag="x")[1] == 0 and store.list_experiments(query="old")[1] == 1
+        tagged = store.update_experiment("0123456789ab", tags=["x"])
+        assert tagged.tags == ("x",) and tagged.version == 2
+    finally:
+        store.close()
