@@ -19,35 +19,32 @@ from __future__ import annotations
 import json
 import logging
 import threading
-from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Iterator, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
 from motionlearn import cli as local_cli
 from motionlearn.tables import console, summary_table
 from motionlearn.text import printable
+from services import cli_analysis
 from services.ablate import ablate
+from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt
+from services.cli_common import client as _client
+from services.cli_common import err as _err
+from services.cli_common import fail as _fail
+from services.cli_common import text as _text
+from services.cli_common import when as _when
 from services.reproduce import reproduce
 
 if TYPE_CHECKING:
     from services.client import Client
     from services.settings import Settings
 
-DEFAULT_URL = "http://127.0.0.1:8000"
-"""= services.settings.DEFAULT_URL (not imported: `motionlearn --help` loads no pydantic; a test compares)."""
-
 TERMINAL = ("succeeded", "failed", "cancelled")
 FOLLOW_WAIT_SECONDS = 30.0
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
-ServerOpt = Annotated[str, typer.Option("--server", envvar="MOTIONLEARN_URL", help="URL of the motionlearn API")]
-TokenOpt = Annotated[
-    Optional[str],
-    typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", help="bearer token, if the server requires one",
-                 show_default=False),
-]
 DataDirOpt = Annotated[
     Optional[Path],
     typer.Option("--data-dir", help="folder of the SQLite file (default: MOTIONLEARN_DATA_DIR or ./data)",
@@ -60,24 +57,6 @@ DatabaseUrlOpt = Annotated[
 HostOpt = Annotated[Optional[str], typer.Option("--host", help="address to bind (default: 127.0.0.1)",
                                                 show_default=False)]
 PortOpt = Annotated[Optional[int], typer.Option("--port", help="port (default: 8000)", show_default=False)]
-
-
-def _fail(message: str, code: int = 1) -> None:
-    typer.echo(f"error: {printable(message, lines=True)}", err=True)
-    raise typer.Exit(code)
-
-
-def _text(value: Any, *, lines: bool = False):
-    """Stored text (names, errors, ids from the server) as a Rich Text: no markup, no control character."""
-    from rich.text import Text  # start-up time: rich once something is printed
-
-    return Text(printable("" if value is None else value, lines=lines))
-
-
-def _err():
-    from rich.console import Console  # start-up time, as in _text
-
-    return Console(stderr=True, soft_wrap=True)
 
 
 def _settings(**overrides: Any) -> Settings:
@@ -338,26 +317,6 @@ def db_backup(
 # ------------------------------------------------------------------ clients of the API
 
 
-@contextmanager
-def _client(server: str, token: str | None) -> Iterator[Client]:
-    """A Client; API errors and unreachable servers end the command with a message (exit 2 for a 422, else 1)."""
-    # start-up time: httpx only for the client commands
-    import httpx
-
-    from services.client import ApiError, Client, format_detail
-
-    client = Client(server, token)
-    try:
-        yield client
-    except ApiError as exc:
-        _fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
-    except httpx.TransportError as exc:
-        _fail(f"cannot reach the motionlearn API at {client.url} ({exc.__class__.__name__}: {exc}); "
-              "is `motionlearn serve` running? (--server / MOTIONLEARN_URL)")
-    finally:
-        client.close()
-
-
 def _spec_document(spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str],
                    name: str | None, sweeps: list[str] = ()) -> dict[str, Any]:
     """The POST /experiments body (the server validates it)."""
@@ -481,10 +440,6 @@ def _print_results(client: Client, experiment_id: str) -> None:
         _err().print(_text(f"{summary['status']}: the table covers the runs that succeeded so far"))
 
 
-def _when(value: str | None) -> str:
-    return value.replace("T", " ")[:19] if value else "-"
-
-
 def status(
     experiment_id: Annotated[str, typer.Argument(help="experiment id")],
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
@@ -514,35 +469,6 @@ def status(
     if info.get("error"):
         grid.add_row("[bold]error[/]", _text(info["error"], lines=True))
     Console().print(grid)
-
-
-def list_(
-    status_: Annotated[Optional[str], typer.Option("--status", help="queued, running, succeeded, failed or cancelled",
-                                                   show_default=False)] = None,
-    limit: Annotated[int, typer.Option("--limit")] = 20,
-    offset: Annotated[int, typer.Option("--offset")] = 0,
-    as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
-    server: ServerOpt = DEFAULT_URL,
-    token: TokenOpt = None,
-) -> None:
-    """List experiments, newest first."""
-    with _client(server, token) as client:
-        page = client.experiments(status=status_, limit=limit, offset=offset)
-    if as_json:
-        typer.echo(json.dumps(page, indent=1))
-        return
-    shown = f"{offset + 1}-{offset + len(page['items'])}" if page["items"] else "none"
-    from rich.console import Console  # start-up time, as in _text
-    from rich.table import Table
-
-    table = Table(title=f"experiments ({shown} of {page['total']})")
-    for column in ("id", "name", "protocol", "status", "runs", "created"):
-        table.add_column(column, no_wrap=column == "id")
-    for item in page["items"]:
-        p = item["progress"]
-        table.add_row(*(_text(v) for v in (item["id"], item["name"] or "", item["protocol"], item["status"],
-                                           f"{p['runs_done']}/{p['runs_total']}", _when(item["created_at"]))))
-    Console().print(table)
 
 
 def runs_(
@@ -710,8 +636,9 @@ def _elapsed(seconds: float) -> str:
 def register(app: typer.Typer) -> None:
     """Add the service commands to a Typer app (``main``'s, which holds the local ones too)."""
     for name, fn in (("demo", demo), ("serve", serve), ("api", api), ("worker", worker), ("submit", submit), ("status", status),
-                     ("list", list_), ("runs", runs_), ("results", results), ("weights", weights), ("cancel", cancel)):
+                     ("runs", runs_), ("results", results), ("weights", weights), ("cancel", cancel)):
         app.command(name)(fn)
+    cli_analysis.register(app)  # list, tag, compare
     app.command("reproduce")(reproduce)
     app.command("ablate")(ablate)  # MODEL.md section 6's ablations as experiments
     db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)

@@ -118,11 +118,26 @@ class Client:
             return None, response.headers.get("ETag", etag)
         return response.json(), response.headers.get("ETag")
 
-    def experiments(self, status: str | None = None, limit: int = 50, offset: int = 0) -> dict[str, Any]:
+    def experiments(self, status: str | None = None, limit: int = 50, offset: int = 0, *, protocol: str | None = None,
+                    tag: str | None = None, query: str | None = None, sort: str | None = None,
+                    order: str | None = None) -> dict[str, Any]:
+        """GET /experiments: a page, filtered (status, protocol, tag, a text query) and sorted."""
         params: dict[str, Any] = {"limit": limit, "offset": offset}
-        if status:
-            params["status"] = status
+        for key, value in (("status", status), ("protocol", protocol), ("tag", tag), ("q", query), ("sort", sort),
+                           ("order", order)):
+            if value:
+                params[key] = value
         return self._get("/experiments", params=params)
+
+    def update(self, experiment_id: str, **fields: Any) -> dict[str, Any]:
+        """PATCH /experiments/{id} with the fields given (name, tags, notes; None clears name or notes)."""
+        return self._check(self.http.patch(f"/experiments/{experiment_id}", json=fields)).json()
+
+    def compare(self, experiment_ids: list[str]) -> dict[str, Any]:
+        return self._get("/compare", params={"ids": ",".join(experiment_ids)})
+
+    def estimate(self, spec: dict[str, Any]) -> dict[str, Any]:
+        return self._check(self.http.post("/experiments/estimate", json=spec)).json()
 
     def results(self, experiment_id: str) -> dict[str, Any]:
         return self._get(f"/experiments/{experiment_id}/results")

@@ -157,7 +157,7 @@ def test_compare_names_an_unknown_experiment(api):
 
 def test_estimate_plans_and_costs_without_storing(tmp_path, migrated_db, live_server):
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
-    with live_server(Settings(data_dir=tmp_path, max_runs_per_experiment=30)) as api:
+    with live_server(Settings(data_dir=tmp_path, max_runs_per_experiment=30, max_cells=10_000)) as api:
         _estimate(api)
 
 
@@ -179,6 +179,11 @@ def _estimate(api):
     refused = submit(api, {**spec(), "runs": 6})            # the same problems POST /experiments names
     assert refused.status_code == 422
     assert [p["msg"] for p in too_many["problems"]] == [p["msg"] for p in refused.json()["detail"]]
+    grid = api.http.post("/experiments/estimate", json={**spec(), "sweep": {"targets.count": list(range(1, 101)),
+                                                                           "haea.population": list(range(2, 202))}})
+    assert grid.status_code == 200 and grid.json()["within_limits"] is False   # 20,000 cells > max_cells
+    assert grid.json()["cells"] == [] and grid.json()["runs"] == 20_000 * 2   # not expanded
+    assert grid.json()["problems"][0]["loc"] == ["body", "sweep"]
     bad = api.http.post("/experiments/estimate", json={**spec(), "set": {"robot.joint": 2}})
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][:2] == ["body", "set"]
 

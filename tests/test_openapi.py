@@ -141,6 +141,12 @@ def test_allow_lists_every_method_of_a_path(tmp_path, migrated_db, live_server):
         assert patch.status_code == 405 and patch.headers["allow"] == "GET, POST, OPTIONS"
         assert api.http.delete("/experiments").headers["allow"] == "GET, POST, OPTIONS"
         assert api.http.options("/healthz").headers["allow"] == "GET, OPTIONS"
+        assert api.http.options("/experiments/0123456789ab").headers["allow"] == "GET, PATCH, OPTIONS"
+        # /experiments/estimate is an operation, not an experiment's id: other methods are 405, never 404
+        for method in ("GET", "PATCH", "DELETE"):
+            r = api.http.request(method, "/experiments/estimate", json={"name": "x"})
+            assert r.status_code == 405 and r.headers["allow"] == "POST, OPTIONS", (method, r.text)
+        assert api.http.options("/experiments/estimate").headers["allow"] == "POST, OPTIONS"
 
 
 # ------------------------------------------------------------------ schemathesis against a live server

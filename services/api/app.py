@@ -85,10 +85,13 @@ def allowed_methods(request: Request) -> list[str]:
     POST /runs/{id}/trajectory are two routes)."""
     table = getattr(request.app.state, "route_methods", None)
     if table is None:
-        table = request.app.state.route_methods = [(route.path_regex, route.methods)
+        table = request.app.state.route_methods = [(route.path_regex, route.methods, "{" not in route.path)
                                                    for route in openapi.api_routes(request.app)]
     path = request.scope.get("path", "")
-    methods = {m for regex, route_methods in table if regex.match(path) for m in route_methods}
+    matching = [(route_methods, static) for regex, route_methods, static in table if regex.match(path)]
+    if any(static for _, static in matching):  # /experiments/estimate is that path, not an experiment's id
+        matching = [(route_methods, static) for route_methods, static in matching if static]
+    methods = {m for route_methods, _ in matching for m in route_methods}
     return sorted(methods - {"HEAD"})
 
 

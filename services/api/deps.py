@@ -84,9 +84,15 @@ def _checked(value: str, pattern: str, what: str, form: str) -> str:
     return value
 
 
+RESERVED_EXPERIMENT_PATHS = frozenset({"estimate"})
+"""/experiments/<these> are operations of their own: another method there is a 405 naming theirs, not a 404."""
+
+
 def experiment_id_path(experiment_id: Annotated[str, Path(
         description="12 hexadecimal digits (POST /experiments gives it)",
         json_schema_extra={"pattern": EXPERIMENT_ID_PATTERN})]) -> str:
+    if experiment_id in RESERVED_EXPERIMENT_PATHS:
+        raise HTTPException(status.HTTP_405_METHOD_NOT_ALLOWED)  # answered with Allow (app._method_not_allowed)
     return _checked(experiment_id, EXPERIMENT_ID_PATTERN, "experiment", "an experiment id is 12 hexadecimal digits")
 
 

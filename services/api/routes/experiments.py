@@ -3,6 +3,7 @@ runs, cancel."""
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from functools import partial
 from typing import Annotated, Any, Literal
@@ -147,6 +148,13 @@ def create_experiment(
 def estimate_experiment(spec: ExperimentSpec, settings: SettingsDep) -> Estimate:
     """The cells the spec plans, its runs and its worst-case cost from the protocols' cost models, and whether the
     server's limits would accept it. Nothing is written; an invalid spec is the same 422 as POST /experiments."""
+    try:
+        check_grid(spec, settings)  # a grid over max_cells is not expanded (expanding it is work too)
+    except LimitExceeded as exc:
+        grid = math.prod(len(values) for values in spec.sweep.values())
+        return Estimate(protocol=spec.protocol, cells=[], runs=grid * spec.runs, evaluations=0,
+                        pattern_updates_worst=0, cpu_seconds=0.0, run_seconds_max=0.0, within_limits=False,
+                        problems=[{**p, "loc": list(p["loc"])} for p in (q.error() for q in exc.problems)])
     cells = validated_plan(spec)
     problems: list[dict[str, Any]] = []
     try:

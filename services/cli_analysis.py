@@ -1,0 +1,168 @@
+"""The ``motionlearn`` commands that find, tag and compare experiments on a server (``list``, ``tag``, ``compare``).
+
+They are clients of ``GET /experiments`` (filters, text search, sorting), ``PATCH /experiments/{id}`` and
+``GET /compare``; every text that came from the server is printed through ``cli_common.text`` (no control
+character reaches the terminal).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Any, Optional
+
+import typer
+
+from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt, client, fail, text, when
+
+SORTS = ("created", "name", "protocol", "status")
+
+
+def _progress(item: dict[str, Any]) -> str:
+    p = item["progress"]
+    return f"{p['runs_done']}/{p['runs_total']}"
+
+
+def list_(
+    status_: Annotated[Optional[str], typer.Option("--status", help="queued, running, succeeded, failed or cancelled",
+                                                   show_default=False)] = None,
+    protocol: Annotated[Optional[str], typer.Option("--protocol", "-p", help="only this protocol's experiments",
+                                                    show_default=False)] = None,
+    tag: Annotated[Optional[str], typer.Option("--tag", "-t", help="only experiments with this tag",
+                                               show_default=False)] = None,
+    query: Annotated[Optional[str], typer.Option("--query", "-q", help="a word of the name, the notes or the id",
+                                                 show_default=False)] = None,
+    sort: Annotated[str, typer.Option("--sort", help="created, name, protocol or status")] = "created",
+    ascending: Annotated[bool, typer.Option("--asc", help="ascending (default: descending, newest first)")] = False,
+    limit: Annotated[int, typer.Option("--limit")] = 20,
+    offset: Annotated[int, typer.Option("--offset")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """List experiments (newest first), filtered by status, protocol, tag or a word of their name or notes."""
+    if sort not in SORTS:
+        fail(f"--sort {sort!r}: one of {', '.join(SORTS)}", 2)
+    with client(server, token) as api:
+        page = api.experiments(status=status_, limit=limit, offset=offset, protocol=protocol, tag=tag, query=query,
+                               sort=sort, order="asc" if ascending else "desc")
+    if as_json:
+        typer.echo(json.dumps(page, indent=1))
+        return
+    shown = f"{offset + 1}-{offset + len(page['items'])}" if page["items"] else "none"
+    from rich.console import Console  # start-up time: rich once something is printed
+    from rich.table import Table
+
+    table = Table(title=f"experiments ({shown} of {page['total']})")
+    for column in ("id", "name", "protocol", "status", "runs", "tags", "created"):
+        table.add_column(column, no_wrap=column == "id")
+    for item in page["items"]:
+        table.add_row(*(text(v) for v in (item["id"], item["name"] or "", item["protocol"], item["status"],
+                                          _progress(item), " ".join(item.get("tags") or ()),
+                                          when(item["created_at"]))))
+    Console().print(table)
+
+
+def tag(
+    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    tags: Annotated[Optional[list[str]], typer.Argument(help="tags to add (letters, digits and _ . : / + -)",
+                                                        show_default=False)] = None,
+    remove: Annotated[Optional[list[str]], typer.Option("--remove", "-r", help="a tag to take off (repeatable)",
+                                                        show_default=False)] = None,
+    clear: Annotated[bool, typer.Option("--clear", help="take every tag off first")] = False,
+    name: Annotated[Optional[str], typer.Option("--name", help="rename the experiment", show_default=False)] = None,
+    notes: Annotated[Optional[str], typer.Option("--notes", help="replace its notes ('' clears them)",
+                                                 show_default=False)] = None,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """Tag an experiment (and rename it or set its notes): `motionlearn tag ID week-51 baseline`."""
+    with client(server, token) as api:
+        info, _ = api.experiment(experiment_id)
+        current = [] if clear else list(info.get("tags") or [])
+        wanted = [t for t in current + list(tags or []) if t not in set(remove or [])]
+        fields: dict[str, Any] = {}
+        if wanted != list(info.get("tags") or []):
+            fields["tags"] = list(dict.fromkeys(wanted))
+        if name is not None:
+            fields["name"] = name or None
+        if notes is not None:
+            fields["notes"] = notes or None
+        updated = api.update(experiment_id, **fields) if fields else info
+    typer.echo(text(f"{updated['id']}: tags {' '.join(updated['tags']) or '(none)'}"
+                    + (f"; name {updated['name']}" if name is not None else "")
+                    + ("; notes set" if notes else "; notes cleared" if notes == "" else "")).plain)
+
+
+def _number(value: float | None) -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:.4g}"
+
+
+def compare(
+    experiment_ids: Annotated[list[str], typer.Argument(help="2 to 10 experiment ids; the first is the baseline")],
+    as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """Experiments side by side: the spec fields that differ, and each metric's mean ± std per cell with the
+    difference from the first experiment."""
+    if len(experiment_ids) < 2:
+        fail("compare needs at least two experiment ids", 2)
+    with client(server, token) as api:
+        body = api.compare(experiment_ids)
+    if as_json:
+        typer.echo(json.dumps(body, indent=1))
+        return
+    from rich.console import Console  # start-up time, as in list
+    from rich.table import Table
+
+    console = Console()
+    experiments = body["experiments"]
+    heads = [f"{e['id']} {e['name'] or ''}".strip() for e in experiments]
+    specs = [e["spec"] for e in experiments]
+    differ = Table(title="the specs differ in" if body["differences"] else "the specs are the same")
+    if body["differences"]:
+        differ.add_column("field")
+        for head in heads:
+            differ.add_column(text(head))
+        for field in body["differences"]:
+            differ.add_row(text(field), *(text(json.dumps(_dig(spec, field))) for spec in specs))
+    console.print(differ)
+    if not body["rows"]:
+        console.print(text("no results to compare yet (no run has succeeded in at least one of them)"))
+        return
+    table = Table(title="mean ± std (n) per cell; Δ = difference of means from the first")
+    table.add_column("cell")
+    table.add_column("metric")
+    for i, head in enumerate(heads):
+        table.add_column(text(head), justify="right")
+        if i:
+            table.add_column("Δ", justify="right")
+    for row in body["rows"]:
+        cells = []
+        for i, value in enumerate(row["values"]):
+            cells.append("-" if value is None else
+                         f"{_number(value['mean'])} ± {_number(value['std'])} ({value['n']})")
+            if i:
+                cells.append(_number(row["difference"][i]))
+        group = row.get("group")
+        where = row["label"] + (" " + " ".join(f"{k}={v}" for k, v in group.items()) if group else "")
+        table.add_row(text(where), text(row["metric"]), *(text(c) for c in cells))
+    console.print(table)
+
+
+def _dig(spec: dict[str, Any], dotted: str) -> Any:
+    """The value at a dotted path of compare's ``differences`` (set / sweep keys hold dots themselves)."""
+    head, _, rest = dotted.partition(".")
+    value = spec.get(head)
+    if rest and isinstance(value, dict):
+        return value.get(rest, _dig(value, rest) if "." in rest else None)
+    return value if not rest else None
+
+
+def register(app: typer.Typer) -> None:
+    app.command("list")(list_)
+    app.command("tag")(tag)
+    app.command("compare")(compare)
