@@ -27,3 +27,18 @@ def test_python_m_bench_quick_prints_its_ratios(tmp_path):
     assert not doc["failed"] and {"sim", "haea", "trainer"} <= set(doc["figures"])
     trainer = doc["figures"]["trainer"]
     assert trainer["simd_equals_scalar_bitwise"] and trainer["weights_equal"]
+
+
+def test_study_timeline_counts_busy_cores_and_lanes_by_hand():
+    """bench.study_timeline on a timeline written by hand: two batches claimed at t = 0 (one of two runs,
+    one of one), finishing at 10 s and 20 s; the first batch's runs trained 10 s and 5 s of it."""
+    from bench.study_timeline import timelines
+
+    t0, t10, t20 = "2026-12-01 00:00:00", "2026-12-01 00:00:10", "2026-12-01 00:00:20"
+    rows = [("e1", "nn-x", t0, t10, 10.0), ("e1", "nn-x", t0, t10, 5.0),
+            ("e1", "nn-x", "2026-12-01 00:00:00.000001", t20, None)]   # another claim: its own batch
+    (timeline,) = timelines(rows)
+    assert (timeline.runs, timeline.batches) == (3, 2)
+    assert abs(timeline.wall - 20.0) < 1e-3 and abs(timeline.busy - 30.0) < 1e-3
+    assert abs(timeline.core_use(2) - 30.0 / 40.0) < 1e-4
+    assert abs(timeline.lane_use - (10 + 5 + 20) / (2 * 10 + 1 * 20)) < 1e-4
