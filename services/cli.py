@@ -351,6 +351,10 @@ def _progress_text(info: dict[str, Any]) -> str:
     words = running_words(p.get("running") or {})
     if words:
         text += " · in the running runs: " + words
+    if info["status"] not in TERMINAL and p.get("work_fraction"):
+        text += f" · {p['work_fraction']:.0%} of the work done"
+        if p.get("eta"):
+            text += f", finishing about {_when(p['eta'])[:16]} UTC at this pace"
     return text
 
 
@@ -464,8 +468,11 @@ def status(
         ("status", _progress_text(info)),
         ("created", _when(info["created_at"])),
         ("finished", _when(info["finished_at"])),
+        *((("tags", " ".join(info["tags"])),) if info.get("tags") else ()),
     ):
         grid.add_row(f"[bold]{key}[/]", _text(value))
+    if info.get("notes"):
+        grid.add_row("[bold]notes[/]", _text(info["notes"], lines=True))
     if info.get("error"):
         grid.add_row("[bold]error[/]", _text(info["error"], lines=True))
     Console().print(grid)

@@ -42,6 +42,8 @@ def test_tag_then_find_by_tag_protocol_and_word(api):
     assert tagged.exit_code == 0, tagged.output
     assert tagged.stdout.strip() == f"{sweep}: tags week-51 baseline; notes set"
     assert api.store.get_experiment(sweep).tags == ("week-51", "baseline")
+    shown = cli(api, "status", sweep)
+    assert shown.exit_code == 0 and "week-51 baseline" in shown.stdout and "rerun pending" in shown.stdout
     removed = cli(api, "tag", sweep, "--remove", "baseline", "final")
     assert removed.exit_code == 0 and api.store.get_experiment(sweep).tags == ("week-51", "final")
 

@@ -141,6 +141,10 @@ def test_progress_captions_in_words():
                                               "runs_running": 2, "running": {"done": 6, "total": 120, "ts": 6}}}
     assert _progress_text(info) == ("running: 1/4 runs (1 succeeded, 0 failed, 2 running) · in the running runs: "
                                     "targets 6/120, training set 6")
+    info["progress"].update(work_fraction=0.3, eta="2026-12-21T17:42:10.5+00:00")
+    assert _progress_text(info).endswith(" · 30% of the work done, finishing about 2026-12-21 17:42 UTC at this pace")
+    info["status"] = "cancelled"
+    assert "work done" not in _progress_text(info)
 
 
 @pytest.mark.parametrize("command", ["serve", "api"])
