@@ -92,12 +92,14 @@ _ENTRIES = (
     _m("restart_share", "share of generations in restarts", "share of all generations spent in random restarts after a failed seeded search", "", "lower"),
     _m("neighbour_jump_deg", "command jump to the nearest training target", "mean over training samples of the summed |q_i - q_i'| to the nearest other training target's commands", "deg", "lower"),
     _m("targets_tried", "targets processed", "targets searched and trained on, new and re-queued", "targets"),
-    _m("new_targets", "new targets", "new targets drawn (TS_size)", "targets"),
+    _m("new_targets", "new targets", "new targets drawn (TS_size, or fewer when training stopped early)", "targets"),
     _m("queued_total", "targets re-queued", "targets put in the re-training queue", "targets"),
     _m("dropped", "targets dropped", "failing targets not re-queued because the queue limit TS_RQ was reached", "targets", "lower"),
     _m("epochs_total", "training epochs", "epochs of back-propagation over all train calls and joints", "epochs", "lower"),
     _m("threshold_initial", "initial threshold", "the nearby threshold T_H before the first target", "mu"),
     _m("threshold_final", "final threshold", "the nearby threshold T_H after the last target", "mu"),
+    _m("stopped_early", "stopped early", "1 if the run stopped drawing new targets because T_H had converged "
+       "(training.stop = threshold-converged), else 0; its mean is the share of such runs"),
 )
 
 GLOSSARY: dict[str, Metric] = {m.name: m for m in _ENTRIES}

@@ -225,6 +225,13 @@ class TrainingSpec(Frozen):
     size: int = Field(80, ge=1, le=100_000, description="TS_size: new targets tried")
     queue_factor: float = Field(1.25, ge=0, le=100, description="TS_RQ = queue_factor * TS_size")
     test_targets: int = Field(200, ge=1, le=1_000_000)
+    stop: Literal["fixed", "threshold-converged"] = Field(
+        "fixed", description="'fixed': TS_size new targets (the source); 'threshold-converged' (seeded loop only, "
+        "MODEL.md section 7): no new target once the threshold T_H has converged (stop_window, stop_tolerance)")
+    stop_window: int = Field(10, ge=2, le=100_000, description="threshold-converged: over the last this many "
+                             "processed targets")
+    stop_tolerance: float = Field(0.05, gt=0, le=1, description="threshold-converged: T_H's range over the window "
+                                  "at most this share of its mean")
 
 
 class SeededSpec(Frozen):

@@ -80,6 +80,13 @@ Choices where MODEL.md is silent, each an **[assumption]**:
   ``epochs_total`` = epochs of every training call summed over joints.
 - Sensors are exact (MODEL.md's default; no noise fields exist yet): the
   networks see exact (r, phi).
+- ``training.stop = "threshold-converged"`` (MODEL.md section 7, seeded loop
+  only; the default ``"fixed"`` is the source's): after each new target, if
+  the threshold's range over the last ``stop_window`` processed targets is at
+  most ``stop_tolerance`` times its mean, no further new target is drawn
+  (``stopped_at`` = new targets tried so far); the queued targets are still
+  processed. Every random draw is the fixed run's up to that point, so such a
+  run's records are a prefix of the fixed run's with the same seed.
 """
 
 from __future__ import annotations
@@ -144,6 +151,16 @@ def seed_population(genome: np.ndarray, population: int, rng: np.random.Generato
     elif seeding != "all-copies":
         raise ValueError(f"unknown seeding {seeding!r}")
     return pop
+
+
+def threshold_converged(history: list[float], window: int, tolerance: float) -> bool:
+    """MODEL.md section 7's stopping rule: over the last ``window`` processed targets, the threshold's range
+    (max - min) is at most ``tolerance`` times its mean (a threshold at 0 throughout has converged too).
+    Fewer targets than ``window`` processed: not yet."""
+    if len(history) < window:
+        return False
+    last = np.asarray(history[-window:], dtype=np.float64)
+    return bool(last.max() - last.min() <= tolerance * abs(float(last.mean())))
 
 
 def _config_digest(cfg: RunConfig, seeded: bool) -> str:
@@ -225,6 +242,7 @@ class _Counters:
     seeded_count: int = 0
     seeded_success: int = 0
     generations_sum: int = 0
+    stopped_at: int | None = None  # training.stop = threshold-converged: new targets tried when it stopped
 
 
 @dataclass
@@ -251,6 +269,9 @@ class TrainingProcess:
 
     @classmethod
     def start(cls, cfg: RunConfig, rng: np.random.Generator, *, seeded: bool = False) -> TrainingProcess:
+        if cfg.training.stop != "fixed" and not seeded:
+            raise ValueError(f"training.stop = {cfg.training.stop!r} reads the threshold T_H of the seeded loop "
+                             "(nn-seeded, nn-adaptive); this loop has none: use 'fixed'")
         arm = Arm.from_spec(cfg.robot)
         children = rng.spawn(len(STREAMS))
         streams = dict(zip(STREAMS, children))
@@ -289,8 +310,13 @@ class TrainingProcess:
     # ---------------------------------------------------------------- progress
 
     @property
+    def drawing(self) -> bool:
+        """Whether the next target is a new one (else a queued one)."""
+        return self.counters.new_tried < self.cfg.training.size and self.counters.stopped_at is None
+
+    @property
     def done(self) -> bool:
-        return self.counters.new_tried >= self.cfg.training.size and not self.queue
+        return not self.drawing and not self.queue
 
     @property
     def total_planned(self) -> int:
@@ -304,7 +330,7 @@ class TrainingProcess:
     # ---------------------------------------------------------------- one target
 
     def _next_target(self) -> tuple[np.ndarray, str]:
-        if self.counters.new_tried < self.cfg.training.size:
+        if self.drawing:
             target = self.new_targets[self.counters.new_tried]
             self.counters.new_tried += 1
             return target.copy(), "new"
@@ -420,6 +446,12 @@ class TrainingProcess:
         self.histories["ts_size"].append(float(self.ts_total))
         if self.seeded:
             self.histories["threshold"].append(float(self.threshold))
+            training = cfg.training
+            if (training.stop == "threshold-converged" and self.drawing
+                    and threshold_converged(self.histories["threshold"], training.stop_window,
+                                            training.stop_tolerance)):
+                c.stopped_at = c.new_tried
+                record["stopped"] = True
         return record
 
     # ---------------------------------------------------------------- the end
@@ -449,6 +481,8 @@ class TrainingProcess:
             metrics["seeded_success"] = c.seeded_success / c.seeded_count if c.seeded_count else float("nan")
             metrics["threshold_initial"] = float(self.threshold_initial)
             metrics["threshold_final"] = float(self.threshold)
+        if self.cfg.training.stop != "fixed":  # the faithful runs' metrics stay exactly what they were
+            metrics["stopped_early"] = float(c.stopped_at is not None)
         # the diagnostics come from the records alone (diagnostics.py, which the report also uses on stored
         # results); where they restate a counter above, both are the same ratio of the same integers
         metrics.update({k: v for k, v in diagnostics.items() if k not in metrics})

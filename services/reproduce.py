@@ -84,10 +84,11 @@ def selected_protocols(names: list[str]) -> list[str]:
     unknown = [n for n in wanted if n not in PROTOCOLS]
     if unknown:
         raise ReproduceError(f"unknown protocol(s) {', '.join(unknown)}; known: {', '.join(PROTOCOLS)}")
-    # names starting with "_" are plug-in test protocols, not part of the source's study
+    # names starting with "_" are plug-in test protocols; protocols beyond the source (MODEL.md section 7)
+    # declare source_study=False: neither is part of the source's study unless named
     if wanted:
         return [name for name in PROTOCOLS if name in wanted]
-    return [name for name in PROTOCOLS if not name.startswith("_")]
+    return [name for name in PROTOCOLS if not name.startswith("_") and PROTOCOLS[name].source_study]
 
 
 def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str, Any]) -> list[ExperimentSpec]:
@@ -358,8 +359,8 @@ def reproduce(
     runs: Annotated[int, typer.Option("--runs", "-n", min=1, help="repetitions per cell of the random protocols "
                                       "(deterministic ones run once)")] = 30,
     protocols: Annotated[list[str], typer.Option("--protocols", "-p", help="only these protocols (names, "
-                                                 "repeatable or comma-separated; default: all, in MODEL.md's "
-                                                 "order)", show_default=False)] = [],
+                                                 "repeatable or comma-separated; default: the source's, MODEL.md "
+                                                 "section 5, in its order)", show_default=False)] = [],
     server: Annotated[Optional[str], typer.Option("--server", help="URL of a motionlearn API to run on "
                                                   "(default: start an embedded service with its data in OUT/data)",
                                                   show_default=False)] = None,

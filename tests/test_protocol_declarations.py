@@ -25,14 +25,22 @@ from motionlearn.spec import ExperimentSpec, RunConfig
 from services.settings import Settings
 
 PLUGIN = "tests.worker_protocols"
-BUILT_IN = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
-            "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
+SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
+                "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
+"""MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
+BEYOND = ("nn-adaptive",)
+"""MODEL.md section 7: built in, not part of the source's study."""
+BUILT_IN = SOURCE_STUDY + BEYOND
 RUN_HOURS = 0.01
 """The plug-in server's max_run_hours: 36 s."""
 
 
 def test_every_built_in_protocol_declares_a_cost_model_and_a_family():
     assert tuple(name for name in PROTOCOLS if not name.startswith("_")) == BUILT_IN
+    assert tuple(name for name in BUILT_IN if PROTOCOLS[name].source_study) == SOURCE_STUDY
+    from services.reproduce import selected_protocols
+
+    assert tuple(selected_protocols([])) == SOURCE_STUDY and selected_protocols(["nn-adaptive"]) == ["nn-adaptive"]
     for name in BUILT_IN:
         protocol = PROTOCOLS[name]
         assert protocol.cost is not None and protocol.family in FAMILIES[:3], name
@@ -64,7 +72,8 @@ def test_the_report_families_come_from_the_declarations():
     """The assumptions table's 'affects' lists, as report.py hard-coded them before the declarations."""
     level0 = ("step-response", "pareto-front")
     haea = ("haea-convergence", "haea-grid", "haea-robots")
-    nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
+    nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive")
+    seeded = ("nn-seeded", "nn-adaptive")   # nn-adaptive is the seeded loop with a stopping rule: the same ones
     every, searching = (*level0, *haea, *nn), (*haea, *nn)
     expected = {
         "Fuzzy sets: shapes and ranges": every, "Exact sensors": ("pareto-front", *searching),
@@ -72,13 +81,13 @@ def test_the_report_families_come_from_the_declarations():
         "Vision distance V_m": ("pareto-front", *searching),  # issue 11: the two readings as fields
         "A motor's angle in T_mmax": ("pareto-front", *searching),
         "Initial weights": nn, "Plain back-propagation": nn,
-        "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", "nn-seeded"),
-        "Seeding HAEA from the networks": ("nn-seeded",), "Threshold step beta": ("nn-seeded",),
+        "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", *seeded),
+        "Seeding HAEA from the networks": seeded, "Threshold step beta": seeded,
         "Fixed targets shared by every run": ("pareto-front", *haea),
         "Common random numbers across cells": ("haea-grid", "haea-robots", *nn),
         "Step-response references and settling": ("step-response",), "Controller timing": every,
         "HAEA draws and ties": searching, "Training process details": nn,
-        "Encoding the networks' commands": ("nn-seeded",), "Reported spread": every,
+        "Encoding the networks' commands": seeded, "Reported spread": every,
     }
     got = {a.name: tuple(p for p in a.affects if not p.startswith("_")) for a in report.ASSUMPTIONS}
     assert got == expected

@@ -83,6 +83,10 @@ class Protocol:
     'searching' (runs search with HAEA), 'fixed-targets' (targets drawn once from the experiment seed),
     'seeded' (the networks seed HAEA)."""
 
+    source_study: bool = True
+    """One of the source's own experiments (MODEL.md section 5): ``motionlearn reproduce`` runs these by default.
+    False for the protocols beyond the source (section 7) and plug-ins that say so."""
+
     ignores: tuple[str, ...] = ()
     """Config keys (or group prefixes, e.g. ``"network"``) no run of this protocol reads: a ``--set`` on one
     changes nothing, and the CLI says so before any work starts."""

@@ -19,7 +19,7 @@ from motionlearn.plotting import figure, legend_outside, save
 from motionlearn.protocols.base import Protocol, RunContext
 from motionlearn.results import RunResult
 from motionlearn.sim import Simulator
-from motionlearn.spec import RunConfig
+from motionlearn.spec import RunConfig, SpecError
 
 __all__ = ["NN_CAPACITY", "NN_INDEPENDENT", "NN_DEPENDENT", "NN_SEEDED", "NN_PROTOCOLS"]
 
@@ -140,7 +140,7 @@ def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
     return save(fig, out_dir, f"{name}_arm_cell{cell.index}")
 
 
-def _figures(name: str, threshold: bool):
+def training_figures(name: str, threshold: bool):
     def figures(summary, results, cells, out_dir) -> list[str]:
         """Metrics per cell, threshold histories (nn-seeded), test-distance histograms, trained-arm images."""
         paths = [metric_bars(summary, out_dir, name, what="per robot")]
@@ -212,6 +212,14 @@ def cost_seeded_training(cfg: RunConfig) -> Work:
 
 NN_TRAITS = frozenset({"reaching", "searching"})
 
+
+def check_fixed_stop(cfg: RunConfig) -> None:
+    """The loops without the seeded branch have no threshold for training.stop to read."""
+    if cfg.training.stop != "fixed":
+        raise SpecError("training.stop", f"{cfg.training.stop!r} reads the seeded loop's threshold T_H, which this "
+                        "protocol has not (nn-seeded and nn-adaptive have): only 'fixed' here")
+
+
 # ------------------------------------------------------------------ protocols
 
 NN_CAPACITY = Protocol(
@@ -221,8 +229,9 @@ NN_CAPACITY = Protocol(
     metrics=CAPACITY_METRICS,
     defaults={**HAEA_AS_ROBOTS, "robot.joints": 3, "training.size": 100, "network.structure": "independent"},
     cells=tuple({"network.hidden": [h, h]} for h in (4, 6, 8, 10)),
-    figures=_figures("nn-capacity", threshold=False),
+    figures=training_figures("nn-capacity", threshold=False),
     ignores=("seeded", "targets.count"),
+    check=check_fixed_stop,
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
@@ -236,8 +245,9 @@ NN_INDEPENDENT = Protocol(
     metrics=PLAIN_METRICS,
     defaults={**HAEA_AS_ROBOTS, "network.structure": "independent"},
     cells=ROBOT_CELLS,
-    figures=_figures("nn-independent", threshold=False),
+    figures=training_figures("nn-independent", threshold=False),
     ignores=("seeded", "targets.count"),
+    check=check_fixed_stop,
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
@@ -251,8 +261,9 @@ NN_DEPENDENT = Protocol(
     metrics=PLAIN_METRICS,
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
     cells=ROBOT_CELLS,
-    figures=_figures("nn-dependent", threshold=False),
+    figures=training_figures("nn-dependent", threshold=False),
     ignores=("seeded", "targets.count"),
+    check=check_fixed_stop,
     cost=cost_training,
     family="nn",
     traits=NN_TRAITS,
@@ -266,7 +277,7 @@ NN_SEEDED = Protocol(
     metrics=SEEDED_LOOP_METRICS,
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     cells=ROBOT_CELLS,
-    figures=_figures("nn-seeded", threshold=True),
+    figures=training_figures("nn-seeded", threshold=True),
     ignores=("targets.count",),
     cost=cost_seeded_training,
     family="nn",

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Iterator, MutableMapping
 
 from motionlearn.plugins import PLUGINS_ENV, load_plugins, plugin_modules  # noqa: F401 (re-exported)
+from motionlearn.protocols.adaptive import ADAPTIVE_PROTOCOLS
 from motionlearn.protocols.base import Protocol
 from motionlearn.protocols.haea import HAEA_PROTOCOLS
 from motionlearn.protocols.level0 import LEVEL0_PROTOCOLS
@@ -81,5 +82,5 @@ def get_protocol(name: str) -> Protocol:
         raise SpecError("protocol", f"unknown protocol {name!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}") from None
 
 
-for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS):
+for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS):
     register(_protocol)

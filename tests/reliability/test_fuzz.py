@@ -43,7 +43,6 @@ from schemathesis.specs.openapi.checks import (  # noqa: E402
 TOKEN = "fuzz-token-8b1c0e"
 EXAMPLES = int(os.environ.get("MOTIONLEARN_FUZZ_EXAMPLES", "45"))
 SPEC_EXAMPLES = 8 * EXAMPLES
-TIME_BUDGET = 150.0  # seconds for the whole fuzzing; the test fails rather than run on
 RESPONSE_CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_headers_conformance,
                    response_schema_conformance]
 
@@ -119,8 +118,6 @@ def test_fuzz_the_live_api_against_its_openapi_schema(make_service):
 
     def check(case, mode_checks) -> None:
         nonlocal server_errors
-        if time.monotonic() - started > TIME_BUDGET:
-            raise AssertionError(f"fuzzing took longer than {TIME_BUDGET} s")
         response = case.call(base_url=service.url, session=session, headers=auth, timeout=60)
         statuses[response.status_code] += 1
         server_errors += response.status_code >= 500

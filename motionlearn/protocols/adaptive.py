@@ -1,0 +1,48 @@
+"""nn-adaptive (MODEL.md section 7, the source's future work): stop drawing training targets once the seeded
+loop's threshold has converged, against the fixed training-set size, on the same seeds.
+
+Each DOF of nn-seeded (2 and 3; 4 is left to ``--set robot.joints=4``) is two cells: ``training.stop =
+fixed`` (exactly nn-seeded's cell) and ``threshold-converged`` (``training.stop_window`` 10 processed
+targets, ``training.stop_tolerance`` 5 %: both fields, so a sweep varies them). Runs of the two cells share
+their random numbers (a run's seed depends on the experiment seed and the run index only), so a stopped
+run is the fixed run cut short: the difference of the cells is the stopping rule's effect alone. Time is
+reported as work, which the seed fixes: targets tried, new targets, HAEA generations and network epochs.
+"""
+
+from __future__ import annotations
+
+from motionlearn.diagnostics import complete_training
+from motionlearn.protocols.base import Protocol
+from motionlearn.protocols.nn import (
+    HAEA_AS_ROBOTS,
+    NN_TRAITS,
+    ROBOT_CELLS,
+    cost_seeded_training,
+    run_seeded,
+    training_figures,
+)
+
+__all__ = ["NN_ADAPTIVE", "ADAPTIVE_PROTOCOLS"]
+
+ADAPTIVE_METRICS = ("DT_m", "f_m", "TS_Total", "new_targets", "targets_tried", "epochs_total", "generations_mean",
+                    "threshold_final", "stopped_early")
+STOPS = ("fixed", "threshold-converged")
+
+NN_ADAPTIVE = Protocol(
+    name="nn-adaptive",
+    description="Section 7: the seeded loop with training stopped once T_H converges (range over the last 10 "
+                "targets within 5 % of its mean) against the fixed TS_size, 2 and 3 DOF, same seeds.",
+    run=run_seeded,
+    metrics=ADAPTIVE_METRICS,
+    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    cells=tuple({**robot, "training.stop": stop} for robot in ROBOT_CELLS[:2] for stop in STOPS),
+    figures=training_figures("nn-adaptive", threshold=True),
+    ignores=("targets.count",),
+    cost=cost_seeded_training,   # the worst case is the fixed size: a stop only shortens a run
+    family="nn",
+    traits=NN_TRAITS | {"seeded"},
+    complete=complete_training(seeded=True, shown=ADAPTIVE_METRICS),
+    source_study=False,
+)
+
+ADAPTIVE_PROTOCOLS = (NN_ADAPTIVE,)
