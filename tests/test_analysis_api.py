@@ -184,6 +184,12 @@ def _estimate(api):
     assert grid.status_code == 200 and grid.json()["within_limits"] is False   # 20,000 cells > max_cells
     assert grid.json()["cells"] == [] and grid.json()["runs"] == 20_000 * 2   # not expanded
     assert grid.json()["problems"][0]["loc"] == ["body", "sweep"]
+    for sweep, field in (({"haea.population": [0] + list(range(2, 201)), "targets.count": list(range(1, 101))},
+                          "sweep"), ({"haea.population": list(range(2, 202)), "targets.count": list(range(1, 101))},
+                                     "protocol")):
+        body = {**spec(), "sweep": sweep, **({"protocol": "no-such"} if field == "protocol" else {})}
+        r = api.http.post("/experiments/estimate", json=body)   # a bad value in a huge grid: still a 422
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"][1] == field, r.text
     bad = api.http.post("/experiments/estimate", json={**spec(), "set": {"robot.joint": 2}})
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][:2] == ["body", "set"]
 

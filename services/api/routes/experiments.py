@@ -151,6 +151,8 @@ def estimate_experiment(spec: ExperimentSpec, settings: SettingsDep) -> Estimate
     try:
         check_grid(spec, settings)  # a grid over max_cells is not expanded (expanding it is work too)
     except LimitExceeded as exc:
+        for key, values in spec.sweep.items():  # every value checked on its own axis: as many cells as values
+            validated_plan(spec.model_copy(update={"sweep": {key: values}}))
         grid = math.prod(len(values) for values in spec.sweep.values())
         return Estimate(protocol=spec.protocol, cells=[], runs=grid * spec.runs, evaluations=0,
                         pattern_updates_worst=0, cpu_seconds=0.0, run_seconds_max=0.0, within_limits=False,
