@@ -4,8 +4,11 @@ Pure data on ``ExperimentSpec`` and ``experiment.summarize`` output (no store, n
 ``GET /compare``, the CLI's ``motionlearn compare`` and the dashboard's compare view all read this.
 
 Rows are aligned by what the protocol varies itself (the cell's label, e.g. ``robot.joints=3``, and the
-group, e.g. a target), not by cell index: a rerun with another seed or a ``--set`` applied to every cell
-lines up cell for cell. The difference of means is each experiment's mean minus the first one's.
+group, e.g. a target), not by cell index: a ``--set`` applied to every cell lines up cell for cell. Groups
+line up only where their keys are equal: a protocol's random targets are drawn from the experiment seed, so
+a rerun with another seed has other targets. For those, every cell with groups also gets a row over its
+groups (``over_groups``: each run's mean over the cell's groups, then mean ± std over runs), which lines up
+whatever the seed. The difference of means is each experiment's mean minus the first one's.
 """
 
 from __future__ import annotations
@@ -37,26 +40,56 @@ def spec_differences(specs: list[ExperimentSpec]) -> list[str]:
 
 
 def _row_key(row: dict[str, Any]) -> str:
-    return json.dumps([row.get("label"), row.get("group")], sort_keys=True, default=str)
+    return json.dumps([row.get("label"), row.get("group"), bool(row.get("over_groups"))], sort_keys=True,
+                      default=str)
 
 
 def _number(value: Any) -> float | None:
     return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
 
 
+def over_groups(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per cell with groups, a row of each metric over its groups: each run's mean over the groups (the runs'
+    values, in run order, of every group of the cell), then mean and sample std over runs. A metric whose
+    groups hold different numbers of runs is left out (the runs cannot be paired)."""
+    by_cell: dict[str, list[dict[str, Any]]] = {}
+    for row in summary.get("rows", []):
+        if row.get("group") is not None:
+            by_cell.setdefault(row.get("label"), []).append(row)
+    out = []
+    for label, rows in by_cell.items():
+        metrics: dict[str, Any] = {}
+        for metric in dict.fromkeys(m for row in rows for m in row.get("metrics", {})):
+            columns = [row["metrics"][metric].get("values") or [] for row in rows if metric in row["metrics"]]
+            if not columns or len({len(c) for c in columns}) != 1 or not columns[0]:
+                continue
+            per_run = []
+            for values in zip(*columns):
+                finite = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+                per_run.append(sum(finite) / len(finite) if finite else math.nan)
+            good = [v for v in per_run if math.isfinite(v)]
+            mean = sum(good) / len(good) if good else math.nan
+            std = (math.sqrt(sum((v - mean) ** 2 for v in good) / (len(good) - 1)) if len(good) > 1 else 0.0)
+            metrics[metric] = {"mean": mean, "std": std, "n": len(good)}
+        if metrics:
+            out.append({"label": label, "group": None, "over_groups": True, "metrics": metrics})
+    return out
+
+
 def align(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One entry per (cell label, group, metric) found in any summary, in first-seen order::
 
-        {"label", "group", "metric", "values": [{"mean", "std", "n"} or None per summary],
+        {"label", "group", "over_groups", "metric", "values": [{"mean", "std", "n"} or None per summary],
          "difference": [mean_i - mean_0 or None per summary]}
 
-    ``values[i]`` is None where summary i has no such row or metric (another protocol, another cell).
+    ``values[i]`` is None where summary i has no such row or metric (another protocol, another cell, other
+    targets). Rows over a cell's groups (``over_groups`` true, group null) come first.
     """
     order: list[tuple[str, str]] = []
     found: dict[tuple[str, str], dict[str, Any]] = {}
     for i, summary in enumerate(summaries):
         metrics = list(summary.get("metrics") or [])
-        for row in summary.get("rows", []):
+        for row in [*over_groups(summary), *summary.get("rows", [])]:
             names = metrics + [m for m in row.get("metrics", {}) if m not in metrics]
             for metric in names:
                 stat = row.get("metrics", {}).get(metric)
@@ -65,7 +98,8 @@ def align(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 key = (_row_key(row), metric)
                 if key not in found:
                     order.append(key)
-                    found[key] = {"label": row.get("label"), "group": row.get("group"), "metric": metric,
+                    found[key] = {"label": row.get("label"), "group": row.get("group"),
+                                  "over_groups": bool(row.get("over_groups")), "metric": metric,
                                   "values": [None] * len(summaries)}
                 found[key]["values"][i] = {"mean": _number(stat.get("mean")), "std": _number(stat.get("std")),
                                            "n": int(stat.get("n", 0))}

@@ -116,7 +116,17 @@ def test_compare_aligns_cells_and_differences_of_means(api):
     assert [e["id"] for e in body["experiments"]] == [a, b]
     assert body["differences"] == ["name", "runs", "seed"]
     cells = plan(ExperimentSpec.model_validate(spec()))
-    rows = {(row["label"], row["group"]["target"], row["metric"]): row for row in body["rows"]}
+    over = {(row["label"], row["metric"]): row for row in body["rows"] if row["over_groups"]}
+    for cell in cells:   # each run's mean over targets 0 and 1: 10 c + 0.5 + i + r / 10
+        for i, metric in enumerate(METRICS):
+            row = over[(cell.label, metric)]
+            assert row["group"] is None
+            assert row["values"][0]["mean"] == pytest.approx(10.0 * cell.index + 0.5 + i + 0.05)
+            assert row["values"][1]["mean"] == pytest.approx(10.0 * cell.index + 0.5 + i + 0.1)
+            assert row["values"][1]["std"] == pytest.approx(0.1) and row["values"][1]["n"] == 3
+            assert row["difference"][1] == pytest.approx(0.05)
+    rows = {(row["label"], row["group"]["target"], row["metric"]): row for row in body["rows"]
+            if not row["over_groups"]}
     assert len(rows) == len(cells) * 2 * len(METRICS)
     for cell in cells:
         for target in range(2):
@@ -174,7 +184,7 @@ def _estimate(api):
     assert api.http.get("/experiments").json()["total"] == 0   # nothing stored
     too_many = api.http.post("/experiments/estimate", json={**spec(), "runs": 6}).json()  # 36 runs > 30
     assert too_many["within_limits"] is False and too_many["runs"] == 6 * len(expected.cells)
-    assert too_many["problems"][0]["loc"] == ["body", "runs"]
+    assert too_many["problems"][0]["loc"] == ["body", "runs"] and too_many["problems"][0]["field"] == "runs"
     assert too_many["problems"][0]["ctx"]["setting"] == "MOTIONLEARN_MAX_RUNS_PER_EXPERIMENT"
     refused = submit(api, {**spec(), "runs": 6})            # the same problems POST /experiments names
     assert refused.status_code == 422
@@ -262,3 +272,24 @@ def test_migration_0002_keeps_existing_experiments(tmp_path):
         assert tagged.tags == ("x",) and tagged.version == 2
     finally:
         store.close()
+
+
+def test_other_targets_line_up_over_the_cells_groups_only():
+    """Two summaries whose targets differ (another seed draws other targets): the per-target rows stay apart,
+    the rows over each cell's targets line up (per run: the mean over its targets; then over runs)."""
+    from motionlearn.compare import align
+
+    def summary(targets, runs):
+        return {"metrics": ["d"], "rows": [
+            {"label": "P=10", "group": {"target": i, "x": x}, "metrics": {"d": {"mean": 0, "std": 0, "n": len(v),
+                                                                             "values": v}}}
+            for i, (x, v) in enumerate(zip(targets, runs))]}
+
+    a = summary([1.0, 2.0], [[1.0, 3.0], [5.0, 7.0]])          # run 0: (1 + 5) / 2 = 3, run 1: (3 + 7) / 2 = 5
+    b = summary([8.0, 9.0], [[2.0, 2.0], [4.0, 4.0]])          # runs 3 and 3
+    rows = align([a, b])
+    over = [r for r in rows if r["over_groups"]]
+    assert len(over) == 1 and over[0]["values"][0] == {"mean": 4.0, "std": pytest.approx(2 ** 0.5), "n": 2}
+    assert over[0]["values"][1] == {"mean": 3.0, "std": 0.0, "n": 2} and over[0]["difference"] == [0.0, -1.0]
+    per_target = [r for r in rows if not r["over_groups"]]
+    assert len(per_target) == 4 and all(sum(v is not None for v in r["values"]) == 1 for r in per_target)

@@ -27,6 +27,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from motionlearn.plugins import load_plugins
 from services.api import openapi
+from services.api.deps import field_name
 from services.api.routes import compare, dashboard, experiments, health, protocols, runs, trajectories
 from services.settings import Settings
 from services.store import open_store as open_store_at
@@ -43,17 +44,12 @@ def open_store(settings: Settings) -> AbstractStore:
     return open_store_at(settings.db_url)
 
 
-def _field(loc: tuple[Any, ...] | list[Any]) -> str:
-    parts = [str(p) for p in loc]
-    if parts and parts[0] in ("body", "query", "path", "header"):
-        parts = parts[1:]
-    return ".".join(parts)
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
     detail = []
     for err in exc.errors():
-        item = {"loc": list(err.get("loc", ())), "field": _field(err.get("loc", ())), "msg": err.get("msg", ""),
+        item = {"loc": list(err.get("loc", ())), "field": field_name(err.get("loc", ())), "msg": err.get("msg", ""),
                 "type": err.get("type", "")}
         if "ctx" in err:
             item["ctx"] = {k: v if isinstance(v, (int, float, str, bool)) or v is None else str(v)

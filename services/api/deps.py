@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 import secrets
-from typing import Annotated
+from typing import Annotated, Any
 
 
 from fastapi import Depends, Header, HTTPException, Path, Request, status
@@ -66,6 +66,14 @@ def etag_tokens(if_none_match: str | None) -> set[str] | None:
         if token:
             tokens.add(token.removeprefix("W/").strip('"'))
     return tokens
+
+
+def field_name(loc: tuple[Any, ...] | list[Any]) -> str:
+    """A 422 item's ``field``: its loc as a dotted path without the first part (body, query, path, header)."""
+    parts = [str(p) for p in loc]
+    if parts and parts[0] in ("body", "query", "path", "header"):
+        parts = parts[1:]
+    return ".".join(parts)
 
 
 # ------------------------------------------------------------------ ids in paths

@@ -141,6 +141,7 @@ class EstimateCell(BaseModel):
 
 class EstimateProblem(BaseModel):
     loc: list[str | int] = Field(description="where in the body (as the 422 of POST /experiments says)")
+    field: str = Field(description="the same as a dotted path, without the first part (e.g. runs)")
     msg: str
     type: str
     ctx: dict[str, Any] | None = Field(None, description="the limit as data: limit, limit_value, value, setting")
@@ -180,6 +181,8 @@ class CompareValue(BaseModel):
 class CompareRow(BaseModel):
     label: str | None = Field(description="the cell's own variation (what aligns the rows)")
     group: dict[str, Any] | None = Field(None, description="the group within the cell (e.g. {'target': 3}), or null")
+    over_groups: bool = Field(False, description="a row over the cell's groups (each run's mean over its targets, "
+                              "then mean ± std over runs): it lines up across seeds, which draw other targets")
     metric: str
     values: list[CompareValue | None] = Field(description="per experiment (in ids order); null where it has no "
                                               "such row or metric")

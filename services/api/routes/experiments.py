@@ -18,7 +18,15 @@ from motionlearn.experiment import plan, summarize
 from motionlearn.results import Cell
 from motionlearn.spec import ExperimentSpec, SpecError
 from motionlearn.tables import summary_csv
-from services.api.deps import ExperimentId, SettingsDep, StoreDep, etag_tokens, require_read, require_write
+from services.api.deps import (
+    ExperimentId,
+    SettingsDep,
+    StoreDep,
+    etag_tokens,
+    field_name,
+    require_read,
+    require_write,
+)
 from services.api.schemas import (
     ErrorOut,
     Estimate,
@@ -156,7 +164,7 @@ def estimate_experiment(spec: ExperimentSpec, settings: SettingsDep) -> Estimate
         grid = math.prod(len(values) for values in spec.sweep.values())
         return Estimate(protocol=spec.protocol, cells=[], runs=grid * spec.runs, evaluations=0,
                         pattern_updates_worst=0, cpu_seconds=0.0, run_seconds_max=0.0, within_limits=False,
-                        problems=[{**p, "loc": list(p["loc"])} for p in (q.error() for q in exc.problems)])
+                        problems=[_problem(q.error()) for q in exc.problems])
     cells = validated_plan(spec)
     problems: list[dict[str, Any]] = []
     try:
@@ -175,8 +183,12 @@ def estimate_experiment(spec: ExperimentSpec, settings: SettingsDep) -> Estimate
         cpu_seconds=est.seconds_estimate,
         run_seconds_max=est.run_seconds_max,
         within_limits=not problems,
-        problems=[{**p, "loc": list(p["loc"])} for p in problems],
+        problems=[_problem(p) for p in problems],
     )
+
+
+def _problem(error: dict[str, Any]) -> dict[str, Any]:
+    return {**error, "loc": list(error["loc"]), "field": field_name(error["loc"])}
 
 
 SortKey = Literal["created", "name", "protocol", "status"]
