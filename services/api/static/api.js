@@ -101,8 +101,14 @@ export const api = {
   protocols: () => request("protocols"),
   protocol: (name) => request(`protocols/${encodeURIComponent(name)}`),
   health: () => request("healthz"),
-  experiments: (query) => request("experiments", { query }),
+  experiments: (query, signal) => request("experiments", { query, signal }),
   experiment: (id) => request(`experiments/${encodeURIComponent(id)}`),
+  // PATCH name / tags / notes (only the fields given change); a 422 names the field
+  update: (id, fields) => request(`experiments/${encodeURIComponent(id)}`, { method: "PATCH", body: fields }),
+  // 2-10 ids: {experiments, differences, rows}
+  compare: (ids) => request("compare", { query: { ids: ids.join(",") } }),
+  // a dry run of a spec: {cells, runs, cpu_seconds, within_limits, problems, ...}; a bad spec is a 422
+  estimate: (spec, signal) => request("experiments/estimate", { method: "POST", body: spec, signal }),
   submit: (spec, key) =>
     request("experiments", { method: "POST", body: spec, headers: key ? { "Idempotency-Key": key } : {} }),
   cancel: (id) => request(`experiments/${encodeURIComponent(id)}/cancel`, { method: "POST" }),

@@ -1,7 +1,9 @@
 // Figures drawn on <canvas>: lines, bands, scatter, histograms, with axes and nice ticks.
-// plot(canvas, {title, xlabel, ylabel, series, xlim, ylim, cursor}) draws at the canvas's CSS size
-// times devicePixelRatio. Series: {type: "line"|"band"|"scatter"|"bars"|"vline"|"hline", x, y, y2,
-// color, width, dash, alpha, radius, label}.
+// plot(canvas, {title, xlabel, ylabel, series, xlim, ylim, xticks, cursor}) draws at the canvas's CSS size
+// times devicePixelRatio. Series: {type: "line"|"band"|"scatter"|"bars"|"errorbars"|"vline"|"hline", x, y, y2,
+// lo, hi, color, width, dash, alpha, radius, label}. xticks: [{value, label, label2, span}] for a categorical
+// x axis (label2: a second line of labels, each over `span` ticks; a label may be [long, shorter, …]).
+// dotPlot(): means ± std of several series over categories (experiments per cell), side by side.
 
 export const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
   "#7f7f7f", "#bcbd22"];
@@ -51,7 +53,7 @@ function extent(series, key) {
   let hi = -Infinity;
   for (const s of series) {
     if (s.type === (key === "x" ? "hline" : "vline")) continue;
-    const arrays = key === "x" ? [s.x] : [s.y, s.y2];
+    const arrays = key === "x" ? [s.x] : [s.y, s.y2, s.lo, s.hi];
     if (s.type === "vline" && key === "x") arrays.splice(0, 1, [s.value]);
     if (s.type === "hline" && key === "y") arrays.splice(0, 2, [s.value]);
     for (const arr of arrays) {
@@ -93,7 +95,8 @@ export function plot(canvas, fig) {
     y0 -= pad;
     y1 += pad;
   }
-  const box = { left: 58, right: W - 14, top: fig.title ? 26 : 12, bottom: H - 40 };
+  const twoLines = (fig.xticks || []).some((t) => t.label2);
+  const box = { left: 58, right: W - 14, top: fig.title ? 26 : 12, bottom: H - (twoLines ? 54 : 40) };
   const sx = (x) => box.left + ((x - x0) / (x1 - x0)) * (box.right - box.left);
   const sy = (y) => box.bottom - ((y - y0) / (y1 - y0)) * (box.bottom - box.top);
 
@@ -104,13 +107,25 @@ export function plot(canvas, fig) {
   ctx.fillStyle = muted;
   ctx.textAlign = "center";
   ctx.textBaseline = "top";
-  for (const t of niceTicks(x0, x1, Math.max(2, Math.floor((box.right - box.left) / 80)))) {
-    const px = Math.round(sx(t)) + 0.5;
+  const widest = fig.xticks ? Math.max(8, ...fig.xticks.map((t) => ctx.measureText(String([t.label].flat()[0])).width)) : 0;
+  const xticks = fig.xticks
+    ? thin(fig.xticks, Math.max(2, Math.floor((box.right - box.left) / Math.min(widest + 8, 90))))
+    : niceTicks(x0, x1, Math.max(2, Math.floor((box.right - box.left) / 80))).map((t) => ({ value: t, label: tickLabel(t) }));
+  const room = fig.xticks ? Math.max(24, ((box.right - box.left) / Math.max(1, xticks.length)) - 4) : Infinity;
+  for (const t of xticks) {
+    const px = Math.round(sx(t.value)) + 0.5;
     ctx.beginPath();
     ctx.moveTo(px, box.top);
     ctx.lineTo(px, box.bottom);
     ctx.stroke();
-    ctx.fillText(tickLabel(t), px, box.bottom + 4);
+    ctx.fillText(fit(ctx, t.label, room), px, box.bottom + 4);
+  }
+  // a second line of labels, each over the `span` categories it groups (e.g. a cell over its targets)
+  for (const t of fig.xticks || []) {
+    if (!t.label2) continue;
+    const span = t.span || 1;
+    const mid = sx(t.value + (span - 1) / 2);
+    ctx.fillText(fit(ctx, t.label2, Math.abs(sx(t.value + span) - sx(t.value)) - 6), mid, box.bottom + 18);
   }
   ctx.textAlign = "right";
   ctx.textBaseline = "middle";
@@ -214,6 +229,21 @@ function drawSeries(ctx, s, sx, sy, box, ylim) {
       const top = sy(s.y[i]);
       ctx.fillRect(left + 0.5, top, Math.max(1, right - left - 1), sy(Math.max(ylim[0], 0)) - top);
     }
+  } else if (s.type === "errorbars") {
+    // a vertical bar from lo to hi at each x, with caps (± std around a mean)
+    const cap = s.cap ?? 4;
+    ctx.beginPath();
+    for (let i = 0; i < s.x.length; i++) {
+      if (![s.x[i], s.lo[i], s.hi[i]].every(Number.isFinite)) continue;
+      const px = sx(s.x[i]);
+      ctx.moveTo(px, sy(s.lo[i]));
+      ctx.lineTo(px, sy(s.hi[i]));
+      ctx.moveTo(px - cap, sy(s.lo[i]));
+      ctx.lineTo(px + cap, sy(s.lo[i]));
+      ctx.moveTo(px - cap, sy(s.hi[i]));
+      ctx.lineTo(px + cap, sy(s.hi[i]));
+    }
+    ctx.stroke();
   } else if (s.type === "vline") {
     ctx.beginPath();
     ctx.moveTo(sx(s.value), box.top);
@@ -227,6 +257,49 @@ function drawSeries(ctx, s, sx, sy, box, ylim) {
   }
   ctx.globalAlpha = 1;
   ctx.setLineDash([]);
+}
+
+/** At most n of the ticks, evenly spaced (categorical labels that would overlap). */
+function thin(ticks, n) {
+  if (ticks.length <= n) return ticks;
+  const step = Math.ceil(ticks.length / n);
+  return ticks.filter((_, i) => i % step === 0);
+}
+
+/** The first of the label's forms (a string or [long, shorter, …]) that fits `room` pixels, else the last cut. */
+function fit(ctx, label, room) {
+  const forms = [label].flat().map(String);
+  const fits = forms.find((f) => ctx.measureText(f).width <= room);
+  if (fits !== undefined) return fits;
+  const text = forms[forms.length - 1];
+  if (ctx.measureText(text).width <= room) return text;
+  let n = text.length;
+  while (n > 1 && ctx.measureText(`${text.slice(0, n)}…`).width > room) n--;
+  return `${text.slice(0, n)}…`;
+}
+
+/**
+ * Means with ± std error bars, one colour per series, side by side over categories:
+ * dotPlot(canvas, {title, ylabel, xlabel, categories, series: [{label, color, mean: [], std: []}], before}).
+ * categories: [label] or [{label, label2, span}] (label2: a second line over the next `span` categories).
+ * `before`: plot() series drawn first, in the same coordinates (category i at x = i).
+ * A missing mean (null) is a gap. Returns plot()'s transform.
+ */
+export function dotPlot(canvas, { categories, series: groups, before = [], ...fig }) {
+  const k = groups.length;
+  const width = Math.min(0.7, 0.18 * k);
+  const offset = (j) => (k === 1 ? 0 : -width / 2 + (j * width) / (k - 1));
+  const series = [...before]; // e.g. a strip of single values under the means
+  groups.forEach((g, j) => {
+    const x = categories.map((_, i) => i + offset(j));
+    const mean = categories.map((_, i) => (Number.isFinite(g.mean[i]) ? g.mean[i] : null));
+    const sd = categories.map((_, i) => (Number.isFinite(g.std?.[i]) ? g.std[i] : 0));
+    series.push({ type: "errorbars", x, lo: mean.map((m, i) => (m === null ? null : m - sd[i])),
+      hi: mean.map((m, i) => (m === null ? null : m + sd[i])), color: g.color, width: 1.2 });
+    series.push({ type: "scatter", x, y: mean, color: g.color, radius: 3.5 });
+  });
+  return plot(canvas, { ...fig, series, xlim: [-0.6, categories.length - 0.4],
+    xticks: categories.map((c, i) => (typeof c === "object" ? { ...c, value: i } : { value: i, label: c })) });
 }
 
 /** Histogram bins of finite values: {edges, counts}. */
