@@ -1,61 +1,108 @@
-// Experiments: the list (newest first), filtered by status, with live progress and cancel buttons.
+// Experiments: the list, searched (q: name, notes, id), filtered by status, protocol and tag, sorted by
+// a column, with live progress, cancel buttons and a selection to compare. The state lives in the hash's
+// query (#/?q=…&protocol=…&tag=…&status=…&sort=…&order=…&offset=…), so a view can be bookmarked.
 // Polls GET /experiments every 1.5 s while something is active (5 s otherwise), not while hidden.
 
 import { api } from "../api.js";
 import { TERMINAL, badge, clear, flash, h, when } from "../dom.js";
+import { progressInfo, runningText } from "../progress.js";
+
+export { runningText };
 
 const STATUSES = ["queued", "running", "succeeded", "failed", "cancelled"];
 const PAGE = 25;
+const DEBOUNCE_MS = 300;
+const MAX_COMPARED = 10; // GET /compare takes 2..10 ids
+const COLUMNS = [ // [header, sort key or null]
+  ["Experiment", "name"], ["Protocol", "protocol"], ["Status", "status"], ["Progress", null], ["Created", "created"],
+  ["Actions", null]];
+const DEFAULT = { sort: "created", order: "desc" };
 
 export function progressCell(exp) {
-  const p = exp.progress;
-  const pct = Math.round(100 * (p.fraction || 0));
-  const parts = [`${p.runs_done}/${p.runs_total} runs`];
-  if (p.runs_running) parts.push(`${p.runs_running} running`);
-  if (p.runs_failed) parts.push(`${p.runs_failed} failed`);
-  if (p.runs_cancelled) parts.push(`${p.runs_cancelled} cancelled`);
-  const inner = runningText(p.running);
+  const { percent, parts, label } = progressInfo(exp);
   return h("div.progress-cell", null,
-    h("progress", { max: 100, value: pct, "aria-label": `${exp.id}: ${pct}% of runs done` }),
-    h("span.progress-text", { text: parts.join(" · ") + (inner ? ` · ${inner}` : "") }));
+    h("progress", { max: 100, value: percent, "aria-label": label }),
+    h("span.progress-text", { text: parts.join(" · ") }));
 }
 
-/** "targets 6/80" from the running runs' progress ({done,total,...} or {targets_done, targets_total}). */
-export function runningText(running) {
-  if (!running || typeof running !== "object") return "";
-  const done = running.targets_done ?? running.done;
-  const total = running.targets_total ?? running.total;
-  if (Number.isFinite(done) && Number.isFinite(total) && total > 0) return `in runs: ${done}/${total} targets`;
-  return "";
+/** Tags as small chips; `onPick(tag)` makes each a button (filter by it). */
+export function tagChips(tags, onPick) {
+  if (!tags?.length) return null;
+  return h("span.tags", null, tags.map((t) => (onPick
+    ? h("button.tag", { type: "button", text: t, title: `Show the experiments tagged ${t}`, on: { click: () => onPick(t) } })
+    : h("span.tag", { text: t }))));
 }
 
 export async function mount(root, { query }) {
-  let status = query.get("status") || "";
-  let offset = Number(query.get("offset") || 0) || 0;
+  const state = {
+    q: query.get("q") || "",
+    status: query.get("status") || "",
+    protocol: query.get("protocol") || "",
+    tag: query.get("tag") || "",
+    sort: query.get("sort") || DEFAULT.sort,
+    order: query.get("order") === "asc" ? "asc" : query.get("order") === "desc" ? "desc" : DEFAULT.order,
+    offset: Number(query.get("offset") || 0) || 0,
+  };
+  const selected = new Set(); // ids checked to compare (kept across filters and pages)
   let timer = null;
+  let typing = null;
   let stopped = false;
   let inFlight = null;
+  const knownTags = new Set();
 
-  const filter = h("select#status-filter", {
-    on: {
-      change: () => {
-        status = filter.value;
-        offset = 0;
-        refresh(true);
-      },
-    },
-  }, h("option", { value: "", text: "all" }), STATUSES.map((s) => h("option", { value: s, text: s })));
-  filter.value = status;
+  const change = (patch) => {
+    Object.assign(state, patch, { offset: patch.offset ?? 0 });
+    refresh(true);
+  };
+  const later = (fn) => {
+    clearTimeout(typing);
+    typing = setTimeout(fn, DEBOUNCE_MS);
+  };
 
+  const search = h("input#search", { type: "search", value: state.q, placeholder: "name, notes or id", autocomplete: "off",
+    spellcheck: "false", maxlength: 200, on: { input: () => later(() => change({ q: search.value.trim() })) } });
+  const statusFilter = h("select#status-filter", { on: { change: () => change({ status: statusFilter.value }) } },
+    h("option", { value: "", text: "all" }), STATUSES.map((s) => h("option", { value: s, text: s })));
+  statusFilter.value = state.status;
+  const protocolFilter = h("select#protocol-filter", { on: { change: () => change({ protocol: protocolFilter.value }) } },
+    h("option", { value: "", text: "all" }));
+  if (state.protocol) protocolFilter.append(h("option", { value: state.protocol, text: state.protocol }));
+  protocolFilter.value = state.protocol;
+  const tagList = h("datalist#tag-options");
+  const tagFilter = h("input#tag-filter", { type: "text", value: state.tag, placeholder: "a whole tag", autocomplete: "off",
+    spellcheck: "false", maxlength: 40, list: "tag-options", size: 14,
+    on: { input: () => later(() => change({ tag: tagFilter.value.trim() })) } });
+  const clearButton = h("button#clear-filters", { type: "button", text: "Clear", title: "Clear the search and the filters",
+    on: { click: () => {
+      search.value = "";
+      tagFilter.value = "";
+      statusFilter.value = "";
+      protocolFilter.value = "";
+      change({ q: "", tag: "", status: "", protocol: "" });
+    } } });
+  const compareButton = h("button#compare-selected", { type: "button", text: "Compare selected", disabled: true,
+    on: { click: () => {
+      location.hash = `#/compare?ids=${[...selected].join(",")}`;
+    } } });
+  const selectionText = h("span.muted#selection-text", { "aria-live": "polite" });
+
+  const headRow = h("tr", null,
+    h("th", { scope: "col" }, h("span.visually-hidden", { text: "Select" })),
+    COLUMNS.map(([text, key]) => {
+      if (!key) return h("th", { scope: "col", text });
+      const button = h("button.sort", { type: "button", dataset: { sort: key }, text,
+        on: { click: () => change(state.sort === key
+          ? { sort: key, order: state.order === "asc" ? "desc" : "asc", offset: 0 }
+          : { sort: key, order: key === "created" ? "desc" : "asc", offset: 0 }) } });
+      return h("th", { scope: "col", dataset: { sort: key } }, button);
+    }));
   const tbody = h("tbody");
-  const table = h("table.data#experiments-table", { "aria-describedby": "experiments-caption" },
-    h("caption#experiments-caption", { text: "Experiments, newest first" }),
-    h("thead", null, h("tr", null,
-      ["Experiment", "Protocol", "Status", "Progress", "Created", "Actions"].map((t) => h("th", { scope: "col", text: t })))),
-    tbody);
+  const caption = h("caption#experiments-caption");
+  const table = h("table.data#experiments-table", { "aria-describedby": "experiments-caption" }, caption,
+    h("thead", null, headRow), tbody);
   const summary = h("p.muted#list-summary", { role: "status", "aria-live": "polite" });
-  const prev = h("button", { type: "button", text: "← Newer", on: { click: () => { offset = Math.max(0, offset - PAGE); refresh(true); } } });
-  const next = h("button", { type: "button", text: "Older →", on: { click: () => { offset += PAGE; refresh(true); } } });
+  const prev = h("button", { type: "button", text: "← Previous", on: { click: () => change({ offset: Math.max(0, state.offset - PAGE) }) } });
+  const next = h("button", { type: "button", text: "Next →", on: { click: () => change({ offset: state.offset + PAGE }) } });
   const empty = h("div.empty", { hidden: true },
     h("h2", { text: "No experiments yet" }),
     h("p", null, "An experiment names a protocol from the source thesis (the motors' step response, HAEA searches, ",
@@ -68,9 +115,42 @@ export async function mount(root, { query }) {
       h("h1", { text: "Experiments" }),
       h("a.button.primary", { href: "#/new", text: "New experiment" })),
     h("div.toolbar", { role: "search" },
-      h("label", { for: "status-filter", text: "Status" }), filter,
-      h("span.spacer"), prev, next),
+      h("label", { for: "search", text: "Search" }), search,
+      h("label", { for: "status-filter", text: "Status" }), statusFilter,
+      h("label", { for: "protocol-filter", text: "Protocol" }), protocolFilter,
+      h("label", { for: "tag-filter", text: "Tag" }), tagFilter, tagList, clearButton),
+    h("div.toolbar", null, compareButton, selectionText, h("span.spacer"), prev, next),
     summary, empty, h("div.table-wrap", null, table));
+
+  api.protocols().then((data) => {
+    if (stopped) return;
+    for (const p of data.protocols) {
+      if (p.name !== state.protocol) protocolFilter.append(h("option", { value: p.name, text: p.name }));
+    }
+    protocolFilter.value = state.protocol;
+  }).catch((exc) => console.warn(`protocols: ${exc.message}`));
+
+  function renderSelection() {
+    const n = selected.size;
+    compareButton.disabled = n < 2 || n > MAX_COMPARED;
+    compareButton.textContent = n ? `Compare selected (${n})` : "Compare selected";
+    selectionText.textContent = n > MAX_COMPARED ? `At most ${MAX_COMPARED} experiments can be compared.`
+      : n === 1 ? "Select one more to compare." : "";
+  }
+
+  function renderHead() {
+    for (const th of headRow.querySelectorAll("th[data-sort]")) {
+      const key = th.dataset.sort;
+      if (key === state.sort) th.setAttribute("aria-sort", state.order === "asc" ? "ascending" : "descending");
+      else th.removeAttribute("aria-sort");
+      const button = th.querySelector("button");
+      button.dataset.dir = key === state.sort ? state.order : "";
+    }
+    const words = { created: "newest first", name: "by name", protocol: "by protocol", status: "by status" };
+    caption.textContent = state.sort === "created"
+      ? `Experiments, ${state.order === "desc" ? "newest" : "oldest"} first`
+      : `Experiments ${words[state.sort] || state.sort}, ${state.order === "asc" ? "ascending" : "descending"}`;
+  }
 
   async function cancel(exp, button) {
     if (!confirm(`Cancel experiment ${exp.name || exp.id}? Queued and running runs stop.`)) return;
@@ -87,20 +167,49 @@ export async function mount(root, { query }) {
   function row(exp) {
     const actions = h("td.actions");
     if (!TERMINAL.has(exp.status)) {
-      const button = h("button.danger", { type: "button", text: "Cancel", "aria-label": `Cancel experiment ${exp.id}` });
+      const button = h("button.danger", { type: "button", text: "Cancel", "aria-label": `Cancel experiment ${exp.id}`,
+        dataset: { focus: "cancel" } });
       button.addEventListener("click", () => cancel(exp, button));
       actions.append(button);
     }
     actions.append(h("a.button", { href: `#/new?from=${encodeURIComponent(exp.id)}`, text: "Clone",
-      "aria-label": `New experiment from the spec of ${exp.id}` }));
+      "aria-label": `New experiment from the spec of ${exp.id}`, dataset: { focus: "clone" } }));
+    const check = h("input.select-row", { type: "checkbox", checked: selected.has(exp.id), dataset: { focus: "check" },
+      "aria-label": `Select ${exp.name || exp.id} to compare`,
+      on: { change: () => {
+        if (check.checked) selected.add(exp.id);
+        else selected.delete(exp.id);
+        renderSelection();
+      } } });
     return h("tr", { dataset: { id: exp.id, status: exp.status } },
-      h("td", null, h("a", { href: `#/experiments/${encodeURIComponent(exp.id)}` },
-        exp.name ? h("span", null, h("strong", { text: exp.name }), " ", h("code.muted", { text: exp.id })) : h("code", { text: exp.id }))),
+      h("td", null, check),
+      h("td", null, h("a", { href: `#/experiments/${encodeURIComponent(exp.id)}`, dataset: { focus: "link" } },
+        exp.name ? h("span", null, h("strong", { text: exp.name }), " ", h("code.muted", { text: exp.id })) : h("code", { text: exp.id })),
+        tagChips(exp.tags, (t) => {
+          tagFilter.value = t;
+          change({ tag: t });
+        })),
       h("td", { text: exp.protocol }),
       h("td", null, badge(exp.status)),
       h("td", null, progressCell(exp)),
       h("td", { text: when(exp.created_at) }),
       actions);
+  }
+
+  function filtered() {
+    return Boolean(state.status || state.protocol || state.tag || state.q);
+  }
+
+  function hashOf() {
+    const params = new URLSearchParams();
+    for (const key of ["q", "status", "protocol", "tag"]) if (state[key]) params.set(key, state[key]);
+    if (state.sort !== DEFAULT.sort || state.order !== DEFAULT.order) {
+      params.set("sort", state.sort);
+      params.set("order", state.order);
+    }
+    if (state.offset) params.set("offset", String(state.offset));
+    const qs = params.toString();
+    return `#/${qs ? `?${qs}` : ""}`;
   }
 
   async function refresh(userAction = false) {
@@ -110,23 +219,38 @@ export async function mount(root, { query }) {
     const ctrl = new AbortController();
     inFlight = ctrl;
     let active = false;
+    renderHead();
+    const wanted = hashOf();
+    if (userAction && location.hash !== wanted) history.replaceState(null, "", wanted);
     try {
-      const list = await api.experiments({ status: status || undefined, limit: PAGE, offset });
+      const list = await api.experiments({
+        status: state.status || undefined, protocol: state.protocol || undefined, tag: state.tag || undefined,
+        q: state.q || undefined, sort: state.sort, order: state.order, limit: PAGE, offset: state.offset,
+      }, ctrl.signal);
       if (stopped || ctrl.signal.aborted) return;
-      const focused = document.activeElement?.closest?.("tr")?.dataset?.id;
+      const focused = document.activeElement?.closest?.("#experiments-table tbody tr");
+      const focusId = focused?.dataset?.id;
+      const focusRole = document.activeElement?.dataset?.focus;
       clear(tbody).append(...list.items.map(row));
-      if (focused) tbody.querySelector(`tr[data-id="${CSS.escape(focused)}"] a`)?.focus();
+      if (focusId) {
+        const tr = tbody.querySelector(`tr[data-id="${CSS.escape(focusId)}"]`);
+        (tr?.querySelector(`[data-focus="${focusRole}"]`) || tr?.querySelector("a"))?.focus();
+      }
+      for (const e of list.items) for (const t of e.tags || []) knownTags.add(t);
+      const current = [...tagList.options].map((o) => o.value).join();
+      const tags = [...knownTags].sort();
+      if (current !== tags.join()) clear(tagList).append(...tags.map((t) => h("option", { value: t })));
       active = list.items.some((e) => !TERMINAL.has(e.status));
-      const first = list.total ? offset + 1 : 0;
+      const first = list.total ? state.offset + 1 : 0;
       summary.textContent = list.total
-        ? `${first}–${offset + list.items.length} of ${list.total}${status ? ` ${status}` : ""}`
-        : status ? `No ${status} experiments.` : "";
-      empty.hidden = list.total > 0 || Boolean(status);
+        ? `${first}–${state.offset + list.items.length} of ${list.total}${filtered() ? " matching" : ""}`
+        : filtered() ? `No ${state.status ? `${state.status} ` : ""}experiments${state.protocol || state.tag || state.q
+          ? " match the search and filters" : ""}.` : "";
+      empty.hidden = list.total > 0 || filtered();
       table.hidden = list.total === 0;
-      prev.disabled = offset === 0;
-      next.disabled = offset + list.items.length >= list.total;
-      const url = `#/${status || offset ? `?${new URLSearchParams({ ...(status && { status }), ...(offset && { offset }) })}` : ""}`;
-      if (userAction && location.hash !== url) history.replaceState(null, "", url);
+      prev.disabled = state.offset === 0;
+      next.disabled = state.offset + list.items.length >= list.total;
+      renderSelection();
     } catch (exc) {
       if (exc.name === "AbortError") return;
       summary.textContent = `Could not load the experiments: ${exc.message}`;
@@ -145,6 +269,7 @@ export async function mount(root, { query }) {
   return () => {
     stopped = true;
     clearTimeout(timer);
+    clearTimeout(typing);
     if (inFlight) inFlight.abort();
   };
 }
