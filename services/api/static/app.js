@@ -1,8 +1,9 @@
-// The dashboard's entry: a hash router over four pages, the settings (API token), the health line.
+// The dashboard's entry: a hash router over five pages, the settings (API token), the health line.
 //   #/                      experiments (list, filter, live progress, cancel)
 //   #/new[?from=<id>]       new experiment (form from the JSON Schema)
 //   #/experiments/<id>      one experiment (results, figures, runs, downloads)
 //   #/runs/<id>/arm         the arm window of one run
+//   #/compare?ids=a,b[,…]   experiments side by side (spec differences, aligned results, plots)
 
 import { api, getToken, onUnauthorized, setToken } from "./api.js";
 import { clear, flash, h } from "./dom.js";
@@ -12,6 +13,7 @@ const routes = [
   [/^\/new$/, () => import("./pages/new.js"), "new"],
   [/^\/experiments\/([^/]+)$/, () => import("./pages/experiment.js"), "experiments"],
   [/^\/runs\/([^/]+)(?:\/arm)?$/, () => import("./pages/arm.js"), "experiments"],
+  [/^\/compare$/, () => import("./pages/compare.js"), "experiments"],
 ];
 
 const main = document.getElementById("main");
@@ -19,9 +21,11 @@ let cleanup = null;
 let generation = 0;
 
 function parseHash() {
-  const raw = decodeURIComponent(location.hash.replace(/^#/, "")) || "/";
-  const [path, qs = ""] = raw.split("?");
-  return { path, query: new URLSearchParams(qs) };
+  // the path is decoded; the query is left to URLSearchParams (a search for "a&b" stays one value)
+  const raw = location.hash.replace(/^#/, "") || "/";
+  const cut = raw.indexOf("?");
+  const path = decodeURIComponent(cut < 0 ? raw : raw.slice(0, cut)) || "/";
+  return { path, query: new URLSearchParams(cut < 0 ? "" : raw.slice(cut + 1)) };
 }
 
 async function route() {

@@ -1,0 +1,172 @@
+// Compare: experiments side by side (#/compare?ids=a,b[,…], GET /compare). The experiments as columns,
+// the spec fields that differ with each one's value, the aligned rows (cell label, group, metric:
+// mean ± std (n) per experiment, Δ vs the first), and per metric a dot plot of the means with ± std
+// error bars across the experiments, per cell and group.
+
+import { api } from "../api.js";
+import { color, dotPlot } from "../charts.js";
+import { append, badge, clear, h, num, short } from "../dom.js";
+import { sortable } from "../sortable.js";
+import { tagChips } from "./experiments.js";
+
+const MAX_CATEGORIES = 40; // cells × groups drawn in one plot; the table has them all
+
+/** Dotted paths of nested objects, as motionlearn/compare.py's flatten: {"set": {"a.b": 1}} -> {"set.a.b": 1}. */
+export function flatten(value, prefix = "", out = {}) {
+  if (value && typeof value === "object" && !Array.isArray(value) && Object.keys(value).length) {
+    for (const [key, inner] of Object.entries(value)) flatten(inner, prefix ? `${prefix}.${key}` : key, out);
+  } else if (prefix) {
+    out[prefix] = value;
+  }
+  return out;
+}
+
+/** "target=0 x=80.18 y=-199.8" (a row's group), "" for none; `compact`: only its first entry. */
+export function groupText(group, compact = false) {
+  if (!group || typeof group !== "object") return "";
+  const entries = Object.entries(group);
+  return (compact ? entries.slice(0, 1) : entries).map(([k, v]) => `${k}=${short(v)}`).join(" ");
+}
+
+/** A cell label and shorter forms for a narrow plot: "population=5 bits=8", "p=5 b=8", "5 8". */
+function labelForms(label) {
+  const text = String(label ?? "");
+  const parts = text.split(" ").map((p) => p.split("="));
+  if (!parts.every((p) => p.length === 2)) return [text];
+  return [text, parts.map(([k, v]) => `${k.split(".").pop()[0]}=${v}`).join(" "), parts.map(([, v]) => v).join(" ")];
+}
+
+function statText(v) {
+  if (!v) return "—";
+  return `${num(v.mean)} ± ${num(v.std)} (${v.n})`;
+}
+
+function deltaText(d) {
+  if (d === null || d === undefined) return "—";
+  return d > 0 ? `+${num(d)}` : num(d);
+}
+
+export async function mount(root, { query }) {
+  const ids = (query.get("ids") || "").split(",").map((s) => s.trim()).filter(Boolean);
+  clear(root).append(h("p.crumbs", null, h("a", { href: "#/", text: "Experiments" }), " / compare"),
+    h("h1", { text: "Compare experiments" }), h("p.loading", { text: "Loading…" }));
+  if (ids.length < 2) {
+    root.querySelector(".loading").replaceWith(h("div.error-box", { role: "alert" },
+      "Select two to ten experiments in the list to compare them (", h("a", { href: "#/", text: "Experiments" }), ")."));
+    return null;
+  }
+  const data = await api.compare(ids);
+  const exps = data.experiments;
+  const names = exps.map((e) => e.name || e.id);
+  const flat = exps.map((e) => flatten(e.spec));
+
+  // ---- the experiments as columns
+  const head = h("tr", null, h("td"), exps.map((e, i) => h("th", { scope: "col" },
+    h("span.swatch", { style: `--c:${color(i)}` }), names[i])));
+  const line = (label, cells) => h("tr", null, h("th", { scope: "row", text: label }), cells);
+  const experimentsTable = h("table.data#compare-experiments", null,
+    h("caption", { text: `${exps.length} experiments; the first is the baseline of Δ` }),
+    h("thead", null, head),
+    h("tbody", null,
+      line("Id", exps.map((e) => h("td", null, h("a", { href: `#/experiments/${encodeURIComponent(e.id)}` }, h("code", { text: e.id }))))),
+      line("Protocol", exps.map((e) => h("td", { text: e.protocol }))),
+      line("Status", exps.map((e) => h("td", null, badge(e.status)))),
+      line("Tags", exps.map((e) => h("td", null, tagChips(e.tags) || h("span.muted", { text: "—" })))),
+      line("Runs × seed", exps.map((e) => h("td.num", { text: `${e.spec.runs} runs, seed ${e.spec.seed}` })))));
+
+  // ---- the spec fields that differ
+  const diffs = data.differences || [];
+  const differencesEl = diffs.length
+    ? h("table.data#compare-differences", null,
+      h("caption", { text: `${diffs.length} spec field${diffs.length === 1 ? "" : "s"} differ` }),
+      h("thead", null, h("tr", null, h("th", { scope: "col", text: "Field" }), names.map((n) => h("th", { scope: "col", text: n })))),
+      h("tbody", null, diffs.map((path) => h("tr", { dataset: { field: path } },
+        h("th", { scope: "row" }, h("code", { text: path })),
+        flat.map((f) => h("td", { text: path in f ? JSON.stringify(f[path]) : "(not set)" }))))))
+    : h("p.muted#compare-differences", { text: "The specs are the same." });
+
+  // ---- the aligned rows
+  const rows = data.rows || [];
+  const metrics = [...new Set(rows.map((r) => r.metric))];
+  const metricSelect = h("select#compare-metric", null, h("option", { value: "", text: "all metrics" }),
+    metrics.map((m) => h("option", { value: m, text: m })));
+  metricSelect.value = metrics.length > 1 ? metrics[0] : ""; // one metric at a time keeps the table short
+  const rowsWrap = h("div.table-wrap");
+  const sortState = { index: null, dir: "asc" };
+  function renderRows() {
+    const shown = rows.filter((r) => !metricSelect.value || r.metric === metricSelect.value);
+    const table = h("table.data.results#compare-rows", null,
+      h("caption", { text: "Mean ± std (n) over each experiment's succeeded runs, aligned by cell and group; Δ: mean minus the first's" }),
+      h("thead", null, h("tr", null,
+        ["Cell", "Group", "Metric"].map((t) => h("th", { scope: "col", text: t })),
+        names.map((n) => h("th.num", { scope: "col", text: n })),
+        names.slice(1).map((n) => h("th.num", { scope: "col", text: `Δ ${n}` })))),
+      h("tbody", null, shown.map((r) => h("tr", null,
+        h("td", { text: r.label ?? "" }),
+        h("td", { text: groupText(r.group) }),
+        h("td", null, h("code", { text: r.metric })),
+        r.values.map((v) => h("td.num", { text: statText(v), dataset: { sort: v?.mean ?? "" } })),
+        r.difference.slice(1).map((d) => h("td.num", { text: deltaText(d), dataset: { sort: d ?? "" } }))))));
+    clear(rowsWrap).append(shown.length ? table : h("p.muted", { text: "No results to compare yet." }));
+    if (shown.length) sortable(table, sortState);
+  }
+  metricSelect.addEventListener("change", renderRows);
+
+  // rows line up when two experiments have the same cell label and group (a target of another seed is another group)
+  const aligned = rows.filter((r) => r.values.filter(Boolean).length > 1).length;
+  const alignNote = rows.length && !aligned
+    ? h("p.error-box#compare-note", { role: "note", text: "No result lines up across these experiments: their cells or " +
+      "groups differ (another protocol, another sweep, or targets drawn from another seed), so there is no Δ." })
+    : null;
+
+  // ---- per metric, a dot plot across the experiments per cell (and group)
+  const plots = metrics.map((metric, m) => {
+    const mine = rows.filter((r) => r.metric === metric);
+    const shown = mine.slice(0, MAX_CATEGORIES);
+    const multiCell = new Set(mine.map((r) => r.label)).size > 1;
+    // one category per (cell, group): the group's first value on the first line, the cell under its groups
+    const categories = shown.map((r, i) => {
+      const first = r.group && Object.values(r.group).length ? short(Object.values(r.group)[0]) : "";
+      const starts = multiCell && (i === 0 || shown[i - 1].label !== r.label);
+      let span = 1;
+      while (starts && i + span < shown.length && shown[i + span].label === r.label) span++;
+      return { label: first || (multiCell ? "" : metric), label2: starts ? labelForms(r.label) : "", span };
+    });
+    if (!multiCell || categories.every((c) => !c.label)) {
+      categories.forEach((c, i) => Object.assign(c, { label: multiCell ? shown[i].label : groupText(shown[i].group, true) || metric, label2: "" }));
+    }
+    const groupKey = shown.find((r) => r.group && Object.keys(r.group).length)?.group;
+    const xlabel = multiCell && categories.some((c) => c.label2) ? `${Object.keys(groupKey || {})[0] || "group"} within each cell` : "";
+    const series = exps.map((_, i) => ({ label: names[i], color: color(i),
+      mean: shown.map((r) => r.values[i]?.mean ?? null), std: shown.map((r) => r.values[i]?.std ?? null) }));
+    const id = `compare-plot-${m}`;
+    const caption = `${metric}: mean ± std per ${multiCell ? "cell" : "group"} and experiment` +
+      (mine.length > shown.length ? ` (the first ${shown.length} of ${mine.length} rows; the table has them all)` : "");
+    const canvas = h("canvas.chart.compare-plot", { id, role: "img", dataset: { metric }, "aria-label": caption });
+    const el = h("figure.figure", null, h("h3", null, h("code", { text: metric })), canvas,
+      h("ul.legend", { "aria-label": `${metric}: legend` }, names.map((n, i) =>
+        h("li", null, h("span.swatch", { style: `--c:${color(i)}` }), n))),
+      h("figcaption", { text: caption }));
+    return { el, draw: () => dotPlot(canvas, { categories, series, ylabel: metric, xlabel }) };
+  });
+
+  append(clear(root), [
+    h("p.crumbs", null, h("a", { href: "#/", text: "Experiments" }), " / compare"),
+    h("h1", { text: `Compare ${exps.length} experiments` }),
+    h("div.table-wrap", null, experimentsTable), alignNote,
+    h("section", { "aria-labelledby": "differences-title" }, h("h2#differences-title", { text: "Spec differences" }),
+      diffs.length ? h("div.table-wrap", null, differencesEl) : differencesEl),
+    h("section", { "aria-labelledby": "compare-plots-title" }, h("h2#compare-plots-title", { text: "Plots" }),
+      plots.length ? h("div.figures#compare-plots", null, plots.map((p) => p.el)) : h("p.muted", { text: "No results yet." })),
+    h("section", { "aria-labelledby": "compare-rows-title" }, h("h2#compare-rows-title", { text: "Results side by side" }),
+      h("div.toolbar", null, h("label", { for: "compare-metric", text: "Metric" }), metricSelect), rowsWrap)]);
+  renderRows();
+  for (const p of plots) p.draw();
+
+  const onResize = () => {
+    clearTimeout(onResize.timer);
+    onResize.timer = setTimeout(() => plots.forEach((p) => p.draw()), 150);
+  };
+  window.addEventListener("resize", onResize);
+  return () => window.removeEventListener("resize", onResize);
+}
