@@ -4,7 +4,11 @@
 import { api, download, waitExperiment } from "../api.js";
 import { color, columnStats, histogram, mean, median, padCarry, plot } from "../charts.js";
 import { TERMINAL, badge, clear, duration, flash, h, meanStd, num, pool, saveFile, short, when } from "../dom.js";
-import { runningText } from "./experiments.js";
+import { progressInfo, runningText } from "../progress.js";
+import { sortable } from "../sortable.js";
+import { annotate } from "./annotate.js";
+import { tagChips } from "./experiments.js";
+import { acrossCells } from "./sweep_plot.js";
 
 const MAX_DETAILS = 40; // runs of the selected cell loaded for the figures
 const RUNS_PAGE = 50; // runs of a cell per page of the runs table (GET /experiments/{id}/runs?cell=&limit=&cursor=)
@@ -203,8 +207,19 @@ export async function mount(root, { params: [id] }) {
   let cell = null;
   let drawn = [];
   let defs = new Map(); // the protocol's metric definitions (glossary), for headers, tooltips and the legend
+  let groupLabel = "group"; // what the protocol's groups are (e.g. target)
+  const runsSort = { index: null, dir: "asc" }; // the runs table's order, kept across refreshes
 
   const titleEl = h("h1");
+  const tagsEl = h("p.tags-line#exp-tags");
+  const notesEl = h("p.notes#exp-notes");
+  const annotations = annotate(exp, (saved) => {
+    exp = saved;
+    renderHead();
+  });
+  const acrossEl = h("div#across");
+  const across = acrossCells(acrossEl, { header: (m) => metricHeader(m, defs), tip: (m) => metricTip(m, defs),
+    groupLabel: () => groupLabel });
   const statusEl = h("div.status-line", { role: "status", "aria-live": "polite" });
   const cancelButton = h("button.danger#cancel", { type: "button", text: "Cancel experiment" });
   const actions = h("div.actions", null,
@@ -232,11 +247,12 @@ export async function mount(root, { params: [id] }) {
   clear(root).append(
     h("p.crumbs", null, h("a", { href: "#/", text: "Experiments" }), " / ", h("code", { text: id })),
     h("div.page-head", null, titleEl, actions),
-    statusEl, errorEl,
+    tagsEl, notesEl, statusEl, errorEl, annotations.el,
     h("details.spec", null, h("summary", { text: "Spec" }), specEl),
     h("section", { "aria-labelledby": "results-title" }, h("h2#results-title", { text: "Results" }),
       h("p.hint", { text: "Mean ± standard deviation over the succeeded runs (n in the tooltip), per cell and group." }),
       summaryEl),
+    h("section#across-section", { "aria-labelledby": "across-title" }, h("h2#across-title", { text: "Across cells" }), acrossEl),
     h("section", { "aria-labelledby": "figures-title" }, h("h2#figures-title", { text: "Figures" }), cellField, figuresNote, figuresEl),
     h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runsEl, pager));
 
@@ -272,15 +288,14 @@ export async function mount(root, { params: [id] }) {
 
   function renderHead() {
     titleEl.textContent = exp.name ? `${exp.name}` : `${exp.protocol} experiment`;
-    const p = exp.progress;
-    const pct = Math.round(100 * (p.fraction || 0));
-    const inner = runningText(p.running);
+    clear(tagsEl).append(tagChips(exp.tags) || "");
+    tagsEl.hidden = !exp.tags?.length;
+    notesEl.textContent = exp.notes || "";
+    notesEl.hidden = !exp.notes;
+    const { percent, parts, label } = progressInfo(exp, { long: true });
     clear(statusEl).append(badge(exp.status), " ",
-      h("progress#exp-progress", { max: 100, value: pct, "aria-label": `${pct}% of runs done` }), " ",
-      h("span#exp-progress-text", { text: `${p.runs_done}/${p.runs_total} runs done · ${p.runs_succeeded} succeeded` +
-        (p.runs_failed ? ` · ${p.runs_failed} failed` : "") + (p.runs_running ? ` · ${p.runs_running} running` : "") +
-        (p.runs_queued ? ` · ${p.runs_queued} queued` : "") + (p.runs_cancelled ? ` · ${p.runs_cancelled} cancelled` : "") +
-        (inner ? ` · ${inner}` : "") }),
+      h("progress#exp-progress", { max: 100, value: percent, "aria-label": label }), " ",
+      h("span#exp-progress-text", { text: parts.join(" · ") }),
       h("span.muted", { text: ` · protocol ${exp.protocol} · seed ${exp.spec.seed} · created ${when(exp.created_at)}` +
         (exp.finished_at ? ` · finished ${when(exp.finished_at)}` : "") }));
     cancelButton.hidden = TERMINAL.has(exp.status);
@@ -298,8 +313,18 @@ export async function mount(root, { params: [id] }) {
     return labels;
   }
 
+  function resultsState() {
+    const p = exp.progress;
+    if (results.status === "cancelled" || exp.status === "cancelled") {
+      return `cancelled: ${p.runs_succeeded} of ${p.runs_total} runs succeeded, ${p.runs_cancelled} cancelled`;
+    }
+    if (!results.complete) return "partial, runs still going";
+    return p.runs_failed ? `all runs finished, ${p.runs_failed} failed` : "all runs finished";
+  }
+
   function renderSummary() {
     if (!results) return;
+    across.update(results);
     const rows = results.rows || [];
     const metrics = results.metrics || [];
     const multiCell = new Set(rows.map((r) => r.cell)).size > 1;
@@ -308,7 +333,7 @@ export async function mount(root, { params: [id] }) {
     const head = [multiCell ? "Cell" : null, ...groupKeys, "Runs", ...metrics].filter(Boolean);
     const numeric = new Set([...groupKeys, "Runs", ...metrics]);
     const table = h("table.data.results#results-table", null,
-      h("caption", { text: `${results.protocol}: ${results.complete ? "all runs finished" : "partial, runs still going"} (${results.runs} runs per cell, seed ${results.seed})` }),
+      h("caption", { text: `${results.protocol}: ${resultsState()} (${results.runs} runs per cell, seed ${results.seed})` }),
       h("thead", null, h("tr", null, head.map((t) => h(numeric.has(t) ? "th.num" : "th", metrics.includes(t)
         ? { scope: "col", text: metricHeader(t, defs), title: metricTip(t, defs), dataset: { metric: t } }
         : { scope: "col", text: t })))),
@@ -368,6 +393,7 @@ export async function mount(root, { params: [id] }) {
           acts);
       })));
     clear(runsEl).append(mine.length ? table : h("p.muted", { text: "No runs." }));
+    if (mine.length) sortable(table, runsSort);
     prevButton.hidden = !pageStack.length;
     nextButton.hidden = !nextCursor;
     const first = pageStack.length * RUNS_PAGE;
@@ -455,6 +481,7 @@ export async function mount(root, { params: [id] }) {
         if (next) {
           exp = next;
           renderHead();
+          annotations.show(exp);
           scheduleRefresh();
         }
       } catch (exc) {
@@ -467,17 +494,22 @@ export async function mount(root, { params: [id] }) {
 
   const onResize = () => {
     clearTimeout(onResize.timer);
-    onResize.timer = setTimeout(() => drawn.forEach((f) => f.draw()), 150);
+    onResize.timer = setTimeout(() => {
+      drawn.forEach((f) => f.draw());
+      across.redraw();
+    }, 150);
   };
   window.addEventListener("resize", onResize);
 
   renderHead();
   const definitions = api.protocol(exp.protocol).then((p) => {
     defs = new Map((p.metric_definitions || []).map((d) => [d.name, d]));
+    groupLabel = p.group_label || groupLabel;
   }).catch(() => {}); // a protocol the server no longer knows: the tables keep their bare names
   await Promise.all([refresh(), definitions]);
   if (defs.size && !stopped) {
     renderSummary();
+    if (results) across.update(results, true);
     renderRuns();
   }
   follow();
