@@ -1,9 +1,11 @@
 // New experiment: pick a protocol, edit its parameters in a form generated from the JSON Schema
 // of RunConfig (GET /protocols: schemas + each protocol's base config and cells), see the spec,
-// load / save it as JSON, submit. The API's 422 problems are shown at the fields they name.
+// load / save it as JSON, see its estimate (runs, cells, worst-case CPU time; Submit disabled over the
+// service's limits: estimate.js), submit. The API's 422 problems are shown at the fields they name.
 
 import { api } from "../api.js";
 import { clear, flash, h, num, sameValue, saveFile, short, uniqueId } from "../dom.js";
+import { estimator } from "./estimate.js";
 
 const GROUP_ORDER = ["robot", "controller", "sim", "sensors", "targets", "fitness", "haea", "network", "training", "seeded"];
 const GROUP_TITLES = {
@@ -216,6 +218,7 @@ export async function mount(root, { query }) {
   const fileInput = h("input#spec-file", { type: "file", accept: ".json,application/json", class: "visually-hidden",
     "aria-label": "Load a spec from a JSON file" });
   const submitButton = h("button.primary#submit", { type: "submit", text: "Submit experiment" });
+  const estimate = estimator(submitButton);
 
   const topErrors = {};
   function errorSlot(key) {
@@ -244,6 +247,7 @@ export async function mount(root, { query }) {
       h("div.field", null, h("label", { for: "sweep", text: "Sweep" }), sweepInput,
         h("p.hint#sweep-help", { text: "field path → list of values: a grid of cells replacing the protocol's own." }),
         errorSlot("sweep"))),
+    estimate.el,
     h("div.form-actions", null,
       submitButton,
       h("button", { type: "button", text: "Save spec…", on: { click: saveSpec } }),
@@ -425,6 +429,7 @@ export async function mount(root, { query }) {
   function update() {
     const spec = currentSpec();
     preview.textContent = JSON.stringify(spec, null, 2);
+    estimate.schedule(spec);
     const cells = plannedCells(spec);
     const runs = Number(spec.runs);
     plannedText.textContent = Number.isInteger(runs) && runs > 0
@@ -527,6 +532,7 @@ export async function mount(root, { query }) {
     } finally {
       submitButton.disabled = false;
       submitButton.textContent = "Submit experiment";
+      estimate.apply(); // still over a limit: stays disabled
     }
   });
 
@@ -584,6 +590,7 @@ export async function mount(root, { query }) {
       flash(`Could not load experiment ${from}: ${exc.message}`);
     }
   }
+  return () => estimate.stop();
 }
 
 export { kindOf, resolver, unwrap };
