@@ -28,6 +28,7 @@ from services.serve_process import serve_process
 from tests.test_dashboard import (  # noqa: F401  (browser and page are fixtures)
     DIFF,
     SNAP,
+    UNLABELED,
     browser,
     ink,
     needs_chromium,
@@ -156,6 +157,7 @@ def test_list_search_filters_sort_and_selection(served, corpus, page):
     assert page.is_disabled("#compare-selected")
     page.check(f"tr[data-id='{corpus.beta}'] input.select-row")
     assert page.is_enabled("#compare-selected")
+    assert not page.evaluate(UNLABELED)
     screenshot(page, "dashboard-list-search")
     page.click("#compare-selected")
     page.wait_for_url(re.compile(r"#/compare\?ids="))
@@ -214,6 +216,7 @@ def test_compare_view(served, corpus, page):
     page.evaluate(f"location.hash = '#/compare?ids={corpus.alpha},{corpus.robots}'")
     page.wait_for_selector("#compare-note")
     assert "No result lines up" in page.inner_text("#compare-note")
+    assert not page.evaluate(UNLABELED)
     no_console_errors(page)
 
 
@@ -252,6 +255,7 @@ def test_tags_notes_and_name_are_saved(served, corpus, page):
     page.wait_for_selector("#err-edit-name:not([hidden])")
     assert "control character" in page.inner_text("#err-edit-name")
     assert served.http.get(url).json()["name"] == "robots renamed"
+    assert not page.evaluate(UNLABELED)
     screenshot(page, "dashboard-annotate-422")
 
     # a reload reads them back
@@ -299,6 +303,7 @@ def test_sweep_plot_and_per_target_summary(served, corpus, page):
     page.evaluate(SNAP, "#strip-plot")
     page.select_option("#strip-metric", metric)
     assert page.evaluate(DIFF, "#strip-plot") > 50, "another metric, the same strip plot"
+    assert not page.evaluate(UNLABELED)
     screenshot(page, "dashboard-experiment-robots")
 
     # the runs table sorts by a column
@@ -322,6 +327,7 @@ def test_estimate_and_submit_over_the_limit(served, page):
     assert "MOTIONLEARN_MAX_RUNS_PER_EXPERIMENT" in problems and "180 runs" in problems, problems
     assert page.is_disabled("#submit")
     assert page.get_attribute("#estimate-summary", "data-runs") == "180"
+    assert not page.evaluate(UNLABELED)
     screenshot(page, "dashboard-estimate-over-limit")
 
     page.fill("#runs", "2")

@@ -3,12 +3,14 @@
 // A cell sorts by its data-sort attribute when it has one, else by its text; numbers as numbers
 // ("1.5 ± 0.2" by 1.5), empty and "—" last.
 
+const COLLATOR = new Intl.Collator(undefined, { numeric: true, sensitivity: "base" });
+
 function key(cell) {
   const raw = cell?.dataset.sort ?? cell?.textContent ?? "";
   const text = String(raw).trim();
   if (text === "" || text === "—") return { empty: true };
   const n = Number.parseFloat(text);
-  return Number.isFinite(n) && /^[-+−]?[\d.]/.test(text) ? { n } : { s: text.toLowerCase() };
+  return Number.isFinite(n) && /^[-+−]?[\d.]/.test(text) ? { n } : { s: text };
 }
 
 function compare(a, b) {
@@ -16,7 +18,7 @@ function compare(a, b) {
   if ("n" in a && "n" in b) return a.n - b.n;
   if ("n" in a) return -1;
   if ("n" in b) return 1;
-  return a.s < b.s ? -1 : a.s > b.s ? 1 : 0;
+  return COLLATOR.compare(a.s, b.s); // "population=5" before "population=10"
 }
 
 /** Apply `state`'s order to the table's first tbody; headers with data-nosort get no button. */

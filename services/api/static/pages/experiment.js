@@ -388,7 +388,7 @@ export async function mount(root, { params: [id] }) {
           h("td", null, badge(r.status), progress ? h("span.muted", { text: ` ${progress}` }) : null,
             r.error ? h("details.run-error", null, h("summary", { text: "error" }), h("pre", { text: r.error })) : null),
           h("td.num", { text: `${r.attempt}/${r.max_attempts}` }),
-          h("td.num", { text: duration(r.wall_seconds) }),
+          h("td.num", { text: duration(r.wall_seconds), dataset: { sort: r.wall_seconds ?? "" } }),
           metrics.map((m) => h("td.num", { text: d ? num(d.metrics?.[m]) : "" })),
           acts);
       })));
