@@ -103,7 +103,7 @@ export async function mount(root, { query }) {
         names.slice(1).map((n) => h("th.num", { scope: "col", text: `Δ ${n}` })))),
       h("tbody", null, shown.map((r) => h("tr", null,
         h("td", { text: r.label ?? "" }),
-        h("td", { text: groupText(r.group) }),
+        h("td", { text: r.over_groups ? "mean over its groups" : groupText(r.group) }),
         h("td", null, h("code", { text: r.metric })),
         r.values.map((v) => h("td.num", { text: statText(v), dataset: { sort: v?.mean ?? "" } })),
         r.difference.slice(1).map((d) => h("td.num", { text: deltaText(d), dataset: { sort: d ?? "" } }))))));
@@ -112,11 +112,12 @@ export async function mount(root, { query }) {
   }
   metricSelect.addEventListener("change", renderRows);
 
-  // rows line up when two experiments have the same cell label and group (a target of another seed is another group)
+  // rows line up when two experiments have the same cell label and group (a target of another seed is another
+  // group); the rows over a cell's groups (over_groups) line up whatever the seed
   const aligned = rows.filter((r) => r.values.filter(Boolean).length > 1).length;
   const alignNote = rows.length && !aligned
     ? h("p.error-box#compare-note", { role: "note", text: "No result lines up across these experiments: their cells or " +
-      "groups differ (another protocol, another sweep, or targets drawn from another seed), so there is no Δ." })
+      "groups differ (another protocol or another sweep), so there is no Δ." })
     : null;
 
   // ---- per metric, a dot plot across the experiments per cell (and group)
