@@ -17,10 +17,19 @@ from pathlib import Path
 from types import UnionType
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
-from motionlearn.text import NO_CONTROL_PATTERN, control_error, did_you_mean
+from motionlearn.text import NO_CONTROL_PATTERN, checked_text, did_you_mean
 
 MAX_JOINTS = 8
 MAX_BITS = 16
@@ -272,16 +281,9 @@ class ExperimentSpec(Frozen):
     sweep: dict[str, list[Any]] = Field(
         default_factory=dict, description="field path -> values: a grid of cells replacing the protocol's own"
     )
-    name: str | None = Field(None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
-                             description="free text; control characters (C0, C1, bidi overrides) are refused")
-
-    @field_validator("name")
-    @classmethod
-    def _no_control_characters(cls, v: str | None) -> str | None:
-        problem = None if v is None else control_error(v)
-        if problem:
-            raise ValueError(problem)
-        return v
+    name: Annotated[str | None, AfterValidator(checked_text)] = Field(
+        None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
+        description="free text; control characters (C0, C1, bidi overrides) are refused")
 
     @field_validator("sweep")
     @classmethod

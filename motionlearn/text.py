@@ -36,6 +36,19 @@ def control_error(value: str, *, lines: bool = False) -> str | None:
             "(C0/C1 controls, DEL and bidirectional overrides are refused)")
 
 
+def checked_text(value: str | None, *, lines: bool = False) -> str | None:
+    """``value`` if it has no refused character (None passes), else ValueError naming it: a pydantic validator."""
+    problem = None if value is None else control_error(value, lines=lines)
+    if problem:
+        raise ValueError(problem)
+    return value
+
+
+def checked_lines(value: str | None) -> str | None:
+    """``checked_text`` for multi-line text (tabs and newlines accepted)."""
+    return checked_text(value, lines=True)
+
+
 def _escape(match: re.Match) -> str:
     code = ord(match.group())
     return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"

@@ -64,3 +64,15 @@ def migrated_db(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("template") / "motionlearn.sqlite"
     migrate.upgrade(f"sqlite:///{path}")
     return path
+
+
+@pytest.fixture
+def fresh_api(tmp_path, migrated_db, live_server):
+    """The API (default Settings) served on a fresh copy of the migrated database in tmp_path."""
+    import shutil
+
+    from services.settings import Settings
+
+    shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
+    with live_server(Settings(data_dir=tmp_path)) as server:
+        yield server

@@ -24,10 +24,8 @@ from tests.test_api import METRICS, PROTOCOL, complete_all, spec, submit
 
 
 @pytest.fixture
-def api(tmp_path, migrated_db, live_server):
-    shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
-    with live_server(Settings(data_dir=tmp_path, poll_seconds=0.05)) as server:
-        yield server
+def api(fresh_api):
+    return fresh_api
 
 
 def _ids(page: dict) -> list[str]:

@@ -4,14 +4,12 @@ server and SQLite file (runs completed through the store with tests/test_api.py'
 from __future__ import annotations
 
 import json
-import shutil
 
 import pytest
 import typer
 from typer.testing import CliRunner
 
 from services.cli import register
-from services.settings import Settings
 from tests.test_api import METRICS, PROTOCOL, complete_all
 
 APP = typer.Typer()
@@ -19,10 +17,8 @@ register(APP)
 
 
 @pytest.fixture
-def api(tmp_path, migrated_db, live_server):
-    shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
-    with live_server(Settings(data_dir=tmp_path)) as server:
-        yield server
+def api(fresh_api):
+    return fresh_api
 
 
 def cli(api, *args: str):

@@ -9,7 +9,6 @@ character, even for a name stored before the rule (put in the database directly)
 from __future__ import annotations
 
 import re
-import shutil
 import unicodedata
 
 import pytest
@@ -19,7 +18,6 @@ from typer.testing import CliRunner
 from motionlearn.spec import ExperimentSpec
 from motionlearn.text import CONTROL_RE, control_error, printable
 from services.cli import register
-from services.settings import Settings
 from test_api import PROTOCOL, spec
 
 HOSTILE = {
@@ -43,10 +41,8 @@ register(APP)
 
 
 @pytest.fixture
-def api(tmp_path, migrated_db, live_server):
-    shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
-    with live_server(Settings(data_dir=tmp_path)) as server:
-        yield server
+def api(fresh_api):
+    return fresh_api
 
 
 def total(api) -> int:

@@ -8,10 +8,10 @@ from enum import StrEnum
 from datetime import datetime, timedelta
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field, field_validator
+from pydantic import AfterValidator, BaseModel, Field, field_validator
 
 from motionlearn.spec import ExperimentSpec
-from motionlearn.text import NO_CONTROL_LINES_PATTERN, NO_CONTROL_PATTERN, control_error, printable
+from motionlearn.text import NO_CONTROL_LINES_PATTERN, NO_CONTROL_PATTERN, checked_lines, checked_text, control_error, printable
 from services.store.abstract_store import STATUSES, TERMINAL, ExperimentInfo, RunInfo, StoredResult
 
 class Status(StrEnum):
@@ -101,30 +101,16 @@ class ExperimentPatch(BaseModel):
 
     model_config = {"extra": "forbid"}
 
-    name: str | None = Field(None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
-                             description="free text; control characters (C0, C1, bidi overrides) are refused")
+    name: Annotated[str | None, AfterValidator(checked_text)] = Field(
+        None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
+        description="free text; control characters (C0, C1, bidi overrides) are refused")
     tags: list[Annotated[str, Field(pattern=TAG_PATTERN)]] | None = Field(
         None, max_length=MAX_TAGS, description=f"replaces the tags: at most {MAX_TAGS} labels of 1-40 letters, "
         "digits and _ . : / + - (duplicates dropped, order kept); [] or null removes them all")
-    notes: str | None = Field(None, max_length=MAX_NOTES, json_schema_extra={"pattern": NO_CONTROL_LINES_PATTERN},
-                              description=f"free text up to {MAX_NOTES} characters; newlines and tabs allowed, "
-                              "other control characters refused")
-
-    @field_validator("name")
-    @classmethod
-    def _name(cls, v: str | None) -> str | None:
-        problem = None if v is None else control_error(v)
-        if problem:
-            raise ValueError(problem)
-        return v
-
-    @field_validator("notes")
-    @classmethod
-    def _notes(cls, v: str | None) -> str | None:
-        problem = None if v is None else control_error(v, lines=True)
-        if problem:
-            raise ValueError(problem)
-        return v
+    notes: Annotated[str | None, AfterValidator(checked_lines)] = Field(
+        None, max_length=MAX_NOTES, json_schema_extra={"pattern": NO_CONTROL_LINES_PATTERN},
+        description=f"free text up to {MAX_NOTES} characters; newlines and tabs allowed, other control characters "
+        "refused")
 
     @field_validator("tags")
     @classmethod
