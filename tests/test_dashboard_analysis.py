@@ -376,3 +376,28 @@ def test_cancelled_progress_says_what_finished(served, page):
     assert "cancelled" in caption and "all runs finished" not in caption, caption
     assert int(page.get_attribute("#exp-progress", "value")) == value
     no_console_errors(page)
+
+
+def test_the_form_shows_what_the_protocol_reads_and_the_plant_in_words(served, page):
+    page.goto(f"{served.url}/#/new")
+    page.wait_for_selector("#protocol")
+    page.select_option("#protocol", "haea-grid")
+    page.wait_for_selector("details.group[data-path='robot']")
+    ignores = served.http.get("/protocols/haea-grid").json()["ignores"]
+    whole = [g for g in ignores if "." not in g]
+    assert whole, ignores
+    shown = page.eval_on_selector_all("details.group", "els => els.map((e) => e.dataset.path)")
+    assert not set(whole) & set(shown) and {"robot", "haea"} <= set(shown), shown
+    assert all(g in page.inner_text("#unread-groups") for g in whole)
+    for key in (k for k in ignores if "." in k):          # a single key the protocol never reads: no field
+        assert page.locator(f".field[data-path='{key}']").count() == 0, key
+    assert page.inner_text(".plant-text") == "H(s) = 4/(s² + 12s + 4)"
+    page.fill(".field[data-path='robot.plant.num'] input", "5")
+    page.wait_for_selector(".plant-text:has-text('H(s) = 5/(s² + 12s + 4)')")
+
+    page.select_option("#protocol", "nn-seeded")           # a protocol that reads the seeded loop shows it
+    page.wait_for_selector("details.group[data-path='seeded']")
+    assert page.locator("details.group[data-path='network']").count() == 1
+    assert page.locator(".field[data-path='targets.count']").count() == 0   # nn-seeded ignores targets.count
+    assert not page.evaluate(UNLABELED)
+    no_console_errors(page)

@@ -360,6 +360,10 @@ class ProtocolOut(BaseModel):
     group_label: str | None = None
     deterministic: bool = False
     config: dict[str, Any] = Field(description="the protocol's full base RunConfig")
+    ignores: list[str] = Field(default_factory=list, description="config keys or whole groups (e.g. 'network') that "
+                               "no run of the protocol reads: setting one changes no number")
+    source_study: bool = Field(True, description="one of the source's experiments (MODEL.md section 5); false for "
+                               "the protocols beyond it (section 7)")
 
 
 class Schemas(BaseModel):

@@ -26,6 +26,8 @@ def protocol_out(protocol: Protocol) -> ProtocolOut:
         group_label=protocol.group_label,
         deterministic=protocol.deterministic,
         config=protocol.base_config().model_dump(mode="json"),
+        ignores=list(protocol.ignores),
+        source_study=protocol.source_study,
     )
 
 

@@ -268,9 +268,14 @@ export async function mount(root, { query }) {
     clear(groupsEl);
     const axes = new Set(protocol.axes);
     const touched = new Set([...Object.keys(protocol.defaults), ...protocol.axes].map((p) => p.split(".")[0]));
+    const unread = [];
     for (const group of GROUP_ORDER) {
       const gnode = resolve(schema.properties[group]);
       if (!gnode.properties) continue;
+      if (ignored(group)) { // no run of this protocol reads the group: not shown (its values stay the defaults)
+        unread.push(group);
+        continue;
+      }
       const list = h("div.group-fields");
       const count = h("span.changed-count");
       const gerr = h("p.field-error", { id: `err-group-${group}`, hidden: true });
@@ -281,14 +286,36 @@ export async function mount(root, { query }) {
       addFields(list, gnode, group, protocol.config[group], axes);
       groupsEl.append(details);
     }
-    // groups nobody asked for stay folded; the form remembers values the user had typed
-    for (const [path, value] of Object.entries(keep)) setField(path, value);
+    if (unread.length) {
+      groupsEl.append(h("p.hint#unread-groups", { text: `Not shown: ${unread.join(", ")}, which ${protocol.name} never reads.` }));
+    }
+    // groups nobody asked for stay folded; the form remembers values the user had typed (where still read)
+    for (const [path, value] of Object.entries(keep)) if (!ignored(path)) setField(path, value);
     update();
+  }
+
+  /** The plant as its transfer function, "H(s) = 4/(s² + 12s + 4)", kept up to date as its fields change. */
+  function plantLine(fieldset) {
+    const line = h("p.hint.plant-text", { "aria-live": "polite" });
+    const read = (k) => fieldset.querySelector(`[data-path="robot.plant.${k}"] input`)?.value;
+    const show = () => {
+      const [num, a1, a0] = ["num", "a1", "a0"].map(read);
+      line.textContent = `H(s) = ${num}/(s² + ${a1}s + ${a0})`;
+    };
+    fieldset.addEventListener("input", show);
+    fieldset.append(line);
+    show();
+  }
+
+  /** Whether the protocol reads no part of `path` (GET /protocols/{name}'s ignores: keys or whole groups). */
+  function ignored(path) {
+    return (protocol.ignores || []).some((p) => path === p || path.startsWith(`${p}.`));
   }
 
   function addFields(container, node, prefix, base, axes) {
     for (const [key, sub] of Object.entries(node.properties)) {
       const path = `${prefix}.${key}`;
+      if (ignored(path)) continue;
       const { node: inner } = unwrap(resolve, sub);
       const kind = kindOf(resolve, inner);
       if (kind === "object" && !axes.has(path)) {
@@ -296,6 +323,7 @@ export async function mount(root, { query }) {
           h("code.muted", { text: path })));
         if (inner.description || sub.description) nested.append(h("p.hint", { text: sub.description || inner.description }));
         addFields(nested, inner, path, base?.[key], axes);
+        if (path === "robot.plant") plantLine(nested);
         container.append(nested);
         continue;
       }
