@@ -2,6 +2,7 @@
 //   #/                      experiments (list, filter, live progress, cancel)
 //   #/new[?from=<id>]       new experiment (form from the JSON Schema)
 //   #/experiments/<id>      one experiment (results, figures, runs, downloads)
+//   #/runs/compare?ids=a,b  2-4 runs side by side (metrics, histories)
 //   #/runs/<id>/arm         the arm window of one run
 //   #/compare?ids=a,b[,…]   experiments side by side (spec differences, aligned results, plots)
 
@@ -12,6 +13,7 @@ const routes = [
   [/^\/?$/, () => import("./pages/experiments.js"), "experiments"],
   [/^\/new$/, () => import("./pages/new.js"), "new"],
   [/^\/experiments\/([^/]+)$/, () => import("./pages/experiment.js"), "experiments"],
+  [/^\/runs\/compare$/, () => import("./pages/run_compare.js"), "experiments"], // before a run id
   [/^\/runs\/([^/]+)(?:\/arm)?$/, () => import("./pages/arm.js"), "experiments"],
   [/^\/compare$/, () => import("./pages/compare.js"), "experiments"],
 ];
