@@ -7,6 +7,8 @@ import { TERMINAL, badge, clear, duration, flash, h, meanStd, num, pool, saveFil
 import { progressInfo, runningText } from "../progress.js";
 import { sortable } from "../sortable.js";
 import { annotate } from "./annotate.js";
+import { parallelCoordinates } from "./parallel.js";
+import { MAX_RUNS, MIN_RUNS } from "./run_compare.js";
 import { tagChips } from "./experiments.js";
 import { acrossCells } from "./sweep_plot.js";
 
@@ -209,6 +211,7 @@ export async function mount(root, { params: [id] }) {
   let defs = new Map(); // the protocol's metric definitions (glossary), for headers, tooltips and the legend
   let groupLabel = "group"; // what the protocol's groups are (e.g. target)
   const runsSort = { index: null, dir: "asc" }; // the runs table's order, kept across refreshes
+  const selectedRuns = new Map(); // run id -> "cell c run r", kept across cells and pages (run compare)
 
   const titleEl = h("h1");
   const tagsEl = h("p.tags-line#exp-tags");
@@ -220,6 +223,8 @@ export async function mount(root, { params: [id] }) {
   const acrossEl = h("div#across");
   const across = acrossCells(acrossEl, { header: (m) => metricHeader(m, defs), tip: (m) => metricTip(m, defs),
     groupLabel: () => groupLabel });
+  const parallelEl = h("div#parallel");
+  const parallel = parallelCoordinates(parallelEl, { header: (m) => metricHeader(m, defs) });
   const statusEl = h("div.status-line", { role: "status", "aria-live": "polite" });
   const cancelButton = h("button.danger#cancel", { type: "button", text: "Cancel experiment" });
   const actions = h("div.actions", null,
@@ -242,6 +247,17 @@ export async function mount(root, { params: [id] }) {
   const nextButton = h("button#runs-next", { type: "button", text: "Next runs", hidden: true });
   const pageText = h("span.muted#runs-page");
   const pager = h("div.toolbar#runs-pager", null, prevButton, nextButton, pageText);
+  const compareRunsButton = h("button#compare-runs", { type: "button", text: "Compare selected runs", disabled: true,
+    on: { click: () => {
+      location.hash = `#/runs/compare?ids=${[...selectedRuns.keys()].map(encodeURIComponent).join(",")}`;
+    } } });
+  const clearRunsButton = h("button#clear-run-selection", { type: "button", text: "Clear selection", hidden: true,
+    on: { click: () => {
+      selectedRuns.clear();
+      renderRuns();
+    } } });
+  const runSelectionText = h("span.muted#run-selection-text", { "aria-live": "polite" });
+  const runCompareBar = h("div.toolbar#run-compare-bar", null, compareRunsButton, clearRunsButton, runSelectionText);
   const errorEl = h("div.error-box", { role: "alert", hidden: true });
 
   clear(root).append(
@@ -252,9 +268,10 @@ export async function mount(root, { params: [id] }) {
     h("section", { "aria-labelledby": "results-title" }, h("h2#results-title", { text: "Results" }),
       h("p.hint", { text: "Mean ± standard deviation over the succeeded runs (n in the tooltip), per cell and group." }),
       summaryEl),
-    h("section#across-section", { "aria-labelledby": "across-title" }, h("h2#across-title", { text: "Across cells" }), acrossEl),
+    h("section#across-section", { "aria-labelledby": "across-title" }, h("h2#across-title", { text: "Across cells" }), acrossEl,
+      parallelEl),
     h("section", { "aria-labelledby": "figures-title" }, h("h2#figures-title", { text: "Figures" }), cellField, figuresNote, figuresEl),
-    h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runsEl, pager));
+    h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runCompareBar, runsEl, pager));
 
   cancelButton.addEventListener("click", async () => {
     if (!confirm(`Cancel experiment ${exp.name || id}?`)) return;
@@ -325,6 +342,7 @@ export async function mount(root, { params: [id] }) {
   function renderSummary() {
     if (!results) return;
     across.update(results);
+    parallel.update(results);
     const rows = results.rows || [];
     const metrics = results.metrics || [];
     const multiCell = new Set(rows.map((r) => r.cell)).size > 1;
@@ -366,9 +384,9 @@ export async function mount(root, { params: [id] }) {
     const metrics = results?.metrics || [];
     const table = h("table.data#runs-table", null,
       h("caption", { text: `Runs of cell ${cell}${cellLabels().get(cell) ? ` (${cellLabels().get(cell)})` : ""}` }),
-      h("thead", null, h("tr", null, ["Run", "Status", "Attempt", "Wall time", ...metrics, "Actions"].map((t) =>
+      h("thead", null, h("tr", null, ["Run", "Compare", "Status", "Attempt", "Wall time", ...metrics, "Actions"].map((t) =>
         h("th", metrics.includes(t) ? { scope: "col", text: metricHeader(t, defs), title: metricTip(t, defs) }
-          : { scope: "col", text: t })))),
+          : { scope: "col", text: t, dataset: t === "Compare" ? { nosort: "" } : null })))),
       h("tbody", null, mine.map((r) => {
         const d = details.get(r.id);
         const acts = h("td.actions");
@@ -382,9 +400,17 @@ export async function mount(root, { params: [id] }) {
         }
         acts.append(h("button", { type: "button", text: "JSON", "aria-label": `Download run ${r.run_index} as JSON`,
           on: { click: () => download(`runs/${encodeURIComponent(r.id)}`, `${r.id}.json`).catch((e) => flash(e.message)) } }));
+        const what = `cell ${r.cell_index} run ${r.run_index}`;
+        const pick = r.status === "succeeded" ? h("input.select-run", { type: "checkbox", checked: selectedRuns.has(r.id),
+          "aria-label": `Select ${what} to compare`, on: { change: (ev) => {
+            if (ev.target.checked) selectedRuns.set(r.id, what);
+            else selectedRuns.delete(r.id);
+            renderRunSelection();
+          } } }) : null;
         const progress = r.status === "running" ? runningText(r.progress) : "";
         return h("tr", { dataset: { run: r.id } },
           h("th", { scope: "row", text: String(r.run_index) }),
+          h("td", null, pick),
           h("td", null, badge(r.status), progress ? h("span.muted", { text: ` ${progress}` }) : null,
             r.error ? h("details.run-error", null, h("summary", { text: "error" }), h("pre", { text: r.error })) : null),
           h("td.num", { text: `${r.attempt}/${r.max_attempts}` }),
@@ -393,12 +419,21 @@ export async function mount(root, { params: [id] }) {
           acts);
       })));
     clear(runsEl).append(mine.length ? table : h("p.muted", { text: "No runs." }));
+    renderRunSelection();
     if (mine.length) sortable(table, runsSort);
     prevButton.hidden = !pageStack.length;
     nextButton.hidden = !nextCursor;
     const first = pageStack.length * RUNS_PAGE;
     pageText.textContent = mine.length && (pageStack.length || nextCursor)
       ? ` runs ${first + 1}–${first + mine.length} of cell ${cell}` : "";
+  }
+
+  function renderRunSelection() {
+    const n = selectedRuns.size;
+    compareRunsButton.disabled = n < MIN_RUNS || n > MAX_RUNS;
+    clearRunsButton.hidden = !n;
+    runSelectionText.textContent = !n ? `Tick ${MIN_RUNS} to ${MAX_RUNS} succeeded runs (of any cell) to compare them.`
+      : `${n} selected: ${[...selectedRuns.values()].join(", ")}${n > MAX_RUNS ? ` (at most ${MAX_RUNS})` : ""}`;
   }
 
   let drawnKey = null;
@@ -497,6 +532,7 @@ export async function mount(root, { params: [id] }) {
     onResize.timer = setTimeout(() => {
       drawn.forEach((f) => f.draw());
       across.redraw();
+      parallel.redraw();
     }, 150);
   };
   window.addEventListener("resize", onResize);
@@ -509,7 +545,10 @@ export async function mount(root, { params: [id] }) {
   await Promise.all([refresh(), definitions]);
   if (defs.size && !stopped) {
     renderSummary();
-    if (results) across.update(results, true);
+    if (results) {
+      across.update(results, true);
+      parallel.update(results, true);
+    }
     renderRuns();
   }
   follow();
