@@ -401,3 +401,132 @@ def test_the_form_shows_what_the_protocol_reads_and_the_plant_in_words(served, p
     assert page.locator(".field[data-path='targets.count']").count() == 0   # nn-seeded ignores targets.count
     assert not page.evaluate(UNLABELED)
     no_console_errors(page)
+
+
+def _number(text: str) -> float:
+    return float(text.replace("+", "").replace("−", "-"))
+
+
+def _varied(rows: list[dict]) -> list[str]:
+    """The parameters whose value differs between cells, in first-seen order (sweep_plot.js variedParams)."""
+    cells = {r["cell"]: r["params"] for r in rows}
+    keys = list(dict.fromkeys(k for p in cells.values() for k in p))
+    return [k for k in keys if len({json.dumps(p.get(k)) for p in cells.values()}) > 1]
+
+
+def test_run_compare(served, corpus, page):
+    runs = served.http.get(f"/experiments/{corpus.robots}/runs").json()["items"]
+    by_cell = {}
+    for r in runs:
+        by_cell.setdefault(r["cell_index"], []).append(r["id"])
+    first_pair, other_pair = by_cell[0][:2], [by_cell[1][0], by_cell[2][1]]
+
+    # tick two runs of cell 0 on the experiment page; one alone does not compare
+    page.goto(f"{served.url}/#/experiments/{corpus.robots}")
+    page.wait_for_function("document.querySelectorAll('#runs-table input.select-run').length === 2")
+    assert page.is_disabled("#compare-runs")
+    page.check(f"#runs-table tr[data-run='{first_pair[0]}'] input.select-run")
+    assert page.is_disabled("#compare-runs")
+    page.check(f"#runs-table tr[data-run='{first_pair[1]}'] input.select-run")
+    assert page.is_enabled("#compare-runs")
+    # the selection outlives a change of cell (runs of several cells can be compared)
+    page.select_option("#cell-select", "1")
+    page.wait_for_selector(f"#runs-table tr[data-run='{by_cell[1][0]}']")
+    assert page.is_enabled("#compare-runs") and "2 selected" in page.inner_text("#run-selection-text")
+    assert not page.evaluate(UNLABELED)
+    page.click("#compare-runs")
+    page.wait_for_url(re.compile(r"#/runs/compare\?ids="))
+    assert page.url.split("ids=", 1)[1].split(",") == first_pair
+    page.wait_for_selector("#run-compare-metrics")
+
+    def check_shown(pair):
+        head = page.inner_text("#run-compare-runs")
+        details = [served.http.get(f"/runs/{run_id}").json() for run_id in pair]
+        for d in details:
+            assert d["id"] in head and d["experiment_id"] in head
+        links = page.eval_on_selector_all("#run-compare-runs a[href^='#/runs/']", "els => els.map(e => e.getAttribute('href'))")
+        assert links == [f"#/runs/{run_id}/arm" for run_id in pair]
+        metrics = list(dict.fromkeys(k for d in details for k in d["metrics"]))
+        rows = page.eval_on_selector_all("#run-compare-metrics tbody tr", """rows => rows.map(r => ({metric: r.dataset.metric,
+          values: [...r.querySelectorAll('td.value')].map(c => c.textContent),
+          deltas: [...r.querySelectorAll('td.delta')].map(c => c.textContent)}))""")
+        assert [r["metric"] for r in rows] == metrics and metrics
+        for row in rows:
+            want = [d["metrics"].get(row["metric"]) for d in details]
+            for text, value in zip(row["values"], want, strict=True):
+                if value is None:
+                    assert text == "—"
+                else:
+                    assert _number(text) == pytest.approx(value, rel=1e-3, abs=1e-9), (row, want)
+            if None not in want:
+                assert _number(row["deltas"][0]) == pytest.approx(want[1] - want[0], rel=1e-3, abs=1e-6), (row, want)
+        names = list(dict.fromkeys(k for d in details for k in d["histories"]))
+        shown = page.eval_on_selector_all("canvas.run-compare-plot", "els => els.map(e => e.dataset.history)")
+        assert shown == names and names
+        legend = page.locator("#run-compare-figures figure").first.locator(".legend li").all_inner_texts()
+        assert legend == pair
+        return details
+
+    details = check_shown(first_pair)
+    ylabel_axis = page.get_attribute("#run-compare-plot-0", "aria-label")
+    assert ("generation" in ylabel_axis) == any(k.startswith("best") for k in details[0]["histories"]), ylabel_axis
+    assert ink(page, "#run-compare-plot-0") > 0.01
+    screenshot(page, "dashboard-run-compare")
+    page.evaluate(SNAP, "#run-compare-plot-0")
+    page.evaluate(f"location.hash = '#/runs/compare?ids={','.join(other_pair)}'")
+    page.wait_for_function(f"document.querySelector('#run-compare-runs')?.innerText.includes('{other_pair[1]}')")
+    check_shown(other_pair)
+    assert ink(page, "#run-compare-plot-0") > 0.01
+    assert page.evaluate(DIFF, "#run-compare-plot-0") > 50, "another pair of runs, the same chart"
+    assert not page.evaluate(UNLABELED)
+    no_console_errors(page)
+
+    # a run that does not exist: said so, no chart
+    missing = f"{corpus.robots[:-1]}{'0' if corpus.robots[-1] != '0' else '1'}-c0-r0"
+    assert served.http.get(f"/runs/{missing}").status_code == 404
+    page.evaluate(f"location.hash = '#/runs/compare?ids={first_pair[0]},{missing}'")
+    page.wait_for_selector("#run-compare-error")
+    message = page.inner_text("#run-compare-error")
+    assert f"No run with the id {missing}" in message, message
+    assert page.locator("canvas.run-compare-plot").count() == 0
+    # the browser logs the 404 response itself; nothing else
+    assert all("status of 404" in e for e in page.console_errors), page.console_errors
+
+
+def test_parallel_coordinates(served, corpus, page):
+    results = served.http.get(f"/experiments/{corpus.alpha}/results").json()
+    axes = _varied(results["rows"]) + results["metrics"]
+    assert len({r["cell"] for r in results["rows"]}) == 6 and _varied(results["rows"]) == ["haea.population", "haea.bits"]
+    page.goto(f"{served.url}/#/experiments/{corpus.alpha}")
+    page.wait_for_selector("#parallel-plot")
+    assert json.loads(page.get_attribute("#parallel-plot", "data-axes")) == axes
+    labels = sorted({r["label"] for r in results["rows"]})
+    assert sorted(page.locator("#parallel-legend li").all_inner_texts()) == labels
+    assert ink(page, "#parallel-plot") > 0.01
+    screenshot(page, "dashboard-parallel")
+    page.evaluate(SNAP, "#parallel-plot")
+
+    # another experiment of the same grid (5 generations): other means, other lines
+    page.evaluate(f"location.hash = '#/experiments/{corpus.beta}'")
+    page.wait_for_function("document.querySelector('h1')?.textContent === 'grid beta'")
+    page.wait_for_selector("#parallel-plot")
+    assert ink(page, "#parallel-plot") > 0.01
+    assert page.evaluate(DIFF, "#parallel-plot") > 50, "other results, the same parallel coordinates"
+
+    # grouped (per target): one line per robot, its axes the varied parameter and the metrics
+    robots = served.http.get(f"/experiments/{corpus.robots}/results").json()
+    page.goto(f"{served.url}/#/experiments/{corpus.robots}")
+    page.wait_for_selector("#parallel-plot")
+    assert json.loads(page.get_attribute("#parallel-plot", "data-axes")) == _varied(robots["rows"]) + robots["metrics"]
+    assert page.locator("#parallel-legend li").all_inner_texts() == ["joints=2", "joints=3", "joints=4"]
+    assert not page.evaluate(UNLABELED)
+    no_console_errors(page)
+
+    # one cell: no parallel coordinates (nothing to draw a line between)
+    single = submit(served, {"protocol": "haea-convergence", "runs": 1, "seed": 2, "name": "one cell",
+                             "set": {"haea.generations": 5}})
+    assert wait_done(served, single, timeout=120)["status"] == "succeeded"
+    page.goto(f"{served.url}/#/experiments/{single}")
+    page.wait_for_function("document.querySelectorAll('#results-table tbody tr').length === 1")
+    assert page.locator("#parallel-plot").count() == 0 and page.is_hidden("#parallel")
+    no_console_errors(page)
