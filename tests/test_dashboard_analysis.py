@@ -8,7 +8,8 @@ column sort, the state in the hash, the selection to compare), the compare view 
 the spec differences, the aligned rows against GET /compare, a plot whose pixels change with the
 data), the experiment page (tags, notes and name saved and read back through the API, a bad tag's 422
 at its field, the sweep plot, the per-target summary against numbers computed here from the results,
-the runs table sorted), the form's estimate (Submit disabled over the limit) and a cancelled
+the runs table sorted, parallel coordinates of the cells), the run compare (runs ticked on the experiment page,
+their metrics against GET /runs/{id}, history charts, a 404 run), the form's estimate (Submit disabled over the limit) and a cancelled
 experiment's progress. No console errors (beyond the 422s the browser logs itself). Screenshots go to
 ``tests/artifacts/``.
 """
@@ -521,6 +522,17 @@ def test_parallel_coordinates(served, corpus, page):
     assert page.locator("#parallel-legend li").all_inner_texts() == ["joints=2", "joints=3", "joints=4"]
     assert not page.evaluate(UNLABELED)
     no_console_errors(page)
+
+    # a parameter that is not a number: a categorical axis (its values in cell order); a constant one: no axis
+    axes = page.evaluate("""async () => {
+      const { parallelAxes } = await import(new URL('ui/static/pages/parallel.js', document.baseURI).href);
+      const cell = (i, robot, p, d) => ({ cell: i, label: `c${i}`, params: { robot, p, fixed: 3 },
+        rows: [{ metrics: { d: { mean: d, std: 0, n: 1 } } }] });
+      return parallelAxes([cell(0, 'arm', 5, 1.5), cell(1, 'leg', 10, null), cell(2, 'arm', 15, 4.5)], ['d']);
+    }""")
+    assert [(a["name"], a["kind"]) for a in axes] == [("robot", "category"), ("p", "number"), ("d", "number")]
+    assert axes[0]["categories"] == ["arm", "leg"] and axes[0]["values"] == [0, 1, 0]
+    assert (axes[1]["lo"], axes[1]["hi"]) == (5, 15) and axes[2]["values"] == [1.5, None, 4.5]
 
     # one cell: no parallel coordinates (nothing to draw a line between)
     single = submit(served, {"protocol": "haea-convergence", "runs": 1, "seed": 2, "name": "one cell",
