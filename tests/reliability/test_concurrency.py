@@ -39,14 +39,20 @@ async def _poll(url: str, ids: list[str], seconds: float) -> dict:
 
         async def plain(n: int) -> None:
             rng = random.Random(n)
-            while time.monotonic() < deadline:
+            reads = 0
+            # until the deadline, and at least twice each: "served repeatedly" is then a property of the server
+            # (liveness), not of how fast this machine's other load lets it answer (a throughput figure: recorded)
+            while time.monotonic() < deadline or reads < 2:
                 t0 = time.monotonic()
                 try:
                     response = await http.get(f"/experiments/{rng.choice(ids)}")
                 except httpx.HTTPError as exc:
                     failures.append(f"plain: {type(exc).__name__}: {exc}")
+                    if time.monotonic() >= deadline:
+                        break   # a failure is asserted on; past the deadline, do not retry it forever
                     continue
                 latencies.append(time.monotonic() - t0)
+                reads += 1
                 answered.add(n)
                 statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
                 if response.status_code != 200 or "locked" in response.text:
