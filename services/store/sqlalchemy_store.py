@@ -239,10 +239,9 @@ class SqlAlchemyStore(AbstractStore):
                           notes: str | None = UNCHANGED) -> ExperimentInfo:
         with self.db.write_session() as s:
             experiment = self._experiment(s, experiment_id)
-            changes = {key: value for key, value in (("name", name), ("tags", None if tags is UNCHANGED else
-                                                                       list(tags)), ("notes", notes))
-                       if value is not UNCHANGED and not (key == "tags" and tags is UNCHANGED)
-                       and getattr(experiment, key) != value}
+            wanted = {"name": name, "tags": tags if tags is UNCHANGED else list(tags), "notes": notes}
+            changes = {key: value for key, value in wanted.items()
+                       if value is not UNCHANGED and getattr(experiment, key) != value}
             if changes:
                 s.execute(update(Experiment).where(Experiment.id == experiment_id)
                           .values(**changes, version=Experiment.version + 1, updated_at=_now())
