@@ -11,7 +11,14 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, Field, field_validator
 
 from motionlearn.spec import ExperimentSpec
-from motionlearn.text import NO_CONTROL_LINES_PATTERN, NO_CONTROL_PATTERN, checked_lines, checked_text, control_error, printable
+from motionlearn.text import (
+    NO_CONTROL_LINES_PATTERN,
+    NO_CONTROL_PATTERN,
+    checked_lines,
+    checked_text,
+    control_error,
+    printable,
+)
 from services.store.abstract_store import STATUSES, TERMINAL, ExperimentInfo, RunInfo, StoredResult
 
 class Status(StrEnum):
