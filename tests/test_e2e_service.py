@@ -35,6 +35,9 @@ CASES = {
     "haea-grid": {"protocol": "haea-grid", "runs": 2, "seed": 5},
     "nn-independent": {"protocol": "nn-independent", "runs": 2, "seed": 7, "set": NN_SMALL},
     "nn-seeded": {"protocol": "nn-seeded", "runs": 2, "seed": 7, "set": NN_SMALL},
+    # beyond the source (MODEL.md section 7): its 2-DOF pair of cells, a loose rule so that the adaptive one stops
+    "nn-adaptive": {"protocol": "nn-adaptive", "runs": 2, "seed": 7,
+                    "set": {**NN_SMALL, "training.size": 8, "training.stop_window": 2, "training.stop_tolerance": 0.5}},
 }
 
 
@@ -106,6 +109,9 @@ def test_served_results_equal_a_local_run(service, case):
     assert (body["experiment_id"], body["status"], body["complete"]) == (experiment_id, "succeeded", True)
     summary = {k: v for k, v in body.items() if k not in ("experiment_id", "status", "complete")}
     assert summary == json.loads(json.dumps(finite(local.summary)))   # exact, numbers included
+    if case == "nn-adaptive":   # the case means something: the adaptive cell stopped, the fixed one did not
+        stopped = {row["label"]: row["metrics"].get("stopped_early", {}).get("mean") for row in body["rows"]}
+        assert sorted(stopped.values(), key=str) == [1.0, None], stopped
 
     csv = service.http.get(f"/experiments/{experiment_id}/results", params={"format": "csv"})
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
