@@ -27,6 +27,17 @@ export function prepare(canvas, cssHeight) {
   return [ctx, width, height];
 }
 
+/** prepare(), then the canvas cleared to the plot background; returns {ctx, W, H, fg, muted, grid} (theme colours). */
+export function startCanvas(canvas, cssHeight) {
+  const [ctx, W, H] = prepare(canvas, cssHeight);
+  const css = getComputedStyle(canvas);
+  const colour = (name, fallback) => css.getPropertyValue(name).trim() || fallback;
+  ctx.clearRect(0, 0, W, H);
+  ctx.fillStyle = colour("--plot-bg", "#fff");
+  ctx.fillRect(0, 0, W, H);
+  return { ctx, W, H, fg: colour("--fg", "#222"), muted: colour("--muted", "#777"), grid: colour("--grid", "#e5e5e5") };
+}
+
 export function niceTicks(lo, hi, count = 5) {
   if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [];
   if (hi === lo) {
@@ -71,15 +82,7 @@ function extent(series, key) {
 
 /** Draw a figure; returns the transform {sx, sy, box} (for cursors and hit tests). */
 export function plot(canvas, fig) {
-  const [ctx, W, H] = prepare(canvas, fig.height);
-  const css = getComputedStyle(canvas);
-  const fg = css.getPropertyValue("--fg").trim() || "#222";
-  const muted = css.getPropertyValue("--muted").trim() || "#777";
-  const grid = css.getPropertyValue("--grid").trim() || "#e5e5e5";
-  const bg = css.getPropertyValue("--plot-bg").trim() || "#fff";
-  ctx.clearRect(0, 0, W, H);
-  ctx.fillStyle = bg;
-  ctx.fillRect(0, 0, W, H);
+  const { ctx, W, H, fg, muted, grid } = startCanvas(canvas, fig.height);
   const series = fig.series || [];
   let [x0, x1] = fig.xlim || extent(series, "x");
   let [y0, y1] = fig.ylim || extent(series, "y");

@@ -4,7 +4,7 @@
 // at the bottom) with tick labels; a parameter that is not a number in every cell is a categorical axis
 // (its values in cell order, evenly spaced). A missing value breaks the cell's line at that axis.
 
-import { color, niceTicks, prepare } from "../charts.js";
+import { color, niceTicks, startCanvas } from "../charts.js";
 import { clear, h, num, short } from "../dom.js";
 import { cellStat, cellsOf, variedParams } from "./sweep_plot.js";
 
@@ -58,14 +58,7 @@ function fitText(ctx, text, room) {
 
 /** Draw; returns {points: [[x, y] | null per axis] per cell} in CSS pixels (for the hover). */
 export function drawParallel(canvas, cells, axes, highlight = null) {
-  const [ctx, W, H] = prepare(canvas, 340);
-  const css = getComputedStyle(canvas);
-  const fg = css.getPropertyValue("--fg").trim() || "#222";
-  const muted = css.getPropertyValue("--muted").trim() || "#777";
-  const bg = css.getPropertyValue("--plot-bg").trim() || "#fff";
-  ctx.clearRect(0, 0, W, H);
-  ctx.fillStyle = bg;
-  ctx.fillRect(0, 0, W, H);
+  const { ctx, W, H, fg, muted } = startCanvas(canvas, 340);
   ctx.font = "600 11px system-ui, sans-serif";
   const half = (axis) => (axis ? ctx.measureText(axis.label).width / 2 + 6 : 0);
   const maxHalf = (W - 120) / Math.max(2, axes.length) / 2; // a long name is cut rather than squeeze the others
