@@ -17,6 +17,7 @@ import json
 import math
 from typing import Any
 
+from motionlearn.experiment import stat
 from motionlearn.spec import ExperimentSpec
 
 
@@ -63,14 +64,8 @@ def over_groups(summary: dict[str, Any]) -> list[dict[str, Any]]:
             columns = [row["metrics"][metric].get("values") or [] for row in rows if metric in row["metrics"]]
             if not columns or len({len(c) for c in columns}) != 1 or not columns[0]:
                 continue
-            per_run = []
-            for values in zip(*columns):
-                finite = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
-                per_run.append(sum(finite) / len(finite) if finite else math.nan)
-            good = [v for v in per_run if math.isfinite(v)]
-            mean = sum(good) / len(good) if good else math.nan
-            std = (math.sqrt(sum((v - mean) ** 2 for v in good) / (len(good) - 1)) if len(good) > 1 else 0.0)
-            metrics[metric] = {"mean": mean, "std": std, "n": len(good)}
+            per_run = [stat([v for v in values if isinstance(v, (int, float))])["mean"] for values in zip(*columns)]
+            metrics[metric] = stat(per_run)   # the summary's own mean and sample std (finite runs only)
         if metrics:
             out.append({"label": label, "group": None, "over_groups": True, "metrics": metrics})
     return out

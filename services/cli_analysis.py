@@ -15,8 +15,6 @@ import typer
 
 from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt, client, fail, text, when
 
-SORTS = ("created", "name", "protocol", "status")
-
 
 def _progress(item: dict[str, Any]) -> str:
     p = item["progress"]
@@ -32,7 +30,8 @@ def list_(
                                                show_default=False)] = None,
     query: Annotated[Optional[str], typer.Option("--query", "-q", help="a word of the name, the notes or the id",
                                                  show_default=False)] = None,
-    sort: Annotated[str, typer.Option("--sort", help="created, name, protocol or status")] = "created",
+    sort: Annotated[str, typer.Option("--sort", help="created, name, protocol or status (the server checks it)")
+                    ] = "created",
     ascending: Annotated[bool, typer.Option("--asc", help="ascending (default: descending, newest first)")] = False,
     limit: Annotated[int, typer.Option("--limit")] = 20,
     offset: Annotated[int, typer.Option("--offset")] = 0,
@@ -41,8 +40,6 @@ def list_(
     token: TokenOpt = None,
 ) -> None:
     """List experiments (newest first), filtered by status, protocol, tag or a word of their name or notes."""
-    if sort not in SORTS:
-        fail(f"--sort {sort!r}: one of {', '.join(SORTS)}", 2)
     with client(server, token) as api:
         page = api.experiments(status=status_, limit=limit, offset=offset, protocol=protocol, tag=tag, query=query,
                                sort=sort, order="asc" if ascending else "desc")
@@ -118,17 +115,19 @@ def compare(
     from rich.console import Console  # start-up time, as in list
     from rich.table import Table
 
+    from motionlearn.compare import flatten  # start-up time: the science once a comparison is printed
+
     console = Console()
     experiments = body["experiments"]
     heads = [f"{e['id']} {e['name'] or ''}".strip() for e in experiments]
-    specs = [e["spec"] for e in experiments]
+    specs = [flatten(e["spec"]) for e in experiments]   # the dotted paths `differences` names
     differ = Table(title="the specs differ in" if body["differences"] else "the specs are the same")
     if body["differences"]:
         differ.add_column("field")
         for head in heads:
             differ.add_column(text(head))
         for field in body["differences"]:
-            differ.add_row(text(field), *(text(json.dumps(_dig(spec, field))) for spec in specs))
+            differ.add_row(text(field), *(text(json.dumps(spec.get(field))) for spec in specs))
     console.print(differ)
     if not body["rows"]:
         console.print(text("no results to compare yet (no run has succeeded in at least one of them)"))
@@ -151,15 +150,6 @@ def compare(
         where = row["label"] + (" " + " ".join(f"{k}={v}" for k, v in group.items()) if group else "")
         table.add_row(text(where), text(row["metric"]), *(text(c) for c in cells))
     console.print(table)
-
-
-def _dig(spec: dict[str, Any], dotted: str) -> Any:
-    """The value at a dotted path of compare's ``differences`` (set / sweep keys hold dots themselves)."""
-    head, _, rest = dotted.partition(".")
-    value = spec.get(head)
-    if rest and isinstance(value, dict):
-        return value.get(rest, _dig(value, rest) if "." in rest else None)
-    return value if not rest else None
 
 
 def register(app: typer.Typer) -> None:

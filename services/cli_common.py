@@ -65,5 +65,3 @@ def client(server: str, token: str | None) -> Iterator[Client]:
 
 def when(value: str | None) -> str:
     return value.replace("T", " ")[:19] if value else "-"
-
-

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 import anyio
 from fastapi import FastAPI, Request, status
@@ -42,8 +41,6 @@ def open_store(settings: Settings) -> AbstractStore:
     """The store on ``settings.db_url`` (``services.store.open_store``) once the database is at the code's schema
     revision (``services.store.migrate.SchemaMismatch`` otherwise, saying what to do; also for a missing file)."""
     return open_store_at(settings.db_url)
-
-
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
