@@ -81,6 +81,13 @@ _ENTRIES = (
     _m("grid_best_fitness", "grid optimum", "exact best fitness over every genome of the grid", "", "higher"),
     _m("grid_gap", "gap to the grid optimum", "grid optimum minus HAEA's best fitness (0: HAEA found the optimum)", "", "lower"),
     _m("f_min_feasible", "share of targets the grid can solve", "share of targets for which some genome of the grid beats f_min", "", None),
+    # section 7: the controller in the evolution (haea-controller)
+    _m("movement_deg", "movement", "T_m of the best genome: the sum over joints of |commanded angle|", "deg", "lower"),
+    _m("movement_time", "movement time", "time until every joint stays within 2 % of gamma_m of its command (sim.t if "
+       "one has not arrived by then)", "s", "lower"),
+    _m("gain_mean", "controller gain", "the best genome's fuzzy controller gain, mean over motors", "", None),
+    _m("speed_scale_mean", "speed-input scale", "the best genome's speed-input scale w (the rule base reads v / w), "
+       "mean over motors", "", None),
     # level 1b: the networks and the training process
     _m("DT_m", "median distance to target", "median over the test targets of the distance reached by the networks alone", "mu", "lower"),
     _m("f_m", "median fitness", "median over the test targets of the fitness of the networks' commands", "", "higher"),

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from motionlearn.arm import Arm
+from motionlearn.controller_genes import GeneReachProblem
 from motionlearn.fitness import ReachProblem, fitness_terms, movement_max
 from motionlearn.haea import run_haea
 from motionlearn.sim import Simulator
@@ -86,8 +87,9 @@ def fresh_seed() -> int:
 
 def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: str, seed: int | None,
                          networks: Callable[[], Any] | None, recorded: Callable[[], Any] | None,
-                         max_search_evaluations: int, who: str) -> tuple[np.ndarray, str, dict[str, Any] | None]:
-    """(commands in degrees, their source, the HAEA summary or None) for one target."""
+                         max_search_evaluations: int, who: str) -> tuple[np.ndarray, str, dict[str, Any] | None, Any]:
+    """(commands in degrees, their source, the HAEA summary or None, the controller's (gains, speed scales) per
+    motor when they are genes of the run's search (haea-controller), else None) for one target."""
     state = networks() if networks is not None and solver in ("auto", "networks") else None
     if solver == "networks" and state is None:
         raise ReplayError((), f"{who} has no trained networks (no weights artifact): give commands, or solver 'haea'",
@@ -102,22 +104,27 @@ def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: s
         best, f_min = float(answer["best_fitness"]), cfg.haea.f_min
         haea = {"generations": int(answer["generations"]), "best_fitness": best,
                 "reached_f_min": f_min is not None and best > f_min, "seed": None}  # HAEA's stop rule
-        return np.asarray(answer["commands_deg"], dtype=np.float64), "record", haea
+        genes = None
+        if "gains" in answer:   # a search with the controller as genes answered these too
+            genes = (np.asarray(answer["gains"], dtype=np.float64), np.asarray(answer["speed_scales"], dtype=np.float64))
+        return np.asarray(answer["commands_deg"], dtype=np.float64), "record", haea, genes
     if state is not None:
         from motionlearn.training import network_commands  # start-up time: training loads numba and torch
 
-        return network_commands(state, arm, target[None, :])[0], "networks", None
+        return network_commands(state, arm, target[None, :])[0], "networks", None, None
     size = cfg.haea.population * (cfg.haea.generations + 1)
     if size > max_search_evaluations:
         raise ReplayError(("solver",), f"the run's HAEA (haea.population x generations = {size} evaluations) "
                                        f"exceeds {max_search_evaluations} for one request: give commands", "too_large")
     seed = seed if seed is not None else 0
-    problem = ReachProblem(cfg, target)
+    evolved = cfg.controller_genes.gain_bits or cfg.controller_genes.speed_bits
+    problem = GeneReachProblem(cfg, target) if evolved else ReachProblem(cfg, target)
     result = run_haea(problem, cfg.haea, np.random.default_rng(seed))
     details = problem.details(np.asarray(result.best_genome, dtype=np.uint8)[None, :])
     haea = {"generations": int(result.generations), "best_fitness": float(result.best_fitness),
             "reached_f_min": bool(result.reached_f_min), "seed": int(seed)}
-    return np.asarray(details["commands"], dtype=np.float64).reshape(-1), "haea", haea
+    genes = (np.asarray(details["gains"])[0], np.asarray(details["speeds"])[0]) if evolved else None
+    return np.asarray(details["commands"], dtype=np.float64).reshape(-1), "haea", haea, genes
 
 
 def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: Sequence[float] | None = None,
@@ -137,7 +144,7 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
     arm = Arm.from_spec(cfg.robot)
     limit = arm.joint_limit
     goal = None if target is None else np.asarray(target, dtype=np.float64)
-    haea = None
+    haea = genes = None
     if goal is not None:
         distance = float(np.hypot(goal[0], goal[1]))
         if distance > arm.vision + 1e-9:
@@ -160,12 +167,13 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
         if goal is None:
             moves, source = np.zeros(arm.joints), "home"
         else:
-            moves, source, haea = _commands_for_target(cfg, arm, goal, solver, seed, networks, recorded,
+            moves, source, haea, genes = _commands_for_target(cfg, arm, goal, solver, seed, networks, recorded,
                                                        max_search_evaluations, who)
 
     sim = Simulator.from_config(cfg)
     ref = moves / limit
-    traj = sim.trajectories(ref)
+    gain, speed = genes if genes is not None else (None, None)
+    traj = sim.trajectories(ref, gain=gain, speed=speed)
     t, y, u = np.asarray(traj["t"]), np.asarray(traj["y"]), np.asarray(traj["u"])
     pick = sample_indices(len(t), frames)
     angles = y * limit
@@ -201,4 +209,5 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
         "d_T": d_T,
         "fitness": fit,
         "haea": haea,
+        "controller": None if genes is None else {"gains": genes[0].tolist(), "speed_scales": genes[1].tolist()},
     }

@@ -33,6 +33,10 @@ def decode_codes(codes: np.ndarray, bits: int, joint_limit: float) -> np.ndarray
     return -joint_limit + np.asarray(codes, dtype=np.float64) * step
 
 
+MOVEMENT_BAND = 0.02
+"""Movement time: a joint has arrived once within 2 % of gamma_m (0.02 normalized) of its command for good."""
+
+
 class Simulator:
     """Batched closed-loop simulator of N independent joints, each with its own plant."""
 
@@ -68,43 +72,82 @@ class Simulator:
             raise ValueError(f"references must end in {self.joints} joints, got shape {ref.shape}")
         return ref
 
-    def _run(self, ref: np.ndarray, record: bool):
-        """The closed loop; one Python loop over time steps, everything else is array arithmetic."""
-        gain, dt, infer, step = self.controller.gain, self.dt, self._infer, self._map.step
+    def _run(self, ref: np.ndarray, record: bool, gain=None, speed=None, band: float | None = None, observe=None):
+        """The closed loop; one Python loop over time steps, everything else is array arithmetic.
+
+        ``gain`` and ``speed`` (broadcastable to ``ref``): per-candidate controller gains and speed scales
+        (default: the controller's). With ``band``, also the last step index k (0..S) at which
+        |y_k - ref| > band, -1 if none (``movement_times``). ``observe(k, y_k)`` is called for k = 0..S.
+        """
+        dt, infer, step = self.dt, self._infer, self._map.step
+        gain = self.controller.gain if gain is None else gain
+        speed = self.controller.speed_scale if speed is None else speed
+        scaled = not (np.isscalar(speed) and speed == 1.0)  # v / 1 is v: the faithful loop skips the division
         y = np.zeros(ref.shape)
         yd = np.zeros(ref.shape)
         y_prev = y  # so that v_0 = (0 - 0) / dt = 0
         u = np.zeros(ref.shape)
-        ys = us = None
+        ys = us = last_out = None
         if record:
             ys = np.empty((self.steps + 1,) + ref.shape)
             us = np.empty((self.steps + 1,) + ref.shape)
+        if band is not None:
+            last_out = np.full(ref.shape, -1, dtype=np.int64)
         for k in range(self.steps):
-            u = u + gain * infer(ref - y, (y - y_prev) / dt)
+            v = (y - y_prev) / dt
+            u = u + gain * infer(ref - y, v / speed if scaled else v)
             if record:
                 ys[k], us[k] = y, u
+            if band is not None:
+                last_out[np.abs(y - ref) > band] = k
+            if observe is not None:
+                observe(k, y)
             y_prev = y
             y, yd = step(y, yd, u)
+        if band is not None:
+            last_out[np.abs(y - ref) > band] = self.steps
+        if observe is not None:
+            observe(self.steps, y)
         if record:
             # The sample at t_S: the final position and the output the controller would
             # compute from it (so u[k] is always "the output computed at t_k").
+            v = (y - y_prev) / dt
             ys[self.steps] = y
-            us[self.steps] = u + gain * infer(ref - y, (y - y_prev) / dt)
-        return y, ys, us
+            us[self.steps] = u + gain * infer(ref - y, v / speed if scaled else v)
+        return y, ys, us, last_out
 
     def final_positions(self, ref: np.ndarray) -> np.ndarray:
         """Normalized final positions y(t) for normalized commands ref = q_cmd / gamma, [..., N]."""
         return self._run(self._check(ref), record=False)[0]
+
+    def movement_times(self, ref: np.ndarray, gain=None, speed=None,
+                       band: float = MOVEMENT_BAND) -> tuple[np.ndarray, np.ndarray]:
+        """(final normalized positions, movement times in s), each [..., N], for normalized commands ``ref``
+        and per-candidate ``gain`` / ``speed`` scales (broadcastable; default: the controller's).
+
+        A joint's movement time is the first t_k after which |y - ref| <= ``band`` (normalized: 2 % of
+        gamma_m) at every sample up to t_S; ``sim.t`` when y_S itself is outside (not yet settled).
+        """
+        ref = self._check(ref)
+        y, _, _, last_out = self._run(ref, record=False, gain=gain, speed=speed, band=band)
+        times = np.minimum(last_out + 1, self.steps) * self.dt
+        return y, times
 
     def final_angles(self, q_cmd_deg: np.ndarray) -> np.ndarray:
         """Achieved joint angles in degrees for commanded angles in degrees, [..., N]."""
         q = np.asarray(q_cmd_deg, dtype=np.float64)
         return self.final_positions(q / self.joint_limit) * self.joint_limit
 
-    def trajectories(self, ref: np.ndarray) -> dict[str, np.ndarray]:
-        """Time series for plots: t [S+1], y and u [S+1, ..., N] (normalized units)."""
+    def observe(self, ref: np.ndarray, observe, gain=None, speed=None) -> np.ndarray:
+        """Final normalized positions; ``observe(k, y_k)`` sees every sample k = 0..S on the way (statistics of a
+        long simulation without storing it)."""
+        return self._run(self._check(ref), record=False, gain=gain, speed=speed, observe=observe)[0]
+
+    def trajectories(self, ref: np.ndarray, gain=None, speed=None) -> dict[str, np.ndarray]:
+        """Time series for plots: t [S+1], y and u [S+1, ..., N] (normalized units); ``gain`` / ``speed`` as in
+        ``movement_times``."""
         ref = self._check(ref)
-        _, ys, us = self._run(ref, record=True)
+        _, ys, us, _ = self._run(ref, record=True, gain=gain, speed=speed)
         return {"t": np.arange(self.steps + 1) * self.dt, "y": ys, "u": us}
 
 
@@ -160,7 +203,7 @@ def simulate_reference(
         y_prev = 0.0
         path = [y]
         for _ in range(steps):
-            v = (y - y_prev) / dt
+            v = (y - y_prev) / dt / controller.speed_scale  # x / 1.0 is x: the faithful loop unchanged
             u = u + gain * _fuzzy_scalar(ref - y, v, controller.and_op, controller.accumulation)
             y_prev = y
             k1 = f(y, yd, u)

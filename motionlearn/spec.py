@@ -143,6 +143,33 @@ class ControllerSpec(Frozen):
     gain: PositiveFloat = 0.175
     and_op: Literal["min", "prod"] = "min"
     accumulation: Literal["max", "sum"] = "max"
+    speed_scale: float = Field(
+        1.0, gt=0, le=100, allow_inf_nan=False,
+        description="the speed input enters the rule base as v / speed_scale (1: MODEL.md section 1; larger values "
+        "weaken the speed feedback: faster movements, more overshoot)")
+
+
+class ControllerGenesSpec(Frozen):
+    """The fuzzy controller's parameters as extra HAEA genes (MODEL.md section 7; haea-controller). 0 bits: the
+    parameter stays controller.gain / controller.speed_scale for every motor (the faithful search)."""
+
+    gain_bits: int = Field(0, ge=0, le=8, description="bits of each motor's gain gene (0: controller.gain fixed)")
+    gain_range: tuple[PositiveFloat, PositiveFloat] = Field(
+        (0.05, 2.0), description="decoded gain range [lo, hi], within the proven-stable box (docs/spec.md)")
+    speed_bits: int = Field(0, ge=0, le=8, description="bits of each motor's speed-scale gene (0: controller."
+                            "speed_scale fixed)")
+    speed_range: tuple[PositiveFloat, PositiveFloat] = Field(
+        (0.5, 4.0), description="decoded speed-scale range [lo, hi], within the proven-stable box (docs/spec.md)")
+    time_weight: float = Field(0.0, ge=0, le=1, description="fitness -= time_weight * movement_time / sim.t "
+                               "(0: the source's fitness)")
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> ControllerGenesSpec:
+        for name in ("gain_range", "speed_range"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"controller_genes.{name}: [{lo:g}, {hi:g}] must have lo < hi")
+        return self
 
 
 class SimSpec(Frozen):
@@ -260,6 +287,7 @@ class RunConfig(Frozen):
 
     robot: RobotSpec = Field(default_factory=RobotSpec)
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    controller_genes: ControllerGenesSpec = Field(default_factory=ControllerGenesSpec)
     sim: SimSpec = Field(default_factory=SimSpec)
     targets: TargetSpec = Field(default_factory=TargetSpec)
     fitness: FitnessSpec = Field(default_factory=FitnessSpec)

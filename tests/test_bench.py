@@ -42,3 +42,23 @@ def test_study_timeline_counts_busy_cores_and_lanes_by_hand():
     assert abs(timeline.wall - 20.0) < 1e-3 and abs(timeline.busy - 30.0) < 1e-3
     assert abs(timeline.core_use(2) - 30.0 / 40.0) < 1e-4
     assert abs(timeline.lane_use - (10 + 5 + 20) / (2 * 10 + 1 * 20)) < 1e-4
+
+
+def test_cell_means_is_the_mean_and_sample_std_of_each_runs_metrics():
+    """bench.cell_means against the runs themselves: each cell's row is mean ± std (ddof 1) over runs."""
+    import numpy as np
+
+    from bench.cell_means import table
+    from motionlearn.experiment import execute_run, plan
+    from motionlearn.spec import ExperimentSpec
+
+    sets = {"targets.count": 2}
+    lines = table("haea-controller", 2, 3, sets)
+    rows = [line for line in lines if line.startswith("| 2 DOF")]
+    assert len(rows) == 4 and len(lines) == 2 + 12 + 1   # four variants a DOF; header, 12 cells, the footer
+    spec = ExperimentSpec(protocol="haea-controller", runs=2, seed=3, set=sets)
+    cells = plan(spec)
+    distances = [execute_run(spec, 1, r, cells=cells).metrics["distance"] for r in (0, 1)]
+    cols = [c.strip() for c in rows[1].strip("|").split("|")]
+    assert cols[2] == f"{np.mean(distances):.4g} ± {np.std(distances, ddof=1):.2g}"
+    assert [c.strip() for c in rows[0].strip("|").split("|")][6].startswith("0.175")

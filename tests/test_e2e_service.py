@@ -38,6 +38,8 @@ CASES = {
     # beyond the source (MODEL.md section 7): its 2-DOF pair of cells, a loose rule so that the adaptive one stops
     "nn-adaptive": {"protocol": "nn-adaptive", "runs": 2, "seed": 7,
                     "set": {**NN_SMALL, "training.size": 8, "training.stop_window": 2, "training.stop_tolerance": 0.5}},
+    # the controller's gain and speed scale as HAEA genes: its 12 cells, 3 targets each
+    "haea-controller": {"protocol": "haea-controller", "runs": 2, "seed": 5, "set": {"targets.count": 3}},
 }
 
 
@@ -112,6 +114,9 @@ def test_served_results_equal_a_local_run(service, case):
     if case == "nn-adaptive":   # the case means something: the adaptive cell stopped, the fixed one did not
         stopped = {row["label"]: row["metrics"].get("stopped_early", {}).get("mean") for row in body["rows"]}
         assert sorted(stopped.values(), key=str) == [1.0, None], stopped
+    if case == "haea-controller":   # the evolved cells chose other gains than the fixed one's 0.175
+        fixed = {row["cell"] for row in body["rows"] if abs(row["metrics"]["gain_mean"]["mean"] - 0.175) < 1e-12}
+        assert len({row["cell"] for row in body["rows"]}) == 12 and len(fixed) == 3, fixed
 
     csv = service.http.get(f"/experiments/{experiment_id}/results", params={"format": "csv"})
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")

@@ -28,7 +28,7 @@ PLUGIN = "tests.worker_protocols"
 SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 """MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
-BEYOND = ("nn-adaptive",)
+BEYOND = ("nn-adaptive", "haea-controller")
 """MODEL.md section 7: built in, not part of the source's study."""
 BUILT_IN = SOURCE_STUDY + BEYOND
 RUN_HOURS = 0.01
@@ -71,7 +71,7 @@ def test_the_budget_reads_the_declared_cost_model():
 def test_the_report_families_come_from_the_declarations():
     """The assumptions table's 'affects' lists, as report.py hard-coded them before the declarations."""
     level0 = ("step-response", "pareto-front")
-    haea = ("haea-convergence", "haea-grid", "haea-robots")
+    haea = ("haea-convergence", "haea-grid", "haea-robots", "haea-controller")
     nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive")
     seeded = ("nn-seeded", "nn-adaptive")   # nn-adaptive is the seeded loop with a stopping rule: the same ones
     every, searching = (*level0, *haea, *nn), (*haea, *nn)
@@ -84,13 +84,13 @@ def test_the_report_families_come_from_the_declarations():
         "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", *seeded),
         "Seeding HAEA from the networks": seeded, "Threshold step beta": seeded,
         "Fixed targets shared by every run": ("pareto-front", *haea),
-        "Common random numbers across cells": ("haea-grid", "haea-robots", *nn),
+        "Common random numbers across cells": ("haea-grid", "haea-robots", *nn, "haea-controller"),
         "Step-response references and settling": ("step-response",), "Controller timing": every,
         "HAEA draws and ties": searching, "Training process details": nn,
         "Encoding the networks' commands": seeded, "Reported spread": every,
     }
     got = {a.name: tuple(p for p in a.affects if not p.startswith("_")) for a in report.ASSUMPTIONS}
-    assert got == expected
+    assert got == {name: tuple(p for p in PROTOCOLS if p in names) for name, names in expected.items()}   # in order
 
 
 # ------------------------------------------------------------------ a plug-in through the service

@@ -18,6 +18,8 @@ from motionlearn.spec import RunConfig
 
 NOT_READ = ("network", "training", "seeded")
 """Config groups no HAEA protocol run reads (the networks' and the training process's)."""
+FAITHFUL_NOT_READ = (*NOT_READ, "controller_genes")
+"""And the controller genes (haea-controller's, MODEL.md section 7): the source's search has none."""
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
 """What a search reports; the tables add the grid optimum, HAEA's gap to it and f_min_feasible (derived from
 the answers by ``diagnostics.complete_search`` when the grid is within ``diagnostics.GRID_LIMIT``)."""
@@ -141,7 +143,7 @@ HAEA_CONVERGENCE = Protocol(
     metrics=("best_fitness", "distance", "final_mean"),
     defaults={"robot.joints": 3, "haea.population": 20, "haea.generations": 100, "haea.bits": 8, "haea.f_min": None},
     figures=figures_convergence,
-    ignores=NOT_READ,
+    ignores=FAITHFUL_NOT_READ,
     cost=cost_convergence,
     family="haea",
     traits=HAEA_TRAITS,
@@ -157,7 +159,7 @@ HAEA_GRID = Protocol(
     cells=tuple({"haea.population": p, "haea.bits": b} for p in (5, 10, 15) for b in (8, 5)),
     figures=figures_grid,
     group_label="target",
-    ignores=NOT_READ,
+    ignores=FAITHFUL_NOT_READ,
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,
@@ -173,7 +175,7 @@ HAEA_ROBOTS = Protocol(
     cells=tuple({"robot.joints": n} for n in (2, 3, 4)),
     figures=figures_robots,
     group_label="target",
-    ignores=NOT_READ,
+    ignores=FAITHFUL_NOT_READ,
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,

@@ -18,6 +18,7 @@ from collections.abc import Iterator, MutableMapping
 from motionlearn.plugins import PLUGINS_ENV, load_plugins, plugin_modules  # noqa: F401 (re-exported)
 from motionlearn.protocols.adaptive import ADAPTIVE_PROTOCOLS
 from motionlearn.protocols.base import Protocol
+from motionlearn.protocols.controller import CONTROLLER_PROTOCOLS
 from motionlearn.protocols.haea import HAEA_PROTOCOLS
 from motionlearn.protocols.level0 import LEVEL0_PROTOCOLS
 from motionlearn.protocols.nn import NN_PROTOCOLS
@@ -82,5 +83,5 @@ def get_protocol(name: str) -> Protocol:
         raise SpecError("protocol", f"unknown protocol {name!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}") from None
 
 
-for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS):
+for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *CONTROLLER_PROTOCOLS):
     register(_protocol)

@@ -93,6 +93,11 @@ class HaeaOut(BaseModel):
     seed: int | None = Field(description="the fresh search's seed; null for the run's recorded answer")
 
 
+class ControllerOut(BaseModel):
+    gains: list[float] = Field(description="per motor: the fuzzy controller's gain the search chose")
+    speed_scales: list[float] = Field(description="per motor: the speed-input scale the search chose")
+
+
 class TrajectoryOut(BaseModel):
     run_id: str
     experiment_id: str
@@ -122,6 +127,9 @@ class TrajectoryOut(BaseModel):
     d_T: float | None = Field(description="distance from the final end point to the target (mu)")
     fitness: float | None = Field(description="-(alpha d_T / V_m + (1 - alpha) T_m / T_mmax) of the final pose")
     haea: HaeaOut | None = None
+    controller: ControllerOut | None = Field(
+        None, description="the controller's parameters when they are genes of the run's search (haea-controller); "
+                          "null: the cell's controller (controller.gain, controller.speed_scale)")
 
 
 # ------------------------------------------------------------------ errors

@@ -1,0 +1,161 @@
+"""haea-controller (MODEL.md section 7): the fuzzy controller's gain and speed-input scale per motor as extra
+HAEA genes (``motionlearn.controller_genes``), against the fixed controller, on haea-robots' targets and seeds.
+
+Cells, for 2, 3 and 4 DOF (haea-robots' G 20, P 12, B 5, f_min -0.08, 30 targets drawn from the experiment seed,
+so every cell of a DOF sees the same targets):
+
+- ``fixed``: no controller gene: exactly haea-robots' cell (the same genomes, draws and numbers; a test says so);
+- ``gain``: a 4-bit gain gene per motor over [0.05, 2.0];
+- ``gain+speed``: and a 3-bit speed-scale gene per motor over [0.5, 4.0];
+- ``gain+speed, time weight 0.1``: the same genes with ``fitness -= 0.1 * movement_time / sim.t``, which rewards
+  arriving sooner (the source's "smoother, faster or slower movements").
+
+Every gene value of every cell is proven stable before any work (``controller_genes.check_stable``). The
+metrics are per target, then the mean over the run's targets: best fitness, distance (mu), movement T_m (deg),
+movement time (s), generations and the chosen gain and speed scale. The longer genome draws other random
+numbers than haea-robots' (HAEA's stream depends on the genome length), so the evolved cells are compared
+with the fixed one on the same targets, not the same draws.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from motionlearn import costs
+from motionlearn.controller_genes import STABILITY_HORIZON, GeneReachProblem, check_stable
+from motionlearn.costs import Work
+from motionlearn.haea import run_haea
+from motionlearn.protocols.base import Protocol, RunContext
+from motionlearn.protocols.haea import HAEA_TRAITS, NOT_READ
+from motionlearn.protocols.level0 import fixed_targets
+from motionlearn.plotting import grouped_bars, legend_outside, metric_label, save, subplots
+from motionlearn.results import RunResult
+from motionlearn.spec import RunConfig
+
+__all__ = ["HAEA_CONTROLLER", "CONTROLLER_PROTOCOLS", "VARIANTS"]
+
+CONTROLLER_METRICS = ("best_fitness", "distance", "movement_deg", "movement_time", "generations", "gain_mean",
+                      "speed_scale_mean")
+VARIANTS = (
+    {"controller_genes.gain_bits": 0, "controller_genes.speed_bits": 0, "controller_genes.time_weight": 0.0},
+    {"controller_genes.gain_bits": 4, "controller_genes.speed_bits": 0, "controller_genes.time_weight": 0.0},
+    {"controller_genes.gain_bits": 4, "controller_genes.speed_bits": 3, "controller_genes.time_weight": 0.0},
+    {"controller_genes.gain_bits": 4, "controller_genes.speed_bits": 3, "controller_genes.time_weight": 0.1},
+)
+"""fixed, gain, gain+speed, gain+speed with the time term (module doc)."""
+
+
+def solve(cfg: RunConfig, target: np.ndarray, rng: np.random.Generator) -> tuple[dict[str, float], dict, list]:
+    """One search: its metrics, its answer (a ``records.best`` row) and its best-fitness history."""
+    problem = GeneReachProblem(cfg, target)
+    result = run_haea(problem, cfg.haea, rng)
+    d = problem.details(result.best_genome[None, :])
+    first = {k: np.asarray(v)[0] for k, v in d.items()}
+    metrics = {
+        "best_fitness": float(result.best_fitness),
+        "distance": float(first["d_T"]),
+        "movement_deg": float(first["T_m"]),
+        "movement_time": float(first["movement_time"]),
+        "generations": float(result.generations),
+        "gain_mean": float(np.mean(first["gains"])),
+        "speed_scale_mean": float(np.mean(first["speeds"])),
+    }
+    answer = {"x": float(target[0]), "y": float(target[1]),
+              "genome": "".join(map(str, result.best_genome.tolist())),
+              "commands_deg": [float(c) for c in first["commands"]],
+              "gains": [float(g) for g in first["gains"]],
+              "speed_scales": [float(w) for w in first["speeds"]], **metrics}
+    return metrics, answer, list(map(float, result.history["best"]))
+
+
+def run_controller(ctx: RunContext) -> RunResult:
+    """HAEA with the controller genes on each fixed target, in order, from the run's stream (haea-robots')."""
+    rng = ctx.rng()
+    targets = fixed_targets(ctx)
+    groups, histories, answers = [], {}, []
+    for i, target in enumerate(targets):
+        metrics, answer, best = solve(ctx.config, target, rng)
+        answers.append({"target": i, **answer})
+        groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)},
+                       "metrics": metrics})
+        histories[f"best[{i}]"] = best
+        ctx.report(i + 1, len(targets), targets_done=i + 1, targets_total=len(targets))
+    means = {m: float(np.mean([g["metrics"][m] for g in groups])) for m in CONTROLLER_METRICS}
+    return RunResult(metrics=means, groups=groups, histories=histories, records={"best": answers})
+
+
+def cost_controller(cfg: RunConfig) -> Work:
+    """The searches as haea-robots' (``costs.search_seconds``), the gene table once per run, the proof once."""
+    genes = cfg.controller_genes
+    width = 2 ** (cfg.haea.bits + genes.gain_bits + genes.speed_bits) * costs.distinct_plants(cfg)
+    proof = int(round(STABILITY_HORIZON / cfg.sim.dt)) if genes.gain_bits or genes.speed_bits else 0
+    ev, st, sec = costs.search_seconds(cfg, cfg.haea.population, cfg.haea.generations)
+    searches = cfg.targets.count
+    seconds = (costs.sim_seconds(cfg.sim.steps, width) + (costs.sim_seconds(proof, width) if proof else 0.0)
+               + (sec + costs.PROBLEM_SETUP) * searches)
+    return Work(evaluations=ev * searches, simulated_steps=(cfg.sim.steps + proof) * width + st * searches,
+                result_rows=searches * (cfg.haea.generations + 2), seconds=seconds)
+
+
+VARIANT_NAMES = ("fixed gain 0.175", "gain gene", "gain + speed genes", "gain + speed, time weight 0.1")
+FIGURE_METRICS = ("best_fitness", "distance", "movement_deg", "movement_time", "gain_mean", "speed_scale_mean")
+
+
+def variant_name(cfg: RunConfig) -> str:
+    """The cell's variant in words (one of ``VARIANT_NAMES`` for the protocol's own cells)."""
+    g = cfg.controller_genes
+    for variant, name in zip(VARIANTS, VARIANT_NAMES):
+        if (g.gain_bits, g.speed_bits, g.time_weight) == tuple(variant.values()):
+            return name
+    return f"gain bits {g.gain_bits}, speed bits {g.speed_bits}, time weight {g.time_weight:g}"
+
+
+def figures_controller(summary, results, cells, out_dir) -> list[str]:
+    """A panel per metric: per DOF, a bar per variant, the mean over runs of each run's mean over its targets
+    with ± std over runs."""
+    by_variant: dict[str, dict[int, list]] = {}
+    for cell in cells:
+        runs = [res for (c, _), res in sorted(results.items()) if c == cell.index]
+        if runs:
+            by_variant.setdefault(variant_name(cell.config), {})[cell.config.robot.joints] = runs
+    if not by_variant:
+        return []
+    dofs = sorted({n for per_dof in by_variant.values() for n in per_dof})
+    fig, axes = subplots(2, 3, 12.6, 6.4)
+    for k, metric in enumerate(FIGURE_METRICS):
+        ax = axes[k // 3][k % 3]
+        series = []
+        for name, per_dof in by_variant.items():
+            values = [[r.metrics[metric] for r in per_dof.get(n, [])] for n in dofs]
+            series.append((name, [float(np.mean(v)) if v else np.nan for v in values],
+                           [float(np.std(v, ddof=1)) if len(v) > 1 else 0.0 for v in values]))
+        grouped_bars(ax, [f"{n} DOF" for n in dofs], series)
+        ax.set_ylabel(metric_label(metric), fontsize=8)
+    legend_outside(axes[0][2])
+    runs = max(len(r) for per_dof in by_variant.values() for r in per_dof.values())
+    fig.suptitle(f"haea-controller: the controller as genes against the fixed gain, mean over each run's targets, "
+                 f"mean ± std over {runs} runs", fontsize=10)
+    return [save(fig, out_dir, "haea_controller")]
+
+
+HAEA_CONTROLLER = Protocol(
+    name="haea-controller",
+    description="Section 7: HAEA with each motor's controller gain (4 bits, 0.05-2) and speed-input scale (3 bits, "
+                "0.5-4) as genes, proven stable, against the fixed gain 0.175 on haea-robots' targets, 2/3/4 DOF; "
+                "reports movement time.",
+    run=run_controller,
+    metrics=CONTROLLER_METRICS,
+    defaults={"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08,
+              "targets.count": 30},
+    cells=tuple({"robot.joints": n, **variant} for n in (2, 3, 4) for variant in VARIANTS),
+    figures=figures_controller,
+    group_label="target",
+    check=check_stable,
+    ignores=NOT_READ,
+    cost=cost_controller,
+    family="haea",
+    traits=HAEA_TRAITS,
+    source_study=False,
+)
+
+CONTROLLER_PROTOCOLS = (HAEA_CONTROLLER,)
