@@ -79,14 +79,17 @@ def movement_max(arm: Arm, reading: str = "joint-limit") -> float:
 
 def fitness_terms(
     commands_deg: np.ndarray, achieved_deg: np.ndarray, target_xy: np.ndarray, arm: Arm, alpha: float,
-    *, t_mmax: float | None = None,
+    *, t_mmax: float | None = None, start_deg: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Fitness and its parts; commands and achieved angles [..., N], target [2] or [..., 2].
 
     ``t_mmax``: T_mmax in degrees (``movement_max(arm, cfg.fitness.t_mmax)``); None: the default reading.
+    ``start_deg``: the pose the movement starts from (level 2); T_m is then sum |command - start| (the
+    angle each motor turns); None: home, T_m = sum |command| (MODEL.md section 2).
     """
     commands = np.asarray(commands_deg, dtype=np.float64)
-    movement = np.abs(commands).sum(axis=-1)  # T_m
+    turned = commands if start_deg is None else commands - np.asarray(start_deg, dtype=np.float64)
+    movement = np.abs(turned).sum(axis=-1)  # T_m
     movement_n = movement / (movement_max(arm) if t_mmax is None else t_mmax)  # T_n
     end = arm.forward(achieved_deg)
     target = np.asarray(target_xy, dtype=np.float64)
@@ -104,8 +107,11 @@ class ReachProblem:
     same numbers bit for bit.
     """
 
-    def __init__(self, cfg: RunConfig, target_xy, evaluation: str | None = None):
+    def __init__(self, cfg: RunConfig, target_xy, evaluation: str | None = None,
+                 start_deg: np.ndarray | None = None):
+        """``start_deg``: the pose the arm starts from, at rest (level 2, MODEL.md section 7); None: home."""
         self.cfg = cfg
+        self.start = None if start_deg is None else np.asarray(start_deg, dtype=np.float64).reshape(-1)
         self.arm = Arm.from_spec(cfg.robot)
         self.target = np.asarray(target_xy, dtype=np.float64).reshape(2)
         self.joints = cfg.robot.joints
@@ -116,7 +122,7 @@ class ReachProblem:
         self.evaluation = evaluation if evaluation is not None else cfg.haea.evaluation
         if self.evaluation not in EVALUATIONS:
             raise ValueError(f"evaluation must be one of {EVALUATIONS}, got {self.evaluation!r}")
-        self.simulator = Simulator.from_config(cfg)
+        self.simulator = Simulator.from_config(cfg, None if self.start is None else self.start.tolist())
         self.table = ResponseTable.build(self.simulator, self.bits) if self.evaluation == "table" else None
         self.evaluations = 0  # individuals evaluated so far (for reports)
 
@@ -136,7 +142,8 @@ class ReachProblem:
         else:
             achieved = self.simulator.final_angles(commands)
         self.evaluations += int(np.prod(g.shape[:-1], dtype=np.int64))
-        terms = fitness_terms(commands, achieved, self.target, self.arm, self.alpha, t_mmax=self.t_mmax)
+        terms = fitness_terms(commands, achieved, self.target, self.arm, self.alpha, t_mmax=self.t_mmax,
+                              start_deg=self.start)
         terms.update(codes=codes, commands=commands, achieved=achieved)
         return terms
 
@@ -175,8 +182,10 @@ class ReachProblem:
                 for bit in genome[j * bits : (j + 1) * bits]:
                     value = 2 * value + int(bit)
                 commands.append(-limit + value * step)
+            start = [0.0] * self.joints if self.start is None else [float(q) for q in self.start]
             finals = simulate_reference(
-                [c / limit for c in commands], robot.joint_plants, self.cfg.controller, self.cfg.sim
+                [c / limit for c in commands], robot.joint_plants, self.cfg.controller, self.cfg.sim,
+                start=[q / limit for q in start],
             )
             heading = x = y = 0.0
             for length, final in zip(self.arm.lengths, finals):
@@ -185,6 +194,6 @@ class ReachProblem:
                 y += length * math.sin(math.radians(heading))
             d = math.hypot(x - self.target[0], y - self.target[1])
             per_motor = limit if self.cfg.fitness.t_mmax == "joint-limit" else 2.0 * limit
-            t_n = sum(abs(c) for c in commands) / (self.joints * per_motor)
+            t_n = sum(abs(c - q) for c, q in zip(commands, start)) / (self.joints * per_motor)
             out.append(-(self.alpha * d / self.arm.vision + (1.0 - self.alpha) * t_n))
         return np.array(out).reshape(g.shape[:-1])

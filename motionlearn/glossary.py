@@ -88,6 +88,14 @@ _ENTRIES = (
     _m("gain_mean", "controller gain", "the best genome's fuzzy controller gain, mean over motors", "", None),
     _m("speed_scale_mean", "speed-input scale", "the best genome's speed-input scale w (the rule base reads v / w), "
        "mean over motors", "", None),
+    # section 7: level 2, sequences of movements (level2-sequence)
+    _m("path_error", "path error", "mean over the waypoints of the distance from the end point to the waypoint after "
+       "its movement", "mu", "lower"),
+    _m("path_error_max", "largest path error", "largest distance from the end point to its waypoint over the path",
+       "mu", "lower"),
+    _m("movement_total", "total movement", "sum over the path's movements of the angles turned, sum |q_cmd - q_0|",
+       "deg", "lower"),
+    _m("time_total", "total time", "sum over the path's movements of their movement times", "s", "lower"),
     # level 1b: the networks and the training process
     _m("DT_m", "median distance to target", "median over the test targets of the distance reached by the networks alone", "mu", "lower"),
     _m("f_m", "median fitness", "median over the test targets of the fitness of the networks' commands", "", "higher"),

@@ -89,8 +89,10 @@ class Assumption:
 
     @property
     def affects(self) -> tuple[str, ...]:
-        """The registered protocols it can change, in the registry's order."""
-        return tuple(name for name, p in PROTOCOLS.items() if self.applies(p))
+        """The registered protocols it can change, in the registry's order (of those it applies to, the ones that
+        read its field: a protocol that ignores ``targets.sampler`` draws no target)."""
+        return tuple(name for name, p in PROTOCOLS.items()
+                     if self.applies(p) and (self.field is None or p.reads(self.field)))
 
 
 ASSUMPTIONS: tuple[Assumption, ...] = (

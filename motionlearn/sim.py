@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from motionlearn.fuzzy import rule_base
-from motionlearn.motor import Rk4Map
+from motionlearn.motor import PlantCoefficients, Rk4Map
 from motionlearn.spec import ControllerSpec, Plant, RunConfig, SimSpec
 
 
@@ -46,7 +46,10 @@ class Simulator:
         controller: ControllerSpec | None = None,
         sim: SimSpec | None = None,
         joint_limit: float = 120.0,
+        start_deg: Sequence[float] | None = None,
     ):
+        """``start_deg``: the pose (degrees, one per joint) every movement starts from, at rest, the
+        controller's output holding it (MODEL.md section 7, level 2); None: home, the source's start."""
         self.plants: tuple[Plant, ...] = (plants,) if isinstance(plants, Plant) else tuple(plants)
         self.controller = controller if controller is not None else ControllerSpec()
         self.sim = sim if sim is not None else SimSpec()
@@ -56,15 +59,23 @@ class Simulator:
         self.steps = self.sim.steps
         self._map = Rk4Map.build(self.plants, self.dt)
         self._infer = rule_base(self.controller.and_op, self.controller.accumulation)
+        self.start_deg: tuple[float, ...] | None = None
+        if start_deg is not None:
+            self.start_deg = tuple(float(q) for q in start_deg)
+            if len(self.start_deg) != self.joints:
+                raise ValueError(f"start_deg has {len(self.start_deg)} angles for {self.joints} joints")
+            start = np.array(self.start_deg) / self.joint_limit
+            c = PlantCoefficients.of(self.plants)
+            self._start = (start, c.a0 * start / c.num)   # at rest: y'' = num u - a0 y = 0 holds y = start
 
     @classmethod
-    def from_config(cls, cfg: RunConfig) -> Simulator:
-        return cls(cfg.robot.joint_plants, cfg.controller, cfg.sim, cfg.robot.joint_limit)
+    def from_config(cls, cfg: RunConfig, start_deg: Sequence[float] | None = None) -> Simulator:
+        return cls(cfg.robot.joint_plants, cfg.controller, cfg.sim, cfg.robot.joint_limit, start_deg)
 
     @property
     def key(self) -> tuple:
         """Everything a final position depends on (for caches)."""
-        return (self.plants, self.controller, self.sim, self.joint_limit)
+        return (self.plants, self.controller, self.sim, self.joint_limit, self.start_deg)
 
     def _check(self, ref: np.ndarray) -> np.ndarray:
         ref = np.asarray(ref, dtype=np.float64)
@@ -85,8 +96,11 @@ class Simulator:
         scaled = not (np.isscalar(speed) and speed == 1.0)  # v / 1 is v: the faithful loop skips the division
         y = np.zeros(ref.shape)
         yd = np.zeros(ref.shape)
-        y_prev = y  # so that v_0 = (0 - 0) / dt = 0
         u = np.zeros(ref.shape)
+        if self.start_deg is not None:   # at rest at the start pose, the output that holds it
+            y = y + self._start[0]
+            u = u + self._start[1]
+        y_prev = y  # so that v_0 = (y_0 - y_0) / dt = 0
         ys = us = last_out = None
         if record:
             ys = np.empty((self.steps + 1,) + ref.shape)
@@ -182,25 +196,28 @@ def simulate_reference(
     controller: ControllerSpec | None = None,
     sim: SimSpec | None = None,
     trajectory: bool = False,
+    start: Sequence[float] | None = None,
 ):
     """One candidate, pure Python floats, classic RK4 stages: the straightforward loop.
 
     Returns the final normalized position of each joint (list), or with
-    ``trajectory=True`` the list of each joint's positions y_0..y_S.
+    ``trajectory=True`` the list of each joint's positions y_0..y_S. ``start``: each joint's normalized
+    start position, at rest, held by the output a0 y / num (default home).
     """
     controller = controller if controller is not None else ControllerSpec()
     sim = sim if sim is not None else SimSpec()
     plants = [plants] * len(ref_list) if isinstance(plants, Plant) else list(plants)
     dt, steps, gain = float(sim.dt), sim.steps, controller.gain
     results = []
-    for ref, plant in zip(ref_list, plants):
+    starts = [0.0] * len(ref_list) if start is None else [float(y) for y in start]
+    for ref, plant, y0 in zip(ref_list, plants, starts):
         num, a1, a0 = plant.num, plant.a1, plant.a0
 
         def f(y, yd, u):
             return yd, num * u - a1 * yd - a0 * y
 
-        y = yd = u = 0.0
-        y_prev = 0.0
+        y, yd, u = y0, 0.0, a0 * y0 / num
+        y_prev = y
         path = [y]
         for _ in range(steps):
             v = (y - y_prev) / dt / controller.speed_scale  # x / 1.0 is x: the faithful loop unchanged
@@ -253,10 +270,12 @@ class ResponseTable:
     def _compute(cls, sim: Simulator, bits: int) -> ResponseTable:
         if not 1 <= bits <= 24:
             raise ValueError(f"bits must be in 1..24, got {bits}")
-        # Simulate each distinct plant once: joints sharing a plant share a row.
-        distinct = list(dict.fromkeys(sim.plants))
-        row_of_joint = [distinct.index(p) for p in sim.plants]
-        per_plant = Simulator(distinct, sim.controller, sim.sim, sim.joint_limit)
+        # Simulate each distinct plant (and start angle) once: joints sharing both share a row.
+        starts = sim.start_deg if sim.start_deg is not None else (None,) * sim.joints
+        distinct = list(dict.fromkeys(zip(sim.plants, starts)))
+        row_of_joint = [distinct.index(p) for p in zip(sim.plants, starts)]
+        per_plant = Simulator([p for p, _ in distinct], sim.controller, sim.sim, sim.joint_limit,
+                              None if sim.start_deg is None else [q for _, q in distinct])
         commands = decode_codes(np.arange(2**bits), bits, sim.joint_limit)
         # The same arithmetic as Simulator.final_angles: ref = command / gamma.
         ref = np.repeat((commands / sim.joint_limit)[:, None], len(distinct), axis=1)

@@ -282,6 +282,28 @@ class SeededSpec(Frozen):
     )
 
 
+class SequenceSpec(Frozen):
+    """Level 2 (MODEL.md section 7; level2-sequence): waypoints reached by successive movements."""
+
+    path: Literal["line", "circle", "list"] = Field(
+        "line", description="'line' and 'circle': the shapes of docs/spec.md, scaled to the arm's reach; 'list': "
+        "sequence.points")
+    waypoints: int = Field(8, ge=1, le=200, description="line and circle: waypoints along the shape")
+    points: tuple[tuple[float, float], ...] | None = Field(
+        None, max_length=200, description="path 'list': the waypoints [x, y] in mu, in order (each within reach)")
+
+    @model_validator(mode="after")
+    def _check_points(self) -> SequenceSpec:
+        if self.path == "list" and not self.points:
+            raise ValueError("sequence.points: path 'list' needs at least one waypoint [x, y]")
+        if self.path != "list" and self.points is not None:
+            raise ValueError(f"sequence.points: read only with sequence.path = 'list' (not {self.path!r})")
+        for i, point in enumerate(self.points or ()):
+            if not all(math.isfinite(v) for v in point):
+                raise ValueError(f"sequence.points: point {i} {list(point)} is not finite")
+        return self
+
+
 class RunConfig(Frozen):
     """Everything one run needs, apart from its seed."""
 
@@ -295,6 +317,7 @@ class RunConfig(Frozen):
     network: NetworkSpec = Field(default_factory=NetworkSpec)
     training: TrainingSpec = Field(default_factory=TrainingSpec)
     seeded: SeededSpec = Field(default_factory=SeededSpec)
+    sequence: SequenceSpec = Field(default_factory=SequenceSpec)
 
 
 class ExperimentSpec(Frozen):

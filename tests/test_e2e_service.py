@@ -40,6 +40,8 @@ CASES = {
                     "set": {**NN_SMALL, "training.size": 8, "training.stop_window": 2, "training.stop_tolerance": 0.5}},
     # the controller's gain and speed scale as HAEA genes: its 12 cells, 3 targets each
     "haea-controller": {"protocol": "haea-controller", "runs": 2, "seed": 5, "set": {"targets.count": 3}},
+    # level 2: its line and circle at 2 and 3 DOF, 3 waypoints each
+    "level2-sequence": {"protocol": "level2-sequence", "runs": 2, "seed": 5, "set": {"sequence.waypoints": 3}},
 }
 
 

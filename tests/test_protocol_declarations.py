@@ -28,7 +28,7 @@ PLUGIN = "tests.worker_protocols"
 SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 """MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
-BEYOND = ("nn-adaptive", "haea-controller")
+BEYOND = ("nn-adaptive", "haea-controller", "level2-sequence")
 """MODEL.md section 7: built in, not part of the source's study."""
 BUILT_IN = SOURCE_STUDY + BEYOND
 RUN_HOURS = 0.01
@@ -74,17 +74,18 @@ def test_the_report_families_come_from_the_declarations():
     haea = ("haea-convergence", "haea-grid", "haea-robots", "haea-controller")
     nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive")
     seeded = ("nn-seeded", "nn-adaptive")   # nn-adaptive is the seeded loop with a stopping rule: the same ones
-    every, searching = (*level0, *haea, *nn), (*haea, *nn)
+    level2 = ("level2-sequence",)   # searches, but draws no target: its waypoints are a shape or a list
+    every, searching = (*level0, *haea, *nn, *level2), (*haea, *nn, *level2)
     expected = {
         "Fuzzy sets: shapes and ranges": every, "Exact sensors": ("pareto-front", *searching),
-        "Target sampler": ("pareto-front", *searching),
+        "Target sampler": ("pareto-front", *haea, *nn),
         "Vision distance V_m": ("pareto-front", *searching),  # issue 11: the two readings as fields
         "A motor's angle in T_mmax": ("pareto-front", *searching),
         "Initial weights": nn, "Plain back-propagation": nn,
         "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", *seeded),
         "Seeding HAEA from the networks": seeded, "Threshold step beta": seeded,
         "Fixed targets shared by every run": ("pareto-front", *haea),
-        "Common random numbers across cells": ("haea-grid", "haea-robots", *nn, "haea-controller"),
+        "Common random numbers across cells": ("haea-grid", "haea-robots", *nn, "haea-controller", *level2),
         "Step-response references and settling": ("step-response",), "Controller timing": every,
         "HAEA draws and ties": searching, "Training process details": nn,
         "Encoding the networks' commands": seeded, "Reported spread": every,

@@ -37,7 +37,7 @@ NN_ADAPTIVE = Protocol(
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     cells=tuple({**robot, "training.stop": stop} for robot in ROBOT_CELLS[:2] for stop in STOPS),
     figures=training_figures("nn-adaptive", threshold=True),
-    ignores=("targets.count", "controller_genes"),
+    ignores=("targets.count", "controller_genes", "sequence"),
     cost=cost_seeded_training,   # the worst case is the fixed size: a stop only shortens a run
     family="nn",
     traits=NN_TRAITS | {"seeded"},

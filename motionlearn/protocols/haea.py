@@ -18,7 +18,7 @@ from motionlearn.spec import RunConfig
 
 NOT_READ = ("network", "training", "seeded")
 """Config groups no HAEA protocol run reads (the networks' and the training process's)."""
-FAITHFUL_NOT_READ = (*NOT_READ, "controller_genes")
+FAITHFUL_NOT_READ = (*NOT_READ, "controller_genes", "sequence")
 """And the controller genes (haea-controller's, MODEL.md section 7): the source's search has none."""
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
 """What a search reports; the tables add the grid optimum, HAEA's gap to it and f_min_feasible (derived from
