@@ -15,6 +15,9 @@ come from
 - ``random``: a target from the run's target sampler (``seed``, or a fresh one), then as above;
 - nothing: all commands 0 (the arm stays home), which tells the arm's geometry.
 
+Every movement starts at rest at home, or at ``start_deg`` (level 2: a path's movement from the pose the last
+one reached, ``records.path`` of level2-sequence runs).
+
 The answer holds every step, or at most ``frames`` of them evenly spaced (first and
 last always): time, normalized references and motor positions, joint angles, joint
 positions for drawing, and the end point, ``d_T`` and fitness of the final pose.
@@ -81,15 +84,38 @@ def recorded_answer(answers: Sequence[dict[str, Any]] | None, target: np.ndarray
     return None
 
 
+START_LIMIT_DEG = 180.0
+"""A start pose's angles are within +-180 degrees (a movement can end slightly past +-gamma_m)."""
+
+
+def _start_pose(arm: Arm, start_deg: Sequence[float] | None, commands, solver: str) -> np.ndarray | None:
+    """The checked start pose, or None (home)."""
+    if start_deg is None:
+        return None
+    if len(start_deg) != arm.joints:
+        raise ReplayError(("start_deg",), f"start_deg has {len(start_deg)} angles; the run's arm has robot.joints = "
+                                          f"{arm.joints}")
+    for i, q in enumerate(start_deg):
+        if not abs(q) <= START_LIMIT_DEG:
+            raise ReplayError(("start_deg", i), f"start_deg[{i}] = {q} is outside +-{START_LIMIT_DEG:g} degrees")
+    if commands is None and solver in ("networks", "record"):
+        raise ReplayError(("solver",), f"solver {solver!r} answers movements from home only: with start_deg give "
+                                       "commands, or solver 'haea' (a search from that pose)")
+    return np.asarray(start_deg, dtype=np.float64)
+
+
 def fresh_seed() -> int:
     return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
 
 
 def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: str, seed: int | None,
                          networks: Callable[[], Any] | None, recorded: Callable[[], Any] | None,
-                         max_search_evaluations: int, who: str) -> tuple[np.ndarray, str, dict[str, Any] | None, Any]:
+                         max_search_evaluations: int, who: str,
+                         start: np.ndarray | None = None) -> tuple[np.ndarray, str, dict[str, Any] | None, Any]:
     """(commands in degrees, their source, the HAEA summary or None, the controller's (gains, speed scales) per
     motor when they are genes of the run's search (haea-controller), else None) for one target."""
+    if start is not None:   # a movement from a pose: only a search from that pose answers it (_start_pose)
+        solver = "haea"
     state = networks() if networks is not None and solver in ("auto", "networks") else None
     if solver == "networks" and state is None:
         raise ReplayError((), f"{who} has no trained networks (no weights artifact): give commands, or solver 'haea'",
@@ -118,7 +144,7 @@ def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: s
                                        f"exceeds {max_search_evaluations} for one request: give commands", "too_large")
     seed = seed if seed is not None else 0
     evolved = cfg.controller_genes.gain_bits or cfg.controller_genes.speed_bits
-    problem = GeneReachProblem(cfg, target) if evolved else ReachProblem(cfg, target)
+    problem = GeneReachProblem(cfg, target) if evolved else ReachProblem(cfg, target, start_deg=start)
     result = run_haea(problem, cfg.haea, np.random.default_rng(seed))
     details = problem.details(np.asarray(result.best_genome, dtype=np.uint8)[None, :])
     haea = {"generations": int(result.generations), "best_fitness": float(result.best_fitness),
@@ -129,12 +155,15 @@ def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: s
 
 def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: Sequence[float] | None = None,
            random: bool = False, solver: str = "auto", seed: int | None = None, frames: int = 200,
+           start_deg: Sequence[float] | None = None,
            networks: Callable[[], Any] | None = None, recorded: Callable[[], Any] | None = None,
            max_search_evaluations: int = DEFAULT_MAX_SEARCH_EVALUATIONS, who: str = "the run") -> dict[str, Any]:
     """One movement of ``cfg``'s arm; the module doc says where its commands come from. Raises ReplayError.
 
     ``networks()``: the run's trained ``NetworkState`` or None; ``recorded()``: its ``records.best`` rows;
     both are called only when needed. ``who`` names the run in messages. Floats may be non-finite.
+    ``start_deg``: the pose the movement starts from, at rest (level 2, ``motionlearn.sequences``): with
+    commands, or a target solved by a fresh HAEA search from that pose; None: home.
     """
     if solver not in SOLVERS:
         raise ReplayError(("solver",), f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
@@ -143,6 +172,7 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
         raise ReplayError(("random",), f"random draws the target: give it without {other}")
     arm = Arm.from_spec(cfg.robot)
     limit = arm.joint_limit
+    start = _start_pose(arm, start_deg, commands, solver)
     goal = None if target is None else np.asarray(target, dtype=np.float64)
     haea = genes = None
     if goal is not None:
@@ -168,9 +198,9 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
             moves, source = np.zeros(arm.joints), "home"
         else:
             moves, source, haea, genes = _commands_for_target(cfg, arm, goal, solver, seed, networks, recorded,
-                                                       max_search_evaluations, who)
+                                                              max_search_evaluations, who, start)
 
-    sim = Simulator.from_config(cfg)
+    sim = Simulator.from_config(cfg, None if start is None else start.tolist())
     ref = moves / limit
     gain, speed = genes if genes is not None else (None, None)
     traj = sim.trajectories(ref, gain=gain, speed=speed)
@@ -182,7 +212,8 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
     end = arm.forward(final)
     d_T = fit = None
     if goal is not None:
-        terms = fitness_terms(moves, final, goal, arm, cfg.fitness.alpha, t_mmax=movement_max(arm, cfg.fitness.t_mmax))
+        terms = fitness_terms(moves, final, goal, arm, cfg.fitness.alpha, t_mmax=movement_max(arm, cfg.fitness.t_mmax),
+                              start_deg=start)
         d_T, fit = float(terms["d_T"]), float(terms["fitness"])
     return {
         "source": source,
@@ -197,6 +228,7 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
         "step_index": pick.tolist(),
         "t": t[pick].tolist(),
         "commands_deg": moves.tolist(),
+        "start_deg": [0.0] * arm.joints if start is None else start.tolist(),
         "reference": ref.tolist(),
         "y": y[pick].tolist(),
         "u": u[pick].tolist(),

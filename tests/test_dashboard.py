@@ -380,6 +380,32 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
 
 
 @needs_chromium
+def test_a_level2_run_plays_its_path_from_pose_to_pose(served, page):
+    spec = {"protocol": "level2-sequence", "runs": 1, "seed": 2, "name": "tiny path",
+            "set": {"sequence.waypoints": 3}}
+    res = served.http.post("/experiments", json=spec)
+    assert res.status_code == 202, res.text
+    experiment_id = res.json()["id"]
+    info = wait_done(served, experiment_id, timeout=120)
+    assert info["status"] == "succeeded", served.http.get(f"/experiments/{experiment_id}/runs").text
+    run = served.http.get(f"/experiments/{experiment_id}/runs").json()["items"][0]
+    rows = served.http.get(f"/runs/{run['id']}").json()["records"]["path"]
+    page.goto(f"{served.url}/#/runs/{run['id']}/arm")
+    page.wait_for_selector("#arm-canvas")
+    page.wait_for_function("document.querySelector('#log').innerText.includes('the run\\'s path')")
+    page.fill("#sequence-count", "3")
+    page.select_option("#speed", "4")
+    page.click("#play-sequence")
+    page.wait_for_function("document.querySelector('#log').innerText.includes(\"the run's path 3/3\")", timeout=30_000)
+    assert changes_over_time(page, "#arm-canvas") > 100
+    # the last movement shown is the run's own: from the pose the second reached, ending at its distance
+    page.wait_for_function(f"document.querySelector('#readout').innerText.includes('{rows[2]['distance']:.3f} mu')",
+                           timeout=30_000)
+    screenshot(page, "dashboard-arm-window-path")
+    no_console_errors(page)
+
+
+@needs_chromium
 def test_cancel_from_the_list(served, page):
     res = served.http.post("/experiments", json={"protocol": "haea-convergence", "runs": 200, "seed": 2,
                                                  "set": {"haea.generations": 3000}, "name": "to cancel"})

@@ -25,6 +25,7 @@ from services.store.sqlalchemy_store import SqlAlchemyStore
 
 HAEA_SPEC = {"protocol": "haea-grid", "runs": 1, "seed": 3}  # 3 DOF, 6 cells
 SOLVED_SPEC = {"protocol": "haea-robots", "runs": 1, "seed": 9, "set": {"targets.count": 4}}  # 2, 3, 4 DOF
+PATH_SPEC = {"protocol": "level2-sequence", "runs": 1, "seed": 4, "set": {"sequence.waypoints": 3}}
 NN_SPEC = {"protocol": "nn-independent", "runs": 1, "seed": 5,
            "set": {"robot.joints": 2, "training.size": 3, "training.test_targets": 4}}
 
@@ -72,6 +73,17 @@ def env(tmp_path_factory, migrated_db, live_server):
 
     solved_runs = _complete(store, real_result)
 
+    # a real level2-sequence run: its records.path movements start where the last one ended
+    path_spec = ExperimentSpec.model_validate(PATH_SPEC)
+    store.create_experiment(path_spec, len(plan(path_spec)))
+    paths = {}
+
+    def path_result(claim):
+        paths[claim.run_id] = execute_run(path_spec, claim.cell_index, claim.run_index)
+        return paths[claim.run_id]
+
+    path_runs = _complete(store, path_result)
+
     with live_server(settings, store) as server:
         yield {
             "solved_run": solved_runs[0],  # cell 0: 2 DOF
@@ -86,6 +98,9 @@ def env(tmp_path_factory, migrated_db, live_server):
             "nn_cfg": nn_cfg,
             "nn_state": state,
             "settings": settings,
+            "path_run": path_runs[0],   # cell 0: 2 DOF, the line
+            "path_result": paths[path_runs[0]],
+            "path_cfg": plan(path_spec)[0].config,
         }
     store.close()
 
@@ -312,3 +327,47 @@ def test_openapi_documents_the_endpoint(env):
     paths = env["client"].get("/openapi.json").json()["paths"]
     assert {"get", "post"} <= set(paths["/runs/{run_id}/trajectory"])
     assert "/" not in paths and "/ui" not in paths  # the dashboard is not part of the API's schema
+
+
+# ------------------------------------------------------------------ level 2: movements from a pose
+
+
+def test_a_recorded_path_replays_movement_by_movement(env):
+    """Each records.path row, replayed with its commands from its start pose, ends exactly at the angles the run
+    recorded; the next row starts there."""
+    rows = env["path_result"].records["path"]
+    assert len(rows) == 3 and rows[0]["start_deg"] == [0.0, 0.0]
+    for row in rows:
+        res = post(env, env["path_run"], {"commands": row["commands_deg"], "start_deg": row["start_deg"],
+                                          "target": [row["x"], row["y"]], "frames": 2})
+        assert res.status_code == 200, res.text
+        body = res.json()
+        assert body["start_deg"] == row["start_deg"] and body["final_angles_deg"] == row["achieved_deg"]
+        assert body["d_T"] == row["distance"]
+        assert body["angles_deg"][0] == pytest.approx(row["start_deg"], abs=1e-9)   # it starts at rest there
+    got = env["client"].get(f"/runs/{env['path_run']}/trajectory",
+                            params={"commands": ",".join(map(str, rows[1]["commands_deg"])),
+                                    "start": ",".join(map(str, rows[1]["start_deg"])), "frames": 2})
+    assert got.status_code == 200 and got.json()["final_angles_deg"] == rows[1]["achieved_deg"]
+
+
+def test_a_search_from_a_pose_is_the_science(env):
+    cfg, start, target = env["path_cfg"], [40.0, -70.0], [60.0, 110.0]
+    res = post(env, env["path_run"], {"target": target, "start_deg": start, "seed": 6, "frames": 2})
+    assert res.status_code == 200, res.text
+    problem = ReachProblem(cfg, np.array(target), start_deg=np.array(start))
+    result = run_haea(problem, cfg.haea, np.random.default_rng(6))
+    d = problem.details(result.best_genome[None, :])
+    assert res.json()["source"] == "haea" and res.json()["commands_deg"] == d["commands"][0].tolist()
+    assert res.json()["final_angles_deg"] == d["achieved"][0].tolist()
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"commands": [0.0, 0.0], "start_deg": [0.0]}, "start_deg"),
+    ({"commands": [0.0, 0.0], "start_deg": [0.0, 200.0]}, "start_deg.1"),
+    ({"target": [60.0, 110.0], "start_deg": [0.0, 10.0], "solver": "record"}, "solver"),
+])
+def test_a_bad_start_pose_is_named(env, body, field):
+    res = post(env, env["path_run"], body)
+    assert res.status_code == 422, res.text
+    assert field in [p["field"] for p in res.json()["detail"]], res.json()

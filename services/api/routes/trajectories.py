@@ -74,6 +74,10 @@ class TrajectoryRequest(BaseModel):
         None, description="one command per joint in degrees, each within +-joint_limit"
     )
     random: bool = Field(False, strict=True, description="a target from the run's target sampler")
+    start_deg: list[Number] | None = Field(
+        None, description="the pose the movement starts from, at rest (degrees, one per joint, each within +-180; "
+        "level 2: a level2-sequence run's records.path rows give each movement's); with commands, or a target "
+        "solved by a fresh HAEA search from that pose. Default: home")
     solver: Literal["auto", "networks", "record", "haea"] = Field(
         "auto", description="for a target: 'networks' (the run's weights), 'record' (the run's own HAEA answer for "
         "that target, records.best), 'haea' (one fresh search), 'auto': networks if the run has them, else its "
@@ -114,6 +118,7 @@ class TrajectoryOut(BaseModel):
     step_index: list[int] = Field(description="index of each returned sample among the steps + 1")
     t: list[float]
     commands_deg: list[float]
+    start_deg: list[float] = Field(description="the pose the movement started from (home: all 0)")
     reference: list[float] = Field(description="normalized references, commands / gamma_m")
     y: list[list[float]] = Field(description="per sample, per joint: normalized motor position")
     u: list[list[float]] = Field(description="per sample, per joint: the fuzzy controller's output")
@@ -188,7 +193,8 @@ def trajectory(store: AbstractStore, run_id: str, req: TrajectoryRequest, where:
     limit = max_search_evaluations if max_search_evaluations is not None else DEFAULT_SEARCH_LIMIT
     try:
         body = replay(cfg, commands=req.commands, target=req.target, random=req.random, solver=req.solver,
-                      seed=req.seed, frames=req.frames, networks=lambda: _networks(store, run_id, cfg),
+                      seed=req.seed, frames=req.frames, start_deg=req.start_deg,
+                      networks=lambda: _networks(store, run_id, cfg),
                       recorded=lambda: _recorded(store, run_id), max_search_evaluations=limit,
                       who=f"run {run_id} (status {run.status})")
     except ReplayError as exc:
@@ -238,6 +244,8 @@ def get_trajectory(
     commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint",
                                           pattern=f"^{NUMBER_RE}(?:,{NUMBER_RE}){{0,15}}$")] = None,
     random: bool = False,
+    start: Annotated[str | None, Query(description="the start pose: degrees, comma-separated, one per joint",
+                                       pattern=f"^{NUMBER_RE}(?:,{NUMBER_RE}){{0,15}}$")] = None,
     solver: Literal["auto", "networks", "record", "haea"] = "auto",
     seed: Annotated[int | None, Query(ge=0, lt=SEED_BOUND)] = None,
     frames: Annotated[int, Query(ge=2, le=MAX_FRAMES)] = DEFAULT_FRAMES,
@@ -246,5 +254,5 @@ def get_trajectory(
     if xy is not None and len(xy) != 2:
         raise _invalid(("target",), f"target must be x,y (2 numbers), got {len(xy)}", where="query")
     req = TrajectoryRequest(target=tuple(xy) if xy else None, commands=_floats(commands, "commands"), random=random,
-                            solver=solver, seed=seed, frames=frames)
+                            solver=solver, seed=seed, frames=frames, start_deg=_floats(start, "start"))
     return trajectory(store, run_id, req, where="query", max_search_evaluations=settings.max_search_evaluations)

@@ -21,6 +21,11 @@ const SOURCE_TEXT = { record: "the run's HAEA answer", networks: "the networks",
 const sourceText = (source) => SOURCE_TEXT[source] ?? source;
 
 export function runTargets(run) {
+  // level 2 (level2-sequence): the run's path, each movement from the pose the last one reached
+  const path = run.records?.path;
+  if (Array.isArray(path) && path.length) {
+    return { kind: "the run's path", list: path.map((p) => [p.x, p.y]), moves: path };
+  }
   const tested = run.records?.tested;
   if (Array.isArray(tested) && tested.length) return { kind: "test targets", list: tested.map((t) => [t.x, t.y]) };
   // HAEA protocols record each target's answer with its exact coordinates (the groups' keys are rounded)
@@ -596,7 +601,11 @@ export async function mount(root, { params: [runId] }) {
     sequenceButton.disabled = true;
     stopSequenceButton.disabled = false;
     const count = Math.max(1, Math.min(targets.list.length, Number(countInput.value) || 1));
-    const fetchOne = (i) => api.trajectory(runId, { target: targets.list[i], solver: solverSelect.value });
+    // a path replays the run's own movements (its commands from its start poses); other targets are solved
+    const fetchOne = (i) => targets.moves
+      ? api.trajectory(runId, { commands: targets.moves[i].commands_deg, start_deg: targets.moves[i].start_deg,
+        target: targets.list[i] })
+      : api.trajectory(runId, { target: targets.list[i], solver: solverSelect.value });
     let pending = fetchOne(0);
     for (let i = 0; i < count && !mine.stop; i++) {
       let next;
@@ -693,7 +702,9 @@ export async function mount(root, { params: [runId] }) {
   log(`Run ${runId}: ${N}-joint arm, reach ${num(geometry.reach)} mu. ` +
     (targets.list.length ? `Playing the first of ${targets.list.length} ${targets.kind}.` : "Click in the workspace to choose a target."), "sep");
   if (targets.list.length) {
-    const first = await simulate({ target: targets.list[0], solver: solverSelect.value });
+    const move = targets.moves?.[0];   // a path's first movement is the run's own, from home
+    const first = await simulate(move ? { commands: move.commands_deg, start_deg: move.start_deg, target: targets.list[0] }
+      : { target: targets.list[0], solver: solverSelect.value });
     if (first && !stopped) load(first, true);
   }
 
