@@ -77,6 +77,11 @@ def movement_max(arm: Arm, reading: str = "joint-limit") -> float:
     raise ValueError(f"fitness.t_mmax must be one of {T_MMAX_READINGS}, got {reading!r}")
 
 
+def combine(alpha: float, distance_n, movement_n):
+    """fitness = -(alpha d_n + (1 - alpha) T_n)."""
+    return -(alpha * distance_n + (1.0 - alpha) * movement_n)
+
+
 def fitness_terms(
     commands_deg: np.ndarray, achieved_deg: np.ndarray, target_xy: np.ndarray, arm: Arm, alpha: float,
     *, t_mmax: float | None = None, start_deg: np.ndarray | None = None,
@@ -95,7 +100,7 @@ def fitness_terms(
     target = np.asarray(target_xy, dtype=np.float64)
     distance = np.hypot(end[..., 0] - target[..., 0], end[..., 1] - target[..., 1])  # d_T
     distance_n = distance / arm.vision  # d_n
-    fitness = -(alpha * distance_n + (1.0 - alpha) * movement_n)
+    fitness = combine(alpha, distance_n, movement_n)
     return {"fitness": fitness, "d_T": distance, "d_n": distance_n, "T_n": movement_n, "T_m": movement}
 
 
@@ -108,8 +113,11 @@ class ReachProblem:
     """
 
     def __init__(self, cfg: RunConfig, target_xy, evaluation: str | None = None,
-                 start_deg: np.ndarray | None = None):
-        """``start_deg``: the pose the arm starts from, at rest (level 2, MODEL.md section 7); None: home."""
+                 start_deg: np.ndarray | None = None, measure=None):
+        """``start_deg``: the pose the arm starts from, at rest (level 2, MODEL.md section 7); None: home.
+        ``measure(d_T) -> d_T as sensed`` (``sensors.Sensors.measure``, noisy sensors): what ``evaluate``'s
+        fitness reads; ``details`` stays the true figures. None: exact."""
+        self.measure = measure
         self.cfg = cfg
         self.start = None if start_deg is None else np.asarray(start_deg, dtype=np.float64).reshape(-1)
         self.arm = Arm.from_spec(cfg.robot)
@@ -156,11 +164,17 @@ class ReachProblem:
         g = self._check(genomes)
         flat = g.reshape(-1, self.genome_length)
         if len(flat) <= _BLOCK_ROWS:
-            return self._terms(flat)["fitness"].reshape(g.shape[:-1])
+            return self._fitness(flat).reshape(g.shape[:-1])
         out = np.empty(len(flat))
         for lo in range(0, len(flat), _BLOCK_ROWS):
-            out[lo : lo + _BLOCK_ROWS] = self._terms(flat[lo : lo + _BLOCK_ROWS])["fitness"]
+            out[lo : lo + _BLOCK_ROWS] = self._fitness(flat[lo : lo + _BLOCK_ROWS])
         return out.reshape(g.shape[:-1])
+
+    def _fitness(self, flat: np.ndarray) -> np.ndarray:
+        terms = self._terms(flat)
+        if self.measure is None:
+            return terms["fitness"]
+        return combine(self.alpha, self.measure(terms["d_T"]) / self.arm.vision, terms["T_n"])   # as the arm senses it
 
     def details(self, genomes: np.ndarray) -> dict[str, np.ndarray]:
         """codes, commands, achieved (degrees), end_point, d_T, d_n, T_n, T_m, fitness."""

@@ -282,6 +282,22 @@ class SeededSpec(Frozen):
     )
 
 
+class SensorsSpec(Frozen):
+    """The vision sensor's Gaussian noise (MODEL.md section 7: "noisy sensor inputs"; nn-noisy). 0 = exact, the
+    source's sensors: every faithful number is unchanged."""
+
+    r_sigma: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False, description="std of the perceived distance r "
+                           "to a target, mu")
+    phi_sigma: float = Field(0.0, ge=0, le=180, allow_inf_nan=False, description="std of the perceived angle phi of "
+                             "a target, degrees")
+    d_sigma: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False, description="std of each measured distance d_T "
+                           "from the end point to the target (HAEA's fitness), mu")
+
+    @property
+    def exact(self) -> bool:
+        return self.r_sigma == 0 and self.phi_sigma == 0 and self.d_sigma == 0
+
+
 class SequenceSpec(Frozen):
     """Level 2 (MODEL.md section 7; level2-sequence): waypoints reached by successive movements."""
 
@@ -310,6 +326,7 @@ class RunConfig(Frozen):
     robot: RobotSpec = Field(default_factory=RobotSpec)
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     controller_genes: ControllerGenesSpec = Field(default_factory=ControllerGenesSpec)
+    sensors: SensorsSpec = Field(default_factory=SensorsSpec)
     sim: SimSpec = Field(default_factory=SimSpec)
     targets: TargetSpec = Field(default_factory=TargetSpec)
     fitness: FitnessSpec = Field(default_factory=FitnessSpec)

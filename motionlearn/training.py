@@ -78,8 +78,14 @@ Choices where MODEL.md is silent, each an **[assumption]**:
   ``seeded_success`` = seeded searches that met f_min / seeded searches (NaN
   if none). ``targets_tried`` = processed targets (TS_size new + queue pops);
   ``epochs_total`` = epochs of every training call summed over joints.
-- Sensors are exact (MODEL.md's default; no noise fields exist yet): the
-  networks see exact (r, phi).
+- Sensors are exact by default (MODEL.md's): the networks see exact (r, phi)
+  and HAEA exact distances. With ``sensors`` sigmas above 0 (MODEL.md section 7,
+  ``motionlearn.sensors``) a target is perceived once each time it is processed
+  (the sample's inputs and the seeded loop's d_NT use the perceived position,
+  the networks' seed command their inputs), every HAEA evaluation measures d_T
+  with noise, and each test target is perceived once at the end; the noise comes
+  from the fifth stream, ``sensors`` (``rng.spawn(5)``: the first four are the
+  same as before it existed), which an exact run never draws from.
 - ``training.stop = "threshold-converged"`` (MODEL.md section 7, seeded loop
   only; the default ``"fixed"`` is the source's): after each new target, if
   the threshold's range over the last ``stop_window`` processed targets is at
@@ -107,6 +113,7 @@ from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_comman
 from motionlearn.nn import NetworkState
 from motionlearn.haea import run_haea
 from motionlearn.results import RunResult
+from motionlearn.sensors import Sensors
 from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
 from motionlearn.targets import sample_targets
@@ -124,7 +131,15 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "motionlearn.training/1"
-STREAMS = ("init", "targets", "test", "search")
+STREAMS = ("init", "targets", "test", "search", "sensors")
+LATER_FIELDS = {
+    "controller.speed_scale": 1.0, "controller_genes": None, "sensors": None, "sequence": None,
+    "training.stop": "fixed", "training.stop_window": None, "training.stop_tolerance": None,
+}
+"""Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
+field's default): a config that leaves them there digests as it did before they existed, so a run
+checkpointed by an earlier version resumes under this one (``training.stop_window`` and ``_tolerance``
+are read only with ``training.stop`` off its default, so they are dropped whenever it is there)."""
 
 
 # ------------------------------------------------------------------ small helpers
@@ -164,7 +179,20 @@ def threshold_converged(history: list[float], window: int, tolerance: float) -> 
 
 
 def _config_digest(cfg: RunConfig, seeded: bool) -> str:
-    text = json.dumps({"config": cfg.model_dump(mode="json"), "seeded": bool(seeded)}, sort_keys=True)
+    data = cfg.model_dump(mode="json")
+    defaults = RunConfig().model_dump(mode="json")
+    stop_default = data["training"]["stop"] == "fixed"
+    for path, earlier in LATER_FIELDS.items():
+        group, _, key = path.partition(".")
+        if not key:   # a whole group: dropped when every field is at its default
+            if data.get(group) == defaults[group]:
+                data.pop(group, None)
+            continue
+        value = data[group].get(key)
+        at_default = value == (defaults[group][key] if earlier is None else earlier)
+        if at_default or (group == "training" and key.startswith("stop_") and stop_default):
+            data[group].pop(key, None)
+    text = json.dumps({"config": data, "seeded": bool(seeded)}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -176,9 +204,11 @@ def _f(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def network_commands(state: NetworkState, arm: Arm, points: np.ndarray) -> np.ndarray:
-    """The networks' commands in degrees, chained, clipped to the joint range, [n, N]."""
-    inputs = arm.network_inputs(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+def network_commands(state: NetworkState, arm: Arm, points: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+    """The networks' commands in degrees, chained, clipped to the joint range, [n, N]; ``inputs``: the
+    networks' inputs as perceived (noisy sensors), default the exact ones of ``points``."""
+    if inputs is None:
+        inputs = arm.network_inputs(np.asarray(points, dtype=np.float64).reshape(-1, 2))
     normalized = nn.predict(state, inputs)
     return np.clip(normalized * arm.joint_limit, -arm.joint_limit, arm.joint_limit)
 
@@ -186,12 +216,14 @@ def network_commands(state: NetworkState, arm: Arm, points: np.ndarray) -> np.nd
 _network_commands = network_commands  # the earlier private name
 
 
-def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarray, *, arm=None, sim=None) -> dict:
-    """Run the networks only on the targets; simulate; per-target d_T and fitness, and the medians."""
+def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarray, *, arm=None, sim=None,
+                      inputs: np.ndarray | None = None) -> dict:
+    """Run the networks only on the targets (``inputs``: as perceived; default exact); simulate; per-target
+    d_T and fitness against the true targets, and the medians."""
     arm = arm if arm is not None else Arm.from_spec(cfg.robot)
     sim = sim if sim is not None else Simulator.from_config(cfg)
     targets_xy = np.asarray(targets_xy, dtype=np.float64).reshape(-1, 2)
-    commands = _network_commands(state, arm, targets_xy)
+    commands = _network_commands(state, arm, targets_xy, inputs)
     achieved = np.asarray(sim.final_angles(commands), dtype=np.float64)
     terms = fitness_terms(commands, achieved, targets_xy, arm, cfg.fitness.alpha,
                           t_mmax=movement_max(arm, cfg.fitness.t_mmax))
@@ -258,6 +290,7 @@ class TrainingProcess:
     threshold: float | None
     threshold_initial: float | None = None
     set_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    set_seen: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # the targets as perceived
     set_inputs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     set_commands: np.ndarray | None = None  # normalized HAEA commands [m, N]
     queue: list[list[float]] = field(default_factory=list)  # FIFO of target (x, y)
@@ -305,6 +338,7 @@ class TrainingProcess:
         self.arm = Arm.from_spec(self.cfg.robot)
         self.sim = Simulator.from_config(self.cfg)
         self.ts_rq = queue_limit(self.cfg.training)
+        self.sensors = Sensors(self.cfg.sensors, self.arm, self.streams["sensors"])
         self.train_fn: Callable[..., nn.TrainReport] | None = None  # None: nn.train
 
     # ---------------------------------------------------------------- progress
@@ -337,8 +371,9 @@ class TrainingProcess:
         x, y = self.queue.pop(0)
         return np.array([x, y], dtype=np.float64), "queue"
 
-    def _search(self, problem, target: np.ndarray) -> dict[str, Any]:
-        """HAEA for one target: plain (random population) or the seeded branch of section 4."""
+    def _search(self, problem, target: np.ndarray, inputs: np.ndarray, seen: np.ndarray) -> dict[str, Any]:
+        """HAEA for one target: plain (random population) or the seeded branch of section 4. ``inputs`` and
+        ``seen``: the target's network inputs and position as perceived [1, 2] (exact sensors: the target's)."""
         cfg, rng = self.cfg, self.streams["search"]
         info: dict[str, Any] = {"seeded": False, "seed_met_f_min": None, "d_NT": None}
         if not self.seeded:
@@ -348,13 +383,13 @@ class TrainingProcess:
 
         d_nt = None
         if self.ts_total:
-            d_nt = float(np.min(np.hypot(*(self.set_xy - target[None, :]).T)))
+            d_nt = float(np.min(np.hypot(*(self.set_seen - seen).T)))
         info["d_NT"] = d_nt
         beta = float(cfg.seeded.beta)
         if d_nt is not None and d_nt < self.threshold:
 
             info["seeded"] = True
-            commands = np.nan_to_num(_network_commands(self.state, self.arm, target[None, :]), nan=0.0)
+            commands = np.nan_to_num(_network_commands(self.state, self.arm, target[None, :], inputs), nan=0.0)
             genome = np.asarray(
                 genomes_from_commands(commands, cfg.haea.bits, cfg.robot.joint_limit), dtype=np.uint8
             ).reshape(-1)
@@ -387,8 +422,9 @@ class TrainingProcess:
             raise RuntimeError("the training process is finished")
         cfg = self.cfg
         target, source = self._next_target()
-        problem = ReachProblem(cfg, target)
-        info = self._search(problem, target)
+        inputs, seen = self.sensors.see(target[None, :])
+        problem = ReachProblem(cfg, target, measure=None if cfg.sensors.d_sigma == 0 else self.sensors.measure)
+        info = self._search(problem, target, inputs, seen)
         res = info["result"]
         details = problem.details(np.asarray(res.best_genome, dtype=np.uint8)[None, :])
         commands_deg = np.asarray(details["commands"], dtype=np.float64).reshape(-1)
@@ -396,7 +432,8 @@ class TrainingProcess:
 
         # step 4: add the sample to every set and train every network
         self.set_xy = np.vstack([self.set_xy, target[None, :]])
-        self.set_inputs = np.vstack([self.set_inputs, self.arm.network_inputs(target[None, :])])
+        self.set_seen = np.vstack([self.set_seen, seen])
+        self.set_inputs = np.vstack([self.set_inputs, inputs])
         self.set_commands = np.vstack([self.set_commands, normalized[None, :]])
         report = self._train()
         record: dict[str, Any] = {
@@ -414,12 +451,15 @@ class TrainingProcess:
             "epochs": [int(e) for e in report.epochs],
             "error": [_f(e) for e in report.error],
         }
+        if not cfg.sensors.exact:
+            record["seen"] = [float(v) for v in seen[0]]
         if report.all_converged:
             record["outcome"] = "accepted"
             self.counters.accepted += 1
         else:
             # step 5: remove the sample from every set, retrain on the reduced sets, queue or drop
             self.set_xy = self.set_xy[:-1]
+            self.set_seen = self.set_seen[:-1]
             self.set_inputs = self.set_inputs[:-1]
             self.set_commands = self.set_commands[:-1]
             retrain = self._train()
@@ -460,7 +500,9 @@ class TrainingProcess:
         """Test the trained networks on the test targets; the run's RunResult."""
         if not self.done:
             raise RuntimeError("finish() before every target was processed")
-        tested = evaluate_networks(self.state, self.cfg, self.test_targets, arm=self.arm, sim=self.sim)
+        test_inputs, _ = self.sensors.see(self.test_targets)
+        tested = evaluate_networks(self.state, self.cfg, self.test_targets, arm=self.arm, sim=self.sim,
+                                   inputs=test_inputs)
         c = self.counters
         if c.accepted != self.ts_total:  # pragma: no cover - an invariant
             raise AssertionError(f"accepted {c.accepted} != TS_Total {self.ts_total}")
@@ -526,6 +568,7 @@ class TrainingProcess:
             "new_targets": self.new_targets,
             "test_targets": self.test_targets,
             "set_xy": self.set_xy,
+            "set_seen": self.set_seen,
             "set_inputs": self.set_inputs,
             "set_commands": self.set_commands,
             "header": np.frombuffer(json.dumps(header, allow_nan=False).encode(), dtype=np.uint8),
@@ -550,7 +593,8 @@ class TrainingProcess:
         streams = {}
         for name in STREAMS:
             gen = np.random.Generator(np.random.PCG64(0))
-            gen.bit_generator.state = header["streams"][name]
+            if name in header["streams"]:   # a checkpoint from before noisy sensors has no "sensors" stream: its
+                gen.bit_generator.state = header["streams"][name]   # run is exact and never draws from it
             streams[name] = gen
         proc = cls(
             cfg=cfg,
@@ -562,6 +606,7 @@ class TrainingProcess:
             threshold=header["threshold"],
             threshold_initial=header["threshold_initial"],
             set_xy=arrays["set_xy"].reshape(-1, 2),
+            set_seen=arrays.get("set_seen", arrays["set_xy"]).reshape(-1, 2),
             set_inputs=arrays["set_inputs"].reshape(-1, 2),
             set_commands=arrays["set_commands"].reshape(-1, cfg.robot.joints),
             queue=[list(map(float, q)) for q in header["queue"]],

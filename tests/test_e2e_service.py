@@ -38,6 +38,8 @@ CASES = {
     # beyond the source (MODEL.md section 7): its 2-DOF pair of cells, a loose rule so that the adaptive one stops
     "nn-adaptive": {"protocol": "nn-adaptive", "runs": 2, "seed": 7,
                     "set": {**NN_SMALL, "training.size": 8, "training.stop_window": 2, "training.stop_tolerance": 0.5}},
+    # noisy sensors: its 2-DOF cells (exact, low, high noise)
+    "nn-noisy": {"protocol": "nn-noisy", "runs": 2, "seed": 7, "set": NN_SMALL},
     # the controller's gain and speed scale as HAEA genes: its 12 cells, 3 targets each
     "haea-controller": {"protocol": "haea-controller", "runs": 2, "seed": 5, "set": {"targets.count": 3}},
     # level 2: its line and circle at 2 and 3 DOF, 3 waypoints each
@@ -116,6 +118,9 @@ def test_served_results_equal_a_local_run(service, case):
     if case == "nn-adaptive":   # the case means something: the adaptive cell stopped, the fixed one did not
         stopped = {row["label"]: row["metrics"].get("stopped_early", {}).get("mean") for row in body["rows"]}
         assert sorted(stopped.values(), key=str) == [1.0, None], stopped
+    if case == "nn-noisy":   # the noise reached the numbers: the noisy cells differ from the exact one
+        dt = {row["cell"]: row["metrics"]["DT_m"]["mean"] for row in body["rows"]}
+        assert len(dt) == 3 and len(set(dt.values())) == 3, dt
     if case == "haea-controller":   # the evolved cells chose other gains than the fixed one's 0.175
         fixed = {row["cell"] for row in body["rows"] if abs(row["metrics"]["gain_mean"]["mean"] - 0.175) < 1e-12}
         assert len({row["cell"] for row in body["rows"]}) == 12 and len(fixed) == 3, fixed

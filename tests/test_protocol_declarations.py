@@ -28,7 +28,7 @@ PLUGIN = "tests.worker_protocols"
 SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 """MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
-BEYOND = ("nn-adaptive", "haea-controller", "level2-sequence")
+BEYOND = ("nn-adaptive", "nn-noisy", "haea-controller", "level2-sequence")
 """MODEL.md section 7: built in, not part of the source's study."""
 BUILT_IN = SOURCE_STUDY + BEYOND
 RUN_HOURS = 0.01
@@ -72,8 +72,8 @@ def test_the_report_families_come_from_the_declarations():
     """The assumptions table's 'affects' lists, as report.py hard-coded them before the declarations."""
     level0 = ("step-response", "pareto-front")
     haea = ("haea-convergence", "haea-grid", "haea-robots", "haea-controller")
-    nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive")
-    seeded = ("nn-seeded", "nn-adaptive")   # nn-adaptive is the seeded loop with a stopping rule: the same ones
+    nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive", "nn-noisy")
+    seeded = ("nn-seeded", "nn-adaptive", "nn-noisy")   # the seeded loop with a stopping rule, with noisy sensors
     level2 = ("level2-sequence",)   # searches, but draws no target: its waypoints are a shape or a list
     every, searching = (*level0, *haea, *nn, *level2), (*haea, *nn, *level2)
     expected = {

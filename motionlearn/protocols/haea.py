@@ -18,8 +18,9 @@ from motionlearn.spec import RunConfig
 
 NOT_READ = ("network", "training", "seeded")
 """Config groups no HAEA protocol run reads (the networks' and the training process's)."""
-FAITHFUL_NOT_READ = (*NOT_READ, "controller_genes", "sequence")
-"""And the controller genes (haea-controller's, MODEL.md section 7): the source's search has none."""
+FAITHFUL_NOT_READ = (*NOT_READ, "controller_genes", "sequence", "sensors")
+"""And section 7's groups: the controller genes, level 2's paths and the noisy sensors (read by the nn
+protocols' training process only): the source's search has none of them."""
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
 """What a search reports; the tables add the grid optimum, HAEA's gap to it and f_min_feasible (derived from
 the answers by ``diagnostics.complete_search`` when the grid is within ``diagnostics.GRID_LIMIT``)."""

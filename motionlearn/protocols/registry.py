@@ -22,6 +22,7 @@ from motionlearn.protocols.controller import CONTROLLER_PROTOCOLS
 from motionlearn.protocols.haea import HAEA_PROTOCOLS
 from motionlearn.protocols.level0 import LEVEL0_PROTOCOLS
 from motionlearn.protocols.nn import NN_PROTOCOLS
+from motionlearn.protocols.noisy import NOISY_PROTOCOLS
 from motionlearn.protocols.sequence import SEQUENCE_PROTOCOLS
 from motionlearn.spec import SpecError
 from motionlearn.text import did_you_mean
@@ -84,6 +85,6 @@ def get_protocol(name: str) -> Protocol:
         raise SpecError("protocol", f"unknown protocol {name!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}") from None
 
 
-for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *CONTROLLER_PROTOCOLS,
-                  *SEQUENCE_PROTOCOLS):
+for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *NOISY_PROTOCOLS,
+                  *CONTROLLER_PROTOCOLS, *SEQUENCE_PROTOCOLS):
     register(_protocol)
