@@ -61,8 +61,12 @@ def sim_seconds(steps: int, width: int) -> float:
 
 
 def network_parameters(cfg: RunConfig) -> list[int]:
-    """Parameters of each joint's network (the dependent structure feeds joint k k more inputs)."""
+    """Parameters of each joint's network (the dependent structure feeds joint k k more inputs); with
+    ``training.grow`` the largest the layers can grow to (each grows by one until the larger is grow_max)."""
     h1, h2 = cfg.network.hidden
+    if cfg.training.grow != "off":
+        more = max(0, cfg.training.grow_max - max(h1, h2))
+        h1, h2 = h1 + more, h2 + more
     joints = cfg.robot.joints
     dependent = cfg.network.structure == "dependent"
     return [h1 * (2 + (k if dependent else 0)) + h1 + h2 * h1 + h2 + h2 + 1 for k in range(joints)]

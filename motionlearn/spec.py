@@ -268,6 +268,11 @@ class TrainingSpec(Frozen):
                              "processed targets")
     stop_tolerance: float = Field(0.05, gt=0, le=1, description="threshold-converged: T_H's range over the window "
                                   "at most this share of its mean")
+    grow: Literal["off", "failures"] = Field(
+        "off", description="'off': fixed network.hidden (the source); 'failures' (MODEL.md section 7): one more "
+        "neuron in each hidden layer after grow_after failed samples in a row, weights carried over")
+    grow_after: int = Field(3, ge=1, le=100_000, description="grow: failed samples in a row before the layers grow")
+    grow_max: int = Field(16, ge=1, le=256, description="grow: no layer grows beyond this many neurons")
 
 
 class SeededSpec(Frozen):

@@ -135,6 +135,7 @@ STREAMS = ("init", "targets", "test", "search", "sensors")
 LATER_FIELDS = {
     "controller.speed_scale": 1.0, "controller_genes": None, "sensors": None, "sequence": None,
     "training.stop": "fixed", "training.stop_window": None, "training.stop_tolerance": None,
+    "training.grow": None, "training.grow_after": None, "training.grow_max": None,
 }
 """Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
 field's default): a config that leaves them there digests as it did before they existed, so a run
@@ -255,7 +256,9 @@ def load_weights(data: bytes, cfg: RunConfig) -> NetworkState:
     from motionlearn import networks  # start-up time, as above
 
     nets = networks.load_state_dict_bytes(data, cfg.robot.joints, cfg.network)
-    state = NetworkState.zeros(cfg.robot.joints, cfg.network)
+    spec = cfg.network if tuple(nets.hidden) == tuple(cfg.network.hidden) else cfg.network.model_copy(
+        update={"hidden": tuple(nets.hidden)})   # grown networks (training.grow)
+    state = NetworkState.zeros(cfg.robot.joints, spec)
     state.params[:] = networks.to_arrays(nets)
     return state
 
@@ -275,6 +278,8 @@ class _Counters:
     seeded_success: int = 0
     generations_sum: int = 0
     stopped_at: int | None = None  # training.stop = threshold-converged: new targets tried when it stopped
+    failing: int = 0  # failed samples in a row (training.grow)
+    grown: int = 0  # times the hidden layers grew (training.grow)
 
 
 @dataclass
@@ -410,9 +415,14 @@ class TrainingProcess:
         info.update(result=res, generations=generations, evaluations=evaluations)
         return info
 
+    def _network_spec(self):
+        """The network spec of the current networks: the config's, with the hidden sizes they have grown to."""
+        spec = self.cfg.network
+        return spec if tuple(spec.hidden) == self.state.hidden else spec.model_copy(update={"hidden": self.state.hidden})
+
     def _train(self) -> nn.TrainReport:
         train = self.train_fn or nn.train
-        report = train(self.state, self.set_inputs, self.set_commands, self.set_commands, self.cfg.network)
+        report = train(self.state, self.set_inputs, self.set_commands, self.set_commands, self._network_spec())
         self.counters.epochs_total += int(np.sum(report.epochs))
         return report
 
@@ -476,6 +486,8 @@ class TrainingProcess:
         c = self.counters
         c.processed += 1
         c.generations_sum += info["generations"]
+        if cfg.training.grow != "off":
+            self._maybe_grow(record)
         if info["seeded"]:
             c.seeded_count += 1
             c.seeded_success += int(bool(info["seed_met_f_min"]))
@@ -493,6 +505,17 @@ class TrainingProcess:
                 c.stopped_at = c.new_tried
                 record["stopped"] = True
         return record
+
+    def _maybe_grow(self, record: dict[str, Any]) -> None:
+        """training.grow = failures: after grow_after failed samples in a row, one more neuron in each hidden layer
+        (``NetworkState.grown``, drawn from the ``init`` stream, which nothing else reads after the start)."""
+        c, training = self.counters, self.cfg.training
+        c.failing = 0 if record["outcome"] == "accepted" else c.failing + 1
+        if c.failing >= training.grow_after and max(self.state.hidden) < training.grow_max:
+            self.state = self.state.grown(self.streams["init"], self.cfg.network.init_range)
+            c.grown += 1
+            c.failing = 0
+            record["grown_to"] = list(self.state.hidden)
 
     # ---------------------------------------------------------------- the end
 
@@ -525,6 +548,9 @@ class TrainingProcess:
             metrics["threshold_final"] = float(self.threshold)
         if self.cfg.training.stop != "fixed":  # the faithful runs' metrics stay exactly what they were
             metrics["stopped_early"] = float(c.stopped_at is not None)
+        if self.cfg.training.grow != "off":
+            metrics["grown"] = c.grown
+            metrics["hidden_final"] = self.state.hidden[0]
         # the diagnostics come from the records alone (diagnostics.py, which the report also uses on stored
         # results); where they restate a counter above, both are the same ratio of the same integers
         metrics.update({k: v for k, v in diagnostics.items() if k not in metrics})
@@ -554,6 +580,7 @@ class TrainingProcess:
             "format": CHECKPOINT_FORMAT,
             "digest": _config_digest(self.cfg, self.seeded),
             "seeded": self.seeded,
+            "hidden": list(self.state.hidden),
             "threshold": self.threshold,
             "threshold_initial": self.threshold_initial,
             "queue": self.queue,
@@ -587,7 +614,10 @@ class TrainingProcess:
             raise ValueError(f"not a training checkpoint (format {header.get('format')!r})")
         if header["digest"] != _config_digest(cfg, seeded):
             raise ValueError("the checkpoint was written by a run of a different config or loop")
-        state = NetworkState.zeros(cfg.robot.joints, cfg.network)
+        spec = cfg.network
+        if "hidden" in header and tuple(header["hidden"]) != tuple(spec.hidden):   # grown (training.grow)
+            spec = spec.model_copy(update={"hidden": tuple(header["hidden"])})
+        state = NetworkState.zeros(cfg.robot.joints, spec)
         state.params[:] = arrays["params"]
         state.velocity[:] = arrays["velocity"]
         streams = {}

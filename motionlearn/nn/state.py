@@ -93,6 +93,32 @@ class NetworkState:
             pos += size
         return tuple(out)
 
+    def grown(self, rng: np.random.Generator, init_range: float) -> NetworkState:
+        """The same networks with one more neuron in each hidden layer, computing the same function.
+
+        Per joint, in layout order: the new first-layer neuron's incoming weights and bias, then the new
+        second-layer neuron's incoming weights (from every first-layer neuron, the new one last) and bias, are
+        drawn U(-init_range, init_range) in one ``rng.uniform`` call per joint, joint after joint; the weights
+        from the new first-layer neuron into the old second-layer neurons and from the new second-layer
+        neuron into the output are 0, so every output is unchanged (bit for bit: the sums only gain terms
+        0 * z). The momentum buffers grow with zeros. (MODEL.md section 7, "adapt the network configuration".)
+        """
+        h1, h2 = self.hidden
+        out = NetworkState(self.joints, (h1 + 1, h2 + 1), self.sigma, self.structure,
+                           np.zeros(int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))),
+                           np.zeros(int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))))
+        for k in range(self.joints):
+            n_in = int(self.in_features[k])
+            fresh = rng.uniform(-init_range, init_range, n_in + 1 + (h1 + 1) + 1)
+            for which in ("params", "velocity"):
+                W1, b1, W2, b2, W3, b3 = self.layers(k, which)
+                V1, c1, V2, c2, V3, c3 = out.layers(k, which)
+                V1[:h1], c1[:h1], V2[:h2, :h1], c2[:h2], V3[:, :h2], c3[:] = W1, b1, W2, b2, W3, b3
+                if which == "params":
+                    V1[h1], c1[h1] = fresh[:n_in], fresh[n_in]
+                    V2[h2], c2[h2] = fresh[n_in + 1 : n_in + 2 + h1], fresh[-1]
+        return out
+
     def check(self, spec: NetworkSpec) -> None:
         """The architecture in ``spec`` must be this state's (training options may differ)."""
         if (tuple(spec.hidden), spec.structure) != (self.hidden, self.structure):

@@ -1,5 +1,6 @@
-"""nn-adaptive (MODEL.md section 7, the source's future work): stop drawing training targets once the seeded
-loop's threshold has converged, against the fixed training-set size, on the same seeds.
+"""Adaptive training (MODEL.md section 7, the source's future work): nn-adaptive stops drawing training targets
+once the seeded loop's threshold has converged, against the fixed training-set size; nn-growing grows the
+hidden layers when samples keep failing, against the source's fixed sizes; both on the same seeds.
 
 Each DOF of nn-seeded (2 and 3; 4 is left to ``--set robot.joints=4``) is two cells: ``training.stop =
 fixed`` (exactly nn-seeded's cell) and ``threshold-converged`` (``training.stop_window`` 10 processed
@@ -16,13 +17,17 @@ from motionlearn.protocols.base import Protocol
 from motionlearn.protocols.nn import (
     HAEA_AS_ROBOTS,
     NN_TRAITS,
+    PLAIN_METRICS,
     ROBOT_CELLS,
+    check_fixed_stop,
     cost_seeded_training,
+    cost_training,
+    run_plain,
     run_seeded,
     training_figures,
 )
 
-__all__ = ["NN_ADAPTIVE", "ADAPTIVE_PROTOCOLS"]
+__all__ = ["NN_ADAPTIVE", "NN_GROWING", "ADAPTIVE_PROTOCOLS"]
 
 ADAPTIVE_METRICS = ("DT_m", "f_m", "TS_Total", "new_targets", "targets_tried", "epochs_total", "generations_mean",
                     "threshold_final", "stopped_early")
@@ -45,4 +50,27 @@ NN_ADAPTIVE = Protocol(
     source_study=False,
 )
 
-ADAPTIVE_PROTOCOLS = (NN_ADAPTIVE,)
+GROWING_METRICS = (*PLAIN_METRICS, "hidden_final", "grown", "epochs_total", "targets_tried")
+GROWING_START = [2, 2]
+
+NN_GROWING = Protocol(
+    name="nn-growing",
+    description="Section 7: dependent networks that start at hidden [2,2] and grow a neuron per layer after 3 failed "
+                "samples in a row (at most 16) against the source's fixed sizes, 2 and 3 DOF, same seeds.",
+    run=run_plain,
+    metrics=tuple(dict.fromkeys(GROWING_METRICS)),
+    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
+    cells=tuple(cell for robot in ROBOT_CELLS[:2] for cell in (
+        {**robot, "training.grow": "off"},
+        {**robot, "network.hidden": GROWING_START, "training.grow": "failures"})),
+    figures=training_figures("nn-growing", threshold=False),
+    ignores=("seeded", "targets.count", "controller_genes", "sequence"),
+    check=check_fixed_stop,
+    cost=cost_training,
+    family="nn",
+    traits=NN_TRAITS,
+    complete=complete_training(seeded=False, shown=tuple(dict.fromkeys(GROWING_METRICS))),
+    source_study=False,
+)
+
+ADAPTIVE_PROTOCOLS = (NN_ADAPTIVE, NN_GROWING)
