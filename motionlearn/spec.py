@@ -250,6 +250,13 @@ class NetworkSpec(Frozen):
     trainer: Literal["faithful", "torch-batch"] = Field(
         "faithful", description="'faithful': compiled online BP; 'torch-batch': full-batch torch option"
     )
+    learner: Literal["gaussian-mlp", "rbf"] = Field(
+        "gaussian-mlp", description="'gaussian-mlp': the source's networks (MODEL.md section 3); 'rbf' (section 7, "
+        "nn-learners): a radial-basis-function network per joint, fitted to the whole set each call")
+    rbf_width: PositiveFloat = Field(0.3, description="rbf: the basis functions' width s, in input units "
+                                     "(docs/spec.md says how it was chosen)")
+    rbf_ridge: float = Field(1e-3, ge=0, le=1, allow_inf_nan=False, description="rbf: the fit's ridge lambda, "
+                             "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails")
     precision: Literal["float64", "float32", "float64-fma", "float32-fma"] = Field(
         "float64",
         description="arithmetic of the faithful trainer: 'float64' is the reference rule; 'float32' (storage and "
@@ -341,6 +348,13 @@ class RunConfig(Frozen):
     seeded: SeededSpec = Field(default_factory=SeededSpec)
     sequence: SequenceSpec = Field(default_factory=SequenceSpec)
 
+    @model_validator(mode="after")
+    def _check_learner(self) -> RunConfig:
+        if self.network.learner == "rbf" and self.training.grow != "off":
+            raise ValueError("training.grow: the rbf learner has one basis function per sample and no hidden layers "
+                             "to grow; use training.grow = 'off' with network.learner = 'rbf'")
+        return self
+
 
 class ExperimentSpec(Frozen):
     """What a researcher submits: a protocol, overrides of its config, a sweep, runs and a seed."""
@@ -430,7 +444,7 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         path = ".".join(loc) or "config"
         msg = str(err["msg"]).removeprefix("Value error, ")
         head, sep, rest = msg.partition(": ")
-        if sep and head.startswith(f"{path}.") and " " not in head:  # a model check naming its field
+        if sep and (head.startswith(f"{path}.") or path == "config") and " " not in head:  # a check naming its field
             path, msg = head, rest
         raise SpecError(path, msg) from None
 

@@ -111,6 +111,7 @@ from motionlearn.arm import Arm
 from motionlearn.diagnostics import seeded_generations, training_diagnostics
 from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_commands, movement_max
 from motionlearn.nn import NetworkState
+from motionlearn.nn.rbf import RbfState, load_rbf_bytes, rbf_bytes, rbf_predict, rbf_train
 from motionlearn.haea import run_haea
 from motionlearn.results import RunResult
 from motionlearn.sensors import Sensors
@@ -136,6 +137,7 @@ LATER_FIELDS = {
     "controller.speed_scale": 1.0, "controller_genes": None, "sensors": None, "sequence": None,
     "training.stop": "fixed", "training.stop_window": None, "training.stop_tolerance": None,
     "training.grow": None, "training.grow_after": None, "training.grow_max": None,
+    "network.learner": None, "network.rbf_width": None, "network.rbf_ridge": None,
 }
 """Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
 field's default): a config that leaves them there digests as it did before they existed, so a run
@@ -210,7 +212,7 @@ def network_commands(state: NetworkState, arm: Arm, points: np.ndarray, inputs: 
     networks' inputs as perceived (noisy sensors), default the exact ones of ``points``."""
     if inputs is None:
         inputs = arm.network_inputs(np.asarray(points, dtype=np.float64).reshape(-1, 2))
-    normalized = nn.predict(state, inputs)
+    normalized = rbf_predict(state, inputs) if isinstance(state, RbfState) else nn.predict(state, inputs)
     return np.clip(normalized * arm.joint_limit, -arm.joint_limit, arm.joint_limit)
 
 
@@ -243,8 +245,11 @@ def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarra
 
 
 
-def weights_bytes(state: NetworkState) -> bytes:
-    """The torch state_dict bytes of the ``ArmNetworks`` holding ``state``'s weights."""
+def weights_bytes(state: NetworkState | RbfState) -> bytes:
+    """The torch state_dict bytes of the ``ArmNetworks`` holding ``state``'s weights (an rbf learner's: its
+    centres and weights as an ``.npz``, ``nn.rbf.rbf_bytes``)."""
+    if isinstance(state, RbfState):
+        return rbf_bytes(state)
     from motionlearn import networks  # start-up time: torch only when weights are written or read
 
     nets = networks.ArmNetworks.from_state(state)
@@ -252,7 +257,10 @@ def weights_bytes(state: NetworkState) -> bytes:
 
 
 def load_weights(data: bytes, cfg: RunConfig) -> NetworkState:
-    """A ``NetworkState`` (zero momentum) from the ``weights`` artifact of a run of ``cfg``."""
+    """A ``NetworkState`` (zero momentum) from the ``weights`` artifact of a run of ``cfg`` (an ``RbfState`` for
+    ``network.learner = rbf``)."""
+    if cfg.network.learner == "rbf":
+        return load_rbf_bytes(data, cfg.robot.joints, cfg.network)
     from motionlearn import networks  # start-up time, as above
 
     nets = networks.load_state_dict_bytes(data, cfg.robot.joints, cfg.network)
@@ -314,6 +322,8 @@ class TrainingProcess:
         children = rng.spawn(len(STREAMS))
         streams = dict(zip(STREAMS, children))
         state = NetworkState.init(streams["init"], cfg.robot.joints, cfg.network)
+        if cfg.network.learner == "rbf":   # drawn all the same, so that T_H is the MLP run's (common numbers)
+            state = RbfState.empty(cfg.robot.joints, cfg.network)
         threshold = None
         if seeded:
             lo, hi = cfg.seeded.threshold_init
@@ -421,6 +431,10 @@ class TrainingProcess:
         return spec if tuple(spec.hidden) == self.state.hidden else spec.model_copy(update={"hidden": self.state.hidden})
 
     def _train(self) -> nn.TrainReport:
+        if isinstance(self.state, RbfState):   # the other learner (nn.rbf): one fit of the whole set
+            report = rbf_train(self.state, self.set_inputs, self.set_commands, self.set_commands, self.cfg.network)
+            self.counters.epochs_total += int(np.sum(report.epochs))
+            return report
         train = self.train_fn or nn.train
         report = train(self.state, self.set_inputs, self.set_commands, self.set_commands, self._network_spec())
         self.counters.epochs_total += int(np.sum(report.epochs))
@@ -590,8 +604,8 @@ class TrainingProcess:
             "streams": {name: self.streams[name].bit_generator.state for name in STREAMS},
         }
         arrays = {
-            "params": self.state.params,
-            "velocity": self.state.velocity,
+            "params": getattr(self.state, "params", np.zeros(0)),   # an rbf learner is refitted from the set
+            "velocity": getattr(self.state, "velocity", np.zeros(0)),
             "new_targets": self.new_targets,
             "test_targets": self.test_targets,
             "set_xy": self.set_xy,
@@ -617,9 +631,14 @@ class TrainingProcess:
         spec = cfg.network
         if "hidden" in header and tuple(header["hidden"]) != tuple(spec.hidden):   # grown (training.grow)
             spec = spec.model_copy(update={"hidden": tuple(header["hidden"])})
-        state = NetworkState.zeros(cfg.robot.joints, spec)
-        state.params[:] = arrays["params"]
-        state.velocity[:] = arrays["velocity"]
+        if cfg.network.learner == "rbf":   # a function of the training set: fitted again, to the same numbers
+            state = RbfState.empty(cfg.robot.joints, cfg.network)
+            rbf_train(state, arrays["set_inputs"].reshape(-1, 2), arrays["set_commands"].reshape(-1, cfg.robot.joints),
+                      arrays["set_commands"].reshape(-1, cfg.robot.joints), cfg.network)
+        else:
+            state = NetworkState.zeros(cfg.robot.joints, spec)
+            state.params[:] = arrays["params"]
+            state.velocity[:] = arrays["velocity"]
         streams = {}
         for name in STREAMS:
             gen = np.random.Generator(np.random.PCG64(0))

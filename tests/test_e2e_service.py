@@ -40,6 +40,8 @@ CASES = {
                     "set": {**NN_SMALL, "training.size": 8, "training.stop_window": 2, "training.stop_tolerance": 0.5}},
     # growing hidden layers: its 2-DOF pair (the source's [6,6], and [2,2] growing after 1 failure)
     "nn-growing": {"protocol": "nn-growing", "runs": 2, "seed": 7, "set": {**NN_SMALL, "training.grow_after": 1}},
+    # another learner: its 2-DOF pair (the Gaussian MLP, the rbf network)
+    "nn-learners": {"protocol": "nn-learners", "runs": 2, "seed": 7, "set": NN_SMALL},
     # noisy sensors: its 2-DOF cells (exact, low, high noise)
     "nn-noisy": {"protocol": "nn-noisy", "runs": 2, "seed": 7, "set": NN_SMALL},
     # the controller's gain and speed scale as HAEA genes: its 12 cells, 3 targets each

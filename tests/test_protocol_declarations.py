@@ -28,7 +28,7 @@ PLUGIN = "tests.worker_protocols"
 SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 """MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
-BEYOND = ("nn-adaptive", "nn-growing", "nn-noisy", "haea-controller", "level2-sequence")
+BEYOND = ("nn-adaptive", "nn-growing", "nn-noisy", "nn-learners", "haea-controller", "level2-sequence")
 """MODEL.md section 7: built in, not part of the source's study."""
 BUILT_IN = SOURCE_STUDY + BEYOND
 RUN_HOURS = 0.01
@@ -72,7 +72,8 @@ def test_the_report_families_come_from_the_declarations():
     """The assumptions table's 'affects' lists, as report.py hard-coded them before the declarations."""
     level0 = ("step-response", "pareto-front")
     haea = ("haea-convergence", "haea-grid", "haea-robots", "haea-controller")
-    nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive", "nn-growing", "nn-noisy")
+    nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive", "nn-growing", "nn-noisy",
+          "nn-learners")
     seeded = ("nn-seeded", "nn-adaptive", "nn-noisy")   # the seeded loop with a stopping rule, with noisy sensors
     level2 = ("level2-sequence",)   # searches, but draws no target: its waypoints are a shape or a list
     every, searching = (*level0, *haea, *nn, *level2), (*haea, *nn, *level2)
@@ -82,7 +83,7 @@ def test_the_report_families_come_from_the_declarations():
         "Vision distance V_m": ("pareto-front", *searching),  # issue 11: the two readings as fields
         "A motor's angle in T_mmax": ("pareto-front", *searching),
         "Initial weights": nn, "Plain back-propagation": nn,
-        "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", "nn-growing", *seeded),
+        "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", "nn-growing", "nn-learners", *seeded),
         "Seeding HAEA from the networks": seeded, "Threshold step beta": seeded,
         "Fixed targets shared by every run": ("pareto-front", *haea),
         "Common random numbers across cells": ("haea-grid", "haea-robots", *nn, "haea-controller", *level2),

@@ -20,6 +20,7 @@ from motionlearn.protocols.adaptive import ADAPTIVE_PROTOCOLS
 from motionlearn.protocols.base import Protocol
 from motionlearn.protocols.controller import CONTROLLER_PROTOCOLS
 from motionlearn.protocols.haea import HAEA_PROTOCOLS
+from motionlearn.protocols.learners import LEARNER_PROTOCOLS
 from motionlearn.protocols.level0 import LEVEL0_PROTOCOLS
 from motionlearn.protocols.nn import NN_PROTOCOLS
 from motionlearn.protocols.noisy import NOISY_PROTOCOLS
@@ -86,5 +87,5 @@ def get_protocol(name: str) -> Protocol:
 
 
 for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *NOISY_PROTOCOLS,
-                  *CONTROLLER_PROTOCOLS, *SEQUENCE_PROTOCOLS):
+                  *LEARNER_PROTOCOLS, *CONTROLLER_PROTOCOLS, *SEQUENCE_PROTOCOLS):
     register(_protocol)
