@@ -34,6 +34,7 @@ UNIT_WORDS = {
     "targets": "targets",
     "epochs": "training epochs",
     "points": "grid points",
+    "neurons": "neurons of a hidden layer",
     "": "no unit",
 }
 
@@ -113,6 +114,9 @@ _ENTRIES = (
     _m("epochs_total", "training epochs", "epochs of back-propagation over all train calls and joints", "epochs", "lower"),
     _m("threshold_initial", "initial threshold", "the nearby threshold T_H before the first target", "mu"),
     _m("threshold_final", "final threshold", "the nearby threshold T_H after the last target", "mu"),
+    _m("hidden_final", "hidden layer size at the end", "neurons of the first hidden layer after the last target "
+       "(training.grow: the second grew with it)", "neurons"),
+    _m("grown", "times the layers grew", "times the hidden layers grew by a neuron (training.grow)", ""),
     _m("stopped_early", "stopped early", "1 if the run stopped drawing new targets because T_H had converged "
        "(training.stop = threshold-converged), else 0; its mean is the share of such runs"),
 )
