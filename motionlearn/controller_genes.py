@@ -51,7 +51,7 @@ SETTLE_BAND = 0.02
 """The proof's settling band: 2 % of the command (the step-response protocol's band)."""
 OSCILLATION_TOLERANCE = 1e-3
 """The proof's oscillation bound: peak-to-peak over the horizon's last quarter, as a share of the command."""
-PROOF_LIMIT = 2**16
+PROOF_LIMIT = 2**13
 """At most this many (gain, speed, command) combinations per plant in one proof (a larger grid is refused)."""
 
 _TABLE_CACHE: dict[tuple, "GeneResponseTable"] = {}

@@ -31,6 +31,7 @@ __all__ = [
     "from_arrays",
     "to_state",
     "state_dict_bytes",
+    "hidden_of",
     "load_state_dict_bytes",
 ]
 
@@ -163,13 +164,18 @@ def state_dict_bytes(nets: ArmNetworks) -> bytes:
     return buffer.getvalue()
 
 
+def hidden_of(data: bytes) -> tuple[int, int] | None:
+    """The hidden sizes (h1, h2) the ``state_dict_bytes`` hold, or None without a joint (grown networks,
+    ``training.grow``, are loaded with their own sizes; every other load checks the config's)."""
+    state_dict = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
+    second = [v for k, v in state_dict.items() if k.endswith("hidden2.weight")]
+    return (int(second[0].shape[1]), int(second[0].shape[0])) if second else None
+
+
 def load_state_dict_bytes(data: bytes, joints: int, spec: NetworkSpec) -> ArmNetworks:
     """Rebuild ArmNetworks from ``state_dict_bytes`` output (weights_only: no code runs on load)."""
     state_dict = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
     dtype = next(iter(state_dict.values())).dtype if state_dict else torch.float64
-    first = [v for k, v in state_dict.items() if k.endswith("hidden2.weight")]
-    if first and tuple(first[0].shape) != tuple(spec.hidden)[::-1]:   # grown networks (training.grow): their sizes
-        spec = spec.model_copy(update={"hidden": (int(first[0].shape[1]), int(first[0].shape[0]))})
     nets = ArmNetworks(joints, spec, dtype=dtype)
     nets.load_state_dict(state_dict)  # strict: a wrong architecture is an error
     return nets

@@ -263,9 +263,11 @@ def load_weights(data: bytes, cfg: RunConfig) -> NetworkState:
         return load_rbf_bytes(data, cfg.robot.joints, cfg.network)
     from motionlearn import networks  # start-up time, as above
 
-    nets = networks.load_state_dict_bytes(data, cfg.robot.joints, cfg.network)
-    spec = cfg.network if tuple(nets.hidden) == tuple(cfg.network.hidden) else cfg.network.model_copy(
-        update={"hidden": tuple(nets.hidden)})   # grown networks (training.grow)
+    spec = cfg.network
+    if cfg.training.grow != "off":   # grown networks: their own sizes (strict everywhere else)
+        grown = networks.hidden_of(data)
+        spec = spec if grown is None else spec.model_copy(update={"hidden": grown})
+    nets = networks.load_state_dict_bytes(data, cfg.robot.joints, spec)
     state = NetworkState.zeros(cfg.robot.joints, spec)
     state.params[:] = networks.to_arrays(nets)
     return state
