@@ -123,8 +123,10 @@ def execute_run(
     save_checkpoint: Callable[[bytes], None] | None = None,
     cells: list[Cell] | None = None,
     train_fn: Callable[..., Any] | None = None,
+    problem_wrapper: Callable[[Any, Any], Any] | None = None,
 ) -> RunResult:
-    """Run one repetition of one cell. Pure computation: no database, no network."""
+    """Run one repetition of one cell. Pure computation: no database, no network (``problem_wrapper``:
+    ``RunContext.problem_wrapper``, the same numbers)."""
     protocol = get_protocol(spec.protocol)
     cells = cells if cells is not None else plan(spec)
     cell = cells[cell_index]
@@ -138,6 +140,7 @@ def execute_run(
         checkpoint=checkpoint,
         save_checkpoint=save_checkpoint,
         train_fn=train_fn,
+        problem_wrapper=problem_wrapper,
     )
     return protocol.run(ctx)
 

@@ -100,15 +100,16 @@ class Movement:
 
 
 def execute_sequence(cfg: RunConfig, points: np.ndarray, rng: np.random.Generator,
-                     start_deg: np.ndarray | None = None) -> list[Movement]:
+                     start_deg: np.ndarray | None = None, wrap=None) -> list[Movement]:
     """The waypoints in order, each by one HAEA search from the pose the previous movement reached (home first,
     or ``start_deg``), drawing from ``rng`` in order: a one-waypoint sequence from home is one haea-robots
-    search (a test)."""
+    search (a test). ``wrap``: ``RunContext.problem`` (the same numbers)."""
     pose = None if start_deg is None else np.asarray(start_deg, dtype=np.float64)
     limit = cfg.robot.joint_limit
     moves = []
     for target in np.asarray(points, dtype=np.float64).reshape(-1, 2):
         problem = ReachProblem(cfg, target, start_deg=pose)
+        problem = problem if wrap is None else wrap(problem)
         result = run_haea(problem, cfg.haea, rng)
         d = problem.details(result.best_genome[None, :])
         commands, achieved = np.asarray(d["commands"])[0], np.asarray(d["achieved"])[0]

@@ -42,6 +42,9 @@ class Settings(BaseSettings):
     batch_runs: int = Field(1, ge=0, description="runs of one cell a Ray task trains together (motionlearn.batched: "
                                                  "the same results, fuller SIMD lanes); 1: a task per run; "
                                                  "0: ceil(runs / cluster CPUs)")
+    population_actors: int = Field(0, ge=0, le=256, description="Ray actors a run's HAEA population is evaluated on "
+                                   "when that is faster (services/worker/actor_pool.py: the simulate evaluator); "
+                                   "0 or 1: in the run's own process. The same numbers either way")
 
     # protective limits of one submitted experiment (services/limits.py; 0 switches a check off, but the body's)
     max_body_bytes: int = Field(1 << 20, gt=0, description="request body size (413 above)")

@@ -415,3 +415,39 @@ def test_actor_pool_problem_gives_the_same_haea_search(ray_cluster):
     assert a.best_fitness == b.best_fitness and a.generations == b.generations
     assert a.history == b.history
     assert np.array_equal(a.population, b.population) and np.array_equal(a.fitness, b.fitness)
+
+
+def test_a_run_task_splits_costly_populations_over_actors_with_the_same_numbers(ray_cluster):
+    """population_actors = 2: haea-robots with the simulate evaluator searches on two actors (worth it by the
+    break-even rule), the table evaluator and noisy measurements stay in the run's process; every number is
+    the local run's."""
+    import numpy as np
+
+    from motionlearn.experiment import execute_run
+    from motionlearn.fitness import ReachProblem
+    from motionlearn.spec import ExperimentSpec, apply_overrides, RunConfig
+    from services.worker.actor_pool import PooledProblem, population_wrapper, worth_splitting
+    from services.worker.ray_runner import execute_task
+
+    simulate = apply_overrides(RunConfig(), {"haea.evaluation": "simulate", "haea.population": 200})
+    target = np.array([90.0, 40.0])
+    assert worth_splitting(ReachProblem(simulate, target), simulate, 2)
+    assert not worth_splitting(ReachProblem(RunConfig(), target), RunConfig(), 2)     # microseconds a generation
+    small = apply_overrides(RunConfig(), {"haea.evaluation": "simulate"})             # P 12: the round trip dominates
+    assert not worth_splitting(ReachProblem(small, target), small, 2)
+    noisy = ReachProblem(simulate, target, measure=lambda d: d)
+    assert not worth_splitting(noisy, simulate, 2) and not worth_splitting(ReachProblem(simulate, target), simulate, 1)
+    wrap, close = population_wrapper(2)
+    try:
+        assert isinstance(wrap(ReachProblem(simulate, target), simulate), PooledProblem)
+        assert isinstance(wrap(ReachProblem(RunConfig(), target), RunConfig()), ReachProblem)
+    finally:
+        close()
+
+    spec = ExperimentSpec(protocol="haea-robots", runs=1, seed=4,
+                          set={"haea.evaluation": "simulate", "haea.population": 200, "targets.count": 2,
+                               "haea.generations": 5})
+    status, result, _ = execute_task(spec, 0, 0, None, None, ("r", 1), population_actors=2)
+    assert status == "ok", result
+    local = execute_run(spec, 0, 0)
+    assert result.metrics == local.metrics and result.records == local.records and result.groups == local.groups

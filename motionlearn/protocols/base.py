@@ -42,6 +42,13 @@ class RunContext:
     save_checkpoint: Callable[[bytes], None] | None = None
     train_fn: Callable[..., Any] | None = None
     """Replaces ``nn.train`` for this run (same results; ``batched`` shares one engine)."""
+    problem_wrapper: Callable[[Any, RunConfig], Any] | None = None
+    """wrapper(problem, config) -> the HAEA problem to search (the same numbers; the service's worker splits a
+    costly population's evaluation over Ray actors, ``services/worker/actor_pool.py``); None: as built."""
+
+    def problem(self, problem: Any) -> Any:
+        """The HAEA problem this run searches: ``problem`` itself, or as ``problem_wrapper`` wraps it."""
+        return problem if self.problem_wrapper is None else self.problem_wrapper(problem, self.config)
 
     def rng(self) -> np.random.Generator:
         return np.random.Generator(np.random.PCG64(run_seed_sequence(self.experiment_seed, self.run_index)))

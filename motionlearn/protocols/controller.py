@@ -45,9 +45,12 @@ VARIANTS = (
 """fixed, gain, gain+speed, gain+speed with the time term (module doc)."""
 
 
-def solve(cfg: RunConfig, target: np.ndarray, rng: np.random.Generator) -> tuple[dict[str, float], dict, list]:
-    """One search: its metrics, its answer (a ``records.best`` row) and its best-fitness history."""
+def solve(cfg: RunConfig, target: np.ndarray, rng: np.random.Generator,
+          wrap=None) -> tuple[dict[str, float], dict, list]:
+    """One search: its metrics, its answer (a ``records.best`` row) and its best-fitness history (``wrap``:
+    ``RunContext.problem``)."""
     problem = GeneReachProblem(cfg, target)
+    problem = problem if wrap is None else wrap(problem)
     result = run_haea(problem, cfg.haea, rng)
     d = problem.details(result.best_genome[None, :])
     first = {k: np.asarray(v)[0] for k, v in d.items()}
@@ -74,7 +77,7 @@ def run_controller(ctx: RunContext) -> RunResult:
     targets = fixed_targets(ctx)
     groups, histories, answers = [], {}, []
     for i, target in enumerate(targets):
-        metrics, answer, best = solve(ctx.config, target, rng)
+        metrics, answer, best = solve(ctx.config, target, rng, ctx.problem)
         answers.append({"target": i, **answer})
         groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)},
                        "metrics": metrics})

@@ -28,7 +28,7 @@ the answers by ``diagnostics.complete_search`` when the grid is within ``diagnos
 
 def solve_target(ctx: RunContext, target: np.ndarray, rng: np.random.Generator) -> tuple[HaeaResult, dict[str, float], dict]:
     """One HAEA search for one target: the result, its table metrics, and its answer as a record row."""
-    problem = ReachProblem(ctx.config, target)
+    problem = ctx.problem(ReachProblem(ctx.config, target))
     result = run_haea(problem, ctx.config.haea, rng)
     details = problem.details(result.best_genome[None, :])
     metrics = {

@@ -37,7 +37,7 @@ def run_sequence(ctx: RunContext) -> RunResult:
     rng = ctx.rng()
     for i in range(len(points)):   # one movement at a time, so that progress is per waypoint
         start = None if not moves else moves[-1].achieved_deg
-        moves.extend(execute_sequence(ctx.config, points[i:i + 1], rng, start_deg=start))
+        moves.extend(execute_sequence(ctx.config, points[i:i + 1], rng, start_deg=start, wrap=ctx.problem))
         step(i + 1)
     groups = [{"key": {"waypoint": i, "x": round(float(m.target[0]), 3), "y": round(float(m.target[1]), 3)},
                "metrics": {k: float(getattr(m, k)) for k in WAYPOINT_METRICS}} for i, m in enumerate(moves)]

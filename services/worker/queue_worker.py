@@ -114,6 +114,7 @@ class QueueWorker:
         self.extra_protocols = tuple(extra_protocols)
         load_plugins(self.extra_protocols)  # the driver parses specs of these protocols too
         self.batch_runs = int(getattr(settings, "batch_runs", 1))
+        self.population_actors = int(getattr(settings, "population_actors", 0))
         if self.batch_runs < 0:
             raise ValueError(f"batch_runs must be 0 (auto) or a positive number of runs, got {self.batch_runs}")
         self._tasks: dict[Any, list[_InFlight]] = {}       # ObjectRef -> the runs of that task still held
@@ -293,7 +294,7 @@ class QueueWorker:
         if len(claims) == 1:
             ref = ray_runner.run_task.remote(
                 head.spec, head.cell_index, head.run_index, head.checkpoint,
-                self._board_ref, keys[0], self.extra_protocols,
+                self._board_ref, keys[0], self.extra_protocols, population_actors=self.population_actors,
             )
         else:
             ref = ray_runner.batch_task.remote(

@@ -33,6 +33,7 @@ from typing import Any
 import ray
 
 from services.worker import ray_env
+from services.worker.actor_pool import population_wrapper
 from motionlearn.experiment import execute_run, plan
 from motionlearn.plugins import PLUGINS_ENV, load_plugins
 
@@ -236,10 +237,13 @@ def execute_task(
     key: tuple[str, int],
     extra_modules: tuple[str, ...] = (),
     progress_interval: float = PROGRESS_INTERVAL,
+    population_actors: int = 0,
 ) -> tuple[str, Any, float]:
-    """The body of ``run_task``: ``("ok", RunResult, wall_seconds)`` or ``("error", text, wall_seconds)``."""
+    """The body of ``run_task``: ``("ok", RunResult, wall_seconds)`` or ``("error", text, wall_seconds)``.
+    ``population_actors`` >= 2: HAEA searches worth it evaluate on that many actors (``actor_pool``)."""
     t0 = time.perf_counter()
     reporter = _Reporter(board, key, progress_interval) if board is not None else None
+    wrapper, close_pool = population_wrapper(population_actors)
     try:
         load_plugins(extra_modules or None)  # this Ray worker process registers the plug-ins too (None: env)
         cells = _cells(spec)
@@ -252,11 +256,13 @@ def execute_task(
             checkpoint=checkpoint,
             save_checkpoint=reporter.save_checkpoint if reporter is not None else None,
             cells=cells,
+            problem_wrapper=wrapper,
         )
         return "ok", result, time.perf_counter() - t0
     except Exception as exc:
         return "error", error_text(exc), time.perf_counter() - t0
     finally:
+        close_pool()
         if reporter is not None:
             reporter.close()
 
