@@ -10,7 +10,7 @@ When it pays (``worth_splitting``): a generation's evaluation costs, in-process,
 says (table lookups: microseconds; ``haea.evaluation = "simulate"``: the batched simulator over 2P genomes,
 milliseconds), and split, ``ACTOR_ROUND_TRIP`` plus that share per actor. The pool is used when the split
 is faster and the cluster has an idle CPU (``idle_cpus``): with the measured round trip that is the simulate
-evaluator from about P = 100 (3 DOF), never the table (``bench/population.py`` measured the round trip and
+evaluator from about P = 75 (3 DOF), never the table (``bench/population.py`` measured the round trip and
 the evaluations/s; on 2 cores that a study keeps busy the pool was never faster). A problem that draws random
 numbers as it evaluates (noisy sensors' ``measure``) is never split: its draws must stay in order.
 
