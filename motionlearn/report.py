@@ -453,10 +453,20 @@ def _assumptions_section(entries: list[ExperimentEntry], overrides: dict[str, An
     return out
 
 
+def report_title(names: list[str]) -> str:
+    """The source study's own protocols (MODEL.md section 5), its future work (section 7), or both."""
+    source = [PROTOCOLS[n].source_study for n in names if n in PROTOCOLS]
+    if source and not any(source):
+        return "Beyond the source: its future work as protocols (MODEL.md section 7)"
+    if source and not all(source):
+        return "The source study (MODEL.md section 5) and protocols beyond it (section 7)"
+    return "Reproduction of the source study (MODEL.md section 5)"
+
+
 def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str, Any]) -> str:
     overrides = meta.get("set") or {}
     lines = [
-        "# Reproduction of the source study (MODEL.md section 5)",
+        f"# {report_title([e.protocol for e in entries])}",
         "",
         f"Generated {meta.get('generated_at', '-')} by `{meta.get('command', 'motionlearn reproduce')}`.",
         "",

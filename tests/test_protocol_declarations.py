@@ -153,3 +153,9 @@ def test_a_protocol_without_a_cost_model_is_refused_before_any_work(plugin_api):
     load_plugins([PLUGIN])
     spec = ExperimentSpec(protocol="_test-uncosted", runs=1)
     assert execute_run(spec, 0, 0, cells=plan(spec)).metrics["gain"] == pytest.approx(0.175)
+
+
+def test_a_reports_title_says_which_study_it_holds():
+    assert report.report_title(["haea-robots", "nn-seeded"]) == "Reproduction of the source study (MODEL.md section 5)"
+    assert report.report_title(["haea-controller", "level2-sequence"]).startswith("Beyond the source")
+    assert "and protocols beyond it" in report.report_title(["haea-robots", "nn-noisy"])
