@@ -206,6 +206,18 @@ def wait_done(served, experiment_id: str, timeout: float = 90) -> dict:
         assert time.monotonic() < deadline, info
 
 
+def submit_and_wait(served, spec: dict, before=None) -> str:
+    """Submit over HTTP, call ``before(id)`` (e.g. open its page), wait until it succeeded; its id."""
+    res = served.http.post("/experiments", json=spec)
+    assert res.status_code == 202, res.text
+    experiment_id = res.json()["id"]
+    if before is not None:
+        before(experiment_id)
+    info = wait_done(served, experiment_id, timeout=120)
+    assert info["status"] == "succeeded", served.http.get(f"/experiments/{experiment_id}/runs").text
+    return experiment_id
+
+
 @needs_chromium
 def test_submit_follow_results_and_arm_window(served, page):
     started = time.monotonic()
@@ -345,12 +357,7 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
         pytest.skip("nn protocols are not registered")
     spec = {"protocol": "nn-seeded", "runs": 1, "seed": 1, "name": "tiny nn-seeded",
             "set": {"robot.joints": 2, "training.size": 3, "network.max_iterations": 50, "training.test_targets": 5}}
-    res = served.http.post("/experiments", json=spec)
-    assert res.status_code == 202, res.text
-    experiment_id = res.json()["id"]
-    page.goto(f"{served.url}/#/experiments/{experiment_id}")
-    info = wait_done(served, experiment_id, timeout=120)
-    assert info["status"] == "succeeded", served.http.get(f"/experiments/{experiment_id}/runs").text
+    experiment_id = submit_and_wait(served, spec, before=lambda eid: page.goto(f"{served.url}/#/experiments/{eid}"))
     page.wait_for_selector(".status-line .badge-succeeded", timeout=30_000)
     for figure in ("#fig-threshold", "#fig-distance", "#fig-ts-size"):
         page.wait_for_selector(figure)
@@ -383,11 +390,7 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
 def test_a_level2_run_plays_its_path_from_pose_to_pose(served, page):
     spec = {"protocol": "level2-sequence", "runs": 1, "seed": 2, "name": "tiny path",
             "set": {"sequence.waypoints": 3}}
-    res = served.http.post("/experiments", json=spec)
-    assert res.status_code == 202, res.text
-    experiment_id = res.json()["id"]
-    info = wait_done(served, experiment_id, timeout=120)
-    assert info["status"] == "succeeded", served.http.get(f"/experiments/{experiment_id}/runs").text
+    experiment_id = submit_and_wait(served, spec)
     run = served.http.get(f"/experiments/{experiment_id}/runs").json()["items"][0]
     rows = served.http.get(f"/runs/{run['id']}").json()["records"]["path"]
     page.goto(f"{served.url}/#/runs/{run['id']}/arm")

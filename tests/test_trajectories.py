@@ -38,6 +38,18 @@ def _complete(store, result_for) -> list[str]:
     return done
 
 
+def _complete_for_real(store, spec) -> tuple[list[str], dict]:
+    """Create the experiment and complete its runs with the protocol's own results: (run ids, results by id)."""
+    store.create_experiment(spec, len(plan(spec)))
+    results = {}
+
+    def real_result(claim):
+        results[claim.run_id] = execute_run(spec, claim.cell_index, claim.run_index)
+        return results[claim.run_id]
+
+    return _complete(store, real_result), results
+
+
 @pytest.fixture(scope="module")
 def env(tmp_path_factory, migrated_db, live_server):
     """The app on a store holding a finished haea-grid experiment and a finished nn-independent run."""
@@ -64,25 +76,10 @@ def env(tmp_path_factory, migrated_db, live_server):
 
     # a real HAEA run (the protocol's own result, with its records.best answers)
     solved_spec = ExperimentSpec.model_validate(SOLVED_SPEC)
-    store.create_experiment(solved_spec, len(plan(solved_spec)))
-    solved = {}
-
-    def real_result(claim):
-        solved[claim.run_id] = execute_run(solved_spec, claim.cell_index, claim.run_index)
-        return solved[claim.run_id]
-
-    solved_runs = _complete(store, real_result)
-
+    solved_runs, solved = _complete_for_real(store, solved_spec)
     # a real level2-sequence run: its records.path movements start where the last one ended
     path_spec = ExperimentSpec.model_validate(PATH_SPEC)
-    store.create_experiment(path_spec, len(plan(path_spec)))
-    paths = {}
-
-    def path_result(claim):
-        paths[claim.run_id] = execute_run(path_spec, claim.cell_index, claim.run_index)
-        return paths[claim.run_id]
-
-    path_runs = _complete(store, path_result)
+    path_runs, paths = _complete_for_real(store, path_spec)
 
     with live_server(settings, store) as server:
         yield {

@@ -32,7 +32,8 @@ import numpy as np
 
 from motionlearn.nn.jobs import aligned, job_inputs, pack_joints, unpack_joint
 from motionlearn.nn.kernels import kernel, kernel_path, precision_of
-from motionlearn.nn.state import NetworkState, TrainReport, as_matrix, joint_size, new_report, upstream_work
+from motionlearn.nn.state import (NetworkState, TrainReport, as_matrix, joint_size, new_report, prediction_arrays,
+                                  upstream_work)
 from motionlearn.spec import NetworkSpec
 
 _NO_OUTPUTS = np.zeros((0, 0))
@@ -123,12 +124,7 @@ def _train_lanes(state, inputs, U, targets, spec, args, dtype, fused, W, flush) 
 
 def predict(state: NetworkState, inputs, upstream=None) -> np.ndarray:
     """Normalized commands [n, joints]; dependent: chained unless ``upstream`` commands are given."""
-    inputs = np.ascontiguousarray(inputs, dtype=np.float64)
-    n = inputs.shape[0]
-    inputs = as_matrix(inputs, n, 2, "inputs")
-    chain = state.structure == "dependent" and upstream is None
-    U = np.zeros((n, state.joints)) if upstream is None else as_matrix(upstream, n, state.joints, "upstream")
-    outputs = np.zeros((n, state.joints))
+    inputs, U, chain, outputs = prediction_arrays(state, inputs, upstream)
     report = new_report(state.joints)
     kernel("passes", 1, np.float64, False, state.hidden, False)(
         state.params, state.velocity, state.offsets, state.in_features, state.hidden[0], state.hidden[1], inputs,

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motionlearn.nn.state import TrainReport, as_matrix, joint_inputs, joint_x, new_report
+from motionlearn.nn.state import TrainReport, as_matrix, joint_inputs, joint_x, new_report, prediction_arrays
 from motionlearn.spec import NetworkSpec
 
 __all__ = ["RbfState", "rbf_predict", "rbf_train", "rbf_bytes", "load_rbf_bytes"]
@@ -95,12 +95,7 @@ def rbf_train(state: RbfState, inputs, upstream, targets, spec: NetworkSpec) -> 
 
 def rbf_predict(state: RbfState, inputs, upstream=None) -> np.ndarray:
     """Normalized commands [n, joints]; dependent: chained unless ``upstream`` is given (``nn.predict``'s)."""
-    inputs = np.ascontiguousarray(inputs, dtype=np.float64)
-    n = inputs.shape[0]
-    inputs = as_matrix(inputs, n, 2, "inputs")
-    chain = state.structure == "dependent" and upstream is None
-    U = np.zeros((n, state.joints)) if upstream is None else as_matrix(upstream, n, state.joints, "upstream")
-    out = np.zeros((n, state.joints))
+    inputs, U, chain, out = prediction_arrays(state, inputs, upstream)
     for k in range(state.joints):
         X = joint_x(inputs, out if chain else U, int(state.in_features[k]))
         out[:, k] = _basis(X, state.centres[k], state.width) @ state.weights[k] if len(state.weights[k]) else 0.0

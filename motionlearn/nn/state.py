@@ -155,6 +155,17 @@ def as_matrix(a, n: int, cols: int, name: str) -> np.ndarray:
     return a
 
 
+def prediction_arrays(state, inputs, upstream) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
+    """A prediction's (inputs [n, 2], upstream commands [n, joints], whether the dependent structure chains,
+    outputs [n, joints] zeroed): chained unless ``upstream`` is given (``predict`` of every learner)."""
+    inputs = np.ascontiguousarray(inputs, dtype=np.float64)
+    n = inputs.shape[0]
+    inputs = as_matrix(inputs, n, 2, "inputs")
+    chain = state.structure == "dependent" and upstream is None
+    U = np.zeros((n, state.joints)) if upstream is None else as_matrix(upstream, n, state.joints, "upstream")
+    return inputs, U, chain, np.zeros((n, state.joints))
+
+
 def upstream_work(state: NetworkState, n: int, upstream, chain: bool) -> np.ndarray:
     """A private copy of the upstream commands (the kernel writes it when chaining)."""
     if state.structure != "dependent" or chain or upstream is None:
