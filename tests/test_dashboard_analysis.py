@@ -400,6 +400,9 @@ def test_the_form_shows_what_the_protocol_reads_and_the_plant_in_words(served, p
     page.wait_for_selector("details.group[data-path='seeded']")
     assert page.locator("details.group[data-path='network']").count() == 1
     assert page.locator(".field[data-path='targets.count']").count() == 0   # nn-seeded ignores targets.count
+    page.select_option("#protocol", "haea-controller")       # section 7's groups show where they are read
+    page.wait_for_selector("details.group[data-path='controller_genes']")
+    assert page.locator("details.group[data-path='sequence']").count() == 0
     assert not page.evaluate(UNLABELED)
     no_console_errors(page)
 

@@ -7,10 +7,13 @@ import { api } from "../api.js";
 import { clear, flash, h, num, sameValue, saveFile, short, uniqueId } from "../dom.js";
 import { estimator } from "./estimate.js";
 
-const GROUP_ORDER = ["robot", "controller", "sim", "sensors", "targets", "fitness", "haea", "network", "training", "seeded"];
+const GROUP_ORDER = ["robot", "controller", "controller_genes", "sim", "sensors", "targets", "sequence", "fitness", "haea",
+  "network", "training", "seeded"];
 const GROUP_TITLES = {
   robot: "Robot (arm and motors)",
   controller: "Fuzzy controller",
+  controller_genes: "Controller as HAEA genes (haea-controller)",
+  sequence: "Level 2 path (level2-sequence)",
   sim: "Simulation",
   sensors: "Sensors",
   targets: "Targets",
@@ -269,7 +272,9 @@ export async function mount(root, { query }) {
     const axes = new Set(protocol.axes);
     const touched = new Set([...Object.keys(protocol.defaults), ...protocol.axes].map((p) => p.split(".")[0]));
     const unread = [];
-    for (const group of GROUP_ORDER) {
+    // the known groups in their order, then any other group of the config schema (a group added later is shown)
+    const order = [...GROUP_ORDER, ...Object.keys(schema.properties).filter((g) => !GROUP_ORDER.includes(g))];
+    for (const group of order) {
       const gnode = resolve(schema.properties[group]);
       if (!gnode.properties) continue;
       if (ignored(group)) { // no run of this protocol reads the group: not shown (its values stay the defaults)
