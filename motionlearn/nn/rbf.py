@@ -84,7 +84,11 @@ def rbf_train(state: RbfState, inputs, upstream, targets, spec: NetworkSpec) -> 
             report.converged[k] = True
             continue
         K = _basis(X, X, state.width)
-        w = np.linalg.solve(K + state.ridge * np.eye(n), targets[:, k])
+        A = K + state.ridge * np.eye(n)
+        try:
+            w = np.linalg.solve(A, targets[:, k])
+        except np.linalg.LinAlgError:   # singular (no ridge, two samples at one input): the least-squares fit
+            w = np.linalg.lstsq(A, targets[:, k], rcond=None)[0]
         err = targets[:, k] - K @ w
         state.centres[k], state.weights[k] = X.copy(), w
         report.epochs[k] = 1
