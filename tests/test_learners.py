@@ -97,3 +97,12 @@ def test_growing_an_rbf_is_refused_naming_the_field():
     with pytest.raises(SpecError) as err:
         plan(ExperimentSpec(protocol="nn-learners", runs=1, set={"training.grow": "failures"}))
     assert err.value.path.removeprefix("set.") == "training.grow"
+
+
+def test_a_singular_fit_without_a_ridge_falls_back_to_least_squares():
+    exact = spec(rbf_ridge=0.0)
+    x = np.array([[0.1, 0.2], [0.1, 0.2], [0.5, 0.5]])   # two samples at one input: K is singular
+    t = np.array([[0.1], [0.3], [0.2]])
+    report = rbf_train(RbfState.empty(1, exact), x, None, t, exact)
+    assert report.error[0] == pytest.approx(0.5 * (0.1**2 + 0.1**2) / 3, rel=1e-6)   # the mean of the pair is met
+    assert not report.all_converged
