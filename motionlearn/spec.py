@@ -155,11 +155,13 @@ class ControllerGenesSpec(Frozen):
 
     gain_bits: int = Field(0, ge=0, le=8, description="bits of each motor's gain gene (0: controller.gain fixed)")
     gain_range: tuple[PositiveFloat, PositiveFloat] = Field(
-        (0.05, 2.0), description="decoded gain range [lo, hi], within the proven-stable box (docs/spec.md)")
+        (0.05, 2.0), description="decoded gain range [lo, hi]; every decoded value is proven stable before any work "
+        "(docs/spec.md)")
     speed_bits: int = Field(0, ge=0, le=8, description="bits of each motor's speed-scale gene (0: controller."
                             "speed_scale fixed)")
     speed_range: tuple[PositiveFloat, PositiveFloat] = Field(
-        (0.5, 4.0), description="decoded speed-scale range [lo, hi], within the proven-stable box (docs/spec.md)")
+        (0.5, 4.0), description="decoded speed-scale range [lo, hi]; every decoded value is proven stable before any "
+        "work (docs/spec.md)")
     time_weight: float = Field(0.0, ge=0, le=1, description="fitness -= time_weight * movement_time / sim.t "
                                "(0: the source's fitness)")
 
@@ -253,7 +255,7 @@ class NetworkSpec(Frozen):
     learner: Literal["gaussian-mlp", "rbf"] = Field(
         "gaussian-mlp", description="'gaussian-mlp': the source's networks (MODEL.md section 3); 'rbf' (section 7, "
         "nn-learners): a radial-basis-function network per joint, fitted to the whole set each call")
-    rbf_width: PositiveFloat = Field(0.3, description="rbf: the basis functions' width s, in input units "
+    rbf_width: float = Field(0.3, gt=0, le=100, allow_inf_nan=False, description="rbf: the basis functions' width s, in input units "
                                      "(docs/spec.md says how it was chosen)")
     rbf_ridge: float = Field(1e-3, ge=0, le=1, allow_inf_nan=False, description="rbf: the fit's ridge lambda, "
                              "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails")
