@@ -12,20 +12,7 @@ reported as work, which the seed fixes: targets tried, new targets, HAEA generat
 
 from __future__ import annotations
 
-from motionlearn.diagnostics import complete_training
-from motionlearn.protocols.base import Protocol
-from motionlearn.protocols.nn import (
-    HAEA_AS_ROBOTS,
-    NN_TRAITS,
-    PLAIN_METRICS,
-    ROBOT_CELLS,
-    check_fixed_stop,
-    cost_seeded_training,
-    cost_training,
-    run_plain,
-    run_seeded,
-    training_figures,
-)
+from motionlearn.protocols.nn import HAEA_AS_ROBOTS, PLAIN_METRICS, ROBOT_CELLS, plain_loop, seeded_loop
 
 __all__ = ["NN_ADAPTIVE", "NN_GROWING", "ADAPTIVE_PROTOCOLS"]
 
@@ -33,43 +20,26 @@ ADAPTIVE_METRICS = ("DT_m", "f_m", "TS_Total", "new_targets", "targets_tried", "
                     "threshold_final", "stopped_early")
 STOPS = ("fixed", "threshold-converged")
 
-NN_ADAPTIVE = Protocol(
-    name="nn-adaptive",
-    description="Section 7: the seeded loop with training stopped once T_H converges (range over the last 10 "
-                "targets within 5 % of its mean) against the fixed TS_size, 2 and 3 DOF, same seeds.",
-    run=run_seeded,
-    metrics=ADAPTIVE_METRICS,
-    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
-    cells=tuple({**robot, "training.stop": stop} for robot in ROBOT_CELLS[:2] for stop in STOPS),
-    figures=training_figures("nn-adaptive", threshold=True),
-    ignores=("targets.count", "controller_genes", "sequence"),
-    cost=cost_seeded_training,   # the worst case is the fixed size: a stop only shortens a run
-    family="nn",
-    traits=NN_TRAITS | {"seeded"},
-    complete=complete_training(seeded=True, shown=ADAPTIVE_METRICS),
-    source_study=False,
+NN_ADAPTIVE = seeded_loop(
+    "nn-adaptive",
+    "Section 7: the seeded loop with training stopped once T_H converges (range over the last 10 targets within 5 % "
+    "of its mean) against the fixed TS_size, 2 and 3 DOF, same seeds.",
+    ADAPTIVE_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    tuple({**robot, "training.stop": stop} for robot in ROBOT_CELLS[:2] for stop in STOPS),
+    source_study=False,   # its cost model is the fixed size's: a stop only shortens a run
 )
 
-GROWING_METRICS = (*PLAIN_METRICS, "hidden_final", "grown", "epochs_total", "targets_tried")
+GROWING_METRICS = tuple(dict.fromkeys((*PLAIN_METRICS, "hidden_final", "grown", "epochs_total", "targets_tried")))
 GROWING_START = [2, 2]
 
-NN_GROWING = Protocol(
-    name="nn-growing",
-    description="Section 7: dependent networks that start at hidden [2,2] and grow a neuron per layer after 3 failed "
-                "samples in a row (at most 16) against the source's fixed sizes, 2 and 3 DOF, same seeds.",
-    run=run_plain,
-    metrics=tuple(dict.fromkeys(GROWING_METRICS)),
-    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
-    cells=tuple(cell for robot in ROBOT_CELLS[:2] for cell in (
+NN_GROWING = plain_loop(
+    "nn-growing",
+    "Section 7: dependent networks that start at hidden [2,2] and grow a neuron per layer after 3 failed samples in a "
+    "row (at most 16) against the source's fixed sizes, 2 and 3 DOF, same seeds.",
+    GROWING_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent"},
+    tuple(cell for robot in ROBOT_CELLS[:2] for cell in (
         {**robot, "training.grow": "off"},
         {**robot, "network.hidden": GROWING_START, "training.grow": "failures"})),
-    figures=training_figures("nn-growing", threshold=False),
-    ignores=("seeded", "targets.count", "controller_genes", "sequence"),
-    check=check_fixed_stop,
-    cost=cost_training,
-    family="nn",
-    traits=NN_TRAITS,
-    complete=complete_training(seeded=False, shown=tuple(dict.fromkeys(GROWING_METRICS))),
     source_study=False,
 )
 

@@ -222,67 +222,53 @@ def check_fixed_stop(cfg: RunConfig) -> None:
 
 # ------------------------------------------------------------------ protocols
 
-NN_CAPACITY = Protocol(
-    name="nn-capacity",
-    description="Training-set size reached (TS_Total) by 3-DOF networks with hidden layers [4,4] to [10,10], 100 training targets.",
-    run=run_plain,
-    metrics=CAPACITY_METRICS,
-    defaults={**HAEA_AS_ROBOTS, "robot.joints": 3, "training.size": 100, "network.structure": "independent"},
-    cells=tuple({"network.hidden": [h, h]} for h in (4, 6, 8, 10)),
-    figures=training_figures("nn-capacity", threshold=False),
-    ignores=("seeded", "targets.count", "controller_genes", "sequence"),
-    check=check_fixed_stop,
-    cost=cost_training,
-    family="nn",
-    traits=NN_TRAITS,
-    complete=complete_training(seeded=False, shown=CAPACITY_METRICS),
+NOT_READ_BY_NN = ("targets.count", "controller_genes", "sequence")
+"""What no nn run reads: the HAEA protocols' fixed-target count and section 7's HAEA-level groups."""
+
+
+def plain_loop(name: str, description: str, metrics: tuple[str, ...], defaults: dict, cells: tuple,
+               **extra) -> Protocol:
+    """A protocol of the training process (MODEL.md section 3): its run, figures, cost model, family and the
+    diagnostics it completes; ``extra``: any other ``Protocol`` field (``source_study``...)."""
+    return Protocol(name=name, description=description, run=run_plain, metrics=metrics, defaults=defaults,
+                    cells=cells, figures=training_figures(name, threshold=False),
+                    ignores=("seeded", *NOT_READ_BY_NN), check=check_fixed_stop, cost=cost_training, family="nn",
+                    traits=NN_TRAITS, complete=complete_training(seeded=False, shown=metrics), **extra)
+
+
+def seeded_loop(name: str, description: str, metrics: tuple[str, ...], defaults: dict, cells: tuple,
+                **extra) -> Protocol:
+    """A protocol of the improved loop (MODEL.md section 4), as ``plain_loop`` for the training process."""
+    return Protocol(name=name, description=description, run=run_seeded, metrics=metrics, defaults=defaults,
+                    cells=cells, figures=training_figures(name, threshold=True), ignores=NOT_READ_BY_NN,
+                    cost=cost_seeded_training, family="nn", traits=NN_TRAITS | {"seeded"},
+                    complete=complete_training(seeded=True, shown=metrics), **extra)
+
+
+NN_CAPACITY = plain_loop(
+    "nn-capacity",
+    "Training-set size reached (TS_Total) by 3-DOF networks with hidden layers [4,4] to [10,10], 100 training targets.",
+    CAPACITY_METRICS,
+    {**HAEA_AS_ROBOTS, "robot.joints": 3, "training.size": 100, "network.structure": "independent"},
+    tuple({"network.hidden": [h, h]} for h in (4, 6, 8, 10)),
 )
 
-NN_INDEPENDENT = Protocol(
-    name="nn-independent",
-    description="Independent per-joint networks for 2/3/4 DOF (hidden [6,6]/[8,8]/[10,10], TS 60/80/100), 200 test targets.",
-    run=run_plain,
-    metrics=PLAIN_METRICS,
-    defaults={**HAEA_AS_ROBOTS, "network.structure": "independent"},
-    cells=ROBOT_CELLS,
-    figures=training_figures("nn-independent", threshold=False),
-    ignores=("seeded", "targets.count", "controller_genes", "sequence"),
-    check=check_fixed_stop,
-    cost=cost_training,
-    family="nn",
-    traits=NN_TRAITS,
-    complete=complete_training(seeded=False, shown=PLAIN_METRICS),
+NN_INDEPENDENT = plain_loop(
+    "nn-independent",
+    "Independent per-joint networks for 2/3/4 DOF (hidden [6,6]/[8,8]/[10,10], TS 60/80/100), 200 test targets.",
+    PLAIN_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "independent"}, ROBOT_CELLS,
 )
 
-NN_DEPENDENT = Protocol(
-    name="nn-dependent",
-    description="Dependent structure (joint k's net also gets joints 1..k-1's commands) for 2/3/4 DOF, 200 test targets.",
-    run=run_plain,
-    metrics=PLAIN_METRICS,
-    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent"},
-    cells=ROBOT_CELLS,
-    figures=training_figures("nn-dependent", threshold=False),
-    ignores=("seeded", "targets.count", "controller_genes", "sequence"),
-    check=check_fixed_stop,
-    cost=cost_training,
-    family="nn",
-    traits=NN_TRAITS,
-    complete=complete_training(seeded=False, shown=PLAIN_METRICS),
+NN_DEPENDENT = plain_loop(
+    "nn-dependent",
+    "Dependent structure (joint k's net also gets joints 1..k-1's commands) for 2/3/4 DOF, 200 test targets.",
+    PLAIN_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent"}, ROBOT_CELLS,
 )
 
-NN_SEEDED = Protocol(
-    name="nn-seeded",
-    description="Improved loop: the dependent networks seed HAEA (G/D generations, D 4) for targets within the threshold T_H.",
-    run=run_seeded,
-    metrics=SEEDED_LOOP_METRICS,
-    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
-    cells=ROBOT_CELLS,
-    figures=training_figures("nn-seeded", threshold=True),
-    ignores=("targets.count", "controller_genes", "sequence"),
-    cost=cost_seeded_training,
-    family="nn",
-    traits=NN_TRAITS | {"seeded"},
-    complete=complete_training(seeded=True, shown=SEEDED_LOOP_METRICS),
+NN_SEEDED = seeded_loop(
+    "nn-seeded",
+    "Improved loop: the dependent networks seed HAEA (G/D generations, D 4) for targets within the threshold T_H.",
+    SEEDED_LOOP_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4}, ROBOT_CELLS,
 )
 
 NN_PROTOCOLS = (NN_CAPACITY, NN_INDEPENDENT, NN_DEPENDENT, NN_SEEDED)

@@ -11,16 +11,7 @@ seed (the noise has a stream of its own); the distances reported (DT_m, the diag
 
 from __future__ import annotations
 
-from motionlearn.diagnostics import complete_training
-from motionlearn.protocols.base import Protocol
-from motionlearn.protocols.nn import (
-    HAEA_AS_ROBOTS,
-    NN_TRAITS,
-    ROBOT_CELLS,
-    cost_seeded_training,
-    run_seeded,
-    training_figures,
-)
+from motionlearn.protocols.nn import HAEA_AS_ROBOTS, ROBOT_CELLS, seeded_loop
 
 __all__ = ["NN_NOISY", "NOISE_LEVELS", "NOISY_PROTOCOLS"]
 
@@ -33,20 +24,12 @@ NOISE_LEVELS = (
 )
 """exact, low, high (module doc)."""
 
-NN_NOISY = Protocol(
-    name="nn-noisy",
-    description="Section 7: the seeded loop with Gaussian noise on the sensed r, phi and d_T (exact; 2 mu, 1 deg, "
-                "2 mu; 8 mu, 4 deg, 8 mu) against exact sensors, 2 and 3 DOF, same seeds.",
-    run=run_seeded,
-    metrics=NOISY_METRICS,
-    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
-    cells=tuple({**robot, **level} for robot in ROBOT_CELLS[:2] for level in NOISE_LEVELS),
-    figures=training_figures("nn-noisy", threshold=True),
-    ignores=("targets.count", "controller_genes", "sequence"),
-    cost=cost_seeded_training,
-    family="nn",
-    traits=NN_TRAITS | {"seeded"},
-    complete=complete_training(seeded=True, shown=NOISY_METRICS),
+NN_NOISY = seeded_loop(
+    "nn-noisy",
+    "Section 7: the seeded loop with Gaussian noise on the sensed r, phi and d_T (exact; 2 mu, 1 deg, 2 mu; 8 mu, "
+    "4 deg, 8 mu) against exact sensors, 2 and 3 DOF, same seeds.",
+    NOISY_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    tuple({**robot, **level} for robot in ROBOT_CELLS[:2] for level in NOISE_LEVELS),
     source_study=False,
 )
 
