@@ -206,6 +206,16 @@ def wait_done(served, experiment_id: str, timeout: float = 90) -> dict:
         assert time.monotonic() < deadline, info
 
 
+def play_sequence(page, count: int, logged: str) -> None:
+    """Play the arm window's sequence of ``count`` targets at 4x until the log says ``logged``; the arm moved."""
+    page.fill("#sequence-count", str(count))
+    page.select_option("#speed", "4")
+    page.click("#play-sequence")
+    page.wait_for_function("(text) => document.querySelector('#log').innerText.includes(text)", arg=logged,
+                           timeout=30_000)
+    assert changes_over_time(page, "#arm-canvas") > 100
+
+
 def submit_and_wait(served, spec: dict, before=None) -> str:
     """Submit over HTTP, call ``before(id)`` (e.g. open its page), wait until it succeeded; its id."""
     res = served.http.post("/experiments", json=spec)
@@ -377,11 +387,7 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
     shown = page.inner_text("#readout")
     assert f"{first['d_T']:.3f} mu" in shown, (shown, first)
     page.check("#show-trained")
-    page.fill("#sequence-count", "2")
-    page.select_option("#speed", "4")
-    page.click("#play-sequence")
-    page.wait_for_function("document.querySelector('#log').innerText.includes('test targets 2/2')", timeout=30_000)
-    assert changes_over_time(page, "#arm-canvas") > 100
+    play_sequence(page, 2, "test targets 2/2")
     screenshot(page, "dashboard-arm-window-nn")
     no_console_errors(page)
 
@@ -396,11 +402,7 @@ def test_a_level2_run_plays_its_path_from_pose_to_pose(served, page):
     page.goto(f"{served.url}/#/runs/{run['id']}/arm")
     page.wait_for_selector("#arm-canvas")
     page.wait_for_function("document.querySelector('#log').innerText.includes('the run\\'s path')")
-    page.fill("#sequence-count", "3")
-    page.select_option("#speed", "4")
-    page.click("#play-sequence")
-    page.wait_for_function("document.querySelector('#log').innerText.includes(\"the run's path 3/3\")", timeout=30_000)
-    assert changes_over_time(page, "#arm-canvas") > 100
+    play_sequence(page, 3, "the run's path 3/3")
     # the last movement shown is the run's own: from the pose the second reached, ending at its distance
     page.wait_for_function(f"document.querySelector('#readout').innerText.includes('{rows[2]['distance']:.3f} mu')",
                            timeout=30_000)
