@@ -255,8 +255,9 @@ class NetworkSpec(Frozen):
     learner: Literal["gaussian-mlp", "rbf"] = Field(
         "gaussian-mlp", description="'gaussian-mlp': the source's networks (MODEL.md section 3); 'rbf' (section 7, "
         "nn-learners): a radial-basis-function network per joint, fitted to the whole set each call")
-    rbf_width: float = Field(0.3, gt=0, le=100, allow_inf_nan=False, description="rbf: the basis functions' width s, in input units "
-                                     "(docs/spec.md says how it was chosen)")
+    rbf_width: float = Field(0.3, gt=0, le=100, allow_inf_nan=False,
+                             description="rbf: the basis functions' width s, in input units (docs/spec.md says how "
+                             "it was chosen)")
     rbf_ridge: float = Field(1e-3, ge=0, le=1, allow_inf_nan=False, description="rbf: the fit's ridge lambda, "
                              "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails")
     precision: Literal["float64", "float32", "float64-fma", "float32-fma"] = Field(
