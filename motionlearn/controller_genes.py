@@ -78,19 +78,18 @@ def decode_genes(codes: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 
 def _plant_simulator(cfg: RunConfig, sim: SimSpec | None = None) -> tuple[Simulator, list[int]]:
-    """A simulator of the arm's distinct plants, and each joint's row in it."""
-    plants = cfg.robot.joint_plants
-    distinct = list(dict.fromkeys(plants))
-    return (Simulator(distinct, cfg.controller, sim or cfg.sim, cfg.robot.joint_limit),
-            [distinct.index(p) for p in plants])
+    """A simulator of the arm's distinct plants, and each joint's row in it (``Simulator.distinct``)."""
+    return Simulator.from_config(cfg).distinct(sim)
 
 
-def _grid(cfg: RunConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """gain [G,1,1,1], speed [1,S,1,1], normalized commands [1,1,C,1]: every combination the genome encodes."""
+def _grid(cfg: RunConfig, joints: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """gain [G,1,1,1], speed [1,S,1,1] and normalized commands [G,S,C,joints]: every combination the genome
+    encodes, for a simulator of ``joints`` joints."""
     gains, speeds = gene_values(cfg.controller_genes, cfg.controller.gain, cfg.controller.speed_scale)
     bits, limit = cfg.haea.bits, cfg.robot.joint_limit
     ref = decode_codes(np.arange(2**bits), bits, limit) / limit  # the arithmetic of ReachProblem: command / gamma
-    return gains[:, None, None, None], speeds[None, :, None, None], ref[None, None, :, None]
+    gain, speed = gains[:, None, None, None], speeds[None, :, None, None]
+    return gain, speed, np.broadcast_to(ref[None, None, :, None], (len(gains), len(speeds), len(ref), joints))
 
 
 def _genes_key(cfg: RunConfig) -> tuple:
@@ -118,9 +117,8 @@ class GeneResponseTable:
         key = (sim.key, tuple(rows), _genes_key(cfg))
         table = _TABLE_CACHE.get(key)
         if table is None:
-            gain, speed, ref = _grid(cfg)
-            shape = np.broadcast_shapes(gain.shape, speed.shape, ref.shape)[:-1] + (sim.joints,)
-            finals, times = sim.movement_times(np.broadcast_to(ref, shape), gain=gain, speed=speed)
+            gain, speed, refs = _grid(cfg, sim.joints)
+            finals, times = sim.movement_times(refs, gain=gain, speed=speed)
             positions = np.ascontiguousarray(np.moveaxis(finals[..., rows], -1, 0))
             times = np.ascontiguousarray(np.moveaxis(times[..., rows], -1, 0))
             positions.setflags(write=False)
@@ -147,9 +145,8 @@ def stability_margins(cfg: RunConfig) -> dict[str, float]:
     found = _PROOF_CACHE.get(key)
     if found is not None:
         return found
-    gain, speed, ref = _grid(cfg)
-    shape = np.broadcast_shapes(gain.shape, speed.shape, ref.shape)[:-1] + (sim.joints,)
-    refs = np.broadcast_to(ref, shape)
+    gain, speed, refs = _grid(cfg, sim.joints)
+    shape = refs.shape
     moving = refs != 0.0
     scale = np.where(moving, np.abs(refs), 1.0)
     tail_from = sim.steps - sim.steps // 4

@@ -81,10 +81,13 @@ def distinct_plants(cfg: RunConfig) -> int:
 
 
 def table_work(cfg: RunConfig) -> tuple[int, float]:
-    """Simulated steps and seconds of building the exact response table (once per run)."""
+    """Simulated steps and seconds of building the exact response table (once per run): a row per command code,
+    and per controller gene code (``controller_genes``, haea-controller; 0 bits for the source's search)."""
     if cfg.haea.evaluation != "table":
         return 0, 0.0
-    steps, width = cfg.sim.steps, (2 ** cfg.haea.bits) * distinct_plants(cfg)
+    genes = cfg.controller_genes
+    codes = 2 ** (cfg.haea.bits + genes.gain_bits + genes.speed_bits)
+    steps, width = cfg.sim.steps, codes * distinct_plants(cfg)
     return steps * width, sim_seconds(steps, width)
 
 

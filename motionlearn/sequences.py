@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from motionlearn.arm import Arm
 from motionlearn.fitness import ReachProblem
 from motionlearn.haea import run_haea
-from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig, SpecError
 from motionlearn.targets import reach_distance
 
@@ -100,10 +100,12 @@ class Movement:
 
 
 def execute_sequence(cfg: RunConfig, points: np.ndarray, rng: np.random.Generator,
-                     start_deg: np.ndarray | None = None, wrap=None) -> list[Movement]:
+                     start_deg: np.ndarray | None = None, wrap=None,
+                     on_move: Callable[[int], None] | None = None) -> list[Movement]:
     """The waypoints in order, each by one HAEA search from the pose the previous movement reached (home first,
     or ``start_deg``), drawing from ``rng`` in order: a one-waypoint sequence from home is one haea-robots
-    search (a test). ``wrap``: ``RunContext.problem`` (the same numbers)."""
+    search (a test). ``wrap``: ``RunContext.problem`` (the same numbers); ``on_move(done)`` after each
+    movement (progress)."""
     pose = None if start_deg is None else np.asarray(start_deg, dtype=np.float64)
     limit = cfg.robot.joint_limit
     moves = []
@@ -113,12 +115,13 @@ def execute_sequence(cfg: RunConfig, points: np.ndarray, rng: np.random.Generato
         result = run_haea(problem, cfg.haea, rng)
         d = problem.details(result.best_genome[None, :])
         commands, achieved = np.asarray(d["commands"])[0], np.asarray(d["achieved"])[0]
-        sim = Simulator.from_config(cfg, None if pose is None else pose.tolist())
-        _, times = sim.movement_times(commands / limit)
+        _, times = problem.simulator.movement_times(commands / limit)   # the search's own arm, at its pose
         start = np.zeros(cfg.robot.joints) if pose is None else pose
         moves.append(Movement(target=target, start_deg=start, commands_deg=commands, achieved_deg=achieved,
                               end_point=np.asarray(d["end_point"])[0], distance=float(np.asarray(d["d_T"])[0]),
                               movement_deg=float(np.asarray(d["T_m"])[0]), movement_time=float(times.max()),
                               generations=int(result.generations), best_fitness=float(result.best_fitness)))
         pose = achieved
+        if on_move is not None:
+            on_move(len(moves))
     return moves

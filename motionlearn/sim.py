@@ -77,6 +77,15 @@ class Simulator:
         """Everything a final position depends on (for caches)."""
         return (self.plants, self.controller, self.sim, self.joint_limit, self.start_deg)
 
+    def distinct(self, sim: SimSpec | None = None) -> tuple[Simulator, list[int]]:
+        """A simulator of this arm's distinct (plant, start angle) pairs and each joint's row in it: a table
+        simulates each pair once (joints sharing both share a row). ``sim``: another horizon (default this)."""
+        starts = self.start_deg if self.start_deg is not None else (None,) * self.joints
+        pairs = list(dict.fromkeys(zip(self.plants, starts)))
+        rows = [pairs.index(p) for p in zip(self.plants, starts)]
+        return (Simulator([p for p, _ in pairs], self.controller, sim or self.sim, self.joint_limit,
+                          None if self.start_deg is None else [q for _, q in pairs]), rows)
+
     def _check(self, ref: np.ndarray) -> np.ndarray:
         ref = np.asarray(ref, dtype=np.float64)
         if ref.shape[-1:] != (self.joints,):
@@ -270,15 +279,10 @@ class ResponseTable:
     def _compute(cls, sim: Simulator, bits: int) -> ResponseTable:
         if not 1 <= bits <= 24:
             raise ValueError(f"bits must be in 1..24, got {bits}")
-        # Simulate each distinct plant (and start angle) once: joints sharing both share a row.
-        starts = sim.start_deg if sim.start_deg is not None else (None,) * sim.joints
-        distinct = list(dict.fromkeys(zip(sim.plants, starts)))
-        row_of_joint = [distinct.index(p) for p in zip(sim.plants, starts)]
-        per_plant = Simulator([p for p, _ in distinct], sim.controller, sim.sim, sim.joint_limit,
-                              None if sim.start_deg is None else [q for _, q in distinct])
+        per_plant, row_of_joint = sim.distinct()
         commands = decode_codes(np.arange(2**bits), bits, sim.joint_limit)
         # The same arithmetic as Simulator.final_angles: ref = command / gamma.
-        ref = np.repeat((commands / sim.joint_limit)[:, None], len(distinct), axis=1)
+        ref = np.repeat((commands / sim.joint_limit)[:, None], per_plant.joints, axis=1)
         finals = per_plant.final_positions(ref)  # [2^B, distinct]
         positions = np.ascontiguousarray(finals[:, row_of_joint].T)
         positions.setflags(write=False)

@@ -596,7 +596,7 @@ class TrainingProcess:
             "format": CHECKPOINT_FORMAT,
             "digest": _config_digest(self.cfg, self.seeded),
             "seeded": self.seeded,
-            "hidden": list(self.state.hidden),
+            "hidden": list(self.state.hidden) if isinstance(self.state, NetworkState) else None,   # grown sizes
             "threshold": self.threshold,
             "threshold_initial": self.threshold_initial,
             "queue": self.queue,
@@ -630,14 +630,14 @@ class TrainingProcess:
             raise ValueError(f"not a training checkpoint (format {header.get('format')!r})")
         if header["digest"] != _config_digest(cfg, seeded):
             raise ValueError("the checkpoint was written by a run of a different config or loop")
-        spec = cfg.network
-        if "hidden" in header and tuple(header["hidden"]) != tuple(spec.hidden):   # grown (training.grow)
-            spec = spec.model_copy(update={"hidden": tuple(header["hidden"])})
         if cfg.network.learner == "rbf":   # a function of the training set: fitted again, to the same numbers
             state = RbfState.empty(cfg.robot.joints, cfg.network)
             rbf_train(state, arrays["set_inputs"].reshape(-1, 2), arrays["set_commands"].reshape(-1, cfg.robot.joints),
                       arrays["set_commands"].reshape(-1, cfg.robot.joints), cfg.network)
         else:
+            spec = cfg.network
+            if header.get("hidden") and tuple(header["hidden"]) != tuple(spec.hidden):   # grown (training.grow)
+                spec = spec.model_copy(update={"hidden": tuple(header["hidden"])})
             state = NetworkState.zeros(cfg.robot.joints, spec)
             state.params[:] = arrays["params"]
             state.velocity[:] = arrays["velocity"]

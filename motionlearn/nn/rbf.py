@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motionlearn.nn.state import TrainReport, as_matrix, joint_inputs, joint_x, new_report, prediction_arrays
+from motionlearn.nn.state import (TrainReport, as_matrix, joint_inputs, joint_x, new_report, prediction_arrays,
+                                  upstream_work)
 from motionlearn.spec import NetworkSpec
 
 __all__ = ["RbfState", "rbf_predict", "rbf_train", "rbf_bytes", "load_rbf_bytes"]
@@ -53,12 +54,6 @@ class RbfState:
     def empty(cls, joints: int, spec: NetworkSpec) -> RbfState:
         return cls(joints, spec.structure, float(spec.rbf_width), float(spec.rbf_ridge))
 
-    @property
-    def hidden(self) -> tuple[int, int]:
-        """The number of basis functions (the set size), as the MLP's hidden sizes are reported."""
-        m = len(self.weights[0]) if self.weights else 0
-        return (m, 0)
-
 
 def _basis(x: np.ndarray, centres: np.ndarray, width: float) -> np.ndarray:
     """[n, m]: exp(-|x_i - c_p|^2 / (2 s^2)), the squared distance summed in input order."""
@@ -75,7 +70,7 @@ def rbf_train(state: RbfState, inputs, upstream, targets, spec: NetworkSpec) -> 
     n = inputs.shape[0]
     inputs = as_matrix(inputs, n, 2, "inputs")
     targets = as_matrix(targets, n, state.joints, "targets")
-    U = np.zeros((n, state.joints)) if upstream is None else as_matrix(upstream, n, state.joints, "upstream")
+    U = upstream_work(state, n, upstream, chain=False)   # the dependent structure trains on upstream commands
     report = new_report(state.joints)
     for k in range(state.joints):
         X = joint_x(inputs, U, int(state.in_features[k]))

@@ -19,6 +19,8 @@ with the fixed one on the same targets, not the same draws.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from motionlearn import costs
@@ -26,8 +28,7 @@ from motionlearn.controller_genes import STABILITY_HORIZON, GeneReachProblem, ch
 from motionlearn.costs import Work
 from motionlearn.haea import run_haea
 from motionlearn.protocols.base import Protocol, RunContext
-from motionlearn.protocols.haea import HAEA_TRAITS, NOT_READ
-from motionlearn.protocols.level0 import fixed_targets
+from motionlearn.protocols.haea import HAEA_TRAITS, NOT_READ, cost_per_target, search_fixed_targets
 from motionlearn.plotting import grouped_bars, legend_outside, metric_label, save, subplots
 from motionlearn.results import RunResult
 from motionlearn.spec import RunConfig
@@ -73,31 +74,21 @@ def solve(cfg: RunConfig, target: np.ndarray, rng: np.random.Generator,
 
 def run_controller(ctx: RunContext) -> RunResult:
     """HAEA with the controller genes on each fixed target, in order, from the run's stream (haea-robots')."""
-    rng = ctx.rng()
-    targets = fixed_targets(ctx)
-    groups, histories, answers = [], {}, []
-    for i, target in enumerate(targets):
-        metrics, answer, best = solve(ctx.config, target, rng, ctx.problem)
-        answers.append({"target": i, **answer})
-        groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)},
-                       "metrics": metrics})
-        histories[f"best[{i}]"] = best
-        ctx.report(i + 1, len(targets), targets_done=i + 1, targets_total=len(targets))
-    means = {m: float(np.mean([g["metrics"][m] for g in groups])) for m in CONTROLLER_METRICS}
-    return RunResult(metrics=means, groups=groups, histories=histories, records={"best": answers})
+    return search_fixed_targets(ctx, lambda target, rng: solve(ctx.config, target, rng, ctx.problem),
+                                CONTROLLER_METRICS)
 
 
 def cost_controller(cfg: RunConfig) -> Work:
-    """The searches as haea-robots' (``costs.search_seconds``), the gene table once per run, the proof once."""
+    """haea-robots' searches and response table (``costs.table_work`` counts the gene codes too), and the
+    stability proof once."""
+    work = cost_per_target(cfg)
     genes = cfg.controller_genes
+    if not (genes.gain_bits or genes.speed_bits):
+        return work
     width = 2 ** (cfg.haea.bits + genes.gain_bits + genes.speed_bits) * costs.distinct_plants(cfg)
-    proof = int(round(STABILITY_HORIZON / cfg.sim.dt)) if genes.gain_bits or genes.speed_bits else 0
-    ev, st, sec = costs.search_seconds(cfg, cfg.haea.population, cfg.haea.generations)
-    searches = cfg.targets.count
-    seconds = (costs.sim_seconds(cfg.sim.steps, width) + (costs.sim_seconds(proof, width) if proof else 0.0)
-               + (sec + costs.PROBLEM_SETUP) * searches)
-    return Work(evaluations=ev * searches, simulated_steps=(cfg.sim.steps + proof) * width + st * searches,
-                result_rows=searches * (cfg.haea.generations + 2), seconds=seconds)
+    proof = int(round(STABILITY_HORIZON / cfg.sim.dt))
+    return dataclasses.replace(work, simulated_steps=work.simulated_steps + proof * width,
+                               seconds=work.seconds + costs.sim_seconds(proof, width))
 
 
 VARIANT_NAMES = ("fixed gain 0.175", "gain gene", "gain + speed genes", "gain + speed, time weight 0.1")

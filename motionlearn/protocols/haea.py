@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from motionlearn import costs
@@ -46,19 +48,32 @@ def solve_target(ctx: RunContext, target: np.ndarray, rng: np.random.Generator) 
     return result, metrics, answer
 
 
-def run_per_target(ctx: RunContext) -> RunResult:
-    """HAEA on each of the protocol's fixed targets, in order, from this run's random stream."""
+def search_fixed_targets(ctx: RunContext, solve: Callable, metric_names: tuple[str, ...]) -> RunResult:
+    """One search on each of the protocol's fixed targets, in order, from this run's random stream:
+    ``solve(target, rng) -> (metrics, answer, best-fitness history)``; the run's metrics are the means over its
+    targets of ``metric_names``."""
     rng = ctx.rng()
     targets = fixed_targets(ctx)
     groups, histories, answers = [], {}, []
     for i, target in enumerate(targets):
-        result, metrics, answer = solve_target(ctx, target, rng)
+        metrics, answer, best = solve(target, rng)
         answers.append({"target": i, **answer})
-        groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)}, "metrics": metrics})
-        histories[f"best[{i}]"] = result.history["best"]
+        groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)},
+                       "metrics": metrics})
+        histories[f"best[{i}]"] = best
         ctx.report(i + 1, len(targets), targets_done=i + 1, targets_total=len(targets))
-    means = {m: float(np.mean([g["metrics"][m] for g in groups])) for m in SEARCH_METRICS}
+    means = {m: float(np.mean([g["metrics"][m] for g in groups])) for m in metric_names}
     return RunResult(metrics=means, groups=groups, histories=histories, records={"best": answers})
+
+
+def run_per_target(ctx: RunContext) -> RunResult:
+    """HAEA on each of the protocol's fixed targets, in order, from this run's random stream."""
+
+    def solve(target: np.ndarray, rng: np.random.Generator):
+        result, metrics, answer = solve_target(ctx, target, rng)
+        return metrics, answer, result.history["best"]
+
+    return search_fixed_targets(ctx, solve, SEARCH_METRICS)
 
 
 def run_convergence(ctx: RunContext) -> RunResult:

@@ -29,16 +29,8 @@ WAYPOINT_METRICS = ("distance", "movement_deg", "movement_time", "generations", 
 
 def run_sequence(ctx: RunContext) -> RunResult:
     points = waypoints(ctx.config)
-    moves = []
-
-    def step(done: int) -> None:
-        ctx.report(done, len(points), targets_done=done, targets_total=len(points))
-
-    rng = ctx.rng()
-    for i in range(len(points)):   # one movement at a time, so that progress is per waypoint
-        start = None if not moves else moves[-1].achieved_deg
-        moves.extend(execute_sequence(ctx.config, points[i:i + 1], rng, start_deg=start, wrap=ctx.problem))
-        step(i + 1)
+    moves = execute_sequence(ctx.config, points, ctx.rng(), wrap=ctx.problem, on_move=lambda done: ctx.report(
+        done, len(points), targets_done=done, targets_total=len(points)))
     groups = [{"key": {"waypoint": i, "x": round(float(m.target[0]), 3), "y": round(float(m.target[1]), 3)},
                "metrics": {k: float(getattr(m, k)) for k in WAYPOINT_METRICS}} for i, m in enumerate(moves)]
     distances = [m.distance for m in moves]
