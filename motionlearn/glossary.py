@@ -117,6 +117,8 @@ _ENTRIES = (
     _m("hidden_final", "hidden layer size at the end", "neurons of the first hidden layer after the last target "
        "(training.grow: the second grew with it)", "neurons"),
     _m("grown", "times the layers grew", "times the hidden layers grew by a neuron (training.grow)", ""),
+    _m("turned_m", "median angle turned", "median over the test targets of the angle the networks' movement turns "
+       "from its start pose, sum |q_cmd - q_0| (training.start = random)", "deg", "lower"),
     _m("stopped_early", "stopped early", "1 if the run stopped drawing new targets because T_H had converged "
        "(training.stop = threshold-converged), else 0; its mean is the share of such runs"),
 )

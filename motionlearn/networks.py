@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn.utils import skip_init
 
-from motionlearn.nn.state import NetworkState, joint_inputs
+from motionlearn.nn.state import NetworkState, base_width, joint_inputs
 from motionlearn.spec import NetworkSpec
 
 __all__ = [
@@ -80,20 +80,23 @@ class ArmNetworks(nn.Module):
         self.hidden = tuple(int(h) for h in spec.hidden)
         self.sigma = float(spec.sigma)
         self.structure = spec.structure
-        widths = joint_inputs(self.joints, self.structure)
+        self.pose_inputs = bool(spec.pose_inputs)
+        widths = joint_inputs(self.joints, self.structure, base_width(self.joints, spec))
         self.nets = nn.ModuleList(JointNet(int(w), self.hidden, self.sigma, dtype) for w in widths)
         state = NetworkState.init(rng, joints, spec) if rng is not None else NetworkState.zeros(joints, spec)
         self.load_arrays(state.params)
 
     @classmethod
     def from_state(cls, state: NetworkState, dtype=torch.float64) -> ArmNetworks:
-        spec = NetworkSpec(hidden=state.hidden, sigma=state.sigma, structure=state.structure)
+        spec = NetworkSpec(hidden=state.hidden, sigma=state.sigma, structure=state.structure,
+                           pose_inputs=state.base != 2)
         nets = cls(state.joints, spec, dtype=dtype)
         nets.load_arrays(state.params)
         return nets
 
     def _state_layout(self) -> NetworkState:
-        spec = NetworkSpec(hidden=self.hidden, sigma=self.sigma, structure=self.structure)
+        spec = NetworkSpec(hidden=self.hidden, sigma=self.sigma, structure=self.structure,
+                           pose_inputs=self.pose_inputs)
         return NetworkState.zeros(self.joints, spec)
 
     def load_arrays(self, params: np.ndarray) -> None:

@@ -88,8 +88,10 @@ START_LIMIT_DEG = 180.0
 """A start pose's angles are within +-180 degrees (a movement can end slightly past +-gamma_m)."""
 
 
-def _start_pose(arm: Arm, start_deg: Sequence[float] | None, commands, solver: str) -> np.ndarray | None:
-    """The checked start pose, or None (home)."""
+def _start_pose(arm: Arm, start_deg: Sequence[float] | None, commands, solver: str,
+                pose_networks: bool = False) -> np.ndarray | None:
+    """The checked start pose, or None (home); ``pose_networks``: the run's networks take the pose as inputs
+    (``network.pose_inputs``), so they answer movements from it too."""
     if start_deg is None:
         return None
     if len(start_deg) != arm.joints:
@@ -98,7 +100,7 @@ def _start_pose(arm: Arm, start_deg: Sequence[float] | None, commands, solver: s
     for i, q in enumerate(start_deg):
         if not abs(q) <= START_LIMIT_DEG:
             raise ReplayError(("start_deg", i), f"start_deg[{i}] = {q} is outside +-{START_LIMIT_DEG:g} degrees")
-    if commands is None and solver in ("networks", "record"):
+    if commands is None and (solver == "record" or (solver == "networks" and not pose_networks)):
         raise ReplayError(("solver",), f"solver {solver!r} answers movements from home only: with start_deg give "
                                        "commands, or solver 'haea' (a search from that pose)")
     return np.asarray(start_deg, dtype=np.float64)
@@ -114,8 +116,8 @@ def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: s
                          start: np.ndarray | None = None) -> tuple[np.ndarray, str, dict[str, Any] | None, Any]:
     """(commands in degrees, their source, the HAEA summary or None, the controller's (gains, speed scales) per
     motor when they are genes of the run's search (haea-controller), else None) for one target."""
-    if start is not None:   # a movement from a pose: only a search from that pose answers it (_start_pose)
-        solver = "haea"
+    if start is not None and not (cfg.network.pose_inputs and solver in ("auto", "networks")):
+        solver = "haea"   # a movement from a pose: only a search from it, or networks that see it (_start_pose)
     state = networks() if networks is not None and solver in ("auto", "networks") else None
     if solver == "networks" and state is None:
         raise ReplayError((), f"{who} has no trained networks (no weights artifact): give commands, or solver 'haea'",
@@ -137,7 +139,7 @@ def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: s
     if state is not None:
         from motionlearn.training import network_commands  # start-up time: training loads numba and torch
 
-        return network_commands(state, arm, target[None, :])[0], "networks", None, None
+        return network_commands(state, arm, target[None, :], poses=start)[0], "networks", None, None
     size = cfg.haea.population * (cfg.haea.generations + 1)
     if size > max_search_evaluations:
         raise ReplayError(("solver",), f"the run's HAEA (haea.population x generations = {size} evaluations) "
@@ -172,7 +174,7 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
         raise ReplayError(("random",), f"random draws the target: give it without {other}")
     arm = Arm.from_spec(cfg.robot)
     limit = arm.joint_limit
-    start = _start_pose(arm, start_deg, commands, solver)
+    start = _start_pose(arm, start_deg, commands, solver, cfg.network.pose_inputs)
     goal = None if target is None else np.asarray(target, dtype=np.float64)
     haea = genes = None
     if goal is not None:

@@ -68,6 +68,14 @@ def _varied_randomly(p: Protocol) -> bool:
     """Several cells of a random protocol of the study: they share each run's stream (common random numbers)."""
     return EVERY(p) and len(p.cells) > 1 and not p.deterministic
 NN = family("nn")
+
+
+def _from_poses(p: Protocol) -> bool:
+    """An nn protocol with movements from random start poses (``training.start``) in some cell."""
+    return p.family == "nn" and (p.base_config().training.start == "random"
+                                 or any(c.get("training.start") == "random" for c in p.cells))
+
+
 REACHING = trait("reaching")
 SEARCHING = trait("searching")
 
@@ -159,6 +167,10 @@ ASSUMPTIONS: tuple[Assumption, ...] = (
                "generations_mean, the threshold history"),
     Assumption("Reported spread", "sample standard deviation (ddof 1) over runs", "docs/spec.md (protocols)", EVERY,
                "every ± in every table and error bar"),
+    Assumption("Start poses", "uniform in the joint limits, one per processed target and per test target, from the "
+               "run's poses stream; each movement starts at rest (a sequence drops the residual velocity at t_S); "
+               "d_NT compares targets only", "motionlearn/poses.py; docs/spec.md (beyond the source)", _from_poses,
+               "every figure of the movements from poses: DT_m, f_m, turned_m, TS_Total, path error"),
 )
 
 

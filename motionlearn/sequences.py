@@ -12,8 +12,10 @@ fitness is the source's with ``T_m = sum |q_cmd - q_0|``, the angle each motor t
 with the joint-limit reading T_n can exceed 1 on a reversal), and the exact response table is tabulated for
 the start pose (``ResponseTable`` of that simulator).
 
-The solver here is HAEA (level 1a, one search a waypoint from the run's stream); the learned level 1b, networks
-that take the current joint angles as extra inputs, is not built yet (docs/spec.md says so).
+Two solvers: HAEA (level 1a, one search a waypoint from the run's stream: ``execute_sequence``,
+level2-sequence), or the run's trained networks (level 1b, ``follow_with_networks``, level2-learned): networks
+trained from random start poses (``motionlearn.poses``) answer each waypoint with one prediction from the pose
+the arm is in, taking it as extra inputs with ``network.pose_inputs`` (without it they ignore it).
 
 Paths (``sequence.path``), in units of the arm's reach R so that one shape suits every arm, all inside the
 workspace of the 2-DOF arm with its +-120 degree joints (which cannot reach within 0.5 R of the base):
@@ -34,12 +36,13 @@ from typing import Callable
 import numpy as np
 
 from motionlearn.arm import Arm
-from motionlearn.fitness import ReachProblem
+from motionlearn.fitness import ReachProblem, fitness_terms, movement_max
 from motionlearn.haea import run_haea
+from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig, SpecError
 from motionlearn.targets import reach_distance
 
-__all__ = ["LINE", "CIRCLE", "Movement", "check_path", "execute_sequence", "waypoints"]
+__all__ = ["LINE", "CIRCLE", "Movement", "check_path", "execute_sequence", "follow_with_networks", "waypoints"]
 
 LINE = ((0.9, -0.2), (0.2, 0.85))
 """The line's ends, in units of the reach."""
@@ -121,6 +124,33 @@ def execute_sequence(cfg: RunConfig, points: np.ndarray, rng: np.random.Generato
                               end_point=np.asarray(d["end_point"])[0], distance=float(np.asarray(d["d_T"])[0]),
                               movement_deg=float(np.asarray(d["T_m"])[0]), movement_time=float(times.max()),
                               generations=int(result.generations), best_fitness=float(result.best_fitness)))
+        pose = achieved
+        if on_move is not None:
+            on_move(len(moves))
+    return moves
+
+
+def follow_with_networks(cfg: RunConfig, points: np.ndarray, state,
+                         on_move: Callable[[int], None] | None = None) -> list[Movement]:
+    """The waypoints in order, each by the networks' commands (``training.network_commands``, given the pose the
+    arm is in: networks with pose inputs read it) from the pose the previous movement reached, home first;
+    simulated from that pose. ``generations`` is 0 (no search) and ``best_fitness`` the movement's fitness."""
+    from motionlearn.training import network_commands  # start-up time: training loads numba's kernels
+
+    arm, limit = Arm.from_spec(cfg.robot), cfg.robot.joint_limit
+    t_mmax = movement_max(arm, cfg.fitness.t_mmax)
+    pose = np.zeros(cfg.robot.joints)
+    moves = []
+    for target in np.asarray(points, dtype=np.float64).reshape(-1, 2):
+        commands = np.nan_to_num(network_commands(state, arm, target[None, :], poses=pose)[0], nan=0.0)
+        sim = Simulator.from_config(cfg, None if not pose.any() else pose.tolist())
+        final, times = sim.movement_times(commands / limit)
+        achieved = final * limit
+        terms = fitness_terms(commands, achieved, target, arm, cfg.fitness.alpha, t_mmax=t_mmax, start_deg=pose)
+        moves.append(Movement(target=target, start_deg=pose, commands_deg=commands, achieved_deg=achieved,
+                              end_point=arm.forward(achieved), distance=float(terms["d_T"]),
+                              movement_deg=float(terms["T_m"]), movement_time=float(times.max()),
+                              generations=0, best_fitness=float(terms["fitness"])))
         pose = achieved
         if on_move is not None:
             on_move(len(moves))

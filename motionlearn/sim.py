@@ -92,8 +92,12 @@ class Simulator:
             raise ValueError(f"references must end in {self.joints} joints, got shape {ref.shape}")
         return ref
 
-    def _run(self, ref: np.ndarray, record: bool, gain=None, speed=None, band: float | None = None, observe=None):
+    def _run(self, ref: np.ndarray, record: bool, gain=None, speed=None, band: float | None = None, observe=None,
+             starts=None):
         """The closed loop; one Python loop over time steps, everything else is array arithmetic.
+
+        ``starts`` (normalized, broadcastable to ``ref``): each candidate's own start pose, at rest, in place of
+        the simulator's (level 1b from random poses: one pose per test target).
 
         ``gain`` and ``speed`` (broadcastable to ``ref``): per-candidate controller gains and speed scales
         (default: the controller's). With ``band``, also the last step index k (0..S) at which
@@ -106,7 +110,11 @@ class Simulator:
         y = np.zeros(ref.shape)
         yd = np.zeros(ref.shape)
         u = np.zeros(ref.shape)
-        if self.start_deg is not None:   # at rest at the start pose, the output that holds it
+        if starts is not None:   # per candidate: at rest at its pose, the output that holds it
+            c = PlantCoefficients.of(self.plants)
+            y = y + starts
+            u = u + c.a0 * starts / c.num
+        elif self.start_deg is not None:   # at rest at the start pose, the output that holds it
             y = y + self._start[0]
             u = u + self._start[1]
         y_prev = y  # so that v_0 = (y_0 - y_0) / dt = 0
@@ -156,10 +164,14 @@ class Simulator:
         times = np.minimum(last_out + 1, self.steps) * self.dt
         return y, times
 
-    def final_angles(self, q_cmd_deg: np.ndarray) -> np.ndarray:
-        """Achieved joint angles in degrees for commanded angles in degrees, [..., N]."""
+    def final_angles(self, q_cmd_deg: np.ndarray, start_deg: np.ndarray | None = None) -> np.ndarray:
+        """Achieved joint angles in degrees for commanded angles in degrees, [..., N]; ``start_deg`` (degrees,
+        broadcastable): each movement's own start pose (default: the simulator's)."""
         q = np.asarray(q_cmd_deg, dtype=np.float64)
-        return self.final_positions(q / self.joint_limit) * self.joint_limit
+        if start_deg is None:
+            return self.final_positions(q / self.joint_limit) * self.joint_limit
+        starts = np.asarray(start_deg, dtype=np.float64) / self.joint_limit
+        return self._run(self._check(q / self.joint_limit), record=False, starts=starts)[0] * self.joint_limit
 
     def observe(self, ref: np.ndarray, observe, gain=None, speed=None) -> np.ndarray:
         """Final normalized positions; ``observe(k, y_k)`` sees every sample k = 0..S on the way (statistics of a

@@ -260,6 +260,9 @@ class NetworkSpec(Frozen):
                              "it was chosen)")
     rbf_ridge: float = Field(1e-3, ge=0, le=1, allow_inf_nan=False, description="rbf: the fit's ridge lambda, "
                              "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails")
+    pose_inputs: bool = Field(
+        False, description="MODEL.md section 7 (level 1b from a pose; nn-pose): each joint's network also takes the "
+        "start pose, q0_j / gamma_m for every joint j, after (r/V_m, phi/180); needs training.start = 'random'")
     precision: Literal["float64", "float32", "float64-fma", "float32-fma"] = Field(
         "float64",
         description="arithmetic of the faithful trainer: 'float64' is the reference rule; 'float32' (storage and "
@@ -283,6 +286,10 @@ class TrainingSpec(Frozen):
         "neuron in each hidden layer after grow_after failed samples in a row, weights carried over")
     grow_after: int = Field(3, ge=1, le=100_000, description="grow: failed samples in a row before the layers grow")
     grow_max: int = Field(16, ge=1, le=256, description="grow: no layer grows beyond this many neurons")
+    start: Literal["home", "random"] = Field(
+        "home", description="where each training and test movement starts: 'home' (the source) or 'random' "
+        "(MODEL.md section 7, level 1b from a pose): a pose uniform in the joint limits, drawn per movement from "
+        "the run's poses stream")
 
 
 class SeededSpec(Frozen):
@@ -356,6 +363,9 @@ class RunConfig(Frozen):
         if self.network.learner == "rbf" and self.training.grow != "off":
             raise ValueError("training.grow: the rbf learner has one basis function per sample and no hidden layers "
                              "to grow; use training.grow = 'off' with network.learner = 'rbf'")
+        if self.network.pose_inputs and self.training.start != "random":
+            raise ValueError("network.pose_inputs: the pose is an input only when movements start from one; set "
+                             "training.start = 'random' (with 'home' every pose is 0)")
         return self
 
 

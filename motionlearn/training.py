@@ -86,6 +86,10 @@ Choices where MODEL.md is silent, each an **[assumption]**:
   with noise, and each test target is perceived once at the end; the noise comes
   from the fifth stream, ``sensors`` (``rng.spawn(5)``: the first four are the
   same as before it existed), which an exact run never draws from.
+- ``training.start = "random"`` (MODEL.md section 7, level 1b from a pose;
+  ``motionlearn.poses``): every training and test movement starts at a pose
+  drawn from the sixth stream, ``poses``; with ``network.pose_inputs`` the
+  networks see it. A home run never draws from it.
 - ``training.stop = "threshold-converged"`` (MODEL.md section 7, seeded loop
   only; the default ``"fixed"`` is the source's): after each new target, if
   the threshold's range over the last ``stop_window`` processed targets is at
@@ -113,6 +117,7 @@ from motionlearn.fitness import ReachProblem, fitness_terms, genomes_from_comman
 from motionlearn.nn import NetworkState
 from motionlearn.nn.rbf import RbfState, load_rbf_bytes, rbf_bytes, rbf_predict, rbf_train
 from motionlearn.haea import run_haea
+from motionlearn.poses import Poses, with_pose
 from motionlearn.results import RunResult
 from motionlearn.sensors import Sensors
 from motionlearn.sim import Simulator
@@ -132,12 +137,13 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "motionlearn.training/1"
-STREAMS = ("init", "targets", "test", "search", "sensors")
+STREAMS = ("init", "targets", "test", "search", "sensors", "poses")
 LATER_FIELDS = {
     "controller.speed_scale": 1.0, "controller_genes": None, "sensors": None, "sequence": None,
     "training.stop": "fixed", "training.stop_window": None, "training.stop_tolerance": None,
     "training.grow": None, "training.grow_after": None, "training.grow_max": None,
     "network.learner": None, "network.rbf_width": None, "network.rbf_ridge": None,
+    "training.start": None, "network.pose_inputs": None,
 }
 """Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
 field's default): a config that leaves them there digests as it did before they existed, so a run
@@ -207,11 +213,15 @@ def _f(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def network_commands(state: NetworkState, arm: Arm, points: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+def network_commands(state: NetworkState, arm: Arm, points: np.ndarray, inputs: np.ndarray | None = None,
+                     poses: np.ndarray | None = None) -> np.ndarray:
     """The networks' commands in degrees, chained, clipped to the joint range, [n, N]; ``inputs``: the
-    networks' inputs as perceived (noisy sensors), default the exact ones of ``points``."""
+    networks' inputs as perceived (noisy sensors), default the exact ones of ``points``. Networks with pose
+    inputs given only (r, phi) columns get the start ``poses`` (degrees, broadcastable; default home)."""
     if inputs is None:
         inputs = arm.network_inputs(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+    if state.base > inputs.shape[1]:   # network.pose_inputs: the pose's columns after (r/V_m, phi/180)
+        inputs = with_pose(inputs, np.zeros(arm.joints) if poses is None else poses, arm.joint_limit)
     normalized = rbf_predict(state, inputs) if isinstance(state, RbfState) else nn.predict(state, inputs)
     return np.clip(normalized * arm.joint_limit, -arm.joint_limit, arm.joint_limit)
 
@@ -220,16 +230,17 @@ _network_commands = network_commands  # the earlier private name
 
 
 def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarray, *, arm=None, sim=None,
-                      inputs: np.ndarray | None = None) -> dict:
-    """Run the networks only on the targets (``inputs``: as perceived; default exact); simulate; per-target
+                      inputs: np.ndarray | None = None, starts: np.ndarray | None = None) -> dict:
+    """Run the networks only on the targets (``inputs``: as perceived, with the pose columns of pose inputs;
+    default exact); simulate (``starts``: each movement's start pose in degrees, default home); per-target
     d_T and fitness against the true targets, and the medians."""
     arm = arm if arm is not None else Arm.from_spec(cfg.robot)
     sim = sim if sim is not None else Simulator.from_config(cfg)
     targets_xy = np.asarray(targets_xy, dtype=np.float64).reshape(-1, 2)
     commands = _network_commands(state, arm, targets_xy, inputs)
-    achieved = np.asarray(sim.final_angles(commands), dtype=np.float64)
+    achieved = np.asarray(sim.final_angles(commands, start_deg=starts), dtype=np.float64)
     terms = fitness_terms(commands, achieved, targets_xy, arm, cfg.fitness.alpha,
-                          t_mmax=movement_max(arm, cfg.fitness.t_mmax))
+                          t_mmax=movement_max(arm, cfg.fitness.t_mmax), start_deg=starts)
     d_T = np.asarray(terms["d_T"], dtype=np.float64)
     fit = np.asarray(terms["fitness"], dtype=np.float64)
     return {
@@ -238,6 +249,7 @@ def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarra
         "achieved": achieved,
         "d_T": d_T,
         "fitness": fit,
+        "T_m": np.asarray(terms["T_m"], dtype=np.float64),
         "DT_m": float(np.median(d_T)),
         "f_m": float(np.median(fit)),
     }
@@ -302,6 +314,7 @@ class TrainingProcess:
     state: NetworkState
     new_targets: np.ndarray  # [TS_size, 2]
     test_targets: np.ndarray  # [test_targets, 2]
+    test_poses: np.ndarray | None  # [test_targets, N] degrees (training.start = random), else None
     threshold: float | None
     threshold_initial: float | None = None
     set_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
@@ -334,6 +347,7 @@ class TrainingProcess:
         test_targets = np.asarray(
             sample_targets(streams["test"], cfg.training.test_targets, arm, cfg.targets), dtype=np.float64
         )
+        test_poses = Poses(cfg, streams["poses"]).draw(cfg.training.test_targets)
         proc = cls(
             cfg=cfg,
             seeded=bool(seeded),
@@ -341,10 +355,12 @@ class TrainingProcess:
             state=state,
             new_targets=new_targets.reshape(-1, 2),
             test_targets=test_targets.reshape(-1, 2),
+            test_poses=test_poses,
             threshold=threshold,
             threshold_initial=threshold,
         )
         proc.set_commands = np.zeros((0, cfg.robot.joints))
+        proc.set_inputs = np.zeros((0, nn.base_width(cfg.robot.joints, cfg.network)))
         proc.histories = {"generations": [], "ts_size": []}
         if seeded:
             proc.histories["threshold"] = []
@@ -356,6 +372,7 @@ class TrainingProcess:
         self.sim = Simulator.from_config(self.cfg)
         self.ts_rq = queue_limit(self.cfg.training)
         self.sensors = Sensors(self.cfg.sensors, self.arm, self.streams["sensors"])
+        self.poses = Poses(self.cfg, self.streams["poses"])
         self.train_fn: Callable[..., nn.TrainReport] | None = None  # None: nn.train
 
     # ---------------------------------------------------------------- progress
@@ -449,7 +466,10 @@ class TrainingProcess:
         cfg = self.cfg
         target, source = self._next_target()
         inputs, seen = self.sensors.see(target[None, :])
-        problem = ReachProblem(cfg, target, measure=None if cfg.sensors.d_sigma == 0 else self.sensors.measure)
+        pose = self.poses.draw()
+        inputs = self.poses.inputs(inputs, pose)
+        problem = ReachProblem(cfg, target, start_deg=pose,
+                               measure=None if cfg.sensors.d_sigma == 0 else self.sensors.measure)
         info = self._search(problem, target, inputs, seen)
         res = info["result"]
         details = problem.details(np.asarray(res.best_genome, dtype=np.uint8)[None, :])
@@ -479,6 +499,9 @@ class TrainingProcess:
         }
         if not cfg.sensors.exact:
             record["seen"] = [float(v) for v in seen[0]]
+        if pose is not None:
+            record["start"] = [float(q) for q in pose]
+            record["haea_T_m"] = _f(np.asarray(details["T_m"]).reshape(-1)[0])
         if report.all_converged:
             record["outcome"] = "accepted"
             self.counters.accepted += 1
@@ -541,7 +564,7 @@ class TrainingProcess:
             raise RuntimeError("finish() before every target was processed")
         test_inputs, _ = self.sensors.see(self.test_targets)
         tested = evaluate_networks(self.state, self.cfg, self.test_targets, arm=self.arm, sim=self.sim,
-                                   inputs=test_inputs)
+                                   inputs=self.poses.inputs(test_inputs, self.test_poses), starts=self.test_poses)
         c = self.counters
         if c.accepted != self.ts_total:  # pragma: no cover - an invariant
             raise AssertionError(f"accepted {c.accepted} != TS_Total {self.ts_total}")
@@ -567,6 +590,8 @@ class TrainingProcess:
         if self.cfg.training.grow != "off":
             metrics["grown"] = c.grown
             metrics["hidden_final"] = self.state.hidden[0]
+        if self.test_poses is not None:   # from a pose: the angle the test movements turn (T_m), median and mean
+            metrics["turned_m"] = float(np.median(tested["T_m"]))
         # the diagnostics come from the records alone (diagnostics.py, which the report also uses on stored
         # results); where they restate a counter above, both are the same ratio of the same integers
         metrics.update({k: v for k, v in diagnostics.items() if k not in metrics})
@@ -580,6 +605,9 @@ class TrainingProcess:
             }
             for t, d, f, cmd in zip(tested["targets"], tested["d_T"], tested["fitness"], tested["commands"])
         ]
+        if self.test_poses is not None:
+            for record, pose in zip(tested_records, self.test_poses):
+                record["start"] = [float(q) for q in pose]
         artifacts = {"weights": weights_bytes(self.state)} if with_weights else {}
         return RunResult(
             metrics=metrics,
@@ -610,6 +638,7 @@ class TrainingProcess:
             "velocity": getattr(self.state, "velocity", np.zeros(0)),
             "new_targets": self.new_targets,
             "test_targets": self.test_targets,
+            **({} if self.test_poses is None else {"test_poses": self.test_poses}),
             "set_xy": self.set_xy,
             "set_seen": self.set_seen,
             "set_inputs": self.set_inputs,
@@ -630,9 +659,10 @@ class TrainingProcess:
             raise ValueError(f"not a training checkpoint (format {header.get('format')!r})")
         if header["digest"] != _config_digest(cfg, seeded):
             raise ValueError("the checkpoint was written by a run of a different config or loop")
+        base = nn.base_width(cfg.robot.joints, cfg.network)
         if cfg.network.learner == "rbf":   # a function of the training set: fitted again, to the same numbers
             state = RbfState.empty(cfg.robot.joints, cfg.network)
-            rbf_train(state, arrays["set_inputs"].reshape(-1, 2), arrays["set_commands"].reshape(-1, cfg.robot.joints),
+            rbf_train(state, arrays["set_inputs"].reshape(-1, base), arrays["set_commands"].reshape(-1, cfg.robot.joints),
                       arrays["set_commands"].reshape(-1, cfg.robot.joints), cfg.network)
         else:
             spec = cfg.network
@@ -644,8 +674,8 @@ class TrainingProcess:
         streams = {}
         for name in STREAMS:
             gen = np.random.Generator(np.random.PCG64(0))
-            if name in header["streams"]:   # a checkpoint from before noisy sensors has no "sensors" stream: its
-                gen.bit_generator.state = header["streams"][name]   # run is exact and never draws from it
+            if name in header["streams"]:   # a checkpoint from before noisy sensors (random poses) has no "sensors"
+                gen.bit_generator.state = header["streams"][name]   # ("poses") stream: its run never draws from it
             streams[name] = gen
         proc = cls(
             cfg=cfg,
@@ -654,11 +684,12 @@ class TrainingProcess:
             state=state,
             new_targets=arrays["new_targets"].reshape(-1, 2),
             test_targets=arrays["test_targets"].reshape(-1, 2),
+            test_poses=arrays["test_poses"].reshape(-1, cfg.robot.joints) if "test_poses" in arrays else None,
             threshold=header["threshold"],
             threshold_initial=header["threshold_initial"],
             set_xy=arrays["set_xy"].reshape(-1, 2),
             set_seen=arrays.get("set_seen", arrays["set_xy"]).reshape(-1, 2),
-            set_inputs=arrays["set_inputs"].reshape(-1, 2),
+            set_inputs=arrays["set_inputs"].reshape(-1, base),
             set_commands=arrays["set_commands"].reshape(-1, cfg.robot.joints),
             queue=[list(map(float, q)) for q in header["queue"]],
             counters=_Counters(**header["counters"]),

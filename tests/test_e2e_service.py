@@ -48,6 +48,10 @@ CASES = {
     "haea-controller": {"protocol": "haea-controller", "runs": 2, "seed": 5, "set": {"targets.count": 3}},
     # level 2: its line and circle at 2 and 3 DOF, 3 waypoints each
     "level2-sequence": {"protocol": "level2-sequence", "runs": 2, "seed": 5, "set": {"sequence.waypoints": 3}},
+    # level 1b from a pose: from home, from random poses without and with the pose as inputs
+    "nn-pose": {"protocol": "nn-pose", "runs": 2, "seed": 7, "set": NN_SMALL},
+    # level 2 by the networks trained from random poses, 3 waypoints
+    "level2-learned": {"protocol": "level2-learned", "runs": 2, "seed": 7, "set": {**NN_SMALL, "sequence.waypoints": 3}},
 }
 
 

@@ -28,7 +28,8 @@ PLUGIN = "tests.worker_protocols"
 SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 """MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
-BEYOND = ("nn-adaptive", "nn-growing", "nn-noisy", "nn-learners", "haea-controller", "level2-sequence")
+BEYOND = ("nn-adaptive", "nn-growing", "nn-noisy", "nn-learners", "nn-pose", "haea-controller", "level2-sequence",
+          "level2-learned")
 """MODEL.md section 7: built in, not part of the source's study."""
 BUILT_IN = SOURCE_STUDY + BEYOND
 RUN_HOURS = 0.01
@@ -73,7 +74,7 @@ def test_the_report_families_come_from_the_declarations():
     level0 = ("step-response", "pareto-front")
     haea = ("haea-convergence", "haea-grid", "haea-robots", "haea-controller")
     nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive", "nn-growing", "nn-noisy",
-          "nn-learners")
+          "nn-learners", "nn-pose", "level2-learned")   # level2-learned trains nn-dependent's networks first
     seeded = ("nn-seeded", "nn-adaptive", "nn-noisy")   # the seeded loop with a stopping rule, with noisy sensors
     level2 = ("level2-sequence",)   # searches, but draws no target: its waypoints are a shape or a list
     every, searching = (*level0, *haea, *nn, *level2), (*haea, *nn, *level2)
@@ -83,13 +84,15 @@ def test_the_report_families_come_from_the_declarations():
         "Vision distance V_m": ("pareto-front", *searching),  # issue 11: the two readings as fields
         "A motor's angle in T_mmax": ("pareto-front", *searching),
         "Initial weights": nn, "Plain back-propagation": nn,
-        "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", "nn-growing", "nn-learners", *seeded),
+        "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", "nn-growing", "nn-learners", "nn-pose",
+                                                                                    "level2-learned", *seeded),
         "Seeding HAEA from the networks": seeded, "Threshold step beta": seeded,
         "Fixed targets shared by every run": ("pareto-front", *haea),
         "Common random numbers across cells": ("haea-grid", "haea-robots", *nn, "haea-controller", *level2),
         "Step-response references and settling": ("step-response",), "Controller timing": every,
         "HAEA draws and ties": searching, "Training process details": nn,
         "Encoding the networks' commands": seeded, "Reported spread": every,
+        "Start poses": ("nn-pose", "level2-learned"),
     }
     got = {a.name: tuple(p for p in a.affects if not p.startswith("_")) for a in report.ASSUMPTIONS}
     assert got == {name: tuple(p for p in PROTOCOLS if p in names) for name, names in expected.items()}   # in order

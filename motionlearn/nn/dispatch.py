@@ -42,7 +42,7 @@ _NO_OUTPUTS = np.zeros((0, 0))
 def train(state: NetworkState, inputs, upstream, targets, spec: NetworkSpec, kernel: str = "auto") -> TrainReport:
     """Train every joint's network on the set, from its current weights (MODEL.md section 3).
 
-    ``inputs[p] = (r/V_m, phi/180)``; ``targets[p, k]`` joint k's normalized command;
+    ``inputs[p] = (r/V_m, phi/180)`` (and the start pose, ``state.base`` columns in all); ``targets[p, k]`` joint k's normalized command;
     ``upstream[p, k]`` the command fed to the nets of joints > k in the dependent structure
     (ignored, may be None, when independent or when ``spec.dependent_inputs == "network"``:
     then joint k is fed the chained outputs of the already trained nets 0..k-1).
@@ -53,7 +53,7 @@ def train(state: NetworkState, inputs, upstream, targets, spec: NetworkSpec, ker
     state.check(spec)
     inputs = np.ascontiguousarray(inputs, dtype=np.float64)
     n = inputs.shape[0]
-    inputs = as_matrix(inputs, n, 2, "inputs")
+    inputs = as_matrix(inputs, n, state.base, "inputs")
     targets = as_matrix(targets, n, state.joints, "targets")
     chain = state.structure == "dependent" and spec.dependent_inputs == "network"
     U = upstream_work(state, n, upstream, chain)

@@ -15,7 +15,8 @@ import numpy as np
 
 from motionlearn.nn.jobs import aligned, job_inputs, pack_joints, unpack_joint
 from motionlearn.nn.kernels import kernel, kernel_path, precision_of
-from motionlearn.nn.state import NetworkState, TrainReport, as_matrix, joint_inputs, joint_size, new_report, upstream_work
+from motionlearn.nn.state import (NetworkState, TrainReport, as_matrix, base_width, joint_inputs, joint_size, new_report,
+                                  upstream_work)
 from motionlearn.nn.dispatch import train
 from motionlearn.spec import NetworkSpec
 
@@ -39,7 +40,8 @@ class TrainingEngine:
         self.W = int(lanes) if lanes else self.path.engine_lanes(self.dtype)
         self.flush = self.path.flush(self.dtype)
         self.hidden = tuple(int(h) for h in spec.hidden)
-        self.in_features = joint_inputs(self.joints, spec.structure)
+        self.base = base_width(self.joints, spec)
+        self.in_features = joint_inputs(self.joints, spec.structure, self.base)
         self.NIN = int(self.in_features.max())
         self.S = joint_size(self.NIN, *self.hidden)
         self.supported = spec.trainer == "faithful" and spec.error_measure == "during-epoch" and not (
@@ -112,7 +114,7 @@ class TrainingEngine:
             raise ValueError(f"engine is for {self.joints} joints, state has {state.joints}")
         inputs = np.ascontiguousarray(inputs, dtype=np.float64)
         n = inputs.shape[0]
-        inputs = as_matrix(inputs, n, 2, "inputs")
+        inputs = as_matrix(inputs, n, self.base, "inputs")
         targets = as_matrix(targets, n, self.joints, "targets")
         ticket = self._next_ticket
         self._next_ticket += 1

@@ -43,10 +43,11 @@ def unpack_joint(state: NetworkState, k: int, jp: np.ndarray, jv: np.ndarray, NI
 
 
 def job_inputs(inputs: np.ndarray, U: np.ndarray, in_features: np.ndarray, NIN: int, dtype) -> np.ndarray:
-    """[joints, n, NIN]: joint k's input rows ``inputs | U[:, :k]``, zero-padded to NIN columns."""
-    n, joints = inputs.shape[0], in_features.shape[0]
+    """[joints, n, NIN]: joint k's input rows ``inputs | U[:, :k]`` (``inputs``: the B shared columns),
+    zero-padded to NIN columns."""
+    (n, B), joints = inputs.shape, in_features.shape[0]
     X = np.zeros((joints, n, NIN), dtype)
-    X[:, :, :2] = inputs
+    X[:, :, :B] = inputs
     for k in range(joints):
-        X[k, :, 2 : int(in_features[k])] = U[:, : int(in_features[k]) - 2]
+        X[k, :, B : int(in_features[k])] = U[:, : int(in_features[k]) - B]
     return X

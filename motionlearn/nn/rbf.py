@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motionlearn.nn.state import (TrainReport, as_matrix, joint_inputs, joint_x, new_report, prediction_arrays,
+from motionlearn.nn.state import (TrainReport, as_matrix, base_width, joint_inputs, joint_x, new_report, prediction_arrays,
                                   upstream_work)
 from motionlearn.spec import NetworkSpec
 
@@ -43,16 +43,18 @@ class RbfState:
     ridge: float
     centres: list[np.ndarray] = field(default_factory=list)
     weights: list[np.ndarray] = field(default_factory=list)
+    base: int = 2  # the shared inputs' width (``nn.state.base_width``)
 
     def __post_init__(self) -> None:
-        self.in_features = joint_inputs(self.joints, self.structure)
+        self.in_features = joint_inputs(self.joints, self.structure, self.base)
         if not self.centres:
             self.centres = [np.zeros((0, int(n))) for n in self.in_features]
             self.weights = [np.zeros(0) for _ in range(self.joints)]
 
     @classmethod
     def empty(cls, joints: int, spec: NetworkSpec) -> RbfState:
-        return cls(joints, spec.structure, float(spec.rbf_width), float(spec.rbf_ridge))
+        return cls(joints, spec.structure, float(spec.rbf_width), float(spec.rbf_ridge),
+                   base=base_width(joints, spec))
 
 
 def _basis(x: np.ndarray, centres: np.ndarray, width: float) -> np.ndarray:
@@ -68,7 +70,7 @@ def rbf_train(state: RbfState, inputs, upstream, targets, spec: NetworkSpec) -> 
     """Fit every joint's network to the set (in place); ``nn.train``'s signature and report."""
     inputs = np.ascontiguousarray(inputs, dtype=np.float64)
     n = inputs.shape[0]
-    inputs = as_matrix(inputs, n, 2, "inputs")
+    inputs = as_matrix(inputs, n, state.base, "inputs")
     targets = as_matrix(targets, n, state.joints, "targets")
     U = upstream_work(state, n, upstream, chain=False)   # the dependent structure trains on upstream commands
     report = new_report(state.joints)

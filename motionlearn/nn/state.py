@@ -9,8 +9,10 @@ Parameter layout (``NetworkState.params``), joint after joint, each joint::
     W3 [1, h2]     the linear output neuron
     b3 [1]
 
-with ``n_in = 2`` (independent) or ``2 + k`` for joint k (dependent: inputs
-``r/V_m, phi/180, u_0 .. u_(k-1)``). No padding: ``offsets[k]`` is where joint
+with ``n_in = B`` (independent) or ``B + k`` for joint k (dependent: inputs
+``r/V_m, phi/180, u_0 .. u_(k-1)``), where the base width B is 2, or ``2 + joints``
+with ``network.pose_inputs`` (inputs ``r/V_m, phi/180, q0_0/gamma .. q0_(N-1)/gamma``
+before the upstream commands; MODEL.md section 7, level 1b from a pose). No padding: ``offsets[k]`` is where joint
 k starts. Initialization draws the whole flat vector with one
 ``rng.uniform(-init_range, init_range, size)`` call, i.e. in exactly this
 layout order (joint 0's W1 row by row, b1, W2, b2, W3, b3, then joint 1 ...).
@@ -27,11 +29,16 @@ import numpy as np
 from motionlearn.spec import NetworkSpec
 
 
-def joint_inputs(joints: int, structure: str) -> np.ndarray:
-    """Input width of every joint's network: 2, or 2 + k in the dependent structure."""
+def base_width(joints: int, spec: NetworkSpec) -> int:
+    """The inputs every joint's network shares: (r/V_m, phi/180), and the start pose with ``pose_inputs``."""
+    return 2 + int(joints) if spec.pose_inputs else 2
+
+
+def joint_inputs(joints: int, structure: str, base: int = 2) -> np.ndarray:
+    """Input width of every joint's network: ``base``, or ``base + k`` in the dependent structure."""
     if structure == "dependent":
-        return 2 + np.arange(joints, dtype=np.int64)
-    return np.full(joints, 2, dtype=np.int64)
+        return base + np.arange(joints, dtype=np.int64)
+    return np.full(joints, base, dtype=np.int64)
 
 
 def joint_size(n_in: int, h1: int, h2: int) -> int:
@@ -49,13 +56,15 @@ class NetworkState:
     structure: str
     params: np.ndarray
     velocity: np.ndarray
+    base: int = 2  # the shared inputs' width (base_width)
     in_features: np.ndarray = field(init=False)
     offsets: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         h1, h2 = self.hidden
         self.hidden = (int(h1), int(h2))
-        self.in_features = joint_inputs(self.joints, self.structure)
+        self.base = int(self.base)
+        self.in_features = joint_inputs(self.joints, self.structure, self.base)
         sizes = [joint_size(int(n), h1, h2) for n in self.in_features]
         self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         total = int(self.offsets[-1])
@@ -66,8 +75,9 @@ class NetworkState:
 
     @classmethod
     def zeros(cls, joints: int, spec: NetworkSpec) -> NetworkState:
-        total = sum(joint_size(int(n), *spec.hidden) for n in joint_inputs(joints, spec.structure))
-        return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total))
+        base = base_width(joints, spec)
+        total = sum(joint_size(int(n), *spec.hidden) for n in joint_inputs(joints, spec.structure, base))
+        return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total), base)
 
     @classmethod
     def init(cls, rng: np.random.Generator, joints: int, spec: NetworkSpec) -> NetworkState:
@@ -78,7 +88,7 @@ class NetworkState:
 
     def copy(self) -> NetworkState:
         return NetworkState(
-            self.joints, self.hidden, self.sigma, self.structure, self.params.copy(), self.velocity.copy()
+            self.joints, self.hidden, self.sigma, self.structure, self.params.copy(), self.velocity.copy(), self.base
         )
 
     def layers(self, k: int, which: str = "params") -> tuple[np.ndarray, ...]:
@@ -106,7 +116,8 @@ class NetworkState:
         h1, h2 = self.hidden
         out = NetworkState(self.joints, (h1 + 1, h2 + 1), self.sigma, self.structure,
                            np.zeros(int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))),
-                           np.zeros(int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))))
+                           np.zeros(int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))),
+                           self.base)
         for k in range(self.joints):
             n_in = int(self.in_features[k])
             fresh = rng.uniform(-init_range, init_range, n_in + 1 + (h1 + 1) + 1)
@@ -128,6 +139,9 @@ class NetworkState:
             )
         if spec.sigma != self.sigma:
             raise ValueError(f"state has sigma {self.sigma}, spec {spec.sigma}")
+        if base_width(self.joints, spec) != self.base:
+            raise ValueError(f"state has {self.base} shared inputs, spec {base_width(self.joints, spec)} "
+                             f"(network.pose_inputs = {spec.pose_inputs})")
 
 
 @dataclass
@@ -156,11 +170,11 @@ def as_matrix(a, n: int, cols: int, name: str) -> np.ndarray:
 
 
 def prediction_arrays(state, inputs, upstream) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
-    """A prediction's (inputs [n, 2], upstream commands [n, joints], whether the dependent structure chains,
+    """A prediction's (inputs [n, base], upstream commands [n, joints], whether the dependent structure chains,
     outputs [n, joints] zeroed): chained unless ``upstream`` is given (``predict`` of every learner)."""
     inputs = np.ascontiguousarray(inputs, dtype=np.float64)
     n = inputs.shape[0]
-    inputs = as_matrix(inputs, n, 2, "inputs")
+    inputs = as_matrix(inputs, n, state.base, "inputs")
     chain = state.structure == "dependent" and upstream is None
     U = np.zeros((n, state.joints)) if upstream is None else as_matrix(upstream, n, state.joints, "upstream")
     return inputs, U, chain, np.zeros((n, state.joints))
@@ -176,5 +190,6 @@ def upstream_work(state: NetworkState, n: int, upstream, chain: bool) -> np.ndar
 
 
 def joint_x(inputs: np.ndarray, U: np.ndarray, n_in: int) -> np.ndarray:
-    """Joint inputs ``inputs | U[:, :n_in - 2]`` (the first n_in - 2 upstream commands)."""
-    return np.hstack([inputs, U[:, : n_in - 2]])
+    """Joint inputs ``inputs | U[:, :n_in - B]`` (B = the shared inputs' width: the first n_in - B upstream
+    commands)."""
+    return np.hstack([inputs, U[:, : n_in - inputs.shape[1]]])

@@ -98,14 +98,18 @@ def _arm_poses(cell, res: RunResult, sample: np.ndarray):
 
     cfg = cell.config
     arm = Arm.from_spec(cfg.robot)
-    if "weights" in res.artifacts:
+    starts = None
+    if "weights" in res.artifacts and cfg.training.start == "home":
         state = load_weights(res.artifacts["weights"], cfg)
         commands = network_commands(state, arm, sample)
-    else:  # results loaded without artifacts: the recorded test commands
+    else:  # results loaded without artifacts, or movements from poses: the recorded test movements
         tested = res.records.get("tested", [])
-        by_xy = {(round(r["x"], 9), round(r["y"], 9)): r["commands"] for r in tested}
-        commands = np.array([by_xy[(round(float(x), 9), round(float(y), 9))] for x, y in sample])
-    achieved = Simulator.from_config(cfg).final_angles(commands)
+        by_xy = {(round(r["x"], 9), round(r["y"], 9)): r for r in tested}
+        rows = [by_xy[(round(float(x), 9), round(float(y), 9))] for x, y in sample]
+        commands = np.array([r["commands"] for r in rows])
+        if cfg.training.start == "random":
+            starts = np.array([r["start"] for r in rows])
+    achieved = Simulator.from_config(cfg).final_angles(commands, start_deg=starts)
     return arm, arm.joint_positions(achieved)
 
 
@@ -191,6 +195,8 @@ def _training_work(cfg: RunConfig, seeded: bool) -> Work:
         sim_steps += steps2 * targets
         search_seconds += sec2 * targets
     table_steps, table_seconds = costs.table_work(cfg)
+    if cfg.training.start == "random":   # every target's search from its own pose tabulates its own table
+        table_steps, table_seconds = table_steps * targets, table_seconds * targets
     test_width = cfg.training.test_targets * joints
     test_steps = cfg.sim.steps * test_width
     seconds += search_seconds + table_seconds + costs.sim_seconds(cfg.sim.steps, test_width)

@@ -24,6 +24,7 @@ from motionlearn.protocols.learners import LEARNER_PROTOCOLS
 from motionlearn.protocols.level0 import LEVEL0_PROTOCOLS
 from motionlearn.protocols.nn import NN_PROTOCOLS
 from motionlearn.protocols.noisy import NOISY_PROTOCOLS
+from motionlearn.protocols.pose import POSE_PROTOCOLS
 from motionlearn.protocols.sequence import SEQUENCE_PROTOCOLS
 from motionlearn.spec import SpecError
 from motionlearn.text import did_you_mean
@@ -87,5 +88,5 @@ def get_protocol(name: str) -> Protocol:
 
 
 for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *NOISY_PROTOCOLS,
-                  *LEARNER_PROTOCOLS, *CONTROLLER_PROTOCOLS, *SEQUENCE_PROTOCOLS):
+                  *LEARNER_PROTOCOLS, *POSE_PROTOCOLS, *CONTROLLER_PROTOCOLS, *SEQUENCE_PROTOCOLS):
     register(_protocol)

@@ -5,6 +5,12 @@ Cells: a line and a circle of 8 waypoints each (``sequence.path``; the shapes sc
 DOF, with haea-robots' search (G 20, P 12, B 5, f_min -0.08). Per waypoint (a group): the distance from the end
 point to the waypoint, the angle turned, the movement's time, generations and fitness. Per run: the path error
 (mean and largest distance over the waypoints), the total movement and the total time.
+
+level2-learned: the same paths followed by learned level-1 movements. A run first trains nn-dependent's networks
+(the training process of MODEL.md section 3) from random start poses (``training.start = random``), then follows
+the line with one prediction per waypoint from the pose the arm is in (``sequences.follow_with_networks``).
+Cells: 2 and 3 DOF, networks with the pose as inputs (``network.pose_inputs``) and without it (the same samples
+and random numbers). Its table adds the trained networks' test figures (DT_m, turned_m, TS_Total).
 """
 
 from __future__ import annotations
@@ -17,20 +23,20 @@ from motionlearn.costs import Work
 from motionlearn.plotting import legend_outside, save, subplots
 from motionlearn.protocols.base import Protocol, RunContext
 from motionlearn.protocols.haea import NOT_READ
+from motionlearn.protocols.nn import (HAEA_AS_ROBOTS, NOT_READ_BY_NN, NN_TRAITS, ROBOT_CELLS, check_fixed_stop,
+                                      cost_training)
 from motionlearn.results import RunResult
-from motionlearn.sequences import check_path, execute_sequence, waypoints
+from motionlearn.sequences import check_path, execute_sequence, follow_with_networks, waypoints
 from motionlearn.spec import RunConfig
 
-__all__ = ["LEVEL2_SEQUENCE", "SEQUENCE_PROTOCOLS"]
+__all__ = ["LEVEL2_SEQUENCE", "LEVEL2_LEARNED", "SEQUENCE_PROTOCOLS"]
 
 SEQUENCE_METRICS = ("path_error", "path_error_max", "movement_total", "time_total", "generations", "best_fitness")
 WAYPOINT_METRICS = ("distance", "movement_deg", "movement_time", "generations", "best_fitness")
 
 
-def run_sequence(ctx: RunContext) -> RunResult:
-    points = waypoints(ctx.config)
-    moves = execute_sequence(ctx.config, points, ctx.rng(), wrap=ctx.problem, on_move=lambda done: ctx.report(
-        done, len(points), targets_done=done, targets_total=len(points)))
+def _path_result(moves) -> RunResult:
+    """The path's metrics, one group per waypoint and ``records.path`` (both solvers)."""
     groups = [{"key": {"waypoint": i, "x": round(float(m.target[0]), 3), "y": round(float(m.target[1]), 3)},
                "metrics": {k: float(getattr(m, k)) for k in WAYPOINT_METRICS}} for i, m in enumerate(moves)]
     distances = [m.distance for m in moves]
@@ -40,6 +46,40 @@ def run_sequence(ctx: RunContext) -> RunResult:
                "generations": float(np.mean([m.generations for m in moves])),
                "best_fitness": float(np.mean([m.best_fitness for m in moves]))}
     return RunResult(metrics=metrics, groups=groups, records={"path": [m.record(i) for i, m in enumerate(moves)]})
+
+
+def run_sequence(ctx: RunContext) -> RunResult:
+    points = waypoints(ctx.config)
+    return _path_result(execute_sequence(ctx.config, points, ctx.rng(), wrap=ctx.problem, on_move=lambda done: (
+        ctx.report(done, len(points), targets_done=done, targets_total=len(points)))))
+
+
+def run_learned(ctx: RunContext) -> RunResult:
+    """nn-dependent's training run (resumable from its checkpoints), then the path by the trained networks."""
+    from motionlearn.training import load_weights, run_training  # start-up time: numba's kernels and torch
+
+    cfg = ctx.config
+    trained = run_training(cfg, ctx.rng(), progress=ctx.report, checkpoint=ctx.checkpoint,
+                           save_checkpoint=ctx.save_checkpoint, train_fn=ctx.train_fn)
+    path = _path_result(follow_with_networks(cfg, waypoints(cfg), load_weights(trained.artifacts["weights"], cfg)))
+    metrics = {**path.metrics, **{k: trained.metrics[k] for k in LEARNED_TRAINING_METRICS}}
+    metrics.pop("generations")
+    return RunResult(metrics=metrics, groups=path.groups, histories=trained.histories,
+                     records={**trained.records, **path.records}, artifacts=trained.artifacts)
+
+
+def cost_learned(cfg: RunConfig) -> Work:
+    """The training run (``cost_training``) and the path's simulations, one movement a waypoint."""
+    count, work = len(waypoints(cfg)), cost_training(cfg)
+    return Work(evaluations=work.evaluations, pattern_updates=work.pattern_updates,
+                simulated_steps=work.simulated_steps + count * cfg.sim.steps * cfg.robot.joints,
+                result_rows=work.result_rows + 2 * count,
+                seconds=work.seconds + count * costs.sim_seconds(cfg.sim.steps, cfg.robot.joints))
+
+
+def check_learned(cfg: RunConfig) -> None:
+    check_fixed_stop(cfg)
+    check_path(cfg)
 
 
 def cost_sequence(cfg: RunConfig) -> Work:
@@ -57,6 +97,15 @@ def cost_sequence(cfg: RunConfig) -> Work:
 def figures_sequence(summary, results, cells, out_dir) -> list[str]:
     """Per cell: the waypoints, run 0's end points joined in order with its arm at the last pose, and every
     other run's end points."""
+    return _figure_paths(results, cells, out_dir, "level2-sequence", "HAEA")
+
+
+def figures_learned(summary, results, cells, out_dir) -> list[str]:
+    """As level2-sequence's, for the learned movements."""
+    return _figure_paths(results, cells, out_dir, "level2-learned", "learned")
+
+
+def _figure_paths(results, cells, out_dir, name: str, solver: str) -> list[str]:
     drawn = [(cell, [res for (c, _), res in sorted(results.items()) if c == cell.index]) for cell in cells]
     drawn = [(cell, runs) for cell, runs in drawn if runs and runs[0].records.get("path")]
     if not drawn:
@@ -77,11 +126,12 @@ def figures_sequence(summary, results, cells, out_dir) -> list[str]:
         ax.set_aspect("equal")
         ax.set_xlabel("x (mu)")
         ax.set_ylabel("y (mu)")
-        ax.set_title(f"{cell.config.robot.joints} DOF, {cell.config.sequence.path}, {len(points)} waypoints, "
+        pose = ", pose inputs" if cell.config.network.pose_inputs else ""
+        ax.set_title(f"{cell.config.robot.joints} DOF{pose}, {cell.config.sequence.path}, {len(points)} waypoints, "
                      f"{len(runs)} runs", fontsize=9)
     legend_outside(axes[0][-1])
-    fig.suptitle("level2-sequence: the path drawn by successive HAEA movements", fontsize=10)
-    return [save(fig, out_dir, "level2_sequence")]
+    fig.suptitle(f"{name}: the path drawn by successive {solver} movements", fontsize=10)
+    return [save(fig, out_dir, name.replace("-", "_"))]
 
 
 LEVEL2_SEQUENCE = Protocol(
@@ -102,4 +152,27 @@ LEVEL2_SEQUENCE = Protocol(
     source_study=False,
 )
 
-SEQUENCE_PROTOCOLS = (LEVEL2_SEQUENCE,)
+LEARNED_TRAINING_METRICS = ("DT_m", "turned_m", "TS_Total")
+LEARNED_METRICS = ("path_error", "path_error_max", "movement_total", "time_total", "best_fitness",
+                   *LEARNED_TRAINING_METRICS)
+
+LEVEL2_LEARNED = Protocol(
+    name="level2-learned",
+    description="Section 7, level 2 by level 1b: networks trained from random start poses follow a line of 8 "
+                "waypoints, each movement from the pose the last one reached; with and without the pose as "
+                "inputs, 2 and 3 DOF (nn-dependent's training).",
+    run=run_learned,
+    metrics=LEARNED_METRICS,
+    defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "training.start": "random"},
+    cells=tuple({**robot, "network.pose_inputs": pose} for robot in ROBOT_CELLS[:2] for pose in (True, False)),
+    figures=figures_learned,
+    group_label="waypoint",
+    check=check_learned,
+    ignores=("seeded", *(key for key in NOT_READ_BY_NN if key != "sequence")),
+    cost=cost_learned,
+    family="nn",
+    traits=NN_TRAITS,
+    source_study=False,
+)
+
+SEQUENCE_PROTOCOLS = (LEVEL2_SEQUENCE, LEVEL2_LEARNED)

@@ -57,12 +57,12 @@ def make_passes(DT, FUSED: bool, H1: int, H2: int, FLUSH: bool):
         len(SRC)  # SRC in the closure: in the cache key (SOURCE's doc)
         h1 = H1 if H1 > 0 else h1_rt
         h2 = H2 if H2 > 0 else h2_rt
-        n = inputs.shape[0]
+        n, B = inputs.shape  # B: the shared inputs (r/V_m, phi/180, and the start pose with pose inputs)
         joints = in_features.shape[0]
         use_mom = mom != 0.0
         A1, Z1, BK = np.zeros(h1, DT), np.zeros(h1, DT), np.zeros(h1, DT)
         A2, Z2, D2 = np.zeros(h2, DT), np.zeros(h2, DT), np.zeros(h2, DT)
-        X = np.zeros(n * (2 + joints), DT)
+        X = np.zeros(n * (B + joints), DT)
         t = np.zeros(n, DT)
         out = np.zeros(n)
         want_outputs = outputs.shape[0] == n and outputs.shape[1] == joints and n > 0
@@ -70,10 +70,10 @@ def make_passes(DT, FUSED: bool, H1: int, H2: int, FLUSH: bool):
         for k in range(joints):
             n_in = in_features[k]
             for p in range(n):  # contiguous rows: inputs | upstream commands
-                X[p * n_in] = inputs[p, 0]
-                X[p * n_in + 1] = inputs[p, 1]
-                for c in range(2, n_in):
-                    X[p * n_in + c] = U[p, c - 2]
+                for c in range(B):
+                    X[p * n_in + c] = inputs[p, c]
+                for c in range(B, n_in):
+                    X[p * n_in + c] = U[p, c - B]
                 if max_epochs > 0:
                     t[p] = targets[p, k]
             write_out = want_outputs or (chain and k + 1 < joints)
