@@ -13,6 +13,11 @@ import numpy as np
 from motionlearn.spec import MAX_JOINTS, RobotSpec
 
 
+def half_open(phi: np.ndarray) -> np.ndarray:
+    """Angles (degrees) in [-180, 180] with -180 taken as 180: the interval (-180, 180] of ``Arm.polar``."""
+    return np.where(phi <= -180.0, 180.0, phi)
+
+
 @dataclass(frozen=True)
 class Arm:
     """N revolute joints at relative angles, N links; joint 1 at the origin, home pose along +x."""
@@ -77,13 +82,14 @@ class Arm:
         p = np.asarray(points, dtype=np.float64)
         r = np.hypot(p[..., 0], p[..., 1])
         phi = np.degrees(np.arctan2(p[..., 1], p[..., 0]))
-        # arctan2 gives -180 for y = -0.0, x < 0; the interval is half-open at -180.
-        phi = np.where(phi <= -180.0, 180.0, phi)
-        return r, phi
+        return r, half_open(phi)   # arctan2 gives -180 for y = -0.0, x < 0
 
     def network_inputs(self, points: np.ndarray) -> np.ndarray:
         """The networks' inputs (r / V_m, phi / 180), [..., 2]."""
-        r, phi = self.polar(points)
+        return self.inputs_of(*self.polar(points))
+
+    def inputs_of(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """The networks' inputs (r / V_m, phi / 180), [..., 2], of a target seen at (r, phi) (phi in degrees)."""
         return np.stack([r / self.vision, phi / 180.0], axis=-1)
 
     def distance(self, q_deg: np.ndarray, target_xy: np.ndarray) -> np.ndarray:

@@ -91,13 +91,18 @@ def table_work(cfg: RunConfig) -> tuple[int, float]:
     return steps * width, sim_seconds(steps, width)
 
 
+def generation_simulation(cfg: RunConfig, population: int) -> tuple[int, float]:
+    """(simulated steps, seconds) of simulating one evaluate call's candidates, at most P + #crossovers = 2P
+    genomes; (0, 0.0) with the exact table (nothing is simulated during a search)."""
+    if cfg.haea.evaluation != "simulate":
+        return 0, 0.0
+    width = 2 * population * cfg.robot.joints
+    return cfg.sim.steps * width, sim_seconds(cfg.sim.steps, width)
+
+
 def search_seconds(cfg: RunConfig, population: int, generations: int) -> tuple[int, int, float]:
     """(evaluations, simulated steps, seconds) of one search in cfg's evaluation mode."""
     evaluations, calls = haea_search_work(population, generations)
-    seconds = calls * HAEA_GENERATION + evaluations * HAEA_EVALUATION
-    steps = 0
-    if cfg.haea.evaluation == "simulate":
-        width = 2 * population * cfg.robot.joints  # at most P + #crossovers genomes per call
-        steps = calls * cfg.sim.steps * width
-        seconds += calls * sim_seconds(cfg.sim.steps, width)
-    return evaluations, steps, seconds
+    call_steps, call_seconds = generation_simulation(cfg, population)
+    seconds = calls * HAEA_GENERATION + evaluations * HAEA_EVALUATION + calls * call_seconds
+    return evaluations, calls * call_steps, seconds

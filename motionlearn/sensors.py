@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from motionlearn.arm import Arm
+from motionlearn.arm import Arm, half_open
 from motionlearn.spec import SensorsSpec
 
 __all__ = ["Sensors"]
@@ -53,9 +53,8 @@ class Sensors:
         dr = self.rng.normal(0.0, self.spec.r_sigma, n) if n else np.zeros(0)
         dphi = self.rng.normal(0.0, self.spec.phi_sigma, n) if n else np.zeros(0)
         r_seen = np.maximum(r + dr, 0.0)
-        phi_seen = np.mod(phi + dphi + 180.0, 360.0) - 180.0   # wrapped to [-180, 180)
-        phi_seen = np.where(phi_seen <= -180.0, 180.0, phi_seen)   # ... and half-open at -180, as Arm.polar
-        inputs = np.stack([r_seen / self.arm.vision, phi_seen / 180.0], axis=-1)
+        phi_seen = half_open(np.mod(phi + dphi + 180.0, 360.0) - 180.0)   # wrapped to (-180, 180], as Arm.polar
+        inputs = self.arm.inputs_of(r_seen, phi_seen)
         rad = np.radians(phi_seen)
         return inputs, np.stack([r_seen * np.cos(rad), r_seen * np.sin(rad)], axis=-1)
 

@@ -147,8 +147,11 @@ LATER_FIELDS = {
 }
 """Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
 field's default): a config that leaves them there digests as it did before they existed, so a run
-checkpointed by an earlier version resumes under this one (``training.stop_window`` and ``_tolerance``
-are read only with ``training.stop`` off its default, so they are dropped whenever it is there)."""
+checkpointed by an earlier version resumes under this one."""
+READ_ONLY_WITH = {"training.stop_window": ("training.stop", "fixed"),
+                  "training.stop_tolerance": ("training.stop", "fixed")}
+"""Later fields read only when another is off a value (path -> (other path, its value)): with the other at
+that value they are dropped from the digest whatever they hold."""
 
 
 # ------------------------------------------------------------------ small helpers
@@ -188,9 +191,16 @@ def threshold_converged(history: list[float], window: int, tolerance: float) -> 
 
 
 def _config_digest(cfg: RunConfig, seeded: bool) -> str:
-    data = cfg.model_dump(mode="json")
+    data, original = cfg.model_dump(mode="json"), cfg.model_dump(mode="json")
     defaults = RunConfig().model_dump(mode="json")
-    stop_default = data["training"]["stop"] == "fixed"
+
+    def unread(path: str) -> bool:
+        if path not in READ_ONLY_WITH:
+            return False
+        other, value = READ_ONLY_WITH[path]
+        group, _, key = other.partition(".")
+        return original[group][key] == value
+
     for path, earlier in LATER_FIELDS.items():
         group, _, key = path.partition(".")
         if not key:   # a whole group: dropped when every field is at its default
@@ -199,7 +209,7 @@ def _config_digest(cfg: RunConfig, seeded: bool) -> str:
             continue
         value = data[group].get(key)
         at_default = value == (defaults[group][key] if earlier is None else earlier)
-        if at_default or (group == "training" and key.startswith("stop_") and stop_default):
+        if at_default or unread(path):
             data[group].pop(key, None)
     text = json.dumps({"config": data, "seeded": bool(seeded)}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()

@@ -12,8 +12,9 @@ Parameter layout (``NetworkState.params``), joint after joint, each joint::
 with ``n_in = B`` (independent) or ``B + k`` for joint k (dependent: inputs
 ``r/V_m, phi/180, u_0 .. u_(k-1)``), where the base width B is 2, or ``2 + joints``
 with ``network.pose_inputs`` (inputs ``r/V_m, phi/180, q0_0/gamma .. q0_(N-1)/gamma``
-before the upstream commands; MODEL.md section 7, level 1b from a pose). No padding: ``offsets[k]`` is where joint
-k starts. Initialization draws the whole flat vector with one
+before the upstream commands; MODEL.md section 7, level 1b from a pose). No
+padding: ``offsets[k]`` is where joint k starts. Initialization draws the whole
+flat vector with one
 ``rng.uniform(-init_range, init_range, size)`` call, i.e. in exactly this
 layout order (joint 0's W1 row by row, b1, W2, b2, W3, b3, then joint 1 ...).
 ``velocity`` has the same layout and holds the previous weight change of the

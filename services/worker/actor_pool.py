@@ -114,10 +114,9 @@ class ActorPoolProblem(PooledProblem):
 
 def generation_seconds(cfg: RunConfig) -> float:
     """One generation's evaluation in-process, at most 2P genomes (``motionlearn.costs``' constants)."""
-    genomes = 2 * cfg.haea.population
     if cfg.haea.evaluation == "simulate":
-        return costs.sim_seconds(cfg.sim.steps, genomes * cfg.robot.joints)
-    return costs.HAEA_EVALUATION * genomes
+        return costs.generation_simulation(cfg, cfg.haea.population)[1]
+    return costs.HAEA_EVALUATION * 2 * cfg.haea.population
 
 
 def worth_splitting(problem: Any, cfg: RunConfig, actors: int, round_trip: float = ACTOR_ROUND_TRIP) -> bool:
