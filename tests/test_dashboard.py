@@ -392,21 +392,30 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
     no_console_errors(page)
 
 
+POSE_RUNS = {"robot.joints": 2, "training.size": 3, "training.test_targets": 3, "network.max_iterations": 100}
+
+
 @needs_chromium
-def test_a_level2_run_plays_its_path_from_pose_to_pose(served, page):
-    spec = {"protocol": "level2-sequence", "runs": 1, "seed": 2, "name": "tiny path",
-            "set": {"sequence.waypoints": 3}}
+@pytest.mark.parametrize("spec, cell, records, distance, kind", [
+    ({"protocol": "level2-sequence", "runs": 1, "seed": 2, "name": "tiny path", "set": {"sequence.waypoints": 3}},
+     0, "path", "distance", "the run's path"),
+    # level 1b from a pose: nn-pose's cell with pose inputs, each test movement from its own start pose
+    ({"protocol": "nn-pose", "runs": 1, "seed": 2, "name": "tiny poses", "set": POSE_RUNS},
+     2, "tested", "d_T", "test movements from their poses"),
+], ids=["level2-path", "nn-pose-tests"])
+def test_a_run_from_poses_plays_its_movements_from_pose_to_pose(served, page, spec, cell, records, distance, kind):
     experiment_id = submit_and_wait(served, spec)
-    run = served.http.get(f"/experiments/{experiment_id}/runs").json()["items"][0]
-    rows = served.http.get(f"/runs/{run['id']}").json()["records"]["path"]
+    runs = served.http.get(f"/experiments/{experiment_id}/runs").json()["items"]
+    run = next(r for r in runs if r["cell_index"] == cell)
+    rows = served.http.get(f"/runs/{run['id']}").json()["records"][records]
     page.goto(f"{served.url}/#/runs/{run['id']}/arm")
     page.wait_for_selector("#arm-canvas")
-    page.wait_for_function("document.querySelector('#log').innerText.includes('the run\\'s path')")
-    play_sequence(page, 3, "the run's path 3/3")
-    # the last movement shown is the run's own: from the pose the second reached, ending at its distance
-    page.wait_for_function(f"document.querySelector('#readout').innerText.includes('{rows[2]['distance']:.3f} mu')",
+    page.wait_for_function("(kind) => document.querySelector('#log').innerText.includes(kind)", arg=kind)
+    play_sequence(page, 3, f"{kind} 3/3")
+    # the last movement shown is the run's own: from its start pose, ending at its recorded distance
+    page.wait_for_function(f"document.querySelector('#readout').innerText.includes('{rows[2][distance]:.3f} mu')",
                            timeout=30_000)
-    screenshot(page, "dashboard-arm-window-path")
+    screenshot(page, f"dashboard-arm-window-{records}")
     no_console_errors(page)
 
 

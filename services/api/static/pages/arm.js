@@ -27,7 +27,14 @@ export function runTargets(run) {
     return { kind: "the run's path", list: path.map((p) => [p.x, p.y]), moves: path };
   }
   const tested = run.records?.tested;
-  if (Array.isArray(tested) && tested.length) return { kind: "test targets", list: tested.map((t) => [t.x, t.y]) };
+  if (Array.isArray(tested) && tested.length) {
+    // movements from poses (training.start = random): each test movement replayed from its own start pose
+    if (tested.every((t) => Array.isArray(t.start))) {
+      return { kind: "test movements from their poses", list: tested.map((t) => [t.x, t.y]),
+        moves: tested.map((t) => ({ commands_deg: t.commands, start_deg: t.start })) };
+    }
+    return { kind: "test targets", list: tested.map((t) => [t.x, t.y]) };
+  }
   // HAEA protocols record each target's answer with its exact coordinates (the groups' keys are rounded)
   const answers = run.records?.best;
   if (Array.isArray(answers) && answers.length) {
@@ -601,7 +608,8 @@ export async function mount(root, { params: [runId] }) {
     sequenceButton.disabled = true;
     stopSequenceButton.disabled = false;
     const count = Math.max(1, Math.min(targets.list.length, Number(countInput.value) || 1));
-    // a path replays the run's own movements (its commands from its start poses); other targets are solved
+    // a path, or test movements from poses, replay the run's own movements (its commands from its start
+    // poses); other targets are solved
     const fetchOne = (i) => targets.moves
       ? api.trajectory(runId, { commands: targets.moves[i].commands_deg, start_deg: targets.moves[i].start_deg,
         target: targets.list[i] })
@@ -702,7 +710,7 @@ export async function mount(root, { params: [runId] }) {
   log(`Run ${runId}: ${N}-joint arm, reach ${num(geometry.reach)} mu. ` +
     (targets.list.length ? `Playing the first of ${targets.list.length} ${targets.kind}.` : "Click in the workspace to choose a target."), "sep");
   if (targets.list.length) {
-    const move = targets.moves?.[0];   // a path's first movement is the run's own, from home
+    const move = targets.moves?.[0];   // the run's own first movement, from its start pose
     const first = await simulate(move ? { commands: move.commands_deg, start_deg: move.start_deg, target: targets.list[0] }
       : { target: targets.list[0], solver: solverSelect.value });
     if (first && !stopped) load(first, true);
