@@ -33,7 +33,8 @@ Definitions (MODEL.md section 4; the choices where it is silent are marked):
   ``f_min``) else 0, per target; a run reports the share of its distinct targets (not reported when
   ``haea.f_min`` is null). For the nn protocols, ``grid_gap`` is the mean over processed targets (each
   HAEA answer, a re-queued target counting once per search) and ``f_min_feasible`` the share of the
-  distinct targets processed.
+  distinct targets processed. A search from a start pose (``training.start = random``: the record's
+  ``start``) is compared with the grid from that pose, and each (target, pose) counts as its own target.
 """
 
 from __future__ import annotations
@@ -142,8 +143,9 @@ def grid_size(cfg: RunConfig) -> int:
     return 2 ** (cfg.robot.joints * cfg.haea.bits)
 
 
-def grid_optimum(cfg: RunConfig, target_xy) -> tuple[float, np.ndarray]:
-    """(best fitness, its genome) over every genome of the target's search, in genome order (ties: first).
+def grid_optimum(cfg: RunConfig, target_xy, start_deg=None) -> tuple[float, np.ndarray]:
+    """(best fitness, its genome) over every genome of the target's search, in genome order (ties: first);
+    ``start_deg``: the pose the search started from (``training.start = random``), default home.
 
     Exhaustive with the exact tabulated response and the same arithmetic as ``ReachProblem`` (so the
     value equals the best ``ReachProblem.evaluate`` gives over all genomes). Raises ValueError over
@@ -153,7 +155,7 @@ def grid_optimum(cfg: RunConfig, target_xy) -> tuple[float, np.ndarray]:
     if size > GRID_LIMIT:
         raise ValueError(f"the genome grid has 2^({cfg.robot.joints} x {cfg.haea.bits}) = {size} genomes, more "
                          f"than the limit {GRID_LIMIT}")
-    problem = ReachProblem(cfg, target_xy, evaluation="table")  # the process-cached exact response table
+    problem = ReachProblem(cfg, target_xy, evaluation="table", start_deg=start_deg)  # the exact response table
     table = problem.table
     joints, bits = problem.joints, problem.bits
     radix = 2**bits
@@ -166,7 +168,8 @@ def grid_optimum(cfg: RunConfig, target_xy) -> tuple[float, np.ndarray]:
         codes = (index[:, None] // weights[None, :]) % radix
         commands = decode_codes(codes, bits, limit)
         achieved = table.final_angles(codes)
-        fit = fitness_terms(commands, achieved, problem.target, problem.arm, problem.alpha, t_mmax=t_mmax)["fitness"]
+        fit = fitness_terms(commands, achieved, problem.target, problem.arm, problem.alpha, t_mmax=t_mmax,
+                            start_deg=problem.start)["fitness"]
         k = int(np.argmax(fit))
         if fit[k] > best:
             best, best_index = float(fit[k]), int(index[k])
@@ -174,7 +177,7 @@ def grid_optimum(cfg: RunConfig, target_xy) -> tuple[float, np.ndarray]:
     return best, genomes_from_codes(codes, bits)[0]
 
 
-_GRID_CACHE: collections.OrderedDict[tuple[str, float, float], float] = collections.OrderedDict()
+_GRID_CACHE: collections.OrderedDict[tuple, float] = collections.OrderedDict()
 _GRID_CACHE_LIMIT = 65536  # entries (about 100 bytes each)
 
 
@@ -182,15 +185,17 @@ def config_digest(cfg: RunConfig) -> str:
     return hashlib.sha256(cfg.model_dump_json().encode()).hexdigest()
 
 
-def grid_best(cfg: RunConfig, target_xy, *, digest: str | None = None) -> float | None:
-    """The grid optimum's fitness for one target (cached per config and target), None over GRID_LIMIT."""
+def grid_best(cfg: RunConfig, target_xy, *, digest: str | None = None, start_deg=None) -> float | None:
+    """The grid optimum's fitness for one target (from ``start_deg``, default home; cached per config, target and
+    pose), None over GRID_LIMIT."""
     if grid_size(cfg) > GRID_LIMIT:
         return None
     x, y = (float(v) for v in np.asarray(target_xy, dtype=np.float64).reshape(2))
-    key = (digest or config_digest(cfg), x, y)
+    start = None if start_deg is None else tuple(float(q) for q in start_deg)
+    key = (digest or config_digest(cfg), x, y, start)
     best = _GRID_CACHE.get(key)
     if best is None:
-        best = grid_optimum(cfg, (x, y))[0]
+        best = grid_optimum(cfg, (x, y), start)[0]
         if len(_GRID_CACHE) >= _GRID_CACHE_LIMIT:
             _GRID_CACHE.popitem(last=False)
         _GRID_CACHE[key] = best
@@ -214,11 +219,12 @@ def training_diagnostics(cfg: RunConfig, trained: list[dict[str, Any]], *, seede
     if grid and trained and grid_size(cfg) <= GRID_LIMIT:
         digest = config_digest(cfg)
         gaps, feasible = [], {}
-        for r in trained:
-            best = grid_best(cfg, (r["x"], r["y"]), digest=digest)
+        for r in trained:   # each search from its own start pose (training.start = random), else home
+            start = r.get("start")
+            best = grid_best(cfg, (r["x"], r["y"]), digest=digest, start_deg=start)
             if r.get("haea_fitness") is not None:
                 gaps.append(best - float(r["haea_fitness"]))
-            feasible[(float(r["x"]), float(r["y"]))] = _feasible(best, cfg.haea.f_min)
+            feasible[(float(r["x"]), float(r["y"]), *(start or ()))] = _feasible(best, cfg.haea.f_min)
         out["grid_gap"] = float(np.mean(gaps)) if gaps else _nan()
         if cfg.haea.f_min is not None:
             out["f_min_feasible"] = float(np.mean(list(feasible.values())))

@@ -241,3 +241,19 @@ def test_level2_learned_run_reports_training_and_path():
     assert {"path_error", "DT_m", "turned_m", "TS_Total"} <= set(result.metrics)
     assert result.metrics["path_error"] == pytest.approx(np.mean([r["distance"] for r in result.records["path"]]))
     assert "weights" in result.artifacts and result.records["trained"][0]["start"]
+
+
+def test_the_grid_optimum_of_a_search_from_a_pose_is_the_grid_from_that_pose():
+    """Brute force from the pose: every genome evaluated by ReachProblem from the same start; HAEA's gap >= 0."""
+    from motionlearn.diagnostics import grid_optimum, training_diagnostics
+    from motionlearn.fitness import ReachProblem, genomes_from_codes
+
+    cfg = config(haea__bits=3)
+    target, start = np.array([110.0, 70.0]), np.array([-90.0, 100.0])
+    best, genome = grid_optimum(cfg, target, start)
+    codes = np.array(np.meshgrid(*[np.arange(8)] * 2, indexing="ij")).reshape(2, -1).T
+    every = ReachProblem(cfg, target, start_deg=start).evaluate(genomes_from_codes(codes, 3))
+    assert best == every.max() and best != grid_optimum(cfg, target)[0]
+    result = run_training(cfg, np.random.default_rng(2))
+    assert training_diagnostics(cfg, result.records["trained"], seeded=False)["grid_gap"] >= 0
+    assert result.metrics["grid_gap"] >= 0
