@@ -47,6 +47,10 @@ class _Evaluator:
     def evaluate(self, token: str, genomes: np.ndarray) -> np.ndarray:
         return np.asarray(self.problems[token].evaluate(genomes), dtype=np.float64)
 
+    def node(self) -> str:
+        """The address of the node this actor runs on (bench.population says where the pool's actors are)."""
+        return ray.util.get_node_ip_address()
+
 
 class ActorPool:
     """``num_actors`` evaluators, kept for the problems of a run."""
@@ -54,7 +58,9 @@ class ActorPool:
     def __init__(self, num_actors: int, *, num_cpus_per_actor: float = 0.0) -> None:
         if num_actors < 1:
             raise ValueError("num_actors must be at least 1")
-        self.actors = [_Evaluator.options(num_cpus=num_cpus_per_actor).remote() for _ in range(num_actors)]
+        # SPREAD: on a cluster of several nodes the actors go to different nodes where they can
+        self.actors = [_Evaluator.options(num_cpus=num_cpus_per_actor, scheduling_strategy="SPREAD").remote()
+                       for _ in range(num_actors)]
 
     def wrap(self, problem: Any, *, min_chunk: int = 1) -> PooledProblem:
         return PooledProblem(self, problem, min_chunk=min_chunk)

@@ -13,7 +13,7 @@ const GROUP_TITLES = {
   robot: "Robot (arm and motors)",
   controller: "Fuzzy controller",
   controller_genes: "Controller as HAEA genes (haea-controller)",
-  sequence: "Level 2 path (level2-sequence)",
+  sequence: "Level 2 path (level2-sequence, level2-learned)",
   sim: "Simulation",
   sensors: "Sensors",
   targets: "Targets",
