@@ -19,6 +19,7 @@ import os
 import secrets
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -45,7 +46,8 @@ def two_node_cluster(timeout: float = 120.0):
     token = folder / "ray_token"
     token.write_text(secrets.token_hex(32))
     token.chmod(0o600)
-    env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {k: v for k, v in os.environ.items() if k not in ray_env.LOCAL_ENV}   # not the local cluster's settings
+    env.update({"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0"})
     ray_bin = str(Path(sys.executable).with_name("ray"))
     address = f"{HEAD}:6391"
     nodes: list[subprocess.Popen] = []

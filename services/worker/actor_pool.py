@@ -58,7 +58,7 @@ class ActorPool:
     def __init__(self, num_actors: int, *, num_cpus_per_actor: float = 0.0) -> None:
         if num_actors < 1:
             raise ValueError("num_actors must be at least 1")
-        # SPREAD: on a cluster of several nodes the actors go to different nodes where they can
+        # SPREAD: over the cluster's nodes, best effort (bench.population prints where they went)
         self.actors = [_Evaluator.options(num_cpus=num_cpus_per_actor, scheduling_strategy="SPREAD").remote()
                        for _ in range(num_actors)]
 
