@@ -6,6 +6,7 @@ runs the real ``motionlearn serve`` (API + queue worker + local Ray, 2 CPUs) in 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -277,7 +278,8 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
     assert "stopping the worker (no run in flight)" in proc.stderr and "go back to the queue" not in proc.stderr
     # --keep (the default from a terminal): the dashboard stays up until Ctrl-C; a second demo reuses the
     # finished experiment (idempotency key), computing nothing new
-    keep = subprocess.Popen([*cmd, "--keep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    keep = subprocess.Popen([*cmd, "--keep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)   # its own process group: nothing of it outlives the test
     try:
         said = []
         for line in keep.stderr:
@@ -290,6 +292,8 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
         keep.send_signal(signal.SIGINT)
         out, rest = keep.communicate(timeout=120)
     finally:
-        keep.kill()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(keep.pid, signal.SIGKILL)   # the demo and its embedded service, if still there
+        keep.wait()
     assert keep.returncode == 0, "".join(said) + rest
     assert out == proc.stdout and rest.strip().splitlines()[-1].startswith("demo finished: ")
