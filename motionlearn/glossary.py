@@ -75,7 +75,8 @@ _ENTRIES = (
     _m("pareto_points", "Pareto points", "non-dominated points of (normalized distance, normalized movement)", "points"),
     _m("best_distance", "distance of the best genome", "distance to target of the grid's best genome", "mu", "lower"),
     # level 1a: HAEA
-    _m("best_fitness", "best fitness", "fitness of the best genome found, -(alpha d_n + (1 - alpha) T_n)", "", "higher"),
+    _m("best_fitness", "best fitness", "fitness of the best genome found, -(alpha d_n + (1 - alpha) T_n) "
+       "(level2-learned: of the networks' movement, no search)", "", "higher"),
     _m("distance", "distance to target", "distance from the arm's end point to the target after the best genome's move", "mu", "lower"),
     _m("generations", "generations", "HAEA generations until f_min was met or the limit G", "generations", "lower"),
     _m("final_mean", "final population mean fitness", "mean fitness of the population after the last generation", "", "higher"),
