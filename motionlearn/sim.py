@@ -60,13 +60,18 @@ class Simulator:
         self._map = Rk4Map.build(self.plants, self.dt)
         self._infer = rule_base(self.controller.and_op, self.controller.accumulation)
         self.start_deg: tuple[float, ...] | None = None
+        self._start = None   # (y_0, u_0) at rest at the start pose; None: home
         if start_deg is not None:
             self.start_deg = tuple(float(q) for q in start_deg)
             if len(self.start_deg) != self.joints:
                 raise ValueError(f"start_deg has {len(self.start_deg)} angles for {self.joints} joints")
-            start = np.array(self.start_deg) / self.joint_limit
-            c = PlantCoefficients.of(self.plants)
-            self._start = (start, c.a0 * start / c.num)   # at rest: y'' = num u - a0 y = 0 holds y = start
+            self._start = self._at_rest(np.array(self.start_deg) / self.joint_limit)
+
+    def _at_rest(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y_0, u_0) of joints at rest at normalized positions ``start``: the output a0 y / num holds them
+        (y'' = num u - a0 y = 0)."""
+        c = PlantCoefficients.of(self.plants)
+        return start, c.a0 * start / c.num
 
     @classmethod
     def from_config(cls, cfg: RunConfig, start_deg: Sequence[float] | None = None) -> Simulator:
@@ -110,13 +115,10 @@ class Simulator:
         y = np.zeros(ref.shape)
         yd = np.zeros(ref.shape)
         u = np.zeros(ref.shape)
-        if starts is not None:   # per candidate: at rest at its pose, the output that holds it
-            c = PlantCoefficients.of(self.plants)
-            y = y + starts
-            u = u + c.a0 * starts / c.num
-        elif self.start_deg is not None:   # at rest at the start pose, the output that holds it
-            y = y + self._start[0]
-            u = u + self._start[1]
+        rest = self._at_rest(starts) if starts is not None else self._start   # per candidate, or the simulator's
+        if rest is not None:   # at rest at the start pose, the output that holds it
+            y = y + rest[0]
+            u = u + rest[1]
         y_prev = y  # so that v_0 = (y_0 - y_0) / dt = 0
         ys = us = last_out = None
         if record:

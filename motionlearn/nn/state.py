@@ -115,9 +115,8 @@ class NetworkState:
         0 * z). The momentum buffers grow with zeros. (MODEL.md section 7, "adapt the network configuration".)
         """
         h1, h2 = self.hidden
-        out = NetworkState(self.joints, (h1 + 1, h2 + 1), self.sigma, self.structure,
-                           np.zeros(int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))),
-                           np.zeros(int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))),
+        size = int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))
+        out = NetworkState(self.joints, (h1 + 1, h2 + 1), self.sigma, self.structure, np.zeros(size), np.zeros(size),
                            self.base)
         for k in range(self.joints):
             n_in = int(self.in_features[k])
