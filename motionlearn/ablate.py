@@ -42,7 +42,7 @@ from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrid
 from motionlearn.tables import fmt
 
 __all__ = ["FIELDS", "AblateError", "Ablation", "Plan", "make_plan", "cost", "plan_text", "paired_stats", "analyse",
-           "document", "markdown", "parse_fields",
+           "document", "markdown", "parse_fields", "run_metrics", "RunMetrics",
            "DEFAULT_RUNS", "DEFAULT_PROTOCOLS", "DEFAULT_JOINTS", "PROTOCOLS_SUPPORTED"]
 
 FORMAT = "motionlearn.ablate/1"
@@ -368,40 +368,46 @@ def paired_stats(default: list[float | None], alternative: list[float | None]) -
     return out
 
 
-def _values(results: dict[tuple[int, int], Any], cell_index: int, runs: int, metric: str) -> list[float | None]:
-    out = []
-    for r in range(runs):
-        res = results.get((cell_index, r))
-        out.append(None if res is None else res.metrics.get(metric))
+RunMetrics = dict[tuple[int, int], dict[str, Any]]
+"""An experiment's runs: (cell index, run index) -> the run's metrics, completed (what ``analyse`` reads)."""
+
+
+def _values(metrics: RunMetrics, cell_index: int, runs: int, metric: str) -> list[float | None]:
+    return [metrics.get((cell_index, r), {}).get(metric) for r in range(runs)]
+
+
+def run_metrics(spec: ExperimentSpec, results: dict[tuple[int, int], Any]) -> RunMetrics:
+    """Each run's metrics, with those derivable from its records filled in (``Protocol.complete``): all an
+    ablation keeps of a run (``services/ablate.py`` stores them, so that a finished experiment is never run
+    again, even where the service's data is gone)."""
+    complete = PROTOCOLS[spec.protocol].complete
+    cells = plan_cells(spec) if complete is not None else None
+    out: RunMetrics = {}
+    for (c, r), res in results.items():
+        done = complete(cells[c].config, res) if complete is not None else res
+        out[(c, r)] = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
+                       for k, v in done.metrics.items()}
     return out
 
 
-def _completed(spec: ExperimentSpec, results: dict[tuple[int, int], Any]) -> dict[tuple[int, int], Any]:
-    """Each run's result with the metrics derivable from its records filled in (``Protocol.complete``)."""
-    complete = PROTOCOLS[spec.protocol].complete
-    if complete is None:
-        return dict(results)
-    cells = plan_cells(spec)
-    return {(c, r): complete(cells[c].config, res) for (c, r), res in results.items()}
-
-
-def analyse(plan: Plan, results: dict[str, dict[tuple[int, int], Any]]) -> list[dict[str, Any]]:
-    """The ablations.json entries; ``results`` maps each experiment's ``spec.to_json()`` to its runs' results."""
-    baselines = {key: _completed(spec, results.get(spec.to_json(), {})) for key, spec in plan.baselines.items()}
+def analyse(plan: Plan, metrics: dict[str, RunMetrics]) -> list[dict[str, Any]]:
+    """The ablations.json entries; ``metrics`` maps each experiment's ``spec.to_json()`` to its runs' metrics
+    (``run_metrics``)."""
+    baselines = {key: metrics.get(spec.to_json(), {}) for key, spec in plan.baselines.items()}
     entries = []
     for ab in plan.ablations:
         base = baselines[ab.cell]
-        alt = _completed(ab.spec, results.get(ab.spec.to_json(), {}))
+        alt = metrics.get(ab.spec.to_json(), {})
         for index, value in enumerate(ab.values):
-            metrics, pairs, effects = {}, {}, {}
+            metrics_, pairs, effects = {}, {}, {}
             for metric in metrics_of(ab.cell.protocol):
                 st = paired_stats(_values(base, 0, plan.runs, metric), _values(alt, index, plan.runs, metric))
                 if st["n"] == 0:
                     continue
                 pairs[metric], effects[metric] = st.pop("n"), st.pop("effect")
-                metrics[metric] = st
+                metrics_[metric] = st
             entries.append({"field": ab.field, "default": ab.default, "value": value, "protocol": ab.cell.protocol,
-                            "cell": _cell_json(ab.cell_fields), "runs": plan.runs, "metrics": metrics,
+                            "cell": _cell_json(ab.cell_fields), "runs": plan.runs, "metrics": metrics_,
                             "pairs": pairs, "effect": effects})
     return entries
 

@@ -5,8 +5,10 @@ Each experiment of the plan (one baseline per cell, one sweep over a field's alt
 cell) goes through the service at ``--server``, or an embedded one (``OUT/data``, log ``OUT/serve.log``),
 as ``reproduce`` does and with its machinery: idempotency keys of the canonical spec, so rerunning the
 same command reuses every finished experiment and resumes the others; ``--retry-failed`` resubmits
-failed ones. ``--local`` runs them on this machine's process pool instead (same numbers; nothing stored,
-so not resumable).
+failed ones. ``--local`` runs them on this machine's process pool instead (same numbers). Either way each
+experiment that succeeds is recorded, with its runs' metrics, in ``OUT/finished.json`` (``Ledger``), which
+a rerun reads first: an ablation resumes by experiment even where the service's data is gone (a new
+machine, the folder committed half-way) and with ``--local``.
 
 Before any work the plan and its worst-case cost are printed, and each experiment is checked against the
 service's limits (``services/limits.py``, this environment's settings: what an embedded service would
@@ -16,6 +18,7 @@ apply); a plan over them is refused with the submission's own message.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 import signal
@@ -34,6 +37,8 @@ if TYPE_CHECKING:
     from services.client import Client
 
 DEFAULT_OUT = Path("ablation")
+LEDGER = "finished.json"
+LEDGER_FORMAT = "motionlearn.ablate-finished/1"
 
 
 def _fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int], Any]:
@@ -43,6 +48,68 @@ def _fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int]
         if run["status"] == "succeeded":
             results[(int(run["cell_index"]), int(run["run_index"]))] = rebuild_result(client.run(run["id"]), {})
     return results
+
+
+class LedgerError(ValueError):
+    """OUT/finished.json cannot be read as a ledger of finished experiments."""
+
+
+def _json_number(value: Any) -> Any:
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+class Ledger:
+    """``OUT/finished.json``: every experiment of the ablation that succeeded, with its runs' metrics.
+
+    Written (atomically) as each experiment ends, keyed by the canonical spec, which with the seed fixes
+    every number. A rerun takes what it holds instead of running or fetching it again: so an ablation
+    resumes even where the service's data is gone (another machine, a fresh checkout with the folder
+    committed) and ``--local`` resumes by experiment. Each entry says which commit computed it; delete
+    the file (or an entry) to compute them again.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.entries: dict[str, dict[str, Any]] = {}
+        if not path.exists():
+            return
+        from motionlearn.spec import ExperimentSpec  # start-up time: pydantic once the command runs
+
+        try:
+            doc = json.loads(path.read_text())
+            if doc.get("format") != LEDGER_FORMAT:
+                raise ValueError(f"format {doc.get('format')!r}, expected {LEDGER_FORMAT!r}")
+            for entry in doc["experiments"]:
+                self.entries[ExperimentSpec.model_validate(entry["spec"]).to_json()] = entry
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise LedgerError(f"{path}: not a ledger of finished experiments ({exc}); move it away to run "
+                              "every experiment again") from None
+
+    def has(self, spec: Any) -> bool:
+        return spec.to_json() in self.entries
+
+    def metrics(self, spec: Any) -> dict[tuple[int, int], dict[str, Any]]:
+        entry = self.entries.get(spec.to_json())
+        if entry is None:
+            return {}
+        return {(int(r["cell"]), int(r["run"])): r["metrics"] for r in entry["runs"]}
+
+    def record(self, spec: Any, metrics: dict[tuple[int, int], dict[str, Any]], **facts: Any) -> None:
+        self.entries[spec.to_json()] = {
+            "spec": json.loads(spec.to_json()), "name": spec.name, **facts,
+            "runs": [{"cell": c, "run": r, "metrics": {k: _json_number(v) for k, v in m.items()}}
+                     for (c, r), m in sorted(metrics.items())]}
+        doc = {"format": LEDGER_FORMAT, "experiments": list(self.entries.values())}
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps(doc, indent=None, separators=(",", ":"), allow_nan=False) + "\n")
+        os.replace(tmp, self.path)
+
+    def facts(self, specs: list[Any]) -> dict[str, Any]:
+        """For the report: ids, the experiments' own wall times, the commits that computed them."""
+        found = [self.entries[s.to_json()] for s in specs if self.has(s)]
+        return {"experiment_ids": {e["name"]: e["experiment_id"] for e in found if e.get("experiment_id")},
+                "experiment_seconds": sum(e.get("wall_seconds") or 0.0 for e in found),
+                "computed_by": sorted({e.get("git_commit") or "unknown" for e in found})}
 
 
 def check_limits(plan: Plan) -> None:
@@ -62,33 +129,39 @@ def check_limits(plan: Plan) -> None:
             raise typer.Exit(2) from None
 
 
-def run_through_service(client: Client, plan: Plan, retry_failed: bool, console: Any,
-                        say: Callable[[str], None]) -> tuple[dict[str, dict], dict[str, Any]]:
-    """Submit (or find again) and follow every experiment; (results by spec JSON, facts for the report)."""
-    finished = run_study(client, plan.experiments, retry_failed=retry_failed, console=console, out=say)
-    results, ids, reused, seconds, failed = {}, {}, 0, 0.0, []
-    for spec, info, was_reused in finished:
-        results[spec.to_json()] = _fetch_results(client, info)
-        ids[spec.name] = info["id"]
-        reused += int(was_reused)
-        seconds += wall_seconds(info) or 0.0
+def run_through_service(client: Client, specs: list[Any], ledger: Ledger, commit: str | None, retry_failed: bool,
+                        console: Any, say: Callable[[str], None]) -> tuple[int, list[str]]:
+    """Submit (or find again) and follow each experiment, recording each succeeded one in the ledger as it
+    ends; (how many the service had already, the ones that did not succeed)."""
+    from motionlearn.ablate import run_metrics
+    from motionlearn.spec import ExperimentSpec
+
+    failed: list[str] = []
+
+    def on_finished(spec: ExperimentSpec, info: dict[str, Any], _reused: bool) -> None:
         if info["status"] != "succeeded":
             failed.append(f"{spec.name}: {info['status']}" + (f" ({info['error']})" if info.get("error") else ""))
-    return results, {"experiment_ids": ids, "reused": reused, "experiment_seconds": seconds, "failed": failed}
+            return
+        ledger.record(spec, run_metrics(spec, _fetch_results(client, info)), experiment_id=info["id"],
+                      finished_at=info.get("finished_at"), wall_seconds=wall_seconds(info), git_commit=commit)
+
+    finished = run_study(client, specs, retry_failed=retry_failed, console=console, out=say,
+                         on_finished=on_finished)
+    return sum(int(reused) for _, _, reused in finished), failed
 
 
-def run_locally(plan: Plan, workers: int | None, batch: int, say: Callable[[str], None]
-                ) -> tuple[dict[str, dict], dict[str, Any]]:
+def run_locally(specs: list[Any], ledger: Ledger, commit: str | None, workers: int | None, batch: int,
+                say: Callable[[str], None]) -> None:
+    """Each experiment on this machine's process pool, recorded in the ledger as it ends."""
+    from motionlearn.ablate import run_metrics
     from motionlearn.runner import run_experiment  # start-up time: the process pool once it runs
 
-    results, seconds = {}, 0.0
-    for i, spec in enumerate(plan.experiments):
+    for i, spec in enumerate(specs):
         outcome = run_experiment(spec, workers=workers, batch=batch)
-        results[spec.to_json()] = outcome.results
-        seconds += outcome.wall_seconds
-        say(f"[{i + 1}/{len(plan.experiments)}] {spec.name}: {len(outcome.results)} runs, "
-            f"wall {outcome.wall_seconds:.1f} s")
-    return results, {"experiment_ids": {}, "reused": 0, "experiment_seconds": seconds, "failed": []}
+        ledger.record(spec, run_metrics(spec, outcome.results), experiment_id=None,
+                      finished_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                      wall_seconds=outcome.wall_seconds, git_commit=commit)
+        say(f"[{i + 1}/{len(specs)}] {spec.name}: {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
 
 
 def command_line(args: dict[str, Any]) -> str:
@@ -125,12 +198,14 @@ def ablate(
     server: Annotated[Optional[str], typer.Option("--server", help="URL of a motionlearn API (default: an "
                                                   "embedded service, data in OUT/data)", show_default=False)] = None,
     local: Annotated[bool, typer.Option("--local", help="this machine's process pool instead of a service "
-                                        "(same numbers; not resumable)")] = False,
+                                        "(same numbers; resumes by experiment, OUT/finished.json)")] = False,
     num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the embedded service's Ray, or "
                                                     "--local's processes (default: all)", show_default=False)] = None,
-    batch: Annotated[int, typer.Option("--batch-runs", min=0, help="runs of a cell trained together in one "
-                                       "process (same results; 0: runs / processes): --local's pool or the embedded "
-                                       "service's worker; a --server's worker has its own")] = 1,
+    batch: Annotated[Optional[int], typer.Option("--batch-runs", min=0, show_default=False, help="runs of a cell "
+                                                 "trained together in one process (same results; 0, the default: "
+                                                 "runs / processes, the networks' lanes full): --local's pool or "
+                                                 "the embedded service's worker; a --server's worker has its "
+                                                 "own")] = None,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="resubmit experiments that failed or were "
                                                "cancelled")] = False,
     plan_only: Annotated[bool, typer.Option("--plan", help="print the plan and its cost, run nothing")] = False,
@@ -157,11 +232,14 @@ def ablate(
         raise typer.Exit(code)
 
     started = time.monotonic()
+    given_batch = batch
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
-    if batch != 1 and server:
+    if batch is not None and server:
         fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
              "MOTIONLEARN_BATCH_RUNS says", 2)
+    if batch is None:  # as reproduce: batches by default (docs/benchmarks.md); a server batches as it says
+        batch = 1 if server else 0
     try:
         sets = parse_set_args(set_)
         plan = ab.make_plan(fields=fields, protocols=protocols, joints=joints, runs=runs, seed=seed, sets=sets)
@@ -186,17 +264,33 @@ def ablate(
             with embedded_service(out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
                 yield url
 
+    try:
+        ledger = Ledger(out / LEDGER)
+    except LedgerError as exc:
+        fail(str(exc), 2)
+    carried = [spec for spec in plan.experiments if ledger.has(spec)]
+    todo = [spec for spec in plan.experiments if not ledger.has(spec)]
+    if carried:
+        say(f"{len(carried)} of {len(plan.experiments)} experiments finished earlier: their runs are taken from "
+            f"{out / LEDGER} (delete it to run them again)")
+    from motionlearn.report import environment  # start-up time: the report's helpers once the command runs
+
+    env = environment()
+    commit = env["git_commit"] + ("-dirty" if env["git_dirty"] else "") if env["git_commit"] else None
+    reused, failed = len(carried), []
     previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        if local:
-            results, facts = run_locally(plan, num_cpus, batch, say)
-        else:
+        if todo and local:
+            run_locally(todo, ledger, commit, num_cpus, batch, say)
+        elif todo:
             with service() as url, Client(url, token, timeout=60.0) as client:
                 client.health()
-                results, facts = run_through_service(client, plan, retry_failed, err, say)
+                found, failed = run_through_service(client, todo, ledger, commit, retry_failed, err, say)
+                reused += found
     except KeyboardInterrupt:
-        say("interrupted: " + ("a --local ablation keeps nothing" if local else
-                               "the experiments already submitted are kept; run the same command again to resume"))
+        say(f"interrupted: the experiments that finished are in {out / LEDGER}"
+            + ("" if local else " and the ones submitted are kept by the service")
+            + "; run the same command again to resume")
         raise typer.Exit(130) from None
     except ApiError as exc:
         fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
@@ -209,10 +303,13 @@ def ablate(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
+    results = {spec.to_json(): ledger.metrics(spec) for spec in plan.experiments}
+    facts = {**ledger.facts(plan.experiments), "reused": reused, "carried": len(carried), "failed": failed,
+             "environment": env}
     entries = ab.analyse(plan, results)
     invocation = command_line({"--runs": runs, "--fields": fields, "--protocols": protocols, "--joints": joints,
                                "--set": set_, "--seed": seed, "--out": str(out), "--server": server,
-                               "--local": local, "--num-cpus": num_cpus, "--batch-runs": batch if batch != 1 else None})
+                               "--local": local, "--num-cpus": num_cpus, "--batch-runs": given_batch})
     meta = {
         "generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "command": invocation,

@@ -252,8 +252,11 @@ def _fraction_running(info: dict[str, Any]) -> float:
 
 
 def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool = False,
-              console: Any = None, out: Callable[[str], None] = print) -> list[tuple[ExperimentSpec, dict, bool]]:
+              console: Any = None, out: Callable[[str], None] = print,
+              on_finished: Callable[[ExperimentSpec, dict, bool], None] | None = None
+              ) -> list[tuple[ExperimentSpec, dict, bool]]:
     """Submit (or find again) and follow each experiment in turn; returns (spec, final GET body, reused).
+    ``on_finished(spec, body, reused)`` is called as each one ends (before the next is followed).
 
     The next experiment is submitted as soon as every run of the current one has been claimed (none
     queued), not when it ends: the cores its last runs leave free take the next one's runs instead of
@@ -304,6 +307,8 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
             else:
                 out(line)
             finished.append((spec, info, reused))
+            if on_finished is not None:
+                on_finished(spec, info, reused)
     return finished
 
 

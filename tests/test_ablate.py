@@ -7,6 +7,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import shutil
 import time
 
 import numpy as np
@@ -191,10 +192,37 @@ def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
     assert doc["ablations"] == local_doc["ablations"]  # the same numbers, run by run
     assert len(doc["experiment_ids"]) == 5 and doc["reused"] == 0  # 2 baselines, 3 sweeps
 
+    ledger = json.loads((out / "finished.json").read_text())
+    assert ledger["format"] == "motionlearn.ablate-finished/1" and len(ledger["experiments"]) == 5
+    assert {e["experiment_id"] for e in ledger["experiments"]} == set(doc["experiment_ids"].values())
+    assert all(len(e["runs"]) == 2 and e["git_commit"] and e["wall_seconds"] > 0 for e in ledger["experiments"])
+
     start = time.monotonic()
     again = invoke(*args, "--out", str(out), "--num-cpus", "2")
     assert again.exit_code == 0, again.output
+    assert "5 of 5 experiments finished earlier" in again.output and "starting the embedded service" not in again.output
     redo = json.loads((out / "ablations.json").read_text())
     assert redo["experiment_ids"] == doc["experiment_ids"] and redo["reused"] == 5
     assert redo["ablations"] == doc["ablations"]
     assert time.monotonic() - start < 120
+
+    # a fresh machine: the service's data gone, one experiment missing from the ledger (the folder committed
+    # half-way); a --local rerun computes that one alone and every number is the same
+    shutil.rmtree(out / "data")
+    dropped = ledger["experiments"].pop(1)
+    (out / "finished.json").write_text(json.dumps(ledger))
+    resumed = invoke(*args, "--out", str(out), "--local", "--num-cpus", "1")
+    assert resumed.exit_code == 0, resumed.output
+    assert "4 of 5 experiments finished earlier" in resumed.output
+    assert f"{dropped['name']}: " in resumed.output and resumed.output.count(" runs, wall ") == 1
+    final = json.loads((out / "ablations.json").read_text())
+    assert final["ablations"] == local_doc["ablations"] and final["reused"] == 4
+    again_ledger = json.loads((out / "finished.json").read_text())
+    assert len(again_ledger["experiments"]) == 5
+    redone = next(e for e in again_ledger["experiments"] if e["name"] == dropped["name"])
+    assert redone["runs"] == dropped["runs"] and redone["experiment_id"] is None
+
+    # a ledger that is not one: refused naming the file, before any work
+    (out / "finished.json").write_text('{"format": "something else"}')
+    bad = invoke(*args, "--out", str(out), "--local")
+    assert bad.exit_code == 2 and "finished.json: not a ledger of finished experiments" in bad.output
