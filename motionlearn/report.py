@@ -20,6 +20,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -201,6 +202,11 @@ class ExperimentEntry:
     figures: list[str] = field(default_factory=list)
     """Written PNGs, relative to the report's folder."""
     figure_error: str | None = None
+    carried_from: dict[str, Any] | None = None
+    """Taken from an earlier report's results.json (``carried_entries``): its folder, when and by which commit
+    it was made. The entry then has its tables and figures but no runs (``results`` is empty)."""
+    runs_succeeded: int | None = None
+    """The succeeded runs, where ``results`` does not hold them (a carried entry)."""
 
 
 def make_entry(spec: ExperimentSpec | dict[str, Any], results: dict[tuple[int, int], RunResult],
@@ -334,7 +340,8 @@ def protocol_document(entry: ExperimentEntry) -> dict[str, Any]:
         "spec": entry.spec,
         "seed": entry.spec.get("seed"),
         "runs": entry.spec.get("runs"),
-        "runs_succeeded": len(entry.results),
+        "runs_succeeded": entry.runs_succeeded if entry.runs_succeeded is not None else len(entry.results),
+        "carried_from": entry.carried_from,
         "cells": [{"index": c.index, "label": c.label, "params": c.overrides} for c in entry.cells],
         "created_at": entry.created_at,
         "finished_at": entry.finished_at,
@@ -518,7 +525,8 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
         lines.append("| " + " | ".join(_md(x) for x in (
             f"[{e.protocol}](#{_anchor(e.protocol)})", f"`{e.experiment_id}`" if e.experiment_id else "-", e.status,
             len(e.cells), e.spec.get("runs"), _seconds(e.wall_seconds),
-            _seconds(sum(e.run_seconds.values()) if e.run_seconds else None), "yes" if e.reused else "no")) + " |")
+            _seconds(sum(e.run_seconds.values()) if e.run_seconds else None),
+            "carried" if e.carried_from else "yes" if e.reused else "no")) + " |")
     total_wall = sum(e.wall_seconds for e in entries if e.wall_seconds is not None)
     total_runs = sum(sum(e.run_seconds.values()) for e in entries)
     if any(e.run_seconds for e in entries):
@@ -540,7 +548,8 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
             lines += [protocol.description, ""]
         if e.status != "succeeded":
             lines += [f"> **{e.status}**" + (f": {e.error}" if e.error else "")
-                      + f" — the table covers the {len(e.results)} runs that succeeded.", ""]
+                      + f" — the table covers the {len(e.results) if e.runs_succeeded is None else e.runs_succeeded}"
+                      " runs that succeeded.", ""]
         lines += [f"Mean ± std over {runs} run(s) per cell (seed {e.spec.get('seed')}):", "",
                   markdown_table(e.summary, protocol.group_label if protocol else None)]
         if e.figures:
@@ -554,7 +563,9 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
             (f"Experiment `{e.experiment_id}`: {e.status}, created {e.created_at or '-'}, finished "
              f"{e.finished_at or '-'}, wall time {_seconds(e.wall_seconds)}" if e.experiment_id is not None
              else f"Run on this machine's process pool (not stored): {e.status}, wall time {_seconds(e.wall_seconds)}")
-            + (" (reused: computed by an earlier invocation)" if e.reused else "") + ".",
+            + (f" (carried: from {e.carried_from['report']}/results.json, generated {e.carried_from['generated_at']}"
+               f" at commit {e.carried_from['git_commit']}; not computed again here)" if e.carried_from
+               else " (reused: computed by an earlier invocation)" if e.reused else "") + ".",
             "",
             ("Run time per cell (each run's own wall time in its task): "
              + "; ".join(f"{c['label']}: {_seconds(c['mean'])} ± {_seconds(c['std'])}" if c["n"] > 1
@@ -631,6 +642,55 @@ def redraw_figures(report_dir: Path, out_dir: Path | None = None,
     return done
 
 
+def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path) -> dict[str, ExperimentEntry]:
+    """The experiments of ``specs`` that an earlier report (``report_dir/results.json``) holds as succeeded,
+    with the very same canonical spec (so, seed and parameters fixing every number, the same numbers), as
+    entries for this report: their tables, run times and figures (copied to ``out_dir/figures/``), marked
+    as carried. Keyed by ``spec.to_json()``. This is how a study finishes on another machine, or after its
+    service's data is gone: the committed report of the protocols done, and the rest run.
+    """
+    report_dir = Path(report_dir)
+    path = report_dir / "results.json"
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot be read as a report's results ({exc})") from None
+    if document.get("format") != REPORT_FORMAT:
+        raise ValueError(f"{path}: format {document.get('format')!r}, not {REPORT_FORMAT}")
+    wanted = {spec.to_json(): spec for spec in specs}
+    commit = (document.get("environment") or {}).get("git_commit")
+    found: dict[str, ExperimentEntry] = {}
+    for name, doc in (document.get("protocols") or {}).items():
+        if doc.get("status") != "succeeded" or doc.get("figure_error"):
+            continue
+        try:
+            spec = ExperimentSpec.model_validate(doc["spec"])
+        except (ValueError, KeyError):
+            continue
+        key = spec.to_json()
+        if key not in wanted or any(not (report_dir / f).is_file() for f in doc.get("figures") or []):
+            continue
+        for f in doc.get("figures") or []:
+            (Path(out_dir) / f).parent.mkdir(parents=True, exist_ok=True)
+            if (report_dir / f).resolve() != (Path(out_dir) / f).resolve():
+                shutil.copyfile(report_dir / f, Path(out_dir) / f)
+        seconds = {}
+        for c in doc.get("run_seconds") or []:
+            values = c.get("values") or []
+            if len(values) == doc.get("runs"):
+                seconds.update({(int(c["cell"]), r): float(v) for r, v in enumerate(values)})
+        summary = {"protocol": name, "runs": doc.get("runs"), "seed": doc.get("seed"), "metrics": doc["metrics"],
+                   "rows": doc["rows"]}
+        found[key] = ExperimentEntry(
+            protocol=name, spec=doc["spec"], cells=plan(spec), results={}, summary=summary,
+            experiment_id=doc.get("experiment_id"), status="succeeded", created_at=doc.get("created_at"),
+            finished_at=doc.get("finished_at"), wall_seconds=doc.get("wall_seconds"), run_seconds=seconds,
+            reused=True, figures=list(doc.get("figures") or []), runs_succeeded=doc.get("runs_succeeded"),
+            carried_from={"report": str(report_dir), "generated_at": document.get("generated_at"),
+                          "git_commit": commit})
+    return found
+
+
 def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, Any],
                  env: dict[str, Any] | None = None, *, figures: bool = True, reuse: bool = True
                  ) -> tuple[Path, Path]:
@@ -645,6 +705,8 @@ def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, 
     meta = {"generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), **meta}
     if figures:
         for entry in entries:
+            if entry.carried_from is not None:  # its figures were copied with it
+                continue
             kept = reusable_figures(entry, out_dir) if reuse else None
             if kept is not None:
                 entry.figures = kept

@@ -339,7 +339,8 @@ def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: i
 
 
 def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], server: str | None, out: Path,
-                 retry_failed: bool, all_protocols: bool, local: bool = False, batch: int = 1) -> str:
+                 retry_failed: bool, all_protocols: bool, local: bool = False, batch: int = 1,
+                 carry: list[str] | None = None) -> str:
     words = ["motionlearn", "reproduce", "--runs", str(runs), "--seed", str(seed)]
     if not all_protocols:
         words += ["--protocols", *protocols]
@@ -354,6 +355,8 @@ def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], se
         words.append("--local")
     if batch != 1:
         words += ["--batch-runs", str(batch)]
+    for folder in carry or []:
+        words += ["--carry", folder]
     return shlex.join(words)
 
 
@@ -390,6 +393,10 @@ def reproduce(
                                                       "process): --local's pool, or the embedded service's worker; "
                                                       "a --server's worker has its own")] = None,
     batch: Annotated[Optional[int], typer.Option("--batch", min=0, hidden=True)] = None,
+    carry: Annotated[list[Path], typer.Option("--carry", help="an earlier report's folder (repeatable): its "
+                                              "protocols with the very same spec are taken from its results.json "
+                                              "and figures instead of run again (a study finished elsewhere, or "
+                                              "after its service's data is gone)", show_default=False)] = [],
 ) -> None:
     """Run the whole source study (every protocol of MODEL.md section 5) and write OUT/REPORT.md.
 
@@ -399,7 +406,7 @@ def reproduce(
     import httpx
     from rich.console import Console
 
-    from motionlearn.report import environment, write_report
+    from motionlearn.report import carried_entries, environment, write_report
     from motionlearn.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
@@ -433,8 +440,18 @@ def reproduce(
         batch = 1 if server else 0
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    total = sum(planned_runs(s) for s in specs)
-    say(f"reproducing {len(specs)} protocol(s), {total} runs: {', '.join(s.protocol for s in specs)}"
+    carried: dict[str, Any] = {}
+    for folder in carry:
+        try:
+            found = carried_entries(folder, [s for s in specs if s.to_json() not in carried], out)
+        except ValueError as exc:
+            fail(f"--carry {folder}: {exc}", 2)
+        carried.update(found)
+        say(f"--carry {folder}: " + (", ".join(e.protocol for e in found.values()) + " carried (the same spec: "
+                                     "not run again)" if found else "no protocol of this study with the same spec"))
+    todo = [s for s in specs if s.to_json() not in carried]
+    total = sum(planned_runs(s) for s in todo)
+    say(f"reproducing {len(todo)} protocol(s), {total} runs: {', '.join(s.protocol for s in todo) or 'none'}"
         + (f"; overrides {overrides}" if overrides else "; the source's parameters"))
 
     @contextmanager
@@ -450,12 +467,12 @@ def reproduce(
     # SIGTERM / SIGHUP end the command like Ctrl-C, so the embedded service is still stopped gracefully
     previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        if local:
-            entries = run_study_locally(specs, num_cpus, batch, say)
-        else:
+        if local and todo:
+            entries = run_study_locally(todo, num_cpus, batch, say)
+        elif todo:
             with service() as url, Client(url, token, timeout=60.0) as client:
                 client.health()
-                finished = run_study(client, specs, retry_failed=retry_failed, console=err, out=say)
+                finished = run_study(client, todo, retry_failed=retry_failed, console=err, out=say)
                 with err.status("fetching the runs' results (and artifacts)", spinner="dots"):
                     for spec, info, reused in finished:
                         entries.append(fetch_entry(client, spec, info, reused))
@@ -477,9 +494,12 @@ def reproduce(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
+    computed = iter(entries)  # one per spec of `todo`, in its order
+    entries = [carried[s.to_json()] if s.to_json() in carried else next(computed) for s in specs]
     meta = {
         "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
-                                all_protocols=not protocols and not more_names, local=local, batch=batch),
+                                all_protocols=not protocols and not more_names, local=local, batch=batch,
+                                carry=[str(c) for c in carry]),
         "service": ("none: this machine's process pool (--local"
                     + (f", --batch-runs {batch})" if batch != 1 else ")") if local
                     else server or f"embedded (motionlearn serve, data in {out / 'data'}"
@@ -495,7 +515,7 @@ def reproduce(
         report, data = write_report(entries, out, meta, environment(ROOT), reuse=not redraw)
     for entry in entries:
         typer.echo(f"{entry.protocol}\t{entry.experiment_id or 'local'}\t{entry.status}\t"
-                   f"{'reused' if entry.reused else 'computed'}\t"
+                   f"{'carried' if entry.carried_from else 'reused' if entry.reused else 'computed'}\t"
                    f"{entry.wall_seconds if entry.wall_seconds is not None else float('nan'):.1f} s")
     say(f"report: {report} ({sum(len(e.figures) for e in entries)} figures), numbers: {data}; "
         f"{time.monotonic() - started:.1f} s")

@@ -23,7 +23,8 @@ from services.cli import app
 from motionlearn.protocols import PROTOCOLS as _ALL_PROTOCOLS
 
 from motionlearn.results import RunResult
-from motionlearn.report import ASSUMPTIONS, make_entry, markdown_table, results_document, write_report
+from motionlearn.report import (ASSUMPTIONS, carried_entries, make_entry, markdown_table, results_document,
+                                write_report)
 from motionlearn.spec import ExperimentSpec, parse_set_args
 from services import reproduce as rep
 from services.serve_process import serve_process
@@ -185,6 +186,29 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
                 for m, st in want["metrics"].items()}
     report = (out / "REPORT.md").read_text()
     assert "## nn-seeded" in report and "Run on this machine's process pool" in report and "`None`" not in report
+
+    # carried into a new study: the protocols with the same spec come from the report (numbers, run times,
+    # figures), the one it lacks is run; a different spec is not carried; a folder without a report is refused
+    again = tmp_path / "again"
+    result = invoke("--runs", "2", "--local", "--out", str(again), "--protocols", *names, "step-response",
+                    "--set", *SMOKE, "--carry", str(out))
+    assert result.exit_code == 0, result.output
+    assert f"--carry {out}: haea-convergence, nn-dependent, nn-seeded carried" in result.output
+    assert "reproducing 1 protocol(s), 2 runs: step-response" in result.output
+    doc2 = json.loads((again / "results.json").read_text())
+    for name in names:
+        was, now = doc["protocols"][name], doc2["protocols"][name]
+        assert now["rows"] == was["rows"] and now["run_seconds"] == was["run_seconds"]
+        assert now["runs_succeeded"] == was["runs_succeeded"] > 0 and now["carried_from"]["report"] == str(out)
+        assert now["figures"] == was["figures"] and all((again / f).is_file() for f in now["figures"])
+    assert doc2["protocols"]["step-response"]["carried_from"] is None
+    assert doc2["invocation"]["command"].endswith(f"--carry {out}")
+    assert "(carried: from " in (again / "REPORT.md").read_text()
+    other = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
+    assert carried_entries(out, other, tmp_path / "x") == {}
+    bad = invoke("--runs", "2", "--local", "--out", str(again), "--carry", str(tmp_path / "nothing"))
+    assert bad.exit_code == 2 and "--carry" in bad.output and "cannot be read" in bad.output
+
     bad = invoke("--local", "--server", "http://127.0.0.1:9", "--out", str(out))
     assert bad.exit_code == 2 and "--local" in bad.output
     bad = invoke("--batch", "2", "--server", "http://127.0.0.1:9", "--out", str(out))
