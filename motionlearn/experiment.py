@@ -158,7 +158,11 @@ def stat(values: list[float]) -> dict[str, Any]:
 
 
 def summarize(spec: ExperimentSpec, results: dict[tuple[int, int], RunResult], cells: list[Cell] | None = None) -> dict:
-    """The source-style summary: per cell (and per group, e.g. target), mean +- std of each metric over runs."""
+    """The source-style summary: per cell (and per group, e.g. target), mean +- std of each metric over runs.
+
+    A cell with groups has one row per group; if its runs also report metrics over the whole run that no
+    group has (level 2's path error), a row with ``group`` None holds those, before the group rows.
+    """
     protocol = get_protocol(spec.protocol)
     cells = cells if cells is not None else plan(spec)
     rows = []
@@ -168,6 +172,14 @@ def summarize(spec: ExperimentSpec, results: dict[tuple[int, int], RunResult], c
             runs = [protocol.complete(cell.config, res) for res in runs]
         row_base = {"cell": cell.index, "label": cell.label, "params": cell.overrides, "runs": len(runs)}
         if any(res.groups for res in runs):
+            # the metrics a run reports over the whole run and no group does (level 2's path error): a row of
+            # their own, first, so that no metric of the protocol is left out of the table
+            whole = [m for m in protocol.metrics if any(m in res.metrics for res in runs)
+                     and not any(m in g["metrics"] for res in runs for g in res.groups)]
+            if whole:
+                rows.append({**row_base, "group": None,
+                             "metrics": {m: stat([res.metrics[m] for res in runs if m in res.metrics])
+                                         for m in whole}})
             keys: list[dict[str, Any]] = []
             for res in runs:
                 for g in res.groups:

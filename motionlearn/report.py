@@ -35,7 +35,7 @@ from motionlearn.protocols.base import Protocol
 from motionlearn.protocols.registry import PROTOCOLS, get_protocol
 from motionlearn.results import Cell, RunResult
 from motionlearn.spec import ExperimentSpec, get_path
-from motionlearn.tables import _group_text, fmt
+from motionlearn.tables import fmt, group_cell, group_heading
 
 REPORT_FORMAT = "motionlearn.reproduce/1"
 PACKAGES = ("numpy", "numba", "torch", "ray", "fastapi", "sqlalchemy", "pydantic", "matplotlib", "motionlearn")
@@ -409,14 +409,14 @@ def markdown_table(summary: dict[str, Any], group_label: str | None = None) -> s
     has_groups = any(r["group"] for r in rows)
     head = ["cell", "parameters"]
     if has_groups:
-        head.append(group_label or next(iter(rows[0]["group"] or {"group": 0})))
+        head.append(group_label or group_heading(rows))
     head += ["runs", *summary["metrics"]]
     lines = ["| " + " | ".join(_md(h) for h in head) + " |",
              "|" + "|".join("---:" if i not in (1,) else "---" for i in range(len(head))) + "|"]
     for row in rows:
         cells = [str(row["cell"]), row["label"]]
         if has_groups:
-            cells.append(_group_text(row["group"]))
+            cells.append(group_cell(row["group"]))
         cells.append(str(row["runs"]))
         cells += [_mean_std(row["metrics"][m]) if m in row["metrics"] else "-" for m in summary["metrics"]]
         lines.append("| " + " | ".join(_md(c) for c in cells) + " |")

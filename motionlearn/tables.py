@@ -36,6 +36,20 @@ def _group_text(group: dict[str, Any] | None) -> str:
     return text
 
 
+WHOLE_RUN = "(whole run)"
+"""The group column of a grouped table's row over the whole run (``group`` None)."""
+
+
+def group_heading(rows: list[dict[str, Any]]) -> str:
+    """The group column's heading: the first key of the first row's group (``target``), else ``group``."""
+    return next((next(iter(r["group"])) for r in rows if r.get("group")), "group")
+
+
+def group_cell(group: dict[str, Any] | None) -> str:
+    """A grouped table's group column: the group's text, or ``(whole run)`` for the row without one."""
+    return _group_text(group) if group else WHOLE_RUN
+
+
 def console(stderr: bool = False):
     """A Rich console that does not squeeze tables into 80 columns when output is piped."""
     from rich.console import Console  # start-up time: the API uses this module's CSV, never rich
@@ -57,14 +71,14 @@ def summary_table(summary: dict[str, Any], title: str | None = None):
     table.add_column("cell", justify="right")
     table.add_column("parameters")
     if has_groups:
-        table.add_column(next(iter(summary["rows"][0]["group"] or {"group": 0})))
+        table.add_column(group_heading(summary["rows"]))
     table.add_column("runs", justify="right")
     for metric in summary["metrics"]:
         table.add_column(metric, justify="right")
     for row in summary["rows"]:
         cells = [str(row["cell"]), row["label"]]
         if has_groups:
-            cells.append(_group_text(row["group"]))
+            cells.append(group_cell(row["group"]))
         cells.append(str(row["runs"]))
         cells += [mean_std(row["metrics"][m]) if m in row["metrics"] else "-" for m in summary["metrics"]]
         table.add_row(*(Text(printable(c)) for c in cells))   # plain text: no markup, no control character

@@ -13,7 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from motionlearn.experiment import execute_run, plan
+from motionlearn.experiment import execute_run, plan, summarize
+from motionlearn.report import markdown_table
+from motionlearn.tables import summary_csv
 from motionlearn.fitness import ReachProblem
 from motionlearn.haea import run_haea
 from motionlearn.sequences import CIRCLE, LINE, execute_sequence, waypoints
@@ -134,3 +136,25 @@ def test_a_run_reports_its_path():
     assert result.metrics["path_error_max"] == max(r["distance"] for r in rows)
     assert result.metrics["movement_total"] == pytest.approx(sum(r["movement_deg"] for r in rows))
     assert [r["start_deg"] for r in rows[1:]] == [r["achieved_deg"] for r in rows[:-1]]
+
+
+def test_the_path_metrics_are_in_the_table_over_the_whole_run():
+    """A level-2 cell is tabulated per waypoint; its path metrics (over the whole run, in no waypoint's group)
+    get a row of their own, first, with every run's value; the table and the CSV show it."""
+    spec = ExperimentSpec(protocol="level2-sequence", runs=2, seed=2, set={"sequence.waypoints": 3})
+    cells = plan(spec)[:1]
+    results = {(0, r): execute_run(spec, 0, r, cells=cells) for r in range(2)}
+    summary = summarize(spec, results, cells)
+    whole, *per_waypoint = summary["rows"]
+    assert whole["group"] is None and len(per_waypoint) == 3 and all(r["group"] for r in per_waypoint)
+    assert set(whole["metrics"]) == {"path_error", "path_error_max", "movement_total", "time_total"}
+    assert whole["metrics"]["path_error"]["values"] == [results[(0, r)].metrics["path_error"] for r in range(2)]
+    assert not set(whole["metrics"]) & {m for r in per_waypoint for m in r["metrics"]}
+    table = markdown_table(summary, "waypoint")
+    assert "| 0 | " in table and "(whole run)" in table and "path_error" in table.splitlines()[0]
+    assert "path_error" in summary_csv(summary)
+    # a protocol whose every metric is in its groups (haea-robots, per target) has no such row
+    haea = ExperimentSpec(protocol="haea-robots", runs=2, seed=0, set={"haea.generations": 3})
+    hcells = plan(haea)[:1]
+    hsummary = summarize(haea, {(0, r): execute_run(haea, 0, r, cells=hcells) for r in range(2)}, hcells)
+    assert all(r["group"] is not None for r in hsummary["rows"])
