@@ -487,6 +487,17 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) ->
         + (f" ({meta['reused']} of the experiments reused from an earlier one)" if meta.get("reused") else "")
         + (f"; the experiments' own wall times sum to {_hours(meta['experiment_seconds'])}"
            if meta.get("experiment_seconds") else ""),
+    ]
+    pending = meta.get("pending") or []
+    if pending:
+        lines += [f"- **partial**: {len(plan.experiments) - len(pending)} of {len(plan.experiments)} experiments "
+                  f"finished; the comparisons that need the {len(pending)} pending ones are not in the table yet "
+                  "(the same command without --report-only runs them, reusing the finished ones)"]
+    if meta.get("computed_by"):
+        lines += ["- computed by commit " + ", ".join(f"`{c}`" for c in meta["computed_by"])
+                  + (f" (on {_md(meta['environment'].get('cpu_model'))}, {meta['environment'].get('cores')} cores)"
+                     if meta.get("environment") else "")]
+    lines += [
         "",
         "Difference = alternative − default, mean over paired runs, with its 95 % t-interval; p: two-sided "
         "Wilcoxon signed-rank test; d_z = mean difference / std of the differences (rows sorted by |d_z|, "

@@ -64,8 +64,9 @@ class Ledger:
     Written (atomically) as each experiment ends, keyed by the canonical spec, which with the seed fixes
     every number. A rerun takes what it holds instead of running or fetching it again: so an ablation
     resumes even where the service's data is gone (another machine, a fresh checkout with the folder
-    committed) and ``--local`` resumes by experiment. Each entry says which commit computed it; delete
-    the file (or an entry) to compute them again.
+    committed) and ``--local`` resumes by experiment. Each entry names the commit of the ablate command
+    that recorded it (an embedded service runs that code); delete the file (or an entry) to compute them
+    again.
     """
 
     def __init__(self, path: Path):
@@ -209,6 +210,9 @@ def ablate(
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="resubmit experiments that failed or were "
                                                "cancelled")] = False,
     plan_only: Annotated[bool, typer.Option("--plan", help="print the plan and its cost, run nothing")] = False,
+    report_only: Annotated[bool, typer.Option("--report-only", help="run nothing: write ABLATIONS.md and "
+                                              "ablations.json from what OUT/finished.json holds, the rest listed "
+                                              "as pending (a look at a long ablation half-way)")] = False,
     token: Annotated[Optional[str], typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", show_default=False,
                                                  help="bearer token, if the server requires one")] = None,
 ) -> None:
@@ -279,8 +283,12 @@ def ablate(
     commit = env["git_commit"] + ("-dirty" if env["git_dirty"] else "") if env["git_commit"] else None
     reused, failed = len(carried), []
     previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    if report_only and (server or local):
+        fail("--report-only runs nothing: give it without --server or --local", 2)
     try:
-        if todo and local:
+        if report_only:
+            pass
+        elif todo and local:
             run_locally(todo, ledger, commit, num_cpus, batch, say)
         elif todo:
             with service() as url, Client(url, token, timeout=60.0) as client:
@@ -305,15 +313,17 @@ def ablate(
 
     results = {spec.to_json(): ledger.metrics(spec) for spec in plan.experiments}
     facts = {**ledger.facts(plan.experiments), "reused": reused, "carried": len(carried), "failed": failed,
-             "environment": env}
+             "pending": [spec.name for spec in plan.experiments if not ledger.has(spec)], "environment": env}
     entries = ab.analyse(plan, results)
     invocation = command_line({"--runs": runs, "--fields": fields, "--protocols": protocols, "--joints": joints,
                                "--set": set_, "--seed": seed, "--out": str(out), "--server": server,
-                               "--local": local, "--num-cpus": num_cpus, "--batch-runs": given_batch})
+                               "--local": local, "--num-cpus": num_cpus, "--batch-runs": given_batch,
+                               "--report-only": report_only})
     meta = {
         "generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "command": invocation,
-        "service": ("none: this machine's process pool (--local)" if local
+        "service": (f"none (--report-only: what {out / LEDGER} holds)" if report_only
+                    else "none: this machine's process pool (--local)" if local
                     else server or f"embedded (motionlearn serve, data in {out / 'data'})"),
         "cost": {k: v for k, v in estimate.items() if k != "per_experiment"},
         "wall_seconds": time.monotonic() - started,
@@ -322,6 +332,7 @@ def ablate(
     (out / "ablations.json").write_text(json.dumps(ab.document(plan, entries, meta), indent=1, allow_nan=False))
     (out / "ABLATIONS.md").write_text(ab.markdown(plan, entries, meta))
     say(f"ablations: {out / 'ABLATIONS.md'}, numbers: {out / 'ablations.json'}; {len(entries)} comparisons, "
-        f"{time.monotonic() - started:.1f} s")
+        f"{time.monotonic() - started:.1f} s"
+        + (f"; {len(facts['pending'])} of {len(plan.experiments)} experiments pending" if facts["pending"] else ""))
     if facts["failed"]:
         fail("some experiments did not succeed: " + "; ".join(facts["failed"]))

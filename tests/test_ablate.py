@@ -211,6 +211,12 @@ def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
     shutil.rmtree(out / "data")
     dropped = ledger["experiments"].pop(1)
     (out / "finished.json").write_text(json.dumps(ledger))
+    partial = invoke(*args, "--out", str(out), "--report-only")
+    assert partial.exit_code == 0, partial.output
+    assert "1 of 5 experiments pending" in partial.output
+    md = (out / "ABLATIONS.md").read_text()
+    assert "**partial**: 4 of 5 experiments finished" in md and "--report-only" in md
+    assert json.loads((out / "ablations.json").read_text())["pending"] == [dropped["name"]]
     resumed = invoke(*args, "--out", str(out), "--local", "--num-cpus", "1")
     assert resumed.exit_code == 0, resumed.output
     assert "4 of 5 experiments finished earlier" in resumed.output
