@@ -500,6 +500,14 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
     if meta.get("wall_seconds") is not None:
         lines.append(f"- this invocation: {_seconds(meta['wall_seconds'])} to run (or find again) and fetch "
                      "the experiments")
+    if meta.get("pending"):
+        lines.append(f"- **partial**: {len(entries)} of {len(entries) + len(meta['pending'])} protocols finished; "
+                     f"pending: {', '.join(meta['pending'])} (the report is written again as each protocol ends)")
+    carried = [e for e in entries if e.carried_from]
+    if carried:
+        lines.append("- carried from earlier reports (the very same spec, not computed again): "
+                     + "; ".join(f"{e.protocol} from `{e.carried_from['report']}` (commit "
+                                 f"{(e.carried_from.get('git_commit') or 'unknown')[:12]})" for e in carried))
     pk = env.get("packages", {})
     commit = env.get("git_commit")
     lines += [
@@ -589,14 +597,24 @@ def _fingerprint(doc: dict[str, Any]) -> tuple[Any, ...]:
             sort_keys=True))
 
 
-def reusable_figures(entry: ExperimentEntry, out_dir: Path) -> list[str] | None:
+def earlier_protocols(out_dir: Path) -> dict[str, dict[str, Any]]:
+    """The protocols of the report already in ``out_dir`` (its results.json), or {}."""
+    try:
+        protocols = json.loads((Path(out_dir) / "results.json").read_text())["protocols"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    return protocols if isinstance(protocols, dict) else {}
+
+
+def reusable_figures(entry: ExperimentEntry, out_dir: Path,
+                     earlier: dict[str, dict[str, Any]] | None = None) -> list[str] | None:
     """The figures an earlier report in ``out_dir`` drew from this very experiment (same id, status, succeeded
-    runs and spec; every file still there), or None. A finished experiment's results do not change."""
+    runs and spec; every file still there), or None. A finished experiment's results do not change.
+    ``earlier``: that report's protocols, read before this invocation wrote any (default: read now)."""
     if entry.experiment_id is None or entry.status not in ("succeeded", "failed", "cancelled"):
         return None
-    try:
-        previous = json.loads((Path(out_dir) / "results.json").read_text())["protocols"][entry.protocol]
-    except (OSError, ValueError, KeyError, TypeError):
+    previous = (earlier if earlier is not None else earlier_protocols(out_dir)).get(entry.protocol)
+    if not isinstance(previous, dict):
         return None
     if previous.get("figure_error") or _fingerprint(previous) != _fingerprint(protocol_document(entry)):
         return None
@@ -692,12 +710,13 @@ def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path
 
 
 def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, Any],
-                 env: dict[str, Any] | None = None, *, figures: bool = True, reuse: bool = True
-                 ) -> tuple[Path, Path]:
+                 env: dict[str, Any] | None = None, *, figures: bool = True, reuse: bool = True,
+                 earlier: dict[str, dict[str, Any]] | None = None) -> tuple[Path, Path]:
     """Draw the figures, then write ``REPORT.md`` and ``results.json`` in ``out_dir``; returns their paths.
 
     ``reuse``: keep the figures an earlier report drew from the same finished experiment instead of drawing
-    them again. ``figures=False`` keeps the entries' own figure lists.
+    them again (``earlier``: that report's protocols, when this invocation has rewritten it since, as
+    ``reproduce`` does after each protocol). ``figures=False`` keeps the entries' own figure lists.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -707,7 +726,9 @@ def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, 
         for entry in entries:
             if entry.carried_from is not None:  # its figures were copied with it
                 continue
-            kept = reusable_figures(entry, out_dir) if reuse else None
+            if entry.figures and not entry.figure_error and all((out_dir / f).is_file() for f in entry.figures):
+                continue  # drawn by an earlier write of this invocation (an entry arrives with none)
+            kept = reusable_figures(entry, out_dir, earlier) if reuse else None
             if kept is not None:
                 entry.figures = kept
             else:

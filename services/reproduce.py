@@ -31,6 +31,7 @@ httpx (the client) is imported inside the functions: ``motionlearn --help`` stay
 from __future__ import annotations
 
 import hashlib
+import json
 import shlex
 import signal
 import time
@@ -313,7 +314,8 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
 
 
 def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: int,
-                      out: Callable[[str], None] = print) -> list[ExperimentEntry]:
+                      out: Callable[[str], None] = print,
+                      on_entry: Callable[[ExperimentEntry], None] | None = None) -> list[ExperimentEntry]:
     """Each experiment on this machine's process pool (``runner.run_experiment``), in turn."""
     # start-up time: the pool and the report once the study runs
     from motionlearn.report import make_entry
@@ -335,6 +337,8 @@ def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: i
         out(f"{head}: succeeded, {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
         entries.append(make_entry(spec, outcome.results, experiment_id=None, status="succeeded",
                                   wall_seconds=outcome.wall_seconds, reused=False))
+        if on_entry is not None:
+            on_entry(entries[-1])
     return entries
 
 
@@ -406,7 +410,7 @@ def reproduce(
     import httpx
     from rich.console import Console
 
-    from motionlearn.report import carried_entries, environment, write_report
+    from motionlearn.report import carried_entries, earlier_protocols, environment, write_report
     from motionlearn.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
@@ -462,26 +466,63 @@ def reproduce(
             with embedded_service(out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
                 yield url
 
-    entries = []
+    done: dict[str, ExperimentEntry] = {}   # spec.to_json() -> entry, as each experiment ends
+    env = environment(ROOT)
+    earlier = earlier_protocols(out)  # the figures of a report already there, before the partial writes
+
+    def meta_now() -> dict[str, Any]:
+        return {
+            "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
+                                    all_protocols=not protocols and not more_names, local=local, batch=batch,
+                                    carry=[str(c) for c in carry]),
+            "service": ("none: this machine's process pool (--local"
+                        + (f", --batch-runs {batch})" if batch != 1 else ")") if local
+                        else server or f"embedded (motionlearn serve, data in {out / 'data'}"
+                        + (f", --batch-runs {batch})" if batch != 1 else ")")),
+            "runs": runs,
+            "seed": seed,
+            "set": overrides,
+            "protocols": [s.protocol for s in specs],
+            "experiment_ids": {e.protocol: e.experiment_id for e in [*carried.values(), *done.values()]},
+            "wall_seconds": time.monotonic() - started,
+            "pending": [s.protocol for s in specs if s.to_json() not in carried and s.to_json() not in done],
+        }
+
+    def finished_so_far() -> list[ExperimentEntry]:
+        return [carried.get(s.to_json()) or done[s.to_json()] for s in specs
+                if s.to_json() in carried or s.to_json() in done]
+
+    def on_entry(entry: ExperimentEntry) -> None:
+        """The report so far, rewritten as each protocol ends: what finished survives an interruption, or the
+        loss of the service's data, in OUT (``--carry OUT`` takes it up again)."""
+        done[json.dumps(entry.spec, sort_keys=True, separators=(",", ":"))] = entry  # = its spec's to_json()
+        if meta_now()["pending"]:
+            write_report(finished_so_far(), out, meta_now(), env, reuse=not redraw, earlier=earlier)
+
     failed = False
     # SIGTERM / SIGHUP end the command like Ctrl-C, so the embedded service is still stopped gracefully
     previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
         if local and todo:
-            entries = run_study_locally(todo, num_cpus, batch, say)
+            run_study_locally(todo, num_cpus, batch, say, on_entry=on_entry)
         elif todo:
             with service() as url, Client(url, token, timeout=60.0) as client:
                 client.health()
-                finished = run_study(client, todo, retry_failed=retry_failed, console=err, out=say)
-                with err.status("fetching the runs' results (and artifacts)", spinner="dots"):
-                    for spec, info, reused in finished:
-                        entries.append(fetch_entry(client, spec, info, reused))
-                        failed = failed or info["status"] != "succeeded"
+
+                def on_finished(spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> None:
+                    nonlocal failed
+                    with err.status(f"fetching {spec.protocol}'s runs (and artifacts)", spinner="dots"):
+                        on_entry(fetch_entry(client, spec, info, reused))
+                    failed = failed or info["status"] != "succeeded"
+
+                run_study(client, todo, retry_failed=retry_failed, console=err, out=say, on_finished=on_finished)
     except KeyboardInterrupt:
+        kept = f"; the protocols that finished are in {out / 'REPORT.md'}" if done else ""
         if local:
-            say("interrupted: a --local study keeps nothing; without --local the service keeps finished experiments")
+            say("interrupted: a --local study keeps no run in flight; without --local the service keeps "
+                f"finished experiments{kept}")
             raise typer.Exit(130) from None
-        say("interrupted: the experiments already submitted are kept; run the same command again to resume")
+        say(f"interrupted: the experiments already submitted are kept; run the same command again to resume{kept}")
         raise typer.Exit(130) from None
     except ApiError as exc:
         fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
@@ -494,25 +535,11 @@ def reproduce(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
-    computed = iter(entries)  # one per spec of `todo`, in its order
-    entries = [carried[s.to_json()] if s.to_json() in carried else next(computed) for s in specs]
-    meta = {
-        "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
-                                all_protocols=not protocols and not more_names, local=local, batch=batch,
-                                carry=[str(c) for c in carry]),
-        "service": ("none: this machine's process pool (--local"
-                    + (f", --batch-runs {batch})" if batch != 1 else ")") if local
-                    else server or f"embedded (motionlearn serve, data in {out / 'data'}"
-                    + (f", --batch-runs {batch})" if batch != 1 else ")")),
-        "runs": runs,
-        "seed": seed,
-        "set": overrides,
-        "protocols": [s.protocol for s in specs],
-        "experiment_ids": {e.protocol: e.experiment_id for e in entries},
-        "wall_seconds": time.monotonic() - started,
-    }
+    entries = finished_so_far()
+    meta = meta_now()
+    del meta["pending"]
     with err.status("drawing the figures and writing the report", spinner="dots"):
-        report, data = write_report(entries, out, meta, environment(ROOT), reuse=not redraw)
+        report, data = write_report(entries, out, meta, env, reuse=not redraw, earlier=earlier)
     for entry in entries:
         typer.echo(f"{entry.protocol}\t{entry.experiment_id or 'local'}\t{entry.status}\t"
                    f"{'carried' if entry.carried_from else 'reused' if entry.reused else 'computed'}\t"

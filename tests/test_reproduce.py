@@ -12,7 +12,10 @@ import json
 import math
 import os
 import re
+import subprocess
+import sys
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import httpx
@@ -35,6 +38,7 @@ SOURCE_STUDY = ["step-response", "pareto-front", "haea-convergence", "haea-grid"
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded"]
 PROTOCOLS = {name: _ALL_PROTOCOLS[name] for name in SOURCE_STUDY}
 TOKEN = "reproduce-token"
+ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["network.max_iterations=50", "training.size=4", "training.test_targets=10", "targets.count=3",
          "haea.generations=5"]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -204,6 +208,8 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
     assert doc2["protocols"]["step-response"]["carried_from"] is None
     assert doc2["invocation"]["command"].endswith(f"--carry {out}")
     assert "(carried: from " in (again / "REPORT.md").read_text()
+    assert "- carried from earlier reports" in (again / "REPORT.md").read_text()
+    assert "**partial**" not in (again / "REPORT.md").read_text() and "pending" not in doc2["invocation"]
     other = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
     assert carried_entries(out, other, tmp_path / "x") == {}
     bad = invoke("--runs", "2", "--local", "--out", str(again), "--carry", str(tmp_path / "nothing"))
@@ -244,3 +250,35 @@ def test_embedded_service_with_batches_equals_the_library(tmp_path):
         assert {m: st["values"] for m, st in got["metrics"].items()} == {
             m: [None if v is None or not math.isfinite(v) else v for v in st["values"]]
             for m, st in want["metrics"].items()}
+
+
+def test_a_killed_study_keeps_its_finished_protocols_for_carry(tmp_path):
+    """The report is written again as each protocol ends: a study killed mid-way (a crash, a machine gone)
+    leaves a partial report of what finished, which --carry takes up (here, into a new folder)."""
+    out = tmp_path / "study"
+    # nn runs that outlast the test's patience: a sample that never reaches e_NN trains for 10^7 epochs
+    sets = [*SMOKE[1:], "network.max_iterations=10000000", "network.error_limit=1e-15"]
+    cmd = [sys.executable, "-m", "services.cli", "reproduce", "--runs", "1", "--local", "--num-cpus", "1",
+           "--out", str(out), "--protocols", "haea-convergence", "nn-dependent", "--set", *sets]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / "REPORT.md").is_file():
+            assert proc.poll() is None, proc.stdout.read()
+            assert time.monotonic() < deadline, "no partial report after 300 s"
+            time.sleep(0.2)
+        time.sleep(1.0)  # the report's files are written one after the other
+    finally:
+        proc.kill()
+        proc.wait(30)
+    report = (out / "REPORT.md").read_text()
+    assert "**partial**: 1 of 2 protocols finished; pending: nn-dependent" in report
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["protocols"]) == {"haea-convergence"} and doc["invocation"]["pending"] == ["nn-dependent"]
+    again = invoke("--runs", "1", "--local", "--out", str(tmp_path / "again"), "--protocols", "haea-convergence",
+                   "--set", *sets, "--carry", str(out))
+    assert again.exit_code == 0, again.output
+    assert "haea-convergence carried" in again.output and "reproducing 0 protocol(s)" in again.output
+    final = json.loads((tmp_path / "again" / "results.json").read_text())
+    assert final["protocols"]["haea-convergence"]["rows"] == doc["protocols"]["haea-convergence"]["rows"]
