@@ -239,6 +239,8 @@ def ablate(
     given_batch = batch
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
+    if report_only and (server or local):
+        fail("--report-only runs nothing: give it without --server or --local", 2)
     if batch is not None and server:
         fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
              "MOTIONLEARN_BATCH_RUNS says", 2)
@@ -283,8 +285,6 @@ def ablate(
     commit = env["git_commit"] + ("-dirty" if env["git_dirty"] else "") if env["git_commit"] else None
     reused, failed = len(carried), []
     previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
-    if report_only and (server or local):
-        fail("--report-only runs nothing: give it without --server or --local", 2)
     try:
         if report_only:
             pass

@@ -232,3 +232,5 @@ def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
     (out / "finished.json").write_text('{"format": "something else"}')
     bad = invoke(*args, "--out", str(out), "--local")
     assert bad.exit_code == 2 and "finished.json: not a ledger of finished experiments" in bad.output
+    bad = invoke(*args, "--out", str(out), "--report-only", "--local")
+    assert bad.exit_code == 2 and "--report-only runs nothing" in bad.output
