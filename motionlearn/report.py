@@ -507,7 +507,9 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
     if carried:
         lines.append("- carried from earlier reports (the very same spec, not computed again): "
                      + "; ".join(f"{e.protocol} from `{e.carried_from['report']}` (commit "
-                                 f"{(e.carried_from.get('git_commit') or 'unknown')[:12]})" for e in carried))
+                                 f"{(e.carried_from.get('git_commit') or 'unknown')[:12]}"
+                                 + "".join(f", via `{v}`" for v in e.carried_from.get("via") or []) + ")"
+                                 for e in carried))
     pk = env.get("packages", {})
     commit = env.get("git_commit")
     lines += [
@@ -704,9 +706,16 @@ def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path
             experiment_id=doc.get("experiment_id"), status="succeeded", created_at=doc.get("created_at"),
             finished_at=doc.get("finished_at"), wall_seconds=doc.get("wall_seconds"), run_seconds=seconds,
             reused=True, figures=list(doc.get("figures") or []), runs_succeeded=doc.get("runs_succeeded"),
-            carried_from={"report": str(report_dir), "generated_at": document.get("generated_at"),
-                          "git_commit": commit})
+            carried_from=_provenance(doc.get("carried_from"), str(report_dir), document.get("generated_at"), commit))
     return found
+
+
+def _provenance(earlier: Any, report: str, generated_at: str | None, commit: str | None) -> dict[str, Any]:
+    """Where a carried protocol was computed: the report that did (kept through every carry after it),
+    and the reports it came through (``via``)."""
+    if isinstance(earlier, dict) and earlier.get("report"):
+        return {**earlier, "via": [*(earlier.get("via") or []), report]}
+    return {"report": report, "generated_at": generated_at, "git_commit": commit}
 
 
 def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, Any],

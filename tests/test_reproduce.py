@@ -210,6 +210,15 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
     assert "(carried: from " in (again / "REPORT.md").read_text()
     assert "- carried from earlier reports" in (again / "REPORT.md").read_text()
     assert "**partial**" not in (again / "REPORT.md").read_text() and "pending" not in doc2["invocation"]
+    # carried again: the protocol keeps where it was computed, and says which report it came through
+    third = tmp_path / "third"
+    result = invoke("--runs", "2", "--local", "--out", str(third), "--protocols", *names, "--set", *SMOKE,
+                    "--carry", str(again))
+    assert result.exit_code == 0, result.output
+    doc3 = json.loads((third / "results.json").read_text())
+    assert doc3["protocols"]["nn-seeded"]["carried_from"] == {**doc2["protocols"]["nn-seeded"]["carried_from"],
+                                                              "via": [str(again)]}
+    assert f"nn-seeded from `{out}`" in (third / "REPORT.md").read_text()
     other = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
     assert carried_entries(out, other, tmp_path / "x") == {}
     bad = invoke("--runs", "2", "--local", "--out", str(again), "--carry", str(tmp_path / "nothing"))
