@@ -134,6 +134,7 @@ def run_through_service(client: Client, specs: list[Any], ledger: Ledger, commit
                         console: Any, say: Callable[[str], None]) -> tuple[int, list[str]]:
     """Submit (or find again) and follow each experiment, recording each succeeded one in the ledger as it
     ends; (how many the service had already, the ones that did not succeed)."""
+    # start-up time: the science and pydantic once the ablation runs
     from motionlearn.ablate import run_metrics
     from motionlearn.spec import ExperimentSpec
 
