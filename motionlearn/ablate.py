@@ -39,6 +39,7 @@ from motionlearn.budget import estimate
 from motionlearn.experiment import plan as plan_cells
 from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, get_path, parse_set_value
+from motionlearn.results import json_finite
 from motionlearn.tables import fmt
 
 __all__ = ["FIELDS", "AblateError", "Ablation", "Plan", "make_plan", "cost", "plan_text", "paired_stats", "analyse",
@@ -416,20 +417,10 @@ def _cell_json(cell_fields: dict[str, Any]) -> dict[str, Any]:
     return {k: _jsonable(v) for k, v in cell_fields.items()}
 
 
-def _finite(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    return value
-
-
 def document(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:
     """ablations.json: ``{"ablations": [...]}`` in the issue's shape (``pairs`` and ``effect`` per metric as
     siblings of ``metrics``), with the plan, its cost and the invocation."""
-    return _finite({"format": FORMAT, **meta, "plan": plan.to_json(), "ablations": entries})
+    return json_finite({"format": FORMAT, **meta, "plan": plan.to_json(), "ablations": entries})
 
 
 # ------------------------------------------------------------------ ABLATIONS.md

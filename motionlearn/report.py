@@ -33,7 +33,7 @@ from motionlearn.glossary import legend_lines
 from motionlearn.experiment import plan, stat, summarize
 from motionlearn.protocols.base import Protocol
 from motionlearn.protocols.registry import PROTOCOLS, get_protocol
-from motionlearn.results import Cell, RunResult
+from motionlearn.results import Cell, RunResult, json_finite
 from motionlearn.spec import ExperimentSpec, get_path
 from motionlearn.tables import fmt, group_cell, group_heading
 
@@ -309,17 +309,6 @@ def environment(repo: Path | None = None) -> dict[str, Any]:
 # ------------------------------------------------------------------ results.json
 
 
-def _finite(value: Any) -> Any:
-    """Strict JSON: non-finite floats become null, recursively."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
-
-
 def run_seconds_by_cell(entry: ExperimentEntry) -> list[dict[str, Any]]:
     """Per cell: mean, std and values of the runs' own wall times (seconds)."""
     out = []
@@ -361,7 +350,7 @@ def protocol_document(entry: ExperimentEntry) -> dict[str, Any]:
 
 def results_document(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str, Any]) -> dict[str, Any]:
     """Every table's numbers: per protocol and row, the parameters and per metric mean, std, n and per-run values."""
-    return _finite({
+    return json_finite({
         "format": REPORT_FORMAT,
         "generated_at": meta.get("generated_at"),
         "invocation": {k: v for k, v in meta.items() if k != "generated_at"},

@@ -6,6 +6,7 @@ report and the protocols all share these types without loading one another.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -73,3 +74,14 @@ def _short(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ",".join(_short(v) for v in value) + "]"
     return str(value)
+
+
+def json_finite(value: Any) -> Any:
+    """Strict JSON: non-finite floats become null, recursively (dict keys as strings, tuples as lists)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): json_finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_finite(v) for v in value]
+    return value

@@ -18,7 +18,6 @@ apply); a plan over them is refused with the submission's own message.
 from __future__ import annotations
 
 import json
-import math
 import os
 import shlex
 import signal
@@ -30,6 +29,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 
 import typer
 
+from motionlearn.results import json_finite
 from services.reproduce import ReproduceError, embedded_service, rebuild_result, run_study, wall_seconds
 
 if TYPE_CHECKING:
@@ -52,10 +52,6 @@ def _fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int]
 
 class LedgerError(ValueError):
     """OUT/finished.json cannot be read as a ledger of finished experiments."""
-
-
-def _json_number(value: Any) -> Any:
-    return None if isinstance(value, float) and not math.isfinite(value) else value
 
 
 class Ledger:
@@ -98,7 +94,7 @@ class Ledger:
     def record(self, spec: Any, metrics: dict[tuple[int, int], dict[str, Any]], **facts: Any) -> None:
         self.entries[spec.to_json()] = {
             "spec": json.loads(spec.to_json()), "name": spec.name, **facts,
-            "runs": [{"cell": c, "run": r, "metrics": {k: _json_number(v) for k, v in m.items()}}
+            "runs": [{"cell": c, "run": r, "metrics": json_finite(m)}
                      for (c, r), m in sorted(metrics.items())]}
         doc = {"format": LEDGER_FORMAT, "experiments": list(self.entries.values())}
         tmp = self.path.with_name(self.path.name + ".tmp")
