@@ -24,6 +24,7 @@ from typer.core import TyperOption
 from motionlearn.glossary import describe, legend_lines
 from motionlearn.plugins import load_plugins
 from motionlearn.text import printable
+from motionlearn.training_progress import progress_words
 
 HELP = "Simulated planar robot arms learning to reach targets: run protocols locally or as a service."
 
@@ -164,7 +165,7 @@ def run(
             bar.update(task, completed=done, total=total)
 
         def on_progress(done: int, total: int, info: dict) -> None:
-            bar.update(task, description=f"{spec.protocol}: target {done}/{total} " + " ".join(f"{k}={v}" for k, v in info.items()))
+            bar.update(task, description=f"{spec.protocol}: target {done}/{total} " + progress_words(info))
 
         outcome = run_experiment(spec, workers=num_cpus, on_run_done=on_run_done, progress=on_progress,
                                  batch=batch_runs)

@@ -123,6 +123,7 @@ from motionlearn.sensors import Sensors
 from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
 from motionlearn.targets import sample_targets
+from motionlearn.training_progress import Work, training_work
 
 __all__ = [
     "TrainingProcess",
@@ -404,6 +405,14 @@ class TrainingProcess:
     @property
     def ts_total(self) -> int:
         return int(self.set_xy.shape[0])
+
+    def work(self) -> Work:
+        """Pattern presentations done and the estimated total (``motionlearn.training_progress``: the ETA)."""
+        c = self.counters
+        return training_work(self.trained_records, ts=self.ts_total,
+                             new_left=self.cfg.training.size - c.new_tried if self.drawing else 0,
+                             queue=len(self.queue), queue_left=self.ts_rq - c.queued_total,
+                             joints=self.cfg.robot.joints, max_iterations=self.cfg.network.max_iterations)
 
     # ---------------------------------------------------------------- one target
 
@@ -726,7 +735,7 @@ def run_training(
 ) -> RunResult:
     """One run of the training process (section 3), or of the improved loop (section 4) when ``seeded``.
 
-    ``progress(done=, total=, queue=, ts=)`` is called after every target
+    ``progress(done=, total=, queue=, ts=, work_done=, work_total=)`` is called after every target
     (``RunContext.report`` fits). With ``save_checkpoint`` the whole state is
     saved after every ``checkpoint_every`` processed targets; ``checkpoint``
     (bytes from an earlier attempt) resumes it, ignoring ``rng``. ``train_fn``
@@ -742,7 +751,9 @@ def run_training(
     while not proc.done:
         proc.step()
         if progress is not None:
-            progress(done=proc.counters.processed, total=proc.total_planned, queue=len(proc.queue), ts=proc.ts_total)
+            work = proc.work()
+            progress(done=proc.counters.processed, total=proc.total_planned, queue=len(proc.queue), ts=proc.ts_total,
+                     work_done=work.done, work_total=work.total)
         if save_checkpoint is not None and proc.counters.processed % checkpoint_every == 0:
             save_checkpoint(proc.to_bytes())
     return proc.finish()

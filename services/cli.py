@@ -27,6 +27,7 @@ import typer
 from motionlearn import cli as local_cli
 from motionlearn.tables import console, summary_table
 from motionlearn.text import printable
+from motionlearn.training_progress import progress_words
 from services import cli_analysis
 from services.ablate import ablate
 from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt
@@ -358,19 +359,14 @@ def _progress_text(info: dict[str, Any]) -> str:
     return text
 
 
-RUNNING_WORDS = {"ts": "training set", "queue": "retraining queue"}
-"""The running runs' progress keys (summed over runs, motionlearn.training's ``progress``) in words."""
-
-
 def running_words(running: dict[str, Any]) -> str:
-    """``targets 6/120, training set 6, retraining queue 0`` from ``{done, total, ts, queue}``."""
-    parts, rest = [], dict(running)
+    """``targets 6/120, training set 6, retraining queue 0, work 3%`` from ``{done, total, ts, queue, work_done,
+    work_total}`` (summed over the running runs)."""
+    rest = dict(running)
     done, total = rest.pop("targets_done", rest.pop("done", None)), rest.pop("targets_total", rest.pop("total", None))
-    if done is not None and total:
-        parts.append(f"targets {done}/{total}")
-    parts += [f"{words} {rest.pop(k)}" for k, words in RUNNING_WORDS.items() if k in rest]   # a fixed order
-    parts += [f"{str(k).replace('_', ' ')} {v}" for k, v in rest.items()]
-    return ", ".join(parts)
+    parts = [f"targets {done}/{total}"] if done is not None and total else []
+    words = progress_words(rest)
+    return ", ".join(parts + ([words] if words else []))
 
 
 def follow(client: Client, experiment_id: str) -> dict[str, Any]:

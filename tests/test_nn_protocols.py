@@ -88,7 +88,7 @@ def test_execute_run_checkpoint_resume():
     progress: list[tuple] = []
     full = execute_run(spec, 0, 1, save_checkpoint=saved.append, progress=lambda d, t, info: progress.append((d, t, info)))
     assert len(saved) == len(progress) == full.metrics["targets_tried"]
-    assert set(progress[0][2]) == {"queue", "ts"}
+    assert set(progress[0][2]) == {"queue", "ts", "work_done", "work_total"}
     resumed = execute_run(spec, 0, 1, checkpoint=saved[1])
     assert json.dumps(resumed.to_json()) == json.dumps(full.to_json())
     assert resumed.artifacts["weights"] == full.artifacts["weights"]

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from enum import StrEnum
-from datetime import datetime, timedelta
+from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, Field, field_validator
 
+from motionlearn.results import json_finite
 from motionlearn.spec import ExperimentSpec
 from motionlearn.text import (
     NO_CONTROL_LINES_PATTERN,
@@ -19,7 +19,8 @@ from motionlearn.text import (
     control_error,
     printable,
 )
-from services.store.abstract_store import STATUSES, TERMINAL, ExperimentInfo, RunInfo, StoredResult
+from services.api.progress import eta, work_fraction
+from services.store.abstract_store import STATUSES, ExperimentInfo, RunInfo, StoredResult
 
 class Status(StrEnum):
     """The one status of experiments and runs (the store's STATUSES)."""
@@ -34,15 +35,8 @@ class Status(StrEnum):
 assert tuple(Status) == STATUSES, "Status must list the store's statuses"
 
 
-def finite(value: Any) -> Any:
-    """JSON has no NaN or infinity: non-finite floats become null, recursively."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [finite(v) for v in value]
-    return value
+finite = json_finite
+"""JSON has no NaN or infinity: non-finite floats become null, recursively (one helper with the reports')."""
 
 
 # ------------------------------------------------------------------ experiments
@@ -66,9 +60,12 @@ class Progress(BaseModel):
     running: dict[str, Any] = Field(
         default_factory=dict, description="progress within running runs, e.g. targets_done / targets_total"
     )
-    work_fraction: float = Field(0.0, description="the share of the work done, counting the targets done within "
-                                 "running runs: (runs_done + each running run's targets_done / targets_total) / "
-                                 "runs_total (a cancelled run counts as done: see runs_cancelled)")
+    work_fraction: float = Field(0.0, description="the share of the work done: each run weighs its cell's cost "
+                                 "(the mean wall time of the cell's succeeded runs; before one, its worst-case "
+                                 "estimate scaled by the measured runs of other cells), a running run counts "
+                                 "its share of work done (training: pattern presentations, work_done / "
+                                 "work_total; else targets_done / targets_total), a cancelled run counts as done "
+                                 "(see runs_cancelled)")
     started_at: datetime | None = Field(None, description="when the first of its runs was claimed")
     eta: datetime | None = Field(None, description="estimated finish, at the pace so far: started_at + (updated_at - "
                                  "started_at) / work_fraction; null before any work is done or once finished")
@@ -195,21 +192,11 @@ def _clean_spec(spec: ExperimentSpec) -> ExperimentSpec:
     return spec.model_copy(update={"name": printable(spec.name)})
 
 
-def _eta(info: ExperimentInfo, work: float) -> datetime | None:
-    """The finish at the pace so far, as of the version's updated_at (so a version's body never goes stale)."""
-    if info.status in TERMINAL or info.started_at is None or not 0 < work < 1:
-        return None
-    elapsed = (info.updated_at - info.started_at).total_seconds()
-    if elapsed <= 0:
-        return None
-    return info.started_at + timedelta(seconds=elapsed / work)
-
-
 def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
     total = info.runs_total
     spec = _clean_spec(info.spec)
     name = info.name if info.name is None or control_error(info.name) is None else printable(info.name)
-    work = min(1.0, (info.runs_done + info.running_fraction) / total) if total else 1.0
+    work = work_fraction(info)
     return ExperimentOut(
         id=info.id,
         url=url,
@@ -228,7 +215,7 @@ def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
             running=finite(dict(info.progress or {})),
             work_fraction=work,
             started_at=info.started_at,
-            eta=_eta(info, work),
+            eta=eta(info, work),
         ),
         spec=spec,
         created_at=info.created_at,

@@ -45,6 +45,17 @@ TERMINAL = frozenset({SUCCEEDED, FAILED, CANCELLED})
 
 
 @dataclass(frozen=True)
+class CellRuns:
+    """One cell's runs, for the work-weighted progress (``services.api.schemas``: work_fraction, eta)."""
+
+    cell: int
+    runs: int
+    done: int                    # in a terminal state
+    running_fraction: float      # sum over its running runs of the share of their own work done
+    mean_seconds: float | None   # mean wall_seconds of its succeeded runs (None before the first)
+
+
+@dataclass(frozen=True)
 class ExperimentInfo:
     id: str
     spec: ExperimentSpec
@@ -70,6 +81,8 @@ class ExperimentInfo:
     running_fraction: float = 0.0
     """Sum over running runs of the share of their own work done (targets_done / targets_total where the
     protocol reports it): runs_done + running_fraction runs' worth of work is behind the experiment."""
+    cells: tuple[CellRuns, ...] = ()
+    """The same counts per cell (cells of a sweep or of a protocol cost different work per run)."""
 
 
 SORT_KEYS = ("created", "name", "protocol", "status")

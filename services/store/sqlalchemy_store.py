@@ -26,7 +26,7 @@ from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
-from sqlalchemy import and_, exists, func, insert, literal, or_, select, update
+from sqlalchemy import and_, case, exists, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
 from motionlearn.results import RunResult
@@ -42,6 +42,7 @@ from services.store.abstract_store import (
     TERMINAL,
     UNCHANGED,
     AbstractStore,
+    CellRuns,
     ClaimedRun,
     ExperimentInfo,
     NotFound,
@@ -80,9 +81,10 @@ def _add_progress(total: dict[str, Any], progress: Mapping[str, Any]) -> None:
 
 
 def _run_fraction(progress: Mapping[str, Any]) -> float:
-    """The share of one running run's work done, from its progress (targets where the protocol reports them,
-    else its own done / total), in [0, 1]."""
-    for done, total in (("targets_done", "targets_total"), ("done", "total")):
+    """The share of one running run's work done, from its progress, in [0, 1]: its work where the protocol
+    reports it (training: pattern presentations, ``motionlearn.training_progress``), else its targets, else
+    its own done / total."""
+    for done, total in (("work_done", "work_total"), ("targets_done", "targets_total"), ("done", "total")):
         d, t = progress.get(done), progress.get(total)
         if isinstance(d, (int, float)) and isinstance(t, (int, float)) and t > 0:
             return min(1.0, max(0.0, float(d) / float(t)))
@@ -571,17 +573,28 @@ class SqlAlchemyStore(AbstractStore):
         progress: dict[str, dict[str, Any]] = defaultdict(dict)
         fraction: dict[str, float] = defaultdict(float)
         started: dict[str, datetime] = {}
+        per_cell: dict[str, dict[int, list[Any]]] = defaultdict(dict)  # cell -> [runs, done, running share, s, n]
         for chunk in _chunks(ids, _IN_CHUNK):
-            for experiment_id, status, n in s.execute(
-                select(Run.experiment_id, Run.status, func.count())
-                .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id, Run.status)
+            timed = case((Run.status == SUCCEEDED, Run.wall_seconds), else_=None)
+            for experiment_id, cell, status, n, seconds, n_timed in s.execute(
+                select(Run.experiment_id, Run.cell_index, Run.status, func.count(), func.sum(timed), func.count(timed))
+                .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id, Run.cell_index, Run.status)
             ):
-                counts[experiment_id][status] = n
-            for experiment_id, run_progress in s.execute(
-                select(Run.experiment_id, Run.progress).where(Run.experiment_id.in_(chunk), Run.status == RUNNING)
+                counts[experiment_id][status] += n
+                c = per_cell[experiment_id].setdefault(cell, [0, 0, 0.0, 0.0, 0])
+                c[0] += n
+                if status in TERMINAL:
+                    c[1] += n
+                if n_timed:
+                    c[3], c[4] = c[3] + float(seconds), c[4] + n_timed
+            for experiment_id, cell, run_progress in s.execute(
+                select(Run.experiment_id, Run.cell_index, Run.progress)
+                .where(Run.experiment_id.in_(chunk), Run.status == RUNNING)
             ):
                 _add_progress(progress[experiment_id], run_progress or {})
-                fraction[experiment_id] += _run_fraction(run_progress or {})
+                share = _run_fraction(run_progress or {})
+                fraction[experiment_id] += share
+                per_cell[experiment_id].setdefault(cell, [0, 0, 0.0, 0.0, 0])[2] += share
             for experiment_id, first in s.execute(
                 select(Run.experiment_id, func.min(Run.started_at))
                 .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id)
@@ -600,6 +613,9 @@ class SqlAlchemyStore(AbstractStore):
                 idempotency_key=e.idempotency_key, error=e.error, runs_queued=c[QUEUED],
                 runs_cancelled=c[CANCELLED], name=e.name, tags=tuple(e.tags or ()), notes=e.notes,
                 started_at=started.get(e.id), running_fraction=fraction[e.id],
+                cells=tuple(CellRuns(cell=cell, runs=c[0], done=c[1], running_fraction=c[2],
+                                     mean_seconds=c[3] / c[4] if c[4] else None)
+                            for cell, c in sorted(per_cell[e.id].items())),
             ))
         return out
 

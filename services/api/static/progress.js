@@ -1,6 +1,6 @@
 // An experiment's progress in words and as a bar, shared by the list and the experiment page.
-// The bar is the work done (progress.work_fraction: finished runs plus the targets done inside running
-// runs), not runs_done / runs_total: a cancelled run counts as "done" there, so a cancelled experiment
+// The bar is the work done (progress.work_fraction: runs weighted by their cell's cost, running runs by
+// their share of work done), not runs_done / runs_total: a cancelled run counts as "done" there, so a cancelled experiment
 // would show a full bar. A cancelled experiment's bar is the runs that really finished.
 
 import { duration, when } from "./dom.js";
