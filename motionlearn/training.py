@@ -123,7 +123,7 @@ from motionlearn.sensors import Sensors
 from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
 from motionlearn.targets import sample_targets
-from motionlearn.training_progress import Work, training_work
+from motionlearn.training_progress import TrainingWork, training_work
 
 __all__ = [
     "TrainingProcess",
@@ -406,7 +406,7 @@ class TrainingProcess:
     def ts_total(self) -> int:
         return int(self.set_xy.shape[0])
 
-    def work(self) -> Work:
+    def work(self) -> TrainingWork:
         """Pattern presentations done and the estimated total (``motionlearn.training_progress``: the ETA)."""
         c = self.counters
         return training_work(self.trained_records, ts=self.ts_total,

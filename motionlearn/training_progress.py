@@ -39,7 +39,7 @@ from typing import Any
 
 
 @dataclass(frozen=True)
-class Work:
+class TrainingWork:
     done: float
     """Pattern presentations so far (exact)."""
     total: float
@@ -62,7 +62,7 @@ def presentations(record: Mapping[str, Any]) -> tuple[float, float]:
 
 
 def training_work(records: Iterable[Mapping[str, Any]], *, ts: int, new_left: int, queue: int, queue_left: int,
-                  joints: int, max_iterations: int) -> Work:
+                  joints: int, max_iterations: int) -> TrainingWork:
     """The run's work done and its estimated total (the module's docstring says how).
 
     ``records``: the processed targets' records in order (``TrainingProcess.trained_records``); ``ts``: the
@@ -97,7 +97,7 @@ def training_work(records: Iterable[Mapping[str, Any]], *, ts: int, new_left: in
     pool = max(0, int(queue)) + (1.0 - a) * k
     retries = (max(0, int(queue)) + max(0, int(queue_left))) * min(1.0, pool)
     to_go += rate_retry * retries * (ts_end + 1.0)
-    return Work(done=done, total=done + to_go)
+    return TrainingWork(done=done, total=done + to_go)
 
 
 PROGRESS_WORDS = {"ts": "training set", "queue": "retraining queue"}
