@@ -19,13 +19,14 @@ minutes). This module counts **pattern presentations** instead: one joint's netw
     those, the worst case: ``2 * I_NN`` epochs per joint (the call and its retraining);
   - the retries still to come: while anything is queued, the queue is taken to fill its limit: the
     queue now plus the ``TS_RQ - queued_total`` queueings left, times ``min(1, pool)`` where the pool is
-    the queue now plus the new targets' failures to come, ``(1 - a) * k``. That is what runs do: the
-    queue cycles its hardest targets until the limit. ``python -m bench.eta`` (nn-dependent, float32-fma)
-    found the limit filled at 2 and 3 DOF, 8 % and 0 % of the retries accepted, against 88 % and 83 % of
-    the new targets, and the retries doing about 90 % of the presentations; the faithful study's 4-DOF
-    cell filled it in 27 of 30 runs (docs/benchmarks.md). An estimate from the retries' own acceptance
-    so far was worse: the easy retries come through first, and the share read from them collapses the
-    estimate until the hard ones have failed many times.
+    the queue now plus the new targets' failures to come, ``(1 - a) * k``. The queue cycles its hardest
+    targets: in the two runs ``python -m bench.eta`` looked into (nn-dependent run 0 at 2 and 3 DOF,
+    float32-fma) the limit filled, 8 % and 0 % of the retries were accepted against 88 % and 83 % of the
+    new targets, and the retries did about 90 % of the presentations. Over the ablation's ten default
+    runs (reports/2026-12-24-ablation) queued_total averaged 43 of 75 at 2 DOF and 81 of 100 at 3 DOF, so
+    the estimate to go errs long where the queue empties first. An estimate from the retries' own
+    acceptance so far was worse: the easy retries come through first, and the share read from them
+    collapses the estimate until the hard ones have failed many times.
 
 With nothing left to draw and an empty queue the share is exactly 1. It is an estimate of work, not of
 time: the search is left out (it is 1-7 % of an nn run, docs/benchmarks.md).
