@@ -238,13 +238,20 @@ def _running_text(info: dict[str, Any]) -> str:
     if p.get("runs_running"):
         text += f", {p['runs_running']} running"
         if running.get("total"):
-            text += f" (in-run {running.get('done', 0)}/{running['total']})"
+            text += f" (in-run {running.get('done', 0)}/{running['total']} targets"
+            if running.get("work_total"):
+                text += f", work {min(1.0, float(running.get('work_done', 0)) / float(running['work_total'])):.0%}"
+            text += ")"
     return text
 
 
 def _fraction_running(info: dict[str, Any]) -> float:
-    """Runs of the experiment done, counting the running ones by their in-run progress."""
+    """Runs' worth of the experiment's work done: the API's work_fraction (runs weighted by their cell's cost,
+    running ones by their work: services/api/progress.py) times its runs; from a server without it, runs
+    done plus the running ones' share of targets."""
     p = info["progress"]
+    if isinstance(p.get("work_fraction"), (int, float)):
+        return float(p["work_fraction"]) * p["runs_total"]
     running = p.get("running") or {}
     share = 0.0
     if p.get("runs_running") and running.get("total"):

@@ -162,3 +162,17 @@ def test_an_info_without_cells_counts_runs_alike():
                           runs_done=1, runs_succeeded=1, runs_failed=0, runs_running=1, progress={}, version=1,
                           running_fraction=0.5)
     assert work_fraction(info) == pytest.approx(1.5 / 4)
+
+
+def test_the_study_bar_reads_the_apis_work_and_says_the_runs_share():
+    from services.reproduce import _fraction_running, _running_text
+
+    body = {"status": "running", "progress": {
+        "runs_done": 2, "runs_total": 10, "runs_running": 4, "work_fraction": 0.35,
+        "running": {"done": 300, "total": 320, "queue": 20, "ts": 200, "work_done": 1.0e6, "work_total": 4.0e6}}}
+    assert _fraction_running(body) == pytest.approx(3.5)        # the API's figure, not 2 + 4 * 300 / 320
+    assert _running_text(body) == "2/10 runs, 4 running (in-run 300/320 targets, work 25%)"
+    old_server = {"status": "running", "progress": {"runs_done": 2, "runs_total": 10, "runs_running": 4,
+                                                    "running": {"done": 160, "total": 320}}}
+    assert _fraction_running(old_server) == pytest.approx(2 + 4 * 0.5)
+    assert _running_text(old_server) == "2/10 runs, 4 running (in-run 160/320 targets)"
