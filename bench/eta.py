@@ -10,8 +10,13 @@ time and both shares. At each moment the ETA at that pace is ``elapsed / share``
 ``(ETA - finish) / finish``. The table gives that error when 25, 50, 75 and 90 % of the run's time had
 passed (negative: too early), ``late``: how much of the run was still to go when an estimator
 first said less than 5 % was, and ``after``: the share of the run after its last target (the test of
-the networks and the diagnostics, which neither share sees). Both shares are read from the same run, so the comparison holds on a
-loaded machine; the absolute times do not.
+the networks and the diagnostics, which neither share sees). Both shares are read from the same run,
+so the comparison holds on a loaded machine; the absolute times do not.
+
+``--service``: the same question for a whole experiment through a real ``motionlearn serve`` (2 Ray
+CPUs, a Ray task per run): one experiment over the ``--joints`` robots (a sweep, ``--runs`` runs each),
+``GET /experiments/{id}`` every ``--poll`` seconds. ``work`` is the API's ``work_fraction``; ``runs
+alike`` is what it was before: (runs done + the running runs' summed targets done / targets) / runs.
 """
 
 from __future__ import annotations
@@ -20,7 +25,10 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 from typing import Any
+
+import httpx
 
 from motionlearn.experiment import execute_run, plan
 from motionlearn.spec import ExperimentSpec, parse_set_args
@@ -55,6 +63,47 @@ def errors(points: list[tuple[float, float, float]], column: int) -> dict[str, f
     return out
 
 
+def runs_alike(progress: dict[str, Any]) -> float:
+    """The API's work_fraction before session 11: every run alike, running runs by their targets."""
+    running = progress.get("running") or {}
+    share = 0.0
+    if progress.get("runs_running") and running.get("total"):
+        share = progress["runs_running"] * min(1.0, float(running.get("done", 0)) / float(running["total"]))
+    return (progress["runs_done"] + share) / progress["runs_total"] if progress["runs_total"] else 1.0
+
+
+def record_service(document: dict[str, Any], poll: float, trace: list | None = None
+                   ) -> list[tuple[float, float, float]]:
+    """(elapsed s since the first claim, runs-alike share, the API's work_fraction) at every poll."""
+    import tempfile
+
+    from services.serve_process import serve_process
+
+    with tempfile.TemporaryDirectory(prefix="bench-eta-") as folder, \
+            serve_process(Path(folder), num_cpus=2, start_timeout=180) as server, \
+            httpx.Client(base_url=server.url, timeout=60) as http:
+        response = http.post("/experiments", json=document)
+        response.raise_for_status()
+        experiment = response.json()["id"]
+        points: list[tuple[float, float, float]] = []
+        start = None
+        while True:
+            info = http.get(f"/experiments/{experiment}").json()
+            p = info["progress"]
+            if start is None and p.get("started_at"):
+                start = time.perf_counter()
+            if start is not None:
+                points.append((time.perf_counter() - start, runs_alike(p), float(p["work_fraction"])))
+                if trace is not None:
+                    trace.append({"t": points[-1][0], "progress": p})
+            if info["status"] in ("succeeded", "failed", "cancelled"):
+                if info["status"] != "succeeded":
+                    raise SystemExit(f"experiment {experiment} {info['status']}: {info.get('error')}")
+                points.append((points[-1][0], 1.0, 1.0))
+                return points
+            time.sleep(poll)
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python -m bench.eta", description=__doc__.split("\n\n")[0])
     parser.add_argument("--protocol", default="nn-dependent")
@@ -62,9 +111,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--runs", type=int, default=1, help="runs per robot (run indices 0..runs-1)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", nargs="*", default=[], dest="overrides", metavar="KEY=VALUE")
+    parser.add_argument("--service", action="store_true", help="one experiment over the robots, through serve")
+    parser.add_argument("--poll", type=float, default=2.0, help="--service: seconds between GETs")
+    parser.add_argument("--trace", type=Path, help="--service: write every poll's progress to this JSON file")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     rows: dict[str, Any] = {}
+    if args.service:
+        document = {"protocol": args.protocol, "runs": args.runs, "seed": args.seed,
+                    "set": parse_set_args(args.overrides), "sweep": {"robot.joints": list(args.joints)}}
+        trace: list | None = [] if args.trace else None
+        points = record_service(document, args.poll, trace)
+        if args.trace:
+            args.trace.write_text(json.dumps(trace, indent=1))
+        rows[f"{args.protocol} {'+'.join(map(str, args.joints))} DOF x {args.runs} runs (service)"] = {
+            "seconds": points[-1][0], "polls": len(points) - 1,
+            "runs_alike": errors(points, 1), "work": errors(points, 2)}
+        return _show(rows, args)
     for joints in args.joints:
         spec = ExperimentSpec(protocol=args.protocol, runs=args.runs, seed=args.seed,
                               set={**parse_set_args(args.overrides), "robot.joints": joints})
@@ -75,6 +138,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             rows[f"{args.protocol} {joints} DOF run {run}"] = {
                 "seconds": points[-1][0], "targets": len(points) - 1,
                 "targets_share": errors(points, 1), "work_share": errors(points, 2)}
+    return _show(rows, args)
+
+
+def _show(rows: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     if args.json:
         json.dump(rows, sys.stdout, indent=1)
         print()
@@ -83,11 +150,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"ETA error, (ETA - finish) / finish, when this share of the run's time had passed; late: the "
           f"run's share still to go when the estimator first said 95 % done; after: its share after the last target "
           f"(the test of the networks, the diagnostics) ({', '.join(args.overrides) or 'defaults'})")
-    print(f"{'run':32} {'s':>7} {'share':8} " + " ".join(f"{h:>7}" for h in heads))
+    print(f"{'run':32} {'s':>7} {'share':10} " + " ".join(f"{h:>7}" for h in heads))
     for name, row in rows.items():
-        for key in ("targets_share", "work_share"):
+        for key in [k for k in row if isinstance(row[k], dict)]:
             cells = " ".join(f"{row[key][h]:+7.0%}" for h in heads)
-            print(f"{name:32} {row['seconds']:7.1f} {key.split('_')[0]:8} {cells}")
+            print(f"{name:32} {row['seconds']:7.1f} {key.removesuffix('_share'):10} {cells}")
     return rows
 
 

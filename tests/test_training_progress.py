@@ -113,6 +113,11 @@ def test_cell_weights_by_hand():
     assert cell_weights(fresh, worst) == {0: 100.0, 1: 400.0}
     # no estimate for a cell that has no measurement: every cell alike
     assert cell_weights(fresh, {0: 100.0}) == {0: 1.0, 1: 1.0}
+    # a cell whose running runs project 60 s: that, and it scales the others' worst cases (60 / 400)
+    projecting = [CellRuns(0, 4, 0, 0.0, None), CellRuns(1, 4, 0, 1.5, None, 60.0)]
+    assert cell_weights(projecting, worst) == pytest.approx({0: 15.0, 1: 60.0})
+    # a measured mean wins over a projection
+    assert cell_weights([CellRuns(0, 4, 2, 0.5, 20.0, 90.0)], worst) == {0: 20.0}
 
 
 def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
@@ -129,27 +134,35 @@ def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
         by_cell = {}
         for claim in claims:
             by_cell.setdefault(claim.cell_index, []).append(claim)
-        store.heartbeat(by_cell[1][0], 30, {"work_done": 30.0, "work_total": 120.0, "done": 9, "total": 10})
+        store.heartbeat(by_cell[1][0], 30, {"work_done": 5.0, "work_total": 100.0, "done": 9, "total": 10})
         got = store.get_experiment(info.id)
-        assert [(c.cell, c.runs, c.done, c.mean_seconds) for c in got.cells] == [(0, 2, 0, None), (1, 2, 0, None)]
-        assert got.cells[1].running_fraction == pytest.approx(0.25)   # the work, not the 9 of 10 targets
-        # no run finished: the cells weigh their worst cases
+        assert [(c.cell, c.runs, c.done, c.mean_seconds, c.projected_seconds) for c in got.cells] == \
+            [(0, 2, 0, None, None), (1, 2, 0, None, None)]   # 5 % done: too early to project its duration
+        assert got.cells[1].running_fraction == pytest.approx(0.05)   # the work, not the 9 of 10 targets
+        # nothing finished or projected: the cells weigh their worst cases
         from motionlearn.budget import estimate
 
         worst = {c.cell: c.seconds for c in estimate(spec).cells}
-        expected = worst[1] * 0.25 / (2 * worst[0] + 2 * worst[1])
+        expected = worst[1] * 0.05 / (2 * worst[0] + 2 * worst[1])
         assert work_fraction(got) == pytest.approx(expected)
         t0 = got.started_at
         later = ExperimentInfo(**{**got.__dict__, "updated_at": t0 + timedelta(seconds=100)})
         assert eta(later, work_fraction(later)) == t0 + timedelta(seconds=100 / expected)
+        # a quarter done: the run's duration is projected, elapsed (to the experiment's updated_at) / 0.25
+        store.heartbeat(by_cell[1][0], 30, {"work_done": 30.0, "work_total": 120.0, "done": 9, "total": 10})
+        got = store.get_experiment(info.id)
+        started = store.get_run(by_cell[1][0].run_id).started_at
+        projected = (got.updated_at - started).total_seconds() / 0.25
+        assert got.cells[1].projected_seconds == pytest.approx(projected)
         # both runs of cell 0 succeed in 3 s and 5 s, one of cell 1 fails: cell 0 weighs its mean, 4 s; cell 1
-        # its worst case times cell 0's ratio of measured to worst case, so 4 * worst[1] / worst[0]
+        # its running run's projection
         store.complete_run(by_cell[0][0], RunResult(metrics={"x": 1.0}), 3.0)
         store.complete_run(by_cell[0][1], RunResult(metrics={"x": 1.0}), 5.0)
         store.fail_run(by_cell[1][1], "boom")   # max_attempts 1: failed for good
         got = store.get_experiment(info.id)
         assert [(c.cell, c.runs, c.done, c.mean_seconds) for c in got.cells] == [(0, 2, 2, 4.0), (1, 2, 1, None)]
-        w1 = 4.0 * worst[1] / worst[0]
+        w1 = got.cells[1].projected_seconds
+        assert w1 == pytest.approx((got.updated_at - started).total_seconds() / 0.25)
         assert work_fraction(got) == pytest.approx((4.0 * 2 + w1 * 1.25) / (4.0 * 2 + w1 * 2))
     finally:
         store.close()

@@ -7,9 +7,12 @@ cost the most. So
   presentations, ``motionlearn.training_progress``), else its share of targets (``_run_fraction`` in the
   store);
 - **across cells**, each run weighs what a run of its cell costs: the mean wall time of the cell's
-  succeeded runs, once there is one; before that, the cell's worst-case CPU seconds
-  (``motionlearn.budget.cell_estimate``) times the median ratio of measured to worst case among the cells
-  that have finished runs (1 before any has).
+  succeeded runs, once there is one; before that, the duration its running runs project (elapsed / share
+  of work done, once a run has done a tenth: ``CellRuns.projected_seconds``); before that, the cell's
+  worst-case CPU seconds (``motionlearn.budget.cell_estimate``) times the median ratio of those figures to
+  the worst case among the cells that have them (1 before any has). The worst case alone is a poor guide
+  to the ratio between cells: for the faithful nn-seeded cells it says 1 : 3.5 : 9 (2, 3, 4 DOF), and the
+  cells took 1 : 3.1 : 2.9 (docs/benchmarks.md).
 
 ``work_fraction = sum_c w_c (done_c + running_c) / sum_c w_c runs_c``; the ETA is the pace so far:
 ``started_at + (updated_at - started_at) / work_fraction``.
@@ -36,16 +39,25 @@ def _worst_seconds(experiment_id: str, spec_json: str) -> dict[int, float]:
         return {}
 
 
+def _known(c: CellRuns) -> float | None:
+    """What one run of the cell takes, as far as its own runs say: the succeeded ones' mean wall time, else
+    the running ones' projected duration."""
+    for seconds in (c.mean_seconds, c.projected_seconds):
+        if seconds is not None and seconds > 0:
+            return seconds
+    return None
+
+
 def cell_weights(cells: Sequence[CellRuns], worst: dict[int, float]) -> dict[int, float]:
-    """Each cell's cost of one run (the module's docstring says how); 1.0 each if a cell has neither a
-    measurement nor an estimate."""
-    ratios = [c.mean_seconds / worst[c.cell] for c in cells
-              if c.mean_seconds is not None and worst.get(c.cell, 0) > 0]
+    """Each cell's cost of one run (the module's docstring says how); 1.0 each if a cell has neither its own
+    figure nor an estimate."""
+    ratios = [_known(c) / worst[c.cell] for c in cells if _known(c) is not None and worst.get(c.cell, 0) > 0]
     scale = statistics.median(ratios) if ratios else 1.0
     weights = {}
     for c in cells:
-        if c.mean_seconds is not None and c.mean_seconds > 0:
-            weights[c.cell] = c.mean_seconds
+        known = _known(c)
+        if known is not None:
+            weights[c.cell] = known
         elif worst.get(c.cell, 0) > 0:
             weights[c.cell] = worst[c.cell] * scale
         else:

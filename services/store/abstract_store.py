@@ -53,6 +53,9 @@ class CellRuns:
     done: int                    # in a terminal state
     running_fraction: float      # sum over its running runs of the share of their own work done
     mean_seconds: float | None   # mean wall_seconds of its succeeded runs (None before the first)
+    projected_seconds: float | None = None
+    """Mean over its running runs that have done a tenth of their work of elapsed / share: what one run of the
+    cell looks like it will take, before any has finished."""
 
 
 @dataclass(frozen=True)

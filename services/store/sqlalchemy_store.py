@@ -23,6 +23,7 @@ import threading
 import time
 from collections import Counter, OrderedDict, defaultdict
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
@@ -89,6 +90,23 @@ def _run_fraction(progress: Mapping[str, Any]) -> float:
         if isinstance(d, (int, float)) and isinstance(t, (int, float)) and t > 0:
             return min(1.0, max(0.0, float(d) / float(t)))
     return 0.0
+
+
+PROJECT_MIN_SHARE = 0.1
+"""A running run's duration is projected (elapsed / its share of work done) once it has done this share."""
+
+
+@dataclass
+class _CellCount:
+    """One cell's runs while an experiment's info is read (``CellRuns`` once done)."""
+
+    runs: int = 0
+    done: int = 0
+    share: float = 0.0        # the running runs' shares of work done, summed
+    seconds: float = 0.0      # the succeeded runs' wall_seconds, summed
+    timed: int = 0
+    projected: float = 0.0    # the running runs' projected durations, summed
+    projecting: int = 0
 
 
 def _run_info(run: Run) -> RunInfo:
@@ -573,7 +591,8 @@ class SqlAlchemyStore(AbstractStore):
         progress: dict[str, dict[str, Any]] = defaultdict(dict)
         fraction: dict[str, float] = defaultdict(float)
         started: dict[str, datetime] = {}
-        per_cell: dict[str, dict[int, list[Any]]] = defaultdict(dict)  # cell -> [runs, done, running share, s, n]
+        per_cell: dict[str, dict[int, _CellCount]] = defaultdict(lambda: defaultdict(_CellCount))
+        updated = {e.id: e.updated_at for e in experiments}
         for chunk in _chunks(ids, _IN_CHUNK):
             timed = case((Run.status == SUCCEEDED, Run.wall_seconds), else_=None)
             for experiment_id, cell, status, n, seconds, n_timed in s.execute(
@@ -581,20 +600,25 @@ class SqlAlchemyStore(AbstractStore):
                 .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id, Run.cell_index, Run.status)
             ):
                 counts[experiment_id][status] += n
-                c = per_cell[experiment_id].setdefault(cell, [0, 0, 0.0, 0.0, 0])
-                c[0] += n
+                c = per_cell[experiment_id][cell]
+                c.runs += n
                 if status in TERMINAL:
-                    c[1] += n
+                    c.done += n
                 if n_timed:
-                    c[3], c[4] = c[3] + float(seconds), c[4] + n_timed
-            for experiment_id, cell, run_progress in s.execute(
-                select(Run.experiment_id, Run.cell_index, Run.progress)
+                    c.seconds, c.timed = c.seconds + float(seconds), c.timed + n_timed
+            for experiment_id, cell, run_progress, run_started in s.execute(
+                select(Run.experiment_id, Run.cell_index, Run.progress, Run.started_at)
                 .where(Run.experiment_id.in_(chunk), Run.status == RUNNING)
             ):
                 _add_progress(progress[experiment_id], run_progress or {})
                 share = _run_fraction(run_progress or {})
                 fraction[experiment_id] += share
-                per_cell[experiment_id].setdefault(cell, [0, 0, 0.0, 0.0, 0])[2] += share
+                c = per_cell[experiment_id][cell]
+                c.share += share
+                if share >= PROJECT_MIN_SHARE and run_started is not None:
+                    elapsed = (updated[experiment_id] - run_started).total_seconds()
+                    if elapsed > 0:
+                        c.projected, c.projecting = c.projected + elapsed / share, c.projecting + 1
             for experiment_id, first in s.execute(
                 select(Run.experiment_id, func.min(Run.started_at))
                 .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id)
@@ -613,8 +637,9 @@ class SqlAlchemyStore(AbstractStore):
                 idempotency_key=e.idempotency_key, error=e.error, runs_queued=c[QUEUED],
                 runs_cancelled=c[CANCELLED], name=e.name, tags=tuple(e.tags or ()), notes=e.notes,
                 started_at=started.get(e.id), running_fraction=fraction[e.id],
-                cells=tuple(CellRuns(cell=cell, runs=c[0], done=c[1], running_fraction=c[2],
-                                     mean_seconds=c[3] / c[4] if c[4] else None)
+                cells=tuple(CellRuns(cell=cell, runs=c.runs, done=c.done, running_fraction=c.share,
+                                     mean_seconds=c.seconds / c.timed if c.timed else None,
+                                     projected_seconds=c.projected / c.projecting if c.projecting else None)
                             for cell, c in sorted(per_cell[e.id].items())),
             ))
         return out
