@@ -16,7 +16,8 @@ so the comparison holds on a loaded machine; the absolute times do not.
 ``--service``: the same question for a whole experiment through a real ``motionlearn serve`` (2 Ray
 CPUs, a Ray task per run): one experiment over the ``--joints`` robots (a sweep, ``--runs`` runs each),
 ``GET /experiments/{id}`` every ``--poll`` seconds. ``work`` is the API's ``work_fraction``; ``runs
-alike`` is what it was before: (runs done + the running runs' summed targets done / targets) / runs.
+alike`` is what it was before: (runs done + the running runs' summed targets done / targets) / runs;
+``alike work`` counts runs alike but running ones by their work (the in-run half of ``work`` alone).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def record(spec: ExperimentSpec, run_index: int) -> list[tuple[float, float, flo
     return points
 
 
-def errors(points: list[tuple[float, float, float]], column: int) -> dict[str, float]:
+def errors(points: list[tuple[float, ...]], column: int) -> dict[str, float]:
     finish = points[-1][0]
     out: dict[str, float] = {}
     for mark in MARKS:
@@ -72,9 +73,19 @@ def runs_alike(progress: dict[str, Any]) -> float:
     return (progress["runs_done"] + share) / progress["runs_total"] if progress["runs_total"] else 1.0
 
 
+def runs_alike_work(progress: dict[str, Any]) -> float:
+    """Every run alike, running runs by their summed work share: the in-run half of the API's figure alone."""
+    running = progress.get("running") or {}
+    share = 0.0
+    if progress.get("runs_running") and running.get("work_total"):
+        share = progress["runs_running"] * min(1.0, float(running.get("work_done", 0)) / float(running["work_total"]))
+    return (progress["runs_done"] + share) / progress["runs_total"] if progress["runs_total"] else 1.0
+
+
 def record_service(document: dict[str, Any], poll: float, trace: list | None = None
-                   ) -> list[tuple[float, float, float]]:
-    """(elapsed s since the first claim, runs-alike share, the API's work_fraction) at every poll."""
+                   ) -> list[tuple[float, ...]]:
+    """(elapsed s since the first claim, runs-alike share, the API's work_fraction, runs alike by work) at every
+    poll."""
     import tempfile
 
     from services.serve_process import serve_process
@@ -93,13 +104,14 @@ def record_service(document: dict[str, Any], poll: float, trace: list | None = N
             if start is None and p.get("started_at"):
                 start = time.perf_counter()
             if start is not None:
-                points.append((time.perf_counter() - start, runs_alike(p), float(p["work_fraction"])))
+                points.append((time.perf_counter() - start, runs_alike(p), float(p["work_fraction"]),
+                               runs_alike_work(p)))
                 if trace is not None:
                     trace.append({"t": points[-1][0], "progress": p})
             if info["status"] in ("succeeded", "failed", "cancelled"):
                 if info["status"] != "succeeded":
                     raise SystemExit(f"experiment {experiment} {info['status']}: {info.get('error')}")
-                points.append((points[-1][0], 1.0, 1.0))
+                points.append((points[-1][0], 1.0, 1.0, 1.0))
                 return points
             time.sleep(poll)
 
@@ -126,7 +138,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             args.trace.write_text(json.dumps(trace, indent=1))
         rows[f"{args.protocol} {'+'.join(map(str, args.joints))} DOF x {args.runs} runs (service)"] = {
             "seconds": points[-1][0], "polls": len(points) - 1,
-            "runs_alike": errors(points, 1), "work": errors(points, 2)}
+            "runs_alike": errors(points, 1), "work": errors(points, 2), "alike_work": errors(points, 3)}
         return _show(rows, args)
     for joints in args.joints:
         spec = ExperimentSpec(protocol=args.protocol, runs=args.runs, seed=args.seed,

@@ -134,25 +134,25 @@ def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
         by_cell = {}
         for claim in claims:
             by_cell.setdefault(claim.cell_index, []).append(claim)
-        store.heartbeat(by_cell[1][0], 30, {"work_done": 5.0, "work_total": 100.0, "done": 9, "total": 10})
+        store.heartbeat(by_cell[1][0], 30, {"work_done": 40.0, "work_total": 100.0, "done": 9, "total": 10})
         got = store.get_experiment(info.id)
         assert [(c.cell, c.runs, c.done, c.mean_seconds, c.projected_seconds) for c in got.cells] == \
-            [(0, 2, 0, None, None), (1, 2, 0, None, None)]   # 5 % done: too early to project its duration
-        assert got.cells[1].running_fraction == pytest.approx(0.05)   # the work, not the 9 of 10 targets
+            [(0, 2, 0, None, None), (1, 2, 0, None, None)]   # 40 % done: too early to project its duration
+        assert got.cells[1].running_fraction == pytest.approx(0.4)   # the work, not the 9 of 10 targets
         # nothing finished or projected: the cells weigh their worst cases
         from motionlearn.budget import estimate
 
         worst = {c.cell: c.seconds for c in estimate(spec).cells}
-        expected = worst[1] * 0.05 / (2 * worst[0] + 2 * worst[1])
+        expected = worst[1] * 0.4 / (2 * worst[0] + 2 * worst[1])
         assert work_fraction(got) == pytest.approx(expected)
         t0 = got.started_at
         later = ExperimentInfo(**{**got.__dict__, "updated_at": t0 + timedelta(seconds=100)})
         assert eta(later, work_fraction(later)) == t0 + timedelta(seconds=100 / expected)
-        # a quarter done: the run's duration is projected, elapsed (to the experiment's updated_at) / 0.25
-        store.heartbeat(by_cell[1][0], 30, {"work_done": 30.0, "work_total": 120.0, "done": 9, "total": 10})
+        # 60 % done: the run's duration is projected, elapsed (to the experiment's updated_at) / 0.6
+        store.heartbeat(by_cell[1][0], 30, {"work_done": 72.0, "work_total": 120.0, "done": 9, "total": 10})
         got = store.get_experiment(info.id)
         started = store.get_run(by_cell[1][0].run_id).started_at
-        projected = (got.updated_at - started).total_seconds() / 0.25
+        projected = (got.updated_at - started).total_seconds() / 0.6
         assert got.cells[1].projected_seconds == pytest.approx(projected)
         # both runs of cell 0 succeed in 3 s and 5 s, one of cell 1 fails: cell 0 weighs its mean, 4 s; cell 1
         # its running run's projection
@@ -162,8 +162,8 @@ def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
         got = store.get_experiment(info.id)
         assert [(c.cell, c.runs, c.done, c.mean_seconds) for c in got.cells] == [(0, 2, 2, 4.0), (1, 2, 1, None)]
         w1 = got.cells[1].projected_seconds
-        assert w1 == pytest.approx((got.updated_at - started).total_seconds() / 0.25)
-        assert work_fraction(got) == pytest.approx((4.0 * 2 + w1 * 1.25) / (4.0 * 2 + w1 * 2))
+        assert w1 == pytest.approx((got.updated_at - started).total_seconds() / 0.6)
+        assert work_fraction(got) == pytest.approx((4.0 * 2 + w1 * 1.6) / (4.0 * 2 + w1 * 2))
     finally:
         store.close()
 

@@ -8,7 +8,7 @@ cost the most. So
   store);
 - **across cells**, each run weighs what a run of its cell costs: the mean wall time of the cell's
   succeeded runs, once there is one; before that, the duration its running runs project (elapsed / share
-  of work done, once a run has done a tenth: ``CellRuns.projected_seconds``); before that, the cell's
+  of work done, once a run has done half: ``CellRuns.projected_seconds``); before that, the cell's
   worst-case CPU seconds (``motionlearn.budget.cell_estimate``) times the median ratio of those figures to
   the worst case among the cells that have them (1 before any has). The worst case alone is a poor guide
   to the ratio between cells: for the faithful nn-seeded cells it says 1 : 3.5 : 9 (2, 3, 4 DOF), and the

@@ -61,8 +61,9 @@ class Progress(BaseModel):
         default_factory=dict, description="progress within running runs, e.g. targets_done / targets_total"
     )
     work_fraction: float = Field(0.0, description="the share of the work done: each run weighs its cell's cost "
-                                 "(the mean wall time of the cell's succeeded runs; before one, its worst-case "
-                                 "estimate scaled by the measured runs of other cells), a running run counts "
+                                 "(the mean wall time of the cell's succeeded runs; before one, the duration its "
+                                 "running runs project; before that, its worst-case estimate scaled by the other "
+                                 "cells' figures), a running run counts "
                                  "its share of work done (training: pattern presentations, work_done / "
                                  "work_total; else targets_done / targets_total), a cancelled run counts as done "
                                  "(see runs_cancelled)")

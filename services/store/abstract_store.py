@@ -54,7 +54,7 @@ class CellRuns:
     running_fraction: float      # sum over its running runs of the share of their own work done
     mean_seconds: float | None   # mean wall_seconds of its succeeded runs (None before the first)
     projected_seconds: float | None = None
-    """Mean over its running runs that have done a tenth of their work of elapsed / share: what one run of the
+    """Mean over its running runs that have done half their work of elapsed / share: what one run of the
     cell looks like it will take, before any has finished."""
 
 

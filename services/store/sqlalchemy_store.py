@@ -92,8 +92,10 @@ def _run_fraction(progress: Mapping[str, Any]) -> float:
     return 0.0
 
 
-PROJECT_MIN_SHARE = 0.1
-"""A running run's duration is projected (elapsed / its share of work done) once it has done this share."""
+PROJECT_MIN_SHARE = 0.5
+"""A running run's duration is projected (elapsed / its share of work done) once it has done this share:
+earlier, a training run's estimate to go has not seen its failures yet (``bench.eta --service``: at 0.1 a
+3-DOF run 10 % along projected a few seconds, and the experiment's share jumped to 0.92 with half to go)."""
 
 
 @dataclass
