@@ -64,21 +64,14 @@ def errors(points: list[tuple[float, ...]], column: int) -> dict[str, float]:
     return out
 
 
-def runs_alike(progress: dict[str, Any]) -> float:
-    """The API's work_fraction before session 11: every run alike, running runs by their targets."""
+def runs_alike(progress: dict[str, Any], done: str = "done", total: str = "total") -> float:
+    """Every run alike, running runs by their summed ``done / total`` of the running dict: targets (the API's
+    work_fraction before session 11) or, with ``work_done`` / ``work_total``, work (the in-run half of today's
+    figure alone)."""
     running = progress.get("running") or {}
     share = 0.0
-    if progress.get("runs_running") and running.get("total"):
-        share = progress["runs_running"] * min(1.0, float(running.get("done", 0)) / float(running["total"]))
-    return (progress["runs_done"] + share) / progress["runs_total"] if progress["runs_total"] else 1.0
-
-
-def runs_alike_work(progress: dict[str, Any]) -> float:
-    """Every run alike, running runs by their summed work share: the in-run half of the API's figure alone."""
-    running = progress.get("running") or {}
-    share = 0.0
-    if progress.get("runs_running") and running.get("work_total"):
-        share = progress["runs_running"] * min(1.0, float(running.get("work_done", 0)) / float(running["work_total"]))
+    if progress.get("runs_running") and running.get(total):
+        share = progress["runs_running"] * min(1.0, float(running.get(done, 0)) / float(running[total]))
     return (progress["runs_done"] + share) / progress["runs_total"] if progress["runs_total"] else 1.0
 
 
@@ -105,7 +98,7 @@ def record_service(document: dict[str, Any], poll: float, trace: list | None = N
                 start = time.perf_counter()
             if start is not None:
                 points.append((time.perf_counter() - start, runs_alike(p), float(p["work_fraction"]),
-                               runs_alike_work(p)))
+                               runs_alike(p, "work_done", "work_total")))
                 if trace is not None:
                     trace.append({"t": points[-1][0], "progress": p})
             if info["status"] in ("succeeded", "failed", "cancelled"):

@@ -62,3 +62,21 @@ def test_cell_means_is_the_mean_and_sample_std_of_each_runs_metrics():
     cols = [c.strip() for c in rows[1].strip("|").split("|")]
     assert cols[2] == f"{np.mean(distances):.4g} ± {np.std(distances, ddof=1):.2g}"
     assert [c.strip() for c in rows[0].strip("|").split("|")][6].startswith("0.175")
+
+
+def test_eta_errors_by_hand():
+    """bench.eta: the ETA at each mark is elapsed / share, its error (ETA - finish) / finish; late is the run's
+    share still to go when the share first reached 95 %; after, its share after the last target."""
+    from bench.eta import errors, runs_alike
+
+    points = [(10.0, 0.5, 0.1), (25.0, 0.96, 0.25), (50.0, 0.97, 0.5), (75.0, 0.98, 0.96), (90.0, 0.99, 0.99),
+              (100.0, 1.0, 1.0)]
+    targets, work = errors(points, 1), errors(points, 2)
+    assert targets["25%"] == pytest.approx((25 / 0.96 - 100) / 100) and work["25%"] == pytest.approx(0.0)
+    assert targets["50%"] == pytest.approx((50 / 0.97 - 100) / 100) and work["50%"] == pytest.approx(0.0)
+    assert targets["late"] == pytest.approx(0.75) and work["late"] == pytest.approx(0.25)
+    assert targets["after"] == pytest.approx(0.1)
+    progress = {"runs_done": 2, "runs_total": 10, "runs_running": 4,
+                "running": {"done": 300, "total": 320, "work_done": 1.0, "work_total": 4.0}}
+    assert runs_alike(progress) == pytest.approx((2 + 4 * 300 / 320) / 10)
+    assert runs_alike(progress, "work_done", "work_total") == pytest.approx((2 + 4 * 0.25) / 10)
