@@ -74,10 +74,13 @@ class Field:
 
 
 FIELDS: tuple[Field, ...] = (
-    Field("targets.sampler", ("joint-space",), "targets sampler", PROTOCOLS_SUPPORTED, level0=True),
+    Field("targets.sampler", ("joint-space", "front-half-plane"), "targets sampler", PROTOCOLS_SUPPORTED,
+          level0=True),
     Field("robot.vision", (240.0,), "V_m", PROTOCOLS_SUPPORTED, level0=True,
           effective=lambda cfg: cfg.robot.vision_distance),
-    Field("fitness.t_mmax", ("full-range",), "a motor's angle in T_mmax", PROTOCOLS_SUPPORTED, level0=True),
+    Field("robot.vision_scale", (1.5, 2.0), "V_m as a multiple of each arm's reach", PROTOCOLS_SUPPORTED,
+          level0=True),
+    Field("fitness.t_mmax", ("joint-limit",), "a motor's angle in T_mmax", PROTOCOLS_SUPPORTED, level0=True),
     Field("network.init_range", (1.0,), "initial weights range", NN),
     Field("network.momentum", (0.25,), "momentum", NN),
     Field("network.update_order", ("library",), "update order", NN),
@@ -87,6 +90,7 @@ FIELDS: tuple[Field, ...] = (
     Field("seeded.seeding", ("all-copies",), "seeding", ("nn-seeded",)),
     Field("haea.rate_update", ("additive",), "HAEA rate update", PROTOCOLS_SUPPORTED, level0=True),
     Field("haea.mutation", ("single-bit",), "HAEA mutation", PROTOCOLS_SUPPORTED, level0=True),
+    Field("training.teacher", ("grid-coherent", "grid-optimal", "haea-coherent"), "diagnostic teachers", NN),
 )
 FIELD_BY_PATH = {f.path: f for f in FIELDS}
 

@@ -4,8 +4,9 @@ Genome: uint8 array of 0/1 bits, B bits per joint, joints concatenated, most
 significant bit first, plain binary. Joint value v in [0, 2^B - 1] decodes to
 -gamma + v * 2 gamma / (2^B - 1) degrees.
 
-Fitness: T_m = sum |commanded angles|, T_mmax = N gamma (``fitness.t_mmax = "joint-limit"``, the default
-[assumption]) or N 2 gamma (``"full-range"``: a motor's full range of movement), T_n = T_m / T_mmax;
+Fitness: T_m = sum |commanded angles|, T_mmax = N 2 gamma (``fitness.t_mmax = "full-range"``: a motor's full
+range of movement, 240 degrees, the default since 2026-12-24 [assumption, decided]) or N gamma (``"joint-limit"``,
+the earlier default, now the named alternative), T_n = T_m / T_mmax;
 d_T = distance from the achieved end point to the target, d_n = d_T / V_m;
 fitness = -(alpha d_n + (1 - alpha) T_n).
 """
@@ -65,10 +66,14 @@ def genomes_from_commands(commands_deg: np.ndarray, bits: int, joint_limit: floa
 T_MMAX_READINGS = ("joint-limit", "full-range")
 
 
-def movement_max(arm: Arm, reading: str = "joint-limit") -> float:
+DEFAULT_T_MMAX = "full-range"
+
+
+def movement_max(arm: Arm, reading: str = DEFAULT_T_MMAX) -> float:
     """T_mmax in degrees: the sum over motors of their "maximum movement angle" (MODEL.md section 2).
 
-    "joint-limit" (default [assumption]): gamma_m per motor; "full-range": the motor's whole range, 2 gamma_m.
+    "full-range" (the default, [assumption, decided]): the motor's whole range, 2 gamma_m (240); "joint-limit"
+    (the named alternative, the default before 2026-12-24): gamma_m per motor (120).
     """
     if reading == "joint-limit":
         return arm.joints * arm.joint_limit

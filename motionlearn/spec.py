@@ -104,6 +104,11 @@ class RobotSpec(Frozen):
         description="[assumption] V_m in mu, at least the arm's reach; null (default): each arm's own reach; "
         "the other reading of the source is 240 for every arm of 3 DOF or fewer",
     )
+    vision_scale: float = Field(
+        1.0, ge=1.0, le=100.0, allow_inf_nan=False,
+        description="with robot.vision null: V_m = vision_scale * the arm's reach (MODEL.md section 6's ablation "
+        "values 1.5 and 2); 1 (default): the reach itself. Not combinable with an explicit robot.vision",
+    )
     plant: Plant = Field(default_factory=Plant, description="plant of every motor")
     plants: tuple[Plant, ...] | None = Field(None, description="one plant per joint (overrides plant)")
 
@@ -115,6 +120,9 @@ class RobotSpec(Frozen):
             )
         if self.plants is not None and len(self.plants) != self.joints:
             raise ValueError(f"robot.plants has {len(self.plants)} entries; it must have robot.joints = {self.joints}")
+        if self.vision is not None and self.vision_scale != 1.0:
+            raise ValueError(f"robot.vision_scale = {self.vision_scale:g} scales the reach when robot.vision is null; "
+                             f"robot.vision = {self.vision:g} is set: give one of them")
         if self.vision is not None and self.vision < sum(self.lengths) - 1e-9:
             raise ValueError(f"robot.vision: V_m = {self.vision:g} is below the arm's reach {sum(self.lengths):g} "
                              f"({self.joints} links); it must be at least the reach (MODEL.md section 1)")
@@ -130,7 +138,7 @@ class RobotSpec(Frozen):
 
     @property
     def vision_distance(self) -> float:
-        return self.vision if self.vision is not None else self.reach
+        return self.vision if self.vision is not None else self.vision_scale * self.reach
 
     @property
     def joint_plants(self) -> tuple[Plant, ...]:
@@ -195,8 +203,9 @@ class SimSpec(Frozen):
 
 
 class TargetSpec(Frozen):
-    sampler: Literal["workspace", "joint-space"] = Field(
-        "workspace", description="[assumption] area-uniform over the reachable workspace, or FK of uniform joint angles"
+    sampler: Literal["workspace", "joint-space", "front-half-plane"] = Field(
+        "workspace", description="[assumption] area-uniform over the reachable workspace; FK of uniform joint angles; "
+        "or 'front-half-plane': the workspace sampler restricted to x >= 0 (MODEL.md section 1)"
     )
     tolerance: PositiveFloat = Field(1.0, description="workspace sampler: accept if some pose reaches within this, mu")
     count: int = Field(
@@ -206,10 +215,11 @@ class TargetSpec(Frozen):
 
 class FitnessSpec(Frozen):
     alpha: float = Field(0.9, gt=0, lt=1, description="weight of distance against movement")
-    t_mmax: Literal["joint-limit", "full-range"] = Field(
-        "joint-limit",
-        description="[assumption] a motor's maximum movement angle in T_mmax: the joint limit gamma_m (120), or "
-        "its full range of movement 2 gamma_m (240), which halves T_n; the joint range itself stays +-gamma_m",
+    t_mmax: Literal["full-range", "joint-limit"] = Field(
+        "full-range",
+        description="[assumption, decided] a motor's maximum movement angle in T_mmax: its full range of movement "
+        "2 gamma_m (240, the default since 2026-12-24), or the joint limit gamma_m (120, the earlier default), which "
+        "doubles T_n; the joint range itself stays +-gamma_m",
     )
 
 
@@ -286,6 +296,24 @@ class TrainingSpec(Frozen):
         "neuron in each hidden layer after grow_after failed samples in a row, weights carried over")
     grow_after: int = Field(3, ge=1, le=100_000, description="grow: failed samples in a row before the layers grow")
     grow_max: int = Field(16, ge=1, le=256, description="grow: no layer grows beyond this many neurons")
+    teacher: Literal["haea", "grid-coherent", "grid-optimal", "haea-coherent", "archive", "neighbour-refine",
+                     "neighbour-refine-archive", "coherence-term"] = Field(
+        "haea", description="whose commands a training sample gets; HAEA runs as usual in every case. 'haea' (the "
+        "source: HAEA's best genome). Diagnostic, not faithful (MODEL.md section 6): 'grid-optimal' (the exhaustive "
+        "grid's optimum); 'grid-coherent' (the grid genome within teacher_tolerance of the optimum nearest the "
+        "nearest trained target's commands); 'haea-coherent' (the same choice within HAEA's final population). "
+        "Model-free coherent (section 7, nn-coherent; motionlearn/coherence.py): 'archive' (the choice over every "
+        "genome HAEA evaluated), 'neighbour-refine' (a second search from the neighbour's genome past f_min), "
+        "'neighbour-refine-archive' (both), 'coherence-term' (the refinement with a coherence term in the fitness)")
+    teacher_tolerance: float = Field(
+        0.005, gt=0, le=1, allow_inf_nan=False,
+        description="the coherent teachers: candidates within this of the best fitness (and above f_min)")
+    refine_population: int = Field(12, ge=2, le=10_000, description="neighbour-refine*, coherence-term: the second "
+                                   "search's population")
+    refine_generations: int = Field(20, ge=1, le=100_000, description="neighbour-refine*, coherence-term: the second "
+                                    "search's generations (no f_min stop)")
+    coherence_weight: float = Field(0.05, ge=0, le=10, allow_inf_nan=False, description="coherence-term: fitness -= "
+                                    "weight * sum |q - q_neighbour| / T_mmax")
     start: Literal["home", "random"] = Field(
         "home", description="where each training and test movement starts: 'home' (the source) or 'random' "
         "(MODEL.md section 7, level 1b from a pose): a pose uniform in the joint limits, drawn per movement from "
@@ -342,6 +370,10 @@ class SequenceSpec(Frozen):
         return self
 
 
+TEACHER_GRID_LIMIT = 2**20
+"""Largest genome grid the grid teachers enumerate (``motionlearn.teachers``): 4 DOF at B = 5."""
+
+
 class RunConfig(Frozen):
     """Everything one run needs, apart from its seed."""
 
@@ -363,6 +395,13 @@ class RunConfig(Frozen):
         if self.network.learner == "rbf" and self.training.grow != "off":
             raise ValueError("training.grow: the rbf learner has one basis function per sample and no hidden layers "
                              "to grow; use training.grow = 'off' with network.learner = 'rbf'")
+        if self.training.teacher.startswith("grid-"):
+            size = 2 ** (self.robot.joints * self.haea.bits)
+            if size > TEACHER_GRID_LIMIT:
+                raise ValueError(
+                    f"training.teacher: {self.training.teacher!r} enumerates 2^(robot.joints x haea.bits) = "
+                    f"2^({self.robot.joints} x {self.haea.bits}) = {size} genomes, over the limit 2^20; use "
+                    "'haea-coherent' or fewer bits")
         if self.network.pose_inputs and self.training.start != "random":
             raise ValueError("network.pose_inputs: the pose is an input only when movements start from one; set "
                              "training.start = 'random' (with 'home' every pose is 0)")

@@ -183,6 +183,9 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
     points within ``spec.tolerance`` of the reachable set (so: uniform over the workspace
     grown by the tolerance), in the order drawn. "joint-space": forward kinematics of joint
     angles uniform within the limits (denser where the map from joints to points folds).
+    "front-half-plane": the workspace sampler's candidates, keeping only those with x >= 0 as well (the side the
+    home pose points to; MODEL.md section 1): the same draws, so its targets are the workspace sampler's with
+    x >= 0, in the order drawn.
     """
     spec = spec if spec is not None else TargetSpec()
     if n < 0:
@@ -190,8 +193,9 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
     if spec.sampler == "joint-space":
         q = rng.uniform(-arm.joint_limit, arm.joint_limit, size=(n, arm.joints))
         return arm.forward(q)
-    if spec.sampler != "workspace":
+    if spec.sampler not in ("workspace", "front-half-plane"):
         raise ValueError(f"unknown target sampler {spec.sampler!r}")
+    front = spec.sampler == "front-half-plane"
     # Candidates come in fixed chunks (radius draws, then angle draws, per chunk), so the
     # stream of accepted points does not depend on n: sample_targets(rng, 5) equals the first
     # 5 of sample_targets(rng, 50) from the same state. Several chunks are tested at once.
@@ -208,9 +212,11 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
             angle = rng.uniform(-np.pi, np.pi, _SAMPLER_CHUNK)
             candidates.append(np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1))
         block = np.concatenate(candidates)
+        drawn += len(block)
+        if front:   # the reach test only where x >= 0 (the same points as testing all, then filtering)
+            block = block[block[:, 0] >= 0.0]
         keep = block[reach_distance(arm, block) <= spec.tolerance]
         accepted.append(keep)
         have += len(keep)
-        drawn += len(block)
         kept += len(keep)
     return np.concatenate(accepted, axis=0)[:n] if accepted else np.zeros((0, 2))

@@ -123,6 +123,7 @@ from motionlearn.sensors import Sensors
 from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
 from motionlearn.targets import sample_targets
+from motionlearn.coherence import make_teacher
 from motionlearn.training_progress import TrainingWork, training_work
 
 __all__ = [
@@ -145,12 +146,18 @@ LATER_FIELDS = {
     "training.grow": None, "training.grow_after": None, "training.grow_max": None,
     "network.learner": None, "network.rbf_width": None, "network.rbf_ridge": None,
     "training.start": None, "network.pose_inputs": None,
+    "training.teacher": None, "training.teacher_tolerance": None, "training.refine_population": None,
+    "training.refine_generations": None, "training.coherence_weight": None, "robot.vision_scale": None,
 }
 """Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
 field's default): a config that leaves them there digests as it did before they existed, so a run
 checkpointed by an earlier version resumes under this one."""
 READ_ONLY_WITH = {"training.stop_window": ("training.stop", "fixed"),
-                  "training.stop_tolerance": ("training.stop", "fixed")}
+                  "training.stop_tolerance": ("training.stop", "fixed"),
+                  "training.teacher_tolerance": ("training.teacher", "haea"),
+                  "training.refine_population": ("training.teacher", "haea"),
+                  "training.refine_generations": ("training.teacher", "haea"),
+                  "training.coherence_weight": ("training.teacher", "haea")}
 """Later fields read only when another is off a value (path -> (other path, its value)): with the other at
 that value they are dropped from the digest whatever they hold."""
 
@@ -385,6 +392,7 @@ class TrainingProcess:
         self.sensors = Sensors(self.cfg.sensors, self.arm, self.streams["sensors"])
         self.poses = Poses(self.cfg, self.streams["poses"])
         self.train_fn: Callable[..., nn.TrainReport] | None = None  # None: nn.train
+        self.teacher = make_teacher(self.cfg)
 
     # ---------------------------------------------------------------- progress
 
@@ -478,6 +486,14 @@ class TrainingProcess:
         self.counters.epochs_total += int(np.sum(report.epochs))
         return report
 
+    def _neighbour_commands(self, seen: np.ndarray) -> np.ndarray | None:
+        """The commands (degrees) of the training sample whose target, as perceived, is nearest ``seen`` [1, 2]
+        (ties: the earlier sample); None with an empty set. What the coherent teachers choose by."""
+        if not self.ts_total:
+            return None
+        k = int(np.argmin(np.hypot(*(self.set_seen - seen).T)))
+        return self.set_commands[k] * self.cfg.robot.joint_limit
+
     def step(self) -> dict[str, Any]:
         """Process one target (MODEL.md section 3 steps 2-5, with section 4 when seeded); returns its record."""
         if self.done:
@@ -489,10 +505,15 @@ class TrainingProcess:
         inputs = self.poses.inputs(inputs, pose)
         problem = ReachProblem(cfg, target, start_deg=pose,
                                measure=None if cfg.sensors.d_sigma == 0 else self.sensors.measure)
-        info = self._search(problem, target, inputs, seen)
+        searched = self.teacher.wrap(problem) if self.teacher.wraps else problem
+        info = self._search(searched, target, inputs, seen)
         res = info["result"]
-        details = problem.details(np.asarray(res.best_genome, dtype=np.uint8)[None, :])
-        commands_deg = np.asarray(details["commands"], dtype=np.float64).reshape(-1)
+        best = np.asarray(res.best_genome, dtype=np.uint8)
+        answer = self.teacher.answer(searched, res, self._neighbour_commands(seen), self.streams["search"])
+        details = problem.details(best[None, :])
+        taught = details if self.teacher.name == "haea" else problem.details(
+            np.asarray(answer, dtype=np.uint8)[None, :])
+        commands_deg = np.asarray(taught["commands"], dtype=np.float64).reshape(-1)
         normalized = commands_deg / cfg.robot.joint_limit
 
         # step 4: add the sample to every set and train every network
@@ -516,6 +537,11 @@ class TrainingProcess:
             "epochs": [int(e) for e in report.epochs],
             "error": [_f(e) for e in report.error],
         }
+        if taught is not details:   # training.teacher: the sample is not HAEA's answer (HAEA's figures above)
+            record["teacher_fitness"] = _f(np.asarray(taught["fitness"]).reshape(-1)[0])
+            record["teacher_d_T"] = _f(np.asarray(taught["d_T"]).reshape(-1)[0])
+            if self.teacher.evaluations:
+                record["teacher_evaluations"] = int(self.teacher.evaluations)
         if not cfg.sensors.exact:
             record["seen"] = [float(v) for v in seen[0]]
         if pose is not None:

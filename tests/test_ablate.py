@@ -34,13 +34,16 @@ def test_default_plan_covers_section_6_on_paired_cells():
     plan = ab.make_plan()
     assert [p for p, _ in plan.fields] == [f.path for f in ab.FIELDS]
     assert {f.path for f in ab.FIELDS} == {
-        "targets.sampler", "robot.vision", "fitness.t_mmax", "network.init_range", "network.momentum",
-        "network.update_order", "network.error_measure", "network.dependent_inputs", "seeded.beta",
-        "seeded.seeding", "haea.rate_update", "haea.mutation"}
+        "targets.sampler", "robot.vision", "robot.vision_scale", "fitness.t_mmax", "network.init_range",
+        "network.momentum", "network.update_order", "network.error_measure", "network.dependent_inputs",
+        "seeded.beta", "seeded.seeding", "haea.rate_update", "haea.mutation", "training.teacher"}
     labels = {k.label for k in plan.baselines}
     assert labels == {f"{p} {n} DOF" for p in ("haea-robots", "nn-dependent", "nn-seeded") for n in (2, 3)}
     by = {(a.field, a.cell.label): a for a in plan.ablations}
     assert by[("seeded.beta", "nn-seeded 2 DOF")].values == [0.05, 0.3]
+    assert by[("fitness.t_mmax", "nn-seeded 2 DOF")].values == ["joint-limit"]   # full range is the default
+    assert by[("training.teacher", "nn-dependent 3 DOF")].values == ["grid-coherent", "grid-optimal", "haea-coherent"]
+    assert ("training.teacher", "haea-robots 2 DOF") not in by
     assert ("seeded.beta", "nn-dependent 2 DOF") not in by and ("network.momentum", "haea-robots 2 DOF") not in by
     assert ("haea.mutation", "haea-robots 3 DOF") in by and ("fitness.t_mmax", "haea-robots 2 DOF") in by
     # V_m = 240 is the 3-DOF arm's reach, the default: skipped there, and said so
@@ -55,7 +58,7 @@ def test_default_plan_covers_section_6_on_paired_cells():
         (base_cell,) = plan_cells(base)
         for cell in plan_cells(a.spec):
             assert cell.config != base_cell.config
-            assert cell.config.robot == base_cell.config.robot or a.field == "robot.vision"
+            assert cell.config.robot == base_cell.config.robot or a.field in ("robot.vision", "robot.vision_scale")
     cell = plan.baselines[ab.CellKey("nn-dependent", 2)]
     assert cell.set == {"robot.joints": 2, "network.hidden": [6, 6], "training.size": 60}
     # one seed per run index, whatever the experiment: run r of every experiment is paired

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 from pydantic import ValidationError
 
@@ -108,3 +110,30 @@ def test_parse_set_args():
     }
     with pytest.raises(SpecError):
         parse_set_args(["novalue"])
+
+
+def test_vision_scale_multiplies_each_arm_s_reach_and_excludes_an_explicit_vision():
+    from motionlearn.arm import Arm
+
+    for joints, reach in ((2, 160.0), (3, 240.0), (4, 320.0)):
+        cfg = apply_overrides(RunConfig(), {"robot.joints": joints, "robot.vision_scale": 1.5})
+        assert cfg.robot.vision_distance == 1.5 * reach
+        assert Arm.from_spec(cfg.robot).vision == 1.5 * reach
+        assert apply_overrides(RunConfig(), {"robot.joints": joints}).robot.vision_distance == reach
+    with pytest.raises(SpecError, match="robot.vision_scale"):
+        apply_overrides(RunConfig(), {"robot.vision": 300.0, "robot.vision_scale": 2})
+    with pytest.raises(SpecError, match="vision_scale"):
+        apply_overrides(RunConfig(), {"robot.vision_scale": 0.5})
+
+
+def test_the_t_mmax_default_is_a_motor_s_full_range():
+    """MODEL.md section 2 (since 2026-12-24): T_mmax = sum of each motor's full range, 240 degrees."""
+    from motionlearn.arm import Arm
+    from motionlearn.fitness import fitness_terms, movement_max
+
+    cfg = RunConfig()
+    assert cfg.fitness.t_mmax == "full-range"
+    arm = Arm.from_spec(cfg.robot)
+    assert movement_max(arm) == 3 * 240.0 and movement_max(arm, "joint-limit") == 3 * 120.0
+    terms = fitness_terms(np.array([60.0, -30.0, 90.0]), np.zeros(3), np.array([240.0, 0.0]), arm, 0.9)
+    assert terms["T_n"] == pytest.approx(180.0 / 720.0)

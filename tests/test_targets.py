@@ -117,3 +117,17 @@ def test_joint_space_sampler():
     assert np.array_equal(a, sample_targets(np.random.default_rng(5), 100, arm, spec))
     q = np.random.default_rng(5).uniform(-120, 120, (100, 3))
     np.testing.assert_allclose(a, arm.forward(q))
+
+
+def test_front_half_plane_sampler_is_the_workspace_sampler_with_x_at_least_0():
+    arm = Arm((80.0, 80.0, 80.0), 120.0, 240.0)
+    front = sample_targets(np.random.default_rng(11), 150, arm, TargetSpec(sampler="front-half-plane"))
+    assert front.shape == (150, 2) and (front[:, 0] >= 0).all()
+    assert exhaustive_distance(arm, front[:40], 801).max() <= 1.0 + 0.05
+    # the same candidate stream as the workspace sampler: its accepted points with x >= 0, in order
+    whole = sample_targets(np.random.default_rng(11), 400, arm, TargetSpec())
+    assert np.array_equal(front, whole[whole[:, 0] >= 0][:150])
+    # area-uniform over the half workspace: about as many above the x axis as below it
+    assert 0.35 < np.mean(front[:, 1] > 0) < 0.65
+    assert np.array_equal(sample_targets(np.random.default_rng(11), 9, arm, TargetSpec(sampler="front-half-plane")),
+                          front[:9])
