@@ -19,6 +19,11 @@ counts are HAEA's), then:
   fit as HAEA's.
 - ``neighbour-refine-archive``: the refinement, then the archive's choice over every genome both searches
   evaluated.
+- ``neighbour-descent``: steepest ascent in code space (``climb``: one joint's code one step up or down at a
+  time) from the nearest trained target's codes and from HAEA's best, each to its local optimum; then the
+  archive's choice over every genome HAEA and the two climbs evaluated. The climb from the neighbour stays on
+  the neighbour's branch of solutions (coherent) and ends at that branch's local optimum (precise); when that
+  optimum is more than ``teacher_tolerance`` below the best seen, the choice falls to a fitter genome.
 - ``coherence-term``: the refinement with the fitness ``f - coherence_weight * sum_i |q_i - q_nb,i| /
   T_mmax`` (``q_nb``: the neighbour's commands, degrees; ``T_mmax`` the fitness's own), whose best the sample is.
 
@@ -33,15 +38,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motionlearn.fitness import ReachProblem, codes_from_genomes, genomes_from_commands
+from motionlearn.fitness import (ReachProblem, codes_from_commands, codes_from_genomes, genomes_from_codes,
+                                 genomes_from_commands)
 from motionlearn.haea import run_haea
 from motionlearn.sim import decode_codes
 from motionlearn.teachers import (TEACHERS, GridCoherentTeacher, GridOptimalTeacher, HaeaCoherentTeacher,
                                   HaeaTeacher, Teacher, coherent_choice)
 
-__all__ = ["MODEL_FREE", "Archive", "ArchiveTeacher", "RefineTeacher", "refine_population", "make_teacher"]
+__all__ = ["MODEL_FREE", "Archive", "ArchiveTeacher", "RefineTeacher", "DescentTeacher", "climb", "refine_population",
+           "make_teacher"]
 
-MODEL_FREE = ("archive", "neighbour-refine", "neighbour-refine-archive", "coherence-term")
+MODEL_FREE = ("archive", "neighbour-refine", "neighbour-refine-archive", "coherence-term", "neighbour-descent")
 
 
 class Archive:
@@ -178,6 +185,56 @@ class RefineTeacher:
         return np.asarray(refined.best_genome, dtype=np.uint8)
 
 
+def climb(problem, codes: np.ndarray, max_steps: int) -> np.ndarray:
+    """Steepest ascent over the codes from ``codes`` [N]: each step evaluates the 2N neighbours (one joint's code
+    one up or one down, inside [0, 2^B - 1]) and moves to the fittest if it is strictly fitter (ties: the first
+    in joint order, down before up); stops at a local optimum or after ``max_steps`` moves. Returns the codes
+    reached. Every evaluation goes through ``problem`` (an ``Archive`` keeps them)."""
+    top = 2**problem.bits - 1
+    here = np.asarray(codes, dtype=np.int64).reshape(-1).copy()
+    fit = float(problem.evaluate(genomes_from_codes(here[None, :], problem.bits))[0])
+    n = here.size
+    for _ in range(max_steps):
+        moves = np.repeat(here[None, :], 2 * n, axis=0)
+        moves[np.arange(n) * 2, np.arange(n)] -= 1
+        moves[np.arange(n) * 2 + 1, np.arange(n)] += 1
+        moves = moves[((moves >= 0) & (moves <= top)).all(axis=1)]
+        scores = problem.evaluate(genomes_from_codes(moves, problem.bits))
+        k = int(np.argmax(scores))
+        if not scores[k] > fit:
+            break
+        here, fit = moves[k], float(scores[k])
+    return here
+
+
+@dataclass
+class DescentTeacher:
+    """``neighbour-descent``: steepest ascent in code space from the neighbour's codes and from HAEA's best, then
+    the coherent choice over every genome evaluated (HAEA's and the climbs')."""
+
+    f_min: float | None
+    tolerance: float = 0.005
+    max_steps: int = 1000
+    name: str = "neighbour-descent"
+    wraps: bool = field(default=True, init=False)
+    evaluations: int = field(default=0, init=False)
+
+    def wrap(self, problem):
+        return Archive(problem)
+
+    def answer(self, problem, result, neighbour: np.ndarray | None, rng=None) -> np.ndarray:
+        before = problem.count
+        best = codes_from_genomes(np.asarray(result.best_genome)[None, :], problem.joints, problem.bits)[0]
+        climb(problem, best, self.max_steps)
+        if neighbour is not None:
+            start = codes_from_commands(np.asarray(neighbour)[None, :], problem.bits, problem.arm.joint_limit)[0]
+            climb(problem, start, self.max_steps)
+        self.evaluations = problem.count - before
+        genomes, fitness = problem.distinct()
+        return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min,
+                                       self.tolerance)]
+
+
 def make_teacher(cfg) -> Teacher:
     """The teacher object of ``cfg.training.teacher``: the source's, a diagnostic one (``motionlearn.teachers``) or a
     model-free coherent one (this module)."""
@@ -193,6 +250,8 @@ def make_teacher(cfg) -> Teacher:
         return HaeaCoherentTeacher(f_min=f_min, tolerance=tolerance)
     if name == "archive":
         return ArchiveTeacher(f_min=f_min, tolerance=tolerance)
+    if name == "neighbour-descent":
+        return DescentTeacher(f_min=f_min, tolerance=tolerance, max_steps=t.refine_generations * 50)
     if name in ("neighbour-refine", "neighbour-refine-archive", "coherence-term"):
         return RefineTeacher(haea=cfg.haea, population=t.refine_population, generations=t.refine_generations,
                              f_min=f_min, tolerance=tolerance,
