@@ -37,6 +37,7 @@ import numpy as np
 
 from motionlearn.budget import estimate
 from motionlearn.experiment import plan as plan_cells
+from motionlearn.fitness import DEFAULT_T_MMAX
 from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, get_path, parse_set_value
 from motionlearn.results import json_finite
@@ -475,6 +476,8 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) ->
         "- settings: " + (", ".join(f"`{k}={json.dumps(v)}`" for k, v in plan.sets.items()) + " on top of each "
                           "protocol's own cell (**not the source's parameters**)" if plan.sets
                           else "the source's parameters (each protocol's own cell)"),
+        f"- T_mmax reading of the default cells: `fitness.t_mmax = {plan.sets.get('fitness.t_mmax', DEFAULT_T_MMAX)}`"
+        + ("" if "fitness.t_mmax" in plan.sets else " (the default, MODEL.md section 2)"),
         f"- where: {meta.get('service', '-')}",
         f"- cost: {c.get('experiments', '-')} experiments, {c.get('runs', '-')} runs; worst-case estimate "
         f"{_hours(c.get('cpu_seconds_worst'))} CPU (motionlearn/budget.py); measured "

@@ -26,6 +26,8 @@ Definitions (MODEL.md section 4; the choices where it is silent are marked):
   failed sample is always the last one and is removed at once, so accepted samples stay to the end), the
   mean of ``sum_i |q_i - q_i'|`` (degrees, HAEA's commands) to the sample of the nearest *other* training
   target (Euclidean distance of the targets; ties go to the earlier sample). NaN with fewer than 2 samples.
+- ``teacher_gain``, ``teacher_evaluations_mean`` (only when ``training.teacher`` is not ``haea``): the sample's
+  fitness minus HAEA's best, and the teacher's own evaluations, per processed target (``teacher_diagnostics``).
 - Grid optimum (``grid_best_fitness``): the best fitness of all ``2^(N B)`` genomes of the target's search, found
   exhaustively with the exact tabulated response (the same numbers ``ReachProblem.evaluate`` gives), when
   ``2^(N B) <= GRID_LIMIT``; otherwise not reported. ``grid_gap`` = ``grid_best_fitness`` - HAEA's best fitness
@@ -64,6 +66,7 @@ __all__ = [
     "grid_size",
     "grid_optimum",
     "grid_best",
+    "teacher_diagnostics",
     "training_diagnostics",
     "search_diagnostics",
     "complete_training",
@@ -122,18 +125,26 @@ def seeded_diagnostics(trained: list[dict[str, Any]], g_p: int) -> dict[str, flo
     }
 
 
-def neighbour_jump_deg(trained: list[dict[str, Any]]) -> float:
-    """Mean summed |command difference| (degrees) of each final training sample to its nearest other one."""
+def sample_jumps(trained: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """(commands [S, N], the nearest other sample's commands [S, N]) of a run's final training samples (the
+    ``accepted`` records; nearest by target position, ties to the earlier sample); empty with fewer than 2."""
     samples = [r for r in trained if r.get("outcome") == "accepted"]
     if len(samples) < 2:
-        return _nan()
+        return np.zeros((0, 0)), np.zeros((0, 0))
     xy = np.array([[r["x"], r["y"]] for r in samples], dtype=np.float64)
     commands = np.array([r["commands"] for r in samples], dtype=np.float64)
     distance = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
     np.fill_diagonal(distance, np.inf)
     nearest = np.argmin(distance, axis=1)  # first index of the minimum: ties to the earlier sample
-    jumps = np.abs(commands - commands[nearest]).sum(axis=1)
-    return float(jumps.mean())
+    return commands, commands[nearest]
+
+
+def neighbour_jump_deg(trained: list[dict[str, Any]]) -> float:
+    """Mean summed |command difference| (degrees) of each final training sample to its nearest other one."""
+    mine, theirs = sample_jumps(trained)
+    if not len(mine):
+        return _nan()
+    return float(np.abs(mine - theirs).sum(axis=1).mean())
 
 
 # ------------------------------------------------------------------ the genome grid
@@ -209,6 +220,18 @@ def _feasible(best: float, f_min: float | None) -> float | None:
 # ------------------------------------------------------------------ per protocol family
 
 
+def teacher_diagnostics(trained: list[dict[str, Any]]) -> dict[str, float]:
+    """A teacher other than HAEA's best (``training.teacher``): ``teacher_gain``, the mean over processed targets
+    of the sample's fitness minus HAEA's best (above 0: the teacher answered more precisely than HAEA; below:
+    it gave fitness up for coherence), and ``teacher_evaluations_mean``, the fitness evaluations the teacher
+    spent per processed target beyond HAEA's (0 for the grid teachers, which read a table)."""
+    gains = [float(r["teacher_fitness"]) - float(r["haea_fitness"]) for r in trained
+             if r.get("teacher_fitness") is not None and r.get("haea_fitness") is not None]
+    return {"teacher_gain": float(np.mean(gains)) if gains else _nan(),
+            "teacher_evaluations_mean": float(np.mean([r.get("teacher_evaluations", 0) for r in trained]))
+            if trained else _nan()}
+
+
 def training_diagnostics(cfg: RunConfig, trained: list[dict[str, Any]], *, seeded: bool,
                          grid: bool = True) -> dict[str, float]:
     """The diagnostics of one training-process run (nn protocols) from its trained-target records."""
@@ -216,6 +239,8 @@ def training_diagnostics(cfg: RunConfig, trained: list[dict[str, Any]], *, seede
     if seeded:
         out.update(seeded_diagnostics(trained, seeded_generations(cfg.haea, cfg.seeded)))
     out[NEIGHBOUR_METRIC] = neighbour_jump_deg(trained)
+    if cfg.training.teacher != "haea":
+        out.update(teacher_diagnostics(trained))
     if grid and trained and grid_size(cfg) <= GRID_LIMIT:
         digest = config_digest(cfg)
         gaps, feasible = [], {}

@@ -34,6 +34,7 @@ UNIT_WORDS = {
     "targets": "targets",
     "epochs": "training epochs",
     "points": "grid points",
+    "evaluations": "fitness evaluations (genomes scored)",
     "neurons": "neurons of a hidden layer",
     "": "no unit",
 }
@@ -75,7 +76,8 @@ _ENTRIES = (
     _m("pareto_points", "Pareto points", "non-dominated points of (normalized distance, normalized movement)", "points"),
     _m("best_distance", "distance of the best genome", "distance to target of the grid's best genome", "mu", "lower"),
     # level 1a: HAEA
-    _m("best_fitness", "best fitness", "fitness of the best genome found, -(alpha d_n + (1 - alpha) T_n) "
+    _m("best_fitness", "best fitness", "fitness of the best genome found, -(alpha d_n + (1 - alpha) T_n), "
+       "T_n = T_m / T_mmax with T_mmax = N x 240 (each motor's full range; fitness.t_mmax) "
        "(level2-learned: of the networks' movement, no search)", "", "higher"),
     _m("distance", "distance to target", "distance from the arm's end point to the target after the best genome's move", "mu", "lower"),
     _m("generations", "generations", "HAEA generations until f_min was met or the limit G", "generations", "lower"),
@@ -107,6 +109,8 @@ _ENTRIES = (
     _m("seeded_fraction", "share of targets seeded", "share of processed targets that were near a trained one (d_NT < T_H)", "", None),
     _m("seeded_success", "share of seeded searches reaching the fitness goal", "share of seeded searches that met f_min within G_p generations", "", "higher"),
     _m("restart_share", "share of generations in restarts", "share of all generations spent in random restarts after a failed seeded search", "", "lower"),
+    _m("teacher_gain", "teacher's fitness gain", "mean over processed targets of the sample's fitness minus HAEA's best (training.teacher other than haea; below 0: fitness given up for coherence)", "", "higher"),
+    _m("teacher_evaluations_mean", "teacher's evaluations", "fitness evaluations the teacher spent per processed target beyond HAEA's (training.teacher other than haea)", "evaluations", "lower"),
     _m("neighbour_jump_deg", "command jump to the nearest training target", "mean over training samples of the summed |q_i - q_i'| to the nearest other training target's commands", "deg", "lower"),
     _m("targets_tried", "targets processed", "targets searched and trained on, new and re-queued", "targets"),
     _m("new_targets", "new targets", "new targets drawn (TS_size, or fewer when training stopped early)", "targets"),

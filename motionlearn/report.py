@@ -31,6 +31,7 @@ from typing import Any, Callable
 
 from motionlearn.glossary import legend_lines
 from motionlearn.experiment import plan, stat, summarize
+from motionlearn.fitness import DEFAULT_T_MMAX
 from motionlearn.protocols.base import Protocol
 from motionlearn.protocols.registry import PROTOCOLS, get_protocol
 from motionlearn.results import Cell, RunResult, json_finite
@@ -121,8 +122,8 @@ ASSUMPTIONS: tuple[Assumption, ...] = (
                "fewer); never below the reach", "MODEL.md §1 (sensors); docs/spec.md", REACHING,
                "d_n in every fitness (best fitness, f_m, which targets meet f_min) and the networks' input r / V_m",
                "robot.vision"),
-    Assumption("A motor's angle in T_mmax", "the joint limit, 120 (the other reading: the full range, 240, which "
-               "halves T_n)", "MODEL.md §2 (fitness); docs/spec.md", REACHING,
+    Assumption("A motor's angle in T_mmax", "the full range, 240 (MODEL.md section 2; the other reading, the old "
+               "default: the joint limit, 120, which doubles T_n)", "MODEL.md §2 (fitness); docs/spec.md", REACHING,
                "T_n in every fitness: which targets can meet f_min at all (f_min_feasible), generations, the "
                "poses chosen", "fitness.t_mmax"),
     Assumption("Initial weights", "U(-0.5, 0.5)", "MODEL.md §3", NN,
@@ -486,6 +487,8 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
                      + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in overrides.items()))
     else:
         lines.append("- parameters: the source's (no overrides)")
+    lines.append(f"- T_mmax reading: `fitness.t_mmax = {overrides.get('fitness.t_mmax', DEFAULT_T_MMAX)}`"
+                 + (" (the default, MODEL.md section 2)" if "fitness.t_mmax" not in overrides else ""))
     if meta.get("wall_seconds") is not None:
         lines.append(f"- this invocation: {_seconds(meta['wall_seconds'])} to run (or find again) and fetch "
                      "the experiments")

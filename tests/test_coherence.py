@@ -205,3 +205,57 @@ def test_a_run_with_each_model_free_teacher_is_reproducible_and_records_its_answ
     chosen = np.array(trained[0]["commands"])
     k = int(np.argmin(np.abs(commands - chosen).sum(axis=1)))
     assert trained[0]["teacher_fitness"] == pytest.approx(list(scores.values())[k], abs=1e-12)
+
+
+def test_nn_coherent_haea_cell_is_nn_seeded_and_the_coherent_cell_shares_its_targets():
+    import json
+
+    from motionlearn.experiment import execute_run, plan
+    from motionlearn.protocols.coherent import COHERENT_TEACHER
+    from motionlearn.spec import ExperimentSpec
+
+    tiny = {"training.size": 3, "training.test_targets": 4, "network.max_iterations": 300}
+    coherent = ExperimentSpec(protocol="nn-coherent", runs=1, seed=6, set=tiny)
+    seeded = ExperimentSpec(protocol="nn-seeded", runs=1, seed=6, set=tiny)
+    cells = plan(coherent)
+    assert [(c.config.robot.joints, c.config.training.teacher) for c in cells] == [
+        (j, t) for j in (2, 3, 4) for t in ("haea", COHERENT_TEACHER)]
+    base, twin = execute_run(coherent, 0, 0, cells=cells), execute_run(seeded, 0, 0)
+    assert json.dumps(base.metrics, sort_keys=True) == json.dumps(twin.metrics, sort_keys=True)   # NaN alike
+    assert base.artifacts["weights"] == twin.artifacts["weights"]
+    assert "teacher_gain" not in base.metrics
+    other = execute_run(coherent, 1, 0, cells=cells)
+    assert [(r["x"], r["y"]) for r in other.records["tested"]] == [(r["x"], r["y"]) for r in base.records["tested"]]
+    assert other.records["trained"][0]["x"] == base.records["trained"][0]["x"]
+    gains = [r["teacher_fitness"] - r["haea_fitness"] for r in other.records["trained"]]
+    assert other.metrics["teacher_gain"] == pytest.approx(np.mean(gains), abs=1e-12)
+
+
+def test_the_jump_figure_pairs_each_sample_with_its_nearest_neighbour(tmp_path):
+    import json
+
+    from PIL import Image
+
+    from motionlearn.diagnostics import neighbour_jump_deg, sample_jumps
+    from motionlearn.experiment import plan
+    from motionlearn.protocols.nn import _figure_jumps
+    from motionlearn.results import RunResult
+    from motionlearn.spec import ExperimentSpec
+
+    trained = [{"x": 0.0, "y": 0.0, "commands": [0.0, 10.0], "outcome": "accepted"},
+               {"x": 1.0, "y": 0.0, "commands": [30.0, -10.0], "outcome": "accepted"},
+               {"x": 9.0, "y": 0.0, "commands": [100.0, 0.0], "outcome": "accepted"},
+               {"x": 0.5, "y": 0.0, "commands": [90.0, 90.0], "outcome": "failed"}]
+    mine, theirs = sample_jumps(trained)
+    # nearest by target position: 0 <-> 1 (1 mu), 2 -> 1 (8 mu); the failed sample is not in the set
+    np.testing.assert_array_equal(theirs, [[30.0, -10.0], [0.0, 10.0], [30.0, -10.0]])
+    assert neighbour_jump_deg(trained) == pytest.approx((50 + 50 + 80) / 3)
+    cell = plan(ExperimentSpec(protocol="nn-coherent", runs=1, set={"training.size": 3}))[0]
+    runs = [(r, RunResult(metrics={"DT_m": dt}, records={"trained": trained})) for r, dt in ((0, 9.0), (1, 3.0),
+                                                                                               (2, 5.0))]
+    path = _figure_jumps(cell, runs, tmp_path, "nn-coherent")
+    info = Image.open(path).info
+    assert "run 2 (median of 3, DT_m 5.0 mu)" in info["Title"]
+    labels = json.loads(info["Description"])["axes"]
+    assert [a["xlabel"] for a in labels][:2] == ["nearest sample's q1 (deg)", "nearest sample's q2 (deg)"]
+    assert _figure_jumps(cell, [(0, RunResult(metrics={}, records={"trained": trained[:1]}))], tmp_path, "x") is None

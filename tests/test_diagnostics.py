@@ -282,8 +282,10 @@ def test_vision_below_the_reach_is_refused_naming_the_field():
 def test_full_range_reading_halves_the_normalized_movement():
     target = (90.0, 60.0)
     genomes = np.random.default_rng(0).integers(0, 2, (50, 15), dtype=np.uint8)
-    limit = ReachProblem(RunConfig(), target).details(genomes)
-    full_cfg = apply_overrides(RunConfig(), {"fitness.t_mmax": "full-range"})
+    # joint-limit is the named alternative (the default until MODEL.md section 2 made full-range the default)
+    limit = ReachProblem(apply_overrides(RunConfig(), {"fitness.t_mmax": "joint-limit"}), target).details(genomes)
+    full_cfg = RunConfig()
+    assert full_cfg.fitness.t_mmax == "full-range"
     full = ReachProblem(full_cfg, target).details(genomes)
     assert np.allclose(full["T_n"], limit["T_n"] / 2, rtol=1e-15, atol=0)
     assert np.array_equal(full["d_T"], limit["d_T"])

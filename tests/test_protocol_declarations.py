@@ -28,7 +28,8 @@ PLUGIN = "tests.worker_protocols"
 SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
                 "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 """MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
-BEYOND = ("nn-adaptive", "nn-growing", "nn-noisy", "nn-learners", "nn-pose", "haea-controller", "level2-sequence",
+BEYOND = ("nn-adaptive", "nn-growing", "nn-noisy", "nn-learners", "nn-pose", "nn-coherent", "haea-controller",
+          "level2-sequence",
           "level2-learned")
 """MODEL.md section 7: built in, not part of the source's study."""
 BUILT_IN = SOURCE_STUDY + BEYOND
@@ -74,8 +75,9 @@ def test_the_report_families_come_from_the_declarations():
     level0 = ("step-response", "pareto-front")
     haea = ("haea-convergence", "haea-grid", "haea-robots", "haea-controller")
     nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive", "nn-growing", "nn-noisy",
-          "nn-learners", "nn-pose", "level2-learned")   # level2-learned trains nn-dependent's networks first
-    seeded = ("nn-seeded", "nn-adaptive", "nn-noisy")   # the seeded loop with a stopping rule, with noisy sensors
+          "nn-learners", "nn-pose", "nn-coherent", "level2-learned")   # level2-learned trains nn-dependent's networks first
+    seeded = ("nn-seeded", "nn-adaptive", "nn-noisy", "nn-coherent")   # the seeded loop with a stopping rule,
+    # with noisy sensors, with a coherent teacher
     level2 = ("level2-sequence",)   # searches, but draws no target: its waypoints are a shape or a list
     every, searching = (*level0, *haea, *nn, *level2), (*haea, *nn, *level2)
     expected = {

@@ -13,9 +13,9 @@ import numpy as np
 from motionlearn import costs
 from motionlearn.arm import Arm
 from motionlearn.costs import Work
-from motionlearn.diagnostics import GRID_METRICS, NEIGHBOUR_METRIC, SEEDED_METRICS, complete_training
+from motionlearn.diagnostics import GRID_METRICS, NEIGHBOUR_METRIC, SEEDED_METRICS, complete_training, sample_jumps
 from motionlearn.figures import cell_name, history_bands, metric_bars
-from motionlearn.plotting import figure, legend_outside, save
+from motionlearn.plotting import figure, legend_outside, save, subplots
 from motionlearn.protocols.base import Protocol, RunContext
 from motionlearn.results import RunResult
 from motionlearn.sim import Simulator
@@ -144,9 +144,48 @@ def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
     return save(fig, out_dir, f"{name}_arm_cell{cell.index}")
 
 
+def _figure_jumps(cell, runs, out_dir, name: str) -> str | None:
+    """The incoherence a reader can see: each training sample's command per joint against its nearest sample's
+    (on the diagonal: the same movement for neighbouring targets), for the cell's median run by DT_m."""
+    scored = [(float(res.metrics.get("DT_m", math.nan)), r, res) for r, res in runs
+              if len(sample_jumps(res.records.get("trained", []))[0])]
+    scored = [t for t in scored if not math.isnan(t[0])] or scored
+    if not scored:
+        return None
+    scored.sort(key=lambda t: (t[0], t[1]))
+    dt, run_index, res = scored[(len(scored) - 1) // 2]
+    mine, theirs = sample_jumps(res.records["trained"])
+    joints = mine.shape[1]
+    limit = float(cell.config.robot.joint_limit)
+    jump = np.abs(mine - theirs).sum(axis=1)
+    fig, axes = subplots(1, joints + 1, 3.0 * (joints + 1), 3.3)
+    for j in range(joints):
+        ax = axes[0, j]
+        ax.plot([-limit, limit], [-limit, limit], ls="--", c="0.6", lw=0.8)
+        sc = ax.scatter(theirs[:, j], mine[:, j], c=jump, cmap="viridis", vmin=0, vmax=max(1.0, float(jump.max())),
+                        s=14, edgecolors="none")
+        ax.set_xlim(-1.05 * limit, 1.05 * limit)
+        ax.set_ylim(-1.05 * limit, 1.05 * limit)
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"nearest sample's q{j + 1} (deg)")
+        ax.set_ylabel(f"sample's q{j + 1} (deg)")
+    fig.colorbar(sc, ax=axes[0, joints - 1], label="summed jump (deg)", shrink=0.8)
+    ax = axes[0, joints]
+    ax.hist(jump, bins=min(30, max(5, len(jump) // 4)), color="C1", alpha=0.85)
+    ax.axvline(float(jump.mean()), c="C3", lw=1.2)
+    ax.set_xlabel("summed jump to the nearest sample (deg)")
+    ax.set_ylabel("training samples (count)")
+    ax.set_title(f"mean {jump.mean():.0f} deg", fontsize=9)
+    dt_text = "" if math.isnan(dt) else f", DT_m {dt:.1f} mu"
+    fig.suptitle(f"Training samples against their nearest neighbour's commands: run {run_index} (median "
+                 f"of {len(scored)}{dt_text}), {cell_name(cell.overrides)}", fontsize=9)
+    return save(fig, out_dir, f"{name}_jumps_cell{cell.index}")
+
+
 def training_figures(name: str, threshold: bool):
     def figures(summary, results, cells, out_dir) -> list[str]:
-        """Metrics per cell, threshold histories (nn-seeded), test-distance histograms, trained-arm images."""
+        """Metrics per cell, threshold histories (nn-seeded), test-distance histograms, trained-arm images, the
+        samples' jumps to their nearest neighbours."""
         paths = [metric_bars(summary, out_dir, name, what="per robot")]
         if threshold:
             paths.append(_figure_threshold(results, cells, out_dir, name))
@@ -154,6 +193,7 @@ def training_figures(name: str, threshold: bool):
             runs = _cell_runs(results, cell.index)
             paths.append(_figure_distance_hist(cell, runs, out_dir, name))
             paths.append(_figure_arm(cell, runs, out_dir, name))
+            paths.append(_figure_jumps(cell, runs, out_dir, name))
         return [p for p in paths if p]
 
     figures.__name__ = f"figures_{name.replace('-', '_')}"

@@ -18,6 +18,7 @@ from collections.abc import Iterator, MutableMapping
 from motionlearn.plugins import PLUGINS_ENV, load_plugins, plugin_modules  # noqa: F401 (re-exported)
 from motionlearn.protocols.adaptive import ADAPTIVE_PROTOCOLS
 from motionlearn.protocols.base import Protocol
+from motionlearn.protocols.coherent import COHERENT_PROTOCOLS
 from motionlearn.protocols.controller import CONTROLLER_PROTOCOLS
 from motionlearn.protocols.haea import HAEA_PROTOCOLS
 from motionlearn.protocols.learners import LEARNER_PROTOCOLS
@@ -88,5 +89,6 @@ def get_protocol(name: str) -> Protocol:
 
 
 for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *NOISY_PROTOCOLS,
-                  *LEARNER_PROTOCOLS, *POSE_PROTOCOLS, *CONTROLLER_PROTOCOLS, *SEQUENCE_PROTOCOLS):
+                  *LEARNER_PROTOCOLS, *POSE_PROTOCOLS, *COHERENT_PROTOCOLS, *CONTROLLER_PROTOCOLS,
+                  *SEQUENCE_PROTOCOLS):
     register(_protocol)
