@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from motionlearn.glossary import legend_lines
+from motionlearn.digest import config_digest
 from motionlearn.experiment import plan, stat, summarize
 from motionlearn.fitness import DEFAULT_T_MMAX
 from motionlearn.protocols.base import Protocol
@@ -332,7 +333,8 @@ def protocol_document(entry: ExperimentEntry) -> dict[str, Any]:
         "runs": entry.spec.get("runs"),
         "runs_succeeded": entry.runs_succeeded if entry.runs_succeeded is not None else len(entry.results),
         "carried_from": entry.carried_from,
-        "cells": [{"index": c.index, "label": c.label, "params": c.overrides} for c in entry.cells],
+        "cells": [{"index": c.index, "label": c.label, "params": c.overrides, "config_digest": config_digest(c.config)}
+                  for c in entry.cells],
         "created_at": entry.created_at,
         "finished_at": entry.finished_at,
         "wall_seconds": entry.wall_seconds,
@@ -654,13 +656,19 @@ def redraw_figures(report_dir: Path, out_dir: Path | None = None,
     return done
 
 
-def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path) -> dict[str, ExperimentEntry]:
+def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path,
+                    refused: dict[str, str] | None = None) -> dict[str, ExperimentEntry]:
     """The experiments of ``specs`` that an earlier report (``report_dir/results.json``) holds as succeeded,
-    with the very same canonical spec (so, seed and parameters fixing every number, the same numbers), as
+    with the very same canonical spec and the very same resolved configuration of every cell, defaults
+    included (``digest.config_digest``: seed and configuration fixing every number, the same numbers), as
     entries for this report: their tables, run times and figures (copied to ``out_dir/figures/``), marked
     as carried. Keyed by ``spec.to_json()``. This is how a study finishes on another machine, or after its
-    service's data is gone: the committed report of the protocols done, and the rest run.
+    service's data is gone: the committed report of the protocols done, and the rest run. A protocol with the
+    same spec whose cells resolve otherwise today (a default changed since, e.g. ``fitness.t_mmax``), or
+    from a report that did not record its cells' configurations, is not carried: ``refused`` gets why, by
+    protocol.
     """
+    refused = {} if refused is None else refused
     report_dir = Path(report_dir)
     path = report_dir / "results.json"
     try:
@@ -682,6 +690,17 @@ def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path
         key = spec.to_json()
         if key not in wanted or any(not (report_dir / f).is_file() for f in doc.get("figures") or []):
             continue
+        cells = plan(spec)
+        recorded = [c.get("config_digest") for c in doc.get("cells") or []]
+        if None in recorded or len(recorded) != len(cells):
+            refused[name] = ("its report did not record its cells' resolved configurations (made before "
+                             "reports did), so the defaults it ran under are unknown: computed again")
+            continue
+        changed = [c.index for c, d in zip(cells, recorded) if config_digest(c.config) != d]
+        if changed:
+            refused[name] = (f"the same spec resolves otherwise today (a default changed since it was computed; "
+                             f"cell(s) {', '.join(map(str, changed))}): computed again")
+            continue
         for f in doc.get("figures") or []:
             (Path(out_dir) / f).parent.mkdir(parents=True, exist_ok=True)
             if (report_dir / f).resolve() != (Path(out_dir) / f).resolve():
@@ -694,7 +713,7 @@ def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path
         summary = {"protocol": name, "runs": doc.get("runs"), "seed": doc.get("seed"), "metrics": doc["metrics"],
                    "rows": doc["rows"]}
         found[key] = ExperimentEntry(
-            protocol=name, spec=doc["spec"], cells=plan(spec), results={}, summary=summary,
+            protocol=name, spec=doc["spec"], cells=cells, results={}, summary=summary,
             experiment_id=doc.get("experiment_id"), status="succeeded", created_at=doc.get("created_at"),
             finished_at=doc.get("finished_at"), wall_seconds=doc.get("wall_seconds"), run_seconds=seconds,
             reused=True, figures=list(doc.get("figures") or []), runs_succeeded=doc.get("runs_succeeded"),

@@ -101,7 +101,6 @@ Choices where MODEL.md is silent, each an **[assumption]**:
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import math
@@ -124,6 +123,7 @@ from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
 from motionlearn.targets import sample_targets
 from motionlearn.coherence import make_teacher
+from motionlearn.digest import LATER_FIELDS, READ_ONLY_WITH, config_digest  # noqa: F401 (re-exported)
 from motionlearn.training_progress import TrainingWork, training_work
 
 __all__ = [
@@ -140,28 +140,6 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "motionlearn.training/1"
 STREAMS = ("init", "targets", "test", "search", "sensors", "poses")
-LATER_FIELDS = {
-    "controller.speed_scale": 1.0, "controller_genes": None, "sensors": None, "sequence": None,
-    "training.stop": "fixed", "training.stop_window": None, "training.stop_tolerance": None,
-    "training.grow": None, "training.grow_after": None, "training.grow_max": None,
-    "network.learner": None, "network.rbf_width": None, "network.rbf_ridge": None,
-    "training.start": None, "network.pose_inputs": None,
-    "training.teacher": None, "training.teacher_tolerance": None, "training.refine_population": None,
-    "training.refine_generations": None, "training.coherence_weight": None, "robot.vision_scale": None,
-}
-"""Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
-field's default): a config that leaves them there digests as it did before they existed, so a run
-checkpointed by an earlier version resumes under this one."""
-READ_ONLY_WITH = {"training.stop_window": ("training.stop", "fixed"),
-                  "training.stop_tolerance": ("training.stop", "fixed"),
-                  "training.teacher_tolerance": ("training.teacher", "haea"),
-                  "training.refine_population": ("training.teacher", "haea"),
-                  "training.refine_generations": ("training.teacher", "haea"),
-                  "training.coherence_weight": ("training.teacher", "haea")}
-"""Later fields read only when another is off a value (path -> (other path, its value)): with the other at
-that value they are dropped from the digest whatever they hold."""
-
-
 # ------------------------------------------------------------------ small helpers
 
 
@@ -196,31 +174,6 @@ def threshold_converged(history: list[float], window: int, tolerance: float) -> 
         return False
     last = np.asarray(history[-window:], dtype=np.float64)
     return bool(last.max() - last.min() <= tolerance * abs(float(last.mean())))
-
-
-def _config_digest(cfg: RunConfig, seeded: bool) -> str:
-    data, original = cfg.model_dump(mode="json"), cfg.model_dump(mode="json")
-    defaults = RunConfig().model_dump(mode="json")
-
-    def unread(path: str) -> bool:
-        if path not in READ_ONLY_WITH:
-            return False
-        other, value = READ_ONLY_WITH[path]
-        group, _, key = other.partition(".")
-        return original[group][key] == value
-
-    for path, earlier in LATER_FIELDS.items():
-        group, _, key = path.partition(".")
-        if not key:   # a whole group: dropped when every field is at its default
-            if data.get(group) == defaults[group]:
-                data.pop(group, None)
-            continue
-        value = data[group].get(key)
-        at_default = value == (defaults[group][key] if earlier is None else earlier)
-        if at_default or unread(path):
-            data[group].pop(key, None)
-    text = json.dumps({"config": data, "seeded": bool(seeded)}, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _f(x) -> float | None:
@@ -667,7 +620,7 @@ class TrainingProcess:
         """The whole state as an in-memory ``.npz``: float arrays + one JSON header (no pickle)."""
         header = {
             "format": CHECKPOINT_FORMAT,
-            "digest": _config_digest(self.cfg, self.seeded),
+            "digest": config_digest(self.cfg, self.seeded),
             "seeded": self.seeded,
             "hidden": list(self.state.hidden) if isinstance(self.state, NetworkState) else None,   # grown sizes
             "threshold": self.threshold,
@@ -702,7 +655,7 @@ class TrainingProcess:
         header = json.loads(arrays.pop("header").tobytes().decode())
         if header.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"not a training checkpoint (format {header.get('format')!r})")
-        if header["digest"] != _config_digest(cfg, seeded):
+        if header["digest"] != config_digest(cfg, seeded):
             raise ValueError("the checkpoint was written by a run of a different config or loop")
         base = nn.base_width(cfg.robot.joints, cfg.network)
         if cfg.network.learner == "rbf":   # a function of the training set: fitted again, to the same numbers

@@ -454,10 +454,13 @@ def reproduce(
     carried: dict[str, Any] = {}
     for folder in carry:
         try:
-            found = carried_entries(folder, [s for s in specs if s.to_json() not in carried], out)
+            refused: dict[str, str] = {}
+            found = carried_entries(folder, [s for s in specs if s.to_json() not in carried], out, refused)
         except ValueError as exc:
             fail(f"--carry {folder}: {exc}", 2)
         carried.update(found)
+        for name, why in refused.items():
+            say(f"--carry {folder}: {name} not carried: {why}")
         say(f"--carry {folder}: " + (", ".join(e.protocol for e in found.values()) + " carried (the same spec: "
                                      "not run again)" if found else "no protocol of this study with the same spec"))
     todo = [s for s in specs if s.to_json() not in carried]

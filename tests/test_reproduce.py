@@ -8,10 +8,12 @@ command again: the experiments are reused (no new ids, nothing recomputed) and i
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -221,6 +223,35 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
     assert f"nn-seeded from `{out}`" in (third / "REPORT.md").read_text()
     other = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
     assert carried_entries(out, other, tmp_path / "x") == {}
+
+    # a default changed since (here haea-convergence's own alpha): the same spec resolves to another
+    # configuration, so it is computed again, and the command says why; the other protocols still carry
+    specs = rep.study_specs(names, 2, 0, parse_set_args(SMOKE))
+    before = _ALL_PROTOCOLS["haea-convergence"]
+    _ALL_PROTOCOLS["haea-convergence"] = dataclasses.replace(before, defaults={**before.defaults,
+                                                                               "fitness.alpha": 0.8})
+    try:
+        refused: dict = {}
+        found = carried_entries(out, specs, tmp_path / "x", refused)
+        assert {e.protocol for e in found.values()} == set(names) - {"haea-convergence"}
+        assert "resolves otherwise today" in refused["haea-convergence"]
+        changed = invoke("--runs", "2", "--local", "--num-cpus", "1", "--out", str(tmp_path / "changed"),
+                         "--protocols", "haea-convergence", "--set", *SMOKE, "--carry", str(out))   # in process
+        assert changed.exit_code == 0, changed.output
+        assert "haea-convergence not carried: the same spec resolves otherwise today" in changed.output
+        assert "reproducing 1 protocol(s)" in changed.output
+    finally:
+        _ALL_PROTOCOLS["haea-convergence"] = before
+    # a report from before the cells' configurations were recorded: nothing can be carried from it
+    old = json.loads((out / "results.json").read_text())
+    for doc_ in old["protocols"].values():
+        for cell in doc_["cells"]:
+            cell.pop("config_digest")
+    shutil.copytree(out / "figures", tmp_path / "old" / "figures")
+    (tmp_path / "old" / "results.json").write_text(json.dumps(old))
+    refused = {}
+    assert carried_entries(tmp_path / "old", specs, tmp_path / "x", refused) == {}
+    assert set(refused) == set(names) and all("did not record" in why for why in refused.values())
     bad = invoke("--runs", "2", "--local", "--out", str(again), "--carry", str(tmp_path / "nothing"))
     assert bad.exit_code == 2 and "--carry" in bad.output and "cannot be read" in bad.output
 
