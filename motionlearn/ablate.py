@@ -33,14 +33,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
-import numpy as np
-
 from motionlearn.budget import estimate
 from motionlearn.experiment import plan as plan_cells
 from motionlearn.fitness import DEFAULT_T_MMAX
 from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, get_path, parse_set_value
 from motionlearn.results import json_finite
+from motionlearn.stats import paired_stats
 from motionlearn.tables import fmt
 
 __all__ = ["FIELDS", "AblateError", "Ablation", "Plan", "make_plan", "cost", "plan_text", "paired_stats", "analyse",
@@ -334,44 +333,7 @@ def cost(plan: Plan, cpus: int = 1) -> dict[str, Any]:
             "wall_seconds_worst_lower_bound": max(total / max(1, cpus), longest), "cpus": cpus, "per_experiment": rows}
 
 
-# ------------------------------------------------------------------ statistics
-
-
-def paired_stats(default: list[float | None], alternative: list[float | None]) -> dict[str, Any]:
-    """Paired comparison of per-run values (same run index = same seed); pairs with a non-finite side dropped."""
-    pairs = [(float(a), float(b)) for a, b in zip(default, alternative)
-             if a is not None and b is not None and math.isfinite(a) and math.isfinite(b)]
-    n = len(pairs)
-    d = np.array([p[0] for p in pairs], dtype=float)
-    a = np.array([p[1] for p in pairs], dtype=float)
-
-    def spread(x: np.ndarray) -> float:
-        """Sample std; exactly 0 for equal values (numpy's mean can leave a 1e-17 residue)."""
-        return 0.0 if np.ptp(x) == 0 else float(x.std(ddof=1))
-
-    def side(x: np.ndarray) -> dict[str, float | None]:
-        return {"mean": float(x.mean()) if n else None, "std": spread(x) if n > 1 else None}
-
-    out: dict[str, Any] = {"default": side(d), "alternative": side(a), "diff": None, "ci95": None, "p": None,
-                           "n": n, "effect": None}
-    if n == 0:
-        return out
-    diff = a - d
-    mean = float(diff.mean())
-    out["diff"] = mean
-    if n < 2:
-        return out
-    from scipy import stats  # start-up time: scipy loads only when statistics are computed
-
-    sd = spread(diff)
-    half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
-    out["ci95"] = [mean - half, mean + half]
-    if np.all(diff == 0):
-        out["p"], out["effect"] = 1.0, 0.0
-        return out
-    out["effect"] = mean / sd if sd > 0 else math.copysign(math.inf, mean)
-    out["p"] = float(stats.wilcoxon(a, d).pvalue)
-    return out
+# ------------------------------------------------------------------ statistics (motionlearn/stats.py)
 
 
 RunMetrics = dict[tuple[int, int], dict[str, Any]]

@@ -8,7 +8,9 @@ group, e.g. a target), not by cell index: a ``--set`` applied to every cell line
 line up only where their keys are equal: a protocol's random targets are drawn from the experiment seed, so
 a rerun with another seed has other targets. For those, every cell with groups also gets a row over its
 groups (``over_groups``: each run's mean over the cell's groups, then mean ± std over runs), which lines up
-whatever the seed. The difference of means is each experiment's mean minus the first one's.
+whatever the seed. The difference of means is each experiment's mean minus the first one's, with its 95 %
+interval and a test (``motionlearn.stats``): paired on the run index where both experiments have the same
+seed (run r of each then has the same run seed and targets), Welch's otherwise; a warning below 5 runs.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 
 from motionlearn.experiment import stat
 from motionlearn.spec import ExperimentSpec
+from motionlearn.stats import compare_samples
 
 
 def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
@@ -67,15 +70,42 @@ def over_groups(summary: dict[str, Any]) -> list[dict[str, Any]]:
             per_run = [stat([v for v in values if isinstance(v, (int, float))])["mean"] for values in zip(*columns)]
             metrics[metric] = stat(per_run)   # the summary's own mean and sample std (finite runs only)
         if metrics:
-            out.append({"label": label, "group": None, "over_groups": True, "metrics": metrics})
+            indices = [row.get("run_indices") for row in rows]
+            same = indices[0] if indices and all(i is not None and i == indices[0] for i in indices) else None
+            out.append({"label": label, "group": None, "over_groups": True, "metrics": metrics, "run_indices": same})
     return out
+
+
+def _sample(row: dict[str, Any], metric: str, seed: Any) -> dict[str, Any]:
+    values = list(row.get("metrics", {}).get(metric, {}).get("values") or [])
+    indices = row.get("run_indices")
+    if indices is not None and len(indices) != len(values):
+        indices = None   # some run lacks the metric: which value is whose run is not known
+    return {"values": values, "indices": indices, "seed": seed}
+
+
+def _test(base: dict[str, Any] | None, other: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``other``'s sample against ``base``'s (``motionlearn.stats.compare_samples``): paired on their common
+    run indices where both experiments have the same seed (run r of each has the same run seed and the same
+    targets) and both know their runs' indices; unpaired (Welch) otherwise."""
+    if base is None or other is None:
+        return None
+    paired = (base["seed"] is not None and base["seed"] == other["seed"]
+              and base["indices"] is not None and other["indices"] is not None)
+    if paired:
+        b, o = dict(zip(base["indices"], base["values"])), dict(zip(other["indices"], other["values"]))
+        common = [r for r in b if r in o]
+        return compare_samples([b[r] for r in common], [o[r] for r in common], paired=True)
+    return compare_samples(base["values"], other["values"], paired=False)
 
 
 def align(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One entry per (cell label, group, metric) found in any summary, in first-seen order::
 
         {"label", "group", "over_groups", "metric", "values": [{"mean", "std", "n"} or None per summary],
-         "difference": [mean_i - mean_0 or None per summary]}
+         "difference": [mean_i - mean_0 or None per summary],
+         "tests": [None, then per summary i >= 1: motionlearn.stats.compare_samples of its runs against the
+                   first's (paired where the seeds are the same), or None]}
 
     ``values[i]`` is None where summary i has no such row or metric (another protocol, another cell, other
     targets). Rows over a cell's groups (``over_groups`` true, group null) come first.
@@ -95,9 +125,10 @@ def align(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     order.append(key)
                     found[key] = {"label": row.get("label"), "group": row.get("group"),
                                   "over_groups": bool(row.get("over_groups")), "metric": metric,
-                                  "values": [None] * len(summaries)}
+                                  "values": [None] * len(summaries), "samples": [None] * len(summaries)}
                 found[key]["values"][i] = {"mean": _number(stat.get("mean")), "std": _number(stat.get("std")),
                                            "n": int(stat.get("n", 0))}
+                found[key]["samples"][i] = _sample(row, metric, summary.get("seed"))
     out = []
     for key in order:
         entry = found[key]
@@ -105,5 +136,7 @@ def align(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
         base = first["mean"] if first else None
         entry["difference"] = [None if v is None or v["mean"] is None or base is None else v["mean"] - base
                                for v in entry["values"]]
+        samples = entry.pop("samples")
+        entry["tests"] = [None] + [_test(samples[0], s) for s in samples[1:]]
         out.append(entry)
     return out

@@ -167,10 +167,13 @@ def summarize(spec: ExperimentSpec, results: dict[tuple[int, int], RunResult], c
     cells = cells if cells is not None else plan(spec)
     rows = []
     for cell in cells:
-        runs = [results[(cell.index, r)] for r in range(spec.runs) if (cell.index, r) in results]
+        indices = [r for r in range(spec.runs) if (cell.index, r) in results]
+        runs = [results[(cell.index, r)] for r in indices]
         if protocol.complete is not None:
             runs = [protocol.complete(cell.config, res) for res in runs]
-        row_base = {"cell": cell.index, "label": cell.label, "params": cell.overrides, "runs": len(runs)}
+        # run_indices: whose values the metrics' ``values`` are, in order (what pairs two experiments' runs)
+        row_base = {"cell": cell.index, "label": cell.label, "params": cell.overrides, "runs": len(runs),
+                    "run_indices": indices}
         if any(res.groups for res in runs):
             # the metrics a run reports over the whole run and no group does (level 2's path error): a row of
             # their own, first, so that no metric of the protocol is left out of the table

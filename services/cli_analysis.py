@@ -97,6 +97,23 @@ def _number(value: float | None) -> str:
     return f"{value:.4g}"
 
 
+TEST_MARKS = {"paired t interval, Wilcoxon signed-rank p": "Wilcoxon", "Welch t interval and p": "Welch"}
+"""The word after a p-value that names its test (each said in full under the table); stats.FEW, here so that
+the CLI's start-up does not load the science."""
+FEW = 5
+
+
+def _delta(difference: float | None, test: dict[str, Any] | None, used: set[str]) -> str:
+    """'Δ [lo, hi] p=…' + the test's mark (``used`` collects the tests shown) + '!' below FEW runs."""
+    if test is None or test.get("ci95") is None:
+        return _number(difference) + ("!" if test and test.get("warning") else "")
+    used.add(test["test"])
+    lo, hi = test["ci95"]
+    p = test["p"]
+    return (f"{_number(difference)} [{_number(lo)}, {_number(hi)}] p={'-' if p is None else f'{p:.2g}'}"
+            f" {TEST_MARKS.get(test['test'], test['test'])}{'!' if test.get('warning') else ''}")
+
+
 def compare(
     experiment_ids: Annotated[list[str], typer.Argument(help="2 to 10 experiment ids; the first is the baseline")],
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
@@ -132,24 +149,34 @@ def compare(
     if not body["rows"]:
         console.print(text("no results to compare yet (no run has succeeded in at least one of them)"))
         return
-    table = Table(title="mean ± std (n) per cell; Δ = difference of means from the first")
+    table = Table(title="mean ± std (n) per cell; Δ = difference from the first, [95 % interval], p")
     table.add_column("cell")
     table.add_column("metric")
     for i, head in enumerate(heads):
         table.add_column(text(head), justify="right")
         if i:
-            table.add_column("Δ", justify="right")
+            table.add_column("Δ [95 % CI] p", justify="right")
+    used: set[str] = set()
+    few = False
     for row in body["rows"]:
         cells = []
+        tests = row.get("tests") or []
         for i, value in enumerate(row["values"]):
             cells.append("-" if value is None else
                          f"{_number(value['mean'])} ± {_number(value['std'])} ({value['n']})")
             if i:
-                cells.append(_number(row["difference"][i]))
+                cells.append(_delta(row["difference"][i], tests[i] if i < len(tests) else None, used))
+                few = few or bool(i < len(tests) and tests[i] and tests[i]["warning"])
         group = row.get("group")
         where = row["label"] + (" " + " ".join(f"{k}={v}" for k, v in group.items()) if group else "")
         table.add_row(text(where), text(row["metric"]), *(text(c) for c in cells))
     console.print(table)
+    for mark, name in ((m, n) for n, m in TEST_MARKS.items() if n in used):
+        console.print(text(f"{mark}: {name}" + (" (the runs paired by index: the same seed)" if mark == "Wilcoxon"
+                                                 else " (other seeds: unpaired)")))
+    if few:
+        console.print(text(f"! fewer than {FEW} runs on a side: the interval is wide and the test has little "
+                           "power"))
 
 
 def register(app: typer.Typer) -> None:

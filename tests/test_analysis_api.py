@@ -12,6 +12,7 @@ import sqlite3
 from datetime import timedelta
 
 import pytest
+from scipy import stats as sp_stats
 
 from motionlearn.budget import estimate
 from motionlearn.experiment import plan
@@ -137,6 +138,33 @@ def test_compare_aligns_cells_and_differences_of_means(api):
                 assert row["values"][1]["mean"] == pytest.approx(mean_b) and row["values"][1]["n"] == 3
                 assert row["values"][1]["std"] == pytest.approx(0.1)
                 assert row["difference"][0] == 0 and row["difference"][1] == pytest.approx(mean_b - mean_a)
+                # other seeds: unpaired, Welch's interval and test (scipy's own as the reference), n = 2 warned
+                test = row["tests"][1]
+                assert row["tests"][0] is None and test["test"] == "Welch t interval and p" and not test["paired"]
+                ref = sp_stats.ttest_ind([base + r / 10 for r in range(3)], [base + r / 10 for r in range(2)],
+                                         equal_var=False)
+                assert test["p"] == pytest.approx(ref.pvalue)
+                assert test["ci95"] == pytest.approx(list(ref.confidence_interval(0.95)))
+                assert test["n"] == 2 and "little power" in test["warning"]
+
+
+def test_compare_pairs_the_runs_of_one_seed(api):
+    """The same seed: run r of each shares its seeds and targets, so the runs pair by index (the common ones:
+    the first experiment's 5 runs against the second's first 5 of 6)."""
+    a = submit(api, spec(name="five", runs=5)).json()["id"]
+    complete_all(api.store)
+    b = submit(api, spec(name="six", runs=6)).json()["id"]
+    complete_all(api.store)
+    results = api.http.get(f"/experiments/{b}/results").json()
+    assert results["rows"][0]["run_indices"] == list(range(6))
+    body = api.http.get("/compare", params={"ids": f"{a},{b}"}).json()
+    for row in body["rows"]:
+        test = row["tests"][1]
+        assert test["paired"] and test["test"] == "paired t interval, Wilcoxon signed-rank p"
+        assert test["n"] == 5 and test["warning"] is None
+        # fake_result's values depend on cell, target, run and metric only: every pair equal
+        assert test["difference"] == 0 and test["ci95"] == [0, 0] and test["p"] == 1
+        assert row["difference"][1] == pytest.approx(0.05)   # the means differ by run 5's value alone
 
 
 def test_compare_of_other_protocols_keeps_each_ones_rows(api):

@@ -90,5 +90,9 @@ def test_compare_two_experiments(api):
     assert table.exit_code == 0, table.output
     assert "the specs differ in" in table.stdout and "seed" in table.stdout and "Δ" in table.stdout
     assert "0.05" in table.stdout and METRICS[0] in table.stdout
+    # the interval and the test named under the table; two runs against three get the warning
+    assert "Welch: Welch t interval and p (other seeds: unpaired)" in table.stdout
+    assert "fewer than 5 runs on a side" in table.stdout and "[95 % CI]" in table.stdout
+    assert row["tests"][1]["test"] == "Welch t interval and p" and row["tests"][1]["warning"]
     one = cli(api, "compare", first)
     assert one.exit_code == 2 and "two" in one.stderr

@@ -199,7 +199,17 @@ def test_compare_view(served, corpus, page):
         for text, value in zip(shown[3:5], row["values"]):
             assert _mean(text) == pytest.approx(value["mean"], rel=1e-3, abs=1e-9), (shown, row)
         delta = row["difference"][1]
-        assert float(shown[5].replace("+", "").replace("−", "-")) == pytest.approx(delta, rel=1e-3, abs=1e-9)
+        first = shown[5].split(" ")[0]
+        assert float(first.replace("+", "").replace("−", "-")) == pytest.approx(delta, rel=1e-3, abs=1e-9)
+        test = row["tests"][1]
+        if test and test["ci95"]:   # the interval, p and the test's name, as GET /compare has them
+            word = "Wilcoxon" if test["paired"] else "Welch"
+            p = float(shown[5].split("p=")[1].split()[0])
+            assert "[" in shown[5] and p == pytest.approx(test["p"], rel=0.05)
+            assert shown[5].split("]")[1].split()[1] == word
+    if any(t and t["ci95"] for r in expected for t in r["tests"]):
+        notes = page.inner_text("#compare-tests")
+        assert ("Welch t interval and p" in notes) or ("Wilcoxon signed-rank" in notes)
 
     # one plot per metric, drawn; another pair draws other pixels
     plots = page.locator("canvas.compare-plot")

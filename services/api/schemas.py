@@ -169,6 +169,19 @@ class CompareValue(BaseModel):
     n: int = Field(description="number of finite values")
 
 
+class CompareTest(BaseModel):
+    test: str = Field(description="what was computed: 'paired t interval, Wilcoxon signed-rank p' where both "
+                      "experiments have the same seed (run r of each shares its seeds and targets), else 'Welch t "
+                      "interval and p'")
+    paired: bool = Field(description="the runs were paired by run index")
+    difference: float | None = Field(description="mean difference (paired: mean of the per-run differences)")
+    ci95: list[float] | None = Field(description="95 % interval of the difference (null below two values a side)")
+    p: float | None = Field(description="the test's two-sided p-value (null below two values a side)")
+    n: int = Field(description="pairs (paired) or the smaller side's number of finite values")
+    warning: str | None = Field(description="set below 5 values: the interval is wide and the test has little "
+                                "power")
+
+
 class CompareRow(BaseModel):
     label: str | None = Field(description="the cell's own variation (what aligns the rows)")
     group: dict[str, Any] | None = Field(None, description="the group within the cell (e.g. {'target': 3}), or null")
@@ -178,6 +191,9 @@ class CompareRow(BaseModel):
     values: list[CompareValue | None] = Field(description="per experiment (in ids order); null where it has no "
                                               "such row or metric")
     difference: list[float | None] = Field(description="per experiment: its mean minus the first experiment's")
+    tests: list[CompareTest | None] = Field(
+        default_factory=list, description="per experiment: its runs against the first's (null for the first, and "
+        "where either lacks the row)")
 
 
 class Comparison(BaseModel):
@@ -315,6 +331,8 @@ class SummaryRow(BaseModel):
     label: str
     params: dict[str, Any]
     runs: int = Field(description="succeeded runs in this cell")
+    run_indices: list[int] = Field(default_factory=list, description="the succeeded runs' indices, in the order "
+                                   "of each metric's values (what pairs runs across experiments of one seed)")
     group: dict[str, Any] | None = Field(description="per-group key (e.g. {'target': 3}) or null")
     metrics: dict[str, MetricStat]
 

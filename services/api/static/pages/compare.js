@@ -7,6 +7,7 @@ import { api } from "../api.js";
 import { color, dotPlot } from "../charts.js";
 import { append, badge, clear, h, num, short } from "../dom.js";
 import { sortable } from "../sortable.js";
+import { metricHeader } from "./experiment.js";
 import { tagChips } from "./experiments.js";
 
 const MAX_CATEGORIES = 40; // cells × groups drawn in one plot; the table has them all
@@ -28,12 +29,20 @@ export function groupText(group, compact = false) {
   return (compact ? entries.slice(0, 1) : entries).map(([k, v]) => `${k}=${short(v)}`).join(" ");
 }
 
-/** A cell label and shorter forms for a narrow plot: "population=5 bits=8", "p=5 b=8", "5 8". */
-function labelForms(label) {
+/** A cell label and shorter forms for a narrow plot: "haea.population=5 haea.bits=8", "population=5 bits=8",
+ * "5 / 8" (the values alone only where the axis title names the fields: `cellKeys`). */
+export function labelForms(label) {
   const text = String(label ?? "");
   const parts = text.split(" ").map((p) => p.split("="));
   if (!parts.every((p) => p.length === 2)) return [text];
-  return [text, parts.map(([k, v]) => `${k.split(".").pop()[0]}=${v}`).join(" "), parts.map(([, v]) => v).join(" ")];
+  const last = parts.map(([k, v]) => [k.split(".").pop(), v]);
+  return [...new Set([text, last.map(([k, v]) => `${k}=${v}`).join(" "), last.map(([, v]) => v).join(" / ")])];
+}
+
+/** "population / bits": the fields of a cell label, in the order labelForms' shortest form gives their values. */
+export function cellKeys(label) {
+  const parts = String(label ?? "").split(" ").map((p) => p.split("="));
+  return parts.every((p) => p.length === 2) ? parts.map(([k]) => k.split(".").pop()).join(" / ") : "";
 }
 
 function statText(v) {
@@ -44,6 +53,20 @@ function statText(v) {
 function deltaText(d) {
   if (d === null || d === undefined) return "—";
   return d > 0 ? `+${num(d)}` : num(d);
+}
+
+const TEST_WORDS = { "paired t interval, Wilcoxon signed-rank p": "Wilcoxon", "Welch t interval and p": "Welch" };
+
+/** "Δ [lo, hi] p=… Welch" (the test's 95 % interval and p; "!" below 5 runs a side), as `motionlearn compare`. */
+function deltaCell(d, test) {
+  const text = deltaText(d);
+  if (!test || !test.ci95) return h("td.num", { text: text + (test?.warning ? " !" : ""), dataset: { sort: d ?? "" } });
+  const p = test.p === null ? "—" : (test.p >= 1e-3 ? String(Number(test.p.toPrecision(2))) : test.p.toExponential(1));
+  const word = TEST_WORDS[test.test] || test.test;
+  return h("td.num.delta", { dataset: { sort: d ?? "", test: word, p: test.p ?? "", paired: String(test.paired) },
+    title: `${test.test}${test.paired ? " (the runs paired by index: the same seed)" : " (other seeds: unpaired)"}, n = ${test.n}` +
+      (test.warning ? `; ${test.warning}` : ""),
+    text: `${text} [${num(test.ci95[0])}, ${num(test.ci95[1])}] p=${p} ${word}${test.warning ? " !" : ""}` });
 }
 
 export async function mount(root, { query }) {
@@ -57,6 +80,12 @@ export async function mount(root, { query }) {
   }
   const data = await api.compare(ids);
   const exps = data.experiments;
+  // each metric's unit for the plots' y axes (GET /protocols/{name}: the glossary); a protocol the server no
+  // longer knows leaves the bare name
+  const defs = new Map();
+  await Promise.all([...new Set(exps.map((e) => e.protocol))].map((name) => api.protocol(name).then((p) => {
+    for (const d of p.metric_definitions || []) if (!defs.has(d.name)) defs.set(d.name, d);
+  }).catch(() => {})));
   const names = exps.map((e) => e.name || e.id);
   const flat = exps.map((e) => flatten(e.spec));
 
@@ -96,18 +125,23 @@ export async function mount(root, { query }) {
   function renderRows() {
     const shown = rows.filter((r) => !metricSelect.value || r.metric === metricSelect.value);
     const table = h("table.data.results#compare-rows", null,
-      h("caption", { text: "Mean ± std (n) over each experiment's succeeded runs, aligned by cell and group; Δ: mean minus the first's" }),
+      h("caption", { text: "Mean ± std (n) over each experiment's succeeded runs, aligned by cell and group; Δ: mean minus the first's, [its 95 % interval], p and the test" }),
       h("thead", null, h("tr", null,
         ["Cell", "Group", "Metric"].map((t) => h("th", { scope: "col", text: t })),
         names.map((n) => h("th.num", { scope: "col", text: n })),
-        names.slice(1).map((n) => h("th.num", { scope: "col", text: `Δ ${n}` })))),
+        names.slice(1).map((n) => h("th.num", { scope: "col", text: `Δ ${n} [95 % CI] p` })))),
       h("tbody", null, shown.map((r) => h("tr", null,
         h("td", { text: r.label ?? "" }),
         h("td", { text: r.over_groups ? "mean over its groups" : groupText(r.group) }),
         h("td", null, h("code", { text: r.metric })),
         r.values.map((v) => h("td.num", { text: statText(v), dataset: { sort: v?.mean ?? "" } })),
-        r.difference.slice(1).map((d) => h("td.num", { text: deltaText(d), dataset: { sort: d ?? "" } }))))));
-    clear(rowsWrap).append(shown.length ? table : h("p.muted", { text: "No results to compare yet." }));
+        r.difference.slice(1).map((d, i) => deltaCell(d, (r.tests || [])[i + 1]))))));
+    const used = [...new Set(shown.flatMap((r) => (r.tests || []).filter((t) => t && t.ci95).map((t) => t.test)))];
+    const few = shown.some((r) => (r.tests || []).some((t) => t && t.warning));
+    const notes = h("ul.muted#compare-tests", null,
+      used.map((t) => h("li", { text: `${TEST_WORDS[t] || t}: ${t}` + (t.startsWith("paired") ? " (the runs paired by index: the same seed)" : " (other seeds: unpaired)") })),
+      few ? h("li.warn", { text: "! fewer than 5 runs on a side: the interval is wide and the test has little power" }) : null);
+    append(clear(rowsWrap), [shown.length ? table : h("p.muted", { text: "No results to compare yet." }), shown.length ? notes : null]);
     if (shown.length) sortable(table, sortState);
   }
   metricSelect.addEventListener("change", renderRows);
@@ -137,7 +171,9 @@ export async function mount(root, { query }) {
       categories.forEach((c, i) => Object.assign(c, { label: multiCell ? shown[i].label : groupText(shown[i].group, true) || metric, label2: "" }));
     }
     const groupKey = shown.find((r) => r.group && Object.keys(r.group).length)?.group;
-    const xlabel = multiCell && categories.some((c) => c.label2) ? `${Object.keys(groupKey || {})[0] || "group"} within each cell` : "";
+    const keys = cellKeys(shown[0]?.label);
+    const xlabel = multiCell && categories.some((c) => c.label2)
+      ? `${Object.keys(groupKey || {})[0] || "group"} within each cell` + (keys ? ` (cells: ${keys})` : "") : "";
     const series = exps.map((_, i) => ({ label: names[i], color: color(i),
       mean: shown.map((r) => r.values[i]?.mean ?? null), std: shown.map((r) => r.values[i]?.std ?? null) }));
     const id = `compare-plot-${m}`;
@@ -148,7 +184,7 @@ export async function mount(root, { query }) {
       h("ul.legend", { "aria-label": `${metric}: legend` }, names.map((n, i) =>
         h("li", null, h("span.swatch", { style: `--c:${color(i)}` }), n))),
       h("figcaption", { text: caption }));
-    return { el, draw: () => dotPlot(canvas, { categories, series, ylabel: metric, xlabel }) };
+    return { el, draw: () => dotPlot(canvas, { categories, series, ylabel: metricHeader(metric, defs), xlabel }) };
   });
 
   append(clear(root), [
