@@ -6,6 +6,7 @@ import pytest
 from motionlearn.arm import Arm
 from motionlearn.fitness import (
     ReachProblem,
+    movement_max,
     codes_from_commands,
     codes_from_genomes,
     decode,
@@ -54,17 +55,23 @@ def test_nearest_code_and_clipping():
 
 def test_fitness_by_hand():
     arm = Arm((80.0, 80.0), 120.0, 160.0)
-    # End point (80, 80) exactly on the target; T_n = 90 / 240.
+    # T_mmax by default the motors' full ranges, 2 x 240 = 480 degrees (MODEL.md section 2); the joint-limit
+    # reading (the default before 2026-12-24) 2 x 120 = 240.
+    assert movement_max(arm) == 480.0 and movement_max(arm, "joint-limit") == 240.0
+    # End point (80, 80) exactly on the target; T_n = 90 / 480 (90 / 240 under the joint-limit reading).
     t = fitness_terms(np.array([0.0, 90.0]), np.array([0.0, 90.0]), np.array([80.0, 80.0]), arm, 0.9)
     assert t["d_T"] == pytest.approx(0.0, abs=1e-12)
-    assert t["T_n"] == pytest.approx(0.375)
-    assert t["fitness"] == pytest.approx(-0.1 * 0.375)
+    assert t["T_n"] == pytest.approx(0.1875)
+    assert t["fitness"] == pytest.approx(-0.1 * 0.1875)
+    old = fitness_terms(np.array([0.0, 90.0]), np.array([0.0, 90.0]), np.array([80.0, 80.0]), arm, 0.9,
+                        t_mmax=240.0)
+    assert old["T_n"] == pytest.approx(0.375) and old["fitness"] == pytest.approx(-0.1 * 0.375)
     # Commands (60, -30), achieved (60, -30): |A_p| = 160 cos 15 deg; target at the origin.
     t = fitness_terms(np.array([60.0, -30.0]), np.array([60.0, -30.0]), np.zeros(2), arm, 0.9)
     d = 160 * np.cos(np.radians(15))
     assert t["d_T"] == pytest.approx(d, rel=1e-12)
     assert t["d_n"] == pytest.approx(d / 160)
-    assert t["fitness"] == pytest.approx(-(0.9 * d / 160 + 0.1 * 90 / 240), rel=1e-12)
+    assert t["fitness"] == pytest.approx(-(0.9 * d / 160 + 0.1 * 90 / 480), rel=1e-12)
     # Movement counts the commands, distance the achieved angles.
     t = fitness_terms(np.array([0.0, 0.0]), np.array([0.0, 90.0]), np.array([160.0, 0.0]), arm, 0.5)
     assert t["T_n"] == 0.0

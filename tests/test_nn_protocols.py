@@ -17,7 +17,10 @@ from motionlearn.spec import ExperimentSpec
 SMALL = {
     "training.size": 3,
     "training.test_targets": 12,
-    "network.max_iterations": 60,
+    # 120, not 60: under the full-range T_mmax default (MODEL.md section 2) HAEA answers these seed-3 targets
+    # otherwise, and 60 epochs left nn-independent and nn-dependent one sample of three, too few for
+    # neighbour_jump_deg (it needs two); at 120 every protocol keeps two and every metric is a number
+    "network.max_iterations": 120,
 }
 
 
@@ -101,11 +104,11 @@ def test_figures(tmp_path):
     summary = summarize(spec, results, cells)
     paths = NN_SEEDED.figures(summary, results, cells, tmp_path / "a")
     names = sorted(p.split("/")[-1] for p in paths)
-    assert names == ["nn-seeded_arm_cell0.png", "nn-seeded_distance_cell0.png", "nn-seeded_metrics.png",
-                     "nn-seeded_threshold.png"]  # fmt: skip
+    assert names == ["nn-seeded_arm_cell0.png", "nn-seeded_distance_cell0.png", "nn-seeded_jumps_cell0.png",
+                     "nn-seeded_metrics.png", "nn-seeded_threshold.png"]  # fmt: skip
     for p in paths:
         assert open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     # results stored without artifacts: the arm image falls back on the recorded test commands
     bare = {k: RunResult.from_json(json.loads(json.dumps(v.to_json()))) for k, v in results.items()}
     paths = NN_DEPENDENT.figures(summary, bare, cells, tmp_path / "b")
-    assert len(paths) == 3 and all(p.endswith(".png") for p in paths)
+    assert len(paths) == 4 and all(p.endswith(".png") for p in paths)  # metrics, distance, arm, jumps

@@ -96,12 +96,20 @@ def test_zero_noise_is_the_exact_run_bit_for_bit(seeded):
 
 def test_a_checkpoint_from_before_sensors_resumes_to_the_old_codes_numbers():
     """Written by commit 559844e (2 DOF, seeded, seed 3, run 0, after its second target); that code's own
-    uninterrupted run gave DT_m 53.50516618634152 with 3 samples and 2,602 epochs."""
-    resumed = run_training(config(), rng(), seeded=True, checkpoint=OLD_CHECKPOINT.read_bytes())
-    fresh = run_training(config(), rng(), seeded=True)
+    uninterrupted run gave DT_m 53.50516618634152 with 3 samples and 2,602 epochs. That code's T_mmax was the
+    joint limit (the default until MODEL.md section 2 made it the full range), so the run is asked for it: under
+    today's default the checkpoint is refused as another config's (test_the_old_checkpoint_is_refused_...)."""
+    old = config(**{"fitness.t_mmax": "joint-limit"})
+    resumed = run_training(old, rng(), seeded=True, checkpoint=OLD_CHECKPOINT.read_bytes())
+    fresh = run_training(old, rng(), seeded=True)
     assert resumed.metrics == fresh.metrics and resumed.records == fresh.records
     assert (fresh.metrics["DT_m"], fresh.metrics["TS_Total"], fresh.metrics["epochs_total"]) == (
         53.50516618634152, 3, 2602)
+
+
+def test_the_old_checkpoint_is_refused_under_the_new_t_mmax_default():
+    with pytest.raises(ValueError, match="different config"):
+        run_training(config(), rng(), seeded=True, checkpoint=OLD_CHECKPOINT.read_bytes())
 
 
 def test_a_noisy_run_shares_the_exact_runs_targets_and_differs():
