@@ -37,12 +37,15 @@ __all__ = [
 
 
 class JointNet(nn.Module):
-    """One joint's MLP: two Gaussian hidden layers exp(-x^2 / (2 sigma^2)), a linear output, biases."""
+    """One joint's MLP: two Gaussian hidden layers exp(-x^2 / (2 sigma^2)), a linear output, biases
+    (``output_neuron = "gaussian"``, ``network.output``: a Gaussian output neuron y, the command 2 y - 1)."""
 
-    def __init__(self, in_features: int, hidden: tuple[int, int], sigma: float = 0.5, dtype=torch.float64):
+    def __init__(self, in_features: int, hidden: tuple[int, int], sigma: float = 0.5, dtype=torch.float64,
+                 output_neuron: str = "linear"):
         super().__init__()
         h1, h2 = hidden
         self.sigma = float(sigma)
+        self.output_neuron = output_neuron
         # skip_init: no draw from torch's global generator (weights come from NetworkState / a state_dict)
         self.hidden1 = skip_init(nn.Linear, in_features, h1, dtype=dtype)
         self.hidden2 = skip_init(nn.Linear, h1, h2, dtype=dtype)
@@ -56,7 +59,8 @@ class JointNet(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """x [B, in_features] -> [B, 1], the joint's normalized command."""
-        return self.output(self._gauss(self.hidden2(self._gauss(self.hidden1(x)))))
+        y = self.output(self._gauss(self.hidden2(self._gauss(self.hidden1(x)))))
+        return 2.0 * self._gauss(y) - 1.0 if self.output_neuron == "gaussian" else y
 
 
 class ArmNetworks(nn.Module):
@@ -81,22 +85,23 @@ class ArmNetworks(nn.Module):
         self.sigma = float(spec.sigma)
         self.structure = spec.structure
         self.pose_inputs = bool(spec.pose_inputs)
+        self.output_neuron = spec.output
         widths = joint_inputs(self.joints, self.structure, base_width(self.joints, spec))
-        self.nets = nn.ModuleList(JointNet(int(w), self.hidden, self.sigma, dtype) for w in widths)
+        self.nets = nn.ModuleList(JointNet(int(w), self.hidden, self.sigma, dtype, spec.output) for w in widths)
         state = NetworkState.init(rng, joints, spec) if rng is not None else NetworkState.zeros(joints, spec)
         self.load_arrays(state.params)
 
     @classmethod
     def from_state(cls, state: NetworkState, dtype=torch.float64) -> ArmNetworks:
         spec = NetworkSpec(hidden=state.hidden, sigma=state.sigma, structure=state.structure,
-                           pose_inputs=state.base != 2)
+                           pose_inputs=state.base != 2, output=state.output)
         nets = cls(state.joints, spec, dtype=dtype)
         nets.load_arrays(state.params)
         return nets
 
     def _state_layout(self) -> NetworkState:
         spec = NetworkSpec(hidden=self.hidden, sigma=self.sigma, structure=self.structure,
-                           pose_inputs=self.pose_inputs)
+                           pose_inputs=self.pose_inputs, output=self.output_neuron)
         return NetworkState.zeros(self.joints, spec)
 
     def load_arrays(self, params: np.ndarray) -> None:

@@ -268,6 +268,47 @@ class NetworkSpec(Frozen):
         description="arithmetic of the faithful trainer: 'float64' is the reference rule; 'float32' (storage and "
         "arithmetic) and '-fma' (fused multiply-adds) are faster options that change the rounding",
     )
+    init_rule: Literal["uniform", "nguyen-widrow"] = Field(
+        "uniform", description="initial weights: 'uniform', U(-init_range, init_range) (Neuroph 2.4, 2.5); "
+        "'nguyen-widrow' (Neuroph 2.6 on, MODEL.md section 3): U(-0.7, 0.7), then every layer's incoming weights "
+        "(biases too) rescaled to the one Euclidean norm 0.7 * h^(1/n), h the hidden neurons, n the inputs, bias "
+        "neurons counted (init_range is not read)")
+    output: Literal["linear", "gaussian"] = Field(
+        "linear", description="the output neuron: 'linear' (the source), commands q / gamma_m in [-1, 1]; "
+        "'gaussian' (the library's default network, MODEL.md section 3): the hidden layers' transfer function, "
+        "trained on (q / gamma_m + 1) / 2 in [0, 1] and read back as 2 y - 1")
+    momentum_memory: Literal["zero", "first-update-jump", "jump-every-call"] = Field(
+        "zero", description="(read with momentum > 0) the momentum rule's memory of the previous weight change "
+        "when training starts: 'zero'; 'first-update-jump' (Neuroph 2.5: the library remembers the previous weight, "
+        "starting at 0, so the networks' very first update also adds momentum * w once); 'jump-every-call' "
+        "(2.6, 2.7: that memory restarts at every training call, adding momentum * w at each)")
+    preset: Literal["none", "neuroph-2.5"] = Field(
+        "none", description="'neuroph-2.5' sets update_order = library, momentum = 0.25, momentum_memory = "
+        "first-update-jump, init_rule = uniform, init_range = 0.5 (MODEL.md section 3); a field set explicitly "
+        "beside it wins (docs/spec.md)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: Any) -> Any:
+        """The preset fills the fields the input leaves out (an explicitly given field wins)."""
+        if isinstance(data, dict) and isinstance(data.get("preset"), str) and data["preset"] in NETWORK_PRESETS:
+            data = {**NETWORK_PRESETS[data["preset"]], **data}
+        return data
+
+    @model_validator(mode="after")
+    def _check_library_options(self) -> NetworkSpec:
+        if self.output == "gaussian" and self.learner != "gaussian-mlp":
+            raise ValueError("network.output: read only by the gaussian-mlp learner (the rbf learner has no output "
+                             "neuron); use output = 'linear' with learner = 'rbf'")
+        return self
+
+
+NETWORK_PRESETS: dict[str, dict[str, Any]] = {
+    "none": {},
+    "neuroph-2.5": {"update_order": "library", "momentum": 0.25, "momentum_memory": "first-update-jump",
+                    "init_rule": "uniform", "init_range": 0.5},
+}
+"""``network.preset`` -> the fields it sets (MODEL.md section 3: the source's library as of version 2.5)."""
 
 
 class TrainingSpec(Frozen):
@@ -445,6 +486,9 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
                 if node[part] is None:
                     raise SpecError(path, f"{'.'.join(parts[: i + 1])} is not a group of fields")
                 node = node[part]
+    preset = overrides.get("network.preset")
+    if isinstance(preset, str) and preset in NETWORK_PRESETS:   # fills what these overrides leave (explicit wins)
+        data["network"].update({k: v for k, v in NETWORK_PRESETS[preset].items() if f"network.{k}" not in overrides})
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:

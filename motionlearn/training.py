@@ -145,6 +145,7 @@ LATER_FIELDS = {
     "training.grow": None, "training.grow_after": None, "training.grow_max": None,
     "network.learner": None, "network.rbf_width": None, "network.rbf_ridge": None,
     "training.start": None, "network.pose_inputs": None,
+    "network.init_rule": None, "network.output": None, "network.momentum_memory": None, "network.preset": None,
 }
 """Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
 field's default): a config that leaves them there digests as it did before they existed, so a run

@@ -21,6 +21,9 @@ Choices where MODEL.md is silent ([assumption], shared by the kernels and the re
 - Dependent structure, ``dependent_inputs="network"``: joint k trains on the outputs of the
   nets 0..k-1 *after* their training in the same call (chained, as at execution time); "haea"
   feeds the given commands.
+- The library's options (``state`` module doc) run on every path: the Gaussian output neuron is
+  a flag of the one rule (its targets are scaled here, ``output_targets``), and the momentum
+  memory's jumps are the velocity a call starts from (``start_call``), so no kernel reads them.
 - Sums run in a fixed order (bias, then inputs in index order); no fast-math. The kernels' exp
   is a polynomial within 1 ulp of libm (``kernels.vector.exp_nonpositive_scalar``), so kernel
   and numpy reference agree to ~1e-15 per step, not bit for bit.
@@ -32,8 +35,8 @@ import numpy as np
 
 from motionlearn.nn.jobs import aligned, job_inputs, pack_joints, unpack_joint
 from motionlearn.nn.kernels import kernel, kernel_path, precision_of
-from motionlearn.nn.state import (NetworkState, TrainReport, as_matrix, joint_size, new_report, prediction_arrays,
-                                  upstream_work)
+from motionlearn.nn.state import (NetworkState, TrainReport, as_matrix, joint_size, new_report, output_targets,
+                                  prediction_arrays, start_call, upstream_work)
 from motionlearn.spec import NetworkSpec
 
 _NO_OUTPUTS = np.zeros((0, 0))
@@ -54,10 +57,11 @@ def train(state: NetworkState, inputs, upstream, targets, spec: NetworkSpec, ker
     inputs = np.ascontiguousarray(inputs, dtype=np.float64)
     n = inputs.shape[0]
     inputs = as_matrix(inputs, n, state.base, "inputs")
-    targets = as_matrix(targets, n, state.joints, "targets")
+    targets = output_targets(as_matrix(targets, n, state.joints, "targets"), spec.output)
     chain = state.structure == "dependent" and spec.dependent_inputs == "network"
     U = upstream_work(state, n, upstream, chain)
     path = kernel_path(kernel)
+    start_call(state, spec)
     if spec.trainer == "torch-batch":
         from motionlearn.nn.torch_batch import train_torch_batch  # torch loads only for this option
 
@@ -90,6 +94,7 @@ def _train_passes(state, inputs, U, targets, spec, args, dtype, fused, chain, fl
         P, V, state.offsets, state.in_features, state.hidden[0], state.hidden[1], inputs, U, targets, lr, mom,
         spec.update_order == "library", spec.error_measure == "after-epoch", float(spec.error_limit),
         int(spec.max_iterations), inv_s2, chain, _NO_OUTPUTS, report.epochs, report.error, report.converged,
+        spec.output == "gaussian",
     )  # fmt: skip
     if not same:
         state.params[:] = P
@@ -116,6 +121,7 @@ def _train_lanes(state, inputs, U, targets, spec, args, dtype, fused, W, flush) 
         spec.update_order == "library", float(spec.error_limit), int(spec.max_iterations), inv_s2,
         np.full(W, -1, np.int64), np.zeros(W, np.int64), np.zeros(W, np.int64), TOT, XL, TL,
         report.epochs, report.error, report.converged, np.zeros(joints, np.int64), True, np.zeros(2, np.int64),
+        spec.output == "gaussian",
     )  # fmt: skip
     for k in range(joints):
         unpack_joint(state, k, JP[k], JV[k], NIN)
@@ -129,6 +135,6 @@ def predict(state: NetworkState, inputs, upstream=None) -> np.ndarray:
     kernel("passes", 1, np.float64, False, state.hidden, False)(
         state.params, state.velocity, state.offsets, state.in_features, state.hidden[0], state.hidden[1], inputs,
         U, outputs, 0.0, 0.0, False, False, 0.0, 0, 1.0 / (float(state.sigma) * float(state.sigma)), chain,
-        outputs, report.epochs, report.error, report.converged,
+        outputs, report.epochs, report.error, report.converged, state.output == "gaussian",
     )  # fmt: skip
     return outputs

@@ -16,7 +16,7 @@ import numpy as np
 from motionlearn.nn.jobs import aligned, job_inputs, pack_joints, unpack_joint
 from motionlearn.nn.kernels import kernel, kernel_path, precision_of
 from motionlearn.nn.state import (NetworkState, TrainReport, as_matrix, base_width, joint_inputs, joint_size, new_report,
-                                  upstream_work)
+                                  output_targets, start_call, upstream_work)
 from motionlearn.nn.dispatch import train
 from motionlearn.spec import NetworkSpec
 
@@ -122,6 +122,8 @@ class TrainingEngine:
             self._done.append((ticket, train(state, inputs, upstream, targets, spec, kernel=self.kernel)))
             return ticket
         U = upstream_work(state, n, upstream, False)
+        start_call(state, spec)   # (train does this itself for the calls above)
+        targets = output_targets(targets, spec.output)
         if not self._calls:  # nothing in flight: start the job tables afresh
             self._reset_jobs()
         elif self.job_n.size > 64 + 2 * (self.queue.size - self.head + self.W):
@@ -160,7 +162,7 @@ class TrainingEngine:
                 spec.update_order == "library", float(spec.error_limit), int(spec.max_iterations),
                 dt(1.0 / (float(spec.sigma) * float(spec.sigma))), self.lane_job, self.lane_p, self.lane_epochs,
                 self.TOT, self.XL, self.TL, self.job_epochs, self.job_error, self.job_converged, finished, False,
-                self.steps,
+                self.steps, spec.output == "gaussian",
             )  # fmt: skip
             for job in finished[:count]:
                 ticket, k = self.job_call[job]

@@ -19,10 +19,26 @@ flat vector with one
 layout order (joint 0's W1 row by row, b1, W2, b2, W3, b3, then joint 1 ...).
 ``velocity`` has the same layout and holds the previous weight change of the
 momentum rule; it is only maintained when ``momentum > 0``.
+
+The library's options (MODEL.md section 3; ``NetworkSpec``):
+
+- ``init_rule = "nguyen-widrow"``: the same one call draws U(-0.7, 0.7), then every layer of
+  every joint's net (its weights and biases together: [W1 | b1], [W2 | b2], [W3 | b3]) is rescaled,
+  ``w = beta * w / norm``, to the Euclidean norm ``beta = 0.7 * h^(1/n)`` of the whole layer, with h
+  the net's hidden neurons and n its inputs, bias neurons counted: ``h = (h1 + 1) + (h2 + 1)``,
+  ``n = n_in + 1`` (``nguyen_widrow_beta``; Neuroph's ``NguyenWidrowRandomizer``, one beta for
+  every layer, the output layer's included);
+- ``output = "gaussian"``: the output neuron is the hidden layers' Gaussian; the trainer fits
+  ``(q/gamma_m + 1) / 2`` and ``predict`` returns ``2 y - 1`` (``state.output``);
+- ``momentum_memory``: the library remembered the previous *weight* (starting at 0), not the
+  previous change, so its first update adds ``momentum * (w - 0)``: "first-update-jump" starts
+  ``velocity`` at the initial weights (``init``), "jump-every-call" sets it to the current weights
+  at the start of every training call (``start_call``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +74,7 @@ class NetworkState:
     params: np.ndarray
     velocity: np.ndarray
     base: int = 2  # the shared inputs' width (base_width)
+    output: str = "linear"  # the output neuron (NetworkSpec.output): "linear" or "gaussian"
     in_features: np.ndarray = field(init=False)
     offsets: np.ndarray = field(init=False)
 
@@ -78,18 +95,38 @@ class NetworkState:
     def zeros(cls, joints: int, spec: NetworkSpec) -> NetworkState:
         base = base_width(joints, spec)
         total = sum(joint_size(int(n), *spec.hidden) for n in joint_inputs(joints, spec.structure, base))
-        return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total), base)
+        return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total), base,
+                   spec.output)
 
     @classmethod
     def init(cls, rng: np.random.Generator, joints: int, spec: NetworkSpec) -> NetworkState:
-        """U(-init_range, init_range) weights, drawn in layout order in one call; zero velocity."""
+        """U(-init_range, init_range) weights, drawn in layout order in one call; zero velocity (the library's
+        options: the module doc)."""
         state = cls.zeros(joints, spec)
-        state.params[:] = rng.uniform(-spec.init_range, spec.init_range, state.params.size)
+        if spec.init_rule == "nguyen-widrow":
+            state.params[:] = rng.uniform(-NGUYEN_WIDROW_RANGE, NGUYEN_WIDROW_RANGE, state.params.size)
+            state.rescale_nguyen_widrow()
+        else:
+            state.params[:] = rng.uniform(-spec.init_range, spec.init_range, state.params.size)
+        if spec.momentum > 0 and spec.momentum_memory == "first-update-jump":
+            state.velocity[:] = state.params   # the remembered previous weight is 0: w - 0
         return state
+
+    def rescale_nguyen_widrow(self) -> None:
+        """Every layer of every joint's net to the norm ``nguyen_widrow_beta`` (module doc), in place."""
+        h1, h2 = self.hidden
+        for k in range(self.joints):
+            beta = nguyen_widrow_beta(int(self.in_features[k]), h1, h2)
+            W1, b1, W2, b2, W3, b3 = self.layers(k)
+            for W, b in ((W1, b1), (W2, b2), (W3, b3)):
+                norm = math.sqrt(float(np.sum(W * W)) + float(np.sum(b * b)))
+                W[...] = beta * W / norm
+                b[...] = beta * b / norm
 
     def copy(self) -> NetworkState:
         return NetworkState(
-            self.joints, self.hidden, self.sigma, self.structure, self.params.copy(), self.velocity.copy(), self.base
+            self.joints, self.hidden, self.sigma, self.structure, self.params.copy(), self.velocity.copy(), self.base,
+            self.output,
         )
 
     def layers(self, k: int, which: str = "params") -> tuple[np.ndarray, ...]:
@@ -117,7 +154,7 @@ class NetworkState:
         h1, h2 = self.hidden
         size = int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))
         out = NetworkState(self.joints, (h1 + 1, h2 + 1), self.sigma, self.structure, np.zeros(size), np.zeros(size),
-                           self.base)
+                           self.base, self.output)
         for k in range(self.joints):
             n_in = int(self.in_features[k])
             fresh = rng.uniform(-init_range, init_range, n_in + 1 + (h1 + 1) + 1)
@@ -139,9 +176,34 @@ class NetworkState:
             )
         if spec.sigma != self.sigma:
             raise ValueError(f"state has sigma {self.sigma}, spec {spec.sigma}")
+        if spec.output != self.output:
+            raise ValueError(f"state has a {self.output} output neuron, spec {spec.output}")
         if base_width(self.joints, spec) != self.base:
             raise ValueError(f"state has {self.base} shared inputs, spec {base_width(self.joints, spec)} "
                              f"(network.pose_inputs = {spec.pose_inputs})")
+
+
+NGUYEN_WIDROW_RANGE = 0.7
+"""Nguyen-Widrow's first draw: U(-0.7, 0.7) (then rescaled: the draw's range cancels but for rounding)."""
+
+
+def nguyen_widrow_beta(n_in: int, h1: int, h2: int) -> float:
+    """Every layer's norm under Nguyen-Widrow: ``0.7 * h^(1/n)``, h = the hidden neurons (h1 + 1) + (h2 + 1) and
+    n = the inputs n_in + 1, bias neurons counted (MODEL.md section 3)."""
+    return 0.7 * float((h1 + 1) + (h2 + 1)) ** (1.0 / float(n_in + 1))
+
+
+def start_call(state: NetworkState, spec: NetworkSpec) -> None:
+    """What a training call does first: with ``momentum_memory = "jump-every-call"`` (and momentum), the
+    remembered previous weight restarts at 0, so the call's first update adds ``momentum * w`` (module doc)."""
+    if spec.momentum > 0 and spec.momentum_memory == "jump-every-call":
+        state.velocity[:] = state.params
+
+
+def output_targets(targets: np.ndarray, output: str) -> np.ndarray:
+    """What the output neuron is trained on: the normalized commands, or (q/gamma_m + 1) / 2 for a Gaussian one
+    (a new array; ``targets`` is not changed)."""
+    return (targets + 1.0) * 0.5 if output == "gaussian" else targets
 
 
 @dataclass

@@ -46,13 +46,15 @@ def make_passes(DT, FUSED: bool, H1: int, H2: int, FLUSH: bool):
 
     @njit(cache=True, nogil=True)
     def passes(P, V, offsets, in_features, h1_rt, h2_rt, inputs, U, targets, lr, mom, library, after_epoch,
-               error_limit, max_epochs, inv_s2, chain, outputs, epochs_out, error_out, converged_out):  # fmt: skip
+               error_limit, max_epochs, inv_s2, chain, outputs, epochs_out, error_out, converged_out,
+               gauss_out):  # fmt: skip
         """Train every joint's net in joint order; each stops on its own (error < limit or max epochs).
 
         P, V: the flat parameters and velocity (state layout) in dtype DT. Joint k's inputs are
         ``inputs | U[:, :k]``. With ``chain``, U[:, k] is overwritten by joint k's outputs (after
         its training) before joint k+1 runs; ``outputs`` ([n, joints], or [0, 0] for none)
-        receives every joint's final outputs. ``max_epochs = 0`` trains nothing: predict.
+        receives every joint's final outputs. ``max_epochs = 0`` trains nothing: predict. ``gauss_out``: a
+        Gaussian output neuron (targets already in [0, 1]); the outputs written are then 2 y - 1, commands.
         """
         len(SRC)  # SRC in the closure: in the cache key (SOURCE's doc)
         h1 = H1 if H1 > 0 else h1_rt
@@ -86,10 +88,10 @@ def make_passes(DT, FUSED: bool, H1: int, H2: int, FLUSH: bool):
                 total = DT(0.0)
                 for p in range(n):
                     y, e = pattern(P, V, o, X, p * n_in, t, p, A1, Z1, BK, A2, Z2, D2, 1, n_in, h1, h2, lr, mom,
-                                   use_mom, library, inv_s2, kind == _UPDATE, FUSED)  # fmt: skip
+                                   use_mom, library, inv_s2, kind == _UPDATE, FUSED, gauss_out)  # fmt: skip
                     total += vlane(e, 0)
                     if kind == _OUTPUT:
-                        out[p] = vlane(y, 0)
+                        out[p] = 2.0 * vlane(y, 0) - 1.0 if gauss_out else vlane(y, 0)
                 if kind == _OUTPUT:
                     break
                 if kind == _UPDATE:
@@ -121,14 +123,15 @@ def make_lanes(W: int, DT, FUSED: bool, H1: int, H2: int, FLUSH: bool, NINC: int
     @njit(cache=True, nogil=True)
     def lanes(PL, VL, JP, JV, XJ, TJ, job_row, job_n, queue, head, NIN_rt, h1_rt, h2_rt, lr, mom, library,
               error_limit, max_epochs, inv_s2, lane_job, lane_p, lane_epochs, TOT, XL, TL,
-              job_epochs, job_error, job_converged, finished, drain, steps):  # fmt: skip
+              job_epochs, job_error, job_converged, finished, drain, steps, gauss_out):  # fmt: skip
         """Train the lanes' jobs, refilling lanes from ``queue[head:]``, until a job stops (then
         refill and return) or, with ``drain``, until no job is left. ``steps[0]`` counts the
         kernel's pattern steps, ``steps[1]`` the lanes a job used in them (lane use = [1] / ([0] W)).
 
         Job j: its padded parameters and velocity at JP/JV[j * S : (j + 1) * S] (S = the joint
         size for NIN inputs), its set at rows job_row[j] ... of XJ ([row, NIN]) and TJ. Returns
-        (new head of the queue, number of jobs stopped: their ids in finished[:count]).
+        (new head of the queue, number of jobs stopped: their ids in finished[:count]). ``gauss_out``: a
+        Gaussian output neuron (TJ already in [0, 1]).
         """
         len(SRC)  # SRC in the closure: in the cache key (SOURCE's doc)
         h1 = H1 if H1 > 0 else h1_rt
@@ -174,7 +177,7 @@ def make_lanes(W: int, DT, FUSED: bool, H1: int, H2: int, FLUSH: bool, NINC: int
                             XL[c * W + lane] = 0.0
                         TL[lane] = 0.0
                 y, e = pattern(PL, VL, 0, XL, 0, TL, 0, A1, Z1, BK, A2, Z2, D2, W, NIN, h1, h2, lr, mom, use_mom,
-                               library, inv_s2, True, FUSED)  # fmt: skip
+                               library, inv_s2, True, FUSED, gauss_out)  # fmt: skip
                 vstore(TOT, 0, vload(TOT, 0, W, ERROR) + e, ERROR)
                 for lane in range(W):  # epoch ends and stops, lane by lane
                     job = lane_job[lane]

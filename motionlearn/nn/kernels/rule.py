@@ -5,7 +5,8 @@ with W = 2, 4 or 8 nets side by side); the numpy reference (``motionlearn.nn.ref
 the separate oracle. MODEL.md section 3, with ``g(a) = exp(-a^2 / (2 sigma^2))``,
 ``g'(a) = -a / sigma^2 * g(a)``, ``err = target - y``::
 
-    delta_out = err
+    delta_out = err                      (a linear output neuron, y = a3)
+    delta_out = err * g'(a3)             (gauss_out: a Gaussian one, y = g(a3); network.output)
     delta_2[j] = g'(a2[j]) * W3[j] * delta_out
     delta_1[i] = g'(a1[i]) * sum_j W2[j, i] * delta_2[j]
     dw = lr * delta * input + momentum * previous_dw;  w += dw   (biases: input 1)
@@ -50,10 +51,11 @@ from motionlearn.nn.kernels.vector import (
 
 @njit(cache=True, inline="always")
 def pattern(P, V, pb, X, xb, T, tb, A1, Z1, BK, A2, Z2, D2, W, NIN, h1, h2, lr, mom, use_mom, library, inv_s2,
-            update, fused):  # fmt: skip
+            update, fused, gauss_out):  # fmt: skip
     """One pattern on W nets at once: forward pass; with ``update`` the online update (in place).
 
-    Returns (y, e): the outputs before the update and their error terms 0.5 err^2.
+    Returns (y, e): the outputs before the update and their error terms 0.5 err^2 (``gauss_out``: y = g(a3),
+    in the output neuron's [0, 1]).
     """
     ob1 = h1 * NIN  # where b1, W2, b2, W3, b3 start (W1 at 0), in units of W
     ow2 = ob1 + h1
@@ -87,10 +89,15 @@ def pattern(P, V, pb, X, xb, T, tb, A1, Z1, BK, A2, Z2, D2, W, NIN, h1, h2, lr, 
     y = vload(P, pb + ob3 * W, W, PARAMS)
     for j in range(h2):  # never fused, in every precision
         y = y + vload(P, pb + (ow3 + j) * W, W, PARAMS) * vload(Z2, j * W, W, ACT2)
+    a3 = y  # the output neuron's sum
+    if gauss_out:
+        y = vexp(a3 * a3 * vnh, fused)
     d = vload(T, tb, W, TARGET) - y
     e = vsplat(0.5, P, W) * d * d
     if not update:
         return y, e
+    if gauss_out:  # delta_out = err * g'(a3); the linear neuron's is err itself
+        d = d * (-a3 * vinv * y)
     # output neuron; delta_2 from its old (textbook) or new (library) weights
     g = vlr * d
     for j in range(h2):
