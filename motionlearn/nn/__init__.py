@@ -13,7 +13,8 @@ from motionlearn.nn.engine import TrainingEngine
 from motionlearn.nn.kernels import KERNELS, PRECISIONS, kernel_path, precision_of
 from motionlearn.nn.kernels.vector import exp_nonpositive, vector_exp_nonpositive
 from motionlearn.nn.reference import forward_reference, predict_reference, reference_step, train_reference
-from motionlearn.nn.state import NetworkState, TrainReport, base_width, joint_inputs, joint_size
+from motionlearn.nn.state import (NetworkState, TrainReport, base_width, joint_inputs, joint_size, nguyen_widrow_beta,
+                                  output_targets)
 from motionlearn.nn.dispatch import predict, train
 
 __all__ = [
@@ -33,6 +34,8 @@ __all__ = [
     "joint_inputs",
     "base_width",
     "joint_size",
+    "nguyen_widrow_beta",
+    "output_targets",
     "exp_nonpositive",
     "vector_exp_nonpositive",
 ]
