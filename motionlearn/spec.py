@@ -269,23 +269,25 @@ class NetworkSpec(Frozen):
         "arithmetic) and '-fma' (fused multiply-adds) are faster options that change the rounding",
     )
     init_rule: Literal["uniform", "nguyen-widrow"] = Field(
-        "uniform", description="initial weights: 'uniform', U(-init_range, init_range) (Neuroph 2.4, 2.5); "
-        "'nguyen-widrow' (Neuroph 2.6 on, MODEL.md section 3): U(-0.7, 0.7), then every layer's incoming weights "
-        "(biases too) rescaled to the one Euclidean norm 0.7 * h^(1/n), h the hidden neurons, n the inputs, bias "
-        "neurons counted (init_range is not read)")
+        "uniform", description="MODEL.md section 3 (the source's library): initial weights 'uniform', "
+        "U(-init_range, init_range) (Neuroph 2.4, 2.5), or 'nguyen-widrow' (Neuroph 2.6 on): U(-0.7, 0.7), then "
+        "every layer's incoming weights (biases too) rescaled to the one Euclidean norm 0.7 * h^(1/n), h the hidden "
+        "neurons, n the inputs, bias neurons counted (init_range is not read)")
     output: Literal["linear", "gaussian"] = Field(
-        "linear", description="the output neuron: 'linear' (the source), commands q / gamma_m in [-1, 1]; "
-        "'gaussian' (the library's default network, MODEL.md section 3): the hidden layers' transfer function, "
-        "trained on (q / gamma_m + 1) / 2 in [0, 1] and read back as 2 y - 1")
+        "linear", description="MODEL.md section 3 (the source's library): the output neuron, 'linear' (the source), "
+        "commands q / gamma_m in [-1, 1], or 'gaussian' (the library's default network): the hidden layers' "
+        "transfer function, trained on the commands scaled to [0, 1], (q / gamma_m + 1) / 2, and read back as "
+        "2 y - 1; read by the gaussian-mlp learner only")
     momentum_memory: Literal["zero", "first-update-jump", "jump-every-call"] = Field(
-        "zero", description="(read with momentum > 0) the momentum rule's memory of the previous weight change "
-        "when training starts: 'zero'; 'first-update-jump' (Neuroph 2.5: the library remembers the previous weight, "
-        "starting at 0, so the networks' very first update also adds momentum * w once); 'jump-every-call' "
-        "(2.6, 2.7: that memory restarts at every training call, adding momentum * w at each)")
+        "zero", description="MODEL.md section 3 (the source's library), read with momentum > 0: the momentum "
+        "rule's memory of the previous weight change when training starts, 'zero' (plain momentum); "
+        "'first-update-jump' (Neuroph 2.5: the library remembers the previous weight, starting at 0, so the "
+        "networks' very first update also adds momentum * w once); 'jump-every-call' (2.6, 2.7: that memory "
+        "restarts at every training call, adding momentum * w at each)")
     preset: Literal["none", "neuroph-2.5"] = Field(
-        "none", description="'neuroph-2.5' sets update_order = library, momentum = 0.25, momentum_memory = "
-        "first-update-jump, init_rule = uniform, init_range = 0.5 (MODEL.md section 3); a field set explicitly "
-        "beside it wins (docs/spec.md)")
+        "none", description="MODEL.md section 3 (the source's library): 'neuroph-2.5' sets update_order = library, "
+        "momentum = 0.25, momentum_memory = first-update-jump, init_rule = uniform, init_range = 0.5; a field set "
+        "explicitly beside it (the same network group, or the same --set / set and sweep) wins (docs/spec.md)")
 
     @model_validator(mode="before")
     @classmethod
@@ -294,13 +296,6 @@ class NetworkSpec(Frozen):
         if isinstance(data, dict) and isinstance(data.get("preset"), str) and data["preset"] in NETWORK_PRESETS:
             data = {**NETWORK_PRESETS[data["preset"]], **data}
         return data
-
-    @model_validator(mode="after")
-    def _check_library_options(self) -> NetworkSpec:
-        if self.output == "gaussian" and self.learner != "gaussian-mlp":
-            raise ValueError("network.output: read only by the gaussian-mlp learner (the rbf learner has no output "
-                             "neuron); use output = 'linear' with learner = 'rbf'")
-        return self
 
 
 NETWORK_PRESETS: dict[str, dict[str, Any]] = {

@@ -34,7 +34,8 @@ def test_default_plan_covers_section_6_on_paired_cells():
     plan = ab.make_plan()
     assert [p for p, _ in plan.fields] == [f.path for f in ab.FIELDS]
     assert {f.path for f in ab.FIELDS} == {
-        "targets.sampler", "robot.vision", "fitness.t_mmax", "network.init_range", "network.momentum",
+        "targets.sampler", "robot.vision", "fitness.t_mmax", "network.init_range", "network.init_rule",
+        "network.output", "network.preset", "network.momentum",
         "network.update_order", "network.error_measure", "network.dependent_inputs", "seeded.beta",
         "seeded.seeding", "haea.rate_update", "haea.mutation"}
     labels = {k.label for k in plan.baselines}
@@ -69,6 +70,28 @@ def test_explicit_alternatives_and_sets():
     assert a.values == [0.2, 0.5] and a.default == 0.1
     assert a.spec.set["network.precision"] == "float32-fma" and plan.runs == 3
     assert [c.config.seeded.beta for c in plan_cells(a.spec)] == [0.2, 0.5]
+
+
+def test_the_library_options_ablate_and_the_preset_yields_to_an_explicit_set():
+    """MODEL.md section 6's rows "initial weights rule", "output neuron" and "network preset": ``--fields`` takes
+    each by name; the preset's alternative cell holds the fields it sets, except one ``--set`` gives (it wins, and
+    the baseline has it too, so the pair differs only in what the preset still sets)."""
+    plan = ab.make_plan(fields=["network.init_rule", "network.output", "network.preset"], joints=[2])
+    by = {(a.field, a.cell.label): a for a in plan.ablations}
+    assert {(f, c) for f, c in by} == {(f, f"{p} 2 DOF") for f in ("network.init_rule", "network.output",
+                                       "network.preset") for p in ("nn-dependent", "nn-seeded")}
+    assert [(a.default, a.values) for (f, _), a in by.items() if f == "network.preset"] == [("none", ["neuroph-2.5"])] * 2
+    (alt,) = plan_cells(by[("network.preset", "nn-dependent 2 DOF")].spec)
+    net = alt.config.network
+    assert (net.update_order, net.momentum, net.momentum_memory, net.init_rule, net.init_range) == (
+        "library", 0.25, "first-update-jump", "uniform", 0.5)
+    assert net.hidden == (6, 6)   # the protocol's own cell, under the preset
+    plan = ab.make_plan(fields=["network.preset"], protocols=["nn-dependent"], joints=[2],
+                        sets={"network.momentum": 0.0})
+    (a,) = plan.ablations
+    (base,), (alt,) = plan_cells(plan.baselines[a.cell]), plan_cells(a.spec)
+    assert (base.config.network.momentum, base.config.network.update_order) == (0.0, "textbook")
+    assert (alt.config.network.momentum, alt.config.network.update_order) == (0.0, "library")
 
 
 @pytest.mark.parametrize("kwargs, where, words", [

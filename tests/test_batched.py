@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from motionlearn.batched import execute_runs
@@ -13,7 +15,11 @@ SMALL = {"robot.joints": 3, "training.size": 6, "network.max_iterations": 1500, 
 
 
 def _same(a, b) -> None:
-    assert a.metrics == b.metrics
+    assert a.metrics.keys() == b.metrics.keys()
+    for name, value in a.metrics.items():   # NaN (a run that kept no sample has no neighbour jump) equals NaN
+        other = b.metrics[name]
+        both_nan = isinstance(value, float) and isinstance(other, float) and math.isnan(value) and math.isnan(other)
+        assert both_nan or value == other, (name, value, other)
     assert a.histories == b.histories
     assert a.records == b.records
     assert a.groups == b.groups
@@ -28,6 +34,9 @@ def _same(a, b) -> None:
     ("nn-seeded", {}, True),
     ("nn-independent", {"network.momentum": 0.25, "network.update_order": "library"}, True),
     ("nn-independent", {"network.precision": "float32"}, True),
+    ("nn-dependent", {"network.preset": "neuroph-2.5", "network.output": "gaussian",   # the library's options
+                      "network.init_rule": "nguyen-widrow"}, True),
+    ("nn-independent", {"network.momentum": 0.25, "network.momentum_memory": "jump-every-call"}, True),
     ("nn-dependent", {"network.dependent_inputs": "network"}, False),  # chaining: trained call by call
     ("nn-independent", {"network.error_measure": "after-epoch"}, False),  # not an engine case either
 ])

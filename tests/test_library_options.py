@@ -230,8 +230,6 @@ def test_the_preset_sets_its_fields_and_an_explicit_field_wins():
         ("none", "textbook", 0.0), ("neuroph-2.5", "library", 0.0)]
     with pytest.raises(SpecError, match="network.preset"):
         apply_overrides(RunConfig(), {"network.preset": "neuroph-2.7"})
-    with pytest.raises(SpecError, match="network.output"):
-        apply_overrides(RunConfig(), {"network.output": "gaussian", "network.learner": "rbf"})
 
 
 BEFORE_THE_OPTIONS = {   # _config_digest(cfg, seeded) at commit 6e0de04, before these fields existed
