@@ -13,7 +13,7 @@ import torch
 from motionlearn import nn as bp
 from motionlearn.experiment import plan
 from motionlearn.spec import ExperimentSpec, NetworkSpec, RunConfig, SpecError, apply_overrides
-from motionlearn.training import _config_digest
+from motionlearn.training import _config_digest, run_training
 
 from test_backprop import fresh, smooth_set
 
@@ -230,6 +230,23 @@ def test_the_preset_sets_its_fields_and_an_explicit_field_wins():
         ("none", "textbook", 0.0), ("neuroph-2.5", "library", 0.0)]
     with pytest.raises(SpecError, match="network.preset"):
         apply_overrides(RunConfig(), {"network.preset": "neuroph-2.7"})
+    # a JSON network group: the preset fills what the group leaves out; 'none' sets nothing
+    group = RunConfig.model_validate({"network": {"preset": "neuroph-2.5", "momentum": 0.1, "hidden": [5, 5]}}).network
+    assert (group.momentum, group.update_order, group.init_range, group.hidden) == (0.1, "library", 0.5, (5, 5))
+    assert apply_overrides(cfg, {"network.preset": "none"}).network.model_dump(exclude={"preset"}) == \
+        cfg.network.model_dump(exclude={"preset"})
+
+
+def test_the_rbf_learner_ignores_the_mlp_options():
+    """Like momentum, the options are read by the gaussian-mlp learner only: an rbf run (nn-learners' other cell)
+    with them set gives the same numbers, so ``--set network.output=gaussian`` runs both of nn-learners' cells."""
+    small = {"robot.joints": 2, "network.hidden": [4, 4], "network.structure": "dependent", "training.size": 4,
+             "training.test_targets": 5, "haea.generations": 6, "haea.population": 8, "haea.bits": 4,
+             "network.learner": "rbf"}
+    runs = [run_training(apply_overrides(RunConfig(), {**small, **extra}), np.random.default_rng(3), seeded=False)
+            for extra in ({}, {"network.output": "gaussian", "network.init_rule": "nguyen-widrow"})]
+    assert runs[0].metrics["TS_Total"] > 1
+    assert runs[0].metrics == runs[1].metrics and runs[0].records == runs[1].records
 
 
 BEFORE_THE_OPTIONS = {   # _config_digest(cfg, seeded) at commit 6e0de04, before these fields existed
