@@ -281,7 +281,7 @@ class NetworkSpec(Frozen):
     momentum_memory: Literal["zero", "first-update-jump", "jump-every-call"] = Field(
         "zero", description="MODEL.md section 3 (the source's library), read with momentum > 0: the momentum "
         "rule's memory of the previous weight change when training starts, 'zero' (plain momentum); "
-        "'first-update-jump' (Neuroph 2.5: the library remembers the previous weight, starting at 0, so the "
+        "'first-update-jump' (Neuroph 2.5 as MODEL.md describes it: the memory starts at 0, so the "
         "networks' very first update also adds momentum * w once); 'jump-every-call' (2.6, 2.7: that memory "
         "restarts at every training call, adding momentum * w at each)")
     preset: Literal["none", "neuroph-2.5"] = Field(

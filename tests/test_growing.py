@@ -28,9 +28,11 @@ def rng(run: int = 0) -> np.random.Generator:
     return np.random.default_rng(run_seed_sequence(3, run))
 
 
-@pytest.mark.parametrize("structure, joints", [("dependent", 3), ("independent", 2)])
-def test_grown_networks_compute_the_same_function_bit_for_bit(structure, joints):
-    state = NetworkState.init(np.random.default_rng(1), joints, NetworkSpec(hidden=(3, 4), structure=structure))
+@pytest.mark.parametrize("structure, joints, output", [("dependent", 3, "linear"), ("independent", 2, "linear"),
+                                                       ("dependent", 3, "gaussian")])   # network.output too
+def test_grown_networks_compute_the_same_function_bit_for_bit(structure, joints, output):
+    state = NetworkState.init(np.random.default_rng(1), joints, NetworkSpec(hidden=(3, 4), structure=structure,
+                                                                             output=output))
     grown = state.grown(np.random.default_rng(2), 0.5)
     assert grown.hidden == (4, 5)
     x = np.random.default_rng(3).uniform(-1, 1, (40, 2))

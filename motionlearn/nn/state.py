@@ -26,12 +26,13 @@ The library's options (MODEL.md section 3; ``NetworkSpec``):
   every joint's net (its weights and biases together: [W1 | b1], [W2 | b2], [W3 | b3]) is rescaled,
   ``w = beta * w / norm``, to the Euclidean norm ``beta = 0.7 * h^(1/n)`` of the whole layer, with h
   the net's hidden neurons and n its inputs, bias neurons counted: ``h = (h1 + 1) + (h2 + 1)``,
-  ``n = n_in + 1`` (``nguyen_widrow_beta``; Neuroph's ``NguyenWidrowRandomizer``, one beta for
-  every layer, the output layer's included);
+  ``n = n_in + 1`` (``nguyen_widrow_beta``; one beta for every layer, the output layer's included:
+  our reading of MODEL.md's sentence, not checked against the library's code);
 - ``output = "gaussian"``: the output neuron is the hidden layers' Gaussian; the trainer fits
   ``(q/gamma_m + 1) / 2`` and ``predict`` returns ``2 y - 1`` (``state.output``);
-- ``momentum_memory``: the library remembered the previous *weight* (starting at 0), not the
-  previous change, so its first update adds ``momentum * (w - 0)``: "first-update-jump" starts
+- ``momentum_memory``: MODEL.md says the library's memory starts at 0 and its first update adds
+  ``momentum * w``; our reading is a memory of the previous *weight*, not of the previous change,
+  so that update adds ``momentum * (w - 0)``: "first-update-jump" starts
   ``velocity`` at the initial weights (``init``), "jump-every-call" sets it to the current weights
   at the start of every training call (``start_call``).
 """
