@@ -287,7 +287,7 @@ class NetworkSpec(Frozen):
     preset: Literal["none", "neuroph-2.5"] = Field(
         "none", description="MODEL.md section 3 (the source's library): 'neuroph-2.5' sets update_order = library, "
         "momentum = 0.25, momentum_memory = first-update-jump, init_rule = uniform, init_range = 0.5; a field set "
-        "explicitly beside it (the same network group, or the same --set / set and sweep) wins (docs/spec.md)")
+        "explicitly beside it (the same network group, or the same --set / set and sweep) wins (docs/library-options.md)")
 
     @model_validator(mode="before")
     @classmethod
