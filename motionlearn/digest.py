@@ -18,6 +18,7 @@ LATER_FIELDS = {
     "training.start": None, "network.pose_inputs": None,
     "training.teacher": None, "training.teacher_tolerance": None, "training.refine_population": None,
     "training.refine_generations": None, "training.coherence_weight": None, "robot.vision_scale": None,
+    "network.init_rule": None, "network.output": None, "network.momentum_memory": None, "network.preset": None,
 }
 """Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
 field's default): a config that leaves them there digests as it did before they existed, so a run
@@ -27,7 +28,8 @@ READ_ONLY_WITH = {"training.stop_window": ("training.stop", "fixed"),
                   "training.teacher_tolerance": ("training.teacher", "haea"),
                   "training.refine_population": ("training.teacher", "haea"),
                   "training.refine_generations": ("training.teacher", "haea"),
-                  "training.coherence_weight": ("training.teacher", "haea")}
+                  "training.coherence_weight": ("training.teacher", "haea"),
+                  "network.momentum_memory": ("network.momentum", 0.0)}
 """Later fields read only when another is off a value (path -> (other path, its value)): with the other at
 that value they are dropped from the digest whatever they hold."""
 
