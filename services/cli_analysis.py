@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
 
+from motionlearn.text import printable
 from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt, client, fail, text, when
 
 
@@ -179,7 +181,34 @@ def compare(
                            "power"))
 
 
+def export(
+    experiment_ids: Annotated[list[str], typer.Argument(help="1 to 10 experiment ids")],
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="file to write (default: standard output)")] = None,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """The experiments' succeeded runs in long form, as CSV: one line per run, group and metric, each parameter
+    its own column (experiment, protocol, cell, label, run, run_id, seed, group.*, param.*, metric, value)."""
+    if len(experiment_ids) > 10:
+        fail(f"export takes at most 10 experiment ids, not {len(experiment_ids)}", 2)
+    if out is not None and out.is_dir():
+        fail(f"--out {out}: a folder, not a file", 2)
+    if out is not None and not out.parent.is_dir():
+        fail(f"--out {out}: its folder {out.parent} does not exist", 2)
+    with client(server, token) as api:
+        body = api.export_csv(experiment_ids)
+    if out is None:
+        # CSV lines end in \r\n; anything else a value holds is escaped before it reaches the terminal
+        typer.echo("\r\n".join(printable(line) for line in body.split("\r\n")), nl=False)
+        return
+    out.write_text(body, encoding="utf-8", newline="")
+    lines = max(0, body.count("\r\n") - 1)
+    typer.echo(printable(f"{out}: {lines} lines (runs x groups x metrics) of {len(experiment_ids)} experiment(s)"),
+               err=True)
+
+
 def register(app: typer.Typer) -> None:
     app.command("list")(list_)
     app.command("tag")(tag)
     app.command("compare")(compare)
+    app.command("export")(export)

@@ -145,6 +145,10 @@ class Client:
     def results_csv(self, experiment_id: str) -> str:
         return self._check(self.http.get(f"/experiments/{experiment_id}/results.csv")).text
 
+    def export_csv(self, experiment_ids: list[str]) -> str:
+        """GET /export.csv: the experiments' succeeded runs in long form (motionlearn/export.py)."""
+        return self._check(self.http.get("/export.csv", params={"ids": ",".join(experiment_ids)})).text
+
     def runs_page(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,
                   limit: int | None = None, cursor: str | None = None) -> dict[str, Any]:
         """One page of GET /experiments/{id}/runs: ``{"items", "limit", "next", "next_cursor"}``."""

@@ -314,6 +314,14 @@ def test_submit_follow_results_and_arm_window(served, page):
     with page.expect_download() as download:
         page.click("#dl-results-csv")
     assert download.value.suggested_filename == f"{experiment_id}-results.csv"
+    with page.expect_download() as download:   # the runs in long form, as GET /experiments/{id}/export.csv
+        page.click("#dl-runs-csv")
+    assert download.value.suggested_filename == f"{experiment_id}-runs.csv"
+    assert Path(download.value.path()).read_bytes() == served.http.get(f"/experiments/{experiment_id}/export.csv").content
+    with page.expect_download() as download:   # a chart as a PNG
+        page.click("button.png-download[data-for='fig-best-per-target']")
+    assert download.value.suggested_filename == "fig-best-per-target.png"
+    assert Path(download.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     screenshot(page, "dashboard-experiment")
 
     # the list shows it done, without a reload

@@ -211,6 +211,13 @@ def test_compare_view(served, corpus, page):
         notes = page.inner_text("#compare-tests")
         assert ("Welch t interval and p" in notes) or ("Wilcoxon signed-rank" in notes)
 
+    with page.expect_download() as download:   # both experiments' runs in long form, as GET /export.csv
+        page.click("#dl-compare-csv")
+    assert download.value.suggested_filename == "experiments-runs.csv"
+    body = open(download.value.path(), "rb").read().decode()
+    assert body == served.http.get("/export.csv", params={"ids": f"{corpus.alpha},{corpus.beta}"}).text
+    assert corpus.alpha in body and corpus.beta in body
+
     # one plot per metric, drawn; another pair draws other pixels
     plots = page.locator("canvas.compare-plot")
     assert plots.count() == len({r["metric"] for r in data["rows"]})

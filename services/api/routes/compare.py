@@ -19,7 +19,7 @@ IDS_PATTERN = rf"^[0-9a-f]{{12}}(,[0-9a-f]{{12}}){{1,{MAX_COMPARED - 1}}}$"
 router = APIRouter(tags=["experiments"])
 
 
-def _ids(ids: str) -> list[str]:
+def split_ids(ids: str) -> list[str]:
     found = ids.split(",")
     if len(set(found)) != len(found):
         raise RequestValidationError([{"loc": ("query", "ids"), "msg": "ids names an experiment twice",
@@ -45,7 +45,7 @@ def compare(
     """Rows are aligned by the protocol's own cell variation (label) and group (e.g. target), whatever the cell
     index; ``difference`` is each experiment's mean minus the first one's. Runs still running are left out of
     the summaries, as in GET /experiments/{id}/results."""
-    found = [summary_of(store, experiment_id) for experiment_id in _ids(ids)]
+    found = [summary_of(store, experiment_id) for experiment_id in split_ids(ids)]
     experiments = []
     for info, _ in found:
         out = experiment_out(info, experiment_url(request, info.id))

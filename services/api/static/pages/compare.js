@@ -3,11 +3,11 @@
 // mean ± std (n) per experiment, Δ vs the first), and per metric a dot plot of the means with ± std
 // error bars across the experiments, per cell and group.
 
-import { api } from "../api.js";
+import { api, download } from "../api.js";
 import { color, dotPlot } from "../charts.js";
-import { append, badge, clear, h, num, short } from "../dom.js";
+import { append, badge, clear, flash, h, num, short } from "../dom.js";
 import { sortable } from "../sortable.js";
-import { metricHeader } from "./experiment.js";
+import { metricHeader, pngButton } from "./experiment.js";
 import { tagChips } from "./experiments.js";
 
 const MAX_CATEGORIES = 40; // cells × groups drawn in one plot; the table has them all
@@ -180,7 +180,7 @@ export async function mount(root, { query }) {
     const caption = `${metric}: mean ± std per ${multiCell ? "cell" : "group"} and experiment` +
       (mine.length > shown.length ? ` (the first ${shown.length} of ${mine.length} rows; the table has them all)` : "");
     const canvas = h("canvas.chart.compare-plot", { id, role: "img", dataset: { metric }, "aria-label": caption });
-    const el = h("figure.figure", null, h("h3", null, h("code", { text: metric })), canvas,
+    const el = h("figure.figure", null, h("h3", null, h("code", { text: metric }), " ", pngButton(canvas, `compare-${metric}`)), canvas,
       h("ul.legend", { "aria-label": `${metric}: legend` }, names.map((n, i) =>
         h("li", null, h("span.swatch", { style: `--c:${color(i)}` }), n))),
       h("figcaption", { text: caption }));
@@ -190,7 +190,11 @@ export async function mount(root, { query }) {
   append(clear(root), [
     h("p.crumbs", null, h("a", { href: "#/", text: "Experiments" }), " / compare"),
     h("h1", { text: `Compare ${exps.length} experiments` }),
-    h("div.table-wrap", null, experimentsTable), alignNote,
+    h("div.table-wrap", null, experimentsTable),
+    h("div.actions", null, h("button#dl-compare-csv", { type: "button", text: "Runs CSV (long form)",
+      title: "these experiments' runs, one line per run, group and metric (GET /export.csv)",
+      on: { click: () => download(`export.csv?ids=${ids.map(encodeURIComponent).join(",")}`, "experiments-runs.csv").catch((e) => flash(e.message)) } })),
+    alignNote,
     h("section", { "aria-labelledby": "differences-title" }, h("h2#differences-title", { text: "Spec differences" }),
       diffs.length ? h("div.table-wrap", null, differencesEl) : differencesEl),
     h("section", { "aria-labelledby": "compare-plots-title" }, h("h2#compare-plots-title", { text: "Plots" }),

@@ -153,10 +153,16 @@ export function figuresFor(runs) {
   return out;
 }
 
+/** A button that saves a chart's canvas as a PNG (the chart as drawn; its legend and caption are the page's). */
+export function pngButton(canvas, name) {
+  return h("button.small.png-download", { type: "button", text: "PNG", title: `save ${name}.png`,
+    dataset: { for: canvas.id }, on: { click: () => canvas.toBlob((blob) => blob && saveFile(`${name}.png`, blob)) } });
+}
+
 function figureElement(fig) {
   const canvas = h("canvas.chart", { id: fig.id, role: "img", "aria-label": `${fig.title}. ${fig.caption}` });
   const el = h("figure.figure", null,
-    h("h3", { text: fig.title }), canvas,
+    h("h3", null, fig.title, " ", pngButton(canvas, fig.id)), canvas,
     h("ul.legend", { "aria-label": `${fig.title}: legend` }, fig.legend.map((l) =>
       h("li", null, h(`span.swatch${l.band ? ".band" : ""}`, { style: `--c:${l.color}` }), l.label))),
     h("figcaption", { text: fig.caption }));
@@ -234,6 +240,9 @@ export async function mount(root, { params: [id] }) {
       on: { click: () => download(`experiments/${encodeURIComponent(id)}/results`, `${id}-results.json`).catch((e) => flash(e.message)) } }),
     h("button#dl-results-csv", { type: "button", text: "Results CSV",
       on: { click: () => download(`experiments/${encodeURIComponent(id)}/results.csv`, `${id}-results.csv`).catch((e) => flash(e.message)) } }),
+    h("button#dl-runs-csv", { type: "button", text: "Runs CSV (long form)",
+      title: "one line per run, group and metric, each parameter its own column (GET /experiments/{id}/export.csv)",
+      on: { click: () => download(`experiments/${encodeURIComponent(id)}/export.csv`, `${id}-runs.csv`).catch((e) => flash(e.message)) } }),
     h("button", { type: "button", text: "Spec JSON",
       on: { click: () => saveFile(`${id}-spec.json`, `${JSON.stringify(exp.spec, null, 2)}\n`) } }));
   const specEl = h("pre.spec-preview");
