@@ -126,6 +126,15 @@ _ENTRIES = (
 
 GLOSSARY: dict[str, Metric] = {m.name: m for m in _ENTRIES}
 
+SHARES = frozenset({"settled", "f_min_feasible", "seeded_fraction", "seeded_success", "restart_share",
+                    "stopped_early"})
+"""Metrics whose values are shares in [0, 1] (or 0/1 outcomes whose mean is one): figures draw their
+intervals within [0, 1] and label their axes ``share``."""
+
+
+def is_share(name: str) -> bool:
+    return name in SHARES
+
 
 def lookup(name: str) -> Metric:
     """The metric's entry; an explicit 'undocumented' entry for a name no protocol registered here."""

@@ -29,7 +29,8 @@ from motionlearn.costs import Work
 from motionlearn.haea import run_haea
 from motionlearn.protocols.base import Protocol, RunContext
 from motionlearn.protocols.haea import HAEA_TRAITS, NOT_READ, cost_per_target, search_fixed_targets
-from motionlearn.plotting import grouped_bars, legend_outside, metric_label, save, subplots
+from motionlearn.plotting import (INTERVAL_WORDS, figure_legend, grouped_points, interval, panel_title, save,
+                                  subplots, unit_label, wrap)
 from motionlearn.results import RunResult
 from motionlearn.spec import RunConfig
 
@@ -115,20 +116,22 @@ def figures_controller(summary, results, cells, out_dir) -> list[str]:
     if not by_variant:
         return []
     dofs = sorted({n for per_dof in by_variant.values() for n in per_dof})
-    fig, axes = subplots(2, 3, 12.6, 6.4)
+    fig, axes = subplots(2, 3, 10.8, 6.6)
     for k, metric in enumerate(FIGURE_METRICS):
         ax = axes[k // 3][k % 3]
         series = []
         for name, per_dof in by_variant.items():
-            values = [[r.metrics[metric] for r in per_dof.get(n, [])] for n in dofs]
-            series.append((name, [float(np.mean(v)) if v else np.nan for v in values],
-                           [float(np.std(v, ddof=1)) if len(v) > 1 else 0.0 for v in values]))
-        grouped_bars(ax, [f"{n} DOF" for n in dofs], series)
-        ax.set_ylabel(metric_label(metric), fontsize=8)
-    legend_outside(axes[0][2])
+            stats = [interval([r.metrics.get(metric, np.nan) for r in per_dof.get(n, [])]) for n in dofs]
+            series.append((name, *(np.array(c, dtype=float) for c in zip(*stats))))
+        grouped_points(ax, [f"{n} DOF" for n in dofs], series)
+        ax.set_title(panel_title(metric), fontsize=8.5)
+        ax.set_ylabel(unit_label(metric), fontsize=8)
+        if k >= 3:
+            ax.set_xlabel("robot", fontsize=8)
+    figure_legend(fig, axes, ncol=2)
     runs = max(len(r) for per_dof in by_variant.values() for r in per_dof.values())
-    fig.suptitle(f"haea-controller: the controller as genes against the fixed gain, mean over each run's targets, "
-                 f"mean ± std over {runs} runs", fontsize=10)
+    fig.suptitle(wrap(f"haea-controller: the controller as genes against the fixed gain; points, the mean over "
+                      f"{runs} runs of each run's mean over its targets; bars, {INTERVAL_WORDS}", 120), fontsize=10)
     return [save(fig, out_dir, "haea_controller")]
 
 

@@ -104,7 +104,7 @@ def figures_convergence(summary, results, cells, out_dir) -> list[str]:
         ax.plot(gens, m, c="C0", label="population mean fitness\n(mean over runs)")
         ax.fill_between(gens, m - sd, m + sd, color="C0", alpha=0.25, label="± sqrt of the mean\npopulation variance")
         ax.plot(gens, best.mean(axis=0), c="C3", lw=1, label="best fitness\n(mean over runs)")
-        ax.set_xlabel("generation")
+        ax.set_xlabel("generation (index, 0 = the initial population)")
         ax.set_ylabel("fitness -(alpha d_n + (1 - alpha) T_n) (no unit)")
         hc = cell.config.haea
         ax.set_title(f"HAEA convergence on one target: {cell.config.robot.joints} DOF, population {hc.population}, "

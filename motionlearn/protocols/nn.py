@@ -73,7 +73,7 @@ def _cell_runs(results, cell_index: int) -> list[tuple[int, RunResult]]:
 
 def _figure_threshold(results, cells, out_dir, name: str) -> str | None:
     return history_bands(cells, lambda c: _cell_runs(results, c), "threshold", out_dir, name,
-                         ylabel="nearby threshold T_H (mu)", xlabel="targets processed",
+                         ylabel="nearby threshold T_H (mu)", xlabel="targets processed (count)",
                          title="Nearby threshold after each target: mean over runs, band ± 1 std")
 
 

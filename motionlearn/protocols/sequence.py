@@ -20,7 +20,7 @@ import numpy as np
 from motionlearn import costs
 from motionlearn.arm import Arm
 from motionlearn.costs import Work
-from motionlearn.plotting import legend_outside, save, subplots
+from motionlearn.plotting import figure_legend, save, subplots
 from motionlearn.protocols.base import Protocol, RunContext
 from motionlearn.protocols.haea import NOT_READ
 from motionlearn.protocols.nn import (HAEA_AS_ROBOTS, NOT_READ_BY_NN, NN_TRAITS, ROBOT_CELLS, check_fixed_stop,
@@ -110,8 +110,13 @@ def _figure_paths(results, cells, out_dir, name: str, solver: str) -> list[str]:
     drawn = [(cell, runs) for cell, runs in drawn if runs and runs[0].records.get("path")]
     if not drawn:
         return []
-    fig, axes = subplots(1, len(drawn), 3.6 * len(drawn) + 1.8, 3.8)
-    for ax, (cell, runs) in zip(axes[0], drawn):
+    cols = min(2, len(drawn))
+    nrows = -(-len(drawn) // cols)
+    fig, axes = subplots(nrows, cols, 4.2 * cols + 0.4, 3.9 * nrows + 0.9)
+    for k in range(len(drawn), nrows * cols):
+        axes[k // cols][k % cols].set_visible(False)
+    for k, (cell, runs) in enumerate(drawn):
+        ax = axes[k // cols][k % cols]
         arm = Arm.from_spec(cell.config.robot)
         points = waypoints(cell.config)
         for res in runs[1:]:
@@ -129,7 +134,7 @@ def _figure_paths(results, cells, out_dir, name: str, solver: str) -> list[str]:
         pose = ", pose inputs" if cell.config.network.pose_inputs else ""
         ax.set_title(f"{cell.config.robot.joints} DOF{pose}, {cell.config.sequence.path}, {len(points)} waypoints, "
                      f"{len(runs)} runs", fontsize=9)
-    legend_outside(axes[0][-1])
+    figure_legend(fig, axes, ncol=3)
     fig.suptitle(f"{name}: the path drawn by successive {solver} movements", fontsize=10)
     return [save(fig, out_dir, name.replace("-", "_"))]
 
