@@ -1,13 +1,15 @@
-"""Every benchmark behind one entry point: ``python -m bench [--quick] [--only NAME ...] [--json PATH]``.
+"""Every benchmark behind one entry point: ``python -m bench [--quick | --short] [--only NAME ...] [--json PATH]``.
 
-Runs, in this order, each present module's ``main()`` (each prints its own figures):
+Runs, in this order, each present module's ``main()`` (each prints its own figures). ``--quick`` runs each at
+its tiniest sizes, every bench's code path once, its figures meaningless (the test suite's smoke test of the
+benches, ``tests/test_bench.py``); ``--short`` runs shorter benches whose figures still mean something:
 
 - ``sim``: fitness evaluations per second, batched simulator and exact table against the per-individual loop;
 - ``haea``: HAEA's bookkeeping per generation, batched against the per-individual reference loop;
 - ``trainer``: pattern updates per second, the compiled faithful trainer against the numpy loop;
 - ``service``: the service against the library, 1 against 2 Ray CPUs, status polling under load;
 - ``service_batch``: the service's worker with a Ray task per run against runs of a cell trained together
-  (3-DOF nn-dependent; ``--quick``: 6 runs at reduced sizes);
+  (3-DOF nn-dependent; ``--short``: 6 runs at reduced sizes);
 - ``nn_runs``: one run of nn-independent and nn-seeded on the 2-DOF robot at reduced sizes (a small
   selection: ``python -m bench.nn_runs`` measures any protocol and robot at source parameters).
 
@@ -31,21 +33,31 @@ Ratio = tuple[str, float, str]
 """(what, ratio, how it reads)"""
 
 NN_SELECTION = ["--protocols", "nn-independent", "nn-seeded", "--joints", "2"]
-NN_SETS = {False: ["training.size=20", "network.max_iterations=5000", "training.test_targets=200"],
-           True: ["training.size=8", "network.max_iterations=1000", "training.test_targets=50"]}
+NN_SETS = {"full": ["training.size=20", "network.max_iterations=5000", "training.test_targets=200"],
+           "short": ["training.size=8", "network.max_iterations=1000", "training.test_targets=50"],
+           "quick": ["training.size=2", "network.max_iterations=10", "training.test_targets=5"]}
 NN_WARM_UP = ["--protocols", "nn-independent", "nn-seeded", "--joints", "2", "--json",
-              "--set", "training.size=2", "network.max_iterations=10", "training.test_targets=5"]
+              "--set", *NN_SETS["quick"]]
+SIZES = ("full", "short", "quick")
+"""``--short``: shorter runs whose figures still mean something; ``--quick``: the tiniest sizes, every
+bench's code path once (its figures mean nothing: the test suite's check that the benches still run
+against the code they measure; most of its time is the four services' start-up)."""
+SERVICE_QUICK_SETS = {"haea.generations": 10}
+"""bench.service at ``--quick``: runs of 10 generations instead of 100."""
 
 
 # ------------------------------------------------------------------ calling each bench
 
 
-def _run_sim(module: Any, quick: bool) -> dict:
-    return module.main(quick=quick, verbose=True)
+def _run_sim(module: Any, size: str) -> dict:
+    return module.main(quick=size != "full", verbose=True, tiny=size == "quick")
 
 
-def _run_haea(module: Any, quick: bool) -> dict:
-    figures = module.main(repeats=1 if quick else 3)
+def _run_haea(module: Any, size: str) -> dict:
+    if size == "quick":
+        figures = module.main(repeats=1, sizes=module.TINY_SIZES)
+    else:
+        figures = module.main(repeats=1 if size == "short" else 3)
     for name, row in figures.items():  # bench.haea prints only when run as a script
         print(f"{name} (L = {module.GENOME_LENGTH})")
         for key, value in row.items():
@@ -53,12 +65,14 @@ def _run_haea(module: Any, quick: bool) -> dict:
     return figures
 
 
-def _run_trainer(module: Any, quick: bool) -> dict:
-    return module.main(quick=quick, verbose=True)
+def _run_trainer(module: Any, size: str) -> dict:
+    return module.main(quick=size != "full", verbose=True, tiny=size == "quick")
 
 
-def _run_service(module: Any, quick: bool) -> dict:
-    if quick:
+def _run_service(module: Any, size: str) -> dict:
+    if size == "quick":
+        figures = module.main(runs=4, pollers=2, poll_interval=0.2, poll_seconds=0.6, sets=SERVICE_QUICK_SETS)
+    elif size == "short":
         figures = module.main(runs=8, pollers=50, poll_interval=1.0, poll_seconds=3.0)
     else:
         figures = module.main()
@@ -66,22 +80,24 @@ def _run_service(module: Any, quick: bool) -> dict:
     return figures
 
 
-def _run_service_batch(module: Any, quick: bool) -> dict:
-    sets = {"training.size": 20, "network.max_iterations": 5000, "training.test_targets": 50} if quick else {}
-    figures = module.main(runs=6 if quick else 30, sets=sets)
+def _run_service_batch(module: Any, size: str) -> dict:
+    sets = {"short": {"training.size": 20, "network.max_iterations": 5000, "training.test_targets": 50},
+            "quick": dict(module.WARM_UP)}.get(size, {})
+    figures = module.main(runs={"short": 6, "quick": 2}.get(size, 30), sets=sets)
     print(module.table(figures))
     if not figures["identical_summaries"]:
         raise RuntimeError("the batched worker's summary differs from the one-run-a-task worker's")
     return figures
 
 
-def _run_nn_runs(module: Any, quick: bool) -> dict:
+def _run_nn_runs(module: Any, size: str) -> dict:
     import contextlib
     import io
 
-    with contextlib.redirect_stdout(io.StringIO()):  # compile and cache first: the first run would pay for it
-        module.main(NN_WARM_UP)
-    return module.main([*NN_SELECTION, "--set", *NN_SETS[quick]])
+    if size != "quick":  # compile and cache first: the first run would pay for it
+        with contextlib.redirect_stdout(io.StringIO()):
+            module.main(NN_WARM_UP)
+    return module.main([*NN_SELECTION, "--set", *NN_SETS[size]])
 
 
 # ------------------------------------------------------------------ the ratios
@@ -154,7 +170,7 @@ def _nn_ratios(f: dict) -> list[Ratio]:
     return out
 
 
-BENCHES: dict[str, tuple[Callable[[Any, bool], dict], Callable[[dict], list[Ratio]]]] = {
+BENCHES: dict[str, tuple[Callable[[Any, str], dict], Callable[[dict], list[Ratio]]]] = {
     "sim": (_run_sim, _sim_ratios),
     "haea": (_run_haea, _haea_ratios),
     "trainer": (_run_trainer, _trainer_ratios),
@@ -185,11 +201,15 @@ def _fmt(value: float) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="shorter runs of every bench")
+    sizes = parser.add_mutually_exclusive_group()
+    sizes.add_argument("--quick", action="store_true",
+                       help="the tiniest sizes: every bench runs once, its figures mean nothing (a test of the benches)")
+    sizes.add_argument("--short", action="store_true", help="shorter runs of every bench, figures still meaningful")
     parser.add_argument("--only", nargs="+", choices=list(BENCHES), metavar="NAME",
                         help=f"only these benches ({', '.join(BENCHES)})")
     parser.add_argument("--json", metavar="PATH", help="also write every bench's figures and the ratios as JSON")
     args = parser.parse_args(argv)
+    size = "quick" if args.quick else "short" if args.short else "full"
 
     figures: dict[str, Any] = {}
     ratios: list[Ratio] = []
@@ -201,10 +221,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             print(f"\n== bench.{name}: not present, skipped")
             continue
         run, extract = BENCHES[name]
-        print(f"\n== bench.{name}" + (" (quick)" if args.quick else ""), flush=True)
+        print(f"\n== bench.{name}" + (f" ({size})" if size != "full" else ""), flush=True)
         start = time.perf_counter()
         try:
-            figures[name] = run(module, args.quick)
+            figures[name] = run(module, size)
             ratios.extend(extract(figures[name]))
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - report it, run the others
             failed[name] = f"{type(exc).__name__}: {exc}"
@@ -221,7 +241,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for name, error in failed.items():
         print(f"bench.{name} FAILED: {error}")
     document = {"figures": figures, "ratios": [{"what": w, "ratio": v, "note": n} for w, v, n in ratios],
-                "seconds": seconds, "failed": failed, "quick": args.quick, "load_average_1min": load}
+                "seconds": seconds, "failed": failed, "quick": args.quick, "size": size, "load_average_1min": load}
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(document, fh, indent=1, default=str)

@@ -49,10 +49,16 @@ def _measure(runner, population: int, generations: int, repeats: int) -> dict[st
     }
 
 
-def main(repeats: int = 3) -> dict[str, dict[str, float]]:
+SIZES = ((12, 2000, 300), (100, 1000, 40))
+"""(population, generations of the batched run, generations of the reference loop)."""
+TINY_SIZES = ((12, 20, 3), (100, 10, 2))
+"""``python -m bench --quick``: every path once, the figures meaningless."""
+
+
+def main(repeats: int = 3, sizes: tuple[tuple[int, int, int], ...] = SIZES) -> dict[str, dict[str, float]]:
     """Figures per population size: batched, reference, and reference/batched bookkeeping ratio."""
     figures: dict[str, dict[str, float]] = {}
-    for population, batched_gens, reference_gens in ((12, 2000, 300), (100, 1000, 40)):
+    for population, batched_gens, reference_gens in sizes:
         batched = _measure(run_haea, population, batched_gens, repeats)
         reference = _measure(_run_haea_reference, population, reference_gens, repeats)
         figures[f"P={population}"] = {

@@ -58,8 +58,9 @@ PROTOCOL = "haea-convergence"
 GOALS = {"overhead_percent_max": 10.0, "speedup_min": 1.8, "p99_ms_max": 20.0}
 
 
-def spec_document(runs: int, seed: int = 1) -> dict[str, Any]:
-    return {"protocol": PROTOCOL, "runs": runs, "seed": seed, "set": dict(SET)}
+def spec_document(runs: int, seed: int = 1, sets: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The benchmark's experiment; ``sets`` on top of ``SET`` (``python -m bench --quick``: fewer generations)."""
+    return {"protocol": PROTOCOL, "runs": runs, "seed": seed, "set": {**SET, **(sets or {})}}
 
 
 def _load() -> float:
@@ -107,9 +108,25 @@ def timed_experiment(http: httpx.Client, document: dict[str, Any]) -> tuple[floa
     return time.perf_counter() - start, experiment_id
 
 
+def all_runs(http: httpx.Client, experiment_id: str, limit: int | None = None) -> list[dict[str, Any]]:
+    """Every run of the experiment: ``/experiments/{id}/runs`` is paged (``limit`` runs a page, the API's
+    default if None), its ``next`` followed to the end."""
+    runs: list[dict[str, Any]] = []
+    url: str | None = f"/experiments/{experiment_id}/runs"
+    params = {"limit": limit} if limit else None
+    while url:
+        reply = http.get(url, params=params)
+        params = None   # the next URL carries the limit
+        reply.raise_for_status()
+        page = reply.json()
+        runs.extend(page["items"])
+        url = page["next"]
+    return runs
+
+
 def run_seconds(http: httpx.Client, experiment_id: str) -> float:
     """Mean wall time of one run inside its Ray task."""
-    runs = http.get(f"/experiments/{experiment_id}/runs").json()["items"]
+    runs = all_runs(http, experiment_id)
     return statistics.fmean(r["wall_seconds"] for r in runs)
 
 
@@ -176,11 +193,14 @@ async def _poll(url: str, server_pid: int, experiment_id: str, pollers: int, int
 
 
 def polling(url: str, server_pid: int, http: httpx.Client, runs: int, pollers: int, interval: float,
-            seconds: float) -> dict[str, Any]:
-    experiment_id = submit(http, spec_document(runs, seed=2))
-    # the poll starts once runs execute
+            seconds: float, sets: dict[str, Any] | None = None) -> dict[str, Any]:
+    experiment_id = submit(http, spec_document(runs, seed=2, sets=sets))
+    # the poll starts once runs execute (or, with runs shorter than a look, once the experiment has finished)
     deadline = time.monotonic() + 60
-    while http.get(f"/experiments/{experiment_id}").json()["progress"]["runs_running"] == 0:
+    while True:
+        info = http.get(f"/experiments/{experiment_id}").json()
+        if info["progress"]["runs_running"] > 0 or info["status"] in TERMINAL:
+            break
         if time.monotonic() > deadline:
             raise RuntimeError("no run started")
         time.sleep(0.05)
@@ -200,9 +220,10 @@ def polling(url: str, server_pid: int, http: httpx.Client, runs: int, pollers: i
 
 
 def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_seconds: float = 10.0,
-         repeats: int = 1, cpus: int | None = None) -> dict[str, Any]:
+         repeats: int = 1, cpus: int | None = None, sets: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The figures of (a), (b) and (c); ``sets``: overrides of the experiment (every one of its experiments)."""
     cpus = cpus or os.cpu_count() or 2
-    document = spec_document(runs)
+    document = spec_document(runs, sets=sets)
     spec = ExperimentSpec(**document)
     out: dict[str, Any] = {"experiment": {**document, "runs_total": runs}, "machine_cpus": os.cpu_count(),
                            "ray_cpus": cpus, "goals": GOALS}
@@ -215,8 +236,8 @@ def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_se
         (url, pid), (url_one, pid_one) = stack.enter_context(served(cpus)), stack.enter_context(served(1))
         http = stack.enter_context(httpx.Client(base_url=url, timeout=60))
         http_one = stack.enter_context(httpx.Client(base_url=url_one, timeout=60))
-        wait_done(http, submit(http, spec_document(2 * cpus, seed=99)))   # warm-up: Ray's workers import
-        wait_done(http_one, submit(http_one, spec_document(2, seed=99)))
+        wait_done(http, submit(http, spec_document(2 * cpus, seed=99, sets=sets)))   # warm-up: Ray's workers import
+        wait_done(http_one, submit(http_one, spec_document(2, seed=99, sets=sets)))
         for _ in range(repeats):
             # (a) the library: run_experiment with as many processes as the service has Ray CPUs
             loads["library"].append(_load())
@@ -235,8 +256,9 @@ def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_se
         same = {k: v for k, v in body.items() if k not in ("experiment_id", "status", "complete")} == expected
         mean_run = run_seconds(http, experiment_id)
         # (c) pollers while another experiment's runs execute: every core busy, then one core free
-        poll = polling(url, pid, http, runs, pollers, poll_interval, poll_seconds)
-        poll_one = polling(url_one, pid_one, http_one, runs, pollers, poll_interval, poll_seconds) if cpus > 1 else None
+        poll = polling(url, pid, http, runs, pollers, poll_interval, poll_seconds, sets)
+        poll_one = (polling(url_one, pid_one, http_one, runs, pollers, poll_interval, poll_seconds, sets)
+                    if cpus > 1 else None)
 
     lib, svc, single = min(library), min(service), min(one)
     out["overhead"] = {

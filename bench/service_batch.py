@@ -25,7 +25,7 @@ from typing import Any
 
 import httpx
 
-from bench.service import submit, timed_experiment, wait_done
+from bench.service import all_runs, submit, timed_experiment, wait_done
 from motionlearn.spec import parse_set_args
 from services.serve_process import serve_process
 
@@ -49,7 +49,7 @@ def measure(batch_runs: int, document: dict[str, Any]) -> dict[str, Any]:
             wait_done(http, submit(http, warm))
             load_before = os.getloadavg()[0]
             seconds, experiment_id = timed_experiment(http, document)
-            runs = http.get(f"/experiments/{experiment_id}/runs").json()
+            runs = all_runs(http, experiment_id)
             return {
                 "batch_runs": batch_runs,
                 "seconds": round(seconds, 2),

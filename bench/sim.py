@@ -24,7 +24,10 @@ def _best_time(fn, repeats: int) -> float:
     return best
 
 
-def main(quick: bool = False, verbose: bool = True) -> dict:
+def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
+    """``quick``: shorter runs; ``tiny``: the tiniest sizes, every path once, figures meaningless (``python -m bench
+    --quick``, the test suite's smoke test of the benches)."""
+    quick = quick or tiny
     cfg = RunConfig()  # 3 DOF, B = 5, default plants and controller, 400 RK4 steps
     target = np.array([120.0, 90.0])
     rng = np.random.default_rng(0)
@@ -34,7 +37,7 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
     figures: dict = {"joints": cfg.robot.joints, "bits": cfg.haea.bits, "steps": cfg.sim.steps}
 
     # The straightforward loop: one individual at a time, pure Python floats.
-    n_loop = 20 if quick else 100
+    n_loop = 4 if tiny else 20 if quick else 100
     loop_genomes = rng.integers(0, 2, (n_loop, L)).astype(np.uint8)
     start = time.perf_counter()
     loop_fitness = simulate.evaluate_reference(loop_genomes)
@@ -60,14 +63,14 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
     ResponseTable.build(Simulator.from_config(cfg), cfg.haea.bits)
     figures["table_build_s"] = time.perf_counter() - start
     table = ReachProblem(cfg, target, evaluation="table")
-    for population in (12, 1000, 200_000 if quick else 1_000_000):
+    for population in (12, 1000) if tiny else (12, 1000, 200_000 if quick else 1_000_000):
         genomes = rng.integers(0, 2, (population, L)).astype(np.uint8)
         table.evaluate(genomes)  # warm up
         seconds = _best_time(lambda g=genomes: table.evaluate(g), 3 if quick else 5)
         rate = population / seconds
         figures[f"table_P{population}_evals_per_s"] = rate
         rows.append((f"exact table, P = {population:,}", rate, f"{rate / loop_rate:,.0f}x the loop"))
-    check = rng.integers(0, 2, (2000, L)).astype(np.uint8)
+    check = rng.integers(0, 2, (200 if tiny else 2000, L)).astype(np.uint8)
     figures["table_equals_simulate"] = bool(np.array_equal(table.evaluate(check), simulate.evaluate(check)))
 
     figures["goal_speedup_100x_met"] = figures["batched_P1000_speedup"] >= 100

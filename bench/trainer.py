@@ -207,14 +207,18 @@ def call_overhead_us(calls: int) -> float:
     return (time.process_time() - start) / calls * 1e6
 
 
-def main(quick: bool = False, verbose: bool = True) -> dict:
-    epochs = 300 if quick else 2000
-    reference_epochs = 2 if quick else 5
-    repeats = 3 if quick else 7
-    rows = [bench_hidden(h, epochs, reference_epochs, repeats) for h in ((6, 6), (8, 8), (10, 10))]
-    single = [bench_hidden(h, epochs, 0, repeats, joints=1, with_reference=False) for h in ((6, 6), (8, 8), (10, 10))]
+def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
+    """``quick``: shorter runs; ``tiny``: the tiniest sizes, every path once, figures meaningless (``python -m bench
+    --quick``, the test suite's smoke test of the benches)."""
+    quick = quick or tiny
+    epochs = 3 if tiny else 300 if quick else 2000
+    reference_epochs = 1 if tiny else 2 if quick else 5
+    repeats = 1 if tiny else 3 if quick else 7
+    hiddens = ((6, 6),) if tiny else ((6, 6), (8, 8), (10, 10))
+    rows = [bench_hidden(h, epochs, reference_epochs, repeats) for h in hiddens]
+    single = [bench_hidden(h, epochs, 0, repeats, joints=1, with_reference=False) for h in hiddens]
     full = [full_lanes(h, epochs, repeats) for h in (((8, 8),) if quick else ((6, 6), (8, 8), (10, 10)))]
-    peak = matmul_peak_gflops(1000 if quick else 2000)
+    peak = matmul_peak_gflops(200 if tiny else 1000 if quick else 2000)
     for row in full:
         exps = EXP_FLOPS * sum(row["hidden"])
         row["lanes_fraction_of_peak_with_exp"] = (update_flops(2, *row["hidden"]) + exps) / row["lanes_ns_per_update"] / peak
@@ -230,7 +234,7 @@ def main(quick: bool = False, verbose: bool = True) -> dict:
         "rows": rows,
         "single_joint_rows": single,
         "full_lane_rows": full,
-        "call_overhead_us": call_overhead_us(500 if quick else 5000),
+        "call_overhead_us": call_overhead_us(50 if tiny else 500 if quick else 5000),
         "load_average_1min": os.getloadavg()[0],
         "goal_speedup_50x_met": all(r["speedup_vs_numpy"] >= 50 for r in rows),
         "weights_equal": all(r["max_abs_weight_diff"] <= 1e-9 for r in rows),

@@ -1,6 +1,6 @@
-"""The benchmark entry point still runs against the code it measures (its figures are not tested:
-timing belongs in bench/, not in tests). sim, haea and trainer at --quick sizes; the service and nn
-benches start servers and train for minutes, so they are left to ``make bench``."""
+"""The benchmark entry point still runs against the code it measures (its timings are not tested: timing
+belongs in bench/, not in tests): ``python -m bench --quick`` runs every bench at its tiniest sizes, the
+services included, and what each bench checks for equality (the same numbers by another path) must hold."""
 
 from __future__ import annotations
 
@@ -13,20 +13,35 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+EVERY_BENCH = {"sim", "haea", "trainer", "service", "service_batch", "nn_runs"}
 
 
 @pytest.mark.slow
-def test_python_m_bench_quick_prints_its_ratios(tmp_path):
+def test_python_m_bench_quick_runs_every_bench(tmp_path):
+    """The smoke test of every bench: no bench fails, each one's figures and ratios are there, and the
+    equalities each bench checks on the way hold (batched = loop, table = simulate, SIMD = scalar bit for bit,
+    service = library, batched worker = a task per run); bench.service_batch counts the runs of every page."""
+    from bench.__main__ import BENCHES
+
+    assert set(BENCHES) == EVERY_BENCH   # a new bench: add it here, and its --quick sizes
     out = tmp_path / "bench.json"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-m", "bench", "--quick", "--only", "sim", "haea", "trainer", "--json",
-                           str(out)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    proc = subprocess.run([sys.executable, "-m", "bench", "--quick", "--json", str(out)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "== ratios" in proc.stdout and "simd / scalar kernel" in proc.stdout
     doc = json.loads(out.read_text())
-    assert not doc["failed"] and {"sim", "haea", "trainer"} <= set(doc["figures"])
-    trainer = doc["figures"]["trainer"]
-    assert trainer["simd_equals_scalar_bitwise"] and trainer["weights_equal"]
+    assert not doc["failed"] and set(doc["figures"]) == EVERY_BENCH and doc["size"] == "quick", doc["failed"]
+    assert "== ratios" in proc.stdout and all(f"bench.{name} " in proc.stdout.splitlines()[-1] for name in EVERY_BENCH)
+    for prefix in ("sim:", "haea:", "trainer:", "service:", "service_batch:", "nn_runs:"):
+        assert any(r["what"].startswith(prefix) for r in doc["ratios"]), prefix
+    f = doc["figures"]
+    assert f["sim"]["table_equals_simulate"]
+    assert f["trainer"]["simd_equals_scalar_bitwise"] and f["trainer"]["weights_equal"]
+    assert f["service"]["overhead"]["same_summary"]
+    batch = f["service_batch"]
+    assert batch["identical_summaries"]
+    assert batch["one_run_a_task"]["runs"] == batch["batched"]["runs"] == batch["experiment"]["runs"]
+    assert set(f["nn_runs"]) and all(row["wall_s"] > 0 for row in f["nn_runs"].values())
 
 
 def test_study_timeline_counts_busy_cores_and_lanes_by_hand():

@@ -87,3 +87,14 @@ def test_the_client_follows_the_pages_and_the_cli_prints_one(api):
                                  "--server", api.url])
     page = json.loads(second.stdout)
     assert [r["id"].split("-", 1)[1] for r in page["items"]] == ["c1-r1", "c1-r2", "c2-r0", "c2-r1"]
+
+
+def test_bench_reads_every_page_of_runs(api):
+    """bench.service.all_runs (used by bench.service and bench.service_batch, which once iterated the first page's
+    reply as if it were the list of runs) follows the next links: every run once, in order, at 5 a page."""
+    from bench.service import all_runs
+
+    expected = [(c, r) for c in range(CELLS) for r in range(RUNS)]
+    for limit in (5, None):
+        runs = all_runs(api.http, api.experiment_id, limit=limit)
+        assert [(x["cell_index"], x["run_index"]) for x in runs] == expected, limit
