@@ -30,7 +30,7 @@ from motionlearn.text import printable
 from motionlearn.training_progress import progress_words
 from services import cli_analysis
 from services.ablate import ablate
-from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt
+from services.cli_common import DEFAULT_URL, ExperimentIdArg, RunIdArg, ServerOpt, TokenOpt
 from services.cli_common import client as _client
 from services.cli_common import err as _err
 from services.cli_common import fail as _fail
@@ -441,7 +441,7 @@ def _print_results(client: Client, experiment_id: str) -> None:
 
 
 def status(
-    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    experiment_id: ExperimentIdArg,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
@@ -475,7 +475,7 @@ def status(
 
 
 def runs_(
-    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    experiment_id: ExperimentIdArg,
     status_: Annotated[Optional[str], typer.Option("--status", help="only runs of this status", show_default=False)] = None,
     cell: Annotated[Optional[int], typer.Option("--cell", min=0, help="only this cell's runs", show_default=False)] = None,
     limit: Annotated[int, typer.Option("--limit", min=1, max=1000, help="runs per page")] = 50,
@@ -509,7 +509,7 @@ def runs_(
 
 
 def results(
-    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    experiment_id: ExperimentIdArg,
     format_: Annotated[str, typer.Option("--format", help="table, json or csv")] = "table",
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
@@ -529,7 +529,7 @@ def results(
 
 
 def weights(
-    run_id: Annotated[str, typer.Argument(help="run id (see GET /experiments/{id}/runs)")],
+    run_id: RunIdArg,
     out: Annotated[Path, typer.Option("--out", "-o", help="file to write")],
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
@@ -544,7 +544,7 @@ def weights(
 
 
 def cancel(
-    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    experiment_id: ExperimentIdArg,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:

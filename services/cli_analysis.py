@@ -13,7 +13,8 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt, client, fail, text, when
+from services.cli_common import (DEFAULT_URL, ExperimentIdArg, ExperimentIdsArg, ServerOpt, TokenOpt, client, fail,
+                                 text, when)
 
 
 def _progress(item: dict[str, Any]) -> str:
@@ -61,7 +62,7 @@ def list_(
 
 
 def tag(
-    experiment_id: Annotated[str, typer.Argument(help="experiment id")],
+    experiment_id: ExperimentIdArg,
     tags: Annotated[Optional[list[str]], typer.Argument(help="tags to add (letters, digits and _ . : / + -)",
                                                         show_default=False)] = None,
     remove: Annotated[Optional[list[str]], typer.Option("--remove", "-r", help="a tag to take off (repeatable)",
@@ -98,7 +99,7 @@ def _number(value: float | None) -> str:
 
 
 def compare(
-    experiment_ids: Annotated[list[str], typer.Argument(help="2 to 10 experiment ids; the first is the baseline")],
+    experiment_ids: ExperimentIdsArg,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,

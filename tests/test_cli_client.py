@@ -182,8 +182,10 @@ def test_weights_download_is_verified(api, tmp_path):
     result = cli(api, "weights", run_id, "--out", str(out))
     assert result.exit_code == 0, result.output
     assert out.read_bytes() == blob and hashlib.sha256(blob).hexdigest() in result.stdout
-    missing = cli(api, "weights", "nope", "--out", str(tmp_path / "x"))
+    missing = cli(api, "weights", f"{experiment_id}-c99-r0", "--out", str(tmp_path / "x"))
     assert missing.exit_code == 1 and not (tmp_path / "x").exists()
+    malformed = cli(api, "weights", "nope", "--out", str(tmp_path / "x"))   # checked before any request
+    assert malformed.exit_code == 2 and "RUN_ID 'nope': not a run id" in malformed.output
 
 
 def test_client_rejects_a_corrupted_download(tmp_path):

@@ -78,8 +78,8 @@ def field_name(loc: tuple[Any, ...] | list[Any]) -> str:
 
 # ------------------------------------------------------------------ ids in paths
 
-EXPERIMENT_ID_PATTERN = r"^[0-9a-f]{12}$"
-RUN_ID_PATTERN = r"^[0-9a-f]{12}-c[0-9]{1,9}-r[0-9]{1,9}$"
+from services.ids import EXPERIMENT_ID_PATTERN, RUN_ID_PATTERN  # noqa: E402  (one place: the CLI parses them too)
+
 ARTIFACT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$"
 """The forms of the ids the store makes (``secrets.token_hex(6)``; ``{experiment}-c{cell}-r{run}``) and of
 artifact names. A path segment of another form names nothing: a 404 that does not repeat it (a 5,000-character
