@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Iterator, Optional
 import typer
 
 from motionlearn.text import printable
+from services.ids import BadId, experiment_id, run_id
 
 if TYPE_CHECKING:
     from services.client import Client
@@ -29,8 +30,6 @@ def _checked(parse, argument: str):
     """A Typer callback turning an id argument into the id (services.ids: an id, upper case, or a pasted URL),
     before any request; anything else ends the command: one line naming the argument, exit 2."""
     def callback(value: Any) -> Any:
-        from services.ids import BadId
-
         try:
             return [parse(v) for v in value] if isinstance(value, (list, tuple)) else parse(value)
         except BadId as exc:
@@ -38,26 +37,14 @@ def _checked(parse, argument: str):
     return callback
 
 
-def _experiment_id(value: str) -> str:
-    from services.ids import experiment_id
-
-    return experiment_id(value)
-
-
-def _run_id(value: str) -> str:
-    from services.ids import run_id
-
-    return run_id(value)
-
-
 ID_HELP = "experiment id (12 hexadecimal digits), or its dashboard / API URL"
 ExperimentIdArg = Annotated[str, typer.Argument(help=ID_HELP, metavar="EXPERIMENT_ID",
-                                                callback=_checked(_experiment_id, "EXPERIMENT_ID"))]
+                                                callback=_checked(experiment_id, "EXPERIMENT_ID"))]
 ExperimentIdsArg = Annotated[list[str], typer.Argument(
     help="2 to 10 experiment ids (or their URLs); the first is the baseline", metavar="EXPERIMENT_IDS...",
-    callback=_checked(_experiment_id, "EXPERIMENT_IDS"))]
+    callback=_checked(experiment_id, "EXPERIMENT_IDS"))]
 RunIdArg = Annotated[str, typer.Argument(help="run id (see `motionlearn runs ID`), or its dashboard / API URL",
-                                         metavar="RUN_ID", callback=_checked(_run_id, "RUN_ID"))]
+                                         metavar="RUN_ID", callback=_checked(run_id, "RUN_ID"))]
 
 
 def fail(message: str, code: int = 1) -> None:
