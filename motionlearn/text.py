@@ -1,10 +1,16 @@
-"""Free text (names) that reaches terminals: what is refused on the way in, and neutralised on the way out.
+"""Free text that reaches terminals and pages: the one rule of what is refused on the way in, and escaped on the
+way out (experiment names and notes, tags, run errors: the API's models and the CLI's printing all use it).
 
-A name with control characters could rewrite a terminal: ESC / CSI sequences recolour or move the
-cursor, OSC sequences set the window title or links, NUL and BEL misbehave, and the bidirectional
-overrides (U+202A..U+202E, U+2066..U+2069) reorder what is shown, so that one user's experiment name
-spoofs another's output. Refused on input: C0 (U+0000..U+001F), DEL and C1 (U+007F..U+009F), the
-bidi embeddings, overrides and isolates, and the line / paragraph separators U+2028 / U+2029.
+A name with control characters could rewrite a terminal: ESC / CSI sequences recolour or move the cursor, OSC
+sequences set the window title or links, NUL and BEL misbehave; the bidirectional controls (U+202A..U+202E,
+U+2066..U+2069, the marks U+200E, U+200F, U+061C) reorder what is shown, so that one user's experiment name
+spoofs another's output; invisible characters (U+200B zero width space, U+FEFF, U+2060 word joiner, the tag
+characters U+E0000..U+E007F) make two names that look alike differ. The rule is Unicode's general categories:
+every Cc (C0, DEL, C1), Cf (format: bidi controls and marks, zero-width characters, soft hyphen, tag
+characters...), Cs (lone surrogates, which JSON's ``\\ud800`` escapes can carry) and Zl / Zp (U+2028, U+2029)
+character is refused, as ``REFUSED_RANGES`` lists them for Unicode 14 (tests/test_free_text.py checks the
+list against ``unicodedata`` over every code point). Multi-line text (notes, an error's traceback) keeps tab
+and newline.
 """
 
 from __future__ import annotations
@@ -13,14 +19,47 @@ import difflib
 import re
 from typing import Iterable
 
-CONTROL_CLASS = r"\u0000-\u001f\u007f-\u009f\u2028\u2029\u202a-\u202e\u2066-\u2069"
-"""The refused characters as the inside of a regular-expression character class (escapes, not the characters)."""
+REFUSED_RANGES: tuple[tuple[int, int], ...] = (
+    (0x0000, 0x001F), (0x007F, 0x009F), (0x00AD, 0x00AD), (0x0600, 0x0605), (0x061C, 0x061C), (0x06DD, 0x06DD),
+    (0x070F, 0x070F), (0x0890, 0x0891), (0x08E2, 0x08E2), (0x180E, 0x180E), (0x200B, 0x200F), (0x2028, 0x202E),
+    (0x2060, 0x2064), (0x2066, 0x206F), (0xD800, 0xDFFF), (0xFEFF, 0xFEFF), (0xFFF9, 0xFFFB), (0x110BD, 0x110BD),
+    (0x110CD, 0x110CD), (0x13430, 0x13438), (0x1BCA0, 0x1BCA3), (0x1D173, 0x1D17A), (0xE0001, 0xE0001),
+    (0xE0020, 0xE007F),
+)
+"""The code points of categories Cc, Cf, Cs, Zl and Zp (Unicode 14, Python 3.11's unicodedata), as ranges."""
+
+
+def _class(ranges: Iterable[tuple[int, int]]) -> str:
+    """The inside of a regular-expression character class: ``\\uXXXX`` escapes in the BMP, the characters
+    themselves beyond it (Python's and ECMA-262's Unicode-mode expressions read both alike; JSON Schema asks for
+    Unicode mode)."""
+    def one(code: int) -> str:
+        return f"\\u{code:04x}" if code <= 0xFFFF else chr(code)
+    return "".join(one(a) if a == b else f"{one(a)}-{one(b)}" for a, b in ranges)
+
+
+def _without(ranges: Iterable[tuple[int, int]], keep: Iterable[int]) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    keep = sorted(keep)
+    for a, b in ranges:
+        for k in keep:
+            if a <= k <= b:
+                if a < k:
+                    out.append((a, k - 1))
+                a = k + 1
+        if a <= b:
+            out.append((a, b))
+    return out
+
+
+CONTROL_CLASS = _class(REFUSED_RANGES)
+"""The refused characters as the inside of a regular-expression character class."""
 
 CONTROL_RE = re.compile(f"[{CONTROL_CLASS}]")
 NO_CONTROL_PATTERN = f"^[^{CONTROL_CLASS}]*$"
-"""A JSON Schema ``pattern`` that free-text fields carry (Python and ECMA regular expressions alike)."""
+"""A JSON Schema ``pattern`` that free-text fields carry (the same set as ``control_error`` refuses)."""
 
-LINES_CONTROL_CLASS = r"\u0000-\u0008\u000b-\u001f\u007f-\u009f\u2028\u2029\u202a-\u202e\u2066-\u2069"
+LINES_CONTROL_CLASS = _class(_without(REFUSED_RANGES, (0x09, 0x0A)))
 """CONTROL_CLASS without tab and newline: what multi-line text (an experiment's notes) refuses."""
 LINES_CONTROL_RE = re.compile(f"[{LINES_CONTROL_CLASS}]")
 NO_CONTROL_LINES_PATTERN = f"^[^{LINES_CONTROL_CLASS}]*$"
@@ -33,7 +72,7 @@ def control_error(value: str, *, lines: bool = False) -> str | None:
     if match is None:
         return None
     return (f"control character U+{ord(match.group()):04X} at position {match.start()} is not allowed "
-            "(C0/C1 controls, DEL and bidirectional overrides are refused)")
+            "(control, format, bidirectional and invisible characters are refused)")
 
 
 def checked_text(value: str | None, *, lines: bool = False) -> str | None:
@@ -51,7 +90,7 @@ def checked_lines(value: str | None) -> str | None:
 
 def _escape(match: re.Match) -> str:
     code = ord(match.group())
-    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}" if code <= 0xFFFF else f"\\U{code:08x}"
 
 
 def printable(value: object, *, lines: bool = False) -> str:
@@ -60,10 +99,7 @@ def printable(value: object, *, lines: bool = False) -> str:
     text = str(value)
     if CONTROL_RE.search(text) is None:
         return text
-    if lines:
-        return "\n".join("\t".join(CONTROL_RE.sub(_escape, part) for part in line.split("\t"))
-                         for line in text.split("\n"))
-    return CONTROL_RE.sub(_escape, text)
+    return (LINES_CONTROL_RE if lines else CONTROL_RE).sub(_escape, text)
 
 
 def suggest(word: str, choices: Iterable[str], *, n: int = 1) -> list[str]:

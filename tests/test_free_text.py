@@ -16,7 +16,14 @@ import typer
 from typer.testing import CliRunner
 
 from motionlearn.spec import ExperimentSpec
-from motionlearn.text import CONTROL_RE, control_error, printable
+from motionlearn.text import (
+    CONTROL_RE,
+    LINES_CONTROL_RE,
+    NO_CONTROL_LINES_PATTERN,
+    NO_CONTROL_PATTERN,
+    control_error,
+    printable,
+)
 from services.cli import register
 from test_api import PROTOCOL, spec
 
@@ -31,6 +38,15 @@ HOSTILE = {
     "RTL override": "invoice\u202egnp.exe",
     "isolate": "a\u2066b\u2069",
     "line separator": "a\u2028b",
+    "right-to-left mark": "abc\u200f",
+    "left-to-right mark": "\u200eabc",
+    "arabic letter mark": "a\u061cb",
+    "zero width space": "ad\u200bmin",
+    "byte order mark": "\ufeffname",
+    "word joiner": "a\u2060b",
+    "soft hyphen": "ad\u00admin",
+    "tag characters": "flag\U000e0041\U000e007f",
+    "interlinear annotation": "a\ufff9b",
     "newline": "two\nlines",
     "tab": "a\tb",
 }
@@ -49,17 +65,27 @@ def total(api) -> int:
     return api.http.get("/experiments").json()["total"]
 
 
-def test_the_refused_characters_are_exactly_c0_c1_del_and_bidi_controls():
-    """An independent reference: Unicode's categories. Every Cc character and every bidi embedding, override
-    and isolate is refused, plus the line/paragraph separators; no letter, mark, symbol or space is."""
-    bidi = {0x202A, 0x202B, 0x202C, 0x202D, 0x202E, 0x2066, 0x2067, 0x2068, 0x2069}
-    for code in range(0x3000):
+REFUSED_CATEGORIES = {"Cc", "Cf", "Cs", "Zl", "Zp"}   # control, format, surrogate, line and paragraph separators
+
+
+def test_the_refused_characters_are_exactly_unicodes_control_and_format_characters():
+    """An independent reference: Unicode's categories, over every code point. Each Cc, Cf, Cs, Zl and Zp character
+    is refused (the bidi controls and marks, zero-width characters, tag characters among them), by the check and
+    by the OpenAPI pattern alike, and printed escaped; no letter, mark, symbol or space is."""
+    name_pattern, lines_pattern = re.compile(NO_CONTROL_PATTERN), re.compile(NO_CONTROL_LINES_PATTERN)
+    for code in range(0x110000):
         char = chr(code)
-        expected = unicodedata.category(char) == "Cc" or code in bidi or code in (0x2028, 0x2029)
+        expected = unicodedata.category(char) in REFUSED_CATEGORIES
         assert (control_error(char) is not None) == expected, hex(code)
-        shown = printable(char)
-        assert CONTROL_RE.search(shown) is None, hex(code)
-        assert (shown == char) == (not expected), hex(code)
+        assert (name_pattern.fullmatch(char) is None) == expected, hex(code)
+        assert (lines_pattern.fullmatch(char) is None) == (expected and char not in "\t\n"), hex(code)
+        if expected:
+            shown = printable(char)
+            assert CONTROL_RE.search(shown) is None and shown.startswith("\\"), hex(code)
+            assert LINES_CONTROL_RE.search(printable(char, lines=True)) is None, hex(code)
+    for char in ("\u200f", "\u200b", "\ufeff", "\u061c", "\U000e0041", "\x1b", "\x85", "\u202e"):
+        assert control_error(char) is not None, repr(char)   # the issue's cases, by name
+    assert printable("a\tb\nc\x1b", lines=True) == "a\tb\nc\\x1b" and printable("a\tb") == "a\\x09b"
 
 
 @pytest.mark.parametrize("label", sorted(HOSTILE))
@@ -169,3 +195,80 @@ def test_cli_errors_are_neutralised_too(api):
     probe.command()(lambda: _fail("bad \x1b[2J\u202e thing"))
     result = runner.invoke(probe, [])
     assert result.exit_code == 1 and re.search(r"\\x1b\[2J\\u202e", result.output), repr(result.output)
+
+
+@pytest.mark.parametrize("field", ["name", "notes", "tags"])
+@pytest.mark.parametrize("label", sorted(HOSTILE))
+def test_every_edited_free_text_refuses_them_with_a_422_naming_the_field(api, field, label):
+    created = api.http.post("/experiments", json=spec(name="kept")).json()["id"]
+    value = HOSTILE[label]
+    body = {field: [value] if field == "tags" else value}
+    response = api.http.patch(f"/experiments/{created}", json=body)
+    if field == "notes" and label in ("newline", "tab"):   # multi-line text keeps tabs and newlines
+        assert response.status_code == 200 and response.json()["notes"] == value, response.text
+        return
+    assert response.status_code == 422, response.text
+    assert [p["field"].split(".")[0] for p in response.json()["detail"]] == [field], response.text
+    after = api.http.get(f"/experiments/{created}").json()
+    assert after["name"] == "kept" and after["notes"] is None and after["tags"] == [] and after["version"] == 1
+
+
+def test_a_lone_surrogate_sent_as_a_json_escape_is_refused(api):
+    before = total(api)
+    body = '{"protocol": "%s", "runs": 1, "name": "a\\ud800b"}' % PROTOCOL
+    response = api.http.post("/experiments", content=body, headers={"Content-Type": "application/json"})
+    assert response.status_code == 422 and response.json()["detail"][0]["field"] == "name", response.text
+    assert total(api) == before
+
+
+def test_every_stored_text_is_escaped_alike_by_the_api_and_the_cli_even_from_before_the_rule(api):
+    """Name, notes, tags, the experiment's and a run's error written straight into the SQLite file (as an older
+    version or a hand edit could have): every answer of the API carries them escaped by the one rule, the CLI
+    prints the same escaped text, and the stored rows are not changed."""
+    import json
+    import sqlite3
+
+    stored = {"name": "n\u200fx\U000e0041", "notes": "line one\nrtl \u202e mark \u061c\x1b[2J", "tag": "t\u200bag",
+              "error": "Traceback\n\tboom \x1b]0;owned\x07 \ufeff", "run_error": "run \x9b31m failed \u2066"}
+    legacy = ExperimentSpec.model_construct(**{**ExperimentSpec(protocol=PROTOCOL, runs=1).model_dump(),
+                                               "name": stored["name"]})
+    info, _ = api.store.create_experiment(legacy, 6)
+    other, _ = api.store.create_experiment(ExperimentSpec(protocol=PROTOCOL, runs=1, name="other"), 6)
+    run_id = f"{info.id}-c0-r0"
+    with sqlite3.connect(api.settings.data_dir / "motionlearn.sqlite") as db:
+        db.execute("UPDATE experiments SET notes = ?, tags = ?, error = ?, version = version + 1 WHERE id = ?",
+                   (stored["notes"], json.dumps([stored["tag"]]), stored["error"], info.id))
+        db.execute("UPDATE runs SET error = ? WHERE id = ?", (stored["run_error"], run_id))
+    escaped = {key: printable(value, lines=key in ("notes", "error", "run_error")) for key, value in stored.items()}
+    assert all(CONTROL_RE.search(v.replace("\n", "").replace("\t", "")) is None for v in escaped.values())
+
+    experiment = api.http.get(f"/experiments/{info.id}").json()
+    assert (experiment["name"], experiment["spec"]["name"]) == (escaped["name"], escaped["name"])
+    assert (experiment["notes"], experiment["tags"], experiment["error"]) == (
+        escaped["notes"], [escaped["tag"]], escaped["error"])
+    listed = next(i for i in api.http.get("/experiments").json()["items"] if i["id"] == info.id)
+    assert (listed["name"], listed["notes"], listed["tags"], listed["error"]) == (
+        escaped["name"], escaped["notes"], [escaped["tag"]], escaped["error"])
+    runs = api.http.get(f"/experiments/{info.id}/runs").json()["items"]
+    assert next(r for r in runs if r["id"] == run_id)["error"] == escaped["run_error"]
+    assert api.http.get(f"/runs/{run_id}").json()["error"] == escaped["run_error"]
+    compared = api.http.get("/compare", params={"ids": f"{info.id},{other.id}"}).json()["experiments"][0]
+    assert (compared["name"], compared["tags"]) == (escaped["name"], [escaped["tag"]])
+    for response in (api.http.get(f"/experiments/{info.id}"), api.http.get("/experiments"),
+                     api.http.get(f"/runs/{run_id}")):
+        assert LINES_CONTROL_RE.search(response.content.decode()) is None, response.text[:300]
+
+    shown = cli(api, "status", info.id).output
+    for key in ("name", "tag"):
+        assert escaped[key] in shown, (key, shown)
+    for key in ("notes", "error"):   # multi-line: each line as the API answers it
+        assert all(line.strip() in shown for line in escaped[key].split("\n")), (key, shown)
+    assert escaped["run_error"] not in shown
+    for args in (["status", info.id], ["list"], ["runs", info.id], ["compare", info.id, other.id], ["tag", info.id]):
+        result = cli(api, *args)
+        assert result.exit_code == 0, (args, result.output)
+        assert LINES_CONTROL_RE.search(result.output) is None, (args, repr(result.output))
+    assert escaped["name"] in cli(api, "list").output and escaped["tag"] in cli(api, "tag", info.id).output
+    with sqlite3.connect(api.settings.data_dir / "motionlearn.sqlite") as db:   # nothing stored is changed
+        assert db.execute("SELECT name, notes, error FROM experiments WHERE id = ?", (info.id,)).fetchone() == (
+            stored["name"], stored["notes"], stored["error"])

@@ -108,7 +108,7 @@ class ExperimentPatch(BaseModel):
 
     name: Annotated[str | None, AfterValidator(checked_text)] = Field(
         None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
-        description="free text; control characters (C0, C1, bidi overrides) are refused")
+        description="free text; control, format, bidirectional and invisible characters are refused")
     tags: list[Annotated[str, Field(pattern=TAG_PATTERN)]] | None = Field(
         None, max_length=MAX_TAGS, description=f"replaces the tags: at most {MAX_TAGS} labels of 1-40 letters, "
         "digits and _ . : / + - (duplicates dropped, order kept); [] or null removes them all")
@@ -193,10 +193,16 @@ def _clean_spec(spec: ExperimentSpec) -> ExperimentSpec:
     return spec.model_copy(update={"name": printable(spec.name)})
 
 
+def shown(value: str | None, *, lines: bool = False) -> str | None:
+    """Stored free text as the API answers it: each character the rule refuses (motionlearn.text) escaped, as the
+    CLI prints it; text stored before the rule included (the row is untouched)."""
+    return None if value is None else printable(value, lines=lines)
+
+
 def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
     total = info.runs_total
     spec = _clean_spec(info.spec)
-    name = info.name if info.name is None or control_error(info.name) is None else printable(info.name)
+    name = shown(info.name)
     work = work_fraction(info)
     return ExperimentOut(
         id=info.id,
@@ -223,9 +229,9 @@ def experiment_out(info: ExperimentInfo, url: str) -> ExperimentOut:
         updated_at=info.updated_at,
         finished_at=info.finished_at,
         version=info.version,
-        error=info.error,
-        tags=list(info.tags),
-        notes=info.notes,
+        error=shown(info.error, lines=True),
+        tags=[shown(tag) for tag in info.tags],
+        notes=shown(info.notes, lines=True),
     )
 
 
@@ -279,7 +285,7 @@ class RunDetail(RunOut):
 def run_fields(run: RunInfo, url: str) -> dict[str, Any]:
     """RunOut's fields from the store's RunInfo (JSON-safe numbers)."""
     return {**dataclasses.asdict(run), "url": url, "progress": finite(dict(run.progress or {})),
-            "wall_seconds": finite(run.wall_seconds)}
+            "wall_seconds": finite(run.wall_seconds), "error": shown(run.error, lines=True)}
 
 
 def run_detail(run: RunInfo, url: str, stored: StoredResult | None, artifact_url) -> RunDetail:
