@@ -56,13 +56,19 @@ CONTROL_CLASS = _class(REFUSED_RANGES)
 """The refused characters as the inside of a regular-expression character class."""
 
 CONTROL_RE = re.compile(f"[{CONTROL_CLASS}]")
-NO_CONTROL_PATTERN = f"^[^{CONTROL_CLASS}]*$"
-"""A JSON Schema ``pattern`` that free-text fields carry (the same set as ``control_error`` refuses)."""
+
+_PATTERN_RANGES = tuple(r for r in REFUSED_RANGES if r != (0xD800, 0xDFFF))
+"""What the schema's pattern states: the refused characters but the surrogates, which no Unicode string holds
+(UTF-8 JSON text cannot carry them; only a ``\\ud800`` escape can, which ``control_error`` refuses) and which
+regular-expression engines working on code points (Rust's, behind jsonschema-rs and schemathesis) refuse to
+compile, dropping the whole pattern."""
+NO_CONTROL_PATTERN = f"^[^{_class(_PATTERN_RANGES)}]*$"
+"""A JSON Schema ``pattern`` that free-text fields carry (the set ``control_error`` refuses, surrogates aside)."""
 
 LINES_CONTROL_CLASS = _class(_without(REFUSED_RANGES, (0x09, 0x0A)))
 """CONTROL_CLASS without tab and newline: what multi-line text (an experiment's notes) refuses."""
 LINES_CONTROL_RE = re.compile(f"[{LINES_CONTROL_CLASS}]")
-NO_CONTROL_LINES_PATTERN = f"^[^{LINES_CONTROL_CLASS}]*$"
+NO_CONTROL_LINES_PATTERN = f"^[^{_class(_without(_PATTERN_RANGES, (0x09, 0x0A)))}]*$"
 
 
 def control_error(value: str, *, lines: bool = False) -> str | None:

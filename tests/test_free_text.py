@@ -77,8 +77,9 @@ def test_the_refused_characters_are_exactly_unicodes_control_and_format_characte
         char = chr(code)
         expected = unicodedata.category(char) in REFUSED_CATEGORIES
         assert (control_error(char) is not None) == expected, hex(code)
-        assert (name_pattern.fullmatch(char) is None) == expected, hex(code)
-        assert (lines_pattern.fullmatch(char) is None) == (expected and char not in "\t\n"), hex(code)
+        stated = expected and not 0xD800 <= code <= 0xDFFF   # no Unicode string holds a surrogate: not stated
+        assert (name_pattern.fullmatch(char) is None) == stated, hex(code)
+        assert (lines_pattern.fullmatch(char) is None) == (stated and char not in "\t\n"), hex(code)
         if expected:
             shown = printable(char)
             assert CONTROL_RE.search(shown) is None and shown.startswith("\\"), hex(code)
@@ -86,6 +87,20 @@ def test_the_refused_characters_are_exactly_unicodes_control_and_format_characte
     for char in ("\u200f", "\u200b", "\ufeff", "\u061c", "\U000e0041", "\x1b", "\x85", "\u202e"):
         assert control_error(char) is not None, repr(char)   # the issue's cases, by name
     assert printable("a\tb\nc\x1b", lines=True) == "a\tb\nc\\x1b" and printable("a\tb") == "a\\x09b"
+
+
+def test_the_schema_patterns_compile_in_a_code_point_regex_engine_and_state_the_rule():
+    """jsonschema-rs (Rust's regex engine, which schemathesis validates and generates with; it refuses patterns
+    naming surrogates, and a pattern it cannot compile is dropped): both patterns compile, refuse every hostile
+    text (newline and tab: only the name's) and accept letters, CJK, emoji."""
+    jsonschema_rs = pytest.importorskip("jsonschema_rs")
+    name = jsonschema_rs.validator_for({"type": "string", "pattern": NO_CONTROL_PATTERN})
+    lines = jsonschema_rs.validator_for({"type": "string", "pattern": NO_CONTROL_LINES_PATTERN})
+    for label, value in HOSTILE.items():
+        assert not name.is_valid(value), label
+        assert lines.is_valid(value) == (label in ("newline", "tab")), label
+    for value in ("Émile 中文 😀 [link] \\ back", "a-b_c.d"):
+        assert name.is_valid(value) and lines.is_valid(value + "\n\tmore")
 
 
 @pytest.mark.parametrize("label", sorted(HOSTILE))
