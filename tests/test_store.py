@@ -9,7 +9,7 @@ import time
 from datetime import timezone
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 
 from motionlearn.results import RunResult
@@ -23,8 +23,9 @@ from services.store.abstract_store import (
     SUCCEEDED,
     NotFound,
     StaleLease,
+    list_position,
 )
-from services.store.dbmodels import RunResultRow
+from services.store.dbmodels import Experiment, RunResultRow
 from services.store.sqlalchemy_store import SqlAlchemyStore
 from tests.reliability.reliability_harness import write_locked
 
@@ -107,6 +108,32 @@ def test_list_pagination_and_filter(store):
     with pytest.raises(ValueError):
         store.list_experiments(status="bogus")
 
+
+
+@pytest.mark.parametrize("descending", [True, False])
+@pytest.mark.parametrize("sort", ["created", "name"])
+def test_keyset_pages_break_ties_by_creation_time_then_id(store, sort, descending):
+    """Experiments created in the same microsecond, some with the same name: walking by ``after`` (the last
+    one's list_position) gives each once, in the order of a Python sort of (key, created_at, id)."""
+    names = ["b", "a", "b", None, "A", "b", "c", "a"]
+    infos = [store.create_experiment(spec(runs=1, name=name), 1)[0] for name in names]
+    tied = [infos[k].id for k in (0, 2, 3, 4, 5)]   # the three "b" among them: only the id orders those
+    with store.db.write_session() as s:
+        s.execute(update(Experiment).where(Experiment.id.in_(tied)).values(created_at=infos[2].created_at))
+    infos = [store.get_experiment(i.id) for i in infos]
+    # the reference: ties newest first then by id descending, whatever the key's direction
+    by_tie = sorted(infos, key=lambda i: (i.created_at, i.id), reverse=True)
+    key = (lambda i: (i.name or "").lower()) if sort == "name" else (lambda i: i.created_at)
+    reference = [i.id for i in sorted(by_tie, key=key, reverse=descending)]   # stable: ties stay as by_tie
+    seen, after = [], None
+    while True:
+        page, total = store.list_experiments(limit=2, sort=sort, descending=descending, after=after)
+        assert total == len(names)
+        if not page:
+            break
+        seen += [i.id for i in page]
+        after = list_position(page[-1], sort)
+    assert seen == reference
 
 def test_progress_summed_over_running_runs_and_version(store):
     info, _ = store.create_experiment(spec(runs=3), 1)

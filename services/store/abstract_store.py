@@ -90,6 +90,18 @@ class ExperimentInfo:
 
 SORT_KEYS = ("created", "name", "protocol", "status")
 """``list_experiments(sort=...)``: by creation time, name, protocol or status (ties: newest first)."""
+_ASCII_LOWER = str.maketrans("ABCDEFGHIJKLMNOPQRSTUVWXYZ", "abcdefghijklmnopqrstuvwxyz")
+
+
+def list_position(info: ExperimentInfo, sort: str) -> tuple[Any, datetime, str]:
+    """Where ``info`` stands in ``list_experiments(sort=sort)``: (the sort key's value, created_at, id), the
+    ``after`` of the next page. The name's key is the name with ASCII letters lowered (SQLite's ``lower()``:
+    ``Émile`` and ``émile`` differ), "" for none; created's key is created_at itself."""
+    key = {"created": info.created_at, "name": (info.name or "").translate(_ASCII_LOWER),
+           "protocol": info.spec.protocol, "status": info.status}[sort]
+    return key, info.created_at, info.id
+
+
 UNCHANGED: Any = object()
 """``update_experiment``'s default for a field it leaves as it is."""
 
@@ -179,10 +191,13 @@ class AbstractStore(abc.ABC):
     @abc.abstractmethod
     def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
                          protocol: str | None = None, tag: str | None = None, query: str | None = None,
-                         sort: str = "created", descending: bool = True) -> tuple[list[ExperimentInfo], int]:
+                         sort: str = "created", descending: bool = True,
+                         after: tuple[Any, datetime, str] | None = None) -> tuple[list[ExperimentInfo], int]:
         """A page of experiments and the total count with the filters: ``status``, ``protocol``, ``tag`` (one of
         its tags, exactly), ``query`` (a case-insensitive substring of its name, notes or id). Sorted by
-        ``sort`` (one of SORT_KEYS; ties newest first). Unknown status or sort key: ValueError."""
+        ``sort`` (one of SORT_KEYS; ties newest first, then by id, descending). ``after`` (keyset pagination):
+        only the experiments after this position, ``list_position(info, sort)`` of the previous page's last one
+        (the total still counts every match). Unknown status or sort key: ValueError."""
 
     @abc.abstractmethod
     def update_experiment(self, experiment_id: str, *, name: str | None = UNCHANGED, tags: list[str] = UNCHANGED,

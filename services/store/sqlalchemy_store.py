@@ -228,7 +228,8 @@ class SqlAlchemyStore(AbstractStore):
 
     def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
                          protocol: str | None = None, tag: str | None = None, query: str | None = None,
-                         sort: str = "created", descending: bool = True) -> tuple[list[ExperimentInfo], int]:
+                         sort: str = "created", descending: bool = True,
+                         after: tuple[Any, datetime, str] | None = None) -> tuple[list[ExperimentInfo], int]:
         if status is not None and status not in STATUSES:
             raise ValueError(f"unknown status {status!r}; one of {', '.join(STATUSES)}")
         if sort not in SORT_KEYS:
@@ -245,14 +246,20 @@ class SqlAlchemyStore(AbstractStore):
                              Experiment.id.ilike(pattern, escape="\\")))
         column = {"created": Experiment.created_at, "name": func.lower(func.coalesce(Experiment.name, "")),
                   "protocol": Experiment.protocol, "status": Experiment.status}[sort]
-        order = [column.desc() if descending else column.asc()]
-        if sort != "created":
-            order.append(Experiment.created_at.desc())
+        keys = [(column, descending), *(((Experiment.created_at, True),) if sort != "created" else ()),
+                (Experiment.id, True)]   # the order, ties newest first then by id: list_position's values
+        order = [key.desc() if down else key.asc() for key, down in keys]
+        page_where = list(where)
+        if after is not None:   # keyset: strictly after that position in this order
+            values = after if sort != "created" else (after[0], after[2])
+            page_where.append(or_(*(and_(*[key == value for (key, _), value in zip(keys[:i], values)],
+                                         keys[i][0] < values[i] if keys[i][1] else keys[i][0] > values[i])
+                                    for i in range(len(keys)))))
         with self.db.read_session() as s:
             total = s.scalar(select(func.count()).select_from(Experiment).where(*where)) or 0
             rows = s.scalars(
-                select(Experiment).where(*where)
-                .order_by(*order, Experiment.id.desc())
+                select(Experiment).where(*page_where)
+                .order_by(*order)
                 .limit(max(0, limit)).offset(max(0, offset))
             ).all()
             return self._infos(s, list(rows)), total
