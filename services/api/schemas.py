@@ -90,10 +90,16 @@ class ExperimentOut(BaseModel):
 
 
 class ExperimentList(BaseModel):
+    """One page of the experiment list. Walk it with ``next`` / ``next_cursor`` (keyset pagination: stable while
+    others submit); ``offset`` still pages by position (a page can then repeat or skip experiments)."""
+
     items: list[ExperimentOut]
-    total: int
+    total: int = Field(description="every experiment matching the filters (not only those after the cursor)")
     limit: int
-    offset: int
+    offset: int = Field(description="the offset asked for (0 with a cursor)")
+    next: str | None = Field(None, description="the URL of the next page (the same filters, sort and order); "
+                                               "null on the last page")
+    next_cursor: str | None = Field(None, description="the cursor of the next page (opaque); null on the last page")
 
 
 TAG_PATTERN = r"^[A-Za-z0-9_.:/+-]{1,40}$"

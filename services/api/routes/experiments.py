@@ -27,6 +27,7 @@ from services.api.deps import (
     require_read,
     require_write,
 )
+from services.api.pages import MAX_CURSOR_LENGTH, BadCursor, decode_cursor, encode_cursor
 from services.api.schemas import (
     ErrorOut,
     Estimate,
@@ -43,7 +44,15 @@ from services.api.schemas import (
     run_fields,
 )
 from services.limits import LimitExceeded, check, check_grid
-from services.store.abstract_store import CANCELLED, SORT_KEYS, TERMINAL, UNCHANGED, AbstractStore, ExperimentInfo
+from services.store.abstract_store import (
+    CANCELLED,
+    SORT_KEYS,
+    TERMINAL,
+    UNCHANGED,
+    AbstractStore,
+    ExperimentInfo,
+    list_position,
+)
 
 MAX_WAIT_SECONDS = 60.0
 MAX_OFFSET = 1_000_000_000
@@ -207,13 +216,38 @@ def list_experiments(
     sort: Annotated[SortKey, Query(description="created (default), name, protocol or status")] = "created",
     order: Annotated[Literal["asc", "desc"], Query(description="desc (default: newest first) or asc")] = "desc",
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="skip this many (by position; prefer cursor)")
+                      ] = 0,
+    cursor: Annotated[str | None, Query(min_length=1, max_length=MAX_CURSOR_LENGTH, pattern=r"^[A-Za-z0-9_-]+$",
+                                        description="next_cursor of the previous page (the same sort and order): "
+                                        "the experiments after its last one")] = None,
 ) -> ExperimentList:
-    """One page at a time, filtered and sorted (ties: newest first); ``total`` counts every match."""
-    items, total = store.list_experiments(status=status_, limit=limit, offset=offset, protocol=protocol or None,
+    """One page at a time, filtered and sorted (ties: newest first, then by id); ``total`` counts every match.
+    Keyset pagination: ``next`` (``next_cursor``) is the page after this one's last experiment, so a client
+    walking the list while others submit sees none twice and misses none. ``cursor`` and ``offset`` exclude each
+    other; an unknown query parameter, or a cursor that is not a ``next_cursor`` of this sort and order, is a 422
+    naming it."""
+    after = None
+    if cursor is not None:
+        if offset:
+            raise _query_error("offset", "offset and cursor exclude each other: follow next_cursor without offset")
+        try:
+            after = decode_cursor(cursor, sort, order)
+        except BadCursor as exc:
+            raise _query_error("cursor", str(exc)) from None
+    items, total = store.list_experiments(status=status_, limit=limit + 1, offset=offset, protocol=protocol or None,
                                           tag=tag or None, query=q or None, sort=sort,
-                                          descending=order == "desc")
-    return ExperimentList(items=[_out(request, i) for i in items], total=total, limit=limit, offset=offset)
+                                          descending=order == "desc", after=after)
+    page, more = items[:limit], len(items) > limit
+    next_cursor = encode_cursor(sort, order, list_position(page[-1], sort)) if more else None
+    next_url = str(request.url.remove_query_params("offset").include_query_params(
+        limit=limit, cursor=next_cursor)) if more else None
+    return ExperimentList(items=[_out(request, i) for i in page], total=total, limit=limit, offset=offset,
+                          next=next_url, next_cursor=next_cursor)
+
+
+def _query_error(name: str, message: str) -> RequestValidationError:
+    return RequestValidationError([{"loc": ("query", name), "msg": message, "type": "value_error"}])
 
 
 @router.patch(
