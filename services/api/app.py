@@ -14,7 +14,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import anyio
-from fastapi import FastAPI, Request, status
+from fastapi import Depends, FastAPI, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.exception_handlers import http_exception_handler
@@ -26,7 +26,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from motionlearn.plugins import load_plugins
 from services.api import openapi
-from services.api.deps import field_name
+from services.api.deps import field_name, known_query
 from services.api.routes import compare, dashboard, experiments, health, protocols, runs, trajectories
 from services.settings import Settings
 from services.store import open_store as open_store_at
@@ -165,6 +165,7 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
     app.add_exception_handler(NotFound, _not_found)
     app.add_exception_handler(Exception, _server_error)
     app.add_middleware(_BodyLimit, limit=getattr(settings, "max_body_bytes", MAX_BODY_BYTES))
-    for module in (experiments, compare, runs, trajectories, protocols, health, dashboard):
-        app.include_router(module.router)
+    for module in (experiments, compare, runs, trajectories, protocols, health):
+        app.include_router(module.router, dependencies=[Depends(known_query)])   # unknown query parameters: 422
+    app.include_router(dashboard.router)   # pages and assets: a link's ?utm=... is harmless there
     return app

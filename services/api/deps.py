@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 
 from fastapi import Depends, Header, HTTPException, Path, Request, status
+from fastapi.exceptions import RequestValidationError
 
 from services.settings import Settings
 from services.store.abstract_store import AbstractStore
@@ -120,3 +121,37 @@ def artifact_name_path(name: Annotated[str, Path(
 ExperimentId = Annotated[str, Depends(experiment_id_path)]
 RunId = Annotated[str, Depends(run_id_path)]
 ArtifactName = Annotated[str, Depends(artifact_name_path)]
+
+
+# ------------------------------------------------------------------ query parameters
+
+
+def _query_names(dependant: Any) -> frozenset[str]:
+    names = {field.alias for field in dependant.query_params}
+    for sub in dependant.dependencies:
+        names |= _query_names(sub)
+    return frozenset(names)
+
+
+async def known_query(request: Request) -> None:
+    """Every API route's first dependency: a query parameter the operation does not declare (``?foo=1``, a
+    misspelt ``?limt=5``) is a 422 naming it, not silently ignored. The token is checked first where the route
+    asks for one (an unauthorised request is a 401 whatever its parameters). Async: no thread-pool hop on
+    the status reads, and a request without a query costs one dictionary look-up."""
+    if not request.scope.get("query_string"):
+        return
+    route = request.scope.get("route")
+    known = getattr(route, "known_query", None)
+    if known is None:
+        known = route.known_query = _query_names(route.dependant)
+    unknown = [name for name in dict.fromkeys(request.query_params.keys()) if name not in known]
+    if not unknown:
+        return
+    token = bearer_token(request.headers.get("authorization"))
+    for depends in route.dependencies:
+        if depends.dependency in (require_read, require_write):
+            depends.dependency(get_settings(request), token)
+    allowed = ", ".join(sorted(known)) or "none"
+    raise RequestValidationError([
+        {"loc": ("query", name[:40]), "msg": f"unknown query parameter {name[:40]!r}; this operation takes: {allowed}",
+         "type": "extra_forbidden"} for name in unknown[:10]])
