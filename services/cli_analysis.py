@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shlex
 from typing import Annotated, Any, Optional
 
 import typer
@@ -34,20 +36,27 @@ def list_(
     sort: Annotated[str, typer.Option("--sort", help="created, name, protocol or status (the server checks it)")
                     ] = "created",
     ascending: Annotated[bool, typer.Option("--asc", help="ascending (default: descending, newest first)")] = False,
-    limit: Annotated[int, typer.Option("--limit")] = 20,
-    offset: Annotated[int, typer.Option("--offset")] = 0,
+    limit: Annotated[int, typer.Option("--limit", min=1, max=500, help="experiments per page")] = 20,
+    cursor: Annotated[Optional[str], typer.Option("--cursor", help="the page after this cursor (printed under the "
+                                                  "previous page)", show_default=False)] = None,
+    offset: Annotated[int, typer.Option("--offset", min=0, help="skip this many (by position; --cursor is stable "
+                                        "while others submit)")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
-    """List experiments (newest first), filtered by status, protocol, tag or a word of their name or notes."""
+    """List experiments (newest first), filtered by status, protocol, tag or a word of their name or notes;
+    a page at a time, the command for the next page printed under it."""
+    if cursor is not None and offset:
+        fail("--cursor and --offset exclude each other", 2)
     with client(server, token) as api:
         page = api.experiments(status=status_, limit=limit, offset=offset, protocol=protocol, tag=tag, query=query,
-                               sort=sort, order="asc" if ascending else "desc")
+                               sort=sort, order="asc" if ascending else "desc", cursor=cursor)
     if as_json:
         typer.echo(json.dumps(page, indent=1))
         return
-    shown = f"{offset + 1}-{offset + len(page['items'])}" if page["items"] else "none"
+    count = len(page["items"])
+    shown = ("none" if not count else f"{count} after the cursor" if cursor else f"{offset + 1}-{offset + count}")
     from rich.console import Console  # start-up time: rich once something is printed
     from rich.table import Table
 
@@ -59,6 +68,17 @@ def list_(
                                           _progress(item), " ".join(item.get("tags") or ()),
                                           when(item["created_at"]))))
     Console().print(table)
+    if page.get("next_cursor"):
+        words = ["motionlearn", "list", *_options(status=status_, protocol=protocol, tag=tag, query=query,
+                                                   sort=None if sort == "created" else sort),
+                 *(["--asc"] if ascending else []), *(["--limit", str(limit)] if limit != 20 else []),
+                 *(["--server", server] if server not in (DEFAULT_URL, os.environ.get("MOTIONLEARN_URL")) else []),
+                 "--cursor", page["next_cursor"]]   # never the token: it stays where it came from
+        typer.echo(text("more: " + " ".join(shlex.quote(w) for w in words)).plain, err=True)
+
+
+def _options(**values: str | None) -> list[str]:
+    return [word for key, value in values.items() if value is not None for word in (f"--{key}", value)]
 
 
 def tag(
