@@ -14,7 +14,7 @@ import typer
 from typer.testing import CliRunner
 
 from motionlearn.spec import ExperimentSpec
-from services.api.pages import BadCursor, decode_cursor, encode_cursor
+from services.api.pages import MAX_CURSOR_LENGTH, BadCursor, decode_cursor, encode_cursor
 from services.cli import register
 from services.settings import Settings
 from services.store.abstract_store import SORT_KEYS, list_position
@@ -182,6 +182,8 @@ def test_the_cursor_codec_round_trips_and_refuses_other_sorts():
         decode_cursor(cursor, "name", "desc")
     created = encode_cursor("created", "desc", (position[1], position[1], position[2]))
     assert decode_cursor(created, "created", "desc") == (position[1], position[1], position[2])
+    longest = encode_cursor("name", "desc", ("\U0001d11e" * 200, position[1], position[2]))   # 200 x 4 bytes
+    assert len(longest) <= MAX_CURSOR_LENGTH and decode_cursor(longest, "name", "desc")[0] == "\U0001d11e" * 200
     surrogate = base64.urlsafe_b64encode(b'["name","asc","\\ud800","2026-12-24T21:00:01+00:00","0123456789ab"]')
     with pytest.raises(BadCursor):   # a lone surrogate (JSON's escape) SQLite cannot bind
         decode_cursor(surrogate.decode().rstrip("="), "name", "asc")

@@ -89,7 +89,7 @@ class ExperimentInfo:
 
 
 SORT_KEYS = ("created", "name", "protocol", "status")
-"""``list_experiments(sort=...)``: by creation time, name, protocol or status (ties: newest first)."""
+"""``list_experiments(sort=...)``: by creation time, name, protocol or status (ties: newest first, then id)."""
 _ASCII_LOWER = str.maketrans("ABCDEFGHIJKLMNOPQRSTUVWXYZ", "abcdefghijklmnopqrstuvwxyz")
 
 
