@@ -14,6 +14,7 @@ import typer
 from typer.testing import CliRunner
 
 from motionlearn.spec import ExperimentSpec
+from services.api.app import create_app
 from services.api.pages import MAX_CURSOR_LENGTH, BadCursor, decode_cursor, encode_cursor
 from services.cli import register
 from services.settings import Settings
@@ -161,6 +162,16 @@ def test_unknown_query_parameters_and_bad_cursors_are_a_422_naming_them(api):
         assert problems(api.http.get(f"{path}{joiner}bogus=1")) == ["bogus"], path
     assert api.http.get(f"/experiments/{info.id}", params={"wait": 0}).status_code == 200   # declared ones pass
     assert api.http.get("/ui", params={"utm_source": "x"}).status_code == 200   # pages take any query
+
+
+def test_the_document_states_the_422_of_an_unknown_query_parameter_on_every_operation():
+    doc = create_app(Settings(data_dir="/nonexistent")).openapi()
+    problems_ref = {"$ref": "#/components/schemas/ValidationProblems"}
+    for path, operations in doc["paths"].items():
+        for method, op in operations.items():
+            response = op["responses"]["422"]
+            assert response["content"]["application/json"]["schema"] == problems_ref, (method, path)
+            assert "does not take" in response["description"], (method, path)
 
 
 def test_an_unauthorised_request_is_a_401_whatever_its_parameters(tmp_path, migrated_db, live_server):

@@ -9,7 +9,8 @@ its shared handlers know:
   description when no token is configured;
 - **every status code** the shared parts answer, with its body: 401 (where the token is checked),
   404 (a path id: unknown, or not of the id's form), 413 (a body over the limit), 422 (our
-  validation format: ``loc``, ``field``, ``msg``, ``type``, ``ctx``), 503 (the store is not open);
+  validation format: ``loc``, ``field``, ``msg``, ``type``, ``ctx``; on every operation, since a query
+  parameter it does not declare is refused), 503 (the store is not open);
 - **named, shared types**: the ``ProtocolName`` enum (the protocols registered when the document is
   built, plugins included) for the spec's ``protocol`` and ``/protocols/{name}``; inline free-form
   objects become named components (``FieldValues``, ``RunProgress``…), one per distinct shape;
@@ -282,14 +283,15 @@ def build(app: FastAPI, settings: Any) -> dict[str, Any]:
             if "requestBody" in op:
                 responses["413"] = {"description": f"the body exceeds {settings.max_body_bytes} bytes",
                                     "content": {"application/json": {"schema": ERROR}}}
-            if "requestBody" in op or any(p["in"] in ("query", "header") for p in params):
-                found = responses.get("422", {})
-                description = found.get("description", "Validation Error")
-                responses["422"] = {"description": description if description != "Validation Error" else
-                                    "invalid input: each problem's loc / field names it, msg states the limit",
-                                    "content": {"application/json": {"schema": PROBLEMS}}}
-            else:
-                responses.pop("422", None)
+            # every operation: a query parameter it does not declare is a 422 too (deps.known_query)
+            description = responses.get("422", {}).get("description", "Validation Error")
+            if description == "Validation Error":
+                inputs = "requestBody" in op or any(p["in"] in ("query", "header") for p in params)
+                description = ("invalid input: each problem's loc / field names it, msg states the limit" if inputs
+                               else "")
+            description = (f"{description}; so is a query parameter the operation does not take" if description
+                           else "a query parameter the operation does not take (loc / field names each one)")
+            responses["422"] = {"description": description, "content": {"application/json": {"schema": PROBLEMS}}}
             if store and "503" not in responses:
                 responses["503"] = {"description": "the database is not open (the server is starting or stopping)",
                                     "content": {"application/json": {"schema": ERROR}}}
