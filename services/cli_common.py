@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Iterator, Optional
 import typer
 
 from motionlearn.text import printable
+from services.ids import BadId, experiment_id, run_id
 
 if TYPE_CHECKING:
     from services.client import Client
@@ -23,6 +24,30 @@ TokenOpt = Annotated[
     typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", help="bearer token, if the server requires one",
                  show_default=False),
 ]
+
+
+def _checked(parse, argument: str):
+    """A Typer callback turning an id argument into the id (services.ids: an id, upper case, or a pasted URL),
+    before any request; anything else ends the command: one line naming the argument, exit 2."""
+    def callback(value: Any) -> Any:
+        try:
+            return [parse(v) for v in value] if isinstance(value, (list, tuple)) else parse(value)
+        except BadId as exc:
+            fail(f"{argument} {exc}", 2)
+    return callback
+
+
+ID_HELP = "experiment id (12 hexadecimal digits), or its dashboard / API URL"
+ExperimentIdArg = Annotated[str, typer.Argument(help=ID_HELP, metavar="EXPERIMENT_ID",
+                                                callback=_checked(experiment_id, "EXPERIMENT_ID"))]
+ExperimentIdsArg = Annotated[list[str], typer.Argument(
+    help="2 to 10 experiment ids (or their URLs); the first is the baseline", metavar="EXPERIMENT_IDS...",
+    callback=_checked(experiment_id, "EXPERIMENT_IDS"))]
+SomeExperimentIdsArg = Annotated[list[str], typer.Argument(
+    help="1 to 10 experiment ids (or their URLs)", metavar="EXPERIMENT_IDS...",
+    callback=_checked(experiment_id, "EXPERIMENT_IDS"))]
+RunIdArg = Annotated[str, typer.Argument(help="run id (see `motionlearn runs ID`), or its dashboard / API URL",
+                                         metavar="RUN_ID", callback=_checked(run_id, "RUN_ID"))]
 
 
 def fail(message: str, code: int = 1) -> None:
