@@ -44,6 +44,7 @@ import time
 
 import numpy as np
 
+from bench.ceiling import exp_ns, nonfma_loop_gflops
 from motionlearn import nn as bp
 from motionlearn.spec import NetworkSpec
 
@@ -219,9 +220,20 @@ def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
     single = [bench_hidden(h, epochs, 0, repeats, joints=1, with_reference=False) for h in hiddens]
     full = [full_lanes(h, epochs, repeats) for h in (((8, 8),) if quick else ((6, 6), (8, 8), (10, 10)))]
     peak = matmul_peak_gflops(200 if tiny else 1000 if quick else 2000)
+    # the non-FMA float64 ceiling, measured now: the larger of a mul+add loop and half the FMA matmul peak
+    # (on CPUs with separate add pipes, as AMD's Zen, unfused mul+add reaches about the FMA peak)
+    loop = nonfma_loop_gflops(20_000 if tiny else 500_000 if quick else 2_000_000)
+    ceiling = max(loop, peak / 2)
+    exp_value_ns = exp_ns(rounds=5 if tiny else 100 if quick else 500)
     for row in full:
         exps = EXP_FLOPS * sum(row["hidden"])
-        row["lanes_fraction_of_peak_with_exp"] = (update_flops(2, *row["hidden"]) + exps) / row["lanes_ns_per_update"] / peak
+        flops = update_flops(2, *row["hidden"]) + exps
+        row["lanes_fraction_of_peak_with_exp"] = flops / row["lanes_ns_per_update"] / peak
+        row["flops_with_exp"] = flops
+        row["ceiling_ns_per_update"] = flops / ceiling
+        row["share_of_nonfma_ceiling"] = row["ceiling_ns_per_update"] / row["lanes_ns_per_update"]
+        row["exp_ns_per_update"] = sum(row["hidden"]) * exp_value_ns
+        row["exp_share_of_update"] = row["exp_ns_per_update"] / row["lanes_ns_per_update"]
     for row in rows + single:
         for v in row["variants"].values():
             v["fraction_of_matmul_peak"] = v["gflops"] / peak
@@ -231,6 +243,11 @@ def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
         "patterns": PATTERNS,
         "epochs": epochs,
         "matmul_peak_gflops_1thread": peak,
+        "nonfma_loop_gflops_1thread": loop,
+        "nonfma_ceiling_gflops": ceiling,
+        "exp_ns_per_value": exp_value_ns,
+        "goal_75pct_of_ceiling_at_8x8": next((r["share_of_nonfma_ceiling"] >= 0.75 for r in full
+                                              if r["hidden"] == [8, 8]), None),
         "rows": rows,
         "single_joint_rows": single,
         "full_lane_rows": full,
@@ -263,7 +280,15 @@ def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
             print(f"{str(r['hidden']):<9} lanes {r['lanes_ns_per_update']:5.1f} ns ({r['lanes_fraction_of_peak_with_exp']:4.0%} "
                   f"of peak with exp)  plain {r['plain_ns_per_update']:5.1f} ns  plain/lanes {r['plain_vs_lanes']:.2f}x  "
                   f"= scalar bit for bit: lanes {r['lanes_equal_scalar']}, plain {r['plain_equal_scalar']}")  # fmt: skip
-        print(f"single-thread float64 matmul (numpy/OpenBLAS): {peak:.1f} GFLOP/s (without FMA: {peak / 2:.1f})")
+        print(f"single-thread float64 matmul (numpy/OpenBLAS): {peak:.1f} GFLOP/s (half, the FMA-free reading: "
+              f"{peak / 2:.1f}); unfused mul+add loop (bench.ceiling): {loop:.1f} GFLOP/s; the non-FMA ceiling: "
+              f"{ceiling:.1f} GFLOP/s")
+        print("the kernel against that ceiling, every lane busy (flops with exp / ceiling = the ceiling's ns):")
+        for r in full:
+            print(f"{str(r['hidden']):<9} {r['lanes_ns_per_update']:5.1f} ns vs ceiling {r['ceiling_ns_per_update']:5.1f} ns"
+                  f" ({r['flops_with_exp']} flops): {r['share_of_nonfma_ceiling']:4.0%} of it; the exponentials "
+                  f"{r['exp_ns_per_update']:4.1f} ns ({r['exp_share_of_update']:4.0%} of the update, "
+                  f"{sum(r['hidden'])} x {exp_value_ns:.2f} ns)")  # fmt: skip
         print(f"fixed cost of a train() call (1 pattern, 1 epoch, 3 joints): {figures['call_overhead_us']:.1f} us")
         print(f"load average (1 min) during the run: {figures['load_average_1min']:.2f} on {os.cpu_count()} cores")
         print(
