@@ -388,3 +388,27 @@ def test_oversized_body_is_413_json(empty_api):
     chunked = empty_api.http.post("/experiments", content=iter([body[:1000], body[1000:]]),
                                   headers={"Content-Type": "application/json"})
     assert chunked.status_code == 413 and "limit" in chunked.json()["detail"]
+
+
+def test_a_locked_database_is_a_503_to_try_again(tmp_path, migrated_db, live_server):
+    """A write the database cannot take now (SQLite's lock held past the busy timeout) is a 503 with
+    Retry-After, not a 500; nothing was written, and the same request succeeds once the lock is gone."""
+    import sqlite3
+
+    from services.store.sqlalchemy_store import SqlAlchemyStore
+
+    path = tmp_path / "motionlearn.sqlite"
+    shutil.copy(migrated_db, path)
+    store = SqlAlchemyStore(f"sqlite:///{path}", busy_timeout=0.2)
+    with live_server(Settings(data_dir=tmp_path), store) as server:
+        holder = sqlite3.connect(path, isolation_level=None)
+        try:
+            holder.execute("BEGIN EXCLUSIVE")
+            r = submit(server)
+            assert r.status_code == 503 and r.headers["retry-after"] == "1", r.text
+            assert "try again" in r.json()["detail"]
+            holder.execute("ROLLBACK")
+        finally:
+            holder.close()
+        assert server.http.get("/experiments").json()["total"] == 0
+        assert submit(server).status_code == 202

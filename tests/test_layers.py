@@ -192,6 +192,19 @@ def test_the_science_names_no_service_part_in_its_source():
     assert not offending, "the science imports service parts:\n" + "\n".join(sorted(set(offending)))
 
 
+def test_only_the_store_and_the_migrations_name_sqlalchemy():
+    """The database is the store's business: the worker, the API, the CLI and the science see its own types
+    (NotFound, StaleLease, StoreUnavailable...), never SQLAlchemy's (issue 26)."""
+    offending = []
+    for module, path in project_modules().items():
+        if module.startswith(("services.store", "migrations")):
+            continue
+        for name, line in imported_names(module, path):
+            if name.split(".")[0] in ("sqlalchemy", "alembic"):
+                offending.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
+    assert not offending, "outside services/store:\n" + "\n".join(sorted(set(offending)))
+
+
 def test_importing_every_science_module_loads_no_service_part():
     """In a fresh interpreter: import every module of motionlearn, then look at sys.modules."""
     science = [m for m in project_modules() if m.split(".")[0] == "motionlearn" and not m.endswith("__main__")]

@@ -380,3 +380,31 @@ def test_backup_is_a_readable_copy(store, tmp_path):
         other.close()
     with sqlite3.connect(copy) as raw:
         assert raw.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+
+
+def test_a_locked_database_is_the_stores_own_transient_error(tmp_path):
+    """A write that cannot get SQLite's lock leaves as StoreUnavailable (the store's error type, what the
+    worker retries on), not as the driver's OperationalError; once the lock is gone the same write succeeds."""
+    from sqlalchemy import text
+
+    from services.store.abstract_store import StoreUnavailable
+    from services.store.db import Database
+    from services.worker.queue_worker import _transient
+
+    path = tmp_path / "locked.sqlite"
+    url = f"sqlite:///{path}"
+    migrate.upgrade(url)
+    db = Database(url, busy_timeout=0.2)
+    holder = sqlite3.connect(path, isolation_level=None)
+    try:
+        holder.execute("BEGIN EXCLUSIVE")
+        with pytest.raises(StoreUnavailable, match="locked") as caught:
+            with db.write_session() as s:
+                s.execute(text("UPDATE experiments SET notes = 'x'"))
+        assert _transient(caught.value) and not _transient(ValueError("a bad result"))
+        holder.execute("ROLLBACK")
+        with db.write_session() as s:
+            s.execute(text("UPDATE experiments SET notes = 'x'"))
+    finally:
+        holder.close()
+        db.dispose()

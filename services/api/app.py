@@ -30,7 +30,7 @@ from services.api.deps import field_name, known_query
 from services.api.routes import compare, dashboard, experiments, export, health, protocols, runs, trajectories
 from services.settings import Settings
 from services.store import open_store as open_store_at
-from services.store.abstract_store import AbstractStore, NotFound
+from services.store.abstract_store import AbstractStore, NotFound, StoreUnavailable
 
 MAX_BODY_BYTES = 1 << 20
 MAX_CONCURRENT_WAITS = 64
@@ -57,6 +57,12 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
 
 async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_404_NOT_FOUND)
+
+
+async def _unavailable(request: Request, exc: StoreUnavailable) -> JSONResponse:
+    """The database failed transiently (locked past the busy timeout, disk I/O): 503, try again, nothing written."""
+    return JSONResponse({"detail": "the database is busy or unavailable for now; nothing was written: try again"},
+                        status_code=status.HTTP_503_SERVICE_UNAVAILABLE, headers={"Retry-After": "1"})
 
 
 BODY_PARSE_ERROR = "There was an error parsing the body"  # FastAPI's bare 400 for a body it cannot decode
@@ -163,6 +169,7 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(NotFound, _not_found)
+    app.add_exception_handler(StoreUnavailable, _unavailable)
     app.add_exception_handler(Exception, _server_error)
     app.add_middleware(_BodyLimit, limit=getattr(settings, "max_body_bytes", MAX_BODY_BYTES))
     for module in (experiments, compare, export, runs, trajectories, protocols, health):

@@ -153,6 +153,12 @@ class StaleLease(Exception):
     """The caller no longer holds the lease for that attempt: its write was refused."""
 
 
+class StoreUnavailable(Exception):
+    """The store failed transiently (database locked, disk I/O error, connection lost): nothing was written,
+    and the same call may succeed if tried again. Every store raises this, never its driver's own errors, so
+    callers (the worker's retries) need not know the database behind it."""
+
+
 class NotFound(KeyError):
     """No experiment, run or artifact of that id/name; the message names it."""
 

@@ -25,7 +25,16 @@ from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import DBAPIError, OperationalError
 from sqlalchemy.orm import Session
+
+from services.store.abstract_store import StoreUnavailable
+
+
+def transient(exc: BaseException) -> bool:
+    """A database error worth retrying (locked, disk I/O, connection lost), not a bad statement or result."""
+    return isinstance(exc, OperationalError) or (isinstance(exc, DBAPIError) and exc.connection_invalidated)
+
 
 BUSY_TIMEOUT_SECONDS = 30.0
 _BEGIN_OPTION = "motionlearn_begin"
@@ -97,25 +106,36 @@ def writer(engine: Engine) -> Engine:
 class Database:
     """One engine on one SQLite file, and its two kinds of sessions."""
 
-    def __init__(self, db_url: str) -> None:
+    def __init__(self, db_url: str, *, busy_timeout: float = BUSY_TIMEOUT_SECONDS) -> None:
         self.url = db_url
-        self.engine = make_engine(db_url)
+        self.engine = make_engine(db_url, busy_timeout=busy_timeout)
         self._writer = writer(self.engine)
 
     @contextmanager
     def write_session(self) -> Iterator[Session]:
-        """A transaction holding the write lock from its first statement; commits on success."""
-        with Session(self._writer, expire_on_commit=False, autoflush=True) as session, session.begin():
-            yield session
+        """A transaction holding the write lock from its first statement; commits on success. A transient
+        database error (``transient``) leaves as ``StoreUnavailable``, the transaction rolled back."""
+        try:
+            with Session(self._writer, expire_on_commit=False, autoflush=True) as session, session.begin():
+                yield session
+        except DBAPIError as exc:
+            if transient(exc):
+                raise StoreUnavailable(f"the database is unavailable for now: {exc.orig or exc}") from exc
+            raise
 
     @contextmanager
     def read_session(self) -> Iterator[Session]:
         """A read-only snapshot; rolled back at the end, so it can never write."""
-        with Session(self.engine, expire_on_commit=False, autoflush=False) as session:
-            try:
-                yield session
-            finally:
-                session.rollback()
+        try:
+            with Session(self.engine, expire_on_commit=False, autoflush=False) as session:
+                try:
+                    yield session
+                finally:
+                    session.rollback()
+        except DBAPIError as exc:
+            if transient(exc):
+                raise StoreUnavailable(f"the database is unavailable for now: {exc.orig or exc}") from exc
+            raise
 
     def dispose(self) -> None:
         self.engine.dispose()

@@ -52,7 +52,7 @@ from services.store.abstract_store import (
     StoredResult,
     default_artifact_format,
 )
-from services.store.db import Database
+from services.store.db import BUSY_TIMEOUT_SECONDS, Database
 from services.store.migrate import check_schema
 from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
 
@@ -149,8 +149,9 @@ class SqlAlchemyStore(AbstractStore):
 
     INFO_CACHE_SIZE = 256  # experiments whose last ExperimentInfo is kept for get_experiment
 
-    def __init__(self, db_url: str, *, check: bool = True, poll_seconds: float = 0.05) -> None:
-        self.db = Database(db_url)
+    def __init__(self, db_url: str, *, check: bool = True, poll_seconds: float = 0.05,
+                 busy_timeout: float = BUSY_TIMEOUT_SECONDS) -> None:
+        self.db = Database(db_url, busy_timeout=busy_timeout)
         self.poll_seconds = poll_seconds
         # Polling clients GET the same experiment over and over; every visible change bumps its
         # version (_bump), so an info built at version v is valid while the row still says v.

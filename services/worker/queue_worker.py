@@ -47,10 +47,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import ray
-from sqlalchemy.exc import DBAPIError, OperationalError
-
 from motionlearn.plugins import load_plugins, plugin_modules
-from services.store.abstract_store import QUEUED, RUNNING, AbstractStore, ClaimedRun, StaleLease
+from services.store.abstract_store import QUEUED, RUNNING, AbstractStore, ClaimedRun, StaleLease, StoreUnavailable
 from services.worker import ray_runner
 
 log = logging.getLogger("motionlearn.worker")
@@ -63,8 +61,9 @@ MAX_AUTO_BATCH = 64
 
 
 def _transient(exc: BaseException) -> bool:
-    """A database error worth retrying (locked, disk I/O, connection lost), not a bad result."""
-    return isinstance(exc, OperationalError) or (isinstance(exc, DBAPIError) and exc.connection_invalidated)
+    """A store failure worth retrying (the store's own StoreUnavailable: locked, disk I/O, connection lost),
+    not a bad result."""
+    return isinstance(exc, StoreUnavailable)
 
 
 @dataclass
