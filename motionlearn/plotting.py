@@ -240,8 +240,24 @@ def points(ax, x, means, lows, highs, *, color: str = "C0", label: str | None = 
 
 
 def categorical_x(ax, labels: Sequence[str], fontsize: float = 7.5) -> None:
-    """Ticks at 0..n-1 named by ``labels``, with a little room either side."""
+    """Ticks at 0..n-1 named by ``labels``, with a little room either side. A label wider than its share of the
+    panel (at about 0.6 em a character) is wrapped at spaces and hyphens, and the font made smaller if a word
+    alone is still too wide (down to 5.5 pt), so that neighbouring labels never overlap."""
+    import textwrap
+
     ax.set_xticks(np.arange(len(labels)))
+    width_pt = ax.get_position().width * ax.figure.get_figwidth() * 72
+    room = width_pt / max(1, len(labels))      # points per label
+    lines = [line for label in labels for line in str(label).split("\n")]
+    widest = max((len(line) for line in lines), default=0)
+    if labels and widest * 0.6 * fontsize > room:
+        chars = max(4, int(room / (0.6 * fontsize)))
+        wrapped = ["\n".join(part for line in str(label).split("\n")
+                             for part in (textwrap.wrap(line, chars, break_on_hyphens=True) or [""]))
+                   for label in labels]
+        longest = max(len(part) for label in wrapped for part in label.split("\n"))
+        fontsize = max(5.5, min(fontsize, room / (0.6 * longest)))
+        labels = wrapped
     ax.set_xticklabels(labels, fontsize=fontsize)
     ax.set_xlim(-0.6, len(labels) - 0.4)
 

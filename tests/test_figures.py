@@ -122,7 +122,10 @@ def layout_problems(fig) -> list[str]:
         if not ax.has_data():
             problems.append(f"axes {n} ({ax.get_title()!r}) is empty")
             continue
+        bar = getattr(ax, "_colorbar", None)   # a colorbar has one axis: its long one needs the label and unit
         for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+            if bar is not None and name != ("y" if bar.orientation == "vertical" else "x"):
+                continue
             labels = [getattr(s, f"get_{name}label")() for s in _label_sources(fig, ax, name)]
             label = next((t for t in labels if t), "")
             categorical = _categorical(axis)
