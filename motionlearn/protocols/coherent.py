@@ -4,8 +4,10 @@ against the source's teacher (HAEA's best genome), on the same seeds.
 
 Each DOF of nn-seeded (2, 3 and 4) is two cells: ``training.teacher = haea`` (exactly nn-seeded's cell) and
 ``training.teacher = COHERENT_TEACHER``, the mechanism of ``motionlearn.coherence`` that the measurement against
-nn-seeded chose (docs/spec.md, "Beyond the source: nn-coherent", has the comparison of every mechanism at 2 and
-3 DOF on 10 paired runs). A model-free teacher uses only the past samples' targets and commands and the
+nn-seeded chose: on nn-seeded's 3-DOF cell, 8 paired runs, ``neighbour-descent`` gave DT_m 28.7 mu against HAEA's
+answers' 61.4 (p 0.008), the best of the four model-free teachers (``coherence-term`` 35.5, ``neighbour-refine``
+48.4, ``archive`` 48.8) at 43 evaluations a sample against their 349 (docs/teachers.md,
+reports/2026-12-24-teachers). A model-free teacher uses only the past samples' targets and commands and the
 search's own evaluations: no kinematics, no grid. HAEA still runs as usual (so the seeded loop's threshold,
 generations and random streams are nn-seeded's); only the sample's commands change. The runs of a DOF share
 their training and test targets and initial weights.
@@ -18,7 +20,7 @@ from motionlearn.protocols.nn import HAEA_AS_ROBOTS, ROBOT_CELLS, SEEDED_LOOP_ME
 __all__ = ["COHERENT_TEACHER", "NN_COHERENT", "COHERENT_PROTOCOLS"]
 
 COHERENT_TEACHER = "neighbour-descent"
-"""The model-free teacher of the coherent cells (module doc)."""
+"""The model-free teacher of the coherent cells, chosen by measurement (module doc)."""
 
 COHERENT_METRICS = (*SEEDED_LOOP_METRICS, "teacher_gain", "teacher_evaluations_mean")
 
