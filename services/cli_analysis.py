@@ -228,8 +228,51 @@ def export(
                err=True)
 
 
+def plot(
+    experiment_ids: SomeExperimentIdsArg,
+    x: Annotated[str, typer.Option("--x", help="the parameter on the x axis: param.<path> (e.g. param.robot.joints), "
+                                               "protocol, label or seed")],
+    metric: Annotated[str, typer.Option("--metric", "-m", help="the metric on the y axis (e.g. DT_m)")],
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="PNG to write (default: print the table)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """A metric against a parameter across experiments: each run a point, per value its mean and 95 % interval;
+    a table, or a PNG with --out."""
+    if out is not None and (out.is_dir() or not out.parent.is_dir()):
+        fail(f"--out {out}: " + ("a folder, not a file" if out.is_dir() else f"its folder {out.parent} does not exist"),
+             2)
+    if out is not None and out.suffix.lower() != ".png":
+        fail(f"--out {out}: the figure is a PNG (name it *.png)", 2)
+    with client(server, token) as api:
+        body = api.across(experiment_ids, x, metric)
+    if as_json:
+        typer.echo(json.dumps(body, indent=1))
+        return
+    if out is not None:
+        from motionlearn.across import across_figure  # start-up time: matplotlib once a figure is drawn
+        from motionlearn.plotting import unit_label
+
+        across_figure(body, out, unit_label(metric))
+        typer.echo(printable(f"{out}: {metric} against {x}, {len(body['points'])} runs, {len(body['values'])} "
+                             "values"), err=True)
+        return
+    from rich.console import Console  # start-up time, as in list
+    from rich.table import Table
+
+    table = Table(title=f"{metric} against {x}: mean [95 % interval] over runs")
+    for head in (x, "runs", "mean", "std", "95 % interval"):
+        table.add_column(text(head), justify="right")
+    for v in body["values"]:
+        ci = "-" if v["ci95"] is None else f"[{_number(v['ci95'][0])}, {_number(v['ci95'][1])}]"
+        table.add_row(text(v["x"]), str(v["n"]), text(_number(v["mean"])), text(_number(v["std"])), text(ci))
+    Console().print(table)
+
+
 def register(app: typer.Typer) -> None:
     app.command("list")(list_)
     app.command("tag")(tag)
     app.command("compare")(compare)
     app.command("export")(export)
+    app.command("plot")(plot)

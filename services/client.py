@@ -146,6 +146,10 @@ class Client:
     def results_csv(self, experiment_id: str) -> str:
         return self._check(self.http.get(f"/experiments/{experiment_id}/results.csv")).text
 
+    def across(self, experiment_ids: list[str], x: str, metric: str) -> dict[str, Any]:
+        """GET /across: ``metric`` against ``x`` over the experiments' runs (motionlearn/across.py)."""
+        return self._get("/across", params={"ids": ",".join(experiment_ids), "x": x, "metric": metric})
+
     def export_csv(self, experiment_ids: list[str]) -> str:
         """GET /export.csv: the experiments' succeeded runs in long form (motionlearn/export.py)."""
         return self._check(self.http.get("/export.csv", params={"ids": ",".join(experiment_ids)})).text

@@ -211,6 +211,18 @@ def test_compare_view(served, corpus, page):
         notes = page.inner_text("#compare-tests")
         assert ("Welch t interval and p" in notes) or ("Wilcoxon signed-rank" in notes)
 
+    # a metric against a parameter: the parameter the specs differ in, chosen first; the table is GET /across's
+    page.wait_for_selector("#across-values tbody tr")
+    assert page.input_value("#across-x") == "param.haea.generations"
+    across = served.http.get("/across", params={"ids": f"{corpus.alpha},{corpus.beta}", "x": "param.haea.generations",
+                                                "metric": page.input_value("#across-metric")}).json()
+    shown_x = page.eval_on_selector_all("#across-values tbody tr", "rows => rows.map(r => r.dataset.x)")
+    assert shown_x == [v["x"] for v in across["values"]] == ["5", "default"]
+    assert ink(page, "#across-plot") > 0.01
+    page.select_option("#across-x", "param.haea.population")
+    page.wait_for_function("document.querySelectorAll('#across-values tbody tr').length === 3")
+    assert page.eval_on_selector_all("#across-values tbody tr", "rows => rows.map(r => r.dataset.x)") == ["5", "10", "15"]
+
     with page.expect_download() as download:   # both experiments' runs in long form, as GET /export.csv
         page.click("#dl-compare-csv")
     assert download.value.suggested_filename == "experiments-runs.csv"

@@ -107,6 +107,9 @@ export const api = {
   update: (id, fields) => request(`experiments/${encodeURIComponent(id)}`, { method: "PATCH", body: fields }),
   // 2-10 ids: {experiments, differences, rows}
   compare: (ids) => request("compare", { query: { ids: ids.join(",") } }),
+  // a metric against a parameter over the experiments' runs: {x, metric, numeric, points, values}; a bad x or
+  // metric is a 422 naming it
+  across: (ids, x, metric) => request("across", { query: { ids: ids.join(","), x, metric } }),
   // a dry run of a spec: {cells, runs, cpu_seconds, within_limits, problems, ...}; a bad spec is a 422
   estimate: (spec, signal) => request("experiments/estimate", { method: "POST", body: spec, signal }),
   submit: (spec, key) =>

@@ -4,7 +4,7 @@
 // error bars across the experiments, per cell and group.
 
 import { api, download } from "../api.js";
-import { color, dotPlot } from "../charts.js";
+import { color, dotPlot, plot } from "../charts.js";
 import { append, badge, clear, flash, h, num, short } from "../dom.js";
 import { sortable } from "../sortable.js";
 import { metricHeader, pngButton } from "./experiment.js";
@@ -187,6 +187,65 @@ export async function mount(root, { query }) {
     return { el, draw: () => dotPlot(canvas, { categories, series, ylabel: metricHeader(metric, defs), xlabel }) };
   });
 
+  // ---- a metric against a parameter across the experiments (GET /across): each run a point, per value its
+  // mean and 95 % interval; the parameters offered: what the specs set or their cells vary
+  const acrossX = h("select#across-x");   // filled from the first answer's columns
+  const acrossMetric = h("select#across-metric", null, metrics.map((m) => h("option", { value: m, text: m })));
+  const acrossCanvas = h("canvas.chart#across-plot", { role: "img", "aria-label": "a metric against a parameter" });
+  const acrossNote = h("p.muted#across-note");
+  const acrossTable = h("div.table-wrap#across-table");
+  let acrossDraw = () => {};
+  async function renderAcross() {
+    if (!acrossMetric.value) return;
+    let result;
+    try {
+      result = await api.across(ids, acrossX.value || "protocol", acrossMetric.value);
+    } catch (e) {
+      acrossNote.textContent = e.message;
+      acrossDraw = () => {};
+      return;
+    }
+    if (!acrossX.options.length) {
+      // the columns x can be; first choice: a parameter the specs differ in, else the first one
+      for (const c of result.columns) acrossX.append(h("option", { value: c, text: c.replace(/^param\./, "") }));
+      const differing = (data.differences || []).map((d) => d.replace(/^set\./, "param.")).find((d) => result.columns.includes(d));
+      const first = differing || result.columns.find((c) => c.startsWith("param.")) || "protocol";
+      if (first !== acrossX.value || first !== result.x) {
+        acrossX.value = first;
+        if (first !== result.x) return renderAcross();
+      }
+    }
+    const vals = result.values;
+    const pos = new Map(vals.map((v, i) => [v.x, result.numeric ? Number(v.x) : i]));
+    const jitter = (i) => (result.numeric ? 0 : ((i * 37) % 11 - 5) / 60);   // fixed, so a redraw is the same
+    const points = result.points.filter((p) => p.value !== null);
+    const shown = vals.filter((v) => v.mean !== null);
+    const ylabel = metricHeader(result.metric, defs);
+    const xlabel = result.x.replace(/^param\./, "");
+    acrossDraw = () => plot(acrossCanvas, { xlabel, ylabel,
+      xticks: result.numeric ? undefined : vals.map((v, i) => ({ value: i, label: v.x })),
+      xlim: result.numeric ? undefined : [-0.5, vals.length - 0.5],
+      series: [
+        { type: "scatter", x: points.map((p, i) => pos.get(p.x) + jitter(i)), y: points.map((p) => p.value), color: "#999", radius: 2.5, label: "a run" },
+        { type: "errorbars", x: shown.map((v) => pos.get(v.x)), lo: shown.map((v) => v.ci95?.[0] ?? v.mean), hi: shown.map((v) => v.ci95?.[1] ?? v.mean), color: color(0), width: 1.6 },
+        { type: "scatter", x: shown.map((v) => pos.get(v.x)), y: shown.map((v) => v.mean), color: color(0), radius: 4, label: "mean, 95 % interval" },
+      ] });
+    acrossDraw();
+    acrossNote.textContent = `${points.length} runs of ${ids.length} experiments; grey: a run; blue: the mean with its 95 % t interval.`;
+    append(clear(acrossTable), [h("table.data#across-values", null,
+      h("thead", null, h("tr", null, [xlabel, "runs", "mean", "95 % interval"].map((t) => h("th", { scope: "col", text: t })))),
+      h("tbody", null, vals.map((v) => h("tr", { dataset: { x: v.x } }, h("td", { text: v.x }), h("td.num", { text: String(v.n) }),
+        h("td.num", { text: v.mean === null ? "—" : num(v.mean) }),
+        h("td.num", { text: v.ci95 ? `[${num(v.ci95[0])}, ${num(v.ci95[1])}]` : "—" })))))]);
+  }
+  acrossX.addEventListener("change", renderAcross);
+  acrossMetric.addEventListener("change", renderAcross);
+  const acrossSection = h("section#across", { "aria-labelledby": "across-title" },
+    h("h2#across-title", null, "A metric against a parameter ", pngButton(acrossCanvas, "across")),
+    h("div.toolbar", null, h("label", { for: "across-metric", text: "Metric" }), acrossMetric,
+      h("label", { for: "across-x", text: "against" }), acrossX),
+    h("figure.figure", null, acrossCanvas, h("figcaption", null, acrossNote)), acrossTable);
+
   append(clear(root), [
     h("p.crumbs", null, h("a", { href: "#/", text: "Experiments" }), " / compare"),
     h("h1", { text: `Compare ${exps.length} experiments` }),
@@ -200,13 +259,15 @@ export async function mount(root, { query }) {
     h("section", { "aria-labelledby": "compare-plots-title" }, h("h2#compare-plots-title", { text: "Plots" }),
       plots.length ? h("div.figures#compare-plots", null, plots.map((p) => p.el)) : h("p.muted", { text: "No results yet." })),
     h("section", { "aria-labelledby": "compare-rows-title" }, h("h2#compare-rows-title", { text: "Results side by side" }),
-      h("div.toolbar", null, h("label", { for: "compare-metric", text: "Metric" }), metricSelect), rowsWrap)]);
+      h("div.toolbar", null, h("label", { for: "compare-metric", text: "Metric" }), metricSelect), rowsWrap),
+    acrossSection]);
   renderRows();
   for (const p of plots) p.draw();
+  await renderAcross();
 
   const onResize = () => {
     clearTimeout(onResize.timer);
-    onResize.timer = setTimeout(() => plots.forEach((p) => p.draw()), 150);
+    onResize.timer = setTimeout(() => { plots.forEach((p) => p.draw()); acrossDraw(); }, 150);
   };
   window.addEventListener("resize", onResize);
   return () => window.removeEventListener("resize", onResize);
