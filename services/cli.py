@@ -28,7 +28,7 @@ from motionlearn import cli as local_cli
 from motionlearn.tables import console, summary_table
 from motionlearn.text import printable
 from motionlearn.training_progress import progress_words
-from services import cli_analysis
+from services import cli_analysis, cli_import
 from services.ablate import ablate
 from services.cli_common import DEFAULT_URL, ServerOpt, TokenOpt
 from services.cli_common import client as _client
@@ -642,6 +642,7 @@ def register(app: typer.Typer) -> None:
                      ("runs", runs_), ("results", results), ("weights", weights), ("cancel", cancel)):
         app.command(name)(fn)
     cli_analysis.register(app)  # list, tag, compare
+    app.command("import")(cli_import.import_)  # a committed report's experiments into a store
     app.command("reproduce")(reproduce)
     app.command("ablate")(ablate)  # MODEL.md section 6's ablations as experiments
     db = typer.Typer(help="The service's SQLite database: upgrade the schema, back it up.", no_args_is_help=True)

@@ -40,6 +40,8 @@ from typing import Any
 from pydantic import BaseModel, Field, ValidationError
 
 from motionlearn.results import RunResult
+from motionlearn.spec import ExperimentSpec
+from services.api.schemas import SummaryRow
 
 IMPORT_FORMAT = "motionlearn.import/1"
 REPORT_FILE, REPORT_FORMAT = "results.json", "motionlearn.reproduce/1"   # = motionlearn.report.REPORT_FORMAT
@@ -62,29 +64,59 @@ class ImportProblem(ValueError):
 # ------------------------------------------------------------------ the document (the API's body)
 
 
+class ImportCell(BaseModel):
+    index: int = Field(ge=0, le=1_000_000)
+    label: str | None = Field(None, max_length=10_000)
+    params: dict[str, Any] = Field(default_factory=dict, description="the fields the cell sets")
+    config_digest: str | None = Field(None, max_length=64, description="motionlearn.digest of its resolved config")
+
+
+class ImportRun(BaseModel):
+    cell: int = Field(ge=0, le=1_000_000)
+    run: int = Field(ge=0, le=1_000_000)
+    metrics: dict[str, float | None] = Field(description="the run's metrics (null: NaN or inf)")
+
+
+class ImportSeconds(BaseModel):
+    cell: int = Field(ge=0, le=1_000_000)
+    values: list[float | None] = Field(default_factory=list, description="each run's wall seconds, in run order")
+
+
+class ImportAssumption(BaseModel):
+    field: str = Field(max_length=200, description="a config field")
+    values: list[Any] = Field(default_factory=list, description="the values it had in this protocol's cells")
+
+
 class ImportDocument(BaseModel):
     """One experiment of a report, as ``POST /experiments/import`` takes it (``report_documents`` makes it)."""
 
     model_config = {"extra": "forbid"}
 
-    format: str = Field(IMPORT_FORMAT, description=f"{IMPORT_FORMAT}")
+    format: str = Field(IMPORT_FORMAT, max_length=64, description=IMPORT_FORMAT)
     report: str = Field(min_length=1, max_length=200, description="the report's folder name (tag report:<name>)")
     file: str = Field(max_length=200, description="the file it was read from, e.g. results.json")
     entry: str = Field(max_length=200, description="its key in that file (the protocol, or the ledger's name)")
     experiment_id: str | None = Field(None, max_length=64, description="its id in the service that computed it")
     generated_at: str | None = Field(None, max_length=64)
     git_commit: str | None = Field(None, max_length=64, description="the commit that computed it")
-    spec: dict[str, Any] = Field(description="the ExperimentSpec the report states")
+    spec: ExperimentSpec = Field(description="the spec the report states")
     created_at: str | None = Field(None, max_length=64)
     finished_at: str | None = Field(None, max_length=64)
-    cells: list[dict[str, Any]] = Field(max_length=10_000, description="index, params (and config_digest)")
-    rows: list[dict[str, Any]] | None = Field(None, max_length=MAX_ROWS, description="a report's table rows: cell, "
-                                              "group, runs, metrics {name: {values: [per run]}}")
-    runs: list[dict[str, Any]] | None = Field(None, max_length=MAX_RUNS, description="or each run: cell, run, "
-                                              "metrics")
-    run_seconds: list[dict[str, Any]] = Field(default_factory=list, description="per cell: values (per run)")
-    assumptions: list[dict[str, Any]] = Field(default_factory=list, description="field and values of the "
-                                              "report's assumptions that name this protocol")
+    cells: list[ImportCell] = Field(default_factory=list, max_length=100_000)
+    rows: list[SummaryRow] | None = Field(None, max_length=MAX_ROWS, description="a report's table rows: per cell "
+                                          "(and group) each metric's per-run values, in run order")
+    runs: list[ImportRun] | None = Field(None, max_length=MAX_RUNS, description="or each run's metrics")
+    run_seconds: list[ImportSeconds] = Field(default_factory=list, max_length=100_000)
+    assumptions: list[ImportAssumption] = Field(default_factory=list, max_length=1000,
+                                                description="the report's assumptions that name this protocol")
+
+
+class ImportedOut(BaseModel):
+    id: str
+    url: str = Field(description="GET this for the experiment")
+    created: bool = Field(description="false: these numbers were imported before (nothing written)")
+    name: str | None
+    tags: list[str]
 
 
 @dataclass
@@ -243,8 +275,9 @@ def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[s
     return pins
 
 
-def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], protocol: str
+def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], extra: set[str]
                        ) -> dict[tuple[int, int], RunResult]:
+    """Each run's result from a report's rows; ``extra`` gets the metrics the protocol's table has not here."""
     results = {(c, r): RunResult() for c in range(cells) for r in range(runs)}
     seen_cells, seen_groups = set(), set()
     for i, row in enumerate(rows):
@@ -270,7 +303,7 @@ def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metric
         for name, s in row_metrics.items():
             field = f"{where}.metrics.{name}"
             if name not in metrics:
-                raise ImportProblem(field, f"not a metric of {protocol} here (its metrics: {', '.join(sorted(metrics))})")
+                extra.add(name)
             values = s.get("values") if isinstance(s, dict) else None
             if not isinstance(values, list) or len(values) != runs:
                 raise ImportProblem(f"{field}.values", f"needs one value per run ({runs}), got "
@@ -289,8 +322,9 @@ def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metric
     return results
 
 
-def _results_from_runs(runs_: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], protocol: str
+def _results_from_runs(runs_: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], extra: set[str]
                        ) -> dict[tuple[int, int], RunResult]:
+    """Each run's result from its own metrics; ``extra`` as in _results_from_rows."""
     results: dict[tuple[int, int], RunResult] = {}
     for i, run in enumerate(runs_):
         where = f"runs[{i}]"
@@ -302,9 +336,7 @@ def _results_from_runs(runs_: list[dict[str, Any]], cells: int, runs: int, metri
         values = run.get("metrics")
         if not isinstance(values, dict):
             raise ImportProblem(f"{where}.metrics", "missing or not an object")
-        for name in values:
-            if name not in metrics:
-                raise ImportProblem(f"{where}.metrics.{name}", f"not a metric of {protocol} here")
+        extra.update(name for name in values if name not in metrics)
         results[(cell, index)] = RunResult(metrics={k: _number(v, f"{where}.metrics.{k}") for k, v in values.items()})
     missing = cells * runs - len(results)
     if missing:
@@ -333,44 +365,40 @@ def prepare(document: ImportDocument) -> Prepared:
     from motionlearn.digest import config_digest
     from motionlearn.experiment import plan
     from motionlearn.protocols.registry import PROTOCOLS
-    from motionlearn.spec import ExperimentSpec, SpecError
+    from motionlearn.spec import SpecError
 
     if document.format != IMPORT_FORMAT:
         raise ImportProblem("format", f"{document.format!r}, not {IMPORT_FORMAT}")
     if (document.rows is None) == (document.runs is None):
         raise ImportProblem("rows", "give either rows (a report's table) or runs (each run's metrics)")
-    try:
-        stated = ExperimentSpec.model_validate(document.spec)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ImportProblem("spec." + ".".join(map(str, err["loc"])), err["msg"]) from None
+    stated = document.spec
     protocol = PROTOCOLS.get(stated.protocol)
     if protocol is None:
         raise ImportProblem("spec.protocol", f"{stated.protocol!r} is not a protocol of this installation "
                             f"(known: {', '.join(n for n in PROTOCOLS if not n.startswith('_'))})")
     try:
-        pins = _pins(stated, protocol, document.assumptions)
+        pins = _pins(stated, protocol, [a.model_dump() for a in document.assumptions])
         spec = stated.model_copy(update={"set": {**stated.set, **pins}}) if pins else stated
         cells = plan(spec)
     except SpecError as exc:
         raise ImportProblem(f"spec.{exc.path}", exc.message) from None
     if document.cells:
         ours = [c.overrides for c in cells]
-        theirs = [c.get("params") if isinstance(c, dict) else None for c in document.cells]
+        theirs = [c.params for c in sorted(document.cells, key=lambda c: c.index)]
         if json.dumps(ours, sort_keys=True) != json.dumps(theirs, sort_keys=True):
             raise ImportProblem("cells", f"the report's cells {theirs} are not the cells {stated.protocol} plans "
                                 f"here {ours}: its numbers would be shown under other parameters")
-    metrics = set(protocol.metrics)
+    metrics, extra = set(protocol.metrics), set()
     if document.rows is not None:
-        results = _results_from_rows(document.rows, len(cells), spec.runs, metrics, spec.protocol)
+        results = _results_from_rows([r.model_dump() for r in document.rows], len(cells), spec.runs, metrics, extra)
     else:
-        results = _results_from_runs(document.runs or [], len(cells), spec.runs, metrics, spec.protocol)
+        results = _results_from_runs([r.model_dump() for r in document.runs or []], len(cells), spec.runs,
+                                     metrics, extra)
     seconds: dict[tuple[int, int], float] = {}
     for c in document.run_seconds:
-        values = c.get("values") if isinstance(c, dict) else None
-        if isinstance(c.get("cell"), int) and isinstance(values, list) and len(values) == spec.runs:
-            seconds.update({(c["cell"], r): float(v) for r, v in enumerate(values) if isinstance(v, (int, float))})
-    recorded = [c.get("config_digest") for c in document.cells if isinstance(c, dict)]
+        if c.cell < len(cells) and len(c.values) == spec.runs:
+            seconds.update({(c.cell, r): v for r, v in enumerate(c.values) if v is not None and math.isfinite(v)})
+    recorded = [c.config_digest for c in sorted(document.cells, key=lambda c: c.index)]
     if recorded and None not in recorded:
         changed = [c.index for c, d in zip(cells, recorded) if config_digest(c.config) != d]
         config = ("the report recorded each cell's resolved configuration and the spec resolves to it here"
@@ -394,6 +422,9 @@ def prepare(document: ImportDocument) -> Prepared:
         lines.append("Set here from the report's assumptions table, where today's default differs: "
                      + ", ".join(f"{k}={json.dumps(v)}" for k, v in pins.items()) + ".")
     lines.append(f"Configuration: {config}.")
+    if extra:
+        lines.append(f"Metrics its runs hold that {spec.protocol}'s table does not show here (stored, not summarized): "
+                     + ", ".join(sorted(extra)) + ".")
     name = f"{stated.name or stated.protocol} [{document.report}]"[:200]
     return Prepared(
         spec=spec, cells=len(cells), results=results, seconds=seconds,

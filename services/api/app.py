@@ -27,7 +27,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from motionlearn.plugins import load_plugins
 from services.api import openapi
 from services.api.deps import field_name
-from services.api.routes import compare, dashboard, experiments, health, protocols, runs, trajectories
+from services.api.routes import compare, dashboard, experiments, health, imports, protocols, runs, trajectories
 from services.settings import Settings
 from services.store import open_store as open_store_at
 from services.store.abstract_store import AbstractStore, NotFound
@@ -165,6 +165,6 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
     app.add_exception_handler(NotFound, _not_found)
     app.add_exception_handler(Exception, _server_error)
     app.add_middleware(_BodyLimit, limit=getattr(settings, "max_body_bytes", MAX_BODY_BYTES))
-    for module in (experiments, compare, runs, trajectories, protocols, health, dashboard):
+    for module in (experiments, imports, compare, runs, trajectories, protocols, health, dashboard):
         app.include_router(module.router)
     return app

@@ -95,6 +95,8 @@ INLINE_NAMES = {
     ("RunDetail", "groups"): "RunGroup",
     ("ProtocolOut", "cells"): "CellParams",
     ("SummaryRow", "metrics"): "CellMetrics",
+    ("ImportCell", "params"): "CellParams",
+    ("ImportRun", "metrics"): "RunMetrics",
 }
 """Names of the inline free-form objects that become components (the same name: one shared component)."""
 
