@@ -41,6 +41,7 @@ from pydantic import BaseModel, Field, ValidationError
 
 from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec
+from motionlearn.text import printable
 from services.api.schemas import SummaryRow
 
 IMPORT_FORMAT = "motionlearn.import/1"
@@ -248,9 +249,9 @@ def _time(value: str | None, field: str, default: datetime) -> datetime:
         return default
     try:
         parsed = datetime.fromisoformat(value.replace("Z", "+00:00"))
-    except ValueError:
+        return (parsed if parsed.tzinfo else parsed.replace(tzinfo=timezone.utc)).astimezone(timezone.utc)
+    except (ValueError, OverflowError):
         raise ImportProblem(field, f"{value!r} is not an ISO 8601 time") from None
-    return parsed if parsed.tzinfo else parsed.replace(tzinfo=timezone.utc)
 
 
 def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[str, Any]:
@@ -268,7 +269,7 @@ def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[s
             continue
         try:
             today = [_jsonable(get_path(c.config, field)) for c in cells]
-        except (SpecError, KeyError, AttributeError):
+        except (SpecError, KeyError, AttributeError, TypeError, ValueError):
             raise ImportProblem(f"assumptions[{i}].field", f"{field!r} is not a config field here") from None
         if any(v != values[0] for v in today):
             pins[field] = values[0]
@@ -425,9 +426,9 @@ def prepare(document: ImportDocument) -> Prepared:
     if extra:
         lines.append(f"Metrics its runs hold that {spec.protocol}'s table does not show here (stored, not summarized): "
                      + ", ".join(sorted(extra)) + ".")
-    name = f"{stated.name or stated.protocol} [{document.report}]"[:200]
+    name = printable(f"{stated.name or stated.protocol} [{document.report}]")[:200]
     return Prepared(
         spec=spec, cells=len(cells), results=results, seconds=seconds,
         key=KEY_PREFIX + digest(stated.model_dump(mode="json"), results),
         experiment_id=document.experiment_id, name=name, tags=[report_tag(document.report), IMPORTED_TAG],
-        notes="\n".join(lines)[:5000], created_at=created, finished_at=finished)
+        notes=printable("\n".join(lines), lines=True)[:5000], created_at=created, finished_at=finished)

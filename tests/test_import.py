@@ -172,6 +172,10 @@ def test_import_through_the_api_needs_the_token_and_is_idempotent(tmp_path, migr
         again = api.http.post("/experiments/import", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
         assert again.status_code == 200 and again.json()["created"] is False
         assert again.json()["id"] == doc["experiment_id"]
+        # /experiments/import is an operation, not an experiment's id: another method is a 405 naming POST
+        for method in ("GET", "PATCH"):
+            other = api.http.request(method, "/experiments/import", json={}, headers={"Authorization": f"Bearer {TOKEN}"})
+            assert other.status_code == 405 and other.headers["allow"] == "POST, OPTIONS", (method, other.text)
         # a document this installation cannot take: 422 naming the field, nothing written
         body["spec"]["protocol"] = "no-such-protocol"
         bad = api.http.post("/experiments/import", json=body, headers={"Authorization": f"Bearer {TOKEN}"})

@@ -92,7 +92,7 @@ def _checked(value: str, pattern: str, what: str, form: str) -> str:
     return value
 
 
-RESERVED_EXPERIMENT_PATHS = frozenset({"estimate"})
+RESERVED_EXPERIMENT_PATHS = frozenset({"estimate", "import"})
 """/experiments/<these> are operations of their own: another method there is a 405 naming theirs, not a 404."""
 
 
