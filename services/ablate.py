@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 import typer
 
 from motionlearn.results import json_finite
-from services.reproduce import ReproduceError, embedded_service, rebuild_result, run_study, wall_seconds
+from services.reproduce import (DATA_DIR_HELP, ReproduceError, checked_data_dir, embedded_service, rebuild_result,
+                                run_study, wall_seconds)
 
 if TYPE_CHECKING:
     from motionlearn.ablate import Plan
@@ -195,6 +196,7 @@ def ablate(
                                       "of the embedded service)")] = DEFAULT_OUT,
     server: Annotated[Optional[str], typer.Option("--server", help="URL of a motionlearn API (default: an "
                                                   "embedded service, data in OUT/data)", show_default=False)] = None,
+    data_dir: Annotated[Optional[Path], typer.Option("--data-dir", help=DATA_DIR_HELP, show_default=False)] = None,
     local: Annotated[bool, typer.Option("--local", help="this machine's process pool instead of a service "
                                         "(same numbers; resumes by experiment, OUT/finished.json)")] = False,
     num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the embedded service's Ray, or "
@@ -238,6 +240,7 @@ def ablate(
         fail("--local runs on this machine: give it without --server", 2)
     if report_only and (server or local):
         fail("--report-only runs nothing: give it without --server or --local", 2)
+    data_dir = checked_data_dir(data_dir, server, local, fail)
     if batch is not None and server:
         fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
              "MOTIONLEARN_BATCH_RUNS says", 2)
@@ -264,7 +267,7 @@ def ablate(
         if server:
             yield server
         else:
-            with embedded_service(out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
+            with embedded_service(data_dir or out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
                 yield url
 
     try:
@@ -314,6 +317,7 @@ def ablate(
     entries = ab.analyse(plan, results)
     invocation = command_line({"--runs": runs, "--fields": fields, "--protocols": protocols, "--joints": joints,
                                "--set": set_, "--seed": seed, "--out": str(out), "--server": server,
+                               "--data-dir": str(data_dir) if data_dir is not None else None,
                                "--local": local, "--num-cpus": num_cpus, "--batch-runs": given_batch,
                                "--report-only": report_only})
     meta = {
@@ -321,7 +325,7 @@ def ablate(
         "command": invocation,
         "service": (f"none (--report-only: what {out / LEDGER} holds)" if report_only
                     else "none: this machine's process pool (--local)" if local
-                    else server or f"embedded (motionlearn serve, data in {out / 'data'})"),
+                    else server or f"embedded (motionlearn serve, data in {data_dir or out / 'data'})"),
         "cost": {k: v for k, v in estimate.items() if k != "per_experiment"},
         "wall_seconds": time.monotonic() - started,
         **facts,

@@ -416,9 +416,8 @@ def prepare(document: ImportDocument) -> Prepared:
              + (f", experiment {document.experiment_id} of the service that computed it" if document.experiment_id
                 else "") + ")" + (f", generated {document.generated_at}" if document.generated_at else "")
              + (f", computed by commit {document.git_commit[:12]}" if document.git_commit else "") + ".",
-             "Its runs hold the report's per-run metrics only: no histories, records or weights (the per-run "
-             "figures of the dashboard stay empty).",
-             ]
+             ("Its runs hold the report's per-run metrics only: no histories, records or weights (no per-run "
+              "curves, no replay of its trained networks).")]
     if pins:
         lines.append("Set here from the report's assumptions table, where today's default differs: "
                      + ", ".join(f"{k}={json.dumps(v)}" for k, v in pins.items()) + ".")

@@ -132,6 +132,23 @@ def planned_runs(spec: ExperimentSpec) -> int:
 # ------------------------------------------------------------------ the service
 
 
+DATA_DIR_HELP = ("the embedded service's data folder (default: OUT/data): e.g. ./data, the one `motionlearn serve` "
+                 "uses, so that `list` and the dashboard see the study's experiments (with that service stopped; "
+                 "while it runs, give --server instead)")
+
+
+def checked_data_dir(data_dir: Path | None, server: str | None, local: bool, fail: Callable[..., None]) -> Path | None:
+    """--data-dir for the embedded service: refused with --server or --local, or when it names a file (before any
+    work)."""
+    if data_dir is None:
+        return None
+    if server or local:
+        fail("--data-dir is the embedded service's: give it without --server or --local", 2)
+    if data_dir.exists() and not data_dir.is_dir():
+        fail(f"--data-dir {data_dir}: a file, not a folder", 2)
+    return data_dir
+
+
 @contextmanager
 def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None,
                      say: Callable[[str], None] = lambda _: None, batch_runs: int = 1) -> Iterator[str]:
@@ -351,7 +368,7 @@ def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: i
 
 def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], server: str | None, out: Path,
                  retry_failed: bool, all_protocols: bool, local: bool = False, batch: int = 1,
-                 carry: list[str] | None = None) -> str:
+                 carry: list[str] | None = None, data_dir: Path | None = None) -> str:
     words = ["motionlearn", "reproduce", "--runs", str(runs), "--seed", str(seed)]
     if not all_protocols:
         words += ["--protocols", *protocols]
@@ -360,6 +377,8 @@ def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], se
     if server:
         words += ["--server", server]
     words += ["--out", str(out)]
+    if data_dir is not None:
+        words += ["--data-dir", str(data_dir)]
     if retry_failed:
         words.append("--retry-failed")
     if local:
@@ -385,6 +404,7 @@ def reproduce(
                                                   show_default=False)] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="folder of REPORT.md, results.json, figures/ "
                                       "(and data/ of the embedded service)")] = DEFAULT_OUT,
+    data_dir: Annotated[Optional[Path], typer.Option("--data-dir", help=DATA_DIR_HELP, show_default=False)] = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a field in every protocol: key=value "
                                             "(e.g. network.max_iterations=50 for a reduced run)")] = [],
     seed: Annotated[int, typer.Option("--seed", "-s", min=0, help="experiment seed of every protocol")] = 0,
@@ -444,6 +464,7 @@ def reproduce(
         fail(str(exc), 2)
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
+    data_dir = checked_data_dir(data_dir, server, local, fail)
     if batch is not None and server:
         fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
              "MOTIONLEARN_BATCH_RUNS says", 2)
@@ -473,7 +494,7 @@ def reproduce(
         if server:
             yield server
         else:
-            with embedded_service(out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
+            with embedded_service(data_dir or out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
                 yield url
 
     done: dict[str, ExperimentEntry] = {}   # spec.to_json() -> entry, as each experiment ends
@@ -484,10 +505,10 @@ def reproduce(
         return {
             "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
                                     all_protocols=not protocols and not more_names, local=local, batch=batch,
-                                    carry=[str(c) for c in carry]),
+                                    carry=[str(c) for c in carry], data_dir=data_dir),
             "service": ("none: this machine's process pool (--local"
                         + (f", --batch-runs {batch})" if batch != 1 else ")") if local
-                        else server or f"embedded (motionlearn serve, data in {out / 'data'}"
+                        else server or f"embedded (motionlearn serve, data in {data_dir or out / 'data'}"
                         + (f", --batch-runs {batch})" if batch != 1 else ")")),
             "runs": runs,
             "seed": seed,
