@@ -27,7 +27,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from motionlearn.plugins import load_plugins
 from services.api import openapi
 from services.api.deps import field_name, known_query
-from services.api.routes import compare, dashboard, experiments, export, health, protocols, runs, trajectories
+from services.api.routes import (compare, dashboard, experiments, export, health, imports, protocols, runs,
+                                 trajectories)
 from services.settings import Settings
 from services.store import open_store as open_store_at
 from services.store.abstract_store import AbstractStore, NotFound, StoreUnavailable
@@ -172,7 +173,7 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
     app.add_exception_handler(StoreUnavailable, _unavailable)
     app.add_exception_handler(Exception, _server_error)
     app.add_middleware(_BodyLimit, limit=getattr(settings, "max_body_bytes", MAX_BODY_BYTES))
-    for module in (experiments, compare, export, runs, trajectories, protocols, health):
+    for module in (experiments, imports, compare, export, runs, trajectories, protocols, health):
         app.include_router(module.router, dependencies=[Depends(known_query)])   # unknown query parameters: 422
     app.include_router(dashboard.router)   # pages and assets: a link's ?utm=... is harmless there
     return app
