@@ -95,10 +95,10 @@ def across(header: Sequence[str], lines: Sequence[Sequence[str]], x: str, metric
 def across_figure(result: dict[str, Any], path, ylabel: str, xlabel: str | None = None, title: str | None = None):
     """The plot as a PNG: every run a point (jittered a little along a categorical x), each value's mean with its
     95 % interval; returns the path."""
-    import matplotlib
+    import matplotlib  # start-up time: matplotlib only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # start-up time, as above
 
     values = result["values"]
     numeric = result["numeric"]

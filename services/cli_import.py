@@ -17,12 +17,11 @@ from services.cli_common import TokenOpt, fail
 
 
 def _into_data_dir(report: Path, documents: list[Any], data_dir: Path | None, database_url: str | None) -> list[tuple[Any, Any, bool]]:
-    from pydantic import ValidationError
+    from pydantic import ValidationError  # start-up time: the store's side only when a data dir is written
 
     from services.importing import ImportProblem, prepare
     from services.settings import Settings
     from services.store import UnknownStore, migrate, open_store
-    from services.store.imported import import_experiment
 
     if data_dir is not None and data_dir.exists() and not data_dir.is_dir():
         fail(f"--data-dir {data_dir}: a file, not a folder", 2)
@@ -39,13 +38,13 @@ def _into_data_dir(report: Path, documents: list[Any], data_dir: Path | None, da
     except (ValidationError, migrate.SchemaMismatch, UnknownStore, OSError, ValueError) as exc:
         fail(f"cannot open the store ({exc.__class__.__name__}: {exc})".splitlines()[0], 2)
     try:
-        return [(doc, *import_experiment(store, p)) for doc, p in zip(documents, prepared)]
+        return [(doc, *store.import_experiment(p)) for doc, p in zip(documents, prepared)]
     finally:
         store.close()
 
 
 def _into_server(report: Path, documents: list[Any], server: str, token: str | None) -> list[tuple[Any, Any, bool]]:
-    import httpx
+    import httpx  # start-up time: the client only when a server is named
 
     from motionlearn.results import json_finite
     from services.client import ApiError, Client, format_detail
@@ -86,7 +85,7 @@ def import_(
     Each succeeded experiment of the report becomes a succeeded experiment with its runs' metrics, tagged
     report:<folder> and imported. Importing again adds nothing; existing experiments are never changed.
     """
-    from services.importing import ImportProblem, report_documents, report_tag
+    from services.importing import ImportProblem, report_documents, report_tag  # start-up time: the science
 
     if server and (data_dir is not None or database_url):
         fail("give --server or --data-dir/--database-url, not both", 2)

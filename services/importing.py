@@ -39,8 +39,13 @@ from typing import Any
 
 from pydantic import BaseModel, Field, ValidationError
 
+from motionlearn.digest import config_digest
+from motionlearn.experiment import plan
+from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.results import json_finite
+
 from motionlearn.results import RunResult
-from motionlearn.spec import ExperimentSpec
+from motionlearn.spec import ExperimentSpec, SpecError, get_path
 from motionlearn.text import printable
 from services.api.schemas import SummaryRow
 
@@ -256,9 +261,6 @@ def _time(value: str | None, field: str, default: datetime) -> datetime:
 
 def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[str, Any]:
     """Fields whose value the report records for this protocol's cells (one value) and today's default differs."""
-    from motionlearn.experiment import plan
-    from motionlearn.spec import SpecError, get_path
-
     cells = plan(spec)
     pins: dict[str, Any] = {}
     for i, a in enumerate(assumptions):
@@ -347,7 +349,6 @@ def _results_from_runs(runs_: list[dict[str, Any]], cells: int, runs: int, metri
 
 def digest(spec_data: dict[str, Any], results: dict[tuple[int, int], RunResult]) -> str:
     """sha256 of the stated spec and every run's numbers (NaN as null): the same numbers, the same key."""
-    from motionlearn.results import json_finite
 
     canonical = json.dumps(json_finite({"spec": spec_data, "runs": [[c, r, results[(c, r)].metrics,
                                                                       results[(c, r)].groups]
@@ -363,10 +364,6 @@ def report_tag(report: str) -> str:
 
 def prepare(document: ImportDocument) -> Prepared:
     """Check a document against this installation's protocols and rebuild its runs (ImportProblem naming the field)."""
-    from motionlearn.digest import config_digest
-    from motionlearn.experiment import plan
-    from motionlearn.protocols.registry import PROTOCOLS
-    from motionlearn.spec import SpecError
 
     if document.format != IMPORT_FORMAT:
         raise ImportProblem("format", f"{document.format!r}, not {IMPORT_FORMAT}")

@@ -300,5 +300,11 @@ class AbstractStore(abc.ABC):
         instead. Raises StaleLease. This default uses an attempt, like ``fail_run``."""
         return self.fail_run(claim, "released by the worker", retry_delay=0.0)
 
+    def import_experiment(self, prepared: Any) -> tuple[ExperimentInfo, bool]:
+        """Store a report's experiment (``services.importing.Prepared``: its spec, runs and results) as a
+        succeeded experiment; returns (info, created), (the one already imported, False) for the same numbers.
+        This default: the store cannot import (NotImplementedError)."""
+        raise NotImplementedError(f"the store {type(self).__name__} cannot import experiments")
+
     def close(self) -> None:
         """Release connections (the store is unusable afterwards)."""

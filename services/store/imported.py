@@ -12,12 +12,15 @@ from __future__ import annotations
 import re
 import secrets
 from datetime import datetime, timezone
+from typing import TYPE_CHECKING
 
 from sqlalchemy import insert, select
 
 from services.store.abstract_store import SUCCEEDED, ExperimentInfo
 from services.store.dbmodels import Experiment, Run, RunResultRow
-from services.store.sqlalchemy_store import SqlAlchemyStore
+
+if TYPE_CHECKING:   # the store calls in here (SqlAlchemyStore.import_experiment): no import back at run time
+    from services.store.sqlalchemy_store import SqlAlchemyStore
 
 OWNER = "import"
 _ID = re.compile(r"^[0-9a-f]{12}$")
@@ -32,8 +35,6 @@ def find_imported(store: SqlAlchemyStore, key: str) -> ExperimentInfo | None:
 
 def import_experiment(store: SqlAlchemyStore, prepared) -> tuple[ExperimentInfo, bool]:
     """Store a ``services.importing.Prepared``; returns (info, created). Already imported: (that one, False)."""
-    if not isinstance(store, SqlAlchemyStore):
-        raise TypeError(f"importing needs the SQL store, not {type(store).__name__}")
     now = datetime.now(timezone.utc)
     spec = prepared.spec
     with store.db.write_session() as s:

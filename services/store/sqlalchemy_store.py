@@ -165,6 +165,11 @@ class SqlAlchemyStore(AbstractStore):
                 self.db.dispose()
                 raise
 
+    def import_experiment(self, prepared: Any) -> tuple[ExperimentInfo, bool]:
+        from services.store.imported import import_experiment  # import cycle: imported.py builds on this class
+
+        return import_experiment(self, prepared)
+
     def close(self) -> None:
         if self._watch is not None:
             self._watch.close()

@@ -10,7 +10,6 @@ from services.api.deps import SettingsDep, StoreDep, require_write
 from services.api.schemas import ErrorOut
 from services.importing import ImportDocument, ImportedOut, ImportProblem, prepare
 from services.limits import LimitExceeded, check_grid
-from services.store.sqlalchemy_store import SqlAlchemyStore
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])
 
@@ -40,10 +39,7 @@ def import_experiment(document: ImportDocument, request: Request, response: Resp
     protocols, its runs rebuilt from the report's per-run values, stored as a succeeded experiment tagged
     ``report:<folder>`` and ``imported``. Idempotent: the same numbers again return the experiment already
     imported (200) and write nothing; existing experiments are never changed."""
-    from services.store.imported import import_experiment as store_import
 
-    if not isinstance(store, SqlAlchemyStore):
-        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, f"the store {type(store).__name__} cannot import")
     try:
         check_grid(document.spec, settings)  # a sweep's grid before it is expanded
         prepared = prepare(document)
@@ -58,7 +54,10 @@ def import_experiment(document: ImportDocument, request: Request, response: Resp
             "msg": f"{prepared.cells} cells x {prepared.spec.runs} runs = {prepared.cells * prepared.spec.runs} "
                    f"runs, over the limit of {limit} (setting max_runs_per_experiment, "
                    "MOTIONLEARN_MAX_RUNS_PER_EXPERIMENT)"}])
-    info, created = store_import(store, prepared)
+    try:
+        info, created = store.import_experiment(prepared)
+    except NotImplementedError as exc:
+        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, str(exc)) from None
     response.status_code = status.HTTP_201_CREATED if created else status.HTTP_200_OK
     url = str(request.url_for("get_experiment", experiment_id=info.id))
     response.headers["Location"] = url
