@@ -364,7 +364,6 @@ def report_tag(report: str) -> str:
 
 def prepare(document: ImportDocument) -> Prepared:
     """Check a document against this installation's protocols and rebuild its runs (ImportProblem naming the field)."""
-
     if document.format != IMPORT_FORMAT:
         raise ImportProblem("format", f"{document.format!r}, not {IMPORT_FORMAT}")
     if (document.rows is None) == (document.runs is None):
