@@ -34,6 +34,8 @@ demo: $(STAMP)
 	$(BIN)/motionlearn demo --data-dir data
 
 test: $(STAMP) $(VENV)/.browser $(GEN)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -41,7 +41,8 @@ def paired_stats(default: list[float | None], alternative: list[float | None]) -
     """Paired comparison of per-run values (same index = same seed); pairs with a non-finite side dropped:
     ``{"default", "alternative": {"mean", "std"}, "diff", "ci95", "p", "n", "effect"}`` (``effect``: the mean
     difference over its std)."""
-    pairs = [(float(a), float(b)) for a, b in zip(default, alternative) if _finite(a) and _finite(b)]
+    pairs = [(float(a), float(b)) for a, b in zip(default, alternative)
+             if a is not None and b is not None and _finite(a) and _finite(b)]
     n = len(pairs)
     d = np.array([p[0] for p in pairs], dtype=float)
     a = np.array([p[1] for p in pairs], dtype=float)
@@ -75,8 +76,8 @@ def welch_stats(base: list[float | None], other: list[float | None]) -> dict[str
     """Unpaired comparison: ``other``'s mean minus ``base``'s, Welch's 95 % t interval and Welch's t test p
     (``{"diff", "ci95", "p", "n": [n_base, n_other]}``; interval and p null below two values a side; two
     constant samples: a zero-width interval, p 1 if equal else 0)."""
-    x = np.array([float(v) for v in base if _finite(v)], dtype=float)
-    y = np.array([float(v) for v in other if _finite(v)], dtype=float)
+    x = np.array([float(v) for v in base if v is not None and _finite(v)], dtype=np.float64)
+    y = np.array([float(v) for v in other if v is not None and _finite(v)], dtype=np.float64)
     out: dict[str, Any] = {"diff": None, "ci95": None, "p": None, "n": [int(x.size), int(y.size)]}
     if not x.size or not y.size:
         return out

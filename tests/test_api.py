@@ -112,7 +112,7 @@ def test_submit_valid_returns_202_with_location(api):
         (spec(set={"robot.joints.x": 1}), "set.robot.joints.x", "unknown field"),
         (spec(runs=0), "runs", "greater than or equal to 1"),
         (spec(runs=1001), "runs", "less than or equal to 1000"),
-        (spec(sweep={f"haea.population": list(range(2, 200)), "haea.bits": list(range(1, 17)),
+        (spec(sweep={"haea.population": list(range(2, 200)), "haea.bits": list(range(1, 17)),
                      "haea.generations": list(range(1, 10))}), "sweep", "limit 10000"),
     ],
 )

@@ -155,7 +155,7 @@ def test_compiled_trainer_equals_reference(config, limit):
     inputs, targets = smooth_set(8, seed=2)
     upstream = np.random.default_rng(9).uniform(-1, 1, targets.shape)
     fast, slow = fresh(spec, seed=11), fresh(spec, seed=11)
-    for call in range(2):
+    for _call in range(2):
         got = bp.train(fast, inputs, upstream, targets, spec)
         want = bp.train_reference(slow, inputs, upstream, targets, spec)
         np.testing.assert_array_equal(got.epochs, want.epochs)

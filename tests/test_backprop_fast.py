@@ -59,7 +59,7 @@ def test_simd_kernels_equal_the_scalar_kernel_bit_for_bit(config, joints, path):
     upstream = np.random.default_rng(9).uniform(-1, 1, targets.shape)
     simd, scalar = fresh(spec, joints=joints, seed=11), fresh(spec, joints=joints, seed=11)
     stops = set()
-    for call in range(2):
+    for _call in range(2):
         got = _train(path, simd, inputs, upstream, targets, spec)
         want = _train("scalar", scalar, inputs, upstream, targets, spec)
         for name in ("epochs", "error", "converged"):

@@ -263,7 +263,7 @@ def test_ray_runs_without_auth_only_inside_the_private_network():
         assert env["RAY_AUTH_MODE"] == "disabled" and env["RAY_USAGE_STATS_ENABLED"] == "0", name
     assert service_env(compose({"RAY_AUTH_MODE": "token"})["services"]["ray-head"])["RAY_AUTH_MODE"] == "token"
     for name, service in services.items():
-        for host_ip, host_port, container_port in published(service):
+        for host_ip, _host_port, container_port in published(service):
             assert host_ip == "127.0.0.1", f"{name} publishes {container_port} beyond the host's loopback"
             assert container_port not in ("6379", "10001"), f"{name}: Ray's GCS / client port must stay private"
 

@@ -255,7 +255,7 @@ def test_summaries_of_stored_results_lacking_the_diagnostics_derive_them():
                  "f_min_feasible"):
         assert name in outcome.summary["metrics"] and outcome.summary["rows"][0]["metrics"][name]["n"] == 2
     # the same pure function, called directly on the stored records and the cell's config
-    (key, res), cfg = next(iter(outcome.results.items())), outcome.cells[0].config
+    (_key, res), cfg = next(iter(outcome.results.items())), outcome.cells[0].config
     direct = training_diagnostics(cfg, res.records["trained"], seeded=True)
     assert all(res.metrics[k] == v or (math.isnan(v) and math.isnan(res.metrics[k])) for k, v in direct.items())
 

@@ -195,7 +195,7 @@ def test_every_kernel_gives_the_scalar_numbers_with_the_options(structure):
     inputs, targets = smooth_set(8, seed=4)
     upstream = targets if structure == "dependent" else None
     states = {kernel: fresh(spec, seed=5) for kernel in PATHS + ["engine", "reference"]}
-    for call in range(2):
+    for _call in range(2):
         reports = {kernel: bp.train(states[kernel], inputs, upstream, targets, spec, kernel=kernel) for kernel in PATHS}
         reports["engine"] = bp.TrainingEngine(spec, 3).train_many([(states["engine"], inputs, upstream, targets)])[0]
         reports["reference"] = bp.train_reference(states["reference"], inputs, upstream, targets, spec)

@@ -18,7 +18,7 @@ from services.api.app import create_app
 from services.api.pages import MAX_CURSOR_LENGTH, BadCursor, decode_cursor, encode_cursor
 from services.cli import register
 from services.settings import Settings
-from services.store.abstract_store import SORT_KEYS, list_position
+from services.store.abstract_store import SORT_KEYS
 from test_api import PROTOCOL, spec
 
 APP = typer.Typer()

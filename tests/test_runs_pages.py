@@ -82,7 +82,7 @@ def test_the_client_follows_the_pages_and_the_cli_prints_one(api):
                           env={"COLUMNS": "200"})
     assert first.exit_code == 0, first.output
     assert f"{api.experiment_id}-c0-r0" in first.stdout and f"{api.experiment_id}-c1-r1" not in first.stdout
-    assert f"--cursor c1-r0 --limit 4" in first.stderr
+    assert "--cursor c1-r0 --limit 4" in first.stderr
     second = runner.invoke(app, ["runs", api.experiment_id, "--limit", "4", "--cursor", "c1-r0", "--json",
                                  "--server", api.url])
     page = json.loads(second.stdout)

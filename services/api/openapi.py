@@ -297,7 +297,7 @@ def build(app: FastAPI, settings: Any) -> dict[str, Any]:
             if store and "503" not in responses:
                 responses["503"] = {"description": "the database is not open (the server is starting or stopping)",
                                     "content": {"application/json": {"schema": ERROR}}}
-            for code, response in responses.items():
+            for response in responses.values():
                 for media in response.get("content", {}).values():
                     if media.get("schema") == {}:
                         del media["schema"]

@@ -306,5 +306,5 @@ class AbstractStore(abc.ABC):
         This default: the store cannot import (NotImplementedError)."""
         raise NotImplementedError(f"the store {type(self).__name__} cannot import experiments")
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (a store without connections keeps this default)
         """Release connections (the store is unusable afterwards)."""

@@ -43,7 +43,7 @@ def test_the_source_protocols_at_full_size_are_accepted_by_the_default_limits(ma
     service = make_service("full-size")
     service.start_api()
     accepted = {}
-    for name, protocol in sorted(PROTOCOLS.items()):
+    for name in sorted(PROTOCOLS):
         if name.startswith("_"):
             continue
         response = _post(service, {"protocol": name, "runs": 30})

@@ -24,7 +24,7 @@ router = APIRouter(tags=["experiments"])
 IDS_PATTERN = rf"^[0-9a-f]{{12}}(,[0-9a-f]{{12}}){{0,{MAX_COMPARED - 1}}}$"
 """1 to MAX_COMPARED experiment ids (GET /compare's list, one allowed)."""
 HEADER = ",".join([*FIXED_COLUMNS, "group.<key>…", "param.<path>…", "metric", "value"])
-RESPONSES = {200: {"description": "one line per succeeded run, group and metric: " + HEADER + " (motionlearn/export.py "
+RESPONSES: dict[int | str, dict[str, Any]] = {200: {"description": "one line per succeeded run, group and metric: " + HEADER + " (motionlearn/export.py "
                                   "says each column)",
                    "content": {"text/csv": {"schema": {"type": "string"}}}},
              404: {"model": ErrorOut, "description": "an unknown experiment (named)"},
