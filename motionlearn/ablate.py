@@ -38,7 +38,7 @@ from motionlearn.experiment import plan as plan_cells
 from motionlearn.fitness import DEFAULT_T_MMAX
 from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, get_path, parse_set_value
-from motionlearn.results import json_finite
+from motionlearn.results import json_finite, jsonable
 from motionlearn.stats import paired_stats
 from motionlearn.tables import fmt
 
@@ -186,14 +186,6 @@ def _is_field(path: str) -> bool:
     return len(parts) >= 2
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return [_jsonable(v) for v in value]
-    if hasattr(value, "model_dump"):
-        return value.model_dump(mode="json")
-    return value
-
-
 def _split_names(items: Iterable[str] | None) -> list[str]:
     return [n.strip() for item in (items or []) for n in str(item).split(",") if n.strip()]
 
@@ -272,7 +264,7 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                 except SpecError as exc:
                     raise AblateError(f"--set {exc.path}", exc.message) from None
                 effective = meta.effective if meta is not None and meta.effective else (lambda c: get_path(c, path))
-                default = _jsonable(effective(base_cell.config))  # V_m: the reach, not null
+                default = jsonable(effective(base_cell.config))  # V_m: the reach, not null
                 run_values = []
                 for value in values:
                     try:
@@ -283,13 +275,13 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                         skipped.append({"field": path, "value": value, "protocol": protocol_name, "joints": n,
                                         "reason": exc.message})
                         continue
-                    if _jsonable(effective(alt)) == _jsonable(effective(base_cell.config)):
+                    if jsonable(effective(alt)) == jsonable(effective(base_cell.config)):
                         skipped.append({"field": path, "value": value, "protocol": protocol_name, "joints": n,
                                         "reason": f"the same as the default at this cell ({path} = "
-                                                  f"{json.dumps(_jsonable(effective(base_cell.config)))})"})
+                                                  f"{json.dumps(jsonable(effective(base_cell.config)))})"})
                         continue
                     equal_everywhere = False
-                    run_values.append(_jsonable(get_path(alt, path)))
+                    run_values.append(jsonable(get_path(alt, path)))
                 if not run_values:
                     continue
                 runs_anywhere = True
@@ -384,7 +376,7 @@ def analyse(plan: Plan, metrics: dict[str, RunMetrics]) -> list[dict[str, Any]]:
 
 
 def _cell_json(cell_fields: dict[str, Any]) -> dict[str, Any]:
-    return {k: _jsonable(v) for k, v in cell_fields.items()}
+    return {k: jsonable(v) for k, v in cell_fields.items()}
 
 
 def document(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:

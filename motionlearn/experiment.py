@@ -20,7 +20,7 @@ import numpy as np
 
 from motionlearn.protocols.base import Protocol, RunContext
 from motionlearn.protocols.registry import get_protocol
-from motionlearn.results import Cell, ProgressFn, RunResult
+from motionlearn.results import Cell, ProgressFn, RunResult, jsonable
 from motionlearn.spec import ExperimentSpec, SpecError, apply_overrides, get_path
 
 
@@ -71,10 +71,10 @@ def plan_warnings(spec: ExperimentSpec, cells: list[Cell] | None = None) -> list
     if not spec.sweep:
         for path, value in spec.set.items():
             if path in protocol.axes and not any(_same(c.get(path), value) for c in protocol.cells):
-                own = ", ".join(sorted({str(_jsonable(c.get(path))) for c in protocol.cells}))
+                own = ", ".join(sorted({str(jsonable(c.get(path))) for c in protocol.cells}))
                 linked = [k for k in protocol.axes if k != path]
                 also = f" (each with its own {', '.join(linked)})" if linked else ""
-                notes.append(f"--set {path}={_jsonable(value)}: no cell of {spec.protocol} has that value ({own}); "
+                notes.append(f"--set {path}={jsonable(value)}: no cell of {spec.protocol} has that value ({own}); "
                              f"it is applied to all {len(cells)} cells{also}, {len(cells)}x the work of one. "
                              f"Set the linked keys too, or use --sweep, to run one cell")
     return notes
@@ -100,17 +100,9 @@ def plan(spec: ExperimentSpec) -> list[Cell]:
             raise SpecError(f"{prefix}.{exc.path}", exc.message) from None
         if protocol.check is not None:
             protocol.check(config)  # its SpecError names the config field
-        shown = {k: _jsonable(get_path(config, k)) for k in overrides}
+        shown = {k: jsonable(get_path(config, k)) for k in overrides}
         cells.append(Cell(index=index, overrides=shown, config=config))
     return cells
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return [_jsonable(v) for v in value]
-    if hasattr(value, "model_dump"):
-        return value.model_dump(mode="json")
-    return value
 
 
 def execute_run(

@@ -76,6 +76,16 @@ def _short(value: Any) -> str:
     return str(value)
 
 
+def jsonable(value: Any) -> Any:
+    """A config value as JSON holds it: tuples as lists, pydantic models dumped (a spec field's value in a
+    label, a note, a report)."""
+    if isinstance(value, tuple):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "model_dump"):
+        return value.model_dump(mode="json")
+    return value
+
+
 def json_finite(value: Any) -> Any:
     """Strict JSON: non-finite floats become null, recursively (dict keys as strings, tuples as lists)."""
     if isinstance(value, float):

@@ -42,9 +42,8 @@ from pydantic import BaseModel, Field, ValidationError
 from motionlearn.digest import config_digest
 from motionlearn.experiment import plan
 from motionlearn.protocols.registry import PROTOCOLS
-from motionlearn.results import json_finite
+from motionlearn.results import RunResult, json_finite, jsonable
 
-from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec, SpecError, get_path
 from motionlearn.text import printable
 from services.api.schemas import SummaryRow
@@ -177,11 +176,17 @@ def _field(doc: Any, key: str, kind: type | tuple[type, ...], where: str, file: 
     return value
 
 
-def _reproduce_documents(folder: Path, path: Path) -> list[ImportDocument]:
+def _loaded(path: Path, fmt: str) -> tuple[dict[str, Any], str]:
+    """The document at ``path`` and its name, refused unless it is an object of format ``fmt``."""
     data, file = _load(path), str(path)
-    if not isinstance(data, dict) or data.get("format") != REPORT_FORMAT:
+    if not isinstance(data, dict) or data.get("format") != fmt:
         got = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise ImportProblem("format", f"{got!r}, not {REPORT_FORMAT}", file)
+        raise ImportProblem("format", f"{got!r}, not {fmt}", file)
+    return data, file
+
+
+def _reproduce_documents(folder: Path, path: Path) -> list[ImportDocument]:
+    data, file = _loaded(path, REPORT_FORMAT)
     protocols = _field(data, "protocols", dict, "", file)
     env = data.get("environment") if isinstance(data.get("environment"), dict) else {}
     assumptions = [a for a in data.get("assumptions") or [] if isinstance(a, dict) and a.get("field")]
@@ -209,10 +214,7 @@ def _reproduce_documents(folder: Path, path: Path) -> list[ImportDocument]:
 
 
 def _ledger_documents(folder: Path, path: Path) -> list[ImportDocument]:
-    data, file = _load(path), str(path)
-    if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT:
-        got = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise ImportProblem("format", f"{got!r}, not {LEDGER_FORMAT}", file)
+    data, file = _loaded(path, LEDGER_FORMAT)
     docs = []
     for i, doc in enumerate(_field(data, "experiments", list, "", file)):
         where = f"experiments[{i}]."
@@ -241,14 +243,6 @@ def _number(value: Any, field: str) -> float:
     return float(value)
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return [_jsonable(v) for v in value]
-    if hasattr(value, "model_dump"):
-        return value.model_dump(mode="json")
-    return value
-
-
 def _time(value: str | None, field: str, default: datetime) -> datetime:
     if not value:
         return default
@@ -270,7 +264,7 @@ def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[s
         if field in spec.set or field in spec.sweep or field in protocol.axes or not protocol.reads(field):
             continue
         try:
-            today = [_jsonable(get_path(c.config, field)) for c in cells]
+            today = [jsonable(get_path(c.config, field)) for c in cells]
         except (SpecError, KeyError, AttributeError, TypeError, ValueError):
             raise ImportProblem(f"assumptions[{i}].field", f"{field!r} is not a config field here") from None
         if any(v != values[0] for v in today):
