@@ -38,10 +38,11 @@ PORTS = {"head": ["--port=6391", "--dashboard-agent-listen-port=52411", "--metri
 
 
 @contextlib.contextmanager
-def two_node_cluster(timeout: float = 120.0):
+def two_node_cluster(timeout: float = 120.0, handles: list | None = None):
     """Two 1-CPU Ray nodes on their own loopback addresses, token auth on (docs/deploy.md); yields the head's
     address with this process's environment set to join it, and stops both nodes by their PIDs at the end
-    (SIGTERM to each ``ray start --block``, then its session's process group; never ``ray stop``)."""
+    (SIGTERM to each ``ray start --block``, then its session's process group; never ``ray stop``). ``handles``
+    receives the two ``ray start`` processes (head, node B), each the leader of its own session."""
     folder = Path(tempfile.mkdtemp(prefix="bench-2node-"))
     token = folder / "ray_token"
     token.write_text(secrets.token_hex(32))
@@ -66,6 +67,8 @@ def two_node_cluster(timeout: float = 120.0):
     try:
         start("head", ["--head", f"--node-ip-address={HEAD}", "--include-dashboard=false"])
         start("node-b", [f"--address={address}", f"--node-ip-address={NODE_B}"])
+        if handles is not None:
+            handles.extend(nodes)
         os.environ.update({"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)})
         yield address
     finally:
