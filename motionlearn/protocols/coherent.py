@@ -6,8 +6,8 @@ Each DOF of nn-seeded (2, 3 and 4) is two cells: ``training.teacher = haea`` (ex
 ``training.teacher = COHERENT_TEACHER``, the mechanism of ``motionlearn.coherence`` that the measurement against
 nn-seeded chose: on nn-seeded's 3-DOF cell, 8 paired runs, ``neighbour-descent`` gave DT_m 28.7 mu against HAEA's
 answers' 61.4 (p 0.008), the best of the four model-free teachers (``coherence-term`` 35.5, ``neighbour-refine``
-48.4, ``archive`` 48.8) at 43 evaluations a sample against their 349 (docs/teachers.md,
-reports/2026-12-24-teachers). A model-free teacher uses only the past samples' targets and commands and the
+48.4, ``archive`` 48.8) at 43 evaluations a sample against their 349; at 2 DOF 24.5 -> 12.0, the grid's coherent
+optimum (docs/teachers.md, reports/2026-12-24-teachers). A model-free teacher uses only the past samples' targets and commands and the
 search's own evaluations: no kinematics, no grid. HAEA still runs as usual (so the seeded loop's threshold,
 generations and random streams are nn-seeded's); only the sample's commands change. The runs of a DOF share
 their training and test targets and initial weights.
