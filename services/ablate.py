@@ -30,8 +30,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 import typer
 
 from motionlearn.results import json_finite
-from services.reproduce import (DATA_DIR_HELP, ReproduceError, checked_data_dir, embedded_service, rebuild_result,
-                                run_study, wall_seconds)
+from services.reproduce import (DATA_DIR_HELP, ReproduceError, checked_data_dir, checked_out, embedded_service,
+                                rebuild_result, run_study, wall_seconds)
 
 if TYPE_CHECKING:
     from motionlearn.ablate import Plan
@@ -259,8 +259,7 @@ def ablate(
     check_limits(plan)
     if plan_only:
         return
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = checked_out(out, fail)
 
     @contextmanager
     def service() -> Iterator[str]:

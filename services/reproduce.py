@@ -137,6 +137,19 @@ DATA_DIR_HELP = ("the embedded service's data folder (default: OUT/data): e.g. .
                  "while it runs, give --server instead)")
 
 
+def checked_out(out: Path | str, fail: Callable[..., None]) -> Path:
+    """--out: the report's folder, refused before any work where it names a file or cannot be made (a file in
+    the way of one of its parents, no permission), so no study runs only to lose its report at the end."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out}: a file, not a folder (the report's folder)", 2)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"--out {out}: cannot make the folder ({exc.strerror})", 2)
+    return out
+
+
 def checked_data_dir(data_dir: Path | None, server: str | None, local: bool, fail: Callable[..., None]) -> Path | None:
     """--data-dir for the embedded service: refused with --server or --local, or when it names a file (before any
     work)."""
@@ -470,8 +483,7 @@ def reproduce(
              "MOTIONLEARN_BATCH_RUNS says", 2)
     if batch is None:  # batches by default (the networks' lanes full, docs/benchmarks.md); a server batches as it says
         batch = 1 if server else 0
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = checked_out(out, fail)
     carried: dict[str, Any] = {}
     for folder in carry:
         try:

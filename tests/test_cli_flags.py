@@ -62,3 +62,18 @@ def test_the_clients_default_url_is_the_settings_one():
     from services.settings import DEFAULT_URL as SETTINGS_URL, Settings
 
     assert DEFAULT_URL == SETTINGS_URL == Settings.model_fields["url"].default
+
+
+def test_a_study_whose_out_is_a_file_is_refused_before_any_work(tmp_path):
+    """reproduce and ablate with --out naming a file (or a folder under a file): one line naming --out, exit 2,
+    before anything runs (it used to run the whole study and die making the folder, the results lost)."""
+    taken = tmp_path / "a-file"
+    taken.write_text("keep me")
+    for out in (taken, taken / "below"):
+        for command in (["reproduce", "--local", "-p", "haea-convergence", "--runs", "2"],
+                        ["ablate", "--local", "--runs", "2", "--fields", "haea.mutation", "--joints", "2"]):
+            result = CliRunner().invoke(full_app, [*command, "--out", str(out)])
+            assert result.exit_code == 2, (command, result.output)
+            assert f"--out {out}" in result.output and "Traceback" not in result.output, result.output
+            assert "reproducing" not in result.output and "wall" not in result.output   # nothing ran
+    assert taken.read_text() == "keep me"
