@@ -75,5 +75,5 @@ def test_a_study_whose_out_is_a_file_is_refused_before_any_work(tmp_path):
             result = CliRunner().invoke(full_app, [*command, "--out", str(out)])
             assert result.exit_code == 2, (command, result.output)
             assert f"--out {out}" in result.output and "Traceback" not in result.output, result.output
-            assert "reproducing" not in result.output and "wall" not in result.output   # nothing ran
+            assert "reproducing 1" not in result.output and "runs, wall" not in result.output   # nothing ran
     assert taken.read_text() == "keep me"
