@@ -412,3 +412,19 @@ def test_a_locked_database_is_a_503_to_try_again(tmp_path, migrated_db, live_ser
             holder.close()
         assert server.http.get("/experiments").json()["total"] == 0
         assert submit(server).status_code == 202
+
+
+def test_the_api_docs_page_needs_no_network(empty_api):
+    """/docs is Swagger UI from the fastapi-offline package's own files (FastAPI's default page loads it from
+    a CDN, blank on a machine with no network): the page names only this server's assets, and they are here."""
+    page = empty_api.http.get("/docs")
+    assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+    assert "/docs-assets/swagger-ui-bundle.js" in page.text and "/docs-assets/swagger-ui.css" in page.text
+    assert "cdn." not in page.text and "https://" not in page.text.split("<body>")[0]
+    for asset in ("swagger-ui-bundle.js", "swagger-ui.css"):
+        got = empty_api.http.get(f"/docs-assets/{asset}")
+        assert got.status_code == 200 and len(got.content) > 100_000, asset
+    assert "/openapi.json" in page.text and empty_api.http.get("/openapi.json").status_code == 200
+    redoc = empty_api.http.get("/redoc")
+    assert redoc.status_code == 200 and "/docs-assets/redoc.standalone.js" in redoc.text
+    assert "https://" not in redoc.text and empty_api.http.get("/docs-assets/redoc.standalone.js").status_code == 200

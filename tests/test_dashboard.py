@@ -444,3 +444,18 @@ def test_cancel_from_the_list(served, page):
     page.wait_for_selector(f"{row}[data-status='cancelled']")
     assert served.http.get(f"/experiments/{experiment_id}").json()["status"] == "cancelled"
     no_console_errors(page)
+
+
+def test_the_api_docs_render_in_chromium_offline(served, page):
+    """/docs drawn by Chromium from this server's files alone: every request the page makes goes to the server,
+    and Swagger UI (5: it reads the OpenAPI 3.1 document; 4 shows "unable to render") shows the API's title and
+    its operations."""
+    elsewhere = []
+    page.on("request", lambda r: None if r.url.startswith(served.url) else elsewhere.append(r.url))
+    page.goto(f"{served.url}/docs")
+    page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
+    assert "motionlearn" in page.inner_text(".swagger-ui .info .title")
+    page.wait_for_selector(".opblock-summary-path", timeout=30_000)
+    paths = page.eval_on_selector_all(".opblock-summary-path", "els => els.map(e => e.textContent)")
+    assert any("/experiments" in p for p in paths) and any("/compare" in p for p in paths)
+    assert not elsewhere, elsewhere

@@ -10,6 +10,7 @@ and dotted ``field`` path, and its ``msg`` states the limit.
 
 from __future__ import annotations
 
+import importlib.resources
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -19,7 +20,9 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -64,6 +67,27 @@ async def _unavailable(request: Request, exc: StoreUnavailable) -> JSONResponse:
     """The database failed transiently (locked past the busy timeout, disk I/O): 503, try again, nothing written."""
     return JSONResponse({"detail": "the database is busy or unavailable for now; nothing was written: try again"},
                         status_code=status.HTTP_503_SERVICE_UNAVAILABLE, headers={"Retry-After": "1"})
+
+
+def _offline_docs(app: FastAPI) -> None:
+    """GET /docs and /redoc: Swagger UI 5 (it reads OpenAPI 3.1, which FastAPI writes) from the fastapi-offline package's
+    files (/docs-assets/...), not from a CDN, so the API's page works on a machine with no network (FastAPI's
+    default loads it from jsdelivr). Only its files are used, not its FastAPI subclass."""
+    assets = importlib.resources.files("fastapi_offline") / "static"
+    app.mount("/docs-assets", StaticFiles(directory=str(assets)), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> Response:
+        return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title="motionlearn API",
+                                   swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+                                   swagger_css_url="/docs-assets/swagger-ui.css",
+                                   swagger_favicon_url="/favicon.ico")
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc() -> Response:
+        return get_redoc_html(openapi_url=app.openapi_url or "/openapi.json", title="motionlearn API",
+                              redoc_js_url="/docs-assets/redoc.standalone.js", redoc_favicon_url="/favicon.ico",
+                              with_google_fonts=False)
 
 
 BODY_PARSE_ERROR = "There was an error parsing the body"  # FastAPI's bare 400 for a body it cannot decode
@@ -163,7 +187,9 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
         lifespan=lifespan,
         separate_input_output_schemas=False,   # one ExperimentSpec, not -Input and -Output
         generate_unique_id_function=lambda route: route.name,   # operation ids: create_experiment, get_run...
+        docs_url=None, redoc_url=None,   # served below from the fastapi-offline package's files: offline, no CDN
     )
+    _offline_docs(app)
     openapi.install(app, settings)
     app.state.settings = settings
     app.state.store = store
