@@ -29,7 +29,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from motionlearn.text import NO_CONTROL_PATTERN, checked_text, did_you_mean
+from motionlearn.text import NO_CONTROL_PATTERN, checked_text, did_you_mean, short
 
 MAX_JOINTS = 8
 MAX_BITS = 16
@@ -83,29 +83,55 @@ class Frozen(BaseModel):
 
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+MAX_PLANT_COEFFICIENT = 1e6
+"""A plant's a1 and a0 at most this (its poles' scale; the RK4 rule below holds them to sim.dt anyway)."""
+Length = Annotated[float, Field(gt=0, le=10_000, allow_inf_nan=False)]
+"""A link length in mu (80 by default); 1e300 overflows the kinematics."""
+Gain = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]
+"""A controller gain: 1e308 turns the incremental output into infinity, and no gain above 100 settles."""
+Threshold = Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)]
+
+
+def rk4_growth(z: complex) -> float:
+    """|R(z)| of RK4's step on y' = lambda y with z = dt * lambda: above 1, every step multiplies the error."""
+    return abs(1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24)
+
+
+def plant_poles(a1: float, a0: float) -> tuple[complex, complex]:
+    """The roots of s^2 + a1 s + a0."""
+    half = a1 / 2
+    root = complex(half * half - a0) ** 0.5
+    return -half + root, -half - root
+
+
+def rk4_stable(plant: Plant, dt: float) -> bool:
+    """Whether RK4 with step dt keeps the plant's free response bounded (MODEL.md section 1: the simulation)."""
+    return all(rk4_growth(dt * pole) <= 1 + 1e-12 for pole in plant_poles(plant.a1, plant.a0))
 
 
 class Plant(Frozen):
     """Second-order motor plant ``num / (s^2 + a1 s + a0)`` in normalized units."""
 
     num: PositiveFloat = 4.0
-    a1: PositiveFloat = 12.0
-    a0: PositiveFloat = 4.0
+    a1: float = Field(12.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
+    a0: float = Field(4.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
 
 
 class RobotSpec(Frozen):
     joints: int = Field(3, ge=1, le=MAX_JOINTS, description="number of revolute joints (and links)")
-    link_lengths: tuple[PositiveFloat, ...] | None = Field(
-        None, description="link lengths in mu; default 80 for every link"
+    link_lengths: tuple[Length, ...] | None = Field(
+        None, min_length=1, max_length=MAX_JOINTS,
+        description="link lengths in mu, one per joint (as many as robot.joints); default 80 for every link"
     )
     joint_limit: float = Field(120.0, gt=0, le=180, description="gamma_m, degrees, per joint")
-    vision: PositiveFloat | None = Field(
+    vision: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] | None = Field(
         None,
         description="[assumption] V_m in mu, at least the arm's reach; null (default): each arm's own reach; "
         "the other reading of the source is 240 for every arm of 3 DOF or fewer",
     )
     plant: Plant = Field(default_factory=Plant, description="plant of every motor")
-    plants: tuple[Plant, ...] | None = Field(None, description="one plant per joint (overrides plant)")
+    plants: tuple[Plant, ...] | None = Field(None, min_length=1, max_length=MAX_JOINTS,
+                                             description="one plant per joint (overrides plant)")
 
     @model_validator(mode="after")
     def _check_lengths(self) -> RobotSpec:
@@ -140,7 +166,8 @@ class RobotSpec(Frozen):
 class ControllerSpec(Frozen):
     """Zero-order Sugeno fuzzy position controller with incremental output."""
 
-    gain: PositiveFloat = 0.175
+    gain: Gain = Field(0.175, description="the incremental output's gain (at most 100: larger gains only "
+                       "oscillate, and 1e308 turns the output into infinity)")
     and_op: Literal["min", "prod"] = "min"
     accumulation: Literal["max", "sum"] = "max"
     speed_scale: float = Field(
@@ -154,7 +181,7 @@ class ControllerGenesSpec(Frozen):
     parameter stays controller.gain / controller.speed_scale for every motor (the faithful search)."""
 
     gain_bits: int = Field(0, ge=0, le=8, description="bits of each motor's gain gene (0: controller.gain fixed)")
-    gain_range: tuple[PositiveFloat, PositiveFloat] = Field(
+    gain_range: tuple[Gain, Gain] = Field(
         (0.05, 2.0), description="decoded gain range [lo, hi]; every decoded value is proven stable before any work "
         "(docs/spec.md)")
     speed_bits: int = Field(0, ge=0, le=8, description="bits of each motor's speed-scale gene (0: controller."
@@ -181,12 +208,10 @@ class SimSpec(Frozen):
     @model_validator(mode="after")
     def _check_steps(self) -> SimSpec:
         steps = self.t / self.dt
-        if not math.isfinite(steps):   # a dt of 5e-324: no number of steps (round() would raise)
-            raise ValueError(f"sim.t / sim.dt = {steps} steps exceeds the limit 100000")
+        if not math.isfinite(steps) or steps > 100_000:   # a dt of 5e-324: no number of steps (round() raises)
+            raise ValueError(f"sim.dt: sim.t / sim.dt = {steps:.4g} steps exceeds the limit 100000")
         if abs(steps - round(steps)) > 1e-6:
-            raise ValueError(f"sim.t / sim.dt = {steps} must be a whole number of steps")
-        if round(steps) > 100_000:
-            raise ValueError(f"sim.t / sim.dt = {round(steps)} steps exceeds the limit 100000")
+            raise ValueError(f"sim.dt: sim.t / sim.dt = {steps:.8g} must be a whole number of steps")
         return self
 
     @property
@@ -231,13 +256,17 @@ class HaeaSpec(Frozen):
 
 class NetworkSpec(Frozen):
     hidden: tuple[Annotated[int, Field(ge=1, le=256)], Annotated[int, Field(ge=1, le=256)]] = (8, 8)
-    sigma: PositiveFloat = 0.5
+    sigma: float = Field(0.5, ge=1e-3, allow_inf_nan=False, description="width of the Gaussian activations "
+                         "(at least 0.001: 1 / sigma^2 of 1e-300 is infinite)")
     structure: Literal["independent", "dependent"] = "independent"
     dependent_inputs: Literal["haea", "network"] = Field(
         "haea", description="[assumption] upstream inputs in training: HAEA commands, or upstream networks' outputs"
     )
-    init_range: PositiveFloat = Field(0.5, description="[assumption] initial weights U(-x, x)")
-    learning_rate: PositiveFloat = 0.02
+    init_range: float = Field(0.5, gt=0, le=100, allow_inf_nan=False,
+                              description="[assumption] initial weights U(-x, x) (at most 100)")
+    learning_rate: float = Field(0.02, gt=0, le=10, allow_inf_nan=False,
+                                 description="back-propagation's step (at most 10: from about 1000 the weights "
+                                 "diverge to NaN)")
     momentum: float = Field(0.0, ge=0, lt=1, description="[assumption] 0 (plain BP); the library's default was 0.25")
     update_order: Literal["textbook", "library"] = Field(
         "textbook", description="'library': output layer updated before hidden deltas are computed"
@@ -297,7 +326,15 @@ class SeededSpec(Frozen):
 
     D: int = Field(4, ge=1, description="G_p = G / D generations for a seeded search")
     beta: float = Field(0.1, ge=0, description="[assumption] threshold step factor")
-    threshold_init: tuple[float, float] = Field((10.0, 100.0), description="T_H ~ U(lo, hi) mu")
+    threshold_init: tuple[Threshold, Threshold] = Field((10.0, 100.0), description="T_H ~ U(lo, hi) mu, "
+                                                        "0 <= lo <= hi")
+
+    @model_validator(mode="after")
+    def _check_threshold(self) -> SeededSpec:
+        lo, hi = self.threshold_init
+        if lo > hi:
+            raise ValueError(f"seeded.threshold_init: [{lo:g}, {hi:g}] must have lo <= hi")
+        return self
     seeding: Literal["one-plus-mutants", "all-copies"] = Field(
         "one-plus-mutants",
         description="[assumption] one individual encodes the networks' commands, the rest are bit-mutants of it",
@@ -360,6 +397,18 @@ class RunConfig(Frozen):
 
     @model_validator(mode="after")
     def _check_learner(self) -> RunConfig:
+        for i, plant in enumerate(self.robot.joint_plants):
+            if not rk4_stable(plant, self.sim.dt):
+                # at fault: sim.dt when even the default plant is unstable with it, else the plant's fast pole
+                if self.robot.plants is not None:
+                    field = f"robot.plants.{i}"
+                elif not rk4_stable(Plant(), self.sim.dt):
+                    field = "sim.dt"
+                else:
+                    field = "robot.plant.a1" if plant.a1 ** 2 > 4 * plant.a0 else "robot.plant.a0"
+                raise ValueError(f"{field}: RK4 with sim.dt = {self.sim.dt:.4g} s is unstable for the plant "
+                                 f"{plant.num:.4g}/(s^2 + {plant.a1:.4g} s + {plant.a0:.4g}) (its free response "
+                                 "grows each step); use a smaller sim.dt or a slower plant (docs/spec.md)")
         if self.network.learner == "rbf" and self.training.grow != "off":
             raise ValueError("training.grow: the rbf learner has one basis function per sample and no hidden layers "
                              "to grow; use training.grow = 'off' with network.learner = 'rbf'")
@@ -438,7 +487,7 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         for i, part in enumerate(parts):
             if not isinstance(node, dict) or part not in node:
                 hint = did_you_mean(path, _leaf_paths(data), "`motionlearn schema --keys`")
-                raise SpecError(path, f"unknown field {'.'.join(parts[: i + 1])!r}{hint}")
+                raise SpecError(path, f"unknown field {short('.'.join(parts[: i + 1]))!r}{hint}")
             if i == len(parts) - 1:
                 node[part] = value
             else:

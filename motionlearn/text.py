@@ -83,3 +83,26 @@ def did_you_mean(word: str, choices: Iterable[str], listing: str) -> str:
     if not found:
         return hint
     return "; did you mean " + " or ".join(repr(f) for f in found) + "?" + hint
+
+
+SHORT_ECHO = 40
+"""At most this many characters of an input are repeated in an error message (a 5,000-character id or an
+80-digit number is not echoed back whole)."""
+
+
+def short(value: object, limit: int = SHORT_ECHO) -> str:
+    """``value`` as text (``printable``), cut to its first ``limit`` characters with an ellipsis when longer:
+    what an error message may repeat of an input."""
+    text = printable(value if isinstance(value, str) else _repr_number(value))
+    return text if len(text) <= limit else f"{text[:limit - 1]}…"
+
+
+def _repr_number(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**15:
+        try:   # an 80-digit integer: its magnitude, not its digits (str() of a 5,000-digit one raises)
+            return f"{float(value):.6g}"
+        except OverflowError:
+            return f"{'-' if value < 0 else ''}an integer of {int(value.bit_length() * 0.30103) + 1} digits"
+    return str(value)

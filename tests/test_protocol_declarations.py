@@ -119,7 +119,7 @@ def test_the_service_loads_the_plugin_named_in_its_settings(plugin_api):
 
 def test_the_service_estimates_a_plugin_like_a_built_in(plugin_api):
     """_test-sleep's cost model: sim.steps sleeps of sim.dt, so a run's worst case is sim.t."""
-    spec = ExperimentSpec(protocol="_test-sleep", runs=3, set={"sim.t": 20.0, "sim.dt": 0.5})
+    spec = ExperimentSpec(protocol="_test-sleep", runs=3, set={"sim.t": 20.0, "sim.dt": 0.2})
     est = budget.estimate(spec)
     assert est.runs == 3 and est.cells[0].model == "sleep"
     assert est.cells[0].seconds == pytest.approx(20.0 + RUN_OVERHEAD, rel=1e-12)
@@ -127,7 +127,7 @@ def test_the_service_estimates_a_plugin_like_a_built_in(plugin_api):
 
 
 @pytest.mark.parametrize("body", [
-    {"protocol": "_test-sleep", "runs": 1, "set": {"sim.t": 60.0, "sim.dt": 0.5}},                 # 60 s a run
+    {"protocol": "_test-sleep", "runs": 1, "set": {"sim.t": 60.0, "sim.dt": 0.2}},                 # 60 s a run
     {"protocol": "haea-convergence", "runs": 1, "set": {"haea.population": 2000, "haea.generations": 20000}},
 ], ids=["plugin", "built-in"])
 def test_the_service_limits_a_plugin_like_a_built_in(plugin_api, body):

@@ -27,7 +27,7 @@ from motionlearn.protocols.noisy import NOISY_PROTOCOLS
 from motionlearn.protocols.pose import POSE_PROTOCOLS
 from motionlearn.protocols.sequence import SEQUENCE_PROTOCOLS
 from motionlearn.spec import SpecError
-from motionlearn.text import did_you_mean
+from motionlearn.text import did_you_mean, short
 
 class Registry(MutableMapping):
     """Protocols by name. Reading it first imports the plug-ins ``MOTIONLEARN_EXTRA_PROTOCOLS`` lists and this
@@ -84,7 +84,7 @@ def get_protocol(name: str) -> Protocol:
         return PROTOCOLS[name]
     except KeyError:
         hint = did_you_mean(str(name), list(PROTOCOLS), "`motionlearn protocols`")
-        raise SpecError("protocol", f"unknown protocol {name!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}") from None
+        raise SpecError("protocol", f"unknown protocol {short(name)!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}") from None
 
 
 for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *NOISY_PROTOCOLS,

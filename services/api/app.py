@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 import anyio
 from fastapi import FastAPI, Request, status
@@ -25,7 +26,9 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from motionlearn.plugins import load_plugins
+from motionlearn.text import short
 from services.api import openapi
+from services.api.body import body_problem, too_deep
 from services.api.deps import field_name
 from services.api.routes import compare, dashboard, experiments, health, protocols, runs, trajectories
 from services.settings import Settings
@@ -66,7 +69,8 @@ async def _http_error(request: Request, exc: HTTPException) -> Response:
     """HTTP errors as FastAPI answers them, except a body that cannot even be decoded (not UTF-8): a 422 like
     every other invalid body (the documented answer), not an undocumented 400 (found by tests/reliability)."""
     if exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
-        return JSONResponse({"detail": [{"loc": ["body"], "field": "", "msg": "the body is not UTF-8 JSON",
+        loc, msg = body_problem(b"".join(request.scope.get("motionlearn.body", ())))
+        return JSONResponse({"detail": [{"loc": ["body", *loc], "field": field_name(("body", *loc)), "msg": msg,
                                          "type": "json_invalid"}]}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
     if exc.status_code == 405:
         return _method_not_allowed(request)
@@ -133,6 +137,60 @@ class _BodyLimit:
         await self.app(scope, limited_receive, send)
 
 
+JSON_MEDIA_TYPE = "application/json"
+
+
+def json_media_type(content_type: str) -> bool:
+    """``application/json`` or a ``+json`` type (``application/merge-patch+json``), parameters aside."""
+    media = content_type.split(";", 1)[0].strip().lower()
+    return media == JSON_MEDIA_TYPE or (media.startswith("application/") and media.endswith("+json"))
+
+
+class _JsonOnly:
+    """A body sent to an operation that reads JSON with another declared media type (``curl -d`` sends
+    ``application/x-www-form-urlencoded``) gets a 415 that says what to send, before any parsing: FastAPI would
+    read it as a string and answer a 422 about the whole body (``field: ""``). A body without a Content-Type gets the
+    415 too (FastAPI would not read it as JSON either)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+        self.routes: list[tuple[Any, set[str]]] | None = None
+
+    def _reads_json(self, scope: Scope) -> bool:
+        if self.routes is None:
+            self.routes = [(route.path_regex, set(route.methods)) for route in openapi.api_routes(scope["app"])
+                           if route.body_field is not None]
+        path, method = scope.get("path", ""), scope.get("method", "")
+        return any(method in methods and regex.match(path) for regex, methods in self.routes)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope.get("method") in ("POST", "PUT", "PATCH"):
+            headers = Headers(scope=scope)
+            content_type = headers.get("content-type")
+            has_body = headers.get("content-length", "0") != "0" or "transfer-encoding" in headers
+            if has_body and not json_media_type(content_type or "") and self._reads_json(scope):
+                shown = short(content_type, 60) if content_type is not None else "no Content-Type"
+                await JSONResponse({"detail": f"this operation reads a JSON body: send it with 'Content-Type: "
+                                              f"{JSON_MEDIA_TYPE}' (got {shown!r}; with curl: -H 'Content-Type: "
+                                              f"{JSON_MEDIA_TYPE}' --data @spec.json)"},
+                                   status_code=status.HTTP_415_UNSUPPORTED_MEDIA_TYPE)(scope, receive, send)
+                return
+            if has_body:   # the chunks, kept for body_problem() should the body not parse
+                chunks = scope["motionlearn.body"] = []
+
+                async def kept_receive() -> Message:
+                    message = await receive()
+                    if message["type"] == "http.request":
+                        chunks.append(message.get("body", b""))
+                        if not message.get("more_body", False) and too_deep(b"".join(chunks)):
+                            raise HTTPException(400, BODY_PARSE_ERROR)   # answered by _http_error (body_problem)
+                    return message
+
+                await self.app(scope, kept_receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
 def create_app(settings: Settings | None = None, store: AbstractStore | None = None) -> FastAPI:
     settings = settings or Settings()
     load_plugins(settings.protocol_modules)  # plug-in protocols (MOTIONLEARN_EXTRA_PROTOCOLS) validate here too
@@ -164,6 +222,7 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
     app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(NotFound, _not_found)
     app.add_exception_handler(Exception, _server_error)
+    app.add_middleware(_JsonOnly)
     app.add_middleware(_BodyLimit, limit=getattr(settings, "max_body_bytes", MAX_BODY_BYTES))
     for module in (experiments, compare, runs, trajectories, protocols, health, dashboard):
         app.include_router(module.router)

@@ -8,7 +8,7 @@ its shared handlers know:
   ``MOTIONLEARN_PROTECT_READS``), an explicit ``security: []`` elsewhere, and a sentence in the
   description when no token is configured;
 - **every status code** the shared parts answer, with its body: 401 (where the token is checked),
-  404 (a path id: unknown, or not of the id's form), 413 (a body over the limit), 422 (our
+  404 (a path id: unknown, or not of the id's form), 413 (a body over the limit), 415 (a body not sent as JSON), 422 (our
   validation format: ``loc``, ``field``, ``msg``, ``type``, ``ctx``), 503 (the store is not open);
 - **named, shared types**: the ``ProtocolName`` enum (the protocols registered when the document is
   built, plugins included) for the spec's ``protocol`` and ``/protocols/{name}``; inline free-form
@@ -281,6 +281,9 @@ def build(app: FastAPI, settings: Any) -> dict[str, Any]:
                                     "content": {"application/json": {"schema": ERROR}}}
             if "requestBody" in op:
                 responses["413"] = {"description": f"the body exceeds {settings.max_body_bytes} bytes",
+                                    "content": {"application/json": {"schema": ERROR}}}
+                responses["415"] = {"description": "the body is not declared 'Content-Type: application/json' "
+                                                   "(or a +json type); the detail says what to send",
                                     "content": {"application/json": {"schema": ERROR}}}
             if "requestBody" in op or any(p["in"] in ("query", "header") for p in params):
                 found = responses.get("422", {})

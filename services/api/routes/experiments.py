@@ -18,6 +18,7 @@ from motionlearn.experiment import plan, summarize
 from motionlearn.results import Cell
 from motionlearn.spec import ExperimentSpec, SpecError
 from motionlearn.tables import summary_csv
+from motionlearn.text import short
 from services.api.deps import (
     ExperimentId,
     SettingsDep,
@@ -65,6 +66,10 @@ def _out(request: Request, info: ExperimentInfo) -> ExperimentOut:
 # ------------------------------------------------------------------ validation
 
 
+SHORT_PATH = 60
+"""A field path is repeated up to this many characters (the longest real one has 32)."""
+
+
 def _spec_error(loc: tuple[Any, ...], message: str, type_: str = "spec_error") -> RequestValidationError:
     return RequestValidationError([{"loc": ("body", *loc), "msg": message, "type": type_}])
 
@@ -74,9 +79,10 @@ def validated_plan(spec: ExperimentSpec) -> list[Cell]:
     try:
         return plan(spec)
     except SpecError as exc:
-        head, _, rest = exc.path.partition(".")
-        loc = (head, rest) if head in ("set", "sweep") and rest else (exc.path,)
-        raise _spec_error(loc, f"{exc.path}: {exc.message}") from None
+        path = short(exc.path, SHORT_PATH)   # a 5,000-character key: its prefix, in loc and message alike
+        head, _, rest = path.partition(".")
+        loc = (head, rest) if head in ("set", "sweep") and rest else (path,)
+        raise _spec_error(loc, f"{path}: {exc.message}") from None
 
 
 def checked_plan(spec: ExperimentSpec, settings: Any) -> list[Cell]:

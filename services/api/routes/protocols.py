@@ -8,6 +8,7 @@ from motionlearn.glossary import describe
 from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.protocols.base import Protocol
 from motionlearn.spec import ExperimentSpec, RunConfig
+from motionlearn.text import short
 from services.api.deps import require_read
 from services.api.schemas import ErrorOut, MetricOut, ProtocolList, ProtocolOut, Schemas, finite
 
@@ -48,5 +49,6 @@ def get_schemas() -> Schemas:
 @router.get("/{name}", response_model=ProtocolOut, responses={404: {"model": ErrorOut}}, summary="One protocol")
 def get_protocol(name: str) -> ProtocolOut:
     if name not in PROTOCOLS:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown protocol {name!r}; known: {', '.join(sorted(PROTOCOLS))}")
+        raise HTTPException(status.HTTP_404_NOT_FOUND,
+                            f"unknown protocol {short(name)!r}; known: {', '.join(sorted(PROTOCOLS))}")
     return protocol_out(PROTOCOLS[name])
