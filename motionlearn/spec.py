@@ -123,7 +123,8 @@ class RobotSpec(Frozen):
         None, min_length=1, max_length=MAX_JOINTS,
         description="link lengths in mu, one per joint (as many as robot.joints); default 80 for every link"
     )
-    joint_limit: float = Field(120.0, gt=0, le=180, description="gamma_m, degrees, per joint")
+    joint_limit: float = Field(120.0, ge=1e-3, le=180, description="gamma_m, degrees, per joint (at least 0.001: a "
+                               "pose is normalized by it, and 180 / 5e-324 is infinite)")
     vision: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] | None = Field(
         None,
         description="[assumption] V_m in mu, at least the arm's reach; null (default): each arm's own reach; "
@@ -439,7 +440,11 @@ class ExperimentSpec(Frozen):
     def _nonempty_axes(cls, v: dict[str, list[Any]]) -> dict[str, list[Any]]:
         for key, values in v.items():
             if not values:
-                raise ValueError(f"sweep[{key!r}] has no values")
+                raise ValueError(f"sweep[{short(key)!r}] has no values")
+            seen = [json.dumps(value, sort_keys=True) for value in values]
+            if len(set(seen)) != len(seen):   # two identical cells (the document says uniqueItems)
+                twice = next(value for value in seen if seen.count(value) > 1)
+                raise ValueError(f"sweep[{short(key)!r}] repeats the value {short(twice)}")
         return v
 
     def to_json(self) -> str:

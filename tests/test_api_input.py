@@ -111,11 +111,13 @@ def test_syntax_errors_stay_pydantic_json_invalid(api):
     ("robot.plant.a1", 1e5, "RK4"),        # within the bound, and RK4 at sim.dt = 0.01 grows each step
     ("robot.plant.a0", 1e5, "RK4"),
     ("seeded.threshold_init", [100, 10], "lo <= hi"),
+    ("robot.joint_limit", 5e-324, "greater than or equal to"),   # a replay from 180 degrees: 180 / 5e-324
+    ("robot.link_lengths", [1e300, 80, 80], "less than or equal to"),
 ])
 def test_numbers_a_run_turns_into_nan_are_refused_naming_the_field(api, field, value, needle):
     response = post(api, "/experiments", json.dumps({**SPEC, "set": {field: value}}))
     [problem] = problems(response)
-    assert problem["field"] == f"set.{field}" and needle in problem["msg"], problem
+    assert problem["field"] in (f"set.{field}", f"set.{field}.0") and needle in problem["msg"], problem
     assert api.store.list_experiments()[1] == 0
 
 
@@ -141,3 +143,28 @@ def test_a_long_unknown_field_is_echoed_short(api):
     key = "haea." + "x" * 5000
     [problem] = problems(post(api, "/experiments", json.dumps({**SPEC, "set": {key: 1}})))
     assert "x" * (SHORT_PATH + 1) not in json.dumps(problem), problem["msg"][:200]
+
+
+def test_a_sweep_repeating_a_value_is_refused(api):
+    [problem] = problems(post(api, "/experiments", json.dumps({**SPEC, "sweep": {"haea.bits": [3, 4, 3]}})))
+    assert problem["field"] == "sweep" and "repeats the value 3" in problem["msg"], problem
+
+
+def test_compare_refuses_a_repeated_id(api):
+    response = api.http.get("/compare", params={"ids": "0123456789ab,0123456789ab"})
+    assert response.status_code == 422 and "twice" in response.text
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"target": [2.7e36, 0]}, "target.0"),
+    ({"commands": [500.0]}, "commands.0"),
+    ({"start_deg": [0.0] * 9}, "start_deg"),
+    ({"random": True, "target": [10, 10]}, "random"),
+])
+def test_trajectory_bounds_the_schema_states(api, body, field):
+    response = api.http.post("/runs/0123456789ab-c0-r0/trajectory", json=body)
+    if field == "random":   # the cross-field rule: the run is looked up first, then the request checked
+        assert response.status_code in (404, 422), response.text
+        return
+    [problem] = problems(response)
+    assert problem["field"] == field, problem

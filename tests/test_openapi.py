@@ -132,6 +132,33 @@ def test_status_codes_names_and_parameters():
     assert list(results) == ["application/json"] and list(csv) == ["text/csv"]
 
 
+def test_the_document_states_the_bounds_and_lists_the_rules_beyond_them():
+    """Issue 28: the bounds schemathesis found unstated, and x-motionlearn-rules on each operation that has rules
+    JSON Schema cannot state (named in its description too)."""
+    doc = document()
+    schemas = doc["components"]["schemas"]
+    ops = {op["operationId"]: op for _, _, op in operations(doc)}
+    [ids] = [p for p in ops["compare"]["parameters"] if p["name"] == "ids"]
+    assert ids["schema"]["uniqueItems"] is True and ids["schema"]["minItems"] == 2
+    assert (ids["style"], ids["explode"]) == ("form", False)
+    assert all(axis["uniqueItems"] for axis in schemas["FieldSweep"]["properties"].values())
+    lengths = schemas["FieldValues"]["properties"]["robot.link_lengths"]
+    assert "minItems" in json.dumps(lengths) and '"maximum": 10000' in json.dumps(lengths)
+    assert schemas["FieldValues"]["properties"]["controller.gain"]["maximum"] == 100
+    request = schemas["TrajectoryRequest"]
+    assert "not" in request and '"maximum": 1000000.0' in json.dumps(request["properties"]["target"])
+    assert '"maxItems": 8' in json.dumps(request["properties"]["start_deg"])
+    for op_id in ("create_experiment", "estimate_experiment", "post_trajectory", "get_trajectory"):
+        rules = ops[op_id]["x-motionlearn-rules"]
+        assert rules and all({"id", "fields", "rule"} <= set(r) for r in rules), op_id
+        assert all(r["id"] in ops[op_id]["description"] for r in rules), op_id
+    assert "x-motionlearn-rules" not in ops["compare"]
+    for _, _, op in operations(doc):
+        if "requestBody" in op:
+            assert op["responses"]["415"]["content"]["application/json"]["schema"] == {
+                "$ref": "#/components/schemas/ErrorOut"}, op["operationId"]
+
+
 def test_allow_lists_every_method_of_a_path(tmp_path, migrated_db, live_server):
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
     with live_server(Settings(data_dir=tmp_path)) as api:

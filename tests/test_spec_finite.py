@@ -6,7 +6,8 @@ of floats (huge, tiny, negative, infinite, NaN), and the sizes stay tiny. A conf
 (that is what the bounds are for); a config it accepts must run:
 
 - the closed loop of every joint (fuzzy controller + RK4 plant, ``Simulator.movement_times``) over the full
-  horizon: finite positions and times;
+  horizon, from home and from 180 degrees (the farthest start pose a trajectory replay takes): finite
+  positions and times;
 - HAEA's evaluation of random genomes (``ReachProblem.evaluate``: forward kinematics, distance, fitness);
 - one seeded training run (``run_training``: targets, HAEA, the networks' training, the threshold T_H):
   no exception (HAEA refuses NaN fitness) and finite summary metrics.
@@ -111,6 +112,9 @@ def assert_finite_run(cfg: RunConfig) -> None:
         refs = np.array([[-1.0, 1.0], [0.3, -0.7], [1.0, 1.0]])
         y, times = sim.movement_times(refs)
         assert np.isfinite(y).all() and np.isfinite(times).all(), (y, times)
+        posed = Simulator.from_config(cfg, start_deg=[180.0] * cfg.robot.joints)   # the farthest start a replay takes
+        y, times = posed.movement_times(refs)
+        assert np.isfinite(y).all() and np.isfinite(times).all(), ("from 180 degrees", y, times)
         problem = ReachProblem(cfg, (cfg.robot.reach * 0.5, 0.0), evaluation="simulate")
         fitness = problem.evaluate(rng.integers(0, 2, size=(6, problem.genome_length)))
         assert np.isfinite(fitness).all(), fitness

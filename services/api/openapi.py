@@ -13,6 +13,9 @@ its shared handlers know:
 - **named, shared types**: the ``ProtocolName`` enum (the protocols registered when the document is
   built, plugins included) for the spec's ``protocol`` and ``/protocols/{name}``; inline free-form
   objects become named components (``FieldValues``, ``RunProgress``…), one per distinct shape;
+- **the rules beyond JSON Schema**: each operation that checks one says so in its description and lists
+  them in the extension ``x-motionlearn-rules`` (``RULES``: an id, the fields it relates, the rule in words);
+  every other bound is JSON Schema's own (``maximum``, ``minItems``, ``uniqueItems``…);
 - **parameters are never nullable** (an HTTP parameter is absent or a value; ``If-None-Match`` is a
   plain string).
 
@@ -97,6 +100,68 @@ INLINE_NAMES = {
     ("SummaryRow", "metrics"): "CellMetrics",
 }
 """Names of the inline free-form objects that become components (the same name: one shared component)."""
+
+
+RULES_EXTENSION = "x-motionlearn-rules"
+
+_CELL_RULES = [
+    {"id": "lengths-per-joint", "fields": ["robot.link_lengths", "robot.plants", "robot.joints"],
+     "rule": "robot.link_lengths and robot.plants, when given, have robot.joints entries"},
+    {"id": "whole-steps", "fields": ["sim.t", "sim.dt"],
+     "rule": "sim.t is a whole number of sim.dt steps, at most 100000"},
+    {"id": "rk4-stable", "fields": ["sim.dt", "robot.plant", "robot.plants"],
+     "rule": "RK4 at sim.dt is stable for every plant: |1 + z + z^2/2 + z^3/6 + z^4/24| <= 1 for z = sim.dt * "
+             "each root of s^2 + a1 s + a0 (docs/spec.md)"},
+    {"id": "vision-covers-reach", "fields": ["robot.vision", "robot.link_lengths"],
+     "rule": "robot.vision, when given, is at least the arm's reach (the sum of the link lengths)"},
+    {"id": "ordered-ranges", "fields": ["seeded.threshold_init", "controller_genes.gain_range",
+                                        "controller_genes.speed_range"],
+     "rule": "seeded.threshold_init has lo <= hi; the controller_genes ranges lo < hi"},
+    {"id": "options-fit", "fields": ["network.learner", "training.grow", "network.pose_inputs", "training.start",
+                                     "sequence.path", "sequence.points"],
+     "rule": "network.learner 'rbf' needs training.grow 'off'; network.pose_inputs needs training.start "
+             "'random'; sequence.points is given exactly when sequence.path is 'list'"},
+    {"id": "protocol-check", "fields": ["protocol", "haea.bits", "training.stop", "controller_genes"],
+     "rule": "each protocol's own check (GET /protocols/{name}): e.g. its axes, haea.bits within its table, "
+             "controller genes proven stable"},
+]
+_LIMIT_RULE = {"id": "service-limits", "fields": ["", "protocol", "runs", "sweep", *(path for _, path in CONFIG_LIMITS)],
+               "rule": "the grid's size and the worst-case cost estimate stay under this server's limits "
+                       "(POST /experiments/estimate reports them; each a 422 of type limit_exceeded naming the "
+                       "MOTIONLEARN_ setting; field '' for the whole experiment's cost)"}
+_RUN_RULE = {"id": "fits-the-run", "fields": ["commands", "start_deg", "target"],
+             "rule": "commands and start_deg have one entry per joint of the run's arm, each command within "
+                     "+-robot.joint_limit; target within the run's vision distance"}
+RULES: dict[str, list[dict[str, Any]]] = {
+    "create_experiment": [*_CELL_RULES, _LIMIT_RULE],
+    "estimate_experiment": _CELL_RULES,
+    "post_trajectory": [_RUN_RULE],
+    "get_trajectory": [_RUN_RULE, {"id": "random-alone", "fields": ["random", "target", "commands"],
+                                   "rule": "random=true draws the target: without target and commands (the POST "
+                                           "body's schema states it; query parameters cannot)"}],
+}
+"""The rules an operation checks beyond its JSON Schema: schema-valid input breaking one is a 422 naming the
+field (tests/openapi/schemathesis_hooks.py holds the server to exactly these)."""
+
+
+def _state_rules(op: dict[str, Any]) -> None:
+    rules = RULES.get(op.get("operationId", ""))
+    if not rules:
+        return
+    op[RULES_EXTENSION] = copy.deepcopy(rules)
+    listed = "; ".join(f"**{r['id']}**: {r['rule']}" for r in rules)
+    op["description"] = (f"{op.get('description') or ''}\n\nRules beyond the JSON Schema (also in "
+                         f"`{RULES_EXTENSION}`), each a 422 naming the field: {listed}.").strip()
+
+
+def _ids_array(param: dict[str, Any]) -> None:
+    """/compare's ``ids``: a comma-separated list, as OpenAPI says it (form style, not exploded), so that
+    ``uniqueItems`` states the one rule its pattern could not."""
+    from services.api.routes.compare import MAX_COMPARED
+
+    param["schema"] = {"type": "array", "minItems": 2, "maxItems": MAX_COMPARED, "uniqueItems": True,
+                       "items": {"type": "string", "pattern": "^[0-9a-f]{12}$"}}
+    param["style"], param["explode"] = "form", False
 
 
 def api_routes(app: FastAPI) -> list[APIRoute]:
@@ -229,7 +294,8 @@ def _spec_fields(components: dict[str, Any], settings: Any) -> None:
         "description": "RunConfig field path -> value (GET /protocols/schema: run_config)"}
     components["FieldSweep"] = {
         "title": "FieldSweep", "type": "object", "additionalProperties": False,
-        "properties": {path: {"type": "array", "minItems": 1, "items": leaf} for path, leaf in leaves.items()},
+        "properties": {path: {"type": "array", "minItems": 1, "uniqueItems": True, "items": leaf}
+                       for path, leaf in leaves.items()},
         "description": "RunConfig field path -> the values of a grid axis"}
 
 
@@ -266,8 +332,11 @@ def build(app: FastAPI, settings: Any) -> dict[str, Any]:
                 if param["name"] == "solver" and "enum" in param["schema"]:
                     param["schema"] = {"$ref": "#/components/schemas/TrajectorySolver",
                                        **{k: v for k, v in param["schema"].items() if k == "default"}}
+                if param["name"] == "ids" and path == "/compare":
+                    _ids_array(param)
                 if param["name"] == "wait" and "maximum" in param["schema"]:
                     param["schema"]["maximum"] = min(param["schema"]["maximum"], settings.max_wait_seconds)
+            _state_rules(op)
             responses = op.setdefault("responses", {})
             op["security"] = [{BEARER: []}] if token else []
             if token:

@@ -23,7 +23,7 @@ from pydantic_core import PydanticCustomError
 
 from motionlearn.experiment import plan
 from motionlearn.replay import ReplayError, replay
-from motionlearn.spec import MAX_SEED, RunConfig, SpecError, scalar_problem
+from motionlearn.spec import MAX_JOINTS, MAX_SEED, RunConfig, SpecError, scalar_problem
 from motionlearn.training import load_weights
 from services.api.deps import RunId, SettingsDep, StoreDep, require_read
 from services.api.schemas import ErrorOut, finite
@@ -35,8 +35,15 @@ DEFAULT_FRAMES = 200
 MAX_FRAMES = 2000
 SEED_BOUND = MAX_SEED + 1
 """Seeds are below this: 0 ... 2^53 - 1, as an experiment's (motionlearn.spec.MAX_SEED)."""
-NUMBER_RE = r"\s*[-+]?(?:[0-9]{1,20}(?:\.[0-9]{0,20})?|\.[0-9]{1,20})(?:[eE][-+]?[0-9]{1,2})?\s*"
-"""One finite decimal number of a query list (bounded digits and exponent: never rounds to infinity)."""
+MAX_COORDINATE = 1e6
+"""A target's |x| and |y| in mu: no arm sees farther (robot.vision is at most 1e6)."""
+MAX_ANGLE = 180.0
+"""A command's or a start pose's |angle| in degrees (robot.joint_limit is at most 180)."""
+_FRACTION = r"(?:\.[0-9]{0,20})?(?:[eE]-[0-9]{1,2})?"
+NUMBER_RE = rf"\s*[-+]?(?:[0-9]{{1,6}}{_FRACTION}|\.[0-9]{{1,20}}(?:[eE]-[0-9]{{1,2}})?)\s*"
+"""One coordinate of a query list: under 1e6 in magnitude (6 digits before the point, negative exponents only)."""
+ANGLE_RE = rf"\s*[-+]?(?:180(?:\.0{{0,20}})?|(?:1[0-7][0-9]|[0-9]{{1,2}}){_FRACTION}|\.[0-9]{{1,20}})\s*"
+"""One angle of a query list: at most 180 in magnitude."""
 _NETWORKS_CACHE_SIZE = 16
 DEFAULT_SEARCH_LIMIT = 5_000_000
 """Without settings (a direct call): the default of Settings.max_search_evaluations."""
@@ -55,26 +62,34 @@ def _json(annotation: Any) -> BeforeValidator:
     return BeforeValidator(check)
 
 
-Number = Annotated[float, Field(allow_inf_nan=False), _json(float)]
-"""A finite JSON number (an integer too; never a boolean or a string)."""
 Integer = Annotated[int, _json(int)]
+# finite JSON numbers (an integer too; never a boolean or a string), bounded
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE, allow_inf_nan=False), _json(float)]
+Angle = Annotated[float, Field(ge=-MAX_ANGLE, le=MAX_ANGLE, allow_inf_nan=False), _json(float)]
 
 
 class TrajectoryRequest(BaseModel):
     """``commands`` (optionally with a ``target`` to measure against), or a ``target``, or ``random``;
     none of them: the arm stays home."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "not": {"anyOf": [{"properties": {"random": {"const": True}, "target": {"type": "array"}},
+                           "required": ["random", "target"]},
+                          {"properties": {"random": {"const": True}, "commands": {"type": "array"}},
+                           "required": ["random", "commands"]}]},
+        "description": "commands (optionally with a target to measure against), or a target, or random (then "
+                       "neither target nor commands); none of them: the arm stays home"})
 
-    target: tuple[Number, Number] | None = (
+    target: tuple[Coordinate, Coordinate] | None = (
         Field(None, description="[x, y] in mu, within the vision distance V_m; without commands, the commands come "
               "from the networks or HAEA; with commands, d_T and fitness are measured against it")
     )
-    commands: list[Number] | None = Field(
-        None, description="one command per joint in degrees, each within +-joint_limit"
+    commands: Annotated[list[Angle], Field(min_length=1, max_length=MAX_JOINTS)] | None = Field(
+        None, description="one command per joint in degrees, each within +-joint_limit (as many as the run's "
+        "robot.joints)"
     )
     random: bool = Field(False, strict=True, description="a target from the run's target sampler")
-    start_deg: list[Number] | None = Field(
+    start_deg: Annotated[list[Angle], Field(min_length=1, max_length=MAX_JOINTS)] | None = Field(
         None, description="the pose the movement starts from, at rest (degrees, one per joint, each within +-180; "
         "level 2: a level2-sequence run's records.path rows give each movement's); with commands, or a target "
         "solved by a fresh HAEA search from that pose. Default: home")
@@ -242,10 +257,10 @@ def get_trajectory(
     settings: SettingsDep,
     target: Annotated[str | None, Query(description="x,y in mu", pattern=f"^{NUMBER_RE},{NUMBER_RE}$")] = None,
     commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint",
-                                          pattern=f"^{NUMBER_RE}(?:,{NUMBER_RE}){{0,15}}$")] = None,
+                                          pattern=f"^{ANGLE_RE}(?:,{ANGLE_RE}){{0,{MAX_JOINTS - 1}}}$")] = None,
     random: bool = False,
     start: Annotated[str | None, Query(description="the start pose: degrees, comma-separated, one per joint",
-                                       pattern=f"^{NUMBER_RE}(?:,{NUMBER_RE}){{0,15}}$")] = None,
+                                       pattern=f"^{ANGLE_RE}(?:,{ANGLE_RE}){{0,{MAX_JOINTS - 1}}}$")] = None,
     solver: Literal["auto", "networks", "record", "haea"] = "auto",
     seed: Annotated[int | None, Query(ge=0, lt=SEED_BOUND)] = None,
     frames: Annotated[int, Query(ge=2, le=MAX_FRAMES)] = DEFAULT_FRAMES,
