@@ -40,7 +40,7 @@ from motionlearn.fitness import ReachProblem, fitness_terms, movement_max
 from motionlearn.haea import run_haea
 from motionlearn.sim import Simulator
 from motionlearn.spec import RunConfig
-from motionlearn.targets import sample_targets
+from motionlearn.targets import UnreachableTargets, sample_targets
 
 SOLVERS = ("auto", "networks", "record", "haea")
 SETTLING_BAND = 0.02
@@ -195,7 +195,10 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
     else:
         if random:
             draw = seed if seed is not None else fresh_seed()
-            goal = sample_targets(np.random.default_rng(draw), 1, arm, cfg.targets)[0]
+            try:
+                goal = sample_targets(np.random.default_rng(draw), 1, arm, cfg.targets)[0]
+            except UnreachableTargets as exc:
+                raise ReplayError(("random",), f"the run's {exc}", conflict=True) from None
         if goal is None:
             moves, source = np.zeros(arm.joints), "home"
         else:

@@ -26,6 +26,13 @@ _REFINED_STARTS = 4
 _ITERATIONS = 100
 _CHUNK = 512  # points per block when scoring starts (bounds memory)
 _SAMPLER_CHUNK = 64  # workspace sampler: candidates per rng draw
+HOPELESS_DRAWS = 65_536
+"""The workspace sampler gives up when this many candidates kept none (a 1-joint arm's arc with a tolerance of
+1e-9 mu: ten million draws would take minutes); the stream of a sampler that keeps any is unchanged."""
+
+
+class UnreachableTargets(ValueError):
+    """The workspace sampler keeps no candidate: the message names targets.tolerance."""
 
 
 def _wrap_deg(angle: np.ndarray) -> np.ndarray:
@@ -200,6 +207,10 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
     while have < n:
         if drawn > 10_000_000:
             raise RuntimeError("workspace sampler: too few candidates are reachable")
+        if drawn >= HOPELESS_DRAWS and kept == 0:   # a legitimate workspace keeps > 1 % (P(none) < e^-655)
+            raise UnreachableTargets(f"targets.tolerance: no target within {spec.tolerance:.3g} mu of the arm's "
+                                     f"reach in {drawn} candidates (the arm's workspace is too thin for the "
+                                     "tolerance; raise it or use targets.sampler 'joint-space')")
         rate = max(kept / drawn if drawn else 0.5, 0.01)
         chunks = int(min(max(np.ceil((n - have) / (rate * _SAMPLER_CHUNK)), 1), 256))
         candidates = []

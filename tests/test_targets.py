@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from motionlearn.arm import Arm
-from motionlearn.spec import TargetSpec
+from motionlearn.spec import RobotSpec, TargetSpec
 from motionlearn.targets import reach_distance, sample_targets
 
 
@@ -117,3 +117,20 @@ def test_joint_space_sampler():
     assert np.array_equal(a, sample_targets(np.random.default_rng(5), 100, arm, spec))
     q = np.random.default_rng(5).uniform(-120, 120, (100, 3))
     np.testing.assert_allclose(a, arm.forward(q))
+
+
+def test_a_workspace_too_thin_for_the_tolerance_fails_fast_naming_it():
+    """Issue 28 (found by schemathesis: a random trajectory of a 1-joint run held a server thread for minutes):
+    the sampler gives up after HOPELESS_DRAWS candidates that kept none, naming targets.tolerance."""
+    import time
+
+    from motionlearn.targets import HOPELESS_DRAWS, UnreachableTargets
+
+    arm = Arm.from_spec(RobotSpec(joints=1))
+    start = time.monotonic()
+    with pytest.raises(UnreachableTargets, match="targets.tolerance: no target within 1e-09 mu"):
+        sample_targets(np.random.default_rng(0), 1, arm, TargetSpec(tolerance=1e-9))
+    assert time.monotonic() - start < 30
+    # a thin but possible workspace still samples (the 1-joint arc with the default tolerance keeps ~3 %)
+    points = sample_targets(np.random.default_rng(0), 50, arm, TargetSpec())
+    assert len(points) == 50 and HOPELESS_DRAWS > 50 / 0.03

@@ -242,7 +242,7 @@ def test_home_and_random(env):
         ({"commands": [1.0, 2.0]}, "commands", "robot.joints = 3"),
         ({"commands": [1.0, 2.0, 3.0, 4.0]}, "commands", "has 4 values"),
         ({"commands": [0.0, 120.5, 0.0]}, "commands.1", "outside the joint range"),
-        ({"commands": [0.0, 0.0, -200.0]}, "commands.2", "+-120"),
+        ({"commands": [0.0, 0.0, -200.0]}, "commands.2", "greater than or equal to -180"),   # the schema's bound
         ({"commands": [0.0, "x", 0.0]}, "commands.1", "valid number"),
         ({"target": [1.0]}, "target.1", "Field required"),
         ({"target": [1000.0, 0.0]}, "target", "beyond the vision distance"),
