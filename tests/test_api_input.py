@@ -44,8 +44,8 @@ def problems(response) -> list[dict]:
 
 @pytest.mark.parametrize("path", ["/experiments", "/experiments/estimate", "/experiments/0123456789ab",
                                   "/runs/0123456789ab-c0-r0/trajectory"])
-@pytest.mark.parametrize("content_type", ["application/x-www-form-urlencoded", "text/plain", "multipart/form-data; "
-                                          "boundary=x", "application/xml"])
+@pytest.mark.parametrize("content_type", ["application/x-www-form-urlencoded", "text/plain",
+                                          "multipart/form-data; boundary=x", "application/xml"])
 def test_a_body_of_another_media_type_is_a_415_saying_what_to_send(api, path, content_type):
     method = "PATCH" if path == "/experiments/0123456789ab" else "POST"
     response = api.http.request(method, path, content=json.dumps(SPEC), headers={"Content-Type": content_type})
