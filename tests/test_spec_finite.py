@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
@@ -46,6 +46,8 @@ overflows in 112 steps), few enough for a quick test; the bound on sim.dt holds 
 
 any_float = st.one_of(
     st.floats(),                                                  # everything, inf and nan included
+    st.floats(min_value=0.0, max_value=1.0),                      # plausible values: most configs are accepted
+    st.floats(min_value=1e-3, max_value=10.0),
     st.floats(min_value=-1e3, max_value=1e3),
     st.floats(min_value=1e-12, max_value=1e12),
     st.sampled_from([0.0, 5e-324, 1e-300, 1e-12, 1e-6, 0.001, 0.5, 1.0, 2.0, 10.0, 100.0, 1e3, 1e6, 1e12, 1e100,
@@ -79,7 +81,7 @@ FIELDS = {   # path -> strategy of a value (numbers, or tuples of them)
     "sensors.d_sigma": any_float,
 }
 
-steps_and_dt = st.tuples(st.integers(1, MAX_STEPS), any_float)
+steps_and_dt = st.tuples(st.integers(1, MAX_STEPS), any_float | st.floats(min_value=1e-3, max_value=0.3))
 choices = st.fixed_dictionaries({"learner": st.sampled_from(["gaussian-mlp", "rbf"]),
                                  "mutation": st.sampled_from(["per-bit", "single-bit"])})
 
@@ -124,13 +126,14 @@ def assert_finite_run(cfg: RunConfig) -> None:
 
 
 @pytest.mark.slow
-@settings(max_examples=400, deadline=None, derandomize=True, database=None,
+@settings(max_examples=1000, deadline=None, derandomize=True, database=None,
           suppress_health_check=list(HealthCheck))
 @given(values=st.lists(st.sampled_from(sorted(FIELDS)), min_size=1, max_size=3, unique=True).flatmap(
            lambda paths: st.fixed_dictionaries({p: FIELDS[p] for p in paths})),
        timing=st.none() | steps_and_dt, picks=choices)
 def test_every_accepted_value_runs_to_finite_numbers(values, timing, picks):
     cfg = config(values, timing, picks)
+    event("refused by the model" if cfg is None else "accepted: ran")   # --hypothesis-show-statistics
     if cfg is None:
         return
     assert_finite_run(cfg)
