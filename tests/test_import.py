@@ -180,6 +180,12 @@ def test_import_through_the_api_needs_the_token_and_is_idempotent(tmp_path, migr
         body["spec"]["protocol"] = "no-such-protocol"
         bad = api.http.post("/experiments/import", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
         assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "spec", "protocol"]
+        # a grid over the service's limit: named where it sits in an import's body, spec.sweep
+        body["spec"]["protocol"] = "nn-capacity"
+        body["spec"]["sweep"] = {"haea.population": list(range(2, 120)), "haea.generations": list(range(1, 120))}
+        big = api.http.post("/experiments/import", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
+        assert big.status_code == 422 and big.json()["detail"][0]["loc"] == ["body", "spec", "sweep"], big.text
+        assert big.json()["detail"][0]["type"] == "limit_exceeded"
         assert counts(tmp_path / "motionlearn.sqlite") == after
 
 

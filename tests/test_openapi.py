@@ -38,7 +38,8 @@ STATUSES = ["queued", "running", "succeeded", "failed", "cancelled"]
 OPERATIONS = {"create_experiment", "list_experiments", "get_experiment", "get_results", "get_results_csv",
               "list_runs", "cancel_experiment", "get_run", "get_weights", "get_artifact", "post_trajectory",
               "get_trajectory", "list_protocols", "get_schemas", "get_protocol", "healthz", "update_experiment",
-              "estimate_experiment", "compare", "import_experiment"}
+              "estimate_experiment", "compare", "import_experiment", "export_experiment", "export_experiments",
+              "get_across"}
 WRITES = {"create_experiment", "cancel_experiment", "update_experiment", "import_experiment"}  # estimate writes nothing: a read
 
 

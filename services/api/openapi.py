@@ -148,7 +148,8 @@ RULES: dict[str, list[dict[str, Any]]] = {
     "import_experiment": [{"id": "this-installation", "fields": ["format", "spec", "cells", "rows", "runs",
                                                                  "assumptions", "experiment_id"],
                            "rule": "the report's protocol is registered here, its cells are the ones the protocol "
-                                   "plans here, each row has one value per run; the service's limits hold"}],
+                                   "plans here, each row has one value per run; the spec's grid and runs stay "
+                                   "under this server's limits (each a 422 naming spec.<field>)"}],
     "get_across": [{"id": "columns-of-these-runs", "fields": ["x", "metric"],
                     "rule": "x is a column of these experiments' runs in long form (param.<path>, protocol, seed, "
                             "label) and metric a metric one of their runs reports"}],

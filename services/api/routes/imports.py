@@ -43,8 +43,9 @@ def import_experiment(document: ImportDocument, request: Request, response: Resp
     try:
         check_grid(document.spec, settings)  # a sweep's grid before it is expanded
         prepared = prepare(document)
-    except LimitExceeded as exc:
-        raise RequestValidationError([problem.error() for problem in exc.problems]) from None
+    except LimitExceeded as exc:   # the spec sits under "spec" in an import's body: its fields are named there
+        raise RequestValidationError([{**e, "loc": ("body", "spec", *e["loc"][1:])}
+                                      for e in (problem.error() for problem in exc.problems)]) from None
     except ImportProblem as exc:
         raise import_problem(exc) from None
     limit = getattr(settings, "max_runs_per_experiment", 0) or 0
