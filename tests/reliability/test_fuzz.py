@@ -162,7 +162,9 @@ def test_fuzz_the_live_api_against_its_openapi_schema(make_service):
         for content, content_type in RAW_BODIES:
             response = http.post("/experiments", content=content, headers={"Content-Type": content_type})
             raw[response.status_code] += 1
-            assert response.status_code in (413, 422), (content[:80], response.status_code, response.text[:200])
+            # a body not sent as JSON is a 415 saying what to send (issue 28); a JSON one too large a 413, else 422
+            expected = (415,) if "json" not in content_type else (413, 422)
+            assert response.status_code in expected, (content[:80], response.status_code, response.text[:200])
             assert "detail" in response.json()
     elapsed = time.monotonic() - started
     log = service.logs("api")
