@@ -37,6 +37,7 @@ from fastapi.routing import APIRoute
 from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.spec import RunConfig
 from services.api import deps
+from services.api.routes.compare import MAX_COMPARED
 from services.limits import CONFIG_LIMITS
 
 BEARER = "bearer"
@@ -175,8 +176,6 @@ IDS_PARAMS = {"/compare": 2, "/export.csv": 1, "/across": 1}
 def _ids_array(param: dict[str, Any], fewest: int) -> None:
     """``ids`` (IDS_PARAMS): a comma-separated list, as OpenAPI says it (form style, not exploded), so that
     ``uniqueItems`` states the one rule its pattern could not."""
-    from services.api.routes.compare import MAX_COMPARED
-
     param["schema"] = {"type": "array", "minItems": fewest, "maxItems": MAX_COMPARED, "uniqueItems": True,
                        "items": {"type": "string", "pattern": "^[0-9a-f]{12}$"}}
     param["style"], param["explode"] = "form", False
