@@ -351,11 +351,16 @@ def test_submit_follow_results_and_arm_window(served, page):
     assert "commands from a fresh HAEA search" in page.inner_text("#log")  # not one of the run's targets
     assert page.get_attribute("#play", "aria-pressed") == "true"
     assert changes_over_time(page, "#arm-canvas") > 100
-    # typed commands out of range: the API's 422 at the field
-    page.fill("#cmd-1", "500")
+    # typed commands out of range: the API's 422 at the field, the run's joint range (150 > its 120) or, past
+    # any joint's +-180, the schema's bound (issue 28 item 3: the document states it)
+    page.fill("#cmd-1", "150")
     page.click("#run-commands")
     page.wait_for_selector("#commands-error:not([hidden])")
     assert "outside the joint range" in page.inner_text("#commands-error")
+    page.fill("#cmd-1", "500")
+    page.click("#run-commands")
+    page.wait_for_function("document.querySelector('#commands-error').innerText.includes('180')")
+    assert "commands.1" in page.inner_text("#commands-error")
     assert page.get_attribute("#cmd-1", "aria-invalid") == "true"
     page.fill("#cmd-1", "45")
     page.click("#run-commands")
