@@ -112,7 +112,9 @@ def rk4_stable(plant: Plant, dt: float) -> bool:
 class Plant(Frozen):
     """Second-order motor plant ``num / (s^2 + a1 s + a0)`` in normalized units."""
 
-    num: PositiveFloat = 4.0
+    num: float = Field(4.0, ge=1e-6, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False,
+                       description="the plant's gain (at least 1e-6: a pose's state is a0 x angle / num, infinite "
+                                   "for a subnormal num; found by tests/test_spec_finite.py)")
     a1: float = Field(12.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
     a0: float = Field(4.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
 

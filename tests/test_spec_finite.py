@@ -106,6 +106,13 @@ def config(values: dict, timing: tuple[int, float] | None, picks: dict) -> RunCo
         return None
 
 
+def _set(cfg: RunConfig) -> dict:
+    """The fields of ``cfg`` off their defaults (what a failure is about)."""
+    mine, base = cfg.model_dump(mode="json"), RunConfig().model_dump(mode="json")
+    return {f"{g}.{k}": v for g, fields in mine.items() if isinstance(fields, dict)
+            for k, v in fields.items() if base.get(g, {}).get(k) != v}
+
+
 def assert_finite_run(cfg: RunConfig) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)   # an overflow shows up as a non-finite number below
@@ -116,7 +123,7 @@ def assert_finite_run(cfg: RunConfig) -> None:
         assert np.isfinite(y).all() and np.isfinite(times).all(), (y, times)
         posed = Simulator.from_config(cfg, start_deg=[180.0] * cfg.robot.joints)   # the farthest start a replay takes
         y, times = posed.movement_times(refs)
-        assert np.isfinite(y).all() and np.isfinite(times).all(), ("from 180 degrees", y, times)
+        assert np.isfinite(y).all() and np.isfinite(times).all(), ("from 180 degrees", y, times, _set(cfg))
         problem = ReachProblem(cfg, (cfg.robot.reach * 0.5, 0.0), evaluation="simulate")
         fitness = problem.evaluate(rng.integers(0, 2, size=(6, problem.genome_length)))
         assert np.isfinite(fitness).all(), fitness
