@@ -29,6 +29,7 @@ from pydantic import ValidationError
 
 from motionlearn.fitness import ReachProblem
 from motionlearn.sim import Simulator
+from motionlearn.targets import UnreachableTargets
 from motionlearn.spec import RunConfig
 from motionlearn.training import run_training
 
@@ -143,4 +144,10 @@ def test_every_accepted_value_runs_to_finite_numbers(values, timing, picks):
     event("refused by the model" if cfg is None else "accepted: ran")   # --hypothesis-show-statistics
     if cfg is None:
         return
-    assert_finite_run(cfg)
+    try:
+        assert_finite_run(cfg)
+    except UnreachableTargets as exc:
+        # a workspace too thin for targets.tolerance: refused by name when the targets are drawn, before any
+        # number is computed (not yet at validation: issue 28's notes); never a NaN
+        assert "targets.tolerance" in str(exc)
+        event("refused when its targets were drawn (targets.tolerance)")
