@@ -137,7 +137,11 @@ def _exact(metric: str) -> bool:
     return metric in GRID_METRICS
 
 
-def _share_limits(ax, metric: str) -> None:
+def _label_metric_panel(ax, metric: str, missing: list[str], width: int = 34) -> None:
+    """A metric's panel: its words as the title (with what has no value and why), code name and unit on y, a
+    share's axis held to [0, 1]."""
+    ax.set_title(panel_title(metric, _missing_note(metric, missing), width=width), fontsize=8.5)
+    ax.set_ylabel(unit_label(metric), fontsize=8)
     if is_share(metric):
         ax.set_ylim(-0.05, 1.05)
 
@@ -163,9 +167,7 @@ def metric_bars(summary: dict, out_dir, name: str, what: str = "per configuratio
                 points(ax, [i], means[i:i + 1], lows[i:i + 1], highs[i:i + 1], color=f"C{i % 10}", ms=5)
         categorical_x(ax, labels)
         missing = [labels[i].replace("\n", " ") for i in range(len(rows)) if not np.isfinite(means[i])]
-        ax.set_title(panel_title(metric, _missing_note(metric, missing)), fontsize=8.5)
-        ax.set_ylabel(unit_label(metric), fontsize=8)
-        _share_limits(ax, metric)
+        _label_metric_panel(ax, metric, missing)
         if k + cols >= len(metrics):  # the lowest panel of its column
             ax.set_xlabel("configuration", fontsize=8)
     _hide_spare(axes, len(metrics), cols)
@@ -221,9 +223,7 @@ def grid_panels(summary: dict, out_dir, name: str, row_key: str = "haea.bits", x
             if not drawn:
                 missing.append(row_word.format(_value(rv)))
         ax.set_xticks(x_values)
-        ax.set_title(panel_title(metric, _missing_note(metric, missing)), fontsize=8.5)
-        ax.set_ylabel(unit_label(metric), fontsize=8)
-        _share_limits(ax, metric)
+        _label_metric_panel(ax, metric, missing)
         if k + cols >= len(metrics):
             ax.set_xlabel("population size P (genomes)", fontsize=8)
     _hide_spare(axes, len(metrics), cols)
@@ -268,9 +268,7 @@ def per_target_panels(summary: dict, out_dir, name: str, group_label: str = "tar
                 continue
             points(ax, x + (i - (len(cells) - 1) / 2) * spread, means, lows, highs, color=f"C{i % 10}", ms=3,
                    label=label)
-        ax.set_title(panel_title(metric, _missing_note(metric, missing), width=90), fontsize=8.5)
-        ax.set_ylabel(unit_label(metric), fontsize=8)
-        _share_limits(ax, metric)
+        _label_metric_panel(ax, metric, missing, width=90)
     axes[-1][0].set_xlabel(f"{group_label} (index)", fontsize=8)
     from matplotlib.ticker import MaxNLocator  # matplotlib only when a figure is drawn (plotting's rule)
 
@@ -304,9 +302,7 @@ def robot_summary(summary: dict, out_dir, name: str) -> str | None:
             m, low, high = interval(values, is_share(metric))
             points(ax, [i + 0.32], [m], [low], [high], color="k", marker="D", ms=4)
         categorical_x(ax, names, fontsize=8)
-        ax.set_title(panel_title(metric, _missing_note(metric, missing)), fontsize=8.5)
-        ax.set_ylabel(unit_label(metric), fontsize=8)
-        _share_limits(ax, metric)
+        _label_metric_panel(ax, metric, missing)
         if k + cols >= len(metrics):
             ax.set_xlabel("robot", fontsize=8)
     _hide_spare(axes, len(metrics), cols)
