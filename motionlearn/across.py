@@ -16,6 +16,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from motionlearn.stats import t_interval
+
 __all__ = ["AcrossError", "across", "across_figure"]
 
 
@@ -45,8 +47,6 @@ def across(header: Sequence[str], lines: Sequence[Sequence[str]], x: str, metric
     """``{"x", "metric", "points": [{"experiment", "cell", "run", "x", "value"}], "values": [{"x", "n", "mean",
     "std", "ci95"}], "numeric": bool, "columns": [what x can be]}``; ``values`` in the order of x (numbers
     ascending, then text)."""
-    from scipy import stats  # start-up time: only where a plot is asked for
-
     column = {name: i for i, name in enumerate(header)}
     choices = [c for c in header if c.startswith("param.")] + ["protocol", "seed", "label"]
     if x not in column:
@@ -81,12 +81,11 @@ def across(header: Sequence[str], lines: Sequence[Sequence[str]], x: str, metric
     for xv in sorted({p["x"] for p in points}, key=_sort_key):
         sample = np.array([p["value"] for p in points if p["x"] == xv and math.isfinite(p["value"])], dtype=float)
         n = int(sample.size)
-        mean = float(sample.mean()) if n else None
-        std = (0.0 if np.ptp(sample) == 0 else float(sample.std(ddof=1))) if n > 1 else None
-        ci = None
-        if n > 1 and std is not None and mean is not None:
-            half = float(stats.t.ppf(0.975, n - 1)) * std / math.sqrt(n)
-            ci = [mean - half, mean + half]
+        mean: float | None
+        if n > 1:
+            mean, std, ci = t_interval(sample)
+        else:
+            mean, std, ci = (float(sample.mean()) if n else None), None, None
         values.append({"x": xv, "n": n, "mean": mean, "std": std, "ci95": ci})
     numeric = all(_number(v["x"]) is not None for v in values)
     return {"x": x, "metric": metric, "points": points, "values": values, "numeric": numeric, "columns": choices}

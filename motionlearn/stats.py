@@ -16,11 +16,11 @@ Non-finite values (a run that reached no number) are dropped, pairwise where pai
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
-__all__ = ["FEW", "PAIRED_TEST", "UNPAIRED_TEST", "compare_samples", "paired_stats", "welch_stats"]
+__all__ = ["FEW", "PAIRED_TEST", "UNPAIRED_TEST", "compare_samples", "paired_stats", "t_interval", "welch_stats"]
 
 FEW = 5
 """Below this many values on a side a comparison carries a warning."""
@@ -28,7 +28,7 @@ PAIRED_TEST = "paired t interval, Wilcoxon signed-rank p"
 UNPAIRED_TEST = "Welch t interval and p"
 
 
-def _finite(x: Any) -> bool:
+def _finite(x: Any) -> TypeGuard[float]:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
@@ -37,12 +37,21 @@ def _spread(x: np.ndarray) -> float:
     return 0.0 if np.ptp(x) == 0 else float(x.std(ddof=1))
 
 
+def t_interval(x: np.ndarray) -> tuple[float, float, list[float]]:
+    """(mean, sample std, the mean's 95 % t interval) of at least two values: one sample's, or a paired
+    comparison's differences."""
+    from scipy import stats  # start-up time: scipy loads only when statistics are computed
+
+    n, mean, sd = int(x.size), float(x.mean()), _spread(x)
+    half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
+    return mean, sd, [mean - half, mean + half]
+
+
 def paired_stats(default: list[float | None], alternative: list[float | None]) -> dict[str, Any]:
     """Paired comparison of per-run values (same index = same seed); pairs with a non-finite side dropped:
     ``{"default", "alternative": {"mean", "std"}, "diff", "ci95", "p", "n", "effect"}`` (``effect``: the mean
     difference over its std)."""
-    pairs = [(float(a), float(b)) for a, b in zip(default, alternative)
-             if a is not None and b is not None and _finite(a) and _finite(b)]
+    pairs = [(float(a), float(b)) for a, b in zip(default, alternative) if _finite(a) and _finite(b)]
     n = len(pairs)
     d = np.array([p[0] for p in pairs], dtype=float)
     a = np.array([p[1] for p in pairs], dtype=float)
@@ -61,9 +70,7 @@ def paired_stats(default: list[float | None], alternative: list[float | None]) -
         return out
     from scipy import stats  # start-up time: scipy loads only when statistics are computed
 
-    sd = _spread(diff)
-    half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
-    out["ci95"] = [mean - half, mean + half]
+    _, sd, out["ci95"] = t_interval(diff)
     if np.all(diff == 0):
         out["p"], out["effect"] = 1.0, 0.0
         return out
@@ -76,8 +83,8 @@ def welch_stats(base: list[float | None], other: list[float | None]) -> dict[str
     """Unpaired comparison: ``other``'s mean minus ``base``'s, Welch's 95 % t interval and Welch's t test p
     (``{"diff", "ci95", "p", "n": [n_base, n_other]}``; interval and p null below two values a side; two
     constant samples: a zero-width interval, p 1 if equal else 0)."""
-    x = np.array([float(v) for v in base if v is not None and _finite(v)], dtype=np.float64)
-    y = np.array([float(v) for v in other if v is not None and _finite(v)], dtype=np.float64)
+    x = np.array([float(v) for v in base if _finite(v)], dtype=np.float64)
+    y = np.array([float(v) for v in other if _finite(v)], dtype=np.float64)
     out: dict[str, Any] = {"diff": None, "ci95": None, "p": None, "n": [int(x.size), int(y.size)]}
     if not x.size or not y.size:
         return out

@@ -83,3 +83,10 @@ def test_edge_cases_stay_numbers_or_null():
     assert one["difference"] == 2.0 and one["ci95"] is None and one["p"] is None and one["warning"]
     empty = compare_samples([], [float("inf")], paired=False)
     assert empty["difference"] is None and empty["n"] == 0
+
+
+def test_the_cli_names_the_same_tests_and_threshold():
+    """services/cli_analysis keeps copies (its start-up does not load the science): they must agree."""
+    from services import cli_analysis
+
+    assert cli_analysis.FEW == FEW and set(cli_analysis.TEST_MARKS) == {PAIRED_TEST, UNPAIRED_TEST}

@@ -334,14 +334,19 @@ def _body(request: Request, info: ExperimentInfo) -> bytes:
     return body
 
 
+def planned_cells(info: ExperimentInfo, what: str = "the experiment") -> list[Any]:
+    """The experiment's cells as this server plans them; 409 naming ``what`` where it no longer plans (its
+    protocol changed or is not loaded here)."""
+    try:
+        return plan(info.spec)
+    except (SpecError, KeyError) as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"{what} no longer plans: {exc}") from None
+
+
 def summary_of(store: AbstractStore, experiment_id: str) -> tuple[ExperimentInfo, dict[str, Any]]:
     """The experiment and summarize() of its succeeded runs (non-finite numbers kept, as in a local run)."""
     info = store.get_experiment(experiment_id)
-    try:
-        cells = plan(info.spec)
-    except (SpecError, KeyError) as exc:  # the protocol changed or is not loaded here
-        raise HTTPException(status.HTTP_409_CONFLICT, f"the experiment no longer plans: {exc}") from None
-    return info, summarize(info.spec, store.experiment_results(experiment_id), cells)
+    return info, summarize(info.spec, store.experiment_results(experiment_id), planned_cells(info))
 
 
 CSV_HEADER = "cell,label,group,metric,mean,std,n,values"

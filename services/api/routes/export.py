@@ -5,17 +5,17 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Query, status
+from fastapi import APIRouter, Depends, Query
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
-from motionlearn.experiment import get_protocol, plan
+from motionlearn.experiment import get_protocol
 from motionlearn.across import AcrossError, across
 from motionlearn.export import FIXED_COLUMNS, Exported, tidy_csv, tidy_rows
-from motionlearn.spec import SpecError
 from services.api.deps import ExperimentId, StoreDep, require_read
 from services.api.routes.compare import MAX_COMPARED, split_ids
+from services.api.routes.experiments import planned_cells
 from services.api.schemas import ErrorOut, finite
 from services.store.abstract_store import AbstractStore
 
@@ -33,10 +33,8 @@ RESPONSES: dict[int | str, dict[str, Any]] = {200: {"description": "one line per
 
 def exported(store: AbstractStore, experiment_id: str) -> Exported:
     info = store.get_experiment(experiment_id)
-    try:
-        cells, protocol = plan(info.spec), get_protocol(info.spec.protocol)
-    except (SpecError, KeyError) as exc:  # the protocol changed or is not loaded here
-        raise HTTPException(status.HTTP_409_CONFLICT, f"experiment {experiment_id} no longer plans: {exc}") from None
+    cells = planned_cells(info, f"experiment {experiment_id}")
+    protocol = get_protocol(info.spec.protocol)   # planned: the protocol is registered here
     run_ids = {(run.cell_index, run.run_index): run.id for run in store.list_runs(experiment_id, status="succeeded")}
     return Exported(info.id, info.spec, cells, protocol, store.experiment_results(experiment_id), run_ids)
 
