@@ -21,7 +21,7 @@ $(VENV)/.browser:
 	else echo "note: no chromium and no root apt-get: the browser tests will be skipped"; fi
 	@mkdir -p $(VENV) && touch $@
 
-# The OpenAPI client generator of tests/test_openapi.py, in a venv of its own: it pins typer<0.28.
+# The OpenAPI client generator of tests/services/api/test_openapi.py, in a venv of its own: it pins typer<0.28.
 GEN := $(VENV)/gen/bin/openapi-python-client
 $(GEN):
 	$(PY) -m venv $(VENV)/gen

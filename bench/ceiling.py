@@ -21,7 +21,7 @@ import time
 import numpy as np
 from numba import njit
 
-from motionlearn.nn.kernels.vector import SCRATCH, madd, vload, vsplat, vstore
+from motionlearn.learning.nn.kernels.vector import SCRATCH, madd, vload, vsplat, vstore
 
 CHAINS = 64
 """Independent chains: 16 four-lane vectors, enough to keep two multiply and two add pipes busy through a
@@ -101,7 +101,7 @@ def nonfma_loop_gflops(steps: int = 2_000_000, repeats: int = 5) -> float:
 
 def exp_ns(values: int = 4096, rounds: int = 500, repeats: int = 5) -> float:
     """Best-of CPU ns per value of the kernels' float64 vector exponential (values <= 0, in L1)."""
-    from motionlearn.nn.kernels.vector import vector_exp_nonpositive
+    from motionlearn.learning.nn.kernels.vector import vector_exp_nonpositive
 
     x = -np.random.default_rng(0).random(values) * 20.0
     vector_exp_nonpositive(x)   # compile (cached)

@@ -2,7 +2,7 @@
 runs, as a markdown table: the figures docs/spec.md quotes for the protocols beyond the source.
 
 ``python -m bench.cell_means PROTOCOL [--runs 10] [--seed 0] [--set key=value ...]`` runs the experiment on this
-machine's process pool (``motionlearn.runner.run_experiment``, the numbers of any other way of running it) and
+machine's process pool (``motionlearn.study.runner.run_experiment``, the numbers of any other way of running it) and
 prints one row per cell. The report of the same spec (``motionlearn reproduce -p PROTOCOL``) tabulates per
 target; this is the per-run view of the same runs.
 """
@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from motionlearn.figures import cell_name
-from motionlearn.protocols.registry import get_protocol
-from motionlearn.runner import run_experiment
-from motionlearn.spec import ExperimentSpec, parse_set_args
+from motionlearn.study.figures import cell_name
+from motionlearn.study.protocols.registry import get_protocol
+from motionlearn.study.runner import run_experiment
+from motionlearn.core.spec import ExperimentSpec, parse_set_args
 
 
 def table(protocol: str, runs: int, seed: int, sets: dict) -> list[str]:

@@ -1,5 +1,5 @@
 """How well a running training run's progress predicts its finish: its share of targets against its share
-of work (``motionlearn.training_progress``: pattern presentations, what the API's work_fraction and ETA
+of work (``motionlearn.learning.progress``: pattern presentations, what the API's work_fraction and ETA
 now read).
 
 Run: ``.venv/bin/python -m bench.eta [--protocol nn-dependent] [--joints 2 3] [--runs 1] [--seed 0]
@@ -31,8 +31,8 @@ from typing import Any
 
 import httpx
 
-from motionlearn.experiment import execute_run, plan
-from motionlearn.spec import ExperimentSpec, parse_set_args
+from motionlearn.study.experiment import execute_run, plan
+from motionlearn.core.spec import ExperimentSpec, parse_set_args
 
 MARKS = (0.25, 0.5, 0.75, 0.9)
 

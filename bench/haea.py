@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from motionlearn.haea import _run_haea_reference, run_haea
-from motionlearn.spec import HaeaSpec
+from motionlearn.search.haea import run_haea_reference, run_haea
+from motionlearn.core.spec import HaeaSpec
 
 GENOME_LENGTH = 15  # 3 DOF x 5 bits, the haea-robots default
 
@@ -60,7 +60,7 @@ def main(repeats: int = 3, sizes: tuple[tuple[int, int, int], ...] = SIZES) -> d
     figures: dict[str, dict[str, float]] = {}
     for population, batched_gens, reference_gens in sizes:
         batched = _measure(run_haea, population, batched_gens, repeats)
-        reference = _measure(_run_haea_reference, population, reference_gens, repeats)
+        reference = _measure(run_haea_reference, population, reference_gens, repeats)
         figures[f"P={population}"] = {
             "batched_generations_per_second": batched["generations_per_second"],
             "batched_bookkeeping_ms_per_generation": batched["bookkeeping_ms_per_generation"],

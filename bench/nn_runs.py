@@ -20,9 +20,9 @@ import sys
 import time
 from contextlib import contextmanager
 
-from motionlearn import nn, training
-from motionlearn.experiment import execute_run, plan
-from motionlearn.spec import ExperimentSpec, parse_set_args
+from motionlearn.learning import nn, training
+from motionlearn.study.experiment import execute_run, plan
+from motionlearn.core.spec import ExperimentSpec, parse_set_args
 
 NN_NAMES = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 

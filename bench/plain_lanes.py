@@ -1,6 +1,6 @@
 """A plain-numba lane kernel, measured against the vector one (issue 12, item 4): not product code.
 
-The same rule as ``motionlearn.nn.kernels.rule`` (textbook or library order, momentum, float64,
+The same rule as ``motionlearn.learning.nn.kernels.rule`` (textbook or library order, momentum, float64,
 no fused multiply-add) on W nets side by side, written the plain way: ``[param, lane]`` arrays
 and the lane loop innermost in every operation (W a compile-time constant), so LLVM's
 vectorizers are left to find the vectors, with no vector type, no intrinsics and no alias
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from motionlearn.nn.kernels.vector import exp_nonpositive_scalar
-from motionlearn.nn.state import NetworkState, joint_size
+from motionlearn.learning.nn.kernels.vector import exp_nonpositive_scalar
+from motionlearn.learning.nn.state import NetworkState, joint_size
 
 
 def make_plain(W: int, H1: int, H2: int, NIN: int):

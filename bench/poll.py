@@ -69,7 +69,7 @@ def _wait_health(url: str, procs: list[subprocess.Popen], timeout: float = 240) 
 @contextmanager
 def service(kind: str, nice: int, folder: Path) -> Iterator[tuple[str, int, list[subprocess.Popen]]]:
     """(URL, pid of the process that serves HTTP, every process) of ``serve`` or ``api`` + ``worker``."""
-    cli = [sys.executable, "-m", "services.cli"]
+    cli = [sys.executable, "-m", "services.cli.main"]
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     data = folder / "data"

@@ -23,7 +23,7 @@ utilization a joints-in-lockstep trainer would have: updates / (joints x the
 largest joint's updates, per call).
 
 ``--kernel scalar`` times the scalar kernel (the reference the others equal: same numbers);
-``--batch R`` instead trains runs 0..R-1 of each cell together (``motionlearn.batched``, one
+``--batch R`` instead trains runs 0..R-1 of each cell together (``motionlearn.study.batched``, one
 engine) and reports the engine's lane use and CPU per pattern update in those real runs;
 ``--precision`` runs an option. ``--cprofile`` also runs each run under cProfile and prints the top functions
 by own time (cProfile inflates many-call Python code such as HAEA's; the shares
@@ -48,10 +48,10 @@ from pathlib import Path
 
 import numpy as np
 
-from motionlearn import nn, training
-from motionlearn.experiment import execute_run, plan
-from motionlearn.sim import ResponseTable, Simulator
-from motionlearn.spec import ExperimentSpec, parse_set_args
+from motionlearn.learning import nn, training
+from motionlearn.study.experiment import execute_run, plan
+from motionlearn.arm.sim import ResponseTable, Simulator
+from motionlearn.core.spec import ExperimentSpec, parse_set_args
 
 NAMES = ("nn-independent", "nn-dependent", "nn-seeded")
 CAPACITY = "nn-capacity"  # 3 DOF only; one row per hidden-size cell
@@ -300,10 +300,10 @@ def _print(row: dict) -> None:
 
 def batch_run(protocol: str, joints: int, overrides: dict, seed: int, runs: int, cell_index: int = 0,
               precision: str = "float64") -> dict:
-    """Runs 0 .. runs-1 of the cell trained together (``motionlearn.batched``, one engine): CPU and
+    """Runs 0 .. runs-1 of the cell trained together (``motionlearn.study.batched``, one engine): CPU and
     wall time, the engine's lane use and CPU per update (training is 93-99 % of an nn run, so
     CPU / updates is an upper bound of the kernel's cost per update), the runs' main metrics."""
-    from motionlearn.batched import execute_runs
+    from motionlearn.study.batched import execute_runs
 
     extra = {} if precision == "float64" else {"network.precision": precision}
     spec, cells = _spec_cells(protocol, joints, {**overrides, **extra}, seed)

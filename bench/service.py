@@ -47,8 +47,8 @@ from typing import Any, Iterator
 
 import httpx
 
-from motionlearn.runner import run_experiment
-from motionlearn.spec import ExperimentSpec
+from motionlearn.study.runner import run_experiment
+from motionlearn.core.spec import ExperimentSpec
 from services.api.schemas import finite
 from services.serve_process import serve_process
 

@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
-from motionlearn.fitness import ReachProblem
-from motionlearn.sim import _TABLE_CACHE, ResponseTable, Simulator
-from motionlearn.spec import RunConfig
+from motionlearn.search.fitness import ReachProblem
+from motionlearn.arm.sim import _TABLE_CACHE, ResponseTable, Simulator
+from motionlearn.core.spec import RunConfig
 
 
 def _best_time(fn, repeats: int) -> float:

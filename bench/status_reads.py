@@ -12,8 +12,8 @@ import tempfile
 import threading
 import time
 
-from motionlearn.experiment import plan
-from motionlearn.spec import ExperimentSpec
+from motionlearn.study.experiment import plan
+from motionlearn.core.spec import ExperimentSpec
 from services.settings import Settings
 from services.store import open_store
 

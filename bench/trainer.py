@@ -45,8 +45,8 @@ import time
 import numpy as np
 
 from bench.ceiling import exp_ns, nonfma_loop_gflops
-from motionlearn import nn as bp
-from motionlearn.spec import NetworkSpec
+from motionlearn.learning import nn as bp
+from motionlearn.core.spec import NetworkSpec
 
 EXP_FLOPS = 33
 JOINTS = 3

@@ -1,7 +1,7 @@
 """The science's own commands: run a protocol on this machine, list the protocols, print the spec schema.
 
 ``python -m motionlearn`` (or ``python -m motionlearn.cli``) is this app alone; the
-installed ``motionlearn`` command (``services.cli:main``) adds the service's
+installed ``motionlearn`` command (``services.cli.main:main``) adds the service's
 commands (serve, submit, reproduce...) to the same ones (``register``). Nothing here
 imports the service. Plug-in protocols listed in ``MOTIONLEARN_EXTRA_PROTOCOLS`` are
 loaded before a command runs.
@@ -21,10 +21,10 @@ from typing import Optional
 import typer
 from typer.core import TyperOption
 
-from motionlearn.glossary import describe, legend_lines
-from motionlearn.plugins import load_plugins
-from motionlearn.text import printable
-from motionlearn.training_progress import progress_words
+from motionlearn.core.glossary import describe, legend_lines
+from motionlearn.study.plugins import load_plugins
+from motionlearn.core.text import printable
+from motionlearn.learning.progress import progress_words
 
 HELP = "Simulated planar robot arms learning to reach targets: run protocols locally or as a service."
 
@@ -90,8 +90,8 @@ def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional
     # start-up time (here and in the commands below): `motionlearn --help` loads neither pydantic nor the protocols
     from pydantic import ValidationError
 
-    from motionlearn.experiment import plan
-    from motionlearn.spec import ExperimentSpec, SpecError, spec_document
+    from motionlearn.study.experiment import plan
+    from motionlearn.core.spec import ExperimentSpec, SpecError, spec_document
 
     try:
         spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets,
@@ -107,7 +107,7 @@ def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional
 
 def confirm_plan(spec, yes: bool) -> None:
     """Print ``plan_warnings`` before any work; on a terminal, ask to go on unless ``--yes``."""
-    from motionlearn.experiment import plan_warnings  # start-up time, as in build_spec
+    from motionlearn.study.experiment import plan_warnings  # start-up time, as in build_spec
 
     notes = plan_warnings(spec)
     for note in notes:
@@ -149,8 +149,8 @@ def run(
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from motionlearn.runner import run_experiment
-    from motionlearn.tables import console, summary_table
+    from motionlearn.study.runner import run_experiment
+    from motionlearn.report.tables import console, summary_table
 
     num_cpus = renamed(num_cpus, workers, "--workers", "--num-cpus")
     batch_runs = renamed(batch_runs, batch, "--batch", "--batch-runs")
@@ -192,7 +192,7 @@ def results_document(outcome) -> dict:
 
 
 def write_outputs(outcome, document: dict, out: Path) -> list[str]:
-    from motionlearn.protocols.registry import get_protocol  # start-up time, as in build_spec
+    from motionlearn.study.protocols.registry import get_protocol  # start-up time, as in build_spec
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(document, indent=1))
@@ -210,7 +210,7 @@ def protocol_document(p) -> dict:
 
 def protocols(as_json: bool = typer.Option(False, "--json", help="print the protocols as JSON, metrics defined")) -> None:
     """List the protocols with their cells and metrics (each metric's meaning and unit below the table)."""
-    from motionlearn.protocols.registry import PROTOCOLS  # start-up time, as in build_spec
+    from motionlearn.study.protocols.registry import PROTOCOLS  # start-up time, as in build_spec
 
     if as_json:
         typer.echo(json.dumps([protocol_document(p) for p in PROTOCOLS.values()], indent=1))
@@ -239,8 +239,8 @@ def schema(
 ) -> None:
     """Print the JSON Schema of an experiment spec, of the run config (--config), or the --set keys (--keys)."""
     # start-up time, as in build_spec
-    from motionlearn.spec import ExperimentSpec, RunConfig
-    from motionlearn.speckeys import key_lines
+    from motionlearn.core.spec import ExperimentSpec, RunConfig
+    from motionlearn.core.speckeys import key_lines
 
     if keys:
         typer.echo("\n".join(key_lines()))
@@ -259,7 +259,7 @@ def figures(
     Figures of the runs' histories and records (thresholds, convergence, step responses, distance
     histograms, arms) need the runs: `motionlearn reproduce --out DIR --redraw` with the report's data.
     """
-    from motionlearn.report import redraw_figures  # start-up time: matplotlib only when figures are drawn
+    from motionlearn.report.study_report import redraw_figures  # start-up time: matplotlib only when figures are drawn
 
     if not (report / "results.json").is_file():
         _fail(f"{printable(str(report))}: no results.json there (a folder `motionlearn reproduce --out` wrote)")

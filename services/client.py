@@ -147,11 +147,11 @@ class Client:
         return self._check(self.http.get(f"/experiments/{experiment_id}/results.csv")).text
 
     def across(self, experiment_ids: list[str], x: str, metric: str) -> dict[str, Any]:
-        """GET /across: ``metric`` against ``x`` over the experiments' runs (motionlearn/across.py)."""
+        """GET /across: ``metric`` against ``x`` over the experiments' runs (motionlearn/report/across.py)."""
         return self._get("/across", params={"ids": ",".join(experiment_ids), "x": x, "metric": metric})
 
     def export_csv(self, experiment_ids: list[str]) -> str:
-        """GET /export.csv: the experiments' succeeded runs in long form (motionlearn/export.py)."""
+        """GET /export.csv: the experiments' succeeded runs in long form (motionlearn/report/export.py)."""
         return self._check(self.http.get("/export.csv", params={"ids": ",".join(experiment_ids)})).text
 
     def runs_page(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,

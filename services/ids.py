@@ -15,7 +15,7 @@ from __future__ import annotations
 import re
 from urllib.parse import urlsplit
 
-from motionlearn.text import printable
+from motionlearn.core.text import printable
 
 EXPERIMENT_ID_PATTERN = r"^[0-9a-f]{12}$"
 RUN_ID_PATTERN = r"^[0-9a-f]{12}-c[0-9]{1,9}-r[0-9]{1,9}$"

@@ -9,7 +9,7 @@ millions of cells, 10^7 epochs per network call, a run that would take days).
 and every cell's config validated, and raises ``LimitExceeded`` listing every
 limit the experiment breaks; the API answers it with a 422 whose items name the
 field, the setting (and its environment variable), the limit and the value or
-worst-case estimate (``motionlearn.budget``). Request bodies over
+worst-case estimate (``motionlearn.study.estimate``). Request bodies over
 ``max_body_bytes`` get a 413 before they are even parsed (services/api/app.py).
 
 Limits (``services.settings.Settings``, environment ``MOTIONLEARN_<NAME>``):
@@ -40,9 +40,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from motionlearn.budget import Estimate, estimate, human_seconds
-from motionlearn.protocols.registry import get_protocol
-from motionlearn.spec import ExperimentSpec, get_path
+from motionlearn.study.estimate import Estimate, estimate, human_seconds
+from motionlearn.study.protocols.registry import get_protocol
+from motionlearn.core.spec import ExperimentSpec, get_path
 
 LIMIT_TYPE = "limit_exceeded"
 NO_COST_MODEL_TYPE = "no_cost_model"

@@ -61,8 +61,8 @@ class ServedProcess:
 
 def serve_command(port: int, data_dir: Path, *, host: str = HOST, num_cpus: int | None = None,
                   batch_runs: int | None = None, log_level: str = "warning") -> list[str]:
-    """The child's command line (``python -m services.cli serve ...``)."""
-    cmd = [sys.executable, "-m", "services.cli", "serve", "--host", host, "--port", str(port),
+    """The child's command line (``python -m services.cli.main serve ...``)."""
+    cmd = [sys.executable, "-m", "services.cli.main", "serve", "--host", host, "--port", str(port),
            "--data-dir", str(data_dir), "--log-level", log_level]
     if num_cpus:
         cmd += ["--num-cpus", str(num_cpus)]

@@ -1,7 +1,7 @@
 """Every setting of the service: its limits and its environment variables, in one place (pydantic-settings).
 
 A field ``name`` is read from ``MOTIONLEARN_<NAME>`` (``ray_address`` from
-``RAY_ADDRESS``); the commands' options override them (services/cli.py). The
+``RAY_ADDRESS``); the commands' options override them (services/cli/main.py). The
 protective limits are checked by services/limits.py; docs/deploy.md and
 docs/reliability.md describe them. The clients' ``MOTIONLEARN_URL`` and
 ``MOTIONLEARN_API_TOKEN`` are the ``url`` and ``api_token`` fields.
@@ -14,7 +14,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from motionlearn.plugins import plugin_modules
+from motionlearn.study.plugins import plugin_modules
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 
@@ -31,7 +31,7 @@ class Settings(BaseSettings):
     protect_reads: bool = False
     url: str = Field(DEFAULT_URL, description="the API the client commands talk to (submit, status, ...)")
     extra_protocols: str = Field("", description="plug-in protocol modules, comma separated, imported by the API, "
-                                 "the queue worker and every Ray task (motionlearn.protocols.registry)")
+                                 "the queue worker and every Ray task (motionlearn.study.protocols.registry)")
 
     # queue
     lease_seconds: float = 30.0
@@ -39,7 +39,7 @@ class Settings(BaseSettings):
     max_attempts: int = 3
     retry_backoff_seconds: float = 2.0
     poll_seconds: float = 0.5
-    batch_runs: int = Field(1, ge=0, description="runs of one cell a Ray task trains together (motionlearn.batched: "
+    batch_runs: int = Field(1, ge=0, description="runs of one cell a Ray task trains together (motionlearn.study.batched: "
                                                  "the same results, fuller SIMD lanes); 1: a task per run; "
                                                  "0: ceil(runs / cluster CPUs)")
     population_actors: int = Field(0, ge=0, le=256, description="Ray actors a run's HAEA population is evaluated on "
@@ -55,7 +55,7 @@ class Settings(BaseSettings):
     max_generations: int = Field(20_000, description="haea.generations of any cell")
     max_test_targets: int = Field(20_000, description="training.test_targets of any cell")
     max_total_evaluations: float = Field(1e12, description="worst-case HAEA evaluations + network pattern updates "
-                                                            "of one experiment (motionlearn.budget)")
+                                                            "of one experiment (motionlearn.study.estimate)")
     max_estimated_hours: float = Field(200.0, description="worst-case CPU hours of one experiment")
     max_run_hours: float = Field(24.0, description="worst-case CPU hours of one run")
     max_result_rows: int = Field(250_000, description="rows one run's result may store")

@@ -64,8 +64,8 @@ def test_cell_means_is_the_mean_and_sample_std_of_each_runs_metrics():
     import numpy as np
 
     from bench.cell_means import table
-    from motionlearn.experiment import execute_run, plan
-    from motionlearn.spec import ExperimentSpec
+    from motionlearn.study.experiment import execute_run, plan
+    from motionlearn.core.spec import ExperimentSpec
 
     sets = {"targets.count": 2}
     lines = table("haea-controller", 2, 3, sets)

@@ -336,7 +336,7 @@ def test_settings_take_the_compose_environment(monkeypatch):
 @functools.lru_cache(maxsize=None)
 def help_text(program: str, *subcommand: str) -> str:
     if program == "motionlearn":
-        argv = [sys.executable, "-m", "services.cli", *subcommand, "--help"]
+        argv = [sys.executable, "-m", "services.cli.main", *subcommand, "--help"]
     elif program == "ray":
         argv = [str(BIN / "ray"), *subcommand, "--help"]
     else:
@@ -503,10 +503,10 @@ def test_copy_sources_exist_and_survive_dockerignore():
         assert (ROOT / source).exists(), f"COPY {source}: no such file in the build context"
         assert not ignored(source), f"COPY {source} is excluded by .dockerignore"
     # what the build needs is in the context; caches and local state are not
-    assert not ignored("motionlearn/protocols/base.py") and not ignored("migrations/versions/0001_initial.py")
+    assert not ignored("motionlearn/study/protocols/base.py") and not ignored("migrations/versions/0001_initial.py")
     assert not ignored("services/api/static/index.html")
     for path in (".venv/bin/python", ".git/HEAD", "data/motionlearn.sqlite", "motionlearn/__pycache__/x.pyc",
-                 "motionlearn/__pycache__/backprop._train_kernel-381.py311.1.nbc", "tests/test_api.py"):
+                 "motionlearn/__pycache__/backprop._train_kernel-381.py311.1.nbc", "tests/services/api/test_api.py"):
         assert ignored(path), f"{path} should not be sent to the Docker daemon"
 
 
@@ -626,8 +626,8 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
     """The services' own commands and environments (defaults), as processes on this machine: ray-head:6379 ->
     127.0.0.1:<free port>, the API's 0.0.0.0:8000 -> 127.0.0.1:<free port>, /data -> a temporary folder.
     Each Ray node also gets a temp dir and free ports of its own (several clusters may run on this machine)."""
-    from motionlearn.runner import run_experiment
-    from motionlearn.spec import ExperimentSpec
+    from motionlearn.study.runner import run_experiment
+    from motionlearn.core.spec import ExperimentSpec
     from services.api.schemas import finite
 
     services = compose()["services"]
@@ -636,7 +636,7 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
     shims = tmp_path / "bin"
     shims.mkdir()
     shim = shims / "motionlearn"   # the image's console script; here the package is not installed
-    shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m services.cli "$@"\n')
+    shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m services.cli.main "$@"\n')
     shim.chmod(0o755)
     # A container starts with none of this process's MOTIONLEARN_* or RAY_* variables: importing
     # services.worker here (other tests do) sets Ray's local-cluster variables in os.environ, and

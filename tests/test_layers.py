@@ -4,7 +4,11 @@
    modules, in a fresh interpreter, loads none of the web, database or Ray packages
    and nothing of ``services``; and no import statement in its source (function-level
    ones included) names them.
-2. No import cycle in ``motionlearn/`` or ``services/``: an AST walk over the source
+2. The folders are layers: a module imports only from its own folder or from the folders below it
+   (``LAYERS``: core <- arm <- search <- learning <- study <- report <- cli for the science; the store and the
+   worker below the API, the studies and the CLI for the service), function-level imports included.
+3. No folder holds a flat list of more than ``MAX_FLAT`` modules.
+4. No import cycle in ``motionlearn/`` or ``services/``: an AST walk over the source
    builds the graph of project imports, function-level imports included (only the
    ones under ``if TYPE_CHECKING:`` are left out: they never run), and any strongly
    connected component of more than one module fails.
@@ -35,6 +39,19 @@ ALLOWED_EDGES: dict[tuple[str, str], str] = {}
 """Import edges left out of the cycle check for now, each with its reason and who removes it."""
 
 UNEXPLAINED_LAZY_IMPORTS_ALLOWED: dict[str, str] = {}
+
+LAYERS: dict[str, tuple[str, ...]] = {
+    "motionlearn": ("core", "arm", "search", "learning", "study", "report", "cli", "__main__"),
+    "services": ("settings", "limits", "ids", "client", "store", "worker", "api", "serve_process",
+                 "studies", "cli"),
+}
+"""Each package's folders (or top-level modules), lowest first: the level of the model a module belongs to
+(docs/architecture.md draws it). ``core`` is the contract (the run config, what a run returns, the free-text
+rule); level 0 is ``arm``, level 1a ``search``, level 1b and 2 ``learning``; ``study`` runs experiments of
+protocols; ``report`` turns finished studies into tables, statistics and documents."""
+
+MAX_FLAT = 12
+"""About ten modules a folder, as issue 26 asks; 12 leaves room for one more before a folder must split."""
 
 
 # ------------------------------------------------------------------ the graph
@@ -167,6 +184,48 @@ def _describe(component: list[str], graph: dict[str, dict[str, int]]) -> str:
 # ------------------------------------------------------------------ the tests
 
 
+def layer_of(module: str) -> tuple[str, int] | None:
+    """(package, rank) of a project module by its first folder under the package, None outside ``LAYERS``."""
+    parts = module.split(".")
+    if parts[0] not in LAYERS or len(parts) < 2:
+        return None
+    order = LAYERS[parts[0]]
+    return (parts[0], order.index(parts[1])) if parts[1] in order else None
+
+
+def layer_violations(graph: dict[str, dict[str, int]]) -> list[str]:
+    out = []
+    for module, targets in sorted(graph.items()):
+        here = layer_of(module)
+        for target, line in sorted(targets.items()):
+            there = layer_of(target)
+            if here and there and here[0] == there[0] and there[1] > here[1]:
+                out.append(f"{module} -> {target} (line {line}): {module.split('.')[1]} is below "
+                           f"{target.split('.')[1]}")
+    return out
+
+
+def test_every_module_belongs_to_a_layer():
+    """A new folder or top-level module is placed in ``LAYERS`` (and in docs/architecture.md), not left out."""
+    outside = [m for m in project_modules() if m not in LAYERS and layer_of(m) is None]
+    assert not outside, f"not in tests/test_layers.py LAYERS: {outside}"
+
+
+def test_imports_point_down_the_layers():
+    found = layer_violations(import_graph())
+    assert not found, "an import points up the layers:\n" + "\n".join(found)
+
+
+def test_no_folder_is_a_long_flat_list():
+    crowded = {}
+    for package in PACKAGES:
+        for folder in [ROOT / package, *(p for p in (ROOT / package).rglob("*") if p.is_dir())]:
+            modules = [p for p in folder.glob("*.py") if p.name != "__init__.py"]
+            if len(modules) > MAX_FLAT:
+                crowded[str(folder.relative_to(ROOT))] = len(modules)
+    assert not crowded, f"folders of more than {MAX_FLAT} modules: {crowded}"
+
+
 def test_no_import_cycle():
     graph = import_graph()
     found = cycles(graph, ALLOWED_EDGES)
@@ -272,8 +331,8 @@ def test_function_level_imports_say_why():
 
 def test_the_spec_and_the_store_load_no_protocol():
     """Parsing a spec or opening the store needs RunResult, not the protocols (nor plug-ins)."""
-    code = ("import json, sys\nimport motionlearn.spec, motionlearn.results, services.store, services.settings\n"
-            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('motionlearn.protocols', 'tests')))))\n")
+    code = ("import json, sys\nimport motionlearn.core.spec, motionlearn.core.results, services.store, services.settings\n"
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('motionlearn.study.protocols', 'tests')))))\n")
     env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(Path.home()),
            "MOTIONLEARN_EXTRA_PROTOCOLS": "tests.worker_protocols"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300, env=env)
@@ -286,10 +345,10 @@ def test_the_spec_and_the_store_load_no_protocol():
 
 def test_the_cycle_check_finds_a_cycle_and_its_function_level_edges(tmp_path):
     """The walker sees a function-level import and a cycle through it (an independent small graph)."""
-    code = "def f():\n    from motionlearn.spec import X\n"
+    code = "def f():\n    from motionlearn.core.spec import X\n"
     tree = ast.parse(code)
-    assert [n.module for n in _imports(tree)] == ["motionlearn.spec"]
-    typed = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from services.cli import app\n"
+    assert [n.module for n in _imports(tree)] == ["motionlearn.core.spec"]
+    typed = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from services.cli.main import app\n"
     assert [n.module for n in _imports(ast.parse(typed))] == ["typing"]
     plain = tmp_path / "lazy.py"
     plain.write_text("def f():\n    import json\n    import numpy\n\n\ndef g():\n    # start-up time\n"
@@ -301,6 +360,9 @@ def test_the_cycle_check_finds_a_cycle_and_its_function_level_edges(tmp_path):
         assert [hit.split(":")[1] for hit in lazy_imports_without_reason(plain)] == ["2", "15"]
     finally:
         ROOT = saved
+    assert layer_violations({"motionlearn.arm.sim": {"motionlearn.learning.training": 4},
+                             "motionlearn.learning.training": {"motionlearn.arm.sim": 7}}) == [
+        "motionlearn.arm.sim -> motionlearn.learning.training (line 4): arm is below learning"]
     graph = {"a": {"b": 1}, "b": {"c": 1}, "c": {"a": 3}, "d": {"a": 1}}
     assert cycles(graph, {}) == [["a", "b", "c"]]
     assert cycles(graph, {("c", "a"): "allowed"}) == []

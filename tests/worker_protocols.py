@@ -1,4 +1,4 @@
-"""Test-only protocols for tests/test_worker.py, registered on import: the example of a plug-in.
+"""Test-only protocols for tests/services/worker/test_worker.py, registered on import: the example of a plug-in.
 
 A protocol is one declaration in one file: its run function, cells, metrics, cost model
 (``cost``: the worst-case ``Work`` of one run, which the service estimates and limits;
@@ -20,11 +20,11 @@ import os
 import time
 from pathlib import Path
 
-from motionlearn.costs import Work
-from motionlearn.protocols import register
-from motionlearn.protocols.base import Protocol, RunContext
-from motionlearn.spec import RunConfig
-from motionlearn.results import RunResult
+from motionlearn.study.cost_model import Work
+from motionlearn.study.protocols import register
+from motionlearn.study.protocols.base import Protocol, RunContext
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.results import RunResult
 
 TOUCH_DIR_ENV = "MOTIONLEARN_TEST_TOUCH_DIR"
 

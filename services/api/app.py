@@ -28,8 +28,8 @@ from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from motionlearn.plugins import load_plugins
-from motionlearn.text import short
+from motionlearn.study.plugins import load_plugins
+from motionlearn.core.text import short
 from services.api import openapi
 from services.api.body import body_problem, too_deep
 from services.api.deps import field_name, known_query

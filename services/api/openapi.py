@@ -1,4 +1,4 @@
-"""The OpenAPI document, made to match what the server does (checked by schemathesis in tests/test_openapi.py).
+"""The OpenAPI document, made to match what the server does (checked by schemathesis in tests/services/api/test_openapi.py).
 
 FastAPI's generated document is the start; this module adds what only the server's configuration and
 its shared handlers know:
@@ -34,8 +34,8 @@ from fastapi import FastAPI, routing
 from fastapi.openapi.utils import _get_api_route_for_openapi, get_openapi
 from fastapi.routing import APIRoute
 
-from motionlearn.protocols.registry import PROTOCOLS
-from motionlearn.spec import RunConfig
+from motionlearn.study.protocols.registry import PROTOCOLS
+from motionlearn.core.spec import RunConfig
 from services.api import deps
 from services.api.routes.compare import MAX_COMPARED
 from services.limits import CONFIG_LIMITS
@@ -156,7 +156,7 @@ RULES: dict[str, list[dict[str, Any]]] = {
                             "label) and metric a metric one of their runs reports"}],
 }
 """The rules an operation checks beyond its JSON Schema: schema-valid input breaking one is a 422 naming the
-field (tests/openapi/schemathesis_hooks.py holds the server to exactly these)."""
+field (tests/services/api/openapi/schemathesis_hooks.py holds the server to exactly these)."""
 
 
 def _state_rules(op: dict[str, Any]) -> None:

@@ -4,12 +4,12 @@ Runs are not equal work: a 3-DOF nn run costs several times a 2-DOF one, and wit
 cost the most. So
 
 - **within a running run**, its share is what the protocol reports as work (training: pattern
-  presentations, ``motionlearn.training_progress``), else its share of targets (``_run_fraction`` in the
+  presentations, ``motionlearn.learning.progress``), else its share of targets (``_run_fraction`` in the
   store);
 - **across cells**, each run weighs what a run of its cell costs: the mean wall time of the cell's
   succeeded runs, once there is one; before that, the duration its running runs project (elapsed / share
   of work done, once a run has done half: ``CellRuns.projected_seconds``); before that, the cell's
-  worst-case CPU seconds (``motionlearn.budget.cell_estimate``) times the median ratio of those figures to
+  worst-case CPU seconds (``motionlearn.study.estimate.cell_estimate``) times the median ratio of those figures to
   the worst case among the cells that have them (1 before any has). The worst case alone is a poor guide
   to the ratio between cells: for the faithful nn-seeded cells it says 1 : 3.5 : 9 (2, 3, 4 DOF), and the
   cells took 1 : 3.1 : 2.9 (docs/benchmarks.md).
@@ -25,8 +25,8 @@ from collections.abc import Sequence
 from datetime import datetime, timedelta
 from functools import lru_cache
 
-from motionlearn.budget import estimate
-from motionlearn.spec import ExperimentSpec
+from motionlearn.study.estimate import estimate
+from motionlearn.core.spec import ExperimentSpec
 from services.store.abstract_store import TERMINAL, CellRuns, ExperimentInfo
 
 

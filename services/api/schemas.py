@@ -9,9 +9,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, Field, field_validator
 
-from motionlearn.results import json_finite
-from motionlearn.spec import ExperimentSpec
-from motionlearn.text import (
+from motionlearn.core.results import json_finite
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.text import (
     NO_CONTROL_LINES_PATTERN,
     NO_CONTROL_PATTERN,
     checked_lines,
@@ -216,7 +216,7 @@ def _clean_spec(spec: ExperimentSpec) -> ExperimentSpec:
 
 
 def shown(value: str | None, *, lines: bool = False) -> str | None:
-    """Stored free text as the API answers it: each character the rule refuses (motionlearn.text) escaped, as the
+    """Stored free text as the API answers it: each character the rule refuses (motionlearn.core.text) escaped, as the
     CLI prints it; text stored before the rule included (the row is untouched)."""
     return None if value is None else printable(value, lines=lines)
 
@@ -364,7 +364,7 @@ class ExperimentResults(BaseModel):
 
 
 class MetricOut(BaseModel):
-    """A metric's definition (``motionlearn.glossary``): what it measures, its unit, which way is better."""
+    """A metric's definition (``motionlearn.core.glossary``): what it measures, its unit, which way is better."""
 
     name: str
     label: str

@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
-from motionlearn.results import RunResult
-from motionlearn.spec import ExperimentSpec
+from motionlearn.core.results import RunResult
+from motionlearn.core.spec import ExperimentSpec
 
 QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED = "queued", "running", "succeeded", "failed", "cancelled"
 STATUSES = (QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED)
@@ -301,7 +301,7 @@ class AbstractStore(abc.ABC):
         return self.fail_run(claim, "released by the worker", retry_delay=0.0)
 
     def import_experiment(self, prepared: Any) -> tuple[ExperimentInfo, bool]:
-        """Store a report's experiment (``services.importing.Prepared``: its spec, runs and results) as a
+        """Store a report's experiment (``services.api.importing.Prepared``: its spec, runs and results) as a
         succeeded experiment; returns (info, created), (the one already imported, False) for the same numbers.
         This default: the store cannot import (NotImplementedError)."""
         raise NotImplementedError(f"the store {type(self).__name__} cannot import experiments")

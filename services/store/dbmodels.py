@@ -1,7 +1,7 @@
 """The tables: experiments, their runs (the queue), one result row per run, and the runs' artifacts.
 
 The schema is owned by Alembic (``migrations/versions``); these models must match
-it exactly (``tests/test_migrations.py`` compares them with ``compare_metadata``).
+it exactly (``tests/services/store/test_migrations.py`` compares them with ``compare_metadata``).
 Times are stored as naive UTC and handed out timezone-aware (``UTCDateTime``).
 """
 

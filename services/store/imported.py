@@ -1,4 +1,4 @@
-"""Writing an imported experiment (``services.importing``) into the SQL store: one transaction, new rows only.
+"""Writing an imported experiment (``services.api.importing``) into the SQL store: one transaction, new rows only.
 
 The experiment is ``succeeded``; each of its runs is a ``succeeded`` run (attempt 1 of 1, owner ``import``) with
 one result row (the report's metrics and groups; no histories, records or artifacts). Its idempotency key is the
@@ -34,7 +34,7 @@ def find_imported(store: SqlAlchemyStore, key: str) -> ExperimentInfo | None:
 
 
 def import_experiment(store: SqlAlchemyStore, prepared) -> tuple[ExperimentInfo, bool]:
-    """Store a ``services.importing.Prepared``; returns (info, created). Already imported: (that one, False)."""
+    """Store a ``services.api.importing.Prepared``; returns (info, created). Already imported: (that one, False)."""
     now = datetime.now(timezone.utc)
     spec = prepared.spec
     with store.db.write_session() as s:

@@ -30,8 +30,8 @@ from typing import Any
 from sqlalchemy import and_, case, exists, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
-from motionlearn.results import RunResult
-from motionlearn.spec import ExperimentSpec
+from motionlearn.core.results import RunResult
+from motionlearn.core.spec import ExperimentSpec
 from services.store.abstract_store import (
     CANCELLED,
     FAILED,
@@ -83,7 +83,7 @@ def _add_progress(total: dict[str, Any], progress: Mapping[str, Any]) -> None:
 
 def _run_fraction(progress: Mapping[str, Any]) -> float:
     """The share of one running run's work done, from its progress, in [0, 1]: its work where the protocol
-    reports it (training: pattern presentations, ``motionlearn.training_progress``), else its targets, else
+    reports it (training: pattern presentations, ``motionlearn.learning.progress``), else its targets, else
     its own done / total."""
     for done, total in (("work_done", "work_total"), ("targets_done", "targets_total"), ("done", "total")):
         d, t = progress.get(done), progress.get(total)

@@ -1,7 +1,7 @@
 """The queue worker: leases runs from the store and executes each as one Ray task.
 
 ``QueueWorker(store, settings)`` (``run_forever``, ``run_until_idle``, ``start_in_thread``);
-``motionlearn worker`` (services/cli.py) runs one. Imported lazily so that importing
+``motionlearn worker`` (services/cli/main.py) runs one. Imported lazily so that importing
 ``services.worker`` does not import Ray.
 
 Importing the package arranges Ray's environment first (``ray_env.prepare``: the variables Ray

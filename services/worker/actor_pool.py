@@ -1,12 +1,12 @@
 """HAEA evaluation on a pool of Ray actors (EvoTorch's ``num_actors`` model), chosen by a measured break-even.
 
 ``ActorPool(n)`` holds n actors for the life of a run task; ``pool.wrap(problem)`` sends the problem once (the
-object store, one ``load`` per actor) and returns a ``motionlearn.haea.Problem`` whose batched ``evaluate``
+object store, one ``load`` per actor) and returns a ``motionlearn.search.haea.Problem`` whose batched ``evaluate``
 splits the genomes into contiguous chunks, one per actor, and concatenates the answers in order. Fitness is
 computed row by row, so the numbers are those of ``problem.evaluate`` on the whole batch and ``run_haea`` gives
-the same result (tests/test_worker.py). ``ActorPoolProblem(problem, n)`` is the one-problem form (its own pool).
+the same result (tests/services/worker/test_worker.py). ``ActorPoolProblem(problem, n)`` is the one-problem form (its own pool).
 
-When it pays (``worth_splitting``): a generation's evaluation costs, in-process, what ``motionlearn.costs``
+When it pays (``worth_splitting``): a generation's evaluation costs, in-process, what ``motionlearn.study.cost_model``
 says (table lookups: microseconds; ``haea.evaluation = "simulate"``: the batched simulator over 2P genomes,
 milliseconds), and split, ``ACTOR_ROUND_TRIP`` plus that share per actor. The pool is used when the split
 is faster and the cluster has an idle CPU (``idle_cpus``): with the measured round trip that is the simulate
@@ -27,8 +27,8 @@ from typing import Any, Callable
 import numpy as np
 import ray
 
-from motionlearn import costs
-from motionlearn.spec import RunConfig
+from motionlearn.study import cost_model
+from motionlearn.core.spec import RunConfig
 
 ACTOR_ROUND_TRIP = 1.1e-2
 """Seconds of one evaluate call on an actor and back, 2 genomes: 10.8 ms measured on the 2 cores at load 6
@@ -119,10 +119,10 @@ class ActorPoolProblem(PooledProblem):
 
 
 def generation_seconds(cfg: RunConfig) -> float:
-    """One generation's evaluation in-process, at most 2P genomes (``motionlearn.costs``' constants)."""
+    """One generation's evaluation in-process, at most 2P genomes (``motionlearn.study.cost_model``' constants)."""
     if cfg.haea.evaluation == "simulate":
-        return costs.generation_simulation(cfg, cfg.haea.population)[1]
-    return costs.HAEA_EVALUATION * 2 * cfg.haea.population
+        return cost_model.generation_simulation(cfg, cfg.haea.population)[1]
+    return cost_model.HAEA_EVALUATION * 2 * cfg.haea.population
 
 
 def worth_splitting(problem: Any, cfg: RunConfig, actors: int, round_trip: float = ACTOR_ROUND_TRIP) -> bool:

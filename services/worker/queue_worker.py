@@ -7,7 +7,7 @@ Loop (one process, one thread; the store is the only shared state):
    them as one task (``num_cpus=1, max_retries=0``): one run as a ``run_task``, or, with
    ``batch_runs`` (setting ``MOTIONLEARN_BATCH_RUNS``) above 1, up to that many queued
    runs of one cell as a ``batch_task`` that trains their networks together
-   (``motionlearn.batched``: each run's result is the one it gets alone); 0 sizes the
+   (``motionlearn.study.batched``: each run's result is the one it gets alone); 0 sizes the
    batch as ceil(runs / cluster CPUs). Every run of a batch keeps its own lease,
    heartbeats, progress, checkpoints and result; a batch's results arrive when its
    last run ends. A run whose lease is lost leaves its batch-mates running (its
@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import ray
-from motionlearn.plugins import load_plugins, plugin_modules
+from motionlearn.study.plugins import load_plugins, plugin_modules
 from services.store.abstract_store import QUEUED, RUNNING, AbstractStore, ClaimedRun, StaleLease, StoreUnavailable
 from services.worker import ray_runner
 

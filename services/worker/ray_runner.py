@@ -1,7 +1,7 @@
 """The Ray side of the queue worker: connecting, the run task, and the progress board.
 
 A run executes as ONE Ray task (``run_task``) that is pure computation: it calls
-``motionlearn.experiment.execute_run`` and returns the ``RunResult`` to the
+``motionlearn.study.experiment.execute_run`` and returns the ``RunResult`` to the
 queue worker, which alone talks to the database.
 
 Progress and checkpoints leave a running task through a small actor, the
@@ -12,7 +12,7 @@ run attempt, and the queue worker drains it each loop and writes it to the store
 (``heartbeat(progress=...)``, ``save_checkpoint``), fenced by the run's lease.
 
 Plugin protocols: ``MOTIONLEARN_EXTRA_PROTOCOLS`` (``Settings.extra_protocols``) lists
-importable modules that register protocols (``motionlearn.plugins``). The queue worker
+importable modules that register protocols (``motionlearn.study.plugins``). The queue worker
 imports them at start-up and passes the list to every task, which imports them in its
 Ray worker process before executing (Ray workers are separate processes, possibly on
 other machines, so the driver's registrations do not reach them by themselves). The
@@ -34,8 +34,8 @@ import ray
 
 from services.worker import ray_env
 from services.worker.actor_pool import population_wrapper
-from motionlearn.experiment import execute_run, plan
-from motionlearn.plugins import PLUGINS_ENV, load_plugins
+from motionlearn.study.experiment import execute_run, plan
+from motionlearn.study.plugins import PLUGINS_ENV, load_plugins
 
 log = logging.getLogger("motionlearn.worker")
 
@@ -279,7 +279,7 @@ def execute_batch_task(
     extra_modules: tuple[str, ...] = (),
     progress_interval: float = PROGRESS_INTERVAL,
 ) -> list[tuple[tuple[str, int], str, Any, float]]:
-    """Several runs of one cell in one task, trained together (``motionlearn.batched.execute_runs``:
+    """Several runs of one cell in one task, trained together (``motionlearn.study.batched.execute_runs``:
     each run's result is the one ``execute_task`` gives it alone).
 
     ``items``: (run index, checkpoint, board key) per run. Returns, per run, ``(key, "ok", RunResult,
@@ -292,7 +292,7 @@ def execute_batch_task(
     ended: dict[int, float] = {}
     try:
         load_plugins(extra_modules or None)  # as in execute_task
-        from motionlearn.batched import execute_runs  # Ray task body: the batched engine only where it runs
+        from motionlearn.study.batched import execute_runs  # Ray task body: the batched engine only where it runs
 
         cells = _cells(spec)
         t0 = time.perf_counter()

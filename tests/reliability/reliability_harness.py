@@ -28,7 +28,7 @@ import httpx
 
 REPO = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
-CLI = [PYTHON, "-m", "services.cli"]
+CLI = [PYTHON, "-m", "services.cli.main"]
 LOOPBACK = "127.0.0.1"
 
 RAY_ENV = {
@@ -360,8 +360,8 @@ def fingerprint(result: Any) -> tuple[str, dict[str, str]]:
 
 def reference_results(spec_body: dict[str, Any]) -> dict[tuple[int, int], tuple[str, dict[str, str]]]:
     """Every run of the spec executed directly in this process, uninterrupted: the figures to match."""
-    from motionlearn.experiment import execute_run, plan
-    from motionlearn.spec import ExperimentSpec
+    from motionlearn.study.experiment import execute_run, plan
+    from motionlearn.core.spec import ExperimentSpec
 
     spec = ExperimentSpec.model_validate(spec_body)
     cells = plan(spec)

@@ -1,4 +1,4 @@
-"""Authentication of a real `motionlearn api` process (tests/test_api.py covers the token on writes in-process):
+"""Authentication of a real `motionlearn api` process (tests/services/api/test_api.py covers the token on writes in-process):
 
 - with MOTIONLEARN_API_TOKEN and MOTIONLEARN_PROTECT_READS, every documented operation but /healthz answers
   401 without the right token, before it looks anything up (so ids cannot be probed), and works with it;

@@ -2,7 +2,7 @@
 consistent, usable database; restoring it (stop the services, copy the backup over the file, remove the
 old -wal/-shm, start) gives a service that finishes every experiment with the same results.
 
-Migrations run in one transaction and refuse a newer schema: tests/test_migrations.py
+Migrations run in one transaction and refuse a newer schema: tests/services/store/test_migrations.py
 (test_a_failed_upgrade_leaves_the_file_as_it_was, test_newer_database_is_refused).
 """
 

@@ -48,7 +48,7 @@ RESPONSE_CHECKS = [not_a_server_error, status_code_conformance, content_type_con
 
 
 def _leaf_paths() -> list[str]:
-    from motionlearn.spec import RunConfig
+    from motionlearn.core.spec import RunConfig
 
     out = []
 
@@ -65,7 +65,7 @@ def _leaf_paths() -> list[str]:
 
 def spec_bodies():
     """Experiment specs near the valid ones: real protocols and field paths, mutated values and shapes."""
-    from motionlearn.protocols.registry import PROTOCOLS
+    from motionlearn.study.protocols.registry import PROTOCOLS
 
     paths = _leaf_paths() + ["robot", "haea.popsize", "robot.joints.x", "", "set"]
     value = st.one_of(

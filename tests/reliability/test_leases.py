@@ -1,4 +1,4 @@
-"""Leases and retries under faults, through real worker processes (tests/test_queue.py proves the store's
+"""Leases and retries under faults, through real worker processes (tests/services/store/test_queue.py proves the store's
 side with direct calls; here the worker's own timing and fencing are measured):
 
 - a worker that stops heartbeating (SIGSTOP: hung, not dead) loses its lease after ``lease_seconds``;

@@ -1,4 +1,4 @@
-"""Limits that protect the machine (services/limits.py), on the cost estimate of motionlearn/budget.py.
+"""Limits that protect the machine (services/limits.py), on the cost estimate of motionlearn/study/estimate.py.
 
 - The source's protocols at full size (30 runs) are accepted with the default limits.
 - Every limit, when broken, is a 422 (413 for the body) that names the limit, its setting and the value
@@ -18,10 +18,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import reliability_harness as rh
-from motionlearn import budget
-from motionlearn.protocols.registry import PROTOCOLS
-from motionlearn.experiment import execute_run, plan
-from motionlearn.spec import ExperimentSpec
+from motionlearn.study import estimate
+from motionlearn.study.protocols.registry import PROTOCOLS
+from motionlearn.study.experiment import execute_run, plan
+from motionlearn.core.spec import ExperimentSpec
 
 LOWERED = {"max_joints": 4, "max_runs_per_experiment": 500, "max_cells": 50, "max_body_bytes": 20_000}
 
@@ -48,7 +48,7 @@ def test_the_source_protocols_at_full_size_are_accepted_by_the_default_limits(ma
             continue
         response = _post(service, {"protocol": name, "runs": 30})
         assert response.status_code == 202, (name, response.text)
-        est = budget.estimate(ExperimentSpec(protocol=name, runs=30))
+        est = estimate.estimate(ExperimentSpec(protocol=name, runs=30))
         accepted[name] = {"runs": est.runs, "work": f"{est.total_work:.3g}", "cpu_hours": round(est.cpu_hours, 2),
                           "longest_run_min": round(est.run_seconds_max / 60, 1)}
     rh.record("full_size_protocols_accepted", **accepted)
@@ -144,7 +144,7 @@ def test_the_estimate_bounds_the_work_a_training_run_does(protocol, joints, size
         "training.queue_factor": queue, "haea.population": population, "haea.generations": generations,
         "network.error_limit": error_limit, "training.test_targets": 5, "network.hidden": [3, 3]})
     cells = plan(spec)
-    est = budget.estimate(spec, cells)
+    est = estimate.estimate(spec, cells)
     result = execute_run(spec, 0, 0, cells=cells)
     evaluations, updates = _actual_work(result)
     cell = est.cells[0]
@@ -161,7 +161,7 @@ def test_the_estimate_bounds_the_evaluations_of_haea_runs(protocol, population, 
         "haea.population": population, "haea.generations": generations, "haea.bits": bits, "haea.f_min": f_min,
         "targets.count": 2})
     cells = plan(spec)[:1]
-    est = budget.estimate(spec, cells)
+    est = estimate.estimate(spec, cells)
     result = execute_run(spec, 0, 0, cells=cells)
     searches = len(result.groups) or 1
     generations_run = result.metrics["generations"] * searches   # mean generations x searches
@@ -174,5 +174,5 @@ def test_estimating_is_cheap_even_for_the_biggest_grid():
                                                                "haea.bits": list(range(1, 17)), "robot.joints": [2, 3]})
     cells = plan(spec)
     t0 = time.monotonic()
-    est = budget.estimate(spec, cells)
+    est = estimate.estimate(spec, cells)
     assert est.runs == 3200 and time.monotonic() - t0 < 2.0

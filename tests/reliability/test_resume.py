@@ -24,9 +24,9 @@ SPEC = {"protocol": "nn-independent", "runs": 1, "seed": 5,
 
 def _processed(checkpoint: bytes) -> int:
     """Targets processed in a stored training checkpoint."""
-    from motionlearn.experiment import plan
-    from motionlearn.spec import ExperimentSpec
-    from motionlearn.training import TrainingProcess
+    from motionlearn.study.experiment import plan
+    from motionlearn.core.spec import ExperimentSpec
+    from motionlearn.learning.training import TrainingProcess
 
     cfg = plan(ExperimentSpec.model_validate(SPEC))[0].config
     return TrainingProcess.from_bytes(cfg, checkpoint, seeded=False).counters.processed

@@ -1,4 +1,4 @@
-"""GET /compare: experiments side by side (motionlearn.compare does the aligning)."""
+"""GET /compare: experiments side by side (motionlearn.report.compare does the aligning)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.exceptions import RequestValidationError
 
-from motionlearn.compare import align, spec_differences
+from motionlearn.report.compare import align, spec_differences
 from services.api.deps import StoreDep, require_read
 from services.api.routes.experiments import experiment_url, summary_of
 from services.api.schemas import Comparison, CompareExperiment, ErrorOut, experiment_out, finite

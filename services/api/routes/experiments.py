@@ -13,12 +13,12 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, R
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
-from motionlearn.budget import estimate
-from motionlearn.experiment import plan, summarize
-from motionlearn.results import Cell
-from motionlearn.spec import ExperimentSpec, SpecError
-from motionlearn.tables import summary_csv
-from motionlearn.text import short
+from motionlearn.study.estimate import estimate
+from motionlearn.study.experiment import plan, summarize
+from motionlearn.core.results import Cell
+from motionlearn.core.spec import ExperimentSpec, SpecError
+from motionlearn.report.tables import summary_csv
+from motionlearn.core.text import short
 from services.api.deps import (
     ExperimentId,
     SettingsDep,
@@ -96,7 +96,7 @@ def validated_plan(spec: ExperimentSpec) -> list[Cell]:
 
 def checked_plan(spec: ExperimentSpec, settings: Any) -> list[Cell]:
     """validated_plan(spec), then the service's protective limits (services/limits.py, every one a Settings field:
-    sizes, a cost model, the worst-case cost estimate of motionlearn.budget), each broken limit a 422 item
+    sizes, a cost model, the worst-case cost estimate of motionlearn.study.estimate), each broken limit a 422 item
     naming it, before anything is written."""
     try:
         check_grid(spec, settings)  # a sweep's grid, before it is expanded

@@ -1,5 +1,5 @@
-"""GET /experiments/{id}/export.csv and GET /export.csv?ids=…: runs in long form (motionlearn.export); GET /across:
-a metric against a parameter over those runs (motionlearn.across)."""
+"""GET /experiments/{id}/export.csv and GET /export.csv?ids=…: runs in long form (motionlearn.report.export); GET /across:
+a metric against a parameter over those runs (motionlearn.report.across)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
-from motionlearn.experiment import get_protocol
-from motionlearn.across import AcrossError, across
-from motionlearn.export import FIXED_COLUMNS, Exported, tidy_csv, tidy_rows
+from motionlearn.study.experiment import get_protocol
+from motionlearn.report.across import AcrossError, across
+from motionlearn.report.export import FIXED_COLUMNS, Exported, tidy_csv, tidy_rows
 from services.api.deps import ExperimentId, StoreDep, require_read
 from services.api.routes.compare import MAX_COMPARED, split_ids
 from services.api.routes.experiments import planned_cells
@@ -24,7 +24,7 @@ router = APIRouter(tags=["experiments"])
 IDS_PATTERN = rf"^[0-9a-f]{{12}}(,[0-9a-f]{{12}}){{0,{MAX_COMPARED - 1}}}$"
 """1 to MAX_COMPARED experiment ids (GET /compare's list, one allowed)."""
 HEADER = ",".join([*FIXED_COLUMNS, "group.<key>…", "param.<path>…", "metric", "value"])
-RESPONSES: dict[int | str, dict[str, Any]] = {200: {"description": "one line per succeeded run, group and metric: " + HEADER + " (motionlearn/export.py "
+RESPONSES: dict[int | str, dict[str, Any]] = {200: {"description": "one line per succeeded run, group and metric: " + HEADER + " (motionlearn/report/export.py "
                                   "says each column)",
                    "content": {"text/csv": {"schema": {"type": "string"}}}},
              404: {"model": ErrorOut, "description": "an unknown experiment (named)"},

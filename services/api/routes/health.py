@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
 
-from motionlearn.protocols.registry import PROTOCOLS
+from motionlearn.study.protocols.registry import PROTOCOLS
 from services.api.deps import SettingsDep, StoreDep
 from services.api.schemas import DatabaseHealth, Health
 from services.store import migrate

@@ -1,5 +1,5 @@
 """``POST /experiments/import``: one experiment of a committed report into this service's store (``motionlearn
-import --server``; ``--data-dir`` calls the same ``services.importing.prepare`` and store function)."""
+import --server``; ``--data-dir`` calls the same ``services.api.importing.prepare`` and store function)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from fastapi.exceptions import RequestValidationError
 
 from services.api.deps import SettingsDep, StoreDep, require_write
 from services.api.schemas import ErrorOut
-from services.importing import ImportDocument, ImportedOut, ImportProblem, prepare
+from services.api.importing import ImportDocument, ImportedOut, ImportProblem, prepare
 from services.limits import LimitExceeded, check_grid
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException, status
 
-from motionlearn.glossary import describe
-from motionlearn.protocols.registry import PROTOCOLS
-from motionlearn.protocols.base import Protocol
-from motionlearn.spec import ExperimentSpec, RunConfig
-from motionlearn.text import short
+from motionlearn.core.glossary import describe
+from motionlearn.study.protocols.registry import PROTOCOLS
+from motionlearn.study.protocols.base import Protocol
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.text import short
 from services.api.deps import require_read
 from services.api.schemas import ErrorOut, MetricOut, ProtocolList, ProtocolOut, Schemas, finite
 

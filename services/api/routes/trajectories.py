@@ -1,7 +1,7 @@
-"""A run's arm, replayed, for the dashboard's arm window: a thin route over ``motionlearn.replay``.
+"""A run's arm, replayed, for the dashboard's arm window: a thin route over ``motionlearn.study.replay``.
 
 ``POST /runs/{id}/trajectory`` (or ``GET /runs/{id}/trajectory?target=x,y`` / ``?commands=a,b,c``)
-simulates one movement of the arm of the run's cell with the real model. ``motionlearn/replay.py``
+simulates one movement of the arm of the run's cell with the real model. ``motionlearn/study/replay.py``
 says where the commands come from (given commands, the run's networks, its recorded HAEA answer, a
 fresh HAEA search, a random target, or home) and what the answer holds. This route reads the run's
 config, ``weights`` artifact (cached by sha256) and ``records.best`` from the store, bounds the
@@ -21,10 +21,10 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 from pydantic_core import PydanticCustomError
 
-from motionlearn.experiment import plan
-from motionlearn.replay import ReplayError, replay
-from motionlearn.spec import MAX_JOINTS, MAX_SEED, RunConfig, SpecError, scalar_problem
-from motionlearn.training import load_weights
+from motionlearn.study.experiment import plan
+from motionlearn.study.replay import ReplayError, replay
+from motionlearn.core.spec import MAX_JOINTS, MAX_SEED, RunConfig, SpecError, scalar_problem
+from motionlearn.learning.training import load_weights
 from services.api.deps import RunId, SettingsDep, StoreDep, require_read
 from services.api.schemas import ErrorOut, finite
 from services.store.abstract_store import AbstractStore, NotFound
@@ -34,7 +34,7 @@ router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[Depends(require_
 DEFAULT_FRAMES = 200
 MAX_FRAMES = 2000
 SEED_BOUND = MAX_SEED + 1
-"""Seeds are below this: 0 ... 2^53 - 1, as an experiment's (motionlearn.spec.MAX_SEED)."""
+"""Seeds are below this: 0 ... 2^53 - 1, as an experiment's (motionlearn.core.spec.MAX_SEED)."""
 MAX_COORDINATE = 1e6
 """A target's |x| and |y| in mu: no arm sees farther (robot.vision is at most 1e6)."""
 MAX_ANGLE = 180.0
@@ -53,7 +53,7 @@ DEFAULT_SEARCH_LIMIT = 5_000_000
 
 
 def _json(annotation: Any) -> BeforeValidator:
-    """JSON's types as they are: a boolean or a string is no number (motionlearn.spec.scalar_problem)."""
+    """JSON's types as they are: a boolean or a string is no number (motionlearn.core.spec.scalar_problem)."""
     def check(value: Any) -> Any:
         problem = scalar_problem(annotation, value)
         if problem:

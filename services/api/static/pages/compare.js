@@ -12,7 +12,7 @@ import { tagChips } from "./experiments.js";
 
 const MAX_CATEGORIES = 40; // cells × groups drawn in one plot; the table has them all
 
-/** Dotted paths of nested objects, as motionlearn/compare.py's flatten: {"set": {"a.b": 1}} -> {"set.a.b": 1}. */
+/** Dotted paths of nested objects, as motionlearn/report/compare.py's flatten: {"set": {"a.b": 1}} -> {"set.a.b": 1}. */
 export function flatten(value, prefix = "", out = {}) {
   if (value && typeof value === "object" && !Array.isArray(value) && Object.keys(value).length) {
     for (const [key, inner] of Object.entries(value)) flatten(inner, prefix ? `${prefix}.${key}` : key, out);

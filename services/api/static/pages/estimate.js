@@ -31,7 +31,7 @@ export function estimator(submitButton) {
   const problems = h("div.error-box#estimate-problems", { role: "alert", hidden: true });
   const el = h("section.estimate#estimate", { "aria-labelledby": "estimate-title", "aria-live": "polite" },
     h("h2#estimate-title", { text: "Estimate" }), summary, problems,
-    h("p.hint", { text: "The worst case (no early stop, every network trained to its iteration limit) at the speeds measured on the project's 2-core machine (motionlearn.budget)." }));
+    h("p.hint", { text: "The worst case (no early stop, every network trained to its iteration limit) at the speeds measured on the project's 2-core machine (motionlearn.study.estimate)." }));
   let timer = null;
   let ctrl = null;
   let blocked = false;

@@ -1,0 +1,678 @@
+"""The one experiment spec model: typed, validated, immutable, JSON in and out.
+
+The API, the CLI and the worker all parse experiments with these classes, so a
+spec that validates here runs the same everywhere. Every default follows
+``shared/spec/MODEL.md``; defaults marked [assumption] there are documented in
+``docs/spec.md`` and can be overridden like any other field.
+
+Field paths (``robot.joints``, ``haea.population``...) are the keys of
+``--set key=value`` on the CLI and of a sweep.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from motionlearn.core.text import NO_CONTROL_PATTERN, checked_text, did_you_mean, short
+
+MAX_JOINTS = 8
+MAX_BITS = 16
+MAX_SEED = 2**53 - 1
+"""Seeds are I-JSON integers (RFC 7493): a double holds them exactly, so no client rounds a seed."""
+
+
+def scalar_problem(annotation: Any, value: Any) -> tuple[str, str] | None:
+    """(error type, message) when ``value`` is a JSON boolean or string where ``annotation`` wants a number, or
+    something else where it wants a boolean (recursing into tuples, lists and ``X | None``); else None. An
+    integral float (``2.0``) stays an integer, as in JSON Schema; pydantic does the rest of the checking."""
+    origin, args = get_origin(annotation), get_args(annotation)
+    if origin is Annotated:
+        return scalar_problem(args[0], value)
+    if origin in (Union, UnionType):
+        if value is None and type(None) in args:
+            return None
+        problems = [scalar_problem(a, value) for a in args if a is not type(None)]
+        return problems[0] if problems and all(problems) else None
+    if origin in (tuple, list) and isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            if origin is list or (len(args) == 2 and args[1] is Ellipsis):
+                element = args[0] if args else None
+            else:
+                element = args[i] if i < len(args) else None
+            problem = None if element is None else scalar_problem(element, item)
+            if problem:
+                return problem
+        return None
+    if annotation is bool and not isinstance(value, bool):
+        return "bool_type", "Input should be a valid boolean (true or false)"
+    if annotation in (int, float) and isinstance(value, (bool, str)):
+        kind, what = ("int_type", "integer") if annotation is int else ("float_type", "number")
+        return kind, f"Input should be a valid {what}, not a {'boolean' if isinstance(value, bool) else 'string'}"
+    return None
+
+
+class Frozen(BaseModel):
+    """Immutable, strict about unknown fields (a typo is an error, never ignored) and about JSON types: a boolean
+    or a string is no number (``"runs": true`` and ``"runs": "2"`` are refused), a number no boolean."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _json_types(cls, value: Any, info: ValidationInfo) -> Any:
+        problem = scalar_problem(cls.model_fields[info.field_name].annotation, value)
+        if problem:
+            raise PydanticCustomError(*problem)
+        return value
+
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+MAX_PLANT_COEFFICIENT = 1e6
+"""A plant's a1 and a0 at most this (its poles' scale; the RK4 rule below holds them to sim.dt anyway)."""
+Length = Annotated[float, Field(gt=0, le=10_000, allow_inf_nan=False)]
+"""A link length in mu (80 by default); 1e300 overflows the kinematics."""
+Gain = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]
+"""A controller gain: 1e308 turns the incremental output into infinity, and no gain above 100 settles."""
+Threshold = Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)]
+
+
+def rk4_growth(z: complex) -> float:
+    """|R(z)| of RK4's step on y' = lambda y with z = dt * lambda: above 1, every step multiplies the error."""
+    return abs(1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24)
+
+
+def plant_poles(a1: float, a0: float) -> tuple[complex, complex]:
+    """The roots of s^2 + a1 s + a0."""
+    half = a1 / 2
+    root = complex(half * half - a0) ** 0.5
+    return -half + root, -half - root
+
+
+def rk4_stable(plant: Plant, dt: float) -> bool:
+    """Whether RK4 with step dt keeps the plant's free response bounded (MODEL.md section 1: the simulation)."""
+    return all(rk4_growth(dt * pole) <= 1 + 1e-12 for pole in plant_poles(plant.a1, plant.a0))
+
+
+class Plant(Frozen):
+    """Second-order motor plant ``num / (s^2 + a1 s + a0)`` in normalized units."""
+
+    num: float = Field(4.0, ge=1e-6, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False,
+                       description="the plant's gain (at least 1e-6: a pose's state is a0 x angle / num, infinite "
+                                   "for a subnormal num; found by tests/core/test_spec_finite.py)")
+    a1: float = Field(12.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
+    a0: float = Field(4.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
+
+
+class RobotSpec(Frozen):
+    joints: int = Field(3, ge=1, le=MAX_JOINTS, description="number of revolute joints (and links)")
+    link_lengths: tuple[Length, ...] | None = Field(
+        None, min_length=1, max_length=MAX_JOINTS,
+        description="link lengths in mu, one per joint (as many as robot.joints); default 80 for every link"
+    )
+    joint_limit: float = Field(120.0, ge=1e-3, le=180, description="gamma_m, degrees, per joint (at least 0.001: a "
+                               "pose is normalized by it, and 180 / 5e-324 is infinite)")
+    vision: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] | None = Field(
+        None,
+        description="[assumption] V_m in mu, at least the arm's reach; null (default): each arm's own reach; "
+        "the other reading of the source is 240 for every arm of 3 DOF or fewer",
+    )
+    vision_scale: float = Field(
+        1.0, ge=1.0, le=100.0, allow_inf_nan=False,
+        description="with robot.vision null: V_m = vision_scale * the arm's reach (MODEL.md section 6's ablation "
+        "values 1.5 and 2); 1 (default): the reach itself. Not combinable with an explicit robot.vision",
+    )
+    plant: Plant = Field(default_factory=Plant, description="plant of every motor")
+    plants: tuple[Plant, ...] | None = Field(None, min_length=1, max_length=MAX_JOINTS,
+                                             description="one plant per joint (overrides plant)")
+
+    @model_validator(mode="after")
+    def _check_lengths(self) -> RobotSpec:
+        if self.link_lengths is not None and len(self.link_lengths) != self.joints:
+            raise ValueError(
+                f"robot.link_lengths has {len(self.link_lengths)} entries; it must have robot.joints = {self.joints}"
+            )
+        if self.plants is not None and len(self.plants) != self.joints:
+            raise ValueError(f"robot.plants has {len(self.plants)} entries; it must have robot.joints = {self.joints}")
+        if self.vision is not None and self.vision_scale != 1.0:
+            raise ValueError(f"robot.vision_scale = {self.vision_scale:g} scales the reach when robot.vision is null; "
+                             f"robot.vision = {self.vision:g} is set: give one of them")
+        if self.vision is not None and self.vision < sum(self.lengths) - 1e-9:
+            raise ValueError(f"robot.vision: V_m = {self.vision:g} is below the arm's reach {sum(self.lengths):g} "
+                             f"({self.joints} links); it must be at least the reach (MODEL.md section 1)")
+        return self
+
+    @property
+    def lengths(self) -> tuple[float, ...]:
+        return self.link_lengths if self.link_lengths is not None else (80.0,) * self.joints
+
+    @property
+    def reach(self) -> float:
+        return float(sum(self.lengths))
+
+    @property
+    def vision_distance(self) -> float:
+        return self.vision if self.vision is not None else self.vision_scale * self.reach
+
+    @property
+    def joint_plants(self) -> tuple[Plant, ...]:
+        return self.plants if self.plants is not None else (self.plant,) * self.joints
+
+
+class ControllerSpec(Frozen):
+    """Zero-order Sugeno fuzzy position controller with incremental output."""
+
+    gain: Gain = Field(0.175, description="the incremental output's gain (at most 100: larger gains only "
+                       "oscillate, and 1e308 turns the output into infinity)")
+    and_op: Literal["min", "prod"] = "min"
+    accumulation: Literal["max", "sum"] = "max"
+    speed_scale: float = Field(
+        1.0, gt=0, le=100, allow_inf_nan=False,
+        description="the speed input enters the rule base as v / speed_scale (1: MODEL.md section 1; larger values "
+        "weaken the speed feedback: faster movements, more overshoot)")
+
+
+class ControllerGenesSpec(Frozen):
+    """The fuzzy controller's parameters as extra HAEA genes (MODEL.md section 7; haea-controller). 0 bits: the
+    parameter stays controller.gain / controller.speed_scale for every motor (the faithful search)."""
+
+    gain_bits: int = Field(0, ge=0, le=8, description="bits of each motor's gain gene (0: controller.gain fixed)")
+    gain_range: tuple[Gain, Gain] = Field(
+        (0.05, 2.0), description="decoded gain range [lo, hi]; every decoded value is proven stable before any work "
+        "(docs/spec.md)")
+    speed_bits: int = Field(0, ge=0, le=8, description="bits of each motor's speed-scale gene (0: controller."
+                            "speed_scale fixed)")
+    speed_range: tuple[PositiveFloat, PositiveFloat] = Field(
+        (0.5, 4.0), description="decoded speed-scale range [lo, hi]; every decoded value is proven stable before any "
+        "work (docs/spec.md)")
+    time_weight: float = Field(0.0, ge=0, le=1, description="fitness -= time_weight * movement_time / sim.t "
+                               "(0: the source's fitness)")
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> ControllerGenesSpec:
+        for name in ("gain_range", "speed_range"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"controller_genes.{name}: [{lo:g}, {hi:g}] must have lo < hi")
+        return self
+
+
+class SimSpec(Frozen):
+    t: PositiveFloat = Field(4.0, le=600, description="simulated seconds per movement")
+    dt: PositiveFloat = Field(0.01, le=1.0, description="RK4 step and controller period")
+
+    @model_validator(mode="after")
+    def _check_steps(self) -> SimSpec:
+        steps = self.t / self.dt
+        if not math.isfinite(steps) or steps > 100_000:   # a dt of 5e-324: no number of steps (round() raises)
+            raise ValueError(f"sim.dt: sim.t / sim.dt = {steps:.4g} steps exceeds the limit 100000")
+        if abs(steps - round(steps)) > 1e-6:
+            raise ValueError(f"sim.dt: sim.t / sim.dt = {steps:.8g} must be a whole number of steps")
+        return self
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.t / self.dt))
+
+
+class TargetSpec(Frozen):
+    sampler: Literal["workspace", "joint-space", "front-half-plane"] = Field(
+        "workspace", description="[assumption] area-uniform over the reachable workspace; FK of uniform joint angles; "
+        "or 'front-half-plane': the workspace sampler restricted to x >= 0 (MODEL.md section 1)"
+    )
+    tolerance: PositiveFloat = Field(1.0, description="workspace sampler: accept if some pose reaches within this, mu")
+    count: int = Field(
+        1, ge=1, le=10_000, description="HAEA protocols: fixed random targets shared by every run (drawn from the experiment seed)"
+    )
+
+
+class FitnessSpec(Frozen):
+    alpha: float = Field(0.9, gt=0, lt=1, description="weight of distance against movement")
+    t_mmax: Literal["full-range", "joint-limit"] = Field(
+        "full-range",
+        description="[assumption, decided] a motor's maximum movement angle in T_mmax: its full range of movement "
+        "2 gamma_m (240, the default since 2026-12-24), or the joint limit gamma_m (120, the earlier default), which "
+        "doubles T_n; the joint range itself stays +-gamma_m",
+    )
+
+
+class HaeaSpec(Frozen):
+    population: int = Field(12, ge=2, le=10_000)
+    generations: int = Field(20, ge=1, le=100_000)
+    bits: int = Field(5, ge=1, le=MAX_BITS, description="bits per joint")
+    f_min: float | None = Field(-0.08, description="stop once best fitness > f_min; null: run all generations")
+    mutation: Literal["per-bit", "single-bit"] = "per-bit"
+    rate_update: Literal["multiplicative", "additive"] = Field(
+        "multiplicative", description="rate *= 1 +- delta (default) or the library's r += (1-r)U / r -= rU"
+    )
+    evaluation: Literal["table", "simulate"] = Field(
+        "table",
+        description="'table': tabulated exact response of each joint to its 2^B commands (identical numbers); "
+        "'simulate': simulate every candidate",
+    )
+
+
+class NetworkSpec(Frozen):
+    hidden: tuple[Annotated[int, Field(ge=1, le=256)], Annotated[int, Field(ge=1, le=256)]] = (8, 8)
+    sigma: float = Field(0.5, ge=1e-3, allow_inf_nan=False, description="width of the Gaussian activations "
+                         "(at least 0.001: 1 / sigma^2 of 1e-300 is infinite)")
+    structure: Literal["independent", "dependent"] = "independent"
+    dependent_inputs: Literal["haea", "network"] = Field(
+        "haea", description="[assumption] upstream inputs in training: HAEA commands, or upstream networks' outputs"
+    )
+    init_range: float = Field(0.5, gt=0, le=100, allow_inf_nan=False,
+                              description="[assumption] initial weights U(-x, x) (at most 100)")
+    learning_rate: float = Field(0.02, gt=0, le=10, allow_inf_nan=False,
+                                 description="back-propagation's step (at most 10: from about 1000 the weights "
+                                 "diverge to NaN)")
+    momentum: float = Field(0.0, ge=0, lt=1, description="[assumption] 0 (plain BP); the library's default was 0.25")
+    update_order: Literal["textbook", "library"] = Field(
+        "textbook", description="'library': output layer updated before hidden deltas are computed"
+    )
+    error_limit: PositiveFloat = Field(1e-4, description="e_NN")
+    max_iterations: int = Field(25_000, ge=1, le=10_000_000, description="I_NN epochs")
+    error_measure: Literal["during-epoch", "after-epoch"] = Field(
+        "during-epoch",
+        description="[assumption] epoch error = mean of each pattern's error as it is presented (before its update), "
+        "or one extra forward pass after the epoch",
+    )
+    trainer: Literal["faithful", "torch-batch"] = Field(
+        "faithful", description="'faithful': compiled online BP; 'torch-batch': full-batch torch option"
+    )
+    learner: Literal["gaussian-mlp", "rbf"] = Field(
+        "gaussian-mlp", description="'gaussian-mlp': the source's networks (MODEL.md section 3); 'rbf' (section 7, "
+        "nn-learners): a radial-basis-function network per joint, fitted to the whole set each call")
+    rbf_width: float = Field(0.3, gt=0, le=100, allow_inf_nan=False,
+                             description="rbf: the basis functions' width s, in input units (docs/spec.md says how "
+                             "it was chosen)")
+    rbf_ridge: float = Field(1e-3, ge=0, le=1, allow_inf_nan=False, description="rbf: the fit's ridge lambda, "
+                             "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails")
+    pose_inputs: bool = Field(
+        False, description="MODEL.md section 7 (level 1b from a pose; nn-pose): each joint's network also takes the "
+        "start pose, q0_j / gamma_m for every joint j, after (r/V_m, phi/180); needs training.start = 'random'")
+    precision: Literal["float64", "float32", "float64-fma", "float32-fma"] = Field(
+        "float64",
+        description="arithmetic of the faithful trainer: 'float64' is the reference rule; 'float32' (storage and "
+        "arithmetic) and '-fma' (fused multiply-adds) are faster options that change the rounding",
+    )
+    init_rule: Literal["uniform", "nguyen-widrow"] = Field(
+        "uniform", description="MODEL.md section 3 (the source's library): initial weights 'uniform', "
+        "U(-init_range, init_range) (Neuroph 2.4, 2.5), or 'nguyen-widrow' (Neuroph 2.6 on): U(-0.7, 0.7), then "
+        "every layer's incoming weights (biases too) rescaled to the one Euclidean norm 0.7 * h^(1/n), h the hidden "
+        "neurons, n the inputs, bias neurons counted (init_range is not read)")
+    output: Literal["linear", "gaussian"] = Field(
+        "linear", description="MODEL.md section 3 (the source's library): the output neuron, 'linear' (the source), "
+        "commands q / gamma_m in [-1, 1], or 'gaussian' (the library's default network): the hidden layers' "
+        "transfer function, trained on the commands scaled to [0, 1], (q / gamma_m + 1) / 2, and read back as "
+        "2 y - 1; read by the gaussian-mlp learner only")
+    momentum_memory: Literal["zero", "first-update-jump", "jump-every-call"] = Field(
+        "zero", description="MODEL.md section 3 (the source's library), read with momentum > 0: the momentum "
+        "rule's memory of the previous weight change when training starts, 'zero' (plain momentum); "
+        "'first-update-jump' (Neuroph 2.5 as MODEL.md describes it: the memory starts at 0, so the "
+        "networks' very first update also adds momentum * w once); 'jump-every-call' (2.6, 2.7: that memory "
+        "restarts at every training call, adding momentum * w at each)")
+    preset: Literal["none", "neuroph-2.5"] = Field(
+        "none", description="MODEL.md section 3 (the source's library): 'neuroph-2.5' sets update_order = library, "
+        "momentum = 0.25, momentum_memory = first-update-jump, init_rule = uniform, init_range = 0.5; a field set "
+        "explicitly beside it (the same network group, or the same --set / set and sweep) wins (docs/library-options.md)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: Any) -> Any:
+        """The preset fills the fields the input leaves out (an explicitly given field wins)."""
+        if isinstance(data, dict) and isinstance(data.get("preset"), str) and data["preset"] in NETWORK_PRESETS:
+            data = {**NETWORK_PRESETS[data["preset"]], **data}
+        return data
+
+
+NETWORK_PRESETS: dict[str, dict[str, Any]] = {
+    "none": {},
+    "neuroph-2.5": {"update_order": "library", "momentum": 0.25, "momentum_memory": "first-update-jump",
+                    "init_rule": "uniform", "init_range": 0.5},
+}
+"""``network.preset`` -> the fields it sets (MODEL.md section 3: the source's library as of version 2.5)."""
+
+
+class TrainingSpec(Frozen):
+    size: int = Field(80, ge=1, le=100_000, description="TS_size: new targets tried")
+    queue_factor: float = Field(1.25, ge=0, le=100, description="TS_RQ = queue_factor * TS_size")
+    test_targets: int = Field(200, ge=1, le=1_000_000)
+    stop: Literal["fixed", "threshold-converged"] = Field(
+        "fixed", description="'fixed': TS_size new targets (the source); 'threshold-converged' (seeded loop only, "
+        "MODEL.md section 7): no new target once the threshold T_H has converged (stop_window, stop_tolerance)")
+    stop_window: int = Field(10, ge=2, le=100_000, description="threshold-converged: over the last this many "
+                             "processed targets")
+    stop_tolerance: float = Field(0.05, gt=0, le=1, description="threshold-converged: T_H's range over the window "
+                                  "at most this share of its mean")
+    grow: Literal["off", "failures"] = Field(
+        "off", description="'off': fixed network.hidden (the source); 'failures' (MODEL.md section 7): one more "
+        "neuron in each hidden layer after grow_after failed samples in a row, weights carried over")
+    grow_after: int = Field(3, ge=1, le=100_000, description="grow: failed samples in a row before the layers grow")
+    grow_max: int = Field(16, ge=1, le=256, description="grow: no layer grows beyond this many neurons")
+    teacher: Literal["haea", "grid-coherent", "grid-optimal", "haea-coherent", "archive", "neighbour-refine",
+                     "neighbour-refine-archive", "coherence-term", "neighbour-descent"] = Field(
+        "haea", description="whose commands a training sample gets; HAEA runs as usual in every case. 'haea' (the "
+        "source: HAEA's best genome). Diagnostic, not faithful (MODEL.md section 6): 'grid-optimal' (the exhaustive "
+        "grid's optimum); 'grid-coherent' (the grid genome within teacher_tolerance of the optimum nearest the "
+        "nearest trained target's commands); 'haea-coherent' (the same choice within HAEA's final population). "
+        "Model-free coherent (section 7, nn-coherent; motionlearn/search/coherence.py): 'archive' (the choice over every "
+        "genome HAEA evaluated), 'neighbour-refine' (a second search from the neighbour's genome past f_min), "
+        "'neighbour-refine-archive' (both), 'coherence-term' (the refinement with a coherence term in the fitness), "
+        "'neighbour-descent' (steepest ascent in code space from the neighbour's and HAEA's answers, then the choice)")
+    teacher_tolerance: float = Field(
+        0.005, gt=0, le=1, allow_inf_nan=False,
+        description="the coherent teachers: candidates within this of the best fitness (and above f_min)")
+    refine_population: int = Field(12, ge=2, le=10_000, description="neighbour-refine*, coherence-term: the second "
+                                   "search's population")
+    refine_generations: int = Field(20, ge=1, le=100_000, description="neighbour-refine*, coherence-term: the second "
+                                    "search's generations (no f_min stop)")
+    coherence_weight: float = Field(0.05, ge=0, le=10, allow_inf_nan=False, description="coherence-term: fitness -= "
+                                    "weight * sum |q - q_neighbour| / T_mmax")
+    start: Literal["home", "random"] = Field(
+        "home", description="where each training and test movement starts: 'home' (the source) or 'random' "
+        "(MODEL.md section 7, level 1b from a pose): a pose uniform in the joint limits, drawn per movement from "
+        "the run's poses stream")
+
+
+class SeededSpec(Frozen):
+    """The improved loop (MODEL.md section 4)."""
+
+    D: int = Field(4, ge=1, description="G_p = G / D generations for a seeded search")
+    beta: float = Field(0.1, ge=0, description="[assumption] threshold step factor")
+    threshold_init: tuple[Threshold, Threshold] = Field((10.0, 100.0), description="T_H ~ U(lo, hi) mu, "
+                                                        "0 <= lo <= hi")
+
+    @model_validator(mode="after")
+    def _check_threshold(self) -> SeededSpec:
+        lo, hi = self.threshold_init
+        if lo > hi:
+            raise ValueError(f"seeded.threshold_init: [{lo:g}, {hi:g}] must have lo <= hi")
+        return self
+    seeding: Literal["one-plus-mutants", "all-copies"] = Field(
+        "one-plus-mutants",
+        description="[assumption] one individual encodes the networks' commands, the rest are bit-mutants of it",
+    )
+
+
+class SensorsSpec(Frozen):
+    """The vision sensor's Gaussian noise (MODEL.md section 7: "noisy sensor inputs"; nn-noisy). 0 = exact, the
+    source's sensors: every faithful number is unchanged."""
+
+    r_sigma: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False, description="std of the perceived distance r "
+                           "to a target, mu")
+    phi_sigma: float = Field(0.0, ge=0, le=180, allow_inf_nan=False, description="std of the perceived angle phi of "
+                             "a target, degrees")
+    d_sigma: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False, description="std of each measured distance d_T "
+                           "from the end point to the target (HAEA's fitness), mu")
+
+    @property
+    def exact(self) -> bool:
+        return self.r_sigma == 0 and self.phi_sigma == 0 and self.d_sigma == 0
+
+
+class SequenceSpec(Frozen):
+    """Level 2 (MODEL.md section 7; level2-sequence): waypoints reached by successive movements."""
+
+    path: Literal["line", "circle", "list"] = Field(
+        "line", description="'line' and 'circle': the shapes of docs/spec.md, scaled to the arm's reach; 'list': "
+        "sequence.points")
+    waypoints: int = Field(8, ge=1, le=200, description="line and circle: waypoints along the shape")
+    points: tuple[tuple[float, float], ...] | None = Field(
+        None, max_length=200, description="path 'list': the waypoints [x, y] in mu, in order (each within reach)")
+
+    @model_validator(mode="after")
+    def _check_points(self) -> SequenceSpec:
+        if self.path == "list" and not self.points:
+            raise ValueError("sequence.points: path 'list' needs at least one waypoint [x, y]")
+        if self.path != "list" and self.points is not None:
+            raise ValueError(f"sequence.points: read only with sequence.path = 'list' (not {self.path!r})")
+        for i, point in enumerate(self.points or ()):
+            if not all(math.isfinite(v) for v in point):
+                raise ValueError(f"sequence.points: point {i} {list(point)} is not finite")
+        return self
+
+
+TEACHER_GRID_LIMIT = 2**20
+"""Largest genome grid the grid teachers enumerate (``motionlearn.search.teachers``): 4 DOF at B = 5."""
+
+
+class RunConfig(Frozen):
+    """Everything one run needs, apart from its seed."""
+
+    robot: RobotSpec = Field(default_factory=RobotSpec)
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    controller_genes: ControllerGenesSpec = Field(default_factory=ControllerGenesSpec)
+    sensors: SensorsSpec = Field(default_factory=SensorsSpec)
+    sim: SimSpec = Field(default_factory=SimSpec)
+    targets: TargetSpec = Field(default_factory=TargetSpec)
+    fitness: FitnessSpec = Field(default_factory=FitnessSpec)
+    haea: HaeaSpec = Field(default_factory=HaeaSpec)
+    network: NetworkSpec = Field(default_factory=NetworkSpec)
+    training: TrainingSpec = Field(default_factory=TrainingSpec)
+    seeded: SeededSpec = Field(default_factory=SeededSpec)
+    sequence: SequenceSpec = Field(default_factory=SequenceSpec)
+
+    @model_validator(mode="after")
+    def _check_learner(self) -> RunConfig:
+        for i, plant in enumerate(self.robot.joint_plants):
+            if not rk4_stable(plant, self.sim.dt):
+                # at fault: sim.dt when even the default plant is unstable with it, else the plant's fast pole
+                if self.robot.plants is not None:
+                    field = f"robot.plants.{i}"
+                elif not rk4_stable(Plant(), self.sim.dt):
+                    field = "sim.dt"
+                else:
+                    field = "robot.plant.a1" if plant.a1 ** 2 > 4 * plant.a0 else "robot.plant.a0"
+                raise ValueError(f"{field}: RK4 with sim.dt = {self.sim.dt:.4g} s is unstable for the plant "
+                                 f"{plant.num:.4g}/(s^2 + {plant.a1:.4g} s + {plant.a0:.4g}) (its free response "
+                                 "grows each step); use a smaller sim.dt or a slower plant (docs/spec.md)")
+        if self.network.learner == "rbf" and self.training.grow != "off":
+            raise ValueError("training.grow: the rbf learner has one basis function per sample and no hidden layers "
+                             "to grow; use training.grow = 'off' with network.learner = 'rbf'")
+        if self.training.teacher.startswith("grid-"):
+            size = 2 ** (self.robot.joints * self.haea.bits)
+            if size > TEACHER_GRID_LIMIT:
+                raise ValueError(
+                    f"training.teacher: {self.training.teacher!r} enumerates 2^(robot.joints x haea.bits) = "
+                    f"2^({self.robot.joints} x {self.haea.bits}) = {size} genomes, over the limit 2^20; use "
+                    "'haea-coherent' or fewer bits")
+        if self.network.pose_inputs and self.training.start != "random":
+            raise ValueError("network.pose_inputs: the pose is an input only when movements start from one; set "
+                             "training.start = 'random' (with 'home' every pose is 0)")
+        return self
+
+
+class ExperimentSpec(Frozen):
+    """What a researcher submits: a protocol, overrides of its config, a sweep, runs and a seed."""
+
+    protocol: str = Field(description="a protocol name (GET /protocols); checked when the experiment is planned")
+    runs: int = Field(30, ge=1, le=1000)
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="0 ... 2^53 - 1: an integer every JSON reader reads exactly")
+    set: dict[str, Any] = Field(
+        default_factory=dict, description="field path -> value, applied to every cell (like --set)"
+    )
+    sweep: dict[str, list[Any]] = Field(
+        default_factory=dict, description="field path -> values: a grid of cells replacing the protocol's own"
+    )
+    name: Annotated[str | None, AfterValidator(checked_text)] = Field(
+        None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
+        description="free text; control characters (C0, C1, bidi overrides) are refused")
+
+    @field_validator("sweep")
+    @classmethod
+    def _nonempty_axes(cls, v: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for key, values in v.items():
+            if not values:
+                raise ValueError(f"sweep[{short(key)!r}] has no values")
+            seen = [json.dumps(value, sort_keys=True) for value in values]
+            if len(set(seen)) != len(seen):   # two identical cells (the document says uniqueItems)
+                twice = next(value for value in seen if seen.count(value) > 1)
+                raise ValueError(f"sweep[{short(key)!r}] repeats the value {short(twice)}")
+        return v
+
+    def to_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+
+
+# ---------------------------------------------------------------- field paths
+
+
+class SpecError(ValueError):
+    """A spec problem, with the dotted path of the field at fault."""
+
+    def __init__(self, path: str, message: str):
+        super().__init__(f"{path}: {message}")
+        self.path = path
+        self.message = message
+
+
+def _as_dict(model: BaseModel) -> dict[str, Any]:
+    return model.model_dump(mode="json")
+
+
+def _leaf_paths(data: dict[str, Any], prefix: str = "") -> list[str]:
+    """Every dotted key of a dumped config (what ``--set`` accepts), groups expanded."""
+    out: list[str] = []
+    for key, value in data.items():
+        if isinstance(value, dict) and value and key not in ("plant",):
+            out.extend(_leaf_paths(value, f"{prefix}{key}."))
+        else:
+            out.append(f"{prefix}{key}")
+    return out
+
+
+def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
+    """Return ``config`` with dotted-path overrides applied and re-validated.
+
+    Raises SpecError naming the path for an unknown field or a value out of range.
+    """
+    if not overrides:
+        return config
+    data = _as_dict(config)
+    for path, value in overrides.items():
+        node = data
+        parts = path.split(".")
+        for i, part in enumerate(parts):
+            if not isinstance(node, dict) or part not in node:
+                hint = did_you_mean(path, _leaf_paths(data), "`motionlearn schema --keys`")
+                raise SpecError(path, f"unknown field {short('.'.join(parts[: i + 1]))!r}{hint}")
+            if i == len(parts) - 1:
+                node[part] = value
+            else:
+                if node[part] is None:
+                    raise SpecError(path, f"{'.'.join(parts[: i + 1])} is not a group of fields")
+                node = node[part]
+    preset = overrides.get("network.preset")
+    if isinstance(preset, str) and preset in NETWORK_PRESETS:   # fills what these overrides leave (explicit wins)
+        data["network"].update({k: v for k, v in NETWORK_PRESETS[preset].items() if f"network.{k}" not in overrides})
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = [str(p) for p in err["loc"]]
+        if err["type"] == "missing" and loc and loc[-1].isdigit():  # a tuple given too few items
+            field = ".".join(loc[:-1])
+            given = overrides.get(field, err.get("input"))
+            raise SpecError(field, f"item {int(loc[-1]) + 1} is missing (too few items); got {json.dumps(given)}") from None
+        path = ".".join(loc) or "config"
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        head, sep, rest = msg.partition(": ")
+        if sep and (head.startswith(f"{path}.") or path == "config") and " " not in head:  # a check naming its field
+            path, msg = head, rest
+        raise SpecError(path, msg) from None
+
+
+def get_path(config: BaseModel, path: str) -> Any:
+    node: Any = config
+    for part in path.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def parse_set_value(raw: str) -> Any:
+    """``--set key=value`` values are JSON where they parse (numbers, lists, null), else strings."""
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
+
+
+def parse_set_args(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise SpecError(item, "expected key=value")
+        key, raw = item.split("=", 1)
+        out[key.strip()] = parse_set_value(raw.strip())
+    return out
+
+
+def parse_sweep_args(items: list[str]) -> dict[str, list[Any]]:
+    """``--sweep key=v1,v2,...``: the values as a JSON list where they parse (``[6,6],[8,8]``, ``2,3``),
+    else split on commas, each value as in ``--set``."""
+    out: dict[str, list[Any]] = {}
+    for item in items:
+        if "=" not in item:
+            raise SpecError(f"--sweep {item}", "expected key=v1,v2,...")
+        key, raw = (part.strip() for part in item.split("=", 1))
+        try:
+            values = json.loads(f"[{raw}]")
+        except json.JSONDecodeError:
+            values = [parse_set_value(v.strip()) for v in raw.split(",")]
+        if not raw or not values:
+            raise SpecError(f"--sweep {key}", "needs at least one value")
+        out[key] = values
+    return out
+
+
+def spec_document(
+    spec_or_protocol: str,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    sets: list[str] | tuple[str, ...] = (),
+    name: str | None = None,
+    sweeps: list[str] | tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """The JSON body of an experiment from CLI pieces: a protocol name or a spec .json file, options on top.
+
+    Not validated yet (the caller validates, or the server does); raises SpecError for an unreadable file or --set.
+    """
+    path = Path(spec_or_protocol)
+    if spec_or_protocol.endswith(".json") or path.is_file():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise SpecError(str(path), f"cannot read the spec: {exc}") from None
+        if not isinstance(data, dict):
+            raise SpecError(str(path), "must hold a JSON object (an experiment spec)")
+    else:
+        data = {"protocol": spec_or_protocol}
+    try:
+        overrides = parse_set_args(list(sets))
+    except SpecError as exc:
+        raise SpecError(f"--set {exc.path}", exc.message) from None
+    if overrides:
+        data["set"] = {**data.get("set", {}), **overrides}
+    axes = parse_sweep_args(list(sweeps))
+    if axes:
+        data["sweep"] = {**data.get("sweep", {}), **axes}
+    for key, value in (("runs", runs), ("seed", seed), ("name", name)):
+        if value is not None:
+            data[key] = value
+    return data
