@@ -35,7 +35,15 @@ def list_(
                                                show_default=False)] = None,
     query: Annotated[Optional[str], typer.Option("--query", "-q", help="a word of the name, the notes or the id",
                                                  show_default=False)] = None,
-    sort: Annotated[str, typer.Option("--sort", help="created, name, protocol or status (the server checks it)")
+    filter_: Annotated[Optional[str], typer.Option(
+        "--filter", "-f", show_default=False,
+        help="terms joined by and: params.<key> (a cell's value), metrics.<name> (a cell's mean over its succeeded "
+             "runs), tag / tags.<key>, status, protocol, name, id, created, updated, finished; e.g. "
+             "\"params.robot.joints = 3 and metrics.DT_m < 30 and status = 'finished'\". An experiment matches "
+             "when one of its cells satisfies every params and metrics term; those cells are shown. Grammar: "
+             "docs/api.md")] = None,
+    sort: Annotated[str, typer.Option("--sort", help="created, name, protocol, status or metrics.<name> (by the "
+                                      "matching cells' smallest mean with --asc, largest without; none last)")
                     ] = "created",
     ascending: Annotated[bool, typer.Option("--asc", help="ascending (default: descending, newest first)")] = False,
     limit: Annotated[int, typer.Option("--limit", min=1, max=500, help="experiments per page")] = 20,
@@ -47,13 +55,15 @@ def list_(
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
-    """List experiments (newest first), filtered by status, protocol, tag or a word of their name or notes;
-    a page at a time, the command for the next page printed under it."""
+    """List experiments (newest first), filtered by status, protocol, tag, a word of their name or notes
+    (--query), or a --filter over parameters, metrics, tags, status, protocol and dates
+    (--filter "metrics.DT_m < 30" --sort metrics.DT_m --asc); a page at a time, the command for the next page
+    printed under it. A bad filter term: one line naming it, exit 2."""
     if cursor is not None and offset:
         fail("--cursor and --offset exclude each other", 2)
     with client(server, token) as api:
         page = api.experiments(status=status_, limit=limit, offset=offset, protocol=protocol, tag=tag, query=query,
-                               sort=sort, order="asc" if ascending else "desc", cursor=cursor)
+                               sort=sort, order="asc" if ascending else "desc", cursor=cursor, filter=filter_)
     if as_json:
         typer.echo(json.dumps(page, indent=1))
         return
@@ -63,20 +73,30 @@ def list_(
     from rich.table import Table
 
     table = Table(title=f"experiments ({shown} of {page['total']})")
-    for column in ("id", "name", "protocol", "status", "runs", "tags", "created"):
+    cells = _matching(page.get("cells"))
+    for column in ("id", "name", "protocol", "status", "runs", "tags", "created", *(["cells"] if cells else [])):
         table.add_column(column, no_wrap=column == "id")
     for item in page["items"]:
         table.add_row(*(text(v) for v in (item["id"], item["name"] or "", item["protocol"], item["status"],
                                           _progress(item), " ".join(item.get("tags") or ()),
-                                          when(item["created_at"]))))
+                                          when(item["created_at"]), *([cells.get(item["id"], "")] if cells else []))))
     Console().print(table)
     if page.get("next_cursor"):
         words = ["motionlearn", "list", *_options(status=status_, protocol=protocol, tag=tag, query=query,
-                                                   sort=None if sort == "created" else sort),
+                                                   filter=filter_, sort=None if sort == "created" else sort),
                  *(["--asc"] if ascending else []), *(["--limit", str(limit)] if limit != 20 else []),
                  *(["--server", server] if server not in (DEFAULT_URL, os.environ.get("MOTIONLEARN_URL")) else []),
                  "--cursor", page["next_cursor"]]   # never the token: it stays where it came from
         typer.echo(text("more: " + " ".join(shlex.quote(w) for w in words)).plain, err=True)
+
+
+def _matching(cells: list[dict[str, Any]] | None) -> dict[str, str]:
+    """Per experiment, its matching cells as 'label (runs): metric mean …', one line each."""
+    out: dict[str, list[str]] = {}
+    for c in cells or ():
+        means = " ".join(f"{m} {_number(v)}" for m, v in c["metrics"].items())
+        out.setdefault(c["experiment"], []).append(f"{c['label']} ({c['runs']} runs)" + (f": {means}" if means else ""))
+    return {experiment: "\n".join(lines) for experiment, lines in out.items()}
 
 
 def _options(**values: str | None) -> list[str]:

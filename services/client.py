@@ -120,12 +120,13 @@ class Client:
 
     def experiments(self, status: str | None = None, limit: int = 50, offset: int = 0, *, protocol: str | None = None,
                     tag: str | None = None, query: str | None = None, sort: str | None = None,
-                    order: str | None = None, cursor: str | None = None) -> dict[str, Any]:
-        """GET /experiments: a page, filtered (status, protocol, tag, a text query) and sorted; the page after
-        ``cursor`` (the previous page's ``next_cursor``) or at ``offset``."""
+                    order: str | None = None, cursor: str | None = None, filter: str | None = None) -> dict[str, Any]:
+        """GET /experiments: a page, filtered (status, protocol, tag, a text query, a ``filter`` of the query
+        language: docs/api.md) and sorted; the page after ``cursor`` (the previous page's ``next_cursor``) or at
+        ``offset``."""
         params: dict[str, Any] = {"limit": limit}
         for key, value in (("offset", offset), ("cursor", cursor), ("status", status), ("protocol", protocol),
-                           ("tag", tag), ("q", query), ("sort", sort), ("order", order)):
+                           ("tag", tag), ("q", query), ("filter", filter), ("sort", sort), ("order", order)):
             if value:
                 params[key] = value
         return self._get("/experiments", params=params)

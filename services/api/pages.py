@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import math
 import re
 from datetime import datetime, timezone
 from typing import Any
@@ -21,6 +22,7 @@ MAX_CURSOR_LENGTH = 2000
 """A name of 200 characters of 4 UTF-8 bytes each fits (base64 of about 900 bytes)."""
 
 _ID = re.compile(r"[0-9a-f]{12}")
+_METRIC_SORT = re.compile(r"metrics\.[A-Za-z0-9_.\-]{1,100}")
 
 
 def encode_cursor(sort: str, order: str, position: tuple[Any, datetime, str]) -> str:
@@ -38,6 +40,12 @@ def _utf8(value: Any) -> bool:
     return True
 
 
+def _metric_key(value: Any) -> bool:
+    """A metric sort's key: the experiment's value, or null where it has none."""
+    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool)
+                             and math.isfinite(value))
+
+
 class BadCursor(ValueError):
     """The message says what is wrong without repeating the cursor."""
 
@@ -49,9 +57,11 @@ def decode_cursor(cursor: str, sort: str, order: str) -> tuple[Any, datetime, st
         values = json.loads(raw.decode())
         given_sort, given_order, key, created, experiment_id = values
         created_at = datetime.fromisoformat(created)
-        valid = (given_sort in SORT_KEYS and given_order in ("asc", "desc") and created_at.tzinfo is not None
+        by_metric = isinstance(given_sort, str) and _METRIC_SORT.fullmatch(given_sort) is not None
+        valid = ((given_sort in SORT_KEYS or by_metric) and given_order in ("asc", "desc")
+                 and created_at.tzinfo is not None
                  and isinstance(experiment_id, str) and _ID.fullmatch(experiment_id) is not None
-                 and (key is None if given_sort == "created" else _utf8(key)))
+                 and (key is None if given_sort == "created" else _metric_key(key) if by_metric else _utf8(key)))
         created_at = created_at.astimezone(timezone.utc)   # the store's time (year 9999 -05:00: OverflowError)
     except (binascii.Error, UnicodeDecodeError, ValueError, TypeError, OverflowError, RecursionError):
         # RecursionError: a cursor of nothing but "[" nests deeper than json's limit

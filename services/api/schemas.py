@@ -89,6 +89,17 @@ class ExperimentOut(BaseModel):
     notes: str | None = Field(None, description="free text, edited after submission (PATCH)")
 
 
+class MatchedCell(BaseModel):
+    """A cell of a listed experiment that matches the filter's params and metrics terms."""
+
+    experiment: str
+    cell: int
+    label: str
+    runs: int = Field(description="its succeeded runs (what the means are over)")
+    metrics: dict[str, float | None] = Field(description="the mean over those runs of each metric the filter or "
+                                             "the sort names (null: no finite value)")
+
+
 class ExperimentList(BaseModel):
     """One page of the experiment list. Walk it with ``next`` / ``next_cursor`` (keyset pagination: stable while
     others submit); ``offset`` still pages by position (a page can then repeat or skip experiments)."""
@@ -100,6 +111,9 @@ class ExperimentList(BaseModel):
     next: str | None = Field(None, description="the URL of the next page (the same filters, sort and order); "
                                                "null on the last page")
     next_cursor: str | None = Field(None, description="the cursor of the next page (opaque); null on the last page")
+    cells: list[MatchedCell] | None = Field(
+        None, description="with a filter on params or metrics, or a sort by a metric: the cells of this page's "
+        "experiments that satisfy every params and metrics term, in the page's order; null otherwise")
 
 
 TAG_PATTERN = r"^[A-Za-z0-9_.:/+-]{1,40}$"

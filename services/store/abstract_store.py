@@ -31,11 +31,12 @@ Times are timezone-aware UTC datetimes.
 from __future__ import annotations
 
 import abc
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
+from motionlearn.query import Term
 from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec
 
@@ -198,9 +199,12 @@ class AbstractStore(abc.ABC):
     def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
                          protocol: str | None = None, tag: str | None = None, query: str | None = None,
                          sort: str = "created", descending: bool = True,
-                         after: tuple[Any, datetime, str] | None = None) -> tuple[list[ExperimentInfo], int]:
+                         after: tuple[Any, datetime, str] | None = None,
+                         terms: Sequence[Term] = ()) -> tuple[list[ExperimentInfo], int]:
         """A page of experiments and the total count with the filters: ``status``, ``protocol``, ``tag`` (one of
-        its tags, exactly), ``query`` (a case-insensitive substring of its name, notes or id). Sorted by
+        its tags, exactly), ``query`` (a case-insensitive substring of its name, notes or id), ``terms`` (the
+        experiment-wide terms of a ``motionlearn.query`` filter: status, protocol, name, id, times, tags;
+        ValueError for a per-cell one). Sorted by
         ``sort`` (one of SORT_KEYS; ties newest first, then by id, descending). ``after`` (keyset pagination):
         only the experiments after this position, ``list_position(info, sort)`` of the previous page's last one
         (the total still counts every match). Unknown status or sort key: ValueError."""

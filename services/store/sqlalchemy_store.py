@@ -22,7 +22,7 @@ import secrets
 import threading
 import time
 from collections import Counter, OrderedDict, defaultdict
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -30,6 +30,7 @@ from typing import Any
 from sqlalchemy import and_, case, exists, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
+from motionlearn.query import Term
 from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec
 from services.store.abstract_store import (
@@ -52,6 +53,7 @@ from services.store.abstract_store import (
     StoredResult,
     default_artifact_format,
 )
+from services.store import query_sql
 from services.store.db import BUSY_TIMEOUT_SECONDS, Database
 from services.store.migrate import check_schema
 from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
@@ -235,7 +237,8 @@ class SqlAlchemyStore(AbstractStore):
     def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
                          protocol: str | None = None, tag: str | None = None, query: str | None = None,
                          sort: str = "created", descending: bool = True,
-                         after: tuple[Any, datetime, str] | None = None) -> tuple[list[ExperimentInfo], int]:
+                         after: tuple[Any, datetime, str] | None = None,
+                         terms: Sequence[Term] = ()) -> tuple[list[ExperimentInfo], int]:
         if status is not None and status not in STATUSES:
             raise ValueError(f"unknown status {status!r}; one of {', '.join(STATUSES)}")
         if sort not in SORT_KEYS:
@@ -246,6 +249,7 @@ class SqlAlchemyStore(AbstractStore):
         if tag is not None:
             labels = func.json_each(Experiment.tags).table_valued("value")
             where.append(exists(select(literal(1)).select_from(labels).where(labels.c.value == tag)))
+        where.extend(query_sql.where(terms))
         if query:
             pattern = "%" + query.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
             where.append(or_(Experiment.name.ilike(pattern, escape="\\"), Experiment.notes.ilike(pattern, escape="\\"),

@@ -15,6 +15,7 @@ from fastapi.exceptions import RequestValidationError
 
 from motionlearn.budget import estimate
 from motionlearn.experiment import plan, summarize
+from motionlearn.query import MAX_FILTER
 from motionlearn.results import Cell
 from motionlearn.spec import ExperimentSpec, SpecError
 from motionlearn.tables import summary_csv
@@ -29,6 +30,7 @@ from services.api.deps import (
     require_write,
 )
 from services.api.pages import MAX_CURSOR_LENGTH, BadCursor, decode_cursor, encode_cursor
+from services.api.search import parsed_filter, parsed_sort, search
 from services.api.schemas import (
     ErrorOut,
     Estimate,
@@ -37,6 +39,7 @@ from services.api.schemas import (
     ExperimentOut,
     ExperimentPatch,
     ExperimentResults,
+    MatchedCell,
     RunList,
     RunOut,
     Status,
@@ -52,7 +55,6 @@ from services.store.abstract_store import (
     UNCHANGED,
     AbstractStore,
     ExperimentInfo,
-    list_position,
 )
 
 MAX_WAIT_SECONDS = 60.0
@@ -206,8 +208,13 @@ def _problem(error: dict[str, Any]) -> dict[str, Any]:
     return {**error, "loc": list(error["loc"]), "field": field_name(error["loc"])}
 
 
-SortKey = Literal["created", "name", "protocol", "status"]
-assert SortKey.__args__ == SORT_KEYS, "the API's sort keys are the store's"  # type: ignore[attr-defined]
+SORT_PATTERN = r"^(" + "|".join(SORT_KEYS) + r"|metrics\.[A-Za-z0-9_.\-]{1,100})$"
+FILTER_HELP = ("terms joined by and, as MLflow's search filter: params.<key> (the cell's value), metrics.<name> "
+               "(the cell's mean over its succeeded runs), tags.<key> / tag, status, protocol, name, id, created, "
+               "updated, finished; e.g. params.network.learning_rate = 0.05 and metrics.DT_m < 30 and tag = 'faithful' "
+               "and status = 'finished' and created > '2026-12-01'. An experiment matches when one of its cells "
+               "satisfies every params and metrics term together; docs/api.md has the grammar. A bad term is a 422 "
+               "naming it and what is allowed")
 
 
 @router.get("", response_model=ExperimentList, dependencies=[Depends(require_read)], summary="List experiments")
@@ -219,7 +226,11 @@ def list_experiments(
     tag: Annotated[str | None, Query(max_length=40, description="only those with this tag")] = None,
     q: Annotated[str | None, Query(max_length=200, description="a word of the name, the notes or the id "
                                     "(case-insensitive substring)")] = None,
-    sort: Annotated[SortKey, Query(description="created (default), name, protocol or status")] = "created",
+    filter_: Annotated[str | None, Query(alias="filter", max_length=MAX_FILTER, description=FILTER_HELP)] = None,
+    sort: Annotated[str, Query(max_length=120, pattern=SORT_PATTERN,
+                               description="created (default), name, protocol, status, or metrics.<name> (e.g. "
+                               "metrics.DT_m: by the experiment's matching cells' mean, the smallest for asc and "
+                               "the largest for desc; experiments without it last)")] = "created",
     order: Annotated[Literal["asc", "desc"], Query(description="desc (default: newest first) or asc")] = "desc",
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="skip this many (by position; prefer cursor)")
@@ -232,7 +243,10 @@ def list_experiments(
     Keyset pagination: ``next`` (``next_cursor``) is the page after this one's last experiment, so a client
     walking the list while others submit sees none twice and misses none. ``cursor`` and ``offset`` exclude each
     other; an unknown query parameter, or a cursor that is not a ``next_cursor`` of this sort and order, is a 422
-    naming it."""
+    naming it. With a filter on params or metrics, or a metric sort, ``cells`` lists the matching cells of the
+    page's experiments with the means of the metrics named."""
+    flt = parsed_filter(filter_)
+    sort = parsed_sort(sort)
     after = None
     if cursor is not None:
         if offset:
@@ -241,15 +255,23 @@ def list_experiments(
             after = decode_cursor(cursor, sort, order)
         except BadCursor as exc:
             raise _query_error("cursor", str(exc)) from None
-    items, total = store.list_experiments(status=status_, limit=limit + 1, offset=offset, protocol=protocol or None,
-                                          tag=tag or None, query=q or None, sort=sort,
-                                          descending=order == "desc", after=after)
-    page, more = items[:limit], len(items) > limit
-    next_cursor = encode_cursor(sort, order, list_position(page[-1], sort)) if more else None
+    cache = getattr(request.app.state, "search_cache", None)
+    if cache is None:
+        cache = request.app.state.search_cache = OrderedDict()
+    found = search(store, cache, flt, sort=sort, descending=order == "desc", limit=limit + 1, offset=offset,
+                   after=after, status=status_, protocol=protocol or None, tag=tag or None, query=q or None)
+    page, more = found.items[:limit], len(found.items) > limit
+    next_cursor = encode_cursor(sort, order, found.positions[limit - 1]) if more else None
     next_url = str(request.url.remove_query_params("offset").include_query_params(
         limit=limit, cursor=next_cursor)) if more else None
-    return ExperimentList(items=[_out(request, i) for i in page], total=total, limit=limit, offset=offset,
-                          next=next_url, next_cursor=next_cursor)
+    named = sorted({t.key for t in flt.cell_terms if t.kind == "metric"}
+                   | ({sort.removeprefix("metrics.")} if sort.startswith("metrics.") else set()))
+    cells = None if found.cells is None else [
+        MatchedCell(experiment=info.id, cell=c.index, label=c.label, runs=c.runs,
+                    metrics={m: c.metrics.get(m) for m in named})
+        for info in page for c in found.cells[info.id]]
+    return ExperimentList(items=[_out(request, i) for i in page], total=found.total, limit=limit, offset=offset,
+                          next=next_url, next_cursor=next_cursor, cells=cells)
 
 
 def _query_error(name: str, message: str) -> RequestValidationError:
