@@ -38,6 +38,7 @@ from motionlearn.protocols.registry import PROTOCOLS
 from motionlearn.spec import RunConfig
 from services.api import deps
 from services.api.routes.compare import MAX_COMPARED
+from services.api.search import MAX_CANDIDATES
 from services.limits import CONFIG_LIMITS
 
 BEARER = "bearer"
@@ -102,6 +103,7 @@ INLINE_NAMES = {
     ("SummaryRow", "metrics"): "CellMetrics",
     ("ImportCell", "params"): "CellParams",
     ("ImportRun", "metrics"): "RunMetrics",
+    ("MatchedCell", "metrics"): "CellMetricMeans",
 }
 """Names of the inline free-form objects that become components (the same name: one shared component)."""
 
@@ -145,7 +147,12 @@ RULES: dict[str, list[dict[str, Any]]] = {
                                            "body's schema states it; query parameters cannot)"}],
     "list_experiments": [{"id": "cursor-of-this-list", "fields": ["cursor", "offset"],
                           "rule": "cursor is a next_cursor this list gave for the same sort and order (opaque), and "
-                                  "comes without an offset"}],
+                                  "comes without an offset"},
+                         {"id": "filter-language", "fields": ["filter", "sort"],
+                          "rule": "filter is terms of the filter language joined by and (docs/api.md: field, "
+                                  "comparator, value), naming run-config keys and metrics that exist here; sort's "
+                                  "metrics.<name> is a metric a registered protocol reports; a filter on params or "
+                                  f"metrics compares at most {MAX_CANDIDATES} experiments its other terms match"}],
     "import_experiment": [{"id": "this-installation", "fields": ["format", "spec", "cells", "rows", "runs",
                                                                  "assumptions", "experiment_id"],
                            "rule": "the report's protocol is registered here, its cells are the ones the protocol "
