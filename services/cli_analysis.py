@@ -95,7 +95,7 @@ def _matching(cells: list[dict[str, Any]] | None) -> dict[str, str]:
     out: dict[str, list[str]] = {}
     for c in cells or ():
         means = " ".join(f"{m} {_number(v)}" for m, v in c["metrics"].items())
-        out.setdefault(c["experiment"], []).append(f"{c['label']} ({c['runs']} runs)" + (f": {means}" if means else ""))
+        out.setdefault(c["experiment"], []).append(f"{c['label']} ({c['runs']} run{'' if c['runs'] == 1 else 's'})" + (f": {means}" if means else ""))
     return {experiment: "\n".join(lines) for experiment, lines in out.items()}
 
 

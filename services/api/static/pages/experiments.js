@@ -1,6 +1,7 @@
-// Experiments: the list, searched (q: name, notes, id), filtered by status, protocol and tag, sorted by
-// a column, with live progress, cancel buttons and a selection to compare. The state lives in the hash's
-// query (#/?q=…&protocol=…&tag=…&status=…&sort=…&order=…&offset=…), so a view can be bookmarked.
+// Experiments: the list, searched (q: name, notes, id), filtered by status, protocol and tag and by the
+// filter language (filter: params, metrics per cell, tags, status, protocol, dates; docs/api.md), sorted by
+// a column or a metric, with live progress, cancel buttons and a selection to compare. The state lives in the
+// hash's query (#/?q=…&filter=…&protocol=…&tag=…&status=…&sort=…&order=…&offset=…), so a view can be bookmarked.
 // Polls GET /experiments every 1.5 s while something is active (5 s otherwise), not while hidden.
 
 import { api } from "../api.js";
@@ -39,6 +40,7 @@ export async function mount(root, { query }) {
     status: query.get("status") || "",
     protocol: query.get("protocol") || "",
     tag: query.get("tag") || "",
+    filter: query.get("filter") || "",
     sort: query.get("sort") || DEFAULT.sort,
     order: query.get("order") === "asc" ? "asc" : query.get("order") === "desc" ? "desc" : DEFAULT.order,
     offset: Number(query.get("offset") || 0) || 0,
@@ -72,13 +74,37 @@ export async function mount(root, { query }) {
   const tagFilter = h("input#tag-filter", { type: "text", value: state.tag, placeholder: "a whole tag", autocomplete: "off",
     spellcheck: "false", maxlength: 40, list: "tag-options", size: 14,
     on: { input: () => later(() => change({ tag: tagFilter.value.trim() })) } });
+  const filterError = h("p.field-error#filter-error", { role: "alert", hidden: true });
+  const filterBox = h("input#filter", { type: "text", value: state.filter, autocomplete: "off", spellcheck: "false",
+    maxlength: 2000, size: 48, "aria-describedby": "filter-error filter-help",
+    placeholder: "metrics.DT_m < 30 and params.robot.joints = 3",
+    on: { input: () => later(() => change({ filter: filterBox.value.trim() })) } });
+  const filterHelp = h("span.muted#filter-help", { text: "terms joined by and: params.<key>, metrics.<name> (a " +
+    "cell's mean over its runs; one cell must satisfy them all), tag, status, protocol, created > '2026-12-01'" });
+  const sortMetric = h("select#sort-metric", { on: { change: () => change(sortMetric.value
+    ? { sort: `metrics.${sortMetric.value}`, order: "asc" } : { sort: DEFAULT.sort, order: DEFAULT.order }) } },
+    h("option", { value: "", text: "a column" }));
+  const metricOf = (sort) => (sort.startsWith("metrics.") ? sort.slice("metrics.".length) : "");
+  if (metricOf(state.sort)) sortMetric.append(h("option", { value: metricOf(state.sort), text: metricOf(state.sort) }));
+  sortMetric.value = metricOf(state.sort);
+  const selectShown = h("button#select-shown", { type: "button", text: "Select the shown",
+    title: `Tick every experiment of this page (at most ${MAX_COMPARED} can be compared)`,
+    on: { click: () => {
+      for (const tr of tbody.querySelectorAll("tr[data-id]")) {
+        selected.add(tr.dataset.id);
+        const box = tr.querySelector("input.select-row");
+        if (box) box.checked = true;
+      }
+      renderSelection();
+    } } });
   const clearButton = h("button#clear-filters", { type: "button", text: "Clear", title: "Clear the search and the filters",
     on: { click: () => {
       search.value = "";
       tagFilter.value = "";
+      filterBox.value = "";
       statusFilter.value = "";
       protocolFilter.value = "";
-      change({ q: "", tag: "", status: "", protocol: "" });
+      change({ q: "", tag: "", status: "", protocol: "", filter: "" });
     } } });
   const compareButton = h("button#compare-selected", { type: "button", text: "Compare selected", disabled: true,
     on: { click: () => {
@@ -119,7 +145,11 @@ export async function mount(root, { query }) {
       h("label", { for: "status-filter", text: "Status" }), statusFilter,
       h("label", { for: "protocol-filter", text: "Protocol" }), protocolFilter,
       h("label", { for: "tag-filter", text: "Tag" }), tagFilter, tagList, clearButton),
-    h("div.toolbar", null, compareButton, selectionText, h("span.spacer"), prev, next),
+    h("div.toolbar", { role: "search" },
+      h("label", { for: "filter", text: "Filter" }), filterBox,
+      h("label", { for: "sort-metric", text: "Sort by metric" }), sortMetric, filterHelp),
+    filterError,
+    h("div.toolbar", null, compareButton, selectShown, selectionText, h("span.spacer"), prev, next),
     summary, empty, h("div.table-wrap", null, table));
 
   api.protocols().then((data) => {
@@ -128,6 +158,9 @@ export async function mount(root, { query }) {
       if (p.name !== state.protocol) protocolFilter.append(h("option", { value: p.name, text: p.name }));
     }
     protocolFilter.value = state.protocol;
+    const metrics = [...new Set(data.protocols.flatMap((p) => p.metrics || []))].sort();
+    for (const m of metrics) if (m !== metricOf(state.sort)) sortMetric.append(h("option", { value: m, text: m }));
+    sortMetric.value = metricOf(state.sort);
   }).catch((exc) => console.warn(`protocols: ${exc.message}`));
 
   function renderSelection() {
@@ -147,7 +180,9 @@ export async function mount(root, { query }) {
       button.dataset.dir = key === state.sort ? state.order : "";
     }
     const words = { created: "newest first", name: "by name", protocol: "by protocol", status: "by status" };
-    caption.textContent = state.sort === "created"
+    caption.textContent = metricOf(state.sort)
+      ? `Experiments by their matching cells' mean ${metricOf(state.sort)}, ${state.order === "asc" ? "smallest" : "largest"} first`
+      : state.sort === "created"
       ? `Experiments, ${state.order === "desc" ? "newest" : "oldest"} first`
       : `Experiments ${words[state.sort] || state.sort}, ${state.order === "asc" ? "ascending" : "descending"}`;
   }
@@ -164,7 +199,15 @@ export async function mount(root, { query }) {
     refresh(true);
   }
 
-  function row(exp) {
+  function matchedLine(cells) {
+    if (!cells?.length) return null;
+    const number = (v) => (v === null || v === undefined ? "–" : Number(v).toPrecision(4).replace(/\.?0+$/, ""));
+    return h("ul.matched-cells", null, cells.map((c) => h("li.muted", {
+      text: `${c.label} (${c.runs} run${c.runs === 1 ? "" : "s"})${Object.keys(c.metrics).length ? ": " : ""}` +
+        Object.entries(c.metrics).map(([m, v]) => `${m} ${number(v)}`).join(", ") })));
+  }
+
+  function row(exp, cells) {
     const actions = h("td.actions");
     if (!TERMINAL.has(exp.status)) {
       const button = h("button.danger", { type: "button", text: "Cancel", "aria-label": `Cancel experiment ${exp.id}`,
@@ -188,7 +231,8 @@ export async function mount(root, { query }) {
         tagChips(exp.tags, (t) => {
           tagFilter.value = t;
           change({ tag: t });
-        })),
+        }),
+        matchedLine(cells)),
       h("td", { text: exp.protocol }),
       h("td", null, badge(exp.status)),
       h("td", null, progressCell(exp)),
@@ -197,12 +241,12 @@ export async function mount(root, { query }) {
   }
 
   function filtered() {
-    return Boolean(state.status || state.protocol || state.tag || state.q);
+    return Boolean(state.status || state.protocol || state.tag || state.q || state.filter);
   }
 
   function hashOf() {
     const params = new URLSearchParams();
-    for (const key of ["q", "status", "protocol", "tag"]) if (state[key]) params.set(key, state[key]);
+    for (const key of ["q", "filter", "status", "protocol", "tag"]) if (state[key]) params.set(key, state[key]);
     if (state.sort !== DEFAULT.sort || state.order !== DEFAULT.order) {
       params.set("sort", state.sort);
       params.set("order", state.order);
@@ -225,13 +269,17 @@ export async function mount(root, { query }) {
     try {
       const list = await api.experiments({
         status: state.status || undefined, protocol: state.protocol || undefined, tag: state.tag || undefined,
-        q: state.q || undefined, sort: state.sort, order: state.order, limit: PAGE, offset: state.offset,
+        q: state.q || undefined, filter: state.filter || undefined, sort: state.sort, order: state.order,
+        limit: PAGE, offset: state.offset,
       }, ctrl.signal);
       if (stopped || ctrl.signal.aborted) return;
+      showFilterError(null);
       const focused = document.activeElement?.closest?.("#experiments-table tbody tr");
       const focusId = focused?.dataset?.id;
       const focusRole = document.activeElement?.dataset?.focus;
-      clear(tbody).append(...list.items.map(row));
+      const matched = new Map();
+      for (const c of list.cells || []) matched.set(c.experiment, [...(matched.get(c.experiment) || []), c]);
+      clear(tbody).append(...list.items.map((e) => row(e, matched.get(e.id))));
       if (focusId) {
         const tr = tbody.querySelector(`tr[data-id="${CSS.escape(focusId)}"]`);
         (tr?.querySelector(`[data-focus="${focusRole}"]`) || tr?.querySelector("a"))?.focus();
@@ -245,7 +293,7 @@ export async function mount(root, { query }) {
       summary.textContent = list.total
         ? `${first}–${state.offset + list.items.length} of ${list.total}${filtered() ? " matching" : ""}`
         : filtered() ? `No ${state.status ? `${state.status} ` : ""}experiments${state.protocol || state.tag || state.q
-          ? " match the search and filters" : ""}.` : "";
+          || state.filter ? " match the search and filters" : ""}.` : "";
       empty.hidden = list.total > 0 || filtered();
       table.hidden = list.total === 0;
       prev.disabled = state.offset === 0;
@@ -253,11 +301,24 @@ export async function mount(root, { query }) {
       renderSelection();
     } catch (exc) {
       if (exc.name === "AbortError") return;
-      summary.textContent = `Could not load the experiments: ${exc.message}`;
+      const problem = exc.problems?.find((p) => p.field === "filter" || p.field === "sort");
+      if (problem) {
+        showFilterError(problem.msg);
+        summary.textContent = "The filter is not valid: nothing is listed until it is corrected.";
+        clear(tbody);
+        table.hidden = true;
+      } else summary.textContent = `Could not load the experiments: ${exc.message}`;
     } finally {
       if (inFlight === ctrl) inFlight = null;
     }
     if (!stopped) timer = setTimeout(tick, active ? 1500 : 5000);
+  }
+
+  function showFilterError(message) {
+    filterError.hidden = !message;
+    filterError.textContent = message || "";
+    if (message) filterBox.setAttribute("aria-invalid", "true");
+    else filterBox.removeAttribute("aria-invalid");
   }
 
   function tick() {
