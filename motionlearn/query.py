@@ -353,32 +353,21 @@ class CellFacts:
 
     index: int
     label: str
-    params: Mapping[str, Any]          # every config key -> its JSON value
+    params: Mapping[str, Any]          # the validated config as JSON (``model_dump(mode="json")``)
     metrics: Mapping[str, float]       # metric -> mean over the cell's succeeded runs (finite means only)
     runs: int                          # succeeded runs
 
 
-def _flat(config: Any, prefix: str = "") -> dict[str, Any]:
-    from pydantic import BaseModel
-
-    out: dict[str, Any] = {}
-    for name in type(config).model_fields:
-        value = getattr(config, name)
-        if isinstance(value, BaseModel):
-            out.update(_flat(value, f"{prefix}{name}."))
-        else:
-            out[f"{prefix}{name}"] = json.loads(json.dumps(value, default=_jsonable))
-    return out
-
-
-def _jsonable(value: Any) -> Any:
-    from pydantic import BaseModel
-
-    if isinstance(value, BaseModel):
-        return value.model_dump(mode="json")
-    if isinstance(value, (tuple, set, frozenset)):
-        return list(value)
-    return str(value)
+def _param(params: Mapping[str, Any], key: str) -> Any:
+    """The value at a dotted key of the config's JSON (a flat key as it is, else walked part by part)."""
+    if key in params:
+        return params[key]
+    node: Any = params
+    for part in key.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return None
+        node = node[part]
+    return node
 
 
 def _run_value(result: Any, metric: str) -> float | None:
@@ -405,7 +394,7 @@ def cell_facts(cells: Sequence[Any], results: Mapping[tuple[int, int], Any], pro
             values = [v for v in (_run_value(res, metric) for res in runs) if v is not None and math.isfinite(v)]
             if values:
                 means[metric] = math.fsum(values) / len(values)
-        out.append(CellFacts(cell.index, cell.label, _flat(cell.config), means, len(runs)))
+        out.append(CellFacts(cell.index, cell.label, cell.config.model_dump(mode="json"), means, len(runs)))
     return out
 
 
@@ -443,7 +432,7 @@ def compare(actual: Any, op: str, wanted: Any) -> bool:
 def _holds(term: Term, cell: CellFacts) -> bool:
     if term.kind == "metric":
         return compare(cell.metrics.get(term.key), term.op, term.value)
-    return compare(cell.params.get(term.key), term.op, term.value)
+    return compare(_param(cell.params, term.key), term.op, term.value)
 
 
 def matching_cells(terms: Iterable[Term], cells: Sequence[CellFacts]) -> list[CellFacts]:

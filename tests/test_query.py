@@ -107,8 +107,9 @@ def test_sort_keys():
 
 
 def cell(index: int, rate: float, dt: float | None, hidden=(8, 8)) -> CellFacts:
-    return CellFacts(index, f"cell {index}", {"network.learning_rate": rate, "robot.joints": 3,
-                                              "network.hidden": list(hidden), "targets.sampler": "front"},
+    """A cell's facts as cell_facts makes them: the config's JSON, nested by group."""
+    return CellFacts(index, f"cell {index}", {"network": {"learning_rate": rate, "hidden": list(hidden)},
+                                              "robot": {"joints": 3}, "targets": {"sampler": "front"}},
                      {} if dt is None else {"DT_m": dt}, 2)
 
 

@@ -12,6 +12,7 @@ created_at, id) as the store, so ``next_cursor`` pages are consistent.
 from __future__ import annotations
 
 import math
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import datetime
@@ -101,12 +102,34 @@ class Found:
     cells: dict[str, list[CellFacts]] | None   # per experiment of the page, its matching cells (per-cell search)
 
 
-def _facts(cache: OrderedDict[Any, Any], store: AbstractStore, info: ExperimentInfo,
-           with_metrics: bool) -> list[CellFacts] | None:
+class FactsCache:
+    """Per (experiment id, version, with metrics) its cells' facts, the CACHE_SIZE most recent; thread-safe (the
+    list route runs in the thread pool)."""
+
+    def __init__(self, size: int = CACHE_SIZE):
+        self.size = size
+        self.items: OrderedDict[Any, list[CellFacts] | None] = OrderedDict()
+        self.lock = threading.Lock()
+
+    def get(self, key: Any) -> tuple[bool, list[CellFacts] | None]:
+        with self.lock:
+            if key not in self.items:
+                return False, None
+            self.items.move_to_end(key)
+            return True, self.items[key]
+
+    def put(self, key: Any, facts: list[CellFacts] | None) -> None:
+        with self.lock:
+            self.items[key] = facts
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+
+
+def _facts(cache: FactsCache, store: AbstractStore, info: ExperimentInfo, with_metrics: bool) -> list[CellFacts] | None:
     key = (info.id, info.version, with_metrics)
-    if key in cache:
-        cache.move_to_end(key)
-        return cache[key]
+    hit, facts = cache.get(key)
+    if hit:
+        return facts
     try:
         cells = plan(info.spec)
         protocol = get_protocol(info.spec.protocol)
@@ -115,13 +138,11 @@ def _facts(cache: OrderedDict[Any, Any], store: AbstractStore, info: ExperimentI
     else:
         results = store.experiment_results(info.id) if with_metrics and info.runs_succeeded else {}
         facts = cell_facts(cells, results, protocol)
-    cache[key] = facts
-    while len(cache) > CACHE_SIZE:
-        cache.popitem(last=False)
+    cache.put(key, facts)
     return facts
 
 
-def search(store: AbstractStore, cache: OrderedDict[Any, Any], flt: Filter, *, sort: str, descending: bool,
+def search(store: AbstractStore, cache: FactsCache, flt: Filter, *, sort: str, descending: bool,
            limit: int, offset: int, after: tuple[Any, datetime, str] | None, **filters: Any) -> Found:
     """One page: the store alone when nothing is per cell, else the store's SQL prefilter and the rest here."""
     if not needs_cells(flt, sort):

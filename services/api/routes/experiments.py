@@ -30,7 +30,7 @@ from services.api.deps import (
     require_write,
 )
 from services.api.pages import MAX_CURSOR_LENGTH, BadCursor, decode_cursor, encode_cursor
-from services.api.search import parsed_filter, parsed_sort, search
+from services.api.search import FactsCache, parsed_filter, parsed_sort, search
 from services.api.schemas import (
     ErrorOut,
     Estimate,
@@ -256,8 +256,8 @@ def list_experiments(
         except BadCursor as exc:
             raise _query_error("cursor", str(exc)) from None
     cache = getattr(request.app.state, "search_cache", None)
-    if cache is None:
-        cache = request.app.state.search_cache = OrderedDict()
+    if cache is None:   # a race here makes two caches, one of them kept: harmless
+        cache = request.app.state.search_cache = FactsCache()
     found = search(store, cache, flt, sort=sort, descending=order == "desc", limit=limit + 1, offset=offset,
                    after=after, status=status_, protocol=protocol or None, tag=tag or None, query=q or None)
     page, more = found.items[:limit], len(found.items) > limit
