@@ -22,6 +22,7 @@ from motionlearn.protocols.base import Protocol, RunContext
 from motionlearn.protocols.registry import get_protocol
 from motionlearn.results import Cell, ProgressFn, RunResult, jsonable
 from motionlearn.spec import ExperimentSpec, SpecError, apply_overrides, get_path
+from motionlearn.text import short
 
 
 def _dedupe(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -96,13 +97,35 @@ def plan(spec: ExperimentSpec) -> list[Cell]:
         try:
             config = apply_overrides(base, merged)
         except SpecError as exc:
-            prefix = "sweep" if spec.sweep and exc.path.split(".")[0] in {k.split(".")[0] for k in spec.sweep} else "set"
-            raise SpecError(f"{prefix}.{exc.path}", exc.message) from None
+            raise _blamed(spec, base, overrides, exc) from None
         if protocol.check is not None:
             protocol.check(config)  # its SpecError names the config field
         shown = {k: jsonable(get_path(config, k)) for k in overrides}
         cells.append(Cell(index=index, overrides=shown, config=config))
     return cells
+
+
+def _covers(key: str, path: str) -> bool:
+    """Whether the override ``key`` is the field ``path``, inside it, or holds it (``network`` / ``network.hidden``)."""
+    return key == path or path.startswith(key + ".") or key.startswith(path + ".")
+
+
+def _blamed(spec: ExperimentSpec, base: Any, overrides: dict[str, Any], exc: SpecError) -> SpecError:
+    """A cell's config error, named by the part of the spec that holds the bad value: ``sweep.<key>`` (with the
+    cell's value) for a swept key, ``set.<key>`` for a ``set`` one. An error on a field neither names (a
+    group's check across its fields) is the ``set``'s if ``set`` alone already fails, else the sweep's."""
+    swept = [k for k in spec.sweep if _covers(k, exc.path)] if spec.sweep else []
+    if not swept and not any(_covers(k, exc.path) for k in spec.set) and spec.sweep:
+        try:
+            apply_overrides(base, {k: v for k, v in spec.set.items() if k not in overrides})
+        except SpecError:
+            pass
+        else:
+            swept = list(overrides)
+    if swept:
+        values = ", ".join(f"{k}={short(jsonable(overrides[k]))}" for k in swept if k in overrides)
+        return SpecError(f"sweep.{exc.path}", f"{exc.message} (in the cell {values})" if values else exc.message)
+    return SpecError(f"set.{exc.path}", exc.message)
 
 
 def execute_run(

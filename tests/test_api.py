@@ -108,6 +108,9 @@ def test_submit_valid_returns_202_with_location(api):
         (spec(protocol="no-such-protocol"), "protocol", "unknown protocol 'no-such-protocol'"),
         (spec(sweep={"haea.popsize": [5, 10]}), "sweep.haea.popsize", "unknown field"),
         (spec(sweep={"robot.joints": [2, 99]}), "sweep.robot.joints", "less than or equal to 8"),
+        # a bad set value beside a sweep of the same group is the set's, not the sweep's (issue 27)
+        (spec(sweep={"haea.generations": [1, 2]}, set={"haea.population": 1}), "set.haea.population", "equal to 2"),
+        (spec(sweep={"haea.generations": [1, 0]}), "sweep.haea.generations", "(in the cell haea.generations=0)"),
         (spec(protocol="pareto-front", set={"haea.bits": 8}), "haea.bits", "exceeds the limit"),  # Protocol.check
         (spec(set={"robot.joints.x": 1}), "set.robot.joints.x", "unknown field"),
         (spec(runs=0), "runs", "greater than or equal to 1"),

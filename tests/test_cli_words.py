@@ -162,3 +162,13 @@ def test_a_busy_port_is_refused_before_any_work(tmp_path, command):
     assert f"port {port} on 127.0.0.1 is already in use" in proc.stderr and "--port" in proc.stderr
     assert "Errno" not in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "data" / "motionlearn.sqlite").exists()
+
+
+def test_a_bad_set_value_beside_a_sweep_is_named_by_its_set_key():
+    """issue 27: the --set field at fault, not the sweep over another field of its group; a sweep's own bad value
+    names its key and the cell's value."""
+    proc = cli("run", "haea-robots", "--sweep", "haea.generations=1,2", "--set", "haea.population=1", "--runs", "1")
+    assert proc.returncode == 2 and "set.haea.population: " in proc.stderr and "sweep" not in proc.stderr, proc.stderr
+    swept = cli("run", "haea-robots", "--sweep", "haea.generations=1,0", "--runs", "1")
+    assert swept.returncode == 2, swept.stderr
+    assert "sweep.haea.generations: " in swept.stderr and "(in the cell haea.generations=0)" in swept.stderr
