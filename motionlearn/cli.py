@@ -143,14 +143,16 @@ def run(
                                    "(same results, fuller SIMD lanes); 0: runs / processes"),
     workers: Optional[int] = typer.Option(None, "--workers", "-w", min=1, hidden=True),
     batch: Optional[int] = typer.Option(None, "--batch", "-b", min=0, hidden=True),
+    per_target: bool = typer.Option(False, "--per-target", help="after the per-cell table, one row per cell and "
+                                    "target (protocols whose runs have targets)"),
 ) -> None:
-    """Run a protocol on this machine and print its mean ± std table."""
+    """Run a protocol on this machine and print its mean ± std table (one line per cell)."""
     # start-up time: rich's widgets, the process pool and the trainer only once a run is asked for
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from motionlearn.runner import run_experiment
-    from motionlearn.tables import console, summary_table
+    from motionlearn.tables import console, print_summary
 
     num_cpus = renamed(num_cpus, workers, "--workers", "--num-cpus")
     batch_runs = renamed(batch_runs, batch, "--batch", "--batch-runs")
@@ -175,7 +177,7 @@ def run(
     if as_json:
         typer.echo(json.dumps(document, indent=1))
     else:
-        console().print(summary_table(outcome.summary))
+        print_summary(outcome.summary, per_target=per_target)
         console().print(metric_legend(outcome.summary["metrics"]), markup=False, highlight=False)
         err.print(f"{len(outcome.results)} runs in {outcome.wall_seconds:.1f} s")
         if out is not None:
@@ -215,18 +217,15 @@ def protocols(as_json: bool = typer.Option(False, "--json", help="print the prot
     if as_json:
         typer.echo(json.dumps([protocol_document(p) for p in PROTOCOLS.values()], indent=1))
         return
-    from rich.console import Console  # start-up time: rich only when a table is printed
-    from rich.table import Table
+    from motionlearn.tables import Column, console, print_table  # start-up time: rich only when a table is printed
 
-    table = Table(title="protocols (MODEL.md section 5)")
-    for col in ("name", "description", "cells", "metrics"):
-        table.add_column(col)
     metrics: dict[str, None] = {}
     for p in PROTOCOLS.values():
-        table.add_row(p.name, p.description, str(len(p.cells)), ", ".join(p.metrics))
         metrics.update(dict.fromkeys(p.metrics))
-    out = Console()
-    out.print(table)
+    print_table([Column("name"), Column("description"), Column("cells", "right"), Column("metrics")],
+                [[p.name, p.description, str(len(p.cells)), ", ".join(p.metrics)] for p in PROTOCOLS.values()],
+                title="protocols (MODEL.md section 5)")
+    out = console()
     out.print("metrics (unit; which way is better):", markup=False, highlight=False)
     out.print(metric_legend(metrics), markup=False, highlight=False)
     out.print("mu: the source's measure unit of length (its simulator's pixel; a link is 80 mu)",

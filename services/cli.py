@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from motionlearn import cli as local_cli
-from motionlearn.tables import console, summary_table
+from motionlearn.tables import Column, console, print_summary, print_table
 from motionlearn.text import printable
 from motionlearn.training_progress import progress_words
 from services import cli_analysis, cli_import
@@ -431,10 +431,10 @@ def submit(
         _fail(f"experiment {created['id']} {info['status']}" + (f": {info['error']}" if info.get("error") else ""))
 
 
-def _print_results(client: Client, experiment_id: str) -> None:
+def _print_results(client: Client, experiment_id: str, per_target: bool = False) -> None:
     summary = client.results(experiment_id)
     if summary["rows"]:
-        console().print(summary_table(summary))
+        print_summary(summary, per_target=per_target)
         console().print(local_cli.metric_legend(summary["metrics"]), markup=False, highlight=False)
     if not summary["complete"]:
         _err().print(_text(f"{summary['status']}: the table covers the runs that succeeded so far"))
@@ -491,18 +491,12 @@ def runs_(
     if as_json:
         typer.echo(json.dumps(page, indent=1))
         return
-    from rich.console import Console  # start-up time, as in _text
-    from rich.table import Table
-
-    table = Table(title=_text(f"runs of {experiment_id}" + (f" after {cursor}" if cursor else "")))
-    for column in ("id", "cell", "run", "status", "attempt", "owner", "seconds"):
-        table.add_column(column, no_wrap=column == "id", justify="right" if column in ("cell", "run", "attempt",
-                                                                                         "seconds") else "left")
-    for run in page["items"]:
-        seconds = "-" if run["wall_seconds"] is None else f"{run['wall_seconds']:.1f}"
-        table.add_row(*(_text(v) for v in (run["id"], run["cell_index"], run["run_index"], run["status"],
-                                           f"{run['attempt']}/{run['max_attempts']}", run["owner"] or "-", seconds)))
-    Console().print(table)
+    columns = [Column(name, "right" if name in ("cell", "run", "attempt", "seconds") else "left",
+                      optional=name == "owner") for name in ("id", "cell", "run", "status", "attempt", "owner", "seconds")]
+    rows = [[run["id"], str(run["cell_index"]), str(run["run_index"]), run["status"],
+             f"{run['attempt']}/{run['max_attempts']}", run["owner"] or "-",
+             "-" if run["wall_seconds"] is None else f"{run['wall_seconds']:.1f}"] for run in page["items"]]
+    print_table(columns, rows, title=f"runs of {experiment_id}" + (f" after {cursor}" if cursor else ""))
     if page["next_cursor"]:
         _err().print(_text(f"more: motionlearn runs {experiment_id} --cursor {page['next_cursor']}"
                            + (f" --limit {limit}" if limit != 50 else "")), highlight=False)
@@ -511,10 +505,13 @@ def runs_(
 def results(
     experiment_id: ExperimentIdArg,
     format_: Annotated[str, typer.Option("--format", help="table, json or csv")] = "table",
+    per_target: Annotated[bool, typer.Option("--per-target", help="after the per-cell table, one row per cell and "
+                                             "target (protocols whose runs have targets)")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
-    """The experiment's summary: mean ± std of each metric per cell (and group) over its runs."""
+    """The experiment's summary: one line per cell, mean ± std of each metric over its runs (--per-target: and
+    one per cell and target)."""
     if format_ not in ("table", "json", "csv"):
         _fail(f"--format must be table, json or csv, not {format_!r}", 2)
     with _client(server, token) as client:
@@ -525,7 +522,7 @@ def results(
         elif format_ == "json":
             typer.echo(json.dumps(client.results(experiment_id), indent=1))
         else:
-            _print_results(client, experiment_id)
+            _print_results(client, experiment_id, per_target)
 
 
 def weights(

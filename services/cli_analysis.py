@@ -16,6 +16,8 @@ from typing import Annotated, Any, Optional
 
 import typer
 
+from motionlearn.tables import Column, print_table
+from motionlearn.tables import console as table_console
 from motionlearn.text import printable
 from services.cli_common import (DEFAULT_URL, ExperimentIdArg, ExperimentIdsArg, ServerOpt, SomeExperimentIdsArg,
                                  TokenOpt, client, fail, text, when)
@@ -59,17 +61,11 @@ def list_(
         return
     count = len(page["items"])
     shown = ("none" if not count else f"{count} after the cursor" if cursor else f"{offset + 1}-{offset + count}")
-    from rich.console import Console  # start-up time: rich once something is printed
-    from rich.table import Table
-
-    table = Table(title=f"experiments ({shown} of {page['total']})")
-    for column in ("id", "name", "protocol", "status", "runs", "tags", "created"):
-        table.add_column(column, no_wrap=column == "id")
-    for item in page["items"]:
-        table.add_row(*(text(v) for v in (item["id"], item["name"] or "", item["protocol"], item["status"],
-                                          _progress(item), " ".join(item.get("tags") or ()),
-                                          when(item["created_at"]))))
-    Console().print(table)
+    columns = [Column("id"), Column("name"), Column("protocol"), Column("status"), Column("runs", "right"),
+               Column("tags", optional=True), Column("created", optional=True)]
+    print_table(columns, [[item["id"], item["name"] or "", item["protocol"], item["status"], _progress(item),
+                           " ".join(item.get("tags") or ()), when(item["created_at"])] for item in page["items"]],
+                title=f"experiments ({shown} of {page['total']})")
     if page.get("next_cursor"):
         words = ["motionlearn", "list", *_options(status=status_, protocol=protocol, tag=tag, query=query,
                                                    sort=None if sort == "created" else sort),
@@ -152,33 +148,28 @@ def compare(
     if as_json:
         typer.echo(json.dumps(body, indent=1))
         return
-    from rich.console import Console  # start-up time, as in list
-    from rich.table import Table
-
     from motionlearn.compare import flatten  # start-up time: the science once a comparison is printed
 
-    console = Console()
+    console = table_console()
     experiments = body["experiments"]
     heads = [f"{e['id']} {e['name'] or ''}".strip() for e in experiments]
     specs = [flatten(e["spec"]) for e in experiments]   # the dotted paths `differences` names
-    differ = Table(title="the specs differ in" if body["differences"] else "the specs are the same")
     if body["differences"]:
-        differ.add_column("field")
-        for head in heads:
-            differ.add_column(text(head))
-        for field in body["differences"]:
-            differ.add_row(text(field), *(text(json.dumps(spec.get(field))) for spec in specs))
-    console.print(differ)
+        print_table([Column("field")] + [Column(head, optional=i > 1) for i, head in enumerate(heads)],
+                    [[field, *(json.dumps(spec.get(field)) for spec in specs)] for field in body["differences"]],
+                    title="the specs differ in")
+    else:
+        console.print(text("the specs are the same"))
     if not body["rows"]:
         console.print(text("no results to compare yet (no run has succeeded in at least one of them)"))
         return
-    table = Table(title="mean ± std (n) per cell; Δ = difference from the first, [95 % interval], p")
-    table.add_column("cell")
-    table.add_column("metric")
+    columns = [Column("cell"), Column("metric")]
     for i, head in enumerate(heads):
-        table.add_column(text(head), justify="right")
+        columns.append(Column(head, "right", optional=i > 1))
         if i:
-            table.add_column("Δ [95 % CI] p", justify="right")
+            columns.append(Column(f"Δ {i} [95 % CI] p" if len(heads) > 2 else "Δ [95 % CI] p", "right",
+                                  optional=i > 1))
+    cells_rows = []
     used: set[str] = set()
     few = False
     for row in body["rows"]:
@@ -192,8 +183,8 @@ def compare(
                 few = few or bool(i < len(tests) and tests[i] and tests[i]["warning"])
         group = row.get("group")
         where = row["label"] + (" " + " ".join(f"{k}={v}" for k, v in group.items()) if group else "")
-        table.add_row(text(where), text(row["metric"]), *(text(c) for c in cells))
-    console.print(table)
+        cells_rows.append([where, row["metric"], *cells])
+    print_table(columns, cells_rows, title="mean ± std (n) per cell; Δ = difference from the first, [95 % interval], p")
     for mark, name in ((m, n) for n, m in TEST_MARKS.items() if n in used):
         console.print(text(f"{mark}: {name}" + (" (the runs paired by index: the same seed)" if mark == "Wilcoxon"
                                                  else " (other seeds: unpaired)")))
@@ -258,16 +249,11 @@ def plot(
         typer.echo(printable(f"{out}: {metric} against {x}, {len(body['points'])} runs, {len(body['values'])} "
                              "values"), err=True)
         return
-    from rich.console import Console  # start-up time, as in list
-    from rich.table import Table
-
-    table = Table(title=f"{metric} against {x}: mean [95 % interval] over runs")
-    for head in (x, "runs", "mean", "std", "95 % interval"):
-        table.add_column(text(head), justify="right")
-    for v in body["values"]:
-        ci = "-" if v["ci95"] is None else f"[{_number(v['ci95'][0])}, {_number(v['ci95'][1])}]"
-        table.add_row(text(v["x"]), str(v["n"]), text(_number(v["mean"])), text(_number(v["std"])), text(ci))
-    Console().print(table)
+    rows = [[str(v["x"]), str(v["n"]), _number(v["mean"]), _number(v["std"]),
+             "-" if v["ci95"] is None else f"[{_number(v['ci95'][0])}, {_number(v['ci95'][1])}]"]
+            for v in body["values"]]
+    print_table([Column(head, "right") for head in (x, "runs", "mean", "std", "95 % interval")], rows,
+                title=f"{metric} against {x}: mean [95 % interval] over runs")
 
 
 def register(app: typer.Typer) -> None:
