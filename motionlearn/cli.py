@@ -23,6 +23,7 @@ from typer.core import TyperOption
 
 from motionlearn.glossary import describe, legend_lines
 from motionlearn.plugins import load_plugins
+from motionlearn.tables import fit_line
 from motionlearn.text import printable
 from motionlearn.training_progress import progress_words
 
@@ -148,8 +149,10 @@ def run(
 ) -> None:
     """Run a protocol on this machine and print its mean ± std table (one line per cell)."""
     # start-up time: rich's widgets, the process pool and the trainer only once a run is asked for
+    import time
+
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from motionlearn.runner import run_experiment
     from motionlearn.tables import console, print_summary
@@ -159,18 +162,34 @@ def run(
     spec = build_spec(protocol, runs, seed, set_, sweeps=sweep)
     confirm_plan(spec, yes)
     err = Console(stderr=True)
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    tracker = local_progress(spec)
+    started = time.monotonic()
+    shown = {"line": "", "runs": -1, "at": 0.0}
+    with Progress(TextColumn("{task.description}"), BarColumn(bar_width=BAR_WIDTH), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:
-        task = bar.add_task(f"{spec.protocol} runs", total=None)
+        task = bar.add_task(f"{spec.protocol}: {tracker.words(0.0)}", total=1.0)
 
-        def on_run_done(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
+        def show(detail: str = "") -> None:
+            parts = [*tracker.parts(time.monotonic() - started), *(((detail, 0),) if detail else ())]
+            label = f"{spec.protocol}: "
+            if err.is_terminal:   # the bar and the elapsed time beside it: the time to go is dropped last
+                line = label + fit_line(parts, err.width - BAR_WIDTH - 12 - len(label))
+                bar.update(task, description=line, completed=tracker.fraction)
+                return
+            line = label + fit_line(parts, None)   # logs and pipes: a line when a run ends, else one per 10 s
+            runs_now = tracker.runs_done
+            if line != shown["line"] and (runs_now != shown["runs"] or time.monotonic() - shown["at"] > 10):
+                err.print(line, markup=False, highlight=False)
+                shown.update(line=line, runs=runs_now, at=time.monotonic())
 
-        def on_progress(done: int, total: int, info: dict) -> None:
-            bar.update(task, description=f"{spec.protocol}: target {done}/{total} " + progress_words(info))
+        def on_run_progress(cell: int, run: int, info: dict) -> None:
+            tracker.update(cell, run, info)
+            words = "" if info.get("finished") else (
+                f"target {info.get('done')}/{info.get('total')} " + progress_words(
+                    {k: v for k, v in info.items() if k not in ("done", "total")})).strip()
+            show(words if (num_cpus or 2) == 1 else "")
 
-        outcome = run_experiment(spec, workers=num_cpus, on_run_done=on_run_done, progress=on_progress,
-                                 batch=batch_runs)
+        outcome = run_experiment(spec, workers=num_cpus, on_run_progress=on_run_progress, batch=batch_runs)
     document = results_document(outcome)
     if out is not None:
         write_outputs(outcome, document, out)
@@ -182,6 +201,24 @@ def run(
         err.print(f"{len(outcome.results)} runs in {outcome.wall_seconds:.1f} s")
         if out is not None:
             err.print(f"results and figures in {out}")
+
+
+BAR_WIDTH = 20
+"""Columns of a local run's progress bar (its line takes the rest of the width, ``fit_line``)."""
+
+
+def local_progress(spec):
+    """The run's ``ExperimentProgress``: each cell's runs weighed by its cost model's worst case of a run."""
+    # start-up time, as in build_spec
+    from motionlearn.budget import cell_estimate
+    from motionlearn.experiment import plan
+    from motionlearn.protocols.registry import get_protocol
+    from motionlearn.training_progress import ExperimentProgress
+
+    cells = plan(spec)
+    protocol = get_protocol(spec.protocol)
+    return ExperimentProgress({c.index: spec.runs for c in cells},
+                              {c.index: cell_estimate(protocol, c).seconds for c in cells})
 
 
 def results_document(outcome) -> dict:

@@ -21,6 +21,11 @@ from motionlearn.results import Cell, ProgressFn, RunResult
 from motionlearn.spec import ExperimentSpec
 
 
+RunProgressFn = Callable[[int, int, dict[str, Any]], None]
+"""on_run_progress(cell, run, progress): one run's progress as it comes; ``FINISHED`` once it has ended."""
+FINISHED = {"finished": True}
+
+
 @dataclass
 class ExperimentOutcome:
     spec: ExperimentSpec
@@ -36,11 +41,20 @@ def _plan_cached(spec_json: str) -> tuple[ExperimentSpec, list[Cell]]:
     return spec, plan(spec)
 
 
-def _run_task(spec_json: str, cell_index: int, run_index: int) -> tuple[int, int, RunResult, float]:
+def _run_task(spec_json: str, cell_index: int, run_index: int,
+              reports: Any = None) -> tuple[int, int, RunResult, float]:
+    """``reports``: a queue that gets ``(cell_index, run_index, progress)`` at each of the run's progress calls."""
     spec, cells = _plan_cached(spec_json)
     start = time.perf_counter()
-    result = execute_run(spec, cell_index, run_index, cells=cells)
+    progress = None if reports is None else (
+        lambda done, total, info: reports.put((cell_index, run_index, _progress_dict(done, total, info))))
+    result = execute_run(spec, cell_index, run_index, cells=cells, progress=progress)
     return cell_index, run_index, result, time.perf_counter() - start
+
+
+def _progress_dict(done: int, total: int, info: dict[str, Any]) -> dict[str, Any]:
+    """A progress call as the dict ``training_progress.run_fraction`` reads (the store keeps the same)."""
+    return {**info, "done": done, "total": total}
 
 
 def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...],
@@ -75,8 +89,13 @@ def run_experiment(
     on_run_done: Callable[[int, int], None] | None = None,
     progress: ProgressFn | None = None,
     batch: int = 1,
+    on_run_progress: RunProgressFn | None = None,
 ) -> ExperimentOutcome:
     """Execute every run of ``spec`` and summarize. ``workers=1`` runs in this process (with in-run progress).
+
+    ``on_run_progress(cell, run, progress)``: each run's progress as it comes (a dict with ``done``, ``total``
+    and the protocol's keys), from this process or the pool's (not from batched runs, which report only their
+    ends).
 
     ``batch`` > 1: each task carries up to that many runs of one cell, trained together in one
     process (``motionlearn.batched``: the same results, the networks' SIMD lanes kept full);
@@ -91,16 +110,25 @@ def run_experiment(
     if batch == 0:
         batch = -(-spec.runs // max(1, workers))
     if batch > 1:
-        return _run_batched(spec, cells, workers, batch, on_run_done, start)
+        return _run_batched(spec, cells, workers, batch, on_run_done, start, on_run_progress)
     results: dict[tuple[int, int], RunResult] = {}
     done = 0
     if workers <= 1:
         for cell_index, run_index in tasks:
-            results[(cell_index, run_index)] = execute_run(spec, cell_index, run_index, cells=cells, progress=progress)
+            def both(d: int, t: int, info: dict[str, Any], c: int = cell_index, r: int = run_index) -> None:
+                if progress:
+                    progress(d, t, info)
+                if on_run_progress:
+                    on_run_progress(c, r, _progress_dict(d, t, info))
+
+            results[(cell_index, run_index)] = execute_run(spec, cell_index, run_index, cells=cells,
+                                                           progress=both if progress or on_run_progress else None)
             done += 1
+            if on_run_progress:
+                on_run_progress(cell_index, run_index, dict(FINISHED))
             if on_run_done:
                 on_run_done(done, len(tasks))
-    else:
+    elif on_run_progress is None:
         spec_json = spec.model_dump_json()
         ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch/numba threads exist
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
@@ -112,8 +140,36 @@ def run_experiment(
                 done += 1
                 if on_run_done:
                     on_run_done(done, len(tasks))
+    else:
+        _run_pool_reporting(spec, cells, tasks, workers, results, on_run_done, on_run_progress)
     summary = summarize(spec, results, cells)
     return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)
+
+
+def _run_pool_reporting(spec: ExperimentSpec, cells: list[Cell], tasks: list[tuple[int, int]], workers: int,
+                        results: dict[tuple[int, int], RunResult], on_run_done: Callable[[int, int], None] | None,
+                        on_run_progress: RunProgressFn) -> None:
+    """The pool's runs, each reporting its progress through a manager queue (drained every 0.5 s, so that a
+    local run's ETA starts at its first finished target rather than its first finished run)."""
+    spec_json = spec.model_dump_json()
+    ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch/numba threads exist
+    with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                                       initializer=_init_worker) as pool:
+        reports = manager.Queue()
+        pending = {pool.submit(_run_task, spec_json, c, r, reports)
+                   for c, r in _longest_first(spec, cells, tasks, lambda task: 1)}
+        done = 0
+        while pending:
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            while not reports.empty():
+                on_run_progress(*reports.get())
+            for fut in finished:
+                cell_index, run_index, result, _ = fut.result()
+                results[(cell_index, run_index)] = result
+                done += 1
+                on_run_progress(cell_index, run_index, dict(FINISHED))
+                if on_run_done:
+                    on_run_done(done, len(tasks))
 
 
 def _longest_first(spec: ExperimentSpec, cells: list[Cell], items: list, size: Callable[[Any], int]) -> list:
@@ -126,7 +182,8 @@ def _longest_first(spec: ExperimentSpec, cells: list[Cell], items: list, size: C
 
 
 def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: int,
-                 on_run_done: Callable[[int, int], None] | None, start: float) -> ExperimentOutcome:
+                 on_run_done: Callable[[int, int], None] | None, start: float,
+                 on_run_progress: RunProgressFn | None = None) -> ExperimentOutcome:
     chunks = [(c.index, tuple(range(first, min(spec.runs, first + batch))))
               for c in cells for first in range(0, spec.runs, batch)]
     chunks = _longest_first(spec, cells, chunks, lambda chunk: len(chunk[1]))
@@ -141,6 +198,8 @@ def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: i
             @staticmethod
             def put(item: tuple[int, int]) -> None:
                 ended.append(item)
+                if on_run_progress:
+                    on_run_progress(*item, dict(FINISHED))
                 if on_run_done:
                     on_run_done(len(ended), total)
 
@@ -157,8 +216,10 @@ def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: i
             while pending:
                 done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 while not finished.empty():
-                    finished.get()
+                    item = finished.get()
                     ended += 1
+                    if on_run_progress:
+                        on_run_progress(*item, dict(FINISHED))
                     if on_run_done:
                         on_run_done(ended, total)
                 for fut in done:

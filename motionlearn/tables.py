@@ -176,6 +176,20 @@ def print_table(columns: list[Column], rows: list[list[str]], *, title: str | No
     return dropped
 
 
+def fit_line(parts: list[tuple[str, int]], width: int | None, sep: str = ", ") -> str:
+    """One line of ``parts`` (text, priority) in their order, joined by ``sep``: while it is wider than ``width``
+    (None: no limit), the part of lowest priority (the last of equals) is left out, never cut; the one of highest
+    priority stays (a progress line's time to go, ``training_progress.ExperimentProgress.parts``)."""
+    keep = [i for i, (part, _) in enumerate(parts) if part]
+
+    def line() -> str:
+        return sep.join(parts[i][0] for i in keep)
+
+    while width is not None and len(keep) > 1 and len(line()) > width:
+        keep.remove(min(keep, key=lambda i: (parts[i][1], -i)))
+    return line()
+
+
 def cell_rows(summary: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per cell: each metric's mean ± std over the cell's runs. A cell whose runs have groups (targets)
     averages each run's groups first (a run's mean over its targets, what the run itself reports), then over the

@@ -27,6 +27,7 @@ from functools import lru_cache
 
 from motionlearn.budget import estimate
 from motionlearn.spec import ExperimentSpec
+from motionlearn.training_progress import seconds_to_go
 from services.store.abstract_store import TERMINAL, CellRuns, ExperimentInfo
 
 
@@ -81,6 +82,5 @@ def eta(info: ExperimentInfo, work: float) -> datetime | None:
     if info.status in TERMINAL or info.started_at is None or not 0 < work < 1:
         return None
     elapsed = (info.updated_at - info.started_at).total_seconds()
-    if elapsed <= 0:
-        return None
-    return info.started_at + timedelta(seconds=elapsed / work)
+    to_go = seconds_to_go(elapsed, work)   # the one pace rule, a local run's too
+    return None if to_go is None else info.updated_at + timedelta(seconds=to_go)

@@ -32,6 +32,7 @@ from sqlalchemy.orm import Session
 
 from motionlearn.results import RunResult
 from motionlearn.spec import ExperimentSpec
+from motionlearn.training_progress import run_fraction as _run_fraction
 from services.store.abstract_store import (
     CANCELLED,
     FAILED,
@@ -79,17 +80,6 @@ def _add_progress(total: dict[str, Any], progress: Mapping[str, Any]) -> None:
     for key, value in progress.items():
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             total[key] = total.get(key, 0) + value
-
-
-def _run_fraction(progress: Mapping[str, Any]) -> float:
-    """The share of one running run's work done, from its progress, in [0, 1]: its work where the protocol
-    reports it (training: pattern presentations, ``motionlearn.training_progress``), else its targets, else
-    its own done / total."""
-    for done, total in (("work_done", "work_total"), ("targets_done", "targets_total"), ("done", "total")):
-        d, t = progress.get(done), progress.get(total)
-        if isinstance(d, (int, float)) and isinstance(t, (int, float)) and t > 0:
-            return min(1.0, max(0.0, float(d) / float(t)))
-    return 0.0
 
 
 PROJECT_MIN_SHARE = 0.5
