@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from motionlearn import cli as local_cli
-from motionlearn.tables import Column, console, print_summary, print_table
+from motionlearn.tables import Column, console, fit_line, print_summary, print_table
 from motionlearn.text import printable
 from motionlearn.training_progress import progress_words
 from services import cli_analysis, cli_import
@@ -44,6 +44,8 @@ if TYPE_CHECKING:
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 FOLLOW_WAIT_SECONDS = 30.0
+FOLLOW_BAR = 20
+"""Columns of the follow line's bar (beside it: runs done / total and the time elapsed, about 22 columns)."""
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 DataDirOpt = Annotated[
@@ -345,18 +347,28 @@ def _warn_before_submit(document: dict[str, Any], yes: bool) -> None:
     local_cli.confirm_plan(spec, yes)
 
 
-def _progress_text(info: dict[str, Any]) -> str:
+def _progress_text(info: dict[str, Any], width: int | None = None) -> str:
+    """The status line: runs, their outcomes, the running runs' words, the share of work and the ETA; fitted to
+    ``width`` (None: whole) by leaving out the least telling parts first, the ETA last and never cut (shortened
+    to its time of day, then to the time alone)."""
     p = info["progress"]
-    text = (f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs "
-            f"({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)")
+    parts = [(f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs", 5),
+             (f" ({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)", 1)]
     words = running_words(p.get("running") or {})
     if words:
-        text += " · in the running runs: " + words
+        parts.append((" · in the running runs: " + words, 0))
+    etas: list[str] = []
     if info["status"] not in TERMINAL and p.get("work_fraction"):
-        text += f" · {p['work_fraction']:.0%} of the work done"
+        parts.append((f" · {p['work_fraction']:.0%} of the work done", 2))
         if p.get("eta"):
-            text += f", finishing about {_when(p['eta'])[:16]} UTC at this pace"
-    return text
+            when = _when(p["eta"])
+            etas = [f", finishing about {when[:16]} UTC at this pace", f", finishing about {when[11:16]} UTC",
+                    f", ETA {when[11:16]} UTC"]
+    for eta in etas or [""]:   # the longest form of the ETA that fits beside the runs
+        line = fit_line(parts + ([(eta, 6)] if eta else []), width, sep="")
+        if width is None or (len(line) <= width and line.startswith(parts[0][0])):
+            break
+    return line
 
 
 def running_words(running: dict[str, Any]) -> str:
@@ -378,12 +390,14 @@ def follow(client: Client, experiment_id: str) -> dict[str, Any]:
     last, last_runs, last_time = None, None, 0.0
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # as in _text
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=err, disable=not err.is_terminal) as bar:
+    with Progress(TextColumn("{task.description}"), BarColumn(bar_width=FOLLOW_BAR), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=err, disable=not err.is_terminal) as bar:
         task = bar.add_task("", total=info["progress"]["runs_total"])
         while True:
             text = _progress_text(info)
-            bar.update(task, description=_text(text), completed=info["progress"]["runs_done"])
+            # on a terminal the line shares the width with the bar, the runs and the time: fitted, the ETA kept
+            bar.update(task, description=_text(_progress_text(info, max(20, err.width - FOLLOW_BAR - 22))),
+                       completed=info["progress"]["runs_done"])
             runs = (info["status"], info["progress"]["runs_done"])
             # logs and pipes: a line when a run finishes, else at most one every 10 s
             if not err.is_terminal and text != last and (runs != last_runs or time.monotonic() - last_time > 10):
@@ -443,15 +457,31 @@ def _print_results(client: Client, experiment_id: str, per_target: bool = False)
 def status(
     experiment_id: ExperimentIdArg,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
+    follow_: Annotated[bool, typer.Option("--follow", "-f", help="re-attach: show progress until it finishes "
+                                          "(Ctrl-C leaves it running), then its status; exit 1 if it failed or "
+                                          "was cancelled")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
-    """Status and progress of an experiment."""
+    """Status and progress of an experiment (--follow: until it finishes)."""
     with _client(server, token) as client:
         info, _ = client.experiment(experiment_id)
+        if follow_:
+            try:
+                info = follow(client, experiment_id)
+            except KeyboardInterrupt:
+                _err().print(f"stopped following; the experiment goes on (`motionlearn status {experiment_id} "
+                             "--follow` re-attaches)", highlight=False)
+                raise typer.Exit(130) from None
     if as_json:
         typer.echo(json.dumps(info, indent=1))
-        return
+    else:
+        _status_grid(info)
+    if follow_ and info["status"] != "succeeded":
+        _fail(f"experiment {experiment_id} {info['status']}" + (f": {info['error']}" if info.get("error") else ""))
+
+
+def _status_grid(info: dict[str, Any]) -> None:
     from rich.console import Console  # start-up time, as in _text
     from rich.table import Table
 
