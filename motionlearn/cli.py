@@ -163,14 +163,13 @@ def run(
     confirm_plan(spec, yes)
     err = Console(stderr=True)
     tracker = local_progress(spec)
-    started = time.monotonic()
     shown = {"line": "", "runs": -1, "at": 0.0}
     with Progress(TextColumn("{task.description}"), BarColumn(bar_width=BAR_WIDTH), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:
-        task = bar.add_task(f"{spec.protocol}: {tracker.words(0.0)}", total=1.0)
+        task = bar.add_task(f"{spec.protocol}: {tracker.words(time.time())}", total=1.0)
 
         def show(detail: str = "") -> None:
-            parts = [*tracker.parts(time.monotonic() - started), *(((detail, 0),) if detail else ())]
+            parts = [*tracker.parts(time.time()), *(((detail, 0),) if detail else ())]
             label = f"{spec.protocol}: "
             if err.is_terminal:   # the bar and the elapsed time beside it: the time to go is dropped last
                 line = label + fit_line(parts, err.width - BAR_WIDTH - 12 - len(label))

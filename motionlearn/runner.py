@@ -45,9 +45,10 @@ def _run_task(spec_json: str, cell_index: int, run_index: int,
               reports: Any = None) -> tuple[int, int, RunResult, float]:
     """``reports``: a queue that gets ``(cell_index, run_index, progress)`` at each of the run's progress calls."""
     spec, cells = _plan_cached(spec_json)
-    start = time.perf_counter()
-    progress = None if reports is None else (
-        lambda done, total, info: reports.put((cell_index, run_index, _progress_dict(done, total, info))))
+    start, began = time.perf_counter(), time.time()
+    progress = None if reports is None else (  # with the run's start: the pace leaves out the pool's start-up
+        lambda done, total, info: reports.put((cell_index, run_index,
+                                               {**_progress_dict(done, total, info), "run_started": began})))
     result = execute_run(spec, cell_index, run_index, cells=cells, progress=progress)
     return cell_index, run_index, result, time.perf_counter() - start
 

@@ -34,6 +34,7 @@ time: the search is left out (it is 1-7 % of an nn run, docs/benchmarks.md).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -142,8 +143,12 @@ class ExperimentProgress:
     ``budget.cell_estimate``; 1 each when not given), its share is ``run_fraction`` of its last progress, 1
     once it ended."""
 
-    def __init__(self, cells: Mapping[int, int], weights: Mapping[int, float] | None = None):
-        """``cells``: each cell's number of runs."""
+    def __init__(self, cells: Mapping[int, int], weights: Mapping[int, float] | None = None,
+                 started: float | None = None):
+        """``cells``: each cell's number of runs; ``started``: the experiment's start (``time.time()``), until a
+        run's progress says when it started (``run_started``: the pace then leaves out a pool's start-up)."""
+        self.started = time.time() if started is None else started
+        self.run_started: float | None = None
         self.weights = {c: float((weights or {}).get(c) or 1.0) for c in cells}
         if any(w <= 0 for w in self.weights.values()):
             self.weights = {c: 1.0 for c in cells}
@@ -151,32 +156,37 @@ class ExperimentProgress:
         self.shares: dict[tuple[int, int], float] = {}
         self.runs_total = sum(cells.values())
         self.runs_done = 0
+        self.finished: set[tuple[int, int]] = set()
 
     def update(self, cell: int, run: int, progress: Mapping[str, Any]) -> None:
         """A run's progress (``runner``'s ``on_run_progress``: ``{"finished": True}`` once it ended)."""
+        began = progress.get("run_started")
+        if isinstance(began, (int, float)) and (self.run_started is None or began < self.run_started):
+            self.run_started = float(began)
         if progress.get("finished"):
             self.done(cell, run)
-        elif self.shares.get((cell, run), 0.0) < 1.0:
+        elif (cell, run) not in self.finished:
             self.shares[(cell, run)] = run_fraction(progress)
 
     def done(self, cell: int, run: int) -> None:
-        if self.shares.get((cell, run)) != 1.0:
-            self.runs_done += 1
+        self.finished.add((cell, run))
+        self.runs_done = len(self.finished)
         self.shares[(cell, run)] = 1.0
 
     @property
     def fraction(self) -> float:
         return min(1.0, sum(self.weights.get(c, 1.0) * s for (c, _), s in self.shares.items()) / self.total)
 
-    def parts(self, elapsed: float) -> list[tuple[str, int]]:
+    def parts(self, now: float) -> list[tuple[str, int]]:
         """The words of ``words`` as (text, priority) for ``tables.fit_line``: the time to go first to stay."""
-        to_go = seconds_to_go(elapsed, self.fraction)
+        to_go = seconds_to_go(now - (self.run_started or self.started), self.fraction)
         return [(f"{self.runs_done}/{self.runs_total} runs", 1), (f"{self.fraction:.0%} of the work", 2),
                 *(((f"about {duration_words(to_go)} to go", 3),) if to_go is not None else ())]
 
-    def words(self, elapsed: float) -> str:
-        """``3/8 runs, 41% of the work, about 2 min 10 s to go`` (no time before any work is done)."""
-        return ", ".join(text for text, _ in self.parts(elapsed))
+    def words(self, now: float) -> str:
+        """``3/8 runs, 41% of the work, about 2 min 10 s to go`` at ``now`` (``time.time()``; no time to go before
+        any work is done)."""
+        return ", ".join(text for text, _ in self.parts(now))
 
 
 def duration_words(seconds: float) -> str:

@@ -189,3 +189,24 @@ def test_the_study_bar_reads_the_apis_work_and_says_the_runs_share():
                                                     "running": {"done": 160, "total": 320}}}
     assert _fraction_running(old_server) == pytest.approx(2 + 4 * 0.5)
     assert _running_text(old_server) == "2/10 runs, 4 running (in-run 160/320 targets)"
+
+
+def test_experiment_progress_weighs_cells_counts_ended_runs_and_paces_from_the_first_run_start():
+    """A local run's share and time to go (motionlearn run's progress line), against numbers worked by hand:
+    cell 0 (weight 1, 2 runs) and cell 1 (weight 3, 2 runs), total 8."""
+    from motionlearn.training_progress import ExperimentProgress, run_fraction, seconds_to_go
+
+    assert run_fraction({"work_done": 3, "work_total": 12, "done": 1, "total": 2}) == 0.25   # work before targets
+    assert run_fraction({"targets_done": 1, "targets_total": 4}) == 0.25 and run_fraction({}) == 0.0
+    assert seconds_to_go(10.0, 0.25) == 30.0 and seconds_to_go(10.0, 0.0) is None and seconds_to_go(5.0, 1.0) == 0.0
+    tracker = ExperimentProgress({0: 2, 1: 2}, {0: 1.0, 1: 3.0}, started=1000.0)
+    assert tracker.words(1010.0) == "0/4 runs, 0% of the work"   # no time to go before any work is done
+    tracker.update(1, 0, {"done": 1, "total": 2, "run_started": 1004.0})   # the pool started it 4 s late
+    assert tracker.fraction == 1.5 / 8 and tracker.runs_done == 0
+    assert tracker.words(1010.0) == "0/4 runs, 19% of the work, about 26 s to go"   # 6 s for 3/16: 26 s more
+    tracker.update(1, 0, {"done": 2, "total": 2})   # all its targets: still running (its search, its end)
+    tracker.update(1, 0, {"finished": True})
+    tracker.update(0, 1, {"finished": True})
+    assert tracker.runs_done == 2 and tracker.fraction == 4 / 8
+    tracker.update(1, 0, {"done": 0, "total": 2})   # a late report of an ended run changes nothing
+    assert tracker.fraction == 4 / 8 and tracker.words(1016.0).endswith("about 12 s to go")
