@@ -482,8 +482,7 @@ def status(
 
 
 def _status_grid(info: dict[str, Any]) -> None:
-    from rich.console import Console  # start-up time, as in _text
-    from rich.table import Table
+    from rich.table import Table  # start-up time, as in _text
 
     grid = Table.grid(padding=(0, 2))
     spec = info["spec"]
@@ -501,7 +500,7 @@ def _status_grid(info: dict[str, Any]) -> None:
         grid.add_row("[bold]notes[/]", _text(info["notes"], lines=True))
     if info.get("error"):
         grid.add_row("[bold]error[/]", _text(info["error"], lines=True))
-    Console().print(grid)
+    console().print(grid)   # piped: 200 columns, not Rich's 80 (the status line whole)
 
 
 def runs_(
