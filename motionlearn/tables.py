@@ -90,7 +90,7 @@ def _tokens(text: str) -> list[str]:
     as ``1.2`` / ``± 0.3``), so no number is ever split."""
     out: list[str] = []
     for word in text.split(" "):
-        if out and out[-1] in ("±", "±!"):
+        if out and out[-1] == "±":
             out[-1] += " " + word
         else:
             out.append(word)
@@ -168,7 +168,10 @@ def print_table(columns: list[Column], rows: list[list[str]], *, title: str | No
 
     width = terminal_width()
     table, dropped = fit_table(columns, rows, title=title, width=width)
-    out = Console(width=width or 100_000)   # piped: the table's own width, never Rich's 80
+    # piped: the table's own width, never Rich's 80; narrower than the required columns' longest words, the table
+    # runs past the terminal's edge rather than cut a value
+    needed = sum(c.max_width or 0 for c in table.columns) + BORDER * len(table.columns) + 1
+    out = Console(width=max(width, needed) if width else 100_000)
     out.print(table)
     if dropped:
         out.print(f"(not shown at {width} columns: {', '.join(dropped)}; a wider terminal, COLUMNS=... or {hint} "
