@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from motionlearn import cli as local_cli
-from motionlearn.report.tables import console, summary_table
+from motionlearn.report.tables import Column, console, fit_line, print_summary, print_table
 from motionlearn.core.text import printable
 from motionlearn.learning.progress import progress_words
 from services.cli import analysis as cli_analysis, imports as cli_import
@@ -44,6 +44,8 @@ if TYPE_CHECKING:
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 FOLLOW_WAIT_SECONDS = 30.0
+FOLLOW_BAR = 20
+"""Columns of the follow line's bar (beside it: runs done / total and the time elapsed, about 22 columns)."""
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 DataDirOpt = Annotated[
@@ -345,18 +347,28 @@ def _warn_before_submit(document: dict[str, Any], yes: bool) -> None:
     local_cli.confirm_plan(spec, yes)
 
 
-def _progress_text(info: dict[str, Any]) -> str:
+def _progress_text(info: dict[str, Any], width: int | None = None) -> str:
+    """The status line: runs, their outcomes, the running runs' words, the share of work and the ETA; fitted to
+    ``width`` (None: whole) by leaving out the least telling parts first, the ETA last and never cut (shortened
+    to its time of day, then to the time alone)."""
     p = info["progress"]
-    text = (f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs "
-            f"({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)")
+    parts = [(f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs", 5),
+             (f" ({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)", 1)]
     words = running_words(p.get("running") or {})
     if words:
-        text += " · in the running runs: " + words
+        parts.append((" · in the running runs: " + words, 0))
+    etas: list[str] = []
     if info["status"] not in TERMINAL and p.get("work_fraction"):
-        text += f" · {p['work_fraction']:.0%} of the work done"
+        parts.append((f" · {p['work_fraction']:.0%} of the work done", 2))
         if p.get("eta"):
-            text += f", finishing about {_when(p['eta'])[:16]} UTC at this pace"
-    return text
+            when = _when(p["eta"])
+            etas = [f", finishing about {when[:16]} UTC at this pace", f", finishing about {when[11:16]} UTC",
+                    f", ETA {when[11:16]} UTC"]
+    for eta in etas or [""]:   # the longest form of the ETA that fits beside the runs
+        line = fit_line(parts + ([(eta, 6)] if eta else []), width, sep="")
+        if width is None or (len(line) <= width and line.startswith(parts[0][0])):
+            break
+    return line
 
 
 def running_words(running: dict[str, Any]) -> str:
@@ -378,12 +390,14 @@ def follow(client: Client, experiment_id: str) -> dict[str, Any]:
     last, last_runs, last_time = None, None, 0.0
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # as in _text
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=err, disable=not err.is_terminal) as bar:
+    with Progress(TextColumn("{task.description}"), BarColumn(bar_width=FOLLOW_BAR), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=err, disable=not err.is_terminal) as bar:
         task = bar.add_task("", total=info["progress"]["runs_total"])
         while True:
             text = _progress_text(info)
-            bar.update(task, description=_text(text), completed=info["progress"]["runs_done"])
+            # on a terminal the line shares the width with the bar, the runs and the time: fitted, the ETA kept
+            bar.update(task, description=_text(_progress_text(info, max(20, err.width - FOLLOW_BAR - 22))),
+                       completed=info["progress"]["runs_done"])
             runs = (info["status"], info["progress"]["runs_done"])
             # logs and pipes: a line when a run finishes, else at most one every 10 s
             if not err.is_terminal and text != last and (runs != last_runs or time.monotonic() - last_time > 10):
@@ -431,10 +445,10 @@ def submit(
         _fail(f"experiment {created['id']} {info['status']}" + (f": {info['error']}" if info.get("error") else ""))
 
 
-def _print_results(client: Client, experiment_id: str) -> None:
+def _print_results(client: Client, experiment_id: str, per_target: bool = False) -> None:
     summary = client.results(experiment_id)
     if summary["rows"]:
-        console().print(summary_table(summary))
+        print_summary(summary, per_target=per_target)
         console().print(local_cli.metric_legend(summary["metrics"]), markup=False, highlight=False)
     if not summary["complete"]:
         _err().print(_text(f"{summary['status']}: the table covers the runs that succeeded so far"))
@@ -443,17 +457,32 @@ def _print_results(client: Client, experiment_id: str) -> None:
 def status(
     experiment_id: ExperimentIdArg,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
+    follow_: Annotated[bool, typer.Option("--follow", "-f", help="re-attach: show progress until it finishes "
+                                          "(Ctrl-C leaves it running), then its status; exit 1 if it failed or "
+                                          "was cancelled")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
-    """Status and progress of an experiment."""
+    """Status and progress of an experiment (--follow: until it finishes)."""
     with _client(server, token) as client:
         info, _ = client.experiment(experiment_id)
+        if follow_:
+            try:
+                info = follow(client, experiment_id)
+            except KeyboardInterrupt:
+                _err().print(f"stopped following; the experiment goes on (`motionlearn status {experiment_id} "
+                             "--follow` re-attaches)", highlight=False)
+                raise typer.Exit(130) from None
     if as_json:
         typer.echo(json.dumps(info, indent=1))
-        return
-    from rich.console import Console  # start-up time, as in _text
-    from rich.table import Table
+    else:
+        _status_grid(info)
+    if follow_ and info["status"] != "succeeded":
+        _fail(f"experiment {experiment_id} {info['status']}" + (f": {info['error']}" if info.get("error") else ""))
+
+
+def _status_grid(info: dict[str, Any]) -> None:
+    from rich.table import Table  # start-up time, as in _text
 
     grid = Table.grid(padding=(0, 2))
     spec = info["spec"]
@@ -471,7 +500,7 @@ def status(
         grid.add_row("[bold]notes[/]", _text(info["notes"], lines=True))
     if info.get("error"):
         grid.add_row("[bold]error[/]", _text(info["error"], lines=True))
-    Console().print(grid)
+    console().print(grid)   # piped: 200 columns, not Rich's 80 (the status line whole)
 
 
 def runs_(
@@ -491,18 +520,12 @@ def runs_(
     if as_json:
         typer.echo(json.dumps(page, indent=1))
         return
-    from rich.console import Console  # start-up time, as in _text
-    from rich.table import Table
-
-    table = Table(title=_text(f"runs of {experiment_id}" + (f" after {cursor}" if cursor else "")))
-    for column in ("id", "cell", "run", "status", "attempt", "owner", "seconds"):
-        table.add_column(column, no_wrap=column == "id", justify="right" if column in ("cell", "run", "attempt",
-                                                                                         "seconds") else "left")
-    for run in page["items"]:
-        seconds = "-" if run["wall_seconds"] is None else f"{run['wall_seconds']:.1f}"
-        table.add_row(*(_text(v) for v in (run["id"], run["cell_index"], run["run_index"], run["status"],
-                                           f"{run['attempt']}/{run['max_attempts']}", run["owner"] or "-", seconds)))
-    Console().print(table)
+    columns = [Column(name, "right" if name in ("cell", "run", "attempt", "seconds") else "left",
+                      optional=name == "owner") for name in ("id", "cell", "run", "status", "attempt", "owner", "seconds")]
+    rows = [[run["id"], str(run["cell_index"]), str(run["run_index"]), run["status"],
+             f"{run['attempt']}/{run['max_attempts']}", run["owner"] or "-",
+             "-" if run["wall_seconds"] is None else f"{run['wall_seconds']:.1f}"] for run in page["items"]]
+    print_table(columns, rows, title=f"runs of {experiment_id}" + (f" after {cursor}" if cursor else ""))
     if page["next_cursor"]:
         _err().print(_text(f"more: motionlearn runs {experiment_id} --cursor {page['next_cursor']}"
                            + (f" --limit {limit}" if limit != 50 else "")), highlight=False)
@@ -511,10 +534,13 @@ def runs_(
 def results(
     experiment_id: ExperimentIdArg,
     format_: Annotated[str, typer.Option("--format", help="table, json or csv")] = "table",
+    per_target: Annotated[bool, typer.Option("--per-target", help="after the per-cell table, one row per cell and "
+                                             "target (protocols whose runs have targets)")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
-    """The experiment's summary: mean ± std of each metric per cell (and group) over its runs."""
+    """The experiment's summary: one line per cell, mean ± std of each metric over its runs (--per-target: and
+    one per cell and target)."""
     if format_ not in ("table", "json", "csv"):
         _fail(f"--format must be table, json or csv, not {format_!r}", 2)
     with _client(server, token) as client:
@@ -525,7 +551,7 @@ def results(
         elif format_ == "json":
             typer.echo(json.dumps(client.results(experiment_id), indent=1))
         else:
-            _print_results(client, experiment_id)
+            _print_results(client, experiment_id, per_target)
 
 
 def weights(
