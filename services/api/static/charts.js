@@ -4,6 +4,12 @@
 // lo, hi, color, width, dash, alpha, radius, label}. xticks: [{value, label, label2, span}] for a categorical
 // x axis (label2: a second line of labels, each over `span` ticks; a label may be [long, shorter, …]).
 // dotPlot(): means ± std of several series over categories (experiments per cell), side by side.
+// xinteger / yinteger: integer ticks (x: by default when every x is an integer); ticks and labels: axes.js.
+
+import { LINE, categoryLayout, cut, integerValues, niceTicks, sameNumber, tickLabels, widen } from "./axes.js";
+
+export { niceTicks };
+const FONT = "11px system-ui, sans-serif";
 
 export const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
   "#7f7f7f", "#bcbd22"];
@@ -38,27 +44,6 @@ export function startCanvas(canvas, cssHeight) {
   return { ctx, W, H, fg: colour("--fg", "#222"), muted: colour("--muted", "#777"), grid: colour("--grid", "#e5e5e5") };
 }
 
-export function niceTicks(lo, hi, count = 5) {
-  if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [];
-  if (hi === lo) {
-    const pad = Math.abs(lo) > 0 ? Math.abs(lo) * 0.1 : 1;
-    lo -= pad;
-    hi += pad;
-  }
-  const raw = (hi - lo) / Math.max(1, count);
-  const mag = 10 ** Math.floor(Math.log10(raw));
-  const step = [1, 2, 2.5, 5, 10].map((m) => m * mag).find((s) => s >= raw) || 10 * mag;
-  const ticks = [];
-  for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) ticks.push(Math.abs(v) < step * 1e-9 ? 0 : v);
-  return ticks;
-}
-
-function tickLabel(v) {
-  const a = Math.abs(v);
-  if (a !== 0 && (a >= 1e5 || a < 1e-3)) return v.toExponential(1);
-  return String(Number(v.toPrecision(4)));
-}
-
 function extent(series, key) {
   let lo = Infinity;
   let hi = -Infinity;
@@ -88,58 +73,103 @@ export function plot(canvas, fig) {
   let [y0, y1] = fig.ylim || extent(series, "y");
   if (!Number.isFinite(x0)) [x0, x1] = [0, 1];
   if (!Number.isFinite(y0)) [y0, y1] = [0, 1];
-  if (x0 === x1) [x0, x1] = [x0 - 1, x1 + 1];
-  if (y0 === y1) {
-    const pad = Math.abs(y0) > 0 ? Math.abs(y0) * 0.1 : 1;
-    [y0, y1] = [y0 - pad, y1 + pad];
-  }
+  if (sameNumber(x0, x1)) [x0, x1] = [x0 - 1, x1 + 1];
+  [y0, y1] = widen(y0, y1, fig.yinteger);
   if (!fig.ylim) {
     const pad = (y1 - y0) * 0.05;
     y0 -= pad;
     y1 += pad;
   }
+  const xInteger = fig.xinteger ?? integerValues(series, ["x"]);
+
+  // the margins from what the labels need: the y ticks' width on the left, the x labels' lines below
+  ctx.font = FONT;
+  const top = fig.title ? 26 : 12;
+  const yTicks = (bottom) => niceTicks(y0, y1, Math.max(2, Math.floor((bottom - top) / 40)), fig.yinteger);
+  const widestY = (ticks) => Math.max(0, ...tickLabels(ticks).map((t) => ctx.measureText(t).width));
+  const box = { left: 0, right: W - 14, top, bottom: H - 40 };
+  box.left = Math.max(46, widestY(yTicks(box.bottom)) + 9 + (fig.ylabel ? 18 : 0));
   const twoLines = (fig.xticks || []).some((t) => t.label2);
-  const box = { left: 58, right: W - 14, top: fig.title ? 26 : 12, bottom: H - (twoLines ? 54 : 40) };
+  const below = 4 + (twoLines ? LINE + 3 : 0) + (fig.xlabel ? 18 : 4);
+  let layout = null;
+  let every = 1; // label every n-th category (only when even rotated labels would touch)
+  if (fig.xticks?.length) {
+    const values = fig.xticks.map((t) => t.value);
+    const gap = values.length > 1 ? Math.min(...values.slice(1).map((v, i) => Math.abs(v - values[i]))) || 1 : 1;
+    const spacing = (gap / (x1 - x0)) * (box.right - box.left);
+    layout = categoryLayout(ctx, fig.xticks.map((t) => t.label), spacing - 6, 0.4 * H);
+    if (layout.mode === "rotated") {
+      every = Math.max(1, Math.ceil((LINE + 1) / (spacing * Math.SQRT1_2)));
+      // the first label reaches left of its tick: move the box's left edge so that it stays on the canvas
+      const f = (values[0] - x0) / (x1 - x0);
+      if (f < 1) box.left = Math.max(box.left, (layout.reach[0] + 2 - f * box.right) / (1 - f));
+    }
+  }
+  box.bottom = H - Math.max(twoLines ? 54 : 40, (layout ? layout.height : LINE) + below);
   const sx = (x) => box.left + ((x - x0) / (x1 - x0)) * (box.right - box.left);
   const sy = (y) => box.bottom - ((y - y0) / (y1 - y0)) * (box.bottom - box.top);
 
   // grid and ticks
-  ctx.font = "11px system-ui, sans-serif";
   ctx.lineWidth = 1;
   ctx.strokeStyle = grid;
   ctx.fillStyle = muted;
-  ctx.textAlign = "center";
-  ctx.textBaseline = "top";
-  const widest = fig.xticks ? Math.max(8, ...fig.xticks.map((t) => ctx.measureText(String([t.label].flat()[0])).width)) : 0;
-  const xticks = fig.xticks
-    ? thin(fig.xticks, Math.max(2, Math.floor((box.right - box.left) / Math.min(widest + 8, 90))))
-    : niceTicks(x0, x1, Math.max(2, Math.floor((box.right - box.left) / 80))).map((t) => ({ value: t, label: tickLabel(t) }));
-  const room = fig.xticks ? Math.max(24, ((box.right - box.left) / Math.max(1, xticks.length)) - 4) : Infinity;
-  for (const t of xticks) {
-    const px = Math.round(sx(t.value)) + 0.5;
+  const vertical = (px) => {
     ctx.beginPath();
     ctx.moveTo(px, box.top);
     ctx.lineTo(px, box.bottom);
     ctx.stroke();
-    ctx.fillText(fit(ctx, t.label, room), px, box.bottom + 4);
-  }
-  // a second line of labels, each over the `span` categories it groups (e.g. a cell over its targets)
-  for (const t of fig.xticks || []) {
-    if (!t.label2) continue;
-    const span = t.span || 1;
-    const mid = sx(t.value + (span - 1) / 2);
-    ctx.fillText(fit(ctx, t.label2, Math.abs(sx(t.value + span) - sx(t.value)) - 6), mid, box.bottom + 18);
+  };
+  if (layout) {
+    fig.xticks.forEach((t, i) => {
+      const px = Math.round(sx(t.value)) + 0.5;
+      vertical(px);
+      if (i % every) return;
+      if (layout.mode === "flat") {
+        ctx.textAlign = "center";
+        ctx.textBaseline = "top";
+        layout.lines[i].forEach((line, k) => ctx.fillText(line, px, box.bottom + 4 + k * LINE));
+      } else {
+        ctx.save();
+        ctx.translate(px, box.bottom + 6);
+        ctx.rotate(layout.angle);
+        ctx.textAlign = "right";
+        ctx.textBaseline = "middle";
+        ctx.fillText(layout.lines[i][0], 0, 0);
+        ctx.restore();
+      }
+    });
+    // a second line of labels, each over the `span` categories it groups (e.g. a cell over its targets)
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    for (const t of fig.xticks) {
+      if (!t.label2) continue;
+      const span = t.span || 1;
+      const mid = sx(t.value + (span - 1) / 2);
+      ctx.fillText(fit(ctx, t.label2, Math.abs(sx(t.value + span) - sx(t.value)) - 6), mid, box.bottom + 5 + layout.height);
+    }
+  } else {
+    const ticks = niceTicks(x0, x1, Math.max(2, Math.floor((box.right - box.left) / 80)), xInteger);
+    const labels = tickLabels(ticks);
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    ticks.forEach((t, i) => {
+      const px = Math.round(sx(t)) + 0.5;
+      vertical(px);
+      ctx.fillText(labels[i], px, box.bottom + 4);
+    });
   }
   ctx.textAlign = "right";
   ctx.textBaseline = "middle";
-  for (const t of niceTicks(y0, y1, Math.max(2, Math.floor((box.bottom - box.top) / 40)))) {
+  const ticks = yTicks(box.bottom);
+  const labels = tickLabels(ticks);
+  ticks.forEach((t, i) => {
     const py = Math.round(sy(t)) + 0.5;
     ctx.beginPath();
     ctx.moveTo(box.left, py);
     ctx.lineTo(box.right, py);
     ctx.stroke();
-    ctx.fillText(tickLabel(t), box.left - 5, py);
-  }
+    ctx.fillText(labels[i], box.left - 5, py);
+  });
   ctx.strokeStyle = muted;
   ctx.strokeRect(box.left + 0.5, box.top + 0.5, box.right - box.left, box.bottom - box.top);
 
@@ -147,19 +177,19 @@ export function plot(canvas, fig) {
   ctx.fillStyle = fg;
   ctx.textAlign = "center";
   ctx.textBaseline = "bottom";
-  if (fig.xlabel) ctx.fillText(fig.xlabel, (box.left + box.right) / 2, H - 4);
+  if (fig.xlabel) ctx.fillText(fit(ctx, fig.xlabel, W - 8), (box.left + box.right) / 2, H - 4);
   if (fig.title) {
     ctx.font = "600 12px system-ui, sans-serif";
     ctx.textBaseline = "top";
     ctx.fillText(fig.title, (box.left + box.right) / 2, 6);
-    ctx.font = "11px system-ui, sans-serif";
+    ctx.font = FONT;
   }
   if (fig.ylabel) {
     ctx.save();
     ctx.translate(12, (box.top + box.bottom) / 2);
     ctx.rotate(-Math.PI / 2);
     ctx.textBaseline = "middle";
-    ctx.fillText(fig.ylabel, 0, 0);
+    ctx.fillText(fit(ctx, fig.ylabel, box.bottom - box.top), 0, 0);
     ctx.restore();
   }
 
@@ -238,6 +268,7 @@ function drawSeries(ctx, s, sx, sy, box, ylim) {
     ctx.beginPath();
     for (let i = 0; i < s.x.length; i++) {
       if (![s.x[i], s.lo[i], s.hi[i]].every(Number.isFinite)) continue;
+      if (sameNumber(s.lo[i], s.hi[i])) continue; // no spread (or float noise of equal values): no bar
       const px = sx(s.x[i]);
       ctx.moveTo(px, sy(s.lo[i]));
       ctx.lineTo(px, sy(s.hi[i]));
@@ -262,23 +293,10 @@ function drawSeries(ctx, s, sx, sy, box, ylim) {
   ctx.setLineDash([]);
 }
 
-/** At most n of the ticks, evenly spaced (categorical labels that would overlap). */
-function thin(ticks, n) {
-  if (ticks.length <= n) return ticks;
-  const step = Math.ceil(ticks.length / n);
-  return ticks.filter((_, i) => i % step === 0);
-}
-
 /** The first of the label's forms (a string or [long, shorter, …]) that fits `room` pixels, else the last cut. */
 function fit(ctx, label, room) {
   const forms = [label].flat().map(String);
-  const fits = forms.find((f) => ctx.measureText(f).width <= room);
-  if (fits !== undefined) return fits;
-  const text = forms[forms.length - 1];
-  if (ctx.measureText(text).width <= room) return text;
-  let n = text.length;
-  while (n > 1 && ctx.measureText(`${text.slice(0, n)}…`).width > room) n--;
-  return `${text.slice(0, n)}…`;
+  return forms.find((f) => ctx.measureText(f).width <= room) ?? cut(ctx, forms[forms.length - 1], room);
 }
 
 /**
@@ -335,9 +353,10 @@ export function mean(values) {
   return v.length ? v.reduce((a, b) => a + b, 0) / v.length : NaN;
 }
 
+/** Sample std (ddof 1); exactly 0 for equal values (their mean can leave a 1e-17 residue). */
 export function std(values) {
   const v = values.filter((x) => Number.isFinite(x));
-  if (v.length < 2) return 0;
+  if (v.length < 2 || v.every((x) => x === v[0])) return 0;
   const m = mean(v);
   return Math.sqrt(v.reduce((a, b) => a + (b - m) ** 2, 0) / (v.length - 1));
 }

@@ -4,7 +4,8 @@
 // at the bottom) with tick labels; a parameter that is not a number in every cell is a categorical axis
 // (its values in cell order, evenly spaced). A missing value breaks the cell's line at that axis.
 
-import { color, niceTicks, startCanvas } from "../charts.js";
+import { niceTicks, tickLabels, widen } from "../axes.js";
+import { color, startCanvas } from "../charts.js";
 import { clear, h, num, short } from "../dom.js";
 import { cellStat, cellsOf, variedParams } from "./sweep_plot.js";
 
@@ -28,15 +29,12 @@ export function parallelAxes(cells, metrics, header = (m) => m) {
   return axes;
 }
 
+/** A numeric axis from the lowest value to the highest (integer ticks when the values are integers). */
 function numberAxis(name, label, values) {
   const finite = values.filter((v) => Number.isFinite(v));
-  let lo = Math.min(...finite);
-  let hi = Math.max(...finite);
-  if (lo === hi) {
-    const pad = Math.abs(lo) > 0 ? Math.abs(lo) * 0.1 : 1;
-    [lo, hi] = [lo - pad, hi + pad];
-  }
-  let ticks = niceTicks(lo, hi, 4).filter((t) => t >= lo - 1e-12 * Math.abs(hi - lo) && t <= hi + 1e-12 * Math.abs(hi - lo));
+  const integer = finite.every(Number.isInteger) && new Set(finite).size > 1; // one value: ± 10 %, not ± 1
+  const [lo, hi] = widen(Math.min(...finite), Math.max(...finite), integer);
+  let ticks = niceTicks(lo, hi, 4, integer).filter((t) => t >= lo - 1e-12 * Math.abs(hi - lo) && t <= hi + 1e-12 * Math.abs(hi - lo));
   if (ticks.length < 2) ticks = [lo, hi];
   return { name, label, kind: "number", values: values.map((v) => (Number.isFinite(v) ? v : null)), lo, hi, ticks };
 }
@@ -88,7 +86,7 @@ export function drawParallel(canvas, cells, axes, highlight = null) {
     ctx.fillStyle = muted;
     const ticks = axis.kind === "category"
       ? axis.categories.map((c, k) => [c, axis.categories.length > 1 ? k / (axis.categories.length - 1) : 0.5])
-      : axis.ticks.map((t) => [num(t, 3), (t - axis.lo) / (axis.hi - axis.lo)]);
+      : tickLabels(axis.ticks).map((text, k) => [text, (axis.ticks[k] - axis.lo) / (axis.hi - axis.lo)]);
     ctx.textAlign = "left";
     ctx.textBaseline = "middle";
     for (const [text, p] of ticks) {
