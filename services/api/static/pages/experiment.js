@@ -15,6 +15,7 @@ import { acrossCells } from "./sweep_plot.js";
 const MAX_DETAILS = 40; // runs of the selected cell loaded for the figures
 const RUNS_PAGE = 50; // runs of a cell per page of the runs table (GET /experiments/{id}/runs?cell=&limit=&cursor=)
 const MAX_TARGET_CURVES = 8;
+const LONG_TABLE = 24; // results rows past which the table starts folded (a sweep of 6 cells x 30 targets: 180)
 
 // ---------------------------------------------------------------- figures
 
@@ -216,6 +217,7 @@ export async function mount(root, { params: [id] }) {
   let drawn = [];
   let defs = new Map(); // the protocol's metric definitions (glossary), for headers, tooltips and the legend
   let groupLabel = "group"; // what the protocol's groups are (e.g. target)
+  let planned = new Map(); // cell index -> its label (its parameters), from the spec's plan (POST /experiments/estimate)
   const runsSort = { index: null, dir: "asc" }; // the runs table's order, kept across refreshes
   const selectedRuns = new Map(); // run id -> "cell c run r", kept across cells and pages (run compare)
 
@@ -227,6 +229,7 @@ export async function mount(root, { params: [id] }) {
     renderHead();
   });
   const acrossEl = h("div#across");
+  const acrossTitle = h("h2#across-title", { text: "Across cells" });
   const across = acrossCells(acrossEl, { header: (m) => metricHeader(m, defs), tip: (m) => metricTip(m, defs),
     groupLabel: () => groupLabel });
   const parallelEl = h("div#parallel");
@@ -277,8 +280,7 @@ export async function mount(root, { params: [id] }) {
     h("section", { "aria-labelledby": "results-title" }, h("h2#results-title", { text: "Results" }),
       h("p.hint", { text: "Mean ± standard deviation over the succeeded runs (n in the tooltip), per cell and group." }),
       summaryEl),
-    h("section#across-section", { "aria-labelledby": "across-title" }, h("h2#across-title", { text: "Across cells" }), acrossEl,
-      parallelEl),
+    h("section#across-section", { "aria-labelledby": "across-title" }, acrossTitle, acrossEl, parallelEl),
     h("section", { "aria-labelledby": "figures-title" }, h("h2#figures-title", { text: "Figures" }), cellField, figuresNote, figuresEl),
     h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runCompareBar, runsEl, pager));
 
@@ -330,9 +332,11 @@ export async function mount(root, { params: [id] }) {
     errorEl.textContent = exp.error ? `Error: ${exp.error}` : "";
   }
 
+  /** cell index -> its label: its parameters ("joints=2"), from the results or the plan, else "cell N". */
   function cellLabels() {
     const labels = new Map();
     for (const row of results?.rows || []) if (!labels.has(row.cell)) labels.set(row.cell, row.label);
+    for (const [c, label] of planned) if (!labels.has(c)) labels.set(c, label);
     const cells = Math.round((exp.progress?.runs_total || 0) / (exp.spec?.runs || 1));
     for (let c = 0; c < cells; c++) if (!labels.has(c)) labels.set(c, `cell ${c}`);
     for (const r of runs) if (!labels.has(r.cell_index)) labels.set(r.cell_index, `cell ${r.cell_index}`);
@@ -352,6 +356,10 @@ export async function mount(root, { params: [id] }) {
     if (!results) return;
     across.update(results);
     parallel.update(results);
+    // nothing across cells for one cell without groups: no empty section
+    const cellCount = new Set((results.rows || []).map((r) => r.cell)).size;
+    acrossTitle.textContent = cellCount > 1 ? "Across cells" : `Across the ${groupLabel}s`;
+    acrossEl.closest("section").hidden = acrossEl.hidden && parallelEl.hidden;
     const rows = results.rows || [];
     const metrics = results.metrics || [];
     const multiCell = new Set(rows.map((r) => r.cell)).size > 1;
@@ -372,7 +380,14 @@ export async function mount(root, { params: [id] }) {
           const st = r.metrics[m];
           return h("td.num", { text: st ? meanStd(st) : "—", title: st ? `n = ${st.n}` : "no value" });
         })))));
-    clear(summaryEl).append(rows.length ? table : h("p.muted", { text: "No results yet." }),
+    // a long table (a sweep over targets) starts folded, so that the plots across cells are not pages below
+    const folded = summaryEl.querySelector("details#results-fold");
+    const long = rows.length > LONG_TABLE
+      ? h("details#results-fold", { open: folded ? folded.open : false },
+        h("summary", { text: `Show all ${rows.length} rows (${cellCount} cell${cellCount === 1 ? "" : "s"}` +
+          `${rows.length % cellCount ? "" : `, ${rows.length / cellCount} rows each`}): the plots across cells summarise them` }), table)
+      : null;
+    clear(summaryEl).append(rows.length ? long || table : h("p.muted", { text: "No results yet." }),
       rows.length ? metricLegend(metrics, defs, "metric-legend") : null);
   }
 
@@ -381,9 +396,10 @@ export async function mount(root, { params: [id] }) {
     const cells = [...labels.keys()].sort((a, b) => a - b);
     if (cell === null || !labels.has(cell)) cell = cells[0] ?? 0;
     cellField.hidden = cells.length <= 1;
-    const current = [...cellSelect.options].map((o) => o.value).join();
-    if (current !== cells.join()) {
-      clear(cellSelect).append(...cells.map((c) => h("option", { value: String(c), text: `${c}: ${labels.get(c)}` })));
+    const current = JSON.stringify([...cellSelect.options].map((o) => [o.value, o.textContent]));
+    const options = cells.map((c) => [String(c), labels.get(c)]);
+    if (current !== JSON.stringify(options)) {
+      clear(cellSelect).append(...options.map(([value, text]) => h("option", { value, text })));
     }
     cellSelect.value = String(cell);
   }
@@ -477,7 +493,7 @@ export async function mount(root, { params: [id] }) {
         drawnKey = key;
         const figs = figuresFor(loaded);
         figuresNote.textContent = loaded.length
-          ? `From ${loaded.length} succeeded run(s) of cell ${cell}${wanted.length === MAX_DETAILS ? ` (the first ${MAX_DETAILS})` : ""}.`
+          ? `From ${loaded.length} succeeded run(s) of cell ${cell} (${cellLabels().get(cell)})${wanted.length === MAX_DETAILS ? ` (the first ${MAX_DETAILS})` : ""}.`
           : "Figures appear when runs have succeeded.";
         clear(figuresEl);
         drawn = figs.map(figureElement);
@@ -547,11 +563,15 @@ export async function mount(root, { params: [id] }) {
   window.addEventListener("resize", onResize);
 
   renderHead();
+  const plan = api.estimate(exp.spec, ctrl.signal).then((e) => {
+    planned = new Map((e.cells || []).map((c) => [c.index, c.label]));
+  }).catch(() => {}); // a spec that no longer plans: the results' labels, else "cell N"
   const definitions = api.protocol(exp.protocol).then((p) => {
     defs = new Map((p.metric_definitions || []).map((d) => [d.name, d]));
     groupLabel = p.group_label || groupLabel;
   }).catch(() => {}); // a protocol the server no longer knows: the tables keep their bare names
-  await Promise.all([refresh(), definitions]);
+  await Promise.all([refresh(), definitions, plan]);
+  if (!stopped) renderCellSelect();
   if (defs.size && !stopped) {
     renderSummary();
     if (results) {
