@@ -1,6 +1,6 @@
 // Run compare: 2-4 runs side by side (#/runs/compare?ids=a,b[,c,d], GET /runs/{id} each). A header per run
-// (its arm window, its experiment, cell and run index), the metrics as a table with Δ against the first
-// run, and for every history any of them has one line chart with one line per run.
+// (its experiment's name, its cell's parameters and its run index; its arm window), the metrics as a table
+// with Δ against the first run, and for every history any of them has one line chart with one line per run.
 
 import { api } from "../api.js";
 import { color, plot } from "../charts.js";
@@ -33,6 +33,43 @@ function historyNames(runs) {
   return names;
 }
 
+/**
+ * The runs' headers: {full: "name · joints=2 · run 0", short: the parts that differ between the runs (the run
+ * always)}; made distinct with the run id where two would read the same. about: experiment id -> {name, cells}.
+ */
+export function runHeaders(runs, about) {
+  const parts = runs.map((r) => {
+    const e = about.get(r.experiment_id) || {};
+    const cell = e.cells?.get(r.cell_index) ?? `cell ${r.cell_index}`;
+    return [e.name || r.experiment_id, cell === "default" ? "" : cell, `run ${r.run_index}`];
+  });
+  const differs = [0, 1].map((k) => new Set(parts.map((p) => p[k])).size > 1);
+  const heads = parts.map((p) => ({ full: p.filter(Boolean).join(" · "),
+    short: p.filter((text, k) => text && (k === 2 || differs[k])).join(" · ") }));
+  for (const key of ["full", "short"]) {
+    const seen = heads.map((hd) => hd[key]);
+    heads.forEach((hd, i) => {
+      if (seen.indexOf(hd[key]) !== seen.lastIndexOf(hd[key])) hd[key] = `${hd[key]} (${runs[i].id})`;
+    });
+  }
+  return heads;
+}
+
+/** Per experiment of the runs: its name and its cells' labels (their parameters), from its spec's plan. */
+async function experimentsOf(runs, signal) {
+  const about = new Map();
+  await Promise.all([...new Set(runs.map((r) => r.experiment_id))].map(async (id) => {
+    try {
+      const exp = await api.experiment(id);
+      const plan = await api.estimate(exp.spec, signal).catch(() => ({ cells: [] })); // no longer plans: "cell N"
+      about.set(id, { name: exp.name || `${exp.protocol} ${id}`, cells: new Map(plan.cells.map((c) => [c.index, c.label])) });
+    } catch (exc) {
+      if (exc.name === "AbortError") throw exc; // an experiment gone: its id stands for its name
+    }
+  }));
+  return about;
+}
+
 function metricNames(runs) {
   const names = [];
   for (const r of runs) for (const k of Object.keys(r.metrics || {})) if (!names.includes(k)) names.push(k);
@@ -61,20 +98,21 @@ export async function mount(root, { query }) {
     return () => ctrl.abort();
   }
   const runs = got.map((g) => g.run);
+  const about = await experimentsOf(runs, ctrl.signal);
+  const heads = runHeaders(runs, about);
 
   // ---- who they are
-  const short = (r) => `run ${r.run_index} · cell ${r.cell_index}`;
   const line = (label, cells) => h("tr", null, h("th", { scope: "row", text: label }), cells);
   const runsTable = h("table.data#run-compare-runs", null,
     h("caption", { text: `${runs.length} runs; the first is the baseline of Δ` }),
     h("thead", null, h("tr", null, h("td"), runs.map((r, i) => h("th", { scope: "col", dataset: { run: r.id } },
-      h("span.swatch", { style: `--c:${color(i)}` }), short(r))))),
+      h("span.swatch", { style: `--c:${color(i)}` }), heads[i].full)))),
     h("tbody", null,
       line("Run", runs.map((r) => h("td", null, h("a", { href: `#/runs/${encodeURIComponent(r.id)}/arm`,
         title: "Its arm window" }, h("code.run-id", { text: r.id }))))),
       line("Experiment", runs.map((r) => h("td", null, h("a", { href: `#/experiments/${encodeURIComponent(r.experiment_id)}` },
-        h("code", { text: r.experiment_id }))))),
-      line("Cell", runs.map((r) => h("td.num", { text: String(r.cell_index) }))),
+        about.get(r.experiment_id)?.name || "", " ", h("code", { text: r.experiment_id }))))),
+      line("Cell", runs.map((r) => h("td", { text: `${about.get(r.experiment_id)?.cells.get(r.cell_index) ?? ""} (cell ${r.cell_index})` }))),
       line("Run index", runs.map((r) => h("td.num", { text: String(r.run_index) }))),
       line("Status", runs.map((r) => h("td", { text: r.status })))));
 
@@ -84,8 +122,8 @@ export async function mount(root, { query }) {
   const metricsTable = metrics.length ? h("table.data#run-compare-metrics", null,
     h("caption", { text: "Metrics of each run; Δ: the run's value minus the first run's" }),
     h("thead", null, h("tr", null, h("th", { scope: "col", text: "Metric" }),
-      runs.map((r) => h("th.num", { scope: "col", text: short(r) })),
-      runs.slice(1).map((r) => h("th.num", { scope: "col", text: `Δ ${short(r)}` })))),
+      runs.map((r, i) => h("th.num", { scope: "col", text: heads[i].short, title: heads[i].full })),
+      runs.slice(1).map((r, i) => h("th.num", { scope: "col", text: `Δ ${heads[i + 1].short}`, title: `${heads[i + 1].full} − ${heads[0].full}` })))),
     h("tbody", null, metrics.map((m) => h("tr", { dataset: { metric: m } }, h("th", { scope: "row", text: m }),
       runs.map((r) => h("td.num.value", { text: num(r.metrics?.[m]) })),
       runs.slice(1).map((r) => {
