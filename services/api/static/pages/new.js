@@ -1,11 +1,13 @@
 // New experiment: pick a protocol, edit its parameters in a form generated from the JSON Schema
 // of RunConfig (GET /protocols: schemas + each protocol's base config and cells), see the spec,
 // load / save it as JSON, see its estimate (runs, cells, worst-case CPU time; Submit disabled over the
-// service's limits: estimate.js), submit. The API's 422 problems are shown at the fields they name.
+// service's limits: estimate.js), submit. A sweep: one row per swept key (sweep_form.js). The API's 422
+// problems are shown at the fields they name.
 
 import { api } from "../api.js";
 import { clear, flash, h, num, sameValue, saveFile, short, uniqueId } from "../dom.js";
 import { estimator } from "./estimate.js";
+import { sweepEditor } from "./sweep_form.js";
 
 const GROUP_ORDER = ["robot", "controller", "controller_genes", "sim", "sensors", "targets", "sequence", "fitness", "haea",
   "network", "training", "seeded"];
@@ -214,8 +216,8 @@ export async function mount(root, { query }) {
   const plannedText = h("p.hint#runs-help", { "aria-live": "polite" });
   const extraInput = h("textarea#extra-set", { rows: 3, spellcheck: "false", placeholder: '{"robot.link_lengths": [100, 60, 40]}',
     "aria-describedby": "extra-help err-extra", dataset: { path: "__extra" } });
-  const sweepInput = h("textarea#sweep", { rows: 3, spellcheck: "false", placeholder: '{"haea.population": [6, 12, 24]}',
-    "aria-describedby": "sweep-help err-sweep", dataset: { path: "sweep" } });
+  const sweep = sweepEditor({ onChange: () => update() });
+  const keyHints = new Map(); // field path -> its range ("≥ 2, ≤ 8, integer"), for the sweep's rows
   const preview = h("pre.spec-preview#spec-preview", { "aria-label": "The spec that will be submitted" });
   const groupsEl = h("div.groups");
   const fileInput = h("input#spec-file", { type: "file", accept: ".json,application/json", class: "visually-hidden",
@@ -242,20 +244,21 @@ export async function mount(root, { query }) {
     h("p.hint", null, "Defaults are the protocol's (the source's values). A changed field becomes a ",
       h("code", { text: "set" }), " override of that path; fields the protocol varies per cell offer its values."),
     groupsEl,
+    sweep.el,
     h("details.advanced", null,
-      h("summary", { text: "More overrides and sweep (JSON)" }),
+      h("summary", { text: "More overrides (JSON)" }),
       h("div.field", null, h("label", { for: "extra-set", text: "More set overrides" }), extraInput,
         h("p.hint#extra-help", { text: "field path → value, e.g. {\"robot.link_lengths\": [100, 60, 40]}; wins over the form." }),
-        errorSlot("extra")),
-      h("div.field", null, h("label", { for: "sweep", text: "Sweep" }), sweepInput,
-        h("p.hint#sweep-help", { text: "field path → list of values: a grid of cells replacing the protocol's own." }),
-        errorSlot("sweep"))),
+        errorSlot("extra"))),
     estimate.el,
     h("div.form-actions", null,
       submitButton,
       h("button", { type: "button", text: "Save spec…", on: { click: saveSpec } }),
       h("button", { type: "button", text: "Load spec…", on: { click: () => fileInput.click() } }), fileInput,
-      h("button", { type: "button", text: "Reset to defaults", on: { click: () => build(protocol.name) } })),
+      h("button", { type: "button", text: "Reset to defaults", on: { click: () => {
+        sweep.set({});
+        build(protocol.name);
+      } } })),
     h("h2", { text: "Spec" }), preview);
 
   clear(root).append(h("div.page-head", null, h("h1#new-title", { text: "New experiment" })), form);
@@ -296,6 +299,7 @@ export async function mount(root, { query }) {
     }
     // groups nobody asked for stay folded; the form remembers values the user had typed (where still read)
     for (const [path, value] of Object.entries(keep)) if (!ignored(path)) setField(path, value);
+    sweep.setKeys(fields.map((f) => f.path), (path) => keyHints.get(path) || "");
     update();
   }
 
@@ -344,6 +348,7 @@ export async function mount(root, { query }) {
     const errId = `err-${ed.el.id || uniqueId("x")}`;
     const errorEl = h("p.field-error", { id: errId, hidden: true });
     const range = rangeText(node);
+    keyHints.set(path, range);
     const description = sub.description || node.description;
     const hint = h("p.hint", { id: hintId }, [description, range].filter(Boolean).join(" · "));
     const labelFor = ed.input?.id || ed.el.id;
@@ -430,10 +435,10 @@ export async function mount(root, { query }) {
     }
     const extra = parseJsonObject(extraInput.value);
     if (extra && typeof extra === "object" && !Array.isArray(extra)) Object.assign(set, extra);
-    const sweep = parseJsonObject(sweepInput.value);
+    const swept = sweep.get();
     const spec = { protocol: protocol.name, runs: parseNumber(runsInput.value), seed: parseNumber(seedInput.value), set };
     if (typeof extra === "string") spec.set = extra; // not JSON: the API names it
-    if (sweep && (typeof sweep !== "object" || Array.isArray(sweep) || Object.keys(sweep).length)) spec.sweep = sweep;
+    if (Object.keys(swept).length) spec.sweep = swept;
     if (nameInput.value.trim()) spec.name = nameInput.value.trim();
     return spec;
   }
@@ -485,12 +490,12 @@ export async function mount(root, { query }) {
     for (const el of root.querySelectorAll("[aria-invalid]")) el.removeAttribute("aria-invalid");
   }
 
-  function locate(fieldPath) {
+  function locate(fieldPath, msg) {
     // -> {errorEl, input}
     const top = { runs: runsInput, seed: seedInput, name: nameInput, protocol: protocolSelect };
     const head = fieldPath.split(".")[0];
     if (head in top) return { errorEl: topErrors[head], input: top[head] };
-    if (head === "sweep") return { errorEl: topErrors.sweep, input: sweepInput };
+    if (head === "sweep") return sweep.locate(fieldPath, msg);
     if (head === "set") {
       const path = fieldPath.split(".").slice(1);
       const extra = parseJsonObject(extraInput.value);
@@ -523,7 +528,7 @@ export async function mount(root, { query }) {
       if (p.field && p.msg.startsWith(`${p.field}: `)) p.msg = p.msg.slice(p.field.length + 2);
       const inner = p.field?.startsWith("set.") ? p.field.slice(4) : null;
       if (inner && p.msg.startsWith(`${inner}: `)) p.msg = p.msg.slice(inner.length + 2);
-      const { errorEl, input } = locate(p.field || "");
+      const { errorEl, input } = locate(p.field || "", p.msg);
       if (errorEl) {
         errorEl.hidden = false;
         errorEl.textContent = errorEl.textContent ? `${errorEl.textContent}; ${p.msg}` : p.msg;
@@ -587,8 +592,8 @@ export async function mount(root, { query }) {
     const extra = {};
     for (const [path, value] of Object.entries(spec.set || {})) if (!setField(path, value)) extra[path] = value;
     extraInput.value = Object.keys(extra).length ? JSON.stringify(extra, null, 1) : "";
-    sweepInput.value = spec.sweep && Object.keys(spec.sweep).length ? JSON.stringify(spec.sweep, null, 1) : "";
-    if (sweepInput.value || extraInput.value) form.querySelector("details.advanced").open = true;
+    sweep.set(spec.sweep);
+    if (extraInput.value) form.querySelector("details.advanced").open = true;
     update();
   }
 
@@ -608,7 +613,7 @@ export async function mount(root, { query }) {
     runsTouched = true;
     update();
   });
-  for (const el of [seedInput, nameInput, extraInput, sweepInput]) el.addEventListener("input", update);
+  for (const el of [seedInput, nameInput, extraInput]) el.addEventListener("input", update);
 
   // ---- start: a clone of an experiment's spec, a protocol by name, or the first protocol
   const from = query.get("from");
