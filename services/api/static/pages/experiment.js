@@ -217,7 +217,6 @@ export async function mount(root, { params: [id] }) {
   let drawn = [];
   let defs = new Map(); // the protocol's metric definitions (glossary), for headers, tooltips and the legend
   let groupLabel = "group"; // what the protocol's groups are (e.g. target)
-  let planned = new Map(); // cell index -> its label (its parameters), from the spec's plan (POST /experiments/estimate)
   const runsSort = { index: null, dir: "asc" }; // the runs table's order, kept across refreshes
   const selectedRuns = new Map(); // run id -> "cell c run r", kept across cells and pages (run compare)
 
@@ -332,11 +331,10 @@ export async function mount(root, { params: [id] }) {
     errorEl.textContent = exp.error ? `Error: ${exp.error}` : "";
   }
 
-  /** cell index -> its label: its parameters ("joints=2"), from the results or the plan, else "cell N". */
+  /** cell index -> its label: its parameters ("joints=2", every cell has a row, runs or not), else "cell N". */
   function cellLabels() {
     const labels = new Map();
     for (const row of results?.rows || []) if (!labels.has(row.cell)) labels.set(row.cell, row.label);
-    for (const [c, label] of planned) if (!labels.has(c)) labels.set(c, label);
     const cells = Math.round((exp.progress?.runs_total || 0) / (exp.spec?.runs || 1));
     for (let c = 0; c < cells; c++) if (!labels.has(c)) labels.set(c, `cell ${c}`);
     for (const r of runs) if (!labels.has(r.cell_index)) labels.set(r.cell_index, `cell ${r.cell_index}`);
@@ -563,15 +561,11 @@ export async function mount(root, { params: [id] }) {
   window.addEventListener("resize", onResize);
 
   renderHead();
-  const plan = api.estimate(exp.spec, ctrl.signal).then((e) => {
-    planned = new Map((e.cells || []).map((c) => [c.index, c.label]));
-  }).catch(() => {}); // a spec that no longer plans: the results' labels, else "cell N"
   const definitions = api.protocol(exp.protocol).then((p) => {
     defs = new Map((p.metric_definitions || []).map((d) => [d.name, d]));
     groupLabel = p.group_label || groupLabel;
   }).catch(() => {}); // a protocol the server no longer knows: the tables keep their bare names
-  await Promise.all([refresh(), definitions, plan]);
-  if (!stopped) renderCellSelect();
+  await Promise.all([refresh(), definitions]);
   if (defs.size && !stopped) {
     renderSummary();
     if (results) {
