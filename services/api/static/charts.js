@@ -65,9 +65,14 @@ function extent(series, key) {
   return [lo, hi];
 }
 
+const BASE_HEIGHT = new WeakMap(); // a canvas's own height, before plot() made it taller for rotated labels
+
 /** Draw a figure; returns the transform {sx, sy, box} (for cursors and hit tests). */
 export function plot(canvas, fig) {
-  const { ctx, W, H, fg, muted, grid } = startCanvas(canvas, fig.height);
+  if (!BASE_HEIGHT.has(canvas)) BASE_HEIGHT.set(canvas, canvas.clientHeight || undefined);
+  const start = startCanvas(canvas, fig.height ?? BASE_HEIGHT.get(canvas));
+  const { ctx, W, fg, muted, grid } = start;
+  let { H } = start;
   const series = fig.series || [];
   let [x0, x1] = fig.xlim || extent(series, "x");
   let [y0, y1] = fig.ylim || extent(series, "y");
@@ -104,6 +109,11 @@ export function plot(canvas, fig) {
       const f = (values[0] - x0) / (x1 - x0);
       if (f < 1) box.left = Math.max(box.left, (layout.reach[0] + 2 - f * box.right) / (1 - f));
     }
+  }
+  if (layout?.mode === "rotated" && fig.height === undefined && layout.height > 2 * LINE) {
+    H += Math.round(layout.height - 2 * LINE); // taller rather than a flat plot: the plot keeps its height
+    startCanvas(canvas, H);
+    ctx.font = FONT;
   }
   box.bottom = H - Math.max(twoLines ? 54 : 40, (layout ? layout.height : LINE) + below);
   const sx = (x) => box.left + ((x - x0) / (x1 - x0)) * (box.right - box.left);
