@@ -361,6 +361,7 @@ def test_the_sweep_form_has_a_row_per_key_and_flags_a_bad_value_at_it(served, co
     page.click("#submit")
     page.wait_for_url(re.compile(r"#/experiments/[0-9a-f]+$"))
     created = page.url.rsplit("/", 1)[1]
+    page.wait_for_selector("#exp-progress-text")   # its page mounted (a mount still awaiting would clear the next page)
     assert served.http.get(f"/experiments/{created}").json()["spec"]["sweep"] == {"haea.population": [6, 12], "robot.joints": [2, 3]}
     served.http.post(f"/experiments/{created}/cancel")
 
