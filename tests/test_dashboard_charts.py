@@ -207,6 +207,8 @@ def test_a_constant_metric_gets_distinct_ticks_and_no_error_bars(served, texts_p
             pixels = pg.evaluate(OFF_LINE, [canvas, BLUE])
             assert pixels["total"] > 50 and pixels["off"] == 0, (canvas, pixels)  # the line and dots only, no bars
             assert not overlaps(items), (canvas, overlaps(items))
+    cells = pg.eval_on_selector_all("#per-cell-table tbody td.num", "tds => tds.map((td) => td.textContent)")
+    assert cells == ["2", "0.1 ± 0"] * 3, cells   # the table too: no "± 1.7e-17"
     screenshot(pg, "dashboard-constant-metric")
     no_console_errors(pg)
 

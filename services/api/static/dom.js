@@ -1,5 +1,7 @@
 // Small DOM and formatting helpers shared by the pages (no framework).
 
+import { sameNumber } from "./axes.js";
+
 /** h("div.cls#id", {attrs, on: {click}}, ...children): an element. */
 export function h(tag, attrs = null, ...children) {
   const [, name = "div", rest = ""] = /^([a-z0-9-]*)(.*)$/i.exec(tag);
@@ -61,9 +63,11 @@ export function fixed(value, decimals = 2) {
   return value.toFixed(decimals);
 }
 
+/** "mean ± std"; a std that is float noise of equal values (numpy's 1e-17) reads 0. */
 export function meanStd(stat) {
   if (!stat) return "—";
-  return `${num(stat.mean)} ± ${num(stat.std)}`;
+  const noise = Number.isFinite(stat.mean) && Number.isFinite(stat.std) && sameNumber(stat.mean - stat.std, stat.mean + stat.std);
+  return `${num(stat.mean)} ± ${num(noise ? 0 : stat.std)}`;
 }
 
 export function when(iso) {
