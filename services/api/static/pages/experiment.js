@@ -15,6 +15,7 @@ import { acrossCells } from "./sweep_plot.js";
 const MAX_DETAILS = 40; // runs of the selected cell loaded for the figures
 const RUNS_PAGE = 50; // runs of a cell per page of the runs table (GET /experiments/{id}/runs?cell=&limit=&cursor=)
 const MAX_TARGET_CURVES = 8;
+const LONG_TABLE = 24; // results rows past which the table starts folded (a sweep of 6 cells x 30 targets: 180)
 
 // ---------------------------------------------------------------- figures
 
@@ -227,6 +228,7 @@ export async function mount(root, { params: [id] }) {
     renderHead();
   });
   const acrossEl = h("div#across");
+  const acrossTitle = h("h2#across-title", { text: "Across cells" });
   const across = acrossCells(acrossEl, { header: (m) => metricHeader(m, defs), tip: (m) => metricTip(m, defs),
     groupLabel: () => groupLabel });
   const parallelEl = h("div#parallel");
@@ -277,8 +279,7 @@ export async function mount(root, { params: [id] }) {
     h("section", { "aria-labelledby": "results-title" }, h("h2#results-title", { text: "Results" }),
       h("p.hint", { text: "Mean ± standard deviation over the succeeded runs (n in the tooltip), per cell and group." }),
       summaryEl),
-    h("section#across-section", { "aria-labelledby": "across-title" }, h("h2#across-title", { text: "Across cells" }), acrossEl,
-      parallelEl),
+    h("section#across-section", { "aria-labelledby": "across-title" }, acrossTitle, acrossEl, parallelEl),
     h("section", { "aria-labelledby": "figures-title" }, h("h2#figures-title", { text: "Figures" }), cellField, figuresNote, figuresEl),
     h("section", { "aria-labelledby": "runs-title" }, h("h2#runs-title", { text: "Runs" }), runCompareBar, runsEl, pager));
 
@@ -330,6 +331,7 @@ export async function mount(root, { params: [id] }) {
     errorEl.textContent = exp.error ? `Error: ${exp.error}` : "";
   }
 
+  /** cell index -> its label: its parameters ("joints=2", every cell has a row, runs or not), else "cell N". */
   function cellLabels() {
     const labels = new Map();
     for (const row of results?.rows || []) if (!labels.has(row.cell)) labels.set(row.cell, row.label);
@@ -352,6 +354,10 @@ export async function mount(root, { params: [id] }) {
     if (!results) return;
     across.update(results);
     parallel.update(results);
+    // nothing across cells for one cell without groups: no empty section
+    const cellCount = new Set((results.rows || []).map((r) => r.cell)).size;
+    acrossTitle.textContent = cellCount > 1 ? "Across cells" : `Across the ${groupLabel}s`;
+    acrossEl.closest("section").hidden = acrossEl.hidden && parallelEl.hidden;
     const rows = results.rows || [];
     const metrics = results.metrics || [];
     const multiCell = new Set(rows.map((r) => r.cell)).size > 1;
@@ -372,7 +378,14 @@ export async function mount(root, { params: [id] }) {
           const st = r.metrics[m];
           return h("td.num", { text: st ? meanStd(st) : "—", title: st ? `n = ${st.n}` : "no value" });
         })))));
-    clear(summaryEl).append(rows.length ? table : h("p.muted", { text: "No results yet." }),
+    // a long table (a sweep over targets) starts folded, so that the plots across cells are not pages below
+    const folded = summaryEl.querySelector("details#results-fold");
+    const long = rows.length > LONG_TABLE
+      ? h("details#results-fold", { open: folded ? folded.open : false },
+        h("summary", { text: `Show all ${rows.length} rows (${cellCount} cell${cellCount === 1 ? "" : "s"}` +
+          `${rows.length % cellCount ? "" : `, ${rows.length / cellCount} rows each`}): the plots across cells summarise them` }), table)
+      : null;
+    clear(summaryEl).append(rows.length ? long || table : h("p.muted", { text: "No results yet." }),
       rows.length ? metricLegend(metrics, defs, "metric-legend") : null);
   }
 
@@ -381,9 +394,10 @@ export async function mount(root, { params: [id] }) {
     const cells = [...labels.keys()].sort((a, b) => a - b);
     if (cell === null || !labels.has(cell)) cell = cells[0] ?? 0;
     cellField.hidden = cells.length <= 1;
-    const current = [...cellSelect.options].map((o) => o.value).join();
-    if (current !== cells.join()) {
-      clear(cellSelect).append(...cells.map((c) => h("option", { value: String(c), text: `${c}: ${labels.get(c)}` })));
+    const current = JSON.stringify([...cellSelect.options].map((o) => [o.value, o.textContent]));
+    const options = cells.map((c) => [String(c), labels.get(c)]);
+    if (current !== JSON.stringify(options)) {
+      clear(cellSelect).append(...options.map(([value, text]) => h("option", { value, text })));
     }
     cellSelect.value = String(cell);
   }
@@ -477,7 +491,7 @@ export async function mount(root, { params: [id] }) {
         drawnKey = key;
         const figs = figuresFor(loaded);
         figuresNote.textContent = loaded.length
-          ? `From ${loaded.length} succeeded run(s) of cell ${cell}${wanted.length === MAX_DETAILS ? ` (the first ${MAX_DETAILS})` : ""}.`
+          ? `From ${loaded.length} succeeded run(s) of cell ${cell} (${cellLabels().get(cell)})${wanted.length === MAX_DETAILS ? ` (the first ${MAX_DETAILS})` : ""}.`
           : "Figures appear when runs have succeeded.";
         clear(figuresEl);
         drawn = figs.map(figureElement);
