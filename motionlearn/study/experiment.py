@@ -164,11 +164,12 @@ def execute_run(
 
 
 def stat(values: list[float]) -> dict[str, Any]:
-    """mean and sample standard deviation (ddof=1; 0 for a single run) of finite values."""
+    """mean and sample standard deviation (ddof=1; 0 for a single run, and exactly 0 for equal values: numpy's
+    mean can leave a 1e-17 residue that pages then print as a spread) of finite values."""
     arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     n = int(arr.size)
     mean = float(arr.mean()) if n else float("nan")
-    std = float(arr.std(ddof=1)) if n > 1 else 0.0
+    std = float(arr.std(ddof=1)) if n > 1 and np.ptp(arr) > 0 else 0.0
     return {"mean": mean, "std": std, "n": n, "values": [float(v) for v in values]}
 
 

@@ -21,9 +21,9 @@ from types import SimpleNamespace
 import httpx
 import pytest
 
-from motionlearn.experiment import stat
+from motionlearn.study.experiment import stat
 from services.serve_process import serve_process
-from tests.test_dashboard import (  # noqa: F401  (browser and page are fixtures)
+from tests.services.api.test_dashboard import (  # noqa: F401  (browser and page are fixtures)
     ARTIFACTS,
     UNLABELED,
     browser,
