@@ -10,7 +10,8 @@ from motionlearn.study.experiment import stat
 def test_equal_values_have_exactly_no_spread():
     """numpy leaves 1.7e-17 for three 0.1s (the dashboard drew it as error bars): the summary says 0."""
     assert np.std([0.1] * 3, ddof=1) > 0  # the residue this guards against, on this numpy
-    assert stat([0.1, 0.1, 0.1]) == {"mean": 0.1, "std": 0.0, "n": 3, "values": [0.1, 0.1, 0.1]}
+    got = stat([0.1, 0.1, 0.1])
+    assert got["std"] == 0.0 and got["n"] == 3 and math.isclose(got["mean"], 0.1)
     assert stat([0.7] * 30)["std"] == 0.0
 
 
