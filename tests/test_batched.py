@@ -146,3 +146,101 @@ def test_cli_run_batch_prints_the_same_results():
     assert json.loads(together.stdout)["summary"] == json.loads(plain.stdout)["summary"]
     bad = CliRunner().invoke(app, [*args, "--batch", "-1"])
     assert bad.exit_code == 2 and "--batch" in bad.output
+
+
+# ---------------------------------------------------------------- one engine for cells and protocols
+
+def _mixed_calls(spec, seed: int):
+    """Calls of other shapes with one rule: 2 and 3 joints, independent and dependent, with and without
+    the start pose as inputs (input widths 2 to 7), sets of 1..9 patterns."""
+    import numpy as np
+
+    from motionlearn import nn
+
+    rng = np.random.default_rng(seed)
+    calls = []
+    for joints, structure, pose in [(3, "independent", False), (3, "dependent", False), (2, "dependent", True),
+                                    (3, "dependent", True), (2, "independent", False), (3, "independent", True)] * 2:
+        call_spec = spec.model_copy(update={"structure": structure, "pose_inputs": pose})
+        state = nn.NetworkState.init(rng, joints, call_spec)
+        n = int(rng.integers(1, 10))
+        inputs = rng.uniform(-1, 1, (n, state.base))
+        targets = rng.uniform(-0.8, 0.8, (n, joints))
+        calls.append((state, inputs, rng.uniform(-1, 1, (n, joints)), targets, call_spec))
+    return calls
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32-fma"])
+def test_one_engine_trains_calls_of_other_shapes_padded_as_each_alone(precision):
+    """Calls of several joint counts, structures and input widths in one engine whose jobs are padded to
+    9 inputs (wider than any call's 7): each call's weights, velocities, epochs and errors are those of
+    the call trained alone and unpadded (float64: the scalar kernel; float32-fma: train() on its path)."""
+    import numpy as np
+
+    from motionlearn import nn
+    from motionlearn.nn.engine import rule_key
+    from motionlearn.spec import NetworkSpec
+
+    spec = NetworkSpec(hidden=(4, 4), max_iterations=300, error_limit=2e-3, learning_rate=0.1, precision=precision)
+    mine, theirs = _mixed_calls(spec, 3), _mixed_calls(spec, 3)
+    engine = nn.TrainingEngine(spec, 3, inputs=9)
+    assert engine.NIN == 9
+    tickets = [engine.submit(state, i, u, t, spec=s) for state, i, u, t, s in mine]
+    got = {}
+    while len(got) < len(tickets):
+        got.update(engine.advance())
+    assert engine.steps[1] == sum(int(got[tk].epochs.sum()) * len(c[1]) for tk, c in zip(tickets, mine))
+    kernel = "scalar" if precision == "float64" else "auto"
+    for ticket, (state, *_), (ref, inputs, upstream, targets, call_spec) in zip(tickets, mine, theirs):
+        want = nn.train(ref, inputs, upstream, targets, call_spec, kernel=kernel)
+        for name in ("epochs", "error", "converged"):
+            np.testing.assert_array_equal(getattr(got[ticket], name), getattr(want, name), err_msg=name)
+        assert state.params.tobytes() == ref.params.tobytes()
+        assert state.velocity.tobytes() == ref.velocity.tobytes()
+    assert len({int(e) for r in got.values() for e in r.epochs}) > 3  # jobs stopped at different epochs
+    with pytest.raises(ValueError, match="rule"):  # another rule is refused by name
+        other = spec.model_copy(update={"learning_rate": 0.2})
+        engine.submit(nn.NetworkState.init(np.random.default_rng(0), 3, other), np.zeros((1, 2)), None,
+                      np.zeros((1, 3)), spec=other)
+    assert rule_key(spec) == engine.key
+    narrow = nn.TrainingEngine(spec, 2, inputs=2)
+    with pytest.raises(ValueError, match="inputs"):
+        dep = spec.model_copy(update={"structure": "dependent"})
+        narrow.submit(nn.NetworkState.init(np.random.default_rng(0), 3, dep), np.zeros((1, 2)), np.zeros((1, 3)),
+                      np.zeros((1, 3)), spec=dep)
+
+
+CROSS = {"robot.joints": 3, "training.size": 5, "network.max_iterations": 1200, "training.test_targets": 8,
+         "network.hidden": [4, 4]}
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32-fma"])
+def test_runs_of_several_protocols_and_cells_share_one_engine_as_each_alone(precision):
+    """nn-independent, nn-dependent and nn-seeded runs at 3 joints and a 2-joint nn-dependent run (another
+    cell, narrower jobs) in one stream through 3 slots (a slot whose run ends takes the next: more jobs than
+    slots): one engine per rule serves them all, its jobs padded to the widest, and every run's numbers
+    equal the run executed alone."""
+    from motionlearn.batched import Job, execute_many, network_widths
+
+    jobs = []
+    for protocol in ("nn-independent", "nn-dependent", "nn-seeded"):
+        spec = ExperimentSpec.model_validate({"protocol": protocol, "runs": 2, "seed": 7,
+                                              "set": {**CROSS, "network.precision": precision}})
+        cells = plan(spec)
+        jobs += [Job(spec, 0, r, cells, tag=(protocol, 0, r)) for r in range(2)]
+    # another cell: the 2-joint robot of nn-dependent (narrower jobs in the same engine)
+    spec2 = ExperimentSpec.model_validate({"protocol": "nn-dependent", "runs": 1, "seed": 9,
+                                           "set": {**CROSS, "robot.joints": 2, "network.precision": precision}})
+    jobs.append(Job(spec2, 0, 0, plan(spec2), tag=("two-joints", 0, 0)))
+    widths = network_widths(jobs)
+    assert list(widths.values()) == [4]  # one rule; the dependent 3-joint nets' 4 inputs are the widest
+    stats: dict = {}
+    ended = []
+    results = execute_many(jobs, slots=3, widths=widths, stats=stats, on_run_done=lambda job, _r: ended.append(job.key))
+    assert stats["engines"] == 1 and stats["engine_calls"] > 0
+    assert 0 < stats["engine_updates"] <= stats["engine_lane_steps"]
+    assert set(stats["updates"]) == {"nn-independent", "nn-dependent", "nn-seeded"}
+    assert list(results) == [job.key for job in jobs] and sorted(ended) == sorted(results)
+    for job in jobs:
+        _same(results[job.key], execute_run(job.spec, job.cell_index, job.run_index, cells=job.cells))
+    assert len({results[job.key].artifacts["weights"] for job in jobs}) == len(jobs)

@@ -7,6 +7,14 @@ its lane takes the next queued job, so the lanes stay full whatever the joints o
 Each job's arithmetic is the one rule's, so (float64) every call's result is the one ``train``
 gives, bit for bit. Supported: the "during-epoch" error and HAEA upstream inputs (no chaining);
 other calls are trained by ``train`` when they are submitted.
+
+One engine serves every call whose spec has its ``rule_key`` (hidden sizes and the rule the
+kernel is built and called with), whatever its joints, structure or shared inputs: calls of other
+cells and protocols (``submit(..., spec=...)``). Jobs are padded to the engine's input width NIN,
+the widest it was built for (``inputs``): a job with fewer inputs has zero inputs and zero
+weights in the extra columns, which add exact zeros at the end of every sum and never move
+(``rule`` module doc), so padding changes no number (tests/test_batched.py checks it against the
+unpadded call).
 """
 
 from __future__ import annotations
@@ -21,6 +29,24 @@ from motionlearn.nn.dispatch import train
 from motionlearn.spec import NetworkSpec
 
 
+def rule_key(spec: NetworkSpec) -> tuple:
+    """What the lane kernel is built and called with: calls whose specs share it can share an engine's lanes
+    (joints, structure and shared inputs are the call's own; the engine pads its jobs' inputs)."""
+    return (tuple(int(h) for h in spec.hidden), spec.precision, float(spec.sigma), float(spec.learning_rate),
+            float(spec.momentum), spec.update_order, float(spec.error_limit), int(spec.max_iterations), spec.output)
+
+
+def engine_supports(spec: NetworkSpec) -> bool:
+    """Whether the engine's lanes train this spec's calls (others are trained by ``train`` when submitted)."""
+    return spec.trainer == "faithful" and spec.error_measure == "during-epoch" and not (
+        spec.structure == "dependent" and spec.dependent_inputs == "network")
+
+
+def call_width(joints: int, spec: NetworkSpec) -> int:
+    """The widest input of a call's joints (the NIN its jobs need)."""
+    return int(joint_inputs(int(joints), spec.structure, base_width(int(joints), spec)).max())
+
+
 class TrainingEngine:
     """Trains the networks of many independent ``train`` calls together, lanes refilled as jobs stop.
 
@@ -28,11 +54,15 @@ class TrainingEngine:
     rule (``spec``; its ``precision`` too). Use ``train_many`` for a batch, or ``submit`` +
     ``advance`` to keep feeding calls as earlier ones finish (e.g. the next call of each of
     several runs). Results equal ``train``'s (float64: bit for bit). ``kernel``: the compiled
-    path (``kernels.KERNELS``); ``lanes`` overrides its lane count (benchmarks).
+    path (``kernels.KERNELS``); ``lanes`` overrides its lane count (benchmarks). ``inputs``: the
+    jobs' input width, at least what ``spec`` at ``joints`` needs (wider: room for the calls of other
+    cells with the same ``rule_key``, passed with their own spec to ``submit``).
     """
 
-    def __init__(self, spec: NetworkSpec, joints: int, kernel: str = "auto", lanes: int | None = None):
+    def __init__(self, spec: NetworkSpec, joints: int, kernel: str = "auto", lanes: int | None = None,
+                 inputs: int | None = None):
         self.spec = spec
+        self.key = rule_key(spec)
         self.joints = int(joints)
         self.kernel = kernel
         self.path = kernel_path(kernel)
@@ -42,11 +72,9 @@ class TrainingEngine:
         self.hidden = tuple(int(h) for h in spec.hidden)
         self.base = base_width(self.joints, spec)
         self.in_features = joint_inputs(self.joints, spec.structure, self.base)
-        self.NIN = int(self.in_features.max())
+        self.NIN = max(int(self.in_features.max()), int(inputs or 0))
         self.S = joint_size(self.NIN, *self.hidden)
-        self.supported = spec.trainer == "faithful" and spec.error_measure == "during-epoch" and not (
-            spec.structure == "dependent" and spec.dependent_inputs == "network"
-        )
+        self.supported = engine_supports(spec)
         W, S = self.W, self.S
         self.PL, self.VL = aligned(S * W, self.dtype), aligned(S * W, self.dtype)
         self.XL, self.TL, self.TOT = aligned(self.NIN * W, self.dtype), aligned(W, self.dtype), aligned(W, self.dtype)
@@ -106,19 +134,39 @@ class TrainingEngine:
     def busy(self) -> bool:
         return bool(self._calls)
 
-    def submit(self, state: NetworkState, inputs, upstream, targets) -> int:
-        """Queue one train() call (its state is updated in place when it completes); returns its ticket."""
-        spec = self.spec
+    @property
+    def waiting(self) -> int:
+        """Submitted calls whose reports ``advance`` has not returned yet."""
+        return len(self._calls) + len(self._done)
+
+    def accepts(self, spec: NetworkSpec, joints: int) -> bool:
+        """Whether ``submit(..., spec=spec)`` of a ``joints``-joint call goes to these lanes (same rule, fits NIN)."""
+        return rule_key(spec) == self.key and call_width(joints, spec) <= self.NIN
+
+    def submit(self, state: NetworkState, inputs, upstream, targets, spec: NetworkSpec | None = None) -> int:
+        """Queue one train() call (its state is updated in place when it completes); returns its ticket.
+
+        ``spec``: the call's own (``train``'s argument), of another cell or protocol; its ``rule_key``
+        must be the engine's and its joints' inputs at most NIN wide. None: the engine's spec and joints.
+        """
+        if spec is None:
+            spec = self.spec
+            if state.joints != self.joints:
+                raise ValueError(f"engine is for {self.joints} joints, state has {state.joints}")
+        elif rule_key(spec) != self.key:
+            raise ValueError(f"the call's network rule {rule_key(spec)} is not the engine's {self.key}")
         state.check(spec)
-        if state.joints != self.joints:
-            raise ValueError(f"engine is for {self.joints} joints, state has {state.joints}")
+        width = int(state.in_features.max())
+        if width > self.NIN:
+            raise ValueError(f"the call's networks take {width} inputs, the engine's jobs at most {self.NIN}")
+        joints = state.joints
         inputs = np.ascontiguousarray(inputs, dtype=np.float64)
         n = inputs.shape[0]
-        inputs = as_matrix(inputs, n, self.base, "inputs")
-        targets = as_matrix(targets, n, self.joints, "targets")
+        inputs = as_matrix(inputs, n, state.base, "inputs")
+        targets = as_matrix(targets, n, joints, "targets")
         ticket = self._next_ticket
         self._next_ticket += 1
-        if not self.supported or n == 0:
+        if not engine_supports(spec) or n == 0:
             self._done.append((ticket, train(state, inputs, upstream, targets, spec, kernel=self.kernel)))
             return ticket
         U = upstream_work(state, n, upstream, False)
@@ -130,20 +178,20 @@ class TrainingEngine:
             self._compact()
         first = self.job_n.size
         jp, jv = pack_joints(state, self.NIN, self.dtype)
-        xj = job_inputs(inputs, U, self.in_features, self.NIN, self.dtype)
+        xj = job_inputs(inputs, U, state.in_features, self.NIN, self.dtype)
         rows = self.XJ.size // self.NIN
         self.JP = np.concatenate([self.JP, jp.reshape(-1)])
         self.JV = np.concatenate([self.JV, jv.reshape(-1)])
         self.XJ = np.concatenate([self.XJ, xj.reshape(-1)])
         self.TJ = np.concatenate([self.TJ, np.ascontiguousarray(targets.T, dtype=self.dtype).reshape(-1)])
-        self.job_row = np.concatenate([self.job_row, rows + n * np.arange(self.joints, dtype=np.int64)])
-        self.job_n = np.concatenate([self.job_n, np.full(self.joints, n, np.int64)])
-        self.job_epochs = np.concatenate([self.job_epochs, np.zeros(self.joints, np.int64)])
-        self.job_error = np.concatenate([self.job_error, np.zeros(self.joints)])
-        self.job_converged = np.concatenate([self.job_converged, np.zeros(self.joints, np.bool_)])
-        self.job_call += [(ticket, k) for k in range(self.joints)]
-        self.queue = np.concatenate([self.queue, first + np.arange(self.joints, dtype=np.int64)])
-        self._calls[ticket] = {"state": state, "left": self.joints, "report": new_report(self.joints)}
+        self.job_row = np.concatenate([self.job_row, rows + n * np.arange(joints, dtype=np.int64)])
+        self.job_n = np.concatenate([self.job_n, np.full(joints, n, np.int64)])
+        self.job_epochs = np.concatenate([self.job_epochs, np.zeros(joints, np.int64)])
+        self.job_error = np.concatenate([self.job_error, np.zeros(joints)])
+        self.job_converged = np.concatenate([self.job_converged, np.zeros(joints, np.bool_)])
+        self.job_call += [(ticket, k) for k in range(joints)]
+        self.queue = np.concatenate([self.queue, first + np.arange(joints, dtype=np.int64)])
+        self._calls[ticket] = {"state": state, "left": joints, "report": new_report(joints)}
         return ticket
 
     def advance(self) -> list[tuple[int, TrainReport]]:
