@@ -272,8 +272,11 @@ def execute_runs(
 
     done = None if on_run_done is None else (lambda job, result: on_run_done(job.run_index, result))
     every: dict[str, Any] = {}
+    failed: dict[Hashable, BaseException] | None = None if errors is None else {}
     results = execute_many(jobs, slots=max(1, len(jobs)), widths=network_widths(jobs), on_run_done=done,
-                           run_kwargs=run_kwargs, errors=errors, stats=every)
+                           run_kwargs=run_kwargs, errors=failed, stats=every)
+    if errors is not None and failed:
+        errors.update({int(k): exc for k, exc in failed.items() if isinstance(k, int)})
     if stats is not None:
         stats.update({k: v for k, v in every.items() if k != "updates"})
     return {r: results[r] for r in (int(r) for r in run_indices) if r in results}

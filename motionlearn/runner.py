@@ -2,6 +2,12 @@
 
 The service runs the same ``execute_run`` on Ray; this is the local path of
 ``motionlearn run``. Results depend only on the spec, never on the pool size.
+
+``run_study`` (``run_experiment``'s ``batch=0``, and ``motionlearn reproduce --local``'s default):
+every run of several experiments in one queue, longest cells first (LPT), read by one process per
+core; each process keeps ``STREAM_SLOTS`` runs in flight (``batched.execute_many``) and its networks
+in one engine per network rule, so runs of every cell and protocol with the same networks refill
+each other's lanes until the study's last runs. Each run's numbers are the ones it gets alone.
 """
 
 from __future__ import annotations
@@ -9,6 +15,8 @@ from __future__ import annotations
 import functools
 import multiprocessing
 import os
+import queue as queue_module
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass
@@ -80,16 +88,17 @@ def run_experiment(
 
     ``batch`` > 1: each task carries up to that many runs of one cell, trained together in one
     process (``motionlearn.batched``: the same results, the networks' SIMD lanes kept full);
-    0 picks ceil(runs / workers), so that each process gets one batch per cell.
+    0: ``run_study`` (every run in one queue, each process keeping ``STREAM_SLOTS`` in flight).
     """
     start = time.perf_counter()
-    cells = plan(spec)
-    tasks = [(c.index, r) for c in cells for r in range(spec.runs)]
-    workers = min(workers or default_workers(), len(tasks))
     if batch < 0:
         raise ValueError(f"batch must be 0 (auto) or a positive number of runs, got {batch}")
     if batch == 0:
-        batch = -(-spec.runs // max(1, workers))
+        return run_study([spec], workers=workers,
+                         on_run_done=None if on_run_done is None else lambda _i, done, total: on_run_done(done, total))[0]
+    cells = plan(spec)
+    tasks = [(c.index, r) for c in cells for r in range(spec.runs)]
+    workers = min(workers or default_workers(), len(tasks))
     if batch > 1:
         return _run_batched(spec, cells, workers, batch, on_run_done, start)
     results: dict[tuple[int, int], RunResult] = {}
@@ -166,3 +175,116 @@ def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: i
                     results.update({(cell_index, r): res for r, res in by_run.items()})
     summary = summarize(spec, results, cells)
     return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)
+
+
+STREAM_SLOTS = 16
+"""Runs a ``run_study`` process keeps in flight: with 4 lanes and 1-4 joints per call, 16 runs keep an engine's
+queue longer than its lanes through the long single-joint calls (the per-cell batches they replace held
+ceil(30 / 2) = 15 runs)."""
+
+
+def _stream_task(specs_json: tuple[str, ...], jobs: Any, finished: Any, slots: int) -> dict[str, Any]:
+    """One process of ``run_study``: runs from the shared ``jobs`` queue until it is empty, each result put
+    on ``finished`` as ``(spec index, cell, run, result, start, end)`` (seconds since the epoch)."""
+    from motionlearn.batched import Job, execute_many, network_widths  # start-up time: numba's kernels
+
+    planned = [_plan_cached(text) for text in specs_json]
+    widths = network_widths(Job(spec, c.index, 0, cells) for spec, cells in planned for c in cells)
+    started: dict[tuple, float] = {}
+
+    def stream():
+        while True:
+            try:
+                i, cell_index, run_index = jobs.get_nowait()
+            except queue_module.Empty:
+                return
+            started[(i, cell_index, run_index)] = time.time()
+            spec, cells = planned[i]
+            yield Job(spec, cell_index, run_index, cells, tag=(i, cell_index, run_index))
+
+    def done(job: Any, result: RunResult) -> None:
+        finished.put((*job.key, result, started[job.key], time.time()))
+
+    stats: dict[str, Any] = {}
+    cpu = time.process_time()
+    execute_many(stream(), slots=slots, widths=widths, on_run_done=done, stats=stats)
+    stats["cpu_seconds"] = time.process_time() - cpu
+    return stats
+
+
+def run_study(specs: list[ExperimentSpec], *, workers: int | None = None, slots: int = STREAM_SLOTS,
+              on_run_done: Callable[[int, int, int], None] | None = None,
+              on_experiment_done: Callable[[int, ExperimentOutcome], None] | None = None,
+              stats: list[dict[str, Any]] | None = None) -> list[ExperimentOutcome]:
+    """Every run of ``specs`` in one queue (module doc); an outcome per spec, in order.
+
+    ``on_run_done(spec index, its runs done, its runs)`` as runs end; ``on_experiment_done(spec index,
+    outcome)`` as an experiment's last run ends (its ``wall_seconds``: its first run's start to its last
+    run's end). ``stats`` (if given) receives each process's ``execute_many`` stats and ``cpu_seconds``.
+    ``workers=1`` runs in this process. An exception in a run is raised once the others have finished.
+    """
+    planned = [(spec, plan(spec)) for spec in specs]
+    costs = {(i, c.index): cell_estimate(get_protocol(spec.protocol), c).seconds
+             for i, (spec, cells) in enumerate(planned) for c in cells}
+    order = sorted(((i, c.index, r) for i, (spec, cells) in enumerate(planned) for c in cells for r in range(spec.runs)),
+                   key=lambda job: costs[job[:2]], reverse=True)   # LPT over the whole study (stable: run order)
+    totals = [len(cells) * spec.runs for spec, cells in planned]
+    results: list[dict[tuple[int, int], RunResult]] = [{} for _ in planned]
+    spans: list[list[float]] = [[float("inf"), float("-inf")] for _ in planned]
+    outcomes: dict[int, ExperimentOutcome] = {}
+    specs_json = tuple(spec.model_dump_json() for spec, _ in planned)
+    workers = max(1, min(workers or default_workers(), len(order) or 1))
+
+    def arrived(i: int, cell_index: int, run_index: int, result: RunResult, t0: float, t1: float) -> None:
+        results[i][(cell_index, run_index)] = result
+        spans[i] = [min(spans[i][0], t0), max(spans[i][1], t1)]
+        if on_run_done is not None:
+            on_run_done(i, len(results[i]), totals[i])
+        if len(results[i]) == totals[i]:
+            spec, cells = planned[i]
+            outcomes[i] = ExperimentOutcome(spec, cells, results[i], summarize(spec, results[i], cells),
+                                            spans[i][1] - spans[i][0])
+            if on_experiment_done is not None:
+                on_experiment_done(i, outcomes[i])
+
+    lock = threading.Lock()
+
+    class _Put:  # the finished queue's put() in this process (called from the runs' threads)
+        @staticmethod
+        def put(item: tuple) -> None:
+            with lock:
+                arrived(*item)
+
+    if workers <= 1:
+        local: queue_module.Queue = queue_module.Queue()
+        for job in order:
+            local.put(job)
+        one = _stream_task(specs_json, local, _Put, slots)
+        if stats is not None:
+            stats.append(one)
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                                           initializer=_init_worker) as pool:
+            jobs, finished = manager.Queue(), manager.Queue()
+            for job in order:
+                jobs.put(job)
+            pending = {pool.submit(_stream_task, specs_json, jobs, finished, slots) for _ in range(workers)}
+            while pending:
+                done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                while True:
+                    try:
+                        item = finished.get_nowait()
+                    except queue_module.Empty:
+                        break
+                    arrived(*item)
+                for fut in done:
+                    one = fut.result()
+                    if stats is not None:
+                        stats.append(one)
+            while True:  # what the last processes put before they returned
+                try:
+                    arrived(*finished.get_nowait())
+                except queue_module.Empty:
+                    break
+    return [outcomes[i] for i in range(len(planned))]

@@ -244,3 +244,29 @@ def test_runs_of_several_protocols_and_cells_share_one_engine_as_each_alone(prec
     for job in jobs:
         _same(results[job.key], execute_run(job.spec, job.cell_index, job.run_index, cells=job.cells))
     assert len({results[job.key].artifacts["weights"] for job in jobs}) == len(jobs)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_run_study_one_queue_for_every_protocol_equals_each_run_alone(workers):
+    """runner.run_study: the runs of two nn protocols and a protocol that never trains in one queue read by
+    ``workers`` processes of 2 slots each: every outcome's summary and run equal the experiment run
+    alone, an outcome is announced once as its last run ends, and each process had one engine."""
+    from motionlearn.runner import run_experiment, run_study
+
+    specs = [ExperimentSpec.model_validate({"protocol": p, "runs": 2, "seed": 3, "set": CROSS})
+             for p in ("nn-independent", "nn-dependent")]
+    specs.append(ExperimentSpec.model_validate({"protocol": "step-response", "runs": 1, "seed": 3}))
+    announced, progress, stats = [], [], []
+    outcomes = run_study(specs, workers=workers, slots=2, stats=stats,
+                         on_run_done=lambda i, done, total: progress.append((i, done, total)),
+                         on_experiment_done=lambda i, outcome: announced.append((i, len(outcome.results))))
+    assert sorted(announced) == [(i, len(o.results)) for i, o in enumerate(outcomes)]
+    assert len(stats) == workers and all(s["engines"] <= 1 for s in stats) and sum(s["engines"] for s in stats) >= 1
+    for i, (spec, outcome) in enumerate(zip(specs, outcomes)):
+        alone = run_experiment(spec, workers=1)
+        assert outcome.spec == spec and outcome.summary == alone.summary and outcome.wall_seconds > 0
+        assert sorted(outcome.results) == sorted(alone.results)
+        for key in alone.results:
+            _same(outcome.results[key], alone.results[key])
+        mine = [done for j, done, _ in progress if j == i]
+        assert mine == list(range(1, len(alone.results) + 1))
