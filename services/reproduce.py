@@ -353,29 +353,40 @@ def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool
 def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: int,
                       out: Callable[[str], None] = print,
                       on_entry: Callable[[ExperimentEntry], None] | None = None) -> list[ExperimentEntry]:
-    """Each experiment on this machine's process pool (``runner.run_experiment``), in turn."""
+    """The experiments on this machine's process pool: ``batch`` 0 (the default) all at once in one queue
+    (``runner.run_study``: runs of every protocol with the same networks share the engines' lanes; an entry
+    as each experiment's last run ends, its wall time from its first run's start); otherwise each in turn
+    (``runner.run_experiment``)."""
     # start-up time: the pool and the report once the study runs
     from motionlearn.report import make_entry
-    from motionlearn.runner import run_experiment
+    from motionlearn.runner import run_experiment, run_study
 
-    entries = []
-    for i, spec in enumerate(specs):
-        head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
-        out(f"{head}: {planned_runs(spec)} runs on this machine" + (f", batches of {batch or 'runs / processes'}"
-                                                                     if batch != 1 else ""))
-        last = [time.monotonic()]
+    entries: list[ExperimentEntry] = []
+    heads = [f"[{i + 1}/{len(specs)}] {spec.protocol}" for i, spec in enumerate(specs)]
+    last = [time.monotonic()]
 
-        def on_run_done(done: int, total: int, head: str = head) -> None:
-            if done == total or time.monotonic() - last[0] >= LOG_EVERY_SECONDS:
-                last[0] = time.monotonic()
-                out(f"{head}: {done}/{total} runs done")
+    def on_run_done(i: int, done: int, total: int) -> None:
+        if done == total or time.monotonic() - last[0] >= LOG_EVERY_SECONDS:
+            last[0] = time.monotonic()
+            out(f"{heads[i]}: {done}/{total} runs done")
 
-        outcome = run_experiment(spec, workers=workers, batch=batch, on_run_done=on_run_done)
-        out(f"{head}: succeeded, {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
-        entries.append(make_entry(spec, outcome.results, experiment_id=None, status="succeeded",
+    def finished(i: int, outcome) -> None:
+        out(f"{heads[i]}: succeeded, {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
+        entries.append(make_entry(specs[i], outcome.results, experiment_id=None, status="succeeded",
                                   wall_seconds=outcome.wall_seconds, reused=False))
         if on_entry is not None:
             on_entry(entries[-1])
+
+    if batch == 0:
+        out(f"{len(specs)} experiments, {sum(planned_runs(spec) for spec in specs)} runs on this machine in one queue "
+            "(runs with the same networks trained together)")
+        run_study(specs, workers=workers, on_run_done=on_run_done, on_experiment_done=finished)
+        return entries
+    for i, spec in enumerate(specs):
+        out(f"{heads[i]}: {planned_runs(spec)} runs on this machine" + (f", batches of {batch}" if batch != 1 else ""))
+        outcome = run_experiment(spec, workers=workers, batch=batch,
+                                 on_run_done=lambda done, total, i=i: on_run_done(i, done, total))
+        finished(i, outcome)
     return entries
 
 
