@@ -25,7 +25,8 @@ largest joint's updates, per call).
 ``--kernel scalar`` times the scalar kernel (the reference the others equal: same numbers);
 ``--batch R`` instead trains runs 0..R-1 of each cell together (``motionlearn.batched``, one
 engine) and reports the engine's lane use and CPU per pattern update in those real runs;
-``--precision`` runs an option. ``--cprofile`` also runs each run under cProfile and prints the top functions
+``--precision`` runs an option. ``--study`` (``--quick``: a small one) runs a whole study and reports its
+bound, pattern updates x full-lane ns per update / cores, against its wall time (``bench.study_bound``). ``--cprofile`` also runs each run under cProfile and prints the top functions
 by own time (cProfile inflates many-call Python code such as HAEA's; the shares
 above come from the timers, measured in a separate run). ``--dump DIR`` saves
 each run's complete train-call log (state before and after, the set, the
@@ -346,8 +347,24 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--json", type=Path, default=None, help="write the rows to this JSON file")
     parser.add_argument("--batch", type=int, default=0, metavar="R",
                         help="instead: runs 0..R-1 of each cell trained together (one engine): lane use, ns/update")
+    parser.add_argument("--study", action="store_true",
+                        help="instead: a whole study's bound against its wall time (bench.study_bound)")
+    parser.add_argument("--quick", action="store_true", help="--study: the small study (4 nn protocols, 4 runs)")
+    parser.add_argument("--runs", type=int, default=None, help="--study: runs per protocol")
+    parser.add_argument("--workers", type=int, default=None, help="--study: processes (default: the cores)")
+    parser.add_argument("--mode", default="both", choices=("both", "stream", "cells"),
+                        help="--study: the whole study in one queue, each experiment in turn by cells, or both")
     args = parser.parse_args(argv)
     overrides = parse_set_args(args.overrides)
+    if args.study:
+        from bench import study_bound
+
+        explicit = [a for a in (argv if argv is not None else __import__("sys").argv[1:]) if a == "--protocols"]
+        out = study_bound.main(args.quick, args.runs, args.protocols if explicit else None, overrides, args.workers,
+                               ["cells", "stream"] if args.mode == "both" else [args.mode])
+        if args.json:
+            args.json.write_text(json.dumps(out, indent=1, default=str))
+        return [out]
     rows = []
     for name in args.protocols:
         todo = [(3, c) for c in range(len(_spec_cells(name, 3, overrides, args.seed)[1]))] if name == CAPACITY else [

@@ -57,7 +57,7 @@ class SharedTrainer:
         self._reports: dict[tuple[int, int], TrainReport] = {}  # (engine, ticket) -> report
         self._error: BaseException | None = None
         self.calls = 0
-        self.updates: dict[str, int] = {}  # pattern updates of the engine's calls, per tag (``train``'s caller)
+        self.updates: dict[tuple[str, tuple[int, ...]], int] = {}  # pattern updates in the engines, per (tag, hidden)
 
     def _engine_for(self, state: NetworkState, spec: NetworkSpec) -> int:
         for i, engine in enumerate(self.engines):
@@ -83,7 +83,8 @@ class SharedTrainer:
                     raise RuntimeError("the shared trainer failed") from self._error
                 self._cv.wait()
             report = self._reports.pop(key)
-            self.updates[tag] = self.updates.get(tag, 0) + int(report.epochs.sum()) * int(np.shape(inputs)[0])
+            where = (tag, self.engines[index].hidden)
+            self.updates[where] = self.updates.get(where, 0) + int(report.epochs.sum()) * int(np.shape(inputs)[0])
             return report
 
     def join(self) -> None:
@@ -177,7 +178,8 @@ def execute_many(
     ``execute_run``'s ``progress``, ``checkpoint``, ``save_checkpoint`` for that run. An exception in a
     run is raised once every other run has finished (the first job's); with ``errors`` given it is
     put there instead (job key -> exception) and the other runs' results are returned. ``stats`` (if
-    given) receives ``SharedTrainer.stats`` and ``updates``: pattern updates in the engines per protocol.
+    given) receives ``SharedTrainer.stats`` and ``updates``: pattern updates in the engines per
+    (protocol, hidden sizes).
     """
     if slots < 1:
         raise ValueError(f"slots must be at least 1, got {slots}")
@@ -258,9 +260,9 @@ def execute_runs(
     for one run (a run resumed from a checkpoint trains beside fresh ones). An exception in a run
     is raised here once every other run has finished; with ``errors`` given it is put there
     instead (run index -> exception) and the other runs' results are returned. ``stats`` (if
-    given) receives ``engine_calls``: the train calls that went through the shared engine, and
-    its ``engine_lanes``, ``engine_steps`` (kernel steps) and ``engine_updates`` (pattern updates:
-    lane use = updates / (steps x lanes)).
+    given) receives ``execute_many``'s: ``engine_calls`` (the train calls that went through the shared
+    engines), ``engine_lanes``, ``engine_steps`` (kernel steps), ``engine_updates`` (pattern updates:
+    lane use = updates / lane steps), ``engine_lane_steps``, ``engines`` and ``updates``.
     """
     cells = cells if cells is not None else plan(spec)
     progress, checkpoints, save_checkpoint = progress or {}, checkpoints or {}, save_checkpoint or {}
@@ -278,5 +280,5 @@ def execute_runs(
     if errors is not None and failed:
         errors.update({int(k): exc for k, exc in failed.items() if isinstance(k, int)})
     if stats is not None:
-        stats.update({k: v for k, v in every.items() if k != "updates"})
+        stats.update(every)
     return {r: results[r] for r in (int(r) for r in run_indices) if r in results}

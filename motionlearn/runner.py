@@ -52,13 +52,18 @@ def _run_task(spec_json: str, cell_index: int, run_index: int) -> tuple[int, int
 
 
 def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...],
-                    finished: Any = None) -> tuple[int, dict[int, RunResult]]:
-    """``finished``: a queue that gets ``(cell_index, run_index)`` as each run ends (progress)."""
+                    finished: Any = None) -> tuple[int, dict[int, RunResult], dict[str, Any]]:
+    """``finished``: a queue that gets ``(cell_index, run_index)`` as each run ends (progress). Returns the
+    results and ``execute_runs``' stats with the batch's ``cpu_seconds``."""
     from motionlearn.batched import execute_runs  # start-up time: the batched engine loads numba's kernels
 
     spec, cells = _plan_cached(spec_json)
     on_run_done = None if finished is None else (lambda run_index, _result: finished.put((cell_index, run_index)))
-    return cell_index, execute_runs(spec, cell_index, run_indices, cells=cells, on_run_done=on_run_done)
+    stats: dict[str, Any] = {}
+    cpu = time.process_time()
+    results = execute_runs(spec, cell_index, run_indices, cells=cells, on_run_done=on_run_done, stats=stats)
+    stats["cpu_seconds"] = time.process_time() - cpu
+    return cell_index, results, stats
 
 
 def _init_worker() -> None:
@@ -83,24 +88,26 @@ def run_experiment(
     on_run_done: Callable[[int, int], None] | None = None,
     progress: ProgressFn | None = None,
     batch: int = 1,
+    stats: list[dict[str, Any]] | None = None,
 ) -> ExperimentOutcome:
     """Execute every run of ``spec`` and summarize. ``workers=1`` runs in this process (with in-run progress).
 
     ``batch`` > 1: each task carries up to that many runs of one cell, trained together in one
     process (``motionlearn.batched``: the same results, the networks' SIMD lanes kept full);
     0: ``run_study`` (every run in one queue, each process keeping ``STREAM_SLOTS`` in flight).
+    ``stats`` (if given; batched only): each task's ``execute_runs`` / ``execute_many`` stats.
     """
     start = time.perf_counter()
     if batch < 0:
         raise ValueError(f"batch must be 0 (auto) or a positive number of runs, got {batch}")
     if batch == 0:
-        return run_study([spec], workers=workers,
+        return run_study([spec], workers=workers, stats=stats,
                          on_run_done=None if on_run_done is None else lambda _i, done, total: on_run_done(done, total))[0]
     cells = plan(spec)
     tasks = [(c.index, r) for c in cells for r in range(spec.runs)]
     workers = min(workers or default_workers(), len(tasks))
     if batch > 1:
-        return _run_batched(spec, cells, workers, batch, on_run_done, start)
+        return _run_batched(spec, cells, workers, batch, on_run_done, start, stats)
     results: dict[tuple[int, int], RunResult] = {}
     done = 0
     if workers <= 1:
@@ -135,7 +142,8 @@ def _longest_first(spec: ExperimentSpec, cells: list[Cell], items: list, size: C
 
 
 def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: int,
-                 on_run_done: Callable[[int, int], None] | None, start: float) -> ExperimentOutcome:
+                 on_run_done: Callable[[int, int], None] | None, start: float,
+                 stats: list[dict[str, Any]] | None = None) -> ExperimentOutcome:
     chunks = [(c.index, tuple(range(first, min(spec.runs, first + batch))))
               for c in cells for first in range(0, spec.runs, batch)]
     chunks = _longest_first(spec, cells, chunks, lambda chunk: len(chunk[1]))
@@ -154,7 +162,9 @@ def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: i
                     on_run_done(len(ended), total)
 
         for c, runs in chunks:
-            cell_index, by_run = _run_batch_task(spec_json, c, runs, _Finished)
+            cell_index, by_run, task_stats = _run_batch_task(spec_json, c, runs, _Finished)
+            if stats is not None:
+                stats.append(task_stats)
             results.update({(cell_index, r): res for r, res in by_run.items()})
     else:
         ctx = multiprocessing.get_context("spawn")
@@ -171,7 +181,9 @@ def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: i
                     if on_run_done:
                         on_run_done(ended, total)
                 for fut in done:
-                    cell_index, by_run = fut.result()
+                    cell_index, by_run, task_stats = fut.result()
+                    if stats is not None:
+                        stats.append(task_stats)
                     results.update({(cell_index, r): res for r, res in by_run.items()})
     summary = summarize(spec, results, cells)
     return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)

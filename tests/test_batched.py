@@ -239,7 +239,8 @@ def test_runs_of_several_protocols_and_cells_share_one_engine_as_each_alone(prec
     results = execute_many(jobs, slots=3, widths=widths, stats=stats, on_run_done=lambda job, _r: ended.append(job.key))
     assert stats["engines"] == 1 and stats["engine_calls"] > 0
     assert 0 < stats["engine_updates"] <= stats["engine_lane_steps"]
-    assert set(stats["updates"]) == {"nn-independent", "nn-dependent", "nn-seeded"}
+    assert set(stats["updates"]) == {(p, (4, 4)) for p in ("nn-independent", "nn-dependent", "nn-seeded")}
+    assert sum(stats["updates"].values()) == stats["engine_updates"]
     assert list(results) == [job.key for job in jobs] and sorted(ended) == sorted(results)
     for job in jobs:
         _same(results[job.key], execute_run(job.spec, job.cell_index, job.run_index, cells=job.cells))
