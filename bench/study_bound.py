@@ -17,8 +17,9 @@ of the study, its jobs as wide as the study's engines pad them (``full_lane_ns``
 ``lanes`` calls of 3 joints that never stop early, CPU time, best of ``repeats``). The bound is the study's
 pattern updates (counted by the engines, per protocol and hidden size) times that ns over the cores: the
 time the study would take with every lane and core busy on the kernel alone. Reported per protocol and in
-all: updates, bound, wall time, their ratio, lane use (engine updates / lane steps) and core use (CPU /
-(wall x cores)). In ``stream`` the protocols share lanes and processes, so lane and core use are the
+all: updates, bound, wall time, their ratio, lane use (engine updates / lane steps), core use (CPU /
+(wall x cores)) and CPU / (updates x ns), the ratio that the machine's load does not change (what the
+lanes, the padding and the rest of a run cost over the kernel with every lane busy). In ``stream`` the protocols share lanes and processes, so lane and core use are the
 study's, and a protocol's wall time is its first run's start to its last run's end (they overlap).
 The load average is printed beside every figure: only ratios measured in one run count.
 """
@@ -37,7 +38,9 @@ from motionlearn.experiment import plan
 from motionlearn.spec import ExperimentSpec, NetworkSpec
 
 QUICK_PROTOCOLS = ("nn-independent", "nn-dependent", "nn-seeded", "nn-capacity")
-QUICK_SETS = {"training.size": 10, "network.max_iterations": 2000, "training.test_targets": 10}
+QUICK_SETS = {"training.size": 30, "network.max_iterations": 20000, "training.test_targets": 10}
+"""Sizes at which training is most of the quick study's time (at 10 patterns and 2,000 epochs the processes'
+start-up was: 7.5 M updates, 0.3 s of bound against about a minute of wall)."""
 QUICK_RUNS = 4
 
 
@@ -106,11 +109,12 @@ def run_mode(mode: str, specs: list[ExperimentSpec], workers: int) -> dict:
     return {"mode": mode, "wall_s": wall, "load_before": load0, "load_after": _load(), "per": per, "tasks": tasks}
 
 
-def _uses(tasks: list[dict], wall: float, workers: int) -> tuple[float, float]:
+def _uses(tasks: list[dict], wall: float, workers: int) -> tuple[float, float, float]:
+    """(lane use, core use, CPU seconds) of these tasks."""
     updates = sum(int(t.get("engine_updates", 0)) for t in tasks)
     lane_steps = sum(int(t.get("engine_lane_steps", 0)) for t in tasks)
     cpu = sum(float(t.get("cpu_seconds", 0.0)) for t in tasks)
-    return (updates / lane_steps if lane_steps else float("nan")), cpu / max(wall * workers, 1e-9)
+    return (updates / lane_steps if lane_steps else float("nan")), cpu / max(wall * workers, 1e-9), cpu
 
 
 def report(result: dict, ns: dict[tuple[int, ...], float], workers: int) -> dict:
@@ -119,27 +123,31 @@ def report(result: dict, ns: dict[tuple[int, ...], float], workers: int) -> dict
     bound = {p: sum(n * ns[h] * 1e-9 for (q, h), n in updates.items() if q == p) / workers for p in result["per"]}
     total_updates = sum(updates.values())
     total_bound = sum(bound.values())
-    lane, core = _uses(result["tasks"], result["wall_s"], workers)
+    lane, core, cpu = _uses(result["tasks"], result["wall_s"], workers)
+    cpu_ratio = cpu / max(total_bound * workers, 1e-9)
     mode = result["mode"]
     print(f"\n{mode}: wall {result['wall_s']:.1f} s, {total_updates:,} pattern updates, bound {total_bound:.1f} s "
           f"(updates x ns / {workers} cores), wall / bound {result['wall_s'] / max(total_bound, 1e-9):.2f}; "
-          f"lane use {lane:.1%}, core use {core:.1%}; load {result['load_before']:.2f} -> {result['load_after']:.2f}")
+          f"lane use {lane:.1%}, core use {core:.1%}, CPU {cpu:.1f} s = {cpu_ratio:.2f} x updates x ns; "
+          f"load {result['load_before']:.2f} -> {result['load_after']:.2f}")
     rows = []
     for protocol, info in result["per"].items():
         n = sum(v for (q, _), v in updates.items() if q == protocol)
         if info["stats"] is not None:
-            p_lane, p_core = _uses(info["stats"], info["wall_s"], workers)
+            p_lane, p_core, p_cpu = _uses(info["stats"], info["wall_s"], workers)
         else:
-            p_lane, p_core = float("nan"), float("nan")
+            p_lane, p_core, p_cpu = float("nan"), float("nan"), float("nan")
         ratio = info["wall_s"] / bound[protocol] if bound[protocol] else float("nan")
         rows.append({"protocol": protocol, "runs": info["runs"], "updates": n, "bound_s": bound[protocol],
-                     "wall_s": info["wall_s"], "ratio": ratio, "lane_use": p_lane, "core_use": p_core})
+                     "wall_s": info["wall_s"], "ratio": ratio, "lane_use": p_lane, "core_use": p_core,
+                     "cpu_ratio": p_cpu / max(bound[protocol] * workers, 1e-9)})
         shared = " (lanes and cores shared)" if info["stats"] is None else ""
         print(f"  {protocol:<17}{info['runs']:>4} runs {n:>15,} updates  bound {bound[protocol]:8.1f} s  "
-              f"wall {info['wall_s']:8.1f} s  ratio {ratio:5.2f}  lane use {p_lane:6.1%}  core use {p_core:6.1%}"
-              f"{shared}")
+              f"wall {info['wall_s']:8.1f} s  ratio {ratio:5.2f}  lane use {p_lane:6.1%}  core use {p_core:6.1%}  "
+              f"CPU / (updates x ns) {rows[-1]['cpu_ratio']:5.2f}{shared}")
     return {"mode": mode, "wall_s": result["wall_s"], "updates": total_updates, "bound_s": total_bound,
             "ratio": result["wall_s"] / max(total_bound, 1e-9), "lane_use": lane, "core_use": core,
+            "cpu_s": cpu, "cpu_ratio": cpu_ratio,
             "load_before": result["load_before"], "load_after": result["load_after"], "protocols": rows}
 
 
