@@ -4,7 +4,8 @@ The service runs the same ``execute_run`` on Ray; this is the local path of
 ``motionlearn run``. Results depend only on the spec, never on the pool size.
 
 ``run_study`` (``run_experiment``'s ``batch=0``, and ``motionlearn reproduce --local``'s default):
-every run of several experiments in one queue, longest cells first (LPT), read by one process per
+every run of several experiments in one queue, grouped by network rule, the costliest group first and
+the longest cells first inside one (LPT), read by one process per
 core; each process keeps ``STREAM_SLOTS`` runs in flight (``batched.execute_many``) and its networks
 in one engine per network rule, so runs of every cell and protocol with the same networks refill
 each other's lanes until the study's last runs. Each run's numbers are the ones it gets alone.
@@ -224,6 +225,24 @@ def _stream_task(specs_json: tuple[str, ...], jobs: Any, finished: Any, slots: i
     return stats
 
 
+def _by_network(planned: list[tuple[ExperimentSpec, list[Cell]]], order: list[tuple[int, int, int]],
+                costs: dict[tuple[int, int], float]) -> list[tuple[int, int, int]]:
+    """``order`` (longest first) grouped by network rule (``nn.engine.rule_key``; runs that never train: one
+    group), the costliest group first: a process's slots then hold runs of one engine, whose lanes stay full,
+    and the study's last runs are the cheapest group's (LPT across the groups). Results do not depend on it."""
+    from motionlearn.nn.engine import engine_supports, rule_key
+
+    def group(job: tuple[int, int, int]) -> Any:
+        network = planned[job[0]][1][job[1]].config.network
+        return rule_key(network) if engine_supports(network) else None
+
+    totals: dict[Any, float] = {}
+    for job in order:
+        totals[group(job)] = totals.get(group(job), 0.0) + costs[job[:2]]
+    rank = {g: n for n, g in enumerate(sorted(totals, key=lambda g: totals[g], reverse=True))}
+    return sorted(order, key=lambda job: rank[group(job)])  # stable: longest first inside a group
+
+
 def run_study(specs: list[ExperimentSpec], *, workers: int | None = None, slots: int = STREAM_SLOTS,
               on_run_done: Callable[[int, int, int], None] | None = None,
               on_experiment_done: Callable[[int, ExperimentOutcome], None] | None = None,
@@ -240,6 +259,7 @@ def run_study(specs: list[ExperimentSpec], *, workers: int | None = None, slots:
              for i, (spec, cells) in enumerate(planned) for c in cells}
     order = sorted(((i, c.index, r) for i, (spec, cells) in enumerate(planned) for c in cells for r in range(spec.runs)),
                    key=lambda job: costs[job[:2]], reverse=True)   # LPT over the whole study (stable: run order)
+    order = _by_network(planned, order, costs)
     totals = [len(cells) * spec.runs for spec, cells in planned]
     results: list[dict[tuple[int, int], RunResult]] = [{} for _ in planned]
     spans: list[list[float]] = [[float("inf"), float("-inf")] for _ in planned]
