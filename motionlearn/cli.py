@@ -26,6 +26,7 @@ from motionlearn.study.plugins import load_plugins
 from motionlearn.report.tables import fit_line
 from motionlearn.core.text import printable
 from motionlearn.learning.progress import progress_words
+from motionlearn.study.progress import local_progress
 
 HELP = "Simulated planar robot arms learning to reach targets: run protocols locally or as a service."
 
@@ -204,20 +205,6 @@ def run(
 
 BAR_WIDTH = 20
 """Columns of a local run's progress bar (its line takes the rest of the width, ``fit_line``)."""
-
-
-def local_progress(spec):
-    """The run's ``ExperimentProgress``: each cell's runs weighed by its cost model's worst case of a run."""
-    # start-up time, as in build_spec
-    from motionlearn.study.estimate import cell_estimate
-    from motionlearn.study.experiment import plan
-    from motionlearn.study.protocols.registry import get_protocol
-    from motionlearn.learning.progress import ExperimentProgress
-
-    cells = plan(spec)
-    protocol = get_protocol(spec.protocol)
-    return ExperimentProgress({c.index: spec.runs for c in cells},
-                              {c.index: cell_estimate(protocol, c).seconds for c in cells})
 
 
 def results_document(outcome) -> dict:

@@ -34,7 +34,6 @@ time: the search is left out (it is 1-7 % of an nn run, docs/benchmarks.md).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -116,84 +115,3 @@ def progress_words(info: Mapping[str, Any]) -> str:
         parts.append(f"work {min(1.0, done / total):.0%}")
     parts += [f"{str(k).replace('_', ' ')} {v}" for k, v in rest.items()]
     return ", ".join(parts)
-
-
-def run_fraction(progress: Mapping[str, Any]) -> float:
-    """The share of one running run's work done, from its progress, in [0, 1]: its work where the protocol
-    reports it (training: pattern presentations, ``training_work``), else its targets, else its own done /
-    total (the store's running share and the local run's ETA both read it)."""
-    for done, total in (("work_done", "work_total"), ("targets_done", "targets_total"), ("done", "total")):
-        d, t = progress.get(done), progress.get(total)
-        if isinstance(d, (int, float)) and isinstance(t, (int, float)) and t > 0:
-            return min(1.0, max(0.0, float(d) / float(t)))
-    return 0.0
-
-
-def seconds_to_go(elapsed: float, fraction: float) -> float | None:
-    """The time still to go at the pace so far (``elapsed`` for ``fraction`` of the work): None before any work
-    is done, 0 once it is all done (the service's ETA is ``started_at`` + ``elapsed / fraction``, the same pace)."""
-    if not fraction > 0 or elapsed <= 0:
-        return None
-    return max(0.0, elapsed / min(1.0, fraction) - elapsed)
-
-
-class ExperimentProgress:
-    """A local experiment's share of work and time to go, from each run's progress as it comes (the first
-    finished target already gives one): a run weighs ``weights[cell]`` (its cell's cost of a run, e.g.
-    ``budget.cell_estimate``; 1 each when not given), its share is ``run_fraction`` of its last progress, 1
-    once it ended."""
-
-    def __init__(self, cells: Mapping[int, int], weights: Mapping[int, float] | None = None,
-                 started: float | None = None):
-        """``cells``: each cell's number of runs; ``started``: the experiment's start (``time.time()``), until a
-        run's progress says when it started (``run_started``: the pace then leaves out a pool's start-up)."""
-        self.started = time.time() if started is None else started
-        self.run_started: float | None = None
-        self.weights = {c: float((weights or {}).get(c) or 1.0) for c in cells}
-        if any(w <= 0 for w in self.weights.values()):
-            self.weights = {c: 1.0 for c in cells}
-        self.total = sum(self.weights[c] * n for c, n in cells.items()) or 1.0
-        self.shares: dict[tuple[int, int], float] = {}
-        self.runs_total = sum(cells.values())
-        self.runs_done = 0
-        self.finished: set[tuple[int, int]] = set()
-
-    def update(self, cell: int, run: int, progress: Mapping[str, Any]) -> None:
-        """A run's progress (``runner``'s ``on_run_progress``: ``{"finished": True}`` once it ended)."""
-        began = progress.get("run_started")
-        if isinstance(began, (int, float)) and (self.run_started is None or began < self.run_started):
-            self.run_started = float(began)
-        if progress.get("finished"):
-            self.done(cell, run)
-        elif (cell, run) not in self.finished:
-            self.shares[(cell, run)] = run_fraction(progress)
-
-    def done(self, cell: int, run: int) -> None:
-        self.finished.add((cell, run))
-        self.runs_done = len(self.finished)
-        self.shares[(cell, run)] = 1.0
-
-    @property
-    def fraction(self) -> float:
-        return min(1.0, sum(self.weights.get(c, 1.0) * s for (c, _), s in self.shares.items()) / self.total)
-
-    def parts(self, now: float) -> list[tuple[str, int]]:
-        """The words of ``words`` as (text, priority) for ``tables.fit_line``: the time to go first to stay."""
-        to_go = seconds_to_go(now - (self.run_started or self.started), self.fraction)
-        return [(f"{self.runs_done}/{self.runs_total} runs", 1), (f"{self.fraction:.0%} of the work", 2),
-                *(((f"about {duration_words(to_go)} to go", 3),) if to_go is not None else ())]
-
-    def words(self, now: float) -> str:
-        """``3/8 runs, 41% of the work, about 2 min 10 s to go`` at ``now`` (``time.time()``; no time to go before
-        any work is done)."""
-        return ", ".join(text for text, _ in self.parts(now))
-
-
-def duration_words(seconds: float) -> str:
-    """``2 h 05 min``, ``4 min 10 s``, ``12 s``."""
-    seconds = int(round(seconds))
-    hours, rest = divmod(seconds, 3600)
-    minutes, secs = divmod(rest, 60)
-    if hours:
-        return f"{hours} h {minutes:02d} min"
-    return f"{minutes} min {secs} s" if minutes else f"{secs} s"

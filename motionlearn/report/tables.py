@@ -182,7 +182,7 @@ def print_table(columns: list[Column], rows: list[list[str]], *, title: str | No
 def fit_line(parts: list[tuple[str, int]], width: int | None, sep: str = ", ") -> str:
     """One line of ``parts`` (text, priority) in their order, joined by ``sep``: while it is wider than ``width``
     (None: no limit), the part of lowest priority (the last of equals) is left out, never cut; the one of highest
-    priority stays (a progress line's time to go, ``training_progress.ExperimentProgress.parts``)."""
+    priority stays (a progress line's time to go, ``motionlearn.study.progress.ExperimentProgress.parts``)."""
     keep = [i for i, (part, _) in enumerate(parts) if part]
 
     def line() -> str:

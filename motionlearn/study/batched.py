@@ -33,12 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from motionlearn import nn
-from motionlearn.experiment import execute_run, plan
-from motionlearn.nn import NetworkState, TrainReport
-from motionlearn.nn.engine import call_width, engine_supports, rule_key
-from motionlearn.results import Cell, ProgressFn, RunResult
-from motionlearn.spec import ExperimentSpec, NetworkSpec
+from motionlearn.learning import nn
+from motionlearn.study.experiment import execute_run, plan
+from motionlearn.learning.nn import NetworkState, TrainReport
+from motionlearn.learning.nn.engine import call_width, engine_supports, rule_key
+from motionlearn.core.results import Cell, ProgressFn, RunResult
+from motionlearn.core.spec import ExperimentSpec, NetworkSpec
 
 
 class SharedTrainer:

@@ -33,7 +33,7 @@ from sqlalchemy.orm import Session
 from motionlearn.report.query import Term
 from motionlearn.core.results import RunResult
 from motionlearn.core.spec import ExperimentSpec
-from motionlearn.learning.progress import run_fraction as _run_fraction
+from motionlearn.study.progress import run_fraction as _run_fraction
 from services.store.abstract_store import (
     CANCELLED,
     FAILED,

@@ -1,6 +1,6 @@
 """``motionlearn reproduce``: the whole source study (MODEL.md section 5) in one command.
 
-Every protocol of ``motionlearn.protocols.PROTOCOLS`` (the table's order) runs at the
+Every protocol of ``motionlearn.study.protocols.PROTOCOLS`` (the table's order) runs at the
 source's parameters (``--set`` overrides apply to every protocol, for reduced runs)
 with ``--runs`` repetitions, or 1 for the deterministic ones (step-response,
 pareto-front), through the service at ``--server``, or else through an embedded one
@@ -22,7 +22,7 @@ walks the same chain again on later invocations.
 
 Then every run's result is fetched (``GET /runs/{id}``, plus each artifact, e.g. the
 nn runs' weights, verified by sha256), rebuilt as ``RunResult`` objects, and
-``motionlearn.report`` writes ``OUT/REPORT.md``, ``OUT/results.json`` and the
+``motionlearn.report.study_report`` writes ``OUT/REPORT.md``, ``OUT/results.json`` and the
 protocols' own figures in ``OUT/figures/<protocol>/``.
 
 httpx (the client) is imported inside the functions: ``motionlearn --help`` stays fast.
@@ -43,11 +43,11 @@ from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 import typer
 
 from motionlearn.cli import renamed
-from motionlearn.results import RunResult
+from motionlearn.core.results import RunResult
 
 if TYPE_CHECKING:
-    from motionlearn.report import ExperimentEntry
-    from motionlearn.spec import ExperimentSpec
+    from motionlearn.report.study_report import ExperimentEntry
+    from motionlearn.core.spec import ExperimentSpec
     from services.client import Client
 
 TERMINAL = ("succeeded", "failed", "cancelled")
@@ -79,7 +79,7 @@ def split_extra(extra: list[str] | None) -> tuple[list[str], list[str]]:
 
 def selected_protocols(names: list[str]) -> list[str]:
     """Protocol names in the table's order (``PROTOCOLS``' order); all of them when none is named."""
-    from motionlearn.protocols.registry import PROTOCOLS  # start-up time: the protocols once the study runs
+    from motionlearn.study.protocols.registry import PROTOCOLS  # start-up time: the protocols once the study runs
 
     wanted = [n.strip() for name in names for n in name.split(",") if n.strip()]
     unknown = [n for n in wanted if n not in PROTOCOLS]
@@ -97,9 +97,9 @@ def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str,
     # start-up time: pydantic and the protocols once the study runs
     from pydantic import ValidationError
 
-    from motionlearn.experiment import plan
-    from motionlearn.protocols.registry import PROTOCOLS
-    from motionlearn.spec import ExperimentSpec, SpecError
+    from motionlearn.study.experiment import plan
+    from motionlearn.study.protocols.registry import PROTOCOLS
+    from motionlearn.core.spec import ExperimentSpec, SpecError
 
     specs = []
     for name in protocols:
@@ -124,7 +124,7 @@ def idempotency_key(spec: ExperimentSpec, retry: int = 0) -> str:
 
 
 def planned_runs(spec: ExperimentSpec) -> int:
-    from motionlearn.experiment import plan  # start-up time, as above
+    from motionlearn.study.experiment import plan  # start-up time, as above
 
     return len(plan(spec)) * spec.runs
 
@@ -239,7 +239,7 @@ def download_artifact(client: Client, run_id: str, name: str, meta: dict[str, An
 
 def fetch_entry(client: Client, spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> ExperimentEntry:
     """Every succeeded run of the experiment as a RunResult (artifacts included), summarized here."""
-    from motionlearn.report import make_entry  # start-up time: the report once the study runs
+    from motionlearn.report.study_report import make_entry  # start-up time: the report once the study runs
 
     results: dict[tuple[int, int], RunResult] = {}
     seconds: dict[tuple[int, int], float] = {}
@@ -358,8 +358,8 @@ def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: i
     as each experiment's last run ends, its wall time from its first run's start); otherwise each in turn
     (``runner.run_experiment``)."""
     # start-up time: the pool and the report once the study runs
-    from motionlearn.report import make_entry
-    from motionlearn.runner import run_experiment, run_study
+    from motionlearn.report.study_report import make_entry
+    from motionlearn.study.runner import run_experiment, run_study
 
     entries: list[ExperimentEntry] = []
     heads = [f"[{i + 1}/{len(specs)}] {spec.protocol}" for i, spec in enumerate(specs)]
@@ -461,8 +461,8 @@ def reproduce(
     import httpx
     from rich.console import Console
 
-    from motionlearn.report import carried_entries, earlier_protocols, environment, write_report
-    from motionlearn.spec import SpecError, parse_set_args
+    from motionlearn.report.study_report import carried_entries, earlier_protocols, environment, write_report
+    from motionlearn.core.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
     err = Console(stderr=True, soft_wrap=True)

@@ -15,7 +15,8 @@ from motionlearn.core.results import RunResult
 from motionlearn.core.spec import ExperimentSpec, RunConfig, apply_overrides
 from motionlearn.learning.training import run_training
 from motionlearn.learning.progress import presentations, progress_words, training_work
-from services.api.progress import cell_weights, eta, work_fraction
+from motionlearn.study.progress import cell_weights
+from services.api.progress import eta, work_fraction
 from services.store import migrate
 from services.store.abstract_store import CellRuns, ExperimentInfo
 
@@ -194,7 +195,7 @@ def test_the_study_bar_reads_the_apis_work_and_says_the_runs_share():
 def test_experiment_progress_weighs_cells_counts_ended_runs_and_paces_from_the_first_run_start():
     """A local run's share and time to go (motionlearn run's progress line), against numbers worked by hand:
     cell 0 (weight 1, 2 runs) and cell 1 (weight 3, 2 runs), total 8."""
-    from motionlearn.learning.progress import ExperimentProgress, run_fraction, seconds_to_go
+    from motionlearn.study.progress import ExperimentProgress, run_fraction, seconds_to_go
 
     assert run_fraction({"work_done": 3, "work_total": 12, "done": 1, "total": 2}) == 0.25   # work before targets
     assert run_fraction({"targets_done": 1, "targets_total": 4}) == 0.25 and run_fraction({}) == 0.0

@@ -13,7 +13,7 @@ kernel is built and called with), whatever its joints, structure or shared input
 cells and protocols (``submit(..., spec=...)``). Jobs are padded to the engine's input width NIN,
 the widest it was built for (``inputs``): a job with fewer inputs has zero inputs and zero
 weights in the extra columns, which add exact zeros at the end of every sum and never move
-(``rule`` module doc), so padding changes no number (tests/test_batched.py checks it against the
+(``rule`` module doc), so padding changes no number (tests/study/test_batched.py checks it against the
 unpadded call).
 """
 
