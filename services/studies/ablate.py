@@ -20,35 +20,23 @@ from __future__ import annotations
 import json
 import os
 import shlex
-import signal
 import time
-from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
 from motionlearn.core.results import json_finite
-from services.studies.reproduce import (DATA_DIR_HELP, ReproduceError, checked_data_dir, checked_out, embedded_service,
-                                rebuild_result, run_study, wall_seconds)
+from services.studies.driver import (DATA_DIR_HELP, Finished, backend_batch, checked_out, open_backend,
+                                     study_errors)
 
 if TYPE_CHECKING:
     from motionlearn.report.ablations import Plan
-    from services.client import Client
 
 DEFAULT_OUT = Path("ablation")
 LEDGER = "finished.json"
 LEDGER_FORMAT = "motionlearn.ablate-finished/1"
-
-
-def _fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int], Any]:
-    """Every succeeded run's result (no artifacts: an ablation needs the numbers alone)."""
-    results = {}
-    for run in client.runs(info["id"]):
-        if run["status"] == "succeeded":
-            results[(int(run["cell_index"]), int(run["run_index"]))] = rebuild_result(client.run(run["id"]), {})
-    return results
 
 
 class LedgerError(ValueError):
@@ -127,42 +115,6 @@ def check_limits(plan: Plan) -> None:
             raise typer.Exit(2) from None
 
 
-def run_through_service(client: Client, specs: list[Any], ledger: Ledger, commit: str | None, retry_failed: bool,
-                        console: Any, say: Callable[[str], None]) -> tuple[int, list[str]]:
-    """Submit (or find again) and follow each experiment, recording each succeeded one in the ledger as it
-    ends; (how many the service had already, the ones that did not succeed)."""
-    # start-up time: the science and pydantic once the ablation runs
-    from motionlearn.report.ablations import run_metrics
-    from motionlearn.core.spec import ExperimentSpec
-
-    failed: list[str] = []
-
-    def on_finished(spec: ExperimentSpec, info: dict[str, Any], _reused: bool) -> None:
-        if info["status"] != "succeeded":
-            failed.append(f"{spec.name}: {info['status']}" + (f" ({info['error']})" if info.get("error") else ""))
-            return
-        ledger.record(spec, run_metrics(spec, _fetch_results(client, info)), experiment_id=info["id"],
-                      finished_at=info.get("finished_at"), wall_seconds=wall_seconds(info), git_commit=commit)
-
-    finished = run_study(client, specs, retry_failed=retry_failed, console=console, out=say,
-                         on_finished=on_finished)
-    return sum(int(reused) for _, _, reused in finished), failed
-
-
-def run_locally(specs: list[Any], ledger: Ledger, commit: str | None, workers: int | None, batch: int,
-                say: Callable[[str], None]) -> None:
-    """Each experiment on this machine's process pool, recorded in the ledger as it ends."""
-    from motionlearn.report.ablations import run_metrics
-    from motionlearn.study.runner import run_experiment  # start-up time: the process pool once it runs
-
-    for i, spec in enumerate(specs):
-        outcome = run_experiment(spec, workers=workers, batch=batch)
-        ledger.record(spec, run_metrics(spec, outcome.results), experiment_id=None,
-                      finished_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                      wall_seconds=outcome.wall_seconds, git_commit=commit)
-        say(f"[{i + 1}/{len(specs)}] {spec.name}: {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
-
-
 def command_line(args: dict[str, Any]) -> str:
     words = ["motionlearn", "ablate"]
     for flag, value in args.items():
@@ -217,13 +169,11 @@ def ablate(
 ) -> None:
     """Ablate MODEL.md section 6's assumptions: default against each alternative on paired runs; write
     OUT/ABLATIONS.md and OUT/ablations.json. Rerunning the same command reuses the finished experiments."""
-    # start-up time: the science, Rich and the HTTP client only when the command runs
-    import httpx
+    # start-up time: the science and Rich only when the command runs
     from rich.console import Console
 
     from motionlearn.report import ablations as ab
     from motionlearn.core.spec import SpecError, parse_set_args
-    from services.client import ApiError, Client, format_detail
 
     err = Console(stderr=True, soft_wrap=True)
 
@@ -236,16 +186,9 @@ def ablate(
 
     started = time.monotonic()
     given_batch = batch
-    if local and server:
-        fail("--local runs on this machine: give it without --server", 2)
     if report_only and (server or local):
         fail("--report-only runs nothing: give it without --server or --local", 2)
-    data_dir = checked_data_dir(data_dir, server, local, fail)
-    if batch is not None and server:
-        fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
-             "MOTIONLEARN_BATCH_RUNS says", 2)
-    if batch is None:  # as reproduce: batches by default (docs/benchmarks.md); a server batches as it says
-        batch = 1 if server else 0
+    batch, data_dir = backend_batch(batch, server, local, data_dir, fail)
     try:
         sets = parse_set_args(set_)
         plan = ab.make_plan(fields=fields, protocols=protocols, joints=joints, runs=runs, seed=seed, sets=sets)
@@ -261,14 +204,6 @@ def ablate(
         return
     out = checked_out(out, fail)
 
-    @contextmanager
-    def service() -> Iterator[str]:
-        if server:
-            yield server
-        else:
-            with embedded_service(data_dir or out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
-                yield url
-
     try:
         ledger = Ledger(out / LEDGER)
     except LedgerError as exc:
@@ -283,32 +218,25 @@ def ablate(
     env = environment()
     commit = env["git_commit"] + ("-dirty" if env["git_dirty"] else "") if env["git_commit"] else None
     reused, failed = len(carried), []
-    previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        if report_only:
-            pass
-        elif todo and local:
-            run_locally(todo, ledger, commit, num_cpus, batch, say)
-        elif todo:
-            with service() as url, Client(url, token, timeout=60.0) as client:
-                client.health()
-                found, failed = run_through_service(client, todo, ledger, commit, retry_failed, err, say)
-                reused += found
-    except KeyboardInterrupt:
-        say(f"interrupted: the experiments that finished are in {out / LEDGER}"
-            + ("" if local else " and the ones submitted are kept by the service")
-            + "; run the same command again to resume")
-        raise typer.Exit(130) from None
-    except ApiError as exc:
-        fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
-    except httpx.TransportError as exc:
-        fail(f"cannot reach the motionlearn API at {server or 'the embedded service'} ({exc.__class__.__name__}: "
-             f"{exc})")
-    except ReproduceError as exc:
-        fail(str(exc))
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+
+    def ended(f: Finished) -> None:
+        nonlocal reused
+        reused += int(f.reused)
+        if not f.succeeded:
+            failed.append(f"{f.spec.name}: {f.status}" + (f" ({f.error})" if f.error else ""))
+            return
+        ledger.record(f.spec, ab.run_metrics(f.spec, f.results()), experiment_id=f.experiment_id,
+                      finished_at=f.finished_at, wall_seconds=f.wall_seconds, git_commit=commit)
+
+    def kept() -> str:
+        return f"; the experiments that finished are in {out / LEDGER}"
+
+    with study_errors(fail, say, local=local, server=server, kept=kept):
+        if todo and not report_only:
+            with open_backend(local=local, server=server, data_dir=data_dir or out / "data", log_path=out / "serve.log",
+                              num_cpus=num_cpus, batch=batch, token=token, retry_failed=retry_failed, console=err,
+                              say=say) as backend:
+                backend.run(todo, ended)
 
     results = {spec.to_json(): ledger.metrics(spec) for spec in plan.experiments}
     facts = {**ledger.facts(plan.experiments), "reused": reused, "carried": len(carried), "failed": failed,

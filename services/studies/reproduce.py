@@ -30,40 +30,24 @@ httpx (the client) is imported inside the functions: ``motionlearn --help`` stay
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shlex
-import signal
 import time
-from contextlib import contextmanager
-from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
 from motionlearn.cli import renamed
-from motionlearn.core.results import RunResult
+from services.studies.driver import (DATA_DIR_HELP, Finished, StudyError, backend_batch, checked_out, open_backend,
+                                     planned_runs, study_errors)
 
 if TYPE_CHECKING:
-    from motionlearn.report.study_report import ExperimentEntry
     from motionlearn.core.spec import ExperimentSpec
-    from services.client import Client
+    from motionlearn.report.study_report import ExperimentEntry
 
-TERMINAL = ("succeeded", "failed", "cancelled")
-KEY_PREFIX = "reproduce-"
-WAIT_SECONDS = 20.0
-"""Long-poll of GET /experiments/{id}?wait=: the bar's in-run progress updates at least this often."""
-LOG_EVERY_SECONDS = 60.0
-"""Without a terminal (logs, pipes): at most one progress line this often, when a run has finished."""
-START_TIMEOUT = 180.0
-"""Seconds the embedded service may take to answer /healthz (Ray's start included)."""
 DEFAULT_OUT = Path("reproduction")
 ROOT = Path(__file__).resolve().parents[2]
-
-
-class ReproduceError(RuntimeError):
-    """A problem that ends the command with a message (not a traceback)."""
 
 
 # ------------------------------------------------------------------ the study
@@ -71,7 +55,8 @@ class ReproduceError(RuntimeError):
 
 def split_extra(extra: list[str] | None) -> tuple[list[str], list[str]]:
     """Positional words after ``--protocols p1`` / ``--set a=1``: ``key=value`` ones are overrides, others names."""
-    names, sets = [], []
+    names: list[str] = []
+    sets: list[str] = []
     for word in extra or []:
         (sets if "=" in word else names).append(word)
     return names, sets
@@ -84,7 +69,7 @@ def selected_protocols(names: list[str]) -> list[str]:
     wanted = [n.strip() for name in names for n in name.split(",") if n.strip()]
     unknown = [n for n in wanted if n not in PROTOCOLS]
     if unknown:
-        raise ReproduceError(f"unknown protocol(s) {', '.join(unknown)}; known: {', '.join(PROTOCOLS)}")
+        raise StudyError(f"unknown protocol(s) {', '.join(unknown)}; known: {', '.join(PROTOCOLS)}")
     # names starting with "_" are plug-in test protocols; protocols beyond the source (MODEL.md section 7)
     # declare source_study=False: neither is part of the source's study unless named
     if wanted:
@@ -110,284 +95,11 @@ def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str,
             plan(spec)
         except ValidationError as exc:
             err = exc.errors()[0]
-            raise ReproduceError(f"{name}: {'.'.join(map(str, err['loc'])) or 'spec'}: {err['msg']}") from None
+            raise StudyError(f"{name}: {'.'.join(map(str, err['loc'])) or 'spec'}: {err['msg']}") from None
         except SpecError as exc:
-            raise ReproduceError(f"{name}: {exc}") from None
+            raise StudyError(f"{name}: {exc}") from None
         specs.append(spec)
     return specs
-
-
-def idempotency_key(spec: ExperimentSpec, retry: int = 0) -> str:
-    """``reproduce-<sha256 of the canonical spec JSON>`` (``-retryN`` for the N-th resubmission)."""
-    digest = hashlib.sha256(spec.to_json().encode()).hexdigest()
-    return KEY_PREFIX + digest + (f"-retry{retry}" if retry else "")
-
-
-def planned_runs(spec: ExperimentSpec) -> int:
-    from motionlearn.study.experiment import plan  # start-up time, as above
-
-    return len(plan(spec)) * spec.runs
-
-
-# ------------------------------------------------------------------ the service
-
-
-DATA_DIR_HELP = ("the embedded service's data folder (default: OUT/data): e.g. ./data, the one `motionlearn serve` "
-                 "uses, so that `list` and the dashboard see the study's experiments (with that service stopped; "
-                 "while it runs, give --server instead)")
-
-
-def checked_out(out: Path | str, fail: Callable[..., None]) -> Path:
-    """--out: the report's folder, refused before any work where it names a file or cannot be made (a file in
-    the way of one of its parents, no permission), so no study runs only to lose its report at the end."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        fail(f"--out {out}: a file, not a folder (the report's folder)", 2)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        fail(f"--out {out}: cannot make the folder ({exc.strerror})", 2)
-    return out
-
-
-def checked_data_dir(data_dir: Path | None, server: str | None, local: bool, fail: Callable[..., None]) -> Path | None:
-    """--data-dir for the embedded service: refused with --server or --local, or when it names a file (before any
-    work)."""
-    if data_dir is None:
-        return None
-    if server or local:
-        fail("--data-dir is the embedded service's: give it without --server or --local", 2)
-    if data_dir.exists() and not data_dir.is_dir():
-        fail(f"--data-dir {data_dir}: a file, not a folder", 2)
-    return data_dir
-
-
-@contextmanager
-def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None,
-                     say: Callable[[str], None] = lambda _: None, batch_runs: int = 1) -> Iterator[str]:
-    """``motionlearn serve`` in a subprocess on a free loopback port (data in ``data_dir``); yields its URL.
-
-    ``services.serve_process`` with this shell's environment (limits, plug-ins...), in its own session, so
-    that a Ctrl-C here reaches it once, from us: it stops gracefully and hands its runs in flight back to
-    the queue (resumed by the next invocation).
-    """
-    from services.serve_process import ServeError, serve_process  # start-up time: httpx
-
-    try:
-        with serve_process(data_dir.parent, data_dir=data_dir, log=log_path, num_cpus=num_cpus,
-                           batch_runs=batch_runs, inherit_env=True, new_session=True,
-                           start_timeout=START_TIMEOUT, stop_timeout=90, say=say) as served:
-            yield served.url
-    except ServeError as exc:
-        raise ReproduceError(f"the embedded service failed: {exc}") from None
-
-
-def submit(client: Client, spec: ExperimentSpec, key: str) -> tuple[dict[str, Any], bool]:
-    """POST /experiments with the key: (the experiment's body, True if this request created it)."""
-    response = client._check(client.http.post("/experiments", json=spec.model_dump(mode="json"),
-                                              headers={"Idempotency-Key": key}))
-    return response.json(), response.status_code == 202
-
-
-def submit_study_experiment(client: Client, spec: ExperimentSpec, retry_failed: bool
-                            ) -> tuple[dict[str, Any], bool]:
-    """The study's experiment for ``spec``: the existing one (same key) or a new one; (GET body, reused)."""
-    retry = 0
-    while True:
-        created, fresh = submit(client, spec, idempotency_key(spec, retry))
-        info, _ = client.experiment(created["id"])
-        if retry_failed and info["status"] in ("failed", "cancelled"):
-            retry += 1
-            continue
-        return info, not fresh
-
-
-def wall_seconds(info: dict[str, Any]) -> float | None:
-    """finished_at - created_at of an experiment (the API's timestamps), None while it runs."""
-    if not info.get("finished_at"):
-        return None
-    created = datetime.fromisoformat(str(info["created_at"]).replace("Z", "+00:00"))
-    finished = datetime.fromisoformat(str(info["finished_at"]).replace("Z", "+00:00"))
-    return (finished - created).total_seconds()
-
-
-def _nan(value: Any) -> Any:
-    """JSON's null back to NaN in numbers (the API maps NaN/inf to null)."""
-    return float("nan") if value is None else value
-
-
-def rebuild_result(detail: dict[str, Any], artifacts: dict[str, bytes]) -> RunResult:
-    """A RunResult from GET /runs/{id} and its downloaded artifacts: what the run returned (NaN for null)."""
-    data = {
-        "metrics": {k: _nan(v) for k, v in (detail.get("metrics") or {}).items()},
-        "groups": [{**g, "metrics": {k: _nan(v) for k, v in g.get("metrics", {}).items()}}
-                   for g in detail.get("groups") or []],
-        "histories": {k: [_nan(v) for v in vs] for k, vs in (detail.get("histories") or {}).items()},
-        "records": detail.get("records") or {},
-    }
-    return RunResult.from_json(data, artifacts)
-
-
-def download_artifact(client: Client, run_id: str, name: str, meta: dict[str, Any]) -> bytes:
-    response = client._check(client.http.get(meta["url"]))
-    data = response.content
-    digest = hashlib.sha256(data).hexdigest()
-    if meta.get("sha256") and digest != meta["sha256"]:
-        raise ReproduceError(f"run {run_id}: artifact {name} has sha256 {digest}, the server states {meta['sha256']}")
-    return data
-
-
-def fetch_entry(client: Client, spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> ExperimentEntry:
-    """Every succeeded run of the experiment as a RunResult (artifacts included), summarized here."""
-    from motionlearn.report.study_report import make_entry  # start-up time: the report once the study runs
-
-    results: dict[tuple[int, int], RunResult] = {}
-    seconds: dict[tuple[int, int], float] = {}
-    for run in client.runs(info["id"]):
-        if run["status"] != "succeeded":
-            continue
-        detail = client.run(run["id"])
-        artifacts = {name: download_artifact(client, run["id"], name, meta)
-                     for name, meta in (detail.get("artifacts") or {}).items()}
-        key = (int(run["cell_index"]), int(run["run_index"]))
-        results[key] = rebuild_result(detail, artifacts)
-        if run.get("wall_seconds") is not None:
-            seconds[key] = float(run["wall_seconds"])
-    return make_entry(spec, results, experiment_id=info["id"], status=info["status"],
-                      created_at=info.get("created_at"), finished_at=info.get("finished_at"),
-                      wall_seconds=wall_seconds(info), run_seconds=seconds, reused=reused, error=info.get("error"))
-
-
-# ------------------------------------------------------------------ running the study
-
-
-def _running_text(info: dict[str, Any]) -> str:
-    p = info["progress"]
-    running = p.get("running") or {}
-    text = f"{p['runs_done']}/{p['runs_total']} runs"
-    if p.get("runs_running"):
-        text += f", {p['runs_running']} running"
-        if running.get("total"):
-            text += f" (in-run {running.get('done', 0)}/{running['total']} targets"
-            if running.get("work_total"):
-                text += f", work {min(1.0, float(running.get('work_done', 0)) / float(running['work_total'])):.0%}"
-            text += ")"
-    return text
-
-
-def _fraction_running(info: dict[str, Any]) -> float:
-    """Runs' worth of the experiment's work done: the API's work_fraction (runs weighted by their cell's cost,
-    running ones by their work: services/api/progress.py) times its runs; from a server without it, runs
-    done plus the running ones' share of targets."""
-    p = info["progress"]
-    if isinstance(p.get("work_fraction"), (int, float)):
-        return float(p["work_fraction"]) * p["runs_total"]
-    running = p.get("running") or {}
-    share = 0.0
-    if p.get("runs_running") and running.get("total"):
-        share = p["runs_running"] * min(1.0, float(running.get("done", 0)) / float(running["total"]))
-    return p["runs_done"] + share
-
-
-def run_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool = False,
-              console: Any = None, out: Callable[[str], None] = print,
-              on_finished: Callable[[ExperimentSpec, dict, bool], None] | None = None
-              ) -> list[tuple[ExperimentSpec, dict, bool]]:
-    """Submit (or find again) and follow each experiment in turn; returns (spec, final GET body, reused).
-    ``on_finished(spec, body, reused)`` is called as each one ends (before the next is followed).
-
-    The next experiment is submitted as soon as every run of the current one has been claimed (none
-    queued), not when it ends: the cores its last runs leave free take the next one's runs instead of
-    idling until the slowest run ends. So the walls of neighbouring experiments overlap a little.
-    """
-    # start-up time: rich's progress bar once the study runs
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn,
-                               TimeElapsedColumn)
-
-    totals = [planned_runs(s) for s in specs]
-    finished: list[tuple[ExperimentSpec, dict, bool]] = []
-    ahead: dict[int, tuple[dict, bool]] = {}   # experiments submitted before their turn
-    done_before = 0.0
-    interactive = console is not None and console.is_terminal
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TaskProgressColumn(),
-                  TimeElapsedColumn(), console=console, disable=not interactive, transient=False) as bar:
-        task = bar.add_task("reproduce", total=sum(totals))
-        for i, (spec, total) in enumerate(zip(specs, totals)):
-            head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
-            info, reused = ahead.pop(i) if i in ahead else submit_study_experiment(client, spec, retry_failed)
-            etag = None
-            if not interactive:
-                out(f"{head}: experiment {info['id']} ({'reused, ' if reused else ''}{info['status']}, "
-                    f"{total} runs)")
-            last_done, last_line = info["progress"]["runs_done"], time.monotonic()
-            while True:
-                bar.update(task, completed=done_before + _fraction_running(info),
-                           description=f"{head} · {_running_text(info)}")
-                if info["status"] in TERMINAL:
-                    break
-                if i + 1 < len(specs) and i + 1 not in ahead and info["progress"]["runs_queued"] == 0:
-                    ahead[i + 1] = submit_study_experiment(client, specs[i + 1], retry_failed)
-                if not interactive and info["progress"]["runs_done"] != last_done \
-                        and time.monotonic() - last_line >= LOG_EVERY_SECONDS:  # logs: a line now and then
-                    out(f"{head}: {_running_text(info)}")
-                    last_done, last_line = info["progress"]["runs_done"], time.monotonic()
-                body, etag = client.experiment(info["id"], wait=WAIT_SECONDS, etag=etag)
-                info = body if body is not None else info
-            done_before += info["progress"]["runs_total"]
-            bar.update(task, completed=done_before)
-            wall = wall_seconds(info)
-            line = (f"{head}: {info['status']}, {info['progress']['runs_succeeded']}/{info['progress']['runs_total']} "
-                    f"runs succeeded, wall {wall:.1f} s" if wall is not None else f"{head}: {info['status']}")
-            if info.get("error"):
-                line += f" ({info['error']})"
-            if interactive:
-                bar.console.print(line, highlight=False)
-            else:
-                out(line)
-            finished.append((spec, info, reused))
-            if on_finished is not None:
-                on_finished(spec, info, reused)
-    return finished
-
-
-def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: int,
-                      out: Callable[[str], None] = print,
-                      on_entry: Callable[[ExperimentEntry], None] | None = None) -> list[ExperimentEntry]:
-    """The experiments on this machine's process pool: ``batch`` 0 (the default) all at once in one queue
-    (``runner.run_study``: runs of every protocol with the same networks share the engines' lanes; an entry
-    as each experiment's last run ends, its wall time from its first run's start); otherwise each in turn
-    (``runner.run_experiment``)."""
-    # start-up time: the pool and the report once the study runs
-    from motionlearn.report.study_report import make_entry
-    from motionlearn.study.runner import run_experiment, run_study
-
-    entries: list[ExperimentEntry] = []
-    heads = [f"[{i + 1}/{len(specs)}] {spec.protocol}" for i, spec in enumerate(specs)]
-    last = [time.monotonic()]
-
-    def on_run_done(i: int, done: int, total: int) -> None:
-        if done == total or time.monotonic() - last[0] >= LOG_EVERY_SECONDS:
-            last[0] = time.monotonic()
-            out(f"{heads[i]}: {done}/{total} runs done")
-
-    def finished(i: int, outcome) -> None:
-        out(f"{heads[i]}: succeeded, {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
-        entries.append(make_entry(specs[i], outcome.results, experiment_id=None, status="succeeded",
-                                  wall_seconds=outcome.wall_seconds, reused=False))
-        if on_entry is not None:
-            on_entry(entries[-1])
-
-    if batch == 0:
-        out(f"{len(specs)} experiments, {sum(planned_runs(spec) for spec in specs)} runs on this machine in one queue "
-            "(runs with the same networks trained together)")
-        run_study(specs, workers=workers, on_run_done=on_run_done, on_experiment_done=finished)
-        return entries
-    for i, spec in enumerate(specs):
-        out(f"{heads[i]}: {planned_runs(spec)} runs on this machine" + (f", batches of {batch}" if batch != 1 else ""))
-        outcome = run_experiment(spec, workers=workers, batch=batch,
-                                 on_run_done=lambda done, total, i=i: on_run_done(i, done, total))
-        finished(i, outcome)
-    return entries
 
 
 def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], server: str | None, out: Path,
@@ -457,13 +169,11 @@ def reproduce(
 
     Re-running the same command reuses the experiments already finished or running instead of computing them again.
     """
-    # start-up time: the HTTP client, the report, rich and pydantic only when the study runs
-    import httpx
+    # start-up time: the report, rich and pydantic only when the study runs
     from rich.console import Console
 
     from motionlearn.report.study_report import carried_entries, earlier_protocols, environment, write_report
     from motionlearn.core.spec import SpecError, parse_set_args
-    from services.client import ApiError, Client, format_detail
 
     err = Console(stderr=True, soft_wrap=True)
     batch = renamed(batch_runs, batch, "--batch", "--batch-runs")
@@ -484,16 +194,9 @@ def reproduce(
         specs = study_specs(names, runs, seed, overrides)
     except SpecError as exc:
         fail(f"--set {exc.path}: {exc.message}", 2)
-    except ReproduceError as exc:
+    except StudyError as exc:
         fail(str(exc), 2)
-    if local and server:
-        fail("--local runs on this machine: give it without --server", 2)
-    data_dir = checked_data_dir(data_dir, server, local, fail)
-    if batch is not None and server:
-        fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
-             "MOTIONLEARN_BATCH_RUNS says", 2)
-    if batch is None:  # batches by default (the networks' lanes full, docs/benchmarks.md); a server batches as it says
-        batch = 1 if server else 0
+    batch, data_dir = backend_batch(batch, server, local, data_dir, fail)
     out = checked_out(out, fail)
     carried: dict[str, Any] = {}
     for folder in carry:
@@ -511,14 +214,6 @@ def reproduce(
     total = sum(planned_runs(s) for s in todo)
     say(f"reproducing {len(todo)} protocol(s), {total} runs: {', '.join(s.protocol for s in todo) or 'none'}"
         + (f"; overrides {overrides}" if overrides else "; the source's parameters"))
-
-    @contextmanager
-    def service() -> Iterator[str]:
-        if server:
-            yield server
-        else:
-            with embedded_service(data_dir or out / "data", out / "serve.log", num_cpus, say, batch_runs=batch) as url:
-                yield url
 
     done: dict[str, ExperimentEntry] = {}   # spec.to_json() -> entry, as each experiment ends
     env = environment(ROOT)
@@ -553,41 +248,23 @@ def reproduce(
         if meta_now()["pending"]:
             write_report(finished_so_far(), out, meta_now(), env, reuse=not redraw, earlier=earlier)
 
-    failed = False
-    # SIGTERM / SIGHUP end the command like Ctrl-C, so the embedded service is still stopped gracefully
-    previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        if local and todo:
-            run_study_locally(todo, num_cpus, batch, say, on_entry=on_entry)
-        elif todo:
-            with service() as url, Client(url, token, timeout=60.0) as client:
-                client.health()
+    failed: list[str] = []
 
-                def on_finished(spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> None:
-                    nonlocal failed
-                    with err.status(f"fetching {spec.protocol}'s runs (and artifacts)", spinner="dots"):
-                        on_entry(fetch_entry(client, spec, info, reused))
-                    failed = failed or info["status"] != "succeeded"
+    def ended(f: Finished) -> None:
+        if not f.succeeded:
+            failed.append(f.spec.protocol)
+        with err.status(f"fetching {f.spec.protocol}'s runs (and artifacts)", spinner="dots"):
+            on_entry(f.entry())
 
-                run_study(client, todo, retry_failed=retry_failed, console=err, out=say, on_finished=on_finished)
-    except KeyboardInterrupt:
-        kept = f"; the protocols that finished are in {out / 'REPORT.md'}" if done else ""
-        if local:
-            say("interrupted: a --local study keeps no run in flight; without --local the service keeps "
-                f"finished experiments{kept}")
-            raise typer.Exit(130) from None
-        say(f"interrupted: the experiments already submitted are kept; run the same command again to resume{kept}")
-        raise typer.Exit(130) from None
-    except ApiError as exc:
-        fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
-    except httpx.TransportError as exc:
-        fail(f"cannot reach the motionlearn API at {server or 'the embedded service'} ({exc.__class__.__name__}: "
-             f"{exc})")
-    except ReproduceError as exc:
-        fail(str(exc))
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    def kept() -> str:
+        return f"; the protocols that finished are in {out / 'REPORT.md'}" if done else ""
+
+    with study_errors(fail, say, local=local, server=server, kept=kept):
+        if todo:
+            with open_backend(local=local, server=server, data_dir=data_dir or out / "data", log_path=out / "serve.log",
+                              num_cpus=num_cpus, batch=batch, token=token, retry_failed=retry_failed, console=err,
+                              say=say) as backend:
+                backend.run(todo, ended)
 
     entries = finished_so_far()
     meta = meta_now()

@@ -179,7 +179,7 @@ def test_an_info_without_cells_counts_runs_alike():
 
 
 def test_the_study_bar_reads_the_apis_work_and_says_the_runs_share():
-    from services.studies.reproduce import _fraction_running, _running_text
+    from services.studies.driver import _fraction_running, _running_text
 
     body = {"status": "running", "progress": {
         "runs_done": 2, "runs_total": 10, "runs_running": 4, "work_fraction": 0.35,

@@ -32,6 +32,7 @@ from motionlearn.report.study_report import (ASSUMPTIONS, carried_entries, make_
                                 write_report)
 from motionlearn.core.spec import ExperimentSpec, parse_set_args
 from services.studies import reproduce as rep
+from services.studies.driver import idempotency_key
 from services.serve_process import serve_process
 
 # The source's study (MODEL.md section 5), in its table's order. Other modules of the suite register
@@ -57,15 +58,15 @@ def test_idempotency_key_is_the_canonical_spec_hash():
     a = ExperimentSpec(protocol="haea-grid", runs=2, seed=1, set={"haea.generations": 5, "targets.count": 3})
     b = ExperimentSpec(protocol="haea-grid", runs=2, seed=1, set={"targets.count": 3, "haea.generations": 5})
     c = ExperimentSpec(protocol="haea-grid", runs=3, seed=1, set={"targets.count": 3, "haea.generations": 5})
-    assert rep.idempotency_key(a) == rep.idempotency_key(b) != rep.idempotency_key(c)
-    assert re.fullmatch(r"reproduce-[0-9a-f]{64}", rep.idempotency_key(a))
-    assert rep.idempotency_key(a, 2).endswith("-retry2")
+    assert idempotency_key(a) == idempotency_key(b) != idempotency_key(c)
+    assert re.fullmatch(r"reproduce-[0-9a-f]{64}", idempotency_key(a))
+    assert idempotency_key(a, 2).endswith("-retry2")
 
 
 def test_protocols_in_model_order_deterministic_ones_once():
     assert rep.selected_protocols([]) == list(PROTOCOLS)
     assert rep.selected_protocols(["nn-seeded,step-response"]) == ["step-response", "nn-seeded"]
-    with pytest.raises(rep.ReproduceError, match="unknown protocol"):
+    with pytest.raises(rep.StudyError, match="unknown protocol"):
         rep.selected_protocols(["no-such"])
     specs = rep.study_specs(list(PROTOCOLS), 7, 3, {"haea.generations": 5})
     assert [s.protocol for s in specs] == list(PROTOCOLS)
@@ -118,7 +119,7 @@ def test_whole_study_then_resume(service, tmp_path):
     # an earlier, interrupted invocation had already submitted haea-robots: it is found again, not recomputed
     early_spec = rep.study_specs(["haea-robots"], 2, 0, parse_set_args(SMOKE))[0]
     early = service.http.post("/experiments", json=early_spec.model_dump(mode="json"),
-                              headers={"Idempotency-Key": rep.idempotency_key(early_spec)})
+                              headers={"Idempotency-Key": idempotency_key(early_spec)})
     assert early.status_code == 202, early.text
     early_id = early.json()["id"]
 
