@@ -183,6 +183,24 @@ def reach_distance(arm: Arm, points: np.ndarray, return_pose: bool = False):
     return distance, pose.reshape(pts.shape[:-1] + (arm.joints,))
 
 
+def may_reach(arm: Arm, points: np.ndarray, tolerance: float) -> np.ndarray:
+    """A cheap necessary condition for ``reach_distance(arm, points) <= tolerance``, per point [P].
+
+    Link k's absolute angle is within min(k gamma, 180 deg) of the home pose's +x axis, so the reachable set lies in
+    the box x in [sum s_k cos(min(k gamma, pi)), reach], |y| <= sum s_k sin(min(k gamma, pi / 2)); a point farther
+    than the tolerance from that box is farther from the set, and reach_distance (an upper bound of the distance)
+    refuses it too. The slack (1e-6 of the reach) covers the rounding of the bound. For a thin workspace (a small
+    gamma) nearly every candidate fails it, and the exact search runs on the few that pass.
+    """
+    angles = np.minimum(np.arange(1, arm.joints + 1) * np.deg2rad(arm.joint_limit), np.pi)
+    lengths = np.asarray(arm.lengths)
+    x_lo = float(np.sum(lengths * np.cos(angles)))
+    y_hi = float(np.sum(lengths * np.sin(np.minimum(angles, np.pi / 2))))
+    dx = np.maximum(x_lo - points[:, 0], 0.0) + np.maximum(points[:, 0] - arm.reach, 0.0)
+    dy = np.maximum(np.abs(points[:, 1]) - y_hi, 0.0)
+    return np.hypot(dx, dy) <= tolerance + 1e-6 * arm.reach
+
+
 def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec | None = None) -> np.ndarray:
     """n targets [n, 2] from the seeded generator, by ``spec.sampler``.
 
@@ -226,6 +244,7 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
         drawn += len(block)
         if front:   # the reach test only where x >= 0 (the same points as testing all, then filtering)
             block = block[block[:, 0] >= 0.0]
+        block = block[may_reach(arm, block, spec.tolerance)]   # the same points kept, the search on fewer
         keep = block[reach_distance(arm, block) <= spec.tolerance]
         accepted.append(keep)
         have += len(keep)

@@ -133,6 +133,24 @@ def assert_finite_run(cfg: RunConfig) -> None:
         assert not bad, bad
 
 
+@pytest.fixture(autouse=True)
+def no_local_constants(monkeypatch):
+    """The draws of this file, whatever ran before it. Hypothesis mixes into its draws constants it collects from
+    the source of every local module in ``sys.modules`` (motionlearn, services, bench: not the test files), and
+    reads that pool again whenever a module is imported; so the examples drawn depended on which modules the
+    tests before this file had imported (alone: 15 % of the configs accepted, 126 s; after tests/test_spec.py:
+    18 s). The pool is empty here (Hypothesis' own constants stay), and its cache of the permitted constants per
+    range is cleared on the way in and out, so the 1000 examples are the same alone, in any order, in any suite."""
+    from hypothesis.internal.conjecture import providers
+    from hypothesis.internal.constants_ast import Constants
+
+    empty = Constants()
+    monkeypatch.setattr(providers, "_get_local_constants", lambda: empty)
+    providers.CONSTANTS_CACHE.cache.clear()
+    yield
+    providers.CONSTANTS_CACHE.cache.clear()
+
+
 @pytest.mark.slow
 @settings(max_examples=1000, deadline=None, derandomize=True, database=None,
           suppress_health_check=list(HealthCheck))

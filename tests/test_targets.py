@@ -148,3 +148,31 @@ def test_a_workspace_too_thin_for_the_tolerance_fails_fast_naming_it():
     # a thin but possible workspace still samples (the 1-joint arc with the default tolerance keeps ~3 %)
     points = sample_targets(np.random.default_rng(0), 50, arm, TargetSpec())
     assert len(points) == 50 and HOPELESS_DRAWS > 50 / 0.03
+
+
+@pytest.mark.parametrize("joints,limit", [(1, 0.001), (2, 0.001), (2, 5.0), (3, 30.0), (4, 120.0), (3, 180.0)])
+def test_the_cheap_bound_refuses_no_point_the_search_keeps(joints, limit, monkeypatch):
+    """may_reach (the box around the reachable set that sample_targets tests first) is a necessary condition of
+    reach_distance <= tolerance: on points uniform in the disc and on points near the set (random poses moved by
+    up to three tolerances); it refuses most candidates of a thin workspace; and sample_targets keeps the same
+    targets, in the same order, as with the bound switched off (the exact search on every candidate)."""
+    from motionlearn import targets
+
+    rng = np.random.default_rng(100 * joints + int(limit))
+    lengths = tuple(rng.uniform(20.0, 100.0, joints))
+    arm = Arm(lengths=lengths, joint_limit=limit, vision=sum(lengths))
+    tolerance = 0.5
+    angle = rng.uniform(-np.pi, np.pi, 3000)
+    disc = arm.reach * np.sqrt(rng.uniform(0.0, 1.0, 3000))[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+    near = arm.forward(rng.uniform(-limit, limit, (3000, joints))) + rng.uniform(-1.5, 1.5, (3000, 2))
+    points = np.concatenate([disc, near])
+    kept = reach_distance(arm, points) <= tolerance
+    passed = targets.may_reach(arm, points, tolerance)
+    assert kept.sum() > 100 and not (kept & ~passed).any()
+    if limit < 1.0:
+        assert passed[:3000].mean() < 0.01   # a thin workspace: the search runs on under 1 % of the candidates
+    # (a thin workspace keeps few candidates: 3 targets within 2 mu, so that the search on every one stays short)
+    n, spec = (3, TargetSpec(tolerance=2.0)) if limit < 10.0 else (20, TargetSpec(tolerance=tolerance))
+    with_bound = sample_targets(np.random.default_rng(5), n, arm, spec)
+    monkeypatch.setattr(targets, "may_reach", lambda arm, points, tolerance: np.ones(len(points), dtype=bool))
+    assert np.array_equal(sample_targets(np.random.default_rng(5), n, arm, spec), with_bound)
