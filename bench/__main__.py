@@ -41,9 +41,7 @@ NN_WARM_UP = ["--protocols", "nn-independent", "nn-seeded", "--joints", "2", "--
 SIZES = ("full", "short", "quick")
 """``--short``: shorter runs whose figures still mean something; ``--quick``: the tiniest sizes, every
 bench's code path once (its figures mean nothing: the test suite's check that the benches still run
-against the code they measure; most of its time is the four services' start-up and stop, which at this
-size overlap in pairs: bench.service starts and stops its two together, bench.service_batch runs its two at
-once)."""
+against the code they measure; most of its time is the four services' start-up)."""
 SERVICE_QUICK_SETS = {"haea.generations": 10}
 """bench.service at ``--quick``: runs of 10 generations instead of 100."""
 
@@ -85,7 +83,7 @@ def _run_service(module: Any, size: str) -> dict:
 def _run_service_batch(module: Any, size: str) -> dict:
     sets = {"short": {"training.size": 20, "network.max_iterations": 5000, "training.test_targets": 50},
             "quick": dict(module.WARM_UP)}.get(size, {})
-    figures = module.main(runs={"short": 6, "quick": 2}.get(size, 30), sets=sets, overlap=size == "quick")
+    figures = module.main(runs={"short": 6, "quick": 2}.get(size, 30), sets=sets)
     print(module.table(figures))
     if not figures["identical_summaries"]:
         raise RuntimeError("the batched worker's summary differs from the one-run-a-task worker's")

@@ -41,7 +41,6 @@ import statistics
 import tempfile
 import time
 import uuid
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -77,26 +76,6 @@ def served(num_cpus: int) -> Iterator[tuple[str, int]]:
             yield server.url, server.process.pid
     finally:
         shutil.rmtree(folder, ignore_errors=True)
-
-
-@contextmanager
-def at_once(*contexts: Any) -> Iterator[list[Any]]:
-    """Enter the context managers at the same time (each in a thread), yield what they gave, exit them at the
-    same time. A service's start and stop are mostly waiting on its processes (uvicorn, a local Ray); in turn
-    they would add up. If one fails to start, the others that started are stopped, and its error raised."""
-    with ThreadPoolExecutor(len(contexts)) as pool:
-        entering = [pool.submit(c.__enter__) for c in contexts]
-    started = [c for c, f in zip(contexts, entering) if f.exception() is None]
-    try:
-        failed = [f.exception() for f in entering if f.exception() is not None]
-        if failed:
-            raise failed[0]
-        yield [f.result() for f in entering]
-    finally:
-        with ThreadPoolExecutor(max(1, len(started))) as pool:
-            stopping = [pool.submit(c.__exit__, None, None, None) for c in started]
-        for f in stopping:
-            f.result()
 
 
 def submit(http: httpx.Client, document: dict[str, Any]) -> str:
@@ -249,13 +228,12 @@ def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_se
     out: dict[str, Any] = {"experiment": {**document, "runs_total": runs}, "machine_cpus": os.cpu_count(),
                            "ray_cpus": cpus, "goals": GOALS}
 
-    # Both services are up at once (an idle one costs little; they start and stop together), and the three
-    # timings are taken in turns, `repeats` times: each sees the machine's load of the same minutes; the best
-    # of each counts.
+    # Both services are up at once (an idle one costs little), and the three timings are taken in turns,
+    # `repeats` times: each sees the machine's load of the same minutes; the best of each counts.
     library, service, one = [], [], []
     loads: dict[str, list[float]] = {"library": [], "service": [], "service_1cpu": []}
     with ExitStack() as stack:
-        (url, pid), (url_one, pid_one) = stack.enter_context(at_once(served(cpus), served(1)))
+        (url, pid), (url_one, pid_one) = stack.enter_context(served(cpus)), stack.enter_context(served(1))
         http = stack.enter_context(httpx.Client(base_url=url, timeout=60))
         http_one = stack.enter_context(httpx.Client(base_url=url_one, timeout=60))
         wait_done(http, submit(http, spec_document(2 * cpus, seed=99, sets=sets)))   # warm-up: Ray's workers import

@@ -6,8 +6,8 @@ prints a table and ``main()`` returns the figures as a dict.
 The experiment: ``nn-dependent`` at 3 DOF (the cell where a run's joints leave the SIMD lanes 35 % full),
 source parameters unless ``--set`` says otherwise, ``runs`` repetitions, seed 0. Two embedded services
 (``motionlearn serve`` in a subprocess, 2 Ray CPUs, SQLite in a temporary folder), one after the other so
-that they never share the cores (at ``python -m bench --quick``, whose timings mean nothing, at the same time):
-``MOTIONLEARN_BATCH_RUNS=1`` (a task per run, the default) and ``=0`` (ceil(runs / CPUs) runs a task). Each gets a small warm-up experiment first (Ray's workers import and load
+that they never share the cores: ``MOTIONLEARN_BATCH_RUNS=1`` (a task per run, the default) and ``=0``
+(ceil(runs / CPUs) runs a task). Each gets a small warm-up experiment first (Ray's workers import and load
 the compiled kernels), then the timed one: from the POST to the long-poll that shows it finished. The two
 summaries must be identical (every per-run value): batching changes the speed, never a number.
 """
@@ -20,7 +20,6 @@ import os
 import shutil
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -63,17 +62,10 @@ def measure(batch_runs: int, document: dict[str, Any]) -> dict[str, Any]:
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def main(runs: int = 30, sets: dict[str, Any] | None = None, overlap: bool = False) -> dict[str, Any]:
-    """``overlap``: the two services at the same time, sharing the cores (``python -m bench --quick``, whose
-    timings mean nothing: the smoke test's time is the services' start-up, stop and warm-up, twice)."""
+def main(runs: int = 30, sets: dict[str, Any] | None = None) -> dict[str, Any]:
     document = {"protocol": PROTOCOL, "runs": runs, "seed": 0, "set": {**CELL, **(sets or {})}}
-    if overlap:
-        with ThreadPoolExecutor(2) as pool:
-            measured = [pool.submit(measure, batch_runs, document) for batch_runs in (1, 0)]
-        alone, together = (f.result() for f in measured)
-    else:
-        alone = measure(1, document)
-        together = measure(0, document)
+    alone = measure(1, document)
+    together = measure(0, document)
     same = json.dumps(alone["rows"], sort_keys=True) == json.dumps(together["rows"], sort_keys=True)
     return {
         "experiment": document,
