@@ -156,7 +156,7 @@ def test_the_cheap_bound_refuses_no_point_the_search_keeps(joints, limit, monkey
     reach_distance <= tolerance: on points uniform in the disc and on points near the set (random poses moved by
     up to three tolerances); it refuses most candidates of a thin workspace; and sample_targets keeps the same
     targets, in the same order, as with the bound switched off (the exact search on every candidate)."""
-    from motionlearn import targets
+    from motionlearn.arm import targets
 
     rng = np.random.default_rng(100 * joints + int(limit))
     lengths = tuple(rng.uniform(20.0, 100.0, joints))

@@ -138,7 +138,7 @@ def no_local_constants(monkeypatch):
     """The draws of this file, whatever ran before it. Hypothesis mixes into its draws constants it collects from
     the source of every local module in ``sys.modules`` (motionlearn, services, bench: not the test files), and
     reads that pool again whenever a module is imported; so the examples drawn depended on which modules the
-    tests before this file had imported (alone: 15 % of the configs accepted, 126 s; after tests/test_spec.py:
+    tests before this file had imported (alone: 15 % of the configs accepted, 126 s; after tests/core/test_spec.py:
     18 s). The pool is empty here (Hypothesis' own constants stay), and its cache of the permitted constants per
     range is cleared on the way in and out, so the 1000 examples are the same alone, in any order, in any suite."""
     from hypothesis.internal.conjecture import providers
