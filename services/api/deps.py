@@ -1,4 +1,8 @@
-"""Dependencies of the routes: the settings and the store built at start-up, and the optional bearer token."""
+"""Dependencies of the routes: the settings and the store built at start-up, and the optional bearer token.
+
+Every dependency here is ``async def``: none blocks, and FastAPI runs a plain ``def`` dependency in its
+thread pool, a thread hop per dependency and request (most of a status GET's CPU, measured by
+``bench.status_reads``)."""
 
 from __future__ import annotations
 
@@ -7,18 +11,18 @@ import secrets
 from typing import Annotated, Any
 
 
-from fastapi import Depends, Header, HTTPException, Path, Request, status
+from fastapi import Depends, HTTPException, Path, Request, status
 from fastapi.exceptions import RequestValidationError
 
 from services.settings import Settings
 from services.store.abstract_store import AbstractStore
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_store(request: Request) -> AbstractStore:
+async def get_store(request: Request) -> AbstractStore:
     store = getattr(request.app.state, "store", None)
     if store is None:  # only between start-up and shutdown is there a store
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the store is not open")
@@ -28,7 +32,7 @@ def get_store(request: Request) -> AbstractStore:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[AbstractStore, Depends(get_store)]
 
-def bearer_token(authorization: Annotated[str | None, Header(include_in_schema=False)] = None) -> str:
+def token_of(authorization: str | None) -> str:
     """The token of an ``Authorization: Bearer <token>`` header ('' without one). Not in OpenAPI as a header:
     services/api/openapi.py states the security of each operation from the settings."""
     scheme, _, token = (authorization or "").strip().partition(" ")
@@ -46,15 +50,28 @@ def _check_token(settings: Settings, given: str) -> None:
         )
 
 
-def require_write(settings: SettingsDep, token: Annotated[str, Depends(bearer_token)]) -> None:
-    """Write endpoints need the token when one is configured."""
+def check_write(settings: Settings, token: str) -> None:
     _check_token(settings, token)
 
 
-def require_read(settings: SettingsDep, token: Annotated[str, Depends(bearer_token)]) -> None:
-    """Read endpoints need it too only with MOTIONLEARN_PROTECT_READS=true."""
+def check_read(settings: Settings, token: str) -> None:
     if settings.protect_reads:
         _check_token(settings, token)
+
+
+async def require_write(request: Request) -> None:
+    """Write endpoints need the token when one is configured. (The settings and the header are read from the
+    request, not through sub-dependencies: each dependency costs FastAPI some 20 us per request.)"""
+    check_write(request.app.state.settings, token_of(request.headers.get("authorization")))
+
+
+async def require_read(request: Request) -> None:
+    """Read endpoints need it too only with MOTIONLEARN_PROTECT_READS=true."""
+    check_read(request.app.state.settings, token_of(request.headers.get("authorization")))
+
+
+TOKEN_CHECKS = {require_read: check_read, require_write: check_write}
+"""Each token dependency's check, for a caller outside FastAPI's dependency solving (known_query)."""
 
 
 def etag_tokens(if_none_match: str | None) -> set[str] | None:
@@ -97,7 +114,7 @@ RESERVED_EXPERIMENT_PATHS = frozenset({"estimate", "import"})
 """/experiments/<these> are operations of their own: another method there is a 405 naming theirs, not a 404."""
 
 
-def experiment_id_path(experiment_id: Annotated[str, Path(
+async def experiment_id_path(experiment_id: Annotated[str, Path(
         description="12 hexadecimal digits (POST /experiments gives it)",
         json_schema_extra={"pattern": EXPERIMENT_ID_PATTERN})]) -> str:
     if experiment_id in RESERVED_EXPERIMENT_PATHS:
@@ -105,13 +122,13 @@ def experiment_id_path(experiment_id: Annotated[str, Path(
     return _checked(experiment_id, EXPERIMENT_ID_PATTERN, "experiment", "an experiment id is 12 hexadecimal digits")
 
 
-def run_id_path(run_id: Annotated[str, Path(
+async def run_id_path(run_id: Annotated[str, Path(
         description="<experiment id>-c<cell>-r<run> (GET /experiments/{id}/runs lists them)",
         json_schema_extra={"pattern": RUN_ID_PATTERN})]) -> str:
     return _checked(run_id, RUN_ID_PATTERN, "run", "a run id is <experiment id>-c<cell>-r<run>")
 
 
-def artifact_name_path(name: Annotated[str, Path(
+async def artifact_name_path(name: Annotated[str, Path(
         description="an artifact's name (GET /runs/{id} lists them)",
         json_schema_extra={"pattern": ARTIFACT_NAME_PATTERN})]) -> str:
     return _checked(name, ARTIFACT_NAME_PATTERN, "artifact", "an artifact name is at most 200 letters, digits, "
@@ -147,10 +164,11 @@ async def known_query(request: Request) -> None:
     unknown = [name for name in dict.fromkeys(request.query_params.keys()) if name not in known]
     if not unknown:
         return
-    token = bearer_token(request.headers.get("authorization"))
+    token = token_of(request.headers.get("authorization"))
     for depends in route.dependencies:
-        if depends.dependency in (require_read, require_write):
-            depends.dependency(get_settings(request), token)
+        check = TOKEN_CHECKS.get(depends.dependency)
+        if check is not None:
+            check(request.app.state.settings, token)
     allowed = ", ".join(sorted(known)) or "none"
     raise RequestValidationError([
         {"loc": ("query", name[:40]), "msg": f"unknown query parameter {name[:40]!r}; this operation takes: {allowed}",

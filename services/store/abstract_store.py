@@ -194,6 +194,12 @@ class AbstractStore(abc.ABC):
     def get_experiment(self, experiment_id: str) -> ExperimentInfo:
         """Raises NotFound."""
 
+    def unchanged_experiment(self, experiment_id: str) -> ExperimentInfo | None:
+        """What ``get_experiment`` would return, if this store can prove without waiting (no query that may
+        block: it is called on the API's event loop) that the info it returned last is still current; None
+        otherwise (then ask ``get_experiment``). This default proves nothing."""
+        return None
+
     @abc.abstractmethod
     def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
                          protocol: str | None = None, tag: str | None = None, query: str | None = None,

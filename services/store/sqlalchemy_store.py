@@ -52,8 +52,9 @@ from services.store.abstract_store import (
     StoredResult,
     default_artifact_format,
 )
-from services.store.db import BUSY_TIMEOUT_SECONDS, Database
+from services.store.db import BUSY_TIMEOUT_SECONDS, Database, sqlite_path
 from services.store.migrate import check_schema
+from services.store.stamp import CommitStamp
 from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
 
 log = logging.getLogger(__name__)
@@ -155,7 +156,9 @@ class SqlAlchemyStore(AbstractStore):
         self.poll_seconds = poll_seconds
         # Polling clients GET the same experiment over and over; every visible change bumps its
         # version (_bump), so an info built at version v is valid while the row still says v.
-        self._info_cache: OrderedDict[str, ExperimentInfo] = OrderedDict()
+        # Each info with the commit stamp read before its snapshot (stamp.py): unchanged_experiment's proof.
+        self._info_cache: OrderedDict[str, tuple[ExperimentInfo, int | None]] = OrderedDict()
+        self._stamp = CommitStamp(sqlite_path(db_url))
         self._info_lock = threading.Lock()
         self._watch: _VersionWatch | None = None  # started by the first long-poll
         if check:
@@ -173,6 +176,7 @@ class SqlAlchemyStore(AbstractStore):
     def close(self) -> None:
         if self._watch is not None:
             self._watch.close()
+        self._stamp.close()
         self.db.dispose()
 
     # ------------------------------------------------------------ experiments
@@ -215,22 +219,32 @@ class SqlAlchemyStore(AbstractStore):
             return self._infos(s, [experiment])[0], True
 
     def get_experiment(self, experiment_id: str) -> ExperimentInfo:
+        stamp = self._stamp.read()   # before the snapshot: a commit after it changes the stamp
         with self.db.read_session() as s:  # one snapshot: the version and the info agree
             version = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
             if version is None:
                 raise NotFound(f"experiment {experiment_id} not found")
             with self._info_lock:
                 cached = self._info_cache.get(experiment_id)
-                if cached is not None and cached.version == version:
+                if cached is not None and cached[0].version == version:
+                    self._info_cache[experiment_id] = (cached[0], stamp)
                     self._info_cache.move_to_end(experiment_id)
-                    return cached
+                    return cached[0]
             info = self._infos(s, [self._experiment(s, experiment_id)])[0]
         with self._info_lock:
-            self._info_cache[experiment_id] = info
+            self._info_cache[experiment_id] = (info, stamp)
             self._info_cache.move_to_end(experiment_id)
             while len(self._info_cache) > self.INFO_CACHE_SIZE:
                 self._info_cache.popitem(last=False)
         return info
+
+    def unchanged_experiment(self, experiment_id: str) -> ExperimentInfo | None:
+        stamp = self._stamp.read()
+        if stamp is None:
+            return None
+        with self._info_lock:
+            cached = self._info_cache.get(experiment_id)
+        return cached[0] if cached is not None and cached[1] == stamp else None
 
     def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
                          protocol: str | None = None, tag: str | None = None, query: str | None = None,

@@ -287,19 +287,19 @@ def update_experiment(experiment_id: ExperimentId, patch: ExperimentPatch, reque
 async def get_experiment(
     experiment_id: ExperimentId,
     request: Request,
-    response: Response,
     store: StoreDep,
-    settings: SettingsDep,
     wait: Annotated[float | None, Query(ge=0, le=MAX_WAIT_SECONDS, description="long-poll: wait up to this many "
                                         "seconds for a version other than If-None-Match's (or the current)")] = None,
     if_none_match: Annotated[str | None, Header()] = None,
 ) -> Any:
+    settings = request.app.state.settings   # not a dependency: one fewer for FastAPI to solve on every poll
     if wait and wait > settings.max_wait_seconds:
         raise RequestValidationError([{"loc": ("query", "wait"), "type": "less_than_equal",
                                        "msg": f"wait must be at most {settings.max_wait_seconds:g} seconds "
                                               "(setting max_wait_seconds, MOTIONLEARN_MAX_WAIT_SECONDS)",
                                        "ctx": {"le": settings.max_wait_seconds}}])
-    info = await run_in_threadpool(store.get_experiment, experiment_id)
+    # the cached path: no commit since the info was read (the store proves it without a query or a thread)
+    info = store.unchanged_experiment(experiment_id) or await run_in_threadpool(store.get_experiment, experiment_id)
     known = etag_versions(if_none_match)
     if wait and info.status not in TERMINAL:  # a terminal experiment changes no more
         base = info.version if not known or info.version in known else None
