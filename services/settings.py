@@ -72,6 +72,9 @@ class Settings(BaseSettings):
                                                         "worker processes (Ray's worker_niceness; 15 is Ray's own "
                                                         "default): training yields the cores to the API; 0: the "
                                                         "same priority")
+    worker_session: bool = Field(True, description="each local Ray worker process makes itself a session of its "
+                                 "own at autogroup nice 19 (services/worker/session.py): under autogroup "
+                                 "scheduling a nice value orders processes of one session only")
 
     # Ray
     ray_address: str | None = Field(None, validation_alias="RAY_ADDRESS")

@@ -154,6 +154,24 @@ def test_training_processes_run_below_the_api_priority(ray_cluster):
     assert Settings().worker_nice == 15
 
 
+def test_training_processes_are_a_session_of_their_own_at_the_lowest_autogroup_priority(ray_cluster):
+    """Under autogroup scheduling a nice value orders processes of one session only: each local worker process
+    is a session (an autogroup) of its own, at autogroup nice 19 (services/worker/session.py), read from /proc."""
+    from services.worker import session
+
+    @ray.remote(num_cpus=1)
+    def where():
+        return os.getpid(), session.where()
+
+    api_session, api_autogroup = session.where()
+    seen = ray.get([where.remote() for _ in range(4)])
+    for pid, (sid, autogroup) in seen:
+        assert sid == pid != api_session   # the session leader: setsid() in the setup hook
+        if api_autogroup is not None:      # a kernel with autogroups: the session's own, at the lowest priority
+            assert autogroup != api_autogroup and autogroup.endswith(" nice 19"), (autogroup, api_autogroup)
+    assert Settings().worker_session
+
+
 @pytest.mark.parametrize("fields", [
     dict(protocol="_test-compute", runs=3, seed=11),
     dict(protocol="step-response", runs=1, seed=0),

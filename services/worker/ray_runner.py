@@ -32,7 +32,7 @@ from typing import Any
 
 import ray
 
-from services.worker import ray_env
+from services.worker import ray_env, session
 from services.worker.actor_pool import population_wrapper
 from motionlearn.experiment import execute_run, plan
 from motionlearn.plugins import PLUGINS_ENV, load_plugins
@@ -78,8 +78,12 @@ def connect(settings: Any) -> bool:
     nice = int(getattr(settings, "worker_nice", 0) or 0)
     log.info("Ray worker processes at nice +%d", nice)
     # Ray's raylet starts each worker process that much nicer than itself (its worker_niceness)
-    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, runtime_env=local_runtime_env(),
-             _system_config={"worker_niceness": nice})
+    # and, with worker_session, each of them makes itself a session at the lowest autogroup priority
+    # (services/worker/session.py: under autogroup scheduling a nice value orders only its own session)
+    own_session = bool(getattr(settings, "worker_session", False))
+    log.info("Ray worker processes in a session of their own at autogroup nice 19: %s", own_session)
+    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False,
+             runtime_env=local_runtime_env(own_session=own_session), _system_config={"worker_niceness": nice})
     return True
 
 
@@ -87,10 +91,15 @@ class RayConnectError(RuntimeError):
     """The Ray cluster could not be joined (a message for the user, no traceback needed)."""
 
 
-def local_runtime_env() -> dict[str, Any]:
-    """Job runtime_env of a local cluster: the project on the workers' PYTHONPATH (works uninstalled, too)."""
+def local_runtime_env(own_session: bool = False) -> dict[str, Any]:
+    """Job runtime_env of a local cluster: the project on the workers' PYTHONPATH (works uninstalled, too);
+    with ``own_session``, each worker process starts by ``session.own_session`` (its own session and
+    autogroup, at the lowest priority)."""
     paths = [str(PROJECT_ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
-    return {"env_vars": {"PYTHONPATH": os.pathsep.join(dict.fromkeys(paths))}}
+    env: dict[str, Any] = {"env_vars": {"PYTHONPATH": os.pathsep.join(dict.fromkeys(paths))}}
+    if own_session:
+        env["worker_process_setup_hook"] = session.HOOK
+    return env
 
 
 def cluster_cpus() -> int:
