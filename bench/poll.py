@@ -1,7 +1,9 @@
 """Status reads while training saturates the machine: p50 / p99 of GET /experiments/{id} at 50, 200 and 400
 pollers (1 Hz each) while two 3-DOF runs train, for ``motionlearn serve`` and for ``motionlearn api`` +
-``motionlearn worker``, with the training processes at the default lower priority (worker_nice 15: Ray's worker_niceness) and,
-for the priority's effect, at the API's own (MOTIONLEARN_WORKER_NICE=0).
+``motionlearn worker``, with the training processes in a session of their own at the lowest autogroup priority and
+worker_nice 15 (the defaults), and, for the mechanism's effect, in the service's session (``-samesession``:
+MOTIONLEARN_WORKER_SESSION=false) and at the API's own nice (``-nice0``). ``--only`` defaults to ``serve`` and
+``serve-samesession``.
 
 Run: ``.venv/bin/python -m bench.poll [--seconds 10] [--pollers 50 200 400] [--only serve ...] [--json]``.
 Not a test. The pollers are bench.service's (one keep-alive httpx.AsyncClient each, all in this process'
@@ -36,17 +38,22 @@ from services.serve_process import ROOT, free_port
 TRAINING = {"protocol": "nn-dependent", "runs": 8, "seed": 3, "set": {"robot.joints": 3}}
 GOAL_P99_MS = 20.0
 SETUPS = {
-    "serve": ("serve", 15),
-    "serve-nice0": ("serve", 0),
-    "api+worker": ("split", 15),
-    "api+worker-nice0": ("split", 0),
+    "serve": ("serve", 15, True),
+    "serve-samesession": ("serve", 15, False),
+    "serve-nice0": ("serve", 0, False),
+    "api+worker": ("split", 15, True),
+    "api+worker-samesession": ("split", 15, False),
+    "api+worker-nice0": ("split", 0, False),
 }
-"""name -> (processes, nice value of the training processes)."""
+"""name -> (processes, nice value of the training processes, each in a session of its own at autogroup nice 19:
+services/worker/session.py). ``-samesession``: the training in the service's session (autogroup), as before
+issue 28; ``-nice0``: that, and at the service's own nice."""
 
 
-def _env(nice: int) -> dict[str, str]:
+def _env(nice: int, own_session: bool = True) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
-    env.update(PYTHONPATH=str(ROOT), MOTIONLEARN_WORKER_NICE=str(nice))
+    env.update(PYTHONPATH=os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH")))),
+               MOTIONLEARN_WORKER_NICE=str(nice), MOTIONLEARN_WORKER_SESSION=str(own_session).lower())
     return env
 
 
@@ -67,13 +74,14 @@ def _wait_health(url: str, procs: list[subprocess.Popen], timeout: float = 240) 
 
 
 @contextmanager
-def service(kind: str, nice: int, folder: Path) -> Iterator[tuple[str, int, list[subprocess.Popen]]]:
+def service(kind: str, nice: int, folder: Path, own_session: bool = True
+            ) -> Iterator[tuple[str, int, list[subprocess.Popen]]]:
     """(URL, pid of the process that serves HTTP, every process) of ``serve`` or ``api`` + ``worker``."""
     cli = [sys.executable, "-m", "services.cli"]
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     data = folder / "data"
-    env = _env(nice)
+    env = _env(nice, own_session)
     logs = []
     if kind == "serve":
         commands = [[*cli, "serve", "--port", str(port), "--data-dir", str(data), "--num-cpus", "2",
@@ -108,10 +116,10 @@ def service(kind: str, nice: int, folder: Path) -> Iterator[tuple[str, int, list
 
 
 def measure(name: str, pollers: list[int], seconds: float) -> dict[str, Any]:
-    kind, nice = SETUPS[name]
+    kind, nice, own_session = SETUPS[name]
     folder = Path(tempfile.mkdtemp(prefix="bench-poll-"))
     try:
-        with service(kind, nice, folder) as (url, server_pid, _procs), httpx.Client(base_url=url, timeout=60) as http:
+        with service(kind, nice, folder, own_session) as (url, server_pid, _procs), httpx.Client(base_url=url, timeout=60) as http:
             experiment_id = submit(http, TRAINING)
             deadline = time.monotonic() + 300
             while http.get(f"/experiments/{experiment_id}").json()["progress"]["runs_running"] < 2:
@@ -128,7 +136,8 @@ def measure(name: str, pollers: list[int], seconds: float) -> dict[str, Any]:
                                runs_done=progress["runs_done"], runs_failed=progress["runs_failed"])
                 levels[str(n)] = figures
             http.post(f"/experiments/{experiment_id}/cancel")
-        return {"setup": name, "processes": kind, "worker_nice": nice, "levels": levels}
+        return {"setup": name, "processes": kind, "worker_nice": nice, "worker_session": own_session,
+                "levels": levels}
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
@@ -148,7 +157,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser = argparse.ArgumentParser(prog="python -m bench.poll", description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="polling time per level")
     parser.add_argument("--pollers", type=int, nargs="+", default=[50, 200, 400])
-    parser.add_argument("--only", nargs="+", choices=list(SETUPS), default=list(SETUPS))
+    parser.add_argument("--only", nargs="+", choices=list(SETUPS), default=["serve", "serve-samesession"])
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = parser.parse_args(argv)
     results = []

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -44,7 +45,9 @@ def ray_cluster(touch_dir):
     saved = {k: os.environ.get(k) for k in (ray_runner.EXTRA_PROTOCOLS_ENV, wp.TOUCH_DIR_ENV)}
     os.environ[ray_runner.EXTRA_PROTOCOLS_ENV] = EXTRA
     os.environ[wp.TOUCH_DIR_ENV] = str(touch_dir)
-    started = ray_runner.connect(Settings(ray_num_cpus=2, ray_address=None))
+    # the training in this process' session: at the lowest autogroup priority (the default) a loaded shared
+    # machine starves it past these tests' timeouts; the session mechanism has its own cluster (test below)
+    started = ray_runner.connect(Settings(ray_num_cpus=2, ray_address=None, worker_session=False))
     assert ray_runner.cluster_cpus() >= 1
     yield
     if started:
@@ -154,21 +157,35 @@ def test_training_processes_run_below_the_api_priority(ray_cluster):
     assert Settings().worker_nice == 15
 
 
-def test_training_processes_are_a_session_of_their_own_at_the_lowest_autogroup_priority(ray_cluster):
-    """Under autogroup scheduling a nice value orders processes of one session only: each local worker process
-    is a session (an autogroup) of its own, at autogroup nice 19 (services/worker/session.py), read from /proc."""
-    from services.worker import session
+SESSION_PROBE = """
+import json, os
+import services.worker
+import ray
+from services.settings import Settings
+from services.worker import ray_runner, session
+ray_runner.connect(Settings(ray_num_cpus=1, ray_address=None))   # the defaults: worker_session true
+probe = ray.remote(num_cpus=1)(lambda: (os.getpid(), session.where()))
+print(json.dumps({"driver": session.where(), "tasks": ray.get([probe.remote() for _ in range(2)])}))
+ray.shutdown()
+"""
 
-    @ray.remote(num_cpus=1)
-    def where():
-        return os.getpid(), session.where()
 
-    api_session, api_autogroup = session.where()
-    seen = ray.get([where.remote() for _ in range(4)])
-    for pid, (sid, autogroup) in seen:
-        assert sid == pid != api_session   # the session leader: setsid() in the setup hook
-        if api_autogroup is not None:      # a kernel with autogroups: the session's own, at the lowest priority
-            assert autogroup != api_autogroup and autogroup.endswith(" nice 19"), (autogroup, api_autogroup)
+def test_training_processes_are_a_session_of_their_own_at_the_lowest_autogroup_priority(tmp_path):
+    """Under autogroup scheduling a nice value orders processes of one session only: with the default settings
+    each local worker process is a session (an autogroup) of its own, at autogroup nice 19
+    (services/worker/session.py), read from /proc. A local Ray of its own, in a child process (the module's
+    cluster runs with worker_session=False)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
+    env["PYTHONPATH"] = str(ROOT)
+    out = subprocess.run([sys.executable, "-c", SESSION_PROBE], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    (driver_session, driver_autogroup) = seen["driver"]
+    for pid, (sid, autogroup) in seen["tasks"]:
+        assert sid == pid != driver_session   # a session leader: setsid() in the setup hook
+        if driver_autogroup is not None:      # a kernel with autogroups: the session's own, at the lowest priority
+            assert autogroup != driver_autogroup and autogroup.endswith(" nice 19"), (autogroup, driver_autogroup)
     assert Settings().worker_session
 
 
