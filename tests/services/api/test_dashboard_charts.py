@@ -19,6 +19,7 @@ import re
 from types import SimpleNamespace
 
 import httpx
+import numpy as np
 import pytest
 
 from motionlearn.study.experiment import stat
@@ -186,8 +187,12 @@ def test_a_constant_metric_gets_distinct_ticks_and_no_error_bars(served, texts_p
     """A metric equal in every run and cell: the server's mean and std of equal values (numpy leaves 1e-17), and
     a grouped cell's per-run means (the page's own mean and std) — ticks around the value, no bar."""
     pg = texts_page
-    noisy = stat([0.1, 0.1, 0.1])   # what GET /experiments/{id}/results holds for three equal runs
+    # numpy's mean and std of three equal runs, as results stored before experiment.stat gave exactly 0 hold them
+    # (and the page's own per-run means still may): the page must draw them as a constant too
+    equal = np.array([0.1, 0.1, 0.1])
+    noisy = {"mean": float(equal.mean()), "std": float(equal.std(ddof=1)), "n": 3, "values": equal.tolist()}
     assert 0 < noisy["std"] < 1e-15 and noisy["mean"] != 0.1, noisy
+    assert stat(equal.tolist())["std"] == 0.0   # what the server computes now
     one = [{"cell": c, "label": f"p={p}", "params": {"p": p}, "group": None, "runs": 3, "metrics": {"share": noisy}}
            for c, p in enumerate((1, 2, 3))]
     grouped = [{"cell": c, "label": f"p={p}", "params": {"p": p}, "group": {"target": g}, "runs": 3,
