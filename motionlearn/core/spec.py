@@ -23,8 +23,10 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    SerializerFunctionWrapHandler,
     ValidationInfo,
     field_validator,
+    model_serializer,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -447,6 +449,25 @@ class SequenceSpec(Frozen):
         return self
 
 
+CONFIG_GROUPS: dict[str, type[Frozen]] = {}
+"""Plug-in config groups (``register_group``): name -> model; a config holds them under ``extensions``."""
+
+
+def register_group(name: str, model: type[Frozen]) -> type[Frozen]:
+    """Make ``model`` the config group ``extensions.<name>``: a plug-in protocol's module calls it beside the
+    model (its fields are then ``--set extensions.<name>.<field>=...`` paths, validated, digested and stored
+    like any other), and its protocol declares ``reads=(..., "extensions.<name>")``. Registering the same
+    model again is a no-op; another model under a taken name is an error."""
+    if not name.isidentifier():
+        raise ValueError(f"config group {name!r}: a name is an identifier (letters, digits, _)")
+    if not (isinstance(model, type) and issubclass(model, Frozen)):
+        raise ValueError(f"config group {name!r}: the model must subclass motionlearn.core.spec.Frozen")
+    if CONFIG_GROUPS.get(name, model) is not model:
+        raise ValueError(f"config group {name!r} is registered already (by {CONFIG_GROUPS[name].__qualname__})")
+    CONFIG_GROUPS[name] = model
+    return model
+
+
 TEACHER_GRID_LIMIT = 2**20
 """Largest genome grid the grid teachers enumerate (``motionlearn.search.teachers``): 4 DOF at B = 5."""
 
@@ -466,6 +487,43 @@ class RunConfig(Frozen):
     training: TrainingSpec = Field(default_factory=TrainingSpec)
     seeded: SeededSpec = Field(default_factory=SeededSpec)
     sequence: SequenceSpec = Field(default_factory=SequenceSpec)
+    extensions: dict[str, Any] = Field(
+        default_factory=dict, description="plug-in config groups (motionlearn.core.spec.register_group): group name "
+        "-> its fields; a group at its defaults is left out, and a config without any dumps as before they existed")
+
+    @field_validator("extensions")
+    @classmethod
+    def _check_extensions(cls, value: dict[str, Any]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name in sorted(value):
+            model = CONFIG_GROUPS.get(name)
+            if model is None:
+                known = ", ".join(sorted(CONFIG_GROUPS)) or "none"
+                raise ValueError(f"extensions.{short(name)}: unknown config group (registered: {known}; a plug-in's "
+                                 "group is registered when its module is imported)")
+            try:
+                group = value[name] if isinstance(value[name], model) else model.model_validate(value[name])
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                where = ".".join(str(p) for p in err["loc"])
+                raise ValueError(f"extensions.{name}{'.' + where if where else ''}: "
+                                 f"{str(err['msg']).removeprefix('Value error, ')}") from None
+            if group != model():
+                out[name] = group
+        return out
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        data = handler(self)
+        if not data.get("extensions"):   # no plug-in group set: the dump (and the digest) of before they existed
+            data.pop("extensions", None)
+        return data
+
+    def group(self, name: str) -> Any:
+        """The plug-in config group ``extensions.<name>``: as set, or its model's defaults."""
+        if name not in CONFIG_GROUPS:
+            raise KeyError(f"extensions.{name}: no such config group is registered")
+        return self.extensions.get(name) or CONFIG_GROUPS[name]()
 
     @model_validator(mode="after")
     def _check_learner(self) -> RunConfig:
@@ -567,6 +625,10 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
     for path, value in overrides.items():
         node = data
         parts = path.split(".")
+        if parts[0] == "extensions":   # a plug-in group: its defaults where the config has none of it
+            groups = data.setdefault("extensions", {})
+            if len(parts) > 1 and parts[1] in CONFIG_GROUPS and parts[1] not in groups:
+                groups[parts[1]] = CONFIG_GROUPS[parts[1]]().model_dump(mode="json")
         for i, part in enumerate(parts):
             if not isinstance(node, dict) or part not in node:
                 hint = did_you_mean(path, _leaf_paths(data), "`motionlearn schema --keys`")
@@ -599,9 +661,13 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
 
 def get_path(config: BaseModel, path: str) -> Any:
     node: Any = config
-    for part in path.split("."):
+    parts = path.split(".")
+    if isinstance(config, RunConfig) and parts[0] == "extensions" and len(parts) > 1:
+        node, parts = config.group(parts[1]), parts[2:]
+    for part in parts:
         node = getattr(node, part)
     return node
+
 
 
 def parse_set_value(raw: str) -> Any:

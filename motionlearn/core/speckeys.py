@@ -14,7 +14,7 @@ from typing import Any, Iterable, Literal
 
 from pydantic import BaseModel
 
-from motionlearn.core.spec import RunConfig
+from motionlearn.core.spec import CONFIG_GROUPS, RunConfig
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,8 @@ def _type_name(annotation: Any) -> str:
     args = typing.get_args(annotation)
     if origin is Literal:
         return "|".join(str(a) for a in args)
+    if origin is dict:
+        return "object"
     if origin in (typing.Union, types.UnionType):
         names = [_type_name(a) for a in args if a is not type(None)]
         return " | ".join(names) + (" | null" if type(None) in args else "")
@@ -77,6 +79,10 @@ def config_keys(model: type[BaseModel] = RunConfig, prefix: str = "", instance: 
     keys: list[Key] = []
     for name, field in model.model_fields.items():
         path = f"{prefix}{name}"
+        if model is RunConfig and name == "extensions" and CONFIG_GROUPS:   # the plug-in groups, each expanded
+            for group, group_model in CONFIG_GROUPS.items():
+                keys.extend(config_keys(group_model, f"{path}.{group}.", group_model()))
+            continue
         value = getattr(instance, name)
         sub = _model_type(field.annotation)
         if sub is not None and isinstance(value, BaseModel):
@@ -101,3 +107,53 @@ def key_lines(keys: Iterable[Key] | None = None) -> list[str]:
         about = f"  {k.description}" if k.description else ""
         lines.append(f"{k.path:<{width}}  {k.type} = {default}{limits}{about}")
     return lines
+
+def _subgroups(model: type[BaseModel]) -> dict[str, type[BaseModel] | None]:
+    """A model's fields: name -> the model of a group of fields, or None for a value."""
+    out: dict[str, type[BaseModel] | None] = {}
+    for name, info in model.model_fields.items():
+        kind = info.annotation
+        out[name] = kind if isinstance(kind, type) and issubclass(kind, BaseModel) else None
+    return out
+
+
+def _config_tree() -> dict[str, type[BaseModel] | None]:
+    """RunConfig's groups, the plug-in groups as ``extensions.<name>``."""
+    tree = {k: v for k, v in _subgroups(RunConfig).items() if k != "extensions"}
+    tree.update({f"extensions.{name}": model for name, model in CONFIG_GROUPS.items()})
+    return tree
+
+
+def is_config_path(path: str) -> bool:
+    """Whether ``path`` names a config group (``haea``, ``extensions.wind``) or a field in one."""
+    tree: dict[str, type[BaseModel] | None] = _config_tree()
+    rest = path
+    while True:
+        head = next((k for k in tree if rest == k or rest.startswith(k + ".")), None)
+        if head is None:
+            return False
+        if rest == head:
+            return True
+        model = tree[head]
+        if model is None:
+            return False
+        tree, rest = _subgroups(model), rest[len(head) + 1:]
+
+
+def unread_paths(reads: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The config groups and fields outside ``reads`` (groups or dotted fields): a group none of ``reads`` names
+    or enters whole, else the unread fields of a partly read group (recursively), in RunConfig's order."""
+
+    def unread(tree: dict[str, type[BaseModel] | None], prefix: str) -> list[str]:
+        out: list[str] = []
+        for key, model in tree.items():
+            path = prefix + key
+            if any(path == r or path.startswith(r + ".") for r in reads):
+                continue
+            if model is None or not any(r.startswith(path + ".") for r in reads):
+                out.append(path)
+            else:
+                out.extend(unread(_subgroups(model), path + "."))
+        return out
+
+    return tuple(unread(_config_tree(), ""))

@@ -103,7 +103,7 @@ class Assumption:
         """The registered protocols it can change, in the registry's order (of those it applies to, the ones that
         read its field: a protocol that ignores ``targets.sampler`` draws no target)."""
         return tuple(name for name, p in PROTOCOLS.items()
-                     if self.applies(p) and (self.field is None or p.reads(self.field)))
+                     if self.applies(p) and (self.field is None or p.reads_path(self.field)))
 
 
 ASSUMPTIONS: tuple[Assumption, ...] = (

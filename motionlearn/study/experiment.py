@@ -66,7 +66,7 @@ def plan_warnings(spec: ExperimentSpec, cells: list[Cell] | None = None) -> list
     cells = cells if cells is not None else plan(spec)
     notes = []
     for path in spec.set:
-        if not protocol.reads(path):
+        if not protocol.reads_path(path):
             notes.append(f"--set {path}: {spec.protocol} never reads it, so it changes no number")
     if not spec.sweep:
         for path, value in spec.set.items():

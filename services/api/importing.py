@@ -264,7 +264,7 @@ def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[s
         field, values = a.get("field"), a.get("values")
         if not isinstance(field, str) or not isinstance(values, list) or len(values) != 1:
             continue
-        if field in spec.set or field in spec.sweep or field in protocol.axes or not protocol.reads(field):
+        if field in spec.set or field in spec.sweep or field in protocol.axes or not protocol.reads_path(field):
             continue
         try:
             today = [jsonable(get_path(c.config, field)) for c in cells]

@@ -18,6 +18,7 @@ from motionlearn.study.cost_model import Work
 from motionlearn.core.results import Cell, ProgressFn, RunResult
 from motionlearn.core.seeding import run_seed_sequence, shared_seed_sequence
 from motionlearn.core.spec import RunConfig, apply_overrides
+from motionlearn.core.speckeys import is_config_path, unread_paths
 
 __all__ = ["Cell", "CostModel", "FAMILIES", "ProgressFn", "Protocol", "RunContext", "RunResult", "Work",
            "run_seed_sequence", "shared_seed_sequence"]
@@ -94,9 +95,11 @@ class Protocol:
     """One of the source's own experiments (MODEL.md section 5): ``motionlearn reproduce`` runs these by default.
     False for the protocols beyond the source (section 7) and plug-ins that say so."""
 
-    ignores: tuple[str, ...] = ()
-    """Config keys (or group prefixes, e.g. ``"network"``) no run of this protocol reads: a ``--set`` on one
-    changes nothing, and the CLI says so before any work starts."""
+    reads: tuple[str, ...] | None = None
+    """The config groups (``"haea"``, a plug-in's ``"extensions.wind"``) or dotted fields (``"targets.sampler"``)
+    a run of this protocol reads; everything else is ``ignores`` (a ``--set`` on it changes nothing, and the
+    CLI says so before any work starts). None: every group (a plug-in that declares nothing is never told
+    that a field it may read changes nothing)."""
     complete: Callable[[RunConfig, RunResult], RunResult] | None = None
     """complete(config, result): the result with the metrics derivable from its records that it lacks filled in
     (``motionlearn.learning.diagnostics``), so that results stored before a metric existed still show it; summarize
@@ -105,6 +108,16 @@ class Protocol:
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
             raise ValueError(f"protocol {self.name!r}: family {self.family!r} is not one of {', '.join(FAMILIES)}")
+        for path in self.reads or ():
+            if not is_config_path(path):
+                raise ValueError(f"protocol {self.name!r}: reads {path!r}, which is no config group or field "
+                                 "(a plug-in's group is read as 'extensions.<name>' once register_group has it)")
+
+    @property
+    def ignores(self) -> tuple[str, ...]:
+        """The config groups and fields no run of this protocol reads (derived from ``reads``: every group, or
+        field of a partly read group, it does not name; plug-in groups registered so far included)."""
+        return () if self.reads is None else unread_paths(self.reads)
 
     @property
     def axes(self) -> tuple[str, ...]:
@@ -114,7 +127,7 @@ class Protocol:
                 seen[key] = None
         return tuple(seen)
 
-    def reads(self, path: str) -> bool:
+    def reads_path(self, path: str) -> bool:
         """Whether a run of this protocol reads the config key ``path`` (False: setting it changes nothing)."""
         return not any(path == p or path.startswith(p + ".") for p in self.ignores)
 

@@ -28,7 +28,7 @@ from motionlearn.search.controller_genes import STABILITY_HORIZON, GeneReachProb
 from motionlearn.study.cost_model import Work
 from motionlearn.search.haea import run_haea
 from motionlearn.study.protocols.base import Protocol, RunContext
-from motionlearn.study.protocols.haea import HAEA_TRAITS, NOT_READ, cost_per_target, search_fixed_targets
+from motionlearn.study.protocols.haea import HAEA_TRAITS, READ_BY_SEARCH, cost_per_target, search_fixed_targets
 from motionlearn.study.plotting import (INTERVAL_WORDS, figure_legend, grouped_points, interval, panel_title, save,
                                   subplots, unit_label, wrap)
 from motionlearn.core.results import RunResult
@@ -148,7 +148,7 @@ HAEA_CONTROLLER = Protocol(
     figures=figures_controller,
     group_label="target",
     check=check_stable,
-    ignores=(*NOT_READ, "sequence", "sensors"),
+    reads=(*READ_BY_SEARCH, "controller_genes"),
     cost=cost_controller,
     family="haea",
     traits=HAEA_TRAITS,

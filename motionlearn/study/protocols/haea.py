@@ -18,11 +18,10 @@ from motionlearn.core.results import RunResult
 from motionlearn.study.protocols.level0 import fixed_targets
 from motionlearn.core.spec import RunConfig
 
-NOT_READ = ("network", "training", "seeded")
-"""Config groups no HAEA protocol run reads (the networks' and the training process's)."""
-FAITHFUL_NOT_READ = (*NOT_READ, "controller_genes", "sequence", "sensors")
-"""And section 7's groups: the controller genes, level 2's paths and the noisy sensors (read by the nn
-protocols' training process only): the source's search has none of them."""
+READ_BY_SEARCH = ("robot", "controller", "sim", "targets", "fitness", "haea")
+"""The config groups a HAEA search reads: the arm, its controller and simulation, the targets, the fitness and
+HAEA's own (not the networks', the training process's, nor section 7's controller genes, level 2's paths and
+noisy sensors: the source's search has none of them)."""
 SEARCH_METRICS = ("best_fitness", "distance", "generations")
 """What a search reports; the tables add the grid optimum, HAEA's gap to it and f_min_feasible (derived from
 the answers by ``diagnostics.complete_search`` when the grid is within ``diagnostics.GRID_LIMIT``)."""
@@ -159,7 +158,7 @@ HAEA_CONVERGENCE = Protocol(
     metrics=("best_fitness", "distance", "final_mean"),
     defaults={"robot.joints": 3, "haea.population": 20, "haea.generations": 100, "haea.bits": 8, "haea.f_min": None},
     figures=figures_convergence,
-    ignores=FAITHFUL_NOT_READ,
+    reads=READ_BY_SEARCH,
     cost=cost_convergence,
     family="haea",
     traits=HAEA_TRAITS,
@@ -175,7 +174,7 @@ HAEA_GRID = Protocol(
     cells=tuple({"haea.population": p, "haea.bits": b} for p in (5, 10, 15) for b in (8, 5)),
     figures=figures_grid,
     group_label="target",
-    ignores=FAITHFUL_NOT_READ,
+    reads=READ_BY_SEARCH,
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,
@@ -191,7 +190,7 @@ HAEA_ROBOTS = Protocol(
     cells=tuple({"robot.joints": n} for n in (2, 3, 4)),
     figures=figures_robots,
     group_label="target",
-    ignores=FAITHFUL_NOT_READ,
+    reads=READ_BY_SEARCH,
     cost=cost_per_target,
     family="haea",
     traits=HAEA_TRAITS,

@@ -268,8 +268,10 @@ def check_fixed_stop(cfg: RunConfig) -> None:
 
 # ------------------------------------------------------------------ protocols
 
-NOT_READ_BY_NN = ("targets.count", "controller_genes", "sequence")
-"""What no nn run reads: the HAEA protocols' fixed-target count and section 7's HAEA-level groups."""
+READ_BY_NN = ("robot", "controller", "sensors", "sim", "targets.sampler", "targets.tolerance", "fitness", "haea",
+              "network", "training")
+"""What an nn run reads (the improved loop's adds ``seeded``): not the HAEA protocols' fixed-target count nor
+section 7's controller genes and level 2's paths."""
 
 
 def plain_loop(name: str, description: str, metrics: tuple[str, ...], defaults: dict, cells: tuple,
@@ -278,7 +280,7 @@ def plain_loop(name: str, description: str, metrics: tuple[str, ...], defaults: 
     diagnostics it completes; ``extra``: any other ``Protocol`` field (``source_study``...)."""
     return Protocol(name=name, description=description, run=run_plain, metrics=metrics, defaults=defaults,
                     cells=cells, figures=training_figures(name, threshold=False),
-                    ignores=("seeded", *NOT_READ_BY_NN), check=check_fixed_stop, cost=cost_training, family="nn",
+                    reads=READ_BY_NN, check=check_fixed_stop, cost=cost_training, family="nn",
                     traits=NN_TRAITS, complete=complete_training(seeded=False, shown=metrics), **extra)
 
 
@@ -286,7 +288,7 @@ def seeded_loop(name: str, description: str, metrics: tuple[str, ...], defaults:
                 **extra) -> Protocol:
     """A protocol of the improved loop (MODEL.md section 4), as ``plain_loop`` for the training process."""
     return Protocol(name=name, description=description, run=run_seeded, metrics=metrics, defaults=defaults,
-                    cells=cells, figures=training_figures(name, threshold=True), ignores=NOT_READ_BY_NN,
+                    cells=cells, figures=training_figures(name, threshold=True), reads=(*READ_BY_NN, "seeded"),
                     cost=cost_seeded_training, family="nn", traits=NN_TRAITS | {"seeded"},
                     complete=complete_training(seeded=True, shown=metrics), **extra)
 

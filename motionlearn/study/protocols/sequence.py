@@ -22,8 +22,8 @@ from motionlearn.arm.kinematics import Arm
 from motionlearn.study.cost_model import Work
 from motionlearn.study.plotting import figure_legend, save, subplots
 from motionlearn.study.protocols.base import Protocol, RunContext
-from motionlearn.study.protocols.haea import NOT_READ
-from motionlearn.study.protocols.nn import (HAEA_AS_ROBOTS, NOT_READ_BY_NN, NN_TRAITS, ROBOT_CELLS, check_fixed_stop,
+from motionlearn.study.protocols.haea import READ_BY_SEARCH
+from motionlearn.study.protocols.nn import (HAEA_AS_ROBOTS, NN_TRAITS, READ_BY_NN, ROBOT_CELLS, check_fixed_stop,
                                       cost_training)
 from motionlearn.core.results import RunResult
 from motionlearn.learning.sequences import check_path, execute_sequence, follow_with_networks, waypoints
@@ -150,7 +150,7 @@ LEVEL2_SEQUENCE = Protocol(
     figures=figures_sequence,
     group_label="waypoint",
     check=check_path,
-    ignores=(*NOT_READ, "controller_genes", "sensors", "targets.count", "targets.sampler"),
+    reads=(*(key for key in READ_BY_SEARCH if key != "targets"), "targets.tolerance", "sequence"),
     cost=cost_sequence,
     family="haea",
     traits=frozenset({"reaching", "searching"}),
@@ -173,7 +173,7 @@ LEVEL2_LEARNED = Protocol(
     figures=figures_learned,
     group_label="waypoint",
     check=check_learned,
-    ignores=("seeded", *(key for key in NOT_READ_BY_NN if key != "sequence")),
+    reads=(*READ_BY_NN, "sequence"),
     cost=cost_learned,
     family="nn",
     traits=NN_TRAITS,
