@@ -58,6 +58,11 @@ class Sensors:
         rad = np.radians(phi_seen)
         return inputs, np.stack([r_seen * np.cos(rad), r_seen * np.sin(rad)], axis=-1)
 
+    @property
+    def measurer(self):
+        """What measures HAEA's distances d_T: None when d_T is exact (the fitness's own), else ``measure``."""
+        return None if self.spec.d_sigma == 0 else self.measure
+
     def measure(self, distances: np.ndarray) -> np.ndarray:
         """The distances as the sensor measures them (one draw each when d_sigma > 0)."""
         d = np.asarray(distances, dtype=np.float64)

@@ -1,28 +1,35 @@
 """The digest of a resolved run config, stable across versions that add fields (MODEL.md is silent; the project's
-rule): what a checkpoint and a report record to say "computed under exactly this configuration"."""
+rule): what a report records to say "computed under exactly this configuration" (``--carry`` and the ledgers
+match on it), and what a checkpoint of format 1 carries (``motionlearn.learning.checkpoints``).
+
+The rule, frozen: the fields that existed at checkpoint format 1 (``FORMAT_1_FIELDS``) always count; any field
+or group added since counts only off its default (a field's default is its earlier behaviour, the project's rule
+for a new field), so a config that leaves the later ones at their defaults digests as it did before they
+existed. A new field needs no edit here (the list of later fields this replaced grew with every one)."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+from typing import Any
 
 from motionlearn.core.spec import RunConfig
 
-__all__ = ["LATER_FIELDS", "READ_ONLY_WITH", "config_digest"]
+__all__ = ["FORMAT_1_FIELDS", "READ_ONLY_WITH", "config_digest"]
 
-LATER_FIELDS = {
-    "controller.speed_scale": 1.0, "controller_genes": None, "sensors": None, "sequence": None,
-    "training.stop": "fixed", "training.stop_window": None, "training.stop_tolerance": None,
-    "training.grow": None, "training.grow_after": None, "training.grow_max": None,
-    "network.learner": None, "network.rbf_width": None, "network.rbf_ridge": None,
-    "training.start": None, "network.pose_inputs": None,
-    "training.teacher": None, "training.teacher_tolerance": None, "training.refine_population": None,
-    "training.refine_generations": None, "training.coherence_weight": None, "robot.vision_scale": None,
-    "network.init_rule": None, "network.output": None, "network.momentum_memory": None, "network.preset": None,
+FORMAT_1_FIELDS: dict[str, tuple[str, ...]] = {
+    "robot": ("joints", "link_lengths", "joint_limit", "vision", "plant", "plants"),
+    "controller": ("gain", "and_op", "accumulation"),
+    "sim": ("t", "dt"),
+    "targets": ("sampler", "tolerance", "count"),
+    "fitness": ("alpha", "t_mmax"),
+    "haea": ("population", "generations", "bits", "f_min", "mutation", "rate_update", "evaluation"),
+    "network": ("hidden", "sigma", "structure", "dependent_inputs", "init_range", "learning_rate", "momentum",
+                "update_order", "error_limit", "max_iterations", "error_measure", "trainer", "precision"),
+    "training": ("size", "queue_factor", "test_targets"),
+    "seeded": ("D", "beta", "threshold_init", "seeding"),
 }
-"""Config fields added after checkpoint format 1 (path -> the value that is the earlier behaviour; None: the
-field's default): a config that leaves them there digests as it did before they existed, so a run
-checkpointed by an earlier version resumes under this one."""
+"""The config's groups and fields at checkpoint format 1 (frozen: it never changes)."""
 READ_ONLY_WITH = {"training.stop_window": ("training.stop", "fixed"),
                   "training.stop_tolerance": ("training.stop", "fixed"),
                   "training.teacher_tolerance": ("training.teacher", "haea"),
@@ -34,32 +41,36 @@ READ_ONLY_WITH = {"training.stop_window": ("training.stop", "fixed"),
 that value they are dropped from the digest whatever they hold."""
 
 
+def digest_data(data: dict[str, Any]) -> dict[str, Any]:
+    """A dumped config (``model_dump(mode="json")``) as the digest reads it: a group added after format 1 only
+    when off its defaults (then whole), a later field of a format-1 group only when off its default and read."""
+    defaults = RunConfig().model_dump(mode="json")
+    out: dict[str, Any] = {}
+    for group, fields in data.items():
+        if group not in FORMAT_1_FIELDS:   # a later group (sensors, sequence, a plug-in's extensions...)
+            if fields != defaults.get(group, {}):
+                out[group] = fields
+            continue
+        kept = {}
+        for key, value in fields.items():
+            if key not in FORMAT_1_FIELDS[group]:
+                path = f"{group}.{key}"
+                unread = path in READ_ONLY_WITH and _at(data, READ_ONLY_WITH[path][0]) == READ_ONLY_WITH[path][1]
+                if value == defaults[group][key] or unread:
+                    continue
+            kept[key] = value
+        out[group] = kept
+    return out
+
+
+def _at(data: dict[str, Any], path: str) -> Any:
+    group, _, key = path.partition(".")
+    return data[group][key]
+
 
 def config_digest(cfg: RunConfig, seeded: bool = False) -> str:
-    """The sha256 of a resolved run config as the project has read it since checkpoint format 1: the fields of
-    ``LATER_FIELDS`` left at their earlier behaviour, and those of ``READ_ONLY_WITH`` that are not read, are
-    dropped, so a config digests as it did before they existed. A training checkpoint carries it (a run
-    resumes only under the config it was made with), and so does each cell of a report (``--carry`` takes a
-    protocol only if every cell's resolved config is the same, defaults included)."""
-    data, original = cfg.model_dump(mode="json"), cfg.model_dump(mode="json")
-    defaults = RunConfig().model_dump(mode="json")
-
-    def unread(path: str) -> bool:
-        if path not in READ_ONLY_WITH:
-            return False
-        other, value = READ_ONLY_WITH[path]
-        group, _, key = other.partition(".")
-        return original[group][key] == value
-
-    for path, earlier in LATER_FIELDS.items():
-        group, _, key = path.partition(".")
-        if not key:   # a whole group: dropped when every field is at its default
-            if data.get(group) == defaults[group]:
-                data.pop(group, None)
-            continue
-        value = data[group].get(key)
-        at_default = value == (defaults[group][key] if earlier is None else earlier)
-        if at_default or unread(path):
-            data[group].pop(key, None)
-    text = json.dumps({"config": data, "seeded": bool(seeded)}, sort_keys=True)
+    """The sha256 of a resolved run config as the project has read it since checkpoint format 1 (``digest_data``).
+    Each cell of a report carries it (``--carry`` takes a protocol only if every cell's resolved config is the
+    same, defaults included), and so does a checkpoint of format 1."""
+    text = json.dumps({"config": digest_data(cfg.model_dump(mode="json")), "seeded": bool(seeded)}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()

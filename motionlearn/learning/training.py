@@ -101,8 +101,6 @@ Choices where MODEL.md is silent, each an **[assumption]**:
 
 from __future__ import annotations
 
-import io
-import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -114,7 +112,9 @@ from motionlearn.arm.kinematics import Arm
 from motionlearn.learning.diagnostics import seeded_generations, training_diagnostics
 from motionlearn.search.fitness import ReachProblem, fitness_terms, genomes_from_commands, movement_max
 from motionlearn.learning.nn import NetworkState
-from motionlearn.learning.nn.rbf import RbfState, load_rbf_bytes, rbf_bytes, rbf_predict, rbf_train
+from motionlearn.learning.nn.rbf import RbfState, rbf_bytes, rbf_predict
+from motionlearn.learning import checkpoints
+from motionlearn.learning.policies import make_growth_rule, make_learner, make_stop_rule, threshold_converged
 from motionlearn.search.haea import run_haea
 from motionlearn.learning.poses import Poses, with_pose
 from motionlearn.core.results import RunResult
@@ -123,7 +123,7 @@ from motionlearn.arm.sim import Simulator
 from motionlearn.core.spec import RunConfig
 from motionlearn.arm.targets import sample_targets
 from motionlearn.search.coherence import make_teacher
-from motionlearn.core.digest import LATER_FIELDS, READ_ONLY_WITH, config_digest  # noqa: F401 (re-exported)
+from motionlearn.core.digest import READ_ONLY_WITH, config_digest  # noqa: F401 (re-exported)
 from motionlearn.learning.progress import TrainingWork, training_work
 
 __all__ = [
@@ -136,9 +136,10 @@ __all__ = [
     "weights_bytes",
     "load_weights",
     "CHECKPOINT_FORMAT",
+    "threshold_converged",
 ]
 
-CHECKPOINT_FORMAT = "motionlearn.training/1"
+CHECKPOINT_FORMAT = checkpoints.FORMAT
 STREAMS = ("init", "targets", "test", "search", "sensors", "poses")
 # ------------------------------------------------------------------ small helpers
 
@@ -164,16 +165,6 @@ def seed_population(genome: np.ndarray, population: int, rng: np.random.Generato
     elif seeding != "all-copies":
         raise ValueError(f"unknown seeding {seeding!r}")
     return pop
-
-
-def threshold_converged(history: list[float], window: int, tolerance: float) -> bool:
-    """MODEL.md section 7's stopping rule: over the last ``window`` processed targets, the threshold's range
-    (max - min) is at most ``tolerance`` times its mean (a threshold at 0 throughout has converged too).
-    Fewer targets than ``window`` processed: not yet."""
-    if len(history) < window:
-        return False
-    last = np.asarray(history[-window:], dtype=np.float64)
-    return bool(last.max() - last.min() <= tolerance * abs(float(last.mean())))
 
 
 def _f(x) -> float | None:
@@ -242,18 +233,7 @@ def weights_bytes(state: NetworkState | RbfState) -> bytes:
 def load_weights(data: bytes, cfg: RunConfig) -> NetworkState:
     """A ``NetworkState`` (zero momentum) from the ``weights`` artifact of a run of ``cfg`` (an ``RbfState`` for
     ``network.learner = rbf``)."""
-    if cfg.network.learner == "rbf":
-        return load_rbf_bytes(data, cfg.robot.joints, cfg.network)
-    from motionlearn.learning import networks  # start-up time, as above
-
-    spec = cfg.network
-    if cfg.training.grow != "off":   # grown networks: their own sizes (strict everywhere else)
-        grown = networks.hidden_of(data)
-        spec = spec if grown is None else spec.model_copy(update={"hidden": grown})
-    nets = networks.load_state_dict_bytes(data, cfg.robot.joints, spec)
-    state = NetworkState.zeros(cfg.robot.joints, spec)
-    state.params[:] = networks.to_arrays(nets)
-    return state
+    return make_learner(cfg).load(data, make_growth_rule(cfg))
 
 
 # ------------------------------------------------------------------ the process
@@ -301,15 +281,11 @@ class TrainingProcess:
 
     @classmethod
     def start(cls, cfg: RunConfig, rng: np.random.Generator, *, seeded: bool = False) -> TrainingProcess:
-        if cfg.training.stop != "fixed" and not seeded:
-            raise ValueError(f"training.stop = {cfg.training.stop!r} reads the threshold T_H of the seeded loop "
-                             "(nn-seeded, nn-adaptive); this loop has none: use 'fixed'")
+        make_stop_rule(cfg).check(seeded)
         arm = Arm.from_spec(cfg.robot)
         children = rng.spawn(len(STREAMS))
         streams = dict(zip(STREAMS, children))
-        state = NetworkState.init(streams["init"], cfg.robot.joints, cfg.network)
-        if cfg.network.learner == "rbf":   # drawn all the same, so that T_H is the MLP run's (common numbers)
-            state = RbfState.empty(cfg.robot.joints, cfg.network)
+        state = make_learner(cfg).initial(streams["init"], cfg.robot.joints)
         threshold = None
         if seeded:
             lo, hi = cfg.seeded.threshold_init
@@ -346,6 +322,9 @@ class TrainingProcess:
         self.poses = Poses(self.cfg, self.streams["poses"])
         self.train_fn: Callable[..., nn.TrainReport] | None = None  # None: nn.train
         self.teacher = make_teacher(self.cfg)
+        self.learner = make_learner(self.cfg)
+        self.growth = make_growth_rule(self.cfg)
+        self.stop_rule = make_stop_rule(self.cfg)
 
     # ---------------------------------------------------------------- progress
 
@@ -424,18 +403,8 @@ class TrainingProcess:
         info.update(result=res, generations=generations, evaluations=evaluations)
         return info
 
-    def _network_spec(self):
-        """The network spec of the current networks: the config's, with the hidden sizes they have grown to."""
-        spec = self.cfg.network
-        return spec if tuple(spec.hidden) == self.state.hidden else spec.model_copy(update={"hidden": self.state.hidden})
-
     def _train(self) -> nn.TrainReport:
-        if isinstance(self.state, RbfState):   # the other learner (nn.rbf): one fit of the whole set
-            report = rbf_train(self.state, self.set_inputs, self.set_commands, self.set_commands, self.cfg.network)
-            self.counters.epochs_total += int(np.sum(report.epochs))
-            return report
-        train = self.train_fn or nn.train
-        report = train(self.state, self.set_inputs, self.set_commands, self.set_commands, self._network_spec())
+        report = self.learner.train(self.state, self.set_inputs, self.set_commands, self.train_fn)
         self.counters.epochs_total += int(np.sum(report.epochs))
         return report
 
@@ -456,8 +425,7 @@ class TrainingProcess:
         inputs, seen = self.sensors.see(target[None, :])
         pose = self.poses.draw()
         inputs = self.poses.inputs(inputs, pose)
-        problem = ReachProblem(cfg, target, start_deg=pose,
-                               measure=None if cfg.sensors.d_sigma == 0 else self.sensors.measure)
+        problem = ReachProblem(cfg, target, start_deg=pose, measure=self.sensors.measurer)
         searched = self.teacher.wrap(problem) if self.teacher.wraps else problem
         info = self._search(searched, target, inputs, seen)
         res = info["result"]
@@ -495,7 +463,7 @@ class TrainingProcess:
             record["teacher_d_T"] = _f(np.asarray(taught["d_T"]).reshape(-1)[0])
             if self.teacher.evaluations:
                 record["teacher_evaluations"] = int(self.teacher.evaluations)
-        if not cfg.sensors.exact:
+        if not self.sensors.exact:
             record["seen"] = [float(v) for v in seen[0]]
         if pose is not None:
             record["start"] = [float(q) for q in pose]
@@ -523,8 +491,7 @@ class TrainingProcess:
         c = self.counters
         c.processed += 1
         c.generations_sum += info["generations"]
-        if cfg.training.grow != "off":
-            self._maybe_grow(record)
+        self.state = self.growth.after_sample(self.state, record, c, self.streams["init"])
         if info["seeded"]:
             c.seeded_count += 1
             c.seeded_success += int(bool(info["seed_met_f_min"]))
@@ -535,24 +502,10 @@ class TrainingProcess:
         self.histories["ts_size"].append(float(self.ts_total))
         if self.seeded:
             self.histories["threshold"].append(float(self.threshold))
-            training = cfg.training
-            if (training.stop == "threshold-converged" and self.drawing
-                    and threshold_converged(self.histories["threshold"], training.stop_window,
-                                            training.stop_tolerance)):
+            if self.drawing and self.stop_rule.stops(self.histories["threshold"]):
                 c.stopped_at = c.new_tried
                 record["stopped"] = True
         return record
-
-    def _maybe_grow(self, record: dict[str, Any]) -> None:
-        """training.grow = failures: after grow_after failed samples in a row, one more neuron in each hidden layer
-        (``NetworkState.grown``, drawn from the ``init`` stream, which nothing else reads after the start)."""
-        c, training = self.counters, self.cfg.training
-        c.failing = 0 if record["outcome"] == "accepted" else c.failing + 1
-        if c.failing >= training.grow_after and max(self.state.hidden) < training.grow_max:
-            self.state = self.state.grown(self.streams["init"], self.cfg.network.init_range)
-            c.grown += 1
-            c.failing = 0
-            record["grown_to"] = list(self.state.hidden)
 
     # ---------------------------------------------------------------- the end
 
@@ -583,11 +536,8 @@ class TrainingProcess:
             metrics["seeded_success"] = c.seeded_success / c.seeded_count if c.seeded_count else float("nan")
             metrics["threshold_initial"] = float(self.threshold_initial)
             metrics["threshold_final"] = float(self.threshold)
-        if self.cfg.training.stop != "fixed":  # the faithful runs' metrics stay exactly what they were
-            metrics["stopped_early"] = float(c.stopped_at is not None)
-        if self.cfg.training.grow != "off":
-            metrics["grown"] = c.grown
-            metrics["hidden_final"] = self.state.hidden[0]
+        metrics.update(self.stop_rule.metrics(c.stopped_at))   # fixed, no growth: nothing (the faithful metrics)
+        metrics.update(self.growth.metrics(c, self.state))
         if self.test_poses is not None:   # from a pose: the angle the test movements turn (T_m), median and mean
             metrics["turned_m"] = float(np.median(tested["T_m"]))
         # the diagnostics come from the records alone (diagnostics.py, which the report also uses on stored
@@ -618,11 +568,10 @@ class TrainingProcess:
 
     def to_bytes(self) -> bytes:
         """The whole state as an in-memory ``.npz``: float arrays + one JSON header (no pickle)."""
+        hidden, params, velocity = self.learner.checkpoint(self.state)
         header = {
-            "format": CHECKPOINT_FORMAT,
-            "digest": config_digest(self.cfg, self.seeded),
             "seeded": self.seeded,
-            "hidden": list(self.state.hidden) if isinstance(self.state, NetworkState) else None,   # grown sizes
+            "hidden": hidden,   # grown sizes (None: an rbf learner)
             "threshold": self.threshold,
             "threshold_initial": self.threshold_initial,
             "queue": self.queue,
@@ -632,8 +581,8 @@ class TrainingProcess:
             "streams": {name: self.streams[name].bit_generator.state for name in STREAMS},
         }
         arrays = {
-            "params": getattr(self.state, "params", np.zeros(0)),   # an rbf learner is refitted from the set
-            "velocity": getattr(self.state, "velocity", np.zeros(0)),
+            "params": params,   # an rbf learner is refitted from the set
+            "velocity": velocity,
             "new_targets": self.new_targets,
             "test_targets": self.test_targets,
             **({} if self.test_poses is None else {"test_poses": self.test_poses}),
@@ -641,39 +590,21 @@ class TrainingProcess:
             "set_seen": self.set_seen,
             "set_inputs": self.set_inputs,
             "set_commands": self.set_commands,
-            "header": np.frombuffer(json.dumps(header, allow_nan=False).encode(), dtype=np.uint8),
         }
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        return buf.getvalue()
+        return checkpoints.encode(header, arrays, self.cfg)
 
     @classmethod
     def from_bytes(cls, cfg: RunConfig, data: bytes, *, seeded: bool = False) -> TrainingProcess:
-        """Resume from ``to_bytes`` output; the config (and seeded flag) must be the one that wrote it."""
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            arrays = {k: np.array(npz[k]) for k in npz.files}
-        header = json.loads(arrays.pop("header").tobytes().decode())
-        if header.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"not a training checkpoint (format {header.get('format')!r})")
-        if header["digest"] != config_digest(cfg, seeded):
-            raise ValueError("the checkpoint was written by a run of a different config or loop")
+        """Resume from ``to_bytes`` output (or a checkpoint of an earlier format, ``checkpoints.READERS``); the
+        config (and seeded flag) must be the one that wrote it."""
+        header, arrays = checkpoints.read(data, cfg, seeded)
         base = nn.base_width(cfg.robot.joints, cfg.network)
-        if cfg.network.learner == "rbf":   # a function of the training set: fitted again, to the same numbers
-            state = RbfState.empty(cfg.robot.joints, cfg.network)
-            rbf_train(state, arrays["set_inputs"].reshape(-1, base), arrays["set_commands"].reshape(-1, cfg.robot.joints),
-                      arrays["set_commands"].reshape(-1, cfg.robot.joints), cfg.network)
-        else:
-            spec = cfg.network
-            if header.get("hidden") and tuple(header["hidden"]) != tuple(spec.hidden):   # grown (training.grow)
-                spec = spec.model_copy(update={"hidden": tuple(header["hidden"])})
-            state = NetworkState.zeros(cfg.robot.joints, spec)
-            state.params[:] = arrays["params"]
-            state.velocity[:] = arrays["velocity"]
+        state = make_learner(cfg).restore(header.get("hidden"), arrays, arrays["set_inputs"].reshape(-1, base),
+                                          arrays["set_commands"].reshape(-1, cfg.robot.joints))
         streams = {}
         for name in STREAMS:
             gen = np.random.Generator(np.random.PCG64(0))
-            if name in header["streams"]:   # a checkpoint from before noisy sensors (random poses) has no "sensors"
-                gen.bit_generator.state = header["streams"][name]   # ("poses") stream: its run never draws from it
+            gen.bit_generator.state = header["streams"][name]
             streams[name] = gen
         proc = cls(
             cfg=cfg,
@@ -686,7 +617,7 @@ class TrainingProcess:
             threshold=header["threshold"],
             threshold_initial=header["threshold_initial"],
             set_xy=arrays["set_xy"].reshape(-1, 2),
-            set_seen=arrays.get("set_seen", arrays["set_xy"]).reshape(-1, 2),
+            set_seen=arrays["set_seen"].reshape(-1, 2),
             set_inputs=arrays["set_inputs"].reshape(-1, base),
             set_commands=arrays["set_commands"].reshape(-1, cfg.robot.joints),
             queue=[list(map(float, q)) for q in header["queue"]],
