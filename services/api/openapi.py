@@ -35,7 +35,7 @@ from fastapi.openapi.utils import _get_api_route_for_openapi, get_openapi
 from fastapi.routing import APIRoute
 
 from motionlearn.study.protocols.registry import PROTOCOLS
-from motionlearn.core.spec import RunConfig
+from motionlearn.core.spec import CONFIG_GROUPS, RunConfig
 from services.api import deps
 from services.api.routes.compare import MAX_COMPARED
 from services.limits import CONFIG_LIMITS
@@ -273,6 +273,12 @@ def _leaf_schemas(components: dict[str, Any]) -> dict[str, dict[str, Any]]:
             model = ref.rsplit("/", 1)[-1] if ref else None
             if model and prefix == "" and model in defs:   # a group of fields (robot, haea…): its leaves
                 walk(defs[model], f"{name}.")
+                continue
+            if prefix == "" and name == "extensions":   # the plug-in groups registered here, each expanded
+                for group, group_model in CONFIG_GROUPS.items():
+                    group_schema = group_model.model_json_schema(ref_template="#/components/schemas/{model}")
+                    defs.update(group_schema.pop("$defs", {}))
+                    walk(group_schema, f"extensions.{group}.")
                 continue
             out[f"{prefix}{name}"] = {k: v for k, v in prop.items() if k not in ("title", "default")}
 

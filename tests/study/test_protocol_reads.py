@@ -107,6 +107,10 @@ def test_a_plugin_reads_a_new_config_group_through_plan_and_execute_run(plugin):
     assert get_path(config, "extensions.payload.mass") == 2.0
     assert get_path(RunConfig(), "extensions.payload.gravity") == 9.81   # not set: the group's defaults
     assert {"extensions.payload.mass", "extensions.payload.gravity"} <= {k.path for k in config_keys()}
+    from services.api.openapi import _leaf_schemas   # the service's document: set and sweep name its paths
+
+    leaves = _leaf_schemas({})
+    assert leaves["extensions.payload.mass"]["maximum"] == 100 and "extensions" not in leaves
     base = apply_overrides(RunConfig(), {"robot.joints": 2})
     assert config_digest(config) != config_digest(base)
     at_default = apply_overrides(base, {"extensions.payload.mass": 0.5})   # the default: as if never set
