@@ -99,10 +99,19 @@ def across_figure(result: dict[str, Any], path, ylabel: str, xlabel: str | None 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # start-up time, as above
 
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    draw_across(ax, result, ylabel, xlabel, title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def draw_across(ax, result: dict[str, Any], ylabel: str, xlabel: str | None = None, title: str | None = None) -> None:
+    """``across_figure``'s plot on a matplotlib axes."""
     values = result["values"]
     numeric = result["numeric"]
     position = {v["x"]: (float(v["x"]) if numeric else i) for i, v in enumerate(values)}
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
     rng = np.random.default_rng(0)
     spread = 0.0 if numeric else 0.08
     xs = [position[p["x"]] + rng.uniform(-spread, spread) for p in result["points"]]
@@ -114,6 +123,10 @@ def across_figure(result: dict[str, Any], path, ylabel: str, xlabel: str | None 
     hi = [v["ci95"][1] - v["mean"] if v["ci95"] else 0.0 for v in shown]
     ax.errorbar(mx, [v["mean"] for v in shown], yerr=[lo, hi], fmt="o-" if numeric else "o", color="C0",
                 capsize=4, lw=1.4, label="mean, 95 % interval")
+    if numeric and all(float(v["x"]).is_integer() for v in values):   # robot.joints: 2, 3, 4, never 2.25
+        from matplotlib.ticker import MaxNLocator  # start-up time, as above
+
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     if not numeric:
         ax.set_xticks(range(len(values)))
         ax.set_xticklabels([v["x"] for v in values], fontsize=8)
@@ -122,7 +135,3 @@ def across_figure(result: dict[str, Any], path, ylabel: str, xlabel: str | None 
     ax.set_title(title or f"{result['metric']} against {result['x'].removeprefix('param.')}", fontsize=10)
     ax.legend(fontsize=8, frameon=False)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path

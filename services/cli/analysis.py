@@ -89,12 +89,13 @@ def list_(
 
 
 def _matching(cells: list[dict[str, Any]] | None) -> dict[str, str]:
-    """Per experiment, its matching cells as 'label (runs): metric mean …', one line each."""
+    """Per experiment, its matching cells as 'label (runs): metric mean …', separated by '; ' (a table cell wraps
+    between words; a newline would reach the terminal escaped)."""
     out: dict[str, list[str]] = {}
     for c in cells or ():
         means = " ".join(f"{m} {_number(v)}" for m, v in c["metrics"].items())
         out.setdefault(c["experiment"], []).append(f"{c['label']} ({c['runs']} run{'' if c['runs'] == 1 else 's'})" + (f": {means}" if means else ""))
-    return {experiment: "\n".join(lines) for experiment, lines in out.items()}
+    return {experiment: "; ".join(lines) for experiment, lines in out.items()}
 
 
 def _options(**values: str | None) -> list[str]:

@@ -171,6 +171,9 @@ def test_cli_list_filter_sort_and_error(three):
     assert table.exit_code == 0, table.output
     assert a in table.stdout and b not in table.stdout and "population=15 bits=5 (2 runs): distance 50.5" in table.stdout
     assert "cells" in table.stdout
+    several = cli(api, "list", "-f", "metrics.distance >= 0", "--sort", "metrics.distance", "--asc")
+    assert several.exit_code == 0 and "; " in several.stdout, several.output   # an experiment's cells, one by one
+    assert "\\x0a" not in several.stdout and "\\n" not in several.stdout, several.stdout   # never an escaped newline
     plain = cli(api, "list", "--query", "queued", "--json")            # the plain word still searches names
     assert [i["id"] for i in json.loads(plain.stdout)["items"]] == [c]
     bad = cli(api, "list", "--filter", "metrics.distanse < 3")
