@@ -241,23 +241,27 @@ def export(
                err=True)
 
 
+FIGURE_SUFFIXES = (".png", ".svg")  # matplotlib picks the format from the suffix
+
+
 def plot(
     experiment_ids: SomeExperimentIdsArg,
     x: Annotated[str, typer.Option("--x", help="the parameter on the x axis: param.<path> (e.g. param.robot.joints), "
                                                "protocol, label or seed")],
     metric: Annotated[str, typer.Option("--metric", "-m", help="the metric on the y axis (e.g. DT_m)")],
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="PNG to write (default: print the table)")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="the figure to write, *.png or *.svg (a vector "
+                                                         "drawing) by its suffix (default: print the table)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
     """A metric against a parameter across experiments: each run a point, per value its mean and 95 % interval;
-    a table, or a PNG with --out."""
+    a table, or with --out a PNG or an SVG figure (by the file's suffix)."""
     if out is not None and (out.is_dir() or not out.parent.is_dir()):
         fail(f"--out {out}: " + ("a folder, not a file" if out.is_dir() else f"its folder {out.parent} does not exist"),
              2)
-    if out is not None and out.suffix.lower() != ".png":
-        fail(f"--out {out}: the figure is a PNG (name it *.png)", 2)
+    if out is not None and out.suffix.lower() not in FIGURE_SUFFIXES:
+        fail(f"--out {out}: the figure is a PNG or an SVG (name it *.png or *.svg), not {out.suffix or 'no suffix'}", 2)
     with client(server, token) as api:
         body = api.across(experiment_ids, x, metric)
     if as_json:

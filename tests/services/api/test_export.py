@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import csv
 import io
+from types import SimpleNamespace
+from xml.etree import ElementTree
 
 import pytest
 
@@ -162,8 +164,19 @@ def test_across_experiments_through_the_api_and_the_cli(api, tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"{CELLS * 5} runs" in done.stderr
     table = cli(api, "plot", a, b, "--x", "param.fitness.alpha", "--metric", METRICS[0])
     assert table.exit_code == 0 and "0.8" in table.stdout and "95 % interval" in table.stdout
-    for args, word in ((["--out", str(tmp_path / "x.svg")], "PNG"), (["--out", str(tmp_path)], "a folder")):
-        refused = cli(api, "plot", a, "--x", "seed", "--metric", METRICS[0], *args)
-        assert refused.exit_code == 2 and word in refused.stderr
+    vector = tmp_path / "alpha.svg"   # the suffix picks the format: an SVG drawing, its texts as <text>
+    done = cli(api, "plot", a, b, "--x", "param.fitness.alpha", "--metric", METRICS[0], "--out", str(vector))
+    assert done.exit_code == 0, done.output
+    assert vector.read_text(encoding="utf-8").lstrip().startswith("<?xml") and "<svg" in vector.read_text()
+    root = ElementTree.parse(vector).getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    assert root.findall(".//{http://www.w3.org/2000/svg}path"), "no paths: not a vector drawing"
+    assert not root.findall(".//{http://www.w3.org/2000/svg}image"), "a raster image inside the SVG"
+    nowhere = SimpleNamespace(url="http://127.0.0.1:9")  # no server there: a request would fail otherwise
+    for args, words in ((["--out", str(tmp_path / "x.gif")], ("--out", "*.png or *.svg")),
+                        (["--out", str(tmp_path)], ("--out", "a folder"))):
+        refused = cli(nowhere, "plot", a, "--x", "seed", "--metric", METRICS[0], *args)  # before any request
+        assert refused.exit_code == 2 and all(w in refused.stderr for w in words), refused.stderr
+    assert not (tmp_path / "x.gif").exists()
     unknown = cli(api, "plot", a, "--x", "param.nothing", "--metric", METRICS[0])
     assert unknown.exit_code != 0 and "param.nothing" in unknown.output and "Traceback" not in unknown.output
