@@ -7,6 +7,7 @@
 // xinteger / yinteger: integer ticks (x: by default when every x is an integer); ticks and labels: axes.js.
 
 import { LINE, categoryLayout, cut, integerValues, niceTicks, sameNumber, tickLabels, widen } from "./axes.js";
+import { svgCanvas } from "./svgcontext.js";
 
 export { niceTicks };
 const FONT = "11px system-ui, sans-serif";
@@ -36,7 +37,7 @@ export function prepare(canvas, cssHeight) {
 /** prepare(), then the canvas cleared to the plot background; returns {ctx, W, H, fg, muted, grid} (theme colours). */
 export function startCanvas(canvas, cssHeight) {
   const [ctx, W, H] = prepare(canvas, cssHeight);
-  const css = getComputedStyle(canvas);
+  const css = getComputedStyle(canvas.themeOf ?? canvas); // an SVG stand-in (svgcontext.js): its real canvas
   const colour = (name, fallback) => css.getPropertyValue(name).trim() || fallback;
   ctx.clearRect(0, 0, W, H);
   ctx.fillStyle = colour("--plot-bg", "#fff");
@@ -66,6 +67,7 @@ function extent(series, key) {
 }
 
 const BASE_HEIGHT = new WeakMap(); // a canvas's own height, before plot() made it taller for rotated labels
+const DRAWN = new WeakMap(); // a canvas -> {fig, W, H}: the figure last drawn on it and its size before any growth
 
 /** Draw a figure; returns the transform {sx, sy, box} (for cursors and hit tests). */
 export function plot(canvas, fig) {
@@ -73,6 +75,7 @@ export function plot(canvas, fig) {
   const start = startCanvas(canvas, fig.height ?? BASE_HEIGHT.get(canvas));
   const { ctx, W, fg, muted, grid } = start;
   let { H } = start;
+  DRAWN.set(canvas, { fig, W, H });
   const series = fig.series || [];
   let [x0, x1] = fig.xlim || extent(series, "x");
   let [y0, y1] = fig.ylim || extent(series, "y");
@@ -219,6 +222,18 @@ export function plot(canvas, fig) {
   }
   ctx.restore();
   return { sx, sy, box, xlim: [x0, x1], ylim: [y0, y1] };
+}
+
+/**
+ * The figure last plot()ted on the canvas drawn again as an SVG document (a string; null before any plot()): the
+ * same size, theme and layout, as vector paths and <text> (svgcontext.js).
+ */
+export function chartSVG(canvas) {
+  const drawn = DRAWN.get(canvas);
+  if (!drawn) return null;
+  const target = svgCanvas(drawn.W, drawn.H, canvas);
+  plot(target, drawn.fig);
+  return target.svg();
 }
 
 function drawSeries(ctx, s, sx, sy, box, ylim) {

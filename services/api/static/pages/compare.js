@@ -7,7 +7,7 @@ import { api, download } from "../api.js";
 import { color, dotPlot, plot } from "../charts.js";
 import { append, badge, clear, flash, h, num, short } from "../dom.js";
 import { sortable } from "../sortable.js";
-import { metricHeader, pngButton } from "./experiment.js";
+import { chartButtons, metricHeader } from "./experiment.js";
 import { tagChips } from "./experiments.js";
 
 const MAX_CATEGORIES = 40; // cells × groups drawn in one plot; the table has them all
@@ -180,7 +180,7 @@ export async function mount(root, { query }) {
     const caption = `${metric}: mean ± std per ${multiCell ? "cell" : "group"} and experiment` +
       (mine.length > shown.length ? ` (the first ${shown.length} of ${mine.length} rows; the table has them all)` : "");
     const canvas = h("canvas.chart.compare-plot", { id, role: "img", dataset: { metric }, "aria-label": caption });
-    const el = h("figure.figure", null, h("h3", null, h("code", { text: metric }), " ", pngButton(canvas, `compare-${metric}`)), canvas,
+    const el = h("figure.figure", null, h("h3", null, h("code", { text: metric }), " ", chartButtons(canvas, `compare-${metric}`)), canvas,
       h("ul.legend", { "aria-label": `${metric}: legend` }, names.map((n, i) =>
         h("li", null, h("span.swatch", { style: `--c:${color(i)}` }), n))),
       h("figcaption", { text: caption }));
@@ -241,7 +241,7 @@ export async function mount(root, { query }) {
   acrossX.addEventListener("change", renderAcross);
   acrossMetric.addEventListener("change", renderAcross);
   const acrossSection = h("section#across", { "aria-labelledby": "across-title" },
-    h("h2#across-title", null, "A metric against a parameter ", pngButton(acrossCanvas, "across")),
+    h("h2#across-title", null, "A metric against a parameter ", chartButtons(acrossCanvas, "across")),
     h("div.toolbar", null, h("label", { for: "across-metric", text: "Metric" }), acrossMetric,
       h("label", { for: "across-x", text: "against" }), acrossX),
     h("figure.figure", null, acrossCanvas, h("figcaption", null, acrossNote)), acrossTable);

@@ -2,7 +2,7 @@
 // (mean ± std per cell and group), figures from the runs' histories and records, the runs, downloads.
 
 import { api, download, waitExperiment } from "../api.js";
-import { color, columnStats, histogram, mean, median, padCarry, plot } from "../charts.js";
+import { chartSVG, color, columnStats, histogram, mean, median, padCarry, plot } from "../charts.js";
 import { TERMINAL, badge, clear, duration, flash, h, meanStd, num, pool, saveFile, short, when } from "../dom.js";
 import { progressInfo, runningText } from "../progress.js";
 import { sortable } from "../sortable.js";
@@ -160,10 +160,25 @@ export function pngButton(canvas, name) {
     dataset: { for: canvas.id }, on: { click: () => canvas.toBlob((blob) => blob && saveFile(`${name}.png`, blob)) } });
 }
 
+/** A button that saves the chart as an SVG: the figure drawn again as vector paths and text (charts.chartSVG). */
+export function svgButton(canvas, name) {
+  const save = () => {
+    const svg = chartSVG(canvas);
+    if (svg) saveFile(`${name}.svg`, new Blob([svg], { type: "image/svg+xml" }));
+  };
+  return h("button.small.svg-download", { type: "button", text: "SVG", title: `save ${name}.svg (a vector drawing)`,
+    dataset: { for: canvas.id }, on: { click: save } });
+}
+
+/** The PNG and SVG buttons of a chart drawn by charts.plot() or dotPlot(). */
+export function chartButtons(canvas, name) {
+  return [pngButton(canvas, name), " ", svgButton(canvas, name)];
+}
+
 function figureElement(fig) {
   const canvas = h("canvas.chart", { id: fig.id, role: "img", "aria-label": `${fig.title}. ${fig.caption}` });
   const el = h("figure.figure", null,
-    h("h3", null, fig.title, " ", pngButton(canvas, fig.id)), canvas,
+    h("h3", null, fig.title, " ", chartButtons(canvas, fig.id)), canvas,
     h("ul.legend", { "aria-label": `${fig.title}: legend` }, fig.legend.map((l) =>
       h("li", null, h(`span.swatch${l.band ? ".band" : ""}`, { style: `--c:${l.color}` }), l.label))),
     h("figcaption", { text: fig.caption }));
