@@ -32,10 +32,10 @@ from typing import Any
 
 import numpy as np
 
-from motionlearn import nn
-from motionlearn.batched import Job, network_widths
-from motionlearn.experiment import plan
-from motionlearn.spec import ExperimentSpec, NetworkSpec
+from motionlearn.learning import nn
+from motionlearn.study.batched import Job, network_widths
+from motionlearn.study.experiment import plan
+from motionlearn.core.spec import ExperimentSpec, NetworkSpec
 
 QUICK_PROTOCOLS = ("nn-independent", "nn-dependent", "nn-seeded", "nn-capacity")
 QUICK_SETS = {"training.size": 30, "network.max_iterations": 20000, "training.test_targets": 10}
@@ -87,7 +87,7 @@ def _sum_updates(stats: list[dict]) -> dict[tuple[str, tuple[int, ...]], int]:
 
 def run_mode(mode: str, specs: list[ExperimentSpec], workers: int) -> dict:
     """One way of running the study: wall, per protocol spans / walls, the tasks' stats."""
-    from motionlearn.runner import run_experiment, run_study
+    from motionlearn.study.runner import run_experiment, run_study
 
     load0, t0 = _load(), time.perf_counter()
     per: dict[str, dict] = {}
@@ -153,7 +153,7 @@ def report(result: dict, ns: dict[tuple[int, ...], float], workers: int) -> dict
 
 def main(quick: bool, runs: int | None, protocols: list[str] | None, overrides: dict, workers: int | None,
          modes: list[str], repeats: int = 3) -> dict:
-    from motionlearn.runner import default_workers
+    from motionlearn.study.runner import default_workers
 
     workers = workers or default_workers()
     specs = study_specs(quick, runs, protocols, overrides)

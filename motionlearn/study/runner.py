@@ -71,7 +71,7 @@ def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...
                     finished: Any = None) -> tuple[int, dict[int, RunResult], dict[str, Any]]:
     """``finished``: a queue that gets ``(cell_index, run_index)`` as each run ends (progress). Returns the
     results and ``execute_runs``' stats with the batch's ``cpu_seconds``."""
-    from motionlearn.batched import execute_runs  # start-up time: the batched engine loads numba's kernels
+    from motionlearn.study.batched import execute_runs  # start-up time: the batched engine loads numba's kernels
 
     spec, cells = _plan_cached(spec_json)
     on_run_done = None if finished is None else (lambda run_index, _result: finished.put((cell_index, run_index)))
@@ -114,7 +114,7 @@ def run_experiment(
     ends).
 
     ``batch`` > 1: each task carries up to that many runs of one cell, trained together in one
-    process (``motionlearn.batched``: the same results, the networks' SIMD lanes kept full);
+    process (``motionlearn.study.batched``: the same results, the networks' SIMD lanes kept full);
     0: ``run_study`` (every run in one queue, each process keeping ``STREAM_SLOTS`` in flight).
     ``stats`` (if given; batched only): each task's ``execute_runs`` / ``execute_many`` stats.
     """
@@ -261,7 +261,7 @@ ceil(30 / 2) = 15 runs)."""
 def _stream_task(specs_json: tuple[str, ...], jobs: Any, finished: Any, slots: int) -> dict[str, Any]:
     """One process of ``run_study``: runs from the shared ``jobs`` queue until it is empty, each result put
     on ``finished`` as ``(spec index, cell, run, result, start, end)`` (seconds since the epoch)."""
-    from motionlearn.batched import Job, execute_many, network_widths  # start-up time: numba's kernels
+    from motionlearn.study.batched import Job, execute_many, network_widths  # start-up time: numba's kernels
 
     planned = [_plan_cached(text) for text in specs_json]
     widths = network_widths(Job(spec, c.index, 0, cells) for spec, cells in planned for c in cells)
@@ -292,7 +292,7 @@ def _by_network(planned: list[tuple[ExperimentSpec, list[Cell]]], order: list[tu
     """``order`` (longest first) grouped by network rule (``nn.engine.rule_key``; runs that never train: one
     group), the costliest group first: a process's slots then hold runs of one engine, whose lanes stay full,
     and the study's last runs are the cheapest group's (LPT across the groups). Results do not depend on it."""
-    from motionlearn.nn.engine import engine_supports, rule_key
+    from motionlearn.learning.nn.engine import engine_supports, rule_key
 
     def group(job: tuple[int, int, int]) -> Any:
         network = planned[job[0]][1][job[1]].config.network

@@ -43,11 +43,11 @@ from typing import TYPE_CHECKING, Annotated, Any, Callable, Iterator, Optional
 import typer
 
 from motionlearn.cli import renamed
-from motionlearn.results import RunResult
+from motionlearn.core.results import RunResult
 
 if TYPE_CHECKING:
     from motionlearn.report import ExperimentEntry
-    from motionlearn.spec import ExperimentSpec
+    from motionlearn.core.spec import ExperimentSpec
     from services.client import Client
 
 TERMINAL = ("succeeded", "failed", "cancelled")
@@ -97,9 +97,9 @@ def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str,
     # start-up time: pydantic and the protocols once the study runs
     from pydantic import ValidationError
 
-    from motionlearn.experiment import plan
+    from motionlearn.study.experiment import plan
     from motionlearn.protocols.registry import PROTOCOLS
-    from motionlearn.spec import ExperimentSpec, SpecError
+    from motionlearn.core.spec import ExperimentSpec, SpecError
 
     specs = []
     for name in protocols:
@@ -124,7 +124,7 @@ def idempotency_key(spec: ExperimentSpec, retry: int = 0) -> str:
 
 
 def planned_runs(spec: ExperimentSpec) -> int:
-    from motionlearn.experiment import plan  # start-up time, as above
+    from motionlearn.study.experiment import plan  # start-up time, as above
 
     return len(plan(spec)) * spec.runs
 
@@ -359,7 +359,7 @@ def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: i
     (``runner.run_experiment``)."""
     # start-up time: the pool and the report once the study runs
     from motionlearn.report import make_entry
-    from motionlearn.runner import run_experiment, run_study
+    from motionlearn.study.runner import run_experiment, run_study
 
     entries: list[ExperimentEntry] = []
     heads = [f"[{i + 1}/{len(specs)}] {spec.protocol}" for i, spec in enumerate(specs)]
@@ -462,7 +462,7 @@ def reproduce(
     from rich.console import Console
 
     from motionlearn.report import carried_entries, earlier_protocols, environment, write_report
-    from motionlearn.spec import SpecError, parse_set_args
+    from motionlearn.core.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
     err = Console(stderr=True, soft_wrap=True)

@@ -155,7 +155,7 @@ def _mixed_calls(spec, seed: int):
     the start pose as inputs (input widths 2 to 7), sets of 1..9 patterns."""
     import numpy as np
 
-    from motionlearn import nn
+    from motionlearn.learning import nn
 
     rng = np.random.default_rng(seed)
     calls = []
@@ -177,9 +177,9 @@ def test_one_engine_trains_calls_of_other_shapes_padded_as_each_alone(precision)
     the call trained alone and unpadded (float64: the scalar kernel; float32-fma: train() on its path)."""
     import numpy as np
 
-    from motionlearn import nn
-    from motionlearn.nn.engine import rule_key
-    from motionlearn.spec import NetworkSpec
+    from motionlearn.learning import nn
+    from motionlearn.learning.nn.engine import rule_key
+    from motionlearn.core.spec import NetworkSpec
 
     spec = NetworkSpec(hidden=(4, 4), max_iterations=300, error_limit=2e-3, learning_rate=0.1, precision=precision)
     mine, theirs = _mixed_calls(spec, 3), _mixed_calls(spec, 3)
@@ -220,7 +220,7 @@ def test_runs_of_several_protocols_and_cells_share_one_engine_as_each_alone(prec
     cell, narrower jobs) in one stream through 3 slots (a slot whose run ends takes the next: more jobs than
     slots): one engine per rule serves them all, its jobs padded to the widest, and every run's numbers
     equal the run executed alone."""
-    from motionlearn.batched import Job, execute_many, network_widths
+    from motionlearn.study.batched import Job, execute_many, network_widths
 
     jobs = []
     for protocol in ("nn-independent", "nn-dependent", "nn-seeded"):
@@ -252,7 +252,7 @@ def test_run_study_one_queue_for_every_protocol_equals_each_run_alone(workers):
     """runner.run_study: the runs of two nn protocols and a protocol that never trains in one queue read by
     ``workers`` processes of 2 slots each: every outcome's summary and run equal the experiment run
     alone, an outcome is announced once as its last run ends, and each process had one engine."""
-    from motionlearn.runner import run_experiment, run_study
+    from motionlearn.study.runner import run_experiment, run_study
 
     specs = [ExperimentSpec.model_validate({"protocol": p, "runs": 2, "seed": 3, "set": CROSS})
              for p in ("nn-independent", "nn-dependent")]
