@@ -33,12 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from motionlearn import nn
-from motionlearn.experiment import execute_run, plan
-from motionlearn.nn import NetworkState, TrainReport
-from motionlearn.nn.engine import call_width, engine_supports, rule_key
-from motionlearn.results import Cell, ProgressFn, RunResult
-from motionlearn.spec import ExperimentSpec, NetworkSpec
+from motionlearn.learning import nn
+from motionlearn.study.experiment import execute_run, plan
+from motionlearn.learning.nn import NetworkState, TrainReport
+from motionlearn.learning.nn.engine import call_width, engine_supports, rule_key
+from motionlearn.core.results import Cell, ProgressFn, RunResult
+from motionlearn.core.spec import ExperimentSpec, NetworkSpec
 
 
 class SharedTrainer:
@@ -138,6 +138,14 @@ def network_widths(jobs: Iterable[Job]) -> dict[tuple, int]:
             key = rule_key(cfg.network)
             widths[key] = max(widths.get(key, 0), call_width(cfg.robot.joints, cfg.network))
     return widths
+
+
+def batch_key(cell: Cell) -> tuple | None:
+    """What runs must share to train in one ``execute_many`` stream's engines: their network rule
+    (``rule_key``), or None for a network the engine does not train (such runs are batched with their
+    own cell's runs only). The service's claim groups queued runs by it (``services.store.claim_mixed``)."""
+    network = cell.config.network
+    return rule_key(network) if engine_supports(network) else None
 
 
 @dataclass(frozen=True, eq=False)

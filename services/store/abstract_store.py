@@ -31,7 +31,7 @@ Times are timezone-aware UTC datetimes.
 from __future__ import annotations
 
 import abc
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
@@ -264,6 +264,16 @@ class AbstractStore(abc.ABC):
         cell (lowest run index first), in one transaction: a batch one task trains together.
         ``split``: the batch is at most ceil(runs / split) runs (the experiment's runs shared by that
         many CPUs). ``experiment_id`` and ``cell_index`` restrict the first run too."""
+
+    def claim_compatible(self, owner: str, lease_seconds: float, limit: int,
+                         compatible: Callable[[ExperimentSpec, int], Hashable | None], *,
+                         split: int | None = None) -> list[ClaimedRun]:
+        """``claim_run``, then up to ``limit - 1`` more runnable queued runs, in queue order, of ANY experiment
+        and cell whose key ``compatible(spec, cell_index)`` equals the first run's (a key None: only runs of
+        the first's cell), in one transaction: a batch of several cells one task trains together
+        (``services.store.claim_mixed``). ``split`` as in ``claim_runs``, of the first run and its
+        compatible candidates. Each run gets its own lease. This default: ``claim_runs`` (one cell)."""
+        return self.claim_runs(owner, lease_seconds, limit, split=split)
 
     @abc.abstractmethod
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:

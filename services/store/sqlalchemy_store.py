@@ -22,7 +22,7 @@ import secrets
 import threading
 import time
 from collections import Counter, OrderedDict, defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -54,7 +54,7 @@ from services.store.abstract_store import (
     StoredResult,
     default_artifact_format,
 )
-from services.store import query_sql
+from services.store import claim_mixed, query_sql
 from services.store.db import BUSY_TIMEOUT_SECONDS, Database
 from services.store.migrate import check_schema
 from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
@@ -426,6 +426,11 @@ class SqlAlchemyStore(AbstractStore):
                                run_index=row.run_index, owner=owner, attempt=row.attempt,
                                lease_expires_at=lease_expires_at, checkpoint=row.checkpoint)
                     for row in sorted(rows, key=lambda r: r.run_index)]
+
+    def claim_compatible(self, owner: str, lease_seconds: float, limit: int,
+                         compatible: Callable[[ExperimentSpec, int], Hashable | None], *,
+                         split: int | None = None) -> list[ClaimedRun]:
+        return claim_mixed.claim_compatible(self, owner, lease_seconds, limit, compatible, split=split)
 
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
         now = _now()

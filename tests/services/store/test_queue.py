@@ -33,25 +33,33 @@ def store(url):
     s.close()
 
 
-def spec(runs: int) -> ExperimentSpec:
-    return ExperimentSpec(protocol=PROTOCOL, runs=runs)
+def spec(runs: int, name: str | None = None) -> ExperimentSpec:
+    return ExperimentSpec(protocol=PROTOCOL, runs=runs, name=name)
+
+
+def by_name(spec: ExperimentSpec, cell_index: int) -> str | None:
+    """A batch key for ``claim_compatible``: the experiment's name (``none``: None, batched by cell only)."""
+    return None if spec.name == "none" else spec.name
 
 
 def drain(store: SqlAlchemyStore, owner: str, start: threading.Event | None = None,
-          batch: int = 1) -> list[tuple[str, int]]:
-    """Claim (``batch`` at a time) and complete runs until the queue is empty; the (run_id, attempt) pairs."""
+          batch: int | str = 1) -> list[tuple[str, int]]:
+    """Claim (``batch`` at a time; ``"mixed"``: ``claim_compatible`` of 3, any cell) and complete runs until
+    the queue is empty; the (run_id, attempt) pairs."""
     if start is not None:
         start.wait()
     got = []
-    while claims := store.claim_runs(owner, 30, batch):
-        assert len({(c.experiment_id, c.cell_index) for c in claims}) == 1   # a batch: one cell
+    while claims := (store.claim_compatible(owner, 30, 3, by_name) if batch == "mixed"
+                     else store.claim_runs(owner, 30, int(batch))):
+        if batch != "mixed":
+            assert len({(c.experiment_id, c.cell_index) for c in claims}) == 1   # a batch: one cell
         for claim in claims:
             got.append((claim.run_id, claim.attempt))
             store.complete_run(claim, RunResult(metrics={"x": 1.0}), 0.0)
     return got
 
 
-def _drain_in_process(url: str, owner: str, barrier, out, batch: int = 1) -> None:
+def _drain_in_process(url: str, owner: str, barrier, out, batch: int | str = 1) -> None:
     """A separate process with its own engine (spawned: nothing inherited from the parent's pool)."""
     store = SqlAlchemyStore(url)
     try:
@@ -109,9 +117,80 @@ def test_claim_runs_takes_a_batch_of_one_cell(store):
     assert store.get_experiment(first.id).status == RUNNING
 
 
-@pytest.mark.parametrize("batch", [1, 3])
+def test_claim_compatible_takes_runs_of_any_experiment_and_cell_with_the_first_ones_key(store):
+    a, _ = store.create_experiment(spec(runs=2, name="k1"), 1)
+    b, _ = store.create_experiment(spec(runs=2, name="k2"), 1)
+    c, _ = store.create_experiment(spec(runs=1, name="k1"), 2)
+    d, _ = store.create_experiment(spec(runs=2, name="none"), 2)   # key None: batched with its own cell only
+
+    def where(claims):
+        return [(c.experiment_id, c.cell_index, c.run_index) for c in claims]
+
+    with pytest.raises(ValueError, match="limit"):
+        store.claim_compatible("w", 30, 0, by_name)
+    with pytest.raises(ValueError, match="split"):
+        store.claim_compatible("w", 30, 5, by_name, split=0)
+    first = store.claim_compatible("w", 30, 9, by_name)   # the oldest, then its key's runs in queue order
+    assert where(first) == [(a.id, 0, 0), (a.id, 0, 1), (c.id, 0, 0), (c.id, 1, 0)]
+    assert {x.spec.name for x in first} == {"k1"} and all(x.attempt == 1 and x.owner == "w" for x in first)
+    assert [store.get_experiment(e.id).status for e in (a, b, c, d)] == [RUNNING, QUEUED, RUNNING, QUEUED]
+    # each run keeps its own lease: one completes, one fails and backs off, one loses its lease
+    store.complete_run(first[0], RunResult(metrics={"x": 1.0}), 0.0)
+    assert store.fail_run(first[1], "crash", retry_delay=30.0) == QUEUED
+    assert store.heartbeat(first[2], 30) and not store.heartbeat(first[1], 30)
+    with pytest.raises(StaleLease):
+        store.complete_run(first[1], RunResult(metrics={"x": 1.0}), 0.0)
+    assert where(store.claim_compatible("w", 30, 9, by_name)) == [(b.id, 0, 0), (b.id, 0, 1)]   # never another key
+    assert where(store.claim_compatible("w", 30, 9, by_name, split=2)) == [(d.id, 0, 0)]   # ceil(2 of cell 0 / 2)
+    assert where(store.claim_compatible("w", 30, 9, by_name)) == [(d.id, 0, 1)]   # never past a None-key cell
+    assert where(store.claim_compatible("w", 30, 9, by_name)) == [(d.id, 1, 0), (d.id, 1, 1)]
+    assert store.claim_compatible("w", 30, 9, by_name) == []   # only the backing-off run is left
+    assert store.get_run(first[0].run_id).status == SUCCEEDED and store.get_run(first[1].run_id).status == QUEUED
+
+
+def test_claim_compatible_with_the_workers_key_batches_the_same_network_only(store):
+    from motionlearn.study.batched import batch_key
+    from motionlearn.study.experiment import plan
+
+    def rule(spec: ExperimentSpec, cell_index: int):
+        return batch_key(plan(spec)[cell_index])
+
+    small = {"robot.joints": 2, "training.size": 4, "network.max_iterations": 400, "network.hidden": [4, 4]}
+    seeded = ExperimentSpec(protocol="nn-seeded", runs=2, seed=1, set=small)
+    other = ExperimentSpec(protocol="nn-seeded", runs=2, seed=2, set={**small, "network.hidden": [3, 3]})
+    independent = ExperimentSpec(protocol="nn-independent", runs=2, seed=3, set=small)   # inputs of another width
+    wide = ExperimentSpec(protocol="nn-independent", runs=1, seed=4, set=small, sweep={"training.size": [4, 5]})
+    infos = [store.create_experiment(s, len(plan(s)))[0] for s in (seeded, other, independent, wide)]
+    claims = store.claim_compatible("w", 30, 64, rule)
+    assert [(c.experiment_id, c.cell_index, c.run_index) for c in claims] == [
+        (infos[0].id, 0, 0), (infos[0].id, 0, 1), (infos[2].id, 0, 0), (infos[2].id, 0, 1),
+        (infos[3].id, 0, 0), (infos[3].id, 1, 0)]   # two protocols, three cells, one rule; not the [3, 3] runs
+    assert [c.spec for c in claims[::2]] == [seeded, independent, wide]
+    rest = store.claim_compatible("w", 30, 64, rule)
+    assert {c.experiment_id for c in rest} == {infos[1].id} and len(rest) == 2
+
+
+def test_claim_compatible_leases_expire_per_run(store):
+    a, _ = store.create_experiment(spec(runs=2, name="k"), 1)
+    b, _ = store.create_experiment(spec(runs=1, name="k"), 1)
+    claims = store.claim_compatible("w", 0.2, 9, by_name)
+    assert len(claims) == 3
+    store.complete_run(claims[2], RunResult(metrics={"x": 2.0}), 0.0)   # one run of the batch ended and is stored
+    time.sleep(0.3)
+    assert store.requeue_expired() == 2   # the worker died: only the unfinished runs go back
+    assert [r.status for r in store.list_runs(a.id)] == [QUEUED, QUEUED]
+    assert store.get_run(claims[2].run_id).status == SUCCEEDED
+    assert store.get_result(claims[2].run_id).result.metrics == {"x": 2.0}
+    with pytest.raises(StaleLease):
+        store.complete_run(claims[0], RunResult(metrics={"x": 1.0}), 0.0)   # the dead holder is fenced
+    again = store.claim_compatible("w2", 30, 9, by_name)
+    assert [(c.run_id, c.attempt) for c in again] == [(claims[0].run_id, 2), (claims[1].run_id, 2)]
+    assert store.get_experiment(b.id).status == SUCCEEDED
+
+
+@pytest.mark.parametrize("batch", [1, 3, "mixed"])
 def test_concurrent_claimers_threads_and_processes(url, store, batch):
-    info, _ = store.create_experiment(spec(runs=50), 4)  # 200 runs
+    info, _ = store.create_experiment(spec(runs=50, name="k"), 4)  # 200 runs
     ctx = multiprocessing.get_context("spawn")
     barrier, out = ctx.Barrier(3), ctx.Queue()
     procs = [ctx.Process(target=_drain_in_process, args=(url, f"proc{i}", barrier, out, batch)) for i in range(2)]
