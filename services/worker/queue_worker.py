@@ -6,12 +6,15 @@ Loop (one process, one thread; the store is the only shared state):
 2. While fewer tasks are in flight than the cluster has CPUs, claim runs and submit
    them as one task (``num_cpus=1, max_retries=0``): one run as a ``run_task``, or, with
    ``batch_runs`` (setting ``MOTIONLEARN_BATCH_RUNS``) above 1, up to that many queued
-   runs of one cell as a ``batch_task`` that trains their networks together
-   (``motionlearn.study.batched``: each run's result is the one it gets alone); 0 sizes the
-   batch as ceil(runs / cluster CPUs). Every run of a batch keeps its own lease,
-   heartbeats, progress, checkpoints and result; a batch's results arrive when its
-   last run ends. A run whose lease is lost leaves its batch-mates running (its
-   result is dropped); the task is stopped once none of its runs is held.
+   runs as a ``batch_task`` that trains their networks together: the oldest queued run
+   and, in queue order, runs of ANY experiment, protocol and cell whose network shares its
+   rule (``store.claim_compatible`` with ``batched.batch_key``; ``motionlearn.study.batched
+   .execute_many``: one engine per rule, each run's result the one it gets alone); 0 sizes
+   the batch as ceil(compatible queued runs / cluster CPUs). Every run of a batch keeps its
+   own lease, heartbeats, progress, checkpoints and result; each run's result is stored as
+   soon as the run ends (the task posts it to the progress board), while its batch-mates
+   train on. A run whose lease is lost leaves its batch-mates running (its result is
+   dropped); the task is stopped once none of its runs is held.
 3. ``ray.wait`` (short timeout) collects finished tasks; results are written by the
    worker, never by the task: ``complete_run`` on success, ``fail_run`` with the
    error text and a back-off of ``retry_backoff_seconds * 2**(attempt-1)`` on an
@@ -43,10 +46,14 @@ import socket
 import threading
 import time
 import uuid
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Any
 
 import ray
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.study.batched import batch_key
+from motionlearn.study.experiment import plan
 from motionlearn.study.plugins import load_plugins, plugin_modules
 from services.store.abstract_store import QUEUED, RUNNING, AbstractStore, ClaimedRun, StaleLease, StoreUnavailable
 from services.worker import ray_runner
@@ -120,6 +127,7 @@ class QueueWorker:
         self._by_key: dict[tuple[str, int], _InFlight] = {}  # every run held, by (run id, attempt)
         self._board: Any = None
         self._board_ref: Any = None
+        self._plans: dict[str, list[Any]] = {}   # spec JSON -> its cells (batch keys)
         self._capacity = 0
         self._capacity_at = -float("inf")
         self._next_claim = 0.0
@@ -282,10 +290,24 @@ class QueueWorker:
         return submitted
 
     def _claim_batch(self) -> list[ClaimedRun]:
-        """The runs of the next task: one, or up to ``batch_runs`` of one cell (0: runs / CPUs)."""
-        if self.batch_runs >= 1:
-            return self.store.claim_runs(self.owner, self.lease_seconds, self.batch_runs)
-        return self.store.claim_runs(self.owner, self.lease_seconds, MAX_AUTO_BATCH, split=max(1, self._capacity))
+        """The runs of the next task: one, or up to ``batch_runs`` of any cells sharing a network rule
+        (0: compatible runs / CPUs)."""
+        if self.batch_runs == 1:
+            return self.store.claim_runs(self.owner, self.lease_seconds, 1)
+        if self.batch_runs > 1:
+            return self.store.claim_compatible(self.owner, self.lease_seconds, self.batch_runs, self._batch_key)
+        return self.store.claim_compatible(self.owner, self.lease_seconds, MAX_AUTO_BATCH, self._batch_key,
+                                           split=max(1, self._capacity))
+
+    def _batch_key(self, spec: ExperimentSpec, cell_index: int) -> Hashable | None:
+        """``batched.batch_key`` of the experiment's cell (the plans cached per spec)."""
+        text = spec.to_json()
+        cells = self._plans.get(text)
+        if cells is None:
+            if len(self._plans) >= 256:
+                self._plans.clear()
+            cells = self._plans[text] = plan(spec)
+        return batch_key(cells[cell_index]) if 0 <= cell_index < len(cells) else None
 
     def _submit(self, claims: list[ClaimedRun]) -> None:
         head = claims[0]
@@ -297,7 +319,7 @@ class QueueWorker:
             )
         else:
             ref = ray_runner.batch_task.remote(
-                head.spec, head.cell_index, [(c.run_index, c.checkpoint, k) for c, k in zip(claims, keys)],
+                [(c.spec, c.cell_index, c.run_index, c.checkpoint, k) for c, k in zip(claims, keys)],
                 self._board_ref, self.extra_protocols,
             )
         now = time.monotonic()
@@ -305,8 +327,7 @@ class QueueWorker:
         self._tasks[ref] = runs
         self._by_key.update((run.key, run) for run in runs)
         self.tasks_submitted += 1
-        log.debug("submitted cell %d runs %s of experiment %s", head.cell_index,
-                  [c.run_index for c in claims], head.experiment_id)
+        log.debug("submitted runs %s", [(c.experiment_id, c.cell_index, c.run_index) for c in claims])
 
     def _collect(self, timeout: float) -> None:
         refs = list(self._tasks)
@@ -399,7 +420,7 @@ class QueueWorker:
 
     def _drain_board(self) -> None:
         try:
-            progress, checkpoints = ray.get(self._board.drain.remote(), timeout=10)
+            progress, checkpoints, finished = ray.get(self._board.drain.remote(), timeout=10)
         except Exception:
             log.exception("progress board lost; starting a new one (progress of running runs is lost)")
             self._set_board(self._new_board())
@@ -418,6 +439,14 @@ class QueueWorker:
                 self._abandon(run, "lease lost")
             except Exception:
                 log.exception("run %s: save_checkpoint failed", run.claim.run_id)
+        for key, outcome in finished.items():   # runs of batch tasks that ended before their task
+            run = self._by_key.pop(key, None)
+            if run is None:
+                continue
+            runs = self._tasks.get(run.ref)
+            if runs is not None:   # the task keeps running for its other runs (and is collected when it ends)
+                runs[:] = [other for other in runs if other is not run]
+            self._finish(run, *outcome)
 
     def _heartbeats(self, now: float) -> None:
         for run in list(self._by_key.values()):

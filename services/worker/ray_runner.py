@@ -9,7 +9,9 @@ Progress and checkpoints leave a running task through a small actor, the
 and ``board.checkpoint.remote(...)`` fire-and-forget (progress throttled to a
 few calls a second inside the task), the board keeps only the latest of each per
 run attempt, and the queue worker drains it each loop and writes it to the store
-(``heartbeat(progress=...)``, ``save_checkpoint``), fenced by the run's lease.
+(``heartbeat(progress=...)``, ``save_checkpoint``), fenced by the run's lease. A batch task also
+posts each run's outcome there as the run ends (``finished``): the worker stores it at once,
+while the run's batch-mates train on.
 
 Plugin protocols: ``MOTIONLEARN_EXTRA_PROTOCOLS`` (``Settings.extra_protocols``) lists
 importable modules that register protocols (``motionlearn.study.plugins``). The queue worker
@@ -112,6 +114,7 @@ class ProgressBoard:
     def __init__(self) -> None:
         self._progress: dict[tuple[str, int], dict[str, Any]] = {}
         self._checkpoints: dict[tuple[str, int], bytes] = {}
+        self._finished: dict[tuple[str, int], tuple[str, Any, float]] = {}
 
     def report(self, key: tuple[str, int], progress: dict[str, Any]) -> None:
         self._progress[key] = progress
@@ -119,10 +122,16 @@ class ProgressBoard:
     def checkpoint(self, key: tuple[str, int], data: bytes) -> None:
         self._checkpoints[key] = data
 
-    def drain(self) -> tuple[dict[tuple[str, int], dict[str, Any]], dict[tuple[str, int], bytes]]:
-        progress, checkpoints = self._progress, self._checkpoints
-        self._progress, self._checkpoints = {}, {}
-        return progress, checkpoints
+    def finished(self, key: tuple[str, int], outcome: tuple[str, Any, float]) -> None:
+        """A run of a batch task ended: (status, RunResult or error text, wall), before its task returns."""
+        self._finished[key] = outcome
+
+    def drain(self) -> tuple[dict[tuple[str, int], dict[str, Any]], dict[tuple[str, int], bytes],
+                             dict[tuple[str, int], tuple[str, Any, float]]]:
+        """(progress, checkpoints, finished) since the last drain."""
+        out = self._progress, self._checkpoints, self._finished
+        self._progress, self._checkpoints, self._finished = {}, {}, {}
+        return out
 
 
 def _plain(value: Any) -> Any:
@@ -272,52 +281,59 @@ run_task = ray.remote(num_cpus=1, max_retries=0)(execute_task)
 
 
 def execute_batch_task(
-    spec: Any,
-    cell_index: int,
-    items: list[tuple[int, bytes | None, tuple[str, int]]],
+    items: list[tuple[Any, int, int, bytes | None, tuple[str, int]]],
     board: Any,
     extra_modules: tuple[str, ...] = (),
     progress_interval: float = PROGRESS_INTERVAL,
 ) -> list[tuple[tuple[str, int], str, Any, float]]:
-    """Several runs of one cell in one task, trained together (``motionlearn.study.batched.execute_runs``:
-    each run's result is the one ``execute_task`` gives it alone).
+    """Several runs, of any cells, protocols and experiments, in one task, trained together
+    (``motionlearn.study.batched.execute_many``: one engine per network rule, each run's result the one
+    ``execute_task`` gives it alone).
 
-    ``items``: (run index, checkpoint, board key) per run. Returns, per run, ``(key, "ok", RunResult,
-    wall)`` or ``(key, "error", text, wall)``: a run that raises fails alone; wall is the time from
-    the start of the batch to that run's end.
+    ``items``: (spec, cell index, run index, checkpoint, board key) per run. A run's outcome goes to the
+    board (``finished``) as soon as the run ends, so the worker stores it while its batch-mates train on,
+    and is returned again at the end (the board may have been lost): per run, ``(key, "ok", RunResult,
+    wall)`` or ``(key, "error", text, wall)``; a run that raises fails alone; wall is the time from the
+    start of the batch to that run's end.
     """
     t0 = time.perf_counter()
-    reporters = {} if board is None else {run: _Reporter(board, key, progress_interval) for run, _, key in items}
-    keys = {run: key for run, _, key in items}
-    ended: dict[int, float] = {}
+    reporters = {} if board is None else {key: _Reporter(board, key, progress_interval) for *_, key in items}
+    keys = [key for *_, key in items]
+    outcomes: dict[tuple[str, int], tuple[str, Any, float]] = {}
     try:
         load_plugins(extra_modules or None)  # as in execute_task
-        from motionlearn.study.batched import execute_runs  # Ray task body: the batched engine only where it runs
+        from motionlearn.study.batched import Job, execute_many, network_widths  # the engine only where it runs
 
-        cells = _cells(spec)
+        jobs = [Job(spec, cell, run, _cells(spec), tag=key) for spec, cell, run, _, key in items]
+        checkpoints = {key: checkpoint for *_, checkpoint, key in items}
         t0 = time.perf_counter()
-        errors: dict[int, BaseException] = {}
+        errors: dict[Any, BaseException] = {}
 
-        def on_run_done(run: int, _result: Any) -> None:
-            ended[run] = time.perf_counter() - t0
+        def run_kwargs(job: Any) -> dict[str, Any]:
+            rep = reporters.get(job.tag)
+            return {"progress": rep, "checkpoint": checkpoints[job.tag],
+                    "save_checkpoint": rep.save_checkpoint if rep is not None else None}
 
-        results = execute_runs(
-            spec, cell_index, [run for run, _, _ in items], cells=cells, on_run_done=on_run_done, errors=errors,
-            progress=reporters,
-            checkpoints={run: checkpoint for run, checkpoint, _ in items},
-            save_checkpoint={run: rep.save_checkpoint for run, rep in reporters.items()},
-        )
-    except Exception as exc:   # the batch itself failed (a plugin import, the shared engine): every run
+        def on_run_done(job: Any, result: Any) -> None:
+            outcomes[job.tag] = outcome = ("ok", result, time.perf_counter() - t0)
+            if board is not None:
+                try:
+                    board.finished.remote(job.tag, outcome)
+                except Exception:  # a lost board: the result still comes back with the task
+                    pass
+
+        execute_many(jobs, slots=len(jobs), widths=network_widths(jobs), on_run_done=on_run_done,
+                     run_kwargs=run_kwargs, errors=errors)
+    except Exception as exc:   # the batch itself failed (a plugin import, the shared engine): every run left
         text, wall = error_text(exc), time.perf_counter() - t0
-        return [(key, "error", text, wall) for key in keys.values()]
+        return [(key, *outcomes.get(key, ("error", text, wall))) for key in keys]
     finally:
         for rep in reporters.values():
             rep.close()
     wall = time.perf_counter() - t0
-    return [(keys[run], "ok", results[run], ended.get(run, wall)) if run in results
-            else (keys[run], "error", error_text(errors[run]), wall)
-            for run, _, _ in items]
+    return [(key, *outcomes[key]) if key in outcomes else (key, "error", error_text(errors[key]), wall)
+            for key in keys]
 
 
 batch_task = ray.remote(num_cpus=1, max_retries=0)(execute_batch_task)
-"""Several runs of one cell as one Ray task (one CPU: their networks share one kernel's lanes)."""
+"""Several runs (any cells whose networks share a rule) as one Ray task (one CPU: one kernel's lanes)."""

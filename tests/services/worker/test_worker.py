@@ -26,7 +26,7 @@ import tests.worker_protocols as wp  # noqa: E402  (registers the _test-* protoc
 from motionlearn.study.experiment import execute_run, plan  # noqa: E402
 from motionlearn.core.spec import ExperimentSpec  # noqa: E402
 from services.settings import Settings  # noqa: E402
-from services.store.abstract_store import CANCELLED, FAILED, QUEUED, SUCCEEDED  # noqa: E402
+from services.store.abstract_store import CANCELLED, FAILED, QUEUED, RUNNING, SUCCEEDED  # noqa: E402
 from services.worker import ray_runner  # noqa: E402
 from services.worker.queue_worker import QueueWorker  # noqa: E402
 
@@ -393,6 +393,67 @@ def test_cancel_and_graceful_stop_end_a_batch_task(ray_cluster, batch_settings, 
         metrics = batch_store.get_result(run.id).result.metrics
         assert run.attempt == 2 and metrics["resumed_from"] >= 10, (run, metrics)   # each from its own checkpoint
         assert metrics["resumed_from"] + metrics["steps"] == 60
+
+
+# ------------------------------------------------------------------ batches across cells, protocols and experiments
+
+
+def test_one_batch_task_trains_runs_of_several_protocols_and_cells_each_as_alone(ray_cluster, batch_settings,
+                                                                                 batch_store):
+    worker = QueueWorker(batch_store, batch_settings.model_copy(update={"batch_runs": 8}))
+    submitted = [
+        submit(batch_store, batch_settings, protocol="nn-seeded", runs=2, seed=41, set=SMALL_NN),
+        submit(batch_store, batch_settings, protocol="nn-independent", runs=2, seed=42, set=SMALL_NN,
+               sweep={"training.size": [4, 5]}),   # another protocol, two cells, inputs of another width
+        submit(batch_store, batch_settings, protocol="nn-seeded", runs=1, seed=43,
+               set={**SMALL_NN, "network.hidden": [3, 3]}),   # another network: never in the others' task
+    ]
+    assert worker.run_until_idle(timeout=600)
+    # 7 runs, at most 8 a task: the 6 runs of one rule (3 cells, 2 protocols) in one task, the [3, 3] in another
+    assert worker.tasks_submitted == 2
+    runs = {info.id: batch_store.list_runs(info.id) for _, info in submitted}
+    claimed = [{r.started_at for r in runs[info.id]} for _, info in submitted]
+    assert len(claimed[0] | claimed[1]) == 1 and claimed[2].isdisjoint(claimed[0])   # one claim each
+    for spec, info in submitted:
+        assert batch_store.get_experiment(info.id).status == SUCCEEDED
+        for run in runs[info.id]:
+            assert run.status == SUCCEEDED and run.attempt == 1, run
+            direct = execute_run(spec, run.cell_index, run.run_index)
+            assert canonical(batch_store.get_result(run.id).result.to_json()) == canonical(direct.to_json())
+            for name, data in direct.artifacts.items():
+                assert batch_store.get_artifact(run.id, name)[0] == data   # the weights, byte for byte
+
+
+def test_a_lease_expiring_mid_batch_requeues_only_the_unfinished_runs(ray_cluster, batch_settings, batch_store):
+    worker = QueueWorker(batch_store, batch_settings.model_copy(update={"batch_runs": 4}))   # lease: 2 s
+    _, short = submit(batch_store, batch_settings, protocol="_test-sleep", runs=1, seed=51,
+                      set={"sim.t": 0.5, "sim.dt": 0.05})
+    _, long = submit(batch_store, batch_settings, protocol="_test-sleep", runs=1, seed=52,
+                     set={"sim.t": 6.0, "sim.dt": 0.05})
+    (done,), (going,) = batch_store.list_runs(short.id), batch_store.list_runs(long.id)
+    worker._start()
+    # the worker's loop, stepped here: once this loop stops, the worker is as dead as a killed process
+    deadline = time.monotonic() + 90
+    while not (batch_store.get_run(done.id).status == SUCCEEDED
+               and (batch_store.get_run(going.id).progress or {}).get("done", 0) >= 5):
+        assert time.monotonic() < deadline, "the short run to be stored while the long one trains on"
+        worker._step(claiming=True, stop_event=None)
+    assert worker.tasks_submitted == 1 and worker.in_flight == 1   # one task: its first run stored as it ended
+    assert batch_store.get_run(going.id).status == RUNNING
+    for ref in list(worker._tasks):   # the worker's process dies, and its embedded Ray with it
+        ray.cancel(ref, force=True)
+    time.sleep(batch_settings.lease_seconds + 0.2)
+    assert batch_store.requeue_expired() == 1   # only the unfinished run goes back to the queue
+    assert batch_store.get_run(done.id).status == SUCCEEDED
+    assert batch_store.get_result(done.id).result.metrics == {"resumed_from": 0.0, "steps": 10.0}
+    assert batch_store.get_run(going.id).status == QUEUED
+    again = QueueWorker(batch_store, batch_settings.model_copy(update={"batch_runs": 4}))
+    assert again.run_until_idle(timeout=90)
+    run = batch_store.get_run(going.id)
+    metrics = batch_store.get_result(going.id).result.metrics
+    assert run.status == SUCCEEDED and run.attempt == 2 and run.owner == again.owner
+    assert metrics["resumed_from"] >= 5 and metrics["resumed_from"] + metrics["steps"] == 120   # from its checkpoint
+    assert _sql(batch_settings, "SELECT count(*) FROM run_results WHERE run_id IN (?, ?)", done.id, going.id) == [(2,)]
 
 
 def test_actor_pool_problem_gives_the_same_haea_search(ray_cluster):
