@@ -39,9 +39,9 @@ class Settings(BaseSettings):
     max_attempts: int = 3
     retry_backoff_seconds: float = 2.0
     poll_seconds: float = 0.5
-    batch_runs: int = Field(1, ge=0, description="runs of one cell a Ray task trains together (motionlearn.study.batched: "
-                                                 "the same results, fuller SIMD lanes); 1: a task per run; "
-                                                 "0: ceil(runs / cluster CPUs)")
+    batch_runs: int = Field(1, ge=0, description="runs a Ray task trains together, of any cells sharing a network "
+                                                 "rule (motionlearn.study.batched: the same results, fuller SIMD lanes); "
+                                                 "1: a task per run; 0: ceil(compatible queued runs / cluster CPUs)")
     population_actors: int = Field(0, ge=0, le=256, description="Ray actors a run's HAEA population is evaluated on "
                                    "when that is faster (services/worker/actor_pool.py: the simulate evaluator); "
                                    "0 or 1: in the run's own process. The same numbers either way")

@@ -161,8 +161,8 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
 
 BatchRunsOpt = Annotated[Optional[int], typer.Option(
     "--batch-runs", min=0, show_default=False,
-    help="runs of one cell a Ray task trains together (the same results; default MOTIONLEARN_BATCH_RUNS, "
-         "else 1: a task per run; 0: runs / cluster CPUs)")]
+    help="runs a Ray task trains together, of any cells sharing a network rule (the same results; default "
+         "MOTIONLEARN_BATCH_RUNS, else 1: a task per run; 0: compatible queued runs / cluster CPUs)")]
 
 
 def serve(

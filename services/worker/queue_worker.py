@@ -300,14 +300,21 @@ class QueueWorker:
                                            split=max(1, self._capacity))
 
     def _batch_key(self, spec: ExperimentSpec, cell_index: int) -> Hashable | None:
-        """``batched.batch_key`` of the experiment's cell (the plans cached per spec)."""
-        text = spec.to_json()
-        cells = self._plans.get(text)
-        if cells is None:
-            if len(self._plans) >= 256:
-                self._plans.clear()
-            cells = self._plans[text] = plan(spec)
-        return batch_key(cells[cell_index]) if 0 <= cell_index < len(cells) else None
+        """``batched.batch_key`` of the experiment's cell (the plans cached per spec); None (batched with its own
+        cell only) for a spec this process cannot plan: its run then fails in its task, as it would alone,
+        instead of failing every claim and holding up the queue."""
+        try:
+            text = spec.to_json()
+            cells = self._plans.get(text)
+            if cells is None:
+                if len(self._plans) >= 256:
+                    self._plans.clear()
+                cells = self._plans[text] = plan(spec)
+            return batch_key(cells[cell_index]) if 0 <= cell_index < len(cells) else None
+        except Exception:
+            log.warning("no batch key for cell %d of a %s spec (batched with its own cell only)", cell_index,
+                        getattr(spec, "protocol", "?"), exc_info=True)
+            return None
 
     def _submit(self, claims: list[ClaimedRun]) -> None:
         head = claims[0]

@@ -424,6 +424,24 @@ def test_one_batch_task_trains_runs_of_several_protocols_and_cells_each_as_alone
                 assert batch_store.get_artifact(run.id, name)[0] == data   # the weights, byte for byte
 
 
+def test_a_spec_the_worker_cannot_plan_is_claimed_alone_and_holds_up_no_claim(tmp_path):
+    from services.store.migrate import upgrade
+    from services.store.sqlalchemy_store import SqlAlchemyStore
+
+    settings = make_settings(tmp_path, batch_runs=8)
+    upgrade(settings.db_url)
+    store = SqlAlchemyStore(settings.db_url)
+    try:
+        bad, _ = store.create_experiment(ExperimentSpec(protocol="_no-such-protocol", runs=2), 1)
+        good, _ = store.create_experiment(ExperimentSpec(protocol="nn-seeded", runs=2, set=SMALL_NN), 1)
+        worker = QueueWorker(store, settings)
+        # its runs fail in their task (as alone); the queue behind them is claimed as usual
+        assert [(c.experiment_id, c.run_index) for c in worker._claim_batch()] == [(bad.id, 0), (bad.id, 1)]
+        assert [(c.experiment_id, c.run_index) for c in worker._claim_batch()] == [(good.id, 0), (good.id, 1)]
+    finally:
+        store.close()
+
+
 def test_a_lease_expiring_mid_batch_requeues_only_the_unfinished_runs(ray_cluster, batch_settings, batch_store):
     worker = QueueWorker(batch_store, batch_settings.model_copy(update={"batch_runs": 4}))   # lease: 2 s
     _, short = submit(batch_store, batch_settings, protocol="_test-sleep", runs=1, seed=51,
