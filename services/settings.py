@@ -41,7 +41,7 @@ class Settings(BaseSettings):
     poll_seconds: float = 0.5
     batch_runs: int = Field(1, ge=0, description="runs a Ray task trains together, of any cells sharing a network "
                                                  "rule (motionlearn.study.batched: the same results, fuller SIMD lanes); "
-                                                 "1: a task per run; 0: ceil(compatible queued runs / cluster CPUs)")
+                                                 "1: a task per run; 0: ceil(compatible unfinished runs / cluster CPUs)")
     population_actors: int = Field(0, ge=0, le=256, description="Ray actors a run's HAEA population is evaluated on "
                                    "when that is faster (services/worker/actor_pool.py: the simulate evaluator); "
                                    "0 or 1: in the run's own process. The same numbers either way")

@@ -162,7 +162,7 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
 BatchRunsOpt = Annotated[Optional[int], typer.Option(
     "--batch-runs", min=0, show_default=False,
     help="runs a Ray task trains together, of any cells sharing a network rule (the same results; default "
-         "MOTIONLEARN_BATCH_RUNS, else 1: a task per run; 0: compatible queued runs / cluster CPUs)")]
+         "MOTIONLEARN_BATCH_RUNS, else 1: a task per run; 0: compatible unfinished runs / cluster CPUs)")]
 
 
 def serve(

@@ -271,8 +271,8 @@ class AbstractStore(abc.ABC):
         """``claim_run``, then up to ``limit - 1`` more runnable queued runs, in queue order, of ANY experiment
         and cell whose key ``compatible(spec, cell_index)`` equals the first run's (a key None: only runs of
         the first's cell), in one transaction: a batch of several cells one task trains together
-        (``services.store.claim_mixed``). ``split`` as in ``claim_runs``, of the first run and its
-        compatible candidates. Each run gets its own lease. This default: ``claim_runs`` (one cell)."""
+        (``services.store.claim_mixed``). ``split`` as in ``claim_runs``, of the unfinished
+        compatible runs (queued or running, the first one's included). Each run gets its own lease. This default: ``claim_runs`` (one cell)."""
         return self.claim_runs(owner, lease_seconds, limit, split=split)
 
     @abc.abstractmethod

@@ -20,7 +20,7 @@ from collections.abc import Callable, Hashable
 from datetime import timedelta
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 
 from motionlearn.core.spec import ExperimentSpec
 from services.store.abstract_store import QUEUED, RUNNING, ClaimedRun
@@ -43,9 +43,10 @@ def claim_compatible(store: SqlAlchemyStore, owner: str, lease_seconds: float, l
     """The oldest runnable run, then up to ``limit - 1`` more runnable runs (queue order) of any cell whose
     ``compatible`` key equals the first's (with key None: of the first's cell), all in one transaction.
 
-    ``split``: the batch is at most ceil(n / split) runs, n the first run and its compatible candidates
-    (the runs that could share lanes, shared by that many CPUs). Returns the first run, then the others
-    in queue order.
+    ``split``: the batch is at most ceil(n / split) runs, n the unfinished runs that could share its lanes
+    (the compatible runs queued and those already held, the first one included), shared by that many CPUs:
+    a second claim then gets the rest of the first one's share, as ``claim_runs`` splits one experiment's
+    runs. Returns the first run, then the others in queue order.
     """
     from services.store.sqlalchemy_store import _NO_SYNC, _now, _spec
 
@@ -89,11 +90,22 @@ def claim_compatible(store: SqlAlchemyStore, owner: str, lease_seconds: float, l
                 return keys[where]
 
             wanted = key(head.experiment_id, head.cell_index)
-            mates = [c.id for c in candidates if (
-                key(c.experiment_id, c.cell_index) == wanted if wanted is not None
-                else (c.experiment_id, c.cell_index) == (head.experiment_id, head.cell_index))]
-            if split is not None:
-                limit = min(limit, -(-(1 + len(mates)) // split))
+
+            def matches(experiment_id: str, cell_index: int) -> bool:
+                if wanted is None:
+                    return (experiment_id, cell_index) == (head.experiment_id, head.cell_index)
+                return key(experiment_id, cell_index) == wanted
+
+            mates = [c.id for c in candidates if matches(c.experiment_id, c.cell_index)]
+            if split is not None:   # the unfinished compatible runs: the queued ones and those held (the head too)
+                running = s.execute(select(Run.experiment_id, Run.cell_index, func.count()).where(Run.status == RUNNING)
+                                    .group_by(Run.experiment_id, Run.cell_index)).all()
+                missing = {r.experiment_id for r in running} - set(experiments)
+                if missing:
+                    experiments.update((row.id, (row.spec, row.status)) for row in s.execute(
+                        select(Experiment.id, Experiment.spec, Experiment.status).where(Experiment.id.in_(missing))))
+                held = sum(int(n) for experiment_id, cell_index, n in running if matches(experiment_id, cell_index))
+                limit = min(limit, -(-(held + len(mates)) // split))
             mates = mates[:limit - 1]
             if mates:
                 order = {run_id: i for i, run_id in enumerate(mates)}

@@ -10,7 +10,7 @@ Loop (one process, one thread; the store is the only shared state):
    and, in queue order, runs of ANY experiment, protocol and cell whose network shares its
    rule (``store.claim_compatible`` with ``batched.batch_key``; ``motionlearn.study.batched
    .execute_many``: one engine per rule, each run's result the one it gets alone); 0 sizes
-   the batch as ceil(compatible queued runs / cluster CPUs). Every run of a batch keeps its
+   the batch as ceil(compatible unfinished runs / cluster CPUs). Every run of a batch keeps its
    own lease, heartbeats, progress, checkpoints and result; each run's result is stored as
    soon as the run ends (the task posts it to the progress board), while its batch-mates
    train on. A run whose lease is lost leaves its batch-mates running (its result is

@@ -146,6 +146,11 @@ def test_claim_compatible_takes_runs_of_any_experiment_and_cell_with_the_first_o
     assert where(store.claim_compatible("w", 30, 9, by_name)) == [(d.id, 1, 0), (d.id, 1, 1)]
     assert store.claim_compatible("w", 30, 9, by_name) == []   # only the backing-off run is left
     assert store.get_run(first[0].run_id).status == SUCCEEDED and store.get_run(first[1].run_id).status == QUEUED
+    # split counts the unfinished compatible runs, the held ones too: two CPUs get 3 and 2 of 5
+    e, _ = store.create_experiment(spec(runs=3, name="k3"), 1)
+    f, _ = store.create_experiment(spec(runs=2, name="k3"), 1)
+    assert where(store.claim_compatible("w", 30, 9, by_name, split=2)) == [(e.id, 0, 0), (e.id, 0, 1), (e.id, 0, 2)]
+    assert where(store.claim_compatible("w", 30, 9, by_name, split=2)) == [(f.id, 0, 0), (f.id, 0, 1)]
 
 
 def test_claim_compatible_with_the_workers_key_batches_the_same_network_only(store):

@@ -282,9 +282,8 @@ def test_embedded_service_with_batches_equals_the_library(tmp_path):
                                "GROUP BY started_at ORDER BY started_at").fetchall()
     finally:
         conn.close()
-    # 9 runs of one rule / 2 CPUs: ceil(9 / 2) = 5 (cells 0 and 1), then ceil(4 / 2) = 2 for the other CPU,
-    # then a run at a time as tasks end (ceil(2 / 2), ceil(1 / 2))
-    assert [(n, attempt) for n, _, attempt in batches] == [(5, 1), (2, 1), (1, 1), (1, 1)]
+    # 9 unfinished runs of one rule / 2 CPUs: ceil(9 / 2) = 5 (cells 0 and 1), the other CPU the 4 left
+    assert [(n, attempt) for n, _, attempt in batches] == [(5, 1), (4, 1)]
     assert sorted(batches[0][1].split(",")) == ["0", "1"] and sorted(batches[1][1].split(",")) == ["1", "2"]
     (spec,) = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
     expected = run_experiment(spec, workers=1).summary["rows"]
