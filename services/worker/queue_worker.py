@@ -52,7 +52,6 @@ from typing import Any
 
 import ray
 from motionlearn.core.spec import ExperimentSpec
-from motionlearn.study.batched import batch_key
 from motionlearn.study.experiment import plan
 from motionlearn.study.plugins import load_plugins, plugin_modules
 from services.store.abstract_store import QUEUED, RUNNING, AbstractStore, ClaimedRun, StaleLease, StoreUnavailable
@@ -303,6 +302,8 @@ class QueueWorker:
         """``batched.batch_key`` of the experiment's cell (the plans cached per spec); None (batched with its own
         cell only) for a spec this process cannot plan: its run then fails in its task, as it would alone,
         instead of failing every claim and holding up the queue."""
+        from motionlearn.study.batched import batch_key  # start-up time: it loads numba (the lane engine)
+
         try:
             text = spec.to_json()
             cells = self._plans.get(text)
