@@ -64,8 +64,8 @@ def full_lane_ns(hidden: tuple[int, int], width: int, epochs: int = 150, repeats
 
 
 def study_specs(quick: bool, runs: int | None, protocols: list[str] | None, overrides: dict) -> list[ExperimentSpec]:
-    from services.reproduce import study_specs as reproduce_specs
-    from motionlearn.protocols.registry import PROTOCOLS
+    from services.studies.reproduce import study_specs as reproduce_specs
+    from motionlearn.study.protocols.registry import PROTOCOLS
 
     names = list(protocols or (QUICK_PROTOCOLS if quick else PROTOCOLS))
     sets = {**(QUICK_SETS if quick else {}), **overrides}

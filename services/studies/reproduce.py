@@ -46,7 +46,7 @@ from motionlearn.cli import renamed
 from motionlearn.core.results import RunResult
 
 if TYPE_CHECKING:
-    from motionlearn.report import ExperimentEntry
+    from motionlearn.report.study_report import ExperimentEntry
     from motionlearn.core.spec import ExperimentSpec
     from services.client import Client
 
@@ -79,7 +79,7 @@ def split_extra(extra: list[str] | None) -> tuple[list[str], list[str]]:
 
 def selected_protocols(names: list[str]) -> list[str]:
     """Protocol names in the table's order (``PROTOCOLS``' order); all of them when none is named."""
-    from motionlearn.protocols.registry import PROTOCOLS  # start-up time: the protocols once the study runs
+    from motionlearn.study.protocols.registry import PROTOCOLS  # start-up time: the protocols once the study runs
 
     wanted = [n.strip() for name in names for n in name.split(",") if n.strip()]
     unknown = [n for n in wanted if n not in PROTOCOLS]
@@ -98,7 +98,7 @@ def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str,
     from pydantic import ValidationError
 
     from motionlearn.study.experiment import plan
-    from motionlearn.protocols.registry import PROTOCOLS
+    from motionlearn.study.protocols.registry import PROTOCOLS
     from motionlearn.core.spec import ExperimentSpec, SpecError
 
     specs = []
@@ -239,7 +239,7 @@ def download_artifact(client: Client, run_id: str, name: str, meta: dict[str, An
 
 def fetch_entry(client: Client, spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> ExperimentEntry:
     """Every succeeded run of the experiment as a RunResult (artifacts included), summarized here."""
-    from motionlearn.report import make_entry  # start-up time: the report once the study runs
+    from motionlearn.report.study_report import make_entry  # start-up time: the report once the study runs
 
     results: dict[tuple[int, int], RunResult] = {}
     seconds: dict[tuple[int, int], float] = {}
@@ -358,7 +358,7 @@ def run_study_locally(specs: list[ExperimentSpec], workers: int | None, batch: i
     as each experiment's last run ends, its wall time from its first run's start); otherwise each in turn
     (``runner.run_experiment``)."""
     # start-up time: the pool and the report once the study runs
-    from motionlearn.report import make_entry
+    from motionlearn.report.study_report import make_entry
     from motionlearn.study.runner import run_experiment, run_study
 
     entries: list[ExperimentEntry] = []
@@ -461,7 +461,7 @@ def reproduce(
     import httpx
     from rich.console import Console
 
-    from motionlearn.report import carried_entries, earlier_protocols, environment, write_report
+    from motionlearn.report.study_report import carried_entries, earlier_protocols, environment, write_report
     from motionlearn.core.spec import SpecError, parse_set_args
     from services.client import ApiError, Client, format_detail
 
