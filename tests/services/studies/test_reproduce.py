@@ -262,9 +262,9 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
 
 
 def test_embedded_service_with_batches_equals_the_library(tmp_path):
-    """reproduce --batch without --server: the embedded service's worker trains runs of several cells in one
-    Ray task (serve --batch-runs; the 2, 3 and 4 DOF cells share a network rule); every run's numbers are
-    still run_experiment's."""
+    """reproduce --batch without --server: the embedded service's worker trains runs in one Ray task
+    (serve --batch-runs; nn-dependent's 2, 3 and 4 DOF cells have networks of other sizes, so each batch
+    holds runs of one cell: test_worker.py mixes cells); every run's numbers are still run_experiment's."""
     from motionlearn.study.runner import run_experiment
 
     out = tmp_path / "embedded"
@@ -277,14 +277,12 @@ def test_embedded_service_with_batches_equals_the_library(tmp_path):
     import sqlite3
 
     conn = sqlite3.connect(out / "data" / "motionlearn.sqlite")
-    try:   # a batch is leased in one transaction: its runs share started_at
-        batches = conn.execute("SELECT count(*), group_concat(DISTINCT cell_index), max(attempt) FROM runs "
-                               "GROUP BY started_at ORDER BY started_at").fetchall()
+    try:   # a batch is leased in one transaction: its runs share started_at (3 runs / 2 CPUs: runs 0 and 1)
+        starts = conn.execute("SELECT cell_index, count(DISTINCT started_at), max(attempt) FROM runs "
+                              "GROUP BY cell_index ORDER BY cell_index").fetchall()
     finally:
         conn.close()
-    # 9 unfinished runs of one rule / 2 CPUs: ceil(9 / 2) = 5 (cells 0 and 1), the other CPU the 4 left
-    assert [(n, attempt) for n, _, attempt in batches] == [(5, 1), (4, 1)]
-    assert sorted(batches[0][1].split(",")) == ["0", "1"] and sorted(batches[1][1].split(",")) == ["1", "2"]
+    assert starts == [(0, 2, 1), (1, 2, 1), (2, 2, 1)]
     (spec,) = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
     expected = run_experiment(spec, workers=1).summary["rows"]
     rows = doc["protocols"]["nn-dependent"]["rows"]
