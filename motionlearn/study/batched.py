@@ -140,6 +140,14 @@ def network_widths(jobs: Iterable[Job]) -> dict[tuple, int]:
     return widths
 
 
+def batch_key(cell: Cell) -> tuple | None:
+    """What runs must share to train in one ``execute_many`` stream's engines: their network rule
+    (``rule_key``), or None for a network the engine does not train (such runs are batched with their
+    own cell's runs only). The service's claim groups queued runs by it (``services.store.claim_mixed``)."""
+    network = cell.config.network
+    return rule_key(network) if engine_supports(network) else None
+
+
 @dataclass(frozen=True, eq=False)
 class Job:
     """One run to execute: ``execute_run(spec, cell_index, run_index, cells=cells)``; ``tag``: its key in

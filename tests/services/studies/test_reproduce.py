@@ -263,8 +263,9 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
 
 
 def test_embedded_service_with_batches_equals_the_library(tmp_path):
-    """reproduce --batch without --server: the embedded service's worker trains runs of a cell in one
-    Ray task (serve --batch-runs); every run's numbers are still run_experiment's."""
+    """reproduce --batch without --server: the embedded service's worker trains runs in one Ray task
+    (serve --batch-runs; nn-dependent's 2, 3 and 4 DOF cells have networks of other sizes, so each batch
+    holds runs of one cell: test_worker.py mixes cells); every run's numbers are still run_experiment's."""
     from motionlearn.study.runner import run_experiment
 
     out = tmp_path / "embedded"
