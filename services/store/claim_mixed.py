@@ -25,6 +25,9 @@ from sqlalchemy import func, select, update
 from motionlearn.core.spec import ExperimentSpec
 from services.store.abstract_store import QUEUED, RUNNING, ClaimedRun
 from services.store.dbmodels import Experiment, Run
+from services.store.rows import NO_SYNC as _NO_SYNC
+from services.store.rows import now as _now
+from services.store.rows import stored_spec as _spec
 
 if TYPE_CHECKING:
     from services.store.sqlalchemy_store import SqlAlchemyStore
@@ -48,8 +51,6 @@ def claim_compatible(store: SqlAlchemyStore, owner: str, lease_seconds: float, l
     a second claim then gets the rest of the first one's share, as ``claim_runs`` splits one experiment's
     runs. Returns the first run, then the others in queue order.
     """
-    from services.store.sqlalchemy_store import _NO_SYNC, _now, _spec
-
     if limit < 1:
         raise ValueError(f"limit must be at least 1, got {limit}")
     if split is not None and split < 1:

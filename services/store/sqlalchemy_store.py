@@ -55,6 +55,9 @@ from services.store.abstract_store import (
     default_artifact_format,
 )
 from services.store import claim_mixed, query_sql
+from services.store.rows import NO_SYNC as _NO_SYNC
+from services.store.rows import now as _now
+from services.store.rows import stored_spec as _spec
 from services.store.db import BUSY_TIMEOUT_SECONDS, Database, sqlite_path
 from services.store.migrate import check_schema
 from services.store.stamp import CommitStamp
@@ -66,16 +69,8 @@ MAX_ERROR_CHARS = 20_000
 _IN_CHUNK = 500  # ids per IN (...) list
 
 
-def _now() -> datetime:
-    return datetime.now(timezone.utc)
-
-
 def _error(text: str) -> str:
     return text if len(text) <= MAX_ERROR_CHARS else "...\n" + text[-MAX_ERROR_CHARS:]
-
-
-def _spec(data: dict[str, Any]) -> ExperimentSpec:
-    return ExperimentSpec.model_construct(**data)
 
 
 def _add_progress(total: dict[str, Any], progress: Mapping[str, Any]) -> None:
@@ -134,7 +129,6 @@ def _stale(claim: ClaimedRun) -> StaleLease:
     return StaleLease(f"run {claim.run_id}: attempt {claim.attempt} of {claim.owner} no longer holds the lease")
 
 
-_NO_SYNC = {"synchronize_session": False}  # bulk UPDATEs; sessions are short and hold no objects to refresh
 
 
 class SqlAlchemyStore(AbstractStore):

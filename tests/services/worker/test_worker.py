@@ -338,10 +338,12 @@ def test_batched_tasks_store_what_each_run_gives_alone(ray_cluster, batch_settin
     poison_spec, poison_info = submit(batch_store, settings, protocol="_test-poison", runs=5, seed=22)
     assert worker.run_until_idle(timeout=600)   # the first batch tasks compile the engine's kernels
     assert worker.in_flight == 0
-    # 10 run attempts (3 nn, 5 poison, 2 retries of poison run 0). Tasks: 0 gives ceil(runs / 2 CPUs) runs
-    # each (nn [0 1] [2], poison [0 1 2] [3 4]), 3 gives 3 each (nn [0 1 2]); a retry goes alone, or with
-    # batch-mates still queued when it is back
-    assert worker.tasks_submitted <= {0: 2 + 2 + 2, 3: 1 + 2 + 2}[batch_runs]
+    # 10 run attempts (3 nn, 5 poison, 2 retries of poison run 0). Tasks: 0 gives a claim ceil(n / 2 CPUs)
+    # of the n unfinished compatible runs (held and queued): nn [0 1] [2]; poison [0 1 2] [3 4], or [0 1 2]
+    # [3] [4] when the instant first poison task has ended before the next claim (n = 2 left for 2 CPUs);
+    # 3 gives 3 each (nn [0 1 2], poison [0 1 2] [3 4]); a retry goes alone, or with batch-mates still
+    # queued when it is back. Unbatched, it would be 10 tasks.
+    assert worker.tasks_submitted <= {0: 2 + 3 + 2, 3: 1 + 2 + 2}[batch_runs]
     for spec, info in ((nn_spec, nn_info), (poison_spec, poison_info)):
         for run in batch_store.list_runs(info.id):
             if spec.protocol == "_test-poison" and run.run_index == 0:   # fails alone, the others succeed
