@@ -16,10 +16,12 @@ accepts is truly within tolerance; the search makes it tight:
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from motionlearn.arm.kinematics import Arm
-from motionlearn.core.spec import TargetSpec
+from motionlearn.core.spec import RobotSpec, TargetSpec
 
 _GRID_BUDGET = 2048  # start poses of joints 2..N scored per point
 _REFINED_STARTS = 4
@@ -31,8 +33,19 @@ HOPELESS_DRAWS = 65_536
 1e-9 mu: ten million draws would take minutes); the stream of a sampler that keeps any is unchanged."""
 
 
+PROBE_DRAWS = 16_384
+PROBE_KEPT = 16
+"""``check_workspace``: a workspace sampler is refused before any work when fewer than ``PROBE_KEPT`` of a fixed
+probe of ``PROBE_DRAWS`` candidates are kept (a share under 1e-3: a sampler keeping that little draws over a
+thousand candidates per target, and one keeping none gives up only after ``HOPELESS_DRAWS``). The arms of the
+source keep 67 % (2 DOF) to 99 %."""
+_PROBE_SEED = 0
+_PROBE_BLOCK = 256
+
+
 class UnreachableTargets(ValueError):
-    """The workspace sampler keeps no candidate: the message names targets.tolerance."""
+    """The workspace sampler keeps no candidate (or, ``check_workspace``, too few): the message names
+    targets.tolerance."""
 
 
 def _wrap_deg(angle: np.ndarray) -> np.ndarray:
@@ -250,3 +263,48 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
         have += len(keep)
         kept += len(keep)
     return np.concatenate(accepted, axis=0)[:n] if accepted else np.zeros((0, 2))
+
+
+def check_workspace(robot: RobotSpec, spec: TargetSpec) -> None:
+    """Refuse, before any work, a workspace sampler that would keep (almost) no candidate: an arm whose reachable
+    set grown by ``targets.tolerance`` covers under 1e-3 of the disk of its reach (a joint limit of a fraction of
+    a degree, one joint and a tiny tolerance). Raises ``UnreachableTargets`` naming targets.tolerance.
+
+    A pure function of the arm and the sampler (a fixed probe: ``PROBE_DRAWS`` candidates drawn as the sampler
+    draws them, from a seed of its own; no run's stream is touched), cached; the probe stops at the
+    ``PROBE_KEPT``-th kept candidate, so an ordinary arm costs one block of ``_PROBE_BLOCK`` candidates.
+    The joint-space sampler keeps every draw: nothing to check.
+    """
+    if spec.sampler not in ("workspace", "front-half-plane"):
+        return
+    kept = _probe_kept(tuple(robot.lengths), float(robot.joint_limit), float(spec.tolerance),
+                       spec.sampler == "front-half-plane")
+    if kept < PROBE_KEPT:
+        side = " in the front half-plane (x >= 0)" if spec.sampler == "front-half-plane" else ""
+        raise UnreachableTargets(
+            f"targets.tolerance: {kept} of {PROBE_DRAWS} candidates{side} are within {spec.tolerance:.3g} mu of what "
+            f"the arm reaches (at least {PROBE_KEPT} are needed: a share of 1e-3; the arm's workspace is too thin "
+            "for the tolerance, robot.joint_limit "
+            f"{robot.joint_limit:.3g} degrees); raise targets.tolerance or robot.joint_limit, or use "
+            "targets.sampler 'joint-space'")
+
+
+@functools.lru_cache(maxsize=512)
+def _probe_kept(lengths: tuple[float, ...], joint_limit: float, tolerance: float, front: bool) -> int:
+    """Candidates of the fixed probe kept by the sampler's own test, counted up to ``PROBE_KEPT``."""
+    arm = Arm(lengths, joint_limit, float(sum(lengths)))
+    rng = np.random.default_rng(_PROBE_SEED)
+    radius = arm.reach * np.sqrt(rng.uniform(0.0, 1.0, PROBE_DRAWS))
+    angle = rng.uniform(-np.pi, np.pi, PROBE_DRAWS)
+    points = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
+    if front:
+        points = points[points[:, 0] >= 0.0]
+    kept = 0
+    for lo in range(0, len(points), _PROBE_BLOCK):
+        block = points[lo:lo + _PROBE_BLOCK]
+        block = block[may_reach(arm, block, tolerance)]
+        if len(block):
+            kept += int(np.count_nonzero(reach_distance(arm, block) <= tolerance))
+        if kept >= PROBE_KEPT:
+            break
+    return kept

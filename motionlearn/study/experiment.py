@@ -18,6 +18,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from motionlearn.arm.targets import UnreachableTargets, check_workspace
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.study.protocols.registry import get_protocol
 from motionlearn.core.results import Cell, ProgressFn, RunResult, jsonable
@@ -81,6 +82,11 @@ def plan_warnings(spec: ExperimentSpec, cells: list[Cell] | None = None) -> list
     return notes
 
 
+WORKSPACE_FIELDS = ("targets.tolerance", "robot.joint_limit", "robot.link_lengths", "robot.joints", "targets.sampler")
+"""The fields that make a workspace too thin for its sampler (``targets.check_workspace``), in the order the
+refusal names them when the spec sets several."""
+
+
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return list(a) == list(b)
@@ -100,6 +106,14 @@ def plan(spec: ExperimentSpec) -> list[Cell]:
             raise _blamed(spec, base, overrides, exc) from None
         if protocol.check is not None:
             protocol.check(config)  # its SpecError names the config field
+        if protocol.reads_path("targets.tolerance"):
+            try:
+                check_workspace(config.robot, config.targets)
+            except UnreachableTargets as exc:   # the field the spec set that thins the workspace, else the tolerance
+                path = next((k for k in WORKSPACE_FIELDS if any(_covers(key, k) for key in merged)),
+                            "targets.tolerance")
+                raise _blamed(spec, base, overrides, SpecError(path, str(exc).removeprefix("targets.tolerance: ")
+                                                               )) from None
         shown = {k: jsonable(get_path(config, k)) for k in overrides}
         cells.append(Cell(index=index, overrides=shown, config=config))
     return cells

@@ -150,6 +150,48 @@ def test_a_workspace_too_thin_for_the_tolerance_fails_fast_naming_it():
     assert len(points) == 50 and HOPELESS_DRAWS > 50 / 0.03
 
 
+@pytest.mark.parametrize("tolerance, refused", [(3.0, True), (8.0, False)])
+def test_check_workspace_refuses_a_share_under_a_thousandth(tolerance, refused):
+    """Two links of 80 within 0.001 degrees of home reach (almost) only the point (160, 0) (the arc is 0.006 mu
+    long): the set grown by the tolerance t is a disc, a share t^2 / 160^2 of the disc of the reach: 3.5e-4 at
+    t = 3 (refused: about 6 of the probe's 16,384 expected), 2.5e-3 at t = 8 (about 41: kept)."""
+    from motionlearn.arm.targets import PROBE_DRAWS, PROBE_KEPT, UnreachableTargets, check_workspace
+
+    assert (3.0 / 160) ** 2 * PROBE_DRAWS < PROBE_KEPT / 2 and (8.0 / 160) ** 2 * PROBE_DRAWS > 2 * PROBE_KEPT
+    robot, spec = RobotSpec(joints=2, joint_limit=0.001), TargetSpec(tolerance=tolerance)
+    if refused:
+        with pytest.raises(UnreachableTargets, match="too thin for the tolerance"):
+            check_workspace(robot, spec)
+    else:
+        check_workspace(robot, spec)
+        points = sample_targets(np.random.default_rng(1), 5, Arm.from_spec(robot), spec)
+        assert np.all(np.hypot(points[:, 0] - 160.0, points[:, 1]) <= tolerance + 0.01)
+
+
+@pytest.mark.parametrize("joints, limit, tolerance, sampler", [
+    (2, 120.0, 1.0, "workspace"), (3, 120.0, 1.0, "front-half-plane"), (4, 120.0, 1.0, "workspace"),
+    (1, 120.0, 1.0, "workspace"), (1, 120.0, 1e-9, "workspace"), (3, 0.001, 1.0, "workspace"),
+    (3, 0.001, 1.0, "joint-space"),
+])
+def test_check_workspace_agrees_with_the_sampler(joints, limit, tolerance, sampler):
+    """What check_workspace refuses, the sampler cannot draw (it gives up, naming targets.tolerance); what it
+    accepts, the sampler draws (from another seed than the probe's)."""
+    from motionlearn.arm.targets import UnreachableTargets, check_workspace
+
+    robot, spec = RobotSpec(joints=joints, joint_limit=limit), TargetSpec(tolerance=tolerance, sampler=sampler)
+    arm = Arm.from_spec(robot)
+    try:
+        check_workspace(robot, spec)
+    except UnreachableTargets:
+        with pytest.raises(UnreachableTargets, match="targets.tolerance"):
+            sample_targets(np.random.default_rng(7), 1, arm, spec)
+        assert (joints, limit, tolerance) in ((1, 120.0, 1e-9), (3, 0.001, 1.0))
+        return
+    points = sample_targets(np.random.default_rng(7), 30, arm, spec)
+    assert len(points) == 30 and (reach_distance(arm, points) <= tolerance + 1e-9).all()
+    assert (joints, limit, tolerance) not in ((1, 120.0, 1e-9),) and not (limit < 1 and sampler != "joint-space")
+
+
 @pytest.mark.parametrize("joints,limit", [(1, 0.001), (2, 0.001), (2, 5.0), (3, 30.0), (4, 120.0), (3, 180.0)])
 def test_the_cheap_bound_refuses_no_point_the_search_keeps(joints, limit, monkeypatch):
     """may_reach (the box around the reachable set that sample_targets tests first) is a necessary condition of

@@ -29,7 +29,7 @@ from pydantic import ValidationError
 
 from motionlearn.search.fitness import ReachProblem
 from motionlearn.arm.sim import Simulator
-from motionlearn.arm.targets import UnreachableTargets
+from motionlearn.arm.targets import check_workspace
 from motionlearn.core.spec import RunConfig
 from motionlearn.learning.training import run_training
 
@@ -102,7 +102,9 @@ def config(values: dict, timing: tuple[int, float] | None, picks: dict) -> RunCo
         steps, dt = timing
         data["sim"] = {"t": steps * dt, "dt": dt}
     try:
-        return RunConfig.model_validate(data)
+        cfg = RunConfig.model_validate(data)
+        check_workspace(cfg.robot, cfg.targets)   # what plan() checks before any run (a thin workspace)
+        return cfg
     except (ValidationError, ValueError, OverflowError):
         return None
 
@@ -162,10 +164,4 @@ def test_every_accepted_value_runs_to_finite_numbers(values, timing, picks):
     event("refused by the model" if cfg is None else "accepted: ran")   # --hypothesis-show-statistics
     if cfg is None:
         return
-    try:
-        assert_finite_run(cfg)
-    except UnreachableTargets as exc:
-        # a workspace too thin for targets.tolerance: refused by name when the targets are drawn, before any
-        # number is computed (not yet at validation: issue 28's notes); never a NaN
-        assert "targets.tolerance" in str(exc)
-        event("refused when its targets were drawn (targets.tolerance)")
+    assert_finite_run(cfg)   # a workspace too thin for its sampler is refused above (check_workspace), never here

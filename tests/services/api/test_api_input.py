@@ -121,6 +121,21 @@ def test_numbers_a_run_turns_into_nan_are_refused_naming_the_field(api, field, v
     assert api.store.list_experiments()[1] == 0
 
 
+@pytest.mark.parametrize("values, field", [
+    ({"robot.joint_limit": 0.001}, "set.robot.joint_limit"),           # 3 links within 0.001 degrees of home
+    ({"robot.joints": 1, "targets.tolerance": 1e-9}, "set.targets.tolerance"),   # one arc, 1e-9 mu around it
+])
+def test_a_workspace_too_thin_for_its_sampler_is_refused_before_any_run(api, values, field):
+    """Old code: 202, then every run failed three times drawing its targets (issue 28's property test found it)."""
+    stored = api.store.list_experiments()[1]
+    [problem] = problems(post(api, "/experiments", json.dumps({"protocol": "nn-dependent", "set": values})))
+    assert problem["field"] == field and "too thin for the tolerance" in problem["msg"], problem
+    assert "targets.sampler 'joint-space'" in problem["msg"]
+    assert api.store.list_experiments()[1] == stored
+    joint_space = {**values, "targets.sampler": "joint-space"}   # keeps every draw: nothing to refuse
+    assert post(api, "/experiments", json.dumps({"protocol": "nn-dependent", "set": joint_space})).status_code == 202
+
+
 def test_sim_dt_unstable_for_the_plant_names_sim_dt(api):
     [problem] = problems(post(api, "/experiments", json.dumps({**SPEC, "set": {"sim.dt": 0.5}})))
     assert problem["field"] == "set.sim.dt" and "RK4" in problem["msg"], problem
