@@ -39,6 +39,7 @@ from motionlearn.search.fitness import DEFAULT_T_MMAX
 from motionlearn.study.protocols.registry import PROTOCOLS
 from motionlearn.core.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, get_path, parse_set_value
 from motionlearn.core.results import json_finite, jsonable
+from motionlearn.report.distance import markdown as distance_markdown
 from motionlearn.report.stats import paired_stats
 from motionlearn.report.tables import fmt
 
@@ -379,10 +380,13 @@ def _cell_json(cell_fields: dict[str, Any]) -> dict[str, Any]:
     return {k: jsonable(v) for k, v in cell_fields.items()}
 
 
-def document(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:
+def document(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
+             distance: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """ablations.json: ``{"ablations": [...]}`` in the issue's shape (``pairs`` and ``effect`` per metric as
-    siblings of ``metrics``), with the plan, its cost and the invocation."""
-    return json_finite({"format": FORMAT, **meta, "plan": plan.to_json(), "ablations": entries})
+    siblings of ``metrics``), with the plan, its cost and the invocation; ``distance``: ``distance.summary``'s
+    entries (what the distance depends on), when given."""
+    extra = {"distance": distance} if distance is not None else {}
+    return json_finite({"format": FORMAT, **meta, "plan": plan.to_json(), "ablations": entries, **extra})
 
 
 # ------------------------------------------------------------------ ABLATIONS.md
@@ -421,7 +425,8 @@ def rows(entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return sorted(out, key=key)
 
 
-def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
+             distance: list[dict[str, Any]] | None = None) -> str:
     c = meta.get("cost", {})
     lines = [
         "# Ablations of MODEL.md section 6: every [assumption] measured both ways",
@@ -484,6 +489,8 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any]) ->
             if text not in seen:
                 seen.add(text)
                 lines.append(_md(text).replace("\\|", "|"))
+    if distance:
+        lines += distance_markdown(distance)
     lines += ["", "Every number, per metric and cell, is in [ablations.json](ablations.json); the experiments' "
               "specs (and ids, through the service) too.", ""]
     return "\n".join(lines)

@@ -173,6 +173,7 @@ def ablate(
     from rich.console import Console
 
     from motionlearn.report import ablations as ab
+    from motionlearn.report.distance import summary
     from motionlearn.core.spec import SpecError, parse_set_args
 
     err = Console(stderr=True, soft_wrap=True)
@@ -242,6 +243,7 @@ def ablate(
     facts = {**ledger.facts(plan.experiments), "reused": reused, "carried": len(carried), "failed": failed,
              "pending": [spec.name for spec in plan.experiments if not ledger.has(spec)], "environment": env}
     entries = ab.analyse(plan, results)
+    distance = summary(plan, results)
     invocation = command_line({"--runs": runs, "--fields": fields, "--protocols": protocols, "--joints": joints,
                                "--set": set_, "--seed": seed, "--out": str(out), "--server": server,
                                "--data-dir": str(data_dir) if data_dir is not None else None,
@@ -257,8 +259,8 @@ def ablate(
         "wall_seconds": time.monotonic() - started,
         **facts,
     }
-    (out / "ablations.json").write_text(json.dumps(ab.document(plan, entries, meta), indent=1, allow_nan=False))
-    (out / "ABLATIONS.md").write_text(ab.markdown(plan, entries, meta))
+    (out / "ablations.json").write_text(json.dumps(ab.document(plan, entries, meta, distance), indent=1, allow_nan=False))
+    (out / "ABLATIONS.md").write_text(ab.markdown(plan, entries, meta, distance))
     say(f"ablations: {out / 'ABLATIONS.md'}, numbers: {out / 'ablations.json'}; {len(entries)} comparisons, "
         f"{time.monotonic() - started:.1f} s"
         + (f"; {len(facts['pending'])} of {len(plan.experiments)} experiments pending" if facts["pending"] else ""))
