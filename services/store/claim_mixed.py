@@ -30,7 +30,7 @@ from services.store.rows import now as _now
 from services.store.rows import stored_spec as _spec
 
 if TYPE_CHECKING:
-    from services.store.sqlalchemy_store import SqlAlchemyStore
+    from services.store.queue_ops import QueueOps
 
 SCAN = 4096
 """Queued runs read (in queue order, after the first) to find the batch-mates of the oldest."""
@@ -41,7 +41,7 @@ Compatible = Callable[[ExperimentSpec, int], Hashable | None]
 QUEUE_ORDER = (Run.created_at, Run.experiment_id, Run.cell_index, Run.run_index)
 
 
-def claim_compatible(store: SqlAlchemyStore, owner: str, lease_seconds: float, limit: int, compatible: Compatible,
+def claim_compatible(store: QueueOps, owner: str, lease_seconds: float, limit: int, compatible: Compatible,
                      *, split: int | None = None) -> list[ClaimedRun]:
     """The oldest runnable run, then up to ``limit - 1`` more runnable runs (queue order) of any cell whose
     ``compatible`` key equals the first's (with key None: of the first's cell), all in one transaction.

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from datetime import datetime, timezone
+from collections.abc import Iterable
 from typing import Any
 
 from motionlearn.core.spec import ExperimentSpec
@@ -19,3 +20,13 @@ def now() -> datetime:
 def stored_spec(data: dict[str, Any]) -> ExperimentSpec:
     """A spec as stored (validated when it was submitted): constructed, not validated again."""
     return ExperimentSpec.model_construct(**data)
+
+
+IN_CHUNK = 500
+"""Ids per ``IN (...)`` list (SQLite's bound-parameter limit is far above; a long list is cut into these)."""
+
+
+def chunks(items: list[str], size: int) -> Iterable[list[str]]:
+    """``items`` in consecutive lists of at most ``size``."""
+    for start in range(0, len(items), size):
+        yield items[start:start + size]

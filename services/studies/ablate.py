@@ -214,7 +214,7 @@ def ablate(
     if carried:
         say(f"{len(carried)} of {len(plan.experiments)} experiments finished earlier: their runs are taken from "
             f"{out / LEDGER} (delete it to run them again)")
-    from motionlearn.report.study_report import environment  # start-up time: the report's helpers once the command runs
+    from motionlearn.report.environment import environment  # start-up time: the report's helpers once the command runs
 
     env = environment()
     commit = env["git_commit"] + ("-dirty" if env["git_dirty"] else "") if env["git_commit"] else None

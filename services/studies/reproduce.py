@@ -172,7 +172,8 @@ def reproduce(
     # start-up time: the report, rich and pydantic only when the study runs
     from rich.console import Console
 
-    from motionlearn.report.study_report import carried_entries, earlier_protocols, environment, write_report
+    from motionlearn.report.environment import environment
+    from motionlearn.report.study_report import carried_entries, earlier_protocols, write_report
     from motionlearn.core.spec import SpecError, parse_set_args
 
     err = Console(stderr=True, soft_wrap=True)

@@ -13,7 +13,8 @@ from motionlearn.core.results import RunResult
 from motionlearn.core.spec import ExperimentSpec
 from services.store import migrate
 from services.store.abstract_store import FAILED, QUEUED, RUNNING, SUCCEEDED, StaleLease
-from services.store.sqlalchemy_store import PROGRESS_NOTE, SqlAlchemyStore
+from services.store.queue_ops import PROGRESS_NOTE
+from services.store.sqlalchemy_store import SqlAlchemyStore
 
 PROTOCOL = "store-test"
 
