@@ -17,7 +17,8 @@ import numpy as np
 from motionlearn.study.figures import cell_name
 from motionlearn.study.protocols.registry import get_protocol
 from motionlearn.study.runner import run_experiment
-from motionlearn.core.spec import ExperimentSpec, parse_set_args
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import parse_set_args
 
 
 def table(protocol: str, runs: int, seed: int, sets: dict) -> list[str]:

@@ -32,7 +32,8 @@ from typing import Any
 import httpx
 
 from motionlearn.study.experiment import execute_run, plan
-from motionlearn.core.spec import ExperimentSpec, parse_set_args
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import parse_set_args
 
 MARKS = (0.25, 0.5, 0.75, 0.9)
 

@@ -22,7 +22,8 @@ from contextlib import contextmanager
 
 from motionlearn.learning import nn, training
 from motionlearn.study.experiment import execute_run, plan
-from motionlearn.core.spec import ExperimentSpec, parse_set_args
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import parse_set_args
 
 NN_NAMES = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
 

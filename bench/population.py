@@ -104,7 +104,8 @@ def measure(quick: bool, address: str | None, two_node: bool = False) -> dict:
     import ray
 
     from motionlearn.search.fitness import ReachProblem
-    from motionlearn.core.spec import RunConfig, apply_overrides
+    from motionlearn.core.spec import RunConfig
+    from motionlearn.core.paths import apply_overrides
     from services.worker.actor_pool import ActorPool
 
     ray.init(address=address, num_cpus=None if address else 2, include_dashboard=False, log_to_driver=False)

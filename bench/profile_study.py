@@ -52,7 +52,8 @@ import numpy as np
 from motionlearn.learning import nn, training
 from motionlearn.study.experiment import execute_run, plan
 from motionlearn.arm.sim import ResponseTable, Simulator
-from motionlearn.core.spec import ExperimentSpec, parse_set_args
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import parse_set_args
 
 NAMES = ("nn-independent", "nn-dependent", "nn-seeded")
 CAPACITY = "nn-capacity"  # 3 DOF only; one row per hidden-size cell

@@ -26,7 +26,7 @@ from typing import Any
 import httpx
 
 from bench.service import all_runs, submit, timed_experiment, wait_done
-from motionlearn.core.spec import parse_set_args
+from motionlearn.core.paths import parse_set_args
 from services.serve_process import serve_process
 
 PROTOCOL = "nn-dependent"

@@ -93,7 +93,8 @@ def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional
     from pydantic import ValidationError
 
     from motionlearn.study.experiment import plan
-    from motionlearn.core.spec import ExperimentSpec, SpecError, spec_document
+    from motionlearn.core.spec import ExperimentSpec
+    from motionlearn.core.paths import SpecError, spec_document
 
     try:
         spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets,

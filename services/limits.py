@@ -42,7 +42,8 @@ from typing import Any
 
 from motionlearn.study.estimate import Estimate, estimate, human_seconds
 from motionlearn.study.protocols.registry import get_protocol
-from motionlearn.core.spec import ExperimentSpec, get_path
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import get_path
 
 LIMIT_TYPE = "limit_exceeded"
 NO_COST_MODEL_TYPE = "no_cost_model"

@@ -52,7 +52,8 @@ import numpy as np
 from motionlearn.arm.kinematics import Arm
 from motionlearn.search.fitness import ReachProblem, fitness_terms, genomes_from_codes, movement_max
 from motionlearn.arm.sim import decode_codes
-from motionlearn.core.spec import RunConfig, apply_overrides
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import apply_overrides
 from motionlearn.arm.targets import sample_targets
 
 __all__ = [

@@ -39,7 +39,8 @@ from motionlearn.arm.kinematics import Arm
 from motionlearn.search.fitness import ReachProblem, fitness_terms, movement_max
 from motionlearn.search.haea import run_haea
 from motionlearn.arm.sim import Simulator
-from motionlearn.core.spec import RunConfig, SpecError
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import SpecError
 from motionlearn.arm.targets import reach_distance
 
 __all__ = ["LINE", "CIRCLE", "Movement", "check_path", "execute_sequence", "follow_with_networks", "waypoints"]

@@ -37,7 +37,8 @@ from motionlearn.study.estimate import estimate
 from motionlearn.study.experiment import plan as plan_cells
 from motionlearn.search.fitness import DEFAULT_T_MMAX
 from motionlearn.study.protocols.registry import PROTOCOLS
-from motionlearn.core.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, get_path, parse_set_value
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides, get_path, parse_set_value
 from motionlearn.core.results import json_finite, jsonable
 from motionlearn.report.distance import markdown as distance_markdown
 from motionlearn.report.stats import paired_stats

@@ -31,7 +31,8 @@ from motionlearn.study.experiment import plan, stat, summarize
 from motionlearn.search.fitness import DEFAULT_T_MMAX
 from motionlearn.study.protocols.registry import PROTOCOLS, get_protocol
 from motionlearn.core.results import Cell, RunResult, json_finite
-from motionlearn.core.spec import ExperimentSpec, get_path
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import get_path
 from motionlearn.report.assumptions import ASSUMPTIONS, EVERY, Assumption
 from motionlearn.report.environment import PACKAGES, environment
 from motionlearn.report.tables import fmt, group_cell, group_heading

@@ -40,7 +40,8 @@ import numpy as np
 from motionlearn.arm.kinematics import Arm
 from motionlearn.search.fitness import EVALUATIONS, codes_from_genomes, fitness_terms, movement_max
 from motionlearn.arm.sim import Simulator, decode_codes
-from motionlearn.core.spec import ControllerGenesSpec, RunConfig, SimSpec, SpecError
+from motionlearn.core.spec import ControllerGenesSpec, RunConfig, SimSpec
+from motionlearn.core.paths import SpecError
 
 __all__ = ["GeneReachProblem", "GeneResponseTable", "STABILITY_HORIZON", "OSCILLATION_TOLERANCE", "PROOF_LIMIT",
            "check_stable", "decode_genes", "gene_values", "stability_margins"]

@@ -78,7 +78,8 @@ from motionlearn.study.protocols.base import Protocol
 from motionlearn.study.protocols.registry import get_protocol, load_plugins
 from motionlearn.core.results import Cell
 from motionlearn.arm.sim import Simulator
-from motionlearn.core.spec import ExperimentSpec, RunConfig, apply_overrides, spec_document
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import apply_overrides, spec_document
 
 NO_COST_MODEL = "none"
 """``CellEstimate.model`` of a protocol that declares no cost model (the service refuses it)."""

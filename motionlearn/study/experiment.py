@@ -22,7 +22,8 @@ from motionlearn.arm.targets import UnreachableTargets, check_workspace
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.study.protocols.registry import get_protocol
 from motionlearn.core.results import Cell, ProgressFn, RunResult, jsonable
-from motionlearn.core.spec import ExperimentSpec, SpecError, apply_overrides, get_path
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import SpecError, apply_overrides, get_path
 from motionlearn.core.text import short
 
 

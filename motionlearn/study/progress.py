@@ -25,9 +25,10 @@ from __future__ import annotations
 import statistics
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-from motionlearn.core.spec import ExperimentSpec
+if TYPE_CHECKING:   # pydantic only once a study runs: `motionlearn --help` starts without it (test_cli_flags)
+    from motionlearn.core.spec import ExperimentSpec
 
 
 class CellCounts(Protocol):

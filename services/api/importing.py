@@ -44,7 +44,8 @@ from motionlearn.study.experiment import plan
 from motionlearn.study.protocols.registry import PROTOCOLS
 from motionlearn.core.results import RunResult, json_finite, jsonable
 
-from motionlearn.core.spec import ExperimentSpec, SpecError, get_path
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import SpecError, get_path
 from motionlearn.core.text import printable
 from services.api.schemas import SummaryRow
 

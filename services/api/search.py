@@ -23,7 +23,7 @@ from fastapi.exceptions import RequestValidationError
 from motionlearn.study.experiment import get_protocol, plan
 from motionlearn.study.protocols import PROTOCOLS
 from motionlearn.report.query import CellFacts, Filter, QueryError, cell_facts, matching_cells, parse, parse_sort
-from motionlearn.core.spec import SpecError
+from motionlearn.core.paths import SpecError
 from motionlearn.core.speckeys import config_keys
 from services.store.abstract_store import SORT_KEYS, STATUSES, AbstractStore, ExperimentInfo, list_position
 

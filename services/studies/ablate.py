@@ -174,7 +174,7 @@ def ablate(
 
     from motionlearn.report import ablations as ab
     from motionlearn.report.distance import summary
-    from motionlearn.core.spec import SpecError, parse_set_args
+    from motionlearn.core.paths import SpecError, parse_set_args
 
     err = Console(stderr=True, soft_wrap=True)
 

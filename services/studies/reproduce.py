@@ -84,7 +84,8 @@ def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str,
 
     from motionlearn.study.experiment import plan
     from motionlearn.study.protocols.registry import PROTOCOLS
-    from motionlearn.core.spec import ExperimentSpec, SpecError
+    from motionlearn.core.spec import ExperimentSpec
+    from motionlearn.core.paths import SpecError
 
     specs = []
     for name in protocols:
@@ -174,7 +175,7 @@ def reproduce(
 
     from motionlearn.report.environment import environment
     from motionlearn.report.study_report import carried_entries, earlier_protocols, write_report
-    from motionlearn.core.spec import SpecError, parse_set_args
+    from motionlearn.core.paths import SpecError, parse_set_args
 
     err = Console(stderr=True, soft_wrap=True)
     batch = renamed(batch_runs, batch, "--batch", "--batch-runs")

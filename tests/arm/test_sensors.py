@@ -14,7 +14,8 @@ from motionlearn.arm.kinematics import Arm
 from motionlearn.search.fitness import ReachProblem, combine
 from motionlearn.core.seeding import run_seed_sequence
 from motionlearn.arm.sensors import Sensors
-from motionlearn.core.spec import RunConfig, SensorsSpec, apply_overrides
+from motionlearn.core.spec import RunConfig, SensorsSpec
+from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import TrainingProcess, run_training
 
 SMALL = {"robot.joints": 2, "network.hidden": [4, 4], "network.structure": "dependent", "network.max_iterations": 200,

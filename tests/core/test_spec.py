@@ -9,7 +9,8 @@ from pydantic import ValidationError
 
 from motionlearn.study.experiment import cell_overrides, plan
 from motionlearn.study.protocols.registry import PROTOCOLS
-from motionlearn.core.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides, parse_set_args
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides, parse_set_args
 
 
 def test_defaults_follow_model():

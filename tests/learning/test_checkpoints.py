@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from motionlearn.core.seeding import run_seed_sequence
-from motionlearn.core.spec import RunConfig, apply_overrides
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import apply_overrides
 from motionlearn.learning import checkpoints
 from motionlearn.learning.training import TrainingProcess, run_training
 

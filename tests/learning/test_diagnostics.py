@@ -21,7 +21,8 @@ from motionlearn.learning.diagnostics import (
 from motionlearn.search.fitness import ReachProblem
 from motionlearn.study.protocols import PROTOCOLS
 from motionlearn.study.experiment import summarize
-from motionlearn.core.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.learning.training import TrainingProcess, run_training
 
 TINY = {

@@ -12,7 +12,8 @@ from motionlearn.study.batched import execute_runs
 from motionlearn.study.experiment import execute_run, plan
 from motionlearn.learning.nn import NetworkState, predict
 from motionlearn.core.seeding import run_seed_sequence
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import load_weights, run_training
 
 SMALL = {"robot.joints": 2, "network.hidden": [2, 2], "network.structure": "dependent", "network.max_iterations": 300,

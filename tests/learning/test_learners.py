@@ -14,7 +14,8 @@ from motionlearn.arm.kinematics import Arm
 from motionlearn.study.experiment import execute_run, plan
 from motionlearn.learning.nn.rbf import RbfState, rbf_predict, rbf_train
 from motionlearn.core.seeding import run_seed_sequence
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig, SpecError, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.learning.training import load_weights, network_commands, run_training
 
 SMALL = {"robot.joints": 2, "network.structure": "dependent", "training.size": 8, "training.test_targets": 6,

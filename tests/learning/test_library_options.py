@@ -12,7 +12,8 @@ import torch
 
 from motionlearn.learning import nn as bp
 from motionlearn.study.experiment import plan
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig, SpecError, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.core.digest import config_digest as _config_digest
 from motionlearn.learning.training import run_training
 

@@ -19,7 +19,8 @@ from motionlearn.search.fitness import fitness_terms, movement_max
 from motionlearn.study.replay import replay
 from motionlearn.learning.sequences import follow_with_networks, waypoints
 from motionlearn.arm.sim import Simulator, simulate_reference
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig, SpecError, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.learning.training import (STREAMS, TrainingProcess, load_weights, network_commands, run_training,
                                   weights_bytes)
 

@@ -20,7 +20,8 @@ from motionlearn.search.fitness import ReachProblem
 from motionlearn.search.haea import run_haea
 from motionlearn.learning.sequences import CIRCLE, LINE, execute_sequence, waypoints
 from motionlearn.arm.sim import Simulator, simulate_reference
-from motionlearn.core.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides
 
 HAEA = {"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08}
 

@@ -12,7 +12,8 @@ import pytest
 from motionlearn.learning import nn, training
 from motionlearn.arm.kinematics import Arm
 from motionlearn.arm.sim import Simulator
-from motionlearn.core.spec import RunConfig, TrainingSpec, apply_overrides
+from motionlearn.core.spec import RunConfig, TrainingSpec
+from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import (
     TrainingProcess,
     load_weights,

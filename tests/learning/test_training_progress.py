@@ -12,7 +12,8 @@ import pytest
 
 from motionlearn.learning import nn
 from motionlearn.core.results import RunResult
-from motionlearn.core.spec import ExperimentSpec, RunConfig, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import run_training
 from motionlearn.learning.progress import presentations, progress_words, training_work
 from motionlearn.study.progress import cell_weights

@@ -15,7 +15,8 @@ from motionlearn.search.coherence import (Archive, ArchiveTeacher, DescentTeache
                                    make_teacher, refine_population)
 from motionlearn.search.fitness import ReachProblem, codes_from_commands, genomes_from_codes
 from motionlearn.search.haea import run_haea
-from motionlearn.core.spec import RunConfig, apply_overrides
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import run_training
 
 SMALL = {"robot.joints": 2, "haea.bits": 4, "network.hidden": [4, 4], "training.size": 8,

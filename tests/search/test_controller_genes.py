@@ -26,7 +26,8 @@ from motionlearn.search.fitness import ReachProblem, genomes_from_codes
 from motionlearn.study.protocols.controller import VARIANTS
 from motionlearn.study.protocols.registry import PROTOCOLS
 from motionlearn.arm.sim import MOVEMENT_BAND, simulate_reference
-from motionlearn.core.spec import ControllerSpec, ExperimentSpec, RunConfig, SimSpec, SpecError, apply_overrides
+from motionlearn.core.spec import ControllerSpec, ExperimentSpec, RunConfig, SimSpec
+from motionlearn.core.paths import SpecError, apply_overrides
 
 GENES = {"controller_genes.gain_bits": 4, "controller_genes.speed_bits": 3}
 

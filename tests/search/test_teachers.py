@@ -13,7 +13,8 @@ import pytest
 
 from motionlearn.search.fitness import ReachProblem
 from motionlearn.search.haea import run_haea
-from motionlearn.core.spec import RunConfig, SpecError, apply_overrides
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.search.coherence import make_teacher
 from motionlearn.search.teachers import (GridCoherentTeacher, GridOptimalTeacher, HaeaCoherentTeacher, coherent_choice,
                                   grid_fitness)

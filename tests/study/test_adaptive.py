@@ -11,7 +11,8 @@ import pytest
 from motionlearn.study.experiment import plan
 from motionlearn.study.protocols.registry import PROTOCOLS
 from motionlearn.core.seeding import run_seed_sequence
-from motionlearn.core.spec import ExperimentSpec, RunConfig, SpecError, apply_overrides
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.learning.training import TrainingProcess, run_training, threshold_converged
 
 SMALL = {"robot.joints": 2, "network.hidden": [4, 4], "network.structure": "dependent", "network.max_iterations": 300,

@@ -18,8 +18,8 @@ import sys
 import pytest
 
 from motionlearn.core.digest import config_digest
-from motionlearn.core.spec import CONFIG_GROUPS, ExperimentSpec, Frozen, RunConfig, SpecError, apply_overrides, \
-    get_path, register_group
+from motionlearn.core.spec import CONFIG_GROUPS, ExperimentSpec, Frozen, RunConfig, register_group
+from motionlearn.core.paths import SpecError, apply_overrides, get_path
 from motionlearn.core.speckeys import config_keys, is_config_path
 from motionlearn.study.experiment import execute_run, plan, plan_warnings
 from motionlearn.study.plugins import load_plugins

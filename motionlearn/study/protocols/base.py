@@ -17,7 +17,8 @@ import numpy as np
 from motionlearn.study.cost_model import Work
 from motionlearn.core.results import Cell, ProgressFn, RunResult
 from motionlearn.core.seeding import run_seed_sequence, shared_seed_sequence
-from motionlearn.core.spec import RunConfig, apply_overrides
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import apply_overrides
 from motionlearn.core.speckeys import is_config_path, unread_paths
 
 __all__ = ["Cell", "CostModel", "FAMILIES", "ProgressFn", "Protocol", "RunContext", "RunResult", "Work",

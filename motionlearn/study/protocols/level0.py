@@ -12,7 +12,8 @@ from motionlearn.search.fitness import ReachProblem
 from motionlearn.study.plotting import figure, legend_outside, plant_text, save, subplots
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.core.results import RunResult
-from motionlearn.core.spec import RunConfig, SpecError
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import SpecError
 from motionlearn.arm.sim import Simulator
 from motionlearn.arm.targets import sample_targets
 

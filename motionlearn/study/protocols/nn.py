@@ -19,7 +19,8 @@ from motionlearn.study.plotting import figure, legend_outside, save, subplots
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.core.results import RunResult
 from motionlearn.arm.sim import Simulator
-from motionlearn.core.spec import RunConfig, SpecError
+from motionlearn.core.spec import RunConfig
+from motionlearn.core.paths import SpecError
 
 __all__ = ["NN_CAPACITY", "NN_INDEPENDENT", "NN_DEPENDENT", "NN_SEEDED", "NN_PROTOCOLS"]
 

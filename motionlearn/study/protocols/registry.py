@@ -27,7 +27,7 @@ from motionlearn.study.protocols.nn import NN_PROTOCOLS
 from motionlearn.study.protocols.noisy import NOISY_PROTOCOLS
 from motionlearn.study.protocols.pose import POSE_PROTOCOLS
 from motionlearn.study.protocols.sequence import SEQUENCE_PROTOCOLS
-from motionlearn.core.spec import SpecError
+from motionlearn.core.paths import SpecError
 from motionlearn.core.text import did_you_mean, short
 
 class Registry(MutableMapping):

@@ -17,7 +17,8 @@ from motionlearn.study.estimate import estimate
 from motionlearn.study.experiment import plan, summarize
 from motionlearn.report.query import MAX_FILTER
 from motionlearn.core.results import Cell
-from motionlearn.core.spec import ExperimentSpec, SpecError
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import SpecError
 from motionlearn.report.tables import summary_csv
 from motionlearn.core.text import short
 from services.api.deps import (

@@ -23,7 +23,8 @@ from pydantic_core import PydanticCustomError
 
 from motionlearn.study.experiment import plan
 from motionlearn.study.replay import ReplayError, replay
-from motionlearn.core.spec import MAX_JOINTS, MAX_SEED, RunConfig, SpecError, scalar_problem
+from motionlearn.core.spec import MAX_JOINTS, MAX_SEED, RunConfig, scalar_problem
+from motionlearn.core.paths import SpecError
 from motionlearn.learning.training import load_weights
 from services.api.deps import RunId, SettingsDep, StoreDep, require_read
 from services.api.schemas import ErrorOut, finite

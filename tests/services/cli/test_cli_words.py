@@ -13,7 +13,8 @@ import pytest
 from motionlearn.core import glossary
 from motionlearn.study.experiment import plan, plan_warnings
 from motionlearn.core.speckeys import config_keys, key_lines
-from motionlearn.core.spec import ExperimentSpec, RunConfig, SpecError, parse_sweep_args, spec_document
+from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.paths import SpecError, parse_sweep_args, spec_document
 from motionlearn.core.text import did_you_mean, suggest
 
 ROOT = Path(__file__).resolve().parents[3]

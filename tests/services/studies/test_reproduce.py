@@ -30,7 +30,8 @@ from motionlearn.study.protocols import PROTOCOLS as _ALL_PROTOCOLS
 from motionlearn.core.results import RunResult
 from motionlearn.report.assumptions import ASSUMPTIONS
 from motionlearn.report.study_report import carried_entries, make_entry, markdown_table, results_document, write_report
-from motionlearn.core.spec import ExperimentSpec, parse_set_args
+from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.paths import parse_set_args
 from services.studies import reproduce as rep
 from services.studies.driver import idempotency_key
 from services.serve_process import serve_process

@@ -516,7 +516,8 @@ def test_actor_pool_problem_gives_the_same_haea_search(ray_cluster):
 
     from motionlearn.search.fitness import ReachProblem
     from motionlearn.search.haea import run_haea
-    from motionlearn.core.spec import RunConfig, apply_overrides
+    from motionlearn.core.spec import RunConfig
+    from motionlearn.core.paths import apply_overrides
     from services.worker.actor_pool import ActorPoolProblem
 
     cfg = apply_overrides(RunConfig(), {"haea.evaluation": "simulate", "haea.generations": 6, "haea.f_min": None})
@@ -541,7 +542,8 @@ def test_a_run_task_splits_costly_populations_over_actors_with_the_same_numbers(
 
     from motionlearn.study.experiment import execute_run
     from motionlearn.search.fitness import ReachProblem
-    from motionlearn.core.spec import ExperimentSpec, apply_overrides, RunConfig
+    from motionlearn.core.spec import ExperimentSpec, RunConfig
+    from motionlearn.core.paths import apply_overrides
     from services.worker.actor_pool import PooledProblem, population_wrapper, worth_splitting
     from services.worker.ray_runner import execute_task
 
