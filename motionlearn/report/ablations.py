@@ -317,10 +317,11 @@ def metrics_of(protocol: str) -> tuple[str, ...]:
 # ------------------------------------------------------------------ the cost
 
 
-def cost(plan: Plan, cpus: int = 1) -> dict[str, Any]:
-    """The plan's worst-case cost (``motionlearn.study.estimate``): per experiment and in total."""
+def cost(plan: Plan, cpus: int = 1, only: list[ExperimentSpec] | None = None) -> dict[str, Any]:
+    """The plan's worst-case cost (``motionlearn.study.estimate``): per experiment and in total; ``only``: of
+    these of its experiments (those a ledger does not hold yet)."""
     rows = []
-    for spec in plan.experiments:
+    for spec in plan.experiments if only is None else only:
         est = estimate(spec, plan_cells(spec))
         rows.append({"name": spec.name, "protocol": spec.protocol, "runs": est.runs,
                      "cpu_seconds_worst": est.seconds_estimate, "run_seconds_max": est.run_seconds_max})
@@ -443,10 +444,10 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
         + ("" if "fitness.t_mmax" in plan.sets else " (the default, MODEL.md section 2)"),
         f"- where: {meta.get('service', '-')}",
         f"- cost: {c.get('experiments', '-')} experiments, {c.get('runs', '-')} runs; worst-case estimate "
-        f"{_hours(c.get('cpu_seconds_worst'))} CPU (motionlearn/study/estimate.py); measured "
-        f"{_hours(meta.get('wall_seconds'))} of wall time for this invocation"
+        f"{hours(c.get('cpu_seconds_worst'))} CPU (motionlearn/study/estimate.py); measured "
+        f"{hours(meta.get('wall_seconds'))} of wall time for this invocation"
         + (f" ({meta['reused']} of the experiments reused from an earlier one)" if meta.get("reused") else "")
-        + (f"; the experiments' own wall times sum to {_hours(meta['experiment_seconds'])}"
+        + (f"; the experiments' own wall times sum to {hours(meta['experiment_seconds'])}"
            if meta.get("experiment_seconds") else ""),
     ]
     pending = meta.get("pending") or []
@@ -503,7 +504,8 @@ def _ms(side: dict[str, Any]) -> str:
     return _fmt(side["mean"]) + (f" ± {_fmt(side['std'])}" if side.get("std") is not None else "")
 
 
-def _hours(seconds: float | None) -> str:
+def hours(seconds: float | None) -> str:
+    """A duration for a reader: seconds, minutes or hours."""
     if seconds is None or not math.isfinite(seconds):
         return "-"
     if seconds < 120:
@@ -520,7 +522,7 @@ def plan_text(plan: Plan, estimate: dict[str, Any]) -> list[str]:
            + (f", --set {' '.join(f'{k}={json.dumps(v)}' for k, v in plan.sets.items())}" if plan.sets else "")
            + ")"]
     for row in estimate["per_experiment"]:
-        out.append(f"  {row['name']}: {row['runs']} runs, worst case {_hours(row['cpu_seconds_worst'])} CPU")
+        out.append(f"  {row['name']}: {row['runs']} runs, worst case {hours(row['cpu_seconds_worst'])} CPU")
     seen = set()
     for s in plan.skipped:
         where = s["protocol"] + (f" {s['joints']} DOF" if s.get("joints") else "")
@@ -529,7 +531,7 @@ def plan_text(plan: Plan, estimate: dict[str, Any]) -> list[str]:
         if text not in seen:
             seen.add(text)
             out.append(text)
-    out.append(f"cost estimate (worst case, motionlearn/study/estimate.py): {_hours(estimate['cpu_seconds_worst'])} CPU, "
-               f"at least {_hours(estimate['wall_seconds_worst_lower_bound'])} of wall time on "
+    out.append(f"cost estimate (worst case, motionlearn/study/estimate.py): {hours(estimate['cpu_seconds_worst'])} CPU, "
+               f"at least {hours(estimate['wall_seconds_worst_lower_bound'])} of wall time on "
                f"{estimate['cpus']} CPU(s) if every run used its whole budget (real runs stop far earlier)")
     return out

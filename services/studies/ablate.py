@@ -202,6 +202,16 @@ def ablate(
         say(line)
     check_limits(plan)
     if plan_only:
+        if (Path(out) / LEDGER).is_file():   # what a rerun would take from the ledger (nothing is made or run)
+            try:
+                held = Ledger(Path(out) / LEDGER)
+            except LedgerError as exc:
+                fail(str(exc), 2)
+            left = [spec for spec in plan.experiments if not held.has(spec)]
+            left_estimate = ab.cost(plan, cpus=num_cpus or os.cpu_count() or 1, only=left)
+            say(f"{len(plan.experiments) - len(left)} of {len(plan.experiments)} experiments are in "
+                f"{Path(out) / LEDGER}: a run computes the other {len(left)}, {left_estimate['runs']} runs, worst "
+                f"case {ab.hours(left_estimate['cpu_seconds_worst'])} CPU")
         return
     out = checked_out(out, fail)
 

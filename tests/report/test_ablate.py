@@ -240,6 +240,9 @@ def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
     partial = invoke(*args, "--out", str(out), "--report-only")
     assert partial.exit_code == 0, partial.output
     assert "1 of 5 experiments pending" in partial.output
+    planned = invoke(*args, "--out", str(out), "--plan")   # --plan reads the ledger too, and runs nothing
+    assert planned.exit_code == 0, planned.output
+    assert "4 of 5 experiments are in" in planned.output and "a run computes the other 1, 2 runs" in planned.output
     md = (out / "ABLATIONS.md").read_text()
     assert "**partial**: 4 of 5 experiments finished" in md and "--report-only" in md
     assert json.loads((out / "ablations.json").read_text())["pending"] == [dropped["name"]]
