@@ -366,7 +366,7 @@ class TrainingSpec(Frozen):
     grow_after: int = Field(3, ge=1, le=100_000, description="grow: failed samples in a row before the layers grow")
     grow_max: int = Field(16, ge=1, le=256, description="grow: no layer grows beyond this many neurons")
     teacher: Literal["haea", "grid-coherent", "grid-optimal", "haea-coherent", "archive", "neighbour-refine",
-                     "neighbour-refine-archive", "coherence-term", "neighbour-descent"] = Field(
+                     "neighbour-refine-archive", "coherence-term", "neighbour-descent", "neighbour-ridge"] = Field(
         "haea", description="whose commands a training sample gets; HAEA runs as usual in every case. 'haea' (the "
         "source: HAEA's best genome). Diagnostic, not faithful (MODEL.md section 6): 'grid-optimal' (the exhaustive "
         "grid's optimum); 'grid-coherent' (the grid genome within teacher_tolerance of the optimum nearest the "
@@ -374,7 +374,8 @@ class TrainingSpec(Frozen):
         "Model-free coherent (section 7, nn-coherent; motionlearn/search/coherence.py): 'archive' (the choice over every "
         "genome HAEA evaluated), 'neighbour-refine' (a second search from the neighbour's genome past f_min), "
         "'neighbour-refine-archive' (both), 'coherence-term' (the refinement with a coherence term in the fitness), "
-        "'neighbour-descent' (steepest ascent in code space from the neighbour's and HAEA's answers, then the choice)")
+        "'neighbour-descent' (steepest ascent in code space from the neighbour's and HAEA's answers, then the choice), "
+        "'neighbour-ridge' (the same climbs moving two joints at once as well)")
     teacher_tolerance: float = Field(
         0.005, gt=0, le=1, allow_inf_nan=False,
         description="the coherent teachers: candidates within this of the best fitness (and above f_min)")

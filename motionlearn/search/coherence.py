@@ -24,6 +24,9 @@ counts are HAEA's), then:
   archive's choice over every genome HAEA and the two climbs evaluated. The climb from the neighbour stays on
   the neighbour's branch of solutions (coherent) and ends at that branch's local optimum (precise); when that
   optimum is more than ``teacher_tolerance`` below the best seen, the choice falls to a fitter genome.
+- ``neighbour-ridge``: ``neighbour-descent`` whose climbs also move two joints' codes at once (``steps``): a
+  single-joint climb stops where the fitness rises only along a ridge (one joint turned one way, the next the
+  other: the arm's redundancy keeps the end point), a local optimum of one-joint moves below the branch's best.
 - ``coherence-term``: the refinement with the fitness ``f - coherence_weight * sum_i |q_i - q_nb,i| /
   T_mmax`` (``q_nb``: the neighbour's commands, degrees; ``T_mmax`` the fitness's own), whose best the sample is.
 
@@ -48,7 +51,8 @@ from motionlearn.search.teachers import (TEACHERS, GridCoherentTeacher, GridOpti
 __all__ = ["MODEL_FREE", "Archive", "ArchiveTeacher", "RefineTeacher", "DescentTeacher", "climb", "refine_population",
            "make_teacher"]
 
-MODEL_FREE = ("archive", "neighbour-refine", "neighbour-refine-archive", "coherence-term", "neighbour-descent")
+MODEL_FREE = ("archive", "neighbour-refine", "neighbour-refine-archive", "coherence-term", "neighbour-descent",
+              "neighbour-ridge")
 
 
 class Archive:
@@ -185,19 +189,41 @@ class RefineTeacher:
         return np.asarray(refined.best_genome, dtype=np.uint8)
 
 
-def climb(problem, codes: np.ndarray, max_steps: int) -> np.ndarray:
-    """Steepest ascent over the codes from ``codes`` [N]: each step evaluates the 2N neighbours (one joint's code
-    one up or one down, inside [0, 2^B - 1]) and moves to the fittest if it is strictly fitter (ties: the first
-    in joint order, down before up); stops at a local optimum or after ``max_steps`` moves. Returns the codes
-    reached. Every evaluation goes through ``problem`` (an ``Archive`` keeps them)."""
+def steps(n: int, pairs: bool = False) -> np.ndarray:
+    """The moves of ``climb`` in code space [M, n]: one joint one code down or up (2n, joint order, down first);
+    with ``pairs``, then every two joints i < j moved together by one code each, in the four combinations
+    (-1 -1, -1 +1, +1 -1, +1 +1): 2n + 2n(n - 1) moves. A pair that turns one joint one way and the next the
+    other way follows a ridge of the reaching fitness (the arm's redundancy: the end point nearly kept), where
+    every single-joint move is worse."""
+    out = []
+    for i in range(n):
+        for d in (-1, 1):
+            m = np.zeros(n, dtype=np.int64)
+            m[i] = d
+            out.append(m)
+    if pairs:
+        for i in range(n):
+            for j in range(i + 1, n):
+                for di in (-1, 1):
+                    for dj in (-1, 1):
+                        m = np.zeros(n, dtype=np.int64)
+                        m[i], m[j] = di, dj
+                        out.append(m)
+    return np.array(out, dtype=np.int64).reshape(-1, n)
+
+
+def climb(problem, codes: np.ndarray, max_steps: int, pairs: bool = False) -> np.ndarray:
+    """Steepest ascent over the codes from ``codes`` [N]: each step evaluates the neighbours ``steps(N, pairs)``
+    (one joint's code one up or one down; with ``pairs`` two joints' codes at once too), inside [0, 2^B - 1], and
+    moves to the fittest if it is strictly fitter (ties: the first in ``steps``' order); stops at a local optimum
+    or after ``max_steps`` moves. Returns the codes reached. Every evaluation goes through ``problem`` (an
+    ``Archive`` keeps them)."""
     top = 2**problem.bits - 1
     here = np.asarray(codes, dtype=np.int64).reshape(-1).copy()
     fit = float(problem.evaluate(genomes_from_codes(here[None, :], problem.bits))[0])
-    n = here.size
+    delta = steps(here.size, pairs)
     for _ in range(max_steps):
-        moves = np.repeat(here[None, :], 2 * n, axis=0)
-        moves[np.arange(n) * 2, np.arange(n)] -= 1
-        moves[np.arange(n) * 2 + 1, np.arange(n)] += 1
+        moves = here[None, :] + delta
         moves = moves[((moves >= 0) & (moves <= top)).all(axis=1)]
         scores = problem.evaluate(genomes_from_codes(moves, problem.bits))
         k = int(np.argmax(scores))
@@ -210,11 +236,13 @@ def climb(problem, codes: np.ndarray, max_steps: int) -> np.ndarray:
 @dataclass
 class DescentTeacher:
     """``neighbour-descent``: steepest ascent in code space from the neighbour's codes and from HAEA's best, then
-    the coherent choice over every genome evaluated (HAEA's and the climbs')."""
+    the coherent choice over every genome evaluated (HAEA's and the climbs'). ``neighbour-ridge``: the same with
+    ``pairs`` (moves of two joints at once as well: ``steps``)."""
 
     f_min: float | None
     tolerance: float = 0.005
     max_steps: int = 1000
+    pairs: bool = False
     name: str = "neighbour-descent"
     wraps: bool = field(default=True, init=False)
     evaluations: int = field(default=0, init=False)
@@ -225,10 +253,10 @@ class DescentTeacher:
     def answer(self, problem, result, neighbour: np.ndarray | None, rng=None) -> np.ndarray:
         before = problem.count
         best = codes_from_genomes(np.asarray(result.best_genome)[None, :], problem.joints, problem.bits)[0]
-        climb(problem, best, self.max_steps)
+        climb(problem, best, self.max_steps, self.pairs)
         if neighbour is not None:
             start = codes_from_commands(np.asarray(neighbour)[None, :], problem.bits, problem.arm.joint_limit)[0]
-            climb(problem, start, self.max_steps)
+            climb(problem, start, self.max_steps, self.pairs)
         self.evaluations = problem.count - before
         genomes, fitness = problem.distinct()
         return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min,
@@ -250,8 +278,9 @@ def make_teacher(cfg) -> Teacher:
         return HaeaCoherentTeacher(f_min=f_min, tolerance=tolerance)
     if name == "archive":
         return ArchiveTeacher(f_min=f_min, tolerance=tolerance)
-    if name == "neighbour-descent":
-        return DescentTeacher(f_min=f_min, tolerance=tolerance, max_steps=t.refine_generations * 50)
+    if name in ("neighbour-descent", "neighbour-ridge"):
+        return DescentTeacher(f_min=f_min, tolerance=tolerance, max_steps=t.refine_generations * 50,
+                              pairs=name == "neighbour-ridge", name=name)
     if name in ("neighbour-refine", "neighbour-refine-archive", "coherence-term"):
         return RefineTeacher(haea=cfg.haea, population=t.refine_population, generations=t.refine_generations,
                              f_min=f_min, tolerance=tolerance,

@@ -44,17 +44,22 @@ def table(cfg: RunConfig, target=TARGET):
     return _TABLE[key]
 
 
-def steepest_ascent_reference(scores: dict, start, top: int, max_steps: int):
-    """A second implementation of the climb over the brute-force table: plain loops, same tie rule."""
+def steepest_ascent_reference(scores: dict, start, top: int, max_steps: int, pairs: bool = False):
+    """A second implementation of the climb over the brute-force table: plain loops, same tie rule (the first
+    fittest in the order: one joint down, up; then, with pairs, joints i < j by (-1 -1, -1 +1, +1 -1, +1 +1))."""
     here = tuple(int(c) for c in start)
+    n = len(here)
+    moves = [{j: d} for j in range(n) for d in (-1, 1)]
+    if pairs:
+        moves += [{i: a, j: b} for i in range(n) for j in range(i + 1, n) for a in (-1, 1) for b in (-1, 1)]
     for _ in range(max_steps):
         best, best_fit = None, scores[here]
-        for j in range(len(here)):
-            for step in (-1, 1):
-                c = list(here)
-                c[j] += step
-                if 0 <= c[j] <= top and scores[tuple(c)] > best_fit:
-                    best, best_fit = tuple(c), scores[tuple(c)]
+        for move in moves:
+            c = list(here)
+            for j, d in move.items():
+                c[j] += d
+            if all(0 <= x <= top for x in c) and scores[tuple(c)] > best_fit:
+                best, best_fit = tuple(c), scores[tuple(c)]
         if best is None:
             return here
         here = best
@@ -75,6 +80,27 @@ def test_climb_ends_where_a_second_implementation_does_at_a_local_optimum(start)
             if 0 <= c[j] <= 15:
                 assert scores[tuple(c)] <= scores[end] + 1e-12
     assert scores[end] >= scores[tuple(start)]
+
+
+def test_the_ridge_climb_ends_where_a_second_implementation_does_and_goes_past_single_joint_optima():
+    """neighbour-ridge's climb (pairs of joints moved at once as well) against the plain-loop reference, from
+    every code of the 2-DOF grid: the same end, a local optimum of the pair moves too; from some starts the
+    single-joint climb stops on a ridge that the pair moves follow further up."""
+    cfg = small()
+    scores, _, _, _ = table(cfg)
+    problem = ReachProblem(cfg, TARGET, evaluation="simulate")
+    further = 0
+    for start in scores:
+        end = tuple(int(c) for c in climb(problem, np.array(start), max_steps=100, pairs=True))
+        assert end == steepest_ascent_reference(scores, start, 15, 100, pairs=True), start
+        for a in (-1, 0, 1):
+            for b in (-1, 0, 1):
+                c = (end[0] + a, end[1] + b)
+                if 0 <= min(c) and max(c) <= 15:
+                    assert scores[c] <= scores[end] + 1e-12
+        single = steepest_ascent_reference(scores, start, 15, 100)
+        further += scores[end] > scores[single] + 1e-12
+    assert further > 0
 
 
 def test_climb_stops_after_max_steps():
@@ -192,7 +218,7 @@ def test_the_descent_teacher_climbs_from_both_starts_and_chooses_over_the_archiv
 
 
 @pytest.mark.parametrize("name", ["archive", "neighbour-refine", "neighbour-refine-archive", "coherence-term",
-                                  "neighbour-descent"])
+                                  "neighbour-descent", "neighbour-ridge"])
 def test_a_run_with_each_model_free_teacher_is_reproducible_and_records_its_answers(name):
     cfg = small(**{"training.teacher": name, "network.structure": "dependent"})
     one = run_training(cfg, np.random.default_rng(11), seeded=True)
