@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
@@ -156,13 +157,35 @@ class Plan:
                 "cells": [k.label for k in self.baselines], "skipped": self.skipped}
 
 
+COMBINED = re.compile(r"\+(?=[A-Za-z_][\w.]*=)")
+"""Where ``--fields a=x+b=y`` splits: a ``+`` followed by the next ``path=``."""
+
+
 def parse_fields(items: Iterable[str]) -> list[tuple[str, tuple[Any, ...] | None]]:
-    """``--fields`` words: ``path`` (its MODEL.md alternatives; several may be comma-separated) or
-    ``path=value`` (that alternative, JSON where it parses, like ``--set``; repeat for more values)."""
+    """``--fields`` words: ``path`` (its MODEL.md alternatives; several may be comma-separated),
+    ``path=value`` (that alternative, JSON where it parses, like ``--set``; repeat for more values), or
+    ``a=x+b=y`` (a combination: one alternative setting every listed field together, against the default;
+    its path is ``a+b`` and its value the mapping ``{a: x, b: y}``)."""
     out: dict[str, list[Any] | None] = {}
     for item in items:
         item = item.strip()
         if not item:
+            continue
+        parts = COMBINED.split(item)
+        if len(parts) > 1:
+            combo: dict[str, Any] = {}
+            for part in parts:
+                if "=" not in part:
+                    raise AblateError(f"--fields {item}", f"{part!r}: a combination's parts are path=value")
+                path, raw = (x.strip() for x in part.split("=", 1))
+                if path in combo:
+                    raise AblateError(f"--fields {item}", f"{path} is given twice")
+                combo[path] = parse_set_value(raw)
+            key = "+".join(combo)
+            values = out.get(key) or []
+            if combo not in values:
+                values.append(combo)
+            out[key] = values
             continue
         if "=" in item:
             path, raw = (s.strip() for s in item.split("=", 1))
@@ -228,6 +251,15 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
         requested = [(f.path, None) for f in FIELDS]
     chosen: list[tuple[str, tuple[Any, ...]]] = []
     for path, values in requested:
+        if "+" in path:   # a combination: each of its fields checked as one given alone
+            for part in path.split("+"):
+                if not _is_field(part):
+                    raise AblateError(f"--fields {path}", f"{part}: unknown field (a RunConfig field path)")
+                if part in sets:
+                    raise AblateError(f"--fields {path}", f"{part} is also given with --set; ablate it or set it, "
+                                      "not both")
+            chosen.append((path, tuple(values or ())))
+            continue
         if not _is_field(path):
             raise AblateError(f"--fields {path}", "unknown field (a RunConfig field path, e.g. network.momentum; "
                               f"MODEL.md section 6's: {', '.join(FIELD_BY_PATH)})") from None
@@ -266,11 +298,14 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                 except SpecError as exc:
                     raise AblateError(f"--set {exc.path}", exc.message) from None
                 effective = meta.effective if meta is not None and meta.effective else (lambda c: get_path(c, path))
+                if "+" in path:   # a combination: its fields' defaults, each alternative one mapping of them
+                    parts = path.split("+")
+                    effective = _combined(parts)
                 default = jsonable(effective(base_cell.config))  # V_m: the reach, not null
                 run_values = []
                 for value in values:
                     try:
-                        alt = apply_overrides(base_cell.config, {path: value})
+                        alt = apply_overrides(base_cell.config, value if "+" in path else {path: value})
                     except SpecError as exc:
                         if len(chosen_joints) * len(field_protocols) == 1:
                             raise AblateError(f"--fields {path}={json.dumps(value)}", exc.message) from None
@@ -283,13 +318,19 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                                                   f"{json.dumps(jsonable(effective(base_cell.config)))})"})
                         continue
                     equal_everywhere = False
-                    run_values.append(jsonable(get_path(alt, path)))
+                    run_values.append(jsonable(effective(alt) if "+" in path else get_path(alt, path)))
                 if not run_values:
                     continue
                 runs_anywhere = True
                 baselines.setdefault(key, base_spec)
-                spec = _spec(protocol_name, runs, seed, cell_fields, {path: run_values},
-                             f"{name}: {key.label}, {path}")
+                if "+" in path:   # one alternative a cell: every field of the mapping set together
+                    sweep = {p: [v[p] for v in run_values] for p in path.split("+")}
+                    if len(run_values) > 1:
+                        raise AblateError(f"--fields {path}", "give one combination of these fields per --fields "
+                                          "(several would be crossed)")
+                else:
+                    sweep = {path: run_values}
+                spec = _spec(protocol_name, runs, seed, cell_fields, sweep, f"{name}: {key.label}, {path}")
                 plan_cells(spec)  # validated: every alternative's config
                 ablations.append(Ablation(path, key, default, run_values, spec, cell_fields))
         if not runs_anywhere:
@@ -299,6 +340,15 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
             reasons = "; ".join(sorted({s["reason"] for s in skipped if s["field"] == path}))
             raise AblateError(f"--fields {path}", f"nothing to run in the chosen cells ({reasons})")
     return Plan(runs, seed, sets, chosen, baselines, ablations, skipped)
+
+
+def _combined(paths: list[str]) -> Callable[[RunConfig], dict[str, Any]]:
+    """A combination's value in a config: its fields' effective values (V_m: the reach, not null), by path."""
+    def value(config: RunConfig) -> dict[str, Any]:
+        return {p: (FIELD_BY_PATH[p].effective(config) if p in FIELD_BY_PATH and FIELD_BY_PATH[p].effective
+                    else get_path(config, p)) for p in paths}
+
+    return value
 
 
 def _spec(protocol: str, runs: int, seed: int, sets: dict[str, Any], sweep: dict[str, list[Any]] | None,

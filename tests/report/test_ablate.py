@@ -263,3 +263,24 @@ def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
     assert bad.exit_code == 2 and "finished.json: not a ledger of finished experiments" in bad.output
     bad = invoke(*args, "--out", str(out), "--report-only", "--local")
     assert bad.exit_code == 2 and "--report-only runs nothing" in bad.output
+
+
+def test_a_combination_is_one_alternative_setting_its_fields_together():
+    """--fields a=x+b=y: one experiment of one cell with both fields set, against the shared default."""
+    plan = ab.make_plan(fields=["targets.sampler=front-half-plane+network.init_range=1.0", "targets.sampler"],
+                        protocols=["nn-dependent"], joints=[2], runs=3)
+    combo = next(a for a in plan.ablations if a.field == "targets.sampler+network.init_range")
+    assert combo.values == [{"targets.sampler": "front-half-plane", "network.init_range": 1.0}]
+    assert combo.default == {"targets.sampler": "workspace", "network.init_range": 0.5}
+    (cell,) = plan_cells(combo.spec)
+    assert cell.config.targets.sampler == "front-half-plane" and cell.config.network.init_range == 1.0
+    assert len(plan.baselines) == 1   # the default is the plain field's too
+    metrics = {plan.baselines[combo.cell].to_json(): {(0, r): {"DT_m": 10.0 + r} for r in range(3)},
+               combo.spec.to_json(): {(0, r): {"DT_m": 5.0 + 2 * r} for r in range(3)}}
+    [entry] = [e for e in ab.analyse(plan, metrics) if e["field"] == combo.field]
+    assert entry["value"] == combo.values[0] and entry["metrics"]["DT_m"]["diff"] == pytest.approx(-4.0)
+    for bad, needle in (("targets.sampler=joint-space+targets.sampler=workspace", "given twice"),
+                        ("targets.sampler=workspace+network.init_range=0.5", "equal the default"),
+                        ("targets.sampler=joint-space+network.nope=1", "network.nope: unknown field")):
+        with pytest.raises(ab.AblateError, match=needle):
+            ab.make_plan(fields=[bad], protocols=["nn-dependent"], joints=[2], runs=3)
