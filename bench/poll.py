@@ -74,14 +74,17 @@ def _wait_health(url: str, procs: list[subprocess.Popen], timeout: float = 240) 
 
 
 @contextmanager
-def service(kind: str, nice: int, folder: Path, own_session: bool = True
+def service(kind: str, nice: int, folder: Path, own_session: bool = True, probe: Path | None = None
             ) -> Iterator[tuple[str, int, list[subprocess.Popen]]]:
-    """(URL, pid of the process that serves HTTP, every process) of ``serve`` or ``api`` + ``worker``."""
-    cli = [sys.executable, "-m", "services.cli.main"]
+    """(URL, pid of the process that serves HTTP, every process) of ``serve`` or ``api`` + ``worker``;
+    ``probe``: the processes run under bench.loop_probe, which writes there."""
+    cli = [sys.executable, "-m", "bench.loop_probe" if probe else "services.cli.main"]
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     data = folder / "data"
     env = _env(nice, own_session)
+    if probe:
+        env["MOTIONLEARN_LOOP_PROBE"] = str(probe)
     logs = []
     if kind == "serve":
         commands = [[*cli, "serve", "--port", str(port), "--data-dir", str(data), "--num-cpus", "2",
@@ -115,11 +118,12 @@ def service(kind: str, nice: int, folder: Path, own_session: bool = True
             log.close()
 
 
-def measure(name: str, pollers: list[int], seconds: float) -> dict[str, Any]:
+def measure(name: str, pollers: list[int], seconds: float, probe: Path | None = None,
+            client_gc_paused: tuple[bool, ...] = (True,)) -> dict[str, Any]:
     kind, nice, own_session = SETUPS[name]
     folder = Path(tempfile.mkdtemp(prefix="bench-poll-"))
     try:
-        with service(kind, nice, folder, own_session) as (url, server_pid, _procs), httpx.Client(base_url=url, timeout=60) as http:
+        with service(kind, nice, folder, own_session, probe) as (url, server_pid, _procs), httpx.Client(base_url=url, timeout=60) as http:
             experiment_id = submit(http, TRAINING)
             deadline = time.monotonic() + 300
             while http.get(f"/experiments/{experiment_id}").json()["progress"]["runs_running"] < 2:
@@ -129,12 +133,14 @@ def measure(name: str, pollers: list[int], seconds: float) -> dict[str, Any]:
             time.sleep(3.0)   # both runs past their start-up, into training
             levels = {}
             for n in pollers:
-                load = _load()
-                figures = asyncio.run(_poll(url, server_pid, experiment_id, n, 1.0, seconds))
-                progress = http.get(f"/experiments/{experiment_id}").json()["progress"]
-                figures.update(loadavg_1min=load, runs_running=progress["runs_running"],
-                               runs_done=progress["runs_done"], runs_failed=progress["runs_failed"])
-                levels[str(n)] = figures
+                for paused in client_gc_paused:
+                    load = _load()
+                    figures = asyncio.run(_poll(url, server_pid, experiment_id, n, 1.0, seconds, paused))
+                    progress = http.get(f"/experiments/{experiment_id}").json()["progress"]
+                    figures.update(loadavg_1min=load, runs_running=progress["runs_running"],
+                                   runs_done=progress["runs_done"], runs_failed=progress["runs_failed"],
+                                   client_gc_paused=paused)
+                    levels[f"{n}{'' if paused else '-gc'}"] = figures
             http.post(f"/experiments/{experiment_id}/cancel")
         return {"setup": name, "processes": kind, "worker_nice": nice, "worker_session": own_session,
                 "levels": levels}
@@ -143,12 +149,13 @@ def measure(name: str, pollers: list[int], seconds: float) -> dict[str, Any]:
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    lines = [f"{'setup':18} {'pollers':>7} {'req/s':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'errors':>6} "
-             f"{'srv ms/req':>10} {'load':>5} {'training':>8} {'done':>4} {'fail':>4}"]
+    lines = [f"{'setup':18} {'pollers':>12} {'req/s':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'errors':>6} "
+             f"{'srv ms/req':>10} {'cli lag':>7} {'load':>5} {'training':>8} {'done':>4} {'fail':>4}"]
     for result in results:
         for n, f in result["levels"].items():
-            lines.append(f"{result['setup']:18} {n:>7} {f['requests_per_second']:7.1f} {f['p50_ms']:8.1f} "
+            lines.append(f"{result['setup']:18} {n:>12} {f['requests_per_second']:7.1f} {f['p50_ms']:8.1f} "
                          f"{f['p99_ms']:8.1f} {f['max_ms']:8.1f} {f['errors']:6d} {f['server_cpu_ms_per_request']:10.2f} "
+                         f"{f['client_loop_lag_max_ms']:7.0f} "
                          f"{f['loadavg_1min']:5.1f} {f['runs_running']:8d} {f['runs_done']:4d} {f['runs_failed']:4d}")
     return "\n".join(lines)
 
@@ -159,10 +166,16 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--pollers", type=int, nargs="+", default=[50, 200, 400])
     parser.add_argument("--only", nargs="+", choices=list(SETUPS), default=["serve", "serve-samesession"])
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    parser.add_argument("--client-gc", choices=["paused", "on", "both"], default="paused",
+                        help="the bench client's garbage collector while it polls (bench.service._poll: paused); "
+                             "both: each level twice, paused then on (level '200-gc'), on the same service")
+    parser.add_argument("--probe", metavar="PATH", type=Path,
+                        help="run the services under bench.loop_probe, its JSON lines appended to PATH")
     args = parser.parse_args(argv)
     results = []
     for name in args.only:
-        results.append(measure(name, args.pollers, args.seconds))
+        paused = {"paused": (True,), "on": (False,), "both": (True, False)}[args.client_gc]
+        results.append(measure(name, args.pollers, args.seconds, args.probe and args.probe.resolve(), paused))
         print(table(results[-1:]), flush=True)
     print(f"\n{table(results)}\n(goal: p99 < {GOAL_P99_MS:g} ms at 200 pollers; {os.cpu_count()} cores; "
           f"load average now {_load()})")

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import os
 import random
@@ -143,16 +144,44 @@ def _cpu_seconds(pid: int | None = None) -> float:
 
 
 async def _poll(url: str, server_pid: int, experiment_id: str, pollers: int, interval: float,
-                seconds: float) -> dict[str, Any]:
+                seconds: float, pause_gc: bool = True) -> dict[str, Any]:
     """Each poller is its own AsyncClient with one keep-alive connection (one shared client's pool of 200
-    connections costs the client more than the server spends answering)."""
+    connections costs the client more than the server spends answering).
+
+    ``pause_gc``: this process' garbage collector is off while it polls (collected first, as ``timeit`` does). With
+    it on, a collection of the oldest generation (every object of this process: its imports, the 200 clients) stops
+    this loop for 170-440 ms now and then at 200 pollers (measured, ``client_gc_over_5ms``, 2 cores under load);
+    every poller due meanwhile is late by as much, then they all send at once, and the p99 measures the client."""
     latencies: list[float] = []
+    slow: list[tuple[float, float]] = []   # (sent, perf_counter: CLOCK_MONOTONIC, the server's clock too; ms)
     errors: dict[str, int] = {}
     clients = [httpx.AsyncClient(base_url=url, timeout=10.0, limits=httpx.Limits(max_connections=1))
                for _ in range(pollers)]
+    if pause_gc:
+        gc.collect()
+        gc.disable()
     cpu = (_cpu_seconds(), _cpu_seconds(server_pid))   # after the clients' set-up (an SSL context each)
     start = time.perf_counter()
     stop = start + seconds
+    # the client's own stops: a poller can only be as punctual as this loop
+    client_lags: list[tuple[float, float]] = []   # (since, ms) of the wake-ups of a 5 ms sleep over 20 ms late
+    client_gc: list[tuple[float, int, float]] = []   # (start, generation, ms) of collections over 5 ms
+    gc_started = [0.0]
+
+    def on_gc(phase: str, info: dict[str, Any]) -> None:
+        now = time.perf_counter()
+        if phase == "start":
+            gc_started[0] = now
+        elif now - gc_started[0] > 0.005:
+            client_gc.append((round(gc_started[0], 4), info["generation"], round(1e3 * (now - gc_started[0]), 1)))
+
+    async def ticker() -> None:
+        while time.perf_counter() < stop:
+            before = time.perf_counter()
+            await asyncio.sleep(0.005)
+            lag = time.perf_counter() - before - 0.005
+            if lag > 0.02:
+                client_lags.append((round(before, 4), round(1e3 * lag, 1)))
 
     async def poller(client: httpx.AsyncClient, offset: float) -> None:
         next_at = start + offset
@@ -167,15 +196,21 @@ async def _poll(url: str, server_pid: int, experiment_id: str, pollers: int, int
                 response = await client.get(f"/experiments/{experiment_id}")
                 if response.status_code == 200:
                     latencies.append(time.perf_counter() - sent)
+                    if latencies[-1] > 0.05 and len(slow) < 500:
+                        slow.append((round(sent, 4), round(1e3 * latencies[-1], 1)))
                 else:
                     errors[str(response.status_code)] = errors.get(str(response.status_code), 0) + 1
             except httpx.HTTPError as exc:
                 errors[type(exc).__name__] = errors.get(type(exc).__name__, 0) + 1
             next_at += interval
 
+    gc.callbacks.append(on_gc)
     try:
-        await asyncio.gather(*(poller(c, random.uniform(0, interval)) for c in clients))
+        await asyncio.gather(ticker(), *(poller(c, random.uniform(0, interval)) for c in clients))
     finally:
+        gc.callbacks.remove(on_gc)
+        if pause_gc:
+            gc.enable()
         elapsed = time.perf_counter() - start
         client_cpu, server_cpu = _cpu_seconds() - cpu[0], _cpu_seconds(server_pid) - cpu[1]
         for client in clients:
@@ -189,7 +224,9 @@ async def _poll(url: str, server_pid: int, experiment_id: str, pollers: int, int
     return {"requests": len(ms) + sum(errors.values()), "ok": len(ms), "errors": sum(errors.values()),
             "client_cpu_ms_per_request": client_cpu * per_request, "server_cpu_ms_per_request": server_cpu * per_request,
             "error_kinds": errors, "requests_per_second": len(ms) / elapsed,
-            "p50_ms": pct(0.50), "p90_ms": pct(0.90), "p99_ms": pct(0.99), "max_ms": ms[-1] if ms else float("nan")}
+            "p50_ms": pct(0.50), "p90_ms": pct(0.90), "p99_ms": pct(0.99), "max_ms": ms[-1] if ms else float("nan"),
+            "slow_over_50ms": slow, "client_loop_lags": client_lags, "client_gc_over_5ms": client_gc,
+            "client_loop_lag_max_ms": max((lag for _, lag in client_lags), default=0.0)}
 
 
 def polling(url: str, server_pid: int, http: httpx.Client, runs: int, pollers: int, interval: float,

@@ -95,3 +95,39 @@ def test_eta_errors_by_hand():
                 "running": {"done": 300, "total": 320, "work_done": 1.0, "work_total": 4.0}}
     assert runs_alike(progress) == pytest.approx((2 + 4 * 300 / 320) / 10)
     assert runs_alike(progress, "work_done", "work_total") == pytest.approx((2 + 4 * 0.25) / 10)
+
+
+def test_loop_probe_sees_a_held_loop_and_who_holds_it(tmp_path):
+    """bench.loop_probe: a callback that holds the event loop 150 ms shows as a late wake-up of the ticker
+    (``lag``) and, while it holds, as a ``stall`` whose stack of the main thread names the callback; a loop
+    that only sleeps shows no such lag (a shorter one, on a loaded machine, may be real)."""
+    import asyncio
+    import time
+
+    from bench.loop_probe import Probe
+
+    def hold_the_loop() -> None:
+        time.sleep(0.15)
+
+    async def main(block: bool) -> None:
+        probe.start()
+        await asyncio.sleep(0.1)
+        if block:
+            hold_the_loop()
+        await asyncio.sleep(0.1)
+        probe.stop()
+
+    for block in (False, True):
+        path = tmp_path / f"probe-{block}.jsonl"
+        probe = Probe(path)
+        asyncio.run(main(block))
+        time.sleep(0.05)   # the watchdog's last round
+        events = [json.loads(line) for line in path.read_text().splitlines()]
+        lags = [e for e in events if e["kind"] == "lag"]
+        stalls = [e for e in events if e["kind"] == "stall"]
+        if not block:
+            assert all(e["ms"] < 140 for e in lags) and "hold_the_loop" not in path.read_text(), events
+            continue
+        assert len(lags) == 1 and 140 <= lags[0]["ms"] <= 400, lags
+        main_stacks = [lines for e in stalls for name, lines in e["stacks"].items() if name.startswith("MainThread")]
+        assert main_stacks and any("hold_the_loop" in line for line in main_stacks[0]), stalls
