@@ -13,6 +13,8 @@ with ``t`` the ``time.perf_counter()`` of the event:
   watchdog's own oversleep (past ~20 ms it could not run either: another thread held the GIL, or no CPU);
 - ``stamp``, ``write``: commit-stamp readings (services/store/stamp.py) and write sessions that took long;
 - ``gc``: each collection of ``gc.callbacks`` longer than ``GC_MS`` (generation, ms, objects collected);
+- ``collect``: with ``$MOTIONLEARN_LOOP_PROBE_COLLECT`` (seconds, comma-separated), a full collection timed on
+  the loop, as the process is and with its start-up heap unfrozen (``Probe.collect``);
 - ``summary`` at exit: collections per generation and their total time.
 """
 
@@ -37,6 +39,8 @@ GC_MS = 5.0
 SLOW_READ_MS = 5.0
 SLOW_WRITE_MS = 5.0
 WATCHDOG_PERIOD = 0.010
+COLLECT_ENV = "MOTIONLEARN_LOOP_PROBE_COLLECT"
+"""Seconds after serving starts (comma-separated) at which the loop runs a full collection, timed (``collect``)."""
 TICK = 0.005
 
 
@@ -71,8 +75,29 @@ class Probe:
                        thread=threading.current_thread().name)
 
     # -- the loop
+    def collect(self) -> None:
+        """``collect``: a full collection on the loop as the process is (its start-up heap frozen or not), then,
+        if frozen, one with that heap unfrozen (the cost without ``gc.freeze()``, at the same moment), refrozen."""
+        frozen = gc.get_freeze_count()
+        start = time.perf_counter()
+        gc.collect()
+        as_is = 1e3 * (time.perf_counter() - start)
+        unfrozen = None
+        if frozen:
+            gc.unfreeze()
+            start = time.perf_counter()
+            gc.collect()
+            unfrozen = round(1e3 * (time.perf_counter() - start), 1)
+            gc.freeze()
+        self.write("collect", ms=round(as_is, 1), frozen=frozen, unfrozen_ms=unfrozen)
+
     async def ticker(self) -> None:
+        collect_at = sorted(self.serving_from + float(t) for t in os.environ.get(COLLECT_ENV, "").split(",") if t)
         while True:
+            if collect_at and time.perf_counter() >= collect_at[0]:
+                collect_at.pop(0)
+                self.collect()
+                self.tick = time.perf_counter()
             before = time.perf_counter()
             await asyncio.sleep(TICK)
             now = time.perf_counter()
@@ -105,8 +130,8 @@ class Probe:
 
     def start(self) -> asyncio.Task[None]:
         """The ticker on the running loop and the watchdog thread; ``stop()`` ends both."""
+        self.tick = self.serving_from = time.perf_counter()
         task = asyncio.get_running_loop().create_task(self.ticker())
-        self.tick = time.perf_counter()
         self.serving.set()
         threading.Thread(target=self.watchdog, name="loop-probe", daemon=True).start()
         self._task = task

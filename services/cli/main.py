@@ -140,8 +140,21 @@ def _check_port(settings: Settings) -> None:
             _fail(f"cannot listen on {host}:{port}: {exc.strerror}")
 
 
+def _freeze_heap() -> None:
+    """Everything start-up made (Ray, FastAPI, pydantic, the science: ~230,000 objects the collector tracks) out of
+    the collector's reach: ``gc.collect()``, then ``gc.freeze()``. A collection of the oldest generation walks every
+    tracked object while holding the GIL: 130-290 ms here at start-up (2 cores under load), which would stop the event
+    loop and every thread whenever one runs while serving (the collector's own thresholds, or Ray's PythonGCThread
+    calling ``gc.collect()``). Frozen, it walks only what was made since."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
-    """Serve until Ctrl-C or SIGTERM, then return (so that the caller's clean-up runs; exit status 0)."""
+    """Serve until Ctrl-C or SIGTERM, then return (so that the caller's clean-up runs; exit status 0). The heap of
+    start-up is frozen first (``_freeze_heap``)."""
     import signal
 
     import uvicorn  # start-up time: the server only when one is run
@@ -151,6 +164,7 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
     # uvicorn shuts down on SIGINT/SIGTERM, then raises the signal again; SIGTERM's default action would end
     # the process there, skipping the worker's stop: make both an exception
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    _freeze_heap()
     try:
         uvicorn.Server(config).run()
     except KeyboardInterrupt:

@@ -1,0 +1,29 @@
+"""``motionlearn serve`` / ``api`` freeze the heap of start-up before they serve (services.cli.main._freeze_heap):
+a full collection while serving then walks only what was made since, instead of every object start-up made
+(130-290 ms of held GIL in the served process, measured with bench.loop_probe's ``collect``)."""
+
+from __future__ import annotations
+
+import gc
+
+import uvicorn
+
+from services.cli import main as cli
+from services.settings import Settings
+
+
+def test_uvicorn_runs_with_the_start_up_heap_frozen(monkeypatch):
+    seen = {}
+
+    def run(server, *args, **kwargs):   # uvicorn's serving, as it starts
+        seen.update(frozen=gc.get_freeze_count(), collectable=len(gc.get_objects()))
+
+    monkeypatch.setattr(uvicorn.Server, "run", run)
+    gc.unfreeze()
+    before = len(gc.get_objects())
+    try:
+        cli._run_uvicorn(object(), Settings(), "warning")
+    finally:
+        gc.unfreeze()
+    assert seen["frozen"] >= 0.9 * before > 0   # a collection first: the garbage of cycles is not kept
+    assert seen["collectable"] < 0.01 * seen["frozen"]   # what a full collection still walks
