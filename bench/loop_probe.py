@@ -15,6 +15,7 @@ with ``t`` the ``time.perf_counter()`` of the event:
 - ``gc``: each collection of ``gc.callbacks`` longer than ``GC_MS`` (generation, ms, objects collected);
 - ``collect``: with ``$MOTIONLEARN_LOOP_PROBE_COLLECT`` (seconds, comma-separated), a full collection timed on
   the loop, as the process is and with its start-up heap unfrozen (``Probe.collect``);
+- ``start``: the GIL's switch interval (``$MOTIONLEARN_LOOP_PROBE_SWITCH`` sets it, for an experiment);
 - ``summary`` at exit: collections per generation and their total time.
 """
 
@@ -40,6 +41,8 @@ SLOW_READ_MS = 5.0
 SLOW_WRITE_MS = 5.0
 WATCHDOG_PERIOD = 0.010
 COLLECT_ENV = "MOTIONLEARN_LOOP_PROBE_COLLECT"
+SWITCH_ENV = "MOTIONLEARN_LOOP_PROBE_SWITCH"
+"""An experiment: ``sys.setswitchinterval`` of the probed process to this many seconds (Python's default: 0.005)."""
 """Seconds after serving starts (comma-separated) at which the loop runs a full collection, timed (``collect``)."""
 TICK = 0.005
 
@@ -212,6 +215,9 @@ def _time_store(probe: Probe) -> None:
 
 def install() -> Probe:
     probe = Probe(Path(os.environ.get("MOTIONLEARN_LOOP_PROBE", "loop-probe.jsonl")))
+    if os.environ.get(SWITCH_ENV):   # an experiment: the GIL's switch interval of the served process
+        sys.setswitchinterval(float(os.environ[SWITCH_ENV]))
+    probe.write("start", switch_interval=sys.getswitchinterval())
     gc.callbacks.append(probe.on_gc)
     _time_store(probe)
     import atexit

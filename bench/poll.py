@@ -83,8 +83,9 @@ def service(kind: str, nice: int, folder: Path, own_session: bool = True, probe:
     url = f"http://127.0.0.1:{port}"
     data = folder / "data"
     env = _env(nice, own_session)
-    if probe:
-        env["MOTIONLEARN_LOOP_PROBE"] = str(probe)
+    if probe:   # the probe's own settings (bench.loop_probe) pass through
+        env.update({k: v for k, v in os.environ.items() if k.startswith("MOTIONLEARN_LOOP_PROBE_")},
+                   MOTIONLEARN_LOOP_PROBE=str(probe))
     logs = []
     if kind == "serve":
         commands = [[*cli, "serve", "--port", str(port), "--data-dir", str(data), "--num-cpus", "2",
