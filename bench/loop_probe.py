@@ -1,8 +1,8 @@
 """What holds the API process's event loop: ``motionlearn`` with a loop-lag probe, for diagnosis only.
 
-Run: ``.venv/bin/python -m bench.loop_probe serve --port 8000 ...`` (any ``motionlearn`` command line; the probe
-only acts in a process that runs uvicorn), or ``python -m bench.poll --probe``, which starts its services so.
-Not a test and never on by default: nothing of the project imports it.
+Run: ``.venv/bin/python -m bench.loop_probe serve --port 8000 ...`` (any ``motionlearn`` command line: the
+loop's ticker and watchdog run where uvicorn serves, the collector and store timings in any process), or
+``python -m bench.poll --probe PATH``, which starts its services so. Not a test and never on by default: nothing of the project imports it.
 
 What it records, as JSON lines in ``$MOTIONLEARN_LOOP_PROBE`` (default ``loop-probe.jsonl`` in the working folder),
 with ``t`` the ``time.perf_counter()`` of the event:

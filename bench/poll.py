@@ -5,7 +5,11 @@ worker_nice 15 (the defaults), and, for the mechanism's effect, in the service's
 MOTIONLEARN_WORKER_SESSION=false) and at the API's own nice (``-nice0``). ``--only`` defaults to ``serve`` and
 ``serve-samesession``.
 
-Run: ``.venv/bin/python -m bench.poll [--seconds 10] [--pollers 50 200 400] [--only serve ...] [--json]``.
+Run: ``.venv/bin/python -m bench.poll [--seconds 10] [--pollers 50 200 400] [--only serve ...] [--json PATH]
+[--client-gc paused|on|both] [--probe PATH]``: ``--probe`` runs the services under bench.loop_probe (what holds
+the server's event loop, as JSON lines); the client's collector is paused while it polls unless ``--client-gc on``
+(``both``: each level twice on the same service, the second, ``N-gc``, with it on). The ``cli lag`` column: the
+client's own loop's longest late wake-up (bench.service._poll): a poller is only as punctual as that loop.
 Not a test. The pollers are bench.service's (one keep-alive httpx.AsyncClient each, all in this process'
 event loop, staggered starts); they poll the training experiment itself, whose version changes with its
 runs' progress. The training: ``nn-dependent`` with ``robot.joints=3``, 8 runs on 2 Ray CPUs (two train at any
