@@ -35,6 +35,7 @@ demo: $(STAMP)
 
 test: $(STAMP) $(VENV)/.browser $(GEN)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 

@@ -33,11 +33,12 @@ Ratio = tuple[str, float, str]
 """(what, ratio, how it reads)"""
 
 NN_SELECTION = ["--protocols", "nn-independent", "nn-seeded", "--joints", "2"]
-NN_SETS = {"full": ["training.size=20", "network.max_iterations=5000", "training.test_targets=200"],
-           "short": ["training.size=8", "network.max_iterations=1000", "training.test_targets=50"],
-           "quick": ["training.size=2", "network.max_iterations=10", "training.test_targets=5"]}
-NN_WARM_UP = ["--protocols", "nn-independent", "nn-seeded", "--joints", "2", "--json",
-              "--set", *NN_SETS["quick"]]
+NN_SETS = {
+    "full": ["training.size=20", "network.max_iterations=5000", "training.test_targets=200"],
+    "short": ["training.size=8", "network.max_iterations=1000", "training.test_targets=50"],
+    "quick": ["training.size=2", "network.max_iterations=10", "training.test_targets=5"],
+}
+NN_WARM_UP = ["--protocols", "nn-independent", "nn-seeded", "--joints", "2", "--json", "--set", *NN_SETS["quick"]]
 SIZES = ("full", "short", "quick")
 """``--short``: shorter runs whose figures still mean something; ``--quick``: the tiniest sizes, every
 bench's code path once (its figures mean nothing: the test suite's check that the benches still run
@@ -81,8 +82,10 @@ def _run_service(module: Any, size: str) -> dict:
 
 
 def _run_service_batch(module: Any, size: str) -> dict:
-    sets = {"short": {"training.size": 20, "network.max_iterations": 5000, "training.test_targets": 50},
-            "quick": dict(module.WARM_UP)}.get(size, {})
+    sets = {
+        "short": {"training.size": 20, "network.max_iterations": 5000, "training.test_targets": 50},
+        "quick": dict(module.WARM_UP),
+    }.get(size, {})
     figures = module.main(runs={"short": 6, "quick": 2}.get(size, 30), sets=sets)
     print(module.table(figures))
     if not figures["identical_summaries"]:
@@ -105,36 +108,61 @@ def _run_nn_runs(module: Any, size: str) -> dict:
 
 def _sim_ratios(f: dict) -> list[Ratio]:
     loop = f["loop_evals_per_s"]
-    out = [(f"sim: batched simulator P={p} / per-individual loop", f[f"batched_P{p}_speedup"], "x faster")
-           for p in (12, 1000) if f"batched_P{p}_speedup" in f]
-    tables = sorted((int(k[len("table_P"):-len("_evals_per_s")]), v) for k, v in f.items()
-                    if k.startswith("table_P") and k.endswith("_evals_per_s"))
+    out = [
+        (f"sim: batched simulator P={p} / per-individual loop", f[f"batched_P{p}_speedup"], "x faster")
+        for p in (12, 1000)
+        if f"batched_P{p}_speedup" in f
+    ]
+    tables = sorted(
+        (int(k[len("table_P") : -len("_evals_per_s")]), v)
+        for k, v in f.items()
+        if k.startswith("table_P") and k.endswith("_evals_per_s")
+    )
     for p, rate in tables:
         out.append((f"sim: exact table P={p:,} / per-individual loop", rate / loop, "x faster"))
     if "batched_P1000_evals_per_s" in f and any(p == 1000 for p, _ in tables):
-        out.append(("sim: exact table / batched simulator, P=1000",
-                    dict(tables)[1000] / f["batched_P1000_evals_per_s"], "x faster"))
+        out.append(
+            (
+                "sim: exact table / batched simulator, P=1000",
+                dict(tables)[1000] / f["batched_P1000_evals_per_s"],
+                "x faster",
+            )
+        )
     return out
 
 
 def _haea_ratios(f: dict) -> list[Ratio]:
-    return [(f"haea: reference / batched bookkeeping per generation, {name}", row["speedup_bookkeeping"], "x faster")
-            for name, row in f.items()]
+    return [
+        (f"haea: reference / batched bookkeeping per generation, {name}", row["speedup_bookkeeping"], "x faster")
+        for name, row in f.items()
+    ]
 
 
 def _trainer_ratios(f: dict) -> list[Ratio]:
     out = []
     for row in f["rows"]:
         h, simd = row["hidden"], row["variants"]["lanes"]
-        out.append((f"trainer: compiled (simd) / numpy per-pattern loop, hidden {h}", row["speedup_vs_numpy"],
-                    "x faster"))
-        out.append((f"trainer: simd / scalar kernel, {f['joints']} joints, hidden {h}", simd["speedup_vs_scalar"],
-                    "x faster"))
-        out.append((f"trainer: simd GFLOP/s (exp counted) / 1-thread matmul peak, hidden {h}",
-                    simd["fraction_of_peak_with_exp"], "of peak"))
+        out.append(
+            (f"trainer: compiled (simd) / numpy per-pattern loop, hidden {h}", row["speedup_vs_numpy"], "x faster")
+        )
+        out.append(
+            (f"trainer: simd / scalar kernel, {f['joints']} joints, hidden {h}", simd["speedup_vs_scalar"], "x faster")
+        )
+        out.append(
+            (
+                f"trainer: simd GFLOP/s (exp counted) / 1-thread matmul peak, hidden {h}",
+                simd["fraction_of_peak_with_exp"],
+                "of peak",
+            )
+        )
         for option in ("float32", "f32-fma"):
-            out.append((f"trainer: {option} option / simd float64, hidden {h}",
-                        simd["ns_per_update"] / row["variants"][option]["ns_per_update"], "x faster"))
+            out.append(
+                (
+                    f"trainer: {option} option / simd float64, hidden {h}",
+                    simd["ns_per_update"] / row["variants"][option]["ns_per_update"],
+                    "x faster",
+                )
+            )
     return out
 
 
@@ -142,16 +170,18 @@ def _service_ratios(f: dict) -> list[Ratio]:
     o, s = f["overhead"], f["scaling"]
     cpus = f.get("ray_cpus")
     return [
-        ("service: service / library time, same experiment", o["service_seconds"] / o["library_seconds"],
-         f"({o['overhead_percent']:+.1f} % overhead)"),
+        (
+            "service: service / library time, same experiment",
+            o["service_seconds"] / o["library_seconds"],
+            f"({o['overhead_percent']:+.1f} % overhead)",
+        ),
         ("service: service time / ideal (runs x mean run / CPUs)", o["service_seconds"] / o["ideal_seconds"], ""),
         (f"service: 1 Ray CPU / {cpus} Ray CPUs", s["speedup"], "x faster"),
     ]
 
 
 def _service_batch_ratios(f: dict) -> list[Ratio]:
-    return [("service_batch: a Ray task per run / runs of a cell in one task (same numbers)", f["speedup"],
-             "x faster")]
+    return [("service_batch: a Ray task per run / runs of a cell in one task (same numbers)", f["speedup"], "x faster")]
 
 
 def _nn_ratios(f: dict) -> list[Ratio]:
@@ -165,8 +195,13 @@ def _nn_ratios(f: dict) -> list[Ratio]:
         by_cell.setdefault(row["joints"], {})[row["protocol"]] = row["wall_s"]
     for joints, walls in sorted(by_cell.items()):
         if "nn-independent" in walls and "nn-seeded" in walls:
-            out.append((f"nn_runs: nn-seeded / nn-independent run time, {joints} DOF",
-                        walls["nn-seeded"] / walls["nn-independent"], ""))
+            out.append(
+                (
+                    f"nn_runs: nn-seeded / nn-independent run time, {joints} DOF",
+                    walls["nn-seeded"] / walls["nn-independent"],
+                    "",
+                )
+            )
     return out
 
 
@@ -202,11 +237,15 @@ def _fmt(value: float) -> str:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.split("\n\n")[0])
     sizes = parser.add_mutually_exclusive_group()
-    sizes.add_argument("--quick", action="store_true",
-                       help="the tiniest sizes: every bench runs once, its figures mean nothing (a test of the benches)")
+    sizes.add_argument(
+        "--quick",
+        action="store_true",
+        help="the tiniest sizes: every bench runs once, its figures mean nothing (a test of the benches)",
+    )
     sizes.add_argument("--short", action="store_true", help="shorter runs of every bench, figures still meaningful")
-    parser.add_argument("--only", nargs="+", choices=list(BENCHES), metavar="NAME",
-                        help=f"only these benches ({', '.join(BENCHES)})")
+    parser.add_argument(
+        "--only", nargs="+", choices=list(BENCHES), metavar="NAME", help=f"only these benches ({', '.join(BENCHES)})"
+    )
     parser.add_argument("--json", metavar="PATH", help="also write every bench's figures and the ratios as JSON")
     args = parser.parse_args(argv)
     size = "quick" if args.quick else "short" if args.short else "full"
@@ -240,8 +279,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print("\n" + ", ".join(f"bench.{n} {s:.0f} s" for n, s in seconds.items()))
     for name, error in failed.items():
         print(f"bench.{name} FAILED: {error}")
-    document = {"figures": figures, "ratios": [{"what": w, "ratio": v, "note": n} for w, v, n in ratios],
-                "seconds": seconds, "failed": failed, "quick": args.quick, "size": size, "load_average_1min": load}
+    document = {
+        "figures": figures,
+        "ratios": [{"what": w, "ratio": v, "note": n} for w, v, n in ratios],
+        "seconds": seconds,
+        "failed": failed,
+        "quick": args.quick,
+        "size": size,
+        "load_average_1min": load,
+    }
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(document, fh, indent=1, default=str)

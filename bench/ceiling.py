@@ -87,7 +87,7 @@ def _mul_add_chains(acc: np.ndarray, a: float, b: float, steps: int) -> None:
 def nonfma_loop_gflops(steps: int = 2_000_000, repeats: int = 5) -> float:
     """Best-of GFLOP/s (CPU time) of the mul-add chains: 2 flops a chain a step, never fused."""
     acc = np.ones(CHAINS)
-    _mul_add_chains(acc, 0.999999, 1e-6, 10)   # compile (cached)
+    _mul_add_chains(acc, 0.999999, 1e-6, 10)  # compile (cached)
     best = float("inf")
     for _ in range(repeats):
         acc[:] = 1.0
@@ -104,7 +104,7 @@ def exp_ns(values: int = 4096, rounds: int = 500, repeats: int = 5) -> float:
     from motionlearn.learning.nn.kernels.vector import vector_exp_nonpositive
 
     x = -np.random.default_rng(0).random(values) * 20.0
-    vector_exp_nonpositive(x)   # compile (cached)
+    vector_exp_nonpositive(x)  # compile (cached)
     best = float("inf")
     for _ in range(repeats):
         start = time.process_time()

@@ -48,7 +48,7 @@ def record(spec: ExperimentSpec, run_index: int) -> list[tuple[float, float, flo
         points.append((time.perf_counter() - start, done / total if total else 0.0, work))
 
     execute_run(spec, 0, run_index, progress=progress)
-    points.append((time.perf_counter() - start, 1.0, 1.0))   # the test of the networks ends the run
+    points.append((time.perf_counter() - start, 1.0, 1.0))  # the test of the networks ends the run
     return points
 
 
@@ -76,17 +76,18 @@ def runs_alike(progress: dict[str, Any], done: str = "done", total: str = "total
     return (progress["runs_done"] + share) / progress["runs_total"] if progress["runs_total"] else 1.0
 
 
-def record_service(document: dict[str, Any], poll: float, trace: list | None = None
-                   ) -> list[tuple[float, ...]]:
+def record_service(document: dict[str, Any], poll: float, trace: list | None = None) -> list[tuple[float, ...]]:
     """(elapsed s since the first claim, runs-alike share, the API's work_fraction, runs alike by work) at every
     poll."""
     import tempfile
 
     from services.serve_process import serve_process
 
-    with tempfile.TemporaryDirectory(prefix="bench-eta-") as folder, \
-            serve_process(Path(folder), num_cpus=2, start_timeout=180) as server, \
-            httpx.Client(base_url=server.url, timeout=60) as http:
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-eta-") as folder,
+        serve_process(Path(folder), num_cpus=2, start_timeout=180) as server,
+        httpx.Client(base_url=server.url, timeout=60) as http,
+    ):
         response = http.post("/experiments", json=document)
         response.raise_for_status()
         experiment = response.json()["id"]
@@ -98,8 +99,14 @@ def record_service(document: dict[str, Any], poll: float, trace: list | None = N
             if start is None and p.get("started_at"):
                 start = time.perf_counter()
             if start is not None:
-                points.append((time.perf_counter() - start, runs_alike(p), float(p["work_fraction"]),
-                               runs_alike(p, "work_done", "work_total")))
+                points.append(
+                    (
+                        time.perf_counter() - start,
+                        runs_alike(p),
+                        float(p["work_fraction"]),
+                        runs_alike(p, "work_done", "work_total"),
+                    )
+                )
                 if trace is not None:
                     trace.append({"t": points[-1][0], "progress": p})
             if info["status"] in ("succeeded", "failed", "cancelled"):
@@ -124,26 +131,42 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     rows: dict[str, Any] = {}
     if args.service:
-        document = {"protocol": args.protocol, "runs": args.runs, "seed": args.seed,
-                    "set": parse_set_args(args.overrides), "sweep": {"robot.joints": list(args.joints)}}
+        document = {
+            "protocol": args.protocol,
+            "runs": args.runs,
+            "seed": args.seed,
+            "set": parse_set_args(args.overrides),
+            "sweep": {"robot.joints": list(args.joints)},
+        }
         trace: list | None = [] if args.trace else None
         points = record_service(document, args.poll, trace)
         if args.trace:
             args.trace.write_text(json.dumps(trace, indent=1))
         rows[f"{args.protocol} {'+'.join(map(str, args.joints))} DOF x {args.runs} runs (service)"] = {
-            "seconds": points[-1][0], "polls": len(points) - 1,
-            "runs_alike": errors(points, 1), "work": errors(points, 2), "alike_work": errors(points, 3)}
+            "seconds": points[-1][0],
+            "polls": len(points) - 1,
+            "runs_alike": errors(points, 1),
+            "work": errors(points, 2),
+            "alike_work": errors(points, 3),
+        }
         return _show(rows, args)
     for joints in args.joints:
-        spec = ExperimentSpec(protocol=args.protocol, runs=args.runs, seed=args.seed,
-                              set={**parse_set_args(args.overrides), "robot.joints": joints})
+        spec = ExperimentSpec(
+            protocol=args.protocol,
+            runs=args.runs,
+            seed=args.seed,
+            set={**parse_set_args(args.overrides), "robot.joints": joints},
+        )
         if len(plan(spec)) != 1:
             raise SystemExit(f"{args.protocol} at {joints} DOF has {len(plan(spec))} cells; one is needed")
         for run in range(args.runs):
             points = record(spec, run)
             rows[f"{args.protocol} {joints} DOF run {run}"] = {
-                "seconds": points[-1][0], "targets": len(points) - 1,
-                "targets_share": errors(points, 1), "work_share": errors(points, 2)}
+                "seconds": points[-1][0],
+                "targets": len(points) - 1,
+                "targets_share": errors(points, 1),
+                "work_share": errors(points, 2),
+            }
     return _show(rows, args)
 
 
@@ -153,9 +176,11 @@ def _show(rows: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
         print()
         return rows
     heads = [f"{m:.0%}" for m in MARKS] + ["late", "after"]
-    print(f"ETA error, (ETA - finish) / finish, when this share of the run's time had passed; late: the "
-          f"run's share still to go when the estimator first said 95 % done; after: its share after the last target "
-          f"(the test of the networks, the diagnostics) ({', '.join(args.overrides) or 'defaults'})")
+    print(
+        f"ETA error, (ETA - finish) / finish, when this share of the run's time had passed; late: the "
+        f"run's share still to go when the estimator first said 95 % done; after: its share after the last target "
+        f"(the test of the networks, the diagnostics) ({', '.join(args.overrides) or 'defaults'})"
+    )
     print(f"{'run':32} {'s':>7} {'share':10} " + " ".join(f"{h:>7}" for h in heads))
     for name, row in rows.items():
         for key in [k for k in row if isinstance(row[k], dict)]:

@@ -74,8 +74,13 @@ class Probe:
         self.gc_counts[generation] += 1
         self.gc_ms[generation] += ms
         if ms >= GC_MS:
-            self.write("gc", generation=generation, ms=round(ms, 2), collected=info["collected"],
-                       thread=threading.current_thread().name)
+            self.write(
+                "gc",
+                generation=generation,
+                ms=round(ms, 2),
+                collected=info["collected"],
+                thread=threading.current_thread().name,
+            )
 
     # -- the loop
     def collect(self) -> None:
@@ -145,10 +150,16 @@ class Probe:
         self._task.cancel()
 
     def summary(self) -> None:
-        self.write("summary", seconds=round(time.perf_counter() - self.started, 1), gc_counts=self.gc_counts,
-                   gc_ms=[round(v, 1) for v in self.gc_ms], gc_threshold=list(gc.get_threshold()),
-                   gc_frozen=gc.get_freeze_count(), gc_tracked=len(gc.get_objects()),
-                   get_experiment_calls=self.full_reads)
+        self.write(
+            "summary",
+            seconds=round(time.perf_counter() - self.started, 1),
+            gc_counts=self.gc_counts,
+            gc_ms=[round(v, 1) for v in self.gc_ms],
+            gc_threshold=list(gc.get_threshold()),
+            gc_frozen=gc.get_freeze_count(),
+            gc_tracked=len(gc.get_objects()),
+            get_experiment_calls=self.full_reads,
+        )
 
 
 def stacks() -> dict[str, list[str]]:
@@ -190,8 +201,13 @@ def _time_store(probe: Probe) -> None:
         finally:
             ms = 1e3 * (time.perf_counter() - start)
             if ms >= SLOW_WRITE_MS:
-                probe.write("write", ms=round(ms, 2), since=round(start, 4), caller=caller,
-                            thread=threading.current_thread().name)
+                probe.write(
+                    "write",
+                    ms=round(ms, 2),
+                    since=round(start, 4),
+                    caller=caller,
+                    thread=threading.current_thread().name,
+                )
 
     from services.store.sqlalchemy_store import SqlAlchemyStore
 
@@ -205,8 +221,9 @@ def _time_store(probe: Probe) -> None:
             ms = 1e3 * (time.perf_counter() - start)
             probe.full_reads += 1
             if ms >= SLOW_READ_MS:
-                probe.write("get_experiment", ms=round(ms, 2), since=round(start, 4),
-                            thread=threading.current_thread().name)
+                probe.write(
+                    "get_experiment", ms=round(ms, 2), since=round(start, 4), thread=threading.current_thread().name
+                )
 
     SqlAlchemyStore.get_experiment = timed_get  # type: ignore[method-assign]
     stamp.CommitStamp.read = timed_read  # type: ignore[method-assign]
@@ -215,7 +232,7 @@ def _time_store(probe: Probe) -> None:
 
 def install() -> Probe:
     probe = Probe(Path(os.environ.get("MOTIONLEARN_LOOP_PROBE", "loop-probe.jsonl")))
-    if os.environ.get(SWITCH_ENV):   # an experiment: the GIL's switch interval of the served process
+    if os.environ.get(SWITCH_ENV):  # an experiment: the GIL's switch interval of the served process
         sys.setswitchinterval(float(os.environ[SWITCH_ENV]))
     probe.write("start", switch_interval=sys.getswitchinterval())
     gc.callbacks.append(probe.on_gc)
@@ -231,7 +248,7 @@ def install() -> Probe:
         try:
             await serve(self, sockets)
         finally:
-            probe.stop()   # the shutdown that follows (Ray's) is not the loop's
+            probe.stop()  # the shutdown that follows (Ray's) is not the loop's
 
     uvicorn.Server.serve = probed_serve  # type: ignore[method-assign]
     atexit.register(probe.summary)

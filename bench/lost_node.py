@@ -41,7 +41,7 @@ def once(timeout: float = 120.0) -> dict:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the two nodes did not both join")
                 time.sleep(0.2)
-            os.killpg(handles[1].pid, signal.SIGKILL)   # node B's session: its raylet and workers
+            os.killpg(handles[1].pid, signal.SIGKILL)  # node B's session: its raylet and workers
             start = time.monotonic()
             dead = cpus = None
             while dead is None or cpus is None:
@@ -70,18 +70,26 @@ def main(argv: list[str] | None = None) -> dict:
     rows = []
     for i in range(args.repeats):
         # a process per cluster: Ray reads its token once per process, and each cluster has a new one
-        out = subprocess.run([sys.executable, "-m", "bench.lost_node", "--once"], capture_output=True, text=True,
-                             check=True)
+        out = subprocess.run(
+            [sys.executable, "-m", "bench.lost_node", "--once"], capture_output=True, text=True, check=True
+        )
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
-        print(f"repeat {i + 1}: node B reported dead after {row['dead_s']:.1f} s, its CPU gone after "
-              f"{row['cpus_s']:.1f} s")
-    figures = {"rows": rows, "dead_s_median": statistics.median(r["dead_s"] for r in rows),
-               "cpus_s_median": statistics.median(r["cpus_s"] for r in rows),
-               "load_average_1min": os.getloadavg()[0]}
-    print(f"median: dead {figures['dead_s_median']:.1f} s, CPU gone {figures['cpus_s_median']:.1f} s; the queue "
-          f"worker reads the CPUs every 10 s at most, so it notices within about {figures['cpus_s_median'] + 10:.0f} s "
-          f"(load {figures['load_average_1min']:.1f})")
+        print(
+            f"repeat {i + 1}: node B reported dead after {row['dead_s']:.1f} s, its CPU gone after "
+            f"{row['cpus_s']:.1f} s"
+        )
+    figures = {
+        "rows": rows,
+        "dead_s_median": statistics.median(r["dead_s"] for r in rows),
+        "cpus_s_median": statistics.median(r["cpus_s"] for r in rows),
+        "load_average_1min": os.getloadavg()[0],
+    }
+    print(
+        f"median: dead {figures['dead_s_median']:.1f} s, CPU gone {figures['cpus_s_median']:.1f} s; the queue "
+        f"worker reads the CPUs every 10 s at most, so it notices within about {figures['cpus_s_median'] + 10:.0f} s "
+        f"(load {figures['load_average_1min']:.1f})"
+    )
     return figures
 
 

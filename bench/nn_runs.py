@@ -78,9 +78,11 @@ def bench_one(spec: ExperimentSpec, cells, cell, run_index: int = 0, progress: b
     timers = _Timers()
     report = None
     if progress:
+
         def report(done, total, info):  # noqa: E306
             print(f"\r  {spec.protocol} {cell.label}: target {done}/{total} ts={info.get('ts')} "
                   f"queue={info.get('queue')}   ", end="", file=sys.stderr, flush=True)  # fmt: skip
+
     with _instrumented(timers):
         start = time.perf_counter()
         result = execute_run(spec, cell.index, run_index, cells=cells, progress=report)
@@ -117,9 +119,7 @@ def _table(rows: list[dict]) -> str:
             ("train_s", ".1f", 8), ("test_s", ".2f", 7), ("targets_tried", "d", 6), ("TS_Total", "d", 8),
             ("epochs_total", "d", 10), ("generations_mean", ".2f", 8), ("DT_m", ".2f", 7), ("f_m", ".4f", 8)]  # fmt: skip
     shown = {"targets_tried": "tried", "generations_mean": "gen_mean"}
-    head = " ".join(
-        f"{shown.get(name, name):>{w}}" if fmt != "s" else f"{name:<{w}}" for name, fmt, w in cols
-    )
+    head = " ".join(f"{shown.get(name, name):>{w}}" if fmt != "s" else f"{name:<{w}}" for name, fmt, w in cols)
     lines = [head, "-" * len(head)]
     for r in rows:
         cells = []

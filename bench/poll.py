@@ -56,8 +56,11 @@ issue 28; ``-nice0``: that, and at the service's own nice."""
 
 def _env(nice: int, own_session: bool = True) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_") and k != "RAY_ADDRESS"}
-    env.update(PYTHONPATH=os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH")))),
-               MOTIONLEARN_WORKER_NICE=str(nice), MOTIONLEARN_WORKER_SESSION=str(own_session).lower())
+    env.update(
+        PYTHONPATH=os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH")))),
+        MOTIONLEARN_WORKER_NICE=str(nice),
+        MOTIONLEARN_WORKER_SESSION=str(own_session).lower(),
+    )
     return env
 
 
@@ -78,8 +81,9 @@ def _wait_health(url: str, procs: list[subprocess.Popen], timeout: float = 240) 
 
 
 @contextmanager
-def service(kind: str, nice: int, folder: Path, own_session: bool = True, probe: Path | None = None
-            ) -> Iterator[tuple[str, int, list[subprocess.Popen]]]:
+def service(
+    kind: str, nice: int, folder: Path, own_session: bool = True, probe: Path | None = None
+) -> Iterator[tuple[str, int, list[subprocess.Popen]]]:
     """(URL, pid of the process that serves HTTP, every process) of ``serve`` or ``api`` + ``worker``;
     ``probe``: the processes run under bench.loop_probe, which writes there."""
     cli = [sys.executable, "-m", "bench.loop_probe" if probe else "services.cli.main"]
@@ -87,22 +91,30 @@ def service(kind: str, nice: int, folder: Path, own_session: bool = True, probe:
     url = f"http://127.0.0.1:{port}"
     data = folder / "data"
     env = _env(nice, own_session)
-    if probe:   # the probe's own settings (bench.loop_probe) pass through
-        env.update({k: v for k, v in os.environ.items() if k.startswith("MOTIONLEARN_LOOP_PROBE_")},
-                   MOTIONLEARN_LOOP_PROBE=str(probe))
+    if probe:  # the probe's own settings (bench.loop_probe) pass through
+        env.update(
+            {k: v for k, v in os.environ.items() if k.startswith("MOTIONLEARN_LOOP_PROBE_")},
+            MOTIONLEARN_LOOP_PROBE=str(probe),
+        )
     logs = []
     if kind == "serve":
-        commands = [[*cli, "serve", "--port", str(port), "--data-dir", str(data), "--num-cpus", "2",
-                     "--log-level", "warning"]]
+        commands = [
+            [*cli, "serve", "--port", str(port), "--data-dir", str(data), "--num-cpus", "2", "--log-level", "warning"]
+        ]
     else:
         subprocess.run([*cli, "db", "upgrade", "--data-dir", str(data)], env=env, check=True, capture_output=True)
-        commands = [[*cli, "api", "--port", str(port), "--data-dir", str(data), "--log-level", "warning"],
-                    [*cli, "worker", "--data-dir", str(data), "--num-cpus", "2", "--log-level", "warning"]]
+        commands = [
+            [*cli, "api", "--port", str(port), "--data-dir", str(data), "--log-level", "warning"],
+            [*cli, "worker", "--data-dir", str(data), "--num-cpus", "2", "--log-level", "warning"],
+        ]
     procs = []
     for i, argv in enumerate(commands):
         logs.append((folder / f"p{i}.log").open("w"))
-        procs.append(subprocess.Popen(argv, env=env, cwd=folder, stdout=logs[-1], stderr=subprocess.STDOUT,
-                                      start_new_session=True))
+        procs.append(
+            subprocess.Popen(
+                argv, env=env, cwd=folder, stdout=logs[-1], stderr=subprocess.STDOUT, start_new_session=True
+            )
+        )
     try:
         _wait_health(url, procs)
         yield url, procs[0].pid, procs
@@ -116,52 +128,67 @@ def service(kind: str, nice: int, folder: Path, own_session: bool = True, probe:
             except subprocess.TimeoutExpired:
                 proc.kill()
             try:
-                os.killpg(proc.pid, signal.SIGKILL)   # what it started (its session), by its id
+                os.killpg(proc.pid, signal.SIGKILL)  # what it started (its session), by its id
             except (ProcessLookupError, PermissionError):
                 pass
         for log in logs:
             log.close()
 
 
-def measure(name: str, pollers: list[int], seconds: float, probe: Path | None = None,
-            client_gc_paused: tuple[bool, ...] = (True,)) -> dict[str, Any]:
+def measure(
+    name: str,
+    pollers: list[int],
+    seconds: float,
+    probe: Path | None = None,
+    client_gc_paused: tuple[bool, ...] = (True,),
+) -> dict[str, Any]:
     kind, nice, own_session = SETUPS[name]
     folder = Path(tempfile.mkdtemp(prefix="bench-poll-"))
     try:
-        with service(kind, nice, folder, own_session, probe) as (url, server_pid, _procs), httpx.Client(base_url=url, timeout=60) as http:
+        with (
+            service(kind, nice, folder, own_session, probe) as (url, server_pid, _procs),
+            httpx.Client(base_url=url, timeout=60) as http,
+        ):
             experiment_id = submit(http, TRAINING)
             deadline = time.monotonic() + 300
             while http.get(f"/experiments/{experiment_id}").json()["progress"]["runs_running"] < 2:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the two training runs did not start")
                 time.sleep(0.2)
-            time.sleep(3.0)   # both runs past their start-up, into training
+            time.sleep(3.0)  # both runs past their start-up, into training
             levels = {}
             for n in pollers:
                 for paused in client_gc_paused:
                     load = _load()
                     figures = asyncio.run(_poll(url, server_pid, experiment_id, n, 1.0, seconds, paused))
                     progress = http.get(f"/experiments/{experiment_id}").json()["progress"]
-                    figures.update(loadavg_1min=load, runs_running=progress["runs_running"],
-                                   runs_done=progress["runs_done"], runs_failed=progress["runs_failed"],
-                                   client_gc_paused=paused)
+                    figures.update(
+                        loadavg_1min=load,
+                        runs_running=progress["runs_running"],
+                        runs_done=progress["runs_done"],
+                        runs_failed=progress["runs_failed"],
+                        client_gc_paused=paused,
+                    )
                     levels[f"{n}{'' if paused else '-gc'}"] = figures
             http.post(f"/experiments/{experiment_id}/cancel")
-        return {"setup": name, "processes": kind, "worker_nice": nice, "worker_session": own_session,
-                "levels": levels}
+        return {"setup": name, "processes": kind, "worker_nice": nice, "worker_session": own_session, "levels": levels}
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    lines = [f"{'setup':18} {'pollers':>12} {'req/s':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'errors':>6} "
-             f"{'srv ms/req':>10} {'cli lag':>7} {'load':>5} {'training':>8} {'done':>4} {'fail':>4}"]
+    lines = [
+        f"{'setup':18} {'pollers':>12} {'req/s':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'errors':>6} "
+        f"{'srv ms/req':>10} {'cli lag':>7} {'load':>5} {'training':>8} {'done':>4} {'fail':>4}"
+    ]
     for result in results:
         for n, f in result["levels"].items():
-            lines.append(f"{result['setup']:18} {n:>12} {f['requests_per_second']:7.1f} {f['p50_ms']:8.1f} "
-                         f"{f['p99_ms']:8.1f} {f['max_ms']:8.1f} {f['errors']:6d} {f['server_cpu_ms_per_request']:10.2f} "
-                         f"{f['client_loop_lag_max_ms']:7.0f} "
-                         f"{f['loadavg_1min']:5.1f} {f['runs_running']:8d} {f['runs_done']:4d} {f['runs_failed']:4d}")
+            lines.append(
+                f"{result['setup']:18} {n:>12} {f['requests_per_second']:7.1f} {f['p50_ms']:8.1f} "
+                f"{f['p99_ms']:8.1f} {f['max_ms']:8.1f} {f['errors']:6d} {f['server_cpu_ms_per_request']:10.2f} "
+                f"{f['client_loop_lag_max_ms']:7.0f} "
+                f"{f['loadavg_1min']:5.1f} {f['runs_running']:8d} {f['runs_done']:4d} {f['runs_failed']:4d}"
+            )
     return "\n".join(lines)
 
 
@@ -171,19 +198,29 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--pollers", type=int, nargs="+", default=[50, 200, 400])
     parser.add_argument("--only", nargs="+", choices=list(SETUPS), default=["serve", "serve-samesession"])
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
-    parser.add_argument("--client-gc", choices=["paused", "on", "both"], default="paused",
-                        help="the bench client's garbage collector while it polls (bench.service._poll: paused); "
-                             "both: each level twice, paused then on (level '200-gc'), on the same service")
-    parser.add_argument("--probe", metavar="PATH", type=Path,
-                        help="run the services under bench.loop_probe, its JSON lines appended to PATH")
+    parser.add_argument(
+        "--client-gc",
+        choices=["paused", "on", "both"],
+        default="paused",
+        help="the bench client's garbage collector while it polls (bench.service._poll: paused); "
+        "both: each level twice, paused then on (level '200-gc'), on the same service",
+    )
+    parser.add_argument(
+        "--probe",
+        metavar="PATH",
+        type=Path,
+        help="run the services under bench.loop_probe, its JSON lines appended to PATH",
+    )
     args = parser.parse_args(argv)
     results = []
     for name in args.only:
         paused = {"paused": (True,), "on": (False,), "both": (True, False)}[args.client_gc]
         results.append(measure(name, args.pollers, args.seconds, args.probe and args.probe.resolve(), paused))
         print(table(results[-1:]), flush=True)
-    print(f"\n{table(results)}\n(goal: p99 < {GOAL_P99_MS:g} ms at 200 pollers; {os.cpu_count()} cores; "
-          f"load average now {_load()})")
+    print(
+        f"\n{table(results)}\n(goal: p99 < {GOAL_P99_MS:g} ms at 200 pollers; {os.cpu_count()} cores; "
+        f"load average now {_load()})"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return results

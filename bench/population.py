@@ -31,9 +31,15 @@ import numpy as np
 from services.worker import ray_env
 
 HEAD, NODE_B = "127.0.0.3", "127.0.0.4"
-PORTS = {"head": ["--port=6391", "--dashboard-agent-listen-port=52411", "--metrics-export-port=52412",
-                  "--ray-client-server-port=20301"],
-         "node-b": ["--dashboard-agent-listen-port=52421", "--metrics-export-port=52422"]}
+PORTS = {
+    "head": [
+        "--port=6391",
+        "--dashboard-agent-listen-port=52411",
+        "--metrics-export-port=52412",
+        "--ray-client-server-port=20301",
+    ],
+    "node-b": ["--dashboard-agent-listen-port=52421", "--metrics-export-port=52422"],
+}
 """docs/deploy.md's fixed ports: a host shared with other Ray clusters keeps theirs."""
 
 
@@ -47,7 +53,7 @@ def two_node_cluster(timeout: float = 120.0, handles: list | None = None):
     token = folder / "ray_token"
     token.write_text(secrets.token_hex(32))
     token.chmod(0o600)
-    env = {k: v for k, v in os.environ.items() if k not in ray_env.LOCAL_ENV}   # not the local cluster's settings
+    env = {k: v for k, v in os.environ.items() if k not in ray_env.LOCAL_ENV}  # not the local cluster's settings
     env.update({"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0"})
     ray_bin = str(Path(sys.executable).with_name("ray"))
     address = f"{HEAD}:6391"
@@ -55,9 +61,24 @@ def two_node_cluster(timeout: float = 120.0, handles: list | None = None):
 
     def start(name: str, args: list[str]) -> None:
         log = open(folder / f"{name}.log", "w")
-        nodes.append(subprocess.Popen([ray_bin, "start", "--block", "--num-cpus=1", "--disable-usage-stats",
-                                       f"--temp-dir={folder / name}", *args, *PORTS[name]],
-                                      stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True))
+        nodes.append(
+            subprocess.Popen(
+                [
+                    ray_bin,
+                    "start",
+                    "--block",
+                    "--num-cpus=1",
+                    "--disable-usage-stats",
+                    f"--temp-dir={folder / name}",
+                    *args,
+                    *PORTS[name],
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=env,
+                start_new_session=True,
+            )
+        )
         deadline = time.monotonic() + timeout
         while "Ray runtime started" not in (folder / f"{name}.log").read_text():
             if nodes[-1].poll() is not None or time.monotonic() > deadline:
@@ -81,7 +102,7 @@ def two_node_cluster(timeout: float = 120.0, handles: list | None = None):
             except subprocess.TimeoutExpired:
                 pass
             with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(node.pid, signal.SIGKILL)   # leftovers of that node's session only
+                os.killpg(node.pid, signal.SIGKILL)  # leftovers of that node's session only
         shutil.rmtree(folder, ignore_errors=True)
 
 
@@ -119,7 +140,7 @@ def measure(quick: bool, address: str | None, two_node: bool = False) -> dict:
         probe = ReachProblem(RunConfig(), target)
         wrapped = pools[1].wrap(probe)
         small = np.zeros((2, probe.genome_length), dtype=np.uint8)
-        wrapped.evaluate(small)   # warm: the actor has the problem
+        wrapped.evaluate(small)  # warm: the actor has the problem
         trips = []
         for _ in range(5 if quick else 20):
             t = time.perf_counter()
@@ -139,9 +160,12 @@ def measure(quick: bool, address: str | None, two_node: bool = False) -> dict:
                 genomes = np.random.default_rng(p).integers(0, 2, size=(2 * p, problem.genome_length), dtype=np.uint8)
                 expected = problem.evaluate(genomes)
                 rates = {}
-                for name, fn in (("in-process", problem.evaluate), ("1 actor", on[1].evaluate),
-                                 ("2 actors", on[2].evaluate)):
-                    assert np.array_equal(fn(genomes), expected), name   # the same numbers
+                for name, fn in (
+                    ("in-process", problem.evaluate),
+                    ("1 actor", on[1].evaluate),
+                    ("2 actors", on[2].evaluate),
+                ):
+                    assert np.array_equal(fn(genomes), expected), name  # the same numbers
                     times = []
                     for _ in range(2 if quick else 5):
                         t = time.perf_counter()

@@ -178,8 +178,14 @@ def work_figures(calls: list[dict], joints: int) -> dict:
     updates = joint_epochs * n
     lockstep_updates = epochs.max(axis=1) * n * joints
     total_updates = int(updates.sum())
-    at_limit = [int((np.array(c["epochs"]) == max(c["epochs"])).sum()) for c in calls if c["phase"] == "add" and not all(c["converged"])]
-    fail_joints = [int((~np.array(c["converged"])).sum()) for c in calls if c["phase"] == "add" and not all(c["converged"])]
+    at_limit = [
+        int((np.array(c["epochs"]) == max(c["epochs"])).sum())
+        for c in calls
+        if c["phase"] == "add" and not all(c["converged"])
+    ]
+    fail_joints = [
+        int((~np.array(c["converged"])).sum()) for c in calls if c["phase"] == "add" and not all(c["converged"])
+    ]
     cpu = sum(c["cpu_s"] for c in calls)
 
     def frac(mask, of):
@@ -198,7 +204,9 @@ def work_figures(calls: list[dict], joints: int) -> dict:
         "mean_set_size_per_update": float(updates.sum() / joint_epochs.sum()) if joint_epochs.sum() else float("nan"),
         "failing_calls_joints_not_converged_histogram": np.bincount(fail_joints, minlength=joints + 1).tolist(),
         "failing_calls_joints_at_max_epochs_histogram": np.bincount(at_limit, minlength=joints + 1).tolist(),
-        "lockstep_lane_utilization": float(total_updates / lockstep_updates.sum()) if lockstep_updates.sum() else float("nan"),
+        "lockstep_lane_utilization": float(total_updates / lockstep_updates.sum())
+        if lockstep_updates.sum()
+        else float("nan"),
         "train_cpu_s": cpu,
         "train_ns_per_update": 1e9 * cpu / total_updates if total_updates else float("nan"),
     }
@@ -300,8 +308,9 @@ def _print(row: dict) -> None:
     )
 
 
-def batch_run(protocol: str, joints: int, overrides: dict, seed: int, runs: int, cell_index: int = 0,
-              precision: str = "float64") -> dict:
+def batch_run(
+    protocol: str, joints: int, overrides: dict, seed: int, runs: int, cell_index: int = 0, precision: str = "float64"
+) -> dict:
     """Runs 0 .. runs-1 of the cell trained together (``motionlearn.study.batched``, one engine): CPU and
     wall time, the engine's lane use and CPU per update (training is 93-99 % of an nn run, so
     CPU / updates is an upper bound of the kernel's cost per update), the runs' main metrics."""
@@ -339,38 +348,57 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--run", type=int, default=0)
-    parser.add_argument("--kernel", default="auto", choices=nn.KERNELS,
-                        help="compiled path (same float64 numbers; scalar: one lane)")
+    parser.add_argument(
+        "--kernel", default="auto", choices=nn.KERNELS, help="compiled path (same float64 numbers; scalar: one lane)"
+    )
     parser.add_argument("--precision", default="float64", choices=nn.PRECISIONS)
     parser.add_argument("--cprofile", action="store_true", help="also run each under cProfile, print the top functions")
     parser.add_argument("--cprofile-only", action="store_true", help="only the cProfile run (no timed run)")
     parser.add_argument("--dump", type=Path, default=None, help="save every run's train-call log in this directory")
     parser.add_argument("--json", type=Path, default=None, help="write the rows to this JSON file")
-    parser.add_argument("--batch", type=int, default=0, metavar="R",
-                        help="instead: runs 0..R-1 of each cell trained together (one engine): lane use, ns/update")
-    parser.add_argument("--study", action="store_true",
-                        help="instead: a whole study's bound against its wall time (bench.study_bound)")
+    parser.add_argument(
+        "--batch",
+        type=int,
+        default=0,
+        metavar="R",
+        help="instead: runs 0..R-1 of each cell trained together (one engine): lane use, ns/update",
+    )
+    parser.add_argument(
+        "--study", action="store_true", help="instead: a whole study's bound against its wall time (bench.study_bound)"
+    )
     parser.add_argument("--quick", action="store_true", help="--study: the small study (4 nn protocols, 4 runs)")
     parser.add_argument("--runs", type=int, default=None, help="--study: runs per protocol")
     parser.add_argument("--workers", type=int, default=None, help="--study: processes (default: the cores)")
-    parser.add_argument("--mode", default="both", choices=("both", "stream", "cells"),
-                        help="--study: the whole study in one queue, each experiment in turn by cells, or both")
+    parser.add_argument(
+        "--mode",
+        default="both",
+        choices=("both", "stream", "cells"),
+        help="--study: the whole study in one queue, each experiment in turn by cells, or both",
+    )
     args = parser.parse_args(argv)
     overrides = parse_set_args(args.overrides)
     if args.study:
         from bench import study_bound
 
         explicit = [a for a in (argv if argv is not None else __import__("sys").argv[1:]) if a == "--protocols"]
-        out = study_bound.main(args.quick, args.runs, args.protocols if explicit else None, overrides, args.workers,
-                               ["cells", "stream"] if args.mode == "both" else [args.mode])
+        out = study_bound.main(
+            args.quick,
+            args.runs,
+            args.protocols if explicit else None,
+            overrides,
+            args.workers,
+            ["cells", "stream"] if args.mode == "both" else [args.mode],
+        )
         if args.json:
             args.json.write_text(json.dumps(out, indent=1, default=str))
         return [out]
     rows = []
     for name in args.protocols:
-        todo = [(3, c) for c in range(len(_spec_cells(name, 3, overrides, args.seed)[1]))] if name == CAPACITY else [
-            (j, 0) for j in args.joints
-        ]
+        todo = (
+            [(3, c) for c in range(len(_spec_cells(name, 3, overrides, args.seed)[1]))]
+            if name == CAPACITY
+            else [(j, 0) for j in args.joints]
+        )
         for joints, cell_index in todo:
             if args.batch:
                 rows.append(batch_run(name, joints, overrides, args.seed, args.batch, cell_index, args.precision))

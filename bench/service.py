@@ -93,8 +93,9 @@ def wait_done(http: httpx.Client, experiment_id: str, timeout: float = 1800) -> 
     while info["status"] not in TERMINAL:
         if time.monotonic() > deadline:
             raise TimeoutError(f"{experiment_id} still {info['status']}")
-        response = http.get(f"/experiments/{experiment_id}", params={"wait": 30}, headers={"If-None-Match": etag},
-                            timeout=60)
+        response = http.get(
+            f"/experiments/{experiment_id}", params={"wait": 30}, headers={"If-None-Match": etag}, timeout=60
+        )
         if response.status_code == 200:
             info, etag = response.json(), response.headers["ETag"]
     if info["status"] != "succeeded":
@@ -117,7 +118,7 @@ def all_runs(http: httpx.Client, experiment_id: str, limit: int | None = None) -
     params = {"limit": limit} if limit else None
     while url:
         reply = http.get(url, params=params)
-        params = None   # the next URL carries the limit
+        params = None  # the next URL carries the limit
         reply.raise_for_status()
         page = reply.json()
         runs.extend(page["items"])
@@ -143,8 +144,9 @@ def _cpu_seconds(pid: int | None = None) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-async def _poll(url: str, server_pid: int, experiment_id: str, pollers: int, interval: float,
-                seconds: float, pause_gc: bool = True) -> dict[str, Any]:
+async def _poll(
+    url: str, server_pid: int, experiment_id: str, pollers: int, interval: float, seconds: float, pause_gc: bool = True
+) -> dict[str, Any]:
     """Each poller is its own AsyncClient with one keep-alive connection (one shared client's pool of 200
     connections costs the client more than the server spends answering).
 
@@ -153,19 +155,20 @@ async def _poll(url: str, server_pid: int, experiment_id: str, pollers: int, int
     this loop for 170-440 ms now and then at 200 pollers (measured, ``client_gc_over_5ms``, 2 cores under load);
     every poller due meanwhile is late by as much, then they all send at once, and the p99 measures the client."""
     latencies: list[float] = []
-    slow: list[tuple[float, float]] = []   # (sent, perf_counter: CLOCK_MONOTONIC, the server's clock too; ms)
+    slow: list[tuple[float, float]] = []  # (sent, perf_counter: CLOCK_MONOTONIC, the server's clock too; ms)
     errors: dict[str, int] = {}
-    clients = [httpx.AsyncClient(base_url=url, timeout=10.0, limits=httpx.Limits(max_connections=1))
-               for _ in range(pollers)]
+    clients = [
+        httpx.AsyncClient(base_url=url, timeout=10.0, limits=httpx.Limits(max_connections=1)) for _ in range(pollers)
+    ]
     if pause_gc:
         gc.collect()
         gc.disable()
-    cpu = (_cpu_seconds(), _cpu_seconds(server_pid))   # after the clients' set-up (an SSL context each)
+    cpu = (_cpu_seconds(), _cpu_seconds(server_pid))  # after the clients' set-up (an SSL context each)
     start = time.perf_counter()
     stop = start + seconds
     # the client's own stops: a poller can only be as punctual as this loop
-    client_lags: list[tuple[float, float]] = []   # (since, ms) of the wake-ups of a 5 ms sleep over 20 ms late
-    client_gc: list[tuple[float, int, float]] = []   # (start, generation, ms) of collections over 5 ms
+    client_lags: list[tuple[float, float]] = []  # (since, ms) of the wake-ups of a 5 ms sleep over 20 ms late
+    client_gc: list[tuple[float, int, float]] = []  # (start, generation, ms) of collections over 5 ms
     gc_started = [0.0]
 
     def on_gc(phase: str, info: dict[str, Any]) -> None:
@@ -221,16 +224,35 @@ async def _poll(url: str, server_pid: int, experiment_id: str, pollers: int, int
         return ms[min(len(ms) - 1, int(round(q * (len(ms) - 1))))] if ms else float("nan")
 
     per_request = 1e3 / max(1, len(ms) + sum(errors.values()))
-    return {"requests": len(ms) + sum(errors.values()), "ok": len(ms), "errors": sum(errors.values()),
-            "client_cpu_ms_per_request": client_cpu * per_request, "server_cpu_ms_per_request": server_cpu * per_request,
-            "error_kinds": errors, "requests_per_second": len(ms) / elapsed,
-            "p50_ms": pct(0.50), "p90_ms": pct(0.90), "p99_ms": pct(0.99), "max_ms": ms[-1] if ms else float("nan"),
-            "slow_over_50ms": slow, "client_loop_lags": client_lags, "client_gc_over_5ms": client_gc,
-            "client_loop_lag_max_ms": max((lag for _, lag in client_lags), default=0.0)}
+    return {
+        "requests": len(ms) + sum(errors.values()),
+        "ok": len(ms),
+        "errors": sum(errors.values()),
+        "client_cpu_ms_per_request": client_cpu * per_request,
+        "server_cpu_ms_per_request": server_cpu * per_request,
+        "error_kinds": errors,
+        "requests_per_second": len(ms) / elapsed,
+        "p50_ms": pct(0.50),
+        "p90_ms": pct(0.90),
+        "p99_ms": pct(0.99),
+        "max_ms": ms[-1] if ms else float("nan"),
+        "slow_over_50ms": slow,
+        "client_loop_lags": client_lags,
+        "client_gc_over_5ms": client_gc,
+        "client_loop_lag_max_ms": max((lag for _, lag in client_lags), default=0.0),
+    }
 
 
-def polling(url: str, server_pid: int, http: httpx.Client, runs: int, pollers: int, interval: float,
-            seconds: float, sets: dict[str, Any] | None = None) -> dict[str, Any]:
+def polling(
+    url: str,
+    server_pid: int,
+    http: httpx.Client,
+    runs: int,
+    pollers: int,
+    interval: float,
+    seconds: float,
+    sets: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     experiment_id = submit(http, spec_document(runs, seed=2, sets=sets))
     # the poll starts once runs execute (or, with runs shorter than a look, once the experiment has finished)
     deadline = time.monotonic() + 60
@@ -244,26 +266,43 @@ def polling(url: str, server_pid: int, http: httpx.Client, runs: int, pollers: i
     load = _load()
     figures = asyncio.run(_poll(url, server_pid, experiment_id, pollers, interval, seconds))
     during = http.get(f"/experiments/{experiment_id}").json()["progress"]
-    cancelled = http.post(f"/experiments/{experiment_id}/cancel")   # its remaining runs are not needed
-    if cancelled.status_code != 409:   # 409: it finished already
+    cancelled = http.post(f"/experiments/{experiment_id}/cancel")  # its remaining runs are not needed
+    if cancelled.status_code != 409:  # 409: it finished already
         cancelled.raise_for_status()
-    figures.update(pollers=pollers, interval_seconds=interval, duration_seconds=seconds, loadavg_1min=load,
-                   runs_done_while_polling=during["runs_done"], runs_total=during["runs_total"],
-                   runs_running_at_end=during["runs_running"])
+    figures.update(
+        pollers=pollers,
+        interval_seconds=interval,
+        duration_seconds=seconds,
+        loadavg_1min=load,
+        runs_done_while_polling=during["runs_done"],
+        runs_total=during["runs_total"],
+        runs_running_at_end=during["runs_running"],
+    )
     return figures
 
 
 # ------------------------------------------------------------------ the benchmark
 
 
-def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_seconds: float = 10.0,
-         repeats: int = 1, cpus: int | None = None, sets: dict[str, Any] | None = None) -> dict[str, Any]:
+def main(
+    runs: int = 30,
+    pollers: int = 200,
+    poll_interval: float = 1.0,
+    poll_seconds: float = 10.0,
+    repeats: int = 1,
+    cpus: int | None = None,
+    sets: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The figures of (a), (b) and (c); ``sets``: overrides of the experiment (every one of its experiments)."""
     cpus = cpus or os.cpu_count() or 2
     document = spec_document(runs, sets=sets)
     spec = ExperimentSpec(**document)
-    out: dict[str, Any] = {"experiment": {**document, "runs_total": runs}, "machine_cpus": os.cpu_count(),
-                           "ray_cpus": cpus, "goals": GOALS}
+    out: dict[str, Any] = {
+        "experiment": {**document, "runs_total": runs},
+        "machine_cpus": os.cpu_count(),
+        "ray_cpus": cpus,
+        "goals": GOALS,
+    }
 
     # Both services are up at once (an idle one costs little), and the three timings are taken in turns,
     # `repeats` times: each sees the machine's load of the same minutes; the best of each counts.
@@ -273,7 +312,7 @@ def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_se
         (url, pid), (url_one, pid_one) = stack.enter_context(served(cpus)), stack.enter_context(served(1))
         http = stack.enter_context(httpx.Client(base_url=url, timeout=60))
         http_one = stack.enter_context(httpx.Client(base_url=url_one, timeout=60))
-        wait_done(http, submit(http, spec_document(2 * cpus, seed=99, sets=sets)))   # warm-up: Ray's workers import
+        wait_done(http, submit(http, spec_document(2 * cpus, seed=99, sets=sets)))  # warm-up: Ray's workers import
         wait_done(http_one, submit(http_one, spec_document(2, seed=99, sets=sets)))
         for _ in range(repeats):
             # (a) the library: run_experiment with as many processes as the service has Ray CPUs
@@ -294,18 +333,30 @@ def main(runs: int = 30, pollers: int = 200, poll_interval: float = 1.0, poll_se
         mean_run = run_seconds(http, experiment_id)
         # (c) pollers while another experiment's runs execute: every core busy, then one core free
         poll = polling(url, pid, http, runs, pollers, poll_interval, poll_seconds, sets)
-        poll_one = (polling(url_one, pid_one, http_one, runs, pollers, poll_interval, poll_seconds, sets)
-                    if cpus > 1 else None)
+        poll_one = (
+            polling(url_one, pid_one, http_one, runs, pollers, poll_interval, poll_seconds, sets) if cpus > 1 else None
+        )
 
     lib, svc, single = min(library), min(service), min(one)
     out["overhead"] = {
-        "library_seconds": lib, "service_seconds": svc, "overhead_percent": 100.0 * (svc - lib) / lib,
-        "mean_run_seconds": mean_run, "ideal_seconds": runs * mean_run / cpus, "same_summary": same,
-        "library_all": library, "service_all": service, "loadavg_library": loads["library"],
+        "library_seconds": lib,
+        "service_seconds": svc,
+        "overhead_percent": 100.0 * (svc - lib) / lib,
+        "mean_run_seconds": mean_run,
+        "ideal_seconds": runs * mean_run / cpus,
+        "same_summary": same,
+        "library_all": library,
+        "service_all": service,
+        "loadavg_library": loads["library"],
         "loadavg_service": loads["service"],
     }
-    out["scaling"] = {"service_1cpu_seconds": single, f"service_{cpus}cpu_seconds": svc, "speedup": single / svc,
-                      "service_1cpu_all": one, "loadavg_1cpu": loads["service_1cpu"]}
+    out["scaling"] = {
+        "service_1cpu_seconds": single,
+        f"service_{cpus}cpu_seconds": svc,
+        "speedup": single / svc,
+        "service_1cpu_all": one,
+        "loadavg_1cpu": loads["service_1cpu"],
+    }
     out["polling"] = poll
     out["polling_1cpu"] = poll_one
     out["met"] = {
@@ -322,35 +373,61 @@ def table(figures: dict[str, Any]) -> str:
     exp = figures["experiment"]
     yes = {True: "met", False: "NOT met"}
     rows = [
-        ("experiment", f"{exp['protocol']} set {exp['set']} runs={exp['runs']} seed={exp['seed']} "
-                       f"(one cell; mean run {o['mean_run_seconds']:.2f} s in its Ray task)"),
+        (
+            "experiment",
+            f"{exp['protocol']} set {exp['set']} runs={exp['runs']} seed={exp['seed']} "
+            f"(one cell; mean run {o['mean_run_seconds']:.2f} s in its Ray task)",
+        ),
         (f"library run_experiment(workers={cpus})", f"{o['library_seconds']:.2f} s"),
-        (f"service, {cpus} Ray CPUs (POST -> finished)", f"{o['service_seconds']:.2f} s "
-                                                        f"(ideal runs x mean / CPUs: {o['ideal_seconds']:.2f} s)"),
-        ("(a) service overhead", f"{o['overhead_percent']:+.1f} %  (goal <= {GOALS['overhead_percent_max']:g} %: "
-                                 f"{yes[m['overhead']]}); same summary: {o['same_summary']}"),
+        (
+            f"service, {cpus} Ray CPUs (POST -> finished)",
+            f"{o['service_seconds']:.2f} s (ideal runs x mean / CPUs: {o['ideal_seconds']:.2f} s)",
+        ),
+        (
+            "(a) service overhead",
+            f"{o['overhead_percent']:+.1f} %  (goal <= {GOALS['overhead_percent_max']:g} %: "
+            f"{yes[m['overhead']]}); same summary: {o['same_summary']}",
+        ),
         ("service, 1 Ray CPU", f"{s['service_1cpu_seconds']:.2f} s"),
-        (f"(b) speedup 1 -> {cpus} CPUs", f"{s['speedup']:.2f}x  (goal >= {GOALS['speedup_min']:g}x: "
-                                          f"{yes[m['speedup']]})"),
+        (
+            f"(b) speedup 1 -> {cpus} CPUs",
+            f"{s['speedup']:.2f}x  (goal >= {GOALS['speedup_min']:g}x: {yes[m['speedup']]})",
+        ),
     ]
     for label, q in ((f"(c) {cpus} Ray CPUs busy", p), ("(c') 1 Ray CPU busy", figures["polling_1cpu"])):
         if q is None:
             continue
         met = q["p99_ms"] < GOALS["p99_ms_max"] and q["errors"] == 0
         rows += [
-            (f"{label}: GET /experiments/{{id}}", f"{q['pollers']} pollers every {q['interval_seconds']:g} s for "
-                                                  f"{q['duration_seconds']:g} s: {q['ok']} ok, {q['errors']} errors, "
-                                                  f"{q['requests_per_second']:.0f} req/s"),
-            ("    latency p50 / p90 / p99 / max", f"{q['p50_ms']:.1f} / {q['p90_ms']:.1f} / {q['p99_ms']:.1f} / "
-                                                  f"{q['max_ms']:.1f} ms  (goal p99 < {GOALS['p99_ms_max']:g} ms, "
-                                                  f"0 errors: {yes[met]})"),
-            ("    CPU per request", f"client {q['client_cpu_ms_per_request']:.2f} ms, server process "
-                                  f"{q['server_cpu_ms_per_request']:.2f} ms (its queue worker thread included)"),
-            ("    runs meanwhile", f"{q['runs_done_while_polling']} done while polling, {q['runs_running_at_end']} "
-                                   f"running at the end; load average {q['loadavg_1min']}"),
+            (
+                f"{label}: GET /experiments/{{id}}",
+                f"{q['pollers']} pollers every {q['interval_seconds']:g} s for "
+                f"{q['duration_seconds']:g} s: {q['ok']} ok, {q['errors']} errors, "
+                f"{q['requests_per_second']:.0f} req/s",
+            ),
+            (
+                "    latency p50 / p90 / p99 / max",
+                f"{q['p50_ms']:.1f} / {q['p90_ms']:.1f} / {q['p99_ms']:.1f} / "
+                f"{q['max_ms']:.1f} ms  (goal p99 < {GOALS['p99_ms_max']:g} ms, "
+                f"0 errors: {yes[met]})",
+            ),
+            (
+                "    CPU per request",
+                f"client {q['client_cpu_ms_per_request']:.2f} ms, server process "
+                f"{q['server_cpu_ms_per_request']:.2f} ms (its queue worker thread included)",
+            ),
+            (
+                "    runs meanwhile",
+                f"{q['runs_done_while_polling']} done while polling, {q['runs_running_at_end']} "
+                f"running at the end; load average {q['loadavg_1min']}",
+            ),
         ]
-    rows.append(("load average (1 min)", f"library {o['loadavg_library']}, service {o['loadavg_service']}, "
-                                         f"1 CPU {s['loadavg_1cpu']}"))
+    rows.append(
+        (
+            "load average (1 min)",
+            f"library {o['loadavg_library']}, service {o['loadavg_service']}, 1 CPU {s['loadavg_1cpu']}",
+        )
+    )
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 

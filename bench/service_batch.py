@@ -42,9 +42,12 @@ def _rows(http: httpx.Client, experiment_id: str) -> Any:
 def measure(batch_runs: int, document: dict[str, Any]) -> dict[str, Any]:
     folder = Path(tempfile.mkdtemp(prefix="bench-batch-"))
     try:
-        with serve_process(folder, num_cpus=2, env={"MOTIONLEARN_BATCH_RUNS": str(batch_runs)},
-                           start_timeout=180) as server, \
-                httpx.Client(base_url=server.url, timeout=60) as http:
+        with (
+            serve_process(
+                folder, num_cpus=2, env={"MOTIONLEARN_BATCH_RUNS": str(batch_runs)}, start_timeout=180
+            ) as server,
+            httpx.Client(base_url=server.url, timeout=60) as http,
+        ):
             warm = {**document, "runs": 2, "set": {**document["set"], **WARM_UP}}
             wait_done(http, submit(http, warm))
             load_before = os.getloadavg()[0]
@@ -54,7 +57,7 @@ def measure(batch_runs: int, document: dict[str, Any]) -> dict[str, Any]:
                 "batch_runs": batch_runs,
                 "seconds": round(seconds, 2),
                 "rows": _rows(http, experiment_id),
-                "tasks": len({r["started_at"] for r in runs}),   # a batch is leased in one transaction
+                "tasks": len({r["started_at"] for r in runs}),  # a batch is leased in one transaction
                 "runs": len(runs),
                 "load_before": round(load_before, 2),
             }
@@ -79,12 +82,14 @@ def main(runs: int = 30, sets: dict[str, Any] | None = None) -> dict[str, Any]:
 
 def table(figures: dict[str, Any]) -> str:
     a, b = figures["one_run_a_task"], figures["batched"]
-    lines = [f"service, {figures['experiment']['protocol']} {figures['experiment']['set']}, "
-             f"{figures['experiment']['runs']} runs, 2 Ray CPUs",
-             f"  {'worker':28s} {'wall s':>9s} {'tasks':>6s} {'load before':>12s}",
-             f"  {'a Ray task per run':28s} {a['seconds']:9.1f} {a['tasks']:6d} {a['load_before']:12.2f}",
-             f"  {'batch_runs=0 (runs / CPUs)':28s} {b['seconds']:9.1f} {b['tasks']:6d} {b['load_before']:12.2f}",
-             f"  speed-up {figures['speedup']:.2f}x; summaries identical: {figures['identical_summaries']}"]
+    lines = [
+        f"service, {figures['experiment']['protocol']} {figures['experiment']['set']}, "
+        f"{figures['experiment']['runs']} runs, 2 Ray CPUs",
+        f"  {'worker':28s} {'wall s':>9s} {'tasks':>6s} {'load before':>12s}",
+        f"  {'a Ray task per run':28s} {a['seconds']:9.1f} {a['tasks']:6d} {a['load_before']:12.2f}",
+        f"  {'batch_runs=0 (runs / CPUs)':28s} {b['seconds']:9.1f} {b['tasks']:6d} {b['load_before']:12.2f}",
+        f"  speed-up {figures['speedup']:.2f}x; summaries identical: {figures['identical_summaries']}",
+    ]
     return "\n".join(lines)
 
 

@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fastapi import Request, Response   # module level: the bare routes' annotations are resolved here
+from fastapi import Request, Response  # module level: the bare routes' annotations are resolved here
 
 from motionlearn.study.experiment import plan
 from motionlearn.core.spec import ExperimentSpec
@@ -69,14 +69,23 @@ def _child(data: str, ports: list[int], http: str, loop: str) -> None:
     async def bare_get(experiment_id: str) -> Response:
         return Response(body["bytes"], media_type="application/json")
 
-    @bare.put("/body")   # set-up only: the bytes the project's route answered
+    @bare.put("/body")  # set-up only: the bytes the project's route answered
     async def bare_body(request: Request) -> Response:
         body["bytes"] = await request.body()
         return Response(status_code=204)
 
-    configs = [uvicorn.Config(app, host=HOST, port=port, log_level="warning", http=http, loop=loop,  # type: ignore[arg-type]
-                              timeout_keep_alive=30)
-               for app, port in ((create_app(settings, store=store), ports[0]), (bare, ports[1]))]
+    configs = [
+        uvicorn.Config(
+            app,
+            host=HOST,
+            port=port,
+            log_level="warning",
+            http=http,
+            loop=loop,  # type: ignore[arg-type]
+            timeout_keep_alive=30,
+        )
+        for app, port in ((create_app(settings, store=store), ports[0]), (bare, ports[1]))
+    ]
     servers = [uvicorn.Server(config) for config in configs]
     print(json.dumps({"id": info.id}), flush=True)
 
@@ -110,8 +119,23 @@ def served(gets: int, blocks: int, http: str, loop: str) -> dict[str, Any]:
     ports = [free_port(), free_port()]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH"))))}
     env = {k: v for k, v in env.items() if not k.startswith("MOTIONLEARN_")}
-    child = subprocess.Popen([sys.executable, "-m", "bench.status_reads", "--child", folder, *map(str, ports),
-                              "--http", http, "--loop", loop], stdout=subprocess.PIPE, env=env, text=True)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bench.status_reads",
+            "--child",
+            folder,
+            *map(str, ports),
+            "--http",
+            http,
+            "--loop",
+            loop,
+        ],
+        stdout=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
     try:
         assert child.stdout is not None
         experiment_id = json.loads(child.stdout.readline())["id"]
@@ -135,7 +159,7 @@ def served(gets: int, blocks: int, http: str, loop: str) -> dict[str, Any]:
         per_block = max(1, gets // blocks)
         samples: dict[str, list[float]] = {name: [] for name in routes}
         load0 = _load()
-        for client, headers in routes.values():   # warm-up
+        for client, headers in routes.values():  # warm-up
             for _ in range(200):
                 client.get(path, headers=headers)
         for _ in range(blocks):
@@ -153,8 +177,14 @@ def served(gets: int, blocks: int, http: str, loop: str) -> dict[str, Any]:
         except subprocess.TimeoutExpired:
             child.kill()
         shutil.rmtree(folder, ignore_errors=True)
-    figures: dict[str, Any] = {"http": http, "loop": loop, "gets_per_route": per_block * blocks,
-                               "bytes": len(first.content), "loadavg_before": load0, "loadavg_after": _load()}
+    figures: dict[str, Any] = {
+        "http": http,
+        "loop": loop,
+        "gets_per_route": per_block * blocks,
+        "bytes": len(first.content),
+        "loadavg_before": load0,
+        "loadavg_after": _load(),
+    }
     for name, values in samples.items():
         figures[f"{name}_ms_cpu"] = statistics.median(values)
         figures[f"{name}_ms_cpu_range"] = [min(values), max(values)]
@@ -195,19 +225,24 @@ def in_process() -> dict:
     for _ in range(2000):
         store.get_experiment(info.id)
     figures["store_get_experiment_ms_cpu"] = (time.process_time() - c0) / 2
-    print(f"GET /experiments/{{id}}: {figures['get_ms_cpu']:.2f} ms CPU (TestClient, client included); "
-          f"store.get_experiment: {figures['store_get_experiment_ms_cpu']:.3f} ms")
+    print(
+        f"GET /experiments/{{id}}: {figures['get_ms_cpu']:.2f} ms CPU (TestClient, client included); "
+        f"store.get_experiment: {figures['store_get_experiment_ms_cpu']:.3f} ms"
+    )
     store.close()
     return figures
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    lines = [f"{'http':9} {'loop':7} {'GETs':>5} {'project ms':>10} {'bare ms':>8} {'ratio':>5} {'304 ms':>7} "
-             f"{'load':>9}"]
+    lines = [
+        f"{'http':9} {'loop':7} {'GETs':>5} {'project ms':>10} {'bare ms':>8} {'ratio':>5} {'304 ms':>7} {'load':>9}"
+    ]
     for f in results:
-        lines.append(f"{f['http']:9} {f['loop']:7} {f['gets_per_route']:5d} {f['project_ms_cpu']:10.3f} "
-                     f"{f['bare_ms_cpu']:8.3f} {f['ratio']:5.2f} {f['project_304_ms_cpu']:7.3f} "
-                     f"{f['loadavg_before']:4.2f}-{f['loadavg_after']:4.2f}")
+        lines.append(
+            f"{f['http']:9} {f['loop']:7} {f['gets_per_route']:5d} {f['project_ms_cpu']:10.3f} "
+            f"{f['bare_ms_cpu']:8.3f} {f['ratio']:5.2f} {f['project_304_ms_cpu']:7.3f} "
+            f"{f['loadavg_before']:4.2f}-{f['loadavg_after']:4.2f}"
+        )
     return "\n".join(lines)
 
 
@@ -231,8 +266,10 @@ def main(argv: list[str] | None = None) -> Any:
         for loop in args.loop:
             results.append(served(args.gets, args.blocks, http, loop))
             print(table(results[-1:]).splitlines()[-1], flush=True)
-    print(f"\n{table(results)}\n(CPU ms of the server process per GET, median of {args.blocks} blocks; goal: "
-          f"project <= {GOAL_RATIO:g} x bare)")
+    print(
+        f"\n{table(results)}\n(CPU ms of the server process per GET, median of {args.blocks} blocks; goal: "
+        f"project <= {GOAL_RATIO:g} x bare)"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return results

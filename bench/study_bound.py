@@ -44,8 +44,9 @@ start-up was: 7.5 M updates, 0.3 s of bound against about a minute of wall)."""
 QUICK_RUNS = 4
 
 
-def full_lane_ns(hidden: tuple[int, int], width: int, epochs: int = 150, repeats: int = 3,
-                 lanes: int | None = None) -> float:
+def full_lane_ns(
+    hidden: tuple[int, int], width: int, epochs: int = 150, repeats: int = 3, lanes: int | None = None
+) -> float:
     """CPU ns per pattern update of the lane kernel with every lane busy: ``lanes`` calls of 3 independent
     joints on 40 patterns that never stop early, jobs padded to ``width`` inputs (the study's engines')."""
     from bench.trainer import JOINTS, PATTERNS, _best_cpu_time, _data
@@ -57,7 +58,8 @@ def full_lane_ns(hidden: tuple[int, int], width: int, epochs: int = 150, repeats
     def run(sp: Any = spec) -> None:
         states = [nn.NetworkState.init(np.random.default_rng(10 + s), JOINTS, sp) for s in range(W)]
         nn.TrainingEngine(sp, JOINTS, lanes=W, inputs=width).train_many(
-            [(st, i, t, t) for st, (i, t) in zip(states, sets)])
+            [(st, i, t, t) for st, (i, t) in zip(states, sets)]
+        )
 
     run(spec.model_copy(update={"max_iterations": 1}))  # compile
     return 1e9 * _best_cpu_time(run, repeats) / (W * JOINTS * PATTERNS * epochs)
@@ -126,10 +128,12 @@ def report(result: dict, ns: dict[tuple[int, ...], float], workers: int) -> dict
     lane, core, cpu = _uses(result["tasks"], result["wall_s"], workers)
     cpu_ratio = cpu / max(total_bound * workers, 1e-9)
     mode = result["mode"]
-    print(f"\n{mode}: wall {result['wall_s']:.1f} s, {total_updates:,} pattern updates, bound {total_bound:.1f} s "
-          f"(updates x ns / {workers} cores), wall / bound {result['wall_s'] / max(total_bound, 1e-9):.2f}; "
-          f"lane use {lane:.1%}, core use {core:.1%}, CPU {cpu:.1f} s = {cpu_ratio:.2f} x updates x ns; "
-          f"load {result['load_before']:.2f} -> {result['load_after']:.2f}")
+    print(
+        f"\n{mode}: wall {result['wall_s']:.1f} s, {total_updates:,} pattern updates, bound {total_bound:.1f} s "
+        f"(updates x ns / {workers} cores), wall / bound {result['wall_s'] / max(total_bound, 1e-9):.2f}; "
+        f"lane use {lane:.1%}, core use {core:.1%}, CPU {cpu:.1f} s = {cpu_ratio:.2f} x updates x ns; "
+        f"load {result['load_before']:.2f} -> {result['load_after']:.2f}"
+    )
     rows = []
     for protocol, info in result["per"].items():
         n = sum(v for (q, _), v in updates.items() if q == protocol)
@@ -138,36 +142,73 @@ def report(result: dict, ns: dict[tuple[int, ...], float], workers: int) -> dict
         else:
             p_lane, p_core, p_cpu = float("nan"), float("nan"), float("nan")
         ratio = info["wall_s"] / bound[protocol] if bound[protocol] else float("nan")
-        rows.append({"protocol": protocol, "runs": info["runs"], "updates": n, "bound_s": bound[protocol],
-                     "wall_s": info["wall_s"], "ratio": ratio, "lane_use": p_lane, "core_use": p_core,
-                     "cpu_ratio": p_cpu / max(bound[protocol] * workers, 1e-9)})
+        rows.append(
+            {
+                "protocol": protocol,
+                "runs": info["runs"],
+                "updates": n,
+                "bound_s": bound[protocol],
+                "wall_s": info["wall_s"],
+                "ratio": ratio,
+                "lane_use": p_lane,
+                "core_use": p_core,
+                "cpu_ratio": p_cpu / max(bound[protocol] * workers, 1e-9),
+            }
+        )
         shared = " (lanes and cores shared)" if info["stats"] is None else ""
-        print(f"  {protocol:<17}{info['runs']:>4} runs {n:>15,} updates  bound {bound[protocol]:8.1f} s  "
-              f"wall {info['wall_s']:8.1f} s  ratio {ratio:5.2f}  lane use {p_lane:6.1%}  core use {p_core:6.1%}  "
-              f"CPU / (updates x ns) {rows[-1]['cpu_ratio']:5.2f}{shared}")
-    return {"mode": mode, "wall_s": result["wall_s"], "updates": total_updates, "bound_s": total_bound,
-            "ratio": result["wall_s"] / max(total_bound, 1e-9), "lane_use": lane, "core_use": core,
-            "cpu_s": cpu, "cpu_ratio": cpu_ratio,
-            "load_before": result["load_before"], "load_after": result["load_after"], "protocols": rows}
+        print(
+            f"  {protocol:<17}{info['runs']:>4} runs {n:>15,} updates  bound {bound[protocol]:8.1f} s  "
+            f"wall {info['wall_s']:8.1f} s  ratio {ratio:5.2f}  lane use {p_lane:6.1%}  core use {p_core:6.1%}  "
+            f"CPU / (updates x ns) {rows[-1]['cpu_ratio']:5.2f}{shared}"
+        )
+    return {
+        "mode": mode,
+        "wall_s": result["wall_s"],
+        "updates": total_updates,
+        "bound_s": total_bound,
+        "ratio": result["wall_s"] / max(total_bound, 1e-9),
+        "lane_use": lane,
+        "core_use": core,
+        "cpu_s": cpu,
+        "cpu_ratio": cpu_ratio,
+        "load_before": result["load_before"],
+        "load_after": result["load_after"],
+        "protocols": rows,
+    }
 
 
-def main(quick: bool, runs: int | None, protocols: list[str] | None, overrides: dict, workers: int | None,
-         modes: list[str], repeats: int = 3) -> dict:
+def main(
+    quick: bool,
+    runs: int | None,
+    protocols: list[str] | None,
+    overrides: dict,
+    workers: int | None,
+    modes: list[str],
+    repeats: int = 3,
+) -> dict:
     from motionlearn.study.runner import default_workers
 
     workers = workers or default_workers()
     specs = study_specs(quick, runs, protocols, overrides)
     widths = network_widths(Job(s, c.index, 0, cells) for s in specs for cells in [plan(s)] for c in cells)
-    print(f"study: {len(specs)} protocols, {sum(len(plan(s)) * s.runs for s in specs)} runs, {workers} processes; "
-          f"engine widths {[(k[0], w) for k, w in widths.items()]}; load {_load():.2f}", flush=True)
+    print(
+        f"study: {len(specs)} protocols, {sum(len(plan(s)) * s.runs for s in specs)} runs, {workers} processes; "
+        f"engine widths {[(k[0], w) for k, w in widths.items()]}; load {_load():.2f}",
+        flush=True,
+    )
     results = [run_mode(mode, specs, workers) for mode in modes]
     load0 = _load()
     ns = {key[0]: full_lane_ns(key[0], width, repeats=repeats) for key, width in widths.items()}
-    print("full-lane ns per update (lanes busy, jobs padded to the engines' width), this process: "
-          + ", ".join(f"{list(h)}: {v:.1f}" for h, v in ns.items()) + f"; load {load0:.2f} -> {_load():.2f}")
+    print(
+        "full-lane ns per update (lanes busy, jobs padded to the engines' width), this process: "
+        + ", ".join(f"{list(h)}: {v:.1f}" for h, v in ns.items())
+        + f"; load {load0:.2f} -> {_load():.2f}"
+    )
     reports = [report(r, ns, workers) for r in results]
     if len(reports) == 2:
         same = reports[0]["updates"] == reports[1]["updates"]
-        print(f"\nsame pattern updates in both modes: {same}; wall cells / stream "
-              f"{reports[0]['wall_s'] / reports[1]['wall_s']:.2f}x")
+        print(
+            f"\nsame pattern updates in both modes: {same}; wall cells / stream "
+            f"{reports[0]['wall_s'] / reports[1]['wall_s']:.2f}x"
+        )
     return {"ns_per_update": {str(list(h)): v for h, v in ns.items()}, "workers": workers, "reports": reports}

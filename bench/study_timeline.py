@@ -36,9 +36,9 @@ class Timeline:
     runs: int
     batches: int
     wall: float
-    busy: float        # sum over batches of (last finish - claim)
-    lane_time: float   # sum over runs of (finish - claim)
-    lane_span: float   # sum over batches of size x (last finish - claim)
+    busy: float  # sum over batches of (last finish - claim)
+    lane_time: float  # sum over runs of (finish - claim)
+    lane_span: float  # sum over batches of size x (last finish - claim)
 
     def core_use(self, cpus: int) -> float:
         return self.busy / (cpus * self.wall) if self.wall > 0 else float("nan")
@@ -67,8 +67,19 @@ def timelines(rows: list[tuple]) -> list[Timeline]:
         busy = sum(max(f) - starts[s] for s, f in batches.items())
         lane_time = min(own[(protocol, experiment_id)], sum(sum(x - starts[s] for x in f) for s, f in batches.items()))
         lane_span = sum(len(f) * (max(f) - starts[s]) for s, f in batches.items())
-        out.append(Timeline(protocol, experiment_id, first, sum(len(f) for f in batches.values()), len(batches),
-                            last - first, busy, lane_time, lane_span))
+        out.append(
+            Timeline(
+                protocol,
+                experiment_id,
+                first,
+                sum(len(f) for f in batches.values()),
+                len(batches),
+                last - first,
+                busy,
+                lane_time,
+                lane_span,
+            )
+        )
     return sorted(out, key=lambda t: t.start)
 
 
@@ -78,7 +89,8 @@ def read(data_dir: Path) -> list[Timeline]:
         rows = db.execute(
             "SELECT r.experiment_id, e.protocol, r.started_at, r.finished_at, r.wall_seconds FROM runs r "
             "JOIN experiments e ON e.id = r.experiment_id "
-            "WHERE r.status = 'succeeded' AND r.started_at IS NOT NULL AND r.finished_at IS NOT NULL").fetchall()
+            "WHERE r.status = 'succeeded' AND r.started_at IS NOT NULL AND r.finished_at IS NOT NULL"
+        ).fetchall()
     return timelines(rows)
 
 
@@ -88,16 +100,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cpus", type=int, default=2, help="cores the study ran on")
     args = parser.parse_args(argv)
     found = read(args.data_dir)
-    print(f"{'protocol':18} {'experiment':12} {'runs':>5} {'batches':>7} {'wall s':>8} {'core use':>8} "
-          f"{'lane use':>8}")
+    print(f"{'protocol':18} {'experiment':12} {'runs':>5} {'batches':>7} {'wall s':>8} {'core use':>8} {'lane use':>8}")
     for t in found:
-        print(f"{t.protocol:18} {t.experiment_id:12} {t.runs:5d} {t.batches:7d} {t.wall:8.0f} "
-              f"{t.core_use(args.cpus):8.0%} {t.lane_use:8.0%}")
+        print(
+            f"{t.protocol:18} {t.experiment_id:12} {t.runs:5d} {t.batches:7d} {t.wall:8.0f} "
+            f"{t.core_use(args.cpus):8.0%} {t.lane_use:8.0%}"
+        )
     if found:
         span = max(t.start + t.wall for t in found) - min(t.start for t in found)
         busy = sum(t.busy for t in found)
-        print(f"the study: {span:.0f} s from the first claim to the last finish; batches busy {busy:.0f} s "
-              f"= {busy / (args.cpus * span):.0%} of {args.cpus} cores")
+        print(
+            f"the study: {span:.0f} s from the first claim to the last finish; batches busy {busy:.0f} s "
+            f"= {busy / (args.cpus * span):.0%} of {args.cpus} cores"
+        )
 
 
 if __name__ == "__main__":

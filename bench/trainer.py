@@ -246,8 +246,9 @@ def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
         "nonfma_loop_gflops_1thread": loop,
         "nonfma_ceiling_gflops": ceiling,
         "exp_ns_per_value": exp_value_ns,
-        "goal_75pct_of_ceiling_at_8x8": next((r["share_of_nonfma_ceiling"] >= 0.75 for r in full
-                                              if r["hidden"] == [8, 8]), None),
+        "goal_75pct_of_ceiling_at_8x8": next(
+            (r["share_of_nonfma_ceiling"] >= 0.75 for r in full if r["hidden"] == [8, 8]), None
+        ),
         "rows": rows,
         "single_joint_rows": single,
         "full_lane_rows": full,
@@ -261,7 +262,10 @@ def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
     if verbose:
         print(f"Faithful trainer, {PATTERNS} patterns, online BP, CPU time, best of {repeats}; "
               f"ns per pattern update (speedup vs scalar) GFLOP/s (with exp) share of matmul peak")  # fmt: skip
-        for title, group in ((f"{JOINTS} joints in one call", rows), ("1 joint (the scalar kernel on every path)", single)):
+        for title, group in (
+            (f"{JOINTS} joints in one call", rows),
+            ("1 joint (the scalar kernel on every path)", single),
+        ):
             print(f"{title}:")
             print(f"{'hidden':<9}" + "".join(f"{label:>27}" for label, _, _ in VARIANTS))
             for r in group:
@@ -280,9 +284,11 @@ def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
             print(f"{str(r['hidden']):<9} lanes {r['lanes_ns_per_update']:5.1f} ns ({r['lanes_fraction_of_peak_with_exp']:4.0%} "
                   f"of peak with exp)  plain {r['plain_ns_per_update']:5.1f} ns  plain/lanes {r['plain_vs_lanes']:.2f}x  "
                   f"= scalar bit for bit: lanes {r['lanes_equal_scalar']}, plain {r['plain_equal_scalar']}")  # fmt: skip
-        print(f"single-thread float64 matmul (numpy/OpenBLAS): {peak:.1f} GFLOP/s (half, the FMA-free reading: "
-              f"{peak / 2:.1f}); unfused mul+add loop (bench.ceiling): {loop:.1f} GFLOP/s; the non-FMA ceiling: "
-              f"{ceiling:.1f} GFLOP/s")
+        print(
+            f"single-thread float64 matmul (numpy/OpenBLAS): {peak:.1f} GFLOP/s (half, the FMA-free reading: "
+            f"{peak / 2:.1f}); unfused mul+add loop (bench.ceiling): {loop:.1f} GFLOP/s; the non-FMA ceiling: "
+            f"{ceiling:.1f} GFLOP/s"
+        )
         print("the kernel against that ceiling, every lane busy (flops with exp / ceiling = the ceiling's ns):")
         for r in full:
             print(f"{str(r['hidden']):<9} {r['lanes_ns_per_update']:5.1f} ns vs ceiling {r['ceiling_ns_per_update']:5.1f} ns"
@@ -425,7 +431,9 @@ def replay_engine(path, runs: int, precision: str = "float64", stride: int = 1, 
         for ticket, report in engine.advance():
             r, c = owner.pop(ticket), pending.pop(ticket)
             updates += int(report.epochs.sum()) * c["n"]
-            bitwise += bool(np.array_equal(states[r].params, c["params_after"]) and np.array_equal(report.epochs, c["epochs"]))
+            bitwise += bool(
+                np.array_equal(states[r].params, c["params_after"]) and np.array_equal(report.epochs, c["epochs"])
+            )
             same_outcome += bool(report.all_converged == bool(np.all(c["converged"])))
             max_dw = max(max_dw, float(np.abs(states[r].params - c["params_after"]).max()))
             position[r] += 1
@@ -456,8 +464,13 @@ if __name__ == "__main__":
     parser.add_argument("--precision", nargs="+", default=["float64"], choices=bp.PRECISIONS)
     parser.add_argument("--kernel", default="auto", choices=bp.KERNELS)
     parser.add_argument("--stride", type=int, default=1, help="replay every k-th call")
-    parser.add_argument("--engine", type=int, default=0, metavar="R",
-                        help="replay through a TrainingEngine as R concurrent, phase-shifted runs")
+    parser.add_argument(
+        "--engine",
+        type=int,
+        default=0,
+        metavar="R",
+        help="replay through a TrainingEngine as R concurrent, phase-shifted runs",
+    )
     parser.add_argument("--json", default=None, help="write the replay rows to this file")
     args = parser.parse_args()
     if args.replay:

@@ -61,16 +61,18 @@ def _on_version(value: bool) -> None:
 
 
 def _callback(
-    show_version: bool = typer.Option(False, "--version", is_eager=True, callback=_on_version,
-                                      help="print the version and exit"),
+    show_version: bool = typer.Option(
+        False, "--version", is_eager=True, callback=_on_version, help="print the version and exit"
+    ),
 ) -> None:
     load_plugins()  # MOTIONLEARN_EXTRA_PROTOCOLS, before any command
 
 
 def make_app(help: str = HELP) -> typer.Typer:
     _show_flags_as_flags()
-    return typer.Typer(help=help, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
-                       callback=_callback)
+    return typer.Typer(
+        help=help, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False, callback=_callback
+    )
 
 
 def deprecated(old: str, new: str) -> None:
@@ -86,8 +88,14 @@ def renamed(value, old_value, old: str, new: str):
     return old_value
 
 
-def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional[int] = None,
-               sets: list[str] = (), name: str | None = None, sweeps: list[str] = ()):
+def build_spec(
+    spec_or_protocol: str,
+    runs: Optional[int] = None,
+    seed: Optional[int] = None,
+    sets: list[str] = (),
+    name: str | None = None,
+    sweeps: list[str] = (),
+):
     """The validated ExperimentSpec for a protocol name or spec file plus CLI options; exits 2 naming the field."""
     # start-up time (here and in the commands below): `motionlearn --help` loads neither pydantic nor the protocols
     from pydantic import ValidationError
@@ -97,8 +105,9 @@ def build_spec(spec_or_protocol: str, runs: Optional[int] = None, seed: Optional
     from motionlearn.core.paths import SpecError, spec_document
 
     try:
-        spec = ExperimentSpec.model_validate(spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets,
-                                                           name=name, sweeps=sweeps))
+        spec = ExperimentSpec.model_validate(
+            spec_document(spec_or_protocol, runs=runs, seed=seed, sets=sets, name=name, sweeps=sweeps)
+        )
         plan(spec)  # validates every cell before any work starts
     except ValidationError as exc:
         err = exc.errors()[0]
@@ -135,19 +144,30 @@ def run(
     runs: Optional[int] = typer.Option(None, "--runs", "-n", help="repetitions per cell (default 30)"),
     seed: Optional[int] = typer.Option(None, "--seed", "-s", help="experiment seed (default 0)"),
     set_: list[str] = typer.Option([], "--set", help="override a field: key=value (e.g. haea.population=10)"),
-    sweep: list[str] = typer.Option([], "--sweep", help="vary a field over values, one cell each: key=v1,v2,... "
-                                    "(repeatable: the grid of all combinations)"),
+    sweep: list[str] = typer.Option(
+        [],
+        "--sweep",
+        help="vary a field over values, one cell each: key=v1,v2,... (repeatable: the grid of all combinations)",
+    ),
     yes: bool = typer.Option(False, "--yes", "-y", help="go on without asking when the plan has warnings"),
     as_json: bool = typer.Option(False, "--json", help="print the results document as JSON"),
     out: Optional[Path] = typer.Option(None, "--out", help="write results.json and PNG figures into this folder"),
-    num_cpus: Optional[int] = typer.Option(None, "--num-cpus", min=1, help="processes (default: one per core)",
-                                           show_default=False),
-    batch_runs: int = typer.Option(1, "--batch-runs", min=0, help="runs of a cell trained together in one process "
-                                   "(same results, fuller SIMD lanes); 0: runs / processes"),
+    num_cpus: Optional[int] = typer.Option(
+        None, "--num-cpus", min=1, help="processes (default: one per core)", show_default=False
+    ),
+    batch_runs: int = typer.Option(
+        1,
+        "--batch-runs",
+        min=0,
+        help="runs of a cell trained together in one process (same results, fuller SIMD lanes); 0: runs / processes",
+    ),
     workers: Optional[int] = typer.Option(None, "--workers", "-w", min=1, hidden=True),
     batch: Optional[int] = typer.Option(None, "--batch", "-b", min=0, hidden=True),
-    per_target: bool = typer.Option(False, "--per-target", help="after the per-cell table, one row per cell and "
-                                    "target (protocols whose runs have targets)"),
+    per_target: bool = typer.Option(
+        False,
+        "--per-target",
+        help="after the per-cell table, one row per cell and target (protocols whose runs have targets)",
+    ),
 ) -> None:
     """Run a protocol on this machine and print its mean ± std table (one line per cell)."""
     # start-up time: rich's widgets, the process pool and the trainer only once a run is asked for
@@ -166,18 +186,24 @@ def run(
     err = Console(stderr=True)
     tracker = local_progress(spec)
     shown = {"line": "", "runs": -1, "at": 0.0}
-    with Progress(TextColumn("{task.description}"), BarColumn(bar_width=BAR_WIDTH), TimeElapsedColumn(),
-                  console=err, transient=True, disable=not err.is_terminal) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(bar_width=BAR_WIDTH),
+        TimeElapsedColumn(),
+        console=err,
+        transient=True,
+        disable=not err.is_terminal,
+    ) as bar:
         task = bar.add_task(f"{spec.protocol}: {tracker.words(time.time())}", total=1.0)
 
         def show(detail: str = "") -> None:
             parts = [*tracker.parts(time.time()), *(((detail, 0),) if detail else ())]
             label = f"{spec.protocol}: "
-            if err.is_terminal:   # the bar and the elapsed time beside it: the time to go is dropped last
+            if err.is_terminal:  # the bar and the elapsed time beside it: the time to go is dropped last
                 line = label + fit_line(parts, err.width - BAR_WIDTH - 12 - len(label))
                 bar.update(task, description=line, completed=tracker.fraction)
                 return
-            line = label + fit_line(parts, None)   # logs and pipes: a line when a run ends, else one per 10 s
+            line = label + fit_line(parts, None)  # logs and pipes: a line when a run ends, else one per 10 s
             runs_now = tracker.runs_done
             if line != shown["line"] and (runs_now != shown["runs"] or time.monotonic() - shown["at"] > 10):
                 err.print(line, markup=False, highlight=False)
@@ -185,9 +211,14 @@ def run(
 
         def on_run_progress(cell: int, run: int, info: dict) -> None:
             tracker.update(cell, run, info)
-            words = "" if info.get("finished") else (
-                f"target {info.get('done')}/{info.get('total')} " + progress_words(
-                    {k: v for k, v in info.items() if k not in ("done", "total")})).strip()
+            words = (
+                ""
+                if info.get("finished")
+                else (
+                    f"target {info.get('done')}/{info.get('total')} "
+                    + progress_words({k: v for k, v in info.items() if k not in ("done", "total")})
+                ).strip()
+            )
             show(words if (num_cpus or 2) == 1 else "")
 
         outcome = run_experiment(spec, workers=num_cpus, on_run_progress=on_run_progress, batch=batch_runs)
@@ -230,30 +261,48 @@ def write_outputs(outcome, document: dict, out: Path) -> list[str]:
 
 def protocol_document(p) -> dict:
     """A protocol as JSON: what ``protocols --json`` and ``GET /protocols/{name}`` say of it."""
-    return {"name": p.name, "description": p.description, "cells": list(p.cells), "axes": list(p.axes),
-            "metrics": describe(p.metrics), "deterministic": p.deterministic, "family": p.family}
+    return {
+        "name": p.name,
+        "description": p.description,
+        "cells": list(p.cells),
+        "axes": list(p.axes),
+        "metrics": describe(p.metrics),
+        "deterministic": p.deterministic,
+        "family": p.family,
+    }
 
 
-def protocols(as_json: bool = typer.Option(False, "--json", help="print the protocols as JSON, metrics defined")) -> None:
+def protocols(
+    as_json: bool = typer.Option(False, "--json", help="print the protocols as JSON, metrics defined"),
+) -> None:
     """List the protocols with their cells and metrics (each metric's meaning and unit below the table)."""
     from motionlearn.study.protocols.registry import PROTOCOLS  # start-up time, as in build_spec
 
     if as_json:
         typer.echo(json.dumps([protocol_document(p) for p in PROTOCOLS.values()], indent=1))
         return
-    from motionlearn.report.tables import Column, console, print_table  # start-up time: rich only when a table is printed
+    from motionlearn.report.tables import (
+        Column,
+        console,
+        print_table,
+    )  # start-up time: rich only when a table is printed
 
     metrics: dict[str, None] = {}
     for p in PROTOCOLS.values():
         metrics.update(dict.fromkeys(p.metrics))
-    print_table([Column("name"), Column("description"), Column("cells", "right"), Column("metrics")],
-                [[p.name, p.description, str(len(p.cells)), ", ".join(p.metrics)] for p in PROTOCOLS.values()],
-                title="protocols (MODEL.md section 5)")
+    print_table(
+        [Column("name"), Column("description"), Column("cells", "right"), Column("metrics")],
+        [[p.name, p.description, str(len(p.cells)), ", ".join(p.metrics)] for p in PROTOCOLS.values()],
+        title="protocols (MODEL.md section 5)",
+    )
     out = console()
     out.print("metrics (unit; which way is better):", markup=False, highlight=False)
     out.print(metric_legend(metrics), markup=False, highlight=False)
-    out.print("mu: the source's measure unit of length (its simulator's pixel; a link is 80 mu)",
-              markup=False, highlight=False)
+    out.print(
+        "mu: the source's measure unit of length (its simulator's pixel; a link is 80 mu)",
+        markup=False,
+        highlight=False,
+    )
 
 
 def schema(
@@ -272,9 +321,16 @@ def schema(
 
 
 def figures(
-    report: Path = typer.Argument(..., help="a report's folder (REPORT.md, results.json), e.g. reports/2026-12-19-faithful"),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder for figures/<protocol>/ (default: the "
-                                       "report's own, same file names)", show_default=False),
+    report: Path = typer.Argument(
+        ..., help="a report's folder (REPORT.md, results.json), e.g. reports/2026-12-19-faithful"
+    ),
+    out: Optional[Path] = typer.Option(
+        None,
+        "--out",
+        "-o",
+        help="folder for figures/<protocol>/ (default: the report's own, same file names)",
+        show_default=False,
+    ),
     protocol: list[str] = typer.Option([], "--protocol", "-p", help="only these protocols (repeatable)"),
 ) -> None:
     """Draw a report's figures again from its results.json (the ones its tables suffice for).
@@ -294,8 +350,10 @@ def figures(
         _fail(f"--protocol {printable(', '.join(protocol))}: not in {printable(str(report / 'results.json'))}")
     for name, info in done.items():
         drawn = info["drawn"]
-        typer.echo(f"{name}: " + (f"{len(drawn)} figure(s): {', '.join(drawn)}" if drawn
-                                  else f"nothing drawn ({info['skipped']})"))
+        typer.echo(
+            f"{name}: "
+            + (f"{len(drawn)} figure(s): {', '.join(drawn)}" if drawn else f"nothing drawn ({info['skipped']})")
+        )
 
 
 def register(app: typer.Typer) -> None:

@@ -44,8 +44,13 @@ def format_detail(detail: Any) -> str:
 class Client:
     """``Client(url, token)``: each method is one request; errors raise ApiError (or httpx.TransportError)."""
 
-    def __init__(self, url: str | None = None, token: str | None = None, timeout: float = 30.0,
-                 transport: httpx.BaseTransport | None = None):
+    def __init__(
+        self,
+        url: str | None = None,
+        token: str | None = None,
+        timeout: float = 30.0,
+        transport: httpx.BaseTransport | None = None,
+    ):
         self.url = (url or os.environ.get(URL_ENV) or DEFAULT_URL).rstrip("/")
         token = token if token is not None else os.environ.get(TOKEN_ENV)
         headers = {"Authorization": f"Bearer {token}"} if token else {}
@@ -65,11 +70,13 @@ class Client:
         """httpx's send, once more on a fresh connection when a kept-alive one turned out closed (the server's
         keep-alive ended as the request left: RemoteProtocolError / ReadError before any answer). Every request
         of this client is safe to repeat: reads, a submit with its Idempotency-Key, a cancel."""
+
         def retrying(request: httpx.Request, **kwargs: Any) -> httpx.Response:
             try:
                 return send(request, **kwargs)
             except (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError):
                 return send(request, **kwargs)
+
         return retrying
 
     def close(self) -> None:
@@ -102,8 +109,9 @@ class Client:
         key = idempotency_key or uuid.uuid4().hex
         return self._check(self.http.post("/experiments", json=spec, headers={"Idempotency-Key": key})).json()
 
-    def experiment(self, experiment_id: str, *, wait: float | None = None, etag: str | None = None
-                   ) -> tuple[dict[str, Any] | None, str | None]:
+    def experiment(
+        self, experiment_id: str, *, wait: float | None = None, etag: str | None = None
+    ) -> tuple[dict[str, Any] | None, str | None]:
         """GET /experiments/{id}: (body, ETag); body None when ``etag`` is still current (304).
 
         With ``wait``, the server holds the request until the experiment changes or ``wait`` seconds pass.
@@ -118,15 +126,35 @@ class Client:
             return None, response.headers.get("ETag", etag)
         return response.json(), response.headers.get("ETag")
 
-    def experiments(self, status: str | None = None, limit: int = 50, offset: int = 0, *, protocol: str | None = None,
-                    tag: str | None = None, query: str | None = None, sort: str | None = None,
-                    order: str | None = None, cursor: str | None = None, filter: str | None = None) -> dict[str, Any]:
+    def experiments(
+        self,
+        status: str | None = None,
+        limit: int = 50,
+        offset: int = 0,
+        *,
+        protocol: str | None = None,
+        tag: str | None = None,
+        query: str | None = None,
+        sort: str | None = None,
+        order: str | None = None,
+        cursor: str | None = None,
+        filter: str | None = None,
+    ) -> dict[str, Any]:
         """GET /experiments: a page, filtered (status, protocol, tag, a text query, a ``filter`` of the query
         language: docs/api.md) and sorted; the page after ``cursor`` (the previous page's ``next_cursor``) or at
         ``offset``."""
         params: dict[str, Any] = {"limit": limit}
-        for key, value in (("offset", offset), ("cursor", cursor), ("status", status), ("protocol", protocol),
-                           ("tag", tag), ("q", query), ("filter", filter), ("sort", sort), ("order", order)):
+        for key, value in (
+            ("offset", offset),
+            ("cursor", cursor),
+            ("status", status),
+            ("protocol", protocol),
+            ("tag", tag),
+            ("q", query),
+            ("filter", filter),
+            ("sort", sort),
+            ("order", order),
+        ):
             if value:
                 params[key] = value
         return self._get("/experiments", params=params)
@@ -155,11 +183,19 @@ class Client:
         """GET /export.csv: the experiments' succeeded runs in long form (motionlearn/report/export.py)."""
         return self._check(self.http.get("/export.csv", params={"ids": ",".join(experiment_ids)})).text
 
-    def runs_page(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,
-                  limit: int | None = None, cursor: str | None = None) -> dict[str, Any]:
+    def runs_page(
+        self,
+        experiment_id: str,
+        *,
+        status: str | None = None,
+        cell: int | None = None,
+        limit: int | None = None,
+        cursor: str | None = None,
+    ) -> dict[str, Any]:
         """One page of GET /experiments/{id}/runs: ``{"items", "limit", "next", "next_cursor"}``."""
-        params = {k: v for k, v in (("status", status), ("cell", cell), ("limit", limit), ("cursor", cursor))
-                  if v is not None}
+        params = {
+            k: v for k, v in (("status", status), ("cell", cell), ("limit", limit), ("cursor", cursor)) if v is not None
+        }
         return self._get(f"/experiments/{experiment_id}/runs", params=params)
 
     def runs(self, experiment_id: str, *, status: str | None = None, cell: int | None = None) -> list[dict[str, Any]]:
@@ -206,7 +242,8 @@ class Client:
         actual = digest.hexdigest()
         if not expected or actual != expected.lower():
             partial.unlink(missing_ok=True)
-            raise ValueError(f"sha256 mismatch for run {run_id}: the server states {expected or 'nothing'}, "
-                             f"the download is {actual}")
+            raise ValueError(
+                f"sha256 mismatch for run {run_id}: the server states {expected or 'nothing'}, the download is {actual}"
+            )
         partial.replace(out)
         return actual

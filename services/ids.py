@@ -42,7 +42,7 @@ def shown(value: str) -> str:
 
 
 def _parse(value: str, bare: str, in_url: re.Pattern[str]) -> str | None:
-    text = value.strip().lower()   # pasted ids keep a newline or a space; upper case is the same id
+    text = value.strip().lower()  # pasted ids keep a newline or a space; upper case is the same id
     if re.fullmatch(bare, text):
         return text
     if not re.match(r"^https?://", text) or re.search(r"[\x00-\x20\x7f-\x9f]", text):

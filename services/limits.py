@@ -64,9 +64,17 @@ class Problem:
         """A pydantic-style error item (the API's 422 shape)."""
         if self.type != LIMIT_TYPE:
             return {"loc": ("body", *self.loc), "msg": self.msg, "type": self.type}
-        return {"loc": ("body", *self.loc), "msg": self.msg, "type": LIMIT_TYPE,
-                "ctx": {"limit": self.limit, "limit_value": self.limit_value, "value": self.value,
-                        "setting": env_name(self.limit)}}
+        return {
+            "loc": ("body", *self.loc),
+            "msg": self.msg,
+            "type": LIMIT_TYPE,
+            "ctx": {
+                "limit": self.limit,
+                "limit_value": self.limit_value,
+                "value": self.value,
+                "setting": env_name(self.limit),
+            },
+        }
 
 
 class LimitExceeded(ValueError):
@@ -106,8 +114,17 @@ def check_grid(spec: ExperimentSpec, settings: Any) -> None:
     if spec.sweep and _on(limit):
         grid = math.prod(len(values) for values in spec.sweep.values())
         if grid > limit:
-            raise LimitExceeded([Problem(("sweep",), f"the sweep's grid has {grid} cells, more than "
-                                         f"{_limit_text('max_cells', limit)}", "max_cells", limit, grid)])
+            raise LimitExceeded(
+                [
+                    Problem(
+                        ("sweep",),
+                        f"the sweep's grid has {grid} cells, more than {_limit_text('max_cells', limit)}",
+                        "max_cells",
+                        limit,
+                        grid,
+                    )
+                ]
+            )
 
 
 CONFIG_LIMITS = (
@@ -121,10 +138,21 @@ CONFIG_LIMITS = (
 def check_cost_model(spec: ExperimentSpec) -> None:
     """The protocol declares a cost model, or the service refuses it (whatever the limits say)."""
     if get_protocol(spec.protocol).cost is None:
-        raise LimitExceeded([Problem(("protocol",), f"protocol {spec.protocol!r} declares no cost model "
-                                     "(Protocol.cost), so the service can neither estimate nor limit its runs; "
-                                     "declare one in the protocol's file (docs/architecture.md, \"Adding a "
-                                     "protocol\")", "cost_model", 0, 0, type=NO_COST_MODEL_TYPE)])
+        raise LimitExceeded(
+            [
+                Problem(
+                    ("protocol",),
+                    f"protocol {spec.protocol!r} declares no cost model "
+                    "(Protocol.cost), so the service can neither estimate nor limit its runs; "
+                    "declare one in the protocol's file (docs/architecture.md, \"Adding a "
+                    'protocol")',
+                    "cost_model",
+                    0,
+                    0,
+                    type=NO_COST_MODEL_TYPE,
+                )
+            ]
+        )
 
 
 def check(spec: ExperimentSpec, cells: list[Any], settings: Any) -> Estimate:
@@ -137,14 +165,28 @@ def check(spec: ExperimentSpec, cells: list[Any], settings: Any) -> Estimate:
         problems.extend(exc.problems)
     limit = getattr(settings, "max_cells", None)
     if not spec.sweep and _on(limit) and len(cells) > limit:
-        problems.append(Problem(("protocol",), f"the experiment has {len(cells)} cells, more than "
-                                f"{_limit_text('max_cells', limit)}", "max_cells", limit, len(cells)))
+        problems.append(
+            Problem(
+                ("protocol",),
+                f"the experiment has {len(cells)} cells, more than {_limit_text('max_cells', limit)}",
+                "max_cells",
+                limit,
+                len(cells),
+            )
+        )
     limit = getattr(settings, "max_runs_per_experiment", None)
     runs = len(cells) * spec.runs
     if _on(limit) and runs > limit:
-        problems.append(Problem(("runs",), f"{len(cells)} cells x {spec.runs} runs = {runs} runs, more than "
-                                f"{_limit_text('max_runs_per_experiment', limit)}", "max_runs_per_experiment",
-                                limit, runs))
+        problems.append(
+            Problem(
+                ("runs",),
+                f"{len(cells)} cells x {spec.runs} runs = {runs} runs, more than "
+                f"{_limit_text('max_runs_per_experiment', limit)}",
+                "max_runs_per_experiment",
+                limit,
+                runs,
+            )
+        )
     for name, path in CONFIG_LIMITS:
         limit = getattr(settings, name, None)
         if not _on(limit):
@@ -152,39 +194,73 @@ def check(spec: ExperimentSpec, cells: list[Any], settings: Any) -> Estimate:
         worst = max(cells, key=lambda c: get_path(c.config, path))
         value = get_path(worst.config, path)
         if value > limit:
-            problems.append(Problem(_where(spec, path), f"{path} = {value} (cell {worst.index}) exceeds "
-                                    f"{_limit_text(name, limit)}", name, limit, value))
+            problems.append(
+                Problem(
+                    _where(spec, path),
+                    f"{path} = {value} (cell {worst.index}) exceeds {_limit_text(name, limit)}",
+                    name,
+                    limit,
+                    value,
+                )
+            )
 
     est = estimate(spec, cells)
     limit = getattr(settings, "max_total_evaluations", None)
     if _on(limit) and est.total_work > limit:
-        problems.append(Problem((), f"in the worst case the experiment does {est.evaluations:.3g} HAEA evaluations "
-                                f"+ {est.pattern_updates_worst:.3g} network pattern updates = {est.total_work:.3g}, "
-                                f"more than {_limit_text('max_total_evaluations', limit)}; fewer runs, cells, "
-                                "targets, generations or network.max_iterations fit", "max_total_evaluations",
-                                limit, est.total_work))
+        problems.append(
+            Problem(
+                (),
+                f"in the worst case the experiment does {est.evaluations:.3g} HAEA evaluations "
+                f"+ {est.pattern_updates_worst:.3g} network pattern updates = {est.total_work:.3g}, "
+                f"more than {_limit_text('max_total_evaluations', limit)}; fewer runs, cells, "
+                "targets, generations or network.max_iterations fit",
+                "max_total_evaluations",
+                limit,
+                est.total_work,
+            )
+        )
     limit = getattr(settings, "max_estimated_hours", None)
     if _on(limit) and est.cpu_hours > limit:
-        problems.append(Problem((), f"the experiment is estimated to take up to {human_seconds(est.seconds_estimate)} "
-                                f"of CPU time ({est.cpu_hours:.1f} CPU hours, worst case), more than "
-                                f"{_limit_text('max_estimated_hours', limit)}", "max_estimated_hours",
-                                limit, round(est.cpu_hours, 3)))
+        problems.append(
+            Problem(
+                (),
+                f"the experiment is estimated to take up to {human_seconds(est.seconds_estimate)} "
+                f"of CPU time ({est.cpu_hours:.1f} CPU hours, worst case), more than "
+                f"{_limit_text('max_estimated_hours', limit)}",
+                "max_estimated_hours",
+                limit,
+                round(est.cpu_hours, 3),
+            )
+        )
     limit = getattr(settings, "max_run_hours", None)
     if _on(limit) and est.run_seconds_max / 3600.0 > limit:
         longest = max(est.cells, key=lambda c: c.seconds)
-        problems.append(Problem((), f"one run of cell {longest.cell} ({longest.label}) is estimated to take up to "
-                                f"{human_seconds(longest.seconds)} of CPU time (worst case), more than "
-                                f"{_limit_text('max_run_hours', limit)}", "max_run_hours", limit,
-                                round(longest.seconds / 3600.0, 3)))
+        problems.append(
+            Problem(
+                (),
+                f"one run of cell {longest.cell} ({longest.label}) is estimated to take up to "
+                f"{human_seconds(longest.seconds)} of CPU time (worst case), more than "
+                f"{_limit_text('max_run_hours', limit)}",
+                "max_run_hours",
+                limit,
+                round(longest.seconds / 3600.0, 3),
+            )
+        )
     limit = getattr(settings, "max_result_rows", None)
     if _on(limit) and est.cells:
         biggest = max(est.cells, key=lambda c: c.result_rows)
         if biggest.result_rows > limit:
-            problems.append(Problem((), f"one run of cell {biggest.cell} ({biggest.label}) would store up to "
-                                    f"{biggest.result_rows} result rows, more than "
-                                    f"{_limit_text('max_result_rows', limit)}", "max_result_rows", limit,
-                                    biggest.result_rows))
+            problems.append(
+                Problem(
+                    (),
+                    f"one run of cell {biggest.cell} ({biggest.label}) would store up to "
+                    f"{biggest.result_rows} result rows, more than "
+                    f"{_limit_text('max_result_rows', limit)}",
+                    "max_result_rows",
+                    limit,
+                    biggest.result_rows,
+                )
+            )
     if problems:
         raise LimitExceeded(problems, est)
     return est
-

@@ -59,11 +59,30 @@ class ServedProcess:
         return self.log.read_text(errors="replace") if self.log is not None else ""
 
 
-def serve_command(port: int, data_dir: Path, *, host: str = HOST, num_cpus: int | None = None,
-                  batch_runs: int | None = None, log_level: str = "warning") -> list[str]:
+def serve_command(
+    port: int,
+    data_dir: Path,
+    *,
+    host: str = HOST,
+    num_cpus: int | None = None,
+    batch_runs: int | None = None,
+    log_level: str = "warning",
+) -> list[str]:
     """The child's command line (``python -m services.cli.main serve ...``)."""
-    cmd = [sys.executable, "-m", "services.cli.main", "serve", "--host", host, "--port", str(port),
-           "--data-dir", str(data_dir), "--log-level", log_level]
+    cmd = [
+        sys.executable,
+        "-m",
+        "services.cli.main",
+        "serve",
+        "--host",
+        host,
+        "--port",
+        str(port),
+        "--data-dir",
+        str(data_dir),
+        "--log-level",
+        log_level,
+    ]
     if num_cpus:
         cmd += ["--num-cpus", str(num_cpus)]
     if batch_runs is not None:
@@ -71,8 +90,9 @@ def serve_command(port: int, data_dir: Path, *, host: str = HOST, num_cpus: int 
     return cmd
 
 
-def child_environment(*, inherit_env: bool = False, token: str | None = None,
-                      env: dict[str, str] | None = None) -> dict[str, str]:
+def child_environment(
+    *, inherit_env: bool = False, token: str | None = None, env: dict[str, str] | None = None
+) -> dict[str, str]:
     if inherit_env:
         child = {k: v for k, v in os.environ.items() if k not in DATA_ENV}
     else:
@@ -95,12 +115,23 @@ def _tail(path: Path | None, lines: int = 40) -> str:
 
 
 @contextmanager
-def serve_process(folder: Path, *, data_dir: Path | None = None, log: Path | None | bool = True,
-                  port: int | None = None, num_cpus: int | None = 2, batch_runs: int | None = None,
-                  token: str | None = None, env: dict[str, str] | None = None, inherit_env: bool = False,
-                  new_session: bool = False, log_level: str = "warning", start_timeout: float = 120.0,
-                  stop_timeout: float = 60.0, say: Callable[[str], None] = lambda _: None
-                  ) -> Iterator[ServedProcess]:
+def serve_process(
+    folder: Path,
+    *,
+    data_dir: Path | None = None,
+    log: Path | None | bool = True,
+    port: int | None = None,
+    num_cpus: int | None = 2,
+    batch_runs: int | None = None,
+    token: str | None = None,
+    env: dict[str, str] | None = None,
+    inherit_env: bool = False,
+    new_session: bool = False,
+    log_level: str = "warning",
+    start_timeout: float = 120.0,
+    stop_timeout: float = 60.0,
+    say: Callable[[str], None] = lambda _: None,
+) -> Iterator[ServedProcess]:
     """Start ``motionlearn serve``, wait for ``/healthz``, yield it, stop it.
 
     ``folder``: its working folder; the data default to ``folder/data`` and the log (``log=True``) to
@@ -120,8 +151,9 @@ def serve_process(folder: Path, *, data_dir: Path | None = None, log: Path | Non
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
         with log_path.open("a") as out:
-            proc = subprocess.Popen(cmd, cwd=folder, env=child_env, stdout=out, stderr=subprocess.STDOUT,
-                                    start_new_session=new_session)
+            proc = subprocess.Popen(
+                cmd, cwd=folder, env=child_env, stdout=out, stderr=subprocess.STDOUT, start_new_session=new_session
+            )
     else:
         proc = subprocess.Popen(cmd, cwd=folder, env=child_env, start_new_session=new_session)
     served = ServedProcess(url=url, port=port, process=proc, log=log_path, data=data)
@@ -136,8 +168,9 @@ def serve_process(folder: Path, *, data_dir: Path | None = None, log: Path | Non
             if proc.poll() is not None:
                 raise ServeError(f"motionlearn serve exited with status {proc.returncode}:\n{_tail(log_path)}")
             if time.monotonic() > deadline:
-                raise ServeError(f"motionlearn serve did not answer on {url} within {start_timeout:.0f} s:\n"
-                                 f"{_tail(log_path)}")
+                raise ServeError(
+                    f"motionlearn serve did not answer on {url} within {start_timeout:.0f} s:\n{_tail(log_path)}"
+                )
             time.sleep(0.2)
         yield served
     finally:

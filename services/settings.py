@@ -26,12 +26,18 @@ class Settings(BaseSettings):
     database_url: str | None = Field(None, description="overrides data_dir: sqlite:///path/to/file.sqlite")
     host: str = "127.0.0.1"
     port: int = 8000
-    api_token: str | None = Field(None, repr=False,  # never in a repr or a log line
-                                  description="when set, write endpoints require 'Authorization: Bearer <token>'")
+    api_token: str | None = Field(
+        None,
+        repr=False,  # never in a repr or a log line
+        description="when set, write endpoints require 'Authorization: Bearer <token>'",
+    )
     protect_reads: bool = False
     url: str = Field(DEFAULT_URL, description="the API the client commands talk to (submit, status, ...)")
-    extra_protocols: str = Field("", description="plug-in protocol modules, comma separated, imported by the API, "
-                                 "the queue worker and every Ray task (motionlearn.study.protocols.registry)")
+    extra_protocols: str = Field(
+        "",
+        description="plug-in protocol modules, comma separated, imported by the API, "
+        "the queue worker and every Ray task (motionlearn.study.protocols.registry)",
+    )
 
     # queue
     lease_seconds: float = 30.0
@@ -39,12 +45,21 @@ class Settings(BaseSettings):
     max_attempts: int = 3
     retry_backoff_seconds: float = 2.0
     poll_seconds: float = 0.5
-    batch_runs: int = Field(1, ge=0, description="runs a Ray task trains together, of any cells sharing a network "
-                                                 "rule (motionlearn.study.batched: the same results, fuller SIMD lanes); "
-                                                 "1: a task per run; 0: ceil(compatible unfinished runs / cluster CPUs)")
-    population_actors: int = Field(0, ge=0, le=256, description="Ray actors a run's HAEA population is evaluated on "
-                                   "when that is faster (services/worker/actor_pool.py: the simulate evaluator); "
-                                   "0 or 1: in the run's own process. The same numbers either way")
+    batch_runs: int = Field(
+        1,
+        ge=0,
+        description="runs a Ray task trains together, of any cells sharing a network "
+        "rule (motionlearn.study.batched: the same results, fuller SIMD lanes); "
+        "1: a task per run; 0: ceil(compatible unfinished runs / cluster CPUs)",
+    )
+    population_actors: int = Field(
+        0,
+        ge=0,
+        le=256,
+        description="Ray actors a run's HAEA population is evaluated on "
+        "when that is faster (services/worker/actor_pool.py: the simulate evaluator); "
+        "0 or 1: in the run's own process. The same numbers either way",
+    )
 
     # protective limits of one submitted experiment (services/limits.py; 0 switches a check off, but the body's)
     max_body_bytes: int = Field(1 << 20, gt=0, description="request body size (413 above)")
@@ -54,27 +69,48 @@ class Settings(BaseSettings):
     max_population: int = Field(2_000, description="haea.population of any cell")
     max_generations: int = Field(20_000, description="haea.generations of any cell")
     max_test_targets: int = Field(20_000, description="training.test_targets of any cell")
-    max_total_evaluations: float = Field(1e12, description="worst-case HAEA evaluations + network pattern updates "
-                                                            "of one experiment (motionlearn.study.estimate)")
+    max_total_evaluations: float = Field(
+        1e12,
+        description="worst-case HAEA evaluations + network pattern updates "
+        "of one experiment (motionlearn.study.estimate)",
+    )
     max_estimated_hours: float = Field(200.0, description="worst-case CPU hours of one experiment")
     max_run_hours: float = Field(24.0, description="worst-case CPU hours of one run")
     max_result_rows: int = Field(250_000, description="rows one run's result may store")
-    max_search_evaluations: int = Field(5_000_000, description="HAEA evaluations (population x (generations + 1)) "
-                                        "of one interactive search (POST /runs/{id}/trajectory)")
+    max_search_evaluations: int = Field(
+        5_000_000,
+        description="HAEA evaluations (population x (generations + 1)) "
+        "of one interactive search (POST /runs/{id}/trajectory)",
+    )
 
     # API (issue 14)
-    max_wait_seconds: float = Field(60.0, gt=0, le=60, description="longest long-poll of GET /experiments/{id}?wait= "
-                                                                   "(the OpenAPI document states it)")
+    max_wait_seconds: float = Field(
+        60.0,
+        gt=0,
+        le=60,
+        description="longest long-poll of GET /experiments/{id}?wait= (the OpenAPI document states it)",
+    )
 
-    keep_alive_seconds: float = Field(30.0, gt=0, description="an idle HTTP connection stays open this long (longer "
-                                                               "than the CLI client keeps one: 10 s)")
-    worker_nice: int = Field(15, ge=0, le=19, description="how much nicer than the service the local Ray starts its "
-                                                        "worker processes (Ray's worker_niceness; 15 is Ray's own "
-                                                        "default): training yields the cores to the API; 0: the "
-                                                        "same priority")
-    worker_session: bool = Field(True, description="each local Ray worker process makes itself a session of its "
-                                 "own at autogroup nice 19 (services/worker/session.py): under autogroup "
-                                 "scheduling a nice value orders processes of one session only")
+    keep_alive_seconds: float = Field(
+        30.0,
+        gt=0,
+        description="an idle HTTP connection stays open this long (longer than the CLI client keeps one: 10 s)",
+    )
+    worker_nice: int = Field(
+        15,
+        ge=0,
+        le=19,
+        description="how much nicer than the service the local Ray starts its "
+        "worker processes (Ray's worker_niceness; 15 is Ray's own "
+        "default): training yields the cores to the API; 0: the "
+        "same priority",
+    )
+    worker_session: bool = Field(
+        True,
+        description="each local Ray worker process makes itself a session of its "
+        "own at autogroup nice 19 (services/worker/session.py): under autogroup "
+        "scheduling a nice value orders processes of one session only",
+    )
 
     # Ray
     ray_address: str | None = Field(None, validation_alias="RAY_ADDRESS")

@@ -23,11 +23,17 @@ def test_python_m_bench_quick_runs_every_bench(tmp_path):
     service = library, batched worker = a task per run); bench.service_batch counts the runs of every page."""
     from bench.__main__ import BENCHES
 
-    assert set(BENCHES) == EVERY_BENCH   # a new bench: add it here, and its --quick sizes
+    assert set(BENCHES) == EVERY_BENCH  # a new bench: add it here, and its --quick sizes
     out = tmp_path / "bench.json"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-m", "bench", "--quick", "--json", str(out)], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=900)
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench", "--quick", "--json", str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     doc = json.loads(out.read_text())
     assert not doc["failed"] and set(doc["figures"]) == EVERY_BENCH and doc["size"] == "quick", doc["failed"]
@@ -50,8 +56,11 @@ def test_study_timeline_counts_busy_cores_and_lanes_by_hand():
     from bench.study_timeline import timelines
 
     t0, t10, t20 = "2026-12-01 00:00:00", "2026-12-01 00:00:10", "2026-12-01 00:00:20"
-    rows = [("e1", "nn-x", t0, t10, 10.0), ("e1", "nn-x", t0, t10, 5.0),
-            ("e1", "nn-x", "2026-12-01 00:00:00.000001", t20, None)]   # another claim: its own batch
+    rows = [
+        ("e1", "nn-x", t0, t10, 10.0),
+        ("e1", "nn-x", t0, t10, 5.0),
+        ("e1", "nn-x", "2026-12-01 00:00:00.000001", t20, None),
+    ]  # another claim: its own batch
     (timeline,) = timelines(rows)
     assert (timeline.runs, timeline.batches) == (3, 2)
     assert abs(timeline.wall - 20.0) < 1e-3 and abs(timeline.busy - 30.0) < 1e-3
@@ -70,7 +79,7 @@ def test_cell_means_is_the_mean_and_sample_std_of_each_runs_metrics():
     sets = {"targets.count": 2}
     lines = table("haea-controller", 2, 3, sets)
     rows = [line for line in lines if line.startswith("| 2 DOF")]
-    assert len(rows) == 4 and len(lines) == 2 + 12 + 1   # four variants a DOF; header, 12 cells, the footer
+    assert len(rows) == 4 and len(lines) == 2 + 12 + 1  # four variants a DOF; header, 12 cells, the footer
     spec = ExperimentSpec(protocol="haea-controller", runs=2, seed=3, set=sets)
     cells = plan(spec)
     distances = [execute_run(spec, 1, r, cells=cells).metrics["distance"] for r in (0, 1)]
@@ -84,15 +93,25 @@ def test_eta_errors_by_hand():
     share still to go when the share first reached 95 %; after, its share after the last target."""
     from bench.eta import errors, runs_alike
 
-    points = [(10.0, 0.5, 0.1), (25.0, 0.96, 0.25), (50.0, 0.97, 0.5), (75.0, 0.98, 0.96), (90.0, 0.99, 0.99),
-              (100.0, 1.0, 1.0)]
+    points = [
+        (10.0, 0.5, 0.1),
+        (25.0, 0.96, 0.25),
+        (50.0, 0.97, 0.5),
+        (75.0, 0.98, 0.96),
+        (90.0, 0.99, 0.99),
+        (100.0, 1.0, 1.0),
+    ]
     targets, work = errors(points, 1), errors(points, 2)
     assert targets["25%"] == pytest.approx((25 / 0.96 - 100) / 100) and work["25%"] == pytest.approx(0.0)
     assert targets["50%"] == pytest.approx((50 / 0.97 - 100) / 100) and work["50%"] == pytest.approx(0.0)
     assert targets["late"] == pytest.approx(0.75) and work["late"] == pytest.approx(0.25)
     assert targets["after"] == pytest.approx(0.1)
-    progress = {"runs_done": 2, "runs_total": 10, "runs_running": 4,
-                "running": {"done": 300, "total": 320, "work_done": 1.0, "work_total": 4.0}}
+    progress = {
+        "runs_done": 2,
+        "runs_total": 10,
+        "runs_running": 4,
+        "running": {"done": 300, "total": 320, "work_done": 1.0, "work_total": 4.0},
+    }
     assert runs_alike(progress) == pytest.approx((2 + 4 * 300 / 320) / 10)
     assert runs_alike(progress, "work_done", "work_total") == pytest.approx((2 + 4 * 0.25) / 10)
 
@@ -121,7 +140,7 @@ def test_loop_probe_sees_a_held_loop_and_who_holds_it(tmp_path):
         path = tmp_path / f"probe-{block}.jsonl"
         probe = Probe(path)
         asyncio.run(main(block))
-        time.sleep(0.05)   # the watchdog's last round
+        time.sleep(0.05)  # the watchdog's last round
         events = [json.loads(line) for line in path.read_text().splitlines()]
         lags = [e for e in events if e["kind"] == "lag"]
         stalls = [e for e in events if e["kind"] == "stall"]

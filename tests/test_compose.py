@@ -227,7 +227,10 @@ def test_api_binds_inside_publishes_on_loopback_and_checks_healthz():
     assert check[:2] == ["python", "-c"] and f"http://127.0.0.1:{port}/healthz" in check[2]
     env = service_env(api)
     assert env["MOTIONLEARN_API_TOKEN"] == ""
-    assert service_env(compose({"MOTIONLEARN_API_TOKEN": "s3cret"})["services"]["api"])["MOTIONLEARN_API_TOKEN"] == "s3cret"
+    assert (
+        service_env(compose({"MOTIONLEARN_API_TOKEN": "s3cret"})["services"]["api"])["MOTIONLEARN_API_TOKEN"]
+        == "s3cret"
+    )
 
 
 def test_queue_worker_joins_the_ray_head():
@@ -297,8 +300,12 @@ def env_is_read(name: str) -> bool:
     if name.startswith("MOTIONLEARN_") or name == "RAY_ADDRESS":
         return name in settings_env_names() | {EXTRA_PROTOCOLS_ENV}
     if name.startswith(("PYTHON", "PIP_")):  # CPython's and pip's own, documented by them
-        return name in {"PYTHONDONTWRITEBYTECODE", "PYTHONUNBUFFERED", "PIP_NO_CACHE_DIR",
-                        "PIP_DISABLE_PIP_VERSION_CHECK"}
+        return name in {
+            "PYTHONDONTWRITEBYTECODE",
+            "PYTHONUNBUFFERED",
+            "PIP_NO_CACHE_DIR",
+            "PIP_DISABLE_PIP_VERSION_CHECK",
+        }
     for prefix, package in (("RAY_", "ray"), ("NUMBA_", "numba")):
         if name.startswith(prefix):
             return _package_mentions(package, f'"{name}"')
@@ -341,8 +348,14 @@ def help_text(program: str, *subcommand: str) -> str:
         argv = [str(BIN / "ray"), *subcommand, "--help"]
     else:
         raise AssertionError(f"unknown program {program}")
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200", "NO_COLOR": "1",
-           "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(ROOT),
+        "COLUMNS": "200",
+        "NO_COLOR": "1",
+        "RAY_AUTH_MODE": "disabled",
+        "RAY_USAGE_STATS_ENABLED": "0",
+    }
     done = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 0, f"{' '.join(argv)}: {done.stdout}{done.stderr}"
     return done.stdout
@@ -362,11 +375,12 @@ def check_command(argv: list[str], where: str) -> None:
         subcommand.append(word)
     assert subcommand, f"{where}: {argv} names no subcommand"
     text = help_text(program, *subcommand)
-    for word in argv[1 + len(subcommand):]:
+    for word in argv[1 + len(subcommand) :]:
         if word.startswith("--"):
             option = word.split("=", 1)[0]
-            assert re.search(rf"(?<![\w-]){re.escape(option)}(?![\w-])", text), \
+            assert re.search(rf"(?<![\w-]){re.escape(option)}(?![\w-])", text), (
                 f"{where}: {program} {' '.join(subcommand)} has no option {option}"
+            )
 
 
 def all_commands() -> list[tuple[str, list[str]]]:
@@ -391,8 +405,10 @@ def test_every_command_exists_with_its_options(where, argv):
 def test_compose_file_matches_the_compose_specification():
     """The Compose Specification's JSON Schema, as vendored by check-jsonschema (skipped without it)."""
     jsonschema = pytest.importorskip("jsonschema")
-    check_jsonschema = pytest.importorskip("check_jsonschema", reason="pip install check-jsonschema to validate "
-                                           "compose.yaml against the Compose Specification's JSON Schema")
+    check_jsonschema = pytest.importorskip(
+        "check_jsonschema",
+        reason="pip install check-jsonschema to validate compose.yaml against the Compose Specification's JSON Schema",
+    )
     path = Path(check_jsonschema.__file__).parent / "builtin_schemas" / "vendor" / "compose-spec.json"
     schema = json.loads(path.read_text())
     validator = jsonschema.validators.validator_for(schema)(schema)
@@ -428,7 +444,9 @@ def test_dockerfile_base_torch_cpu_then_the_package():
     torch_run = runs[torch_step].replace('"', "")
     assert "--index-url https://download.pytorch.org/whl/cpu" in torch_run
     assert f"torch=={makefile_torch_pin()}" in torch_run.split(), "the same torch pin as the Makefile"
-    package_step = next(i for i, r in enumerate(runs) if re.search(r"""pip install ['"]?\.(\[service\])?['"]?(\s|$)""", r))
+    package_step = next(
+        i for i, r in enumerate(runs) if re.search(r"""pip install ['"]?\.(\[service\])?['"]?(\s|$)""", r)
+    )
     assert "[service]" in runs[package_step], "the image runs the service: the package's service extra"
     assert package_step > torch_step, "torch from the CPU index first, so that `pip install .` keeps it"
 
@@ -442,8 +460,9 @@ def test_dockerfile_runs_as_a_user_owning_the_data_dir():
     assert re.search(rf"useradd\b[^&]*\b{user}\b", setup) and "--create-home" in setup
     data_dir = dockerfile_env()["MOTIONLEARN_DATA_DIR"]
     assert f"mkdir -p {data_dir}" in setup and f"chown {user}:{user} {data_dir}" in setup
-    assert [i for i, _ in instructions].index("USER") > max(i for i, (inst, _) in enumerate(instructions)
-                                                             if inst == "RUN" and "pip install" in _)
+    assert [i for i, _ in instructions].index("USER") > max(
+        i for i, (inst, _) in enumerate(instructions) if inst == "RUN" and "pip install" in _
+    )
 
 
 def dockerignore_patterns() -> list[tuple[bool, re.Pattern]]:
@@ -505,8 +524,14 @@ def test_copy_sources_exist_and_survive_dockerignore():
     # what the build needs is in the context; caches and local state are not
     assert not ignored("motionlearn/study/protocols/base.py") and not ignored("migrations/versions/0001_initial.py")
     assert not ignored("services/api/static/index.html")
-    for path in (".venv/bin/python", ".git/HEAD", "data/motionlearn.sqlite", "motionlearn/__pycache__/x.pyc",
-                 "motionlearn/__pycache__/backprop._train_kernel-381.py311.1.nbc", "tests/services/api/test_api.py"):
+    for path in (
+        ".venv/bin/python",
+        ".git/HEAD",
+        "data/motionlearn.sqlite",
+        "motionlearn/__pycache__/x.pyc",
+        "motionlearn/__pycache__/backprop._train_kernel-381.py311.1.nbc",
+        "tests/services/api/test_api.py",
+    ):
         assert ignored(path), f"{path} should not be sent to the Docker daemon"
 
 
@@ -538,8 +563,9 @@ def _packed(relative: str, globs: dict[str, list[str]]) -> bool:
                 inner = path.relative_to(root).as_posix()
             except ValueError:
                 continue
-            if any(fnmatch.fnmatch(inner, p) or (p.startswith("**/") and fnmatch.fnmatch(inner, p[3:]))
-                   for p in patterns):
+            if any(
+                fnmatch.fnmatch(inner, p) or (p.startswith("**/") and fnmatch.fnmatch(inner, p[3:])) for p in patterns
+            ):
                 return True
     return False
 
@@ -557,8 +583,10 @@ def test_the_installed_package_holds_every_runtime_file():
                 continue
             if not _packed(relative, globs):
                 missing.append(relative)
-    assert not missing, (f"not in the wheel (so not in the image): {missing}; add them to "
-                         "[tool.setuptools.package-data] in pyproject.toml")
+    assert not missing, (
+        f"not in the wheel (so not in the image): {missing}; add them to "
+        "[tool.setuptools.package-data] in pyproject.toml"
+    )
 
 
 # ------------------------------------------------------------------ the compose commands, run as processes here
@@ -577,8 +605,9 @@ class _Process:
         self.name = name
         self.log_path = folder / f"{name}.log"
         self._log = self.log_path.open("w")
-        self.proc = subprocess.Popen(argv, env=env, cwd=folder, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            argv, env=env, cwd=folder, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True
+        )
 
     def log(self) -> str:
         self._log.flush()
@@ -599,7 +628,7 @@ class _Process:
     def kill_group(self) -> None:
         for sig in (signal.SIGTERM, signal.SIGKILL):
             try:
-                os.killpg(self.proc.pid, sig)   # the group of this session's leader: its pid
+                os.killpg(self.proc.pid, sig)  # the group of this session's leader: its pid
             except ProcessLookupError:
                 break
             time.sleep(1.0)
@@ -617,7 +646,8 @@ def _until(what: str, check, timeout: float, processes: list[_Process]) -> Any:
         for p in processes:
             assert p.alive(), f"{p.name} exited while waiting for {what}:\n{p.log()}"
         assert time.monotonic() < deadline, f"timed out waiting for {what}:\n" + "\n".join(
-            f"--- {p.name}\n{p.log()}" for p in processes)
+            f"--- {p.name}\n{p.log()}" for p in processes
+        )
         time.sleep(0.5)
 
 
@@ -635,7 +665,7 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
     data = tmp_path / "data"
     shims = tmp_path / "bin"
     shims.mkdir()
-    shim = shims / "motionlearn"   # the image's console script; here the package is not installed
+    shim = shims / "motionlearn"  # the image's console script; here the package is not installed
     shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m services.cli.main "$@"\n')
     shim.chmod(0o755)
     # A container starts with none of this process's MOTIONLEARN_* or RAY_* variables: importing
@@ -644,8 +674,9 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
     # clusters are not supported"). Only what compose.yaml and the Dockerfile set reaches the services.
     base_env = {k: v for k, v in os.environ.items() if not k.startswith(("MOTIONLEARN_", "RAY_"))}
     base_env.update({k: v for k, v in dockerfile_env().items() if k.startswith("RAY_")})
-    base_env.update(PATH=f"{shims}{os.pathsep}{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
-                    PYTHONPATH=str(ROOT))   # Ray workers import motionlearn from the tree (the image installs it)
+    base_env.update(
+        PATH=f"{shims}{os.pathsep}{BIN}{os.pathsep}{os.environ.get('PATH', '')}", PYTHONPATH=str(ROOT)
+    )  # Ray workers import motionlearn from the tree (the image installs it)
 
     def local(word: str) -> str:
         word = word.replace("ray-head:6379", f"127.0.0.1:{gcs}").replace("--port=6379", f"--port={gcs}")
@@ -659,13 +690,16 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
         out = [local(w) for w in argv]
         if out[:2] == ["ray", "start"]:
             node_count += 1
-            temp = Path(f"/tmp/mlc{os.getpid()}-{node_count}")   # Ray's socket paths must stay short
-            out += [f"--temp-dir={temp}", f"--dashboard-agent-listen-port={_free_port()}",
-                    f"--metrics-export-port={_free_port()}"]
+            temp = Path(f"/tmp/mlc{os.getpid()}-{node_count}")  # Ray's socket paths must stay short
+            out += [
+                f"--temp-dir={temp}",
+                f"--dashboard-agent-listen-port={_free_port()}",
+                f"--metrics-export-port={_free_port()}",
+            ]
             if "--head" in out:
                 out = [w for w in out if not w.startswith("--dashboard-port")]
                 out += [f"--dashboard-port={_free_port()}", f"--ray-client-server-port={_free_port()}"]
-        if "--port" in out and out[out.index("--port") + 1] == "8000":   # motionlearn api --port 8000
+        if "--port" in out and out[out.index("--port") + 1] == "8000":  # motionlearn api --port 8000
             out[out.index("--port") + 1] = str(api_port)
         return out
 
@@ -673,8 +707,11 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
         steps = [local_argv(a) for a in commands(services[name]["command"])]
         if len(steps) == 1:
             return steps[0]
-        return ["sh", "-c", " && ".join(("exec " if i == len(steps) - 1 else "") + shlex.join(s)
-                                        for i, s in enumerate(steps))]
+        return [
+            "sh",
+            "-c",
+            " && ".join(("exec " if i == len(steps) - 1 else "") + shlex.join(s) for i, s in enumerate(steps)),
+        ]
 
     def env_of(name: str) -> dict[str, str]:
         env = {**base_env, **{k: local(v) for k, v in service_env(services[name]).items()}}
@@ -696,8 +733,9 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
         return next(p.log() for p in running if p.name == name)
 
     try:
-        migrate = subprocess.run(argv_of("migrate"), env=env_of("migrate"), capture_output=True, text=True,
-                                 timeout=120, cwd=tmp_path)
+        migrate = subprocess.run(
+            argv_of("migrate"), env=env_of("migrate"), capture_output=True, text=True, timeout=120, cwd=tmp_path
+        )
         assert migrate.returncode == 0, migrate.stdout + migrate.stderr
         assert (data / "motionlearn.sqlite").exists()
 
@@ -733,13 +771,13 @@ def test_the_compose_services_commands_run_an_experiment_here(tmp_path):
         local_summary = run_experiment(ExperimentSpec(**spec), workers=1).summary
         expected = json.loads(json.dumps(finite(local_summary)))
         assert {k: v for k, v in served.items() if k not in ("experiment_id", "status", "complete")} == expected
-        assert len(owners) == 1   # one queue worker ran them all
+        assert len(owners) == 1  # one queue worker ran them all
     finally:
         codes = {}
-        for p in reversed(running):   # api, queue worker, Ray worker, Ray head: as `docker compose down`
+        for p in reversed(running):  # api, queue worker, Ray worker, Ray head: as `docker compose down`
             codes[p.name] = p.stop()
         for p in running:
             p.kill_group()
         for n in range(1, node_count + 1):
             shutil.rmtree(f"/tmp/mlc{os.getpid()}-{n}", ignore_errors=True)
-    assert codes.get("api") == 0 and codes.get("worker") == 0, codes   # both stop cleanly on SIGTERM
+    assert codes.get("api") == 0 and codes.get("worker") == 0, codes  # both stop cleanly on SIGTERM

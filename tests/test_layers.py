@@ -31,8 +31,17 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("motionlearn", "services")
-SERVICE_ONLY = ("fastapi", "starlette", "uvicorn", "sqlalchemy", "alembic", "ray", "httpx", "pydantic_settings",
-                "services")
+SERVICE_ONLY = (
+    "fastapi",
+    "starlette",
+    "uvicorn",
+    "sqlalchemy",
+    "alembic",
+    "ray",
+    "httpx",
+    "pydantic_settings",
+    "services",
+)
 """Top-level packages the science must never load: the web, the database, Ray, the service's settings and code."""
 
 ALLOWED_EDGES: dict[tuple[str, str], str] = {}
@@ -42,8 +51,7 @@ UNEXPLAINED_LAZY_IMPORTS_ALLOWED: dict[str, str] = {}
 
 LAYERS: dict[str, tuple[str, ...]] = {
     "motionlearn": ("core", "arm", "search", "learning", "study", "report", "cli", "__main__"),
-    "services": ("settings", "limits", "ids", "client", "store", "worker", "api", "serve_process",
-                 "studies", "cli"),
+    "services": ("settings", "limits", "ids", "client", "store", "worker", "api", "serve_process", "studies", "cli"),
 }
 """Each package's folders (or top-level modules), lowest first: the level of the model a module belongs to
 (docs/architecture.md draws it). ``core`` is the contract (the run config, what a run returns, the free-text
@@ -74,7 +82,8 @@ def project_modules() -> dict[str, Path]:
 
 def _is_type_checking(test: ast.expr) -> bool:
     return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
 def _imports(tree: ast.AST):
@@ -200,8 +209,9 @@ def layer_violations(graph: dict[str, dict[str, int]]) -> list[str]:
         for target, line in sorted(targets.items()):
             there = layer_of(target)
             if here and there and here[0] == there[0] and there[1] > here[1]:
-                out.append(f"{module} -> {target} (line {line}): {module.split('.')[1]} is below "
-                           f"{target.split('.')[1]}")
+                out.append(
+                    f"{module} -> {target} (line {line}): {module.split('.')[1]} is below {target.split('.')[1]}"
+                )
     return out
 
 
@@ -274,8 +284,14 @@ def test_importing_every_science_module_loads_no_service_part():
         f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {SERVICE_ONLY!r})\n"
         "print(json.dumps(bad))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300,
-                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(Path.home())})
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(Path.home())},
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     loaded = json.loads(proc.stdout.strip().splitlines()[-1])
     assert loaded == [], f"importing the science loaded service parts: {loaded}"
@@ -309,14 +325,17 @@ def lazy_imports_without_reason(path: Path) -> list[str]:
                         else:
                             groups.append([stmt])
                 for group in groups:
-                    names = [(a.name if isinstance(s, ast.Import) else (s.module or "")) for s in group
-                             for a in s.names]
+                    names = [
+                        (a.name if isinstance(s, ast.Import) else (s.module or "")) for s in group for a in s.names
+                    ]
                     if all(n.split(".")[0] in sys.stdlib_module_names for n in names if n) or not any(names):
                         continue
                     above = lines[group[0].lineno - 2].strip() if group[0].lineno > 1 else ""
-                    span = lines[group[0].lineno - 1: group[-1].end_lineno]
+                    span = lines[group[0].lineno - 1 : group[-1].end_lineno]
                     if not above.startswith("#") and not any("#" in line for line in span):
-                        found.append(f"{path.relative_to(ROOT)}:{group[0].lineno}: {lines[group[0].lineno - 1].strip()}")
+                        found.append(
+                            f"{path.relative_to(ROOT)}:{group[0].lineno}: {lines[group[0].lineno - 1].strip()}"
+                        )
     return found
 
 
@@ -325,16 +344,24 @@ def test_function_level_imports_say_why():
     for path in project_modules().values():
         if str(path.relative_to(ROOT)) not in UNEXPLAINED_LAZY_IMPORTS_ALLOWED:
             missing.extend(lazy_imports_without_reason(path))
-    assert not missing, ("function-level imports are for start-up time or Ray task bodies, with a one-line "
-                         "reason (a comment on the line, or the line above the group):\n" + "\n".join(missing))
+    assert not missing, (
+        "function-level imports are for start-up time or Ray task bodies, with a one-line "
+        "reason (a comment on the line, or the line above the group):\n" + "\n".join(missing)
+    )
 
 
 def test_the_spec_and_the_store_load_no_protocol():
     """Parsing a spec or opening the store needs RunResult, not the protocols (nor plug-ins)."""
-    code = ("import json, sys\nimport motionlearn.core.spec, motionlearn.core.results, services.store, services.settings\n"
-            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('motionlearn.study.protocols', 'tests')))))\n")
-    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(Path.home()),
-           "MOTIONLEARN_EXTRA_PROTOCOLS": "tests.worker_protocols"}
+    code = (
+        "import json, sys\nimport motionlearn.core.spec, motionlearn.core.results, services.store, services.settings\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('motionlearn.study.protocols', 'tests')))))\n"
+    )
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "PYTHONPATH": str(ROOT),
+        "HOME": str(Path.home()),
+        "MOTIONLEARN_EXTRA_PROTOCOLS": "tests.worker_protocols",
+    }
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads(proc.stdout.strip().splitlines()[-1]) == []
@@ -351,18 +378,23 @@ def test_the_cycle_check_finds_a_cycle_and_its_function_level_edges(tmp_path):
     typed = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from services.cli.main import app\n"
     assert [n.module for n in _imports(ast.parse(typed))] == ["typing"]
     plain = tmp_path / "lazy.py"
-    plain.write_text("def f():\n    import json\n    import numpy\n\n\ndef g():\n    # start-up time\n"
-                     "    import torch\n    from motionlearn import spec\n\n\ndef h():\n    if 1:\n"
-                     "        import torch  # a reason\n    import numba\n")
+    plain.write_text(
+        "def f():\n    import json\n    import numpy\n\n\ndef g():\n    # start-up time\n"
+        "    import torch\n    from motionlearn import spec\n\n\ndef h():\n    if 1:\n"
+        "        import torch  # a reason\n    import numba\n"
+    )
     global ROOT
     saved, ROOT = ROOT, tmp_path
     try:
         assert [hit.split(":")[1] for hit in lazy_imports_without_reason(plain)] == ["2", "15"]
     finally:
         ROOT = saved
-    assert layer_violations({"motionlearn.arm.sim": {"motionlearn.learning.training": 4},
-                             "motionlearn.learning.training": {"motionlearn.arm.sim": 7}}) == [
-        "motionlearn.arm.sim -> motionlearn.learning.training (line 4): arm is below learning"]
+    assert layer_violations(
+        {
+            "motionlearn.arm.sim": {"motionlearn.learning.training": 4},
+            "motionlearn.learning.training": {"motionlearn.arm.sim": 7},
+        }
+    ) == ["motionlearn.arm.sim -> motionlearn.learning.training (line 4): arm is below learning"]
     graph = {"a": {"b": 1}, "b": {"c": 1}, "c": {"a": 3}, "d": {"a": 1}}
     assert cycles(graph, {}) == [["a", "b", "c"]]
     assert cycles(graph, {("c", "a"): "allowed"}) == []

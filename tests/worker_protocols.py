@@ -77,20 +77,41 @@ def cost_sleep(cfg: RunConfig) -> Work:
     return Work(result_rows=2, seconds=cfg.sim.steps * cfg.sim.dt)
 
 
-COMPUTE = register(Protocol(
-    name="_test-compute", description="test: quick random numbers", run=_compute,
-    metrics=("mean", "first", "gain"), cells=({"controller.gain": 0.1}, {"controller.gain": 0.2}),
-    group_label="target", cost=cost_compute,
-))
-POISON = register(Protocol(
-    name="_test-poison", description="test: run 0 raises", run=_poison, metrics=("mean", "first", "gain"),
-    cost=cost_compute,
-))
-SLEEP = register(Protocol(
-    name="_test-sleep", description="test: sleeps, reports progress, checkpoints", run=_sleep,
-    metrics=("resumed_from", "steps"), defaults={"sim.t": 1.0, "sim.dt": 0.1}, cost=cost_sleep,
-))
-UNCOSTED = register(Protocol(
-    name="_test-uncosted", description="test: _test-compute without a cost model", run=_compute,
-    metrics=("mean", "first", "gain"),
-))
+COMPUTE = register(
+    Protocol(
+        name="_test-compute",
+        description="test: quick random numbers",
+        run=_compute,
+        metrics=("mean", "first", "gain"),
+        cells=({"controller.gain": 0.1}, {"controller.gain": 0.2}),
+        group_label="target",
+        cost=cost_compute,
+    )
+)
+POISON = register(
+    Protocol(
+        name="_test-poison",
+        description="test: run 0 raises",
+        run=_poison,
+        metrics=("mean", "first", "gain"),
+        cost=cost_compute,
+    )
+)
+SLEEP = register(
+    Protocol(
+        name="_test-sleep",
+        description="test: sleeps, reports progress, checkpoints",
+        run=_sleep,
+        metrics=("resumed_from", "steps"),
+        defaults={"sim.t": 1.0, "sim.dt": 0.1},
+        cost=cost_sleep,
+    )
+)
+UNCOSTED = register(
+    Protocol(
+        name="_test-uncosted",
+        description="test: _test-compute without a cost model",
+        run=_compute,
+        metrics=("mean", "first", "gain"),
+    )
+)

@@ -82,7 +82,7 @@ class Arm:
         p = np.asarray(points, dtype=np.float64)
         r = np.hypot(p[..., 0], p[..., 1])
         phi = np.degrees(np.arctan2(p[..., 1], p[..., 0]))
-        return r, half_open(phi)   # arctan2 gives -180 for y = -0.0, x < 0
+        return r, half_open(phi)  # arctan2 gives -180 for y = -0.0, x < 0
 
     def network_inputs(self, points: np.ndarray) -> np.ndarray:
         """The networks' inputs (r / V_m, phi / 180), [..., 2]."""

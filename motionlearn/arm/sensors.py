@@ -53,7 +53,7 @@ class Sensors:
         dr = self.rng.normal(0.0, self.spec.r_sigma, n) if n else np.zeros(0)
         dphi = self.rng.normal(0.0, self.spec.phi_sigma, n) if n else np.zeros(0)
         r_seen = np.maximum(r + dr, 0.0)
-        phi_seen = half_open(np.mod(phi + dphi + 180.0, 360.0) - 180.0)   # wrapped to (-180, 180], as Arm.polar
+        phi_seen = half_open(np.mod(phi + dphi + 180.0, 360.0) - 180.0)  # wrapped to (-180, 180], as Arm.polar
         inputs = self.arm.inputs_of(r_seen, phi_seen)
         rad = np.radians(phi_seen)
         return inputs, np.stack([r_seen * np.cos(rad), r_seen * np.sin(rad)], axis=-1)

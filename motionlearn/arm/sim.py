@@ -60,7 +60,7 @@ class Simulator:
         self._map = Rk4Map.build(self.plants, self.dt)
         self._infer = rule_base(self.controller.and_op, self.controller.accumulation)
         self.start_deg: tuple[float, ...] | None = None
-        self._start = None   # (y_0, u_0) at rest at the start pose; None: home
+        self._start = None  # (y_0, u_0) at rest at the start pose; None: home
         if start_deg is not None:
             self.start_deg = tuple(float(q) for q in start_deg)
             if len(self.start_deg) != self.joints:
@@ -88,8 +88,16 @@ class Simulator:
         starts = self.start_deg if self.start_deg is not None else (None,) * self.joints
         pairs = list(dict.fromkeys(zip(self.plants, starts)))
         rows = [pairs.index(p) for p in zip(self.plants, starts)]
-        return (Simulator([p for p, _ in pairs], self.controller, sim or self.sim, self.joint_limit,
-                          None if self.start_deg is None else [q for _, q in pairs]), rows)
+        return (
+            Simulator(
+                [p for p, _ in pairs],
+                self.controller,
+                sim or self.sim,
+                self.joint_limit,
+                None if self.start_deg is None else [q for _, q in pairs],
+            ),
+            rows,
+        )
 
     def _check(self, ref: np.ndarray) -> np.ndarray:
         ref = np.asarray(ref, dtype=np.float64)
@@ -97,8 +105,9 @@ class Simulator:
             raise ValueError(f"references must end in {self.joints} joints, got shape {ref.shape}")
         return ref
 
-    def _run(self, ref: np.ndarray, record: bool, gain=None, speed=None, band: float | None = None, observe=None,
-             starts=None):
+    def _run(
+        self, ref: np.ndarray, record: bool, gain=None, speed=None, band: float | None = None, observe=None, starts=None
+    ):
         """The closed loop; one Python loop over time steps, everything else is array arithmetic.
 
         ``starts`` (normalized, broadcastable to ``ref``): each candidate's own start pose, at rest, in place of
@@ -115,8 +124,8 @@ class Simulator:
         y = np.zeros(ref.shape)
         yd = np.zeros(ref.shape)
         u = np.zeros(ref.shape)
-        rest = self._at_rest(starts) if starts is not None else self._start   # per candidate, or the simulator's
-        if rest is not None:   # at rest at the start pose, the output that holds it
+        rest = self._at_rest(starts) if starts is not None else self._start  # per candidate, or the simulator's
+        if rest is not None:  # at rest at the start pose, the output that holds it
             y = y + rest[0]
             u = u + rest[1]
         y_prev = y  # so that v_0 = (y_0 - y_0) / dt = 0
@@ -153,8 +162,9 @@ class Simulator:
         """Normalized final positions y(t) for normalized commands ref = q_cmd / gamma, [..., N]."""
         return self._run(self._check(ref), record=False)[0]
 
-    def movement_times(self, ref: np.ndarray, gain=None, speed=None,
-                       band: float = MOVEMENT_BAND) -> tuple[np.ndarray, np.ndarray]:
+    def movement_times(
+        self, ref: np.ndarray, gain=None, speed=None, band: float = MOVEMENT_BAND
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(final normalized positions, movement times in s), each [..., N], for normalized commands ``ref``
         and per-candidate ``gain`` / ``speed`` scales (broadcastable; default: the controller's).
 

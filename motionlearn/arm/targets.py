@@ -242,10 +242,12 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
     while have < n:
         if drawn > 10_000_000:
             raise RuntimeError("workspace sampler: too few candidates are reachable")
-        if drawn >= HOPELESS_DRAWS and kept == 0:   # a legitimate workspace keeps > 1 % (P(none) < e^-655)
-            raise UnreachableTargets(f"targets.tolerance: no target within {spec.tolerance:.3g} mu of the arm's "
-                                     f"reach in {drawn} candidates (the arm's workspace is too thin for the "
-                                     "tolerance; raise it or use targets.sampler 'joint-space')")
+        if drawn >= HOPELESS_DRAWS and kept == 0:  # a legitimate workspace keeps > 1 % (P(none) < e^-655)
+            raise UnreachableTargets(
+                f"targets.tolerance: no target within {spec.tolerance:.3g} mu of the arm's "
+                f"reach in {drawn} candidates (the arm's workspace is too thin for the "
+                "tolerance; raise it or use targets.sampler 'joint-space')"
+            )
         rate = max(kept / drawn if drawn else 0.5, 0.01)
         chunks = int(min(max(np.ceil((n - have) / (rate * _SAMPLER_CHUNK)), 1), 256))
         candidates = []
@@ -255,9 +257,9 @@ def sample_targets(rng: np.random.Generator, n: int, arm: Arm, spec: TargetSpec 
             candidates.append(np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1))
         block = np.concatenate(candidates)
         drawn += len(block)
-        if front:   # the reach test only where x >= 0 (the same points as testing all, then filtering)
+        if front:  # the reach test only where x >= 0 (the same points as testing all, then filtering)
             block = block[block[:, 0] >= 0.0]
-        block = block[may_reach(arm, block, spec.tolerance)]   # the same points kept, the search on fewer
+        block = block[may_reach(arm, block, spec.tolerance)]  # the same points kept, the search on fewer
         keep = block[reach_distance(arm, block) <= spec.tolerance]
         accepted.append(keep)
         have += len(keep)
@@ -277,8 +279,9 @@ def check_workspace(robot: RobotSpec, spec: TargetSpec) -> None:
     """
     if spec.sampler not in ("workspace", "front-half-plane"):
         return
-    kept = _probe_kept(tuple(robot.lengths), float(robot.joint_limit), float(spec.tolerance),
-                       spec.sampler == "front-half-plane")
+    kept = _probe_kept(
+        tuple(robot.lengths), float(robot.joint_limit), float(spec.tolerance), spec.sampler == "front-half-plane"
+    )
     if kept < PROBE_KEPT:
         side = " in the front half-plane (x >= 0)" if spec.sampler == "front-half-plane" else ""
         raise UnreachableTargets(
@@ -286,7 +289,8 @@ def check_workspace(robot: RobotSpec, spec: TargetSpec) -> None:
             f"the arm reaches (at least {PROBE_KEPT} are needed: a share of 1e-3; the arm's workspace is too thin "
             "for the tolerance, robot.joint_limit "
             f"{robot.joint_limit:.3g} degrees); raise targets.tolerance or robot.joint_limit, or use "
-            "targets.sampler 'joint-space'")
+            "targets.sampler 'joint-space'"
+        )
 
 
 @functools.lru_cache(maxsize=512)
@@ -301,7 +305,7 @@ def _probe_kept(lengths: tuple[float, ...], joint_limit: float, tolerance: float
         points = points[points[:, 0] >= 0.0]
     kept = 0
     for lo in range(0, len(points), _PROBE_BLOCK):
-        block = points[lo:lo + _PROBE_BLOCK]
+        block = points[lo : lo + _PROBE_BLOCK]
         block = block[may_reach(arm, block, tolerance)]
         if len(block):
             kept += int(np.count_nonzero(reach_distance(arm, block) <= tolerance))

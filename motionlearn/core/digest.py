@@ -24,19 +24,34 @@ FORMAT_1_FIELDS: dict[str, tuple[str, ...]] = {
     "targets": ("sampler", "tolerance", "count"),
     "fitness": ("alpha", "t_mmax"),
     "haea": ("population", "generations", "bits", "f_min", "mutation", "rate_update", "evaluation"),
-    "network": ("hidden", "sigma", "structure", "dependent_inputs", "init_range", "learning_rate", "momentum",
-                "update_order", "error_limit", "max_iterations", "error_measure", "trainer", "precision"),
+    "network": (
+        "hidden",
+        "sigma",
+        "structure",
+        "dependent_inputs",
+        "init_range",
+        "learning_rate",
+        "momentum",
+        "update_order",
+        "error_limit",
+        "max_iterations",
+        "error_measure",
+        "trainer",
+        "precision",
+    ),
     "training": ("size", "queue_factor", "test_targets"),
     "seeded": ("D", "beta", "threshold_init", "seeding"),
 }
 """The config's groups and fields at checkpoint format 1 (frozen: it never changes)."""
-READ_ONLY_WITH = {"training.stop_window": ("training.stop", "fixed"),
-                  "training.stop_tolerance": ("training.stop", "fixed"),
-                  "training.teacher_tolerance": ("training.teacher", "haea"),
-                  "training.refine_population": ("training.teacher", "haea"),
-                  "training.refine_generations": ("training.teacher", "haea"),
-                  "training.coherence_weight": ("training.teacher", "haea"),
-                  "network.momentum_memory": ("network.momentum", 0.0)}
+READ_ONLY_WITH = {
+    "training.stop_window": ("training.stop", "fixed"),
+    "training.stop_tolerance": ("training.stop", "fixed"),
+    "training.teacher_tolerance": ("training.teacher", "haea"),
+    "training.refine_population": ("training.teacher", "haea"),
+    "training.refine_generations": ("training.teacher", "haea"),
+    "training.coherence_weight": ("training.teacher", "haea"),
+    "network.momentum_memory": ("network.momentum", 0.0),
+}
 """Later fields read only when another is off a value (path -> (other path, its value)): with the other at
 that value they are dropped from the digest whatever they hold."""
 
@@ -47,7 +62,7 @@ def digest_data(data: dict[str, Any]) -> dict[str, Any]:
     defaults = RunConfig().model_dump(mode="json")
     out: dict[str, Any] = {}
     for group, fields in data.items():
-        if group not in FORMAT_1_FIELDS:   # a later group (sensors, sequence, a plug-in's extensions...)
+        if group not in FORMAT_1_FIELDS:  # a later group (sensors, sequence, a plug-in's extensions...)
             if fields != defaults.get(group, {}):
                 out[group] = fields
             continue

@@ -51,7 +51,7 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
     for path, value in overrides.items():
         node = data
         parts = path.split(".")
-        if parts[0] == "extensions":   # a plug-in group: its defaults where the config has none of it
+        if parts[0] == "extensions":  # a plug-in group: its defaults where the config has none of it
             groups = data.setdefault("extensions", {})
             if len(parts) > 1 and parts[1] in CONFIG_GROUPS and parts[1] not in groups:
                 groups[parts[1]] = CONFIG_GROUPS[parts[1]]().model_dump(mode="json")
@@ -66,7 +66,7 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
                     raise SpecError(path, f"{'.'.join(parts[: i + 1])} is not a group of fields")
                 node = node[part]
     preset = overrides.get("network.preset")
-    if isinstance(preset, str) and preset in NETWORK_PRESETS:   # fills what these overrides leave (explicit wins)
+    if isinstance(preset, str) and preset in NETWORK_PRESETS:  # fills what these overrides leave (explicit wins)
         data["network"].update({k: v for k, v in NETWORK_PRESETS[preset].items() if f"network.{k}" not in overrides})
     try:
         return RunConfig.model_validate(data)
@@ -76,7 +76,9 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         if err["type"] == "missing" and loc and loc[-1].isdigit():  # a tuple given too few items
             field = ".".join(loc[:-1])
             given = overrides.get(field, err.get("input"))
-            raise SpecError(field, f"item {int(loc[-1]) + 1} is missing (too few items); got {json.dumps(given)}") from None
+            raise SpecError(
+                field, f"item {int(loc[-1]) + 1} is missing (too few items); got {json.dumps(given)}"
+            ) from None
         path = ".".join(loc) or "config"
         msg = str(err["msg"]).removeprefix("Value error, ")
         head, sep, rest = msg.partition(": ")
@@ -93,7 +95,6 @@ def get_path(config: BaseModel, path: str) -> Any:
     for part in parts:
         node = getattr(node, part)
     return node
-
 
 
 def parse_set_value(raw: str) -> Any:

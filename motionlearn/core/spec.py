@@ -95,7 +95,7 @@ Threshold = Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)]
 
 def rk4_growth(z: complex) -> float:
     """|R(z)| of RK4's step on y' = lambda y with z = dt * lambda: above 1, every step multiplies the error."""
-    return abs(1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24)
+    return abs(1 + z + z * z / 2 + z**3 / 6 + z**4 / 24)
 
 
 def plant_poles(a1: float, a0: float) -> tuple[complex, complex]:
@@ -113,9 +113,14 @@ def rk4_stable(plant: Plant, dt: float) -> bool:
 class Plant(Frozen):
     """Second-order motor plant ``num / (s^2 + a1 s + a0)`` in normalized units."""
 
-    num: float = Field(4.0, ge=1e-6, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False,
-                       description="the plant's gain (at least 1e-6: a pose's state is a0 x angle / num, infinite "
-                                   "for a subnormal num; found by tests/core/test_spec_finite.py)")
+    num: float = Field(
+        4.0,
+        ge=1e-6,
+        le=MAX_PLANT_COEFFICIENT,
+        allow_inf_nan=False,
+        description="the plant's gain (at least 1e-6: a pose's state is a0 x angle / num, infinite "
+        "for a subnormal num; found by tests/core/test_spec_finite.py)",
+    )
     a1: float = Field(12.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
     a0: float = Field(4.0, gt=0, le=MAX_PLANT_COEFFICIENT, allow_inf_nan=False)
 
@@ -123,24 +128,35 @@ class Plant(Frozen):
 class RobotSpec(Frozen):
     joints: int = Field(3, ge=1, le=MAX_JOINTS, description="number of revolute joints (and links)")
     link_lengths: tuple[Length, ...] | None = Field(
-        None, min_length=1, max_length=MAX_JOINTS,
-        description="link lengths in mu, one per joint (as many as robot.joints); default 80 for every link"
+        None,
+        min_length=1,
+        max_length=MAX_JOINTS,
+        description="link lengths in mu, one per joint (as many as robot.joints); default 80 for every link",
     )
-    joint_limit: float = Field(120.0, ge=1e-3, le=180, description="gamma_m, degrees, per joint (at least 0.001: a "
-                               "pose is normalized by it, and 180 / 5e-324 is infinite)")
+    joint_limit: float = Field(
+        120.0,
+        ge=1e-3,
+        le=180,
+        description="gamma_m, degrees, per joint (at least 0.001: a "
+        "pose is normalized by it, and 180 / 5e-324 is infinite)",
+    )
     vision: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] | None = Field(
         None,
         description="[assumption] V_m in mu, at least the arm's reach; null (default): each arm's own reach; "
         "the other reading of the source is 240 for every arm of 3 DOF or fewer",
     )
     vision_scale: float = Field(
-        1.0, ge=1.0, le=100.0, allow_inf_nan=False,
+        1.0,
+        ge=1.0,
+        le=100.0,
+        allow_inf_nan=False,
         description="with robot.vision null: V_m = vision_scale * the arm's reach (MODEL.md section 6's ablation "
         "values 1.5 and 2); 1 (default): the reach itself. Not combinable with an explicit robot.vision",
     )
     plant: Plant = Field(default_factory=Plant, description="plant of every motor")
-    plants: tuple[Plant, ...] | None = Field(None, min_length=1, max_length=MAX_JOINTS,
-                                             description="one plant per joint (overrides plant)")
+    plants: tuple[Plant, ...] | None = Field(
+        None, min_length=1, max_length=MAX_JOINTS, description="one plant per joint (overrides plant)"
+    )
 
     @model_validator(mode="after")
     def _check_lengths(self) -> RobotSpec:
@@ -151,11 +167,15 @@ class RobotSpec(Frozen):
         if self.plants is not None and len(self.plants) != self.joints:
             raise ValueError(f"robot.plants has {len(self.plants)} entries; it must have robot.joints = {self.joints}")
         if self.vision is not None and self.vision_scale != 1.0:
-            raise ValueError(f"robot.vision_scale = {self.vision_scale:g} scales the reach when robot.vision is null; "
-                             f"robot.vision = {self.vision:g} is set: give one of them")
+            raise ValueError(
+                f"robot.vision_scale = {self.vision_scale:g} scales the reach when robot.vision is null; "
+                f"robot.vision = {self.vision:g} is set: give one of them"
+            )
         if self.vision is not None and self.vision < sum(self.lengths) - 1e-9:
-            raise ValueError(f"robot.vision: V_m = {self.vision:g} is below the arm's reach {sum(self.lengths):g} "
-                             f"({self.joints} links); it must be at least the reach (MODEL.md section 1)")
+            raise ValueError(
+                f"robot.vision: V_m = {self.vision:g} is below the arm's reach {sum(self.lengths):g} "
+                f"({self.joints} links); it must be at least the reach (MODEL.md section 1)"
+            )
         return self
 
     @property
@@ -178,14 +198,21 @@ class RobotSpec(Frozen):
 class ControllerSpec(Frozen):
     """Zero-order Sugeno fuzzy position controller with incremental output."""
 
-    gain: Gain = Field(0.175, description="the incremental output's gain (at most 100: larger gains only "
-                       "oscillate, and 1e308 turns the output into infinity)")
+    gain: Gain = Field(
+        0.175,
+        description="the incremental output's gain (at most 100: larger gains only "
+        "oscillate, and 1e308 turns the output into infinity)",
+    )
     and_op: Literal["min", "prod"] = "min"
     accumulation: Literal["max", "sum"] = "max"
     speed_scale: float = Field(
-        1.0, gt=0, le=100, allow_inf_nan=False,
+        1.0,
+        gt=0,
+        le=100,
+        allow_inf_nan=False,
         description="the speed input enters the rule base as v / speed_scale (1: MODEL.md section 1; larger values "
-        "weaken the speed feedback: faster movements, more overshoot)")
+        "weaken the speed feedback: faster movements, more overshoot)",
+    )
 
 
 class ControllerGenesSpec(Frozen):
@@ -194,15 +221,20 @@ class ControllerGenesSpec(Frozen):
 
     gain_bits: int = Field(0, ge=0, le=8, description="bits of each motor's gain gene (0: controller.gain fixed)")
     gain_range: tuple[Gain, Gain] = Field(
-        (0.05, 2.0), description="decoded gain range [lo, hi]; every decoded value is proven stable before any work "
-        "(docs/spec.md)")
-    speed_bits: int = Field(0, ge=0, le=8, description="bits of each motor's speed-scale gene (0: controller."
-                            "speed_scale fixed)")
+        (0.05, 2.0),
+        description="decoded gain range [lo, hi]; every decoded value is proven stable before any work (docs/spec.md)",
+    )
+    speed_bits: int = Field(
+        0, ge=0, le=8, description="bits of each motor's speed-scale gene (0: controller.speed_scale fixed)"
+    )
     speed_range: tuple[PositiveFloat, PositiveFloat] = Field(
-        (0.5, 4.0), description="decoded speed-scale range [lo, hi]; every decoded value is proven stable before any "
-        "work (docs/spec.md)")
-    time_weight: float = Field(0.0, ge=0, le=1, description="fitness -= time_weight * movement_time / sim.t "
-                               "(0: the source's fitness)")
+        (0.5, 4.0),
+        description="decoded speed-scale range [lo, hi]; every decoded value is proven stable before any "
+        "work (docs/spec.md)",
+    )
+    time_weight: float = Field(
+        0.0, ge=0, le=1, description="fitness -= time_weight * movement_time / sim.t (0: the source's fitness)"
+    )
 
     @model_validator(mode="after")
     def _check_ranges(self) -> ControllerGenesSpec:
@@ -220,7 +252,7 @@ class SimSpec(Frozen):
     @model_validator(mode="after")
     def _check_steps(self) -> SimSpec:
         steps = self.t / self.dt
-        if not math.isfinite(steps) or steps > 100_000:   # a dt of 5e-324: no number of steps (round() raises)
+        if not math.isfinite(steps) or steps > 100_000:  # a dt of 5e-324: no number of steps (round() raises)
             raise ValueError(f"sim.dt: sim.t / sim.dt = {steps:.4g} steps exceeds the limit 100000")
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(f"sim.dt: sim.t / sim.dt = {steps:.8g} must be a whole number of steps")
@@ -233,12 +265,16 @@ class SimSpec(Frozen):
 
 class TargetSpec(Frozen):
     sampler: Literal["workspace", "joint-space", "front-half-plane"] = Field(
-        "workspace", description="[assumption] area-uniform over the reachable workspace; FK of uniform joint angles; "
-        "or 'front-half-plane': the workspace sampler restricted to x >= 0 (MODEL.md section 1)"
+        "workspace",
+        description="[assumption] area-uniform over the reachable workspace; FK of uniform joint angles; "
+        "or 'front-half-plane': the workspace sampler restricted to x >= 0 (MODEL.md section 1)",
     )
     tolerance: PositiveFloat = Field(1.0, description="workspace sampler: accept if some pose reaches within this, mu")
     count: int = Field(
-        1, ge=1, le=10_000, description="HAEA protocols: fixed random targets shared by every run (drawn from the experiment seed)"
+        1,
+        ge=1,
+        le=10_000,
+        description="HAEA protocols: fixed random targets shared by every run (drawn from the experiment seed)",
     )
 
 
@@ -270,17 +306,26 @@ class HaeaSpec(Frozen):
 
 class NetworkSpec(Frozen):
     hidden: tuple[Annotated[int, Field(ge=1, le=256)], Annotated[int, Field(ge=1, le=256)]] = (8, 8)
-    sigma: float = Field(0.5, ge=1e-3, allow_inf_nan=False, description="width of the Gaussian activations "
-                         "(at least 0.001: 1 / sigma^2 of 1e-300 is infinite)")
+    sigma: float = Field(
+        0.5,
+        ge=1e-3,
+        allow_inf_nan=False,
+        description="width of the Gaussian activations (at least 0.001: 1 / sigma^2 of 1e-300 is infinite)",
+    )
     structure: Literal["independent", "dependent"] = "independent"
     dependent_inputs: Literal["haea", "network"] = Field(
         "haea", description="[assumption] upstream inputs in training: HAEA commands, or upstream networks' outputs"
     )
-    init_range: float = Field(0.5, gt=0, le=100, allow_inf_nan=False,
-                              description="[assumption] initial weights U(-x, x) (at most 100)")
-    learning_rate: float = Field(0.02, gt=0, le=10, allow_inf_nan=False,
-                                 description="back-propagation's step (at most 10: from about 1000 the weights "
-                                 "diverge to NaN)")
+    init_range: float = Field(
+        0.5, gt=0, le=100, allow_inf_nan=False, description="[assumption] initial weights U(-x, x) (at most 100)"
+    )
+    learning_rate: float = Field(
+        0.02,
+        gt=0,
+        le=10,
+        allow_inf_nan=False,
+        description="back-propagation's step (at most 10: from about 1000 the weights diverge to NaN)",
+    )
     momentum: float = Field(0.0, ge=0, lt=1, description="[assumption] 0 (plain BP); the library's default was 0.25")
     update_order: Literal["textbook", "library"] = Field(
         "textbook", description="'library': output layer updated before hidden deltas are computed"
@@ -296,41 +341,63 @@ class NetworkSpec(Frozen):
         "faithful", description="'faithful': compiled online BP; 'torch-batch': full-batch torch option"
     )
     learner: Literal["gaussian-mlp", "rbf"] = Field(
-        "gaussian-mlp", description="'gaussian-mlp': the source's networks (MODEL.md section 3); 'rbf' (section 7, "
-        "nn-learners): a radial-basis-function network per joint, fitted to the whole set each call")
-    rbf_width: float = Field(0.3, gt=0, le=100, allow_inf_nan=False,
-                             description="rbf: the basis functions' width s, in input units (docs/spec.md says how "
-                             "it was chosen)")
-    rbf_ridge: float = Field(1e-3, ge=0, le=1, allow_inf_nan=False, description="rbf: the fit's ridge lambda, "
-                             "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails")
+        "gaussian-mlp",
+        description="'gaussian-mlp': the source's networks (MODEL.md section 3); 'rbf' (section 7, "
+        "nn-learners): a radial-basis-function network per joint, fitted to the whole set each call",
+    )
+    rbf_width: float = Field(
+        0.3,
+        gt=0,
+        le=100,
+        allow_inf_nan=False,
+        description="rbf: the basis functions' width s, in input units (docs/spec.md says how it was chosen)",
+    )
+    rbf_ridge: float = Field(
+        1e-3,
+        ge=0,
+        le=1,
+        allow_inf_nan=False,
+        description="rbf: the fit's ridge lambda, "
+        "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails",
+    )
     pose_inputs: bool = Field(
-        False, description="MODEL.md section 7 (level 1b from a pose; nn-pose): each joint's network also takes the "
-        "start pose, q0_j / gamma_m for every joint j, after (r/V_m, phi/180); needs training.start = 'random'")
+        False,
+        description="MODEL.md section 7 (level 1b from a pose; nn-pose): each joint's network also takes the "
+        "start pose, q0_j / gamma_m for every joint j, after (r/V_m, phi/180); needs training.start = 'random'",
+    )
     precision: Literal["float64", "float32", "float64-fma", "float32-fma"] = Field(
         "float64",
         description="arithmetic of the faithful trainer: 'float64' is the reference rule; 'float32' (storage and "
         "arithmetic) and '-fma' (fused multiply-adds) are faster options that change the rounding",
     )
     init_rule: Literal["uniform", "nguyen-widrow"] = Field(
-        "uniform", description="MODEL.md section 3 (the source's library): initial weights 'uniform', "
+        "uniform",
+        description="MODEL.md section 3 (the source's library): initial weights 'uniform', "
         "U(-init_range, init_range) (Neuroph 2.4, 2.5), or 'nguyen-widrow' (Neuroph 2.6 on): U(-0.7, 0.7), then "
         "every layer's incoming weights (biases too) rescaled to the one Euclidean norm 0.7 * h^(1/n), h the hidden "
-        "neurons, n the inputs, bias neurons counted (init_range is not read)")
+        "neurons, n the inputs, bias neurons counted (init_range is not read)",
+    )
     output: Literal["linear", "gaussian"] = Field(
-        "linear", description="MODEL.md section 3 (the source's library): the output neuron, 'linear' (the source), "
+        "linear",
+        description="MODEL.md section 3 (the source's library): the output neuron, 'linear' (the source), "
         "commands q / gamma_m in [-1, 1], or 'gaussian' (the library's default network): the hidden layers' "
         "transfer function, trained on the commands scaled to [0, 1], (q / gamma_m + 1) / 2, and read back as "
-        "2 y - 1; read by the gaussian-mlp learner only")
+        "2 y - 1; read by the gaussian-mlp learner only",
+    )
     momentum_memory: Literal["zero", "first-update-jump", "jump-every-call"] = Field(
-        "zero", description="MODEL.md section 3 (the source's library), read with momentum > 0: the momentum "
+        "zero",
+        description="MODEL.md section 3 (the source's library), read with momentum > 0: the momentum "
         "rule's memory of the previous weight change when training starts, 'zero' (plain momentum); "
         "'first-update-jump' (Neuroph 2.5 as MODEL.md describes it: the memory starts at 0, so the "
         "networks' very first update also adds momentum * w once); 'jump-every-call' (2.6, 2.7: that memory "
-        "restarts at every training call, adding momentum * w at each)")
+        "restarts at every training call, adding momentum * w at each)",
+    )
     preset: Literal["none", "neuroph-2.5"] = Field(
-        "none", description="MODEL.md section 3 (the source's library): 'neuroph-2.5' sets update_order = library, "
+        "none",
+        description="MODEL.md section 3 (the source's library): 'neuroph-2.5' sets update_order = library, "
         "momentum = 0.25, momentum_memory = first-update-jump, init_rule = uniform, init_range = 0.5; a field set "
-        "explicitly beside it (the same network group, or the same --set / set and sweep) wins (docs/library-options.md)")
+        "explicitly beside it (the same network group, or the same --set / set and sweep) wins (docs/library-options.md)",
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -343,8 +410,13 @@ class NetworkSpec(Frozen):
 
 NETWORK_PRESETS: dict[str, dict[str, Any]] = {
     "none": {},
-    "neuroph-2.5": {"update_order": "library", "momentum": 0.25, "momentum_memory": "first-update-jump",
-                    "init_rule": "uniform", "init_range": 0.5},
+    "neuroph-2.5": {
+        "update_order": "library",
+        "momentum": 0.25,
+        "momentum_memory": "first-update-jump",
+        "init_rule": "uniform",
+        "init_range": 0.5,
+    },
 }
 """``network.preset`` -> the fields it sets (MODEL.md section 3: the source's library as of version 2.5)."""
 
@@ -354,20 +426,37 @@ class TrainingSpec(Frozen):
     queue_factor: float = Field(1.25, ge=0, le=100, description="TS_RQ = queue_factor * TS_size")
     test_targets: int = Field(200, ge=1, le=1_000_000)
     stop: Literal["fixed", "threshold-converged"] = Field(
-        "fixed", description="'fixed': TS_size new targets (the source); 'threshold-converged' (seeded loop only, "
-        "MODEL.md section 7): no new target once the threshold T_H has converged (stop_window, stop_tolerance)")
-    stop_window: int = Field(10, ge=2, le=100_000, description="threshold-converged: over the last this many "
-                             "processed targets")
-    stop_tolerance: float = Field(0.05, gt=0, le=1, description="threshold-converged: T_H's range over the window "
-                                  "at most this share of its mean")
+        "fixed",
+        description="'fixed': TS_size new targets (the source); 'threshold-converged' (seeded loop only, "
+        "MODEL.md section 7): no new target once the threshold T_H has converged (stop_window, stop_tolerance)",
+    )
+    stop_window: int = Field(
+        10, ge=2, le=100_000, description="threshold-converged: over the last this many processed targets"
+    )
+    stop_tolerance: float = Field(
+        0.05, gt=0, le=1, description="threshold-converged: T_H's range over the window at most this share of its mean"
+    )
     grow: Literal["off", "failures"] = Field(
-        "off", description="'off': fixed network.hidden (the source); 'failures' (MODEL.md section 7): one more "
-        "neuron in each hidden layer after grow_after failed samples in a row, weights carried over")
+        "off",
+        description="'off': fixed network.hidden (the source); 'failures' (MODEL.md section 7): one more "
+        "neuron in each hidden layer after grow_after failed samples in a row, weights carried over",
+    )
     grow_after: int = Field(3, ge=1, le=100_000, description="grow: failed samples in a row before the layers grow")
     grow_max: int = Field(16, ge=1, le=256, description="grow: no layer grows beyond this many neurons")
-    teacher: Literal["haea", "grid-coherent", "grid-optimal", "haea-coherent", "archive", "neighbour-refine",
-                     "neighbour-refine-archive", "coherence-term", "neighbour-descent", "neighbour-ridge"] = Field(
-        "haea", description="whose commands a training sample gets; HAEA runs as usual in every case. 'haea' (the "
+    teacher: Literal[
+        "haea",
+        "grid-coherent",
+        "grid-optimal",
+        "haea-coherent",
+        "archive",
+        "neighbour-refine",
+        "neighbour-refine-archive",
+        "coherence-term",
+        "neighbour-descent",
+        "neighbour-ridge",
+    ] = Field(
+        "haea",
+        description="whose commands a training sample gets; HAEA runs as usual in every case. 'haea' (the "
         "source: HAEA's best genome). Diagnostic, not faithful (MODEL.md section 6): 'grid-optimal' (the exhaustive "
         "grid's optimum); 'grid-coherent' (the grid genome within teacher_tolerance of the optimum nearest the "
         "nearest trained target's commands); 'haea-coherent' (the same choice within HAEA's final population). "
@@ -375,20 +464,37 @@ class TrainingSpec(Frozen):
         "genome HAEA evaluated), 'neighbour-refine' (a second search from the neighbour's genome past f_min), "
         "'neighbour-refine-archive' (both), 'coherence-term' (the refinement with a coherence term in the fitness), "
         "'neighbour-descent' (steepest ascent in code space from the neighbour's and HAEA's answers, then the choice), "
-        "'neighbour-ridge' (the same climbs moving two joints at once as well)")
+        "'neighbour-ridge' (the same climbs moving two joints at once as well)",
+    )
     teacher_tolerance: float = Field(
-        0.005, gt=0, le=1, allow_inf_nan=False,
-        description="the coherent teachers: candidates within this of the best fitness (and above f_min)")
-    refine_population: int = Field(12, ge=2, le=10_000, description="neighbour-refine*, coherence-term: the second "
-                                   "search's population")
-    refine_generations: int = Field(20, ge=1, le=100_000, description="neighbour-refine*, coherence-term: the second "
-                                    "search's generations (no f_min stop)")
-    coherence_weight: float = Field(0.05, ge=0, le=10, allow_inf_nan=False, description="coherence-term: fitness -= "
-                                    "weight * sum |q - q_neighbour| / T_mmax")
+        0.005,
+        gt=0,
+        le=1,
+        allow_inf_nan=False,
+        description="the coherent teachers: candidates within this of the best fitness (and above f_min)",
+    )
+    refine_population: int = Field(
+        12, ge=2, le=10_000, description="neighbour-refine*, coherence-term: the second search's population"
+    )
+    refine_generations: int = Field(
+        20,
+        ge=1,
+        le=100_000,
+        description="neighbour-refine*, coherence-term: the second search's generations (no f_min stop)",
+    )
+    coherence_weight: float = Field(
+        0.05,
+        ge=0,
+        le=10,
+        allow_inf_nan=False,
+        description="coherence-term: fitness -= weight * sum |q - q_neighbour| / T_mmax",
+    )
     start: Literal["home", "random"] = Field(
-        "home", description="where each training and test movement starts: 'home' (the source) or 'random' "
+        "home",
+        description="where each training and test movement starts: 'home' (the source) or 'random' "
         "(MODEL.md section 7, level 1b from a pose): a pose uniform in the joint limits, drawn per movement from "
-        "the run's poses stream")
+        "the run's poses stream",
+    )
 
 
 class SeededSpec(Frozen):
@@ -396,8 +502,7 @@ class SeededSpec(Frozen):
 
     D: int = Field(4, ge=1, description="G_p = G / D generations for a seeded search")
     beta: float = Field(0.1, ge=0, description="[assumption] threshold step factor")
-    threshold_init: tuple[Threshold, Threshold] = Field((10.0, 100.0), description="T_H ~ U(lo, hi) mu, "
-                                                        "0 <= lo <= hi")
+    threshold_init: tuple[Threshold, Threshold] = Field((10.0, 100.0), description="T_H ~ U(lo, hi) mu, 0 <= lo <= hi")
 
     @model_validator(mode="after")
     def _check_threshold(self) -> SeededSpec:
@@ -405,6 +510,7 @@ class SeededSpec(Frozen):
         if lo > hi:
             raise ValueError(f"seeded.threshold_init: [{lo:g}, {hi:g}] must have lo <= hi")
         return self
+
     seeding: Literal["one-plus-mutants", "all-copies"] = Field(
         "one-plus-mutants",
         description="[assumption] one individual encodes the networks' commands, the rest are bit-mutants of it",
@@ -415,12 +521,19 @@ class SensorsSpec(Frozen):
     """The vision sensor's Gaussian noise (MODEL.md section 7: "noisy sensor inputs"; nn-noisy). 0 = exact, the
     source's sensors: every faithful number is unchanged."""
 
-    r_sigma: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False, description="std of the perceived distance r "
-                           "to a target, mu")
-    phi_sigma: float = Field(0.0, ge=0, le=180, allow_inf_nan=False, description="std of the perceived angle phi of "
-                             "a target, degrees")
-    d_sigma: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False, description="std of each measured distance d_T "
-                           "from the end point to the target (HAEA's fitness), mu")
+    r_sigma: float = Field(
+        0.0, ge=0, le=1000, allow_inf_nan=False, description="std of the perceived distance r to a target, mu"
+    )
+    phi_sigma: float = Field(
+        0.0, ge=0, le=180, allow_inf_nan=False, description="std of the perceived angle phi of a target, degrees"
+    )
+    d_sigma: float = Field(
+        0.0,
+        ge=0,
+        le=1000,
+        allow_inf_nan=False,
+        description="std of each measured distance d_T from the end point to the target (HAEA's fitness), mu",
+    )
 
     @property
     def exact(self) -> bool:
@@ -431,11 +544,14 @@ class SequenceSpec(Frozen):
     """Level 2 (MODEL.md section 7; level2-sequence): waypoints reached by successive movements."""
 
     path: Literal["line", "circle", "list"] = Field(
-        "line", description="'line' and 'circle': the shapes of docs/spec.md, scaled to the arm's reach; 'list': "
-        "sequence.points")
+        "line",
+        description="'line' and 'circle': the shapes of docs/spec.md, scaled to the arm's reach; 'list': "
+        "sequence.points",
+    )
     waypoints: int = Field(8, ge=1, le=200, description="line and circle: waypoints along the shape")
     points: tuple[tuple[float, float], ...] | None = Field(
-        None, max_length=200, description="path 'list': the waypoints [x, y] in mu, in order (each within reach)")
+        None, max_length=200, description="path 'list': the waypoints [x, y] in mu, in order (each within reach)"
+    )
 
     @model_validator(mode="after")
     def _check_points(self) -> SequenceSpec:
@@ -488,8 +604,10 @@ class RunConfig(Frozen):
     seeded: SeededSpec = Field(default_factory=SeededSpec)
     sequence: SequenceSpec = Field(default_factory=SequenceSpec)
     extensions: dict[str, Any] = Field(
-        default_factory=dict, description="plug-in config groups (motionlearn.core.spec.register_group): group name "
-        "-> its fields; a group at its defaults is left out, and a config without any dumps as before they existed")
+        default_factory=dict,
+        description="plug-in config groups (motionlearn.core.spec.register_group): group name "
+        "-> its fields; a group at its defaults is left out, and a config without any dumps as before they existed",
+    )
 
     @field_validator("extensions")
     @classmethod
@@ -499,15 +617,18 @@ class RunConfig(Frozen):
             model = CONFIG_GROUPS.get(name)
             if model is None:
                 known = ", ".join(sorted(CONFIG_GROUPS)) or "none"
-                raise ValueError(f"extensions.{short(name)}: unknown config group (registered: {known}; a plug-in's "
-                                 "group is registered when its module is imported)")
+                raise ValueError(
+                    f"extensions.{short(name)}: unknown config group (registered: {known}; a plug-in's "
+                    "group is registered when its module is imported)"
+                )
             try:
                 group = value[name] if isinstance(value[name], model) else model.model_validate(value[name])
             except ValidationError as exc:
                 err = exc.errors()[0]
                 where = ".".join(str(p) for p in err["loc"])
-                raise ValueError(f"extensions.{name}{'.' + where if where else ''}: "
-                                 f"{str(err['msg']).removeprefix('Value error, ')}") from None
+                raise ValueError(
+                    f"extensions.{name}{'.' + where if where else ''}: {str(err['msg']).removeprefix('Value error, ')}"
+                ) from None
             if group != model():
                 out[name] = group
         return out
@@ -515,7 +636,7 @@ class RunConfig(Frozen):
     @model_serializer(mode="wrap")
     def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         data = handler(self)
-        if not data.get("extensions"):   # no plug-in group set: the dump (and the digest) of before they existed
+        if not data.get("extensions"):  # no plug-in group set: the dump (and the digest) of before they existed
             data.pop("extensions", None)
         return data
 
@@ -535,23 +656,30 @@ class RunConfig(Frozen):
                 elif not rk4_stable(Plant(), self.sim.dt):
                     field = "sim.dt"
                 else:
-                    field = "robot.plant.a1" if plant.a1 ** 2 > 4 * plant.a0 else "robot.plant.a0"
-                raise ValueError(f"{field}: RK4 with sim.dt = {self.sim.dt:.4g} s is unstable for the plant "
-                                 f"{plant.num:.4g}/(s^2 + {plant.a1:.4g} s + {plant.a0:.4g}) (its free response "
-                                 "grows each step); use a smaller sim.dt or a slower plant (docs/spec.md)")
+                    field = "robot.plant.a1" if plant.a1**2 > 4 * plant.a0 else "robot.plant.a0"
+                raise ValueError(
+                    f"{field}: RK4 with sim.dt = {self.sim.dt:.4g} s is unstable for the plant "
+                    f"{plant.num:.4g}/(s^2 + {plant.a1:.4g} s + {plant.a0:.4g}) (its free response "
+                    "grows each step); use a smaller sim.dt or a slower plant (docs/spec.md)"
+                )
         if self.network.learner == "rbf" and self.training.grow != "off":
-            raise ValueError("training.grow: the rbf learner has one basis function per sample and no hidden layers "
-                             "to grow; use training.grow = 'off' with network.learner = 'rbf'")
+            raise ValueError(
+                "training.grow: the rbf learner has one basis function per sample and no hidden layers "
+                "to grow; use training.grow = 'off' with network.learner = 'rbf'"
+            )
         if self.training.teacher.startswith("grid-"):
             size = 2 ** (self.robot.joints * self.haea.bits)
             if size > TEACHER_GRID_LIMIT:
                 raise ValueError(
                     f"training.teacher: {self.training.teacher!r} enumerates 2^(robot.joints x haea.bits) = "
                     f"2^({self.robot.joints} x {self.haea.bits}) = {size} genomes, over the limit 2^20; use "
-                    "'haea-coherent' or fewer bits")
+                    "'haea-coherent' or fewer bits"
+                )
         if self.network.pose_inputs and self.training.start != "random":
-            raise ValueError("network.pose_inputs: the pose is an input only when movements start from one; set "
-                             "training.start = 'random' (with 'home' every pose is 0)")
+            raise ValueError(
+                "network.pose_inputs: the pose is an input only when movements start from one; set "
+                "training.start = 'random' (with 'home' every pose is 0)"
+            )
         return self
 
 
@@ -568,8 +696,11 @@ class ExperimentSpec(Frozen):
         default_factory=dict, description="field path -> values: a grid of cells replacing the protocol's own"
     )
     name: Annotated[str | None, AfterValidator(checked_text)] = Field(
-        None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
-        description="free text; control characters (C0, C1, bidi overrides) are refused")
+        None,
+        max_length=200,
+        json_schema_extra={"pattern": NO_CONTROL_PATTERN},
+        description="free text; control characters (C0, C1, bidi overrides) are refused",
+    )
 
     @field_validator("sweep")
     @classmethod
@@ -578,7 +709,7 @@ class ExperimentSpec(Frozen):
             if not values:
                 raise ValueError(f"sweep[{short(key)!r}] has no values")
             seen = [json.dumps(value, sort_keys=True) for value in values]
-            if len(set(seen)) != len(seen):   # two identical cells (the document says uniqueItems)
+            if len(set(seen)) != len(seen):  # two identical cells (the document says uniqueItems)
                 twice = next(value for value in seen if seen.count(value) > 1)
                 raise ValueError(f"sweep[{short(key)!r}] repeats the value {short(twice)}")
         return v

@@ -44,15 +44,22 @@ def _type_name(annotation: Any) -> str:
         return _type_name(args[0])
     if isinstance(annotation, type):
         return {"float": "number", "int": "integer", "str": "text", "bool": "true|false"}.get(
-            annotation.__name__, annotation.__name__)
+            annotation.__name__, annotation.__name__
+        )
     return str(annotation)
 
 
 def _limits(field) -> str:
     words = []
     for meta in field.metadata:
-        for attr, sign in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<"), ("min_length", "min length "),
-                           ("max_length", "max length ")):
+        for attr, sign in (
+            ("ge", ">="),
+            ("gt", ">"),
+            ("le", "<="),
+            ("lt", "<"),
+            ("min_length", "min length "),
+            ("max_length", "max length "),
+        ):
             value = getattr(meta, attr, None)
             if value is not None:
                 words.append(f"{sign}{value:g}" if isinstance(value, float) else f"{sign}{value}")
@@ -79,7 +86,7 @@ def config_keys(model: type[BaseModel] = RunConfig, prefix: str = "", instance: 
     keys: list[Key] = []
     for name, field in model.model_fields.items():
         path = f"{prefix}{name}"
-        if model is RunConfig and name == "extensions" and CONFIG_GROUPS:   # the plug-in groups, each expanded
+        if model is RunConfig and name == "extensions" and CONFIG_GROUPS:  # the plug-in groups, each expanded
             for group, group_model in CONFIG_GROUPS.items():
                 keys.extend(config_keys(group_model, f"{path}.{group}.", group_model()))
             continue
@@ -91,8 +98,15 @@ def config_keys(model: type[BaseModel] = RunConfig, prefix: str = "", instance: 
         default = value.model_dump(mode="json") if isinstance(value, BaseModel) else value
         if isinstance(default, tuple):
             default = list(default)
-        keys.append(Key(path, _type_name(field.annotation), default, _limits(field),
-                        (field.description or "").split(";")[0].strip()))
+        keys.append(
+            Key(
+                path,
+                _type_name(field.annotation),
+                default,
+                _limits(field),
+                (field.description or "").split(";")[0].strip(),
+            )
+        )
     return keys
 
 
@@ -107,6 +121,7 @@ def key_lines(keys: Iterable[Key] | None = None) -> list[str]:
         about = f"  {k.description}" if k.description else ""
         lines.append(f"{k.path:<{width}}  {k.type} = {default}{limits}{about}")
     return lines
+
 
 def _subgroups(model: type[BaseModel]) -> dict[str, type[BaseModel] | None]:
     """A model's fields: name -> the model of a group of fields, or None for a value."""
@@ -137,7 +152,7 @@ def is_config_path(path: str) -> bool:
         model = tree[head]
         if model is None:
             return False
-        tree, rest = _subgroups(model), rest[len(head) + 1:]
+        tree, rest = _subgroups(model), rest[len(head) + 1 :]
 
 
 def unread_paths(reads: tuple[str, ...] | list[str]) -> tuple[str, ...]:

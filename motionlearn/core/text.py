@@ -20,10 +20,29 @@ import re
 from typing import Iterable
 
 REFUSED_RANGES: tuple[tuple[int, int], ...] = (
-    (0x0000, 0x001F), (0x007F, 0x009F), (0x00AD, 0x00AD), (0x0600, 0x0605), (0x061C, 0x061C), (0x06DD, 0x06DD),
-    (0x070F, 0x070F), (0x0890, 0x0891), (0x08E2, 0x08E2), (0x180E, 0x180E), (0x200B, 0x200F), (0x2028, 0x202E),
-    (0x2060, 0x2064), (0x2066, 0x206F), (0xD800, 0xDFFF), (0xFEFF, 0xFEFF), (0xFFF9, 0xFFFB), (0x110BD, 0x110BD),
-    (0x110CD, 0x110CD), (0x13430, 0x13438), (0x1BCA0, 0x1BCA3), (0x1D173, 0x1D17A), (0xE0001, 0xE0001),
+    (0x0000, 0x001F),
+    (0x007F, 0x009F),
+    (0x00AD, 0x00AD),
+    (0x0600, 0x0605),
+    (0x061C, 0x061C),
+    (0x06DD, 0x06DD),
+    (0x070F, 0x070F),
+    (0x0890, 0x0891),
+    (0x08E2, 0x08E2),
+    (0x180E, 0x180E),
+    (0x200B, 0x200F),
+    (0x2028, 0x202E),
+    (0x2060, 0x2064),
+    (0x2066, 0x206F),
+    (0xD800, 0xDFFF),
+    (0xFEFF, 0xFEFF),
+    (0xFFF9, 0xFFFB),
+    (0x110BD, 0x110BD),
+    (0x110CD, 0x110CD),
+    (0x13430, 0x13438),
+    (0x1BCA0, 0x1BCA3),
+    (0x1D173, 0x1D17A),
+    (0xE0001, 0xE0001),
     (0xE0020, 0xE007F),
 )
 """The code points of categories Cc, Cf, Cs, Zl and Zp (Unicode 14, Python 3.11's unicodedata), as ranges."""
@@ -33,8 +52,10 @@ def _class(ranges: Iterable[tuple[int, int]]) -> str:
     """The inside of a regular-expression character class: ``\\uXXXX`` escapes in the BMP, the characters
     themselves beyond it (Python's and ECMA-262's Unicode-mode expressions read both alike; JSON Schema asks for
     Unicode mode)."""
+
     def one(code: int) -> str:
         return f"\\u{code:04x}" if code <= 0xFFFF else chr(code)
+
     return "".join(one(a) if a == b else f"{one(a)}-{one(b)}" for a, b in ranges)
 
 
@@ -77,8 +98,10 @@ def control_error(value: str, *, lines: bool = False) -> str | None:
     match = (LINES_CONTROL_RE if lines else CONTROL_RE).search(value)
     if match is None:
         return None
-    return (f"control character U+{ord(match.group()):04X} at position {match.start()} is not allowed "
-            "(control, format, bidirectional and invisible characters are refused)")
+    return (
+        f"control character U+{ord(match.group()):04X} at position {match.start()} is not allowed "
+        "(control, format, bidirectional and invisible characters are refused)"
+    )
 
 
 def checked_text(value: str | None, *, lines: bool = False) -> str | None:
@@ -136,14 +159,14 @@ def short(value: object, limit: int = SHORT_ECHO) -> str:
     """``value`` as text (``printable``), cut to its first ``limit`` characters with an ellipsis when longer:
     what an error message may repeat of an input."""
     text = printable(value if isinstance(value, str) else _repr_number(value))
-    return text if len(text) <= limit else f"{text[:limit - 1]}…"
+    return text if len(text) <= limit else f"{text[: limit - 1]}…"
 
 
 def _repr_number(value: object) -> str:
     if isinstance(value, float):
         return f"{value:.6g}"
     if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**15:
-        try:   # an 80-digit integer: its magnitude, not its digits (str() of a 5,000-digit one raises)
+        try:  # an 80-digit integer: its magnitude, not its digits (str() of a 5,000-digit one raises)
             return f"{float(value):.6g}"
         except OverflowError:
             return f"{'-' if value < 0 else ''}an integer of {int(value.bit_length() * 0.30103) + 1} digits"

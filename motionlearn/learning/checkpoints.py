@@ -54,7 +54,7 @@ def _read_v1(header: dict[str, Any], arrays: dict[str, np.ndarray], cfg: RunConf
         raise ValueError(DIFFERENT)
     arrays.setdefault("set_seen", arrays["set_xy"])
     fresh = np.random.Generator(np.random.PCG64(0)).bit_generator.state
-    for name in ("sensors", "poses"):   # its run never draws from a stream it has not
+    for name in ("sensors", "poses"):  # its run never draws from a stream it has not
         header["streams"].setdefault(name, fresh)
 
 

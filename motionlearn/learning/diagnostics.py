@@ -112,8 +112,10 @@ def seeded_diagnostics(trained: list[dict[str, Any]], g_p: int) -> dict[str, flo
             seeded_gens.append(generations)
         else:
             if generations < g_p:
-                raise ValueError(f"a failed seeded search has {generations} generations, fewer than G_p = {g_p}: "
-                                 "the records are not from this config")
+                raise ValueError(
+                    f"a failed seeded search has {generations} generations, fewer than G_p = {g_p}: "
+                    "the records are not from this config"
+                )
             seeded_gens.append(g_p)
             restart += generations - g_p
     n_seeded = len(seeded_gens)
@@ -165,8 +167,10 @@ def grid_optimum(cfg: RunConfig, target_xy, start_deg=None) -> tuple[float, np.n
     """
     size = grid_size(cfg)
     if size > GRID_LIMIT:
-        raise ValueError(f"the genome grid has 2^({cfg.robot.joints} x {cfg.haea.bits}) = {size} genomes, more "
-                         f"than the limit {GRID_LIMIT}")
+        raise ValueError(
+            f"the genome grid has 2^({cfg.robot.joints} x {cfg.haea.bits}) = {size} genomes, more "
+            f"than the limit {GRID_LIMIT}"
+        )
     problem = ReachProblem(cfg, target_xy, evaluation="table", start_deg=start_deg)  # the exact response table
     table = problem.table
     joints, bits = problem.joints, problem.bits
@@ -180,8 +184,9 @@ def grid_optimum(cfg: RunConfig, target_xy, start_deg=None) -> tuple[float, np.n
         codes = (index[:, None] // weights[None, :]) % radix
         commands = decode_codes(codes, bits, limit)
         achieved = table.final_angles(codes)
-        fit = fitness_terms(commands, achieved, problem.target, problem.arm, problem.alpha, t_mmax=t_mmax,
-                            start_deg=problem.start)["fitness"]
+        fit = fitness_terms(
+            commands, achieved, problem.target, problem.arm, problem.alpha, t_mmax=t_mmax, start_deg=problem.start
+        )["fitness"]
         k = int(np.argmax(fit))
         if fit[k] > best:
             best, best_index = float(fit[k]), int(index[k])
@@ -226,15 +231,22 @@ def teacher_diagnostics(trained: list[dict[str, Any]]) -> dict[str, float]:
     of the sample's fitness minus HAEA's best (above 0: the teacher answered more precisely than HAEA; below:
     it gave fitness up for coherence), and ``teacher_evaluations_mean``, the fitness evaluations the teacher
     spent per processed target beyond HAEA's (0 for the grid teachers, which read a table)."""
-    gains = [float(r["teacher_fitness"]) - float(r["haea_fitness"]) for r in trained
-             if r.get("teacher_fitness") is not None and r.get("haea_fitness") is not None]
-    return {"teacher_gain": float(np.mean(gains)) if gains else _nan(),
-            "teacher_evaluations_mean": float(np.mean([r.get("teacher_evaluations", 0) for r in trained]))
-            if trained else _nan()}
+    gains = [
+        float(r["teacher_fitness"]) - float(r["haea_fitness"])
+        for r in trained
+        if r.get("teacher_fitness") is not None and r.get("haea_fitness") is not None
+    ]
+    return {
+        "teacher_gain": float(np.mean(gains)) if gains else _nan(),
+        "teacher_evaluations_mean": float(np.mean([r.get("teacher_evaluations", 0) for r in trained]))
+        if trained
+        else _nan(),
+    }
 
 
-def training_diagnostics(cfg: RunConfig, trained: list[dict[str, Any]], *, seeded: bool,
-                         grid: bool = True) -> dict[str, float]:
+def training_diagnostics(
+    cfg: RunConfig, trained: list[dict[str, Any]], *, seeded: bool, grid: bool = True
+) -> dict[str, float]:
     """The diagnostics of one training-process run (nn protocols) from its trained-target records."""
     out: dict[str, float] = {}
     if seeded:
@@ -245,7 +257,7 @@ def training_diagnostics(cfg: RunConfig, trained: list[dict[str, Any]], *, seede
     if grid and trained and grid_size(cfg) <= GRID_LIMIT:
         digest = config_digest(cfg)
         gaps, feasible = [], {}
-        for r in trained:   # each search from its own start pose (training.start = random), else home
+        for r in trained:  # each search from its own start pose (training.start = random), else home
             start = r.get("start")
             best = grid_best(cfg, (r["x"], r["y"]), digest=digest, start_deg=start)
             if r.get("haea_fitness") is not None:
@@ -292,13 +304,17 @@ def complete_training(seeded: bool, shown: Iterable[str]):
     def complete(cfg: RunConfig, result):
         wanted = [m for m in (*(SEEDED_METRICS if seeded else ()), NEIGHBOUR_METRIC) if m in shown]
         if grid_shown and grid_size(cfg) <= GRID_LIMIT:
-            wanted += [m for m in ("grid_gap", "f_min_feasible") if m in shown
-                       and (m != "f_min_feasible" or cfg.haea.f_min is not None)]
+            wanted += [
+                m
+                for m in ("grid_gap", "f_min_feasible")
+                if m in shown and (m != "f_min_feasible" or cfg.haea.f_min is not None)
+            ]
         trained = result.records.get("trained")
         if trained is None or not _missing(result.metrics, wanted):
             return result
-        derived = training_diagnostics(cfg, trained, seeded=seeded,
-                                       grid=grid_shown and _missing(result.metrics, ("grid_gap",)))
+        derived = training_diagnostics(
+            cfg, trained, seeded=seeded, grid=grid_shown and _missing(result.metrics, ("grid_gap",))
+        )
         return dataclasses.replace(result, metrics={**derived, **result.metrics})
 
     complete.__name__ = f"complete_training_{'seeded' if seeded else 'plain'}"
@@ -316,8 +332,11 @@ def complete_search(cfg: RunConfig, result):
     for g in result.groups:
         extra = per_target.get(int(g["key"].get("target", -1)), {})
         groups.append({**g, "metrics": {**extra, **g["metrics"]}} if extra else g)
-    means = {name: float(np.mean([m[name] for m in per_target.values()]))
-             for name in GRID_METRICS if per_target and all(name in m for m in per_target.values())}
+    means = {
+        name: float(np.mean([m[name] for m in per_target.values()]))
+        for name in GRID_METRICS
+        if per_target and all(name in m for m in per_target.values())
+    }
     return dataclasses.replace(result, groups=groups, metrics={**means, **result.metrics})
 
 
@@ -329,8 +348,14 @@ def feasibility(joints: int, targets: int, seed: int = 0, overrides: dict[str, A
     and V_m reading (reach, and 240 where the arm's reach is at most 240)."""
     base = apply_overrides(RunConfig(), {"robot.joints": joints, **(overrides or {})})
     points = sample_targets(np.random.default_rng(seed), targets, Arm.from_spec(base.robot), base.targets)
-    out: dict[str, Any] = {"joints": joints, "targets": targets, "seed": seed, "f_min": base.haea.f_min,
-                           "bits": base.haea.bits, "shares": {}}
+    out: dict[str, Any] = {
+        "joints": joints,
+        "targets": targets,
+        "seed": seed,
+        "f_min": base.haea.f_min,
+        "bits": base.haea.bits,
+        "shares": {},
+    }
     visions: list[float | None] = [None] + ([240.0] if base.robot.reach < 240.0 else [])
     for t_mmax in ("joint-limit", "full-range"):
         for vision in visions:
@@ -345,8 +370,9 @@ def main(argv: list[str] | None = None) -> None:
     import argparse
     import json
 
-    parser = argparse.ArgumentParser(description="f_min_feasible of random targets under the V_m and T_mmax "
-                                     "readings (exhaustive genome grid)")
+    parser = argparse.ArgumentParser(
+        description="f_min_feasible of random targets under the V_m and T_mmax readings (exhaustive genome grid)"
+    )
     parser.add_argument("--joints", type=int, nargs="+", default=[2, 3])
     parser.add_argument("--targets", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)

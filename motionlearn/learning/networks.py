@@ -40,8 +40,14 @@ class JointNet(nn.Module):
     """One joint's MLP: two Gaussian hidden layers exp(-x^2 / (2 sigma^2)), a linear output, biases
     (``output_neuron = "gaussian"``, ``network.output``: a Gaussian output neuron y, the command 2 y - 1)."""
 
-    def __init__(self, in_features: int, hidden: tuple[int, int], sigma: float = 0.5, dtype=torch.float64,
-                 output_neuron: str = "linear"):
+    def __init__(
+        self,
+        in_features: int,
+        hidden: tuple[int, int],
+        sigma: float = 0.5,
+        dtype=torch.float64,
+        output_neuron: str = "linear",
+    ):
         super().__init__()
         h1, h2 = hidden
         self.sigma = float(sigma)
@@ -93,15 +99,25 @@ class ArmNetworks(nn.Module):
 
     @classmethod
     def from_state(cls, state: NetworkState, dtype=torch.float64) -> ArmNetworks:
-        spec = NetworkSpec(hidden=state.hidden, sigma=state.sigma, structure=state.structure,
-                           pose_inputs=state.base != 2, output=state.output)
+        spec = NetworkSpec(
+            hidden=state.hidden,
+            sigma=state.sigma,
+            structure=state.structure,
+            pose_inputs=state.base != 2,
+            output=state.output,
+        )
         nets = cls(state.joints, spec, dtype=dtype)
         nets.load_arrays(state.params)
         return nets
 
     def _state_layout(self) -> NetworkState:
-        spec = NetworkSpec(hidden=self.hidden, sigma=self.sigma, structure=self.structure,
-                           pose_inputs=self.pose_inputs, output=self.output_neuron)
+        spec = NetworkSpec(
+            hidden=self.hidden,
+            sigma=self.sigma,
+            structure=self.structure,
+            pose_inputs=self.pose_inputs,
+            output=self.output_neuron,
+        )
         return NetworkState.zeros(self.joints, spec)
 
     def load_arrays(self, params: np.ndarray) -> None:

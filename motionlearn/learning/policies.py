@@ -24,9 +24,21 @@ from motionlearn.learning import nn
 from motionlearn.learning.nn import NetworkState
 from motionlearn.learning.nn.rbf import RbfState, load_rbf_bytes, rbf_train
 
-__all__ = ["FixedStop", "GrowOnFailures", "GrowthRule", "Learner", "MlpLearner", "NoGrowth", "RbfLearner",
-           "StopRule", "ThresholdConverged", "make_growth_rule", "make_learner", "make_stop_rule",
-           "threshold_converged"]
+__all__ = [
+    "FixedStop",
+    "GrowOnFailures",
+    "GrowthRule",
+    "Learner",
+    "MlpLearner",
+    "NoGrowth",
+    "RbfLearner",
+    "StopRule",
+    "ThresholdConverged",
+    "make_growth_rule",
+    "make_learner",
+    "make_stop_rule",
+    "threshold_converged",
+]
 
 TrainFn = Callable[..., nn.TrainReport]
 
@@ -89,7 +101,7 @@ class GrowOnFailures:
     def weights_spec(self, data: bytes, spec: NetworkSpec) -> NetworkSpec:
         from motionlearn.learning import networks  # start-up time: torch only when weights are read
 
-        grown = networks.hidden_of(data)   # grown networks: their own sizes (strict everywhere else)
+        grown = networks.hidden_of(data)  # grown networks: their own sizes (strict everywhere else)
         return spec if grown is None else spec.model_copy(update={"hidden": grown})
 
     def metrics(self, counters: Any, state: Any) -> dict[str, Any]:
@@ -140,8 +152,10 @@ class ThresholdConverged:
 
     def check(self, seeded: bool) -> None:
         if not seeded:
-            raise ValueError(f"training.stop = {self.name!r} reads the threshold T_H of the seeded loop "
-                             "(nn-seeded, nn-adaptive); this loop has none: use 'fixed'")
+            raise ValueError(
+                f"training.stop = {self.name!r} reads the threshold T_H of the seeded loop "
+                "(nn-seeded, nn-adaptive); this loop has none: use 'fixed'"
+            )
 
     def stops(self, thresholds: list[float]) -> bool:
         return threshold_converged(thresholds, self.window, self.tolerance)
@@ -172,8 +186,9 @@ class Learner(Protocol):
     def checkpoint(self, state: Any) -> tuple[list[int] | None, np.ndarray, np.ndarray]:
         """(hidden sizes, params, velocity) a checkpoint stores."""
 
-    def restore(self, hidden: list[int] | None, arrays: dict[str, np.ndarray], inputs: np.ndarray,
-                commands: np.ndarray) -> Any:
+    def restore(
+        self, hidden: list[int] | None, arrays: dict[str, np.ndarray], inputs: np.ndarray, commands: np.ndarray
+    ) -> Any:
         """The networks a checkpoint stored (``arrays``: its params and velocity; ``inputs``, ``commands``: the set)."""
 
     def load(self, data: bytes, growth: GrowthRule) -> Any:
@@ -201,10 +216,11 @@ class MlpLearner:
     def checkpoint(self, state: Any) -> tuple[list[int] | None, np.ndarray, np.ndarray]:
         return list(state.hidden), state.params, state.velocity
 
-    def restore(self, hidden: list[int] | None, arrays: dict[str, np.ndarray], inputs: np.ndarray,
-                commands: np.ndarray) -> Any:
+    def restore(
+        self, hidden: list[int] | None, arrays: dict[str, np.ndarray], inputs: np.ndarray, commands: np.ndarray
+    ) -> Any:
         spec = self.spec
-        if hidden and tuple(hidden) != tuple(spec.hidden):   # grown (training.grow)
+        if hidden and tuple(hidden) != tuple(spec.hidden):  # grown (training.grow)
             spec = spec.model_copy(update={"hidden": tuple(hidden)})
         state = NetworkState.zeros(self.joints, spec)
         state.params[:] = arrays["params"]
@@ -226,18 +242,19 @@ class RbfLearner(MlpLearner):
     set at each call (``nn.rbf``); ``train_fn`` is not read."""
 
     def initial(self, init: np.random.Generator, joints: int) -> Any:
-        NetworkState.init(init, joints, self.spec)   # drawn all the same, so that T_H is the MLP run's (common numbers)
+        NetworkState.init(init, joints, self.spec)  # drawn all the same, so that T_H is the MLP run's (common numbers)
         return RbfState.empty(joints, self.spec)
 
     def train(self, state: Any, inputs: np.ndarray, commands: np.ndarray, train_fn: TrainFn | None) -> nn.TrainReport:
         return rbf_train(state, inputs, commands, commands, self.spec)
 
     def checkpoint(self, state: Any) -> tuple[list[int] | None, np.ndarray, np.ndarray]:
-        return None, np.zeros(0), np.zeros(0)   # a function of the training set: refitted from it
+        return None, np.zeros(0), np.zeros(0)  # a function of the training set: refitted from it
 
-    def restore(self, hidden: list[int] | None, arrays: dict[str, np.ndarray], inputs: np.ndarray,
-                commands: np.ndarray) -> Any:
-        state = RbfState.empty(self.joints, self.spec)   # fitted again, to the same numbers
+    def restore(
+        self, hidden: list[int] | None, arrays: dict[str, np.ndarray], inputs: np.ndarray, commands: np.ndarray
+    ) -> Any:
+        state = RbfState.empty(self.joints, self.spec)  # fitted again, to the same numbers
         rbf_train(state, inputs, commands, commands, self.spec)
         return state
 

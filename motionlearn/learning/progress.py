@@ -62,8 +62,16 @@ def presentations(record: Mapping[str, Any]) -> tuple[float, float]:
     return work, trained_on
 
 
-def training_work(records: Iterable[Mapping[str, Any]], *, ts: int, new_left: int, queue: int, queue_left: int,
-                  joints: int, max_iterations: int) -> TrainingWork:
+def training_work(
+    records: Iterable[Mapping[str, Any]],
+    *,
+    ts: int,
+    new_left: int,
+    queue: int,
+    queue_left: int,
+    joints: int,
+    max_iterations: int,
+) -> TrainingWork:
     """The run's work done and its estimated total (the module's docstring says how).
 
     ``records``: the processed targets' records in order (``TrainingProcess.trained_records``); ``ts``: the
@@ -84,7 +92,7 @@ def training_work(records: Iterable[Mapping[str, Any]], *, ts: int, new_left: in
             new_count, new_accepted = new_count + 1, new_accepted + accepted
             if not accepted:
                 failed_work, failed_samples = failed_work + work, failed_samples + trained_on
-    worst_rate = 2.0 * max_iterations * joints   # a failing call and its retraining, per sample of the set
+    worst_rate = 2.0 * max_iterations * joints  # a failing call and its retraining, per sample of the set
     rate_new = new_work / new_samples if new_samples > 0 else worst_rate
     if retry_samples > 0:
         rate_retry = retry_work / retry_samples

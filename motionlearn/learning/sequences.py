@@ -74,9 +74,11 @@ def check_path(cfg: RunConfig) -> None:
     bad = np.flatnonzero(gap > cfg.targets.tolerance)
     if bad.size:
         i = int(bad[0])
-        raise SpecError("sequence.points" if cfg.sequence.path == "list" else "sequence.path",
-                        f"waypoint {i} {np.round(points[i], 3).tolist()} is {gap[i]:.3g} mu from what the "
-                        f"{arm.joints}-joint arm can reach (limit targets.tolerance = {cfg.targets.tolerance:g})")
+        raise SpecError(
+            "sequence.points" if cfg.sequence.path == "list" else "sequence.path",
+            f"waypoint {i} {np.round(points[i], 3).tolist()} is {gap[i]:.3g} mu from what the "
+            f"{arm.joints}-joint arm can reach (limit targets.tolerance = {cfg.targets.tolerance:g})",
+        )
 
 
 @dataclass(frozen=True)
@@ -96,16 +98,30 @@ class Movement:
 
     def record(self, index: int) -> dict:
         """The movement as a ``records.path`` row (every number a run needs to replay it)."""
-        return {"waypoint": index, "x": float(self.target[0]), "y": float(self.target[1]),
-                "start_deg": self.start_deg.tolist(), "commands_deg": self.commands_deg.tolist(),
-                "achieved_deg": self.achieved_deg.tolist(), "end_point": self.end_point.tolist(),
-                "distance": self.distance, "movement_deg": self.movement_deg, "movement_time": self.movement_time,
-                "generations": self.generations, "best_fitness": self.best_fitness}
+        return {
+            "waypoint": index,
+            "x": float(self.target[0]),
+            "y": float(self.target[1]),
+            "start_deg": self.start_deg.tolist(),
+            "commands_deg": self.commands_deg.tolist(),
+            "achieved_deg": self.achieved_deg.tolist(),
+            "end_point": self.end_point.tolist(),
+            "distance": self.distance,
+            "movement_deg": self.movement_deg,
+            "movement_time": self.movement_time,
+            "generations": self.generations,
+            "best_fitness": self.best_fitness,
+        }
 
 
-def execute_sequence(cfg: RunConfig, points: np.ndarray, rng: np.random.Generator,
-                     start_deg: np.ndarray | None = None, wrap=None,
-                     on_move: Callable[[int], None] | None = None) -> list[Movement]:
+def execute_sequence(
+    cfg: RunConfig,
+    points: np.ndarray,
+    rng: np.random.Generator,
+    start_deg: np.ndarray | None = None,
+    wrap=None,
+    on_move: Callable[[int], None] | None = None,
+) -> list[Movement]:
     """The waypoints in order, each by one HAEA search from the pose the previous movement reached (home first,
     or ``start_deg``), drawing from ``rng`` in order: a one-waypoint sequence from home is one haea-robots
     search (a test). ``wrap``: ``RunContext.problem`` (the same numbers); ``on_move(done)`` after each
@@ -119,20 +135,31 @@ def execute_sequence(cfg: RunConfig, points: np.ndarray, rng: np.random.Generato
         result = run_haea(problem, cfg.haea, rng)
         d = problem.details(result.best_genome[None, :])
         commands, achieved = np.asarray(d["commands"])[0], np.asarray(d["achieved"])[0]
-        _, times = problem.simulator.movement_times(commands / limit)   # the search's own arm, at its pose
+        _, times = problem.simulator.movement_times(commands / limit)  # the search's own arm, at its pose
         start = np.zeros(cfg.robot.joints) if pose is None else pose
-        moves.append(Movement(target=target, start_deg=start, commands_deg=commands, achieved_deg=achieved,
-                              end_point=np.asarray(d["end_point"])[0], distance=float(np.asarray(d["d_T"])[0]),
-                              movement_deg=float(np.asarray(d["T_m"])[0]), movement_time=float(times.max()),
-                              generations=int(result.generations), best_fitness=float(result.best_fitness)))
+        moves.append(
+            Movement(
+                target=target,
+                start_deg=start,
+                commands_deg=commands,
+                achieved_deg=achieved,
+                end_point=np.asarray(d["end_point"])[0],
+                distance=float(np.asarray(d["d_T"])[0]),
+                movement_deg=float(np.asarray(d["T_m"])[0]),
+                movement_time=float(times.max()),
+                generations=int(result.generations),
+                best_fitness=float(result.best_fitness),
+            )
+        )
         pose = achieved
         if on_move is not None:
             on_move(len(moves))
     return moves
 
 
-def follow_with_networks(cfg: RunConfig, points: np.ndarray, state,
-                         on_move: Callable[[int], None] | None = None) -> list[Movement]:
+def follow_with_networks(
+    cfg: RunConfig, points: np.ndarray, state, on_move: Callable[[int], None] | None = None
+) -> list[Movement]:
     """The waypoints in order, each by the networks' commands (``training.network_commands``, given the pose the
     arm is in: networks with pose inputs read it) from the pose the previous movement reached, home first;
     simulated from that pose. ``generations`` is 0 (no search) and ``best_fitness`` the movement's fitness."""
@@ -148,10 +175,20 @@ def follow_with_networks(cfg: RunConfig, points: np.ndarray, state,
         final, times = sim.movement_times(commands / limit)
         achieved = final * limit
         terms = fitness_terms(commands, achieved, target, arm, cfg.fitness.alpha, t_mmax=t_mmax, start_deg=pose)
-        moves.append(Movement(target=target, start_deg=pose, commands_deg=commands, achieved_deg=achieved,
-                              end_point=arm.forward(achieved), distance=float(terms["d_T"]),
-                              movement_deg=float(terms["T_m"]), movement_time=float(times.max()),
-                              generations=0, best_fitness=float(terms["fitness"])))
+        moves.append(
+            Movement(
+                target=target,
+                start_deg=pose,
+                commands_deg=commands,
+                achieved_deg=achieved,
+                end_point=arm.forward(achieved),
+                distance=float(terms["d_T"]),
+                movement_deg=float(terms["T_m"]),
+                movement_time=float(times.max()),
+                generations=0,
+                best_fitness=float(terms["fitness"]),
+            )
+        )
         pose = achieved
         if on_move is not None:
             on_move(len(moves))

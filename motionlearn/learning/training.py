@@ -175,14 +175,15 @@ def _f(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def network_commands(state: NetworkState, arm: Arm, points: np.ndarray, inputs: np.ndarray | None = None,
-                     poses: np.ndarray | None = None) -> np.ndarray:
+def network_commands(
+    state: NetworkState, arm: Arm, points: np.ndarray, inputs: np.ndarray | None = None, poses: np.ndarray | None = None
+) -> np.ndarray:
     """The networks' commands in degrees, chained, clipped to the joint range, [n, N]; ``inputs``: the
     networks' inputs as perceived (noisy sensors), default the exact ones of ``points``. Networks with pose
     inputs given only (r, phi) columns get the start ``poses`` (degrees, broadcastable; default home)."""
     if inputs is None:
         inputs = arm.network_inputs(np.asarray(points, dtype=np.float64).reshape(-1, 2))
-    if state.base > inputs.shape[1]:   # network.pose_inputs: the pose's columns after (r/V_m, phi/180)
+    if state.base > inputs.shape[1]:  # network.pose_inputs: the pose's columns after (r/V_m, phi/180)
         inputs = with_pose(inputs, np.zeros(arm.joints) if poses is None else poses, arm.joint_limit)
     normalized = rbf_predict(state, inputs) if isinstance(state, RbfState) else nn.predict(state, inputs)
     return np.clip(normalized * arm.joint_limit, -arm.joint_limit, arm.joint_limit)
@@ -191,8 +192,16 @@ def network_commands(state: NetworkState, arm: Arm, points: np.ndarray, inputs: 
 _network_commands = network_commands  # the earlier private name
 
 
-def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarray, *, arm=None, sim=None,
-                      inputs: np.ndarray | None = None, starts: np.ndarray | None = None) -> dict:
+def evaluate_networks(
+    state: NetworkState,
+    cfg: RunConfig,
+    targets_xy: np.ndarray,
+    *,
+    arm=None,
+    sim=None,
+    inputs: np.ndarray | None = None,
+    starts: np.ndarray | None = None,
+) -> dict:
     """Run the networks only on the targets (``inputs``: as perceived, with the pose columns of pose inputs;
     default exact); simulate (``starts``: each movement's start pose in degrees, default home); per-target
     d_T and fitness against the true targets, and the medians."""
@@ -201,8 +210,15 @@ def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarra
     targets_xy = np.asarray(targets_xy, dtype=np.float64).reshape(-1, 2)
     commands = _network_commands(state, arm, targets_xy, inputs)
     achieved = np.asarray(sim.final_angles(commands, start_deg=starts), dtype=np.float64)
-    terms = fitness_terms(commands, achieved, targets_xy, arm, cfg.fitness.alpha,
-                          t_mmax=movement_max(arm, cfg.fitness.t_mmax), start_deg=starts)
+    terms = fitness_terms(
+        commands,
+        achieved,
+        targets_xy,
+        arm,
+        cfg.fitness.alpha,
+        t_mmax=movement_max(arm, cfg.fitness.t_mmax),
+        start_deg=starts,
+    )
     d_T = np.asarray(terms["d_T"], dtype=np.float64)
     fit = np.asarray(terms["fitness"], dtype=np.float64)
     return {
@@ -215,8 +231,6 @@ def evaluate_networks(state: NetworkState, cfg: RunConfig, targets_xy: np.ndarra
         "DT_m": float(np.median(d_T)),
         "f_m": float(np.median(fit)),
     }
-
-
 
 
 def weights_bytes(state: NetworkState | RbfState) -> bytes:
@@ -290,7 +304,9 @@ class TrainingProcess:
         if seeded:
             lo, hi = cfg.seeded.threshold_init
             threshold = float(streams["init"].uniform(lo, hi))
-        new_targets = np.asarray(sample_targets(streams["targets"], cfg.training.size, arm, cfg.targets), dtype=np.float64)
+        new_targets = np.asarray(
+            sample_targets(streams["targets"], cfg.training.size, arm, cfg.targets), dtype=np.float64
+        )
         test_targets = np.asarray(
             sample_targets(streams["test"], cfg.training.test_targets, arm, cfg.targets), dtype=np.float64
         )
@@ -349,10 +365,15 @@ class TrainingProcess:
     def work(self) -> TrainingWork:
         """Pattern presentations done and the estimated total (``motionlearn.learning.progress``: the ETA)."""
         c = self.counters
-        return training_work(self.trained_records, ts=self.ts_total,
-                             new_left=self.cfg.training.size - c.new_tried if self.drawing else 0,
-                             queue=len(self.queue), queue_left=self.ts_rq - c.queued_total,
-                             joints=self.cfg.robot.joints, max_iterations=self.cfg.network.max_iterations)
+        return training_work(
+            self.trained_records,
+            ts=self.ts_total,
+            new_left=self.cfg.training.size - c.new_tried if self.drawing else 0,
+            queue=len(self.queue),
+            queue_left=self.ts_rq - c.queued_total,
+            joints=self.cfg.robot.joints,
+            max_iterations=self.cfg.network.max_iterations,
+        )
 
     # ---------------------------------------------------------------- one target
 
@@ -380,14 +401,15 @@ class TrainingProcess:
         info["d_NT"] = d_nt
         beta = float(cfg.seeded.beta)
         if d_nt is not None and d_nt < self.threshold:
-
             info["seeded"] = True
             commands = np.nan_to_num(_network_commands(self.state, self.arm, target[None, :], inputs), nan=0.0)
             genome = np.asarray(
                 genomes_from_commands(commands, cfg.haea.bits, cfg.robot.joint_limit), dtype=np.uint8
             ).reshape(-1)
             pop = seed_population(genome, cfg.haea.population, rng, cfg.seeded.seeding)
-            res = run_haea(problem, cfg.haea, rng, initial_population=pop, generations=seeded_generations(cfg.haea, cfg.seeded))
+            res = run_haea(
+                problem, cfg.haea, rng, initial_population=pop, generations=seeded_generations(cfg.haea, cfg.seeded)
+            )
             generations, evaluations = int(res.generations), int(res.evaluations)
             info["seed_met_f_min"] = bool(res.reached_f_min)
             if not res.reached_f_min:
@@ -432,8 +454,9 @@ class TrainingProcess:
         best = np.asarray(res.best_genome, dtype=np.uint8)
         answer = self.teacher.answer(searched, res, self._neighbour_commands(seen), self.streams["search"])
         details = problem.details(best[None, :])
-        taught = details if self.teacher.name == "haea" else problem.details(
-            np.asarray(answer, dtype=np.uint8)[None, :])
+        taught = (
+            details if self.teacher.name == "haea" else problem.details(np.asarray(answer, dtype=np.uint8)[None, :])
+        )
         commands_deg = np.asarray(taught["commands"], dtype=np.float64).reshape(-1)
         normalized = commands_deg / cfg.robot.joint_limit
 
@@ -458,7 +481,7 @@ class TrainingProcess:
             "epochs": [int(e) for e in report.epochs],
             "error": [_f(e) for e in report.error],
         }
-        if taught is not details:   # training.teacher: the sample is not HAEA's answer (HAEA's figures above)
+        if taught is not details:  # training.teacher: the sample is not HAEA's answer (HAEA's figures above)
             record["teacher_fitness"] = _f(np.asarray(taught["fitness"]).reshape(-1)[0])
             record["teacher_d_T"] = _f(np.asarray(taught["d_T"]).reshape(-1)[0])
             if self.teacher.evaluations:
@@ -514,8 +537,15 @@ class TrainingProcess:
         if not self.done:
             raise RuntimeError("finish() before every target was processed")
         test_inputs, _ = self.sensors.see(self.test_targets)
-        tested = evaluate_networks(self.state, self.cfg, self.test_targets, arm=self.arm, sim=self.sim,
-                                   inputs=self.poses.inputs(test_inputs, self.test_poses), starts=self.test_poses)
+        tested = evaluate_networks(
+            self.state,
+            self.cfg,
+            self.test_targets,
+            arm=self.arm,
+            sim=self.sim,
+            inputs=self.poses.inputs(test_inputs, self.test_poses),
+            starts=self.test_poses,
+        )
         c = self.counters
         if c.accepted != self.ts_total:  # pragma: no cover - an invariant
             raise AssertionError(f"accepted {c.accepted} != TS_Total {self.ts_total}")
@@ -536,9 +566,9 @@ class TrainingProcess:
             metrics["seeded_success"] = c.seeded_success / c.seeded_count if c.seeded_count else float("nan")
             metrics["threshold_initial"] = float(self.threshold_initial)
             metrics["threshold_final"] = float(self.threshold)
-        metrics.update(self.stop_rule.metrics(c.stopped_at))   # fixed, no growth: nothing (the faithful metrics)
+        metrics.update(self.stop_rule.metrics(c.stopped_at))  # fixed, no growth: nothing (the faithful metrics)
         metrics.update(self.growth.metrics(c, self.state))
-        if self.test_poses is not None:   # from a pose: the angle the test movements turn (T_m), median and mean
+        if self.test_poses is not None:  # from a pose: the angle the test movements turn (T_m), median and mean
             metrics["turned_m"] = float(np.median(tested["T_m"]))
         # the diagnostics come from the records alone (diagnostics.py, which the report also uses on stored
         # results); where they restate a counter above, both are the same ratio of the same integers
@@ -571,7 +601,7 @@ class TrainingProcess:
         hidden, params, velocity = self.learner.checkpoint(self.state)
         header = {
             "seeded": self.seeded,
-            "hidden": hidden,   # grown sizes (None: an rbf learner)
+            "hidden": hidden,  # grown sizes (None: an rbf learner)
             "threshold": self.threshold,
             "threshold_initial": self.threshold_initial,
             "queue": self.queue,
@@ -581,7 +611,7 @@ class TrainingProcess:
             "streams": {name: self.streams[name].bit_generator.state for name in STREAMS},
         }
         arrays = {
-            "params": params,   # an rbf learner is refitted from the set
+            "params": params,  # an rbf learner is refitted from the set
             "velocity": velocity,
             "new_targets": self.new_targets,
             "test_targets": self.test_targets,
@@ -599,8 +629,12 @@ class TrainingProcess:
         config (and seeded flag) must be the one that wrote it."""
         header, arrays = checkpoints.read(data, cfg, seeded)
         base = nn.base_width(cfg.robot.joints, cfg.network)
-        state = make_learner(cfg).restore(header.get("hidden"), arrays, arrays["set_inputs"].reshape(-1, base),
-                                          arrays["set_commands"].reshape(-1, cfg.robot.joints))
+        state = make_learner(cfg).restore(
+            header.get("hidden"),
+            arrays,
+            arrays["set_inputs"].reshape(-1, base),
+            arrays["set_commands"].reshape(-1, cfg.robot.joints),
+        )
         streams = {}
         for name in STREAMS:
             gen = np.random.Generator(np.random.PCG64(0))
@@ -662,8 +696,14 @@ def run_training(
         proc.step()
         if progress is not None:
             work = proc.work()
-            progress(done=proc.counters.processed, total=proc.total_planned, queue=len(proc.queue), ts=proc.ts_total,
-                     work_done=work.done, work_total=work.total)
+            progress(
+                done=proc.counters.processed,
+                total=proc.total_planned,
+                queue=len(proc.queue),
+                ts=proc.ts_total,
+                work_done=work.done,
+                work_total=work.total,
+            )
         if save_checkpoint is not None and proc.counters.processed % checkpoint_every == 0:
             save_checkpoint(proc.to_bytes())
     return proc.finish()

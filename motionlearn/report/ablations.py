@@ -45,9 +45,26 @@ from motionlearn.report.distance import markdown as distance_markdown
 from motionlearn.report.stats import paired_stats
 from motionlearn.report.tables import fmt
 
-__all__ = ["FIELDS", "AblateError", "Ablation", "Plan", "make_plan", "cost", "plan_text", "paired_stats", "analyse",
-           "document", "markdown", "parse_fields", "run_metrics", "RunMetrics",
-           "DEFAULT_RUNS", "DEFAULT_PROTOCOLS", "DEFAULT_JOINTS", "PROTOCOLS_SUPPORTED"]
+__all__ = [
+    "FIELDS",
+    "AblateError",
+    "Ablation",
+    "Plan",
+    "make_plan",
+    "cost",
+    "plan_text",
+    "paired_stats",
+    "analyse",
+    "document",
+    "markdown",
+    "parse_fields",
+    "run_metrics",
+    "RunMetrics",
+    "DEFAULT_RUNS",
+    "DEFAULT_PROTOCOLS",
+    "DEFAULT_JOINTS",
+    "PROTOCOLS_SUPPORTED",
+]
 
 FORMAT = "motionlearn.ablate/1"
 DEFAULT_RUNS = 10
@@ -77,12 +94,16 @@ class Field:
 
 
 FIELDS: tuple[Field, ...] = (
-    Field("targets.sampler", ("joint-space", "front-half-plane"), "targets sampler", PROTOCOLS_SUPPORTED,
-          level0=True),
-    Field("robot.vision", (240.0,), "V_m", PROTOCOLS_SUPPORTED, level0=True,
-          effective=lambda cfg: cfg.robot.vision_distance),
-    Field("robot.vision_scale", (1.5, 2.0), "V_m as a multiple of each arm's reach", PROTOCOLS_SUPPORTED,
-          level0=True),
+    Field("targets.sampler", ("joint-space", "front-half-plane"), "targets sampler", PROTOCOLS_SUPPORTED, level0=True),
+    Field(
+        "robot.vision",
+        (240.0,),
+        "V_m",
+        PROTOCOLS_SUPPORTED,
+        level0=True,
+        effective=lambda cfg: cfg.robot.vision_distance,
+    ),
+    Field("robot.vision_scale", (1.5, 2.0), "V_m as a multiple of each arm's reach", PROTOCOLS_SUPPORTED, level0=True),
     Field("fitness.t_mmax", ("joint-limit",), "a motor's angle in T_mmax", PROTOCOLS_SUPPORTED, level0=True),
     Field("network.init_range", (1.0,), "initial weights range", NN),
     Field("network.init_rule", ("nguyen-widrow",), "initial weights rule", NN),
@@ -152,9 +173,14 @@ class Plan:
         return [*self.baselines.values(), *(a.spec for a in self.ablations)]
 
     def to_json(self) -> dict[str, Any]:
-        return {"runs": self.runs, "seed": self.seed, "set": self.sets,
-                "fields": [{"field": p, "alternatives": list(v)} for p, v in self.fields],
-                "cells": [k.label for k in self.baselines], "skipped": self.skipped}
+        return {
+            "runs": self.runs,
+            "seed": self.seed,
+            "set": self.sets,
+            "fields": [{"field": p, "alternatives": list(v)} for p, v in self.fields],
+            "cells": [k.label for k in self.baselines],
+            "skipped": self.skipped,
+        }
 
 
 COMBINED = re.compile(r"\+(?=[A-Za-z_][\w.]*=)")
@@ -225,9 +251,16 @@ def _robot_cell(protocol, joints: int) -> dict[str, Any]:
     raise AblateError("--joints", f"{protocol.name} has no {joints}-DOF cell (it has {known})")
 
 
-def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), joints: Iterable[int] = (),
-              runs: int = DEFAULT_RUNS, seed: int = 0, sets: dict[str, Any] | None = None,
-              name: str = "ablate") -> Plan:
+def make_plan(
+    *,
+    fields: Iterable[str] = (),
+    protocols: Iterable[str] = (),
+    joints: Iterable[int] = (),
+    runs: int = DEFAULT_RUNS,
+    seed: int = 0,
+    sets: dict[str, Any] | None = None,
+    name: str = "ablate",
+) -> Plan:
     """Validate the request and plan every experiment (each cell planned and validated here, before any work).
 
     Raises AblateError naming the option or field at fault.
@@ -251,24 +284,29 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
         requested = [(f.path, None) for f in FIELDS]
     chosen: list[tuple[str, tuple[Any, ...]]] = []
     for path, values in requested:
-        if "+" in path:   # a combination: each of its fields checked as one given alone
+        if "+" in path:  # a combination: each of its fields checked as one given alone
             for part in path.split("+"):
                 if not _is_field(part):
                     raise AblateError(f"--fields {path}", f"{part}: unknown field (a RunConfig field path)")
                 if part in sets:
-                    raise AblateError(f"--fields {path}", f"{part} is also given with --set; ablate it or set it, "
-                                      "not both")
+                    raise AblateError(
+                        f"--fields {path}", f"{part} is also given with --set; ablate it or set it, not both"
+                    )
             chosen.append((path, tuple(values or ())))
             continue
         if not _is_field(path):
-            raise AblateError(f"--fields {path}", "unknown field (a RunConfig field path, e.g. network.momentum; "
-                              f"MODEL.md section 6's: {', '.join(FIELD_BY_PATH)})") from None
+            raise AblateError(
+                f"--fields {path}",
+                "unknown field (a RunConfig field path, e.g. network.momentum; "
+                f"MODEL.md section 6's: {', '.join(FIELD_BY_PATH)})",
+            ) from None
         if path in sets:
             raise AblateError(f"--fields {path}", "is also given with --set; ablate it or set it, not both")
         if values is None:
             if path not in FIELD_BY_PATH:
-                raise AblateError(f"--fields {path}", "not a field of MODEL.md section 6: give its alternative "
-                                  f"as {path}=VALUE")
+                raise AblateError(
+                    f"--fields {path}", f"not a field of MODEL.md section 6: give its alternative as {path}=VALUE"
+                )
             values = FIELD_BY_PATH[path].alternatives
         chosen.append((path, tuple(values)))
 
@@ -285,8 +323,15 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
         equal_everywhere = True
         for protocol_name in field_protocols:
             if meta is not None and protocol_name not in meta.reads:
-                skipped.append({"field": path, "value": None, "protocol": protocol_name, "joints": None,
-                                "reason": f"{protocol_name} does not read {path}"})
+                skipped.append(
+                    {
+                        "field": path,
+                        "value": None,
+                        "protocol": protocol_name,
+                        "joints": None,
+                        "reason": f"{protocol_name} does not read {path}",
+                    }
+                )
                 continue
             protocol = PROTOCOLS[protocol_name]
             for n in chosen_joints:
@@ -298,7 +343,7 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                 except SpecError as exc:
                     raise AblateError(f"--set {exc.path}", exc.message) from None
                 effective = meta.effective if meta is not None and meta.effective else (lambda c: get_path(c, path))
-                if "+" in path:   # a combination: its fields' defaults, each alternative one mapping of them
+                if "+" in path:  # a combination: its fields' defaults, each alternative one mapping of them
                     parts = path.split("+")
                     effective = _combined(parts)
                 default = jsonable(effective(base_cell.config))  # V_m: the reach, not null
@@ -309,13 +354,27 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                     except SpecError as exc:
                         if len(chosen_joints) * len(field_protocols) == 1:
                             raise AblateError(f"--fields {path}={json.dumps(value)}", exc.message) from None
-                        skipped.append({"field": path, "value": value, "protocol": protocol_name, "joints": n,
-                                        "reason": exc.message})
+                        skipped.append(
+                            {
+                                "field": path,
+                                "value": value,
+                                "protocol": protocol_name,
+                                "joints": n,
+                                "reason": exc.message,
+                            }
+                        )
                         continue
                     if jsonable(effective(alt)) == jsonable(effective(base_cell.config)):
-                        skipped.append({"field": path, "value": value, "protocol": protocol_name, "joints": n,
-                                        "reason": f"the same as the default at this cell ({path} = "
-                                                  f"{json.dumps(jsonable(effective(base_cell.config)))})"})
+                        skipped.append(
+                            {
+                                "field": path,
+                                "value": value,
+                                "protocol": protocol_name,
+                                "joints": n,
+                                "reason": f"the same as the default at this cell ({path} = "
+                                f"{json.dumps(jsonable(effective(base_cell.config)))})",
+                            }
+                        )
                         continue
                     equal_everywhere = False
                     run_values.append(jsonable(effective(alt) if "+" in path else get_path(alt, path)))
@@ -323,11 +382,13 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                     continue
                 runs_anywhere = True
                 baselines.setdefault(key, base_spec)
-                if "+" in path:   # one alternative a cell: every field of the mapping set together
+                if "+" in path:  # one alternative a cell: every field of the mapping set together
                     sweep = {p: [v[p] for v in run_values] for p in path.split("+")}
                     if len(run_values) > 1:
-                        raise AblateError(f"--fields {path}", "give one combination of these fields per --fields "
-                                          "(several would be crossed)")
+                        raise AblateError(
+                            f"--fields {path}",
+                            "give one combination of these fields per --fields (several would be crossed)",
+                        )
                 else:
                     sweep = {path: run_values}
                 spec = _spec(protocol_name, runs, seed, cell_fields, sweep, f"{name}: {key.label}, {path}")
@@ -335,8 +396,10 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
                 ablations.append(Ablation(path, key, default, run_values, spec, cell_fields))
         if not runs_anywhere:
             if equal_everywhere and any(s["field"] == path and s["value"] is not None for s in skipped):
-                raise AblateError(f"--fields {path}", f"the alternative(s) {json.dumps(list(values))} equal the "
-                                  "default in every chosen cell")
+                raise AblateError(
+                    f"--fields {path}",
+                    f"the alternative(s) {json.dumps(list(values))} equal the default in every chosen cell",
+                )
             reasons = "; ".join(sorted({s["reason"] for s in skipped if s["field"] == path}))
             raise AblateError(f"--fields {path}", f"nothing to run in the chosen cells ({reasons})")
     return Plan(runs, seed, sets, chosen, baselines, ablations, skipped)
@@ -344,17 +407,26 @@ def make_plan(*, fields: Iterable[str] = (), protocols: Iterable[str] = (), join
 
 def _combined(paths: list[str]) -> Callable[[RunConfig], dict[str, Any]]:
     """A combination's value in a config: its fields' effective values (V_m: the reach, not null), by path."""
+
     def value(config: RunConfig) -> dict[str, Any]:
-        return {p: (FIELD_BY_PATH[p].effective(config) if p in FIELD_BY_PATH and FIELD_BY_PATH[p].effective
-                    else get_path(config, p)) for p in paths}
+        return {
+            p: (
+                FIELD_BY_PATH[p].effective(config)
+                if p in FIELD_BY_PATH and FIELD_BY_PATH[p].effective
+                else get_path(config, p)
+            )
+            for p in paths
+        }
 
     return value
 
 
-def _spec(protocol: str, runs: int, seed: int, sets: dict[str, Any], sweep: dict[str, list[Any]] | None,
-          name: str) -> ExperimentSpec:
-    return ExperimentSpec(protocol=protocol, runs=runs, seed=seed, set=dict(sets), sweep=dict(sweep or {}),
-                          name=name[:200])
+def _spec(
+    protocol: str, runs: int, seed: int, sets: dict[str, Any], sweep: dict[str, list[Any]] | None, name: str
+) -> ExperimentSpec:
+    return ExperimentSpec(
+        protocol=protocol, runs=runs, seed=seed, set=dict(sets), sweep=dict(sweep or {}), name=name[:200]
+    )
 
 
 def metrics_of(protocol: str) -> tuple[str, ...]:
@@ -373,12 +445,25 @@ def cost(plan: Plan, cpus: int = 1, only: list[ExperimentSpec] | None = None) ->
     rows = []
     for spec in plan.experiments if only is None else only:
         est = estimate(spec, plan_cells(spec))
-        rows.append({"name": spec.name, "protocol": spec.protocol, "runs": est.runs,
-                     "cpu_seconds_worst": est.seconds_estimate, "run_seconds_max": est.run_seconds_max})
+        rows.append(
+            {
+                "name": spec.name,
+                "protocol": spec.protocol,
+                "runs": est.runs,
+                "cpu_seconds_worst": est.seconds_estimate,
+                "run_seconds_max": est.run_seconds_max,
+            }
+        )
     total = sum(r["cpu_seconds_worst"] for r in rows)
     longest = max((r["run_seconds_max"] for r in rows), default=0.0)
-    return {"experiments": len(rows), "runs": sum(r["runs"] for r in rows), "cpu_seconds_worst": total,
-            "wall_seconds_worst_lower_bound": max(total / max(1, cpus), longest), "cpus": cpus, "per_experiment": rows}
+    return {
+        "experiments": len(rows),
+        "runs": sum(r["runs"] for r in rows),
+        "cpu_seconds_worst": total,
+        "wall_seconds_worst_lower_bound": max(total / max(1, cpus), longest),
+        "cpus": cpus,
+        "per_experiment": rows,
+    }
 
 
 # ------------------------------------------------------------------ statistics (motionlearn/report/stats.py)
@@ -401,8 +486,10 @@ def run_metrics(spec: ExperimentSpec, results: dict[tuple[int, int], Any]) -> Ru
     out: RunMetrics = {}
     for (c, r), res in results.items():
         done = complete(cells[c].config, res) if complete is not None else res
-        out[(c, r)] = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
-                       for k, v in done.metrics.items()}
+        out[(c, r)] = {
+            k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
+            for k, v in done.metrics.items()
+        }
     return out
 
 
@@ -422,9 +509,19 @@ def analyse(plan: Plan, metrics: dict[str, RunMetrics]) -> list[dict[str, Any]]:
                     continue
                 pairs[metric], effects[metric] = st.pop("n"), st.pop("effect")
                 metrics_[metric] = st
-            entries.append({"field": ab.field, "default": ab.default, "value": value, "protocol": ab.cell.protocol,
-                            "cell": _cell_json(ab.cell_fields), "runs": plan.runs, "metrics": metrics_,
-                            "pairs": pairs, "effect": effects})
+            entries.append(
+                {
+                    "field": ab.field,
+                    "default": ab.default,
+                    "value": value,
+                    "protocol": ab.cell.protocol,
+                    "cell": _cell_json(ab.cell_fields),
+                    "runs": plan.runs,
+                    "metrics": metrics_,
+                    "pairs": pairs,
+                    "effect": effects,
+                }
+            )
     return entries
 
 
@@ -432,8 +529,9 @@ def _cell_json(cell_fields: dict[str, Any]) -> dict[str, Any]:
     return {k: jsonable(v) for k, v in cell_fields.items()}
 
 
-def document(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
-             distance: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+def document(
+    plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any], distance: list[dict[str, Any]] | None = None
+) -> dict[str, Any]:
     """ablations.json: ``{"ablations": [...]}`` in the issue's shape (``pairs`` and ``effect`` per metric as
     siblings of ``metrics``), with the plan, its cost and the invocation; ``distance``: ``distance.summary``'s
     entries (what the distance depends on), when given."""
@@ -465,9 +563,20 @@ def rows(entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for e in entries:
         joints = e["cell"].get("robot.joints")
         for metric, st in e["metrics"].items():
-            out.append({**st, "field": e["field"], "value": e["value"], "field_default": e["default"],
-                        "protocol": e["protocol"], "cell": f"{e['protocol']} {joints} DOF", "metric": metric,
-                        "n": e["pairs"].get(metric), "runs": e["runs"], "effect": e["effect"].get(metric)})
+            out.append(
+                {
+                    **st,
+                    "field": e["field"],
+                    "value": e["value"],
+                    "field_default": e["default"],
+                    "protocol": e["protocol"],
+                    "cell": f"{e['protocol']} {joints} DOF",
+                    "metric": metric,
+                    "n": e["pairs"].get(metric),
+                    "runs": e["runs"],
+                    "effect": e["effect"].get(metric),
+                }
+            )
 
     def key(r: dict[str, Any]) -> tuple:
         eff = r["effect"]
@@ -477,8 +586,9 @@ def rows(entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return sorted(out, key=key)
 
 
-def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
-             distance: list[dict[str, Any]] | None = None) -> str:
+def markdown(
+    plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any], distance: list[dict[str, Any]] | None = None
+) -> str:
     c = meta.get("cost", {})
     lines = [
         "# Ablations of MODEL.md section 6: every [assumption] measured both ways",
@@ -487,9 +597,13 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
         "",
         f"- paired runs: {plan.runs} per cell and value (experiment seed {plan.seed}: run r of the default and "
         "of the alternative share their seed, so their targets and initial weights)",
-        "- settings: " + (", ".join(f"`{k}={json.dumps(v)}`" for k, v in plan.sets.items()) + " on top of each "
-                          "protocol's own cell (**not the source's parameters**)" if plan.sets
-                          else "the source's parameters (each protocol's own cell)"),
+        "- settings: "
+        + (
+            ", ".join(f"`{k}={json.dumps(v)}`" for k, v in plan.sets.items()) + " on top of each "
+            "protocol's own cell (**not the source's parameters**)"
+            if plan.sets
+            else "the source's parameters (each protocol's own cell)"
+        ),
         f"- T_mmax reading of the default cells: `fitness.t_mmax = {plan.sets.get('fitness.t_mmax', DEFAULT_T_MMAX)}`"
         + ("" if "fitness.t_mmax" in plan.sets else " (the default, MODEL.md section 2)"),
         f"- where: {meta.get('service', '-')}",
@@ -497,18 +611,29 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
         f"{hours(c.get('cpu_seconds_worst'))} CPU (motionlearn/study/estimate.py); measured "
         f"{hours(meta.get('wall_seconds'))} of wall time for this invocation"
         + (f" ({meta['reused']} of the experiments reused from an earlier one)" if meta.get("reused") else "")
-        + (f"; the experiments' own wall times sum to {hours(meta['experiment_seconds'])}"
-           if meta.get("experiment_seconds") else ""),
+        + (
+            f"; the experiments' own wall times sum to {hours(meta['experiment_seconds'])}"
+            if meta.get("experiment_seconds")
+            else ""
+        ),
     ]
     pending = meta.get("pending") or []
     if pending:
-        lines += [f"- **partial**: {len(plan.experiments) - len(pending)} of {len(plan.experiments)} experiments "
-                  f"finished; the comparisons that need the {len(pending)} pending ones are not in the table yet "
-                  "(the same command without --report-only runs them, reusing the finished ones)"]
+        lines += [
+            f"- **partial**: {len(plan.experiments) - len(pending)} of {len(plan.experiments)} experiments "
+            f"finished; the comparisons that need the {len(pending)} pending ones are not in the table yet "
+            "(the same command without --report-only runs them, reusing the finished ones)"
+        ]
     if meta.get("computed_by"):
-        lines += ["- computed by commit " + ", ".join(f"`{c}`" for c in meta["computed_by"])
-                  + (f" (on {_md(meta['environment'].get('cpu_model'))}, {meta['environment'].get('cores')} cores)"
-                     if meta.get("environment") else "")]
+        lines += [
+            "- computed by commit "
+            + ", ".join(f"`{c}`" for c in meta["computed_by"])
+            + (
+                f" (on {_md(meta['environment'].get('cpu_model'))}, {meta['environment'].get('cores')} cores)"
+                if meta.get("environment")
+                else ""
+            )
+        ]
     lines += [
         "",
         "Difference = alternative − default, mean over paired runs, with its 95 % t-interval; p: two-sided "
@@ -527,24 +652,39 @@ def markdown(plan: Plan, entries: list[dict[str, Any]], meta: dict[str, Any],
         n_note = f" (n={r['n']})" if r["n"] is not None and r["n"] < r["runs"] else ""
         ci = r["ci95"]
         diff = _fmt(r["diff"]) + (f" [{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "")
-        cells = [f"`{r['field']}`", f"{json.dumps(r['value'])} ({json.dumps(r['field_default'])})", r["cell"],
-                 r["metric"] + n_note, _ms(r["default"]), _ms(r["alternative"]), diff, _p(r["p"]),
-                 "-" if r["effect"] is None else _fmt(r["effect"])]
+        cells = [
+            f"`{r['field']}`",
+            f"{json.dumps(r['value'])} ({json.dumps(r['field_default'])})",
+            r["cell"],
+            r["metric"] + n_note,
+            _ms(r["default"]),
+            _ms(r["alternative"]),
+            diff,
+            _p(r["p"]),
+            "-" if r["effect"] is None else _fmt(r["effect"]),
+        ]
         lines.append("| " + " | ".join(_md(x) for x in cells) + " |")
     if plan.skipped:
         lines += ["", "Not run (and why):", ""]
         seen = set()
         for s in plan.skipped:
             where = s["protocol"] + (f" {s['joints']} DOF" if s.get("joints") else "")
-            text = f"- `{s['field']}`" + (f" = {json.dumps(s['value'])}" if s.get("value") is not None else "") \
+            text = (
+                f"- `{s['field']}`"
+                + (f" = {json.dumps(s['value'])}" if s.get("value") is not None else "")
                 + f" at {where}: {s['reason']}"
+            )
             if text not in seen:
                 seen.add(text)
                 lines.append(_md(text).replace("\\|", "|"))
     if distance:
         lines += distance_markdown(distance)
-    lines += ["", "Every number, per metric and cell, is in [ablations.json](ablations.json); the experiments' "
-              "specs (and ids, through the service) too.", ""]
+    lines += [
+        "",
+        "Every number, per metric and cell, is in [ablations.json](ablations.json); the experiments' "
+        "specs (and ids, through the service) too.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -567,21 +707,28 @@ def hours(seconds: float | None) -> str:
 
 def plan_text(plan: Plan, estimate: dict[str, Any]) -> list[str]:
     """The plan as lines for a terminal: one line per experiment, then the total."""
-    out = [f"ablation plan: {len(plan.experiments)} experiments, {estimate['runs']} runs "
-           f"({plan.runs} paired runs per cell and value, seed {plan.seed}"
-           + (f", --set {' '.join(f'{k}={json.dumps(v)}' for k, v in plan.sets.items())}" if plan.sets else "")
-           + ")"]
+    out = [
+        f"ablation plan: {len(plan.experiments)} experiments, {estimate['runs']} runs "
+        f"({plan.runs} paired runs per cell and value, seed {plan.seed}"
+        + (f", --set {' '.join(f'{k}={json.dumps(v)}' for k, v in plan.sets.items())}" if plan.sets else "")
+        + ")"
+    ]
     for row in estimate["per_experiment"]:
         out.append(f"  {row['name']}: {row['runs']} runs, worst case {hours(row['cpu_seconds_worst'])} CPU")
     seen = set()
     for s in plan.skipped:
         where = s["protocol"] + (f" {s['joints']} DOF" if s.get("joints") else "")
-        text = f"  skipped: {s['field']}" + (f"={json.dumps(s['value'])}" if s.get("value") is not None else "") \
+        text = (
+            f"  skipped: {s['field']}"
+            + (f"={json.dumps(s['value'])}" if s.get("value") is not None else "")
             + f" at {where}: {s['reason']}"
+        )
         if text not in seen:
             seen.add(text)
             out.append(text)
-    out.append(f"cost estimate (worst case, motionlearn/study/estimate.py): {hours(estimate['cpu_seconds_worst'])} CPU, "
-               f"at least {hours(estimate['wall_seconds_worst_lower_bound'])} of wall time on "
-               f"{estimate['cpus']} CPU(s) if every run used its whole budget (real runs stop far earlier)")
+    out.append(
+        f"cost estimate (worst case, motionlearn/study/estimate.py): {hours(estimate['cpu_seconds_worst'])} CPU, "
+        f"at least {hours(estimate['wall_seconds_worst_lower_bound'])} of wall time on "
+        f"{estimate['cpus']} CPU(s) if every run used its whole budget (real runs stop far earlier)"
+    )
     return out

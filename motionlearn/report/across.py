@@ -42,16 +42,18 @@ def _sort_key(value: str) -> tuple[int, float, str]:
     return (0, number, "") if number is not None and math.isfinite(number) else (1, 0.0, value)
 
 
-def across(header: Sequence[str], lines: Sequence[Sequence[str]], x: str, metric: str,
-           default_value: str | None = None) -> dict[str, Any]:
+def across(
+    header: Sequence[str], lines: Sequence[Sequence[str]], x: str, metric: str, default_value: str | None = None
+) -> dict[str, Any]:
     """``{"x", "metric", "points": [{"experiment", "cell", "run", "x", "value"}], "values": [{"x", "n", "mean",
     "std", "ci95"}], "numeric": bool, "columns": [what x can be]}``; ``values`` in the order of x (numbers
     ascending, then text)."""
     column = {name: i for i, name in enumerate(header)}
     choices = [c for c in header if c.startswith("param.")] + ["protocol", "seed", "label"]
     if x not in column:
-        raise AcrossError("x", f"x: {x!r} is not a column of these experiments' runs; choose one of "
-                               + ", ".join(choices))
+        raise AcrossError(
+            "x", f"x: {x!r} is not a column of these experiments' runs; choose one of " + ", ".join(choices)
+        )
     groups = [i for name, i in column.items() if name.startswith("group.")]
     by_run: dict[tuple[str, str, str], dict[str, Any]] = {}
     seen_metric = False
@@ -60,8 +62,9 @@ def across(header: Sequence[str], lines: Sequence[Sequence[str]], x: str, metric
             continue
         seen_metric = True
         key = (line[column["experiment"]], line[column["cell"]], line[column["run"]])
-        entry = by_run.setdefault(key, {"x": line[column[x]] or (default_value or "default"), "whole": None,
-                                        "groups": []})
+        entry = by_run.setdefault(
+            key, {"x": line[column[x]] or (default_value or "default"), "whole": None, "groups": []}
+        )
         value = _number(line[column["value"]])
         if value is None:
             continue
@@ -75,8 +78,7 @@ def across(header: Sequence[str], lines: Sequence[Sequence[str]], x: str, metric
     for (experiment, cell, run), entry in by_run.items():
         finite = [v for v in entry["groups"] if math.isfinite(v)]
         value = entry["whole"] if entry["whole"] is not None else (float(np.mean(finite)) if finite else math.nan)
-        points.append({"experiment": experiment, "cell": int(cell), "run": int(run), "x": entry["x"],
-                       "value": value})
+        points.append({"experiment": experiment, "cell": int(cell), "run": int(run), "x": entry["x"], "value": value})
     values = []
     for xv in sorted({p["x"] for p in points}, key=_sort_key):
         sample = np.array([p["value"] for p in points if p["x"] == xv and math.isfinite(p["value"])], dtype=float)
@@ -115,15 +117,24 @@ def draw_across(ax, result: dict[str, Any], ylabel: str, xlabel: str | None = No
     rng = np.random.default_rng(0)
     spread = 0.0 if numeric else 0.08
     xs = [position[p["x"]] + rng.uniform(-spread, spread) for p in result["points"]]
-    ax.scatter(xs, [p["value"] for p in result["points"]], s=10, color="0.55", alpha=0.7, label="a run",
-               edgecolors="none")
+    ax.scatter(
+        xs, [p["value"] for p in result["points"]], s=10, color="0.55", alpha=0.7, label="a run", edgecolors="none"
+    )
     shown = [v for v in values if v["mean"] is not None]
     mx = [position[v["x"]] for v in shown]
     lo = [v["mean"] - v["ci95"][0] if v["ci95"] else 0.0 for v in shown]
     hi = [v["ci95"][1] - v["mean"] if v["ci95"] else 0.0 for v in shown]
-    ax.errorbar(mx, [v["mean"] for v in shown], yerr=[lo, hi], fmt="o-" if numeric else "o", color="C0",
-                capsize=4, lw=1.4, label="mean, 95 % interval")
-    if numeric and all(float(v["x"]).is_integer() for v in values):   # robot.joints: 2, 3, 4, never 2.25
+    ax.errorbar(
+        mx,
+        [v["mean"] for v in shown],
+        yerr=[lo, hi],
+        fmt="o-" if numeric else "o",
+        color="C0",
+        capsize=4,
+        lw=1.4,
+        label="mean, 95 % interval",
+    )
+    if numeric and all(float(v["x"]).is_integer() for v in values):  # robot.joints: 2, 3, 4, never 2.25
         from matplotlib.ticker import MaxNLocator  # start-up time, as above
 
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))

@@ -39,13 +39,13 @@ def spec_differences(specs: list[ExperimentSpec]) -> list[str]:
     flat = [flatten(spec.model_dump(mode="json")) for spec in specs]
     keys = sorted({key for f in flat for key in f})
     missing = object()
-    return [key for key in keys
-            if len({json.dumps(f.get(key, missing), sort_keys=True, default=str) for f in flat}) > 1]
+    return [
+        key for key in keys if len({json.dumps(f.get(key, missing), sort_keys=True, default=str) for f in flat}) > 1
+    ]
 
 
 def _row_key(row: dict[str, Any]) -> str:
-    return json.dumps([row.get("label"), row.get("group"), bool(row.get("over_groups"))], sort_keys=True,
-                      default=str)
+    return json.dumps([row.get("label"), row.get("group"), bool(row.get("over_groups"))], sort_keys=True, default=str)
 
 
 def _number(value: Any) -> float | None:
@@ -68,7 +68,7 @@ def over_groups(summary: dict[str, Any]) -> list[dict[str, Any]]:
             if not columns or len({len(c) for c in columns}) != 1 or not columns[0]:
                 continue
             per_run = [stat([v for v in values if isinstance(v, (int, float))])["mean"] for values in zip(*columns)]
-            metrics[metric] = stat(per_run)   # the summary's own mean and sample std (finite runs only)
+            metrics[metric] = stat(per_run)  # the summary's own mean and sample std (finite runs only)
         if metrics:
             indices = [row.get("run_indices") for row in rows]
             same = indices[0] if indices and all(i is not None and i == indices[0] for i in indices) else None
@@ -80,7 +80,7 @@ def _sample(row: dict[str, Any], metric: str, seed: Any) -> dict[str, Any]:
     values = list(row.get("metrics", {}).get(metric, {}).get("values") or [])
     indices = row.get("run_indices")
     if indices is not None and len(indices) != len(values):
-        indices = None   # some run lacks the metric: which value is whose run is not known
+        indices = None  # some run lacks the metric: which value is whose run is not known
     return {"values": values, "indices": indices, "seed": seed}
 
 
@@ -90,8 +90,12 @@ def _test(base: dict[str, Any] | None, other: dict[str, Any] | None) -> dict[str
     targets) and both know their runs' indices; unpaired (Welch) otherwise."""
     if base is None or other is None:
         return None
-    paired = (base["seed"] is not None and base["seed"] == other["seed"]
-              and base["indices"] is not None and other["indices"] is not None)
+    paired = (
+        base["seed"] is not None
+        and base["seed"] == other["seed"]
+        and base["indices"] is not None
+        and other["indices"] is not None
+    )
     if paired:
         b, o = dict(zip(base["indices"], base["values"])), dict(zip(other["indices"], other["values"]))
         common = [r for r in b if r in o]
@@ -123,19 +127,28 @@ def align(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 key = (_row_key(row), metric)
                 if key not in found:
                     order.append(key)
-                    found[key] = {"label": row.get("label"), "group": row.get("group"),
-                                  "over_groups": bool(row.get("over_groups")), "metric": metric,
-                                  "values": [None] * len(summaries), "samples": [None] * len(summaries)}
-                found[key]["values"][i] = {"mean": _number(stat.get("mean")), "std": _number(stat.get("std")),
-                                           "n": int(stat.get("n", 0))}
+                    found[key] = {
+                        "label": row.get("label"),
+                        "group": row.get("group"),
+                        "over_groups": bool(row.get("over_groups")),
+                        "metric": metric,
+                        "values": [None] * len(summaries),
+                        "samples": [None] * len(summaries),
+                    }
+                found[key]["values"][i] = {
+                    "mean": _number(stat.get("mean")),
+                    "std": _number(stat.get("std")),
+                    "n": int(stat.get("n", 0)),
+                }
                 found[key]["samples"][i] = _sample(row, metric, summary.get("seed"))
     out = []
     for key in order:
         entry = found[key]
         first = entry["values"][0]
         base = first["mean"] if first else None
-        entry["difference"] = [None if v is None or v["mean"] is None or base is None else v["mean"] - base
-                               for v in entry["values"]]
+        entry["difference"] = [
+            None if v is None or v["mean"] is None or base is None else v["mean"] - base for v in entry["values"]
+        ]
         samples = entry.pop("samples")
         entry["tests"] = [None] + [_test(samples[0], s) for s in samples[1:]]
         out.append(entry)

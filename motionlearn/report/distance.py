@@ -39,7 +39,7 @@ def _ratio(num: list[float | None], den: list[float | None]) -> list[float | Non
     out: list[float | None] = []
     for a, b in zip(num, den):
         ok = a is not None and b is not None and math.isfinite(a) and math.isfinite(b) and b > 0
-        out.append(a / b if ok else None)   # type: ignore[operator]
+        out.append(a / b if ok else None)  # type: ignore[operator]
     return out
 
 
@@ -72,16 +72,21 @@ def summary(plan: Plan, metrics: dict[str, RunMetrics]) -> list[dict[str, Any]]:
                     if st["n"]:
                         stats[metric] = st
                 per[ab.cell.protocol] = stats
-                sides[ab.cell.protocol] = (_values(base, 0, plan.runs, "TS_Total"),
-                                           _values(alt, index, plan.runs, "TS_Total"))
+                sides[ab.cell.protocol] = (
+                    _values(base, 0, plan.runs, "TS_Total"),
+                    _values(alt, index, plan.runs, "TS_Total"),
+                )
             ratio = None
             if INDEPENDENT in sides and DEPENDENT in sides:
-                st = paired_stats(_ratio(sides[INDEPENDENT][0], sides[DEPENDENT][0]),
-                                  _ratio(sides[INDEPENDENT][1], sides[DEPENDENT][1]))
+                st = paired_stats(
+                    _ratio(sides[INDEPENDENT][0], sides[DEPENDENT][0]),
+                    _ratio(sides[INDEPENDENT][1], sides[DEPENDENT][1]),
+                )
                 ratio = st if st["n"] else None
             value = next(v for ab in abs_ for v in ab.values if _key(v) == shown)
-            out.append({"field": field, "value": value, "default": default, "joints": joints, "metrics": per,
-                        "ratio": ratio})
+            out.append(
+                {"field": field, "value": value, "default": default, "joints": joints, "metrics": per, "ratio": ratio}
+            )
     return out
 
 
@@ -108,12 +113,17 @@ def markdown(entries: list[dict[str, Any]]) -> list[str]:
         return []
     protocols = [p for p in (INDEPENDENT, DEPENDENT, "nn-seeded") if any(p in e["metrics"] for e in entries)]
     heads = [f"{label} {p.removeprefix('nn-')}" for metric, label in COLUMNS for p in protocols]
-    lines = ["", "## What the distance depends on", "",
-             "Per field value and robot, default -> alternative (means over the paired runs) and the Wilcoxon p, "
-             "for each nn protocol: the test distance, the samples kept, the neighbour jump; and the ratio of "
-             "nn-independent's TS_Total to nn-dependent's, per run (both share run r's targets).", "",
-             "| field = value (default) | DOF | " + " | ".join(heads) + f" | {RATIO} |",
-             "|---|---:|" + "---:|" * (len(heads) + 1)]
+    lines = [
+        "",
+        "## What the distance depends on",
+        "",
+        "Per field value and robot, default -> alternative (means over the paired runs) and the Wilcoxon p, "
+        "for each nn protocol: the test distance, the samples kept, the neighbour jump; and the ratio of "
+        "nn-independent's TS_Total to nn-dependent's, per run (both share run r's targets).",
+        "",
+        "| field = value (default) | DOF | " + " | ".join(heads) + f" | {RATIO} |",
+        "|---|---:|" + "---:|" * (len(heads) + 1),
+    ]
     for e in sorted(entries, key=lambda e: (e["joints"], e["field"], _key(e["value"]))):
         cells = [_cell(e["metrics"].get(p, {}).get(metric)) for metric, _ in COLUMNS for p in protocols]
         name = f"`{e['field']}` = {_show(e['value'])} ({_show(e['default'])})"

@@ -38,6 +38,7 @@ FIXED_COLUMNS = ("experiment", "protocol", "cell", "label", "run", "run_id", "se
 @dataclass
 class Exported:
     """One experiment to export: its spec, planned cells, protocol, succeeded results and their run ids."""
+
     experiment_id: str
     spec: ExperimentSpec
     cells: list[Cell]
@@ -56,10 +57,12 @@ def _text(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else ("inf" if value > 0 else "-inf"))
+        return (
+            repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else ("inf" if value > 0 else "-inf"))
+        )
     if isinstance(value, (int, str)):
         return str(value)
-    return json.dumps(value, sort_keys=True)   # a list or dict parameter (e.g. network.hidden) as JSON
+    return json.dumps(value, sort_keys=True)  # a list or dict parameter (e.g. network.hidden) as JSON
 
 
 def tidy_rows(experiments: Iterable[Exported]) -> tuple[list[str], list[list[str]]]:
@@ -78,19 +81,31 @@ def tidy_rows(experiments: Iterable[Exported]) -> tuple[list[str], list[list[str
                     if key not in group_keys:
                         group_keys.append(key)
     param_keys.sort()
-    header = [*FIXED_COLUMNS, *(f"group.{k}" for k in group_keys), *(f"param.{k}" for k in param_keys),
-              "metric", "value"]
+    header = [
+        *FIXED_COLUMNS,
+        *(f"group.{k}" for k in group_keys),
+        *(f"param.{k}" for k in param_keys),
+        "metric",
+        "value",
+    ]
     lines: list[list[str]] = []
     for exp in experiments:
         order = list(exp.protocol.metrics)
-        for (c, r) in sorted(exp.results):
+        for c, r in sorted(exp.results):
             cell = exp.cells[c]
             res = exp.results[(c, r)]
             if exp.protocol.complete is not None:
                 res = exp.protocol.complete(cell.config, res)
             params = _params(exp, cell)
-            head = [exp.experiment_id, exp.spec.protocol, str(c), cell.label, str(r), exp.run_ids.get((c, r), ""),
-                    str(exp.spec.seed)]
+            head = [
+                exp.experiment_id,
+                exp.spec.protocol,
+                str(c),
+                cell.label,
+                str(r),
+                exp.run_ids.get((c, r), ""),
+                str(exp.spec.seed),
+            ]
             tail = [_text(params.get(k)) for k in param_keys]
 
             def emit(metrics: dict[str, Any], group: dict[str, Any] | None) -> None:
@@ -98,7 +113,7 @@ def tidy_rows(experiments: Iterable[Exported]) -> tuple[list[str], list[list[str
                 for m in names:
                     value = metrics[m]
                     if isinstance(value, bool) or not isinstance(value, (int, float)):
-                        continue   # a non-number (a record's text) is not a metric line
+                        continue  # a non-number (a record's text) is not a metric line
                     lines.append([*head, *(_text((group or {}).get(k)) for k in group_keys), *tail, m, _text(value)])
 
             emit(res.metrics, None)

@@ -42,8 +42,19 @@ from typing import Any
 
 from motionlearn.core.text import did_you_mean, short, suggest
 
-__all__ = ["QueryError", "Term", "Filter", "parse", "parse_sort", "CellFacts", "cell_facts", "matching_cells",
-           "compare", "ATTRIBUTES", "MAX_FILTER"]
+__all__ = [
+    "QueryError",
+    "Term",
+    "Filter",
+    "parse",
+    "parse_sort",
+    "CellFacts",
+    "cell_facts",
+    "matching_cells",
+    "compare",
+    "ATTRIBUTES",
+    "MAX_FILTER",
+]
 
 MAX_FILTER = 2000
 """The longest filter accepted (characters)."""
@@ -53,10 +64,17 @@ TIMES = ("created", "updated", "finished")
 FINISHED = ("succeeded", "failed", "cancelled")
 NUMERIC_OPS = ("=", "!=", "<", "<=", ">", ">=")
 TEXT_OPS = ("=", "!=", "like", "ilike", "in", "not in")
-_PREFIXES = {"params": "param", "param": "param", "parameters": "param", "parameter": "param",
-             "metrics": "metric", "metric": "metric", "tags": "tag", "tag": "tag"}
-FIELDS_HELP = ("params.<key>, metrics.<name>, tags.<key>, tag, status, protocol, name, id, created, updated, "
-               "finished")
+_PREFIXES = {
+    "params": "param",
+    "param": "param",
+    "parameters": "param",
+    "parameter": "param",
+    "metrics": "metric",
+    "metric": "metric",
+    "tags": "tag",
+    "tag": "tag",
+}
+FIELDS_HELP = "params.<key>, metrics.<name>, tags.<key>, tag, status, protocol, name, id, created, updated, finished"
 ECHO = 60
 
 
@@ -71,11 +89,11 @@ class QueryError(ValueError):
 
 @dataclass(frozen=True)
 class Term:
-    kind: str        # "param", "metric", "tag" or "attr"
-    key: str         # the config key, metric name, tag key ("" for a whole tag) or attribute
-    op: str          # one of NUMERIC_OPS or TEXT_OPS
-    value: Any       # a number, text, bool, datetime, (start, end) of a day, or a tuple of values for in
-    text: str        # the term as written
+    kind: str  # "param", "metric", "tag" or "attr"
+    key: str  # the config key, metric name, tag key ("" for a whole tag) or attribute
+    op: str  # one of NUMERIC_OPS or TEXT_OPS
+    value: Any  # a number, text, bool, datetime, (start, end) of a day, or a tuple of values for in
+    text: str  # the term as written
 
     @property
     def per_cell(self) -> bool:
@@ -97,14 +115,17 @@ class Filter:
 
 # ------------------------------------------------------------------ tokens
 
-_TOKEN = re.compile(r"""
+_TOKEN = re.compile(
+    r"""
     (?P<space>\s+)
   | (?P<string>'(?:[^']|'')*'|"(?:[^"]|"")*")
   | (?P<number>[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?![A-Za-z_]))
   | (?P<op><=|>=|!=|<>|==|=|<|>)
   | (?P<punct>[(),])
   | (?P<word>[A-Za-z_][A-Za-z0-9_.\-]*)
-""", re.VERBOSE)
+""",
+    re.VERBOSE,
+)
 
 
 @dataclass(frozen=True)
@@ -123,8 +144,11 @@ def _tokens(text: str) -> list[_Token]:
             rest = text[at:]
             if rest[0] in "'\"":
                 raise QueryError(rest, "a text value without its closing quote")
-            raise QueryError(rest, f"{rest[0]!r} is not part of the language: terms are field, comparator, value "
-                                   "(metrics.DT_m < 30), joined by and")
+            raise QueryError(
+                rest,
+                f"{rest[0]!r} is not part of the language: terms are field, comparator, value "
+                "(metrics.DT_m < 30), joined by and",
+            )
         kind = match.lastgroup or ""
         if kind != "space":
             out.append(_Token(kind, match.group(), at, match.end()))
@@ -144,8 +168,13 @@ def _is_word(token: _Token | None, *words: str) -> bool:
 # ------------------------------------------------------------------ parser
 
 
-def parse(text: str | None, *, metrics: Collection[str] | None = None, params: Collection[str] | None = None,
-          statuses: Collection[str] = ("queued", "running", "succeeded", "failed", "cancelled")) -> Filter:
+def parse(
+    text: str | None,
+    *,
+    metrics: Collection[str] | None = None,
+    params: Collection[str] | None = None,
+    statuses: Collection[str] = ("queued", "running", "succeeded", "failed", "cancelled"),
+) -> Filter:
     """The terms of ``text`` (empty: no term); QueryError naming the bad term and what is allowed.
 
     ``metrics`` / ``params``: the names known (None: any name is taken)."""
@@ -162,10 +191,11 @@ def parse(text: str | None, *, metrics: Collection[str] | None = None, params: C
         terms.append(term)
         if i < len(tokens):
             if _is_word(tokens[i], "or"):
-                raise QueryError(text[start:tokens[i].end], "there is no or: join terms with and (or make two "
-                                                            "queries)")
+                raise QueryError(
+                    text[start : tokens[i].end], "there is no or: join terms with and (or make two queries)"
+                )
             if not _is_word(tokens[i], "and"):
-                raise QueryError(text[start:tokens[i].end], f"{tokens[i].text!r} after a term: join terms with and")
+                raise QueryError(text[start : tokens[i].end], f"{tokens[i].text!r} after a term: join terms with and")
             i += 1
             if i == len(tokens):
                 raise QueryError(text[start:], "and needs a term after it")
@@ -174,8 +204,9 @@ def parse(text: str | None, *, metrics: Collection[str] | None = None, params: C
     return Filter(tuple(terms))
 
 
-def _field(token: _Token, metrics: Collection[str] | None, params: Collection[str] | None,
-           where: str) -> tuple[str, str]:
+def _field(
+    token: _Token, metrics: Collection[str] | None, params: Collection[str] | None, where: str
+) -> tuple[str, str]:
     name = token.text
     head, dot, key = name.partition(".")
     kind = _PREFIXES.get(head.lower())
@@ -194,30 +225,42 @@ def _field(token: _Token, metrics: Collection[str] | None, params: Collection[st
     if kind == "metric" and metrics is not None and key not in metrics:
         raise QueryError(where, _unknown_metric(key, metrics))
     if kind == "param" and params is not None and key not in params:
-        raise QueryError(where, f"{key!r} is not a key of the run config"
-                         + did_you_mean(key, params, "motionlearn schema --keys"))
+        raise QueryError(
+            where, f"{key!r} is not a key of the run config" + did_you_mean(key, params, "motionlearn schema --keys")
+        )
     return kind, key
 
 
 def _unknown_metric(name: str, metrics: Collection[str]) -> str:
     found = suggest(name, metrics)
-    return (f"no protocol reports a metric {name!r}" + (f" (did you mean {found[0]!r}?)" if found else "")
-            + "; known metrics: " + ", ".join(sorted(metrics)))
+    return (
+        f"no protocol reports a metric {name!r}"
+        + (f" (did you mean {found[0]!r}?)" if found else "")
+        + "; known metrics: "
+        + ", ".join(sorted(metrics))
+    )
 
 
-def _term(text: str, tokens: list[_Token], i: int, metrics: Collection[str] | None, params: Collection[str] | None,
-          statuses: Collection[str]) -> tuple[Term, int]:
+def _term(
+    text: str,
+    tokens: list[_Token],
+    i: int,
+    metrics: Collection[str] | None,
+    params: Collection[str] | None,
+    statuses: Collection[str],
+) -> tuple[Term, int]:
     first = tokens[i]
     if first.kind != "word" or _is_word(first, "and", "or", "not", "in", "like", "ilike"):
-        raise QueryError(text[first.start:], f"a term starts with a field ({FIELDS_HELP}), not {first.text!r}")
+        raise QueryError(text[first.start :], f"a term starts with a field ({FIELDS_HELP}), not {first.text!r}")
     # the term's text, for messages: up to the next and (or the end)
-    stop = next((t.start for t in tokens[i + 1:] if _is_word(t, "and", "or")), len(text))
-    whole = where = text[first.start:stop].strip()
+    stop = next((t.start for t in tokens[i + 1 :] if _is_word(t, "and", "or")), len(text))
+    whole = where = text[first.start : stop].strip()
     kind, key = _field(first, metrics, params, where)
     i += 1
     if i >= len(tokens):
-        raise QueryError(where, "a comparator and a value must follow the field: "
-                                "= != < <= > >= like ilike in (...) not in (...)")
+        raise QueryError(
+            where, "a comparator and a value must follow the field: = != < <= > >= like ilike in (...) not in (...)"
+        )
     tok = tokens[i]
     if tok.kind == "op":
         op = {"==": "=", "<>": "!="}.get(tok.text, tok.text)
@@ -227,8 +270,9 @@ def _term(text: str, tokens: list[_Token], i: int, metrics: Collection[str] | No
     elif _is_word(tok, "not") and _is_word(tokens[i + 1] if i + 1 < len(tokens) else None, "in"):
         op, i = "not in", i + 2
     else:
-        raise QueryError(where, f"{tok.text!r} is not a comparator: use = != < <= > >= like ilike in (...) "
-                                "not in (...)")
+        raise QueryError(
+            where, f"{tok.text!r} is not a comparator: use = != < <= > >= like ilike in (...) not in (...)"
+        )
     if op in ("in", "not in"):
         values, i = _list(tokens, i, where)
     else:
@@ -249,8 +293,9 @@ def _literal(token: _Token, where: str) -> Any:
         return _unquote(token.text)
     if _is_word(token, "true", "false"):
         return token.text.lower() == "true"
-    raise QueryError(where, f"{token.text!r} is not a value: quote a text ('{token.text}'), or give a number, "
-                            "true or false")
+    raise QueryError(
+        where, f"{token.text!r} is not a value: quote a text ('{token.text}'), or give a number, true or false"
+    )
 
 
 def _list(tokens: list[_Token], i: int, where: str) -> tuple[tuple[Any, ...], int]:
@@ -294,8 +339,13 @@ def _checked(term: Term, where: str, statuses: Collection[str]) -> Term:
         if not all(isinstance(v, str) for v in values):
             raise QueryError(where, "a tag is a quoted text: tag = 'faithful'")
         if key:
-            term = Term(kind, key, op, tuple(f"{key}:{v}" for v in value) if op in ("in", "not in")
-                        else f"{key}:{value}", term.text)
+            term = Term(
+                kind,
+                key,
+                op,
+                tuple(f"{key}:{v}" for v in value) if op in ("in", "not in") else f"{key}:{value}",
+                term.text,
+            )
     elif key in TIMES:
         if op not in NUMERIC_OPS:
             raise QueryError(where, f"{key} compares with {' '.join(NUMERIC_OPS)} and a quoted date, not {op}")
@@ -320,8 +370,9 @@ def _checked(term: Term, where: str, statuses: Collection[str]) -> Term:
 
 def _when(value: Any, op: str, where: str) -> Any:
     if not isinstance(value, str):
-        raise QueryError(where, f"a time is a quoted ISO date or time ('2026-12-01', '2026-12-01T09:30'), "
-                                f"not {value!r}")
+        raise QueryError(
+            where, f"a time is a quoted ISO date or time ('2026-12-01', '2026-12-01T09:30'), not {value!r}"
+        )
     try:
         if re.fullmatch(r"\d{4}-\d{2}-\d{2}", value):
             day = datetime.combine(date.fromisoformat(value), time(), timezone.utc)
@@ -353,9 +404,9 @@ class CellFacts:
 
     index: int
     label: str
-    params: Mapping[str, Any]          # the validated config as JSON (``model_dump(mode="json")``)
-    metrics: Mapping[str, float]       # metric -> mean over the cell's succeeded runs (finite means only)
-    runs: int                          # succeeded runs
+    params: Mapping[str, Any]  # the validated config as JSON (``model_dump(mode="json")``)
+    metrics: Mapping[str, float]  # metric -> mean over the cell's succeeded runs (finite means only)
+    runs: int  # succeeded runs
 
 
 def _param(params: Mapping[str, Any], key: str) -> Any:
@@ -375,8 +426,11 @@ def _run_value(result: Any, metric: str) -> float | None:
     value = result.metrics.get(metric)
     if _number(value):
         return float(value)
-    grouped = [float(g["metrics"][metric]) for g in result.groups if _number(g["metrics"].get(metric))
-               and math.isfinite(g["metrics"][metric])]
+    grouped = [
+        float(g["metrics"][metric])
+        for g in result.groups
+        if _number(g["metrics"].get(metric)) and math.isfinite(g["metrics"][metric])
+    ]
     return sum(grouped) / len(grouped) if grouped else None
 
 
@@ -426,7 +480,7 @@ def compare(actual: Any, op: str, wanted: Any) -> bool:
         return bool(actual == wanted and type(actual) is type(wanted))
     if op == "!=":
         return not (actual == wanted and type(actual) is type(wanted))
-    return False   # an order between a number and a text: no match
+    return False  # an order between a number and a text: no match
 
 
 def _holds(term: Term, cell: CellFacts) -> bool:

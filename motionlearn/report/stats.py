@@ -59,8 +59,15 @@ def paired_stats(default: list[float | None], alternative: list[float | None]) -
     def side(x: np.ndarray) -> dict[str, float | None]:
         return {"mean": float(x.mean()) if n else None, "std": _spread(x) if n > 1 else None}
 
-    out: dict[str, Any] = {"default": side(d), "alternative": side(a), "diff": None, "ci95": None, "p": None,
-                           "n": n, "effect": None}
+    out: dict[str, Any] = {
+        "default": side(d),
+        "alternative": side(a),
+        "diff": None,
+        "ci95": None,
+        "p": None,
+        "n": n,
+        "effect": None,
+    }
     if n == 0:
         return out
     diff = a - d
@@ -98,7 +105,7 @@ def welch_stats(base: list[float | None], other: list[float | None]) -> dict[str
         return out
     from scipy import stats  # start-up time, as above
 
-    dof = (vx + vy) ** 2 / (vx ** 2 / (x.size - 1) + vy ** 2 / (y.size - 1))
+    dof = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
     half = float(stats.t.ppf(0.975, dof)) * math.sqrt(vx + vy)
     out["ci95"] = [diff - half, diff + half]
     out["p"] = float(2 * stats.t.sf(abs(diff) / math.sqrt(vx + vy), dof))
@@ -110,12 +117,25 @@ def compare_samples(base: list[float | None], other: list[float | None], paired:
     the pairs (paired) or the smaller side; ``warning`` a sentence below ``FEW`` values, else null."""
     if paired:
         st = paired_stats(base, other)
-        out = {"test": PAIRED_TEST, "paired": True, "difference": st["diff"], "ci95": st["ci95"], "p": st["p"],
-               "n": st["n"]}
+        out = {
+            "test": PAIRED_TEST,
+            "paired": True,
+            "difference": st["diff"],
+            "ci95": st["ci95"],
+            "p": st["p"],
+            "n": st["n"],
+        }
     else:
         st = welch_stats(base, other)
-        out = {"test": UNPAIRED_TEST, "paired": False, "difference": st["diff"], "ci95": st["ci95"],
-               "p": st["p"], "n": min(st["n"])}
-    out["warning"] = (f"n = {out['n']} < {FEW}: the interval is wide and the test has little power"
-                      if out["n"] < FEW else None)
+        out = {
+            "test": UNPAIRED_TEST,
+            "paired": False,
+            "difference": st["diff"],
+            "ci95": st["ci95"],
+            "p": st["p"],
+            "n": min(st["n"]),
+        }
+    out["warning"] = (
+        f"n = {out['n']} < {FEW}: the interval is wide and the test has little power" if out["n"] < FEW else None
+    )
     return out

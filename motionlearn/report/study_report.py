@@ -73,13 +73,20 @@ class ExperimentEntry:
     """The succeeded runs, where ``results`` does not hold them (a carried entry)."""
 
 
-def make_entry(spec: ExperimentSpec | dict[str, Any], results: dict[tuple[int, int], RunResult],
-               **fields: Any) -> ExperimentEntry:
+def make_entry(
+    spec: ExperimentSpec | dict[str, Any], results: dict[tuple[int, int], RunResult], **fields: Any
+) -> ExperimentEntry:
     """An entry with its cells and the source-style summary computed here from the results."""
     spec = spec if isinstance(spec, ExperimentSpec) else ExperimentSpec.model_validate(spec)
     cells = plan(spec)
-    return ExperimentEntry(protocol=spec.protocol, spec=spec.model_dump(mode="json"), cells=cells, results=results,
-                           summary=summarize(spec, results, cells), **fields)
+    return ExperimentEntry(
+        protocol=spec.protocol,
+        spec=spec.model_dump(mode="json"),
+        cells=cells,
+        results=results,
+        summary=summarize(spec, results, cells),
+        **fields,
+    )
 
 
 def render_figures(entry: ExperimentEntry, out_dir: Path) -> list[str]:
@@ -108,8 +115,11 @@ def run_seconds_by_cell(entry: ExperimentEntry) -> list[dict[str, Any]]:
     """Per cell: mean, std and values of the runs' own wall times (seconds)."""
     out = []
     for cell in entry.cells:
-        values = [entry.run_seconds[(cell.index, r)] for r in range(entry.spec["runs"])
-                  if (cell.index, r) in entry.run_seconds]
+        values = [
+            entry.run_seconds[(cell.index, r)]
+            for r in range(entry.spec["runs"])
+            if (cell.index, r) in entry.run_seconds
+        ]
         out.append({"cell": cell.index, "label": cell.label, **stat(values)})
     return out
 
@@ -126,8 +136,10 @@ def protocol_document(entry: ExperimentEntry) -> dict[str, Any]:
         "runs": entry.spec.get("runs"),
         "runs_succeeded": entry.runs_succeeded if entry.runs_succeeded is not None else len(entry.results),
         "carried_from": entry.carried_from,
-        "cells": [{"index": c.index, "label": c.label, "params": c.overrides, "config_digest": config_digest(c.config)}
-                  for c in entry.cells],
+        "cells": [
+            {"index": c.index, "label": c.label, "params": c.overrides, "config_digest": config_digest(c.config)}
+            for c in entry.cells
+        ],
         "created_at": entry.created_at,
         "finished_at": entry.finished_at,
         "wall_seconds": entry.wall_seconds,
@@ -135,8 +147,14 @@ def protocol_document(entry: ExperimentEntry) -> dict[str, Any]:
         "run_seconds": run_seconds_by_cell(entry),
         "metrics": summary["metrics"],
         "rows": [
-            {"cell": row["cell"], "label": row["label"], "params": row["params"], "group": row["group"],
-             "runs": row["runs"], "metrics": row["metrics"]}
+            {
+                "cell": row["cell"],
+                "label": row["label"],
+                "params": row["params"],
+                "group": row["group"],
+                "runs": row["runs"],
+                "metrics": row["metrics"],
+            }
             for row in summary["rows"]
         ],
         "figures": entry.figures,
@@ -146,18 +164,27 @@ def protocol_document(entry: ExperimentEntry) -> dict[str, Any]:
 
 def results_document(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str, Any]) -> dict[str, Any]:
     """Every table's numbers: per protocol and row, the parameters and per metric mean, std, n and per-run values."""
-    return json_finite({
-        "format": REPORT_FORMAT,
-        "generated_at": meta.get("generated_at"),
-        "invocation": {k: v for k, v in meta.items() if k != "generated_at"},
-        "environment": env,
-        "protocols": {e.protocol: protocol_document(e) for e in entries},
-        "assumptions": [
-            {"name": a.name, "choice": a.choice, "field": a.field, "where": a.where, "affects": list(a.affects),
-             "figures": a.figures, "values": _assumption_values(a, entries)}
-            for a in ASSUMPTIONS
-        ],
-    })
+    return json_finite(
+        {
+            "format": REPORT_FORMAT,
+            "generated_at": meta.get("generated_at"),
+            "invocation": {k: v for k, v in meta.items() if k != "generated_at"},
+            "environment": env,
+            "protocols": {e.protocol: protocol_document(e) for e in entries},
+            "assumptions": [
+                {
+                    "name": a.name,
+                    "choice": a.choice,
+                    "field": a.field,
+                    "where": a.where,
+                    "affects": list(a.affects),
+                    "figures": a.figures,
+                    "values": _assumption_values(a, entries),
+                }
+                for a in ASSUMPTIONS
+            ],
+        }
+    )
 
 
 # ------------------------------------------------------------------ REPORT.md
@@ -196,8 +223,10 @@ def markdown_table(summary: dict[str, Any], group_label: str | None = None) -> s
     if has_groups:
         head.append(group_label or group_heading(rows))
     head += ["runs", *summary["metrics"]]
-    lines = ["| " + " | ".join(_md(h) for h in head) + " |",
-             "|" + "|".join("---:" if i not in (1,) else "---" for i in range(len(head))) + "|"]
+    lines = [
+        "| " + " | ".join(_md(h) for h in head) + " |",
+        "|" + "|".join("---:" if i not in (1,) else "---" for i in range(len(head))) + "|",
+    ]
     for row in rows:
         cells = [str(row["cell"]), row["label"]]
         if has_groups:
@@ -278,25 +307,37 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
         f"- runs per protocol: {meta.get('runs')} (deterministic protocols: 1), experiment seed {meta.get('seed')}",
     ]
     if overrides:
-        lines.append("- **overrides applied to every protocol (not the source's parameters):** "
-                     + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in overrides.items()))
+        lines.append(
+            "- **overrides applied to every protocol (not the source's parameters):** "
+            + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in overrides.items())
+        )
     else:
         lines.append("- parameters: the source's (no overrides)")
-    lines.append(f"- T_mmax reading: `fitness.t_mmax = {overrides.get('fitness.t_mmax', DEFAULT_T_MMAX)}`"
-                 + (" (the default, MODEL.md section 2)" if "fitness.t_mmax" not in overrides else ""))
+    lines.append(
+        f"- T_mmax reading: `fitness.t_mmax = {overrides.get('fitness.t_mmax', DEFAULT_T_MMAX)}`"
+        + (" (the default, MODEL.md section 2)" if "fitness.t_mmax" not in overrides else "")
+    )
     if meta.get("wall_seconds") is not None:
-        lines.append(f"- this invocation: {_seconds(meta['wall_seconds'])} to run (or find again) and fetch "
-                     "the experiments")
+        lines.append(
+            f"- this invocation: {_seconds(meta['wall_seconds'])} to run (or find again) and fetch the experiments"
+        )
     if meta.get("pending"):
-        lines.append(f"- **partial**: {len(entries)} of {len(entries) + len(meta['pending'])} protocols finished; "
-                     f"pending: {', '.join(meta['pending'])} (the report is written again as each protocol ends)")
+        lines.append(
+            f"- **partial**: {len(entries)} of {len(entries) + len(meta['pending'])} protocols finished; "
+            f"pending: {', '.join(meta['pending'])} (the report is written again as each protocol ends)"
+        )
     carried = [e for e in entries if e.carried_from]
     if carried:
-        lines.append("- carried from earlier reports (the very same spec, not computed again): "
-                     + "; ".join(f"{e.protocol} from `{e.carried_from['report']}` (commit "
-                                 f"{(e.carried_from.get('git_commit') or 'unknown')[:12]}"
-                                 + "".join(f", via `{v}`" for v in e.carried_from.get("via") or []) + ")"
-                                 for e in carried))
+        lines.append(
+            "- carried from earlier reports (the very same spec, not computed again): "
+            + "; ".join(
+                f"{e.protocol} from `{e.carried_from['report']}` (commit "
+                f"{(e.carried_from.get('git_commit') or 'unknown')[:12]}"
+                + "".join(f", via `{v}`" for v in e.carried_from.get("via") or [])
+                + ")"
+                for e in carried
+            )
+        )
     pk = env.get("packages", {})
     commit = env.get("git_commit")
     lines += [
@@ -319,23 +360,43 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
         "|---|---|---|---:|---:|---:|---:|---|",
     ]
     for e in entries:
-        lines.append("| " + " | ".join(_md(x) for x in (
-            f"[{e.protocol}](#{_anchor(e.protocol)})", f"`{e.experiment_id}`" if e.experiment_id else "-", e.status,
-            len(e.cells), e.spec.get("runs"), _seconds(e.wall_seconds),
-            _seconds(sum(e.run_seconds.values()) if e.run_seconds else None),
-            "carried" if e.carried_from else "yes" if e.reused else "no")) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                _md(x)
+                for x in (
+                    f"[{e.protocol}](#{_anchor(e.protocol)})",
+                    f"`{e.experiment_id}`" if e.experiment_id else "-",
+                    e.status,
+                    len(e.cells),
+                    e.spec.get("runs"),
+                    _seconds(e.wall_seconds),
+                    _seconds(sum(e.run_seconds.values()) if e.run_seconds else None),
+                    "carried" if e.carried_from else "yes" if e.reused else "no",
+                )
+            )
+            + " |"
+        )
     total_wall = sum(e.wall_seconds for e in entries if e.wall_seconds is not None)
     total_runs = sum(sum(e.run_seconds.values()) for e in entries)
     if any(e.run_seconds for e in entries):
-        lines += ["", f"Total: {_seconds(total_wall)} of experiment wall time, {_seconds(total_runs)} of run time "
-                  f"(summed over runs) on {env.get('cores')} cores. An experiment's wall time runs from its "
-                  "submission to its last run's end (the API's created_at and finished_at), so it includes any "
-                  "interruption of an experiment that was resumed; the run times are each run's own time in its "
-                  "task (in a task that trains a batch of runs together, from the batch's start to the run's end: "
-                  "its batch-mates share the core).", ""]
+        lines += [
+            "",
+            f"Total: {_seconds(total_wall)} of experiment wall time, {_seconds(total_runs)} of run time "
+            f"(summed over runs) on {env.get('cores')} cores. An experiment's wall time runs from its "
+            "submission to its last run's end (the API's created_at and finished_at), so it includes any "
+            "interruption of an experiment that was resumed; the run times are each run's own time in its "
+            "task (in a task that trains a batch of runs together, from the batch's start to the run's end: "
+            "its batch-mates share the core).",
+            "",
+        ]
     else:
-        lines += ["", f"Total: {_seconds(total_wall)} of experiment wall time on {env.get('cores')} cores "
-                  "(this machine's process pool records each experiment's wall time, not each run's).", ""]
+        lines += [
+            "",
+            f"Total: {_seconds(total_wall)} of experiment wall time on {env.get('cores')} cores "
+            "(this machine's process pool records each experiment's wall time, not each run's).",
+            "",
+        ]
 
     for e in entries:
         protocol = PROTOCOLS.get(e.protocol)
@@ -344,11 +405,18 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
         if protocol is not None:
             lines += [protocol.description, ""]
         if e.status != "succeeded":
-            lines += [f"> **{e.status}**" + (f": {e.error}" if e.error else "")
-                      + f" — the table covers the {len(e.results) if e.runs_succeeded is None else e.runs_succeeded}"
-                      " runs that succeeded.", ""]
-        lines += [f"Mean ± std over {runs} run(s) per cell (seed {e.spec.get('seed')}):", "",
-                  markdown_table(e.summary, protocol.group_label if protocol else None)]
+            lines += [
+                f"> **{e.status}**"
+                + (f": {e.error}" if e.error else "")
+                + f" — the table covers the {len(e.results) if e.runs_succeeded is None else e.runs_succeeded}"
+                " runs that succeeded.",
+                "",
+            ]
+        lines += [
+            f"Mean ± std over {runs} run(s) per cell (seed {e.spec.get('seed')}):",
+            "",
+            markdown_table(e.summary, protocol.group_label if protocol else None),
+        ]
         if e.figures:
             lines += ["Figures:", ""]
             lines += [f"![{e.protocol}: {Path(p).stem}]({Path(p).as_posix()})" for p in e.figures]
@@ -357,17 +425,35 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
             lines += [f"_figures failed: {_md(e.figure_error)}_", ""]
         per_cell = run_seconds_by_cell(e)
         lines += [
-            (f"Experiment `{e.experiment_id}`: {e.status}, created {e.created_at or '-'}, finished "
-             f"{e.finished_at or '-'}, wall time {_seconds(e.wall_seconds)}" if e.experiment_id is not None
-             else f"Run on this machine's process pool (not stored): {e.status}, wall time {_seconds(e.wall_seconds)}")
-            + (f" (carried: from {e.carried_from['report']}/results.json, generated {e.carried_from['generated_at']}"
-               f" at commit {e.carried_from['git_commit']}; not computed again here)" if e.carried_from
-               else " (reused: computed by an earlier invocation)" if e.reused else "") + ".",
+            (
+                f"Experiment `{e.experiment_id}`: {e.status}, created {e.created_at or '-'}, finished "
+                f"{e.finished_at or '-'}, wall time {_seconds(e.wall_seconds)}"
+                if e.experiment_id is not None
+                else f"Run on this machine's process pool (not stored): {e.status}, wall time {_seconds(e.wall_seconds)}"
+            )
+            + (
+                f" (carried: from {e.carried_from['report']}/results.json, generated {e.carried_from['generated_at']}"
+                f" at commit {e.carried_from['git_commit']}; not computed again here)"
+                if e.carried_from
+                else " (reused: computed by an earlier invocation)"
+                if e.reused
+                else ""
+            )
+            + ".",
             "",
-            ("Run time per cell (each run's own wall time in its task): "
-             + "; ".join(f"{c['label']}: {_seconds(c['mean'])} ± {_seconds(c['std'])}" if c["n"] > 1
-                         else f"{c['label']}: {_seconds(c['mean'])}" for c in per_cell if c["n"]) + "."
-             if any(c["n"] for c in per_cell) else "Run times: not recorded (this machine's process pool)."),
+            (
+                "Run time per cell (each run's own wall time in its task): "
+                + "; ".join(
+                    f"{c['label']}: {_seconds(c['mean'])} ± {_seconds(c['std'])}"
+                    if c["n"] > 1
+                    else f"{c['label']}: {_seconds(c['mean'])}"
+                    for c in per_cell
+                    if c["n"]
+                )
+                + "."
+                if any(c["n"] for c in per_cell)
+                else "Run times: not recorded (this machine's process pool)."
+            ),
             "",
             "Spec (the exact experiment submitted, seed included):",
             "",
@@ -382,8 +468,12 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
 
 
 def _fingerprint(doc: dict[str, Any]) -> tuple[Any, ...]:
-    return (doc.get("experiment_id"), doc.get("status"), doc.get("runs_succeeded"), json.dumps(doc.get("spec"),
-            sort_keys=True))
+    return (
+        doc.get("experiment_id"),
+        doc.get("status"),
+        doc.get("runs_succeeded"),
+        json.dumps(doc.get("spec"), sort_keys=True),
+    )
 
 
 def earlier_protocols(out_dir: Path) -> dict[str, dict[str, Any]]:
@@ -395,8 +485,9 @@ def earlier_protocols(out_dir: Path) -> dict[str, dict[str, Any]]:
     return protocols if isinstance(protocols, dict) else {}
 
 
-def reusable_figures(entry: ExperimentEntry, out_dir: Path,
-                     earlier: dict[str, dict[str, Any]] | None = None) -> list[str] | None:
+def reusable_figures(
+    entry: ExperimentEntry, out_dir: Path, earlier: dict[str, dict[str, Any]] | None = None
+) -> list[str] | None:
     """The figures an earlier report in ``out_dir`` drew from this very experiment (same id, status, succeeded
     runs and spec; every file still there), or None. A finished experiment's results do not change.
     ``earlier``: that report's protocols, read before this invocation wrote any (default: read now)."""
@@ -413,8 +504,9 @@ def reusable_figures(entry: ExperimentEntry, out_dir: Path,
     return list(paths)
 
 
-def redraw_figures(report_dir: Path, out_dir: Path | None = None,
-                   protocols: list[str] | None = None) -> dict[str, dict[str, Any]]:
+def redraw_figures(
+    report_dir: Path, out_dir: Path | None = None, protocols: list[str] | None = None
+) -> dict[str, dict[str, Any]]:
     """Draw again, from a report's ``results.json`` alone, the figures its tables suffice for.
 
     The per-cell and per-target tables (mean, std and every run's value) are in results.json, so the
@@ -440,17 +532,25 @@ def redraw_figures(report_dir: Path, out_dir: Path | None = None,
             done[name] = {"drawn": [], "skipped": why}
             continue
         spec = ExperimentSpec.model_validate(doc["spec"])
-        summary = {"protocol": name, "runs": doc.get("runs"), "seed": doc.get("seed"), "metrics": doc["metrics"],
-                   "rows": doc["rows"]}
+        summary = {
+            "protocol": name,
+            "runs": doc.get("runs"),
+            "seed": doc.get("seed"),
+            "metrics": doc["metrics"],
+            "rows": doc["rows"],
+        }
         folder = out_dir / "figures" / name
         paths = [p for p in protocol.figures(summary, {}, plan(spec), folder) if p]
-        done[name] = {"drawn": [os.path.relpath(p, out_dir) for p in paths],
-                      "skipped": None if paths else "its figures all need the runs' histories"}
+        done[name] = {
+            "drawn": [os.path.relpath(p, out_dir) for p in paths],
+            "skipped": None if paths else "its figures all need the runs' histories",
+        }
     return done
 
 
-def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path,
-                    refused: dict[str, str] | None = None) -> dict[str, ExperimentEntry]:
+def carried_entries(
+    report_dir: Path, specs: list[ExperimentSpec], out_dir: Path, refused: dict[str, str] | None = None
+) -> dict[str, ExperimentEntry]:
     """The experiments of ``specs`` that an earlier report (``report_dir/results.json``) holds as succeeded,
     with the very same canonical spec and the very same resolved configuration of every cell, defaults
     included (``digest.config_digest``: seed and configuration fixing every number, the same numbers), as
@@ -486,13 +586,17 @@ def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path
         cells = plan(spec)
         recorded = [c.get("config_digest") for c in doc.get("cells") or []]
         if None in recorded or len(recorded) != len(cells):
-            refused[name] = ("its report did not record its cells' resolved configurations (made before "
-                             "reports did), so the defaults it ran under are unknown: computed again")
+            refused[name] = (
+                "its report did not record its cells' resolved configurations (made before "
+                "reports did), so the defaults it ran under are unknown: computed again"
+            )
             continue
         changed = [c.index for c, d in zip(cells, recorded) if config_digest(c.config) != d]
         if changed:
-            refused[name] = (f"the same spec resolves otherwise today (a default changed since it was computed; "
-                             f"cell(s) {', '.join(map(str, changed))}): computed again")
+            refused[name] = (
+                f"the same spec resolves otherwise today (a default changed since it was computed; "
+                f"cell(s) {', '.join(map(str, changed))}): computed again"
+            )
             continue
         for f in doc.get("figures") or []:
             (Path(out_dir) / f).parent.mkdir(parents=True, exist_ok=True)
@@ -503,14 +607,30 @@ def carried_entries(report_dir: Path, specs: list[ExperimentSpec], out_dir: Path
             values = c.get("values") or []
             if len(values) == doc.get("runs"):
                 seconds.update({(int(c["cell"]), r): float(v) for r, v in enumerate(values)})
-        summary = {"protocol": name, "runs": doc.get("runs"), "seed": doc.get("seed"), "metrics": doc["metrics"],
-                   "rows": doc["rows"]}
+        summary = {
+            "protocol": name,
+            "runs": doc.get("runs"),
+            "seed": doc.get("seed"),
+            "metrics": doc["metrics"],
+            "rows": doc["rows"],
+        }
         found[key] = ExperimentEntry(
-            protocol=name, spec=doc["spec"], cells=cells, results={}, summary=summary,
-            experiment_id=doc.get("experiment_id"), status="succeeded", created_at=doc.get("created_at"),
-            finished_at=doc.get("finished_at"), wall_seconds=doc.get("wall_seconds"), run_seconds=seconds,
-            reused=True, figures=list(doc.get("figures") or []), runs_succeeded=doc.get("runs_succeeded"),
-            carried_from=_provenance(doc.get("carried_from"), str(report_dir), document.get("generated_at"), commit))
+            protocol=name,
+            spec=doc["spec"],
+            cells=cells,
+            results={},
+            summary=summary,
+            experiment_id=doc.get("experiment_id"),
+            status="succeeded",
+            created_at=doc.get("created_at"),
+            finished_at=doc.get("finished_at"),
+            wall_seconds=doc.get("wall_seconds"),
+            run_seconds=seconds,
+            reused=True,
+            figures=list(doc.get("figures") or []),
+            runs_succeeded=doc.get("runs_succeeded"),
+            carried_from=_provenance(doc.get("carried_from"), str(report_dir), document.get("generated_at"), commit),
+        )
     return found
 
 
@@ -522,9 +642,16 @@ def _provenance(earlier: Any, report: str, generated_at: str | None, commit: str
     return {"report": report, "generated_at": generated_at, "git_commit": commit}
 
 
-def write_report(entries: list[ExperimentEntry], out_dir: Path, meta: dict[str, Any],
-                 env: dict[str, Any] | None = None, *, figures: bool = True, reuse: bool = True,
-                 earlier: dict[str, dict[str, Any]] | None = None) -> tuple[Path, Path]:
+def write_report(
+    entries: list[ExperimentEntry],
+    out_dir: Path,
+    meta: dict[str, Any],
+    env: dict[str, Any] | None = None,
+    *,
+    figures: bool = True,
+    reuse: bool = True,
+    earlier: dict[str, dict[str, Any]] | None = None,
+) -> tuple[Path, Path]:
     """Draw the figures, then write ``REPORT.md`` and ``results.json`` in ``out_dir``; returns their paths.
 
     ``reuse``: keep the figures an earlier report drew from the same finished experiment instead of drawing

@@ -80,6 +80,7 @@ def terminal_width(stderr: bool = False) -> int | None:
 @dataclass
 class Column:
     """A column of ``fit_table``: its heading, its alignment, and whether it may be left out for width."""
+
     name: str
     justify: str = "left"
     optional: bool = False
@@ -119,8 +120,9 @@ BORDER = 3
 """Columns a Rich table spends per column beyond its text (one space each side, one rule), plus 1 overall."""
 
 
-def fit_table(columns: list[Column], rows: list[list[str]], *, title: str | None = None,
-              width: int | None = None) -> tuple[Any, list[str]]:
+def fit_table(
+    columns: list[Column], rows: list[list[str]], *, title: str | None = None, width: int | None = None
+) -> tuple[Any, list[str]]:
     """The one table layout of the CLI: a Rich table of plain text that fits ``width`` columns (None: each column
     as wide as its widest cell). Every column is at least as wide as its longest word, so no value and no
     heading is ever cut; cells wrap between words; when even that is too wide, optional columns are left out
@@ -138,8 +140,10 @@ def fit_table(columns: list[Column], rows: list[list[str]], *, title: str | None
         return max([measure(heads[i])] + [measure(row[i]) for row in rows])
 
     natural = [longest(i, lambda t: max(cell_len(line) for line in t.split("\n"))) for i in range(len(columns))]
-    least = [longest(i, lambda t: max(cell_len(w) for line in t.split("\n") for w in _tokens(line)))
-             for i in range(len(columns))]
+    least = [
+        longest(i, lambda t: max(cell_len(w) for line in t.split("\n") for w in _tokens(line)))
+        for i in range(len(columns))
+    ]
     keep = list(range(len(columns)))
     if width is not None:
         while sum(least[i] for i in keep) + BORDER * len(keep) + 1 > width and any(columns[i].optional for i in keep):
@@ -153,15 +157,21 @@ def fit_table(columns: list[Column], rows: list[list[str]], *, title: str | None
             widths[i], room = widths[i] + grow, room - grow
     table = Table(title=Text(printable(title)) if title else None)
     for i in keep:
-        table.add_column(Text(_wrap(heads[i], widths[i])), justify=columns[i].justify,  # type: ignore[arg-type]
-                         min_width=widths[i], max_width=widths[i], overflow="fold")
+        table.add_column(
+            Text(_wrap(heads[i], widths[i])),
+            justify=columns[i].justify,  # type: ignore[arg-type]
+            min_width=widths[i],
+            max_width=widths[i],
+            overflow="fold",
+        )
     for row in rows:
         table.add_row(*(Text(_wrap(row[i], widths[i])) for i in keep))
     return table, [columns[i].name for i in range(len(columns)) if i not in keep]
 
 
-def print_table(columns: list[Column], rows: list[list[str]], *, title: str | None = None,
-                hint: str = "--json") -> list[str]:
+def print_table(
+    columns: list[Column], rows: list[list[str]], *, title: str | None = None, hint: str = "--json"
+) -> list[str]:
     """``fit_table`` at the terminal's width (``terminal_width``), printed on standard output, with a line under
     it naming the columns left out; returns their names."""
     from rich.console import Console  # start-up time, as in console
@@ -174,8 +184,11 @@ def print_table(columns: list[Column], rows: list[list[str]], *, title: str | No
     out = Console(width=max(width, needed) if width else 100_000)
     out.print(table)
     if dropped:
-        out.print(f"(not shown at {width} columns: {', '.join(dropped)}; a wider terminal, COLUMNS=... or {hint} "
-                  "shows them)", markup=False, highlight=False)
+        out.print(
+            f"(not shown at {width} columns: {', '.join(dropped)}; a wider terminal, COLUMNS=... or {hint} shows them)",
+            markup=False,
+            highlight=False,
+        )
     return dropped
 
 
@@ -219,8 +232,16 @@ def cell_rows(summary: dict[str, Any]) -> list[dict[str, Any]]:
             else:
                 values = [x for v in series for x in v]
             metrics[metric] = _stat(values)
-        out.append({"cell": cell, "label": first["label"], "params": first.get("params", {}), "runs": first["runs"],
-                    "group": None, "metrics": metrics})
+        out.append(
+            {
+                "cell": cell,
+                "label": first["label"],
+                "params": first.get("params", {}),
+                "runs": first["runs"],
+                "group": None,
+                "metrics": metrics,
+            }
+        )
     return out
 
 
@@ -265,8 +286,12 @@ def print_summary(summary: dict[str, Any], *, per_target: bool = False, title: s
     grouped = any(r["group"] for r in summary["rows"])
     head = title or f"{summary['protocol']}: mean ± std over {summary['runs']} runs (seed {summary['seed']})"
     columns, cells = summary_columns(summary, cell_rows(summary))
-    print_table(columns, cells, hint="--format csv",
-                title=head + (", each run's mean over its targets first" if grouped else ""))
+    print_table(
+        columns,
+        cells,
+        hint="--format csv",
+        title=head + (", each run's mean over its targets first" if grouped else ""),
+    )
     if grouped and per_target:
         columns, cells = summary_columns(summary, summary["rows"])
         print_table(columns, cells, hint="--format csv", title=f"per {group_heading(summary['rows'])}: {head}")
@@ -275,8 +300,11 @@ def print_summary(summary: dict[str, Any], *, per_target: bool = False, title: s
 def summary_table(summary: dict[str, Any], title: str | None = None):
     """A Rich table of a summary's rows (one per cell and group) at its natural width (``fit_table``)."""
     columns, cells = summary_columns(summary, summary["rows"])
-    table, _ = fit_table(columns, cells, title=title or
-                         f"{summary['protocol']}: mean ± std over {summary['runs']} runs (seed {summary['seed']})")
+    table, _ = fit_table(
+        columns,
+        cells,
+        title=title or f"{summary['protocol']}: mean ± std over {summary['runs']} runs (seed {summary['seed']})",
+    )
     return table
 
 
@@ -288,7 +316,15 @@ def summary_csv(summary: dict[str, Any]) -> str:
     for row in summary["rows"]:
         for metric, stat in row["metrics"].items():
             writer.writerow(
-                [row["cell"], row["label"], _group_text(row["group"]), metric, stat["mean"], stat["std"], stat["n"],
-                 json.dumps(stat["values"])]
+                [
+                    row["cell"],
+                    row["label"],
+                    _group_text(row["group"]),
+                    metric,
+                    stat["mean"],
+                    stat["std"],
+                    stat["n"],
+                    json.dumps(stat["values"]),
+                ]
             )
     return buf.getvalue()

@@ -41,18 +41,44 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motionlearn.search.fitness import (ReachProblem, codes_from_commands, codes_from_genomes, genomes_from_codes,
-                                 genomes_from_commands)
+from motionlearn.search.fitness import (
+    ReachProblem,
+    codes_from_commands,
+    codes_from_genomes,
+    genomes_from_codes,
+    genomes_from_commands,
+)
 from motionlearn.search.haea import run_haea
 from motionlearn.arm.sim import decode_codes
-from motionlearn.search.teachers import (TEACHERS, GridCoherentTeacher, GridOptimalTeacher, HaeaCoherentTeacher,
-                                  HaeaTeacher, Teacher, coherent_choice)
+from motionlearn.search.teachers import (
+    TEACHERS,
+    GridCoherentTeacher,
+    GridOptimalTeacher,
+    HaeaCoherentTeacher,
+    HaeaTeacher,
+    Teacher,
+    coherent_choice,
+)
 
-__all__ = ["MODEL_FREE", "Archive", "ArchiveTeacher", "RefineTeacher", "DescentTeacher", "climb", "refine_population",
-           "make_teacher"]
+__all__ = [
+    "MODEL_FREE",
+    "Archive",
+    "ArchiveTeacher",
+    "RefineTeacher",
+    "DescentTeacher",
+    "climb",
+    "refine_population",
+    "make_teacher",
+]
 
-MODEL_FREE = ("archive", "neighbour-refine", "neighbour-refine-archive", "coherence-term", "neighbour-descent",
-              "neighbour-ridge")
+MODEL_FREE = (
+    "archive",
+    "neighbour-refine",
+    "neighbour-refine-archive",
+    "coherence-term",
+    "neighbour-descent",
+    "neighbour-ridge",
+)
 
 
 class Archive:
@@ -71,7 +97,7 @@ class Archive:
         self._fitness.append(np.asarray(fitness, dtype=np.float64).reshape(-1).copy())
         return fitness
 
-    def __getattr__(self, name):   # details, arm, bits ...: the wrapped problem's
+    def __getattr__(self, name):  # details, arm, bits ...: the wrapped problem's
         return getattr(self.inner, name)
 
     @property
@@ -88,15 +114,20 @@ class Archive:
         return genomes[first], fitness[first]
 
 
-def refine_population(best: np.ndarray, neighbour: np.ndarray | None, size: int, rng: np.random.Generator,
-                      problem: ReachProblem) -> np.ndarray:
+def refine_population(
+    best: np.ndarray, neighbour: np.ndarray | None, size: int, rng: np.random.Generator, problem: ReachProblem
+) -> np.ndarray:
     """The refinement's first population: HAEA's best, the neighbour's genome, and bit-mutants of the
     neighbour's genome (of HAEA's best without a neighbour), one ``rng.random`` draw for the flips."""
     best = np.asarray(best, dtype=np.uint8).reshape(-1)
     length = best.size
-    base = best if neighbour is None else np.asarray(
-        genomes_from_commands(np.asarray(neighbour)[None, :], problem.bits, problem.arm.joint_limit),
-        dtype=np.uint8).reshape(-1)
+    base = (
+        best
+        if neighbour is None
+        else np.asarray(
+            genomes_from_commands(np.asarray(neighbour)[None, :], problem.bits, problem.arm.joint_limit), dtype=np.uint8
+        ).reshape(-1)
+    )
     pop = np.repeat(base[None, :], size, axis=0)
     head = 1 if neighbour is None else 2
     if size > head:
@@ -126,8 +157,9 @@ class _CoherenceTerm:
 
 
 def _commands(problem, genomes: np.ndarray) -> np.ndarray:
-    return decode_codes(codes_from_genomes(genomes, problem.joints, problem.bits), problem.bits,
-                        problem.arm.joint_limit)
+    return decode_codes(
+        codes_from_genomes(genomes, problem.joints, problem.bits), problem.bits, problem.arm.joint_limit
+    )
 
 
 @dataclass
@@ -148,8 +180,7 @@ class ArchiveTeacher:
         genomes, fitness = problem.distinct()
         if neighbour is None or not len(genomes):
             return np.asarray(result.best_genome, dtype=np.uint8)
-        return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min,
-                                       self.tolerance)]
+        return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min, self.tolerance)]
 
 
 @dataclass
@@ -157,7 +188,7 @@ class RefineTeacher:
     """``neighbour-refine`` (``archive`` False, ``weight`` 0), ``neighbour-refine-archive`` (``archive`` True) and
     ``coherence-term`` (``weight`` above 0): a second search seeded from the neighbour."""
 
-    haea: object   # the run's HaeaSpec: operators and rate update of the refinement
+    haea: object  # the run's HaeaSpec: operators and rate update of the refinement
     population: int
     generations: int
     f_min: float | None
@@ -184,8 +215,7 @@ class RefineTeacher:
         self.evaluations = int(refined.evaluations)
         if self.archive and neighbour is not None:
             genomes, fitness = problem.distinct()
-            return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min,
-                                           self.tolerance)]
+            return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min, self.tolerance)]
         return np.asarray(refined.best_genome, dtype=np.uint8)
 
 
@@ -259,8 +289,7 @@ class DescentTeacher:
             climb(problem, start, self.max_steps, self.pairs)
         self.evaluations = problem.count - before
         genomes, fitness = problem.distinct()
-        return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min,
-                                       self.tolerance)]
+        return genomes[coherent_choice(_commands(problem, genomes), fitness, neighbour, self.f_min, self.tolerance)]
 
 
 def make_teacher(cfg) -> Teacher:
@@ -279,11 +308,22 @@ def make_teacher(cfg) -> Teacher:
     if name == "archive":
         return ArchiveTeacher(f_min=f_min, tolerance=tolerance)
     if name in ("neighbour-descent", "neighbour-ridge"):
-        return DescentTeacher(f_min=f_min, tolerance=tolerance, max_steps=t.refine_generations * 50,
-                              pairs=name == "neighbour-ridge", name=name)
+        return DescentTeacher(
+            f_min=f_min,
+            tolerance=tolerance,
+            max_steps=t.refine_generations * 50,
+            pairs=name == "neighbour-ridge",
+            name=name,
+        )
     if name in ("neighbour-refine", "neighbour-refine-archive", "coherence-term"):
-        return RefineTeacher(haea=cfg.haea, population=t.refine_population, generations=t.refine_generations,
-                             f_min=f_min, tolerance=tolerance,
-                             weight=float(t.coherence_weight) if name == "coherence-term" else 0.0,
-                             archive=name == "neighbour-refine-archive", name=name)
+        return RefineTeacher(
+            haea=cfg.haea,
+            population=t.refine_population,
+            generations=t.refine_generations,
+            f_min=f_min,
+            tolerance=tolerance,
+            weight=float(t.coherence_weight) if name == "coherence-term" else 0.0,
+            archive=name == "neighbour-refine-archive",
+            name=name,
+        )
     raise ValueError(f"training.teacher must be one of {(*TEACHERS, *MODEL_FREE)}, got {name!r}")

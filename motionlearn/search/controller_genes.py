@@ -43,8 +43,17 @@ from motionlearn.arm.sim import Simulator, decode_codes
 from motionlearn.core.spec import ControllerGenesSpec, RunConfig, SimSpec
 from motionlearn.core.paths import SpecError
 
-__all__ = ["GeneReachProblem", "GeneResponseTable", "STABILITY_HORIZON", "OSCILLATION_TOLERANCE", "PROOF_LIMIT",
-           "check_stable", "decode_genes", "gene_values", "stability_margins"]
+__all__ = [
+    "GeneReachProblem",
+    "GeneResponseTable",
+    "STABILITY_HORIZON",
+    "OSCILLATION_TOLERANCE",
+    "PROOF_LIMIT",
+    "check_stable",
+    "decode_genes",
+    "gene_values",
+    "stability_margins",
+]
 
 STABILITY_HORIZON = 60.0
 """Seconds simulated by the stability proof (15 times the source's movement of 4 s)."""
@@ -62,8 +71,10 @@ _CACHE_LIMIT = 32
 
 def gene_values(genes: ControllerGenesSpec, fixed_gain: float, fixed_speed: float) -> tuple[np.ndarray, np.ndarray]:
     """Every value the gain and the speed-scale genes decode to (one value each when their bits are 0)."""
-    return (_values(genes.gain_bits, genes.gain_range, fixed_gain),
-            _values(genes.speed_bits, genes.speed_range, fixed_speed))
+    return (
+        _values(genes.gain_bits, genes.gain_range, fixed_gain),
+        _values(genes.speed_bits, genes.speed_range, fixed_speed),
+    )
 
 
 def _values(bits: int, value_range: tuple[float, float], fixed: float) -> np.ndarray:
@@ -151,8 +162,12 @@ def stability_margins(cfg: RunConfig) -> dict[str, float]:
     moving = refs != 0.0
     scale = np.where(moving, np.abs(refs), 1.0)
     tail_from = sim.steps - sim.steps // 4
-    stats = {"hi": np.full(shape, -np.inf), "lo": np.full(shape, np.inf), "off": np.zeros(shape),
-             "last": np.full(shape, -1, dtype=np.int64)}
+    stats = {
+        "hi": np.full(shape, -np.inf),
+        "lo": np.full(shape, np.inf),
+        "off": np.zeros(shape),
+        "last": np.full(shape, -1, dtype=np.int64),
+    }
 
     def observe(k: int, y: np.ndarray) -> None:
         stats["last"][np.abs(y - refs) > SETTLE_BAND * scale] = k
@@ -167,9 +182,13 @@ def stability_margins(cfg: RunConfig) -> dict[str, float]:
     last = stats["last"]
     badness = np.where(moving, np.maximum(off / SETTLE_BAND, swing / OSCILLATION_TOLERANCE), -np.inf)
     worst = np.unravel_index(int(np.argmax(badness)), shape)
-    found = {"max_offset": float(off[moving].max(initial=0.0)), "max_swing": float(swing[moving].max(initial=0.0)),
-             "slowest_settling": float(((last + 1) * sim.dt)[moving].max(initial=0.0)),
-             "worst_gain": float(gain.reshape(-1)[worst[0]]), "worst_speed": float(speed.reshape(-1)[worst[1]])}
+    found = {
+        "max_offset": float(off[moving].max(initial=0.0)),
+        "max_swing": float(swing[moving].max(initial=0.0)),
+        "slowest_settling": float(((last + 1) * sim.dt)[moving].max(initial=0.0)),
+        "worst_gain": float(gain.reshape(-1)[worst[0]]),
+        "worst_speed": float(speed.reshape(-1)[worst[1]]),
+    }
     if len(_PROOF_CACHE) >= _CACHE_LIMIT:
         _PROOF_CACHE.pop(next(iter(_PROOF_CACHE)))
     _PROOF_CACHE[key] = found
@@ -184,20 +203,30 @@ def check_stable(cfg: RunConfig) -> None:
         return
     size = _proof_size(cfg)
     if size > PROOF_LIMIT:
-        raise SpecError("controller_genes", f"2^(gain_bits + speed_bits + haea.bits) = {size} combinations exceed "
-                                            f"the stability proof's limit {PROOF_LIMIT}: use fewer gene bits")
+        raise SpecError(
+            "controller_genes",
+            f"2^(gain_bits + speed_bits + haea.bits) = {size} combinations exceed "
+            f"the stability proof's limit {PROOF_LIMIT}: use fewer gene bits",
+        )
     margins = stability_margins(cfg)
     if _stable(margins):
         return
     field = "controller_genes.gain_range"
-    if genes.speed_bits and (not genes.gain_bits or _stable(stability_margins(
-            cfg.model_copy(update={"controller_genes": genes.model_copy(update={"speed_bits": 0})})))):
-        field = "controller_genes.speed_range"   # the gains alone (speed scale fixed) are stable
-    raise SpecError(field, f"not every gene value is stable with this arm's plants: over {STABILITY_HORIZON:g} s, "
-                           f"with gain {margins['worst_gain']:.4g} and speed scale {margins['worst_speed']:.4g}, a "
-                           f"response stays {margins['max_offset']:.3g} of its command away (limit {SETTLE_BAND}) and "
-                           f"swings by {margins['max_swing']:.3g} (limit {OSCILLATION_TOLERANCE}) in the last quarter; "
-                           "narrow the range (docs/spec.md, haea-controller)")
+    if genes.speed_bits and (
+        not genes.gain_bits
+        or _stable(
+            stability_margins(cfg.model_copy(update={"controller_genes": genes.model_copy(update={"speed_bits": 0})}))
+        )
+    ):
+        field = "controller_genes.speed_range"  # the gains alone (speed scale fixed) are stable
+    raise SpecError(
+        field,
+        f"not every gene value is stable with this arm's plants: over {STABILITY_HORIZON:g} s, "
+        f"with gain {margins['worst_gain']:.4g} and speed scale {margins['worst_speed']:.4g}, a "
+        f"response stays {margins['max_offset']:.3g} of its command away (limit {SETTLE_BAND}) and "
+        f"swings by {margins['max_swing']:.3g} (limit {OSCILLATION_TOLERANCE}) in the last quarter; "
+        "narrow the range (docs/spec.md, haea-controller)",
+    )
 
 
 def _stable(margins: dict[str, float]) -> bool:
@@ -248,16 +277,25 @@ class GeneReachProblem:
         if self.table is not None:
             finals, times = self.table.lookup(gain_codes, speed_codes, codes)
         else:
-            finals, times = self.simulator.movement_times(commands / limit, gain=decode_genes(gain_codes, self.gains),
-                                                          speed=decode_genes(speed_codes, self.speeds))
+            finals, times = self.simulator.movement_times(
+                commands / limit,
+                gain=decode_genes(gain_codes, self.gains),
+                speed=decode_genes(speed_codes, self.speeds),
+            )
         achieved = finals * limit
         self.evaluations += int(np.prod(codes.shape[:-1], dtype=np.int64))
         terms = fitness_terms(commands, achieved, self.target, self.arm, self.alpha, t_mmax=self.t_mmax)
         movement_time = times.max(axis=-1)
         if self.time_weight:
             terms["fitness"] = terms["fitness"] - self.time_weight * (movement_time / self.cfg.sim.t)
-        terms.update(codes=codes, commands=commands, achieved=achieved, movement_time=movement_time,
-                     gains=decode_genes(gain_codes, self.gains), speeds=decode_genes(speed_codes, self.speeds))
+        terms.update(
+            codes=codes,
+            commands=commands,
+            achieved=achieved,
+            movement_time=movement_time,
+            gains=decode_genes(gain_codes, self.gains),
+            speeds=decode_genes(speed_codes, self.speeds),
+        )
         return terms
 
     def evaluate(self, genomes: np.ndarray) -> np.ndarray:

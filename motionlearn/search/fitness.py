@@ -88,8 +88,14 @@ def combine(alpha: float, distance_n, movement_n):
 
 
 def fitness_terms(
-    commands_deg: np.ndarray, achieved_deg: np.ndarray, target_xy: np.ndarray, arm: Arm, alpha: float,
-    *, t_mmax: float | None = None, start_deg: np.ndarray | None = None,
+    commands_deg: np.ndarray,
+    achieved_deg: np.ndarray,
+    target_xy: np.ndarray,
+    arm: Arm,
+    alpha: float,
+    *,
+    t_mmax: float | None = None,
+    start_deg: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Fitness and its parts; commands and achieved angles [..., N], target [2] or [..., 2].
 
@@ -117,8 +123,14 @@ class ReachProblem:
     same numbers bit for bit.
     """
 
-    def __init__(self, cfg: RunConfig, target_xy, evaluation: str | None = None,
-                 start_deg: np.ndarray | None = None, measure=None):
+    def __init__(
+        self,
+        cfg: RunConfig,
+        target_xy,
+        evaluation: str | None = None,
+        start_deg: np.ndarray | None = None,
+        measure=None,
+    ):
         """``start_deg``: the pose the arm starts from, at rest (level 2, MODEL.md section 7); None: home.
         ``measure(d_T) -> d_T as sensed`` (``sensors.Sensors.measure``, noisy sensors): what ``evaluate``'s
         fitness reads; ``details`` stays the true figures. None: exact."""
@@ -155,8 +167,9 @@ class ReachProblem:
         else:
             achieved = self.simulator.final_angles(commands)
         self.evaluations += int(np.prod(g.shape[:-1], dtype=np.int64))
-        terms = fitness_terms(commands, achieved, self.target, self.arm, self.alpha, t_mmax=self.t_mmax,
-                              start_deg=self.start)
+        terms = fitness_terms(
+            commands, achieved, self.target, self.arm, self.alpha, t_mmax=self.t_mmax, start_deg=self.start
+        )
         terms.update(codes=codes, commands=commands, achieved=achieved)
         return terms
 
@@ -179,7 +192,7 @@ class ReachProblem:
         terms = self._terms(flat)
         if self.measure is None:
             return terms["fitness"]
-        return combine(self.alpha, self.measure(terms["d_T"]) / self.arm.vision, terms["T_n"])   # as the arm senses it
+        return combine(self.alpha, self.measure(terms["d_T"]) / self.arm.vision, terms["T_n"])  # as the arm senses it
 
     def details(self, genomes: np.ndarray) -> dict[str, np.ndarray]:
         """codes, commands, achieved (degrees), end_point, d_T, d_n, T_n, T_m, fitness."""
@@ -203,7 +216,10 @@ class ReachProblem:
                 commands.append(-limit + value * step)
             start = [0.0] * self.joints if self.start is None else [float(q) for q in self.start]
             finals = simulate_reference(
-                [c / limit for c in commands], robot.joint_plants, self.cfg.controller, self.cfg.sim,
+                [c / limit for c in commands],
+                robot.joint_plants,
+                self.cfg.controller,
+                self.cfg.sim,
                 start=[q / limit for q in start],
             )
             heading = x = y = 0.0

@@ -42,8 +42,17 @@ from motionlearn.search.fitness import ReachProblem, codes_from_genomes, fitness
 from motionlearn.arm.sim import ResponseTable, decode_codes
 from motionlearn.core.spec import TEACHER_GRID_LIMIT
 
-__all__ = ["TEACHERS", "TEACHER_GRID_LIMIT", "Teacher", "HaeaTeacher", "GridOptimalTeacher", "GridCoherentTeacher",
-           "HaeaCoherentTeacher", "grid_fitness", "coherent_choice"]
+__all__ = [
+    "TEACHERS",
+    "TEACHER_GRID_LIMIT",
+    "Teacher",
+    "HaeaTeacher",
+    "GridOptimalTeacher",
+    "GridCoherentTeacher",
+    "HaeaCoherentTeacher",
+    "grid_fitness",
+    "coherent_choice",
+]
 
 TEACHERS = ("haea", "grid-coherent", "grid-optimal", "haea-coherent")
 _BLOCK = 2**15
@@ -62,8 +71,9 @@ class Teacher(Protocol):
         """The Problem HAEA searches when ``wraps`` (it passes every evaluation through)."""
         ...
 
-    def answer(self, problem: ReachProblem, result, neighbour: np.ndarray | None,
-               rng: np.random.Generator | None = None) -> np.ndarray:
+    def answer(
+        self, problem: ReachProblem, result, neighbour: np.ndarray | None, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
         """The sample's genome (uint8 [L]); ``result``: HAEA's ``HaeaResult`` for the target; ``neighbour``: the
         commands (degrees, [N]) of the nearest trained target's sample, None when the set is empty; ``rng``: the
         run's search stream (for teachers that search)."""
@@ -87,8 +97,10 @@ def grid_fitness(problem: ReachProblem) -> tuple[np.ndarray, np.ndarray]:
     joints, bits = problem.joints, problem.bits
     size = 2 ** (joints * bits)
     if size > TEACHER_GRID_LIMIT:
-        raise ValueError(f"the genome grid has 2^({joints} x {bits}) = {size} genomes, more than the grid teachers' "
-                         f"limit {TEACHER_GRID_LIMIT}")
+        raise ValueError(
+            f"the genome grid has 2^({joints} x {bits}) = {size} genomes, more than the grid teachers' "
+            f"limit {TEACHER_GRID_LIMIT}"
+        )
     table = problem.table if problem.table is not None else ResponseTable.build(problem.simulator, bits)
     radix = 2**bits
     weights = radix ** np.arange(joints - 1, -1, -1, dtype=np.int64)
@@ -98,14 +110,22 @@ def grid_fitness(problem: ReachProblem) -> tuple[np.ndarray, np.ndarray]:
     limit = problem.arm.joint_limit
     for lo in range(0, size, _BLOCK):
         block = codes[lo : lo + _BLOCK]
-        terms = fitness_terms(decode_codes(block, bits, limit), table.final_angles(block), problem.target,
-                              problem.arm, problem.alpha, t_mmax=problem.t_mmax, start_deg=problem.start)
+        terms = fitness_terms(
+            decode_codes(block, bits, limit),
+            table.final_angles(block),
+            problem.target,
+            problem.arm,
+            problem.alpha,
+            t_mmax=problem.t_mmax,
+            start_deg=problem.start,
+        )
         fitness[lo : lo + _BLOCK] = terms["fitness"]
     return codes, fitness
 
 
-def coherent_choice(commands: np.ndarray, fitness: np.ndarray, neighbour: np.ndarray | None,
-                    f_min: float | None, tolerance: float) -> int:
+def coherent_choice(
+    commands: np.ndarray, fitness: np.ndarray, neighbour: np.ndarray | None, f_min: float | None, tolerance: float
+) -> int:
     """The index of the chosen candidate (module doc): the best when ``neighbour`` is None, else the qualifying
     candidate nearest to ``neighbour`` in summed |degrees| (ties: higher fitness, then the first)."""
     fitness = np.asarray(fitness, dtype=np.float64)
@@ -116,8 +136,9 @@ def coherent_choice(commands: np.ndarray, fitness: np.ndarray, neighbour: np.nda
     if f_min is not None and best >= f_min:
         bound = max(float(f_min), bound)
     qualifying = np.flatnonzero(fitness >= bound)
-    distance = np.abs(np.asarray(commands, dtype=np.float64)[qualifying]
-                      - np.asarray(neighbour, dtype=np.float64)[None, :]).sum(axis=1)
+    distance = np.abs(
+        np.asarray(commands, dtype=np.float64)[qualifying] - np.asarray(neighbour, dtype=np.float64)[None, :]
+    ).sum(axis=1)
     # lexsort: the last key is the primary one; qualifying is ascending, so equal keys keep the first index
     order = np.lexsort((qualifying, -fitness[qualifying], distance))
     return int(qualifying[order[0]])
@@ -172,8 +193,9 @@ class HaeaCoherentTeacher(_NoSearch):
             return np.asarray(result.best_genome, dtype=np.uint8)
         population = np.asarray(result.population, dtype=np.uint8)
         _, first = np.unique(population, axis=0, return_index=True)
-        first = np.sort(first)   # distinct genomes, in population order
+        first = np.sort(first)  # distinct genomes, in population order
         genomes, fitness = population[first], np.asarray(result.fitness, dtype=np.float64)[first]
-        commands = decode_codes(codes_from_genomes(genomes, problem.joints, problem.bits), problem.bits,
-                                problem.arm.joint_limit)
+        commands = decode_codes(
+            codes_from_genomes(genomes, problem.joints, problem.bits), problem.bits, problem.arm.joint_limit
+        )
         return genomes[coherent_choice(commands, fitness, neighbour, self.f_min, self.tolerance)]

@@ -123,10 +123,14 @@ class SharedTrainer:
         """engine_calls, engine_lanes, engine_steps (kernel steps), engine_updates (pattern updates: lane use =
         updates / (steps x lanes)), engines."""
         lanes = {engine.W for engine in self.engines} or {0}
-        return {"engine_calls": self.calls, "engine_lanes": max(lanes), "engines": len(self.engines),
-                "engine_steps": sum(int(e.steps[0]) for e in self.engines),
-                "engine_updates": sum(int(e.steps[1]) for e in self.engines),
-                "engine_lane_steps": sum(int(e.steps[0]) * e.W for e in self.engines)}
+        return {
+            "engine_calls": self.calls,
+            "engine_lanes": max(lanes),
+            "engines": len(self.engines),
+            "engine_steps": sum(int(e.steps[0]) for e in self.engines),
+            "engine_updates": sum(int(e.steps[1]) for e in self.engines),
+            "engine_lane_steps": sum(int(e.steps[0]) * e.W for e in self.engines),
+        }
 
 
 def network_widths(jobs: Iterable[Job]) -> dict[tuple, int]:
@@ -214,8 +218,14 @@ def execute_many(
                     return shared.train(state, inputs, upstream, targets, spec, tag=protocol)
 
                 try:
-                    result = execute_run(job.spec, job.cell_index, job.run_index, cells=job.cells, train_fn=train_fn,
-                                         **(run_kwargs(job) if run_kwargs else {}))
+                    result = execute_run(
+                        job.spec,
+                        job.cell_index,
+                        job.run_index,
+                        cells=job.cells,
+                        train_fn=train_fn,
+                        **(run_kwargs(job) if run_kwargs else {}),
+                    )
                     results[job.key] = result
                     if on_run_done is not None:
                         on_run_done(job, result)
@@ -278,13 +288,24 @@ def execute_runs(
 
     def run_kwargs(job: Job) -> dict[str, Any]:
         r = job.run_index
-        return {"progress": progress.get(r), "checkpoint": checkpoints.get(r), "save_checkpoint": save_checkpoint.get(r)}
+        return {
+            "progress": progress.get(r),
+            "checkpoint": checkpoints.get(r),
+            "save_checkpoint": save_checkpoint.get(r),
+        }
 
     done = None if on_run_done is None else (lambda job, result: on_run_done(job.run_index, result))
     every: dict[str, Any] = {}
     failed: dict[Hashable, BaseException] | None = None if errors is None else {}
-    results = execute_many(jobs, slots=max(1, len(jobs)), widths=network_widths(jobs), on_run_done=done,
-                           run_kwargs=run_kwargs, errors=failed, stats=every)
+    results = execute_many(
+        jobs,
+        slots=max(1, len(jobs)),
+        widths=network_widths(jobs),
+        on_run_done=done,
+        run_kwargs=run_kwargs,
+        errors=failed,
+        stats=every,
+    )
     if errors is not None and failed:
         errors.update({int(k): exc for k, exc in failed.items() if isinstance(k, int)})
     if stats is not None:

@@ -31,8 +31,16 @@ PROBLEM_SETUP = 6.0e-5
 RUN_OVERHEAD = 0.01
 """Planning, target sampling, result assembly of one run."""
 
-COST_CONSTANTS = ("HAEA_GENERATION", "HAEA_EVALUATION", "SIM_STEP", "SIM_ELEMENT", "PATTERN_UPDATE",
-                  "PATTERN_PARAMETER", "PROBLEM_SETUP", "RUN_OVERHEAD")
+COST_CONSTANTS = (
+    "HAEA_GENERATION",
+    "HAEA_EVALUATION",
+    "SIM_STEP",
+    "SIM_ELEMENT",
+    "PATTERN_UPDATE",
+    "PATTERN_PARAMETER",
+    "PROBLEM_SETUP",
+    "RUN_OVERHEAD",
+)
 
 
 @dataclass(frozen=True)

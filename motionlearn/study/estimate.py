@@ -153,10 +153,16 @@ def cell_estimate(protocol: Protocol, cell: Cell) -> CellEstimate:
     the service refuses it before reading this (``services/limits.py``).
     """
     work = protocol.cost(cell.config) if protocol.cost is not None else Work()
-    return CellEstimate(cell=cell.index, label=cell.label, evaluations=int(work.evaluations),
-                        pattern_updates_worst=int(work.pattern_updates), simulated_steps=int(work.simulated_steps),
-                        result_rows=int(work.result_rows), seconds=float(work.seconds + RUN_OVERHEAD),
-                        model=model_name(protocol))
+    return CellEstimate(
+        cell=cell.index,
+        label=cell.label,
+        evaluations=int(work.evaluations),
+        pattern_updates_worst=int(work.pattern_updates),
+        simulated_steps=int(work.simulated_steps),
+        result_rows=int(work.result_rows),
+        seconds=float(work.seconds + RUN_OVERHEAD),
+        model=model_name(protocol),
+    )
 
 
 def estimate(spec: ExperimentSpec, cells: list[Any] | None = None) -> Estimate:
@@ -215,8 +221,9 @@ def calibrate(repeats: int = 5) -> dict[str, float]:
     # HAEA in table mode: time = calls * HAEA_GENERATION + evaluations * HAEA_EVALUATION
     calls, evals, secs = [], [], []
     for population in (5, 20, 100, 400):
-        cfg = apply_overrides(RunConfig(), {"haea.population": population, "haea.generations": 40,
-                                            "haea.f_min": None, "haea.bits": 8})
+        cfg = apply_overrides(
+            RunConfig(), {"haea.population": population, "haea.generations": 40, "haea.f_min": None, "haea.bits": 8}
+        )
         problem = ReachProblem(cfg, [100.0, 60.0])
         result = run_haea(problem, cfg.haea, np.random.default_rng(0))
         seconds = _best(lambda: run_haea(problem, cfg.haea, np.random.default_rng(0)), repeats)
@@ -241,8 +248,9 @@ def calibrate(repeats: int = 5) -> dict[str, float]:
     params, per_pattern = [], []
     rng = np.random.default_rng(1)
     for hidden in ((4, 4), (10, 10), (24, 24), (48, 48)):
-        cfg = apply_overrides(RunConfig(), {"network.hidden": list(hidden), "network.max_iterations": 300,
-                                            "network.error_limit": 1e-300})
+        cfg = apply_overrides(
+            RunConfig(), {"network.hidden": list(hidden), "network.max_iterations": 300, "network.error_limit": 1e-300}
+        )
         state = nn.NetworkState.init(rng, cfg.robot.joints, cfg.network)
         inputs = rng.uniform(-1, 1, (20, 2))
         targets = rng.uniform(-1, 1, (20, cfg.robot.joints))
@@ -260,8 +268,11 @@ def calibrate(repeats: int = 5) -> dict[str, float]:
     out["PROBLEM_SETUP"] = _best(lambda: [ReachProblem(cfg, [100.0, 60.0]) for _ in range(20)], repeats) / 20
 
     # a run doing almost nothing: planning, sampling, result assembly
-    tiny = ExperimentSpec(protocol="haea-robots", runs=1, set={"robot.joints": 2, "targets.count": 1,
-                                                               "haea.population": 2, "haea.generations": 1})
+    tiny = ExperimentSpec(
+        protocol="haea-robots",
+        runs=1,
+        set={"robot.joints": 2, "targets.count": 1, "haea.population": 2, "haea.generations": 1},
+    )
     execute_run(tiny, 0, 0)
     out["RUN_OVERHEAD"] = _best(lambda: execute_run(tiny, 0, 0), repeats)
     return out
@@ -288,8 +299,10 @@ def main(argv: list[str] | None = None) -> None:
         spec = ExperimentSpec.model_validate(spec_document(args.spec, runs=args.runs, sets=args.sets))
         est = estimate(spec)
         print(json.dumps(est.to_json(), indent=1))
-        print(f"worst case: {est.runs} runs, {est.total_work:.3e} evaluations + pattern updates, "
-              f"{human_seconds(est.seconds_estimate)} CPU, longest run {human_seconds(est.run_seconds_max)}")
+        print(
+            f"worst case: {est.runs} runs, {est.total_work:.3e} evaluations + pattern updates, "
+            f"{human_seconds(est.seconds_estimate)} CPU, longest run {human_seconds(est.run_seconds_max)}"
+        )
 
 
 if __name__ == "__main__":

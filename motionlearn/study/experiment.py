@@ -77,9 +77,11 @@ def plan_warnings(spec: ExperimentSpec, cells: list[Cell] | None = None) -> list
                 own = ", ".join(sorted({str(jsonable(c.get(path))) for c in protocol.cells}))
                 linked = [k for k in protocol.axes if k != path]
                 also = f" (each with its own {', '.join(linked)})" if linked else ""
-                notes.append(f"--set {path}={jsonable(value)}: no cell of {spec.protocol} has that value ({own}); "
-                             f"it is applied to all {len(cells)} cells{also}, {len(cells)}x the work of one. "
-                             f"Set the linked keys too, or use --sweep, to run one cell")
+                notes.append(
+                    f"--set {path}={jsonable(value)}: no cell of {spec.protocol} has that value ({own}); "
+                    f"it is applied to all {len(cells)} cells{also}, {len(cells)}x the work of one. "
+                    f"Set the linked keys too, or use --sweep, to run one cell"
+                )
     return notes
 
 
@@ -110,11 +112,13 @@ def plan(spec: ExperimentSpec) -> list[Cell]:
         if protocol.reads_path("targets.tolerance"):
             try:
                 check_workspace(config.robot, config.targets)
-            except UnreachableTargets as exc:   # the field the spec set that thins the workspace, else the tolerance
-                path = next((k for k in WORKSPACE_FIELDS if any(_covers(key, k) for key in merged)),
-                            "targets.tolerance")
-                raise _blamed(spec, base, overrides, SpecError(path, str(exc).removeprefix("targets.tolerance: ")
-                                                               )) from None
+            except UnreachableTargets as exc:  # the field the spec set that thins the workspace, else the tolerance
+                path = next(
+                    (k for k in WORKSPACE_FIELDS if any(_covers(key, k) for key in merged)), "targets.tolerance"
+                )
+                raise _blamed(
+                    spec, base, overrides, SpecError(path, str(exc).removeprefix("targets.tolerance: "))
+                ) from None
         shown = {k: jsonable(get_path(config, k)) for k in overrides}
         cells.append(Cell(index=index, overrides=shown, config=config))
     return cells
@@ -203,17 +207,30 @@ def summarize(spec: ExperimentSpec, results: dict[tuple[int, int], RunResult], c
         if protocol.complete is not None:
             runs = [protocol.complete(cell.config, res) for res in runs]
         # run_indices: whose values the metrics' ``values`` are, in order (what pairs two experiments' runs)
-        row_base = {"cell": cell.index, "label": cell.label, "params": cell.overrides, "runs": len(runs),
-                    "run_indices": indices}
+        row_base = {
+            "cell": cell.index,
+            "label": cell.label,
+            "params": cell.overrides,
+            "runs": len(runs),
+            "run_indices": indices,
+        }
         if any(res.groups for res in runs):
             # the metrics a run reports over the whole run and no group does (level 2's path error): a row of
             # their own, first, so that no metric of the protocol is left out of the table
-            whole = [m for m in protocol.metrics if any(m in res.metrics for res in runs)
-                     and not any(m in g["metrics"] for res in runs for g in res.groups)]
+            whole = [
+                m
+                for m in protocol.metrics
+                if any(m in res.metrics for res in runs)
+                and not any(m in g["metrics"] for res in runs for g in res.groups)
+            ]
             if whole:
-                rows.append({**row_base, "group": None,
-                             "metrics": {m: stat([res.metrics[m] for res in runs if m in res.metrics])
-                                         for m in whole}})
+                rows.append(
+                    {
+                        **row_base,
+                        "group": None,
+                        "metrics": {m: stat([res.metrics[m] for res in runs if m in res.metrics]) for m in whole},
+                    }
+                )
             keys: list[dict[str, Any]] = []
             for res in runs:
                 for g in res.groups:

@@ -116,6 +116,7 @@ def _hide_spare(axes, used: int, cols: int) -> None:
 def _with_values(rows: Sequence[dict], metrics: Sequence[str]) -> tuple[list[str], str]:
     """The metrics some row has a finite mean of, and a line naming the others (an empty panel is drawn for
     none: the figure's title says which were left out and why)."""
+
     def has_value(r: dict, m: str) -> bool:
         mean = (r["metrics"].get(m) or {}).get("mean")
         return mean is not None and np.isfinite(mean)
@@ -164,7 +165,7 @@ def metric_bars(summary: dict, out_dir, name: str, what: str = "per configuratio
         means, lows, highs = metric_intervals(rows, metric, _exact(metric))
         for i in range(len(rows)):
             if np.isfinite(means[i]):
-                points(ax, [i], means[i:i + 1], lows[i:i + 1], highs[i:i + 1], color=f"C{i % 10}", ms=5)
+                points(ax, [i], means[i : i + 1], lows[i : i + 1], highs[i : i + 1], color=f"C{i % 10}", ms=5)
         categorical_x(ax, labels)
         missing = [labels[i].replace("\n", " ") for i in range(len(rows)) if not np.isfinite(means[i])]
         _label_metric_panel(ax, metric, missing)
@@ -178,8 +179,14 @@ def metric_bars(summary: dict, out_dir, name: str, what: str = "per configuratio
 _MARKERS = "osD^v<>"
 
 
-def grid_panels(summary: dict, out_dir, name: str, row_key: str = "haea.bits", x_key: str = "haea.population",
-                group_label: str = "target") -> str | None:
+def grid_panels(
+    summary: dict,
+    out_dir,
+    name: str,
+    row_key: str = "haea.bits",
+    x_key: str = "haea.population",
+    group_label: str = "target",
+) -> str | None:
     """The population x bits overview: a panel per metric, population on x, a series per (bits, target): the
     mean over runs with its 95 % bootstrap interval; a bits value with no value of a metric is named in that
     panel's title with why."""
@@ -208,8 +215,13 @@ def grid_panels(summary: dict, out_dir, name: str, row_key: str = "haea.bits", x
             for j, g in enumerate(groups):
                 picked = []
                 for xv in x_values:
-                    match = [r for r in rows if r["params"][row_key] == rv and r["params"][x_key] == xv
-                             and (r["group"] or {}).get(group_label) == g]
+                    match = [
+                        r
+                        for r in rows
+                        if r["params"][row_key] == rv
+                        and r["params"][x_key] == xv
+                        and (r["group"] or {}).get(group_label) == g
+                    ]
                     picked.append(match[0] if match else {"metrics": {}})
                 means, lows, highs = metric_intervals(picked, metric, _exact(metric))
                 offset = (s - (n_series - 1) / 2) * step
@@ -218,8 +230,17 @@ def grid_panels(summary: dict, out_dir, name: str, row_key: str = "haea.bits", x
                     continue
                 drawn = True
                 label = row_word.format(_value(rv)) + (f", {group_label} {g}" if g is not None else "")
-                points(ax, np.array(x_values, dtype=float) + offset, means, lows, highs, color=f"C{j % 10}",
-                       marker=_MARKERS[i % len(_MARKERS)], label=label, line="-" if i == 0 else "--")
+                points(
+                    ax,
+                    np.array(x_values, dtype=float) + offset,
+                    means,
+                    lows,
+                    highs,
+                    color=f"C{j % 10}",
+                    marker=_MARKERS[i % len(_MARKERS)],
+                    label=label,
+                    line="-" if i == 0 else "--",
+                )
             if not drawn:
                 missing.append(row_word.format(_value(rv)))
         ax.set_xticks(x_values)
@@ -266,8 +287,9 @@ def per_target_panels(summary: dict, out_dir, name: str, group_label: str = "tar
             if not np.isfinite(means).any():
                 missing.append(label)
                 continue
-            points(ax, x + (i - (len(cells) - 1) / 2) * spread, means, lows, highs, color=f"C{i % 10}", ms=3,
-                   label=label)
+            points(
+                ax, x + (i - (len(cells) - 1) / 2) * spread, means, lows, highs, color=f"C{i % 10}", ms=3, label=label
+            )
         _label_metric_panel(ax, metric, missing, width=90)
     axes[-1][0].set_xlabel(f"{group_label} (index)", fontsize=8)
     from matplotlib.ticker import MaxNLocator  # matplotlib only when a figure is drawn (plotting's rule)
@@ -308,13 +330,27 @@ def robot_summary(summary: dict, out_dir, name: str) -> str | None:
     _hide_spare(axes, len(metrics), cols)
     targets = len({r["group"]["target"] for r in rows}) if all("target" in r["group"] for r in rows) else None
     over = f"{targets} targets" if targets else "targets"
-    _title_with_note(fig, f"{summary.get('protocol', '')}: each target's mean over runs (dots); black, their "
-                          f"mean over {over} with its {INTERVAL_WORDS}", note, width)
+    _title_with_note(
+        fig,
+        f"{summary.get('protocol', '')}: each target's mean over runs (dots); black, their "
+        f"mean over {over} with its {INTERVAL_WORDS}",
+        note,
+        width,
+    )
     return save(fig, out_dir, f"{name}_summary")
 
 
-def history_bands(cells: Sequence, runs_of: Callable[[int], list], key: str, out_dir, name: str, *,
-                  ylabel: str, xlabel: str, title: str) -> str | None:
+def history_bands(
+    cells: Sequence,
+    runs_of: Callable[[int], list],
+    key: str,
+    out_dir,
+    name: str,
+    *,
+    ylabel: str,
+    xlabel: str,
+    title: str,
+) -> str | None:
     """One panel: per cell, the mean of a run history with a ± 1 std band over runs."""
     series = []
     for cell in cells:

@@ -41,8 +41,9 @@ def figure(width: float = 6.4, height: float = 4.0):
 
 def subplots(rows: int, cols: int, width: float, height: float, **kw):
     """A grid of axes (always a 2-D array), at the figures' size and resolution."""
-    fig, axes = _pyplot().subplots(rows, cols, figsize=(max(MIN_WIDTH_IN, width), height), dpi=DPI,
-                                   squeeze=False, layout="constrained", **kw)
+    fig, axes = _pyplot().subplots(
+        rows, cols, figsize=(max(MIN_WIDTH_IN, width), height), dpi=DPI, squeeze=False, layout="constrained", **kw
+    )
     return fig, axes
 
 
@@ -118,8 +119,16 @@ def legend_outside(ax, **kw) -> None:
     """The legend to the right of the axes, never over the data."""
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
-                  fontsize=kw.pop("fontsize", 8), frameon=False, **kw)
+        ax.legend(
+            handles,
+            labels,
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            borderaxespad=0.0,
+            fontsize=kw.pop("fontsize", 8),
+            frameon=False,
+            **kw,
+        )
 
 
 def figure_legend(fig, axes, ncol: int = 4) -> None:
@@ -129,23 +138,35 @@ def figure_legend(fig, axes, ncol: int = 4) -> None:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             found.setdefault(label, handle)
     if found:
-        fig.legend(list(found.values()), list(found), loc="outside lower center", ncol=min(ncol, len(found)),
-                   fontsize=8, frameon=False)
+        fig.legend(
+            list(found.values()),
+            list(found),
+            loc="outside lower center",
+            ncol=min(ncol, len(found)),
+            fontsize=8,
+            frameon=False,
+        )
 
 
 def legend_below(fig, ax, ncol: int = 3) -> None:
     """One legend for the whole figure, under the axes."""
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False,
-                   bbox_to_anchor=(0.5, -0.02))
+        fig.legend(
+            handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False, bbox_to_anchor=(0.5, -0.02)
+        )
 
 
 # ------------------------------------------------------------------ shapes
 
 
-def mean_band(ax, curves: Sequence[Sequence[float]], color: str = "C0", label: str = "mean over runs",
-              band_label: str | None = None) -> int:
+def mean_band(
+    ax,
+    curves: Sequence[Sequence[float]],
+    color: str = "C0",
+    label: str = "mean over runs",
+    band_label: str | None = None,
+) -> int:
     """Mean of curves of possibly different lengths (up to the shortest) with a ±1 std band; returns n."""
     arrays = [np.asarray(c, dtype=float) for c in curves if len(c)]
     if not arrays:
@@ -176,8 +197,15 @@ def wilson(share: float, n: int, z: float = _Z95) -> tuple[float, float]:
     return float(max(0.0, min(share, centre - half))), float(min(1.0, max(share, centre + half)))
 
 
-def interval(values: Sequence[float] | None, share: bool = False, *, mean: float | None = None,
-             std: float | None = None, n: int | None = None, exact: bool = False) -> tuple[float, float, float]:
+def interval(
+    values: Sequence[float] | None,
+    share: bool = False,
+    *,
+    mean: float | None = None,
+    std: float | None = None,
+    n: int | None = None,
+    exact: bool = False,
+) -> tuple[float, float, float]:
     """(mean, low, high): the mean of ``values`` and its 95 % interval.
 
     - a share whose values are 0/1 outcomes (``settled``, a target's ``f_min_feasible``): the Wilson score
@@ -214,29 +242,50 @@ def interval(values: Sequence[float] | None, share: bool = False, *, mean: float
     return float(mean), float(mean - half), float(mean + half)
 
 
-def metric_intervals(rows: Iterable[dict], metric: str, exact: bool = False) -> tuple[np.ndarray, np.ndarray,
-                                                                                     np.ndarray]:
+def metric_intervals(
+    rows: Iterable[dict], metric: str, exact: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row (cell or target of a summary): the mean of ``metric`` over runs and its interval (:func:`interval`;
     ``exact``: the metric is computed exactly, so runs that agree give no interval)."""
     out = []
     for r in rows:
         stat = r["metrics"].get(metric) or {}
-        out.append(interval(stat.get("values"), is_share(metric), mean=stat.get("mean"), std=stat.get("std"),
-                            n=stat.get("n"), exact=exact))
+        out.append(
+            interval(
+                stat.get("values"),
+                is_share(metric),
+                mean=stat.get("mean"),
+                std=stat.get("std"),
+                n=stat.get("n"),
+                exact=exact,
+            )
+        )
     if not out:
         return np.array([]), np.array([]), np.array([])
     means, lows, highs = (np.array(c, dtype=float) for c in zip(*out))
     return means, lows, highs
 
 
-def points(ax, x, means, lows, highs, *, color: str = "C0", label: str | None = None, marker: str = "o",
-           ms: float = 4, line: str = "none") -> None:
+def points(
+    ax,
+    x,
+    means,
+    lows,
+    highs,
+    *,
+    color: str = "C0",
+    label: str | None = None,
+    marker: str = "o",
+    ms: float = 4,
+    line: str = "none",
+) -> None:
     """Means as points with their interval as error bars (never bars from 0: a fitness is negative)."""
     means, lows, highs = (np.asarray(a, dtype=float) for a in (means, lows, highs))
     yerr = np.vstack([np.clip(means - lows, 0, None), np.clip(highs - means, 0, None)])
     yerr = np.nan_to_num(yerr)
-    ax.errorbar(x, means, yerr=yerr, fmt=marker, ls=line, ms=ms, lw=1.0, elinewidth=0.9, capsize=2.5,
-                color=color, label=label)
+    ax.errorbar(
+        x, means, yerr=yerr, fmt=marker, ls=line, ms=ms, lw=1.0, elinewidth=0.9, capsize=2.5, color=color, label=label
+    )
 
 
 def categorical_x(ax, labels: Sequence[str], fontsize: float = 7.5) -> None:
@@ -247,14 +296,19 @@ def categorical_x(ax, labels: Sequence[str], fontsize: float = 7.5) -> None:
 
     ax.set_xticks(np.arange(len(labels)))
     width_pt = ax.get_position().width * ax.figure.get_figwidth() * 72
-    room = width_pt / max(1, len(labels))      # points per label
+    room = width_pt / max(1, len(labels))  # points per label
     lines = [line for label in labels for line in str(label).split("\n")]
     widest = max((len(line) for line in lines), default=0)
     if labels and widest * 0.6 * fontsize > room:
         chars = max(4, int(room / (0.6 * fontsize)))
-        wrapped = ["\n".join(part for line in str(label).split("\n")
-                             for part in (textwrap.wrap(line, chars, break_on_hyphens=True) or [""]))
-                   for label in labels]
+        wrapped = [
+            "\n".join(
+                part
+                for line in str(label).split("\n")
+                for part in (textwrap.wrap(line, chars, break_on_hyphens=True) or [""])
+            )
+            for label in labels
+        ]
         longest = max(len(part) for label in wrapped for part in label.split("\n"))
         fontsize = max(5.5, min(fontsize, room / (0.6 * longest)))
         labels = wrapped

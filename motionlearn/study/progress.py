@@ -27,7 +27,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
-if TYPE_CHECKING:   # pydantic only once a study runs: `motionlearn --help` starts without it (test_cli_flags)
+if TYPE_CHECKING:  # pydantic only once a study runs: `motionlearn --help` starts without it (test_cli_flags)
     from motionlearn.core.spec import ExperimentSpec
 
 
@@ -73,8 +73,9 @@ class ExperimentProgress:
     ``budget.cell_estimate``; 1 each when not given), its share is ``run_fraction`` of its last progress, 1
     once it ended."""
 
-    def __init__(self, cells: Mapping[int, int], weights: Mapping[int, float] | None = None,
-                 started: float | None = None):
+    def __init__(
+        self, cells: Mapping[int, int], weights: Mapping[int, float] | None = None, started: float | None = None
+    ):
         """``cells``: each cell's number of runs; ``started``: the experiment's start (``time.time()``), until a
         run's progress says when it started (``run_started``: the pace then leaves out a pool's start-up)."""
         self.started = time.time() if started is None else started
@@ -110,8 +111,11 @@ class ExperimentProgress:
     def parts(self, now: float) -> list[tuple[str, int]]:
         """The words of ``words`` as (text, priority) for ``tables.fit_line``: the time to go first to stay."""
         to_go = seconds_to_go(now - (self.run_started or self.started), self.fraction)
-        return [(f"{self.runs_done}/{self.runs_total} runs", 1), (f"{self.fraction:.0%} of the work", 2),
-                *(((f"about {duration_words(to_go)} to go", 3),) if to_go is not None else ())]
+        return [
+            (f"{self.runs_done}/{self.runs_total} runs", 1),
+            (f"{self.fraction:.0%} of the work", 2),
+            *(((f"about {duration_words(to_go)} to go", 3),) if to_go is not None else ()),
+        ]
 
     def words(self, now: float) -> str:
         """``3/8 runs, 41% of the work, about 2 min 10 s to go`` at ``now`` (``time.time()``; no time to go before
@@ -171,5 +175,6 @@ def local_progress(spec: ExperimentSpec) -> ExperimentProgress:
 
     cells = plan(spec)
     protocol = get_protocol(spec.protocol)
-    return ExperimentProgress({c.index: spec.runs for c in cells},
-                              {c.index: cell_estimate(protocol, c).seconds for c in cells})
+    return ExperimentProgress(
+        {c.index: spec.runs for c in cells}, {c.index: cell_estimate(protocol, c).seconds for c in cells}
+    )

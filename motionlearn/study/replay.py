@@ -88,21 +88,26 @@ START_LIMIT_DEG = 180.0
 """A start pose's angles are within +-180 degrees (a movement can end slightly past +-gamma_m)."""
 
 
-def _start_pose(arm: Arm, start_deg: Sequence[float] | None, commands, solver: str,
-                pose_networks: bool = False) -> np.ndarray | None:
+def _start_pose(
+    arm: Arm, start_deg: Sequence[float] | None, commands, solver: str, pose_networks: bool = False
+) -> np.ndarray | None:
     """The checked start pose, or None (home); ``pose_networks``: the run's networks take the pose as inputs
     (``network.pose_inputs``), so they answer movements from it too."""
     if start_deg is None:
         return None
     if len(start_deg) != arm.joints:
-        raise ReplayError(("start_deg",), f"start_deg has {len(start_deg)} angles; the run's arm has robot.joints = "
-                                          f"{arm.joints}")
+        raise ReplayError(
+            ("start_deg",), f"start_deg has {len(start_deg)} angles; the run's arm has robot.joints = {arm.joints}"
+        )
     for i, q in enumerate(start_deg):
         if not abs(q) <= START_LIMIT_DEG:
             raise ReplayError(("start_deg", i), f"start_deg[{i}] = {q} is outside +-{START_LIMIT_DEG:g} degrees")
     if commands is None and (solver == "record" or (solver == "networks" and not pose_networks)):
-        raise ReplayError(("solver",), f"solver {solver!r} answers movements from home only: with start_deg give "
-                                       "commands, or solver 'haea' (a search from that pose)")
+        raise ReplayError(
+            ("solver",),
+            f"solver {solver!r} answers movements from home only: with start_deg give "
+            "commands, or solver 'haea' (a search from that pose)",
+        )
     return np.asarray(start_deg, dtype=np.float64)
 
 
@@ -110,31 +115,51 @@ def fresh_seed() -> int:
     return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
 
 
-def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: str, seed: int | None,
-                         networks: Callable[[], Any] | None, recorded: Callable[[], Any] | None,
-                         max_search_evaluations: int, who: str,
-                         start: np.ndarray | None = None) -> tuple[np.ndarray, str, dict[str, Any] | None, Any]:
+def _commands_for_target(
+    cfg: RunConfig,
+    arm: Arm,
+    target: np.ndarray,
+    solver: str,
+    seed: int | None,
+    networks: Callable[[], Any] | None,
+    recorded: Callable[[], Any] | None,
+    max_search_evaluations: int,
+    who: str,
+    start: np.ndarray | None = None,
+) -> tuple[np.ndarray, str, dict[str, Any] | None, Any]:
     """(commands in degrees, their source, the HAEA summary or None, the controller's (gains, speed scales) per
     motor when they are genes of the run's search (haea-controller), else None) for one target."""
     if start is not None and not (cfg.network.pose_inputs and solver in ("auto", "networks")):
-        solver = "haea"   # a movement from a pose: only a search from it, or networks that see it (_start_pose)
+        solver = "haea"  # a movement from a pose: only a search from it, or networks that see it (_start_pose)
     state = networks() if networks is not None and solver in ("auto", "networks") else None
     if solver == "networks" and state is None:
-        raise ReplayError((), f"{who} has no trained networks (no weights artifact): give commands, or solver 'haea'",
-                          conflict=True)
+        raise ReplayError(
+            (), f"{who} has no trained networks (no weights artifact): give commands, or solver 'haea'", conflict=True
+        )
     answer = None
     if state is None and solver in ("auto", "record"):
         answer = recorded_answer(recorded() if recorded is not None else None, target)
         if answer is None and solver == "record":
-            raise ReplayError((), f"{who} recorded no answer for target {list(map(float, target))} (records.best): "
-                              "give one of its targets, commands, or solver 'haea'", conflict=True)
+            raise ReplayError(
+                (),
+                f"{who} recorded no answer for target {list(map(float, target))} (records.best): "
+                "give one of its targets, commands, or solver 'haea'",
+                conflict=True,
+            )
     if answer is not None:
         best, f_min = float(answer["best_fitness"]), cfg.haea.f_min
-        haea = {"generations": int(answer["generations"]), "best_fitness": best,
-                "reached_f_min": f_min is not None and best > f_min, "seed": None}  # HAEA's stop rule
+        haea = {
+            "generations": int(answer["generations"]),
+            "best_fitness": best,
+            "reached_f_min": f_min is not None and best > f_min,
+            "seed": None,
+        }  # HAEA's stop rule
         genes = None
-        if "gains" in answer:   # a search with the controller as genes answered these too
-            genes = (np.asarray(answer["gains"], dtype=np.float64), np.asarray(answer["speed_scales"], dtype=np.float64))
+        if "gains" in answer:  # a search with the controller as genes answered these too
+            genes = (
+                np.asarray(answer["gains"], dtype=np.float64),
+                np.asarray(answer["speed_scales"], dtype=np.float64),
+            )
         return np.asarray(answer["commands_deg"], dtype=np.float64), "record", haea, genes
     if state is not None:
         from motionlearn.learning.training import network_commands  # start-up time: training loads numba and torch
@@ -142,24 +167,42 @@ def _commands_for_target(cfg: RunConfig, arm: Arm, target: np.ndarray, solver: s
         return network_commands(state, arm, target[None, :], poses=start)[0], "networks", None, None
     size = cfg.haea.population * (cfg.haea.generations + 1)
     if size > max_search_evaluations:
-        raise ReplayError(("solver",), f"the run's HAEA (haea.population x generations = {size} evaluations) "
-                                       f"exceeds {max_search_evaluations} for one request: give commands", "too_large")
+        raise ReplayError(
+            ("solver",),
+            f"the run's HAEA (haea.population x generations = {size} evaluations) "
+            f"exceeds {max_search_evaluations} for one request: give commands",
+            "too_large",
+        )
     seed = seed if seed is not None else 0
     evolved = cfg.controller_genes.gain_bits or cfg.controller_genes.speed_bits
     problem = GeneReachProblem(cfg, target) if evolved else ReachProblem(cfg, target, start_deg=start)
     result = run_haea(problem, cfg.haea, np.random.default_rng(seed))
     details = problem.details(np.asarray(result.best_genome, dtype=np.uint8)[None, :])
-    haea = {"generations": int(result.generations), "best_fitness": float(result.best_fitness),
-            "reached_f_min": bool(result.reached_f_min), "seed": int(seed)}
+    haea = {
+        "generations": int(result.generations),
+        "best_fitness": float(result.best_fitness),
+        "reached_f_min": bool(result.reached_f_min),
+        "seed": int(seed),
+    }
     genes = (np.asarray(details["gains"])[0], np.asarray(details["speeds"])[0]) if evolved else None
     return np.asarray(details["commands"], dtype=np.float64).reshape(-1), "haea", haea, genes
 
 
-def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: Sequence[float] | None = None,
-           random: bool = False, solver: str = "auto", seed: int | None = None, frames: int = 200,
-           start_deg: Sequence[float] | None = None,
-           networks: Callable[[], Any] | None = None, recorded: Callable[[], Any] | None = None,
-           max_search_evaluations: int = DEFAULT_MAX_SEARCH_EVALUATIONS, who: str = "the run") -> dict[str, Any]:
+def replay(
+    cfg: RunConfig,
+    *,
+    commands: Sequence[float] | None = None,
+    target: Sequence[float] | None = None,
+    random: bool = False,
+    solver: str = "auto",
+    seed: int | None = None,
+    frames: int = 200,
+    start_deg: Sequence[float] | None = None,
+    networks: Callable[[], Any] | None = None,
+    recorded: Callable[[], Any] | None = None,
+    max_search_evaluations: int = DEFAULT_MAX_SEARCH_EVALUATIONS,
+    who: str = "the run",
+) -> dict[str, Any]:
     """One movement of ``cfg``'s arm; the module doc says where its commands come from. Raises ReplayError.
 
     ``networks()``: the run's trained ``NetworkState`` or None; ``recorded()``: its ``records.best`` rows;
@@ -180,16 +223,21 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
     if goal is not None:
         distance = float(np.hypot(goal[0], goal[1]))
         if distance > arm.vision + 1e-9:
-            raise ReplayError(("target",), f"target {list(map(float, goal))} is {distance:.4g} mu from the base, "
-                                           f"beyond the vision distance V_m = {arm.vision:g}")
+            raise ReplayError(
+                ("target",),
+                f"target {list(map(float, goal))} is {distance:.4g} mu from the base, "
+                f"beyond the vision distance V_m = {arm.vision:g}",
+            )
     if commands is not None:
         if len(commands) != arm.joints:
-            raise ReplayError(("commands",), f"commands has {len(commands)} values; the run's arm has "
-                                             f"robot.joints = {arm.joints}")
+            raise ReplayError(
+                ("commands",), f"commands has {len(commands)} values; the run's arm has robot.joints = {arm.joints}"
+            )
         for i, c in enumerate(commands):
             if abs(c) > limit:
-                raise ReplayError(("commands", i), f"commands[{i}] = {c} is outside the joint range +-{limit:g} "
-                                                   "degrees")
+                raise ReplayError(
+                    ("commands", i), f"commands[{i}] = {c} is outside the joint range +-{limit:g} degrees"
+                )
         moves = np.asarray(commands, dtype=np.float64)
         source = "commands"
     else:
@@ -202,8 +250,9 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
         if goal is None:
             moves, source = np.zeros(arm.joints), "home"
         else:
-            moves, source, haea, genes = _commands_for_target(cfg, arm, goal, solver, seed, networks, recorded,
-                                                              max_search_evaluations, who, start)
+            moves, source, haea, genes = _commands_for_target(
+                cfg, arm, goal, solver, seed, networks, recorded, max_search_evaluations, who, start
+            )
 
     sim = Simulator.from_config(cfg, None if start is None else start.tolist())
     ref = moves / limit
@@ -217,8 +266,9 @@ def replay(cfg: RunConfig, *, commands: Sequence[float] | None = None, target: S
     end = arm.forward(final)
     d_T = fit = None
     if goal is not None:
-        terms = fitness_terms(moves, final, goal, arm, cfg.fitness.alpha, t_mmax=movement_max(arm, cfg.fitness.t_mmax),
-                              start_deg=start)
+        terms = fitness_terms(
+            moves, final, goal, arm, cfg.fitness.alpha, t_mmax=movement_max(arm, cfg.fitness.t_mmax), start_deg=start
+        )
         d_T, fit = float(terms["d_T"]), float(terms["fitness"])
     return {
         "source": source,

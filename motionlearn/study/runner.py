@@ -50,14 +50,22 @@ def _plan_cached(spec_json: str) -> tuple[ExperimentSpec, list[Cell]]:
     return spec, plan(spec)
 
 
-def _run_task(spec_json: str, cell_index: int, run_index: int,
-              reports: Any = None) -> tuple[int, int, RunResult, float]:
+def _run_task(
+    spec_json: str, cell_index: int, run_index: int, reports: Any = None
+) -> tuple[int, int, RunResult, float]:
     """``reports``: a queue that gets ``(cell_index, run_index, progress)`` at each of the run's progress calls."""
     spec, cells = _plan_cached(spec_json)
     start, began = time.perf_counter(), time.time()
-    progress = None if reports is None else (  # with the run's start: the pace leaves out the pool's start-up
-        lambda done, total, info: reports.put((cell_index, run_index,
-                                               {**_progress_dict(done, total, info), "run_started": began})))
+    progress = (
+        None
+        if reports is None
+        # with the run's start: the pace leaves out the pool's start-up
+        else (
+            lambda done, total, info: reports.put(
+                (cell_index, run_index, {**_progress_dict(done, total, info), "run_started": began})
+            )
+        )
+    )
     result = execute_run(spec, cell_index, run_index, cells=cells, progress=progress)
     return cell_index, run_index, result, time.perf_counter() - start
 
@@ -67,8 +75,9 @@ def _progress_dict(done: int, total: int, info: dict[str, Any]) -> dict[str, Any
     return {**info, "done": done, "total": total}
 
 
-def _run_batch_task(spec_json: str, cell_index: int, run_indices: tuple[int, ...],
-                    finished: Any = None) -> tuple[int, dict[int, RunResult], dict[str, Any]]:
+def _run_batch_task(
+    spec_json: str, cell_index: int, run_indices: tuple[int, ...], finished: Any = None
+) -> tuple[int, dict[int, RunResult], dict[str, Any]]:
     """``finished``: a queue that gets ``(cell_index, run_index)`` as each run ends (progress). Returns the
     results and ``execute_runs``' stats with the batch's ``cpu_seconds``."""
     from motionlearn.study.batched import execute_runs  # start-up time: the batched engine loads numba's kernels
@@ -122,8 +131,12 @@ def run_experiment(
     if batch < 0:
         raise ValueError(f"batch must be 0 (auto) or a positive number of runs, got {batch}")
     if batch == 0:
-        return run_study([spec], workers=workers, stats=stats,
-                         on_run_done=None if on_run_done is None else lambda _i, done, total: on_run_done(done, total))[0]
+        return run_study(
+            [spec],
+            workers=workers,
+            stats=stats,
+            on_run_done=None if on_run_done is None else lambda _i, done, total: on_run_done(done, total),
+        )[0]
     cells = plan(spec)
     tasks = [(c.index, r) for c in cells for r in range(spec.runs)]
     workers = min(workers or default_workers(), len(tasks))
@@ -133,14 +146,16 @@ def run_experiment(
     done = 0
     if workers <= 1:
         for cell_index, run_index in tasks:
+
             def both(d: int, t: int, info: dict[str, Any], c: int = cell_index, r: int = run_index) -> None:
                 if progress:
                     progress(d, t, info)
                 if on_run_progress:
                     on_run_progress(c, r, _progress_dict(d, t, info))
 
-            results[(cell_index, run_index)] = execute_run(spec, cell_index, run_index, cells=cells,
-                                                           progress=both if progress or on_run_progress else None)
+            results[(cell_index, run_index)] = execute_run(
+                spec, cell_index, run_index, cells=cells, progress=both if progress or on_run_progress else None
+            )
             done += 1
             if on_run_progress:
                 on_run_progress(cell_index, run_index, dict(FINISHED))
@@ -150,8 +165,9 @@ def run_experiment(
         spec_json = spec.model_dump_json()
         ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch/numba threads exist
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
-            futures = [pool.submit(_run_task, spec_json, c, r)
-                       for c, r in _longest_first(spec, cells, tasks, lambda task: 1)]
+            futures = [
+                pool.submit(_run_task, spec_json, c, r) for c, r in _longest_first(spec, cells, tasks, lambda task: 1)
+            ]
             for fut in as_completed(futures):
                 cell_index, run_index, result, _ = fut.result()
                 results[(cell_index, run_index)] = result
@@ -164,18 +180,28 @@ def run_experiment(
     return ExperimentOutcome(spec, cells, results, summary, time.perf_counter() - start)
 
 
-def _run_pool_reporting(spec: ExperimentSpec, cells: list[Cell], tasks: list[tuple[int, int]], workers: int,
-                        results: dict[tuple[int, int], RunResult], on_run_done: Callable[[int, int], None] | None,
-                        on_run_progress: RunProgressFn) -> None:
+def _run_pool_reporting(
+    spec: ExperimentSpec,
+    cells: list[Cell],
+    tasks: list[tuple[int, int]],
+    workers: int,
+    results: dict[tuple[int, int], RunResult],
+    on_run_done: Callable[[int, int], None] | None,
+    on_run_progress: RunProgressFn,
+) -> None:
     """The pool's runs, each reporting its progress through a manager queue (drained every 0.5 s, so that a
     local run's ETA starts at its first finished target rather than its first finished run)."""
     spec_json = spec.model_dump_json()
     ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch/numba threads exist
-    with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                                       initializer=_init_worker) as pool:
+    with (
+        ctx.Manager() as manager,
+        ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool,
+    ):
         reports = manager.Queue()
-        pending = {pool.submit(_run_task, spec_json, c, r, reports)
-                   for c, r in _longest_first(spec, cells, tasks, lambda task: 1)}
+        pending = {
+            pool.submit(_run_task, spec_json, c, r, reports)
+            for c, r in _longest_first(spec, cells, tasks, lambda task: 1)
+        }
         done = 0
         while pending:
             finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -199,12 +225,21 @@ def _longest_first(spec: ExperimentSpec, cells: list[Cell], items: list, size: C
     return sorted(items, key=lambda item: cost[item[0]] * size(item), reverse=True)
 
 
-def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: int,
-                 on_run_done: Callable[[int, int], None] | None, start: float,
-                 on_run_progress: RunProgressFn | None = None,
-                 stats: list[dict[str, Any]] | None = None) -> ExperimentOutcome:
-    chunks = [(c.index, tuple(range(first, min(spec.runs, first + batch))))
-              for c in cells for first in range(0, spec.runs, batch)]
+def _run_batched(
+    spec: ExperimentSpec,
+    cells: list[Cell],
+    workers: int,
+    batch: int,
+    on_run_done: Callable[[int, int], None] | None,
+    start: float,
+    on_run_progress: RunProgressFn | None = None,
+    stats: list[dict[str, Any]] | None = None,
+) -> ExperimentOutcome:
+    chunks = [
+        (c.index, tuple(range(first, min(spec.runs, first + batch))))
+        for c in cells
+        for first in range(0, spec.runs, batch)
+    ]
     chunks = _longest_first(spec, cells, chunks, lambda chunk: len(chunk[1]))
     total = len(cells) * spec.runs
     results: dict[tuple[int, int], RunResult] = {}
@@ -229,8 +264,10 @@ def _run_batched(spec: ExperimentSpec, cells: list[Cell], workers: int, batch: i
             results.update({(cell_index, r): res for r, res in by_run.items()})
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                                           initializer=_init_worker) as pool:
+        with (
+            ctx.Manager() as manager,
+            ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool,
+        ):
             finished = manager.Queue()  # runs end one by one inside a batch: the bar follows them
             pending = {pool.submit(_run_batch_task, spec_json, c, runs, finished) for c, runs in chunks}
             ended = 0
@@ -287,8 +324,11 @@ def _stream_task(specs_json: tuple[str, ...], jobs: Any, finished: Any, slots: i
     return stats
 
 
-def _by_network(planned: list[tuple[ExperimentSpec, list[Cell]]], order: list[tuple[int, int, int]],
-                costs: dict[tuple[int, int], float]) -> list[tuple[int, int, int]]:
+def _by_network(
+    planned: list[tuple[ExperimentSpec, list[Cell]]],
+    order: list[tuple[int, int, int]],
+    costs: dict[tuple[int, int], float],
+) -> list[tuple[int, int, int]]:
     """``order`` (longest first) grouped by network rule (``nn.engine.rule_key``; runs that never train: one
     group), the costliest group first: a process's slots then hold runs of one engine, whose lanes stay full,
     and the study's last runs are the cheapest group's (LPT across the groups). Results do not depend on it."""
@@ -305,10 +345,15 @@ def _by_network(planned: list[tuple[ExperimentSpec, list[Cell]]], order: list[tu
     return sorted(order, key=lambda job: rank[group(job)])  # stable: longest first inside a group
 
 
-def run_study(specs: list[ExperimentSpec], *, workers: int | None = None, slots: int = STREAM_SLOTS,
-              on_run_done: Callable[[int, int, int], None] | None = None,
-              on_experiment_done: Callable[[int, ExperimentOutcome], None] | None = None,
-              stats: list[dict[str, Any]] | None = None) -> list[ExperimentOutcome]:
+def run_study(
+    specs: list[ExperimentSpec],
+    *,
+    workers: int | None = None,
+    slots: int = STREAM_SLOTS,
+    on_run_done: Callable[[int, int, int], None] | None = None,
+    on_experiment_done: Callable[[int, ExperimentOutcome], None] | None = None,
+    stats: list[dict[str, Any]] | None = None,
+) -> list[ExperimentOutcome]:
     """Every run of ``specs`` in one queue (module doc); an outcome per spec, in order.
 
     ``on_run_done(spec index, its runs done, its runs)`` as runs end; ``on_experiment_done(spec index,
@@ -317,10 +362,16 @@ def run_study(specs: list[ExperimentSpec], *, workers: int | None = None, slots:
     ``workers=1`` runs in this process. An exception in a run is raised once the others have finished.
     """
     planned = [(spec, plan(spec)) for spec in specs]
-    costs = {(i, c.index): cell_estimate(get_protocol(spec.protocol), c).seconds
-             for i, (spec, cells) in enumerate(planned) for c in cells}
-    order = sorted(((i, c.index, r) for i, (spec, cells) in enumerate(planned) for c in cells for r in range(spec.runs)),
-                   key=lambda job: costs[job[:2]], reverse=True)   # LPT over the whole study (stable: run order)
+    costs = {
+        (i, c.index): cell_estimate(get_protocol(spec.protocol), c).seconds
+        for i, (spec, cells) in enumerate(planned)
+        for c in cells
+    }
+    order = sorted(
+        ((i, c.index, r) for i, (spec, cells) in enumerate(planned) for c in cells for r in range(spec.runs)),
+        key=lambda job: costs[job[:2]],
+        reverse=True,
+    )  # LPT over the whole study (stable: run order)
     order = _by_network(planned, order, costs)
     totals = [len(cells) * spec.runs for spec, cells in planned]
     results: list[dict[tuple[int, int], RunResult]] = [{} for _ in planned]
@@ -336,8 +387,9 @@ def run_study(specs: list[ExperimentSpec], *, workers: int | None = None, slots:
             on_run_done(i, len(results[i]), totals[i])
         if len(results[i]) == totals[i]:
             spec, cells = planned[i]
-            outcomes[i] = ExperimentOutcome(spec, cells, results[i], summarize(spec, results[i], cells),
-                                            spans[i][1] - spans[i][0])
+            outcomes[i] = ExperimentOutcome(
+                spec, cells, results[i], summarize(spec, results[i], cells), spans[i][1] - spans[i][0]
+            )
             if on_experiment_done is not None:
                 on_experiment_done(i, outcomes[i])
 
@@ -358,8 +410,10 @@ def run_study(specs: list[ExperimentSpec], *, workers: int | None = None, slots:
             stats.append(one)
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                                           initializer=_init_worker) as pool:
+        with (
+            ctx.Manager() as manager,
+            ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool,
+        ):
             jobs, finished = manager.Queue(), manager.Queue()
             for job in order:
                 jobs.put(job)

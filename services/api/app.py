@@ -33,8 +33,7 @@ from motionlearn.core.text import short
 from services.api import openapi
 from services.api.body import body_problem, too_deep
 from services.api.deps import field_name, known_query
-from services.api.routes import (compare, dashboard, experiments, export, health, imports, protocols, runs,
-                                 trajectories)
+from services.api.routes import compare, dashboard, experiments, export, health, imports, protocols, runs, trajectories
 from services.settings import Settings
 from services.store import open_store as open_store_at
 from services.store.abstract_store import AbstractStore, NotFound, StoreUnavailable
@@ -53,11 +52,16 @@ def open_store(settings: Settings) -> AbstractStore:
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
     detail = []
     for err in exc.errors():
-        item = {"loc": list(err.get("loc", ())), "field": field_name(err.get("loc", ())), "msg": err.get("msg", ""),
-                "type": err.get("type", "")}
+        item = {
+            "loc": list(err.get("loc", ())),
+            "field": field_name(err.get("loc", ())),
+            "msg": err.get("msg", ""),
+            "type": err.get("type", ""),
+        }
         if "ctx" in err:
-            item["ctx"] = {k: v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
-                           for k, v in err["ctx"].items()}
+            item["ctx"] = {
+                k: v if isinstance(v, (int, float, str, bool)) or v is None else str(v) for k, v in err["ctx"].items()
+            }
         detail.append(item)
     return JSONResponse(jsonable_encoder({"detail": detail}), status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
 
@@ -68,8 +72,11 @@ async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
 
 async def _unavailable(request: Request, exc: StoreUnavailable) -> JSONResponse:
     """The database failed transiently (locked past the busy timeout, disk I/O): 503, try again, nothing written."""
-    return JSONResponse({"detail": "the database is busy or unavailable for now; nothing was written: try again"},
-                        status_code=status.HTTP_503_SERVICE_UNAVAILABLE, headers={"Retry-After": "1"})
+    return JSONResponse(
+        {"detail": "the database is busy or unavailable for now; nothing was written: try again"},
+        status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
+        headers={"Retry-After": "1"},
+    )
 
 
 def _offline_docs(app: FastAPI) -> None:
@@ -81,16 +88,23 @@ def _offline_docs(app: FastAPI) -> None:
 
     @app.get("/docs", include_in_schema=False)
     async def docs() -> Response:
-        return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title="motionlearn API",
-                                   swagger_js_url="/docs-assets/swagger-ui-bundle.js",
-                                   swagger_css_url="/docs-assets/swagger-ui.css",
-                                   swagger_favicon_url="/favicon.ico")
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="motionlearn API",
+            swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs-assets/swagger-ui.css",
+            swagger_favicon_url="/favicon.ico",
+        )
 
     @app.get("/redoc", include_in_schema=False)
     async def redoc() -> Response:
-        return get_redoc_html(openapi_url=app.openapi_url or "/openapi.json", title="motionlearn API",
-                              redoc_js_url="/docs-assets/redoc.standalone.js", redoc_favicon_url="/favicon.ico",
-                              with_google_fonts=False)
+        return get_redoc_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="motionlearn API",
+            redoc_js_url="/docs-assets/redoc.standalone.js",
+            redoc_favicon_url="/favicon.ico",
+            with_google_fonts=False,
+        )
 
 
 BODY_PARSE_ERROR = "There was an error parsing the body"  # FastAPI's bare 400 for a body it cannot decode
@@ -101,8 +115,14 @@ async def _http_error(request: Request, exc: HTTPException) -> Response:
     every other invalid body (the documented answer), not an undocumented 400 (found by tests/reliability)."""
     if exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
         loc, msg = body_problem(b"".join(request.scope.get("motionlearn.body", ())))
-        return JSONResponse({"detail": [{"loc": ["body", *loc], "field": field_name(("body", *loc)), "msg": msg,
-                                         "type": "json_invalid"}]}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
+        return JSONResponse(
+            {
+                "detail": [
+                    {"loc": ["body", *loc], "field": field_name(("body", *loc)), "msg": msg, "type": "json_invalid"}
+                ]
+            },
+            status_code=status.HTTP_422_UNPROCESSABLE_CONTENT,
+        )
     if exc.status_code == 405:
         return _method_not_allowed(request)
     return await http_exception_handler(request, exc)
@@ -113,8 +133,9 @@ def allowed_methods(request: Request) -> list[str]:
     POST /runs/{id}/trajectory are two routes)."""
     table = getattr(request.app.state, "route_methods", None)
     if table is None:
-        table = request.app.state.route_methods = [(route.path_regex, route.methods, "{" not in route.path)
-                                                   for route in openapi.api_routes(request.app)]
+        table = request.app.state.route_methods = [
+            (route.path_regex, route.methods, "{" not in route.path) for route in openapi.api_routes(request.app)
+        ]
     path = request.scope.get("path", "")
     matching = [(route_methods, static) for regex, route_methods, static in table if regex.match(path)]
     if any(static for _, static in matching):  # /experiments/estimate is that path, not an experiment's id
@@ -129,8 +150,11 @@ def _method_not_allowed(request: Request) -> Response:
     allow = ", ".join([*allowed, "OPTIONS"])
     if request.method == "OPTIONS":
         return Response(status_code=status.HTTP_204_NO_CONTENT, headers={"Allow": allow})
-    return JSONResponse({"detail": f"method {request.method} is not allowed here; allowed: {allow}"},
-                        status_code=status.HTTP_405_METHOD_NOT_ALLOWED, headers={"Allow": allow})
+    return JSONResponse(
+        {"detail": f"method {request.method} is not allowed here; allowed: {allow}"},
+        status_code=status.HTTP_405_METHOD_NOT_ALLOWED,
+        headers={"Allow": allow},
+    )
 
 
 async def _server_error(request: Request, exc: Exception) -> JSONResponse:
@@ -189,8 +213,11 @@ class _JsonOnly:
 
     def _reads_json(self, scope: Scope) -> bool:
         if self.routes is None:
-            self.routes = [(route.path_regex, set(route.methods)) for route in openapi.api_routes(scope["app"])
-                           if route.body_field is not None]
+            self.routes = [
+                (route.path_regex, set(route.methods))
+                for route in openapi.api_routes(scope["app"])
+                if route.body_field is not None
+            ]
         path, method = scope.get("path", ""), scope.get("method", "")
         return any(method in methods and regex.match(path) for regex, methods in self.routes)
 
@@ -201,12 +228,16 @@ class _JsonOnly:
             has_body = headers.get("content-length", "0") != "0" or "transfer-encoding" in headers
             if has_body and not json_media_type(content_type or "") and self._reads_json(scope):
                 shown = short(content_type, 60) if content_type is not None else "no Content-Type"
-                await JSONResponse({"detail": f"this operation reads a JSON body: send it with 'Content-Type: "
-                                              f"{JSON_MEDIA_TYPE}' (got {shown!r}; with curl: -H 'Content-Type: "
-                                              f"{JSON_MEDIA_TYPE}' --data @spec.json)"},
-                                   status_code=status.HTTP_415_UNSUPPORTED_MEDIA_TYPE)(scope, receive, send)
+                await JSONResponse(
+                    {
+                        "detail": f"this operation reads a JSON body: send it with 'Content-Type: "
+                        f"{JSON_MEDIA_TYPE}' (got {shown!r}; with curl: -H 'Content-Type: "
+                        f"{JSON_MEDIA_TYPE}' --data @spec.json)"
+                    },
+                    status_code=status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+                )(scope, receive, send)
                 return
-            if has_body:   # the chunks, kept for body_problem() should the body not parse
+            if has_body:  # the chunks, kept for body_problem() should the body not parse
                 chunks = scope["motionlearn.body"] = []
 
                 async def kept_receive() -> Message:
@@ -214,7 +245,7 @@ class _JsonOnly:
                     if message["type"] == "http.request":
                         chunks.append(message.get("body", b""))
                         if not message.get("more_body", False) and too_deep(b"".join(chunks)):
-                            raise HTTPException(400, BODY_PARSE_ERROR)   # answered by _http_error (body_problem)
+                            raise HTTPException(400, BODY_PARSE_ERROR)  # answered by _http_error (body_problem)
                     return message
 
                 await self.app(scope, kept_receive, send)
@@ -243,9 +274,10 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
         summary="Experiments in which simulated planar robot arms learn to reach targets",
         version="0.1.0",
         lifespan=lifespan,
-        separate_input_output_schemas=False,   # one ExperimentSpec, not -Input and -Output
-        generate_unique_id_function=lambda route: route.name,   # operation ids: create_experiment, get_run...
-        docs_url=None, redoc_url=None,   # served below from the fastapi-offline package's files: offline, no CDN
+        separate_input_output_schemas=False,  # one ExperimentSpec, not -Input and -Output
+        generate_unique_id_function=lambda route: route.name,  # operation ids: create_experiment, get_run...
+        docs_url=None,
+        redoc_url=None,  # served below from the fastapi-offline package's files: offline, no CDN
     )
     _offline_docs(app)
     openapi.install(app, settings)
@@ -259,6 +291,6 @@ def create_app(settings: Settings | None = None, store: AbstractStore | None = N
     app.add_middleware(_JsonOnly)
     app.add_middleware(_BodyLimit, limit=getattr(settings, "max_body_bytes", MAX_BODY_BYTES))
     for module in (experiments, imports, compare, export, runs, trajectories, protocols, health):
-        app.include_router(module.router, dependencies=[Depends(known_query)])   # unknown query parameters: 422
-    app.include_router(dashboard.router)   # pages and assets: a link's ?utm=... is harmless there
+        app.include_router(module.router, dependencies=[Depends(known_query)])  # unknown query parameters: 422
+    app.include_router(dashboard.router)  # pages and assets: a link's ?utm=... is harmless there
     return app

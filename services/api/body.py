@@ -69,14 +69,18 @@ def body_problem(body: bytes) -> tuple[tuple[Any, ...], str]:
     except UnicodeDecodeError as exc:
         return (), f"the body is not UTF-8 (byte {exc.start}); send JSON encoded as UTF-8"
     if too_deep(body):
-        return (), (f"the body nests arrays and objects {nesting(body)} levels deep; the limit is {MAX_NESTING} "
-                    "(an experiment spec needs 4)")
+        return (), (
+            f"the body nests arrays and objects {nesting(body)} levels deep; the limit is {MAX_NESTING} "
+            "(an experiment spec needs 4)"
+        )
     try:
         found = _find_long(json.loads(text, parse_int=_int), ())
     except (ValueError, RecursionError):
         found = None
     if found:
         loc, digits = found
-        return loc, (f"an integer of {digits} digits; the limit is {MAX_INT_DIGITS} digits (no field of a spec "
-                     "takes a number that large)")
+        return loc, (
+            f"an integer of {digits} digits; the limit is {MAX_INT_DIGITS} digits (no field of a spec "
+            "takes a number that large)"
+        )
     return (), "the body is not valid JSON"

@@ -32,6 +32,7 @@ async def get_store(request: Request) -> AbstractStore:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[AbstractStore, Depends(get_store)]
 
+
 def token_of(authorization: str | None) -> str:
     """The token of an ``Authorization: Bearer <token>`` header ('' without one). Not in OpenAPI as a header:
     services/api/openapi.py states the security of each operation from the settings."""
@@ -114,25 +115,44 @@ RESERVED_EXPERIMENT_PATHS = frozenset({"estimate", "import"})
 """/experiments/<these> are operations of their own: another method there is a 405 naming theirs, not a 404."""
 
 
-async def experiment_id_path(experiment_id: Annotated[str, Path(
-        description="12 hexadecimal digits (POST /experiments gives it)",
-        json_schema_extra={"pattern": EXPERIMENT_ID_PATTERN})]) -> str:
+async def experiment_id_path(
+    experiment_id: Annotated[
+        str,
+        Path(
+            description="12 hexadecimal digits (POST /experiments gives it)",
+            json_schema_extra={"pattern": EXPERIMENT_ID_PATTERN},
+        ),
+    ],
+) -> str:
     if experiment_id in RESERVED_EXPERIMENT_PATHS:
         raise HTTPException(status.HTTP_405_METHOD_NOT_ALLOWED)  # answered with Allow (app._method_not_allowed)
     return _checked(experiment_id, EXPERIMENT_ID_PATTERN, "experiment", "an experiment id is 12 hexadecimal digits")
 
 
-async def run_id_path(run_id: Annotated[str, Path(
-        description="<experiment id>-c<cell>-r<run> (GET /experiments/{id}/runs lists them)",
-        json_schema_extra={"pattern": RUN_ID_PATTERN})]) -> str:
+async def run_id_path(
+    run_id: Annotated[
+        str,
+        Path(
+            description="<experiment id>-c<cell>-r<run> (GET /experiments/{id}/runs lists them)",
+            json_schema_extra={"pattern": RUN_ID_PATTERN},
+        ),
+    ],
+) -> str:
     return _checked(run_id, RUN_ID_PATTERN, "run", "a run id is <experiment id>-c<cell>-r<run>")
 
 
-async def artifact_name_path(name: Annotated[str, Path(
-        description="an artifact's name (GET /runs/{id} lists them)",
-        json_schema_extra={"pattern": ARTIFACT_NAME_PATTERN})]) -> str:
-    return _checked(name, ARTIFACT_NAME_PATTERN, "artifact", "an artifact name is at most 200 letters, digits, "
-                    "'.', '_' or '-'")
+async def artifact_name_path(
+    name: Annotated[
+        str,
+        Path(
+            description="an artifact's name (GET /runs/{id} lists them)",
+            json_schema_extra={"pattern": ARTIFACT_NAME_PATTERN},
+        ),
+    ],
+) -> str:
+    return _checked(
+        name, ARTIFACT_NAME_PATTERN, "artifact", "an artifact name is at most 200 letters, digits, '.', '_' or '-'"
+    )
 
 
 ExperimentId = Annotated[str, Depends(experiment_id_path)]
@@ -170,6 +190,13 @@ async def known_query(request: Request) -> None:
         if check is not None:
             check(request.app.state.settings, token)
     allowed = ", ".join(sorted(known)) or "none"
-    raise RequestValidationError([
-        {"loc": ("query", name[:40]), "msg": f"unknown query parameter {name[:40]!r}; this operation takes: {allowed}",
-         "type": "extra_forbidden"} for name in unknown[:10]])
+    raise RequestValidationError(
+        [
+            {
+                "loc": ("query", name[:40]),
+                "msg": f"unknown query parameter {name[:40]!r}; this operation takes: {allowed}",
+                "type": "extra_forbidden",
+            }
+            for name in unknown[:10]
+        ]
+    )

@@ -50,7 +50,10 @@ from motionlearn.core.text import printable
 from services.api.schemas import SummaryRow
 
 IMPORT_FORMAT = "motionlearn.import/1"
-REPORT_FILE, REPORT_FORMAT = "results.json", "motionlearn.reproduce/1"   # = motionlearn.report.study_report.REPORT_FORMAT
+REPORT_FILE, REPORT_FORMAT = (
+    "results.json",
+    "motionlearn.reproduce/1",
+)  # = motionlearn.report.study_report.REPORT_FORMAT
 LEDGER_FILE, LEDGER_FORMAT = "finished.json", "motionlearn.ablate-finished/1"  # = services.studies.ablate's
 KEY_PREFIX = "import-"
 IMPORTED_TAG = "imported"
@@ -109,12 +112,16 @@ class ImportDocument(BaseModel):
     created_at: str | None = Field(default=None, max_length=64)
     finished_at: str | None = Field(default=None, max_length=64)
     cells: list[ImportCell] = Field(default_factory=list, max_length=100_000)
-    rows: list[SummaryRow] | None = Field(default=None, max_length=MAX_ROWS, description="a report's table rows: per cell "
-                                          "(and group) each metric's per-run values, in run order")
+    rows: list[SummaryRow] | None = Field(
+        default=None,
+        max_length=MAX_ROWS,
+        description="a report's table rows: per cell (and group) each metric's per-run values, in run order",
+    )
     runs: list[ImportRun] | None = Field(default=None, max_length=MAX_RUNS, description="or each run's metrics")
     run_seconds: list[ImportSeconds] = Field(default_factory=list, max_length=100_000)
-    assumptions: list[ImportAssumption] = Field(default_factory=list, max_length=1000,
-                                                description="the report's assumptions that name this protocol")
+    assumptions: list[ImportAssumption] = Field(
+        default_factory=list, max_length=1000, description="the report's assumptions that name this protocol"
+    )
 
 
 class ImportedOut(BaseModel):
@@ -129,7 +136,7 @@ class ImportedOut(BaseModel):
 class Prepared:
     """An import document checked against this installation, ready for the store."""
 
-    spec: Any                                    # ExperimentSpec (pins included)
+    spec: Any  # ExperimentSpec (pins included)
     cells: int
     results: dict[tuple[int, int], RunResult]
     seconds: dict[tuple[int, int], float]
@@ -159,14 +166,17 @@ def report_documents(folder: Path) -> list[ImportDocument]:
     the field otherwise). Experiments that did not succeed are left out (a report holds no failed run)."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise ImportProblem("", "not a folder (give a report's folder, e.g. reports/2026-12-24-faithful)",
-                            str(folder))
+        raise ImportProblem("", "not a folder (give a report's folder, e.g. reports/2026-12-24-faithful)", str(folder))
     if (folder / REPORT_FILE).is_file():
         return _reproduce_documents(folder, folder / REPORT_FILE)
     if (folder / LEDGER_FILE).is_file():
         return _ledger_documents(folder, folder / LEDGER_FILE)
-    raise ImportProblem("", f"not a report folder: it holds neither {REPORT_FILE} (motionlearn reproduce) nor "
-                        f"{LEDGER_FILE} (motionlearn ablate)", str(folder))
+    raise ImportProblem(
+        "",
+        f"not a report folder: it holds neither {REPORT_FILE} (motionlearn reproduce) nor "
+        f"{LEDGER_FILE} (motionlearn ablate)",
+        str(folder),
+    )
 
 
 def _field(doc: Any, key: str, kind: type | tuple[type, ...], where: str, file: str) -> Any:
@@ -202,15 +212,30 @@ def _reproduce_documents(folder: Path, path: Path) -> list[ImportDocument]:
         carried_from = doc.get("carried_from")
         carried: dict[str, Any] = carried_from if isinstance(carried_from, dict) else {}
         try:
-            docs.append(ImportDocument(
-                report=folder.name, file=path.name, entry=name, experiment_id=doc.get("experiment_id"),
-                generated_at=data.get("generated_at"), git_commit=carried.get("git_commit") or env.get("git_commit"),
-                spec=_field(doc, "spec", dict, where, file), created_at=doc.get("created_at"),
-                finished_at=doc.get("finished_at"), cells=_field(doc, "cells", list, where, file),
-                rows=_field(doc, "rows", list, where, file), run_seconds=doc.get("run_seconds") or [],
-                assumptions=cast(list[ImportAssumption],  # dicts: pydantic validates them, naming the field
-                                 [{"field": a["field"], "values": a.get("values") or []} for a in assumptions
-                                  if name in (a.get("affects") or [])])))
+            docs.append(
+                ImportDocument(
+                    report=folder.name,
+                    file=path.name,
+                    entry=name,
+                    experiment_id=doc.get("experiment_id"),
+                    generated_at=data.get("generated_at"),
+                    git_commit=carried.get("git_commit") or env.get("git_commit"),
+                    spec=_field(doc, "spec", dict, where, file),
+                    created_at=doc.get("created_at"),
+                    finished_at=doc.get("finished_at"),
+                    cells=_field(doc, "cells", list, where, file),
+                    rows=_field(doc, "rows", list, where, file),
+                    run_seconds=doc.get("run_seconds") or [],
+                    assumptions=cast(
+                        list[ImportAssumption],  # dicts: pydantic validates them, naming the field
+                        [
+                            {"field": a["field"], "values": a.get("values") or []}
+                            for a in assumptions
+                            if name in (a.get("affects") or [])
+                        ],
+                    ),
+                )
+            )
         except ValidationError as exc:
             err = exc.errors()[0]
             raise ImportProblem(where + ".".join(map(str, err["loc"])), err["msg"], file) from None
@@ -225,10 +250,19 @@ def _ledger_documents(folder: Path, path: Path) -> list[ImportDocument]:
         spec = _field(doc, "spec", dict, where, file)
         runs = _field(doc, "runs", list, where, file)
         try:
-            docs.append(ImportDocument(
-                report=folder.name, file=path.name, entry=str(doc.get("name") or spec.get("name") or i),
-                experiment_id=doc.get("experiment_id"), git_commit=doc.get("git_commit"), spec=spec,
-                finished_at=doc.get("finished_at"), cells=[], runs=runs))
+            docs.append(
+                ImportDocument(
+                    report=folder.name,
+                    file=path.name,
+                    entry=str(doc.get("name") or spec.get("name") or i),
+                    experiment_id=doc.get("experiment_id"),
+                    git_commit=doc.get("git_commit"),
+                    spec=spec,
+                    finished_at=doc.get("finished_at"),
+                    cells=[],
+                    runs=runs,
+                )
+            )
         except ValidationError as exc:
             err = exc.errors()[0]
             raise ImportProblem(where + ".".join(map(str, err["loc"])), err["msg"], file) from None
@@ -276,8 +310,9 @@ def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[s
     return pins
 
 
-def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], extra: set[str]
-                       ) -> dict[tuple[int, int], RunResult]:
+def _results_from_rows(
+    rows: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], extra: set[str]
+) -> dict[tuple[int, int], RunResult]:
     """Each run's result from a report's rows; ``extra`` gets the metrics the protocol's table has not here."""
     results = {(c, r): RunResult() for c in range(cells) for r in range(runs)}
     seen_cells, seen_groups = set(), set()
@@ -287,8 +322,11 @@ def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metric
         if not isinstance(cell, int) or isinstance(cell, bool) or not 0 <= cell < cells:
             raise ImportProblem(f"{where}.cell", f"{cell!r} is not a cell of the plan (0 ... {cells - 1})")
         if row.get("runs") != runs:
-            raise ImportProblem(f"{where}.runs", f"{row.get('runs')!r} runs, the spec has {runs}: a report of a "
-                                "succeeded experiment holds every run (which run a value is cannot be told)")
+            raise ImportProblem(
+                f"{where}.runs",
+                f"{row.get('runs')!r} runs, the spec has {runs}: a report of a "
+                "succeeded experiment holds every run (which run a value is cannot be told)",
+            )
         group = row.get("group")
         if group is not None and not isinstance(group, dict):
             raise ImportProblem(f"{where}.group", "neither null nor an object")
@@ -307,8 +345,10 @@ def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metric
                 extra.add(name)
             values = s.get("values") if isinstance(s, dict) else None
             if not isinstance(values, list) or len(values) != runs:
-                raise ImportProblem(f"{field}.values", f"needs one value per run ({runs}), got "
-                                    f"{len(values) if isinstance(values, list) else 'none'}")
+                raise ImportProblem(
+                    f"{field}.values",
+                    f"needs one value per run ({runs}), got {len(values) if isinstance(values, list) else 'none'}",
+                )
             for r, v in enumerate(values):
                 per_run[r][name] = _number(v, f"{field}.values[{r}]")
         for r in range(runs):
@@ -323,8 +363,9 @@ def _results_from_rows(rows: list[dict[str, Any]], cells: int, runs: int, metric
     return results
 
 
-def _results_from_runs(runs_: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], extra: set[str]
-                       ) -> dict[tuple[int, int], RunResult]:
+def _results_from_runs(
+    runs_: list[dict[str, Any]], cells: int, runs: int, metrics: set[str], extra: set[str]
+) -> dict[tuple[int, int], RunResult]:
     """Each run's result from its own metrics; ``extra`` as in _results_from_rows."""
     results: dict[tuple[int, int], RunResult] = {}
     for i, run in enumerate(runs_):
@@ -348,10 +389,17 @@ def _results_from_runs(runs_: list[dict[str, Any]], cells: int, runs: int, metri
 def digest(spec_data: dict[str, Any], results: dict[tuple[int, int], RunResult]) -> str:
     """sha256 of the stated spec and every run's numbers (NaN as null): the same numbers, the same key."""
 
-    canonical = json.dumps(json_finite({"spec": spec_data, "runs": [[c, r, results[(c, r)].metrics,
-                                                                      results[(c, r)].groups]
-                                                                     for c, r in sorted(results)]}),
-                           sort_keys=True, separators=(",", ":"), allow_nan=False)
+    canonical = json.dumps(
+        json_finite(
+            {
+                "spec": spec_data,
+                "runs": [[c, r, results[(c, r)].metrics, results[(c, r)].groups] for c, r in sorted(results)],
+            }
+        ),
+        sort_keys=True,
+        separators=(",", ":"),
+        allow_nan=False,
+    )
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
@@ -369,8 +417,11 @@ def prepare(document: ImportDocument) -> Prepared:
     stated = document.spec
     protocol = PROTOCOLS.get(stated.protocol)
     if protocol is None:
-        raise ImportProblem("spec.protocol", f"{stated.protocol!r} is not a protocol of this installation "
-                            f"(known: {', '.join(n for n in PROTOCOLS if not n.startswith('_'))})")
+        raise ImportProblem(
+            "spec.protocol",
+            f"{stated.protocol!r} is not a protocol of this installation "
+            f"(known: {', '.join(n for n in PROTOCOLS if not n.startswith('_'))})",
+        )
     try:
         pins = _pins(stated, protocol, [a.model_dump() for a in document.assumptions])
         spec = stated.model_copy(update={"set": {**stated.set, **pins}}) if pins else stated
@@ -381,14 +432,18 @@ def prepare(document: ImportDocument) -> Prepared:
         ours = [c.overrides for c in cells]
         theirs = [c.params for c in sorted(document.cells, key=lambda c: c.index)]
         if json.dumps(ours, sort_keys=True) != json.dumps(theirs, sort_keys=True):
-            raise ImportProblem("cells", f"the report's cells {theirs} are not the cells {stated.protocol} plans "
-                                f"here {ours}: its numbers would be shown under other parameters")
+            raise ImportProblem(
+                "cells",
+                f"the report's cells {theirs} are not the cells {stated.protocol} plans "
+                f"here {ours}: its numbers would be shown under other parameters",
+            )
     metrics, extra = set(protocol.metrics), set[str]()
     if document.rows is not None:
         results = _results_from_rows([r.model_dump() for r in document.rows], len(cells), spec.runs, metrics, extra)
     else:
-        results = _results_from_runs([r.model_dump() for r in document.runs or []], len(cells), spec.runs,
-                                     metrics, extra)
+        results = _results_from_runs(
+            [r.model_dump() for r in document.runs or []], len(cells), spec.runs, metrics, extra
+        )
     seconds: dict[tuple[int, int], float] = {}
     for c in document.run_seconds:
         if c.cell < len(cells) and len(c.values) == spec.runs:
@@ -396,32 +451,57 @@ def prepare(document: ImportDocument) -> Prepared:
     recorded = [c.config_digest for c in sorted(document.cells, key=lambda c: c.index)]
     if recorded and None not in recorded:
         changed = [c.index for c, d in zip(cells, recorded) if config_digest(c.config) != d]
-        config = ("the report recorded each cell's resolved configuration and the spec resolves to it here"
-                  if not changed else f"cell(s) {', '.join(map(str, changed))} resolve otherwise here than when "
-                  "computed (a default changed since): the numbers are those of the report's configuration")
+        config = (
+            "the report recorded each cell's resolved configuration and the spec resolves to it here"
+            if not changed
+            else f"cell(s) {', '.join(map(str, changed))} resolve otherwise here than when "
+            "computed (a default changed since): the numbers are those of the report's configuration"
+        )
     else:
-        config = ("the report did not record its cells' resolved configurations, so a default changed since "
-                  f"{(document.git_commit or 'it was computed')[:12]} beyond those set above cannot be told")
+        config = (
+            "the report did not record its cells' resolved configurations, so a default changed since "
+            f"{(document.git_commit or 'it was computed')[:12]} beyond those set above cannot be told"
+        )
     now = datetime.now(timezone.utc)
     finished = _time(document.finished_at, "finished_at", now)
     created = min(_time(document.created_at, "created_at", finished), finished)
     source = f"reports/{document.report}/{document.file}"
-    lines = [f"Imported from {source} (entry {document.entry}"
-             + (f", experiment {document.experiment_id} of the service that computed it" if document.experiment_id
-                else "") + ")" + (f", generated {document.generated_at}" if document.generated_at else "")
-             + (f", computed by commit {document.git_commit[:12]}" if document.git_commit else "") + ".",
-             ("Its runs hold the report's per-run metrics only: no histories, records or weights (no per-run "
-              "curves, no replay of its trained networks).")]
+    lines = [
+        f"Imported from {source} (entry {document.entry}"
+        + (f", experiment {document.experiment_id} of the service that computed it" if document.experiment_id else "")
+        + ")"
+        + (f", generated {document.generated_at}" if document.generated_at else "")
+        + (f", computed by commit {document.git_commit[:12]}" if document.git_commit else "")
+        + ".",
+        (
+            "Its runs hold the report's per-run metrics only: no histories, records or weights (no per-run "
+            "curves, no replay of its trained networks)."
+        ),
+    ]
     if pins:
-        lines.append("Set here from the report's assumptions table, where today's default differs: "
-                     + ", ".join(f"{k}={json.dumps(v)}" for k, v in pins.items()) + ".")
+        lines.append(
+            "Set here from the report's assumptions table, where today's default differs: "
+            + ", ".join(f"{k}={json.dumps(v)}" for k, v in pins.items())
+            + "."
+        )
     lines.append(f"Configuration: {config}.")
     if extra:
-        lines.append(f"Metrics its runs hold that {spec.protocol}'s table does not show here (stored, not summarized): "
-                     + ", ".join(sorted(extra)) + ".")
+        lines.append(
+            f"Metrics its runs hold that {spec.protocol}'s table does not show here (stored, not summarized): "
+            + ", ".join(sorted(extra))
+            + "."
+        )
     name = printable(f"{stated.name or stated.protocol} [{document.report}]")[:200]
     return Prepared(
-        spec=spec, cells=len(cells), results=results, seconds=seconds,
+        spec=spec,
+        cells=len(cells),
+        results=results,
+        seconds=seconds,
         key=KEY_PREFIX + digest(stated.model_dump(mode="json"), results),
-        experiment_id=document.experiment_id, name=name, tags=[report_tag(document.report), IMPORTED_TAG],
-        notes=printable("\n".join(lines), lines=True)[:5000], created_at=created, finished_at=finished)
+        experiment_id=document.experiment_id,
+        name=name,
+        tags=[report_tag(document.report), IMPORTED_TAG],
+        notes=printable("\n".join(lines), lines=True)[:5000],
+        created_at=created,
+        finished_at=finished,
+    )

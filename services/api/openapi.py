@@ -53,22 +53,34 @@ VALIDATION_SCHEMAS = {
         "type": "object",
         "required": ["loc", "field", "msg", "type"],
         "properties": {
-            "loc": {"title": "Loc", "type": "array", "items": {"anyOf": [{"type": "string"}, {"type": "integer"}]},
-                    "description": "where: body, query, path or header, then the path inside it"},
-            "field": {"title": "Field", "type": "string", "description": "the same as a dotted path, without the "
-                      "first part (e.g. set.haea.bits)"},
+            "loc": {
+                "title": "Loc",
+                "type": "array",
+                "items": {"anyOf": [{"type": "string"}, {"type": "integer"}]},
+                "description": "where: body, query, path or header, then the path inside it",
+            },
+            "field": {
+                "title": "Field",
+                "type": "string",
+                "description": "the same as a dotted path, without the first part (e.g. set.haea.bits)",
+            },
             "msg": {"title": "Msg", "type": "string", "description": "what is wrong, with the limit"},
             "type": {"title": "Type", "type": "string", "description": "e.g. int_type, limit_exceeded, spec_error"},
-            "ctx": {"title": "Ctx", "type": "object", "additionalProperties": True,
-                    "description": "the limit as data (e.g. {\"ge\": 1}), when there is one"},
+            "ctx": {
+                "title": "Ctx",
+                "type": "object",
+                "additionalProperties": True,
+                "description": 'the limit as data (e.g. {"ge": 1}), when there is one',
+            },
         },
     },
     "ValidationProblems": {
         "title": "ValidationProblems",
         "type": "object",
         "required": ["detail"],
-        "properties": {"detail": {"title": "Detail", "type": "array",
-                                  "items": {"$ref": "#/components/schemas/ValidationProblem"}}},
+        "properties": {
+            "detail": {"title": "Detail", "type": "array", "items": {"$ref": "#/components/schemas/ValidationProblem"}}
+        },
     },
 }
 
@@ -111,56 +123,111 @@ INLINE_NAMES = {
 RULES_EXTENSION = "x-motionlearn-rules"
 
 _CELL_RULES = [
-    {"id": "lengths-per-joint", "fields": ["robot.link_lengths", "robot.plants", "robot.joints"],
-     "rule": "robot.link_lengths and robot.plants, when given, have robot.joints entries"},
-    {"id": "whole-steps", "fields": ["sim.t", "sim.dt"],
-     "rule": "sim.t is a whole number of sim.dt steps, at most 100000"},
-    {"id": "rk4-stable", "fields": ["sim.dt", "robot.plant", "robot.plants"],
-     "rule": "RK4 at sim.dt is stable for every plant: |1 + z + z^2/2 + z^3/6 + z^4/24| <= 1 for z = sim.dt * "
-             "each root of s^2 + a1 s + a0 (docs/spec.md)"},
-    {"id": "vision-covers-reach", "fields": ["robot.vision", "robot.link_lengths"],
-     "rule": "robot.vision, when given, is at least the arm's reach (the sum of the link lengths)"},
-    {"id": "ordered-ranges", "fields": ["seeded.threshold_init", "controller_genes.gain_range",
-                                        "controller_genes.speed_range"],
-     "rule": "seeded.threshold_init has lo <= hi; the controller_genes ranges lo < hi"},
-    {"id": "options-fit", "fields": ["network.learner", "training.grow", "network.pose_inputs", "training.start",
-                                     "sequence.path", "sequence.points"],
-     "rule": "network.learner 'rbf' needs training.grow 'off'; network.pose_inputs needs training.start "
-             "'random'; sequence.points is given exactly when sequence.path is 'list'"},
-    {"id": "protocol-check", "fields": ["protocol", "haea.bits", "training.stop", "controller_genes"],
-     "rule": "each protocol's own check (GET /protocols/{name}): e.g. its axes, haea.bits within its table, "
-             "controller genes proven stable"},
+    {
+        "id": "lengths-per-joint",
+        "fields": ["robot.link_lengths", "robot.plants", "robot.joints"],
+        "rule": "robot.link_lengths and robot.plants, when given, have robot.joints entries",
+    },
+    {
+        "id": "whole-steps",
+        "fields": ["sim.t", "sim.dt"],
+        "rule": "sim.t is a whole number of sim.dt steps, at most 100000",
+    },
+    {
+        "id": "rk4-stable",
+        "fields": ["sim.dt", "robot.plant", "robot.plants"],
+        "rule": "RK4 at sim.dt is stable for every plant: |1 + z + z^2/2 + z^3/6 + z^4/24| <= 1 for z = sim.dt * "
+        "each root of s^2 + a1 s + a0 (docs/spec.md)",
+    },
+    {
+        "id": "vision-covers-reach",
+        "fields": ["robot.vision", "robot.link_lengths"],
+        "rule": "robot.vision, when given, is at least the arm's reach (the sum of the link lengths)",
+    },
+    {
+        "id": "ordered-ranges",
+        "fields": ["seeded.threshold_init", "controller_genes.gain_range", "controller_genes.speed_range"],
+        "rule": "seeded.threshold_init has lo <= hi; the controller_genes ranges lo < hi",
+    },
+    {
+        "id": "options-fit",
+        "fields": [
+            "network.learner",
+            "training.grow",
+            "network.pose_inputs",
+            "training.start",
+            "sequence.path",
+            "sequence.points",
+        ],
+        "rule": "network.learner 'rbf' needs training.grow 'off'; network.pose_inputs needs training.start "
+        "'random'; sequence.points is given exactly when sequence.path is 'list'",
+    },
+    {
+        "id": "protocol-check",
+        "fields": ["protocol", "haea.bits", "training.stop", "controller_genes"],
+        "rule": "each protocol's own check (GET /protocols/{name}): e.g. its axes, haea.bits within its table, "
+        "controller genes proven stable",
+    },
 ]
-_LIMIT_RULE = {"id": "service-limits", "fields": ["", "protocol", "runs", "sweep", *(path for _, path in CONFIG_LIMITS)],
-               "rule": "the grid's size and the worst-case cost estimate stay under this server's limits "
-                       "(POST /experiments/estimate reports them; each a 422 of type limit_exceeded naming the "
-                       "MOTIONLEARN_ setting; field '' for the whole experiment's cost)"}
-_RUN_RULE = {"id": "fits-the-run", "fields": ["commands", "start_deg", "target"],
-             "rule": "commands and start_deg have one entry per joint of the run's arm, each command within "
-                     "+-robot.joint_limit; target within the run's vision distance"}
+_LIMIT_RULE = {
+    "id": "service-limits",
+    "fields": ["", "protocol", "runs", "sweep", *(path for _, path in CONFIG_LIMITS)],
+    "rule": "the grid's size and the worst-case cost estimate stay under this server's limits "
+    "(POST /experiments/estimate reports them; each a 422 of type limit_exceeded naming the "
+    "MOTIONLEARN_ setting; field '' for the whole experiment's cost)",
+}
+_RUN_RULE = {
+    "id": "fits-the-run",
+    "fields": ["commands", "start_deg", "target"],
+    "rule": "commands and start_deg have one entry per joint of the run's arm, each command within "
+    "+-robot.joint_limit; target within the run's vision distance",
+}
 RULES: dict[str, list[dict[str, Any]]] = {
     "create_experiment": [*_CELL_RULES, _LIMIT_RULE],
     "estimate_experiment": _CELL_RULES,
     "post_trajectory": [_RUN_RULE],
-    "get_trajectory": [_RUN_RULE, {"id": "random-alone", "fields": ["random", "target", "commands"],
-                                   "rule": "random=true draws the target: without target and commands (the POST "
-                                           "body's schema states it; query parameters cannot)"}],
-    "list_experiments": [{"id": "cursor-of-this-list", "fields": ["cursor", "offset"],
-                          "rule": "cursor is a next_cursor this list gave for the same sort and order (opaque), and "
-                                  "comes without an offset"},
-                         {"id": "filter-language", "fields": ["filter", "sort"],
-                          "rule": "filter is terms of the filter language joined by and (docs/api.md: field, "
-                                  "comparator, value), naming run-config keys and metrics that exist here; sort's "
-                                  "metrics.<name> is a metric a registered protocol reports; a filter on params or "
-                                  f"metrics compares at most {MAX_CANDIDATES} experiments its other terms match"}],
-    "import_experiment": [{"id": "this-installation", "fields": ["format", "spec", "cells", "rows", "runs",
-                                                                 "assumptions", "experiment_id"],
-                           "rule": "the report's protocol is registered here, its cells are the ones the protocol "
-                                   "plans here, each row has one value per run; the spec's grid and runs stay "
-                                   "under this server's limits (each a 422 naming spec.<field>)"}],
-    "get_across": [{"id": "columns-of-these-runs", "fields": ["x", "metric"],
-                    "rule": "x is a column of these experiments' runs in long form (param.<path>, protocol, seed, "
-                            "label) and metric a metric one of their runs reports"}],
+    "get_trajectory": [
+        _RUN_RULE,
+        {
+            "id": "random-alone",
+            "fields": ["random", "target", "commands"],
+            "rule": "random=true draws the target: without target and commands (the POST "
+            "body's schema states it; query parameters cannot)",
+        },
+    ],
+    "list_experiments": [
+        {
+            "id": "cursor-of-this-list",
+            "fields": ["cursor", "offset"],
+            "rule": "cursor is a next_cursor this list gave for the same sort and order (opaque), and "
+            "comes without an offset",
+        },
+        {
+            "id": "filter-language",
+            "fields": ["filter", "sort"],
+            "rule": "filter is terms of the filter language joined by and (docs/api.md: field, "
+            "comparator, value), naming run-config keys and metrics that exist here; sort's "
+            "metrics.<name> is a metric a registered protocol reports; a filter on params or "
+            f"metrics compares at most {MAX_CANDIDATES} experiments its other terms match",
+        },
+    ],
+    "import_experiment": [
+        {
+            "id": "this-installation",
+            "fields": ["format", "spec", "cells", "rows", "runs", "assumptions", "experiment_id"],
+            "rule": "the report's protocol is registered here, its cells are the ones the protocol "
+            "plans here, each row has one value per run; the spec's grid and runs stay "
+            "under this server's limits (each a 422 naming spec.<field>)",
+        }
+    ],
+    "get_across": [
+        {
+            "id": "columns-of-these-runs",
+            "fields": ["x", "metric"],
+            "rule": "x is a column of these experiments' runs in long form (param.<path>, protocol, seed, "
+            "label) and metric a metric one of their runs reports",
+        }
+    ],
 }
 """The rules an operation checks beyond its JSON Schema: schema-valid input breaking one is a 422 naming the
 field (tests/services/api/openapi/schemathesis_hooks.py holds the server to exactly these)."""
@@ -172,8 +239,10 @@ def _state_rules(op: dict[str, Any]) -> None:
         return
     op[RULES_EXTENSION] = copy.deepcopy(rules)
     listed = "; ".join(f"**{r['id']}**: {r['rule']}" for r in rules)
-    op["description"] = (f"{op.get('description') or ''}\n\nRules beyond the JSON Schema (also in "
-                         f"`{RULES_EXTENSION}`), each a 422 naming the field: {listed}.").strip()
+    op["description"] = (
+        f"{op.get('description') or ''}\n\nRules beyond the JSON Schema (also in "
+        f"`{RULES_EXTENSION}`), each a 422 naming the field: {listed}."
+    ).strip()
 
 
 IDS_PARAMS = {"/compare": 2, "/export.csv": 1, "/across": 1}
@@ -183,8 +252,13 @@ IDS_PARAMS = {"/compare": 2, "/export.csv": 1, "/across": 1}
 def _ids_array(param: dict[str, Any], fewest: int) -> None:
     """``ids`` (IDS_PARAMS): a comma-separated list, as OpenAPI says it (form style, not exploded), so that
     ``uniqueItems`` states the one rule its pattern could not."""
-    param["schema"] = {"type": "array", "minItems": fewest, "maxItems": MAX_COMPARED, "uniqueItems": True,
-                       "items": {"type": "string", "pattern": "^[0-9a-f]{12}$"}}
+    param["schema"] = {
+        "type": "array",
+        "minItems": fewest,
+        "maxItems": MAX_COMPARED,
+        "uniqueItems": True,
+        "items": {"type": "string", "pattern": "^[0-9a-f]{12}$"},
+    }
     param["style"], param["explode"] = "form", False
 
 
@@ -205,7 +279,8 @@ def access(route: APIRoute, settings: Any) -> tuple[bool, bool]:
     """(checks the token with these settings, uses the store) for one route."""
     calls = _calls(route.dependant)
     token = bool(settings.api_token) and (
-        deps.require_write in calls or (deps.require_read in calls and settings.protect_reads))
+        deps.require_write in calls or (deps.require_read in calls and settings.protect_reads)
+    )
     return token, deps.get_store in calls
 
 
@@ -244,7 +319,7 @@ def _hoist(components: dict[str, Any]) -> None:
         else:
             inner = schema
         items = inner.get("type") == "array" and isinstance(inner.get("items"), dict)
-        if items:   # a list of free-form objects: its items are the component
+        if items:  # a list of free-form objects: its items are the component
             schema, inner, nullable = inner, inner["items"], False
         if inner.get("type") != "object" or "$ref" in inner:
             continue
@@ -263,8 +338,10 @@ def _hoist(components: dict[str, Any]) -> None:
         if prop in props and "enum" in props[prop]:
             enum = props[prop]
             components[name] = {"title": name, "type": enum.get("type", "string"), "enum": enum["enum"]}
-            props[prop] = {"$ref": f"#/components/schemas/{name}",
-                           **{k: v for k, v in enum.items() if k in ("description", "default")}}
+            props[prop] = {
+                "$ref": f"#/components/schemas/{name}",
+                **{k: v for k, v in enum.items() if k in ("description", "default")},
+            }
 
 
 def _leaf_schemas(components: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -278,10 +355,10 @@ def _leaf_schemas(components: dict[str, Any]) -> dict[str, dict[str, Any]]:
         for name, prop in node.get("properties", {}).items():
             ref = prop.get("$ref", "")
             model = ref.rsplit("/", 1)[-1] if ref else None
-            if model and prefix == "" and model in defs:   # a group of fields (robot, haea…): its leaves
+            if model and prefix == "" and model in defs:  # a group of fields (robot, haea…): its leaves
                 walk(defs[model], f"{name}.")
                 continue
-            if prefix == "" and name == "extensions":   # the plug-in groups registered here, each expanded
+            if prefix == "" and name == "extensions":  # the plug-in groups registered here, each expanded
                 for group, group_model in CONFIG_GROUPS.items():
                     group_schema = group_model.model_json_schema(ref_template="#/components/schemas/{model}")
                     defs.update(group_schema.pop("$defs", {}))
@@ -290,15 +367,17 @@ def _leaf_schemas(components: dict[str, Any]) -> dict[str, dict[str, Any]]:
             out[f"{prefix}{name}"] = {k: v for k, v in prop.items() if k not in ("title", "default")}
 
     walk(schema, "")
-    for path, leaf in out.items():   # a leaf's enum: one named component, shared by set and sweep
+    for path, leaf in out.items():  # a leaf's enum: one named component, shared by set and sweep
         if "enum" in leaf:
             name = "".join(part[:1].upper() + part[1:] for part in path.replace("_", ".").split("."))
             components[name] = {"title": name, "type": leaf.get("type", "string"), "enum": leaf["enum"]}
-            out[path] = {"$ref": f"#/components/schemas/{name}",
-                         **({"description": leaf["description"]} if "description" in leaf else {})}
+            out[path] = {
+                "$ref": f"#/components/schemas/{name}",
+                **({"description": leaf["description"]} if "description" in leaf else {}),
+            }
     used = json.dumps(out)
     for name, definition in defs.items():
-        if f"/{name}\"" in used:
+        if f'/{name}"' in used:
             components.setdefault(name, definition)
     return out
 
@@ -320,25 +399,43 @@ def _spec_fields(components: dict[str, Any], settings: Any) -> None:
     props["set"] = {"$ref": "#/components/schemas/FieldValues"}
     props["sweep"] = {"$ref": "#/components/schemas/FieldSweep"}
     components["FieldValues"] = {
-        "title": "FieldValues", "type": "object", "additionalProperties": False, "properties": leaves,
-        "description": "RunConfig field path -> value (GET /protocols/schema: run_config)"}
+        "title": "FieldValues",
+        "type": "object",
+        "additionalProperties": False,
+        "properties": leaves,
+        "description": "RunConfig field path -> value (GET /protocols/schema: run_config)",
+    }
     components["FieldSweep"] = {
-        "title": "FieldSweep", "type": "object", "additionalProperties": False,
-        "properties": {path: {"type": "array", "minItems": 1, "uniqueItems": True, "items": leaf}
-                       for path, leaf in leaves.items()},
-        "description": "RunConfig field path -> the values of a grid axis"}
+        "title": "FieldSweep",
+        "type": "object",
+        "additionalProperties": False,
+        "properties": {
+            path: {"type": "array", "minItems": 1, "uniqueItems": True, "items": leaf} for path, leaf in leaves.items()
+        },
+        "description": "RunConfig field path -> the values of a grid axis",
+    }
 
 
 def build(app: FastAPI, settings: Any) -> dict[str, Any]:
-    doc = get_openapi(title=app.title, version=app.version, summary=app.summary, description=app.description,
-                      routes=app.routes, separate_input_output_schemas=False)
+    doc = get_openapi(
+        title=app.title,
+        version=app.version,
+        summary=app.summary,
+        description=app.description,
+        routes=app.routes,
+        separate_input_output_schemas=False,
+    )
     doc = copy.deepcopy(doc)
     components = doc.setdefault("components", {}).setdefault("schemas", {})
     components.pop("HTTPValidationError", None)
     components.pop("ValidationError", None)
     components.update(copy.deepcopy(VALIDATION_SCHEMAS))
-    components["ProtocolName"] = {"title": "ProtocolName", "type": "string", "enum": sorted(PROTOCOLS),
-                                  "description": "a protocol registered on this server (GET /protocols)"}
+    components["ProtocolName"] = {
+        "title": "ProtocolName",
+        "type": "string",
+        "enum": sorted(PROTOCOLS),
+        "description": "a protocol registered on this server (GET /protocols)",
+    }
     for model, prop in (("ExperimentSpec", "protocol"), ("ProtocolOut", "name")):
         if prop in components.get(model, {}).get("properties", {}):
             components[model]["properties"][prop] = {"$ref": "#/components/schemas/ProtocolName"}
@@ -360,8 +457,10 @@ def build(app: FastAPI, settings: Any) -> dict[str, Any]:
                 if param["in"] == "path" and param["name"] == "name" and path.startswith("/protocols"):
                     param["schema"] = {"$ref": "#/components/schemas/ProtocolName"}
                 if param["name"] == "solver" and "enum" in param["schema"]:
-                    param["schema"] = {"$ref": "#/components/schemas/TrajectorySolver",
-                                       **{k: v for k, v in param["schema"].items() if k == "default"}}
+                    param["schema"] = {
+                        "$ref": "#/components/schemas/TrajectorySolver",
+                        **{k: v for k, v in param["schema"].items() if k == "default"},
+                    }
                 if param["name"] == "ids" and path in IDS_PARAMS:
                     _ids_array(param, IDS_PARAMS[path])
                 if param["name"] == "wait" and "maximum" in param["schema"]:
@@ -370,45 +469,64 @@ def build(app: FastAPI, settings: Any) -> dict[str, Any]:
             responses = op.setdefault("responses", {})
             op["security"] = [{BEARER: []}] if token else []
             if token:
-                responses["401"] = {"description": "no valid 'Authorization: Bearer <token>' header",
-                                    "headers": {"WWW-Authenticate": {"schema": {"type": "string"},
-                                                                     "description": "Bearer"}},
-                                    "content": {"application/json": {"schema": ERROR}}}
+                responses["401"] = {
+                    "description": "no valid 'Authorization: Bearer <token>' header",
+                    "headers": {"WWW-Authenticate": {"schema": {"type": "string"}, "description": "Bearer"}},
+                    "content": {"application/json": {"schema": ERROR}},
+                }
             if any(p["in"] == "path" for p in params):
                 found = responses.get("404", {})
-                responses["404"] = {"description": found.get("description", "unknown id, or not of the id's form"),
-                                    "content": {"application/json": {"schema": ERROR}}}
+                responses["404"] = {
+                    "description": found.get("description", "unknown id, or not of the id's form"),
+                    "content": {"application/json": {"schema": ERROR}},
+                }
             if "requestBody" in op:
-                responses["413"] = {"description": f"the body exceeds {settings.max_body_bytes} bytes",
-                                    "content": {"application/json": {"schema": ERROR}}}
-                responses["415"] = {"description": "the body is not declared 'Content-Type: application/json' "
-                                                   "(or a +json type); the detail says what to send",
-                                    "content": {"application/json": {"schema": ERROR}}}
+                responses["413"] = {
+                    "description": f"the body exceeds {settings.max_body_bytes} bytes",
+                    "content": {"application/json": {"schema": ERROR}},
+                }
+                responses["415"] = {
+                    "description": "the body is not declared 'Content-Type: application/json' "
+                    "(or a +json type); the detail says what to send",
+                    "content": {"application/json": {"schema": ERROR}},
+                }
             # every operation: a query parameter it does not declare is a 422 too (deps.known_query)
             description = responses.get("422", {}).get("description", "Validation Error")
             if description == "Validation Error":
                 inputs = "requestBody" in op or any(p["in"] in ("query", "header") for p in params)
-                description = ("invalid input: each problem's loc / field names it, msg states the limit" if inputs
-                               else "")
-            description = (f"{description}; so is a query parameter the operation does not take" if description
-                           else "a query parameter the operation does not take (loc / field names each one)")
+                description = (
+                    "invalid input: each problem's loc / field names it, msg states the limit" if inputs else ""
+                )
+            description = (
+                f"{description}; so is a query parameter the operation does not take"
+                if description
+                else "a query parameter the operation does not take (loc / field names each one)"
+            )
             responses["422"] = {"description": description, "content": {"application/json": {"schema": PROBLEMS}}}
             if store and "503" not in responses:
-                responses["503"] = {"description": "the database is not open (the server is starting or stopping)",
-                                    "content": {"application/json": {"schema": ERROR}}}
+                responses["503"] = {
+                    "description": "the database is not open (the server is starting or stopping)",
+                    "content": {"application/json": {"schema": ERROR}},
+                }
             for response in responses.values():
                 for media in response.get("content", {}).values():
                     if media.get("schema") == {}:
                         del media["schema"]
     if any_token:
-        doc["components"]["securitySchemes"] = {BEARER: {
-            "type": "http", "scheme": "bearer",
-            "description": "MOTIONLEARN_API_TOKEN of the server: 'Authorization: Bearer <token>'"}}
+        doc["components"]["securitySchemes"] = {
+            BEARER: {
+                "type": "http",
+                "scheme": "bearer",
+                "description": "MOTIONLEARN_API_TOKEN of the server: 'Authorization: Bearer <token>'",
+            }
+        }
     access_text = (
         "Authentication: operations whose `security` names `bearer` need `Authorization: Bearer <token>` "
-        "(the server's MOTIONLEARN_API_TOKEN); the others need nothing." if any_token else
-        "Authentication: this server has no API token configured (MOTIONLEARN_API_TOKEN), so no operation "
-        "requires authentication.")
+        "(the server's MOTIONLEARN_API_TOKEN); the others need nothing."
+        if any_token
+        else "Authentication: this server has no API token configured (MOTIONLEARN_API_TOKEN), so no operation "
+        "requires authentication."
+    )
     doc["info"]["description"] = f"{doc['info'].get('description') or ''}\n\n{access_text}".strip()
     return doc
 

@@ -36,14 +36,13 @@ def _utf8(value: Any) -> bool:
     """A string SQLite can bind (a lone surrogate, which JSON's escapes can carry, cannot)."""
     if not isinstance(value, str):
         return False
-    value.encode()   # UnicodeEncodeError (a ValueError) for a lone surrogate
+    value.encode()  # UnicodeEncodeError (a ValueError) for a lone surrogate
     return True
 
 
 def _metric_key(value: Any) -> bool:
     """A metric sort's key: the experiment's value, or null where it has none."""
-    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool)
-                             and math.isfinite(value))
+    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value))
 
 
 class BadCursor(ValueError):
@@ -58,17 +57,23 @@ def decode_cursor(cursor: str, sort: str, order: str) -> tuple[Any, datetime, st
         given_sort, given_order, key, created, experiment_id = values
         created_at = datetime.fromisoformat(created)
         by_metric = isinstance(given_sort, str) and _METRIC_SORT.fullmatch(given_sort) is not None
-        valid = ((given_sort in SORT_KEYS or by_metric) and given_order in ("asc", "desc")
-                 and created_at.tzinfo is not None
-                 and isinstance(experiment_id, str) and _ID.fullmatch(experiment_id) is not None
-                 and (key is None if given_sort == "created" else _metric_key(key) if by_metric else _utf8(key)))
-        created_at = created_at.astimezone(timezone.utc)   # the store's time (year 9999 -05:00: OverflowError)
+        valid = (
+            (given_sort in SORT_KEYS or by_metric)
+            and given_order in ("asc", "desc")
+            and created_at.tzinfo is not None
+            and isinstance(experiment_id, str)
+            and _ID.fullmatch(experiment_id) is not None
+            and (key is None if given_sort == "created" else _metric_key(key) if by_metric else _utf8(key))
+        )
+        created_at = created_at.astimezone(timezone.utc)  # the store's time (year 9999 -05:00: OverflowError)
     except (binascii.Error, UnicodeDecodeError, ValueError, TypeError, OverflowError, RecursionError):
         # RecursionError: a cursor of nothing but "[" nests deeper than json's limit
         valid = False
     if not valid or not re.fullmatch(r"[A-Za-z0-9_-]+", cursor):
         raise BadCursor("not a cursor of this list: pass the next_cursor of a previous page as it is")
     if (given_sort, given_order) != (sort, order):
-        raise BadCursor(f"this cursor is a page of sort={given_sort}&order={given_order}; the next page needs "
-                        "the same sort and order")
+        raise BadCursor(
+            f"this cursor is a page of sort={given_sort}&order={given_order}; the next page needs "
+            "the same sort and order"
+        )
     return (created_at if sort == "created" else key), created_at, experiment_id

@@ -22,6 +22,7 @@ from motionlearn.core.text import (
 from services.api.progress import eta, work_fraction
 from services.store.abstract_store import STATUSES, ExperimentInfo, RunInfo, StoredResult
 
+
 class Status(StrEnum):
     """The one status of experiments and runs (the store's STATUSES)."""
 
@@ -60,16 +61,22 @@ class Progress(BaseModel):
     running: dict[str, Any] = Field(
         default_factory=dict, description="progress within running runs, e.g. targets_done / targets_total"
     )
-    work_fraction: float = Field(0.0, description="the share of the work done: each run weighs its cell's cost "
-                                 "(the mean wall time of the cell's succeeded runs; before one, the duration its "
-                                 "running runs project; before that, its worst-case estimate scaled by the other "
-                                 "cells' figures), a running run counts "
-                                 "its share of work done (training: pattern presentations, work_done / "
-                                 "work_total; else targets_done / targets_total), a cancelled run counts as done "
-                                 "(see runs_cancelled)")
+    work_fraction: float = Field(
+        0.0,
+        description="the share of the work done: each run weighs its cell's cost "
+        "(the mean wall time of the cell's succeeded runs; before one, the duration its "
+        "running runs project; before that, its worst-case estimate scaled by the other "
+        "cells' figures), a running run counts "
+        "its share of work done (training: pattern presentations, work_done / "
+        "work_total; else targets_done / targets_total), a cancelled run counts as done "
+        "(see runs_cancelled)",
+    )
     started_at: datetime | None = Field(None, description="when the first of its runs was claimed")
-    eta: datetime | None = Field(None, description="estimated finish, at the pace so far: started_at + (updated_at - "
-                                 "started_at) / work_fraction; null before any work is done or once finished")
+    eta: datetime | None = Field(
+        None,
+        description="estimated finish, at the pace so far: started_at + (updated_at - "
+        "started_at) / work_fraction; null before any work is done or once finished",
+    )
 
 
 class ExperimentOut(BaseModel):
@@ -96,8 +103,9 @@ class MatchedCell(BaseModel):
     cell: int
     label: str
     runs: int = Field(description="its succeeded runs (what the means are over)")
-    metrics: dict[str, float | None] = Field(description="the mean over those runs of each metric the filter or "
-                                             "the sort names (null: no finite value)")
+    metrics: dict[str, float | None] = Field(
+        description="the mean over those runs of each metric the filter or the sort names (null: no finite value)"
+    )
 
 
 class ExperimentList(BaseModel):
@@ -108,12 +116,15 @@ class ExperimentList(BaseModel):
     total: int = Field(description="every experiment matching the filters (not only those after the cursor)")
     limit: int
     offset: int = Field(description="the offset asked for (0 with a cursor)")
-    next: str | None = Field(None, description="the URL of the next page (the same filters, sort and order); "
-                                               "null on the last page")
+    next: str | None = Field(
+        None, description="the URL of the next page (the same filters, sort and order); null on the last page"
+    )
     next_cursor: str | None = Field(None, description="the cursor of the next page (opaque); null on the last page")
     cells: list[MatchedCell] | None = Field(
-        None, description="with a filter on params or metrics, or a sort by a metric: the cells of this page's "
-        "experiments that satisfy every params and metrics term, in the page's order; null otherwise")
+        None,
+        description="with a filter on params or metrics, or a sort by a metric: the cells of this page's "
+        "experiments that satisfy every params and metrics term, in the page's order; null otherwise",
+    )
 
 
 TAG_PATTERN = r"^[A-Za-z0-9_.:/+-]{1,40}$"
@@ -127,15 +138,24 @@ class ExperimentPatch(BaseModel):
     model_config = {"extra": "forbid"}
 
     name: Annotated[str | None, AfterValidator(checked_text)] = Field(
-        None, max_length=200, json_schema_extra={"pattern": NO_CONTROL_PATTERN},
-        description="free text; control, format, bidirectional and invisible characters are refused")
+        None,
+        max_length=200,
+        json_schema_extra={"pattern": NO_CONTROL_PATTERN},
+        description="free text; control, format, bidirectional and invisible characters are refused",
+    )
     tags: list[Annotated[str, Field(pattern=TAG_PATTERN)]] | None = Field(
-        None, max_length=MAX_TAGS, description=f"replaces the tags: at most {MAX_TAGS} labels of 1-40 letters, "
-        "digits and _ . : / + - (duplicates dropped, order kept); [] or null removes them all")
+        None,
+        max_length=MAX_TAGS,
+        description=f"replaces the tags: at most {MAX_TAGS} labels of 1-40 letters, "
+        "digits and _ . : / + - (duplicates dropped, order kept); [] or null removes them all",
+    )
     notes: Annotated[str | None, AfterValidator(checked_lines)] = Field(
-        None, max_length=MAX_NOTES, json_schema_extra={"pattern": NO_CONTROL_LINES_PATTERN},
+        None,
+        max_length=MAX_NOTES,
+        json_schema_extra={"pattern": NO_CONTROL_LINES_PATTERN},
         description=f"free text up to {MAX_NOTES} characters; newlines and tabs allowed, other control characters "
-        "refused")
+        "refused",
+    )
 
     @field_validator("tags")
     @classmethod
@@ -169,8 +189,9 @@ class Estimate(BaseModel):
     cpu_seconds: float = Field(description="CPU seconds of every run together, worst case at the measured speeds")
     run_seconds_max: float = Field(description="the longest single run, worst case")
     within_limits: bool = Field(description="whether the server would accept it (else `problems` says why)")
-    problems: list[EstimateProblem] = Field(default_factory=list, description="each broken limit, as the 422 of "
-                                            "POST /experiments would name it")
+    problems: list[EstimateProblem] = Field(
+        default_factory=list, description="each broken limit, as the 422 of POST /experiments would name it"
+    )
 
 
 class CompareExperiment(BaseModel):
@@ -190,30 +211,36 @@ class CompareValue(BaseModel):
 
 
 class CompareTest(BaseModel):
-    test: str = Field(description="what was computed: 'paired t interval, Wilcoxon signed-rank p' where both "
-                      "experiments have the same seed (run r of each shares its seeds and targets), else 'Welch t "
-                      "interval and p'")
+    test: str = Field(
+        description="what was computed: 'paired t interval, Wilcoxon signed-rank p' where both "
+        "experiments have the same seed (run r of each shares its seeds and targets), else 'Welch t "
+        "interval and p'"
+    )
     paired: bool = Field(description="the runs were paired by run index")
     difference: float | None = Field(description="mean difference (paired: mean of the per-run differences)")
     ci95: list[float] | None = Field(description="95 % interval of the difference (null below two values a side)")
     p: float | None = Field(description="the test's two-sided p-value (null below two values a side)")
     n: int = Field(description="pairs (paired) or the smaller side's number of finite values")
-    warning: str | None = Field(description="set below 5 values: the interval is wide and the test has little "
-                                "power")
+    warning: str | None = Field(description="set below 5 values: the interval is wide and the test has little power")
 
 
 class CompareRow(BaseModel):
     label: str | None = Field(description="the cell's own variation (what aligns the rows)")
     group: dict[str, Any] | None = Field(None, description="the group within the cell (e.g. {'target': 3}), or null")
-    over_groups: bool = Field(False, description="a row over the cell's groups (each run's mean over its targets, "
-                              "then mean ± std over runs): it lines up across seeds, which draw other targets")
+    over_groups: bool = Field(
+        False,
+        description="a row over the cell's groups (each run's mean over its targets, "
+        "then mean ± std over runs): it lines up across seeds, which draw other targets",
+    )
     metric: str
-    values: list[CompareValue | None] = Field(description="per experiment (in ids order); null where it has no "
-                                              "such row or metric")
+    values: list[CompareValue | None] = Field(
+        description="per experiment (in ids order); null where it has no such row or metric"
+    )
     difference: list[float | None] = Field(description="per experiment: its mean minus the first experiment's")
     tests: list[CompareTest | None] = Field(
-        default_factory=list, description="per experiment: its runs against the first's (null for the first, and "
-        "where either lacks the row)")
+        default_factory=list,
+        description="per experiment: its runs against the first's (null for the first, and where either lacks the row)",
+    )
 
 
 class Comparison(BaseModel):
@@ -300,8 +327,9 @@ class RunList(BaseModel):
     items: list[RunOut]
     limit: int
     next: str | None = Field(description="the URL of the next page (the same filters); null on the last page")
-    next_cursor: str | None = Field(description="the cursor of the next page (c<cell>-r<run> of this page's last "
-                                                "run); null on the last page")
+    next_cursor: str | None = Field(
+        description="the cursor of the next page (c<cell>-r<run> of this page's last run); null on the last page"
+    )
 
 
 class ArtifactOut(BaseModel):
@@ -320,8 +348,13 @@ class RunDetail(RunOut):
 
 def run_fields(run: RunInfo, url: str) -> dict[str, Any]:
     """RunOut's fields from the store's RunInfo (JSON-safe numbers)."""
-    return {**dataclasses.asdict(run), "url": url, "progress": finite(dict(run.progress or {})),
-            "wall_seconds": finite(run.wall_seconds), "error": shown(run.error, lines=True)}
+    return {
+        **dataclasses.asdict(run),
+        "url": url,
+        "progress": finite(dict(run.progress or {})),
+        "wall_seconds": finite(run.wall_seconds),
+        "error": shown(run.error, lines=True),
+    }
 
 
 def run_detail(run: RunInfo, url: str, stored: StoredResult | None, artifact_url) -> RunDetail:
@@ -334,8 +367,9 @@ def run_detail(run: RunInfo, url: str, stored: StoredResult | None, artifact_url
             histories=data["histories"],
             records=data["records"],
             artifacts={
-                name: ArtifactOut(sha256=digest, format=stored.artifact_formats.get(name, "bytes"),
-                                  url=artifact_url(name))
+                name: ArtifactOut(
+                    sha256=digest, format=stored.artifact_formats.get(name, "bytes"), url=artifact_url(name)
+                )
                 for name, digest in sorted(stored.artifact_digests.items())
             },
         )
@@ -357,8 +391,11 @@ class SummaryRow(BaseModel):
     label: str
     params: dict[str, Any]
     runs: int = Field(description="succeeded runs in this cell")
-    run_indices: list[int] = Field(default_factory=list, description="the succeeded runs' indices, in the order "
-                                   "of each metric's values (what pairs runs across experiments of one seed)")
+    run_indices: list[int] = Field(
+        default_factory=list,
+        description="the succeeded runs' indices, in the order "
+        "of each metric's values (what pairs runs across experiments of one seed)",
+    )
     group: dict[str, Any] | None = Field(description="per-group key (e.g. {'target': 3}) or null")
     metrics: dict[str, MetricStat]
 
@@ -383,8 +420,10 @@ class MetricOut(BaseModel):
     name: str
     label: str
     description: str
-    unit: str = Field(description="mu (the source's length unit), deg, s, %, generations, samples, targets, "
-                                  "epochs, points, or '' for none")
+    unit: str = Field(
+        description="mu (the source's length unit), deg, s, %, generations, samples, targets, "
+        "epochs, points, or '' for none"
+    )
     better: Literal["higher", "lower"] | None = None
 
 
@@ -399,10 +438,16 @@ class ProtocolOut(BaseModel):
     group_label: str | None = None
     deterministic: bool = False
     config: dict[str, Any] = Field(description="the protocol's full base RunConfig")
-    ignores: list[str] = Field(default_factory=list, description="config keys or whole groups (e.g. 'network') that "
-                               "no run of the protocol reads: setting one changes no number")
-    source_study: bool = Field(True, description="one of the source's experiments (MODEL.md section 5); false for "
-                               "the protocols beyond it (section 7)")
+    ignores: list[str] = Field(
+        default_factory=list,
+        description="config keys or whole groups (e.g. 'network') that "
+        "no run of the protocol reads: setting one changes no number",
+    )
+    source_study: bool = Field(
+        True,
+        description="one of the source's experiments (MODEL.md section 5); false for "
+        "the protocols beyond it (section 7)",
+    )
 
 
 class Schemas(BaseModel):

@@ -44,8 +44,9 @@ def known_params() -> set[str]:
 
 
 def _error(name: str, exc: QueryError) -> RequestValidationError:
-    return RequestValidationError([{"loc": ("query", name), "msg": f"{name}: {exc}", "type": "value_error",
-                                    "ctx": {"term": exc.term}}])
+    return RequestValidationError(
+        [{"loc": ("query", name), "msg": f"{name}: {exc}", "type": "value_error", "ctx": {"term": exc.term}}]
+    )
 
 
 def parsed_filter(text: str | None) -> Filter:
@@ -99,7 +100,7 @@ class Found:
     items: list[ExperimentInfo]
     total: int
     positions: list[tuple[Any, datetime, str]]
-    cells: dict[str, list[CellFacts]] | None   # per experiment of the page, its matching cells (per-cell search)
+    cells: dict[str, list[CellFacts]] | None  # per experiment of the page, its matching cells (per-cell search)
 
 
 class FactsCache:
@@ -134,7 +135,7 @@ def _facts(cache: FactsCache, store: AbstractStore, info: ExperimentInfo, with_m
         cells = plan(info.spec)
         protocol = get_protocol(info.spec.protocol)
     except (SpecError, KeyError):
-        facts = None   # it no longer plans here (its protocol is not loaded): no parameter or metric to match
+        facts = None  # it no longer plans here (its protocol is not loaded): no parameter or metric to match
     else:
         results = store.experiment_results(info.id) if with_metrics and info.runs_succeeded else {}
         facts = cell_facts(cells, results, protocol)
@@ -142,20 +143,37 @@ def _facts(cache: FactsCache, store: AbstractStore, info: ExperimentInfo, with_m
     return facts
 
 
-def search(store: AbstractStore, cache: FactsCache, flt: Filter, *, sort: str, descending: bool,
-           limit: int, offset: int, after: tuple[Any, datetime, str] | None, **filters: Any) -> Found:
+def search(
+    store: AbstractStore,
+    cache: FactsCache,
+    flt: Filter,
+    *,
+    sort: str,
+    descending: bool,
+    limit: int,
+    offset: int,
+    after: tuple[Any, datetime, str] | None,
+    **filters: Any,
+) -> Found:
     """One page: the store alone when nothing is per cell, else the store's SQL prefilter and the rest here."""
     if not needs_cells(flt, sort):
-        items, total = store.list_experiments(limit=limit, offset=offset, sort=sort, descending=descending,
-                                              after=after, terms=flt.sql_terms, **filters)
+        items, total = store.list_experiments(
+            limit=limit, offset=offset, sort=sort, descending=descending, after=after, terms=flt.sql_terms, **filters
+        )
         return Found(items, total, [list_position(i, sort) for i in items], None)
     candidates, _ = store.list_experiments(limit=MAX_CANDIDATES + 1, terms=flt.sql_terms, **filters)
     if len(candidates) > MAX_CANDIDATES:
-        raise RequestValidationError([{
-            "loc": ("query", "filter"), "type": "value_error",
-            "msg": f"filter: its status, protocol, tag, name, id and date terms match more than {MAX_CANDIDATES} "
-                   "experiments, too many to compare by parameter or metric; narrow them (protocol = '…', "
-                   "created > '…', tag = '…')"}])
+        raise RequestValidationError(
+            [
+                {
+                    "loc": ("query", "filter"),
+                    "type": "value_error",
+                    "msg": f"filter: its status, protocol, tag, name, id and date terms match more than {MAX_CANDIDATES} "
+                    "experiments, too many to compare by parameter or metric; narrow them (protocol = '…', "
+                    "created > '…', tag = '…')",
+                }
+            ]
+        )
     metric = sort.removeprefix("metrics.") if sort.startswith("metrics.") else None
     with_metrics = metric is not None or any(t.kind == "metric" for t in flt.cell_terms)
     rows = []
@@ -178,5 +196,5 @@ def search(store: AbstractStore, cache: FactsCache, flt: Filter, *, sort: str, d
     if after is not None:
         start = order_key(after, sort, descending)
         rows = [row for row in rows if start < row[0]]
-    page = rows[offset:offset + limit]
+    page = rows[offset : offset + limit]
     return Found([row[2] for row in page], total, [row[1] for row in page], {row[2].id: row[3] for row in page})

@@ -19,8 +19,18 @@ import typer
 from motionlearn.report.tables import Column, print_table
 from motionlearn.report.tables import console as table_console
 from motionlearn.core.text import printable
-from services.cli.common import (DEFAULT_URL, ExperimentIdArg, ExperimentIdsArg, ServerOpt, SomeExperimentIdsArg,
-                                 TokenOpt, client, fail, text, when)
+from services.cli.common import (
+    DEFAULT_URL,
+    ExperimentIdArg,
+    ExperimentIdsArg,
+    ServerOpt,
+    SomeExperimentIdsArg,
+    TokenOpt,
+    client,
+    fail,
+    text,
+    when,
+)
 
 
 def _progress(item: dict[str, Any]) -> str:
@@ -29,30 +39,52 @@ def _progress(item: dict[str, Any]) -> str:
 
 
 def list_(
-    status_: Annotated[Optional[str], typer.Option("--status", help="queued, running, succeeded, failed or cancelled",
-                                                   show_default=False)] = None,
-    protocol: Annotated[Optional[str], typer.Option("--protocol", "-p", help="only this protocol's experiments",
-                                                    show_default=False)] = None,
-    tag: Annotated[Optional[str], typer.Option("--tag", "-t", help="only experiments with this tag",
-                                               show_default=False)] = None,
-    query: Annotated[Optional[str], typer.Option("--query", "-q", help="a word of the name, the notes or the id",
-                                                 show_default=False)] = None,
-    filter_: Annotated[Optional[str], typer.Option(
-        "--filter", "-f", show_default=False,
-        help="terms joined by and: params.<key> (a cell's value), metrics.<name> (a cell's mean over its succeeded "
-             "runs), tag / tags.<key>, status, protocol, name, id, created, updated, finished; e.g. "
-             "\"params.robot.joints = 3 and metrics.DT_m < 30 and status = 'finished'\". An experiment matches "
-             "when one of its cells satisfies every params and metrics term; those cells are shown. Grammar: "
-             "docs/api.md")] = None,
-    sort: Annotated[str, typer.Option("--sort", help="created, name, protocol, status or metrics.<name> (by the "
-                                      "matching cells' smallest mean with --asc, largest without; none last)")
-                    ] = "created",
+    status_: Annotated[
+        Optional[str],
+        typer.Option("--status", help="queued, running, succeeded, failed or cancelled", show_default=False),
+    ] = None,
+    protocol: Annotated[
+        Optional[str], typer.Option("--protocol", "-p", help="only this protocol's experiments", show_default=False)
+    ] = None,
+    tag: Annotated[
+        Optional[str], typer.Option("--tag", "-t", help="only experiments with this tag", show_default=False)
+    ] = None,
+    query: Annotated[
+        Optional[str], typer.Option("--query", "-q", help="a word of the name, the notes or the id", show_default=False)
+    ] = None,
+    filter_: Annotated[
+        Optional[str],
+        typer.Option(
+            "--filter",
+            "-f",
+            show_default=False,
+            help="terms joined by and: params.<key> (a cell's value), metrics.<name> (a cell's mean over its succeeded "
+            "runs), tag / tags.<key>, status, protocol, name, id, created, updated, finished; e.g. "
+            "\"params.robot.joints = 3 and metrics.DT_m < 30 and status = 'finished'\". An experiment matches "
+            "when one of its cells satisfies every params and metrics term; those cells are shown. Grammar: "
+            "docs/api.md",
+        ),
+    ] = None,
+    sort: Annotated[
+        str,
+        typer.Option(
+            "--sort",
+            help="created, name, protocol, status or metrics.<name> (by the "
+            "matching cells' smallest mean with --asc, largest without; none last)",
+        ),
+    ] = "created",
     ascending: Annotated[bool, typer.Option("--asc", help="ascending (default: descending, newest first)")] = False,
     limit: Annotated[int, typer.Option("--limit", min=1, max=500, help="experiments per page")] = 20,
-    cursor: Annotated[Optional[str], typer.Option("--cursor", help="the page after this cursor (printed under the "
-                                                  "previous page)", show_default=False)] = None,
-    offset: Annotated[int, typer.Option("--offset", min=0, help="skip this many (by position; --cursor is stable "
-                                        "while others submit)")] = 0,
+    cursor: Annotated[
+        Optional[str],
+        typer.Option(
+            "--cursor", help="the page after this cursor (printed under the previous page)", show_default=False
+        ),
+    ] = None,
+    offset: Annotated[
+        int,
+        typer.Option("--offset", min=0, help="skip this many (by position; --cursor is stable while others submit)"),
+    ] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
@@ -64,27 +96,69 @@ def list_(
     if cursor is not None and offset:
         fail("--cursor and --offset exclude each other", 2)
     with client(server, token) as api:
-        page = api.experiments(status=status_, limit=limit, offset=offset, protocol=protocol, tag=tag, query=query,
-                               sort=sort, order="asc" if ascending else "desc", cursor=cursor, filter=filter_)
+        page = api.experiments(
+            status=status_,
+            limit=limit,
+            offset=offset,
+            protocol=protocol,
+            tag=tag,
+            query=query,
+            sort=sort,
+            order="asc" if ascending else "desc",
+            cursor=cursor,
+            filter=filter_,
+        )
     if as_json:
         typer.echo(json.dumps(page, indent=1))
         return
     count = len(page["items"])
-    shown = ("none" if not count else f"{count} after the cursor" if cursor else f"{offset + 1}-{offset + count}")
+    shown = "none" if not count else f"{count} after the cursor" if cursor else f"{offset + 1}-{offset + count}"
     cells = _matching(page.get("cells"))
-    columns = [Column("id"), Column("name"), Column("protocol"), Column("status"), Column("runs", "right"),
-               Column("tags", optional=True), Column("created", optional=True),
-               *([Column("cells")] if cells else [])]
-    print_table(columns, [[item["id"], item["name"] or "", item["protocol"], item["status"], _progress(item),
-                           " ".join(item.get("tags") or ()), when(item["created_at"]),
-                           *([cells.get(item["id"], "")] if cells else [])] for item in page["items"]],
-                title=f"experiments ({shown} of {page['total']})")
+    columns = [
+        Column("id"),
+        Column("name"),
+        Column("protocol"),
+        Column("status"),
+        Column("runs", "right"),
+        Column("tags", optional=True),
+        Column("created", optional=True),
+        *([Column("cells")] if cells else []),
+    ]
+    print_table(
+        columns,
+        [
+            [
+                item["id"],
+                item["name"] or "",
+                item["protocol"],
+                item["status"],
+                _progress(item),
+                " ".join(item.get("tags") or ()),
+                when(item["created_at"]),
+                *([cells.get(item["id"], "")] if cells else []),
+            ]
+            for item in page["items"]
+        ],
+        title=f"experiments ({shown} of {page['total']})",
+    )
     if page.get("next_cursor"):
-        words = ["motionlearn", "list", *_options(status=status_, protocol=protocol, tag=tag, query=query,
-                                                   filter=filter_, sort=None if sort == "created" else sort),
-                 *(["--asc"] if ascending else []), *(["--limit", str(limit)] if limit != 20 else []),
-                 *(["--server", server] if server not in (DEFAULT_URL, os.environ.get("MOTIONLEARN_URL")) else []),
-                 "--cursor", page["next_cursor"]]   # never the token: it stays where it came from
+        words = [
+            "motionlearn",
+            "list",
+            *_options(
+                status=status_,
+                protocol=protocol,
+                tag=tag,
+                query=query,
+                filter=filter_,
+                sort=None if sort == "created" else sort,
+            ),
+            *(["--asc"] if ascending else []),
+            *(["--limit", str(limit)] if limit != 20 else []),
+            *(["--server", server] if server not in (DEFAULT_URL, os.environ.get("MOTIONLEARN_URL")) else []),
+            "--cursor",
+            page["next_cursor"],
+        ]  # never the token: it stays where it came from
         typer.echo(text("more: " + " ".join(shlex.quote(w) for w in words)).plain, err=True)
 
 
@@ -94,7 +168,9 @@ def _matching(cells: list[dict[str, Any]] | None) -> dict[str, str]:
     out: dict[str, list[str]] = {}
     for c in cells or ():
         means = " ".join(f"{m} {_number(v)}" for m, v in c["metrics"].items())
-        out.setdefault(c["experiment"], []).append(f"{c['label']} ({c['runs']} run{'' if c['runs'] == 1 else 's'})" + (f": {means}" if means else ""))
+        out.setdefault(c["experiment"], []).append(
+            f"{c['label']} ({c['runs']} run{'' if c['runs'] == 1 else 's'})" + (f": {means}" if means else "")
+        )
     return {experiment: "; ".join(lines) for experiment, lines in out.items()}
 
 
@@ -104,14 +180,17 @@ def _options(**values: str | None) -> list[str]:
 
 def tag(
     experiment_id: ExperimentIdArg,
-    tags: Annotated[Optional[list[str]], typer.Argument(help="tags to add (letters, digits and _ . : / + -)",
-                                                        show_default=False)] = None,
-    remove: Annotated[Optional[list[str]], typer.Option("--remove", "-r", help="a tag to take off (repeatable)",
-                                                        show_default=False)] = None,
+    tags: Annotated[
+        Optional[list[str]], typer.Argument(help="tags to add (letters, digits and _ . : / + -)", show_default=False)
+    ] = None,
+    remove: Annotated[
+        Optional[list[str]], typer.Option("--remove", "-r", help="a tag to take off (repeatable)", show_default=False)
+    ] = None,
     clear: Annotated[bool, typer.Option("--clear", help="take every tag off first")] = False,
     name: Annotated[Optional[str], typer.Option("--name", help="rename the experiment", show_default=False)] = None,
-    notes: Annotated[Optional[str], typer.Option("--notes", help="replace its notes ('' clears them)",
-                                                 show_default=False)] = None,
+    notes: Annotated[
+        Optional[str], typer.Option("--notes", help="replace its notes ('' clears them)", show_default=False)
+    ] = None,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
@@ -128,9 +207,13 @@ def tag(
         if notes is not None:
             fields["notes"] = notes or None
         updated = api.update(experiment_id, **fields) if fields else info
-    typer.echo(text(f"{updated['id']}: tags {' '.join(updated['tags']) or '(none)'}"
-                    + (f"; name {updated['name']}" if name is not None else "")
-                    + ("; notes set" if notes else "; notes cleared" if notes == "" else "")).plain)
+    typer.echo(
+        text(
+            f"{updated['id']}: tags {' '.join(updated['tags']) or '(none)'}"
+            + (f"; name {updated['name']}" if name is not None else "")
+            + ("; notes set" if notes else "; notes cleared" if notes == "" else "")
+        ).plain
+    )
 
 
 def _number(value: float | None) -> str:
@@ -152,8 +235,10 @@ def _delta(difference: float | None, test: dict[str, Any] | None, used: set[str]
     used.add(test["test"])
     lo, hi = test["ci95"]
     p = test["p"]
-    return (f"{_number(difference)} [{_number(lo)}, {_number(hi)}] p={'-' if p is None else f'{p:.2g}'}"
-            f" {TEST_MARKS.get(test['test'], test['test'])}{'!' if test.get('warning') else ''}")
+    return (
+        f"{_number(difference)} [{_number(lo)}, {_number(hi)}] p={'-' if p is None else f'{p:.2g}'}"
+        f" {TEST_MARKS.get(test['test'], test['test'])}{'!' if test.get('warning') else ''}"
+    )
 
 
 def compare(
@@ -176,11 +261,13 @@ def compare(
     console = table_console()
     experiments = body["experiments"]
     heads = [f"{e['id']} {e['name'] or ''}".strip() for e in experiments]
-    specs = [flatten(e["spec"]) for e in experiments]   # the dotted paths `differences` names
+    specs = [flatten(e["spec"]) for e in experiments]  # the dotted paths `differences` names
     if body["differences"]:
-        print_table([Column("field")] + [Column(head, optional=i > 1) for i, head in enumerate(heads)],
-                    [[field, *(json.dumps(spec.get(field)) for spec in specs)] for field in body["differences"]],
-                    title="the specs differ in")
+        print_table(
+            [Column("field")] + [Column(head, optional=i > 1) for i, head in enumerate(heads)],
+            [[field, *(json.dumps(spec.get(field)) for spec in specs)] for field in body["differences"]],
+            title="the specs differ in",
+        )
     else:
         console.print(text("the specs are the same"))
     if not body["rows"]:
@@ -190,8 +277,7 @@ def compare(
     for i, head in enumerate(heads):
         columns.append(Column(head, "right", optional=i > 1))
         if i:
-            columns.append(Column(f"Δ {i} [95 % CI] p" if len(heads) > 2 else "Δ [95 % CI] p", "right",
-                                  optional=i > 1))
+            columns.append(Column(f"Δ {i} [95 % CI] p" if len(heads) > 2 else "Δ [95 % CI] p", "right", optional=i > 1))
     cells_rows = []
     used: set[str] = set()
     few = False
@@ -199,8 +285,7 @@ def compare(
         cells = []
         tests = row.get("tests") or []
         for i, value in enumerate(row["values"]):
-            cells.append("-" if value is None else
-                         f"{_number(value['mean'])} ± {_number(value['std'])} ({value['n']})")
+            cells.append("-" if value is None else f"{_number(value['mean'])} ± {_number(value['std'])} ({value['n']})")
             if i:
                 cells.append(_delta(row["difference"][i], tests[i] if i < len(tests) else None, used))
                 few = few or bool(i < len(tests) and tests[i] and tests[i]["warning"])
@@ -209,11 +294,14 @@ def compare(
         cells_rows.append([where, row["metric"], *cells])
     print_table(columns, cells_rows, title="mean ± std (n) per cell; Δ = difference from the first, [95 % interval], p")
     for mark, name in ((m, n) for n, m in TEST_MARKS.items() if n in used):
-        console.print(text(f"{mark}: {name}" + (" (the runs paired by index: the same seed)" if mark == "Wilcoxon"
-                                                 else " (other seeds: unpaired)")))
+        console.print(
+            text(
+                f"{mark}: {name}"
+                + (" (the runs paired by index: the same seed)" if mark == "Wilcoxon" else " (other seeds: unpaired)")
+            )
+        )
     if few:
-        console.print(text(f"! fewer than {FEW} runs on a side: the interval is wide and the test has little "
-                           "power"))
+        console.print(text(f"! fewer than {FEW} runs on a side: the interval is wide and the test has little power"))
 
 
 def export(
@@ -238,8 +326,9 @@ def export(
         return
     out.write_text(body, encoding="utf-8", newline="")
     lines = max(0, body.count("\r\n") - 1)
-    typer.echo(printable(f"{out}: {lines} lines (runs x groups x metrics) of {len(experiment_ids)} experiment(s)"),
-               err=True)
+    typer.echo(
+        printable(f"{out}: {lines} lines (runs x groups x metrics) of {len(experiment_ids)} experiment(s)"), err=True
+    )
 
 
 FIGURE_SUFFIXES = (".png", ".svg")  # matplotlib picks the format from the suffix
@@ -247,11 +336,21 @@ FIGURE_SUFFIXES = (".png", ".svg")  # matplotlib picks the format from the suffi
 
 def plot(
     experiment_ids: SomeExperimentIdsArg,
-    x: Annotated[str, typer.Option("--x", help="the parameter on the x axis: param.<path> (e.g. param.robot.joints), "
-                                               "protocol, label or seed")],
+    x: Annotated[
+        str,
+        typer.Option(
+            "--x", help="the parameter on the x axis: param.<path> (e.g. param.robot.joints), protocol, label or seed"
+        ),
+    ],
     metric: Annotated[str, typer.Option("--metric", "-m", help="the metric on the y axis (e.g. DT_m)")],
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="the figure to write, *.png or *.svg (a vector "
-                                                         "drawing) by its suffix (default: print the table)")] = None,
+    out: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--out",
+            "-o",
+            help="the figure to write, *.png or *.svg (a vector drawing) by its suffix (default: print the table)",
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
@@ -259,8 +358,10 @@ def plot(
     """A metric against a parameter across experiments: each run a point, per value its mean and 95 % interval;
     a table, or with --out a PNG or an SVG figure (by the file's suffix)."""
     if out is not None and (out.is_dir() or not out.parent.is_dir()):
-        fail(f"--out {out}: " + ("a folder, not a file" if out.is_dir() else f"its folder {out.parent} does not exist"),
-             2)
+        fail(
+            f"--out {out}: " + ("a folder, not a file" if out.is_dir() else f"its folder {out.parent} does not exist"),
+            2,
+        )
     if out is not None and out.suffix.lower() not in FIGURE_SUFFIXES:
         fail(f"--out {out}: the figure is a PNG or an SVG (name it *.png or *.svg), not {out.suffix or 'no suffix'}", 2)
     with client(server, token) as api:
@@ -273,14 +374,26 @@ def plot(
         from motionlearn.study.plotting import unit_label
 
         across_figure(body, out, unit_label(metric))
-        typer.echo(printable(f"{out}: {metric} against {x}, {len(body['points'])} runs, {len(body['values'])} "
-                             "values"), err=True)
+        typer.echo(
+            printable(f"{out}: {metric} against {x}, {len(body['points'])} runs, {len(body['values'])} values"),
+            err=True,
+        )
         return
-    rows = [[str(v["x"]), str(v["n"]), _number(v["mean"]), _number(v["std"]),
-             "-" if v["ci95"] is None else f"[{_number(v['ci95'][0])}, {_number(v['ci95'][1])}]"]
-            for v in body["values"]]
-    print_table([Column(head, "right") for head in (x, "runs", "mean", "std", "95 % interval")], rows,
-                title=f"{metric} against {x}: mean [95 % interval] over runs")
+    rows = [
+        [
+            str(v["x"]),
+            str(v["n"]),
+            _number(v["mean"]),
+            _number(v["std"]),
+            "-" if v["ci95"] is None else f"[{_number(v['ci95'][0])}, {_number(v['ci95'][1])}]",
+        ]
+        for v in body["values"]
+    ]
+    print_table(
+        [Column(head, "right") for head in (x, "runs", "mean", "std", "95 % interval")],
+        rows,
+        title=f"{metric} against {x}: mean [95 % interval] over runs",
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -21,33 +21,53 @@ DEFAULT_URL = "http://127.0.0.1:8000"
 ServerOpt = Annotated[str, typer.Option("--server", envvar="MOTIONLEARN_URL", help="URL of the motionlearn API")]
 TokenOpt = Annotated[
     Optional[str],
-    typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", help="bearer token, if the server requires one",
-                 show_default=False),
+    typer.Option(
+        "--token", envvar="MOTIONLEARN_API_TOKEN", help="bearer token, if the server requires one", show_default=False
+    ),
 ]
 
 
 def _checked(parse, argument: str):
     """A Typer callback turning an id argument into the id (services.ids: an id, upper case, or a pasted URL),
     before any request; anything else ends the command: one line naming the argument, exit 2."""
+
     def callback(value: Any) -> Any:
         try:
             return [parse(v) for v in value] if isinstance(value, (list, tuple)) else parse(value)
         except BadId as exc:
             fail(f"{argument} {exc}", 2)
+
     return callback
 
 
 ID_HELP = "experiment id (12 hexadecimal digits), or its dashboard / API URL"
-ExperimentIdArg = Annotated[str, typer.Argument(help=ID_HELP, metavar="EXPERIMENT_ID",
-                                                callback=_checked(experiment_id, "EXPERIMENT_ID"))]
-ExperimentIdsArg = Annotated[list[str], typer.Argument(
-    help="2 to 10 experiment ids (or their URLs); the first is the baseline", metavar="EXPERIMENT_IDS...",
-    callback=_checked(experiment_id, "EXPERIMENT_IDS"))]
-SomeExperimentIdsArg = Annotated[list[str], typer.Argument(
-    help="1 to 10 experiment ids (or their URLs)", metavar="EXPERIMENT_IDS...",
-    callback=_checked(experiment_id, "EXPERIMENT_IDS"))]
-RunIdArg = Annotated[str, typer.Argument(help="run id (see `motionlearn runs ID`), or its dashboard / API URL",
-                                         metavar="RUN_ID", callback=_checked(run_id, "RUN_ID"))]
+ExperimentIdArg = Annotated[
+    str, typer.Argument(help=ID_HELP, metavar="EXPERIMENT_ID", callback=_checked(experiment_id, "EXPERIMENT_ID"))
+]
+ExperimentIdsArg = Annotated[
+    list[str],
+    typer.Argument(
+        help="2 to 10 experiment ids (or their URLs); the first is the baseline",
+        metavar="EXPERIMENT_IDS...",
+        callback=_checked(experiment_id, "EXPERIMENT_IDS"),
+    ),
+]
+SomeExperimentIdsArg = Annotated[
+    list[str],
+    typer.Argument(
+        help="1 to 10 experiment ids (or their URLs)",
+        metavar="EXPERIMENT_IDS...",
+        callback=_checked(experiment_id, "EXPERIMENT_IDS"),
+    ),
+]
+RunIdArg = Annotated[
+    str,
+    typer.Argument(
+        help="run id (see `motionlearn runs ID`), or its dashboard / API URL",
+        metavar="RUN_ID",
+        callback=_checked(run_id, "RUN_ID"),
+    ),
+]
 
 
 def fail(message: str, code: int = 1) -> None:
@@ -82,8 +102,10 @@ def client(server: str, token: str | None) -> Iterator[Client]:
     except ApiError as exc:
         fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
     except httpx.TransportError as exc:
-        fail(f"cannot reach the motionlearn API at {api.url} ({exc.__class__.__name__}: {exc}); "
-             "is `motionlearn serve` running? (--server / MOTIONLEARN_URL)")
+        fail(
+            f"cannot reach the motionlearn API at {api.url} ({exc.__class__.__name__}: {exc}); "
+            "is `motionlearn serve` running? (--server / MOTIONLEARN_URL)"
+        )
     finally:
         api.close()
 

@@ -48,8 +48,9 @@ FOLLOW_BAR = 20
 # ------------------------------------------------------------------ clients of the API
 
 
-def _spec_document(spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str],
-                   name: str | None, sweeps: list[str] = ()) -> dict[str, Any]:
+def _spec_document(
+    spec_or_protocol: str, runs: int | None, seed: int | None, sets: list[str], name: str | None, sweeps: list[str] = ()
+) -> dict[str, Any]:
     """The POST /experiments body (the server validates it)."""
     from motionlearn.core.paths import SpecError, spec_document  # start-up time, as in settings_from
 
@@ -81,8 +82,10 @@ def _progress_text(info: dict[str, Any], width: int | None = None) -> str:
     ``width`` (None: whole) by leaving out the least telling parts first, the ETA last and never cut (shortened
     to its time of day, then to the time alone)."""
     p = info["progress"]
-    parts = [(f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs", 5),
-             (f" ({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)", 1)]
+    parts = [
+        (f"{info['status']}: {p['runs_done']}/{p['runs_total']} runs", 5),
+        (f" ({p['runs_succeeded']} succeeded, {p['runs_failed']} failed, {p['runs_running']} running)", 1),
+    ]
     words = running_words(p.get("running") or {})
     if words:
         parts.append((" · in the running runs: " + words, 0))
@@ -91,9 +94,12 @@ def _progress_text(info: dict[str, Any], width: int | None = None) -> str:
         parts.append((f" · {p['work_fraction']:.0%} of the work done", 2))
         if p.get("eta"):
             when = _when(p["eta"])
-            etas = [f", finishing about {when[:16]} UTC at this pace", f", finishing about {when[11:16]} UTC",
-                    f", ETA {when[11:16]} UTC"]
-    for eta in etas or [""]:   # the longest form of the ETA that fits beside the runs
+            etas = [
+                f", finishing about {when[:16]} UTC at this pace",
+                f", finishing about {when[11:16]} UTC",
+                f", ETA {when[11:16]} UTC",
+            ]
+    for eta in etas or [""]:  # the longest form of the ETA that fits beside the runs
         line = fit_line(parts + ([(eta, 6)] if eta else []), width, sep="")
         if width is None or (len(line) <= width and line.startswith(parts[0][0])):
             break
@@ -119,14 +125,23 @@ def follow(client: Client, experiment_id: str) -> dict[str, Any]:
     last, last_runs, last_time = None, None, 0.0
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # as in _text
 
-    with Progress(TextColumn("{task.description}"), BarColumn(bar_width=FOLLOW_BAR), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=err, disable=not err.is_terminal) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(bar_width=FOLLOW_BAR),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err,
+        disable=not err.is_terminal,
+    ) as bar:
         task = bar.add_task("", total=info["progress"]["runs_total"])
         while True:
             text = _progress_text(info)
             # on a terminal the line shares the width with the bar, the runs and the time: fitted, the ETA kept
-            bar.update(task, description=_text(_progress_text(info, max(20, err.width - FOLLOW_BAR - 22))),
-                       completed=info["progress"]["runs_done"])
+            bar.update(
+                task,
+                description=_text(_progress_text(info, max(20, err.width - FOLLOW_BAR - 22))),
+                completed=info["progress"]["runs_done"],
+            )
             runs = (info["status"], info["progress"]["runs_done"])
             # logs and pipes: a line when a run finishes, else at most one every 10 s
             if not err.is_terminal and text != last and (runs != last_runs or time.monotonic() - last_time > 10):
@@ -140,17 +155,36 @@ def follow(client: Client, experiment_id: str) -> dict[str, Any]:
 
 def submit(
     spec: Annotated[str, typer.Argument(help="a spec .json file, or a protocol name (GET /protocols)")],
-    runs: Annotated[Optional[int], typer.Option("--runs", "-n", help="repetitions per cell", show_default=False)] = None,
+    runs: Annotated[
+        Optional[int], typer.Option("--runs", "-n", help="repetitions per cell", show_default=False)
+    ] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", "-s", help="experiment seed", show_default=False)] = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a field: key=value (repeatable)")] = [],
-    sweep: Annotated[list[str], typer.Option("--sweep", help="vary a field over values, one cell each: "
-                                             "key=v1,v2,... (repeatable: the grid of all combinations)")] = [],
+    sweep: Annotated[
+        list[str],
+        typer.Option(
+            "--sweep",
+            help="vary a field over values, one cell each: key=v1,v2,... (repeatable: the grid of all combinations)",
+        ),
+    ] = [],
     yes: Annotated[bool, typer.Option("--yes", "-y", help="submit without asking when the plan has warnings")] = False,
     name: Annotated[Optional[str], typer.Option("--name", help="a name for the experiment", show_default=False)] = None,
-    follow_: Annotated[bool, typer.Option("--follow", "-f", help="show progress until it finishes, then the "
-                                          "results; exit 1 if it failed or was cancelled")] = False,
-    idempotency_key: Annotated[Optional[str], typer.Option("--idempotency-key", help="resubmitting with the same "
-                               "key returns the same experiment (default: a fresh one)", show_default=False)] = None,
+    follow_: Annotated[
+        bool,
+        typer.Option(
+            "--follow",
+            "-f",
+            help="show progress until it finishes, then the results; exit 1 if it failed or was cancelled",
+        ),
+    ] = False,
+    idempotency_key: Annotated[
+        Optional[str],
+        typer.Option(
+            "--idempotency-key",
+            help="resubmitting with the same key returns the same experiment (default: a fresh one)",
+            show_default=False,
+        ),
+    ] = None,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
@@ -161,8 +195,9 @@ def submit(
         created = client.submit(document, idempotency_key=idempotency_key)
         typer.echo(_text(created["id"]).plain)
         if not follow_:
-            _err().print(_text(f"{created['status']}: follow it with `motionlearn status {created['id']}`"),
-                         highlight=False)
+            _err().print(
+                _text(f"{created['status']}: follow it with `motionlearn status {created['id']}`"), highlight=False
+            )
             return
         try:
             info = follow(client, created["id"])
@@ -186,9 +221,16 @@ def _print_results(client: Client, experiment_id: str, per_target: bool = False)
 def status(
     experiment_id: ExperimentIdArg,
     as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
-    follow_: Annotated[bool, typer.Option("--follow", "-f", help="re-attach: show progress until it finishes "
-                                          "(Ctrl-C leaves it running), then its status; exit 1 if it failed or "
-                                          "was cancelled")] = False,
+    follow_: Annotated[
+        bool,
+        typer.Option(
+            "--follow",
+            "-f",
+            help="re-attach: show progress until it finishes "
+            "(Ctrl-C leaves it running), then its status; exit 1 if it failed or "
+            "was cancelled",
+        ),
+    ] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
@@ -199,8 +241,11 @@ def status(
             try:
                 info = follow(client, experiment_id)
             except KeyboardInterrupt:
-                _err().print(f"stopped following; the experiment goes on (`motionlearn status {experiment_id} "
-                             "--follow` re-attaches)", highlight=False)
+                _err().print(
+                    f"stopped following; the experiment goes on (`motionlearn status {experiment_id} "
+                    "--follow` re-attaches)",
+                    highlight=False,
+                )
                 raise typer.Exit(130) from None
     if as_json:
         typer.echo(json.dumps(info, indent=1))
@@ -229,16 +274,24 @@ def _status_grid(info: dict[str, Any]) -> None:
         grid.add_row("[bold]notes[/]", _text(info["notes"], lines=True))
     if info.get("error"):
         grid.add_row("[bold]error[/]", _text(info["error"], lines=True))
-    console().print(grid)   # piped: 200 columns, not Rich's 80 (the status line whole)
+    console().print(grid)  # piped: 200 columns, not Rich's 80 (the status line whole)
 
 
 def runs_(
     experiment_id: ExperimentIdArg,
-    status_: Annotated[Optional[str], typer.Option("--status", help="only runs of this status", show_default=False)] = None,
-    cell: Annotated[Optional[int], typer.Option("--cell", min=0, help="only this cell's runs", show_default=False)] = None,
+    status_: Annotated[
+        Optional[str], typer.Option("--status", help="only runs of this status", show_default=False)
+    ] = None,
+    cell: Annotated[
+        Optional[int], typer.Option("--cell", min=0, help="only this cell's runs", show_default=False)
+    ] = None,
     limit: Annotated[int, typer.Option("--limit", min=1, max=1000, help="runs per page")] = 50,
-    cursor: Annotated[Optional[str], typer.Option("--cursor", help="the page after this cursor (printed under "
-                                                  "the previous page)", show_default=False)] = None,
+    cursor: Annotated[
+        Optional[str],
+        typer.Option(
+            "--cursor", help="the page after this cursor (printed under the previous page)", show_default=False
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the page's JSON document")] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
@@ -249,22 +302,43 @@ def runs_(
     if as_json:
         typer.echo(json.dumps(page, indent=1))
         return
-    columns = [Column(name, "right" if name in ("cell", "run", "attempt", "seconds") else "left",
-                      optional=name == "owner") for name in ("id", "cell", "run", "status", "attempt", "owner", "seconds")]
-    rows = [[run["id"], str(run["cell_index"]), str(run["run_index"]), run["status"],
-             f"{run['attempt']}/{run['max_attempts']}", run["owner"] or "-",
-             "-" if run["wall_seconds"] is None else f"{run['wall_seconds']:.1f}"] for run in page["items"]]
+    columns = [
+        Column(name, "right" if name in ("cell", "run", "attempt", "seconds") else "left", optional=name == "owner")
+        for name in ("id", "cell", "run", "status", "attempt", "owner", "seconds")
+    ]
+    rows = [
+        [
+            run["id"],
+            str(run["cell_index"]),
+            str(run["run_index"]),
+            run["status"],
+            f"{run['attempt']}/{run['max_attempts']}",
+            run["owner"] or "-",
+            "-" if run["wall_seconds"] is None else f"{run['wall_seconds']:.1f}",
+        ]
+        for run in page["items"]
+    ]
     print_table(columns, rows, title=f"runs of {experiment_id}" + (f" after {cursor}" if cursor else ""))
     if page["next_cursor"]:
-        _err().print(_text(f"more: motionlearn runs {experiment_id} --cursor {page['next_cursor']}"
-                           + (f" --limit {limit}" if limit != 50 else "")), highlight=False)
+        _err().print(
+            _text(
+                f"more: motionlearn runs {experiment_id} --cursor {page['next_cursor']}"
+                + (f" --limit {limit}" if limit != 50 else "")
+            ),
+            highlight=False,
+        )
 
 
 def results(
     experiment_id: ExperimentIdArg,
     format_: Annotated[str, typer.Option("--format", help="table, json or csv")] = "table",
-    per_target: Annotated[bool, typer.Option("--per-target", help="after the per-cell table, one row per cell and "
-                                             "target (protocols whose runs have targets)")] = False,
+    per_target: Annotated[
+        bool,
+        typer.Option(
+            "--per-target",
+            help="after the per-cell table, one row per cell and target (protocols whose runs have targets)",
+        ),
+    ] = False,
     server: ServerOpt = DEFAULT_URL,
     token: TokenOpt = None,
 ) -> None:
@@ -275,8 +349,9 @@ def results(
     with _client(server, token) as client:
         if format_ == "csv":
             # CSV lines end in \r\n; anything else is escaped
-            typer.echo("\r\n".join(printable(line) for line in client.results_csv(experiment_id).split("\r\n")),
-                       nl=False)
+            typer.echo(
+                "\r\n".join(printable(line) for line in client.results_csv(experiment_id).split("\r\n")), nl=False
+            )
         elif format_ == "json":
             typer.echo(json.dumps(client.results(experiment_id), indent=1))
         else:
@@ -307,8 +382,12 @@ def cancel(
     with _client(server, token) as client:
         info = client.cancel(experiment_id)
     p = info["progress"]
-    typer.echo(_text(f"{experiment_id}: {info['status']} ({p['runs_cancelled']} runs cancelled, "
-                     f"{p['runs_succeeded']} had succeeded)").plain)
+    typer.echo(
+        _text(
+            f"{experiment_id}: {info['status']} ({p['runs_cancelled']} runs cancelled, "
+            f"{p['runs_succeeded']} had succeeded)"
+        ).plain
+    )
 
 
 # ------------------------------------------------------------------ the quickstart's main job
@@ -326,11 +405,18 @@ DEMO_SPEC: dict[str, Any] = {
 def demo(
     data_dir: DataDirOpt = None,
     port: PortOpt = None,
-    keep: Annotated[Optional[bool], typer.Option("--keep/--no-keep", show_default=False,
-                                                 help="keep the service running afterwards (dashboard at its URL) "
-                                                      "until Ctrl-C (default: when run from a terminal)")] = None,
-    runs: Annotated[Optional[int], typer.Option("--runs", "-n", help="repetitions (default 4)",
-                                                show_default=False)] = None,
+    keep: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--keep/--no-keep",
+            show_default=False,
+            help="keep the service running afterwards (dashboard at its URL) "
+            "until Ctrl-C (default: when run from a terminal)",
+        ),
+    ] = None,
+    runs: Annotated[
+        Optional[int], typer.Option("--runs", "-n", help="repetitions (default 4)", show_default=False)
+    ] = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a field of the demo: key=value")] = [],
 ) -> None:
     """Start the embedded service, submit the demo experiment, follow it and print its table.
@@ -358,12 +444,24 @@ def demo(
     started = time.monotonic()
     info = created = None
     try:
-        with serve_process(Path.cwd(), data_dir=settings.data_dir, log=None, port=port, num_cpus=None, inherit_env=True,
-                           stop_timeout=60) as server, _client(server.url, settings.api_token) as client:
+        with (
+            serve_process(
+                Path.cwd(),
+                data_dir=settings.data_dir,
+                log=None,
+                port=port,
+                num_cpus=None,
+                inherit_env=True,
+                stop_timeout=60,
+            ) as server,
+            _client(server.url, settings.api_token) as client,
+        ):
             created = client.submit(document, idempotency_key=key)
             link = f"{server.url}/ui#/experiments/{created['id']}"
-            err.print(f"experiment {created['id']}: {document['name']} ({document['runs']} runs); "
-                      f"dashboard: {link}", highlight=False)
+            err.print(
+                f"experiment {created['id']}: {document['name']} ({document['runs']} runs); dashboard: {link}",
+                highlight=False,
+            )
             info = follow(client, created["id"])
             _print_results(client, created["id"])
             if keep:
@@ -377,8 +475,12 @@ def demo(
     except KeyboardInterrupt:
         _fail("interrupted: the service stopped; run the same command again to go on where it stopped", 130)
     if not keep:
-        err.print(f"to see it again in the dashboard: motionlearn serve --data-dir {printable(str(settings.data_dir))}, "
-                  f"then open http://127.0.0.1:8000/ui#/experiments/{created['id']}", highlight=False, markup=False)
+        err.print(
+            f"to see it again in the dashboard: motionlearn serve --data-dir {printable(str(settings.data_dir))}, "
+            f"then open http://127.0.0.1:8000/ui#/experiments/{created['id']}",
+            highlight=False,
+            markup=False,
+        )
     p = info["progress"]
     summary = f"experiment {created['id']} {info['status']}: {p['runs_succeeded']}/{p['runs_total']} runs succeeded"
     if info["status"] != "succeeded":
@@ -393,8 +495,18 @@ def _elapsed(seconds: float) -> str:
 
 def register(app: typer.Typer) -> None:
     """Add the service commands to a Typer app (``main``'s, which holds the local ones too)."""
-    for name, fn in (("demo", demo), ("serve", serve), ("api", api), ("worker", worker), ("submit", submit), ("status", status),
-                     ("runs", runs_), ("results", results), ("weights", weights), ("cancel", cancel)):
+    for name, fn in (
+        ("demo", demo),
+        ("serve", serve),
+        ("api", api),
+        ("worker", worker),
+        ("submit", submit),
+        ("status", status),
+        ("runs", runs_),
+        ("results", results),
+        ("weights", weights),
+        ("cancel", cancel),
+    ):
         app.command(name)(fn)
     cli_analysis.register(app)  # list, tag, compare
     app.command("import")(cli_import.import_)  # a committed report's experiments into a store

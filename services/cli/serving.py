@@ -26,15 +26,17 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 DataDirOpt = Annotated[
     Optional[Path],
-    typer.Option("--data-dir", help="folder of the SQLite file (default: MOTIONLEARN_DATA_DIR or ./data)",
-                 show_default=False),
+    typer.Option(
+        "--data-dir", help="folder of the SQLite file (default: MOTIONLEARN_DATA_DIR or ./data)", show_default=False
+    ),
 ]
 DatabaseUrlOpt = Annotated[
     Optional[str],
     typer.Option("--database-url", help="sqlite:///path/file.sqlite (overrides --data-dir)", show_default=False),
 ]
-HostOpt = Annotated[Optional[str], typer.Option("--host", help="address to bind (default: 127.0.0.1)",
-                                                show_default=False)]
+HostOpt = Annotated[
+    Optional[str], typer.Option("--host", help="address to bind (default: 127.0.0.1)", show_default=False)
+]
 PortOpt = Annotated[Optional[int], typer.Option("--port", help="port (default: 8000)", show_default=False)]
 
 
@@ -83,8 +85,10 @@ def _announce(settings: Settings, worker: str) -> None:
     if settings.host in LOOPBACK:
         err.print("  binds 127.0.0.1 by default: only this machine can connect (--host 0.0.0.0 to expose it)")
     elif not settings.api_token:
-        err.print("  [yellow]warning[/]: exposed beyond this machine without MOTIONLEARN_API_TOKEN: anyone who can "
-                  "reach it can submit and cancel experiments")
+        err.print(
+            "  [yellow]warning[/]: exposed beyond this machine without MOTIONLEARN_API_TOKEN: anyone who can "
+            "reach it can submit and cancel experiments"
+        )
     err.print(f"  database: {settings.db_url}")
     err.print(f"  worker: {worker}")
 
@@ -108,11 +112,15 @@ def _check_port(settings: Settings) -> None:
             probe.bind(address)
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
-                _fail(f"port {port} on {host} is already in use by another program (another motionlearn "
-                      f"serve?): stop it, or choose a free port with --port")
+                _fail(
+                    f"port {port} on {host} is already in use by another program (another motionlearn "
+                    f"serve?): stop it, or choose a free port with --port"
+                )
             if exc.errno == errno.EACCES:
-                _fail(f"port {port} on {host}: permission denied (ports below 1024 need privileges): "
-                      f"choose one above 1023 with --port")
+                _fail(
+                    f"port {port} on {host}: permission denied (ports below 1024 need privileges): "
+                    f"choose one above 1023 with --port"
+                )
             _fail(f"cannot listen on {host}:{port}: {exc.strerror}")
 
 
@@ -135,8 +143,14 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
 
     import uvicorn  # start-up time: the server only when one is run
 
-    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
-                            timeout_graceful_shutdown=5, timeout_keep_alive=settings.keep_alive_seconds)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=log_level,
+        timeout_graceful_shutdown=5,
+        timeout_keep_alive=settings.keep_alive_seconds,
+    )
     # uvicorn shuts down on SIGINT/SIGTERM, then raises the signal again; SIGTERM's default action would end
     # the process there, skipping the worker's stop: make both an exception
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
@@ -149,10 +163,16 @@ def _run_uvicorn(app: Any, settings: Settings, log_level: str) -> None:
         signal.signal(signal.SIGTERM, previous)
 
 
-BatchRunsOpt = Annotated[Optional[int], typer.Option(
-    "--batch-runs", min=0, show_default=False,
-    help="runs a Ray task trains together, of any cells sharing a network rule (the same results; default "
-         "MOTIONLEARN_BATCH_RUNS, else 1: a task per run; 0: compatible unfinished runs / cluster CPUs)")]
+BatchRunsOpt = Annotated[
+    Optional[int],
+    typer.Option(
+        "--batch-runs",
+        min=0,
+        show_default=False,
+        help="runs a Ray task trains together, of any cells sharing a network rule (the same results; default "
+        "MOTIONLEARN_BATCH_RUNS, else 1: a task per run; 0: compatible unfinished runs / cluster CPUs)",
+    ),
+]
 
 
 def serve(
@@ -160,18 +180,21 @@ def serve(
     port: PortOpt = None,
     data_dir: DataDirOpt = None,
     database_url: DatabaseUrlOpt = None,
-    worker: Annotated[bool, typer.Option("--worker/--no-worker",
-                                         help="run the queue worker and a local Ray in this process")] = True,
-    num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the local Ray (default: all)",
-                                                    show_default=False)] = None,
+    worker: Annotated[
+        bool, typer.Option("--worker/--no-worker", help="run the queue worker and a local Ray in this process")
+    ] = True,
+    num_cpus: Annotated[
+        Optional[int], typer.Option("--num-cpus", help="CPUs of the local Ray (default: all)", show_default=False)
+    ] = None,
     batch_runs: BatchRunsOpt = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "info",
     workers_old: Annotated[Optional[bool], typer.Option("--workers/--no-workers", hidden=True)] = None,
 ) -> None:
     """Run the whole service in this process: database upgrade, local Ray + queue worker, and the API."""
     worker = local_cli.renamed(worker, workers_old, "--workers/--no-workers", "--worker/--no-worker")
-    settings = settings_from(host=host, port=port, data_dir=data_dir, database_url=database_url, ray_num_cpus=num_cpus,
-                         batch_runs=batch_runs)
+    settings = settings_from(
+        host=host, port=port, data_dir=data_dir, database_url=database_url, ray_num_cpus=num_cpus, batch_runs=batch_runs
+    )
     _check_port(settings)
     _logging(log_level)
     store = _open_store(settings, upgrade=True)
@@ -203,8 +226,11 @@ def serve(
     finally:
         if stop is not None:
             busy = queue_worker.in_flight
-            _err().print(f"stopping the worker: {busy} run{'s' if busy != 1 else ''} in flight go back to the queue"
-                         if busy else "stopping the worker (no run in flight)")
+            _err().print(
+                f"stopping the worker: {busy} run{'s' if busy != 1 else ''} in flight go back to the queue"
+                if busy
+                else "stopping the worker (no run in flight)"
+            )
             stop.set()
             thread.join(timeout=60)
         if started_ray:
@@ -238,18 +264,28 @@ def api(
 def worker(
     data_dir: DataDirOpt = None,
     database_url: DatabaseUrlOpt = None,
-    ray_address: Annotated[Optional[str], typer.Option("--ray-address", help="join this Ray cluster "
-                           "(default: RAY_ADDRESS, else a local Ray)", show_default=False)] = None,
-    num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of a local Ray (default: all)",
-                                                    show_default=False)] = None,
+    ray_address: Annotated[
+        Optional[str],
+        typer.Option(
+            "--ray-address", help="join this Ray cluster (default: RAY_ADDRESS, else a local Ray)", show_default=False
+        ),
+    ] = None,
+    num_cpus: Annotated[
+        Optional[int], typer.Option("--num-cpus", help="CPUs of a local Ray (default: all)", show_default=False)
+    ] = None,
     batch_runs: BatchRunsOpt = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "info",
 ) -> None:
     """Run the queue worker only: lease queued runs and execute them on Ray until Ctrl-C / SIGTERM."""
     import signal
 
-    settings = settings_from(data_dir=data_dir, database_url=database_url, ray_address=ray_address,
-                         ray_num_cpus=num_cpus, batch_runs=batch_runs)
+    settings = settings_from(
+        data_dir=data_dir,
+        database_url=database_url,
+        ray_address=ray_address,
+        ray_num_cpus=num_cpus,
+        batch_runs=batch_runs,
+    )
     _ray_environment(settings)
     # start-up time: Ray only when the worker runs (and after its environment is arranged)
     from services.worker.queue_worker import QueueWorker

@@ -48,8 +48,9 @@ def open_store(url: str, *, upgrade: bool = False, **options) -> AbstractStore:
     try:
         factory = _FACTORIES[scheme]
     except KeyError:
-        raise UnknownStore(f"no store for the scheme {scheme!r} of {url!r}; known: "
-                           f"{', '.join(sorted(_FACTORIES))}") from None
+        raise UnknownStore(
+            f"no store for the scheme {scheme!r} of {url!r}; known: {', '.join(sorted(_FACTORIES))}"
+        ) from None
     return factory(url, upgrade=upgrade, **options)
 
 

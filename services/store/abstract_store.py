@@ -51,9 +51,9 @@ class CellRuns:
 
     cell: int
     runs: int
-    done: int                    # in a terminal state
-    running_fraction: float      # sum over its running runs of the share of their own work done
-    mean_seconds: float | None   # mean wall_seconds of its succeeded runs (None before the first)
+    done: int  # in a terminal state
+    running_fraction: float  # sum over its running runs of the share of their own work done
+    mean_seconds: float | None  # mean wall_seconds of its succeeded runs (None before the first)
     projected_seconds: float | None = None
     """Mean over its running runs that have done half their work of elapsed / share: what one run of the
     cell looks like it will take, before any has finished."""
@@ -68,17 +68,17 @@ class ExperimentInfo:
     updated_at: datetime
     finished_at: datetime | None
     runs_total: int
-    runs_done: int            # runs in a terminal state
+    runs_done: int  # runs in a terminal state
     runs_succeeded: int
     runs_failed: int
     runs_running: int
     progress: dict[str, Any]  # e.g. {"targets_done": 12, "targets_total": 80} summed over running runs
-    version: int              # bumps on every change visible in GET /experiments/{id} (ETag, long-poll)
+    version: int  # bumps on every change visible in GET /experiments/{id} (ETag, long-poll)
     idempotency_key: str | None = None
     error: str | None = None  # failed: how many runs failed and the first one's error
-    runs_queued: int = 0      # waiting (including runs backing off before a retry)
+    runs_queued: int = 0  # waiting (including runs backing off before a retry)
     runs_cancelled: int = 0
-    name: str | None = None   # the current name (spec.name as submitted, unless edited)
+    name: str | None = None  # the current name (spec.name as submitted, unless edited)
     tags: tuple[str, ...] = ()
     notes: str | None = None
     started_at: datetime | None = None  # the first claim of any of its runs
@@ -98,8 +98,12 @@ def list_position(info: ExperimentInfo, sort: str) -> tuple[Any, datetime, str]:
     """Where ``info`` stands in ``list_experiments(sort=sort)``: (the sort key's value, created_at, id), the
     ``after`` of the next page. The name's key is the name with ASCII letters lowered (SQLite's ``lower()``:
     ``Émile`` and ``émile`` differ), "" for none; created's key is created_at itself."""
-    key = {"created": info.created_at, "name": (info.name or "").translate(_ASCII_LOWER),
-           "protocol": info.spec.protocol, "status": info.status}[sort]
+    key = {
+        "created": info.created_at,
+        "name": (info.name or "").translate(_ASCII_LOWER),
+        "protocol": info.spec.protocol,
+        "status": info.status,
+    }[sort]
     return key, info.created_at, info.id
 
 
@@ -121,7 +125,7 @@ class RunInfo:
     started_at: datetime | None
     finished_at: datetime | None
     progress: dict[str, Any]
-    error: str | None         # the last attempt's error (kept on a requeued run too)
+    error: str | None  # the last attempt's error (kept on a requeued run too)
     wall_seconds: float | None
     cancel_requested: bool = False  # cancelled while a worker was running it
     not_before: datetime | None = None  # queued: not claimed before this (retry back-off)
@@ -146,8 +150,8 @@ class ClaimedRun:
 class StoredResult:
     run: RunInfo
     result: RunResult
-    artifact_digests: dict[str, str] = field(default_factory=dict)   # name -> sha256 hex
-    artifact_formats: dict[str, str] = field(default_factory=dict)   # name -> format tag
+    artifact_digests: dict[str, str] = field(default_factory=dict)  # name -> sha256 hex
+    artifact_formats: dict[str, str] = field(default_factory=dict)  # name -> format tag
 
 
 class StaleLease(Exception):
@@ -167,7 +171,14 @@ class NotFound(KeyError):
         return str(self.args[0]) if self.args else "not found"
 
 
-ARTIFACT_FORMATS = {".png": "png", ".json": "json", ".csv": "csv", ".npy": "npy", ".npz": "npz", ".pt": "torch-state-dict"}
+ARTIFACT_FORMATS = {
+    ".png": "png",
+    ".json": "json",
+    ".csv": "csv",
+    ".npy": "npy",
+    ".npz": "npz",
+    ".pt": "torch-state-dict",
+}
 
 
 def default_artifact_format(name: str) -> str:
@@ -183,8 +194,9 @@ def default_artifact_format(name: str) -> str:
 class AbstractStore(abc.ABC):
     # ---- experiments
     @abc.abstractmethod
-    def create_experiment(self, spec: ExperimentSpec, cells: int, *, idempotency_key: str | None = None,
-                          max_attempts: int = 3) -> tuple[ExperimentInfo, bool]:
+    def create_experiment(
+        self, spec: ExperimentSpec, cells: int, *, idempotency_key: str | None = None, max_attempts: int = 3
+    ) -> tuple[ExperimentInfo, bool]:
         """Create the experiment and its cells x runs rows atomically; returns (info, created).
 
         With an idempotency key already used, returns the existing experiment and False
@@ -202,11 +214,20 @@ class AbstractStore(abc.ABC):
         return None
 
     @abc.abstractmethod
-    def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
-                         protocol: str | None = None, tag: str | None = None, query: str | None = None,
-                         sort: str = "created", descending: bool = True,
-                         after: tuple[Any, datetime, str] | None = None,
-                         terms: Sequence[Term] = ()) -> tuple[list[ExperimentInfo], int]:
+    def list_experiments(
+        self,
+        *,
+        status: str | None = None,
+        limit: int = 50,
+        offset: int = 0,
+        protocol: str | None = None,
+        tag: str | None = None,
+        query: str | None = None,
+        sort: str = "created",
+        descending: bool = True,
+        after: tuple[Any, datetime, str] | None = None,
+        terms: Sequence[Term] = (),
+    ) -> tuple[list[ExperimentInfo], int]:
         """A page of experiments and the total count with the filters: ``status``, ``protocol``, ``tag`` (one of
         its tags, exactly), ``query`` (a case-insensitive substring of its name, notes or id), ``terms`` (the
         experiment-wide terms of a ``motionlearn.report.query`` filter: status, protocol, name, id, times, tags;
@@ -216,8 +237,14 @@ class AbstractStore(abc.ABC):
         (the total still counts every match). Unknown status or sort key: ValueError."""
 
     @abc.abstractmethod
-    def update_experiment(self, experiment_id: str, *, name: str | None = UNCHANGED, tags: list[str] = UNCHANGED,
-                          notes: str | None = UNCHANGED) -> ExperimentInfo:
+    def update_experiment(
+        self,
+        experiment_id: str,
+        *,
+        name: str | None = UNCHANGED,
+        tags: list[str] = UNCHANGED,
+        notes: str | None = UNCHANGED,
+    ) -> ExperimentInfo:
         """Edit what describes an experiment (never its spec or its runs): the fields given change, the version
         bumps if anything did. NotFound for an unknown id. Values are the caller's to validate."""
 
@@ -232,8 +259,15 @@ class AbstractStore(abc.ABC):
 
     # ---- runs
     @abc.abstractmethod
-    def list_runs(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,
-                  after: tuple[int, int] | None = None, limit: int | None = None) -> list[RunInfo]:
+    def list_runs(
+        self,
+        experiment_id: str,
+        *,
+        status: str | None = None,
+        cell: int | None = None,
+        after: tuple[int, int] | None = None,
+        limit: int | None = None,
+    ) -> list[RunInfo]:
         """The experiment's runs by (cell_index, run_index); NotFound for an unknown experiment. Optionally only
         those of ``status`` / ``cell``, after the run ``after`` = (cell_index, run_index), at most ``limit``."""
 
@@ -250,7 +284,9 @@ class AbstractStore(abc.ABC):
         """(data, sha256 hex, format tag); NotFound naming the run or the artifact."""
 
     @abc.abstractmethod
-    def experiment_results(self, experiment_id: str, *, with_artifacts: bool = False) -> dict[tuple[int, int], RunResult]:
+    def experiment_results(
+        self, experiment_id: str, *, with_artifacts: bool = False
+    ) -> dict[tuple[int, int], RunResult]:
         """Results of the succeeded runs keyed by (cell_index, run_index).
 
         Artifacts (weights...) are left out unless asked for: summaries do not need the bytes."""
@@ -264,16 +300,30 @@ class AbstractStore(abc.ABC):
         by the next claim. The claim carries the checkpoint saved by an earlier attempt, if any."""
 
     @abc.abstractmethod
-    def claim_runs(self, owner: str, lease_seconds: float, limit: int, *, experiment_id: str | None = None,
-                   cell_index: int | None = None, split: int | None = None) -> list[ClaimedRun]:
+    def claim_runs(
+        self,
+        owner: str,
+        lease_seconds: float,
+        limit: int,
+        *,
+        experiment_id: str | None = None,
+        cell_index: int | None = None,
+        split: int | None = None,
+    ) -> list[ClaimedRun]:
         """``claim_run``, then up to ``limit - 1`` more runnable queued runs of the same experiment and
         cell (lowest run index first), in one transaction: a batch one task trains together.
         ``split``: the batch is at most ceil(runs / split) runs (the experiment's runs shared by that
         many CPUs). ``experiment_id`` and ``cell_index`` restrict the first run too."""
 
-    def claim_compatible(self, owner: str, lease_seconds: float, limit: int,
-                         compatible: Callable[[ExperimentSpec, int], Hashable | None], *,
-                         split: int | None = None) -> list[ClaimedRun]:
+    def claim_compatible(
+        self,
+        owner: str,
+        lease_seconds: float,
+        limit: int,
+        compatible: Callable[[ExperimentSpec, int], Hashable | None],
+        *,
+        split: int | None = None,
+    ) -> list[ClaimedRun]:
         """``claim_run``, then up to ``limit - 1`` more runnable queued runs, in queue order, of ANY experiment
         and cell whose key ``compatible(spec, cell_index)`` equals the first run's (a key None: only runs of
         the first's cell), in one transaction: a batch of several cells one task trains together
@@ -290,8 +340,9 @@ class AbstractStore(abc.ABC):
         """Store the run's resumable state; raises StaleLease if the lease is not held."""
 
     @abc.abstractmethod
-    def complete_run(self, claim: ClaimedRun, result: RunResult, wall_seconds: float, *,
-                     formats: Mapping[str, str] | None = None) -> None:
+    def complete_run(
+        self, claim: ClaimedRun, result: RunResult, wall_seconds: float, *, formats: Mapping[str, str] | None = None
+    ) -> None:
         """Write the result (metrics, histories, records, artifacts) and mark succeeded, in one transaction.
 
         ``formats``: artifact name -> format tag (default ``default_artifact_format``). Calling it

@@ -41,8 +41,9 @@ Compatible = Callable[[ExperimentSpec, int], Hashable | None]
 QUEUE_ORDER = (Run.created_at, Run.experiment_id, Run.cell_index, Run.run_index)
 
 
-def claim_compatible(store: QueueOps, owner: str, lease_seconds: float, limit: int, compatible: Compatible,
-                     *, split: int | None = None) -> list[ClaimedRun]:
+def claim_compatible(
+    store: QueueOps, owner: str, lease_seconds: float, limit: int, compatible: Compatible, *, split: int | None = None
+) -> list[ClaimedRun]:
     """The oldest runnable run, then up to ``limit - 1`` more runnable runs (queue order) of any cell whose
     ``compatible`` key equals the first's (with key None: of the first's cell), all in one transaction.
 
@@ -61,11 +62,18 @@ def claim_compatible(store: QueueOps, owner: str, lease_seconds: float, limit: i
         runnable = (Run.status == QUEUED, Run.not_before <= now)
         oldest = select(Run.id).where(*runnable).order_by(*QUEUE_ORDER).limit(1).scalar_subquery()
         lease_expires_at = now + timedelta(seconds=lease_seconds)
-        claimed = dict(status=RUNNING, attempt=Run.attempt + 1, owner=owner, lease_expires_at=lease_expires_at,
-                       started_at=now, progress={})
+        claimed = dict(
+            status=RUNNING,
+            attempt=Run.attempt + 1,
+            owner=owner,
+            lease_expires_at=lease_expires_at,
+            started_at=now,
+            progress={},
+        )
         columns = (Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
-        head = s.execute(update(Run).where(Run.id == oldest).values(**claimed).returning(*columns)
-                         .execution_options(**_NO_SYNC)).first()
+        head = s.execute(
+            update(Run).where(Run.id == oldest).values(**claimed).returning(*columns).execution_options(**_NO_SYNC)
+        ).first()
         if head is None:
             return []
         rows = [head]
@@ -73,12 +81,17 @@ def claim_compatible(store: QueueOps, owner: str, lease_seconds: float, limit: i
         experiments: dict[str, tuple[dict[str, Any], str]] = {head.experiment_id: (first.spec, first.status)}
         specs = {head.experiment_id: _spec(first.spec)}
         if limit > 1:
-            candidates = s.execute(select(Run.id, Run.experiment_id, Run.cell_index).where(*runnable)
-                                   .order_by(*QUEUE_ORDER).limit(SCAN)).all()
+            candidates = s.execute(
+                select(Run.id, Run.experiment_id, Run.cell_index).where(*runnable).order_by(*QUEUE_ORDER).limit(SCAN)
+            ).all()
             missing = {c.experiment_id for c in candidates} - set(experiments)
             if missing:
-                experiments.update((row.id, (row.spec, row.status)) for row in s.execute(
-                    select(Experiment.id, Experiment.spec, Experiment.status).where(Experiment.id.in_(missing))))
+                experiments.update(
+                    (row.id, (row.spec, row.status))
+                    for row in s.execute(
+                        select(Experiment.id, Experiment.spec, Experiment.status).where(Experiment.id.in_(missing))
+                    )
+                )
             keys: dict[tuple[str, int], Hashable | None] = {}
 
             def key(experiment_id: str, cell_index: int) -> Hashable | None:
@@ -98,25 +111,49 @@ def claim_compatible(store: QueueOps, owner: str, lease_seconds: float, limit: i
                 return key(experiment_id, cell_index) == wanted
 
             mates = [c.id for c in candidates if matches(c.experiment_id, c.cell_index)]
-            if split is not None:   # the unfinished compatible runs: the queued ones and those held (the head too)
-                running = s.execute(select(Run.experiment_id, Run.cell_index, func.count()).where(Run.status == RUNNING)
-                                    .group_by(Run.experiment_id, Run.cell_index)).all()
+            if split is not None:  # the unfinished compatible runs: the queued ones and those held (the head too)
+                running = s.execute(
+                    select(Run.experiment_id, Run.cell_index, func.count())
+                    .where(Run.status == RUNNING)
+                    .group_by(Run.experiment_id, Run.cell_index)
+                ).all()
                 missing = {r.experiment_id for r in running} - set(experiments)
                 if missing:
-                    experiments.update((row.id, (row.spec, row.status)) for row in s.execute(
-                        select(Experiment.id, Experiment.spec, Experiment.status).where(Experiment.id.in_(missing))))
+                    experiments.update(
+                        (row.id, (row.spec, row.status))
+                        for row in s.execute(
+                            select(Experiment.id, Experiment.spec, Experiment.status).where(Experiment.id.in_(missing))
+                        )
+                    )
                 held = sum(int(n) for experiment_id, cell_index, n in running if matches(experiment_id, cell_index))
                 limit = min(limit, -(-(held + len(mates)) // split))
-            mates = mates[:limit - 1]
+            mates = mates[: limit - 1]
             if mates:
                 order = {run_id: i for i, run_id in enumerate(mates)}
-                rows += sorted(s.execute(update(Run).where(Run.id.in_(mates), *runnable).values(**claimed)
-                                         .returning(*columns).execution_options(**_NO_SYNC)).all(),
-                               key=lambda r: order[r.id])
+                rows += sorted(
+                    s.execute(
+                        update(Run)
+                        .where(Run.id.in_(mates), *runnable)
+                        .values(**claimed)
+                        .returning(*columns)
+                        .execution_options(**_NO_SYNC)
+                    ).all(),
+                    key=lambda r: order[r.id],
+                )
         for experiment_id in dict.fromkeys(row.experiment_id for row in rows):
             status = experiments[experiment_id][1]
             store._bump(s, experiment_id, now, **({"status": RUNNING} if status == QUEUED else {}))
-        return [ClaimedRun(run_id=row.id, experiment_id=row.experiment_id, spec=specs[row.experiment_id],
-                           cell_index=row.cell_index, run_index=row.run_index, owner=owner, attempt=row.attempt,
-                           lease_expires_at=lease_expires_at, checkpoint=row.checkpoint)
-                for row in rows]
+        return [
+            ClaimedRun(
+                run_id=row.id,
+                experiment_id=row.experiment_id,
+                spec=specs[row.experiment_id],
+                cell_index=row.cell_index,
+                run_index=row.run_index,
+                owner=owner,
+                attempt=row.attempt,
+                lease_expires_at=lease_expires_at,
+                checkpoint=row.checkpoint,
+            )
+            for row in rows
+        ]

@@ -19,7 +19,7 @@ from sqlalchemy import insert, select
 from services.store.abstract_store import SUCCEEDED, ExperimentInfo
 from services.store.dbmodels import Experiment, Run, RunResultRow
 
-if TYPE_CHECKING:   # the store calls in here (SqlAlchemyStore.import_experiment): no import back at run time
+if TYPE_CHECKING:  # the store calls in here (SqlAlchemyStore.import_experiment): no import back at run time
     from services.store.sqlalchemy_store import SqlAlchemyStore
 
 OWNER = "import"
@@ -42,30 +42,65 @@ def import_experiment(store: SqlAlchemyStore, prepared) -> tuple[ExperimentInfo,
         if existing is not None:
             return store._infos(s, [existing])[0], False
         wanted = prepared.experiment_id
-        free = (wanted is not None and _ID.match(wanted)
-                and s.scalar(select(Experiment.id).where(Experiment.id == wanted)) is None)
+        free = (
+            wanted is not None
+            and _ID.match(wanted)
+            and s.scalar(select(Experiment.id).where(Experiment.id == wanted)) is None
+        )
         experiment_id = wanted if free else secrets.token_hex(6)
         experiment = Experiment(
-            id=experiment_id, name=prepared.name, protocol=spec.protocol, spec=spec.model_dump(mode="json"),
-            cells=prepared.cells, idempotency_key=prepared.key, status=SUCCEEDED, version=1, error=None,
-            created_at=prepared.created_at, updated_at=now, finished_at=prepared.finished_at,
-            tags=list(prepared.tags), notes=prepared.notes,
+            id=experiment_id,
+            name=prepared.name,
+            protocol=spec.protocol,
+            spec=spec.model_dump(mode="json"),
+            cells=prepared.cells,
+            idempotency_key=prepared.key,
+            status=SUCCEEDED,
+            version=1,
+            error=None,
+            created_at=prepared.created_at,
+            updated_at=now,
+            finished_at=prepared.finished_at,
+            tags=list(prepared.tags),
+            notes=prepared.notes,
         )
         s.add(experiment)
         s.flush()
         keys = sorted(prepared.results)
-        s.execute(insert(Run), [
-            {"id": f"{experiment_id}-c{cell}-r{run}", "experiment_id": experiment_id, "cell_index": cell,
-             "run_index": run, "status": SUCCEEDED, "attempt": 1, "max_attempts": 1, "owner": OWNER,
-             "lease_expires_at": None, "not_before": prepared.created_at, "cancel_requested": False,
-             "progress": {}, "error": None, "wall_seconds": prepared.seconds.get((cell, run)),
-             "created_at": prepared.created_at, "started_at": prepared.created_at,
-             "finished_at": prepared.finished_at}
-            for cell, run in keys
-        ])
-        s.execute(insert(RunResultRow), [
-            {"run_id": f"{experiment_id}-c{cell}-r{run}", "created_at": now,
-             **prepared.results[(cell, run)].to_json()}
-            for cell, run in keys
-        ])
+        s.execute(
+            insert(Run),
+            [
+                {
+                    "id": f"{experiment_id}-c{cell}-r{run}",
+                    "experiment_id": experiment_id,
+                    "cell_index": cell,
+                    "run_index": run,
+                    "status": SUCCEEDED,
+                    "attempt": 1,
+                    "max_attempts": 1,
+                    "owner": OWNER,
+                    "lease_expires_at": None,
+                    "not_before": prepared.created_at,
+                    "cancel_requested": False,
+                    "progress": {},
+                    "error": None,
+                    "wall_seconds": prepared.seconds.get((cell, run)),
+                    "created_at": prepared.created_at,
+                    "started_at": prepared.created_at,
+                    "finished_at": prepared.finished_at,
+                }
+                for cell, run in keys
+            ],
+        )
+        s.execute(
+            insert(RunResultRow),
+            [
+                {
+                    "run_id": f"{experiment_id}-c{cell}-r{run}",
+                    "created_at": now,
+                    **prepared.results[(cell, run)].to_json(),
+                }
+                for cell, run in keys
+            ],
+        )
         return store._infos(s, [experiment])[0], True

@@ -96,8 +96,11 @@ def upgrade(db_url: str) -> str:
     with migration_connection(db_url) as connection:
         current = _revision_of(connection)
         if current is not None and current not in _known_revisions():
-            raise SchemaMismatch(current, head, "the database was migrated by a newer motionlearn; refusing to "
-                                 "touch it (upgrade the code)")
+            raise SchemaMismatch(
+                current,
+                head,
+                "the database was migrated by a newer motionlearn; refusing to touch it (upgrade the code)",
+            )
         cfg = alembic_config(db_url)
         cfg.attributes["connection"] = connection
         command.upgrade(cfg, "head")

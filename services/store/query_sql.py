@@ -39,11 +39,17 @@ def _text(column: Any, op: str, value: Any) -> Any:
 
 
 def _time(column: Any, op: str, value: Any) -> Any:
-    if isinstance(value, tuple):   # a whole day: [start, end)
+    if isinstance(value, tuple):  # a whole day: [start, end)
         inside = (column >= value[0]) & (column < value[1])
         return inside if op == "=" else not_(inside)
-    return {"=": column == value, "!=": column != value, "<": column < value, "<=": column <= value,
-            ">": column > value, ">=": column >= value}[op]
+    return {
+        "=": column == value,
+        "!=": column != value,
+        "<": column < value,
+        "<=": column <= value,
+        ">": column > value,
+        ">=": column >= value,
+    }[op]
 
 
 def _tag(op: str, value: Any) -> Any:
@@ -56,9 +62,15 @@ def _tag(op: str, value: Any) -> Any:
 def where(terms: Iterable[Term]) -> list[Any]:
     """One condition per experiment-wide term (per-cell terms are left out: ValueError if one is given)."""
     out = []
-    columns = {"status": Experiment.status, "protocol": Experiment.protocol, "name": Experiment.name,
-               "id": Experiment.id, "created": Experiment.created_at, "updated": Experiment.updated_at,
-               "finished": Experiment.finished_at}
+    columns = {
+        "status": Experiment.status,
+        "protocol": Experiment.protocol,
+        "name": Experiment.name,
+        "id": Experiment.id,
+        "created": Experiment.created_at,
+        "updated": Experiment.updated_at,
+        "finished": Experiment.finished_at,
+    }
     for term in terms:
         if term.kind == "tag":
             out.append(_tag(term.op, term.value))

@@ -20,8 +20,17 @@ from sqlalchemy.orm import Session
 from motionlearn.core.results import RunResult
 from motionlearn.core.spec import ExperimentSpec
 from services.store import claim_mixed
-from services.store.abstract_store import (CANCELLED, FAILED, QUEUED, RUNNING, SUCCEEDED, TERMINAL, ClaimedRun,
-                                           StaleLease, default_artifact_format)
+from services.store.abstract_store import (
+    CANCELLED,
+    FAILED,
+    QUEUED,
+    RUNNING,
+    SUCCEEDED,
+    TERMINAL,
+    ClaimedRun,
+    StaleLease,
+    default_artifact_format,
+)
 from services.store.db import Database
 from services.store.dbmodels import Artifact, Experiment, Run, RunResultRow
 from services.store.rows import IN_CHUNK as _IN_CHUNK
@@ -45,8 +54,6 @@ def _held(claim: ClaimedRun) -> tuple[Any, ...]:
 
 def _stale(claim: ClaimedRun) -> StaleLease:
     return StaleLease(f"run {claim.run_id}: attempt {claim.attempt} of {claim.owner} no longer holds the lease")
-
-
 
 
 PROGRESS_NOTE = "it had saved a checkpoint, so this attempt is not counted"
@@ -73,8 +80,16 @@ class QueueOps:
         claims = self.claim_runs(owner, lease_seconds, 1)
         return claims[0] if claims else None
 
-    def claim_runs(self, owner: str, lease_seconds: float, limit: int, *, experiment_id: str | None = None,
-                   cell_index: int | None = None, split: int | None = None) -> list[ClaimedRun]:
+    def claim_runs(
+        self,
+        owner: str,
+        lease_seconds: float,
+        limit: int,
+        *,
+        experiment_id: str | None = None,
+        cell_index: int | None = None,
+        split: int | None = None,
+    ) -> list[ClaimedRun]:
         if limit < 1:
             raise ValueError(f"limit must be at least 1, got {limit}")
         if split is not None and split < 1:
@@ -84,18 +99,28 @@ class QueueOps:
             self._requeue_expired(s, now)
             runnable = (Run.status == QUEUED, Run.not_before <= now)
             only = ([Run.experiment_id == experiment_id] if experiment_id is not None else []) + (
-                [Run.cell_index == cell_index] if cell_index is not None else [])
+                [Run.cell_index == cell_index] if cell_index is not None else []
+            )
             oldest = (
-                select(Run.id).where(*runnable, *only)
+                select(Run.id)
+                .where(*runnable, *only)
                 .order_by(Run.created_at, Run.experiment_id, Run.cell_index, Run.run_index)
-                .limit(1).scalar_subquery()
+                .limit(1)
+                .scalar_subquery()
             )
             lease_expires_at = now + timedelta(seconds=lease_seconds)
-            claimed = dict(status=RUNNING, attempt=Run.attempt + 1, owner=owner, lease_expires_at=lease_expires_at,
-                           started_at=now, progress={})
+            claimed = dict(
+                status=RUNNING,
+                attempt=Run.attempt + 1,
+                owner=owner,
+                lease_expires_at=lease_expires_at,
+                started_at=now,
+                progress={},
+            )
             columns = (Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
-            head = s.execute(update(Run).where(Run.id == oldest).values(**claimed).returning(*columns)
-                             .execution_options(**_NO_SYNC)).first()
+            head = s.execute(
+                update(Run).where(Run.id == oldest).values(**claimed).returning(*columns).execution_options(**_NO_SYNC)
+            ).first()
             if head is None:
                 return []
             spec_data, status = s.execute(
@@ -106,20 +131,44 @@ class QueueOps:
                 limit = min(limit, -(-spec.runs // split))
             rows = [head]
             if limit > 1:
-                mates = (select(Run.id).where(*runnable, Run.experiment_id == head.experiment_id,
-                                              Run.cell_index == head.cell_index)
-                         .order_by(Run.run_index).limit(limit - 1))
-                rows += s.execute(update(Run).where(Run.id.in_(mates)).values(**claimed).returning(*columns)
-                                  .execution_options(**_NO_SYNC)).all()
+                mates = (
+                    select(Run.id)
+                    .where(*runnable, Run.experiment_id == head.experiment_id, Run.cell_index == head.cell_index)
+                    .order_by(Run.run_index)
+                    .limit(limit - 1)
+                )
+                rows += s.execute(
+                    update(Run)
+                    .where(Run.id.in_(mates))
+                    .values(**claimed)
+                    .returning(*columns)
+                    .execution_options(**_NO_SYNC)
+                ).all()
             self._bump(s, head.experiment_id, now, **({"status": RUNNING} if status == QUEUED else {}))
-            return [ClaimedRun(run_id=row.id, experiment_id=row.experiment_id, spec=spec, cell_index=row.cell_index,
-                               run_index=row.run_index, owner=owner, attempt=row.attempt,
-                               lease_expires_at=lease_expires_at, checkpoint=row.checkpoint)
-                    for row in sorted(rows, key=lambda r: r.run_index)]
+            return [
+                ClaimedRun(
+                    run_id=row.id,
+                    experiment_id=row.experiment_id,
+                    spec=spec,
+                    cell_index=row.cell_index,
+                    run_index=row.run_index,
+                    owner=owner,
+                    attempt=row.attempt,
+                    lease_expires_at=lease_expires_at,
+                    checkpoint=row.checkpoint,
+                )
+                for row in sorted(rows, key=lambda r: r.run_index)
+            ]
 
-    def claim_compatible(self, owner: str, lease_seconds: float, limit: int,
-                         compatible: Callable[[ExperimentSpec, int], Hashable | None], *,
-                         split: int | None = None) -> list[ClaimedRun]:
+    def claim_compatible(
+        self,
+        owner: str,
+        lease_seconds: float,
+        limit: int,
+        compatible: Callable[[ExperimentSpec, int], Hashable | None],
+        *,
+        split: int | None = None,
+    ) -> list[ClaimedRun]:
         return claim_mixed.claim_compatible(self, owner, lease_seconds, limit, compatible, split=split)
 
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
@@ -139,23 +188,39 @@ class QueueOps:
 
     def save_checkpoint(self, claim: ClaimedRun, data: bytes) -> None:
         with self.db.write_session() as s:
-            done = _cursor(s.execute(update(Run).where(*_held(claim))
-                             .values(checkpoint=bytes(data), checkpoint_attempt=claim.attempt)
-                             .execution_options(**_NO_SYNC)))
+            done = _cursor(
+                s.execute(
+                    update(Run)
+                    .where(*_held(claim))
+                    .values(checkpoint=bytes(data), checkpoint_attempt=claim.attempt)
+                    .execution_options(**_NO_SYNC)
+                )
+            )
             if done.rowcount != 1:
                 raise _stale(claim)
 
-    def complete_run(self, claim: ClaimedRun, result: RunResult, wall_seconds: float, *,
-                     formats: Mapping[str, str] | None = None) -> None:
+    def complete_run(
+        self, claim: ClaimedRun, result: RunResult, wall_seconds: float, *, formats: Mapping[str, str] | None = None
+    ) -> None:
         now = _now()
         formats = formats or {}
         with self.db.write_session() as s:
-            done = _cursor(s.execute(
-                update(Run).where(*_held(claim))
-                .values(status=SUCCEEDED, finished_at=now, wall_seconds=float(wall_seconds), lease_expires_at=None,
-                        error=None, checkpoint=None, checkpoint_attempt=None)  # the result supersedes the checkpoint
-                .execution_options(**_NO_SYNC)
-            ))
+            done = _cursor(
+                s.execute(
+                    update(Run)
+                    .where(*_held(claim))
+                    .values(
+                        status=SUCCEEDED,
+                        finished_at=now,
+                        wall_seconds=float(wall_seconds),
+                        lease_expires_at=None,
+                        error=None,
+                        checkpoint=None,
+                        checkpoint_attempt=None,
+                    )  # the result supersedes the checkpoint
+                    .execution_options(**_NO_SYNC)
+                )
+            )
             if done.rowcount != 1:
                 again = s.execute(select(Run.status, Run.owner, Run.attempt).where(Run.id == claim.run_id)).first()
                 if again is not None and tuple(again) == (SUCCEEDED, claim.owner, claim.attempt):
@@ -163,8 +228,15 @@ class QueueOps:
                 raise _stale(claim)
             s.add(RunResultRow(run_id=claim.run_id, created_at=now, **result.to_json()))
             s.add_all(
-                Artifact(run_id=claim.run_id, name=name, data=bytes(data), sha256=hashlib.sha256(data).hexdigest(),
-                         size=len(data), format=formats.get(name) or default_artifact_format(name), created_at=now)
+                Artifact(
+                    run_id=claim.run_id,
+                    name=name,
+                    data=bytes(data),
+                    sha256=hashlib.sha256(data).hexdigest(),
+                    size=len(data),
+                    format=formats.get(name) or default_artifact_format(name),
+                    created_at=now,
+                )
                 for name, data in result.artifacts.items()
             )
             s.flush()
@@ -178,8 +250,10 @@ class QueueOps:
                 raise _stale(claim)
             if _made_progress(run):
                 status = QUEUED
-                values: dict[str, Any] = {**self._requeued(now + timedelta(seconds=max(0.0, retry_delay))),
-                                          "max_attempts": Run.max_attempts + 1}
+                values: dict[str, Any] = {
+                    **self._requeued(now + timedelta(seconds=max(0.0, retry_delay))),
+                    "max_attempts": Run.max_attempts + 1,
+                }
                 error = f"{error}\n{PROGRESS_NOTE}"
             elif run.attempt < run.max_attempts:
                 status = QUEUED
@@ -187,17 +261,23 @@ class QueueOps:
             else:
                 status = FAILED
                 values = {"status": FAILED, "finished_at": now, "lease_expires_at": None}
-            s.execute(update(Run).where(*_held(claim)).values(error=_error(error), **values)
-                      .execution_options(**_NO_SYNC))
+            s.execute(
+                update(Run).where(*_held(claim)).values(error=_error(error), **values).execution_options(**_NO_SYNC)
+            )
             self._settle(s, [claim.experiment_id], now)
             return status
 
     def release_run(self, claim: ClaimedRun) -> str:
         now = _now()
         with self.db.write_session() as s:
-            done = _cursor(s.execute(update(Run).where(*_held(claim))
-                             .values(max_attempts=Run.max_attempts + 1, **self._requeued(now))
-                             .execution_options(**_NO_SYNC)))
+            done = _cursor(
+                s.execute(
+                    update(Run)
+                    .where(*_held(claim))
+                    .values(max_attempts=Run.max_attempts + 1, **self._requeued(now))
+                    .execution_options(**_NO_SYNC)
+                )
+            )
             if done.rowcount != 1:
                 raise _stale(claim)
             self._settle(s, [claim.experiment_id], now)
@@ -211,10 +291,13 @@ class QueueOps:
         out: set[str] = set()
         with self.db.read_session() as s:
             for chunk in _chunks(list(dict.fromkeys(run_ids)), _IN_CHUNK):
-                out.update(s.scalars(
-                    select(Run.id).join(Experiment, Experiment.id == Run.experiment_id)
-                    .where(Run.id.in_(chunk), (Experiment.status == CANCELLED) | (Run.status == CANCELLED))
-                ))
+                out.update(
+                    s.scalars(
+                        select(Run.id)
+                        .join(Experiment, Experiment.id == Run.experiment_id)
+                        .where(Run.id.in_(chunk), (Experiment.status == CANCELLED) | (Run.status == CANCELLED))
+                    )
+                )
         return out
 
     # ------------------------------------------------------------ helpers (inside one session)
@@ -225,8 +308,9 @@ class QueueOps:
 
     def _requeue_expired(self, s: Session, now: datetime) -> int:
         expired = s.execute(
-            select(Run.id, Run.experiment_id, Run.attempt, Run.max_attempts, Run.owner, Run.checkpoint_attempt)
-            .where(Run.status == RUNNING, Run.lease_expires_at < now)
+            select(Run.id, Run.experiment_id, Run.attempt, Run.max_attempts, Run.owner, Run.checkpoint_attempt).where(
+                Run.status == RUNNING, Run.lease_expires_at < now
+            )
         ).all()
         for run in expired:
             why = f"the lease of {run.owner} expired on attempt {run.attempt} of {run.max_attempts} (worker lost)"
@@ -236,8 +320,12 @@ class QueueOps:
                 values = self._requeued(now)
             else:
                 values = {"status": FAILED, "finished_at": now, "lease_expires_at": None}
-            s.execute(update(Run).where(Run.id == run.id, Run.status == RUNNING).values(error=why, **values)
-                      .execution_options(**_NO_SYNC))
+            s.execute(
+                update(Run)
+                .where(Run.id == run.id, Run.status == RUNNING)
+                .values(error=why, **values)
+                .execution_options(**_NO_SYNC)
+            )
         self._settle(s, {run.experiment_id for run in expired}, now)
         return len(expired)
 
@@ -253,21 +341,30 @@ class QueueOps:
     def _settle(self, s: Session, experiment_ids: Iterable[str], now: datetime) -> None:
         """After runs changed: bump each experiment, and finish it once all its runs are terminal."""
         for experiment_id in experiment_ids:
-            counts = Counter(dict(s.execute(
-                select(Run.status, func.count()).where(Run.experiment_id == experiment_id).group_by(Run.status)
-            ).all()))
+            counts = Counter(
+                dict(
+                    s.execute(
+                        select(Run.status, func.count()).where(Run.experiment_id == experiment_id).group_by(Run.status)
+                    ).all()
+                )
+            )
             values: dict[str, Any] = {}
             if counts and all(status in TERMINAL for status in counts):
                 total = sum(counts.values())
                 if counts[FAILED]:
                     first = s.execute(
-                        select(Run.id, Run.error).where(Run.experiment_id == experiment_id, Run.status == FAILED)
-                        .order_by(Run.cell_index, Run.run_index).limit(1)
+                        select(Run.id, Run.error)
+                        .where(Run.experiment_id == experiment_id, Run.status == FAILED)
+                        .order_by(Run.cell_index, Run.run_index)
+                        .limit(1)
                     ).one()
                     summary = (first.error or "").strip().splitlines()
-                    values = {"status": FAILED, "finished_at": now,
-                              "error": f"{counts[FAILED]} of {total} runs failed; first, {first.id}: "
-                                       f"{summary[0] if summary else 'no error text'}"}
+                    values = {
+                        "status": FAILED,
+                        "finished_at": now,
+                        "error": f"{counts[FAILED]} of {total} runs failed; first, {first.id}: "
+                        f"{summary[0] if summary else 'no error text'}",
+                    }
                 elif counts[CANCELLED]:
                     values = {"status": CANCELLED, "finished_at": now}
                 else:

@@ -29,4 +29,4 @@ IN_CHUNK = 500
 def chunks(items: list[str], size: int) -> Iterable[list[str]]:
     """``items`` in consecutive lists of at most ``size``."""
     for start in range(0, len(items), size):
-        yield items[start:start + size]
+        yield items[start : start + size]

@@ -84,10 +84,10 @@ class _CellCount:
 
     runs: int = 0
     done: int = 0
-    share: float = 0.0        # the running runs' shares of work done, summed
-    seconds: float = 0.0      # the succeeded runs' wall_seconds, summed
+    share: float = 0.0  # the running runs' shares of work done, summed
+    seconds: float = 0.0  # the succeeded runs' wall_seconds, summed
     timed: int = 0
-    projected: float = 0.0    # the running runs' projected durations, summed
+    projected: float = 0.0  # the running runs' projected durations, summed
     projecting: int = 0
 
 
@@ -117,8 +117,9 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
 
     INFO_CACHE_SIZE = 256  # experiments whose last ExperimentInfo is kept for get_experiment
 
-    def __init__(self, db_url: str, *, check: bool = True, poll_seconds: float = 0.05,
-                 busy_timeout: float = BUSY_TIMEOUT_SECONDS) -> None:
+    def __init__(
+        self, db_url: str, *, check: bool = True, poll_seconds: float = 0.05, busy_timeout: float = BUSY_TIMEOUT_SECONDS
+    ) -> None:
         self.db = Database(db_url, busy_timeout=busy_timeout)
         self.poll_seconds = poll_seconds
         # Polling clients GET the same experiment over and over; every visible change bumps its
@@ -148,8 +149,9 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
 
     # ------------------------------------------------------------ experiments
 
-    def create_experiment(self, spec: ExperimentSpec, cells: int, *, idempotency_key: str | None = None,
-                          max_attempts: int = 3) -> tuple[ExperimentInfo, bool]:
+    def create_experiment(
+        self, spec: ExperimentSpec, cells: int, *, idempotency_key: str | None = None, max_attempts: int = 3
+    ) -> tuple[ExperimentInfo, bool]:
         if cells < 1:
             raise ValueError(f"an experiment needs at least one cell, got {cells}")
         if max_attempts < 1:
@@ -167,26 +169,47 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
                         )
                     return self._infos(s, [existing])[0], False
             experiment = Experiment(
-                id=secrets.token_hex(6), name=spec.name, protocol=spec.protocol, spec=data, cells=cells,
-                idempotency_key=idempotency_key, status=QUEUED, version=1, error=None,
-                created_at=now, updated_at=now, finished_at=None, tags=[], notes=None,
+                id=secrets.token_hex(6),
+                name=spec.name,
+                protocol=spec.protocol,
+                spec=data,
+                cells=cells,
+                idempotency_key=idempotency_key,
+                status=QUEUED,
+                version=1,
+                error=None,
+                created_at=now,
+                updated_at=now,
+                finished_at=None,
+                tags=[],
+                notes=None,
             )
             s.add(experiment)
             s.flush()
-            s.execute(insert(Run), [
-                {
-                    "id": f"{experiment.id}-c{cell}-r{run}", "experiment_id": experiment.id,
-                    "cell_index": cell, "run_index": run, "status": QUEUED, "attempt": 0,
-                    "max_attempts": max_attempts, "not_before": now, "cancel_requested": False,
-                    "progress": {}, "created_at": now,
-                }
-                for cell in range(cells)
-                for run in range(spec.runs)
-            ])
+            s.execute(
+                insert(Run),
+                [
+                    {
+                        "id": f"{experiment.id}-c{cell}-r{run}",
+                        "experiment_id": experiment.id,
+                        "cell_index": cell,
+                        "run_index": run,
+                        "status": QUEUED,
+                        "attempt": 0,
+                        "max_attempts": max_attempts,
+                        "not_before": now,
+                        "cancel_requested": False,
+                        "progress": {},
+                        "created_at": now,
+                    }
+                    for cell in range(cells)
+                    for run in range(spec.runs)
+                ],
+            )
             return self._infos(s, [experiment])[0], True
 
     def get_experiment(self, experiment_id: str) -> ExperimentInfo:
-        stamp = self._stamp.read()   # before the snapshot: a commit after it changes the stamp
+        stamp = self._stamp.read()  # before the snapshot: a commit after it changes the stamp
         with self.db.read_session() as s:  # one snapshot: the version and the info agree
             version = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
             if version is None:
@@ -213,11 +236,20 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
             cached = self._info_cache.get(experiment_id)
         return cached[0] if cached is not None and cached[1] == stamp else None
 
-    def list_experiments(self, *, status: str | None = None, limit: int = 50, offset: int = 0,
-                         protocol: str | None = None, tag: str | None = None, query: str | None = None,
-                         sort: str = "created", descending: bool = True,
-                         after: tuple[Any, datetime, str] | None = None,
-                         terms: Sequence[Term] = ()) -> tuple[list[ExperimentInfo], int]:
+    def list_experiments(
+        self,
+        *,
+        status: str | None = None,
+        limit: int = 50,
+        offset: int = 0,
+        protocol: str | None = None,
+        tag: str | None = None,
+        query: str | None = None,
+        sort: str = "created",
+        descending: bool = True,
+        after: tuple[Any, datetime, str] | None = None,
+        terms: Sequence[Term] = (),
+    ) -> tuple[list[ExperimentInfo], int]:
         if status is not None and status not in STATUSES:
             raise ValueError(f"unknown status {status!r}; one of {', '.join(STATUSES)}")
         if sort not in SORT_KEYS:
@@ -231,39 +263,69 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
         where.extend(query_sql.where(terms))
         if query:
             pattern = "%" + query.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
-            where.append(or_(Experiment.name.ilike(pattern, escape="\\"), Experiment.notes.ilike(pattern, escape="\\"),
-                             Experiment.id.ilike(pattern, escape="\\")))
-        column = {"created": Experiment.created_at, "name": func.lower(func.coalesce(Experiment.name, "")),
-                  "protocol": Experiment.protocol, "status": Experiment.status}[sort]
-        keys = [(column, descending), *(((Experiment.created_at, True),) if sort != "created" else ()),
-                (Experiment.id, True)]   # the order, ties newest first then by id: list_position's values
+            where.append(
+                or_(
+                    Experiment.name.ilike(pattern, escape="\\"),
+                    Experiment.notes.ilike(pattern, escape="\\"),
+                    Experiment.id.ilike(pattern, escape="\\"),
+                )
+            )
+        column = {
+            "created": Experiment.created_at,
+            "name": func.lower(func.coalesce(Experiment.name, "")),
+            "protocol": Experiment.protocol,
+            "status": Experiment.status,
+        }[sort]
+        keys = [
+            (column, descending),
+            *(((Experiment.created_at, True),) if sort != "created" else ()),
+            (Experiment.id, True),
+        ]  # the order, ties newest first then by id: list_position's values
         order = [key.desc() if down else key.asc() for key, down in keys]
         page_where = list(where)
-        if after is not None:   # keyset: strictly after that position in this order
+        if after is not None:  # keyset: strictly after that position in this order
             values = after if sort != "created" else (after[0], after[2])
-            page_where.append(or_(*(and_(*[key == value for (key, _), value in zip(keys[:i], values)],
-                                         keys[i][0] < values[i] if keys[i][1] else keys[i][0] > values[i])
-                                    for i in range(len(keys)))))
+            page_where.append(
+                or_(
+                    *(
+                        and_(
+                            *[key == value for (key, _), value in zip(keys[:i], values)],
+                            keys[i][0] < values[i] if keys[i][1] else keys[i][0] > values[i],
+                        )
+                        for i in range(len(keys))
+                    )
+                )
+            )
         with self.db.read_session() as s:
             total = s.scalar(select(func.count()).select_from(Experiment).where(*where)) or 0
             rows = s.scalars(
-                select(Experiment).where(*page_where)
-                .order_by(*order)
-                .limit(max(0, limit)).offset(max(0, offset))
+                select(Experiment).where(*page_where).order_by(*order).limit(max(0, limit)).offset(max(0, offset))
             ).all()
             return self._infos(s, list(rows)), total
 
-    def update_experiment(self, experiment_id: str, *, name: str | None = UNCHANGED, tags: list[str] = UNCHANGED,
-                          notes: str | None = UNCHANGED) -> ExperimentInfo:
+    def update_experiment(
+        self,
+        experiment_id: str,
+        *,
+        name: str | None = UNCHANGED,
+        tags: list[str] = UNCHANGED,
+        notes: str | None = UNCHANGED,
+    ) -> ExperimentInfo:
         with self.db.write_session() as s:
             experiment = self._experiment(s, experiment_id)
             wanted = {"name": name, "tags": tags if tags is UNCHANGED else list(tags), "notes": notes}
-            changes = {key: value for key, value in wanted.items()
-                       if value is not UNCHANGED and getattr(experiment, key) != value}
+            changes = {
+                key: value
+                for key, value in wanted.items()
+                if value is not UNCHANGED and getattr(experiment, key) != value
+            }
             if changes:
-                s.execute(update(Experiment).where(Experiment.id == experiment_id)
-                          .values(**changes, version=Experiment.version + 1, updated_at=_now())
-                          .execution_options(**_NO_SYNC))
+                s.execute(
+                    update(Experiment)
+                    .where(Experiment.id == experiment_id)
+                    .values(**changes, version=Experiment.version + 1, updated_at=_now())
+                    .execution_options(**_NO_SYNC)
+                )
                 s.expire(experiment)
             return self._infos(s, [self._experiment(s, experiment_id)])[0]
 
@@ -274,12 +336,19 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
             if experiment.status in TERMINAL:
                 return self._infos(s, [experiment])[0]
             of_experiment = Run.experiment_id == experiment_id
-            s.execute(update(Run).where(of_experiment, Run.status == QUEUED)
-                      .values(status=CANCELLED, finished_at=now).execution_options(**_NO_SYNC))
+            s.execute(
+                update(Run)
+                .where(of_experiment, Run.status == QUEUED)
+                .values(status=CANCELLED, finished_at=now)
+                .execution_options(**_NO_SYNC)
+            )
             # Running runs end now too: their worker's fenced writes are refused from here on.
-            s.execute(update(Run).where(of_experiment, Run.status == RUNNING)
-                      .values(status=CANCELLED, cancel_requested=True, finished_at=now, lease_expires_at=None)
-                      .execution_options(**_NO_SYNC))
+            s.execute(
+                update(Run)
+                .where(of_experiment, Run.status == RUNNING)
+                .values(status=CANCELLED, cancel_requested=True, finished_at=now, lease_expires_at=None)
+                .execution_options(**_NO_SYNC)
+            )
             self._bump(s, experiment_id, now, status=CANCELLED, finished_at=now)
             return self._infos(s, [self._experiment(s, experiment_id)])[0]
 
@@ -299,8 +368,15 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
 
     # ------------------------------------------------------------ runs
 
-    def list_runs(self, experiment_id: str, *, status: str | None = None, cell: int | None = None,
-                  after: tuple[int, int] | None = None, limit: int | None = None) -> list[RunInfo]:
+    def list_runs(
+        self,
+        experiment_id: str,
+        *,
+        status: str | None = None,
+        cell: int | None = None,
+        after: tuple[int, int] | None = None,
+        limit: int | None = None,
+    ) -> list[RunInfo]:
         with self.db.read_session() as s:
             self._experiment(s, experiment_id)
             query = select(Run).where(Run.experiment_id == experiment_id)
@@ -308,9 +384,10 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
                 query = query.where(Run.status == str(status))
             if cell is not None:
                 query = query.where(Run.cell_index == cell)
-            if after is not None:   # keyset pagination on the (cell_index, run_index) order
-                query = query.where(or_(Run.cell_index > after[0],
-                                        and_(Run.cell_index == after[0], Run.run_index > after[1])))
+            if after is not None:  # keyset pagination on the (cell_index, run_index) order
+                query = query.where(
+                    or_(Run.cell_index > after[0], and_(Run.cell_index == after[0], Run.run_index > after[1]))
+                )
             query = query.order_by(Run.cell_index, Run.run_index)
             if limit is not None:
                 query = query.limit(limit)
@@ -326,8 +403,11 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
             row = s.scalars(select(RunResultRow).where(RunResultRow.run_id == run_id)).first()
             if row is None:
                 return None
-            artifacts = s.execute(select(Artifact.name, Artifact.data, Artifact.sha256, Artifact.format)
-                                  .where(Artifact.run_id == run_id).order_by(Artifact.name)).all()
+            artifacts = s.execute(
+                select(Artifact.name, Artifact.data, Artifact.sha256, Artifact.format)
+                .where(Artifact.run_id == run_id)
+                .order_by(Artifact.name)
+            ).all()
             return StoredResult(
                 run=_run_info(run),
                 result=RunResult.from_json(_result_json(row), {a.name: a.data for a in artifacts}),
@@ -337,15 +417,19 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
 
     def get_artifact(self, run_id: str, name: str) -> tuple[bytes, str, str]:
         with self.db.read_session() as s:
-            row = s.execute(select(Artifact.data, Artifact.sha256, Artifact.format)
-                            .where(Artifact.run_id == run_id, Artifact.name == name)).first()
+            row = s.execute(
+                select(Artifact.data, Artifact.sha256, Artifact.format).where(
+                    Artifact.run_id == run_id, Artifact.name == name
+                )
+            ).first()
             if row is None:
                 self._run(s, run_id)
                 raise NotFound(f"run {run_id} has no artifact {name!r}")
             return row.data, row.sha256, row.format
 
-    def experiment_results(self, experiment_id: str, *,
-                           with_artifacts: bool = False) -> dict[tuple[int, int], RunResult]:
+    def experiment_results(
+        self, experiment_id: str, *, with_artifacts: bool = False
+    ) -> dict[tuple[int, int], RunResult]:
         with self.db.read_session() as s:
             self._experiment(s, experiment_id)
             rows = s.execute(
@@ -358,7 +442,8 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
             if with_artifacts and rows:
                 for run_id, name, data in s.execute(
                     select(Artifact.run_id, Artifact.name, Artifact.data)
-                    .join(Run, Run.id == Artifact.run_id).where(Run.experiment_id == experiment_id)
+                    .join(Run, Run.id == Artifact.run_id)
+                    .where(Run.experiment_id == experiment_id)
                 ):
                     blobs[run_id][name] = data
             return {
@@ -370,8 +455,9 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
 
     @staticmethod
     def _experiment(s: Session, experiment_id: str) -> Experiment:
-        experiment = s.scalars(select(Experiment).where(Experiment.id == experiment_id)
-                               .execution_options(populate_existing=True)).first()
+        experiment = s.scalars(
+            select(Experiment).where(Experiment.id == experiment_id).execution_options(populate_existing=True)
+        ).first()
         if experiment is None:
             raise NotFound(f"experiment {experiment_id} not found")
         return experiment
@@ -395,7 +481,8 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
             timed = case((Run.status == SUCCEEDED, Run.wall_seconds), else_=None)
             for experiment_id, cell, status, n, seconds, n_timed in s.execute(
                 select(Run.experiment_id, Run.cell_index, Run.status, func.count(), func.sum(timed), func.count(timed))
-                .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id, Run.cell_index, Run.status)
+                .where(Run.experiment_id.in_(chunk))
+                .group_by(Run.experiment_id, Run.cell_index, Run.status)
             ):
                 counts[experiment_id][status] += n
                 c = per_cell[experiment_id][cell]
@@ -405,8 +492,9 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
                 if n_timed:
                     c.seconds, c.timed = c.seconds + float(seconds), c.timed + n_timed
             for experiment_id, cell, run_progress, run_started in s.execute(
-                select(Run.experiment_id, Run.cell_index, Run.progress, Run.started_at)
-                .where(Run.experiment_id.in_(chunk), Run.status == RUNNING)
+                select(Run.experiment_id, Run.cell_index, Run.progress, Run.started_at).where(
+                    Run.experiment_id.in_(chunk), Run.status == RUNNING
+                )
             ):
                 _add_progress(progress[experiment_id], run_progress or {})
                 share = _run_fraction(run_progress or {})
@@ -419,27 +507,53 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
                         c.projected, c.projecting = c.projected + elapsed / share, c.projecting + 1
             for experiment_id, first in s.execute(
                 select(Run.experiment_id, func.min(Run.started_at))
-                .where(Run.experiment_id.in_(chunk)).group_by(Run.experiment_id)
+                .where(Run.experiment_id.in_(chunk))
+                .group_by(Run.experiment_id)
             ):
                 if first is not None:  # min() over the column reads back naive (no TypeDecorator on an aggregate)
-                    started[experiment_id] = (first if isinstance(first, datetime) else
-                                              datetime.fromisoformat(str(first))).replace(tzinfo=timezone.utc)
+                    started[experiment_id] = (
+                        first if isinstance(first, datetime) else datetime.fromisoformat(str(first))
+                    ).replace(tzinfo=timezone.utc)
         out = []
         for e in experiments:
             c = counts[e.id]
-            out.append(ExperimentInfo(
-                id=e.id, spec=_spec(e.spec), status=e.status, created_at=e.created_at, updated_at=e.updated_at,
-                finished_at=e.finished_at, runs_total=sum(c.values()),
-                runs_done=c[SUCCEEDED] + c[FAILED] + c[CANCELLED], runs_succeeded=c[SUCCEEDED],
-                runs_failed=c[FAILED], runs_running=c[RUNNING], progress=progress[e.id], version=e.version,
-                idempotency_key=e.idempotency_key, error=e.error, runs_queued=c[QUEUED],
-                runs_cancelled=c[CANCELLED], name=e.name, tags=tuple(e.tags or ()), notes=e.notes,
-                started_at=started.get(e.id), running_fraction=fraction[e.id],
-                cells=tuple(CellRuns(cell=cell, runs=c.runs, done=c.done, running_fraction=c.share,
-                                     mean_seconds=c.seconds / c.timed if c.timed else None,
-                                     projected_seconds=c.projected / c.projecting if c.projecting else None)
-                            for cell, c in sorted(per_cell[e.id].items())),
-            ))
+            out.append(
+                ExperimentInfo(
+                    id=e.id,
+                    spec=_spec(e.spec),
+                    status=e.status,
+                    created_at=e.created_at,
+                    updated_at=e.updated_at,
+                    finished_at=e.finished_at,
+                    runs_total=sum(c.values()),
+                    runs_done=c[SUCCEEDED] + c[FAILED] + c[CANCELLED],
+                    runs_succeeded=c[SUCCEEDED],
+                    runs_failed=c[FAILED],
+                    runs_running=c[RUNNING],
+                    progress=progress[e.id],
+                    version=e.version,
+                    idempotency_key=e.idempotency_key,
+                    error=e.error,
+                    runs_queued=c[QUEUED],
+                    runs_cancelled=c[CANCELLED],
+                    name=e.name,
+                    tags=tuple(e.tags or ()),
+                    notes=e.notes,
+                    started_at=started.get(e.id),
+                    running_fraction=fraction[e.id],
+                    cells=tuple(
+                        CellRuns(
+                            cell=cell,
+                            runs=c.runs,
+                            done=c.done,
+                            running_fraction=c.share,
+                            mean_seconds=c.seconds / c.timed if c.timed else None,
+                            projected_seconds=c.projected / c.projecting if c.projecting else None,
+                        )
+                        for cell, c in sorted(per_cell[e.id].items())
+                    ),
+                )
+            )
         return out
 
 

@@ -24,10 +24,9 @@ class CommitStamp:
     def __init__(self, path: Path | None) -> None:
         self._lock = threading.Lock()
         self._connection: sqlite3.Connection | None = None
-        if path is not None:   # an in-memory database has no second connection: never stamped
+        if path is not None:  # an in-memory database has no second connection: never stamped
             try:
-                self._connection = sqlite3.connect(str(path), timeout=0, isolation_level=None,
-                                                   check_same_thread=False)
+                self._connection = sqlite3.connect(str(path), timeout=0, isolation_level=None, check_same_thread=False)
             except sqlite3.Error:
                 self._connection = None
 

@@ -28,8 +28,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from motionlearn.core.results import json_finite
-from services.studies.driver import (DATA_DIR_HELP, Finished, backend_batch, checked_out, open_backend,
-                                     study_errors)
+from services.studies.driver import DATA_DIR_HELP, Finished, backend_batch, checked_out, open_backend, study_errors
 
 if TYPE_CHECKING:
     from motionlearn.report.ablations import Plan
@@ -68,8 +67,9 @@ class Ledger:
             for entry in doc["experiments"]:
                 self.entries[ExperimentSpec.model_validate(entry["spec"]).to_json()] = entry
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise LedgerError(f"{path}: not a ledger of finished experiments ({exc}); move it away to run "
-                              "every experiment again") from None
+            raise LedgerError(
+                f"{path}: not a ledger of finished experiments ({exc}); move it away to run every experiment again"
+            ) from None
 
     def has(self, spec: Any) -> bool:
         return spec.to_json() in self.entries
@@ -82,9 +82,11 @@ class Ledger:
 
     def record(self, spec: Any, metrics: dict[tuple[int, int], dict[str, Any]], **facts: Any) -> None:
         self.entries[spec.to_json()] = {
-            "spec": json.loads(spec.to_json()), "name": spec.name, **facts,
-            "runs": [{"cell": c, "run": r, "metrics": json_finite(m)}
-                     for (c, r), m in sorted(metrics.items())]}
+            "spec": json.loads(spec.to_json()),
+            "name": spec.name,
+            **facts,
+            "runs": [{"cell": c, "run": r, "metrics": json_finite(m)} for (c, r), m in sorted(metrics.items())],
+        }
         doc = {"format": LEDGER_FORMAT, "experiments": list(self.entries.values())}
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text(json.dumps(doc, indent=None, separators=(",", ":"), allow_nan=False) + "\n")
@@ -93,9 +95,11 @@ class Ledger:
     def facts(self, specs: list[Any]) -> dict[str, Any]:
         """For the report: ids, the experiments' own wall times, the commits that computed them."""
         found = [self.entries[s.to_json()] for s in specs if self.has(s)]
-        return {"experiment_ids": {e["name"]: e["experiment_id"] for e in found if e.get("experiment_id")},
-                "experiment_seconds": sum(e.get("wall_seconds") or 0.0 for e in found),
-                "computed_by": sorted({e.get("git_commit") or "unknown" for e in found})}
+        return {
+            "experiment_ids": {e["name"]: e["experiment_id"] for e in found if e.get("experiment_id")},
+            "experiment_seconds": sum(e.get("wall_seconds") or 0.0 for e in found),
+            "computed_by": sorted({e.get("git_commit") or "unknown" for e in found}),
+        }
 
 
 def check_limits(plan: Plan) -> None:
@@ -132,40 +136,103 @@ def command_line(args: dict[str, Any]) -> str:
 
 def ablate(
     runs: Annotated[int, typer.Option("--runs", "-n", help="paired runs per cell and value (at least 2)")] = 10,
-    fields: Annotated[list[str], typer.Option("--fields", "-f", help="fields to ablate: a MODEL.md section 6 path "
-                                              "(its alternatives; comma-separated or repeated) or path=VALUE (that "
-                                              "alternative; repeat for more). Default: every field of section 6",
-                                              show_default=False)] = [],
-    protocols: Annotated[list[str], typer.Option("--protocols", "-p", help="cells' protocols (default: nn-dependent "
-                                                 "and nn-seeded, plus haea-robots for the fields level 0 and HAEA "
-                                                 "read)", show_default=False)] = [],
-    joints: Annotated[list[int], typer.Option("--joints", "-j", help="robots (default: 2 and 3 DOF)",
-                                              show_default=False)] = [],
-    set_: Annotated[list[str], typer.Option("--set", help="override a field in every cell, key=value (e.g. "
-                                            "network.precision=float32-fma, stated in the report)")] = [],
+    fields: Annotated[
+        list[str],
+        typer.Option(
+            "--fields",
+            "-f",
+            help="fields to ablate: a MODEL.md section 6 path "
+            "(its alternatives; comma-separated or repeated) or path=VALUE (that "
+            "alternative; repeat for more). Default: every field of section 6",
+            show_default=False,
+        ),
+    ] = [],
+    protocols: Annotated[
+        list[str],
+        typer.Option(
+            "--protocols",
+            "-p",
+            help="cells' protocols (default: nn-dependent "
+            "and nn-seeded, plus haea-robots for the fields level 0 and HAEA "
+            "read)",
+            show_default=False,
+        ),
+    ] = [],
+    joints: Annotated[
+        list[int], typer.Option("--joints", "-j", help="robots (default: 2 and 3 DOF)", show_default=False)
+    ] = [],
+    set_: Annotated[
+        list[str],
+        typer.Option(
+            "--set",
+            help="override a field in every cell, key=value (e.g. network.precision=float32-fma, stated in the report)",
+        ),
+    ] = [],
     seed: Annotated[int, typer.Option("--seed", "-s", min=0, help="experiment seed (the pairing's seeds)")] = 0,
-    out: Annotated[Path, typer.Option("--out", "-o", help="folder of ABLATIONS.md, ablations.json (and data/ "
-                                      "of the embedded service)")] = DEFAULT_OUT,
-    server: Annotated[Optional[str], typer.Option("--server", help="URL of a motionlearn API (default: an "
-                                                  "embedded service, data in OUT/data)", show_default=False)] = None,
+    out: Annotated[
+        Path,
+        typer.Option("--out", "-o", help="folder of ABLATIONS.md, ablations.json (and data/ of the embedded service)"),
+    ] = DEFAULT_OUT,
+    server: Annotated[
+        Optional[str],
+        typer.Option(
+            "--server",
+            help="URL of a motionlearn API (default: an embedded service, data in OUT/data)",
+            show_default=False,
+        ),
+    ] = None,
     data_dir: Annotated[Optional[Path], typer.Option("--data-dir", help=DATA_DIR_HELP, show_default=False)] = None,
-    local: Annotated[bool, typer.Option("--local", help="this machine's process pool instead of a service "
-                                        "(same numbers; resumes by experiment, OUT/finished.json)")] = False,
-    num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the embedded service's Ray, or "
-                                                    "--local's processes (default: all)", show_default=False)] = None,
-    batch: Annotated[Optional[int], typer.Option("--batch-runs", min=0, show_default=False, help="runs of a cell "
-                                                 "trained together in one process (same results; 0, the default: "
-                                                 "runs / processes, the networks' lanes full): --local's pool or "
-                                                 "the embedded service's worker; a --server's worker has its "
-                                                 "own")] = None,
-    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="resubmit experiments that failed or were "
-                                               "cancelled")] = False,
+    local: Annotated[
+        bool,
+        typer.Option(
+            "--local",
+            help="this machine's process pool instead of a service "
+            "(same numbers; resumes by experiment, OUT/finished.json)",
+        ),
+    ] = False,
+    num_cpus: Annotated[
+        Optional[int],
+        typer.Option(
+            "--num-cpus",
+            help="CPUs of the embedded service's Ray, or --local's processes (default: all)",
+            show_default=False,
+        ),
+    ] = None,
+    batch: Annotated[
+        Optional[int],
+        typer.Option(
+            "--batch-runs",
+            min=0,
+            show_default=False,
+            help="runs of a cell "
+            "trained together in one process (same results; 0, the default: "
+            "runs / processes, the networks' lanes full): --local's pool or "
+            "the embedded service's worker; a --server's worker has its "
+            "own",
+        ),
+    ] = None,
+    retry_failed: Annotated[
+        bool, typer.Option("--retry-failed", help="resubmit experiments that failed or were cancelled")
+    ] = False,
     plan_only: Annotated[bool, typer.Option("--plan", help="print the plan and its cost, run nothing")] = False,
-    report_only: Annotated[bool, typer.Option("--report-only", help="run nothing: write ABLATIONS.md and "
-                                              "ablations.json from what OUT/finished.json holds, the rest listed "
-                                              "as pending (a look at a long ablation half-way)")] = False,
-    token: Annotated[Optional[str], typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", show_default=False,
-                                                 help="bearer token, if the server requires one")] = None,
+    report_only: Annotated[
+        bool,
+        typer.Option(
+            "--report-only",
+            help="run nothing: write ABLATIONS.md and "
+            "ablations.json from what OUT/finished.json holds, the rest listed "
+            "as pending (a look at a long ablation half-way)",
+        ),
+    ] = False,
+    token: Annotated[
+        Optional[str],
+        typer.Option(
+            "--token",
+            envvar="MOTIONLEARN_API_TOKEN",
+            show_default=False,
+            help="bearer token, if the server requires one",
+        ),
+    ] = None,
 ) -> None:
     """Ablate MODEL.md section 6's assumptions: default against each alternative on paired runs; write
     OUT/ABLATIONS.md and OUT/ablations.json. Rerunning the same command reuses the finished experiments."""
@@ -202,16 +269,18 @@ def ablate(
         say(line)
     check_limits(plan)
     if plan_only:
-        if (Path(out) / LEDGER).is_file():   # what a rerun would take from the ledger (nothing is made or run)
+        if (Path(out) / LEDGER).is_file():  # what a rerun would take from the ledger (nothing is made or run)
             try:
                 held = Ledger(Path(out) / LEDGER)
             except LedgerError as exc:
                 fail(str(exc), 2)
             left = [spec for spec in plan.experiments if not held.has(spec)]
             left_estimate = ab.cost(plan, cpus=num_cpus or os.cpu_count() or 1, only=left)
-            say(f"{len(plan.experiments) - len(left)} of {len(plan.experiments)} experiments are in "
+            say(
+                f"{len(plan.experiments) - len(left)} of {len(plan.experiments)} experiments are in "
                 f"{Path(out) / LEDGER}: a run computes the other {len(left)}, {left_estimate['runs']} runs, worst "
-                f"case {ab.hours(left_estimate['cpu_seconds_worst'])} CPU")
+                f"case {ab.hours(left_estimate['cpu_seconds_worst'])} CPU"
+            )
         return
     out = checked_out(out, fail)
 
@@ -222,8 +291,10 @@ def ablate(
     carried = [spec for spec in plan.experiments if ledger.has(spec)]
     todo = [spec for spec in plan.experiments if not ledger.has(spec)]
     if carried:
-        say(f"{len(carried)} of {len(plan.experiments)} experiments finished earlier: their runs are taken from "
-            f"{out / LEDGER} (delete it to run them again)")
+        say(
+            f"{len(carried)} of {len(plan.experiments)} experiments finished earlier: their runs are taken from "
+            f"{out / LEDGER} (delete it to run them again)"
+        )
     from motionlearn.report.environment import environment  # start-up time: the report's helpers once the command runs
 
     env = environment()
@@ -236,43 +307,84 @@ def ablate(
         if not f.succeeded:
             failed.append(f"{f.spec.name}: {f.status}" + (f" ({f.error})" if f.error else ""))
             return
-        ledger.record(f.spec, ab.run_metrics(f.spec, f.results()), experiment_id=f.experiment_id,
-                      finished_at=f.finished_at, wall_seconds=f.wall_seconds, git_commit=commit)
+        ledger.record(
+            f.spec,
+            ab.run_metrics(f.spec, f.results()),
+            experiment_id=f.experiment_id,
+            finished_at=f.finished_at,
+            wall_seconds=f.wall_seconds,
+            git_commit=commit,
+        )
 
     def kept() -> str:
         return f"; the experiments that finished are in {out / LEDGER}"
 
     with study_errors(fail, say, local=local, server=server, kept=kept):
         if todo and not report_only:
-            with open_backend(local=local, server=server, data_dir=data_dir or out / "data", log_path=out / "serve.log",
-                              num_cpus=num_cpus, batch=batch, token=token, retry_failed=retry_failed, console=err,
-                              say=say) as backend:
+            with open_backend(
+                local=local,
+                server=server,
+                data_dir=data_dir or out / "data",
+                log_path=out / "serve.log",
+                num_cpus=num_cpus,
+                batch=batch,
+                token=token,
+                retry_failed=retry_failed,
+                console=err,
+                say=say,
+            ) as backend:
                 backend.run(todo, ended)
 
     results = {spec.to_json(): ledger.metrics(spec) for spec in plan.experiments}
-    facts = {**ledger.facts(plan.experiments), "reused": reused, "carried": len(carried), "failed": failed,
-             "pending": [spec.name for spec in plan.experiments if not ledger.has(spec)], "environment": env}
+    facts = {
+        **ledger.facts(plan.experiments),
+        "reused": reused,
+        "carried": len(carried),
+        "failed": failed,
+        "pending": [spec.name for spec in plan.experiments if not ledger.has(spec)],
+        "environment": env,
+    }
     entries = ab.analyse(plan, results)
     distance = summary(plan, results)
-    invocation = command_line({"--runs": runs, "--fields": fields, "--protocols": protocols, "--joints": joints,
-                               "--set": set_, "--seed": seed, "--out": str(out), "--server": server,
-                               "--data-dir": str(data_dir) if data_dir is not None else None,
-                               "--local": local, "--num-cpus": num_cpus, "--batch-runs": given_batch,
-                               "--report-only": report_only})
+    invocation = command_line(
+        {
+            "--runs": runs,
+            "--fields": fields,
+            "--protocols": protocols,
+            "--joints": joints,
+            "--set": set_,
+            "--seed": seed,
+            "--out": str(out),
+            "--server": server,
+            "--data-dir": str(data_dir) if data_dir is not None else None,
+            "--local": local,
+            "--num-cpus": num_cpus,
+            "--batch-runs": given_batch,
+            "--report-only": report_only,
+        }
+    )
     meta = {
         "generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "command": invocation,
-        "service": (f"none (--report-only: what {out / LEDGER} holds)" if report_only
-                    else "none: this machine's process pool (--local)" if local
-                    else server or f"embedded (motionlearn serve, data in {data_dir or out / 'data'})"),
+        "service": (
+            f"none (--report-only: what {out / LEDGER} holds)"
+            if report_only
+            else "none: this machine's process pool (--local)"
+            if local
+            else server or f"embedded (motionlearn serve, data in {data_dir or out / 'data'})"
+        ),
         "cost": {k: v for k, v in estimate.items() if k != "per_experiment"},
         "wall_seconds": time.monotonic() - started,
         **facts,
     }
-    (out / "ablations.json").write_text(json.dumps(ab.document(plan, entries, meta, distance), indent=1, allow_nan=False))
+    (out / "ablations.json").write_text(
+        json.dumps(ab.document(plan, entries, meta, distance), indent=1, allow_nan=False)
+    )
     (out / "ABLATIONS.md").write_text(ab.markdown(plan, entries, meta, distance))
-    say(f"ablations: {out / 'ABLATIONS.md'}, numbers: {out / 'ablations.json'}; {len(entries)} comparisons, "
+    say(
+        f"ablations: {out / 'ABLATIONS.md'}, numbers: {out / 'ablations.json'}; {len(entries)} comparisons, "
         f"{time.monotonic() - started:.1f} s"
-        + (f"; {len(facts['pending'])} of {len(plan.experiments)} experiments pending" if facts["pending"] else ""))
+        + (f"; {len(facts['pending'])} of {len(plan.experiments)} experiments pending" if facts["pending"] else "")
+    )
     if facts["failed"]:
         fail("some experiments did not succeed: " + "; ".join(facts["failed"]))

@@ -62,9 +62,11 @@ def planned_runs(spec: ExperimentSpec) -> int:
     return len(plan(spec)) * spec.runs
 
 
-DATA_DIR_HELP = ("the embedded service's data folder (default: OUT/data): e.g. ./data, the one `motionlearn serve` "
-                 "uses, so that `list` and the dashboard see the study's experiments (with that service stopped; "
-                 "while it runs, give --server instead)")
+DATA_DIR_HELP = (
+    "the embedded service's data folder (default: OUT/data): e.g. ./data, the one `motionlearn serve` "
+    "uses, so that `list` and the dashboard see the study's experiments (with that service stopped; "
+    "while it runs, give --server instead)"
+)
 
 
 def checked_out(out: Path | str, fail: Callable[..., None]) -> Path:
@@ -93,8 +95,13 @@ def checked_data_dir(data_dir: Path | None, server: str | None, local: bool, fai
 
 
 @contextmanager
-def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None,
-                     say: Callable[[str], None] = lambda _: None, batch_runs: int = 1) -> Iterator[str]:
+def embedded_service(
+    data_dir: Path,
+    log_path: Path,
+    num_cpus: int | None = None,
+    say: Callable[[str], None] = lambda _: None,
+    batch_runs: int = 1,
+) -> Iterator[str]:
     """``motionlearn serve`` in a subprocess on a free loopback port (data in ``data_dir``); yields its URL.
 
     ``services.serve_process`` with this shell's environment (limits, plug-ins...), in its own session, so
@@ -104,9 +111,18 @@ def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None
     from services.serve_process import ServeError, serve_process  # start-up time: httpx
 
     try:
-        with serve_process(data_dir.parent, data_dir=data_dir, log=log_path, num_cpus=num_cpus,
-                           batch_runs=batch_runs, inherit_env=True, new_session=True,
-                           start_timeout=START_TIMEOUT, stop_timeout=90, say=say) as served:
+        with serve_process(
+            data_dir.parent,
+            data_dir=data_dir,
+            log=log_path,
+            num_cpus=num_cpus,
+            batch_runs=batch_runs,
+            inherit_env=True,
+            new_session=True,
+            start_timeout=START_TIMEOUT,
+            stop_timeout=90,
+            say=say,
+        ) as served:
             yield served.url
     except ServeError as exc:
         raise StudyError(f"the embedded service failed: {exc}") from None
@@ -114,19 +130,19 @@ def embedded_service(data_dir: Path, log_path: Path, num_cpus: int | None = None
 
 def submit(client: Client, spec: ExperimentSpec, key: str) -> tuple[dict[str, Any], bool]:
     """POST /experiments with the key: (the experiment's body, True if this request created it)."""
-    response = client._check(client.http.post("/experiments", json=spec.model_dump(mode="json"),
-                                              headers={"Idempotency-Key": key}))
+    response = client._check(
+        client.http.post("/experiments", json=spec.model_dump(mode="json"), headers={"Idempotency-Key": key})
+    )
     return response.json(), response.status_code == 202
 
 
-def submit_study_experiment(client: Client, spec: ExperimentSpec, retry_failed: bool
-                            ) -> tuple[dict[str, Any], bool]:
+def submit_study_experiment(client: Client, spec: ExperimentSpec, retry_failed: bool) -> tuple[dict[str, Any], bool]:
     """The study's experiment for ``spec``: the existing one (same key) or a new one; (GET body, reused)."""
     retry = 0
     while True:
         created, fresh = submit(client, spec, idempotency_key(spec, retry))
         info, _ = client.experiment(created["id"])
-        if info is None:   # no ETag was sent, so the server always answers with a body
+        if info is None:  # no ETag was sent, so the server always answers with a body
             raise StudyError(f"experiment {created['id']}: the service answered without a body")
         if retry_failed and info["status"] in ("failed", "cancelled"):
             retry += 1
@@ -152,8 +168,9 @@ def rebuild_result(detail: dict[str, Any], artifacts: dict[str, bytes]) -> RunRe
     """A RunResult from GET /runs/{id} and its downloaded artifacts: what the run returned (NaN for null)."""
     data = {
         "metrics": {k: _nan(v) for k, v in (detail.get("metrics") or {}).items()},
-        "groups": [{**g, "metrics": {k: _nan(v) for k, v in g.get("metrics", {}).items()}}
-                   for g in detail.get("groups") or []],
+        "groups": [
+            {**g, "metrics": {k: _nan(v) for k, v in g.get("metrics", {}).items()}} for g in detail.get("groups") or []
+        ],
         "histories": {k: [_nan(v) for v in vs] for k, vs in (detail.get("histories") or {}).items()},
         "records": detail.get("records") or {},
     }
@@ -179,15 +196,26 @@ def fetch_entry(client: Client, spec: ExperimentSpec, info: dict[str, Any], reus
         if run["status"] != "succeeded":
             continue
         detail = client.run(run["id"])
-        artifacts = {name: download_artifact(client, run["id"], name, meta)
-                     for name, meta in (detail.get("artifacts") or {}).items()}
+        artifacts = {
+            name: download_artifact(client, run["id"], name, meta)
+            for name, meta in (detail.get("artifacts") or {}).items()
+        }
         key = (int(run["cell_index"]), int(run["run_index"]))
         results[key] = rebuild_result(detail, artifacts)
         if run.get("wall_seconds") is not None:
             seconds[key] = float(run["wall_seconds"])
-    return make_entry(spec, results, experiment_id=info["id"], status=info["status"],
-                      created_at=info.get("created_at"), finished_at=info.get("finished_at"),
-                      wall_seconds=wall_seconds(info), run_seconds=seconds, reused=reused, error=info.get("error"))
+    return make_entry(
+        spec,
+        results,
+        experiment_id=info["id"],
+        status=info["status"],
+        created_at=info.get("created_at"),
+        finished_at=info.get("finished_at"),
+        wall_seconds=wall_seconds(info),
+        run_seconds=seconds,
+        reused=reused,
+        error=info.get("error"),
+    )
 
 
 # ------------------------------------------------------------------ following a study
@@ -221,10 +249,15 @@ def _fraction_running(info: dict[str, Any]) -> float:
     return p["runs_done"] + share
 
 
-def follow_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: bool = False,
-              console: Any = None, out: Callable[[str], None] = print,
-              on_finished: Callable[[ExperimentSpec, dict, bool], None] | None = None
-              ) -> list[tuple[ExperimentSpec, dict, bool]]:
+def follow_study(
+    client: Client,
+    specs: list[ExperimentSpec],
+    *,
+    retry_failed: bool = False,
+    console: Any = None,
+    out: Callable[[str], None] = print,
+    on_finished: Callable[[ExperimentSpec, dict, bool], None] | None = None,
+) -> list[tuple[ExperimentSpec, dict, bool]]:
     """Submit (or find again) and follow each experiment in turn; returns (spec, final GET body, reused).
     ``on_finished(spec, body, reused)`` is called as each one ends (before the next is followed).
 
@@ -233,34 +266,44 @@ def follow_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: b
     idling until the slowest run ends. So the walls of neighbouring experiments overlap a little.
     """
     # start-up time: rich's progress bar once the study runs
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn,
-                               TimeElapsedColumn)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
     totals = [planned_runs(s) for s in specs]
     finished: list[tuple[ExperimentSpec, dict, bool]] = []
-    ahead: dict[int, tuple[dict, bool]] = {}   # experiments submitted before their turn
+    ahead: dict[int, tuple[dict, bool]] = {}  # experiments submitted before their turn
     done_before = 0.0
     interactive = console is not None and console.is_terminal
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TaskProgressColumn(),
-                  TimeElapsedColumn(), console=console, disable=not interactive, transient=False) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TaskProgressColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not interactive,
+        transient=False,
+    ) as bar:
         task = bar.add_task("reproduce", total=sum(totals))
         for i, (spec, total) in enumerate(zip(specs, totals)):
             head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
             info, reused = ahead.pop(i) if i in ahead else submit_study_experiment(client, spec, retry_failed)
             etag = None
             if not interactive:
-                out(f"{head}: experiment {info['id']} ({'reused, ' if reused else ''}{info['status']}, "
-                    f"{total} runs)")
+                out(f"{head}: experiment {info['id']} ({'reused, ' if reused else ''}{info['status']}, {total} runs)")
             last_done, last_line = info["progress"]["runs_done"], time.monotonic()
             while True:
-                bar.update(task, completed=done_before + _fraction_running(info),
-                           description=f"{head} · {_running_text(info)}")
+                bar.update(
+                    task, completed=done_before + _fraction_running(info), description=f"{head} · {_running_text(info)}"
+                )
                 if info["status"] in TERMINAL:
                     break
                 if i + 1 < len(specs) and i + 1 not in ahead and info["progress"]["runs_queued"] == 0:
                     ahead[i + 1] = submit_study_experiment(client, specs[i + 1], retry_failed)
-                if not interactive and info["progress"]["runs_done"] != last_done \
-                        and time.monotonic() - last_line >= LOG_EVERY_SECONDS:  # logs: a line now and then
+                if (
+                    not interactive
+                    and info["progress"]["runs_done"] != last_done
+                    and time.monotonic() - last_line >= LOG_EVERY_SECONDS
+                ):  # logs: a line now and then
                     out(f"{head}: {_running_text(info)}")
                     last_done, last_line = info["progress"]["runs_done"], time.monotonic()
                 body, etag = client.experiment(info["id"], wait=WAIT_SECONDS, etag=etag)
@@ -268,8 +311,12 @@ def follow_study(client: Client, specs: list[ExperimentSpec], *, retry_failed: b
             done_before += info["progress"]["runs_total"]
             bar.update(task, completed=done_before)
             wall = wall_seconds(info)
-            line = (f"{head}: {info['status']}, {info['progress']['runs_succeeded']}/{info['progress']['runs_total']} "
-                    f"runs succeeded, wall {wall:.1f} s" if wall is not None else f"{head}: {info['status']}")
+            line = (
+                f"{head}: {info['status']}, {info['progress']['runs_succeeded']}/{info['progress']['runs_total']} "
+                f"runs succeeded, wall {wall:.1f} s"
+                if wall is not None
+                else f"{head}: {info['status']}"
+            )
             if info.get("error"):
                 line += f" ({info['error']})"
             if interactive:
@@ -348,21 +395,40 @@ class LocalBackend:
         def finished(i: int, outcome: Any) -> None:
             self.say(f"{heads[i]}: succeeded, {len(outcome.results)} runs, wall {outcome.wall_seconds:.1f} s")
             spec, results = specs[i], outcome.results
-            on_finished(Finished(
-                spec=spec, status="succeeded", experiment_id=None, wall_seconds=outcome.wall_seconds,
-                finished_at=datetime.now(timezone.utc).isoformat(timespec="seconds"), reused=False, error=None,
-                _results=lambda: results,
-                _entry=lambda: make_entry(spec, results, experiment_id=None, status="succeeded",
-                                          wall_seconds=outcome.wall_seconds, reused=False)))
+            on_finished(
+                Finished(
+                    spec=spec,
+                    status="succeeded",
+                    experiment_id=None,
+                    wall_seconds=outcome.wall_seconds,
+                    finished_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                    reused=False,
+                    error=None,
+                    _results=lambda: results,
+                    _entry=lambda: make_entry(
+                        spec,
+                        results,
+                        experiment_id=None,
+                        status="succeeded",
+                        wall_seconds=outcome.wall_seconds,
+                        reused=False,
+                    ),
+                )
+            )
 
         if self.batch == 0:
-            self.say(f"{len(specs)} experiments, {sum(planned_runs(spec) for spec in specs)} runs on this machine in "
-                     "one queue (runs with the same networks trained together)")
+            self.say(
+                f"{len(specs)} experiments, {sum(planned_runs(spec) for spec in specs)} runs on this machine in "
+                "one queue (runs with the same networks trained together)"
+            )
             run_study(specs, workers=self.workers, on_run_done=on_run_done, on_experiment_done=finished)
             return
         for i, spec in enumerate(specs):
-            self.say(f"{heads[i]}: {planned_runs(spec)} runs on this machine"
-                     + (f", batches of {self.batch}" if self.batch != 1 else ""))
+            self.say(
+                f"{heads[i]}: {planned_runs(spec)} runs on this machine"
+                + (f", batches of {self.batch}" if self.batch != 1 else "")
+            )
+
             def ran(done: int, total: int, i: int = i) -> None:
                 on_run_done(i, done, total)
 
@@ -394,34 +460,57 @@ class ServiceBackend:
         client = self.client
 
         def ended(spec: ExperimentSpec, info: dict[str, Any], reused: bool) -> None:
-            on_finished(Finished(
-                spec=spec, status=info["status"], experiment_id=info["id"], wall_seconds=wall_seconds(info),
-                finished_at=info.get("finished_at"), reused=reused, error=info.get("error"),
-                _results=lambda: fetch_results(client, info),
-                _entry=lambda: fetch_entry(client, spec, info, reused)))
+            on_finished(
+                Finished(
+                    spec=spec,
+                    status=info["status"],
+                    experiment_id=info["id"],
+                    wall_seconds=wall_seconds(info),
+                    finished_at=info.get("finished_at"),
+                    reused=reused,
+                    error=info.get("error"),
+                    _results=lambda: fetch_results(client, info),
+                    _entry=lambda: fetch_entry(client, spec, info, reused),
+                )
+            )
 
-        follow_study(client, specs, retry_failed=self.retry_failed, console=self.console, out=self.say,
-                     on_finished=ended)
+        follow_study(
+            client, specs, retry_failed=self.retry_failed, console=self.console, out=self.say, on_finished=ended
+        )
 
 
-def backend_batch(batch: int | None, server: str | None, local: bool, data_dir: Path | None,
-                  fail: Callable[..., None]) -> tuple[int, Path | None]:
+def backend_batch(
+    batch: int | None, server: str | None, local: bool, data_dir: Path | None, fail: Callable[..., None]
+) -> tuple[int, Path | None]:
     """The commands' shared options checked before any work: (runs trained together, the data dir)."""
     if local and server:
         fail("--local runs on this machine: give it without --server", 2)
     data_dir = checked_data_dir(data_dir, server, local, fail)
     if batch is not None and server:
-        fail("--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
-             "MOTIONLEARN_BATCH_RUNS says", 2)
+        fail(
+            "--batch-runs applies to --local and to the embedded service; a --server's worker batches as its "
+            "MOTIONLEARN_BATCH_RUNS says",
+            2,
+        )
     if batch is None:  # batches by default (the networks' lanes full, docs/benchmarks.md); a server batches as it says
         batch = 1 if server else 0
     return batch, data_dir
 
 
 @contextmanager
-def open_backend(*, local: bool, server: str | None, data_dir: Path, log_path: Path, num_cpus: int | None,
-                 batch: int, token: str | None, retry_failed: bool, console: Any,
-                 say: Callable[[str], None]) -> Iterator[Backend]:
+def open_backend(
+    *,
+    local: bool,
+    server: str | None,
+    data_dir: Path,
+    log_path: Path,
+    num_cpus: int | None,
+    batch: int,
+    token: str | None,
+    retry_failed: bool,
+    console: Any,
+    say: Callable[[str], None],
+) -> Iterator[Backend]:
     """The backend the options name, open for the study: the pool, the ``--server``, or an embedded service
     (data in ``data_dir``, its log in ``log_path``) stopped gracefully when the study ends."""
     if local:
@@ -443,8 +532,9 @@ def open_backend(*, local: bool, server: str | None, data_dir: Path, log_path: P
 
 
 @contextmanager
-def study_errors(fail: Callable[..., None], say: Callable[[str], None], *, local: bool, server: str | None,
-                 kept: Callable[[], str]) -> Iterator[None]:
+def study_errors(
+    fail: Callable[..., None], say: Callable[[str], None], *, local: bool, server: str | None, kept: Callable[[], str]
+) -> Iterator[None]:
     """A study's ending in words: Ctrl-C, SIGTERM or SIGHUP (``kept()``: where what finished is), the API's
     refusal (exit 2 on a 422), a lost connection or a ``StudyError``; the embedded service is still stopped
     gracefully, since SIGTERM and SIGHUP end the command as Ctrl-C does."""
@@ -459,14 +549,17 @@ def study_errors(fail: Callable[..., None], say: Callable[[str], None], *, local
         if local:
             say(f"interrupted: a --local study keeps no run in flight{kept()}")
         else:
-            say(f"interrupted: the experiments already submitted are kept by the service{kept()}; run the same "
-                "command again to resume")
+            say(
+                f"interrupted: the experiments already submitted are kept by the service{kept()}; run the same "
+                "command again to resume"
+            )
         raise typer.Exit(130) from None
     except ApiError as exc:
         fail(format_detail(exc.detail), 2 if exc.status_code == 422 else 1)
     except httpx.TransportError as exc:
-        fail(f"cannot reach the motionlearn API at {server or 'the embedded service'} ({exc.__class__.__name__}: "
-             f"{exc})")
+        fail(
+            f"cannot reach the motionlearn API at {server or 'the embedded service'} ({exc.__class__.__name__}: {exc})"
+        )
     except StudyError as exc:
         fail(str(exc))
     finally:

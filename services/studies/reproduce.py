@@ -39,8 +39,16 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from motionlearn.cli import renamed
-from services.studies.driver import (DATA_DIR_HELP, Finished, StudyError, backend_batch, checked_out, open_backend,
-                                     planned_runs, study_errors)
+from services.studies.driver import (
+    DATA_DIR_HELP,
+    Finished,
+    StudyError,
+    backend_batch,
+    checked_out,
+    open_backend,
+    planned_runs,
+    study_errors,
+)
 
 if TYPE_CHECKING:
     from motionlearn.core.spec import ExperimentSpec
@@ -89,8 +97,13 @@ def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str,
 
     specs = []
     for name in protocols:
-        document = {"protocol": name, "runs": 1 if PROTOCOLS[name].deterministic else runs, "seed": seed,
-                    "set": dict(overrides), "name": f"reproduce: {name}"}
+        document = {
+            "protocol": name,
+            "runs": 1 if PROTOCOLS[name].deterministic else runs,
+            "seed": seed,
+            "set": dict(overrides),
+            "name": f"reproduce: {name}",
+        }
         try:
             spec = ExperimentSpec.model_validate(document)
             plan(spec)
@@ -103,9 +116,20 @@ def study_specs(protocols: list[str], runs: int, seed: int, overrides: dict[str,
     return specs
 
 
-def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], server: str | None, out: Path,
-                 retry_failed: bool, all_protocols: bool, local: bool = False, batch: int = 1,
-                 carry: list[str] | None = None, data_dir: Path | None = None) -> str:
+def command_line(
+    runs: int,
+    seed: int,
+    protocols: list[str],
+    sets: list[str],
+    server: str | None,
+    out: Path,
+    retry_failed: bool,
+    all_protocols: bool,
+    local: bool = False,
+    batch: int = 1,
+    carry: list[str] | None = None,
+    data_dir: Path | None = None,
+) -> str:
     words = ["motionlearn", "reproduce", "--runs", str(runs), "--seed", str(seed)]
     if not all_protocols:
         words += ["--protocols", *protocols]
@@ -128,43 +152,114 @@ def command_line(runs: int, seed: int, protocols: list[str], sets: list[str], se
 
 
 def reproduce(
-    extra: Annotated[Optional[list[str]], typer.Argument(
-        help="more protocol names and key=value overrides: `--protocols a b --set x=1 y=2` works without "
-             "repeating the option", show_default=False)] = None,
-    runs: Annotated[int, typer.Option("--runs", "-n", min=1, help="repetitions per cell of the random protocols "
-                                      "(deterministic ones run once)")] = 30,
-    protocols: Annotated[list[str], typer.Option("--protocols", "-p", help="only these protocols (names, "
-                                                 "repeatable or comma-separated; default: the source's, MODEL.md "
-                                                 "section 5, in its order)", show_default=False)] = [],
-    server: Annotated[Optional[str], typer.Option("--server", help="URL of a motionlearn API to run on "
-                                                  "(default: start an embedded service with its data in OUT/data)",
-                                                  show_default=False)] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="folder of REPORT.md, results.json, figures/ "
-                                      "(and data/ of the embedded service)")] = DEFAULT_OUT,
+    extra: Annotated[
+        Optional[list[str]],
+        typer.Argument(
+            help="more protocol names and key=value overrides: `--protocols a b --set x=1 y=2` works without "
+            "repeating the option",
+            show_default=False,
+        ),
+    ] = None,
+    runs: Annotated[
+        int,
+        typer.Option(
+            "--runs", "-n", min=1, help="repetitions per cell of the random protocols (deterministic ones run once)"
+        ),
+    ] = 30,
+    protocols: Annotated[
+        list[str],
+        typer.Option(
+            "--protocols",
+            "-p",
+            help="only these protocols (names, "
+            "repeatable or comma-separated; default: the source's, MODEL.md "
+            "section 5, in its order)",
+            show_default=False,
+        ),
+    ] = [],
+    server: Annotated[
+        Optional[str],
+        typer.Option(
+            "--server",
+            help="URL of a motionlearn API to run on (default: start an embedded service with its data in OUT/data)",
+            show_default=False,
+        ),
+    ] = None,
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", "-o", help="folder of REPORT.md, results.json, figures/ (and data/ of the embedded service)"
+        ),
+    ] = DEFAULT_OUT,
     data_dir: Annotated[Optional[Path], typer.Option("--data-dir", help=DATA_DIR_HELP, show_default=False)] = None,
-    set_: Annotated[list[str], typer.Option("--set", help="override a field in every protocol: key=value "
-                                            "(e.g. network.max_iterations=50 for a reduced run)")] = [],
+    set_: Annotated[
+        list[str],
+        typer.Option(
+            "--set",
+            help="override a field in every protocol: key=value (e.g. network.max_iterations=50 for a reduced run)",
+        ),
+    ] = [],
     seed: Annotated[int, typer.Option("--seed", "-s", min=0, help="experiment seed of every protocol")] = 0,
-    num_cpus: Annotated[Optional[int], typer.Option("--num-cpus", help="CPUs of the embedded service's local Ray "
-                                                    "(default: all)", show_default=False)] = None,
-    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="resubmit experiments that failed or were "
-                                               "cancelled (otherwise they are reported as they are)")] = False,
-    redraw: Annotated[bool, typer.Option("--redraw", help="draw every figure again (by default figures an earlier "
-                                         "report drew from the same finished experiment are kept)")] = False,
-    token: Annotated[Optional[str], typer.Option("--token", envvar="MOTIONLEARN_API_TOKEN", show_default=False,
-                                                 help="bearer token, if the server requires one")] = None,
-    local: Annotated[bool, typer.Option("--local", help="run on this machine's process pool instead of a service "
-                                        "(motionlearn run's runner; nothing stored, so not resumable)")] = False,
-    batch_runs: Annotated[Optional[int], typer.Option("--batch-runs", min=0, show_default=False,
-                                                      help="runs of a cell trained together in one process (same "
-                                                      "results; 0, the default: runs / processes; 1: one run a "
-                                                      "process): --local's pool, or the embedded service's worker; "
-                                                      "a --server's worker has its own")] = None,
+    num_cpus: Annotated[
+        Optional[int],
+        typer.Option("--num-cpus", help="CPUs of the embedded service's local Ray (default: all)", show_default=False),
+    ] = None,
+    retry_failed: Annotated[
+        bool,
+        typer.Option(
+            "--retry-failed",
+            help="resubmit experiments that failed or were cancelled (otherwise they are reported as they are)",
+        ),
+    ] = False,
+    redraw: Annotated[
+        bool,
+        typer.Option(
+            "--redraw",
+            help="draw every figure again (by default figures an earlier "
+            "report drew from the same finished experiment are kept)",
+        ),
+    ] = False,
+    token: Annotated[
+        Optional[str],
+        typer.Option(
+            "--token",
+            envvar="MOTIONLEARN_API_TOKEN",
+            show_default=False,
+            help="bearer token, if the server requires one",
+        ),
+    ] = None,
+    local: Annotated[
+        bool,
+        typer.Option(
+            "--local",
+            help="run on this machine's process pool instead of a service "
+            "(motionlearn run's runner; nothing stored, so not resumable)",
+        ),
+    ] = False,
+    batch_runs: Annotated[
+        Optional[int],
+        typer.Option(
+            "--batch-runs",
+            min=0,
+            show_default=False,
+            help="runs of a cell trained together in one process (same "
+            "results; 0, the default: runs / processes; 1: one run a "
+            "process): --local's pool, or the embedded service's worker; "
+            "a --server's worker has its own",
+        ),
+    ] = None,
     batch: Annotated[Optional[int], typer.Option("--batch", min=0, hidden=True)] = None,
-    carry: Annotated[list[Path], typer.Option("--carry", help="an earlier report's folder (repeatable): its "
-                                              "protocols with the very same spec are taken from its results.json "
-                                              "and figures instead of run again (a study finished elsewhere, or "
-                                              "after its service's data is gone)", show_default=False)] = [],
+    carry: Annotated[
+        list[Path],
+        typer.Option(
+            "--carry",
+            help="an earlier report's folder (repeatable): its "
+            "protocols with the very same spec are taken from its results.json "
+            "and figures instead of run again (a study finished elsewhere, or "
+            "after its service's data is gone)",
+            show_default=False,
+        ),
+    ] = [],
 ) -> None:
     """Run the whole source study (every protocol of MODEL.md section 5) and write OUT/REPORT.md.
 
@@ -210,26 +305,48 @@ def reproduce(
         carried.update(found)
         for name, why in refused.items():
             say(f"--carry {folder}: {name} not carried: {why}")
-        say(f"--carry {folder}: " + (", ".join(e.protocol for e in found.values()) + " carried (the same spec: "
-                                     "not run again)" if found else "no protocol of this study with the same spec"))
+        say(
+            f"--carry {folder}: "
+            + (
+                ", ".join(e.protocol for e in found.values()) + " carried (the same spec: not run again)"
+                if found
+                else "no protocol of this study with the same spec"
+            )
+        )
     todo = [s for s in specs if s.to_json() not in carried]
     total = sum(planned_runs(s) for s in todo)
-    say(f"reproducing {len(todo)} protocol(s), {total} runs: {', '.join(s.protocol for s in todo) or 'none'}"
-        + (f"; overrides {overrides}" if overrides else "; the source's parameters"))
+    say(
+        f"reproducing {len(todo)} protocol(s), {total} runs: {', '.join(s.protocol for s in todo) or 'none'}"
+        + (f"; overrides {overrides}" if overrides else "; the source's parameters")
+    )
 
-    done: dict[str, ExperimentEntry] = {}   # spec.to_json() -> entry, as each experiment ends
+    done: dict[str, ExperimentEntry] = {}  # spec.to_json() -> entry, as each experiment ends
     env = environment(ROOT)
     earlier = earlier_protocols(out)  # the figures of a report already there, before the partial writes
 
     def meta_now() -> dict[str, Any]:
         return {
-            "command": command_line(runs, seed, [s.protocol for s in specs], sets, server, out, retry_failed,
-                                    all_protocols=not protocols and not more_names, local=local, batch=batch,
-                                    carry=[str(c) for c in carry], data_dir=data_dir),
-            "service": ("none: this machine's process pool (--local"
-                        + (f", --batch-runs {batch})" if batch != 1 else ")") if local
-                        else server or f"embedded (motionlearn serve, data in {data_dir or out / 'data'}"
-                        + (f", --batch-runs {batch})" if batch != 1 else ")")),
+            "command": command_line(
+                runs,
+                seed,
+                [s.protocol for s in specs],
+                sets,
+                server,
+                out,
+                retry_failed,
+                all_protocols=not protocols and not more_names,
+                local=local,
+                batch=batch,
+                carry=[str(c) for c in carry],
+                data_dir=data_dir,
+            ),
+            "service": (
+                "none: this machine's process pool (--local" + (f", --batch-runs {batch})" if batch != 1 else ")")
+                if local
+                else server
+                or f"embedded (motionlearn serve, data in {data_dir or out / 'data'}"
+                + (f", --batch-runs {batch})" if batch != 1 else ")")
+            ),
             "runs": runs,
             "seed": seed,
             "set": overrides,
@@ -240,8 +357,11 @@ def reproduce(
         }
 
     def finished_so_far() -> list[ExperimentEntry]:
-        return [carried.get(s.to_json()) or done[s.to_json()] for s in specs
-                if s.to_json() in carried or s.to_json() in done]
+        return [
+            carried.get(s.to_json()) or done[s.to_json()]
+            for s in specs
+            if s.to_json() in carried or s.to_json() in done
+        ]
 
     def on_entry(entry: ExperimentEntry) -> None:
         """The report so far, rewritten as each protocol ends: what finished survives an interruption, or the
@@ -263,9 +383,18 @@ def reproduce(
 
     with study_errors(fail, say, local=local, server=server, kept=kept):
         if todo:
-            with open_backend(local=local, server=server, data_dir=data_dir or out / "data", log_path=out / "serve.log",
-                              num_cpus=num_cpus, batch=batch, token=token, retry_failed=retry_failed, console=err,
-                              say=say) as backend:
+            with open_backend(
+                local=local,
+                server=server,
+                data_dir=data_dir or out / "data",
+                log_path=out / "serve.log",
+                num_cpus=num_cpus,
+                batch=batch,
+                token=token,
+                retry_failed=retry_failed,
+                console=err,
+                say=say,
+            ) as backend:
                 backend.run(todo, ended)
 
     entries = finished_so_far()
@@ -274,10 +403,14 @@ def reproduce(
     with err.status("drawing the figures and writing the report", spinner="dots"):
         report, data = write_report(entries, out, meta, env, reuse=not redraw, earlier=earlier)
     for entry in entries:
-        typer.echo(f"{entry.protocol}\t{entry.experiment_id or 'local'}\t{entry.status}\t"
-                   f"{'carried' if entry.carried_from else 'reused' if entry.reused else 'computed'}\t"
-                   f"{entry.wall_seconds if entry.wall_seconds is not None else float('nan'):.1f} s")
-    say(f"report: {report} ({sum(len(e.figures) for e in entries)} figures), numbers: {data}; "
-        f"{time.monotonic() - started:.1f} s")
+        typer.echo(
+            f"{entry.protocol}\t{entry.experiment_id or 'local'}\t{entry.status}\t"
+            f"{'carried' if entry.carried_from else 'reused' if entry.reused else 'computed'}\t"
+            f"{entry.wall_seconds if entry.wall_seconds is not None else float('nan'):.1f} s"
+        )
+    say(
+        f"report: {report} ({sum(len(e.figures) for e in entries)} figures), numbers: {data}; "
+        f"{time.monotonic() - started:.1f} s"
+    )
     if failed:
         fail("some experiments did not succeed (see the report)")

@@ -19,7 +19,7 @@ from services.worker import ray_env
 try:
     ray_env.prepare()
 except ray_env.RayEnvironmentError:
-    pass   # ray was imported first: ray_runner.connect() raises it again, where it matters
+    pass  # ray was imported first: ray_runner.connect() raises it again, where it matters
 
 __all__ = ["QueueWorker"]
 

@@ -42,7 +42,7 @@ class _Evaluator:
         self.problems: dict[str, Any] = {}
 
     def load(self, token: str, problem: Any) -> None:
-        self.problems = {token: problem}   # one problem at a time: a run searches one target after another
+        self.problems = {token: problem}  # one problem at a time: a run searches one target after another
 
     def evaluate(self, token: str, genomes: np.ndarray) -> np.ndarray:
         return np.asarray(self.problems[token].evaluate(genomes), dtype=np.float64)
@@ -59,8 +59,10 @@ class ActorPool:
         if num_actors < 1:
             raise ValueError("num_actors must be at least 1")
         # SPREAD: over the cluster's nodes, best effort (bench.population prints where they went)
-        self.actors = [_Evaluator.options(num_cpus=num_cpus_per_actor, scheduling_strategy="SPREAD").remote()
-                       for _ in range(num_actors)]
+        self.actors = [
+            _Evaluator.options(num_cpus=num_cpus_per_actor, scheduling_strategy="SPREAD").remote()
+            for _ in range(num_actors)
+        ]
 
     def wrap(self, problem: Any, *, min_chunk: int = 1) -> PooledProblem:
         return PooledProblem(self, problem, min_chunk=min_chunk)
@@ -81,7 +83,7 @@ class PooledProblem:
         self.evaluations = 0
         self.token = uuid.uuid4().hex
         ref = ray.put(problem)
-        for actor in pool.actors:   # an actor runs its calls in order: the load comes before any evaluate
+        for actor in pool.actors:  # an actor runs its calls in order: the load comes before any evaluate
             actor.load.remote(self.token, ref)
 
     def evaluate(self, genomes: np.ndarray) -> np.ndarray:

@@ -108,8 +108,9 @@ class QueueWorker:
         self.owner = owner or default_owner()
         self.lease_seconds = float(settings.lease_seconds)
         self.heartbeat_seconds = float(settings.heartbeat_seconds)
-        self.progress_seconds = float(progress_seconds if progress_seconds is not None
-                                      else min(1.0, self.heartbeat_seconds))
+        self.progress_seconds = float(
+            progress_seconds if progress_seconds is not None else min(1.0, self.heartbeat_seconds)
+        )
         self.poll_seconds = float(settings.poll_seconds)
         self.backoff_seconds = float(settings.retry_backoff_seconds)
         self.wait_seconds = wait_seconds
@@ -122,11 +123,11 @@ class QueueWorker:
         self.population_actors = int(getattr(settings, "population_actors", 0))
         if self.batch_runs < 0:
             raise ValueError(f"batch_runs must be 0 (auto) or a positive number of runs, got {self.batch_runs}")
-        self._tasks: dict[Any, list[_InFlight]] = {}       # ObjectRef -> the runs of that task still held
+        self._tasks: dict[Any, list[_InFlight]] = {}  # ObjectRef -> the runs of that task still held
         self._by_key: dict[tuple[str, int], _InFlight] = {}  # every run held, by (run id, attempt)
         self._board: Any = None
         self._board_ref: Any = None
-        self._plans: dict[str, list[Any]] = {}   # spec JSON -> its cells (batch keys)
+        self._plans: dict[str, list[Any]] = {}  # spec JSON -> its cells (batch keys)
         self._capacity = 0
         self._capacity_at = -float("inf")
         self._next_claim = 0.0
@@ -139,8 +140,11 @@ class QueueWorker:
         self.failed_attempts = 0
         self.tasks_submitted = 0
         if self.lease_seconds <= self.heartbeat_seconds:
-            log.warning("lease_seconds (%s) should be well above heartbeat_seconds (%s)",
-                        self.lease_seconds, self.heartbeat_seconds)
+            log.warning(
+                "lease_seconds (%s) should be well above heartbeat_seconds (%s)",
+                self.lease_seconds,
+                self.heartbeat_seconds,
+            )
 
     # ------------------------------------------------------------ public API
 
@@ -195,7 +199,7 @@ class QueueWorker:
 
     def _start(self) -> None:
         if not ray.is_initialized():
-            self._board = None   # a board of an earlier Ray session is gone with it
+            self._board = None  # a board of an earlier Ray session is gone with it
         ray_runner.connect(self.settings)
         if self._board is None:
             self._set_board(self._new_board())
@@ -238,7 +242,7 @@ class QueueWorker:
             self._errors += 1
             if self._errors >= MAX_CONSECUTIVE_ERRORS:
                 raise
-            pause = min(30.0, self.poll_seconds * 2 ** self._errors)
+            pause = min(30.0, self.poll_seconds * 2**self._errors)
             log.exception("worker loop error %d in a row; retrying in %.1f s", self._errors, pause)
             if stop_event is not None:
                 stop_event.wait(pause)
@@ -295,8 +299,9 @@ class QueueWorker:
             return self.store.claim_runs(self.owner, self.lease_seconds, 1)
         if self.batch_runs > 1:
             return self.store.claim_compatible(self.owner, self.lease_seconds, self.batch_runs, self._batch_key)
-        return self.store.claim_compatible(self.owner, self.lease_seconds, MAX_AUTO_BATCH, self._batch_key,
-                                           split=max(1, self._capacity))
+        return self.store.claim_compatible(
+            self.owner, self.lease_seconds, MAX_AUTO_BATCH, self._batch_key, split=max(1, self._capacity)
+        )
 
     def _batch_key(self, spec: ExperimentSpec, cell_index: int) -> Hashable | None:
         """``batched.batch_key`` of the experiment's cell (the plans cached per spec); None (batched with its own
@@ -313,8 +318,12 @@ class QueueWorker:
                 cells = self._plans[text] = plan(spec)
             return batch_key(cells[cell_index]) if 0 <= cell_index < len(cells) else None
         except Exception:
-            log.warning("no batch key for cell %d of a %s spec (batched with its own cell only)", cell_index,
-                        getattr(spec, "protocol", "?"), exc_info=True)
+            log.warning(
+                "no batch key for cell %d of a %s spec (batched with its own cell only)",
+                cell_index,
+                getattr(spec, "protocol", "?"),
+                exc_info=True,
+            )
             return None
 
     def _submit(self, claims: list[ClaimedRun]) -> None:
@@ -322,13 +331,20 @@ class QueueWorker:
         keys = [(c.run_id, c.attempt) for c in claims]
         if len(claims) == 1:
             ref = ray_runner.run_task.remote(
-                head.spec, head.cell_index, head.run_index, head.checkpoint,
-                self._board_ref, keys[0], self.extra_protocols, population_actors=self.population_actors,
+                head.spec,
+                head.cell_index,
+                head.run_index,
+                head.checkpoint,
+                self._board_ref,
+                keys[0],
+                self.extra_protocols,
+                population_actors=self.population_actors,
             )
         else:
             ref = ray_runner.batch_task.remote(
                 [(c.spec, c.cell_index, c.run_index, c.checkpoint, k) for c, k in zip(claims, keys)],
-                self._board_ref, self.extra_protocols,
+                self._board_ref,
+                self.extra_protocols,
             )
         now = time.monotonic()
         runs = [_InFlight(claim=c, ref=ref, key=k, submitted=now, last_heartbeat=now) for c, k in zip(claims, keys)]
@@ -349,13 +365,16 @@ class QueueWorker:
                 self._by_key.pop(run.key, None)
             try:
                 value = ray.get(ref)
-            except ray.exceptions.RayError as exc:   # the worker process died, out of memory, ...
+            except ray.exceptions.RayError as exc:  # the worker process died, out of memory, ...
                 text = ray_runner.error_text(exc)
                 outcomes = {run.key: ("error", text, time.monotonic() - run.submitted) for run in runs}
             else:
-                outcomes = ({key: (status, payload, wall) for key, status, payload, wall in value}
-                            if isinstance(value, list) else {runs[0].key: value})
-            for run in runs:   # runs abandoned meanwhile are no longer in the list: nothing is written for them
+                outcomes = (
+                    {key: (status, payload, wall) for key, status, payload, wall in value}
+                    if isinstance(value, list)
+                    else {runs[0].key: value}
+                )
+            for run in runs:  # runs abandoned meanwhile are no longer in the list: nothing is written for them
                 self._finish(run, *outcomes[run.key])
 
     def _drop(self, run: _InFlight) -> None:
@@ -364,7 +383,7 @@ class QueueWorker:
         runs = self._tasks.get(run.ref)
         if runs is None:
             return
-        runs[:] = [other for other in runs if other is not run]   # identity: a dataclass compares by fields
+        runs[:] = [other for other in runs if other is not run]  # identity: a dataclass compares by fields
         if not runs:
             del self._tasks[run.ref]
             ray.cancel(run.ref, force=True)
@@ -396,8 +415,13 @@ class QueueWorker:
         self.failed_attempts += 1
         try:
             new_status = self.store.fail_run(claim, text, retry_delay=delay)
-            log.warning("run %s attempt %d failed (%s): %s", claim.run_id, claim.attempt, new_status,
-                        text.splitlines()[0] if text else "")
+            log.warning(
+                "run %s attempt %d failed (%s): %s",
+                claim.run_id,
+                claim.attempt,
+                new_status,
+                text.splitlines()[0] if text else "",
+            )
         except StaleLease:
             log.warning("run %s attempt %d: lease lost, failure dropped", claim.run_id, claim.attempt)
         except Exception:
@@ -447,12 +471,12 @@ class QueueWorker:
                 self._abandon(run, "lease lost")
             except Exception:
                 log.exception("run %s: save_checkpoint failed", run.claim.run_id)
-        for key, outcome in finished.items():   # runs of batch tasks that ended before their task
+        for key, outcome in finished.items():  # runs of batch tasks that ended before their task
             run = self._by_key.pop(key, None)
             if run is None:
                 continue
             runs = self._tasks.get(run.ref)
-            if runs is not None:   # the task keeps running for its other runs (and is collected when it ends)
+            if runs is not None:  # the task keeps running for its other runs (and is collected when it ends)
                 runs[:] = [other for other in runs if other is not run]
             self._finish(run, *outcome)
 
@@ -501,7 +525,7 @@ class QueueWorker:
         while self._tasks and time.monotonic() < deadline:
             self._step(claiming=False, stop_event=None)
         if self._tasks:
-            self._collect(0.0)   # results that are already there are kept
+            self._collect(0.0)  # results that are already there are kept
             self._drain_board()  # the latest checkpoints are stored: the next attempt resumes from them
         for run in list(self._by_key.values()):
             self._drop(run)

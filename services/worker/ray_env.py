@@ -34,7 +34,7 @@ import sys
 
 LOCAL_ENV = {
     "RAY_AUTH_MODE": "disabled",
-    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",   # the node address: 127.0.0.1, not the host's interface
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",  # the node address: 127.0.0.1, not the host's interface
     "RAY_USAGE_STATS_ENABLED": "0",
 }
 """What the embedded local cluster needs in the environment before Ray is imported."""
@@ -74,7 +74,8 @@ def prepare(address: str | None = None) -> dict[str, str]:
         if missing or stale:
             raise RayEnvironmentError(
                 "ray was imported before services.worker.ray_env.prepare() arranged its environment "
-                f"(missing {sorted(missing)}, stale {sorted(stale)}): import services.worker first")
+                f"(missing {sorted(missing)}, stale {sorted(stale)}): import services.worker first"
+            )
         return dict(_applied)
     for key, value in list(_applied.items()):
         if key not in target and os.environ.get(key) == value:
@@ -105,8 +106,9 @@ def token_source() -> str | None:
     return default if os.path.isfile(default) else None
 
 
-TOKEN_HELP = ("the Ray cluster at {address} requires Ray's token authentication ({detail}). Give this "
-              "process the cluster's token: RAY_AUTH_TOKEN=<token>, or RAY_AUTH_TOKEN_PATH=<file>, or the file "
-              "~/.ray/auth_token (`ray get-auth-token` on the head prints it); a cluster started with "
-              "RAY_AUTH_MODE=disabled needs RAY_AUTH_MODE=disabled here too (docs/deploy.md)")
-
+TOKEN_HELP = (
+    "the Ray cluster at {address} requires Ray's token authentication ({detail}). Give this "
+    "process the cluster's token: RAY_AUTH_TOKEN=<token>, or RAY_AUTH_TOKEN_PATH=<file>, or the file "
+    "~/.ray/auth_token (`ray get-auth-token` on the head prints it); a cluster started with "
+    "RAY_AUTH_MODE=disabled needs RAY_AUTH_MODE=disabled here too (docs/deploy.md)"
+)

@@ -64,15 +64,16 @@ def connect(settings: Any) -> bool:
     if ray.is_initialized():
         return False
     address = getattr(settings, "ray_address", None)
-    ray_env.prepare(address or "")   # checks that Ray was imported with the environment this case needs
+    ray_env.prepare(address or "")  # checks that Ray was imported with the environment this case needs
     if address:
         log.info("joining the Ray cluster at %s (Ray auth mode: %s)", address, ray_env.auth_mode())
         try:
             ray.init(address=address)
         except ray.exceptions.AuthenticationError as exc:
             source = ray_env.token_source()
-            detail = f"{'no token found' if source is None else 'token from ' + source}; Ray said: " \
-                     f"{str(exc).split('. ')[0]}"
+            detail = (
+                f"{'no token found' if source is None else 'token from ' + source}; Ray said: {str(exc).split('. ')[0]}"
+            )
             raise RayConnectError(ray_env.TOKEN_HELP.format(address=address, detail=detail)) from None
         return True
     num_cpus = getattr(settings, "ray_num_cpus", None) or os.cpu_count() or 1
@@ -84,8 +85,13 @@ def connect(settings: Any) -> bool:
     # (services/worker/session.py: under autogroup scheduling a nice value orders only its own session)
     own_session = bool(getattr(settings, "worker_session", False))
     log.info("Ray worker processes in a session of their own at autogroup nice 19: %s", own_session)
-    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False,
-             runtime_env=local_runtime_env(own_session=own_session), _system_config={"worker_niceness": nice})
+    ray.init(
+        address="local",
+        num_cpus=num_cpus,
+        include_dashboard=False,
+        runtime_env=local_runtime_env(own_session=own_session),
+        _system_config={"worker_niceness": nice},
+    )
     return True
 
 
@@ -135,8 +141,13 @@ class ProgressBoard:
         """A run of a batch task ended: (status, RunResult or error text, wall), before its task returns."""
         self._finished[key] = outcome
 
-    def drain(self) -> tuple[dict[tuple[str, int], dict[str, Any]], dict[tuple[str, int], bytes],
-                             dict[tuple[str, int], tuple[str, Any, float]]]:
+    def drain(
+        self,
+    ) -> tuple[
+        dict[tuple[str, int], dict[str, Any]],
+        dict[tuple[str, int], bytes],
+        dict[tuple[str, int], tuple[str, Any, float]],
+    ]:
         """(progress, checkpoints, finished) since the last drain."""
         out = self._progress, self._checkpoints, self._finished
         self._progress, self._checkpoints, self._finished = {}, {}, {}
@@ -186,7 +197,7 @@ class _Reporter:
                 self._pending = None
             else:
                 self._pending = message
-                if self._timer is None:   # send the latest one when the interval is over
+                if self._timer is None:  # send the latest one when the interval is over
                     self._timer = threading.Timer(wait, self._flush)
                     self._timer.daemon = True
                     self._timer.start()
@@ -265,7 +276,7 @@ def execute_task(
     try:
         load_plugins(extra_modules or None)  # this Ray worker process registers the plug-ins too (None: env)
         cells = _cells(spec)
-        t0 = time.perf_counter()   # wall_seconds: the run itself, not this process's first imports
+        t0 = time.perf_counter()  # wall_seconds: the run itself, not this process's first imports
         result = execute_run(
             spec,
             cell_index,
@@ -320,8 +331,11 @@ def execute_batch_task(
 
         def run_kwargs(job: Any) -> dict[str, Any]:
             rep = reporters.get(job.tag)
-            return {"progress": rep, "checkpoint": checkpoints[job.tag],
-                    "save_checkpoint": rep.save_checkpoint if rep is not None else None}
+            return {
+                "progress": rep,
+                "checkpoint": checkpoints[job.tag],
+                "save_checkpoint": rep.save_checkpoint if rep is not None else None,
+            }
 
         def on_run_done(job: Any, result: Any) -> None:
             outcomes[job.tag] = outcome = ("ok", result, time.perf_counter() - t0)
@@ -331,17 +345,22 @@ def execute_batch_task(
                 except Exception:  # a lost board: the result still comes back with the task
                     pass
 
-        execute_many(jobs, slots=len(jobs), widths=network_widths(jobs), on_run_done=on_run_done,
-                     run_kwargs=run_kwargs, errors=errors)
-    except Exception as exc:   # the batch itself failed (a plugin import, the shared engine): every run left
+        execute_many(
+            jobs,
+            slots=len(jobs),
+            widths=network_widths(jobs),
+            on_run_done=on_run_done,
+            run_kwargs=run_kwargs,
+            errors=errors,
+        )
+    except Exception as exc:  # the batch itself failed (a plugin import, the shared engine): every run left
         text, wall = error_text(exc), time.perf_counter() - t0
         return [(key, *outcomes.get(key, ("error", text, wall))) for key in keys]
     finally:
         for rep in reporters.values():
             rep.close()
     wall = time.perf_counter() - t0
-    return [(key, *outcomes[key]) if key in outcomes else (key, "error", error_text(errors[key]), wall)
-            for key in keys]
+    return [(key, *outcomes[key]) if key in outcomes else (key, "error", error_text(errors[key]), wall) for key in keys]
 
 
 batch_task = ray.remote(num_cpus=1, max_retries=0)(execute_batch_task)

@@ -31,11 +31,11 @@ def own_session(nice: int = LOWEST_AUTOGROUP_NICE) -> None:
     """Make this process a session (and so an autogroup) of its own, at autogroup nice ``nice``. Never
     raises: a process that cannot (already a process group leader; no autogroups) trains as it is."""
     try:
-        if os.getpgid(0) == os.getpid():   # raylet makes each worker a process group leader, which setsid()
-            os.setpgid(0, os.getpgid(os.getppid()))   # refuses: first into the raylet's group (same session)
-        os.setsid()   # a new session and group, whose id is this pid again (raylet's killpg still reaches it)
+        if os.getpgid(0) == os.getpid():  # raylet makes each worker a process group leader, which setsid()
+            os.setpgid(0, os.getpgid(os.getppid()))  # refuses: first into the raylet's group (same session)
+        os.setsid()  # a new session and group, whose id is this pid again (raylet's killpg still reaches it)
     except OSError:
-        return   # still in the service's session: lowering that autogroup would lower the service too
+        return  # still in the service's session: lowering that autogroup would lower the service too
     try:
         AUTOGROUP.write_text(f"{nice}\n")
     except OSError:

@@ -18,8 +18,17 @@ from motionlearn.core.spec import RunConfig, SensorsSpec
 from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import TrainingProcess, run_training
 
-SMALL = {"robot.joints": 2, "network.hidden": [4, 4], "network.structure": "dependent", "network.max_iterations": 200,
-         "training.size": 4, "training.test_targets": 5, "haea.generations": 6, "haea.population": 8, "haea.bits": 4}
+SMALL = {
+    "robot.joints": 2,
+    "network.hidden": [4, 4],
+    "network.structure": "dependent",
+    "network.max_iterations": 200,
+    "training.size": 4,
+    "training.test_targets": 5,
+    "haea.generations": 6,
+    "haea.population": 8,
+    "haea.bits": 4,
+}
 NOISY = {"sensors.r_sigma": 4.0, "sensors.phi_sigma": 3.0, "sensors.d_sigma": 4.0}
 OLD_CHECKPOINT = Path(__file__).parents[1] / "data" / "checkpoint-559844e.npz"
 
@@ -35,7 +44,7 @@ def rng(run: int = 0) -> np.random.Generator:
 def test_the_perceived_polar_coordinates_have_the_stated_noise():
     arm = Arm.from_spec(RunConfig().robot)
     n = 20_000
-    point = np.array([[60.0, 80.0]])   # r 100, phi 53.13 degrees
+    point = np.array([[60.0, 80.0]])  # r 100, phi 53.13 degrees
     sensors = Sensors(SensorsSpec(r_sigma=5.0, phi_sigma=3.0), arm, np.random.default_rng(1))
     inputs, seen = sensors.see(np.repeat(point, n, axis=0))
     r, phi = inputs[:, 0] * arm.vision, inputs[:, 1] * 180.0
@@ -43,14 +52,14 @@ def test_the_perceived_polar_coordinates_have_the_stated_noise():
     for values, centre, sigma in ((r, 100.0, 5.0), (phi, true_phi, 3.0)):
         assert abs(values.mean() - centre) < 4 * sigma / np.sqrt(n)
         assert values.std(ddof=1) == pytest.approx(sigma, rel=0.03)
-    assert np.allclose(np.hypot(seen[:, 0], seen[:, 1]), r)                  # the position is the perceived one
+    assert np.allclose(np.hypot(seen[:, 0], seen[:, 1]), r)  # the position is the perceived one
     assert np.allclose(np.degrees(np.arctan2(seen[:, 1], seen[:, 0])), phi)
 
 
 def test_a_perceived_angle_wraps_and_a_distance_stays_positive():
     arm = Arm.from_spec(RunConfig().robot)
     sensors = Sensors(SensorsSpec(r_sigma=50.0, phi_sigma=20.0, d_sigma=30.0), arm, np.random.default_rng(2))
-    inputs, _ = sensors.see(np.repeat([[-100.0, 0.5]], 5000, axis=0))   # phi near 180
+    inputs, _ = sensors.see(np.repeat([[-100.0, 0.5]], 5000, axis=0))  # phi near 180
     phi = inputs[:, 1] * 180.0
     assert phi.max() <= 180.0 and phi.min() > -180.0 and (phi < 0).any() and (phi > 170).any()
     assert (inputs[:, 0] >= 0).all()
@@ -89,8 +98,9 @@ def test_haea_sees_the_measured_distance_and_reports_the_true_one():
 @pytest.mark.parametrize("seeded", [False, True])
 def test_zero_noise_is_the_exact_run_bit_for_bit(seeded):
     exact = run_training(config(), rng(), seeded=seeded)
-    zero = run_training(config(**{"sensors.r_sigma": 0.0, "sensors.phi_sigma": 0.0, "sensors.d_sigma": 0.0}),
-                        rng(), seeded=seeded)
+    zero = run_training(
+        config(**{"sensors.r_sigma": 0.0, "sensors.phi_sigma": 0.0, "sensors.d_sigma": 0.0}), rng(), seeded=seeded
+    )
     assert exact.metrics == zero.metrics and exact.records == zero.records
     assert exact.artifacts["weights"] == zero.artifacts["weights"]
 
@@ -105,7 +115,10 @@ def test_a_checkpoint_from_before_sensors_resumes_to_the_old_codes_numbers():
     fresh = run_training(old, rng(), seeded=True)
     assert resumed.metrics == fresh.metrics and resumed.records == fresh.records
     assert (fresh.metrics["DT_m"], fresh.metrics["TS_Total"], fresh.metrics["epochs_total"]) == (
-        53.50516618634152, 3, 2602)
+        53.50516618634152,
+        3,
+        2602,
+    )
 
 
 def test_the_old_checkpoint_is_refused_under_the_new_t_mmax_default():
@@ -122,7 +135,7 @@ def test_a_noisy_run_shares_the_exact_runs_targets_and_differs():
     a, b = run_training(config(), rng(), seeded=True), run_training(config(**NOISY), rng(), seeded=True)
     assert [r["x"] for r in a.records["trained"]][:4] == [r["x"] for r in b.records["trained"]][:4]
     assert all("seen" in r and "seen" not in q for r, q in zip(b.records["trained"], a.records["trained"]))
-    assert a.records["tested"] != b.records["tested"]   # the networks saw other inputs
+    assert a.records["tested"] != b.records["tested"]  # the networks saw other inputs
     assert [t["x"] for t in a.records["tested"]] == [t["x"] for t in b.records["tested"]]
 
 

@@ -129,8 +129,9 @@ def test_front_half_plane_sampler_is_the_workspace_sampler_with_x_at_least_0():
     assert np.array_equal(front, whole[whole[:, 0] >= 0][:150])
     # area-uniform over the half workspace: about as many above the x axis as below it
     assert 0.35 < np.mean(front[:, 1] > 0) < 0.65
-    assert np.array_equal(sample_targets(np.random.default_rng(11), 9, arm, TargetSpec(sampler="front-half-plane")),
-                          front[:9])
+    assert np.array_equal(
+        sample_targets(np.random.default_rng(11), 9, arm, TargetSpec(sampler="front-half-plane")), front[:9]
+    )
 
 
 def test_a_workspace_too_thin_for_the_tolerance_fails_fast_naming_it():
@@ -168,11 +169,18 @@ def test_check_workspace_refuses_a_share_under_a_thousandth(tolerance, refused):
         assert np.all(np.hypot(points[:, 0] - 160.0, points[:, 1]) <= tolerance + 0.01)
 
 
-@pytest.mark.parametrize("joints, limit, tolerance, sampler", [
-    (2, 120.0, 1.0, "workspace"), (3, 120.0, 1.0, "front-half-plane"), (4, 120.0, 1.0, "workspace"),
-    (1, 120.0, 1.0, "workspace"), (1, 120.0, 1e-9, "workspace"), (3, 0.001, 1.0, "workspace"),
-    (3, 0.001, 1.0, "joint-space"),
-])
+@pytest.mark.parametrize(
+    "joints, limit, tolerance, sampler",
+    [
+        (2, 120.0, 1.0, "workspace"),
+        (3, 120.0, 1.0, "front-half-plane"),
+        (4, 120.0, 1.0, "workspace"),
+        (1, 120.0, 1.0, "workspace"),
+        (1, 120.0, 1e-9, "workspace"),
+        (3, 0.001, 1.0, "workspace"),
+        (3, 0.001, 1.0, "joint-space"),
+    ],
+)
 def test_check_workspace_agrees_with_the_sampler(joints, limit, tolerance, sampler):
     """What check_workspace refuses, the sampler cannot draw (it gives up, naming targets.tolerance); what it
     accepts, the sampler draws (from another seed than the probe's)."""
@@ -212,7 +220,7 @@ def test_the_cheap_bound_refuses_no_point_the_search_keeps(joints, limit, monkey
     passed = targets.may_reach(arm, points, tolerance)
     assert kept.sum() > 100 and not (kept & ~passed).any()
     if limit < 1.0:
-        assert passed[:3000].mean() < 0.01   # a thin workspace: the search runs on under 1 % of the candidates
+        assert passed[:3000].mean() < 0.01  # a thin workspace: the search runs on under 1 % of the candidates
     # (a thin workspace keeps few candidates: 3 targets within 2 mu, so that the search on every one stays short)
     n, spec = (3, TargetSpec(tolerance=2.0)) if limit < 10.0 else (20, TargetSpec(tolerance=tolerance))
     with_bound = sample_targets(np.random.default_rng(5), n, arm, spec)

@@ -65,7 +65,7 @@ def total(api) -> int:
     return api.http.get("/experiments").json()["total"]
 
 
-REFUSED_CATEGORIES = {"Cc", "Cf", "Cs", "Zl", "Zp"}   # control, format, surrogate, line and paragraph separators
+REFUSED_CATEGORIES = {"Cc", "Cf", "Cs", "Zl", "Zp"}  # control, format, surrogate, line and paragraph separators
 
 
 def test_the_refused_characters_are_exactly_unicodes_control_and_format_characters():
@@ -77,7 +77,7 @@ def test_the_refused_characters_are_exactly_unicodes_control_and_format_characte
         char = chr(code)
         expected = unicodedata.category(char) in REFUSED_CATEGORIES
         assert (control_error(char) is not None) == expected, hex(code)
-        stated = expected and not 0xD800 <= code <= 0xDFFF   # no Unicode string holds a surrogate: not stated
+        stated = expected and not 0xD800 <= code <= 0xDFFF  # no Unicode string holds a surrogate: not stated
         assert (name_pattern.fullmatch(char) is None) == stated, hex(code)
         assert (lines_pattern.fullmatch(char) is None) == (stated and char not in "\t\n"), hex(code)
         if expected:
@@ -85,7 +85,7 @@ def test_the_refused_characters_are_exactly_unicodes_control_and_format_characte
             assert CONTROL_RE.search(shown) is None and shown.startswith("\\"), hex(code)
             assert LINES_CONTROL_RE.search(printable(char, lines=True)) is None, hex(code)
     for char in ("\u200f", "\u200b", "\ufeff", "\u061c", "\U000e0041", "\x1b", "\x85", "\u202e"):
-        assert control_error(char) is not None, repr(char)   # the issue's cases, by name
+        assert control_error(char) is not None, repr(char)  # the issue's cases, by name
     assert printable("a\tb\nc\x1b", lines=True) == "a\tb\nc\\x1b" and printable("a\tb") == "a\\x09b"
 
 
@@ -110,7 +110,7 @@ def test_a_name_with_control_characters_is_a_422_naming_the_field(api, label):
     assert response.status_code == 422, response.text
     (problem,) = response.json()["detail"]
     assert problem["field"] == "name" and "control character U+" in problem["msg"]
-    assert total(api) == before   # nothing stored
+    assert total(api) == before  # nothing stored
 
 
 def test_ordinary_names_are_kept_as_given(api):
@@ -120,13 +120,22 @@ def test_ordinary_names_are_kept_as_given(api):
         assert api.http.get(f"/experiments/{created.json()['id']}").json()["name"] == name
 
 
-@pytest.mark.parametrize("body, field", [
-    ({"runs": True}, "runs"), ({"runs": 2.5}, "runs"), ({"runs": "2"}, "runs"), ({"seed": False}, "seed"),
-    ({"seed": "7"}, "seed"), ({"set": {"robot.joints": True}}, "set.robot.joints"),
-    ({"set": {"haea.generations": "10"}}, "set.haea.generations"), ({"set": {"sim.t": True}}, "set.sim.t"),
-    ({"set": {"network.hidden": [4, True]}}, "set.network.hidden"),
-    ({"sweep": {"haea.bits": [4, False]}}, "sweep.haea.bits"), ({"name": 5}, "name"),
-])
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ({"runs": True}, "runs"),
+        ({"runs": 2.5}, "runs"),
+        ({"runs": "2"}, "runs"),
+        ({"seed": False}, "seed"),
+        ({"seed": "7"}, "seed"),
+        ({"set": {"robot.joints": True}}, "set.robot.joints"),
+        ({"set": {"haea.generations": "10"}}, "set.haea.generations"),
+        ({"set": {"sim.t": True}}, "set.sim.t"),
+        ({"set": {"network.hidden": [4, True]}}, "set.network.hidden"),
+        ({"sweep": {"haea.bits": [4, False]}}, "sweep.haea.bits"),
+        ({"name": 5}, "name"),
+    ],
+)
 def test_booleans_and_strings_are_not_numbers(api, body, field):
     before = total(api)
     response = api.http.post("/experiments", json=spec(**body))
@@ -145,18 +154,30 @@ def test_integers_still_count_as_numbers(api):
 
 
 def test_trajectory_bodies_are_strict_too(api):
-    run_id = "0" * 12 + "-c0-r0"   # well formed, unknown: the body is checked first
-    for body, field in (({"random": 1}, "random"), ({"frames": "10"}, "frames"), ({"seed": True}, "seed"),
-                        ({"commands": [True, 1.0]}, "commands.0"), ({"target": ["1", 2]}, "target.0")):
+    run_id = "0" * 12 + "-c0-r0"  # well formed, unknown: the body is checked first
+    for body, field in (
+        ({"random": 1}, "random"),
+        ({"frames": "10"}, "frames"),
+        ({"seed": True}, "seed"),
+        ({"commands": [True, 1.0]}, "commands.0"),
+        ({"target": ["1", 2]}, "target.0"),
+    ):
         response = api.http.post(f"/runs/{run_id}/trajectory", json=body)
         assert response.status_code == 422, (body, response.text)
         assert field in [p["field"] for p in response.json()["detail"]], (body, response.text)
 
 
-@pytest.mark.parametrize("path", [
-    "/experiments/{x}", "/experiments/{x}/results", "/experiments/{x}/runs", "/runs/{x}", "/runs/{x}/weights",
-    "/runs/{x}/trajectory",
-])
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/experiments/{x}",
+        "/experiments/{x}/results",
+        "/experiments/{x}/runs",
+        "/runs/{x}",
+        "/runs/{x}/weights",
+        "/runs/{x}/trajectory",
+    ],
+)
 def test_ids_of_the_wrong_form_are_a_404_that_does_not_echo_them(api, path):
     for bad in ("a" * 5000, "0123456789ab%1B%5B31m", "ABCDEF012345", "..%2F..%2Fetc", "0123456789ab-c0"):
         response = api.http.get(path.format(x=bad))
@@ -183,14 +204,15 @@ def test_the_cli_prints_no_control_character_even_for_a_name_stored_before_the_r
     """A row written directly (as an older version, or a hand-edited database, could have): the API shows it
     escaped, and list / status print it escaped, without Rich markup interpreted."""
     hostile = "pwn \x1b]0;owned\x07\x1b[31mred\u202e [link=http://x]click[/link]"
-    legacy = ExperimentSpec.model_construct(**{**ExperimentSpec(protocol=PROTOCOL, runs=1).model_dump(),
-                                               "name": hostile})
+    legacy = ExperimentSpec.model_construct(
+        **{**ExperimentSpec(protocol=PROTOCOL, runs=1).model_dump(), "name": hostile}
+    )
     info, _ = api.store.create_experiment(legacy, 6)
     body = api.http.get(f"/experiments/{info.id}").json()
     assert CONTROL_RE.search(body["name"]) is None and body["name"] == printable(hostile)
     assert body["spec"]["name"] == body["name"]
     stored = api.store.get_experiment(info.id).spec.name
-    assert stored == hostile   # nothing stored is changed
+    assert stored == hostile  # nothing stored is changed
     for args in (["list"], ["status", info.id]):
         result = cli(api, *args)
         assert result.exit_code == 0, result.output
@@ -219,7 +241,7 @@ def test_every_edited_free_text_refuses_them_with_a_422_naming_the_field(api, fi
     value = HOSTILE[label]
     body = {field: [value] if field == "tags" else value}
     response = api.http.patch(f"/experiments/{created}", json=body)
-    if field == "notes" and label in ("newline", "tab"):   # multi-line text keeps tabs and newlines
+    if field == "notes" and label in ("newline", "tab"):  # multi-line text keeps tabs and newlines
         assert response.status_code == 200 and response.json()["notes"] == value, response.text
         return
     assert response.status_code == 422, response.text
@@ -243,16 +265,24 @@ def test_every_stored_text_is_escaped_alike_by_the_api_and_the_cli_even_from_bef
     import json
     import sqlite3
 
-    stored = {"name": "n\u200fx\U000e0041", "notes": "line one\nrtl \u202e mark \u061c\x1b[2J", "tag": "t\u200bag",
-              "error": "Traceback\n\tboom \x1b]0;owned\x07 \ufeff", "run_error": "run \x9b31m failed \u2066"}
-    legacy = ExperimentSpec.model_construct(**{**ExperimentSpec(protocol=PROTOCOL, runs=1).model_dump(),
-                                               "name": stored["name"]})
+    stored = {
+        "name": "n\u200fx\U000e0041",
+        "notes": "line one\nrtl \u202e mark \u061c\x1b[2J",
+        "tag": "t\u200bag",
+        "error": "Traceback\n\tboom \x1b]0;owned\x07 \ufeff",
+        "run_error": "run \x9b31m failed \u2066",
+    }
+    legacy = ExperimentSpec.model_construct(
+        **{**ExperimentSpec(protocol=PROTOCOL, runs=1).model_dump(), "name": stored["name"]}
+    )
     info, _ = api.store.create_experiment(legacy, 6)
     other, _ = api.store.create_experiment(ExperimentSpec(protocol=PROTOCOL, runs=1, name="other"), 6)
     run_id = f"{info.id}-c0-r0"
     with sqlite3.connect(api.settings.data_dir / "motionlearn.sqlite") as db:
-        db.execute("UPDATE experiments SET notes = ?, tags = ?, error = ?, version = version + 1 WHERE id = ?",
-                   (stored["notes"], json.dumps([stored["tag"]]), stored["error"], info.id))
+        db.execute(
+            "UPDATE experiments SET notes = ?, tags = ?, error = ?, version = version + 1 WHERE id = ?",
+            (stored["notes"], json.dumps([stored["tag"]]), stored["error"], info.id),
+        )
         db.execute("UPDATE runs SET error = ? WHERE id = ?", (stored["run_error"], run_id))
     escaped = {key: printable(value, lines=key in ("notes", "error", "run_error")) for key, value in stored.items()}
     assert all(CONTROL_RE.search(v.replace("\n", "").replace("\t", "")) is None for v in escaped.values())
@@ -260,23 +290,33 @@ def test_every_stored_text_is_escaped_alike_by_the_api_and_the_cli_even_from_bef
     experiment = api.http.get(f"/experiments/{info.id}").json()
     assert (experiment["name"], experiment["spec"]["name"]) == (escaped["name"], escaped["name"])
     assert (experiment["notes"], experiment["tags"], experiment["error"]) == (
-        escaped["notes"], [escaped["tag"]], escaped["error"])
+        escaped["notes"],
+        [escaped["tag"]],
+        escaped["error"],
+    )
     listed = next(i for i in api.http.get("/experiments").json()["items"] if i["id"] == info.id)
     assert (listed["name"], listed["notes"], listed["tags"], listed["error"]) == (
-        escaped["name"], escaped["notes"], [escaped["tag"]], escaped["error"])
+        escaped["name"],
+        escaped["notes"],
+        [escaped["tag"]],
+        escaped["error"],
+    )
     runs = api.http.get(f"/experiments/{info.id}/runs").json()["items"]
     assert next(r for r in runs if r["id"] == run_id)["error"] == escaped["run_error"]
     assert api.http.get(f"/runs/{run_id}").json()["error"] == escaped["run_error"]
     compared = api.http.get("/compare", params={"ids": f"{info.id},{other.id}"}).json()["experiments"][0]
     assert (compared["name"], compared["tags"]) == (escaped["name"], [escaped["tag"]])
-    for response in (api.http.get(f"/experiments/{info.id}"), api.http.get("/experiments"),
-                     api.http.get(f"/runs/{run_id}")):
+    for response in (
+        api.http.get(f"/experiments/{info.id}"),
+        api.http.get("/experiments"),
+        api.http.get(f"/runs/{run_id}"),
+    ):
         assert LINES_CONTROL_RE.search(response.content.decode()) is None, response.text[:300]
 
     shown = cli(api, "status", info.id).output
     for key in ("name", "tag"):
         assert escaped[key] in shown, (key, shown)
-    for key in ("notes", "error"):   # multi-line: each line as the API answers it
+    for key in ("notes", "error"):  # multi-line: each line as the API answers it
         assert all(line.strip() in shown for line in escaped[key].split("\n")), (key, shown)
     assert escaped["run_error"] not in shown
     for args in (["status", info.id], ["list"], ["runs", info.id], ["compare", info.id, other.id], ["tag", info.id]):
@@ -284,6 +324,9 @@ def test_every_stored_text_is_escaped_alike_by_the_api_and_the_cli_even_from_bef
         assert result.exit_code == 0, (args, result.output)
         assert LINES_CONTROL_RE.search(result.output) is None, (args, repr(result.output))
     assert escaped["name"] in cli(api, "list").output and escaped["tag"] in cli(api, "tag", info.id).output
-    with sqlite3.connect(api.settings.data_dir / "motionlearn.sqlite") as db:   # nothing stored is changed
+    with sqlite3.connect(api.settings.data_dir / "motionlearn.sqlite") as db:  # nothing stored is changed
         assert db.execute("SELECT name, notes, error FROM experiments WHERE id = ?", (info.id,)).fetchone() == (
-            stored["name"], stored["notes"], stored["error"])
+            stored["name"],
+            stored["notes"],
+            stored["error"],
+        )

@@ -9,8 +9,11 @@ from motionlearn.study.protocols import PROTOCOLS
 def test_every_protocol_metric_is_defined():
     # the study's protocols: plug-ins (family "other", e.g. tests/worker_protocols.py, registered when another
     # test file imports them) bring their own metrics
-    missing = {name: [m for m in p.metrics if m not in glossary.GLOSSARY] for name, p in PROTOCOLS.items()
-               if p.family != "other"}
+    missing = {
+        name: [m for m in p.metrics if m not in glossary.GLOSSARY]
+        for name, p in PROTOCOLS.items()
+        if p.family != "other"
+    }
     assert not {k: v for k, v in missing.items() if v}, missing
 
 
@@ -26,8 +29,20 @@ def test_axis_label_and_json():
     dt = glossary.lookup("DT_m")
     assert dt.axis_label == "median distance to target DT_m (mu)"
     assert glossary.describe(["DT_m", "f_m"]) == [
-        {"name": "DT_m", "label": "median distance to target", "description": dt.description, "unit": "mu", "better": "lower"},
-        {"name": "f_m", "label": "median fitness", "description": glossary.lookup("f_m").description, "unit": "", "better": "higher"},
+        {
+            "name": "DT_m",
+            "label": "median distance to target",
+            "description": dt.description,
+            "unit": "mu",
+            "better": "lower",
+        },
+        {
+            "name": "f_m",
+            "label": "median fitness",
+            "description": glossary.lookup("f_m").description,
+            "unit": "",
+            "better": "higher",
+        },
     ]
 
 

@@ -88,7 +88,12 @@ def test_haea_grid_cells_and_set_selection():
     grid = PROTOCOLS["haea-grid"]
     cells = plan(ExperimentSpec(protocol="haea-grid"))
     assert [(c.config.haea.population, c.config.haea.bits) for c in cells] == [
-        (5, 8), (5, 5), (10, 8), (10, 5), (15, 8), (15, 5)
+        (5, 8),
+        (5, 5),
+        (10, 8),
+        (10, 5),
+        (15, 8),
+        (15, 5),
     ]
     assert all(c.config.haea.generations == 20 and c.config.targets.count == 2 for c in cells)
     # a set on an axis selects the cells with that value ...
@@ -107,7 +112,11 @@ def test_sweep_replaces_cells():
 
 def test_parse_set_args():
     assert parse_set_args(["a.b=3", "c=[1,2]", "d=null", "e=min", "f=0.5"]) == {
-        "a.b": 3, "c": [1, 2], "d": None, "e": "min", "f": 0.5
+        "a.b": 3,
+        "c": [1, 2],
+        "d": None,
+        "e": "min",
+        "f": 0.5,
     }
     with pytest.raises(SpecError):
         parse_set_args(["novalue"])

@@ -33,9 +33,13 @@ from motionlearn.arm.targets import check_workspace
 from motionlearn.core.spec import RunConfig
 from motionlearn.learning.training import run_training
 
-BASE = {"robot": {"joints": 2}, "sim": {"t": 0.5, "dt": 0.05},
-        "haea": {"population": 4, "generations": 2, "bits": 3},
-        "network": {"hidden": [2, 2], "max_iterations": 20}, "training": {"size": 3, "test_targets": 3}}
+BASE = {
+    "robot": {"joints": 2},
+    "sim": {"t": 0.5, "dt": 0.05},
+    "haea": {"population": 4, "generations": 2, "bits": 3},
+    "network": {"hidden": [2, 2], "max_iterations": 20},
+    "training": {"size": 3, "test_targets": 3},
+}
 """Tiny sizes: a run takes some tens of milliseconds."""
 
 FINITE_METRICS = ("DT_m", "f_m", "threshold_initial", "threshold_final", "grid_gap", "epochs_total")
@@ -46,16 +50,37 @@ MAX_STEPS = 400
 overflows in 112 steps), few enough for a quick test; the bound on sim.dt holds for any number of steps."""
 
 any_float = st.one_of(
-    st.floats(),                                                  # everything, inf and nan included
-    st.floats(min_value=0.0, max_value=1.0),                      # plausible values: most configs are accepted
+    st.floats(),  # everything, inf and nan included
+    st.floats(min_value=0.0, max_value=1.0),  # plausible values: most configs are accepted
     st.floats(min_value=1e-3, max_value=10.0),
     st.floats(min_value=-1e3, max_value=1e3),
     st.floats(min_value=1e-12, max_value=1e12),
-    st.sampled_from([0.0, 5e-324, 1e-300, 1e-12, 1e-6, 0.001, 0.5, 1.0, 2.0, 10.0, 100.0, 1e3, 1e6, 1e12, 1e100,
-                     1e300, 1e308, -1.0, float("inf")]),
+    st.sampled_from(
+        [
+            0.0,
+            5e-324,
+            1e-300,
+            1e-12,
+            1e-6,
+            0.001,
+            0.5,
+            1.0,
+            2.0,
+            10.0,
+            100.0,
+            1e3,
+            1e6,
+            1e12,
+            1e100,
+            1e300,
+            1e308,
+            -1.0,
+            float("inf"),
+        ]
+    ),
 )
 
-FIELDS = {   # path -> strategy of a value (numbers, or tuples of them)
+FIELDS = {  # path -> strategy of a value (numbers, or tuples of them)
     "robot.link_lengths": st.tuples(any_float, any_float),
     "robot.joint_limit": any_float,
     "robot.vision": any_float,
@@ -83,8 +108,9 @@ FIELDS = {   # path -> strategy of a value (numbers, or tuples of them)
 }
 
 steps_and_dt = st.tuples(st.integers(1, MAX_STEPS), any_float | st.floats(min_value=1e-3, max_value=0.3))
-choices = st.fixed_dictionaries({"learner": st.sampled_from(["gaussian-mlp", "rbf"]),
-                                 "mutation": st.sampled_from(["per-bit", "single-bit"])})
+choices = st.fixed_dictionaries(
+    {"learner": st.sampled_from(["gaussian-mlp", "rbf"]), "mutation": st.sampled_from(["per-bit", "single-bit"])}
+)
 
 
 def config(values: dict, timing: tuple[int, float] | None, picks: dict) -> RunConfig | None:
@@ -103,7 +129,7 @@ def config(values: dict, timing: tuple[int, float] | None, picks: dict) -> RunCo
         data["sim"] = {"t": steps * dt, "dt": dt}
     try:
         cfg = RunConfig.model_validate(data)
-        check_workspace(cfg.robot, cfg.targets)   # what plan() checks before any run (a thin workspace)
+        check_workspace(cfg.robot, cfg.targets)  # what plan() checks before any run (a thin workspace)
         return cfg
     except (ValidationError, ValueError, OverflowError):
         return None
@@ -112,19 +138,24 @@ def config(values: dict, timing: tuple[int, float] | None, picks: dict) -> RunCo
 def _set(cfg: RunConfig) -> dict:
     """The fields of ``cfg`` off their defaults (what a failure is about)."""
     mine, base = cfg.model_dump(mode="json"), RunConfig().model_dump(mode="json")
-    return {f"{g}.{k}": v for g, fields in mine.items() if isinstance(fields, dict)
-            for k, v in fields.items() if base.get(g, {}).get(k) != v}
+    return {
+        f"{g}.{k}": v
+        for g, fields in mine.items()
+        if isinstance(fields, dict)
+        for k, v in fields.items()
+        if base.get(g, {}).get(k) != v
+    }
 
 
 def assert_finite_run(cfg: RunConfig) -> None:
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)   # an overflow shows up as a non-finite number below
+        warnings.simplefilter("ignore", RuntimeWarning)  # an overflow shows up as a non-finite number below
         rng = np.random.default_rng(1)
         sim = Simulator.from_config(cfg)
         refs = np.array([[-1.0, 1.0], [0.3, -0.7], [1.0, 1.0]])
         y, times = sim.movement_times(refs)
         assert np.isfinite(y).all() and np.isfinite(times).all(), (y, times)
-        posed = Simulator.from_config(cfg, start_deg=[180.0] * cfg.robot.joints)   # the farthest start a replay takes
+        posed = Simulator.from_config(cfg, start_deg=[180.0] * cfg.robot.joints)  # the farthest start a replay takes
         y, times = posed.movement_times(refs)
         assert np.isfinite(y).all() and np.isfinite(times).all(), ("from 180 degrees", y, times, _set(cfg))
         problem = ReachProblem(cfg, (cfg.robot.reach * 0.5, 0.0), evaluation="simulate")
@@ -154,14 +185,17 @@ def no_local_constants(monkeypatch):
 
 
 @pytest.mark.slow
-@settings(max_examples=1000, deadline=None, derandomize=True, database=None,
-          suppress_health_check=list(HealthCheck))
-@given(values=st.lists(st.sampled_from(sorted(FIELDS)), min_size=1, max_size=3, unique=True).flatmap(
-           lambda paths: st.fixed_dictionaries({p: FIELDS[p] for p in paths})),
-       timing=st.none() | steps_and_dt, picks=choices)
+@settings(max_examples=1000, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
+@given(
+    values=st.lists(st.sampled_from(sorted(FIELDS)), min_size=1, max_size=3, unique=True).flatmap(
+        lambda paths: st.fixed_dictionaries({p: FIELDS[p] for p in paths})
+    ),
+    timing=st.none() | steps_and_dt,
+    picks=choices,
+)
 def test_every_accepted_value_runs_to_finite_numbers(values, timing, picks):
     cfg = config(values, timing, picks)
-    event("refused by the model" if cfg is None else "accepted: ran")   # --hypothesis-show-statistics
+    event("refused by the model" if cfg is None else "accepted: ran")  # --hypothesis-show-statistics
     if cfg is None:
         return
-    assert_finite_run(cfg)   # a workspace too thin for its sampler is refused above (check_workspace), never here
+    assert_finite_run(cfg)  # a workspace too thin for its sampler is refused above (check_workspace), never here

@@ -21,8 +21,16 @@ from motionlearn.core.paths import apply_overrides
 from motionlearn.learning import checkpoints
 from motionlearn.learning.training import TrainingProcess, run_training
 
-SMALL = {"robot.joints": 2, "network.hidden": [4, 4], "network.max_iterations": 200, "training.size": 4,
-         "training.test_targets": 5, "haea.generations": 6, "haea.population": 8, "haea.bits": 4}
+SMALL = {
+    "robot.joints": 2,
+    "network.hidden": [4, 4],
+    "network.max_iterations": 200,
+    "training.size": 4,
+    "training.test_targets": 5,
+    "haea.generations": 6,
+    "haea.population": 8,
+    "haea.bits": 4,
+}
 OLD_CHECKPOINT = Path(__file__).parents[1] / "data" / "checkpoint-559844e.npz"
 
 
@@ -85,10 +93,10 @@ def test_each_format_has_its_reader_and_an_unknown_one_is_refused():
     assert set(checkpoints.READERS) == {"motionlearn.training/1", "motionlearn.training/2"}
     assert header_of(OLD_CHECKPOINT.read_bytes())["format"] == "motionlearn.training/1"
     old = apply_overrides(RunConfig(), {**SMALL, "network.structure": "dependent", "fitness.t_mmax": "joint-limit"})
-    proc = TrainingProcess.from_bytes(old, OLD_CHECKPOINT.read_bytes(), seeded=True)   # format 1's reader
-    assert proc.set_seen.tobytes() == proc.set_xy.tobytes()   # before noisy sensors: perceived = exact
+    proc = TrainingProcess.from_bytes(old, OLD_CHECKPOINT.read_bytes(), seeded=True)  # format 1's reader
+    assert proc.set_seen.tobytes() == proc.set_xy.tobytes()  # before noisy sensors: perceived = exact
     proc.step()
-    assert header_of(proc.to_bytes())["format"] == checkpoints.FORMAT   # resumed, it writes today's format
+    assert header_of(proc.to_bytes())["format"] == checkpoints.FORMAT  # resumed, it writes today's format
     unknown = rewritten(OLD_CHECKPOINT.read_bytes(), lambda h: h.update(format="motionlearn.training/9"))
     with pytest.raises(ValueError, match=r"not a training checkpoint \(format 'motionlearn.training/9'\)"):
         TrainingProcess.from_bytes(old, unknown, seeded=True)

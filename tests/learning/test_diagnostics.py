@@ -42,8 +42,16 @@ def config(**overrides) -> RunConfig:
 
 
 def rec(generations, seeded=False, met=None, x=0.0, y=0.0, commands=(0.0, 0.0), outcome="accepted", fit=-0.1):
-    return {"x": x, "y": y, "generations": generations, "seeded": seeded, "seed_met_f_min": met,
-            "commands": list(commands), "outcome": outcome, "haea_fitness": fit}
+    return {
+        "x": x,
+        "y": y,
+        "generations": generations,
+        "seeded": seeded,
+        "seed_met_f_min": met,
+        "commands": list(commands),
+        "outcome": outcome,
+        "haea_fitness": fit,
+    }
 
 
 # ------------------------------------------------------------------ hand-checked
@@ -52,8 +60,13 @@ def rec(generations, seeded=False, met=None, x=0.0, y=0.0, commands=(0.0, 0.0), 
 def test_seeded_diagnostics_hand_checked():
     records = [rec(10), rec(3, True, True), rec(17, True, False), rec(20)]  # G_p = 5: 5 seeded + 12 restart
     d = seeded_diagnostics(records, g_p=5)
-    assert d == {"generations_seeded": 4.0, "generations_mean": 12.5, "seeded_fraction": 0.5,
-                 "seeded_success": 0.5, "restart_share": 12 / 50}
+    assert d == {
+        "generations_seeded": 4.0,
+        "generations_mean": 12.5,
+        "seeded_fraction": 0.5,
+        "seeded_success": 0.5,
+        "restart_share": 12 / 50,
+    }
 
 
 def test_every_seeded_search_succeeding_has_restart_share_zero():
@@ -78,8 +91,12 @@ def test_seeded_records_of_another_config_are_refused():
 def test_neighbour_jump_two_and_three_samples():
     two = [rec(1, x=0, y=0, commands=(10, -20)), rec(1, x=5, y=0, commands=(40, 10))]
     assert neighbour_jump_deg(two) == 60.0
-    three = [rec(1, x=0, y=0, commands=(0, 0)), rec(1, x=1, y=0, commands=(10, 0)),
-             rec(1, x=10, y=0, commands=(10, 90)), rec(1, x=0.5, y=0, commands=(-90, 90), outcome="queued")]
+    three = [
+        rec(1, x=0, y=0, commands=(0, 0)),
+        rec(1, x=1, y=0, commands=(10, 0)),
+        rec(1, x=10, y=0, commands=(10, 90)),
+        rec(1, x=0.5, y=0, commands=(-90, 90), outcome="queued"),
+    ]
     # A -> B: 10, B -> A (1 mu, not C at 9 mu): 10, C -> B: 90; the queued sample is not in the set
     assert neighbour_jump_deg(three) == pytest.approx(110 / 3, abs=1e-12)
     assert math.isnan(neighbour_jump_deg(two[:1])) and math.isnan(neighbour_jump_deg([]))
@@ -101,9 +118,16 @@ def _jump_brute_force(records):
 def test_neighbour_jump_against_brute_force():
     rng = np.random.default_rng(5)
     for n in (2, 3, 17, 40):
-        records = [rec(1, x=float(x), y=float(y), commands=[float(c) for c in cmd],
-                       outcome=str(rng.choice(["accepted", "accepted", "queued", "dropped"])))
-                   for (x, y), cmd in zip(rng.uniform(-200, 200, (n, 2)), rng.uniform(-120, 120, (n, 3)))]
+        records = [
+            rec(
+                1,
+                x=float(x),
+                y=float(y),
+                commands=[float(c) for c in cmd],
+                outcome=str(rng.choice(["accepted", "accepted", "queued", "dropped"])),
+            )
+            for (x, y), cmd in zip(rng.uniform(-200, 200, (n, 2)), rng.uniform(-120, 120, (n, 3)))
+        ]
         records[0]["outcome"] = records[1]["outcome"] = "accepted"
         assert neighbour_jump_deg(records) == pytest.approx(_jump_brute_force(records), rel=1e-12)
 
@@ -121,12 +145,15 @@ def _grid_brute_force(cfg: RunConfig, target, reference: bool = False):
     return float(simulated.max()), ref, genomes[int(np.argmax(simulated))]
 
 
-@pytest.mark.parametrize("overrides", [
-    {"robot.joints": 2, "haea.bits": 3},
-    {"robot.joints": 3, "haea.bits": 2},
-    {"robot.joints": 2, "haea.bits": 3, "fitness.t_mmax": "full-range"},
-    {"robot.joints": 2, "haea.bits": 3, "robot.vision": 240, "fitness.alpha": 0.6},
-])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"robot.joints": 2, "haea.bits": 3},
+        {"robot.joints": 3, "haea.bits": 2},
+        {"robot.joints": 2, "haea.bits": 3, "fitness.t_mmax": "full-range"},
+        {"robot.joints": 2, "haea.bits": 3, "robot.vision": 240, "fitness.alpha": 0.6},
+    ],
+)
 def test_grid_optimum_equals_brute_force(overrides):
     cfg = apply_overrides(RunConfig(), overrides)
     for target in ((100.0, 40.0), (-30.0, 120.0), (150.0, -5.0)):
@@ -176,8 +203,14 @@ def _spied_run(cfg, seed, monkeypatch, seeded=True):
 
     def spy(problem, spec, rng, **kw):
         res = real(problem, spec, rng, **kw)
-        calls.append({"seeded": kw.get("initial_population") is not None, "generations": int(res.generations),
-                      "met": bool(res.reached_f_min), "target": tuple(problem.target)})
+        calls.append(
+            {
+                "seeded": kw.get("initial_population") is not None,
+                "generations": int(res.generations),
+                "met": bool(res.reached_f_min),
+                "target": tuple(problem.target),
+            }
+        )
         return res
 
     monkeypatch.setattr(training, "run_haea", spy)
@@ -193,8 +226,9 @@ def test_seeded_run_diagnostics_against_the_searches_themselves(monkeypatch):
     m = result.metrics
     seeded = [c for c in calls if c["seeded"]]
     assert seeded, "the run must seed some searches"
-    restarts = sum(after["generations"] for before, after in zip(calls, calls[1:])
-                   if before["seeded"] and not before["met"])
+    restarts = sum(
+        after["generations"] for before, after in zip(calls, calls[1:]) if before["seeded"] and not before["met"]
+    )
     total = sum(c["generations"] for c in calls)
     assert m["generations_seeded"] == pytest.approx(np.mean([c["generations"] for c in seeded]), abs=1e-12)
     assert m["seeded_success"] == pytest.approx(np.mean([c["met"] for c in seeded]), abs=1e-12)
@@ -243,17 +277,27 @@ def test_plain_runs_report_neighbour_jump_but_not_the_seeded_figures():
 def test_summaries_of_stored_results_lacking_the_diagnostics_derive_them():
     from motionlearn.study.runner import run_experiment
 
-    spec = ExperimentSpec(protocol="nn-seeded", runs=2, seed=4,
-                          set={k: v for k, v in TINY.items() if k != "network.structure"})
+    spec = ExperimentSpec(
+        protocol="nn-seeded", runs=2, seed=4, set={k: v for k, v in TINY.items() if k != "network.structure"}
+    )
     outcome = run_experiment(spec, workers=1)
-    old = {key: dataclasses.replace(res, metrics={k: v for k, v in res.metrics.items()
-                                                  if k not in (*NEW_METRICS, "generations_seeded")})
-           for key, res in outcome.results.items()}
+    old = {
+        key: dataclasses.replace(
+            res, metrics={k: v for k, v in res.metrics.items() if k not in (*NEW_METRICS, "generations_seeded")}
+        )
+        for key, res in outcome.results.items()
+    }
     assert all("restart_share" not in r.metrics for r in old.values())
     derived = summarize(spec, old, outcome.cells)
     assert derived == outcome.summary
-    for name in ("generations_seeded", "seeded_success", "restart_share", "neighbour_jump_deg", "grid_gap",
-                 "f_min_feasible"):
+    for name in (
+        "generations_seeded",
+        "seeded_success",
+        "restart_share",
+        "neighbour_jump_deg",
+        "grid_gap",
+        "f_min_feasible",
+    ):
         assert name in outcome.summary["metrics"] and outcome.summary["rows"][0]["metrics"][name]["n"] == 2
     # the same pure function, called directly on the stored records and the cell's config
     (_key, res), cfg = next(iter(outcome.results.items())), outcome.cells[0].config
@@ -262,8 +306,13 @@ def test_summaries_of_stored_results_lacking_the_diagnostics_derive_them():
 
 
 def test_tables_name_the_metrics_as_model_md_does():
-    assert PROTOCOLS["nn-seeded"].metrics[:5] == ("generations_seeded", "generations_mean", "seeded_fraction",
-                                                   "seeded_success", "restart_share")
+    assert PROTOCOLS["nn-seeded"].metrics[:5] == (
+        "generations_seeded",
+        "generations_mean",
+        "seeded_fraction",
+        "seeded_success",
+        "restart_share",
+    )
     for name in ("nn-independent", "nn-dependent", "nn-seeded"):
         assert "neighbour_jump_deg" in PROTOCOLS[name].metrics
     for name in ("haea-robots", "nn-seeded"):
@@ -291,5 +340,4 @@ def test_full_range_reading_halves_the_normalized_movement():
     assert np.allclose(full["T_n"], limit["T_n"] / 2, rtol=1e-15, atol=0)
     assert np.array_equal(full["d_T"], limit["d_T"])
     assert np.allclose(full["fitness"], -(0.9 * full["d_n"] + 0.1 * full["T_m"] / 720.0), rtol=1e-14)
-    assert np.allclose(ReachProblem(full_cfg, target).evaluate_reference(genomes[:8]), full["fitness"][:8],
-                       rtol=1e-12)
+    assert np.allclose(ReachProblem(full_cfg, target).evaluate_reference(genomes[:8]), full["fitness"][:8], rtol=1e-12)

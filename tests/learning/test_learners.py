@@ -18,8 +18,16 @@ from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
 from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.learning.training import load_weights, network_commands, run_training
 
-SMALL = {"robot.joints": 2, "network.structure": "dependent", "training.size": 8, "training.test_targets": 6,
-         "haea.generations": 6, "haea.population": 8, "haea.bits": 4, "network.learner": "rbf"}
+SMALL = {
+    "robot.joints": 2,
+    "network.structure": "dependent",
+    "training.size": 8,
+    "training.test_targets": 6,
+    "haea.generations": 6,
+    "haea.population": 8,
+    "haea.bits": 4,
+    "network.learner": "rbf",
+}
 
 
 def spec(**kw) -> NetworkSpec:
@@ -31,11 +39,13 @@ def test_the_fit_against_a_second_implementation():
     x, t = rng.uniform(-1, 1, (12, 2)), rng.uniform(-1, 1, (12, 1))
     state = RbfState.empty(1, spec(rbf_width=0.4, rbf_ridge=1e-3))
     rbf_train(state, x, None, t, spec(rbf_width=0.4, rbf_ridge=1e-3))
-    K = np.array([[math.exp(-((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) / (2 * 0.4 ** 2)) for b in x] for a in x])
+    K = np.array([[math.exp(-((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) / (2 * 0.4**2)) for b in x] for a in x])
     w = np.linalg.lstsq(K + 1e-3 * np.eye(12), t[:, 0], rcond=None)[0]
     assert np.allclose(state.weights[0], w, rtol=0, atol=1e-8)
     probe = rng.uniform(-1, 1, (5, 2))
-    by_hand = [sum(wp * math.exp(-((p[0] - c[0]) ** 2 + (p[1] - c[1]) ** 2) / 0.32) for wp, c in zip(w, x)) for p in probe]
+    by_hand = [
+        sum(wp * math.exp(-((p[0] - c[0]) ** 2 + (p[1] - c[1]) ** 2) / 0.32) for wp, c in zip(w, x)) for p in probe
+    ]
     assert np.allclose(rbf_predict(state, probe)[:, 0], by_hand, rtol=0, atol=1e-8)
 
 
@@ -58,12 +68,12 @@ def test_the_dependent_structure_chains_by_hand():
     x, t = rng.uniform(-1, 1, (9, 2)), rng.uniform(-1, 1, (9, 2))
     s = spec(structure="dependent")
     state = RbfState.empty(2, s)
-    rbf_train(state, x, t, t, s)   # joint 1 trains on joint 0's commands as its third input
+    rbf_train(state, x, t, t, s)  # joint 1 trains on joint 0's commands as its third input
     assert state.centres[1].shape == (9, 3) and np.array_equal(state.centres[1][:, 2], t[:, 0])
     probe = rng.uniform(-1, 1, (4, 2))
     out = rbf_predict(state, probe)
     again = rbf_predict(state, probe, upstream=np.column_stack([out[:, 0], np.zeros(4)]))
-    assert np.array_equal(out, again)   # chained = fed its own joint-0 predictions
+    assert np.array_equal(out, again)  # chained = fed its own joint-0 predictions
 
 
 def test_a_resumed_run_and_the_weights_artifact():
@@ -86,7 +96,11 @@ def test_the_mlp_cell_is_nn_dependent_and_the_cells_share_their_targets():
     dependent = ExperimentSpec(protocol="nn-dependent", runs=1, seed=6, set=tiny)
     cells = plan(learners)
     assert [(c.config.robot.joints, c.config.network.learner) for c in cells] == [
-        (2, "gaussian-mlp"), (2, "rbf"), (3, "gaussian-mlp"), (3, "rbf")]
+        (2, "gaussian-mlp"),
+        (2, "rbf"),
+        (3, "gaussian-mlp"),
+        (3, "rbf"),
+    ]
     mlp, twin = execute_run(learners, 0, 0, cells=cells), execute_run(dependent, 0, 0)
     assert mlp.metrics == twin.metrics and mlp.artifacts["weights"] == twin.artifacts["weights"]
     rbf = execute_run(learners, 1, 0, cells=cells)
@@ -102,8 +116,8 @@ def test_growing_an_rbf_is_refused_naming_the_field():
 
 def test_a_singular_fit_without_a_ridge_falls_back_to_least_squares():
     exact = spec(rbf_ridge=0.0)
-    x = np.array([[0.1, 0.2], [0.1, 0.2], [0.5, 0.5]])   # two samples at one input: K is singular
+    x = np.array([[0.1, 0.2], [0.1, 0.2], [0.5, 0.5]])  # two samples at one input: K is singular
     t = np.array([[0.1], [0.3], [0.2]])
     report = rbf_train(RbfState.empty(1, exact), x, None, t, exact)
-    assert report.error[0] == pytest.approx(0.5 * (0.1**2 + 0.1**2) / 3, rel=1e-6)   # the mean of the pair is met
+    assert report.error[0] == pytest.approx(0.5 * (0.1**2 + 0.1**2) / 3, rel=1e-6)  # the mean of the pair is met
     assert not report.all_converged

@@ -31,13 +31,13 @@ def test_nguyen_widrow_rescales_every_layer_to_one_norm():
     layer is the U(-0.7, 0.7) draw scaled by one factor."""
     spec = NetworkSpec(hidden=(4, 5), structure="dependent", init_rule="nguyen-widrow")
     state = fresh(spec, seed=7)
-    draw = np.random.default_rng(7).uniform(-0.7, 0.7, state.params.size)   # the same one call, in layout order
+    draw = np.random.default_rng(7).uniform(-0.7, 0.7, state.params.size)  # the same one call, in layout order
     # 0.7 * 11 ** (1/3), 0.7 * 11 ** (1/4), 0.7 * 11 ** (1/5): joints 0, 1, 2 have 2, 3, 4 inputs
     betas = [1.5567860634, 1.2748122008, 1.1307759863]
     for k, beta in enumerate(betas):
         o = int(state.offsets[k])
         n_in = 2 + k
-        layer_sizes = [4 * n_in + 4, 5 * 4 + 5, 5 + 1]   # [W1 | b1], [W2 | b2], [W3 | b3] in layout order
+        layer_sizes = [4 * n_in + 4, 5 * 4 + 5, 5 + 1]  # [W1 | b1], [W2 | b2], [W3 | b3] in layout order
         for size in layer_sizes:
             got, raw = state.params[o : o + size], draw[o : o + size]
             norm = math.sqrt(sum(float(w) ** 2 for w in got))
@@ -63,8 +63,17 @@ def _g(a: float, sigma: float) -> float:
     return math.exp(-a * a / (2 * sigma * sigma))
 
 
-def hand_update(w: list[float], x: tuple[float, float], q: float, lr: float, sigma: float, *, gaussian: bool = False,
-                momentum: float = 0.0, previous: list[float] | None = None) -> tuple[list[float], list[float]]:
+def hand_update(
+    w: list[float],
+    x: tuple[float, float],
+    q: float,
+    lr: float,
+    sigma: float,
+    *,
+    gaussian: bool = False,
+    momentum: float = 0.0,
+    previous: list[float] | None = None,
+) -> tuple[list[float], list[float]]:
     """One textbook update of a [2 -> 1 -> 1 -> 1] net, w = [w11, w12, b1, w2, b2, w3, b3] (the state's layout),
     on one pattern of normalized command q: (the new weights, the weight changes)."""
     w11, w12, b1, w2, b2, w3, b3 = w
@@ -73,7 +82,7 @@ def hand_update(w: list[float], x: tuple[float, float], q: float, lr: float, sig
     a2 = b2 + w2 * z1
     z2 = _g(a2, sigma)
     a3 = b3 + w3 * z2
-    if gaussian:   # target (q + 1) / 2, y = g(a3), delta = err * g'(a3)
+    if gaussian:  # target (q + 1) / 2, y = g(a3), delta = err * g'(a3)
         y = _g(a3, sigma)
         d3 = ((q + 1) / 2 - y) * (-a3 / sigma**2) * y
     else:
@@ -105,15 +114,22 @@ def _one(state, spec, kernel="auto", q=Q0):
 def test_one_update_of_a_tiny_network_by_hand(output, kernel):
     spec = NetworkSpec(hidden=(1, 1), learning_rate=LR, sigma=SIGMA, max_iterations=1, output=output)
     state = tiny(spec)
-    report = (bp.train_reference(state, np.array([X0]), None, np.array([[Q0]]), spec) if kernel == "reference"
-              else _one(state, spec, kernel))
+    report = (
+        bp.train_reference(state, np.array([X0]), None, np.array([[Q0]]), spec)
+        if kernel == "reference"
+        else _one(state, spec, kernel)
+    )
     want, _ = hand_update(W0, X0, Q0, LR, SIGMA, gaussian=output == "gaussian")
     np.testing.assert_allclose(state.params, want, rtol=0, atol=1e-15)
     # the epoch error is the output neuron's, in its own units: (0.75 - y)^2 / 2 for the Gaussian one
     y = bp.forward_reference(tiny(spec).layers(0), np.array(X0), SIGMA, output)[4]
     t = (Q0 + 1) / 2 if output == "gaussian" else Q0
     assert report.error[0] == pytest.approx(0.5 * (t - y) ** 2, rel=1e-13)
-    assert (0 < y < 1) if output == "gaussian" else y == pytest.approx(0.2 + 0.5 * _g(-0.3 + 0.4 * _g(0.1 + 0.26, SIGMA), SIGMA))
+    assert (
+        (0 < y < 1)
+        if output == "gaussian"
+        else y == pytest.approx(0.2 + 0.5 * _g(-0.3 + 0.4 * _g(0.1 + 0.26, SIGMA), SIGMA))
+    )
     # predict maps the Gaussian neuron back to a command: 2 y - 1
     after = bp.forward_reference(state.layers(0), np.array(X0), SIGMA, output)[4]
     command = 2 * after - 1 if output == "gaussian" else after
@@ -129,7 +145,7 @@ def test_the_first_update_jump_adds_a_quarter_of_each_weight_once(kernel):
     for memory in ("zero", "first-update-jump", "jump-every-call"):
         spec = NetworkSpec(**base, momentum_memory=memory)
         state = tiny(spec)
-        if memory == "first-update-jump":   # what NetworkState.init does when it draws the weights (asserted)
+        if memory == "first-update-jump":  # what NetworkState.init does when it draws the weights (asserted)
             state.velocity[:] = state.params
             drawn = fresh(spec, joints=1)
             assert drawn.velocity.any() and np.array_equal(drawn.velocity, drawn.params)
@@ -137,17 +153,20 @@ def test_the_first_update_jump_adds_a_quarter_of_each_weight_once(kernel):
         want, dw = hand_update(W0, X0, Q0, LR, SIGMA, momentum=0.25, previous=previous)
         _one(state, spec, kernel)
         np.testing.assert_allclose(state.params, want, rtol=0, atol=1e-15)
-        if memory != "zero":   # the jump itself: 1.25 w + lr delta x
+        if memory != "zero":  # the jump itself: 1.25 w + lr delta x
             plain, _ = hand_update(W0, X0, Q0, LR, SIGMA)
             np.testing.assert_allclose(state.params, [1.25 * w + (p - w) for w, p in zip(W0, plain)], atol=1e-15)
         # the second call: the memory holds the first change, or (every call) the current weights again
-        want2, _ = hand_update(want, X0, -0.2, LR, SIGMA, momentum=0.25,
-                               previous=want if memory == "jump-every-call" else dw)
+        want2, _ = hand_update(
+            want, X0, -0.2, LR, SIGMA, momentum=0.25, previous=want if memory == "jump-every-call" else dw
+        )
         _one(state, spec, kernel, q=-0.2)
         np.testing.assert_allclose(state.params, want2, rtol=0, atol=1e-14)
     # read only with momentum: at 0 every memory is plain back-propagation
     plain = tiny(NetworkSpec(hidden=(1, 1)))
-    jump = NetworkSpec(hidden=(1, 1), learning_rate=LR, sigma=SIGMA, max_iterations=1, momentum_memory="jump-every-call")
+    jump = NetworkSpec(
+        hidden=(1, 1), learning_rate=LR, sigma=SIGMA, max_iterations=1, momentum_memory="jump-every-call"
+    )
     _one(plain, jump, kernel)
     np.testing.assert_allclose(plain.params, hand_update(W0, X0, Q0, LR, SIGMA)[0], atol=1e-15)
     assert not fresh(NetworkSpec(momentum_memory="first-update-jump")).velocity.any()
@@ -190,9 +209,17 @@ def test_gaussian_output_update_equals_torch_autograd():
 def test_every_kernel_gives_the_scalar_numbers_with_the_options(structure):
     """Gaussian output and a jump at every call: the lane paths and the engine equal the scalar kernel bit for bit,
     and the numpy reference to rounding; training lowers the error, the commands stay in [-1, 1]."""
-    spec = NetworkSpec(hidden=(4, 4), structure=structure, output="gaussian", momentum=0.25,
-                       momentum_memory="jump-every-call", init_rule="nguyen-widrow", max_iterations=40,
-                       error_limit=1e-5, learning_rate=0.1)
+    spec = NetworkSpec(
+        hidden=(4, 4),
+        structure=structure,
+        output="gaussian",
+        momentum=0.25,
+        momentum_memory="jump-every-call",
+        init_rule="nguyen-widrow",
+        max_iterations=40,
+        error_limit=1e-5,
+        learning_rate=0.1,
+    )
     inputs, targets = smooth_set(8, seed=4)
     upstream = targets if structure == "dependent" else None
     states = {kernel: fresh(spec, seed=5) for kernel in PATHS + ["engine", "reference"]}
@@ -216,42 +243,67 @@ def test_every_kernel_gives_the_scalar_numbers_with_the_options(structure):
 def test_the_preset_sets_its_fields_and_an_explicit_field_wins():
     preset = NetworkSpec(preset="neuroph-2.5")
     assert (preset.update_order, preset.momentum, preset.momentum_memory, preset.init_rule, preset.init_range) == (
-        "library", 0.25, "first-update-jump", "uniform", 0.5)
-    assert NetworkSpec(preset="neuroph-2.5", momentum=0.0).momentum == 0.0   # set beside it: wins
+        "library",
+        0.25,
+        "first-update-jump",
+        "uniform",
+        0.5,
+    )
+    assert NetworkSpec(preset="neuroph-2.5", momentum=0.0).momentum == 0.0  # set beside it: wins
     assert NetworkSpec(preset="neuroph-2.5", update_order="textbook").momentum == 0.25
     # --set / an experiment's set: the preset fills what the same overrides leave, over the config it is applied to
     base = apply_overrides(RunConfig(), {"network.momentum": 0.5})
     cfg = apply_overrides(base, {"network.preset": "neuroph-2.5", "network.update_order": "textbook"})
     assert (cfg.network.momentum, cfg.network.update_order, cfg.network.momentum_memory) == (
-        0.25, "textbook", "first-update-jump")
-    assert RunConfig.model_validate(cfg.model_dump(mode="json")) == cfg   # the stored config reads back the same
-    spec = ExperimentSpec(protocol="nn-independent", runs=1, set={"network.momentum": 0.0},
-                          sweep={"network.preset": ["none", "neuroph-2.5"]})
+        0.25,
+        "textbook",
+        "first-update-jump",
+    )
+    assert RunConfig.model_validate(cfg.model_dump(mode="json")) == cfg  # the stored config reads back the same
+    spec = ExperimentSpec(
+        protocol="nn-independent",
+        runs=1,
+        set={"network.momentum": 0.0},
+        sweep={"network.preset": ["none", "neuroph-2.5"]},
+    )
     cells = plan(spec)
     assert [(c.config.network.preset, c.config.network.update_order, c.config.network.momentum) for c in cells] == [
-        ("none", "textbook", 0.0), ("neuroph-2.5", "library", 0.0)]
+        ("none", "textbook", 0.0),
+        ("neuroph-2.5", "library", 0.0),
+    ]
     with pytest.raises(SpecError, match="network.preset"):
         apply_overrides(RunConfig(), {"network.preset": "neuroph-2.7"})
     # a JSON network group: the preset fills what the group leaves out; 'none' sets nothing
     group = RunConfig.model_validate({"network": {"preset": "neuroph-2.5", "momentum": 0.1, "hidden": [5, 5]}}).network
     assert (group.momentum, group.update_order, group.init_range, group.hidden) == (0.1, "library", 0.5, (5, 5))
-    assert apply_overrides(cfg, {"network.preset": "none"}).network.model_dump(exclude={"preset"}) == \
-        cfg.network.model_dump(exclude={"preset"})
+    assert apply_overrides(cfg, {"network.preset": "none"}).network.model_dump(
+        exclude={"preset"}
+    ) == cfg.network.model_dump(exclude={"preset"})
 
 
 def test_the_rbf_learner_ignores_the_mlp_options():
     """Like momentum, the options are read by the gaussian-mlp learner only: an rbf run (nn-learners' other cell)
     with them set gives the same numbers, so ``--set network.output=gaussian`` runs both of nn-learners' cells."""
-    small = {"robot.joints": 2, "network.hidden": [4, 4], "network.structure": "dependent", "training.size": 4,
-             "training.test_targets": 5, "haea.generations": 6, "haea.population": 8, "haea.bits": 4,
-             "network.learner": "rbf"}
-    runs = [run_training(apply_overrides(RunConfig(), {**small, **extra}), np.random.default_rng(3), seeded=False)
-            for extra in ({}, {"network.output": "gaussian", "network.init_rule": "nguyen-widrow"})]
+    small = {
+        "robot.joints": 2,
+        "network.hidden": [4, 4],
+        "network.structure": "dependent",
+        "training.size": 4,
+        "training.test_targets": 5,
+        "haea.generations": 6,
+        "haea.population": 8,
+        "haea.bits": 4,
+        "network.learner": "rbf",
+    }
+    runs = [
+        run_training(apply_overrides(RunConfig(), {**small, **extra}), np.random.default_rng(3), seeded=False)
+        for extra in ({}, {"network.output": "gaussian", "network.init_rule": "nguyen-widrow"})
+    ]
     assert runs[0].metrics["TS_Total"] > 1
     assert runs[0].metrics == runs[1].metrics and runs[0].records == runs[1].records
 
 
-BEFORE_THE_OPTIONS = {   # _config_digest(cfg, seeded) at commit 6e0de04, before these fields existed
+BEFORE_THE_OPTIONS = {  # _config_digest(cfg, seeded) at commit 6e0de04, before these fields existed
     (False, False): "177ee9d09d996c77753e6b42918074dc904ee6fa5e223cebb1c13a86db4a4489",
     (False, True): "e23f17fa5e9ada99c43584d4735caf54e5b4c3a654b79b6324e2e0a53d9e0583",
     (True, False): "a2e76215e18323be821f4acadd48082ff74e1979ccd6296a998efbe934ad89d8",
@@ -263,15 +315,19 @@ BEFORE_THE_OPTIONS = {   # _config_digest(cfg, seeded) at commit 6e0de04, before
 @pytest.mark.parametrize("momentum", [False, True])
 def test_a_checkpoint_written_before_the_options_still_resumes(momentum, seeded):
     """The new fields at their earlier behaviour leave the checkpoint digest as it was; set, they change it."""
-    overrides = {"fitness.t_mmax": "joint-limit"}   # explicit: the digests above do not depend on its default
+    overrides = {"fitness.t_mmax": "joint-limit"}  # explicit: the digests above do not depend on its default
     if momentum:
         overrides |= {"network.momentum": 0.25, "network.update_order": "library", "robot.joints": 2}
     cfg = apply_overrides(RunConfig(), overrides)
     assert _config_digest(cfg, seeded) == BEFORE_THE_OPTIONS[(momentum, seeded)]
-    for key, value in (("init_rule", "nguyen-widrow"), ("output", "gaussian"), ("momentum_memory", "jump-every-call"),
-                       ("preset", "neuroph-2.5")):
+    for key, value in (
+        ("init_rule", "nguyen-widrow"),
+        ("output", "gaussian"),
+        ("momentum_memory", "jump-every-call"),
+        ("preset", "neuroph-2.5"),
+    ):
         digest = _config_digest(apply_overrides(cfg, {f"network.{key}": value}), seeded)
-        if key == "momentum_memory" and not momentum:   # no momentum, no memory: not read, the same numbers
+        if key == "momentum_memory" and not momentum:  # no momentum, no memory: not read, the same numbers
             assert digest == BEFORE_THE_OPTIONS[(momentum, seeded)]
         else:
             assert digest != BEFORE_THE_OPTIONS[(momentum, seeded)]

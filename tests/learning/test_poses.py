@@ -21,18 +21,38 @@ from motionlearn.learning.sequences import follow_with_networks, waypoints
 from motionlearn.arm.sim import Simulator, simulate_reference
 from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
 from motionlearn.core.paths import SpecError, apply_overrides
-from motionlearn.learning.training import (STREAMS, TrainingProcess, load_weights, network_commands, run_training,
-                                  weights_bytes)
+from motionlearn.learning.training import (
+    STREAMS,
+    TrainingProcess,
+    load_weights,
+    network_commands,
+    run_training,
+    weights_bytes,
+)
 
 from tests.learning.test_backprop import smooth_set
 
-SMALL = {"robot.joints": 2, "network.hidden": [3, 3], "training.size": 6, "training.test_targets": 12,
-         "network.max_iterations": 300, "network.learning_rate": 0.05, "network.structure": "dependent"}
+SMALL = {
+    "robot.joints": 2,
+    "network.hidden": [3, 3],
+    "training.size": 6,
+    "training.test_targets": 12,
+    "network.max_iterations": 300,
+    "network.learning_rate": 0.05,
+    "network.structure": "dependent",
+}
 
 
 def config(pose: bool = True, start: str = "random", **extra) -> RunConfig:
-    return apply_overrides(RunConfig(), {**SMALL, "training.start": start, "network.pose_inputs": pose,
-                                         **{k.replace("__", "."): v for k, v in extra.items()}})
+    return apply_overrides(
+        RunConfig(),
+        {
+            **SMALL,
+            "training.start": start,
+            "network.pose_inputs": pose,
+            **{k.replace("__", "."): v for k, v in extra.items()},
+        },
+    )
 
 
 def pose_set(n: int, joints: int, seed: int = 3):
@@ -59,8 +79,9 @@ def test_the_pose_widens_every_joints_inputs():
 @pytest.mark.parametrize("structure", ["independent", "dependent"])
 @pytest.mark.parametrize("kernel", ["auto", "generic", "scalar"])
 def test_pose_input_networks_train_as_the_reference_and_the_scalar_kernel(structure, kernel):
-    spec = NetworkSpec(hidden=(4, 4), structure=structure, pose_inputs=True, max_iterations=40, error_limit=2e-3,
-                       learning_rate=0.1)
+    spec = NetworkSpec(
+        hidden=(4, 4), structure=structure, pose_inputs=True, max_iterations=40, error_limit=2e-3, learning_rate=0.1
+    )
     inputs, targets = pose_set(8, 3)
     upstream = np.random.default_rng(9).uniform(-1, 1, targets.shape)
     fast, slow, scalar = (bp.NetworkState.init(np.random.default_rng(11), 3, spec) for _ in range(3))
@@ -70,14 +91,15 @@ def test_pose_input_networks_train_as_the_reference_and_the_scalar_kernel(struct
         bp.train(scalar, inputs, upstream, targets, spec, kernel="scalar")
         np.testing.assert_array_equal(got.epochs, want.epochs)
         np.testing.assert_allclose(fast.params, slow.params, rtol=0, atol=1e-9)
-        assert fast.params.tobytes() == scalar.params.tobytes()   # every path: the scalar kernel's bits
+        assert fast.params.tobytes() == scalar.params.tobytes()  # every path: the scalar kernel's bits
     assert np.abs(fast.params - bp.NetworkState.init(np.random.default_rng(11), 3, spec).params).max() > 1e-3
     np.testing.assert_allclose(bp.predict(fast, inputs), bp.predict_reference(fast, inputs), atol=1e-12)
 
 
 def test_the_engine_trains_pose_input_networks_as_train_does():
-    spec = NetworkSpec(hidden=(4, 4), structure="dependent", pose_inputs=True, max_iterations=40, error_limit=2e-3,
-                       learning_rate=0.1)
+    spec = NetworkSpec(
+        hidden=(4, 4), structure="dependent", pose_inputs=True, max_iterations=40, error_limit=2e-3, learning_rate=0.1
+    )
     inputs, targets = pose_set(8, 3)
     engine = bp.TrainingEngine(spec, 3)
     assert engine.supported
@@ -99,7 +121,7 @@ def test_with_zero_pose_weights_a_pose_network_is_the_two_input_network():
     for k in range(3):
         W1, *rest = plain.layers(k)
         V1, *vrest = posed.layers(k)
-        V1[:, :2], V1[:, 5:] = W1[:, :2], W1[:, 2:]   # (r, phi) and the upstream commands; pose columns 0
+        V1[:, :2], V1[:, 5:] = W1[:, :2], W1[:, 2:]  # (r, phi) and the upstream commands; pose columns 0
         for src, dst in zip(rest, vrest):
             dst[...] = src
     inputs, _ = smooth_set(10)
@@ -127,17 +149,22 @@ def test_each_movement_from_its_own_pose_is_one_simulator_per_pose():
     for start, command, got in zip(starts, commands, batched):
         alone = Simulator.from_config(cfg, start.tolist()).final_angles(command)
         assert got.tobytes() == alone.tobytes()
-        scalar = simulate_reference((command / limit).tolist(), cfg.robot.plant, cfg.controller, cfg.sim,
-                                    start=(start / limit).tolist())
+        scalar = simulate_reference(
+            (command / limit).tolist(), cfg.robot.plant, cfg.controller, cfg.sim, start=(start / limit).tolist()
+        )
         np.testing.assert_allclose(got, np.array(scalar) * limit, rtol=0, atol=1e-9)
 
 
 def test_pose_inputs_need_movements_from_poses():
     with pytest.raises(SpecError, match="network.pose_inputs"):
-        plan(ExperimentSpec.model_validate({"protocol": "nn-dependent", "runs": 2,
-                                            "set": {"network.pose_inputs": True}}))
-    plan(ExperimentSpec.model_validate({"protocol": "nn-dependent", "runs": 2,
-                                        "set": {"network.pose_inputs": True, "training.start": "random"}}))
+        plan(
+            ExperimentSpec.model_validate({"protocol": "nn-dependent", "runs": 2, "set": {"network.pose_inputs": True}})
+        )
+    plan(
+        ExperimentSpec.model_validate(
+            {"protocol": "nn-dependent", "runs": 2, "set": {"network.pose_inputs": True, "training.start": "random"}}
+        )
+    )
 
 
 # ------------------------------------------------------------------ the training process
@@ -157,8 +184,9 @@ def test_the_poses_come_from_the_sixth_stream_in_the_stated_order():
     accepted = [r for r in records if r["outcome"] == "accepted"]
     arm = Arm.from_spec(cfg.robot)
     for row, record in zip(proc.set_inputs, accepted):
-        want = np.concatenate([arm.network_inputs(np.array([[record["x"], record["y"]]]))[0],
-                               np.array(record["start"]) / limit])
+        want = np.concatenate(
+            [arm.network_inputs(np.array([[record["x"], record["y"]]]))[0], np.array(record["start"]) / limit]
+        )
         np.testing.assert_array_equal(row, want)
 
 
@@ -179,10 +207,17 @@ def test_the_test_movements_start_at_their_poses():
     for row in result.records["tested"][:5]:
         start, commands = np.array(row["start"]), np.array(row["commands"])
         achieved = Simulator.from_config(cfg, start.tolist()).final_angles(commands)
-        terms = fitness_terms(commands, achieved, np.array([row["x"], row["y"]]), arm, cfg.fitness.alpha,
-                              t_mmax=movement_max(arm, cfg.fitness.t_mmax), start_deg=start)
+        terms = fitness_terms(
+            commands,
+            achieved,
+            np.array([row["x"], row["y"]]),
+            arm,
+            cfg.fitness.alpha,
+            t_mmax=movement_max(arm, cfg.fitness.t_mmax),
+            start_deg=start,
+        )
         assert row["d_T"] == float(terms["d_T"]) and row["fitness"] == float(terms["fitness"])
-        assert not np.array_equal(sim.final_angles(commands), achieved)   # not from home
+        assert not np.array_equal(sim.final_angles(commands), achieved)  # not from home
     turned = [sum(abs(c - q) for c, q in zip(r["commands"], r["start"])) for r in result.records["tested"]]
     assert result.metrics["turned_m"] == pytest.approx(float(np.median(turned)), rel=1e-12)
 
@@ -213,7 +248,7 @@ def test_pose_networks_answer_a_movement_from_a_pose():
     body = replay(cfg, target=target.tolist(), start_deg=start.tolist(), solver="networks", networks=lambda: state)
     want = network_commands(state, arm, target[None, :], poses=start)[0]
     assert body["commands_deg"] == want.tolist() and body["source"] == "networks"
-    assert not np.array_equal(want, network_commands(state, arm, target[None, :])[0])   # the pose matters
+    assert not np.array_equal(want, network_commands(state, arm, target[None, :])[0])  # the pose matters
 
 
 def test_the_learned_path_is_its_movements_run_by_hand():
@@ -224,8 +259,13 @@ def test_the_learned_path_is_its_movements_run_by_hand():
     arm, pose = Arm.from_spec(cfg.robot), np.zeros(2)
     for target, move in zip(points, moves):
         commands = network_commands(state, arm, target[None, :], poses=pose)[0]
-        sim = Simulator(cfg.robot.joint_plants, cfg.controller, cfg.sim, cfg.robot.joint_limit,
-                        None if not pose.any() else pose.tolist())
+        sim = Simulator(
+            cfg.robot.joint_plants,
+            cfg.controller,
+            cfg.sim,
+            cfg.robot.joint_limit,
+            None if not pose.any() else pose.tolist(),
+        )
         achieved = sim.final_angles(commands)
         assert move.start_deg.tolist() == pose.tolist() and move.commands_deg.tolist() == commands.tolist()
         np.testing.assert_array_equal(move.achieved_deg, achieved)
@@ -235,8 +275,9 @@ def test_the_learned_path_is_its_movements_run_by_hand():
 
 
 def test_level2_learned_run_reports_training_and_path():
-    spec = ExperimentSpec.model_validate({"protocol": "level2-learned", "runs": 1, "seed": 3,
-                                          "set": {**SMALL, "sequence.waypoints": 3}})
+    spec = ExperimentSpec.model_validate(
+        {"protocol": "level2-learned", "runs": 1, "seed": 3, "set": {**SMALL, "sequence.waypoints": 3}}
+    )
     result = execute_run(spec, 0, 0)
     assert len(result.records["path"]) == 3 and len(result.groups) == 3
     assert {"path_error", "DT_m", "turned_m", "TS_Total"} <= set(result.metrics)

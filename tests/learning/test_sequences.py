@@ -35,8 +35,8 @@ def test_commanding_the_start_pose_moves_nothing():
     start = np.array([35.0, -80.0, 110.0])
     sim = Simulator.from_config(cfg, start.tolist())
     traj = sim.trajectories(start / cfg.robot.joint_limit)
-    assert np.abs(traj["y"] * cfg.robot.joint_limit - start).max() < 1e-9   # the plant's equilibrium
-    assert np.abs(np.diff(traj["u"], axis=0)).max() < 1e-12                  # the output holds it, unchanged
+    assert np.abs(traj["y"] * cfg.robot.joint_limit - start).max() < 1e-9  # the plant's equilibrium
+    assert np.abs(np.diff(traj["u"], axis=0)).max() < 1e-12  # the output holds it, unchanged
 
 
 def test_movements_from_a_pose_equal_the_scalar_loop():
@@ -46,8 +46,9 @@ def test_movements_from_a_pose_equal_the_scalar_loop():
     for _ in range(4):
         start, command = rng.uniform(-limit, limit, 3), rng.uniform(-limit, limit, 3)
         batched = Simulator.from_config(cfg, start.tolist()).final_angles(command)
-        scalar = simulate_reference((command / limit).tolist(), cfg.robot.plant, cfg.controller, cfg.sim,
-                                    start=(start / limit).tolist())
+        scalar = simulate_reference(
+            (command / limit).tolist(), cfg.robot.plant, cfg.controller, cfg.sim, start=(start / limit).tolist()
+        )
         assert np.allclose(batched, np.array(scalar) * limit, rtol=0, atol=1e-9)
 
 
@@ -70,7 +71,7 @@ def test_the_search_from_a_pose_table_simulation_and_reference_agree(joints):
     assert table.evaluate(genomes).tobytes() == simulate.evaluate(genomes).tobytes()
     assert np.allclose(table.evaluate(genomes), table.evaluate_reference(genomes), rtol=0, atol=1e-9)
     d = table.details(genomes)
-    assert np.array_equal(d["T_m"], np.abs(d["commands"] - start).sum(axis=-1))   # the angle each motor turns
+    assert np.array_equal(d["T_m"], np.abs(d["commands"] - start).sum(axis=-1))  # the angle each motor turns
 
 
 def test_a_one_waypoint_sequence_is_one_haea_robots_search():
@@ -91,7 +92,7 @@ def test_the_second_movement_starts_where_the_first_ended():
     both = execute_sequence(cfg, points, np.random.default_rng(3))
     rng = np.random.default_rng(3)
     (first,) = execute_sequence(cfg, points[:1], rng)
-    (second,) = execute_sequence(cfg, points[1:], rng, start_deg=first.achieved_deg)   # the same stream, on
+    (second,) = execute_sequence(cfg, points[1:], rng, start_deg=first.achieved_deg)  # the same stream, on
     assert both[1].start_deg.tolist() == first.achieved_deg.tolist()
     assert both[1].commands_deg.tolist() == second.commands_deg.tolist()
     # replayed by hand: the first's final pose, at rest, commanded the second's angles
@@ -108,17 +109,21 @@ def test_the_shapes_by_hand():
     circle = waypoints(config(3, **{"sequence.path": "circle", "sequence.waypoints": 6}))
     (cx, cy), r = CIRCLE
     assert np.allclose(np.hypot(circle[:, 0] - cx * 240, circle[:, 1] - cy * 240), r * 240)
-    assert np.allclose(np.arctan2(circle[:, 1] - cy * 240, circle[:, 0] - cx * 240) % (2 * math.pi),
-                       np.arange(6) * math.pi / 3)
+    assert np.allclose(
+        np.arctan2(circle[:, 1] - cy * 240, circle[:, 0] - cx * 240) % (2 * math.pi), np.arange(6) * math.pi / 3
+    )
 
 
-@pytest.mark.parametrize("sets, field", [
-    ({"sequence.path": "list", "sequence.points": [[100.0, 0.0], [500.0, 0.0]]}, "sequence.points"),
-    ({"sequence.path": "list", "sequence.points": [[10.0, 5.0]]}, "sequence.points"),   # inside the 2-DOF hole
-    ({"sequence.path": "list"}, "sequence.points"),
-    ({"sequence.points": [[100.0, 0.0]]}, "sequence.points"),
-    ({"sequence.waypoints": 0}, "sequence.waypoints"),
-])
+@pytest.mark.parametrize(
+    "sets, field",
+    [
+        ({"sequence.path": "list", "sequence.points": [[100.0, 0.0], [500.0, 0.0]]}, "sequence.points"),
+        ({"sequence.path": "list", "sequence.points": [[10.0, 5.0]]}, "sequence.points"),  # inside the 2-DOF hole
+        ({"sequence.path": "list"}, "sequence.points"),
+        ({"sequence.points": [[100.0, 0.0]]}, "sequence.points"),
+        ({"sequence.waypoints": 0}, "sequence.waypoints"),
+    ],
+)
 def test_bad_paths_are_refused_before_any_work(sets, field):
     with pytest.raises(SpecError) as err:
         plan(ExperimentSpec(protocol="level2-sequence", runs=1, set={**sets}))
@@ -129,7 +134,11 @@ def test_a_run_reports_its_path():
     spec = ExperimentSpec(protocol="level2-sequence", runs=1, seed=2, set={"sequence.waypoints": 4})
     cells = plan(spec)
     assert [(c.config.robot.joints, c.config.sequence.path) for c in cells] == [
-        (2, "line"), (2, "circle"), (3, "line"), (3, "circle")]
+        (2, "line"),
+        (2, "circle"),
+        (3, "line"),
+        (3, "circle"),
+    ]
     result = execute_run(spec, 1, 0, cells=cells)
     rows = result.records["path"]
     assert len(rows) == len(result.groups) == 4

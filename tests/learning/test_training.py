@@ -193,7 +193,7 @@ def test_dependent_upstream_inputs_are_haea_commands(monkeypatch):
 
 
 def test_dependent_inputs_network_option_is_used():
-    """"network": training feeds the upstream nets' own outputs, so the trained weights differ."""
+    """ "network": training feeds the upstream nets' own outputs, so the trained weights differ."""
     runs = {}
     for mode in ("haea", "network"):
         cfg = config(robot__joints=3, network__structure="dependent", network__dependent_inputs=mode, training__size=3)
@@ -261,7 +261,10 @@ def test_threshold_near_met_unchanged():
 def test_threshold_near_missed_decreases_floors_then_far_increases():
     # f_min unreachable: every seeded search misses -> decrease (beta large -> floor 0) -> far branch
     cfg = config(
-        training__size=6, seeded__threshold_init=[300.0, 301.0], seeded__beta=2.0, haea__f_min=-1e-6,
+        training__size=6,
+        seeded__threshold_init=[300.0, 301.0],
+        seeded__beta=2.0,
+        haea__f_min=-1e-6,
         network__error_limit=0.05,
     )
     proc = TrainingProcess.start(cfg, rng(9), seeded=True)

@@ -21,13 +21,19 @@ from services.api.progress import eta, work_fraction
 from services.store import migrate
 from services.store.abstract_store import CellRuns, ExperimentInfo
 
-TINY = {"robot.joints": 2, "network.hidden": [3, 3], "training.size": 6, "training.test_targets": 10,
-        "network.max_iterations": 60, "network.learning_rate": 0.05}
+TINY = {
+    "robot.joints": 2,
+    "network.hidden": [3, 3],
+    "training.size": 6,
+    "training.test_targets": 10,
+    "network.max_iterations": 60,
+    "network.learning_rate": 0.05,
+}
 
 
 def test_work_done_is_every_training_calls_epochs_times_its_set_and_the_share_ends_at_one():
     cfg = apply_overrides(RunConfig(), TINY)
-    counted: list[float] = []   # the second count: every call's epochs (summed over joints) x its set's size
+    counted: list[float] = []  # the second count: every call's epochs (summed over joints) x its set's size
 
     def counting_train(state, inputs, upstream, targets, spec):
         report = nn.train(state, inputs, upstream, targets, spec)
@@ -44,12 +50,12 @@ def test_work_done_is_every_training_calls_epochs_times_its_set_and_the_share_en
         w = proc.work()
         calls.append({"done": w.done, "total": w.total, "calls": len(counted), "count": counted[-1]})
     outcomes = [r["outcome"] for r in proc.trained_records]
-    assert "accepted" in outcomes and "queued" in outcomes   # both kinds of target, and retries
+    assert "accepted" in outcomes and "queued" in outcomes  # both kinds of target, and retries
     assert any(r["source"] == "queue" for r in proc.trained_records)
     for c in calls:
-        assert c["done"] == pytest.approx(c["count"], rel=1e-12)   # exact, after every target
+        assert c["done"] == pytest.approx(c["count"], rel=1e-12)  # exact, after every target
         assert c["total"] >= c["done"]
-    assert calls[-1]["done"] == calls[-1]["total"]                   # nothing left: the share is 1
+    assert calls[-1]["done"] == calls[-1]["total"]  # nothing left: the share is 1
     assert all(a["done"] <= b["done"] for a, b in zip(calls, calls[1:]))
 
 
@@ -100,8 +106,10 @@ def test_the_estimate_to_go_by_hand():
 
 
 def test_progress_words():
-    assert progress_words({"queue": 3, "ts": 40, "work_done": 25.0, "work_total": 100.0}) == \
-        "training set 40, retraining queue 3, work 25%"
+    assert (
+        progress_words({"queue": 3, "ts": 40, "work_done": 25.0, "work_total": 100.0})
+        == "training set 40, retraining queue 3, work 25%"
+    )
     assert progress_words({"work_done": 5, "work_total": 0, "lane_use": 0.5}) == "lane use 0.5"
 
 
@@ -129,8 +137,15 @@ def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
     migrate.upgrade(url)
     store = SqlAlchemyStore(url)
     try:
-        spec = ExperimentSpec.model_validate({"protocol": "haea-robots", "runs": 2, "seed": 0,
-                                              "sweep": {"robot.joints": [2, 3]}, "set": {"targets.count": 2}})
+        spec = ExperimentSpec.model_validate(
+            {
+                "protocol": "haea-robots",
+                "runs": 2,
+                "seed": 0,
+                "sweep": {"robot.joints": [2, 3]},
+                "set": {"targets.count": 2},
+            }
+        )
         info, _ = store.create_experiment(spec, 2, max_attempts=1)
         claims = [store.claim_run("w", 30) for _ in range(4)]
         by_cell = {}
@@ -138,9 +153,11 @@ def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
             by_cell.setdefault(claim.cell_index, []).append(claim)
         store.heartbeat(by_cell[1][0], 30, {"work_done": 40.0, "work_total": 100.0, "done": 9, "total": 10})
         got = store.get_experiment(info.id)
-        assert [(c.cell, c.runs, c.done, c.mean_seconds, c.projected_seconds) for c in got.cells] == \
-            [(0, 2, 0, None, None), (1, 2, 0, None, None)]   # 40 % done: too early to project its duration
-        assert got.cells[1].running_fraction == pytest.approx(0.4)   # the work, not the 9 of 10 targets
+        assert [(c.cell, c.runs, c.done, c.mean_seconds, c.projected_seconds) for c in got.cells] == [
+            (0, 2, 0, None, None),
+            (1, 2, 0, None, None),
+        ]  # 40 % done: too early to project its duration
+        assert got.cells[1].running_fraction == pytest.approx(0.4)  # the work, not the 9 of 10 targets
         # nothing finished or projected: the cells weigh their worst cases
         from motionlearn.study.estimate import estimate
 
@@ -160,7 +177,7 @@ def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
         # its running run's projection
         store.complete_run(by_cell[0][0], RunResult(metrics={"x": 1.0}), 3.0)
         store.complete_run(by_cell[0][1], RunResult(metrics={"x": 1.0}), 5.0)
-        store.fail_run(by_cell[1][1], "boom")   # max_attempts 1: failed for good
+        store.fail_run(by_cell[1][1], "boom")  # max_attempts 1: failed for good
         got = store.get_experiment(info.id)
         assert [(c.cell, c.runs, c.done, c.mean_seconds) for c in got.cells] == [(0, 2, 2, 4.0), (1, 2, 1, None)]
         w1 = got.cells[1].projected_seconds
@@ -172,23 +189,44 @@ def test_work_fraction_weighs_cells_and_the_eta_follows(tmp_path):
 
 def test_an_info_without_cells_counts_runs_alike():
     t0 = datetime(2026, 12, 1, tzinfo=timezone.utc)
-    info = ExperimentInfo(id="0123456789ab", spec=ExperimentSpec.model_construct(protocol="haea-robots", runs=4),
-                          status="running", created_at=t0, updated_at=t0, finished_at=None, runs_total=4,
-                          runs_done=1, runs_succeeded=1, runs_failed=0, runs_running=1, progress={}, version=1,
-                          running_fraction=0.5)
+    info = ExperimentInfo(
+        id="0123456789ab",
+        spec=ExperimentSpec.model_construct(protocol="haea-robots", runs=4),
+        status="running",
+        created_at=t0,
+        updated_at=t0,
+        finished_at=None,
+        runs_total=4,
+        runs_done=1,
+        runs_succeeded=1,
+        runs_failed=0,
+        runs_running=1,
+        progress={},
+        version=1,
+        running_fraction=0.5,
+    )
     assert work_fraction(info) == pytest.approx(1.5 / 4)
 
 
 def test_the_study_bar_reads_the_apis_work_and_says_the_runs_share():
     from services.studies.driver import _fraction_running, _running_text
 
-    body = {"status": "running", "progress": {
-        "runs_done": 2, "runs_total": 10, "runs_running": 4, "work_fraction": 0.35,
-        "running": {"done": 300, "total": 320, "queue": 20, "ts": 200, "work_done": 1.0e6, "work_total": 4.0e6}}}
-    assert _fraction_running(body) == pytest.approx(3.5)        # the API's figure, not 2 + 4 * 300 / 320
+    body = {
+        "status": "running",
+        "progress": {
+            "runs_done": 2,
+            "runs_total": 10,
+            "runs_running": 4,
+            "work_fraction": 0.35,
+            "running": {"done": 300, "total": 320, "queue": 20, "ts": 200, "work_done": 1.0e6, "work_total": 4.0e6},
+        },
+    }
+    assert _fraction_running(body) == pytest.approx(3.5)  # the API's figure, not 2 + 4 * 300 / 320
     assert _running_text(body) == "2/10 runs, 4 running (in-run 300/320 targets, work 25%)"
-    old_server = {"status": "running", "progress": {"runs_done": 2, "runs_total": 10, "runs_running": 4,
-                                                    "running": {"done": 160, "total": 320}}}
+    old_server = {
+        "status": "running",
+        "progress": {"runs_done": 2, "runs_total": 10, "runs_running": 4, "running": {"done": 160, "total": 320}},
+    }
     assert _fraction_running(old_server) == pytest.approx(2 + 4 * 0.5)
     assert _running_text(old_server) == "2/10 runs, 4 running (in-run 160/320 targets)"
 
@@ -198,17 +236,17 @@ def test_experiment_progress_weighs_cells_counts_ended_runs_and_paces_from_the_f
     cell 0 (weight 1, 2 runs) and cell 1 (weight 3, 2 runs), total 8."""
     from motionlearn.study.progress import ExperimentProgress, run_fraction, seconds_to_go
 
-    assert run_fraction({"work_done": 3, "work_total": 12, "done": 1, "total": 2}) == 0.25   # work before targets
+    assert run_fraction({"work_done": 3, "work_total": 12, "done": 1, "total": 2}) == 0.25  # work before targets
     assert run_fraction({"targets_done": 1, "targets_total": 4}) == 0.25 and run_fraction({}) == 0.0
     assert seconds_to_go(10.0, 0.25) == 30.0 and seconds_to_go(10.0, 0.0) is None and seconds_to_go(5.0, 1.0) == 0.0
     tracker = ExperimentProgress({0: 2, 1: 2}, {0: 1.0, 1: 3.0}, started=1000.0)
-    assert tracker.words(1010.0) == "0/4 runs, 0% of the work"   # no time to go before any work is done
-    tracker.update(1, 0, {"done": 1, "total": 2, "run_started": 1004.0})   # the pool started it 4 s late
+    assert tracker.words(1010.0) == "0/4 runs, 0% of the work"  # no time to go before any work is done
+    tracker.update(1, 0, {"done": 1, "total": 2, "run_started": 1004.0})  # the pool started it 4 s late
     assert tracker.fraction == 1.5 / 8 and tracker.runs_done == 0
-    assert tracker.words(1010.0) == "0/4 runs, 19% of the work, about 26 s to go"   # 6 s for 3/16: 26 s more
-    tracker.update(1, 0, {"done": 2, "total": 2})   # all its targets: still running (its search, its end)
+    assert tracker.words(1010.0) == "0/4 runs, 19% of the work, about 26 s to go"  # 6 s for 3/16: 26 s more
+    tracker.update(1, 0, {"done": 2, "total": 2})  # all its targets: still running (its search, its end)
     tracker.update(1, 0, {"finished": True})
     tracker.update(0, 1, {"finished": True})
     assert tracker.runs_done == 2 and tracker.fraction == 4 / 8
-    tracker.update(1, 0, {"done": 0, "total": 2})   # a late report of an ended run changes nothing
+    tracker.update(1, 0, {"done": 0, "total": 2})  # a late report of an ended run changes nothing
     assert tracker.fraction == 4 / 8 and tracker.words(1016.0).endswith("about 12 s to go")

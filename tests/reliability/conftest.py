@@ -42,7 +42,7 @@ def _stop_heads() -> None:
         _heads.pop().stop()
 
 
-@pytest.hookimpl(trylast=True)   # after the item's own fixtures (its services) are torn down
+@pytest.hookimpl(trylast=True)  # after the item's own fixtures (its services) are torn down
 def pytest_runtest_teardown(item, nextitem):
     if _heads and (nextitem is None or HERE not in Path(nextitem.path).resolve().parents):
         _stop_heads()

@@ -34,7 +34,7 @@ LOOPBACK = "127.0.0.1"
 RAY_ENV = {
     "RAY_AUTH_MODE": "disabled",
     "RAY_USAGE_STATS_ENABLED": "0",
-    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",   # Ray's node address: 127.0.0.1, not the host's interface
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",  # Ray's node address: 127.0.0.1, not the host's interface
 }
 
 FAST_QUEUE = {
@@ -97,8 +97,15 @@ class Proc:
         self.name, self.args, self.log_path = name, args, log_path
         self._log = open(log_path, "ab")
         self.started = time.monotonic()
-        self.popen = subprocess.Popen(args, env=env, cwd=REPO, stdin=subprocess.DEVNULL, stdout=self._log,
-                                      stderr=subprocess.STDOUT, start_new_session=True)
+        self.popen = subprocess.Popen(
+            args,
+            env=env,
+            cwd=REPO,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         self.pid = self.popen.pid
 
     @property
@@ -111,12 +118,15 @@ class Proc:
 
     def wait_for_log(self, pattern: str, timeout: float, start: int = 0) -> re.Match:
         """The first match of ``pattern`` in the log past character ``start``; fails early if the process died."""
+
         def found():
             match = re.compile(pattern).search(self.log(), start)
             if match is None and not self.alive:
-                raise AssertionError(f"{self.name} exited ({self.popen.returncode}) before {pattern!r}:\n"
-                                     f"{self.log()[-3000:]}")
+                raise AssertionError(
+                    f"{self.name} exited ({self.popen.returncode}) before {pattern!r}:\n{self.log()[-3000:]}"
+                )
             return match
+
         return wait_until(found, timeout, 0.05, f"{pattern!r} in the log of {self.name}")
 
     def kill9(self) -> None:
@@ -265,6 +275,7 @@ class Service:
         proc = Proc("api", [*CLI, "api", "--port", str(self.port), *args], self.env(**settings), self._log("api"))
         self.procs.append(proc)
         if wait:
+
             def healthy():
                 if not proc.alive:
                     raise AssertionError(f"the API exited:\n{proc.log()[-3000:]}")
@@ -272,6 +283,7 @@ class Service:
                     return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
                 except httpx.HTTPError:
                     return False
+
             wait_until(healthy, 90, 0.1, "the API to answer /healthz")
         return proc
 
@@ -349,13 +361,15 @@ def canonical(data: Any) -> str:
         if hasattr(value, "tolist"):
             return value.tolist()
         raise TypeError(type(value).__name__)
+
     return json.dumps(data, sort_keys=True, allow_nan=True, default=default)
 
 
 def fingerprint(result: Any) -> tuple[str, dict[str, str]]:
     """A run result as (canonical JSON, sha256 of every artifact): equal iff bitwise identical."""
-    return canonical(result.to_json()), {name: hashlib.sha256(data).hexdigest()
-                                         for name, data in sorted(result.artifacts.items())}
+    return canonical(result.to_json()), {
+        name: hashlib.sha256(data).hexdigest() for name, data in sorted(result.artifacts.items())
+    }
 
 
 def reference_results(spec_body: dict[str, Any]) -> dict[tuple[int, int], tuple[str, dict[str, str]]]:
@@ -365,8 +379,9 @@ def reference_results(spec_body: dict[str, Any]) -> dict[tuple[int, int], tuple[
 
     spec = ExperimentSpec.model_validate(spec_body)
     cells = plan(spec)
-    return {(c.index, r): fingerprint(execute_run(spec, c.index, r, cells=cells))
-            for c in cells for r in range(spec.runs)}
+    return {
+        (c.index, r): fingerprint(execute_run(spec, c.index, r, cells=cells)) for c in cells for r in range(spec.runs)
+    }
 
 
 def stored_results(store, experiment_id: str) -> dict[tuple[int, int], tuple[str, dict[str, str]]]:
@@ -388,12 +403,22 @@ def integrity(db_path: Path) -> dict[str, Any]:
         results = raw.execute("SELECT count(*), count(DISTINCT run_id) FROM run_results").fetchone()
         orphans = raw.execute(
             "SELECT count(*) FROM runs r LEFT JOIN run_results x ON x.run_id = r.id "
-            "WHERE (r.status = 'succeeded') != (x.run_id IS NOT NULL)").fetchone()[0]
-    partial = {eid: (counts.get(eid, 0), cells * runs) for eid, cells, runs in experiments
-               if counts.get(eid, 0) != cells * runs}
-    return {"integrity_check": check, "foreign_key_check": foreign, "experiments": len(experiments),
-            "partial": partial, "result_rows": results[0], "distinct_result_runs": results[1],
-            "succeeded_without_result_or_result_without_success": orphans}
+            "WHERE (r.status = 'succeeded') != (x.run_id IS NOT NULL)"
+        ).fetchone()[0]
+    partial = {
+        eid: (counts.get(eid, 0), cells * runs)
+        for eid, cells, runs in experiments
+        if counts.get(eid, 0) != cells * runs
+    }
+    return {
+        "integrity_check": check,
+        "foreign_key_check": foreign,
+        "experiments": len(experiments),
+        "partial": partial,
+        "result_rows": results[0],
+        "distinct_result_runs": results[1],
+        "succeeded_without_result_or_result_without_success": orphans,
+    }
 
 
 def assert_consistent(db_path: Path) -> dict[str, Any]:
@@ -401,7 +426,7 @@ def assert_consistent(db_path: Path) -> dict[str, Any]:
     assert report["integrity_check"] == ["ok"], report
     assert report["foreign_key_check"] == [], report
     assert report["partial"] == {}, f"half-written experiments: {report['partial']}"
-    assert report["result_rows"] == report["distinct_result_runs"], report   # one result row per run, ever
+    assert report["result_rows"] == report["distinct_result_runs"], report  # one result row per run, ever
     assert report["succeeded_without_result_or_result_without_success"] == 0, report
     return report
 

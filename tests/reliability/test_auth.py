@@ -23,8 +23,11 @@ DOCUMENTED_OPEN = {"/healthz"}
 
 
 def _fill(path: str) -> str:
-    return (path.replace("{experiment_id}", "0123456789ab").replace("{run_id}", "0123456789ab-c0-r0")
-            .replace("{name}", "haea-grid"))
+    return (
+        path.replace("{experiment_id}", "0123456789ab")
+        .replace("{run_id}", "0123456789ab-c0-r0")
+        .replace("{name}", "haea-grid")
+    )
 
 
 def test_token_required_everywhere_constant_time_and_never_logged(make_service):
@@ -32,27 +35,44 @@ def test_token_required_everywhere_constant_time_and_never_logged(make_service):
     service = make_service("auth", api_token=token, protect_reads="true")
     api = service.start_api("--log-level", "debug")
     good = {"Authorization": f"Bearer {token}"}
-    wrong = [{}, {"Authorization": "Bearer"}, {"Authorization": f"Bearer {token[:-1]}"},
-             {"Authorization": f"Bearer {token}x"}, {"Authorization": f"Basic {token}"},
-             {"Authorization": token}, {"Authorization": b"Bearer \xc3\xbc\xff"}]
+    wrong = [
+        {},
+        {"Authorization": "Bearer"},
+        {"Authorization": f"Bearer {token[:-1]}"},
+        {"Authorization": f"Bearer {token}x"},
+        {"Authorization": f"Basic {token}"},
+        {"Authorization": token},
+        {"Authorization": b"Bearer \xc3\xbc\xff"},
+    ]
     refused = allowed = 0
     with httpx.Client(base_url=service.url, timeout=30) as http:
-        operations = [(method.upper(), path) for path, item in http.get("/openapi.json").json()["paths"].items()
-                      for method in item]
+        operations = [
+            (method.upper(), path)
+            for path, item in http.get("/openapi.json").json()["paths"].items()
+            for method in item
+        ]
         assert len(operations) >= 10
         for method, path in operations:
             if path in DOCUMENTED_OPEN:
                 assert http.request(method, path).status_code == 200
                 continue
             for headers in wrong:
-                response = http.request(method, _fill(path), headers=headers,
-                                        json={"protocol": "haea-grid", "runs": 1} if method == "POST" else None)
+                response = http.request(
+                    method,
+                    _fill(path),
+                    headers=headers,
+                    json={"protocol": "haea-grid", "runs": 1} if method == "POST" else None,
+                )
                 assert response.status_code == 401, (method, path, headers, response.text)
                 assert response.headers["www-authenticate"] == "Bearer"
                 assert token not in response.text
                 refused += 1
-            response = http.request(method, _fill(path), headers=good,
-                                    json={"protocol": "haea-grid", "runs": 1} if method == "POST" else None)
+            response = http.request(
+                method,
+                _fill(path),
+                headers=good,
+                json={"protocol": "haea-grid", "runs": 1} if method == "POST" else None,
+            )
             assert response.status_code != 401, (method, path)
             allowed += 1
         created = http.post("/experiments", json={"protocol": "haea-grid", "runs": 1}, headers=good)
@@ -66,9 +86,9 @@ def test_token_required_everywhere_constant_time_and_never_logged(make_service):
     from services.api import deps
 
     assert "compare_digest" in inspect.getsource(deps._check_token)
-    assert secrets.compare_digest is hmac.compare_digest    # the same C function: time independent of the content
+    assert secrets.compare_digest is hmac.compare_digest  # the same C function: time independent of the content
     log = service.logs("api")
-    assert log.count(" 401 ") >= refused     # the access log recorded every refused request (at debug level)
+    assert log.count(" 401 ") >= refused  # the access log recorded every refused request (at debug level)
     assert token not in log
     from services.settings import Settings
 
@@ -80,12 +100,18 @@ def test_the_api_binds_loopback_by_default_and_says_so(make_service):
     service = make_service("bind")
     api = service.start_api()
     port_hex = f"{service.port:04X}"
-    listening = [line.split()[1] for line in open("/proc/net/tcp").read().splitlines()[1:]
-                 if line.split()[1].endswith(f":{port_hex}") and line.split()[3] == "0A"]
-    assert listening == [f"0100007F:{port_hex}"], listening            # 127.0.0.1 only, not 0.0.0.0
-    if os.path.exists("/proc/net/tcp6"):                                  # and nothing on IPv6 either
-        assert not [line for line in open("/proc/net/tcp6").read().splitlines()[1:]
-                    if line.split()[1].endswith(f":{port_hex}") and line.split()[3] == "0A"]
+    listening = [
+        line.split()[1]
+        for line in open("/proc/net/tcp").read().splitlines()[1:]
+        if line.split()[1].endswith(f":{port_hex}") and line.split()[3] == "0A"
+    ]
+    assert listening == [f"0100007F:{port_hex}"], listening  # 127.0.0.1 only, not 0.0.0.0
+    if os.path.exists("/proc/net/tcp6"):  # and nothing on IPv6 either
+        assert not [
+            line
+            for line in open("/proc/net/tcp6").read().splitlines()[1:]
+            if line.split()[1].endswith(f":{port_hex}") and line.split()[3] == "0A"
+        ]
     log = api.log()
     assert f"listening on http://127.0.0.1:{service.port}" in log
     assert "binds 127.0.0.1 by default: only this machine can connect" in log

@@ -19,15 +19,25 @@ import reliability_harness as rh
 
 SPECS = [
     {"protocol": "haea-grid", "runs": 2, "seed": 31},
-    {"protocol": "nn-independent", "runs": 4, "seed": 32,
-     "set": {"robot.joints": 2, "training.size": 10, "network.max_iterations": 2000, "training.test_targets": 20}},
+    {
+        "protocol": "nn-independent",
+        "runs": 4,
+        "seed": 32,
+        "set": {"robot.joints": 2, "training.size": 10, "network.max_iterations": 2000, "training.test_targets": 20},
+    },
 ]
 
 
 def _backup(service: rh.Service, target: Path) -> float:
     t0 = time.monotonic()
-    done = subprocess.run([*rh.CLI, "db", "backup", str(target), "--database-url", service.db_url],
-                          env=rh.base_env(), cwd=rh.REPO, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [*rh.CLI, "db", "backup", str(target), "--database-url", service.db_url],
+        env=rh.base_env(),
+        cwd=rh.REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert f"backup written to {target}" in done.stdout
     return time.monotonic() - t0
@@ -40,7 +50,7 @@ def _check_backup(path: Path) -> dict:
     report = rh.assert_consistent(path)
     url = f"sqlite:///{path}"
     assert migrate.current_revision(url) == migrate.head_revision()
-    store = SqlAlchemyStore(url)          # checks the schema revision, opens like the service does
+    store = SqlAlchemyStore(url)  # checks the schema revision, opens like the service does
     try:
         items, total = store.list_experiments()
         assert total == len(SPECS)
@@ -54,8 +64,12 @@ def _check_backup(path: Path) -> dict:
         assert raw.execute("PRAGMA journal_mode").fetchone()[0] in ("wal", "delete")
         running = raw.execute("SELECT count(*) FROM runs WHERE status = 'running'").fetchone()[0]
         checkpoints = raw.execute("SELECT count(*) FROM runs WHERE checkpoint IS NOT NULL").fetchone()[0]
-    return {"succeeded": succeeded, "running": running, "checkpoints": checkpoints,
-            "experiments": report["experiments"]}
+    return {
+        "succeeded": succeeded,
+        "running": running,
+        "checkpoints": checkpoints,
+        "experiments": report["experiments"],
+    }
 
 
 @pytest.mark.slow
@@ -71,7 +85,7 @@ def test_backup_while_the_worker_writes_is_consistent_and_restores(make_service,
 
     backups, seen = [], []
     rh.wait_until(lambda: done() > 0, 180, 0.05, "the first result")
-    while len(backups) < 3 and done() < total:   # copies of a database that is being written
+    while len(backups) < 3 and done() < total:  # copies of a database that is being written
         target = tmp_path / f"backup-{len(backups)}.sqlite"
         seconds = _backup(service, target)
         figures = _check_backup(target)
@@ -82,19 +96,22 @@ def test_backup_while_the_worker_writes_is_consistent_and_restores(make_service,
 
     # restore the first backup: stop everything, copy it over the file (and drop the old WAL), start again
     service.stop()
-    assert not rh.open_files(service.db_path)   # nothing, this process included, has the file open
+    assert not rh.open_files(service.db_path)  # nothing, this process included, has the file open
     for suffix in ("-wal", "-shm"):
         Path(f"{service.db_path}{suffix}").unlink(missing_ok=True)
     shutil.copyfile(backups[0], service.db_path)
     service.start_api()
     worker = service.start_worker()
     store = service.store()
-    rh.wait_until(lambda: all(store.get_experiment(i).status == "succeeded" for i in ids), 180, 0.2,
-                  "the restored service to finish every experiment")
+    rh.wait_until(
+        lambda: all(store.get_experiment(i).status == "succeeded" for i in ids),
+        180,
+        0.2,
+        "the restored service to finish every experiment",
+    )
     worker.stop()
     for experiment_id, body in zip(ids, SPECS):
         assert rh.stored_results(store, experiment_id) == rh.reference_results(body)
     store.close()
     rh.assert_consistent(service.db_path)
     rh.record("backup_restore", backups=seen, runs=total, restored_from_succeeded=seen[0]["succeeded"])
-

@@ -58,8 +58,12 @@ def test_kill_9_of_the_queue_worker_again_and_again_loses_and_doubles_nothing(ma
                 time.sleep(0.05)
             if all_done():
                 break
-            running = [r for i in ids for r in store.list_runs(i)
-                       if r.status == "running" and _owner_pid(r.owner) == worker.pid]
+            running = [
+                r
+                for i in ids
+                for r in store.list_runs(i)
+                if r.status == "running" and _owner_pid(r.owner) == worker.pid
+            ]
             worker.kill9()
             kills.append(round(delay, 2))
             interrupted += len(running)
@@ -80,19 +84,28 @@ def test_kill_9_of_the_queue_worker_again_and_again_loses_and_doubles_nothing(ma
     logs = service.logs("worker")
     store.close()
     assert len(kills) >= 3, f"only {len(kills)} kills landed before the work was done"
-    rh.record("worker_kill_storm", kills=len(kills), delays=kills, runs=len(attempts),
-              runs_interrupted=interrupted, runs_lost=0, result_rows=report["result_rows"],
-              duplicate_result_rows=report["result_rows"] - report["distinct_result_runs"],
-              attempts_max=max(attempts), attempts_total=sum(attempts),
-              late_writes_refused=logs.count("lease lost"), seconds=round(elapsed, 1),
-              database_locked=logs.count("database is locked"))
+    rh.record(
+        "worker_kill_storm",
+        kills=len(kills),
+        delays=kills,
+        runs=len(attempts),
+        runs_interrupted=interrupted,
+        runs_lost=0,
+        result_rows=report["result_rows"],
+        duplicate_result_rows=report["result_rows"] - report["distinct_result_runs"],
+        attempts_max=max(attempts),
+        attempts_total=sum(attempts),
+        late_writes_refused=logs.count("lease lost"),
+        seconds=round(elapsed, 1),
+        database_locked=logs.count("database is locked"),
+    )
     assert "database is locked" not in logs
 
 
 def test_kill_9_of_the_api_during_a_burst_of_submissions_leaves_no_half_written_experiment(make_service):
     service = make_service("api-burst")
     rng = random.Random(7)
-    keys: dict[str, dict] = {}     # Idempotency-Key -> the body sent with it
+    keys: dict[str, dict] = {}  # Idempotency-Key -> the body sent with it
     acked: dict[str, str] = {}
     faults = []
     for burst in range(3):
@@ -110,7 +123,7 @@ def test_kill_9_of_the_api_during_a_burst_of_submissions_leaves_no_half_written_
                     try:
                         response = http.post("/experiments", json=body, headers={"Idempotency-Key": key})
                     except httpx.TransportError:
-                        return   # the server died under us
+                        return  # the server died under us
                     if response.status_code in (200, 202):
                         with lock:
                             acked[key] = response.json()["id"]
@@ -124,7 +137,7 @@ def test_kill_9_of_the_api_during_a_burst_of_submissions_leaves_no_half_written_
         stop.set()
         for t in threads:
             t.join(30)
-        report = rh.assert_consistent(service.db_path)   # between crashes, nothing half written
+        report = rh.assert_consistent(service.db_path)  # between crashes, nothing half written
 
     # every acknowledged experiment exists; retrying every key (as a client would) creates each at most once
     api = service.start_api()
@@ -134,14 +147,20 @@ def test_kill_9_of_the_api_during_a_burst_of_submissions_leaves_no_half_written_
             response = http.post("/experiments", json=body, headers={"Idempotency-Key": key})
             assert response.status_code in (200, 202), response.text
             committed_unacknowledged += key not in acked and response.status_code == 200
-            if key in acked:   # acknowledged before the crash: the same experiment, not a second one
+            if key in acked:  # acknowledged before the crash: the same experiment, not a second one
                 assert response.status_code == 200 and response.json()["id"] == acked[key], response.text
     report = rh.assert_consistent(service.db_path)
     keyed = service.sql("SELECT count(*), count(DISTINCT idempotency_key) FROM experiments")[0]
     assert keyed[0] == keyed[1] == len(keys)
     assert all(service.sql("SELECT 1 FROM experiments WHERE id = ?", eid) for eid in acked.values())
     api.stop()
-    rh.record("api_kill_during_burst", api_kills=3, submissions_acknowledged=len(acked), keys_tried=len(keys),
-              committed_but_unacknowledged=committed_unacknowledged,
-              experiments=report["experiments"], half_written=len(report["partial"]),
-              integrity_check=report["integrity_check"][0])
+    rh.record(
+        "api_kill_during_burst",
+        api_kills=3,
+        submissions_acknowledged=len(acked),
+        keys_tried=len(keys),
+        committed_but_unacknowledged=committed_unacknowledged,
+        experiments=report["experiments"],
+        half_written=len(report["partial"]),
+        integrity_check=report["integrity_check"][0],
+    )

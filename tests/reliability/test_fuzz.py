@@ -43,8 +43,13 @@ from schemathesis.specs.openapi.checks import (  # noqa: E402
 TOKEN = "fuzz-token-8b1c0e"
 EXAMPLES = int(os.environ.get("MOTIONLEARN_FUZZ_EXAMPLES", "45"))
 SPEC_EXAMPLES = 8 * EXAMPLES
-RESPONSE_CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_headers_conformance,
-                   response_schema_conformance]
+RESPONSE_CHECKS = [
+    not_a_server_error,
+    status_code_conformance,
+    content_type_conformance,
+    response_headers_conformance,
+    response_schema_conformance,
+]
 
 
 def _leaf_paths() -> list[str]:
@@ -59,6 +64,7 @@ def _leaf_paths() -> list[str]:
                 walk(annotation, f"{prefix}{name}.")
             else:
                 out.append(f"{prefix}{name}")
+
     walk(RunConfig, "")
     return out
 
@@ -69,9 +75,14 @@ def spec_bodies():
 
     paths = _leaf_paths() + ["robot", "haea.popsize", "robot.joints.x", "", "set"]
     value = st.one_of(
-        st.integers(-3, 40), st.integers(-(2**70), 2**70), st.floats(-1e12, 1e12, allow_nan=False),
+        st.integers(-3, 40),
+        st.integers(-(2**70), 2**70),
+        st.floats(-1e12, 1e12, allow_nan=False),
         st.sampled_from([0, 1, 2, 8, 9, 255, 256, 10_000, 100_000, 10_000_000, 0.5, 1e-300, 1e308]),
-        st.text(max_size=12), st.none(), st.booleans(), st.lists(st.integers(-2, 300), max_size=4),
+        st.text(max_size=12),
+        st.none(),
+        st.booleans(),
+        st.lists(st.integers(-2, 300), max_size=4),
         st.dictionaries(st.sampled_from(["num", "a1", "a0", "x"]), st.floats(-10, 10, allow_nan=False), max_size=3),
     )
     body = st.fixed_dictionaries(
@@ -89,13 +100,16 @@ def spec_bodies():
 
 
 RAW_BODIES = [
-    (b"", "application/json"), (b"{", "application/json"), (b"\xfe\xff\x00{}", "application/json"),
+    (b"", "application/json"),
+    (b"{", "application/json"),
+    (b"\xfe\xff\x00{}", "application/json"),
     (b'{"protocol": "haea-grid", "runs": NaN}', "application/json"),
     (b'{"protocol": "haea-grid", "seed": Infinity}', "application/json"),
     (b"[" * 10_000 + b"]" * 10_000, "application/json"),
     (b'{"protocol": "haea-grid", "set": {"haea.population": 1e400}}', "application/json"),
     (b'{"protocol": "haea-grid", "runs": 1' + b"0" * 5000 + b"}", "application/json"),
-    (b"protocol=haea-grid", "application/x-www-form-urlencoded"), (b"<xml/>", "text/xml"),
+    (b"protocol=haea-grid", "application/x-www-form-urlencoded"),
+    (b"<xml/>", "text/xml"),
     (json.dumps({"protocol": "haea-grid", "name": "x" * 1_100_000}).encode(), "application/json"),
 ]
 
@@ -125,11 +139,19 @@ def test_fuzz_the_live_api_against_its_openapi_schema(make_service):
             case.validate_response(response, checks=mode_checks, headers=auth)
         except FailureGroup as group:
             for failure in group.exceptions:
-                failures.append(f"{case.operation.label} {response.status_code} {failure.title}: "
-                                f"{case.as_curl_command(headers=auth)[:300]} -> {response.text[:200]}")
+                failures.append(
+                    f"{case.operation.label} {response.status_code} {failure.title}: "
+                    f"{case.as_curl_command(headers=auth)[:300]} -> {response.text[:200]}"
+                )
 
-    fuzz = settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
-                    phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
+    fuzz = settings(
+        max_examples=EXAMPLES,
+        deadline=None,
+        database=None,
+        derandomize=True,
+        phases=[Phase.explicit, Phase.generate],
+        suppress_health_check=list(HealthCheck),
+    )
     for operation in operations:
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
             mode_checks = RESPONSE_CHECKS + ([negative_data_rejection] if mode == GenerationMode.NEGATIVE else [])
@@ -148,8 +170,13 @@ def test_fuzz_the_live_api_against_its_openapi_schema(make_service):
 
     post = next(op for op in operations if op.method.upper() == "POST" and op.path == "/experiments")
 
-    @settings(max_examples=SPEC_EXAMPLES, deadline=None, database=None, derandomize=True,
-              suppress_health_check=list(HealthCheck))
+    @settings(
+        max_examples=SPEC_EXAMPLES,
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=list(HealthCheck),
+    )
     @given(body=spec_bodies())
     def run_specs(body):
         check(post.Case(body=body, media_type="application/json", headers=auth), RESPONSE_CHECKS)
@@ -169,9 +196,17 @@ def test_fuzz_the_live_api_against_its_openapi_schema(make_service):
     elapsed = time.monotonic() - started
     log = service.logs("api")
     rh.assert_consistent(service.db_path)
-    rh.record("fuzz", requests=schemathesis_requests + sum(raw.values()), operations=len(operations),
-              server_errors=server_errors, schema_violations=len(failures), statuses=dict(sorted(statuses.items())),
-              raw_bodies=dict(raw), seconds=round(elapsed, 1), tracebacks_in_log=log.count("Traceback"))
+    rh.record(
+        "fuzz",
+        requests=schemathesis_requests + sum(raw.values()),
+        operations=len(operations),
+        server_errors=server_errors,
+        schema_violations=len(failures),
+        statuses=dict(sorted(statuses.items())),
+        raw_bodies=dict(raw),
+        seconds=round(elapsed, 1),
+        tracebacks_in_log=log.count("Traceback"),
+    )
     assert server_errors == 0 and "Traceback" not in log, failures[:5]
     assert not failures, "\n".join(failures[:10])
     assert schemathesis_requests >= 1000

@@ -49,8 +49,12 @@ def test_the_source_protocols_at_full_size_are_accepted_by_the_default_limits(ma
         response = _post(service, {"protocol": name, "runs": 30})
         assert response.status_code == 202, (name, response.text)
         est = estimate.estimate(ExperimentSpec(protocol=name, runs=30))
-        accepted[name] = {"runs": est.runs, "work": f"{est.total_work:.3g}", "cpu_hours": round(est.cpu_hours, 2),
-                          "longest_run_min": round(est.run_seconds_max / 60, 1)}
+        accepted[name] = {
+            "runs": est.runs,
+            "work": f"{est.total_work:.3g}",
+            "cpu_hours": round(est.cpu_hours, 2),
+            "longest_run_min": round(est.run_seconds_max / 60, 1),
+        }
     rh.record("full_size_protocols_accepted", **accepted)
 
 
@@ -60,16 +64,28 @@ BROKEN = [
     ({"protocol": "haea-robots", "set": {"haea.population": 2001}}, "max_population", "set.haea.population"),
     ({"protocol": "haea-grid", "set": {"haea.generations": 20_001}}, "max_generations", "set.haea.generations"),
     ({"protocol": "haea-robots", "set": {"robot.joints": 5}}, "max_joints", "set.robot.joints"),
-    ({"protocol": "nn-independent", "runs": 1, "set": {**NN, "training.test_targets": 20_001}}, "max_test_targets",
-     "set.training.test_targets"),
+    (
+        {"protocol": "nn-independent", "runs": 1, "set": {**NN, "training.test_targets": 20_001}},
+        "max_test_targets",
+        "set.training.test_targets",
+    ),
     ({"protocol": "haea-grid", "runs": 100}, "max_runs_per_experiment", "runs"),
-    ({"protocol": "haea-convergence", "runs": 1, "sweep": {"haea.population": list(range(2, 62))}}, "max_cells",
-     "sweep"),
-    ({"protocol": "nn-independent", "runs": 1, "set": {"network.max_iterations": 10_000_000}},
-     "max_total_evaluations", ""),
+    (
+        {"protocol": "haea-convergence", "runs": 1, "sweep": {"haea.population": list(range(2, 62))}},
+        "max_cells",
+        "sweep",
+    ),
+    (
+        {"protocol": "nn-independent", "runs": 1, "set": {"network.max_iterations": 10_000_000}},
+        "max_total_evaluations",
+        "",
+    ),
     ({"protocol": "nn-seeded", "runs": 30, "set": {"training.size": 1000}}, "max_estimated_hours", ""),
-    ({"protocol": "nn-independent", "runs": 1, "set": {"robot.joints": 4, "network.max_iterations": 3_000_000}},
-     "max_run_hours", ""),
+    (
+        {"protocol": "nn-independent", "runs": 1, "set": {"robot.joints": 4, "network.max_iterations": 3_000_000}},
+        "max_run_hours",
+        "",
+    ),
     ({"protocol": "pareto-front", "runs": 1, "set": {"haea.bits": 6}}, "max_result_rows", ""),
 ]
 
@@ -87,8 +103,8 @@ def test_each_limit_is_a_422_naming_it_before_any_work(api, body, limit, field):
     assert error["type"] == "limit_exceeded" and error["field"] == field and error["loc"][0] == "body"
     assert limit in error["msg"] and f"MOTIONLEARN_{limit.upper()}" in error["msg"]
     assert error["ctx"]["value"] > error["ctx"]["limit_value"]
-    assert api.sql("SELECT count(*) FROM experiments") == before      # nothing written
-    assert elapsed < 10                                                  # answered from the spec, not by running it
+    assert api.sql("SELECT count(*) FROM experiments") == before  # nothing written
+    assert elapsed < 10  # answered from the spec, not by running it
 
 
 def test_the_days_long_run_says_how_long(api):
@@ -99,8 +115,9 @@ def test_the_days_long_run_says_how_long(api):
 
 def test_the_body_limit_is_a_413_naming_it(api):
     body = json.dumps({"protocol": "haea-grid", "name": "x" * 100, "set": {"pad": "y" * 30_000}}).encode()
-    response = httpx.post(f"{api.url}/experiments", content=body, headers={"Content-Type": "application/json"},
-                          timeout=60)
+    response = httpx.post(
+        f"{api.url}/experiments", content=body, headers={"Content-Type": "application/json"}, timeout=60
+    )
     assert response.status_code == 413 and "limit of 20000 bytes" in response.json()["detail"]
 
 
@@ -110,8 +127,9 @@ def test_a_huge_page_offset_is_a_422_not_a_500(api):
 
 
 def test_a_body_that_is_not_utf8_is_a_422_not_a_400(api):
-    response = httpx.post(f"{api.url}/experiments", content=b"\xfe\xff{", timeout=30,
-                          headers={"Content-Type": "application/json"})
+    response = httpx.post(
+        f"{api.url}/experiments", content=b"\xfe\xff{", timeout=30, headers={"Content-Type": "application/json"}
+    )
     assert response.status_code == 422 and response.json()["detail"][0]["type"] == "json_invalid"
 
 
@@ -124,7 +142,7 @@ def _actual_work(result) -> tuple[int, int]:
     for row in result.records["trained"]:
         evaluations += row["evaluations"]
         accepted = row["outcome"] == "accepted"
-        size = row["ts_size"] if accepted else row["ts_size"] + 1    # the set the train call saw
+        size = row["ts_size"] if accepted else row["ts_size"] + 1  # the set the train call saw
         updates += sum(row["epochs"]) * size
         updates += sum(row.get("retrain_epochs", [])) * (size - 1)
     return evaluations, updates
@@ -133,16 +151,34 @@ def _actual_work(result) -> tuple[int, int]:
 @settings(max_examples=15, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
 @given(
     protocol=st.sampled_from(["nn-independent", "nn-dependent", "nn-seeded"]),
-    joints=st.integers(1, 3), size=st.integers(1, 6), iterations=st.integers(1, 300),
-    queue=st.sampled_from([0.0, 0.5, 1.25, 2.0]), population=st.integers(2, 8), generations=st.integers(1, 6),
-    error_limit=st.sampled_from([1e-300, 1e-4, 0.5]), seed=st.integers(0, 2**32),
+    joints=st.integers(1, 3),
+    size=st.integers(1, 6),
+    iterations=st.integers(1, 300),
+    queue=st.sampled_from([0.0, 0.5, 1.25, 2.0]),
+    population=st.integers(2, 8),
+    generations=st.integers(1, 6),
+    error_limit=st.sampled_from([1e-300, 1e-4, 0.5]),
+    seed=st.integers(0, 2**32),
 )
-def test_the_estimate_bounds_the_work_a_training_run_does(protocol, joints, size, iterations, queue, population,
-                                                           generations, error_limit, seed):
-    spec = ExperimentSpec(protocol=protocol, runs=1, seed=seed, set={
-        "robot.joints": joints, "training.size": size, "network.max_iterations": iterations,
-        "training.queue_factor": queue, "haea.population": population, "haea.generations": generations,
-        "network.error_limit": error_limit, "training.test_targets": 5, "network.hidden": [3, 3]})
+def test_the_estimate_bounds_the_work_a_training_run_does(
+    protocol, joints, size, iterations, queue, population, generations, error_limit, seed
+):
+    spec = ExperimentSpec(
+        protocol=protocol,
+        runs=1,
+        seed=seed,
+        set={
+            "robot.joints": joints,
+            "training.size": size,
+            "network.max_iterations": iterations,
+            "training.queue_factor": queue,
+            "haea.population": population,
+            "haea.generations": generations,
+            "network.error_limit": error_limit,
+            "training.test_targets": 5,
+            "network.hidden": [3, 3],
+        },
+    )
     cells = plan(spec)
     est = estimate.estimate(spec, cells)
     result = execute_run(spec, 0, 0, cells=cells)
@@ -153,25 +189,42 @@ def test_the_estimate_bounds_the_work_a_training_run_does(protocol, joints, size
 
 
 @settings(max_examples=15, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
-@given(protocol=st.sampled_from(["haea-grid", "haea-robots", "haea-convergence"]), population=st.integers(2, 12),
-       generations=st.integers(1, 8), bits=st.integers(2, 8), f_min=st.sampled_from([None, -0.08, -1.0]),
-       seed=st.integers(0, 2**32))
+@given(
+    protocol=st.sampled_from(["haea-grid", "haea-robots", "haea-convergence"]),
+    population=st.integers(2, 12),
+    generations=st.integers(1, 8),
+    bits=st.integers(2, 8),
+    f_min=st.sampled_from([None, -0.08, -1.0]),
+    seed=st.integers(0, 2**32),
+)
 def test_the_estimate_bounds_the_evaluations_of_haea_runs(protocol, population, generations, bits, f_min, seed):
-    spec = ExperimentSpec(protocol=protocol, runs=1, seed=seed, set={
-        "haea.population": population, "haea.generations": generations, "haea.bits": bits, "haea.f_min": f_min,
-        "targets.count": 2})
+    spec = ExperimentSpec(
+        protocol=protocol,
+        runs=1,
+        seed=seed,
+        set={
+            "haea.population": population,
+            "haea.generations": generations,
+            "haea.bits": bits,
+            "haea.f_min": f_min,
+            "targets.count": 2,
+        },
+    )
     cells = plan(spec)[:1]
     est = estimate.estimate(spec, cells)
     result = execute_run(spec, 0, 0, cells=cells)
     searches = len(result.groups) or 1
-    generations_run = result.metrics["generations"] * searches   # mean generations x searches
+    generations_run = result.metrics["generations"] * searches  # mean generations x searches
     # each search evaluates P at the start and at most 2P per generation it ran
     assert population * (searches + 2 * generations_run) <= est.cells[0].evaluations + 1e-9
 
 
 def test_estimating_is_cheap_even_for_the_biggest_grid():
-    spec = ExperimentSpec(protocol="haea-grid", runs=1, sweep={"haea.population": list(range(2, 102)),
-                                                               "haea.bits": list(range(1, 17)), "robot.joints": [2, 3]})
+    spec = ExperimentSpec(
+        protocol="haea-grid",
+        runs=1,
+        sweep={"haea.population": list(range(2, 102)), "haea.bits": list(range(1, 17)), "robot.joints": [2, 3]},
+    )
     cells = plan(spec)
     t0 = time.monotonic()
     est = estimate.estimate(spec, cells)

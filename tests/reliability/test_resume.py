@@ -18,8 +18,12 @@ import pytest
 
 import reliability_harness as rh
 
-SPEC = {"protocol": "nn-independent", "runs": 1, "seed": 5,
-        "set": {"robot.joints": 2, "training.size": 30, "network.max_iterations": 3000, "training.test_targets": 20}}
+SPEC = {
+    "protocol": "nn-independent",
+    "runs": 1,
+    "seed": 5,
+    "set": {"robot.joints": 2, "training.size": 30, "network.max_iterations": 3000, "training.test_targets": 20},
+}
 
 
 def _processed(checkpoint: bytes) -> int:
@@ -42,13 +46,18 @@ def test_a_crashed_run_resumes_from_its_last_checkpoint(make_service, ray_head, 
     (run,) = store.list_runs(experiment_id)
 
     def stored() -> tuple[int, bytes | None, int | None]:
-        (row,) = service.sql("SELECT json_extract(progress, '$.done'), checkpoint, checkpoint_attempt FROM runs "
-                             "WHERE id = ?", run.id)
+        (row,) = service.sql(
+            "SELECT json_extract(progress, '$.done'), checkpoint, checkpoint_attempt FROM runs WHERE id = ?", run.id
+        )
         return row
 
     # let it get a few targets in, with a checkpoint stored
-    rh.wait_until(lambda: (s := stored())[1] is not None and (s[0] or 0) >= 4, 120, 0.02,
-                  "progress past target 4 with a stored checkpoint")
+    rh.wait_until(
+        lambda: (s := stored())[1] is not None and (s[0] or 0) >= 4,
+        120,
+        0.02,
+        "progress past target 4 with a stored checkpoint",
+    )
     if victim == "queue-worker":
         done_at_kill, checkpoint, _ = stored()
         worker.kill9()
@@ -58,12 +67,12 @@ def test_a_crashed_run_resumes_from_its_last_checkpoint(make_service, ray_head, 
         done_at_kill, checkpoint, _ = stored()
         os.kill(pid, signal.SIGKILL)
         killed_at = time.monotonic()
-    resume_from = _processed(checkpoint)   # a lower bound: the queue worker may store a later one
+    resume_from = _processed(checkpoint)  # a lower bound: the queue worker may store a later one
     assert resume_from > 0
 
     if victim == "queue-worker":
         worker = service.start_worker()
-    seen: list[int] = []   # progress ("done") of the second attempt, as the store shows it
+    seen: list[int] = []  # progress ("done") of the second attempt, as the store shows it
     second_started = None
 
     def finished() -> bool:
@@ -72,7 +81,7 @@ def test_a_crashed_run_resumes_from_its_last_checkpoint(make_service, ray_head, 
         if info.attempt >= 2 and info.status == "running":
             second_started = second_started or time.monotonic()
             _, data, data_attempt = stored()
-            if data is not None and data_attempt == 1:   # the checkpoint the second attempt was handed
+            if data is not None and data_attempt == 1:  # the checkpoint the second attempt was handed
                 resume_from = _processed(data)
             if info.progress.get("done"):
                 seen.append(info.progress["done"])
@@ -82,14 +91,18 @@ def test_a_crashed_run_resumes_from_its_last_checkpoint(make_service, ray_head, 
     worker.stop()
     info = store.get_run(run.id)
     assert info.attempt == 2
-    assert seen and min(seen) > resume_from, (resume_from, seen[:5])   # it went on; it never restarted at 1
+    assert seen and min(seen) > resume_from, (resume_from, seen[:5])  # it went on; it never restarted at 1
     assert rh.stored_results(store, experiment_id) == rh.reference_results(SPEC)
     if victim == "ray-worker":
         assert "attempt 1 failed (queued)" in service.logs("worker")
     rh.assert_consistent(service.db_path)
     store.close()
     total = info.progress.get("total") or 0
-    rh.record(f"resume_after_{victim.replace('-', '_')}_kill", progress_done_at_kill=done_at_kill,
-              checkpoint_targets=resume_from,
-              first_progress_of_attempt_2=min(seen), targets_total=total,
-              seconds_until_reclaimed=round((second_started or killed_at) - killed_at, 2))
+    rh.record(
+        f"resume_after_{victim.replace('-', '_')}_kill",
+        progress_done_at_kill=done_at_kill,
+        checkpoint_targets=resume_from,
+        first_progress_of_attempt_2=min(seen),
+        targets_total=total,
+        seconds_until_reclaimed=round((second_started or killed_at) - killed_at, 2),
+    )

@@ -19,8 +19,16 @@ from services.cli.main import app
 from motionlearn.study.experiment import plan as plan_cells
 from motionlearn.core.seeding import run_seed_sequence
 
-TINY = ["training.size=5", "network.max_iterations=150", "network.learning_rate=0.05", "network.error_limit=0.02",
-        "training.test_targets=10", "targets.count=3", "haea.generations=5", "network.hidden=[3,3]"]
+TINY = [
+    "training.size=5",
+    "network.max_iterations=150",
+    "network.learning_rate=0.05",
+    "network.error_limit=0.02",
+    "training.test_targets=10",
+    "targets.count=3",
+    "haea.generations=5",
+    "network.hidden=[3,3]",
+]
 
 
 def invoke(*args: str, env: dict[str, str] | None = None):
@@ -34,15 +42,29 @@ def test_default_plan_covers_section_6_on_paired_cells():
     plan = ab.make_plan()
     assert [p for p, _ in plan.fields] == [f.path for f in ab.FIELDS]
     assert {f.path for f in ab.FIELDS} == {
-        "targets.sampler", "robot.vision", "robot.vision_scale", "fitness.t_mmax", "network.init_range",
-        "network.init_rule", "network.output", "network.preset", "network.momentum", "network.update_order",
-        "network.error_measure", "network.dependent_inputs", "seeded.beta", "seeded.seeding", "haea.rate_update",
-        "haea.mutation", "training.teacher"}
+        "targets.sampler",
+        "robot.vision",
+        "robot.vision_scale",
+        "fitness.t_mmax",
+        "network.init_range",
+        "network.init_rule",
+        "network.output",
+        "network.preset",
+        "network.momentum",
+        "network.update_order",
+        "network.error_measure",
+        "network.dependent_inputs",
+        "seeded.beta",
+        "seeded.seeding",
+        "haea.rate_update",
+        "haea.mutation",
+        "training.teacher",
+    }
     labels = {k.label for k in plan.baselines}
     assert labels == {f"{p} {n} DOF" for p in ("haea-robots", "nn-dependent", "nn-seeded") for n in (2, 3)}
     by = {(a.field, a.cell.label): a for a in plan.ablations}
     assert by[("seeded.beta", "nn-seeded 2 DOF")].values == [0.05, 0.3]
-    assert by[("fitness.t_mmax", "nn-seeded 2 DOF")].values == ["joint-limit"]   # full range is the default
+    assert by[("fitness.t_mmax", "nn-seeded 2 DOF")].values == ["joint-limit"]  # full range is the default
     assert by[("training.teacher", "nn-dependent 3 DOF")].values == ["grid-coherent", "grid-optimal", "haea-coherent"]
     assert ("training.teacher", "haea-robots 2 DOF") not in by
     assert ("seeded.beta", "nn-dependent 2 DOF") not in by and ("network.momentum", "haea-robots 2 DOF") not in by
@@ -50,8 +72,9 @@ def test_default_plan_covers_section_6_on_paired_cells():
     # V_m = 240 is the 3-DOF arm's reach, the default: skipped there, and said so
     assert ("robot.vision", "nn-seeded 2 DOF") in by and ("robot.vision", "nn-seeded 3 DOF") not in by
     assert by[("robot.vision", "nn-seeded 2 DOF")].default == 160.0  # the reach the default (null) means
-    assert any(s["field"] == "robot.vision" and s["joints"] == 3 and "same as the default" in s["reason"]
-               for s in plan.skipped)
+    assert any(
+        s["field"] == "robot.vision" and s["joints"] == 3 and "same as the default" in s["reason"] for s in plan.skipped
+    )
     for a in plan.ablations:  # the protocol's own cell for the robot, and the baseline it is paired with
         base = plan.baselines[a.cell]
         assert a.spec.seed == base.seed and a.spec.runs == base.runs == ab.DEFAULT_RUNS
@@ -67,8 +90,13 @@ def test_default_plan_covers_section_6_on_paired_cells():
 
 
 def test_explicit_alternatives_and_sets():
-    plan = ab.make_plan(fields=["seeded.beta=0.2", "seeded.beta=0.5"], protocols=["nn-seeded"], joints=[2],
-                        runs=3, sets={"network.precision": "float32-fma"})
+    plan = ab.make_plan(
+        fields=["seeded.beta=0.2", "seeded.beta=0.5"],
+        protocols=["nn-seeded"],
+        joints=[2],
+        runs=3,
+        sets={"network.precision": "float32-fma"},
+    )
     (a,) = plan.ablations
     assert a.values == [0.2, 0.5] and a.default == 0.1
     assert a.spec.set["network.precision"] == "float32-fma" and plan.runs == 3
@@ -81,37 +109,54 @@ def test_the_library_options_ablate_and_the_preset_yields_to_an_explicit_set():
     the baseline has it too, so the pair differs only in what the preset still sets)."""
     plan = ab.make_plan(fields=["network.init_rule", "network.output", "network.preset"], joints=[2])
     by = {(a.field, a.cell.label): a for a in plan.ablations}
-    assert {(f, c) for f, c in by} == {(f, f"{p} 2 DOF") for f in ("network.init_rule", "network.output",
-                                       "network.preset") for p in ("nn-dependent", "nn-seeded")}
-    assert [(a.default, a.values) for (f, _), a in by.items() if f == "network.preset"] == [("none", ["neuroph-2.5"])] * 2
+    assert {(f, c) for f, c in by} == {
+        (f, f"{p} 2 DOF")
+        for f in ("network.init_rule", "network.output", "network.preset")
+        for p in ("nn-dependent", "nn-seeded")
+    }
+    assert [(a.default, a.values) for (f, _), a in by.items() if f == "network.preset"] == [
+        ("none", ["neuroph-2.5"])
+    ] * 2
     (alt,) = plan_cells(by[("network.preset", "nn-dependent 2 DOF")].spec)
     net = alt.config.network
     assert (net.update_order, net.momentum, net.momentum_memory, net.init_rule, net.init_range) == (
-        "library", 0.25, "first-update-jump", "uniform", 0.5)
-    assert net.hidden == (6, 6)   # the protocol's own cell, under the preset
-    plan = ab.make_plan(fields=["network.preset"], protocols=["nn-dependent"], joints=[2],
-                        sets={"network.momentum": 0.0})
+        "library",
+        0.25,
+        "first-update-jump",
+        "uniform",
+        0.5,
+    )
+    assert net.hidden == (6, 6)  # the protocol's own cell, under the preset
+    plan = ab.make_plan(
+        fields=["network.preset"], protocols=["nn-dependent"], joints=[2], sets={"network.momentum": 0.0}
+    )
     (a,) = plan.ablations
     (base,), (alt,) = plan_cells(plan.baselines[a.cell]), plan_cells(a.spec)
     assert (base.config.network.momentum, base.config.network.update_order) == (0.0, "textbook")
     assert (alt.config.network.momentum, alt.config.network.update_order) == (0.0, "library")
 
 
-@pytest.mark.parametrize("kwargs, where, words", [
-    ({"fields": ["network.momentun"]}, "--fields network.momentun", "unknown field"),
-    ({"fields": ["network"]}, "--fields network", "unknown field"),
-    ({"fields": ["network.momentum=0"]}, "--fields network.momentum", "equal the default"),
-    ({"fields": ["network.sigma"]}, "--fields network.sigma", "network.sigma=VALUE"),
-    ({"runs": 1}, "--runs", "at least 2"),
-    ({"protocols": ["pareto-front"]}, "--protocols", "cannot be ablated"),
-    ({"joints": [5], "protocols": ["nn-seeded"]}, "--joints", "no 5-DOF cell"),
-    ({"sets": {"robot.joints": 2}}, "--set robot.joints", "--joints"),
-    ({"fields": ["robot.vision"], "joints": [3]}, "--fields robot.vision", "equal the default"),
-    ({"fields": ["robot.vision=100"], "protocols": ["nn-seeded"], "joints": [2]}, "--fields robot.vision=100",
-     "below the arm's reach 160"),
-    ({"fields": ["seeded.beta"], "protocols": ["nn-dependent"]}, "--fields seeded.beta", "does not read"),
-    ({"fields": ["network.momentum"], "sets": {"network.momentum": 0.5}}, "--fields network.momentum", "--set"),
-])
+@pytest.mark.parametrize(
+    "kwargs, where, words",
+    [
+        ({"fields": ["network.momentun"]}, "--fields network.momentun", "unknown field"),
+        ({"fields": ["network"]}, "--fields network", "unknown field"),
+        ({"fields": ["network.momentum=0"]}, "--fields network.momentum", "equal the default"),
+        ({"fields": ["network.sigma"]}, "--fields network.sigma", "network.sigma=VALUE"),
+        ({"runs": 1}, "--runs", "at least 2"),
+        ({"protocols": ["pareto-front"]}, "--protocols", "cannot be ablated"),
+        ({"joints": [5], "protocols": ["nn-seeded"]}, "--joints", "no 5-DOF cell"),
+        ({"sets": {"robot.joints": 2}}, "--set robot.joints", "--joints"),
+        ({"fields": ["robot.vision"], "joints": [3]}, "--fields robot.vision", "equal the default"),
+        (
+            {"fields": ["robot.vision=100"], "protocols": ["nn-seeded"], "joints": [2]},
+            "--fields robot.vision=100",
+            "below the arm's reach 160",
+        ),
+        ({"fields": ["seeded.beta"], "protocols": ["nn-dependent"]}, "--fields seeded.beta", "does not read"),
+        ({"fields": ["network.momentum"], "sets": {"network.momentum": 0.5}}, "--fields network.momentum", "--set"),
+    ],
+)
 def test_bad_input_is_refused_naming_it(kwargs, where, words):
     with pytest.raises(ab.AblateError) as err:
         ab.make_plan(**kwargs)
@@ -127,8 +172,16 @@ def test_bad_input_through_the_command_and_the_limits(tmp_path):
     assert result.exit_code == 0, result.output
     assert "ablate: haea-robots 2 DOF, haea.mutation: 10 runs" in result.output and "cost estimate" in result.output
     # over the service's limits: the submission's own message, before any work
-    result = invoke("--fields", "network.momentum", "--protocols", "nn-seeded", "--joints", "3", "--plan",
-                    env={"MOTIONLEARN_MAX_ESTIMATED_HOURS": "0.5"})
+    result = invoke(
+        "--fields",
+        "network.momentum",
+        "--protocols",
+        "nn-seeded",
+        "--joints",
+        "3",
+        "--plan",
+        env={"MOTIONLEARN_MAX_ESTIMATED_HOURS": "0.5"},
+    )
     assert result.exit_code == 2
     assert "ablate: nn-seeded 3 DOF, default:" in result.output and "max_estimated_hours" in result.output
     assert "MOTIONLEARN_MAX_ESTIMATED_HOURS" in result.output
@@ -195,17 +248,32 @@ def _shape_ok(doc: dict) -> None:
 
 
 def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
-    args = ["--runs", "2", "--fields", "haea.mutation", "--fields", "network.init_range",
-            "--protocols", "nn-dependent,haea-robots", "--joints", "2", *(w for s in TINY for w in ("--set", s))]
+    args = [
+        "--runs",
+        "2",
+        "--fields",
+        "haea.mutation",
+        "--fields",
+        "network.init_range",
+        "--protocols",
+        "nn-dependent,haea-robots",
+        "--joints",
+        "2",
+        *(w for s in TINY for w in ("--set", s)),
+    ]
     local = invoke(*args, "--local", "--num-cpus", "1", "--out", str(tmp_path / "local"))
     assert local.exit_code == 0, local.output
     local_doc = json.loads((tmp_path / "local" / "ablations.json").read_text())
     _shape_ok(local_doc)
     by = {(e["field"], e["protocol"]): e for e in local_doc["ablations"]}
-    assert set(by) == {("haea.mutation", "nn-dependent"), ("haea.mutation", "haea-robots"),
-                       ("network.init_range", "nn-dependent")}
-    assert {"DT_m", "TS_Total", "neighbour_jump_deg", "grid_gap"} <= set(by[("haea.mutation", "nn-dependent")]
-                                                                          ["metrics"])
+    assert set(by) == {
+        ("haea.mutation", "nn-dependent"),
+        ("haea.mutation", "haea-robots"),
+        ("network.init_range", "nn-dependent"),
+    }
+    assert {"DT_m", "TS_Total", "neighbour_jump_deg", "grid_gap"} <= set(
+        by[("haea.mutation", "nn-dependent")]["metrics"]
+    )
     assert {"best_fitness", "grid_gap", "f_min_feasible"} <= set(by[("haea.mutation", "haea-robots")]["metrics"])
     md = (tmp_path / "local" / "ABLATIONS.md").read_text()
     assert "| field | value (default) | cell | metric |" in md and "`haea.mutation`" in md
@@ -240,7 +308,7 @@ def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
     partial = invoke(*args, "--out", str(out), "--report-only")
     assert partial.exit_code == 0, partial.output
     assert "1 of 5 experiments pending" in partial.output
-    planned = invoke(*args, "--out", str(out), "--plan")   # --plan reads the ledger too, and runs nothing
+    planned = invoke(*args, "--out", str(out), "--plan")  # --plan reads the ledger too, and runs nothing
     assert planned.exit_code == 0, planned.output
     assert "4 of 5 experiments are in" in planned.output and "a run computes the other 1, 2 runs" in planned.output
     md = (out / "ABLATIONS.md").read_text()
@@ -267,20 +335,28 @@ def test_local_and_embedded_service_give_identical_numbers_and_resume(tmp_path):
 
 def test_a_combination_is_one_alternative_setting_its_fields_together():
     """--fields a=x+b=y: one experiment of one cell with both fields set, against the shared default."""
-    plan = ab.make_plan(fields=["targets.sampler=front-half-plane+network.init_range=1.0", "targets.sampler"],
-                        protocols=["nn-dependent"], joints=[2], runs=3)
+    plan = ab.make_plan(
+        fields=["targets.sampler=front-half-plane+network.init_range=1.0", "targets.sampler"],
+        protocols=["nn-dependent"],
+        joints=[2],
+        runs=3,
+    )
     combo = next(a for a in plan.ablations if a.field == "targets.sampler+network.init_range")
     assert combo.values == [{"targets.sampler": "front-half-plane", "network.init_range": 1.0}]
     assert combo.default == {"targets.sampler": "workspace", "network.init_range": 0.5}
     (cell,) = plan_cells(combo.spec)
     assert cell.config.targets.sampler == "front-half-plane" and cell.config.network.init_range == 1.0
-    assert len(plan.baselines) == 1   # the default is the plain field's too
-    metrics = {plan.baselines[combo.cell].to_json(): {(0, r): {"DT_m": 10.0 + r} for r in range(3)},
-               combo.spec.to_json(): {(0, r): {"DT_m": 5.0 + 2 * r} for r in range(3)}}
+    assert len(plan.baselines) == 1  # the default is the plain field's too
+    metrics = {
+        plan.baselines[combo.cell].to_json(): {(0, r): {"DT_m": 10.0 + r} for r in range(3)},
+        combo.spec.to_json(): {(0, r): {"DT_m": 5.0 + 2 * r} for r in range(3)},
+    }
     [entry] = [e for e in ab.analyse(plan, metrics) if e["field"] == combo.field]
     assert entry["value"] == combo.values[0] and entry["metrics"]["DT_m"]["diff"] == pytest.approx(-4.0)
-    for bad, needle in (("targets.sampler=joint-space+targets.sampler=workspace", "given twice"),
-                        ("targets.sampler=workspace+network.init_range=0.5", "equal the default"),
-                        ("targets.sampler=joint-space+network.nope=1", "network.nope: unknown field")):
+    for bad, needle in (
+        ("targets.sampler=joint-space+targets.sampler=workspace", "given twice"),
+        ("targets.sampler=workspace+network.init_range=0.5", "equal the default"),
+        ("targets.sampler=joint-space+network.nope=1", "network.nope: unknown field"),
+    ):
         with pytest.raises(ab.AblateError, match=needle):
             ab.make_plan(fields=[bad], protocols=["nn-dependent"], joints=[2], runs=3)

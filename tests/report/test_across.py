@@ -15,8 +15,11 @@ HEADER = ["experiment", "cell", "run", "seed", "label", "protocol", "param.robot
 def _lines():
     """Three experiments at 2, 3 and 4 joints, two runs each, DT_m by hand."""
     values = {"2": (20.0, 30.0), "3": (60.0, 80.0), "4": (150.0, 170.0)}
-    return [[f"e{j}", "0", str(r), str(r), f"joints={j}", "nn-dependent", j, "DT_m", str(v)]
-            for j, pair in values.items() for r, v in enumerate(pair)]
+    return [
+        [f"e{j}", "0", str(r), str(r), f"joints={j}", "nn-dependent", j, "DT_m", str(v)]
+        for j, pair in values.items()
+        for r, v in enumerate(pair)
+    ]
 
 
 def test_per_value_means_and_intervals_by_hand():
@@ -24,7 +27,7 @@ def test_per_value_means_and_intervals_by_hand():
     assert [v["x"] for v in result["values"]] == ["2", "3", "4"] and result["numeric"]
     two = result["values"][0]
     assert two["n"] == 2 and two["mean"] == 25.0 and math.isclose(two["std"], math.sqrt(50.0))
-    half = 12.706204736174707 * math.sqrt(50.0) / math.sqrt(2)   # t(0.975, 1) * s / sqrt(n)
+    half = 12.706204736174707 * math.sqrt(50.0) / math.sqrt(2)  # t(0.975, 1) * s / sqrt(n)
     assert math.isclose(two["ci95"][0], 25.0 - half) and math.isclose(two["ci95"][1], 25.0 + half)
 
 

@@ -14,9 +14,13 @@ RUNS = 5
 
 @pytest.fixture(scope="module")
 def plan():
-    return ab.make_plan(fields=["targets.sampler=front-half-plane", "targets.sampler=joint-space"],
-                        protocols=["nn-independent", "nn-dependent", "nn-seeded"], joints=[3], runs=RUNS,
-                        sets={"network.precision": "float32-fma"})
+    return ab.make_plan(
+        fields=["targets.sampler=front-half-plane", "targets.sampler=joint-space"],
+        protocols=["nn-independent", "nn-dependent", "nn-seeded"],
+        joints=[3],
+        runs=RUNS,
+        sets={"network.precision": "float32-fma"},
+    )
 
 
 def fake(plan, seed=0):
@@ -31,8 +35,9 @@ def fake(plan, seed=0):
         runs = {}
         for i, value in enumerate(a.values):
             ts, dt = rng.integers(40, 80, RUNS).astype(float), rng.uniform(20, 200, RUNS)
-            runs.update({(i, r): {"TS_Total": ts[r], "DT_m": dt[r], "neighbour_jump_deg": 100.0 + r}
-                         for r in range(RUNS)})
+            runs.update(
+                {(i, r): {"TS_Total": ts[r], "DT_m": dt[r], "neighbour_jump_deg": 100.0 + r} for r in range(RUNS)}
+            )
             table[(a.cell.protocol, value)] = (ts, dt)
         out[a.spec.to_json()] = runs
     return out, table
@@ -72,12 +77,17 @@ def test_a_metric_missing_on_one_side_is_left_out_and_the_table_shows_a_dash(pla
     assert len(cells) == 2 + 3 * 3 + 1
     before, after = table[("nn-dependent", None)][1].mean(), table[("nn-dependent", "front-half-plane")][1].mean()
     assert f"{before:.4g} -> {after:.4g}" in rows[0]
-    assert cells[8] == "-"   # jump (deg) independent: missing
+    assert cells[8] == "-"  # jump (deg) independent: missing
 
 
 def test_without_both_structures_there_is_no_ratio():
-    plan = ab.make_plan(fields=["targets.sampler=joint-space"], protocols=["nn-dependent", "nn-seeded"],
-                        joints=[2], runs=RUNS, sets={"network.precision": "float32-fma"})
+    plan = ab.make_plan(
+        fields=["targets.sampler=joint-space"],
+        protocols=["nn-dependent", "nn-seeded"],
+        joints=[2],
+        runs=RUNS,
+        sets={"network.precision": "float32-fma"},
+    )
     metrics, _ = fake(plan, seed=1)
     [entry] = summary(plan, metrics)
     assert entry["ratio"] is None and set(entry["metrics"]) == {"nn-dependent", "nn-seeded"}

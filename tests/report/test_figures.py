@@ -94,9 +94,15 @@ def _label_sources(fig, ax, name: str) -> list:
     if spec is not None:
         for other in fig.get_axes():
             theirs = other.get_subplotspec()
-            if other.get_visible() and theirs is not None and theirs.get_gridspec() is spec.get_gridspec() and (
+            if (
+                other.get_visible()
+                and theirs is not None
+                and theirs.get_gridspec() is spec.get_gridspec()
+                and (
                     (theirs.colspan if name == "x" else theirs.rowspan)
-                    == (spec.colspan if name == "x" else spec.rowspan)):
+                    == (spec.colspan if name == "x" else spec.rowspan)
+                )
+            ):
                 out.append(other)
     return out
 
@@ -111,7 +117,7 @@ def layout_problems(fig) -> list[str]:
     boxes = [(what, artist.get_window_extent(renderer)) for what, artist in _texts(fig)]
     boxes = [(what, b) for what, b in boxes if b.width > 0 and b.height > 0]
     for i, (a, box_a) in enumerate(boxes):
-        for b, box_b in boxes[i + 1:]:
+        for b, box_b in boxes[i + 1 :]:
             dx = min(box_a.x1, box_b.x1) - max(box_a.x0, box_b.x0)
             dy = min(box_a.y1, box_b.y1) - max(box_a.y0, box_b.y0)
             if dx > 1 and dy > 1:
@@ -122,7 +128,7 @@ def layout_problems(fig) -> list[str]:
         if not ax.has_data():
             problems.append(f"axes {n} ({ax.get_title()!r}) is empty")
             continue
-        bar = getattr(ax, "_colorbar", None)   # a colorbar has one axis: its long one needs the label and unit
+        bar = getattr(ax, "_colorbar", None)  # a colorbar has one axis: its long one needs the label and unit
         for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
             if bar is not None and name != ("y" if bar.orientation == "vertical" else "x"):
                 continue
@@ -135,8 +141,13 @@ def layout_problems(fig) -> list[str]:
                 problems.append(f"axes {n}: {name} label {label!r} names no unit")
         if "share, 0" in ax.get_ylabel():
             ys = [y for line in ax.lines for y in np.asarray(line.get_ydata(), dtype=float)]
-            ys += [y for c in ax.collections if isinstance(c, LineCollection) for seg in c.get_segments()
-                   for y in np.asarray(seg)[:, 1]]
+            ys += [
+                y
+                for c in ax.collections
+                if isinstance(c, LineCollection)
+                for seg in c.get_segments()
+                for y in np.asarray(seg)[:, 1]
+            ]
             ys = [y for y in ys if np.isfinite(y)]
             if ys and (min(ys) < -1e-9 or max(ys) > 1 + 1e-9):
                 problems.append(f"axes {n}: a share drawn outside [0, 1] ({min(ys):.3g}..{max(ys):.3g})")
@@ -152,13 +163,13 @@ def _png_text(path: str) -> tuple[int, int, dict[str, str]]:
     width, height = struct.unpack(">II", data[16:24])
     text, pos = {}, 8
     while pos < len(data):
-        (length,) = struct.unpack(">I", data[pos:pos + 4])
-        kind = data[pos + 4:pos + 8]
+        (length,) = struct.unpack(">I", data[pos : pos + 4])
+        kind = data[pos + 4 : pos + 8]
         if kind == b"tEXt":
-            key, _, value = data[pos + 8:pos + 8 + length].partition(b"\0")
+            key, _, value = data[pos + 8 : pos + 8 + length].partition(b"\0")
             text[key.decode("latin-1")] = value.decode("latin-1")
         elif kind == b"iTXt":
-            key, _, rest = data[pos + 8:pos + 8 + length].partition(b"\0")
+            key, _, rest = data[pos + 8 : pos + 8 + length].partition(b"\0")
             text[key.decode("latin-1")] = rest[2:].split(b"\0", 2)[2].decode("utf-8")
         pos += 12 + length
     return width, height, text
@@ -223,7 +234,7 @@ def test_layout_problems_sees_overlaps_missing_units_and_shares_past_1():
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(4, 2))
     a.plot([0, 1], [0, 1])
-    a.set_xlabel("time")                         # numeric, no unit
+    a.set_xlabel("time")  # numeric, no unit
     a.set_ylabel("seeded_success (share, 0\u20131)")
     a.errorbar([0.5], [0.9], yerr=[[0.1], [0.3]])  # a mean ± something past 1
     a.set_title("a long title that runs into its neighbour's title " * 2)
@@ -238,7 +249,7 @@ def test_layout_problems_sees_overlaps_missing_units_and_shares_past_1():
     assert "a share drawn outside [0, 1]" in problems
     assert "axes 0 title overlaps axes 1 title" in problems
     assert "a bar hangs below 0" in problems
-    assert "axes 1 (" in problems and "no x label" in problems   # categorical: a label is enough, none is not
+    assert "axes 1 (" in problems and "no x label" in problems  # categorical: a label is enough, none is not
 
 
 def test_intervals_of_shares_stay_within_0_and_1():
@@ -254,21 +265,23 @@ def test_intervals_of_shares_stay_within_0_and_1():
         ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
         assert m == pytest.approx(k / n) and low == pytest.approx(ref.low, abs=1e-9), (k, n)
         assert high == pytest.approx(ref.high, abs=1e-9) and 0.0 <= low <= m <= high <= 1.0, (k, n)
-    assert interval([1.0] * 30, share=True)[1] == pytest.approx(30 / (30 + 1.959963984540054 ** 2))
+    assert interval([1.0] * 30, share=True)[1] == pytest.approx(30 / (30 + 1.959963984540054**2))
     assert interval([1.0] * 4, share=True, exact=True) == (1.0, 1.0, 1.0)
     assert interval([0.0, 1.0], share=True, exact=True)[1:] == pytest.approx(
-        tuple(binomtest(1, 2).proportion_ci(method="wilson")))   # runs that disagree: not exact after all
+        tuple(binomtest(1, 2).proportion_ci(method="wilson"))
+    )  # runs that disagree: not exact after all
     assert interval([0.7]) == (0.7, 0.7, 0.7)
-    m, low, high = interval([0.2, 0.5, 0.9, 0.4], share=True)        # fractions: the bootstrap, within the values
+    m, low, high = interval([0.2, 0.5, 0.9, 0.4], share=True)  # fractions: the bootstrap, within the values
     assert m == pytest.approx(0.5) and 0.2 <= low < m < high <= 0.9
     m, low, high = interval(None, True, mean=0.95, std=0.2, n=4)
     assert m == 0.95 and 0.0 <= low < m < high <= 1.0
-    assert interval(None, True, mean=0.95, std=0.2, n=20)[1:] == pytest.approx(   # Wilson: share and n only
-        tuple(binomtest(19, 20).proportion_ci(method="wilson")))
+    assert interval(None, True, mean=0.95, std=0.2, n=20)[1:] == pytest.approx(  # Wilson: share and n only
+        tuple(binomtest(19, 20).proportion_ci(method="wilson"))
+    )
     assert interval(None, False, mean=0.95, std=0.2, n=4)[2] == pytest.approx(0.95 + 1.96 * 0.1, abs=1e-4)
     values = np.random.default_rng(1).normal(10.0, 2.0, 400)
     m, low, high = interval(values)
-    half = 1.96 * values.std(ddof=1) / np.sqrt(values.size)   # the normal interval, large n
+    half = 1.96 * values.std(ddof=1) / np.sqrt(values.size)  # the normal interval, large n
     assert low == pytest.approx(m - half, abs=0.05) and high == pytest.approx(m + half, abs=0.05)
     assert np.isnan(interval([float("nan")])[0])
 
@@ -343,7 +356,7 @@ def test_a_reports_figures_are_drawn_again_from_its_results_json(computed, tmp_p
         assert set(info["drawn"]) <= first[name], (name, info["drawn"], first[name])
         for rel in info["drawn"]:
             old, new = _png_text(str(tmp_path / "report" / rel)), _png_text(str(tmp_path / "again" / rel))
-            assert old == new, rel   # size, title and every axis's words
+            assert old == new, rel  # size, title and every axis's words
     names = {n: sorted(p.rsplit("/", 1)[-1] for p in info["drawn"]) for n, info in again.items()}
     assert names["haea-grid"] == ["haea_grid_overview.png"]
     assert names["haea-robots"] == ["haea_robots_per_target.png", "haea_robots_summary.png"]
@@ -351,8 +364,12 @@ def test_a_reports_figures_are_drawn_again_from_its_results_json(computed, tmp_p
     assert "histories" in again["step-response"]["skipped"]
     # the command, and its error for a folder that is no report
     cli = [sys.executable, "-m", "motionlearn.cli", "figures"]
-    done = subprocess.run([*cli, str(tmp_path / "report"), "--out", str(tmp_path / "cli"), "-p", "haea-grid"],
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [*cli, str(tmp_path / "report"), "--out", str(tmp_path / "cli"), "-p", "haea-grid"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0 and done.stdout.startswith("haea-grid: 1 figure(s): figures/haea-grid/"), done.stderr
     assert (tmp_path / "cli" / "figures" / "haea-grid" / "haea_grid_overview.png").is_file()
     missing = subprocess.run([*cli, str(tmp_path / "nothing")], capture_output=True, text=True, timeout=300)

@@ -50,7 +50,7 @@ def test_paired_interval_against_scipy(seed):
 
 def test_paired_p_is_the_exact_signed_rank_distribution():
     d = [0.0, 1.0, 2.0, 4.0, 7.0, 3.0]
-    a = [0.3, 3.5, 1.1, 9.0, 9.2, 2.0]            # 0.3, 2.5, -0.9, 5, 2.2, -1: distinct magnitudes
+    a = [0.3, 3.5, 1.1, 9.0, 9.2, 2.0]  # 0.3, 2.5, -0.9, 5, 2.2, -1: distinct magnitudes
     diff = np.subtract(a, d)
     ranks = sp.rankdata(np.abs(diff))
     w_plus = ranks[diff > 0].sum()

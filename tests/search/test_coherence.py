@@ -11,16 +11,30 @@ import itertools
 import numpy as np
 import pytest
 
-from motionlearn.search.coherence import (Archive, ArchiveTeacher, DescentTeacher, RefineTeacher, _CoherenceTerm, climb,
-                                   make_teacher, refine_population)
+from motionlearn.search.coherence import (
+    Archive,
+    ArchiveTeacher,
+    DescentTeacher,
+    RefineTeacher,
+    _CoherenceTerm,
+    climb,
+    make_teacher,
+    refine_population,
+)
 from motionlearn.search.fitness import ReachProblem, codes_from_commands, genomes_from_codes
 from motionlearn.search.haea import run_haea
 from motionlearn.core.spec import RunConfig
 from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import run_training
 
-SMALL = {"robot.joints": 2, "haea.bits": 4, "network.hidden": [4, 4], "training.size": 8,
-         "training.test_targets": 10, "haea.f_min": -0.2}
+SMALL = {
+    "robot.joints": 2,
+    "haea.bits": 4,
+    "network.hidden": [4, 4],
+    "training.size": 8,
+    "training.test_targets": 10,
+    "haea.f_min": -0.2,
+}
 TARGET = (95.0, 60.0)
 
 
@@ -39,8 +53,12 @@ def table(cfg: RunConfig, target=TARGET):
         codes = np.array(list(itertools.product(range(2**b), repeat=n)))
         fitness = ReachProblem(cfg, target, evaluation="simulate").evaluate_reference(genomes_from_codes(codes, b))
         step = 2 * cfg.robot.joint_limit / (2**b - 1)
-        _TABLE[key] = ({tuple(c): float(f) for c, f in zip(codes, fitness)}, codes,
-                       -cfg.robot.joint_limit + codes * step, fitness)
+        _TABLE[key] = (
+            {tuple(c): float(f) for c, f in zip(codes, fitness)},
+            codes,
+            -cfg.robot.joint_limit + codes * step,
+            fitness,
+        )
     return _TABLE[key]
 
 
@@ -73,7 +91,7 @@ def test_climb_ends_where_a_second_implementation_does_at_a_local_optimum(start)
     problem = ReachProblem(cfg, TARGET, evaluation="simulate")
     end = tuple(int(c) for c in climb(problem, np.array(start), max_steps=100))
     assert end == steepest_ascent_reference(scores, start, 15, 100)
-    for j in range(2):   # a local optimum: no one-step move is strictly fitter
+    for j in range(2):  # a local optimum: no one-step move is strictly fitter
         for step in (-1, 1):
             c = list(end)
             c[j] += step
@@ -107,10 +125,11 @@ def test_climb_stops_after_max_steps():
     cfg = small()
     scores, _, _, _ = table(cfg)
     problem = ReachProblem(cfg, TARGET, evaluation="simulate")
-    start = next(s for s in scores if sum(abs(a - b) for a, b in
-                                          zip(steepest_ascent_reference(scores, s, 15, 100), s)) >= 2)
+    start = next(
+        s for s in scores if sum(abs(a - b) for a, b in zip(steepest_ascent_reference(scores, s, 15, 100), s)) >= 2
+    )
     full = steepest_ascent_reference(scores, start, 15, 100)
-    one = tuple(int(c) for c in climb(problem, np.array(start), max_steps=1))   # a climb of two moves or more
+    one = tuple(int(c) for c in climb(problem, np.array(start), max_steps=1))  # a climb of two moves or more
     assert one == steepest_ascent_reference(scores, start, 15, 1)
     assert sum(abs(a - b) for a, b in zip(one, start)) == 1 and one != full
 
@@ -156,7 +175,7 @@ def test_the_archive_teacher_chooses_among_every_genome_haea_evaluated(neighbour
     result = run_haea(archive, cfg.haea, np.random.default_rng(5))
     genomes, _ = archive.distinct()
     pool = sorted({_index(codes, g) for g in genomes})
-    assert len(pool) > len({tuple(g) for g in result.population})   # more than the final population
+    assert len(pool) > len({tuple(g) for g in result.population})  # more than the final population
     teacher = ArchiveTeacher(f_min=None, tolerance=0.05)
     chosen = teacher.answer(archive, result, np.array(neighbour))
     _qualifies_and_is_nearest(cfg, pool, chosen, np.array(neighbour), 0.05, None)
@@ -212,13 +231,22 @@ def test_the_descent_teacher_climbs_from_both_starts_and_chooses_over_the_archiv
     pool = sorted({_index(codes, g) for g in genomes})
     _qualifies_and_is_nearest(cfg, pool, chosen, neighbour, 0.01, None)
     start = tuple(codes_from_commands(neighbour[None, :], 4, 120.0)[0])
-    end = steepest_ascent_reference(scores, start, 15, 100)   # the neighbour's climb's end was evaluated
+    end = steepest_ascent_reference(scores, start, 15, 100)  # the neighbour's climb's end was evaluated
     assert _index(codes, genomes_from_codes(np.array([end]), 4)[0]) in pool
     assert teacher.evaluations == archive.count - result.evaluations
 
 
-@pytest.mark.parametrize("name", ["archive", "neighbour-refine", "neighbour-refine-archive", "coherence-term",
-                                  "neighbour-descent", "neighbour-ridge"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "archive",
+        "neighbour-refine",
+        "neighbour-refine-archive",
+        "coherence-term",
+        "neighbour-descent",
+        "neighbour-ridge",
+    ],
+)
 def test_a_run_with_each_model_free_teacher_is_reproducible_and_records_its_answers(name):
     cfg = small(**{"training.teacher": name, "network.structure": "dependent"})
     one = run_training(cfg, np.random.default_rng(11), seeded=True)
@@ -246,9 +274,10 @@ def test_nn_coherent_haea_cell_is_nn_seeded_and_the_coherent_cell_shares_its_tar
     seeded = ExperimentSpec(protocol="nn-seeded", runs=1, seed=6, set=tiny)
     cells = plan(coherent)
     assert [(c.config.robot.joints, c.config.training.teacher) for c in cells] == [
-        (j, t) for j in (2, 3, 4) for t in ("haea", COHERENT_TEACHER)]
+        (j, t) for j in (2, 3, 4) for t in ("haea", COHERENT_TEACHER)
+    ]
     base, twin = execute_run(coherent, 0, 0, cells=cells), execute_run(seeded, 0, 0)
-    assert json.dumps(base.metrics, sort_keys=True) == json.dumps(twin.metrics, sort_keys=True)   # NaN alike
+    assert json.dumps(base.metrics, sort_keys=True) == json.dumps(twin.metrics, sort_keys=True)  # NaN alike
     assert base.artifacts["weights"] == twin.artifacts["weights"]
     assert "teacher_gain" not in base.metrics
     other = execute_run(coherent, 1, 0, cells=cells)
@@ -269,17 +298,20 @@ def test_the_jump_figure_pairs_each_sample_with_its_nearest_neighbour(tmp_path):
     from motionlearn.core.results import RunResult
     from motionlearn.core.spec import ExperimentSpec
 
-    trained = [{"x": 0.0, "y": 0.0, "commands": [0.0, 10.0], "outcome": "accepted"},
-               {"x": 1.0, "y": 0.0, "commands": [30.0, -10.0], "outcome": "accepted"},
-               {"x": 9.0, "y": 0.0, "commands": [100.0, 0.0], "outcome": "accepted"},
-               {"x": 0.5, "y": 0.0, "commands": [90.0, 90.0], "outcome": "failed"}]
+    trained = [
+        {"x": 0.0, "y": 0.0, "commands": [0.0, 10.0], "outcome": "accepted"},
+        {"x": 1.0, "y": 0.0, "commands": [30.0, -10.0], "outcome": "accepted"},
+        {"x": 9.0, "y": 0.0, "commands": [100.0, 0.0], "outcome": "accepted"},
+        {"x": 0.5, "y": 0.0, "commands": [90.0, 90.0], "outcome": "failed"},
+    ]
     mine, theirs = sample_jumps(trained)
     # nearest by target position: 0 <-> 1 (1 mu), 2 -> 1 (8 mu); the failed sample is not in the set
     np.testing.assert_array_equal(theirs, [[30.0, -10.0], [0.0, 10.0], [30.0, -10.0]])
     assert neighbour_jump_deg(trained) == pytest.approx((50 + 50 + 80) / 3)
     cell = plan(ExperimentSpec(protocol="nn-coherent", runs=1, set={"training.size": 3}))[0]
-    runs = [(r, RunResult(metrics={"DT_m": dt}, records={"trained": trained})) for r, dt in ((0, 9.0), (1, 3.0),
-                                                                                               (2, 5.0))]
+    runs = [
+        (r, RunResult(metrics={"DT_m": dt}, records={"trained": trained})) for r, dt in ((0, 9.0), (1, 3.0), (2, 5.0))
+    ]
     path = _figure_jumps(cell, runs, tmp_path, "nn-coherent")
     info = Image.open(path).info
     assert "run 2 (median of 3, DT_m 5.0 mu)" in info["Title"]

@@ -51,8 +51,9 @@ def test_no_gene_is_the_faithful_problem_bit_for_bit(joints, evaluation):
     assert genes.evaluate(genomes).tobytes() == faithful.evaluate(genomes).tobytes()
 
 
-@pytest.mark.parametrize("extra", [GENES, {**GENES, "controller_genes.time_weight": 0.3},
-                                   {"controller_genes.speed_bits": 2}])
+@pytest.mark.parametrize(
+    "extra", [GENES, {**GENES, "controller_genes.time_weight": 0.3}, {"controller_genes.speed_bits": 2}]
+)
 def test_the_table_is_simulating_every_candidate(extra):
     cfg = config(3, **extra)
     target = np.array([-40.0, 120.0])
@@ -90,7 +91,7 @@ def test_positions_and_movement_times_against_the_scalar_loop():
             assert path[-1] * cfg.robot.joint_limit == pytest.approx(d["achieved"][i, j], abs=1e-9)
             outside = [k for k, y in enumerate(path) if abs(y - refs[j]) > MOVEMENT_BAND]
             times.append(min(outside[-1] + 1, len(path) - 1) * dt if outside else 0.0)
-        assert d["movement_time"][i] == pytest.approx(max(times), abs=dt + 1e-12)   # one step of rounding at the edge
+        assert d["movement_time"][i] == pytest.approx(max(times), abs=dt + 1e-12)  # one step of rounding at the edge
 
 
 def test_the_time_weight_is_subtracted_exactly():
@@ -100,12 +101,12 @@ def test_the_time_weight_is_subtracted_exactly():
     genomes = random_genomes(p, 50, seed=3)
     a, b = p.details(genomes), q.details(genomes)
     assert np.array_equal(b["fitness"], a["fitness"] - 0.25 * (a["movement_time"] / base.sim.t))
-    assert np.array_equal(a["fitness"], -(0.9 * a["d_n"] + (1.0 - 0.9) * a["T_n"]))   # the source's fitness
+    assert np.array_equal(a["fitness"], -(0.9 * a["d_n"] + (1.0 - 0.9) * a["T_n"]))  # the source's fitness
 
 
 def test_the_default_gene_ranges_are_stable_and_the_proof_holds_at_their_corners():
     cfg = config(3, **GENES)
-    check_stable(cfg)   # every one of the 16 x 8 x 32 combinations, batched
+    check_stable(cfg)  # every one of the 16 x 8 x 32 combinations, batched
     margins = stability_margins(cfg)
     assert margins["max_offset"] <= 0.02 and margins["max_swing"] <= OSCILLATION_TOLERANCE
     assert 0 < margins["slowest_settling"] < STABILITY_HORIZON
@@ -115,18 +116,27 @@ def test_the_default_gene_ranges_are_stable_and_the_proof_holds_at_their_corners
     for gain in (gains[0], gains[-1]):
         for speed in (speeds[0], speeds[-1]):
             for ref in (1.0, 1 / 31):
-                path = np.array(simulate_reference([ref], cfg.robot.plant, ControllerSpec(gain=gain, speed_scale=speed),
-                                                   long, trajectory=True)[0])
-                tail = path[-len(path) // 4:]
+                path = np.array(
+                    simulate_reference(
+                        [ref], cfg.robot.plant, ControllerSpec(gain=gain, speed_scale=speed), long, trajectory=True
+                    )[0]
+                )
+                tail = path[-len(path) // 4 :]
                 assert np.abs(tail - ref).max() <= 0.02 * ref, (gain, speed, ref)
                 assert tail.max() - tail.min() <= OSCILLATION_TOLERANCE * ref, (gain, speed, ref)
 
 
-@pytest.mark.parametrize("extra, field", [
-    ({"controller_genes.gain_bits": 2, "controller_genes.gain_range": [3.0, 50.0]}, "controller_genes.gain_range"),
-    ({**GENES, "controller_genes.speed_range": [10.0, 40.0]}, "controller_genes.speed_range"),
-    ({"controller_genes.speed_bits": 2, "controller_genes.speed_range": [0.05, 0.2]}, "controller_genes.speed_range"),
-])
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        ({"controller_genes.gain_bits": 2, "controller_genes.gain_range": [3.0, 50.0]}, "controller_genes.gain_range"),
+        ({**GENES, "controller_genes.speed_range": [10.0, 40.0]}, "controller_genes.speed_range"),
+        (
+            {"controller_genes.speed_bits": 2, "controller_genes.speed_range": [0.05, 0.2]},
+            "controller_genes.speed_range",
+        ),
+    ],
+)
 def test_an_unstable_gene_range_is_refused_before_any_work(extra, field):
     with pytest.raises(SpecError) as err:
         plan(ExperimentSpec(protocol="haea-controller", runs=1, set=extra))
@@ -135,24 +145,34 @@ def test_an_unstable_gene_range_is_refused_before_any_work(extra, field):
     # the limit cycle is real: the worst named pair keeps swinging in the scalar loop too
     cfg = config(3, **extra)
     m = stability_margins(cfg)
-    path = np.array(simulate_reference([1.0], cfg.robot.plant, ControllerSpec(gain=m["worst_gain"],
-                    speed_scale=m["worst_speed"]), SimSpec(t=STABILITY_HORIZON, dt=0.01), trajectory=True)[0])
-    tail = path[-len(path) // 4:]
+    path = np.array(
+        simulate_reference(
+            [1.0],
+            cfg.robot.plant,
+            ControllerSpec(gain=m["worst_gain"], speed_scale=m["worst_speed"]),
+            SimSpec(t=STABILITY_HORIZON, dt=0.01),
+            trajectory=True,
+        )[0]
+    )
+    tail = path[-len(path) // 4 :]
     assert tail.max() - tail.min() > 10 * OSCILLATION_TOLERANCE or np.abs(tail - 1.0).max() > 0.02
 
 
-@pytest.mark.parametrize("sets, field", [
-    ({"controller_genes.gain_range": [2.0, 0.5]}, "controller_genes.gain_range"),
-    ({"controller_genes.speed_range": [1.0, 1.0]}, "controller_genes.speed_range"),
-    ({"controller_genes.gain_bits": 9}, "controller_genes.gain_bits"),
-    ({"controller_genes.time_weight": 1.5}, "controller_genes.time_weight"),
-    ({"controller.speed_scale": 0}, "controller.speed_scale"),
-    ({"controller_genes.gain_bits": 8, "controller_genes.speed_bits": 8}, "controller_genes"),
-])
+@pytest.mark.parametrize(
+    "sets, field",
+    [
+        ({"controller_genes.gain_range": [2.0, 0.5]}, "controller_genes.gain_range"),
+        ({"controller_genes.speed_range": [1.0, 1.0]}, "controller_genes.speed_range"),
+        ({"controller_genes.gain_bits": 9}, "controller_genes.gain_bits"),
+        ({"controller_genes.time_weight": 1.5}, "controller_genes.time_weight"),
+        ({"controller.speed_scale": 0}, "controller.speed_scale"),
+        ({"controller_genes.gain_bits": 8, "controller_genes.speed_bits": 8}, "controller_genes"),
+    ],
+)
 def test_bad_gene_fields_are_named(sets, field):
     with pytest.raises(SpecError) as err:
         plan(ExperimentSpec(protocol="haea-controller", runs=1, set=sets))
-    assert err.value.path.removeprefix("set.") == field, err.value   # the spec's own fields come as set.<path>
+    assert err.value.path.removeprefix("set.") == field, err.value  # the spec's own fields come as set.<path>
 
 
 def test_the_fixed_cell_is_haea_robots_and_the_cells_share_targets():
@@ -163,8 +183,10 @@ def test_the_fixed_cell_is_haea_robots_and_the_cells_share_targets():
     for joints in (2, 3):
         fixed = next(c for c in cells if c.config.robot.joints == joints and not c.config.controller_genes.gain_bits)
         twin = next(c for c in robot_cells if c.config.robot.joints == joints)
-        mine, theirs = execute_run(controller, fixed.index, 1, cells=cells), execute_run(robots, twin.index, 1,
-                                                                                         cells=robot_cells)
+        mine, theirs = (
+            execute_run(controller, fixed.index, 1, cells=cells),
+            execute_run(robots, twin.index, 1, cells=robot_cells),
+        )
         for key in ("best_fitness", "distance", "generations"):
             assert mine.metrics[key] == theirs.metrics[key]
         assert mine.records["best"][2]["genome"] == theirs.records["best"][2]["genome"]

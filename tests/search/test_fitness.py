@@ -63,8 +63,7 @@ def test_fitness_by_hand():
     assert t["d_T"] == pytest.approx(0.0, abs=1e-12)
     assert t["T_n"] == pytest.approx(0.1875)
     assert t["fitness"] == pytest.approx(-0.1 * 0.1875)
-    old = fitness_terms(np.array([0.0, 90.0]), np.array([0.0, 90.0]), np.array([80.0, 80.0]), arm, 0.9,
-                        t_mmax=240.0)
+    old = fitness_terms(np.array([0.0, 90.0]), np.array([0.0, 90.0]), np.array([80.0, 80.0]), arm, 0.9, t_mmax=240.0)
     assert old["T_n"] == pytest.approx(0.375) and old["fitness"] == pytest.approx(-0.1 * 0.375)
     # Commands (60, -30), achieved (60, -30): |A_p| = 160 cos 15 deg; target at the origin.
     t = fitness_terms(np.array([60.0, -30.0]), np.array([60.0, -30.0]), np.zeros(2), arm, 0.9)

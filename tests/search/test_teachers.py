@@ -16,12 +16,16 @@ from motionlearn.search.haea import run_haea
 from motionlearn.core.spec import RunConfig
 from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.search.coherence import make_teacher
-from motionlearn.search.teachers import (GridCoherentTeacher, GridOptimalTeacher, HaeaCoherentTeacher, coherent_choice,
-                                  grid_fitness)
+from motionlearn.search.teachers import (
+    GridCoherentTeacher,
+    GridOptimalTeacher,
+    HaeaCoherentTeacher,
+    coherent_choice,
+    grid_fitness,
+)
 from motionlearn.learning.training import run_training
 
-SMALL = {"robot.joints": 2, "haea.bits": 3, "network.hidden": [4, 4], "training.size": 8,
-         "training.test_targets": 10}
+SMALL = {"robot.joints": 2, "haea.bits": 3, "network.hidden": [4, 4], "training.size": 8, "training.test_targets": 10}
 
 
 def small(**extra) -> RunConfig:
@@ -55,7 +59,7 @@ def test_grid_fitness_is_every_genome_scored_by_the_reference():
     codes, fitness = grid_fitness(ReachProblem(cfg, target))
     genomes, _, reference = brute_force(cfg, target)
     assert codes.shape == (64, 2)
-    np.testing.assert_allclose(fitness, reference, rtol=0, atol=1e-12)   # the same genome order
+    np.testing.assert_allclose(fitness, reference, rtol=0, atol=1e-12)  # the same genome order
 
 
 @pytest.mark.parametrize("target", [(95.0, 60.0), (-40.0, 120.0), (150.0, -5.0)])
@@ -81,7 +85,7 @@ def test_grid_coherent_qualifies_and_no_qualifying_genome_is_nearer(neighbour, t
     assert reference[k] >= bound - 1e-12
     distance = np.abs(commands - np.array(neighbour)).sum(axis=1)
     assert distance[k] <= distance[qualifying].min() + 1e-9
-    if tolerance == 0.1:   # a wide band: several genomes qualify, so the choice is a real one
+    if tolerance == 0.1:  # a wide band: several genomes qualify, so the choice is a real one
         assert len(qualifying) > 1
 
 

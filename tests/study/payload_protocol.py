@@ -39,7 +39,16 @@ def _cost(cfg: RunConfig) -> Work:
     return Work(evaluations=cfg.robot.joints, result_rows=1, seconds=0.01)
 
 
-PAYLOAD = register(Protocol(name="_test-payload", description="static gravity torque of a payload (a plug-in)",
-                            run=_run, metrics=("base_torque", "last_torque"), deterministic=True,
-                            cells=({"robot.joints": 2}, {"robot.joints": 3}), cost=_cost, source_study=False,
-                            reads=("robot", "extensions.payload")))
+PAYLOAD = register(
+    Protocol(
+        name="_test-payload",
+        description="static gravity torque of a payload (a plug-in)",
+        run=_run,
+        metrics=("base_torque", "last_torque"),
+        deterministic=True,
+        cells=({"robot.joints": 2}, {"robot.joints": 3}),
+        cost=_cost,
+        source_study=False,
+        reads=("robot", "extensions.payload"),
+    )
+)

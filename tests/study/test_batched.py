@@ -10,13 +10,18 @@ from motionlearn.study.batched import execute_runs
 from motionlearn.study.experiment import execute_run, plan
 from motionlearn.core.spec import ExperimentSpec
 
-SMALL = {"robot.joints": 3, "training.size": 6, "network.max_iterations": 1500, "training.test_targets": 10,
-         "network.hidden": [4, 4]}
+SMALL = {
+    "robot.joints": 3,
+    "training.size": 6,
+    "network.max_iterations": 1500,
+    "training.test_targets": 10,
+    "network.hidden": [4, 4],
+}
 
 
 def _same(a, b) -> None:
     assert a.metrics.keys() == b.metrics.keys()
-    for name, value in a.metrics.items():   # NaN (a run that kept no sample has no neighbour jump) equals NaN
+    for name, value in a.metrics.items():  # NaN (a run that kept no sample has no neighbour jump) equals NaN
         other = b.metrics[name]
         both_nan = isinstance(value, float) and isinstance(other, float) and math.isnan(value) and math.isnan(other)
         assert both_nan or value == other, (name, value, other)
@@ -28,18 +33,28 @@ def _same(a, b) -> None:
         assert a.artifacts[name] == b.artifacts[name], name  # weights: byte for byte
 
 
-@pytest.mark.parametrize("protocol, extra, engine", [
-    ("nn-independent", {}, True),
-    ("nn-dependent", {}, True),
-    ("nn-seeded", {}, True),
-    ("nn-independent", {"network.momentum": 0.25, "network.update_order": "library"}, True),
-    ("nn-independent", {"network.precision": "float32"}, True),
-    ("nn-dependent", {"network.preset": "neuroph-2.5", "network.output": "gaussian",   # the library's options
-                      "network.init_rule": "nguyen-widrow"}, True),
-    ("nn-independent", {"network.momentum": 0.25, "network.momentum_memory": "jump-every-call"}, True),
-    ("nn-dependent", {"network.dependent_inputs": "network"}, False),  # chaining: trained call by call
-    ("nn-independent", {"network.error_measure": "after-epoch"}, False),  # not an engine case either
-])
+@pytest.mark.parametrize(
+    "protocol, extra, engine",
+    [
+        ("nn-independent", {}, True),
+        ("nn-dependent", {}, True),
+        ("nn-seeded", {}, True),
+        ("nn-independent", {"network.momentum": 0.25, "network.update_order": "library"}, True),
+        ("nn-independent", {"network.precision": "float32"}, True),
+        (
+            "nn-dependent",
+            {
+                "network.preset": "neuroph-2.5",
+                "network.output": "gaussian",  # the library's options
+                "network.init_rule": "nguyen-widrow",
+            },
+            True,
+        ),
+        ("nn-independent", {"network.momentum": 0.25, "network.momentum_memory": "jump-every-call"}, True),
+        ("nn-dependent", {"network.dependent_inputs": "network"}, False),  # chaining: trained call by call
+        ("nn-independent", {"network.error_measure": "after-epoch"}, False),  # not an engine case either
+    ],
+)
 def test_batched_runs_equal_runs_alone(protocol, extra, engine):
     spec = ExperimentSpec.model_validate({"protocol": protocol, "runs": 4, "seed": 11, "set": {**SMALL, **extra}})
     cells = plan(spec)
@@ -97,21 +112,26 @@ def test_each_run_resumes_from_its_own_checkpoint_beside_fresh_ones():
     spec = ExperimentSpec.model_validate({"protocol": "nn-seeded", "runs": 3, "seed": 4, "set": SMALL})
     cells = plan(spec)
     saved = []
-    alone = {r: execute_run(spec, 0, r, cells=cells, save_checkpoint=saved.append if r == 1 else None)
-             for r in range(3)}
+    alone = {
+        r: execute_run(spec, 0, r, cells=cells, save_checkpoint=saved.append if r == 1 else None) for r in range(3)
+    }
     assert len(saved) >= 3
     progress = {r: [] for r in range(3)}
     saves = {r: [] for r in range(3)}
     results = execute_runs(
-        spec, 0, range(3), cells=cells, checkpoints={1: saved[len(saved) // 2]},
+        spec,
+        0,
+        range(3),
+        cells=cells,
+        checkpoints={1: saved[len(saved) // 2]},
         progress={r: (lambda d, t, info, r=r: progress[r].append(d)) for r in range(3)},
         save_checkpoint={r: saves[r].append for r in range(3)},
     )
     for r in range(3):
         _same(results[r], alone[r])
         assert progress[r] and saves[r]
-    assert len(saves[1]) < len(saved)                      # run 1 went on from the middle
-    assert saves[1][-1] == saved[-1]                       # ...to the same last state
+    assert len(saves[1]) < len(saved)  # run 1 went on from the middle
+    assert saves[1][-1] == saved[-1]  # ...to the same last state
     assert progress[1][0] > progress[0][0]
 
 
@@ -119,8 +139,14 @@ def test_each_run_resumes_from_its_own_checkpoint_beside_fresh_ones():
 def test_run_experiment_batched_equals_unbatched(workers, batch):
     from motionlearn.study.runner import run_experiment
 
-    spec = ExperimentSpec.model_validate({"protocol": "nn-capacity", "runs": 3, "seed": 5,
-                                          "set": {k: v for k, v in SMALL.items() if k != "network.hidden"}})
+    spec = ExperimentSpec.model_validate(
+        {
+            "protocol": "nn-capacity",
+            "runs": 3,
+            "seed": 5,
+            "set": {k: v for k, v in SMALL.items() if k != "network.hidden"},
+        }
+    )
     plain = run_experiment(spec, workers=1)
     done = []
     together = run_experiment(spec, workers=workers, batch=batch, on_run_done=lambda d, t: done.append((d, t)))
@@ -138,8 +164,16 @@ def test_cli_run_batch_prints_the_same_results():
 
     from motionlearn.cli import app
 
-    args = ["run", "nn-independent", "--runs", "2", "--workers", "1", "--json",
-            *[f"--set={k}={json.dumps(v) if isinstance(v, list) else v}" for k, v in SMALL.items()]]
+    args = [
+        "run",
+        "nn-independent",
+        "--runs",
+        "2",
+        "--workers",
+        "1",
+        "--json",
+        *[f"--set={k}={json.dumps(v) if isinstance(v, list) else v}" for k, v in SMALL.items()],
+    ]
     plain = CliRunner().invoke(app, args)
     together = CliRunner().invoke(app, [*args, "--batch", "0"])
     assert plain.exit_code == 0 and together.exit_code == 0, plain.output + together.output
@@ -150,6 +184,7 @@ def test_cli_run_batch_prints_the_same_results():
 
 # ---------------------------------------------------------------- one engine for cells and protocols
 
+
 def _mixed_calls(spec, seed: int):
     """Calls of other shapes with one rule: 2 and 3 joints, independent and dependent, with and without
     the start pose as inputs (input widths 2 to 7), sets of 1..9 patterns."""
@@ -159,8 +194,14 @@ def _mixed_calls(spec, seed: int):
 
     rng = np.random.default_rng(seed)
     calls = []
-    for joints, structure, pose in [(3, "independent", False), (3, "dependent", False), (2, "dependent", True),
-                                    (3, "dependent", True), (2, "independent", False), (3, "independent", True)] * 2:
+    for joints, structure, pose in [
+        (3, "independent", False),
+        (3, "dependent", False),
+        (2, "dependent", True),
+        (3, "dependent", True),
+        (2, "independent", False),
+        (3, "independent", True),
+    ] * 2:
         call_spec = spec.model_copy(update={"structure": structure, "pose_inputs": pose})
         state = nn.NetworkState.init(rng, joints, call_spec)
         n = int(rng.integers(1, 10))
@@ -200,18 +241,33 @@ def test_one_engine_trains_calls_of_other_shapes_padded_as_each_alone(precision)
     assert len({int(e) for r in got.values() for e in r.epochs}) > 3  # jobs stopped at different epochs
     with pytest.raises(ValueError, match="rule"):  # another rule is refused by name
         other = spec.model_copy(update={"learning_rate": 0.2})
-        engine.submit(nn.NetworkState.init(np.random.default_rng(0), 3, other), np.zeros((1, 2)), None,
-                      np.zeros((1, 3)), spec=other)
+        engine.submit(
+            nn.NetworkState.init(np.random.default_rng(0), 3, other),
+            np.zeros((1, 2)),
+            None,
+            np.zeros((1, 3)),
+            spec=other,
+        )
     assert rule_key(spec) == engine.key
     narrow = nn.TrainingEngine(spec, 2, inputs=2)
     with pytest.raises(ValueError, match="inputs"):
         dep = spec.model_copy(update={"structure": "dependent"})
-        narrow.submit(nn.NetworkState.init(np.random.default_rng(0), 3, dep), np.zeros((1, 2)), np.zeros((1, 3)),
-                      np.zeros((1, 3)), spec=dep)
+        narrow.submit(
+            nn.NetworkState.init(np.random.default_rng(0), 3, dep),
+            np.zeros((1, 2)),
+            np.zeros((1, 3)),
+            np.zeros((1, 3)),
+            spec=dep,
+        )
 
 
-CROSS = {"robot.joints": 3, "training.size": 5, "network.max_iterations": 1200, "training.test_targets": 8,
-         "network.hidden": [4, 4]}
+CROSS = {
+    "robot.joints": 3,
+    "training.size": 5,
+    "network.max_iterations": 1200,
+    "training.test_targets": 8,
+    "network.hidden": [4, 4],
+}
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32-fma"])
@@ -224,13 +280,20 @@ def test_runs_of_several_protocols_and_cells_share_one_engine_as_each_alone(prec
 
     jobs = []
     for protocol in ("nn-independent", "nn-dependent", "nn-seeded"):
-        spec = ExperimentSpec.model_validate({"protocol": protocol, "runs": 2, "seed": 7,
-                                              "set": {**CROSS, "network.precision": precision}})
+        spec = ExperimentSpec.model_validate(
+            {"protocol": protocol, "runs": 2, "seed": 7, "set": {**CROSS, "network.precision": precision}}
+        )
         cells = plan(spec)
         jobs += [Job(spec, 0, r, cells, tag=(protocol, 0, r)) for r in range(2)]
     # another cell: the 2-joint robot of nn-dependent (narrower jobs in the same engine)
-    spec2 = ExperimentSpec.model_validate({"protocol": "nn-dependent", "runs": 1, "seed": 9,
-                                           "set": {**CROSS, "robot.joints": 2, "network.precision": precision}})
+    spec2 = ExperimentSpec.model_validate(
+        {
+            "protocol": "nn-dependent",
+            "runs": 1,
+            "seed": 9,
+            "set": {**CROSS, "robot.joints": 2, "network.precision": precision},
+        }
+    )
     jobs.append(Job(spec2, 0, 0, plan(spec2), tag=("two-joints", 0, 0)))
     widths = network_widths(jobs)
     assert list(widths.values()) == [4]  # one rule; the dependent 3-joint nets' 4 inputs are the widest
@@ -254,13 +317,20 @@ def test_run_study_one_queue_for_every_protocol_equals_each_run_alone(workers):
     alone, an outcome is announced once as its last run ends, and each process had one engine."""
     from motionlearn.study.runner import run_experiment, run_study
 
-    specs = [ExperimentSpec.model_validate({"protocol": p, "runs": 2, "seed": 3, "set": CROSS})
-             for p in ("nn-independent", "nn-dependent")]
+    specs = [
+        ExperimentSpec.model_validate({"protocol": p, "runs": 2, "seed": 3, "set": CROSS})
+        for p in ("nn-independent", "nn-dependent")
+    ]
     specs.append(ExperimentSpec.model_validate({"protocol": "step-response", "runs": 1, "seed": 3}))
     announced, progress, stats = [], [], []
-    outcomes = run_study(specs, workers=workers, slots=2, stats=stats,
-                         on_run_done=lambda i, done, total: progress.append((i, done, total)),
-                         on_experiment_done=lambda i, outcome: announced.append((i, len(outcome.results))))
+    outcomes = run_study(
+        specs,
+        workers=workers,
+        slots=2,
+        stats=stats,
+        on_run_done=lambda i, done, total: progress.append((i, done, total)),
+        on_experiment_done=lambda i, outcome: announced.append((i, len(outcome.results))),
+    )
     assert sorted(announced) == [(i, len(o.results)) for i, o in enumerate(outcomes)]
     assert len(stats) == workers and all(s["engines"] <= 1 for s in stats) and sum(s["engines"] for s in stats) >= 1
     for i, (spec, outcome) in enumerate(zip(specs, outcomes)):

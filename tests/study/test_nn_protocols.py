@@ -46,11 +46,25 @@ def test_source_parameters():
             (2, (6, 6), 60), (3, (8, 8), 80), (4, (10, 10), 100),
         ]  # fmt: skip
         assert {c.network.structure for c in cells} == {structure}
-    assert NN_SEEDED.metrics == ("generations_seeded", "generations_mean", "seeded_fraction", "seeded_success",
-                                 "restart_share", "DT_m", "f_m", "TS_Total", "neighbour_jump_deg", "grid_gap",
-                                 "f_min_feasible")  # MODEL.md section 4's figures and diagnostics (issue 11)
-    assert NN_CAPACITY.metrics[0] == "TS_Total" and NN_INDEPENDENT.metrics == ("DT_m", "f_m", "TS_Total",
-                                                                                         "neighbour_jump_deg")
+    assert NN_SEEDED.metrics == (
+        "generations_seeded",
+        "generations_mean",
+        "seeded_fraction",
+        "seeded_success",
+        "restart_share",
+        "DT_m",
+        "f_m",
+        "TS_Total",
+        "neighbour_jump_deg",
+        "grid_gap",
+        "f_min_feasible",
+    )  # MODEL.md section 4's figures and diagnostics (issue 11)
+    assert NN_CAPACITY.metrics[0] == "TS_Total" and NN_INDEPENDENT.metrics == (
+        "DT_m",
+        "f_m",
+        "TS_Total",
+        "neighbour_jump_deg",
+    )
     assert NN_SEEDED.base_config().seeded.D == 4
 
 
@@ -89,7 +103,9 @@ def test_execute_run_checkpoint_resume():
     spec = _spec("nn-seeded")
     saved: list[bytes] = []
     progress: list[tuple] = []
-    full = execute_run(spec, 0, 1, save_checkpoint=saved.append, progress=lambda d, t, info: progress.append((d, t, info)))
+    full = execute_run(
+        spec, 0, 1, save_checkpoint=saved.append, progress=lambda d, t, info: progress.append((d, t, info))
+    )
     assert len(saved) == len(progress) == full.metrics["targets_tried"]
     assert set(progress[0][2]) == {"queue", "ts", "work_done", "work_total"}
     resumed = execute_run(spec, 0, 1, checkpoint=saved[1])

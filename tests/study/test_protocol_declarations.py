@@ -26,12 +26,29 @@ from motionlearn.core.spec import ExperimentSpec, RunConfig
 from services.settings import Settings
 
 PLUGIN = "tests.worker_protocols"
-SOURCE_STUDY = ("step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
-                "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded")
+SOURCE_STUDY = (
+    "step-response",
+    "pareto-front",
+    "haea-convergence",
+    "haea-grid",
+    "haea-robots",
+    "nn-capacity",
+    "nn-independent",
+    "nn-dependent",
+    "nn-seeded",
+)
 """MODEL.md section 5, in its order: what ``motionlearn reproduce`` runs by default."""
-BEYOND = ("nn-adaptive", "nn-growing", "nn-noisy", "nn-learners", "nn-pose", "nn-coherent", "haea-controller",
-          "level2-sequence",
-          "level2-learned")
+BEYOND = (
+    "nn-adaptive",
+    "nn-growing",
+    "nn-noisy",
+    "nn-learners",
+    "nn-pose",
+    "nn-coherent",
+    "haea-controller",
+    "level2-sequence",
+    "level2-learned",
+)
 """MODEL.md section 7: built in, not part of the source's study."""
 BUILT_IN = SOURCE_STUDY + BEYOND
 RUN_HOURS = 0.01
@@ -58,10 +75,18 @@ def test_the_budget_reads_the_declared_cost_model():
         calls.append(cfg.robot.joints)
         return Work(evaluations=7 * cfg.robot.joints, result_rows=3, seconds=2.0 * cfg.robot.joints)
 
-    protocol = Protocol(name="_declared", description="", run=lambda ctx: RunResult(), metrics=(), cost=cost,
-                        cells=({"robot.joints": 1}, {"robot.joints": 3}))
-    cells = [Cell(index=i, overrides=c, config=RunConfig.model_validate({"robot": {"joints": c["robot.joints"]}}))
-             for i, c in enumerate(protocol.cells)]
+    protocol = Protocol(
+        name="_declared",
+        description="",
+        run=lambda ctx: RunResult(),
+        metrics=(),
+        cost=cost,
+        cells=({"robot.joints": 1}, {"robot.joints": 3}),
+    )
+    cells = [
+        Cell(index=i, overrides=c, config=RunConfig.model_validate({"robot": {"joints": c["robot.joints"]}}))
+        for i, c in enumerate(protocol.cells)
+    ]
     per_cell = [estimate.cell_estimate(protocol, c) for c in cells]
     assert calls == [1, 3]
     assert [c.evaluations for c in per_cell] == [7, 21] and [c.result_rows for c in per_cell] == [3, 3]
@@ -75,30 +100,55 @@ def test_the_report_families_come_from_the_declarations():
     """The assumptions table's 'affects' lists, as report.py hard-coded them before the declarations."""
     level0 = ("step-response", "pareto-front")
     haea = ("haea-convergence", "haea-grid", "haea-robots", "haea-controller")
-    nn = ("nn-capacity", "nn-independent", "nn-dependent", "nn-seeded", "nn-adaptive", "nn-growing", "nn-noisy",
-          "nn-learners", "nn-pose", "nn-coherent", "level2-learned")   # level2-learned trains nn-dependent's networks first
-    seeded = ("nn-seeded", "nn-adaptive", "nn-noisy", "nn-coherent")   # the seeded loop with a stopping rule,
+    nn = (
+        "nn-capacity",
+        "nn-independent",
+        "nn-dependent",
+        "nn-seeded",
+        "nn-adaptive",
+        "nn-growing",
+        "nn-noisy",
+        "nn-learners",
+        "nn-pose",
+        "nn-coherent",
+        "level2-learned",
+    )  # level2-learned trains nn-dependent's networks first
+    seeded = ("nn-seeded", "nn-adaptive", "nn-noisy", "nn-coherent")  # the seeded loop with a stopping rule,
     # with noisy sensors, with a coherent teacher
-    level2 = ("level2-sequence",)   # searches, but draws no target: its waypoints are a shape or a list
+    level2 = ("level2-sequence",)  # searches, but draws no target: its waypoints are a shape or a list
     every, searching = (*level0, *haea, *nn, *level2), (*haea, *nn, *level2)
     expected = {
-        "Fuzzy sets: shapes and ranges": every, "Exact sensors": ("pareto-front", *searching),
+        "Fuzzy sets: shapes and ranges": every,
+        "Exact sensors": ("pareto-front", *searching),
         "Target sampler": ("pareto-front", *haea, *nn),
         "Vision distance V_m": ("pareto-front", *searching),  # issue 11: the two readings as fields
         "A motor's angle in T_mmax": ("pareto-front", *searching),
-        "Initial weights": nn, "Plain back-propagation": nn,
-        "Epoch error": nn, "Update order": nn, "Dependent inputs in training": ("nn-dependent", "nn-growing", "nn-learners", "nn-pose",
-                                                                                    "level2-learned", *seeded),
-        "Seeding HAEA from the networks": seeded, "Threshold step beta": seeded,
+        "Initial weights": nn,
+        "Plain back-propagation": nn,
+        "Epoch error": nn,
+        "Update order": nn,
+        "Dependent inputs in training": (
+            "nn-dependent",
+            "nn-growing",
+            "nn-learners",
+            "nn-pose",
+            "level2-learned",
+            *seeded,
+        ),
+        "Seeding HAEA from the networks": seeded,
+        "Threshold step beta": seeded,
         "Fixed targets shared by every run": ("pareto-front", *haea),
         "Common random numbers across cells": ("haea-grid", "haea-robots", *nn, "haea-controller", *level2),
-        "Step-response references and settling": ("step-response",), "Controller timing": every,
-        "HAEA draws and ties": searching, "Training process details": nn,
-        "Encoding the networks' commands": seeded, "Reported spread": every,
+        "Step-response references and settling": ("step-response",),
+        "Controller timing": every,
+        "HAEA draws and ties": searching,
+        "Training process details": nn,
+        "Encoding the networks' commands": seeded,
+        "Reported spread": every,
         "Start poses": ("nn-pose", "level2-learned"),
     }
     got = {a.name: tuple(p for p in a.affects if not p.startswith("_")) for a in report.ASSUMPTIONS}
-    assert got == {name: tuple(p for p in PROTOCOLS if p in names) for name, names in expected.items()}   # in order
+    assert got == {name: tuple(p for p in PROTOCOLS if p in names) for name, names in expected.items()}  # in order
 
 
 # ------------------------------------------------------------------ a plug-in through the service
@@ -129,10 +179,14 @@ def test_the_service_estimates_a_plugin_like_a_built_in(plugin_api):
     assert est.seconds_estimate == pytest.approx(3 * (20.0 + RUN_OVERHEAD), rel=1e-12)
 
 
-@pytest.mark.parametrize("body", [
-    {"protocol": "_test-sleep", "runs": 1, "set": {"sim.t": 60.0, "sim.dt": 0.2}},                 # 60 s a run
-    {"protocol": "haea-convergence", "runs": 1, "set": {"haea.population": 2000, "haea.generations": 20000}},
-], ids=["plugin", "built-in"])
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"protocol": "_test-sleep", "runs": 1, "set": {"sim.t": 60.0, "sim.dt": 0.2}},  # 60 s a run
+        {"protocol": "haea-convergence", "runs": 1, "set": {"haea.population": 2000, "haea.generations": 20000}},
+    ],
+    ids=["plugin", "built-in"],
+)
 def test_the_service_limits_a_plugin_like_a_built_in(plugin_api, body):
     before = _experiments(plugin_api)
     response = plugin_api.http.post("/experiments", json=body)
@@ -141,8 +195,13 @@ def test_the_service_limits_a_plugin_like_a_built_in(plugin_api, body):
     assert problem["type"] == "limit_exceeded" and problem["ctx"]["setting"] == "MOTIONLEARN_MAX_RUN_HOURS"
     assert problem["ctx"]["value"] > RUN_HOURS and "one run of cell 0" in problem["msg"]
     assert _experiments(plugin_api) == before
-    within = {**body, "set": {**body["set"], **({"sim.t": 10.0} if "sim.t" in body["set"] else
-                                                {"haea.population": 20, "haea.generations": 20})}}
+    within = {
+        **body,
+        "set": {
+            **body["set"],
+            **({"sim.t": 10.0} if "sim.t" in body["set"] else {"haea.population": 20, "haea.generations": 20}),
+        },
+    }
     assert plugin_api.http.post("/experiments", json=within).status_code == 202
     assert _experiments(plugin_api) == before + 1
 

@@ -30,17 +30,49 @@ PLUGIN = "tests.study.payload_protocol"
 HAEA_IGNORED = {"network", "training", "seeded", "controller_genes", "sequence", "sensors"}
 NN_IGNORED = {"targets.count", "controller_genes", "sequence"}
 IGNORED_BEFORE = {
-    "step-response": {"network", "training", "seeded", "haea", "fitness", "targets", "controller_genes", "sequence",
-                      "sensors"},
-    "pareto-front": {"network", "training", "seeded", "targets.count", "controller_genes", "sequence", "sensors",
-                     "haea.population", "haea.generations", "haea.f_min", "haea.mutation", "haea.rate_update"},
-    "haea-convergence": HAEA_IGNORED, "haea-grid": HAEA_IGNORED, "haea-robots": HAEA_IGNORED,
-    **{name: {"seeded", *NN_IGNORED} for name in ("nn-capacity", "nn-independent", "nn-dependent", "nn-growing",
-                                                  "nn-learners", "nn-pose")},
+    "step-response": {
+        "network",
+        "training",
+        "seeded",
+        "haea",
+        "fitness",
+        "targets",
+        "controller_genes",
+        "sequence",
+        "sensors",
+    },
+    "pareto-front": {
+        "network",
+        "training",
+        "seeded",
+        "targets.count",
+        "controller_genes",
+        "sequence",
+        "sensors",
+        "haea.population",
+        "haea.generations",
+        "haea.f_min",
+        "haea.mutation",
+        "haea.rate_update",
+    },
+    "haea-convergence": HAEA_IGNORED,
+    "haea-grid": HAEA_IGNORED,
+    "haea-robots": HAEA_IGNORED,
+    **{
+        name: {"seeded", *NN_IGNORED}
+        for name in ("nn-capacity", "nn-independent", "nn-dependent", "nn-growing", "nn-learners", "nn-pose")
+    },
     **{name: NN_IGNORED for name in ("nn-seeded", "nn-adaptive", "nn-noisy", "nn-coherent")},
     "haea-controller": {"network", "training", "seeded", "sequence", "sensors"},
-    "level2-sequence": {"network", "training", "seeded", "controller_genes", "sensors", "targets.count",
-                        "targets.sampler"},
+    "level2-sequence": {
+        "network",
+        "training",
+        "seeded",
+        "controller_genes",
+        "sensors",
+        "targets.count",
+        "targets.sampler",
+    },
     "level2-learned": {"seeded", "targets.count", "controller_genes"},
 }
 
@@ -54,8 +86,17 @@ def test_what_a_protocol_ignores_is_what_it_ignored_before():
     for name, protocol in built_in().items():
         ignored = {path for path in protocol.ignores if not path.startswith("extensions.")}
         assert ignored == IGNORED_BEFORE[name], name
-        for path in ("robot.joints", "targets.count", "haea.bits", "network.hidden", "seeded.beta", "sequence.path",
-                     "sensors.r_sigma", "robot.plant.a1", "controller_genes"):
+        for path in (
+            "robot.joints",
+            "targets.count",
+            "haea.bits",
+            "network.hidden",
+            "seeded.beta",
+            "sequence.path",
+            "sensors.r_sigma",
+            "robot.plant.a1",
+            "controller_genes",
+        ):
             before = not any(path == p or path.startswith(p + ".") for p in IGNORED_BEFORE[name])
             assert protocol.reads_path(path) == before, (name, path)
 
@@ -84,13 +125,14 @@ def test_a_plugin_reads_a_new_config_group_through_plan_and_execute_run(plugin):
     payload = CONFIG_GROUPS["payload"]
     protocol = PROTOCOLS["_test-payload"]
     assert protocol.ignores[:2] == ("controller", "controller_genes") and "extensions.payload" not in protocol.ignores
-    for name in built_in():   # every other protocol ignores the new group: a --set on it is said to change nothing
+    for name in built_in():  # every other protocol ignores the new group: a --set on it is said to change nothing
         assert "extensions.payload" in PROTOCOLS[name].ignores, name
     notes = plan_warnings(ExperimentSpec(protocol="haea-grid", set={"extensions.payload.mass": 2.0}, runs=1))
     assert notes == ["--set extensions.payload.mass: haea-grid never reads it, so it changes no number"]
 
-    spec = ExperimentSpec(protocol="_test-payload", set={"extensions.payload.mass": 2.0},
-                          sweep={"robot.joints": [2, 3]}, runs=1)
+    spec = ExperimentSpec(
+        protocol="_test-payload", set={"extensions.payload.mass": 2.0}, sweep={"robot.joints": [2, 3]}, runs=1
+    )
     assert plan_warnings(spec) == []
     cells = plan(spec)
     assert [c.config.group("payload").mass for c in cells] == [2.0, 2.0]
@@ -105,15 +147,15 @@ def test_a_plugin_reads_a_new_config_group_through_plan_and_execute_run(plugin):
     assert data["extensions"] == {"payload": {"mass": 2.0, "gravity": 9.81}}
     assert RunConfig.model_validate(data) == config
     assert get_path(config, "extensions.payload.mass") == 2.0
-    assert get_path(RunConfig(), "extensions.payload.gravity") == 9.81   # not set: the group's defaults
+    assert get_path(RunConfig(), "extensions.payload.gravity") == 9.81  # not set: the group's defaults
     assert {"extensions.payload.mass", "extensions.payload.gravity"} <= {k.path for k in config_keys()}
-    from services.api.openapi import _leaf_schemas   # the service's document: set and sweep name its paths
+    from services.api.openapi import _leaf_schemas  # the service's document: set and sweep name its paths
 
     leaves = _leaf_schemas({})
     assert leaves["extensions.payload.mass"]["maximum"] == 100 and "extensions" not in leaves
     base = apply_overrides(RunConfig(), {"robot.joints": 2})
     assert config_digest(config) != config_digest(base)
-    at_default = apply_overrides(base, {"extensions.payload.mass": 0.5})   # the default: as if never set
+    at_default = apply_overrides(base, {"extensions.payload.mass": 0.5})  # the default: as if never set
     assert at_default == base and "extensions" not in at_default.model_dump() and issubclass(payload, Frozen)
 
     # bad input names the field and the limit
@@ -131,19 +173,22 @@ def test_a_plugin_reads_a_new_config_group_through_plan_and_execute_run(plugin):
 def test_digests_of_todays_configs_are_unchanged():
     """Pinned from commit 3c9883c (before ``reads`` and plug-in groups): every built-in protocol's every cell."""
     assert config_digest(RunConfig()) == "08145bac0669844864d7ffef42fd6c68a7bc8ea28b5962b014b57fcf255e7bce"
-    assert config_digest(RunConfig(), seeded=True) == \
-        "a20d24f3c75b64d5ec315d6352e6eeaf248be3b8802a995d54eb1688a7642c2b"
+    assert config_digest(RunConfig(), seeded=True) == "a20d24f3c75b64d5ec315d6352e6eeaf248be3b8802a995d54eb1688a7642c2b"
     lines = []
     for name in built_in():
         for cell in plan(ExperimentSpec(protocol=name, runs=1)):
             lines.append(f"{name} {cell.index} {config_digest(cell.config)} {config_digest(cell.config, seeded=True)}")
     assert len(lines) == 76
-    assert hashlib.sha256("\n".join(lines).encode()).hexdigest() == \
-        "5d90b9e9c86b29d2b0b7ca8a450d7c3fd0f2c18fdac7770e1fda35448bdf5d5f"
+    assert (
+        hashlib.sha256("\n".join(lines).encode()).hexdigest()
+        == "5d90b9e9c86b29d2b0b7ca8a450d7c3fd0f2c18fdac7770e1fda35448bdf5d5f"
+    )
     pinned = {
         (("network.learner", "rbf"),): "8267da895b5b14b3246dfe9bf3741ae7a8e44f0c78a05851b75a376a936bde14",
-        (("training.stop", "threshold-converged"), ("training.stop_window", 20)):
-            "78f7414245d321f9d3714165bc56681868d3fab44c1ac780acd0d08f32ebf451",
+        (
+            ("training.stop", "threshold-converged"),
+            ("training.stop_window", 20),
+        ): "78f7414245d321f9d3714165bc56681868d3fab44c1ac780acd0d08f32ebf451",
         (("sensors.r_sigma", 2.0),): "4b4fd69e869c1f9d3f506d747fabb85d8d736ab9e7d481b925c43177792c2d65",
         (("network.preset", "neuroph-2.5"),): "59529d62723a12bd321515d8783352d9f3f39b0d10d356247b9c53ff3206b291",
     }

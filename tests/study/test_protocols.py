@@ -16,12 +16,13 @@ from motionlearn.study.runner import run_experiment
 from motionlearn.core.spec import ExperimentSpec
 
 ROOT = Path(__file__).resolve().parents[2]
-ENV = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}   # the product arranges Ray's
+ENV = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # the product arranges Ray's
 
 
 def cli(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "motionlearn.cli", *args], capture_output=True, text=True, env=ENV,
-                          cwd=ROOT, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "motionlearn.cli", *args], capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300
+    )
     if check and proc.returncode != 0:
         raise AssertionError(proc.stderr)
     return proc
@@ -31,9 +32,7 @@ def test_pareto_mask_against_brute_force():
     rng = np.random.default_rng(1)
     d, t = rng.random(300), rng.random(300)
     t[::7] = t[3]  # ties in one objective
-    brute = np.array([
-        not np.any((d <= d[i]) & (t <= t[i]) & ((d < d[i]) | (t < t[i]))) for i in range(d.size)
-    ])
+    brute = np.array([not np.any((d <= d[i]) & (t <= t[i]) & ((d < d[i]) | (t < t[i]))) for i in range(d.size)])
     np.testing.assert_array_equal(pareto_mask(d, t), brute)
 
 
@@ -98,8 +97,19 @@ def test_run_seed_depends_only_on_seed_and_index():
 
 def test_cli_json_document_and_figures(tmp_path):
     out = tmp_path / "out"
-    proc = cli("run", "haea-convergence", "--runs", "3", "--seed", "2", "--set", "haea.generations=15",
-               "--json", "--out", str(out))
+    proc = cli(
+        "run",
+        "haea-convergence",
+        "--runs",
+        "3",
+        "--seed",
+        "2",
+        "--set",
+        "haea.generations=15",
+        "--json",
+        "--out",
+        str(out),
+    )
     doc = json.loads(proc.stdout)
     assert doc["spec"]["protocol"] == "haea-convergence" and doc["spec"]["set"] == {"haea.generations": 15}
     row = doc["summary"]["rows"][0]

@@ -13,8 +13,15 @@ from motionlearn.learning.nn.engine import TrainingEngine
 from motionlearn.learning.nn.kernels import KERNELS, PRECISIONS, kernel_path, precision_of
 from motionlearn.learning.nn.kernels.vector import exp_nonpositive, vector_exp_nonpositive
 from motionlearn.learning.nn.reference import forward_reference, predict_reference, reference_step, train_reference
-from motionlearn.learning.nn.state import (NetworkState, TrainReport, base_width, joint_inputs, joint_size, nguyen_widrow_beta,
-                                  output_targets)
+from motionlearn.learning.nn.state import (
+    NetworkState,
+    TrainReport,
+    base_width,
+    joint_inputs,
+    joint_size,
+    nguyen_widrow_beta,
+    output_targets,
+)
 from motionlearn.learning.nn.dispatch import predict, train
 
 __all__ = [

@@ -35,8 +35,17 @@ import numpy as np
 
 from motionlearn.learning.nn.jobs import aligned, job_inputs, pack_joints, unpack_joint
 from motionlearn.learning.nn.kernels import kernel, kernel_path, precision_of
-from motionlearn.learning.nn.state import (NetworkState, TrainReport, as_matrix, joint_size, new_report, output_targets,
-                                  prediction_arrays, start_call, upstream_work)
+from motionlearn.learning.nn.state import (
+    NetworkState,
+    TrainReport,
+    as_matrix,
+    joint_size,
+    new_report,
+    output_targets,
+    prediction_arrays,
+    start_call,
+    upstream_work,
+)
 from motionlearn.core.spec import NetworkSpec
 
 _NO_OUTPUTS = np.zeros((0, 0))

@@ -23,8 +23,18 @@ import numpy as np
 
 from motionlearn.learning.nn.jobs import aligned, job_inputs, pack_joints, unpack_joint
 from motionlearn.learning.nn.kernels import kernel, kernel_path, precision_of
-from motionlearn.learning.nn.state import (NetworkState, TrainReport, as_matrix, base_width, joint_inputs, joint_size, new_report,
-                                  output_targets, start_call, upstream_work)
+from motionlearn.learning.nn.state import (
+    NetworkState,
+    TrainReport,
+    as_matrix,
+    base_width,
+    joint_inputs,
+    joint_size,
+    new_report,
+    output_targets,
+    start_call,
+    upstream_work,
+)
 from motionlearn.learning.nn.dispatch import train
 from motionlearn.core.spec import NetworkSpec
 
@@ -32,14 +42,26 @@ from motionlearn.core.spec import NetworkSpec
 def rule_key(spec: NetworkSpec) -> tuple:
     """What the lane kernel is built and called with: calls whose specs share it can share an engine's lanes
     (joints, structure and shared inputs are the call's own; the engine pads its jobs' inputs)."""
-    return (tuple(int(h) for h in spec.hidden), spec.precision, float(spec.sigma), float(spec.learning_rate),
-            float(spec.momentum), spec.update_order, float(spec.error_limit), int(spec.max_iterations), spec.output)
+    return (
+        tuple(int(h) for h in spec.hidden),
+        spec.precision,
+        float(spec.sigma),
+        float(spec.learning_rate),
+        float(spec.momentum),
+        spec.update_order,
+        float(spec.error_limit),
+        int(spec.max_iterations),
+        spec.output,
+    )
 
 
 def engine_supports(spec: NetworkSpec) -> bool:
     """Whether the engine's lanes train this spec's calls (others are trained by ``train`` when submitted)."""
-    return spec.trainer == "faithful" and spec.error_measure == "during-epoch" and not (
-        spec.structure == "dependent" and spec.dependent_inputs == "network")
+    return (
+        spec.trainer == "faithful"
+        and spec.error_measure == "during-epoch"
+        and not (spec.structure == "dependent" and spec.dependent_inputs == "network")
+    )
 
 
 def call_width(joints: int, spec: NetworkSpec) -> int:
@@ -59,8 +81,9 @@ class TrainingEngine:
     cells with the same ``rule_key``, passed with their own spec to ``submit``).
     """
 
-    def __init__(self, spec: NetworkSpec, joints: int, kernel: str = "auto", lanes: int | None = None,
-                 inputs: int | None = None):
+    def __init__(
+        self, spec: NetworkSpec, joints: int, kernel: str = "auto", lanes: int | None = None, inputs: int | None = None
+    ):
         self.spec = spec
         self.key = rule_key(spec)
         self.joints = int(joints)
@@ -115,11 +138,15 @@ class TrainingEngine:
         S, NIN = self.S, self.NIN
         self.JP = self.JP.reshape(-1, S)[live].reshape(-1)
         self.JV = self.JV.reshape(-1, S)[live].reshape(-1)
-        rows = np.concatenate([np.arange(r, r + n) for r, n in zip(self.job_row[live], self.job_n[live])] or [np.zeros(0, np.int64)])
+        rows = np.concatenate(
+            [np.arange(r, r + n) for r, n in zip(self.job_row[live], self.job_n[live])] or [np.zeros(0, np.int64)]
+        )
         self.XJ = self.XJ.reshape(-1, NIN)[rows].reshape(-1)
         self.TJ = self.TJ[rows]
         self.job_n = self.job_n[live]
-        self.job_row = np.concatenate([[0], np.cumsum(self.job_n)[:-1]]).astype(np.int64) if live.size else self.job_n.copy()
+        self.job_row = (
+            np.concatenate([[0], np.cumsum(self.job_n)[:-1]]).astype(np.int64) if live.size else self.job_n.copy()
+        )
         self.job_epochs = self.job_epochs[live]
         self.job_error = self.job_error[live]
         self.job_converged = self.job_converged[live]
@@ -170,7 +197,7 @@ class TrainingEngine:
             self._done.append((ticket, train(state, inputs, upstream, targets, spec, kernel=self.kernel)))
             return ticket
         U = upstream_work(state, n, upstream, False)
-        start_call(state, spec)   # (train does this itself for the calls above)
+        start_call(state, spec)  # (train does this itself for the calls above)
         targets = output_targets(targets, spec.output)
         if not self._calls:  # nothing in flight: start the job tables afresh
             self._reset_jobs()

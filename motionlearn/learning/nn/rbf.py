@@ -26,8 +26,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motionlearn.learning.nn.state import (TrainReport, as_matrix, base_width, joint_inputs, joint_x, new_report, prediction_arrays,
-                                  upstream_work)
+from motionlearn.learning.nn.state import (
+    TrainReport,
+    as_matrix,
+    base_width,
+    joint_inputs,
+    joint_x,
+    new_report,
+    prediction_arrays,
+    upstream_work,
+)
 from motionlearn.core.spec import NetworkSpec
 
 __all__ = ["RbfState", "rbf_predict", "rbf_train", "rbf_bytes", "load_rbf_bytes"]
@@ -53,8 +61,7 @@ class RbfState:
 
     @classmethod
     def empty(cls, joints: int, spec: NetworkSpec) -> RbfState:
-        return cls(joints, spec.structure, float(spec.rbf_width), float(spec.rbf_ridge),
-                   base=base_width(joints, spec))
+        return cls(joints, spec.structure, float(spec.rbf_width), float(spec.rbf_ridge), base=base_width(joints, spec))
 
 
 def _basis(x: np.ndarray, centres: np.ndarray, width: float) -> np.ndarray:
@@ -72,7 +79,7 @@ def rbf_train(state: RbfState, inputs, upstream, targets, spec: NetworkSpec) -> 
     n = inputs.shape[0]
     inputs = as_matrix(inputs, n, state.base, "inputs")
     targets = as_matrix(targets, n, state.joints, "targets")
-    U = upstream_work(state, n, upstream, chain=False)   # the dependent structure trains on upstream commands
+    U = upstream_work(state, n, upstream, chain=False)  # the dependent structure trains on upstream commands
     report = new_report(state.joints)
     for k in range(state.joints):
         X = joint_x(inputs, U, int(state.in_features[k]))
@@ -84,7 +91,7 @@ def rbf_train(state: RbfState, inputs, upstream, targets, spec: NetworkSpec) -> 
         A = K + state.ridge * np.eye(n)
         try:
             w = np.linalg.solve(A, targets[:, k])
-        except np.linalg.LinAlgError:   # singular (no ridge, two samples at one input): the least-squares fit
+        except np.linalg.LinAlgError:  # singular (no ridge, two samples at one input): the least-squares fit
             w = np.linalg.lstsq(A, targets[:, k], rcond=None)[0]
         err = targets[:, k] - K @ w
         state.centres[k], state.weights[k] = X.copy(), w

@@ -8,7 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from motionlearn.learning.nn.state import NetworkState, TrainReport, joint_x, new_report, output_targets, start_call, upstream_work
+from motionlearn.learning.nn.state import (
+    NetworkState,
+    TrainReport,
+    joint_x,
+    new_report,
+    output_targets,
+    start_call,
+    upstream_work,
+)
 from motionlearn.core.spec import NetworkSpec
 
 
@@ -40,7 +48,7 @@ def reference_step(layers, velocity, x, target, sigma, lr, momentum=0.0, library
     a1, z1, a2, z2, y = forward_reference(layers, x, sigma, output)
     err = target - y
     d_out = err
-    if output == "gaussian":   # the output neuron's derivative g'(a3) = -a3 / sigma^2 * g(a3)
+    if output == "gaussian":  # the output neuron's derivative g'(a3) = -a3 / sigma^2 * g(a3)
         a3 = float(W3[0] @ z2 + b3[0])
         d_out = err * (-a3 / sigma**2 * y)
 

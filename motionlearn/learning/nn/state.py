@@ -96,8 +96,7 @@ class NetworkState:
     def zeros(cls, joints: int, spec: NetworkSpec) -> NetworkState:
         base = base_width(joints, spec)
         total = sum(joint_size(int(n), *spec.hidden) for n in joint_inputs(joints, spec.structure, base))
-        return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total), base,
-                   spec.output)
+        return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total), base, spec.output)
 
     @classmethod
     def init(cls, rng: np.random.Generator, joints: int, spec: NetworkSpec) -> NetworkState:
@@ -110,7 +109,7 @@ class NetworkState:
         else:
             state.params[:] = rng.uniform(-spec.init_range, spec.init_range, state.params.size)
         if spec.momentum > 0 and spec.momentum_memory == "first-update-jump":
-            state.velocity[:] = state.params   # the remembered previous weight is 0: w - 0
+            state.velocity[:] = state.params  # the remembered previous weight is 0: w - 0
         return state
 
     def rescale_nguyen_widrow(self) -> None:
@@ -126,7 +125,13 @@ class NetworkState:
 
     def copy(self) -> NetworkState:
         return NetworkState(
-            self.joints, self.hidden, self.sigma, self.structure, self.params.copy(), self.velocity.copy(), self.base,
+            self.joints,
+            self.hidden,
+            self.sigma,
+            self.structure,
+            self.params.copy(),
+            self.velocity.copy(),
+            self.base,
             self.output,
         )
 
@@ -154,8 +159,16 @@ class NetworkState:
         """
         h1, h2 = self.hidden
         size = int(sum(joint_size(int(n), h1 + 1, h2 + 1) for n in self.in_features))
-        out = NetworkState(self.joints, (h1 + 1, h2 + 1), self.sigma, self.structure, np.zeros(size), np.zeros(size),
-                           self.base, self.output)
+        out = NetworkState(
+            self.joints,
+            (h1 + 1, h2 + 1),
+            self.sigma,
+            self.structure,
+            np.zeros(size),
+            np.zeros(size),
+            self.base,
+            self.output,
+        )
         for k in range(self.joints):
             n_in = int(self.in_features[k])
             fresh = rng.uniform(-init_range, init_range, n_in + 1 + (h1 + 1) + 1)
@@ -180,8 +193,10 @@ class NetworkState:
         if spec.output != self.output:
             raise ValueError(f"state has a {self.output} output neuron, spec {spec.output}")
         if base_width(self.joints, spec) != self.base:
-            raise ValueError(f"state has {self.base} shared inputs, spec {base_width(self.joints, spec)} "
-                             f"(network.pose_inputs = {spec.pose_inputs})")
+            raise ValueError(
+                f"state has {self.base} shared inputs, spec {base_width(self.joints, spec)} "
+                f"(network.pose_inputs = {spec.pose_inputs})"
+            )
 
 
 NGUYEN_WIDROW_RANGE = 0.7

@@ -16,17 +16,27 @@ from motionlearn.study.protocols.nn import HAEA_AS_ROBOTS, PLAIN_METRICS, ROBOT_
 
 __all__ = ["NN_ADAPTIVE", "NN_GROWING", "ADAPTIVE_PROTOCOLS"]
 
-ADAPTIVE_METRICS = ("DT_m", "f_m", "TS_Total", "new_targets", "targets_tried", "epochs_total", "generations_mean",
-                    "threshold_final", "stopped_early")
+ADAPTIVE_METRICS = (
+    "DT_m",
+    "f_m",
+    "TS_Total",
+    "new_targets",
+    "targets_tried",
+    "epochs_total",
+    "generations_mean",
+    "threshold_final",
+    "stopped_early",
+)
 STOPS = ("fixed", "threshold-converged")
 
 NN_ADAPTIVE = seeded_loop(
     "nn-adaptive",
     "Section 7: the seeded loop with training stopped once T_H converges (range over the last 10 targets within 5 % "
     "of its mean) against the fixed TS_size, 2 and 3 DOF, same seeds.",
-    ADAPTIVE_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    ADAPTIVE_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     tuple({**robot, "training.stop": stop} for robot in ROBOT_CELLS[:2] for stop in STOPS),
-    source_study=False,   # its cost model is the fixed size's: a stop only shortens a run
+    source_study=False,  # its cost model is the fixed size's: a stop only shortens a run
 )
 
 GROWING_METRICS = tuple(dict.fromkeys((*PLAIN_METRICS, "hidden_final", "grown", "epochs_total", "targets_tried")))
@@ -36,10 +46,16 @@ NN_GROWING = plain_loop(
     "nn-growing",
     "Section 7: dependent networks that start at hidden [2,2] and grow a neuron per layer after 3 failed samples in a "
     "row (at most 16) against the source's fixed sizes, 2 and 3 DOF, same seeds.",
-    GROWING_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent"},
-    tuple(cell for robot in ROBOT_CELLS[:2] for cell in (
-        {**robot, "training.grow": "off"},
-        {**robot, "network.hidden": GROWING_START, "training.grow": "failures"})),
+    GROWING_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent"},
+    tuple(
+        cell
+        for robot in ROBOT_CELLS[:2]
+        for cell in (
+            {**robot, "training.grow": "off"},
+            {**robot, "network.hidden": GROWING_START, "training.grow": "failures"},
+        )
+    ),
     source_study=False,
 )
 

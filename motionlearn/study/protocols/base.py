@@ -21,8 +21,18 @@ from motionlearn.core.spec import RunConfig
 from motionlearn.core.paths import apply_overrides
 from motionlearn.core.speckeys import is_config_path, unread_paths
 
-__all__ = ["Cell", "CostModel", "FAMILIES", "ProgressFn", "Protocol", "RunContext", "RunResult", "Work",
-           "run_seed_sequence", "shared_seed_sequence"]
+__all__ = [
+    "Cell",
+    "CostModel",
+    "FAMILIES",
+    "ProgressFn",
+    "Protocol",
+    "RunContext",
+    "RunResult",
+    "Work",
+    "run_seed_sequence",
+    "shared_seed_sequence",
+]
 
 CostModel = Callable[[RunConfig], Work]
 """cost(config) -> the worst-case Work of one run of a cell with that config (``motionlearn.study.cost_model``)."""
@@ -111,8 +121,10 @@ class Protocol:
             raise ValueError(f"protocol {self.name!r}: family {self.family!r} is not one of {', '.join(FAMILIES)}")
         for path in self.reads or ():
             if not is_config_path(path):
-                raise ValueError(f"protocol {self.name!r}: reads {path!r}, which is no config group or field "
-                                 "(a plug-in's group is read as 'extensions.<name>' once register_group has it)")
+                raise ValueError(
+                    f"protocol {self.name!r}: reads {path!r}, which is no config group or field "
+                    "(a plug-in's group is read as 'extensions.<name>' once register_group has it)"
+                )
 
     @property
     def ignores(self) -> tuple[str, ...]:

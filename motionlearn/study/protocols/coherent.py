@@ -31,7 +31,8 @@ NN_COHERENT = seeded_loop(
     f"Section 7: the seeded loop with a model-free coherent teacher ({COHERENT_TEACHER}: answers for neighbouring "
     "targets that agree, from past samples and the search's own evaluations) against HAEA's answers, 2/3/4 DOF, "
     "same seeds.",
-    COHERENT_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    COHERENT_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     tuple({**robot, "training.teacher": teacher} for robot in ROBOT_CELLS for teacher in ("haea", COHERENT_TEACHER)),
     source_study=False,
 )

@@ -29,15 +29,31 @@ from motionlearn.study.cost_model import Work
 from motionlearn.search.haea import run_haea
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.study.protocols.haea import HAEA_TRAITS, READ_BY_SEARCH, cost_per_target, search_fixed_targets
-from motionlearn.study.plotting import (INTERVAL_WORDS, figure_legend, grouped_points, interval, panel_title, save,
-                                  subplots, unit_label, wrap)
+from motionlearn.study.plotting import (
+    INTERVAL_WORDS,
+    figure_legend,
+    grouped_points,
+    interval,
+    panel_title,
+    save,
+    subplots,
+    unit_label,
+    wrap,
+)
 from motionlearn.core.results import RunResult
 from motionlearn.core.spec import RunConfig
 
 __all__ = ["HAEA_CONTROLLER", "CONTROLLER_PROTOCOLS", "VARIANTS"]
 
-CONTROLLER_METRICS = ("best_fitness", "distance", "movement_deg", "movement_time", "generations", "gain_mean",
-                      "speed_scale_mean")
+CONTROLLER_METRICS = (
+    "best_fitness",
+    "distance",
+    "movement_deg",
+    "movement_time",
+    "generations",
+    "gain_mean",
+    "speed_scale_mean",
+)
 VARIANTS = (
     {"controller_genes.gain_bits": 0, "controller_genes.speed_bits": 0, "controller_genes.time_weight": 0.0},
     {"controller_genes.gain_bits": 4, "controller_genes.speed_bits": 0, "controller_genes.time_weight": 0.0},
@@ -47,8 +63,9 @@ VARIANTS = (
 """fixed, gain, gain+speed, gain+speed with the time term (module doc)."""
 
 
-def solve(cfg: RunConfig, target: np.ndarray, rng: np.random.Generator,
-          wrap=None) -> tuple[dict[str, float], dict, list]:
+def solve(
+    cfg: RunConfig, target: np.ndarray, rng: np.random.Generator, wrap=None
+) -> tuple[dict[str, float], dict, list]:
     """One search: its metrics, its answer (a ``records.best`` row) and its best-fitness history (``wrap``:
     ``RunContext.problem``)."""
     problem = GeneReachProblem(cfg, target)
@@ -65,18 +82,23 @@ def solve(cfg: RunConfig, target: np.ndarray, rng: np.random.Generator,
         "gain_mean": float(np.mean(first["gains"])),
         "speed_scale_mean": float(np.mean(first["speeds"])),
     }
-    answer = {"x": float(target[0]), "y": float(target[1]),
-              "genome": "".join(map(str, result.best_genome.tolist())),
-              "commands_deg": [float(c) for c in first["commands"]],
-              "gains": [float(g) for g in first["gains"]],
-              "speed_scales": [float(w) for w in first["speeds"]], **metrics}
+    answer = {
+        "x": float(target[0]),
+        "y": float(target[1]),
+        "genome": "".join(map(str, result.best_genome.tolist())),
+        "commands_deg": [float(c) for c in first["commands"]],
+        "gains": [float(g) for g in first["gains"]],
+        "speed_scales": [float(w) for w in first["speeds"]],
+        **metrics,
+    }
     return metrics, answer, list(map(float, result.history["best"]))
 
 
 def run_controller(ctx: RunContext) -> RunResult:
     """HAEA with the controller genes on each fixed target, in order, from the run's stream (haea-robots')."""
-    return search_fixed_targets(ctx, lambda target, rng: solve(ctx.config, target, rng, ctx.problem),
-                                CONTROLLER_METRICS)
+    return search_fixed_targets(
+        ctx, lambda target, rng: solve(ctx.config, target, rng, ctx.problem), CONTROLLER_METRICS
+    )
 
 
 def cost_controller(cfg: RunConfig) -> Work:
@@ -88,8 +110,11 @@ def cost_controller(cfg: RunConfig) -> Work:
         return work
     width = 2 ** (cfg.haea.bits + genes.gain_bits + genes.speed_bits) * cost_model.distinct_plants(cfg)
     proof = int(round(STABILITY_HORIZON / cfg.sim.dt))
-    return dataclasses.replace(work, simulated_steps=work.simulated_steps + proof * width,
-                               seconds=work.seconds + cost_model.sim_seconds(proof, width))
+    return dataclasses.replace(
+        work,
+        simulated_steps=work.simulated_steps + proof * width,
+        seconds=work.seconds + cost_model.sim_seconds(proof, width),
+    )
 
 
 VARIANT_NAMES = ("fixed gain 0.175", "gain gene", "gain + speed genes", "gain + speed, time weight 0.1")
@@ -130,20 +155,25 @@ def figures_controller(summary, results, cells, out_dir) -> list[str]:
             ax.set_xlabel("robot", fontsize=8)
     figure_legend(fig, axes, ncol=2)
     runs = max(len(r) for per_dof in by_variant.values() for r in per_dof.values())
-    fig.suptitle(wrap(f"haea-controller: the controller as genes against the fixed gain; points, the mean over "
-                      f"{runs} runs of each run's mean over its targets; bars, {INTERVAL_WORDS}", 120), fontsize=10)
+    fig.suptitle(
+        wrap(
+            f"haea-controller: the controller as genes against the fixed gain; points, the mean over "
+            f"{runs} runs of each run's mean over its targets; bars, {INTERVAL_WORDS}",
+            120,
+        ),
+        fontsize=10,
+    )
     return [save(fig, out_dir, "haea_controller")]
 
 
 HAEA_CONTROLLER = Protocol(
     name="haea-controller",
     description="Section 7: HAEA with each motor's controller gain (4 bits, 0.05-2) and speed-input scale (3 bits, "
-                "0.5-4) as genes, proven stable, against the fixed gain 0.175 on haea-robots' targets, 2/3/4 DOF; "
-                "reports movement time.",
+    "0.5-4) as genes, proven stable, against the fixed gain 0.175 on haea-robots' targets, 2/3/4 DOF; "
+    "reports movement time.",
     run=run_controller,
     metrics=CONTROLLER_METRICS,
-    defaults={"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08,
-              "targets.count": 30},
+    defaults={"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08, "targets.count": 30},
     cells=tuple({"robot.joints": n, **variant} for n in (2, 3, 4) for variant in VARIANTS),
     figures=figures_controller,
     group_label="target",

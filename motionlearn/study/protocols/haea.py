@@ -27,7 +27,9 @@ SEARCH_METRICS = ("best_fitness", "distance", "generations")
 the answers by ``diagnostics.complete_search`` when the grid is within ``diagnostics.GRID_LIMIT``)."""
 
 
-def solve_target(ctx: RunContext, target: np.ndarray, rng: np.random.Generator) -> tuple[HaeaResult, dict[str, float], dict]:
+def solve_target(
+    ctx: RunContext, target: np.ndarray, rng: np.random.Generator
+) -> tuple[HaeaResult, dict[str, float], dict]:
     """One HAEA search for one target: the result, its table metrics, and its answer as a record row."""
     problem = ctx.problem(ReachProblem(ctx.config, target))
     result = run_haea(problem, ctx.config.haea, rng)
@@ -57,8 +59,9 @@ def search_fixed_targets(ctx: RunContext, solve: Callable, metric_names: tuple[s
     for i, target in enumerate(targets):
         metrics, answer, best = solve(target, rng)
         answers.append({"target": i, **answer})
-        groups.append({"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)},
-                       "metrics": metrics})
+        groups.append(
+            {"key": {"target": i, "x": round(float(target[0]), 3), "y": round(float(target[1]), 3)}, "metrics": metrics}
+        )
         histories[f"best[{i}]"] = best
         ctx.report(i + 1, len(targets), targets_done=i + 1, targets_total=len(targets))
     means = {m: float(np.mean([g["metrics"][m] for g in groups])) for m in metric_names}
@@ -106,8 +109,11 @@ def figures_convergence(summary, results, cells, out_dir) -> list[str]:
         ax.set_xlabel("generation (index, 0 = the initial population)")
         ax.set_ylabel("fitness -(alpha d_n + (1 - alpha) T_n) (no unit)")
         hc = cell.config.haea
-        ax.set_title(f"HAEA convergence on one target: {cell.config.robot.joints} DOF, population {hc.population}, "
-                     f"{hc.bits} bits a joint, {len(runs)} runs", fontsize=9)
+        ax.set_title(
+            f"HAEA convergence on one target: {cell.config.robot.joints} DOF, population {hc.population}, "
+            f"{hc.bits} bits a joint, {len(runs)} runs",
+            fontsize=9,
+        )
         legend_outside(ax)
         paths.append(save(fig, out_dir, f"haea_convergence_cell{cell.index}"))
     return paths
@@ -145,8 +151,9 @@ def cost_per_target(cfg: RunConfig) -> Work:
 def cost_convergence(cfg: RunConfig) -> Work:
     """One full search; three series of G + 1 values."""
     evaluations, steps, _rows, seconds = _searches(cfg, 1)
-    return Work(evaluations=evaluations, simulated_steps=steps, result_rows=3 * (cfg.haea.generations + 1),
-                seconds=seconds)
+    return Work(
+        evaluations=evaluations, simulated_steps=steps, result_rows=3 * (cfg.haea.generations + 1), seconds=seconds
+    )
 
 
 HAEA_TRAITS = frozenset({"reaching", "searching", "fixed-targets"})

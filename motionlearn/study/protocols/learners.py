@@ -16,11 +16,12 @@ __all__ = ["NN_LEARNERS", "LEARNER_PROTOCOLS"]
 
 LEARNER_METRICS = (*PLAIN_METRICS, "targets_tried", "dropped", "epochs_total")
 
-NN_LEARNERS = plain_loop(   # the MLP's cost model bounds the rbf's fits too
+NN_LEARNERS = plain_loop(  # the MLP's cost model bounds the rbf's fits too
     "nn-learners",
     "Section 7: a radial-basis-function network per joint (width 0.3, ridge 1e-3) against the Gaussian MLP, "
     "dependent structure, 2 and 3 DOF, the same training process and seeds.",
-    LEARNER_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent"},
+    LEARNER_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent"},
     tuple({**robot, "network.learner": learner} for robot in ROBOT_CELLS[:2] for learner in ("gaussian-mlp", "rbf")),
     source_study=False,
 )

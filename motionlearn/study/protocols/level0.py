@@ -167,8 +167,11 @@ def figures_pareto_front(summary, results, cells, out_dir) -> list[str]:
         ax.set_ylabel("normalized distance d_n = d_T / V_m (no unit)")
         bits = cell.config.haea.bits
         x, y = res.histories["target"]
-        ax.set_title(f"Distance against movement: all {len(pts)} genomes of {bits} bits a joint, "
-                     f"{cell.config.robot.joints} DOF, target ({x:.1f}, {y:.1f}) mu", fontsize=9)
+        ax.set_title(
+            f"Distance against movement: all {len(pts)} genomes of {bits} bits a joint, "
+            f"{cell.config.robot.joints} DOF, target ({x:.1f}, {y:.1f}) mu",
+            fontsize=9,
+        )
         legend_outside(ax)
         paths.append(save(fig, out_dir, f"pareto_front_cell{cell.index}"))
     return paths
@@ -181,15 +184,20 @@ def cost_step_response(cfg: RunConfig) -> Work:
     """Eight references simulated together, one batched call; a group and two series per reference."""
     refs = 8
     steps = cfg.sim.steps
-    return Work(simulated_steps=steps * refs * cfg.robot.joints, result_rows=refs * (steps + 1) * 2,
-                seconds=cost_model.sim_seconds(steps, refs * cfg.robot.joints))
+    return Work(
+        simulated_steps=steps * refs * cfg.robot.joints,
+        result_rows=refs * (steps + 1) * 2,
+        seconds=cost_model.sim_seconds(steps, refs * cfg.robot.joints),
+    )
 
 
 def cost_pareto_front(cfg: RunConfig) -> Work:
     """Every point of the exhaustive 2^(N B) grid, looked up (or simulated), and one record per point."""
     points = 2 ** (cfg.robot.joints * cfg.haea.bits)
     table_steps, table_seconds = cost_model.table_work(cfg)
-    seconds = table_seconds + cost_model.HAEA_GENERATION + points * cost_model.HAEA_EVALUATION * 4  # details() + records
+    seconds = (
+        table_seconds + cost_model.HAEA_GENERATION + points * cost_model.HAEA_EVALUATION * 4
+    )  # details() + records
     if cfg.haea.evaluation == "simulate":
         table_steps += cfg.sim.steps * points * cfg.robot.joints
         seconds += cost_model.sim_seconds(cfg.sim.steps, points * cfg.robot.joints)
@@ -221,8 +229,16 @@ PARETO_FRONT = Protocol(
     figures=figures_pareto_front,
     deterministic=True,
     check=check_exhaustive,
-    reads=("robot", "controller", "sim", "targets.sampler", "targets.tolerance", "fitness", "haea.bits",
-           "haea.evaluation"),
+    reads=(
+        "robot",
+        "controller",
+        "sim",
+        "targets.sampler",
+        "targets.tolerance",
+        "fitness",
+        "haea.bits",
+        "haea.evaluation",
+    ),
     cost=cost_pareto_front,
     family="level0",
     traits=frozenset({"reaching", "fixed-targets"}),

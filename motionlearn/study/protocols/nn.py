@@ -13,7 +13,13 @@ import numpy as np
 from motionlearn.study import cost_model
 from motionlearn.arm.kinematics import Arm
 from motionlearn.study.cost_model import Work
-from motionlearn.learning.diagnostics import GRID_METRICS, NEIGHBOUR_METRIC, SEEDED_METRICS, complete_training, sample_jumps
+from motionlearn.learning.diagnostics import (
+    GRID_METRICS,
+    NEIGHBOUR_METRIC,
+    SEEDED_METRICS,
+    complete_training,
+    sample_jumps,
+)
 from motionlearn.study.figures import cell_name, history_bands, metric_bars
 from motionlearn.study.plotting import figure, legend_outside, save, subplots
 from motionlearn.study.protocols.base import Protocol, RunContext
@@ -24,7 +30,13 @@ from motionlearn.core.paths import SpecError
 
 __all__ = ["NN_CAPACITY", "NN_INDEPENDENT", "NN_DEPENDENT", "NN_SEEDED", "NN_PROTOCOLS"]
 
-HAEA_AS_ROBOTS = {"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08, "fitness.alpha": 0.9}
+HAEA_AS_ROBOTS = {
+    "haea.generations": 20,
+    "haea.population": 12,
+    "haea.bits": 5,
+    "haea.f_min": -0.08,
+    "fitness.alpha": 0.9,
+}
 ROBOT_CELLS = (
     {"robot.joints": 2, "network.hidden": [6, 6], "training.size": 60},
     {"robot.joints": 3, "network.hidden": [8, 8], "training.size": 80},
@@ -32,8 +44,14 @@ ROBOT_CELLS = (
 )
 CAPACITY_METRICS = ("TS_Total", "DT_m", "f_m")
 PLAIN_METRICS = ("DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC)
-SEEDED_LOOP_METRICS = (*SEEDED_METRICS, "DT_m", "f_m", "TS_Total", NEIGHBOUR_METRIC,
-                       *(m for m in GRID_METRICS if m != "grid_best_fitness"))
+SEEDED_LOOP_METRICS = (
+    *SEEDED_METRICS,
+    "DT_m",
+    "f_m",
+    "TS_Total",
+    NEIGHBOUR_METRIC,
+    *(m for m in GRID_METRICS if m != "grid_best_fitness"),
+)
 """Table columns; every nn run also stores the other diagnostics (grid_gap, f_min_feasible...) in its metrics."""
 ARM_SAMPLE = 8  # test targets drawn in the arm figure
 
@@ -73,9 +91,16 @@ def _cell_runs(results, cell_index: int) -> list[tuple[int, RunResult]]:
 
 
 def _figure_threshold(results, cells, out_dir, name: str) -> str | None:
-    return history_bands(cells, lambda c: _cell_runs(results, c), "threshold", out_dir, name,
-                         ylabel="nearby threshold T_H (mu)", xlabel="targets processed (count)",
-                         title="Nearby threshold after each target: mean over runs, band ± 1 std")
+    return history_bands(
+        cells,
+        lambda c: _cell_runs(results, c),
+        "threshold",
+        out_dir,
+        name,
+        ylabel="nearby threshold T_H (mu)",
+        xlabel="targets processed (count)",
+        title="Nearby threshold after each target: mean over runs, band ± 1 std",
+    )
 
 
 def _figure_distance_hist(cell, runs, out_dir, name: str) -> str | None:
@@ -141,15 +166,20 @@ def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
     ax.set_ylim(-1.08 * reach, 1.08 * reach)
     ax.set_xlabel("x (mu)")
     ax.set_ylabel("y (mu)")
-    ax.set_title(f"Trained networks reaching test targets (x), run {run_index}\n{cell_name(cell.overrides)}", fontsize=9)
+    ax.set_title(
+        f"Trained networks reaching test targets (x), run {run_index}\n{cell_name(cell.overrides)}", fontsize=9
+    )
     return save(fig, out_dir, f"{name}_arm_cell{cell.index}")
 
 
 def _figure_jumps(cell, runs, out_dir, name: str) -> str | None:
     """The incoherence a reader can see: each training sample's command per joint against its nearest sample's
     (on the diagonal: the same movement for neighbouring targets), for the cell's median run by DT_m."""
-    scored = [(float(res.metrics.get("DT_m", math.nan)), r, res) for r, res in runs
-              if len(sample_jumps(res.records.get("trained", []))[0])]
+    scored = [
+        (float(res.metrics.get("DT_m", math.nan)), r, res)
+        for r, res in runs
+        if len(sample_jumps(res.records.get("trained", []))[0])
+    ]
     scored = [t for t in scored if not math.isnan(t[0])] or scored
     if not scored:
         return None
@@ -163,8 +193,16 @@ def _figure_jumps(cell, runs, out_dir, name: str) -> str | None:
     for j in range(joints):
         ax = axes[0, j]
         ax.plot([-limit, limit], [-limit, limit], ls="--", c="0.6", lw=0.8)
-        sc = ax.scatter(theirs[:, j], mine[:, j], c=jump, cmap="viridis", vmin=0, vmax=max(1.0, float(jump.max())),
-                        s=14, edgecolors="none")
+        sc = ax.scatter(
+            theirs[:, j],
+            mine[:, j],
+            c=jump,
+            cmap="viridis",
+            vmin=0,
+            vmax=max(1.0, float(jump.max())),
+            s=14,
+            edgecolors="none",
+        )
         ax.set_xlim(-1.05 * limit, 1.05 * limit)
         ax.set_ylim(-1.05 * limit, 1.05 * limit)
         ax.set_aspect("equal")
@@ -178,8 +216,11 @@ def _figure_jumps(cell, runs, out_dir, name: str) -> str | None:
     ax.set_ylabel("training samples (count)")
     ax.set_title(f"mean {jump.mean():.0f} deg", fontsize=9)
     dt_text = "" if math.isnan(dt) else f", DT_m {dt:.1f} mu"
-    fig.suptitle(f"Training samples against their nearest neighbour's commands: run {run_index} (median "
-                 f"of {len(scored)}{dt_text}), {cell_name(cell.overrides)}", fontsize=9)
+    fig.suptitle(
+        f"Training samples against their nearest neighbour's commands: run {run_index} (median "
+        f"of {len(scored)}{dt_text}), {cell_name(cell.overrides)}",
+        fontsize=9,
+    )
     return save(fig, out_dir, f"{name}_jumps_cell{cell.index}")
 
 
@@ -236,15 +277,20 @@ def _training_work(cfg: RunConfig, seeded: bool) -> Work:
         sim_steps += steps2 * targets
         search_seconds += sec2 * targets
     table_steps, table_seconds = cost_model.table_work(cfg)
-    if cfg.training.start == "random":   # every target's search from its own pose tabulates its own table
+    if cfg.training.start == "random":  # every target's search from its own pose tabulates its own table
         table_steps, table_seconds = table_steps * targets, table_seconds * targets
     test_width = cfg.training.test_targets * joints
     test_steps = cfg.sim.steps * test_width
     seconds += search_seconds + table_seconds + cost_model.sim_seconds(cfg.sim.steps, test_width)
     seconds += targets * cost_model.PROBLEM_SETUP  # a ReachProblem (simulator, table from the cache) per target
     rows = targets * (4 + 2 * joints) + cfg.training.test_targets * (4 + joints)
-    return Work(evaluations=evaluations, pattern_updates=updates, simulated_steps=sim_steps + table_steps + test_steps,
-                result_rows=rows, seconds=seconds)
+    return Work(
+        evaluations=evaluations,
+        pattern_updates=updates,
+        simulated_steps=sim_steps + table_steps + test_steps,
+        result_rows=rows,
+        seconds=seconds,
+    )
 
 
 def cost_training(cfg: RunConfig) -> Work:
@@ -263,35 +309,73 @@ NN_TRAITS = frozenset({"reaching", "searching"})
 def check_fixed_stop(cfg: RunConfig) -> None:
     """The loops without the seeded branch have no threshold for training.stop to read."""
     if cfg.training.stop != "fixed":
-        raise SpecError("training.stop", f"{cfg.training.stop!r} reads the seeded loop's threshold T_H, which this "
-                        "protocol has not (nn-seeded and nn-adaptive have): only 'fixed' here")
+        raise SpecError(
+            "training.stop",
+            f"{cfg.training.stop!r} reads the seeded loop's threshold T_H, which this "
+            "protocol has not (nn-seeded and nn-adaptive have): only 'fixed' here",
+        )
 
 
 # ------------------------------------------------------------------ protocols
 
-READ_BY_NN = ("robot", "controller", "sensors", "sim", "targets.sampler", "targets.tolerance", "fitness", "haea",
-              "network", "training")
+READ_BY_NN = (
+    "robot",
+    "controller",
+    "sensors",
+    "sim",
+    "targets.sampler",
+    "targets.tolerance",
+    "fitness",
+    "haea",
+    "network",
+    "training",
+)
 """What an nn run reads (the improved loop's adds ``seeded``): not the HAEA protocols' fixed-target count nor
 section 7's controller genes and level 2's paths."""
 
 
-def plain_loop(name: str, description: str, metrics: tuple[str, ...], defaults: dict, cells: tuple,
-               **extra) -> Protocol:
+def plain_loop(
+    name: str, description: str, metrics: tuple[str, ...], defaults: dict, cells: tuple, **extra
+) -> Protocol:
     """A protocol of the training process (MODEL.md section 3): its run, figures, cost model, family and the
     diagnostics it completes; ``extra``: any other ``Protocol`` field (``source_study``...)."""
-    return Protocol(name=name, description=description, run=run_plain, metrics=metrics, defaults=defaults,
-                    cells=cells, figures=training_figures(name, threshold=False),
-                    reads=READ_BY_NN, check=check_fixed_stop, cost=cost_training, family="nn",
-                    traits=NN_TRAITS, complete=complete_training(seeded=False, shown=metrics), **extra)
+    return Protocol(
+        name=name,
+        description=description,
+        run=run_plain,
+        metrics=metrics,
+        defaults=defaults,
+        cells=cells,
+        figures=training_figures(name, threshold=False),
+        reads=READ_BY_NN,
+        check=check_fixed_stop,
+        cost=cost_training,
+        family="nn",
+        traits=NN_TRAITS,
+        complete=complete_training(seeded=False, shown=metrics),
+        **extra,
+    )
 
 
-def seeded_loop(name: str, description: str, metrics: tuple[str, ...], defaults: dict, cells: tuple,
-                **extra) -> Protocol:
+def seeded_loop(
+    name: str, description: str, metrics: tuple[str, ...], defaults: dict, cells: tuple, **extra
+) -> Protocol:
     """A protocol of the improved loop (MODEL.md section 4), as ``plain_loop`` for the training process."""
-    return Protocol(name=name, description=description, run=run_seeded, metrics=metrics, defaults=defaults,
-                    cells=cells, figures=training_figures(name, threshold=True), reads=(*READ_BY_NN, "seeded"),
-                    cost=cost_seeded_training, family="nn", traits=NN_TRAITS | {"seeded"},
-                    complete=complete_training(seeded=True, shown=metrics), **extra)
+    return Protocol(
+        name=name,
+        description=description,
+        run=run_seeded,
+        metrics=metrics,
+        defaults=defaults,
+        cells=cells,
+        figures=training_figures(name, threshold=True),
+        reads=(*READ_BY_NN, "seeded"),
+        cost=cost_seeded_training,
+        family="nn",
+        traits=NN_TRAITS | {"seeded"},
+        complete=complete_training(seeded=True, shown=metrics),
+        **extra,
+    )
 
 
 NN_CAPACITY = plain_loop(
@@ -305,19 +389,25 @@ NN_CAPACITY = plain_loop(
 NN_INDEPENDENT = plain_loop(
     "nn-independent",
     "Independent per-joint networks for 2/3/4 DOF (hidden [6,6]/[8,8]/[10,10], TS 60/80/100), 200 test targets.",
-    PLAIN_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "independent"}, ROBOT_CELLS,
+    PLAIN_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "independent"},
+    ROBOT_CELLS,
 )
 
 NN_DEPENDENT = plain_loop(
     "nn-dependent",
     "Dependent structure (joint k's net also gets joints 1..k-1's commands) for 2/3/4 DOF, 200 test targets.",
-    PLAIN_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent"}, ROBOT_CELLS,
+    PLAIN_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent"},
+    ROBOT_CELLS,
 )
 
 NN_SEEDED = seeded_loop(
     "nn-seeded",
     "Improved loop: the dependent networks seed HAEA (G/D generations, D 4) for targets within the threshold T_H.",
-    SEEDED_LOOP_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4}, ROBOT_CELLS,
+    SEEDED_LOOP_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    ROBOT_CELLS,
 )
 
 NN_PROTOCOLS = (NN_CAPACITY, NN_INDEPENDENT, NN_DEPENDENT, NN_SEEDED)

@@ -15,8 +15,17 @@ from motionlearn.study.protocols.nn import HAEA_AS_ROBOTS, ROBOT_CELLS, seeded_l
 
 __all__ = ["NN_NOISY", "NOISE_LEVELS", "NOISY_PROTOCOLS"]
 
-NOISY_METRICS = ("DT_m", "f_m", "TS_Total", "generations_seeded", "generations_mean", "seeded_fraction",
-                 "seeded_success", "threshold_final", "neighbour_jump_deg")
+NOISY_METRICS = (
+    "DT_m",
+    "f_m",
+    "TS_Total",
+    "generations_seeded",
+    "generations_mean",
+    "seeded_fraction",
+    "seeded_success",
+    "threshold_final",
+    "neighbour_jump_deg",
+)
 NOISE_LEVELS = (
     {"sensors.r_sigma": 0.0, "sensors.phi_sigma": 0.0, "sensors.d_sigma": 0.0},
     {"sensors.r_sigma": 2.0, "sensors.phi_sigma": 1.0, "sensors.d_sigma": 2.0},
@@ -28,7 +37,8 @@ NN_NOISY = seeded_loop(
     "nn-noisy",
     "Section 7: the seeded loop with Gaussian noise on the sensed r, phi and d_T (exact; 2 mu, 1 deg, 2 mu; 8 mu, "
     "4 deg, 8 mu) against exact sensors, 2 and 3 DOF, same seeds.",
-    NOISY_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
+    NOISY_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent", "seeded.D": 4},
     tuple({**robot, **level} for robot in ROBOT_CELLS[:2] for level in NOISE_LEVELS),
     source_study=False,
 )

@@ -18,16 +18,20 @@ POSE_METRICS = (*PLAIN_METRICS, "turned_m", "targets_tried", "epochs_total")
 POSE_CELLS = tuple(
     {**robot, **cell}
     for robot in ROBOT_CELLS[:2]
-    for cell in ({"training.start": "home", "network.pose_inputs": False},
-                 {"training.start": "random", "network.pose_inputs": False},
-                 {"training.start": "random", "network.pose_inputs": True})
+    for cell in (
+        {"training.start": "home", "network.pose_inputs": False},
+        {"training.start": "random", "network.pose_inputs": False},
+        {"training.start": "random", "network.pose_inputs": True},
+    )
 )
 
 NN_POSE = plain_loop(
     "nn-pose",
     "Section 7, level 1b from a pose: movements start at random poses; dependent networks with the pose as extra "
     "inputs against the same networks without it and the faithful start at home, 2 and 3 DOF.",
-    POSE_METRICS, {**HAEA_AS_ROBOTS, "network.structure": "dependent"}, POSE_CELLS,
+    POSE_METRICS,
+    {**HAEA_AS_ROBOTS, "network.structure": "dependent"},
+    POSE_CELLS,
     source_study=False,
 )
 

@@ -30,6 +30,7 @@ from motionlearn.study.protocols.sequence import SEQUENCE_PROTOCOLS
 from motionlearn.core.paths import SpecError
 from motionlearn.core.text import did_you_mean, short
 
+
 class Registry(MutableMapping):
     """Protocols by name. Reading it first imports the plug-ins ``MOTIONLEARN_EXTRA_PROTOCOLS`` lists and this
     process has not imported yet (any process that reads the registry sees them: a Ray task, a pool's process),
@@ -85,10 +86,21 @@ def get_protocol(name: str) -> Protocol:
         return PROTOCOLS[name]
     except KeyError:
         hint = did_you_mean(str(name), list(PROTOCOLS), "`motionlearn protocols`")
-        raise SpecError("protocol", f"unknown protocol {short(name)!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}") from None
+        raise SpecError(
+            "protocol", f"unknown protocol {short(name)!r}{hint}; known: {', '.join(sorted(PROTOCOLS))}"
+        ) from None
 
 
-for _protocol in (*LEVEL0_PROTOCOLS, *HAEA_PROTOCOLS, *NN_PROTOCOLS, *ADAPTIVE_PROTOCOLS, *NOISY_PROTOCOLS,
-                  *LEARNER_PROTOCOLS, *POSE_PROTOCOLS, *COHERENT_PROTOCOLS, *CONTROLLER_PROTOCOLS,
-                  *SEQUENCE_PROTOCOLS):
+for _protocol in (
+    *LEVEL0_PROTOCOLS,
+    *HAEA_PROTOCOLS,
+    *NN_PROTOCOLS,
+    *ADAPTIVE_PROTOCOLS,
+    *NOISY_PROTOCOLS,
+    *LEARNER_PROTOCOLS,
+    *POSE_PROTOCOLS,
+    *COHERENT_PROTOCOLS,
+    *CONTROLLER_PROTOCOLS,
+    *SEQUENCE_PROTOCOLS,
+):
     register(_protocol)

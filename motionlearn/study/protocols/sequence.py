@@ -23,8 +23,14 @@ from motionlearn.study.cost_model import Work
 from motionlearn.study.plotting import figure_legend, save, subplots
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.study.protocols.haea import READ_BY_SEARCH
-from motionlearn.study.protocols.nn import (HAEA_AS_ROBOTS, NN_TRAITS, READ_BY_NN, ROBOT_CELLS, check_fixed_stop,
-                                      cost_training)
+from motionlearn.study.protocols.nn import (
+    HAEA_AS_ROBOTS,
+    NN_TRAITS,
+    READ_BY_NN,
+    ROBOT_CELLS,
+    check_fixed_stop,
+    cost_training,
+)
 from motionlearn.core.results import RunResult
 from motionlearn.learning.sequences import check_path, execute_sequence, follow_with_networks, waypoints
 from motionlearn.core.spec import RunConfig
@@ -37,21 +43,36 @@ WAYPOINT_METRICS = ("distance", "movement_deg", "movement_time", "generations", 
 
 def _path_result(moves) -> RunResult:
     """The path's metrics, one group per waypoint and ``records.path`` (both solvers)."""
-    groups = [{"key": {"waypoint": i, "x": round(float(m.target[0]), 3), "y": round(float(m.target[1]), 3)},
-               "metrics": {k: float(getattr(m, k)) for k in WAYPOINT_METRICS}} for i, m in enumerate(moves)]
+    groups = [
+        {
+            "key": {"waypoint": i, "x": round(float(m.target[0]), 3), "y": round(float(m.target[1]), 3)},
+            "metrics": {k: float(getattr(m, k)) for k in WAYPOINT_METRICS},
+        }
+        for i, m in enumerate(moves)
+    ]
     distances = [m.distance for m in moves]
-    metrics = {"path_error": float(np.mean(distances)), "path_error_max": float(np.max(distances)),
-               "movement_total": float(sum(m.movement_deg for m in moves)),
-               "time_total": float(sum(m.movement_time for m in moves)),
-               "generations": float(np.mean([m.generations for m in moves])),
-               "best_fitness": float(np.mean([m.best_fitness for m in moves]))}
+    metrics = {
+        "path_error": float(np.mean(distances)),
+        "path_error_max": float(np.max(distances)),
+        "movement_total": float(sum(m.movement_deg for m in moves)),
+        "time_total": float(sum(m.movement_time for m in moves)),
+        "generations": float(np.mean([m.generations for m in moves])),
+        "best_fitness": float(np.mean([m.best_fitness for m in moves])),
+    }
     return RunResult(metrics=metrics, groups=groups, records={"path": [m.record(i) for i, m in enumerate(moves)]})
 
 
 def run_sequence(ctx: RunContext) -> RunResult:
     points = waypoints(ctx.config)
-    return _path_result(execute_sequence(ctx.config, points, ctx.rng(), wrap=ctx.problem, on_move=lambda done: (
-        ctx.report(done, len(points), targets_done=done, targets_total=len(points)))))
+    return _path_result(
+        execute_sequence(
+            ctx.config,
+            points,
+            ctx.rng(),
+            wrap=ctx.problem,
+            on_move=lambda done: ctx.report(done, len(points), targets_done=done, targets_total=len(points)),
+        )
+    )
 
 
 def run_learned(ctx: RunContext) -> RunResult:
@@ -59,22 +80,36 @@ def run_learned(ctx: RunContext) -> RunResult:
     from motionlearn.learning.training import load_weights, run_training  # start-up time: numba's kernels and torch
 
     cfg = ctx.config
-    trained = run_training(cfg, ctx.rng(), progress=ctx.report, checkpoint=ctx.checkpoint,
-                           save_checkpoint=ctx.save_checkpoint, train_fn=ctx.train_fn)
+    trained = run_training(
+        cfg,
+        ctx.rng(),
+        progress=ctx.report,
+        checkpoint=ctx.checkpoint,
+        save_checkpoint=ctx.save_checkpoint,
+        train_fn=ctx.train_fn,
+    )
     path = _path_result(follow_with_networks(cfg, waypoints(cfg), load_weights(trained.artifacts["weights"], cfg)))
     metrics = {**path.metrics, **{k: trained.metrics[k] for k in LEARNED_TRAINING_METRICS}}
     metrics.pop("generations")
-    return RunResult(metrics=metrics, groups=path.groups, histories=trained.histories,
-                     records={**trained.records, **path.records}, artifacts=trained.artifacts)
+    return RunResult(
+        metrics=metrics,
+        groups=path.groups,
+        histories=trained.histories,
+        records={**trained.records, **path.records},
+        artifacts=trained.artifacts,
+    )
 
 
 def cost_learned(cfg: RunConfig) -> Work:
     """The training run (``cost_training``) and the path's simulations, one movement a waypoint."""
     count, work = len(waypoints(cfg)), cost_training(cfg)
-    return Work(evaluations=work.evaluations, pattern_updates=work.pattern_updates,
-                simulated_steps=work.simulated_steps + count * cfg.sim.steps * cfg.robot.joints,
-                result_rows=work.result_rows + 2 * count,
-                seconds=work.seconds + count * cost_model.sim_seconds(cfg.sim.steps, cfg.robot.joints))
+    return Work(
+        evaluations=work.evaluations,
+        pattern_updates=work.pattern_updates,
+        simulated_steps=work.simulated_steps + count * cfg.sim.steps * cfg.robot.joints,
+        result_rows=work.result_rows + 2 * count,
+        seconds=work.seconds + count * cost_model.sim_seconds(cfg.sim.steps, cfg.robot.joints),
+    )
 
 
 def check_learned(cfg: RunConfig) -> None:
@@ -85,13 +120,21 @@ def check_learned(cfg: RunConfig) -> None:
 def cost_sequence(cfg: RunConfig) -> Work:
     """Per waypoint: one search at most (``cost_model.search_seconds``) and a response table for its start pose."""
     count = len(waypoints(cfg))
-    width = (2 ** cfg.haea.bits) * cfg.robot.joints   # every joint its own start: a row each
+    width = (2**cfg.haea.bits) * cfg.robot.joints  # every joint its own start: a row each
     ev, st, sec = cost_model.search_seconds(cfg, cfg.haea.population, cfg.haea.generations)
     table_steps = cfg.sim.steps * width if cfg.haea.evaluation == "table" else 0
-    seconds = count * (sec + cost_model.PROBLEM_SETUP + cost_model.sim_seconds(cfg.sim.steps, width)
-                       + cost_model.sim_seconds(cfg.sim.steps, cfg.robot.joints))   # the movement-time simulation
-    return Work(evaluations=ev * count, simulated_steps=count * (st + table_steps + cfg.sim.steps * cfg.robot.joints),
-                result_rows=2 * count, seconds=seconds)
+    seconds = count * (
+        sec
+        + cost_model.PROBLEM_SETUP
+        + cost_model.sim_seconds(cfg.sim.steps, width)
+        + cost_model.sim_seconds(cfg.sim.steps, cfg.robot.joints)
+    )  # the movement-time simulation
+    return Work(
+        evaluations=ev * count,
+        simulated_steps=count * (st + table_steps + cfg.sim.steps * cfg.robot.joints),
+        result_rows=2 * count,
+        seconds=seconds,
+    )
 
 
 def figures_sequence(summary, results, cells, out_dir) -> list[str]:
@@ -132,8 +175,11 @@ def _figure_paths(results, cells, out_dir, name: str, solver: str) -> list[str]:
         ax.set_xlabel("x (mu)")
         ax.set_ylabel("y (mu)")
         pose = ", pose inputs" if cell.config.network.pose_inputs else ""
-        ax.set_title(f"{cell.config.robot.joints} DOF{pose}, {cell.config.sequence.path}, {len(points)} waypoints, "
-                     f"{len(runs)} runs", fontsize=9)
+        ax.set_title(
+            f"{cell.config.robot.joints} DOF{pose}, {cell.config.sequence.path}, {len(points)} waypoints, "
+            f"{len(runs)} runs",
+            fontsize=9,
+        )
     figure_legend(fig, axes, ncol=3)
     fig.suptitle(f"{name}: the path drawn by successive {solver} movements", fontsize=10)
     return [save(fig, out_dir, name.replace("-", "_"))]
@@ -142,7 +188,7 @@ def _figure_paths(results, cells, out_dir, name: str, solver: str) -> list[str]:
 LEVEL2_SEQUENCE = Protocol(
     name="level2-sequence",
     description="Section 7, level 2: a line and a circle of 8 waypoints drawn by successive HAEA movements, each "
-                "from the pose the last one reached (2 and 3 DOF; haea-robots' search); path error, movement, time.",
+    "from the pose the last one reached (2 and 3 DOF; haea-robots' search); path error, movement, time.",
     run=run_sequence,
     metrics=SEQUENCE_METRICS,
     defaults={"haea.generations": 20, "haea.population": 12, "haea.bits": 5, "haea.f_min": -0.08},
@@ -158,14 +204,20 @@ LEVEL2_SEQUENCE = Protocol(
 )
 
 LEARNED_TRAINING_METRICS = ("DT_m", "turned_m", "TS_Total")
-LEARNED_METRICS = ("path_error", "path_error_max", "movement_total", "time_total", "best_fitness",
-                   *LEARNED_TRAINING_METRICS)
+LEARNED_METRICS = (
+    "path_error",
+    "path_error_max",
+    "movement_total",
+    "time_total",
+    "best_fitness",
+    *LEARNED_TRAINING_METRICS,
+)
 
 LEVEL2_LEARNED = Protocol(
     name="level2-learned",
     description="Section 7, level 2 by level 1b: networks trained from random start poses follow a line of 8 "
-                "waypoints, each movement from the pose the last one reached; with and without the pose as "
-                "inputs, 2 and 3 DOF (nn-dependent's training).",
+    "waypoints, each movement from the pose the last one reached; with and without the pose as "
+    "inputs, 2 and 3 DOF (nn-dependent's training).",
     run=run_learned,
     metrics=LEARNED_METRICS,
     defaults={**HAEA_AS_ROBOTS, "network.structure": "dependent", "training.start": "random"},

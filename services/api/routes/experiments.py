@@ -91,7 +91,7 @@ def validated_plan(spec: ExperimentSpec) -> list[Cell]:
     try:
         return plan(spec)
     except SpecError as exc:
-        path = short(exc.path, SHORT_PATH)   # a 5,000-character key: its prefix, in loc and message alike
+        path = short(exc.path, SHORT_PATH)  # a 5,000-character key: its prefix, in loc and message alike
         head, _, rest = path.partition(".")
         loc = (head, rest) if head in ("set", "sweep") and rest else (path,)
         raise _spec_error(loc, f"{path}: {exc.message}") from None
@@ -134,7 +134,10 @@ def etag_versions(if_none_match: str | None) -> set[int] | None:
     response_model=ExperimentCreated,
     dependencies=[Depends(require_write)],
     responses={
-        200: {"model": ExperimentCreated, "description": "an earlier request with this Idempotency-Key: same experiment"},
+        200: {
+            "model": ExperimentCreated,
+            "description": "an earlier request with this Idempotency-Key: same experiment",
+        },
         409: {"model": ErrorOut, "description": "Idempotency-Key already used with a different spec"},
         422: {"description": "invalid spec: each error's loc / field names the field and msg its limit"},
     },
@@ -146,8 +149,9 @@ def create_experiment(
     response: Response,
     store: StoreDep,
     settings: SettingsDep,
-    idempotency_key: Annotated[str | None, Header(max_length=200, description="retries with the same key return "
-                                                  "the same experiment")] = None,
+    idempotency_key: Annotated[
+        str | None, Header(max_length=200, description="retries with the same key return the same experiment")
+    ] = None,
 ) -> ExperimentCreated:
     """Validate the spec (including every cell's config), then queue its cells x runs. Nothing is written for a
     rejected spec. Returns 202 with a Location header; 200 for a retry carrying an Idempotency-Key already used."""
@@ -180,9 +184,17 @@ def estimate_experiment(spec: ExperimentSpec, settings: SettingsDep) -> Estimate
         for key, values in spec.sweep.items():  # every value checked on its own axis: as many cells as values
             validated_plan(spec.model_copy(update={"sweep": {key: values}}))
         grid = math.prod(len(values) for values in spec.sweep.values())
-        return Estimate(protocol=spec.protocol, cells=[], runs=grid * spec.runs, evaluations=0,
-                        pattern_updates_worst=0, cpu_seconds=0.0, run_seconds_max=0.0, within_limits=False,
-                        problems=[_problem(q.error()) for q in exc.problems])
+        return Estimate(
+            protocol=spec.protocol,
+            cells=[],
+            runs=grid * spec.runs,
+            evaluations=0,
+            pattern_updates_worst=0,
+            cpu_seconds=0.0,
+            run_seconds_max=0.0,
+            within_limits=False,
+            problems=[_problem(q.error()) for q in exc.problems],
+        )
     cells = validated_plan(spec)
     problems: list[dict[str, Any]] = []
     try:
@@ -193,8 +205,10 @@ def estimate_experiment(spec: ExperimentSpec, settings: SettingsDep) -> Estimate
     per_cell = {c.cell: c.seconds for c in est.cells}
     return Estimate(
         protocol=spec.protocol,
-        cells=[{"index": c.index, "label": c.label, "params": c.overrides, "run_seconds": per_cell.get(c.index)}
-               for c in cells],
+        cells=[
+            {"index": c.index, "label": c.label, "params": c.overrides, "run_seconds": per_cell.get(c.index)}
+            for c in cells
+        ],
         runs=est.runs,
         evaluations=est.evaluations,
         pattern_updates_worst=est.pattern_updates_worst,
@@ -210,12 +224,14 @@ def _problem(error: dict[str, Any]) -> dict[str, Any]:
 
 
 SORT_PATTERN = r"^(" + "|".join(SORT_KEYS) + r"|metrics\.[A-Za-z0-9_.\-]{1,100})$"
-FILTER_HELP = ("terms joined by and, as MLflow's search filter: params.<key> (the cell's value), metrics.<name> "
-               "(the cell's mean over its succeeded runs), tags.<key> / tag, status, protocol, name, id, created, "
-               "updated, finished; e.g. params.network.learning_rate = 0.05 and metrics.DT_m < 30 and tag = 'faithful' "
-               "and status = 'finished' and created > '2026-12-01'. An experiment matches when one of its cells "
-               "satisfies every params and metrics term together; docs/api.md has the grammar. A bad term is a 422 "
-               "naming it and what is allowed")
+FILTER_HELP = (
+    "terms joined by and, as MLflow's search filter: params.<key> (the cell's value), metrics.<name> "
+    "(the cell's mean over its succeeded runs), tags.<key> / tag, status, protocol, name, id, created, "
+    "updated, finished; e.g. params.network.learning_rate = 0.05 and metrics.DT_m < 30 and tag = 'faithful' "
+    "and status = 'finished' and created > '2026-12-01'. An experiment matches when one of its cells "
+    "satisfies every params and metrics term together; docs/api.md has the grammar. A bad term is a 422 "
+    "naming it and what is allowed"
+)
 
 
 @router.get("", response_model=ExperimentList, dependencies=[Depends(require_read)], summary="List experiments")
@@ -225,20 +241,34 @@ def list_experiments(
     status_: Annotated[Status | None, Query(alias="status")] = None,
     protocol: Annotated[str | None, Query(max_length=100, description="only this protocol's")] = None,
     tag: Annotated[str | None, Query(max_length=40, description="only those with this tag")] = None,
-    q: Annotated[str | None, Query(max_length=200, description="a word of the name, the notes or the id "
-                                    "(case-insensitive substring)")] = None,
+    q: Annotated[
+        str | None,
+        Query(max_length=200, description="a word of the name, the notes or the id (case-insensitive substring)"),
+    ] = None,
     filter_: Annotated[str | None, Query(alias="filter", max_length=MAX_FILTER, description=FILTER_HELP)] = None,
-    sort: Annotated[str, Query(max_length=120, pattern=SORT_PATTERN,
-                               description="created (default), name, protocol, status, or metrics.<name> (e.g. "
-                               "metrics.DT_m: by the experiment's matching cells' mean, the smallest for asc and "
-                               "the largest for desc; experiments without it last)")] = "created",
+    sort: Annotated[
+        str,
+        Query(
+            max_length=120,
+            pattern=SORT_PATTERN,
+            description="created (default), name, protocol, status, or metrics.<name> (e.g. "
+            "metrics.DT_m: by the experiment's matching cells' mean, the smallest for asc and "
+            "the largest for desc; experiments without it last)",
+        ),
+    ] = "created",
     order: Annotated[Literal["asc", "desc"], Query(description="desc (default: newest first) or asc")] = "desc",
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="skip this many (by position; prefer cursor)")
-                      ] = 0,
-    cursor: Annotated[str | None, Query(min_length=1, max_length=MAX_CURSOR_LENGTH, pattern=r"^[A-Za-z0-9_-]+$",
-                                        description="next_cursor of the previous page (the same sort and order): "
-                                        "the experiments after its last one")] = None,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="skip this many (by position; prefer cursor)")] = 0,
+    cursor: Annotated[
+        str | None,
+        Query(
+            min_length=1,
+            max_length=MAX_CURSOR_LENGTH,
+            pattern=r"^[A-Za-z0-9_-]+$",
+            description="next_cursor of the previous page (the same sort and order): "
+            "the experiments after its last one",
+        ),
+    ] = None,
 ) -> ExperimentList:
     """One page at a time, filtered and sorted (ties: newest first, then by id); ``total`` counts every match.
     Keyset pagination: ``next`` (``next_cursor``) is the page after this one's last experiment, so a client
@@ -257,22 +287,57 @@ def list_experiments(
         except BadCursor as exc:
             raise _query_error("cursor", str(exc)) from None
     cache = getattr(request.app.state, "search_cache", None)
-    if cache is None:   # a race here makes two caches, one of them kept: harmless
+    if cache is None:  # a race here makes two caches, one of them kept: harmless
         cache = request.app.state.search_cache = FactsCache()
-    found = search(store, cache, flt, sort=sort, descending=order == "desc", limit=limit + 1, offset=offset,
-                   after=after, status=status_, protocol=protocol or None, tag=tag or None, query=q or None)
+    found = search(
+        store,
+        cache,
+        flt,
+        sort=sort,
+        descending=order == "desc",
+        limit=limit + 1,
+        offset=offset,
+        after=after,
+        status=status_,
+        protocol=protocol or None,
+        tag=tag or None,
+        query=q or None,
+    )
     page, more = found.items[:limit], len(found.items) > limit
     next_cursor = encode_cursor(sort, order, found.positions[limit - 1]) if more else None
-    next_url = str(request.url.remove_query_params("offset").include_query_params(
-        limit=limit, cursor=next_cursor)) if more else None
-    named = sorted({t.key for t in flt.cell_terms if t.kind == "metric"}
-                   | ({sort.removeprefix("metrics.")} if sort.startswith("metrics.") else set()))
-    cells = None if found.cells is None else [
-        MatchedCell(experiment=info.id, cell=c.index, label=c.label, runs=c.runs,
-                    metrics={m: c.metrics.get(m) for m in named})
-        for info in page for c in found.cells[info.id]]
-    return ExperimentList(items=[_out(request, i) for i in page], total=found.total, limit=limit, offset=offset,
-                          next=next_url, next_cursor=next_cursor, cells=cells)
+    next_url = (
+        str(request.url.remove_query_params("offset").include_query_params(limit=limit, cursor=next_cursor))
+        if more
+        else None
+    )
+    named = sorted(
+        {t.key for t in flt.cell_terms if t.kind == "metric"}
+        | ({sort.removeprefix("metrics.")} if sort.startswith("metrics.") else set())
+    )
+    cells = (
+        None
+        if found.cells is None
+        else [
+            MatchedCell(
+                experiment=info.id,
+                cell=c.index,
+                label=c.label,
+                runs=c.runs,
+                metrics={m: c.metrics.get(m) for m in named},
+            )
+            for info in page
+            for c in found.cells[info.id]
+        ]
+    )
+    return ExperimentList(
+        items=[_out(request, i) for i in page],
+        total=found.total,
+        limit=limit,
+        offset=offset,
+        next=next_url,
+        next_cursor=next_cursor,
+        cells=cells,
+    )
 
 
 def _query_error(name: str, message: str) -> RequestValidationError:
@@ -286,8 +351,9 @@ def _query_error(name: str, message: str) -> RequestValidationError:
     responses={**NOT_FOUND, 422: {"description": "a field over its limit or with control characters: loc names it"}},
     summary="Edit the name, tags or notes (never the spec or the runs)",
 )
-def update_experiment(experiment_id: ExperimentId, patch: ExperimentPatch, request: Request,
-                      store: StoreDep) -> ExperimentOut:
+def update_experiment(
+    experiment_id: ExperimentId, patch: ExperimentPatch, request: Request, store: StoreDep
+) -> ExperimentOut:
     """Only the fields present in the body change; ``null`` clears the name or the notes, ``[]`` the tags.
     The version (ETag) bumps when something changed."""
     given = patch.model_fields_set
@@ -311,16 +377,30 @@ async def get_experiment(
     experiment_id: ExperimentId,
     request: Request,
     store: StoreDep,
-    wait: Annotated[float | None, Query(ge=0, le=MAX_WAIT_SECONDS, description="long-poll: wait up to this many "
-                                        "seconds for a version other than If-None-Match's (or the current)")] = None,
+    wait: Annotated[
+        float | None,
+        Query(
+            ge=0,
+            le=MAX_WAIT_SECONDS,
+            description="long-poll: wait up to this many "
+            "seconds for a version other than If-None-Match's (or the current)",
+        ),
+    ] = None,
     if_none_match: Annotated[str | None, Header()] = None,
 ) -> Any:
-    settings = request.app.state.settings   # not a dependency: one fewer for FastAPI to solve on every poll
+    settings = request.app.state.settings  # not a dependency: one fewer for FastAPI to solve on every poll
     if wait and wait > settings.max_wait_seconds:
-        raise RequestValidationError([{"loc": ("query", "wait"), "type": "less_than_equal",
-                                       "msg": f"wait must be at most {settings.max_wait_seconds:g} seconds "
-                                              "(setting max_wait_seconds, MOTIONLEARN_MAX_WAIT_SECONDS)",
-                                       "ctx": {"le": settings.max_wait_seconds}}])
+        raise RequestValidationError(
+            [
+                {
+                    "loc": ("query", "wait"),
+                    "type": "less_than_equal",
+                    "msg": f"wait must be at most {settings.max_wait_seconds:g} seconds "
+                    "(setting max_wait_seconds, MOTIONLEARN_MAX_WAIT_SECONDS)",
+                    "ctx": {"le": settings.max_wait_seconds},
+                }
+            ]
+        )
     # the cached path: no commit since the info was read (the store proves it without a query or a thread)
     info = store.unchanged_experiment(experiment_id) or await run_in_threadpool(store.get_experiment, experiment_id)
     known = etag_versions(if_none_match)
@@ -373,12 +453,16 @@ def summary_of(store: AbstractStore, experiment_id: str) -> tuple[ExperimentInfo
 
 
 CSV_HEADER = "cell,label,group,metric,mean,std,n,values"
-NO_LONGER_PLANS = {409: {"model": ErrorOut, "description": "the experiment's protocol is not known to this server "
-                                                          "any more (a plugin not loaded)"}}
+NO_LONGER_PLANS = {
+    409: {
+        "model": ErrorOut,
+        "description": "the experiment's protocol is not known to this server any more (a plugin not loaded)",
+    }
+}
 
 
 def _csv(experiment_id: str, summary: dict[str, Any]) -> Response:
-    return Response(   # CSV keeps inf and nan; JSON has no such numbers: null
+    return Response(  # CSV keeps inf and nan; JSON has no such numbers: null
         summary_csv(summary),
         media_type="text/csv; charset=utf-8",
         headers={"Content-Disposition": f'inline; filename="{experiment_id}-results.csv"'},
@@ -408,9 +492,14 @@ def get_results(
     "/{experiment_id}/results.csv",
     response_class=Response,
     dependencies=[Depends(require_read)],
-    responses={200: {"description": "one line per cell (and group) and metric: " + CSV_HEADER,
-                     "content": {"text/csv": {"schema": {"type": "string"}, "example": CSV_HEADER + "\n"}}},
-               **NOT_FOUND, **NO_LONGER_PLANS},
+    responses={
+        200: {
+            "description": "one line per cell (and group) and metric: " + CSV_HEADER,
+            "content": {"text/csv": {"schema": {"type": "string"}, "example": CSV_HEADER + "\n"}},
+        },
+        **NOT_FOUND,
+        **NO_LONGER_PLANS,
+    },
     summary="The same summary as CSV (inf and nan kept)",
 )
 def get_results_csv(experiment_id: ExperimentId, store: StoreDep) -> Response:
@@ -437,8 +526,10 @@ def list_runs(
     status_: Annotated[Status | None, Query(alias="status")] = None,
     cell: Annotated[int | None, Query(ge=0, le=MAX_OFFSET, description="only this cell's runs")] = None,
     limit: Annotated[int, Query(ge=1, le=MAX_RUNS_PAGE, description="runs per page")] = RUNS_PAGE,
-    cursor: Annotated[str | None, Query(pattern=CURSOR_PATTERN, description="next_cursor of the previous page: "
-                                        "the runs after that one")] = None,
+    cursor: Annotated[
+        str | None,
+        Query(pattern=CURSOR_PATTERN, description="next_cursor of the previous page: the runs after that one"),
+    ] = None,
 ) -> RunList:
     """In (cell_index, run_index) order; ``next`` is the URL of the following page (keyset pagination: a page is
     the same whatever ran or finished meanwhile)."""
@@ -452,7 +543,9 @@ def list_runs(
     next_url = str(request.url.include_query_params(cursor=next_cursor, limit=limit)) if more else None
     return RunList(
         items=[RunOut(**run_fields(run, str(request.url_for("get_run", run_id=run.id)))) for run in page],
-        limit=limit, next=next_url, next_cursor=next_cursor,
+        limit=limit,
+        next=next_url,
+        next_cursor=next_cursor,
     )
 
 

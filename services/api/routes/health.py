@@ -42,8 +42,9 @@ def healthz(response: Response, settings: SettingsDep, store: StoreDep) -> Healt
         counts, workers = queue_counts(store)
     except Exception as exc:  # the point of a health check: report, do not raise
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
-        return Health(status="unavailable", database=DatabaseHealth(ok=False, detail=str(exc)),
-                      protocols=len(PROTOCOLS))
+        return Health(
+            status="unavailable", database=DatabaseHealth(ok=False, detail=str(exc)), protocols=len(PROTOCOLS)
+        )
     return Health(
         status="ok",
         database=DatabaseHealth(ok=True, revision=revision if isinstance(revision, str) else None),

@@ -49,6 +49,7 @@ def get_schemas() -> Schemas:
 @router.get("/{name}", response_model=ProtocolOut, responses={404: {"model": ErrorOut}}, summary="One protocol")
 def get_protocol(name: str) -> ProtocolOut:
     if name not in PROTOCOLS:
-        raise HTTPException(status.HTTP_404_NOT_FOUND,
-                            f"unknown protocol {short(name)!r}; known: {', '.join(sorted(PROTOCOLS))}")
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, f"unknown protocol {short(name)!r}; known: {', '.join(sorted(PROTOCOLS))}"
+        )
     return protocol_out(PROTOCOLS[name])

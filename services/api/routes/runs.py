@@ -16,8 +16,10 @@ BINARY = {
     "description": "the artifact's bytes; its sha256 in ETag and X-Content-SHA256",
     "headers": {"X-Content-SHA256": {"description": "sha256 hex of the body", "schema": {"type": "string"}}},
 }
-NO_ARTIFACT = {404: {"model": ErrorOut, "description": "unknown run, or the run has no such artifact"},
-               304: {"description": "If-None-Match names the artifact's sha256"}}
+NO_ARTIFACT = {
+    404: {"model": ErrorOut, "description": "unknown run, or the run has no such artifact"},
+    304: {"description": "If-None-Match names the artifact's sha256"},
+}
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses={404: {"model": ErrorOut}}, summary="One run")
@@ -42,14 +44,23 @@ def _artifact(store, run_id: str, name: str, if_none_match: str | None) -> Respo
     return Response(data, media_type="application/octet-stream", headers=headers)
 
 
-@router.get("/{run_id}/weights", response_class=Response, responses={200: BINARY, **NO_ARTIFACT},
-            summary="Download the run's networks (state_dict bytes)")
+@router.get(
+    "/{run_id}/weights",
+    response_class=Response,
+    responses={200: BINARY, **NO_ARTIFACT},
+    summary="Download the run's networks (state_dict bytes)",
+)
 def get_weights(run_id: RunId, store: StoreDep, if_none_match: Annotated[str | None, Header()] = None) -> Response:
     return _artifact(store, run_id, "weights", if_none_match)
 
 
-@router.get("/{run_id}/artifacts/{name}", response_class=Response, responses={200: BINARY, **NO_ARTIFACT},
-            summary="Download any artifact of the run")
-def get_artifact(run_id: RunId, name: ArtifactName, store: StoreDep,
-                 if_none_match: Annotated[str | None, Header()] = None) -> Response:
+@router.get(
+    "/{run_id}/artifacts/{name}",
+    response_class=Response,
+    responses={200: BINARY, **NO_ARTIFACT},
+    summary="Download any artifact of the run",
+)
+def get_artifact(
+    run_id: RunId, name: ArtifactName, store: StoreDep, if_none_match: Annotated[str | None, Header()] = None
+) -> Response:
     return _artifact(store, run_id, name, if_none_match)

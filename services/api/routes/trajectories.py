@@ -55,11 +55,13 @@ DEFAULT_SEARCH_LIMIT = 5_000_000
 
 def _json(annotation: Any) -> BeforeValidator:
     """JSON's types as they are: a boolean or a string is no number (motionlearn.core.spec.scalar_problem)."""
+
     def check(value: Any) -> Any:
         problem = scalar_problem(annotation, value)
         if problem:
             raise PydanticCustomError(*problem)
         return value
+
     return BeforeValidator(check)
 
 
@@ -73,36 +75,53 @@ class TrajectoryRequest(BaseModel):
     """``commands`` (optionally with a ``target`` to measure against), or a ``target``, or ``random``;
     none of them: the arm stays home."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
-        "not": {"anyOf": [{"properties": {"random": {"const": True}, "target": {"type": "array"}},
-                           "required": ["random", "target"]},
-                          {"properties": {"random": {"const": True}, "commands": {"type": "array"}},
-                           "required": ["random", "commands"]}]},
-        "description": "commands (optionally with a target to measure against), or a target, or random (then "
-                       "neither target nor commands); none of them: the arm stays home"})
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "not": {
+                "anyOf": [
+                    {
+                        "properties": {"random": {"const": True}, "target": {"type": "array"}},
+                        "required": ["random", "target"],
+                    },
+                    {
+                        "properties": {"random": {"const": True}, "commands": {"type": "array"}},
+                        "required": ["random", "commands"],
+                    },
+                ]
+            },
+            "description": "commands (optionally with a target to measure against), or a target, or random (then "
+            "neither target nor commands); none of them: the arm stays home",
+        },
+    )
 
-    target: tuple[Coordinate, Coordinate] | None = (
-        Field(None, description="[x, y] in mu, within the vision distance V_m; without commands, the commands come "
-              "from the networks or HAEA; with commands, d_T and fitness are measured against it")
+    target: tuple[Coordinate, Coordinate] | None = Field(
+        None,
+        description="[x, y] in mu, within the vision distance V_m; without commands, the commands come "
+        "from the networks or HAEA; with commands, d_T and fitness are measured against it",
     )
     commands: Annotated[list[Angle], Field(min_length=1, max_length=MAX_JOINTS)] | None = Field(
-        None, description="one command per joint in degrees, each within +-joint_limit (as many as the run's "
-        "robot.joints)"
+        None,
+        description="one command per joint in degrees, each within +-joint_limit (as many as the run's robot.joints)",
     )
     random: bool = Field(False, strict=True, description="a target from the run's target sampler")
     start_deg: Annotated[list[Angle], Field(min_length=1, max_length=MAX_JOINTS)] | None = Field(
-        None, description="the pose the movement starts from, at rest (degrees, one per joint, each within +-180; "
+        None,
+        description="the pose the movement starts from, at rest (degrees, one per joint, each within +-180; "
         "level 2: a level2-sequence run's records.path rows give each movement's); with commands, or a target "
-        "solved by a fresh HAEA search from that pose. Default: home")
+        "solved by a fresh HAEA search from that pose. Default: home",
+    )
     solver: Literal["auto", "networks", "record", "haea"] = Field(
-        "auto", description="for a target: 'networks' (the run's weights), 'record' (the run's own HAEA answer for "
+        "auto",
+        description="for a target: 'networks' (the run's weights), 'record' (the run's own HAEA answer for "
         "that target, records.best), 'haea' (one fresh search), 'auto': networks if the run has them, else its "
-        "record of that target, else a fresh search"
+        "record of that target, else a fresh search",
     )
     # The bounds sit inside the annotation: on the optional field itself pydantic would write its own
     # keywords ("ge", "lt") into the OpenAPI document, which no client reads as JSON Schema bounds.
     seed: Annotated[int, Field(ge=0, lt=SEED_BOUND), _json(int)] | None = Field(
-        None, description="HAEA's and the random target's seed (default 0 for HAEA; a fresh one for a random target)")
+        None, description="HAEA's and the random target's seed (default 0 for HAEA; a fresh one for a random target)"
+    )
     frames: Integer = Field(DEFAULT_FRAMES, ge=2, le=MAX_FRAMES, description="at most this many samples are returned")
 
 
@@ -122,7 +141,9 @@ class TrajectoryOut(BaseModel):
     run_id: str
     experiment_id: str
     cell_index: int
-    source: Literal["commands", "networks", "record", "haea", "home"] = Field(description="where the commands came from")
+    source: Literal["commands", "networks", "record", "haea", "home"] = Field(
+        description="where the commands came from"
+    )
     joints: int
     link_lengths: list[float]
     reach: float = Field(description="the arm's reach, sum of the link lengths (mu)")
@@ -142,21 +163,26 @@ class TrajectoryOut(BaseModel):
     joint_positions: list[list[list[float]]] = Field(description="per sample: base, joints and end point [N+1][2]")
     end_point: list[float] = Field(description="end point of the final pose")
     final_angles_deg: list[float]
-    settling_time: list[float | None] = Field(description="per joint: first time after which it stays within 2 % of "
-                                                          "its reference (null: never)")
+    settling_time: list[float | None] = Field(
+        description="per joint: first time after which it stays within 2 % of its reference (null: never)"
+    )
     target: list[float] | None
     d_T: float | None = Field(description="distance from the final end point to the target (mu)")
     fitness: float | None = Field(description="-(alpha d_T / V_m + (1 - alpha) T_m / T_mmax) of the final pose")
     haea: HaeaOut | None = None
     controller: ControllerOut | None = Field(
-        None, description="the controller's parameters when they are genes of the run's search (haea-controller); "
-                          "null: the cell's controller (controller.gain, controller.speed_scale)")
+        None,
+        description="the controller's parameters when they are genes of the run's search (haea-controller); "
+        "null: the cell's controller (controller.gain, controller.speed_scale)",
+    )
 
 
 # ------------------------------------------------------------------ errors
 
 
-def _invalid(loc: tuple[Any, ...], message: str, type_: str = "value_error", where: str = "body") -> RequestValidationError:
+def _invalid(
+    loc: tuple[Any, ...], message: str, type_: str = "value_error", where: str = "body"
+) -> RequestValidationError:
     return RequestValidationError([{"loc": (where, *loc), "msg": message, "type": type_}])
 
 
@@ -203,16 +229,30 @@ def _recorded(store: AbstractStore, run_id: str) -> list[dict[str, Any]]:
     return (stored.result.records or {}).get("best") or [] if stored is not None else []
 
 
-def trajectory(store: AbstractStore, run_id: str, req: TrajectoryRequest, where: str = "body",
-               max_search_evaluations: int | None = None) -> dict[str, Any]:
+def trajectory(
+    store: AbstractStore,
+    run_id: str,
+    req: TrajectoryRequest,
+    where: str = "body",
+    max_search_evaluations: int | None = None,
+) -> dict[str, Any]:
     run, cfg = run_config(store, run_id)
     limit = max_search_evaluations if max_search_evaluations is not None else DEFAULT_SEARCH_LIMIT
     try:
-        body = replay(cfg, commands=req.commands, target=req.target, random=req.random, solver=req.solver,
-                      seed=req.seed, frames=req.frames, start_deg=req.start_deg,
-                      networks=lambda: _networks(store, run_id, cfg),
-                      recorded=lambda: _recorded(store, run_id), max_search_evaluations=limit,
-                      who=f"run {run_id} (status {run.status})")
+        body = replay(
+            cfg,
+            commands=req.commands,
+            target=req.target,
+            random=req.random,
+            solver=req.solver,
+            seed=req.seed,
+            frames=req.frames,
+            start_deg=req.start_deg,
+            networks=lambda: _networks(store, run_id, cfg),
+            recorded=lambda: _recorded(store, run_id),
+            max_search_evaluations=limit,
+            who=f"run {run_id} (status {run.status})",
+        )
     except ReplayError as exc:
         if exc.conflict:
             raise HTTPException(status.HTTP_409_CONFLICT, exc.message) from None
@@ -224,17 +264,27 @@ def trajectory(store: AbstractStore, run_id: str, req: TrajectoryRequest, where:
 
 RESPONSES = {
     404: {"model": ErrorOut, "description": "unknown run"},
-    409: {"model": ErrorOut, "description": "solver 'networks' for a run without trained networks, or 'record' for a "
-                                            "target the run did not solve"},
+    409: {
+        "model": ErrorOut,
+        "description": "solver 'networks' for a run without trained networks, or 'record' for a "
+        "target the run did not solve",
+    },
     422: {"description": "invalid input: each error's field names it (commands, commands.<i>, target...)"},
 }
 
 
-@router.post("/{run_id}/trajectory", response_model=TrajectoryOut, responses=RESPONSES,
-             summary="Simulate one movement of the run's arm (commands, or a target via its networks / HAEA)")
-def post_trajectory(run_id: RunId, store: StoreDep, settings: SettingsDep, body: TrajectoryRequest | None = None
-                    ) -> Any:
-    return trajectory(store, run_id, body or TrajectoryRequest(), max_search_evaluations=settings.max_search_evaluations)
+@router.post(
+    "/{run_id}/trajectory",
+    response_model=TrajectoryOut,
+    responses=RESPONSES,
+    summary="Simulate one movement of the run's arm (commands, or a target via its networks / HAEA)",
+)
+def post_trajectory(
+    run_id: RunId, store: StoreDep, settings: SettingsDep, body: TrajectoryRequest | None = None
+) -> Any:
+    return trajectory(
+        store, run_id, body or TrajectoryRequest(), max_search_evaluations=settings.max_search_evaluations
+    )
 
 
 def _floats(raw: str | None, name: str) -> list[float] | None:
@@ -250,18 +300,32 @@ def _floats(raw: str | None, name: str) -> list[float] | None:
     return values
 
 
-@router.get("/{run_id}/trajectory", response_model=TrajectoryOut, responses=RESPONSES,
-            summary="The same as POST, with target=x,y or commands=a,b,c in the query")
+@router.get(
+    "/{run_id}/trajectory",
+    response_model=TrajectoryOut,
+    responses=RESPONSES,
+    summary="The same as POST, with target=x,y or commands=a,b,c in the query",
+)
 def get_trajectory(
     run_id: RunId,
     store: StoreDep,
     settings: SettingsDep,
     target: Annotated[str | None, Query(description="x,y in mu", pattern=f"^{NUMBER_RE},{NUMBER_RE}$")] = None,
-    commands: Annotated[str | None, Query(description="degrees, comma-separated, one per joint",
-                                          pattern=f"^{ANGLE_RE}(?:,{ANGLE_RE}){{0,{MAX_JOINTS - 1}}}$")] = None,
+    commands: Annotated[
+        str | None,
+        Query(
+            description="degrees, comma-separated, one per joint",
+            pattern=f"^{ANGLE_RE}(?:,{ANGLE_RE}){{0,{MAX_JOINTS - 1}}}$",
+        ),
+    ] = None,
     random: bool = False,
-    start: Annotated[str | None, Query(description="the start pose: degrees, comma-separated, one per joint",
-                                       pattern=f"^{ANGLE_RE}(?:,{ANGLE_RE}){{0,{MAX_JOINTS - 1}}}$")] = None,
+    start: Annotated[
+        str | None,
+        Query(
+            description="the start pose: degrees, comma-separated, one per joint",
+            pattern=f"^{ANGLE_RE}(?:,{ANGLE_RE}){{0,{MAX_JOINTS - 1}}}$",
+        ),
+    ] = None,
     solver: Literal["auto", "networks", "record", "haea"] = "auto",
     seed: Annotated[int | None, Query(ge=0, lt=SEED_BOUND)] = None,
     frames: Annotated[int, Query(ge=2, le=MAX_FRAMES)] = DEFAULT_FRAMES,
@@ -269,6 +333,13 @@ def get_trajectory(
     xy = _floats(target, "target")
     if xy is not None and len(xy) != 2:
         raise _invalid(("target",), f"target must be x,y (2 numbers), got {len(xy)}", where="query")
-    req = TrajectoryRequest(target=tuple(xy) if xy else None, commands=_floats(commands, "commands"), random=random,
-                            solver=solver, seed=seed, frames=frames, start_deg=_floats(start, "start"))
+    req = TrajectoryRequest(
+        target=tuple(xy) if xy else None,
+        commands=_floats(commands, "commands"),
+        random=random,
+        solver=solver,
+        seed=seed,
+        frames=frames,
+        start_deg=_floats(start, "start"),
+    )
     return trajectory(store, run_id, req, where="query", max_search_evaluations=settings.max_search_evaluations)

@@ -64,8 +64,10 @@ def submit(api, body: dict | None = None, **headers) -> httpx.Response:
 
 def fake_result(cell: int, run: int, weights: bytes | None = None) -> RunResult:
     """Per-target groups with known numbers: metric m of target t = 10 * cell + t + run / 10."""
-    groups = [{"key": {"target": t}, "metrics": {m: 10.0 * cell + t + run / 10 + i for i, m in enumerate(METRICS)}}
-              for t in range(2)]
+    groups = [
+        {"key": {"target": t}, "metrics": {m: 10.0 * cell + t + run / 10 + i for i, m in enumerate(METRICS)}}
+        for t in range(2)
+    ]
     return RunResult(
         metrics={m: float(cell + run) for m in METRICS},
         groups=groups,
@@ -115,8 +117,17 @@ def test_submit_valid_returns_202_with_location(api):
         (spec(set={"robot.joints.x": 1}), "set.robot.joints.x", "unknown field"),
         (spec(runs=0), "runs", "greater than or equal to 1"),
         (spec(runs=1001), "runs", "less than or equal to 1000"),
-        (spec(sweep={"haea.population": list(range(2, 200)), "haea.bits": list(range(1, 17)),
-                     "haea.generations": list(range(1, 10))}), "sweep", "limit 10000"),
+        (
+            spec(
+                sweep={
+                    "haea.population": list(range(2, 200)),
+                    "haea.bits": list(range(1, 17)),
+                    "haea.generations": list(range(1, 10)),
+                }
+            ),
+            "sweep",
+            "limit 10000",
+        ),
     ],
 )
 def test_invalid_spec_is_422_naming_the_field_and_writes_nothing(empty_api, body, field, needle):
@@ -155,14 +166,21 @@ def test_idempotency_key_returns_the_same_experiment(api):
 # ------------------------------------------------------------------ reading
 
 
-E404, R404 = "0123456789ab", "0123456789ab-c0-r0"   # well-formed ids of nothing (tests/core/test_free_text.py: others)
+E404, R404 = "0123456789ab", "0123456789ab-c0-r0"  # well-formed ids of nothing (tests/core/test_free_text.py: others)
 
 
-@pytest.mark.parametrize("method, path", [
-    ("GET", f"/experiments/{E404}"), ("GET", f"/experiments/{E404}/results"), ("GET", f"/experiments/{E404}/runs"),
-    ("POST", f"/experiments/{E404}/cancel"), ("GET", f"/runs/{R404}"), ("GET", f"/runs/{R404}/weights"),
-    ("GET", "/protocols/nope"),
-])
+@pytest.mark.parametrize(
+    "method, path",
+    [
+        ("GET", f"/experiments/{E404}"),
+        ("GET", f"/experiments/{E404}/results"),
+        ("GET", f"/experiments/{E404}/runs"),
+        ("POST", f"/experiments/{E404}/cancel"),
+        ("GET", f"/runs/{R404}"),
+        ("GET", f"/runs/{R404}/weights"),
+        ("GET", "/protocols/nope"),
+    ],
+)
 def test_unknown_ids_are_404_json(empty_api, method, path):
     response = empty_api.http.request(method, path)
     assert response.status_code == 404
@@ -204,8 +222,9 @@ def test_long_poll_times_out_without_blocking_the_server(api):
     def poll() -> None:
         start = time.monotonic()
         with httpx.Client(base_url=api.url, timeout=30) as http:
-            outcome["response"] = http.get(f"/experiments/{experiment_id}", params={"wait": 1.5},
-                                           headers={"If-None-Match": etag})
+            outcome["response"] = http.get(
+                f"/experiments/{experiment_id}", params={"wait": 1.5}, headers={"If-None-Match": etag}
+            )
         outcome["elapsed"] = time.monotonic() - start
 
     poller = threading.Thread(target=poll)
@@ -340,9 +359,18 @@ def test_protocols_with_schemas(empty_api):
 def test_openapi_documents_the_endpoints(empty_api):
     doc = empty_api.http.get("/openapi.json").json()
     paths = doc["paths"]
-    for path in ("/experiments", "/experiments/{experiment_id}", "/experiments/{experiment_id}/results",
-                 "/experiments/{experiment_id}/runs", "/experiments/{experiment_id}/cancel", "/runs/{run_id}",
-                 "/runs/{run_id}/weights", "/protocols", "/protocols/schema", "/healthz"):
+    for path in (
+        "/experiments",
+        "/experiments/{experiment_id}",
+        "/experiments/{experiment_id}/results",
+        "/experiments/{experiment_id}/runs",
+        "/experiments/{experiment_id}/cancel",
+        "/runs/{run_id}",
+        "/runs/{run_id}/weights",
+        "/protocols",
+        "/protocols/schema",
+        "/healthz",
+    ):
         assert path in paths, path
     post = paths["/experiments"]["post"]
     assert {"202", "200", "409", "422"} <= set(post["responses"])
@@ -352,8 +380,11 @@ def test_openapi_documents_the_endpoints(empty_api):
 def test_healthz(api):
     submit(api)
     body = api.http.get("/healthz").json()
-    assert body["status"] == "ok" and body["database"] == {"ok": True, "revision": migrate.head_revision(),
-                                                           "detail": None}
+    assert body["status"] == "ok" and body["database"] == {
+        "ok": True,
+        "revision": migrate.head_revision(),
+        "detail": None,
+    }
     assert body["queue"] == {"queued": CELLS * 2, "running": 0} and body["workers"] == 0
     api.store.claim_run("worker-a", 30)
     api.store.claim_run("worker-b", 30)
@@ -388,8 +419,9 @@ def test_oversized_body_is_413_json(empty_api):
     body = json.dumps(spec(name="x", set={"pad": "y" * (2 << 20)})).encode()
     declared = empty_api.http.post("/experiments", content=body, headers={"Content-Type": "application/json"})
     assert declared.status_code == 413 and "limit" in declared.json()["detail"]
-    chunked = empty_api.http.post("/experiments", content=iter([body[:1000], body[1000:]]),
-                                  headers={"Content-Type": "application/json"})
+    chunked = empty_api.http.post(
+        "/experiments", content=iter([body[:1000], body[1000:]]), headers={"Content-Type": "application/json"}
+    )
     assert chunked.status_code == 413 and "limit" in chunked.json()["detail"]
 
 

@@ -42,10 +42,14 @@ def problems(response) -> list[dict]:
     return response.json()["detail"]
 
 
-@pytest.mark.parametrize("path", ["/experiments", "/experiments/estimate", "/experiments/0123456789ab",
-                                  "/runs/0123456789ab-c0-r0/trajectory"])
-@pytest.mark.parametrize("content_type", ["application/x-www-form-urlencoded", "text/plain",
-                                          "multipart/form-data; boundary=x", "application/xml"])
+@pytest.mark.parametrize(
+    "path",
+    ["/experiments", "/experiments/estimate", "/experiments/0123456789ab", "/runs/0123456789ab-c0-r0/trajectory"],
+)
+@pytest.mark.parametrize(
+    "content_type",
+    ["application/x-www-form-urlencoded", "text/plain", "multipart/form-data; boundary=x", "application/xml"],
+)
 def test_a_body_of_another_media_type_is_a_415_saying_what_to_send(api, path, content_type):
     method = "PATCH" if path == "/experiments/0123456789ab" else "POST"
     response = api.http.request(method, path, content=json.dumps(SPEC), headers={"Content-Type": content_type})
@@ -61,8 +65,10 @@ def test_curl_d_gets_the_415(api):
     assert response.status_code == 415 and "curl" in response.json()["detail"]
 
 
-@pytest.mark.parametrize("content_type", ["application/json", "application/json; charset=utf-8",
-                                          "Application/JSON", "application/merge-patch+json"])
+@pytest.mark.parametrize(
+    "content_type",
+    ["application/json", "application/json; charset=utf-8", "Application/JSON", "application/merge-patch+json"],
+)
 def test_json_media_types_and_none_are_read(api, content_type):
     response = post(api, "/experiments/estimate", json.dumps(SPEC), content_type)
     assert response.status_code == 200, response.text
@@ -102,18 +108,21 @@ def test_syntax_errors_stay_pydantic_json_invalid(api):
     assert problem["type"] == "json_invalid"
 
 
-@pytest.mark.parametrize("field, value, needle", [
-    ("controller.gain", 1e308, "less than or equal to"),
-    ("network.learning_rate", 1e6, "less than or equal to"),
-    ("network.init_range", 1e308, "less than or equal to"),
-    ("network.sigma", 1e-300, "greater than or equal to"),
-    ("robot.plant.a1", 1e12, "less than or equal to"),
-    ("robot.plant.a1", 1e5, "RK4"),        # within the bound, and RK4 at sim.dt = 0.01 grows each step
-    ("robot.plant.a0", 1e5, "RK4"),
-    ("seeded.threshold_init", [100, 10], "lo <= hi"),
-    ("robot.joint_limit", 5e-324, "greater than or equal to"),   # a replay from 180 degrees: 180 / 5e-324
-    ("robot.link_lengths", [1e300, 80, 80], "less than or equal to"),
-])
+@pytest.mark.parametrize(
+    "field, value, needle",
+    [
+        ("controller.gain", 1e308, "less than or equal to"),
+        ("network.learning_rate", 1e6, "less than or equal to"),
+        ("network.init_range", 1e308, "less than or equal to"),
+        ("network.sigma", 1e-300, "greater than or equal to"),
+        ("robot.plant.a1", 1e12, "less than or equal to"),
+        ("robot.plant.a1", 1e5, "RK4"),  # within the bound, and RK4 at sim.dt = 0.01 grows each step
+        ("robot.plant.a0", 1e5, "RK4"),
+        ("seeded.threshold_init", [100, 10], "lo <= hi"),
+        ("robot.joint_limit", 5e-324, "greater than or equal to"),  # a replay from 180 degrees: 180 / 5e-324
+        ("robot.link_lengths", [1e300, 80, 80], "less than or equal to"),
+    ],
+)
 def test_numbers_a_run_turns_into_nan_are_refused_naming_the_field(api, field, value, needle):
     response = post(api, "/experiments", json.dumps({**SPEC, "set": {field: value}}))
     [problem] = problems(response)
@@ -121,10 +130,13 @@ def test_numbers_a_run_turns_into_nan_are_refused_naming_the_field(api, field, v
     assert api.store.list_experiments()[1] == 0
 
 
-@pytest.mark.parametrize("values, field", [
-    ({"robot.joint_limit": 0.001}, "set.robot.joint_limit"),           # 3 links within 0.001 degrees of home
-    ({"robot.joints": 1, "targets.tolerance": 1e-9}, "set.targets.tolerance"),   # one arc, 1e-9 mu around it
-])
+@pytest.mark.parametrize(
+    "values, field",
+    [
+        ({"robot.joint_limit": 0.001}, "set.robot.joint_limit"),  # 3 links within 0.001 degrees of home
+        ({"robot.joints": 1, "targets.tolerance": 1e-9}, "set.targets.tolerance"),  # one arc, 1e-9 mu around it
+    ],
+)
 def test_a_workspace_too_thin_for_its_sampler_is_refused_before_any_run(api, values, field):
     """Old code: 202, then every run failed three times drawing its targets (issue 28's property test found it)."""
     stored = api.store.list_experiments()[1]
@@ -132,7 +144,7 @@ def test_a_workspace_too_thin_for_its_sampler_is_refused_before_any_run(api, val
     assert problem["field"] == field and "too thin for the tolerance" in problem["msg"], problem
     assert "targets.sampler 'joint-space'" in problem["msg"]
     assert api.store.list_experiments()[1] == stored
-    joint_space = {**values, "targets.sampler": "joint-space"}   # keeps every draw: nothing to refuse
+    joint_space = {**values, "targets.sampler": "joint-space"}  # keeps every draw: nothing to refuse
     assert post(api, "/experiments", json.dumps({"protocol": "nn-dependent", "set": joint_space})).status_code == 202
 
 
@@ -170,15 +182,18 @@ def test_compare_refuses_a_repeated_id(api):
     assert response.status_code == 422 and "twice" in response.text
 
 
-@pytest.mark.parametrize("body, field", [
-    ({"target": [2.7e36, 0]}, "target.0"),
-    ({"commands": [500.0]}, "commands.0"),
-    ({"start_deg": [0.0] * 9}, "start_deg"),
-    ({"random": True, "target": [10, 10]}, "random"),
-])
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ({"target": [2.7e36, 0]}, "target.0"),
+        ({"commands": [500.0]}, "commands.0"),
+        ({"start_deg": [0.0] * 9}, "start_deg"),
+        ({"random": True, "target": [10, 10]}, "random"),
+    ],
+)
 def test_trajectory_bounds_the_schema_states(api, body, field):
     response = api.http.post("/runs/0123456789ab-c0-r0/trajectory", json=body)
-    if field == "random":   # the cross-field rule: the run is looked up first, then the request checked
+    if field == "random":  # the cross-field rule: the run is looked up first, then the request checked
         assert response.status_code in (404, 422), response.text
         return
     [problem] = problems(response)

@@ -30,8 +30,15 @@ ROOT = Path(__file__).resolve().parents[3]
 STATIC = ROOT / "services" / "api" / "static"
 CHROMIUM = os.environ.get("MOTIONLEARN_CHROMIUM", "/usr/bin/chromium")
 ARTIFACTS = Path(os.environ.get("MOTIONLEARN_TEST_ARTIFACTS", ROOT / "tests" / "artifacts"))
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 EXPECTED_CONSOLE = re.compile(r"Failed to load resource: the server responded with a status of 422")
 """The form's deliberate invalid submission: the browser logs the API's 422 response itself."""
 
@@ -78,8 +85,13 @@ def test_every_asset_is_served_with_its_type_and_revalidates(app_server):
 
 
 def test_no_file_outside_the_static_folder(app_server):
-    for path in ("/ui/static/nope.js", "/ui/static/%2e%2e/app.py", "/ui/static/..%2f..%2fapp.py",
-                 "/ui/static/%2e%2e/%2e%2e/routes/dashboard.py", "/ui/static/pages"):
+    for path in (
+        "/ui/static/nope.js",
+        "/ui/static/%2e%2e/app.py",
+        "/ui/static/..%2f..%2fapp.py",
+        "/ui/static/%2e%2e/%2e%2e/routes/dashboard.py",
+        "/ui/static/pages",
+    ):
         assert app_server.http.get(path).status_code == 404, path
 
 
@@ -211,8 +223,9 @@ def play_sequence(page, count: int, logged: str) -> None:
     page.fill("#sequence-count", str(count))
     page.select_option("#speed", "4")
     page.click("#play-sequence")
-    page.wait_for_function("(text) => document.querySelector('#log').innerText.includes(text)", arg=logged,
-                           timeout=30_000)
+    page.wait_for_function(
+        "(text) => document.querySelector('#log').innerText.includes(text)", arg=logged, timeout=30_000
+    )
     assert changes_over_time(page, "#arm-canvas") > 100
 
 
@@ -264,10 +277,17 @@ def test_submit_follow_results_and_arm_window(served, page):
     joints.fill("3")  # back to the protocol's value: no override
     page.fill("#name", "ui test")
     # a spec loaded from a file fills the form (an axis value, a nullable list); saving gives it back
-    loaded = {"protocol": "haea-grid", "runs": 3, "seed": 4, "name": "loaded",
-              "set": {"haea.population": 10, "robot.link_lengths": [100, 70, 70], "haea.f_min": None}}
-    page.set_input_files("#spec-file", files=[{"name": "spec.json", "mimeType": "application/json",
-                                               "buffer": json.dumps(loaded).encode()}])
+    loaded = {
+        "protocol": "haea-grid",
+        "runs": 3,
+        "seed": 4,
+        "name": "loaded",
+        "set": {"haea.population": 10, "robot.link_lengths": [100, 70, 70], "haea.f_min": None},
+    }
+    page.set_input_files(
+        "#spec-file",
+        files=[{"name": "spec.json", "mimeType": "application/json", "buffer": json.dumps(loaded).encode()}],
+    )
     page.wait_for_function("document.querySelector('#spec-preview').innerText.includes('loaded')")
     assert json.loads(page.inner_text("#spec-preview")) == loaded
     assert page.locator(".field[data-path='haea.population'] select option:checked").inner_text() == "10"
@@ -281,8 +301,13 @@ def test_submit_follow_results_and_arm_window(served, page):
     page.fill("#runs", "2")
     page.fill("#seed", "0")
     page.fill("#name", "ui test")
-    assert json.loads(page.inner_text("#spec-preview")) == {"protocol": "haea-grid", "runs": 2, "seed": 0, "set": {},
-                                                           "name": "ui test"}
+    assert json.loads(page.inner_text("#spec-preview")) == {
+        "protocol": "haea-grid",
+        "runs": 2,
+        "seed": 0,
+        "set": {},
+        "name": "ui test",
+    }
     assert "6 cells × 2 runs = 12 runs" in page.inner_text("#runs-help")
     page.click("#submit")
 
@@ -296,9 +321,11 @@ def test_submit_follow_results_and_arm_window(served, page):
     assert "population=5 bits=8" in first_row and " ± " in first_row
     # every metric column says what it is, from the glossary (GET /protocols/{name}): tooltip, unit, legend
     from motionlearn.core.glossary import lookup
+
     page.wait_for_selector("#metric-legend dt")
-    headers = page.eval_on_selector_all("#results-table th[data-metric]",
-                                        "els => els.map(e => [e.dataset.metric, e.textContent, e.title])")
+    headers = page.eval_on_selector_all(
+        "#results-table th[data-metric]", "els => els.map(e => [e.dataset.metric, e.textContent, e.title])"
+    )
     legend = page.inner_text("#metric-legend")
     assert headers
     for name, text, title in headers:
@@ -314,11 +341,13 @@ def test_submit_follow_results_and_arm_window(served, page):
     with page.expect_download() as download:
         page.click("#dl-results-csv")
     assert download.value.suggested_filename == f"{experiment_id}-results.csv"
-    with page.expect_download() as download:   # the runs in long form, as GET /experiments/{id}/export.csv
+    with page.expect_download() as download:  # the runs in long form, as GET /experiments/{id}/export.csv
         page.click("#dl-runs-csv")
     assert download.value.suggested_filename == f"{experiment_id}-runs.csv"
-    assert Path(download.value.path()).read_bytes() == served.http.get(f"/experiments/{experiment_id}/export.csv").content
-    with page.expect_download() as download:   # a chart as a PNG
+    assert (
+        Path(download.value.path()).read_bytes() == served.http.get(f"/experiments/{experiment_id}/export.csv").content
+    )
+    with page.expect_download() as download:  # a chart as a PNG
         page.click("button.png-download[data-for='fig-best-per-target']")
     assert download.value.suggested_filename == "fig-best-per-target.png"
     assert Path(download.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -333,7 +362,9 @@ def test_submit_follow_results_and_arm_window(served, page):
     page.go_back()
     page.click("#runs-table tbody tr >> text=Arm window")
     page.wait_for_selector("#arm-canvas")
-    page.wait_for_function("""document.querySelector('#log').innerText.includes("commands from the run's HAEA answer")""")
+    page.wait_for_function(
+        """document.querySelector('#log').innerText.includes("commands from the run's HAEA answer")"""
+    )
     assert page.get_attribute("#play", "aria-pressed") == "true"
     assert changes_over_time(page, "#arm-canvas") > 100, "the arm does not move"
     assert changes_over_time(page, "#motors-canvas") > 20, "the motors' graph does not follow"
@@ -378,8 +409,13 @@ def test_nn_run_arm_window_uses_the_networks(served, page):
 
     if "nn-seeded" not in PROTOCOLS:
         pytest.skip("nn protocols are not registered")
-    spec = {"protocol": "nn-seeded", "runs": 1, "seed": 1, "name": "tiny nn-seeded",
-            "set": {"robot.joints": 2, "training.size": 3, "network.max_iterations": 50, "training.test_targets": 5}}
+    spec = {
+        "protocol": "nn-seeded",
+        "runs": 1,
+        "seed": 1,
+        "name": "tiny nn-seeded",
+        "set": {"robot.joints": 2, "training.size": 3, "network.max_iterations": 50, "training.test_targets": 5},
+    }
     experiment_id = submit_and_wait(served, spec, before=lambda eid: page.goto(f"{served.url}/#/experiments/{eid}"))
     page.wait_for_selector(".status-line .badge-succeeded", timeout=30_000)
     for figure in ("#fig-threshold", "#fig-distance", "#fig-ts-size"):
@@ -409,13 +445,33 @@ POSE_RUNS = {"robot.joints": 2, "training.size": 3, "training.test_targets": 3, 
 
 
 @needs_chromium
-@pytest.mark.parametrize("spec, cell, records, distance, kind", [
-    ({"protocol": "level2-sequence", "runs": 1, "seed": 2, "name": "tiny path", "set": {"sequence.waypoints": 3}},
-     0, "path", "distance", "the run's path"),
-    # level 1b from a pose: nn-pose's cell with pose inputs, each test movement from its own start pose
-    ({"protocol": "nn-pose", "runs": 1, "seed": 2, "name": "tiny poses", "set": POSE_RUNS},
-     2, "tested", "d_T", "test movements from their poses"),
-], ids=["level2-path", "nn-pose-tests"])
+@pytest.mark.parametrize(
+    "spec, cell, records, distance, kind",
+    [
+        (
+            {
+                "protocol": "level2-sequence",
+                "runs": 1,
+                "seed": 2,
+                "name": "tiny path",
+                "set": {"sequence.waypoints": 3},
+            },
+            0,
+            "path",
+            "distance",
+            "the run's path",
+        ),
+        # level 1b from a pose: nn-pose's cell with pose inputs, each test movement from its own start pose
+        (
+            {"protocol": "nn-pose", "runs": 1, "seed": 2, "name": "tiny poses", "set": POSE_RUNS},
+            2,
+            "tested",
+            "d_T",
+            "test movements from their poses",
+        ),
+    ],
+    ids=["level2-path", "nn-pose-tests"],
+)
 def test_a_run_from_poses_plays_its_movements_from_pose_to_pose(served, page, spec, cell, records, distance, kind):
     experiment_id = submit_and_wait(served, spec)
     runs = served.http.get(f"/experiments/{experiment_id}/runs").json()["items"]
@@ -426,16 +482,25 @@ def test_a_run_from_poses_plays_its_movements_from_pose_to_pose(served, page, sp
     page.wait_for_function("(kind) => document.querySelector('#log').innerText.includes(kind)", arg=kind)
     play_sequence(page, 3, f"{kind} 3/3")
     # the last movement shown is the run's own: from its start pose, ending at its recorded distance
-    page.wait_for_function(f"document.querySelector('#readout').innerText.includes('{rows[2][distance]:.3f} mu')",
-                           timeout=30_000)
+    page.wait_for_function(
+        f"document.querySelector('#readout').innerText.includes('{rows[2][distance]:.3f} mu')", timeout=30_000
+    )
     screenshot(page, f"dashboard-arm-window-{records}")
     no_console_errors(page)
 
 
 @needs_chromium
 def test_cancel_from_the_list(served, page):
-    res = served.http.post("/experiments", json={"protocol": "haea-convergence", "runs": 200, "seed": 2,
-                                                 "set": {"haea.generations": 3000}, "name": "to cancel"})
+    res = served.http.post(
+        "/experiments",
+        json={
+            "protocol": "haea-convergence",
+            "runs": 200,
+            "seed": 2,
+            "set": {"haea.generations": 3000},
+            "name": "to cancel",
+        },
+    )
     assert res.status_code == 202, res.text
     experiment_id = res.json()["id"]
     page.goto(served.url + "/")

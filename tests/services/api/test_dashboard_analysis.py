@@ -46,8 +46,11 @@ RUNS_LIMIT = 40
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     folder = tmp_path_factory.mktemp("dashboard-analysis")
-    env = {"MOTIONLEARN_HEARTBEAT_SECONDS": "0.5", "MOTIONLEARN_POLL_SECONDS": "0.1",
-           "MOTIONLEARN_MAX_RUNS_PER_EXPERIMENT": str(RUNS_LIMIT)}
+    env = {
+        "MOTIONLEARN_HEARTBEAT_SECONDS": "0.5",
+        "MOTIONLEARN_POLL_SECONDS": "0.1",
+        "MOTIONLEARN_MAX_RUNS_PER_EXPERIMENT": str(RUNS_LIMIT),
+    }
     with serve_process(folder, env=env, start_timeout=90) as server:
         with httpx.Client(base_url=server.url, timeout=30) as http:
             yield SimpleNamespace(url=server.url, http=http, log=server.log)
@@ -69,11 +72,15 @@ def corpus(served):
     grid = {"protocol": "haea-grid", "runs": 1, "seed": 1}
     ids = SimpleNamespace(
         alpha=submit(served, {**grid, "name": "grid alpha", "set": {"targets.count": 2}}, tags=["baseline", "week-51"]),
-        beta=submit(served, {**grid, "name": "grid beta", "set": {"targets.count": 2, "haea.generations": 5}},
-                    tags=["week-51"]),
+        beta=submit(
+            served, {**grid, "name": "grid beta", "set": {"targets.count": 2, "haea.generations": 5}}, tags=["week-51"]
+        ),
         delta=submit(served, {**grid, "name": "grid delta", "set": {"targets.count": 2, "haea.generations": 10}}),
-        robots=submit(served, {"protocol": "haea-robots", "runs": 2, "seed": 1, "name": "robots gamma",
-                               "set": {"targets.count": 3}}, notes="three robots"),
+        robots=submit(
+            served,
+            {"protocol": "haea-robots", "runs": 2, "seed": 1, "name": "robots gamma", "set": {"targets.count": 3}},
+            notes="three robots",
+        ),
     )
     for experiment_id in vars(ids).values():
         assert wait_done(served, experiment_id, timeout=120)["status"] == "succeeded"
@@ -85,10 +92,14 @@ def row_ids(pg) -> list[str]:
 
 
 def wait_rows(pg, expected: list[str]) -> None:
-    pg.wait_for_function("""(want) => {
+    pg.wait_for_function(
+        """(want) => {
       const got = [...document.querySelectorAll('#experiments-table tbody tr')].map(r => r.dataset.id);
       return JSON.stringify(got) === JSON.stringify(want);
-    }""", arg=expected, timeout=10_000)
+    }""",
+        arg=expected,
+        timeout=10_000,
+    )
 
 
 def api_ids(served, **params) -> list[str]:
@@ -183,7 +194,10 @@ def test_compare_view(served, corpus, page):
     data = served.http.get("/compare", params={"ids": f"{corpus.alpha},{corpus.beta}"}).json()
     fields = page.eval_on_selector_all("#compare-differences tbody tr", "rows => rows.map(r => r.dataset.field)")
     assert fields == data["differences"] == ["name", "set.haea.generations"]
-    assert page.locator("#compare-differences tr[data-field='name'] td").all_inner_texts() == ['"grid alpha"', '"grid beta"']
+    assert page.locator("#compare-differences tr[data-field='name'] td").all_inner_texts() == [
+        '"grid alpha"',
+        '"grid beta"',
+    ]
     generations_row = page.locator("#compare-differences tr[data-field='set.haea.generations'] td").all_inner_texts()
     assert generations_row == ["(not set)", "5"]
 
@@ -191,8 +205,9 @@ def test_compare_view(served, corpus, page):
     metric = page.input_value("#compare-metric")
     expected = [r for r in data["rows"] if r["metric"] == metric]
     assert metric and expected
-    cells = page.eval_on_selector_all("#compare-rows tbody tr",
-                                      "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    cells = page.eval_on_selector_all(
+        "#compare-rows tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))"
+    )
     assert len(cells) == len(expected)
     for shown, row in zip(cells, expected):
         assert shown[0] == row["label"] and shown[2] == metric
@@ -202,7 +217,7 @@ def test_compare_view(served, corpus, page):
         first = shown[5].split(" ")[0]
         assert float(first.replace("+", "").replace("−", "-")) == pytest.approx(delta, rel=1e-3, abs=1e-9)
         test = row["tests"][1]
-        if test and test["ci95"]:   # the interval, p and the test's name, as GET /compare has them
+        if test and test["ci95"]:  # the interval, p and the test's name, as GET /compare has them
             word = "Wilcoxon" if test["paired"] else "Welch"
             p = float(shown[5].split("p=")[1].split()[0])
             assert "[" in shown[5] and p == pytest.approx(test["p"], rel=0.05)
@@ -214,16 +229,26 @@ def test_compare_view(served, corpus, page):
     # a metric against a parameter: the parameter the specs differ in, chosen first; the table is GET /across's
     page.wait_for_selector("#across-values tbody tr")
     assert page.input_value("#across-x") == "param.haea.generations"
-    across = served.http.get("/across", params={"ids": f"{corpus.alpha},{corpus.beta}", "x": "param.haea.generations",
-                                                "metric": page.input_value("#across-metric")}).json()
+    across = served.http.get(
+        "/across",
+        params={
+            "ids": f"{corpus.alpha},{corpus.beta}",
+            "x": "param.haea.generations",
+            "metric": page.input_value("#across-metric"),
+        },
+    ).json()
     shown_x = page.eval_on_selector_all("#across-values tbody tr", "rows => rows.map(r => r.dataset.x)")
     assert shown_x == [v["x"] for v in across["values"]] == ["5", "default"]
     assert ink(page, "#across-plot") > 0.01
     page.select_option("#across-x", "param.haea.population")
     page.wait_for_function("document.querySelectorAll('#across-values tbody tr').length === 3")
-    assert page.eval_on_selector_all("#across-values tbody tr", "rows => rows.map(r => r.dataset.x)") == ["5", "10", "15"]
+    assert page.eval_on_selector_all("#across-values tbody tr", "rows => rows.map(r => r.dataset.x)") == [
+        "5",
+        "10",
+        "15",
+    ]
 
-    with page.expect_download() as download:   # both experiments' runs in long form, as GET /export.csv
+    with page.expect_download() as download:  # both experiments' runs in long form, as GET /export.csv
         page.click("#dl-compare-csv")
     assert download.value.suggested_filename == "experiments-runs.csv"
     body = open(download.value.path(), "rb").read().decode()
@@ -263,7 +288,10 @@ def test_tags_notes_and_name_are_saved(served, corpus, page):
     page.wait_for_selector("#annotate-status:has-text('Saved.')")
     stored = served.http.get(url).json()
     assert (stored["name"], stored["tags"], stored["notes"]) == (
-        "robots renamed", ["dof", "reviewed"], "three robots\nsecond line: joints 2-4")
+        "robots renamed",
+        ["dof", "reviewed"],
+        "three robots\nsecond line: joints 2-4",
+    )
     assert page.inner_text("h1") == "robots renamed"
     assert page.locator("#exp-tags .tag").all_inner_texts() == ["dof", "reviewed"]
     assert "second line" in page.inner_text("#exp-notes")
@@ -304,8 +332,9 @@ def test_sweep_plot_and_per_target_summary(served, corpus, page):
     page.goto(f"{served.url}/#/experiments/{corpus.alpha}")
     page.wait_for_selector("#sweep-plot-0")
     page.wait_for_function("document.querySelectorAll('#results-table tbody tr').length === 12")
-    assert page.locator("canvas.sweep-plot").count() == len(served.http.get(
-        f"/experiments/{corpus.alpha}/results").json()["metrics"])
+    assert page.locator("canvas.sweep-plot").count() == len(
+        served.http.get(f"/experiments/{corpus.alpha}/results").json()["metrics"]
+    )
     figure = page.locator("figure:has(#sweep-plot-0)")
     assert figure.locator(".legend li").all_inner_texts() == ["bits=8", "bits=5"]
     assert "against haea.population" in figure.inner_text()
@@ -317,8 +346,9 @@ def test_sweep_plot_and_per_target_summary(served, corpus, page):
     results = served.http.get(f"/experiments/{corpus.robots}/results").json()
     metric = results["metrics"][1]  # distance
     column = results["metrics"].index(metric) + 2
-    shown = page.eval_on_selector_all("#per-cell-table tbody tr",
-                                      "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    shown = page.eval_on_selector_all(
+        "#per-cell-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))"
+    )
     assert [r[0] for r in shown] == ["joints=2", "joints=3", "joints=4"]
     for cell, row in enumerate(shown):
         targets = [r["metrics"][metric]["values"] for r in results["rows"] if r["cell"] == cell]
@@ -383,8 +413,10 @@ def test_estimate_and_submit_over_the_limit(served, page):
 
 
 def test_cancelled_progress_says_what_finished(served, page):
-    experiment_id = submit(served, {"protocol": "haea-convergence", "runs": 30, "seed": 5, "name": "cancel me",
-                                    "set": {"haea.generations": 3000}})
+    experiment_id = submit(
+        served,
+        {"protocol": "haea-convergence", "runs": 30, "seed": 5, "name": "cancel me", "set": {"haea.generations": 3000}},
+    )
     deadline = time.monotonic() + 90
     while served.http.get(f"/experiments/{experiment_id}").json()["progress"]["runs_succeeded"] < 1:
         assert time.monotonic() < deadline
@@ -419,17 +451,17 @@ def test_the_form_shows_what_the_protocol_reads_and_the_plant_in_words(served, p
     shown = page.eval_on_selector_all("details.group", "els => els.map((e) => e.dataset.path)")
     assert not set(whole) & set(shown) and {"robot", "haea"} <= set(shown), shown
     assert all(g in page.inner_text("#unread-groups") for g in whole)
-    for key in (k for k in ignores if "." in k):          # a single key the protocol never reads: no field
+    for key in (k for k in ignores if "." in k):  # a single key the protocol never reads: no field
         assert page.locator(f".field[data-path='{key}']").count() == 0, key
     assert page.inner_text(".plant-text") == "H(s) = 4/(s² + 12s + 4)"
     page.fill(".field[data-path='robot.plant.num'] input", "5")
     page.wait_for_selector(".plant-text:has-text('H(s) = 5/(s² + 12s + 4)')")
 
-    page.select_option("#protocol", "nn-seeded")           # a protocol that reads the seeded loop shows it
+    page.select_option("#protocol", "nn-seeded")  # a protocol that reads the seeded loop shows it
     page.wait_for_selector("details.group[data-path='seeded']")
     assert page.locator("details.group[data-path='network']").count() == 1
-    assert page.locator(".field[data-path='targets.count']").count() == 0   # nn-seeded ignores targets.count
-    page.select_option("#protocol", "haea-controller")       # section 7's groups show where they are read
+    assert page.locator(".field[data-path='targets.count']").count() == 0  # nn-seeded ignores targets.count
+    page.select_option("#protocol", "haea-controller")  # section 7's groups show where they are read
     page.wait_for_selector("details.group[data-path='controller_genes']")
     assert page.locator("details.group[data-path='sequence']").count() == 0
     assert not page.evaluate(UNLABELED)
@@ -477,12 +509,17 @@ def test_run_compare(served, corpus, page):
         details = [served.http.get(f"/runs/{run_id}").json() for run_id in pair]
         for d in details:
             assert d["id"] in head and d["experiment_id"] in head
-        links = page.eval_on_selector_all("#run-compare-runs a[href^='#/runs/']", "els => els.map(e => e.getAttribute('href'))")
+        links = page.eval_on_selector_all(
+            "#run-compare-runs a[href^='#/runs/']", "els => els.map(e => e.getAttribute('href'))"
+        )
         assert links == [f"#/runs/{run_id}/arm" for run_id in pair]
         metrics = list(dict.fromkeys(k for d in details for k in d["metrics"]))
-        rows = page.eval_on_selector_all("#run-compare-metrics tbody tr", """rows => rows.map(r => ({metric: r.dataset.metric,
+        rows = page.eval_on_selector_all(
+            "#run-compare-metrics tbody tr",
+            """rows => rows.map(r => ({metric: r.dataset.metric,
           values: [...r.querySelectorAll('td.value')].map(c => c.textContent),
-          deltas: [...r.querySelectorAll('td.delta')].map(c => c.textContent)}))""")
+          deltas: [...r.querySelectorAll('td.delta')].map(c => c.textContent)}))""",
+        )
         assert [r["metric"] for r in rows] == metrics and metrics
         for row in rows:
             want = [d["metrics"].get(row["metric"]) for d in details]
@@ -529,7 +566,10 @@ def test_run_compare(served, corpus, page):
 def test_parallel_coordinates(served, corpus, page):
     results = served.http.get(f"/experiments/{corpus.alpha}/results").json()
     axes = _varied(results["rows"]) + results["metrics"]
-    assert len({r["cell"] for r in results["rows"]}) == 6 and _varied(results["rows"]) == ["haea.population", "haea.bits"]
+    assert len({r["cell"] for r in results["rows"]}) == 6 and _varied(results["rows"]) == [
+        "haea.population",
+        "haea.bits",
+    ]
     page.goto(f"{served.url}/#/experiments/{corpus.alpha}")
     page.wait_for_selector("#parallel-plot")
     assert json.loads(page.get_attribute("#parallel-plot", "data-axes")) == axes
@@ -567,8 +607,10 @@ def test_parallel_coordinates(served, corpus, page):
     assert (axes[1]["lo"], axes[1]["hi"]) == (5, 15) and axes[2]["values"] == [1.5, None, 4.5]
 
     # one cell: no parallel coordinates (nothing to draw a line between)
-    single = submit(served, {"protocol": "haea-convergence", "runs": 1, "seed": 2, "name": "one cell",
-                             "set": {"haea.generations": 5}})
+    single = submit(
+        served,
+        {"protocol": "haea-convergence", "runs": 1, "seed": 2, "name": "one cell", "set": {"haea.generations": 5}},
+    )
     assert wait_done(served, single, timeout=120)["status"] == "succeeded"
     page.goto(f"{served.url}/#/experiments/{single}")
     page.wait_for_function("document.querySelectorAll('#results-table tbody tr').length === 1")

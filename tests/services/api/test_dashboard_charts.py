@@ -91,13 +91,24 @@ def corpus(served):
     """Three robots (joints 2, 3, 4) over 3 targets; the README's sweep (population 6, 12, 24 x joints 2, 3 over
     30 targets: 180 rows); one cell without groups."""
     ids = SimpleNamespace(
-        robots=submit(served, {"protocol": "haea-robots", "runs": 2, "seed": 1, "name": "robots",
-                               "set": {"targets.count": 3}}),
-        sweep=submit(served, {"protocol": "haea-robots", "runs": 1, "seed": 1, "name": "readme sweep",
-                              "set": {"haea.generations": 5},
-                              "sweep": {"haea.population": [6, 12, 24], "robot.joints": [2, 3]}}),
-        single=submit(served, {"protocol": "haea-convergence", "runs": 1, "seed": 2, "name": "one cell",
-                               "set": {"haea.generations": 5}}),
+        robots=submit(
+            served, {"protocol": "haea-robots", "runs": 2, "seed": 1, "name": "robots", "set": {"targets.count": 3}}
+        ),
+        sweep=submit(
+            served,
+            {
+                "protocol": "haea-robots",
+                "runs": 1,
+                "seed": 1,
+                "name": "readme sweep",
+                "set": {"haea.generations": 5},
+                "sweep": {"haea.population": [6, 12, 24], "robot.joints": [2, 3]},
+            },
+        ),
+        single=submit(
+            served,
+            {"protocol": "haea-convergence", "runs": 1, "seed": 2, "name": "one cell", "set": {"haea.generations": 5}},
+        ),
     )
     for experiment_id in vars(ids).values():
         assert wait_done(served, experiment_id, timeout=120)["status"] == "succeeded"
@@ -118,8 +129,12 @@ def drawn(pg, selector: str) -> list[dict]:
     items = pg.evaluate("(sel) => document.querySelector(sel).__texts || []", selector)
     for it in items:
         a, b, c, d, e, f = it["t"]
-        local = [(it["x"] - it["left"], it["y"] - it["ascent"]), (it["x"] + it["right"], it["y"] - it["ascent"]),
-                 (it["x"] + it["right"], it["y"] + it["descent"]), (it["x"] - it["left"], it["y"] + it["descent"])]
+        local = [
+            (it["x"] - it["left"], it["y"] - it["ascent"]),
+            (it["x"] + it["right"], it["y"] - it["ascent"]),
+            (it["x"] + it["right"], it["y"] + it["descent"]),
+            (it["x"] - it["left"], it["y"] + it["descent"]),
+        ]
         it["quad"] = [(a * x + c * y + e, b * x + d * y + f) for x, y in local]
         it["anchor"] = (a * it["x"] + c * it["y"] + e, b * it["x"] + d * it["y"] + f)
     return [it for it in items if it["text"].strip()]
@@ -140,7 +155,12 @@ def _separated(p: list, q: list) -> bool:
 
 
 def overlaps(items: list[dict]) -> list[tuple[str, str]]:
-    return [(a["text"], b["text"]) for i, a in enumerate(items) for b in items[i + 1:] if not _separated(a["quad"], b["quad"])]
+    return [
+        (a["text"], b["text"])
+        for i, a in enumerate(items)
+        for b in items[i + 1 :]
+        if not _separated(a["quad"], b["quad"])
+    ]
 
 
 def _number(text: str) -> float | None:
@@ -152,13 +172,17 @@ def _number(text: str) -> float | None:
 
 def y_tick_values(items: list[dict]) -> list[float]:
     """The y axis's tick labels (numbers drawn right-aligned at the axis), top to bottom."""
-    ticks = [it for it in items if it["align"] == "right" and it["baseline"] == "middle" and _number(it["text"]) is not None]
+    ticks = [
+        it for it in items if it["align"] == "right" and it["baseline"] == "middle" and _number(it["text"]) is not None
+    ]
     return [_number(it["text"]) for it in sorted(ticks, key=lambda it: it["anchor"][1])]
 
 
 def x_tick_texts(items: list[dict]) -> list[str]:
     """A numeric x axis's tick labels (centred under the box), left to right."""
-    ticks = [it for it in items if it["align"] == "center" and it["baseline"] == "top" and _number(it["text"]) is not None]
+    ticks = [
+        it for it in items if it["align"] == "center" and it["baseline"] == "top" and _number(it["text"]) is not None
+    ]
     return [it["text"] for it in sorted(ticks, key=lambda it: it["anchor"][0])]
 
 
@@ -192,11 +216,23 @@ def test_a_constant_metric_gets_distinct_ticks_and_no_error_bars(served, texts_p
     equal = np.array([0.1, 0.1, 0.1])
     noisy = {"mean": float(equal.mean()), "std": float(equal.std(ddof=1)), "n": 3, "values": equal.tolist()}
     assert 0 < noisy["std"] < 1e-15 and noisy["mean"] != 0.1, noisy
-    assert stat(equal.tolist())["std"] == 0.0   # what the server computes now
-    one = [{"cell": c, "label": f"p={p}", "params": {"p": p}, "group": None, "runs": 3, "metrics": {"share": noisy}}
-           for c, p in enumerate((1, 2, 3))]
-    grouped = [{"cell": c, "label": f"p={p}", "params": {"p": p}, "group": {"target": g}, "runs": 3,
-                "metrics": {"share": noisy}} for c, p in enumerate((1, 2, 3)) for g in range(2)]
+    assert stat(equal.tolist())["std"] == 0.0  # what the server computes now
+    one = [
+        {"cell": c, "label": f"p={p}", "params": {"p": p}, "group": None, "runs": 3, "metrics": {"share": noisy}}
+        for c, p in enumerate((1, 2, 3))
+    ]
+    grouped = [
+        {
+            "cell": c,
+            "label": f"p={p}",
+            "params": {"p": p},
+            "group": {"target": g},
+            "runs": 3,
+            "metrics": {"share": noisy},
+        }
+        for c, p in enumerate((1, 2, 3))
+        for g in range(2)
+    ]
     pg.goto(served.url + "/")
     pg.wait_for_selector("main")
     for rows, canvases in ((one, ["#sweep-plot-0"]), (grouped, ["#sweep-plot-0", "#strip-plot"])):
@@ -213,7 +249,7 @@ def test_a_constant_metric_gets_distinct_ticks_and_no_error_bars(served, texts_p
             assert pixels["total"] > 50 and pixels["off"] == 0, (canvas, pixels)  # the line and dots only, no bars
             assert not overlaps(items), (canvas, overlaps(items))
     cells = pg.eval_on_selector_all("#per-cell-table tbody td.num", "tds => tds.map((td) => td.textContent)")
-    assert cells == ["2", "0.1 ± 0"] * 3, cells   # the table too: no "± 1.7e-17"
+    assert cells == ["2", "0.1 ± 0"] * 3, cells  # the table too: no "± 1.7e-17"
     screenshot(pg, "dashboard-constant-metric")
     no_console_errors(pg)
 
@@ -291,9 +327,11 @@ def test_one_cell_has_no_empty_across_section(served, corpus, page):
 
 def test_the_cell_selector_reads_the_cells_parameters(served, corpus, page):
     for experiment_id in (corpus.robots, corpus.sweep):
-        labels = list(dict.fromkeys(r["label"] for r in served.http.get(f"/experiments/{experiment_id}/results").json()["rows"]))
+        labels = list(
+            dict.fromkeys(r["label"] for r in served.http.get(f"/experiments/{experiment_id}/results").json()["rows"])
+        )
         page.goto(f"{served.url}/#/experiments/{experiment_id}")
-        page.wait_for_selector("#results-table", state="attached")   # folded for the sweep's 180 rows
+        page.wait_for_selector("#results-table", state="attached")  # folded for the sweep's 180 rows
         page.wait_for_function("(n) => document.querySelectorAll('#cell-select option').length === n", arg=len(labels))
         options = page.eval_on_selector_all("#cell-select option", "os => os.map((o) => [o.value, o.textContent])")
         assert options == [[str(i), label] for i, label in enumerate(labels)], options
@@ -308,8 +346,12 @@ def test_run_compare_heads_each_run_by_experiment_cell_and_run(served, corpus, p
     page.goto(f"{served.url}/#/runs/compare?ids={','.join(pick)}")
     page.wait_for_selector("#run-compare-metrics")
     heads = page.locator("#run-compare-runs thead th").all_inner_texts()
-    assert [h.strip() for h in heads] == ["robots · joints=2 · run 0", "robots · joints=2 · run 1", "robots · joints=4 · run 1",
-                                          "readme sweep · population=6 joints=2 · run 0"], heads
+    assert [h.strip() for h in heads] == [
+        "robots · joints=2 · run 0",
+        "robots · joints=2 · run 1",
+        "robots · joints=4 · run 1",
+        "readme sweep · population=6 joints=2 · run 0",
+    ], heads
     columns = page.locator("#run-compare-metrics thead th").all_inner_texts()[1:]
     assert len(set(columns)) == len(columns) == 2 * len(pick) - 1, columns
     assert all("run " in c for c in columns) and "Δ robots · joints=4 · run 1" in columns, columns
@@ -318,7 +360,9 @@ def test_run_compare_heads_each_run_by_experiment_cell_and_run(served, corpus, p
     page.wait_for_function("document.querySelectorAll('#run-compare-metrics thead th').length === 4")
     assert page.locator("#run-compare-metrics thead th").all_inner_texts()[1:] == ["run 0", "run 1", "Δ run 1"]
     assert [h.strip() for h in page.locator("#run-compare-runs thead th").all_inner_texts()] == [
-        "robots · joints=2 · run 0", "robots · joints=2 · run 1"]
+        "robots · joints=2 · run 0",
+        "robots · joints=2 · run 1",
+    ]
     no_console_errors(page)
 
 
@@ -339,7 +383,9 @@ def test_the_sweep_form_has_a_row_per_key_and_flags_a_bad_value_at_it(served, co
     assert rows.count() == 2
     spec = json.loads(page.inner_text("#spec-preview"))
     assert spec["sweep"] == {"haea.population": [6, "x"], "robot.joints": [2, 3]}
-    assert "≥ 2" in rows.nth(0).inner_text() and "integer" in rows.nth(0).inner_text()   # the key's range from the schema
+    assert (
+        "≥ 2" in rows.nth(0).inner_text() and "integer" in rows.nth(0).inner_text()
+    )  # the key's range from the schema
     assert not page.evaluate(UNLABELED)
 
     # the API's 422 names sweep.haea.population: its message at that row's values, the other row clean
@@ -368,8 +414,11 @@ def test_the_sweep_form_has_a_row_per_key_and_flags_a_bad_value_at_it(served, co
     page.click("#submit")
     page.wait_for_url(re.compile(r"#/experiments/[0-9a-f]+$"))
     created = page.url.rsplit("/", 1)[1]
-    page.wait_for_selector("#exp-progress-text")   # its page mounted (a mount still awaiting would clear the next page)
-    assert served.http.get(f"/experiments/{created}").json()["spec"]["sweep"] == {"haea.population": [6, 12], "robot.joints": [2, 3]}
+    page.wait_for_selector("#exp-progress-text")  # its page mounted (a mount still awaiting would clear the next page)
+    assert served.http.get(f"/experiments/{created}").json()["spec"]["sweep"] == {
+        "haea.population": [6, 12],
+        "robot.joints": [2, 3],
+    }
     served.http.post(f"/experiments/{created}/cancel")
 
     # an experiment's sweep comes back as rows
@@ -377,5 +426,8 @@ def test_the_sweep_form_has_a_row_per_key_and_flags_a_bad_value_at_it(served, co
     page.wait_for_function("document.querySelectorAll('#sweep-editor .sweep-row').length === 2")
     assert [rows.nth(i).locator(".sweep-key").input_value() for i in range(2)] == ["haea.population", "robot.joints"]
     assert [rows.nth(i).locator(".sweep-values").input_value() for i in range(2)] == ["6, 12, 24", "2, 3"]
-    assert json.loads(page.inner_text("#spec-preview"))["sweep"] == {"haea.population": [6, 12, 24], "robot.joints": [2, 3]}
+    assert json.loads(page.inner_text("#spec-preview"))["sweep"] == {
+        "haea.population": [6, 12, 24],
+        "robot.joints": [2, 3],
+    }
     no_console_errors(page)

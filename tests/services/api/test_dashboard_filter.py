@@ -22,7 +22,7 @@ def test_filter_box_sort_by_metric_error_and_across(served, corpus, page):
     page.fill("#filter", "params.haea.generations = 5")
     wait_rows(page, [corpus.beta])
     page.fill("#filter", "params.haea.generations < 15 and protocol = 'haea-grid'")
-    wait_rows(page, [corpus.delta, corpus.beta])                  # newest first
+    wait_rows(page, [corpus.delta, corpus.beta])  # newest first
     assert "filter=params.haea.generations" in page.url
     page.fill("#filter", "params.haea.generations = 20 and tag = 'baseline'")
     wait_rows(page, [corpus.alpha])
@@ -42,16 +42,23 @@ def test_filter_box_sort_by_metric_error_and_across(served, corpus, page):
     assert sorted(grid) == sorted([corpus.alpha, corpus.beta, corpus.delta])
     assert page.is_hidden("#filter-error") and page.get_attribute("#filter", "aria-invalid") is None
     page.select_option("#sort-metric", "distance")
-    by_metric = api_ids(served, filter="protocol = 'haea-grid' and metrics.distance >= 0", sort="metrics.distance",
-                        order="asc")
+    by_metric = api_ids(
+        served, filter="protocol = 'haea-grid' and metrics.distance >= 0", sort="metrics.distance", order="asc"
+    )
     wait_rows(page, by_metric)
     assert "sort=metrics.distance" in page.url
-    cells = served.http.get("/experiments", params={"filter": "protocol = 'haea-grid' and metrics.distance >= 0",
-                                                    "sort": "metrics.distance", "order": "asc"}).json()["cells"]
+    cells = served.http.get(
+        "/experiments",
+        params={
+            "filter": "protocol = 'haea-grid' and metrics.distance >= 0",
+            "sort": "metrics.distance",
+            "order": "asc",
+        },
+    ).json()["cells"]
     first = [c for c in cells if c["experiment"] == by_metric[0]]
     shown = page.locator(f"tr[data-id='{by_metric[0]}'] .matched-cells li").all_inner_texts()
     assert len(shown) == len(first) and shown[0].startswith(f"{first[0]['label']} (1 run): distance")
-    page.reload()   # the state is in the hash
+    page.reload()  # the state is in the hash
     wait_rows(page, by_metric)
     assert page.input_value("#filter") == "protocol = 'haea-grid' and metrics.distance >= 0"
     assert page.input_value("#sort-metric") == "distance"

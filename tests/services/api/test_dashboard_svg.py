@@ -42,16 +42,17 @@ def served(tmp_path_factory):
 @pytest.fixture(scope="module")
 def corpus(served):
     """Two haea-grid experiments (20 and 5 generations) to compare; a haea-robots one for the experiment page."""
+
     def submit(spec: dict) -> str:
         res = served.http.post("/experiments", json=spec)
         assert res.status_code == 202, res.text
         return res.json()["id"]
+
     grid = {"protocol": "haea-grid", "runs": 1, "seed": 1}
     ids = SimpleNamespace(
         alpha=submit({**grid, "name": "grid alpha", "set": {"targets.count": 2}}),
         beta=submit({**grid, "name": "grid beta", "set": {"targets.count": 2, "haea.generations": 5}}),
-        robots=submit({"protocol": "haea-robots", "runs": 2, "seed": 1, "name": "robots",
-                       "set": {"targets.count": 3}}),
+        robots=submit({"protocol": "haea-robots", "runs": 2, "seed": 1, "name": "robots", "set": {"targets.count": 3}}),
     )
     for experiment_id in vars(ids).values():
         assert wait_done(served, experiment_id, timeout=120)["status"] == "succeeded"
@@ -115,7 +116,7 @@ def check_svg(pg, canvas_id: str) -> dict:
     canvas_texts = drawn(pg, f"#{canvas_id}")
     svg_texts = [t for t in root.iter(f"{SVG}text") if (t.text or "").strip()]
     assert [t.text for t in svg_texts] == [it["text"] for it in canvas_texts], canvas_id
-    assert len(svg_texts) >= 4, [t.text for t in svg_texts]   # ticks on both axes at least
+    assert len(svg_texts) >= 4, [t.text for t in svg_texts]  # ticks on both axes at least
     anchors = {"left": "start", "start": "start", "center": "middle", "right": "end", "end": "end"}
     for element, it in zip(svg_texts, canvas_texts):
         a, b, c, d, e, f = _matrix(element)

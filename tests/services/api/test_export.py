@@ -25,7 +25,7 @@ def api(fresh_api):
 
 def _rows(text: str, crlf: bool = True) -> list[dict[str, str]]:
     assert text.startswith("experiment,protocol,cell,label,run,run_id,seed,")
-    assert "\r\n" in text or not crlf   # RFC 4180 line ends (a terminal's capture may turn them into \n)
+    assert "\r\n" in text or not crlf  # RFC 4180 line ends (a terminal's capture may turn them into \n)
     return list(csv.DictReader(io.StringIO(text)))
 
 
@@ -38,7 +38,7 @@ def test_one_experiment_in_long_form(api):
     rows = _rows(r.text)
     cells = plan(ExperimentSpec.model_validate(spec(runs=2, set={"haea.generations": 5})))
     header = list(rows[0])
-    assert header[7] == "group.target"   # fake_result's groups have one key
+    assert header[7] == "group.target"  # fake_result's groups have one key
     params = [k for k in header if k.startswith("param.")]
     varied = sorted({f"param.{k}" for c in cells for k in c.overrides} | {"param.haea.generations"})
     assert params == varied
@@ -52,10 +52,10 @@ def test_one_experiment_in_long_form(api):
         for key, value in cells[c].overrides.items():
             assert row[f"param.{key}"] == str(value)
         if row["metric"] not in METRICS:
-            continue   # a metric the protocol derives from its records (Protocol.complete): not fake_result's
+            continue  # a metric the protocol derives from its records (Protocol.complete): not fake_result's
         i = METRICS.index(row["metric"])
         if row["group.target"] == "":
-            assert float(row["value"]) == pytest.approx(c + run)          # over the whole run
+            assert float(row["value"]) == pytest.approx(c + run)  # over the whole run
         else:
             t = int(row["group.target"])
             assert float(row["value"]) == pytest.approx(10 * c + t + run / 10 + i)
@@ -84,8 +84,9 @@ def test_several_experiments_and_the_cli(api, tmp_path):
     assert shown.exit_code == 0 and _rows(shown.stdout, crlf=False)[0]["experiment"] == a
 
 
-@pytest.mark.parametrize("ids, status", [("", 422), ("abc", 422), ("0123456789ab,0123456789ab", 422),
-                                         ("0123456789ab", 404)])
+@pytest.mark.parametrize(
+    "ids, status", [("", 422), ("abc", 422), ("0123456789ab,0123456789ab", 422), ("0123456789ab", 404)]
+)
 def test_bad_id_lists(api, ids, status):
     r = api.http.get("/export.csv", params={"ids": ids})
     assert r.status_code == status, r.text
@@ -105,21 +106,32 @@ def test_across_by_hand():
     as each run's mean over its groups, unset values as 'default', numbers in numeric order."""
     from motionlearn.report.across import AcrossError, across
 
-    header = ["experiment", "protocol", "cell", "label", "run", "run_id", "seed", "group.target", "param.a",
-              "metric", "value"]
+    header = [
+        "experiment",
+        "protocol",
+        "cell",
+        "label",
+        "run",
+        "run_id",
+        "seed",
+        "group.target",
+        "param.a",
+        "metric",
+        "value",
+    ]
     lines = [
         ["e1", "p", "0", "a=10", "0", "", "0", "", "10", "d", "4.0"],
         ["e1", "p", "0", "a=10", "1", "", "0", "", "10", "d", "6.0"],
-        ["e1", "p", "1", "a=2", "0", "", "0", "", "2", "d", "nan"],   # a run that reached no number
+        ["e1", "p", "1", "a=2", "0", "", "0", "", "2", "d", "nan"],  # a run that reached no number
         ["e2", "p", "0", "", "0", "", "0", "", "", "d", "7.0"],
-        ["e2", "p", "0", "", "0", "", "0", "0", "", "g", "1.0"],     # g only per target: the run's mean, 2
+        ["e2", "p", "0", "", "0", "", "0", "0", "", "g", "1.0"],  # g only per target: the run's mean, 2
         ["e2", "p", "0", "", "0", "", "0", "1", "", "g", "3.0"],
     ]
     result = across(header, lines, "param.a", "d")
     assert [v["x"] for v in result["values"]] == ["2", "10", "default"] and not result["numeric"]
     ten = result["values"][1]
-    assert ten["n"] == 2 and ten["mean"] == 5.0 and ten["std"] == pytest.approx(2 ** 0.5)
-    half = 12.706204736174707 * 2 ** 0.5 / 2 ** 0.5      # t(0.975, 1) x std / sqrt(n)
+    assert ten["n"] == 2 and ten["mean"] == 5.0 and ten["std"] == pytest.approx(2**0.5)
+    half = 12.706204736174707 * 2**0.5 / 2**0.5  # t(0.975, 1) x std / sqrt(n)
     assert ten["ci95"] == pytest.approx([5.0 - half, 5.0 + half])
     assert result["values"][0] == {"x": "2", "n": 0, "mean": None, "std": None, "ci95": None}
     assert across(header, lines, "param.a", "d", default_value="0")["values"][0]["x"] == "0"
@@ -150,8 +162,9 @@ def test_across_experiments_through_the_api_and_the_cli(api, tmp_path):
         assert v["n"] == sample.size and v["mean"] == pytest.approx(sample.mean())
         assert v["ci95"] == pytest.approx([sample.mean() - half, sample.mean() + half])
     assert len(body["points"]) == CELLS * 5
-    by_population = api.http.get("/across", params={"ids": a, "x": "param.haea.population",
-                                                    "metric": METRICS[0]}).json()
+    by_population = api.http.get(
+        "/across", params={"ids": a, "x": "param.haea.population", "metric": METRICS[0]}
+    ).json()
     assert by_population["numeric"] and [float(v["x"]) for v in by_population["values"]] == [5.0, 10.0, 15.0]
     bad = api.http.get("/across", params={"ids": a, "x": "param.nothing", "metric": METRICS[0]})
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "x"]
@@ -164,7 +177,7 @@ def test_across_experiments_through_the_api_and_the_cli(api, tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"{CELLS * 5} runs" in done.stderr
     table = cli(api, "plot", a, b, "--x", "param.fitness.alpha", "--metric", METRICS[0])
     assert table.exit_code == 0 and "0.8" in table.stdout and "95 % interval" in table.stdout
-    vector = tmp_path / "alpha.svg"   # the suffix picks the format: an SVG drawing, its texts as <text>
+    vector = tmp_path / "alpha.svg"  # the suffix picks the format: an SVG drawing, its texts as <text>
     done = cli(api, "plot", a, b, "--x", "param.fitness.alpha", "--metric", METRICS[0], "--out", str(vector))
     assert done.exit_code == 0, done.output
     assert vector.read_text(encoding="utf-8").lstrip().startswith("<?xml") and "<svg" in vector.read_text()
@@ -173,8 +186,10 @@ def test_across_experiments_through_the_api_and_the_cli(api, tmp_path):
     assert root.findall(".//{http://www.w3.org/2000/svg}path"), "no paths: not a vector drawing"
     assert not root.findall(".//{http://www.w3.org/2000/svg}image"), "a raster image inside the SVG"
     nowhere = SimpleNamespace(url="http://127.0.0.1:9")  # no server there: a request would fail otherwise
-    for args, words in ((["--out", str(tmp_path / "x.gif")], ("--out", "*.png or *.svg")),
-                        (["--out", str(tmp_path)], ("--out", "a folder"))):
+    for args, words in (
+        (["--out", str(tmp_path / "x.gif")], ("--out", "*.png or *.svg")),
+        (["--out", str(tmp_path)], ("--out", "a folder")),
+    ):
         refused = cli(nowhere, "plot", a, "--x", "seed", "--metric", METRICS[0], *args)  # before any request
         assert refused.exit_code == 2 and all(w in refused.stderr for w in words), refused.stderr
     assert not (tmp_path / "x.gif").exists()

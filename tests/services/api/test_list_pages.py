@@ -65,7 +65,7 @@ def test_walking_the_cursor_gives_the_whole_list_once_in_every_sort_and_order(ap
     assert whole["next_cursor"] is None and whole["next"] is None
     for limit in (1, 2, 5):
         assert walk(api.http, limit, sort=sort, order=order) == reference, (sort, order, limit)
-    if sort == "created":   # an independent reference for the default order: creation time, newest first
+    if sort == "created":  # an independent reference for the default order: creation time, newest first
         times = [item["created_at"] for item in whole["items"]]
         assert times == sorted(times, reverse=order == "desc")
 
@@ -98,7 +98,7 @@ def test_a_client_walking_the_list_while_others_submit_sees_no_repeat_and_no_gap
             if not page["next"]:
                 break
             page = api.http.get(page["next"]).json()
-        while len(submitted) < 3:   # the thread did submit while the walk went on
+        while len(submitted) < 3:  # the thread did submit while the walk went on
             threading.Event().wait(0.05)
     finally:
         stop.set()
@@ -108,10 +108,11 @@ def test_a_client_walking_the_list_while_others_submit_sees_no_repeat_and_no_gap
 
     by_offset: list[str] = []
     for offset in range(0, 9, 3):
-        by_offset += [i["id"] for i in api.http.get("/experiments", params={"limit": 3, "offset": offset}).json()
-                      ["items"]]
+        by_offset += [
+            i["id"] for i in api.http.get("/experiments", params={"limit": 3, "offset": offset}).json()["items"]
+        ]
         api.http.post("/experiments", json=spec(runs=1, name="between offset pages"))
-    assert len(set(by_offset)) < len(by_offset)   # offset pages shift under new submissions: repeats
+    assert len(set(by_offset)) < len(by_offset)  # offset pages shift under new submissions: repeats
 
 
 def test_the_old_response_shape_and_offset_still_work(api):
@@ -122,7 +123,7 @@ def test_the_old_response_shape_and_offset_still_work(api):
     assert page["next_cursor"] is None
     first = api.http.get("/experiments", params={"limit": 2, "offset": 1}).json()
     assert [i["id"] for i in first["items"]] == ids[::-1][1:3]
-    after = api.http.get(first["next"]).json()   # next from an offset page: keyset from there on
+    after = api.http.get(first["next"]).json()  # next from an offset page: keyset from there on
     assert [i["id"] for i in after["items"]] == ids[::-1][3:5] and after["offset"] == 0 and after["total"] == 5
     filtered = api.http.get("/experiments", params={"limit": 1, "q": "e", "order": "asc"}).json()
     assert "q=e" in filtered["next"] and "order=asc" in filtered["next"]
@@ -142,26 +143,32 @@ def test_unknown_query_parameters_and_bad_cursors_are_a_422_naming_them(api):
     for bad in ("abc", "", "a" * 3000, "x\x1by", "WyJjcmVhdGVkIl0", "bm90IGpzb24", "W10"):
         response = api.http.get("/experiments", params={"cursor": bad})
         assert problems(response) == ["cursor"], bad
-        assert bad[:20] not in response.text or len(bad) < 4, response.text   # not echoed back
-    deep = b"[" * 1400   # deeper than json's recursion limit: a 422, not a RecursionError's 500
-    far = b'["created","desc",null,"9999-12-31T23:59:59-05:00","0123456789ab"]'   # past year 9999 in UTC
+        assert bad[:20] not in response.text or len(bad) < 4, response.text  # not echoed back
+    deep = b"[" * 1400  # deeper than json's recursion limit: a 422, not a RecursionError's 500
+    far = b'["created","desc",null,"9999-12-31T23:59:59-05:00","0123456789ab"]'  # past year 9999 in UTC
     early = b'["name","asc","x","0001-01-01T00:00:00+05:00","0123456789ab"]'
     for raw, sort in ((deep, "created"), (far, "created"), (early, "name")):
         cursor = base64.urlsafe_b64encode(raw).decode().rstrip("=")
         order = "asc" if sort == "name" else "desc"
-        assert problems(api.http.get("/experiments", params={"cursor": cursor, "sort": sort, "order": order})
-                        ) == ["cursor"], raw[:40]
+        assert problems(api.http.get("/experiments", params={"cursor": cursor, "sort": sort, "order": order})) == [
+            "cursor"
+        ], raw[:40]
     cursor = api.http.get("/experiments", params={"limit": 1}).json()["next_cursor"]
     assert problems(api.http.get("/experiments", params={"cursor": cursor, "sort": "name"})) == ["cursor"]
     assert problems(api.http.get("/experiments", params={"cursor": cursor, "order": "asc"})) == ["cursor"]
     assert problems(api.http.get("/experiments", params={"cursor": cursor, "offset": 3})) == ["offset"]
     assert api.http.get("/experiments", params={"cursor": cursor, "offset": 0}).status_code == 200
-    for path in (f"/experiments/{info.id}", f"/experiments/{info.id}/runs", "/healthz", "/protocols",
-                 f"/compare?ids={info.id}"):
+    for path in (
+        f"/experiments/{info.id}",
+        f"/experiments/{info.id}/runs",
+        "/healthz",
+        "/protocols",
+        f"/compare?ids={info.id}",
+    ):
         joiner = "&" if "?" in path else "?"
         assert problems(api.http.get(f"{path}{joiner}bogus=1")) == ["bogus"], path
-    assert api.http.get(f"/experiments/{info.id}", params={"wait": 0}).status_code == 200   # declared ones pass
-    assert api.http.get("/ui", params={"utm_source": "x"}).status_code == 200   # pages take any query
+    assert api.http.get(f"/experiments/{info.id}", params={"wait": 0}).status_code == 200  # declared ones pass
+    assert api.http.get("/ui", params={"utm_source": "x"}).status_code == 200  # pages take any query
 
 
 def test_the_document_states_the_422_of_an_unknown_query_parameter_on_every_operation():
@@ -193,10 +200,10 @@ def test_the_cursor_codec_round_trips_and_refuses_other_sorts():
         decode_cursor(cursor, "name", "desc")
     created = encode_cursor("created", "desc", (position[1], position[1], position[2]))
     assert decode_cursor(created, "created", "desc") == (position[1], position[1], position[2])
-    longest = encode_cursor("name", "desc", ("\U0001d11e" * 200, position[1], position[2]))   # 200 x 4 bytes
+    longest = encode_cursor("name", "desc", ("\U0001d11e" * 200, position[1], position[2]))  # 200 x 4 bytes
     assert len(longest) <= MAX_CURSOR_LENGTH and decode_cursor(longest, "name", "desc")[0] == "\U0001d11e" * 200
     surrogate = base64.urlsafe_b64encode(b'["name","asc","\\ud800","2026-12-24T21:00:01+00:00","0123456789ab"]')
-    with pytest.raises(BadCursor):   # a lone surrogate (JSON's escape) SQLite cannot bind
+    with pytest.raises(BadCursor):  # a lone surrogate (JSON's escape) SQLite cannot bind
         decode_cursor(surrogate.decode().rstrip("="), "name", "asc")
 
 
@@ -205,7 +212,7 @@ def test_list_prints_the_command_of_the_next_page_and_that_command_gives_it(api)
     newest_first = ids[::-1]
     seen: list[str] = []
     args = ["list", "--limit", "3", "--server", api.url]
-    for _ in range(5):   # each time the printed command as it is, --server included
+    for _ in range(5):  # each time the printed command as it is, --server included
         result = CliRunner().invoke(APP, args, env={"COLUMNS": "200", "MOTIONLEARN_URL": None})
         assert result.exit_code == 0, result.output
         seen += [i for i in newest_first if i in result.stdout]
@@ -218,13 +225,15 @@ def test_list_prints_the_command_of_the_next_page_and_that_command_gives_it(api)
         args = words[1:]
     assert seen == newest_first
     # the server from the environment stays there, and the token is never printed
-    quiet = CliRunner().invoke(APP, ["list", "--limit", "3"], env={"MOTIONLEARN_URL": api.url,
-                                                                    "MOTIONLEARN_API_TOKEN": "t0ken-secret"})
+    quiet = CliRunner().invoke(
+        APP, ["list", "--limit", "3"], env={"MOTIONLEARN_URL": api.url, "MOTIONLEARN_API_TOKEN": "t0ken-secret"}
+    )
     assert quiet.exit_code == 0, quiet.output
     line = quiet.stderr.splitlines()[-1]
     assert line.startswith("more: motionlearn list --limit 3 --cursor ") and "t0ken" not in quiet.output, line
-    filtered = CliRunner().invoke(APP, ["list", "--limit", "1", "-q", "exp", "--sort", "name", "--asc",
-                                        "--server", api.url])
+    filtered = CliRunner().invoke(
+        APP, ["list", "--limit", "1", "-q", "exp", "--sort", "name", "--asc", "--server", api.url]
+    )
     words = shlex.split(filtered.stderr.splitlines()[-1].removeprefix("more: "))
     assert words[2:9] == ["--query", "exp", "--sort", "name", "--asc", "--limit", "1"], words
     both = CliRunner().invoke(APP, ["list", "--cursor", "abc", "--offset", "2", "--server", api.url])

@@ -35,12 +35,37 @@ HERE = Path(__file__).resolve().parent / "openapi"
 BIN = Path(sys.executable).parent
 TOKEN = "openapi-test-token-5f2a"
 STATUSES = ["queued", "running", "succeeded", "failed", "cancelled"]
-OPERATIONS = {"create_experiment", "list_experiments", "get_experiment", "get_results", "get_results_csv",
-              "list_runs", "cancel_experiment", "get_run", "get_weights", "get_artifact", "post_trajectory",
-              "get_trajectory", "list_protocols", "get_schemas", "get_protocol", "healthz", "update_experiment",
-              "estimate_experiment", "compare", "import_experiment", "export_experiment", "export_experiments",
-              "get_across"}
-WRITES = {"create_experiment", "cancel_experiment", "update_experiment", "import_experiment"}  # estimate writes nothing: a read
+OPERATIONS = {
+    "create_experiment",
+    "list_experiments",
+    "get_experiment",
+    "get_results",
+    "get_results_csv",
+    "list_runs",
+    "cancel_experiment",
+    "get_run",
+    "get_weights",
+    "get_artifact",
+    "post_trajectory",
+    "get_trajectory",
+    "list_protocols",
+    "get_schemas",
+    "get_protocol",
+    "healthz",
+    "update_experiment",
+    "estimate_experiment",
+    "compare",
+    "import_experiment",
+    "export_experiment",
+    "export_experiments",
+    "get_across",
+}
+WRITES = {
+    "create_experiment",
+    "cancel_experiment",
+    "update_experiment",
+    "import_experiment",
+}  # estimate writes nothing: a read
 
 
 def document(**settings) -> dict:
@@ -77,8 +102,10 @@ def test_security_is_stated_per_operation_and_only_where_the_token_is_checked():
         assert op["security"] == ([{"bearer": []}] if protected else []), op["operationId"]
         assert ("401" in op["responses"]) == protected, op["operationId"]
     assert writes_doc["components"]["securitySchemes"]["bearer"] == {
-        "type": "http", "scheme": "bearer", "description": writes_doc["components"]["securitySchemes"]["bearer"]
-        ["description"]}
+        "type": "http",
+        "scheme": "bearer",
+        "description": writes_doc["components"]["securitySchemes"]["bearer"]["description"],
+    }
 
     reads_doc = document(api_token=TOKEN, protect_reads=True)
     for _, _, op in operations(reads_doc):
@@ -103,7 +130,7 @@ def test_status_codes_names_and_parameters():
         for code, response in responses.items():
             if code not in ("304",):
                 assert response.get("content"), (path, method, code)
-        for param in params:   # an HTTP parameter is absent or a value: never null
+        for param in params:  # an HTTP parameter is absent or a value: never null
             assert "null" not in json.dumps(param["schema"]), (path, param)
     # one status enum, referenced wherever a status is
     enums = [(p, n["enum"]) for p, n in walk(doc) if "enum" in n and sorted(n["enum"]) == sorted(STATUSES)]
@@ -124,8 +151,7 @@ def test_status_codes_names_and_parameters():
                 assert not (option.get("type") == "object" and "$ref" not in option), (name, prop)
     # bounds are JSON Schema's keywords: pydantic's own (ge, lt, ...) in a schema are bounds no client sees
     pydantic_words = {"ge", "gt", "le", "lt", "min_length", "max_length", "multiple_of", "allow_inf_nan"}
-    leaked = [(p, sorted(pydantic_words & set(n))) for p, n in walk(doc)
-              if "type" in n and pydantic_words & set(n)]
+    leaked = [(p, sorted(pydantic_words & set(n))) for p, n in walk(doc) if "type" in n and pydantic_words & set(n)]
     assert not leaked, leaked
     # CSV is an operation of its own, JSON the other's only content
     results = doc["paths"]["/experiments/{experiment_id}/results"]["get"]["responses"]["200"]["content"]
@@ -157,7 +183,8 @@ def test_the_document_states_the_bounds_and_lists_the_rules_beyond_them():
     for _, _, op in operations(doc):
         if "requestBody" in op:
             assert op["responses"]["415"]["content"]["application/json"]["schema"] == {
-                "$ref": "#/components/schemas/ErrorOut"}, op["operationId"]
+                "$ref": "#/components/schemas/ErrorOut"
+            }, op["operationId"]
 
 
 def test_allow_lists_every_method_of_a_path(tmp_path, migrated_db, live_server):
@@ -188,9 +215,24 @@ def _api_process(folder: Path, env: dict[str, str]):
     port = free_port()
     log = (folder / "api.log").open("w")
     base = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONLEARN_")}
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli.main", "api", "--data-dir", str(folder), "--port",
-                             str(port), "--log-level", "warning"], env={**base, "PYTHONPATH": str(ROOT), **env},
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.cli.main",
+            "api",
+            "--data-dir",
+            str(folder),
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        env={**base, "PYTHONPATH": str(ROOT), **env},
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
     while True:
@@ -212,18 +254,35 @@ CASES = int(os.environ.get("MOTIONLEARN_SCHEMATHESIS_CASES", "5"))
 def test_schemathesis_finds_no_failure(tmp_path, secured):
     """Every schemathesis check (the custom one of tests/services/api/openapi included), CASES cases per operation and
     phase, seed 1: 0 failures, 0 errors."""
-    env = {"MOTIONLEARN_MAX_WAIT_SECONDS": "1"}   # the document says so; long-polls stay short
+    env = {"MOTIONLEARN_MAX_WAIT_SECONDS": "1"}  # the document says so; long-polls stay short
     if secured:
         env.update(MOTIONLEARN_API_TOKEN=TOKEN, MOTIONLEARN_PROTECT_READS="true")
     proc, url = _api_process(tmp_path / "data", env)
     try:
-        argv = [str(BIN / "st"), "--config-file", str(HERE / "schemathesis.toml"), "--no-color", "run",
-                f"{url}/openapi.json", "--checks", "all", "-n", str(CASES), "--seed", "1", "--workers", "1",
-                "--request-timeout", "20", "--no-shrink"]
+        argv = [
+            str(BIN / "st"),
+            "--config-file",
+            str(HERE / "schemathesis.toml"),
+            "--no-color",
+            "run",
+            f"{url}/openapi.json",
+            "--checks",
+            "all",
+            "-n",
+            str(CASES),
+            "--seed",
+            "1",
+            "--workers",
+            "1",
+            "--request-timeout",
+            "20",
+            "--no-shrink",
+        ]
         if secured:
             argv += ["-H", f"Authorization: Bearer {TOKEN}"]
-        done = subprocess.run(argv, env={**os.environ, "PYTHONPATH": str(HERE)}, capture_output=True, text=True,
-                              timeout=600, cwd=tmp_path)
+        done = subprocess.run(
+            argv, env={**os.environ, "PYTHONPATH": str(HERE)}, capture_output=True, text=True, timeout=600, cwd=tmp_path
+        )
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(30)
@@ -250,9 +309,23 @@ def test_a_generated_client_submits_polls_and_reads_results(tmp_path):
         (tmp_path / "openapi.json").write_text(httpx.get(f"{served.url}/openapi.json").text)
         (tmp_path / "config.yaml").write_text("package_name_override: mlclient\npost_hooks: []\n")
         generated = subprocess.run(
-            [GENERATOR, "generate", "--path", "openapi.json", "--config", "config.yaml",
-             "--meta", "none", "--output-path", "mlclient"], cwd=tmp_path, capture_output=True, text=True,
-            timeout=300)
+            [
+                GENERATOR,
+                "generate",
+                "--path",
+                "openapi.json",
+                "--config",
+                "config.yaml",
+                "--meta",
+                "none",
+                "--output-path",
+                "mlclient",
+            ],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert generated.returncode == 0, generated.stdout + generated.stderr
         sys.path.insert(0, str(tmp_path))
         try:
@@ -260,14 +333,23 @@ def test_a_generated_client_submits_polls_and_reads_results(tmp_path):
             from mlclient.api.experiments import create_experiment, get_experiment, get_results, get_results_csv
             from mlclient.models import ExperimentCreated, ExperimentOut, ExperimentResults, ExperimentSpec, Status
 
-            client = client_module.Client(base_url=served.url, raise_on_unexpected_status=True, timeout=httpx.Timeout(60))
-            spec = ExperimentSpec.from_dict({"protocol": "haea-grid", "runs": 1, "seed": 4,
-                                             "set": {"haea.generations": 3}, "name": "generated client"})
+            client = client_module.Client(
+                base_url=served.url, raise_on_unexpected_status=True, timeout=httpx.Timeout(60)
+            )
+            spec = ExperimentSpec.from_dict(
+                {
+                    "protocol": "haea-grid",
+                    "runs": 1,
+                    "seed": 4,
+                    "set": {"haea.generations": 3},
+                    "name": "generated client",
+                }
+            )
             created = create_experiment.sync(client=client, body=spec)
             assert isinstance(created, ExperimentCreated) and created.status == Status.QUEUED
             deadline = time.monotonic() + 240
             while True:
-                info = get_experiment.sync(created.id, client=client, wait=1)   # no If-None-Match: no header sent
+                info = get_experiment.sync(created.id, client=client, wait=1)  # no If-None-Match: no header sent
                 assert isinstance(info, ExperimentOut)
                 if info.status in (Status.SUCCEEDED, Status.FAILED, Status.CANCELLED):
                     break

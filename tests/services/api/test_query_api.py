@@ -23,11 +23,16 @@ def result(distance: float, grouped: bool = False) -> RunResult:
     """A run whose distance is ``distance``: over the whole run, or (grouped) only per target, two targets
     around it (their mean is it)."""
     if grouped:
-        return RunResult(metrics={}, groups=[{"key": {"target": t}, "metrics": {"distance": distance + d}}
-                                             for t, d in ((0, -1.0), (1, 1.0))],
-                         histories={}, records={}, artifacts={})
-    return RunResult(metrics={"distance": distance, "best_fitness": -distance}, groups=[], histories={}, records={},
-                     artifacts={})
+        return RunResult(
+            metrics={},
+            groups=[{"key": {"target": t}, "metrics": {"distance": distance + d}} for t, d in ((0, -1.0), (1, 1.0))],
+            histories={},
+            records={},
+            artifacts={},
+        )
+    return RunResult(
+        metrics={"distance": distance, "best_fitness": -distance}, groups=[], histories={}, records={}, artifacts={}
+    )
 
 
 def complete(store, values) -> None:
@@ -65,10 +70,12 @@ def test_a_metric_and_a_parameter_must_hold_in_the_same_cell(three):
     page = listed(api, filter="params.haea.population = 10 and metrics.distance < 25")
     assert [i["id"] for i in page["items"]] == [b, a] and page["total"] == 2
     assert [(m["experiment"], m["cell"], m["label"], m["runs"], m["metrics"]) for m in page["cells"]] == [
-        (b, 2, "population=10 bits=8", 2, {"distance": 7.5}), (b, 3, "population=10 bits=5", 2, {"distance": 8.5}),
-        (a, 2, "population=10 bits=8", 2, {"distance": 20.5})]
-    assert ids(api, filter="metrics.distance > 6 and metrics.distance < 9") == [b]   # A's means: 0.5, 10.5, …
-    assert ids(api, filter="metrics.distance >= 50.5") == [a]                        # A's cell 5
+        (b, 2, "population=10 bits=8", 2, {"distance": 7.5}),
+        (b, 3, "population=10 bits=5", 2, {"distance": 8.5}),
+        (a, 2, "population=10 bits=8", 2, {"distance": 20.5}),
+    ]
+    assert ids(api, filter="metrics.distance > 6 and metrics.distance < 9") == [b]  # A's means: 0.5, 10.5, …
+    assert ids(api, filter="metrics.distance >= 50.5") == [a]  # A's cell 5
     assert ids(api, filter="metrics.distance < 0") == []
     # B's distance is per target only: each run's mean over its targets (5 + c + r), as GET /across takes it
     assert ids(api, filter="metrics.distance = 5.5") == [b]
@@ -77,7 +84,7 @@ def test_a_metric_and_a_parameter_must_hold_in_the_same_cell(three):
 def test_a_parameter_left_at_its_default_matches_its_default(three):
     api, a, b, c = three
     assert ids(api, filter="params.haea.generations = 3") == [b]
-    assert ids(api, filter="params.haea.generations = 20") == [c, a]   # the protocol's default, never set
+    assert ids(api, filter="params.haea.generations = 20") == [c, a]  # the protocol's default, never set
     assert ids(api, filter="params.haea.generations != 3 and params.haea.bits in (5, 8)") == [c, a]
     assert listed(api, filter="params.haea.generations = 20")["cells"][0]["metrics"] == {}
 
@@ -88,13 +95,13 @@ def test_experiment_wide_terms(three):
     assert ids(api, filter="status = 'queued'") == [c] and ids(api, filter="status != 'succeeded'") == [c]
     assert ids(api, filter="tag = 'faithful'") == [a] and ids(api, filter="tags.study = 'faithful'") == [a]
     assert ids(api, filter="tag != 'faithful'") == [c, b] and ids(api, filter="tag like 'study:%'") == [a]
-    assert ids(api, filter="name like 'Faith%'") == [a]                  # like: case-sensitive
+    assert ids(api, filter="name like 'Faith%'") == [a]  # like: case-sensitive
     assert ids(api, filter="name ilike 'faith%'") == [b, a]
     assert ids(api, filter=f"id in ('{a}', '{c}')") == [c, a]
     assert ids(api, filter=f"protocol = '{PROTOCOL}' and created > '2000-01-01'") == [c, b, a]
     assert ids(api, filter="created < '2000-01-01'") == [] and ids(api, filter="finished < '2000-01-01'") == []
     day = api.store.get_experiment(a).created_at.date().isoformat()
-    assert ids(api, filter=f"created = '{day}'") == [c, b, a]           # a date alone: that whole day
+    assert ids(api, filter=f"created = '{day}'") == [c, b, a]  # a date alone: that whole day
     # with the older filters and the text search
     assert ids(api, filter="status = 'finished'", q="faithful", tag="faithful") == [a]
 
@@ -116,24 +123,29 @@ def test_sort_by_a_metric_walks_by_cursor_consistently(three):
         if cursor is None:
             break
         cursors.append(cursor)
-    assert walked == [a, b, c] and len(cursors) == 2   # C's page: after a position without a value
+    assert walked == [a, b, c] and len(cursors) == 2  # C's page: after a position without a value
     assert listed(api, sort="metrics.distance", order="asc", limit=1, offset=1)["items"][0]["id"] == b
-    wrong = api.http.get("/experiments", params={"sort": "metrics.best_fitness", "order": "asc",
-                                                 "cursor": cursors[0]})
+    wrong = api.http.get("/experiments", params={"sort": "metrics.best_fitness", "order": "asc", "cursor": cursors[0]})
     assert wrong.status_code == 422 and "sort=metrics.distance" in wrong.json()["detail"][0]["msg"]
 
 
-@pytest.mark.parametrize("params, field, needles", [
-    ({"filter": "metrics.distanse < 3"}, "filter", ["metrics.distanse < 3", "did you mean 'distance'?",
-                                                    "known metrics: ", "DT_m"]),
-    ({"filter": "colour = 'red'"}, "filter", ["'colour' is not a field", "params.<key>, metrics.<name>"]),
-    ({"filter": "status = 'done'"}, "filter", ["status = 'done'", "queued, running, succeeded, failed, cancelled"]),
-    ({"filter": "params.haea.populaton = 5"}, "filter", ["did you mean 'haea.population'?"]),
-    ({"filter": "metrics.DT_m < 3 or tag = 'x'"}, "filter", ["there is no or"]),
-    ({"sort": "metrics.nope"}, "sort", ["no protocol reports a metric 'nope'"]),
-    ({"sort": "size"}, "sort", ["metrics"]),
-    ({"filter": "x" * 2001}, "filter", ["2000"]),
-])
+@pytest.mark.parametrize(
+    "params, field, needles",
+    [
+        (
+            {"filter": "metrics.distanse < 3"},
+            "filter",
+            ["metrics.distanse < 3", "did you mean 'distance'?", "known metrics: ", "DT_m"],
+        ),
+        ({"filter": "colour = 'red'"}, "filter", ["'colour' is not a field", "params.<key>, metrics.<name>"]),
+        ({"filter": "status = 'done'"}, "filter", ["status = 'done'", "queued, running, succeeded, failed, cancelled"]),
+        ({"filter": "params.haea.populaton = 5"}, "filter", ["did you mean 'haea.population'?"]),
+        ({"filter": "metrics.DT_m < 3 or tag = 'x'"}, "filter", ["there is no or"]),
+        ({"sort": "metrics.nope"}, "sort", ["no protocol reports a metric 'nope'"]),
+        ({"sort": "size"}, "sort", ["metrics"]),
+        ({"filter": "x" * 2001}, "filter", ["2000"]),
+    ],
+)
 def test_a_bad_filter_or_sort_is_a_422_naming_the_term(empty_api, params, field, needles):
     response = empty_api.http.get("/experiments", params=params)
     assert response.status_code == 422, response.text
@@ -148,8 +160,9 @@ def test_the_filtered_experiments_plot_across(three):
     api, a, b, c = three
     found = ids(api, filter="metrics.distance < 9 and params.haea.bits = 8")
     assert found == [b, a]
-    across = api.http.get("/across", params={"ids": ",".join(found), "x": "param.haea.population",
-                                             "metric": "distance"})
+    across = api.http.get(
+        "/across", params={"ids": ",".join(found), "x": "param.haea.population", "metric": "distance"}
+    )
     assert across.status_code == 200, across.text
     body = across.json()
     assert {p["experiment"] for p in body["points"]} == {a, b}
@@ -169,12 +182,14 @@ def test_cli_list_filter_sort_and_error(three):
     assert [i["id"] for i in json.loads(out.stdout)["items"]] == [b, a]
     table = cli(api, "list", "-f", "metrics.distance >= 50", "--sort", "metrics.distance", "--asc")
     assert table.exit_code == 0, table.output
-    assert a in table.stdout and b not in table.stdout and "population=15 bits=5 (2 runs): distance 50.5" in table.stdout
+    assert (
+        a in table.stdout and b not in table.stdout and "population=15 bits=5 (2 runs): distance 50.5" in table.stdout
+    )
     assert "cells" in table.stdout
     several = cli(api, "list", "-f", "metrics.distance >= 0", "--sort", "metrics.distance", "--asc")
-    assert several.exit_code == 0 and "; " in several.stdout, several.output   # an experiment's cells, one by one
-    assert "\\x0a" not in several.stdout and "\\n" not in several.stdout, several.stdout   # never an escaped newline
-    plain = cli(api, "list", "--query", "queued", "--json")            # the plain word still searches names
+    assert several.exit_code == 0 and "; " in several.stdout, several.output  # an experiment's cells, one by one
+    assert "\\x0a" not in several.stdout and "\\n" not in several.stdout, several.stdout  # never an escaped newline
+    plain = cli(api, "list", "--query", "queued", "--json")  # the plain word still searches names
     assert [i["id"] for i in json.loads(plain.stdout)["items"]] == [c]
     bad = cli(api, "list", "--filter", "metrics.distanse < 3")
     assert bad.exit_code == 2
@@ -187,5 +202,5 @@ def test_cli_list_filter_sort_and_error(three):
 def test_cli_list_help_says_what_a_metric_means():
     out = CliRunner().invoke(APP, ["list", "--help"], env={"COLUMNS": "200"})
     assert out.exit_code == 0
-    flat = " ".join(out.stdout.replace("│", " ").split())   # rich wraps the help in a box
+    flat = " ".join(out.stdout.replace("│", " ").split())  # rich wraps the help in a box
     assert "a cell's mean over its succeeded runs" in flat and "one of its cells satisfies every params and" in flat

@@ -36,7 +36,7 @@ def uncached(live_server, settings: Settings, experiment_id: str):
     """GET /experiments/{id} from a server that has never read it (a new app and store on the same file)."""
     with live_server(settings) as fresh:
         response = fresh.http.get(f"/experiments/{experiment_id}", headers=HOST)
-        assert fresh.store.unchanged_experiment(experiment_id) is not None   # it has read it now
+        assert fresh.store.unchanged_experiment(experiment_id) is not None  # it has read it now
     return response
 
 
@@ -47,8 +47,11 @@ def cached(api, experiment_id: str):
 
 
 def same(a, b) -> None:
-    assert (a.status_code, a.headers["etag"], a.headers["content-type"]) == \
-        (b.status_code, b.headers["etag"], b.headers["content-type"])
+    assert (a.status_code, a.headers["etag"], a.headers["content-type"]) == (
+        b.status_code,
+        b.headers["etag"],
+        b.headers["content-type"],
+    )
     assert a.content == b.content
 
 
@@ -62,11 +65,11 @@ def test_the_cached_body_is_the_uncached_one_and_a_progress_write_invalidates_it
         same(first, again)
         same(again, uncached(live_server, settings, experiment_id))
 
-        worker = open_store(settings.db_url)   # the worker's own connections
+        worker = open_store(settings.db_url)  # the worker's own connections
         try:
             claim = worker.claim_run("test-worker", 60.0)
             assert claim is not None and claim.experiment_id == experiment_id
-            assert api.store.unchanged_experiment(experiment_id) is None   # the claim committed
+            assert api.store.unchanged_experiment(experiment_id) is None  # the claim committed
             running = api.http.get(f"/experiments/{experiment_id}", headers=HOST)
             assert running.json()["progress"]["runs_running"] == 1
             assert running.headers["etag"] != first.headers["etag"]
@@ -80,21 +83,22 @@ def test_the_cached_body_is_the_uncached_one_and_a_progress_write_invalidates_it
             same(cached(api, experiment_id), progressed)
             same(progressed, uncached(live_server, settings, experiment_id))
 
-            assert worker.heartbeat(claim, 60.0)   # the lease alone: a commit, the same version
+            assert worker.heartbeat(claim, 60.0)  # the lease alone: a commit, the same version
             assert api.store.unchanged_experiment(experiment_id) is None
             same(api.http.get(f"/experiments/{experiment_id}", headers=HOST), progressed)
             same(cached(api, experiment_id), progressed)
         finally:
             worker.close()
 
-        api.store.cancel_experiment(experiment_id)   # a write of the API's own store invalidates as well
+        api.store.cancel_experiment(experiment_id)  # a write of the API's own store invalidates as well
         assert api.store.unchanged_experiment(experiment_id) is None
         cancelled = api.http.get(f"/experiments/{experiment_id}", headers=HOST)
         assert cancelled.json()["status"] == "cancelled"
         same(cached(api, experiment_id), cancelled)
         same(cancelled, uncached(live_server, settings, experiment_id))
-        not_modified = api.http.get(f"/experiments/{experiment_id}",
-                                    headers={**HOST, "If-None-Match": cancelled.headers["etag"]})
+        not_modified = api.http.get(
+            f"/experiments/{experiment_id}", headers={**HOST, "If-None-Match": cancelled.headers["etag"]}
+        )
         assert not_modified.status_code == 304 and not_modified.content == b""
 
 
@@ -114,8 +118,14 @@ def test_a_write_of_another_process_invalidates_the_cache(settings, live_server)
         experiment_id = api.http.post("/experiments", json=SPEC).json()["id"]
         before = api.http.get(f"/experiments/{experiment_id}", headers=HOST)
         same(cached(api, experiment_id), before)
-        out = subprocess.run([sys.executable, "-c", WORKER_PROCESS, settings.db_url], cwd=ROOT, check=True,
-                             capture_output=True, text=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+        out = subprocess.run(
+            [sys.executable, "-c", WORKER_PROCESS, settings.db_url],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+            env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+        )
         assert json.loads(out.stdout)["run"].startswith(experiment_id)
         assert api.store.unchanged_experiment(experiment_id) is None
         after = api.http.get(f"/experiments/{experiment_id}", headers=HOST)
@@ -129,6 +139,6 @@ def test_an_in_memory_store_proves_nothing(tmp_path):
     from services.store.stamp import CommitStamp
 
     assert CommitStamp(None).read() is None
-    stamp = CommitStamp(Path(tmp_path) / "absent" / "x.sqlite")   # cannot be opened: proves nothing either
+    stamp = CommitStamp(Path(tmp_path) / "absent" / "x.sqlite")  # cannot be opened: proves nothing either
     assert stamp.read() is None
     stamp.close()

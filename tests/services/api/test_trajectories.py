@@ -26,8 +26,12 @@ from services.store.sqlalchemy_store import SqlAlchemyStore
 HAEA_SPEC = {"protocol": "haea-grid", "runs": 1, "seed": 3}  # 3 DOF, 6 cells
 SOLVED_SPEC = {"protocol": "haea-robots", "runs": 1, "seed": 9, "set": {"targets.count": 4}}  # 2, 3, 4 DOF
 PATH_SPEC = {"protocol": "level2-sequence", "runs": 1, "seed": 4, "set": {"sequence.waypoints": 3}}
-NN_SPEC = {"protocol": "nn-independent", "runs": 1, "seed": 5,
-           "set": {"robot.joints": 2, "training.size": 3, "training.test_targets": 4}}
+NN_SPEC = {
+    "protocol": "nn-independent",
+    "runs": 1,
+    "seed": 5,
+    "set": {"robot.joints": 2, "training.size": 3, "training.test_targets": 4},
+}
 
 
 def _complete(store, result_for) -> list[str]:
@@ -95,7 +99,7 @@ def env(tmp_path_factory, migrated_db, live_server):
             "nn_cfg": nn_cfg,
             "nn_state": state,
             "settings": settings,
-            "path_run": path_runs[0],   # cell 0: 2 DOF, the line
+            "path_run": path_runs[0],  # cell 0: 2 DOF, the line
             "path_result": paths[path_runs[0]],
             "path_cfg": plan(path_spec)[0].config,
         }
@@ -242,7 +246,7 @@ def test_home_and_random(env):
         ({"commands": [1.0, 2.0]}, "commands", "robot.joints = 3"),
         ({"commands": [1.0, 2.0, 3.0, 4.0]}, "commands", "has 4 values"),
         ({"commands": [0.0, 120.5, 0.0]}, "commands.1", "outside the joint range"),
-        ({"commands": [0.0, 0.0, -200.0]}, "commands.2", "greater than or equal to -180"),   # the schema's bound
+        ({"commands": [0.0, 0.0, -200.0]}, "commands.2", "greater than or equal to -180"),  # the schema's bound
         ({"commands": [0.0, "x", 0.0]}, "commands.1", "valid number"),
         ({"target": [1.0]}, "target.1", "Field required"),
         ({"target": [1000.0, 0.0]}, "target", "beyond the vision distance"),
@@ -261,18 +265,33 @@ def test_422_names_the_field(env, body, field, needle):
     assert any(p["field"] == field and needle in p["msg"] for p in problems), problems
 
 
-@pytest.mark.parametrize("raw, field", [('{"target": [NaN, 1]}', "target.0"), ('{"target": [1, Infinity]}', "target.1"),
-                                        ('{"commands": [0, NaN, 0]}', "commands.1")])
+@pytest.mark.parametrize(
+    "raw, field",
+    [
+        ('{"target": [NaN, 1]}', "target.0"),
+        ('{"target": [1, Infinity]}', "target.1"),
+        ('{"commands": [0, NaN, 0]}', "commands.1"),
+    ],
+)
 def test_422_for_non_finite_numbers(env, raw, field):
-    res = env["client"].post(f"/runs/{env['haea_run']}/trajectory", content=raw,
-                             headers={"Content-Type": "application/json"})
+    res = env["client"].post(
+        f"/runs/{env['haea_run']}/trajectory", content=raw, headers={"Content-Type": "application/json"}
+    )
     assert res.status_code == 422, res.text
     assert field in [p["field"] for p in res.json()["detail"]]
 
 
-@pytest.mark.parametrize("query, field", [("target=a,b", "target"), ("target=1,2,3", "target"),
-                                          ("target=nan,1", "target"), ("commands=1,inf,2", "commands"),   # not of the documented pattern
-                                          ("commands=1,2", "commands"), ("frames=0", "frames")])
+@pytest.mark.parametrize(
+    "query, field",
+    [
+        ("target=a,b", "target"),
+        ("target=1,2,3", "target"),
+        ("target=nan,1", "target"),
+        ("commands=1,inf,2", "commands"),  # not of the documented pattern
+        ("commands=1,2", "commands"),
+        ("frames=0", "frames"),
+    ],
+)
 def test_get_422_names_the_field(env, query, field):
     res = env["client"].get(f"/runs/{env['haea_run']}/trajectory?{query}")
     assert res.status_code == 422, res.text
@@ -287,9 +306,11 @@ def test_a_search_too_large_for_one_request_is_refused(env, monkeypatch):
 
 
 def test_404_for_an_unknown_run(env):
-    unknown = "0123456789ab-c0-r0"   # well formed (an id of another form is a 404 that does not echo it)
-    for res in (post(env, unknown, {"commands": [0, 0, 0]}),
-                env["client"].get(f"/runs/{unknown}/trajectory?commands=0,0,0")):
+    unknown = "0123456789ab-c0-r0"  # well formed (an id of another form is a 404 that does not echo it)
+    for res in (
+        post(env, unknown, {"commands": [0, 0, 0]}),
+        env["client"].get(f"/runs/{unknown}/trajectory?commands=0,0,0"),
+    ):
         assert res.status_code == 404 and unknown in json.dumps(res.json())
 
 
@@ -335,16 +356,29 @@ def test_a_recorded_path_replays_movement_by_movement(env):
     rows = env["path_result"].records["path"]
     assert len(rows) == 3 and rows[0]["start_deg"] == [0.0, 0.0]
     for row in rows:
-        res = post(env, env["path_run"], {"commands": row["commands_deg"], "start_deg": row["start_deg"],
-                                          "target": [row["x"], row["y"]], "frames": 2})
+        res = post(
+            env,
+            env["path_run"],
+            {
+                "commands": row["commands_deg"],
+                "start_deg": row["start_deg"],
+                "target": [row["x"], row["y"]],
+                "frames": 2,
+            },
+        )
         assert res.status_code == 200, res.text
         body = res.json()
         assert body["start_deg"] == row["start_deg"] and body["final_angles_deg"] == row["achieved_deg"]
         assert body["d_T"] == row["distance"]
-        assert body["angles_deg"][0] == pytest.approx(row["start_deg"], abs=1e-9)   # it starts at rest there
-    got = env["client"].get(f"/runs/{env['path_run']}/trajectory",
-                            params={"commands": ",".join(map(str, rows[1]["commands_deg"])),
-                                    "start": ",".join(map(str, rows[1]["start_deg"])), "frames": 2})
+        assert body["angles_deg"][0] == pytest.approx(row["start_deg"], abs=1e-9)  # it starts at rest there
+    got = env["client"].get(
+        f"/runs/{env['path_run']}/trajectory",
+        params={
+            "commands": ",".join(map(str, rows[1]["commands_deg"])),
+            "start": ",".join(map(str, rows[1]["start_deg"])),
+            "frames": 2,
+        },
+    )
     assert got.status_code == 200 and got.json()["final_angles_deg"] == rows[1]["achieved_deg"]
 
 
@@ -359,11 +393,14 @@ def test_a_search_from_a_pose_is_the_science(env):
     assert res.json()["final_angles_deg"] == d["achieved"][0].tolist()
 
 
-@pytest.mark.parametrize("body, field", [
-    ({"commands": [0.0, 0.0], "start_deg": [0.0]}, "start_deg"),
-    ({"commands": [0.0, 0.0], "start_deg": [0.0, 200.0]}, "start_deg.1"),
-    ({"target": [60.0, 110.0], "start_deg": [0.0, 10.0], "solver": "record"}, "solver"),
-])
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ({"commands": [0.0, 0.0], "start_deg": [0.0]}, "start_deg"),
+        ({"commands": [0.0, 0.0], "start_deg": [0.0, 200.0]}, "start_deg.1"),
+        ({"target": [60.0, 110.0], "start_deg": [0.0, 10.0], "solver": "record"}, "solver"),
+    ],
+)
 def test_a_bad_start_pose_is_named(env, body, field):
     res = post(env, env["path_run"], body)
     assert res.status_code == 422, res.text

@@ -82,8 +82,11 @@ def test_compare_two_experiments(api):
     complete_all(api.store)
     body = json.loads(cli(api, "compare", first, second, "--json").stdout)
     assert body["differences"] == ["name", "runs", "seed"]
-    row = next(r for r in body["rows"] if r["group"] == {"target": 1} and r["metric"] == METRICS[0]
-               and r["label"] == body["rows"][0]["label"])
+    row = next(
+        r
+        for r in body["rows"]
+        if r["group"] == {"target": 1} and r["metric"] == METRICS[0] and r["label"] == body["rows"][0]["label"]
+    )
     # fake_result: 10 cell + target + run / 10 (+ metric index): runs 0-1 vs 0-2 differ by 0.05
     assert row["difference"][1] == pytest.approx(0.05)
     table = cli(api, "compare", first, second)

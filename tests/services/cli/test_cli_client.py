@@ -59,8 +59,9 @@ def cli(api, *args: str, env: dict | None = None):
 
 
 def test_submit_status_list_cancel(api, tmp_path):
-    result = cli(api, "submit", PROTOCOL, "--runs", "1", "--seed", "5", "--set", "haea.generations=3",
-                 "--name", "first")
+    result = cli(
+        api, "submit", PROTOCOL, "--runs", "1", "--seed", "5", "--set", "haea.generations=3", "--name", "first"
+    )
     assert result.exit_code == 0, result.output
     experiment_id = result.stdout.strip()
     info = api.store.get_experiment(experiment_id)
@@ -73,8 +74,9 @@ def test_submit_status_list_cancel(api, tmp_path):
 
     spec_file = tmp_path / "spec.json"
     spec_file.write_text(json.dumps({"protocol": PROTOCOL, "runs": 3, "set": {"haea.generations": 4}}))
-    second = cli(api, "submit", str(spec_file), "--runs", "2", "--set", "robot.joints=2",
-                 env={"MOTIONLEARN_URL": api.url})
+    second = cli(
+        api, "submit", str(spec_file), "--runs", "2", "--set", "robot.joints=2", env={"MOTIONLEARN_URL": api.url}
+    )
     assert second.exit_code == 0, second.output
     spec = api.store.get_experiment(second.stdout.strip()).spec
     assert spec.runs == 2 and spec.set == {"haea.generations": 4, "robot.joints": 2}
@@ -184,7 +186,7 @@ def test_weights_download_is_verified(api, tmp_path):
     assert out.read_bytes() == blob and hashlib.sha256(blob).hexdigest() in result.stdout
     missing = cli(api, "weights", f"{experiment_id}-c99-r0", "--out", str(tmp_path / "x"))
     assert missing.exit_code == 1 and not (tmp_path / "x").exists()
-    malformed = cli(api, "weights", "nope", "--out", str(tmp_path / "x"))   # checked before any request
+    malformed = cli(api, "weights", "nope", "--out", str(tmp_path / "x"))  # checked before any request
     assert malformed.exit_code == 2 and "RUN_ID 'nope': not a run id" in malformed.output
 
 
@@ -265,14 +267,28 @@ def test_serve_end_to_end_equals_a_local_run(tmp_path):
 @pytest.mark.slow
 def test_demo_runs_the_main_job_end_to_end(tmp_path):
     """The quickstart's main job, reduced: starts the embedded service, follows, prints the table, stops it."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}   # the product arranges Ray's
-    cmd = [sys.executable, "-m", "services.cli.main", "demo", "--data-dir", str(tmp_path / "data"), "--runs", "1",
-           "--set", "training.size=3", "--set", "network.max_iterations=50", "--set", "training.test_targets=5"]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # the product arranges Ray's
+    cmd = [
+        sys.executable,
+        "-m",
+        "services.cli.main",
+        "demo",
+        "--data-dir",
+        str(tmp_path / "data"),
+        "--runs",
+        "1",
+        "--set",
+        "training.size=3",
+        "--set",
+        "network.max_iterations=50",
+        "--set",
+        "training.test_targets=5",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "nn-seeded: mean ± std over 1 runs" in proc.stdout
     assert "TS_Total" in proc.stdout and "succeeded: 1/1 runs" in proc.stderr
-    assert "DT_m [mu]: median over the test targets" in proc.stdout   # the glossary under the table
+    assert "DT_m [mu]: median over the test targets" in proc.stdout  # the glossary under the table
     # not from a terminal: the service stops, the way back is printed, and the last line says it went well
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert lines[-1].startswith("demo finished: experiment ") and "succeeded: 1/1 runs succeeded" in lines[-1]
@@ -280,8 +296,9 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
     assert "stopping the worker (no run in flight)" in proc.stderr and "go back to the queue" not in proc.stderr
     # --keep (the default from a terminal): the dashboard stays up until Ctrl-C; a second demo reuses the
     # finished experiment (idempotency key), computing nothing new
-    keep = subprocess.Popen([*cmd, "--keep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)   # its own process group: nothing of it outlives the test
+    keep = subprocess.Popen(
+        [*cmd, "--keep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True
+    )  # its own process group: nothing of it outlives the test
     try:
         said = []
         for line in keep.stderr:
@@ -295,7 +312,7 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
         out, rest = keep.communicate(timeout=120)
     finally:
         with contextlib.suppress(ProcessLookupError):
-            os.killpg(keep.pid, signal.SIGKILL)   # the demo and its embedded service, if still there
+            os.killpg(keep.pid, signal.SIGKILL)  # the demo and its embedded service, if still there
         keep.wait()
     assert keep.returncode == 0, "".join(said) + rest
     assert out == proc.stdout and rest.strip().splitlines()[-1].startswith("demo finished: ")

@@ -33,8 +33,12 @@ def test_old_spellings_work_with_a_note_and_the_same_results():
 
 def test_help_shows_one_name_per_idea():
     runner = CliRunner()
-    for app, command in ((local_app, ["run"]), (full_app, ["serve"]), (full_app, ["worker"]),
-                         (full_app, ["reproduce"])):
+    for app, command in (
+        (local_app, ["run"]),
+        (full_app, ["serve"]),
+        (full_app, ["worker"]),
+        (full_app, ["reproduce"]),
+    ):
         text = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"}).stdout
         assert "--num-cpus" in text and "--batch-runs" in text, command
         assert "--workers" not in text and "--batch " not in text and "--batch\n" not in text, command
@@ -47,12 +51,20 @@ def test_the_command_starts_without_pydantic_the_protocols_or_the_service_librar
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[3]
-    code = ("import json, sys\nimport services.cli.main, motionlearn.cli\n"
-            "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules} & {'pydantic', 'numpy', 'torch', "
-            "'numba', 'ray', 'fastapi', 'sqlalchemy', 'httpx', 'uvicorn'}"
-            " | {m for m in sys.modules if m.startswith('motionlearn.study.protocols')})))\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=120,
-                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "HOME": str(Path.home())})
+    code = (
+        "import json, sys\nimport services.cli.main, motionlearn.cli\n"
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules} & {'pydantic', 'numpy', 'torch', "
+        "'numba', 'ray', 'fastapi', 'sqlalchemy', 'httpx', 'uvicorn'}"
+        " | {m for m in sys.modules if m.startswith('motionlearn.study.protocols')})))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=120,
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "HOME": str(Path.home())},
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads(proc.stdout.strip().splitlines()[-1]) == []
 
@@ -70,10 +82,12 @@ def test_a_study_whose_out_is_a_file_is_refused_before_any_work(tmp_path):
     taken = tmp_path / "a-file"
     taken.write_text("keep me")
     for out in (taken, taken / "below"):
-        for command in (["reproduce", "--local", "-p", "haea-convergence", "--runs", "2"],
-                        ["ablate", "--local", "--runs", "2", "--fields", "haea.mutation", "--joints", "2"]):
+        for command in (
+            ["reproduce", "--local", "-p", "haea-convergence", "--runs", "2"],
+            ["ablate", "--local", "--runs", "2", "--fields", "haea.mutation", "--joints", "2"],
+        ):
             result = CliRunner().invoke(full_app, [*command, "--out", str(out)])
             assert result.exit_code == 2, (command, result.output)
             assert f"--out {out}" in result.output and "Traceback" not in result.output, result.output
-            assert "reproducing 1" not in result.output and "runs, wall" not in result.output   # nothing ran
+            assert "reproducing 1" not in result.output and "runs, wall" not in result.output  # nothing ran
     assert taken.read_text() == "keep me"

@@ -18,7 +18,7 @@ from tests.services.api.test_api import complete_all, spec
 
 APP = typer.Typer()
 register(APP)
-NOWHERE = "http://127.0.0.1:9"   # the discard port: nothing listens there
+NOWHERE = "http://127.0.0.1:9"  # the discard port: nothing listens there
 ID = "be1f8d0a946a"
 BAD_EXPERIMENT_IDS = {
     "trailing slash": ID + "/",
@@ -41,10 +41,15 @@ BAD_EXPERIMENT_IDS = {
     "url of another path": f"http://127.0.0.1:8000/healthz/{ID}",
     "not http": f"ftp://127.0.0.1/experiments/{ID}",
 }
-BAD_RUN_IDS = {**{k: v for k, v in BAD_EXPERIMENT_IDS.items() if k not in ("a run id", "url of a run")},
-               "an experiment id": ID, "run suffix": ID + "-c0", "url of an experiment": f"http://h/experiments/{ID}",
-               "trailing slash (run)": ID + "-c0-r0/", "ESC (run)": ID + "-c0-r0\x1b"}
-COMMANDS = {   # every command taking an experiment or run id: its arguments, {} where the id goes
+BAD_RUN_IDS = {
+    **{k: v for k, v in BAD_EXPERIMENT_IDS.items() if k not in ("a run id", "url of a run")},
+    "an experiment id": ID,
+    "run suffix": ID + "-c0",
+    "url of an experiment": f"http://h/experiments/{ID}",
+    "trailing slash (run)": ID + "-c0-r0/",
+    "ESC (run)": ID + "-c0-r0\x1b",
+}
+COMMANDS = {  # every command taking an experiment or run id: its arguments, {} where the id goes
     "status": ["status", "{}"],
     "runs": ["runs", "{}"],
     "results": ["results", "{}"],
@@ -65,8 +70,11 @@ def test_the_cli_and_the_api_check_the_same_forms():
     assert deps.EXPERIMENT_ID_PATTERN == ids.EXPERIMENT_ID_PATTERN and deps.RUN_ID_PATTERN == ids.RUN_ID_PATTERN
 
 
-CASES = [(command, case) for command in sorted(COMMANDS)
-         for case in sorted(BAD_RUN_IDS if command == "weights" else BAD_EXPERIMENT_IDS)]
+CASES = [
+    (command, case)
+    for command in sorted(COMMANDS)
+    for case in sorted(BAD_RUN_IDS if command == "weights" else BAD_EXPERIMENT_IDS)
+]
 
 
 @pytest.mark.parametrize("command, case", CASES)
@@ -76,11 +84,11 @@ def test_a_bad_id_is_one_line_naming_the_argument_before_any_request(command, ca
     args = [str(tmp_path / a) if a == "unused.pt" else a for a in args]
     result = invoke(args, NOWHERE)
     assert result.exit_code == 2, (result.output, result.exception)
-    assert isinstance(result.exception, SystemExit), result.exception   # no traceback: a clean exit
+    assert isinstance(result.exception, SystemExit), result.exception  # no traceback: a clean exit
     lines = result.output.splitlines()
     argument = ARGUMENT.get(command, "EXPERIMENT_ID")
     assert len(lines) == 1 and lines[0].startswith(f"error: {argument} '"), result.output
-    assert "cannot reach" not in result.output                           # no request was made
+    assert "cannot reach" not in result.output  # no request was made
     assert re.search(r"[\x00-\x1f\x7f-\x9f\u202a-\u202e]", result.output.rstrip("\n")) is None, repr(result.output)
     assert len(lines[0]) < 200 and not (tmp_path / "unused.pt").exists()
 
@@ -101,8 +109,13 @@ def forms(experiment_id: str, server: str) -> dict[str, str]:
 
 
 def run_forms(run_id: str, server: str) -> dict[str, str]:
-    return {"id": run_id, "upper case": run_id.upper(), "API URL": f"{server}/runs/{run_id}",
-            "weights URL": f"{server}/runs/{run_id}/weights", "dashboard arm URL": f"{server}/#/runs/{run_id}/arm"}
+    return {
+        "id": run_id,
+        "upper case": run_id.upper(),
+        "API URL": f"{server}/runs/{run_id}",
+        "weights URL": f"{server}/runs/{run_id}/weights",
+        "dashboard arm URL": f"{server}/#/runs/{run_id}/arm",
+    }
 
 
 def test_ids_upper_case_and_pasted_urls_work_in_every_command(fresh_api, tmp_path):
@@ -112,7 +125,7 @@ def test_ids_upper_case_and_pasted_urls_work_in_every_command(fresh_api, tmp_pat
     complete_all(api.store, weights=b"net")
     queued = api.http.post("/experiments", json=spec(runs=1, name="to cancel")).json()["id"]
     run_id = api.http.get(f"/experiments/{first}/runs").json()["items"][0]["id"]
-    to_cancel = forms(queued, api.url)   # (cancelling a succeeded experiment is a 409)
+    to_cancel = forms(queued, api.url)  # (cancelling a succeeded experiment is a 409)
     for label, given in forms(first, api.url).items():
         assert ids.experiment_id(given) == first and ids.experiment_id(to_cancel[label]) == queued, label
         for command in ("status", "runs", "results", "cancel", "tag", "compare first", "compare second"):
@@ -121,8 +134,11 @@ def test_ids_upper_case_and_pasted_urls_work_in_every_command(fresh_api, tmp_pat
             args = [second if a == "0123456789ab" else a for a in args]
             result = invoke(args, api.url)
             assert result.exit_code == 0, (label, command, result.output)
-            assert (queued if command == "cancel" else first) in result.output or command.startswith("compare") \
-                or command == "results", (label, command)
+            assert (
+                (queued if command == "cancel" else first) in result.output
+                or command.startswith("compare")
+                or command == "results"
+            ), (label, command)
             if command.startswith("compare"):
                 assert "first" in result.output and "second" in result.output, (label, result.output)
     assert api.http.get(f"/experiments/{queued}").json()["status"] == "cancelled"

@@ -38,16 +38,16 @@ def test_results_print_one_line_per_cell_that_fits_100_columns(api):  # noqa: F8
     assert table.exit_code == 0, table.output
     out = table.stdout
     assert all(len(line) <= 100 for line in out.splitlines()), out
-    assert "…" not in out and "per target" not in out, out   # no per-target rows, nothing cut
+    assert "…" not in out and "per target" not in out, out  # no per-target rows, nothing cut
     # per cell: each run's mean over its two targets (10 c + 0.5 + r / 10 + i), then mean ± std over runs 0, 1
-    std = fmt((2 * 0.05 ** 2) ** 0.5)
+    std = fmt((2 * 0.05**2) ** 0.5)
     for cell in range(CELLS):
         assert _whole(fmt(10 * cell + 0.55), out) and f"± {std}" in out, (cell, out)
     rows = [line for line in out.splitlines() if re.match(r"│ +\d+ │", line)]
-    assert len(rows) == CELLS, out   # one line per cell: its parameters fit on one line at 100 columns
+    assert len(rows) == CELLS, out  # one line per cell: its parameters fit on one line at 100 columns
     per_target = cli(api, "results", experiment_id, "--per-target", env={"COLUMNS": "100"}).stdout
     assert "per target" in per_target and "target" in per_target
-    assert _whole(fmt(10 * 1 + 1 + 0.05), per_target)   # cell 1, target 1, metric 0: mean of runs 0 and 1
+    assert _whole(fmt(10 * 1 + 1 + 0.05), per_target)  # cell 1, target 1, metric 0: mean of runs 0 and 1
     assert all(len(line) <= 100 for line in per_target.splitlines())
     narrow = cli(api, "results", experiment_id, env={"COLUMNS": "60"}).stdout
     assert all(len(line) <= 60 for line in narrow.splitlines()), narrow
@@ -59,7 +59,7 @@ def test_list_takes_the_width_it_needs_when_piped_and_fits_a_narrow_terminal(api
     experiment_id = cli(api, "submit", PROTOCOL, "--runs", "1", "--name", name.strip()).stdout.strip()
     piped = cli(api, "list", env={"COLUMNS": None})
     assert piped.exit_code == 0, piped.output
-    assert name.strip() in piped.stdout, piped.stdout    # one line: not wrapped at Rich's 80 columns
+    assert name.strip() in piped.stdout, piped.stdout  # one line: not wrapped at Rich's 80 columns
     narrow = cli(api, "list", env={"COLUMNS": "70"}).stdout
     assert all(len(line) <= 70 for line in narrow.splitlines()) and experiment_id in narrow, narrow
     assert "…" not in narrow
@@ -67,8 +67,10 @@ def test_list_takes_the_width_it_needs_when_piped_and_fits_a_narrow_terminal(api
 
 def test_fit_table_never_cuts_a_value_or_a_heading():
     heads = ["cell", "parameters", "generations_mean", "generations_seeded", "DT_m", "f_min_feasible"]
-    rows = [["0", "robot.joints=2 network.hidden=[6, 6]", "12.34 ± 0.5678", "-3.25 ± 10.5", "47.82 ± 1.234", "1 ± 0"],
-            ["1", "robot.joints=3 network.hidden=[8, 8]", "1234 ± 0.00123", "7 ± 0", "5.5", "0.5000 ± 0.2500"]]
+    rows = [
+        ["0", "robot.joints=2 network.hidden=[6, 6]", "12.34 ± 0.5678", "-3.25 ± 10.5", "47.82 ± 1.234", "1 ± 0"],
+        ["1", "robot.joints=3 network.hidden=[8, 8]", "1234 ± 0.00123", "7 ± 0", "5.5", "0.5000 ± 0.2500"],
+    ]
     columns = [Column(heads[0], "right"), Column(heads[1])] + [Column(h, "right", optional=True) for h in heads[2:]]
     for width in (200, 90, 60, 45):
         table, dropped = fit_table(columns, rows, width=width)
@@ -78,9 +80,9 @@ def test_fit_table_never_cuts_a_value_or_a_heading():
         assert all(len(line) <= width for line in text.splitlines()), (width, text)
         shown = [h for h in heads if h not in dropped]
         assert shown[:2] == ["cell", "parameters"] and dropped == [h for h in heads if h not in shown]
-        assert dropped == heads[len(shown):]   # left out from the last
+        assert dropped == heads[len(shown) :]  # left out from the last
         for head in shown:
-            assert head in text, (width, head, text)   # whole: generations_mean and generations_seeded differ
+            assert head in text, (width, head, text)  # whole: generations_mean and generations_seeded differ
         for row in rows:
             for head, value in zip(heads, row):
                 if head in shown and head != "parameters":
@@ -91,18 +93,28 @@ def test_fit_table_never_cuts_a_value_or_a_heading():
 
 
 def test_the_follow_line_keeps_its_eta_at_any_width():
-    info = {"status": "running", "progress": {
-        "runs_done": 12, "runs_total": 90, "runs_succeeded": 11, "runs_failed": 1, "runs_running": 2,
-        "running": {"done": 6, "total": 120, "ts": 6, "queue": 3, "work_done": 10, "work_total": 100},
-        "work_fraction": 0.31, "eta": "2026-12-21T17:42:10.5+00:00"}}
+    info = {
+        "status": "running",
+        "progress": {
+            "runs_done": 12,
+            "runs_total": 90,
+            "runs_succeeded": 11,
+            "runs_failed": 1,
+            "runs_running": 2,
+            "running": {"done": 6, "total": 120, "ts": 6, "queue": 3, "work_done": 10, "work_total": 100},
+            "work_fraction": 0.31,
+            "eta": "2026-12-21T17:42:10.5+00:00",
+        },
+    }
     whole = _progress_text(info)
     assert len(whole) > 150 and whole.endswith("finishing about 2026-12-21 17:42 UTC at this pace")
     for width in (200, 120, 100, 80, 60, 45):
         line = _progress_text(info, width)
         assert len(line) <= width and "17:42 UTC" in line and line.startswith("running: 12/90 runs"), (width, line)
     # the running runs' words go first, then the outcomes; the ETA whole while it fits beside the runs
-    assert _progress_text(info, 100) == ("running: 12/90 runs · 31% of the work done, finishing about 2026-12-21 "
-                                         "17:42 UTC at this pace")
+    assert _progress_text(info, 100) == (
+        "running: 12/90 runs · 31% of the work done, finishing about 2026-12-21 17:42 UTC at this pace"
+    )
     assert _progress_text(info, 46) == "running: 12/90 runs, finishing about 17:42 UTC"
     assert _progress_text(info, 45) == "running: 12/90 runs, ETA 17:42 UTC"
     assert fit_line([("a", 2), ("bb", 0), ("cc", 1)], 6) == "a, cc" and fit_line([("a", 2), ("bb", 0)], None) == "a, bb"
@@ -124,9 +136,29 @@ def test_status_follow_reattaches_until_the_experiment_ends(api):  # noqa: F811
 
 
 def _local_run(*flags: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "motionlearn.cli", "run", "haea-robots", "--runs", "2",
-                           "--set", "targets.count=3", "--set", "haea.generations=2", "--set", "robot.joints=2",
-                           *flags], capture_output=True, text=True, cwd=ROOT, timeout=300, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "motionlearn.cli",
+            "run",
+            "haea-robots",
+            "--runs",
+            "2",
+            "--set",
+            "targets.count=3",
+            "--set",
+            "haea.generations=2",
+            "--set",
+            "robot.joints=2",
+            *flags,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def test_a_local_run_gives_its_time_to_go_from_the_first_finished_target():

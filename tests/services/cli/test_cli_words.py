@@ -21,8 +21,14 @@ ROOT = Path(__file__).resolve().parents[3]
 
 
 def cli(*args, module="motionlearn.cli"):
-    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, cwd=ROOT,
-                          timeout=300, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [sys.executable, "-m", module, *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def test_version_and_flags_shown_as_flags():
@@ -33,11 +39,14 @@ def test_version_and_flags_shown_as_flags():
     assert "<int>" in help_text  # options that take a value still say what
 
 
-@pytest.mark.parametrize("sets, expected", [
-    (["robot.joint=2"], "did you mean 'robot.joints'?"),
-    (["joints=2"], "did you mean 'robot.joints'?"),
-    (["network.hiden=[6,6]"], "did you mean 'network.hidden'?"),
-])
+@pytest.mark.parametrize(
+    "sets, expected",
+    [
+        (["robot.joint=2"], "did you mean 'robot.joints'?"),
+        (["joints=2"], "did you mean 'robot.joints'?"),
+        (["network.hiden=[6,6]"], "did you mean 'network.hidden'?"),
+    ],
+)
 def test_unknown_key_suggests_the_right_one(sets, expected):
     proc = cli("run", "nn-seeded", *[f"--set={s}" for s in sets])
     assert proc.returncode == 2, proc.stderr
@@ -46,7 +55,9 @@ def test_unknown_key_suggests_the_right_one(sets, expected):
 
 def test_unknown_protocol_and_short_tuple():
     proc = cli("run", "nn-seded")
-    assert proc.returncode == 2 and "did you mean 'nn-seeded'?" in proc.stderr and "motionlearn protocols" in proc.stderr
+    assert (
+        proc.returncode == 2 and "did you mean 'nn-seeded'?" in proc.stderr and "motionlearn protocols" in proc.stderr
+    )
     short = cli("run", "nn-seeded", "--set", "network.hidden=[6]")
     assert short.returncode == 2
     assert "network.hidden: item 2 is missing (too few items); got [6]" in short.stderr
@@ -76,18 +87,34 @@ def test_schema_keys_lists_every_key_with_limits():
 def test_sweep_flag_parses_lists_numbers_and_words():
     assert parse_sweep_args(["robot.joints=2,3"]) == {"robot.joints": [2, 3]}
     assert parse_sweep_args(["network.hidden=[6,6],[8,8]"]) == {"network.hidden": [[6, 6], [8, 8]]}
-    assert parse_sweep_args(["targets.sampler=workspace,joint-space"]) == {"targets.sampler": ["workspace", "joint-space"]}
+    assert parse_sweep_args(["targets.sampler=workspace,joint-space"]) == {
+        "targets.sampler": ["workspace", "joint-space"]
+    }
     with pytest.raises(SpecError, match="key=v1,v2"):
         parse_sweep_args(["robot.joints"])
     doc = spec_document("haea-robots", sweeps=["robot.joints=2,3", "haea.population=4,6"])
     assert [c.overrides for c in plan(ExperimentSpec.model_validate(doc))] == [
-        {"robot.joints": 2, "haea.population": 4}, {"robot.joints": 2, "haea.population": 6},
-        {"robot.joints": 3, "haea.population": 4}, {"robot.joints": 3, "haea.population": 6}]
+        {"robot.joints": 2, "haea.population": 4},
+        {"robot.joints": 2, "haea.population": 6},
+        {"robot.joints": 3, "haea.population": 4},
+        {"robot.joints": 3, "haea.population": 6},
+    ]
 
 
 def test_sweep_through_the_cli_runs_the_grid():
-    proc = cli("run", "haea-robots", "--sweep", "robot.joints=2,3", "--set", "targets.count=1",
-               "--set", "haea.generations=2", "--runs", "2", "--json")
+    proc = cli(
+        "run",
+        "haea-robots",
+        "--sweep",
+        "robot.joints=2,3",
+        "--set",
+        "targets.count=1",
+        "--set",
+        "haea.generations=2",
+        "--runs",
+        "2",
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert [c["params"] for c in doc["cells"]] == [{"robot.joints": 2}, {"robot.joints": 3}]
@@ -134,14 +161,26 @@ def test_api_serves_metric_definitions(live_server, migrated_db, tmp_path):
 def test_progress_captions_in_words():
     from services.cli.main import _progress_text, running_words
 
-    assert running_words({"done": 6, "total": 120, "queue": 0, "ts": 6}) == \
-        "targets 6/120, training set 6, retraining queue 0"
+    assert (
+        running_words({"done": 6, "total": 120, "queue": 0, "ts": 6})
+        == "targets 6/120, training set 6, retraining queue 0"
+    )
     assert running_words({"targets_done": 3, "targets_total": 10}) == "targets 3/10"
     assert running_words({}) == ""
-    info = {"status": "running", "progress": {"runs_done": 1, "runs_total": 4, "runs_succeeded": 1, "runs_failed": 0,
-                                              "runs_running": 2, "running": {"done": 6, "total": 120, "ts": 6}}}
-    assert _progress_text(info) == ("running: 1/4 runs (1 succeeded, 0 failed, 2 running) · in the running runs: "
-                                    "targets 6/120, training set 6")
+    info = {
+        "status": "running",
+        "progress": {
+            "runs_done": 1,
+            "runs_total": 4,
+            "runs_succeeded": 1,
+            "runs_failed": 0,
+            "runs_running": 2,
+            "running": {"done": 6, "total": 120, "ts": 6},
+        },
+    }
+    assert _progress_text(info) == (
+        "running: 1/4 runs (1 succeeded, 0 failed, 2 running) · in the running runs: targets 6/120, training set 6"
+    )
     info["progress"].update(work_fraction=0.3, eta="2026-12-21T17:42:10.5+00:00")
     assert _progress_text(info).endswith(" · 30% of the work done, finishing about 2026-12-21 17:42 UTC at this pace")
     info["status"] = "cancelled"

@@ -41,10 +41,12 @@ def test_a_kept_alive_connection_closed_by_the_server_is_retried():
                 return
             connections.append(conn)
             if read_request(conn):
-                conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nConnection: keep-alive\r\n"
-                             b"Content-Length: " + str(len(BODY)).encode() + b"\r\n\r\n" + BODY)
-            read_request(conn)   # the next request on this connection arrives as the server's keep-alive ends:
-            conn.close()         # closed without an answer ("Server disconnected without sending a response")
+                conn.sendall(
+                    b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nConnection: keep-alive\r\n"
+                    b"Content-Length: " + str(len(BODY)).encode() + b"\r\n\r\n" + BODY
+                )
+            read_request(conn)  # the next request on this connection arrives as the server's keep-alive ends:
+            conn.close()  # closed without an answer ("Server disconnected without sending a response")
 
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
@@ -52,7 +54,7 @@ def test_a_kept_alive_connection_closed_by_the_server_is_retried():
         with Client(f"http://127.0.0.1:{port}") as client:
             for _ in range(3):
                 assert client.health()["status"] == "ok"
-        assert len(connections) == 3   # each request after the first met a closing connection, then a new one
+        assert len(connections) == 3  # each request after the first met a closing connection, then a new one
     finally:
         server.close()
 

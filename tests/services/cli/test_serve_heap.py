@@ -15,7 +15,7 @@ from services.settings import Settings
 def test_uvicorn_runs_with_the_start_up_heap_frozen(monkeypatch):
     seen = {}
 
-    def run(server, *args, **kwargs):   # uvicorn's serving, as it starts
+    def run(server, *args, **kwargs):  # uvicorn's serving, as it starts
         seen.update(frozen=gc.get_freeze_count(), collectable=len(gc.get_objects()))
 
     monkeypatch.setattr(uvicorn.Server, "run", run)
@@ -25,5 +25,5 @@ def test_uvicorn_runs_with_the_start_up_heap_frozen(monkeypatch):
         cli._run_uvicorn(object(), Settings(), "warning")
     finally:
         gc.unfreeze()
-    assert seen["frozen"] >= 0.9 * before > 0   # a collection first: the garbage of cycles is not kept
-    assert seen["collectable"] < 0.01 * seen["frozen"]   # what a full collection still walks
+    assert seen["frozen"] >= 0.9 * before > 0  # a collection first: the garbage of cycles is not kept
+    assert seen["collectable"] < 0.01 * seen["frozen"]  # what a full collection still walks

@@ -111,8 +111,7 @@ def test_alembic_command_line_from_another_folder(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
     ini = str(migrate.MIGRATIONS_DIR / "alembic.ini")
     run = [sys.executable, "-m", "alembic", "-c", ini, "-x", f"url={url}"]
-    done = subprocess.run([*run, "upgrade", "head"], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=120)
+    done = subprocess.run([*run, "upgrade", "head"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert migrate.check_schema(url) == migrate.head_revision()
 

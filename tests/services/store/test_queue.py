@@ -43,17 +43,19 @@ def by_name(spec: ExperimentSpec, cell_index: int) -> str | None:
     return None if spec.name == "none" else spec.name
 
 
-def drain(store: SqlAlchemyStore, owner: str, start: threading.Event | None = None,
-          batch: int | str = 1) -> list[tuple[str, int]]:
+def drain(
+    store: SqlAlchemyStore, owner: str, start: threading.Event | None = None, batch: int | str = 1
+) -> list[tuple[str, int]]:
     """Claim (``batch`` at a time; ``"mixed"``: ``claim_compatible`` of 3, any cell) and complete runs until
     the queue is empty; the (run_id, attempt) pairs."""
     if start is not None:
         start.wait()
     got = []
-    while claims := (store.claim_compatible(owner, 30, 3, by_name) if batch == "mixed"
-                     else store.claim_runs(owner, 30, int(batch))):
+    while claims := (
+        store.claim_compatible(owner, 30, 3, by_name) if batch == "mixed" else store.claim_runs(owner, 30, int(batch))
+    ):
         if batch != "mixed":
-            assert len({(c.experiment_id, c.cell_index) for c in claims}) == 1   # a batch: one cell
+            assert len({(c.experiment_id, c.cell_index) for c in claims}) == 1  # a batch: one cell
         for claim in claims:
             got.append((claim.run_id, claim.attempt))
             store.complete_run(claim, RunResult(metrics={"x": 1.0}), 0.0)
@@ -78,7 +80,12 @@ def test_claim_order_and_lease(store):
     later, _ = store.create_experiment(spec(runs=1), 1)
     claims = [store.claim_run("w", 30) for _ in range(5)]
     assert [(c.experiment_id, c.cell_index, c.run_index) for c in claims[:5] if c] == [
-        (first.id, 0, 0), (first.id, 0, 1), (first.id, 1, 0), (first.id, 1, 1), (later.id, 0, 0)]
+        (first.id, 0, 0),
+        (first.id, 0, 1),
+        (first.id, 1, 0),
+        (first.id, 1, 1),
+        (later.id, 0, 0),
+    ]
     claim = claims[0]
     assert claim.owner == "w" and claim.attempt == 1 and claim.checkpoint is None and claim.spec == spec(runs=2)
     assert claim.lease_expires_at.tzinfo is not None
@@ -96,12 +103,12 @@ def test_claim_runs_takes_a_batch_of_one_cell(store):
 
     with pytest.raises(ValueError, match="limit"):
         store.claim_runs("w", 30, 0)
-    a = store.claim_runs("w", 30, 9, split=2)   # ceil(3 runs / 2) = 2 a batch
+    a = store.claim_runs("w", 30, 9, split=2)  # ceil(3 runs / 2) = 2 a batch
     assert where(a) == [(first.id, 0, 0), (first.id, 0, 1)]
     assert a[0].lease_expires_at == a[1].lease_expires_at and a[0].spec == a[1].spec == spec(runs=3)
     assert store.get_run(a[0].run_id).started_at == store.get_run(a[1].run_id).started_at
     assert all(store.get_run(c.run_id).status == RUNNING and store.get_run(c.run_id).owner == "w" for c in a)
-    assert where(store.claim_runs("w", 30, 5)) == [(first.id, 0, 2)]         # never past the cell
+    assert where(store.claim_runs("w", 30, 5)) == [(first.id, 0, 2)]  # never past the cell
     # a run backing off is not a batch-mate; filters pick the experiment and cell of the first one too
     b = store.claim_runs("w", 30, 1, experiment_id=first.id, cell_index=1)
     assert where(b) == [(first.id, 1, 0)]
@@ -110,11 +117,11 @@ def test_claim_runs_takes_a_batch_of_one_cell(store):
     assert where(store.claim_runs("w", 30, 5, experiment_id=first.id)) == [(first.id, 1, 1), (first.id, 1, 2)]
     with pytest.raises(ValueError, match="split"):
         store.claim_runs("w", 30, 5, split=0)
-    c = store.claim_runs("w", 30, 5, split=2)   # ceil(2 runs / 2) = 1 a batch
+    c = store.claim_runs("w", 30, 5, split=2)  # ceil(2 runs / 2) = 1 a batch
     assert where(c) == [(later.id, 0, 0)]
     c += store.claim_runs("w", 30, 5)
     assert where(c) == [(later.id, 0, 0), (later.id, 0, 1)] and all(x.attempt == 1 for x in c)
-    assert store.claim_runs("w", 30, 5) == []   # only the backing-off run is left
+    assert store.claim_runs("w", 30, 5) == []  # only the backing-off run is left
     assert store.get_experiment(first.id).status == RUNNING
 
 
@@ -122,7 +129,7 @@ def test_claim_compatible_takes_runs_of_any_experiment_and_cell_with_the_first_o
     a, _ = store.create_experiment(spec(runs=2, name="k1"), 1)
     b, _ = store.create_experiment(spec(runs=2, name="k2"), 1)
     c, _ = store.create_experiment(spec(runs=1, name="k1"), 2)
-    d, _ = store.create_experiment(spec(runs=2, name="none"), 2)   # key None: batched with its own cell only
+    d, _ = store.create_experiment(spec(runs=2, name="none"), 2)  # key None: batched with its own cell only
 
     def where(claims):
         return [(c.experiment_id, c.cell_index, c.run_index) for c in claims]
@@ -131,7 +138,7 @@ def test_claim_compatible_takes_runs_of_any_experiment_and_cell_with_the_first_o
         store.claim_compatible("w", 30, 0, by_name)
     with pytest.raises(ValueError, match="split"):
         store.claim_compatible("w", 30, 5, by_name, split=0)
-    first = store.claim_compatible("w", 30, 9, by_name)   # the oldest, then its key's runs in queue order
+    first = store.claim_compatible("w", 30, 9, by_name)  # the oldest, then its key's runs in queue order
     assert where(first) == [(a.id, 0, 0), (a.id, 0, 1), (c.id, 0, 0), (c.id, 1, 0)]
     assert {x.spec.name for x in first} == {"k1"} and all(x.attempt == 1 and x.owner == "w" for x in first)
     assert [store.get_experiment(e.id).status for e in (a, b, c, d)] == [RUNNING, QUEUED, RUNNING, QUEUED]
@@ -141,11 +148,11 @@ def test_claim_compatible_takes_runs_of_any_experiment_and_cell_with_the_first_o
     assert store.heartbeat(first[2], 30) and not store.heartbeat(first[1], 30)
     with pytest.raises(StaleLease):
         store.complete_run(first[1], RunResult(metrics={"x": 1.0}), 0.0)
-    assert where(store.claim_compatible("w", 30, 9, by_name)) == [(b.id, 0, 0), (b.id, 0, 1)]   # never another key
-    assert where(store.claim_compatible("w", 30, 9, by_name, split=2)) == [(d.id, 0, 0)]   # ceil(2 of cell 0 / 2)
-    assert where(store.claim_compatible("w", 30, 9, by_name)) == [(d.id, 0, 1)]   # never past a None-key cell
+    assert where(store.claim_compatible("w", 30, 9, by_name)) == [(b.id, 0, 0), (b.id, 0, 1)]  # never another key
+    assert where(store.claim_compatible("w", 30, 9, by_name, split=2)) == [(d.id, 0, 0)]  # ceil(2 of cell 0 / 2)
+    assert where(store.claim_compatible("w", 30, 9, by_name)) == [(d.id, 0, 1)]  # never past a None-key cell
     assert where(store.claim_compatible("w", 30, 9, by_name)) == [(d.id, 1, 0), (d.id, 1, 1)]
-    assert store.claim_compatible("w", 30, 9, by_name) == []   # only the backing-off run is left
+    assert store.claim_compatible("w", 30, 9, by_name) == []  # only the backing-off run is left
     assert store.get_run(first[0].run_id).status == SUCCEEDED and store.get_run(first[1].run_id).status == QUEUED
     # split counts the unfinished compatible runs, the held ones too: two CPUs get 3 and 2 of 5
     e, _ = store.create_experiment(spec(runs=3, name="k3"), 1)
@@ -164,13 +171,18 @@ def test_claim_compatible_with_the_workers_key_batches_the_same_network_only(sto
     small = {"robot.joints": 2, "training.size": 4, "network.max_iterations": 400, "network.hidden": [4, 4]}
     seeded = ExperimentSpec(protocol="nn-seeded", runs=2, seed=1, set=small)
     other = ExperimentSpec(protocol="nn-seeded", runs=2, seed=2, set={**small, "network.hidden": [3, 3]})
-    independent = ExperimentSpec(protocol="nn-independent", runs=2, seed=3, set=small)   # inputs of another width
+    independent = ExperimentSpec(protocol="nn-independent", runs=2, seed=3, set=small)  # inputs of another width
     wide = ExperimentSpec(protocol="nn-independent", runs=1, seed=4, set=small, sweep={"training.size": [4, 5]})
     infos = [store.create_experiment(s, len(plan(s)))[0] for s in (seeded, other, independent, wide)]
     claims = store.claim_compatible("w", 30, 64, rule)
     assert [(c.experiment_id, c.cell_index, c.run_index) for c in claims] == [
-        (infos[0].id, 0, 0), (infos[0].id, 0, 1), (infos[2].id, 0, 0), (infos[2].id, 0, 1),
-        (infos[3].id, 0, 0), (infos[3].id, 1, 0)]   # two protocols, three cells, one rule; not the [3, 3] runs
+        (infos[0].id, 0, 0),
+        (infos[0].id, 0, 1),
+        (infos[2].id, 0, 0),
+        (infos[2].id, 0, 1),
+        (infos[3].id, 0, 0),
+        (infos[3].id, 1, 0),
+    ]  # two protocols, three cells, one rule; not the [3, 3] runs
     assert [c.spec for c in claims[::2]] == [seeded, independent, wide]
     rest = store.claim_compatible("w", 30, 64, rule)
     assert {c.experiment_id for c in rest} == {infos[1].id} and len(rest) == 2
@@ -181,14 +193,14 @@ def test_claim_compatible_leases_expire_per_run(store):
     b, _ = store.create_experiment(spec(runs=1, name="k"), 1)
     claims = store.claim_compatible("w", 0.2, 9, by_name)
     assert len(claims) == 3
-    store.complete_run(claims[2], RunResult(metrics={"x": 2.0}), 0.0)   # one run of the batch ended and is stored
+    store.complete_run(claims[2], RunResult(metrics={"x": 2.0}), 0.0)  # one run of the batch ended and is stored
     time.sleep(0.3)
-    assert store.requeue_expired() == 2   # the worker died: only the unfinished runs go back
+    assert store.requeue_expired() == 2  # the worker died: only the unfinished runs go back
     assert [r.status for r in store.list_runs(a.id)] == [QUEUED, QUEUED]
     assert store.get_run(claims[2].run_id).status == SUCCEEDED
     assert store.get_result(claims[2].run_id).result.metrics == {"x": 2.0}
     with pytest.raises(StaleLease):
-        store.complete_run(claims[0], RunResult(metrics={"x": 1.0}), 0.0)   # the dead holder is fenced
+        store.complete_run(claims[0], RunResult(metrics={"x": 1.0}), 0.0)  # the dead holder is fenced
     again = store.claim_compatible("w2", 30, 9, by_name)
     assert [(c.run_id, c.attempt) for c in again] == [(claims[0].run_id, 2), (claims[1].run_id, 2)]
     assert store.get_experiment(b.id).status == SUCCEEDED
@@ -204,8 +216,10 @@ def test_concurrent_claimers_threads_and_processes(url, store, batch):
         p.start()
     start = threading.Event()
     results: dict[str, list[tuple[str, int]]] = {}
-    threads = [threading.Thread(target=lambda o=f"thread{i}": results.__setitem__(o, drain(store, o, start, batch)))
-               for i in range(8)]
+    threads = [
+        threading.Thread(target=lambda o=f"thread{i}": results.__setitem__(o, drain(store, o, start, batch)))
+        for i in range(8)
+    ]
     for t in threads:
         t.start()
     barrier.wait(timeout=60)  # the processes are up: everybody starts together
@@ -251,8 +265,12 @@ def test_no_database_is_locked_under_concurrent_writers_and_readers(store):
                 return
             timed("heartbeat", lambda: store.heartbeat(claim, 30, {"done": 1, "total": 2}))
             timed("checkpoint", lambda: store.save_checkpoint(claim, b"x" * 10_000))
-            timed("complete", lambda: store.complete_run(claim, RunResult(metrics={"x": 1.0},
-                                                                          artifacts={"weights": b"w" * 50_000}), 0.1))
+            timed(
+                "complete",
+                lambda: store.complete_run(
+                    claim, RunResult(metrics={"x": 1.0}, artifacts={"weights": b"w" * 50_000}), 0.1
+                ),
+            )
 
     def reader() -> None:
         while time.monotonic() < stop and not errors:
@@ -285,9 +303,12 @@ def test_expired_lease_is_reclaimed_and_the_stale_attempt_fenced(store):
     assert new.checkpoint == b"from attempt 1"  # the new attempt resumes
     assert store.get_run(new.run_id).error.startswith("the lease of dead-worker expired on attempt 1 of 3")
     assert store.heartbeat(old, 30, {"done": 9}) is False
-    for stale in (lambda: store.save_checkpoint(old, b"late"), lambda: store.fail_run(old, "late"),
-                  lambda: store.complete_run(old, RunResult(metrics={"x": 0.0}), 1.0),
-                  lambda: store.release_run(old)):
+    for stale in (
+        lambda: store.save_checkpoint(old, b"late"),
+        lambda: store.fail_run(old, "late"),
+        lambda: store.complete_run(old, RunResult(metrics={"x": 0.0}), 1.0),
+        lambda: store.release_run(old),
+    ):
         with pytest.raises(StaleLease):
             stale()
     assert store.heartbeat(new, 30)
@@ -361,7 +382,9 @@ def test_an_attempt_that_checkpointed_is_not_counted(store):
     store.create_experiment(spec(runs=1), 1, max_attempts=2)
     for attempt in range(1, 6):  # five losses, each after progress: more than max_attempts
         claim = store.claim_run(f"worker-{attempt}", 0.05 if attempt % 2 else 30)
-        assert claim.attempt == attempt and claim.checkpoint == (None if attempt == 1 else f"step {attempt - 1}".encode())
+        assert claim.attempt == attempt and claim.checkpoint == (
+            None if attempt == 1 else f"step {attempt - 1}".encode()
+        )
         store.save_checkpoint(claim, f"step {attempt}".encode())
         if attempt % 2:
             time.sleep(0.1)  # the lease expires: found by the next claim

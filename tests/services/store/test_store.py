@@ -47,8 +47,13 @@ def spec(runs: int = 2, **kw) -> ExperimentSpec:
 
 
 def result(x: float = 1.0, **artifacts: bytes) -> RunResult:
-    return RunResult(metrics={"x": x}, groups=[{"key": {"target": 0}, "metrics": {"x": x}}],
-                     histories={"fitness": [0.1, 0.2]}, records={"targets": [{"i": 0}]}, artifacts=artifacts)
+    return RunResult(
+        metrics={"x": x},
+        groups=[{"key": {"target": 0}, "metrics": {"x": x}}],
+        histories={"fitness": [0.1, 0.2]},
+        records={"targets": [{"i": 0}]},
+        artifacts=artifacts,
+    )
 
 
 # ---------------------------------------------------------------- experiments
@@ -87,10 +92,15 @@ def test_invalid_create_arguments(store):
 
 
 def test_not_found(store):
-    for call in (lambda: store.get_experiment("nope"), lambda: store.get_run("nope"),
-                 lambda: store.list_runs("nope"), lambda: store.cancel_experiment("nope"),
-                 lambda: store.get_result("nope"), lambda: store.wait_for_change("nope", 1, 0.0),
-                 lambda: store.experiment_results("nope")):
+    for call in (
+        lambda: store.get_experiment("nope"),
+        lambda: store.get_run("nope"),
+        lambda: store.list_runs("nope"),
+        lambda: store.cancel_experiment("nope"),
+        lambda: store.get_result("nope"),
+        lambda: store.wait_for_change("nope", 1, 0.0),
+        lambda: store.experiment_results("nope"),
+    ):
         with pytest.raises(NotFound, match="nope"):
             call()
 
@@ -109,7 +119,6 @@ def test_list_pagination_and_filter(store):
         store.list_experiments(status="bogus")
 
 
-
 @pytest.mark.parametrize("descending", [True, False])
 @pytest.mark.parametrize("sort", ["created", "name"])
 def test_keyset_pages_break_ties_by_creation_time_then_id(store, sort, descending):
@@ -117,14 +126,14 @@ def test_keyset_pages_break_ties_by_creation_time_then_id(store, sort, descendin
     one's list_position) gives each once, in the order of a Python sort of (key, created_at, id)."""
     names = ["b", "a", "b", None, "A", "b", "c", "a"]
     infos = [store.create_experiment(spec(runs=1, name=name), 1)[0] for name in names]
-    tied = [infos[k].id for k in (0, 2, 3, 4, 5)]   # the three "b" among them: only the id orders those
+    tied = [infos[k].id for k in (0, 2, 3, 4, 5)]  # the three "b" among them: only the id orders those
     with store.db.write_session() as s:
         s.execute(update(Experiment).where(Experiment.id.in_(tied)).values(created_at=infos[2].created_at))
     infos = [store.get_experiment(i.id) for i in infos]
     # the reference: ties newest first then by id descending, whatever the key's direction
     by_tie = sorted(infos, key=lambda i: (i.created_at, i.id), reverse=True)
     key = (lambda i: (i.name or "").lower()) if sort == "name" else (lambda i: i.created_at)
-    reference = [i.id for i in sorted(by_tie, key=key, reverse=descending)]   # stable: ties stay as by_tie
+    reference = [i.id for i in sorted(by_tie, key=key, reverse=descending)]  # stable: ties stay as by_tie
     seen, after = [], None
     while True:
         page, total = store.list_experiments(limit=2, sort=sort, descending=descending, after=after)
@@ -134,6 +143,7 @@ def test_keyset_pages_break_ties_by_creation_time_then_id(store, sort, descendin
         seen += [i.id for i in page]
         after = list_position(page[-1], sort)
     assert seen == reference
+
 
 def test_progress_summed_over_running_runs_and_version(store):
     info, _ = store.create_experiment(spec(runs=3), 1)
@@ -240,8 +250,9 @@ def test_complete_writes_result_and_artifacts(store):
     info, _ = store.create_experiment(spec(runs=1), 2)
     first = store.claim_run("w", 30)
     store.save_checkpoint(first, b"state")
-    store.complete_run(first, result(2.0, weights=b"\x00\x01", **{"fig.png": b"png"}), 1.25,
-                       formats={"fig.png": "image/png"})
+    store.complete_run(
+        first, result(2.0, weights=b"\x00\x01", **{"fig.png": b"png"}), 1.25, formats={"fig.png": "image/png"}
+    )
     stored = store.get_result(first.run_id)
     assert stored.result.metrics == {"x": 2.0} and stored.result.histories == {"fitness": [0.1, 0.2]}
     assert stored.result.groups[0]["key"] == {"target": 0} and stored.result.records["targets"] == [{"i": 0}]
@@ -273,8 +284,16 @@ def test_exactly_one_result_row(store):
     with store.db.read_session() as s:
         assert s.scalar(select(func.count()).select_from(RunResultRow)) == 1
     with pytest.raises(IntegrityError), store.db.write_session() as s:  # the schema itself forbids a second row
-        s.add(RunResultRow(run_id=claim.run_id, metrics={}, groups=[], histories={}, records={},
-                           created_at=store.get_run(claim.run_id).finished_at))
+        s.add(
+            RunResultRow(
+                run_id=claim.run_id,
+                metrics={},
+                groups=[],
+                histories={},
+                records={},
+                created_at=store.get_run(claim.run_id).finished_at,
+            )
+        )
 
 
 def test_numpy_values_are_stored_as_json(store):
@@ -308,8 +327,12 @@ def test_cancel_running_runs(store):
     assert run.status == CANCELLED and run.cancel_requested and run.lease_expires_at is None
     assert store.cancelled_run_ids([claim.run_id, "unknown"]) == {claim.run_id}
     assert store.heartbeat(claim, 30) is False  # the worker stops the task
-    for late in (lambda: store.complete_run(claim, result(), 1.0), lambda: store.fail_run(claim, "x"),
-                 lambda: store.save_checkpoint(claim, b"c"), lambda: store.release_run(claim)):
+    for late in (
+        lambda: store.complete_run(claim, result(), 1.0),
+        lambda: store.fail_run(claim, "x"),
+        lambda: store.save_checkpoint(claim, b"c"),
+        lambda: store.release_run(claim),
+    ):
         with pytest.raises(StaleLease):
             late()
     assert store.get_run(claim.run_id).status == CANCELLED
@@ -329,8 +352,11 @@ def test_terminal_states_are_never_left(store):
     assert exp.status == FAILED and exp.error.startswith("2 of 3 runs failed; first, ")
     for claim in (ok, bad, gone):  # every write of any earlier claim is refused
         assert store.heartbeat(claim, 30) is False
-        for late in (lambda: store.fail_run(claim, "again"), lambda: store.save_checkpoint(claim, b"c"),
-                     lambda: store.release_run(claim)):
+        for late in (
+            lambda: store.fail_run(claim, "again"),
+            lambda: store.save_checkpoint(claim, b"c"),
+            lambda: store.release_run(claim),
+        ):
             with pytest.raises(StaleLease):
                 late()
     for claim in (bad, gone):
@@ -348,8 +374,10 @@ def test_terminal_states_are_never_left(store):
 
 def test_pragmas_and_begin_immediate(store):
     with store.db.engine.connect() as conn:
-        pragmas = {p: conn.exec_driver_sql(f"PRAGMA {p}").scalar()
-                   for p in ("journal_mode", "foreign_keys", "synchronous", "busy_timeout")}
+        pragmas = {
+            p: conn.exec_driver_sql(f"PRAGMA {p}").scalar()
+            for p in ("journal_mode", "foreign_keys", "synchronous", "busy_timeout")
+        }
     assert pragmas == {"journal_mode": "wal", "foreign_keys": 1, "synchronous": 1, "busy_timeout": 30000}
     path = migrate.sqlite_path(store.db.url)
 

@@ -20,8 +20,8 @@ def test_scheme_of_a_store_url():
 def test_sqlite_urls_open_the_sql_store_migrated_or_checked(tmp_path):
     url = f"sqlite:///{tmp_path / 'db' / 'store.sqlite'}"
     with pytest.raises(migrate.SchemaMismatch, match="motionlearn db upgrade"):
-        open_store(url)                      # a missing (or old) file is not migrated behind one's back
-    store = open_store(url, upgrade=True)    # serve: migrate first
+        open_store(url)  # a missing (or old) file is not migrated behind one's back
+    store = open_store(url, upgrade=True)  # serve: migrate first
     try:
         assert isinstance(store, SqlAlchemyStore) and migrate.current_revision(url) == migrate.head_revision()
     finally:

@@ -38,8 +38,9 @@ def report() -> dict:
 
 def counts(db: Path) -> tuple[int, int, int]:
     with sqlite3.connect(db) as c:
-        return tuple(c.execute(f"SELECT count(*) FROM {t}").fetchone()[0]
-                     for t in ("experiments", "runs", "run_results"))
+        return tuple(
+            c.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in ("experiments", "runs", "run_results")
+        )
 
 
 def same_number(a, b) -> bool:
@@ -79,7 +80,7 @@ def test_faithful_study_in_a_data_dir_is_listed_with_the_reports_tables(data_dir
         listed = cli("list", "--tag", TAG, "--json", "--limit", "50", "--server", api.url)
         assert listed.exit_code == 0, listed.output
         items = json.loads(listed.stdout)["items"]
-        assert sorted(i["id"] for i in items) == sorted(ids.values())   # the report's own ids, all nine
+        assert sorted(i["id"] for i in items) == sorted(ids.values())  # the report's own ids, all nine
         for item in items:
             assert item["status"] == "succeeded" and "imported" in item["tags"]
             assert item["name"].endswith("[2026-12-24-faithful]")
@@ -98,7 +99,7 @@ def test_faithful_study_in_a_data_dir_is_listed_with_the_reports_tables(data_dir
         # the old T_mmax reading is in the stored spec and said in the notes; step-response never reads it
         experiment = api.http.get(f"/experiments/{ids['nn-seeded']}").json()
         assert experiment["spec"]["set"] == {"fitness.t_mmax": "joint-limit"}
-        assert "fitness.t_mmax=\"joint-limit\"" in experiment["notes"] and "results.json" in experiment["notes"]
+        assert 'fitness.t_mmax="joint-limit"' in experiment["notes"] and "results.json" in experiment["notes"]
         assert api.http.get(f"/experiments/{ids['step-response']}").json()["spec"]["set"] == {}
         # results and compare on imported experiments, from the CLI
         shown = cli("results", ids["nn-dependent"], "--server", api.url)
@@ -108,7 +109,9 @@ def test_faithful_study_in_a_data_dir_is_listed_with_the_reports_tables(data_dir
         assert compared.exit_code == 0, compared.output
         body = json.loads(compared.stdout)
         assert "protocol" in body["differences"] and [e["id"] for e in body["experiments"]] == [
-            ids["nn-independent"], ids["nn-dependent"]]
+            ids["nn-independent"],
+            ids["nn-dependent"],
+        ]
 
 
 def test_importing_twice_adds_nothing_and_existing_rows_stay(data_dir):
@@ -136,7 +139,7 @@ def test_a_taken_id_gets_a_new_one_and_the_owner_of_the_id_is_untouched(tmp_path
     store = open_store(f"sqlite:///{folder / 'motionlearn.sqlite'}")
     mine, _ = store.create_experiment(ExperimentSpec(protocol="haea-convergence", runs=2), 1)
     store.close()
-    with sqlite3.connect(folder / "motionlearn.sqlite") as c:   # an experiment of this service with that id
+    with sqlite3.connect(folder / "motionlearn.sqlite") as c:  # an experiment of this service with that id
         c.execute("UPDATE runs SET experiment_id = ? WHERE experiment_id = ?", (taken, mine.id))
         c.execute("UPDATE experiments SET id = ? WHERE id = ?", (taken, mine.id))
         before = c.execute("SELECT * FROM experiments").fetchall()
@@ -174,7 +177,9 @@ def test_import_through_the_api_needs_the_token_and_is_idempotent(tmp_path, migr
         assert again.json()["id"] == doc["experiment_id"]
         # /experiments/import is an operation, not an experiment's id: another method is a 405 naming POST
         for method in ("GET", "PATCH"):
-            other = api.http.request(method, "/experiments/import", json={}, headers={"Authorization": f"Bearer {TOKEN}"})
+            other = api.http.request(
+                method, "/experiments/import", json={}, headers={"Authorization": f"Bearer {TOKEN}"}
+            )
             assert other.status_code == 405 and other.headers["allow"] == "POST, OPTIONS", (method, other.text)
         # a document this installation cannot take: 422 naming the field, nothing written
         body["spec"]["protocol"] = "no-such-protocol"
@@ -196,9 +201,11 @@ def test_the_ablation_ledger_imports_each_run(tmp_path):
     assert result.stdout.count("\timported") == len(ledger)
     with sqlite3.connect(tmp_path / "data" / "motionlearn.sqlite") as c:
         first = ledger[0]
-        row = c.execute("SELECT r.metrics FROM run_results r JOIN runs u ON u.id = r.run_id "
-                        "WHERE u.experiment_id = ? AND u.cell_index = 0 AND u.run_index = 3",
-                        (first["experiment_id"],)).fetchone()
+        row = c.execute(
+            "SELECT r.metrics FROM run_results r JOIN runs u ON u.id = r.run_id "
+            "WHERE u.experiment_id = ? AND u.cell_index = 0 AND u.run_index = 3",
+            (first["experiment_id"],),
+        ).fetchone()
         assert json.loads(row[0]) == next(r["metrics"] for r in first["runs"] if r["run"] == 3)
 
 
@@ -211,16 +218,19 @@ def _broken(tmp_path: Path, edit) -> Path:
     return folder
 
 
-@pytest.mark.parametrize("case, words", [
-    ("missing", "not a folder"),
-    ("empty", "not a report folder"),
-    ("corrupt", "results.json: not JSON"),
-    ("format", "results.json: format"),
-    ("protocol", "spec.protocol: 'nn-gone' is not a protocol of this installation"),
-    ("cells", "cells: the report's cells"),
-    ("values", "rows[2].metrics.DT_m.values: needs one value per run (30), got 29"),
-    ("text", "protocols.nn-seeded.rows.0.metrics.DT_m.values.3"),
-])
+@pytest.mark.parametrize(
+    "case, words",
+    [
+        ("missing", "not a folder"),
+        ("empty", "not a report folder"),
+        ("corrupt", "results.json: not JSON"),
+        ("format", "results.json: format"),
+        ("protocol", "spec.protocol: 'nn-gone' is not a protocol of this installation"),
+        ("cells", "cells: the report's cells"),
+        ("values", "rows[2].metrics.DT_m.values: needs one value per run (30), got 29"),
+        ("text", "protocols.nn-seeded.rows.0.metrics.DT_m.values.3"),
+    ],
+)
 def test_bad_folders_are_refused_in_one_line_and_nothing_is_written(tmp_path, case, words):
     if case == "missing":
         folder = tmp_path / "nowhere"
@@ -233,6 +243,7 @@ def test_bad_folders_are_refused_in_one_line_and_nothing_is_written(tmp_path, ca
         (folder / "results.json").write_text(report_text := (FAITHFUL / "results.json").read_text()[:5000])
         assert report_text
     else:
+
         def edit(doc):
             seeded = doc["protocols"]["nn-seeded"]
             if case == "format":
@@ -245,12 +256,13 @@ def test_bad_folders_are_refused_in_one_line_and_nothing_is_written(tmp_path, ca
                 seeded["rows"][2]["metrics"]["DT_m"]["values"].pop()
             elif case == "text":
                 seeded["rows"][0]["metrics"]["DT_m"]["values"][3] = "twelve"
+
         folder = _broken(tmp_path, edit)
     result = cli("import", str(folder), "--data-dir", str(tmp_path / "data"))
     assert result.exit_code == 2, result.output
     assert result.output.startswith("error: ") and len(result.output.strip().splitlines()) == 1, result.output
     assert words in result.output and "Traceback" not in result.output
-    assert not (tmp_path / "data").exists()   # checked before anything is written: not even the file
+    assert not (tmp_path / "data").exists()  # checked before anything is written: not even the file
 
 
 def test_a_data_dir_that_is_a_file_is_refused(tmp_path):

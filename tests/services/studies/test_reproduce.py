@@ -38,13 +38,27 @@ from services.serve_process import serve_process
 
 # The source's study (MODEL.md section 5), in its table's order. Other modules of the suite register
 # "_test-*" plug-in protocols in the same process; they are not part of the study.
-SOURCE_STUDY = ["step-response", "pareto-front", "haea-convergence", "haea-grid", "haea-robots",
-                "nn-capacity", "nn-independent", "nn-dependent", "nn-seeded"]
+SOURCE_STUDY = [
+    "step-response",
+    "pareto-front",
+    "haea-convergence",
+    "haea-grid",
+    "haea-robots",
+    "nn-capacity",
+    "nn-independent",
+    "nn-dependent",
+    "nn-seeded",
+]
 PROTOCOLS = {name: _ALL_PROTOCOLS[name] for name in SOURCE_STUDY}
 TOKEN = "reproduce-token"
 ROOT = Path(__file__).resolve().parents[3]
-SMOKE = ["network.max_iterations=50", "training.size=4", "training.test_targets=10", "targets.count=3",
-         "haea.generations=5"]
+SMOKE = [
+    "network.max_iterations=50",
+    "training.size=4",
+    "training.test_targets=10",
+    "targets.count=3",
+    "haea.generations=5",
+]
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -85,8 +99,10 @@ def test_bad_override_fails_before_anything_starts(tmp_path):
 
 def test_report_json_is_strict_and_tables_markdown(tmp_path):
     spec = ExperimentSpec(protocol="haea-convergence", runs=2, seed=0)
-    results = {(0, r): RunResult(metrics={"best_fitness": -0.1 * (r + 1), "distance": math.nan, "final_mean": -0.3})
-               for r in range(2)}
+    results = {
+        (0, r): RunResult(metrics={"best_fitness": -0.1 * (r + 1), "distance": math.nan, "final_mean": -0.3})
+        for r in range(2)
+    }
     entry = make_entry(spec, results, experiment_id="e1", wall_seconds=1.5, run_seconds={(0, 0): 0.5, (0, 1): 0.7})
     table = markdown_table(entry.summary)
     assert table.splitlines()[0].startswith("| cell | parameters | runs | best_fitness")
@@ -119,8 +135,11 @@ def test_whole_study_then_resume(service, tmp_path):
 
     # an earlier, interrupted invocation had already submitted haea-robots: it is found again, not recomputed
     early_spec = rep.study_specs(["haea-robots"], 2, 0, parse_set_args(SMOKE))[0]
-    early = service.http.post("/experiments", json=early_spec.model_dump(mode="json"),
-                              headers={"Idempotency-Key": idempotency_key(early_spec)})
+    early = service.http.post(
+        "/experiments",
+        json=early_spec.model_dump(mode="json"),
+        headers={"Idempotency-Key": idempotency_key(early_spec)},
+    )
     assert early.status_code == 202, early.text
     early_id = early.json()["id"]
 
@@ -178,8 +197,7 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
 
     out = tmp_path / "local"
     names = ["haea-convergence", "nn-dependent", "nn-seeded"]
-    result = invoke("--runs", "2", "--local", "--batch", "0", "--out", str(out), "--protocols", *names,
-                    "--set", *SMOKE)
+    result = invoke("--runs", "2", "--local", "--batch", "0", "--out", str(out), "--protocols", *names, "--set", *SMOKE)
     assert result.exit_code == 0, result.output
     doc = json.loads((out / "results.json").read_text())
     assert set(doc["protocols"]) == set(names)
@@ -191,15 +209,28 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
         for got, want in zip(rows, expected):
             assert {m: st["values"] for m, st in got["metrics"].items()} == {
                 m: [None if v is None or not math.isfinite(v) else v for v in st["values"]]
-                for m, st in want["metrics"].items()}
+                for m, st in want["metrics"].items()
+            }
     report = (out / "REPORT.md").read_text()
     assert "## nn-seeded" in report and "Run on this machine's process pool" in report and "`None`" not in report
 
     # carried into a new study: the protocols with the same spec come from the report (numbers, run times,
     # figures), the one it lacks is run; a different spec is not carried; a folder without a report is refused
     again = tmp_path / "again"
-    result = invoke("--runs", "2", "--local", "--out", str(again), "--protocols", *names, "step-response",
-                    "--set", *SMOKE, "--carry", str(out))
+    result = invoke(
+        "--runs",
+        "2",
+        "--local",
+        "--out",
+        str(again),
+        "--protocols",
+        *names,
+        "step-response",
+        "--set",
+        *SMOKE,
+        "--carry",
+        str(out),
+    )
     assert result.exit_code == 0, result.output
     assert f"--carry {out}: haea-convergence, nn-dependent, nn-seeded carried" in result.output
     assert "reproducing 1 protocol(s), 2 runs: step-response" in result.output
@@ -216,12 +247,15 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
     assert "**partial**" not in (again / "REPORT.md").read_text() and "pending" not in doc2["invocation"]
     # carried again: the protocol keeps where it was computed, and says which report it came through
     third = tmp_path / "third"
-    result = invoke("--runs", "2", "--local", "--out", str(third), "--protocols", *names, "--set", *SMOKE,
-                    "--carry", str(again))
+    result = invoke(
+        "--runs", "2", "--local", "--out", str(third), "--protocols", *names, "--set", *SMOKE, "--carry", str(again)
+    )
     assert result.exit_code == 0, result.output
     doc3 = json.loads((third / "results.json").read_text())
-    assert doc3["protocols"]["nn-seeded"]["carried_from"] == {**doc2["protocols"]["nn-seeded"]["carried_from"],
-                                                              "via": [str(again)]}
+    assert doc3["protocols"]["nn-seeded"]["carried_from"] == {
+        **doc2["protocols"]["nn-seeded"]["carried_from"],
+        "via": [str(again)],
+    }
     assert f"nn-seeded from `{out}`" in (third / "REPORT.md").read_text()
     other = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
     assert carried_entries(out, other, tmp_path / "x") == {}
@@ -230,15 +264,27 @@ def test_local_study_with_batches_equals_the_library(tmp_path):
     # configuration, so it is computed again, and the command says why; the other protocols still carry
     specs = rep.study_specs(names, 2, 0, parse_set_args(SMOKE))
     before = _ALL_PROTOCOLS["haea-convergence"]
-    _ALL_PROTOCOLS["haea-convergence"] = dataclasses.replace(before, defaults={**before.defaults,
-                                                                               "fitness.alpha": 0.8})
+    _ALL_PROTOCOLS["haea-convergence"] = dataclasses.replace(before, defaults={**before.defaults, "fitness.alpha": 0.8})
     try:
         refused: dict = {}
         found = carried_entries(out, specs, tmp_path / "x", refused)
         assert {e.protocol for e in found.values()} == set(names) - {"haea-convergence"}
         assert "resolves otherwise today" in refused["haea-convergence"]
-        changed = invoke("--runs", "2", "--local", "--num-cpus", "1", "--out", str(tmp_path / "changed"),
-                         "--protocols", "haea-convergence", "--set", *SMOKE, "--carry", str(out))   # in process
+        changed = invoke(
+            "--runs",
+            "2",
+            "--local",
+            "--num-cpus",
+            "1",
+            "--out",
+            str(tmp_path / "changed"),
+            "--protocols",
+            "haea-convergence",
+            "--set",
+            *SMOKE,
+            "--carry",
+            str(out),
+        )  # in process
         assert changed.exit_code == 0, changed.output
         assert "haea-convergence not carried: the same spec resolves otherwise today" in changed.output
         assert "reproducing 1 protocol(s)" in changed.output
@@ -279,20 +325,23 @@ def test_embedded_service_with_batches_equals_the_library(tmp_path):
     import sqlite3
 
     conn = sqlite3.connect(out / "data" / "motionlearn.sqlite")
-    try:   # a batch is leased in one transaction: its runs share started_at (3 runs / 2 CPUs: runs 0 and 1)
-        starts = conn.execute("SELECT cell_index, count(DISTINCT started_at), max(attempt) FROM runs "
-                              "GROUP BY cell_index ORDER BY cell_index").fetchall()
+    try:  # a batch is leased in one transaction: its runs share started_at (3 runs / 2 CPUs: runs 0 and 1)
+        starts = conn.execute(
+            "SELECT cell_index, count(DISTINCT started_at), max(attempt) FROM runs "
+            "GROUP BY cell_index ORDER BY cell_index"
+        ).fetchall()
     finally:
         conn.close()
     assert starts == [(0, 2, 1), (1, 2, 1), (2, 2, 1)]
     (spec,) = rep.study_specs(names, 3, 0, parse_set_args(SMOKE))
     expected = run_experiment(spec, workers=1).summary["rows"]
     rows = doc["protocols"]["nn-dependent"]["rows"]
-    assert len(rows) == len(expected) == 3   # 2, 3 and 4 DOF
+    assert len(rows) == len(expected) == 3  # 2, 3 and 4 DOF
     for got, want in zip(rows, expected):
         assert {m: st["values"] for m, st in got["metrics"].items()} == {
             m: [None if v is None or not math.isfinite(v) else v for v in st["values"]]
-            for m, st in want["metrics"].items()}
+            for m, st in want["metrics"].items()
+        }
 
 
 def test_a_killed_study_keeps_its_finished_protocols_for_carry(tmp_path):
@@ -301,10 +350,27 @@ def test_a_killed_study_keeps_its_finished_protocols_for_carry(tmp_path):
     out = tmp_path / "study"
     # nn runs that outlast the test's patience: a sample that never reaches e_NN trains for 10^7 epochs
     sets = [*SMOKE[1:], "network.max_iterations=10000000", "network.error_limit=1e-15"]
-    cmd = [sys.executable, "-m", "services.cli.main", "reproduce", "--runs", "1", "--local", "--num-cpus", "1",
-           "--out", str(out), "--protocols", "haea-convergence", "nn-dependent", "--set", *sets]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
-                            start_new_session=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "services.cli.main",
+        "reproduce",
+        "--runs",
+        "1",
+        "--local",
+        "--num-cpus",
+        "1",
+        "--out",
+        str(out),
+        "--protocols",
+        "haea-convergence",
+        "nn-dependent",
+        "--set",
+        *sets,
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT, start_new_session=True
+    )
     try:
         deadline = time.monotonic() + 300
         while not (out / "REPORT.md").is_file():
@@ -319,8 +385,19 @@ def test_a_killed_study_keeps_its_finished_protocols_for_carry(tmp_path):
     assert "**partial**: 1 of 2 protocols finished; pending: nn-dependent" in report
     doc = json.loads((out / "results.json").read_text())
     assert set(doc["protocols"]) == {"haea-convergence"} and doc["invocation"]["pending"] == ["nn-dependent"]
-    again = invoke("--runs", "1", "--local", "--out", str(tmp_path / "again"), "--protocols", "haea-convergence",
-                   "--set", *sets, "--carry", str(out))
+    again = invoke(
+        "--runs",
+        "1",
+        "--local",
+        "--out",
+        str(tmp_path / "again"),
+        "--protocols",
+        "haea-convergence",
+        "--set",
+        *sets,
+        "--carry",
+        str(out),
+    )
     assert again.exit_code == 0, again.output
     assert "haea-convergence carried" in again.output and "reproducing 0 protocol(s)" in again.output
     final = json.loads((tmp_path / "again" / "results.json").read_text())

@@ -22,8 +22,9 @@ def invoke(*args: str):
 @pytest.mark.parametrize("command", ["reproduce", "ablate"])
 def test_data_dir_is_refused_with_server_or_local_or_as_a_file(tmp_path, command):
     out = tmp_path / "out"
-    with_server = invoke(command, "--data-dir", str(tmp_path / "data"), "--server", "http://127.0.0.1:9",
-                         "--out", str(out))
+    with_server = invoke(
+        command, "--data-dir", str(tmp_path / "data"), "--server", "http://127.0.0.1:9", "--out", str(out)
+    )
     assert with_server.exit_code == 2 and "--data-dir is the embedded service's" in with_server.output
     with_local = invoke(command, "--data-dir", str(tmp_path / "data"), "--local", "--out", str(out))
     assert with_local.exit_code == 2 and "--data-dir is the embedded service's" in with_local.output
@@ -36,11 +37,24 @@ def test_data_dir_is_refused_with_server_or_local_or_as_a_file(tmp_path, command
 
 def test_reproduce_into_the_users_data_dir_is_listed_there(tmp_path, live_server):
     data, out = tmp_path / "data", tmp_path / "study"
-    args = ["reproduce", "--runs", "2", "--protocols", "haea-convergence", "--set", "haea.generations=5",
-            "--num-cpus", "1", "--out", str(out), "--data-dir", str(data)]
+    args = [
+        "reproduce",
+        "--runs",
+        "2",
+        "--protocols",
+        "haea-convergence",
+        "--set",
+        "haea.generations=5",
+        "--num-cpus",
+        "1",
+        "--out",
+        str(out),
+        "--data-dir",
+        str(data),
+    ]
     result = invoke(*args)
     assert result.exit_code == 0, result.output + (out / "serve.log").read_text()[-3000:]
-    assert not (out / "data").exists()   # nothing in OUT/data: the study is in the user's folder
+    assert not (out / "data").exists()  # nothing in OUT/data: the study is in the user's folder
     doc = json.loads((out / "results.json").read_text())
     experiment_id = doc["protocols"]["haea-convergence"]["experiment_id"]
     assert f"--data-dir {data}" in doc["invocation"]["command"] and str(data) in doc["invocation"]["service"]
@@ -52,4 +66,5 @@ def test_reproduce_into_the_users_data_dir_is_listed_there(tmp_path, live_server
         assert [i["id"] for i in json.loads(listed.stdout)["items"]] == [experiment_id]
         results = api.http.get(f"/experiments/{experiment_id}/results").json()
         assert [r["metrics"]["best_fitness"]["values"] for r in results["rows"]] == [
-            r["metrics"]["best_fitness"]["values"] for r in doc["protocols"]["haea-convergence"]["rows"]]
+            r["metrics"]["best_fitness"]["values"] for r in doc["protocols"]["haea-convergence"]["rows"]
+        ]

@@ -36,8 +36,12 @@ CASES = {
     "nn-independent": {"protocol": "nn-independent", "runs": 2, "seed": 7, "set": NN_SMALL},
     "nn-seeded": {"protocol": "nn-seeded", "runs": 2, "seed": 7, "set": NN_SMALL},
     # beyond the source (MODEL.md section 7): its 2-DOF pair of cells, a loose rule so that the adaptive one stops
-    "nn-adaptive": {"protocol": "nn-adaptive", "runs": 2, "seed": 7,
-                    "set": {**NN_SMALL, "training.size": 8, "training.stop_window": 2, "training.stop_tolerance": 0.5}},
+    "nn-adaptive": {
+        "protocol": "nn-adaptive",
+        "runs": 2,
+        "seed": 7,
+        "set": {**NN_SMALL, "training.size": 8, "training.stop_window": 2, "training.stop_tolerance": 0.5},
+    },
     # growing hidden layers: its 2-DOF pair (the source's [6,6], and [2,2] growing after 1 failure)
     "nn-growing": {"protocol": "nn-growing", "runs": 2, "seed": 7, "set": {**NN_SMALL, "training.grow_after": 1}},
     # another learner: its 2-DOF pair (the Gaussian MLP, the rbf network)
@@ -51,7 +55,12 @@ CASES = {
     # level 1b from a pose: from home, from random poses without and with the pose as inputs
     "nn-pose": {"protocol": "nn-pose", "runs": 2, "seed": 7, "set": NN_SMALL},
     # level 2 by the networks trained from random poses, 3 waypoints
-    "level2-learned": {"protocol": "level2-learned", "runs": 2, "seed": 7, "set": {**NN_SMALL, "sequence.waypoints": 3}},
+    "level2-learned": {
+        "protocol": "level2-learned",
+        "runs": 2,
+        "seed": 7,
+        "set": {**NN_SMALL, "sequence.waypoints": 3},
+    },
 }
 
 
@@ -72,7 +81,7 @@ def submit(service, spec: dict[str, Any], key: str) -> str:
     assert created.headers["Location"] == body["url"] == f"{service.url}/experiments/{body['id']}"
     assert body["status"] == "queued"
     again = service.http.post("/experiments", json=spec, headers={"Idempotency-Key": key})
-    assert again.status_code == 200 and again.json()["id"] == body["id"]   # a retry: the same experiment
+    assert again.status_code == 200 and again.json()["id"] == body["id"]  # a retry: the same experiment
     return body["id"]
 
 
@@ -85,8 +94,9 @@ def follow(service, experiment_id: str, timeout: float = 240) -> dict[str, Any]:
     deadline = time.monotonic() + timeout
     while info["status"] not in TERMINAL:
         assert time.monotonic() < deadline, f"{experiment_id} still {info['status']}:\n{service.log.read_text()}"
-        response = service.http.get(f"/experiments/{experiment_id}", params={"wait": 10},
-                                    headers={"If-None-Match": etag}, timeout=30)
+        response = service.http.get(
+            f"/experiments/{experiment_id}", params={"wait": 10}, headers={"If-None-Match": etag}, timeout=30
+        )
         assert response.status_code in (200, 304), response.text
         assert response.headers["ETag"]
         if response.status_code == 200:
@@ -114,7 +124,7 @@ def test_served_results_equal_a_local_run(service, case):
     progress = info["progress"]
     assert progress["runs_succeeded"] == progress["runs_total"] == progress["runs_done"]
 
-    local = run_experiment(spec)   # the local process pool, as `motionlearn run`
+    local = run_experiment(spec)  # the local process pool, as `motionlearn run`
     assert progress["runs_total"] == len(local.results)
 
     served = service.http.get(f"/experiments/{experiment_id}/results")
@@ -122,20 +132,20 @@ def test_served_results_equal_a_local_run(service, case):
     body = served.json()
     assert (body["experiment_id"], body["status"], body["complete"]) == (experiment_id, "succeeded", True)
     summary = {k: v for k, v in body.items() if k not in ("experiment_id", "status", "complete")}
-    assert summary == json.loads(json.dumps(finite(local.summary)))   # exact, numbers included
-    if case == "nn-adaptive":   # the case means something: the adaptive cell stopped, the fixed one did not
+    assert summary == json.loads(json.dumps(finite(local.summary)))  # exact, numbers included
+    if case == "nn-adaptive":  # the case means something: the adaptive cell stopped, the fixed one did not
         stopped = {row["label"]: row["metrics"].get("stopped_early", {}).get("mean") for row in body["rows"]}
         assert sorted(stopped.values(), key=str) == [1.0, None], stopped
-    if case == "nn-noisy":   # the noise reached the numbers: the noisy cells differ from the exact one
+    if case == "nn-noisy":  # the noise reached the numbers: the noisy cells differ from the exact one
         dt = {row["cell"]: row["metrics"]["DT_m"]["mean"] for row in body["rows"]}
         assert len(dt) == 3 and len(set(dt.values())) == 3, dt
-    if case == "haea-controller":   # the evolved cells chose other gains than the fixed one's 0.175
+    if case == "haea-controller":  # the evolved cells chose other gains than the fixed one's 0.175
         fixed = {row["cell"] for row in body["rows"] if abs(row["metrics"]["gain_mean"]["mean"] - 0.175) < 1e-12}
         assert len({row["cell"] for row in body["rows"]}) == 12 and len(fixed) == 3, fixed
 
     csv = service.http.get(f"/experiments/{experiment_id}/results", params={"format": "csv"})
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
-    assert csv.text == summary_csv(local.summary)   # CSV keeps inf and nan
+    assert csv.text == summary_csv(local.summary)  # CSV keeps inf and nan
 
     runs = service.http.get(f"/experiments/{experiment_id}/runs").json()["items"]
     assert sorted((r["cell_index"], r["run_index"]) for r in runs) == sorted(local.results)

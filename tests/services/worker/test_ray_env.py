@@ -38,8 +38,7 @@ def no_ray_env(**extra: str) -> dict[str, str]:
 
 def python(code: str, env: dict[str, str]) -> dict:
     """Run ``code`` in a fresh interpreter; it prints one JSON line last."""
-    done = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True,
-                          timeout=120)
+    done = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -55,14 +54,18 @@ print(json.dumps({"env": {k: os.environ.get(k) for k in keys}, "mode": ray_env.a
 
 def test_a_local_cluster_gets_its_environment_before_ray_is_imported():
     got = python(PROBE, no_ray_env())
-    assert got == {"env": {"RAY_AUTH_MODE": "disabled", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
-                           "RAY_USAGE_STATS_ENABLED": "0"}, "mode": "disabled"}
+    assert got == {
+        "env": {"RAY_AUTH_MODE": "disabled", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"},
+        "mode": "disabled",
+    }
 
 
 def test_a_cluster_keeps_token_authentication_and_the_users_choice_wins():
     remote = python(PROBE, no_ray_env(RAY_ADDRESS="10.1.2.3:6379"))
-    assert remote == {"env": {"RAY_AUTH_MODE": None, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": None,
-                              "RAY_USAGE_STATS_ENABLED": "0"}, "mode": "token"}
+    assert remote == {
+        "env": {"RAY_AUTH_MODE": None, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": None, "RAY_USAGE_STATS_ENABLED": "0"},
+        "mode": "token",
+    }
     chosen = python(PROBE, no_ray_env(RAY_AUTH_MODE="token", RAY_USAGE_STATS_ENABLED="1"))
     assert chosen["env"]["RAY_AUTH_MODE"] == "token" and chosen["env"]["RAY_USAGE_STATS_ENABLED"] == "1"
     assert chosen["mode"] == "token"
@@ -71,18 +74,22 @@ def test_a_cluster_keeps_token_authentication_and_the_users_choice_wins():
 def test_an_address_given_later_takes_back_the_local_defaults():
     """``motionlearn worker --ray-address``: the package's import prepared a local cluster, the option says
     otherwise before Ray is imported."""
-    got = python("""
+    got = python(
+        """
 import json, os
 import services.worker
 from services.worker import ray_env
 ray_env.prepare("10.1.2.3:6379")
 print(json.dumps({"mode": ray_env.auth_mode(), "auth": os.environ.get("RAY_AUTH_MODE")}))
-""", no_ray_env())
+""",
+        no_ray_env(),
+    )
     assert got == {"mode": "token", "auth": None}
 
 
 def test_ray_imported_first_is_a_clear_error_not_a_token_mismatch():
-    got = python("""
+    got = python(
+        """
 import json
 import ray  # before services.worker: Ray loaded with its own default (token auth)
 from services.settings import Settings
@@ -92,7 +99,9 @@ try:
     print(json.dumps({"error": None}))
 except ray_env.RayEnvironmentError as exc:
     print(json.dumps({"error": str(exc)}))
-""", no_ray_env())
+""",
+        no_ray_env(),
+    )
     assert "ray was imported before services.worker.ray_env.prepare()" in got["error"]
     assert "RAY_AUTH_MODE" in got["error"]
 
@@ -146,9 +155,14 @@ def test_serve_works_with_no_ray_variable(tmp_path):
     url = f"http://127.0.0.1:{port}"
     log = tmp_path / "serve.log"
     with log.open("w") as out:
-        proc = subprocess.Popen([*CLI, "serve", "--port", str(port), "--data-dir", str(tmp_path / "data"),
-                                 "--num-cpus", "1"], env=no_ray_env(), cwd=tmp_path, stdout=out,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [*CLI, "serve", "--port", str(port), "--data-dir", str(tmp_path / "data"), "--num-cpus", "1"],
+            env=no_ray_env(),
+            cwd=tmp_path,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     try:
         _wait_healthy(url, proc, log)
         info = _run_small_experiment(url)
@@ -178,15 +192,24 @@ def test_worker_joins_a_token_cluster_with_its_token_and_says_why_without(tmp_pa
     token = secrets.token_hex(32)
     token_file = tmp_path / "ray_token"
     token_file.write_text(token)
-    home = tmp_path / "home"   # no ~/.ray/auth_token of this machine's user may stand in for the token
+    home = tmp_path / "home"  # no ~/.ray/auth_token of this machine's user may stand in for the token
     home.mkdir()
     head_log = tmp_path / "head.log"
     with head_log.open("w") as out:
         head = subprocess.Popen(
-            [sys.executable, "-c", _TOKEN_HEAD], cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT,
+            [sys.executable, "-c", _TOKEN_HEAD],
+            cwd=tmp_path,
+            stdout=out,
+            stderr=subprocess.STDOUT,
             start_new_session=True,
-            env=no_ray_env(HOME=str(home), RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=token,
-                           RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0"))
+            env=no_ray_env(
+                HOME=str(home),
+                RAY_AUTH_MODE="token",
+                RAY_AUTH_TOKEN=token,
+                RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
+                RAY_USAGE_STATS_ENABLED="0",
+            ),
+        )
     procs: list[subprocess.Popen] = []
     try:
         deadline = time.monotonic() + 180
@@ -195,11 +218,21 @@ def test_worker_joins_a_token_cluster_with_its_token_and_says_why_without(tmp_pa
             time.sleep(0.2)
         address = match.group(1)
         data = tmp_path / "data"
-        subprocess.run([*CLI, "db", "upgrade", "--data-dir", str(data)], env=no_ray_env(), check=True,
-                       capture_output=True, timeout=120)
+        subprocess.run(
+            [*CLI, "db", "upgrade", "--data-dir", str(data)],
+            env=no_ray_env(),
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
 
-        refused = subprocess.run([*CLI, "worker", "--data-dir", str(data), "--ray-address", address],
-                                 env=no_ray_env(HOME=str(home)), capture_output=True, text=True, timeout=180)
+        refused = subprocess.run(
+            [*CLI, "worker", "--data-dir", str(data), "--ray-address", address],
+            env=no_ray_env(HOME=str(home)),
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
         assert refused.returncode == 1, refused.stderr[-3000:]
         assert "Traceback" not in refused.stderr, refused.stderr[-3000:]
         error = [line for line in refused.stderr.splitlines() if line.startswith("error: ")]
@@ -208,15 +241,24 @@ def test_worker_joins_a_token_cluster_with_its_token_and_says_why_without(tmp_pa
 
         port = free_port()
         logs = {name: tmp_path / f"{name}.log" for name in ("worker", "api")}
-        commands = {"worker": [*CLI, "worker", "--data-dir", str(data), "--ray-address", address],
-                    "api": [*CLI, "api", "--data-dir", str(data), "--port", str(port)]}
+        commands = {
+            "worker": [*CLI, "worker", "--data-dir", str(data), "--ray-address", address],
+            "api": [*CLI, "api", "--data-dir", str(data), "--port", str(port)],
+        }
         # the head's node address is 127.0.0.1: without the second variable Ray would look for it on the NIC
-        envs = {"worker": no_ray_env(HOME=str(home), RAY_AUTH_TOKEN_PATH=str(token_file),
-                                     RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"), "api": no_ray_env()}
+        envs = {
+            "worker": no_ray_env(
+                HOME=str(home), RAY_AUTH_TOKEN_PATH=str(token_file), RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"
+            ),
+            "api": no_ray_env(),
+        }
         for name, argv in commands.items():
             with logs[name].open("w") as out:
-                procs.append(subprocess.Popen(argv, env=envs[name], cwd=tmp_path, stdout=out,
-                                              stderr=subprocess.STDOUT, start_new_session=True))
+                procs.append(
+                    subprocess.Popen(
+                        argv, env=envs[name], cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+                    )
+                )
         _wait_healthy(f"http://127.0.0.1:{port}", procs[1], logs["api"])
         info = _run_small_experiment(f"http://127.0.0.1:{port}")
         assert info["status"] == "succeeded", (info, logs["worker"].read_text()[-3000:])

@@ -57,7 +57,9 @@ class _SimdVectorModel(models.PrimitiveModel):
 def _alias_scope(builder, instr, role) -> None:
     mod = builder.module
     domain = mod.add_metadata([ir.MetaDataString(mod, "motionlearn.learning.nn.lanes")])
-    scopes = [mod.add_metadata([ir.MetaDataString(mod, f"motionlearn.learning.nn.lanes.{k}"), domain]) for k in range(ROLES)]
+    scopes = [
+        mod.add_metadata([ir.MetaDataString(mod, f"motionlearn.learning.nn.lanes.{k}"), domain]) for k in range(ROLES)
+    ]
     instr.set_metadata("alias.scope", mod.add_metadata([scopes[role]]))
     instr.set_metadata("noalias", mod.add_metadata([s for k, s in enumerate(scopes) if k != role]))
 
@@ -94,7 +96,9 @@ def vstore(typingctx, arr, idx, v, role):
         return None
 
     def codegen(context, builder, signature, args):
-        st = builder.store(args[2], _vec_pointer(context, builder, arr, args[0], args[1], v), align=v.dtype.bitwidth // 8)
+        st = builder.store(
+            args[2], _vec_pointer(context, builder, arr, args[0], args[1], v), align=v.dtype.bitwidth // 8
+        )
         _alias_scope(builder, st, r)
         return context.get_dummy_value()
 
@@ -298,7 +302,9 @@ def _vexp_codegen(x, fused: bool):
         if fused:
             r = mul_add(builder.fneg(n_float), c(scheme["lo"]), mul_add(builder.fneg(n_float), c(scheme["hi"]), v))
         else:
-            r = builder.fsub(builder.fsub(v, builder.fmul(n_float, c(scheme["hi"]))), builder.fmul(n_float, c(scheme["lo"])))
+            r = builder.fsub(
+                builder.fsub(v, builder.fmul(n_float, c(scheme["hi"]))), builder.fmul(n_float, c(scheme["lo"]))
+            )
         p = c(scheme["coefs"][0])
         for coef in scheme["coefs"][1:]:
             p = mul_add(p, r, c(coef))
@@ -307,7 +313,9 @@ def _vexp_codegen(x, fused: bool):
         # The same 2^n as the scalar code's integer conversion, without a float -> int64 conversion
         # (AVX2 has none for vectors: it would be done lane by lane).
         shifted = builder.bitcast(builder.fadd(n_float, c(1.5 * 2.0 ** scheme["shift"])), it)
-        bits = builder.shl(builder.add(shifted, ir.Constant(it, [scheme["bias"]] * w)), ir.Constant(it, [scheme["shift"]] * w))
+        bits = builder.shl(
+            builder.add(shifted, ir.Constant(it, [scheme["bias"]] * w)), ir.Constant(it, [scheme["shift"]] * w)
+        )
         result = builder.fmul(p, builder.bitcast(bits, vt))
         return builder.select(tiny, c(0.0), result)
 

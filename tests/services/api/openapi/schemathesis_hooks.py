@@ -16,9 +16,24 @@ import schemathesis
 RULES = "x-motionlearn-rules"
 
 SCHEMA_LEVEL = {
-    "missing", "extra_forbidden", "literal_error", "enum", "greater_than", "greater_than_equal", "less_than",
-    "less_than_equal", "multiple_of", "too_short", "too_long", "string_too_short", "string_too_long",
-    "string_pattern_mismatch", "json_invalid", "union_tag_invalid", "finite_number", "int_from_float",
+    "missing",
+    "extra_forbidden",
+    "literal_error",
+    "enum",
+    "greater_than",
+    "greater_than_equal",
+    "less_than",
+    "less_than_equal",
+    "multiple_of",
+    "too_short",
+    "too_long",
+    "string_too_short",
+    "string_too_long",
+    "string_pattern_mismatch",
+    "json_invalid",
+    "union_tag_invalid",
+    "finite_number",
+    "int_from_float",
 }
 """pydantic's error types for what a JSON Schema says (besides every ``*_type`` and ``*_parsing``)."""
 
