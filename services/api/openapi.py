@@ -145,6 +145,12 @@ _CELL_RULES = [
         "rule": "robot.vision, when given, is at least the arm's reach (the sum of the link lengths)",
     },
     {
+        "id": "workspace-drawable",
+        "fields": ["targets.tolerance", "robot.joint_limit", "robot.link_lengths", "robot.joints", "targets.sampler"],
+        "rule": "the workspace sampler can draw targets: the arm's reachable set grown by targets.tolerance covers "
+        "at least 1e-3 of the disc of its reach (a fixed probe of 16384 candidates keeps 16; docs/api.md)",
+    },
+    {
         "id": "ordered-ranges",
         "fields": ["seeded.threshold_init", "controller_genes.gain_range", "controller_genes.speed_range"],
         "rule": "seeded.threshold_init has lo <= hi; the controller_genes ranges lo < hi",
