@@ -179,9 +179,23 @@ def test_digests_of_todays_configs_are_unchanged():
         for cell in plan(ExperimentSpec(protocol=name, runs=1)):
             lines.append(f"{name} {cell.index} {config_digest(cell.config)} {config_digest(cell.config, seeded=True)}")
     assert len(lines) == 76
+    # nn-coherent's coherent cells changed teacher on 2026-12-25 (neighbour-descent -> neighbour-ridge, chosen
+    # by measurement: a change of that protocol, not of the digest rule): with those three cells set back to
+    # neighbour-descent, the lines give the earlier pin
+    before = []
+    for name in built_in():
+        for cell in plan(ExperimentSpec(protocol=name, runs=1)):
+            cfg = cell.config
+            if name == "nn-coherent" and cfg.training.teacher == "neighbour-ridge":
+                cfg = apply_overrides(cfg, {"training.teacher": "neighbour-descent"})
+            before.append(f"{name} {cell.index} {config_digest(cfg)} {config_digest(cfg, seeded=True)}")
+    assert (
+        hashlib.sha256("\n".join(before).encode()).hexdigest()
+        == "5d90b9e9c86b29d2b0b7ca8a450d7c3fd0f2c18fdac7770e1fda35448bdf5d5f"
+    )
     assert (
         hashlib.sha256("\n".join(lines).encode()).hexdigest()
-        == "5d90b9e9c86b29d2b0b7ca8a450d7c3fd0f2c18fdac7770e1fda35448bdf5d5f"
+        == "f043f3f5c4122ce18ef19eb73826f1114325db89be62b8fc8990499062bd0a94"
     )
     pinned = {
         (("network.learner", "rbf"),): "8267da895b5b14b3246dfe9bf3741ae7a8e44f0c78a05851b75a376a936bde14",
