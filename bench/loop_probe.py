@@ -213,10 +213,10 @@ def _time_store(probe: Probe) -> None:
 
     get_experiment = SqlAlchemyStore.get_experiment
 
-    def timed_get(self: Any, experiment_id: str) -> Any:
+    def timed_get(self: Any, experiment_id: str, **kwargs: Any) -> Any:
         start = time.perf_counter()
         try:
-            return get_experiment(self, experiment_id)
+            return get_experiment(self, experiment_id, **kwargs)
         finally:
             ms = 1e3 * (time.perf_counter() - start)
             probe.full_reads += 1

@@ -110,6 +110,9 @@ def list_position(info: ExperimentInfo, sort: str) -> tuple[Any, datetime, str]:
 UNCHANGED: Any = object()
 """``update_experiment``'s default for a field it leaves as it is."""
 
+STAMP_NOW: Any = object()
+"""``get_experiment`` and ``unchanged_experiment``'s default ``stamp``: the store reads its commit stamp itself, then."""
+
 
 @dataclass(frozen=True)
 class RunInfo:
@@ -204,13 +207,21 @@ class AbstractStore(abc.ABC):
         and max_attempts < 1)."""
 
     @abc.abstractmethod
-    def get_experiment(self, experiment_id: str) -> ExperimentInfo:
-        """Raises NotFound."""
+    def get_experiment(self, experiment_id: str, *, stamp: int | None = STAMP_NOW) -> ExperimentInfo:
+        """Raises NotFound. ``stamp``: a ``commit_stamp()`` reading the caller took before this call (the API's
+        event loop, so that only it uses the stamp's connection), kept with the info as the proof
+        ``unchanged_experiment`` compares; by default the store reads one itself."""
 
-    def unchanged_experiment(self, experiment_id: str) -> ExperimentInfo | None:
+    def commit_stamp(self) -> int | None:
+        """A reading that, equal to a later one, proves that nothing committed in between (any connection, any
+        process); None proves nothing. Never waits: the API's event loop calls it. This default proves nothing."""
+        return None
+
+    def unchanged_experiment(self, experiment_id: str, stamp: int | None = STAMP_NOW) -> ExperimentInfo | None:
         """What ``get_experiment`` would return, if this store can prove without waiting (no query that may
-        block: it is called on the API's event loop) that the info it returned last is still current; None
-        otherwise (then ask ``get_experiment``). This default proves nothing."""
+        block: it is called on the API's event loop) that the info it returned last is still current as of
+        ``stamp`` (a ``commit_stamp()`` reading; by default one taken now); None otherwise (then ask
+        ``get_experiment``). This default proves nothing."""
         return None
 
     @abc.abstractmethod

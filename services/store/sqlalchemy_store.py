@@ -39,6 +39,7 @@ from services.store.abstract_store import (
     QUEUED,
     RUNNING,
     SORT_KEYS,
+    STAMP_NOW,
     STATUSES,
     SUCCEEDED,
     TERMINAL,
@@ -208,8 +209,9 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
             )
             return self._infos(s, [experiment])[0], True
 
-    def get_experiment(self, experiment_id: str) -> ExperimentInfo:
-        stamp = self._stamp.read()  # before the snapshot: a commit after it changes the stamp
+    def get_experiment(self, experiment_id: str, *, stamp: int | None = STAMP_NOW) -> ExperimentInfo:
+        if stamp is STAMP_NOW:
+            stamp = self._stamp.read()  # before the snapshot: a commit after it changes the stamp
         with self.db.read_session() as s:  # one snapshot: the version and the info agree
             version = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
             if version is None:
@@ -228,8 +230,12 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
                 self._info_cache.popitem(last=False)
         return info
 
-    def unchanged_experiment(self, experiment_id: str) -> ExperimentInfo | None:
-        stamp = self._stamp.read()
+    def commit_stamp(self) -> int | None:
+        return self._stamp.read()
+
+    def unchanged_experiment(self, experiment_id: str, stamp: int | None = STAMP_NOW) -> ExperimentInfo | None:
+        if stamp is STAMP_NOW:
+            stamp = self._stamp.read()
         if stamp is None:
             return None
         with self._info_lock:

@@ -10,7 +10,6 @@ from typing import Annotated, Any, Literal
 
 import anyio.to_thread
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response, status
-from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
 from motionlearn.study.estimate import estimate
@@ -30,6 +29,7 @@ from services.api.deps import (
     require_read,
     require_write,
 )
+from services.api.experiment_reads import ExperimentReads
 from services.api.pages import MAX_CURSOR_LENGTH, BadCursor, decode_cursor, encode_cursor
 from services.api.search import FactsCache, parsed_filter, parsed_sort, search
 from services.api.schemas import (
@@ -401,8 +401,9 @@ async def get_experiment(
                 }
             ]
         )
-    # the cached path: no commit since the info was read (the store proves it without a query or a thread)
-    info = store.unchanged_experiment(experiment_id) or await run_in_threadpool(store.get_experiment, experiment_id)
+    # the cached path: no commit since the info was read (the store proves it without a query or a thread);
+    # else one read of the store per experiment and commit stamp, shared by the requests that read that stamp
+    info = await _experiment_reads(request).current(store, experiment_id)
     known = etag_versions(if_none_match)
     if wait and info.status not in TERMINAL:  # a terminal experiment changes no more
         base = info.version if not known or info.version in known else None
@@ -414,6 +415,14 @@ async def get_experiment(
     if if_none_match is not None and (known is None or info.version in known):
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
     return Response(_body(request, info), media_type="application/json", headers=headers)
+
+
+def _experiment_reads(request: Request) -> ExperimentReads:
+    """The app's ExperimentReads (made on the event loop, the only place that uses it: no race)."""
+    reads = getattr(request.app.state, "experiment_reads", None)
+    if reads is None:
+        reads = request.app.state.experiment_reads = ExperimentReads()
+    return reads
 
 
 BODY_CACHE_SIZE = 512

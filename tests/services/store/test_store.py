@@ -194,6 +194,29 @@ def test_get_experiment_cache_follows_changes_made_by_another_store(store):
         worker.close()
 
 
+def test_a_stamp_passed_in_is_the_proof_kept_with_the_info(store):
+    """get_experiment(stamp=r): r, read by the caller before the call (the API's event loop), is what
+    unchanged_experiment compares; a reading taken before a commit proves nothing after it, even where the
+    snapshot already saw the commit."""
+    worker = SqlAlchemyStore(store.db.url)
+    try:
+        info, _ = store.create_experiment(spec(runs=2), 1)
+        before = store.commit_stamp()
+        assert before is not None and store.commit_stamp() == before  # nothing committed in between
+        assert worker.claim_run("w", 30) is not None
+        got = store.get_experiment(info.id, stamp=before)
+        assert got.runs_running == 1  # the snapshot is after the reading
+        assert store.unchanged_experiment(info.id, before) is got
+        assert store.unchanged_experiment(info.id) is None  # the claim committed after that reading
+        now = store.commit_stamp()
+        assert now != before and store.get_experiment(info.id, stamp=now) is got  # same version: restamped
+        assert store.unchanged_experiment(info.id) is got and store.unchanged_experiment(info.id, now) is got
+        assert store.get_experiment(info.id, stamp=None) is got
+        assert store.unchanged_experiment(info.id) is None  # a None reading proves nothing
+    finally:
+        worker.close()
+
+
 def test_wait_for_change(store):
     info, _ = store.create_experiment(spec(runs=1), 1)
     t0 = time.monotonic()
