@@ -6,6 +6,9 @@ another one: the queue worker's thread, ``motionlearn worker``) commits to the d
 transaction committed in between. The store stamps each ``ExperimentInfo`` it caches with the reading
 taken before the snapshot it was read from; an equal reading later proves it is still current, without a
 query of the experiment, a session or a thread hop (a status poll's cached path, ``unchanged_experiment``).
+On that path the API's event loop is the only reader: it reads once per request and hands its reading to
+``get_experiment`` in the thread pool (services/api/experiment_reads.py), so the loop never waits for a thread
+to let go of the connection's lock.
 
 A reading never waits: the connection has no busy timeout, and any SQLite error (a lock held during a
 WAL recovery, a file gone) reads as None, which proves nothing (the caller takes the full path).
