@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import and_, case, exists, func, insert, literal, or_, select, update
+from sqlalchemy import and_, bindparam, case, exists, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
 from motionlearn.report.query import Term
@@ -77,6 +77,30 @@ PROJECT_MIN_SHARE = 0.5
 """A running run's duration is projected (elapsed / its share of work done) once it has done this share:
 earlier, a training run's estimate to go has not seen its failures yet (``bench.eta --service``: at 0.1 a
 3-DOF run 10 % along projected a few seconds, and the experiment's share jumped to 0.92 with half to go)."""
+
+
+# The statements of get_experiment's refresh, built once (building them took ~0.5 of its ~2.6 ms, with the GIL
+# held: the event loop's wait), the ids bound at each call.
+_IDS = bindparam("ids", expanding=True)
+_TIMED = case((Run.status == SUCCEEDED, Run.wall_seconds), else_=None)
+_VERSION = select(Experiment.version).where(Experiment.id == bindparam("id"))
+_EXPERIMENT = select(Experiment).where(Experiment.id == bindparam("id")).execution_options(populate_existing=True)
+_RUN_COUNTS = (
+    select(
+        Run.experiment_id,
+        Run.cell_index,
+        Run.status,
+        func.count(),
+        func.sum(_TIMED),
+        func.count(_TIMED),
+        func.min(Run.started_at),
+    )
+    .where(Run.experiment_id.in_(_IDS))
+    .group_by(Run.experiment_id, Run.cell_index, Run.status)
+)
+_RUNNING_PROGRESS = select(Run.experiment_id, Run.cell_index, Run.progress, Run.started_at).where(
+    Run.experiment_id.in_(_IDS), Run.status == RUNNING
+)
 
 
 @dataclass
@@ -213,7 +237,7 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
         if stamp is STAMP_NOW:
             stamp = self._stamp.read()  # before the snapshot: a commit after it changes the stamp
         with self.db.read_session() as s:  # one snapshot: the version and the info agree
-            version = s.scalar(select(Experiment.version).where(Experiment.id == experiment_id))
+            version = s.scalar(_VERSION, {"id": experiment_id})
             if version is None:
                 raise NotFound(f"experiment {experiment_id} not found")
             with self._info_lock:
@@ -461,9 +485,7 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
 
     @staticmethod
     def _experiment(s: Session, experiment_id: str) -> Experiment:
-        experiment = s.scalars(
-            select(Experiment).where(Experiment.id == experiment_id).execution_options(populate_existing=True)
-        ).first()
+        experiment = s.scalars(_EXPERIMENT, {"id": experiment_id}).first()
         if experiment is None:
             raise NotFound(f"experiment {experiment_id} not found")
         return experiment
@@ -484,24 +506,21 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
         per_cell: dict[str, dict[int, _CellCount]] = defaultdict(lambda: defaultdict(_CellCount))
         updated = {e.id: e.updated_at for e in experiments}
         for chunk in _chunks(ids, _IN_CHUNK):
-            timed = case((Run.status == SUCCEEDED, Run.wall_seconds), else_=None)
-            for experiment_id, cell, status, n, seconds, n_timed in s.execute(
-                select(Run.experiment_id, Run.cell_index, Run.status, func.count(), func.sum(timed), func.count(timed))
-                .where(Run.experiment_id.in_(chunk))
-                .group_by(Run.experiment_id, Run.cell_index, Run.status)
-            ):
+            for experiment_id, cell, status, n, seconds, n_timed, first in s.execute(_RUN_COUNTS, {"ids": chunk}):
                 counts[experiment_id][status] += n
+                if first is not None:  # min() over the column reads back naive (no TypeDecorator on an aggregate)
+                    first = (first if isinstance(first, datetime) else datetime.fromisoformat(str(first))).replace(
+                        tzinfo=timezone.utc
+                    )
+                    if experiment_id not in started or first < started[experiment_id]:
+                        started[experiment_id] = first
                 c = per_cell[experiment_id][cell]
                 c.runs += n
                 if status in TERMINAL:
                     c.done += n
                 if n_timed:
                     c.seconds, c.timed = c.seconds + float(seconds), c.timed + n_timed
-            for experiment_id, cell, run_progress, run_started in s.execute(
-                select(Run.experiment_id, Run.cell_index, Run.progress, Run.started_at).where(
-                    Run.experiment_id.in_(chunk), Run.status == RUNNING
-                )
-            ):
+            for experiment_id, cell, run_progress, run_started in s.execute(_RUNNING_PROGRESS, {"ids": chunk}):
                 _add_progress(progress[experiment_id], run_progress or {})
                 share = _run_fraction(run_progress or {})
                 fraction[experiment_id] += share
@@ -511,15 +530,6 @@ class SqlAlchemyStore(QueueOps, AbstractStore):
                     elapsed = (updated[experiment_id] - run_started).total_seconds()
                     if elapsed > 0:
                         c.projected, c.projecting = c.projected + elapsed / share, c.projecting + 1
-            for experiment_id, first in s.execute(
-                select(Run.experiment_id, func.min(Run.started_at))
-                .where(Run.experiment_id.in_(chunk))
-                .group_by(Run.experiment_id)
-            ):
-                if first is not None:  # min() over the column reads back naive (no TypeDecorator on an aggregate)
-                    started[experiment_id] = (
-                        first if isinstance(first, datetime) else datetime.fromisoformat(str(first))
-                    ).replace(tzinfo=timezone.utc)
         out = []
         for e in experiments:
             c = counts[e.id]

@@ -217,6 +217,23 @@ def test_a_stamp_passed_in_is_the_proof_kept_with_the_info(store):
         worker.close()
 
 
+def test_started_at_is_the_first_start_over_every_cell_and_status(store):
+    """ExperimentInfo.started_at: the earliest started_at of its runs, whichever cell and status they are in now
+    (the minimum of each (cell, status) group's, one query), UTC; None before a run has started."""
+    info, _ = store.create_experiment(spec(runs=2), 2)
+    assert store.get_experiment(info.id).started_at is None
+    first = store.claim_run("w", 30)
+    time.sleep(0.01)
+    later = [store.claim_run("w", 30) for _ in range(3)]
+    store.complete_run(first, result(), 1.0)  # the first start is now in a succeeded group
+    runs = store.list_runs(info.id)
+    starts = [r.started_at for r in runs if r.started_at is not None]
+    assert len(starts) == 4 and len({(r.cell_index, r.status) for r in runs}) >= 3
+    got = store.get_experiment(info.id).started_at
+    assert got == min(starts) == store.get_run(first.run_id).started_at and got.tzinfo is not None
+    assert got.utcoffset().total_seconds() == 0
+
+
 def test_wait_for_change(store):
     info, _ = store.create_experiment(spec(runs=1), 1)
     t0 = time.monotonic()
