@@ -224,7 +224,7 @@ def test_started_at_is_the_first_start_over_every_cell_and_status(store):
     assert store.get_experiment(info.id).started_at is None
     first = store.claim_run("w", 30)
     time.sleep(0.01)
-    later = [store.claim_run("w", 30) for _ in range(3)]
+    assert all(store.claim_run("w", 30) is not None for _ in range(3))  # the other three, later
     store.complete_run(first, result(), 1.0)  # the first start is now in a succeeded group
     runs = store.list_runs(info.id)
     starts = [r.started_at for r in runs if r.started_at is not None]
