@@ -382,16 +382,21 @@ def make_plan(
                     continue
                 runs_anywhere = True
                 baselines.setdefault(key, base_spec)
-                if "+" in path:  # one alternative a cell: every field of the mapping set together
-                    sweep = {p: [v[p] for v in run_values] for p in path.split("+")}
-                    if len(run_values) > 1:
-                        raise AblateError(
-                            f"--fields {path}",
-                            "give one combination of these fields per --fields (several would be crossed)",
+                if "+" in path:  # a combination: one experiment of one cell each (a sweep of several would cross)
+                    for combo in run_values:
+                        shown = ", ".join(f"{p}={json.dumps(v)}" for p, v in combo.items())
+                        spec = _spec(
+                            protocol_name,
+                            runs,
+                            seed,
+                            cell_fields,
+                            {p: [v] for p, v in combo.items()},
+                            f"{name}: {key.label}, {shown}",
                         )
-                else:
-                    sweep = {path: run_values}
-                spec = _spec(protocol_name, runs, seed, cell_fields, sweep, f"{name}: {key.label}, {path}")
+                        plan_cells(spec)  # validated: the combination's config
+                        ablations.append(Ablation(path, key, default, [combo], spec, cell_fields))
+                    continue
+                spec = _spec(protocol_name, runs, seed, cell_fields, {path: run_values}, f"{name}: {key.label}, {path}")
                 plan_cells(spec)  # validated: every alternative's config
                 ablations.append(Ablation(path, key, default, run_values, spec, cell_fields))
         if not runs_anywhere:

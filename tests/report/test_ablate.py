@@ -353,6 +353,20 @@ def test_a_combination_is_one_alternative_setting_its_fields_together():
     }
     [entry] = [e for e in ab.analyse(plan, metrics) if e["field"] == combo.field]
     assert entry["value"] == combo.values[0] and entry["metrics"]["DT_m"]["diff"] == pytest.approx(-4.0)
+    two = ab.make_plan(
+        fields=[
+            "targets.sampler=front-half-plane+network.init_range=1.0",
+            "targets.sampler=joint-space+network.init_range=1.0",
+        ],
+        protocols=["nn-dependent"],
+        joints=[2],
+        runs=3,
+    )
+    assert [a.values for a in two.ablations] == [
+        [{"targets.sampler": "front-half-plane", "network.init_range": 1.0}],
+        [{"targets.sampler": "joint-space", "network.init_range": 1.0}],
+    ]
+    assert all(len(plan_cells(a.spec)) == 1 for a in two.ablations)  # two experiments, not a crossed sweep
     for bad, needle in (
         ("targets.sampler=joint-space+targets.sampler=workspace", "given twice"),
         ("targets.sampler=workspace+network.init_range=0.5", "equal the default"),
