@@ -17,10 +17,11 @@ a queue of a whole study; a compatible run further back waits for a later claim)
 from __future__ import annotations
 
 from collections.abc import Callable, Hashable
-from datetime import timedelta
+from datetime import datetime, timedelta
 from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
 
 from motionlearn.core.spec import ExperimentSpec
 from services.store.abstract_store import QUEUED, RUNNING, ClaimedRun
@@ -39,6 +40,32 @@ Compatible = Callable[[ExperimentSpec, int], Hashable | None]
 """A cell's batch key: runs of cells with equal keys (not None) may train in one task."""
 
 QUEUE_ORDER = (Run.created_at, Run.experiment_id, Run.cell_index, Run.run_index)
+
+
+COLUMNS = (Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
+"""What a claim's UPDATE ... RETURNING gives back of each run it leases."""
+
+
+def claim_oldest(
+    s: Session, runnable: tuple[Any, ...], owner: str, lease_seconds: float, now: datetime
+) -> tuple[Any, dict[str, Any], datetime]:
+    """Lease the oldest run (``QUEUE_ORDER``) meeting ``runnable`` to ``owner``, inside the caller's write session:
+    ``(its row of COLUMNS or None, the leased values to set on its batch-mates, the lease's expiry)``. The head of
+    both claims (``claim_compatible`` here, ``QueueOps.claim_runs``)."""
+    oldest = select(Run.id).where(*runnable).order_by(*QUEUE_ORDER).limit(1).scalar_subquery()
+    lease_expires_at = now + timedelta(seconds=lease_seconds)
+    claimed = dict(
+        status=RUNNING,
+        attempt=Run.attempt + 1,
+        owner=owner,
+        lease_expires_at=lease_expires_at,
+        started_at=now,
+        progress={},
+    )
+    head = s.execute(
+        update(Run).where(Run.id == oldest).values(**claimed).returning(*COLUMNS).execution_options(**_NO_SYNC)
+    ).first()
+    return head, claimed, lease_expires_at
 
 
 def claim_compatible(
@@ -60,20 +87,7 @@ def claim_compatible(
     with store.db.write_session() as s:
         store._requeue_expired(s, now)
         runnable = (Run.status == QUEUED, Run.not_before <= now)
-        oldest = select(Run.id).where(*runnable).order_by(*QUEUE_ORDER).limit(1).scalar_subquery()
-        lease_expires_at = now + timedelta(seconds=lease_seconds)
-        claimed = dict(
-            status=RUNNING,
-            attempt=Run.attempt + 1,
-            owner=owner,
-            lease_expires_at=lease_expires_at,
-            started_at=now,
-            progress={},
-        )
-        columns = (Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
-        head = s.execute(
-            update(Run).where(Run.id == oldest).values(**claimed).returning(*columns).execution_options(**_NO_SYNC)
-        ).first()
+        head, claimed, lease_expires_at = claim_oldest(s, runnable, owner, lease_seconds, now)
         if head is None:
             return []
         rows = [head]
@@ -135,7 +149,7 @@ def claim_compatible(
                         update(Run)
                         .where(Run.id.in_(mates), *runnable)
                         .values(**claimed)
-                        .returning(*columns)
+                        .returning(*COLUMNS)
                         .execution_options(**_NO_SYNC)
                     ).all(),
                     key=lambda r: order[r.id],

@@ -97,30 +97,11 @@ class QueueOps:
         now = _now()
         with self.db.write_session() as s:
             self._requeue_expired(s, now)
-            runnable = (Run.status == QUEUED, Run.not_before <= now)
             only = ([Run.experiment_id == experiment_id] if experiment_id is not None else []) + (
                 [Run.cell_index == cell_index] if cell_index is not None else []
             )
-            oldest = (
-                select(Run.id)
-                .where(*runnable, *only)
-                .order_by(Run.created_at, Run.experiment_id, Run.cell_index, Run.run_index)
-                .limit(1)
-                .scalar_subquery()
-            )
-            lease_expires_at = now + timedelta(seconds=lease_seconds)
-            claimed = dict(
-                status=RUNNING,
-                attempt=Run.attempt + 1,
-                owner=owner,
-                lease_expires_at=lease_expires_at,
-                started_at=now,
-                progress={},
-            )
-            columns = (Run.id, Run.experiment_id, Run.cell_index, Run.run_index, Run.attempt, Run.checkpoint)
-            head = s.execute(
-                update(Run).where(Run.id == oldest).values(**claimed).returning(*columns).execution_options(**_NO_SYNC)
-            ).first()
+            runnable = (Run.status == QUEUED, Run.not_before <= now)
+            head, claimed, lease_expires_at = claim_mixed.claim_oldest(s, (*runnable, *only), owner, lease_seconds, now)
             if head is None:
                 return []
             spec_data, status = s.execute(
@@ -141,7 +122,7 @@ class QueueOps:
                     update(Run)
                     .where(Run.id.in_(mates))
                     .values(**claimed)
-                    .returning(*columns)
+                    .returning(*claim_mixed.COLUMNS)
                     .execution_options(**_NO_SYNC)
                 ).all()
             self._bump(s, head.experiment_id, now, **({"status": RUNNING} if status == QUEUED else {}))
