@@ -23,7 +23,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from motionlearn.learning.diagnostics import GRID_LIMIT, GRID_METRICS
+from motionlearn.learning.diagnostics import GRID_LIMIT, GRID_METRICS, sample_jumps
 from motionlearn.core.glossary import is_share, lookup
 from motionlearn.study.plotting import (
     INTERVAL_WORDS,
@@ -369,3 +369,45 @@ def history_bands(
     legend_outside(ax)
     fig.suptitle(title, fontsize=10)
     return save(fig, out_dir, f"{name}_{key}")
+
+
+def jumps_figure(trained: Sequence[dict[str, Any]], joint_limit: float, title: str):
+    """One run's incoherence: each training sample's command per joint against its nearest sample's (on the
+    diagonal: the same movement for neighbouring targets), coloured by the summed jump, and the jumps'
+    histogram (``learning.diagnostics.sample_jumps``). ``trained``: the run's ``records["trained"]``; at
+    least two samples (ValueError)."""
+    mine, theirs = sample_jumps(list(trained))
+    if len(mine) == 0:
+        raise ValueError("the run has fewer than two training samples: no neighbour to compare with")
+    joints = mine.shape[1]
+    limit = float(joint_limit)
+    jump = np.abs(mine - theirs).sum(axis=1)
+    fig, axes = subplots(1, joints + 1, 3.0 * (joints + 1), 3.3)
+    sc = None
+    for j in range(joints):
+        ax = axes[0, j]
+        ax.plot([-limit, limit], [-limit, limit], ls="--", c="0.6", lw=0.8)
+        sc = ax.scatter(
+            theirs[:, j],
+            mine[:, j],
+            c=jump,
+            cmap="viridis",
+            vmin=0,
+            vmax=max(1.0, float(jump.max())),
+            s=14,
+            edgecolors="none",
+        )
+        ax.set_xlim(-1.05 * limit, 1.05 * limit)
+        ax.set_ylim(-1.05 * limit, 1.05 * limit)
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"nearest sample's q{j + 1} (deg)")
+        ax.set_ylabel(f"sample's q{j + 1} (deg)")
+    fig.colorbar(sc, ax=axes[0, joints - 1], label="summed jump (deg)", shrink=0.8)
+    ax = axes[0, joints]
+    ax.hist(jump, bins=min(30, max(5, len(jump) // 4)), color="C1", alpha=0.85)
+    ax.axvline(float(jump.mean()), c="C3", lw=1.2)
+    ax.set_xlabel("summed jump to the nearest sample (deg)")
+    ax.set_ylabel("training samples (count)")
+    ax.set_title(f"mean {jump.mean():.0f} deg", fontsize=9)
+    fig.suptitle(title, fontsize=9)
+    return fig

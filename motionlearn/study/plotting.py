@@ -60,7 +60,13 @@ def _labels(fig) -> dict:
 def save(fig, out_dir: str | Path, name: str) -> str:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / f"{name}.png"
+    return save_as(fig, out / f"{name}.png")
+
+
+def save_as(fig, path: str | Path) -> str:
+    """Write the figure to ``path`` (PNG or SVG by its suffix) with its title and axes' labels in its metadata
+    (a PNG's text chunks; an SVG's title and description), then close it."""
+    path = Path(path)
     labels = _labels(fig)
     title = labels["title"] or next((a["title"] for a in labels["axes"] if a["title"]), "")
     fig.savefig(path, bbox_inches="tight", metadata={"Title": title, "Description": json.dumps(labels)})

@@ -23,6 +23,7 @@ from services.cli.common import (
     DEFAULT_URL,
     ExperimentIdArg,
     ExperimentIdsArg,
+    RunIdArg,
     ServerOpt,
     SomeExperimentIdsArg,
     TokenOpt,
@@ -357,13 +358,8 @@ def plot(
 ) -> None:
     """A metric against a parameter across experiments: each run a point, per value its mean and 95 % interval;
     a table, or with --out a PNG or an SVG figure (by the file's suffix)."""
-    if out is not None and (out.is_dir() or not out.parent.is_dir()):
-        fail(
-            f"--out {out}: " + ("a folder, not a file" if out.is_dir() else f"its folder {out.parent} does not exist"),
-            2,
-        )
-    if out is not None and out.suffix.lower() not in FIGURE_SUFFIXES:
-        fail(f"--out {out}: the figure is a PNG or an SVG (name it *.png or *.svg), not {out.suffix or 'no suffix'}", 2)
+    if out is not None:
+        _figure_out(out)
     with client(server, token) as api:
         body = api.across(experiment_ids, x, metric)
     if as_json:
@@ -396,9 +392,63 @@ def plot(
     )
 
 
+def _figure_out(out: Path) -> None:
+    """--out names a PNG or SVG file in an existing folder (exit 2 otherwise, before any request)."""
+    if out.is_dir() or not out.parent.is_dir():
+        fail(
+            f"--out {out}: " + ("a folder, not a file" if out.is_dir() else f"its folder {out.parent} does not exist"),
+            2,
+        )
+    if out.suffix.lower() not in FIGURE_SUFFIXES:
+        fail(f"--out {out}: the figure is a PNG or an SVG (name it *.png or *.svg), not {out.suffix or 'no suffix'}", 2)
+
+
+def jumps(
+    run_id: RunIdArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="the figure to write, *.png or *.svg by its suffix")],
+    server: ServerOpt = DEFAULT_URL,
+    token: TokenOpt = None,
+) -> None:
+    """One network run's incoherence: each training sample's commands against its nearest sample's (the jump),
+    per joint, and the jumps' histogram; reports draw it for each cell's median run, this for any run."""
+    _figure_out(out)
+    with client(server, token) as api:
+        run = api.run(run_id)
+        body, _ = api.experiment(run["experiment_id"])
+    trained = (run.get("records") or {}).get("trained") or []
+    if run["status"] != "succeeded" or not trained:
+        why = f"is {run['status']}" if run["status"] != "succeeded" else "has no training records"
+        fail(f"run {run_id} {why}: no training samples to compare (a succeeded run of a network protocol has them)")
+    from motionlearn.core.spec import ExperimentSpec  # start-up time: pydantic's models only for this command
+    from motionlearn.study.experiment import plan  # start-up time: the protocols' registry, as above
+    from motionlearn.study.figures import cell_name, jumps_figure  # start-up time: matplotlib once a figure is drawn
+    from motionlearn.study.plotting import save_as  # start-up time: as above
+
+    assert body is not None  # no ETag was sent: never a 304
+    try:
+        cell = plan(ExperimentSpec.model_validate(body["spec"]))[run["cell_index"]]
+    except (ValueError, IndexError) as exc:  # a spec this client cannot plan (a server's plug-in, a newer version)
+        fail(f"run {run_id}: its experiment's spec is not one this client can plan ({exc})")
+    dt = (run.get("metrics") or {}).get("DT_m")
+    dt_text = "" if dt is None else f", DT_m {dt:.1f} mu"
+    try:
+        fig = jumps_figure(
+            trained,
+            float(cell.config.robot.joint_limit),
+            f"Training samples against their nearest neighbour's commands: {body['spec']['protocol']} run "
+            f"{run['run_index']}{dt_text}, {cell_name(cell.overrides)}",
+        )
+    except ValueError as exc:
+        fail(f"run {run_id}: {exc}")
+    save_as(fig, out)
+    final = sum(1 for r in trained if r.get("outcome") == "accepted")
+    typer.echo(printable(f"{out}: the {final} samples of run {run_id}'s final training set"), err=True)
+
+
 def register(app: typer.Typer) -> None:
     app.command("list")(list_)
     app.command("tag")(tag)
     app.command("compare")(compare)
     app.command("export")(export)
     app.command("plot")(plot)
+    app.command("jumps")(jumps)

@@ -20,8 +20,8 @@ from motionlearn.learning.diagnostics import (
     complete_training,
     sample_jumps,
 )
-from motionlearn.study.figures import cell_name, history_bands, metric_bars
-from motionlearn.study.plotting import figure, legend_outside, save, subplots
+from motionlearn.study.figures import cell_name, history_bands, jumps_figure, metric_bars
+from motionlearn.study.plotting import figure, legend_outside, save
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.core.results import RunResult
 from motionlearn.arm.sim import Simulator
@@ -173,8 +173,8 @@ def _figure_arm(cell, runs, out_dir, name: str) -> str | None:
 
 
 def _figure_jumps(cell, runs, out_dir, name: str) -> str | None:
-    """The incoherence a reader can see: each training sample's command per joint against its nearest sample's
-    (on the diagonal: the same movement for neighbouring targets), for the cell's median run by DT_m."""
+    """The incoherence a reader can see (``jumps_figure``) for the cell's median run by DT_m; any other run:
+    ``motionlearn jumps RUN_ID``."""
     scored = [
         (float(res.metrics.get("DT_m", math.nan)), r, res)
         for r, res in runs
@@ -185,41 +185,12 @@ def _figure_jumps(cell, runs, out_dir, name: str) -> str | None:
         return None
     scored.sort(key=lambda t: (t[0], t[1]))
     dt, run_index, res = scored[(len(scored) - 1) // 2]
-    mine, theirs = sample_jumps(res.records["trained"])
-    joints = mine.shape[1]
-    limit = float(cell.config.robot.joint_limit)
-    jump = np.abs(mine - theirs).sum(axis=1)
-    fig, axes = subplots(1, joints + 1, 3.0 * (joints + 1), 3.3)
-    for j in range(joints):
-        ax = axes[0, j]
-        ax.plot([-limit, limit], [-limit, limit], ls="--", c="0.6", lw=0.8)
-        sc = ax.scatter(
-            theirs[:, j],
-            mine[:, j],
-            c=jump,
-            cmap="viridis",
-            vmin=0,
-            vmax=max(1.0, float(jump.max())),
-            s=14,
-            edgecolors="none",
-        )
-        ax.set_xlim(-1.05 * limit, 1.05 * limit)
-        ax.set_ylim(-1.05 * limit, 1.05 * limit)
-        ax.set_aspect("equal")
-        ax.set_xlabel(f"nearest sample's q{j + 1} (deg)")
-        ax.set_ylabel(f"sample's q{j + 1} (deg)")
-    fig.colorbar(sc, ax=axes[0, joints - 1], label="summed jump (deg)", shrink=0.8)
-    ax = axes[0, joints]
-    ax.hist(jump, bins=min(30, max(5, len(jump) // 4)), color="C1", alpha=0.85)
-    ax.axvline(float(jump.mean()), c="C3", lw=1.2)
-    ax.set_xlabel("summed jump to the nearest sample (deg)")
-    ax.set_ylabel("training samples (count)")
-    ax.set_title(f"mean {jump.mean():.0f} deg", fontsize=9)
     dt_text = "" if math.isnan(dt) else f", DT_m {dt:.1f} mu"
-    fig.suptitle(
+    fig = jumps_figure(
+        res.records["trained"],
+        float(cell.config.robot.joint_limit),
         f"Training samples against their nearest neighbour's commands: run {run_index} (median "
         f"of {len(scored)}{dt_text}), {cell_name(cell.overrides)}",
-        fontsize=9,
     )
     return save(fig, out_dir, f"{name}_jumps_cell{cell.index}")
 
