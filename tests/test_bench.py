@@ -150,3 +150,81 @@ def test_loop_probe_sees_a_held_loop_and_who_holds_it(tmp_path):
         assert len(lags) == 1 and 140 <= lags[0]["ms"] <= 400, lags
         main_stacks = [lines for e in stalls for name, lines in e["stacks"].items() if name.startswith("MainThread")]
         assert main_stacks and any("hold_the_loop" in line for line in main_stacks[0]), stalls
+
+
+def test_study_store_counts_what_the_engine_counts(tmp_path, capsys):
+    """bench.study_store reads a study's pattern updates from the records a real SQLite store keeps; on runs
+    of two protocols trained in one engine stream, its count per protocol equals the engine's own counter
+    (``execute_many``'s ``stats["updates"]``), and its bound is that count x the given ns over the cores."""
+    from bench.study_store import cpu_between, main, read_cpu_log
+    from motionlearn.core.spec import ExperimentSpec
+    from motionlearn.study.batched import Job, execute_many, network_widths
+    from motionlearn.study.experiment import plan
+    from services.store import open_store
+
+    small = {"robot.joints": 2, "training.size": 4, "network.max_iterations": 800, "training.test_targets": 4}
+    specs = [
+        ExperimentSpec.model_validate({"protocol": p, "runs": 2, "seed": 3, "set": {**small, "network.hidden": [4, 4]}})
+        for p in ("nn-dependent", "nn-seeded")
+    ]
+    data = tmp_path / "data"
+    data.mkdir()
+    store = open_store(f"sqlite:///{data / 'motionlearn.sqlite'}", upgrade=True)
+    infos = [store.create_experiment(spec, len(plan(spec)))[0] for spec in specs]
+    claims = [c for info in infos for c in store.claim_runs("w", 60, 8, experiment_id=info.id, cell_index=0)]
+    assert len(claims) == 4  # each protocol's first cell (2 joints); its other cells stay queued
+    jobs = [Job(c.spec, c.cell_index, c.run_index, plan(c.spec), tag=c.run_id) for c in claims]
+    stats: dict = {}
+    results = execute_many(jobs, slots=len(jobs), widths=network_widths(jobs), stats=stats)
+    for claim in claims:
+        store.complete_run(claim, results[claim.run_id], 1.5)
+    store.close()
+    engine: dict[str, int] = {}
+    for (tag, hidden), n in stats["updates"].items():
+        assert hidden == (4, 4)
+        engine[tag] = engine.get(tag, 0) + n
+    assert sum(engine.values()) == stats["engine_updates"] > 0
+
+    out = main([str(data), "--ns", "4,4=50", "--cores", "2"])
+    by = {r["protocol"]: r for r in out["protocols"]}
+    assert set(by) == {"nn-dependent", "nn-seeded"} and all(r["runs"] == 2 for r in by.values())
+    assert {p: r["updates"] for p, r in by.items()} == engine
+    assert out["updates"] == stats["engine_updates"]
+    assert abs(out["bound_s"] - stats["engine_updates"] * 50e-9 / 2) < 1e-12
+    assert all(r["run_seconds"] == 3.0 for r in by.values())
+    assert "wall / bound" in capsys.readouterr().out
+
+    # the CPU log: busy = user + nice + system + irq + softirq + steal, in clock ticks
+    log = tmp_path / "cpu.log"
+    hz = os.sysconf("SC_CLK_TCK")
+    log.write_text(
+        f"100 0.5 0.4 0.3 cpu  {hz} 0 0 {5 * hz} 7 0 0 0 0 0\n"
+        "junk line\n"
+        f"110 1.5 0.4 0.3 cpu  {3 * hz} {hz} {hz} {9 * hz} 99 0 0 {hz} 0 0\n"
+    )
+    rows = read_cpu_log(log)
+    assert [r[:2] for r in rows] == [(100.0, 0.5), (110.0, 1.5)]
+    assert cpu_between(rows, 100, 110) == (5.0, 10.0, 1.5)
+    with pytest.raises(ValueError, match="1 sample"):
+        cpu_between(rows[:1], 100, 110)
+
+
+def test_study_store_leaves_out_the_spans_a_study_was_stopped():
+    """A study over two sessions: its wall time is [first start, last end] without the stopped spans (clipped to
+    the study, merged where they overlap)."""
+    from datetime import datetime, timezone
+
+    from bench.study_store import active_spans, parse_span
+
+    def at(h: int, m: int = 0) -> datetime:
+        return datetime(2026, 12, 25, h, m, tzinfo=timezone.utc)
+
+    gap = parse_span("2026-12-25T08:00:00/2026-12-25T10:00:00")
+    assert gap == (at(8), at(10))
+    assert parse_span("2026-12-25T08:00+01:00/2026-12-25T08:30+01:00")[0] == at(7)  # an offset is kept
+    spans = active_spans(at(6), at(11), [(at(9), at(10, 30)), gap, (at(5), at(5, 30)), (at(11, 30), at(12))])
+    assert spans == [(at(6), at(8)), (at(10, 30), at(11))]
+    assert active_spans(at(6), at(7), []) == [(at(6), at(7))]
+    for bad in ("2026-12-25T08:00", "x/y", "2026-12-25T09:00/2026-12-25T08:00"):
+        with pytest.raises(ValueError, match="--stopped"):
+            parse_span(bad)
