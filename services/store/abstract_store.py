@@ -346,6 +346,11 @@ class AbstractStore(abc.ABC):
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
         """Extend the lease (and record progress). False if the lease was lost or the run was cancelled: stop it."""
 
+    def heartbeats(self, beats: Sequence[tuple[ClaimedRun, dict[str, Any] | None]], lease_seconds: float) -> list[bool]:
+        """``heartbeat`` of each (claim, progress), in order; a store may do them in one transaction (the SQL
+        store does: a worker with 30 runs in flight writes once a pass, not 30 times). This default: one by one."""
+        return [self.heartbeat(claim, lease_seconds, progress=progress) for claim, progress in beats]
+
     @abc.abstractmethod
     def save_checkpoint(self, claim: ClaimedRun, data: bytes) -> None:
         """Store the run's resumable state; raises StaleLease if the lease is not held."""

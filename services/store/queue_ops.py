@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from collections import Counter
-from collections.abc import Callable, Hashable, Iterable, Mapping
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from datetime import datetime, timedelta
 from typing import Any, cast
 
@@ -153,19 +153,32 @@ class QueueOps:
         return claim_mixed.claim_compatible(self, owner, lease_seconds, limit, compatible, split=split)
 
     def heartbeat(self, claim: ClaimedRun, lease_seconds: float, progress: dict[str, Any] | None = None) -> bool:
+        return self.heartbeats([(claim, progress)], lease_seconds)[0]
+
+    def heartbeats(self, beats: Sequence[tuple[ClaimedRun, dict[str, Any] | None]], lease_seconds: float) -> list[bool]:
+        """Every beat in one transaction; an experiment whose runs' progress changed is bumped once."""
+        if not beats:
+            return []
         now = _now()
+        expires = now + timedelta(seconds=lease_seconds)
+        alive: list[bool] = []
+        changed_experiments: list[str] = []
         with self.db.write_session() as s:
-            current = s.scalar(select(Run.progress).where(*_held(claim)))
-            if current is None:
-                return False
-            values: dict[str, Any] = {"lease_expires_at": now + timedelta(seconds=lease_seconds)}
-            changed = progress is not None and dict(progress) != current
-            if changed:
-                values["progress"] = dict(progress)  # type: ignore[arg-type]
-            s.execute(update(Run).where(*_held(claim)).values(**values).execution_options(**_NO_SYNC))
-            if changed:
-                self._bump(s, claim.experiment_id, now)
-            return True
+            for claim, progress in beats:
+                current = s.scalar(select(Run.progress).where(*_held(claim)))
+                if current is None:
+                    alive.append(False)
+                    continue
+                values: dict[str, Any] = {"lease_expires_at": expires}
+                if progress is not None and dict(progress) != current:
+                    values["progress"] = dict(progress)
+                    if claim.experiment_id not in changed_experiments:
+                        changed_experiments.append(claim.experiment_id)
+                s.execute(update(Run).where(*_held(claim)).values(**values).execution_options(**_NO_SYNC))
+                alive.append(True)
+            for experiment_id in changed_experiments:
+                self._bump(s, experiment_id, now)
+        return alive
 
     def save_checkpoint(self, claim: ClaimedRun, data: bytes) -> None:
         with self.db.write_session() as s:

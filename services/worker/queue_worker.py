@@ -437,7 +437,9 @@ class QueueWorker:
     def _service(self) -> None:
         now = time.monotonic()
         if now >= self._next_drain:
-            self._next_drain = now + min(0.2, self.progress_seconds)
+            # each drain is a Ray actor call (about a tenth of the service's CPU at 0.2 s during the faithful
+            # study); progress is written at most every progress_seconds anyway, so drain at that pace
+            self._next_drain = now + self.progress_seconds
             self._drain_board()
         if now >= self._next_cancel_check and self._by_key:
             self._next_cancel_check = now + self.poll_seconds
@@ -481,19 +483,27 @@ class QueueWorker:
             self._finish(run, *outcome)
 
     def _heartbeats(self, now: float) -> None:
-        for run in list(self._by_key.values()):
+        """The heartbeats due (with any new progress), all in one store call: one transaction a pass however
+        many runs are in flight (a batch task holds up to MAX_AUTO_BATCH)."""
+        due = []
+        for run in self._by_key.values():
             age = now - run.last_heartbeat
-            if not (age >= self.heartbeat_seconds or (run.progress_dirty and age >= self.progress_seconds)):
-                continue
-            progress = run.progress if run.progress_dirty else None
+            if age >= self.heartbeat_seconds or (run.progress_dirty and age >= self.progress_seconds):
+                due.append(run)
+        if not due:
+            return
+        for run in due:
             run.last_heartbeat = now
-            try:
-                alive = self.store.heartbeat(run.claim, self.lease_seconds, progress=progress)
-            except Exception:
-                log.exception("run %s: heartbeat failed", run.claim.run_id)
-                continue
+        try:
+            alive = self.store.heartbeats(
+                [(run.claim, run.progress if run.progress_dirty else None) for run in due], self.lease_seconds
+            )
+        except Exception:
+            log.exception("heartbeats of %d runs failed (%s ...)", len(due), due[0].claim.run_id)
+            return
+        for run, ok in zip(due, alive):
             run.progress_dirty = False
-            if not alive:
+            if not ok:
                 self._abandon(run, "lease lost or experiment cancelled")
 
     # ------------------------------------------------------------ idle and stop

@@ -145,6 +145,42 @@ def test_keyset_pages_break_ties_by_creation_time_then_id(store, sort, descendin
     assert seen == reference
 
 
+def test_heartbeats_of_many_runs_in_one_call(store):
+    """``heartbeats``: each beat as ``heartbeat`` would answer it (a lost lease: False, its run untouched),
+    every lease extended, the new progress stored, and each experiment whose progress changed bumped once
+    however many of its runs changed; a beat without progress (or with the same) bumps nothing."""
+    from datetime import timedelta
+
+    first, _ = store.create_experiment(spec(runs=3), 1)
+    second, _ = store.create_experiment(spec(runs=1), 1)
+    a, b, c = (store.claim_run("w", 30) for _ in range(3))
+    d = store.claim_run("w", 30)
+    assert {a.experiment_id, b.experiment_id, c.experiment_id} == {first.id} and d.experiment_id == second.id
+    store.complete_run(c, result(), 1.0)  # c no longer holds a lease
+    versions = [store.get_experiment(e).version for e in (first.id, second.id)]
+    before = {r.id: r.lease_expires_at for r in store.list_runs(first.id) + store.list_runs(second.id)}
+    assert store.heartbeats([], 30) == []
+    alive = store.heartbeats(
+        [
+            (a, {"targets_done": 1, "targets_total": 4}),
+            (b, {"targets_done": 2, "targets_total": 4}),
+            (c, {"x": 1}),
+            (d, None),
+        ],
+        300,
+    )
+    assert alive == [True, True, False, True]
+    got = store.get_experiment(first.id)
+    assert got.progress == {"targets_done": 3, "targets_total": 8} and got.version == versions[0] + 1
+    assert store.get_experiment(second.id).version == versions[1]  # d: the lease only
+    runs = {r.id: r for r in store.list_runs(first.id) + store.list_runs(second.id)}
+    for claim in (a, b, d):
+        assert runs[claim.run_id].lease_expires_at > before[claim.run_id] + timedelta(seconds=200)
+    assert runs[c.run_id].status == SUCCEEDED
+    assert store.heartbeats([(a, {"targets_done": 1, "targets_total": 4})], 30) == [True]  # unchanged: no bump
+    assert store.get_experiment(first.id).version == got.version
+
+
 def test_progress_summed_over_running_runs_and_version(store):
     info, _ = store.create_experiment(spec(runs=3), 1)
     a, b = store.claim_run("w", 30), store.claim_run("w", 30)
