@@ -212,7 +212,8 @@ def main(argv: list[str] | None = None) -> dict:
         gaps = [parse_span(text) for text in args.stopped]
     except ValueError as exc:
         ap.error(str(exc))
-    wall = (t1 - t0).total_seconds() - sum(max(0.0, (min(b, t1) - max(a, t0)).total_seconds()) for a, b in gaps)
+    spans = active_spans(t0, t1, gaps)
+    wall = sum((b - a).total_seconds() for a, b in spans)
     updates = sum(r["updates"] for r in rows)
     bound = sum(r["bound_s"] for r in rows)
     out: dict[str, Any] = {
@@ -237,7 +238,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.cpu_log:
         samples = read_cpu_log(args.cpu_log)
         busy, covered, load_max = 0.0, 0.0, 0.0
-        for a, b in active_spans(t0, t1, gaps):
+        for a, b in spans:
             one = cpu_between(samples, a.timestamp(), b.timestamp())
             busy, covered, load_max = busy + one[0], covered + one[1], max(load_max, one[2])
         core_use = busy / max(covered * args.cores, 1e-9)

@@ -489,11 +489,10 @@ class QueueWorker:
         for run in self._by_key.values():
             age = now - run.last_heartbeat
             if age >= self.heartbeat_seconds or (run.progress_dirty and age >= self.progress_seconds):
+                run.last_heartbeat = now
                 due.append(run)
         if not due:
             return
-        for run in due:
-            run.last_heartbeat = now
         try:
             alive = self.store.heartbeats(
                 [(run.claim, run.progress if run.progress_dirty else None) for run in due], self.lease_seconds
