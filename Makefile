@@ -27,6 +27,10 @@ $(GEN):
 	$(PY) -m venv $(VENV)/gen
 	$(VENV)/gen/bin/pip install -q 'openapi-python-client>=0.21,<0.30'
 
+# Two pytest-xdist workers, a file per group and the slowest groups first (tests/conftest.py);
+# `make test PYTEST_ARGS=` runs them one after the other in one process.
+PYTEST_ARGS ?= -n 2 --dist loadgroup --no-loadscope-reorder
+
 .PHONY: setup demo test bench
 setup: $(STAMP) $(GEN)
 
@@ -37,7 +41,7 @@ test: $(STAMP) $(VENV)/.browser $(GEN)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

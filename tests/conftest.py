@@ -8,6 +8,7 @@ reliability suite has its own (tests/reliability/conftest.py: processes, a Ray h
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -76,3 +77,78 @@ def fresh_api(tmp_path, migrated_db, live_server):
     shutil.copy(migrated_db, tmp_path / "motionlearn.sqlite")
     with live_server(Settings(data_dir=tmp_path)) as server:
         yield server
+
+
+# ------------------------------------------------------------------ two workers (make test: pytest -n 2)
+#
+# make test runs the suite on two pytest-xdist workers with ``--dist loadgroup``. Every test is put in
+# the group of its file (what ``--dist loadfile`` does: module-scoped fixtures are built once), except
+# the folders of GROUPED_FOLDERS, which go whole to one worker. The files are handed out slowest first
+# (longest-processing-time order: the last file to start is a short one, so the two workers end
+# together), from the per-file seconds of an earlier run in tests/durations.json
+# (``pytest --record-durations tests/durations.json``). A file missing from it counts as 0 s: a stale
+# table changes only the balance, never which tests run or what they check.
+
+DURATIONS = Path(__file__).with_name("durations.json")
+GROUPED_FOLDERS = {
+    "tests/reliability": "its modules share one Ray head (tests/reliability/conftest.py), started once per worker",
+}
+_recorded: dict[str, float] = {}
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--record-durations",
+        metavar="PATH",
+        default=None,
+        help="write the seconds spent in each test file (setup, call and teardown) to PATH as JSON",
+    )
+
+
+def file_of(nodeid: str) -> str:
+    """The file part of a node id: ``tests/a/test_b.py::test_c[x]`` -> ``tests/a/test_b.py``."""
+    return nodeid.split("::", 1)[0]
+
+
+def group_of(path: str) -> str:
+    """The xdist group of a test file: its folder's, for GROUPED_FOLDERS, else the file itself."""
+    for folder in GROUPED_FOLDERS:
+        if path.startswith(folder + "/"):
+            return folder
+    return path
+
+
+def slowest_first(nodeids: list[str], seconds: dict[str, float]) -> list[int]:
+    """Indices of ``nodeids`` with the groups in decreasing recorded seconds (a group's are its files' sum);
+    the order within a group, and between groups of equal time, is kept (a stable sort)."""
+    totals: dict[str, float] = {}
+    for path, value in seconds.items():
+        totals[group_of(path)] = totals.get(group_of(path), 0.0) + float(value)
+    keys = [-totals.get(group_of(file_of(nodeid)), 0.0) for nodeid in nodeids]
+    first_seen: dict[str, int] = {}
+    for index, nodeid in enumerate(nodeids):
+        first_seen.setdefault(group_of(file_of(nodeid)), index)
+    return sorted(range(len(nodeids)), key=lambda i: (keys[i], first_seen[group_of(file_of(nodeids[i]))], i))
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(config, items):
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        if not any(True for _ in item.iter_markers("xdist_group")):
+            item.add_marker(pytest.mark.xdist_group(group_of(file_of(item.nodeid))))
+    if hasattr(config, "workerinput") and DURATIONS.exists():  # an xdist worker: the order it reports is the schedule
+        order = slowest_first([item.nodeid for item in items], json.loads(DURATIONS.read_text()))
+        items[:] = [items[i] for i in order]
+
+
+def pytest_runtest_logreport(report):
+    _recorded[file_of(report.nodeid)] = _recorded.get(file_of(report.nodeid), 0.0) + report.duration
+
+
+def pytest_sessionfinish(session, exitstatus):
+    path = session.config.getoption("record_durations", None)
+    if path and not hasattr(session.config, "workerinput"):  # the controller (or a run without workers)
+        table = {name: round(value, 1) for name, value in sorted(_recorded.items())}
+        Path(path).write_text(json.dumps(table, indent=1) + "\n")

@@ -25,16 +25,19 @@ HERE = Path(__file__).resolve().parent
 _heads: list[rh.RayHead] = []
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def ray_head(tmp_path_factory):
     """One local Ray cluster (2 CPUs) for this folder's tests; workers join it with RAY_ADDRESS.
 
-    Stopped after the last test of this folder (pytest_runtest_teardown below), not at the end of the
-    session: the rest of the suite should not share the 2 cores with an idle cluster."""
-    if not _heads:
+    Started on first use and shared by the folder's modules (``_heads``); stopped after the last test of
+    this folder (pytest_runtest_teardown below), not at the end of the session: the rest of the suite
+    should not share the 2 cores with an idle cluster. Module-scoped, so that a reliability module run
+    after tests of other folders (any order, or a pytest-xdist worker) starts a new head rather than
+    getting the stopped one from a session cache."""
+    if not _heads or not _heads[0].alive():
+        _stop_heads()
         _heads.append(rh.RayHead(tmp_path_factory.mktemp("ray-head"), num_cpus=2))
-    yield _heads[0]
-    _stop_heads()
+    return _heads[0]
 
 
 def _stop_heads() -> None:
@@ -46,6 +49,10 @@ def _stop_heads() -> None:
 def pytest_runtest_teardown(item, nextitem):
     if _heads and (nextitem is None or HERE not in Path(nextitem.path).resolve().parents):
         _stop_heads()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _stop_heads()
 
 
 @pytest.fixture
