@@ -9,6 +9,7 @@ reliability suite has its own (tests/reliability/conftest.py: processes, a Ray h
 from __future__ import annotations
 
 import json
+import os
 import socket
 import threading
 import time
@@ -18,6 +19,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from suite_schedule import DURATIONS, file_of, group_of, slowest_first
 
 
 @contextmanager
@@ -80,20 +82,12 @@ def fresh_api(tmp_path, migrated_db, live_server):
 
 
 # ------------------------------------------------------------------ two workers (make test: pytest -n 2)
-#
-# make test runs the suite on two pytest-xdist workers with ``--dist loadgroup``. Every test is put in
-# the group of its file (what ``--dist loadfile`` does: module-scoped fixtures are built once), except
-# the folders of GROUPED_FOLDERS, which go whole to one worker. The files are handed out slowest first
-# (longest-processing-time order: the last file to start is a short one, so the two workers end
-# together), from the per-file seconds of an earlier run in tests/durations.json
-# (``pytest --record-durations tests/durations.json``). A file missing from it counts as 0 s: a stale
-# table changes only the balance, never which tests run or what they check.
+# The schedule is tests/suite_schedule.py's. The workers get the controller's COLUMNS and LINES: they start
+# with COLUMNS=80 and LINES=24 set, which a run without workers has not, and the CLI's tables, run as
+# subprocesses by the tests, wrap at COLUMNS.
 
-DURATIONS = Path(__file__).with_name("durations.json")
-GROUPED_FOLDERS = {
-    "tests/reliability": "its modules share one Ray head (tests/reliability/conftest.py), started once per worker",
-}
 _recorded: dict[str, float] = {}
+_TERMINAL_VARIABLES = ("COLUMNS", "LINES")
 
 
 def pytest_addoption(parser):
@@ -105,30 +99,18 @@ def pytest_addoption(parser):
     )
 
 
-def file_of(nodeid: str) -> str:
-    """The file part of a node id: ``tests/a/test_b.py::test_c[x]`` -> ``tests/a/test_b.py``."""
-    return nodeid.split("::", 1)[0]
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):  # pytest-xdist, in the controller: what each worker gets
+    node.workerinput["terminal_environ"] = {name: os.environ.get(name) for name in _TERMINAL_VARIABLES}
 
 
-def group_of(path: str) -> str:
-    """The xdist group of a test file: its folder's, for GROUPED_FOLDERS, else the file itself."""
-    for folder in GROUPED_FOLDERS:
-        if path.startswith(folder + "/"):
-            return folder
-    return path
-
-
-def slowest_first(nodeids: list[str], seconds: dict[str, float]) -> list[int]:
-    """Indices of ``nodeids`` with the groups in decreasing recorded seconds (a group's are its files' sum);
-    the order within a group, and between groups of equal time, is kept (a stable sort)."""
-    totals: dict[str, float] = {}
-    for path, value in seconds.items():
-        totals[group_of(path)] = totals.get(group_of(path), 0.0) + float(value)
-    keys = [-totals.get(group_of(file_of(nodeid)), 0.0) for nodeid in nodeids]
-    first_seen: dict[str, int] = {}
-    for index, nodeid in enumerate(nodeids):
-        first_seen.setdefault(group_of(file_of(nodeid)), index)
-    return sorted(range(len(nodeids)), key=lambda i: (keys[i], first_seen[group_of(file_of(nodeids[i]))], i))
+def pytest_configure(config):
+    given = getattr(config, "workerinput", {}).get("terminal_environ")
+    for name, value in (given or {}).items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
 
 
 @pytest.hookimpl(trylast=True)

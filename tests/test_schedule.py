@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from conftest import DURATIONS, group_of, slowest_first
+from suite_schedule import DURATIONS, group_of, slowest_first
 
 IDS = [
     "tests/arm/test_arm.py::test_a",
@@ -34,8 +34,9 @@ def test_groups_go_slowest_first_and_keep_their_own_order():
     ]
 
 
-def test_without_a_table_the_collection_order_is_kept():
-    assert slowest_first(IDS, {}) == list(range(len(IDS)))
+def test_without_a_table_the_groups_keep_the_order_of_their_first_test():
+    # tests/reliability's second file joins its first; haea's two tests stay together
+    assert slowest_first(IDS, {}) == [0, 1, 2, 4, 3, 6, 5]
 
 
 def test_the_groups():

@@ -34,7 +34,7 @@ def ray_head(tmp_path_factory):
     should not share the 2 cores with an idle cluster. Module-scoped, so that a reliability module run
     after tests of other folders (any order, or a pytest-xdist worker) starts a new head rather than
     getting the stopped one from a session cache."""
-    if not _heads or not _heads[0].alive():
+    if not _heads or not _heads[0].alive:
         _stop_heads()
         _heads.append(rh.RayHead(tmp_path_factory.mktemp("ray-head"), num_cpus=2))
     return _heads[0]

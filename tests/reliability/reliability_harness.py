@@ -200,8 +200,9 @@ class RayHead:
         """Pids of this cluster's Ray worker processes whose title starts with ``title`` (a run executing)."""
         return [pid for pid in descendants(self.proc.pid) if cmdline(pid).startswith(title)]
 
+    @property
     def alive(self) -> bool:
-        return self.proc.alive()
+        return self.proc.alive
 
     def stop(self) -> None:
         self.proc.stop(timeout=30)

@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -309,10 +310,33 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
         assert link, "".join(said)
         assert httpx.get(f"{link[1]}/experiments/{link[2]}", timeout=30).json()["status"] == "succeeded"
         keep.send_signal(signal.SIGINT)
-        out, rest = keep.communicate(timeout=120)
+        try:
+            out, rest = keep.communicate(timeout=120)
+        except subprocess.TimeoutExpired:  # seen once under a loaded 2-worker suite: say where it hung
+            raise AssertionError(f"the demo did not stop within 120 s of Ctrl-C:\n{_stacks(keep.pid)}") from None
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(keep.pid, signal.SIGKILL)  # the demo and its embedded service, if still there
         keep.wait()
     assert keep.returncode == 0, "".join(said) + rest
     assert out == proc.stdout and rest.strip().splitlines()[-1].startswith("demo finished: ")
+
+
+def _stacks(pid: int) -> str:
+    """The Python stacks (py-spy, when installed) and states of ``pid`` and its descendants, for a hang's report."""
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    pids = [pid]
+    for entry in Path("/proc").glob("[0-9]*"):
+        with contextlib.suppress(OSError, ValueError):
+            if int(entry.name) != pid and os.getpgid(int(entry.name)) == os.getpgid(pid):  # its process group
+                pids.append(int(entry.name))
+    lines = []
+    for each in pids:
+        with contextlib.suppress(OSError):
+            stat = Path(f"/proc/{each}/stat").read_text().rsplit(")", 1)[1].split()
+            cmd = Path(f"/proc/{each}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")[:200]
+            lines.append(f"pid {each} state {stat[0]}: {cmd}")
+        if Path(spy).exists():
+            dump = subprocess.run([spy, "dump", "--pid", str(each)], capture_output=True, text=True, timeout=30)
+            lines.append(dump.stdout[-4000:] or dump.stderr[-500:])
+    return "\n".join(lines)
