@@ -94,7 +94,7 @@ def bench_one(spec: ExperimentSpec, cells, cell, run_index: int = 0, progress: b
         "protocol": spec.protocol,
         "cell": cell.label,
         "joints": cell.config.robot.joints,
-        "hidden": list(cell.config.network.hidden),
+        "hidden": list(getattr(cell.config.network, "hidden", ())),
         "TS_size": cell.config.training.size,
         "wall_s": wall,
         "haea_s": timers.seconds["haea"],

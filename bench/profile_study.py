@@ -243,7 +243,7 @@ def profile_run(protocol: str, joints: int, overrides: dict, seed: int, run: int
         "kernel": kernel,
         "precision": precision,
         "joints": joints,
-        "hidden": list(cell.config.network.hidden),
+        "hidden": list(getattr(cell.config.network, "hidden", ())),
         "TS_size": cell.config.training.size,
         "wall_s": wall,
         "cpu_s": cpu,
@@ -267,7 +267,7 @@ def profile_run(protocol: str, joints: int, overrides: dict, seed: int, run: int
         header = {"protocol": protocol, "joints": joints, "network": cell.config.network.model_dump(mode="json"),
                   "metrics": {k: m[k] for k in ("DT_m", "f_m", "TS_Total", "epochs_total")}}  # fmt: skip
         arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
-        h = "x".join(map(str, cell.config.network.hidden))
+        h = "x".join(map(str, getattr(cell.config.network, "hidden", ("rbf",))))
         path = dump / (f"{protocol}-{h}.npz" if protocol == CAPACITY else f"{protocol}-{joints}dof.npz")
         np.savez_compressed(path, **arrays)
         row["dump"] = str(path)
@@ -326,7 +326,7 @@ def batch_run(
     cell = cells[cell_index]
     row = {
         "protocol": protocol, "cell": cell.label, "joints": cell.config.robot.joints,
-        "hidden": list(cell.config.network.hidden), "precision": precision, "runs": runs, "wall_s": wall, "cpu_s": cpu,
+        "hidden": list(getattr(cell.config.network, "hidden", ())), "precision": precision, "runs": runs, "wall_s": wall, "cpu_s": cpu,
         **stats, "lane_use": stats["engine_updates"] / max(stats["engine_steps"] * stats["engine_lanes"], 1),
         "cpu_ns_per_update": 1e9 * cpu / max(stats["engine_updates"], 1),
         "DT_m": [results[r].metrics["DT_m"] for r in sorted(results)],

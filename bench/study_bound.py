@@ -35,7 +35,7 @@ import numpy as np
 from motionlearn.learning import nn
 from motionlearn.study.batched import Job, network_widths
 from motionlearn.study.experiment import plan
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec
+from motionlearn.core.spec import ExperimentSpec, MlpNetworkSpec
 
 QUICK_PROTOCOLS = ("nn-independent", "nn-dependent", "nn-seeded", "nn-capacity")
 QUICK_SETS = {"training.size": 30, "network.max_iterations": 20000, "training.test_targets": 10}
@@ -51,7 +51,7 @@ def full_lane_ns(
     joints on 40 patterns that never stop early, jobs padded to ``width`` inputs (the study's engines')."""
     from bench.trainer import JOINTS, PATTERNS, _best_cpu_time, _data
 
-    spec = NetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
+    spec = MlpNetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
     W = lanes or nn.TrainingEngine(spec, JOINTS).W
     sets = [_data(seed=s) for s in range(W)]
 

@@ -85,7 +85,7 @@ def read_store(url: str) -> tuple[dict[str, ProtocolWork], dict[tuple, int], dic
                 cell = cells[run.cell_index]
                 result = results.get((run.cell_index, run.run_index))
                 records = list((result.records if result is not None else {}).get("trained", []))
-                if work.add_run(tuple(cell.config.network.hidden), records, run):  # trained networks
+                if work.add_run(tuple(getattr(cell.config.network, "hidden", ())), records, run):  # trained networks
                     jobs.append(Job(info.spec, run.cell_index, run.run_index, cells))
         widths = network_widths(jobs)
         hidden_of = {key: tuple(key[0]) for key in widths}

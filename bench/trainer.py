@@ -16,7 +16,7 @@ several repeats, so other load on the machine inflates them less.
 Kernels (the ``kernel`` argument of ``nn.train``, same numbers bit for bit): "scalar", the
 one-lane kernel (one joint at a time); "lanes" ("auto": the x86 path here, 4 float64 lanes),
 a call's joints in the lanes of a vector; "generic" (the path of non-x86 CPUs, 2 lanes).
-Precision options (``NetworkSpec.precision``, not defaults): float64-fma, float32,
+Precision options (``MlpNetworkSpec.precision``, not defaults): float64-fma, float32,
 float32-fma.
 
 Flop count of one update (textbook order, no momentum; exp counted apart),
@@ -46,7 +46,7 @@ import numpy as np
 
 from bench.ceiling import exp_ns, nonfma_loop_gflops
 from motionlearn.learning import nn as bp
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 EXP_FLOPS = 33
 JOINTS = 3
@@ -68,8 +68,8 @@ def update_flops(n_in: int, h1: int, h2: int) -> int:
     return forward + backward
 
 
-def with_precision(spec: NetworkSpec, precision: str) -> NetworkSpec:
-    """The spec with ``precision`` (a NetworkSpec field, or set on the copy before the field exists)."""
+def with_precision(spec: MlpNetworkSpec, precision: str) -> MlpNetworkSpec:
+    """The spec with ``precision`` (a MlpNetworkSpec field, or set on the copy before the field exists)."""
     return spec if precision == "float64" else spec.model_copy(update={"precision": precision})
 
 
@@ -118,7 +118,7 @@ def _train_with(kernel: str, state, inputs, targets, spec, upstream=None) -> bp.
 def bench_hidden(hidden: tuple[int, int], epochs: int, reference_epochs: int, repeats: int, joints: int = JOINTS,
                  with_reference: bool = True) -> dict:  # fmt: skip
     # an unreachable limit, so every joint runs exactly `epochs` epochs
-    spec = NetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
+    spec = MlpNetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
     inputs, targets = _data(joints=joints)
     start = bp.NetworkState.init(np.random.default_rng(1), joints, spec)
     updates = joints * PATTERNS * epochs
@@ -166,7 +166,7 @@ def full_lanes(hidden: tuple[int, int], epochs: int, repeats: int, lanes: int = 
     the scalar kernel's numbers. ns per update, and whether both equal the scalar kernel bit for bit."""
     from bench.plain_lanes import train_plain
 
-    spec = NetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
+    spec = MlpNetworkSpec(hidden=hidden, error_limit=1e-300, max_iterations=epochs)
     sets = [_data(seed=s) for s in range(lanes)]
 
     def states():
@@ -198,7 +198,7 @@ def full_lanes(hidden: tuple[int, int], epochs: int, repeats: int, lanes: int = 
 
 def call_overhead_us(calls: int) -> float:
     """CPU time of one train() call doing almost nothing (1 pattern, 1 epoch, [10, 10]): fixed cost per call."""
-    spec = NetworkSpec(hidden=(10, 10), max_iterations=1)
+    spec = MlpNetworkSpec(hidden=(10, 10), max_iterations=1)
     state = bp.NetworkState.init(np.random.default_rng(0), JOINTS, spec)
     inputs, targets = np.zeros((1, 2)), np.zeros((1, JOINTS))
     bp.train(state, inputs, None, targets, spec)
@@ -309,11 +309,11 @@ def main(quick: bool = False, verbose: bool = True, tiny: bool = False) -> dict:
 # ------------------------------------------------------------------ replay
 
 
-def load_dump(path) -> tuple[dict, NetworkSpec, int, list[dict]]:
+def load_dump(path) -> tuple[dict, MlpNetworkSpec, int, list[dict]]:
     """A ``bench.profile_study --dump`` file: header, network spec, joints, the calls in order."""
     z = np.load(path, allow_pickle=False)
     header = json.loads(z["header"].tobytes().decode())
-    spec = NetworkSpec(**header["network"])
+    spec = MlpNetworkSpec(**header["network"])
     joints = int(header["joints"])
     ns = z["n"]
     size = z["params_before"].size // max(len(ns), 1)
@@ -333,7 +333,7 @@ def load_dump(path) -> tuple[dict, NetworkSpec, int, list[dict]]:
     return header, spec, joints, calls
 
 
-def _warm_up(spec: NetworkSpec, joints: int, kernel: str, engine: bool = False) -> None:  # noqa: D401
+def _warm_up(spec: MlpNetworkSpec, joints: int, kernel: str, engine: bool = False) -> None:  # noqa: D401
     """Compile (or load) the kernels outside the timed part: one epoch on two patterns."""
     short = spec.model_copy(update={"max_iterations": 1})
     inputs = np.zeros((2, 2))

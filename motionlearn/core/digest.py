@@ -13,7 +13,7 @@ import hashlib
 import json
 from typing import Any
 
-from motionlearn.core.spec import RunConfig
+from motionlearn.core.spec import RBF_ONLY, MlpNetworkSpec, RbfNetworkSpec, RunConfig
 
 __all__ = ["FORMAT_1_FIELDS", "READ_ONLY_WITH", "config_digest"]
 
@@ -56,10 +56,28 @@ READ_ONLY_WITH = {
 that value they are dropped from the digest whatever they hold."""
 
 
+FLAT_NETWORK_DEFAULTS: dict[str, Any] = {
+    **MlpNetworkSpec.model_validate({}).model_dump(mode="json"),
+    **{name: RbfNetworkSpec.model_fields[name].default for name in RBF_ONLY},
+}
+"""The network group as one flat group of every learner's fields (its shape before the union of issue 26), at
+its defaults: the digest reads a network in that shape, so a digest made before the union is made again."""
+
+
+def flat_network(network: dict[str, Any]) -> dict[str, Any]:
+    """A dumped network group of either learner in the flat shape: the fields its learner lacks at their
+    defaults (an rbf network's gaussian-mlp fields, a gaussian-mlp's rbf ones), as a config of before the union
+    dumped them."""
+    return {**FLAT_NETWORK_DEFAULTS, **network}
+
+
 def digest_data(data: dict[str, Any]) -> dict[str, Any]:
     """A dumped config (``model_dump(mode="json")``) as the digest reads it: a group added after format 1 only
-    when off its defaults (then whole), a later field of a format-1 group only when off its default and read."""
-    defaults = RunConfig().model_dump(mode="json")
+    when off its defaults (then whole), a later field of a format-1 group only when off its default and read;
+    the network group in its flat shape (``flat_network``)."""
+    defaults = {**RunConfig().model_dump(mode="json"), "network": FLAT_NETWORK_DEFAULTS}
+    if "network" in data:
+        data = {**data, "network": flat_network(data["network"])}
     out: dict[str, Any] = {}
     for group, fields in data.items():
         if group not in FORMAT_1_FIELDS:  # a later group (sensors, sequence, a plug-in's extensions...)

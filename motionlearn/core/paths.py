@@ -12,7 +12,15 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from motionlearn.core.spec import CONFIG_GROUPS, NETWORK_PRESETS, RunConfig
+from motionlearn.core.spec import (
+    CONFIG_GROUPS,
+    LEARNER_FIELDS,
+    LEARNER_MODELS,
+    NETWORK_PRESETS,
+    NetworkBase,
+    RunConfig,
+    config_loc,
+)
 from motionlearn.core.text import did_you_mean, short
 
 
@@ -48,7 +56,12 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
     if not overrides:
         return config
     data = _as_dict(config)
-    for path, value in overrides.items():
+    learner = overrides.get("network.learner")
+    if isinstance(learner, str) and learner in LEARNER_FIELDS and learner != data["network"]["learner"]:
+        # another variant of the network group: the fields every learner has carried over, the rest its defaults
+        common = {k: data["network"][k] for k in NetworkBase.model_fields}
+        data["network"] = LEARNER_MODELS[learner].model_validate({**common, "learner": learner}).model_dump(mode="json")
+    for path, value in sorted(overrides.items(), key=lambda item: item[0] != "network.learner"):
         node = data
         parts = path.split(".")
         if parts[0] == "extensions":  # a plug-in group: its defaults where the config has none of it
@@ -57,6 +70,8 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
                 groups[parts[1]] = CONFIG_GROUPS[parts[1]]().model_dump(mode="json")
         for i, part in enumerate(parts):
             if not isinstance(node, dict) or part not in node:
+                if i == 1 and parts[0] == "network" and isinstance(node, dict):
+                    _foreign_field(path, part, node.get("learner"))
                 hint = did_you_mean(path, _leaf_paths(data), "`motionlearn schema --keys`")
                 raise SpecError(path, f"unknown field {short('.'.join(parts[: i + 1]))!r}{hint}")
             if i == len(parts) - 1:
@@ -72,7 +87,7 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = [str(p) for p in err["loc"]]
+        loc = config_loc(err["loc"])
         if err["type"] == "missing" and loc and loc[-1].isdigit():  # a tuple given too few items
             field = ".".join(loc[:-1])
             given = overrides.get(field, err.get("input"))
@@ -85,6 +100,18 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         if sep and (head.startswith(f"{path}.") or path == "config") and " " not in head:  # a check naming its field
             path, msg = head, rest
         raise SpecError(path, msg) from None
+
+
+def _foreign_field(path: str, name: str, learner: Any) -> None:
+    """Raise the SpecError of ``network.<name>`` when it is a field of a learner other than the config's."""
+    owner = next((other for other, names in LEARNER_FIELDS.items() if name in names and other != learner), None)
+    if owner is not None:
+        own = ", ".join(LEARNER_FIELDS.get(str(learner), ())) or "none"
+        raise SpecError(
+            path,
+            f"a field of the {owner} learner, and network.learner is {learner!r} (its own fields: {own}; "
+            f"set network.learner = {owner!r} with it)",
+        )
 
 
 def get_path(config: BaseModel, path: str) -> Any:

@@ -13,23 +13,32 @@ from __future__ import annotations
 
 import json
 import math
-from types import UnionType
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     AfterValidator,
-    BaseModel,
-    ConfigDict,
     Field,
     ValidationError,
     SerializerFunctionWrapHandler,
-    ValidationInfo,
     field_validator,
     model_serializer,
     model_validator,
 )
-from pydantic_core import PydanticCustomError
 
+from motionlearn.core.frozen import Frozen, PositiveFloat, scalar_problem  # noqa: F401 (re-exported)
+from motionlearn.core.network import (  # noqa: F401 (re-exported: the config's models are imported from here)
+    LEARNER_FIELDS,
+    LEARNER_MODELS,
+    MLP_ONLY,
+    NETWORK_PRESETS,
+    RBF_ONLY,
+    MlpNetworkSpec,
+    NetworkBase,
+    NetworkSpec,
+    RbfNetworkSpec,
+    config_loc,
+    legacy_network,
+)
 from motionlearn.core.text import NO_CONTROL_PATTERN, checked_text, short
 
 MAX_JOINTS = 8
@@ -38,52 +47,6 @@ MAX_SEED = 2**53 - 1
 """Seeds are I-JSON integers (RFC 7493): a double holds them exactly, so no client rounds a seed."""
 
 
-def scalar_problem(annotation: Any, value: Any) -> tuple[str, str] | None:
-    """(error type, message) when ``value`` is a JSON boolean or string where ``annotation`` wants a number, or
-    something else where it wants a boolean (recursing into tuples, lists and ``X | None``); else None. An
-    integral float (``2.0``) stays an integer, as in JSON Schema; pydantic does the rest of the checking."""
-    origin, args = get_origin(annotation), get_args(annotation)
-    if origin is Annotated:
-        return scalar_problem(args[0], value)
-    if origin in (Union, UnionType):
-        if value is None and type(None) in args:
-            return None
-        problems = [scalar_problem(a, value) for a in args if a is not type(None)]
-        return problems[0] if problems and all(problems) else None
-    if origin in (tuple, list) and isinstance(value, (list, tuple)):
-        for i, item in enumerate(value):
-            if origin is list or (len(args) == 2 and args[1] is Ellipsis):
-                element = args[0] if args else None
-            else:
-                element = args[i] if i < len(args) else None
-            problem = None if element is None else scalar_problem(element, item)
-            if problem:
-                return problem
-        return None
-    if annotation is bool and not isinstance(value, bool):
-        return "bool_type", "Input should be a valid boolean (true or false)"
-    if annotation in (int, float) and isinstance(value, (bool, str)):
-        kind, what = ("int_type", "integer") if annotation is int else ("float_type", "number")
-        return kind, f"Input should be a valid {what}, not a {'boolean' if isinstance(value, bool) else 'string'}"
-    return None
-
-
-class Frozen(BaseModel):
-    """Immutable, strict about unknown fields (a typo is an error, never ignored) and about JSON types: a boolean
-    or a string is no number (``"runs": true`` and ``"runs": "2"`` are refused), a number no boolean."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _json_types(cls, value: Any, info: ValidationInfo) -> Any:
-        problem = scalar_problem(cls.model_fields[info.field_name].annotation, value)
-        if problem:
-            raise PydanticCustomError(*problem)
-        return value
-
-
-PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 MAX_PLANT_COEFFICIENT = 1e6
 """A plant's a1 and a0 at most this (its poles' scale; the RK4 rule below holds them to sim.dt anyway)."""
 Length = Annotated[float, Field(gt=0, le=10_000, allow_inf_nan=False)]
@@ -304,123 +267,6 @@ class HaeaSpec(Frozen):
     )
 
 
-class NetworkSpec(Frozen):
-    hidden: tuple[Annotated[int, Field(ge=1, le=256)], Annotated[int, Field(ge=1, le=256)]] = (8, 8)
-    sigma: float = Field(
-        0.5,
-        ge=1e-3,
-        allow_inf_nan=False,
-        description="width of the Gaussian activations (at least 0.001: 1 / sigma^2 of 1e-300 is infinite)",
-    )
-    structure: Literal["independent", "dependent"] = "independent"
-    dependent_inputs: Literal["haea", "network"] = Field(
-        "haea", description="[assumption] upstream inputs in training: HAEA commands, or upstream networks' outputs"
-    )
-    init_range: float = Field(
-        0.5, gt=0, le=100, allow_inf_nan=False, description="[assumption] initial weights U(-x, x) (at most 100)"
-    )
-    learning_rate: float = Field(
-        0.02,
-        gt=0,
-        le=10,
-        allow_inf_nan=False,
-        description="back-propagation's step (at most 10: from about 1000 the weights diverge to NaN)",
-    )
-    momentum: float = Field(0.0, ge=0, lt=1, description="[assumption] 0 (plain BP); the library's default was 0.25")
-    update_order: Literal["textbook", "library"] = Field(
-        "textbook", description="'library': output layer updated before hidden deltas are computed"
-    )
-    error_limit: PositiveFloat = Field(1e-4, description="e_NN")
-    max_iterations: int = Field(25_000, ge=1, le=10_000_000, description="I_NN epochs")
-    error_measure: Literal["during-epoch", "after-epoch"] = Field(
-        "during-epoch",
-        description="[assumption] epoch error = mean of each pattern's error as it is presented (before its update), "
-        "or one extra forward pass after the epoch",
-    )
-    trainer: Literal["faithful", "torch-batch"] = Field(
-        "faithful", description="'faithful': compiled online BP; 'torch-batch': full-batch torch option"
-    )
-    learner: Literal["gaussian-mlp", "rbf"] = Field(
-        "gaussian-mlp",
-        description="'gaussian-mlp': the source's networks (MODEL.md section 3); 'rbf' (section 7, "
-        "nn-learners): a radial-basis-function network per joint, fitted to the whole set each call",
-    )
-    rbf_width: float = Field(
-        0.3,
-        gt=0,
-        le=100,
-        allow_inf_nan=False,
-        description="rbf: the basis functions' width s, in input units (docs/spec.md says how it was chosen)",
-    )
-    rbf_ridge: float = Field(
-        1e-3,
-        ge=0,
-        le=1,
-        allow_inf_nan=False,
-        description="rbf: the fit's ridge lambda, "
-        "(K + lambda I) w = t: above 0 it smooths, and a sample far off the smooth fit fails",
-    )
-    pose_inputs: bool = Field(
-        False,
-        description="MODEL.md section 7 (level 1b from a pose; nn-pose): each joint's network also takes the "
-        "start pose, q0_j / gamma_m for every joint j, after (r/V_m, phi/180); needs training.start = 'random'",
-    )
-    precision: Literal["float64", "float32", "float64-fma", "float32-fma"] = Field(
-        "float64",
-        description="arithmetic of the faithful trainer: 'float64' is the reference rule; 'float32' (storage and "
-        "arithmetic) and '-fma' (fused multiply-adds) are faster options that change the rounding",
-    )
-    init_rule: Literal["uniform", "nguyen-widrow"] = Field(
-        "uniform",
-        description="MODEL.md section 3 (the source's library): initial weights 'uniform', "
-        "U(-init_range, init_range) (Neuroph 2.4, 2.5), or 'nguyen-widrow' (Neuroph 2.6 on): U(-0.7, 0.7), then "
-        "every layer's incoming weights (biases too) rescaled to the one Euclidean norm 0.7 * h^(1/n), h the hidden "
-        "neurons, n the inputs, bias neurons counted (init_range is not read)",
-    )
-    output: Literal["linear", "gaussian"] = Field(
-        "linear",
-        description="MODEL.md section 3 (the source's library): the output neuron, 'linear' (the source), "
-        "commands q / gamma_m in [-1, 1], or 'gaussian' (the library's default network): the hidden layers' "
-        "transfer function, trained on the commands scaled to [0, 1], (q / gamma_m + 1) / 2, and read back as "
-        "2 y - 1; read by the gaussian-mlp learner only",
-    )
-    momentum_memory: Literal["zero", "first-update-jump", "jump-every-call"] = Field(
-        "zero",
-        description="MODEL.md section 3 (the source's library), read with momentum > 0: the momentum "
-        "rule's memory of the previous weight change when training starts, 'zero' (plain momentum); "
-        "'first-update-jump' (Neuroph 2.5 as MODEL.md describes it: the memory starts at 0, so the "
-        "networks' very first update also adds momentum * w once); 'jump-every-call' (2.6, 2.7: that memory "
-        "restarts at every training call, adding momentum * w at each)",
-    )
-    preset: Literal["none", "neuroph-2.5"] = Field(
-        "none",
-        description="MODEL.md section 3 (the source's library): 'neuroph-2.5' sets update_order = library, "
-        "momentum = 0.25, momentum_memory = first-update-jump, init_rule = uniform, init_range = 0.5; a field set "
-        "explicitly beside it (the same network group, or the same --set / set and sweep) wins (docs/library-options.md)",
-    )
-
-    @model_validator(mode="before")
-    @classmethod
-    def _apply_preset(cls, data: Any) -> Any:
-        """The preset fills the fields the input leaves out (an explicitly given field wins)."""
-        if isinstance(data, dict) and isinstance(data.get("preset"), str) and data["preset"] in NETWORK_PRESETS:
-            data = {**NETWORK_PRESETS[data["preset"]], **data}
-        return data
-
-
-NETWORK_PRESETS: dict[str, dict[str, Any]] = {
-    "none": {},
-    "neuroph-2.5": {
-        "update_order": "library",
-        "momentum": 0.25,
-        "momentum_memory": "first-update-jump",
-        "init_rule": "uniform",
-        "init_range": 0.5,
-    },
-}
-"""``network.preset`` -> the fields it sets (MODEL.md section 3: the source's library as of version 2.5)."""
-
-
 class TrainingSpec(Frozen):
     size: int = Field(80, ge=1, le=100_000, description="TS_size: new targets tried")
     queue_factor: float = Field(1.25, ge=0, le=100, description="TS_RQ = queue_factor * TS_size")
@@ -599,7 +445,7 @@ class RunConfig(Frozen):
     targets: TargetSpec = Field(default_factory=TargetSpec)
     fitness: FitnessSpec = Field(default_factory=FitnessSpec)
     haea: HaeaSpec = Field(default_factory=HaeaSpec)
-    network: NetworkSpec = Field(default_factory=NetworkSpec)
+    network: NetworkSpec = Field(default_factory=MlpNetworkSpec)
     training: TrainingSpec = Field(default_factory=TrainingSpec)
     seeded: SeededSpec = Field(default_factory=SeededSpec)
     sequence: SequenceSpec = Field(default_factory=SequenceSpec)

@@ -14,7 +14,7 @@ from typing import Any, Iterable, Literal
 
 from pydantic import BaseModel
 
-from motionlearn.core.spec import CONFIG_GROUPS, RunConfig
+from motionlearn.core.spec import CONFIG_GROUPS, LEARNER_FIELDS, LEARNER_MODELS, RunConfig
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,9 @@ def config_keys(model: type[BaseModel] = RunConfig, prefix: str = "", instance: 
             for group, group_model in CONFIG_GROUPS.items():
                 keys.extend(config_keys(group_model, f"{path}.{group}.", group_model()))
             continue
+        if model is RunConfig and name == "network":  # the learners' union: common fields, then each one's own
+            keys.extend(_network_keys(f"{path}."))
+            continue
         value = getattr(instance, name)
         sub = _model_type(field.annotation)
         if sub is not None and isinstance(value, BaseModel):
@@ -108,6 +111,20 @@ def config_keys(model: type[BaseModel] = RunConfig, prefix: str = "", instance: 
             )
         )
     return keys
+
+
+def _network_keys(prefix: str) -> list[Key]:
+    """The network group's keys: the learner, the fields of every learner, then each learner's own (so named)."""
+    out = [Key(f"{prefix}learner", "|".join(LEARNER_MODELS), "gaussian-mlp", "", "gaussian-mlp (the source) or rbf")]
+    for learner, model in LEARNER_MODELS.items():
+        for key in config_keys(model, prefix, model.model_validate({"learner": learner})):
+            name = key.path.removeprefix(prefix)
+            if name in LEARNER_FIELDS[learner]:
+                text = key.description.removeprefix(f"{learner}: ")
+                out.append(Key(key.path, key.type, key.default, key.limits, f"{learner} only: {text}".rstrip(": ")))
+            elif name != "learner" and learner == "gaussian-mlp":
+                out.append(key)
+    return out
 
 
 def key_lines(keys: Iterable[Key] | None = None) -> list[str]:

@@ -4,7 +4,8 @@ header names its format; one reader per format says what a checkpoint of that fo
 - ``motionlearn.training/2`` (written since issue 26): the header holds the resolved config itself
   (``model_dump(mode="json")``) and the loop (``seeded``). A run resumes only under an equal config: the stored
   one is validated by today's ``RunConfig``, so a field added later takes its default (a new field's default
-  is its earlier behaviour, the project's rule) and nothing lists the fields added since.
+  is its earlier behaviour, the project's rule) and nothing lists the fields added since. One written before the
+  network group became a union of learners holds every learner's fields: ``spec.legacy_network`` reads it.
 - ``motionlearn.training/1``: the header holds ``config_digest(cfg, seeded)`` (``motionlearn.core.digest``, whose
   rule is frozen at this format's fields); a checkpoint from before noisy sensors (random poses) has no
   ``sensors`` (``poses``) stream, since its run never draws from it, and one from before them no ``set_seen``
@@ -23,7 +24,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from motionlearn.core.digest import config_digest
-from motionlearn.core.spec import RunConfig
+from motionlearn.core.spec import RunConfig, legacy_network
 
 __all__ = ["FORMAT", "READERS", "encode", "read"]
 
@@ -42,7 +43,7 @@ def encode(header: dict[str, Any], arrays: dict[str, Any], cfg: RunConfig) -> by
 
 def _read_v2(header: dict[str, Any], arrays: dict[str, np.ndarray], cfg: RunConfig, seeded: bool) -> None:
     try:
-        stored = RunConfig.model_validate(header["config"])
+        stored = RunConfig.model_validate({**header["config"], "network": legacy_network(header["config"]["network"])})
     except ValidationError as exc:
         raise ValueError(f"the checkpoint's config is not one this version reads: {exc.errors()[0]['msg']}") from None
     if stored != cfg or bool(header["seeded"]) != bool(seeded):

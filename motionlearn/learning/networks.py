@@ -22,7 +22,7 @@ from torch import Tensor, nn
 from torch.nn.utils import skip_init
 
 from motionlearn.learning.nn.state import NetworkState, base_width, joint_inputs
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 __all__ = [
     "JointNet",
@@ -80,12 +80,12 @@ class ArmNetworks(nn.Module):
     def __init__(
         self,
         joints: int,
-        spec: NetworkSpec | None = None,
+        spec: MlpNetworkSpec | None = None,
         rng: np.random.Generator | None = None,
         dtype=torch.float64,
     ):
         super().__init__()
-        spec = spec if spec is not None else NetworkSpec()
+        spec = spec if spec is not None else MlpNetworkSpec()
         self.joints = int(joints)
         self.hidden = tuple(int(h) for h in spec.hidden)
         self.sigma = float(spec.sigma)
@@ -99,7 +99,7 @@ class ArmNetworks(nn.Module):
 
     @classmethod
     def from_state(cls, state: NetworkState, dtype=torch.float64) -> ArmNetworks:
-        spec = NetworkSpec(
+        spec = MlpNetworkSpec(
             hidden=state.hidden,
             sigma=state.sigma,
             structure=state.structure,
@@ -111,7 +111,7 @@ class ArmNetworks(nn.Module):
         return nets
 
     def _state_layout(self) -> NetworkState:
-        spec = NetworkSpec(
+        spec = MlpNetworkSpec(
             hidden=self.hidden,
             sigma=self.sigma,
             structure=self.structure,
@@ -165,7 +165,7 @@ def to_arrays(nets: ArmNetworks) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate(parts))
 
 
-def from_arrays(params: np.ndarray, joints: int, spec: NetworkSpec, dtype=torch.float64) -> ArmNetworks:
+def from_arrays(params: np.ndarray, joints: int, spec: MlpNetworkSpec, dtype=torch.float64) -> ArmNetworks:
     """ArmNetworks holding the flat parameter vector ``params`` (NetworkState layout)."""
     nets = ArmNetworks(joints, spec, dtype=dtype)
     nets.load_arrays(np.asarray(params, dtype=np.float64))
@@ -196,7 +196,7 @@ def hidden_of(data: bytes) -> tuple[int, int] | None:
     return (int(second[0].shape[1]), int(second[0].shape[0])) if second else None
 
 
-def load_state_dict_bytes(data: bytes, joints: int, spec: NetworkSpec) -> ArmNetworks:
+def load_state_dict_bytes(data: bytes, joints: int, spec: MlpNetworkSpec) -> ArmNetworks:
     """Rebuild ArmNetworks from ``state_dict_bytes`` output (weights_only: no code runs on load)."""
     state_dict = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
     dtype = next(iter(state_dict.values())).dtype if state_dict else torch.float64

@@ -19,7 +19,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from motionlearn.core.spec import NetworkSpec, RunConfig
+from motionlearn.core.spec import MlpNetworkSpec, RbfNetworkSpec, RunConfig
 from motionlearn.learning import nn
 from motionlearn.learning.nn import NetworkState
 from motionlearn.learning.nn.rbf import RbfState, load_rbf_bytes, rbf_train
@@ -60,7 +60,7 @@ class GrowthRule(Protocol):
     def after_sample(self, state: Any, record: dict[str, Any], counters: Any, init: np.random.Generator) -> Any:
         """The networks after a processed sample (its ``record`` has the outcome); may note ``grown_to``."""
 
-    def weights_spec(self, data: bytes, spec: NetworkSpec) -> NetworkSpec:
+    def weights_spec(self, data: bytes, spec: MlpNetworkSpec) -> MlpNetworkSpec:
         """The network spec of stored weights ``data`` of a run with ``spec``."""
 
     def metrics(self, counters: Any, state: Any) -> dict[str, Any]:
@@ -73,7 +73,7 @@ class NoGrowth:
     def after_sample(self, state: Any, record: dict[str, Any], counters: Any, init: np.random.Generator) -> Any:
         return state
 
-    def weights_spec(self, data: bytes, spec: NetworkSpec) -> NetworkSpec:
+    def weights_spec(self, data: bytes, spec: MlpNetworkSpec) -> MlpNetworkSpec:
         return spec
 
     def metrics(self, counters: Any, state: Any) -> dict[str, Any]:
@@ -98,7 +98,7 @@ class GrowOnFailures:
             record["grown_to"] = list(state.hidden)
         return state
 
-    def weights_spec(self, data: bytes, spec: NetworkSpec) -> NetworkSpec:
+    def weights_spec(self, data: bytes, spec: MlpNetworkSpec) -> MlpNetworkSpec:
         from motionlearn.learning import networks  # start-up time: torch only when weights are read
 
         grown = networks.hidden_of(data)  # grown networks: their own sizes (strict everywhere else)
@@ -110,7 +110,11 @@ class GrowOnFailures:
 
 def make_growth_rule(cfg: RunConfig) -> GrowthRule:
     t = cfg.training
-    return NoGrowth() if t.grow == "off" else GrowOnFailures(t.grow_after, t.grow_max, cfg.network.init_range)
+    if t.grow == "off":
+        return NoGrowth()
+    if not isinstance(cfg.network, MlpNetworkSpec):  # RunConfig refuses it; said again for the type checker
+        raise ValueError("training.grow: the rbf learner has no hidden layers to grow")
+    return GrowOnFailures(t.grow_after, t.grow_max, cfg.network.init_range)
 
 
 # ------------------------------------------------------------------ stopping
@@ -198,13 +202,13 @@ class Learner(Protocol):
 class MlpLearner:
     """``network.learner = "gaussian-mlp"``: the source's networks (MODEL.md section 3), trained by ``nn.train``."""
 
-    def __init__(self, joints: int, spec: NetworkSpec):
+    def __init__(self, joints: int, spec: MlpNetworkSpec):
         self.joints, self.spec = joints, spec
 
     def initial(self, init: np.random.Generator, joints: int) -> Any:
         return NetworkState.init(init, joints, self.spec)
 
-    def spec_of(self, state: NetworkState) -> NetworkSpec:
+    def spec_of(self, state: NetworkState) -> MlpNetworkSpec:
         """The config's network spec, with the hidden sizes ``state`` has grown to."""
         spec = self.spec
         return spec if tuple(spec.hidden) == state.hidden else spec.model_copy(update={"hidden": state.hidden})
@@ -237,12 +241,18 @@ class MlpLearner:
         return state
 
 
-class RbfLearner(MlpLearner):
+class RbfLearner:
     """``network.learner = "rbf"`` (MODEL.md section 7, nn-learners): one RBF network per joint, fitted to the whole
     set at each call (``nn.rbf``); ``train_fn`` is not read."""
 
+    def __init__(self, joints: int, spec: RbfNetworkSpec):
+        self.joints, self.spec = joints, spec
+
     def initial(self, init: np.random.Generator, joints: int) -> Any:
-        NetworkState.init(init, joints, self.spec)  # drawn all the same, so that T_H is the MLP run's (common numbers)
+        # the draws of a default gaussian-mlp of this structure, all the same: T_H (drawn next from the init stream)
+        # is then an MLP run's at the default network.hidden (common numbers)
+        shadow = MlpNetworkSpec.model_validate({"structure": self.spec.structure, "pose_inputs": self.spec.pose_inputs})
+        NetworkState.init(init, joints, shadow)
         return RbfState.empty(joints, self.spec)
 
     def train(self, state: Any, inputs: np.ndarray, commands: np.ndarray, train_fn: TrainFn | None) -> nn.TrainReport:
@@ -263,7 +273,8 @@ class RbfLearner(MlpLearner):
 
 
 def make_learner(cfg: RunConfig) -> Learner:
-    kinds: dict[str, type[MlpLearner]] = {"gaussian-mlp": MlpLearner, "rbf": RbfLearner}
-    if cfg.network.learner not in kinds:
-        raise ValueError(f"network.learner: unknown learner {cfg.network.learner!r}")
-    return kinds[cfg.network.learner](cfg.robot.joints, cfg.network)
+    """The learner of ``network.learner``: its variant of the network group holds its own fields."""
+    net = cfg.network
+    if isinstance(net, RbfNetworkSpec):
+        return RbfLearner(cfg.robot.joints, net)
+    return MlpLearner(cfg.robot.joints, net)

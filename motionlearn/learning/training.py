@@ -372,7 +372,7 @@ class TrainingProcess:
             queue=len(self.queue),
             queue_left=self.ts_rq - c.queued_total,
             joints=self.cfg.robot.joints,
-            max_iterations=self.cfg.network.max_iterations,
+            max_iterations=self.cfg.network.most_epochs,
         )
 
     # ---------------------------------------------------------------- one target

@@ -32,6 +32,7 @@ from motionlearn.search.fitness import DEFAULT_T_MMAX
 from motionlearn.study.protocols.registry import PROTOCOLS, get_protocol
 from motionlearn.core.results import Cell, RunResult, json_finite
 from motionlearn.core.spec import ExperimentSpec
+from motionlearn.core.network import other_learner_paths
 from motionlearn.core.paths import get_path
 from motionlearn.report.assumptions import ASSUMPTIONS, EVERY, Assumption
 from motionlearn.report.environment import PACKAGES, environment
@@ -251,6 +252,8 @@ def _assumption_values(a: Assumption, entries: list[ExperimentEntry]) -> list[An
         if e.protocol not in a.affects:
             continue
         for cell in e.cells:
+            if a.field in other_learner_paths(cell.config.network.learner):  # its learner has no such field
+                continue
             value = get_path(cell.config, a.field)
             value = list(value) if isinstance(value, tuple) else value
             if value not in seen:

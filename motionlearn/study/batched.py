@@ -38,7 +38,7 @@ from motionlearn.study.experiment import execute_run, plan
 from motionlearn.learning.nn import NetworkState, TrainReport
 from motionlearn.learning.nn.engine import call_width, engine_supports, rule_key
 from motionlearn.core.results import Cell, ProgressFn, RunResult
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec
+from motionlearn.core.spec import ExperimentSpec, MlpNetworkSpec
 
 
 class SharedTrainer:
@@ -59,7 +59,7 @@ class SharedTrainer:
         self.calls = 0
         self.updates: dict[tuple[str, tuple[int, ...]], int] = {}  # pattern updates in the engines, per (tag, hidden)
 
-    def _engine_for(self, state: NetworkState, spec: NetworkSpec) -> int:
+    def _engine_for(self, state: NetworkState, spec: MlpNetworkSpec) -> int:
         for i, engine in enumerate(self.engines):
             if engine.accepts(spec, state.joints):
                 return i
@@ -67,7 +67,7 @@ class SharedTrainer:
         self.engines.append(nn.TrainingEngine(spec, state.joints, inputs=width))
         return len(self.engines) - 1
 
-    def train(self, state: NetworkState, inputs, upstream, targets, spec: NetworkSpec, tag: str = "") -> TrainReport:
+    def train(self, state: NetworkState, inputs, upstream, targets, spec: MlpNetworkSpec, tag: str = "") -> TrainReport:
         if not engine_supports(spec):  # trained call by call, as alone
             return nn.train(state, inputs, upstream, targets, spec)
         with self._cv:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from motionlearn.core.spec import RunConfig
+from motionlearn.core.spec import MlpNetworkSpec, RunConfig
 
 # Measured constants (seconds); see motionlearn/study/estimate.py and docs/reliability.md.
 HAEA_GENERATION = 2.5e-4
@@ -70,13 +70,19 @@ def sim_seconds(steps: int, width: int) -> float:
 
 def network_parameters(cfg: RunConfig) -> list[int]:
     """Parameters of each joint's network (the dependent structure feeds joint k k more inputs); with
-    ``training.grow`` the largest the layers can grow to (each grows by one until the larger is grow_max)."""
+    ``training.grow`` the largest the layers can grow to (each grows by one until the larger is grow_max).
+    An rbf network (``network.learner``): what one pattern of its fit touches at most, a row of the basis
+    matrix over TS_size centres and its share of the solve, TS_size * (inputs + TS_size / 3 + 1)."""
+    joints = cfg.robot.joints
+    dependent = cfg.network.structure == "dependent"
+    base = 2 + joints if cfg.network.pose_inputs else 2
+    if not isinstance(cfg.network, MlpNetworkSpec):
+        size = cfg.training.size
+        return [size * (base + (k if dependent else 0) + size // 3 + 1) for k in range(joints)]
     h1, h2 = cfg.network.hidden
     if cfg.training.grow != "off":
         more = max(0, cfg.training.grow_max - max(h1, h2))
         h1, h2 = h1 + more, h2 + more
-    joints = cfg.robot.joints
-    dependent = cfg.network.structure == "dependent"
     return [h1 * (2 + (k if dependent else 0)) + h1 + h2 * h1 + h2 + h2 + 1 for k in range(joints)]
 
 

@@ -22,6 +22,7 @@ from motionlearn.arm.targets import UnreachableTargets, check_workspace
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.study.protocols.registry import get_protocol
 from motionlearn.core.results import Cell, ProgressFn, RunResult, jsonable
+from motionlearn.core.network import LEARNER_FIELDS, other_learner_paths
 from motionlearn.core.spec import ExperimentSpec
 from motionlearn.core.paths import SpecError, apply_overrides, get_path
 from motionlearn.core.text import short
@@ -61,6 +62,7 @@ def plan_warnings(spec: ExperimentSpec, cells: list[Cell] | None = None) -> list
     """What a user should hear before any work: overrides that change nothing, or multiply the work.
 
     - a ``set`` on a key no run of the protocol reads (``Protocol.ignores``): it changes no number;
+    - a ``set`` on a field of one learner (``network.hidden``) beside cells of the other: those do not take it;
     - a ``set`` on a key the protocol varies whose value no cell has: the value replaces that key in
       every cell, so the plan keeps all of the protocol's cells (e.g. three 5-joint cells of an nn
       protocol, with their three hidden sizes) rather than selecting one.
@@ -71,6 +73,13 @@ def plan_warnings(spec: ExperimentSpec, cells: list[Cell] | None = None) -> list
     for path in spec.set:
         if not protocol.reads_path(path):
             notes.append(f"--set {path}: {spec.protocol} never reads it, so it changes no number")
+        other = [c for c in cells if path in other_learner_paths(c.config.network.learner)]
+        if other:
+            notes.append(
+                f"--set {path}: a field of another learner than network.learner = "
+                f"{other[0].config.network.learner!r}, so it is applied to {len(cells) - len(other)} of the "
+                f"{len(cells)} cells"
+            )
     if not spec.sweep:
         for path, value in spec.set.items():
             if path in protocol.axes and not any(_same(c.get(path), value) for c in protocol.cells):
@@ -101,8 +110,14 @@ def plan(spec: ExperimentSpec) -> list[Cell]:
     protocol = get_protocol(spec.protocol)
     base = protocol.base_config()
     cells = []
+    taken: set[str] = set()
     for index, overrides in enumerate(cell_overrides(protocol, spec)):
         merged = {**overrides, **{k: v for k, v in spec.set.items() if k not in overrides}}
+        foreign = other_learner_paths(merged.get("network.learner", base.network.learner))
+        # a field of another learner than the cell's is not applied to it (the user's sweep excepted: an error)
+        merged = {k: v for k, v in merged.items() if k not in foreign or k in spec.sweep}
+        overrides = {k: v for k, v in overrides.items() if k in merged}
+        taken.update(merged)
         try:
             config = apply_overrides(base, merged)
         except SpecError as exc:
@@ -121,6 +136,14 @@ def plan(spec: ExperimentSpec) -> list[Cell]:
                 ) from None
         shown = {k: jsonable(get_path(config, k)) for k in overrides}
         cells.append(Cell(index=index, overrides=shown, config=config))
+    for path in spec.set:
+        if path not in taken:  # a field of a learner no cell has
+            learner = next(name for name, fields in LEARNER_FIELDS.items() if path.removeprefix("network.") in fields)
+            raise SpecError(
+                f"set.{path}",
+                f"a field of the {learner} learner, and no cell of {spec.protocol} has network.learner = "
+                f"{learner!r} (set it too, or leave this field out)",
+            )
     return cells
 
 

@@ -40,6 +40,7 @@ from typing import Any, cast
 from pydantic import BaseModel, Field, ValidationError
 
 from motionlearn.core.digest import config_digest
+from motionlearn.core.network import other_learner_paths
 from motionlearn.study.experiment import plan
 from motionlearn.study.protocols.registry import PROTOCOLS
 from motionlearn.core.results import RunResult, json_finite, jsonable
@@ -302,12 +303,24 @@ def _pins(spec: Any, protocol: Any, assumptions: list[dict[str, Any]]) -> dict[s
         if field in spec.set or field in spec.sweep or field in protocol.axes or not protocol.reads_path(field):
             continue
         try:
-            today = [jsonable(get_path(c.config, field)) for c in cells]
+            today = [  # the cells whose learner has the field (an rbf cell has no network.init_range)
+                jsonable(get_path(c.config, field))
+                for c in cells
+                if field not in other_learner_paths(c.config.network.learner)
+            ]
         except (SpecError, KeyError, AttributeError, TypeError, ValueError):
             raise ImportProblem(f"assumptions[{i}].field", f"{field!r} is not a config field here") from None
         if any(v != values[0] for v in today):
             pins[field] = values[0]
     return pins
+
+
+def _own_fields(params: dict[str, Any]) -> dict[str, Any]:
+    """A report's cell parameters without the fields of another learner than the cell's: a report of before the
+    network group's union (issue 26) could list one (nn-learners' rbf cells: the robot cell's ``network.hidden``),
+    which that learner never read."""
+    learner = params.get("network.learner", "gaussian-mlp")
+    return {k: v for k, v in params.items() if k not in other_learner_paths(str(learner))}
 
 
 def _results_from_rows(
@@ -430,7 +443,7 @@ def prepare(document: ImportDocument) -> Prepared:
         raise ImportProblem(f"spec.{exc.path}", exc.message) from None
     if document.cells:
         ours = [c.overrides for c in cells]
-        theirs = [c.params for c in sorted(document.cells, key=lambda c: c.index)]
+        theirs = [_own_fields(c.params) for c in sorted(document.cells, key=lambda c: c.index)]
         if json.dumps(ours, sort_keys=True) != json.dumps(theirs, sort_keys=True):
             raise ImportProblem(
                 "cells",

@@ -35,7 +35,7 @@ from fastapi.openapi.utils import _get_api_route_for_openapi, get_openapi
 from fastapi.routing import APIRoute
 
 from motionlearn.study.protocols.registry import PROTOCOLS
-from motionlearn.core.spec import CONFIG_GROUPS, RunConfig
+from motionlearn.core.spec import CONFIG_GROUPS, LEARNER_FIELDS, RunConfig
 from services.api import deps
 from services.api.routes.compare import MAX_COMPARED
 from services.api.search import MAX_CANDIDATES
@@ -159,6 +159,7 @@ _CELL_RULES = [
         "id": "options-fit",
         "fields": [
             "network.learner",
+            *(f"network.{name}" for own in LEARNER_FIELDS.values() for name in own),
             "training.grow",
             "network.pose_inputs",
             "training.start",
@@ -166,7 +167,9 @@ _CELL_RULES = [
             "sequence.points",
         ],
         "rule": "network.learner 'rbf' needs training.grow 'off'; network.pose_inputs needs training.start "
-        "'random'; sequence.points is given exactly when sequence.path is 'list'",
+        "'random'; sequence.points is given exactly when sequence.path is 'list'; a network field of one learner "
+        "(network.hidden: gaussian-mlp; network.rbf_width: rbf) is set on the cells of that learner, refused "
+        "when no cell has it, and refused in a sweep beside cells of the other learner",
     },
     {
         "id": "protocol-check",
@@ -363,6 +366,17 @@ def _leaf_schemas(components: dict[str, Any]) -> dict[str, dict[str, Any]]:
             model = ref.rsplit("/", 1)[-1] if ref else None
             if model and prefix == "" and model in defs:  # a group of fields (robot, haea…): its leaves
                 walk(defs[model], f"{name}.")
+                continue
+            variants = [o["$ref"].rsplit("/", 1)[-1] for o in prop.get("oneOf", []) if "$ref" in o]
+            if prefix == "" and variants and all(v in defs for v in variants):  # the network group's learners
+                for variant in variants:
+                    walk(defs[variant], f"{name}.")
+                learner = [defs[d]["properties"]["learner"]["const"] for d in variants]
+                out[f"{name}.learner"] = {
+                    "type": "string",
+                    "enum": learner,
+                    "description": "the learner (its own fields)",
+                }
                 continue
             if prefix == "" and name == "extensions":  # the plug-in groups registered here, each expanded
                 for group, group_model in CONFIG_GROUPS.items():

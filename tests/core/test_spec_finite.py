@@ -30,7 +30,7 @@ from pydantic import ValidationError
 from motionlearn.search.fitness import ReachProblem
 from motionlearn.arm.sim import Simulator
 from motionlearn.arm.targets import check_workspace
-from motionlearn.core.spec import RunConfig
+from motionlearn.core.spec import LEARNER_FIELDS, RunConfig
 from motionlearn.learning.training import run_training
 
 BASE = {
@@ -124,6 +124,9 @@ def config(values: dict, timing: tuple[int, float] | None, picks: dict) -> RunCo
         for group in groups:
             node = node.setdefault(group, {})
         node[leaf] = list(value) if isinstance(value, tuple) else value
+    for learner, own in LEARNER_FIELDS.items():  # the network group holds its learner's fields only
+        if learner != picks["learner"]:
+            data["network"] = {k: v for k, v in data["network"].items() if k not in own}
     if timing is not None:
         steps, dt = timing
         data["sim"] = {"t": steps * dt, "dt": dt}

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from motionlearn.learning import nn as bp
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 JOINTS = 3
 
@@ -21,7 +21,7 @@ def smooth_set(n: int, seed: int = 0):
     return inputs, targets
 
 
-def fresh(spec: NetworkSpec, joints: int = JOINTS, seed: int = 1) -> bp.NetworkState:
+def fresh(spec: MlpNetworkSpec, joints: int = JOINTS, seed: int = 1) -> bp.NetworkState:
     return bp.NetworkState.init(np.random.default_rng(seed), joints, spec)
 
 
@@ -29,7 +29,7 @@ def fresh(spec: NetworkSpec, joints: int = JOINTS, seed: int = 1) -> bp.NetworkS
 
 
 def test_init_draws_the_flat_vector_in_layout_order():
-    spec = NetworkSpec(hidden=(4, 5), structure="dependent", init_range=0.3)
+    spec = MlpNetworkSpec(hidden=(4, 5), structure="dependent", init_range=0.3)
     state = fresh(spec, seed=7)
     expected = np.random.default_rng(7).uniform(-0.3, 0.3, state.params.size)
     assert np.array_equal(state.params, expected)
@@ -45,13 +45,13 @@ def test_init_draws_the_flat_vector_in_layout_order():
 
 
 def test_state_rejects_a_different_architecture():
-    state = fresh(NetworkSpec(hidden=(4, 4)))
+    state = fresh(MlpNetworkSpec(hidden=(4, 4)))
     inputs, targets = smooth_set(3)
     with pytest.raises(ValueError, match="hidden"):
-        bp.train(state, inputs, None, targets, NetworkSpec(hidden=(4, 5)))
-    dep = fresh(NetworkSpec(hidden=(4, 4), structure="dependent"))
+        bp.train(state, inputs, None, targets, MlpNetworkSpec(hidden=(4, 5)))
+    dep = fresh(MlpNetworkSpec(hidden=(4, 4), structure="dependent"))
     with pytest.raises(ValueError, match="upstream"):
-        bp.train(dep, inputs, None, targets, NetworkSpec(hidden=(4, 4), structure="dependent"))
+        bp.train(dep, inputs, None, targets, MlpNetworkSpec(hidden=(4, 4), structure="dependent"))
 
 
 def test_kernel_exponential_within_one_ulp_of_libm():
@@ -89,7 +89,7 @@ def _fd_gradient(layers, x, target, sigma, h=1e-6):
 
 @pytest.mark.parametrize("joint", [0, 2])
 def test_reference_update_is_lr_times_minus_the_gradient_and_momentum_adds_the_previous_step(joint):
-    spec = NetworkSpec(hidden=(4, 3), structure="dependent")
+    spec = MlpNetworkSpec(hidden=(4, 3), structure="dependent")
     state = fresh(spec, seed=3)
     layers, velocity = state.layers(joint), state.layers(joint, "velocity")
     rng = np.random.default_rng(4)
@@ -114,7 +114,7 @@ def test_reference_update_is_lr_times_minus_the_gradient_and_momentum_adds_the_p
 
 def test_library_order_changes_only_the_hidden_deltas():
     """Output layer: same update in both orders; hidden layers: deltas from the updated weights."""
-    spec = NetworkSpec(hidden=(5, 4))
+    spec = MlpNetworkSpec(hidden=(5, 4))
     a, b = fresh(spec, seed=5), fresh(spec, seed=5)
     x = np.array([0.8, -0.3])
     la, lb = a.layers(0), b.layers(0)
@@ -151,7 +151,7 @@ def _config_id(c):
 @pytest.mark.parametrize("config", CONFIGS, ids=_config_id)
 def test_compiled_trainer_equals_reference(config, limit):
     """Two calls (the second continues, with the momentum state); a limit some joints reach, or none."""
-    spec = NetworkSpec(max_iterations=40, error_limit=limit, learning_rate=0.1, **config)
+    spec = MlpNetworkSpec(max_iterations=40, error_limit=limit, learning_rate=0.1, **config)
     inputs, targets = smooth_set(8, seed=2)
     upstream = np.random.default_rng(9).uniform(-1, 1, targets.shape)
     fast, slow = fresh(spec, seed=11), fresh(spec, seed=11)
@@ -174,7 +174,7 @@ def test_compiled_trainer_equals_reference(config, limit):
 
 def test_reference_comparison_covers_both_stop_outcomes():
     """The equality test above sees joints that converge early and joints that exhaust the epochs."""
-    spec = NetworkSpec(hidden=(4, 4), max_iterations=40, error_limit=2e-3, learning_rate=0.1)
+    spec = MlpNetworkSpec(hidden=(4, 4), max_iterations=40, error_limit=2e-3, learning_rate=0.1)
     inputs, targets = smooth_set(8, seed=2)
     report = bp.train(fresh(spec, seed=11), inputs, None, targets, spec)
     assert report.converged.any() and not report.converged.all()
@@ -185,7 +185,7 @@ def test_reference_comparison_covers_both_stop_outcomes():
 
 
 def test_learns_a_smooth_mapping_below_the_error_limit():
-    spec = NetworkSpec(hidden=(8, 8))  # faithful defaults: lr 0.02, e_NN 1e-4, I_NN 25000
+    spec = MlpNetworkSpec(hidden=(8, 8))  # faithful defaults: lr 0.02, e_NN 1e-4, I_NN 25000
     inputs, targets = smooth_set(15)
     state = fresh(spec)
     report = bp.train(state, inputs, None, targets, spec)
@@ -199,7 +199,7 @@ def test_learns_a_smooth_mapping_below_the_error_limit():
 @pytest.mark.parametrize("measure", ["during-epoch", "after-epoch"])
 def test_impossible_set_uses_exactly_max_iterations(measure):
     """Identical inputs with contradictory targets: joint 0 cannot get below 2 * 0.5 * 0.5^2 / 3."""
-    spec = NetworkSpec(hidden=(4, 4), max_iterations=3000, error_measure=measure)
+    spec = MlpNetworkSpec(hidden=(4, 4), max_iterations=3000, error_measure=measure)
     inputs = np.array([[0.5, 0.2], [0.5, 0.2], [0.9, -0.5]])
     targets = np.array([[0.5, 0.0, 0.1], [-0.5, 0.0, 0.1], [0.0, 0.0, 0.1]])
     report = bp.train(fresh(spec), inputs, None, targets, spec)
@@ -209,7 +209,7 @@ def test_impossible_set_uses_exactly_max_iterations(measure):
 
 
 def test_a_second_call_continues_from_the_current_weights():
-    spec = NetworkSpec(hidden=(6, 6), momentum=0.25, error_limit=1e-12, max_iterations=50)
+    spec = MlpNetworkSpec(hidden=(6, 6), momentum=0.25, error_limit=1e-12, max_iterations=50)
     inputs, targets = smooth_set(10)
     split, whole = fresh(spec), fresh(spec)
     bp.train(split, inputs, None, targets, spec)
@@ -219,7 +219,7 @@ def test_a_second_call_continues_from_the_current_weights():
     np.testing.assert_array_equal(split.params, whole.params)  # 50 + 50 epochs, momentum kept
     np.testing.assert_array_equal(split.velocity, whole.velocity)
 
-    converged = NetworkSpec(hidden=(6, 6))
+    converged = MlpNetworkSpec(hidden=(6, 6))
     state = fresh(converged)
     assert bp.train(state, inputs, None, targets, converged).converged.all()
     again = bp.train(state, inputs, None, targets, converged)
@@ -227,7 +227,7 @@ def test_a_second_call_continues_from_the_current_weights():
 
 
 def test_empty_set_trains_nothing():
-    spec = NetworkSpec(hidden=(4, 4))
+    spec = MlpNetworkSpec(hidden=(4, 4))
     state = fresh(spec)
     before = state.params.copy()
     report = bp.train(state, np.zeros((0, 2)), None, np.zeros((0, JOINTS)), spec)
@@ -248,7 +248,7 @@ def _two_upstreams(n: int):
 
 @pytest.mark.parametrize("structure", ["independent", "dependent"])
 def test_joint_0_feeds_joint_1_only_in_the_dependent_structure(structure):
-    spec = NetworkSpec(hidden=(5, 5), structure=structure, max_iterations=20)
+    spec = MlpNetworkSpec(hidden=(5, 5), structure=structure, max_iterations=20)
     inputs, targets = smooth_set(6)
     upstream, changed = _two_upstreams(6)
     dependent = structure == "dependent"
@@ -279,7 +279,7 @@ def test_joint_0_feeds_joint_1_only_in_the_dependent_structure(structure):
 
 def test_network_inputs_option_feeds_the_trained_upstream_outputs():
     """dependent_inputs="network": joint 1 trains on joint 0's outputs after joint 0's training."""
-    spec = NetworkSpec(hidden=(5, 5), structure="dependent", dependent_inputs="network", max_iterations=30)
+    spec = MlpNetworkSpec(hidden=(5, 5), structure="dependent", dependent_inputs="network", max_iterations=30)
     haea = spec.model_copy(update={"dependent_inputs": "haea"})
     inputs, targets = smooth_set(6)
     chained = fresh(spec, joints=2)
@@ -297,8 +297,8 @@ def test_network_inputs_option_feeds_the_trained_upstream_outputs():
 
 
 def test_torch_batch_is_an_option_with_the_same_stop_rules():
-    assert NetworkSpec().trainer == "faithful"
-    spec = NetworkSpec(hidden=(6, 6), trainer="torch-batch", max_iterations=150, error_limit=2e-3)
+    assert MlpNetworkSpec().trainer == "faithful"
+    spec = MlpNetworkSpec(hidden=(6, 6), trainer="torch-batch", max_iterations=150, error_limit=2e-3)
     inputs, targets = smooth_set(10)
     state = fresh(spec)
     start = 0.5 * ((bp.predict(state, inputs) - targets) ** 2).mean(axis=0)

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from motionlearn.learning import nn as bp
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 from tests.learning.test_backprop import fresh, smooth_set
 
 
-def with_precision(spec: NetworkSpec, precision: str) -> NetworkSpec:
+def with_precision(spec: MlpNetworkSpec, precision: str) -> MlpNetworkSpec:
     """The spec with a precision (model_copy: also an invalid one, to test the trainer's own check)."""
     return spec.model_copy(update={"precision": precision})
 
@@ -54,7 +54,7 @@ SIMD_CONFIGS = [
 def test_simd_kernels_equal_the_scalar_kernel_bit_for_bit(config, joints, path):
     """Joints in lanes (stopping at different epochs, lanes refilled with the waiting joints when
     there are more joints than lanes), one joint alone, two calls in a row."""
-    spec = NetworkSpec(max_iterations=30, error_limit=2e-3, learning_rate=0.1, **config)
+    spec = MlpNetworkSpec(max_iterations=30, error_limit=2e-3, learning_rate=0.1, **config)
     inputs, targets = _targets(8, joints)
     upstream = np.random.default_rng(9).uniform(-1, 1, targets.shape)
     simd, scalar = fresh(spec, joints=joints, seed=11), fresh(spec, joints=joints, seed=11)
@@ -74,7 +74,7 @@ def test_simd_kernels_equal_the_scalar_kernel_bit_for_bit(config, joints, path):
 
 @pytest.mark.parametrize("path", LANE_PATHS)
 def test_simd_kernel_on_a_longer_training_and_an_empty_set(path):
-    spec = NetworkSpec(hidden=(8, 8), max_iterations=3000)  # faithful defaults otherwise
+    spec = MlpNetworkSpec(hidden=(8, 8), max_iterations=3000)  # faithful defaults otherwise
     inputs, targets = _targets(20, 4, seed=5)
     simd, scalar = fresh(spec, joints=4), fresh(spec, joints=4)
     got = _train(path, simd, inputs, None, targets, spec)
@@ -93,10 +93,10 @@ def test_default_is_this_cpus_lane_path_in_float64():
     assert bp.kernel_path("generic").lanes(np.float64) == 2 and bp.kernel_path("scalar").lanes(np.float32) == 1
     with pytest.raises(ValueError, match="kernel"):
         bp.kernel_path("simd")
-    assert NetworkSpec().precision == "float64"
-    assert typing.get_args(NetworkSpec.model_fields["precision"].annotation) == bp.PRECISIONS
-    assert bp.precision_of(NetworkSpec()) == (np.float64, False)
-    spec = NetworkSpec(hidden=(4, 4))
+    assert MlpNetworkSpec().precision == "float64"
+    assert typing.get_args(MlpNetworkSpec.model_fields["precision"].annotation) == bp.PRECISIONS
+    assert bp.precision_of(MlpNetworkSpec()) == (np.float64, False)
+    spec = MlpNetworkSpec(hidden=(4, 4))
     inputs, targets = _targets(3, 3)
     with pytest.raises(ValueError, match="precision"):
         bp.train(fresh(spec), inputs, None, targets, with_precision(spec, "float16"))
@@ -127,7 +127,7 @@ TOLERANCES = {  # max |w - w_float64| after the epochs of test_options_stay_clos
 def test_options_stay_close_to_float64(precision):
     """3000 epochs on a fixed set, every joint: weights and outputs near the float64 ones; float32
     weights are float32 numbers (stored exactly in the float64 state)."""
-    base = NetworkSpec(hidden=(8, 8), error_limit=1e-300, max_iterations=3000)
+    base = MlpNetworkSpec(hidden=(8, 8), error_limit=1e-300, max_iterations=3000)
     inputs, targets = _targets(15, 3, seed=0)
     ref, opt = fresh(base), fresh(base)
     bp.train(ref, inputs, None, targets, base)
@@ -143,7 +143,7 @@ def test_options_stay_close_to_float64(precision):
 @pytest.mark.parametrize("precision", list(TOLERANCES))
 def test_options_converge_like_float64_on_a_learnable_set(precision):
     """Faithful defaults (e_NN 1e-4): the same joints converge, epochs within 2 % of float64's."""
-    spec = NetworkSpec(hidden=(6, 6), structure="dependent", momentum=0.25)
+    spec = MlpNetworkSpec(hidden=(6, 6), structure="dependent", momentum=0.25)
     inputs, targets = _targets(12, 4, seed=3)
     upstream = targets.copy()
     ref = bp.train(fresh(spec, joints=4), inputs, upstream, targets, spec)
@@ -155,7 +155,7 @@ def test_options_converge_like_float64_on_a_learnable_set(precision):
 
 def test_float32_chained_dependent_inputs():
     """dependent_inputs="network" in float32: joints one after the other, fed the trained outputs."""
-    spec = NetworkSpec(hidden=(5, 5), structure="dependent", dependent_inputs="network", max_iterations=200)
+    spec = MlpNetworkSpec(hidden=(5, 5), structure="dependent", dependent_inputs="network", max_iterations=200)
     inputs, targets = _targets(8, 3)
     ref, opt = fresh(spec), fresh(spec)
     bp.train(ref, inputs, None, targets, spec)
@@ -166,7 +166,7 @@ def test_float32_chained_dependent_inputs():
 # ------------------------------------------- many trainings in lockstep (option)
 
 
-def _calls(spec: NetworkSpec, count: int, joints: int = 3, seed: int = 0):
+def _calls(spec: MlpNetworkSpec, count: int, joints: int = 3, seed: int = 0):
     """Independent calls of one architecture: different sets (1..11 patterns, one empty), states."""
     rng = np.random.default_rng(seed)
     calls = []
@@ -194,7 +194,7 @@ def test_engine_equals_train_call_by_call(config, path):
     (float64: = the scalar kernel; the float32 options: = train() on the same path)."""
     config = dict(config)
     precision = config.pop("precision", "float64")
-    spec = with_precision(NetworkSpec(max_iterations=150, error_limit=2e-3, learning_rate=0.1, **config), precision)
+    spec = with_precision(MlpNetworkSpec(max_iterations=150, error_limit=2e-3, learning_rate=0.1, **config), precision)
     mine, theirs = _calls(spec, 9), _calls(spec, 9)
     engine = bp.TrainingEngine(spec, 3, kernel=path)
     reports = engine.train_many(mine)
@@ -213,7 +213,7 @@ def test_engine_equals_train_call_by_call(config, path):
 
 def test_engine_keeps_taking_calls_while_others_train():
     """submit / advance: a call submitted while others are in the lanes; each ticket answered once."""
-    spec = NetworkSpec(hidden=(4, 4), max_iterations=400, error_limit=1e-3, learning_rate=0.1)
+    spec = MlpNetworkSpec(hidden=(4, 4), max_iterations=400, error_limit=1e-3, learning_rate=0.1)
     mine, theirs = _calls(spec, 40, seed=4), _calls(spec, 40, seed=4)
     engine = bp.TrainingEngine(spec, 3)
     tickets = {engine.submit(*mine[i]): i for i in range(3)}

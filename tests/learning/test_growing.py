@@ -12,7 +12,7 @@ from motionlearn.study.batched import execute_runs
 from motionlearn.study.experiment import execute_run, plan
 from motionlearn.learning.nn import NetworkState, predict
 from motionlearn.core.seeding import run_seed_sequence
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.spec import ExperimentSpec, MlpNetworkSpec, RunConfig
 from motionlearn.core.paths import apply_overrides
 from motionlearn.learning.training import load_weights, run_training
 
@@ -46,7 +46,7 @@ def rng(run: int = 0) -> np.random.Generator:
 )  # network.output too
 def test_grown_networks_compute_the_same_function_bit_for_bit(structure, joints, output):
     state = NetworkState.init(
-        np.random.default_rng(1), joints, NetworkSpec(hidden=(3, 4), structure=structure, output=output)
+        np.random.default_rng(1), joints, MlpNetworkSpec(hidden=(3, 4), structure=structure, output=output)
     )
     grown = state.grown(np.random.default_rng(2), 0.5)
     assert grown.hidden == (4, 5)

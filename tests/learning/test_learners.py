@@ -14,7 +14,7 @@ from motionlearn.arm.kinematics import Arm
 from motionlearn.study.experiment import execute_run, plan
 from motionlearn.learning.nn.rbf import RbfState, rbf_predict, rbf_train
 from motionlearn.core.seeding import run_seed_sequence
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.spec import ExperimentSpec, RbfNetworkSpec, RunConfig
 from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.learning.training import load_weights, network_commands, run_training
 
@@ -30,8 +30,8 @@ SMALL = {
 }
 
 
-def spec(**kw) -> NetworkSpec:
-    return NetworkSpec(learner="rbf", **kw)
+def spec(**kw) -> RbfNetworkSpec:
+    return RbfNetworkSpec(learner="rbf", **kw)
 
 
 def test_the_fit_against_a_second_implementation():

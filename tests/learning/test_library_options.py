@@ -1,4 +1,4 @@
-"""The source library's options (MODEL.md section 3; ``NetworkSpec``): Nguyen-Widrow initial weights, a Gaussian
+"""The source library's options (MODEL.md section 3; ``MlpNetworkSpec``): Nguyen-Widrow initial weights, a Gaussian
 output neuron, the momentum memory's jumps and the ``neuroph-2.5`` preset, each against an independent reference:
 a norm computed here, a first update worked out here by hand, torch's autograd."""
 
@@ -12,7 +12,7 @@ import torch
 
 from motionlearn.learning import nn as bp
 from motionlearn.study.experiment import plan
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.spec import ExperimentSpec, MlpNetworkSpec, RunConfig
 from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.core.digest import config_digest as _config_digest
 from motionlearn.learning.training import run_training
@@ -29,7 +29,7 @@ def test_nguyen_widrow_rescales_every_layer_to_one_norm():
     """Every layer's weights and biases together (the output layer's too) have the Euclidean norm
     0.7 * h^(1/n), h = (4 + 1) + (5 + 1) = 11 hidden neurons and n = n_in + 1 inputs, bias neurons counted; each
     layer is the U(-0.7, 0.7) draw scaled by one factor."""
-    spec = NetworkSpec(hidden=(4, 5), structure="dependent", init_rule="nguyen-widrow")
+    spec = MlpNetworkSpec(hidden=(4, 5), structure="dependent", init_rule="nguyen-widrow")
     state = fresh(spec, seed=7)
     draw = np.random.default_rng(7).uniform(-0.7, 0.7, state.params.size)  # the same one call, in layout order
     # 0.7 * 11 ** (1/3), 0.7 * 11 ** (1/4), 0.7 * 11 ** (1/5): joints 0, 1, 2 have 2, 3, 4 inputs
@@ -52,7 +52,9 @@ def test_nguyen_widrow_rescales_every_layer_to_one_norm():
     rows = np.sqrt((W1 * W1).sum(axis=1) + b1 * b1)
     assert rows.max() - rows.min() > 0.05
     # the rule draws with the uniform rule's stream: init_range is not read
-    other = fresh(NetworkSpec(hidden=(4, 5), structure="dependent", init_rule="nguyen-widrow", init_range=0.2), seed=7)
+    other = fresh(
+        MlpNetworkSpec(hidden=(4, 5), structure="dependent", init_rule="nguyen-widrow", init_range=0.2), seed=7
+    )
     np.testing.assert_allclose(other.params, state.params, rtol=1e-13)
 
 
@@ -99,7 +101,7 @@ W0 = [0.3, -0.2, 0.1, 0.4, -0.3, 0.5, 0.2]
 X0, Q0, LR, SIGMA = (0.6, -0.4), 0.5, 0.1, 0.5
 
 
-def tiny(spec: NetworkSpec) -> bp.NetworkState:
+def tiny(spec: MlpNetworkSpec) -> bp.NetworkState:
     state = bp.NetworkState.zeros(1, spec)
     state.params[:] = W0
     return state
@@ -112,7 +114,7 @@ def _one(state, spec, kernel="auto", q=Q0):
 @pytest.mark.parametrize("kernel", ["scalar", "reference"])
 @pytest.mark.parametrize("output", ["linear", "gaussian"])
 def test_one_update_of_a_tiny_network_by_hand(output, kernel):
-    spec = NetworkSpec(hidden=(1, 1), learning_rate=LR, sigma=SIGMA, max_iterations=1, output=output)
+    spec = MlpNetworkSpec(hidden=(1, 1), learning_rate=LR, sigma=SIGMA, max_iterations=1, output=output)
     state = tiny(spec)
     report = (
         bp.train_reference(state, np.array([X0]), None, np.array([[Q0]]), spec)
@@ -143,7 +145,7 @@ def test_the_first_update_jump_adds_a_quarter_of_each_weight_once(kernel):
     second carries the first's change (no new jump). 2.6/2.7 ("jump-every-call") jump again at the next call."""
     base = dict(hidden=(1, 1), learning_rate=LR, sigma=SIGMA, max_iterations=1, momentum=0.25)
     for memory in ("zero", "first-update-jump", "jump-every-call"):
-        spec = NetworkSpec(**base, momentum_memory=memory)
+        spec = MlpNetworkSpec(**base, momentum_memory=memory)
         state = tiny(spec)
         if memory == "first-update-jump":  # what NetworkState.init does when it draws the weights (asserted)
             state.velocity[:] = state.params
@@ -163,13 +165,13 @@ def test_the_first_update_jump_adds_a_quarter_of_each_weight_once(kernel):
         _one(state, spec, kernel, q=-0.2)
         np.testing.assert_allclose(state.params, want2, rtol=0, atol=1e-14)
     # read only with momentum: at 0 every memory is plain back-propagation
-    plain = tiny(NetworkSpec(hidden=(1, 1)))
-    jump = NetworkSpec(
+    plain = tiny(MlpNetworkSpec(hidden=(1, 1)))
+    jump = MlpNetworkSpec(
         hidden=(1, 1), learning_rate=LR, sigma=SIGMA, max_iterations=1, momentum_memory="jump-every-call"
     )
     _one(plain, jump, kernel)
     np.testing.assert_allclose(plain.params, hand_update(W0, X0, Q0, LR, SIGMA)[0], atol=1e-15)
-    assert not fresh(NetworkSpec(momentum_memory="first-update-jump")).velocity.any()
+    assert not fresh(MlpNetworkSpec(momentum_memory="first-update-jump")).velocity.any()
 
 
 # ------------------------------------------------------------------ the Gaussian output neuron against autograd
@@ -178,7 +180,7 @@ def test_the_first_update_jump_adds_a_quarter_of_each_weight_once(kernel):
 def test_gaussian_output_update_equals_torch_autograd():
     """Two joints (lanes), hidden (4, 4), one pattern, one textbook epoch: w - lr * d/dw 0.5 (t - g(a3))^2, with
     t = (q + 1) / 2, as torch differentiates it."""
-    spec = NetworkSpec(hidden=(4, 4), learning_rate=0.3, max_iterations=1, output="gaussian")
+    spec = MlpNetworkSpec(hidden=(4, 4), learning_rate=0.3, max_iterations=1, output="gaussian")
     state = fresh(spec, joints=2, seed=3)
     before = state.copy()
     inputs, targets = np.array([[0.7, -0.3]]), np.array([[0.4, -0.6]])
@@ -209,7 +211,7 @@ def test_gaussian_output_update_equals_torch_autograd():
 def test_every_kernel_gives_the_scalar_numbers_with_the_options(structure):
     """Gaussian output and a jump at every call: the lane paths and the engine equal the scalar kernel bit for bit,
     and the numpy reference to rounding; training lowers the error, the commands stay in [-1, 1]."""
-    spec = NetworkSpec(
+    spec = MlpNetworkSpec(
         hidden=(4, 4),
         structure=structure,
         output="gaussian",
@@ -241,7 +243,7 @@ def test_every_kernel_gives_the_scalar_numbers_with_the_options(structure):
 
 
 def test_the_preset_sets_its_fields_and_an_explicit_field_wins():
-    preset = NetworkSpec(preset="neuroph-2.5")
+    preset = MlpNetworkSpec(preset="neuroph-2.5")
     assert (preset.update_order, preset.momentum, preset.momentum_memory, preset.init_rule, preset.init_range) == (
         "library",
         0.25,
@@ -249,8 +251,8 @@ def test_the_preset_sets_its_fields_and_an_explicit_field_wins():
         "uniform",
         0.5,
     )
-    assert NetworkSpec(preset="neuroph-2.5", momentum=0.0).momentum == 0.0  # set beside it: wins
-    assert NetworkSpec(preset="neuroph-2.5", update_order="textbook").momentum == 0.25
+    assert MlpNetworkSpec(preset="neuroph-2.5", momentum=0.0).momentum == 0.0  # set beside it: wins
+    assert MlpNetworkSpec(preset="neuroph-2.5", update_order="textbook").momentum == 0.25
     # --set / an experiment's set: the preset fills what the same overrides leave, over the config it is applied to
     base = apply_overrides(RunConfig(), {"network.momentum": 0.5})
     cfg = apply_overrides(base, {"network.preset": "neuroph-2.5", "network.update_order": "textbook"})
@@ -281,12 +283,12 @@ def test_the_preset_sets_its_fields_and_an_explicit_field_wins():
     ) == cfg.network.model_dump(exclude={"preset"})
 
 
-def test_the_rbf_learner_ignores_the_mlp_options():
-    """Like momentum, the options are read by the gaussian-mlp learner only: an rbf run (nn-learners' other cell)
-    with them set gives the same numbers, so ``--set network.output=gaussian`` runs both of nn-learners' cells."""
+def test_the_mlp_options_are_no_fields_of_the_rbf_learner():
+    """The options are the gaussian-mlp learner's own fields (issue 26: the network group is a union of learners):
+    on an rbf config they are an error naming the field; an experiment's ``set`` applies them to its gaussian-mlp
+    cells only, so ``--set network.output=gaussian`` runs nn-learners' rbf cells exactly as without it."""
     small = {
         "robot.joints": 2,
-        "network.hidden": [4, 4],
         "network.structure": "dependent",
         "training.size": 4,
         "training.test_targets": 5,
@@ -295,12 +297,20 @@ def test_the_rbf_learner_ignores_the_mlp_options():
         "haea.bits": 4,
         "network.learner": "rbf",
     }
-    runs = [
-        run_training(apply_overrides(RunConfig(), {**small, **extra}), np.random.default_rng(3), seeded=False)
-        for extra in ({}, {"network.output": "gaussian", "network.init_rule": "nguyen-widrow"})
-    ]
-    assert runs[0].metrics["TS_Total"] > 1
-    assert runs[0].metrics == runs[1].metrics and runs[0].records == runs[1].records
+    rbf = apply_overrides(RunConfig(), small)
+    for field in ("network.output", "network.init_rule", "network.hidden"):
+        with pytest.raises(SpecError) as bad:
+            apply_overrides(rbf, {field: MlpNetworkSpec.model_fields[field.split(".")[1]].default})
+        assert bad.value.path == field and "gaussian-mlp learner" in bad.value.message
+    options = {"network.output": "gaussian", "network.init_rule": "nguyen-widrow"}
+    plain, with_options = (plan(ExperimentSpec(protocol="nn-learners", runs=1, set=extra)) for extra in ({}, options))
+    for a, b in zip(plain, with_options):
+        if a.config.network.learner == "rbf":
+            assert a.config == b.config  # not applied
+        else:
+            assert (b.config.network.output, b.config.network.init_rule) == ("gaussian", "nguyen-widrow")
+    run = run_training(rbf, np.random.default_rng(3), seeded=False)
+    assert run.metrics["TS_Total"] > 1
 
 
 BEFORE_THE_OPTIONS = {  # _config_digest(cfg, seeded) at commit 6e0de04, before these fields existed

@@ -8,12 +8,12 @@ import torch
 
 from motionlearn.learning import nn as bp
 from motionlearn.learning import networks as nw
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 JOINTS = 3
 
 
-def trained_state(spec: NetworkSpec, seed: int = 1) -> bp.NetworkState:
+def trained_state(spec: MlpNetworkSpec, seed: int = 1) -> bp.NetworkState:
     """A state moved away from its initialization (so a layout mix-up cannot hide)."""
     rng = np.random.default_rng(seed)
     state = bp.NetworkState.init(rng, JOINTS, spec)
@@ -31,7 +31,7 @@ def batch(n: int = 9, seed: int = 3):
 @pytest.mark.parametrize("structure", ["independent", "dependent"])
 @pytest.mark.parametrize("hidden", [(4, 4), (10, 7)])
 def test_torch_forward_equals_numpy_predict(structure, hidden):
-    spec = NetworkSpec(hidden=hidden, structure=structure)
+    spec = MlpNetworkSpec(hidden=hidden, structure=structure)
     state = trained_state(spec)
     nets = nw.from_arrays(state.params, JOINTS, spec)
     x, upstream = batch()
@@ -48,7 +48,7 @@ def test_torch_forward_equals_numpy_predict(structure, hidden):
 
 @pytest.mark.parametrize("structure", ["independent", "dependent"])
 def test_array_conversions_are_exact(structure):
-    spec = NetworkSpec(hidden=(5, 6), structure=structure)
+    spec = MlpNetworkSpec(hidden=(5, 6), structure=structure)
     state = trained_state(spec)
     nets = nw.from_arrays(state.params, JOINTS, spec)
     assert all(p.dtype == torch.float64 for p in nets.parameters())
@@ -65,7 +65,7 @@ def test_array_conversions_are_exact(structure):
 
 
 def test_seeded_construction_matches_the_numpy_init_and_leaves_torch_rng_alone():
-    spec = NetworkSpec(hidden=(4, 4), structure="dependent")
+    spec = MlpNetworkSpec(hidden=(4, 4), structure="dependent")
     torch_rng = torch.random.get_rng_state()
     nets = nw.ArmNetworks(JOINTS, spec, rng=np.random.default_rng(42))
     assert torch.equal(torch_rng, torch.random.get_rng_state())
@@ -75,7 +75,7 @@ def test_seeded_construction_matches_the_numpy_init_and_leaves_torch_rng_alone()
 
 @pytest.mark.parametrize("structure", ["independent", "dependent"])
 def test_state_dict_bytes_round_trip_gives_identical_predictions(structure):
-    spec = NetworkSpec(hidden=(6, 5), structure=structure)
+    spec = MlpNetworkSpec(hidden=(6, 5), structure=structure)
     nets = nw.from_arrays(trained_state(spec).params, JOINTS, spec)
     data = nw.state_dict_bytes(nets)
     assert isinstance(data, bytes)
@@ -89,11 +89,11 @@ def test_state_dict_bytes_round_trip_gives_identical_predictions(structure):
         )
     assert nw.to_arrays(loaded).tobytes() == nw.to_arrays(nets).tobytes()
     with pytest.raises(RuntimeError):  # a different architecture does not load silently
-        nw.load_state_dict_bytes(data, JOINTS, NetworkSpec(hidden=(6, 6), structure=structure))
+        nw.load_state_dict_bytes(data, JOINTS, MlpNetworkSpec(hidden=(6, 6), structure=structure))
 
 
 def test_dependent_modules_chain_in_joint_order():
-    spec = NetworkSpec(hidden=(4, 4), structure="dependent")
+    spec = MlpNetworkSpec(hidden=(4, 4), structure="dependent")
     nets = nw.from_arrays(trained_state(spec).params, JOINTS, spec)
     x = torch.from_numpy(batch()[0])
     with torch.no_grad():

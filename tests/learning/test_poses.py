@@ -19,7 +19,7 @@ from motionlearn.search.fitness import fitness_terms, movement_max
 from motionlearn.study.replay import replay
 from motionlearn.learning.sequences import follow_with_networks, waypoints
 from motionlearn.arm.sim import Simulator, simulate_reference
-from motionlearn.core.spec import ExperimentSpec, NetworkSpec, RunConfig
+from motionlearn.core.spec import ExperimentSpec, MlpNetworkSpec, RunConfig
 from motionlearn.core.paths import SpecError, apply_overrides
 from motionlearn.learning.training import (
     STREAMS,
@@ -66,12 +66,12 @@ def pose_set(n: int, joints: int, seed: int = 3):
 
 
 def test_the_pose_widens_every_joints_inputs():
-    spec = NetworkSpec(hidden=(4, 4), structure="dependent", pose_inputs=True)
+    spec = MlpNetworkSpec(hidden=(4, 4), structure="dependent", pose_inputs=True)
     state = bp.NetworkState.init(np.random.default_rng(1), 3, spec)
     assert state.base == 5 and list(state.in_features) == [5, 6, 7]
-    assert bp.base_width(3, NetworkSpec()) == 2
+    assert bp.base_width(3, MlpNetworkSpec()) == 2
     with pytest.raises(ValueError, match="shared inputs"):
-        bp.train(state, *smooth_set(4), None, NetworkSpec(hidden=(4, 4), structure="dependent"))
+        bp.train(state, *smooth_set(4), None, MlpNetworkSpec(hidden=(4, 4), structure="dependent"))
     with pytest.raises(ValueError, match=r"inputs must have shape \(4, 5\)"):
         bp.train(state, smooth_set(4)[0], np.zeros((4, 3)), np.zeros((4, 3)), spec)
 
@@ -79,7 +79,7 @@ def test_the_pose_widens_every_joints_inputs():
 @pytest.mark.parametrize("structure", ["independent", "dependent"])
 @pytest.mark.parametrize("kernel", ["auto", "generic", "scalar"])
 def test_pose_input_networks_train_as_the_reference_and_the_scalar_kernel(structure, kernel):
-    spec = NetworkSpec(
+    spec = MlpNetworkSpec(
         hidden=(4, 4), structure=structure, pose_inputs=True, max_iterations=40, error_limit=2e-3, learning_rate=0.1
     )
     inputs, targets = pose_set(8, 3)
@@ -97,7 +97,7 @@ def test_pose_input_networks_train_as_the_reference_and_the_scalar_kernel(struct
 
 
 def test_the_engine_trains_pose_input_networks_as_train_does():
-    spec = NetworkSpec(
+    spec = MlpNetworkSpec(
         hidden=(4, 4), structure="dependent", pose_inputs=True, max_iterations=40, error_limit=2e-3, learning_rate=0.1
     )
     inputs, targets = pose_set(8, 3)
@@ -114,7 +114,7 @@ def test_the_engine_trains_pose_input_networks_as_train_does():
 
 def test_with_zero_pose_weights_a_pose_network_is_the_two_input_network():
     """The pose's columns of W1 at 0: the outputs are the plain networks' outputs, whatever the pose."""
-    plain_spec = NetworkSpec(hidden=(5, 4), structure="dependent")
+    plain_spec = MlpNetworkSpec(hidden=(5, 4), structure="dependent")
     pose_spec = plain_spec.model_copy(update={"pose_inputs": True})
     plain = bp.NetworkState.init(np.random.default_rng(2), 3, plain_spec)
     posed = bp.NetworkState.zeros(3, pose_spec)

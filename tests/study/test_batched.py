@@ -220,9 +220,9 @@ def test_one_engine_trains_calls_of_other_shapes_padded_as_each_alone(precision)
 
     from motionlearn.learning import nn
     from motionlearn.learning.nn.engine import rule_key
-    from motionlearn.core.spec import NetworkSpec
+    from motionlearn.core.spec import MlpNetworkSpec
 
-    spec = NetworkSpec(hidden=(4, 4), max_iterations=300, error_limit=2e-3, learning_rate=0.1, precision=precision)
+    spec = MlpNetworkSpec(hidden=(4, 4), max_iterations=300, error_limit=2e-3, learning_rate=0.1, precision=precision)
     mine, theirs = _mixed_calls(spec, 3), _mixed_calls(spec, 3)
     engine = nn.TrainingEngine(spec, 3, inputs=9)
     assert engine.NIN == 9

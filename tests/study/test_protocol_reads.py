@@ -13,11 +13,12 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import sys
 
 import pytest
 
-from motionlearn.core.digest import config_digest
+from motionlearn.core.digest import config_digest, digest_data
 from motionlearn.core.spec import CONFIG_GROUPS, ExperimentSpec, Frozen, RunConfig, register_group
 from motionlearn.core.paths import SpecError, apply_overrides, get_path
 from motionlearn.core.speckeys import config_keys, is_config_path
@@ -170,6 +171,15 @@ def test_a_plugin_reads_a_new_config_group_through_plan_and_execute_run(plugin):
         register_group("payload", type("Other", (Frozen,), {}))
 
 
+def _flat_digest(cfg: RunConfig, network: dict, seeded: bool) -> str:
+    """``config_digest`` of ``cfg`` with more fields in its flat network group (as a config of before the learners'
+    union could hold them), by the digest's own rule (``digest_data``) and encoding."""
+    data = cfg.model_dump(mode="json")
+    data["network"] = {**data["network"], **network}
+    text = json.dumps({"config": digest_data(data), "seeded": seeded}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def test_digests_of_todays_configs_are_unchanged():
     """Pinned from commit 3c9883c (before ``reads`` and plug-in groups): every built-in protocol's every cell."""
     assert config_digest(RunConfig()) == "08145bac0669844864d7ffef42fd6c68a7bc8ea28b5962b014b57fcf255e7bce"
@@ -188,6 +198,12 @@ def test_digests_of_todays_configs_are_unchanged():
             cfg = cell.config
             if name == "nn-coherent" and cfg.training.teacher == "neighbour-ridge":
                 cfg = apply_overrides(cfg, {"training.teacher": "neighbour-descent"})
+            if name == "nn-learners" and cfg.network.learner == "rbf" and cfg.robot.joints == 2:
+                # the rbf network has no network.hidden since issue 26's union (2026-12-25); this cell's held the
+                # robot cell's [6, 6], unread: in the flat shape with it, the digest is the earlier one
+                old = [_flat_digest(cfg, {"hidden": [6, 6]}, seeded) for seeded in (False, True)]
+                before.append(f"{name} {cell.index} {old[0]} {old[1]}")
+                continue
             before.append(f"{name} {cell.index} {config_digest(cfg)} {config_digest(cfg, seeded=True)}")
     assert (
         hashlib.sha256("\n".join(before).encode()).hexdigest()
@@ -195,7 +211,7 @@ def test_digests_of_todays_configs_are_unchanged():
     )
     assert (
         hashlib.sha256("\n".join(lines).encode()).hexdigest()
-        == "f043f3f5c4122ce18ef19eb73826f1114325db89be62b8fc8990499062bd0a94"
+        == "a2e769a5bd9759cb0cf3f6a969d716d8a3bb35c0ac4c344503539156ea0cfca2"
     )
     pinned = {
         (("network.learner", "rbf"),): "8267da895b5b14b3246dfe9bf3741ae7a8e44f0c78a05851b75a376a936bde14",

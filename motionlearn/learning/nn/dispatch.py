@@ -46,12 +46,12 @@ from motionlearn.learning.nn.state import (
     start_call,
     upstream_work,
 )
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 _NO_OUTPUTS = np.zeros((0, 0))
 
 
-def train(state: NetworkState, inputs, upstream, targets, spec: NetworkSpec, kernel: str = "auto") -> TrainReport:
+def train(state: NetworkState, inputs, upstream, targets, spec: MlpNetworkSpec, kernel: str = "auto") -> TrainReport:
     """Train every joint's network on the set, from its current weights (MODEL.md section 3).
 
     ``inputs[p] = (r/V_m, phi/180)`` (and the start pose, ``state.base`` columns in all); ``targets[p, k]`` joint k's normalized command;
@@ -87,7 +87,7 @@ def train(state: NetworkState, inputs, upstream, targets, spec: NetworkSpec, ker
     return _train_passes(state, inputs, U, targets, spec, args, dtype, fused, chain, path.flush(dtype))
 
 
-def _rule_args(spec: NetworkSpec, sigma: float, dtype) -> tuple:
+def _rule_args(spec: MlpNetworkSpec, sigma: float, dtype) -> tuple:
     """(lr, momentum, 1 / sigma^2) in the kernel's dtype."""
     return dtype(spec.learning_rate), dtype(spec.momentum), dtype(1.0 / (float(sigma) * float(sigma)))
 

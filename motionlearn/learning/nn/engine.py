@@ -36,10 +36,12 @@ from motionlearn.learning.nn.state import (
     upstream_work,
 )
 from motionlearn.learning.nn.dispatch import train
-from motionlearn.core.spec import NetworkSpec
+from typing import TypeGuard
+
+from motionlearn.core.spec import MlpNetworkSpec, NetworkBase
 
 
-def rule_key(spec: NetworkSpec) -> tuple:
+def rule_key(spec: MlpNetworkSpec) -> tuple:
     """What the lane kernel is built and called with: calls whose specs share it can share an engine's lanes
     (joints, structure and shared inputs are the call's own; the engine pads its jobs' inputs)."""
     return (
@@ -55,16 +57,18 @@ def rule_key(spec: NetworkSpec) -> tuple:
     )
 
 
-def engine_supports(spec: NetworkSpec) -> bool:
-    """Whether the engine's lanes train this spec's calls (others are trained by ``train`` when submitted)."""
+def engine_supports(spec: NetworkBase) -> TypeGuard[MlpNetworkSpec]:
+    """Whether the engine's lanes train this spec's calls (others are trained by ``train`` when submitted; an rbf
+    network by its own fit)."""
     return (
-        spec.trainer == "faithful"
+        isinstance(spec, MlpNetworkSpec)
+        and spec.trainer == "faithful"
         and spec.error_measure == "during-epoch"
         and not (spec.structure == "dependent" and spec.dependent_inputs == "network")
     )
 
 
-def call_width(joints: int, spec: NetworkSpec) -> int:
+def call_width(joints: int, spec: NetworkBase) -> int:
     """The widest input of a call's joints (the NIN its jobs need)."""
     return int(joint_inputs(int(joints), spec.structure, base_width(int(joints), spec)).max())
 
@@ -82,7 +86,12 @@ class TrainingEngine:
     """
 
     def __init__(
-        self, spec: NetworkSpec, joints: int, kernel: str = "auto", lanes: int | None = None, inputs: int | None = None
+        self,
+        spec: MlpNetworkSpec,
+        joints: int,
+        kernel: str = "auto",
+        lanes: int | None = None,
+        inputs: int | None = None,
     ):
         self.spec = spec
         self.key = rule_key(spec)
@@ -166,11 +175,11 @@ class TrainingEngine:
         """Submitted calls whose reports ``advance`` has not returned yet."""
         return len(self._calls) + len(self._done)
 
-    def accepts(self, spec: NetworkSpec, joints: int) -> bool:
+    def accepts(self, spec: MlpNetworkSpec, joints: int) -> bool:
         """Whether ``submit(..., spec=spec)`` of a ``joints``-joint call goes to these lanes (same rule, fits NIN)."""
         return rule_key(spec) == self.key and call_width(joints, spec) <= self.NIN
 
-    def submit(self, state: NetworkState, inputs, upstream, targets, spec: NetworkSpec | None = None) -> int:
+    def submit(self, state: NetworkState, inputs, upstream, targets, spec: MlpNetworkSpec | None = None) -> int:
         """Queue one train() call (its state is updated in place when it completes); returns its ticket.
 
         ``spec``: the call's own (``train``'s argument), of another cell or protocol; its ``rule_key``

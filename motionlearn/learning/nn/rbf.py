@@ -36,7 +36,7 @@ from motionlearn.learning.nn.state import (
     prediction_arrays,
     upstream_work,
 )
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import RbfNetworkSpec
 
 __all__ = ["RbfState", "rbf_predict", "rbf_train", "rbf_bytes", "load_rbf_bytes"]
 
@@ -60,7 +60,7 @@ class RbfState:
             self.weights = [np.zeros(0) for _ in range(self.joints)]
 
     @classmethod
-    def empty(cls, joints: int, spec: NetworkSpec) -> RbfState:
+    def empty(cls, joints: int, spec: RbfNetworkSpec) -> RbfState:
         return cls(joints, spec.structure, float(spec.rbf_width), float(spec.rbf_ridge), base=base_width(joints, spec))
 
 
@@ -73,7 +73,7 @@ def _basis(x: np.ndarray, centres: np.ndarray, width: float) -> np.ndarray:
     return np.exp(-d2 / (2.0 * width * width))
 
 
-def rbf_train(state: RbfState, inputs, upstream, targets, spec: NetworkSpec) -> TrainReport:
+def rbf_train(state: RbfState, inputs, upstream, targets, spec: RbfNetworkSpec) -> TrainReport:
     """Fit every joint's network to the set (in place); ``nn.train``'s signature and report."""
     inputs = np.ascontiguousarray(inputs, dtype=np.float64)
     n = inputs.shape[0]
@@ -120,7 +120,7 @@ def rbf_bytes(state: RbfState) -> bytes:
     return buf.getvalue()
 
 
-def load_rbf_bytes(data: bytes, joints: int, spec: NetworkSpec) -> RbfState:
+def load_rbf_bytes(data: bytes, joints: int, spec: RbfNetworkSpec) -> RbfState:
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         state = RbfState.empty(joints, spec)
         state.centres = [np.array(npz[f"centres_{k}"]) for k in range(joints)]

@@ -17,7 +17,7 @@ from motionlearn.learning.nn.state import (
     start_call,
     upstream_work,
 )
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 
 def _gauss(a: np.ndarray, sigma: float) -> np.ndarray:
@@ -84,7 +84,7 @@ def predict_reference(state: NetworkState, inputs, upstream=None) -> np.ndarray:
     return out
 
 
-def train_reference(state: NetworkState, inputs, upstream, targets, spec: NetworkSpec) -> TrainReport:
+def train_reference(state: NetworkState, inputs, upstream, targets, spec: MlpNetworkSpec) -> TrainReport:
     """The faithful rule as a plain numpy per-pattern loop: same results as ``train``, ~100x slower."""
     state.check(spec)
     inputs = np.asarray(inputs, dtype=np.float64)

@@ -20,7 +20,7 @@ layout order (joint 0's W1 row by row, b1, W2, b2, W3, b3, then joint 1 ...).
 ``velocity`` has the same layout and holds the previous weight change of the
 momentum rule; it is only maintained when ``momentum > 0``.
 
-The library's options (MODEL.md section 3; ``NetworkSpec``):
+The library's options (MODEL.md section 3; ``MlpNetworkSpec``):
 
 - ``init_rule = "nguyen-widrow"``: the same one call draws U(-0.7, 0.7), then every layer of
   every joint's net (its weights and biases together: [W1 | b1], [W2 | b2], [W3 | b3]) is rescaled,
@@ -44,10 +44,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec, NetworkBase
 
 
-def base_width(joints: int, spec: NetworkSpec) -> int:
+def base_width(joints: int, spec: NetworkBase) -> int:
     """The inputs every joint's network shares: (r/V_m, phi/180), and the start pose with ``pose_inputs``."""
     return 2 + int(joints) if spec.pose_inputs else 2
 
@@ -75,7 +75,7 @@ class NetworkState:
     params: np.ndarray
     velocity: np.ndarray
     base: int = 2  # the shared inputs' width (base_width)
-    output: str = "linear"  # the output neuron (NetworkSpec.output): "linear" or "gaussian"
+    output: str = "linear"  # the output neuron (MlpNetworkSpec.output): "linear" or "gaussian"
     in_features: np.ndarray = field(init=False)
     offsets: np.ndarray = field(init=False)
 
@@ -93,13 +93,13 @@ class NetworkState:
                 raise ValueError(f"{name} must be a contiguous float64 vector of {total} values, got {arr.shape}")
 
     @classmethod
-    def zeros(cls, joints: int, spec: NetworkSpec) -> NetworkState:
+    def zeros(cls, joints: int, spec: MlpNetworkSpec) -> NetworkState:
         base = base_width(joints, spec)
         total = sum(joint_size(int(n), *spec.hidden) for n in joint_inputs(joints, spec.structure, base))
         return cls(joints, spec.hidden, spec.sigma, spec.structure, np.zeros(total), np.zeros(total), base, spec.output)
 
     @classmethod
-    def init(cls, rng: np.random.Generator, joints: int, spec: NetworkSpec) -> NetworkState:
+    def init(cls, rng: np.random.Generator, joints: int, spec: MlpNetworkSpec) -> NetworkState:
         """U(-init_range, init_range) weights, drawn in layout order in one call; zero velocity (the library's
         options: the module doc)."""
         state = cls.zeros(joints, spec)
@@ -181,7 +181,7 @@ class NetworkState:
                     V2[h2], c2[h2] = fresh[n_in + 1 : n_in + 2 + h1], fresh[-1]
         return out
 
-    def check(self, spec: NetworkSpec) -> None:
+    def check(self, spec: MlpNetworkSpec) -> None:
         """The architecture in ``spec`` must be this state's (training options may differ)."""
         if (tuple(spec.hidden), spec.structure) != (self.hidden, self.structure):
             raise ValueError(
@@ -209,7 +209,7 @@ def nguyen_widrow_beta(n_in: int, h1: int, h2: int) -> float:
     return 0.7 * float((h1 + 1) + (h2 + 1)) ** (1.0 / float(n_in + 1))
 
 
-def start_call(state: NetworkState, spec: NetworkSpec) -> None:
+def start_call(state: NetworkState, spec: MlpNetworkSpec) -> None:
     """What a training call does first: with ``momentum_memory = "jump-every-call"`` (and momentum), the
     remembered previous weight restarts at 0, so the call's first update adds ``momentum * w`` (module doc)."""
     if spec.momentum > 0 and spec.momentum_memory == "jump-every-call":

@@ -1,4 +1,4 @@
-"""The "torch-batch" trainer (``NetworkSpec.trainer``): NOT the faithful rule, a named option.
+"""The "torch-batch" trainer (``MlpNetworkSpec.trainer``): NOT the faithful rule, a named option.
 
 Full-batch Adam (lr = spec.learning_rate) on each joint's mean error, with the same stop rules
 (one iteration = one full-batch step; error before the step, or after it with "after-epoch").

@@ -226,7 +226,7 @@ def _training_work(cfg: RunConfig, seeded: bool) -> Work:
     size = cfg.training.size
     queue = int(math.floor(cfg.training.queue_factor * size + 1e-9))
     targets = size + queue
-    joints, epochs = cfg.robot.joints, cfg.network.max_iterations
+    joints, epochs = cfg.robot.joints, cfg.network.most_epochs
 
     # sum over t = 1..T of min(t, S) + min(t - 1, S): the train call, and the retrain after a failure
     def capped_sum(last: int) -> int:  # sum_{t=1..last} min(t, S)

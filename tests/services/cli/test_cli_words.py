@@ -13,7 +13,7 @@ import pytest
 from motionlearn.core import glossary
 from motionlearn.study.experiment import plan, plan_warnings
 from motionlearn.core.speckeys import config_keys, key_lines
-from motionlearn.core.spec import ExperimentSpec, RunConfig
+from motionlearn.core.spec import LEARNER_FIELDS, ExperimentSpec, RunConfig
 from motionlearn.core.paths import SpecError, parse_sweep_args, spec_document
 from motionlearn.core.text import did_you_mean, suggest
 
@@ -76,9 +76,13 @@ def test_schema_keys_lists_every_key_with_limits():
     assert proc.returncode == 0 and 20 < len(lines) < 200
     joints = next(line for line in lines if line.startswith("robot.joints "))
     assert "integer = 3" in joints and ">=1" in joints and "<=8" in joints
-    # every key it lists is accepted by --set with its own default (the listing is the truth)
+    # every key it lists is accepted by --set with its own default (the listing is the truth); a learner's own
+    # field with that learner (the network group's variants, each listed "<learner> only")
     for key in config_keys():
-        spec = ExperimentSpec(protocol="haea-grid", runs=1, set={key.path: key.default})
+        owner = [name for name, own in LEARNER_FIELDS.items() if key.path.removeprefix("network.") in own]
+        assert key.description.startswith(f"{owner[0]} only") if owner else "only:" not in key.description
+        learner = {"network.learner": owner[0]} if owner else {}
+        spec = ExperimentSpec(protocol="haea-grid", runs=1, set={key.path: key.default, **learner})
         plan(spec)
     assert len(key_lines()) == len(config_keys()) == len(lines)
     assert {k.path.split(".")[0] for k in config_keys()} == set(RunConfig.model_fields)

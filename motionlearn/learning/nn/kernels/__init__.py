@@ -11,7 +11,7 @@ scalar kernel's numbers, bit for bit (tests force each one):
 - ``"auto"`` (the default): "x86" on x86, "generic" elsewhere.
 
 The choice is an argument (``train(..., kernel=...)``, ``TrainingEngine(..., kernel=...)``),
-never a module setting. The precision options (``NetworkSpec.precision``) are the other axis:
+never a module setting. The precision options (``MlpNetworkSpec.precision``) are the other axis:
 "float64" is the rule; "float32", "float64-fma", "float32-fma" are named, non-default options
 that change the rounding (float32 storage and arithmetic and/or fused multiply-adds). The
 float32 options flush subnormals only on the x86 path, so their numbers can differ between
@@ -26,14 +26,14 @@ import numpy as np
 
 from motionlearn.learning.nn.kernels.drivers import SPECIALIZED, kernel
 from motionlearn.learning.nn.kernels.fpenv import X86, flushes
-from motionlearn.core.spec import NetworkSpec
+from motionlearn.core.spec import MlpNetworkSpec
 
 __all__ = ["KERNELS", "PRECISIONS", "KernelPath", "kernel_path", "precision_of", "kernel", "SPECIALIZED"]
 
 KERNELS = ("auto", "x86", "generic", "scalar")
 
 PRECISIONS = ("float64", "float32", "float64-fma", "float32-fma")
-"""Arithmetic of the faithful trainer (``NetworkSpec.precision``, default "float64")."""
+"""Arithmetic of the faithful trainer (``MlpNetworkSpec.precision``, default "float64")."""
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ def kernel_path(name: str = "auto") -> KernelPath:
     return _PATHS[name]
 
 
-def precision_of(spec: NetworkSpec) -> tuple[type, bool]:
+def precision_of(spec: MlpNetworkSpec) -> tuple[type, bool]:
     """(dtype, fused) of the spec's precision."""
     precision = spec.precision
     if precision not in PRECISIONS:  # a spec built with model_copy skips validation

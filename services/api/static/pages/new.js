@@ -46,8 +46,30 @@ function resolver(root) {
     let n = node || {};
     while (n.$ref) n = root.$defs[n.$ref.split("/").pop()] || {};
     if (n.allOf && n.allOf.length === 1) return { ...resolve(n.allOf[0]), ...n, allOf: undefined };
+    if (Array.isArray(n.oneOf) && n.oneOf.length > 1) return variants(n.oneOf.map(resolve), n);
     return n;
   };
+}
+
+/** A union of groups told apart by a const field (the network group's learners: its `learner`) as one group: the
+ * tag as a choice of its consts, the fields every variant has, then each variant's own, named so. */
+function variants(branches, node) {
+  if (!branches.every((b) => b.properties)) return node;
+  const tag = Object.keys(branches[0].properties).find((k) => branches.every((b) => b.properties[k]?.const !== undefined));
+  if (!tag) return node;
+  const consts = branches.map((b) => b.properties[tag].const);
+  const first = branches[0].properties[tag];
+  const properties = { [tag]: { type: "string", enum: consts, default: first.default ?? consts[0], description: first.description } };
+  for (const key of Object.keys(branches[0].properties)) {
+    if (key !== tag && branches.every((b) => key in b.properties)) properties[key] = branches[0].properties[key];
+  }
+  branches.forEach((b, i) => {
+    for (const [key, sub] of Object.entries(b.properties)) {
+      if (key in properties) continue;
+      properties[key] = { ...sub, description: `${consts[i]} only: ${sub.description || ""}`.trim() };
+    }
+  });
+  return { type: "object", title: node.title, description: node.description, properties };
 }
 
 /** {node, nullable}: the non-null branch of an anyOf [X, null]. */
