@@ -22,7 +22,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Protocol, Sequence
 
 import typer
 
@@ -249,6 +249,52 @@ def _fraction_running(info: dict[str, Any]) -> float:
     return p["runs_done"] + share
 
 
+def drained(info: dict[str, Any]) -> bool:
+    """Nothing of the experiment left in the queue: every run claimed (``runs_queued`` 0), or it has ended."""
+    return info["status"] in TERMINAL or info["progress"]["runs_queued"] == 0
+
+
+def next_ahead(followed: int, bodies: Sequence[dict[str, Any]], count: int) -> int | None:
+    """The index of the experiment to submit ahead next, or None (the lookahead's decision, without I/O).
+
+    ``bodies``: the latest GET bodies of the experiment being followed (index ``followed``) and of those already
+    submitted ahead of it, in order (``followed + 1`` ...); ``count``: the study's experiments. The next one is
+    submitted once every one of these leaves nothing queued (``drained``), so that the service has work queued
+    for as long as the study has experiments left to submit; never beyond the last.
+    """
+    following = followed + len(bodies)
+    return following if following < count and all(drained(body) for body in bodies) else None
+
+
+def look_ahead(
+    client: Client,
+    specs: list[ExperimentSpec],
+    followed: int,
+    info: dict[str, Any],
+    ahead: dict[int, tuple[dict, bool]],
+    latest: dict[int, dict],
+    retry_failed: bool,
+) -> None:
+    """One step of the lookahead, while experiment ``followed`` (``info``: its latest body) runs: the experiments
+    submitted ahead polled, in order, one GET each (none for an ended one: it changes no more; none after one
+    that still has runs queued: nothing is submitted then; none at all once every experiment is submitted), then
+    as many submitted as ``next_ahead`` says (``ahead[k]``: the submission, as ``submit_study_experiment``
+    returned it; ``latest[k]``: its latest body)."""
+    if followed + 1 + len(ahead) >= len(specs):
+        return  # every experiment submitted: nothing left to decide
+    bodies = [info]
+    for k in sorted(ahead):
+        body = latest[k]
+        if body["status"] not in TERMINAL and all(drained(b) for b in bodies):
+            polled, _ = client.experiment(body["id"])
+            body = latest[k] = polled if polled is not None else body
+        bodies.append(body)
+    while (index := next_ahead(followed, bodies, len(specs))) is not None:
+        ahead[index] = submit_study_experiment(client, specs[index], retry_failed)
+        latest[index] = ahead[index][0]
+        bodies.append(latest[index])
+
+
 def follow_study(
     client: Client,
     specs: list[ExperimentSpec],
@@ -263,7 +309,13 @@ def follow_study(
 
     The next experiment is submitted as soon as every run of the current one has been claimed (none
     queued), not when it ends: the cores its last runs leave free take the next one's runs instead of
-    idling until the slowest run ends. So the walls of neighbouring experiments overlap a little.
+    idling until the slowest run ends. So the walls of neighbouring experiments overlap a little. The
+    lookahead goes on past the next one: while the current one runs, one more is submitted whenever every
+    experiment submitted ahead leaves nothing queued too (all its runs claimed, or it ended: ``next_ahead``),
+    so that an experiment ahead that drains, or ends, before the current one does not leave cores idle. The
+    experiments submitted ahead are polled (a plain GET each) at most once per long-poll of the current one
+    (``WAIT_SECONDS``), and only while it has none queued. When its turn comes, an experiment submitted ahead is
+    followed from that submission (its ``reused`` as the submission found it).
     """
     # start-up time: rich's progress bar once the study runs
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
@@ -271,6 +323,7 @@ def follow_study(
     totals = [planned_runs(s) for s in specs]
     finished: list[tuple[ExperimentSpec, dict, bool]] = []
     ahead: dict[int, tuple[dict, bool]] = {}  # experiments submitted before their turn
+    latest: dict[int, dict] = {}  # their latest GET bodies (the lookahead's)
     done_before = 0.0
     interactive = console is not None and console.is_terminal
     with Progress(
@@ -287,6 +340,7 @@ def follow_study(
         for i, (spec, total) in enumerate(zip(specs, totals)):
             head = f"[{i + 1}/{len(specs)}] {spec.protocol}"
             info, reused = ahead.pop(i) if i in ahead else submit_study_experiment(client, spec, retry_failed)
+            latest.pop(i, None)
             etag = None
             if not interactive:
                 out(f"{head}: experiment {info['id']} ({'reused, ' if reused else ''}{info['status']}, {total} runs)")
@@ -297,8 +351,8 @@ def follow_study(
                 )
                 if info["status"] in TERMINAL:
                     break
-                if i + 1 < len(specs) and i + 1 not in ahead and info["progress"]["runs_queued"] == 0:
-                    ahead[i + 1] = submit_study_experiment(client, specs[i + 1], retry_failed)
+                if i + 1 < len(specs) and info["progress"]["runs_queued"] == 0:
+                    look_ahead(client, specs, i, info, ahead, latest, retry_failed)
                 if (
                     not interactive
                     and info["progress"]["runs_done"] != last_done
@@ -448,7 +502,7 @@ def fetch_results(client: Client, info: dict[str, Any]) -> dict[tuple[int, int],
 @dataclass
 class ServiceBackend:
     """A motionlearn service: each experiment submitted (or found again by its key) and followed in turn, the
-    next submitted once every run of the current one is claimed (``follow_study``)."""
+    next ones submitted ahead while every one submitted leaves nothing queued (``follow_study``)."""
 
     client: Client
     retry_failed: bool
