@@ -12,6 +12,9 @@ hook ``MOTIONLEARN_EXTRA_PROTOCOLS=tests.worker_protocols`` (``Settings.extra_pr
   step, resumes from a checkpoint; touches ``$MOTIONLEARN_TEST_TOUCH_DIR/<seed>-<cell>-<run>``
   (the step number) so that a test can see whether the task still runs.
 - ``_test-uncosted``: ``_test-compute`` without a cost model (the service refuses it; local runs work).
+- ``_test-gate``: runs until the file ``$MOTIONLEARN_TEST_TOUCH_DIR/gate-<seed>`` exists (the test opens the
+  gate), at most ``sim.t`` seconds, checking it (and reporting progress) every ``sim.dt``; its metric ``opened``
+  says whether the gate opened (1) or the time ran out (0).
 """
 
 from __future__ import annotations
@@ -67,6 +70,17 @@ def _sleep(ctx: RunContext) -> RunResult:
     return RunResult(metrics={"resumed_from": float(start), "steps": float(steps - start)})
 
 
+def _gate(ctx: RunContext) -> RunResult:
+    steps, dt = ctx.config.sim.steps, ctx.config.sim.dt
+    gate = Path(os.environ[TOUCH_DIR_ENV]) / f"gate-{ctx.experiment_seed}"
+    for i in range(steps):
+        if gate.exists():
+            return RunResult(metrics={"opened": 1.0, "steps": float(i)})
+        time.sleep(dt)
+        ctx.report(i + 1, steps, phase="gated")
+    return RunResult(metrics={"opened": 0.0, "steps": float(steps)})
+
+
 def cost_compute(cfg: RunConfig) -> Work:
     """Six numbers: 3 metrics, 3 groups, 8 history values, 6 records; about nothing of a core."""
     return Work(result_rows=3 + 3 + 8 + 6, seconds=1e-3)
@@ -113,5 +127,15 @@ UNCOSTED = register(
         description="test: _test-compute without a cost model",
         run=_compute,
         metrics=("mean", "first", "gain"),
+    )
+)
+GATE = register(
+    Protocol(
+        name="_test-gate",
+        description="test: runs until the test opens its gate (at most sim.t seconds)",
+        run=_gate,
+        metrics=("opened", "steps"),
+        defaults={"sim.t": 1.0, "sim.dt": 0.1},
+        cost=cost_sleep,
     )
 )
