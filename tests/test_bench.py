@@ -154,10 +154,14 @@ def test_loop_probe_sees_a_held_loop_and_who_holds_it(tmp_path):
 
 def test_study_store_counts_what_the_engine_counts(tmp_path, capsys):
     """bench.study_store reads a study's pattern updates from the records a real SQLite store keeps; on runs
-    of two protocols trained in one engine stream, its count per protocol equals the engine's own counter
-    (``execute_many``'s ``stats["updates"]``), and its bound is that count x the given ns over the cores."""
+    of three protocols trained in one engine stream (nn-independent's calls 2 inputs wide, nn-dependent's and
+    nn-learners' gaussian-mlp cell's 3, nn-learners' rbf cell not engine-trained), its count per protocol
+    equals the engine's own counter (``execute_many``'s ``stats["updates"]``), its bound is each run's engine
+    count x the ns given at that run's own width over the cores, summed here run by run, and its bound at the
+    study's padded width charges every run the widest (3) call's ns."""
     from bench.study_store import cpu_between, main, read_cpu_log
     from motionlearn.core.spec import ExperimentSpec
+    from motionlearn.learning.progress import presentations
     from motionlearn.study.batched import Job, execute_many, network_widths
     from motionlearn.study.experiment import plan
     from services.store import open_store
@@ -165,34 +169,74 @@ def test_study_store_counts_what_the_engine_counts(tmp_path, capsys):
     small = {"robot.joints": 2, "training.size": 4, "network.max_iterations": 800, "training.test_targets": 4}
     specs = [
         ExperimentSpec.model_validate({"protocol": p, "runs": 2, "seed": 3, "set": {**small, "network.hidden": [4, 4]}})
-        for p in ("nn-dependent", "nn-seeded")
+        for p in ("nn-independent", "nn-dependent", "nn-learners")
     ]
     data = tmp_path / "data"
     data.mkdir()
     store = open_store(f"sqlite:///{data / 'motionlearn.sqlite'}", upgrade=True)
     infos = [store.create_experiment(spec, len(plan(spec)))[0] for spec in specs]
-    claims = [c for info in infos for c in store.claim_runs("w", 60, 8, experiment_id=info.id, cell_index=0)]
-    assert len(claims) == 4  # each protocol's first cell (2 joints); its other cells stay queued
+    claims = [
+        c
+        for info in infos
+        for cell in ((0, 1) if info.spec.protocol == "nn-learners" else (0,))
+        for c in store.claim_runs("w", 60, 8, experiment_id=info.id, cell_index=cell)
+    ]
+    assert len(claims) == 8  # each protocol's first cell (2 joints), nn-learners' rbf cell too; the rest stay queued
     jobs = [Job(c.spec, c.cell_index, c.run_index, plan(c.spec), tag=c.run_id) for c in claims]
     stats: dict = {}
     results = execute_many(jobs, slots=len(jobs), widths=network_widths(jobs), stats=stats)
     for claim in claims:
         store.complete_run(claim, results[claim.run_id], 1.5)
     store.close()
-    engine: dict[str, int] = {}
+    engine: dict[str, int] = {}  # per protocol
     for (tag, hidden), n in stats["updates"].items():
         assert hidden == (4, 4)
         engine[tag] = engine.get(tag, 0) + n
     assert sum(engine.values()) == stats["engine_updates"] > 0
 
-    out = main([str(data), "--ns", "4,4=50", "--cores", "2"])
+    # the widths by hand: 2 target inputs; a dependent joint k also gets the k upstream joints' commands
+    def own_width(claim) -> int | None:
+        cfg = plan(claim.spec)[claim.cell_index].config
+        if cfg.network.learner == "rbf":
+            return None
+        return 2 if cfg.network.structure == "independent" else 2 + cfg.robot.joints - 1
+
+    widths = {c.run_id: own_width(c) for c in claims}
+    assert sorted(widths.values(), key=str) == [2, 2, 3, 3, 3, 3, None, None]
+    given = {2: 40.0, 3: 50.0}  # ns per update at (4, 4) and that width; the study's padded width is 3
+    # the bound run by run: each run's updates from its own records (as returned, not read back), at its width
+    by_hand: dict[str, float] = {}
+    for c in claims:
+        if widths[c.run_id] is not None:
+            n = sum(presentations(r)[0] for r in results[c.run_id].records["trained"])
+            by_hand[c.spec.protocol] = by_hand.get(c.spec.protocol, 0.0) + n * given[widths[c.run_id]] * 1e-9 / 2
+    # and per protocol from the engine's counter: each protocol's engine-trained runs have one width here
+    width_of = {c.spec.protocol: widths[c.run_id] for c in claims if widths[c.run_id] is not None}
+    assert width_of == {"nn-independent": 2, "nn-dependent": 3, "nn-learners": 3}
+    assert by_hand == pytest.approx({p: engine[p] * given[w] * 1e-9 / 2 for p, w in width_of.items()}, rel=1e-12)
+
+    # HIDDEN@WIDTH=NS, and the old HIDDEN=NS: that size at the study's padded width
+    out = main([str(data), "--ns", "4,4@2=40", "4,4=50", "--cores", "2"])
+    assert out["ns_per_update"] == {"[4, 4]@2": 40.0, "[4, 4]@3": 50.0} and out["padded_widths"] == ["[4, 4]@3"]
     by = {r["protocol"]: r for r in out["protocols"]}
-    assert set(by) == {"nn-dependent", "nn-seeded"} and all(r["runs"] == 2 for r in by.values())
+    assert set(by) == {"nn-independent", "nn-dependent", "nn-learners"}
+    assert [(r["runs"], r["not_engine_runs"]) for r in out["protocols"]] == [(2, 0), (2, 0), (4, 2)]  # in order
     assert {p: r["updates"] for p, r in by.items()} == engine
-    assert out["updates"] == stats["engine_updates"]
-    assert abs(out["bound_s"] - stats["engine_updates"] * 50e-9 / 2) < 1e-12
-    assert all(r["run_seconds"] == 3.0 for r in by.values())
-    assert "wall / bound" in capsys.readouterr().out
+    assert out["updates"] == stats["engine_updates"] and out["not_engine_runs"] == 2
+    assert by["nn-independent"]["updates_by_width"] == {"[4, 4]@2": engine["nn-independent"]}
+    assert by["nn-independent"]["updates_by_padded_width"] == {"[4, 4]@3": engine["nn-independent"]}
+    assert by["nn-dependent"]["updates_by_width"] == {"[4, 4]@3": engine["nn-dependent"]}
+    for p, r in by.items():
+        assert r["bound_s"] == pytest.approx(by_hand[p], rel=1e-12), p
+        assert r["bound_padded_s"] == pytest.approx(engine[p] * 50e-9 / 2, rel=1e-12), p
+    assert out["bound_s"] == pytest.approx(sum(by_hand.values()), rel=1e-12)
+    assert out["bound_padded_s"] == pytest.approx(stats["engine_updates"] * 50e-9 / 2, rel=1e-12)
+    assert out["bound_s"] < out["bound_padded_s"]  # nn-independent's runs at 40 ns, not 50
+    assert out["ratio"] == pytest.approx(out["wall_s"] / out["bound_s"])
+    assert out["ratio_padded"] == pytest.approx(out["wall_s"] / out["bound_padded_s"])
+    assert all(r["run_seconds"] == 1.5 * r["runs"] for r in by.values())
+    printed = capsys.readouterr().out
+    assert "wall / bound" in printed and "at the study's padded width" in printed and "2 not engine-trained" in printed
 
     # the CPU log: busy = user + nice + system + irq + softirq + steal, in clock ticks
     log = tmp_path / "cpu.log"
@@ -207,6 +251,43 @@ def test_study_store_counts_what_the_engine_counts(tmp_path, capsys):
     assert cpu_between(rows, 100, 110) == (5.0, 10.0, 1.5)
     with pytest.raises(ValueError, match="1 sample"):
         cpu_between(rows[:1], 100, 110)
+
+
+def test_study_store_ns_keys_and_networks_without_lanes():
+    """--ns: HIDDEN@WIDTH=NS as given; HIDDEN=NS at every padded width the study's rules of that size have (an
+    explicit width wins); a malformed item is an error. A network without hidden layers (the config's rbf
+    variant) or that the engine does not support is no engine run: no (hidden, width) keys, no crash."""
+    from types import SimpleNamespace
+
+    from bench.study_store import parse_ns, resolve_ns, run_keys
+    from motionlearn.core.spec import ExperimentSpec
+    from motionlearn.study.batched import Job, network_widths
+    from motionlearn.study.experiment import plan
+
+    given = parse_ns(["8,8@2=91.5", "[8, 8]=170", "6,6=118"])
+    assert given == {((8, 8), 2): 91.5, ((8, 8), None): 170.0, ((6, 6), None): 118.0}
+    rules = {((8, 8), "float64"): 4, ((8, 8), "float32"): 2, ((6, 6), "float64"): 3}  # rule_key: hidden first
+    assert resolve_ns(given, rules) == {((8, 8), 4): 170.0, ((8, 8), 2): 91.5, ((6, 6), 3): 118.0}
+    for bad in ("8,8", "8,8@x=1", "a=1", "8,8@4=fast"):
+        with pytest.raises(ValueError, match="--ns"):
+            parse_ns([bad])
+
+    def first_cell(protocol: str, **sets):
+        spec = ExperimentSpec.model_validate(
+            {"protocol": protocol, "runs": 1, "set": {"robot.joints": 3, "network.hidden": [8, 8], **sets}}
+        )
+        cells = plan(spec)
+        return cells[0], Job(spec, 0, 0, cells)
+
+    no_hidden = SimpleNamespace(learner="rbf", error_limit=1e-4)  # the network union's rbf variant: no hidden
+    stub = SimpleNamespace(config=SimpleNamespace(network=no_hidden, robot=SimpleNamespace(joints=3)))
+    assert run_keys(stub, {}) is None
+    assert run_keys(first_cell("nn-independent", **{"network.learner": "rbf"})[0], {}) is None
+    assert run_keys(first_cell("nn-independent", **{"network.trainer": "torch-batch"})[0], {}) is None
+    dependent, job = first_cell("nn-dependent")
+    assert run_keys(dependent, {}) == (((8, 8), 4), ((8, 8), 4))  # 2 + the 2 upstream joints
+    independent, _ = first_cell("nn-independent")
+    assert run_keys(independent, network_widths([job])) == (((8, 8), 2), ((8, 8), 4))
 
 
 def test_study_store_leaves_out_the_spans_a_study_was_stopped():
