@@ -257,7 +257,6 @@ def test_study_store_ns_keys_and_networks_without_lanes():
     """--ns: HIDDEN@WIDTH=NS as given; HIDDEN=NS at every padded width the study's rules of that size have (an
     explicit width wins); a malformed item is an error. A network without hidden layers (the config's rbf
     variant) or that the engine does not support is no engine run: no (hidden, width) keys, no crash."""
-    from types import SimpleNamespace
 
     from bench.study_store import parse_ns, resolve_ns, run_keys
     from motionlearn.core.spec import ExperimentSpec
@@ -273,15 +272,13 @@ def test_study_store_ns_keys_and_networks_without_lanes():
             parse_ns([bad])
 
     def first_cell(protocol: str, **sets):
+        mlp = {"network.hidden": [8, 8]} if sets.get("network.learner") != "rbf" else {}  # rbf: no hidden
         spec = ExperimentSpec.model_validate(
-            {"protocol": protocol, "runs": 1, "set": {"robot.joints": 3, "network.hidden": [8, 8], **sets}}
+            {"protocol": protocol, "runs": 1, "set": {"robot.joints": 3, **mlp, **sets}}
         )
         cells = plan(spec)
         return cells[0], Job(spec, 0, 0, cells)
 
-    no_hidden = SimpleNamespace(learner="rbf", error_limit=1e-4)  # the network union's rbf variant: no hidden
-    stub = SimpleNamespace(config=SimpleNamespace(network=no_hidden, robot=SimpleNamespace(joints=3)))
-    assert run_keys(stub, {}) is None
     assert run_keys(first_cell("nn-independent", **{"network.learner": "rbf"})[0], {}) is None
     assert run_keys(first_cell("nn-independent", **{"network.trainer": "torch-batch"})[0], {}) is None
     dependent, job = first_cell("nn-dependent")
