@@ -11,7 +11,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-PACKAGES = ("numpy", "numba", "torch", "ray", "fastapi", "sqlalchemy", "pydantic", "matplotlib", "motionlearn")
+PACKAGES = ("numpy", "numba", "torch", "pydantic", "matplotlib", "motionlearn")
+"""The science's packages; whoever ran the study adds its own (``environment(packages=...)``: the service's)."""
 
 
 def _version(package: str) -> str | None:
@@ -58,8 +59,9 @@ def _git(repo: Path, *args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
-def environment(repo: Path | None = None) -> dict[str, Any]:
-    """Software versions, the git commit (if the code is a checkout) and the machine."""
+def environment(repo: Path | None = None, packages: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Software versions (``PACKAGES`` and ``packages``), the git commit (if the code is a checkout) and the
+    machine."""
     repo = repo or Path(__file__).resolve().parents[2]
     commit = _git(repo, "rev-parse", "HEAD")
     dirty = None
@@ -69,7 +71,7 @@ def environment(repo: Path | None = None) -> dict[str, Any]:
     return {
         "python": platform.python_version(),
         "implementation": platform.python_implementation(),
-        "packages": {name: _version(name) for name in PACKAGES},
+        "packages": {name: _version(name) for name in dict.fromkeys((*PACKAGES, *packages))},
         "git_commit": commit,
         "git_dirty": dirty,
         "os": f"{platform.system()} {platform.release()}",

@@ -350,7 +350,7 @@ def markdown(entries: list[ExperimentEntry], env: dict[str, Any], meta: dict[str
         "| item | value |",
         "|---|---|",
         f"| python | {env.get('python')} ({env.get('implementation')}) |",
-        *(f"| {name} | {pk.get(name) or 'not installed'} |" for name in PACKAGES),
+        *(f"| {name} | {pk.get(name) or 'not installed'} |" for name in dict.fromkeys((*PACKAGES, *pk))),
         f"| git commit | {commit + (' (with uncommitted changes)' if env.get('git_dirty') else '') if commit else 'not a git checkout'} |",
         f"| OS | {_md(env.get('os'))} |",
         f"| CPU | {_md(env.get('cpu_model'))}, {env.get('cores')} cores |",

@@ -28,7 +28,15 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from motionlearn.core.results import json_finite
-from services.studies.driver import DATA_DIR_HELP, Finished, backend_batch, checked_out, open_backend, study_errors
+from services.studies.driver import (
+    DATA_DIR_HELP,
+    SERVICE_PACKAGES,
+    Finished,
+    backend_batch,
+    checked_out,
+    open_backend,
+    study_errors,
+)
 
 if TYPE_CHECKING:
     from motionlearn.report.ablations import Plan
@@ -297,7 +305,7 @@ def ablate(
         )
     from motionlearn.report.environment import environment  # start-up time: the report's helpers once the command runs
 
-    env = environment()
+    env = environment(packages=SERVICE_PACKAGES)
     commit = env["git_commit"] + ("-dirty" if env["git_dirty"] else "") if env["git_commit"] else None
     reused, failed = len(carried), []
 

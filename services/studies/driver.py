@@ -50,6 +50,11 @@ class StudyError(RuntimeError):
 # ------------------------------------------------------------------ one experiment through a service
 
 
+SERVICE_PACKAGES = ("ray", "fastapi", "sqlalchemy")
+"""The service's packages, recorded in a study's environment beside the science's
+(``motionlearn.report.environment.PACKAGES``)."""
+
+
 def idempotency_key(spec: ExperimentSpec, retry: int = 0) -> str:
     """``reproduce-<sha256 of the canonical spec JSON>`` (``-retryN`` for the N-th resubmission)."""
     digest = hashlib.sha256(spec.to_json().encode()).hexdigest()

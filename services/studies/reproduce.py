@@ -41,6 +41,7 @@ import typer
 from motionlearn.cli import renamed
 from services.studies.driver import (
     DATA_DIR_HELP,
+    SERVICE_PACKAGES,
     Finished,
     StudyError,
     backend_batch,
@@ -321,7 +322,7 @@ def reproduce(
     )
 
     done: dict[str, ExperimentEntry] = {}  # spec.to_json() -> entry, as each experiment ends
-    env = environment(ROOT)
+    env = environment(ROOT, SERVICE_PACKAGES)
     earlier = earlier_protocols(out)  # the figures of a report already there, before the partial writes
 
     def meta_now() -> dict[str, Any]:
