@@ -20,10 +20,18 @@ def test_uvicorn_runs_with_the_start_up_heap_frozen(monkeypatch):
 
     monkeypatch.setattr(uvicorn.Server, "run", run)
     gc.unfreeze()
+    gc.collect()  # what earlier tests in this process left to collect is not this test's
     before = len(gc.get_objects())
+    garbage = 50_000
+    gc.disable()  # the cycles stay until a collection the serving start makes
     try:
+        for _ in range(garbage):  # cycles only a collection frees
+            cycle: list = []
+            cycle.append(cycle)
+        del cycle
         cli._run_uvicorn(object(), Settings(), "warning")
     finally:
+        gc.enable()
         gc.unfreeze()
-    assert seen["frozen"] >= 0.9 * before > 0  # a collection first: the garbage of cycles is not kept
+    assert 0.9 * before <= seen["frozen"] < before + garbage / 2  # a collection first: the cycles are not kept
     assert seen["collectable"] < 0.01 * seen["frozen"]  # what a full collection still walks
