@@ -18,10 +18,18 @@ float32 flush-to-zero of the x86 path is on:
 from __future__ import annotations
 
 import hashlib
+import tempfile
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 from numba import njit
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover (not POSIX: the first calls run unlocked)
+    fcntl = None  # type: ignore[assignment]
 
 from motionlearn.learning.nn.kernels.fpenv import fp_enter, fp_leave
 from motionlearn.learning.nn.kernels.rule import pattern
@@ -209,9 +217,50 @@ def make_lanes(W: int, DT, FUSED: bool, H1: int, H2: int, FLUSH: bool, NINC: int
 _BUILT: dict = {}
 
 
+class _FirstCallLocked:
+    """A kernel whose first call (where numba compiles it, or loads it from its on-disk cache) holds an
+    inter-process lock for its key: numba has none, so processes that start together on a cold cache (the
+    test suite's workers, a service's Ray workers) each compiled every kernel themselves, 5-6 s of CPU a
+    kernel where loading the one saved takes 0.5 (docs/benchmarks.md). The one that takes the lock first
+    compiles and saves; the others then load what it saved. The numbers are the same either way; without
+    a usable lock file the call runs unlocked."""
+
+    def __init__(self, fn, key: tuple):
+        self.fn, self.name, self.ready = fn, hashlib.sha256(repr((SOURCE, key)).encode()).hexdigest()[:24], False
+        self._guard = threading.Lock()
+
+    def __call__(self, *args):
+        if self.ready:
+            return self.fn(*args)
+        with self._guard, _compile_lock(self.name):
+            out = self.fn(*args)
+            self.ready = True
+        return out
+
+
+@contextmanager
+def _compile_lock(name: str):
+    if fcntl is None:  # pragma: no cover
+        yield
+        return
+    try:
+        folder = Path(tempfile.gettempdir()) / "motionlearn-kernel-locks"
+        folder.mkdir(exist_ok=True)
+        handle = open(folder / f"{name}.lock", "a")
+    except OSError:
+        yield
+        return
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        yield  # the lock goes with the file's closing (and with the process)
+
+
 def kernel(kind: str, lanes: int, dtype, fused: bool, hidden: tuple[int, int], flush: bool, inputs: int = 0):
     """The compiled kernel ("passes": one lane; "lanes": ``lanes`` lanes, jobs of ``inputs``
-    inputs), built once per process."""
+    inputs), built once per process; its first call under ``_FirstCallLocked``'s lock."""
     sizes = tuple(int(h) for h in hidden)
     special = sizes in SPECIALIZED
     key = (kind, int(lanes), np.dtype(dtype).name, bool(fused), sizes if special else (0, 0), bool(flush),
@@ -223,5 +272,5 @@ def kernel(kind: str, lanes: int, dtype, fused: bool, hidden: tuple[int, int], f
             fn = make_passes(DT, bool(fused), *key[4], bool(flush))
         else:
             fn = make_lanes(int(lanes), DT, bool(fused), *key[4], bool(flush), key[6])
-        _BUILT[key] = fn
+        fn = _BUILT[key] = _FirstCallLocked(fn, key)
     return fn
