@@ -58,3 +58,22 @@ def test_a_locked_kernel_gives_the_unlocked_ones_numbers():
     nn.TrainingEngine(spec, 2).train_many([(a, x, y, y)])
     nn.train(b, x, y, y, spec, kernel="scalar")  # the scalar kernel: the reference every path equals
     np.testing.assert_array_equal(a.params, b.params)
+
+
+def test_a_lock_held_elsewhere_delays_a_first_call_only_up_to_the_deadline(monkeypatch):
+    """A lock nobody releases (another process stuck, or another user's file) never holds a kernel back for
+    good: past ``LOCK_WAIT_SECONDS`` the call goes on unlocked."""
+    import fcntl
+    import tempfile
+
+    from motionlearn.learning.nn.kernels import drivers
+
+    monkeypatch.setattr(drivers, "LOCK_WAIT_SECONDS", 0.2)
+    folder = Path(tempfile.gettempdir()) / f"motionlearn-kernel-locks-{os.getuid()}"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    with open(folder / "held-by-the-test.lock", "a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)  # another open file: the lock below waits for it like another process
+        entered = []
+        with drivers._compile_lock("held-by-the-test"):
+            entered.append(True)
+    assert entered == [True]

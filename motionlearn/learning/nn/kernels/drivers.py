@@ -18,8 +18,10 @@ float32 flush-to-zero of the x86 path is on:
 from __future__ import annotations
 
 import hashlib
+import os
 import tempfile
 import threading
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -238,23 +240,36 @@ class _FirstCallLocked:
         return out
 
 
+LOCK_WAIT_SECONDS = 300.0
+"""At most this long a first call waits for another process's compile of its kernel."""
+
+
 @contextmanager
 def _compile_lock(name: str):
     if fcntl is None:  # pragma: no cover
         yield
         return
-    try:
-        folder = Path(tempfile.gettempdir()) / "motionlearn-kernel-locks"
-        folder.mkdir(exist_ok=True)
+    try:  # the user's own folder: nobody else's lock can hold a kernel back
+        folder = Path(tempfile.gettempdir()) / f"motionlearn-kernel-locks-{os.getuid()}"
+        folder.mkdir(mode=0o700, exist_ok=True)
+        if folder.stat().st_uid != os.getuid():
+            raise OSError("not the user's folder")
         handle = open(folder / f"{name}.lock", "a")
     except OSError:
         yield
         return
     with handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX)
-        except OSError:
-            pass
+        deadline = time.monotonic() + LOCK_WAIT_SECONDS
+        while True:  # a compile takes seconds; past the deadline the call compiles unlocked
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+            except OSError:
+                break
         yield  # the lock goes with the file's closing (and with the process)
 
 
