@@ -460,6 +460,15 @@ def test_the_form_shows_what_the_protocol_reads_and_the_plant_in_words(served, p
     page.select_option("#protocol", "nn-seeded")  # a protocol that reads the seeded loop shows it
     page.wait_for_selector("details.group[data-path='seeded']")
     assert page.locator("details.group[data-path='network']").count() == 1
+    # the network group is a union of learners (its schema a oneOf): the learner's choice, then every learner's
+    # fields, each learner's own named so
+    learners = page.eval_on_selector_all(
+        ".field[data-path='network.learner'] option", "els => els.map((e) => e.value).filter(Boolean)"
+    )
+    assert {json.loads(v) for v in learners} == {"gaussian-mlp", "rbf"}, learners  # values as JSON, like every enum
+    for key, owner in (("network.hidden", "gaussian-mlp"), ("network.rbf_width", "rbf")):
+        assert f"{owner} only" in page.inner_text(f".field[data-path='{key}']"), key
+    assert page.locator(".field[data-path='network.structure']").count() == 1
     assert page.locator(".field[data-path='targets.count']").count() == 0  # nn-seeded ignores targets.count
     page.select_option("#protocol", "haea-controller")  # section 7's groups show where they are read
     page.wait_for_selector("details.group[data-path='controller_genes']")
