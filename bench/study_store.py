@@ -115,17 +115,11 @@ class ProtocolWork:
             self.last_end = run.finished_at
 
 
-def engine_trained(network: Any) -> bool:
-    """Whether the lane engine trains this network's calls: a gaussian-mlp of a rule ``engine_supports`` (an rbf
-    network, fitted whole, has no ``hidden``)."""
-    return engine_supports(network)
-
-
 def run_keys(cell: Any, widths: dict[tuple, int]) -> tuple[NsKey, NsKey] | None:
     """A run of ``cell``: (hidden, its own call width) and (hidden, the study's padded width of its rule, from
     ``network_widths``); None for a network the lane engine does not train."""
     network = cell.config.network
-    if not engine_trained(network):
+    if not engine_supports(network):  # an rbf network (fitted whole, no hidden), torch-batch...
         return None
     hidden = tuple(int(h) for h in network.hidden)
     own = call_width(cell.config.robot.joints, network)
@@ -148,7 +142,7 @@ def read_store(url: str) -> tuple[dict[str, ProtocolWork], dict[tuple, int]]:
                 records = list((result.records if result is not None else {}).get("trained", []))
                 updates = int(sum(presentations(r)[0] for r in records))
                 seen.append((info.spec.protocol, cell, run, updates))
-                if updates and engine_trained(cell.config.network):  # trained networks widen their rule's engine
+                if updates and engine_supports(cell.config.network):  # trained networks widen their rule's engine
                     jobs.append(Job(info.spec, run.cell_index, run.run_index, cells))
     finally:
         store.close()

@@ -24,6 +24,7 @@ __all__ = [
     "NetworkSpec",
     "RbfNetworkSpec",
     "config_loc",
+    "learner_of",
     "legacy_network",
     "other_learner_paths",
 ]
@@ -42,6 +43,10 @@ class NetworkBase(Frozen):
         description="MODEL.md section 7 (level 1b from a pose; nn-pose): each joint's network also takes the "
         "start pose, q0_j / gamma_m for every joint j, after (r/V_m, phi/180); needs training.start = 'random'",
     )
+
+    def shared_inputs(self, joints: int) -> int:
+        """The inputs every joint's network shares: (r/V_m, phi/180), and the start pose with ``pose_inputs``."""
+        return 2 + int(joints) if self.pose_inputs else 2
 
 
 class MlpNetworkSpec(NetworkBase):
@@ -225,6 +230,11 @@ NETWORK_PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 """``network.preset`` -> the fields it sets (MODEL.md section 3: the source's library as of version 2.5)."""
+
+
+def learner_of(name: str) -> str | None:
+    """The learner whose own field ``name`` (a ``network`` field, without the group) is; None for a common one."""
+    return next((learner for learner, own in LEARNER_FIELDS.items() if name in own), None)
 
 
 def other_learner_paths(learner: str) -> set[str]:

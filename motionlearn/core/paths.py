@@ -21,6 +21,7 @@ from motionlearn.core.spec import (
     RunConfig,
     config_loc,
 )
+from motionlearn.core.network import learner_of
 from motionlearn.core.text import did_you_mean, short
 
 
@@ -104,8 +105,8 @@ def apply_overrides(config: RunConfig, overrides: dict[str, Any]) -> RunConfig:
 
 def _foreign_field(path: str, name: str, learner: Any) -> None:
     """Raise the SpecError of ``network.<name>`` when it is a field of a learner other than the config's."""
-    owner = next((other for other, names in LEARNER_FIELDS.items() if name in names and other != learner), None)
-    if owner is not None:
+    owner = learner_of(name)
+    if owner is not None and owner != learner:
         own = ", ".join(LEARNER_FIELDS.get(str(learner), ())) or "none"
         raise SpecError(
             path,

@@ -75,9 +75,8 @@ def network_parameters(cfg: RunConfig) -> list[int]:
     matrix over TS_size centres and its share of the solve, TS_size * (inputs + TS_size / 3 + 1)."""
     joints = cfg.robot.joints
     dependent = cfg.network.structure == "dependent"
-    base = 2 + joints if cfg.network.pose_inputs else 2
     if not isinstance(cfg.network, MlpNetworkSpec):
-        size = cfg.training.size
+        size, base = cfg.training.size, cfg.network.shared_inputs(joints)
         return [size * (base + (k if dependent else 0) + size // 3 + 1) for k in range(joints)]
     h1, h2 = cfg.network.hidden
     if cfg.training.grow != "off":

@@ -22,7 +22,7 @@ from motionlearn.arm.targets import UnreachableTargets, check_workspace
 from motionlearn.study.protocols.base import Protocol, RunContext
 from motionlearn.study.protocols.registry import get_protocol
 from motionlearn.core.results import Cell, ProgressFn, RunResult, jsonable
-from motionlearn.core.network import LEARNER_FIELDS, other_learner_paths
+from motionlearn.core.network import learner_of, other_learner_paths
 from motionlearn.core.spec import ExperimentSpec
 from motionlearn.core.paths import SpecError, apply_overrides, get_path
 from motionlearn.core.text import short
@@ -138,7 +138,7 @@ def plan(spec: ExperimentSpec) -> list[Cell]:
         cells.append(Cell(index=index, overrides=shown, config=config))
     for path in spec.set:
         if path not in taken:  # a field of a learner no cell has
-            learner = next(name for name, fields in LEARNER_FIELDS.items() if path.removeprefix("network.") in fields)
+            learner = learner_of(path.removeprefix("network."))
             raise SpecError(
                 f"set.{path}",
                 f"a field of the {learner} learner, and no cell of {spec.protocol} has network.learner = "

@@ -48,8 +48,8 @@ from motionlearn.core.spec import MlpNetworkSpec, NetworkBase
 
 
 def base_width(joints: int, spec: NetworkBase) -> int:
-    """The inputs every joint's network shares: (r/V_m, phi/180), and the start pose with ``pose_inputs``."""
-    return 2 + int(joints) if spec.pose_inputs else 2
+    """The inputs every joint's network shares (``NetworkBase.shared_inputs``)."""
+    return spec.shared_inputs(joints)
 
 
 def joint_inputs(joints: int, structure: str, base: int = 2) -> np.ndarray:
