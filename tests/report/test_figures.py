@@ -107,12 +107,14 @@ def _label_sources(fig, ax, name: str) -> list:
     return out
 
 
-def layout_problems(fig) -> list[str]:
+def layout_problems(fig, renderer=None) -> list[str]:
     """What is wrong with a drawn figure: texts overlapping (boxes from the renderer, a pixel of slack), a numeric
     axis with data and no unit in its label (a categorical one needs a label), an empty panel, a share's error
-    bar outside [0, 1], a bar below 0."""
-    fig.canvas.draw()
-    renderer = fig.canvas.get_renderer()
+    bar outside [0, 1], a bar below 0. ``renderer``: the one that has just drawn the figure (its draw_event);
+    without it the figure is drawn here first."""
+    if renderer is None:
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
     problems = []
     boxes = [(what, artist.get_window_extent(renderer)) for what, artist in _texts(fig)]
     boxes = [(what, b) for what, b in boxes if b.width > 0 and b.height > 0]
@@ -199,8 +201,15 @@ def inspected():
     original = Figure.savefig
 
     def savefig(self, fname, *args, **kw):
-        found[str(fname)] = layout_problems(self)
-        return original(self, fname, *args, **kw)
+        # inspected in savefig's own drawing (its last draw_event: the one that writes the file), not in a
+        # draw of its own: the figures' drawing is most of this module's time
+        seen: list[list[str]] = []
+        cid = self.canvas.mpl_connect("draw_event", lambda event: seen.append(layout_problems(self, event.renderer)))
+        try:
+            return original(self, fname, *args, **kw)
+        finally:
+            self.canvas.mpl_disconnect(cid)
+            found[str(fname)] = seen[-1] if seen else ["savefig drew nothing"]
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(Figure, "savefig", savefig)
@@ -250,6 +259,32 @@ def test_layout_problems_sees_overlaps_missing_units_and_shares_past_1():
     assert "axes 0 title overlaps axes 1 title" in problems
     assert "a bar hangs below 0" in problems
     assert "axes 1 (" in problems and "no x label" in problems  # categorical: a label is enough, none is not
+
+
+def _wrong_figure():
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(4, 2))
+    a.plot([0, 1], [0, 1])
+    a.set_xlabel("time")  # numeric, no unit
+    a.set_title("a long title that runs into its neighbour's title " * 2)
+    b.set_title("the neighbour")
+    b.bar([0, 1], [-1, 2])
+    return fig
+
+
+def test_the_savefig_inspection_sees_what_a_draw_of_its_own_sees(inspected, tmp_path):
+    """`inspected` reads the boxes in savefig's own drawing (bbox_inches="tight", as plotting.save_as): the same
+    problems, to the pixel, as layout_problems drawing the same figure itself."""
+    import matplotlib.pyplot as plt
+
+    own = _wrong_figure()
+    expected = layout_problems(own)
+    plt.close(own)
+    path = tmp_path / "wrong.png"
+    _wrong_figure().savefig(path, bbox_inches="tight")
+    assert expected and inspected[str(path)] == expected
+    assert any("title overlaps" in p for p in expected) and any("bar hangs below 0" in p for p in expected)
 
 
 def test_intervals_of_shares_stay_within_0_and_1():
