@@ -114,6 +114,7 @@ from motionlearn.search.fitness import ReachProblem, fitness_terms, genomes_from
 from motionlearn.learning.nn import NetworkState
 from motionlearn.learning.nn.rbf import RbfState, rbf_bytes, rbf_predict
 from motionlearn.learning import checkpoints
+from motionlearn.learning import torch_format
 from motionlearn.learning.policies import make_growth_rule, make_learner, make_stop_rule, threshold_converged
 from motionlearn.search.haea import run_haea
 from motionlearn.learning.poses import Poses, with_pose
@@ -234,14 +235,13 @@ def evaluate_networks(
 
 
 def weights_bytes(state: NetworkState | RbfState) -> bytes:
-    """The torch state_dict bytes of the ``ArmNetworks`` holding ``state``'s weights (an rbf learner's: its
-    centres and weights as an ``.npz``, ``nn.rbf.rbf_bytes``)."""
+    """The torch state_dict bytes of the ``ArmNetworks`` holding ``state``'s weights, as ``torch.load`` reads
+    them (an rbf learner's: its centres and weights as an ``.npz``, ``nn.rbf.rbf_bytes``)."""
     if isinstance(state, RbfState):
         return rbf_bytes(state)
-    from motionlearn.learning import networks  # start-up time: torch only when weights are written or read
-
-    nets = networks.ArmNetworks.from_state(state)
-    return networks.state_dict_bytes(nets)
+    # torch.save's format written without torch (learning/torch_format.py): a process that finishes a run
+    # no longer imports torch (about 2.6 s of CPU in each Ray worker and pool process)
+    return torch_format.state_dict_bytes(*torch_format.arm_state_dict(state))
 
 
 def load_weights(data: bytes, cfg: RunConfig) -> NetworkState:
