@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import io
 import struct
-import sys
 import zipfile
 from collections.abc import Sequence
 
@@ -161,7 +160,7 @@ def state_dict_bytes(entries: Sequence[tuple[str, np.ndarray]], modules: Sequenc
         ("data.pkl", _data_pkl(arrays, modules)),
         (".format_version", b"1"),
         (".storage_alignment", str(ALIGNMENT).encode()),
-        ("byteorder", sys.byteorder.encode()),
+        ("byteorder", b"little"),  # the storages are written little-endian on any machine
     ]
     records += [
         (f"data/{n}", a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()) for n, (_, a) in enumerate(arrays)
