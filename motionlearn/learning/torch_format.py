@@ -122,29 +122,43 @@ class _Pickler:
         self._put()
 
 
+def _setitems(p: _Pickler, items: Sequence, save) -> None:
+    """pickle's ``_batch_setitems``: batches of 1,000 between MARK and SETITEMS, a batch of one by SETITEM."""
+    for start in range(0, len(items), 1000):
+        batch = items[start : start + 1000]
+        if len(batch) == 1:
+            save(batch[0])
+            p.out += b"s"
+            continue
+        p.out += b"("
+        for item in batch:
+            save(item)
+        p.out += b"u"
+
+
 def _data_pkl(entries: Sequence[tuple[str, np.ndarray]], modules: Sequence[str]) -> bytes:
     p = _Pickler()
     p.empty_ordered_dict()
-    for start in range(0, len(entries), 1000):  # pickle's SETITEMS batches
-        p.out += b"("
-        for n, (name, array) in enumerate(entries[start : start + 1000], start):
-            p.text(name)
-            p.tensor(str(n), array)
-        p.out += b"u"
+
+    def tensor(item: tuple[int, tuple[str, np.ndarray]]) -> None:
+        n, (name, array) = item
+        p.text(name)
+        p.tensor(str(n), array)
+
+    def module(name: str) -> None:
+        p.text(name)
+        p.out += b"}"
+        p._put()
+        p.text("version", shared=True)
+        p.integer(1)
+        p.out += b"s"
+
+    _setitems(p, list(enumerate(entries)), tensor)
     p.out += b"}"  # the state_dict's __dict__: {"_metadata": OrderedDict(module -> {"version": 1})}
     p._put()
     p.text("_metadata")
     p.empty_ordered_dict()
-    for start in range(0, len(modules), 1000):
-        p.out += b"("
-        for module in modules[start : start + 1000]:
-            p.text(module)
-            p.out += b"}"
-            p._put()
-            p.text("version", shared=True)
-            p.integer(1)
-            p.out += b"s"
-        p.out += b"u"
+    _setitems(p, list(modules), module)
     p.out += b"sb."
     return bytes(p.out)
 

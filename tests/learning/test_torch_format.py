@@ -70,16 +70,20 @@ def test_weights_are_torch_saves_state_dict(joints, spec):
     assert np.array_equal(load_weights(ours, cfg).params, state.params)
 
 
-def test_float32_and_more_than_a_pickle_batch_of_entries():
-    """float32 storages, and over 1,000 tensors and modules (pickle's SETITEMS batches)."""
+@pytest.mark.parametrize("tensors, modules", [(1203, 1050), (1, 1), (1001, 2), (2, 1001)])
+def test_float32_and_pickles_batches(tensors, modules):
+    """float32 storages, and pickle's batches of SETITEMS (1,000 items; a last batch of one is a SETITEM)."""
     rng = np.random.default_rng(5)
     reference = OrderedDict(
-        (f"t{i}", torch.from_numpy(rng.normal(size=(i % 3 + 1, 2)).astype(np.float32))) for i in range(1203)
+        (f"t{i}", torch.from_numpy(rng.normal(size=(i % 3 + 1, 2)).astype(np.float32))) for i in range(tensors)
     )
-    reference._metadata = OrderedDict((f"m{i}", {"version": 1}) for i in range(1050))  # type: ignore[attr-defined]
+    reference._metadata = OrderedDict((f"m{i}", {"version": 1}) for i in range(modules))  # type: ignore[attr-defined]
     ours = torch_format.state_dict_bytes([(k, v.numpy()) for k, v in reference.items()], list(reference._metadata))
     assert _records(ours)["archive/data.pkl"] == _records(_torch_save(reference))["archive/data.pkl"]
     _same(torch.load(io.BytesIO(ours), weights_only=True), reference)
+
+
+def test_a_dtype_torch_format_does_not_write_is_refused():
     with pytest.raises(ValueError, match="t: dtype int64"):
         torch_format.state_dict_bytes([("t", np.arange(3))], [""])
 
