@@ -23,6 +23,7 @@ from motionlearn.core.spec import MlpNetworkSpec, RbfNetworkSpec, RunConfig
 from motionlearn.learning import nn
 from motionlearn.learning.nn import NetworkState
 from motionlearn.learning.nn.rbf import RbfState, load_rbf_bytes, rbf_train
+from motionlearn.learning import torch_format
 
 __all__ = [
     "FixedStop",
@@ -99,9 +100,7 @@ class GrowOnFailures:
         return state
 
     def weights_spec(self, data: bytes, spec: MlpNetworkSpec) -> MlpNetworkSpec:
-        from motionlearn.learning import networks  # start-up time: torch only when weights are read
-
-        grown = networks.hidden_of(data)  # grown networks: their own sizes (strict everywhere else)
+        grown = torch_format.hidden_of(torch_format.load_state_dict(data))  # their own sizes (strict elsewhere)
         return spec if grown is None else spec.model_copy(update={"hidden": grown})
 
     def metrics(self, counters: Any, state: Any) -> dict[str, Any]:
@@ -232,13 +231,10 @@ class MlpLearner:
         return state
 
     def load(self, data: bytes, growth: GrowthRule) -> Any:
-        from motionlearn.learning import networks  # start-up time: torch only when weights are read
-
+        # read without torch (learning/torch_format.py): a level2-learned run reads its networks back, in
+        # its Ray worker or pool process
         spec = growth.weights_spec(data, self.spec)
-        nets = networks.load_state_dict_bytes(data, self.joints, spec)
-        state = NetworkState.zeros(self.joints, spec)
-        state.params[:] = networks.to_arrays(nets)
-        return state
+        return torch_format.arm_state(torch_format.load_state_dict(data), self.joints, spec)
 
 
 class RbfLearner:

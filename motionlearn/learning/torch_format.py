@@ -1,4 +1,4 @@
-"""``torch.save`` of a state_dict of float arrays, written without importing torch.
+"""``torch.save`` of a state_dict of float arrays, written and read without importing torch.
 
 A run's ``weights`` artifact is the state_dict of its ``ArmNetworks`` as ``torch.save`` writes it (the
 service's format "torch-state-dict", which users open with ``torch.load``). Building torch modules to write
@@ -17,18 +17,25 @@ the same file from NumPy arrays:
 The zip container's own bytes are not torch's (its writer is miniz's, with a serialization id of its
 own), so a file written here has another sha256 than ``torch.save``'s of the same tensors;
 ``torch.load(..., weights_only=True)`` reads both to the same tensors, bit for bit (the tests).
+
+``load_state_dict`` reads either back as NumPy arrays, unpickling nothing but what a state_dict of float
+tensors holds (as ``weights_only``); ``arm_state`` makes a run's ``NetworkState`` of it, strictly (the learner's
+``load``: the figures, the API's arm window and trajectories, and level2-learned's runs, which read their
+networks back).
 """
 
 from __future__ import annotations
 
 import io
+import pickle
 import struct
 import zipfile
+from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["state_dict_bytes", "arm_state_dict"]
+__all__ = ["state_dict_bytes", "arm_state_dict", "load_state_dict", "arm_state", "hidden_of"]
 
 ALIGNMENT = 64
 """Where torch puts each record's data: a multiple of 64 bytes from the file's start."""
@@ -206,3 +213,84 @@ def arm_state_dict(state) -> tuple[list[tuple[str, np.ndarray]], list[str]]:
         for (layer, kind), value in zip(_LAYERS, state.layers(k)):
             entries.append((f"nets.{k}.{layer}.{kind}", np.asarray(value, dtype=np.float64)))
     return entries, modules
+
+
+# ------------------------------------------------------------------ reading
+
+
+def _rebuild_tensor(storage, offset, size, stride, requires_grad=False, hooks=None, metadata=None) -> np.ndarray:
+    """``torch._utils._rebuild_tensor_v2`` for a CPU storage read as a NumPy array: a copy, native byte order."""
+    view = np.lib.stride_tricks.as_strided(
+        storage[offset:], shape=tuple(size), strides=tuple(s * storage.itemsize for s in stride), writeable=False
+    )
+    return np.array(view, dtype=storage.dtype.newbyteorder("="))
+
+
+_READABLE = {
+    ("collections", "OrderedDict"): OrderedDict,
+    ("torch._utils", "_rebuild_tensor_v2"): _rebuild_tensor,
+    ("torch", "DoubleStorage"): np.dtype(np.float64),
+    ("torch", "FloatStorage"): np.dtype(np.float32),
+}
+
+
+def load_state_dict(data: bytes) -> OrderedDict:
+    """``torch.load(data, weights_only=True)`` of a state_dict of float64/float32 CPU tensors (this module's
+    files and ``torch.save``'s), as NumPy arrays, without torch. Like ``weights_only``, nothing but those
+    objects is unpickled: any other global is an error naming it."""
+    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        names = set(archive.namelist())
+        pkl = next((n for n in sorted(names) if n.endswith("/data.pkl") and n.count("/") == 1), None)
+        if pkl is None:
+            raise ValueError("weights: not a torch.save file (no <folder>/data.pkl record)")
+        folder = pkl.rsplit("/", 1)[0]
+        order = archive.read(f"{folder}/byteorder").decode() if f"{folder}/byteorder" in names else "little"
+        mark = "<" if order == "little" else ">"
+
+        class Reader(pickle.Unpickler):
+            def find_class(self, module: str, name: str):
+                found = _READABLE.get((module, name))
+                if found is None:
+                    raise pickle.UnpicklingError(
+                        f"weights: {module}.{name} is not part of a state_dict of float tensors"
+                    )
+                return found
+
+            def persistent_load(self, pid):
+                if not (isinstance(pid, tuple) and len(pid) == 5 and pid[0] == "storage"):
+                    raise pickle.UnpicklingError(f"weights: a persistent id {pid!r:.80} that is no CPU storage")
+                _, dtype, key, _location, numel = pid
+                return np.frombuffer(archive.read(f"{folder}/data/{key}"), dtype=dtype.newbyteorder(mark), count=numel)
+
+        loaded = Reader(io.BytesIO(archive.read(pkl))).load()
+    if not isinstance(loaded, OrderedDict):
+        raise ValueError(f"weights: a {type(loaded).__name__}, not a state_dict")
+    return loaded
+
+
+def hidden_of(loaded: OrderedDict) -> tuple[int, int] | None:
+    """The hidden sizes (h1, h2) of a loaded ArmNetworks state_dict, None without a joint."""
+    second = [v for k, v in loaded.items() if k.endswith("hidden2.weight")]
+    return (int(second[0].shape[1]), int(second[0].shape[0])) if second else None
+
+
+def arm_state(loaded: OrderedDict, joints: int, spec):
+    """The ``NetworkState`` (float64, zero momentum) of ``joints`` networks of ``spec`` holding a loaded
+    state_dict; strict, as ``ArmNetworks.load_state_dict``: another architecture is an error naming it."""
+    from motionlearn.learning.nn.state import NetworkState  # start-up time: the nn package (numba) only to read
+
+    state = NetworkState.zeros(joints, spec)
+    want = {name: value.shape for name, value in arm_state_dict(state)[0]}
+    have = {name: tuple(value.shape) for name, value in loaded.items()}
+    if want != have:
+        missing = sorted(set(want) - set(have))
+        unexpected = sorted(set(have) - set(want))
+        sizes = sorted(f"{k}: {have[k]} for {want[k]}" for k in set(want) & set(have) if want[k] != have[k])
+        raise RuntimeError(
+            "weights: not the networks of this run's config "
+            f"(missing {missing[:3]}, unexpected {unexpected[:3]}, size mismatch {sizes[:3]})"
+        )
+    for k in range(joints):
+        for (layer, kind), view in zip(_LAYERS, state.layers(k)):
+            view[...] = loaded[f"nets.{k}.{layer}.{kind}"]
+    return state

@@ -5,6 +5,7 @@ order, dtype, strides and the state_dict's ``_metadata``), and its ``data.pkl`` 
 from __future__ import annotations
 
 import io
+import pickle
 import subprocess
 import sys
 import zipfile
@@ -64,6 +65,13 @@ def test_weights_are_torch_saves_state_dict(joints, spec):
     with zipfile.ZipFile(io.BytesIO(ours)) as archive:  # each record's data at a multiple of 64 bytes, as torch's
         for info in archive.infolist():
             assert (info.header_offset + 30 + len(info.filename) + len(info.extra)) % 64 == 0, info.filename
+    # read without torch, from this module's file and from torch.save's: what torch.load reads
+    for data in (ours, theirs):
+        loaded = torch_format.load_state_dict(data)
+        assert list(loaded) == list(reference) and loaded._metadata == reference._metadata
+        for key, value in reference.items():
+            assert loaded[key].dtype == value.numpy().dtype and loaded[key].tobytes() == value.numpy().tobytes(), key
+        assert torch_format.hidden_of(loaded) == tuple(spec.hidden)
     # and back: the run's networks, exactly (the learner's load, as the figures and the arm window read them)
     start = {"training": {"start": "random"}} if spec.pose_inputs else {}
     cfg = RunConfig.model_validate({"robot": {"joints": joints}, "network": spec.model_dump(), **start})
@@ -88,13 +96,46 @@ def test_a_dtype_torch_format_does_not_write_is_refused():
         torch_format.state_dict_bytes([("t", np.arange(3))], [""])
 
 
-def test_writing_weights_imports_no_torch():
+def test_the_reader_unpickles_nothing_but_float_tensors_and_loads_strictly():
+    """As torch.load(weights_only=True): another global is refused by name, before it is called; another
+    storage type too; and the networks of another architecture are an error naming the mismatch."""
+    integers = io.BytesIO()
+    torch.save(OrderedDict(x=torch.zeros(2, dtype=torch.int64)), integers)
+    with pytest.raises(pickle.UnpicklingError, match="torch.LongStorage"):
+        torch_format.load_state_dict(integers.getvalue())
+    evil = io.BytesIO()
+    with zipfile.ZipFile(evil, "w") as archive:  # data.pkl calling os.system("true")
+        archive.writestr("archive/data.pkl", b"\x80\x02cos\nsystem\nq\x00X\x04\x00\x00\x00trueq\x01\x85q\x02Rq\x03.")
+    with pytest.raises(pickle.UnpicklingError, match="os.system"):
+        torch_format.load_state_dict(evil.getvalue())
+    with pytest.raises(ValueError, match="no <folder>/data.pkl"):
+        torch_format.load_state_dict(_zip_of({"x/y": b""}))
+    spec = MlpNetworkSpec(hidden=(6, 6))
+    loaded = torch_format.load_state_dict(weights_bytes(NetworkState.init(np.random.default_rng(0), 2, spec)))
+    with pytest.raises(RuntimeError, match=r"size mismatch \['nets.0.hidden1.bias: \(6,\) for \(5,\)"):
+        torch_format.arm_state(loaded, 2, MlpNetworkSpec(hidden=(5, 6)))
+    with pytest.raises(RuntimeError, match=r"unexpected \['nets.1.hidden1.bias'"):
+        torch_format.arm_state(loaded, 1, spec)
+
+
+def _zip_of(records: dict[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, data in records.items():
+            archive.writestr(name, data)
+    return buffer.getvalue()
+
+
+def test_writing_and_reading_weights_imports_no_torch():
     code = (
         "import sys, numpy as np\n"
         "from motionlearn.core.spec import MlpNetworkSpec\n"
         "from motionlearn.learning.nn.state import NetworkState\n"
         "from motionlearn.learning.training import weights_bytes\n"
-        "weights_bytes(NetworkState.init(np.random.default_rng(0), 3, MlpNetworkSpec()))\n"
+        "from motionlearn.core.spec import RunConfig\n"
+        "from motionlearn.learning.training import load_weights\n"
+        "data = weights_bytes(NetworkState.init(np.random.default_rng(0), 3, MlpNetworkSpec()))\n"
+        "load_weights(data, RunConfig.model_validate({'robot': {'joints': 3}}))\n"
         "print('torch' in sys.modules)\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
