@@ -162,7 +162,7 @@ def _commands_for_target(
             )
         return np.asarray(answer["commands_deg"], dtype=np.float64), "record", haea, genes
     if state is not None:
-        from motionlearn.learning.training import network_commands  # start-up time: training loads numba and torch
+        from motionlearn.learning.training import network_commands  # start-up time: training loads numba
 
         return network_commands(state, arm, target[None, :], poses=start)[0], "networks", None, None
     size = cfg.haea.population * (cfg.haea.generations + 1)

@@ -60,7 +60,7 @@ ARM_SAMPLE = 8  # test targets drawn in the arm figure
 
 
 def _run(ctx: RunContext, seeded: bool) -> RunResult:
-    from motionlearn.learning.training import run_training  # start-up time: training loads numba's kernels and torch
+    from motionlearn.learning.training import run_training  # start-up time: training loads numba's kernels
 
     return run_training(
         ctx.config,
@@ -120,7 +120,7 @@ def _figure_distance_hist(cell, runs, out_dir, name: str) -> str | None:
 
 def _arm_poses(cell, res: RunResult, sample: np.ndarray):
     """Achieved poses of the trained networks on ``sample`` targets (weights artifact if present)."""
-    from motionlearn.learning.training import load_weights, network_commands  # start-up time: numba and torch
+    from motionlearn.learning.training import load_weights, network_commands  # start-up time: numba
 
     cfg = cell.config
     arm = Arm.from_spec(cfg.robot)

@@ -77,7 +77,7 @@ def run_sequence(ctx: RunContext) -> RunResult:
 
 def run_learned(ctx: RunContext) -> RunResult:
     """nn-dependent's training run (resumable from its checkpoints), then the path by the trained networks."""
-    from motionlearn.learning.training import load_weights, run_training  # start-up time: numba's kernels and torch
+    from motionlearn.learning.training import load_weights, run_training  # start-up time: numba's kernels
 
     cfg = ctx.config
     trained = run_training(
