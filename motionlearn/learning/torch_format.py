@@ -219,7 +219,12 @@ def arm_state_dict(state) -> tuple[list[tuple[str, np.ndarray]], list[str]]:
 
 
 def _rebuild_tensor(storage, offset, size, stride, requires_grad=False, hooks=None, metadata=None) -> np.ndarray:
-    """``torch._utils._rebuild_tensor_v2`` for a CPU storage read as a NumPy array: a copy, native byte order."""
+    """``torch._utils._rebuild_tensor_v2`` for a CPU storage read as a NumPy array: a copy, native byte order.
+    Its size, stride and offset must lie within the storage (as_strided would read past it otherwise)."""
+    size, stride = [int(n) for n in size], [int(n) for n in stride]
+    last = int(offset) + sum((n - 1) * s for n, s in zip(size, stride)) if all(n > 0 for n in size) else int(offset)
+    if len(size) != len(stride) or min(size + stride + [int(offset)], default=0) < 0 or last >= max(len(storage), 1):
+        raise pickle.UnpicklingError(f"weights: a tensor of size {size}, stride {stride} past its storage's end")
     view = np.lib.stride_tricks.as_strided(
         storage[offset:], shape=tuple(size), strides=tuple(s * storage.itemsize for s in stride), writeable=False
     )

@@ -11,6 +11,7 @@ import sys
 import zipfile
 from collections import OrderedDict
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -108,6 +109,16 @@ def test_the_reader_unpickles_nothing_but_float_tensors_and_loads_strictly():
         archive.writestr("archive/data.pkl", b"\x80\x02cos\nsystem\nq\x00X\x04\x00\x00\x00trueq\x01\x85q\x02Rq\x03.")
     with pytest.raises(pickle.UnpicklingError, match="os.system"):
         torch_format.load_state_dict(evil.getvalue())
+    # a tensor of 3 at stride 2 over a storage of 4 (elements 0, 2, 4: torch itself refuses to make one)
+    p = torch_format._Pickler()
+    p.empty_ordered_dict()
+    p.out += b"("
+    p.text("x")
+    p.tensor("0", SimpleNamespace(dtype=np.dtype(np.float64), size=4, shape=(3,), strides=(16,), itemsize=8))
+    p.out += b"u."
+    past = _zip_of({"archive/data.pkl": bytes(p.out), "archive/data/0": bytes(32)})
+    with pytest.raises(pickle.UnpicklingError, match=r"size \[3\], stride \[2\] past its storage's end"):
+        torch_format.load_state_dict(past)
     with pytest.raises(ValueError, match="no <folder>/data.pkl"):
         torch_format.load_state_dict(_zip_of({"x/y": b""}))
     spec = MlpNetworkSpec(hidden=(6, 6))
