@@ -95,9 +95,9 @@ def _run_batch_task(
 def _init_worker() -> None:
     load_plugins()  # a spawned process registers the plug-in protocols of MOTIONLEARN_EXTRA_PROTOCOLS again
     # One process per core: keep each single-threaded so processes do not oversubscribe the cores. Of what a
-    # run loads only torch (the torch-batch trainer) is threaded; it reads OMP_NUM_THREADS when first imported,
-    # as Ray does for its workers (to a task's CPUs). (Importing torch here to set its threads cost every pool process
-    # 1.9 s of CPU; no run of the other trainers imports it.)
+    # run loads only torch (the torch-batch trainer) is threaded; it reads OMP_NUM_THREADS when first
+    # imported, as Ray does for its workers (to a task's CPUs). Importing torch here to set its threads cost
+    # every pool process 1.9 s of CPU, and no run of the other trainers imports it.
     if "torch" in sys.modules:  # pragma: no cover (a spawned process has not imported it)
         sys.modules["torch"].set_num_threads(1)
     os.environ["OMP_NUM_THREADS"] = "1"
