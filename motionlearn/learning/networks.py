@@ -31,7 +31,6 @@ __all__ = [
     "from_arrays",
     "to_state",
     "state_dict_bytes",
-    "hidden_of",
     "load_state_dict_bytes",
 ]
 
@@ -186,14 +185,6 @@ def state_dict_bytes(nets: ArmNetworks) -> bytes:
     buffer = io.BytesIO()
     torch.save(nets.state_dict(), buffer)
     return buffer.getvalue()
-
-
-def hidden_of(data: bytes) -> tuple[int, int] | None:
-    """The hidden sizes (h1, h2) the ``state_dict_bytes`` hold, or None without a joint (grown networks,
-    ``training.grow``, are loaded with their own sizes; every other load checks the config's)."""
-    state_dict = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
-    second = [v for k, v in state_dict.items() if k.endswith("hidden2.weight")]
-    return (int(second[0].shape[1]), int(second[0].shape[0])) if second else None
 
 
 def load_state_dict_bytes(data: bytes, joints: int, spec: MlpNetworkSpec) -> ArmNetworks:

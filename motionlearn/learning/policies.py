@@ -61,8 +61,8 @@ class GrowthRule(Protocol):
     def after_sample(self, state: Any, record: dict[str, Any], counters: Any, init: np.random.Generator) -> Any:
         """The networks after a processed sample (its ``record`` has the outcome); may note ``grown_to``."""
 
-    def weights_spec(self, data: bytes, spec: MlpNetworkSpec) -> MlpNetworkSpec:
-        """The network spec of stored weights ``data`` of a run with ``spec``."""
+    def weights_spec(self, loaded: Any, spec: MlpNetworkSpec) -> MlpNetworkSpec:
+        """The network spec of a run's stored weights (``torch_format.load_state_dict``) for a run with ``spec``."""
 
     def metrics(self, counters: Any, state: Any) -> dict[str, Any]:
         """What the run's metrics add."""
@@ -74,7 +74,7 @@ class NoGrowth:
     def after_sample(self, state: Any, record: dict[str, Any], counters: Any, init: np.random.Generator) -> Any:
         return state
 
-    def weights_spec(self, data: bytes, spec: MlpNetworkSpec) -> MlpNetworkSpec:
+    def weights_spec(self, loaded: Any, spec: MlpNetworkSpec) -> MlpNetworkSpec:
         return spec
 
     def metrics(self, counters: Any, state: Any) -> dict[str, Any]:
@@ -99,8 +99,8 @@ class GrowOnFailures:
             record["grown_to"] = list(state.hidden)
         return state
 
-    def weights_spec(self, data: bytes, spec: MlpNetworkSpec) -> MlpNetworkSpec:
-        grown = torch_format.hidden_of(torch_format.load_state_dict(data))  # their own sizes (strict elsewhere)
+    def weights_spec(self, loaded: Any, spec: MlpNetworkSpec) -> MlpNetworkSpec:
+        grown = torch_format.hidden_of(loaded)  # grown networks: their own sizes (strict everywhere else)
         return spec if grown is None else spec.model_copy(update={"hidden": grown})
 
     def metrics(self, counters: Any, state: Any) -> dict[str, Any]:
@@ -233,8 +233,8 @@ class MlpLearner:
     def load(self, data: bytes, growth: GrowthRule) -> Any:
         # read without torch (learning/torch_format.py): a level2-learned run reads its networks back, in
         # its Ray worker or pool process
-        spec = growth.weights_spec(data, self.spec)
-        return torch_format.arm_state(torch_format.load_state_dict(data), self.joints, spec)
+        loaded = torch_format.load_state_dict(data)  # read once: the growth rule's sizes come from it too
+        return torch_format.arm_state(loaded, self.joints, growth.weights_spec(loaded, self.spec))
 
 
 class RbfLearner:

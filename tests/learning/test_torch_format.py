@@ -151,3 +151,23 @@ def test_writing_and_reading_weights_imports_no_torch():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert done.returncode == 0 and done.stdout.strip() == "False", done.stderr
+
+
+def test_grown_networks_load_with_their_own_sizes():
+    """training.grow: the weights of networks grown past network.hidden load with the sizes they hold (the
+    growth rule reads them from the same loaded file), and only then."""
+    spec = MlpNetworkSpec(hidden=(2, 2))
+    state = (
+        NetworkState.init(np.random.default_rng(1), 2, spec)
+        .grown(np.random.default_rng(2), 0.1)
+        .grown(np.random.default_rng(3), 0.1)
+    )
+    data = weights_bytes(state)
+    grown = RunConfig.model_validate(
+        {"robot": {"joints": 2}, "network": {"hidden": [2, 2]}, "training": {"grow": "failures"}}
+    )
+    back = load_weights(data, grown)
+    assert back.hidden == state.hidden == (4, 4) and back.params.tobytes() == state.params.tobytes()
+    fixed = RunConfig.model_validate({"robot": {"joints": 2}, "network": {"hidden": [2, 2]}})
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        load_weights(data, fixed)
